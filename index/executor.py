@@ -1,0 +1,142 @@
+"""Run a pure function over many items on all cores, or on a Dask cluster.
+
+Stages hand the executor a picklable top-level function and a list of work items (image ids
+with paths, pairs, ...). Workers compute; results stream back to the coordinator, which alone
+writes to DuckDB (DuckDB has one writer). An exception in one item is returned as a
+:class:`TaskError` for that item so a batch job records it and goes on.
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass
+class TaskError:
+    """The failure of one work item: a one-line message and the traceback text."""
+
+    message: str
+    detail: str = ""
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _call(fn: Callable, item: Any) -> Any:
+    try:
+        return fn(item)
+    except Exception as e:  # noqa: BLE001 - one bad item must not stop a batch
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        return TaskError(message=msg, detail=traceback.format_exc())
+
+
+def _limit_threads() -> None:
+    # Several processes each spinning up all-core BLAS/OpenCV thread pools oversubscribe
+    # the machine; one thread per worker process is faster overall.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except Exception:  # pragma: no cover
+        pass
+
+
+class Executor:
+    """Map a function over items with local processes or a Dask cluster.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local worker processes (default: all cores). ``1`` runs in this process, which keeps
+        tracebacks simple and is what tests on tiny collections use.
+    dask_address : str, optional
+        ``tcp://host:8786`` of a Dask scheduler; items then run as Dask tasks.
+    max_pending : int
+        Bound on items in flight, so memory is bounded by the window, not the collection.
+    """
+
+    def __init__(self, workers: int | None = None, dask_address: str | None = None,
+                 max_pending: int | None = None):
+        self.workers = workers or default_workers()
+        self.dask_address = dask_address
+        self.max_pending = max_pending or max(4, 4 * self.workers)
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
+        """Yield ``(item, result)`` as results complete (order not guaranteed).
+
+        ``result`` is a :class:`TaskError` when ``fn(item)`` raised.
+        """
+        if self.dask_address:
+            yield from self._map_dask(fn, items)
+        elif self.workers <= 1:
+            for it in items:
+                yield it, _call(fn, it)
+        else:
+            yield from self._map_processes(fn, items)
+
+    def _map_processes(self, fn, items):
+        it = iter(items)
+        with ProcessPoolExecutor(max_workers=self.workers, initializer=_limit_threads) as pool:
+            pending = {}
+            for item in it:
+                pending[pool.submit(_call, fn, item)] = item
+                if len(pending) >= self.max_pending:
+                    break
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    item = pending.pop(fut)
+                    try:
+                        res = fut.result()
+                    except Exception as e:  # a worker died (e.g. out of memory)
+                        res = TaskError(message=f"worker failed: {e}")
+                    yield item, res
+                    nxt = next(it, _END)
+                    if nxt is not _END:
+                        pending[pool.submit(_call, fn, nxt)] = nxt
+
+    def _map_dask(self, fn, items):
+        try:
+            from dask.distributed import Client, as_completed
+        except ImportError as e:  # pragma: no cover - optional dependency
+            raise RuntimeError("--dask needs dask[distributed]: pip install 'placemine[dask]'") from e
+        client = Client(self.dask_address)
+        try:
+            it = iter(items)
+            futs = {}
+            for item in it:
+                futs[client.submit(_call, fn, item, pure=False)] = item
+                if len(futs) >= self.max_pending:
+                    break
+            ac = as_completed(list(futs))
+            for fut in ac:
+                item = futs.pop(fut)
+                yield item, fut.result()
+                nxt = next(it, _END)
+                if nxt is not _END:
+                    nf = client.submit(_call, fn, nxt, pure=False)
+                    futs[nf] = nxt
+                    ac.add(nf)
+        finally:
+            client.close()
+
+
+_END = object()
+
+
+def chunked(seq: list, size: int) -> Iterator[list]:
+    """Consecutive slices of ``seq`` of at most ``size`` items."""
+    for i in range(0, len(seq), size):
+        yield seq[i:i + size]

@@ -1,0 +1,374 @@
+"""The placemine store: one DuckDB file holding every stage's results.
+
+The store owns the connection, the versioned schema migrations, the ``runs`` table and the
+array codecs. Each package that writes tables declares its migrations (a list of SQL scripts,
+one per schema version) and calls :func:`Store.ensure_schema` before it writes; the versions
+applied are recorded in ``schema_versions`` so a database written by a newer placemine is
+refused with one clear line instead of being silently misread.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import time
+import uuid
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+
+DEFAULT_DB = "placemine.duckdb"
+APP_NAME = "placemine"
+# Bump when the store's own bookkeeping tables change shape.
+STORE_FORMAT = 1
+
+
+class StoreError(Exception):
+    """A problem with the database that the user must fix (one clear line)."""
+
+
+class StoreInUseError(StoreError):
+    """Another process holds the database open for writing."""
+
+
+class SchemaTooNewError(StoreError):
+    """The database was written by a newer placemine."""
+
+
+class NotPlacemineError(StoreError):
+    """The file is a DuckDB database (or something else) that placemine did not create."""
+
+
+# --- schema migrations -------------------------------------------------------------------------
+
+def _split_sql(script: str) -> list[str]:
+    # DuckDB executes one statement per call reliably; split on ';' at line ends.
+    parts = [p.strip() for p in re.split(r";\s*(?:\n|$)", script)]
+    return [p for p in parts if p and not all(ln.strip().startswith("--") for ln in p.splitlines())]
+
+
+# --- array codecs ------------------------------------------------------------------------------
+
+
+def encode_array(a: np.ndarray, dtype: Any, tail_shape: Sequence[int] = ()) -> bytes:
+    """Encode an array as a BLOB after checking its dtype and trailing shape.
+
+    Parameters
+    ----------
+    a : ndarray
+        Array of shape ``(N, *tail_shape)``.
+    dtype : numpy dtype
+        The dtype the column holds; ``a`` must already have it (no silent casts).
+    tail_shape : sequence of int
+        Shape of one row; ``()`` for a flat vector.
+
+    Returns
+    -------
+    bytes
+        C-order little-endian bytes.
+    """
+    dt = np.dtype(dtype)
+    if a.dtype != dt:
+        raise ValueError(f"array has dtype {a.dtype}, column holds {dt}")
+    if tuple(a.shape[1:]) != tuple(tail_shape) or a.ndim != 1 + len(tail_shape):
+        raise ValueError(f"array has shape {a.shape}, column holds (N, {', '.join(map(str, tail_shape))})")
+    return np.ascontiguousarray(a, dtype=dt.newbyteorder("<")).tobytes()
+
+
+def decode_array(blob: bytes | bytearray | memoryview | None, dtype: Any,
+                 tail_shape: Sequence[int] = ()) -> np.ndarray:
+    """Decode a BLOB written by :func:`encode_array`.
+
+    Returns
+    -------
+    ndarray
+        Shape ``(N, *tail_shape)``, the given dtype (a fresh, writable copy).
+    """
+    dt = np.dtype(dtype)
+    if blob is None:
+        return np.zeros((0, *tail_shape), dtype=dt)
+    buf = bytes(blob)
+    row = int(np.prod(tail_shape, dtype=np.int64)) if tail_shape else 1
+    if len(buf) % (dt.itemsize * row):
+        raise ValueError(f"BLOB of {len(buf)} bytes is not a whole number of {dt}{tuple(tail_shape)} rows")
+    a = np.frombuffer(buf, dtype=dt.newbyteorder("<")).astype(dt, copy=True)
+    return a.reshape((-1, *tail_shape))
+
+
+# --- runs --------------------------------------------------------------------------------------
+
+
+def config_dict(cfg: Any) -> dict:
+    """A JSON-ready dict of a config dataclass (or dict)."""
+    if cfg is None:
+        return {}
+    if is_dataclass(cfg):
+        return asdict(cfg)
+    return dict(cfg)
+
+
+def config_hash(cfg: Any) -> str:
+    """A short stable hash of a config: same settings, same hash."""
+    blob = json.dumps(config_dict(cfg), sort_keys=True, default=str).encode()
+    return hashlib.blake2b(blob, digest_size=8).hexdigest()
+
+
+@dataclass
+class Run:
+    """A stage run being recorded; :meth:`Store.finish_run` closes it."""
+
+    run_id: int
+    stage: str
+    started: float
+    counts: dict = field(default_factory=dict)
+
+
+# --- the store ---------------------------------------------------------------------------------
+
+
+class Store:
+    """An open placemine database.
+
+    Parameters
+    ----------
+    path : str or Path
+        The DuckDB file; created when missing (unless ``read_only``).
+    read_only : bool
+        Open without write access (several readers may share the file).
+    """
+
+    def __init__(self, path: str | os.PathLike = DEFAULT_DB, read_only: bool = False):
+        self.path = Path(path)
+        self.read_only = read_only
+        if read_only and not self.path.exists():
+            raise StoreError(f"no placemine database at {self.path}")
+        if self.path.exists() and self.path.is_dir():
+            raise StoreError(f"{self.path} is a folder, not a database file")
+        if self.path.exists() and self.path.stat().st_size > 0:
+            with open(self.path, "rb") as fh:
+                head = fh.read(16)
+            # DuckDB files carry the magic 'DUCK' at offset 8.
+            if head[8:12] != b"DUCK":
+                raise NotPlacemineError(f"{self.path} is not a placemine database (not a DuckDB file)")
+        try:
+            self.con = duckdb.connect(str(self.path), read_only=read_only)
+        except duckdb.IOException as e:
+            msg = str(e)
+            if "lock" in msg.lower():
+                pid = re.search(r"PID (\d+)", msg)
+                who = f" (PID {pid.group(1)})" if pid else ""
+                raise StoreInUseError(
+                    f"database {self.path} is in use by another placemine process{who}; "
+                    "wait for it to finish or use another --db") from None
+            raise StoreError(f"cannot open {self.path}: {msg.splitlines()[0]}") from None
+        except duckdb.Error as e:
+            raise StoreError(f"cannot open {self.path}: {str(e).splitlines()[0]}") from None
+        self._bootstrap()
+
+    # -- lifecycle
+
+    def close(self) -> None:
+        if getattr(self, "con", None) is not None:
+            self.con.close()
+            self.con = None
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- schema
+
+    def _tables(self) -> set[str]:
+        rows = self.con.execute(
+            "SELECT table_name FROM information_schema.tables WHERE table_schema = 'main'").fetchall()
+        return {r[0] for r in rows}
+
+    def _bootstrap(self) -> None:
+        tables = self._tables()
+        if "placemine_meta" not in tables:
+            if tables:
+                raise NotPlacemineError(
+                    f"{self.path} is not a placemine database (it holds other tables: "
+                    f"{', '.join(sorted(tables)[:3])})")
+            if self.read_only:
+                raise NotPlacemineError(f"{self.path} is not a placemine database (it is empty)")
+            with self.transaction():
+                self.con.execute("CREATE TABLE placemine_meta (key VARCHAR PRIMARY KEY, value VARCHAR)")
+                self.con.execute("INSERT INTO placemine_meta VALUES ('app', ?), ('store_format', ?)",
+                                 [APP_NAME, str(STORE_FORMAT)])
+                self.con.execute("""
+                    CREATE TABLE schema_versions (
+                        component  VARCHAR NOT NULL,
+                        version    INTEGER NOT NULL,
+                        applied_at TIMESTAMP NOT NULL DEFAULT current_timestamp,
+                        PRIMARY KEY (component, version))""")
+                self.con.execute("""
+                    CREATE SEQUENCE run_id_seq START 1;
+                    CREATE TABLE runs (
+                        run_id       INTEGER PRIMARY KEY,
+                        stage        VARCHAR NOT NULL,
+                        config_json  VARCHAR NOT NULL,
+                        config_hash  VARCHAR NOT NULL,
+                        started_at   TIMESTAMP NOT NULL,
+                        finished_at  TIMESTAMP,
+                        seconds      DOUBLE,
+                        status       VARCHAR NOT NULL,   -- running, ok, failed
+                        counts_json  VARCHAR
+                    )""")
+        meta = dict(self.con.execute("SELECT key, value FROM placemine_meta").fetchall())
+        if meta.get("app") != APP_NAME:
+            raise NotPlacemineError(f"{self.path} is not a placemine database")
+        if int(meta.get("store_format", "0")) > STORE_FORMAT:
+            raise SchemaTooNewError(
+                f"{self.path} was written by a newer placemine (store format "
+                f"{meta['store_format']} > {STORE_FORMAT}); upgrade placemine")
+        from index.schema import INDEX_MIGRATIONS  # the index package's own tables
+
+        self.ensure_schema("index", INDEX_MIGRATIONS)
+
+    def schema_version(self, component: str) -> int:
+        """The highest migration applied for ``component`` (0 when none)."""
+        row = self.con.execute(
+            "SELECT max(version) FROM schema_versions WHERE component = ?", [component]).fetchone()
+        return int(row[0] or 0)
+
+    def ensure_schema(self, component: str, migrations: Sequence[str]) -> None:
+        """Apply the migrations of ``component`` that this database lacks.
+
+        Parameters
+        ----------
+        component : str
+            The owning package (``index``, ``sfm``, ``geoloc``, ``summarize``).
+        migrations : sequence of str
+            SQL scripts; ``migrations[i]`` brings the schema to version ``i + 1``.
+
+        Raises
+        ------
+        SchemaTooNewError
+            When the database already holds a newer version than the code knows.
+        """
+        have = self.schema_version(component)
+        if have > len(migrations):
+            raise SchemaTooNewError(
+                f"{self.path} holds {component} schema v{have}, this placemine knows "
+                f"v{len(migrations)}; upgrade placemine")
+        if have == len(migrations):
+            return
+        if self.read_only:
+            raise StoreError(f"{self.path} needs a schema upgrade ({component} v{have} -> "
+                             f"v{len(migrations)}); open it once for writing")
+        with self.transaction():
+            for v in range(have, len(migrations)):
+                for stmt in _split_sql(migrations[v]):
+                    self.con.execute(stmt)
+                self.con.execute("INSERT INTO schema_versions (component, version) VALUES (?, ?)",
+                                 [component, v + 1])
+
+    # -- transactions and bulk writes
+
+    class _Tx:
+        def __init__(self, store: Store):
+            self.store = store
+
+        def __enter__(self):
+            self.store.con.execute("BEGIN TRANSACTION")
+            return self.store.con
+
+        def __exit__(self, et, ev, tb):
+            if et is None:
+                self.store.con.execute("COMMIT")
+            else:
+                self.store.con.execute("ROLLBACK")
+            return False
+
+    def transaction(self) -> Store._Tx:
+        """``with store.transaction():`` commits on success, rolls back on error."""
+        return Store._Tx(self)
+
+    def insert_arrow(self, table: str, data: pa.Table | dict, on_conflict: str | None = None) -> int:
+        """Bulk-insert an Arrow table (or a dict of columns) into ``table``.
+
+        Columns are matched by name; the insert goes through DuckDB's Arrow scan, not row by row.
+
+        Parameters
+        ----------
+        table : str
+            Target table.
+        data : pyarrow.Table or dict of column -> array-like
+        on_conflict : {None, 'ignore', 'replace'}
+            ``INSERT OR IGNORE`` / ``INSERT OR REPLACE`` semantics on the primary key.
+
+        Returns
+        -------
+        int
+            Number of rows offered.
+        """
+        if isinstance(data, dict):
+            data = pa.table({k: (v if isinstance(v, pa.Array | pa.ChunkedArray) else pa.array(v))
+                             for k, v in data.items()})
+        if data.num_rows == 0:
+            return 0
+        name = f"_arrow_{uuid.uuid4().hex[:12]}"
+        cols = ", ".join(f'"{c}"' for c in data.column_names)
+        verb = {None: "INSERT", "ignore": "INSERT OR IGNORE", "replace": "INSERT OR REPLACE"}[on_conflict]
+        self.con.register(name, data)
+        try:
+            self.con.execute(f'{verb} INTO {table} ({cols}) SELECT {cols} FROM "{name}"')
+        finally:
+            self.con.unregister(name)
+        return data.num_rows
+
+    def next_ids(self, sequence: str, n: int) -> np.ndarray:
+        """``n`` fresh ids from a DuckDB sequence, as int64."""
+        if n == 0:
+            return np.zeros(0, dtype=np.int64)
+        rows = self.con.execute(f"SELECT nextval('{sequence}') FROM range(?)", [n]).fetchnumpy()
+        return np.asarray(next(iter(rows.values())), dtype=np.int64)
+
+    def query_df(self, sql: str, params: Iterable | None = None) -> dict[str, np.ndarray]:
+        """Run a query and return its columns as numpy arrays (fully fetched)."""
+        return self.con.execute(sql, list(params) if params is not None else []).fetchnumpy()
+
+    def count(self, table: str) -> int:
+        return int(self.con.execute(f"SELECT count(*) FROM {table}").fetchone()[0])
+
+    def has_table(self, table: str) -> bool:
+        return table in self._tables()
+
+    def tables(self) -> list[str]:
+        """Every table of the database, sorted."""
+        return sorted(self._tables())
+
+    # -- runs
+
+    def start_run(self, stage: str, cfg: Any = None) -> Run:
+        """Record that ``stage`` started with config ``cfg``; returns the open run."""
+        run_id = int(self.next_ids("run_id_seq", 1)[0])
+        self.con.execute(
+            "INSERT INTO runs (run_id, stage, config_json, config_hash, started_at, status) "
+            "VALUES (?, ?, ?, ?, current_timestamp, 'running')",
+            [run_id, stage, json.dumps(config_dict(cfg), sort_keys=True, default=str),
+             config_hash(cfg)])
+        return Run(run_id=run_id, stage=stage, started=time.perf_counter())
+
+    def finish_run(self, run: Run, status: str = "ok", **counts: Any) -> None:
+        """Close a run with its counts (rows written, errors, seconds)."""
+        run.counts.update(counts)
+        self.con.execute(
+            "UPDATE runs SET finished_at = current_timestamp, seconds = ?, status = ?, counts_json = ? "
+            "WHERE run_id = ?",
+            [time.perf_counter() - run.started, status, json.dumps(run.counts, default=str), run.run_id])
+
+
+def open_store(path: str | os.PathLike = DEFAULT_DB, read_only: bool = False) -> Store:
+    """Open (or create) a placemine database. See :class:`Store`."""
+    return Store(path, read_only=read_only)

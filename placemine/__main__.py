@@ -1,0 +1,3 @@
+from placemine.cli import main
+
+main()

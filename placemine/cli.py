@@ -1,0 +1,59 @@
+"""The ``placemine`` command line: one entry point, kebab-case subcommands.
+
+Each package's commands live in ``placemine/commands/<name>.py`` and register themselves on the
+group; this module only builds the group and turns errors into one clear line.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import click
+
+from placemine.commands import COMMAND_MODULES, load_commands
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(package_name="placemine")
+def cli() -> None:
+    """placemine: mine photo collections of places into one DuckDB file.
+
+    Typical use: `placemine index PHOTOS` then `placemine query PHOTO`.
+    Every command takes --db PATH (default ./placemine.duckdb).
+    """
+
+
+load_commands(cli, COMMAND_MODULES)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point: run the CLI, one line per error, non-zero exit."""
+    try:
+        cli.main(args=argv, prog_name="placemine", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("placemine: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as e:
+        click.echo(f"placemine: error: {e.format_message()}", err=True)
+        sys.exit(e.exit_code or 1)
+    except click.exceptions.Exit as e:
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        click.echo("placemine: interrupted (what was committed is kept; rerun to resume)", err=True)
+        sys.exit(130)
+    except Exception as e:  # noqa: BLE001 - a user sees one line, a developer asks for more
+        if os.environ.get("PLACEMINE_DEBUG"):
+            raise
+        from index.store import StoreError
+
+        kind = "" if isinstance(e, StoreError) else f"{type(e).__name__}: "
+        msg = str(e).splitlines()[0] if str(e) else ""
+        click.echo(f"placemine: error: {kind}{msg}", err=True)
+        if not isinstance(e, StoreError):
+            click.echo("  (set PLACEMINE_DEBUG=1 for the traceback)", err=True)
+        sys.exit(1)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,62 @@
+"""Options and helpers shared by every subcommand."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import click
+
+from index.store import DEFAULT_DB, Store, StoreError
+
+db_option = click.option(
+    "--db", "db_path", default=DEFAULT_DB, show_default=True, type=click.Path(dir_okay=False),
+    help="The placemine database file.")
+json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
+workers_option = click.option(
+    "--workers", type=int, default=None, help="Worker processes (default: all cores).")
+dask_option = click.option(
+    "--dask", "dask_address", default=None, metavar="tcp://HOST:PORT",
+    help="Run tasks on this Dask scheduler instead of local processes.")
+
+
+def open_db(path: str, read_only: bool = False, must_exist: bool = False) -> Store:
+    """Open the database or fail with one clear line."""
+    import os
+
+    if (read_only or must_exist) and not os.path.exists(path):
+        raise click.ClickException(f"no placemine database at {path} (run `placemine index PHOTOS` first)")
+    try:
+        return Store(path, read_only=read_only)
+    except StoreError as e:
+        raise click.ClickException(str(e)) from None
+
+
+def emit(result: Any, as_json: bool, text: Callable[[Any], str] | None = None) -> None:
+    """Print ``result`` as JSON or through ``text``."""
+    if as_json:
+        click.echo(json.dumps(result, indent=2, default=_json_default))
+    else:
+        click.echo(text(result) if text else str(result))
+
+
+def _json_default(o: Any) -> Any:
+    import datetime
+
+    import numpy as np
+
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, datetime.datetime | datetime.date):
+        return o.isoformat()
+    return str(o)
+
+
+def is_tty() -> bool:
+    return sys.stderr.isatty()
