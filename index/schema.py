@@ -73,4 +73,48 @@ INDEX_MIGRATIONS: list[str] = [
         CHECK (image_id_a < image_id_b)
     );
     """,
+    # v3: the visual vocabulary, word assignments, the inverted file (postings, idf).
+    """
+    CREATE TABLE vocabularies (
+        vocab_id     INTEGER PRIMARY KEY,  -- 1: one active vocabulary per database
+        n_words      INTEGER NOT NULL,
+        dim          INTEGER NOT NULL,     -- 128
+        descriptor   VARCHAR NOT NULL,     -- 'rootsift': what the centroids live in
+        index_kind   VARCHAR NOT NULL,     -- faiss assignment index: 'flat' or 'hnsw'
+        n_train      BIGINT NOT NULL,      -- descriptors sampled for k-means
+        n_iter       INTEGER NOT NULL,
+        seed         INTEGER NOT NULL,
+        inertia      DOUBLE,               -- k-means objective on the sample
+        run_id       INTEGER,
+        created_at   TIMESTAMP NOT NULL DEFAULT current_timestamp
+    );
+    CREATE TABLE vocab_words (
+        word_id   INTEGER PRIMARY KEY,     -- 0 .. n_words - 1
+        centroid  FLOAT[128] NOT NULL      -- RootSIFT space, float32
+    );
+    CREATE TABLE feature_words (
+        image_id  INTEGER PRIMARY KEY,
+        n_features INTEGER NOT NULL,
+        words     BLOB                     -- (N,) int32: word of each keypoint, in features.keypoints order
+    );
+    -- No primary key: rows are written in the same transaction as feature_words, one
+    -- chunk of images at a time, so a rerun never duplicates them (and an ART index over
+    -- billions of postings would cost more memory than the postings).
+    CREATE TABLE postings (
+        word_id   INTEGER NOT NULL,
+        image_id  INTEGER NOT NULL,
+        tf        REAL NOT NULL            -- keypoints of the image assigned to the word (raw count)
+    );
+    CREATE TABLE idf (
+        word_id   INTEGER PRIMARY KEY,
+        df        INTEGER NOT NULL,        -- images containing the word
+        idf       REAL NOT NULL,           -- ln(n_images / df); 0 for stop words and unseen words
+        stop      BOOLEAN NOT NULL         -- dropped from scoring (too frequent, Sivic & Zisserman 2003)
+    );
+    CREATE TABLE bow_images (
+        image_id  INTEGER PRIMARY KEY,
+        n_words   INTEGER NOT NULL,        -- distinct words
+        norm      REAL NOT NULL            -- L2 norm of the weighted tf-idf vector
+    );
+    """,
 ]

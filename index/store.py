@@ -96,7 +96,7 @@ def decode_array(blob: bytes | bytearray | memoryview | None, dtype: Any,
         return np.zeros((0, *tail_shape), dtype=dt)
     buf = bytes(blob)
     row = int(np.prod(tail_shape, dtype=np.int64)) if tail_shape else 1
-    if len(buf) % (dt.itemsize * row):
+    if row == 0 or len(buf) % (dt.itemsize * row):
         raise ValueError(f"BLOB of {len(buf)} bytes is not a whole number of {dt}{tuple(tail_shape)} rows")
     a = np.frombuffer(buf, dtype=dt.newbyteorder("<")).astype(dt, copy=True)
     return a.reshape((-1, *tail_shape))
@@ -238,7 +238,7 @@ class Store:
     def schema_version(self, component: str) -> int:
         """The highest migration applied for ``component`` (0 when none)."""
         row = self.con.execute(
-            "SELECT max(version) FROM schema_versions WHERE component = ?", [component]).fetchone()
+            "SELECT max(version) FROM schema_versions WHERE component = ?", [component]).fetchall()[0]
         return int(row[0] or 0)
 
     def ensure_schema(self, component: str, migrations: Sequence[str]) -> None:
@@ -339,7 +339,7 @@ class Store:
         return self.con.execute(sql, list(params) if params is not None else []).fetchnumpy()
 
     def count(self, table: str) -> int:
-        return int(self.con.execute(f"SELECT count(*) FROM {table}").fetchone()[0])
+        return int(self.con.execute(f"SELECT count(*) FROM {table}").fetchall()[0][0])
 
     def has_table(self, table: str) -> bool:
         return table in self._tables()

@@ -14,7 +14,7 @@ import click
 from placemine.commands import COMMAND_MODULES, load_commands
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110, "terminal_width": 110})
 @click.version_option(package_name="placemine")
 def cli() -> None:
     """placemine: mine photo collections of places into one DuckDB file.

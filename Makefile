@@ -1,0 +1,35 @@
+# placemine: `make demo` and `make test` work on a fresh machine (they create .venv themselves).
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+DEMO   ?= demo
+
+.PHONY: install test lint demo bench clean
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $@
+
+install: $(BIN)/.installed
+
+lint: install
+	$(BIN)/ruff check .
+
+test: install lint
+	$(BIN)/python -m pytest -q
+
+demo: install
+	rm -rf $(DEMO)
+	$(BIN)/placemine synth $(DEMO)/photos --places 3 --per-place 12 --regions 2 --distractors 3 --size 640x480 --seed 1
+	$(BIN)/placemine index $(DEMO)/photos --db $(DEMO)/placemine.duckdb
+	$(BIN)/python -m placemine.demo_query $(DEMO)
+	$(BIN)/placemine stats --db $(DEMO)/placemine.duckdb
+
+bench: install
+	$(BIN)/python -m pytest -q -m bench
+	@for f in bench/run_*.py; do [ -e "$$f" ] || continue; echo "== $$f"; $(BIN)/python $$f || exit 1; done
+
+clean:
+	rm -rf $(DEMO) build *.egg-info

@@ -1,0 +1,228 @@
+"""Geometry on the sphere: great-circle distances, mean-shift modes, probability maps.
+
+Pure functions over arrays of degrees. The Earth is a sphere of mean radius 6,371.0088 km
+(IUGG), which is what im2gps-style evaluations at 1 / 25 / 200 / 750 / 2500 km use.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+EARTH_RADIUS_KM = 6371.0088
+
+
+def haversine_km(lat1_deg, lon1_deg, lat2_deg, lon2_deg) -> np.ndarray:
+    """Great-circle distance by the haversine formula, broadcasting over its arguments.
+
+    Parameters
+    ----------
+    lat1_deg, lon1_deg, lat2_deg, lon2_deg : array-like of float, degrees
+
+    Returns
+    -------
+    ndarray of float64, km (the broadcast shape)
+    """
+    p1, p2 = np.radians(lat1_deg), np.radians(lat2_deg)
+    dp = p2 - p1
+    dl = np.radians(np.asarray(lon2_deg, np.float64) - np.asarray(lon1_deg, np.float64))
+    a = np.sin(dp / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2) ** 2
+    return 2 * EARTH_RADIUS_KM * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
+
+
+def to_unit(lat_deg, lon_deg) -> np.ndarray:
+    """(N, 3) float64 unit vectors of points given in degrees."""
+    la, lo = np.radians(np.asarray(lat_deg, np.float64)), np.radians(np.asarray(lon_deg, np.float64))
+    return np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], axis=-1)
+
+
+def from_unit(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Degrees (lat, lon) of (N, 3) vectors (normalised first)."""
+    v = xyz / np.maximum(np.linalg.norm(xyz, axis=-1, keepdims=True), 1e-300)
+    return np.degrees(np.arcsin(np.clip(v[..., 2], -1, 1))), np.degrees(np.arctan2(v[..., 1], v[..., 0]))
+
+
+def _chord_sq_to_km(c2: np.ndarray) -> np.ndarray:
+    # chord length c between unit vectors -> arc length 2 asin(c / 2)
+    return 2 * EARTH_RADIUS_KM * np.arcsin(np.clip(np.sqrt(np.maximum(c2, 0)) / 2, 0, 1))
+
+
+@dataclass(frozen=True)
+class Mode:
+    """The strongest mode of a mean-shift run."""
+
+    lat_deg: float
+    lon_deg: float
+    weight_share: float      # share of the total weight that converged to this mode
+    members: np.ndarray      # (N,) bool: the points that converged to it
+    n_modes: int             # distinct modes found
+
+
+def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
+                      bandwidth_km: float = 200.0, max_iter: int = 50, tol_km: float = 0.05) -> Mode:
+    """Mean-shift with a Gaussian kernel in great-circle distance, started from every point.
+
+    The mean of the kernel-weighted unit vectors is projected back to the sphere at each step
+    (the spherical mean-shift of Kobayashi & Otsu 2010), so modes near the poles and the date
+    line are found as anywhere else. Points whose trajectories end within a quarter of the
+    bandwidth are merged into one mode; the strongest mode is the one with most weight.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : (N,) float, degrees
+    weights : (N,) float, optional
+        Non-negative weight of each point (e.g. its similarity to the query); uniform by default.
+    bandwidth_km : float
+        Kernel sigma.
+
+    Returns
+    -------
+    Mode
+    """
+    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    n = len(pts)
+    if n == 0:
+        raise ValueError("mean-shift needs at least one point")
+    w = np.ones(n) if weights is None else np.asarray(weights, np.float64).reshape(-1)
+    if w.sum() <= 0:
+        w = np.ones(n)
+    h_rad = bandwidth_km / EARTH_RADIUS_KM
+    x = pts.copy()
+    active = np.ones(n, bool)
+    for _ in range(max_iter):
+        if not active.any():
+            break
+        xa = x[active]
+        # great-circle distance via the dot product; Gaussian kernel in angle
+        ang = np.arccos(np.clip(xa @ pts.T, -1.0, 1.0))
+        k = np.exp(-0.5 * (ang / h_rad) ** 2) * w[None, :]
+        new = k @ pts
+        norm = np.linalg.norm(new, axis=1, keepdims=True)
+        ok = norm[:, 0] > 1e-12
+        new[ok] /= norm[ok]
+        new[~ok] = xa[~ok]
+        moved = _chord_sq_to_km(np.sum((new - xa) ** 2, axis=1))
+        x[active] = new
+        idx = np.flatnonzero(active)
+        active[idx[moved < tol_km]] = False
+    # merge converged points into modes, strongest (by weight) first
+    label = -np.ones(n, np.int64)
+    centres: list[np.ndarray] = []
+    merge_km = bandwidth_km / 4
+    for i in np.argsort(-w, kind="stable"):
+        if label[i] >= 0:
+            continue
+        d = _chord_sq_to_km(np.sum((x - x[i]) ** 2, axis=1))
+        sel = (d < merge_km) & (label < 0)
+        label[sel] = len(centres)
+        centres.append(x[i])
+    mass = np.bincount(label, weights=w, minlength=len(centres))
+    best = int(np.argmax(mass))
+    members = label == best
+    # the mode's position: the mean of its converged points (they agree to within tol)
+    lat, lon = from_unit(x[members].mean(axis=0)[None])
+    return Mode(lat_deg=float(lat[0]), lon_deg=float(lon[0]), weight_share=float(mass[best] / w.sum()),
+                members=members, n_modes=len(centres))
+
+
+# --- probability maps ------------------------------------------------------------------------
+
+
+def probability_map(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
+                    bandwidth_km: float = 200.0, res_deg: float = 1.0) -> np.ndarray:
+    """Kernel density of the neighbours' positions on an equirectangular grid, summing to 1.
+
+    Each cell's value is the probability that the photo was taken in that cell (density times
+    the cell's area, ``cos(lat)``).
+
+    Returns
+    -------
+    (round(180 / res_deg), round(360 / res_deg)) float64
+        Row 0 is the northernmost band (lat 90 - res/2), column 0 is lon -180 + res/2.
+    """
+    nr, nc = round(180 / res_deg), round(360 / res_deg)
+    clat = 90 - res_deg * (np.arange(nr) + 0.5)
+    clon = -180 + res_deg * (np.arange(nc) + 0.5)
+    gl, go = np.meshgrid(clat, clon, indexing="ij")
+    cells = to_unit(gl.ravel(), go.ravel())
+    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, np.float64)
+    h = bandwidth_km / EARTH_RADIUS_KM
+    dens = np.zeros(len(cells))
+    for s in range(0, len(cells), 16384):  # bounded memory: 16k cells x k points at a time
+        ang = np.arccos(np.clip(cells[s:s + 16384] @ pts.T, -1, 1))
+        dens[s:s + 16384] = np.exp(-0.5 * (ang / h) ** 2) @ w
+    if dens.sum() <= 1e-300:
+        # a kernel much narrower than a cell misses every centre: put each weight in its cell
+        r = np.clip(((90 - np.asarray(lat_deg)) / res_deg).astype(int), 0, nr - 1)
+        c = np.clip(((np.asarray(lon_deg) + 180) / res_deg).astype(int), 0, nc - 1)
+        np.add.at(dens, r * nc + c, w)
+    p = dens.reshape(nr, nc) * np.cos(np.radians(gl))
+    return p / p.sum()
+
+
+def map_png(prob: np.ndarray, path: str, estimate: tuple[float, float] | None = None,
+            truth: tuple[float, float] | None = None, width_px: int = 1440) -> None:
+    """Write a probability map as a colour PNG (equirectangular, graticule every 30 degrees).
+
+    Parameters
+    ----------
+    prob : (R, C) float, from :func:`probability_map`
+    estimate, truth : (lat_deg, lon_deg), optional
+        Drawn as a white circle and a green cross.
+    """
+    h_px = width_px // 2
+    v = np.sqrt(prob / max(prob.max(), 1e-300))  # sqrt stretch so the tails stay visible
+    img = cv2.resize((v * 255).astype(np.uint8), (width_px, h_px), interpolation=cv2.INTER_NEAREST)
+    img = cv2.applyColorMap(img, cv2.COLORMAP_INFERNO)
+
+    def px(lat, lon):
+        return int((lon + 180) / 360 * width_px), int((90 - lat) / 180 * h_px)
+
+    for lon in range(-180, 181, 30):
+        cv2.line(img, px(90, lon), px(-90, lon), (90, 90, 90), 1)
+    for lat in range(-90, 91, 30):
+        cv2.line(img, px(lat, -180), px(lat, 180), (90, 90, 90), 1)
+    if estimate is not None:
+        cv2.circle(img, px(*estimate), 8, (255, 255, 255), 2)
+    if truth is not None:
+        cv2.drawMarker(img, px(*truth), (0, 255, 0), cv2.MARKER_CROSS, 16, 2)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"cannot write {path}")
+
+
+def map_geojson(prob: np.ndarray, estimate: dict, neighbours: list[dict] | None = None,
+                mass: float = 0.95) -> dict:
+    """A GeoJSON FeatureCollection: the estimate, the neighbours, and the grid cells holding
+    the most probable ``mass`` of the map (each with its ``probability``).
+
+    Returns
+    -------
+    dict (json.dumps-ready)
+    """
+    nr, nc = prob.shape
+    res = 180.0 / nr
+    order = np.argsort(-prob, axis=None)
+    cum = np.cumsum(prob.ravel()[order])
+    keep = order[: int(np.searchsorted(cum, mass) + 1)]
+    feats = [{"type": "Feature", "geometry": {"type": "Point",
+                                              "coordinates": [estimate["lon_deg"], estimate["lat_deg"]]},
+              "properties": {"role": "estimate", **{k: v for k, v in estimate.items()
+                                                    if k not in ("lat_deg", "lon_deg")}}}]
+    for nb in neighbours or []:
+        feats.append({"type": "Feature", "geometry": {"type": "Point",
+                                                      "coordinates": [nb["lon_deg"], nb["lat_deg"]]},
+                      "properties": {"role": "neighbour", **{k: v for k, v in nb.items()
+                                                             if k not in ("lat_deg", "lon_deg")}}})
+    for cell in keep:
+        r, c = divmod(int(cell), nc)
+        la1, la0 = 90 - r * res, 90 - (r + 1) * res
+        lo0, lo1 = -180 + c * res, -180 + (c + 1) * res
+        feats.append({"type": "Feature",
+                      "geometry": {"type": "Polygon", "coordinates": [[[lo0, la0], [lo1, la0], [lo1, la1],
+                                                                       [lo0, la1], [lo0, la0]]]},
+                      "properties": {"role": "cell", "probability": float(prob[r, c])}})
+    return json.loads(json.dumps({"type": "FeatureCollection", "features": feats}, default=float))

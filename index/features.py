@@ -1,0 +1,366 @@
+"""SIFT keypoints and descriptors for every image (`placemine extract`).
+
+The core (:func:`extract_sift`) turns one greyscale image into keypoints and uint8 SIFT
+descriptors; :func:`run_extract` runs it over the collection on all cores (or a Dask cluster)
+through :class:`index.executor.Executor`, committing every ``chunk_images`` images so that an
+interrupted run resumes where it stopped. Images already in ``features`` or ``feature_errors``
+are skipped.
+
+Keypoints are stored as ``(x_px, y_px, scale_px, orientation_rad)`` in the oriented
+full-resolution image (``images.width`` x ``images.height``), with pixel centres at integer
+coordinates (OpenCV's convention; add 0.5 to x and y for COLMAP's). ``scale_px`` is half of
+OpenCV's keypoint ``size`` (the radius of the described region) and pycolmap's scale; both are
+divided by the decode ``scale`` like the coordinates.
+
+The default extractor was chosen by measurement (``bench/features_extractors.py``, figures in
+``bench/features_extractors.json``): OpenCV's SIFT is faster than pycolmap's CPU SIFT on these
+photos at the same image size and yields as many verified matches.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from index.executor import Executor, TaskError
+from index.store import Store, decode_array, encode_array
+
+EXTRACTORS = ("opencv-sift", "pycolmap-sift")
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    """Settings of the feature extraction.
+
+    Parameters
+    ----------
+    max_image_size : int
+        Images are downscaled so their longer side is at most this many pixels before SIFT
+        (1600 px keeps enough detail for matching while bounding the time per photo).
+    max_features : int
+        Keep at most this many keypoints per image (the strongest by detector response).
+    extractor : {'opencv-sift', 'pycolmap-sift'}
+        Which SIFT implementation to run.
+    chunk_images : int
+        Images per committed chunk (a crash loses at most one chunk of work).
+    """
+
+    max_image_size: int = 1600
+    max_features: int = 8192
+    extractor: str = "opencv-sift"
+    chunk_images: int = 64
+
+    def __post_init__(self):
+        if self.extractor not in EXTRACTORS:
+            raise ValueError(f"unknown extractor {self.extractor!r}; choose one of {', '.join(EXTRACTORS)}")
+        if self.max_image_size < 16:
+            raise ValueError("max_image_size must be at least 16 px")
+        if self.max_features < 1:
+            raise ValueError("max_features must be positive")
+        if self.chunk_images < 1:
+            raise ValueError("chunk_images must be positive")
+
+
+# --- the pure core -----------------------------------------------------------------------------
+
+_SIFT_CACHE: dict = {}
+
+
+def _opencv_sift(grey: np.ndarray, max_features: int) -> tuple[np.ndarray, np.ndarray]:
+    import cv2
+
+    key = ("cv", max_features)
+    sift = _SIFT_CACHE.get(key)
+    if sift is None:
+        sift = _SIFT_CACHE[key] = cv2.SIFT_create(nfeatures=max_features)
+    kps, desc = sift.detectAndCompute(grey, None)
+    if desc is None or len(kps) == 0:
+        return np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
+    kp = np.array([(k.pt[0], k.pt[1], k.size / 2.0, np.deg2rad(k.angle)) for k in kps], dtype=np.float32)
+    # OpenCV's SIFT descriptors are already integers in 0..255 stored as float32.
+    d = np.clip(np.rint(desc), 0, 255).astype(np.uint8)
+    # nfeatures can be exceeded by keypoints with several orientations; cut to the limit.
+    return kp[:max_features], d[:max_features]
+
+
+def _pycolmap_sift(grey: np.ndarray, max_features: int) -> tuple[np.ndarray, np.ndarray]:
+    import pycolmap
+
+    key = ("colmap", max_features)
+    sift = _SIFT_CACHE.get(key)
+    if sift is None:
+        opts = pycolmap.FeatureExtractionOptions()
+        opts.num_threads = 1
+        opts.sift.max_num_features = max_features
+        # L2-normalised descriptors convert to COLMAP's uint8 the way COLMAP does (x 512).
+        opts.sift.normalization = pycolmap.Normalization.L2
+        sift = _SIFT_CACHE[key] = pycolmap.Sift(opts, pycolmap.Device.cpu)
+    kp, desc = sift.extract(np.ascontiguousarray(grey))
+    if len(kp) == 0:
+        return np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
+    kp = np.asarray(kp, dtype=np.float32).copy()
+    kp[:, :2] -= 0.5  # COLMAP puts pixel centres at +0.5
+    d = np.clip(np.rint(np.asarray(desc, np.float32) * 512.0), 0, 255).astype(np.uint8)
+    return kp[:max_features], d[:max_features]
+
+
+def extract_sift(grey: np.ndarray, max_features: int = 8192,
+                 extractor: str = "opencv-sift") -> tuple[np.ndarray, np.ndarray]:
+    """SIFT keypoints and descriptors of one greyscale image.
+
+    Parameters
+    ----------
+    grey : (H, W) uint8
+        The image (already resized by the caller).
+    max_features : int
+        At most this many keypoints (strongest first).
+    extractor : {'opencv-sift', 'pycolmap-sift'}
+
+    Returns
+    -------
+    keypoints : (N, 4) float32
+        ``x_px, y_px, scale_px, orientation_rad`` in the pixels of ``grey``.
+    descriptors : (N, 128) uint8
+        SIFT descriptors (not RootSIFT).
+    """
+    if grey.ndim != 2 or grey.dtype != np.uint8:
+        raise ValueError(f"extract_sift needs an (H, W) uint8 image, got {grey.shape} {grey.dtype}")
+    if extractor == "opencv-sift":
+        return _opencv_sift(grey, max_features)
+    if extractor == "pycolmap-sift":
+        return _pycolmap_sift(grey, max_features)
+    raise ValueError(f"unknown extractor {extractor!r}")
+
+
+def to_full_resolution(keypoints: np.ndarray, scale: float) -> np.ndarray:
+    """Map keypoints from processed pixels to the oriented full-resolution image.
+
+    Parameters
+    ----------
+    keypoints : (N, 4) float32
+    scale : float
+        ``processed_px / original_px`` as returned by :func:`index.imageio.load_image`.
+
+    Returns
+    -------
+    (N, 4) float32
+    """
+    out = keypoints.astype(np.float32, copy=True)
+    # pixel centres at integers: x_full + 0.5 = (x + 0.5) / scale
+    out[:, :2] = (out[:, :2] + 0.5) / scale - 0.5
+    out[:, 2] /= scale
+    return out
+
+
+def rootsift(descriptors: np.ndarray) -> np.ndarray:
+    """RootSIFT (Arandjelovic & Zisserman 2012): L1-normalise, then take the square root.
+
+    Euclidean distance between RootSIFT vectors equals the Hellinger kernel between the
+    original SIFT histograms, which retrieves better than plain SIFT.
+
+    Parameters
+    ----------
+    descriptors : (N, 128) uint8 or float
+
+    Returns
+    -------
+    (N, 128) float32
+        Unit L2 norm rows (all-zero rows stay zero).
+    """
+    d = np.asarray(descriptors, dtype=np.float32)
+    s = d.sum(axis=1, keepdims=True)
+    return np.sqrt(d / np.maximum(s, 1e-12), dtype=np.float32)
+
+
+# --- the worker task ---------------------------------------------------------------------------
+
+
+def _extract_task(item: tuple) -> tuple[np.ndarray, np.ndarray, float]:
+    """Executor task: ``(image_id, path, max_size, max_features, extractor)`` -> features."""
+    from index.imageio import load_image
+
+    _, path, max_size, max_features, extractor = item
+    grey, scale = load_image(path, max_size=max_size, grey=True)
+    kp, desc = extract_sift(grey, max_features=max_features, extractor=extractor)
+    return to_full_resolution(kp, scale), desc, float(scale)
+
+
+def extract_file(path: str | os.PathLike, cfg: ExtractConfig = ExtractConfig()
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Features of one photo file, as :func:`run_extract` would store them.
+
+    Returns
+    -------
+    keypoints : (N, 4) float32 in the oriented full-resolution image
+    descriptors : (N, 128) uint8
+    """
+    kp, desc, _ = _extract_task((0, str(path), cfg.max_image_size, cfg.max_features, cfg.extractor))
+    return kp, desc
+
+
+# --- the adapter -------------------------------------------------------------------------------
+
+
+def _todo(store: Store) -> list[tuple[int, str]]:
+    rows = store.query_df(
+        "SELECT image_id, root, path FROM images "
+        "WHERE image_id NOT IN (SELECT image_id FROM features) "
+        "AND image_id NOT IN (SELECT image_id FROM feature_errors) ORDER BY image_id")
+    return [(int(i), os.path.join(r, p)) for i, r, p in zip(rows["image_id"], rows["root"], rows["path"], strict=True)]
+
+
+def _write_chunk(store: Store, done: list, errors: list, extractor: str, run_id: int) -> None:
+    with store.transaction():
+        if done:
+            store.insert_arrow("features", pa.table({
+                "image_id": pa.array([d[0] for d in done], pa.int32()),
+                "n_features": pa.array([len(d[2]) for d in done], pa.int32()),
+                "keypoints": pa.array([encode_array(d[1], np.float32, (4,)) for d in done], pa.binary()),
+                "descriptors": pa.array([encode_array(d[2], np.uint8, (128,)) for d in done], pa.binary()),
+                "extract_scale": pa.array([d[3] for d in done], pa.float64()),
+                "extractor": pa.array([extractor] * len(done), pa.string()),
+                "run_id": pa.array([run_id] * len(done), pa.int32()),
+            }))
+        if errors:
+            store.insert_arrow("feature_errors", pa.table({
+                "image_id": pa.array([e[0] for e in errors], pa.int32()),
+                "reason": pa.array([e[1] for e in errors], pa.string()),
+            }))
+
+
+def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int | None = None,
+                dask_address: str | None = None, progress: bool = True,
+                max_chunks: int | None = None) -> dict:
+    """Extract features of every image not yet done and store them in ``features``.
+
+    Parameters
+    ----------
+    store : Store
+    cfg : ExtractConfig
+    workers : int, optional
+        Local worker processes (default all cores).
+    dask_address : str, optional
+        Run the per-image tasks on this Dask scheduler.
+    progress : bool
+        Show a progress bar on stderr.
+    max_chunks : int, optional
+        Stop after committing this many chunks (used to test resuming).
+
+    Returns
+    -------
+    dict
+        ``images`` (processed now), ``features`` (keypoints written), ``empty`` (images with
+        no keypoint), ``errors`` (decode failures recorded), ``skipped`` (done before).
+    """
+    run = store.start_run("extract", cfg)
+    todo = _todo(store)
+    n_total = store.count("images")
+    counts = {"images": 0, "features": 0, "empty": 0, "errors": 0, "skipped": n_total - len(todo)}
+    items = [(i, p, cfg.max_image_size, cfg.max_features, cfg.extractor) for i, p in todo]
+    ex = Executor(workers=workers, dask_address=dask_address)
+    bar = None
+    if progress and items:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(items), desc="extract", unit="img", leave=False)
+    done: list = []
+    errors: list = []
+    chunks = 0
+    t0 = time.perf_counter()
+    try:
+        for item, res in ex.map(_extract_task, items):
+            if isinstance(res, TaskError):
+                errors.append((item[0], res.message))
+            else:
+                kp, desc, scale = res
+                done.append((item[0], kp, desc, scale))
+            if bar is not None:
+                bar.update(1)
+            if len(done) + len(errors) >= cfg.chunk_images:
+                _write_chunk(store, done, errors, cfg.extractor, run.run_id)
+                counts["images"] += len(done) + len(errors)
+                counts["features"] += sum(len(d[2]) for d in done)
+                counts["empty"] += sum(len(d[2]) == 0 for d in done)
+                counts["errors"] += len(errors)
+                done, errors = [], []
+                chunks += 1
+                if max_chunks is not None and chunks >= max_chunks:
+                    break
+        if done or errors:
+            _write_chunk(store, done, errors, cfg.extractor, run.run_id)
+            counts["images"] += len(done) + len(errors)
+            counts["features"] += sum(len(d[2]) for d in done)
+            counts["empty"] += sum(len(d[2]) == 0 for d in done)
+            counts["errors"] += len(errors)
+    except BaseException:
+        store.finish_run(run, status="failed", **counts)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    counts["seconds"] = round(time.perf_counter() - t0, 3)
+    store.finish_run(run, **counts)
+    return counts
+
+
+# --- readers -----------------------------------------------------------------------------------
+
+
+def _decode_rows(rows: dict) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    for i, kb, db in zip(rows["image_id"], rows["keypoints"], rows["descriptors"], strict=True):
+        yield int(i), decode_array(kb, np.float32, (4,)), decode_array(db, np.uint8, (128,))
+
+
+def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: int = 256
+                  ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """Stream features image by image, reading ``batch`` images per query (bounded memory).
+
+    Parameters
+    ----------
+    store : Store
+    image_ids : iterable of int, optional
+        Which images (default every image with a ``features`` row), in this order; ids
+        without a row are skipped.
+    batch : int
+        Images per database round trip.
+
+    Yields
+    ------
+    image_id : int
+    keypoints : (N, 4) float32
+    descriptors : (N, 128) uint8
+    """
+    if image_ids is None:
+        ids = store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"]
+    else:
+        ids = np.asarray(list(image_ids), dtype=np.int64)
+    for s in range(0, len(ids), batch):
+        part = [int(i) for i in ids[s:s + batch]]
+        rows = store.query_df(
+            "SELECT image_id, keypoints, descriptors FROM features "
+            "WHERE image_id IN (SELECT unnest(?::INTEGER[]))", [part])
+        got = {i: (k, d) for i, k, d in _decode_rows(rows)}
+        for i in part:
+            if i in got:
+                yield i, got[i][0], got[i][1]
+
+
+def read_features(store: Store, image_ids: Iterable[int] | None = None
+                  ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Features of the given images (default all) as ``{image_id: (keypoints, descriptors)}``.
+
+    Returns
+    -------
+    dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8)
+    """
+    return {i: (k, d) for i, k, d in iter_features(store, image_ids)}
+
+
+def read_feature_counts(store: Store) -> dict[str, np.ndarray]:
+    """``image_id`` and ``n_features`` of every extracted image (no BLOBs read)."""
+    return store.query_df("SELECT image_id, n_features FROM features ORDER BY image_id")

@@ -1,0 +1,637 @@
+"""Ingest: walk a folder of photos into the ``images`` table with their EXIF.
+
+The pure parts (:func:`parse_exif`, :func:`probe_file`) work on one file and return plain
+values; :func:`run_ingest` walks the folder, probes files on all cores and writes in chunks, so
+a rerun skips what is stored and an interrupted job resumes. Identical files (same content
+hash) are one image with several paths. A bad file becomes an ``ingest_errors`` row and the
+job goes on.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import hashlib
+import math
+import os
+import time
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from PIL import Image, ImageFile
+
+from index.executor import Executor, TaskError
+from index.imageio import MAX_PIXELS
+from index.store import Store
+
+PHOTO_EXTENSIONS = {".jpg": "JPEG", ".jpeg": "JPEG", ".jpe": "JPEG", ".png": "PNG",
+                    ".tif": "TIFF", ".tiff": "TIFF", ".webp": "WEBP"}
+# Below this a "photo" carries no usable structure (1x1 tracking pixels, icons).
+MIN_SIDE_PX = 16
+
+# EXIF tag numbers (EXIF 2.32); Pillow's names move between releases, the numbers do not.
+TAG_MAKE, TAG_MODEL, TAG_ORIENTATION = 0x010F, 0x0110, 0x0112
+TAG_DATETIME = 0x0132
+IFD_EXIF, IFD_GPS = 0x8769, 0x8825
+TAG_DATETIME_ORIGINAL, TAG_OFFSET_ORIGINAL = 0x9003, 0x9011
+TAG_FOCAL_LENGTH, TAG_FOCAL_35MM = 0x920A, 0xA405
+TAG_FP_XRES, TAG_FP_YRES, TAG_FP_UNIT = 0xA20E, 0xA20F, 0xA210
+TAG_PIXEL_X, TAG_PIXEL_Y = 0xA002, 0xA003
+GPS_LAT_REF, GPS_LAT, GPS_LON_REF, GPS_LON, GPS_ALT_REF, GPS_ALT = 1, 2, 3, 4, 5, 6
+
+FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
+# mm per FocalPlaneResolutionUnit (2 inch, 3 cm are the standard; 4 mm, 5 um seen in the wild)
+_FP_UNIT_MM = {1: 25.4, 2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Settings of an ingest run.
+
+    Parameters
+    ----------
+    chunk_files : int
+        Files probed per committed chunk.
+    gps_csv : str, optional
+        CSV with ``path`` (or ``file``), ``lat_deg``, ``lon_deg`` columns (paths relative to the
+        ingested folder) that fills or overrides EXIF GPS.
+    follow_links : bool
+        Follow symbolic links to folders while walking.
+    """
+
+    chunk_files: int = 256
+    gps_csv: str | None = None
+    follow_links: bool = False
+
+
+# --- EXIF parsing (pure) -----------------------------------------------------------------------
+
+
+def _num(v: Any) -> float | None:
+    """A finite float from an EXIF number or rational, else None."""
+    try:
+        if isinstance(v, tuple) and len(v) == 2:  # old-style (num, den)
+            if v[1] == 0:
+                return None
+            f = float(v[0]) / float(v[1])
+        else:
+            f = float(v)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _dms(v: Any) -> float | None:
+    """Degrees from an EXIF (deg, min, sec) triple of rationals (or a single number)."""
+    if v is None:
+        return None
+    if isinstance(v, list | tuple) and len(v) in (1, 2, 3) and not (
+            len(v) == 2 and all(isinstance(x, int) for x in v)):
+        parts = [_num(x) for x in v]
+        # Nikon writes minutes as a decimal and seconds as 0/0: an undefined trailing part
+        # means "not used", not an unknown position.
+        while len(parts) > 1 and parts[-1] is None:
+            parts[-1] = 0.0 if len(parts) == 3 or parts[-2] is not None else None
+            break
+        if any(p is None for p in parts):
+            return None
+        d, m, s = (parts + [0.0, 0.0])[:3]
+        if m < 0 or s < 0 or m >= 60 or s >= 60 + 1e-6:
+            return None
+        return math.copysign(abs(d) + m / 60.0 + s / 3600.0, d) if d != 0 else m / 60.0 + s / 3600.0
+    return _num(v)
+
+
+def _ascii(v: Any) -> str | None:
+    if v is None:
+        return None
+    if isinstance(v, bytes):
+        v = v.decode("utf-8", "replace")
+    s = str(v).replace("\x00", "").strip()
+    return s or None
+
+
+def parse_gps(gps: dict) -> tuple[float | None, float | None, float | None]:
+    """Latitude, longitude (degrees, WGS84, N and E positive) and altitude (m) of a GPS IFD.
+
+    Anything missing or malformed gives None, never a wrong number: an absent hemisphere
+    reference, out-of-range values and the (0, 0) that receivers write without a fix.
+    """
+    lat, lon = _dms(gps.get(GPS_LAT)), _dms(gps.get(GPS_LON))
+    lat_ref, lon_ref = _ascii(gps.get(GPS_LAT_REF)), _ascii(gps.get(GPS_LON_REF))
+    if lat is not None and lon is not None:
+        lat_ref = (lat_ref or "").upper()[:1]
+        lon_ref = (lon_ref or "").upper()[:1]
+        # Without a hemisphere the sign is unknown; a negative value is itself a sign.
+        if lat_ref not in ("N", "S") and lat >= 0:
+            lat = None
+        elif lat_ref == "S":
+            lat = -abs(lat)
+        if lon_ref not in ("E", "W") and lon is not None and lon >= 0:
+            lon = None
+        elif lon_ref == "W" and lon is not None:
+            lon = -abs(lon)
+    if lat is None or lon is None or not (-90 <= lat <= 90) or not (-180 <= lon <= 180) or (
+            lat == 0 and lon == 0):
+        lat = lon = None
+    alt = _num(gps.get(GPS_ALT))
+    if alt is not None:
+        ref = gps.get(GPS_ALT_REF)
+        if isinstance(ref, bytes):
+            ref = ref[:1][0] if ref else 0
+        if ref in (1, "1"):
+            alt = -abs(alt)
+        if not (-1000.0 <= alt <= 100_000.0):  # below the Dead Sea shore or above balloons
+            alt = None
+    if lat is None:
+        alt = None
+    return lat, lon, alt
+
+
+def _parse_time(s: str | None) -> dt.datetime | None:
+    if not s:
+        return None
+    for fmt in ("%Y:%m:%d %H:%M:%S", "%Y-%m-%d %H:%M:%S", "%Y:%m:%d %H:%M", "%Y-%m-%dT%H:%M:%S"):
+        try:
+            t = dt.datetime.strptime(s[:19].strip(), fmt)
+        except ValueError:
+            continue
+        return t if 1900 <= t.year <= 2200 else None
+    return None
+
+
+def focal_px_from_exif(width: int, height: int, focal_mm: float | None, focal_35mm: float | None,
+                       fp_xres: float | None, fp_unit: int | None,
+                       exif_width: int | None = None, exif_height: int | None = None) -> float | None:
+    """Focal length in pixels of the (oriented) image from its EXIF, or None.
+
+    Uses the focal-plane resolution with the true focal length when the EXIF has them (exact),
+    otherwise the 35 mm-equivalent focal length scaled by the image diagonal. When both exist and
+    disagree by more than 25 %, the focal-plane values are taken for bogus (common on phones).
+    """
+    long_px = float(max(width, height))
+    f35 = None
+    if focal_35mm is not None and focal_35mm > 0:
+        # CIPA DC-004 defines the 35 mm equivalent by the angle of view on the diagonal, so
+        # scale by the diagonals (43.27 mm for the 36x24 frame); on a 3:2 sensor this equals the
+        # long-side ratio, on 4:3 it is ~4 % longer and matches calibrations (Sceaux: 2,865 px
+        # from EXIF vs 2,906 px calibrated; the long-side rule gives 2,753).
+        f35 = focal_35mm / FULL_FRAME_DIAGONAL_MM * math.hypot(width, height)
+    fpl = None
+    if focal_mm and focal_mm > 0 and fp_xres and fp_xres > 0 and fp_unit in _FP_UNIT_MM:
+        px_per_mm = fp_xres / _FP_UNIT_MM[fp_unit]
+        f_sensor_px = focal_mm * px_per_mm
+        # The resolution is given for the sensor's full pixel width; rescale if the stored image
+        # was resized relative to the EXIF pixel dimensions (orientation-agnostic: long sides).
+        if exif_width and exif_height and exif_width > 0 and exif_height > 0:
+            f_sensor_px *= long_px / float(max(exif_width, exif_height))
+        fpl = f_sensor_px
+    if fpl is not None and f35 is not None and abs(fpl - f35) > 0.25 * f35:
+        fpl = None
+    f = fpl if fpl is not None else f35
+    if f is None or not (0.1 * long_px <= f <= 50.0 * long_px):
+        return None
+    return float(f)
+
+
+def parse_exif(im: Image.Image) -> dict[str, Any]:
+    """EXIF fields placemine stores, from an opened PIL image (no pixel decoding).
+
+    Returns
+    -------
+    dict
+        ``orientation, lat_deg, lon_deg, alt_m, taken_at, focal_mm, focal_35mm, make, model,
+        fp_xres, fp_unit, exif_width, exif_height``; absent values are None.
+    """
+    out: dict[str, Any] = dict(orientation=None, lat_deg=None, lon_deg=None, alt_m=None,
+                               taken_at=None, focal_mm=None, focal_35mm=None, make=None,
+                               model=None, fp_xres=None, fp_unit=None, exif_width=None,
+                               exif_height=None)
+    try:
+        exif = im.getexif()
+    except Exception:  # a corrupt EXIF block must not lose the photo
+        return out
+    if not exif:
+        return out
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            sub = exif.get_ifd(IFD_EXIF) or {}
+        except Exception:
+            sub = {}
+        try:
+            gps = exif.get_ifd(IFD_GPS) or {}
+        except Exception:
+            gps = {}
+    o = exif.get(TAG_ORIENTATION)
+    out["orientation"] = int(o) if isinstance(o, int) and 1 <= o <= 8 else None
+    out["make"], out["model"] = _ascii(exif.get(TAG_MAKE)), _ascii(exif.get(TAG_MODEL))
+    out["taken_at"] = _parse_time(_ascii(sub.get(TAG_DATETIME_ORIGINAL)) or _ascii(exif.get(TAG_DATETIME)))
+    f = _num(sub.get(TAG_FOCAL_LENGTH))
+    out["focal_mm"] = f if f and f > 0 else None
+    f35 = _num(sub.get(TAG_FOCAL_35MM))
+    out["focal_35mm"] = f35 if f35 and f35 > 0 else None
+    out["fp_xres"] = _num(sub.get(TAG_FP_XRES))
+    u = sub.get(TAG_FP_UNIT)
+    out["fp_unit"] = int(u) if isinstance(u, int) else None
+    for key, tag in (("exif_width", TAG_PIXEL_X), ("exif_height", TAG_PIXEL_Y)):
+        v = sub.get(tag)
+        out[key] = int(v) if isinstance(v, int) and v > 0 else None
+    if gps:
+        out["lat_deg"], out["lon_deg"], out["alt_m"] = parse_gps(gps)
+    return out
+
+
+# --- probing one file (runs in worker processes) -----------------------------------------------
+
+
+def _relpath_ok(rel: str) -> str | None:
+    """None when the name is storable, else why not (DuckDB text must be valid UTF-8)."""
+    try:
+        rel.encode("utf-8")
+    except UnicodeEncodeError:
+        return "file name is not valid UTF-8 (rename the file to ingest it)"
+    return None
+
+
+def probe_file(item: tuple[str, str]) -> dict[str, Any]:
+    """Hash, decode and read the EXIF of one file.
+
+    Parameters
+    ----------
+    item : (root, relpath)
+        The ingested folder and the file's path relative to it.
+
+    Returns
+    -------
+    dict
+        ``{"ok": True, ...columns...}`` or ``{"ok": False, "reason": str, "bytes": int|None}``.
+    """
+    root, rel = item
+    full = os.path.join(root, rel)
+    try:
+        size = os.path.getsize(full)
+    except OSError as e:
+        return {"ok": False, "reason": f"unreadable: {e.strerror or e}", "bytes": None}
+    bad = _relpath_ok(rel)
+    if bad:
+        return {"ok": False, "reason": bad, "bytes": size}
+    if size == 0:
+        return {"ok": False, "reason": "empty file (0 bytes)", "bytes": 0}
+    try:
+        with open(full, "rb") as fh:
+            data = fh.read()
+    except OSError as e:
+        return {"ok": False, "reason": f"unreadable: {e.strerror or e}", "bytes": size}
+    digest = hashlib.blake2b(data, digest_size=20).hexdigest()
+    import io
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            im = Image.open(io.BytesIO(data))
+            fmt = im.format
+            w0, h0 = im.size
+            if w0 * h0 > MAX_PIXELS:
+                return {"ok": False, "bytes": size, "reason":
+                        f"decompression bomb refused: {w0}x{h0} = {w0 * h0 / 1e6:.0f} MP > "
+                        f"{MAX_PIXELS / 1e6:.0f} MP"}
+            if min(w0, h0) < MIN_SIDE_PX:
+                return {"ok": False, "bytes": size, "reason":
+                        f"image too small: {w0}x{h0} (need at least {MIN_SIDE_PX} px per side)"}
+            meta = parse_exif(im)
+            # Decode every pixel once so truncated or corrupt files are caught here, not in a
+            # later stage; JPEG draft mode decodes at 1/8 scale but still reads the whole stream.
+            if fmt == "JPEG":
+                im.draft(im.mode if im.mode in ("RGB", "L") else None, (max(1, w0 // 8), max(1, h0 // 8)))
+            ImageFile.LOAD_TRUNCATED_IMAGES = False
+            im.load()
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
+        return {"ok": False, "reason": f"decompression bomb refused ({e})", "bytes": size}
+    except Image.UnidentifiedImageError:
+        return {"ok": False, "reason": "not an image (no decoder recognises its content)", "bytes": size}
+    except (OSError, ValueError, SyntaxError, EOFError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        if "truncated" in msg.lower():
+            msg = "truncated image: " + msg
+        return {"ok": False, "reason": f"corrupt image: {msg}", "bytes": size}
+    if fmt not in ("JPEG", "PNG", "TIFF", "WEBP", "MPO"):
+        return {"ok": False, "reason": f"unsupported format {fmt} behind a photo extension", "bytes": size}
+    orient = meta["orientation"] or 1
+    w, h = (h0, w0) if orient in (5, 6, 7, 8) else (w0, h0)
+    focal_px = focal_px_from_exif(w, h, meta["focal_mm"], meta["focal_35mm"], meta["fp_xres"],
+                                  meta["fp_unit"], meta["exif_width"], meta["exif_height"])
+    return {"ok": True, "content_hash": digest, "bytes": size, "format": "JPEG" if fmt == "MPO" else fmt,
+            "width": w, "height": h, "orientation": meta["orientation"],
+            "lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"], "alt_m": meta["alt_m"],
+            "taken_at": meta["taken_at"], "focal_mm": meta["focal_mm"],
+            "focal_35mm": meta["focal_35mm"], "focal_px": focal_px,
+            "make": meta["make"], "model": meta["model"]}
+
+
+# --- walking -----------------------------------------------------------------------------------
+
+
+def walk_photos(root: str, follow_links: bool = False) -> tuple[list[str], dict[str, int]]:
+    """Relative paths of photo files under ``root`` (sorted) and counts of skipped extensions.
+
+    Hidden folders and files (``.name``) are passed over, as every photo manager does.
+    """
+    photos: list[str] = []
+    skipped: dict[str, int] = {}
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=follow_links):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        for name in filenames:
+            if name.startswith("."):
+                continue
+            ext = os.path.splitext(name)[1].lower()
+            rel = os.path.relpath(os.path.join(dirpath, name), root)
+            if ext in PHOTO_EXTENSIONS:
+                photos.append(rel.replace(os.sep, "/"))
+            else:
+                skipped[ext or "(none)"] = skipped.get(ext or "(none)", 0) + 1
+    photos.sort()
+    return photos, skipped
+
+
+def _safe_text(rel: str) -> str:
+    """A UTF-8-storable spelling of a file name (undecodable bytes as \\xNN)."""
+    return os.fsencode(rel).decode("utf-8", "backslashreplace")
+
+
+# --- the stage ---------------------------------------------------------------------------------
+
+_IMAGE_COLUMNS = ["image_id", "path", "root", "content_hash", "bytes", "format", "width", "height",
+                  "orientation", "lat_deg", "lon_deg", "alt_m", "gps_source", "taken_at",
+                  "focal_mm", "focal_35mm", "focal_px", "make", "model"]
+
+_ARROW_TYPES = {"image_id": pa.int32(), "bytes": pa.int64(), "width": pa.int32(),
+                "height": pa.int32(), "orientation": pa.int16(), "lat_deg": pa.float64(),
+                "lon_deg": pa.float64(), "alt_m": pa.float64(), "taken_at": pa.timestamp("us"),
+                "focal_mm": pa.float64(), "focal_35mm": pa.float64(), "focal_px": pa.float64()}
+
+
+def _arrow(rows: list[dict], columns: list[str]) -> pa.Table:
+    return pa.table({c: pa.array([r.get(c) for r in rows], type=_ARROW_TYPES.get(c, pa.string()))
+                     for c in columns})
+
+
+@dataclass
+class IngestSummary:
+    """What an ingest run did."""
+
+    root: str
+    found: int = 0
+    new_images: int = 0
+    duplicates: int = 0
+    already: int = 0
+    errors: int = 0
+    skipped_other: int = 0
+    skipped_by_ext: dict | None = None
+    seconds: float = 0.0
+    gps_csv: dict | None = None
+
+    @property
+    def images_per_s(self) -> float:
+        done = self.new_images + self.duplicates + self.errors
+        return done / self.seconds if self.seconds > 0 else 0.0
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["images_per_s"] = round(self.images_per_s, 1)
+        d["seconds"] = round(self.seconds, 3)
+        return d
+
+
+def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = IngestConfig(),
+               workers: int | None = None, dask_address: str | None = None,
+               progress: bool = False) -> IngestSummary:
+    """Ingest every photo under ``root`` that the store does not hold yet.
+
+    Parameters
+    ----------
+    store : Store
+        Open for writing.
+    root : path-like
+        Folder to walk recursively.
+    cfg : IngestConfig
+    workers, dask_address
+        Where probing runs (see :class:`index.executor.Executor`).
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    IngestSummary
+    """
+    root_abs = str(Path(root).resolve())
+    if not os.path.isdir(root_abs):
+        raise FileNotFoundError(f"no such folder: {root}")
+    t0 = time.perf_counter()
+    summary = IngestSummary(root=root_abs)
+    run = store.start_run("ingest", {**cfg.__dict__, "root": root_abs})
+    photos, skipped = walk_photos(root_abs, cfg.follow_links)
+    summary.found = len(photos)
+    summary.skipped_other = sum(skipped.values())
+    summary.skipped_by_ext = skipped
+    known = {r[0] for r in store.con.execute(
+        "SELECT path FROM image_paths WHERE root = ?", [root_abs]).fetchall()}
+    todo = [p for p in photos if _safe_text(p) not in known]
+    summary.already = len(photos) - len(todo)
+
+    ex = Executor(workers=workers if len(todo) > 8 else 1, dask_address=dask_address)
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), unit="img", desc="ingest", leave=False)
+    pending: list[tuple[str, dict]] = []
+
+    def flush() -> None:
+        if pending:
+            _write_chunk(store, root_abs, pending, summary)
+            pending.clear()
+
+    try:
+        for (_, rel), res in ex.map(probe_file, ((root_abs, p) for p in todo)):
+            if isinstance(res, TaskError):
+                res = {"ok": False, "reason": f"probe failed: {res.message}", "bytes": None}
+            pending.append((rel, res))
+            if bar is not None:
+                bar.update(1)
+            if len(pending) >= cfg.chunk_files:
+                flush()
+        flush()
+    finally:
+        if bar is not None:
+            bar.close()
+    if cfg.gps_csv:
+        summary.gps_csv = apply_gps_csv(store, root_abs, cfg.gps_csv)
+    summary.seconds = time.perf_counter() - t0
+    store.finish_run(run, found=summary.found, new_images=summary.new_images,
+                     duplicates=summary.duplicates, errors=summary.errors,
+                     images_per_s=round(summary.images_per_s, 1))
+    return summary
+
+
+def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary: IngestSummary) -> None:
+    """Write one chunk of probe results in a single transaction."""
+    ok = [(rel, r) for rel, r in chunk if r["ok"]]
+    bad = [(rel, r) for rel, r in chunk if not r["ok"]]
+    hashes = sorted({r["content_hash"] for _, r in ok})
+    existing: dict[str, int] = {}
+    if hashes:
+        tbl = pa.table({"h": hashes})
+        store.con.register("_hashes", tbl)
+        try:
+            existing = dict(store.con.execute(
+                "SELECT content_hash, image_id FROM images JOIN _hashes ON content_hash = h").fetchall())
+        finally:
+            store.con.unregister("_hashes")
+    new_rows: list[dict] = []
+    path_rows: list[dict] = []
+    new_hashes: dict[str, dict] = {}
+    for rel, r in ok:
+        h = r["content_hash"]
+        if h not in existing and h not in new_hashes:
+            new_hashes[h] = {**r, "path": rel, "root": root,
+                             "gps_source": "exif" if r["lat_deg"] is not None else None}
+    ids = store.next_ids("image_id_seq", len(new_hashes))
+    for i, row in zip(ids, new_hashes.values(), strict=True):
+        row["image_id"] = int(i)
+        new_rows.append(row)
+        existing[row["content_hash"]] = int(i)
+    for rel, r in ok:
+        path_rows.append({"image_id": existing[r["content_hash"]], "path": rel, "root": root})
+    with store.transaction():
+        if new_rows:
+            store.insert_arrow("images", _arrow(new_rows, _IMAGE_COLUMNS))
+        if path_rows:
+            store.insert_arrow("image_paths", pa.table({
+                "image_id": pa.array([p["image_id"] for p in path_rows], pa.int32()),
+                "path": [p["path"] for p in path_rows], "root": [p["root"] for p in path_rows]}),
+                on_conflict="ignore")
+            store.con.register("_okpaths", pa.table({"p": [p["path"] for p in path_rows]}))
+            try:
+                store.con.execute("DELETE FROM ingest_errors WHERE root = ? AND path IN "
+                                  "(SELECT p FROM _okpaths)", [root])
+            finally:
+                store.con.unregister("_okpaths")
+        if bad:
+            store.insert_arrow("ingest_errors", pa.table({
+                "root": [root] * len(bad), "path": [_safe_text(rel) for rel, _ in bad],
+                "reason": [r["reason"] for _, r in bad],
+                "bytes": pa.array([r.get("bytes") for _, r in bad], pa.int64())}),
+                on_conflict="replace")
+    summary.new_images += len(new_rows)
+    summary.duplicates += len(ok) - len(new_rows)
+    summary.errors += len(bad)
+
+
+# --- GPS from a metadata file ------------------------------------------------------------------
+
+
+def read_gps_csv(path: str | os.PathLike) -> tuple[list[tuple[str, float, float]], list[str]]:
+    """Rows of a GPS CSV and the problems found in it.
+
+    Returns
+    -------
+    rows : list of (relpath, lat_deg, lon_deg)
+    problems : list of str
+        One line per row with invalid coordinates.
+    """
+    rows, problems = [], []
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.DictReader(fh)
+        cols = {c.strip().lower(): c for c in (reader.fieldnames or [])}
+        pcol = cols.get("path") or cols.get("file")
+        lat_c, lon_c = cols.get("lat_deg"), cols.get("lon_deg")
+        if not (pcol and lat_c and lon_c):
+            raise ValueError(f"{path}: a GPS CSV needs columns path (or file), lat_deg, lon_deg; "
+                             f"it has {', '.join(reader.fieldnames or [])}")
+        for i, r in enumerate(reader, start=2):
+            p = (r.get(pcol) or "").strip().replace("\\", "/")
+            while p.startswith("./"):
+                p = p[2:]
+            try:
+                lat, lon = float(r[lat_c]), float(r[lon_c])
+                if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90
+                        and -180 <= lon <= 180):
+                    raise ValueError
+            except (TypeError, ValueError):
+                problems.append(f"line {i}: invalid coordinates ({r.get(lat_c)!r}, {r.get(lon_c)!r}) for {p!r}")
+                continue
+            if not p:
+                problems.append(f"line {i}: empty path")
+                continue
+            rows.append((p, lat, lon))
+    return rows, problems
+
+
+def apply_gps_csv(store: Store, root: str, csv_path: str | os.PathLike) -> dict:
+    """Set ``images.lat_deg/lon_deg`` from a CSV for the photos of ``root`` it names.
+
+    Returns
+    -------
+    dict
+        ``{"rows", "applied", "unmatched", "invalid", "problems": [first lines]}``.
+    """
+    rows, problems = read_gps_csv(csv_path)
+    if not rows:
+        return {"rows": 0, "applied": 0, "unmatched": 0, "invalid": len(problems), "problems": problems[:10]}
+    tbl = pa.table({"path": [r[0] for r in rows], "lat": [r[1] for r in rows], "lon": [r[2] for r in rows]})
+    store.con.register("_gps_csv", tbl)
+    try:
+        with store.transaction():
+            matched = store.con.execute(
+                "SELECT count(DISTINCT g.path) FROM _gps_csv g JOIN image_paths p "
+                "ON p.path = g.path AND p.root = ?", [root]).fetchall()[0][0]
+            store.con.execute(
+                "UPDATE images SET lat_deg = g.lat, lon_deg = g.lon, alt_m = NULL, gps_source = 'csv' "
+                "FROM _gps_csv g, image_paths p WHERE p.path = g.path AND p.root = ? "
+                "AND p.image_id = images.image_id", [root])
+            unmatched = [r[0] for r in store.con.execute(
+                "SELECT g.path FROM _gps_csv g ANTI JOIN image_paths p ON p.path = g.path AND p.root = ? "
+                "ORDER BY g.path LIMIT 10", [root]).fetchall()]
+            n_unmatched = len(rows) - int(matched)
+    finally:
+        store.con.unregister("_gps_csv")
+    problems = problems + [f"no photo at {p}" for p in unmatched]
+    return {"rows": len(rows) + sum(1 for p in problems if "invalid" in p), "applied": int(matched),
+            "unmatched": n_unmatched, "invalid": sum(1 for p in problems if "invalid" in p),
+            "problems": problems[:10]}
+
+
+# --- readers -----------------------------------------------------------------------------------
+
+
+def read_images(store: Store, with_gps_only: bool = False) -> dict[str, np.ndarray]:
+    """The ``images`` table as numpy columns (ordered by image_id).
+
+    Returns
+    -------
+    dict
+        ``image_id (N,) int32, path, root (N,) object, width, height (N,) int32, lat_deg,
+        lon_deg, alt_m, focal_px (N,) float64 (NaN where NULL)``, and the other columns.
+    """
+    where = "WHERE lat_deg IS NOT NULL AND lon_deg IS NOT NULL" if with_gps_only else ""
+    return store.query_df(f"SELECT * FROM images {where} ORDER BY image_id")
+
+
+def image_file(root: str, path: str) -> str:
+    """The absolute file of an image row."""
+    return os.path.join(root, path)
+
+
+def iter_image_files(store: Store, image_ids: list[int] | None = None) -> Iterator[tuple[int, str]]:
+    """``(image_id, absolute file)`` for the given images (all when None), by image_id."""
+    rows = store.con.execute("SELECT image_id, root, path FROM images ORDER BY image_id").fetchall()
+    wanted = set(image_ids) if image_ids is not None else None
+    for iid, root, path in rows:
+        if wanted is None or iid in wanted:
+            yield iid, image_file(root, path)

@@ -1,0 +1,290 @@
+"""The visual vocabulary (`placemine vocab`): faiss k-means over RootSIFT descriptors.
+
+:class:`Vocabulary` follows scikit-learn's habits (parameters in ``__init__``, ``fit`` returns
+self, learned attributes end in ``_``, randomness from ``seed``). It persists to the
+``vocabularies`` / ``vocab_words`` tables, never to a pickle; the faiss assignment index is
+rebuilt from the centroids when read back (flat for small vocabularies, HNSW for large ones).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from index.features import iter_features, rootsift
+from index.store import Store
+
+DIM = 128
+MIN_WORDS, MAX_WORDS = 2**12, 2**20
+# Above this many words an exact (flat) search per descriptor costs too much; HNSW keeps
+# assignment time logarithmic in the vocabulary size at a small loss in exactness.
+FLAT_MAX_WORDS = 2**14
+
+
+def default_n_words(n_descriptors: int) -> int:
+    """A vocabulary size for a collection with this many descriptors.
+
+    About one word per 128 descriptors (4,096 words for 0.5M descriptors, as in the anchor
+    measurements; 2^20 for 1M+ images), rounded to a power of two and clipped to
+    2^12 .. 2^20. Tiny collections (tests) get fewer words so k-means keeps at least
+    16 training points per centroid.
+    """
+    if n_descriptors <= 0:
+        raise ValueError("no descriptors to build a vocabulary from")
+    k = 2 ** round(math.log2(max(1.0, n_descriptors / 128.0)))
+    k = int(min(max(k, MIN_WORDS), MAX_WORDS))
+    cap = 2 ** int(math.floor(math.log2(max(2, n_descriptors // 16))))
+    return int(max(2, min(k, cap)))
+
+
+class Vocabulary:
+    """k-means visual words in RootSIFT space, with a faiss index for assignment.
+
+    Parameters
+    ----------
+    n_words : int
+        Number of visual words (k).
+    n_iter : int
+        k-means iterations (faiss ``niter``).
+    seed : int
+        Seed of faiss' initialisation and sampling.
+    index_kind : {'auto', 'flat', 'hnsw'}
+        Assignment index; ``auto`` is flat up to 2^14 words, HNSW above.
+    hnsw_m : int
+        HNSW graph degree.
+    ef_search : int
+        HNSW search breadth (higher: closer to exact, slower).
+    max_points_per_centroid : int
+        faiss subsamples the training set to this many points per centroid.
+
+    Attributes
+    ----------
+    centroids_ : (n_words, 128) float32
+    inertia_ : float
+        Sum of squared distances of the training points to their centroid.
+    n_train_ : int
+    index_kind_ : str
+    """
+
+    def __init__(self, n_words: int = 4096, n_iter: int = 20, seed: int = 0,
+                 index_kind: str = "auto", hnsw_m: int = 32, ef_search: int = 128,
+                 max_points_per_centroid: int = 256):
+        self.n_words = n_words
+        self.n_iter = n_iter
+        self.seed = seed
+        self.index_kind = index_kind
+        self.hnsw_m = hnsw_m
+        self.ef_search = ef_search
+        self.max_points_per_centroid = max_points_per_centroid
+
+    def fit(self, X: np.ndarray) -> Vocabulary:
+        """Cluster descriptors.
+
+        Parameters
+        ----------
+        X : (N, 128) float32
+            Training descriptors (RootSIFT), ``N >= n_words``.
+
+        Returns
+        -------
+        self
+        """
+        import faiss
+
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        if X.ndim != 2 or X.shape[1] != DIM:
+            raise ValueError(f"descriptors must be (N, {DIM}), got {X.shape}")
+        if len(X) < self.n_words:
+            raise ValueError(f"{len(X)} descriptors cannot make {self.n_words} words")
+        km = faiss.Kmeans(DIM, int(self.n_words), niter=int(self.n_iter), seed=int(self.seed),
+                          max_points_per_centroid=int(self.max_points_per_centroid),
+                          min_points_per_centroid=1, verbose=False)
+        km.train(X)
+        self.centroids_ = np.ascontiguousarray(km.centroids, dtype=np.float32)
+        self.inertia_ = float(km.obj[-1]) if len(km.obj) else float("nan")
+        self.n_train_ = int(len(X))
+        self._build_index()
+        return self
+
+    def _resolve_kind(self) -> str:
+        if self.index_kind == "auto":
+            return "flat" if self.n_words <= FLAT_MAX_WORDS else "hnsw"
+        if self.index_kind not in ("flat", "hnsw"):
+            raise ValueError(f"unknown index_kind {self.index_kind!r}")
+        return self.index_kind
+
+    def _build_index(self) -> None:
+        import faiss
+
+        kind = self._resolve_kind()
+        if kind == "flat":
+            index = faiss.IndexFlatL2(DIM)
+        else:
+            index = faiss.IndexHNSWFlat(DIM, int(self.hnsw_m))
+            index.hnsw.efSearch = int(self.ef_search)
+        index.add(self.centroids_)
+        self.index_ = index
+        self.index_kind_ = kind
+
+    @classmethod
+    def from_centroids(cls, centroids: np.ndarray, **params) -> Vocabulary:
+        """A fitted vocabulary from stored centroids ``(n_words, 128) float32``."""
+        v = cls(n_words=len(centroids), **params)
+        v.centroids_ = np.ascontiguousarray(centroids, dtype=np.float32)
+        v.inertia_ = float("nan")
+        v.n_train_ = 0
+        v._build_index()
+        return v
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Nearest word of each descriptor.
+
+        Parameters
+        ----------
+        X : (N, 128) float32
+            RootSIFT descriptors.
+
+        Returns
+        -------
+        (N,) int32
+        """
+        if not hasattr(self, "index_"):
+            raise RuntimeError("Vocabulary is not fitted")
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        if len(X) == 0:
+            return np.zeros(0, np.int32)
+        _, idx = self.index_.search(X, 1)
+        return idx[:, 0].astype(np.int32)
+
+
+@dataclass(frozen=True)
+class VocabConfig:
+    """Settings of `placemine vocab`.
+
+    Parameters
+    ----------
+    n_words : int, optional
+        Vocabulary size; default :func:`default_n_words` of the collection.
+    max_train : int
+        At most this many descriptors sampled (uniformly over all features) for k-means;
+        bounds memory at ``512 * max_train`` bytes.
+    n_iter : int
+    seed : int
+    index_kind : {'auto', 'flat', 'hnsw'}
+    """
+
+    n_words: int | None = None
+    max_train: int = 1_000_000
+    n_iter: int = 20
+    seed: int = 0
+    index_kind: str = "auto"
+
+    def __post_init__(self):
+        if self.n_words is not None and not (2 <= self.n_words <= MAX_WORDS):
+            raise ValueError(f"n_words must be in 2 .. {MAX_WORDS}")
+
+
+def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int = 256) -> np.ndarray:
+    """A uniform sample of at most ``max_train`` RootSIFT descriptors of the collection.
+
+    Streams the features table (memory bounded by the sample and one batch of images).
+
+    Returns
+    -------
+    (M, 128) float32
+    """
+    total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchone()[0])
+    if total == 0:
+        return np.zeros((0, DIM), np.float32)
+    frac = min(1.0, max_train / total)
+    rng = np.random.default_rng(seed)
+    parts = []
+    for _, _, d in iter_features(store, batch=batch):
+        if len(d) == 0:
+            continue
+        if frac < 1.0:
+            d = d[rng.random(len(d)) < frac]
+        parts.append(rootsift(d))
+    X = np.concatenate(parts) if parts else np.zeros((0, DIM), np.float32)
+    if len(X) > max_train:
+        X = X[rng.choice(len(X), max_train, replace=False)]
+    return X
+
+
+def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None) -> None:
+    """Replace the stored vocabulary (and everything assigned with the old one)."""
+    k = len(vocab.centroids_)
+    flat = pa.array(vocab.centroids_.reshape(-1), pa.float32())
+    cents = pa.FixedSizeListArray.from_arrays(flat, DIM)
+    with store.transaction():
+        # Word ids of the old vocabulary mean nothing in the new one.
+        for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images"):
+            store.con.execute(f"DELETE FROM {t}")
+        store.con.execute(
+            "INSERT INTO vocabularies (vocab_id, n_words, dim, descriptor, index_kind, n_train, n_iter, "
+            "seed, inertia, run_id) VALUES (1, ?, ?, 'rootsift', ?, ?, ?, ?, ?, ?)",
+            [k, DIM, vocab.index_kind_, vocab.n_train_, vocab.n_iter, vocab.seed,
+             None if math.isnan(vocab.inertia_) else vocab.inertia_, run_id])
+        store.insert_arrow("vocab_words", pa.table({
+            "word_id": pa.array(np.arange(k, dtype=np.int32)), "centroid": cents}))
+
+
+def has_vocabulary(store: Store) -> bool:
+    return store.count("vocabularies") > 0
+
+
+def read_vocabulary(store: Store) -> Vocabulary:
+    """The stored vocabulary, fitted (assignment index rebuilt).
+
+    Raises
+    ------
+    LookupError
+        When no vocabulary was built (run `placemine vocab`).
+    """
+    row = store.con.execute(
+        "SELECT n_words, index_kind, n_iter, seed, n_train, inertia FROM vocabularies WHERE vocab_id = 1"
+    ).fetchone()
+    if row is None:
+        raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
+    tbl = store.con.execute("SELECT centroid FROM vocab_words ORDER BY word_id").fetch_arrow_table()
+    col = tbl.column("centroid").combine_chunks()
+    cents = np.asarray(col.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, DIM)
+    if len(cents) != row[0]:
+        raise LookupError(f"vocabulary is incomplete ({len(cents)} of {row[0]} words)")
+    v = Vocabulary.from_centroids(cents, index_kind=row[1], n_iter=row[2], seed=row[3])
+    v.n_train_ = int(row[4])
+    v.inertia_ = float("nan") if row[5] is None else float(row[5])
+    return v
+
+
+def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = True) -> dict:
+    """Build the vocabulary from a sample of the collection's descriptors and store it.
+
+    Returns
+    -------
+    dict
+        ``n_words``, ``n_train``, ``index_kind``, ``seconds``.
+    """
+    run = store.start_run("vocab", cfg)
+    try:
+        t0 = time.perf_counter()
+        X = sample_descriptors(store, cfg.max_train, cfg.seed)
+        if len(X) < 2:
+            raise ValueError("too few descriptors for a vocabulary (run `placemine extract` first)")
+        total = int(store.con.execute("SELECT sum(n_features) FROM features").fetchone()[0])
+        k = cfg.n_words or default_n_words(total)
+        k = min(k, len(X))
+        vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind).fit(X)
+        t_fit = time.perf_counter() - t0
+        save_vocabulary(store, vocab, run.run_id)
+    except BaseException:
+        store.finish_run(run, status="failed")
+        raise
+    counts = {"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,
+              "fit_seconds": round(t_fit, 3), "seconds": round(time.perf_counter() - t0, 3)}
+    store.finish_run(run, **counts)
+    return counts

@@ -1,0 +1,103 @@
+"""Core commands: ingest, index (the whole pipeline) and stats."""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from placemine.commands.common import (
+    dask_option,
+    db_option,
+    emit,
+    is_tty,
+    json_option,
+    open_db,
+    workers_option,
+)
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(ingest_cmd)
+    cli.add_command(index_cmd)
+    cli.add_command(stats_cmd)
+
+
+def _ingest_text(s: dict) -> str:
+    lines = [f"ingested {s['root']}: {s['found']} photos found, {s['new_images']} new, "
+             f"{s['duplicates']} duplicate files, {s['already']} already stored, "
+             f"{s['errors']} errors, {s['skipped_other']} other files skipped "
+             f"({s['images_per_s']:.1f} images/s)"]
+    if s.get("gps_csv"):
+        g = s["gps_csv"]
+        lines.append(f"gps csv: {g['applied']} photos located, {g['unmatched']} rows match no photo, "
+                     f"{g['invalid']} invalid")
+        lines += [f"  {p}" for p in g["problems"]]
+    if s["errors"]:
+        lines.append("see the errors with `placemine stats --errors`")
+    return "\n".join(lines)
+
+
+@click.command("ingest")
+@click.argument("photos", type=click.Path(file_okay=False))
+@db_option
+@click.option("--gps-csv", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="CSV with path (or file), lat_deg, lon_deg: fills or overrides EXIF GPS.")
+@workers_option
+@dask_option
+@json_option
+def ingest_cmd(photos, db_path, gps_csv, workers, dask_address, as_json):
+    """Add the photos under PHOTOS (recursively) with their EXIF."""
+    from index.ingest import IngestConfig, run_ingest
+
+    if not os.path.isdir(photos):
+        raise click.ClickException(f"no such folder: {photos}")
+    with open_db(db_path) as store:
+        try:
+            s = run_ingest(store, photos, IngestConfig(gps_csv=gps_csv), workers=workers,
+                           dask_address=dask_address, progress=is_tty() and not as_json)
+        except ValueError as e:
+            raise click.ClickException(str(e)) from None
+    emit(s.as_dict(), as_json, _ingest_text)
+
+
+@click.command("index")
+@click.argument("photos", type=click.Path(file_okay=False), required=False)
+@db_option
+@click.option("--gps-csv", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="CSV with path (or file), lat_deg, lon_deg for the photos.")
+@click.option("--until", default=None, help="Stop after this stage.")
+@click.option("--skip", multiple=True, help="Skip a stage (repeatable).")
+@workers_option
+@dask_option
+@json_option
+def index_cmd(photos, db_path, gps_csv, until, skip, workers, dask_address, as_json):
+    """Run every stage on PHOTOS in order: ingest through reconstruction (resumable)."""
+    from placemine.pipeline import STAGE_NAMES, run_pipeline
+
+    if until and until not in STAGE_NAMES:
+        raise click.ClickException(f"unknown stage {until!r}; stages: {', '.join(STAGE_NAMES)}")
+    for s in skip:
+        if s not in STAGE_NAMES:
+            raise click.ClickException(f"unknown stage {s!r}; stages: {', '.join(STAGE_NAMES)}")
+    if photos is not None and not os.path.isdir(photos):
+        raise click.ClickException(f"no such folder: {photos}")
+    with open_db(db_path, must_exist=photos is None) as store:
+        report = run_pipeline(store, photos, gps_csv=gps_csv, until=until, skip=set(skip),
+                              workers=workers, dask_address=dask_address,
+                              progress=is_tty() and not as_json,
+                              log=None if as_json else (lambda m: click.echo(m, err=True)))
+    emit(report, as_json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+
+
+@click.command("stats")
+@db_option
+@click.option("--errors", "show_errors", is_flag=True, help="List every ingest/feature error.")
+@json_option
+def stats_cmd(db_path, show_errors, as_json):
+    """Counts per table, errors and the runs recorded."""
+    from placemine.stats import collect_stats, format_stats
+
+    with open_db(db_path, read_only=True) as store:
+        st = collect_stats(store, show_errors=show_errors)
+    emit(st, as_json, format_stats)

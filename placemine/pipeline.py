@@ -1,0 +1,94 @@
+"""The pipeline behind `placemine index`: every stage in order, each resumable.
+
+A stage here is a thin call into its package's ``run_<stage>`` adapter; the adapters skip
+work already stored, so rerunning the pipeline after a crash resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from index.store import Store
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage: its name, the adapter ``module:function`` and what it needs."""
+
+    name: str
+    target: str
+    help: str
+
+    def load(self) -> Callable[..., Any] | None:
+        mod_name, fn_name = self.target.split(":")
+        try:
+            mod = importlib.import_module(mod_name)
+        except ModuleNotFoundError as e:
+            if e.name == mod_name:
+                return None
+            raise
+        return getattr(mod, fn_name, None)
+
+
+STAGES: list[Stage] = [
+    Stage("ingest", "placemine.pipeline:_stage_ingest", "walk the folder, read EXIF"),
+    Stage("extract", "placemine.stages:stage_extract", "SIFT features"),
+    Stage("vocab", "placemine.stages:stage_vocab", "visual vocabulary (faiss k-means)"),
+    Stage("retrieve", "placemine.stages:stage_retrieve", "TF-IDF retrieval, candidate pairs"),
+    Stage("match", "placemine.stages:stage_match", "matching + RANSAC verification"),
+    Stage("tracks", "placemine.stages:stage_tracks", "tracks (union-find)"),
+    Stage("reconstruct", "placemine.stages:stage_reconstruct", "one model per component, geo-registered"),
+    Stage("describe", "placemine.stages:stage_describe", "scene descriptors for geolocation"),
+]
+STAGE_NAMES = [s.name for s in STAGES]
+
+
+def _stage_ingest(store: Store, ctx: dict) -> dict:
+    from index.ingest import IngestConfig, run_ingest
+
+    if ctx.get("photos") is None:
+        return {"skipped": "no folder given"}
+    s = run_ingest(store, ctx["photos"], IngestConfig(gps_csv=ctx.get("gps_csv")),
+                   workers=ctx.get("workers"), dask_address=ctx.get("dask_address"),
+                   progress=ctx.get("progress", False))
+    d = s.as_dict()
+    return {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "images_per_s")}
+
+
+def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
+                 until: str | None = None, skip: set[str] | None = None,
+                 workers: int | None = None, dask_address: str | None = None,
+                 progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
+    """Run the stages in order on ``photos`` (None: reuse what is ingested).
+
+    Returns
+    -------
+    dict
+        stage name -> that stage's summary (counts, seconds).
+    """
+    ctx = dict(photos=photos, gps_csv=gps_csv, workers=workers, dask_address=dask_address,
+               progress=progress)
+    skip = skip or set()
+    report: dict[str, Any] = {}
+    for st in STAGES:
+        if st.name in skip:
+            report[st.name] = {"skipped": "--skip"}
+        else:
+            fn = st.load()
+            if fn is None:
+                continue
+            t0 = time.perf_counter()
+            if log:
+                log(f"[{st.name}] {st.help} ...")
+            out = fn(store, ctx) or {}
+            out["seconds"] = round(time.perf_counter() - t0, 2)
+            report[st.name] = out
+            if log:
+                log(f"[{st.name}] " + ", ".join(f"{k}={v}" for k, v in out.items()))
+        if until and st.name == until:
+            break
+    return report

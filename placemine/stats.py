@@ -1,0 +1,79 @@
+"""`placemine stats`: what the database holds."""
+
+from __future__ import annotations
+
+import json
+
+from index.store import Store
+
+
+def collect_stats(store: Store, show_errors: bool = False) -> dict:
+    """Counts per table, error lists and the runs recorded.
+
+    Returns
+    -------
+    dict
+        ``{"db", "tables": {name: rows}, "images": {...}, "ingest_errors": [...], "runs": [...]}``
+        plus per-package sections where those packages have data.
+    """
+    tables = {t: store.count(t) for t in store.tables() if t not in ("placemine_meta",)}
+    out: dict = {"db": str(store.path), "tables": tables}
+    if "images" in tables:
+        row = store.con.execute(
+            "SELECT count(*), count(lat_deg), count(focal_px), count(taken_at), "
+            "(SELECT count(*) FROM image_paths) FROM images").fetchall()[0]
+        out["images"] = {"images": row[0], "with_gps": row[1], "with_focal": row[2],
+                         "with_time": row[3], "paths": row[4]}
+    lim = "" if show_errors else "LIMIT 10"
+    out["ingest_errors"] = [
+        {"path": p, "reason": r} for p, r in store.con.execute(
+            f"SELECT path, reason FROM ingest_errors ORDER BY path {lim}").fetchall()]
+    out["ingest_error_count"] = tables.get("ingest_errors", 0)
+    if "feature_errors" in tables:
+        out["feature_errors"] = [
+            {"image_id": i, "reason": r} for i, r in store.con.execute(
+                f"SELECT image_id, reason FROM feature_errors ORDER BY image_id {lim}").fetchall()]
+    try:  # sfm's own summary (track-length histogram, models) when the package has data
+        import sfm
+
+        if hasattr(sfm, "stats"):
+            out["sfm"] = sfm.stats(store)
+    except ImportError:
+        pass
+    out["runs"] = [
+        {"run_id": r[0], "stage": r[1], "status": r[2], "seconds": r[3],
+         "counts": json.loads(r[4]) if r[4] else {}, "started_at": r[5]}
+        for r in store.con.execute(
+            "SELECT run_id, stage, status, seconds, counts_json, started_at FROM runs "
+            "ORDER BY run_id DESC LIMIT 20").fetchall()]
+    return out
+
+
+def format_stats(st: dict) -> str:
+    """Human-readable text of :func:`collect_stats`."""
+    lines = [f"database {st['db']}", "tables:"]
+    for t, n in st["tables"].items():
+        lines.append(f"  {t:<20} {n:>10,}")
+    if "images" in st:
+        im = st["images"]
+        lines.append(f"images: {im['images']:,} ({im['paths']:,} paths), {im['with_gps']:,} with GPS, "
+                     f"{im['with_focal']:,} with focal length, {im['with_time']:,} with time")
+    if st["ingest_error_count"]:
+        lines.append(f"ingest errors: {st['ingest_error_count']}")
+        lines += [f"  {e['path']}: {e['reason']}" for e in st["ingest_errors"]]
+        if len(st["ingest_errors"]) < st["ingest_error_count"]:
+            lines.append("  ... (all with --errors)")
+    if st.get("feature_errors"):
+        lines.append("feature errors:")
+        lines += [f"  image {e['image_id']}: {e['reason']}" for e in st["feature_errors"]]
+    if "sfm" in st:
+        lines.append("sfm:")
+        for k, v in st["sfm"].items():
+            lines.append(f"  {k}: {v}")
+    if st["runs"]:
+        lines.append("recent runs:")
+        for r in st["runs"][:10]:
+            secs = f"{r['seconds']:.1f}s" if r["seconds"] is not None else "-"
+            counts = ", ".join(f"{k}={v}" for k, v in r["counts"].items())
+            lines.append(f"  #{r['run_id']} {r['stage']:<12} {r['status']:<8} {secs:>8}  {counts}")
+    return "\n".join(lines)

@@ -1,0 +1,433 @@
+"""The one module of placemine that calls pycolmap (tested against pycolmap 4.2.x).
+
+pycolmap's Python API moves between releases (quaternion order, rigs and frames, option
+names), so every call sits here behind plain numpy-in, numpy-out functions. Everything else in
+``sfm`` sees arrays and dicts only.
+
+Pixel convention: placemine keypoints follow OpenCV (the centre of the top-left pixel is
+``(0, 0)``); COLMAP puts it at ``(0.5, 0.5)``. Functions here take and return placemine
+coordinates and shift by :data:`COLMAP_PX_OFFSET` at the boundary.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+COLMAP_PX_OFFSET = 0.5
+# A focal length guess when EXIF gives none: COLMAP's own default (1.2 x the longer side).
+DEFAULT_FOCAL_FACTOR = 1.2
+
+_CONFIG_MODEL = {
+    "CALIBRATED": "E",
+    "UNCALIBRATED": "F",
+    "PLANAR": "H",
+    "PANORAMIC": "H",
+    "PLANAR_OR_PANORAMIC": "H",
+}
+
+
+def quiet(level: int = 2) -> None:
+    """Silence pycolmap's glog output below ``level`` (0 info, 1 warning, 2 error)."""
+    pycolmap.logging.minloglevel = level
+    pycolmap.logging.stderrthreshold = max(level, 2)
+
+
+quiet()
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A photo's camera as placemine knows it before reconstruction (picklable).
+
+    ``focal_px`` is the EXIF prior in pixels of the oriented image, or ``None``.
+    """
+
+    width: int
+    height: int
+    focal_px: float | None = None
+    model: str = "SIMPLE_RADIAL"
+
+
+def make_camera(spec: CameraSpec) -> pycolmap.Camera:
+    """A pycolmap camera with the EXIF focal prior where known (COLMAP's guess otherwise)."""
+    prior = spec.focal_px is not None and np.isfinite(spec.focal_px) and spec.focal_px > 0
+    f = float(spec.focal_px) if prior else DEFAULT_FOCAL_FACTOR * max(spec.width, spec.height)
+    cam = pycolmap.Camera.create_from_model_name(0, spec.model, f, int(spec.width), int(spec.height))
+    cam.has_prior_focal_length = bool(prior)
+    return cam
+
+
+def _config_name(cfg) -> str:
+    return cfg.name if hasattr(cfg, "name") else str(cfg).split(".")[-1]
+
+
+def _rigid_to_array(rig) -> np.ndarray:
+    """(7,) float64 qw, qx, qy, qz, tx, ty, tz of a pycolmap Rigid3d (quat is xyzw there)."""
+    x, y, z, w = np.asarray(rig.rotation.quat, dtype=np.float64)
+    return np.array([w, x, y, z, *np.asarray(rig.translation, dtype=np.float64)])
+
+
+def _array_to_rigid(a: np.ndarray) -> pycolmap.Rigid3d:
+    w, x, y, z = a[:4]
+    return pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([x, y, z, w], dtype=np.float64)),
+                            np.asarray(a[4:7], dtype=np.float64))
+
+
+def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
+                    cam_a: CameraSpec, cam_b: CameraSpec, min_inliers: int = 15,
+                    max_error_px: float = 4.0, confidence: float = 0.999,
+                    max_trials: int = 10000, seed: int = 0) -> dict:
+    """Geometric verification of putative matches with COLMAP's two-view estimator.
+
+    COLMAP estimates F (7/8-point inside LO-RANSAC), E (5-point) when both cameras carry a
+    focal prior, and H, and picks the configuration: CALIBRATED (E explains almost as many
+    inliers as F), UNCALIBRATED (F), or PLANAR / PANORAMIC (H explains most of them).
+
+    Parameters
+    ----------
+    points_a, points_b : (Na, 2), (Nb, 2) float
+        Keypoint positions (placemine pixel convention).
+    matches : (M, 2) integer
+        Putative matches, rows into ``points_a`` and ``points_b``.
+    cam_a, cam_b : CameraSpec
+
+    Returns
+    -------
+    dict
+        ``config`` (str), ``model`` ('E', 'F', 'H' or 'none'), ``inliers`` ((K, 2) uint32),
+        ``geometry`` ((3, 3) float64 or None), ``cam_b_from_a`` ((7,) float64 or None),
+        ``tri_angle_deg`` (float or None).
+    """
+    opts = pycolmap.TwoViewGeometryOptions()
+    opts.min_num_inliers = int(min_inliers)
+    opts.compute_relative_pose = True
+    opts.ransac.max_error = float(max_error_px)
+    opts.ransac.confidence = float(confidence)
+    opts.ransac.max_num_trials = int(max_trials)
+    opts.ransac.random_seed = int(seed)
+    m = np.ascontiguousarray(matches, dtype=np.uint32).reshape(-1, 2)
+    tvg = pycolmap.estimate_two_view_geometry(
+        make_camera(cam_a), np.asarray(points_a, np.float64)[:, :2] + COLMAP_PX_OFFSET,
+        make_camera(cam_b), np.asarray(points_b, np.float64)[:, :2] + COLMAP_PX_OFFSET,
+        m, opts)
+    config = _config_name(tvg.config)
+    model = _CONFIG_MODEL.get(config, "none")
+    inl = np.asarray(tvg.inlier_matches, dtype=np.uint32).reshape(-1, 2)
+    if model == "none":
+        inl = np.zeros((0, 2), np.uint32)
+    geometry = {"E": tvg.E, "F": tvg.F, "H": tvg.H}.get(model)
+    rel = None
+    tri = None
+    if model == "E":
+        rel = _rigid_to_array(tvg.cam2_from_cam1)
+        tri = float(np.degrees(tvg.tri_angle))
+    return {"config": config, "model": model, "inliers": inl,
+            "geometry": None if geometry is None else np.asarray(geometry, np.float64),
+            "cam_b_from_a": rel, "tri_angle_deg": tri}
+
+
+# --- database and mapping ----------------------------------------------------------------------
+
+
+def write_database(path: str | os.PathLike, names: list[str], cameras: list[CameraSpec],
+                   keypoints: list[np.ndarray], pairs: list[tuple[int, int, np.ndarray, str]]
+                   ) -> dict[int, int]:
+    """Write a COLMAP database for one component.
+
+    Parameters
+    ----------
+    path : path
+        The new database file (must not exist).
+    names : list of str
+        Image names (``images.path``), one per photo.
+    cameras : list of CameraSpec
+        One camera per photo (a photo's own intrinsics: Internet photos share none).
+    keypoints : list of (N_i, 2+) float32
+        Each photo's keypoints, all of them, so COLMAP point2D index == placemine feature index.
+    pairs : list of (i, j, inliers, config)
+        Verified pairs as positions into ``names``; ``inliers`` (K, 2) feature indexes.
+
+    Returns
+    -------
+    dict
+        COLMAP image id -> position into ``names``.
+    """
+    db = pycolmap.Database.open(str(path))
+    try:
+        colmap_ids = []
+        for name, spec, kp in zip(names, cameras, keypoints, strict=True):
+            cid = db.write_camera(make_camera(spec))
+            iid = db.write_image(pycolmap.Image(name=name, camera_id=cid))
+            xy = np.ascontiguousarray(np.asarray(kp, np.float32)[:, :2] + COLMAP_PX_OFFSET)
+            db.write_keypoints(iid, xy)
+            colmap_ids.append(iid)
+        for i, j, inl, config in pairs:
+            tvg = pycolmap.TwoViewGeometry()
+            tvg.config = getattr(pycolmap.TwoViewGeometryConfiguration, config)
+            tvg.inlier_matches = np.ascontiguousarray(inl, dtype=np.uint32).reshape(-1, 2)
+            db.write_two_view_geometry(colmap_ids[i], colmap_ids[j], tvg)
+    finally:
+        db.close()
+    return {cid: k for k, cid in enumerate(colmap_ids)}
+
+
+def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
+               mapper: str = "incremental", min_model_size: int = 3, min_num_matches: int = 15,
+               seed: int = 0, num_threads: int = -1, init_min_num_inliers: int = 100,
+               abs_pose_min_num_inliers: int = 30, ba_refine_principal_point: bool = False
+               ) -> list[pycolmap.Reconstruction]:
+    """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment.
+
+    Returns the models, largest first. Colours are not extracted here: COLMAP's reader would
+    ignore EXIF orientation, so :mod:`sfm.reconstruct` samples them from placemine's decoder.
+    """
+    out = Path(work_dir) / "sparse"
+    out.mkdir(parents=True, exist_ok=True)
+    if mapper == "global":
+        opts = pycolmap.GlobalPipelineOptions()
+        opts.min_model_size = int(min_model_size)
+        opts.min_num_matches = int(min_num_matches)
+        opts.random_seed = int(seed)
+        opts.num_threads = int(num_threads)
+        recs = pycolmap.global_mapping(str(database_path), str(work_dir), str(out), opts)
+    elif mapper == "incremental":
+        opts = pycolmap.IncrementalPipelineOptions()
+        opts.min_model_size = int(min_model_size)
+        opts.min_num_matches = int(min_num_matches)
+        opts.extract_colors = False
+        opts.random_seed = int(seed)
+        opts.num_threads = int(num_threads)
+        opts.ba_refine_principal_point = bool(ba_refine_principal_point)
+        opts.mapper.init_min_num_inliers = int(init_min_num_inliers)
+        opts.mapper.abs_pose_min_num_inliers = int(abs_pose_min_num_inliers)
+        recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
+    else:
+        raise ValueError(f"unknown mapper {mapper!r} (incremental or global)")
+    models = [r for r in recs.values() if r.num_reg_images() > 0]
+    for rec in models:
+        bundle_adjust(rec)
+    models.sort(key=lambda r: -r.num_reg_images())
+    return models
+
+
+def bundle_adjust(rec: pycolmap.Reconstruction, refine_focal: bool = True) -> None:
+    """Global bundle adjustment of every camera, pose and point (in place)."""
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = bool(refine_focal)
+    opts.refine_extra_params = True
+    opts.print_summary = False
+    pycolmap.bundle_adjustment(rec, opts)
+    rec.update_point_3d_errors()
+
+
+def reconstruction_arrays(rec: pycolmap.Reconstruction, colmap_to_pos: dict[int, int]) -> dict:
+    """Flatten a pycolmap model into arrays (positions are those of :func:`write_database`).
+
+    Returns
+    -------
+    dict
+        ``image_pos`` (R,) int64; ``cam_from_world`` (R, 7) float64 qw..qz, tx..tz;
+        ``centres`` (R, 3); ``n_points3d`` (R,) int64; ``camera_model`` list[str];
+        ``camera_params`` list of (P,) float64; ``focal_px``, ``cx_px``, ``cy_px`` (R,);
+        ``width``, ``height`` (R,) int64; ``has_prior_focal`` (R,) bool;
+        ``point3d_id`` (P,) int64, ``xyz`` (P, 3) float64, ``error_px`` (P,);
+        ``obs_point3d_id``, ``obs_image_pos``, ``obs_feature_idx`` (O,) int64;
+        ``mean_reproj_error_px``, ``mean_track_length`` floats.
+    """
+    ids = sorted(rec.reg_image_ids())
+    pos, poses, centres, npts = [], [], [], []
+    models, params, f, cx, cy, w, h, prior = [], [], [], [], [], [], [], []
+    for iid in ids:
+        im = rec.images[iid]
+        cam = rec.cameras[im.camera_id]
+        pos.append(colmap_to_pos[iid])
+        poses.append(_rigid_to_array(im.cam_from_world()))
+        centres.append(np.asarray(im.projection_center(), np.float64))
+        npts.append(im.num_points3D)
+        models.append(cam.model.name)
+        params.append(np.asarray(cam.params, np.float64))
+        f.append(cam.mean_focal_length())
+        cx.append(cam.principal_point_x)
+        cy.append(cam.principal_point_y)
+        w.append(cam.width)
+        h.append(cam.height)
+        prior.append(bool(cam.has_prior_focal_length))
+    p_ids, xyz, err, o_pid, o_img, o_feat = [], [], [], [], [], []
+    for pid, pt in rec.points3D.items():
+        p_ids.append(pid)
+        xyz.append(np.asarray(pt.xyz, np.float64))
+        err.append(pt.error)
+        for el in pt.track.elements:
+            o_pid.append(pid)
+            o_img.append(colmap_to_pos[el.image_id])
+            o_feat.append(el.point2D_idx)
+    i64 = np.int64
+    return {
+        "image_pos": np.asarray(pos, i64), "cam_from_world": np.asarray(poses, np.float64).reshape(-1, 7),
+        "centres": np.asarray(centres, np.float64).reshape(-1, 3), "n_points3d": np.asarray(npts, i64),
+        "camera_model": models, "camera_params": params, "focal_px": np.asarray(f, np.float64),
+        "cx_px": np.asarray(cx, np.float64), "cy_px": np.asarray(cy, np.float64),
+        "width": np.asarray(w, i64), "height": np.asarray(h, i64),
+        "has_prior_focal": np.asarray(prior, bool),
+        "point3d_id": np.asarray(p_ids, i64), "xyz": np.asarray(xyz, np.float64).reshape(-1, 3),
+        "error_px": np.asarray(err, np.float64),
+        "obs_point3d_id": np.asarray(o_pid, i64), "obs_image_pos": np.asarray(o_img, i64),
+        "obs_feature_idx": np.asarray(o_feat, i64),
+        "mean_reproj_error_px": float(rec.compute_mean_reprojection_error()),
+        "mean_track_length": float(rec.compute_mean_track_length()),
+    }
+
+
+def build_reconstruction(names: list[str], camera_models: list[str], camera_params: list[np.ndarray],
+                         widths: np.ndarray, heights: np.ndarray, cam_from_world: np.ndarray,
+                         keypoints: list[np.ndarray], point_xyz: np.ndarray, point_rgb: np.ndarray,
+                         point_obs: list[tuple[np.ndarray, np.ndarray]]) -> pycolmap.Reconstruction:
+    """Assemble a pycolmap model from stored arrays (for export).
+
+    Parameters
+    ----------
+    names : list of str, one per image.
+    camera_models, camera_params : COLMAP model names and (P,) float64 parameters.
+    widths, heights : (R,) int
+    cam_from_world : (R, 7) float64 qw, qx, qy, qz, tx, ty, tz
+    keypoints : list of (N_i, 2) float, placemine pixel convention (all features of each image)
+    point_xyz : (P, 3) float64 ; point_rgb : (P, 3) uint8
+    point_obs : list of (image_pos (k,), feature_idx (k,)) per point
+    """
+    rec = pycolmap.Reconstruction()
+    for k in range(len(names)):
+        cam = pycolmap.Camera.create_from_model_name(
+            k + 1, camera_models[k], 1.0, int(widths[k]), int(heights[k]))
+        cam.params = np.asarray(camera_params[k], np.float64)
+        rec.add_camera_with_trivial_rig(cam)
+        xy = np.asarray(keypoints[k], np.float64)[:, :2] + COLMAP_PX_OFFSET
+        im = pycolmap.Image(name=names[k], keypoints=xy, camera_id=k + 1, image_id=k + 1)
+        rec.add_image_with_trivial_frame(im, _array_to_rigid(cam_from_world[k]))
+    for p in range(len(point_xyz)):
+        img_pos, feat = point_obs[p]
+        track = pycolmap.Track([pycolmap.TrackElement(int(i) + 1, int(f)) for i, f in zip(img_pos, feat, strict=True)])
+        rec.add_point3D(np.asarray(point_xyz[p], np.float64), track, np.asarray(point_rgb[p], np.uint8))
+    rec.update_point_3d_errors()
+    return rec
+
+
+def write_model(rec: pycolmap.Reconstruction, out_dir: str | os.PathLike) -> None:
+    """Write a model in COLMAP's binary format (cameras.bin, images.bin, points3D.bin, ...)."""
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    rec.write(str(out_dir))
+
+
+def read_model(path: str | os.PathLike) -> pycolmap.Reconstruction:
+    """Read a COLMAP model folder."""
+    return pycolmap.Reconstruction(str(path))
+
+
+# --- similarity, geodesy, absolute pose --------------------------------------------------------
+
+
+def estimate_sim3_robust(src: np.ndarray, tgt: np.ndarray, max_error: float, seed: int = 0
+                         ) -> dict | None:
+    """LO-RANSAC similarity ``tgt ~ scale * R @ src + t`` (Umeyama inside).
+
+    Parameters
+    ----------
+    src, tgt : (M, 3) float64, M >= 3
+    max_error : float
+        Inlier threshold in ``tgt`` units.
+
+    Returns
+    -------
+    dict or None
+        ``scale`` float, ``rotation`` (3, 3), ``quat`` (4,) qw..qz, ``translation`` (3,),
+        ``inliers`` (M,) bool.
+    """
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = float(max_error)
+    opts.min_inlier_ratio = 0.2
+    opts.random_seed = int(seed)
+    res = pycolmap.estimate_sim3d_robust(np.asarray(src, np.float64), np.asarray(tgt, np.float64), opts)
+    if res is None:
+        return None
+    sim = res["tgt_from_src"]
+    x, y, z, w = np.asarray(sim.rotation.quat, np.float64)
+    return {"scale": float(sim.scale), "rotation": np.asarray(sim.rotation.matrix(), np.float64),
+            "quat": np.array([w, x, y, z]), "translation": np.asarray(sim.translation, np.float64),
+            "inliers": np.asarray(res["inlier_mask"], bool)}
+
+
+def sim3_from_points(src: np.ndarray, tgt: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares similarity (Umeyama) ``tgt ~ scale * R @ src + t``; returns (scale, R, t)."""
+    sim = pycolmap.estimate_sim3d(np.asarray(src, np.float64), np.asarray(tgt, np.float64))
+    if sim is None:
+        raise ValueError("degenerate point sets: no similarity")
+    return float(sim.scale), np.asarray(sim.rotation.matrix(), np.float64), np.asarray(sim.translation, np.float64)
+
+
+_GPS = None
+
+
+def _gps():
+    global _GPS
+    if _GPS is None:
+        _GPS = pycolmap.GPSTransform()  # WGS84 (GRS80 differs by < 0.1 mm)
+    return _GPS
+
+
+def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
+                    ref: tuple[float, float, float]) -> np.ndarray:
+    """(M, 3) float64 east, north, up metres of WGS84 points around ``ref`` (lat, lon, alt)."""
+    lla = np.stack([lat_deg, lon_deg, alt_m], axis=1).astype(np.float64)
+    return np.asarray(_gps().ellipsoid_to_enu(lla, *map(float, ref)), np.float64)
+
+
+def enu_to_geodetic(enu: np.ndarray, ref: tuple[float, float, float]) -> np.ndarray:
+    """(M, 3) float64 lat_deg, lon_deg, alt_m of ENU points around ``ref``."""
+    return np.asarray(_gps().enu_to_ellipsoid(np.asarray(enu, np.float64).reshape(-1, 3),
+                                               *map(float, ref)), np.float64)
+
+
+def estimate_absolute_pose(points2d: np.ndarray, points3d: np.ndarray, width: int, height: int,
+                           focal_px: float | None = None, max_error_px: float = 12.0,
+                           seed: int = 0) -> dict | None:
+    """P3P / P4Pf LO-RANSAC + refinement of a query camera from 2D-3D matches.
+
+    Parameters
+    ----------
+    points2d : (M, 2) float, placemine pixel convention
+    points3d : (M, 3) float64, model frame
+    focal_px : float, optional
+        Known focal; when ``None`` the focal length is estimated too.
+
+    Returns
+    -------
+    dict or None
+        ``cam_from_world`` (7,) qw..qz, tx..tz; ``n_inliers`` int; ``inliers`` (M,) bool;
+        ``focal_px`` float.
+    """
+    known = focal_px is not None and np.isfinite(focal_px) and focal_px > 0
+    cam = make_camera(CameraSpec(width, height, focal_px if known else None, model="SIMPLE_PINHOLE"))
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.estimate_focal_length = not known
+    est.ransac.max_error = float(max_error_px)
+    est.ransac.random_seed = int(seed)
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.refine_focal_length = not known
+    res = pycolmap.estimate_and_refine_absolute_pose(
+        np.asarray(points2d, np.float64)[:, :2] + COLMAP_PX_OFFSET, np.asarray(points3d, np.float64),
+        cam, est, ref)
+    if res is None:
+        return None
+    mask = np.asarray(res["inlier_mask"], bool)
+    return {"cam_from_world": _rigid_to_array(res["cam_from_world"]), "n_inliers": int(mask.sum()),
+            "inliers": mask, "focal_px": float(cam.mean_focal_length())}
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of a qw, qx, qy, qz quaternion."""
+    w, x, y, z = np.asarray(q, np.float64)
+    return np.asarray(pycolmap.Rotation3d(np.array([x, y, z, w])).matrix(), np.float64)

@@ -1,0 +1,70 @@
+"""Reading what the ``index`` package wrote (features, candidate pairs, images).
+
+Goes through the index package's ``read_*`` functions where they exist, so sfm never depends
+on how index lays out its BLOBs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from index.store import Store
+
+
+def read_features(store: Store, image_ids: Iterable[int] | None = None
+                  ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``{image_id: (keypoints (N, 4) float32, descriptors (N, 128) uint8)}``."""
+    from index.features import read_features as _read
+
+    return _read(store, image_ids)
+
+
+def read_keypoints(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarray]:
+    """``{image_id: keypoints (N, 4) float32}`` without decoding descriptors."""
+    from index.store import decode_array
+
+    ids = [int(i) for i in image_ids]
+    out: dict[int, np.ndarray] = {}
+    for s in range(0, len(ids), 512):
+        rows = store.query_df(
+            "SELECT image_id, keypoints FROM features WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+            [ids[s:s + 512]])
+        for i, kb in zip(rows["image_id"], rows["keypoints"], strict=True):
+            out[int(i)] = decode_array(kb, np.float32, (4,))
+    return out
+
+
+def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
+    """``image_id_a``, ``image_id_b`` (P,) int64 of the pruned match graph, ordered."""
+    try:
+        from index.pairs import read_candidate_pairs as _read
+    except ImportError:
+        _read = None
+    if _read is not None:
+        got = _read(store)
+        return {"image_id_a": np.asarray(got["image_id_a"], np.int64),
+                "image_id_b": np.asarray(got["image_id_b"], np.int64)}
+    rows = store.query_df("SELECT image_id_a, image_id_b FROM candidate_pairs ORDER BY image_id_a, image_id_b")
+    return {k: np.asarray(v, np.int64) for k, v in rows.items()}
+
+
+def read_image_table(store: Store, image_ids: Iterable[int] | None = None) -> dict[str, np.ndarray]:
+    """Image columns sfm needs, NULLs as NaN: image_id, path, root, width, height, focal_px,
+    lat_deg, lon_deg, alt_m (ordered by image_id)."""
+    where = ""
+    params: list = []
+    if image_ids is not None:
+        where = "WHERE image_id IN (SELECT unnest(?::INTEGER[]))"
+        params = [[int(i) for i in image_ids]]
+    rows = store.con.execute(
+        "SELECT image_id, path, root, width, height, coalesce(focal_px, 'NaN'::DOUBLE) AS focal_px, "
+        "coalesce(lat_deg, 'NaN'::DOUBLE) AS lat_deg, coalesce(lon_deg, 'NaN'::DOUBLE) AS lon_deg, "
+        f"coalesce(alt_m, 'NaN'::DOUBLE) AS alt_m FROM images {where} ORDER BY image_id", params
+    ).fetchnumpy()
+    out = {k: np.asarray(v) for k, v in rows.items()}
+    out["image_id"] = out["image_id"].astype(np.int64)
+    for k in ("focal_px", "lat_deg", "lon_deg", "alt_m"):
+        out[k] = out[k].astype(np.float64)
+    return out

@@ -1,0 +1,323 @@
+"""Descriptor matching and geometric verification of every candidate pair (`placemine match`).
+
+The core matches two images' SIFT descriptors (nearest neighbour with Lowe's ratio test and a
+mutual check) and verifies the putative matches with COLMAP's two-view estimator (F by
+8-point inside LO-RANSAC, E when both photos carry an EXIF focal length, H for planar scenes
+and pure rotations). :func:`run_match` runs it over the ``candidate_pairs`` of the index on
+all cores or a Dask cluster, committing every ``chunk_pairs`` pairs; pairs already in
+``matches`` or ``match_errors`` are skipped, so a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from index.executor import Executor, TaskError, chunked
+from index.store import Store, encode_array
+from sfm import colmap, schema
+from sfm.colmap import CameraSpec
+from sfm.inputs import read_candidate_pairs, read_features, read_image_table
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Settings of matching and verification.
+
+    Parameters
+    ----------
+    ratio : float
+        Lowe's ratio test on descriptor distances (0.8 as in Lowe 2004 and COLMAP; Photo
+        Tourism used 0.6).
+    mutual : bool
+        Keep a match only if each feature is the other's nearest neighbour.
+    root_sift : bool
+        Compare RootSIFT (Hellinger) instead of raw SIFT: more correct matches at one ratio.
+    min_inliers : int
+        A pair is verified when its model has at least this many RANSAC inliers (Photo
+        Tourism and COLMAP use 15-16).
+    max_error_px : float
+        RANSAC inlier threshold (epipolar / transfer error, pixels of the full-res image;
+        COLMAP's default 4 px suits full-resolution SIFT).
+    max_trials : int
+        RANSAC iteration cap.
+    chunk_pairs : int
+        Pairs per committed chunk.
+    seed : int
+        RANSAC seed (same config + same data = same matches).
+    """
+
+    ratio: float = 0.8
+    mutual: bool = True
+    root_sift: bool = True
+    min_inliers: int = 15
+    max_error_px: float = 4.0
+    max_trials: int = 10000
+    chunk_pairs: int = 256
+    seed: int = 0
+
+    def __post_init__(self):
+        if not 0 < self.ratio <= 1:
+            raise ValueError("ratio must be in (0, 1]")
+        if self.min_inliers < 5:
+            raise ValueError("min_inliers must be at least 5 (the 5-point solver's sample)")
+        if self.chunk_pairs < 1:
+            raise ValueError("chunk_pairs must be positive")
+
+
+# --- the pure core -----------------------------------------------------------------------------
+
+
+def _prepare(desc: np.ndarray, root_sift: bool) -> np.ndarray:
+    if root_sift:
+        from index.features import rootsift
+
+        return np.ascontiguousarray(rootsift(desc))
+    d = np.asarray(desc, np.float32)
+    return np.ascontiguousarray(d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12))
+
+
+def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8,
+                      mutual: bool = True, root_sift: bool = True) -> np.ndarray:
+    """Nearest-neighbour matches passing the ratio test (and the mutual check).
+
+    Parameters
+    ----------
+    desc_a : (Na, 128) uint8 or float
+    desc_b : (Nb, 128) uint8 or float
+    ratio : float
+        Keep ``a -> b`` when ``d1 < ratio * d2`` (Euclidean distances of the two nearest).
+    mutual : bool
+        Also require ``b``'s nearest neighbour in ``a`` to be ``a``.
+    root_sift : bool
+        Compare RootSIFT vectors (else L2-normalised SIFT).
+
+    Returns
+    -------
+    (M, 2) int64
+        Rows ``(index in a, index in b)``, sorted by the index in ``a``.
+    """
+    import faiss
+
+    if len(desc_a) < 2 or len(desc_b) < 2:
+        return np.zeros((0, 2), np.int64)
+    xa = _prepare(desc_a, root_sift)
+    xb = _prepare(desc_b, root_sift)
+    d_ab, i_ab = faiss.knn(xa, xb, 2)  # squared L2
+    d_ab = np.sqrt(np.maximum(d_ab, 0))
+    keep = d_ab[:, 0] < ratio * d_ab[:, 1]
+    ia = np.nonzero(keep)[0]
+    ib = i_ab[ia, 0]
+    if mutual and len(ia):
+        _, i_ba = faiss.knn(xb, xa, 1)
+        ok = i_ba[ib, 0] == ia
+        ia, ib = ia[ok], ib[ok]
+    return np.stack([ia, ib], axis=1).astype(np.int64)
+
+
+def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: np.ndarray,
+               cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
+    """Match and verify one image pair.
+
+    Parameters
+    ----------
+    kp_a, kp_b : (N, 4) float32 keypoints (x_px, y_px, scale_px, orientation_rad)
+    desc_a, desc_b : (N, 128) uint8 descriptors
+    cam_a, cam_b : CameraSpec (size and EXIF focal prior)
+
+    Returns
+    -------
+    dict
+        ``n_putative``, ``n_inliers``, ``verified``, ``model``, ``config``,
+        ``inliers`` (K, 2) uint32, ``geometry`` (3, 3) or None, ``cam_b_from_a`` (7,) or None,
+        ``tri_angle_deg``.
+    """
+    putative = match_descriptors(desc_a, desc_b, cfg.ratio, cfg.mutual, cfg.root_sift)
+    out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
+           "config": "UNDEFINED", "inliers": np.zeros((0, 2), np.uint32), "geometry": None,
+           "cam_b_from_a": None, "tri_angle_deg": None}
+    if len(putative) < cfg.min_inliers:
+        return out
+    tv = colmap.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
+                                min_inliers=cfg.min_inliers, max_error_px=cfg.max_error_px,
+                                max_trials=cfg.max_trials, seed=cfg.seed)
+    out.update(tv)
+    out["n_inliers"] = len(tv["inliers"])
+    out["verified"] = tv["model"] != "none" and out["n_inliers"] >= cfg.min_inliers
+    if not out["verified"]:
+        out["inliers"] = np.zeros((0, 2), np.uint32)
+    return out
+
+
+def _match_task(item: tuple) -> dict:
+    """Executor task: ``(a, b, kp_a, desc_a, kp_b, desc_b, cam_a, cam_b, cfg)``."""
+    _a, _b, kp_a, desc_a, kp_b, desc_b, cam_a, cam_b, cfg = item
+    return match_pair(kp_a, desc_a, kp_b, desc_b, cam_a, cam_b, cfg)
+
+
+# --- the adapter -------------------------------------------------------------------------------
+
+
+def camera_specs(images: dict[str, np.ndarray]) -> dict[int, CameraSpec]:
+    """``{image_id: CameraSpec}`` from :func:`sfm.inputs.read_image_table` columns."""
+    out = {}
+    for i, w, h, f in zip(images["image_id"], images["width"], images["height"], images["focal_px"],
+                          strict=True):
+        out[int(i)] = CameraSpec(int(w), int(h), float(f) if np.isfinite(f) and f > 0 else None)
+    return out
+
+
+def _todo_pairs(store: Store) -> np.ndarray:
+    cand = read_candidate_pairs(store)
+    pairs = np.stack([cand["image_id_a"], cand["image_id_b"]], axis=1).astype(np.int64).reshape(-1, 2)
+    if not len(pairs):
+        return pairs
+    done = store.query_df("SELECT image_id_a, image_id_b FROM matches UNION ALL "
+                          "SELECT image_id_a, image_id_b FROM match_errors")
+    if len(done["image_id_a"]):
+        key = pairs[:, 0] * (1 << 32) + pairs[:, 1]
+        dkey = np.asarray(done["image_id_a"], np.int64) * (1 << 32) + np.asarray(done["image_id_b"], np.int64)
+        pairs = pairs[~np.isin(key, dkey)]
+    # Pairs of an image stay together so a chunk reads few feature rows.
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+def _blob(a, dtype, tail):
+    return None if a is None else encode_array(np.asarray(a, dtype).reshape((-1, *tail)) if tail
+                                               else np.asarray(a, dtype).ravel(), dtype, tail)
+
+
+def _write_chunk(store: Store, rows: list[tuple[int, int, dict]], errors: list[tuple[int, int, str]],
+                 run_id: int) -> None:
+    with store.transaction():
+        if rows:
+            store.insert_arrow("matches", pa.table({
+                "image_id_a": pa.array([r[0] for r in rows], pa.int32()),
+                "image_id_b": pa.array([r[1] for r in rows], pa.int32()),
+                "n_putative": pa.array([r[2]["n_putative"] for r in rows], pa.int32()),
+                "n_inliers": pa.array([r[2]["n_inliers"] for r in rows], pa.int32()),
+                "verified": pa.array([bool(r[2]["verified"]) for r in rows]),
+                "model": pa.array([r[2]["model"] if r[2]["verified"] else "none" for r in rows]),
+                "config": pa.array([r[2]["config"] for r in rows]),
+                "inliers": pa.array([encode_array(r[2]["inliers"].astype(np.uint32), np.uint32, (2,))
+                                     if r[2]["verified"] else None for r in rows], pa.binary()),
+                "geometry": pa.array([_blob(r[2]["geometry"], np.float64, (3,)) if r[2]["verified"] else None
+                                      for r in rows], pa.binary()),
+                "cam_b_from_a": pa.array([_blob(r[2]["cam_b_from_a"], np.float64, ()) if r[2]["verified"]
+                                          else None for r in rows], pa.binary()),
+                "tri_angle_deg": pa.array([r[2]["tri_angle_deg"] for r in rows], pa.float64()),
+                "run_id": pa.array([run_id] * len(rows), pa.int32()),
+            }))
+        if errors:
+            store.insert_arrow("match_errors", {
+                "image_id_a": pa.array([e[0] for e in errors], pa.int32()),
+                "image_id_b": pa.array([e[1] for e in errors], pa.int32()),
+                "reason": [e[2] for e in errors]})
+
+
+def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | None = None,
+              dask_address: str | None = None, progress: bool = False, redo: bool = False) -> dict:
+    """Match and verify every candidate pair not yet matched.
+
+    Parameters
+    ----------
+    store : Store
+    cfg : MatchConfig
+    workers, dask_address
+        Where pairs run (see :class:`index.executor.Executor`).
+    progress : bool
+        Show a progress bar on stderr.
+    redo : bool
+        Forget earlier matches (and their errors) first.
+
+    Returns
+    -------
+    dict
+        ``pairs`` attempted, ``verified``, ``errors``, ``skipped`` (already done), ``seconds``.
+    """
+    schema.ensure(store)
+    t0 = time.perf_counter()
+    if redo:
+        with store.transaction():
+            store.con.execute("DELETE FROM matches")
+            store.con.execute("DELETE FROM match_errors")
+    n_cand = store.count("candidate_pairs")
+    todo = _todo_pairs(store)
+    run = store.start_run("match", cfg)
+    counts = {"candidate_pairs": n_cand, "pairs": 0, "verified": 0, "errors": 0,
+              "skipped": n_cand - len(todo)}
+    specs = camera_specs(read_image_table(store))
+    ex = Executor(workers=workers, dask_address=dask_address)
+    bar = None
+    if progress and len(todo):
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="match", unit="pair")
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    try:
+        for chunk in chunked(todo, cfg.chunk_pairs):
+            need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
+            cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
+            missing = [i for i in need if i not in cache]
+            cache.update(read_features(store, missing))
+            rows, errors, items = [], [], []
+            for a, b in chunk.tolist():
+                if a not in cache or b not in cache or a not in specs or b not in specs:
+                    errors.append((a, b, "no features for one of the images"))
+                    continue
+                items.append((a, b, cache[a][0], cache[a][1], cache[b][0], cache[b][1],
+                              specs[a], specs[b], cfg))
+            for item, res in ex.map(_match_task, items):
+                if isinstance(res, TaskError):
+                    errors.append((item[0], item[1], res.message))
+                else:
+                    rows.append((item[0], item[1], res))
+            _write_chunk(store, rows, errors, run.run_id)
+            counts["pairs"] += len(rows) + len(errors)
+            counts["verified"] += sum(1 for r in rows if r[2]["verified"])
+            counts["errors"] += len(errors)
+            if bar is not None:
+                bar.update(len(chunk))
+    except BaseException:
+        store.finish_run(run, status="failed", **counts)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    counts["seconds"] = round(time.perf_counter() - t0, 3)
+    store.finish_run(run, **counts)
+    return counts
+
+
+# --- readers -----------------------------------------------------------------------------------
+
+
+def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = True) -> dict:
+    """The ``matches`` table as numpy columns (ordered by pair).
+
+    Returns
+    -------
+    dict
+        ``image_id_a``, ``image_id_b``, ``n_putative``, ``n_inliers`` (P,) int64, ``verified``
+        (P,) bool, ``model``, ``config`` (P,) object and, with ``with_inliers``, ``inliers``:
+        list of (K, 2) uint32 feature-index pairs.
+    """
+    from index.store import decode_array
+
+    schema.ensure(store)
+    cols = "image_id_a, image_id_b, n_putative, n_inliers, verified, model, config"
+    if with_inliers:
+        cols += ", inliers"
+    where = "WHERE verified" if verified_only else ""
+    rows = store.con.execute(f"SELECT {cols} FROM matches {where} ORDER BY image_id_a, image_id_b"
+                             ).fetchnumpy()
+    out = {k: np.asarray(rows[k]).astype(np.int64) for k in ("image_id_a", "image_id_b", "n_putative", "n_inliers")}
+    out["verified"] = np.asarray(rows["verified"], bool)
+    out["model"] = np.asarray(rows["model"], object)
+    out["config"] = np.asarray(rows["config"], object)
+    if with_inliers:
+        out["inliers"] = [decode_array(b, np.uint32, (2,)) for b in rows["inliers"]]
+    return out

@@ -1,0 +1,128 @@
+"""Schema migrations of the tables the ``sfm`` package writes.
+
+``SFM_MIGRATIONS[i]`` brings the schema to version ``i + 1``; never edit an entry that has
+shipped, append a new one. Every adapter and ``read_*`` function of the package calls
+:func:`ensure` first, so the tables exist whichever sfm stage runs first.
+"""
+
+from __future__ import annotations
+
+SFM_MIGRATIONS: list[str] = [
+    # v1: matches, tracks, components, reconstructions and their contents.
+    """
+    CREATE TABLE matches (
+        image_id_a     INTEGER NOT NULL,
+        image_id_b     INTEGER NOT NULL,
+        n_putative     INTEGER NOT NULL,     -- ratio-test + mutual nearest-neighbour matches
+        n_inliers      INTEGER NOT NULL,     -- RANSAC inliers of the chosen model (0 if none)
+        verified       BOOLEAN NOT NULL,     -- n_inliers >= min_inliers and a usable model
+        model          VARCHAR NOT NULL,     -- 'E', 'F', 'H' or 'none'
+        config         VARCHAR NOT NULL,     -- COLMAP two-view configuration name
+        inliers        BLOB,                 -- (K, 2) uint32 feature indexes (a, b); NULL if unverified
+        geometry       BLOB,                 -- (3, 3) float64 matrix of ``model`` (E, F or H); NULL if none
+        cam_b_from_a   BLOB,                 -- (7,) float64 qw, qx, qy, qz, tx, ty, tz (E only; unit t)
+        tri_angle_deg  DOUBLE,               -- median triangulation angle (E only)
+        run_id         INTEGER,
+        PRIMARY KEY (image_id_a, image_id_b),
+        CHECK (image_id_a < image_id_b)
+    );
+    CREATE TABLE match_errors (
+        image_id_a  INTEGER NOT NULL,
+        image_id_b  INTEGER NOT NULL,
+        reason      VARCHAR NOT NULL,
+        noted_at    TIMESTAMP NOT NULL DEFAULT current_timestamp,
+        PRIMARY KEY (image_id_a, image_id_b)
+    );
+    CREATE TABLE tracks (
+        track_id     INTEGER NOT NULL,       -- 0..n_tracks-1, consistent tracks only
+        image_id     INTEGER NOT NULL,
+        feature_idx  INTEGER NOT NULL,       -- row of the image's features.keypoints
+        PRIMARY KEY (image_id, feature_idx)
+    );
+    CREATE TABLE components (
+        component_id  INTEGER PRIMARY KEY,   -- 0 = largest
+        n_images      INTEGER NOT NULL,
+        n_edges       INTEGER NOT NULL,      -- verified, track-consistent pairs inside it
+        is_place      BOOLEAN NOT NULL,      -- n_images >= min_component_images
+        status        VARCHAR NOT NULL,      -- 'pending', 'done', 'skipped' or 'failed: <reason>'
+        n_models      INTEGER NOT NULL DEFAULT 0
+    );
+    CREATE TABLE image_components (
+        image_id      INTEGER PRIMARY KEY,
+        component_id  INTEGER NOT NULL
+    );
+    CREATE TABLE unregistered (
+        image_id  INTEGER PRIMARY KEY,
+        reason    VARCHAR NOT NULL           -- 'no verified match', 'small component', 'not registered'
+    );
+    CREATE TABLE reconstructions (
+        reconstruction_id    INTEGER PRIMARY KEY,
+        component_id         INTEGER NOT NULL,
+        mapper               VARCHAR NOT NULL,   -- 'incremental' or 'global'
+        n_images             INTEGER NOT NULL,
+        n_points3d           INTEGER NOT NULL,
+        n_observations       INTEGER NOT NULL,
+        mean_reproj_error_px DOUBLE,
+        mean_track_length    DOUBLE,
+        seconds              DOUBLE,
+        -- geo-registration: enu_from_model similarity into the local ENU frame whose origin is
+        -- (ref_lat_deg, ref_lon_deg, ref_alt_m); NULL when fewer than 3 GPS photos agree.
+        geo_n_gps            INTEGER,            -- registered photos with GPS
+        geo_n_inliers        INTEGER,
+        geo_rmse_m           DOUBLE,             -- over inliers, camera centre vs GPS
+        geo_scale            DOUBLE,
+        geo_rotation         BLOB,               -- (4,) float64 qw, qx, qy, qz
+        geo_translation      BLOB,               -- (3,) float64 metres
+        ref_lat_deg          DOUBLE,
+        ref_lon_deg          DOUBLE,
+        ref_alt_m            DOUBLE,
+        run_id               INTEGER
+    );
+    CREATE TABLE cameras (
+        reconstruction_id  INTEGER NOT NULL,
+        image_id           INTEGER NOT NULL,     -- one camera per photo
+        model              VARCHAR NOT NULL,     -- COLMAP model name, e.g. SIMPLE_RADIAL
+        width              INTEGER NOT NULL,
+        height             INTEGER NOT NULL,
+        focal_px           DOUBLE NOT NULL,
+        cx_px              DOUBLE NOT NULL,      -- COLMAP convention: pixel centres at +0.5
+        cy_px              DOUBLE NOT NULL,
+        params             BLOB NOT NULL,        -- (P,) float64 COLMAP parameter vector
+        has_prior_focal    BOOLEAN NOT NULL,
+        PRIMARY KEY (reconstruction_id, image_id)
+    );
+    CREATE TABLE image_poses (
+        reconstruction_id  INTEGER NOT NULL,
+        image_id           INTEGER NOT NULL,
+        qw DOUBLE NOT NULL, qx DOUBLE NOT NULL, qy DOUBLE NOT NULL, qz DOUBLE NOT NULL,
+        tx DOUBLE NOT NULL, ty DOUBLE NOT NULL, tz DOUBLE NOT NULL,  -- cam_from_world
+        cx DOUBLE NOT NULL, cy DOUBLE NOT NULL, cz DOUBLE NOT NULL,  -- centre in model frame
+        n_points3d         INTEGER NOT NULL,
+        lat_deg            DOUBLE,               -- geo-registered camera centre
+        lon_deg            DOUBLE,
+        alt_m              DOUBLE,
+        PRIMARY KEY (reconstruction_id, image_id)
+    );
+    CREATE TABLE points3d (
+        reconstruction_id  INTEGER NOT NULL,
+        point3d_id         BIGINT NOT NULL,
+        x DOUBLE NOT NULL, y DOUBLE NOT NULL, z DOUBLE NOT NULL,
+        r UTINYINT NOT NULL, g UTINYINT NOT NULL, b UTINYINT NOT NULL,
+        error_px           DOUBLE NOT NULL,      -- mean reprojection error
+        track_id           INTEGER,              -- tracks.track_id it came from
+        n_obs              INTEGER NOT NULL,
+        PRIMARY KEY (reconstruction_id, point3d_id)
+    );
+    CREATE TABLE observations (
+        reconstruction_id  INTEGER NOT NULL,
+        point3d_id         BIGINT NOT NULL,
+        image_id           INTEGER NOT NULL,
+        feature_idx        INTEGER NOT NULL
+    );
+    """,
+]
+
+
+def ensure(store) -> None:
+    """Create or upgrade the sfm tables of ``store``."""
+    store.ensure_schema("sfm", SFM_MIGRATIONS)

@@ -1,0 +1,176 @@
+"""Feature tracks: union-find over the verified inlier matches (`placemine tracks`).
+
+A track is a connected component of the graph whose nodes are (image, feature) and whose
+edges are inlier matches. Photo Tourism (Snavely et al. 2006) removes *inconsistent* tracks,
+those holding two different features of one image: such a track cannot be one 3D point, and
+the matches that built it are unreliable. We drop them (and the matches inside them are
+then excluded from reconstruction, which reads only features that belong to a track).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from index.store import Store
+from sfm import schema
+
+_SHIFT = np.int64(1) << np.int64(32)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Settings of track building.
+
+    Parameters
+    ----------
+    min_length : int
+        Tracks seen in fewer images are dropped (2 keeps every match).
+    """
+
+    min_length: int = 2
+
+
+def make_tracks(image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, feat_b: np.ndarray,
+                min_length: int = 2) -> dict[str, np.ndarray]:
+    """Connected components of the match graph, inconsistent ones removed.
+
+    Parameters
+    ----------
+    image_a, feat_a, image_b, feat_b : (M,) integer
+        One row per inlier match: feature ``feat_a`` of image ``image_a`` matches feature
+        ``feat_b`` of image ``image_b``.
+    min_length : int
+        Minimum number of images a kept track spans.
+
+    Returns
+    -------
+    dict
+        ``track_id``, ``image_id``, ``feature_idx`` (T,) int64 — one row per track element,
+        track ids ``0..n_tracks-1`` ordered by first appearance; ``match_ok`` (M,) bool — the
+        match lies in a kept track; ``n_inconsistent`` int — tracks dropped for holding two
+        features of one image; ``n_short`` int — tracks dropped by ``min_length``.
+    """
+    ia = np.asarray(image_a, np.int64)
+    ib = np.asarray(image_b, np.int64)
+    ka = ia * _SHIFT + np.asarray(feat_a, np.int64)
+    kb = ib * _SHIFT + np.asarray(feat_b, np.int64)
+    m = len(ka)
+    empty = {"track_id": np.zeros(0, np.int64), "image_id": np.zeros(0, np.int64),
+             "feature_idx": np.zeros(0, np.int64), "match_ok": np.zeros(m, bool),
+             "n_inconsistent": 0, "n_short": 0}
+    if m == 0:
+        return empty
+    keys, inv = np.unique(np.concatenate([ka, kb]), return_inverse=True)
+    n = len(keys)
+    g = coo_matrix((np.ones(m, np.int8), (inv[:m], inv[m:])), shape=(n, n))
+    n_comp, label = connected_components(g, directed=False)
+    node_img = keys // _SHIFT
+    node_feat = keys % _SHIFT
+    # Inconsistent: a component with two nodes of one image (sort by component, image).
+    order = np.lexsort((node_img, label))
+    lab_s, img_s = label[order], node_img[order]
+    dup = (lab_s[1:] == lab_s[:-1]) & (img_s[1:] == img_s[:-1])
+    bad = np.zeros(n_comp, bool)
+    bad[lab_s[1:][dup]] = True
+    size = np.bincount(label, minlength=n_comp)  # consistent => nodes == images
+    short = (size < min_length) & ~bad
+    keep_comp = ~bad & ~short
+    keep_node = keep_comp[label]
+    # Renumber kept components 0.. in order of their first node.
+    new_id = np.full(n_comp, -1, np.int64)
+    kept = np.nonzero(keep_comp)[0]
+    new_id[kept] = np.arange(len(kept))
+    sel = np.nonzero(keep_node)[0]
+    tid = new_id[label[sel]]
+    o = np.lexsort((node_img[sel], tid))
+    return {"track_id": tid[o], "image_id": node_img[sel][o], "feature_idx": node_feat[sel][o],
+            "match_ok": keep_node[inv[:m]], "n_inconsistent": int(bad.sum()),
+            "n_short": int(short.sum())}
+
+
+def flatten_matches(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: list[np.ndarray]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pair inlier lists -> flat ``(image_a, feat_a, image_b, feat_b)`` (M,) int64 arrays."""
+    if not len(inliers):
+        z = np.zeros(0, np.int64)
+        return z, z, z, z
+    lens = np.array([len(x) for x in inliers], np.int64)
+    allm = np.concatenate([np.asarray(x, np.int64).reshape(-1, 2) for x in inliers])
+    return (np.repeat(np.asarray(image_id_a, np.int64), lens), allm[:, 0],
+            np.repeat(np.asarray(image_id_b, np.int64), lens), allm[:, 1])
+
+
+def track_length_histogram_of(track_id: np.ndarray) -> dict[int, int]:
+    """``{length: number of tracks}`` of a ``track_id`` column (one row per element)."""
+    if not len(track_id):
+        return {}
+    lengths = np.bincount(np.asarray(track_id, np.int64))
+    lengths = lengths[lengths > 0]
+    vals, cnt = np.unique(lengths, return_counts=True)
+    return {int(v): int(c) for v, c in zip(vals, cnt, strict=True)}
+
+
+# --- the adapter -------------------------------------------------------------------------------
+
+
+def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
+    """Rebuild the ``tracks`` table from the verified matches (one transaction).
+
+    Returns
+    -------
+    dict
+        ``tracks``, ``elements``, ``inconsistent`` (dropped), ``short`` (dropped),
+        ``matches_used``, ``matches_dropped``, ``seconds``.
+    """
+    from sfm.match import read_matches
+
+    schema.ensure(store)
+    t0 = time.perf_counter()
+    run = store.start_run("tracks", cfg)
+    try:
+        m = read_matches(store, verified_only=True)
+        flat = flatten_matches(m["image_id_a"], m["image_id_b"], m["inliers"])
+        tr = make_tracks(*flat, min_length=cfg.min_length)
+        with store.transaction():
+            store.con.execute("DELETE FROM tracks")
+            store.insert_arrow("tracks", pa.table({
+                "track_id": pa.array(tr["track_id"].astype(np.int32)),
+                "image_id": pa.array(tr["image_id"].astype(np.int32)),
+                "feature_idx": pa.array(tr["feature_idx"].astype(np.int32))}))
+    except BaseException:
+        store.finish_run(run, status="failed")
+        raise
+    counts = {"tracks": int(tr["track_id"].max() + 1) if len(tr["track_id"]) else 0,
+              "elements": len(tr["track_id"]), "inconsistent": tr["n_inconsistent"],
+              "short": tr["n_short"], "matches_used": int(tr["match_ok"].sum()),
+              "matches_dropped": int((~tr["match_ok"]).sum()),
+              "seconds": round(time.perf_counter() - t0, 3)}
+    store.finish_run(run, **counts)
+    return counts
+
+
+def read_tracks(store: Store, image_ids=None) -> dict[str, np.ndarray]:
+    """``track_id``, ``image_id``, ``feature_idx`` (T,) int64 (optionally of some images)."""
+    schema.ensure(store)
+    if image_ids is None:
+        rows = store.query_df("SELECT track_id, image_id, feature_idx FROM tracks ORDER BY track_id, image_id")
+    else:
+        rows = store.query_df(
+            "SELECT track_id, image_id, feature_idx FROM tracks WHERE image_id IN "
+            "(SELECT unnest(?::INTEGER[])) ORDER BY track_id, image_id", [[int(i) for i in image_ids]])
+    return {k: np.asarray(v, np.int64) for k, v in rows.items()}
+
+
+def track_length_histogram(store: Store) -> dict[int, int]:
+    """``{track length in images: number of tracks}`` (for `placemine stats`)."""
+    schema.ensure(store)
+    rows = store.con.execute(
+        "SELECT len, count(*) FROM (SELECT count(*) AS len FROM tracks GROUP BY track_id) "
+        "GROUP BY len ORDER BY len").fetchall()
+    return {int(a): int(b) for a, b in rows}

@@ -1,0 +1,267 @@
+import csv
+import os
+import shutil
+import struct
+import zlib
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from index.imageio import load_image
+from index.ingest import (
+    IngestConfig,
+    focal_px_from_exif,
+    parse_gps,
+    read_images,
+    run_ingest,
+)
+from index.store import Store
+
+
+def _jpeg(path, w=64, h=48, exif=None, mode="RGB", seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    im = Image.fromarray(a, "RGB")
+    if mode != "RGB":
+        im = im.convert(mode)
+    kw = {"quality": 90}
+    if exif is not None:
+        kw["exif"] = exif
+    im.save(path, "JPEG", **kw)
+
+
+def _gps_exif(lat, lon, alt=None, lat_ref=None, lon_ref=None, extra=None):
+    ex = Image.Exif()
+    gps = {}
+
+    def dms(x):
+        x = abs(x)
+        d = int(x)
+        m = int((x - d) * 60)
+        s = (x - d - m / 60) * 3600
+        return (Fraction(d), Fraction(m), Fraction(s).limit_denominator(10000))
+
+    if lat is not None:
+        gps[2] = dms(lat)
+        gps[1] = lat_ref if lat_ref is not None else ("N" if lat >= 0 else "S")
+    if lon is not None:
+        gps[4] = dms(lon)
+        gps[3] = lon_ref if lon_ref is not None else ("E" if lon >= 0 else "W")
+    if alt is not None:
+        gps[6] = Fraction(abs(alt)).limit_denominator(100)
+        gps[5] = 1 if alt < 0 else 0
+    if extra:
+        gps.update(extra)
+    ex[0x8825] = {k: v for k, v in gps.items() if v != ""}
+    return ex
+
+
+def _png_header_only(path, w, h):
+    def chunk(t, d):
+        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
+
+    data = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+    data += chunk(b"IDAT", zlib.compress(b"\x00" * 64)) + chunk(b"IEND", b"")
+    path.write_bytes(data)
+
+
+@pytest.fixture()
+def corpus(tmp_path):
+    root = tmp_path / "photos"
+    (root / "sub" / "deeper").mkdir(parents=True)
+    _jpeg(root / "good.jpg", exif=_gps_exif(48.8566, 2.3522, 35.0))
+    _jpeg(root / "sub" / "south_west.JPG", exif=_gps_exif(-33.8568, -151.2153, -5.0), seed=1)
+    _jpeg(root / "sub" / "deeper" / "nogps.jpeg", seed=2)
+    shutil.copy(root / "good.jpg", root / "sub" / "copy_of_good.jpg")
+    Image.fromarray(np.full((40, 50, 3), 128, np.uint8)).save(root / "plain.png")
+    Image.fromarray(np.full((40, 50, 3), 99, np.uint8)).save(root / "pic.webp")
+    Image.fromarray(np.full((40, 50, 3), 77, np.uint8)).save(root / "scan.tif")
+    # tricky but valid: CMYK JPEG, 16-bit PNG, odd UTF-8 name
+    _jpeg(root / "cmyk.jpg", mode="CMYK", seed=3)
+    Image.fromarray((np.arange(40 * 50, dtype=np.uint16).reshape(40, 50) * 30)).save(root / "deep16.png")
+    _jpeg(root / "weird name é ñ 'q' & [1].jpg", seed=4)
+    # bad files
+    _jpeg(root / "truncated.jpg", w=400, h=300, seed=5)
+    data = (root / "truncated.jpg").read_bytes()
+    (root / "truncated.jpg").write_bytes(data[: len(data) // 2])
+    (root / "empty.jpg").write_bytes(b"")
+    (root / "text.jpg").write_text("this is not a photo\n")
+    Image.new("RGB", (1, 1)).save(root / "pixel.png")
+    _png_header_only(root / "bomb.png", 60000, 60000)
+    os.symlink(root / "does-not-exist.jpg", root / "broken_link.jpg")
+    bad_name = os.fsdecode(b"caf\xe9.jpg")
+    _jpeg(os.path.join(os.fsencode(root), b"caf\xe9.jpg"), seed=6)
+    # other files are skipped
+    (root / "notes.txt").write_text("x")
+    Image.new("RGB", (20, 20)).save(root / "anim.gif")
+    return root, bad_name
+
+
+def test_bad_file_corpus(corpus, tmp_path):
+    root, _ = corpus
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, workers=1)
+        imgs = read_images(s)
+        paths = set(imgs["path"])
+        errors = dict(s.con.execute("SELECT path, reason FROM ingest_errors").fetchall())
+    assert summ.skipped_other == 2  # .txt, .gif
+    assert {"good.jpg", "sub/south_west.JPG", "sub/deeper/nogps.jpeg", "plain.png", "pic.webp",
+            "scan.tif", "cmyk.jpg", "deep16.png", "weird name é ñ 'q' & [1].jpg"} == paths
+    assert summ.duplicates == 1 and summ.new_images == 9
+    assert "truncated" in errors["truncated.jpg"]
+    assert "empty" in errors["empty.jpg"]
+    assert "not an image" in errors["text.jpg"]
+    assert "too small" in errors["pixel.png"]
+    assert "decompression bomb" in errors["bomb.png"]
+    assert "unreadable" in errors["broken_link.jpg"]
+    assert "UTF-8" in errors["caf\\xe9.jpg"]
+    assert summ.errors == len(errors) == 7
+
+
+def test_tricky_valid_files_decode(corpus, tmp_path):
+    root, _ = corpus
+    rgb, scale = load_image(root / "cmyk.jpg")
+    assert rgb.shape == (48, 64, 3) and rgb.dtype == np.uint8 and scale == 1.0
+    deep, _ = load_image(root / "deep16.png")
+    assert deep.shape == (40, 50, 3) and deep.dtype == np.uint8
+    # 16-bit values are scaled into 8 bits, not clipped: the gradient survives
+    assert deep[..., 0].max() > 200 and deep[..., 0].min() < 10 and len(np.unique(deep)) > 100
+
+
+def test_exif_values_and_duplicates(corpus, tmp_path):
+    root, _ = corpus
+    with Store(tmp_path / "db.duckdb") as s:
+        run_ingest(s, root, workers=1)
+        rows = {r[0]: r[1:] for r in s.con.execute(
+            "SELECT path, lat_deg, lon_deg, alt_m, gps_source FROM images").fetchall()}
+        paths = s.con.execute(
+            "SELECT p.path FROM image_paths p JOIN images i USING (image_id) WHERE i.path = 'good.jpg' "
+            "ORDER BY p.path").fetchall()
+    lat, lon, alt, src = rows["good.jpg"]
+    assert abs(lat - 48.8566) < 1e-6 and abs(lon - 2.3522) < 1e-6 and abs(alt - 35) < 1e-6 and src == "exif"
+    lat, lon, alt, _ = rows["sub/south_west.JPG"]
+    assert abs(lat + 33.8568) < 1e-6 and abs(lon + 151.2153) < 1e-6 and abs(alt + 5) < 1e-6
+    assert rows["sub/deeper/nogps.jpeg"][:3] == (None, None, None)
+    assert [p[0] for p in paths] == ["good.jpg", "sub/copy_of_good.jpg"]
+
+
+def test_rerun_adds_nothing_and_new_photos_only(corpus, tmp_path):
+    root, _ = corpus
+    db = tmp_path / "db.duckdb"
+    with Store(db) as s:
+        run_ingest(s, root, workers=1)
+        n_img, n_err = s.count("images"), s.count("ingest_errors")
+        again = run_ingest(s, root, workers=1)
+        assert again.new_images == 0 and s.count("images") == n_img
+        assert s.count("ingest_errors") == n_err  # errors are retried, not duplicated
+        _jpeg(root / "sub" / "later.jpg", seed=42)
+        third = run_ingest(s, root, workers=1)
+        assert third.new_images == 1 and third.already == again.already
+        assert s.count("images") == n_img + 1
+
+
+def test_parallel_ingest_same_result(corpus, tmp_path):
+    root, _ = corpus
+    with Store(tmp_path / "a.duckdb") as a, Store(tmp_path / "b.duckdb") as b:
+        run_ingest(a, root, workers=1)
+        run_ingest(b, root, workers=2)
+        q = "SELECT path, content_hash, width, height, lat_deg FROM images ORDER BY path"
+        assert a.con.execute(q).fetchall() == b.con.execute(q).fetchall()
+
+
+def test_orientation_swaps_dimensions(tmp_path):
+    root = tmp_path / "p"
+    root.mkdir()
+    ex = Image.Exif()
+    ex[0x0112] = 6  # rotate 90 CW to display
+    _jpeg(root / "rot.jpg", w=80, h=40, exif=ex)
+    with Store(tmp_path / "db.duckdb") as s:
+        run_ingest(s, root, workers=1)
+        w, h, o = s.con.execute("SELECT width, height, orientation FROM images").fetchall()[0]
+    assert (w, h, o) == (40, 80, 6)
+    a, _ = load_image(root / "rot.jpg")
+    assert a.shape[:2] == (80, 40)
+
+
+@pytest.mark.parametrize("gps, expect", [
+    ({1: "N", 2: (48.0, 53.32358, float("nan")), 3: "E", 4: (21.0, 2.59507, float("nan"))},
+     (48.888726, 21.043251)),  # Nikon: decimal minutes, 0/0 seconds
+    ({2: (10.0, 0.0, 0.0), 4: (20.0, 0.0, 0.0)}, (None, None)),  # no hemisphere refs
+    ({1: "N", 2: (95.0, 0.0, 0.0), 3: "E", 4: (20.0, 0.0, 0.0)}, (None, None)),  # out of range
+    ({1: "N", 2: (0.0, 0.0, 0.0), 3: "E", 4: (0.0, 0.0, 0.0)}, (None, None)),  # no-fix zeros
+    ({1: "S", 2: (1.0, 30.0, 0.0), 3: "W", 4: (2.0, 15.0, 0.0)}, (-1.5, -2.25)),
+    ({1: "N", 2: "garbage", 3: "E", 4: (2.0, 0.0, 0.0)}, (None, None)),
+])
+def test_parse_gps_never_wrong(gps, expect):
+    lat, lon, _ = parse_gps(gps)
+    if expect[0] is None:
+        assert lat is None and lon is None
+    else:
+        assert abs(lat - expect[0]) < 1e-5 and abs(lon - expect[1]) < 1e-5
+
+
+def test_focal_px_from_exif():
+    # focal plane: 5 mm lens, 200 px/mm sensor -> 1000 px, image at sensor resolution
+    assert abs(focal_px_from_exif(4000, 3000, 5.0, None, 2000.0, 3) - 1000.0) < 1e-9
+    # same, image downscaled 4x relative to the EXIF pixel dimensions
+    f = focal_px_from_exif(1000, 750, 5.0, None, 2000.0, 3, 4000, 3000)
+    assert abs(f - 250.0) < 1e-9
+    # 35 mm equivalent on a 3:2 frame: 36 mm across the long side
+    assert abs(focal_px_from_exif(3600, 2400, None, 36.0, None, None) - 3600.0) < 1e-6
+    assert focal_px_from_exif(640, 480, None, None, None, None) is None
+
+
+def test_gps_csv_fills_and_reports(tmp_path):
+    root = tmp_path / "p"
+    (root / "images").mkdir(parents=True)
+    _jpeg(root / "images" / "a.jpg", exif=_gps_exif(1.0, 2.0))
+    _jpeg(root / "images" / "b.jpg", seed=1)
+    gps = tmp_path / "gps.csv"
+    with open(gps, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["file", "lat_deg", "lon_deg"])
+        w.writerows([["images/a.jpg", "10.5", "-20.25"], ["images/b.jpg", "-5", "100"],
+                     ["images/missing.jpg", "1", "1"], ["images/b.jpg", "abc", "1"],
+                     ["images/a.jpg", "91", "0"]])
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, IngestConfig(gps_csv=str(gps)), workers=1)
+        rows = dict((p, (la, lo, src)) for p, la, lo, src in s.con.execute(
+            "SELECT path, lat_deg, lon_deg, gps_source FROM images").fetchall())
+    assert rows["images/a.jpg"] == (10.5, -20.25, "csv")
+    assert rows["images/b.jpg"] == (-5.0, 100.0, "csv")
+    g = summ.gps_csv
+    assert g["applied"] == 2 and g["unmatched"] == 1 and g["invalid"] == 2
+    assert any("missing.jpg" in p for p in g["problems"])
+
+
+@pytest.mark.shared
+def test_geotagged_misc_against_ground_truth(shared_data, tmp_path):
+    root = shared_data / "geotagged_misc"
+    truth = list(csv.DictReader(open(root / "gps_ground_truth.csv")))
+    with Store(tmp_path / "db.duckdb") as s:
+        run_ingest(s, root)
+        got = {p: (la, lo) for p, la, lo in s.con.execute(
+            "SELECT path, lat_deg, lon_deg FROM images").fetchall()}
+    assert len(truth) >= 50
+    for r in truth:
+        la, lo = got["images/" + r["file"]]
+        assert la is not None, r["file"]
+        assert abs(la - float(r["lat"])) < 1e-4 and abs(lo - float(r["lon"])) < 1e-4, r["file"]
+
+
+@pytest.mark.shared
+def test_index_csv_photos_and_gps(shared_data, tmp_path):
+    rows = list(csv.DictReader(open(shared_data / "INDEX.csv")))
+    with Store(tmp_path / "db.duckdb") as s:
+        run_ingest(s, shared_data, workers=2)
+        got = {p: (w, h, la, lo) for p, w, h, la, lo in s.con.execute(
+            "SELECT path, width, height, lat_deg, lon_deg FROM images").fetchall()}
+    for r in rows:
+        w, h, la, lo = got[r["relpath"]]
+        assert (w, h) == (int(r["width"]), int(r["height"])), r["relpath"]
+        if r["gps_lat"]:
+            assert abs(la - float(r["gps_lat"])) < 1e-5 and abs(lo - float(r["gps_lon"])) < 1e-5
+        else:
+            assert la is None

@@ -1,0 +1,143 @@
+import subprocess
+import sys
+import textwrap
+
+import duckdb
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from index.store import (
+    NotPlacemineError,
+    SchemaTooNewError,
+    Store,
+    StoreInUseError,
+    decode_array,
+    encode_array,
+)
+
+
+def test_new_db_has_schema_and_meta(tmp_path):
+    with Store(tmp_path / "a.duckdb") as s:
+        assert {"images", "image_paths", "ingest_errors", "runs", "schema_versions",
+                "features", "candidate_pairs"} <= set(s.tables())
+        assert s.schema_version("index") >= 2
+    # reopening applies nothing twice
+    with Store(tmp_path / "a.duckdb") as s:
+        n = s.con.execute("SELECT count(*) FROM schema_versions WHERE component='index'").fetchall()[0][0]
+        assert n == s.schema_version("index")
+
+
+def test_component_migrations_apply_in_order_once(tmp_path):
+    migs = ["CREATE TABLE t1 (x INTEGER)", "ALTER TABLE t1 ADD COLUMN y INTEGER;\nCREATE TABLE t2 (z INTEGER)"]
+    with Store(tmp_path / "a.duckdb") as s:
+        s.ensure_schema("demo", migs[:1])
+        assert s.schema_version("demo") == 1
+        s.ensure_schema("demo", migs)
+        assert s.schema_version("demo") == 2
+        s.ensure_schema("demo", migs)
+        cols = [r[0] for r in s.con.execute("DESCRIBE t1").fetchall()]
+        assert cols == ["x", "y"] and s.has_table("t2")
+
+
+def test_newer_schema_refused(tmp_path):
+    p = tmp_path / "a.duckdb"
+    with Store(p) as s:
+        s.con.execute("INSERT INTO schema_versions (component, version) VALUES ('index', 99)")
+    with pytest.raises(SchemaTooNewError, match="newer|upgrade"):
+        Store(p)
+
+
+def test_failed_migration_rolls_back(tmp_path):
+    with Store(tmp_path / "a.duckdb") as s:
+        with pytest.raises(duckdb.Error):
+            s.ensure_schema("demo", ["CREATE TABLE ok1 (x INT)", "CREATE TABLE broken ("])
+        assert s.schema_version("demo") == 0 and not s.has_table("ok1")
+
+
+def test_foreign_duckdb_and_non_duckdb_refused(tmp_path):
+    other = tmp_path / "other.duckdb"
+    con = duckdb.connect(str(other))
+    con.execute("CREATE TABLE customers (id INT)")
+    con.close()
+    with pytest.raises(NotPlacemineError, match="not a placemine database"):
+        Store(other)
+    txt = tmp_path / "notes.duckdb"
+    txt.write_text("hello, this is not a database at all\n")
+    with pytest.raises(NotPlacemineError, match="not a placemine database"):
+        Store(txt)
+
+
+def test_runs_recorded(tmp_path):
+    with Store(tmp_path / "a.duckdb") as s:
+        r = s.start_run("demo", {"k": 3})
+        s.finish_run(r, rows=5)
+        stage, status, counts, h = s.con.execute(
+            "SELECT stage, status, counts_json, config_hash FROM runs").fetchall()[0]
+        assert stage == "demo" and status == "ok" and '"rows": 5' in counts and len(h) == 16
+
+
+def test_insert_arrow_bulk_and_conflicts(tmp_path):
+    with Store(tmp_path / "a.duckdb") as s:
+        n = s.insert_arrow("ingest_errors", {"root": ["r"] * 3, "path": ["a", "b", "c"],
+                                             "reason": ["x", "y", "z"], "bytes": [1, 2, 3]})
+        assert n == 3 and s.count("ingest_errors") == 3
+        s.insert_arrow("ingest_errors", {"root": ["r"], "path": ["a"], "reason": ["new"], "bytes": [9]},
+                       on_conflict="replace")
+        assert s.con.execute("SELECT reason FROM ingest_errors WHERE path='a'").fetchall()[0][0] == "new"
+        s.insert_arrow("ingest_errors", {"root": ["r"], "path": ["b"], "reason": ["no"], "bytes": [9]},
+                       on_conflict="ignore")
+        assert s.con.execute("SELECT reason FROM ingest_errors WHERE path='b'").fetchall()[0][0] == "y"
+
+
+@settings(max_examples=40, deadline=None)
+@given(hnp.arrays(dtype=st.sampled_from([np.uint8, np.float32, np.int32, np.float64]),
+                  shape=hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=40)))
+def test_codec_round_trip(a):
+    blob = encode_array(a, a.dtype, a.shape[1:])
+    b = decode_array(blob, a.dtype, a.shape[1:])
+    assert b.dtype == a.dtype and b.shape == a.shape
+    np.testing.assert_array_equal(a, b)
+
+
+def test_codec_checks_dtype_and_shape():
+    a = np.zeros((3, 128), np.uint8)
+    with pytest.raises(ValueError, match="dtype"):
+        encode_array(a.astype(np.float32), np.uint8, (128,))
+    with pytest.raises(ValueError, match="shape"):
+        encode_array(a, np.uint8, (64,))
+    with pytest.raises(ValueError, match="whole number"):
+        decode_array(b"\x00" * 130, np.uint8, (128,))
+
+
+def test_codec_blob_through_duckdb(tmp_path):
+    a = np.random.default_rng(0).integers(0, 256, (500, 128), dtype=np.uint8)
+    con = duckdb.connect(str(tmp_path / "c.duckdb"))
+    con.execute("CREATE TABLE t (b BLOB)")
+    con.execute("INSERT INTO t VALUES (?)", [encode_array(a, np.uint8, (128,))])
+    np.testing.assert_array_equal(decode_array(con.execute("SELECT b FROM t").fetchall()[0][0], np.uint8, (128,)), a)
+
+
+def test_db_in_use_by_another_process(tmp_path):
+    p = tmp_path / "busy.duckdb"
+    Store(p).close()
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys, time
+        from index.store import Store
+        s = Store({str(p)!r})
+        print("ready", flush=True)
+        sys.stdin.readline()
+    """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "ready"
+        with pytest.raises(StoreInUseError, match="in use by another placemine process"):
+            Store(p)
+        r = subprocess.run([sys.executable, "-m", "placemine", "stats", "--db", str(p)],
+                           capture_output=True, text=True)
+        assert r.returncode != 0
+        assert "in use by another placemine process" in r.stderr
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    finally:
+        holder.communicate("\n", timeout=20)

@@ -1,0 +1,68 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+from click.testing import CliRunner
+from PIL import Image
+
+from placemine.cli import cli
+
+
+def run(*args):
+    """Run the real entry point in a subprocess: exit codes and stderr as a user sees them."""
+    return subprocess.run([sys.executable, "-m", "placemine", *args], capture_output=True, text=True)
+
+
+def test_help_lists_every_command():
+    r = run("--help")
+    assert r.returncode == 0
+    for name in ("ingest", "index", "stats", "synth"):
+        assert name in r.stdout
+    for name in cli.commands:
+        assert name in r.stdout
+        sub = run(name, "--help")
+        assert sub.returncode == 0, name
+        if name != "synth":  # synth writes photos, not a database
+            assert "--db" in sub.stdout, name
+
+
+def test_unknown_command_and_missing_folder_fail_cleanly(tmp_path):
+    r = run("frobnicate")
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    r = run("ingest", str(tmp_path / "nope"), "--db", str(tmp_path / "x.duckdb"))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_stats_on_missing_db_is_one_line(tmp_path):
+    r = run("stats", "--db", str(tmp_path / "none.duckdb"))
+    assert r.returncode == 1 and "no placemine database" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_not_a_placemine_db(tmp_path):
+    p = tmp_path / "x.duckdb"
+    p.write_text("not a db")
+    r = run("stats", "--db", str(p))
+    assert r.returncode == 1 and "not a placemine database" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_ingest_then_stats_json(tmp_path):
+    root = tmp_path / "photos"
+    root.mkdir()
+    for i in range(3):
+        a = np.random.default_rng(i).integers(0, 255, (40, 60, 3), dtype=np.uint8)
+        Image.fromarray(a).save(root / f"{i}.jpg")
+    (root / "bad.jpg").write_text("nope")
+    db = str(tmp_path / "db.duckdb")
+    r = run("ingest", str(root), "--db", db, "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["new_images"] == 3 and out["errors"] == 1 and out["images_per_s"] > 0
+    r = run("stats", "--db", db, "--json")
+    st = json.loads(r.stdout)
+    assert st["tables"]["images"] == 3 and st["ingest_error_count"] == 1
+    assert st["runs"][0]["stage"] == "ingest"
+    r = run("stats", "--db", db)
+    assert "ingest errors: 1" in r.stdout and "bad.jpg" in r.stdout
