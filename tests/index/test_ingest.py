@@ -80,7 +80,7 @@ def corpus(tmp_path):
     Image.fromarray(np.full((40, 50, 3), 77, np.uint8)).save(root / "scan.tif")
     # tricky but valid: CMYK JPEG, 16-bit PNG, odd UTF-8 name
     _jpeg(root / "cmyk.jpg", mode="CMYK", seed=3)
-    Image.fromarray((np.arange(40 * 50, dtype=np.uint16).reshape(40, 50) * 30)).save(root / "deep16.png")
+    Image.fromarray(np.arange(40 * 50, dtype=np.uint16).reshape(40, 50) * 30).save(root / "deep16.png")
     _jpeg(root / "weird name é ñ 'q' & [1].jpg", seed=4)
     # bad files
     _jpeg(root / "truncated.jpg", w=400, h=300, seed=5)

@@ -3,7 +3,6 @@ import subprocess
 import sys
 
 import numpy as np
-from click.testing import CliRunner
 from PIL import Image
 
 from placemine.cli import cli
