@@ -23,6 +23,7 @@ MIN_WORDS, MAX_WORDS = 2**12, 2**20
 # Above this many words an exact (flat) search per descriptor costs too much; HNSW keeps
 # assignment time logarithmic in the vocabulary size at a small loss in exactness.
 FLAT_MAX_WORDS = 2**14
+KMEANSPP_MAX_WORDS = 1024
 
 
 def default_n_words(n_descriptors: int) -> int:
@@ -60,6 +61,12 @@ class Vocabulary:
         HNSW search breadth (higher: closer to exact, slower).
     max_points_per_centroid : int
         faiss subsamples the training set to this many points per centroid.
+    n_redo : int
+        k-means runs from different initialisations; the best objective is kept.
+    init : {'auto', 'kmeans++', 'random'}
+        Seeding: scikit-learn's k-means++ on a sample (64 points per word) for vocabularies up
+        to 1,024 words, where random seeding often leaves two seeds in one true cluster;
+        faiss' random seeding above (k-means++ costs O(n k) there).
 
     Attributes
     ----------
@@ -72,7 +79,7 @@ class Vocabulary:
 
     def __init__(self, n_words: int = 4096, n_iter: int = 20, seed: int = 0,
                  index_kind: str = "auto", hnsw_m: int = 32, ef_search: int = 128,
-                 max_points_per_centroid: int = 256):
+                 max_points_per_centroid: int = 256, n_redo: int = 1, init: str = "auto"):
         self.n_words = n_words
         self.n_iter = n_iter
         self.seed = seed
@@ -80,6 +87,8 @@ class Vocabulary:
         self.hnsw_m = hnsw_m
         self.ef_search = ef_search
         self.max_points_per_centroid = max_points_per_centroid
+        self.n_redo = n_redo
+        self.init = init
 
     def fit(self, X: np.ndarray) -> Vocabulary:
         """Cluster descriptors.
@@ -102,13 +111,28 @@ class Vocabulary:
             raise ValueError(f"{len(X)} descriptors cannot make {self.n_words} words")
         km = faiss.Kmeans(DIM, int(self.n_words), niter=int(self.n_iter), seed=int(self.seed),
                           max_points_per_centroid=int(self.max_points_per_centroid),
-                          min_points_per_centroid=1, verbose=False)
-        km.train(X)
+                          min_points_per_centroid=1, nredo=int(self.n_redo), verbose=False)
+        init = None
+        if self._resolve_init() == "kmeans++":
+            from sklearn.cluster import kmeans_plusplus
+
+            rng = np.random.default_rng(self.seed)
+            sub = X[rng.choice(len(X), min(len(X), 64 * self.n_words), replace=False)]
+            init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
+            init = np.ascontiguousarray(init, dtype=np.float32)
+        km.train(X, init_centroids=init)
         self.centroids_ = np.ascontiguousarray(km.centroids, dtype=np.float32)
         self.inertia_ = float(km.obj[-1]) if len(km.obj) else float("nan")
         self.n_train_ = int(len(X))
         self._build_index()
         return self
+
+    def _resolve_init(self) -> str:
+        if self.init == "auto":
+            return "kmeans++" if self.n_words <= KMEANSPP_MAX_WORDS else "random"
+        if self.init not in ("kmeans++", "random"):
+            raise ValueError(f"unknown init {self.init!r}")
+        return self.init
 
     def _resolve_kind(self) -> str:
         if self.index_kind == "auto":
@@ -197,7 +221,7 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
     -------
     (M, 128) float32
     """
-    total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchone()[0])
+    total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchall()[0][0])
     if total == 0:
         return np.zeros((0, DIM), np.float32)
     frac = min(1.0, max_train / total)
@@ -223,12 +247,12 @@ def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None) 
     with store.transaction():
         # Word ids of the old vocabulary mean nothing in the new one.
         for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images"):
-            store.con.execute(f"DELETE FROM {t}")
+            store.con.execute(f"DELETE FROM {t}").fetchall()
         store.con.execute(
             "INSERT INTO vocabularies (vocab_id, n_words, dim, descriptor, index_kind, n_train, n_iter, "
             "seed, inertia, run_id) VALUES (1, ?, ?, 'rootsift', ?, ?, ?, ?, ?, ?)",
             [k, DIM, vocab.index_kind_, vocab.n_train_, vocab.n_iter, vocab.seed,
-             None if math.isnan(vocab.inertia_) else vocab.inertia_, run_id])
+             None if math.isnan(vocab.inertia_) else vocab.inertia_, run_id]).fetchall()
         store.insert_arrow("vocab_words", pa.table({
             "word_id": pa.array(np.arange(k, dtype=np.int32)), "centroid": cents}))
 
@@ -245,12 +269,13 @@ def read_vocabulary(store: Store) -> Vocabulary:
     LookupError
         When no vocabulary was built (run `placemine vocab`).
     """
-    row = store.con.execute(
+    rows = store.con.execute(
         "SELECT n_words, index_kind, n_iter, seed, n_train, inertia FROM vocabularies WHERE vocab_id = 1"
-    ).fetchone()
+    ).fetchall()
+    row = rows[0] if rows else None
     if row is None:
         raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
-    tbl = store.con.execute("SELECT centroid FROM vocab_words ORDER BY word_id").fetch_arrow_table()
+    tbl = store.con.sql("SELECT centroid FROM vocab_words ORDER BY word_id").to_arrow_table()
     col = tbl.column("centroid").combine_chunks()
     cents = np.asarray(col.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, DIM)
     if len(cents) != row[0]:
@@ -275,7 +300,7 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = T
         X = sample_descriptors(store, cfg.max_train, cfg.seed)
         if len(X) < 2:
             raise ValueError("too few descriptors for a vocabulary (run `placemine extract` first)")
-        total = int(store.con.execute("SELECT sum(n_features) FROM features").fetchone()[0])
+        total = int(store.con.execute("SELECT sum(n_features) FROM features").fetchall()[0][0])
         k = cfg.n_words or default_n_words(total)
         k = min(k, len(X))
         vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind).fit(X)

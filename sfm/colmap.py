@@ -63,7 +63,10 @@ def make_camera(spec: CameraSpec) -> pycolmap.Camera:
 
 
 def _config_name(cfg) -> str:
-    return cfg.name if hasattr(cfg, "name") else str(cfg).split(".")[-1]
+    # 4.2 returns the configuration as a plain int; older releases as the enum.
+    if hasattr(cfg, "name"):
+        return cfg.name
+    return pycolmap.TwoViewGeometryConfiguration(int(cfg)).name
 
 
 def _rigid_to_array(rig) -> np.ndarray:
@@ -149,8 +152,10 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
         One camera per photo (a photo's own intrinsics: Internet photos share none).
     keypoints : list of (N_i, 2+) float32
         Each photo's keypoints, all of them, so COLMAP point2D index == placemine feature index.
-    pairs : list of (i, j, inliers, config)
-        Verified pairs as positions into ``names``; ``inliers`` (K, 2) feature indexes.
+    pairs : list of (i, j, inliers, config, model, geometry)
+        Verified pairs as positions into ``names``; ``inliers`` (K, 2) feature indexes;
+        ``model`` 'E', 'F' or 'H' and ``geometry`` its (3, 3) matrix or None (the global
+        mapper decomposes it into a relative pose).
 
     Returns
     -------
@@ -166,9 +171,11 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
             xy = np.ascontiguousarray(np.asarray(kp, np.float32)[:, :2] + COLMAP_PX_OFFSET)
             db.write_keypoints(iid, xy)
             colmap_ids.append(iid)
-        for i, j, inl, config in pairs:
+        for i, j, inl, config, model, geometry in pairs:
             tvg = pycolmap.TwoViewGeometry()
             tvg.config = getattr(pycolmap.TwoViewGeometryConfiguration, config)
+            if geometry is not None and model in ("E", "F", "H"):
+                setattr(tvg, model, np.asarray(geometry, np.float64).reshape(3, 3))
             tvg.inlier_matches = np.ascontiguousarray(inl, dtype=np.uint32).reshape(-1, 2)
             db.write_two_view_geometry(colmap_ids[i], colmap_ids[j], tvg)
     finally:
@@ -186,6 +193,7 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
     Returns the models, largest first. Colours are not extracted here: COLMAP's reader would
     ignore EXIF orientation, so :mod:`sfm.reconstruct` samples them from placemine's decoder.
     """
+    quiet()  # glog re-reads its flags when first used in a process; set them again
     out = Path(work_dir) / "sparse"
     out.mkdir(parents=True, exist_ok=True)
     if mapper == "global":
@@ -217,6 +225,7 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
 
 def bundle_adjust(rec: pycolmap.Reconstruction, refine_focal: bool = True) -> None:
     """Global bundle adjustment of every camera, pose and point (in place)."""
+    quiet()
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = bool(refine_focal)
     opts.refine_extra_params = True
@@ -431,3 +440,39 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(3, 3) rotation of a qw, qx, qy, qz quaternion."""
     w, x, y, z = np.asarray(q, np.float64)
     return np.asarray(pycolmap.Rotation3d(np.array([x, y, z, w])).matrix(), np.float64)
+
+
+def synthesize_scene(n_images: int = 8, n_points: int = 400, width: int = 640, height: int = 480,
+                     focal_px: float = 600.0, n_noise_points: int = 20, seed: int = 0) -> dict:
+    """Correspondences of a synthetic scene without pixels (pycolmap's synthesizer; for tests).
+
+    Returns
+    -------
+    dict
+        ``keypoints`` list of (N_i, 2) float32 (placemine convention); ``point_ids`` list of
+        (N_i,) int64 (-1: no 3D point); ``cam_from_world`` (R, 7) qw..qz, tx..tz;
+        ``centres`` (R, 3); ``xyz`` (P, 3); ``point_index`` dict point id -> row of ``xyz``.
+    """
+    pycolmap.set_random_seed(int(seed))
+    opts = pycolmap.SyntheticDatasetOptions()
+    opts.num_rigs = int(n_images)
+    opts.num_cameras_per_rig = 1
+    opts.num_frames_per_rig = 1
+    opts.num_points3D = int(n_points)
+    opts.camera_width = int(width)
+    opts.camera_height = int(height)
+    opts.camera_model_id = pycolmap.CameraModelId.SIMPLE_PINHOLE
+    opts.camera_params = [float(focal_px), width / 2.0, height / 2.0]
+    opts.num_points2D_without_point3D = int(n_noise_points)
+    rec = pycolmap.synthesize_dataset(opts)
+    kps, pids, poses, centres = [], [], [], []
+    for iid in sorted(rec.images):
+        im = rec.images[iid]
+        kps.append(np.array([p.xy for p in im.points2D], np.float32).reshape(-1, 2) - COLMAP_PX_OFFSET)
+        pids.append(np.array([p.point3D_id if p.has_point3D() else -1 for p in im.points2D], np.int64))
+        poses.append(_rigid_to_array(im.cam_from_world()))
+        centres.append(np.asarray(im.projection_center(), np.float64))
+    ids = sorted(rec.points3D)
+    return {"keypoints": kps, "point_ids": pids, "cam_from_world": np.asarray(poses),
+            "centres": np.asarray(centres), "xyz": np.array([rec.points3D[i].xyz for i in ids]).reshape(-1, 3),
+            "point_index": {int(i): k for k, i in enumerate(ids)}}

@@ -303,14 +303,15 @@ def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
     dict
         ``image_id_a``, ``image_id_b``, ``n_putative``, ``n_inliers`` (P,) int64, ``verified``
         (P,) bool, ``model``, ``config`` (P,) object and, with ``with_inliers``, ``inliers``:
-        list of (K, 2) uint32 feature-index pairs.
+        list of (K, 2) uint32 feature-index pairs, and ``geometry``: list of (3, 3) float64
+        (E, F or H per ``model``) or None.
     """
     from index.store import decode_array
 
     schema.ensure(store)
     cols = "image_id_a, image_id_b, n_putative, n_inliers, verified, model, config"
     if with_inliers:
-        cols += ", inliers"
+        cols += ", inliers, geometry"
     where = "WHERE verified" if verified_only else ""
     rows = store.con.execute(f"SELECT {cols} FROM matches {where} ORDER BY image_id_a, image_id_b"
                              ).fetchnumpy()
@@ -320,4 +321,5 @@ def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
     out["config"] = np.asarray(rows["config"], object)
     if with_inliers:
         out["inliers"] = [decode_array(b, np.uint32, (2,)) for b in rows["inliers"]]
+        out["geometry"] = [None if b is None else decode_array(b, np.float64, (3,)) for b in rows["geometry"]]
     return out

@@ -1,5 +1,223 @@
-"""`placemine` subcommands of this package (filled in as the package lands)."""
+"""`placemine describe`, `placemine geolocate PHOTO`, `placemine geoloc-eval` (the geoloc package)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import click
+
+from placemine.commands.common import (
+    dask_option,
+    db_option,
+    emit,
+    is_tty,
+    json_option,
+    open_db,
+    workers_option,
+)
 
 
-def register(cli):
-    pass
+def _extra_positions(store):
+    """Camera centres of geo-registered reconstructions, when the sfm package provides them.
+
+    geoloc must not import sfm (imports flow index <- sfm, geoloc), so the CLI injects them.
+    """
+    try:
+        from sfm import read_camera_geopositions
+    except (ImportError, AttributeError):
+        try:
+            from sfm.stages import read_camera_geopositions  # where a stage module may define it
+        except (ImportError, AttributeError):
+            return None
+    try:
+        return read_camera_geopositions(store)
+    except Exception:  # noqa: BLE001 - no reconstruction yet is not an error for geolocation
+        return None
+
+
+def _kinds(value: str) -> tuple[str, ...]:
+    from geoloc.descriptors import KINDS
+
+    kinds = tuple(k.strip() for k in value.split(",") if k.strip())
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds:
+        raise click.BadParameter(f"unknown kind(s) {', '.join(bad) or '(none)'}; known: {', '.join(KINDS)}")
+    return kinds
+
+
+def _weights(value: str | None, kinds: tuple[str, ...]) -> tuple[float, ...] | None:
+    if not value:
+        return None
+    try:
+        w = tuple(float(x) for x in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"weights must be numbers, got {value!r}") from None
+    if len(w) != len(kinds) or any(x < 0 for x in w):
+        raise click.BadParameter(f"need {len(kinds)} non-negative weights (one per kind: {','.join(kinds)})")
+    return w
+
+
+def _geoloc_options(f):
+    f = click.option("--kinds", default="gist,tiny,lab", show_default=True,
+                     help="Descriptors searched (comma-separated; must have been described).")(f)
+    f = click.option("--weights", default=None, help="One weight per kind (default: all count equally).")(f)
+    f = click.option("--k", "k", type=click.IntRange(1), default=120, show_default=True,
+                     help="Neighbours for the mean-shift mode.")(f)
+    f = click.option("--bandwidth-km", type=click.FloatRange(min=0.001), default=200.0, show_default=True,
+                     help="Mean-shift kernel width on the sphere.")(f)
+    f = click.option("--weighting", type=click.Choice(["distance", "uniform"]), default="distance",
+                     show_default=True, help="Neighbour weights in the mean-shift (uniform = im2gps).")(f)
+    return f
+
+
+def _geoloc_config(kinds, weights, k, bandwidth_km, weighting):
+    from geoloc.knn import IndexConfig
+    from geoloc.locate import LocateConfig
+    from geoloc.stages import GeolocConfig
+
+    kinds_t = _kinds(kinds)
+    return GeolocConfig(index=IndexConfig(kinds=kinds_t, weights=_weights(weights, kinds_t)),
+                        locate=LocateConfig(k=k, bandwidth_km=bandwidth_km, weighting=weighting))
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("describe")
+    @db_option
+    @click.option("--kinds", default="gist,tiny,lab", show_default=True,
+                  help="Descriptors to compute: gist, gist_5x5, tiny, lab, texton, lines.")
+    @click.option("--retry-errors", is_flag=True, help="Try again photos that failed before.")
+    @workers_option
+    @dask_option
+    @json_option
+    def describe_cmd(db_path, kinds, retry_errors, workers, dask_address, as_json):
+        """Compute scene descriptors (Gist, tiny image, Lab histogram, ...) of every photo.
+
+        Resumable: photos already described are skipped.
+        """
+        from geoloc.stages import DescribeConfig, run_describe
+
+        cfg = DescribeConfig(kinds=_kinds(kinds), retry_errors=retry_errors)
+        store = open_db(db_path, must_exist=True)
+        try:
+            bar = None
+            if is_tty() and not as_json:
+                from tqdm import tqdm
+
+                bar = tqdm(desc="describe", unit="img")
+            try:
+                res = run_describe(store, cfg, workers=workers, dask_address=dask_address,
+                                   progress=bar.update if bar else None)
+            except ValueError as e:
+                raise click.ClickException(str(e)) from None
+            finally:
+                if bar:
+                    bar.close()
+        finally:
+            store.close()
+        emit(res, as_json, lambda r: (
+            f"described {r['described']} photos ({r['vectors']} descriptors, {r['images_per_s']} img/s), "
+            f"{r['skipped']} already done, {r['errors']} errors"
+            + "".join(f"\n  {s}" for s in r["error_samples"])))
+
+    @cli.command("geolocate")
+    @click.argument("photo", type=click.Path(dir_okay=False))
+    @db_option
+    @_geoloc_options
+    @click.option("--map-png", type=click.Path(dir_okay=False), default=None,
+                  help="Write the probability map over the globe as a PNG.")
+    @click.option("--geojson", type=click.Path(dir_okay=False), default=None,
+                  help="Write the estimate, neighbours and probable cells as GeoJSON.")
+    @click.option("--include-self", is_flag=True,
+                  help="Keep database photos identical to PHOTO (default: leave them out).")
+    @json_option
+    def geolocate_cmd(photo, db_path, kinds, weights, k, bandwidth_km, weighting, map_png, geojson,
+                      include_self, as_json):
+        """Estimate where PHOTO was taken from its nearest scenes in the database (im2gps)."""
+        from geoloc.stages import geolocate_photo
+        from index.store import StoreError
+
+        if not os.path.isfile(photo):
+            raise click.ClickException(f"no such photo: {photo}")
+        cfg = _geoloc_config(kinds, weights, k, bandwidth_km, weighting)
+        store = open_db(db_path, read_only=True)
+        try:
+            res = geolocate_photo(store, photo, cfg, extra_positions=_extra_positions(store),
+                                  exclude_same_file=not include_self, with_map=bool(map_png or geojson))
+        except StoreError as e:
+            raise click.ClickException(str(e)) from None
+        finally:
+            store.close()
+        prob = res.pop("prob_map", None)
+        if map_png:
+            from geoloc.geo import map_png as write_png
+
+            write_png(prob, map_png, estimate=(res["lat_deg"], res["lon_deg"]))
+        if geojson:
+            from geoloc.geo import map_geojson
+
+            gj = map_geojson(prob, {k_: res[k_] for k_ in ("lat_deg", "lon_deg", "method", "confidence")},
+                             [{"lat_deg": n["lat_deg"], "lon_deg": n["lon_deg"], "image_id": n["image_id"],
+                               "in_mode": n["in_mode"]} for n in res["neighbours"]])
+            with open(geojson, "w") as fh:
+                json.dump(gj, fh)
+        emit(res, as_json, lambda r: (
+            f"{r['lat_deg']:.5f}, {r['lon_deg']:.5f}  (kNN mean-shift, confidence {r['confidence']:.2f}, "
+            f"{r['neighbours_in_mode']}/{r['neighbours_used']} neighbours in the mode)\n"
+            f"1-NN: {r['nn1']['lat_deg']:.5f}, {r['nn1']['lon_deg']:.5f}  ({r['nn1']['path']})"))
+
+    @cli.command("geoloc-eval")
+    @db_option
+    @click.option("--holdout-fraction", type=float, default=0.1, show_default=True,
+                  help="Share of geotagged photos held out as queries.")
+    @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the hold-out draw.")
+    @click.option("--queries", "queries_file", type=click.Path(dir_okay=False), default=None,
+                  help="Text file with one images.path per line to hold out instead.")
+    @_geoloc_options
+    @json_option
+    def geoloc_eval_cmd(db_path, holdout_fraction, seed, queries_file, kinds, weights, k, bandwidth_km,
+                        weighting, as_json):
+        """Hold out geotagged photos and score 1-NN, kNN mean-shift and chance at 1/25/200/750/2500 km."""
+        from geoloc.stages import EvalConfig, run_geoloc_eval
+        from index.store import StoreError
+
+        query_paths = None
+        if queries_file is not None:
+            try:
+                with open(queries_file) as fh:
+                    query_paths = [ln.strip() for ln in fh if ln.strip() and not ln.startswith("#")]
+            except OSError as e:
+                raise click.ClickException(f"cannot read {queries_file}: {e.strerror}") from None
+            if not query_paths:
+                raise click.ClickException(f"{queries_file} lists no photo")
+        elif not 0 < holdout_fraction < 1:
+            raise click.BadParameter("must be between 0 and 1 (exclusive)", param_hint="--holdout-fraction")
+        cfg = EvalConfig(holdout_fraction=holdout_fraction, seed=seed,
+                         geoloc=_geoloc_config(kinds, weights, k, bandwidth_km, weighting))
+        store = open_db(db_path, must_exist=True)
+        try:
+            res = run_geoloc_eval(store, cfg, query_paths, extra_positions=_extra_positions(store))
+        except (StoreError, ValueError) as e:
+            raise click.ClickException(str(e)) from None
+        finally:
+            store.close()
+        if res["unmatched_queries"]:
+            u = res["unmatched_queries"]
+            click.echo(f"placemine: warning: {len(u)} listed photo(s) are not described photos with GPS "
+                       f"(e.g. {u[0]})", err=True)
+        if res["n"] == 0:
+            raise click.ClickException("no query photo to evaluate")
+        if as_json:
+            emit({k_: res[k_] for k_ in ("n", "median_km", "within_km")}, True)
+        else:
+            click.echo(_eval_table(res))
+
+
+def _eval_table(res: dict) -> str:
+    th = list(res["within_km"]["knn"])
+    lines = [f"{res['n']} queries against {res['database_size']} photos",
+             f"{'':8}" + "".join(f"{t + ' km':>10}" for t in th) + f"{'median':>12}"]
+    for m in ("knn", "1nn", "chance"):
+        lines.append(f"{m:8}" + "".join(f"{res['within_km'][m][t]:9.1f}%" for t in th)
+                     + f"{res['median_km'][m]:10.0f} km")
+    return "\n".join(lines)

@@ -1,5 +1,117 @@
-"""`placemine` subcommands of this package (filled in as the package lands)."""
+"""`placemine extract`, `placemine vocab`, `placemine retrieve`: features, vocabulary, match graph."""
+
+from __future__ import annotations
+
+import click
+
+from placemine.commands.common import dask_option, db_option, emit, is_tty, json_option, open_db, workers_option
 
 
-def register(cli):
-    pass
+def _check_workers(workers):
+    if workers is not None and workers < 1:
+        raise click.BadParameter("must be >= 1", param_hint="--workers")
+
+
+def _lines(d: dict) -> str:
+    return "\n".join(f"{k}: {v}" for k, v in d.items())
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("extract")
+    @db_option
+    @click.option("--max-image-size", type=click.IntRange(min=16), default=1600, show_default=True,
+                  help="Downscale photos so the longer side is at most this many pixels.")
+    @click.option("--max-features", type=click.IntRange(min=1), default=8192, show_default=True,
+                  help="Keypoints kept per photo (strongest first).")
+    @click.option("--extractor", type=click.Choice(["opencv-sift", "pycolmap-sift"]), default="opencv-sift",
+                  show_default=True, help="SIFT implementation.")
+    @click.option("--chunk", "chunk_images", type=click.IntRange(min=1), default=64, show_default=True,
+                  help="Photos per committed chunk.")
+    @workers_option
+    @dask_option
+    @json_option
+    def extract(db_path, max_image_size, max_features, extractor, chunk_images, workers, dask_address,
+                as_json):
+        """Extract SIFT features of every ingested photo not done yet (resumable)."""
+        from index.features import ExtractConfig, run_extract
+
+        _check_workers(workers)
+        store = open_db(db_path, must_exist=True)
+        try:
+            if store.count("images") == 0:
+                raise click.ClickException(f"no photos in {db_path} (run `placemine ingest PHOTOS` first)")
+            cfg = ExtractConfig(max_image_size=max_image_size, max_features=max_features,
+                                extractor=extractor, chunk_images=chunk_images)
+            counts = run_extract(store, cfg, workers=workers, dask_address=dask_address,
+                                 progress=is_tty() and not as_json)
+        finally:
+            store.close()
+        emit(counts, as_json, _lines)
+
+    @cli.command("vocab")
+    @db_option
+    @click.option("--words", "n_words", type=click.IntRange(min=2, max=2**20), default=None,
+                  help="Vocabulary size (default: from the collection size, 2^12..2^20).")
+    @click.option("--max-train", type=click.IntRange(min=100), default=1_000_000, show_default=True,
+                  help="Descriptors sampled for k-means.")
+    @click.option("--iterations", "n_iter", type=click.IntRange(min=1), default=20, show_default=True)
+    @click.option("--index", "index_kind", type=click.Choice(["auto", "flat", "hnsw"]), default="auto",
+                  show_default=True, help="faiss index used to assign words.")
+    @click.option("--seed", type=int, default=0, show_default=True)
+    @workers_option
+    @dask_option
+    @json_option
+    def vocab(db_path, n_words, max_train, n_iter, index_kind, seed, workers, dask_address, as_json):
+        """Build the visual vocabulary (faiss k-means on RootSIFT descriptors)."""
+        from index.vocab import VocabConfig, run_vocab
+
+        _check_workers(workers)
+        store = open_db(db_path, must_exist=True)
+        try:
+            if store.count("features") == 0:
+                raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
+            if workers:
+                import faiss
+
+                faiss.omp_set_num_threads(workers)
+            try:
+                counts = run_vocab(store, VocabConfig(n_words=n_words, max_train=max_train, n_iter=n_iter,
+                                                      seed=seed, index_kind=index_kind))
+            except ValueError as e:
+                raise click.ClickException(str(e)) from None
+        finally:
+            store.close()
+        emit(counts, as_json, _lines)
+
+    @cli.command("retrieve")
+    @db_option
+    @click.option("-k", "--k", "k", type=click.IntRange(min=1), default=20, show_default=True,
+                  help="Neighbours per photo in the match graph.")
+    @click.option("--mode", type=click.Choice(["retrieval", "exhaustive"]), default="retrieval",
+                  show_default=True, help="exhaustive: every pair (small collections, reference).")
+    @click.option("--shortlist", type=click.IntRange(min=1), default=100, show_default=True,
+                  help="Photos re-ranked by the spatial check per query.")
+    @click.option("--no-spatial", is_flag=True, help="Skip spatial re-ranking.")
+    @click.option("--query-expansion", is_flag=True, help="Average query expansion.")
+    @workers_option
+    @dask_option
+    @json_option
+    def retrieve(db_path, k, mode, shortlist, no_spatial, query_expansion, workers, dask_address, as_json):
+        """Bag of words, tf-idf inverted file and each photo's top-k -> candidate_pairs."""
+        from index.pairs import run_retrieve
+        from index.retrieval import RetrieveConfig
+
+        _check_workers(workers)
+        store = open_db(db_path, must_exist=True)
+        try:
+            if store.count("features") == 0:
+                raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
+            cfg = RetrieveConfig(k=k, mode=mode, shortlist=shortlist, spatial=not no_spatial,
+                                 query_expansion=query_expansion)
+            try:
+                counts = run_retrieve(store, cfg, progress=is_tty() and not as_json)
+            except LookupError as e:
+                raise click.ClickException(str(e).strip("'\"")) from None
+        finally:
+            store.close()
+        emit(counts, as_json, _lines)

@@ -1,0 +1,246 @@
+"""Real geolocation benchmark: Im2GPS3k as the database, held-out photos and OSV-5M as queries.
+
+    .venv/bin/python bench/geoloc_real.py [--db FILE] [--workers N] [--seed S]
+
+Protocol (honest tuning): Im2GPS3k photos are grouped by Flickr author (an author's photos are
+often near-duplicates taken the same day, so a random photo split leaks them) and the authors
+are split at random into three parts:
+
+* **tune queries** (~15 % of photos): used only to choose descriptor weights, k, the
+  neighbour weighting and the mean-shift bandwidth, against a database without either
+  query part;
+* **report queries** (~15 %): scored once, with the chosen settings, against every other
+  Im2GPS3k photo (the tune queries included);
+* the rest: database.
+
+The 121 OSV-5M street-level photos are ingested *without* GPS (so they can never enter the
+database) and scored as extra queries against the same database, GPS from their own CSV.
+
+Printed for each query set: placemine kNN (Gist + tiny + Lab [+ options], mean-shift), its own
+1-NN, the plain 16x16 tiny-image + Lab-histogram 1-NN baseline computed in the same run, and
+chance (a random database photo's GPS), at 1 / 25 / 200 / 750 / 2500 km.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from geoloc.geo import haversine_km  # noqa: E402
+from geoloc.knn import DescriptorIndex, IndexConfig  # noqa: E402
+from geoloc.locate import (  # noqa: E402
+    THRESHOLDS_KM,
+    LocateConfig,
+    chance_errors_within,
+    estimate_location,
+    within_percent,
+)
+from geoloc.stages import (  # noqa: E402
+    DescribeConfig,
+    GeoDatabase,
+    read_geo_database,
+    read_scene_descriptors,
+    run_describe,
+)
+from index.ingest import IngestConfig, run_ingest  # noqa: E402
+from index.store import Store  # noqa: E402
+
+GEO = Path(__file__).resolve().parents[2] / "shared" / "data" / "geo"
+IM2GPS = GEO / "im2gps3k"
+OSV = GEO / "osv5m_sample"
+ALL_KINDS = ("gist", "tiny", "lab", "texton", "lines", "gist_5x5")
+
+
+def neighbours(db: GeoDatabase, q: dict, cfg: IndexConfig, k: int):
+    idx = DescriptorIndex(cfg).fit({kk: db.descriptors[kk] for kk in cfg.kinds})
+    return idx.search({kk: q[kk] for kk in cfg.kinds}, k)
+
+
+def score(db: GeoDatabase, q_lat, q_lon, dist, idx, loc: LocateConfig) -> dict:
+    est = np.array([[e["lat_deg"], e["lon_deg"]] for e in (
+        estimate_location(db.lat_deg[idx[r]], db.lon_deg[idx[r]], dist[r], loc) for r in range(len(idx)))])
+    err = haversine_km(q_lat, q_lon, est[:, 0], est[:, 1])
+    return {"within": within_percent(err), "median_km": float(np.median(err))}
+
+
+def nn1(db, q_lat, q_lon, idx) -> dict:
+    err = haversine_km(q_lat, q_lon, db.lat_deg[idx[:, 0]], db.lon_deg[idx[:, 0]])
+    return {"within": within_percent(err), "median_km": float(np.median(err))}
+
+
+def table(title: str, rows: dict[str, dict]) -> str:
+    out = [title, f"{'':34}" + "".join(f"{str(t) + ' km':>9}" for t in THRESHOLDS_KM) + f"{'median':>11}"]
+    for name, r in rows.items():
+        out.append(f"{name:34}" + "".join(f"{r['within'][str(t)]:8.1f}%" for t in THRESHOLDS_KM)
+                   + f"{r['median_km']:9.0f} km")
+    return "\n".join(out)
+
+
+def objective(r: dict, base: dict) -> float:
+    # tuning target: the mean ratio to the baseline's percentage at 25 .. 2500 km (the
+    # thresholds that count), so a gain at 25 km weighs as much as one at 2500 km; +1 % keeps
+    # a threshold where the baseline scores nothing from dividing by zero
+    return float(np.mean([(r["within"][str(t)] + 1) / (base["within"][str(t)] + 1) for t in THRESHOLDS_KM[1:]]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--db", default="/tmp/placemine_geoloc_real.duckdb")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", dest="json_out", default=None, help="also write the results here")
+    args = ap.parse_args()
+    if not (IM2GPS / "gps.csv").is_file():
+        print(f"skip: {IM2GPS} is absent")
+        return
+
+    store = Store(args.db)
+    t0 = time.perf_counter()
+    run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
+    have_osv = (OSV / "gps.csv").is_file()
+    if have_osv:
+        run_ingest(store, OSV, IngestConfig(), workers=args.workers)  # no GPS: never in the database
+    t_ing = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    d = run_describe(store, DescribeConfig(kinds=ALL_KINDS), workers=args.workers)
+    print(f"ingest {t_ing:.1f} s; describe: {d['described']} photos newly described "
+          f"({d['images_per_s']} img/s, all {len(ALL_KINDS)} kinds), {d['skipped']} already done, "
+          f"{d['errors']} errors, {time.perf_counter() - t0:.1f} s")
+
+    full = read_geo_database(store, ALL_KINDS)
+    im = store.query_df("SELECT image_id, root, path FROM images")
+    root_of = {int(i): (r, p) for i, r, p in zip(im["image_id"], im["root"], im["path"], strict=True)}
+    in_im2gps = np.array([root_of[int(i)][0] == str(IM2GPS.resolve()) for i in full.image_ids])
+    full = full.subset(in_im2gps)
+    author = np.array([root_of[int(i)][1].rsplit("_", 1)[-1].removesuffix(".jpg") for i in full.image_ids])
+    authors = np.unique(author)
+    rng = np.random.default_rng(args.seed)
+    perm = rng.permutation(authors)
+    # assign authors to parts until each query part holds ~15 % of the photos
+    counts = {a: int((author == a).sum()) for a in authors}
+    part = {}
+    target = 0.15 * len(full)
+    filled = [0, 0]
+    for a in perm:
+        c = counts[a]
+        if filled[0] + c <= target * 1.05 and filled[0] < target:
+            part[a] = 0
+            filled[0] += c
+        elif filled[1] + c <= target * 1.05 and filled[1] < target:
+            part[a] = 1
+            filled[1] += c
+        else:
+            part[a] = 2
+    p = np.array([part[a] for a in author])
+    tune_q, rep_q = full.subset(p == 0), full.subset(p == 1)
+    tune_db, rep_db = full.subset(p == 2), full.subset(p != 1)
+    print(f"Im2GPS3k: {len(full)} photos, {len(authors)} authors -> tune queries {len(tune_q)}, "
+          f"report queries {len(rep_q)}; tune database {len(tune_db)}, report database {len(rep_db)}")
+
+    # --- tuning on the tune split only
+    kmax = 120
+    kind_sets = [("gist", "tiny", "lab"), ("gist", "tiny", "lab", "texton", "lines"),
+                 ("gist_5x5", "tiny", "lab", "texton", "lines")]
+    weight_sets = {3: [None, (2, 1, 1), (1, 1, 2)], 5: [None, (2, 1, 1, 1, 1), (2, 1, 2, 1, 1), (1, 1, 2, 0.5, 0.5)]}
+    loc_grid = [LocateConfig(k=k, bandwidth_km=bw, weighting=w, tau=tau, refine_km=rf)
+                for k, bw, (w, tau), rf in itertools.product(
+                    (10, 20, 40, 120), (200, 500, 1000),
+                    (("uniform", 0.0), ("distance", 0.05), ("distance", 0.15), ("distance", 0.4)),
+                    (None, 25.0))]
+    # coordinate search: the index settings first (with a few estimators), then the estimator
+    probe = [LocateConfig(k=120, bandwidth_km=200, weighting="uniform"),
+             LocateConfig(k=120, bandwidth_km=500, weighting="distance", tau=0.15)]
+    _, tb = neighbours(tune_db, tune_q.descriptors, IndexConfig(kinds=("tiny", "lab")), 1)
+    tune_base = nn1(tune_db, tune_q.lat_deg, tune_q.lon_deg, tb)
+    best = None
+    t0 = time.perf_counter()
+    n_tried = 0
+    cache = {}
+    for kinds in kind_sets:
+        for w in weight_sets[len(kinds)]:
+            icfg = IndexConfig(kinds=kinds, weights=w)
+            cache[icfg] = neighbours(tune_db, tune_q.descriptors, icfg, kmax)
+            for loc in probe:
+                r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[icfg], loc)
+                n_tried += 1
+                if best is None or objective(r, tune_base) > best[0]:
+                    best = (objective(r, tune_base), icfg, loc, r)
+    for loc in loc_grid:
+        r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[best[1]], loc)
+        n_tried += 1
+        if objective(r, tune_base) > best[0]:
+            best = (objective(r, tune_base), best[1], loc, r)
+    _, best_icfg, best_loc, best_r = best
+    print(f"tuned {n_tried} settings in {time.perf_counter() - t0:.0f} s on the tune split; chosen: "
+          f"kinds={','.join(best_icfg.kinds)} weights={best_icfg.weights} k={best_loc.k} "
+          f"bandwidth={best_loc.bandwidth_km:g} km weighting={best_loc.weighting} tau={best_loc.tau:g} "
+          f"refine={best_loc.refine_km} km "
+          f"(tune objective {best[0]:.2f})")
+
+    # --- report: chosen settings, fresh queries
+    results = {}
+    base_cfg = IndexConfig(kinds=("tiny", "lab"))
+    query_sets = [("Im2GPS3k held-out authors", rep_q.descriptors, rep_q.lat_deg, rep_q.lon_deg)]
+    if have_osv:
+        gps = {}
+        with open(OSV / "gps.csv") as fh:
+            for row in csv.DictReader(fh):
+                gps[row["file"]] = (float(row["lat_deg"]), float(row["lon_deg"]))
+        ids, desc = read_scene_descriptors(store, ALL_KINDS)
+        sel = [j for j, i in enumerate(ids) if root_of[int(i)][0] == str(OSV.resolve())
+               and root_of[int(i)][1] in gps]
+        ll = np.array([gps[root_of[int(ids[j])][1]] for j in sel])
+        query_sets.append(("OSV-5M sample (street level)", {k: v[sel] for k, v in desc.items()}, ll[:, 0], ll[:, 1]))
+        # the rule the database obeys: photos without GPS are never in it
+        assert not np.isin(ids[sel], rep_db.image_ids).any()
+    # for comparison only: a random photo split, where an author's other photos (often the
+    # same day and place) stay in the database -- closer to a collection's own photos
+    rand_q = np.zeros(len(full), bool)
+    rand_q[np.random.default_rng(args.seed + 1).choice(len(full), size=len(rep_q), replace=False)] = True
+    rand_db = full.subset(~rand_q)
+    query_sets.append(("Im2GPS3k random photos (authors shared)", full.subset(rand_q).descriptors,
+                       full.lat_deg[rand_q], full.lon_deg[rand_q]))
+    for name, qd, qlat, qlon in query_sets:
+        db = rand_db if name.startswith("Im2GPS3k random") else rep_db
+        t0 = time.perf_counter()
+        dist, idx = neighbours(db, qd, best_icfg, kmax)
+        t_q = (time.perf_counter() - t0) / len(qlat)
+        _, bidx = neighbours(db, qd, base_cfg, 1)
+        ch, ch_med = chance_errors_within(qlat, qlon, db.lat_deg, db.lon_deg)
+        rows = {
+            "placemine kNN mean-shift (tuned)": score(db, qlat, qlon, dist, idx, best_loc),
+            "placemine kNN, im2gps k=120 uniform": score(db, qlat, qlon, dist, idx,
+                                                         LocateConfig(k=120, bandwidth_km=200, weighting="uniform",
+                                                                      refine_km=None)),
+            "placemine 1-NN": nn1(db, qlat, qlon, idx),
+            "baseline tiny16+Lab 1-NN": nn1(db, qlat, qlon, bidx),
+            "chance": {"within": ch, "median_km": ch_med},
+        }
+        print()
+        print(table(f"{name}: {len(qlat)} queries, database {len(db)} ({t_q * 1000:.1f} ms/query search)", rows))
+        kn, bl = rows["placemine kNN mean-shift (tuned)"]["within"], rows["baseline tiny16+Lab 1-NN"]["within"]
+        beats = {t: kn[str(t)] > bl[str(t)] for t in THRESHOLDS_KM[1:]}
+        print("kNN beats the baseline at " + ", ".join(f"{t} km: {'yes' if b else 'NO'}" for t, b in beats.items()))
+        for c in ("placemine kNN mean-shift (tuned)", "baseline tiny16+Lab 1-NN"):
+            print(f"  {c} / chance at 750 km: {rows[c]['within']['750'] / max(ch['750'], 1e-9):.1f}x")
+        results[name] = {"n": len(qlat), "rows": rows, "beats_baseline_25km_up": beats}
+    if args.json_out:
+        with open(args.json_out, "w") as fh:
+            json.dump({"settings": {"kinds": best_icfg.kinds, "weights": best_icfg.weights,
+                                    "locate": best_loc.__dict__}, "results": results}, fh, indent=1, default=str)
+    store.close()
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "2")
+    main()

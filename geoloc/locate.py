@@ -1,0 +1,139 @@
+"""From scene neighbours to a position, and the im2gps evaluation (pure cores).
+
+im2gps (Hays & Efros 2008) answers with the GPS of the first nearest neighbour ("1-NN") or
+with the mode of the k = 120 nearest neighbours' positions found by mean-shift ("kNN"); the
+share of neighbours in the mode is a confidence. Evaluation counts the share of queries
+within 1 / 25 / 200 / 750 / 2500 km (street, city, region, country, continent) and compares
+with chance, a random database photo's position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from geoloc.geo import haversine_km, mean_shift_sphere
+
+THRESHOLDS_KM: tuple[int, ...] = (1, 25, 200, 750, 2500)
+
+
+@dataclass(frozen=True)
+class LocateConfig:
+    """How a position is read off the neighbours.
+
+    Attributes
+    ----------
+    k : neighbours used (im2gps: 120)
+    bandwidth_km : mean-shift kernel sigma on the sphere
+    weighting : 'uniform' (im2gps), or 'distance': neighbour i weighs
+        ``exp(-(d_i / d_1 - 1) / tau)`` so near-duplicates of the query dominate the mode
+    tau : softness of the 'distance' weighting
+    refine_km : after the mode is chosen, a second mean-shift of that mode's members with
+        this narrow bandwidth places the answer where they agree most closely (a wide kernel
+        picks the right region but averages a landmark's neighbours with the region's other
+        photos); None keeps the wide mode
+    """
+
+    k: int = 120
+    bandwidth_km: float = 200.0
+    weighting: str = "distance"
+    tau: float = 0.05
+    refine_km: float | None = 25.0
+
+
+def neighbour_weights(dist: np.ndarray, cfg: LocateConfig) -> np.ndarray:
+    """(k,) float64 weights of neighbours given their (ascending) combined distances."""
+    d = np.asarray(dist, np.float64)
+    if cfg.weighting == "uniform":
+        return np.ones(len(d))
+    if cfg.weighting == "distance":
+        d1 = max(float(d[0]), 1e-9)
+        return np.exp(-(d / d1 - 1.0) / max(cfg.tau, 1e-6))
+    raise ValueError(f"unknown weighting {cfg.weighting!r} (uniform, distance)")
+
+
+def estimate_location(nbr_lat_deg: np.ndarray, nbr_lon_deg: np.ndarray, nbr_dist: np.ndarray,
+                      cfg: LocateConfig = LocateConfig()) -> dict:
+    """1-NN and kNN mean-shift estimates from one query's neighbours.
+
+    Parameters
+    ----------
+    nbr_lat_deg, nbr_lon_deg : (k,) float, neighbours' positions, nearest first
+    nbr_dist : (k,) float, their combined descriptor distances (ascending)
+
+    Returns
+    -------
+    dict
+        ``lat_deg, lon_deg`` (the kNN mode), ``confidence`` (share of the neighbours' weight in
+        the mode; with uniform weights, the share of neighbours), ``neighbours_used``,
+        ``neighbours_in_mode``, ``modes``, ``nn1_lat_deg, nn1_lon_deg``, ``members`` ((k,) bool).
+    """
+    k = min(cfg.k, len(nbr_lat_deg))
+    if k == 0:
+        raise ValueError("no neighbours")
+    lat, lon, dist = (np.asarray(a, np.float64)[:k] for a in (nbr_lat_deg, nbr_lon_deg, nbr_dist))
+    w = neighbour_weights(dist, cfg)
+    mode = mean_shift_sphere(lat, lon, w, bandwidth_km=cfg.bandwidth_km)
+    out_lat, out_lon = mode.lat_deg, mode.lon_deg
+    if cfg.refine_km and cfg.refine_km < cfg.bandwidth_km and mode.members.sum() > 1:
+        fine = mean_shift_sphere(lat[mode.members], lon[mode.members], w[mode.members],
+                                 bandwidth_km=cfg.refine_km)
+        out_lat, out_lon = fine.lat_deg, fine.lon_deg
+    return {"lat_deg": out_lat, "lon_deg": out_lon, "confidence": mode.weight_share,
+            "neighbours_used": int(k), "neighbours_in_mode": int(mode.members.sum()),
+            "modes": mode.n_modes, "nn1_lat_deg": float(lat[0]), "nn1_lon_deg": float(lon[0]),
+            "members": mode.members, "weights": w}
+
+
+def chance_errors_within(q_lat: np.ndarray, q_lon: np.ndarray, db_lat: np.ndarray, db_lon: np.ndarray,
+                         thresholds_km=THRESHOLDS_KM, chunk: int = 256) -> tuple[dict, float]:
+    """Chance: the expected result of answering with a uniformly random database photo's GPS.
+
+    Computed exactly (over every query x database pair) rather than from one random draw.
+
+    Returns
+    -------
+    within : dict threshold -> percent
+    median_km : float, the median error of the random answer
+    """
+    counts = np.zeros(len(thresholds_km))
+    hist_edges = np.linspace(0, 20040, 20041)  # 1 km bins up to half the circumference
+    hist = np.zeros(len(hist_edges) - 1)
+    for s in range(0, len(q_lat), chunk):
+        d = haversine_km(np.asarray(q_lat[s:s + chunk])[:, None], np.asarray(q_lon[s:s + chunk])[:, None],
+                         db_lat[None, :], db_lon[None, :])
+        for i, t in enumerate(thresholds_km):
+            counts[i] += (d <= t).mean(axis=1).sum()
+        hist += np.histogram(d, bins=hist_edges)[0]
+    cdf = np.cumsum(hist) / max(hist.sum(), 1)
+    median = float(hist_edges[1:][np.searchsorted(cdf, 0.5)])
+    return {str(t): float(100 * counts[i] / max(len(q_lat), 1)) for i, t in enumerate(thresholds_km)}, median
+
+
+def within_percent(errors_km: np.ndarray, thresholds_km=THRESHOLDS_KM) -> dict[str, float]:
+    """Percent of errors at or below each threshold, keyed by the threshold as a string."""
+    e = np.asarray(errors_km, np.float64)
+    return {str(t): float(100 * np.mean(e <= t)) if len(e) else 0.0 for t in thresholds_km}
+
+
+def evaluation_report(errors_km: dict[str, np.ndarray], chance: tuple[dict, float]) -> dict:
+    """The ``placemine geoloc-eval --json`` document.
+
+    Parameters
+    ----------
+    errors_km : {'knn': (Q,), '1nn': (Q,)} float, per-query great-circle errors
+    chance : output of :func:`chance_errors_within`
+
+    Returns
+    -------
+    dict ``{"n", "median_km": {"knn", "1nn", "chance"}, "within_km": {"knn": {...}, "1nn": {...},
+    "chance": {...}}}``
+    """
+    n = len(errors_km["knn"])
+    return {"n": int(n),
+            "median_km": {"knn": float(np.median(errors_km["knn"])) if n else None,
+                          "1nn": float(np.median(errors_km["1nn"])) if n else None,
+                          "chance": chance[1]},
+            "within_km": {"knn": within_percent(errors_km["knn"]), "1nn": within_percent(errors_km["1nn"]),
+                          "chance": chance[0]}}

@@ -1,0 +1,471 @@
+"""Adapters between the store and the geoloc cores: describe, read, geolocate, evaluate.
+
+* :func:`run_describe` computes scene descriptors of every image that lacks them (resumable:
+  a rerun skips what is stored; chunks of images are committed one transaction each).
+* :func:`read_scene_descriptors` and :func:`read_geo_database` are the readers other packages
+  use. The geolocation database holds only photos with a position: GPS in ``images``
+  (EXIF or a GPS CSV) or, injected by the caller, camera centres of geo-registered
+  reconstructions (``extra_positions``; geoloc never imports sfm).
+* :func:`geolocate_photo` answers for one photo file; :func:`run_geoloc_eval` holds photos out
+  and scores 1-NN, kNN mean-shift and chance at 1 / 25 / 200 / 750 / 2500 km.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image
+from geoloc.geo import haversine_km
+from geoloc.knn import DescriptorIndex, IndexConfig
+from geoloc.locate import LocateConfig, chance_errors_within, estimate_location, evaluation_report
+from geoloc.schema import GEOLOC_MIGRATIONS
+from index.executor import Executor, TaskError
+from index.imageio import load_image
+from index.store import Store, StoreError, decode_array, encode_array
+
+# Photos are decoded at most this large for description: every descriptor works at 256 px on
+# the shorter side, so decoding a 24 MP photo at full size only costs time.
+DECODE_MAX_PX = 1024
+
+
+def ensure_geoloc_schema(store: Store) -> None:
+    """Create or upgrade the geoloc tables (a read-only store must already have them)."""
+    store.ensure_schema("geoloc", GEOLOC_MIGRATIONS)
+
+
+# --- describe ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DescribeConfig:
+    """Which descriptors ``placemine describe`` computes.
+
+    Attributes
+    ----------
+    kinds : keys of geoloc.descriptors.KINDS
+    chunk_images : images per committed chunk
+    retry_errors : describe again images whose earlier attempt failed
+    """
+
+    kinds: tuple[str, ...] = DEFAULT_KINDS
+    chunk_images: int = 128
+    retry_errors: bool = False
+
+
+def describe_file(item: tuple[int, str, tuple[str, ...]]) -> dict[str, np.ndarray]:
+    """Worker task: decode one photo and compute the requested descriptors.
+
+    Parameters
+    ----------
+    item : (image_id, file, kinds)
+
+    Returns
+    -------
+    dict kind -> (dims,) float32
+    """
+    _, path, kinds = item
+    image, _ = load_image(path, max_size=DECODE_MAX_PX)
+    return describe_image(image, kinds)
+
+
+def _todo(store: Store, cfg: DescribeConfig, image_ids: Sequence[int] | None) -> list[tuple[int, str, tuple]]:
+    have = store.query_df("SELECT image_id, kind FROM scene_descriptors")
+    done: dict[int, set] = {}
+    for iid, kind in zip(have["image_id"].tolist(), have["kind"].tolist(), strict=True):
+        done.setdefault(int(iid), set()).add(kind)
+    failed = set() if cfg.retry_errors else set(
+        store.query_df("SELECT image_id FROM scene_descriptor_errors")["image_id"].tolist())
+    rows = store.con.execute("SELECT image_id, root, path FROM images ORDER BY image_id").fetchall()
+    wanted = None if image_ids is None else {int(i) for i in image_ids}
+    todo = []
+    for iid, root, path in rows:
+        if (wanted is not None and iid not in wanted) or iid in failed:
+            continue
+        missing = tuple(k for k in cfg.kinds if k not in done.get(iid, ()))
+        if missing:
+            todo.append((int(iid), os.path.join(root, path), missing))
+    return todo
+
+
+def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: int | None = None,
+                 dask_address: str | None = None, image_ids: Sequence[int] | None = None,
+                 progress: Callable[[int], None] | None = None) -> dict:
+    """Compute the scene descriptors of every image that lacks them.
+
+    Parameters
+    ----------
+    store : Store (writable)
+    cfg : DescribeConfig
+    workers, dask_address : passed to :class:`index.executor.Executor`
+    image_ids : restrict to these images (default: all)
+    progress : called with the number of images finished since the last call
+
+    Returns
+    -------
+    dict
+        ``described`` (images), ``vectors`` (rows written), ``errors``, ``skipped`` (already
+        done), ``seconds``, ``images_per_s``, ``run_id``, ``error_samples`` (up to 5 lines).
+    """
+    unknown = [k for k in cfg.kinds if k not in KINDS]
+    if unknown:
+        raise ValueError(f"unknown descriptor kind(s): {', '.join(unknown)} (known: {', '.join(KINDS)})")
+    ensure_geoloc_schema(store)
+    todo = _todo(store, cfg, image_ids)
+    n_images = store.count("images") if image_ids is None else len(set(image_ids))
+    run = store.start_run("describe", cfg)
+    counts = {"described": 0, "vectors": 0, "errors": 0, "skipped": max(0, n_images - len(todo))}
+    samples: list[str] = []
+    buf_ok: list[tuple[int, dict]] = []
+    buf_err: list[tuple[int, str]] = []
+
+    def flush() -> None:
+        if not buf_ok and not buf_err:
+            return
+        ids, kinds, dims, vecs = [], [], [], []
+        for iid, res in buf_ok:
+            for k, v in res.items():
+                ids.append(iid)
+                kinds.append(k)
+                dims.append(int(v.shape[0]))
+                vecs.append(encode_array(np.asarray(v, np.float32)[None, :], np.float32, (v.shape[0],)))
+        with store.transaction():
+            if ids:
+                store.insert_arrow("scene_descriptors", {
+                    "image_id": np.asarray(ids, np.int32), "kind": kinds, "dims": np.asarray(dims, np.int32),
+                    "vector": vecs, "run_id": np.full(len(ids), run.run_id, np.int32)}, on_conflict="ignore")
+            if buf_err:
+                store.insert_arrow("scene_descriptor_errors", {
+                    "image_id": np.asarray([e[0] for e in buf_err], np.int32),
+                    "reason": [e[1] for e in buf_err]}, on_conflict="replace")
+            if buf_ok and cfg.retry_errors:
+                store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN ("
+                                  + ",".join(str(i) for i, _ in buf_ok) + ")")
+        counts["vectors"] += len(ids)
+        buf_ok.clear()
+        buf_err.clear()
+
+    import time
+
+    t0 = time.perf_counter()
+    status = "failed"
+    try:
+        for item, res in Executor(workers, dask_address).map(describe_file, todo):
+            if isinstance(res, TaskError):
+                counts["errors"] += 1
+                buf_err.append((item[0], res.message))
+                if len(samples) < 5:
+                    samples.append(f"{item[1]}: {res.message}")
+            else:
+                counts["described"] += 1
+                buf_ok.append((item[0], res))
+            if progress:
+                progress(1)
+            if len(buf_ok) + len(buf_err) >= cfg.chunk_images:
+                flush()
+        flush()
+        status = "ok"
+    finally:
+        secs = time.perf_counter() - t0
+        counts["seconds"] = round(secs, 3)
+        counts["images_per_s"] = round(counts["described"] / secs, 2) if secs > 0 and counts["described"] else 0.0
+        store.finish_run(run, status=status, **counts)
+    return {**counts, "run_id": run.run_id, "error_samples": samples}
+
+
+# --- readers ---------------------------------------------------------------------------------
+
+
+def read_scene_descriptors(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
+                           image_ids: Sequence[int] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The stored descriptors of the images that have every requested kind.
+
+    Returns
+    -------
+    image_ids : (N,) int64, ascending
+    descriptors : dict kind -> (N, dims) float32, rows aligned with ``image_ids``
+    """
+    if not store.has_table("scene_descriptors"):
+        raise StoreError(f"{store.path} has no scene descriptors; run `placemine describe` first")
+    per_kind = {}
+    for k in kinds:
+        r = store.query_df("SELECT image_id, dims, vector FROM scene_descriptors WHERE kind = ? "
+                           "ORDER BY image_id", [k])
+        per_kind[k] = r
+    common = None
+    for r in per_kind.values():
+        ids = np.asarray(r["image_id"], np.int64)
+        common = ids if common is None else np.intersect1d(common, ids)
+    if common is None:
+        common = np.zeros(0, np.int64)
+    if image_ids is not None:
+        common = np.intersect1d(common, np.asarray(list(image_ids), np.int64))
+    out = {}
+    for k, r in per_kind.items():
+        ids = np.asarray(r["image_id"], np.int64)
+        pos = np.searchsorted(ids, common)
+        d = KINDS[k]["dims"]
+        mat = np.empty((len(common), d), np.float32)
+        vecs = r["vector"]
+        for row, p in enumerate(pos):
+            mat[row] = decode_array(vecs[p], np.float32, (d,))[0]
+        out[k] = mat
+    return common, out
+
+
+@dataclass
+class GeoDatabase:
+    """The photos geolocation searches: descriptors and positions, rows aligned.
+
+    Attributes
+    ----------
+    image_ids : (N,) int64
+    lat_deg, lon_deg : (N,) float64
+    source : (N,) object, 'exif' / 'csv' (from ``images.gps_source``) or 'sfm' (injected)
+    descriptors : dict kind -> (N, d) float32
+    """
+
+    image_ids: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    source: np.ndarray
+    descriptors: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.image_ids)
+
+    def subset(self, mask: np.ndarray) -> GeoDatabase:
+        return GeoDatabase(self.image_ids[mask], self.lat_deg[mask], self.lon_deg[mask], self.source[mask],
+                           {k: v[mask] for k, v in self.descriptors.items()})
+
+
+def read_positions(store: Store, extra_positions: np.ndarray | dict | None = None) -> dict[int, tuple]:
+    """Every known photo position: ``image_id -> (lat_deg, lon_deg, source)``.
+
+    Photos with GPS in ``images`` (valid coordinates only) come first; ``extra_positions``
+    (camera centres of geo-registered reconstructions, (M, 3) image_id, lat_deg, lon_deg or a
+    dict of such arrays) fill in photos without GPS. A photo with neither is absent.
+    """
+    r = store.query_df("SELECT image_id, lat_deg, lon_deg, gps_source FROM images "
+                       "WHERE lat_deg IS NOT NULL AND lon_deg IS NOT NULL")
+    pos: dict[int, tuple] = {}
+    for iid, la, lo, src in zip(r["image_id"].tolist(), r["lat_deg"].tolist(), r["lon_deg"].tolist(),
+                                r["gps_source"].tolist(), strict=True):
+        if np.isfinite(la) and np.isfinite(lo) and abs(la) <= 90 and abs(lo) <= 180:
+            pos[int(iid)] = (float(la), float(lo), src if isinstance(src, str) else "exif")
+    if extra_positions is not None:
+        ex = extra_positions
+        if isinstance(ex, dict):
+            ex = np.column_stack([np.asarray(ex["image_id"], np.float64), np.asarray(ex["lat_deg"], np.float64),
+                                  np.asarray(ex["lon_deg"], np.float64)])
+        for iid, la, lo in np.asarray(ex, np.float64).reshape(-1, 3):
+            if int(iid) not in pos and np.isfinite(la) and np.isfinite(lo) and abs(la) <= 90 and abs(lo) <= 180:
+                pos[int(iid)] = (float(la), float(lo), "sfm")
+    return pos
+
+
+def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
+                      extra_positions: np.ndarray | dict | None = None,
+                      exclude_image_ids: Sequence[int] | None = None) -> GeoDatabase:
+    """The geolocation database: described photos that have a position.
+
+    Parameters
+    ----------
+    store : Store
+    kinds : descriptor kinds every row must have
+    extra_positions : (M, 3) float array or dict, optional (see :func:`read_positions`)
+    exclude_image_ids : photos left out (held-out queries)
+
+    Returns
+    -------
+    GeoDatabase
+    """
+    pos = read_positions(store, extra_positions)
+    ids, desc = read_scene_descriptors(store, kinds)
+    keep = np.array([int(i) in pos for i in ids], bool) if len(ids) else np.zeros(0, bool)
+    if exclude_image_ids is not None and len(ids):
+        keep &= ~np.isin(ids, np.asarray(list(exclude_image_ids), np.int64))
+    ids = ids[keep]
+    lat = np.array([pos[int(i)][0] for i in ids], np.float64)
+    lon = np.array([pos[int(i)][1] for i in ids], np.float64)
+    src = np.array([pos[int(i)][2] for i in ids], object)
+    return GeoDatabase(ids, lat, lon, src, {k: v[keep] for k, v in desc.items()})
+
+
+# --- geolocate -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GeolocConfig:
+    """Search and estimation settings of ``placemine geolocate`` and ``geoloc-eval``."""
+
+    index: IndexConfig = IndexConfig()
+    locate: LocateConfig = LocateConfig()
+
+
+def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.ndarray],
+                cfg: GeolocConfig, chunk: int = 256) -> list[dict]:
+    """Estimates (see :func:`geoloc.locate.estimate_location`) plus neighbour rows, per query."""
+    out = []
+    n = len(next(iter(queries.values())))
+    for s in range(0, n, chunk):
+        q = {k: v[s:s + chunk] for k, v in queries.items()}
+        dist, idx = index.search(q, cfg.locate.k)
+        for r in range(len(dist)):
+            ok = idx[r] >= 0
+            est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], cfg.locate)
+            est["rows"] = idx[r][ok]
+            est["dist"] = dist[r][ok]
+            out.append(est)
+    return out
+
+
+def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = GeolocConfig(),
+                    extra_positions: np.ndarray | dict | None = None, exclude_same_file: bool = True,
+                    with_map: bool = False, map_res_deg: float = 1.0) -> dict:
+    """Estimate where one photo was taken.
+
+    Parameters
+    ----------
+    store : Store (read-only is enough)
+    path : the photo file (need not be in the database)
+    cfg : GeolocConfig
+    extra_positions : injected positions, see :func:`read_positions`
+    exclude_same_file : leave out database photos with the same content (so a photo that is
+        itself in the database is located from the others, not from its own GPS)
+    with_map : also return ``prob_map`` ((180 / res, 360 / res) float64, sums to 1)
+
+    Returns
+    -------
+    dict
+        ``lat_deg, lon_deg, method ('knn-mean-shift'), confidence, neighbours_used,
+        neighbours_in_mode, nn1 {image_id, lat_deg, lon_deg, path}, database_size,
+        excluded_self, neighbours [{image_id, lat_deg, lon_deg, dist, in_mode}]`` (+ ``prob_map``).
+    """
+    from index.imageio import ImageDecodeError
+
+    try:
+        image, _ = load_image(path, max_size=DECODE_MAX_PX)
+    except (ImageDecodeError, OSError) as e:
+        raise StoreError(f"{path}: {e}") from None
+    qdesc = {k: v[None, :] for k, v in describe_image(image, cfg.index.kinds).items()}
+    exclude = []
+    if exclude_same_file:
+        import hashlib
+
+        with open(path, "rb") as fh:
+            h = hashlib.blake2b(fh.read(), digest_size=20).hexdigest()
+        exclude = store.query_df("SELECT image_id FROM images WHERE content_hash = ?", [h])["image_id"].tolist()
+    db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
+    if len(db) == 0:
+        raise StoreError("the geolocation database is empty: no described photo has GPS "
+                         "(ingest photos with GPS, then run `placemine describe`)")
+    index = DescriptorIndex(cfg.index).fit(db.descriptors)
+    est = locate_many(index, db, qdesc, cfg)[0]
+    rows = est["rows"]
+    paths = dict(store.con.execute("SELECT image_id, path FROM images WHERE image_id IN ("
+                                   + ",".join(str(int(db.image_ids[i])) for i in rows[:1]) + ")").fetchall())
+    nn1 = int(db.image_ids[rows[0]])
+    res = {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
+           "confidence": est["confidence"], "neighbours_used": est["neighbours_used"],
+           "neighbours_in_mode": est["neighbours_in_mode"], "modes": est["modes"],
+           "nn1": {"image_id": nn1, "lat_deg": est["nn1_lat_deg"], "lon_deg": est["nn1_lon_deg"],
+                   "path": paths.get(nn1)},
+           "database_size": len(db), "excluded_self": bool(exclude),
+           "neighbours": [{"image_id": int(db.image_ids[i]), "lat_deg": float(db.lat_deg[i]),
+                           "lon_deg": float(db.lon_deg[i]), "dist": float(d), "in_mode": bool(m)}
+                          for i, d, m in zip(rows, est["dist"], est["members"], strict=True)]}
+    if with_map:
+        from geoloc.geo import probability_map
+
+        res["prob_map"] = probability_map(db.lat_deg[rows], db.lon_deg[rows], est["weights"],
+                                          bandwidth_km=cfg.locate.bandwidth_km, res_deg=map_res_deg)
+    return res
+
+
+# --- evaluation ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """``placemine geoloc-eval``: which photos are held out, and the search settings."""
+
+    holdout_fraction: float = 0.1
+    seed: int = 0
+    geoloc: GeolocConfig = GeolocConfig()
+
+
+def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig) -> tuple[dict, dict]:
+    """Score 1-NN, kNN mean-shift and chance for ``query`` photos against ``db`` (pure).
+
+    Returns
+    -------
+    report : dict, see :func:`geoloc.locate.evaluation_report`
+    errors_km : {'knn': (Q,), '1nn': (Q,)} float64
+    """
+    if len(db) == 0:
+        raise ValueError("the geolocation database is empty")
+    index = DescriptorIndex(cfg.index).fit(db.descriptors)
+    ests = locate_many(index, db, query.descriptors, cfg) if len(query) else []
+    knn = np.array([[e["lat_deg"], e["lon_deg"]] for e in ests]).reshape(-1, 2)
+    nn1 = np.array([[e["nn1_lat_deg"], e["nn1_lon_deg"]] for e in ests]).reshape(-1, 2)
+    errors = {"knn": haversine_km(query.lat_deg, query.lon_deg, knn[:, 0], knn[:, 1]),
+              "1nn": haversine_km(query.lat_deg, query.lon_deg, nn1[:, 0], nn1[:, 1])}
+    chance = chance_errors_within(query.lat_deg, query.lon_deg, db.lat_deg, db.lon_deg)
+    return evaluation_report(errors, chance), errors
+
+
+def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: Sequence[str] | None = None,
+                    extra_positions: np.ndarray | dict | None = None) -> dict:
+    """Hold geotagged photos out, locate them from the rest, score at 1 / 25 / 200 / 750 / 2500 km.
+
+    Parameters
+    ----------
+    store : Store (writable: the run is recorded in ``runs``)
+    cfg : EvalConfig; ``holdout_fraction`` and ``seed`` pick queries when ``query_paths`` is None
+    query_paths : ``images.path`` values (or other known paths of a photo) to hold out
+    extra_positions : see :func:`read_positions`
+
+    Returns
+    -------
+    dict
+        The report of :func:`geoloc.locate.evaluation_report` plus ``database_size``,
+        ``unmatched_queries`` (paths that name no positioned, described photo), ``run_id``.
+    """
+    full = read_geo_database(store, cfg.geoloc.index.kinds, extra_positions)
+    if len(full) < 2:
+        raise StoreError(f"only {len(full)} described photo(s) with GPS; need at least 2 to evaluate")
+    unmatched: list[str] = []
+    if query_paths is not None:
+        rows = store.con.execute("SELECT image_id, path FROM images UNION SELECT image_id, path FROM image_paths"
+                                 ).fetchall()
+        by_path: dict[str, int] = {}
+        for iid, p in rows:
+            by_path.setdefault(p, int(iid))
+        wanted = set()
+        known = set(full.image_ids.tolist())
+        for p in query_paths:
+            iid = by_path.get(p)
+            if iid is None or iid not in known:
+                unmatched.append(p)
+            else:
+                wanted.add(iid)
+        is_q = np.isin(full.image_ids, np.asarray(sorted(wanted), np.int64))
+    else:
+        if not 0 < cfg.holdout_fraction < 1:
+            raise ValueError(f"holdout fraction must be in (0, 1), got {cfg.holdout_fraction}")
+        rng = np.random.default_rng(cfg.seed)
+        nq = max(1, round(cfg.holdout_fraction * len(full)))
+        is_q = np.zeros(len(full), bool)
+        is_q[rng.choice(len(full), size=min(nq, len(full) - 1), replace=False)] = True
+    if is_q.all():
+        raise StoreError("every photo is a query: the database would be empty")
+    run = store.start_run("geoloc-eval", cfg)
+    report, _ = evaluate_split(full.subset(~is_q), full.subset(is_q), cfg.geoloc)
+    store.finish_run(run, status="ok", n=report["n"], database=int((~is_q).sum()),
+                     median_km_knn=report["median_km"]["knn"])
+    return {**report, "database_size": int((~is_q).sum()), "unmatched_queries": unmatched,
+            "run_id": run.run_id}

@@ -1,0 +1,429 @@
+"""Bags of visual words, tf-idf weights and the inverted file.
+
+Scoring is the L2-normalised tf-idf cosine of Sivic & Zisserman (2003) with two standard
+refinements: burstiness is damped by a power-law on term frequencies (``tf_mode='sqrt'``,
+Jegou, Douze & Schmid 2009, "On the burstiness of visual elements"), and words present in
+too many images are put on a stop list (they cost the most postings and carry the least idf).
+
+:class:`InvertedFile` stores postings by word in blocks of 65,536 images so an image is a
+``uint16`` offset inside its block and a term frequency a ``uint8``: 3 bytes a posting. The
+weight of a posting is not stored; it factors into ``tf_weight(tf) * idf[word] / norm[image]``,
+the idf applied on the query side and the norm after accumulation. A query touches only the
+posting lists of its own words and accumulates with ``np.bincount`` per block.
+
+The adapter functions assign words to every extracted image (``feature_words``, ``postings``,
+committed per chunk of images, resumable) and compute ``idf`` and ``bow_images`` in SQL.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+import pyarrow as pa
+
+from index.features import iter_features, rootsift
+from index.store import Store, decode_array, encode_array
+
+TF_MODES = ("sqrt", "raw", "log", "binary")
+BLOCK = 65536  # images per block: a uint16 local image index
+
+
+def tf_weight(tf: np.ndarray, mode: str = "sqrt") -> np.ndarray:
+    """Weight of a term frequency (burstiness damping).
+
+    Parameters
+    ----------
+    tf : array of counts (>= 0)
+    mode : {'sqrt', 'raw', 'log', 'binary'}
+        ``sqrt``: tf^0.5 (Jegou et al. 2009); ``log``: 1 + ln tf; ``binary``: 1 if tf > 0.
+
+    Returns
+    -------
+    float32 array, same shape (0 where tf == 0)
+    """
+    t = np.asarray(tf, dtype=np.float32)
+    if mode == "sqrt":
+        return np.sqrt(t)
+    if mode == "raw":
+        return t
+    if mode == "log":
+        return np.where(t > 0, 1.0 + np.log(np.maximum(t, 1.0)), 0.0).astype(np.float32)
+    if mode == "binary":
+        return (t > 0).astype(np.float32)
+    raise ValueError(f"unknown tf_mode {mode!r}; choose one of {', '.join(TF_MODES)}")
+
+
+def _tf_sql(mode: str, col: str = "p.tf") -> str:
+    # The same weights as tf_weight, for the norms computed in DuckDB.
+    return {"sqrt": f"sqrt({col})", "raw": col, "log": f"(1 + ln({col}))", "binary": "1.0"}[mode]
+
+
+def bag_of_words(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct words of an image and their counts.
+
+    Parameters
+    ----------
+    words : (N,) int
+        Word of each keypoint.
+
+    Returns
+    -------
+    word_ids : (U,) int32, sorted
+    tf : (U,) float32 counts
+    """
+    w, c = np.unique(np.asarray(words, dtype=np.int64), return_counts=True)
+    return w.astype(np.int32), c.astype(np.float32)
+
+
+def stop_words(df: np.ndarray, n_images: int, max_df_fraction: float = 0.05,
+               min_df_images: int = 1000) -> np.ndarray:
+    """Words present in too many images to be worth their postings.
+
+    A word is stopped when its document frequency exceeds
+    ``max(max_df_fraction * n_images, min_df_images)``. The floor keeps small collections
+    whole: among a few hundred photos a word shared by a whole place is its best evidence.
+
+    Returns
+    -------
+    (V,) bool
+    """
+    cap = max(max_df_fraction * n_images, float(min_df_images))
+    return np.asarray(df) > cap
+
+
+def idf_weights(df: np.ndarray, n_images: int, stop: np.ndarray | None = None) -> np.ndarray:
+    """``ln(n_images / df)`` per word; 0 for unseen and stop words.
+
+    Returns
+    -------
+    (V,) float32
+    """
+    df = np.asarray(df, dtype=np.float64)
+    idf = np.where(df > 0, np.log(max(n_images, 1) / np.maximum(df, 1.0)), 0.0)
+    if stop is not None:
+        idf[stop] = 0.0
+    return idf.astype(np.float32)
+
+
+def query_weights(words: np.ndarray, tf: np.ndarray, idf: np.ndarray, tf_mode: str = "sqrt"
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The L2-normalised tf-idf vector of a bag of words, zero entries dropped.
+
+    Returns
+    -------
+    word_ids : (U,) int32
+    weights : (U,) float32, unit norm (empty if nothing scores)
+    """
+    words = np.asarray(words, dtype=np.int64)
+    w = tf_weight(tf, tf_mode) * idf[words]
+    keep = w > 0
+    words, w = words[keep], w[keep]
+    n = float(np.sqrt(np.dot(w, w)))
+    if n == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.float32)
+    return words.astype(np.int32), (w / n).astype(np.float32)
+
+
+class InvertedFile:
+    """Postings by word, in blocks of :data:`BLOCK` images; tf-idf cosine scoring.
+
+    Parameters
+    ----------
+    n_words : int
+    tf_mode : str
+        See :func:`tf_weight`.
+
+    Attributes
+    ----------
+    image_ids_ : (n,) int64
+        Image id of each slot (sorted).
+    idf_ : (V,) float32
+    norms_ : (n,) float32
+    offsets_ : list of (V + 1,) int64, one per block
+    local_ : list of (M_b,) uint16 -- image slot within the block
+    tf_ : list of (M_b,) uint8 -- term frequency (clipped at 255)
+    """
+
+    def __init__(self, n_words: int, tf_mode: str = "sqrt"):
+        if tf_mode not in TF_MODES:
+            raise ValueError(f"unknown tf_mode {tf_mode!r}")
+        self.n_words = int(n_words)
+        self.tf_mode = tf_mode
+
+    # -- building
+
+    def fit(self, word_ids: np.ndarray, slots: np.ndarray, tf: np.ndarray, image_ids: np.ndarray,
+            idf: np.ndarray | None = None, max_df_fraction: float = 0.05,
+            min_df_images: int = 1000) -> InvertedFile:
+        """Build from postings held in memory (small collections, tests).
+
+        Parameters
+        ----------
+        word_ids, slots : (M,) int
+            One posting per distinct (word, image); ``slots`` index ``image_ids``.
+        tf : (M,) float
+            Term frequencies.
+        image_ids : (n,) int
+            Sorted image ids (slot order).
+        idf : (V,) float32, optional
+            Given weights; by default computed from these postings with a stop list.
+        """
+        word_ids = np.asarray(word_ids, np.int64)
+        slots = np.asarray(slots, np.int64)
+        n = len(image_ids)
+        if idf is None:
+            df = np.bincount(word_ids, minlength=self.n_words)
+            idf = idf_weights(df, n, stop_words(df, n, max_df_fraction, min_df_images))
+        blocks = []
+        for b in range(0, max(n, 1), BLOCK):
+            sel = (slots >= b) & (slots < b + BLOCK)
+            blocks.append((word_ids[sel], slots[sel] - b, np.asarray(tf)[sel]))
+        return self.fit_blocks(blocks, image_ids, idf)
+
+    def fit_blocks(self, blocks: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                   image_ids: np.ndarray, idf: np.ndarray) -> InvertedFile:
+        """Build block by block (memory bounded by one block's postings plus the result).
+
+        Parameters
+        ----------
+        blocks : iterable of (word_ids (M,) int, local (M,) int, tf (M,) float)
+            Block ``b`` holds the postings of slots ``b * BLOCK .. (b + 1) * BLOCK - 1``,
+            ``local`` relative to the block start; any order.
+        image_ids : (n,) int
+        idf : (V,) float32
+            0 marks a word that does not score (stop or unseen): its postings are dropped.
+        """
+        self.image_ids_ = np.asarray(image_ids, dtype=np.int64)
+        self.idf_ = np.asarray(idf, dtype=np.float32)
+        n = len(self.image_ids_)
+        tfw = self._tf_table()
+        self.offsets_, self.local_, self.tf_ = [], [], []
+        norms2 = np.zeros(n, np.float64)
+        for b, (w, loc, tf) in enumerate(blocks):
+            w = np.asarray(w, np.int64)
+            loc = np.asarray(loc, np.int64)
+            tfq = np.clip(np.rint(np.asarray(tf, np.float64)), 1, 255).astype(np.uint8)
+            keep = self.idf_[w] > 0
+            w, loc, tfq = w[keep], loc[keep], tfq[keep]
+            order = np.lexsort((loc, w))
+            w, loc, tfq = w[order], loc[order], tfq[order]
+            off = np.zeros(self.n_words + 1, np.int64)
+            np.cumsum(np.bincount(w, minlength=self.n_words), out=off[1:])
+            self.offsets_.append(off)
+            self.local_.append(loc.astype(np.uint16))
+            self.tf_.append(tfq)
+            lo = b * BLOCK
+            nb = min(BLOCK, n - lo)
+            if nb > 0 and len(w):
+                norms2[lo:lo + nb] += np.bincount(loc, weights=(tfw[tfq] * self.idf_[w]) ** 2,
+                                                  minlength=nb)[:nb]
+        self.norms_ = np.sqrt(norms2).astype(np.float32)
+        return self
+
+    def _tf_table(self) -> np.ndarray:
+        return tf_weight(np.arange(256), self.tf_mode)
+
+    # -- scoring
+
+    @property
+    def n_images(self) -> int:
+        return len(self.image_ids_)
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the index arrays."""
+        arrs = [self.image_ids_, self.idf_, self.norms_, *self.offsets_, *self.local_, *self.tf_]
+        return int(sum(a.nbytes for a in arrs))
+
+    def weights(self, words: np.ndarray, tf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The query vector of a bag of words (see :func:`query_weights`)."""
+        return query_weights(words, tf, self.idf_, self.tf_mode)
+
+    def score(self, q_words: np.ndarray, q_weights: np.ndarray) -> np.ndarray:
+        """Cosine similarity of a query vector to every image.
+
+        Parameters
+        ----------
+        q_words : (U,) int
+            Distinct words of the query.
+        q_weights : (U,) float32
+            Its unit-norm tf-idf weights (:meth:`weights`).
+
+        Returns
+        -------
+        (n,) float32
+            Scores in slot order (0 for images sharing no scoring word).
+        """
+        n = self.n_images
+        out = np.zeros(n, np.float32)
+        if len(q_words) == 0:
+            return out
+        q_words = np.asarray(q_words, np.int64)
+        q_weights = np.asarray(q_weights, np.float32)
+        tfw = self._tf_table()
+        # a posting's weight is tf_weight(tf) * idf[word] / norm[image]: fold the idf into the query
+        qi = q_weights * self.idf_[q_words]
+        for b, off in enumerate(self.offsets_):
+            st = off[q_words]
+            ln = off[q_words + 1] - st
+            tot = int(ln.sum())
+            if tot == 0:
+                continue
+            # indices of the concatenated slices [st_i, st_i + ln_i) without a Python loop
+            excl = np.cumsum(ln) - ln
+            idx = np.arange(tot, dtype=np.int64) + np.repeat(st - excl, ln)
+            w = np.repeat(qi, ln) * tfw[self.tf_[b][idx]]
+            lo = b * BLOCK
+            nb = min(BLOCK, n - lo)
+            out[lo:lo + nb] = np.bincount(self.local_[b][idx], weights=w, minlength=nb)[:nb]
+        nz = self.norms_ > 0
+        out[nz] /= self.norms_[nz]
+        out[~nz] = 0.0
+        return out
+
+    def search(self, q_words: np.ndarray, q_weights: np.ndarray, k: int,
+               exclude_slot: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Top-``k`` images by cosine.
+
+        Returns
+        -------
+        slots : (k',) int64, best first (only images with a positive score)
+        scores : (k',) float32
+        """
+        s = self.score(q_words, q_weights)
+        if exclude_slot is not None:
+            s[exclude_slot] = 0.0
+        k = min(k, len(s))
+        if k <= 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.float32)
+        top = np.argpartition(-s, k - 1)[:k]
+        top = top[np.lexsort((top, -s[top]))]
+        top = top[s[top] > 0]
+        return top.astype(np.int64), s[top]
+
+
+# --- adapters ----------------------------------------------------------------------------------
+
+
+def assign_words(store: Store, vocab, chunk_images: int = 256, progress: bool = False) -> dict:
+    """Assign every extracted image's keypoints to words; write ``feature_words`` and ``postings``.
+
+    Resumable: images already in ``feature_words`` are skipped; each chunk of images is one
+    transaction (its ``feature_words`` and ``postings`` rows together).
+
+    Returns
+    -------
+    dict
+        ``images`` assigned now, ``postings`` written.
+    """
+    ids = store.query_df(
+        "SELECT image_id FROM features WHERE image_id NOT IN (SELECT image_id FROM feature_words) "
+        "ORDER BY image_id")["image_id"]
+    counts = {"images": 0, "postings": 0}
+    bar = None
+    if progress and len(ids):
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(ids), desc="words", unit="img", leave=False)
+    for s in range(0, len(ids), chunk_images):
+        part = ids[s:s + chunk_images]
+        fw_ids, fw_n, fw_blob, p_w, p_i, p_tf = [], [], [], [], [], []
+        for image_id, _, desc in iter_features(store, part, batch=chunk_images):
+            words = vocab.predict(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
+            fw_ids.append(image_id)
+            fw_n.append(len(words))
+            fw_blob.append(encode_array(words.astype(np.int32), np.int32))
+            w, tf = bag_of_words(words)
+            p_w.append(w)
+            p_i.append(np.full(len(w), image_id, np.int32))
+            p_tf.append(tf)
+        with store.transaction():
+            store.insert_arrow("feature_words", pa.table({
+                "image_id": pa.array(fw_ids, pa.int32()), "n_features": pa.array(fw_n, pa.int32()),
+                "words": pa.array(fw_blob, pa.binary())}))
+            if p_w:
+                store.insert_arrow("postings", pa.table({
+                    "word_id": pa.array(np.concatenate(p_w)), "image_id": pa.array(np.concatenate(p_i)),
+                    "tf": pa.array(np.concatenate(p_tf))}))
+        counts["images"] += len(fw_ids)
+        counts["postings"] += int(sum(len(w) for w in p_w))
+        if bar is not None:
+            bar.update(len(part))
+    if bar is not None:
+        bar.close()
+    return counts
+
+
+def compute_idf(store: Store, n_words: int, tf_mode: str = "sqrt", max_df_fraction: float = 0.05,
+                min_df_images: int = 1000) -> dict:
+    """Rewrite ``idf`` (with the stop list) and ``bow_images`` (norms) from ``postings``.
+
+    Returns
+    -------
+    dict
+        ``n_images``, ``stop_words``, ``words_seen``.
+    """
+    n_images = store.count("feature_words")
+    dfr = store.query_df("SELECT word_id, count(*) AS df FROM postings GROUP BY word_id")
+    df = np.zeros(n_words, np.int64)
+    df[dfr["word_id"].astype(np.int64)] = dfr["df"]
+    stop = stop_words(df, n_images, max_df_fraction, min_df_images)
+    idf = idf_weights(df, n_images, stop)
+    with store.transaction():
+        store.con.execute("DELETE FROM idf").fetchall()
+        store.con.execute("DELETE FROM bow_images").fetchall()
+        store.insert_arrow("idf", pa.table({
+            "word_id": pa.array(np.arange(n_words, dtype=np.int32)), "df": pa.array(df.astype(np.int32)),
+            "idf": pa.array(idf), "stop": pa.array(stop)}))
+        store.con.execute(f"""
+            INSERT INTO bow_images (image_id, n_words, norm)
+            SELECT f.image_id, coalesce(s.n_words, 0), coalesce(s.norm, 0)
+            FROM feature_words f LEFT JOIN (
+                SELECT p.image_id, count(*) AS n_words,
+                       sqrt(sum(pow({_tf_sql(tf_mode)} * i.idf, 2))) AS norm
+                FROM postings p JOIN idf i USING (word_id) GROUP BY p.image_id) s
+            USING (image_id)""").fetchall()
+    return {"n_images": n_images, "stop_words": int(stop.sum()), "words_seen": int((df > 0).sum())}
+
+
+def read_idf(store: Store) -> np.ndarray:
+    """``(V,) float32`` idf by word id (0 for stop and unseen words)."""
+    r = store.query_df("SELECT word_id, idf FROM idf ORDER BY word_id")
+    return np.asarray(r["idf"], np.float32)
+
+
+def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
+    """Load the inverted file from ``postings``/``idf``/``bow_images``, one block at a time."""
+    idf = read_idf(store)
+    image_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"],
+                           np.int64)
+
+    def blocks() -> Iterator:
+        for lo in range(0, len(image_ids), BLOCK):
+            ids = image_ids[lo:lo + BLOCK]
+            r = store.query_df("SELECT word_id, image_id, tf FROM postings WHERE image_id BETWEEN ? AND ?",
+                               [int(ids[0]), int(ids[-1])])
+            loc = np.searchsorted(ids, r["image_id"])
+            yield r["word_id"], loc, r["tf"]
+
+    return InvertedFile(len(idf), tf_mode).fit_blocks(blocks(), image_ids, idf)
+
+
+def read_feature_words(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarray]:
+    """Word of each keypoint, ``{image_id: (N,) int32}``, for the given images."""
+    ids = [int(i) for i in image_ids]
+    r = store.query_df("SELECT image_id, words FROM feature_words WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+                       [ids])
+    return {int(i): decode_array(b, np.int32) for i, b in zip(r["image_id"], r["words"], strict=True)}
+
+
+def run_bow(store: Store, vocab, tf_mode: str = "sqrt", max_df_fraction: float = 0.05,
+            min_df_images: int = 1000, chunk_images: int = 256, progress: bool = False) -> dict:
+    """Words, postings, idf and norms for the collection (the bag-of-words part of retrieve)."""
+    t0 = time.perf_counter()
+    c = assign_words(store, vocab, chunk_images=chunk_images, progress=progress)
+    c.update(compute_idf(store, len(vocab.centroids_), tf_mode, max_df_fraction, min_df_images))
+    c["seconds"] = round(time.perf_counter() - t0, 3)
+    return c

@@ -1,0 +1,418 @@
+"""Image retrieval: tf-idf shortlist, spatial re-ranking, optional average query expansion.
+
+The pipeline (Philbin et al. 2007, "Object retrieval with large vocabularies and fast
+spatial matching"; Chum et al. 2007, "Total recall"):
+
+1. score the query's bag of words against the inverted file, keep a shortlist;
+2. re-rank the shortlist by a fast geometric check of the word-matched features: each
+   correspondence (same word in both images) carries position, scale and orientation, so
+   it alone proposes a similarity transform; the hypothesis with most consistent
+   correspondences wins, then an affine fit to its inliers is re-scored (local optimisation);
+3. optionally average the tf-idf vectors of the query and its best verified results and
+   query again (average query expansion), which recovers views the query alone misses.
+
+:func:`retrieve` does this for a photo outside the collection; :class:`Retriever` is what
+:func:`index.pairs.run_retrieve` runs for every image of the collection.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import OrderedDict
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from index.bow import InvertedFile, bag_of_words, read_inverted_file
+from index.features import ExtractConfig, extract_file, rootsift
+from index.store import Store, decode_array
+
+
+@dataclass(frozen=True)
+class RetrieveConfig:
+    """Settings of retrieval and of the candidate pairs built from it.
+
+    Parameters
+    ----------
+    k : int
+        Neighbours kept per image (the pruned match graph keeps each image's top k).
+    mode : {'retrieval', 'exhaustive'}
+        ``exhaustive`` writes every pair (the reference, and fine for small collections).
+    shortlist : int
+        Images re-ranked by the spatial check (per query).
+    spatial : bool
+        Re-rank the shortlist geometrically.
+    min_inliers : int
+        Word-matched inliers for a shortlisted image to count as verified.
+    query_expansion : bool
+        Average query expansion with the verified results.
+    qe_top : int
+        Verified results averaged into the expanded query.
+    tf_mode : str
+        Burstiness damping of term frequencies (see :func:`index.bow.tf_weight`).
+    max_df_fraction, min_df_images : float, int
+        Stop list (see :func:`index.bow.stop_words`).
+    max_word_occurrence : int
+        Words occurring more often than this in either image make no correspondences in the
+        spatial check (bursts of repeated texture match everything).
+    tol_frac : float
+        Transfer error tolerance of the spatial check, as a fraction of the candidate image's
+        keypoint extent.
+    max_hypotheses : int
+        Similarity hypotheses tried per pair.
+    chunk_images : int
+        Queries per committed chunk of candidate pairs, and images per chunk of word
+        assignment.
+    cache_images : int
+        Keypoints and words of this many images are kept in memory for the spatial check.
+    seed : int
+    """
+
+    k: int = 20
+    mode: str = "retrieval"
+    shortlist: int = 100
+    spatial: bool = True
+    min_inliers: int = 12
+    query_expansion: bool = False
+    qe_top: int = 5
+    tf_mode: str = "sqrt"
+    max_df_fraction: float = 0.05
+    min_df_images: int = 1000
+    max_word_occurrence: int = 4
+    tol_frac: float = 0.02
+    max_hypotheses: int = 64
+    chunk_images: int = 256
+    cache_images: int = 4096
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.mode not in ("retrieval", "exhaustive"):
+            raise ValueError(f"unknown mode {self.mode!r}; choose 'retrieval' or 'exhaustive'")
+        if self.k < 1:
+            raise ValueError("k must be positive")
+
+
+@dataclass
+class Hit:
+    """One retrieved image.
+
+    ``score`` orders the results: spatially verified images first (``n_inliers`` + cosine),
+    the rest by their tf-idf cosine.
+    """
+
+    image_id: int
+    score: float
+    tfidf: float
+    n_inliers: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def __iter__(self):  # unpacks as (image_id, score)
+        return iter((self.image_id, self.score))
+
+
+# --- spatial verification (pure) ---------------------------------------------------------------
+
+
+def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrence: int = 4
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Feature pairs that share a visual word.
+
+    Parameters
+    ----------
+    words_a, words_b : (Na,), (Nb,) int
+        Word of each keypoint.
+    max_occurrence : int
+        Words repeated more often than this in either image are skipped.
+
+    Returns
+    -------
+    ia, ib : (P,) int64
+        Every combination of the features of a word in a with those in b.
+    """
+    wa = np.asarray(words_a, np.int64)
+    wb = np.asarray(words_b, np.int64)
+    if len(wa) == 0 or len(wb) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    oa, ob = np.argsort(wa, kind="stable"), np.argsort(wb, kind="stable")
+    ua, sa, ca = np.unique(wa[oa], return_index=True, return_counts=True)
+    ub, sb, cb = np.unique(wb[ob], return_index=True, return_counts=True)
+    common, xa, xb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
+    na, nb = ca[xa], cb[xb]
+    keep = (na <= max_occurrence) & (nb <= max_occurrence)
+    sa, sb, na, nb = sa[xa][keep], sb[xb][keep], na[keep], nb[keep]
+    npair = na * nb
+    tot = int(npair.sum())
+    if tot == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    grp = np.repeat(np.arange(len(npair)), npair)
+    t = np.arange(tot) - np.repeat(np.cumsum(npair) - npair, npair)
+    ia = oa[sa[grp] + t // nb[grp]]
+    ib = ob[sb[grp] + t % nb[grp]]
+    return ia, ib
+
+
+def _count_unique(ia: np.ndarray, ib: np.ndarray) -> int:
+    # many-to-many word matches: an inlier set counts the features it uses, not the pairs
+    return int(min(len(np.unique(ia)), len(np.unique(ib))))
+
+
+def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,
+                    max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
+                    seed: int = 0) -> int:
+    """Inliers of the best similarity (then affine) transform between two word-matched images.
+
+    Parameters
+    ----------
+    kp_a, kp_b : (N, 4) float32
+        ``x_px, y_px, scale_px, orientation_rad``.
+    words_a, words_b : (N,) int
+        Word of each keypoint.
+
+    Returns
+    -------
+    int
+        Distinct features consistent with the best transform (0 if fewer than 3 correspondences).
+    """
+    ia, ib = word_correspondences(words_a, words_b, max_occurrence)
+    P = len(ia)
+    if P < 3:
+        return 0
+    pa_ = kp_a[ia, :2].astype(np.float32)
+    pb = kp_b[ib, :2].astype(np.float32)
+    ext = kp_b[:, :2].max(axis=0) - kp_b[:, :2].min(axis=0)
+    tol = max(2.0, tol_frac * float(np.hypot(*ext)))
+    ls = np.log(np.maximum(kp_b[ib, 2], 1e-3) / np.maximum(kp_a[ia, 2], 1e-3)).astype(np.float32)
+    dth = (kp_b[ib, 3] - kp_a[ia, 3]).astype(np.float32)
+    cth, sth = np.cos(dth), np.sin(dth)
+    rng = np.random.default_rng(seed)
+    H = np.arange(P) if P <= max_hypotheses else rng.choice(P, max_hypotheses, replace=False)
+    s = np.exp(ls[H])
+    c, si = s * cth[H], s * sth[H]
+    # hypothesis h maps p -> [[c, -s], [s, c]] p + t, with t fixing its own correspondence
+    tx = pb[H, 0] - (c * pa_[H, 0] - si * pa_[H, 1])
+    ty = pb[H, 1] - (si * pa_[H, 0] + c * pa_[H, 1])
+    ex = np.outer(c, pa_[:, 0]) - np.outer(si, pa_[:, 1]) + (tx[:, None] - pb[None, :, 0])
+    ey = np.outer(si, pa_[:, 0]) + np.outer(c, pa_[:, 1]) + (ty[:, None] - pb[None, :, 1])
+    # loose scale (x2) and orientation (30 deg, via the cosine of the difference) agreement
+    cos30, ln2 = np.float32(np.cos(np.pi / 6)), np.float32(np.log(2.0))
+    ok = (ex * ex + ey * ey < tol * tol)
+    ok &= np.abs(ls[None, :] - ls[H][:, None]) < ln2
+    ok &= (np.outer(cth[H], cth) + np.outer(sth[H], sth)) > cos30
+    best = int(np.argmax(ok.sum(axis=1)))
+    inl = ok[best]
+    hb = H[best]
+    shape_ok = (np.abs(ls - ls[hb]) < ln2) & (cth * cth[hb] + sth * sth[hb] > cos30)
+    # local optimisation: an affine fit to the inliers re-scores position (perspective bends a
+    # similarity), keeping the hypothesis' scale and orientation test
+    for _ in range(2):
+        if inl.sum() < 4:
+            break
+        A = np.c_[pa_[inl], np.ones(int(inl.sum()))]
+        M, *_ = np.linalg.lstsq(A, pb[inl], rcond=None)
+        pred = np.c_[pa_, np.ones(P)] @ M
+        new = (((pred - pb) ** 2).sum(axis=1) < tol * tol) & shape_ok
+        if new.sum() <= inl.sum():
+            break
+        inl = new
+    return _count_unique(ia[inl], ib[inl])
+
+
+# --- the retriever -----------------------------------------------------------------------------
+
+
+FeatureSource = Callable[[list[int]], dict[int, tuple[np.ndarray, np.ndarray]]]
+
+
+def store_feature_source(store: Store) -> FeatureSource:
+    """Keypoints and words of collection images, read from ``features`` + ``feature_words``."""
+
+    def read(ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        r = store.query_df(
+            "SELECT f.image_id, f.keypoints, w.words FROM features f JOIN feature_words w USING (image_id) "
+            "WHERE f.image_id IN (SELECT unnest(?::INTEGER[]))", [[int(i) for i in ids]])
+        return {int(i): (decode_array(k, np.float32, (4,)), decode_array(w, np.int32))
+                for i, k, w in zip(r["image_id"], r["keypoints"], r["words"], strict=True)}
+
+    return read
+
+
+class Retriever:
+    """Query the inverted file and re-rank spatially.
+
+    Parameters
+    ----------
+    ivf : InvertedFile
+    features : callable
+        ``ids -> {image_id: (keypoints (N, 4) float32, words (N,) int32)}``.
+    cfg : RetrieveConfig
+    """
+
+    def __init__(self, ivf: InvertedFile, features: FeatureSource, cfg: RetrieveConfig = RetrieveConfig()):
+        self.ivf = ivf
+        self.features = features
+        self.cfg = cfg
+        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._slot = {int(i): s for s, i in enumerate(ivf.image_ids_)}
+
+    def prefetch(self, ids: Iterable[int]) -> None:
+        """Load keypoints and words of these images into the cache in one read."""
+        miss = [int(i) for i in ids if int(i) not in self._cache]
+        if miss:
+            for i, v in self.features(miss).items():
+                self._put(i, v)
+
+    def _put(self, i: int, v) -> None:
+        self._cache[i] = v
+        self._cache.move_to_end(i)
+        while len(self._cache) > self.cfg.cache_images:
+            self._cache.popitem(last=False)
+
+    def _get(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        self.prefetch(ids)
+        out = {}
+        for i in ids:
+            if i in self._cache:
+                self._cache.move_to_end(i)
+                out[i] = self._cache[i]
+        return out
+
+    def _vector(self, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w, tf = bag_of_words(words)
+        return self.ivf.weights(w, tf)
+
+    def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,
+              exclude_image_id: int | None = None) -> list[Hit]:
+        """Rank collection images for a query given by its keypoints and words.
+
+        Parameters
+        ----------
+        keypoints : (N, 4) float32
+        words : (N,) int32
+        k : int, optional
+            Results returned (default ``cfg.k``).
+        exclude_image_id : int, optional
+            Leave this image out (the query itself when it belongs to the collection).
+
+        Returns
+        -------
+        list of Hit, best first
+        """
+        cfg = self.cfg
+        k = k or cfg.k
+        excl = self._slot.get(int(exclude_image_id)) if exclude_image_id is not None else None
+        qw, qv = self._vector(words)
+        n_short = max(cfg.shortlist, k) if cfg.spatial else k
+        slots, cos = self.ivf.search(qw, qv, n_short, exclude_slot=excl)
+        ids = self.ivf.image_ids_[slots].astype(np.int64)
+        inl = np.zeros(len(ids), np.int64)
+        if cfg.spatial and len(ids):
+            feats = self._get([int(i) for i in ids[:cfg.shortlist]])
+            for j, i in enumerate(ids[:cfg.shortlist]):
+                f = feats.get(int(i))
+                if f is not None:
+                    inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
+                                             cfg.tol_frac, cfg.max_hypotheses, cfg.seed)
+        verified = inl >= cfg.min_inliers
+        if cfg.query_expansion and verified.any():
+            top = np.argsort(-inl, kind="stable")[:cfg.qe_top]
+            top = top[verified[top]]
+            vecs = [(qw, qv)] + [self._vector(self._get([int(ids[t])])[int(ids[t])][1]) for t in top]
+            allw = np.concatenate([v[0] for v in vecs])
+            allv = np.concatenate([v[1] for v in vecs])
+            uw, inv = np.unique(allw, return_inverse=True)
+            av = np.bincount(inv, weights=allv).astype(np.float32)
+            av /= max(float(np.linalg.norm(av)), 1e-12)
+            s2, c2 = self.ivf.search(uw, av, n_short, exclude_slot=excl)
+            # expanded scores rank everything not verified; verified keep their inliers
+            known = {int(i): j for j, i in enumerate(ids)}
+            new_ids, new_cos, new_inl = list(ids), list(cos), list(inl)
+            qe_cos = {int(self.ivf.image_ids_[s]): float(c) for s, c in zip(s2, c2, strict=True)}
+            for j, i in enumerate(new_ids):
+                if not verified[j]:
+                    new_cos[j] = max(float(new_cos[j]), qe_cos.get(int(i), 0.0))
+            for i, c in qe_cos.items():
+                if i not in known:
+                    new_ids.append(i)
+                    new_cos.append(c)
+                    new_inl.append(0)
+            ids = np.array(new_ids, np.int64)
+            cos = np.array(new_cos, np.float32)
+            inl = np.array(new_inl, np.int64)
+            verified = inl >= cfg.min_inliers
+        score = cos.astype(np.float64) + np.where(verified, inl, 0)
+        order = np.lexsort((ids, -score))[:k]
+        return [Hit(int(ids[j]), float(score[j]), float(cos[j]), int(inl[j])) for j in order]
+
+
+def open_retriever(store: Store, cfg: RetrieveConfig = RetrieveConfig()) -> Retriever:
+    """A :class:`Retriever` over the collection's stored inverted file."""
+    if store.count("bow_images") == 0:
+        raise LookupError("no inverted file in the database (run `placemine retrieve` first)")
+    return Retriever(read_inverted_file(store, cfg.tf_mode), store_feature_source(store), cfg)
+
+
+def collection_extract_config(store: Store) -> ExtractConfig:
+    """The settings the collection's features were extracted with (last ``extract`` run)."""
+    rows = store.con.execute(
+        "SELECT config_json FROM runs WHERE stage = 'extract' AND status = 'ok' ORDER BY run_id DESC LIMIT 1"
+    ).fetchall()
+    row = rows[0] if rows else None
+    if row is None:
+        return ExtractConfig()
+    d = json.loads(row[0])
+    keys = {"max_image_size", "max_features", "extractor"}
+    return ExtractConfig(**{k: v for k, v in d.items() if k in keys})
+
+
+def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,
+                      cfg: RetrieveConfig | None = None, retriever: Retriever | None = None,
+                      vocab=None) -> list[Hit]:
+    """Rank collection images for a query given as already-extracted features.
+
+    Parameters
+    ----------
+    keypoints : (N, 4) float32
+        In the query photo's oriented full-resolution pixels.
+    descriptors : (N, 128) uint8
+        SIFT descriptors.
+    k : int
+    cfg : RetrieveConfig, optional
+    retriever, vocab : optional
+        Reuse across many queries (see :func:`open_retriever`, :func:`index.vocab.read_vocabulary`).
+
+    Returns
+    -------
+    list of Hit (unpacks as ``(image_id, score)``), best first
+    """
+    from index.vocab import read_vocabulary
+
+    cfg = cfg or RetrieveConfig(k=k)
+    vocab = vocab or read_vocabulary(store)
+    retriever = retriever or open_retriever(store, cfg)
+    words = vocab.predict(rootsift(descriptors)) if len(descriptors) else np.zeros(0, np.int32)
+    return retriever.query(np.asarray(keypoints, np.float32), words, k=k)
+
+
+def retrieve(store: Store, photo_path: str | os.PathLike, k: int = 20, cfg: RetrieveConfig | None = None,
+             extract_cfg: ExtractConfig | None = None, retriever: Retriever | None = None,
+             vocab=None) -> list[Hit]:
+    """Rank collection images for a photo that is not in the collection.
+
+    The photo's features are extracted with the collection's own settings (last ``extract``
+    run) unless ``extract_cfg`` is given.
+
+    Returns
+    -------
+    list of Hit (unpacks as ``(image_id, score)``), best first
+
+    Raises
+    ------
+    index.imageio.ImageDecodeError
+        When the photo cannot be decoded.
+    LookupError
+        When the collection has no vocabulary or inverted file yet.
+    """
+    kp, desc = extract_file(photo_path, extract_cfg or collection_extract_config(store))
+    return retrieve_features(store, kp, desc, k=k, cfg=cfg, retriever=retriever, vocab=vocab)

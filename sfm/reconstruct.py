@@ -1,0 +1,437 @@
+"""One bundle-adjusted reconstruction per place (`placemine reconstruct`).
+
+The image graph of the verified, track-consistent matches is split into connected
+components; each component of at least ``min_component_images`` photos is written to its
+own COLMAP database (one camera per photo with its EXIF focal prior, all keypoints, the
+two-view geometries restricted to inliers inside consistent tracks), mapped by pycolmap
+(incremental by default, global as an option), bundle-adjusted, coloured from the photos and
+read back into DuckDB; then geo-registered where its photos carry GPS.
+
+Each component commits on its own, so an interrupted run resumes with the next component.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from index.executor import Executor, TaskError
+from index.store import Store, encode_array
+from sfm import colmap, schema
+from sfm.colmap import CameraSpec
+from sfm.components import find_components, image_graph
+from sfm.georegister import GeoConfig, georegister
+from sfm.inputs import read_image_table, read_keypoints
+from sfm.match import camera_specs, read_matches
+from sfm.tracks import _SHIFT, flatten_matches
+
+RECON_TABLES = ("reconstructions", "cameras", "image_poses", "points3d", "observations")
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """Settings of components and reconstruction.
+
+    Parameters
+    ----------
+    min_component_images : int
+        Components with at least this many photos are places (3: the smallest set a model
+        with a unique scale-free structure can come from).
+    min_edge_inliers : int
+        An image pair is an edge when this many of its inliers survive the track check.
+    mapper : {'incremental', 'global'}
+        pycolmap's incremental mapper (COLMAP) or global mapper (GLOMAP).
+    init_min_num_inliers : int
+        Inliers the initial pair needs (COLMAP: 100; lowered so small places start).
+    abs_pose_min_num_inliers : int
+        2D-3D inliers to register a further photo (COLMAP: 30).
+    color_max_size : int
+        Photos are decoded at this longer side to sample point colours.
+    seed : int
+        Mapper seed.
+    geo : GeoConfig
+        Geo-registration settings.
+    """
+
+    min_component_images: int = 3
+    min_edge_inliers: int = 15
+    mapper: str = "incremental"
+    init_min_num_inliers: int = 50
+    abs_pose_min_num_inliers: int = 20
+    color_max_size: int = 1024
+    seed: int = 0
+    geo: GeoConfig = GeoConfig()
+
+    def __post_init__(self):
+        if self.mapper not in ("incremental", "global"):
+            raise ValueError(f"unknown mapper {self.mapper!r} (incremental or global)")
+        if self.min_component_images < 2:
+            raise ValueError("min_component_images must be at least 2")
+
+
+# --- the pure core -----------------------------------------------------------------------------
+
+
+def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: list[np.ndarray],
+                     track_image: np.ndarray, track_feat: np.ndarray) -> list[np.ndarray]:
+    """Each pair's inliers restricted to matches inside consistent tracks.
+
+    Both features of an inlier lie in one track component, so checking the first feature is
+    enough: it is in ``tracks`` exactly when its track was kept.
+
+    Returns
+    -------
+    list of (K_i, 2) uint32
+    """
+    a, fa, _, _ = flatten_matches(image_id_a, image_id_b, inliers)
+    keys = np.sort(np.asarray(track_image, np.int64) * _SHIFT + np.asarray(track_feat, np.int64))
+    q = a * _SHIFT + fa
+    pos = np.searchsorted(keys, q)
+    ok = (pos < len(keys)) & (keys[np.minimum(pos, len(keys) - 1)] == q) if len(keys) else np.zeros(len(q), bool)
+    out, s = [], 0
+    for x in inliers:
+        n = len(x)
+        out.append(np.asarray(x, np.uint32).reshape(-1, 2)[ok[s:s + n]])
+        s += n
+    return out
+
+
+def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.ndarray,
+                   obs_feat: np.ndarray, obs_point: np.ndarray, n_points: int,
+                   max_size: int = 1024) -> np.ndarray:
+    """Mean RGB of each point over its observations, read through placemine's decoder.
+
+    Parameters
+    ----------
+    files : list of str, one per image position
+    keypoints : list of (N_i, 4) float32
+    obs_pos, obs_feat, obs_point : (O,) int64
+        Image position, feature index and point row of every observation.
+    n_points : int
+
+    Returns
+    -------
+    (n_points, 3) uint8 (128 grey where no photo could be read)
+    """
+    from index.imageio import ImageDecodeError, load_image
+
+    acc = np.zeros((n_points, 3), np.float64)
+    cnt = np.zeros(n_points, np.float64)
+    for p in np.unique(obs_pos):
+        sel = obs_pos == p
+        try:
+            im, scale = load_image(files[p], max_size=max_size)
+        except (ImageDecodeError, OSError):
+            continue
+        xy = keypoints[p][obs_feat[sel], :2].astype(np.float64)
+        px = np.rint((xy + 0.5) * scale - 0.5).astype(np.int64)
+        px[:, 0] = np.clip(px[:, 0], 0, im.shape[1] - 1)
+        px[:, 1] = np.clip(px[:, 1], 0, im.shape[0] - 1)
+        np.add.at(acc, obs_point[sel], im[px[:, 1], px[:, 0]].astype(np.float64))
+        np.add.at(cnt, obs_point[sel], 1.0)
+    rgb = np.full((n_points, 3), 128.0)
+    has = cnt > 0
+    rgb[has] = acc[has] / cnt[has, None]
+    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+
+
+def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
+                          pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
+                          files: list[str] | None = None, num_threads: int = -1) -> list[dict]:
+    """Map one component with pycolmap.
+
+    Parameters
+    ----------
+    names : list of str
+        Image names (``images.path``).
+    cameras : list of CameraSpec
+    keypoints : list of (N_i, 4) float32
+    pairs : list of (i, j, inliers (K, 2) uint32, config str, model str, geometry (3, 3) or None)
+        Verified edges as positions into ``names``.
+    files : list of str, optional
+        Photo files to sample point colours from (grey without).
+
+    Returns
+    -------
+    list of dict
+        One per model, largest first: :func:`sfm.colmap.reconstruction_arrays` plus ``rgb``
+        (P, 3) uint8 and ``obs_point_row`` (O,) int64 (row of ``point3d_id`` per observation).
+    """
+    with tempfile.TemporaryDirectory(prefix="placemine-sfm-") as tmp:
+        db_path = os.path.join(tmp, "database.db")
+        c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs)
+        models = colmap.run_mapper(
+            db_path, tmp, mapper=cfg.mapper, min_model_size=cfg.min_component_images,
+            min_num_matches=cfg.min_edge_inliers, seed=cfg.seed, num_threads=num_threads,
+            init_min_num_inliers=cfg.init_min_num_inliers,
+            abs_pose_min_num_inliers=cfg.abs_pose_min_num_inliers)
+        out = []
+        for rec in models:
+            arr = colmap.reconstruction_arrays(rec, c2p)
+            order = np.argsort(arr["point3d_id"], kind="stable")
+            # point3d_id from a dict is not necessarily sorted: sort the point columns.
+            for k in ("point3d_id", "xyz", "error_px"):
+                arr[k] = arr[k][order]
+            row = np.searchsorted(arr["point3d_id"], arr["obs_point3d_id"])
+            arr["obs_point_row"] = row
+            if files is not None:
+                arr["rgb"] = sample_colours(files, keypoints, arr["obs_image_pos"], arr["obs_feature_idx"],
+                                            row, len(arr["point3d_id"]), cfg.color_max_size)
+            else:
+                arr["rgb"] = np.full((len(arr["point3d_id"]), 3), 128, np.uint8)
+            out.append(arr)
+        return out
+
+
+def _reconstruct_task(item: dict) -> dict:
+    t0 = time.perf_counter()
+    models = reconstruct_component(item["names"], item["cameras"], item["keypoints"], item["pairs"],
+                                   item["cfg"], item["files"], item["num_threads"])
+    return {"models": models, "seconds": time.perf_counter() - t0}
+
+
+# --- the adapter -------------------------------------------------------------------------------
+
+
+def _edges(store: Store, cfg: ReconstructConfig) -> dict:
+    """Verified pairs with their track-consistent inliers (edges of the image graph)."""
+    from sfm.tracks import read_tracks
+
+    m = read_matches(store, verified_only=True)
+    tr = read_tracks(store)
+    inl = consistent_edges(m["image_id_a"], m["image_id_b"], m["inliers"], tr["image_id"], tr["feature_idx"])
+    n = np.array([len(x) for x in inl], np.int64)
+    keep = n >= cfg.min_edge_inliers
+    return {"image_id_a": m["image_id_a"][keep], "image_id_b": m["image_id_b"][keep],
+            "config": m["config"][keep], "model": m["model"][keep],
+            "geometry": [x for x, k in zip(m["geometry"], keep, strict=True) if k],
+            "inliers": [x for x, k in zip(inl, keep, strict=True) if k],
+            "n_inliers": n[keep]}
+
+
+def _write_components(store: Store, comp: dict, edges: dict, reset: bool) -> None:
+    img, cid = comp["image_id"], comp["component_id"]
+    place = comp["is_place"][cid]
+    deg = np.zeros(len(img), bool)
+    linked = np.isin(img, np.concatenate([edges["image_id_a"], edges["image_id_b"]]))
+    deg[linked] = True
+    reason = np.where(deg, "small component", "no verified match")
+    with store.transaction():
+        if reset:
+            for t in (*RECON_TABLES, "components", "image_components", "unregistered"):
+                store.con.execute(f"DELETE FROM {t}")
+        store.insert_arrow("components", {
+            "component_id": pa.array(np.arange(len(comp["n_images"]), dtype=np.int32)),
+            "n_images": pa.array(comp["n_images"].astype(np.int32)),
+            "n_edges": pa.array(comp["n_edges"].astype(np.int32)),
+            "is_place": pa.array(comp["is_place"]),
+            "status": ["pending" if p else "skipped" for p in comp["is_place"]],
+            "n_models": pa.array(np.zeros(len(comp["n_images"]), np.int32))})
+        store.insert_arrow("image_components", {"image_id": pa.array(img.astype(np.int32)),
+                                                "component_id": pa.array(cid.astype(np.int32))})
+        store.insert_arrow("unregistered", {"image_id": pa.array(img[~place].astype(np.int32)),
+                                            "reason": reason[~place].tolist()})
+
+
+def _same_partition(store: Store, comp: dict) -> bool:
+    old = store.query_df("SELECT image_id, component_id FROM image_components ORDER BY image_id")
+    if len(old["image_id"]) != len(comp["image_id"]):
+        return False
+    o = np.argsort(comp["image_id"])
+    return bool(np.array_equal(np.asarray(old["image_id"], np.int64), comp["image_id"][o]) and
+                np.array_equal(np.asarray(old["component_id"], np.int64), comp["component_id"][o]))
+
+
+def _write_models(store: Store, component_id: int, models: list[dict], image_ids: np.ndarray,
+                  images: dict, cfg: ReconstructConfig, run_id: int, seconds: float) -> dict:
+    """Write one component's models (and its unregistered photos) in one transaction."""
+    from sfm.tracks import read_tracks
+
+    tr = read_tracks(store, image_ids.tolist())
+    tkeys = tr["image_id"] * _SHIFT + tr["feature_idx"]
+    torder = np.argsort(tkeys)
+    tkeys, tids = tkeys[torder], tr["track_id"][torder]
+    img_row = {int(i): k for k, i in enumerate(images["image_id"])}
+    counts = {"models": 0, "registered": 0, "points3d": 0, "geo_registered": 0}
+    registered = set()
+    with store.transaction():
+        base = int(store.con.execute("SELECT coalesce(max(reconstruction_id), 0) FROM reconstructions"
+                                     ).fetchall()[0][0])
+        for k, arr in enumerate(models):
+            rid = base + 1 + k
+            iids = image_ids[arr["image_pos"]]
+            registered.update(iids.tolist())
+            rows = np.array([img_row[int(i)] for i in iids], np.int64)
+            geo = georegister(arr["centres"], images["lat_deg"][rows], images["lon_deg"][rows],
+                              images["alt_m"][rows], cfg.geo, seed=cfg.seed)
+            n_gps = int((np.isfinite(images["lat_deg"][rows]) & np.isfinite(images["lon_deg"][rows])).sum())
+            store.insert_arrow("reconstructions", {
+                "reconstruction_id": pa.array([rid], pa.int32()),
+                "component_id": pa.array([component_id], pa.int32()),
+                "mapper": [cfg.mapper], "n_images": pa.array([len(iids)], pa.int32()),
+                "n_points3d": pa.array([len(arr["point3d_id"])], pa.int32()),
+                "n_observations": pa.array([len(arr["obs_point3d_id"])], pa.int32()),
+                "mean_reproj_error_px": [arr["mean_reproj_error_px"]],
+                "mean_track_length": [arr["mean_track_length"]],
+                "seconds": [seconds if k == 0 else 0.0],
+                "geo_n_gps": pa.array([n_gps], pa.int32()),
+                "geo_n_inliers": pa.array([geo["n_inliers"] if geo else None], pa.int32()),
+                "geo_rmse_m": pa.array([geo["rmse_m"] if geo else None], pa.float64()),
+                "geo_scale": pa.array([geo["scale"] if geo else None], pa.float64()),
+                "geo_rotation": pa.array([encode_array(geo["quat"], np.float64) if geo else None], pa.binary()),
+                "geo_translation": pa.array([encode_array(geo["translation"], np.float64) if geo else None],
+                                            pa.binary()),
+                "ref_lat_deg": pa.array([geo["ref"][0] if geo else None], pa.float64()),
+                "ref_lon_deg": pa.array([geo["ref"][1] if geo else None], pa.float64()),
+                "ref_alt_m": pa.array([geo["ref"][2] if geo else None], pa.float64()),
+                "run_id": pa.array([run_id], pa.int32())})
+            r = len(iids)
+            store.insert_arrow("cameras", {
+                "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
+                "image_id": pa.array(iids.astype(np.int32)), "model": arr["camera_model"],
+                "width": pa.array(arr["width"].astype(np.int32)),
+                "height": pa.array(arr["height"].astype(np.int32)),
+                "focal_px": arr["focal_px"], "cx_px": arr["cx_px"], "cy_px": arr["cy_px"],
+                "params": pa.array([encode_array(p, np.float64) for p in arr["camera_params"]], pa.binary()),
+                "has_prior_focal": pa.array(arr["has_prior_focal"])})
+            lla = geo["lla"] if geo else np.full((r, 3), np.nan)
+            q = arr["cam_from_world"]
+            store.insert_arrow("image_poses", {
+                "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
+                "image_id": pa.array(iids.astype(np.int32)),
+                "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+                "tx": q[:, 4], "ty": q[:, 5], "tz": q[:, 6],
+                "cx": arr["centres"][:, 0], "cy": arr["centres"][:, 1], "cz": arr["centres"][:, 2],
+                "n_points3d": pa.array(arr["n_points3d"].astype(np.int32)),
+                "lat_deg": pa.array(lla[:, 0], from_pandas=True),
+                "lon_deg": pa.array(lla[:, 1], from_pandas=True),
+                "alt_m": pa.array(lla[:, 2], from_pandas=True)})
+            # Track of each point: the track of its first observation (all its observations
+            # lie in one track, since COLMAP only saw correspondences inside tracks).
+            o_img = image_ids[arr["obs_image_pos"]]
+            o_key = o_img * _SHIFT + arr["obs_feature_idx"]
+            if len(tkeys):
+                pos = np.minimum(np.searchsorted(tkeys, o_key), len(tkeys) - 1)
+                o_track = np.where(tkeys[pos] == o_key, tids[pos], -1)
+            else:
+                o_track = np.full(len(o_key), -1, np.int64)
+            n_pts = len(arr["point3d_id"])
+            first = np.full(n_pts, -1, np.int64)
+            first[arr["obs_point_row"][::-1]] = o_track[::-1]
+            n_obs = np.bincount(arr["obs_point_row"], minlength=n_pts)
+            store.insert_arrow("points3d", {
+                "reconstruction_id": pa.array(np.full(n_pts, rid, np.int32)),
+                "point3d_id": pa.array(arr["point3d_id"]),
+                "x": arr["xyz"][:, 0], "y": arr["xyz"][:, 1], "z": arr["xyz"][:, 2],
+                "r": pa.array(arr["rgb"][:, 0]), "g": pa.array(arr["rgb"][:, 1]), "b": pa.array(arr["rgb"][:, 2]),
+                "error_px": arr["error_px"],
+                "track_id": pa.array(np.where(first >= 0, first, 0).astype(np.int32), mask=first < 0),
+                "n_obs": pa.array(n_obs.astype(np.int32))})
+            store.insert_arrow("observations", {
+                "reconstruction_id": pa.array(np.full(len(o_img), rid, np.int32)),
+                "point3d_id": pa.array(arr["obs_point3d_id"]),
+                "image_id": pa.array(o_img.astype(np.int32)),
+                "feature_idx": pa.array(arr["obs_feature_idx"].astype(np.int32))})
+            counts["models"] += 1
+            counts["points3d"] += n_pts
+            counts["geo_registered"] += int(geo is not None)
+        missing = [int(i) for i in image_ids if int(i) not in registered]
+        store.insert_arrow("unregistered", {"image_id": pa.array(missing, pa.int32()),
+                                            "reason": ["not registered"] * len(missing)},
+                           on_conflict="replace")
+        store.con.execute("UPDATE components SET status = 'done', n_models = ? WHERE component_id = ?",
+                          [len(models), component_id])
+    counts["registered"] = len(registered)
+    return counts
+
+
+def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
+                    workers: int | None = None, dask_address: str | None = None,
+                    progress: bool = False, redo: bool = False) -> dict:
+    """Components of the image graph, then one reconstruction per place.
+
+    Components whose reconstruction is already stored are skipped when the image graph has
+    not changed; when it has (new matches or tracks), or with ``redo``, every sfm output
+    from components on is rebuilt.
+
+    Returns
+    -------
+    dict
+        ``components``, ``places``, ``models``, ``registered``, ``points3d``,
+        ``geo_registered``, ``failed``, ``seconds``.
+    """
+    schema.ensure(store)
+    t0 = time.perf_counter()
+    run = store.start_run("reconstruct", cfg)
+    counts = {"components": 0, "places": 0, "models": 0, "registered": 0, "points3d": 0,
+              "geo_registered": 0, "failed": 0, "skipped_done": 0}
+    try:
+        images = read_image_table(store)
+        edges = _edges(store, cfg)
+        g = image_graph(images["image_id"], edges["image_id_a"], edges["image_id_b"], edges["n_inliers"])
+        comp = find_components(g, cfg.min_component_images)
+        reset = redo or not _same_partition(store, comp)
+        if reset or store.count("components") == 0:
+            _write_components(store, comp, edges, reset=True)
+        counts["components"] = len(comp["n_images"])
+        counts["places"] = int(comp["is_place"].sum())
+        status = dict(store.con.execute("SELECT component_id, status FROM components").fetchall())
+        todo = [c for c in np.nonzero(comp["is_place"])[0].tolist() if status.get(c) != "done"]
+        counts["skipped_done"] = counts["places"] - len(todo)
+        specs = camera_specs(images)
+        img_row = {int(i): k for k, i in enumerate(images["image_id"])}
+        # Edges grouped by component (both ends share one).
+        comp_of = dict(zip(comp["image_id"].tolist(), comp["component_id"].tolist(), strict=True))
+        e_comp = np.array([comp_of[int(a)] for a in edges["image_id_a"]], np.int64)
+        ex_workers = workers if workers is not None else 1
+        ex = Executor(workers=ex_workers, dask_address=dask_address, max_pending=max(1, ex_workers))
+        threads = -1 if ex_workers <= 1 and not dask_address else 1
+
+        def items():
+            for c in todo:
+                ids = np.sort(comp["image_id"][comp["component_id"] == c])
+                pos = {int(i): k for k, i in enumerate(ids)}
+                kps = read_keypoints(store, ids.tolist())
+                sel = np.nonzero(e_comp == c)[0]
+                pairs = [(pos[int(edges["image_id_a"][e])], pos[int(edges["image_id_b"][e])],
+                          edges["inliers"][e], str(edges["config"][e]), str(edges["model"][e]),
+                          edges["geometry"][e]) for e in sel]
+                rows = [img_row[int(i)] for i in ids]
+                yield {"component_id": c, "image_ids": ids,
+                       "names": [str(images["path"][r]) for r in rows],
+                       "files": [os.path.join(str(images["root"][r]), str(images["path"][r])) for r in rows],
+                       "cameras": [specs[int(i)] for i in ids],
+                       "keypoints": [kps.get(int(i), np.zeros((0, 4), np.float32)) for i in ids],
+                       "pairs": pairs, "cfg": cfg, "num_threads": threads}
+
+        bar = None
+        if progress and todo:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), desc="reconstruct", unit="place")
+        for item, res in ex.map(_reconstruct_task, items()):
+            c = item["component_id"]
+            if isinstance(res, TaskError):
+                counts["failed"] += 1
+                store.con.execute("UPDATE components SET status = ? WHERE component_id = ?",
+                                  [f"failed: {res.message}"[:500], c])
+            else:
+                got = _write_models(store, c, res["models"], item["image_ids"], images, cfg,
+                                    run.run_id, res["seconds"])
+                for k in ("models", "registered", "points3d", "geo_registered"):
+                    counts[k] += got[k]
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+    except BaseException:
+        store.finish_run(run, status="failed", **counts)
+        raise
+    counts["seconds"] = round(time.perf_counter() - t0, 3)
+    store.finish_run(run, **counts)
+    return counts

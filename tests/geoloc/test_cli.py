@@ -1,0 +1,84 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from placemine.cli import main
+
+
+def run_main(capsys, *argv):
+    """The real entry point in-process: (exit code, stdout, stderr)."""
+    code = 0
+    try:
+        main(list(argv))
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_describe_geolocate_eval_json(toy_store, capsys, tmp_path):
+    store, root, info = toy_store
+    store.close()
+    db = str(info["db_path"])
+    code, out, err = run_main(capsys, "describe", "--db", db, "--workers", "1", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["described"] == 18 and r["errors"] == 1
+
+    png, gj = tmp_path / "map.png", tmp_path / "map.geojson"
+    code, out, err = run_main(capsys, "geolocate", str(info["query"]), "--db", db, "--k", "5",
+                              "--weighting", "uniform", "--json", "--map-png", str(png), "--geojson", str(gj))
+    assert code == 0, err
+    r = json.loads(out)
+    for key in ("lat_deg", "lon_deg", "method", "confidence", "neighbours_used"):
+        assert key in r
+    assert r["method"] == "knn-mean-shift" and r["neighbours_used"] == 5
+    assert abs(r["lat_deg"] - -33.87) < 1 and abs(r["lon_deg"] - 151.21) < 1
+    assert png.stat().st_size > 1000
+    g = json.loads(gj.read_text())
+    assert g["type"] == "FeatureCollection" and g["features"][0]["properties"]["role"] == "estimate"
+
+    code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--holdout-fraction", "0.2", "--seed", "3",
+                              "--k", "5", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert set(r) == {"n", "median_km", "within_km"} and isinstance(r["n"], int)
+    assert set(r["within_km"]) == {"knn", "1nn", "chance"} and set(r["median_km"]) == {"knn", "1nn", "chance"}
+    for m in ("knn", "1nn", "chance"):
+        assert set(r["within_km"][m]) == {"1", "25", "200", "750", "2500"}
+        assert all(0 <= v <= 100 for v in r["within_km"][m].values())
+
+    q = tmp_path / "queries.txt"
+    q.write_text("r2/0.png\nr2/1.png\nnot/there.png\n")
+    code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--queries", str(q), "--k", "5")
+    assert code == 0 and "2 queries against 13 photos" in out
+    assert "warning: 1 listed photo" in err
+
+    # errors: one clear line, non-zero exit
+    q.write_text("not/there.png\n")
+    for argv in (("geoloc-eval", "--db", db, "--queries", str(q)),
+                 ("geoloc-eval", "--db", db, "--holdout-fraction", "1.5"),
+                 ("geolocate", str(tmp_path / "missing.jpg"), "--db", db),
+                 ("geolocate", str(info["query"]), "--db", db, "--kinds", "gist,nope"),
+                 ("geolocate", str(info["query"]), "--db", str(tmp_path / "none.duckdb")),
+                 ("describe", "--db", str(tmp_path / "none.duckdb"))):
+        code, out, err = run_main(capsys, *argv)
+        assert code not in (0, None), argv
+        assert "Traceback" not in err and len(err.strip().splitlines()) <= 2, (argv, err)
+
+
+def test_geolocate_without_descriptors_fails_cleanly(toy_store):
+    store, _, info = toy_store
+    store.close()
+    r = subprocess.run([sys.executable, "-m", "placemine", "geolocate", str(info["query"]), "--db",
+                        str(info["db_path"])], capture_output=True, text=True)
+    assert r.returncode == 1 and "placemine describe" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("cmd", ["describe", "geolocate", "geoloc-eval"])
+def test_help(cmd, capsys):
+    code, out, _ = run_main(capsys, cmd, "--help")
+    assert code == 0 and "--db" in out and "--json" in out

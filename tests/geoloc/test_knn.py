@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from geoloc.knn import DescriptorIndex, IndexConfig, pair_distance
+from geoloc.locate import LocateConfig, chance_errors_within, estimate_location, evaluation_report
+
+
+def fake_db(n=300, seed=0):
+    rng = np.random.default_rng(seed)
+    gist = rng.normal(size=(n, 32)).astype(np.float32)
+    lab = rng.dirichlet(np.ones(20), n).astype(np.float32)
+    return {"gist": gist, "lab": lab}
+
+
+def test_chi2_distance():
+    a = np.array([[0.5, 0.5, 0.0]], np.float32)
+    b = np.array([[0.0, 0.5, 0.5]], np.float32)
+    assert pair_distance(a, b, "chi2")[0] == pytest.approx(0.5)   # 0.5 * (0.25/0.5 + 0.25/0.5)
+    assert pair_distance(a, a, "chi2")[0] == 0
+
+
+def test_search_finds_duplicates_and_orders_ascending():
+    db = fake_db()
+    idx = DescriptorIndex(IndexConfig(kinds=("gist", "lab"), shortlist=50)).fit(db)
+    q = {k: v[[5, 17]] for k, v in db.items()}
+    dist, ids = idx.search(q, 10)
+    assert ids[:, 0].tolist() == [5, 17]
+    assert np.allclose(dist[:, 0], 0) and (np.diff(dist, axis=1) >= 0).all()
+
+
+def test_each_descriptor_counts_equally_whatever_its_units():
+    db = fake_db()
+    q = {k: v[:20] + 0.01 for k, v in db.items()}
+    cfg = IndexConfig(kinds=("gist", "lab"), shortlist=300)
+    _, ids_a = DescriptorIndex(cfg).fit(db).search(q, 15)
+    # the Gist in other units (x 1000) must not take over the ranking
+    db_b = {"gist": db["gist"] * 1000, "lab": db["lab"]}
+    q_b = {"gist": q["gist"] * 1000, "lab": q["lab"]}
+    _, ids_b = DescriptorIndex(cfg).fit(db_b).search(q_b, 15)
+    assert (ids_a == ids_b).mean() > 0.95
+    # whereas a weight does change it
+    _, ids_c = DescriptorIndex(IndexConfig(kinds=("gist", "lab"), weights=(1, 0), shortlist=300)).fit(db).search(q, 15)
+    assert (ids_a == ids_c).mean() < 0.9
+
+
+def test_ivf_pq_shortlist_recall():
+    rng = np.random.default_rng(2)
+    centres = rng.normal(size=(50, 48)).astype(np.float32) * 3
+    x = (centres[rng.integers(0, 50, 5000)] + rng.normal(size=(5000, 48))).astype(np.float32)
+    db = {"gist": x}
+    exact = DescriptorIndex(IndexConfig(kinds=("gist",), shortlist=20)).fit(db)
+    approx = DescriptorIndex(IndexConfig(kinds=("gist",), shortlist=200, factory="IVF64,PQ16", nprobe=16)).fit(db)
+    q = {"gist": x[:50] + 0.1}
+    _, e = exact.search(q, 20)
+    _, a = approx.search(q, 20)
+    recall = np.mean([len(set(e[i]) & set(a[i])) / 20 for i in range(50)])
+    assert recall > 0.9
+
+
+def test_estimate_location_and_report():
+    lat = np.array([10.0, 10.1, 10.05, 50.0, 50.1, 50.05, 50.02, -20.0])
+    lon = np.array([20.0, 20.1, 20.05, 8.0, 8.1, 8.05, 8.02, 40.0])
+    dist = np.linspace(1.0, 2.0, len(lat))
+    e = estimate_location(lat, lon, dist, LocateConfig(k=8, weighting="uniform"))
+    assert abs(e["lat_deg"] - 50.04) < 0.1 and e["neighbours_in_mode"] == 4
+    assert e["confidence"] == pytest.approx(0.5)
+    assert (e["nn1_lat_deg"], e["nn1_lon_deg"]) == (10.0, 20.0)
+    # distance weighting with a sharp tau follows the nearest neighbours
+    e2 = estimate_location(lat, lon, dist, LocateConfig(k=8, weighting="distance", tau=0.05))
+    assert abs(e2["lat_deg"] - 10.0) < 0.2
+    ch = chance_errors_within(np.array([10.0]), np.array([20.0]), lat, lon)
+    assert ch[0]["25"] == pytest.approx(100 * 3 / 8)
+    rep = evaluation_report({"knn": np.array([0.5, 30.0]), "1nn": np.array([3000.0, 10.0])}, ch)
+    assert rep["within_km"]["knn"] == {"1": 50.0, "25": 50.0, "200": 100.0, "750": 100.0, "2500": 100.0}
+    assert rep["within_km"]["1nn"]["25"] == 50.0 and rep["n"] == 2

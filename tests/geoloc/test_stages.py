@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+
+from geoloc.geo import haversine_km
+from geoloc.knn import IndexConfig
+from geoloc.locate import LocateConfig
+from geoloc.stages import (
+    DescribeConfig,
+    EvalConfig,
+    GeolocConfig,
+    geolocate_photo,
+    read_geo_database,
+    read_scene_descriptors,
+    run_describe,
+    run_geoloc_eval,
+)
+
+SMALL = GeolocConfig(index=IndexConfig(), locate=LocateConfig(k=5, weighting="uniform"))
+
+
+def test_describe_is_resumable_and_records_errors(toy_store):
+    store, _, info = toy_store
+    r1 = run_describe(store, DescribeConfig(), workers=1)
+    assert r1["described"] == 18 and r1["errors"] == 1 and r1["vectors"] == 18 * 3
+    assert "bad.png" in r1["error_samples"][0]
+    assert store.count("scene_descriptors") == 54
+    r2 = run_describe(store, DescribeConfig(), workers=1)
+    assert r2["described"] == 0 and r2["skipped"] == 19 and store.count("scene_descriptors") == 54
+    # a new kind only computes that kind
+    r3 = run_describe(store, DescribeConfig(kinds=("gist", "lines")), workers=1)
+    assert r3["described"] == 18 and r3["vectors"] == 18
+    ids, desc = read_scene_descriptors(store, ("gist", "lines"))
+    assert len(ids) == 18 and desc["lines"].shape == (18, 48)
+    runs = store.query_df("SELECT stage, status FROM runs WHERE stage = 'describe'")
+    assert list(runs["status"]) == ["ok"] * 3
+
+
+def test_photo_without_gps_is_never_in_the_database(toy_store):
+    store, _, info = toy_store
+    run_describe(store, DescribeConfig(), workers=1)
+    db = read_geo_database(store)
+    assert set(db.image_ids.tolist()) == set(info["gps_ids"].tolist())
+    assert not np.isin(info["nogps_ids"], db.image_ids).any()
+    # the no-GPS photos look like region 0; a region-0 query still never gets them as neighbours
+    nogps_file = store.query_df("SELECT root || '/' || path AS f FROM images WHERE image_id = ?",
+                                [int(info["nogps_ids"][0])])["f"][0]
+    res = geolocate_photo(store, nogps_file, SMALL)
+    assert not set(n["image_id"] for n in res["neighbours"]) & set(info["nogps_ids"].tolist())
+    # injected camera centres put a photo without GPS in
+    extra = np.array([[info["nogps_ids"][0], 10.0, 20.0], [info["gps_ids"][0], -5.0, -5.0]])
+    db2 = read_geo_database(store, extra_positions=extra)
+    assert len(db2) == len(db) + 1
+    row = list(db2.image_ids).index(info["nogps_ids"][0])
+    assert (db2.lat_deg[row], db2.source[row]) == (10.0, "sfm")
+    # EXIF GPS wins over an injected position
+    assert db2.lat_deg[list(db2.image_ids).index(info["gps_ids"][0])] != -5.0
+
+
+def test_geolocate_photo_finds_its_region(toy_store):
+    store, _, info = toy_store
+    run_describe(store, DescribeConfig(), workers=1)
+    res = geolocate_photo(store, info["query"], SMALL, with_map=True)
+    assert haversine_km(res["lat_deg"], res["lon_deg"], -33.87, 151.21) < 50
+    assert res["method"] == "knn-mean-shift" and 0 < res["confidence"] <= 1
+    assert res["neighbours_used"] == 5 and res["database_size"] == 15 and not res["excluded_self"]
+    assert res["prob_map"].shape == (180, 360)
+    # a photo that is in the database is located from the others, not from itself
+    f = store.query_df("SELECT root || '/' || path AS f FROM images WHERE image_id = ?",
+                       [int(info["gps_ids"][0])])["f"][0]
+    r2 = geolocate_photo(store, f, SMALL)
+    assert r2["excluded_self"] and r2["database_size"] == 14
+    assert info["gps_ids"][0] not in [n["image_id"] for n in r2["neighbours"]]
+
+
+def test_geoloc_eval_holdout_and_queries(toy_store):
+    store, _, info = toy_store
+    run_describe(store, DescribeConfig(), workers=1)
+    rep = run_geoloc_eval(store, EvalConfig(holdout_fraction=0.2, seed=1, geoloc=SMALL))
+    assert rep["n"] == 3 and rep["database_size"] == 12
+    assert set(rep["within_km"]) == {"knn", "1nn", "chance"}
+    assert set(rep["within_km"]["knn"]) == {"1", "25", "200", "750", "2500"}
+    assert rep["within_km"]["knn"]["750"] == 100.0   # the toy regions are unmistakable
+    assert rep["within_km"]["chance"]["750"] == pytest.approx(100 / 3, abs=12)
+    rep2 = run_geoloc_eval(store, EvalConfig(geoloc=SMALL), query_paths=["r0/0.png", "r1/1.png", "nogps/0.png",
+                                                                           "missing.png"])
+    assert rep2["n"] == 2 and rep2["database_size"] == 13
+    assert rep2["unmatched_queries"] == ["nogps/0.png", "missing.png"]

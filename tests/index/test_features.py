@@ -1,0 +1,158 @@
+"""Features: RootSIFT, coordinate frames, run_extract (empty images, decode errors, resuming)."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from index.features import (
+    ExtractConfig,
+    extract_file,
+    extract_sift,
+    iter_features,
+    read_features,
+    rootsift,
+    run_extract,
+    to_full_resolution,
+)
+from index.store import Store
+
+
+def _texture(seed: int, w: int = 400, h: int = 300) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = cv2.resize(rng.integers(0, 255, (h // 8, w // 8), dtype=np.uint8), (w, h),
+                     interpolation=cv2.INTER_CUBIC)
+    for _ in range(40):
+        c = tuple(int(v) for v in rng.integers(0, [w, h]))
+        cv2.circle(img, c, int(rng.integers(3, 20)), int(rng.integers(0, 255)), -1)
+    return img
+
+
+def _add_images(store: Store, root: Path, files: list[str]) -> None:
+    rows = {"image_id": [], "path": [], "root": [], "content_hash": [], "bytes": [], "width": [], "height": []}
+    for i, f in enumerate(files, start=1):
+        p = root / f
+        b = p.read_bytes()
+        rows["image_id"].append(i)
+        rows["path"].append(f)
+        rows["root"].append(str(root))
+        rows["content_hash"].append(hashlib.blake2b(b, digest_size=20).hexdigest())
+        rows["bytes"].append(len(b))
+        rows["width"].append(400)
+        rows["height"].append(300)
+    store.insert_arrow("images", rows)
+
+
+@pytest.fixture()
+def photo_store(tmp_path):
+    root = tmp_path / "photos"
+    root.mkdir()
+    files = []
+    for i in range(5):
+        cv2.imwrite(str(root / f"t{i}.png"), _texture(i))
+        files.append(f"t{i}.png")
+    cv2.imwrite(str(root / "blank.png"), np.full((300, 400), 128, np.uint8))
+    files.append("blank.png")
+    (root / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    files.append("broken.jpg")
+    store = Store(tmp_path / "db.duckdb")
+    _add_images(store, root, files)
+    yield store
+    store.close()
+
+
+def test_rootsift_is_hellinger():
+    rng = np.random.default_rng(0)
+    d = rng.integers(0, 255, (50, 128)).astype(np.uint8)
+    r = rootsift(d)
+    assert r.dtype == np.float32 and r.shape == (50, 128)
+    np.testing.assert_allclose(np.linalg.norm(r, axis=1), 1.0, atol=1e-5)
+    p = d.astype(np.float64) / d.sum(axis=1, keepdims=True)
+    hell = np.sqrt(p[0] * p[1]).sum()
+    assert np.dot(r[0], r[1]) == pytest.approx(hell, rel=1e-5)
+    assert not np.isnan(rootsift(np.zeros((1, 128), np.uint8))).any()
+
+
+def test_full_resolution_mapping():
+    kp = np.array([[9.5, 19.5, 2.0, 0.3]], np.float32)
+    out = to_full_resolution(kp, 0.5)
+    np.testing.assert_allclose(out[0], [19.5, 39.5, 4.0, 0.3], rtol=1e-6)
+
+
+@pytest.mark.parametrize("extractor", ["opencv-sift", "pycolmap-sift"])
+def test_extract_sift_shapes_and_limit(extractor):
+    kp, d = extract_sift(_texture(1), max_features=200, extractor=extractor)
+    assert kp.dtype == np.float32 and kp.shape[1] == 4
+    assert d.dtype == np.uint8 and d.shape == (len(kp), 128)
+    assert 20 < len(kp) <= 200
+
+
+def test_downscaled_keypoints_land_in_full_resolution_frame(tmp_path):
+    img = _texture(3, 800, 600)
+    p = tmp_path / "big.png"
+    cv2.imwrite(str(p), img)
+    full, _ = extract_file(p, ExtractConfig(max_image_size=800, max_features=4000))
+    half, _ = extract_file(p, ExtractConfig(max_image_size=400, max_features=4000))
+    assert half[:, 0].max() > 500  # coordinates are of the 800 px image, not the 400 px one
+    # most half-resolution keypoints sit on a full-resolution keypoint
+    d = np.linalg.norm(half[:, None, :2] - full[None, :, :2], axis=2).min(axis=1)
+    assert np.median(d) < 2.0
+
+
+def test_run_extract_records_empty_and_errors(photo_store):
+    counts = run_extract(photo_store, ExtractConfig(max_features=500), workers=1, progress=False)
+    assert counts["images"] == 7 and counts["errors"] == 1 and counts["empty"] == 1
+    err = photo_store.query_df("SELECT image_id, reason FROM feature_errors")
+    assert list(err["image_id"]) == [7] and "decode" in err["reason"][0]
+    feats = read_features(photo_store)
+    assert sorted(feats) == [1, 2, 3, 4, 5, 6]
+    assert len(feats[6][0]) == 0 and feats[6][1].shape == (0, 128)
+    assert all(len(feats[i][0]) > 20 for i in range(1, 6))
+    n = photo_store.query_df("SELECT n_features FROM features ORDER BY image_id")["n_features"]
+    assert list(n) == [len(feats[i][0]) for i in range(1, 7)]
+    # a second run has nothing left to do
+    again = run_extract(photo_store, ExtractConfig(max_features=500), workers=1, progress=False)
+    assert again["images"] == 0 and again["skipped"] == 7
+    run = photo_store.query_df("SELECT status FROM runs WHERE stage = 'extract'")
+    assert list(run["status"]) == ["ok", "ok"]
+
+
+def test_extract_resumes_after_interruption(photo_store, tmp_path):
+    cfg = ExtractConfig(max_features=300, chunk_images=2)
+    first = run_extract(photo_store, cfg, workers=1, progress=False, max_chunks=1)
+    assert first["images"] == 2
+    assert photo_store.count("features") + photo_store.count("feature_errors") == 2
+    run_extract(photo_store, cfg, workers=1, progress=False)
+    assert photo_store.count("features") + photo_store.count("feature_errors") == 7
+    dup = photo_store.con.execute(
+        "SELECT count(*) FROM (SELECT image_id FROM features GROUP BY image_id HAVING count(*) > 1)").fetchone()[0]
+    assert dup == 0
+    resumed = read_features(photo_store)
+    # same rows as an uninterrupted run
+    other = Store(tmp_path / "other.duckdb")
+    root = Path(photo_store.query_df("SELECT root FROM images LIMIT 1")["root"][0])
+    _add_images(other, root, [f"t{i}.png" for i in range(5)] + ["blank.png", "broken.jpg"])
+    run_extract(other, cfg, workers=1, progress=False)
+    once = read_features(other)
+    assert sorted(once) == sorted(resumed)
+    for i in once:
+        np.testing.assert_array_equal(once[i][0], resumed[i][0])
+        np.testing.assert_array_equal(once[i][1], resumed[i][1])
+    other.close()
+
+
+def test_iter_features_batches_and_order(photo_store):
+    run_extract(photo_store, ExtractConfig(max_features=100), workers=1, progress=False)
+    got = [i for i, _, _ in iter_features(photo_store, [5, 1, 3, 99], batch=2)]
+    assert got == [5, 1, 3]
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        ExtractConfig(extractor="surf")
+    with pytest.raises(ValueError):
+        ExtractConfig(max_features=0)

@@ -1,0 +1,83 @@
+"""The vocabulary: planted clusters are recovered, persistence round-trips, seeds repeat."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from index.store import Store
+from index.vocab import Vocabulary, default_n_words, read_vocabulary, save_vocabulary
+
+
+def _planted(k: int = 16, per: int = 200, noise: float = 0.01, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    centers = rng.random((k, 128)).astype(np.float32)
+    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
+    labels = np.repeat(np.arange(k), per)
+    X = centers[labels] + noise * rng.standard_normal((k * per, 128)).astype(np.float32)
+    return centers, labels, X.astype(np.float32)
+
+
+def _is_bijection(labels, words, k):
+    # every planted cluster maps to one word and no two clusters share a word
+    table = {}
+    for lab, w in zip(labels, words, strict=True):
+        table.setdefault(int(lab), set()).add(int(w))
+    return all(len(v) == 1 for v in table.values()) and len({next(iter(v)) for v in table.values()}) == k
+
+
+def test_planted_clusters_recovered():
+    centers, labels, X = _planted()
+    v = Vocabulary(n_words=16, seed=1).fit(X)
+    assert v.centroids_.shape == (16, 128) and v.centroids_.dtype == np.float32
+    words = v.predict(X)
+    assert words.dtype == np.int32
+    assert _is_bijection(labels, words, 16)
+    # each learned centroid sits on a planted centre
+    d = np.linalg.norm(v.centroids_[:, None] - centers[None], axis=2).min(axis=1)
+    assert d.max() < 0.01
+    assert v.inertia_ > 0 and v.n_train_ == len(X)
+
+
+def test_hnsw_assignment_agrees_with_flat():
+    _, labels, X = _planted(k=32, per=50)
+    flat = Vocabulary(n_words=32, seed=0, index_kind="flat").fit(X)
+    hnsw = Vocabulary.from_centroids(flat.centroids_, index_kind="hnsw")
+    assert hnsw.index_kind_ == "hnsw"
+    assert (hnsw.predict(X) == flat.predict(X)).mean() > 0.99
+
+
+def test_seeded_and_fit_returns_self():
+    _, _, X = _planted(k=8, per=100)
+    a = Vocabulary(n_words=8, seed=3)
+    assert a.fit(X) is a
+    b = Vocabulary(n_words=8, seed=3).fit(X)
+    np.testing.assert_array_equal(a.centroids_, b.centroids_)
+
+
+def test_too_few_descriptors():
+    with pytest.raises(ValueError):
+        Vocabulary(n_words=100).fit(np.zeros((10, 128), np.float32))
+    with pytest.raises(RuntimeError):
+        Vocabulary().predict(np.zeros((1, 128), np.float32))
+
+
+def test_default_size():
+    assert default_n_words(600_000) == 4096
+    assert default_n_words(1_100_000) == 8192
+    assert default_n_words(2_000 * 1_000_000) == 2**20
+    assert default_n_words(10_000) == 512  # tiny collection: >= 16 points per centroid
+    assert 2 <= default_n_words(40) <= 4
+
+
+def test_store_round_trip(tmp_path):
+    _, labels, X = _planted(k=16, per=40)
+    v = Vocabulary(n_words=16, seed=0).fit(X)
+    with Store(tmp_path / "db.duckdb") as s:
+        save_vocabulary(s, v, run_id=None)
+        w = read_vocabulary(s)
+        np.testing.assert_array_equal(w.centroids_, v.centroids_)
+        np.testing.assert_array_equal(w.predict(X), v.predict(X))
+        assert w.n_train_ == len(X)
+    with Store(tmp_path / "empty.duckdb") as s, pytest.raises(LookupError):
+        read_vocabulary(s)
