@@ -372,14 +372,17 @@ def region_style(seed: int, region: int) -> dict:
     """Appearance statistics shared by the places of one region (JSON-serialisable)."""
     rng = np.random.default_rng([seed, 2, region])
     hue = (region * 0.618034 + rng.uniform(0, 0.12)) % 1.0
-    sat = rng.uniform(0.2, 0.6)
-    val = rng.uniform(0.5, 0.85)
-    facades = [_rgb(hue + rng.uniform(-0.04, 0.04), sat + rng.uniform(-0.1, 0.1),
-                    val + rng.uniform(-0.12, 0.12)).tolist() for _ in range(4)]
+    # Saturation and brightness levels cycle with the region index too, so that neighbours in
+    # hue still differ; within a region the palette is tight (shared appearance statistics).
+    sat = [0.25, 0.55, 0.4, 0.65, 0.15][region % 5] + rng.uniform(-0.05, 0.05)
+    val = [0.75, 0.55, 0.85, 0.65, 0.5][(region // 2) % 5] + rng.uniform(-0.05, 0.05)
+    facades = [_rgb(hue + rng.uniform(-0.03, 0.03), sat + rng.uniform(-0.05, 0.05),
+                    val + rng.uniform(-0.07, 0.07)).tolist() for _ in range(4)]
     acc_h = (hue + 0.5 + rng.uniform(-0.1, 0.1)) % 1.0
     accents = [_rgb(acc_h + rng.uniform(-0.05, 0.05), rng.uniform(0.2, 0.7), rng.uniform(0.15, 0.5)).tolist()
                for _ in range(3)]
     win_w = rng.uniform(0.8, 1.7)
+    sign_hues = ((hue + np.array([0.15, 0.35, 0.8]) + rng.uniform(-0.05, 0.05, 3)) % 1.0).tolist()
     heights = [(6.0, 11.0), (9.0, 17.0), (14.0, 26.0)][region % 3]
     zen, hor = _SKIES[region % len(_SKIES)]
     jit = rng.uniform(-12, 12, size=3)
@@ -391,6 +394,7 @@ def region_style(seed: int, region: int) -> dict:
         "facades": facades,
         "accents": accents,
         "window_w_m": win_w,
+        "sign_hues": sign_hues,
         "window_h_m": win_w * rng.uniform(1.1, 1.9),
         "floor_h_m": rng.uniform(3.0, 4.2),
         "col_spacing": rng.uniform(1.7, 2.6),
@@ -465,7 +469,12 @@ def facade_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float
     """
     W, H = max(8, round(w_m * px_per_m)), max(8, round(h_m * px_per_m))
     ppm = px_per_m
-    base = np.array(style["facades"][rng.integers(len(style["facades"]))]) + rng.uniform(-18, 18, 3)
+    base = np.array(style["facades"][rng.integers(len(style["facades"]))]) + rng.uniform(-10, 10, 3)
+    sign_hues = style.get("sign_hues") or [rng.random()]
+
+    def sign_hue() -> float:
+        return sign_hues[rng.integers(len(sign_hues))] + rng.normal(0, 0.03)
+
     img = np.empty((H, W, 3), np.float32)
     img[:] = base
     nz = style["noise"]
@@ -526,7 +535,7 @@ def facade_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float
                 # Shop sign with random "lettering".
                 sy1 = int(y0 - 0.1 * ppm)
                 sy0 = int(sy1 - rng.uniform(0.4, 0.8) * ppm)
-                sign = _jit(rng, _rgb(rng.random(), 0.7, 0.8), 10)
+                sign = _jit(rng, _rgb(sign_hue(), 0.7, 0.8), 10)
                 cv2.rectangle(img, (p0[0], sy0), (p1[0], sy1), sign, -1)
                 _glyphs(rng, img, p0[0], sy0, p1[0], sy1, _jit(rng, (255 - np.array(sign)) * 0.8, 20),
                         max(1, ppm / 20))
@@ -534,7 +543,7 @@ def facade_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float
     for _ in range(int(rng.poisson(3 + 2 * style["strokes"]))):
         pw, ph = rng.uniform(0.4, 1.5) * ppm, rng.uniform(0.5, 2.0) * ppm
         x0, y0 = rng.uniform(0, max(1, W - pw)), rng.uniform(H * 0.3, max(H * 0.3 + 1, H - ph))
-        col = _jit(rng, _rgb(rng.random(), rng.uniform(0.3, 0.9), rng.uniform(0.4, 1.0)), 5)
+        col = _jit(rng, _rgb(sign_hue(), rng.uniform(0.3, 0.9), rng.uniform(0.4, 1.0)), 5)
         cv2.rectangle(img, (int(x0), int(y0)), (int(x0 + pw), int(y0 + ph)), col, -1)
         for _ in range(int(rng.integers(2, 6))):
             yy0 = int(y0 + rng.uniform(0.05, 0.9) * ph)
@@ -633,7 +642,7 @@ def _rotz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _box_faces(rng, style, x0, x1, y0, y1, h, front_only=False, skip=()) -> list[Plane]:
+def _box_faces(rng, style, x0, x1, y0, y1, h, detail=1.0, front_only=False, skip=()) -> list[Plane]:
     """Front (-y), left (-x), right (+x) faces and roof of an axis-aligned box (layout frame).
 
     Back faces are omitted: every camera stands on the -y side of the scene, where they are
@@ -649,34 +658,40 @@ def _box_faces(rng, style, x0, x1, y0, y1, h, front_only=False, skip=()) -> list
             continue
         u = np.cross(z, n)  # to the right as seen from outside
         faces.append(Plane("facade", start + h * z, u, -z, (float(width), float(h)), n,
-                           pyramid=[facade_texture(rng, style, width, h)]))
+                           pyramid=[facade_texture(rng, style, width, h, FACADE_PX_PER_M * detail)]))
     # Roof: seen only from cameras above it.
     faces.append(Plane("roof", np.array([x0, y1, h]), np.array([1.0, 0, 0]), np.array([0, -1.0, 0]),
                        (float(x1 - x0), float(y1 - y0)), z.copy(),
                        pyramid=[ground_texture(rng, {**style, "ground_kind": "asphalt",
                                                      "ground_rgb": list(np.array(style["facades"][0]) * 0.6)},
-                                               x1 - x0, y1 - y0, px_per_m=12.0)]))
+                                               x1 - x0, y1 - y0, px_per_m=12.0 * detail)]))
     return faces
 
 
 @functools.lru_cache(maxsize=2)
-def build_scene(seed: int, regions: int, place: int) -> Scene:
-    """The 3D scene of place ``place`` (deterministic for ``(seed, regions, place)``)."""
+def build_scene(seed: int, regions: int, place: int, detail: float = 1.0) -> Scene:
+    """The 3D scene of place ``place`` (deterministic for ``(seed, regions, place, detail)``).
+
+    ``detail`` scales the texture resolution (texels per metre; 1.0 suits 640-pixel-wide
+    photos); the geometry and viewpoints do not depend on it (textures draw from their own
+    random stream).
+    """
     region = place % regions
     style = region_style(seed, region)
-    rng = np.random.default_rng([seed, 1, place])
+    rng = np.random.default_rng([seed, 1, place])  # geometry, viewpoints
+    trng = np.random.default_rng([seed, 7, place])  # textures
     hmin, hmax = style["heights_m"]
     wmin, wmax = style["widths_m"]
     W = rng.uniform(wmin, wmax)
     H = rng.uniform(hmin, hmax)
     D = rng.uniform(8, 14)
-    planes = _box_faces(rng, style, -W / 2, W / 2, 0.0, D, H)
+    planes = _box_faces(trng, style, -W / 2, W / 2, 0.0, D, H, detail)
     # A protruding portico or tower makes the main facade non-planar (SfM needs depth).
     pw = W * rng.uniform(0.2, 0.35)
     px = rng.uniform(-W / 4, W / 4)
     pd = rng.uniform(1.5, 3.0)
     ph = H * (rng.uniform(0.35, 0.6) if rng.random() < 0.6 else rng.uniform(1.15, 1.5))
-    planes += _box_faces(rng, style, px - pw / 2, px + pw / 2, -pd, 0.0, ph)
+    planes += _box_faces(trng, style, px - pw / 2, px + pw / 2, -pd, 0.0, ph, detail)
     # Neighbours on either side, set back or forward.
     xl, xr = -W / 2, W / 2
     sides = ["left", "right"]
@@ -695,10 +710,10 @@ def build_scene(seed: int, regions: int, place: int) -> Scene:
             x0 = xr + gap
             x1 = x0 + w2
             xr = x1
-        planes += _box_faces(rng, style, x0, x1, yf, yf + rng.uniform(6, 12), h2)
+        planes += _box_faces(trng, style, x0, x1, yf, yf + rng.uniform(6, 12), h2, detail)
     # Ground: tiles so each gets its own mip level (near tiles sharp, far ones filtered).
     gx0, gx1, gy0, gy1 = xl - 20.0, xr + 20.0, -60.0, 40.0
-    gtex = ground_texture(rng, style, gx1 - gx0, gy1 - gy0)
+    gtex = ground_texture(trng, style, gx1 - gx0, gy1 - gy0, GROUND_PX_PER_M * detail)
     nty, ntx = 4, max(2, round((gx1 - gx0) / 25.0))
     th, tw = gtex.shape[0] / nty, gtex.shape[1] / ntx
     ground = []
@@ -900,11 +915,11 @@ def visible_mask(planes, K, R, t, X, width: int, height: int, margin_px: float =
     D = X - C  # (N, 3) rays camera -> point
     num = ((o - C) * n).sum(1)  # (P,)
     den = D @ n.T  # (N, P)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # rays parallel to a plane
         s_hit = num[None, :] / den
-    hit = C[None, None, :] + s_hit[..., None] * D[:, None, :]  # (N, P, 3)
-    a = ((hit - o[None]) * u[None]).sum(-1)
-    b = ((hit - o[None]) * v[None]).sum(-1)
+        hit = C[None, None, :] + s_hit[..., None] * D[:, None, :]  # (N, P, 3)
+        a = ((hit - o[None]) * u[None]).sum(-1)
+        b = ((hit - o[None]) * v[None]).sum(-1)
     inside = (a >= 0) & (a <= s[None, :, 0]) & (b >= 0) & (b <= s[None, :, 1])
     dist = np.linalg.norm(D, axis=1)[:, None]
     # Occluded if the ray crosses another plane more than 1 mm before reaching the point.
@@ -1009,9 +1024,9 @@ def make_exif(width: int, focal_px: float, taken_at: str, gps: tuple[float, floa
 def _finish(img: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
     """Photographic variation: gain, gamma, colour cast, vignetting, blur, sensor noise."""
     h, w = img.shape[:2]
-    gain = rng.uniform(0.75, 1.25)
+    gain = rng.uniform(0.8, 1.2)
     gamma = rng.uniform(0.8, 1.25)
-    cast = (1.0 + rng.normal(0, 0.05, 3)).astype(np.float32)
+    cast = (1.0 + rng.normal(0, 0.04, 3)).astype(np.float32)
     vig = rng.uniform(0.0, 0.3)
     blur = rng.uniform(0.3, 0.9) if rng.random() < 0.3 else 0.0
     sigma = rng.uniform(0.5, 3.0)
@@ -1067,7 +1082,19 @@ def _place_photo(cfg: SynthConfig, scene: Scene, g: int, k: int) -> tuple[np.nda
     return K, R, t, vi, rng
 
 
-def _render_task(task: _Task) -> list[tuple[str, dict]]:
+def _place_record(sc: Scene, lat: float, lon: float, alt: float) -> dict:
+    """The ``places`` entry of ``ground_truth.json`` for one scene."""
+    return {
+        "region": sc.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
+        "extent_m": round(sc.extent_m, 3), "yaw_deg": math.degrees(sc.yaw_rad),
+        "planes": [pl.to_json() for pl in sc.planes],
+        "viewpoints": [{"center_enu": _r(v["center"]), "target_enu": _r(v["target"]),
+                        "weight": v["weight"]} for v in sc.viewpoints],
+    }
+
+
+def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict | None]:
+    """Render and write the task's photos: ``(records, place, place_record)``."""
     cfg = task.cfg
     out = Path(task.out_dir)
     w, h = cfg.width, cfg.height
@@ -1088,8 +1115,8 @@ def _render_task(task: _Task) -> list[tuple[str, dict]]:
                                   "has_gps": False, "focal_px": f, "taken_at": taken,
                                   "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}))
             del j
-        return records
-    scene = build_scene(cfg.seed, cfg.regions, task.place)
+        return records, None, None
+    scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width))
     lat0, lon0, alt0 = task.geo[task.place]
     name = place_name(task.place, cfg.regions)
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
@@ -1115,7 +1142,48 @@ def _render_task(task: _Task) -> list[tuple[str, dict]]:
         if has_gps:
             rec.update({"exif_lat_deg": elat, "exif_lon_deg": elon, "exif_alt_m": ealt})
         records.append((rel, rec))
-    return records
+    return records, task.place, _place_record(scene, lat0, lon0, alt0)
+
+
+def _map_tasks(tasks: list[_Task], workers: int):
+    """Yield each task's result, rendering in ``workers`` forked processes.
+
+    Not index.executor's pool: a child forked from a parent whose OpenCV thread pool has run
+    deadlocks when it calls ``cv2.setNumThreads`` (seen with OpenCV 5.1), which that pool's
+    initializer does. Setting one thread in the parent *before* forking is safe, gives each
+    worker a single OpenCV thread (the processes already use every core), and is undone after.
+    (A spawn/forkserver pool would re-run unguarded ``__main__`` scripts.)
+    """
+    if workers <= 1 or len(tasks) <= 1:
+        for task in tasks:
+            yield _render_task(task)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
+                                 mp_context=mp.get_context("fork")) as pool:
+            futs = {pool.submit(_render_task, t): t for t in tasks}
+            for fut in as_completed(futs):
+                task = futs[fut]
+                try:
+                    res = fut.result()
+                except Exception as e:
+                    for f in futs:
+                        f.cancel()
+                    raise RuntimeError(f"rendering photos {task.indices[0]}..{task.indices[-1]} "
+                                       f"failed: {e}") from e
+                yield res
+    finally:
+        cv2.setNumThreads(n_threads)
+
+
+def texture_detail(width: int) -> float:
+    """Texture resolution factor for photos ``width`` pixels wide (1.0 at 640, within [0.5, 2])."""
+    return float(np.clip(width / 640.0, 0.5, 2.0))
 
 
 def place_name(place: int, regions: int) -> str:
@@ -1196,7 +1264,7 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
         alt_m of the ENU origin, extent_m, planes, viewpoints), ``regions`` (str(index) ->
         name, lat_deg, lon_deg, alt_m, style) and ``config``.
     """
-    from index.executor import Executor, TaskError, default_workers
+    from index.executor import default_workers
 
     cfg.validate()
     out = Path(out_dir)
@@ -1228,25 +1296,15 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
     if workers is None and n_total < 24:
         workers = 1
     photos: dict[str, dict] = {}
-    for task, res in Executor(workers=workers).map(_render_task, tasks):
-        if isinstance(res, TaskError):
-            raise RuntimeError(f"rendering photos {task.indices[0]}..{task.indices[-1]} failed: "
-                               f"{res.message}\n{res.detail}")
-        photos.update(res)
+    place_meta: dict[int, dict] = {}
+    for records, place, meta in _map_tasks(tasks, n_workers if workers is None else workers):
+        photos.update(records)
+        if place is not None:
+            place_meta[place] = meta
         if progress is not None:
-            progress(len(res))
+            progress(len(records))
     photos = dict(sorted(photos.items(), key=lambda kv: kv[1]["index"]))
-    places = {}
-    for p in range(cfg.places):
-        sc = build_scene(cfg.seed, cfg.regions, p)
-        lat, lon, alt = geo[p]
-        places[place_name(p, cfg.regions)] = {
-            "region": sc.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
-            "extent_m": round(sc.extent_m, 3), "yaw_deg": math.degrees(sc.yaw_rad),
-            "planes": [pl.to_json() for pl in sc.planes],
-            "viewpoints": [{"center_enu": _r(v["center"]), "target_enu": _r(v["target"]),
-                            "weight": v["weight"]} for v in sc.viewpoints],
-        }
+    places = {place_name(p, cfg.regions): place_meta[p] for p in range(cfg.places)}
     regions = {str(r): {"name": f"r{r}", "lat_deg": float(centers[r, 0]), "lon_deg": float(centers[r, 1]),
                         "alt_m": float(centers[r, 2]), "style": _jsonable(region_style(cfg.seed, r))}
                for r in range(cfg.regions)}

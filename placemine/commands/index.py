@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import click
 
-from placemine.commands.common import dask_option, db_option, emit, is_tty, json_option, open_db, workers_option
+from placemine.commands.common import (
+    dask_option,
+    db_option,
+    emit,
+    is_tty,
+    json_option,
+    open_db,
+    workers_option,
+)
 
 
 def _check_workers(workers):

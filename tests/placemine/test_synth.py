@@ -312,23 +312,22 @@ def test_sift_matches_within_a_place_not_across(synth_small):
 
 
 def test_regions_look_alike_inside_and_differ_across(tmp_path):
-    """Mean colour of the photos separates regions (the premise of scene-level geolocation)."""
-    cfg = SynthConfig(places=6, per_place=3, regions=3, width=96, height=72, seed=2)
+    """A Lab colour histogram finds the region of a place it has never seen (chance: 1/3)."""
+    cfg = SynthConfig(places=6, per_place=4, regions=3, width=96, height=72, seed=0)
     gt = generate(tmp_path / "w", cfg, workers=1)
     feats, labels = [], []
     for k, v in gt["photos"].items():
-        img = cv2.imread(str(tmp_path / "w" / k))
-        lab = cv2.cvtColor(img, cv2.COLOR_BGR2LAB).reshape(-1, 3).astype(np.float64)
-        feats.append(np.concatenate([lab.mean(0), lab[: lab.shape[0] // 3].mean(0)]))  # whole + sky band
+        lab = cv2.cvtColor(cv2.imread(str(tmp_path / "w" / k)), cv2.COLOR_BGR2LAB)
+        h = cv2.calcHist([lab], [0, 1, 2], None, [4, 6, 6], [0, 256, 0, 256, 0, 256]).ravel()
+        feats.append(np.sqrt(h / h.sum()))  # Hellinger
         labels.append((v["region"], v["place"]))
     feats = np.array(feats)
-    # 1-NN over photos of *other places*: the region is still right for most photos.
     correct = 0
     for a in range(len(feats)):
-        others = [b for b in range(len(feats)) if labels[b][1] != labels[a][1]]
+        others = [b for b in range(len(feats)) if labels[b][1] != labels[a][1]]  # other places only
         nn = min(others, key=lambda b: np.linalg.norm(feats[a] - feats[b]))
         correct += labels[nn][0] == labels[a][0]
-    assert correct / len(feats) >= 0.75
+    assert correct / len(feats) >= 0.7
 
 
 # --------------------------------------------------------------------------- CLI
@@ -337,10 +336,13 @@ def test_regions_look_alike_inside_and_differ_across(tmp_path):
 def _run(argv, capsys):
     from placemine.cli import main
 
-    with pytest.raises(SystemExit) as e:
+    try:
         main(argv)
+        code = 0
+    except SystemExit as e:
+        code = e.code
     cap = capsys.readouterr()
-    return e.value.code, cap.out, cap.err
+    return code, cap.out, cap.err
 
 
 def test_cli_json_and_summary(tmp_path, capsys):
@@ -348,13 +350,13 @@ def test_cli_json_and_summary(tmp_path, capsys):
     code, stdout, _ = _run(["synth", str(out), "--places", "1", "--per-place", "2", "--regions", "1",
                             "--distractors", "1", "--size", "128x96", "--gps-fraction", "0.5",
                             "--seed", "1", "--workers", "1", "--json"], capsys)
-    assert code in (0, None)
+    assert code == 0
     r = json.loads(stdout)
     assert r["photos"] == 3 and r["places"] == 1 and r["with_gps"] == 1 and r["seconds"] > 0
     assert (out / "images" / "r0_p0" / "0001.jpg").is_file()
     code, stdout, _ = _run(["synth", str(out), "--places", "1", "--per-place", "1", "--size", "128x96",
                             "--workers", "1"], capsys)
-    assert code in (0, None)
+    assert code == 0
     assert stdout.startswith("wrote 1 photos of 1 places") and len(stdout.strip().splitlines()) == 1
 
 

@@ -1,0 +1,173 @@
+"""Retrieval quality, pruning and cost on the real mixed collection (226 photos of INDEX.csv).
+
+Prints, measured in one run on the same photos:
+* mAP and precision@5 with each photo as a query (place_label as ground truth; photos
+  labelled ``geotag_single`` are each their own place, so they are not queries);
+* UKBench score (of 4, query included) on ukbench_first56;
+* verified-pair recall of ``candidate_pairs`` at k = 20 against exhaustive verification
+  (ratio test + USAC F, >= 15 inliers, on up to ``--verify-features`` features per photo);
+* extract / vocabulary / index build seconds, query latency, peak memory; and the ratios to
+  the cached pycolmap anchors in ``bench/anchors.json``.
+
+    .venv/bin/python bench/retrieval_real.py [--db /tmp/placemine_bench/real.duckdb] [--skip-verify]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.features_common import DATA, MIN_INLIERS, index_rows, peak_rss_mb, verify_pair  # noqa: E402
+from index.executor import Executor  # noqa: E402
+from index.features import ExtractConfig, read_features, run_extract  # noqa: E402
+from index.pairs import read_candidate_pairs, run_retrieve  # noqa: E402
+from index.retrieval import RetrieveConfig, open_retriever  # noqa: E402
+from index.store import Store  # noqa: E402
+from index.vocab import VocabConfig, run_vocab  # noqa: E402
+
+UNIQUE = {"geotag_single"}
+
+
+def fill_images(store: Store) -> dict[int, str]:
+    rows = index_rows()
+    if store.count("images") == 0:
+        cols = {k: [] for k in ("image_id", "path", "root", "content_hash", "bytes", "width", "height")}
+        for i, r in enumerate(rows, start=1):
+            b = (DATA / r["relpath"]).read_bytes()
+            cols["image_id"].append(i)
+            cols["path"].append(r["relpath"])
+            cols["root"].append(str(DATA))
+            cols["content_hash"].append(hashlib.blake2b(b, digest_size=20).hexdigest() + f"-{i}")
+            cols["bytes"].append(len(b))
+            cols["width"].append(int(r["width"]))
+            cols["height"].append(int(r["height"]))
+        store.insert_arrow("images", cols)
+    return {i: (r["place_label"] if r["place_label"] not in UNIQUE else f"single_{i}")
+            for i, r in enumerate(rows, start=1)}
+
+
+def average_precision(ranked_relevant: np.ndarray, n_relevant: int) -> float:
+    hits = np.cumsum(ranked_relevant)
+    prec = hits / np.arange(1, len(ranked_relevant) + 1)
+    return float((prec * ranked_relevant).sum() / max(n_relevant, 1))
+
+
+def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
+    retr = open_retriever(store, cfg)
+    ids = [int(i) for i in retr.ivf.image_ids_]
+    retr.prefetch(ids)
+    lab = np.array([labels[i] for i in ids])
+    aps, p5, lat, uk = [], [], [], []
+    uk_ids = {i for i in ids if labels[i].startswith("ukbench_group")}
+    for i in ids:
+        kp, words = retr._get([i])[i]
+        t0 = time.perf_counter()
+        hits = retr.query(kp, words, k=len(ids) - 1, exclude_image_id=i)
+        lat.append(time.perf_counter() - t0)
+        got = [h.image_id for h in hits]
+        seen = set(got)
+        got += [j for j in ids if j != i and j not in seen]  # images sharing no word: last
+        rel = np.array([labels[j] == labels[i] for j in got], float)
+        n_rel = int((lab == labels[i]).sum()) - 1
+        if n_rel > 0:
+            aps.append(average_precision(rel, n_rel))
+            p5.append(rel[:5].mean())
+        if i in uk_ids:
+            top = [j for j in got if j in uk_ids][:3]
+            uk.append(1 + sum(labels[j] == labels[i] for j in top))
+    return {"queries": len(aps), "mAP": round(float(np.mean(aps)), 4), "P@5": round(float(np.mean(p5)), 4),
+            "ukbench_score": round(float(np.mean(uk)), 3),
+            "query_ms_median": round(1000 * float(np.median(lat)), 2),
+            "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 2)}
+
+
+def _verify_task(item):
+    a, b, fa, fb = item
+    return verify_pair(fa[0], fa[1], fb[0], fb[1])
+
+
+def exhaustive_verified(store: Store, max_features: int, workers: int) -> set[tuple[int, int]]:
+    rng = np.random.default_rng(0)
+    feats = {}
+    for i, (kp, d) in read_features(store).items():
+        if len(kp) > max_features:
+            sel = np.sort(rng.choice(len(kp), max_features, replace=False))
+            kp, d = kp[sel], d[sel]
+        feats[i] = (kp, d)
+    ids = sorted(feats)
+    items = ((a, b, feats[a], feats[b]) for a, b in itertools.combinations(ids, 2))
+    out = set()
+    for (a, b, _, _), n in Executor(workers=workers).map(_verify_task, items):
+        if isinstance(n, int) and n >= MIN_INLIERS:
+            out.add((a, b))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--verify-features", type=int, default=2048)
+    ap.add_argument("--skip-verify", action="store_true")
+    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_real.json")))
+    args = ap.parse_args()
+    Path(args.db).parent.mkdir(parents=True, exist_ok=True)
+    store = Store(args.db)
+    labels = fill_images(store)
+    res: dict = {"images": len(labels)}
+    t0 = time.perf_counter()
+    c = run_extract(store, ExtractConfig(), workers=args.workers, progress=False)
+    res["extract"] = {k: c[k] for k in ("images", "features", "empty", "errors")}
+    res["extract_seconds_this_run"] = round(time.perf_counter() - t0, 1)
+    n_desc = int(store.query_df("SELECT sum(n_features) AS n FROM features")["n"][0])
+    res["descriptors"] = n_desc
+    t0 = time.perf_counter()
+    v = run_vocab(store, VocabConfig())
+    t_vocab = time.perf_counter() - t0
+    cfg = RetrieveConfig()
+    t0 = time.perf_counter()
+    r = run_retrieve(store, cfg, progress=False)
+    t_retr = time.perf_counter() - t0
+    res["vocab"] = v
+    res["retrieve"] = r
+    res["build_seconds"] = {"vocab": round(t_vocab, 1), "bow_index": r["bow_seconds"],
+                            "vocab_plus_index": round(t_vocab + r["bow_seconds"], 1),
+                            "retrieve_all_pairs": round(t_retr, 1)}
+    for name, rc in [("tfidf_only", RetrieveConfig(spatial=False)), ("spatial", cfg),
+                     ("spatial_qe", RetrieveConfig(query_expansion=True))]:
+        res[name] = evaluate(store, labels, rc)
+        print(name, res[name], flush=True)
+    anchors = json.loads(Path(__file__).with_name("anchors.json").read_text())
+    vi = anchors["visual_index_default"]
+    res["ratios"] = {"vocab_plus_index_over_visualindex_build": round(
+        (t_vocab + r["bow_seconds"]) / vi["build_seconds"], 5),
+        "mAP_over_anchor_mAP": round(res["spatial"]["mAP"] / vi["mAP"], 3)}
+    pairs = read_candidate_pairs(store)
+    cand = set(zip(pairs["image_id_a"].tolist(), pairs["image_id_b"].tolist(), strict=True))
+    n_img = store.count("features")
+    res["candidate_pairs"] = len(cand)
+    res["pairs_per_image"] = round(len(cand) / n_img, 2)
+    res["all_pairs"] = n_img * (n_img - 1) // 2
+    if not args.skip_verify:
+        t0 = time.perf_counter()
+        ver = exhaustive_verified(store, args.verify_features, args.workers)
+        res["exhaustive_verify_seconds"] = round(time.perf_counter() - t0, 1)
+        res["verified_pairs"] = len(ver)
+        res["verified_recall_k20"] = round(len(ver & cand) / max(1, len(ver)), 4)
+        res["pairs_matched_fraction"] = round(len(cand) / res["all_pairs"], 4)
+    res["peak_rss_mb"] = round(peak_rss_mb(), 1)
+    print(json.dumps(res, indent=1, default=str))
+    Path(args.out).write_text(json.dumps(res, indent=2, default=str) + "\n")
+
+
+if __name__ == "__main__":
+    main()
