@@ -152,6 +152,14 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
 
     t0 = time.perf_counter()
     status = "failed"
+    # A child forked from a parent whose OpenCV thread pool has run deadlocks in the
+    # executor's cv2.setNumThreads(1) (OpenCV 5.1, see placemine.synth._map_tasks); one
+    # OpenCV thread in the parent before forking avoids it, and is undone afterwards.
+    import cv2
+
+    cv2_threads = cv2.getNumThreads()
+    if dask_address is None and (workers is None or workers > 1):
+        cv2.setNumThreads(1)
     try:
         for item, res in Executor(workers, dask_address).map(describe_file, todo):
             if isinstance(res, TaskError):
@@ -169,6 +177,7 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
         flush()
         status = "ok"
     finally:
+        cv2.setNumThreads(cv2_threads)
         secs = time.perf_counter() - t0
         counts["seconds"] = round(secs, 3)
         counts["images_per_s"] = round(counts["described"] / secs, 2) if secs > 0 and counts["described"] else 0.0

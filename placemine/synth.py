@@ -95,6 +95,8 @@ TAG_DATETIME_ORIGINAL = 0x9003
 TAG_FOCAL_LENGTH = 0x920A
 TAG_FP_XRES, TAG_FP_YRES, TAG_FP_UNIT = 0xA20E, 0xA20F, 0xA210
 TAG_FOCAL_35MM = 0xA405
+TAG_PIXEL_X, TAG_PIXEL_Y = 0xA002, 0xA003
+FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
 
 
 @dataclass(frozen=True)
@@ -869,9 +871,9 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
         iz = (coef[0] * xs)[None, :] + (coef[1] * ys + coef[2])[:, None]
         zb = inv_depth[y0:y1, x0:x1]
         sel = (mask > 0) & (iz > zb)
-        region = img[y0:y1, x0:x1]
-        region[sel] = warped[sel].astype(np.float32) * pl.shade
-        zb[sel] = iz[sel]
+        # copyto with a mask is several times faster than boolean fancy indexing here.
+        np.copyto(img[y0:y1, x0:x1], warped.astype(np.float32) * np.float32(pl.shade), where=sel[..., None])
+        np.copyto(zb, iz, where=sel)
     return img
 
 
@@ -991,7 +993,7 @@ def _dms(value_deg: float) -> tuple[IFDRational, IFDRational, IFDRational]:
     return IFDRational(d, 1), IFDRational(m, 1), IFDRational(s_num, 10000)
 
 
-def make_exif(width: int, focal_px: float, taken_at: str, gps: tuple[float, float, float] | None) -> bytes:
+def make_exif(width: int, height: int, focal_px: float, taken_at: str, gps: tuple[float, float, float] | None) -> bytes:
     """EXIF bytes: Make/Model, Orientation, DateTimeOriginal, focal length and, optionally, GPS.
 
     ``focal_px = FocalLength_mm * FocalPlaneXResolution / 10`` (resolution in pixels per cm).
@@ -1007,7 +1009,10 @@ def make_exif(width: int, focal_px: float, taken_at: str, gps: tuple[float, floa
     e[TAG_FP_XRES] = res
     e[TAG_FP_YRES] = res
     e[TAG_FP_UNIT] = 3
-    e[TAG_FOCAL_35MM] = round(focal_px / width * 36.0)
+    # CIPA DC-004: the 35 mm equivalent keeps the diagonal angle of view (43.27 mm diagonal).
+    e[TAG_FOCAL_35MM] = round(focal_px * FULL_FRAME_DIAGONAL_MM / math.hypot(width, height))
+    e[TAG_PIXEL_X] = int(width)
+    e[TAG_PIXEL_Y] = int(height)
     if gps is not None:
         lat, lon, alt = gps
         g = ex.get_ifd(IFD_GPS)
@@ -1030,14 +1035,26 @@ def _finish(img: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict
     vig = rng.uniform(0.0, 0.3)
     blur = rng.uniform(0.3, 0.9) if rng.random() < 0.3 else 0.0
     sigma = rng.uniform(0.5, 3.0)
-    x = np.clip(img * (gain / 255.0) * cast, 0, 1) ** gamma
+    # Gain, cast and gamma through a per-channel lookup table on the quantised rendering
+    # (a float power over every pixel costs more than the rendering itself).
+    levels = np.arange(256, dtype=np.float32)[:, None]
+    lut = np.clip(levels * (gain / 255.0) * cast[None, :], 0, 1) ** np.float32(gamma)  # (256, 3)
+    q = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    x = np.empty(img.shape, np.float32)
+    for c in range(3):
+        x[..., c] = lut[q[..., c], c]
     if vig > 0:
         yy, xx = np.ogrid[0:h, 0:w]
         r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
         x *= (1.0 - vig * 0.5 * r2).astype(np.float32)[..., None]
     if blur > 0:
         x = cv2.GaussianBlur(x, (0, 0), blur)
-    x = x * 255.0 + rng.standard_normal(x.shape, dtype=np.float32) * sigma
+    # Luminance noise per pixel plus coarser chroma noise (as in real sensors after
+    # demosaicing); a full-resolution normal draw per channel would dominate the run time.
+    luma = rng.standard_normal((h, w), dtype=np.float32) * np.float32(sigma)
+    chroma = rng.standard_normal(((h + 1) // 2, (w + 1) // 2, 3), dtype=np.float32) * np.float32(sigma * 0.5)
+    chroma = cv2.resize(chroma, ((w + 1) // 2 * 2, (h + 1) // 2 * 2), interpolation=cv2.INTER_NEAREST)[:h, :w]
+    x = x * 255.0 + luma[..., None] + chroma
     return np.clip(x + 0.5, 0, 255).astype(np.uint8), {"gain": gain, "gamma": gamma, "noise_sigma": sigma}
 
 
@@ -1065,8 +1082,11 @@ class _Task:
     gps_ids: frozenset  # global indices of the photos whose EXIF carries GPS
 
 
-def _place_photo(cfg: SynthConfig, scene: Scene, g: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator]:
-    """Camera of photo ``k`` of a place (global index ``g``): ``K, R, t, viewpoint, rng``."""
+def _place_photo(cfg: SynthConfig, scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator]:
+    """Camera of the place photo of global index ``g``: ``K, R, t, viewpoint, rng``.
+
+    The returned generator continues the photo's own stream (lighting, noise, time, quality).
+    """
     rng = np.random.default_rng([cfg.seed, 3, g])
     w, h = cfg.width, cfg.height
     weights = np.array([vp["weight"] for vp in scene.viewpoints])
@@ -1101,20 +1121,19 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     q0, q1 = (int(v) for v in cfg.jpeg_quality)
     records = []
     if task.place is None:
-        for j, g in enumerate(task.indices):
+        for g in task.indices:
             rng = np.random.default_rng([cfg.seed, 3, g])
             pix, light = _finish(random_texture(rng, w, h).astype(np.float32), rng)
             f = rng.uniform(0.7, 1.5) * w
             taken = _taken_at(rng, int(rng.integers(0, 6000)))
             quality = int(rng.integers(q0, q1 + 1))
             rel = f"images/{DISTRACTOR_DIR}/{g - cfg.places * cfg.per_place:04d}.jpg"
-            _save_jpeg(out / rel, pix, quality, make_exif(w, f, taken, None))
+            _save_jpeg(out / rel, pix, quality, make_exif(w, h, f, taken, None))
             K = [[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]]
             records.append((rel, {"place": None, "region": None, "lat_deg": None, "lon_deg": None,
                                   "alt_m": None, "K": K, "R": None, "t": None, "viewpoint": None,
                                   "has_gps": False, "focal_px": f, "taken_at": taken,
                                   "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}))
-            del j
         return records, None, None
     scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width))
     lat0, lon0, alt0 = task.geo[task.place]
@@ -1122,7 +1141,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
     for g in task.indices:
         k = g - task.place * cfg.per_place
-        K, R, t, vi, rng = _place_photo(cfg, scene, g, k)
+        K, R, t, vi, rng = _place_photo(cfg, scene, g)
         img = render_view(scene, K, R, t, w, h)
         pix, light = _finish(img, rng)
         C = camera_center(R, t)
@@ -1134,7 +1153,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
         quality = int(rng.integers(q0, q1 + 1))
         rel = f"images/{name}/{k:04d}.jpg"
         _save_jpeg(out / rel, pix, quality,
-                   make_exif(w, float(K[0, 0]), taken, (elat, elon, ealt) if has_gps else None))
+                   make_exif(w, h, float(K[0, 0]), taken, (elat, elon, ealt) if has_gps else None))
         rec = {"place": name, "region": scene.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
                "K": K.tolist(), "R": R.tolist(), "t": t.tolist(), "viewpoint": vi, "has_gps": has_gps,
                "center_enu": C.tolist(), "focal_px": float(K[0, 0]), "taken_at": taken,

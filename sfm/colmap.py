@@ -476,3 +476,54 @@ def synthesize_scene(n_images: int = 8, n_points: int = 400, width: int = 640, h
     return {"keypoints": kps, "point_ids": pids, "cam_from_world": np.asarray(poses),
             "centres": np.asarray(centres), "xyz": np.array([rec.points3D[i].xyz for i in ids]).reshape(-1, 3),
             "point_index": {int(i): k for k, i in enumerate(ids)}}
+
+
+def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike,
+                       max_image_size: int = 1600, min_model_size: int | None = None,
+                       image_names: list[str] | None = None) -> dict:
+    """pycolmap's own pipeline (the benchmark anchor): SIFT extraction, exhaustive matching,
+    incremental mapping, with COLMAP's defaults except ``max_image_size``.
+
+    Returns
+    -------
+    dict
+        ``seconds`` {extract, match, map}; ``models``: list of dicts with ``names`` (R,) and
+        ``centres`` (R, 3) and ``mean_reproj_error_px``; ``verified_pairs``; ``pairs``.
+    """
+    import time
+
+    quiet()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / "database.db"
+    t = {}
+    t0 = time.perf_counter()
+    ex = pycolmap.FeatureExtractionOptions()
+    ex.max_image_size = int(max_image_size)
+    reader = pycolmap.ImageReaderOptions()
+    kw = {"image_names": image_names} if image_names else {}
+    pycolmap.extract_features(str(db), str(image_dir), extraction_options=ex, reader_options=reader,
+                              camera_mode=pycolmap.CameraMode.PER_IMAGE, **kw)
+    t["extract"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pycolmap.match_exhaustive(str(db))
+    t["match"] = time.perf_counter() - t0
+    d = pycolmap.Database.open(str(db))
+    n_img = d.num_images()
+    verified = d.num_verified_image_pairs()
+    d.close()
+    t0 = time.perf_counter()
+    opts = pycolmap.IncrementalPipelineOptions()
+    if min_model_size is not None:
+        opts.min_model_size = int(min_model_size)
+    recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"), opts)
+    t["map"] = time.perf_counter() - t0
+    models = []
+    for rec in recs.values():
+        ids = sorted(rec.reg_image_ids())
+        models.append({"names": [rec.images[i].name for i in ids],
+                       "centres": np.array([rec.images[i].projection_center() for i in ids]).reshape(-1, 3),
+                       "mean_reproj_error_px": float(rec.compute_mean_reprojection_error())})
+    models.sort(key=lambda m: -len(m["names"]))
+    return {"seconds": t, "models": models, "verified_pairs": int(verified),
+            "pairs": n_img * (n_img - 1) // 2}

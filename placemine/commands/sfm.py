@@ -1,5 +1,148 @@
-"""`placemine` subcommands of this package (filled in as the package lands)."""
+"""`placemine match`, `tracks`, `reconstruct`, `export`: structure from motion."""
+
+from __future__ import annotations
+
+import click
+
+from placemine.commands.common import (
+    dask_option,
+    db_option,
+    emit,
+    is_tty,
+    json_option,
+    open_db,
+    workers_option,
+)
 
 
-def register(cli):
-    pass
+def _check_workers(workers):
+    if workers is not None and workers < 1:
+        raise click.BadParameter("must be >= 1", param_hint="--workers")
+
+
+def _lines(d: dict) -> str:
+    return "\n".join(f"{k}: {v}" for k, v in d.items())
+
+
+def _need(store, table: str, db_path: str, hint: str) -> None:
+    if not store.has_table(table) or store.count(table) == 0:
+        raise click.ClickException(f"no {table.replace('_', ' ')} in {db_path} (run `placemine {hint}` first)")
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("match")
+    @db_option
+    @click.option("--ratio", type=click.FloatRange(0, 1, min_open=True), default=0.8, show_default=True,
+                  help="Lowe's ratio test (Photo Tourism used 0.6).")
+    @click.option("--min-inliers", type=click.IntRange(min=5), default=15, show_default=True,
+                  help="RANSAC inliers a verified pair needs.")
+    @click.option("--max-error", "max_error_px", type=click.FloatRange(min=0, min_open=True), default=4.0,
+                  show_default=True, help="RANSAC threshold in pixels.")
+    @click.option("--no-mutual", is_flag=True, help="Skip the mutual nearest-neighbour check.")
+    @click.option("--chunk", "chunk_pairs", type=click.IntRange(min=1), default=256, show_default=True,
+                  help="Pairs per committed chunk.")
+    @click.option("--redo", is_flag=True, help="Forget stored matches first.")
+    @workers_option
+    @dask_option
+    @json_option
+    def match(db_path, ratio, min_inliers, max_error_px, no_mutual, chunk_pairs, redo, workers,
+              dask_address, as_json):
+        """Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."""
+        from sfm.match import MatchConfig, run_match
+
+        _check_workers(workers)
+        store = open_db(db_path, must_exist=True)
+        try:
+            _need(store, "candidate_pairs", db_path, "retrieve")
+            cfg = MatchConfig(ratio=ratio, mutual=not no_mutual, min_inliers=min_inliers,
+                              max_error_px=max_error_px, chunk_pairs=chunk_pairs)
+            counts = run_match(store, cfg, workers=workers, dask_address=dask_address,
+                               progress=is_tty() and not as_json, redo=redo)
+        finally:
+            store.close()
+        emit(counts, as_json, _lines)
+
+    @cli.command("tracks")
+    @db_option
+    @click.option("--min-length", type=click.IntRange(min=2), default=2, show_default=True,
+                  help="Drop tracks seen in fewer photos.")
+    @json_option
+    def tracks(db_path, min_length, as_json):
+        """Build feature tracks from the verified matches (inconsistent tracks dropped)."""
+        from sfm.tracks import TrackConfig, run_tracks, track_length_histogram
+
+        store = open_db(db_path, must_exist=True)
+        try:
+            _need(store, "matches", db_path, "match")
+            counts = run_tracks(store, TrackConfig(min_length=min_length))
+            counts["track_length_histogram"] = track_length_histogram(store)
+        finally:
+            store.close()
+        emit(counts, as_json, _lines)
+
+    @cli.command("reconstruct")
+    @db_option
+    @click.option("--mapper", type=click.Choice(["incremental", "global"]), default="incremental",
+                  show_default=True, help="pycolmap incremental (COLMAP) or global (GLOMAP) mapping.")
+    @click.option("--min-images", "min_component_images", type=click.IntRange(min=2), default=3,
+                  show_default=True, help="Smallest component reconstructed as a place.")
+    @click.option("--min-inliers", "min_edge_inliers", type=click.IntRange(min=5), default=15,
+                  show_default=True, help="Track-consistent inliers an image-graph edge needs.")
+    @click.option("--seed", type=int, default=0, show_default=True)
+    @click.option("--redo", is_flag=True, help="Rebuild every component's reconstruction.")
+    @workers_option
+    @dask_option
+    @json_option
+    def reconstruct(db_path, mapper, min_component_images, min_edge_inliers, seed, redo, workers,
+                    dask_address, as_json):
+        """Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."""
+        from sfm.reconstruct import ReconstructConfig, run_reconstruct
+
+        _check_workers(workers)
+        store = open_db(db_path, must_exist=True)
+        try:
+            _need(store, "matches", db_path, "match")
+            if not store.has_table("tracks") or (store.count("tracks") == 0 and
+                                                 store.con.execute("SELECT count(*) FROM matches WHERE verified"
+                                                                   ).fetchall()[0][0] > 0):
+                raise click.ClickException(f"no tracks in {db_path} (run `placemine tracks` first)")
+            cfg = ReconstructConfig(mapper=mapper, min_component_images=min_component_images,
+                                    min_edge_inliers=min_edge_inliers, seed=seed)
+            counts = run_reconstruct(store, cfg, workers=workers, dask_address=dask_address,
+                                     progress=is_tty() and not as_json, redo=redo)
+        finally:
+            store.close()
+        emit(counts, as_json, _lines)
+
+    @cli.command("export")
+    @db_option
+    @click.option("--colmap", "colmap_dir", type=click.Path(file_okay=False), default=None,
+                  help="Write each model as a COLMAP model under DIR/<reconstruction_id>/.")
+    @click.option("--ply", "ply_file", type=click.Path(dir_okay=False), default=None,
+                  help="Write coloured 3D points to this PLY file.")
+    @click.option("--reconstruction", "reconstruction_id", type=int, default=None,
+                  help="Only this model (default: all).")
+    @json_option
+    def export(db_path, colmap_dir, ply_file, reconstruction_id, as_json):
+        """Export reconstructions (COLMAP models readable by pycolmap, PLY points)."""
+        from sfm.export import export_colmap, export_ply, reconstruction_ids
+
+        if not colmap_dir and not ply_file:
+            raise click.UsageError("give --colmap DIR and/or --ply FILE")
+        store = open_db(db_path, read_only=True)
+        try:
+            if store.schema_version("sfm") == 0 or not reconstruction_ids(store):
+                raise click.ClickException(f"no reconstructions in {db_path} (run `placemine reconstruct` first)")
+            ids = reconstruction_ids(store)
+            if reconstruction_id is not None and reconstruction_id not in ids:
+                raise click.ClickException(f"no reconstruction {reconstruction_id} (have {ids[:10]})")
+            out: dict = {}
+            if colmap_dir:
+                out["colmap"] = export_colmap(store, colmap_dir,
+                                              None if reconstruction_id is None else [reconstruction_id])
+            if ply_file:
+                out["ply"] = ply_file
+                out["points"] = export_ply(store, ply_file, reconstruction_id)
+        finally:
+            store.close()
+        emit(out, as_json, _lines)

@@ -98,3 +98,49 @@ def toy_store(tmp_path):
             "db_path": tmp_path / "t.duckdb"}
     yield store, root, info
     store.close()
+
+
+def noisy_world(seed: int, regions: int = 8, places: int = 3, per_place: int = 10, photo_noise: float = 1.0):
+    """A world where single photos are unreliable but regions are consistent (pure, no store).
+
+    Each region has a style (sky and ground colour, stripe angle and frequency, horizon
+    height); its places deviate a little from it and every photo a lot (lighting, framing), so
+    one nearest neighbour is often from the wrong region while most of the k nearest are right
+    -- the situation im2gps's kNN voting is for. Regions are spread around the globe.
+
+    Returns
+    -------
+    GeoDatabase of every photo, (N,) int place index within its region
+    """
+    from geoloc.descriptors import describe_image
+    from geoloc.stages import GeoDatabase
+
+    rng = np.random.default_rng(seed)
+    lat, lon, place, desc = [], [], [], {k: [] for k in ("gist", "tiny", "lab")}
+    n = photo_noise
+    for r in range(regions):
+        clat, clon = -40 + 80 * rng.random(), -180 + 360 * (r + 0.3 * rng.random()) / regions
+        sky, ground = rng.uniform(40, 220, 3), rng.uniform(40, 220, 3)
+        ang, fr, hor = rng.uniform(0, 180), rng.uniform(0.03, 0.2), rng.uniform(0.3, 0.7)
+        for p in range(places):
+            plat, plon = clat + rng.normal(0, 0.5), clon + rng.normal(0, 0.5)
+            psky, pgr, pang = sky + rng.normal(0, 12, 3), ground + rng.normal(0, 12, 3), ang + rng.normal(0, 9)
+            for _ in range(per_place):
+                img = scene(rng, np.clip(psky + rng.normal(0, n * 40, 3), 0, 255),
+                            np.clip(pgr + rng.normal(0, n * 40, 3), 0, 255), pang + rng.normal(0, n * 30),
+                            fr * np.exp(rng.normal(0, n * 0.5)), float(np.clip(hor + rng.normal(0, n * 0.15), 0.1, 0.9)),
+                            w=96, h=72)
+                for k, v in describe_image(img).items():
+                    desc[k].append(v)
+                lat.append(plat + rng.normal(0, 0.01))
+                lon.append(plon + rng.normal(0, 0.01))
+                place.append(p)
+    ids = np.arange(len(lat), dtype=np.int64)
+    return (GeoDatabase(ids, np.array(lat), np.array(lon), np.array(["synthetic"] * len(ids), object),
+                        {k: np.array(v, np.float32) for k, v in desc.items()}), np.array(place))
+
+
+@pytest.fixture(scope="session")
+def make_noisy_world():
+    """:func:`noisy_world` as a fixture (test modules cannot import conftest)."""
+    return noisy_world

@@ -8,7 +8,13 @@ import pytest
 
 from geoloc.knn import IndexConfig
 from geoloc.locate import LocateConfig
-from geoloc.stages import DescribeConfig, GeolocConfig, evaluate_split, read_geo_database, run_describe
+from geoloc.stages import (
+    DescribeConfig,
+    GeolocConfig,
+    evaluate_split,
+    read_geo_database,
+    run_describe,
+)
 from index.store import Store
 
 
@@ -33,16 +39,33 @@ def world8(tmp_path_factory):
     return full.subset(~is_q), full.subset(is_q)
 
 
-def test_knn_beats_chance_5x_and_1nn_on_unseen_places(world8):
+def test_knn_beats_chance_5x_on_unseen_places_of_synth_world(world8):
     db, q = world8
     assert len(db) == 80 and len(q) == 40
-    # k of the order of a region's photos in this small database (im2gps's 120 is for 6M)
-    rep, _ = evaluate_split(db, q, GeolocConfig(IndexConfig(), LocateConfig(k=10, weighting="uniform")))
+    rep, err = evaluate_split(db, q, GeolocConfig(IndexConfig(), LocateConfig(k=120, weighting="uniform")))
     knn, nn1, chance = (rep["within_km"][m]["750"] for m in ("knn", "1nn", "chance"))
-    print(f"\nwithin 750 km: kNN {knn:.1f} %, 1-NN {nn1:.1f} %, chance {chance:.1f} %")
+    print(f"\nsynth 8 regions, within 750 km: kNN {knn:.1f} %, 1-NN {nn1:.1f} %, chance {chance:.1f} %")
     assert chance == pytest.approx(12.5, abs=0.5)   # 8 balanced regions > 1,000 km apart
     assert knn >= 5 * chance
-    assert knn > nn1
+    # placemine.synth's regions are so distinct that 1-NN is already right ~90 % of the time;
+    # the voting must not lose to it there (it beats it where single matches are noisy, below)
+    assert knn >= nn1
+
+
+def test_knn_voting_beats_1nn_where_single_matches_are_noisy(make_noisy_world):
+    hits = {"knn": [], "1nn": [], "chance": []}
+    for seed in (0, 1, 2):   # three worlds, every one counted (seed 2 alone is a near tie)
+        full, place = make_noisy_world(seed)
+        q = place == 0       # whole places held out
+        rep, _ = evaluate_split(full.subset(~q), full.subset(q),
+                                GeolocConfig(IndexConfig(), LocateConfig(k=10, weighting="uniform")))
+        for m in hits:
+            hits[m].append(rep["within_km"][m]["750"])
+    knn, nn1, chance = (float(np.mean(hits[m])) for m in ("knn", "1nn", "chance"))
+    print(f"\nnoisy worlds, within 750 km: kNN {hits['knn']} -> {knn:.1f} %, 1-NN {hits['1nn']} -> {nn1:.1f} %, "
+          f"chance {chance:.1f} %")
+    assert knn >= 5 * chance
+    assert knn > nn1 + 3
 
 
 def test_lund_leave_one_out_within_200_m(shared_data, tmp_path):

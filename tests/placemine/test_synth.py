@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -153,7 +154,8 @@ def test_exif_round_trip(world):
         focal_px = float(e[0x920A]) * float(e[0xA20E]) / 10.0
         assert abs(focal_px - p["K"][0][0]) < 0.1
         assert float(e[0xA20F]) == float(e[0xA20E])
-        assert e[0xA405] == round(p["K"][0][0] / cfg.width * 36)
+        assert e[0xA405] == round(p["K"][0][0] * math.hypot(36, 24) / math.hypot(cfg.width, cfg.height))
+        assert (e[0xA002], e[0xA003]) == (cfg.width, cfg.height)
         g = ex.get_ifd(0x8825)
         if not p["has_gps"]:
             assert 2 not in g
@@ -240,19 +242,30 @@ def test_projection_helpers():
 
 
 def test_visibility_occlusion_and_back_faces():
-    scene = S.build_scene(3, 2, 0)
-    front = [p for p in scene.planes if p.kind == "facade"][0]  # main building's front face
-    centre = front.origin + front.u_axis * front.size_m[0] / 2 + front.v_axis * front.size_m[1] * 0.7
-    vp = scene.viewpoints[0]
-    R, t = S.look_at(vp["center"], centre)
+    style = S.region_style(0, 0)
+    rng = np.random.default_rng(0)
+    # A 10 x 8 x 6 m box with its front at y = 0, and a 2 m cube in front of its left half.
+    planes = S._box_faces(rng, style, -5, 5, 0, 8, 6, detail=0.25)
+    planes += S._box_faces(rng, style, -4, -2, -6, -4, 2, detail=0.25)
+    cam = np.array([0.0, -20.0, 1.0])
+    R, t = S.look_at(cam, [0, 0, 1.0])
     K = np.array([[400, 0, 320], [0, 400, 240], [0, 0, 1.0]])
-    inside = centre + 3.0 * (-front.normal)  # inside the box, behind its front face
-    behind_cam = vp["center"] - 5 * (centre - vp["center"]) / np.linalg.norm(centre - vp["center"])
-    m = S.visible_mask(scene.planes, K, R, t, np.array([centre, inside, behind_cam]), 640, 480)
-    assert m.tolist() == [True, False, False]
-    # Seen from behind (inside the box), the front face is culled.
-    R2, t2 = S.look_at(centre - 1.0 * front.normal, centre - 5.0 * front.normal)
-    assert not S.visible_mask(scene.planes, K, R2, t2, centre[None], 640, 480)[0]
+    X = np.array([
+        [2.0, 0.0, 1.0],    # on the front, in the open: visible
+        [-3.0, 0.0, 1.0],   # on the front, behind the small cube: occluded
+        [0.0, 3.0, 1.0],    # inside the box: hidden by its front face
+        [0.0, -30.0, 1.0],  # behind the camera
+        [-3.0, -6.0, 1.0],  # the small cube's front face: visible
+        [5.0, 4.0, 1.0],    # the big box's right side, seen edge-on from (0, -20): hidden
+    ])
+    m = S.visible_mask(planes, K, R, t, X, 640, 480)
+    assert m.tolist() == [True, False, False, False, True, False]
+    # From (20, -20) the right side faces the camera.
+    R2, t2 = S.look_at([20.0, -20.0, 1.0], [5.0, 4.0, 1.0])
+    assert S.visible_mask(planes, K, R2, t2, X[5:6], 640, 480).tolist() == [True]
+    # From inside the box, looking at the back of its front face: culled.
+    R3, t3 = S.look_at([0.0, 2.0, 1.0], [2.0, 0.0, 1.0])
+    assert S.visible_mask(planes, K, R3, t3, X[:1], 640, 480).tolist() == [False]
 
 
 def test_no_plane_drawn_behind_the_camera():
@@ -286,12 +299,15 @@ def _inliers(fa, fb) -> int:
     (pa, da), (pb, db) = fa, fb
     good = [m[0] for m in cv2.BFMatcher().knnMatch(da, db, k=2)
             if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+    # One match per feature of b: many-to-one matches make a degenerate F look verified.
+    good = list({g.trainIdx: g for g in sorted(good, key=lambda g: -g.distance)}.values())
     if len(good) < 8:
         return 0
     A = pa[[g.queryIdx for g in good]]
     B = pb[[g.trainIdx for g in good]]
-    _, mask = cv2.findFundamentalMat(A, B, cv2.FM_RANSAC, 1.5, 0.999)
-    return 0 if mask is None else int(mask.sum())
+    F, mask = cv2.findFundamentalMat(A, B, cv2.FM_RANSAC, 1.5, 0.999)
+    # OpenCV 5.1 can return F = None with an uninitialised mask: count nothing then.
+    return 0 if F is None or mask is None else int(np.count_nonzero(mask))
 
 
 def test_sift_matches_within_a_place_not_across(synth_small):
@@ -308,7 +324,7 @@ def test_sift_matches_within_a_place_not_across(synth_small):
     same = _inliers(feats[ph[i]], feats[ph[j]])
     cross = [_inliers(feats[ph[i]], feats[k]) for k in [*by_place["r0_p1"][:2], *by_place["-"][:1]]]
     assert same >= 100, same
-    assert max(cross) <= 30, cross
+    assert max(cross) <= 20, cross
 
 
 def test_regions_look_alike_inside_and_differ_across(tmp_path):

@@ -89,8 +89,17 @@ def build_store(path, n_places: int = 2, n_images: int = 8, n_points: int = 300,
     return store, gt
 
 
-@pytest.fixture
-def synth_store(tmp_path):
-    store, gt = build_store(tmp_path / "sfm.duckdb")
+@pytest.fixture(scope="module")
+def synth_store(tmp_path_factory):
+    store, gt = build_store(tmp_path_factory.mktemp("sfm") / "sfm.duckdb")
     yield store, gt
     store.close()
+
+
+@pytest.fixture
+def synth_db_path(tmp_path):
+    """A closed database file of two synthetic places (for CLI tests)."""
+    path = tmp_path / "cli.duckdb"
+    store, _ = build_store(path, n_images=6, n_points=200)
+    store.close()
+    return path

@@ -1,0 +1,96 @@
+"""Shared helpers of the sfm benchmarks: run placemine's real stages, score camera centres."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from index.store import Store
+
+
+def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive: bool = False,
+                  workers: int | None = None, k: int | None = None) -> dict:
+    """ingest -> extract -> (vocab + retrieve | exhaustive pairs) -> match -> tracks -> reconstruct.
+
+    Returns per-stage seconds and the stage summaries.
+    """
+    from index.features import ExtractConfig, run_extract
+    from index.ingest import run_ingest
+    from index.pairs import run_retrieve
+    from index.retrieval import RetrieveConfig
+    from sfm.match import MatchConfig, run_match
+    from sfm.reconstruct import ReconstructConfig, run_reconstruct
+    from sfm.tracks import run_tracks
+
+    out: dict = {"seconds": {}}
+    store = Store(db)
+    try:
+        t = time.perf_counter()
+        run_ingest(store, photos, workers=workers)
+        out["seconds"]["ingest"] = time.perf_counter() - t
+        t = time.perf_counter()
+        run_extract(store, ExtractConfig(max_image_size=max_image_size), workers=workers)
+        out["seconds"]["extract"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if exhaustive:
+            run_retrieve(store, RetrieveConfig(mode="exhaustive"), progress=False)
+        else:
+            from index.vocab import VocabConfig, run_vocab
+
+            run_vocab(store, VocabConfig())
+            kw = {"k": k} if k else {}
+            run_retrieve(store, RetrieveConfig(**kw), progress=False)
+        out["seconds"]["pairs"] = time.perf_counter() - t
+        t = time.perf_counter()
+        out["match"] = run_match(store, MatchConfig(), workers=workers)
+        out["seconds"]["match"] = time.perf_counter() - t
+        t = time.perf_counter()
+        out["tracks"] = run_tracks(store)
+        out["seconds"]["tracks"] = time.perf_counter() - t
+        t = time.perf_counter()
+        out["reconstruct"] = run_reconstruct(store, ReconstructConfig())
+        out["seconds"]["reconstruct"] = time.perf_counter() - t
+        out["models"] = models_of(store)
+    finally:
+        store.close()
+    out["seconds"]["total"] = sum(v for k_, v in out["seconds"].items() if k_ != "ingest") + out["seconds"]["ingest"]
+    return out
+
+
+def models_of(store: Store) -> list[dict]:
+    """Each stored model's image names, centres and reprojection error, largest first."""
+    recs = store.con.execute("SELECT reconstruction_id, mean_reproj_error_px FROM reconstructions "
+                             "ORDER BY n_images DESC").fetchall()
+    out = []
+    for rid, err in recs:
+        rows = store.con.execute(
+            "SELECT i.path, p.cx, p.cy, p.cz FROM image_poses p JOIN images i USING (image_id) "
+            "WHERE p.reconstruction_id = ? ORDER BY i.path", [rid]).fetchall()
+        out.append({"names": [r[0] for r in rows], "centres": np.array([r[1:] for r in rows]).reshape(-1, 3),
+                    "mean_reproj_error_px": err})
+    return out
+
+
+def read_strecha_centres(gt_dir: Path) -> dict[str, np.ndarray]:
+    """``{image name: camera centre}`` from Strecha ``*.camera`` files (K, distortion, R, C, size)."""
+    out = {}
+    for f in sorted(Path(gt_dir).glob("*.camera")):
+        v = np.array(f.read_text().split(), float)
+        out[f.name[: -len(".camera")]] = v[3 * 3 + 3 + 9: 3 * 3 + 3 + 9 + 3]
+    return out
+
+
+def centre_errors(names: list[str], centres: np.ndarray, gt: dict[str, np.ndarray]) -> np.ndarray | None:
+    """Camera-centre errors (gt units) after a least-squares similarity alignment."""
+    from sfm.colmap import sim3_from_points
+
+    base = [Path(n).name for n in names]
+    keep = [i for i, n in enumerate(base) if n in gt]
+    if len(keep) < 3:
+        return None
+    src = centres[keep]
+    tgt = np.array([gt[base[i]] for i in keep])
+    s, r, t = sim3_from_points(src, tgt)
+    return np.linalg.norm(s * src @ r.T + t - tgt, axis=1)

@@ -1,0 +1,68 @@
+"""Strecha fountain-P11 and Herz-Jesus-P8: placemine vs pycolmap's own pipeline.
+
+Both run on the same photos (1536 px, as stored) with exhaustive pairs (these scenes are tiny);
+camera centres are compared with the ground truth after a similarity alignment.
+
+    .venv/bin/python bench/sfm_strecha.py [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sfm_common import centre_errors, read_strecha_centres, run_placemine  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "strecha"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", nargs="*", default=["fountain-P11", "Herz-Jesus-P8"])
+    ap.add_argument("--max-image-size", type=int, default=1536)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    from sfm.colmap import reference_pipeline
+
+    report = {}
+    for scene in args.scenes:
+        d = DATA / scene
+        gt = read_strecha_centres(d / "gt_cameras")
+        n = len(gt)
+        with tempfile.TemporaryDirectory(prefix="sfm-bench-") as tmp:
+            t = time.perf_counter()
+            pm = run_placemine(Path(tmp) / "pm.duckdb", d / "images", args.max_image_size, exhaustive=True)
+            pm_s = time.perf_counter() - t
+            t = time.perf_counter()
+            ref = reference_pipeline(d / "images", Path(tmp) / "colmap", args.max_image_size)
+            ref_s = time.perf_counter() - t
+        row = {"photos": n}
+        for name, res, secs in (("placemine", pm, pm_s), ("pycolmap", ref, ref_s)):
+            m = res["models"][0] if res["models"] else None
+            err = centre_errors(m["names"], m["centres"], gt) if m else None
+            row[name] = {"models": len(res["models"]), "registered": len(m["names"]) if m else 0,
+                         "median_centre_err_mm": None if err is None else float(np.median(err) * 1000),
+                         "max_centre_err_mm": None if err is None else float(np.max(err) * 1000),
+                         "mean_reproj_error_px": m["mean_reproj_error_px"] if m else None,
+                         "seconds": round(secs, 1)}
+        a, b = row["placemine"], row["pycolmap"]
+        row["ratios"] = {
+            "median_err placemine/pycolmap": (a["median_centre_err_mm"] / b["median_centre_err_mm"]
+                                              if a["median_centre_err_mm"] and b["median_centre_err_mm"] else None),
+            "time placemine/pycolmap": a["seconds"] / b["seconds"],
+        }
+        report[scene] = row
+        print(json.dumps({scene: row}, indent=1), flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()

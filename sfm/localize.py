@@ -1,0 +1,172 @@
+"""Pose of a query photo in a stored reconstruction (used by `placemine query`).
+
+The query's SIFT features are matched (ratio test + mutual check) against the features of
+candidate photos (from retrieval); every match to a feature that observes a 3D point gives a
+2D-3D correspondence. The model with most correspondences is tried first: P3P (or P4Pf when
+the focal length is unknown) inside LO-RANSAC, then refinement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from index.store import Store
+from sfm import colmap, schema
+from sfm.inputs import read_features
+from sfm.match import match_descriptors
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """Settings of query localization.
+
+    Parameters
+    ----------
+    ratio : float
+        Ratio test of query-to-candidate matching.
+    max_error_px : float
+        Reprojection threshold of the absolute-pose RANSAC (COLMAP's registration uses 12 px).
+    min_inliers : int
+        A pose with fewer 2D-3D inliers is not reported.
+    max_models : int
+        Models tried, in order of correspondence count.
+    """
+
+    ratio: float = 0.8
+    max_error_px: float = 12.0
+    min_inliers: int = 15
+    max_models: int = 3
+
+
+@dataclass
+class LocalizeResult:
+    """A localized query.
+
+    ``cam_from_world`` is (7,) qw, qx, qy, qz, tx, ty, tz in the model frame; ``centre`` (3,)
+    the camera centre there; ``lat_deg`` / ``lon_deg`` / ``alt_m`` where the model is
+    geo-registered (else None).
+    """
+
+    reconstruction_id: int
+    cam_from_world: np.ndarray
+    centre: np.ndarray
+    n_inliers: int
+    n_correspondences: int
+    focal_px: float
+    matched_image_ids: list[int]
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_m: float | None = None
+
+    def as_dict(self) -> dict:
+        return {"reconstruction_id": self.reconstruction_id,
+                "cam_from_world": [float(v) for v in self.cam_from_world],
+                "centre": [float(v) for v in self.centre], "n_inliers": self.n_inliers,
+                "n_correspondences": self.n_correspondences, "focal_px": self.focal_px,
+                "matched_image_ids": self.matched_image_ids, "lat_deg": self.lat_deg,
+                "lon_deg": self.lon_deg, "alt_m": self.alt_m}
+
+
+def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width: int, height: int,
+             focal_px: float | None = None, candidate_image_ids: list[int] | None = None,
+             cfg: LocalizeConfig = LocalizeConfig()) -> LocalizeResult | None:
+    """Localize a query photo against the stored models.
+
+    Parameters
+    ----------
+    store : Store
+    keypoints : (N, 4) float32 or (N, 2)
+        Query keypoints in its oriented full-resolution image (placemine convention).
+    descriptors : (N, 128) uint8
+    width, height : int
+        Query image size.
+    focal_px : float, optional
+        EXIF focal in pixels; estimated when None.
+    candidate_image_ids : list of int
+        Registered photos to match against (e.g. the retrieval shortlist); every
+        registered photo when None (slow on big collections).
+
+    Returns
+    -------
+    LocalizeResult or None
+        None when no model gives ``min_inliers`` inliers.
+    """
+    schema.ensure(store)
+    if candidate_image_ids is None:
+        cand = [int(r[0]) for r in store.con.execute(
+            "SELECT DISTINCT image_id FROM image_poses ORDER BY image_id").fetchall()]
+    else:
+        cand = [int(i) for i in candidate_image_ids]
+    if not cand or len(descriptors) < 2:
+        return None
+    obs = store.query_df(
+        "SELECT o.reconstruction_id, o.image_id, o.feature_idx, p.x, p.y, p.z FROM observations o "
+        "JOIN points3d p USING (reconstruction_id, point3d_id) "
+        "WHERE o.image_id IN (SELECT unnest(?::INTEGER[]))", [cand])
+    if not len(obs["image_id"]):
+        return None
+    o_rid = np.asarray(obs["reconstruction_id"], np.int64)
+    o_key = np.asarray(obs["image_id"], np.int64) * (1 << 32) + np.asarray(obs["feature_idx"], np.int64)
+    o_xyz = np.stack([obs["x"], obs["y"], obs["z"]], 1).astype(np.float64)
+    feats = read_features(store, sorted(set(np.asarray(obs["image_id"]).tolist())))
+    q2, x3, rids, imgs = [], [], [], []
+    for iid, (_kp, desc) in feats.items():
+        m = match_descriptors(descriptors, desc, ratio=cfg.ratio, mutual=True)
+        if not len(m):
+            continue
+        key = iid * (1 << 32) + m[:, 1]
+        # A feature may observe points of several overlapping models: keep every pairing.
+        hit = np.nonzero(np.isin(o_key, key))[0]
+        if not len(hit):
+            continue
+        qidx = dict(zip(key.tolist(), m[:, 0].tolist(), strict=True))
+        q2.extend(qidx[int(k)] for k in o_key[hit])
+        x3.append(o_xyz[hit])
+        rids.append(o_rid[hit])
+        imgs.extend([iid] * len(hit))
+    if not q2:
+        return None
+    q2 = np.asarray(q2, np.int64)
+    x3 = np.concatenate(x3)
+    rids = np.concatenate(rids)
+    imgs = np.asarray(imgs, np.int64)
+    kp = np.asarray(keypoints, np.float64)[:, :2]
+    order = np.unique(rids, return_counts=True)
+    for rid in order[0][np.argsort(-order[1])][:cfg.max_models]:
+        sel = np.nonzero(rids == rid)[0]
+        # One correspondence per query feature (its first 3D point) so RANSAC sees no duplicates.
+        _, first = np.unique(q2[sel], return_index=True)
+        sel = sel[first]
+        if len(sel) < max(cfg.min_inliers, 4):
+            continue
+        res = colmap.estimate_absolute_pose(kp[q2[sel]], x3[sel], width, height, focal_px,
+                                            cfg.max_error_px)
+        if res is None or res["n_inliers"] < cfg.min_inliers:
+            continue
+        pose = res["cam_from_world"]
+        r = colmap.quat_to_matrix(pose[:4])
+        centre = -r.T @ pose[4:]
+        out = LocalizeResult(int(rid), pose, centre, res["n_inliers"], len(sel), res["focal_px"],
+                             sorted(set(imgs[sel][res["inliers"]].tolist())))
+        geo = _geo_transform(store, int(rid))
+        if geo is not None:
+            s, rot, t, ref = geo
+            lla = colmap.enu_to_geodetic((s * rot @ centre + t)[None], ref)[0]
+            out.lat_deg, out.lon_deg, out.alt_m = (float(v) for v in lla)
+        return out
+    return None
+
+
+def _geo_transform(store: Store, rid: int):
+    from index.store import decode_array
+
+    row = store.con.execute(
+        "SELECT geo_scale, geo_rotation, geo_translation, ref_lat_deg, ref_lon_deg, ref_alt_m "
+        "FROM reconstructions WHERE reconstruction_id = ?", [rid]).fetchall()
+    if not row or row[0][0] is None:
+        return None
+    s, q, t, lat, lon, alt = row[0]
+    return (float(s), colmap.quat_to_matrix(decode_array(q, np.float64)), decode_array(t, np.float64),
+            (lat, lon, alt))

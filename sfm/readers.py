@@ -1,0 +1,113 @@
+"""Readers of the sfm tables for other packages (re-exported by :mod:`sfm`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from index.store import Store
+
+
+def _ready(store: Store) -> bool:
+    from sfm import schema
+
+    if store.schema_version("sfm") < len(schema.SFM_MIGRATIONS):
+        if store.read_only:
+            return False
+        schema.ensure(store)
+    return True
+
+
+def read_camera_geopositions(store: Store) -> dict[str, np.ndarray]:
+    """Geo-registered camera centres, one per photo (from its largest model).
+
+    Returns
+    -------
+    dict
+        ``image_id`` (N,) int64, ``lat_deg``, ``lon_deg``, ``alt_m`` (N,) float64,
+        ``reconstruction_id`` (N,) int64.
+    """
+    empty = {"image_id": np.zeros(0, np.int64), "lat_deg": np.zeros(0), "lon_deg": np.zeros(0),
+             "alt_m": np.zeros(0), "reconstruction_id": np.zeros(0, np.int64)}
+    if not _ready(store):
+        return empty
+    rows = store.con.execute(
+        "SELECT image_id, lat_deg, lon_deg, alt_m, reconstruction_id FROM ("
+        "  SELECT p.*, row_number() OVER (PARTITION BY p.image_id ORDER BY r.n_images DESC, "
+        "    p.reconstruction_id) AS k FROM image_poses p JOIN reconstructions r USING (reconstruction_id)"
+        "  WHERE p.lat_deg IS NOT NULL) WHERE k = 1 ORDER BY image_id").fetchnumpy()
+    return {"image_id": np.asarray(rows["image_id"], np.int64),
+            "lat_deg": np.asarray(rows["lat_deg"], np.float64),
+            "lon_deg": np.asarray(rows["lon_deg"], np.float64),
+            "alt_m": np.asarray(rows["alt_m"], np.float64),
+            "reconstruction_id": np.asarray(rows["reconstruction_id"], np.int64)}
+
+
+def read_poses(store: Store) -> dict[str, np.ndarray]:
+    """Every stored pose: ``reconstruction_id``, ``image_id`` (N,) int64, ``cam_from_world``
+    (N, 7) float64 qw, qx, qy, qz, tx, ty, tz, ``centre`` (N, 3) in the model frame."""
+    if not _ready(store):
+        return {"reconstruction_id": np.zeros(0, np.int64), "image_id": np.zeros(0, np.int64),
+                "cam_from_world": np.zeros((0, 7)), "centre": np.zeros((0, 3))}
+    r = store.query_df("SELECT * FROM image_poses ORDER BY reconstruction_id, image_id")
+    return {"reconstruction_id": np.asarray(r["reconstruction_id"], np.int64),
+            "image_id": np.asarray(r["image_id"], np.int64),
+            "cam_from_world": np.stack([r[k] for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")], 1
+                                       ).astype(np.float64).reshape(-1, 7),
+            "centre": np.stack([r["cx"], r["cy"], r["cz"]], 1).astype(np.float64).reshape(-1, 3)}
+
+
+def read_components(store: Store) -> dict[str, np.ndarray]:
+    """``image_id``, ``component_id`` (N,) int64 and ``is_place`` (N,) bool of every image."""
+    if not _ready(store):
+        return {"image_id": np.zeros(0, np.int64), "component_id": np.zeros(0, np.int64),
+                "is_place": np.zeros(0, bool)}
+    r = store.query_df("SELECT i.image_id, i.component_id, c.is_place FROM image_components i "
+                       "JOIN components c USING (component_id) ORDER BY i.image_id")
+    return {"image_id": np.asarray(r["image_id"], np.int64),
+            "component_id": np.asarray(r["component_id"], np.int64),
+            "is_place": np.asarray(r["is_place"], bool)}
+
+
+def stats(store: Store) -> dict:
+    """The sfm counts `placemine stats` shows.
+
+    Returns
+    -------
+    dict
+        ``pairs_matched``, ``pairs_verified``, ``match_errors``, ``models`` by type,
+        ``tracks``, ``track_length_histogram`` {length: count}, ``tracks_length_2_fraction``,
+        ``components``, ``places``, ``reconstructions``, ``registered_images``,
+        ``unregistered`` {reason: count}, ``points3d``, ``geo_registered_models``,
+        ``mean_reproj_error_px`` (over models, weighted by observations).
+    """
+    if not _ready(store):
+        return {}
+    c = store.con
+
+    def one(sql):
+        return c.execute(sql).fetchall()[0][0]
+
+    from sfm.tracks import track_length_histogram
+
+    hist = track_length_histogram(store)
+    n_tracks = sum(hist.values())
+    return {
+        "pairs_matched": int(one("SELECT count(*) FROM matches")),
+        "pairs_verified": int(one("SELECT count(*) FROM matches WHERE verified")),
+        "match_errors": int(one("SELECT count(*) FROM match_errors")),
+        "verified_by_model": dict(c.execute(
+            "SELECT model, count(*) FROM matches WHERE verified GROUP BY model ORDER BY model").fetchall()),
+        "tracks": n_tracks,
+        "track_length_histogram": hist,
+        "tracks_length_2_fraction": (hist.get(2, 0) / n_tracks) if n_tracks else None,
+        "components": int(one("SELECT count(*) FROM components")),
+        "places": int(one("SELECT count(*) FROM components WHERE is_place")),
+        "reconstructions": int(one("SELECT count(*) FROM reconstructions")),
+        "registered_images": int(one("SELECT count(DISTINCT image_id) FROM image_poses")),
+        "unregistered": dict(c.execute("SELECT reason, count(*) FROM unregistered GROUP BY reason "
+                                       "ORDER BY reason").fetchall()),
+        "points3d": int(one("SELECT count(*) FROM points3d")),
+        "geo_registered_models": int(one("SELECT count(*) FROM reconstructions WHERE geo_scale IS NOT NULL")),
+        "mean_reproj_error_px": one("SELECT sum(mean_reproj_error_px * n_observations) / "
+                                    "nullif(sum(n_observations), 0) FROM reconstructions"),
+    }

@@ -1,0 +1,133 @@
+"""match -> tracks -> reconstruct on synthetic correspondences; export, geo, localization."""
+
+import numpy as np
+import pytest
+
+from sfm import colmap
+from sfm.export import export_colmap, export_ply, load_model
+from sfm.localize import localize
+from sfm.match import MatchConfig, read_matches, run_match
+from sfm.readers import read_camera_geopositions, stats
+from sfm.reconstruct import ReconstructConfig, run_reconstruct
+from sfm.tracks import run_tracks, track_length_histogram
+
+
+@pytest.fixture(scope="module")
+def done_store(synth_store):
+    store, gt = synth_store
+    run_match(store, MatchConfig(), workers=1)
+    run_tracks(store)
+    run_reconstruct(store, ReconstructConfig())
+    return store, gt
+
+
+def _rot_err_deg(ra, rb):
+    c = (np.trace(ra.T @ rb) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def test_matches_are_verified_within_places_only(done_store):
+    store, gt = done_store
+    m = read_matches(store, verified_only=False, with_inliers=False)
+    same = np.array([gt[a]["place"] == gt[b]["place"] for a, b in zip(m["image_id_a"], m["image_id_b"], strict=True)])
+    assert m["verified"][same].all()
+    assert not m["verified"][~same].any()
+    # a focal prior is known, so the essential matrix is chosen
+    assert set(m["model"][m["verified"]]) == {"E"}
+    v = read_matches(store)
+    a, b, inl = v["image_id_a"][0], v["image_id_b"][0], v["inliers"][0]
+    pa, pb = gt[a]["point_ids"][inl[:, 0]], gt[b]["point_ids"][inl[:, 1]]
+    assert (pa == pb).mean() > 0.99
+
+
+def test_two_places_two_components_two_models(done_store):
+    store, gt = done_store
+    comps = store.con.execute("SELECT n_images, is_place, status FROM components ORDER BY component_id").fetchall()
+    assert comps == [(8, True, "done"), (8, True, "done")]
+    rec = store.con.execute("SELECT reconstruction_id, component_id, n_images FROM reconstructions "
+                            "ORDER BY reconstruction_id").fetchall()
+    assert [r[2] for r in rec] == [8, 8]
+    assert {r[1] for r in rec} == {0, 1}
+    # every model holds photos of one place
+    for rid, _c, _n in rec:
+        ids = [r[0] for r in store.con.execute("SELECT image_id FROM image_poses WHERE reconstruction_id = ?",
+                                               [rid]).fetchall()]
+        assert len({gt[i]["place"] for i in ids}) == 1
+    st = stats(store)
+    assert st["reconstructions"] == 2 and st["registered_images"] == 16 and st["places"] == 2
+    assert track_length_histogram(store) == {8: 600}
+    assert st["mean_reproj_error_px"] < 1.0
+
+
+def test_rotation_error_below_one_degree(done_store):
+    store, gt = done_store
+    for rid in (1, 2):
+        rows = store.con.execute("SELECT image_id, qw, qx, qy, qz, cx, cy, cz FROM image_poses "
+                                 "WHERE reconstruction_id = ? ORDER BY image_id", [rid]).fetchall()
+        ids = [r[0] for r in rows]
+        centres = np.array([r[5:8] for r in rows])
+        gt_c = np.array([-colmap.quat_to_matrix(gt[i]["cam_from_world"][:4]).T @ gt[i]["cam_from_world"][4:]
+                         for i in ids])
+        s, r_align, t = colmap.sim3_from_points(centres, gt_c)
+        assert np.abs(s * centres @ r_align.T + t - gt_c).max() < 0.05 * np.ptp(gt_c, axis=0).max()
+        for row, i in zip(rows, ids, strict=True):
+            r_est = colmap.quat_to_matrix(np.array(row[1:5])) @ r_align.T
+            r_gt = colmap.quat_to_matrix(gt[i]["cam_from_world"][:4])
+            assert _rot_err_deg(r_est, r_gt) <= 1.0
+
+
+def test_georegistration_recovers_gps(done_store):
+    store, gt = done_store
+    geo = read_camera_geopositions(store)
+    assert len(geo["image_id"]) == 16
+    for i, lat, lon, alt in zip(geo["image_id"], geo["lat_deg"], geo["lon_deg"], geo["alt_m"], strict=True):
+        ref = gt[int(i)]["lla"]
+        enu = colmap.geodetic_to_enu(np.array([lat]), np.array([lon]), np.array([alt]), tuple(ref))
+        assert np.linalg.norm(enu) < 3.0  # metres
+
+
+def test_export_round_trip(done_store, tmp_path):
+    store, gt = done_store
+    dirs = export_colmap(store, tmp_path / "models")
+    assert len(dirs) == 2
+    rec = colmap.read_model(dirs[0])
+    names = {im.name for im in rec.images.values()}
+    paths = {r[0] for r in store.con.execute(
+        "SELECT i.path FROM images i JOIN image_poses p USING (image_id) WHERE p.reconstruction_id = 1").fetchall()}
+    assert names == paths
+    assert rec.num_points3D() == store.con.execute(
+        "SELECT count(*) FROM points3d WHERE reconstruction_id = 1").fetchall()[0][0]
+    # the stored model reprojects as well as it did when it was mapped
+    stored_err = store.con.execute("SELECT mean_reproj_error_px FROM reconstructions WHERE reconstruction_id = 1"
+                                   ).fetchall()[0][0]
+    assert abs(rec.compute_mean_reprojection_error() - stored_err) < 1e-3
+    assert load_model(store, 1).num_reg_images() == 8
+    n = export_ply(store, tmp_path / "pts.ply")
+    assert n == 600
+    assert (tmp_path / "pts.ply").read_bytes().startswith(b"ply\nformat binary_little_endian")
+
+
+def test_localize_a_registered_view(done_store):
+    store, gt = done_store
+    from sfm.inputs import read_features
+
+    kp, desc = read_features(store, [3])[3]
+    res = localize(store, kp, desc, 640, 480, focal_px=600.0, candidate_image_ids=[1, 2, 4, 5])
+    assert res is not None and res.n_inliers >= 100
+    stored = store.con.execute("SELECT reconstruction_id, cx, cy, cz FROM image_poses WHERE image_id = 3"
+                               ).fetchall()[0]
+    assert res.reconstruction_id == stored[0]
+    assert np.linalg.norm(res.centre - np.array(stored[1:])) < 0.05
+    assert res.lat_deg is not None and abs(res.lat_deg - gt[3]["lla"][0]) < 1e-4
+    # descriptors of another place localize nowhere
+    kp9, desc9 = read_features(store, [9])[9]
+    assert localize(store, kp9, desc9, 640, 480, 600.0, candidate_image_ids=[1, 2]) is None
+
+
+def test_match_is_resumable_and_reconstruct_skips_done(done_store):
+    store, _ = done_store
+    again = run_match(store, MatchConfig(), workers=1)
+    assert again["pairs"] == 0 and again["skipped"] == 120
+    r = run_reconstruct(store, ReconstructConfig())
+    assert r["skipped_done"] == 2 and r["models"] == 0
+    assert store.count("reconstructions") == 2

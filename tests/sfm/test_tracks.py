@@ -1,0 +1,62 @@
+"""Tracks from hand-made matches: consistent, inconsistent, chains."""
+
+import numpy as np
+
+from sfm.tracks import flatten_matches, make_tracks, track_length_histogram_of
+
+
+def _tracks(rows):
+    a = np.array(rows, np.int64).reshape(-1, 4)
+    return make_tracks(a[:, 0], a[:, 1], a[:, 2], a[:, 3])
+
+
+def _as_sets(tr):
+    out = {}
+    for t, i, f in zip(tr["track_id"], tr["image_id"], tr["feature_idx"], strict=True):
+        out.setdefault(int(t), set()).add((int(i), int(f)))
+    return sorted(out.values(), key=lambda s: min(s))
+
+
+def test_consistent_tracks_and_chain():
+    # image 1 feat 0 <-> image 2 feat 5 <-> image 3 feat 7 (a chain across three pairs),
+    # and a separate two-view track 1:1 <-> 2:6.
+    tr = _tracks([(1, 0, 2, 5), (2, 5, 3, 7), (1, 1, 2, 6)])
+    assert _as_sets(tr) == [{(1, 0), (2, 5), (3, 7)}, {(1, 1), (2, 6)}]
+    assert tr["match_ok"].all()
+    assert tr["n_inconsistent"] == 0
+    assert track_length_histogram_of(tr["track_id"]) == {2: 1, 3: 1}
+
+
+def test_long_chain_through_many_images():
+    rows = [(i, 10 + i, i + 1, 10 + i + 1) for i in range(1, 9)]  # 9 images, one track
+    tr = _tracks(rows)
+    assert len(_as_sets(tr)) == 1
+    assert len(tr["track_id"]) == 9
+
+
+def test_inconsistent_track_is_dropped_with_its_matches():
+    # 1:0 - 2:0 - 3:0 - 1:4 puts two features of image 1 in one track: inconsistent.
+    rows = [(1, 0, 2, 0), (2, 0, 3, 0), (1, 4, 3, 0), (1, 2, 2, 3)]
+    tr = _tracks(rows)
+    assert tr["n_inconsistent"] == 1
+    assert _as_sets(tr) == [{(1, 2), (2, 3)}]
+    assert tr["match_ok"].tolist() == [False, False, False, True]
+
+
+def test_duplicate_matches_do_not_inflate_tracks():
+    tr = _tracks([(1, 0, 2, 0), (1, 0, 2, 0), (2, 0, 3, 1)])
+    assert _as_sets(tr) == [{(1, 0), (2, 0), (3, 1)}]
+
+
+def test_min_length_and_flatten():
+    a, fa, b, fb = flatten_matches(np.array([1, 2]), np.array([2, 3]),
+                                   [np.array([[0, 5], [1, 6]], np.uint32), np.array([[5, 7]], np.uint32)])
+    assert a.tolist() == [1, 1, 2] and fb.tolist() == [5, 6, 7]
+    tr = make_tracks(a, fa, b, fb, min_length=3)
+    assert _as_sets(tr) == [{(1, 0), (2, 5), (3, 7)}]
+    assert tr["n_short"] == 1
+
+
+def test_empty():
+    tr = make_tracks(*(np.zeros(0, np.int64),) * 4)
+    assert len(tr["track_id"]) == 0
