@@ -110,8 +110,8 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
     r0 = rss_mb()
     t0 = time.perf_counter()
     index = faiss.index_factory(dim, f"IVF{nlist},PQ{m},Refine(SQ8)")
-    ivf = faiss.extract_index_ivf(index)
-    ivf.do_polysemous_training = False
+    ivf = faiss.downcast_index(faiss.extract_index_ivf(index))
+    ivf.do_polysemous_training = False   # factory default; costs time, unused here
     train = sim.chunk(10_000, min(n, max(100_000, 40 * nlist)))
     index.train(train)
     del train

@@ -11,7 +11,7 @@ from index.store import Store
 
 
 def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive: bool = False,
-                  workers: int | None = None, k: int | None = None) -> dict:
+                  workers: int | None = None, k: int | None = None, **recon_kw) -> dict:
     """ingest -> extract -> (vocab + retrieve | exhaustive pairs) -> match -> tracks -> reconstruct.
 
     Returns per-stage seconds and the stage summaries.
@@ -50,7 +50,7 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
         out["tracks"] = run_tracks(store)
         out["seconds"]["tracks"] = time.perf_counter() - t
         t = time.perf_counter()
-        out["reconstruct"] = run_reconstruct(store, ReconstructConfig())
+        out["reconstruct"] = run_reconstruct(store, ReconstructConfig(**recon_kw))
         out["seconds"]["reconstruct"] = time.perf_counter() - t
         out["models"] = models_of(store)
     finally:

@@ -10,15 +10,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sfm_common import centre_errors, read_strecha_centres, run_placemine  # noqa: E402
+
+from sfm.colmap import reference_pipeline  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "strecha"
 
@@ -27,10 +31,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", nargs="*", default=["fountain-P11", "Herz-Jesus-P8"])
     ap.add_argument("--max-image-size", type=int, default=1536)
+    ap.add_argument("--camera-sharing", default="auto", choices=["auto", "per-image", "single"],
+                    help="placemine's camera sharing; pycolmap gets the same camera mode")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from sfm.colmap import reference_pipeline
-
     report = {}
     for scene in args.scenes:
         d = DATA / scene
@@ -38,12 +42,20 @@ def main() -> None:
         n = len(gt)
         with tempfile.TemporaryDirectory(prefix="sfm-bench-") as tmp:
             t = time.perf_counter()
-            pm = run_placemine(Path(tmp) / "pm.duckdb", d / "images", args.max_image_size, exhaustive=True)
+            # Each pipeline in a fresh spawned process: forking worker pools in a process where
+            # pycolmap's mapper threads already ran deadlocks (seen here on the second scene).
+            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                pm = pool.submit(run_placemine, Path(tmp) / "pm.duckdb", d / "images", args.max_image_size,
+                                 True, None, None, camera_sharing=args.camera_sharing).result()
             pm_s = time.perf_counter() - t
+            # pycolmap runs in a spawned process: forking worker pools after pycolmap's threads
+            # ran in this process can deadlock the next scene's extraction.
             t = time.perf_counter()
-            ref = reference_pipeline(d / "images", Path(tmp) / "colmap", args.max_image_size)
+            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                ref = pool.submit(reference_pipeline, d / "images", Path(tmp) / "colmap",
+                                  args.max_image_size, None, None, args.camera_sharing).result()
             ref_s = time.perf_counter() - t
-        row = {"photos": n}
+        row = {"photos": n, "camera_sharing": args.camera_sharing}
         for name, res, secs in (("placemine", pm, pm_s), ("pycolmap", ref, ref_s)):
             m = res["models"][0] if res["models"] else None
             err = centre_errors(m["names"], m["centres"], gt) if m else None

@@ -1,0 +1,13 @@
+"""geoloc: im2gps-style geolocation from global scene descriptors.
+
+* :mod:`geoloc.descriptors` -- Gist, tiny image, Lab / texton / line histograms (pure).
+* :mod:`geoloc.knn` -- multi-descriptor kNN with per-descriptor normalised distances (faiss).
+* :mod:`geoloc.geo` -- haversine, spherical mean-shift, probability maps (PNG, GeoJSON).
+* :mod:`geoloc.locate` -- 1-NN / kNN mean-shift estimates and the 1-2500 km evaluation.
+* :mod:`geoloc.stages` -- adapters: ``run_describe``, ``read_scene_descriptors``,
+  ``read_geo_database``, ``geolocate_photo``, ``run_geoloc_eval``.
+* :mod:`geoloc.schema` -- ``GEOLOC_MIGRATIONS`` (``scene_descriptors``, ``scene_descriptor_errors``).
+
+Imports flow one way: geoloc uses ``index`` only; positions from reconstructions are injected
+by the caller (``extra_positions``), never read from ``sfm`` here.
+"""

@@ -174,12 +174,28 @@ def gist(image: np.ndarray, grid: int = 4, size: int = GIST_SIZE, colour: bool =
     (channels * scales * orientations * grid * grid,) float32
         Ordered channel, scale, orientation, cell row, cell column.
     """
+    return gist_grids(image, (grid,), size, colour)[grid]
+
+
+@lru_cache(maxsize=32)
+def _pool_cached(size: int, grid: int) -> np.ndarray:
+    return _pool_matrix(size, grid)
+
+
+def gist_grids(image: np.ndarray, grids: tuple[int, ...] = (4,), size: int = GIST_SIZE,
+               colour: bool = True) -> dict[int, np.ndarray]:
+    """Gist pooled on several grids from one pass of the filter bank (see :func:`gist`).
+
+    Returns
+    -------
+    dict grid -> (channels * scales * orientations * grid * grid,) float32
+    """
     if image.ndim == 3 and not colour:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     sq = resize_crop_square(image, size)
     pre = gist_prefilter(sq)
-    bank = gabor_bank(size, GIST_SCALES, GIST_ORIENTATIONS, grid)
-    feats = []
+    bank = gabor_bank(size, GIST_SCALES, GIST_ORIENTATIONS, grids[0])
+    feats: dict[int, list] = {g: [] for g in grids}
     norm = 1.0 / float(size * size)
     for c in range(pre.shape[2]):
         spec = cv2.dft(np.ascontiguousarray(pre[:, :, c]), flags=cv2.DFT_COMPLEX_OUTPUT)
@@ -189,9 +205,10 @@ def gist(image: np.ndarray, grid: int = 4, size: int = GIST_SIZE, colour: bool =
             for o in range(prod.shape[0]):
                 cv2.idft(prod[o], dst=prod[o])      # unscaled (amplitude * m^2), in place
             mags = np.abs(prod.view(np.complex64)[..., 0])
-            pooled = np.matmul(np.matmul(sc.pool, mags), sc.pool.T)
-            feats.append(pooled.reshape(-1) * norm)
-    return np.concatenate(feats).astype(np.float32)
+            for g in grids:
+                pool = _pool_cached(sc.size, g)
+                feats[g].append(np.matmul(np.matmul(pool, mags), pool.T).reshape(-1) * norm)
+    return {g: np.concatenate(f).astype(np.float32) for g, f in feats.items()}
 
 
 # --- tiny image, colour, texture, lines ------------------------------------------------------
@@ -309,11 +326,13 @@ def describe_image(image: np.ndarray, kinds: tuple[str, ...] = DEFAULT_KINDS) ->
         image, (max(1, round(w * s)), max(1, round(h * s))),
         interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
     out: dict[str, np.ndarray] = {}
+    grids = tuple(g for g, k in ((4, "gist"), (5, "gist_5x5")) if k in kinds)
+    if grids:  # both grids come from one pass of the filter bank
+        g = gist_grids(work, grids)
+        out.update({("gist" if n == 4 else "gist_5x5"): v for n, v in g.items()})
     for k in kinds:
-        if k == "gist":
-            out[k] = gist(work, grid=4)
-        elif k == "gist_5x5":
-            out[k] = gist(work, grid=5)
+        if k.startswith("gist"):
+            continue
         elif k == "tiny":
             out[k] = tiny_image(work)
         elif k == "lab":

@@ -35,10 +35,12 @@ class LocateConfig:
         photos); None keeps the wide mode
     """
 
+    # defaults: im2gps's k = 120 and uniform votes, which the Im2GPS3k tuning split also chose
+    # (bench/geoloc_real.py), with its 200 km kernel and a 25 km refinement
     k: int = 120
     bandwidth_km: float = 200.0
-    weighting: str = "distance"
-    tau: float = 0.05
+    weighting: str = "uniform"
+    tau: float = 0.15
     refine_km: float | None = 25.0
 
 

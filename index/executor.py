@@ -8,6 +8,7 @@ writes to DuckDB (DuckDB has one writer). An exception in one item is returned a
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import traceback
 from collections.abc import Callable, Iterable, Iterator
@@ -88,7 +89,11 @@ class Executor:
 
     def _map_processes(self, fn, items):
         it = iter(items)
-        with ProcessPoolExecutor(max_workers=self.workers, initializer=_limit_threads) as pool:
+        # forkserver, not fork: a child forked from a parent that already ran OpenCV's thread
+        # pool or faiss' OpenMP can deadlock on their inherited locks (seen with cv2 5.1).
+        ctx = multiprocessing.get_context("forkserver")
+        with ProcessPoolExecutor(max_workers=self.workers, initializer=_limit_threads,
+                                 mp_context=ctx) as pool:
             pending = {}
             for item in it:
                 pending[pool.submit(_call, fn, item)] = item

@@ -138,8 +138,8 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
 
 
 def write_database(path: str | os.PathLike, names: list[str], cameras: list[CameraSpec],
-                   keypoints: list[np.ndarray], pairs: list[tuple[int, int, np.ndarray, str]]
-                   ) -> dict[int, int]:
+                   keypoints: list[np.ndarray], pairs: list[tuple],
+                   camera_groups: list[int] | None = None) -> dict[int, int]:
     """Write a COLMAP database for one component.
 
     Parameters
@@ -165,8 +165,12 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
     db = pycolmap.Database.open(str(path))
     try:
         colmap_ids = []
-        for name, spec, kp in zip(names, cameras, keypoints, strict=True):
-            cid = db.write_camera(make_camera(spec))
+        groups = camera_groups if camera_groups is not None else list(range(len(names)))
+        group_cam: dict[int, int] = {}
+        for name, spec, kp, grp in zip(names, cameras, keypoints, groups, strict=True):
+            if grp not in group_cam:
+                group_cam[grp] = db.write_camera(make_camera(spec))
+            cid = group_cam[grp]
             iid = db.write_image(pycolmap.Image(name=name, camera_id=cid))
             xy = np.ascontiguousarray(np.asarray(kp, np.float32)[:, :2] + COLMAP_PX_OFFSET)
             db.write_keypoints(iid, xy)
@@ -480,9 +484,10 @@ def synthesize_scene(n_images: int = 8, n_points: int = 400, width: int = 640, h
 
 def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike,
                        max_image_size: int = 1600, min_model_size: int | None = None,
-                       image_names: list[str] | None = None) -> dict:
+                       image_names: list[str] | None = None, camera_mode: str = "auto") -> dict:
     """pycolmap's own pipeline (the benchmark anchor): SIFT extraction, exhaustive matching,
-    incremental mapping, with COLMAP's defaults except ``max_image_size``.
+    incremental mapping, with COLMAP's defaults except ``max_image_size``. ``camera_mode``
+    'auto' (COLMAP's default), 'per-image' or 'single'.
 
     Returns
     -------
@@ -503,7 +508,9 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
     reader = pycolmap.ImageReaderOptions()
     kw = {"image_names": image_names} if image_names else {}
     pycolmap.extract_features(str(db), str(image_dir), extraction_options=ex, reader_options=reader,
-                              camera_mode=pycolmap.CameraMode.PER_IMAGE, **kw)
+                              camera_mode={"auto": pycolmap.CameraMode.AUTO,
+                                           "per-image": pycolmap.CameraMode.PER_IMAGE,
+                                           "single": pycolmap.CameraMode.SINGLE}[camera_mode], **kw)
     t["extract"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     pycolmap.match_exhaustive(str(db))

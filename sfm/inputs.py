@@ -52,7 +52,7 @@ def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
 
 def read_image_table(store: Store, image_ids: Iterable[int] | None = None) -> dict[str, np.ndarray]:
     """Image columns sfm needs, NULLs as NaN: image_id, path, root, width, height, focal_px,
-    lat_deg, lon_deg, alt_m (ordered by image_id)."""
+    lat_deg, lon_deg, alt_m, make, model ('' when NULL) (ordered by image_id)."""
     where = ""
     params: list = []
     if image_ids is not None:
@@ -61,7 +61,8 @@ def read_image_table(store: Store, image_ids: Iterable[int] | None = None) -> di
     rows = store.con.execute(
         "SELECT image_id, path, root, width, height, coalesce(focal_px, 'NaN'::DOUBLE) AS focal_px, "
         "coalesce(lat_deg, 'NaN'::DOUBLE) AS lat_deg, coalesce(lon_deg, 'NaN'::DOUBLE) AS lon_deg, "
-        f"coalesce(alt_m, 'NaN'::DOUBLE) AS alt_m FROM images {where} ORDER BY image_id", params
+        "coalesce(alt_m, 'NaN'::DOUBLE) AS alt_m, coalesce(make, '') AS make, coalesce(model, '') AS model "
+        f"FROM images {where} ORDER BY image_id", params
     ).fetchnumpy()
     out = {k: np.asarray(v) for k, v in rows.items()}
     out["image_id"] = out["image_id"].astype(np.int64)

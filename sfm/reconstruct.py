@@ -52,6 +52,11 @@ class ReconstructConfig:
         2D-3D inliers to register a further photo (COLMAP: 30).
     color_max_size : int
         Photos are decoded at this longer side to sample point colours.
+    camera_sharing : {'auto', 'per-image', 'single'}
+        'auto' shares one camera (intrinsics) between photos whose EXIF make, model, size and
+        focal length agree (COLMAP's AUTO camera mode); 'per-image' gives every photo its own
+        (Internet collections where EXIF is unreliable); 'single' one camera per image size
+        in a component (one camera took every photo, as in the Strecha sets).
     seed : int
         Mapper seed.
     geo : GeoConfig
@@ -64,12 +69,15 @@ class ReconstructConfig:
     init_min_num_inliers: int = 50
     abs_pose_min_num_inliers: int = 20
     color_max_size: int = 1024
+    camera_sharing: str = "auto"
     seed: int = 0
     geo: GeoConfig = GeoConfig()
 
     def __post_init__(self):
         if self.mapper not in ("incremental", "global"):
             raise ValueError(f"unknown mapper {self.mapper!r} (incremental or global)")
+        if self.camera_sharing not in ("auto", "per-image", "single"):
+            raise ValueError(f"unknown camera_sharing {self.camera_sharing!r} (auto, per-image or single)")
         if self.min_component_images < 2:
             raise ValueError("min_component_images must be at least 2")
 
@@ -98,6 +106,30 @@ def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: li
         n = len(x)
         out.append(np.asarray(x, np.uint32).reshape(-1, 2)[ok[s:s + n]])
         s += n
+    return out
+
+
+def camera_groups(mode: str, width: np.ndarray, height: np.ndarray, focal_px: np.ndarray,
+                  make: np.ndarray, model: np.ndarray) -> list[int]:
+    """Camera group of each photo (same group = shared intrinsics); see ``camera_sharing``.
+
+    Parameters
+    ----------
+    width, height : (N,) int ; focal_px : (N,) float (NaN unknown) ; make, model : (N,) str
+    """
+    n = len(width)
+    if mode == "per-image":
+        return list(range(n))
+    keys: dict[tuple, int] = {}
+    out = []
+    for k in range(n):
+        if mode == "single":
+            key = (int(width[k]), int(height[k]))
+        elif np.isfinite(focal_px[k]) and make[k] and model[k]:
+            key = (int(width[k]), int(height[k]), round(float(focal_px[k]), 3), make[k], model[k])
+        else:
+            key = ("own", k)
+        out.append(keys.setdefault(key, len(keys)))
     return out
 
 
@@ -142,7 +174,8 @@ def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.nd
 
 def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
                           pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
-                          files: list[str] | None = None, num_threads: int = -1) -> list[dict]:
+                          files: list[str] | None = None, num_threads: int = -1,
+                          groups: list[int] | None = None) -> list[dict]:
     """Map one component with pycolmap.
 
     Parameters
@@ -155,6 +188,8 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
         Verified edges as positions into ``names``.
     files : list of str, optional
         Photo files to sample point colours from (grey without).
+    groups : list of int, optional
+        Camera group per photo (:func:`camera_groups`); default one camera each.
 
     Returns
     -------
@@ -164,7 +199,7 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
     """
     with tempfile.TemporaryDirectory(prefix="placemine-sfm-") as tmp:
         db_path = os.path.join(tmp, "database.db")
-        c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs)
+        c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups)
         models = colmap.run_mapper(
             db_path, tmp, mapper=cfg.mapper, min_model_size=cfg.min_component_images,
             min_num_matches=cfg.min_edge_inliers, seed=cfg.seed, num_threads=num_threads,
@@ -191,7 +226,7 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
 def _reconstruct_task(item: dict) -> dict:
     t0 = time.perf_counter()
     models = reconstruct_component(item["names"], item["cameras"], item["keypoints"], item["pairs"],
-                                   item["cfg"], item["files"], item["num_threads"])
+                                   item["cfg"], item["files"], item["num_threads"], item.get("groups"))
     return {"models": models, "seconds": time.perf_counter() - t0}
 
 
@@ -407,7 +442,10 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                        "files": [os.path.join(str(images["root"][r]), str(images["path"][r])) for r in rows],
                        "cameras": [specs[int(i)] for i in ids],
                        "keypoints": [kps.get(int(i), np.zeros((0, 4), np.float32)) for i in ids],
-                       "pairs": pairs, "cfg": cfg, "num_threads": threads}
+                       "pairs": pairs, "cfg": cfg, "num_threads": threads,
+                       "groups": camera_groups(cfg.camera_sharing, images["width"][rows], images["height"][rows],
+                                               images["focal_px"][rows], images["make"][rows],
+                                               images["model"][rows])}
 
         bar = None
         if progress and todo:

@@ -60,13 +60,14 @@ def _weights(value: str | None, kinds: tuple[str, ...]) -> tuple[float, ...] | N
 
 def _geoloc_options(f):
     f = click.option("--kinds", default="gist,tiny,lab", show_default=True,
-                     help="Descriptors searched (comma-separated; must have been described).")(f)
+                     help="Descriptors searched (comma-separated; must have been described). Best on "
+                          "Im2GPS3k: gist_5x5,tiny,lab,texton,lines with --weights 2,1,1,1,1.")(f)
     f = click.option("--weights", default=None, help="One weight per kind (default: all count equally).")(f)
     f = click.option("--k", "k", type=click.IntRange(1), default=120, show_default=True,
                      help="Neighbours for the mean-shift mode.")(f)
     f = click.option("--bandwidth-km", type=click.FloatRange(min=0.001), default=200.0, show_default=True,
                      help="Mean-shift kernel width on the sphere.")(f)
-    f = click.option("--weighting", type=click.Choice(["distance", "uniform"]), default="distance",
+    f = click.option("--weighting", type=click.Choice(["uniform", "distance"]), default="uniform",
                      show_default=True, help="Neighbour weights in the mean-shift (uniform = im2gps).")(f)
     return f
 
@@ -219,5 +220,6 @@ def _eval_table(res: dict) -> str:
              f"{'':8}" + "".join(f"{t + ' km':>10}" for t in th) + f"{'median':>12}"]
     for m in ("knn", "1nn", "chance"):
         lines.append(f"{m:8}" + "".join(f"{res['within_km'][m][t]:9.1f}%" for t in th)
-                     + f"{res['median_km'][m]:10.0f} km")
+                     + (f"{res['median_km'][m]:10.0f} km" if res["median_km"][m] >= 100
+                        else f"{res['median_km'][m]:10.2f} km"))
     return "\n".join(lines)

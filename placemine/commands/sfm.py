@@ -88,13 +88,17 @@ def register(cli: click.Group) -> None:
                   show_default=True, help="Smallest component reconstructed as a place.")
     @click.option("--min-inliers", "min_edge_inliers", type=click.IntRange(min=5), default=15,
                   show_default=True, help="Track-consistent inliers an image-graph edge needs.")
+    @click.option("--camera-sharing", type=click.Choice(["auto", "per-image", "single"]), default="auto",
+                  show_default=True,
+                  help="Share intrinsics between photos with identical EXIF camera and focal (auto), "
+                       "never (per-image), or between all photos of one size (single).")
     @click.option("--seed", type=int, default=0, show_default=True)
     @click.option("--redo", is_flag=True, help="Rebuild every component's reconstruction.")
     @workers_option
     @dask_option
     @json_option
-    def reconstruct(db_path, mapper, min_component_images, min_edge_inliers, seed, redo, workers,
-                    dask_address, as_json):
+    def reconstruct(db_path, mapper, min_component_images, min_edge_inliers, camera_sharing, seed, redo,
+                    workers, dask_address, as_json):
         """Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."""
         from sfm.reconstruct import ReconstructConfig, run_reconstruct
 
@@ -107,7 +111,8 @@ def register(cli: click.Group) -> None:
                                                                    ).fetchall()[0][0] > 0):
                 raise click.ClickException(f"no tracks in {db_path} (run `placemine tracks` first)")
             cfg = ReconstructConfig(mapper=mapper, min_component_images=min_component_images,
-                                    min_edge_inliers=min_edge_inliers, seed=seed)
+                                    min_edge_inliers=min_edge_inliers, camera_sharing=camera_sharing,
+                                    seed=seed)
             counts = run_reconstruct(store, cfg, workers=workers, dask_address=dask_address,
                                      progress=is_tty() and not as_json, redo=redo)
         finally:

@@ -100,7 +100,8 @@ def toy_store(tmp_path):
     store.close()
 
 
-def noisy_world(seed: int, regions: int = 8, places: int = 3, per_place: int = 10, photo_noise: float = 1.0):
+def noisy_world(seed: int, regions: int = 8, places: int = 3, per_place: int = 10, photo_noise: float = 1.0,
+                kinds: tuple[str, ...] = ("gist", "tiny", "lab")):
     """A world where single photos are unreliable but regions are consistent (pure, no store).
 
     Each region has a style (sky and ground colour, stripe angle and frequency, horizon
@@ -116,7 +117,7 @@ def noisy_world(seed: int, regions: int = 8, places: int = 3, per_place: int = 1
     from geoloc.stages import GeoDatabase
 
     rng = np.random.default_rng(seed)
-    lat, lon, place, desc = [], [], [], {k: [] for k in ("gist", "tiny", "lab")}
+    lat, lon, place, desc = [], [], [], {k: [] for k in kinds}
     n = photo_noise
     for r in range(regions):
         clat, clon = -40 + 80 * rng.random(), -180 + 360 * (r + 0.3 * rng.random()) / regions
@@ -130,7 +131,7 @@ def noisy_world(seed: int, regions: int = 8, places: int = 3, per_place: int = 1
                             np.clip(pgr + rng.normal(0, n * 40, 3), 0, 255), pang + rng.normal(0, n * 30),
                             fr * np.exp(rng.normal(0, n * 0.5)), float(np.clip(hor + rng.normal(0, n * 0.15), 0.1, 0.9)),
                             w=96, h=72)
-                for k, v in describe_image(img).items():
+                for k, v in describe_image(img, kinds).items():
                     desc[k].append(v)
                 lat.append(plat + rng.normal(0, 0.01))
                 lon.append(plon + rng.normal(0, 0.01))

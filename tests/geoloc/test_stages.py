@@ -85,3 +85,19 @@ def test_geoloc_eval_holdout_and_queries(toy_store):
                                                                            "missing.png"])
     assert rep2["n"] == 2 and rep2["database_size"] == 13
     assert rep2["unmatched_queries"] == ["nogps/0.png", "missing.png"]
+
+
+def test_geoloc_imports_only_index():
+    import ast
+    from pathlib import Path
+
+    import geoloc.stages
+
+    files = list(Path(geoloc.stages.__file__).parent.glob("*.py"))
+    assert len(files) >= 6
+    for f in files:
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            for n in names:
+                assert n.split(".")[0] not in ("sfm", "summarize", "placemine"), f"{f.name} imports {n}"

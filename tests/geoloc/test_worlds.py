@@ -53,19 +53,21 @@ def test_knn_beats_chance_5x_on_unseen_places_of_synth_world(world8):
 
 
 def test_knn_voting_beats_1nn_where_single_matches_are_noisy(make_noisy_world):
+    # tiny image + Lab only, so five worlds stay cheap; this tests the estimator, not Gist
+    kinds = ("tiny", "lab")
     hits = {"knn": [], "1nn": [], "chance": []}
-    for seed in (0, 1, 2):   # three worlds, every one counted (seed 2 alone is a near tie)
-        full, place = make_noisy_world(seed)
+    for seed in range(5):    # five worlds, all counted
+        full, place = make_noisy_world(seed, kinds=kinds)
         q = place == 0       # whole places held out
         rep, _ = evaluate_split(full.subset(~q), full.subset(q),
-                                GeolocConfig(IndexConfig(), LocateConfig(k=10, weighting="uniform")))
+                                GeolocConfig(IndexConfig(kinds=kinds), LocateConfig(k=10, weighting="uniform")))
         for m in hits:
-            hits[m].append(rep["within_km"][m]["750"])
+            hits[m].append(round(rep["within_km"][m]["750"], 1))
     knn, nn1, chance = (float(np.mean(hits[m])) for m in ("knn", "1nn", "chance"))
     print(f"\nnoisy worlds, within 750 km: kNN {hits['knn']} -> {knn:.1f} %, 1-NN {hits['1nn']} -> {nn1:.1f} %, "
           f"chance {chance:.1f} %")
     assert knn >= 5 * chance
-    assert knn > nn1 + 3
+    assert knn > nn1 + 5
 
 
 def test_lund_leave_one_out_within_200_m(shared_data, tmp_path):
