@@ -23,8 +23,9 @@ test: install lint
 demo: install
 	rm -rf $(DEMO)
 	$(BIN)/placemine synth $(DEMO)/photos --places 3 --per-place 12 --regions 2 --distractors 3 --size 640x480 --seed 1
+	$(BIN)/python -m placemine.demo_query holdout $(DEMO)
 	$(BIN)/placemine index $(DEMO)/photos --db $(DEMO)/placemine.duckdb
-	$(BIN)/python -m placemine.demo_query $(DEMO)
+	$(BIN)/python -m placemine.demo_query query $(DEMO)
 	$(BIN)/placemine stats --db $(DEMO)/placemine.duckdb
 
 bench: install

@@ -370,8 +370,9 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
         exclude = store.query_df("SELECT image_id FROM images WHERE content_hash = ?", [h])["image_id"].tolist()
     db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
     if len(db) == 0:
-        raise StoreError("the geolocation database is empty: no described photo has GPS "
-                         "(ingest photos with GPS, then run `placemine describe`)")
+        raise StoreError(f"the geolocation database is empty: no photo with GPS has descriptors "
+                         f"{','.join(cfg.index.kinds)} (ingest photos with GPS, then run "
+                         f"`placemine describe --kinds {','.join(cfg.index.kinds)}`)")
     index = DescriptorIndex(cfg.index).fit(db.descriptors)
     est = locate_many(index, db, qdesc, cfg)[0]
     rows = est["rows"]
@@ -446,7 +447,8 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
     """
     full = read_geo_database(store, cfg.geoloc.index.kinds, extra_positions)
     if len(full) < 2:
-        raise StoreError(f"only {len(full)} described photo(s) with GPS; need at least 2 to evaluate")
+        raise StoreError(f"only {len(full)} photo(s) with GPS and descriptors "
+                         f"{','.join(cfg.geoloc.index.kinds)}; need at least 2 to evaluate")
     unmatched: list[str] = []
     if query_paths is not None:
         rows = store.con.execute("SELECT image_id, path FROM images UNION SELECT image_id, path FROM image_paths"

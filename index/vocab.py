@@ -64,7 +64,7 @@ class Vocabulary:
     n_redo : int
         k-means runs from different initialisations; the best objective is kept.
     init : {'auto', 'kmeans++', 'random'}
-        Seeding: scikit-learn's k-means++ on a sample (64 points per word) for vocabularies up
+        Seeding: scikit-learn's k-means++ on a sample (16 points per word) for vocabularies up
         to 1,024 words, where random seeding often leaves two seeds in one true cluster;
         faiss' random seeding above (k-means++ costs O(n k) there).
 
@@ -115,10 +115,13 @@ class Vocabulary:
         init = None
         if self._resolve_init() == "kmeans++":
             from sklearn.cluster import kmeans_plusplus
+            from threadpoolctl import threadpool_limits
 
             rng = np.random.default_rng(self.seed)
-            sub = X[rng.choice(len(X), min(len(X), 64 * self.n_words), replace=False)]
-            init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
+            sub = X[rng.choice(len(X), min(len(X), 16 * self.n_words), replace=False)]
+            # one BLAS thread: on a busy machine a threaded BLAS makes this 10x slower
+            with threadpool_limits(limits=1):
+                init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
             init = np.ascontiguousarray(init, dtype=np.float32)
         km.train(X, init_centroids=init)
         self.centroids_ = np.ascontiguousarray(km.centroids, dtype=np.float32)

@@ -1,12 +1,15 @@
-"""The query step of `make demo`: ask about one photo of the demo collection.
+"""The two helper steps of `make demo` around `placemine index`.
 
-Runs `placemine query` on a photo of the first place when that command exists, so the demo
-shows the answer a user gets; otherwise says which stages are in the database.
+``holdout DEMO``: move one photo of each of the first places out of the collection into
+``DEMO/queries`` (so the demo asks about photos the index has never seen).
+``query DEMO``: run `placemine query` on each held-out photo and print the ground truth beside
+the answer.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -15,22 +18,42 @@ from click.testing import CliRunner
 from placemine.cli import cli
 
 
-def main(demo_dir: str) -> int:
-    demo = Path(demo_dir)
+def holdout(demo: Path, n_places: int = 2) -> list[Path]:
     gt = json.loads((demo / "photos" / "ground_truth.json").read_text())
-    placed = sorted(p for p, v in gt["photos"].items() if v["place"])
-    photo = demo / "photos" / placed[0]
+    by_place: dict[str, list[str]] = {}
+    for p, v in sorted(gt["photos"].items()):
+        if v["place"]:
+            by_place.setdefault(v["place"], []).append(p)
+    out = demo / "queries"
+    out.mkdir(parents=True, exist_ok=True)
+    moved = []
+    for place in sorted(by_place)[:n_places]:
+        rel = by_place[place][len(by_place[place]) // 2]
+        dst = out / f"{place}_{Path(rel).name}"
+        shutil.move(str(demo / "photos" / rel), dst)
+        (out / (dst.name + ".truth.json")).write_text(json.dumps({"path": rel, **gt["photos"][rel]}))
+        moved.append(dst)
+    print(f"held out {len(moved)} photos into {out}: " + ", ".join(p.name for p in moved))
+    return moved
+
+
+def query(demo: Path) -> int:
     db = str(demo / "placemine.duckdb")
-    if "query" not in cli.commands:
-        print(f"(placemine query is not built yet; the database {db} holds the indexed collection)")
-        return 0
-    print(f"$ placemine query {photo} --db {db}")
-    print(f"  (ground truth: place {gt['photos'][placed[0]]['place']}, "
-          f"lat {gt['photos'][placed[0]]['lat_deg']:.5f}, lon {gt['photos'][placed[0]]['lon_deg']:.5f})")
-    res = CliRunner().invoke(cli, ["query", str(photo), "--db", db], catch_exceptions=False)
-    print(res.output)
-    return res.exit_code
+    rc = 0
+    for photo in sorted((demo / "queries").glob("*.jpg")):
+        truth = json.loads((photo.parent / (photo.name + ".truth.json")).read_text())
+        print(f"\n$ placemine query {photo} --db {db}")
+        res = CliRunner().invoke(cli, ["query", str(photo), "--db", db], catch_exceptions=False)
+        print(res.output.rstrip())
+        print(f"  ground truth: place {truth['place']} (photos under images/{truth['place']}/), "
+              f"camera at {truth['lat_deg']:.6f}, {truth['lon_deg']:.6f}")
+        rc = rc or res.exit_code
+    return rc
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "demo"))
+    step, demo_dir = sys.argv[1], Path(sys.argv[2] if len(sys.argv) > 2 else "demo")
+    if step == "holdout":
+        holdout(demo_dir)
+        sys.exit(0)
+    sys.exit(query(demo_dir))

@@ -21,6 +21,7 @@ def register(cli: click.Group) -> None:
     cli.add_command(ingest_cmd)
     cli.add_command(index_cmd)
     cli.add_command(stats_cmd)
+    cli.add_command(query_cmd)
 
 
 def _ingest_text(s: dict) -> str:
@@ -101,3 +102,26 @@ def stats_cmd(db_path, show_errors, as_json):
     with open_db(db_path, read_only=True) as store:
         st = collect_stats(store, show_errors=show_errors)
     emit(st, as_json, format_stats)
+
+
+@click.command("query")
+@click.argument("photo", type=click.Path(dir_okay=False))
+@db_option
+@click.option("-k", "--top-k", "k", type=click.IntRange(1, 1000), default=20, show_default=True,
+              help="Photos retrieved by TF-IDF.")
+@click.option("--verify", "verify_top", type=click.IntRange(0, 1000), default=10, show_default=True,
+              help="Retrieved photos checked geometrically.")
+@click.option("--min-inliers", type=click.IntRange(4, 10000), default=15, show_default=True)
+@click.option("--no-geolocate", is_flag=True, help="Skip scene-descriptor kNN geolocation.")
+@json_option
+def query_cmd(photo, db_path, k, verify_top, min_inliers, no_geolocate, as_json):
+    """Which place PHOTO shows, the photos of it, its camera pose and where it was taken."""
+    from placemine.query import QueryConfig, format_answer, query_photo
+
+    if not os.path.isfile(photo):
+        raise click.ClickException(f"no such photo: {photo}")
+    with open_db(db_path, read_only=True) as store:
+        ans = query_photo(store, photo, QueryConfig(k=k, verify_top=verify_top,
+                                                    min_inliers=min_inliers,
+                                                    geolocate=not no_geolocate))
+    emit(ans, as_json, format_answer)
