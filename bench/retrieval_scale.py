@@ -39,24 +39,25 @@ def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: in
     stop = stop_words(df_expect, n_images)
     live = np.flatnonzero(~stop)
     t0 = time.perf_counter()
+    # per-block document counts first (idf needs the whole collection's df), postings later,
+    # one block at a time, so memory holds one block of raw postings plus the index
+    starts = list(range(0, n_images, BLOCK))
+    counts = [rng.binomial(min(BLOCK, n_images - lo), p[live]) for lo in starts]
     dfs = np.zeros(vocab, np.int64)
-    blocks_raw = []
-    for lo in range(0, n_images, BLOCK):
-        nb = min(BLOCK, n_images - lo)
-        cnt = rng.binomial(nb, p[live])
+    for cnt in counts:
         dfs[live] += cnt
-        w = np.repeat(live.astype(np.int32), cnt)
-        loc = rng.integers(0, nb, len(w), dtype=np.int32)
-        tf = (1 + rng.poisson(np.repeat(lam[live], cnt))).astype(np.uint8)
-        blocks_raw.append((w, loc, tf))
-    t_gen = time.perf_counter() - t0
     idf = idf_weights(dfs, n_images, stop)
-    t0 = time.perf_counter()
+    t_gen = time.perf_counter() - t0
 
     def blocks():
-        while blocks_raw:
-            yield blocks_raw.pop(0)  # free each block's raw arrays once built
+        for lo, cnt in zip(starts, counts, strict=True):
+            nb = min(BLOCK, n_images - lo)
+            w = np.repeat(live.astype(np.int32), cnt)  # grouped by word, as the index stores it
+            loc = rng.integers(0, nb, len(w), dtype=np.int32)
+            tf = np.minimum(1 + rng.poisson(np.repeat(lam[live], cnt)), 255).astype(np.uint8)
+            yield w, loc, tf
 
+    t0 = time.perf_counter()
     ivf = InvertedFile(vocab, "sqrt").fit_blocks(blocks(), np.arange(n_images, dtype=np.int64), idf)
     t_build = time.perf_counter() - t0
     cdf = np.cumsum(q)
@@ -75,7 +76,7 @@ def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: in
             "stop_words": int(stop.sum()), "postings": n_post,
             "postings_per_image": round(n_post / n_images, 1),
             "index_gb": round(ivf.nbytes / 1e9, 3), "bytes_per_posting": round(ivf.nbytes / max(n_post, 1), 2),
-            "generate_s": round(t_gen, 1), "build_s": round(t_build, 1),
+            "df_s": round(t_gen, 1), "generate_and_build_s": round(t_build, 1),
             "query_ms_median": round(1000 * float(np.median(lat)), 1),
             "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 1),
             "postings_touched_median": int(np.median(touched)),

@@ -207,8 +207,10 @@ class InvertedFile:
             tfq = np.clip(np.rint(np.asarray(tf, np.float64)), 1, 255).astype(np.uint8)
             keep = self.idf_[w] > 0
             w, loc, tfq = w[keep], loc[keep], tfq[keep]
-            order = np.lexsort((loc, w))
-            w, loc, tfq = w[order], loc[order], tfq[order]
+            # group by word; postings often arrive grouped already (SQL ORDER BY, simulation)
+            if len(w) > 1 and not (w[1:] >= w[:-1]).all():
+                order = np.argsort(w * BLOCK + loc)
+                w, loc, tfq = w[order], loc[order], tfq[order]
             off = np.zeros(self.n_words + 1, np.int64)
             np.cumsum(np.bincount(w, minlength=self.n_words), out=off[1:])
             self.offsets_.append(off)
@@ -403,7 +405,8 @@ def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
     def blocks() -> Iterator:
         for lo in range(0, len(image_ids), BLOCK):
             ids = image_ids[lo:lo + BLOCK]
-            r = store.query_df("SELECT word_id, image_id, tf FROM postings WHERE image_id BETWEEN ? AND ?",
+            r = store.query_df("SELECT word_id, image_id, tf FROM postings WHERE image_id BETWEEN ? AND ? "
+                               "ORDER BY word_id, image_id",
                                [int(ids[0]), int(ids[-1])])
             loc = np.searchsorted(ids, r["image_id"])
             yield r["word_id"], loc, r["tf"]

@@ -121,3 +121,16 @@ def test_query_expansion_and_no_spatial(collection):
         assert [labels[h.image_id] for h in hits] == [place] * 3
     plain = retrieve(store, photo, k=3, cfg=RetrieveConfig(spatial=False))
     assert all(h.n_inliers == 0 for h in plain)
+
+
+@pytest.mark.bench
+def test_bench_scale_100k_images():
+    """Scale simulation (bench/retrieval_scale.py) at 100k images: query <= 50 ms."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from bench.retrieval_scale import simulate
+
+    r = simulate(100_000, 2**20, 2000, 1.0, queries=10, seed=0)
+    assert r["query_ms_median"] <= 50
