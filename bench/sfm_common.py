@@ -61,15 +61,15 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
 
 def models_of(store: Store) -> list[dict]:
     """Each stored model's image names, centres and reprojection error, largest first."""
-    recs = store.con.execute("SELECT reconstruction_id, mean_reproj_error_px FROM reconstructions "
-                             "ORDER BY n_images DESC").fetchall()
+    recs = store.con.execute("SELECT reconstruction_id, mean_reproj_error_px, n_observations "
+                             "FROM reconstructions ORDER BY n_images DESC").fetchall()
     out = []
-    for rid, err in recs:
+    for rid, err, n_obs in recs:
         rows = store.con.execute(
             "SELECT i.path, p.cx, p.cy, p.cz FROM image_poses p JOIN images i USING (image_id) "
             "WHERE p.reconstruction_id = ? ORDER BY i.path", [rid]).fetchall()
         out.append({"names": [r[0] for r in rows], "centres": np.array([r[1:] for r in rows]).reshape(-1, 3),
-                    "mean_reproj_error_px": err})
+                    "mean_reproj_error_px": err, "n_observations": n_obs})
     return out
 
 

@@ -1,10 +1,13 @@
-"""The real mixed collection (the photos of ../shared/data/INDEX.csv): models, registered photos,
-and whether any model mixes two places; optionally pycolmap's exhaustive pipeline on the same photos.
+"""The real mixed collection (the photos of ../shared/data/INDEX.csv): models, registered photos
+per place, whether any model mixes two places (by ``place_label`` majority), mean reprojection
+error, wall time and pairs matched; ratios against pycolmap's exhaustive pipeline on the same
+photos: the figures cached in ``bench/anchors_sfm.json`` (measured in issue 4) or, with
+``--with-pycolmap``, measured again here (~30 min on 2 cores).
 
 The photos are linked (symlinks, in a temporary folder) so both pipelines see exactly the
 INDEX.csv set.
 
-    .venv/bin/python bench/sfm_mixed.py [--with-pycolmap] [--json out.json]
+    .venv/bin/python bench/sfm_mixed.py [--with-pycolmap | --pycolmap-only] [--json out.json]
 """
 
 from __future__ import annotations
@@ -21,60 +24,121 @@ from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sfm_common import run_placemine  # noqa: E402
 
 from sfm.colmap import reference_pipeline  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+ANCHORS = Path(__file__).resolve().parent / "anchors_sfm.json"
+# Labels that group unrelated photos (one geotagged photo each, EXIF samples): a model holding
+# several of them is not one place, so they are not counted as places to model.
+NOT_PLACES = {"geotag_single", "arezzo_exif_samples"}
 
 
-def _summary(models, label_of):
+def _summary(models, label_of, counts):
     out = []
     for m in models:
         labels = Counter(label_of.get(n) for n in m["names"])
         out.append({"images": len(m["names"]), "places": dict(labels),
                     "mean_reproj_error_px": m["mean_reproj_error_px"]})
+    n_obs = [m.get("n_observations") for m in models]
+    errs = [m["mean_reproj_error_px"] for m in models]
+    if models and all(n is not None for n in n_obs):
+        mean_err = float(np.average(errs, weights=n_obs))  # over all observations
+    else:
+        mean_err = float(np.mean(errs)) if errs else None
+    per_place = {}
+    for p, c in sorted(counts.items(), key=lambda x: -x[1]):
+        mine = [x for x in out if max(x["places"], key=x["places"].get) == p]
+        per_place[p] = {"photos": c, "models": len(mine),
+                        "registered": sum(x["places"].get(p, 0) for x in mine)}
+    big = [p for p, c in counts.items() if c >= 5 and p not in NOT_PLACES]
     return {"models": len(out), "registered": sum(x["images"] for x in out),
             "models_mixing_places": sum(len(x["places"]) > 1 for x in out),
-            "detail": out}
+            "mean_reproj_error_px": mean_err,
+            "places_with_5_photos_one_model": sum(per_place[p]["models"] == 1 for p in big),
+            "places_with_5_photos": len(big),
+            "per_place": per_place, "detail": out}
+
+
+def _components(db: Path, label_of) -> dict:
+    """Components of >= 3 photos (places placemine should reconstruct) and their labels."""
+    from index.store import Store
+
+    store = Store(db, read_only=True)
+    try:
+        rows = store.con.execute(
+            "SELECT c.component_id, c.n_images, c.status, c.n_models, i.path FROM components c "
+            "JOIN image_components ic USING (component_id) JOIN images i USING (image_id) "
+            "WHERE c.is_place ORDER BY c.component_id").fetchall()
+    finally:
+        store.close()
+    comps: dict = {}
+    for cid, n, status, n_models, path in rows:
+        c = comps.setdefault(cid, {"images": n, "status": status, "n_models": n_models, "labels": Counter()})
+        c["labels"][label_of.get(path)] += 1
+    return {"components_ge3": len(comps),
+            "components_ge3_with_a_model": sum(c["n_models"] > 0 for c in comps.values()),
+            "detail": [{"images": c["images"], "models": c["n_models"], "status": c["status"],
+                        "labels": dict(c["labels"])} for c in comps.values()]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--with-pycolmap", action="store_true", help="also run pycolmap (~30 min here)")
+    ap.add_argument("--pycolmap-only", action="store_true", help="only the pycolmap anchor")
+    ap.add_argument("--anchor-json", default=None, help="use this pycolmap result (an earlier --json)")
     ap.add_argument("--max-image-size", type=int, default=1600)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     rows = list(csv.DictReader(open(DATA / "INDEX.csv")))
     label_of = {r["relpath"]: r["place_label"] for r in rows}
     counts = Counter(label_of.values())
-    rep = {"photos": len(rows), "places_with_5_photos": sum(c >= 5 for c in counts.values())}
+    rep = {"photos": len(rows)}
     with tempfile.TemporaryDirectory(prefix="sfm-mixed-") as tmp:
         photos = Path(tmp) / "photos"
         for r in rows:
             dst = photos / r["relpath"]
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.symlink(DATA / r["relpath"], dst)
-        t = time.perf_counter()
-        pm = run_placemine(Path(tmp) / "pm.duckdb", photos, args.max_image_size)
-        rep["placemine"] = {"seconds": round(time.perf_counter() - t, 1),
-                            "stage_s": {k: round(v, 1) for k, v in pm["seconds"].items()},
-                            "pairs_matched": pm["match"]["pairs"], "pairs_verified": pm["match"]["verified"],
-                            **_summary(pm["models"], label_of)}
-        got = {max(m["places"], key=m["places"].get) for m in rep["placemine"]["detail"]}
-        rep["placemine"]["places_with_5_photos_modelled"] = sum(
-            1 for p, c in counts.items() if c >= 5 and p in got)
-        if args.with_pycolmap:
+        if not args.pycolmap_only:
+            t = time.perf_counter()
+            pm = run_placemine(Path(tmp) / "pm.duckdb", photos, args.max_image_size)
+            rep["placemine"] = {"seconds": round(time.perf_counter() - t, 1),
+                                "stage_s": {k: round(v, 1) for k, v in pm["seconds"].items()},
+                                "pairs_matched": pm["match"]["pairs"], "pairs_verified": pm["match"]["verified"],
+                                **_summary(pm["models"], label_of, counts),
+                                "components": _components(Path(tmp) / "pm.duckdb", label_of)}
+        if args.with_pycolmap or args.pycolmap_only:
             t = time.perf_counter()
             with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
                 ref = pool.submit(reference_pipeline, photos, Path(tmp) / "colmap", args.max_image_size).result()
-            rep["pycolmap"] = {"seconds": round(time.perf_counter() - t, 1), "stage_s": ref["seconds"],
-                               "pairs": ref["pairs"], "pairs_verified": ref["verified_pairs"],
-                               **_summary(ref["models"], label_of)}
-            rep["ratios"] = {"time placemine/pycolmap": rep["placemine"]["seconds"] / rep["pycolmap"]["seconds"],
-                             "registered placemine/pycolmap": rep["placemine"]["registered"]
-                             / max(1, rep["pycolmap"]["registered"])}
+            rep["pycolmap"] = {"source": "measured in this run", "seconds": round(time.perf_counter() - t, 1),
+                               "stage_s": {k: round(v, 1) for k, v in ref["seconds"].items()},
+                               "pairs_matched": ref["pairs"], "pairs_verified": ref["verified_pairs"],
+                               **_summary(ref["models"], label_of, counts)}
+    if "pycolmap" not in rep:
+        if args.anchor_json:
+            rep["pycolmap"] = json.loads(Path(args.anchor_json).read_text())["pycolmap"]
+        else:
+            a = json.loads(ANCHORS.read_text())["mixed_226_pycolmap_exhaustive"]
+            rep["pycolmap"] = {"source": "cached: " + a["source"], "seconds": a["seconds"]["total"],
+                               "stage_s": a["seconds"], "pairs_matched": a["pairs"],
+                               "pairs_verified": a["pairs_verified"], "models": a["models"],
+                               "registered": a["registered"], "mean_reproj_error_px": a["mean_reproj_error_px"]}
+    if "placemine" in rep:
+        a, b = rep["placemine"], rep["pycolmap"]
+        rep["ratios"] = {
+            "pycolmap_source": b["source"],
+            "time placemine/pycolmap": round(a["seconds"] / b["seconds"], 3),
+            "pairs_matched placemine/pycolmap": round(a["pairs_matched"] / b["pairs_matched"], 4),
+            "registered placemine/pycolmap": round(a["registered"] / max(1, b["registered"]), 3),
+            "reproj_error placemine/pycolmap": (round(a["mean_reproj_error_px"] / b["mean_reproj_error_px"], 3)
+                                                if a["mean_reproj_error_px"] and b.get("mean_reproj_error_px")
+                                                else None)}
     print(json.dumps(rep, indent=1, default=str))
     if args.json:
         Path(args.json).write_text(json.dumps(rep, indent=1, default=str))

@@ -530,7 +530,8 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
         ids = sorted(rec.reg_image_ids())
         models.append({"names": [rec.images[i].name for i in ids],
                        "centres": np.array([rec.images[i].projection_center() for i in ids]).reshape(-1, 3),
-                       "mean_reproj_error_px": float(rec.compute_mean_reprojection_error())})
+                       "mean_reproj_error_px": float(rec.compute_mean_reprojection_error()),
+                       "n_observations": int(rec.compute_num_observations())})
     models.sort(key=lambda m: -len(m["names"]))
     return {"seconds": t, "models": models, "verified_pairs": int(verified),
             "pairs": n_img * (n_img - 1) // 2}
