@@ -11,10 +11,12 @@ from index.store import Store
 
 
 def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive: bool = False,
-                  workers: int | None = None, k: int | None = None, **recon_kw) -> dict:
+                  workers: int | None = None, k: int | None = None, extract_kw: dict | None = None,
+                  match_kw: dict | None = None, **recon_kw) -> dict:
     """ingest -> extract -> (vocab + retrieve | exhaustive pairs) -> match -> tracks -> reconstruct.
 
-    Returns per-stage seconds and the stage summaries.
+    ``extract_kw`` / ``match_kw`` override fields of ``ExtractConfig`` / ``MatchConfig``;
+    ``recon_kw`` those of ``ReconstructConfig``. Returns per-stage seconds and the stage summaries.
     """
     from index.features import ExtractConfig, run_extract
     from index.ingest import run_ingest
@@ -31,7 +33,7 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
         run_ingest(store, photos, workers=workers)
         out["seconds"]["ingest"] = time.perf_counter() - t
         t = time.perf_counter()
-        run_extract(store, ExtractConfig(max_image_size=max_image_size), workers=workers)
+        run_extract(store, ExtractConfig(**{"max_image_size": max_image_size, **(extract_kw or {})}), workers=workers)
         out["seconds"]["extract"] = time.perf_counter() - t
         t = time.perf_counter()
         if exhaustive:
@@ -44,7 +46,7 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
             run_retrieve(store, RetrieveConfig(**kw), progress=False)
         out["seconds"]["pairs"] = time.perf_counter() - t
         t = time.perf_counter()
-        out["match"] = run_match(store, MatchConfig(), workers=workers)
+        out["match"] = run_match(store, MatchConfig(**(match_kw or {})), workers=workers)
         out["seconds"]["match"] = time.perf_counter() - t
         t = time.perf_counter()
         out["tracks"] = run_tracks(store)

@@ -33,9 +33,19 @@ def main() -> None:
     ap.add_argument("--max-image-size", type=int, default=1536)
     ap.add_argument("--camera-sharing", default="auto", choices=["auto", "per-image", "single"],
                     help="placemine's camera sharing; pycolmap gets the same camera mode")
+    ap.add_argument("--extractor", default=None, help="placemine's ExtractConfig.extractor")
+    ap.add_argument("--max-features", type=int, default=None, help="placemine's ExtractConfig.max_features")
+    ap.add_argument("--match", default="{}", help="MatchConfig overrides as JSON, e.g. '{\"max_error_px\": 2}'")
+    ap.add_argument("--recon", default="{}", help="ReconstructConfig overrides as JSON")
+    ap.add_argument("--no-pycolmap", action="store_true", help="placemine only (pycolmap figures: issue 4)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     report = {}
+    extract_kw = {k: v for k, v in (("extractor", args.extractor), ("max_features", args.max_features)) if v}
+    match_kw = json.loads(args.match)
+    recon_kw = {"camera_sharing": args.camera_sharing, **json.loads(args.recon)}
+    report["_settings"] = {"extract": extract_kw, "match": match_kw, "reconstruct": recon_kw}
+    print(json.dumps(report["_settings"]), flush=True)
     for scene in args.scenes:
         d = DATA / scene
         gt = read_strecha_centres(d / "gt_cameras")
@@ -46,14 +56,16 @@ def main() -> None:
             # pycolmap's mapper threads already ran deadlocks (seen here on the second scene).
             with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
                 pm = pool.submit(run_placemine, Path(tmp) / "pm.duckdb", d / "images", args.max_image_size,
-                                 True, None, None, camera_sharing=args.camera_sharing).result()
+                                 True, None, None, extract_kw, match_kw, **recon_kw).result()
             pm_s = time.perf_counter() - t
             # pycolmap runs in a spawned process: forking worker pools after pycolmap's threads
             # ran in this process can deadlock the next scene's extraction.
             t = time.perf_counter()
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-                ref = pool.submit(reference_pipeline, d / "images", Path(tmp) / "colmap",
-                                  args.max_image_size, None, None, args.camera_sharing).result()
+            ref = {"models": []}
+            if not args.no_pycolmap:
+                with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                    ref = pool.submit(reference_pipeline, d / "images", Path(tmp) / "colmap",
+                                      args.max_image_size, None, None, args.camera_sharing).result()
             ref_s = time.perf_counter() - t
         row = {"photos": n, "camera_sharing": args.camera_sharing}
         for name, res, secs in (("placemine", pm, pm_s), ("pycolmap", ref, ref_s)):
@@ -68,7 +80,7 @@ def main() -> None:
         row["ratios"] = {
             "median_err placemine/pycolmap": (a["median_centre_err_mm"] / b["median_centre_err_mm"]
                                               if a["median_centre_err_mm"] and b["median_centre_err_mm"] else None),
-            "time placemine/pycolmap": a["seconds"] / b["seconds"],
+            "time placemine/pycolmap": a["seconds"] / b["seconds"] if b["seconds"] > 1 else None,
         }
         report[scene] = row
         print(json.dumps({scene: row}, indent=1), flush=True)

@@ -23,7 +23,11 @@ MIN_WORDS, MAX_WORDS = 2**12, 2**20
 # Above this many words an exact (flat) search per descriptor costs too much; HNSW keeps
 # assignment time logarithmic in the vocabulary size at a small loss in exactness.
 FLAT_MAX_WORDS = 2**14
-KMEANSPP_MAX_WORDS = 1024
+# k-means++ seeding (scikit-learn's, on a subsample) only for small vocabularies: its cost is
+# sequential in k, and above a few hundred words random seeding loses little on real
+# descriptors (faiss' default; the big vocabularies of the literature are seeded so).
+KMEANSPP_MAX_WORDS = 512
+KMEANSPP_POINTS_PER_WORD = 4
 
 
 def default_n_words(n_descriptors: int) -> int:
@@ -64,9 +68,9 @@ class Vocabulary:
     n_redo : int
         k-means runs from different initialisations; the best objective is kept.
     init : {'auto', 'kmeans++', 'random'}
-        Seeding: scikit-learn's k-means++ on a sample (16 points per word) for vocabularies up
-        to 1,024 words, where random seeding often leaves two seeds in one true cluster;
-        faiss' random seeding above (k-means++ costs O(n k) there).
+        Seeding: scikit-learn's k-means++ on a subsample (4 points per word, at least 256)
+        for vocabularies up to 512 words, where random seeding often leaves two seeds in one
+        true cluster; faiss' random seeding above (k-means++ is sequential in k).
 
     Attributes
     ----------
@@ -77,9 +81,9 @@ class Vocabulary:
     index_kind_ : str
     """
 
-    def __init__(self, n_words: int = 4096, n_iter: int = 20, seed: int = 0,
+    def __init__(self, n_words: int = 4096, n_iter: int = 10, seed: int = 0,
                  index_kind: str = "auto", hnsw_m: int = 32, ef_search: int = 128,
-                 max_points_per_centroid: int = 256, n_redo: int = 1, init: str = "auto"):
+                 max_points_per_centroid: int = 64, n_redo: int = 1, init: str = "auto"):
         self.n_words = n_words
         self.n_iter = n_iter
         self.seed = seed
@@ -118,8 +122,10 @@ class Vocabulary:
             from threadpoolctl import threadpool_limits
 
             rng = np.random.default_rng(self.seed)
-            sub = X[rng.choice(len(X), min(len(X), 16 * self.n_words), replace=False)]
-            # one BLAS thread: on a busy machine a threaded BLAS makes this 10x slower
+            n_sub = min(len(X), max(KMEANSPP_POINTS_PER_WORD * self.n_words, 256))
+            sub = X[rng.choice(len(X), n_sub, replace=False)]
+            # one BLAS thread: k-means++ makes k tiny BLAS calls, where a threaded BLAS on a
+            # busy machine is 5-10x slower (measured: 52 s -> 7 s for 512 words, 8k points)
             with threadpool_limits(limits=1):
                 init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
             init = np.ascontiguousarray(init, dtype=np.float32)

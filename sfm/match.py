@@ -46,6 +46,8 @@ class MatchConfig:
         RANSAC iteration cap.
     chunk_pairs : int
         Pairs per committed chunk.
+    group_pairs : int
+        Pairs per worker task (they share one transfer of their images' features).
     seed : int
         RANSAC seed (same config + same data = same matches).
     """
@@ -57,6 +59,7 @@ class MatchConfig:
     max_error_px: float = 4.0
     max_trials: int = 10000
     chunk_pairs: int = 256
+    group_pairs: int = 16
     seed: int = 0
 
     def __post_init__(self):
@@ -64,8 +67,8 @@ class MatchConfig:
             raise ValueError("ratio must be in (0, 1]")
         if self.min_inliers < 5:
             raise ValueError("min_inliers must be at least 5 (the 5-point solver's sample)")
-        if self.chunk_pairs < 1:
-            raise ValueError("chunk_pairs must be positive")
+        if self.chunk_pairs < 1 or self.group_pairs < 1:
+            raise ValueError("chunk_pairs and group_pairs must be positive")
 
 
 # --- the pure core -----------------------------------------------------------------------------
@@ -100,12 +103,17 @@ def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8
     (M, 2) int64
         Rows ``(index in a, index in b)``, sorted by the index in ``a``.
     """
-    import faiss
-
     if len(desc_a) < 2 or len(desc_b) < 2:
         return np.zeros((0, 2), np.int64)
-    xa = _prepare(desc_a, root_sift)
-    xb = _prepare(desc_b, root_sift)
+    return _match_prepared(_prepare(desc_a, root_sift), _prepare(desc_b, root_sift), ratio, mutual)
+
+
+def _match_prepared(xa: np.ndarray, xb: np.ndarray, ratio: float, mutual: bool) -> np.ndarray:
+    """:func:`match_descriptors` on vectors already through :func:`_prepare` (float32)."""
+    import faiss
+
+    if len(xa) < 2 or len(xb) < 2:
+        return np.zeros((0, 2), np.int64)
     d_ab, i_ab = faiss.knn(xa, xb, 2)  # squared L2
     d_ab = np.sqrt(np.maximum(d_ab, 0))
     keep = d_ab[:, 0] < ratio * d_ab[:, 1]
@@ -135,7 +143,11 @@ def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: n
         ``inliers`` (K, 2) uint32, ``geometry`` (3, 3) or None, ``cam_b_from_a`` (7,) or None,
         ``tri_angle_deg``.
     """
-    putative = match_descriptors(desc_a, desc_b, cfg.ratio, cfg.mutual, cfg.root_sift)
+    return _verify(kp_a, kp_b, match_descriptors(desc_a, desc_b, cfg.ratio, cfg.mutual, cfg.root_sift),
+                   cam_a, cam_b, cfg)
+
+
+def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
     out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
            "config": "UNDEFINED", "inliers": np.zeros((0, 2), np.uint32), "geometry": None,
            "cam_b_from_a": None, "tri_angle_deg": None}
@@ -152,13 +164,40 @@ def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: n
     return out
 
 
-def _match_task(item: tuple) -> dict:
-    """Executor task: ``(a, b, kp_a, desc_a, kp_b, desc_b, cam_a, cam_b, cfg)``."""
-    _a, _b, kp_a, desc_a, kp_b, desc_b, cam_a, cam_b, cfg = item
-    return match_pair(kp_a, desc_a, kp_b, desc_b, cam_a, cam_b, cfg)
+def _match_group_task(item: tuple) -> list[tuple[int, int, dict | str]]:
+    """Executor task: ``(pairs (G, 2), {image_id: (kp, desc)}, {image_id: CameraSpec}, cfg)``.
+
+    A group of pairs travels with the features of its images once, and each image's
+    descriptors are normalised once; an error in one pair is that pair's, not the group's.
+
+    Returns
+    -------
+    list of (image_id_a, image_id_b, match_pair result dict or error str)
+    """
+    pairs, feats, cams, cfg = item
+    prepared: dict[int, np.ndarray] = {}
+
+    def prep(i):
+        if i not in prepared:
+            prepared[i] = _prepare(feats[i][1], cfg.root_sift)
+        return prepared[i]
+
+    out = []
+    for a, b in pairs:
+        try:
+            putative = _match_prepared(prep(a), prep(b), cfg.ratio, cfg.mutual)
+            out.append((a, b, _verify(feats[a][0], feats[b][0], putative, cams[a], cams[b], cfg)))
+        except Exception as e:  # noqa: BLE001 - one bad pair must not stop its group
+            out.append((a, b, (str(e).splitlines() or [type(e).__name__])[0]))
+    return out
 
 
 # --- the adapter -------------------------------------------------------------------------------
+
+
+def _group_item(group: list[tuple[int, int]], cache: dict, specs: dict, cfg: MatchConfig) -> tuple:
+    ids = {i for p in group for i in p}
+    return (list(group), {i: cache[i] for i in ids}, {i: specs[i] for i in ids}, cfg)
 
 
 def camera_specs(images: dict[str, np.ndarray]) -> dict[int, CameraSpec]:
@@ -257,30 +296,53 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
 
         bar = tqdm(total=len(todo), desc="match", unit="pair")
     cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    try:
+    rows: list = []
+    errors: list = []
+
+    def tasks():
+        # One generator over every chunk feeds one process pool (a pool per chunk paid the
+        # workers' start-up, imports included, every chunk: most of the stage's time at 500
+        # photos). Groups of pairs carry their images' features once.
+        nonlocal cache
         for chunk in chunked(todo, cfg.chunk_pairs):
             need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
             cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
-            missing = [i for i in need if i not in cache]
-            cache.update(read_features(store, missing))
-            rows, errors, items = [], [], []
+            cache.update(read_features(store, [i for i in need if i not in cache]))
+            group = []
             for a, b in chunk.tolist():
                 if a not in cache or b not in cache or a not in specs or b not in specs:
                     errors.append((a, b, "no features for one of the images"))
                     continue
-                items.append((a, b, cache[a][0], cache[a][1], cache[b][0], cache[b][1],
-                              specs[a], specs[b], cfg))
-            for item, res in ex.map(_match_task, items):
-                if isinstance(res, TaskError):
-                    errors.append((item[0], item[1], res.message))
-                else:
-                    rows.append((item[0], item[1], res))
-            _write_chunk(store, rows, errors, run.run_id)
-            counts["pairs"] += len(rows) + len(errors)
-            counts["verified"] += sum(1 for r in rows if r[2]["verified"])
-            counts["errors"] += len(errors)
-            if bar is not None:
-                bar.update(len(chunk))
+                group.append((a, b))
+                if len(group) == cfg.group_pairs:
+                    yield _group_item(group, cache, specs, cfg)
+                    group = []
+            if group:
+                yield _group_item(group, cache, specs, cfg)
+
+    def flush():
+        _write_chunk(store, rows, errors, run.run_id)
+        counts["pairs"] += len(rows) + len(errors)
+        counts["verified"] += sum(1 for r in rows if r[2]["verified"])
+        counts["errors"] += len(errors)
+        if bar is not None:
+            bar.update(len(rows) + len(errors))
+        rows.clear()
+        errors.clear()
+
+    try:
+        for item, res in ex.map(_match_group_task, tasks()):
+            if isinstance(res, TaskError):
+                errors.extend((a, b, res.message) for a, b in item[0])
+            else:
+                for a, b, r in res:
+                    if isinstance(r, str):
+                        errors.append((a, b, r))
+                    else:
+                        rows.append((a, b, r))
+            if len(rows) + len(errors) >= cfg.chunk_pairs:
+                flush()
+        flush()
     except BaseException:
         store.finish_run(run, status="failed", **counts)
         raise
