@@ -205,20 +205,29 @@ class VocabConfig:
     max_train : int
         At most this many descriptors sampled (uniformly over all features) for k-means;
         bounds memory at ``512 * max_train`` bytes.
+    points_per_word : int
+        k-means trains on at most ``points_per_word * n_words`` sampled descriptors (also
+        faiss' ``max_points_per_centroid``). Centroids settle with a few dozen points each;
+        training on every descriptor costs time linear in their number for no retrieval gain
+        (``bench/retrieval_vocab.py``).
     n_iter : int
+        Lloyd iterations (the objective changes little after ~10).
     seed : int
     index_kind : {'auto', 'flat', 'hnsw'}
     """
 
     n_words: int | None = None
     max_train: int = 1_000_000
-    n_iter: int = 20
+    points_per_word: int = 64
+    n_iter: int = 10
     seed: int = 0
     index_kind: str = "auto"
 
     def __post_init__(self):
         if self.n_words is not None and not (2 <= self.n_words <= MAX_WORDS):
             raise ValueError(f"n_words must be in 2 .. {MAX_WORDS}")
+        if self.points_per_word < 1 or self.n_iter < 1 or self.max_train < 2:
+            raise ValueError("points_per_word, n_iter and max_train must be positive")
 
 
 def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int = 256) -> np.ndarray:
@@ -306,13 +315,14 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = T
     run = store.start_run("vocab", cfg)
     try:
         t0 = time.perf_counter()
-        X = sample_descriptors(store, cfg.max_train, cfg.seed)
-        if len(X) < 2:
+        total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchall()[0][0])
+        if total < 2:
             raise ValueError("too few descriptors for a vocabulary (run `placemine extract` first)")
-        total = int(store.con.execute("SELECT sum(n_features) FROM features").fetchall()[0][0])
         k = cfg.n_words or default_n_words(total)
+        X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed)
         k = min(k, len(X))
-        vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind).fit(X)
+        vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind,
+                           max_points_per_centroid=cfg.points_per_word).fit(X)
         t_fit = time.perf_counter() - t0
         save_vocabulary(store, vocab, run.run_id)
     except BaseException:

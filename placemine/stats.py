@@ -53,7 +53,7 @@ def format_stats(st: dict) -> str:
     """Human-readable text of :func:`collect_stats`."""
     lines = [f"database {st['db']}", "tables:"]
     for t, n in st["tables"].items():
-        lines.append(f"  {t:<20} {n:>10,}")
+        lines.append(f"  {t:<24} {n:>10,}")
     if "images" in st:
         im = st["images"]
         lines.append(f"images: {im['images']:,} ({im['paths']:,} paths), {im['with_gps']:,} with GPS, "
