@@ -101,15 +101,24 @@ def dump_features(store: Store, prefix: str, max_features: int) -> list[int]:
     return ids
 
 
-def exhaustive(prefix: str, ids: list[int], tsv: Path, workers: int) -> dict:
-    """Verify every pair not yet in ``tsv`` (appending), return the counts."""
+def _done_pairs(tsv: Path) -> set[tuple[int, int]]:
     done = set()
     if tsv.exists():
         for line in tsv.read_text().splitlines():
-            a, b = line.split("\t")[:2]
-            done.add((int(a), int(b)))
-    todo = [(prefix, a, b) for a, b in itertools.combinations(sorted(ids), 2) if (a, b) not in done]
-    print(f"exhaustive: {len(done)} pairs done before, {len(todo)} to verify", flush=True)
+            f = line.split("\t")
+            if len(f) == 5:  # a line cut by an interruption is redone
+                done.add((int(f[0]), int(f[1])))
+    return done
+
+
+def exhaustive(prefix: str, ids: list[int], tsv: Path, workers: int,
+               pairs: list[tuple[int, int]] | None = None) -> dict:
+    """Verify every pair (or the given ones) not yet in ``tsv`` (appending); the counts."""
+    done = _done_pairs(tsv)
+    if pairs is None:
+        pairs = list(itertools.combinations(sorted(ids), 2))
+    todo = [(prefix, a, b) for a, b in pairs if (a, b) not in done]
+    print(f"verify: {len(done)} pairs done before, {len(todo)} to verify", flush=True)
     t0 = time.perf_counter()
     n = 0
     with open(tsv, "a") as fh:
@@ -126,14 +135,63 @@ def exhaustive(prefix: str, ids: list[int], tsv: Path, workers: int) -> dict:
     return {"pairs_verified_now": n, "seconds_now": round(time.perf_counter() - t0, 1)}
 
 
-def read_verified(tsv: Path) -> tuple[set[tuple[int, int]], int]:
-    ver, total = set(), 0
+def read_verified(tsv: Path) -> tuple[dict[tuple[int, int], int], set[tuple[int, int]]]:
+    """Verified pairs ``{(a, b): n_inliers}`` and the set of pairs tried."""
+    ver, tried = {}, set()
     for line in tsv.read_text().splitlines():
-        a, b, _, _, ok = line.split("\t")
-        total += 1
-        if ok == "1":
-            ver.add((int(a), int(b)))
-    return ver, total
+        f = line.split("\t")
+        if len(f) != 5:
+            continue
+        a, b = int(f[0]), int(f[1])
+        tried.add((a, b))
+        if f[4] == "1":
+            ver[(a, b)] = int(f[3])
+    return ver, tried
+
+
+def stratified_plan(store: Store, ids: list[int], tsv: Path, k_plan: int, n_sample: int, seed: int = 0) -> dict:
+    """Pairs to verify when exhaustive verification costs too much here.
+
+    Stratum E (enumerated, every pair verified): the pairs already verified in ``tsv`` plus
+    every pair of the symmetrised top-``k_plan`` retrieval lists (k_plan above every k
+    evaluated, so each evaluated graph lies inside E). Stratum R (the rest): a uniform random
+    sample of ``n_sample`` pairs, whose verified fraction estimates the verified pairs that E
+    misses. Written to ``tsv.with_suffix('.plan.json')``.
+    """
+    from index.pairs import symmetrize
+    from index.retrieval import RetrieveConfig, open_retriever
+
+    retr = open_retriever(store, RetrieveConfig(k=k_plan))
+    rids = [int(i) for i in retr.ivf.image_ids_]
+    retr.prefetch(rids)
+    qa, qb = [], []
+    for i in rids:
+        kp, words = retr._get([i])[i]
+        for h in retr.query(kp, words, k=k_plan, exclude_image_id=i):
+            qa.append(i)
+            qb.append(h.image_id)
+    a, b, _, _ = symmetrize(np.array(qa), np.array(qb), np.zeros(len(qa)), np.ones(len(qa)))
+    enum = set(zip(a.tolist(), b.tolist(), strict=True)) | _done_pairs(tsv)
+    rest = [p for p in itertools.combinations(sorted(ids), 2) if p not in enum]
+    rng = np.random.default_rng(seed)
+    sample = [rest[j] for j in sorted(rng.choice(len(rest), min(n_sample, len(rest)), replace=False))]
+    plan = {"k_plan": k_plan, "enumerated": sorted(enum), "rest_size": len(rest), "sample": sample}
+    tsv.with_suffix(".plan.json").write_text(json.dumps(plan))
+    return plan
+
+
+def oracle_recall(ver: dict[tuple[int, int], int], k: int) -> tuple[float, float]:
+    """Recall and pairs/image of the best possible top-k lists (each image's k most-inlier
+    verified neighbours, symmetrised): the ceiling of any top-k match graph."""
+    nb: dict[int, list[tuple[int, int]]] = {}
+    for (a, b), n in ver.items():
+        nb.setdefault(a, []).append((n, b))
+        nb.setdefault(b, []).append((n, a))
+    got = set()
+    for a, lst in nb.items():
+        for _, b in sorted(lst, reverse=True)[:k]:
+            got.add((min(a, b), max(a, b)))
+    return len(got) / max(1, len(ver)), len(got)
 
 
 # --- collections -------------------------------------------------------------------------------
@@ -168,21 +226,74 @@ def open_set(name: str, workers: int) -> tuple[Store, dict]:
     return store, info
 
 
-def evaluate(store: Store, ver: set[tuple[int, int]], ks: list[int], **retr_kw) -> list[dict]:
-    from index.pairs import read_candidate_pairs, run_retrieve
-    from index.retrieval import RetrieveConfig
+def recall_estimate(ver: dict[tuple[int, int], int], cand: set[tuple[int, int]], strata: dict | None) -> dict:
+    """Verified-pair recall of ``cand``: exact after exhaustive verification, else the
+    stratified estimate (E enumerated, R sampled uniformly; see :func:`stratified_plan`) with
+    a 95 % lower bound from the Clopper-Pearson upper bound of R's verified fraction."""
+    if strata is None:
+        hit = sum(q in cand for q in ver)
+        return {"verified_pairs": len(ver), "recall": round(hit / max(1, len(ver)), 4)}
+    from scipy.stats import beta
+
+    enum, sample, rest = strata["enumerated"], strata["sample"], strata["rest_size"]
+    v_e = [q for q in ver if q in enum]
+    v_s = [q for q in sample if q in ver]
+    w = rest / max(1, len(sample))
+    hit = sum(q in cand for q in v_e) + w * sum(q in cand for q in v_s)
+    v_total = len(v_e) + w * len(v_s)
+    p_hi = float(beta.ppf(0.975, len(v_s) + 1, len(sample) - len(v_s))) if len(sample) > len(v_s) else 1.0
+    v_hi = len(v_e) + rest * p_hi
+    return {"verified_enumerated": len(v_e), "sample_pairs": len(sample), "sample_verified": len(v_s),
+            "rest_pairs": rest, "verified_pairs_est": round(v_total, 1),
+            "recall": round(hit / max(1e-9, v_total), 4),
+            "recall_lower_95": round(sum(q in cand for q in v_e) / max(1e-9, v_hi), 4)}
+
+
+def evaluate(store: Store, ver: dict[tuple[int, int], int], ks: list[int], strata: dict | None = None,
+             **retr_kw) -> list[dict]:
+    """Recall of the match graph at each k.
+
+    ``run_retrieve`` (the product path) writes ``candidate_pairs`` at k = 20; the other k come
+    from the same per-image lists (a top-k list is a prefix of the top-max(k) list) through
+    the same :func:`index.pairs.symmetrize`, checked against the table at k = 20.
+    """
+    from index.pairs import read_candidate_pairs, run_retrieve, symmetrize
+    from index.retrieval import RetrieveConfig, open_retriever
 
     n_img = store.count("features")
+    t0 = time.perf_counter()
+    r = run_retrieve(store, RetrieveConfig(k=20, **retr_kw), progress=False)
+    t_retr = time.perf_counter() - t0
+    p = read_candidate_pairs(store)
+    table20 = set(zip(p["image_id_a"].tolist(), p["image_id_b"].tolist(), strict=True))
+    retr = open_retriever(store, RetrieveConfig(k=max(ks), **retr_kw))
+    ids = [int(i) for i in retr.ivf.image_ids_]
+    retr.prefetch(ids)
+    lists = {}
+    for i in ids:
+        kp, words = retr._get([i])[i]
+        lists[i] = retr.query(kp, words, k=max(ks), exclude_image_id=i)
     out = []
     for k in ks:
-        t0 = time.perf_counter()
-        r = run_retrieve(store, RetrieveConfig(k=k, **retr_kw), progress=False)
-        p = read_candidate_pairs(store)
-        cand = set(zip(p["image_id_a"].tolist(), p["image_id_b"].tolist(), strict=True))
+        qa = [i for i in ids for _ in lists[i][:k]]
+        qb = [h.image_id for i in ids for h in lists[i][:k]]
+        qr = [r_ for i in ids for r_ in range(1, len(lists[i][:k]) + 1)]
+        a, b, _, _ = symmetrize(np.array(qa), np.array(qb), np.zeros(len(qa)), np.array(qr))
+        cand = set(zip(a.tolist(), b.tolist(), strict=True))
         row = {"k": k, **retr_kw, "pairs": len(cand), "pairs_per_image": round(len(cand) / n_img, 2),
-               "verified_pairs": len(ver), "recall": round(len(ver & cand) / max(1, len(ver)), 4),
-               "retrieve_seconds": round(time.perf_counter() - t0, 1),
-               "query_ms_mean": r.get("query_ms_mean")}
+               **recall_estimate(ver, cand, strata)}
+        if strata is None:
+            hit = [q for q in ver if q in cand]
+            orc, orc_pairs = oracle_recall(ver, k)
+            row.update({"recall_weighted_by_inliers": round(sum(ver[q] for q in hit) / max(1, sum(ver.values())), 4),
+                        "oracle_topk_recall": round(orc, 4), "oracle_pairs_per_image": round(orc_pairs / n_img, 2)})
+        else:
+            orc, orc_pairs = oracle_recall(ver, k)  # over the pairs known to verify (E and the sample)
+            row.update({"oracle_topk_recall_known": round(orc, 4)})
+        if k == 20:
+            row["same_as_candidate_pairs_table"] = cand == table20
+            row["run_retrieve_seconds"] = round(t_retr, 1)
+            row["query_ms_mean"] = r.get("query_ms_mean")
         print(row, flush=True)
         out.append(row)
     return out
@@ -192,39 +303,64 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--set", choices=["synth", "real"], required=True)
     ap.add_argument("--stage", choices=["verify", "eval", "all"], default="all")
+    ap.add_argument("--pairs", choices=["all", "stratified"], default="all",
+                    help="verify every pair, or the top-k_plan graph + a uniform sample of the rest")
+    ap.add_argument("--k-plan", type=int, default=40)
+    ap.add_argument("--sample", type=int, default=3000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ks", default="10,20,30")
     ap.add_argument("--verify-features", type=int, default=2048,
                     help="largest-scale features per image used by the exhaustive verification")
+    ap.add_argument("--rebuild-vocab", action="store_true", help="rebuild the vocabulary even if one exists")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    from index.vocab import VocabConfig, has_vocabulary, run_vocab
+
     store, info = open_set(args.set, args.workers)
     tsv = BENCH / f"{args.set}_exhaustive.tsv"
     prefix = str(BENCH / f"{args.set}_feats")
-    res = {"info": info}
-    if args.stage in ("verify", "all"):
-        ids = dump_features(store, prefix, args.verify_features)
-        res["verify_features_per_image"] = args.verify_features
-        store.close()  # the workers only read the .npy files; keep the database free for others
-        res["exhaustive"] = exhaustive(prefix, ids, tsv, args.workers)
-        store = Store(str(BENCH / f"{args.set}.duckdb"))
-    if args.stage in ("eval", "all"):
-        from index.vocab import VocabConfig, run_vocab
-
-        ver, total = read_verified(tsv)
-        n_img = store.count("features")
-        res["all_pairs"] = n_img * (n_img - 1) // 2
-        res["exhaustive_pairs_read"] = total
-        res["exhaustive_verified"] = len(ver)
-        res["verified_per_image"] = round(2 * len(ver) / n_img, 2)
-        print({k: res[k] for k in ("all_pairs", "exhaustive_pairs_read", "exhaustive_verified",
-                                     "verified_per_image")}, flush=True)
-        if total < res["all_pairs"]:
-            print(f"WARNING: exhaustive verification incomplete ({total} of {res['all_pairs']} pairs)")
+    res: dict = {"info": info, "pairs_mode": args.pairs, "verify_features_per_image": args.verify_features}
+    if args.rebuild_vocab or not has_vocabulary(store):
         res["vocab"] = run_vocab(store, VocabConfig(), progress=False)
         print("vocab", res["vocab"], flush=True)
+    ids = [int(i) for i in store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"]]
+    plan_path = tsv.with_suffix(".plan.json")
+    if args.stage in ("verify", "all"):
+        pairs = None
+        if args.pairs == "stratified":
+            if plan_path.exists():
+                plan = json.loads(plan_path.read_text())
+            else:
+                if store.count("bow_images") == 0:  # the plan queries the inverted file
+                    from index.bow import run_bow
+                    from index.vocab import read_vocabulary
+
+                    run_bow(store, read_vocabulary(store))
+                plan = stratified_plan(store, ids, tsv, args.k_plan, args.sample)
+            pairs = [tuple(p) for p in plan["enumerated"]] + [tuple(p) for p in plan["sample"]]
+            print(f"plan: {len(plan['enumerated'])} enumerated, {len(plan['sample'])} sampled of "
+                  f"{plan['rest_size']}", flush=True)
+        dump_features(store, prefix, args.verify_features)
+        store.close()  # the workers only read the .npy files; keep the database free for others
+        res["exhaustive"] = exhaustive(prefix, ids, tsv, args.workers, pairs)
+        store = Store(str(BENCH / f"{args.set}.duckdb"))
+    if args.stage in ("eval", "all"):
+        ver, tried = read_verified(tsv)
+        strata = None
+        n_img = len(ids)
+        res["all_pairs"] = n_img * (n_img - 1) // 2
+        if len(tried) < res["all_pairs"]:
+            plan = json.loads(plan_path.read_text())
+            strata = {"enumerated": {tuple(p) for p in plan["enumerated"]},
+                      "sample": [tuple(p) for p in plan["sample"]], "rest_size": plan["rest_size"]}
+            missing = (strata["enumerated"] | set(strata["sample"])) - tried
+            if missing:
+                print(f"WARNING: {len(missing)} planned pairs not verified yet", flush=True)
+        res["pairs_tried"] = len(tried)
+        res["verified_known"] = len(ver)
+        print({k: res[k] for k in ("all_pairs", "pairs_tried", "verified_known")}, flush=True)
         ks = [int(k) for k in args.ks.split(",")]
-        res["recall"] = evaluate(store, ver, ks)
+        res["recall"] = evaluate(store, ver, ks, strata)
     store.close()
     text = json.dumps(res, indent=2, default=str)
     print(text)

@@ -61,19 +61,17 @@ def average_precision(ranked_relevant: np.ndarray, n_relevant: int) -> float:
     return float((prec * ranked_relevant).sum() / max(n_relevant, 1))
 
 
-def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
-    retr = open_retriever(store, cfg)
-    ids = [int(i) for i in retr.ivf.image_ids_]
-    retr.prefetch(ids)
+def ranking_metrics(ids: list[int], labels: dict[int, str], rankings: dict[int, list[int]]) -> dict:
+    """mAP, P@5 and UKBench score of per-query rankings (``rankings[i]``: best first).
+
+    The query itself is dropped from its ranking; images a ranking leaves out go last (in id
+    order). Photos with no other photo of their place are not queries for mAP / P@5.
+    """
     lab = np.array([labels[i] for i in ids])
-    aps, p5, lat, uk = [], [], [], []
+    aps, p5, uk = [], [], []
     uk_ids = {i for i in ids if labels[i].startswith("ukbench_group")}
     for i in ids:
-        kp, words = retr._get([i])[i]
-        t0 = time.perf_counter()
-        hits = retr.query(kp, words, k=len(ids) - 1, exclude_image_id=i)
-        lat.append(time.perf_counter() - t0)
-        got = [h.image_id for h in hits]
+        got = [j for j in rankings.get(i, []) if j != i]
         seen = set(got)
         got += [j for j in ids if j != i and j not in seen]  # images sharing no word: last
         rel = np.array([labels[j] == labels[i] for j in got], float)
@@ -85,9 +83,24 @@ def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
             top = [j for j in got if j in uk_ids][:3]
             uk.append(1 + sum(labels[j] == labels[i] for j in top))
     return {"queries": len(aps), "mAP": round(float(np.mean(aps)), 4), "P@5": round(float(np.mean(p5)), 4),
-            "ukbench_score": round(float(np.mean(uk)), 3),
-            "query_ms_median": round(1000 * float(np.median(lat)), 2),
-            "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 2)}
+            "ukbench_score": round(float(np.mean(uk)), 3) if uk else None}
+
+
+def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
+    retr = open_retriever(store, cfg)
+    ids = [int(i) for i in retr.ivf.image_ids_]
+    retr.prefetch(ids)
+    lat, rankings = [], {}
+    for i in ids:
+        kp, words = retr._get([i])[i]
+        t0 = time.perf_counter()
+        hits = retr.query(kp, words, k=len(ids) - 1, exclude_image_id=i)
+        lat.append(time.perf_counter() - t0)
+        rankings[i] = [h.image_id for h in hits]
+    out = ranking_metrics(ids, labels, rankings)
+    out.update({"query_ms_median": round(1000 * float(np.median(lat)), 2),
+                "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 2)})
+    return out
 
 
 def _verify_task(item):

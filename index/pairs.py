@@ -8,11 +8,15 @@ the best of the two directions, ``rank`` the best rank of either image in the ot
 exists), as the reference and for small collections.
 
 Candidate pairs are written per chunk of queries with an upsert, so memory is bounded by the
-chunk, not by the collection.
+chunk, not by the collection. The chunk's queries go into ``candidate_queries`` in the same
+transaction, tagged with a hash of everything their lists depend on (settings, vocabulary,
+inverted-file state): an interrupted run resumes with the queries not yet done, and the
+upsert (best score, best rank) makes a redone query harmless. A different state starts over.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -20,7 +24,10 @@ import pyarrow as pa
 
 from index.bow import read_inverted_file, run_bow
 from index.retrieval import RetrieveConfig, Retriever, store_feature_source
-from index.store import Store
+from index.store import Store, config_hash
+
+# settings that change only how the work is chunked or cached, not the lists
+_NOT_STATE = {"chunk_images", "cache_images"}
 
 
 def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
@@ -78,20 +85,61 @@ def _upsert_pairs(store: Store, a, b, score, rank, source: str) -> None:
         store.con.unregister(name)
 
 
-def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool) -> dict:
+def pairs_state_hash(store: Store, cfg: RetrieveConfig) -> str:
+    """A hash of what the candidate lists depend on: settings, vocabulary, inverted file.
+
+    The inverted-file part is the images with a bag of words and their norms (which change
+    with the idf whenever images are added).
+    """
+    settings = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in _NOT_STATE}
+    vocab = store.con.execute("SELECT n_words, n_train, n_iter, seed, inertia, run_id, created_at "
+                              "FROM vocabularies").fetchall()
+    bow = store.con.execute("SELECT count(*), coalesce(sum(image_id), 0), coalesce(round(sum(norm), 3), 0) "
+                            "FROM bow_images").fetchall()
+    feats = store.con.execute("SELECT count(*), coalesce(sum(image_id), 0), coalesce(sum(n_features), 0) "
+                              "FROM features").fetchall()
+    return config_hash({"settings": settings, "vocab": vocab, "bow": bow, "features": feats})
+
+
+def _resume_queries(store: Store, state: str) -> set[int]:
+    """Queries already done in this state; clears the graph when it was built in another."""
+    other = store.con.execute("SELECT count(*) FROM candidate_queries WHERE state_hash <> ?",
+                              [state]).fetchall()[0][0]
+    n_done = store.count("candidate_queries")
+    if other or (n_done == 0 and store.count("candidate_pairs")):
+        with store.transaction():
+            store.con.execute("DELETE FROM candidate_pairs").fetchall()
+            store.con.execute("DELETE FROM candidate_queries").fetchall()
+        return set()
+    return {int(i) for i in store.query_df("SELECT image_id FROM candidate_queries")["image_id"]}
+
+
+def _commit_queries(store: Store, a, b, score, rank, source: str, queries: list[int], state: str) -> None:
+    with store.transaction():
+        _upsert_pairs(store, a, b, score, rank, source)
+        if queries:
+            store.insert_arrow("candidate_queries", pa.table({
+                "image_id": pa.array(queries, pa.int32()),
+                "state_hash": pa.array([state] * len(queries), pa.string())}))
+
+
+def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool,
+                     max_chunks: int | None = None) -> dict:
     ivf = read_inverted_file(store, cfg.tf_mode)
     retr = Retriever(ivf, store_feature_source(store), cfg)
-    ids = ivf.image_ids_
-    counts = {"queries": 0, "pairs": 0, "verified_lists": 0}
+    state = pairs_state_hash(store, cfg)
+    done = _resume_queries(store, state)
+    ids = np.array([i for i in ivf.image_ids_ if int(i) not in done], np.int64)
+    counts = {"queries": 0, "queries_skipped": len(done), "pairs": 0, "verified_lists": 0}
     bar = None
     if progress and len(ids):
         from tqdm import tqdm
 
         bar = tqdm(total=len(ids), desc="retrieve", unit="img", leave=False)
     t_query = 0.0
-    with store.transaction():
-        store.con.execute("DELETE FROM candidate_pairs").fetchall()
-    for s in range(0, len(ids), cfg.chunk_images):
+    for n_chunk, s in enumerate(range(0, len(ids), cfg.chunk_images)):
+        if max_chunks is not None and n_chunk >= max_chunks:
+            break
         part = [int(i) for i in ids[s:s + cfg.chunk_images]]
         retr.prefetch(part)
         qa, qb, qs, qr = [], [], [], []
@@ -109,8 +157,7 @@ def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool) -> dict:
             if bar is not None:
                 bar.update(1)
         a, b, sc, rk = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr))
-        with store.transaction():
-            _upsert_pairs(store, a, b, sc, rk, "retrieval")
+        _commit_queries(store, a, b, sc, rk, "retrieval", part, state)
         counts["queries"] += len(part)
     if bar is not None:
         bar.close()
@@ -120,16 +167,19 @@ def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool) -> dict:
     return counts
 
 
-def _exhaustive_pairs(store: Store, cfg: RetrieveConfig) -> dict:
+def _exhaustive_pairs(store: Store, cfg: RetrieveConfig, max_chunks: int | None = None) -> dict:
     ids = np.asarray(store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"], np.int64)
     have_ivf = store.count("bow_images") > 0
     ivf = read_inverted_file(store, cfg.tf_mode) if have_ivf else None
     retr = Retriever(ivf, store_feature_source(store), cfg) if have_ivf else None
-    with store.transaction():
-        store.con.execute("DELETE FROM candidate_pairs").fetchall()
+    state = pairs_state_hash(store, cfg)
+    done = _resume_queries(store, state)
+    todo = np.array([i for i in ids if int(i) not in done], np.int64)
     n = len(ids)
-    for s in range(0, n, cfg.chunk_images):
-        part = ids[s:s + cfg.chunk_images]
+    for n_chunk, s in enumerate(range(0, len(todo), cfg.chunk_images)):
+        if max_chunks is not None and n_chunk >= max_chunks:
+            break
+        part = todo[s:s + cfg.chunk_images]
         qa, qb, qs, qr = [], [], [], []
         for i in part:
             others = ids[ids > i]
@@ -150,19 +200,19 @@ def _exhaustive_pairs(store: Store, cfg: RetrieveConfig) -> dict:
             rk = np.empty(n, np.int64)
             rk[order] = np.arange(1, n + 1)
             qr.append(rk[ids > i])
-        if qa:
-            with store.transaction():
-                _upsert_pairs(store, np.concatenate(qa), np.concatenate(qb), np.concatenate(qs),
-                              np.concatenate(qr), "exhaustive")
-    return {"queries": n, "pairs": store.count("candidate_pairs")}
+        cat = [np.concatenate(x) if x else np.zeros(0) for x in (qa, qb, qs, qr)]
+        _commit_queries(store, *cat, "exhaustive", [int(i) for i in part], state)
+    return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
 
-def run_retrieve(store: Store, cfg: RetrieveConfig = RetrieveConfig(), progress: bool = True) -> dict:
+def run_retrieve(store: Store, cfg: RetrieveConfig = RetrieveConfig(), progress: bool = True,
+                 max_chunks: int | None = None) -> dict:
     """Bag of words + inverted file + top-k per image -> ``candidate_pairs``.
 
     In ``retrieval`` mode a vocabulary must exist (`placemine vocab`). In ``exhaustive`` mode
     the bag-of-words step runs when a vocabulary exists (to score pairs) and is skipped
-    otherwise (scores 0).
+    otherwise (scores 0). Resumable: queries already merged with the same settings and index
+    state are skipped (``max_chunks`` stops after that many chunks of queries, for tests).
 
     Returns
     -------
@@ -183,9 +233,9 @@ def run_retrieve(store: Store, cfg: RetrieveConfig = RetrieveConfig(), progress:
         elif cfg.mode == "retrieval":
             raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
         if cfg.mode == "retrieval":
-            counts.update(_retrieval_pairs(store, cfg, progress))
+            counts.update(_retrieval_pairs(store, cfg, progress, max_chunks))
         else:
-            counts.update(_exhaustive_pairs(store, cfg))
+            counts.update(_exhaustive_pairs(store, cfg, max_chunks))
         n = max(1, store.count("features"))
         counts["pairs_per_image"] = round(counts["pairs"] / n, 3)
     except BaseException:

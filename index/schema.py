@@ -117,4 +117,12 @@ INDEX_MIGRATIONS: list[str] = [
         norm      REAL NOT NULL            -- L2 norm of the weighted tf-idf vector
     );
     """,
+    # v4: which queries' neighbour lists are in candidate_pairs (makes `retrieve` resumable).
+    """
+    CREATE TABLE candidate_queries (
+        image_id    INTEGER PRIMARY KEY,   -- its list is merged into candidate_pairs
+        state_hash  VARCHAR NOT NULL       -- settings + vocabulary + inverted-file state it was
+                                           --   computed with; a rerun with another state redoes all
+    );
+    """,
 ]

@@ -28,6 +28,11 @@ FLAT_MAX_WORDS = 2**14
 # descriptors (faiss' default; the big vocabularies of the literature are seeded so).
 KMEANSPP_MAX_WORDS = 512
 KMEANSPP_POINTS_PER_WORD = 4
+# From this many words on, k-means runs in two levels (faiss.contrib.clustering): sqrt(k)
+# coarse cells, then each cell's points into its share of the words. A Lloyd iteration then
+# costs O(n (sqrt(k) + k / sqrt(k))) instead of O(n k): ~40x less at 8,192 words, for a small
+# loss in the k-means objective that retrieval does not notice (bench/retrieval_vocab.py).
+TWO_LEVEL_MIN_WORDS = 4096
 
 
 def default_n_words(n_descriptors: int) -> int:
@@ -67,6 +72,10 @@ class Vocabulary:
         faiss subsamples the training set to this many points per centroid.
     n_redo : int
         k-means runs from different initialisations; the best objective is kept.
+    method : {'auto', 'flat', 'two-level'}
+        ``flat``: one faiss k-means over all words; ``two-level``: faiss' two-level
+        clustering (``sqrt(k)`` coarse cells, then words within each cell); ``auto`` picks
+        two-level from 4,096 words on.
     init : {'auto', 'kmeans++', 'random'}
         Seeding: scikit-learn's k-means++ on a subsample (4 points per word, at least 256)
         for vocabularies up to 512 words, where random seeding often leaves two seeds in one
@@ -83,7 +92,8 @@ class Vocabulary:
 
     def __init__(self, n_words: int = 4096, n_iter: int = 10, seed: int = 0,
                  index_kind: str = "auto", hnsw_m: int = 32, ef_search: int = 128,
-                 max_points_per_centroid: int = 64, n_redo: int = 1, init: str = "auto"):
+                 max_points_per_centroid: int = 64, n_redo: int = 1, init: str = "auto",
+                 method: str = "auto"):
         self.n_words = n_words
         self.n_iter = n_iter
         self.seed = seed
@@ -93,6 +103,7 @@ class Vocabulary:
         self.max_points_per_centroid = max_points_per_centroid
         self.n_redo = n_redo
         self.init = init
+        self.method = method
 
     def fit(self, X: np.ndarray) -> Vocabulary:
         """Cluster descriptors.
@@ -113,6 +124,8 @@ class Vocabulary:
             raise ValueError(f"descriptors must be (N, {DIM}), got {X.shape}")
         if len(X) < self.n_words:
             raise ValueError(f"{len(X)} descriptors cannot make {self.n_words} words")
+        if self._resolve_method() == "two-level":
+            return self._fit_two_level(X)
         km = faiss.Kmeans(DIM, int(self.n_words), niter=int(self.n_iter), seed=int(self.seed),
                           max_points_per_centroid=int(self.max_points_per_centroid),
                           min_points_per_centroid=1, nredo=int(self.n_redo), verbose=False)
@@ -135,6 +148,35 @@ class Vocabulary:
         self.n_train_ = int(len(X))
         self._build_index()
         return self
+
+    def _fit_two_level(self, X: np.ndarray) -> Vocabulary:
+        from faiss.contrib.clustering import two_level_clustering
+
+        k = int(self.n_words)
+        rng = np.random.default_rng(self.seed)
+        if len(X) > k * self.max_points_per_centroid:  # faiss would subsample each cell anyway
+            X = X[np.sort(rng.choice(len(X), k * self.max_points_per_centroid, replace=False))]
+        n_coarse = int(round(math.sqrt(k)))
+        # the coarse level runs n_iter iterations; the cells faiss' default 25 (cheap: ~sqrt(k)
+        # words each). faiss fixes both levels' niter / max_points_per_centroid itself.
+        cents, _ = two_level_clustering(X, n_coarse, k, rebalance=True, clustering_niter=int(self.n_iter),
+                                        seed=int(self.seed), min_points_per_centroid=1)
+        self.centroids_ = np.ascontiguousarray(cents, dtype=np.float32)
+        self.n_train_ = int(len(X))
+        self._build_index()
+        # the objective, estimated on a subsample (a full exact pass would cost one flat
+        # k-means iteration, more than the whole two-level training)
+        sub = X[rng.choice(len(X), min(len(X), 20_000), replace=False)]
+        d, _ = self.index_.search(sub, 1)
+        self.inertia_ = float(d.sum()) * len(X) / len(sub)
+        return self
+
+    def _resolve_method(self) -> str:
+        if self.method == "auto":
+            return "two-level" if self.n_words >= TWO_LEVEL_MIN_WORDS else "flat"
+        if self.method not in ("flat", "two-level"):
+            raise ValueError(f"unknown method {self.method!r}")
+        return self.method
 
     def _resolve_init(self) -> str:
         if self.init == "auto":
@@ -214,6 +256,8 @@ class VocabConfig:
         Lloyd iterations (the objective changes little after ~10).
     seed : int
     index_kind : {'auto', 'flat', 'hnsw'}
+    method : {'auto', 'flat', 'two-level'}
+        k-means in one or two levels (see :class:`Vocabulary`).
     """
 
     n_words: int | None = None
@@ -222,6 +266,7 @@ class VocabConfig:
     n_iter: int = 10
     seed: int = 0
     index_kind: str = "auto"
+    method: str = "auto"
 
     def __post_init__(self):
         if self.n_words is not None and not (2 <= self.n_words <= MAX_WORDS):
@@ -322,13 +367,14 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = T
         X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed)
         k = min(k, len(X))
         vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind,
-                           max_points_per_centroid=cfg.points_per_word).fit(X)
+                           max_points_per_centroid=cfg.points_per_word, method=cfg.method).fit(X)
         t_fit = time.perf_counter() - t0
         save_vocabulary(store, vocab, run.run_id)
     except BaseException:
         store.finish_run(run, status="failed")
         raise
     counts = {"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,
+              "method": vocab._resolve_method(),
               "fit_seconds": round(t_fit, 3), "seconds": round(time.perf_counter() - t0, 3)}
     store.finish_run(run, **counts)
     return counts

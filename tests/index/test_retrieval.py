@@ -123,6 +123,30 @@ def test_query_expansion_and_no_spatial(collection):
     assert all(h.n_inliers == 0 for h in plain)
 
 
+def test_retrieve_resumes_without_duplicates(collection):
+    from index.pairs import read_candidate_pairs
+
+    store, labels, _ = collection
+    n = len(labels)
+    cfg = RetrieveConfig(k=4, shortlist=30, chunk_images=4)
+    first = run_retrieve(store, cfg, progress=False, max_chunks=1)  # "interrupted" after a chunk
+    assert first["queries"] == 4 and store.count("candidate_queries") == 4
+    second = run_retrieve(store, cfg, progress=False)
+    assert second["queries_skipped"] == 4 and second["queries"] == n - 4
+    resumed = read_candidate_pairs(store)
+    assert run_retrieve(store, cfg, progress=False)["queries"] == 0  # all done: nothing redone
+    store.con.execute("DELETE FROM candidate_queries").fetchall()  # forces a fresh full run
+    full = run_retrieve(store, RetrieveConfig(k=4, shortlist=30), progress=False)
+    assert full["queries"] == n and full["queries_skipped"] == 0
+    again = read_candidate_pairs(store)
+    for key in ("image_id_a", "image_id_b", "rank"):
+        np.testing.assert_array_equal(resumed[key], again[key])
+    np.testing.assert_allclose(resumed["score"], again["score"])
+    # other settings: the old lists are dropped, not mixed in
+    run_retrieve(store, RetrieveConfig(k=1, shortlist=30), progress=False)
+    assert len(read_candidate_pairs(store)["image_id_a"]) <= n
+
+
 @pytest.mark.bench
 def test_bench_scale_100k_images():
     """Scale simulation (bench/retrieval_scale.py) at 100k images: query <= 50 ms."""

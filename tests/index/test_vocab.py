@@ -28,15 +28,26 @@ def _is_bijection(labels, words, k):
 
 def test_planted_clusters_recovered():
     centers, labels, X = _planted()
-    v = Vocabulary(n_words=16, seed=1).fit(X)
+    # all 200 points of a cluster train it (faiss subsamples above max_points_per_centroid)
+    v = Vocabulary(n_words=16, seed=1, max_points_per_centroid=256).fit(X)
     assert v.centroids_.shape == (16, 128) and v.centroids_.dtype == np.float32
     words = v.predict(X)
     assert words.dtype == np.int32
     assert _is_bijection(labels, words, 16)
-    # each learned centroid sits on a planted centre
+    # each learned centroid sits on a planted centre (a mean of 200 points: error ~0.008)
     d = np.linalg.norm(v.centroids_[:, None] - centers[None], axis=2).min(axis=1)
     assert d.max() < 0.01
     assert v.inertia_ > 0 and v.n_train_ == len(X)
+
+
+def test_planted_clusters_recovered_from_default_sample():
+    # the default trains on 64 of the 200 points per word: same words, each centroid a mean
+    # of ~64 points (expected error 0.01 * sqrt(128 / 64) = 0.014)
+    centers, labels, X = _planted(seed=2)
+    v = Vocabulary(n_words=16, seed=0).fit(X)
+    assert _is_bijection(labels, v.predict(X), 16)
+    d = np.linalg.norm(v.centroids_[:, None] - centers[None], axis=2).min(axis=1)
+    assert 0.01 < d.max() < 0.025  # coarser than from all points, as expected
 
 
 def test_hnsw_assignment_agrees_with_flat():
@@ -81,3 +92,16 @@ def test_store_round_trip(tmp_path):
         assert w.n_train_ == len(X)
     with Store(tmp_path / "empty.duckdb") as s, pytest.raises(LookupError):
         read_vocabulary(s)
+
+
+def test_two_level_close_to_flat():
+    # faiss' two-level clustering: every word used, objective near the one-level k-means'
+    _, labels, X = _planted(k=64, per=60, noise=0.05, seed=4)
+    flat = Vocabulary(n_words=64, seed=0, method="flat", init="random").fit(X)
+    two = Vocabulary(n_words=64, seed=0, method="two-level").fit(X)
+    assert two.centroids_.shape == (64, 128)
+    w = two.predict(X)
+    assert len(np.unique(w)) >= 60
+    assert two.inertia_ < 1.5 * flat.inertia_
+    assert Vocabulary(n_words=4096)._resolve_method() == "two-level"
+    assert Vocabulary(n_words=1024)._resolve_method() == "flat"

@@ -62,3 +62,20 @@ def test_ratio_and_mutual_checks():
     a3 = np.clip(base[:1] + rng.integers(-6, 7, (5, 128)), 0, 255).astype(np.uint8)
     assert len(match_descriptors(a3, b, mutual=False)) == 5
     assert len(match_descriptors(a3, b, mutual=True)) == 1
+
+
+def test_group_task_matches_like_match_pair_and_isolates_a_bad_pair():
+    from sfm.match import _match_group_task
+
+    a = _texture()
+    b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]),
+                            (a.shape[1], a.shape[0]))
+    (kp_a, d_a), (kp_b, d_b) = _sift(a), _sift(b)
+    cam = CameraSpec(480, 360)
+    feats = {1: (kp_a, d_a), 2: (kp_b, d_b), 3: (kp_b[:5], d_b[:4])}  # 3: keypoints/descriptors disagree
+    out = _match_group_task(([(1, 2), (1, 3)], feats, {1: cam, 2: cam, 3: cam}, MatchConfig()))
+    assert [(x[0], x[1]) for x in out] == [(1, 2), (1, 3)]
+    one = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
+    assert out[0][2]["verified"] and np.array_equal(out[0][2]["inliers"], one["inliers"])
+    # the bad pair yields either an error string or an unverified result, never a crash
+    assert isinstance(out[1][2], str) or not out[1][2]["verified"]

@@ -1,0 +1,152 @@
+"""pycolmap vocab-tree anchor on the real mixed collection (226 photos), next to placemine.
+
+One run on the same stored features (``/tmp/placemine_bench/real.duckdb``):
+
+1. pycolmap: ``VisualIndex.create(128, 64)`` + ``build(BuildOptions, all descriptors)`` +
+   ``write`` (offline; options reduced from the defaults so the build finishes here: they are
+   printed and labelled in the output), then a COLMAP database holding the same keypoints
+   and descriptors (converted to COLMAP's uint8 RootSIFT, ``round(512 * rootsift)``, the
+   normalisation COLMAP's own SIFT stores), then ``VocabTreePairGenerator`` with
+   ``vocab_tree_path`` set and ``num_images`` = all photos. Its pairs come out query by
+   query in score order, which gives each photo's ranking;
+2. placemine: the stored vocabulary / inverted file, tf-idf only and with spatial re-rank;
+3. mAP, P@5 and UKBench score of both with ``bench.retrieval_real.ranking_metrics``, the
+   build seconds and their ratio; the pycolmap figures are cached in ``bench/anchors.json``.
+
+    .venv/bin/python bench/retrieval_colmap_anchor.py [--words 8192 --iterations 10 --rounds 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
+from index.features import iter_features, rootsift  # noqa: E402
+from index.retrieval import RetrieveConfig  # noqa: E402
+from index.store import Store  # noqa: E402
+
+
+def colmap_uint8(desc: np.ndarray) -> np.ndarray:
+    """COLMAP's stored SIFT: L1-root normalised, scaled by 512, uint8."""
+    return np.clip(np.rint(rootsift(desc) * 512.0), 0, 255).astype(np.uint8)
+
+
+def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iterations: int, rounds: int,
+                      threads: int) -> tuple[dict[int, list[int]], dict]:
+    import pycolmap
+
+    info: dict = {}
+    sift = pycolmap.FeatureExtractorType.SIFT
+    all_desc = np.concatenate([colmap_uint8(d) for _, (_, d) in sorted(feats.items())]).astype(np.float32)
+    vi = pycolmap.VisualIndex.create(128, 64)
+    bo = pycolmap.VisualIndex.BuildOptions()
+    bo.num_visual_words = words
+    bo.num_iterations = iterations
+    bo.num_rounds = rounds
+    bo.num_threads = threads
+    info["build_options"] = {k: getattr(bo, k) for k in ("num_visual_words", "num_iterations", "num_rounds",
+                                                         "num_checks", "num_threads")}
+    t0 = time.perf_counter()
+    vi.build(bo, pycolmap.FeatureDescriptorsFloat(sift, all_desc))
+    tree = work / "vocab_tree.bin"
+    vi.write(str(tree))
+    info["build_seconds"] = round(time.perf_counter() - t0, 1)
+    info["num_visual_words_built"] = vi.num_visual_words()
+    info["descriptors"] = len(all_desc)
+    del all_desc
+    db_path = work / "database.db"
+    db = pycolmap.Database.open(str(db_path))
+    colmap_to_ours = {}
+    for i, (kp, d) in sorted(feats.items()):
+        w, h = sizes[i]
+        cid = db.write_camera(pycolmap.Camera.create_from_model_name(0, "SIMPLE_RADIAL", 1.2 * max(w, h),
+                                                                     int(w), int(h)))
+        iid = db.write_image(pycolmap.Image(name=f"{i}.jpg", camera_id=cid))
+        db.write_keypoints(iid, np.ascontiguousarray(kp[:, :2] + 0.5, np.float32))
+        db.write_descriptors(iid, pycolmap.FeatureDescriptors(sift, colmap_uint8(d)))
+        colmap_to_ours[iid] = i
+    db.close()
+    db = pycolmap.Database.open(str(db_path))
+    po = pycolmap.VocabTreePairingOptions()
+    po.vocab_tree_path = str(tree)
+    po.num_images = len(feats)
+    po.num_threads = threads
+    info["pairing_options"] = {k: getattr(po, k) for k in ("num_images", "num_nearest_neighbors", "num_checks",
+                                                           "num_images_after_verification", "max_num_features")}
+    t0 = time.perf_counter()
+    pairs = pycolmap.VocabTreePairGenerator(po, db).all_pairs()
+    info["pairing_seconds"] = round(time.perf_counter() - t0, 1)
+    db.close()
+    rankings: dict[int, list[int]] = {}
+    for q, r in pairs:  # query by query, each in score order
+        rankings.setdefault(colmap_to_ours[q], []).append(colmap_to_ours[r])
+    info["pairs_returned"] = len(pairs)
+    return rankings, info
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb")
+    ap.add_argument("--words", type=int, default=8192)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_colmap_anchor.json")))
+    ap.add_argument("--no-cache", action="store_true", help="do not update bench/anchors.json")
+    args = ap.parse_args()
+    store = Store(args.db)
+    labels = fill_images(store)
+    feats = {i: (k, d) for i, k, d in iter_features(store)}
+    imgs = store.query_df("SELECT image_id, width, height FROM images")
+    sizes = {int(i): (int(w), int(h)) for i, w, h in zip(imgs["image_id"], imgs["width"], imgs["height"],
+                                                         strict=True)}
+    ids = sorted(feats)
+    res: dict = {"photos": len(ids)}
+    r = store.query_df("SELECT stage, config_json, counts_json FROM runs WHERE status = 'ok' ORDER BY run_id")
+    vocab_runs = [(c, j) for s, c, j in zip(r["stage"], r["config_json"], r["counts_json"], strict=True)
+                  if s == "vocab"]
+    res["placemine_vocab_run"] = {"config": json.loads(vocab_runs[-1][0]), "result": json.loads(vocab_runs[-1][1])}
+    for name, rc in [("placemine_tfidf_only", RetrieveConfig(spatial=False)),
+                     ("placemine_spatial", RetrieveConfig())]:
+        res[name] = evaluate(store, labels, rc)
+        print(name, res[name], flush=True)
+    store.close()
+    with tempfile.TemporaryDirectory(prefix="vt_anchor_") as tmp:
+        rankings, info = pycolmap_rankings(feats, sizes, Path(tmp), args.words, args.iterations, args.rounds,
+                                           args.threads)
+    res["pycolmap_vocab_tree"] = {**info, **ranking_metrics(ids, labels, rankings)}
+    print("pycolmap_vocab_tree", res["pycolmap_vocab_tree"], flush=True)
+    pc = res["pycolmap_vocab_tree"]
+    pm = res["placemine_spatial"]
+    res["ratios"] = {"placemine_spatial_mAP_over_pycolmap": round(pm["mAP"] / pc["mAP"], 3),
+                     "placemine_tfidf_mAP_over_pycolmap": round(res["placemine_tfidf_only"]["mAP"] / pc["mAP"], 3),
+                     "placemine_vocab_fit_over_pycolmap_build": round(
+                         res["placemine_vocab_run"]["result"]["seconds"] / pc["build_seconds"], 3)}
+    text = json.dumps(res, indent=2, default=str)
+    print(text)
+    Path(args.out).write_text(text + "\n")
+    if not args.no_cache:
+        ap_path = Path(__file__).with_name("anchors.json")
+        anchors = json.loads(ap_path.read_text())
+        anchors["visual_index_reduced_real_mixed"] = {
+            "what": "pycolmap 4.2.1 VisualIndex.create(128, 64).build with REDUCED BuildOptions (below), "
+                    "then VocabTreePairGenerator(vocab_tree_path, num_images=all) on a COLMAP database "
+                    "holding placemine's OpenCV SIFT features as COLMAP uint8 RootSIFT; rankings = pair "
+                    "order per query; measured by bench/retrieval_colmap_anchor.py on 2 shared cores",
+            "photos": len(ids), **{k: pc[k] for k in ("descriptors", "build_options", "pairing_options",
+                                                      "build_seconds", "pairing_seconds", "num_visual_words_built",
+                                                      "queries", "mAP", "P@5", "ukbench_score")}}
+        ap_path.write_text(json.dumps(anchors, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
