@@ -250,14 +250,14 @@ def recall_estimate(ver: dict[tuple[int, int], int], cand: set[tuple[int, int]],
 
 
 def evaluate(store: Store, ver: dict[tuple[int, int], int], ks: list[int], strata: dict | None = None,
-             **retr_kw) -> list[dict]:
+             budgets: tuple[float, ...] = (20.0,), **retr_kw) -> list[dict]:
     """Recall of the match graph at each k.
 
     ``run_retrieve`` (the product path) writes ``candidate_pairs`` at k = 20; the other k come
     from the same per-image lists (a top-k list is a prefix of the top-max(k) list) through
     the same :func:`index.pairs.symmetrize`, checked against the table at k = 20.
     """
-    from index.pairs import read_candidate_pairs, run_retrieve, symmetrize
+    from index.pairs import budget_mask, read_candidate_pairs, run_retrieve, symmetrize
     from index.retrieval import RetrieveConfig, open_retriever
 
     n_img = store.count("features")
@@ -274,13 +274,16 @@ def evaluate(store: Store, ver: dict[tuple[int, int], int], ks: list[int], strat
         kp, words = retr._get([i])[i]
         lists[i] = retr.query(kp, words, k=max(ks), exclude_image_id=i)
     out = []
-    for k in ks:
+    for k, budget in [(k, None) for k in ks] + [(max(ks), b) for b in budgets]:
         qa = [i for i in ids for _ in lists[i][:k]]
         qb = [h.image_id for i in ids for h in lists[i][:k]]
+        qs = [h.score for i in ids for h in lists[i][:k]]
         qr = [r_ for i in ids for r_ in range(1, len(lists[i][:k]) + 1)]
-        a, b, _, _ = symmetrize(np.array(qa), np.array(qb), np.zeros(len(qa)), np.array(qr))
-        cand = set(zip(a.tolist(), b.tolist(), strict=True))
-        row = {"k": k, **retr_kw, "pairs": len(cand), "pairs_per_image": round(len(cand) / n_img, 2),
+        a, b, sc, rk = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr))
+        keep = budget_mask(sc, rk, n_img, budget)
+        cand = set(zip(a[keep].tolist(), b[keep].tolist(), strict=True))
+        row = {"k": k, "max_pairs_per_image": budget, **retr_kw, "pairs": len(cand),
+               "pairs_per_image": round(len(cand) / n_img, 2),
                **recall_estimate(ver, cand, strata)}
         if strata is None:
             hit = [q for q in ver if q in cand]
@@ -288,9 +291,9 @@ def evaluate(store: Store, ver: dict[tuple[int, int], int], ks: list[int], strat
             row.update({"recall_weighted_by_inliers": round(sum(ver[q] for q in hit) / max(1, sum(ver.values())), 4),
                         "oracle_topk_recall": round(orc, 4), "oracle_pairs_per_image": round(orc_pairs / n_img, 2)})
         else:
-            orc, orc_pairs = oracle_recall(ver, k)  # over the pairs known to verify (E and the sample)
+            orc, _ = oracle_recall(ver, k)  # over the pairs known to verify (E and the sample)
             row.update({"oracle_topk_recall_known": round(orc, 4)})
-        if k == 20:
+        if k == 20 and budget is None:
             row["same_as_candidate_pairs_table"] = cand == table20
             row["run_retrieve_seconds"] = round(t_retr, 1)
             row["query_ms_mean"] = r.get("query_ms_mean")
@@ -308,7 +311,8 @@ def main() -> None:
     ap.add_argument("--k-plan", type=int, default=40)
     ap.add_argument("--sample", type=int, default=3000)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--ks", default="10,20,30")
+    ap.add_argument("--ks", default="10,20,30", help="list sizes; the largest also feeds the budgeted graphs")
+    ap.add_argument("--budgets", default="20", help="max_pairs_per_image budgets applied to the largest k")
     ap.add_argument("--verify-features", type=int, default=2048,
                     help="largest-scale features per image used by the exhaustive verification")
     ap.add_argument("--rebuild-vocab", action="store_true", help="rebuild the vocabulary even if one exists")
@@ -360,7 +364,8 @@ def main() -> None:
         res["verified_known"] = len(ver)
         print({k: res[k] for k in ("all_pairs", "pairs_tried", "verified_known")}, flush=True)
         ks = [int(k) for k in args.ks.split(",")]
-        res["recall"] = evaluate(store, ver, ks, strata)
+        budgets = tuple(float(b) for b in args.budgets.split(",") if b)
+        res["recall"] = evaluate(store, ver, ks, strata, budgets)
     store.close()
     text = json.dumps(res, indent=2, default=str)
     print(text)

@@ -67,6 +67,49 @@ def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
     return uk[:, 0], uk[:, 1], best_score, best_rank.astype(np.int32)
 
 
+def budget_mask(score: np.ndarray, rank: np.ndarray, n_images: int, max_pairs_per_image: float | None
+                ) -> np.ndarray:
+    """Which symmetrised pairs a budget of ``max_pairs_per_image`` keeps.
+
+    The best ``floor(max_pairs_per_image * n_images)`` pairs by rank (best rank of either
+    direction), ties by score: the top-k graph for the largest k within the budget.
+
+    Returns
+    -------
+    (P,) bool
+    """
+    keep = np.ones(len(rank), bool)
+    if max_pairs_per_image is None:
+        return keep
+    cap = int(max_pairs_per_image * n_images)
+    if len(rank) <= cap:
+        return keep
+    order = np.lexsort((-np.asarray(score, np.float64), np.asarray(rank, np.int64)))
+    keep[:] = False
+    keep[order[:cap]] = True
+    return keep
+
+
+def _apply_budget(store: Store, cfg: RetrieveConfig, n_images: int) -> int:
+    """Trim ``candidate_pairs`` to the budget (one transaction; a rerun trims nothing more)."""
+    if cfg.max_pairs_per_image is None:
+        return 0
+    p = read_candidate_pairs(store)
+    keep = budget_mask(p["score"], p["rank"], n_images, cfg.max_pairs_per_image)
+    if keep.all():
+        return 0
+    tbl = pa.table({"image_id_a": pa.array(p["image_id_a"][~keep], pa.int32()),
+                    "image_id_b": pa.array(p["image_id_b"][~keep], pa.int32())})
+    store.con.register("_pairs_drop", tbl)
+    try:
+        with store.transaction():
+            store.con.execute("DELETE FROM candidate_pairs c USING _pairs_drop d "
+                              "WHERE c.image_id_a = d.image_id_a AND c.image_id_b = d.image_id_b").fetchall()
+    finally:
+        store.con.unregister("_pairs_drop")
+    return int((~keep).sum())
+
+
 def _upsert_pairs(store: Store, a, b, score, rank, source: str) -> None:
     tbl = pa.table({"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(b, pa.int32()),
                     "score": pa.array(score, pa.float64()), "rank": pa.array(rank, pa.int32()),
@@ -161,6 +204,7 @@ def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool,
         counts["queries"] += len(part)
     if bar is not None:
         bar.close()
+    counts["pairs_over_budget"] = _apply_budget(store, cfg, len(ivf.image_ids_))
     counts["pairs"] = store.count("candidate_pairs")
     counts["query_ms_mean"] = round(1000 * t_query / max(1, counts["queries"]), 3)
     counts["index_bytes"] = ivf.nbytes

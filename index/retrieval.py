@@ -62,6 +62,12 @@ class RetrieveConfig:
         keypoint extent.
     max_hypotheses : int
         Similarity hypotheses tried per pair.
+    max_pairs_per_image : float, optional
+        Budget of the match graph: after the top-k lists are merged, keep only the best
+        ``max_pairs_per_image * n_images`` pairs by (rank, score) -- the top-k graph for the
+        largest k the budget allows. Lists of many images overlap, so ``k=40`` with a budget
+        of 20 pairs per image reaches further than ``k=20`` (~12-16 pairs per image) at no
+        more matching cost than the budget.
     chunk_images : int
         Queries per committed chunk of candidate pairs, and images per chunk of word
         assignment.
@@ -86,8 +92,11 @@ class RetrieveConfig:
     chunk_images: int = 256
     cache_images: int = 4096
     seed: int = 0
+    max_pairs_per_image: float | None = None
 
     def __post_init__(self):
+        if self.max_pairs_per_image is not None and self.max_pairs_per_image <= 0:
+            raise ValueError("max_pairs_per_image must be positive")
         if self.mode not in ("retrieval", "exhaustive"):
             raise ValueError(f"unknown mode {self.mode!r}; choose 'retrieval' or 'exhaustive'")
         if self.k < 1:

@@ -105,11 +105,15 @@ def register(cli: click.Group) -> None:
     @click.option("--shortlist", type=click.IntRange(min=1), default=100, show_default=True,
                   help="Photos re-ranked by the spatial check per query.")
     @click.option("--no-spatial", is_flag=True, help="Skip spatial re-ranking.")
+    @click.option("--max-pairs-per-image", type=click.FloatRange(min=0, min_open=True), default=None,
+                  help="Pair budget: keep the best pairs by rank up to this many per photo "
+                       "(use with a larger -k, e.g. -k 40 --max-pairs-per-image 20).")
     @click.option("--query-expansion", is_flag=True, help="Average query expansion.")
     @workers_option
     @dask_option
     @json_option
-    def retrieve(db_path, k, mode, shortlist, no_spatial, query_expansion, workers, dask_address, as_json):
+    def retrieve(db_path, k, mode, shortlist, no_spatial, max_pairs_per_image, query_expansion, workers,
+                 dask_address, as_json):
         """Bag of words, tf-idf inverted file and each photo's top-k -> candidate_pairs."""
         from index.pairs import run_retrieve
         from index.retrieval import RetrieveConfig
@@ -120,7 +124,7 @@ def register(cli: click.Group) -> None:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
             cfg = RetrieveConfig(k=k, mode=mode, shortlist=shortlist, spatial=not no_spatial,
-                                 query_expansion=query_expansion)
+                                 query_expansion=query_expansion, max_pairs_per_image=max_pairs_per_image)
             try:
                 counts = run_retrieve(store, cfg, progress=is_tty() and not as_json)
             except LookupError as e:

@@ -85,3 +85,14 @@ def test_cli_pipeline_and_modes(synth_small, tmp_path):
     same = np.array([lab[a] == lab[b] for a, b in zip(p["image_id_a"], p["image_id_b"], strict=True)])
     assert p["score"][same].mean() > p["score"][~same].mean() + 0.05
     assert (p["rank"] >= 1).all()
+
+
+def test_budget_keeps_best_ranks_first():
+    from index.pairs import budget_mask
+
+    score = np.array([0.9, 0.1, 0.5, 0.7, 0.2])
+    rank = np.array([1, 1, 2, 3, 2])
+    keep = budget_mask(score, rank, n_images=2, max_pairs_per_image=1.5)  # 3 pairs
+    assert keep.tolist() == [True, True, True, False, False]  # ranks 1, 1, then the better rank 2
+    assert budget_mask(score, rank, 2, None).all()
+    assert budget_mask(score, rank, 10, 20.0).all()  # under budget: all kept

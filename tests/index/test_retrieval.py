@@ -142,9 +142,13 @@ def test_retrieve_resumes_without_duplicates(collection):
     for key in ("image_id_a", "image_id_b", "rank"):
         np.testing.assert_array_equal(resumed[key], again[key])
     np.testing.assert_allclose(resumed["score"], again["score"])
-    # other settings: the old lists are dropped, not mixed in
-    run_retrieve(store, RetrieveConfig(k=1, shortlist=30), progress=False)
-    assert len(read_candidate_pairs(store)["image_id_a"]) <= n
+    # other settings (a budget of one pair per image): old lists dropped, best ranks kept
+    c = run_retrieve(store, RetrieveConfig(k=4, shortlist=30, max_pairs_per_image=1.0), progress=False)
+    kept = read_candidate_pairs(store)
+    assert c["queries"] == n and len(kept["image_id_a"]) == n < len(again["image_id_a"])
+    full_pairs = set(zip(again["image_id_a"].tolist(), again["image_id_b"].tolist(), strict=True))
+    assert set(zip(kept["image_id_a"].tolist(), kept["image_id_b"].tolist(), strict=True)) <= full_pairs
+    assert kept["rank"].max() <= np.sort(again["rank"])[n - 1]
 
 
 @pytest.mark.bench
