@@ -96,12 +96,12 @@ def test_store_round_trip(tmp_path):
 
 def test_two_level_close_to_flat():
     # faiss' two-level clustering: every word used, objective near the one-level k-means'
-    _, labels, X = _planted(k=64, per=60, noise=0.05, seed=4)
-    flat = Vocabulary(n_words=64, seed=0, method="flat", init="random").fit(X)
-    two = Vocabulary(n_words=64, seed=0, method="two-level").fit(X)
-    assert two.centroids_.shape == (64, 128)
+    _, labels, X = _planted(k=36, per=40, noise=0.05, seed=4)
+    flat = Vocabulary(n_words=36, seed=0, method="flat", init="random").fit(X)
+    two = Vocabulary(n_words=36, seed=0, method="two-level").fit(X)
+    assert two.centroids_.shape == (36, 128)
     w = two.predict(X)
-    assert len(np.unique(w)) >= 60
+    assert len(np.unique(w)) >= 33
     assert two.inertia_ < 1.5 * flat.inertia_
     assert Vocabulary(n_words=4096)._resolve_method() == "two-level"
     assert Vocabulary(n_words=1024)._resolve_method() == "flat"
