@@ -16,7 +16,7 @@ db_option = click.option(
     help="The placemine database file.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 workers_option = click.option(
-    "--workers", type=int, default=None, help="Worker processes (default: all cores).")
+    "--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
 dask_option = click.option(
     "--dask", "dask_address", default=None, metavar="tcp://HOST:PORT",
     help="Run tasks on this Dask scheduler instead of local processes.")
@@ -40,6 +40,11 @@ def emit(result: Any, as_json: bool, text: Callable[[Any], str] | None = None) -
         click.echo(json.dumps(result, indent=2, default=_json_default))
     else:
         click.echo(text(result) if text else str(result))
+
+
+def key_value_lines(d: dict) -> str:
+    """``key: value`` lines: the text form of a stage's counts."""
+    return "\n".join(f"{k}: {v}" for k, v in d.items())
 
 
 def _json_default(o: Any) -> Any:

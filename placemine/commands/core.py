@@ -12,6 +12,7 @@ from placemine.commands.common import (
     emit,
     is_tty,
     json_option,
+    key_value_lines,
     open_db,
     workers_option,
 )
@@ -88,7 +89,7 @@ def index_cmd(photos, db_path, gps_csv, until, skip, workers, dask_address, as_j
                               workers=workers, dask_address=dask_address,
                               progress=is_tty() and not as_json,
                               log=None if as_json else (lambda m: click.echo(m, err=True)))
-    emit(report, as_json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+    emit(report, as_json, key_value_lines)
 
 
 @click.command("stats")

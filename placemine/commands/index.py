@@ -10,18 +10,10 @@ from placemine.commands.common import (
     emit,
     is_tty,
     json_option,
+    key_value_lines,
     open_db,
     workers_option,
 )
-
-
-def _check_workers(workers):
-    if workers is not None and workers < 1:
-        raise click.BadParameter("must be >= 1", param_hint="--workers")
-
-
-def _lines(d: dict) -> str:
-    return "\n".join(f"{k}: {v}" for k, v in d.items())
 
 
 def register(cli: click.Group) -> None:
@@ -43,7 +35,6 @@ def register(cli: click.Group) -> None:
         """Extract SIFT features of every ingested photo not done yet (resumable)."""
         from index.features import ExtractConfig, run_extract
 
-        _check_workers(workers)
         store = open_db(db_path, must_exist=True)
         try:
             if store.count("images") == 0:
@@ -54,7 +45,7 @@ def register(cli: click.Group) -> None:
                                  progress=is_tty() and not as_json)
         finally:
             store.close()
-        emit(counts, as_json, _lines)
+        emit(counts, as_json, key_value_lines)
 
     @cli.command("vocab")
     @db_option
@@ -77,7 +68,6 @@ def register(cli: click.Group) -> None:
         """Build the visual vocabulary (faiss k-means on RootSIFT descriptors)."""
         from index.vocab import VocabConfig, run_vocab
 
-        _check_workers(workers)
         store = open_db(db_path, must_exist=True)
         try:
             if store.count("features") == 0:
@@ -94,7 +84,7 @@ def register(cli: click.Group) -> None:
                 raise click.ClickException(str(e)) from None
         finally:
             store.close()
-        emit(counts, as_json, _lines)
+        emit(counts, as_json, key_value_lines)
 
     @cli.command("retrieve")
     @db_option
@@ -118,7 +108,6 @@ def register(cli: click.Group) -> None:
         from index.pairs import run_retrieve
         from index.retrieval import RetrieveConfig
 
-        _check_workers(workers)
         store = open_db(db_path, must_exist=True)
         try:
             if store.count("features") == 0:
@@ -131,4 +120,4 @@ def register(cli: click.Group) -> None:
                 raise click.ClickException(str(e).strip("'\"")) from None
         finally:
             store.close()
-        emit(counts, as_json, _lines)
+        emit(counts, as_json, key_value_lines)

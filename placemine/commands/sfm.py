@@ -10,18 +10,10 @@ from placemine.commands.common import (
     emit,
     is_tty,
     json_option,
+    key_value_lines,
     open_db,
     workers_option,
 )
-
-
-def _check_workers(workers):
-    if workers is not None and workers < 1:
-        raise click.BadParameter("must be >= 1", param_hint="--workers")
-
-
-def _lines(d: dict) -> str:
-    return "\n".join(f"{k}: {v}" for k, v in d.items())
 
 
 def _need(store, table: str, db_path: str, hint: str) -> None:
@@ -50,7 +42,6 @@ def register(cli: click.Group) -> None:
         """Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."""
         from sfm.match import MatchConfig, run_match
 
-        _check_workers(workers)
         store = open_db(db_path, must_exist=True)
         try:
             _need(store, "candidate_pairs", db_path, "retrieve")
@@ -60,7 +51,7 @@ def register(cli: click.Group) -> None:
                                progress=is_tty() and not as_json, redo=redo)
         finally:
             store.close()
-        emit(counts, as_json, _lines)
+        emit(counts, as_json, key_value_lines)
 
     @cli.command("tracks")
     @db_option
@@ -78,7 +69,7 @@ def register(cli: click.Group) -> None:
             counts["track_length_histogram"] = track_length_histogram(store)
         finally:
             store.close()
-        emit(counts, as_json, _lines)
+        emit(counts, as_json, key_value_lines)
 
     @cli.command("reconstruct")
     @db_option
@@ -102,7 +93,6 @@ def register(cli: click.Group) -> None:
         """Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."""
         from sfm.reconstruct import ReconstructConfig, run_reconstruct
 
-        _check_workers(workers)
         store = open_db(db_path, must_exist=True)
         try:
             _need(store, "matches", db_path, "match")
@@ -117,7 +107,7 @@ def register(cli: click.Group) -> None:
                                      progress=is_tty() and not as_json, redo=redo)
         finally:
             store.close()
-        emit(counts, as_json, _lines)
+        emit(counts, as_json, key_value_lines)
 
     @cli.command("export")
     @db_option
@@ -150,4 +140,4 @@ def register(cli: click.Group) -> None:
                 out["points"] = export_ply(store, ply_file, reconstruction_id)
         finally:
             store.close()
-        emit(out, as_json, _lines)
+        emit(out, as_json, key_value_lines)
