@@ -28,9 +28,14 @@ demo: install
 	$(BIN)/python -m placemine.demo_query query $(DEMO)
 	$(BIN)/placemine stats --db $(DEMO)/placemine.duckdb
 
+# The long benchmarks (hours on 2 cores; most need ../shared/data). Each prints what it measured.
+BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning \
+          retrieval_colmap_anchor retrieval_scale sfm_strecha sfm_synth sfm_mixed \
+          geoloc_describe geoloc_synth geoloc_real geoloc_scale
+
 bench: install
 	$(BIN)/python -m pytest -q -m bench
-	@for f in bench/run_*.py; do [ -e "$$f" ] || continue; echo "== $$f"; $(BIN)/python $$f || exit 1; done
+	@for b in $(BENCHES); do echo "== bench/$$b.py"; $(BIN)/python bench/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(DEMO) build *.egg-info
