@@ -467,6 +467,16 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
             if len(pending) >= cfg.chunk_files:
                 flush()
         flush()
+    except BaseException:
+        # Interrupted (Ctrl-C, a dead worker, a full disk): keep what was already probed so a
+        # rerun resumes after it, and record that this run did not finish.
+        try:
+            flush()
+        except Exception:  # noqa: BLE001 - the original error is the one to report
+            pass
+        store.finish_run(run, status="failed", found=summary.found, new_images=summary.new_images,
+                         duplicates=summary.duplicates, errors=summary.errors)
+        raise
     finally:
         if bar is not None:
             bar.close()

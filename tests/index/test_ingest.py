@@ -265,3 +265,32 @@ def test_index_csv_photos_and_gps(shared_data, tmp_path):
             assert abs(la - float(r["gps_lat"])) < 1e-5 and abs(lo - float(r["gps_lon"])) < 1e-5
         else:
             assert la is None
+
+
+def test_interrupted_ingest_keeps_probed_photos_and_records_failure(corpus, tmp_path, monkeypatch):
+    import index.ingest as ingest
+
+    root, _ = corpus
+    calls = {"n": 0}
+    real = ingest.probe_file
+
+    def flaky(item):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt
+        return real(item)
+
+    monkeypatch.setattr(ingest, "probe_file", flaky)
+    with Store(tmp_path / "db.duckdb") as s:
+        with pytest.raises(KeyboardInterrupt):
+            run_ingest(s, root, workers=1)
+        kept_ok = s.count("image_paths")
+        kept = kept_ok + s.count("ingest_errors")
+        status = s.con.execute("SELECT status FROM runs ORDER BY run_id DESC LIMIT 1").fetchall()[0][0]
+        assert kept == 4 and status == "failed"
+        monkeypatch.setattr(ingest, "probe_file", real)
+        again = run_ingest(s, root, workers=1)
+        assert again.already == kept_ok  # stored photos are not probed again
+        q = "SELECT count(*), count(DISTINCT path) FROM image_paths"
+        n, distinct = s.con.execute(q).fetchall()[0]
+        assert n == distinct == 10
