@@ -491,7 +491,8 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
 
 def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary: IngestSummary) -> None:
     """Write one chunk of probe results in a single transaction."""
-    ok = [(rel, r) for rel, r in chunk if r["ok"]]
+    # Sorted, so the first path of a duplicate does not depend on which worker finished first.
+    ok = sorted(((rel, r) for rel, r in chunk if r["ok"]), key=lambda x: x[0])
     bad = [(rel, r) for rel, r in chunk if not r["ok"]]
     hashes = sorted({r["content_hash"] for _, r in ok})
     existing: dict[str, int] = {}
@@ -530,6 +531,12 @@ def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary
             try:
                 store.con.execute("DELETE FROM ingest_errors WHERE root = ? AND path IN "
                                   "(SELECT p FROM _okpaths)", [root])
+                # An image's path is the smallest of its paths, whichever chunk found it first.
+                store.con.execute(
+                    "UPDATE images SET path = m.min_path FROM (SELECT image_id, min(path) AS min_path "
+                    "FROM image_paths WHERE root = ? AND path IN (SELECT p FROM _okpaths) "
+                    "GROUP BY image_id) m WHERE images.image_id = m.image_id AND images.root = ? "
+                    "AND m.min_path < images.path", [root, root])
             finally:
                 store.con.unregister("_okpaths")
         if bad:

@@ -294,3 +294,15 @@ def test_interrupted_ingest_keeps_probed_photos_and_records_failure(corpus, tmp_
         q = "SELECT count(*), count(DISTINCT path) FROM image_paths"
         n, distinct = s.con.execute(q).fetchall()[0]
         assert n == distinct == 10
+
+
+def test_duplicate_keeps_smallest_path_whatever_the_order(tmp_path):
+    root = tmp_path / "p"
+    (root / "a").mkdir(parents=True)
+    _jpeg(root / "z_original.jpg", seed=9)
+    with Store(tmp_path / "db.duckdb") as s:
+        run_ingest(s, root, workers=1)
+        shutil.copy(root / "z_original.jpg", root / "a" / "copy.jpg")  # found later, sorts first
+        run_ingest(s, root, workers=1)
+        assert s.con.execute("SELECT path FROM images").fetchall() == [("a/copy.jpg",)]
+        assert s.count("image_paths") == 2
