@@ -99,8 +99,7 @@ def register(cli: click.Group) -> None:
         from geoloc.stages import DescribeConfig, run_describe
 
         cfg = DescribeConfig(kinds=_kinds(kinds), retry_errors=retry_errors)
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             bar = None
             if is_tty() and not as_json:
                 from tqdm import tqdm
@@ -114,8 +113,6 @@ def register(cli: click.Group) -> None:
             finally:
                 if bar:
                     bar.close()
-        finally:
-            store.close()
         emit(res, as_json, lambda r: (
             f"described {r['described']} photos ({r['vectors']} descriptors, {r['images_per_s']} img/s), "
             f"{r['skipped']} already done, {r['errors']} errors"

@@ -35,16 +35,13 @@ def register(cli: click.Group) -> None:
         """Extract SIFT features of every ingested photo not done yet (resumable)."""
         from index.features import ExtractConfig, run_extract
 
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             if store.count("images") == 0:
                 raise click.ClickException(f"no photos in {db_path} (run `placemine ingest PHOTOS` first)")
             cfg = ExtractConfig(max_image_size=max_image_size, max_features=max_features,
                                 extractor=extractor, chunk_images=chunk_images)
             counts = run_extract(store, cfg, workers=workers, dask_address=dask_address,
                                  progress=is_tty() and not as_json)
-        finally:
-            store.close()
         emit(counts, as_json, key_value_lines)
 
     @cli.command("vocab")
@@ -68,8 +65,7 @@ def register(cli: click.Group) -> None:
         """Build the visual vocabulary (faiss k-means on RootSIFT descriptors)."""
         from index.vocab import VocabConfig, run_vocab
 
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
             if workers:
@@ -82,8 +78,6 @@ def register(cli: click.Group) -> None:
                                                       seed=seed, index_kind=index_kind))
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
-        finally:
-            store.close()
         emit(counts, as_json, key_value_lines)
 
     @cli.command("retrieve")
@@ -108,8 +102,7 @@ def register(cli: click.Group) -> None:
         from index.pairs import run_retrieve
         from index.retrieval import RetrieveConfig
 
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
             cfg = RetrieveConfig(k=k, mode=mode, shortlist=shortlist, spatial=not no_spatial,
@@ -118,6 +111,4 @@ def register(cli: click.Group) -> None:
                 counts = run_retrieve(store, cfg, progress=is_tty() and not as_json)
             except LookupError as e:
                 raise click.ClickException(str(e).strip("'\"")) from None
-        finally:
-            store.close()
         emit(counts, as_json, key_value_lines)

@@ -42,15 +42,12 @@ def register(cli: click.Group) -> None:
         """Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."""
         from sfm.match import MatchConfig, run_match
 
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             _need(store, "candidate_pairs", db_path, "retrieve")
             cfg = MatchConfig(ratio=ratio, mutual=not no_mutual, min_inliers=min_inliers,
                               max_error_px=max_error_px, chunk_pairs=chunk_pairs)
             counts = run_match(store, cfg, workers=workers, dask_address=dask_address,
                                progress=is_tty() and not as_json, redo=redo)
-        finally:
-            store.close()
         emit(counts, as_json, key_value_lines)
 
     @cli.command("tracks")
@@ -62,13 +59,10 @@ def register(cli: click.Group) -> None:
         """Build feature tracks from the verified matches (inconsistent tracks dropped)."""
         from sfm.tracks import TrackConfig, run_tracks, track_length_histogram
 
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             _need(store, "matches", db_path, "match")
             counts = run_tracks(store, TrackConfig(min_length=min_length))
             counts["track_length_histogram"] = track_length_histogram(store)
-        finally:
-            store.close()
         emit(counts, as_json, key_value_lines)
 
     @cli.command("reconstruct")
@@ -93,8 +87,7 @@ def register(cli: click.Group) -> None:
         """Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."""
         from sfm.reconstruct import ReconstructConfig, run_reconstruct
 
-        store = open_db(db_path, must_exist=True)
-        try:
+        with open_db(db_path, must_exist=True) as store:
             _need(store, "matches", db_path, "match")
             if not store.has_table("tracks") or (store.count("tracks") == 0 and
                                                  store.con.execute("SELECT count(*) FROM matches WHERE verified"
@@ -105,8 +98,6 @@ def register(cli: click.Group) -> None:
                                     seed=seed)
             counts = run_reconstruct(store, cfg, workers=workers, dask_address=dask_address,
                                      progress=is_tty() and not as_json, redo=redo)
-        finally:
-            store.close()
         emit(counts, as_json, key_value_lines)
 
     @cli.command("export")
@@ -124,8 +115,7 @@ def register(cli: click.Group) -> None:
 
         if not colmap_dir and not ply_file:
             raise click.UsageError("give --colmap DIR and/or --ply FILE")
-        store = open_db(db_path, read_only=True)
-        try:
+        with open_db(db_path, read_only=True) as store:
             if store.schema_version("sfm") == 0 or not reconstruction_ids(store):
                 raise click.ClickException(f"no reconstructions in {db_path} (run `placemine reconstruct` first)")
             ids = reconstruction_ids(store)
@@ -138,6 +128,4 @@ def register(cli: click.Group) -> None:
             if ply_file:
                 out["ply"] = ply_file
                 out["points"] = export_ply(store, ply_file, reconstruction_id)
-        finally:
-            store.close()
         emit(out, as_json, key_value_lines)
