@@ -9,13 +9,14 @@ refused with one clear line instead of being silently misread.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import re
 import time
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -359,6 +360,27 @@ class Store:
             [run_id, stage, json.dumps(config_dict(cfg), sort_keys=True, default=str),
              config_hash(cfg)])
         return Run(run_id=run_id, stage=stage, started=time.perf_counter())
+
+    @contextlib.contextmanager
+    def run(self, stage: str, cfg: Any = None) -> Iterator[Run]:
+        """Record a stage run around a ``with`` block.
+
+        The block fills ``run.counts``; they are stored when it ends. The run is recorded as
+        ``ok`` when the block finishes and as ``failed`` (with the counts reached so far) when it
+        raises, including on Ctrl-C, so an interrupted job shows in ``runs`` and a rerun resumes.
+
+        Examples
+        --------
+        >>> with store.run("extract", cfg) as run:   # doctest: +SKIP
+        ...     run.counts["images"] = 10
+        """
+        run = self.start_run(stage, cfg)
+        try:
+            yield run
+        except BaseException:
+            self.finish_run(run, status="failed")
+            raise
+        self.finish_run(run)
 
     def finish_run(self, run: Run, status: str = "ok", **counts: Any) -> None:
         """Close a run with its counts (rows written, errors, seconds)."""

@@ -132,8 +132,7 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
 
     schema.ensure(store)
     t0 = time.perf_counter()
-    run = store.start_run("tracks", cfg)
-    try:
+    with store.run("tracks", cfg) as run:
         m = read_matches(store, verified_only=True)
         flat = flatten_matches(m["image_id_a"], m["image_id_b"], m["inliers"])
         tr = make_tracks(*flat, min_length=cfg.min_length)
@@ -143,15 +142,12 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
                 "track_id": pa.array(tr["track_id"].astype(np.int32)),
                 "image_id": pa.array(tr["image_id"].astype(np.int32)),
                 "feature_idx": pa.array(tr["feature_idx"].astype(np.int32))}))
-    except BaseException:
-        store.finish_run(run, status="failed")
-        raise
-    counts = {"tracks": int(tr["track_id"].max() + 1) if len(tr["track_id"]) else 0,
-              "elements": len(tr["track_id"]), "inconsistent": tr["n_inconsistent"],
-              "short": tr["n_short"], "matches_used": int(tr["match_ok"].sum()),
-              "matches_dropped": int((~tr["match_ok"]).sum()),
-              "seconds": round(time.perf_counter() - t0, 3)}
-    store.finish_run(run, **counts)
+        counts = {"tracks": int(tr["track_id"].max() + 1) if len(tr["track_id"]) else 0,
+                  "elements": len(tr["track_id"]), "inconsistent": tr["n_inconsistent"],
+                  "short": tr["n_short"], "matches_used": int(tr["match_ok"].sum()),
+                  "matches_dropped": int((~tr["match_ok"]).sum()),
+                  "seconds": round(time.perf_counter() - t0, 3)}
+        run.counts.update(counts)
     return counts
 
 

@@ -79,6 +79,18 @@ def test_runs_recorded(tmp_path):
         assert stage == "demo" and status == "ok" and '"rows": 5' in counts and len(h) == 16
 
 
+def test_run_context_records_ok_and_failed(tmp_path):
+    with Store(tmp_path / "a.duckdb") as s:
+        with s.run("good", {"k": 1}) as r:
+            r.counts["rows"] = 2
+        with pytest.raises(KeyboardInterrupt), s.run("bad") as r:
+            r.counts["rows"] = 7
+            raise KeyboardInterrupt
+        rows = s.con.execute("SELECT stage, status, counts_json FROM runs ORDER BY run_id").fetchall()
+        assert [(a, b) for a, b, _ in rows] == [("good", "ok"), ("bad", "failed")]
+        assert '"rows": 2' in rows[0][2] and '"rows": 7' in rows[1][2]
+
+
 def test_insert_arrow_bulk_and_conflicts(tmp_path):
     with Store(tmp_path / "a.duckdb") as s:
         n = s.insert_arrow("ingest_errors", {"root": ["r"] * 3, "path": ["a", "b", "c"],
