@@ -38,16 +38,11 @@ def read_keypoints(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarr
 
 def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
     """``image_id_a``, ``image_id_b`` (P,) int64 of the pruned match graph, ordered."""
-    try:
-        from index.pairs import read_candidate_pairs as _read
-    except ImportError:
-        _read = None
-    if _read is not None:
-        got = _read(store)
-        return {"image_id_a": np.asarray(got["image_id_a"], np.int64),
-                "image_id_b": np.asarray(got["image_id_b"], np.int64)}
-    rows = store.query_df("SELECT image_id_a, image_id_b FROM candidate_pairs ORDER BY image_id_a, image_id_b")
-    return {k: np.asarray(v, np.int64) for k, v in rows.items()}
+    from index.pairs import read_candidate_pairs as _read
+
+    got = _read(store)
+    return {"image_id_a": np.asarray(got["image_id_a"], np.int64),
+            "image_id_b": np.asarray(got["image_id_b"], np.int64)}
 
 
 def read_image_table(store: Store, image_ids: Iterable[int] | None = None) -> dict[str, np.ndarray]:
