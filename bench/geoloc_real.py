@@ -30,6 +30,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,7 @@ from geoloc.locate import (  # noqa: E402
     LocateConfig,
     chance_errors_within,
     estimate_location,
+    neighbours_for,
     within_percent,
 )
 from geoloc.stages import (  # noqa: E402
@@ -67,6 +69,7 @@ def neighbours(db: GeoDatabase, q: dict, cfg: IndexConfig, k: int):
 
 
 def score(db: GeoDatabase, q_lat, q_lon, dist, idx, loc: LocateConfig) -> dict:
+    loc = replace(loc, k=neighbours_for(loc, len(db)))  # k=None: the adaptive default
     est = np.array([[e["lat_deg"], e["lon_deg"]] for e in (
         estimate_location(db.lat_deg[idx[r]], db.lon_deg[idx[r]], dist[r], loc) for r in range(len(idx)))])
     err = haversine_km(q_lat, q_lon, est[:, 0], est[:, 1])
@@ -222,6 +225,8 @@ def main() -> None:
             "placemine kNN, im2gps k=120 uniform": score(db, qlat, qlon, dist, idx,
                                                          LocateConfig(k=120, bandwidth_km=200, weighting="uniform",
                                                                       refine_km=None)),
+            f"placemine kNN, defaults (k={neighbours_for(LocateConfig(), len(db))})":
+                score(db, qlat, qlon, dist, idx, LocateConfig()),
             "placemine 1-NN": nn1(db, qlat, qlon, idx),
             "baseline tiny16+Lab 1-NN": nn1(db, qlat, qlon, bidx),
             "chance": {"within": ch, "median_km": ch_med},

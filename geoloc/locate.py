@@ -24,7 +24,8 @@ class LocateConfig:
 
     Attributes
     ----------
-    k : neighbours used (im2gps: 120)
+    k : neighbours used; None (the default) adapts to the database: see :func:`neighbours_for`
+        (im2gps's 120 for a database of 14,400 photos or more)
     bandwidth_km : mean-shift kernel sigma on the sphere
     weighting : 'uniform' (im2gps), or 'distance': neighbour i weighs
         ``exp(-(d_i / d_1 - 1) / tau)`` so near-duplicates of the query dominate the mode
@@ -35,13 +36,37 @@ class LocateConfig:
         photos); None keeps the wide mode
     """
 
-    # defaults: im2gps's k = 120 and uniform votes, which the Im2GPS3k tuning split also chose
-    # (bench/geoloc_real.py), with its 200 km kernel and a 25 km refinement
-    k: int = 120
+    # defaults: im2gps's k = 120 (for large databases) and uniform votes, which the Im2GPS3k
+    # tuning split also chose (bench/geoloc_real.py), with its 200 km kernel and a 25 km
+    # refinement
+    k: int | None = None
     bandwidth_km: float = 200.0
     weighting: str = "uniform"
     tau: float = 0.15
     refine_km: float | None = 25.0
+
+
+K_IM2GPS = 120
+
+
+def neighbours_for(cfg: LocateConfig, n_database: int) -> int:
+    """How many neighbours vote: ``cfg.k`` if set, else ``min(120, round(sqrt(N)))``.
+
+    im2gps's k = 120 was chosen for a database of 6M photos, where 120 neighbours are a
+    vanishing share of it. Over a small collection the same k takes in much of the database,
+    every region's photos vote, and the mode drifts to whichever region is largest (with
+    k >= N it is a constant). The mean-shift estimate, like any kNN density estimate, needs
+    k to grow with N while k / N shrinks; the textbook choice k ~ sqrt(N) does both, and it
+    meets im2gps's 120 at N = 14,400, above which im2gps's value is kept. On the synthetic
+    worlds of bench/geoloc_synth.py (160 photos, 16 per region) it gives 13, within the
+    k = 10 .. 20 that vote best there, where k = 120 falls to 1-NN's level or below.
+    On Im2GPS3k (database 2,545, so k = 50) it is a wash against 120: 12.2 vs 10.0 % within
+    750 km on held-out authors, 12.4 vs 14.6 % on a random split (bench/geoloc_real.json).
+    Callers that pass ``k`` (the CLI's ``--k``) are unaffected.
+    """
+    if cfg.k is not None:
+        return max(1, int(cfg.k))
+    return int(max(1, min(K_IM2GPS, round(np.sqrt(max(n_database, 1))))))
 
 
 def neighbour_weights(dist: np.ndarray, cfg: LocateConfig) -> np.ndarray:
@@ -63,6 +88,9 @@ def estimate_location(nbr_lat_deg: np.ndarray, nbr_lon_deg: np.ndarray, nbr_dist
     ----------
     nbr_lat_deg, nbr_lon_deg : (k,) float, neighbours' positions, nearest first
     nbr_dist : (k,) float, their combined descriptor distances (ascending)
+    cfg : LocateConfig; the first ``cfg.k`` neighbours are used (all of them if ``cfg.k`` is
+        None: the caller, which knows the database size, chose how many to pass; see
+        :func:`neighbours_for`)
 
     Returns
     -------
@@ -71,7 +99,7 @@ def estimate_location(nbr_lat_deg: np.ndarray, nbr_lon_deg: np.ndarray, nbr_dist
         the mode; with uniform weights, the share of neighbours), ``neighbours_used``,
         ``neighbours_in_mode``, ``modes``, ``nn1_lat_deg, nn1_lon_deg``, ``members`` ((k,) bool).
     """
-    k = min(cfg.k, len(nbr_lat_deg))
+    k = len(nbr_lat_deg) if cfg.k is None else min(cfg.k, len(nbr_lat_deg))
     if k == 0:
         raise ValueError("no neighbours")
     lat, lon, dist = (np.asarray(a, np.float64)[:k] for a in (nbr_lat_deg, nbr_lon_deg, nbr_dist))

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -21,7 +22,13 @@ import numpy as np
 from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image
 from geoloc.geo import haversine_km
 from geoloc.knn import DescriptorIndex, IndexConfig
-from geoloc.locate import LocateConfig, chance_errors_within, estimate_location, evaluation_report
+from geoloc.locate import (
+    LocateConfig,
+    chance_errors_within,
+    estimate_location,
+    evaluation_report,
+    neighbours_for,
+)
 from geoloc.schema import GEOLOC_MIGRATIONS
 from index.executor import Executor, TaskError
 from index.imageio import load_image
@@ -116,72 +123,71 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
     ensure_geoloc_schema(store)
     todo = _todo(store, cfg, image_ids)
     n_images = store.count("images") if image_ids is None else len(set(image_ids))
-    run = store.start_run("describe", cfg)
-    counts = {"described": 0, "vectors": 0, "errors": 0, "skipped": max(0, n_images - len(todo))}
     samples: list[str] = []
     buf_ok: list[tuple[int, dict]] = []
     buf_err: list[tuple[int, str]] = []
-
-    def flush() -> None:
-        if not buf_ok and not buf_err:
-            return
-        ids, kinds, dims, vecs = [], [], [], []
-        for iid, res in buf_ok:
-            for k, v in res.items():
-                ids.append(iid)
-                kinds.append(k)
-                dims.append(int(v.shape[0]))
-                vecs.append(encode_array(np.asarray(v, np.float32)[None, :], np.float32, (v.shape[0],)))
-        with store.transaction():
-            if ids:
-                store.insert_arrow("scene_descriptors", {
-                    "image_id": np.asarray(ids, np.int32), "kind": kinds, "dims": np.asarray(dims, np.int32),
-                    "vector": vecs, "run_id": np.full(len(ids), run.run_id, np.int32)}, on_conflict="ignore")
-            if buf_err:
-                store.insert_arrow("scene_descriptor_errors", {
-                    "image_id": np.asarray([e[0] for e in buf_err], np.int32),
-                    "reason": [e[1] for e in buf_err]}, on_conflict="replace")
-            if buf_ok and cfg.retry_errors:
-                store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN ("
-                                  + ",".join(str(i) for i, _ in buf_ok) + ")")
-        counts["vectors"] += len(ids)
-        buf_ok.clear()
-        buf_err.clear()
-
     import time
 
-    t0 = time.perf_counter()
-    status = "failed"
-    # A child forked from a parent whose OpenCV thread pool has run deadlocks in the
-    # executor's cv2.setNumThreads(1) (OpenCV 5.1, see placemine.synth._map_tasks); one
-    # OpenCV thread in the parent before forking avoids it, and is undone afterwards.
     import cv2
 
-    cv2_threads = cv2.getNumThreads()
-    if dask_address is None and (workers is None or workers > 1):
-        cv2.setNumThreads(1)
-    try:
-        for item, res in Executor(workers, dask_address).map(describe_file, todo):
-            if isinstance(res, TaskError):
-                counts["errors"] += 1
-                buf_err.append((item[0], res.message))
-                if len(samples) < 5:
-                    samples.append(f"{item[1]}: {res.message}")
-            else:
-                counts["described"] += 1
-                buf_ok.append((item[0], res))
-            if progress:
-                progress(1)
-            if len(buf_ok) + len(buf_err) >= cfg.chunk_images:
-                flush()
-        flush()
-        status = "ok"
-    finally:
-        cv2.setNumThreads(cv2_threads)
-        secs = time.perf_counter() - t0
-        counts["seconds"] = round(secs, 3)
-        counts["images_per_s"] = round(counts["described"] / secs, 2) if secs > 0 and counts["described"] else 0.0
-        store.finish_run(run, status=status, **counts)
+    with store.run("describe", cfg) as run:
+        counts = run.counts  # stored by store.run when the block ends (ok) or raises (failed)
+        counts.update({"described": 0, "vectors": 0, "errors": 0, "skipped": max(0, n_images - len(todo))})
+
+        def flush() -> None:
+            if not buf_ok and not buf_err:
+                return
+            ids, kinds, dims, vecs = [], [], [], []
+            for iid, res in buf_ok:
+                for k, v in res.items():
+                    ids.append(iid)
+                    kinds.append(k)
+                    dims.append(int(v.shape[0]))
+                    vecs.append(encode_array(np.asarray(v, np.float32)[None, :], np.float32, (v.shape[0],)))
+            with store.transaction():
+                if ids:
+                    store.insert_arrow("scene_descriptors", {
+                        "image_id": np.asarray(ids, np.int32), "kind": kinds, "dims": np.asarray(dims, np.int32),
+                        "vector": vecs, "run_id": np.full(len(ids), run.run_id, np.int32)}, on_conflict="ignore")
+                if buf_err:
+                    store.insert_arrow("scene_descriptor_errors", {
+                        "image_id": np.asarray([e[0] for e in buf_err], np.int32),
+                        "reason": [e[1] for e in buf_err]}, on_conflict="replace")
+                if buf_ok and cfg.retry_errors:
+                    store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN ("
+                                      + ",".join(str(i) for i, _ in buf_ok) + ")")
+            counts["vectors"] += len(ids)
+            buf_ok.clear()
+            buf_err.clear()
+
+        t0 = time.perf_counter()
+        # A child forked from a parent whose OpenCV thread pool has run deadlocks in the
+        # executor's cv2.setNumThreads(1) (OpenCV 5.1, see placemine.synth._map_tasks); one
+        # OpenCV thread in the parent before forking avoids it, and is undone afterwards.
+        cv2_threads = cv2.getNumThreads()
+        if dask_address is None and (workers is None or workers > 1):
+            cv2.setNumThreads(1)
+        try:
+            for item, res in Executor(workers, dask_address).map(describe_file, todo):
+                if isinstance(res, TaskError):
+                    counts["errors"] += 1
+                    buf_err.append((item[0], res.message))
+                    if len(samples) < 5:
+                        samples.append(f"{item[1]}: {res.message}")
+                else:
+                    counts["described"] += 1
+                    buf_ok.append((item[0], res))
+                if progress:
+                    progress(1)
+                if len(buf_ok) + len(buf_err) >= cfg.chunk_images:
+                    flush()
+            flush()
+        finally:
+            cv2.setNumThreads(cv2_threads)
+            secs = time.perf_counter() - t0
+            counts["seconds"] = round(secs, 3)
+            counts["images_per_s"] = (round(counts["described"] / secs, 2)
+                                      if secs > 0 and counts["described"] else 0.0)
     return {**counts, "run_id": run.run_id, "error_samples": samples}
 
 
@@ -317,15 +323,20 @@ class GeolocConfig:
 
 def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.ndarray],
                 cfg: GeolocConfig, chunk: int = 256) -> list[dict]:
-    """Estimates (see :func:`geoloc.locate.estimate_location`) plus neighbour rows, per query."""
+    """Estimates (see :func:`geoloc.locate.estimate_location`) plus neighbour rows, per query.
+
+    ``cfg.locate.k`` = None uses :func:`geoloc.locate.neighbours_for` of the database size.
+    """
     out = []
     n = len(next(iter(queries.values())))
+    k = neighbours_for(cfg.locate, len(db))
+    loc = dataclasses.replace(cfg.locate, k=k)
     for s in range(0, n, chunk):
-        q = {k: v[s:s + chunk] for k, v in queries.items()}
-        dist, idx = index.search(q, cfg.locate.k)
+        q = {kk: v[s:s + chunk] for kk, v in queries.items()}
+        dist, idx = index.search(q, k)
         for r in range(len(dist)):
             ok = idx[r] >= 0
-            est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], cfg.locate)
+            est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], loc)
             est["rows"] = idx[r][ok]
             est["dist"] = dist[r][ok]
             out.append(est)
@@ -474,9 +485,9 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
         is_q[rng.choice(len(full), size=min(nq, len(full) - 1), replace=False)] = True
     if is_q.all():
         raise StoreError("every photo is a query: the database would be empty")
-    run = store.start_run("geoloc-eval", cfg)
-    report, _ = evaluate_split(full.subset(~is_q), full.subset(is_q), cfg.geoloc)
-    store.finish_run(run, status="ok", n=report["n"], database=int((~is_q).sum()),
-                     median_km_knn=report["median_km"]["knn"])
+    with store.run("geoloc-eval", cfg) as run:
+        report, _ = evaluate_split(full.subset(~is_q), full.subset(is_q), cfg.geoloc)
+        run.counts.update(n=report["n"], database=int((~is_q).sum()),
+                          median_km_knn=report["median_km"]["knn"])
     return {**report, "database_size": int((~is_q).sum()), "unmatched_queries": unmatched,
             "run_id": run.run_id}

@@ -11,6 +11,10 @@ The world
   appearance statistics -- facade palette, window sizes, texture scale, ground pattern, sky
   colours and a distant skyline -- so scene-level geolocation (Gist, colour histograms) can work
   for places it has never seen, while regions differ clearly.
+  With ``appearance_overlap > 0`` the tie between look and region becomes statistical, as in
+  real photo collections: each place borrows some groups of its style (facade palette, sky,
+  ground, lighting, ...) from one other region, so a region's places share a look only on
+  average and some places look like another region (see :func:`place_style`).
 * **Places** lie within ~80 km of their region's centre. Each is a small 3D scene in a local
   ENU frame in metres (x east, y north, z up, origin at the foot of the main facade): a main
   building (a box with a protruding portico or tower), one to three neighbouring buildings at
@@ -110,7 +114,7 @@ class SynthConfig:
     per_place : int
         Photos per place.
     regions : int
-        Number of regions (distinct appearance, > 1000 km apart).
+        Number of regions (> 1000 km apart; visually distinct unless ``appearance_overlap`` > 0).
     distractors : int
         Photos of random textures that belong to no place.
     width, height : int
@@ -124,6 +128,14 @@ class SynthConfig:
         truth stays exact.
     jpeg_quality : tuple of int
         ``(low, high)`` inclusive range of JPEG qualities.
+    appearance_overlap : float
+        In [0, 1]: how loosely appearance is tied to region. Each place picks one other region
+        at random and takes each group of its style (:data:`STYLE_GROUPS`: facade palette,
+        accents and signs, windows, massing, weathering, sky, ground, skyline, sun) from that
+        region with this probability, else from its own. 0 (the default) gives every place its
+        region's style exactly, as before this option existed (same bytes for a seed); at 1
+        every place looks like some other region. Region and place positions do not depend
+        on it (a borrowed "massing" changes building sizes, and so the viewpoints around them).
     """
 
     places: int = 4
@@ -136,6 +148,7 @@ class SynthConfig:
     seed: int = 0
     gps_noise_m: float = 0.0
     jpeg_quality: tuple = (80, 95)
+    appearance_overlap: float = 0.0
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration."""
@@ -151,6 +164,8 @@ class SynthConfig:
             raise ValueError("photo size must be between 64x48 and 8192x8192")
         if not 0.0 <= self.gps_fraction <= 1.0:
             raise ValueError("gps_fraction must be in [0, 1]")
+        if not 0.0 <= self.appearance_overlap <= 1.0:
+            raise ValueError("appearance_overlap must be in [0, 1]")
         if self.gps_noise_m < 0:
             raise ValueError("gps_noise_m must be >= 0")
         q = tuple(self.jpeg_quality)
@@ -350,6 +365,7 @@ class Scene:
     style: dict
     yaw_rad: float
     extent_m: float
+    borrowed: dict | None = None  # see place_style: the other region and the groups taken from it
 
 
 def _r(a, nd: int = 9) -> list:
@@ -416,6 +432,58 @@ def region_style(seed: int, region: int) -> dict:
         "sun_az_deg": rng.uniform(0, 360),
         "sun_el_deg": rng.uniform(20, 60),
     }
+
+
+# The parts of a region's style a place can borrow from another region, each as a whole (a
+# facade palette mixed channel by channel with another would be a third look, not another
+# region's). Every key of region_style belongs to exactly one group.
+STYLE_GROUPS: dict[str, tuple[str, ...]] = {
+    "palette": ("hue", "facades"),
+    "accents": ("accents", "sign_hues"),
+    "windows": ("window_w_m", "window_h_m", "floor_h_m", "col_spacing"),
+    "massing": ("heights_m", "widths_m"),
+    "weathering": ("noise", "strokes"),
+    "sky": ("sky_zenith", "sky_horizon"),
+    "ground": ("ground_kind", "ground_rgb", "tile_m", "far_rgb"),
+    "skyline": ("skyline_deg", "skyline_rgb", "skyline_phase"),
+    "sun": ("sun_az_deg", "sun_el_deg"),
+}
+
+
+def place_style(seed: int, regions: int, place: int, overlap: float = 0.0) -> tuple[dict, dict | None]:
+    """The style place ``place`` is rendered with: its region's, partly borrowed from another.
+
+    With ``overlap`` = 0 this is exactly ``region_style(seed, place % regions)``. Otherwise the
+    place draws (from its own random stream ``(seed, 8, place)``) one other region -- uniformly
+    among the others; with a single region, a style no region of the world has -- and takes
+    each of :data:`STYLE_GROUPS` from it with probability ``overlap``. Appearance then
+    correlates with region only statistically: most places of a region share most of its look,
+    and a place may look more like another region than like its own (im2gps's setting, where
+    one nearest neighbour can be misleading while the mode of many is right).
+
+    Returns
+    -------
+    style : dict
+        Same keys as :func:`region_style`.
+    borrowed : dict or None
+        ``{"region": int, "groups": [names]}`` (``region`` is ``regions`` for the outside style
+        of a one-region world), None when ``overlap`` is 0.
+    """
+    region = place % regions
+    own = region_style(seed, region)
+    if overlap <= 0.0:
+        return own, None
+    rng = np.random.default_rng([seed, 8, place])
+    other = regions if regions == 1 else int((region + 1 + rng.integers(regions - 1)) % regions)
+    take = rng.random(len(STYLE_GROUPS)) < overlap  # one draw per group whatever overlap is
+    groups = [g for g, t in zip(STYLE_GROUPS, take, strict=True) if t]
+    style = dict(own)
+    if groups:
+        src = region_style(seed, other)
+        for g in groups:
+            for key in STYLE_GROUPS[g]:
+                style[key] = src[key]
+    return style, {"region": other, "groups": groups}
 
 
 def _noise_octaves(rng, h: int, w: int, cells: list[float], amps: list[float]) -> np.ndarray:
@@ -671,15 +739,16 @@ def _box_faces(rng, style, x0, x1, y0, y1, h, detail=1.0, front_only=False, skip
 
 
 @functools.lru_cache(maxsize=2)
-def build_scene(seed: int, regions: int, place: int, detail: float = 1.0) -> Scene:
-    """The 3D scene of place ``place`` (deterministic for ``(seed, regions, place, detail)``).
+def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overlap: float = 0.0) -> Scene:
+    """The 3D scene of place ``place`` (deterministic for its arguments).
 
     ``detail`` scales the texture resolution (texels per metre; 1.0 suits 640-pixel-wide
     photos); the geometry and viewpoints do not depend on it (textures draw from their own
-    random stream).
+    random stream). ``overlap`` is :attr:`SynthConfig.appearance_overlap` (see
+    :func:`place_style`); the scene's style is its region's when it is 0.
     """
     region = place % regions
-    style = region_style(seed, region)
+    style, borrowed = place_style(seed, regions, place, overlap)
     rng = np.random.default_rng([seed, 1, place])  # geometry, viewpoints
     trng = np.random.default_rng([seed, 7, place])  # textures
     hmin, hmax = style["heights_m"]
@@ -755,7 +824,7 @@ def build_scene(seed: int, regions: int, place: int, detail: float = 1.0) -> Sce
         cen = np.array([tgt[0] + d * math.sin(az), -d * math.cos(az), hgt])
         vps.append({"center": Rz @ cen, "target": Rz @ tgt, "distance_m": d, "weight": float(weights[k])})
     return Scene(place=place, region=region, planes=planes, viewpoints=vps, style=style,
-                 yaw_rad=float(yaw), extent_m=extent)
+                 yaw_rad=float(yaw), extent_m=extent, borrowed=borrowed)
 
 
 # --------------------------------------------------------------------------- rendering
@@ -1104,13 +1173,16 @@ def _place_photo(cfg: SynthConfig, scene: Scene, g: int) -> tuple[np.ndarray, np
 
 def _place_record(sc: Scene, lat: float, lon: float, alt: float) -> dict:
     """The ``places`` entry of ``ground_truth.json`` for one scene."""
-    return {
+    rec = {
         "region": sc.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
         "extent_m": round(sc.extent_m, 3), "yaw_deg": math.degrees(sc.yaw_rad),
         "planes": [pl.to_json() for pl in sc.planes],
         "viewpoints": [{"center_enu": _r(v["center"]), "target_enu": _r(v["target"]),
                         "weight": v["weight"]} for v in sc.viewpoints],
     }
+    if sc.borrowed is not None:  # only with appearance_overlap > 0 (default files unchanged)
+        rec["style_borrowed"] = sc.borrowed
+    return rec
 
 
 def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict | None]:
@@ -1135,7 +1207,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
                                   "has_gps": False, "focal_px": f, "taken_at": taken,
                                   "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}))
         return records, None, None
-    scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width))
+    scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width), cfg.appearance_overlap)
     lat0, lon0, alt0 = task.geo[task.place]
     name = place_name(task.place, cfg.regions)
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
@@ -1280,7 +1352,8 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
         region (int), lat_deg, lon_deg, alt_m (exact camera centre), K, R, t (world to camera,
         ENU of the place), viewpoint, has_gps, plus focal_px, taken_at, exif_* (the noisy values
         written, when has_gps), center_enu, ...), ``places`` (name -> region, lat_deg, lon_deg,
-        alt_m of the ENU origin, extent_m, planes, viewpoints), ``regions`` (str(index) ->
+        alt_m of the ENU origin, extent_m, planes, viewpoints, and with ``appearance_overlap``
+        > 0 ``style_borrowed``: the other region and the style groups taken from it), ``regions`` (str(index) ->
         name, lat_deg, lon_deg, alt_m, style) and ``config``.
     """
     from index.executor import default_workers
@@ -1329,6 +1402,10 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
                for r in range(cfg.regions)}
     conf = asdict(cfg)
     conf["jpeg_quality"] = list(cfg.jpeg_quality)
+    if cfg.appearance_overlap == 0.0:
+        # the default is left out so that a collection made without the option is
+        # byte-identical to one made before it existed
+        del conf["appearance_overlap"]
     gt = {"photos": photos, "places": places, "regions": regions, "config": conf,
           "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
                           "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",

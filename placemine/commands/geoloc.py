@@ -63,8 +63,8 @@ def _geoloc_options(f):
                      help="Descriptors searched (comma-separated; must have been described). Best on "
                           "Im2GPS3k: gist_5x5,tiny,lab,texton,lines with --weights 2,1,1,1,1.")(f)
     f = click.option("--weights", default=None, help="One weight per kind (default: all count equally).")(f)
-    f = click.option("--k", "k", type=click.IntRange(1), default=120, show_default=True,
-                     help="Neighbours for the mean-shift mode.")(f)
+    f = click.option("--k", "k", type=click.IntRange(1), default=None,
+                     help="Neighbours for the mean-shift mode [default: min(120, sqrt(database size))].")(f)
     f = click.option("--bandwidth-km", type=click.FloatRange(min=0.001), default=200.0, show_default=True,
                      help="Mean-shift kernel width on the sphere.")(f)
     f = click.option("--weighting", type=click.Choice(["uniform", "distance"]), default="uniform",

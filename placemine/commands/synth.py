@@ -43,11 +43,16 @@ def register(cli: click.Group) -> None:
                   help="Noise (metres, per axis) added to the EXIF GPS; ground truth stays exact.")
     @click.option("--jpeg-quality", default="80-95", show_default=True, metavar="LO-HI",
                   help="Range of JPEG qualities.")
+    @click.option("--appearance-overlap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True,
+                  help="Probability that each part of a place's look (facade palette, sky, ground, "
+                       "lighting, ...) comes from one other region instead of its own: 0 keeps "
+                       "regions visually distinct, higher values tie appearance to region only "
+                       "statistically (im2gps-like).")
     @click.option("--seed", type=int, default=0, show_default=True, help="Everything derives from it.")
     @workers_option
     @json_option
     def synth(out, places, per_place, regions, distractors, size, gps_fraction, gps_noise_m,
-              jpeg_quality, seed, workers, as_json):
+              jpeg_quality, appearance_overlap, seed, workers, as_json):
         """Generate a synthetic photo collection of places with exact ground truth."""
         from placemine.synth import GROUND_TRUTH, SynthConfig, generate
 
@@ -58,7 +63,7 @@ def register(cli: click.Group) -> None:
         cfg = SynthConfig(places=places, per_place=per_place, regions=regions,
                           distractors=distractors, width=width, height=height,
                           gps_fraction=gps_fraction, seed=seed, gps_noise_m=gps_noise_m,
-                          jpeg_quality=quality)
+                          jpeg_quality=quality, appearance_overlap=appearance_overlap)
         try:
             cfg.validate()
         except ValueError as e:

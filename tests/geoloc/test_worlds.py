@@ -94,3 +94,56 @@ def test_lund_leave_one_out_within_200_m(shared_data, tmp_path):
         worst.append(min(err["knn"][0], err["1nn"][0]) * 1000)
     print(f"\nLund leave-one-out: best of 1-NN/kNN error, max {max(worst):.0f} m, median {np.median(worst):.0f} m")
     assert max(worst) < 200
+
+
+def synth_descriptor_world(root, cfg, kinds: tuple[str, ...]):
+    """A placemine.synth collection described directly from its JPEGs (no store: cheap).
+
+    Returns (GeoDatabase of every photo, positions from the exact ground truth; (N,) bool,
+    True for photos of place 0 of their region).
+    """
+    synth = pytest.importorskip("placemine.synth")
+    from geoloc.descriptors import describe_image
+    from geoloc.stages import GeoDatabase
+    from index.imageio import load_image
+
+    gt = synth.generate(root, cfg, workers=1)
+    photos = [(k, v) for k, v in gt["photos"].items() if v["place"] is not None]
+    desc = {k: [] for k in kinds}
+    for rel, _ in photos:
+        for k, v in describe_image(load_image(root / rel)[0], kinds).items():
+            desc[k].append(v)
+    lat = np.array([v["lat_deg"] for _, v in photos])
+    lon = np.array([v["lon_deg"] for _, v in photos])
+    held = np.array([v["place"].endswith("_p0") for _, v in photos])
+    return (GeoDatabase(np.arange(len(photos), dtype=np.int64), lat, lon, np.array(["synthetic"] * len(photos), object),
+                        {k: np.array(v, np.float32) for k, v in desc.items()}), held)
+
+
+def test_knn_beats_1nn_when_appearance_only_statistically_tied_to_region(tmp_path):
+    """im2gps's point on placemine.synth worlds with ``appearance_overlap``: whole places held out,
+    kNN mean-shift (default k = sqrt(N)) beats the single nearest neighbour and 5x chance.
+
+    10 regions x 5 places x 3 photos at 96x72, overlap 0.25, tiny image + Lab only (cheap); three
+    seeds, all counted (measured: kNN 47 / 50 / 77 %, 1-NN 30 / 43 / 67 %, chance 10 %). The
+    full-size version with Gist is bench/geoloc_synth.py.
+    """
+    synth = pytest.importorskip("placemine.synth")
+    kinds = ("tiny", "lab")
+    hits = {"knn": [], "1nn": [], "chance": []}
+    for seed in (1, 2, 3):
+        cfg = synth.SynthConfig(places=50, per_place=3, regions=10, width=96, height=72, seed=seed,
+                                appearance_overlap=0.25)
+        full, held = synth_descriptor_world(tmp_path / f"w{seed}", cfg, kinds)
+        assert held.sum() == 30 and len(full) == 150
+        rep, _ = evaluate_split(full.subset(~held), full.subset(held),
+                                GeolocConfig(IndexConfig(kinds=kinds), LocateConfig()))
+        for m in hits:
+            hits[m].append(round(rep["within_km"][m]["750"], 1))
+    knn, nn1, chance = (float(np.mean(hits[m])) for m in ("knn", "1nn", "chance"))
+    print(f"\noverlap 0.25 worlds, within 750 km: kNN {hits['knn']} -> {knn:.1f} %, 1-NN {hits['1nn']} -> "
+          f"{nn1:.1f} %, chance {chance:.1f} %")
+    assert chance == pytest.approx(10.0, abs=0.5)
+    assert all(a >= b for a, b in zip(hits["knn"], hits["1nn"], strict=True))
+    assert knn >= nn1 + 5
+    assert knn >= 5 * chance

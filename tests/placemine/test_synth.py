@@ -34,10 +34,11 @@ def world(tmp_path_factory):
 # --------------------------------------------------------------------------- determinism
 
 
-def test_same_seed_identical_bytes_whatever_the_workers(tmp_path):
+@pytest.mark.parametrize("overlap", [0.0, 0.5])
+def test_same_seed_identical_bytes_whatever_the_workers(tmp_path, overlap):
     a, b = tmp_path / "a", tmp_path / "b"
-    generate(a, SynthConfig(**TINY), workers=1)
-    generate(b, SynthConfig(**TINY), workers=2)
+    generate(a, SynthConfig(**TINY, appearance_overlap=overlap), workers=1)
+    generate(b, SynthConfig(**TINY, appearance_overlap=overlap), workers=2)
     fa, fb = _files(a), _files(b)
     assert len(fa) == 2 * 3 + 1 + 1
     assert fa == fb
@@ -66,7 +67,8 @@ def test_regenerating_replaces_and_foreign_folder_refused(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [dict(regions=0), dict(gps_fraction=1.5), dict(width=10),
-                                 dict(jpeg_quality=(95, 80)), dict(places=0, distractors=0)])
+                                 dict(jpeg_quality=(95, 80)), dict(places=0, distractors=0),
+                                 dict(appearance_overlap=1.5), dict(appearance_overlap=-0.1)])
 def test_bad_config_rejected(bad, tmp_path):
     with pytest.raises(ValueError):
         generate(tmp_path / "x", SynthConfig(**{**TINY, **bad}))
@@ -346,6 +348,82 @@ def test_regions_look_alike_inside_and_differ_across(tmp_path):
     assert correct / len(feats) >= 0.7
 
 
+# --------------------------------------------------------------------------- appearance overlap
+
+
+def test_place_style_borrows_whole_groups_from_one_other_region():
+    keys = [k for g in S.STYLE_GROUPS.values() for k in g]
+    assert sorted(keys) == sorted(S.region_style(0, 0)) and len(keys) == len(set(keys))  # a partition
+    regions, n = 4, 400
+    for p in range(8):
+        style, borrowed = S.place_style(2, regions, p, 0.0)
+        assert style == S.region_style(2, p % regions) and borrowed is None
+    taken = []
+    for p in range(n):
+        style, b = S.place_style(2, regions, p, 0.3)
+        own, other = S.region_style(2, p % regions), S.region_style(2, b["region"])
+        assert b["region"] != p % regions and 0 <= b["region"] < regions
+        for g, ks in S.STYLE_GROUPS.items():
+            src = other if g in b["groups"] else own
+            assert all(style[k] == src[k] for k in ks), (p, g)
+        taken.append(len(b["groups"]) / len(S.STYLE_GROUPS))
+    assert np.mean(taken) == pytest.approx(0.3, abs=0.03)       # 3,600 Bernoulli(0.3) draws
+    other_of = [S.place_style(2, regions, p, 0.3)[1]["region"] for p in range(n)]
+    assert np.bincount(other_of, minlength=regions).min() > n / regions * 0.7  # every region lends
+    # at 1 a place is entirely the other region's style; a one-region world borrows from outside
+    style, b = S.place_style(2, regions, 5, 1.0)
+    assert style == S.region_style(2, b["region"]) and len(b["groups"]) == len(S.STYLE_GROUPS)
+    assert S.place_style(2, 1, 3, 1.0)[0] == S.region_style(2, 1)
+
+
+def test_overlap_changes_only_the_places_that_borrow(tmp_path):
+    """Places that borrow nothing render the very bytes of a collection made without the option."""
+    cfg = dict(places=4, per_place=2, regions=2, distractors=1, width=128, height=96, seed=1)
+    groups = [S.place_style(1, 2, p, 0.1)[1]["groups"] for p in range(4)]
+    assert any(groups) and not all(groups)     # both kinds of place occur for this seed
+    a, b = tmp_path / "a", tmp_path / "b"
+    gta = generate(a, SynthConfig(**cfg), workers=1)
+    gtb = generate(b, SynthConfig(**cfg, appearance_overlap=0.1), workers=1)
+    fa, fb = _files(a / "images"), _files(b / "images")
+    assert fa.keys() == fb.keys()
+    for rel in fa:
+        place = rel.split("/")[0]
+        p = None if place == S.DISTRACTOR_DIR else int(place.split("_p")[1]) * 2 + int(place[1])
+        assert (fa[rel] == fb[rel]) == (p is None or not groups[p]), rel
+    # the ground truth says what was borrowed; the default's ground truth has no trace of the option
+    assert "appearance_overlap" not in gta["config"] and gtb["config"]["appearance_overlap"] == 0.1
+    assert all("style_borrowed" not in v for v in gta["places"].values())
+    assert [gtb["places"][S.place_name(p, 2)]["style_borrowed"]["groups"] for p in range(4)] == groups
+
+
+def _lab_hist(path) -> np.ndarray:
+    lab = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2LAB)
+    h = cv2.calcHist([lab], [0, 1, 2], None, [4, 6, 6], [0, 256, 0, 256, 0, 256]).ravel()
+    return np.sqrt(h / h.sum())  # Hellinger
+
+
+def test_overlap_ties_appearance_to_the_style_source_not_the_region(tmp_path):
+    """At overlap 1 a place's nearest other place (Lab histograms) shares its style source, not its region."""
+    cfg = SynthConfig(places=8, per_place=3, regions=4, width=96, height=72, seed=0, appearance_overlap=1.0)
+    gt = generate(tmp_path / "w", cfg, workers=1)
+    src = {name: v["style_borrowed"]["region"] for name, v in gt["places"].items()}
+    names = sorted(gt["places"])
+    mean = np.array([np.mean([_lab_hist(tmp_path / "w" / k) for k, v in gt["photos"].items() if v["place"] == n], 0)
+                     for n in names])
+    same_src = same_region = pairs = 0
+    for i, n in enumerate(names):
+        cands = [j for j in range(len(names)) if j != i]
+        if not any(src[names[j]] == src[n] for j in cands):
+            continue           # no other place has this look: nothing to find
+        j = min(cands, key=lambda j: np.linalg.norm(mean[i] - mean[j]))
+        pairs += 1
+        same_src += src[names[j]] == src[n]
+        same_region += gt["places"][names[j]]["region"] == gt["places"][n]["region"]
+    assert pairs >= 4
+    print(f"\nstyle source shared {same_src}/{pairs}, region shared {same_region}/{pairs}")
+    assert same_src / pairs >= 0.75 and same_region / pairs <= 0.25, (same_src, same_region, pairs)
+
+
 # --------------------------------------------------------------------------- CLI
 
 
@@ -374,11 +452,17 @@ def test_cli_json_and_summary(tmp_path, capsys):
                             "--workers", "1"], capsys)
     assert code == 0
     assert stdout.startswith("wrote 1 photos of 1 places") and len(stdout.strip().splitlines()) == 1
+    code, _, _ = _run(["synth", str(out), "--places", "2", "--per-place", "1", "--size", "128x96",
+                       "--appearance-overlap", "0.4", "--workers", "1", "--json"], capsys)
+    gt = json.loads((out / "ground_truth.json").read_text())
+    assert code == 0 and gt["config"]["appearance_overlap"] == 0.4
+    assert all("style_borrowed" in v for v in gt["places"].values())
 
 
 @pytest.mark.parametrize("args", [["--size", "640"], ["--size", "10x10"], ["--places", "-1"],
                                   ["--gps-fraction", "2"], ["--jpeg-quality", "x"],
-                                  ["--places", "0", "--distractors", "0"], ["--workers", "0"]])
+                                  ["--places", "0", "--distractors", "0"], ["--workers", "0"],
+                                  ["--appearance-overlap", "1.2"]])
 def test_cli_bad_options_one_error_line(args, tmp_path, capsys):
     code, _, err = _run(["synth", str(tmp_path / "o"), *args], capsys)
     assert code not in (0, None)
