@@ -10,12 +10,25 @@ For one collection (``--set synth``: a synthetic collection of 310 photos; ``--s
    result (one line per pair: a, b, n_putative, n_inliers, verified) is appended to
    ``/tmp/placemine_bench/<set>_exhaustive.tsv`` as pairs finish, so an interrupted run
    resumes where it stopped;
-2. ``eval`` -- builds the vocabulary and the pruned match graph at k = 10, 20, 30 and prints
-   the fraction of exhaustively verified pairs that ``candidate_pairs`` contains, against the
-   number of pairs per image matched.
+2. ``eval`` -- builds the vocabulary and the match graphs -- the old default (union of the
+   top-20 lists), the new default (budgeted selection of 20 pairs per image from top-40
+   lists with 2-hop expansion, :func:`index.pairs.select_pairs`) and variants -- and prints
+   the fraction of exhaustively verified pairs each contains, against the pairs per image
+   matched, with ``run_retrieve``'s wall and CPU seconds and the load average. With
+   ``--pairs stratified`` ground truth, the graphs' pairs outside the plan are verified
+   first (``--no-extend`` skips it) and join the enumerated stratum.
+
+On the synthetic set the verified pairs across places (3.9 %: 15-18 inliers, near the
+threshold) are printed apart: ``recall_same_place_known`` is the recall of the others.
 
     .venv/bin/python bench/retrieval_pruning.py --set synth --stage all
     .venv/bin/python bench/retrieval_pruning.py --set real --stage verify   # ~30 min on 2 cores
+
+The ground truth (``/tmp/placemine_bench/<set>_exhaustive.tsv`` and ``.plan.json``) is kept,
+so a rerun only verifies what is new:
+
+    .venv/bin/python bench/retrieval_pruning.py --set synth --pairs stratified --stage eval
+    .venv/bin/python bench/retrieval_pruning.py --set real --pairs stratified --stage eval
 """
 
 from __future__ import annotations
@@ -197,7 +210,7 @@ def oracle_recall(ver: dict[tuple[int, int], int], k: int) -> tuple[float, float
 # --- collections -------------------------------------------------------------------------------
 
 
-def open_set(name: str, workers: int) -> tuple[Store, dict]:
+def open_set(name: str, workers: int, db: str | None = None) -> tuple[Store, dict]:
     from index.features import ExtractConfig, run_extract
 
     BENCH.mkdir(parents=True, exist_ok=True)
@@ -205,7 +218,7 @@ def open_set(name: str, workers: int) -> tuple[Store, dict]:
     if name == "real":
         from bench.retrieval_real import fill_images
 
-        store = Store(str(BENCH / "real.duckdb"))
+        store = Store(db or str(BENCH / "real.duckdb"))
         fill_images(store)
     else:
         from index.ingest import run_ingest
@@ -215,7 +228,7 @@ def open_set(name: str, workers: int) -> tuple[Store, dict]:
             t0 = time.perf_counter()
             generate(SYNTH_DIR, SynthConfig(**SYNTH_CFG), workers=workers)
             info["generate_seconds"] = round(time.perf_counter() - t0, 1)
-        store = Store(str(BENCH / "synth.duckdb"))
+        store = Store(db or str(BENCH / "synth.duckdb"))
         if store.count("images") == 0:
             run_ingest(store, str(SYNTH_DIR))
     t0 = time.perf_counter()
@@ -249,57 +262,135 @@ def recall_estimate(ver: dict[tuple[int, int], int], cand: set[tuple[int, int]],
             "recall_lower_95": round(sum(q in cand for q in v_e) / max(1e-9, v_hi), 4)}
 
 
-def evaluate(store: Store, ver: dict[tuple[int, int], int], ks: list[int], strata: dict | None = None,
-             budgets: tuple[float, ...] = (20.0,), **retr_kw) -> list[dict]:
-    """Recall of the match graph at each k.
+def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0,), **retr_kw) -> list[dict]:
+    """The match graphs compared, each ``{"row": settings, "cand": set of pairs}``.
 
-    ``run_retrieve`` (the product path) writes ``candidate_pairs`` at k = 20; the other k come
-    from the same per-image lists (a top-k list is a prefix of the top-max(k) list) through
-    the same :func:`index.pairs.symmetrize`, checked against the table at k = 20.
+    ``run_retrieve`` (the product path, timed) writes ``candidate_pairs`` twice: the old
+    default (``selection='topk'``, k = 20) and the new default (budgeted selection with 2-hop
+    expansion, k = 20). The other graphs come from the same per-image lists (a top-k list is
+    a prefix of the top-max(k) list) through the same :func:`index.pairs.symmetrize`,
+    :func:`index.pairs.budget_mask` and :func:`index.pairs.select_pairs`, each checked
+    against the table where the product wrote the same graph.
     """
-    from index.pairs import budget_mask, read_candidate_pairs, run_retrieve, symmetrize
+    import resource
+
+    from index.pairs import (
+        budget_mask,
+        read_candidate_pairs,
+        run_retrieve,
+        select_pairs,
+        symmetrize,
+    )
     from index.retrieval import RetrieveConfig, open_retriever
 
+    def as_set(p):
+        return set(zip(p["image_id_a"].tolist(), p["image_id_b"].tolist(), strict=True))
+
+    def cpu():
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
     n_img = store.count("features")
-    t0 = time.perf_counter()
-    r = run_retrieve(store, RetrieveConfig(k=20, **retr_kw), progress=False)
-    t_retr = time.perf_counter() - t0
-    p = read_candidate_pairs(store)
-    table20 = set(zip(p["image_id_a"].tolist(), p["image_id_b"].tolist(), strict=True))
-    retr = open_retriever(store, RetrieveConfig(k=max(ks), **retr_kw))
+    tables, timing = {}, {}
+    for name, cfg in [("topk20", RetrieveConfig(k=20, selection="topk", **retr_kw)),
+                      ("budget20", RetrieveConfig(k=20, **retr_kw))]:
+        t0, c0 = time.perf_counter(), cpu()
+        r = run_retrieve(store, cfg, progress=False)
+        timing[name] = {"run_retrieve_seconds": round(time.perf_counter() - t0, 1),
+                        "run_retrieve_cpu_seconds": round(cpu() - c0, 1),
+                        "load_avg_1min": round(__import__("os").getloadavg()[0], 2),
+                        "query_ms_mean": r.get("query_ms_mean")}
+        tables[name] = as_set(read_candidate_pairs(store))
+        print(name, r, flush=True)
+    max_k = max(max(ks), 40)
+    retr = open_retriever(store, RetrieveConfig(k=max_k, **retr_kw))
     ids = [int(i) for i in retr.ivf.image_ids_]
     retr.prefetch(ids)
     lists = {}
     for i in ids:
         kp, words = retr._get([i])[i]
-        lists[i] = retr.query(kp, words, k=max(ks), exclude_image_id=i)
-    out = []
-    for k, budget in [(k, None) for k in ks] + [(max(ks), b) for b in budgets]:
+        lists[i] = retr.query(kp, words, k=max_k, exclude_image_id=i)
+
+    def sym(k):
         qa = [i for i in ids for _ in lists[i][:k]]
         qb = [h.image_id for i in ids for h in lists[i][:k]]
         qs = [h.score for i in ids for h in lists[i][:k]]
         qr = [r_ for i in ids for r_ in range(1, len(lists[i][:k]) + 1)]
-        a, b, sc, rk = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr))
+        return symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr))
+
+    out = []
+    for k, budget in [(k, None) for k in ks] + [(max(ks), b) for b in budgets]:
+        a, b, sc, rk = sym(k)
         keep = budget_mask(sc, rk, n_img, budget)
         cand = set(zip(a[keep].tolist(), b[keep].tolist(), strict=True))
-        row = {"k": k, "max_pairs_per_image": budget, **retr_kw, "pairs": len(cand),
-               "pairs_per_image": round(len(cand) / n_img, 2),
+        row = {"selection": "topk", "k": k, "max_pairs_per_image": budget, **retr_kw}
+        if k == 20 and budget is None:
+            row.update(timing["topk20"], old_default=True, same_as_candidate_pairs_table=cand == tables["topk20"])
+        out.append({"row": row, "cand": cand})
+    for list_k, budget, expand in [(40, 20.0, True), (40, 20.0, False), (20, 20.0, True), (40, 15.0, True),
+                                   (40, 25.0, True)]:
+        a, b, sc, rk = sym(list_k)
+        sel = select_pairs(a, b, sc, rk, n_img, budget, 5, RetrieveConfig().min_inliers, expand, list_k + 1)
+        cand = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+        row = {"selection": "budget", "list_k": list_k, "pairs_per_image_budget": budget, "expand": expand,
+               "pairs_expansion": int(sel["expansion"].sum()), **retr_kw}
+        if (list_k, budget, expand) == (40, 20.0, True):
+            row.update(timing["budget20"], new_default=True, same_as_candidate_pairs_table=cand == tables["budget20"])
+        out.append({"row": row, "cand": cand})
+    return out
+
+
+def score_graphs(graphs: list[dict], ver: dict[tuple[int, int], int], n_img: int, strata: dict | None = None,
+                 same_place: dict[int, str] | None = None) -> list[dict]:
+    """Verified-pair recall (with its 95 % lower bound when sampled) of each graph."""
+    out = []
+    for g in graphs:
+        cand = g["cand"]
+        row = {**g["row"], "pairs": len(cand), "pairs_per_image": round(len(cand) / n_img, 2),
                **recall_estimate(ver, cand, strata)}
+        if same_place is not None:  # synthetic ground truth: pairs of photos of one place
+            sp = [q for q in ver if same_place[q[0]] == same_place[q[1]]]
+            row["verified_same_place_known"] = len(sp)
+            row["recall_same_place_known"] = round(sum(q in cand for q in sp) / max(1, len(sp)), 4)
         if strata is None:
             hit = [q for q in ver if q in cand]
-            orc, orc_pairs = oracle_recall(ver, k)
-            row.update({"recall_weighted_by_inliers": round(sum(ver[q] for q in hit) / max(1, sum(ver.values())), 4),
-                        "oracle_topk_recall": round(orc, 4), "oracle_pairs_per_image": round(orc_pairs / n_img, 2)})
-        else:
-            orc, _ = oracle_recall(ver, k)  # over the pairs known to verify (E and the sample)
-            row.update({"oracle_topk_recall_known": round(orc, 4)})
-        if k == 20 and budget is None:
-            row["same_as_candidate_pairs_table"] = cand == table20
-            row["run_retrieve_seconds"] = round(t_retr, 1)
-            row["query_ms_mean"] = r.get("query_ms_mean")
+            row["recall_weighted_by_inliers"] = round(sum(ver[q] for q in hit) / max(1, sum(ver.values())), 4)
+        if "k" in row and row["max_pairs_per_image"] is None:
+            orc, orc_pairs = oracle_recall(ver, row["k"])  # over the pairs known to verify
+            row.update({"oracle_topk_recall_known": round(orc, 4),
+                        "oracle_pairs_per_image": round(orc_pairs / n_img, 2)})
         print(row, flush=True)
         out.append(row)
     return out
+
+
+def read_strata(plan_path: Path, tried: set[tuple[int, int]]) -> dict:
+    """Strata of the plan: E (enumerated, plus the pairs that extending verified), R sampled."""
+    plan = json.loads(plan_path.read_text())
+    extra = {tuple(p) for p in plan.get("extra_enumerated", [])}
+    strata = {"enumerated": {tuple(p) for p in plan["enumerated"]} | extra,
+              "sample": [tuple(p) for p in plan["sample"] if tuple(p) not in extra],
+              "rest_size": plan["rest_size"] - len(extra)}
+    missing = (strata["enumerated"] | set(strata["sample"])) - tried
+    if missing:
+        print(f"WARNING: {len(missing)} planned pairs not verified yet", flush=True)
+    return strata
+
+
+def extend_plan(plan_path: Path, pairs: set[tuple[int, int]]) -> None:
+    """Move ``pairs`` (drawn from R by a graph, not by the sample) into E.
+
+    A graph's pairs do not depend on the random sample, so the sample restricted to the
+    rest of R is still a uniform sample of it: the estimate stays unbiased and the lower
+    bound tightens as E grows.
+    """
+    plan = json.loads(plan_path.read_text())
+    enum = {tuple(p) for p in plan["enumerated"]}
+    sample = {tuple(p) for p in plan["sample"]}
+    extra = {tuple(p) for p in plan.get("extra_enumerated", [])}
+    extra |= {p for p in pairs if p not in enum and p not in sample}
+    plan["extra_enumerated"] = sorted(extra)
+    plan_path.write_text(json.dumps(plan))
 
 
 def main() -> None:
@@ -311,16 +402,20 @@ def main() -> None:
     ap.add_argument("--k-plan", type=int, default=40)
     ap.add_argument("--sample", type=int, default=3000)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--ks", default="10,20,30", help="list sizes; the largest also feeds the budgeted graphs")
+    ap.add_argument("--ks", default="10,20,30,40", help="list sizes; the largest also feeds the budgeted graphs")
     ap.add_argument("--budgets", default="20", help="max_pairs_per_image budgets applied to the largest k")
     ap.add_argument("--verify-features", type=int, default=2048,
                     help="largest-scale features per image used by the exhaustive verification")
     ap.add_argument("--rebuild-vocab", action="store_true", help="rebuild the vocabulary even if one exists")
+    ap.add_argument("--db", default=None, help="database (default /tmp/placemine_bench/<set>.duckdb; "
+                    "a copy keeps the shared one free for other benchmarks)")
+    ap.add_argument("--no-extend", action="store_true",
+                    help="do not verify the compared graphs' pairs outside the plan (sampled ground truth)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     from index.vocab import VocabConfig, has_vocabulary, run_vocab
 
-    store, info = open_set(args.set, args.workers)
+    store, info = open_set(args.set, args.workers, args.db)
     tsv = BENCH / f"{args.set}_exhaustive.tsv"
     prefix = str(BENCH / f"{args.set}_feats")
     res: dict = {"info": info, "pairs_mode": args.pairs, "verify_features_per_image": args.verify_features}
@@ -347,25 +442,36 @@ def main() -> None:
         dump_features(store, prefix, args.verify_features)
         store.close()  # the workers only read the .npy files; keep the database free for others
         res["exhaustive"] = exhaustive(prefix, ids, tsv, args.workers, pairs)
-        store = Store(str(BENCH / f"{args.set}.duckdb"))
+        store = Store(args.db or str(BENCH / f"{args.set}.duckdb"))
     if args.stage in ("eval", "all"):
         ver, tried = read_verified(tsv)
         strata = None
         n_img = len(ids)
         res["all_pairs"] = n_img * (n_img - 1) // 2
-        if len(tried) < res["all_pairs"]:
-            plan = json.loads(plan_path.read_text())
-            strata = {"enumerated": {tuple(p) for p in plan["enumerated"]},
-                      "sample": [tuple(p) for p in plan["sample"]], "rest_size": plan["rest_size"]}
-            missing = (strata["enumerated"] | set(strata["sample"])) - tried
-            if missing:
-                print(f"WARNING: {len(missing)} planned pairs not verified yet", flush=True)
+        sampled = len(tried) < res["all_pairs"]
+        if sampled:
+            strata = read_strata(plan_path, tried)
+        ks = [int(k) for k in args.ks.split(",")]
+        budgets = tuple(float(b) for b in args.budgets.split(",") if b)
+        graphs = build_graphs(store, ks, budgets)
+        if sampled and not args.no_extend:
+            # verify the pairs of the compared graphs that neither stratum holds yet
+            new = set().union(*(g["cand"] for g in graphs)) - tried
+            print(f"extend: {len(new)} pairs of the graphs to verify", flush=True)
+            if new:
+                dump_features(store, prefix, args.verify_features)
+                res["extend"] = exhaustive(prefix, ids, tsv, args.workers, sorted(new))
+                extend_plan(plan_path, new)
+                ver, tried = read_verified(tsv)
+                strata = read_strata(plan_path, tried)
         res["pairs_tried"] = len(tried)
         res["verified_known"] = len(ver)
         print({k: res[k] for k in ("all_pairs", "pairs_tried", "verified_known")}, flush=True)
-        ks = [int(k) for k in args.ks.split(",")]
-        budgets = tuple(float(b) for b in args.budgets.split(",") if b)
-        res["recall"] = evaluate(store, ver, ks, strata, budgets)
+        same_place = None
+        if args.set == "synth":
+            im = store.query_df("SELECT image_id, path FROM images")
+            same_place = {int(i): Path(p).parent.name for i, p in zip(im["image_id"], im["path"], strict=True)}
+        res["recall"] = score_graphs(graphs, ver, n_img, strata, same_place)
     store.close()
     text = json.dumps(res, indent=2, default=str)
     print(text)

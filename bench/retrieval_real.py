@@ -4,12 +4,19 @@ Prints, measured in one run on the same photos:
 * mAP and precision@5 with each photo as a query (place_label as ground truth; photos
   labelled ``geotag_single`` are each their own place, so they are not queries);
 * UKBench score (of 4, query included) on ukbench_first56;
-* verified-pair recall of ``candidate_pairs`` at k = 20 against exhaustive verification
+* verified-pair recall of ``candidate_pairs`` (the default graph: a budget of 20 pairs per
+  photo, see ``index.pairs``) against exhaustive verification
   (ratio test + USAC F, >= 15 inliers, on up to ``--verify-features`` features per photo);
 * extract / vocabulary / index build seconds, query latency, peak memory; and the ratios to
   the cached pycolmap anchors in ``bench/anchors.json``.
 
     .venv/bin/python bench/retrieval_real.py [--db /tmp/placemine_bench/real.duckdb] [--skip-verify]
+
+It builds its database on first use: the 226 photos registered from INDEX.csv, features
+(~50 s on 2 cores), an 8,192-word vocabulary (~290 s), then the index; a rerun on the same
+``--db`` skips the extraction. ``--skip-verify`` leaves out the exhaustive verification
+(25,425 pairs, ~20 min). ``--mAP-only`` reuses the database's vocabulary and index and
+measures only the rankings (about 2 minutes).
 """
 
 from __future__ import annotations
@@ -131,12 +138,21 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--verify-features", type=int, default=2048)
     ap.add_argument("--skip-verify", action="store_true")
+    ap.add_argument("--mAP-only", dest="map_only", action="store_true",
+                    help="rankings only, on the database's existing vocabulary and index")
     ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_real.json")))
     args = ap.parse_args()
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     store = Store(args.db)
     labels = fill_images(store)
     res: dict = {"images": len(labels)}
+    if args.map_only:
+        for name, rc in [("tfidf_only", RetrieveConfig(spatial=False)), ("spatial", RetrieveConfig())]:
+            res[name] = evaluate(store, labels, rc)
+            print(name, res[name], flush=True)
+        store.close()
+        print(json.dumps(res, indent=1))
+        return
     t0 = time.perf_counter()
     c = run_extract(store, ExtractConfig(), workers=args.workers, progress=False)
     res["extract"] = {k: c[k] for k in ("images", "features", "empty", "errors")}

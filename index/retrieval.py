@@ -37,7 +37,9 @@ class RetrieveConfig:
     Parameters
     ----------
     k : int
-        Neighbours kept per image (the pruned match graph keeps each image's top k).
+        Size of the match graph: with ``selection='budget'`` (default) the budget, in pairs
+        per image on average (``floor(k * n_images)`` pairs in all); with ``'topk'`` each
+        image's top k neighbours, symmetrised. Also the results of a single query.
     mode : {'retrieval', 'exhaustive'}
         ``exhaustive`` writes every pair (the reference, and fine for small collections).
     shortlist : int
@@ -63,11 +65,25 @@ class RetrieveConfig:
     max_hypotheses : int
         Similarity hypotheses tried per pair.
     max_pairs_per_image : float, optional
-        Budget of the match graph: after the top-k lists are merged, keep only the best
-        ``max_pairs_per_image * n_images`` pairs by (rank, score) -- the top-k graph for the
-        largest k the budget allows. Lists of many images overlap, so ``k=40`` with a budget
-        of 20 pairs per image reaches further than ``k=20`` (~12-16 pairs per image) at no
-        more matching cost than the budget.
+        Budget of the match graph in pairs per image (on average). With
+        ``selection='budget'`` it replaces ``k`` as the budget; with ``selection='topk'`` the
+        merged top-k lists are cut to the best ``max_pairs_per_image * n_images`` pairs by
+        (rank, score).
+    selection : {'budget', 'topk'}
+        ``budget`` (default): retrieve each image's ``list_k`` best neighbours, then choose
+        ``floor(k * n_images)`` pairs for the whole collection (see
+        :func:`index.pairs.select_pairs`): every image's ``min_pairs_per_image`` best, then the
+        spatially verified pairs, then pairs sharing verified neighbours (2-hop expansion), then
+        the rest by score. ``topk``: the union of every image's top-k list (~12-16 pairs per
+        image at k = 20, as lists overlap).
+    list_k : int, optional
+        Neighbours retrieved per image for the budgeted selection (default ``2 * k``).
+    min_pairs_per_image : int
+        Each image keeps at least this many of its best pairs (no image is starved by the
+        global selection); at most ``k``.
+    expand : bool
+        Add 2-hop pairs: two images with a common spatially verified neighbour (A~B, B~C
+        verified -> A~C), ordered by how many such neighbours they share.
     chunk_images : int
         Queries per committed chunk of candidate pairs, and images per chunk of word
         assignment.
@@ -93,6 +109,10 @@ class RetrieveConfig:
     cache_images: int = 4096
     seed: int = 0
     max_pairs_per_image: float | None = None
+    selection: str = "budget"
+    list_k: int | None = None
+    min_pairs_per_image: int = 5
+    expand: bool = True
 
     def __post_init__(self):
         if self.max_pairs_per_image is not None and self.max_pairs_per_image <= 0:
@@ -101,6 +121,24 @@ class RetrieveConfig:
             raise ValueError(f"unknown mode {self.mode!r}; choose 'retrieval' or 'exhaustive'")
         if self.k < 1:
             raise ValueError("k must be positive")
+        if self.selection not in ("budget", "topk"):
+            raise ValueError(f"unknown selection {self.selection!r}; choose 'budget' or 'topk'")
+        if self.list_k is not None and self.list_k < 1:
+            raise ValueError("list_k must be positive")
+        if self.min_pairs_per_image < 0:
+            raise ValueError("min_pairs_per_image must be >= 0")
+
+    @property
+    def budget_pairs_per_image(self) -> float:
+        """Pairs per image the budgeted selection keeps on average."""
+        return float(self.max_pairs_per_image if self.max_pairs_per_image is not None else self.k)
+
+    @property
+    def neighbours_per_query(self) -> int:
+        """Length of each image's retrieved list."""
+        if self.selection == "topk":
+            return self.k
+        return self.list_k or 2 * self.k
 
 
 @dataclass
@@ -124,7 +162,27 @@ class Hit:
 # --- spatial verification (pure) ---------------------------------------------------------------
 
 
-def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrence: int = 4
+WordGroups = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def word_groups(words: np.ndarray) -> WordGroups:
+    """An image's features grouped by visual word, for :func:`word_correspondences`.
+
+    Returns
+    -------
+    unique_words, start, count : (U,) int64
+        Each word, where its features start in ``order`` and how many there are.
+    order : (N,) int64
+        Feature indices sorted by word (stable).
+    """
+    w = np.asarray(words, np.int64)
+    order = np.argsort(w, kind="stable")
+    u, start, count = np.unique(w[order], return_index=True, return_counts=True)
+    return u, start.astype(np.int64), count.astype(np.int64), order.astype(np.int64)
+
+
+def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrence: int = 4,
+                         groups_a: WordGroups | None = None, groups_b: WordGroups | None = None
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Feature pairs that share a visual word.
 
@@ -134,19 +192,19 @@ def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrenc
         Word of each keypoint.
     max_occurrence : int
         Words repeated more often than this in either image are skipped.
+    groups_a, groups_b : optional
+        :func:`word_groups` of the two images, when already computed (a query is checked
+        against a whole shortlist, and collection images against many queries).
 
     Returns
     -------
     ia, ib : (P,) int64
         Every combination of the features of a word in a with those in b.
     """
-    wa = np.asarray(words_a, np.int64)
-    wb = np.asarray(words_b, np.int64)
-    if len(wa) == 0 or len(wb) == 0:
+    if len(words_a) == 0 or len(words_b) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    oa, ob = np.argsort(wa, kind="stable"), np.argsort(wb, kind="stable")
-    ua, sa, ca = np.unique(wa[oa], return_index=True, return_counts=True)
-    ub, sb, cb = np.unique(wb[ob], return_index=True, return_counts=True)
+    ua, sa, ca, oa = groups_a if groups_a is not None else word_groups(words_a)
+    ub, sb, cb, ob = groups_b if groups_b is not None else word_groups(words_b)
     common, xa, xb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
     na, nb = ca[xa], cb[xb]
     keep = (na <= max_occurrence) & (nb <= max_occurrence)
@@ -167,9 +225,54 @@ def _count_unique(ia: np.ndarray, ib: np.ndarray) -> int:
     return int(min(len(np.unique(ia)), len(np.unique(ib))))
 
 
+def keypoint_extent_px(keypoints: np.ndarray) -> float:
+    """Diagonal of the keypoints' bounding box, (N, 4) float32 -> float (0 when empty)."""
+    if len(keypoints) == 0:
+        return 0.0
+    ext = keypoints[:, :2].max(axis=0) - keypoints[:, :2].min(axis=0)
+    return float(np.hypot(*ext))
+
+
+# Above this many correspondences the hypotheses are only tested against the correspondences
+# whose orientation change is within 30 degrees of theirs (the others fail the test anyway).
+_WINDOW_MIN_CORRESPONDENCES = 384
+_WINDOW_BLOCK = 16
+
+
+def _windowed_counts(dth: np.ndarray, H: np.ndarray, consistent) -> np.ndarray:
+    """Consistent correspondences of each hypothesis, testing only its orientation window.
+
+    Exact (the same counts as testing every correspondence): correspondences are sorted by
+    their orientation change, wrapped to [-pi, pi) and tiled over three turns, so the
+    correspondences within 30 degrees (plus a margin for float32 rounding) of a hypothesis
+    are one contiguous run; hypotheses sorted the same way are tested in blocks against the
+    union of their runs, each masked to its own. On real photos, where most word matches
+    are wrong and their orientation changes uniform, this tests about a third of the pairs.
+    """
+    w = np.mod(dth.astype(np.float64) + np.pi, 2 * np.pi) - np.pi
+    o = np.argsort(w, kind="stable")
+    w_ext = np.r_[w[o] - 2 * np.pi, w[o], w[o] + 2 * np.pi]
+    idx_ext = np.r_[o, o, o]
+    half = np.pi / 6 + 1e-3
+    wh = w[H]
+    lo = np.searchsorted(w_ext, wh - half, side="left")
+    hi = np.searchsorted(w_ext, wh + half, side="right")
+    counts = np.zeros(len(H), np.int64)
+    oh = np.argsort(wh, kind="stable")
+    for s in range(0, len(oh), _WINDOW_BLOCK):
+        h = oh[s:s + _WINDOW_BLOCK]
+        s0, s1 = int(lo[h].min()), int(hi[h].max())
+        pos = np.arange(s0, s1)
+        ok = consistent(h, idx_ext[s0:s1])
+        ok &= (pos >= lo[h, None]) & (pos < hi[h, None])
+        counts[h] = np.count_nonzero(ok, axis=1)
+    return counts
+
+
 def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,
                     max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
-                    seed: int = 0) -> int:
+                    seed: int = 0, groups_a: WordGroups | None = None,
+                    groups_b: WordGroups | None = None, extent_px_b: float | None = None) -> int:
     """Inliers of the best similarity (then affine) transform between two word-matched images.
 
     Parameters
@@ -178,20 +281,25 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
         ``x_px, y_px, scale_px, orientation_rad``.
     words_a, words_b : (N,) int
         Word of each keypoint.
+    groups_a, groups_b : optional
+        Their :func:`word_groups`, when cached.
+    extent_px_b : float, optional
+        Diagonal of b's keypoint bounding box (:func:`keypoint_extent_px`), when cached.
 
     Returns
     -------
     int
         Distinct features consistent with the best transform (0 if fewer than 3 correspondences).
     """
-    ia, ib = word_correspondences(words_a, words_b, max_occurrence)
+    ia, ib = word_correspondences(words_a, words_b, max_occurrence, groups_a, groups_b)
     P = len(ia)
     if P < 3:
         return 0
     pa_ = kp_a[ia, :2].astype(np.float32)
     pb = kp_b[ib, :2].astype(np.float32)
-    ext = kp_b[:, :2].max(axis=0) - kp_b[:, :2].min(axis=0)
-    tol = max(2.0, tol_frac * float(np.hypot(*ext)))
+    if extent_px_b is None:
+        extent_px_b = keypoint_extent_px(kp_b)
+    tol = max(2.0, tol_frac * extent_px_b)
     ls = np.log(np.maximum(kp_b[ib, 2], 1e-3) / np.maximum(kp_a[ia, 2], 1e-3)).astype(np.float32)
     dth = (kp_b[ib, 3] - kp_a[ia, 3]).astype(np.float32)
     cth, sth = np.cos(dth), np.sin(dth)
@@ -202,15 +310,27 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
     # hypothesis h maps p -> [[c, -s], [s, c]] p + t, with t fixing its own correspondence
     tx = pb[H, 0] - (c * pa_[H, 0] - si * pa_[H, 1])
     ty = pb[H, 1] - (si * pa_[H, 0] + c * pa_[H, 1])
-    ex = np.outer(c, pa_[:, 0]) - np.outer(si, pa_[:, 1]) + (tx[:, None] - pb[None, :, 0])
-    ey = np.outer(si, pa_[:, 0]) + np.outer(c, pa_[:, 1]) + (ty[:, None] - pb[None, :, 1])
-    # loose scale (x2) and orientation (30 deg, via the cosine of the difference) agreement
     cos30, ln2 = np.float32(np.cos(np.pi / 6)), np.float32(np.log(2.0))
-    ok = (ex * ex + ey * ey < tol * tol)
-    ok &= np.abs(ls[None, :] - ls[H][:, None]) < ln2
-    ok &= (np.outer(cth[H], cth) + np.outer(sth[H], sth)) > cos30
-    best = int(np.argmax(ok.sum(axis=1)))
-    inl = ok[best]
+    tol2 = tol * tol
+    ls_h, cth_h, sth_h = ls[H], cth[H], sth[H]
+
+    def consistent(h, cor):
+        # hypotheses h (indices into H) x correspondences cor: transfer error within tol,
+        # loose scale (x2) and orientation (30 deg, via the cosine of the difference) agreement
+        px, py = pa_[cor, 0], pa_[cor, 1]
+        ex = (c[h, None] * px - si[h, None] * py) + (tx[h, None] - pb[cor, 0])
+        ey = (si[h, None] * px + c[h, None] * py) + (ty[h, None] - pb[cor, 1])
+        ok = ex * ex + ey * ey < tol2
+        ok &= np.abs(ls[cor] - ls_h[h, None]) < ln2
+        ok &= (cth_h[h, None] * cth[cor] + sth_h[h, None] * sth[cor]) > cos30
+        return ok
+
+    if P <= _WINDOW_MIN_CORRESPONDENCES:
+        counts = np.count_nonzero(consistent(np.arange(len(H)), np.arange(P)), axis=1)
+    else:
+        counts = _windowed_counts(dth, H, consistent)
+    best = int(np.argmax(counts))
+    inl = consistent(np.array([best]), np.arange(P))[0]
     hb = H[best]
     shape_ok = (np.abs(ls - ls[hb]) < ln2) & (cth * cth[hb] + sth * sth[hb] > cos30)
     # local optimisation: an affine fit to the inliers re-scores position (perspective bends a
@@ -263,6 +383,7 @@ class Retriever:
         self.features = features
         self.cfg = cfg
         self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._groups: dict[int, tuple[WordGroups, float]] = {}  # of the cached images
         self._slot = {int(i): s for s, i in enumerate(ivf.image_ids_)}
 
     def prefetch(self, ids: Iterable[int]) -> None:
@@ -275,8 +396,17 @@ class Retriever:
     def _put(self, i: int, v) -> None:
         self._cache[i] = v
         self._cache.move_to_end(i)
+        self._groups.pop(i, None)
         while len(self._cache) > self.cfg.cache_images:
-            self._cache.popitem(last=False)
+            old, _ = self._cache.popitem(last=False)
+            self._groups.pop(old, None)
+
+    def _check_cache(self, i: int, keypoints: np.ndarray, words: np.ndarray) -> tuple[WordGroups, float]:
+        # what the spatial check derives from a collection image, kept while the image is cached
+        g = self._groups.get(i)
+        if g is None:
+            g = self._groups[i] = (word_groups(words), keypoint_extent_px(keypoints))
+        return g
 
     def _get(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         self.prefetch(ids)
@@ -318,11 +448,16 @@ class Retriever:
         inl = np.zeros(len(ids), np.int64)
         if cfg.spatial and len(ids):
             feats = self._get([int(i) for i in ids[:cfg.shortlist]])
+            # the query's words are grouped once for the whole shortlist, each collection
+            # image's (and its keypoint extent) once while it stays cached: regrouping per
+            # pair was a third of the check's cost
+            gq = word_groups(words)
             for j, i in enumerate(ids[:cfg.shortlist]):
                 f = feats.get(int(i))
                 if f is not None:
+                    gb, ext_b = self._check_cache(int(i), f[0], f[1])
                     inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
-                                             cfg.tol_frac, cfg.max_hypotheses, cfg.seed)
+                                             cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b)
         verified = inl >= cfg.min_inliers
         if cfg.query_expansion and verified.any():
             top = np.argsort(-inl, kind="stable")[:cfg.qe_top]

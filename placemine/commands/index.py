@@ -83,22 +83,31 @@ def register(cli: click.Group) -> None:
     @cli.command("retrieve")
     @db_option
     @click.option("-k", "--k", "k", type=click.IntRange(min=1), default=20, show_default=True,
-                  help="Neighbours per photo in the match graph.")
+                  help="Match-graph budget in pairs per photo (with --selection topk: each photo's "
+                       "top-k neighbours).")
     @click.option("--mode", type=click.Choice(["retrieval", "exhaustive"]), default="retrieval",
                   show_default=True, help="exhaustive: every pair (small collections, reference).")
+    @click.option("--selection", type=click.Choice(["budget", "topk"]), default="budget", show_default=True,
+                  help="budget: choose k x photos pairs from longer lists (verified first, then "
+                       "2-hop); topk: the union of every photo's top-k list.")
+    @click.option("--list-k", type=click.IntRange(min=1), default=None,
+                  help="Neighbours retrieved per photo for the budgeted selection [default: 2k].")
+    @click.option("--min-pairs-per-image", type=click.IntRange(min=0), default=5, show_default=True,
+                  help="Best pairs every photo keeps, whatever the global selection.")
+    @click.option("--no-expand", is_flag=True, help="No 2-hop pairs (A~B, B~C verified -> A~C).")
     @click.option("--shortlist", type=click.IntRange(min=1), default=100, show_default=True,
                   help="Photos re-ranked by the spatial check per query.")
     @click.option("--no-spatial", is_flag=True, help="Skip spatial re-ranking.")
     @click.option("--max-pairs-per-image", type=click.FloatRange(min=0, min_open=True), default=None,
-                  help="Pair budget: keep the best pairs by rank up to this many per photo "
-                       "(use with a larger -k, e.g. -k 40 --max-pairs-per-image 20).")
+                  help="Pair budget per photo on average; replaces k as the budget (with "
+                       "--selection topk it cuts the merged lists).")
     @click.option("--query-expansion", is_flag=True, help="Average query expansion.")
     @workers_option
     @dask_option
     @json_option
-    def retrieve(db_path, k, mode, shortlist, no_spatial, max_pairs_per_image, query_expansion, workers,
-                 dask_address, as_json):
-        """Bag of words, tf-idf inverted file and each photo's top-k -> candidate_pairs."""
+    def retrieve(db_path, k, mode, selection, list_k, min_pairs_per_image, no_expand, shortlist, no_spatial,
+                 max_pairs_per_image, query_expansion, workers, dask_address, as_json):
+        """Bag of words, tf-idf inverted file and the budgeted match graph -> candidate_pairs."""
         from index.pairs import run_retrieve
         from index.retrieval import RetrieveConfig
 
@@ -106,7 +115,9 @@ def register(cli: click.Group) -> None:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
             cfg = RetrieveConfig(k=k, mode=mode, shortlist=shortlist, spatial=not no_spatial,
-                                 query_expansion=query_expansion, max_pairs_per_image=max_pairs_per_image)
+                                 query_expansion=query_expansion, max_pairs_per_image=max_pairs_per_image,
+                                 selection=selection, list_k=list_k,
+                                 min_pairs_per_image=min(min_pairs_per_image, k), expand=not no_expand)
             try:
                 counts = run_retrieve(store, cfg, progress=is_tty() and not as_json)
             except LookupError as e:

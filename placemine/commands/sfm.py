@@ -34,10 +34,13 @@ def register(cli: click.Group) -> None:
     @click.option("--chunk", "chunk_pairs", type=click.IntRange(min=1), default=256, show_default=True,
                   help="Pairs per committed chunk.")
     @click.option("--redo", is_flag=True, help="Forget stored matches first.")
+    @click.option("--nn", type=click.Choice(["ivf", "exact"]), default="ivf", show_default=True,
+                  help="Descriptor search: a faiss inverted file per photo (the mutual check stays "
+                       "exact) or brute force.")
     @workers_option
     @dask_option
     @json_option
-    def match(db_path, ratio, min_inliers, max_error_px, no_mutual, chunk_pairs, redo, workers,
+    def match(db_path, ratio, min_inliers, max_error_px, no_mutual, chunk_pairs, redo, nn, workers,
               dask_address, as_json):
         """Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."""
         from sfm.match import MatchConfig, run_match
@@ -45,7 +48,7 @@ def register(cli: click.Group) -> None:
         with open_db(db_path, must_exist=True) as store:
             _need(store, "candidate_pairs", db_path, "retrieve")
             cfg = MatchConfig(ratio=ratio, mutual=not no_mutual, min_inliers=min_inliers,
-                              max_error_px=max_error_px, chunk_pairs=chunk_pairs)
+                              max_error_px=max_error_px, chunk_pairs=chunk_pairs, nn=nn)
             counts = run_match(store, cfg, workers=workers, dask_address=dask_address,
                                progress=is_tty() and not as_json, redo=redo)
         emit(counts, as_json, key_value_lines)

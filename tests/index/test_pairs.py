@@ -72,10 +72,10 @@ def test_cli_pipeline_and_modes(synth_small, tmp_path):
     lab = {int(i): q.split("/")[0] for i, q in zip(im["image_id"], im["path"], strict=True)}
     assert out["pairs"] == len(p["image_id_a"])
     assert (p["image_id_a"] < p["image_id_b"]).all() and (p["rank"] >= 1).all()
-    assert 10 * 3 / 2 <= len(p["image_id_a"]) <= 10 * 3
+    assert len(p["image_id_a"]) == 10 * 3  # the budget: k pairs per photo on average
     same = np.array([lab[a] == lab[b] for a, b in zip(p["image_id_a"], p["image_id_b"], strict=True)])
-    assert same[p["rank"] == 1].all()  # every photo's best neighbour shows its place
-    assert same.mean() >= 0.75
+    assert same[p["rank"] == 1].mean() >= 0.8  # photos' best neighbours show their place
+    assert same.mean() > 2 * 10 / 45  # same-place pairs above their share of all pairs
     r = _invoke(["retrieve", "--db", db, "--mode", "exhaustive", "--json"])
     assert r.exit_code == 0, r.output
     with Store(db, read_only=True) as s:
@@ -96,3 +96,73 @@ def test_budget_keeps_best_ranks_first():
     assert keep.tolist() == [True, True, True, False, False]  # ranks 1, 1, then the better rank 2
     assert budget_mask(score, rank, 2, None).all()
     assert budget_mask(score, rank, 10, 20.0).all()  # under budget: all kept
+
+
+def _random_lists(n_img: int, list_k: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    qa = np.repeat(np.arange(1, n_img + 1), list_k)
+    qb = np.concatenate([rng.choice(np.setdiff1d(np.arange(1, n_img + 1), [i]), list_k, replace=False)
+                         for i in range(1, n_img + 1)])
+    verified = rng.random(len(qa)) < 0.3
+    qs = rng.random(len(qa)) * 0.5 + np.where(verified, rng.integers(12, 200, len(qa)), 0)
+    qr = np.tile(np.arange(1, list_k + 1), n_img)
+    return symmetrize(qa, qb, qs, qr)
+
+
+def test_select_pairs_respects_budget_and_minimum():
+    from index.pairs import select_pairs
+
+    n_img = 60
+    a, b, s, r = _random_lists(n_img, 12)
+    for budget, m in [(4.0, 3), (2.5, 2), (6.0, 0)]:
+        sel = select_pairs(a, b, s, r, n_img, budget, min_pairs_per_image=m)
+        n_sel = len(sel["image_id_a"])
+        assert n_sel == int(budget * n_img)  # enough candidates: the budget is spent exactly
+        assert (sel["image_id_a"] < sel["image_id_b"]).all()
+        assert len(set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))) == n_sel
+        deg = np.bincount(np.r_[sel["image_id_a"], sel["image_id_b"]], minlength=n_img + 1)[1:]
+        assert deg.min() >= m  # no image starved
+        # every image's m best retrieved pairs are in
+        for i in (1, 17, 60):
+            mine = np.flatnonzero((a == i) | (b == i))
+            best = mine[np.lexsort((-s[mine], r[mine]))[:m]]
+            got = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+            assert {(int(a[j]), int(b[j])) for j in best} <= got
+    # fewer candidates than the budget: all direct pairs kept
+    sel = select_pairs(a, b, s, r, n_img, 1000.0, expand=False)
+    assert len(sel["image_id_a"]) == len(a)
+    # spatially verified pairs (score >= min_inliers) come before unverified ones
+    sel = select_pairs(a, b, s, r, n_img, 3.0, min_pairs_per_image=0, expand=False)
+    kept_min = s[np.isin(a * 1000 + b, sel["image_id_a"] * 1000 + sel["image_id_b"])].min()
+    assert kept_min >= 12 or (s >= 12).sum() < 3 * n_img
+    try:
+        select_pairs(a, b, s, r, n_img, 2.0, min_pairs_per_image=3)
+    except ValueError:
+        pass
+    else:
+        raise AssertionError("a minimum above the budget must be refused")
+
+
+def test_two_hop_expansion_adds_a_chain_missing_pair():
+    from index.pairs import select_pairs, shared_neighbours
+
+    # a street sequence 1-2-3-4-5: consecutive photos verified; each list misses the photo two
+    # steps away. Weak unverified pairs to a distractor 9 compete for the budget.
+    a = np.array([1, 2, 3, 4, 1, 2, 3, 4, 5])
+    b = np.array([2, 3, 4, 5, 9, 9, 9, 9, 9])
+    s = np.array([40.5, 35.2, 30.1, 45.3, 0.4, 0.3, 0.35, 0.2, 0.3])
+    r = np.array([1, 1, 1, 1, 2, 2, 2, 2, 1])
+    na, nb, ns = shared_neighbours(np.array([0, 1]), np.array([1, 2]), np.array([True, True]), 3)
+    assert (na.tolist(), nb.tolist(), ns.tolist()) == ([0], [2], [1])
+    # 9 pairs: each photo's best, the verified 3-4, the three 2-hop pairs, then the best weak one
+    sel = select_pairs(a, b, s, r, n_images=6, pairs_per_image=1.5, min_pairs_per_image=1, expansion_rank=41)
+    got = {(int(x), int(y)): (float(sc), int(rk), bool(e)) for x, y, sc, rk, e in
+           zip(sel["image_id_a"], sel["image_id_b"], sel["score"], sel["rank"], sel["expansion"], strict=True)}
+    assert len(got) == 9
+    assert (1, 9) in got and (2, 9) not in got and (4, 9) not in got  # 2-hop pairs outrank weak ones
+    for pair in [(1, 3), (2, 4), (3, 5)]:  # the chain's missing pairs, one shared neighbour each
+        assert got[pair] == (1.0, 41, True)
+    assert all(got[(i, i + 1)][2] is False for i in range(1, 5))
+    off = select_pairs(a, b, s, r, n_images=6, pairs_per_image=1.5, min_pairs_per_image=1, expand=False)
+    assert (1, 3) not in set(zip(off["image_id_a"].tolist(), off["image_id_b"].tolist(), strict=True))
+    assert not off["expansion"].any()

@@ -32,11 +32,11 @@ def test_word_correspondences():
     assert len(word_correspondences(a, np.zeros(0, int))[0]) == 0
 
 
-def _similar_pair(n_in: int, n_out: int, seed: int = 0):
+def _similar_pair(n_in: int, n_out: int, seed: int = 0, th: float = 0.4):
     rng = np.random.default_rng(seed)
     n = n_in + n_out
     kp_a = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(2, 8, n), rng.uniform(-np.pi, np.pi, n)]
-    s, th, t = 0.7, 0.4, np.array([120.0, -40.0])
+    s, t = 0.7, np.array([120.0, -40.0])
     R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
     kp_b = kp_a.copy()
     kp_b[:, :2] = s * kp_a[:, :2] @ R.T + t
@@ -46,6 +46,19 @@ def _similar_pair(n_in: int, n_out: int, seed: int = 0):
                         rng.uniform(-np.pi, np.pi, n_out)]
     words = rng.permutation(5000)[:n]
     return kp_a.astype(np.float32), words, kp_b.astype(np.float32), words.copy()
+
+
+def test_spatial_inliers_windowed_equals_dense(monkeypatch):
+    import index.retrieval as retrieval
+
+    # many correspondences (the orientation-window path), rotations near +-pi (its wrap-around)
+    cases = [_similar_pair(80, 900, seed=s, th=th) for s, th in [(0, 0.4), (1, 3.1), (2, -3.1), (3, 0.0)]]
+    windowed = [spatial_inliers(*c) for c in cases]
+    assert all(len(c[1]) > retrieval._WINDOW_MIN_CORRESPONDENCES for c in cases)
+    monkeypatch.setattr(retrieval, "_WINDOW_MIN_CORRESPONDENCES", 10**9)
+    dense = [spatial_inliers(*c) for c in cases]
+    assert windowed == dense
+    assert all(70 <= n <= 95 for n in dense)
 
 
 def test_spatial_inliers_find_planted_transform():
@@ -141,14 +154,21 @@ def test_retrieve_resumes_without_duplicates(collection):
     again = read_candidate_pairs(store)
     for key in ("image_id_a", "image_id_b", "rank"):
         np.testing.assert_array_equal(resumed[key], again[key])
+    assert store.query_df("SELECT status FROM runs WHERE stage = 'retrieve' ORDER BY run_id")["status"][-1] == "ok"
     np.testing.assert_allclose(resumed["score"], again["score"])
-    # other settings (a budget of one pair per image): old lists dropped, best ranks kept
-    c = run_retrieve(store, RetrieveConfig(k=4, shortlist=30, max_pairs_per_image=1.0), progress=False)
+    # the budgeted default: exactly the budget, the same graph whether resumed or not
+    assert len(again["image_id_a"]) == 4 * n
+    # other settings (top-k lists cut to one pair per image): old lists dropped, best ranks kept
+    topk = RetrieveConfig(k=4, shortlist=30, selection="topk")
+    run_retrieve(store, topk, progress=False)
+    lists = read_candidate_pairs(store)
+    c = run_retrieve(store, RetrieveConfig(k=4, shortlist=30, selection="topk", max_pairs_per_image=1.0),
+                     progress=False)
     kept = read_candidate_pairs(store)
-    assert c["queries"] == n and len(kept["image_id_a"]) == n < len(again["image_id_a"])
-    full_pairs = set(zip(again["image_id_a"].tolist(), again["image_id_b"].tolist(), strict=True))
+    assert c["queries"] == n and len(kept["image_id_a"]) == n < len(lists["image_id_a"])
+    full_pairs = set(zip(lists["image_id_a"].tolist(), lists["image_id_b"].tolist(), strict=True))
     assert set(zip(kept["image_id_a"].tolist(), kept["image_id_b"].tolist(), strict=True)) <= full_pairs
-    assert kept["rank"].max() <= np.sort(again["rank"])[n - 1]
+    assert kept["rank"].max() <= np.sort(lists["rank"])[n - 1]
 
 
 @pytest.mark.bench
