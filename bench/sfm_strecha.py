@@ -35,6 +35,8 @@ def main() -> None:
                     help="placemine's camera sharing; pycolmap gets the same camera mode")
     ap.add_argument("--extractor", default=None, help="placemine's ExtractConfig.extractor")
     ap.add_argument("--max-features", type=int, default=None, help="placemine's ExtractConfig.max_features")
+    ap.add_argument("--extract", default="{}", help="more ExtractConfig overrides as JSON, e.g. "
+                    "'{\"contrast_threshold\": 0.04}'")
     ap.add_argument("--match", default="{}", help="MatchConfig overrides as JSON, e.g. '{\"max_error_px\": 2}'")
     ap.add_argument("--recon", default="{}", help="ReconstructConfig overrides as JSON")
     ap.add_argument("--no-pycolmap", action="store_true", help="placemine only (pycolmap figures: issue 4)")
@@ -42,6 +44,7 @@ def main() -> None:
     args = ap.parse_args()
     report = {}
     extract_kw = {k: v for k, v in (("extractor", args.extractor), ("max_features", args.max_features)) if v}
+    extract_kw.update(json.loads(args.extract))
     match_kw = json.loads(args.match)
     recon_kw = {"camera_sharing": args.camera_sharing, **json.loads(args.recon)}
     report["_settings"] = {"extract": extract_kw, "match": match_kw, "reconstruct": recon_kw}

@@ -13,8 +13,10 @@ OpenCV's keypoint ``size`` (the radius of the described region) and pycolmap's s
 divided by the decode ``scale`` like the coordinates.
 
 The default extractor was chosen by measurement (``bench/features_extractors.py``, figures in
-``bench/features_extractors.json``): OpenCV's SIFT is faster than pycolmap's CPU SIFT on these
-photos at the same image size and yields as many verified matches.
+``bench/features_extractors.json``): OpenCV's SIFT is about 5x faster than pycolmap's CPU SIFT
+on these photos at the same image size and yields as many verified pairs. Run with COLMAP's
+contrast threshold and unbiased upsampling (see :class:`ExtractConfig`), it also gives camera
+centres as accurate as pycolmap's own pipeline on the Strecha scenes (``bench/sfm_strecha.py``).
 """
 
 from __future__ import annotations
@@ -46,6 +48,18 @@ class ExtractConfig:
         Keep at most this many keypoints per image (the strongest by detector response).
     extractor : {'opencv-sift', 'pycolmap-sift'}
         Which SIFT implementation to run.
+    contrast_threshold : float
+        OpenCV's ``contrastThreshold`` (divided by the 3 layers per octave inside OpenCV).
+        0.02 is COLMAP's ``peak_threshold`` (0.02 / 3). OpenCV's default 0.04 kept about 4,500
+        keypoints of a 1536 px Strecha photo where COLMAP keeps 8,192; at 0.02 the
+        ``max_features`` cap is reached and the strongest (by DoG response) are kept. Measured
+        with ``bench/sfm_strecha.py``: Herz-Jesus-P8 median camera error 18.5 -> 11.2 mm.
+    precise_upscale : bool
+        OpenCV's ``enable_precise_upscale``: the doubled first octave maps pixel ``x`` to
+        ``2x``. Without it OpenCV's keypoints sit 0.25 px right and down of where COLMAP's SIFT
+        finds the same blobs (and are 1 % larger), a bias of the upsampling (measured on
+        Herz-Jesus-P8, 1,850 co-located keypoints). Together with 0.02: fountain-P11
+        9.6 -> 7.0 mm, Herz-Jesus-P8 18.5 -> 10.3 mm, at the same extraction time.
     chunk_images : int
         Images per committed chunk (a crash loses at most one chunk of work).
     """
@@ -53,6 +67,8 @@ class ExtractConfig:
     max_image_size: int = 1600
     max_features: int = 8192
     extractor: str = "opencv-sift"
+    contrast_threshold: float = 0.02
+    precise_upscale: bool = True
     chunk_images: int = 64
 
     def __post_init__(self):
@@ -64,6 +80,8 @@ class ExtractConfig:
             raise ValueError("max_features must be positive")
         if self.chunk_images < 1:
             raise ValueError("chunk_images must be positive")
+        if not self.contrast_threshold > 0:
+            raise ValueError("contrast_threshold must be positive")
 
 
 # --- the pure core -----------------------------------------------------------------------------
@@ -71,13 +89,16 @@ class ExtractConfig:
 _SIFT_CACHE: dict = {}
 
 
-def _opencv_sift(grey: np.ndarray, max_features: int) -> tuple[np.ndarray, np.ndarray]:
+def _opencv_sift(grey: np.ndarray, max_features: int, contrast_threshold: float = 0.02,
+                 precise_upscale: bool = True) -> tuple[np.ndarray, np.ndarray]:
     import cv2
 
-    key = ("cv", max_features)
+    key = ("cv", max_features, float(contrast_threshold), bool(precise_upscale))
     sift = _SIFT_CACHE.get(key)
     if sift is None:
-        sift = _SIFT_CACHE[key] = cv2.SIFT_create(nfeatures=max_features)
+        sift = _SIFT_CACHE[key] = cv2.SIFT_create(nfeatures=max_features,
+                                                  contrastThreshold=float(contrast_threshold),
+                                                  enable_precise_upscale=bool(precise_upscale))
     kps, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kps) == 0:
         return np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
@@ -109,8 +130,9 @@ def _pycolmap_sift(grey: np.ndarray, max_features: int) -> tuple[np.ndarray, np.
     return kp[:max_features], d[:max_features]
 
 
-def extract_sift(grey: np.ndarray, max_features: int = 8192,
-                 extractor: str = "opencv-sift") -> tuple[np.ndarray, np.ndarray]:
+def extract_sift(grey: np.ndarray, max_features: int = 8192, extractor: str = "opencv-sift",
+                 contrast_threshold: float = 0.02, precise_upscale: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """SIFT keypoints and descriptors of one greyscale image.
 
     Parameters
@@ -120,6 +142,8 @@ def extract_sift(grey: np.ndarray, max_features: int = 8192,
     max_features : int
         At most this many keypoints (strongest first).
     extractor : {'opencv-sift', 'pycolmap-sift'}
+    contrast_threshold, precise_upscale
+        OpenCV's detector settings (see :class:`ExtractConfig`); pycolmap uses COLMAP's own.
 
     Returns
     -------
@@ -131,7 +155,7 @@ def extract_sift(grey: np.ndarray, max_features: int = 8192,
     if grey.ndim != 2 or grey.dtype != np.uint8:
         raise ValueError(f"extract_sift needs an (H, W) uint8 image, got {grey.shape} {grey.dtype}")
     if extractor == "opencv-sift":
-        return _opencv_sift(grey, max_features)
+        return _opencv_sift(grey, max_features, contrast_threshold, precise_upscale)
     if extractor == "pycolmap-sift":
         return _pycolmap_sift(grey, max_features)
     raise ValueError(f"unknown extractor {extractor!r}")
@@ -181,12 +205,13 @@ def rootsift(descriptors: np.ndarray) -> np.ndarray:
 
 
 def _extract_task(item: tuple) -> tuple[np.ndarray, np.ndarray, float]:
-    """Executor task: ``(image_id, path, max_size, max_features, extractor)`` -> features."""
+    """Executor task: ``(image_id, path, cfg)`` -> features."""
     from index.imageio import load_image
 
-    _, path, max_size, max_features, extractor = item
-    grey, scale = load_image(path, max_size=max_size, grey=True)
-    kp, desc = extract_sift(grey, max_features=max_features, extractor=extractor)
+    _, path, cfg = item
+    grey, scale = load_image(path, max_size=cfg.max_image_size, grey=True)
+    kp, desc = extract_sift(grey, max_features=cfg.max_features, extractor=cfg.extractor,
+                            contrast_threshold=cfg.contrast_threshold, precise_upscale=cfg.precise_upscale)
     return to_full_resolution(kp, scale), desc, float(scale)
 
 
@@ -199,7 +224,7 @@ def extract_file(path: str | os.PathLike, cfg: ExtractConfig = ExtractConfig()
     keypoints : (N, 4) float32 in the oriented full-resolution image
     descriptors : (N, 128) uint8
     """
-    kp, desc, _ = _extract_task((0, str(path), cfg.max_image_size, cfg.max_features, cfg.extractor))
+    kp, desc, _ = _extract_task((0, str(path), cfg))
     return kp, desc
 
 
@@ -257,55 +282,53 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
         ``images`` (processed now), ``features`` (keypoints written), ``empty`` (images with
         no keypoint), ``errors`` (decode failures recorded), ``skipped`` (done before).
     """
-    run = store.start_run("extract", cfg)
-    todo = _todo(store)
-    n_total = store.count("images")
-    counts = {"images": 0, "features": 0, "empty": 0, "errors": 0, "skipped": n_total - len(todo)}
-    items = [(i, p, cfg.max_image_size, cfg.max_features, cfg.extractor) for i, p in todo]
-    ex = Executor(workers=workers, dask_address=dask_address)
-    bar = None
-    if progress and items:
-        from tqdm import tqdm
+    with store.run("extract", cfg) as run:
+        todo = _todo(store)
+        n_total = store.count("images")
+        counts = run.counts
+        counts.update({"images": 0, "features": 0, "empty": 0, "errors": 0, "skipped": n_total - len(todo)})
+        items = [(i, p, cfg) for i, p in todo]
+        ex = Executor(workers=workers, dask_address=dask_address)
+        bar = None
+        if progress and items:
+            from tqdm import tqdm
 
-        bar = tqdm(total=len(items), desc="extract", unit="img", leave=False)
-    done: list = []
-    errors: list = []
-    chunks = 0
-    t0 = time.perf_counter()
-    try:
-        for item, res in ex.map(_extract_task, items):
-            if isinstance(res, TaskError):
-                errors.append((item[0], res.message))
-            else:
-                kp, desc, scale = res
-                done.append((item[0], kp, desc, scale))
-            if bar is not None:
-                bar.update(1)
-            if len(done) + len(errors) >= cfg.chunk_images:
-                _write_chunk(store, done, errors, cfg.extractor, run.run_id)
-                counts["images"] += len(done) + len(errors)
-                counts["features"] += sum(len(d[2]) for d in done)
-                counts["empty"] += sum(len(d[2]) == 0 for d in done)
-                counts["errors"] += len(errors)
-                done, errors = [], []
-                chunks += 1
-                if max_chunks is not None and chunks >= max_chunks:
-                    break
-        if done or errors:
+            bar = tqdm(total=len(items), desc="extract", unit="img", leave=False)
+        done: list = []
+        errors: list = []
+        chunks = 0
+        t0 = time.perf_counter()
+
+        def flush() -> None:
             _write_chunk(store, done, errors, cfg.extractor, run.run_id)
             counts["images"] += len(done) + len(errors)
             counts["features"] += sum(len(d[2]) for d in done)
             counts["empty"] += sum(len(d[2]) == 0 for d in done)
             counts["errors"] += len(errors)
-    except BaseException:
-        store.finish_run(run, status="failed", **counts)
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    counts["seconds"] = round(time.perf_counter() - t0, 3)
-    store.finish_run(run, **counts)
-    return counts
+            done.clear()
+            errors.clear()
+
+        try:
+            for item, res in ex.map(_extract_task, items):
+                if isinstance(res, TaskError):
+                    errors.append((item[0], res.message))
+                else:
+                    kp, desc, scale = res
+                    done.append((item[0], kp, desc, scale))
+                if bar is not None:
+                    bar.update(1)
+                if len(done) + len(errors) >= cfg.chunk_images:
+                    flush()
+                    chunks += 1
+                    if max_chunks is not None and chunks >= max_chunks:
+                        break
+            if done or errors:
+                flush()
+        finally:
+            if bar is not None:
+                bar.close()
+        counts["seconds"] = round(time.perf_counter() - t0, 3)
+    return dict(counts)
 
 
 # --- readers -----------------------------------------------------------------------------------

@@ -506,8 +506,13 @@ def collection_extract_config(store: Store) -> ExtractConfig:
     if row is None:
         return ExtractConfig()
     d = json.loads(row[0])
-    keys = {"max_image_size", "max_features", "extractor"}
-    return ExtractConfig(**{k: v for k, v in d.items() if k in keys})
+    keys = {"max_image_size", "max_features", "extractor", "contrast_threshold", "precise_upscale"}
+    got = {k: v for k, v in d.items() if k in keys}
+    # Databases extracted before these settings existed used OpenCV's own defaults; a query
+    # photo must be extracted the same way to match them.
+    got.setdefault("contrast_threshold", 0.04)
+    got.setdefault("precise_upscale", False)
+    return ExtractConfig(**got)
 
 
 def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,

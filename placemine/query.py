@@ -29,15 +29,16 @@ class QueryConfig:
     verify_top : int
         Of those, how many are geometrically verified (ratio test + RANSAC).
     min_inliers : int
-        Verified matches for a photo to count as showing the same place (Photo Tourism: 16;
-        COLMAP: 15).
+        Verified matches for a photo to count as showing the same place. Photo Tourism's bar
+        (20) rather than COLMAP's pair threshold (15): the answer lists the photos that show
+        the place, and repeated facades of a neighbouring building give 15-16 inlier F fits.
     geolocate : bool
         Fall back on (and report) scene-descriptor kNN geolocation.
     """
 
     k: int = 20
     verify_top: int = 10
-    min_inliers: int = 15
+    min_inliers: int = 20
     geolocate: bool = True
 
 

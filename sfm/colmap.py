@@ -32,7 +32,7 @@ _CONFIG_MODEL = {
 
 
 def quiet(level: int = 2) -> None:
-    """Silence pycolmap's glog output below ``level`` (0 info, 1 warning, 2 error)."""
+    """Silence pycolmap's glog output below ``level`` (0 info, 1 warning, 2 error, 3 fatal)."""
     pycolmap.logging.minloglevel = level
     pycolmap.logging.stderrthreshold = max(level, 2)
 
@@ -190,15 +190,38 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
 def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
                mapper: str = "incremental", min_model_size: int = 3, min_num_matches: int = 15,
                seed: int = 0, num_threads: int = -1, init_min_num_inliers: int = 100,
-               abs_pose_min_num_inliers: int = 30, ba_refine_principal_point: bool = False
-               ) -> list[pycolmap.Reconstruction]:
+               abs_pose_min_num_inliers: int = 30, ba_refine_principal_point: bool = False,
+               init_max_forward_motion: float = 0.95, init_min_tri_angle_deg: float = 16.0,
+               out_name: str = "sparse") -> list[pycolmap.Reconstruction]:
     """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment.
+
+    ``init_max_forward_motion`` and ``init_min_tri_angle_deg`` are the incremental mapper's
+    checks on an initial pair (COLMAP's defaults 0.95 and 16 degrees): the pair's relative
+    translation must not point more than that along the viewing axis, and its points must be
+    seen under at least that angle. Models of fewer than ``min_model_size`` photos are dropped
+    (COLMAP keeps its first model whatever its size, e.g. a lone two-view model). The model
+    folders go to ``work_dir/out_name``.
 
     Returns the models, largest first. Colours are not extracted here: COLMAP's reader would
     ignore EXIF orientation, so :mod:`sfm.reconstruct` samples them from placemine's decoder.
     """
-    quiet()  # glog re-reads its flags when first used in a process; set them again
-    out = Path(work_dir) / "sparse"
+    # glog re-reads its flags when first used in a process: set them again. Errors too are
+    # silenced while mapping: "Failed to create any sparse model" is an outcome placemine
+    # records (the photos stay unregistered) or retries (sfm.reconstruct's relax_init).
+    quiet(3)
+    try:
+        return _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches, seed,
+                           num_threads, init_min_num_inliers, abs_pose_min_num_inliers,
+                           ba_refine_principal_point, init_max_forward_motion, init_min_tri_angle_deg,
+                           out_name)
+    finally:
+        quiet()
+
+
+def _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches, seed, num_threads,
+                init_min_num_inliers, abs_pose_min_num_inliers, ba_refine_principal_point,
+                init_max_forward_motion, init_min_tri_angle_deg, out_name):
+    out = Path(work_dir) / out_name
     out.mkdir(parents=True, exist_ok=True)
     if mapper == "global":
         opts = pycolmap.GlobalPipelineOptions()
@@ -217,10 +240,12 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
         opts.ba_refine_principal_point = bool(ba_refine_principal_point)
         opts.mapper.init_min_num_inliers = int(init_min_num_inliers)
         opts.mapper.abs_pose_min_num_inliers = int(abs_pose_min_num_inliers)
+        opts.mapper.init_max_forward_motion = float(init_max_forward_motion)
+        opts.mapper.init_min_tri_angle = float(init_min_tri_angle_deg)
         recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
     else:
         raise ValueError(f"unknown mapper {mapper!r} (incremental or global)")
-    models = [r for r in recs.values() if r.num_reg_images() > 0]
+    models = [r for r in recs.values() if r.num_reg_images() >= max(1, int(min_model_size))]
     for rec in models:
         bundle_adjust(rec)
     models.sort(key=lambda r: -r.num_reg_images())
@@ -234,7 +259,13 @@ def bundle_adjust(rec: pycolmap.Reconstruction, refine_focal: bool = True) -> No
     opts.refine_focal_length = bool(refine_focal)
     opts.refine_extra_params = True
     opts.print_summary = False
-    pycolmap.bundle_adjustment(rec, opts)
+    # The adjuster itself, not pycolmap.bundle_adjustment: that controller logs a heading and
+    # its time through glog whatever the log level (two lines per model on the CLI's stderr).
+    config = pycolmap.BundleAdjustmentConfig()
+    for image_id in rec.reg_image_ids():
+        config.add_image(image_id)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
+    pycolmap.create_default_bundle_adjuster(opts, config, rec).solve()
     rec.update_point_3d_errors()
 
 
@@ -535,3 +566,55 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
     models.sort(key=lambda m: -len(m["names"]))
     return {"seconds": t, "models": models, "verified_pairs": int(verified),
             "pairs": n_img * (n_img - 1) // 2}
+
+
+# --- a cheap screen before two-view verification (added by the match stage) -------------------
+
+
+def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
+                    max_error_px: float = 4.0, confidence: float = 0.999, max_trials: int = 10000,
+                    seed: int = 0, enough: int | None = None) -> int:
+    """Most RANSAC inliers of a fundamental matrix or a homography over putative matches.
+
+    The same LO-RANSAC estimators (7/8-point F, 4-point H) and options that
+    :func:`verify_two_view` runs inside COLMAP's two-view estimator, without its E estimate
+    (the 5-point solver, most of its cost) and model selection: an uncalibrated pair with
+    fewer F and H inliers than ``min_inliers`` cannot verify. About 10x cheaper than
+    :func:`verify_two_view` on a pair that fails.
+
+    Parameters
+    ----------
+    points_a, points_b : (Na, 2), (Nb, 2) float
+        Keypoint positions (placemine pixel convention).
+    matches : (M, 2) integer
+        Putative matches, rows into ``points_a`` and ``points_b``.
+    enough : int, optional
+        Stop after F when it already has this many inliers.
+
+    Returns
+    -------
+    int
+        ``max(F inliers, H inliers)`` (0 when neither estimate succeeds).
+    """
+    m = np.asarray(matches, np.int64).reshape(-1, 2)
+    if len(m) < 8:
+        return 0
+    ro = pycolmap.TwoViewGeometryOptions().ransac  # COLMAP's two-view RANSAC defaults
+    ro.max_error = float(max_error_px)
+    ro.confidence = float(confidence)
+    ro.max_num_trials = int(max_trials)
+    ro.min_num_trials = min(ro.min_num_trials, int(max_trials))
+    ro.random_seed = int(seed)
+    pa = np.asarray(points_a, np.float64)[m[:, 0], :2] + COLMAP_PX_OFFSET
+    pb = np.asarray(points_b, np.float64)[m[:, 1], :2] + COLMAP_PX_OFFSET
+    f = pycolmap.estimate_fundamental_matrix(pa, pb, ro)
+    best = int(f["num_inliers"]) if f else 0
+    if enough is not None and best >= enough:
+        return best
+    h = pycolmap.estimate_homography_matrix(pa, pb, ro)
+    return max(best, int(h["num_inliers"]) if h else 0)
+
+
+def registered_image_ids(rec: pycolmap.Reconstruction) -> np.ndarray:
+    """(R,) int64 sorted COLMAP image ids registered in a model (see :func:`write_database`)."""
+    return np.array(sorted(rec.reg_image_ids()), np.int64)

@@ -1,12 +1,18 @@
 """Descriptor matching and geometric verification of every candidate pair (`placemine match`).
 
 The core matches two images' SIFT descriptors (nearest neighbour with Lowe's ratio test and a
-mutual check) and verifies the putative matches with COLMAP's two-view estimator (F by
-8-point inside LO-RANSAC, E when both photos carry an EXIF focal length, H for planar scenes
-and pure rotations). :func:`run_match` runs it over the ``candidate_pairs`` of the index on
-all cores or a Dask cluster, committing every ``chunk_pairs`` pairs; pairs already in
-``matches`` or ``match_errors`` are skipped, so a rerun resumes.
-"""
+mutual check; by default through a per-image faiss inverted file, as COLMAP's CPU matcher
+searches approximately) and verifies the putative matches with COLMAP's two-view estimator
+(F by 8-point inside LO-RANSAC, E when both photos carry an EXIF focal length, H for planar
+scenes and pure rotations), after a cheap F/H screen that rejects most unrelated pairs and a
+RANSAC trial cap past which a pair can no longer verify. :func:`run_match` runs it over the
+``candidate_pairs`` of the index on all cores or a Dask cluster, committing every
+``chunk_pairs`` pairs; pairs already in ``matches`` or ``match_errors`` are skipped, so a
+rerun resumes.
+
+Cost per pair against the previous brute-force-both-ways matcher, same 200 real candidate
+pairs (``bench/sfm_match_speed.py``): nearest neighbours ~3x cheaper, verification ~1.7x,
+the pair ~2x (2.3x for pairs of two large photos), with more pairs verified."""
 
 from __future__ import annotations
 
@@ -22,6 +28,13 @@ from sfm import colmap, schema
 from sfm.colmap import CameraSpec
 from sfm.inputs import read_candidate_pairs, read_features, read_image_table
 
+NN_METHODS = ("ivf", "exact")
+# COLMAP's RANSAC defaults (TwoViewGeometryOptions): the confidence and the safety factor its
+# adaptive stopping rule multiplies the trial count by, and the trial floor.
+RANSAC_CONFIDENCE = 0.999
+RANSAC_TRIALS_MULTIPLIER = 3.0
+RANSAC_MIN_TRIALS = 100
+
 
 @dataclass(frozen=True)
 class MatchConfig:
@@ -36,6 +49,19 @@ class MatchConfig:
         Keep a match only if each feature is the other's nearest neighbour.
     root_sift : bool
         Compare RootSIFT (Hellinger) instead of raw SIFT: more correct matches at one ratio.
+    nn : {'ivf', 'exact'}
+        Nearest-neighbour search. ``'exact'``: brute force (faiss, one GEMM per pair).
+        ``'ivf'``: an inverted file (faiss ``IndexIVFFlat``) over each image's descriptors,
+        built once per image and reused by its pairs, probing ``ivf_nprobe`` of its lists --
+        approximate, as COLMAP's CPU matcher (faiss since 3.12; FLANN kd-trees before, and
+        Photo Tourism's ANN kd-tree). Its cost per pair grows with Na + Nb, not Na x Nb:
+        ~4x cheaper than exact at 4k features per image, with >= 99 % of the exact matches
+        (``bench/sfm_match_speed.json``). The mutual check is exact either way.
+    ivf_points_per_list : int
+        Descriptors per inverted list (an image of N features gets N / this many lists).
+    ivf_nprobe : int
+        Lists visited per query (images with at most ``2 * ivf_nprobe`` lists are searched
+        exactly).
     min_inliers : int
         A pair is verified when its model has at least this many RANSAC inliers (Photo
         Tourism and COLMAP use 15-16).
@@ -44,20 +70,41 @@ class MatchConfig:
         COLMAP's default 4 px suits full-resolution SIFT).
     max_trials : int
         RANSAC iteration cap.
+    adaptive_trials : bool
+        Also cap a pair's RANSAC trials at what COLMAP's own stopping rule would run once a
+        model with ``min_inliers`` inliers is found (see :func:`ransac_trial_cap`): a pair of
+        few putative matches stops as soon as it can no longer verify.
+    screen : bool
+        Before COLMAP's two-view estimator, run only its F and H RANSACs
+        (:func:`sfm.colmap.screen_two_view`, ~10x cheaper) and reject the pair when neither
+        reaches ``min_inliers`` inliers -- COLMAP's own rejection rule for an uncalibrated
+        pair. Most candidate pairs fail verification (79 % at 226 real photos) and each
+        failure used to cost the full estimator (E, F and H to ``max_trials``).
+    screen_margin_calibrated : int
+        When both photos have a focal prior COLMAP also fits E (5-point samples find a
+        low-inlier-ratio model sooner than F's 7-point ones), so such a pair is screened out
+        only below ``min_inliers - screen_margin_calibrated`` F/H inliers.
     chunk_pairs : int
         Pairs per committed chunk.
     group_pairs : int
-        Pairs per worker task (they share one transfer of their images' features).
+        Pairs per worker task (they share one transfer of their images' features and the
+        first image's nearest-neighbour index).
     seed : int
-        RANSAC seed (same config + same data = same matches).
+        RANSAC and k-means seed (same config + same data = same matches).
     """
 
     ratio: float = 0.8
     mutual: bool = True
     root_sift: bool = True
+    nn: str = "ivf"
+    ivf_points_per_list: int = 64
+    ivf_nprobe: int = 8
     min_inliers: int = 15
     max_error_px: float = 4.0
     max_trials: int = 10000
+    adaptive_trials: bool = True
+    screen: bool = True
+    screen_margin_calibrated: int = 2
     chunk_pairs: int = 256
     group_pairs: int = 16
     seed: int = 0
@@ -65,8 +112,14 @@ class MatchConfig:
     def __post_init__(self):
         if not 0 < self.ratio <= 1:
             raise ValueError("ratio must be in (0, 1]")
+        if self.nn not in NN_METHODS:
+            raise ValueError(f"unknown nn method {self.nn!r}; choose one of {', '.join(NN_METHODS)}")
+        if self.ivf_points_per_list < 1 or self.ivf_nprobe < 1:
+            raise ValueError("ivf_points_per_list and ivf_nprobe must be positive")
         if self.min_inliers < 5:
             raise ValueError("min_inliers must be at least 5 (the 5-point solver's sample)")
+        if self.max_trials < RANSAC_MIN_TRIALS:
+            raise ValueError(f"max_trials must be at least {RANSAC_MIN_TRIALS} (COLMAP's minimum)")
         if self.chunk_pairs < 1 or self.group_pairs < 1:
             raise ValueError("chunk_pairs and group_pairs must be positive")
 
@@ -83,8 +136,80 @@ def _prepare(desc: np.ndarray, root_sift: bool) -> np.ndarray:
     return np.ascontiguousarray(d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12))
 
 
+class DescriptorIndex:
+    """Two-nearest-neighbour search over one image's prepared descriptors.
+
+    Built once per image and queried by every pair that image is the first of.
+
+    Parameters
+    ----------
+    x : (N, 128) float32
+        Unit-norm descriptors (from :func:`_prepare`).
+    nn : {'ivf', 'exact'}
+    points_per_list, nprobe, seed
+        Inverted-file settings (see :class:`MatchConfig`).
+    """
+
+    def __init__(self, x: np.ndarray, nn: str = "exact", points_per_list: int = 64, nprobe: int = 8,
+                 seed: int = 0):
+        import faiss
+
+        self.x = np.ascontiguousarray(x, np.float32)
+        self._ivf = None
+        n_lists = len(self.x) // points_per_list
+        # Few lists: probing `nprobe` of them is most of the image anyway; search exactly.
+        if nn == "ivf" and n_lists > 2 * nprobe:
+            quantizer = faiss.IndexFlatL2(self.x.shape[1])
+            ivf = faiss.IndexIVFFlat(quantizer, self.x.shape[1], n_lists, faiss.METRIC_L2)
+            ivf.cp.niter = 10
+            ivf.cp.seed = int(seed)
+            ivf.cp.min_points_per_centroid = 1  # no warnings: lists are small by design
+            ivf.train(self.x)
+            ivf.add(self.x)
+            ivf.nprobe = int(nprobe)
+            self._ivf = (ivf, quantizer)  # the quantizer must outlive the index
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def search2(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Squared L2 distances (M, 2) float32 and indexes (M, 2) int64 (-1: none) of the
+        two nearest descriptors of each query row."""
+        import faiss
+
+        if self._ivf is not None:
+            return self._ivf[0].search(q, 2)
+        return faiss.knn(q, self.x, 2)
+
+
+def _match_indexed(index_a: DescriptorIndex, xb: np.ndarray, ratio: float, mutual: bool) -> np.ndarray:
+    """Matches ``(ia, ib)`` of query descriptors ``xb`` against ``index_a``.
+
+    The ratio test is on the query side (``b``'s two nearest in ``a``); the mutual check is
+    exact: ``a``'s matched descriptors against all of ``b`` in one small GEMM (the
+    candidates are a few percent of ``a``), so an approximate index can only lose matches
+    or add ones that are still mutual nearest neighbours.
+    """
+    if len(index_a) < 2 or len(xb) < 2:
+        return np.zeros((0, 2), np.int64)
+    d2, nn = index_a.search2(xb)
+    d = np.sqrt(np.maximum(d2, 0))
+    keep = (nn[:, 1] >= 0) & (d[:, 0] < ratio * d[:, 1])
+    ib = np.nonzero(keep)[0]
+    ia = nn[ib, 0].astype(np.int64)
+    if mutual and len(ib):
+        # nearest = argmax(2 a.b - |b|^2) (|a|^2 is constant per row); in blocks to bound memory
+        nb2 = np.einsum("ij,ij->i", xb, xb)
+        back = np.concatenate([(2 * (index_a.x[ia[s:s + 1024]] @ xb.T) - nb2).argmax(axis=1)
+                               for s in range(0, len(ia), 1024)])
+        ok = back == ib
+        ia, ib = ia[ok], ib[ok]
+    order = np.lexsort((ib, ia))
+    return np.stack([ia[order], ib[order]], axis=1).astype(np.int64)
+
+
 def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8,
-                      mutual: bool = True, root_sift: bool = True) -> np.ndarray:
+                      mutual: bool = True, root_sift: bool = True, nn: str = "exact") -> np.ndarray:
     """Nearest-neighbour matches passing the ratio test (and the mutual check).
 
     Parameters
@@ -92,11 +217,14 @@ def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8
     desc_a : (Na, 128) uint8 or float
     desc_b : (Nb, 128) uint8 or float
     ratio : float
-        Keep ``a -> b`` when ``d1 < ratio * d2`` (Euclidean distances of the two nearest).
+        Keep ``a -> b`` when ``d1 < ratio * d2`` (Euclidean distances of ``a``'s two
+        nearest in ``b``).
     mutual : bool
         Also require ``b``'s nearest neighbour in ``a`` to be ``a``.
     root_sift : bool
         Compare RootSIFT vectors (else L2-normalised SIFT).
+    nn : {'exact', 'ivf'}
+        Search method (see :class:`MatchConfig`).
 
     Returns
     -------
@@ -105,30 +233,46 @@ def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8
     """
     if len(desc_a) < 2 or len(desc_b) < 2:
         return np.zeros((0, 2), np.int64)
-    return _match_prepared(_prepare(desc_a, root_sift), _prepare(desc_b, root_sift), ratio, mutual)
+    if nn not in NN_METHODS:
+        raise ValueError(f"unknown nn method {nn!r}")
+    m = _match_indexed(DescriptorIndex(_prepare(desc_b, root_sift), nn), _prepare(desc_a, root_sift),
+                       ratio, mutual)[:, ::-1]
+    return np.ascontiguousarray(m[np.lexsort((m[:, 1], m[:, 0]))])
 
 
-def _match_prepared(xa: np.ndarray, xb: np.ndarray, ratio: float, mutual: bool) -> np.ndarray:
-    """:func:`match_descriptors` on vectors already through :func:`_prepare` (float32)."""
-    import faiss
+def ransac_trial_cap(n_putative: int, min_inliers: int, max_trials: int,
+                     confidence: float = RANSAC_CONFIDENCE,
+                     multiplier: float = RANSAC_TRIALS_MULTIPLIER, sample_size: int = 7) -> int:
+    """RANSAC trials after which a pair can no longer verify (with COLMAP's own confidence).
 
-    if len(xa) < 2 or len(xb) < 2:
-        return np.zeros((0, 2), np.int64)
-    d_ab, i_ab = faiss.knn(xa, xb, 2)  # squared L2
-    d_ab = np.sqrt(np.maximum(d_ab, 0))
-    keep = d_ab[:, 0] < ratio * d_ab[:, 1]
-    ia = np.nonzero(keep)[0]
-    ib = i_ab[ia, 0]
-    if mutual and len(ia):
-        _, i_ba = faiss.knn(xb, xa, 1)
-        ok = i_ba[ib, 0] == ia
-        ia, ib = ia[ok], ib[ok]
-    return np.stack([ia, ib], axis=1).astype(np.int64)
+    COLMAP stops RANSAC once ``multiplier * log(1 - confidence) / log(1 - w**s)`` trials
+    have run, ``w`` being the best model's inlier ratio and ``s`` the sample size. A model
+    good enough to verify has ``w >= min_inliers / n_putative``, so after that many trials
+    (with ``s = 7``, the largest sample of the F / E / H solvers COLMAP runs) either such a
+    model was found -- and COLMAP had stopped by then anyway, giving the very same result --
+    or none exists with probability ``(1 - confidence) ** multiplier`` (1e-9). Pairs of
+    few putative matches (the unrelated pairs retrieval proposes) stop early instead of
+    running ``max_trials``.
+
+    Returns
+    -------
+    int
+        Between ``min(100, max_trials)`` (COLMAP's floor) and ``max_trials``.
+    """
+    if n_putative <= 0:
+        return int(max_trials)
+    w = min(1.0, min_inliers / n_putative)
+    p = w ** sample_size
+    if p >= 1.0:
+        trials = RANSAC_MIN_TRIALS
+    else:
+        trials = int(np.ceil(multiplier * np.log(1.0 - confidence) / np.log1p(-p)))
+    return int(min(max_trials, max(RANSAC_MIN_TRIALS, trials)))
 
 
 def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: np.ndarray,
                cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
-    """Match and verify one image pair.
+    """Match and verify one image pair (as :func:`run_match` does).
 
     Parameters
     ----------
@@ -143,8 +287,17 @@ def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: n
         ``inliers`` (K, 2) uint32, ``geometry`` (3, 3) or None, ``cam_b_from_a`` (7,) or None,
         ``tri_angle_deg``.
     """
-    return _verify(kp_a, kp_b, match_descriptors(desc_a, desc_b, cfg.ratio, cfg.mutual, cfg.root_sift),
-                   cam_a, cam_b, cfg)
+    return _match_verify(_index(desc_a, cfg), _prepare(desc_b, cfg.root_sift), kp_a, kp_b, cam_a, cam_b, cfg)
+
+
+def _index(desc: np.ndarray, cfg: MatchConfig) -> DescriptorIndex:
+    return DescriptorIndex(_prepare(desc, cfg.root_sift), cfg.nn, cfg.ivf_points_per_list,
+                           cfg.ivf_nprobe, cfg.seed)
+
+
+def _match_verify(index_a, xb, kp_a, kp_b, cam_a, cam_b, cfg) -> dict:
+    # b queries a's index: in run_match a pair's first image repeats across its group.
+    return _verify(kp_a, kp_b, _match_indexed(index_a, xb, cfg.ratio, cfg.mutual), cam_a, cam_b, cfg)
 
 
 def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
@@ -153,9 +306,21 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
            "cam_b_from_a": None, "tri_angle_deg": None}
     if len(putative) < cfg.min_inliers:
         return out
+    trials = (ransac_trial_cap(len(putative), cfg.min_inliers, cfg.max_trials) if cfg.adaptive_trials
+              else cfg.max_trials)
+    if cfg.screen:
+        calibrated = all(c.focal_px is not None and np.isfinite(c.focal_px) and c.focal_px > 0
+                         for c in (cam_a, cam_b))
+        need = cfg.min_inliers - (cfg.screen_margin_calibrated if calibrated else 0)
+        best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
+                                      confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
+                                      enough=need)
+        if best < need:
+            out["config"] = "DEGENERATE"  # COLMAP's name for "no model with enough inliers"
+            return out
     tv = colmap.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
                                 min_inliers=cfg.min_inliers, max_error_px=cfg.max_error_px,
-                                max_trials=cfg.max_trials, seed=cfg.seed)
+                                confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed)
     out.update(tv)
     out["n_inliers"] = len(tv["inliers"])
     out["verified"] = tv["model"] != "none" and out["n_inliers"] >= cfg.min_inliers
@@ -164,29 +329,48 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
     return out
 
 
+def _limit_faiss_threads() -> None:
+    # In a pool worker, one thread: the workers already use every core, and faiss' OpenMP
+    # threads would only contend with them (the executor sets OMP_NUM_THREADS, but faiss may
+    # have been imported before that took effect).
+    import multiprocessing
+
+    if multiprocessing.parent_process() is not None:
+        import faiss
+
+        faiss.omp_set_num_threads(1)
+
+
 def _match_group_task(item: tuple) -> list[tuple[int, int, dict | str]]:
     """Executor task: ``(pairs (G, 2), {image_id: (kp, desc)}, {image_id: CameraSpec}, cfg)``.
 
-    A group of pairs travels with the features of its images once, and each image's
-    descriptors are normalised once; an error in one pair is that pair's, not the group's.
+    A group of pairs travels with the features of its images once; each image's descriptors
+    are normalised once and each first image's index is built once (pairs come sorted by
+    their first image); an error in one pair is that pair's, not the group's.
 
     Returns
     -------
     list of (image_id_a, image_id_b, match_pair result dict or error str)
     """
     pairs, feats, cams, cfg = item
+    _limit_faiss_threads()
     prepared: dict[int, np.ndarray] = {}
+    indexes: dict[int, DescriptorIndex] = {}
 
     def prep(i):
         if i not in prepared:
             prepared[i] = _prepare(feats[i][1], cfg.root_sift)
         return prepared[i]
 
+    def index(i):
+        if i not in indexes:
+            indexes[i] = DescriptorIndex(prep(i), cfg.nn, cfg.ivf_points_per_list, cfg.ivf_nprobe, cfg.seed)
+        return indexes[i]
+
     out = []
     for a, b in pairs:
         try:
-            putative = _match_prepared(prep(a), prep(b), cfg.ratio, cfg.mutual)
-            out.append((a, b, _verify(feats[a][0], feats[b][0], putative, cams[a], cams[b], cfg)))
+            out.append((a, b, _match_verify(index(a), prep(b), feats[a][0], feats[b][0], cams[a], cams[b], cfg)))
         except Exception as e:  # noqa: BLE001 - one bad pair must not stop its group
             out.append((a, b, (str(e).splitlines() or [type(e).__name__])[0]))
     return out
@@ -285,73 +469,70 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
             store.con.execute("DELETE FROM match_errors")
     n_cand = store.count("candidate_pairs")
     todo = _todo_pairs(store)
-    run = store.start_run("match", cfg)
-    counts = {"candidate_pairs": n_cand, "pairs": 0, "verified": 0, "errors": 0,
-              "skipped": n_cand - len(todo)}
     specs = camera_specs(read_image_table(store))
     ex = Executor(workers=workers, dask_address=dask_address)
-    bar = None
-    if progress and len(todo):
-        from tqdm import tqdm
+    with store.run("match", cfg) as run:
+        counts = run.counts
+        counts.update({"candidate_pairs": n_cand, "pairs": 0, "verified": 0, "errors": 0,
+                       "skipped": n_cand - len(todo)})
+        bar = None
+        if progress and len(todo):
+            from tqdm import tqdm
 
-        bar = tqdm(total=len(todo), desc="match", unit="pair")
-    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    rows: list = []
-    errors: list = []
+            bar = tqdm(total=len(todo), desc="match", unit="pair")
+        cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        rows: list = []
+        errors: list = []
 
-    def tasks():
-        # One generator over every chunk feeds one process pool (a pool per chunk paid the
-        # workers' start-up, imports included, every chunk: most of the stage's time at 500
-        # photos). Groups of pairs carry their images' features once.
-        nonlocal cache
-        for chunk in chunked(todo, cfg.chunk_pairs):
-            need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
-            cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
-            cache.update(read_features(store, [i for i in need if i not in cache]))
-            group = []
-            for a, b in chunk.tolist():
-                if a not in cache or b not in cache or a not in specs or b not in specs:
-                    errors.append((a, b, "no features for one of the images"))
-                    continue
-                group.append((a, b))
-                if len(group) == cfg.group_pairs:
+        def tasks():
+            # One generator over every chunk feeds one process pool (a pool per chunk paid the
+            # workers' start-up, imports included, every chunk: most of the stage's time at 500
+            # photos). Groups of pairs carry their images' features once.
+            nonlocal cache
+            for chunk in chunked(todo, cfg.chunk_pairs):
+                need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
+                cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
+                cache.update(read_features(store, [i for i in need if i not in cache]))
+                group = []
+                for a, b in chunk.tolist():
+                    if a not in cache or b not in cache or a not in specs or b not in specs:
+                        errors.append((a, b, "no features for one of the images"))
+                        continue
+                    group.append((a, b))
+                    if len(group) == cfg.group_pairs:
+                        yield _group_item(group, cache, specs, cfg)
+                        group = []
+                if group:
                     yield _group_item(group, cache, specs, cfg)
-                    group = []
-            if group:
-                yield _group_item(group, cache, specs, cfg)
 
-    def flush():
-        _write_chunk(store, rows, errors, run.run_id)
-        counts["pairs"] += len(rows) + len(errors)
-        counts["verified"] += sum(1 for r in rows if r[2]["verified"])
-        counts["errors"] += len(errors)
-        if bar is not None:
-            bar.update(len(rows) + len(errors))
-        rows.clear()
-        errors.clear()
+        def flush():
+            _write_chunk(store, rows, errors, run.run_id)
+            counts["pairs"] += len(rows) + len(errors)
+            counts["verified"] += sum(1 for r in rows if r[2]["verified"])
+            counts["errors"] += len(errors)
+            if bar is not None:
+                bar.update(len(rows) + len(errors))
+            rows.clear()
+            errors.clear()
 
-    try:
-        for item, res in ex.map(_match_group_task, tasks()):
-            if isinstance(res, TaskError):
-                errors.extend((a, b, res.message) for a, b in item[0])
-            else:
-                for a, b, r in res:
-                    if isinstance(r, str):
-                        errors.append((a, b, r))
-                    else:
-                        rows.append((a, b, r))
-            if len(rows) + len(errors) >= cfg.chunk_pairs:
-                flush()
-        flush()
-    except BaseException:
-        store.finish_run(run, status="failed", **counts)
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    counts["seconds"] = round(time.perf_counter() - t0, 3)
-    store.finish_run(run, **counts)
-    return counts
+        try:
+            for item, res in ex.map(_match_group_task, tasks()):
+                if isinstance(res, TaskError):
+                    errors.extend((a, b, res.message) for a, b in item[0])
+                else:
+                    for a, b, r in res:
+                        if isinstance(r, str):
+                            errors.append((a, b, r))
+                        else:
+                            rows.append((a, b, r))
+                if len(rows) + len(errors) >= cfg.chunk_pairs:
+                    flush()
+            flush()
+        finally:
+            if bar is not None:
+                bar.close()
+        counts["seconds"] = round(time.perf_counter() - t0, 3)
+    return dict(counts)
 
 
 # --- readers -----------------------------------------------------------------------------------

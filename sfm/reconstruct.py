@@ -50,6 +50,14 @@ class ReconstructConfig:
         Inliers the initial pair needs (COLMAP: 100; lowered so small places start).
     abs_pose_min_num_inliers : int
         2D-3D inliers to register a further photo (COLMAP: 30).
+    relax_init : bool
+        When the incremental mapper leaves photos of a component unregistered, map it again
+        with relaxed checks on the initial pair (any forward motion, 8 instead of 16 degrees
+        of triangulation angle) and keep the run that registers more photos. COLMAP's own
+        relaxation only starts when no model at all came out; its forward-motion check
+        (``init_max_forward_motion`` 0.95) rejects every initial pair of a walk along a
+        street: Lund (29 photos, exhaustive pairs) registered 2 photos at COLMAP's checks and
+        all 29 relaxed, piazza_san_marco (5 Internet photos) 3 and 5.
     color_max_size : int
         Photos are decoded at this longer side to sample point colours.
     camera_sharing : {'auto', 'per-image', 'single'}
@@ -68,6 +76,7 @@ class ReconstructConfig:
     mapper: str = "incremental"
     init_min_num_inliers: int = 50
     abs_pose_min_num_inliers: int = 20
+    relax_init: bool = True
     color_max_size: int = 1024
     camera_sharing: str = "auto"
     seed: int = 0
@@ -172,6 +181,14 @@ def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.nd
     return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 
 
+def _coverage(models: list) -> tuple[int, int]:
+    """(photos in the largest model, photos registered in any) of a mapper's models."""
+    ids = [colmap.registered_image_ids(rec) for rec in models]
+    if not ids:
+        return (0, 0)
+    return (max(len(i) for i in ids), len(np.unique(np.concatenate(ids))))
+
+
 def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
                           pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
                           files: list[str] | None = None, num_threads: int = -1,
@@ -200,11 +217,16 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
     with tempfile.TemporaryDirectory(prefix="placemine-sfm-") as tmp:
         db_path = os.path.join(tmp, "database.db")
         c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups)
-        models = colmap.run_mapper(
-            db_path, tmp, mapper=cfg.mapper, min_model_size=cfg.min_component_images,
-            min_num_matches=cfg.min_edge_inliers, seed=cfg.seed, num_threads=num_threads,
-            init_min_num_inliers=cfg.init_min_num_inliers,
-            abs_pose_min_num_inliers=cfg.abs_pose_min_num_inliers)
+        kw = dict(mapper=cfg.mapper, min_model_size=cfg.min_component_images,
+                  min_num_matches=cfg.min_edge_inliers, seed=cfg.seed, num_threads=num_threads,
+                  init_min_num_inliers=cfg.init_min_num_inliers,
+                  abs_pose_min_num_inliers=cfg.abs_pose_min_num_inliers)
+        models = colmap.run_mapper(db_path, tmp, **kw)
+        if cfg.relax_init and cfg.mapper == "incremental" and _coverage(models)[1] < len(names):
+            relaxed = colmap.run_mapper(db_path, tmp, init_max_forward_motion=1.0,
+                                        init_min_tri_angle_deg=8.0, out_name="relaxed", **kw)
+            if _coverage(relaxed) > _coverage(models):
+                models = relaxed
         out = []
         for rec in models:
             arr = colmap.reconstruction_arrays(rec, c2p)
@@ -402,10 +424,10 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
     """
     schema.ensure(store)
     t0 = time.perf_counter()
-    run = store.start_run("reconstruct", cfg)
-    counts = {"components": 0, "places": 0, "models": 0, "registered": 0, "points3d": 0,
-              "geo_registered": 0, "failed": 0, "skipped_done": 0}
-    try:
+    with store.run("reconstruct", cfg) as run:
+        counts = run.counts
+        counts.update({"components": 0, "places": 0, "models": 0, "registered": 0, "points3d": 0,
+                       "geo_registered": 0, "failed": 0, "skipped_done": 0})
         images = read_image_table(store)
         edges = _edges(store, cfg)
         g = image_graph(images["image_id"], edges["image_id_a"], edges["image_id_b"], edges["n_inliers"])
@@ -452,24 +474,22 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), desc="reconstruct", unit="place")
-        for item, res in ex.map(_reconstruct_task, items()):
-            c = item["component_id"]
-            if isinstance(res, TaskError):
-                counts["failed"] += 1
-                store.con.execute("UPDATE components SET status = ? WHERE component_id = ?",
-                                  [f"failed: {res.message}"[:500], c])
-            else:
-                got = _write_models(store, c, res["models"], item["image_ids"], images, cfg,
-                                    run.run_id, res["seconds"])
-                for k in ("models", "registered", "points3d", "geo_registered"):
-                    counts[k] += got[k]
+        try:
+            for item, res in ex.map(_reconstruct_task, items()):
+                c = item["component_id"]
+                if isinstance(res, TaskError):
+                    counts["failed"] += 1
+                    store.con.execute("UPDATE components SET status = ? WHERE component_id = ?",
+                                      [f"failed: {res.message}"[:500], c])
+                else:
+                    got = _write_models(store, c, res["models"], item["image_ids"], images, cfg,
+                                        run.run_id, res["seconds"])
+                    for k in ("models", "registered", "points3d", "geo_registered"):
+                        counts[k] += got[k]
+                if bar is not None:
+                    bar.update(1)
+        finally:
             if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
-    except BaseException:
-        store.finish_run(run, status="failed", **counts)
-        raise
-    counts["seconds"] = round(time.perf_counter() - t0, 3)
-    store.finish_run(run, **counts)
-    return counts
+                bar.close()
+        counts["seconds"] = round(time.perf_counter() - t0, 3)
+    return dict(counts)

@@ -112,7 +112,8 @@ def stats_cmd(db_path, show_errors, as_json):
               help="Photos retrieved by TF-IDF.")
 @click.option("--verify", "verify_top", type=click.IntRange(0, 1000), default=10, show_default=True,
               help="Retrieved photos checked geometrically.")
-@click.option("--min-inliers", type=click.IntRange(4, 10000), default=15, show_default=True)
+@click.option("--min-inliers", type=click.IntRange(4, 10000), default=20, show_default=True,
+              help="RANSAC inliers for a photo to count as showing the query's place.")
 @click.option("--no-geolocate", is_flag=True, help="Skip scene-descriptor kNN geolocation.")
 @json_option
 def query_cmd(photo, db_path, k, verify_top, min_inliers, no_geolocate, as_json):

@@ -91,6 +91,39 @@ def test_extract_sift_shapes_and_limit(extractor):
     assert 20 < len(kp) <= 200
 
 
+def _blobs(centres, h=200, w=240, sigma_px=4.0) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    img = np.full((h, w), 40.0)
+    for cx, cy in centres:
+        img += 180 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * sigma_px ** 2))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("extractor", ["opencv-sift", "pycolmap-sift"])
+def test_keypoints_sit_on_blob_centres(extractor):
+    # pixel centres at integers: a blob drawn around (x, y) is found at (x, y), whichever
+    # extractor ran (OpenCV's default upsampling would put it 0.25 px right and down)
+    centres = [(60.3, 50.6), (150.0, 120.0), (100.7, 160.2)]
+    kp, _ = extract_sift(_blobs(centres), 100, extractor)
+    for cx, cy in centres:
+        d = np.hypot(kp[:, 0] - cx, kp[:, 1] - cy)
+        assert d.min() < 0.06, (extractor, cx, cy, d.min())
+
+
+def test_opencv_upsampling_bias_is_what_precise_upscale_removes():
+    centres = [(60.3, 50.6), (150.0, 120.0), (100.7, 160.2)]
+    kp, _ = extract_sift(_blobs(centres), 100, "opencv-sift", precise_upscale=False)
+    off = np.array([kp[np.argmin(np.hypot(kp[:, 0] - cx, kp[:, 1] - cy)), :2] - (cx, cy) for cx, cy in centres])
+    assert np.all((off > 0.15) & (off < 0.35))
+
+
+def test_lower_contrast_threshold_keeps_more_keypoints():
+    img = (_texture(2).astype(np.float32) * 0.25 + 96).astype(np.uint8)  # a faint texture
+    n_cv, _ = extract_sift(img, 5000, "opencv-sift", contrast_threshold=0.04)
+    n_colmap, _ = extract_sift(img, 5000, "opencv-sift", contrast_threshold=0.02)
+    assert len(n_colmap) > 1.3 * len(n_cv)
+
+
 def test_downscaled_keypoints_land_in_full_resolution_frame(tmp_path):
     img = _texture(3, 800, 600)
     p = tmp_path / "big.png"
@@ -156,3 +189,18 @@ def test_config_validation():
         ExtractConfig(extractor="surf")
     with pytest.raises(ValueError):
         ExtractConfig(max_features=0)
+    with pytest.raises(ValueError):
+        ExtractConfig(contrast_threshold=0)
+
+
+def test_failed_extract_is_recorded_as_failed(photo_store, monkeypatch):
+    import index.features as features
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(features, "_write_chunk", boom)
+    with pytest.raises(RuntimeError):
+        run_extract(photo_store, ExtractConfig(max_features=100), workers=1, progress=False)
+    run = photo_store.query_df("SELECT status FROM runs WHERE stage = 'extract'")
+    assert list(run["status"]) == ["failed"]

@@ -79,3 +79,102 @@ def test_group_task_matches_like_match_pair_and_isolates_a_bad_pair():
     assert out[0][2]["verified"] and np.array_equal(out[0][2]["inliers"], one["inliers"])
     # the bad pair yields either an error string or an unverified result, never a crash
     assert isinstance(out[1][2], str) or not out[1][2]["verified"]
+
+
+# --- the nearest-neighbour methods against a brute-force numpy reference ------------------------
+
+
+def _reference_matches(a, b, ratio=0.8, mutual=True):
+    """Brute force in numpy: a's two nearest in b (ratio test), b's nearest in a (mutual)."""
+    from index.features import rootsift
+
+    xa, xb = rootsift(a).astype(np.float64), rootsift(b).astype(np.float64)
+    d = np.sqrt(np.maximum((xa ** 2).sum(1)[:, None] + (xb ** 2).sum(1)[None] - 2 * xa @ xb.T, 0))
+    order = np.argsort(d, axis=1)
+    d1, d2 = d[np.arange(len(a)), order[:, 0]], d[np.arange(len(a)), order[:, 1]]
+    ia = np.nonzero(d1 < ratio * d2)[0]
+    ib = order[ia, 0]
+    if mutual:
+        ok = d.argmin(axis=0)[ib] == ia
+        ia, ib = ia[ok], ib[ok]
+    return {(int(i), int(j)) for i, j in zip(ia, ib, strict=True)}
+
+
+def _descriptor_pair(n_a, n_b, n_shared, seed):
+    """SIFT-like uint8 descriptors; ``n_shared`` of b are noisy copies of a's (true matches)."""
+    rng = np.random.default_rng(seed)
+    a = rng.gamma(0.6, 20, (n_a, 128)).clip(0, 255).astype(np.uint8)
+    b = rng.gamma(0.6, 20, (n_b, 128)).clip(0, 255).astype(np.uint8)
+    src = rng.choice(n_a, n_shared, replace=False)
+    b[:n_shared] = np.clip(a[src].astype(int) + rng.integers(-8, 9, (n_shared, 128)), 0, 255)
+    return a, b
+
+
+def test_exact_nn_equals_brute_force_reference():
+    for seed, (n_a, n_b, shared) in enumerate([(300, 250, 120), (40, 500, 30), (700, 90, 60)]):
+        a, b = _descriptor_pair(n_a, n_b, shared, seed)
+        for mutual in (True, False):
+            got = {tuple(r) for r in match_descriptors(a, b, mutual=mutual, nn="exact").tolist()}
+            assert got == _reference_matches(a, b, mutual=mutual)
+        assert len(got) > 0.8 * shared  # the noisy copies are found
+
+
+def test_ivf_nn_finds_most_exact_matches_and_builds_lists():
+    from sfm.match import DescriptorIndex, _prepare
+
+    a, b = _descriptor_pair(3000, 2500, 800, 7)
+    ref = _reference_matches(a, b)
+    got = {tuple(r) for r in match_descriptors(a, b, nn="ivf").tolist()}
+    assert len(ref & got) >= 0.95 * len(ref)
+    # what it adds must still be mutual nearest neighbours passing the ratio test approximately:
+    # few, because the mutual check is exact
+    assert len(got - ref) <= 0.05 * len(ref)
+    # 2500 points / 64 per list: an inverted file really is used (not the exact fallback)
+    assert DescriptorIndex(_prepare(b, True), "ivf")._ivf is not None
+    assert DescriptorIndex(_prepare(b[:500], True), "ivf")._ivf is None  # too few lists: exact
+
+
+def test_unknown_nn_method_is_rejected():
+    import pytest
+
+    with pytest.raises(ValueError, match="nn"):
+        MatchConfig(nn="kdtree")
+
+
+def test_ransac_trial_cap_follows_colmaps_stopping_rule():
+    from sfm.match import ransac_trial_cap
+
+    # 15 inliers of 20 putatives: 0.75^7 = 0.1335 -> 3 * log(0.001) / log(1 - 0.1335) = 144.6
+    assert ransac_trial_cap(20, 15, 10000) == 145
+    assert ransac_trial_cap(15, 15, 10000) == 100  # every putative an inlier: COLMAP's floor
+    assert ransac_trial_cap(200, 15, 10000) == 10000  # low ratio: the configured cap
+    caps = [ransac_trial_cap(n, 15, 10000) for n in range(15, 80)]
+    assert caps == sorted(caps)  # more putatives, more trials
+
+
+def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrelated(monkeypatch):
+    a = _texture()
+    h_true = np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]])
+    b = cv2.warpPerspective(a, h_true, (a.shape[1], a.shape[0]))
+    (kp_a, d_a), (kp_b, d_b) = _sift(a), _sift(b)
+    cam = CameraSpec(480, 360)
+    n_inl = {}
+    for nn in ("exact", "ivf"):
+        for screen in (True, False):
+            res = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(nn=nn, screen=screen))
+            assert res["verified"] and res["model"] == "H"
+            n_inl[nn, screen] = len(res["inliers"])
+    assert min(n_inl.values()) >= 50
+    assert n_inl["exact", True] == n_inl["exact", False]  # the screen never changes a verified pair
+    # unrelated textures (42 putatives pass the ratio test by chance; F and H reach 14
+    # inliers at most): screened out without COLMAP's full estimator
+    kp_c, d_c = _sift(_texture(seed=1))
+    from sfm import colmap
+
+    def no_full_estimate(*args, **kw):
+        raise AssertionError("the screen should have rejected this pair")
+
+    monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
+    res = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
+    assert res["n_putative"] >= 15 and res["config"] == "DEGENERATE"
+    assert not res["verified"] and res["model"] == "none" and len(res["inliers"]) == 0

@@ -131,3 +131,64 @@ def test_match_is_resumable_and_reconstruct_skips_done(done_store):
     r = run_reconstruct(store, ReconstructConfig())
     assert r["skipped_done"] == 2 and r["models"] == 0
     assert store.count("reconstructions") == 2
+
+
+def _street(n_images=8, n_points=600, step_m=1.0, seed=0, f=600.0, w=640, h=480):
+    """Correspondences of a walk along a street: the camera moves along its viewing axis."""
+    rng = np.random.default_rng(seed)
+    side = rng.choice([-1.0, 1.0], n_points)  # facades at x = +-4 m
+    xyz = np.stack([side * 4 + rng.normal(0, 0.2, n_points), rng.uniform(-1.5, 3, n_points),
+                    rng.uniform(3, 30, n_points)], axis=1)
+    kps, ids, centres = [], [], []
+    for k in range(n_images):
+        c = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), k * step_m])  # a hand-held walk
+        p = xyz - c
+        uv = f * p[:, :2] / p[:, 2:3] + [w / 2, h / 2]
+        vis = (p[:, 2] > 0.5) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        idx = np.nonzero(vis)[0]
+        kps.append((uv[idx] + rng.normal(0, 0.3, (len(idx), 2)) - 0.5).astype(np.float32))
+        ids.append(idx)
+        centres.append(c)
+    pairs = []
+    for i in range(n_images):
+        for j in range(i + 1, n_images):
+            _, ia, ib = np.intersect1d(ids[i], ids[j], return_indices=True)
+            pairs.append((i, j, np.stack([ia, ib], 1).astype(np.uint32), "CALIBRATED", "E", None))
+    return kps, pairs, np.array(centres)
+
+
+def test_forward_walk_needs_relaxed_initialisation(capfd):
+    from sfm.colmap import CameraSpec
+    from sfm.reconstruct import reconstruct_component
+
+    kps, pairs, gt = _street()
+    names = [f"s{i}.jpg" for i in range(len(kps))]
+    cams = [CameraSpec(640, 480, 600.0)] * len(kps)
+    strict = reconstruct_component(names, cams, kps, pairs, ReconstructConfig(relax_init=False), num_threads=1)
+    # COLMAP's forward-motion check rejects every initial pair (its own relaxation does not lift it)
+    assert sum(len(m["image_pos"]) for m in strict) < len(names)
+    models = reconstruct_component(names, cams, kps, pairs, ReconstructConfig(), num_threads=1)
+    assert len(models) == 1 and sorted(models[0]["image_pos"].tolist()) == list(range(len(names)))
+    c = models[0]["centres"]
+    s, r, t = colmap.sim3_from_points(c, gt[models[0]["image_pos"]])
+    assert np.abs(s * c @ r.T + t - gt[models[0]["image_pos"]]).max() < 0.05  # metres, 7 m walk
+    # neither the mapper nor the final bundle adjustment wrote log lines
+    out, err = capfd.readouterr()
+    assert "bundle_adjustment" not in out + err and "Elapsed time" not in out + err
+    assert "Failed to create" not in out + err
+
+
+def test_models_below_min_size_are_dropped():
+    import os
+    import tempfile
+
+    from sfm.colmap import CameraSpec
+
+    kps, pairs, _ = _street(n_images=4)
+    with tempfile.TemporaryDirectory() as tmp:
+        db = os.path.join(tmp, "database.db")
+        colmap.write_database(db, [f"s{i}.jpg" for i in range(4)], [CameraSpec(640, 480, 600.0)] * 4, kps,
+                              pairs)
+        kw = {"init_max_forward_motion": 1.0, "init_min_tri_angle_deg": 8.0, "num_threads": 1}
+        assert [r.num_reg_images() for r in colmap.run_mapper(db, tmp, min_model_size=3, **kw)] == [4]
+        assert colmap.run_mapper(db, tmp, min_model_size=5, out_name="big", **kw) == []
