@@ -1,19 +1,29 @@
-"""Vocabulary build speed vs retrieval quality on the real mixed collection (226 photos).
+"""Vocabulary + index build time vs retrieval quality on the real mixed collection (226 photos).
 
-Evaluates, in one run on the same stored features (``/tmp/placemine_bench/real.duckdb``, made
-by ``bench/retrieval_real.py``):
+For each configuration of ``--configs`` (names of ``CONFIGS``), in one run on the same stored
+features, it builds the vocabulary (``run_vocab``) and the bag-of-words index (``run_bow``:
+every descriptor assigned to its word, ``feature_words`` / ``postings`` / ``idf`` / norms
+written) and measures
 
-* ``stored``: the vocabulary already in the database (its build time read from ``runs``),
-  normally the old default (all 753k descriptors, 20 iterations);
-* each configuration of ``CONFIGS``: vocabulary build (``run_vocab``) + bag of words and
-  inverted file (``run_bow``) seconds, then mAP / P@5 / UKBench with tf-idf only and with the
-  spatial re-rank (``bench.retrieval_real.evaluate``);
+* the build split: descriptor sampling, k-means, reading features, word assignment, row
+  writes, idf + norms -- wall seconds, and CPU seconds of this process (all its threads:
+  ``time.process_time``), which depend much less on how busy the shared machine is; the 1-min
+  load average before and after;
+* mAP / P@5 / UKBench (of 4) with tf-idf only and with the spatial re-rank
+  (``bench.retrieval_real.evaluate``, every photo a query);
+* the ratio of vocabulary + index build wall seconds to the cached 2,478 s
+  ``pycolmap.VisualIndex.build`` anchor with default options (``bench/anchors.json``; its mAP
+  0.838 was measured on OTHER photos: 62 photos, 603k descriptors, 4,096 words) and to the
+  REDUCED-options VisualIndex run on these 226 photos (503 s, mAP 0.752).
 
-and the ratio of vocabulary + index build to the cached 2,478 s ``VisualIndex.build`` anchor
-(``bench/anchors.json``; that anchor's mAP 0.838 was measured on OTHER photos: 62 photos,
-603k descriptors, 4,096 words).
+The shared feature database (``/tmp/placemine_bench/real.duckdb``, made by
+``bench/retrieval_real.py``; built here if absent: ~1 min of extraction at 2 workers) is only
+read: the benchmark works on a copy (``--work-db``), since every configuration rewrites the
+vocabulary and the inverted file. mAP also depends on the retrieval code (``index/retrieval.py``)
+at the time of the run, so compare configurations of the same run.
 
-    .venv/bin/python bench/retrieval_vocab.py [--configs default,ppc32] [--skip-stored]
+    .venv/bin/python bench/retrieval_vocab.py                      # old_default,default
+    .venv/bin/python bench/retrieval_vocab.py --configs old_default,default,akm_ivf,default_seed1
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -31,16 +42,24 @@ from bench.retrieval_real import evaluate, fill_images  # noqa: E402
 from index.bow import run_bow  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
 from index.store import Store  # noqa: E402
-from index.vocab import VocabConfig, read_vocabulary, run_vocab  # noqa: E402
+from index.vocab import VocabConfig, Vocabulary, read_vocabulary, run_vocab, save_vocabulary  # noqa: E402
 
+# The previous default (before AKM): exact faiss k-means on every descriptor, 20 iterations,
+# exact (flat) assignment -- 287 s and mAP 0.812 in the earlier runs.
+OLD_DEFAULT = VocabConfig(points_per_word=256, n_iter=20, index_kind="flat", method="flat")
 CONFIGS = {
-    "old_default": VocabConfig(points_per_word=256, n_iter=20, index_kind="flat", method="flat"),
-    "flat64": VocabConfig(method="flat"),
-    "default": VocabConfig(),
-    "two_level_128": VocabConfig(points_per_word=128),
-    "ppc32": VocabConfig(points_per_word=32),
-    "hnsw": VocabConfig(index_kind="hnsw"),
-    "w4096": VocabConfig(n_words=4096),
+    "old_default": OLD_DEFAULT,
+    "default": VocabConfig(),  # AKM (IVF), every descriptor, 20 iterations, flat assignment
+    "default_seed1": VocabConfig(seed=1),
+    "default_seed2": VocabConfig(seed=2),
+    "old_default_seed1": VocabConfig(points_per_word=256, n_iter=20, index_kind="flat", method="flat", seed=1),
+    "akm_hnsw_all20_flat": VocabConfig(points_per_word=256, n_iter=20, method="akm", index_kind="flat"),
+    "akm_hnsw_all20_hnsw": VocabConfig(points_per_word=256, n_iter=20, method="akm", index_kind="hnsw"),
+    "akm_hnsw_all10_hnsw": VocabConfig(points_per_word=256, n_iter=10, method="akm", index_kind="hnsw"),
+    "akm_hnsw_64x20_hnsw": VocabConfig(points_per_word=64, n_iter=20, method="akm", index_kind="hnsw"),
+    "akm_ivf_all20_hnsw": VocabConfig(points_per_word=256, n_iter=20, method="akm", akm_index="ivf",
+                                      index_kind="hnsw"),
+    "two_level_64x10": VocabConfig(points_per_word=64, n_iter=10, method="two-level", index_kind="flat"),
 }
 
 
@@ -51,50 +70,102 @@ def quality(store: Store, labels: dict) -> dict:
     return out
 
 
+def ensure_features(db: Path) -> None:
+    """Extract the 226 photos' features into ``db`` if it holds none (as retrieval_real.py does)."""
+    from index.features import ExtractConfig, run_extract
+
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with Store(db) as store:
+        fill_images(store)
+        if store.count("features") < store.count("images"):
+            print("extracting features into", db, flush=True)
+            run_extract(store, ExtractConfig(), workers=2, progress=False)
+
+
+def build(store: Store, cfg: VocabConfig) -> dict:
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    v = run_vocab(store, cfg, progress=False)
+    t_vocab, c_vocab = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
+    b = run_bow(store, read_vocabulary(store))
+    t_bow, c_bow = time.perf_counter() - t0, time.process_time() - c0
+    row = {"config": repr(cfg), "n_words": v["n_words"], "n_train": v["n_train"], "method": v["method"],
+           "index_kind": v["index_kind"],
+           "vocab_seconds": round(t_vocab, 1), "vocab_sample_seconds": v["sample_seconds"],
+           "vocab_kmeans_seconds": v["fit_seconds"],
+           "bow_index_seconds": round(t_bow, 1),
+           "bow_split_seconds": {k: b[k] for k in ("read_seconds", "assign_seconds", "write_seconds",
+                                                   "idf_seconds")},
+           "vocab_plus_index_seconds": round(t_vocab + t_bow, 1),
+           "vocab_cpu_seconds": round(c_vocab, 1), "bow_index_cpu_seconds": round(c_bow, 1),
+           "vocab_plus_index_cpu_seconds": round(c_vocab + c_bow, 1),
+           "load_average_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+    return row
+
+
+def reassign(store: Store, index_kind: str) -> dict:
+    """The stored vocabulary's centroids with another assignment index, and the index rebuilt."""
+    old = read_vocabulary(store)
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    v = Vocabulary.from_centroids(old.centroids_, index_kind=index_kind, n_iter=old.n_iter, seed=old.seed)
+    v.n_train_, v.inertia_ = old.n_train_, old.inertia_
+    save_vocabulary(store, v)
+    b = run_bow(store, read_vocabulary(store))
+    t_bow, c_bow = time.perf_counter() - t0, time.process_time() - c0
+    return {"config": f"previous centroids, index_kind={index_kind!r}", "index_kind": index_kind,
+            "bow_index_seconds": round(t_bow, 1), "bow_index_cpu_seconds": round(c_bow, 1),
+            "bow_split_seconds": {k: b[k] for k in ("read_seconds", "assign_seconds", "write_seconds",
+                                                    "idf_seconds")},
+            "load_average_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb")
-    ap.add_argument("--configs", default="default")
-    ap.add_argument("--skip-stored", action="store_true")
+    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb", help="shared features (read only)")
+    ap.add_argument("--work-db", default="/tmp/placemine_bench/vocab_bench.duckdb")
+    ap.add_argument("--configs", default="old_default,default")
     ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_vocab.json")))
     args = ap.parse_args()
-    anchor = json.loads(Path(__file__).with_name("anchors.json").read_text())["visual_index_default"]
-    store = Store(args.db)
-    labels = fill_images(store)
-    res: dict = {"descriptors": int(store.query_df("SELECT sum(n_features) AS n FROM features")["n"][0]),
-                 "anchor_visualindex_build_seconds": anchor["build_seconds"],
-                 "anchor_note": "VisualIndex anchor measured on 62 other photos (603k descriptors, "
-                                "4,096 words), mAP 0.838 there", "runs": {}}
-    if not args.skip_stored and store.count("bow_images"):
-        r = store.query_df("SELECT stage, config_json, seconds FROM runs WHERE status = 'ok' ORDER BY run_id")
-        last = {s: (c, sec) for s, c, sec in zip(r["stage"], r["config_json"], r["seconds"], strict=True)}
-        v = read_vocabulary(store)
-        row = {"vocab_config": last.get("vocab", (None,))[0], "n_words": len(v.centroids_),
-               "n_train": v.n_train_, "vocab_seconds_recorded": last.get("vocab", (None, None))[1]}
-        row.update(quality(store, labels))
-        print("stored", row, flush=True)
-        res["runs"]["stored"] = row
-    for name in args.configs.split(","):
-        cfg = CONFIGS[name]
-        t0, c0 = time.perf_counter(), time.process_time()
-        v = run_vocab(store, cfg, progress=False)
-        t_vocab, c_vocab = time.perf_counter() - t0, time.process_time() - c0
-        c0 = time.process_time()
-        b = run_bow(store, read_vocabulary(store))
-        c_bow = time.process_time() - c0
-        # wall seconds depend on how busy the shared machine is; CPU seconds (all threads of
-        # this process) much less so
-        row = {"config": repr(cfg), "n_words": v["n_words"], "n_train": v["n_train"],
-               "index_kind": v["index_kind"], "vocab_seconds": round(t_vocab, 1),
-               "bow_index_seconds": b["seconds"], "vocab_plus_index_seconds": round(t_vocab + b["seconds"], 1),
-               "vocab_cpu_seconds": round(c_vocab, 1), "bow_index_cpu_seconds": round(c_bow, 1),
-               "load_average_1min": round(os.getloadavg()[0], 2)}
-        row["ratio_to_visualindex_build"] = round(row["vocab_plus_index_seconds"] / anchor["build_seconds"], 4)
-        print(name, row, flush=True)
-        row.update(quality(store, labels))
-        print(name, {k: row[k] for k in ("tfidf_only", "spatial")}, flush=True)
-        res["runs"][name] = row
-    store.close()
+    names = args.configs.split(",")
+    # "NAME@hnsw": the centroids of the run before, assigned with an HNSW index instead
+    unknown = [n for n in names if n.split("@")[0] not in CONFIGS and n.split("@")[0] != ""]
+    if unknown:
+        sys.exit(f"unknown configs {unknown}; choose from {', '.join(CONFIGS)}")
+    anchors = json.loads(Path(__file__).with_name("anchors.json").read_text())
+    vi, vi_reduced = anchors["visual_index_default"], anchors["visual_index_reduced_real_mixed"]
+    db, work = Path(args.db), Path(args.work_db)
+    if not db.exists():
+        ensure_features(db)
+    shutil.copyfile(db, work)
+    res: dict = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cores": os.cpu_count(),
+                 "anchor_visualindex_build_seconds": vi["build_seconds"],
+                 "anchor_note": "VisualIndex default-options anchor measured on 62 other photos (603k "
+                                "descriptors, 4,096 words), mAP 0.838 there; the reduced-options run on "
+                                f"these photos: {vi_reduced['build_seconds']} s, mAP {vi_reduced['mAP']}",
+                 "timing_note": "wall seconds depend on the load of the shared 2 cores; CPU seconds are "
+                                "of this process, all threads (faiss uses both cores)",
+                 "runs": {}}
+    with Store(work) as store:
+        labels = fill_images(store)
+        res["descriptors"] = int(store.query_df("SELECT sum(n_features) AS n FROM features")["n"][0])
+        for name in names:
+            if "@" in name:
+                row = reassign(store, name.split("@")[1])
+            else:
+                row = build(store, CONFIGS[name])
+                row["ratio_to_visualindex_build"] = round(
+                    row["vocab_plus_index_seconds"] / vi["build_seconds"], 4)
+                row["ratio_to_visualindex_reduced_build"] = round(
+                    row["vocab_plus_index_seconds"] / vi_reduced["build_seconds"], 4)
+            print(name, row, flush=True)
+            row.update(quality(store, labels))
+            print(name, {k: row[k] for k in ("tfidf_only", "spatial")}, flush=True)
+            res["runs"][name] = row
+            # written after every configuration: a long run stopped early keeps what it measured
+            Path(args.out).write_text(json.dumps(res, indent=2, default=str) + "\n")
+    res["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     text = json.dumps(res, indent=2, default=str)
     print(text)
     Path(args.out).write_text(text + "\n")

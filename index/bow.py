@@ -309,21 +309,52 @@ class InvertedFile:
 # --- adapters ----------------------------------------------------------------------------------
 
 
-def assign_words(store: Store, vocab, chunk_images: int = 256, progress: bool = False) -> dict:
+def chunk_postings(words: np.ndarray, counts: np.ndarray, image_ids: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Postings of a chunk of images at once (the vectorised :func:`bag_of_words`).
+
+    Parameters
+    ----------
+    words : (N,) int
+        Word of every keypoint of the chunk, image after image.
+    counts : (n,) int
+        Keypoints of each image (``counts.sum() == N``).
+    image_ids : (n,) int
+
+    Returns
+    -------
+    word_ids : (M,) int32
+    image_ids : (M,) int32
+    tf : (M,) float32
+        One posting per distinct (image, word), sorted by image then word.
+    """
+    words = np.asarray(words, np.int64)
+    slot = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
+    # one key per (image, word): a single unique over the chunk instead of one per image
+    key, tf = np.unique(slot << 32 | words, return_counts=True)
+    return ((key & 0xFFFFFFFF).astype(np.int32), np.asarray(image_ids, np.int32)[key >> 32],
+            tf.astype(np.float32))
+
+
+def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors: int = 1 << 17,
+                 progress: bool = False) -> dict:
     """Assign every extracted image's keypoints to words; write ``feature_words`` and ``postings``.
 
     Resumable: images already in ``feature_words`` are skipped; each chunk of images is one
-    transaction (its ``feature_words`` and ``postings`` rows together).
+    transaction (its ``feature_words`` and ``postings`` rows together). The descriptors of a
+    chunk are converted to RootSIFT and searched in batches of ``batch_descriptors`` rows (one
+    faiss call uses every thread; memory bounded by a batch's float32 copy, 64 MB).
 
     Returns
     -------
     dict
-        ``images`` assigned now, ``postings`` written.
+        ``images`` assigned now, ``postings`` written, and the wall seconds spent reading
+        features, assigning words (RootSIFT + faiss search) and writing rows.
     """
     ids = store.query_df(
         "SELECT image_id FROM features WHERE image_id NOT IN (SELECT image_id FROM feature_words) "
         "ORDER BY image_id")["image_id"]
-    counts = {"images": 0, "postings": 0}
+    counts = {"images": 0, "postings": 0, "read_seconds": 0.0, "assign_seconds": 0.0, "write_seconds": 0.0}
     bar = None
     if progress and len(ids):
         from tqdm import tqdm
@@ -331,30 +362,35 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, progress: bool = 
         bar = tqdm(total=len(ids), desc="words", unit="img", leave=False)
     for s in range(0, len(ids), chunk_images):
         part = ids[s:s + chunk_images]
-        fw_ids, fw_n, fw_blob, p_w, p_i, p_tf = [], [], [], [], [], []
-        for image_id, _, desc in iter_features(store, part, batch=chunk_images):
-            words = vocab.predict(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
-            fw_ids.append(image_id)
-            fw_n.append(len(words))
-            fw_blob.append(encode_array(words.astype(np.int32), np.int32))
-            w, tf = bag_of_words(words)
-            p_w.append(w)
-            p_i.append(np.full(len(w), image_id, np.int32))
-            p_tf.append(tf)
+        t0 = time.perf_counter()
+        got = [(i, d) for i, _, d in iter_features(store, part, batch=chunk_images)]
+        img = np.array([i for i, _ in got], np.int64)
+        n_feat = np.array([len(d) for _, d in got], np.int64)
+        desc = np.concatenate([d for _, d in got]) if got else np.zeros((0, 128), np.uint8)
+        t1 = time.perf_counter()
+        words = np.empty(len(desc), np.int32)
+        for b in range(0, len(desc), batch_descriptors):
+            words[b:b + batch_descriptors] = vocab.predict(rootsift(desc[b:b + batch_descriptors]))
+        t2 = time.perf_counter()
+        per_image = np.split(words, np.cumsum(n_feat)[:-1]) if len(img) else []
+        p_w, p_i, p_tf = chunk_postings(words, n_feat, img)
         with store.transaction():
             store.insert_arrow("feature_words", pa.table({
-                "image_id": pa.array(fw_ids, pa.int32()), "n_features": pa.array(fw_n, pa.int32()),
-                "words": pa.array(fw_blob, pa.binary())}))
-            if p_w:
-                store.insert_arrow("postings", pa.table({
-                    "word_id": pa.array(np.concatenate(p_w)), "image_id": pa.array(np.concatenate(p_i)),
-                    "tf": pa.array(np.concatenate(p_tf))}))
-        counts["images"] += len(fw_ids)
-        counts["postings"] += int(sum(len(w) for w in p_w))
+                "image_id": pa.array(img.astype(np.int32)), "n_features": pa.array(n_feat.astype(np.int32)),
+                "words": pa.array([encode_array(w, np.int32) for w in per_image], pa.binary())}))
+            store.insert_arrow("postings", pa.table({
+                "word_id": pa.array(p_w), "image_id": pa.array(p_i), "tf": pa.array(p_tf)}))
+        counts["read_seconds"] += t1 - t0
+        counts["assign_seconds"] += t2 - t1
+        counts["write_seconds"] += time.perf_counter() - t2
+        counts["images"] += len(img)
+        counts["postings"] += len(p_w)
         if bar is not None:
             bar.update(len(part))
     if bar is not None:
         bar.close()
+    for k in ("read_seconds", "assign_seconds", "write_seconds"):
+        counts[k] = round(counts[k], 3)
     return counts
 
 
@@ -427,6 +463,8 @@ def run_bow(store: Store, vocab, tf_mode: str = "sqrt", max_df_fraction: float =
     """Words, postings, idf and norms for the collection (the bag-of-words part of retrieve)."""
     t0 = time.perf_counter()
     c = assign_words(store, vocab, chunk_images=chunk_images, progress=progress)
+    t1 = time.perf_counter()
     c.update(compute_idf(store, len(vocab.centroids_), tf_mode, max_df_fraction, min_df_images))
+    c["idf_seconds"] = round(time.perf_counter() - t1, 3)
     c["seconds"] = round(time.perf_counter() - t0, 3)
     return c

@@ -1,5 +1,11 @@
 """The visual vocabulary (`placemine vocab`): faiss k-means over RootSIFT descriptors.
 
+Large vocabularies are trained with approximate k-means (AKM, Philbin et al. 2007, "Object
+retrieval with large vocabularies and fast spatial matching"): each Lloyd iteration assigns
+the training points to their nearest centroid through an approximate nearest-neighbour index
+(faiss HNSW or IVF, rebuilt on the centroids every iteration) instead of an exact search, which
+they found to match exact k-means' retrieval quality at a fraction of its cost.
+
 :class:`Vocabulary` follows scikit-learn's habits (parameters in ``__init__``, ``fit`` returns
 self, learned attributes end in ``_``, randomness from ``seed``). It persists to the
 ``vocabularies`` / ``vocab_words`` tables, never to a pickle; the faiss assignment index is
@@ -28,11 +34,22 @@ FLAT_MAX_WORDS = 2**14
 # descriptors (faiss' default; the big vocabularies of the literature are seeded so).
 KMEANSPP_MAX_WORDS = 512
 KMEANSPP_POINTS_PER_WORD = 4
-# From this many words on, k-means runs in two levels (faiss.contrib.clustering): sqrt(k)
-# coarse cells, then each cell's points into its share of the words. A Lloyd iteration then
-# costs O(n (sqrt(k) + k / sqrt(k))) instead of O(n k): ~40x less at 8,192 words, for a small
-# loss in the k-means objective that retrieval does not notice (bench/retrieval_vocab.py).
-TWO_LEVEL_MIN_WORDS = 4096
+# From this many words on, k-means is approximate (AKM): below it an exact search of a few
+# hundred centroids is as cheap as any approximate index.
+AKM_MIN_WORDS = 2048
+# The AKM assignment index. IVF (nlist ~ 2 sqrt(k) cells, 16 probed; flat coarse quantizer
+# trained once on the initial centroids) reaches the exact k-means objective within 0.05 %
+# at a quarter of the CPU of the exact BLAS search (3 iterations on the 753k descriptors of
+# the real bench set, 8,192 words: 10 vs 38 CPU s an iteration); HNSW (M=32, efSearch=16) at
+# half, and its graph, rebuilt every iteration, loses centroids that k-means splits into
+# near-duplicates (on tight planted clusters the objective doubled), so IVF is the default.
+AKM_HNSW_M, AKM_EF_SEARCH, AKM_EF_CONSTRUCTION = 32, 16, 40
+AKM_IVF_NPROBE = 16
+# The assignment index read back with a vocabulary (`hnsw` kind): the same graph degree, a
+# slightly wider search than training uses (word assignment is done once per descriptor).
+HNSW_M, HNSW_EF_SEARCH = 32, 32
+# faiss.contrib's two-level k-means (sqrt(k) coarse cells, then words within each cell): kept
+# as an option; it lost ~0.03 mAP against one-level k-means (bench/retrieval_vocab.py).
 
 
 def default_n_words(n_descriptors: int) -> int:
@@ -65,17 +82,21 @@ class Vocabulary:
     index_kind : {'auto', 'flat', 'hnsw'}
         Assignment index; ``auto`` is flat up to 2^14 words, HNSW above.
     hnsw_m : int
-        HNSW graph degree.
+        HNSW graph degree (assignment index).
     ef_search : int
-        HNSW search breadth (higher: closer to exact, slower).
+        HNSW search breadth of the assignment index (higher: closer to exact, slower).
     max_points_per_centroid : int
         faiss subsamples the training set to this many points per centroid.
     n_redo : int
         k-means runs from different initialisations; the best objective is kept.
-    method : {'auto', 'flat', 'two-level'}
-        ``flat``: one faiss k-means over all words; ``two-level``: faiss' two-level
-        clustering (``sqrt(k)`` coarse cells, then words within each cell); ``auto`` picks
-        two-level from 4,096 words on.
+    method : {'auto', 'flat', 'akm', 'two-level'}
+        ``flat``: exact faiss k-means; ``akm``: approximate k-means, each iteration's
+        assignment through the ``akm_index`` (Philbin et al. 2007); ``two-level``: faiss'
+        two-level clustering (``sqrt(k)`` coarse cells, then words within each cell);
+        ``auto``: ``akm`` from 2,048 words on, ``flat`` below.
+    akm_index : {'ivf', 'hnsw'}
+        Approximate index of the AKM iterations: IVF (``~2 sqrt(k)`` cells, 16 probed) or
+        HNSW (``M=32, efSearch=16``).
     init : {'auto', 'kmeans++', 'random'}
         Seeding: scikit-learn's k-means++ on a subsample (4 points per word, at least 256)
         for vocabularies up to 512 words, where random seeding often leaves two seeds in one
@@ -85,15 +106,18 @@ class Vocabulary:
     ----------
     centroids_ : (n_words, 128) float32
     inertia_ : float
-        Sum of squared distances of the training points to their centroid.
+        Sum of squared distances of the training points to their centroid (with ``akm``, to
+        the centroid the approximate search found).
     n_train_ : int
     index_kind_ : str
+    method_ : str
+        The k-means method used.
     """
 
     def __init__(self, n_words: int = 4096, n_iter: int = 10, seed: int = 0,
-                 index_kind: str = "auto", hnsw_m: int = 32, ef_search: int = 128,
+                 index_kind: str = "auto", hnsw_m: int = HNSW_M, ef_search: int = HNSW_EF_SEARCH,
                  max_points_per_centroid: int = 64, n_redo: int = 1, init: str = "auto",
-                 method: str = "auto"):
+                 method: str = "auto", akm_index: str = "ivf"):
         self.n_words = n_words
         self.n_iter = n_iter
         self.seed = seed
@@ -104,6 +128,7 @@ class Vocabulary:
         self.n_redo = n_redo
         self.init = init
         self.method = method
+        self.akm_index = akm_index
 
     def fit(self, X: np.ndarray) -> Vocabulary:
         """Cluster descriptors.
@@ -124,30 +149,60 @@ class Vocabulary:
             raise ValueError(f"descriptors must be (N, {DIM}), got {X.shape}")
         if len(X) < self.n_words:
             raise ValueError(f"{len(X)} descriptors cannot make {self.n_words} words")
-        if self._resolve_method() == "two-level":
+        method = self._resolve_method()
+        if method == "two-level":
             return self._fit_two_level(X)
-        km = faiss.Kmeans(DIM, int(self.n_words), niter=int(self.n_iter), seed=int(self.seed),
-                          max_points_per_centroid=int(self.max_points_per_centroid),
-                          min_points_per_centroid=1, nredo=int(self.n_redo), verbose=False)
-        init = None
+        k = int(self.n_words)
+        clus = faiss.Clustering(DIM, k)
+        clus.niter = int(self.n_iter)
+        clus.seed = int(self.seed)
+        clus.nredo = int(self.n_redo)
+        clus.max_points_per_centroid = int(self.max_points_per_centroid)
+        clus.min_points_per_centroid = 1
+        clus.verbose = False
         if self._resolve_init() == "kmeans++":
-            from sklearn.cluster import kmeans_plusplus
-            from threadpoolctl import threadpool_limits
-
-            rng = np.random.default_rng(self.seed)
-            n_sub = min(len(X), max(KMEANSPP_POINTS_PER_WORD * self.n_words, 256))
-            sub = X[rng.choice(len(X), n_sub, replace=False)]
-            # one BLAS thread: k-means++ makes k tiny BLAS calls, where a threaded BLAS on a
-            # busy machine is 5-10x slower (measured: 52 s -> 7 s for 512 words, 8k points)
-            with threadpool_limits(limits=1):
-                init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
-            init = np.ascontiguousarray(init, dtype=np.float32)
-        km.train(X, init_centroids=init)
-        self.centroids_ = np.ascontiguousarray(km.centroids, dtype=np.float32)
-        self.inertia_ = float(km.obj[-1]) if len(km.obj) else float("nan")
+            faiss.copy_array_to_vector(self._kmeanspp(X).ravel(), clus.centroids)
+        index = faiss.IndexFlatL2(DIM) if method == "flat" else self._akm_index()
+        clus.train(X, index)
+        self.centroids_ = faiss.vector_to_array(clus.centroids).astype(np.float32).reshape(k, DIM)
+        stats = clus.iteration_stats
+        self.inertia_ = float(stats.at(stats.size() - 1).obj) if stats.size() else float("nan")
         self.n_train_ = int(len(X))
+        self.method_ = method
         self._build_index()
         return self
+
+    def _kmeanspp(self, X: np.ndarray) -> np.ndarray:
+        from sklearn.cluster import kmeans_plusplus
+        from threadpoolctl import threadpool_limits
+
+        rng = np.random.default_rng(self.seed)
+        n_sub = min(len(X), max(KMEANSPP_POINTS_PER_WORD * self.n_words, 256))
+        sub = X[rng.choice(len(X), n_sub, replace=False)]
+        # one BLAS thread: k-means++ makes k tiny BLAS calls, where a threaded BLAS on a
+        # busy machine is 5-10x slower (measured: 52 s -> 7 s for 512 words, 8k points)
+        with threadpool_limits(limits=1):
+            init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
+        return np.ascontiguousarray(init, dtype=np.float32)
+
+    def _akm_index(self):
+        """The approximate index faiss' Clustering resets and refills with the centroids each iteration."""
+        import faiss
+
+        if self.akm_index == "hnsw":
+            index = faiss.IndexHNSWFlat(DIM, AKM_HNSW_M)
+            index.hnsw.efSearch = AKM_EF_SEARCH
+            index.hnsw.efConstruction = AKM_EF_CONSTRUCTION
+            return index
+        if self.akm_index == "ivf":
+            nlist = int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(self.n_words)))))
+            index = faiss.IndexIVFFlat(faiss.IndexFlatL2(DIM), DIM, nlist)
+            # Clustering trains the coarse cells once, on the initial centroids (k points)
+            index.cp.min_points_per_centroid = 1
+            index.cp.seed = int(self.seed)
+            index.nprobe = min(AKM_IVF_NPROBE, nlist)
+            return index
+        raise ValueError(f"unknown akm_index {self.akm_index!r}")
 
     def _fit_two_level(self, X: np.ndarray) -> Vocabulary:
         from faiss.contrib.clustering import two_level_clustering
@@ -163,6 +218,7 @@ class Vocabulary:
                                         seed=int(self.seed), min_points_per_centroid=1)
         self.centroids_ = np.ascontiguousarray(cents, dtype=np.float32)
         self.n_train_ = int(len(X))
+        self.method_ = "two-level"
         self._build_index()
         # the objective, estimated on a subsample (a full exact pass would cost one flat
         # k-means iteration, more than the whole two-level training)
@@ -173,8 +229,8 @@ class Vocabulary:
 
     def _resolve_method(self) -> str:
         if self.method == "auto":
-            return "two-level" if self.n_words >= TWO_LEVEL_MIN_WORDS else "flat"
-        if self.method not in ("flat", "two-level"):
+            return "akm" if self.n_words >= AKM_MIN_WORDS else "flat"
+        if self.method not in ("flat", "akm", "two-level"):
             raise ValueError(f"unknown method {self.method!r}")
         return self.method
 
@@ -198,10 +254,20 @@ class Vocabulary:
         kind = self._resolve_kind()
         if kind == "flat":
             index = faiss.IndexFlatL2(DIM)
+            index.add(self.centroids_)
         else:
             index = faiss.IndexHNSWFlat(DIM, int(self.hnsw_m))
             index.hnsw.efSearch = int(self.ef_search)
-        index.add(self.centroids_)
+            # one thread: a graph built in parallel depends on thread timing, and the index is
+            # rebuilt from the stored centroids for every query session; built serially it is
+            # the same graph each time, so a query's words are the ones its database twin got
+            # (8,192 words: ~1 s)
+            n_threads = faiss.omp_get_max_threads()
+            faiss.omp_set_num_threads(1)
+            try:
+                index.add(self.centroids_)
+            finally:
+                faiss.omp_set_num_threads(n_threads)
         self.index_ = index
         self.index_kind_ = kind
 
@@ -249,30 +315,41 @@ class VocabConfig:
         bounds memory at ``512 * max_train`` bytes.
     points_per_word : int
         k-means trains on at most ``points_per_word * n_words`` sampled descriptors (also
-        faiss' ``max_points_per_centroid``). Centroids settle with a few dozen points each;
-        training on every descriptor costs time linear in their number for no retrieval gain
-        (``bench/retrieval_vocab.py``).
+        faiss' ``max_points_per_centroid``; 256 is faiss' own default). Fewer points (64)
+        or iterations (10) cost retrieval quality on real photos (mAP 0.812 -> 0.78-0.79,
+        ``bench/retrieval_vocab.json``); approximate k-means makes the full setting cheap.
     n_iter : int
-        Lloyd iterations (the objective changes little after ~10).
+        Lloyd iterations.
     seed : int
     index_kind : {'auto', 'flat', 'hnsw'}
-    method : {'auto', 'flat', 'two-level'}
-        k-means in one or two levels (see :class:`Vocabulary`).
+        Index assigning every descriptor to its word (see :class:`Vocabulary`).
+    method : {'auto', 'flat', 'akm', 'two-level'}
+        k-means method (see :class:`Vocabulary`); ``auto`` is approximate k-means from
+        2,048 words on.
+    akm_index : {'hnsw', 'ivf'}
+        The approximate index of AKM's iterations.
     """
 
     n_words: int | None = None
     max_train: int = 1_000_000
-    points_per_word: int = 64
-    n_iter: int = 10
+    points_per_word: int = 256
+    n_iter: int = 20
     seed: int = 0
     index_kind: str = "auto"
     method: str = "auto"
+    akm_index: str = "ivf"
 
     def __post_init__(self):
         if self.n_words is not None and not (2 <= self.n_words <= MAX_WORDS):
             raise ValueError(f"n_words must be in 2 .. {MAX_WORDS}")
         if self.points_per_word < 1 or self.n_iter < 1 or self.max_train < 2:
             raise ValueError("points_per_word, n_iter and max_train must be positive")
+        if self.method not in ("auto", "flat", "akm", "two-level"):
+            raise ValueError(f"unknown method {self.method!r}")
+        if self.akm_index not in ("hnsw", "ivf"):
+            raise ValueError(f"unknown akm_index {self.akm_index!r}")
+        if self.index_kind not in ("auto", "flat", "hnsw"):
+            raise ValueError(f"unknown index_kind {self.index_kind!r}")
 
 
 def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int = 256) -> np.ndarray:
@@ -355,10 +432,10 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = T
     Returns
     -------
     dict
-        ``n_words``, ``n_train``, ``index_kind``, ``seconds``.
+        ``n_words``, ``n_train``, ``index_kind``, ``method``, and the seconds spent sampling
+        descriptors, in k-means, and in all (wall).
     """
-    run = store.start_run("vocab", cfg)
-    try:
+    with store.run("vocab", cfg) as run:
         t0 = time.perf_counter()
         total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchall()[0][0])
         if total < 2:
@@ -366,15 +443,13 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = T
         k = cfg.n_words or default_n_words(total)
         X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed)
         k = min(k, len(X))
+        t1 = time.perf_counter()
         vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind,
-                           max_points_per_centroid=cfg.points_per_word, method=cfg.method).fit(X)
-        t_fit = time.perf_counter() - t0
+                           max_points_per_centroid=cfg.points_per_word, method=cfg.method,
+                           akm_index=cfg.akm_index).fit(X)
+        t2 = time.perf_counter()
         save_vocabulary(store, vocab, run.run_id)
-    except BaseException:
-        store.finish_run(run, status="failed")
-        raise
-    counts = {"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,
-              "method": vocab._resolve_method(),
-              "fit_seconds": round(t_fit, 3), "seconds": round(time.perf_counter() - t0, 3)}
-    store.finish_run(run, **counts)
-    return counts
+        run.counts.update({"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,
+                           "method": vocab.method_, "sample_seconds": round(t1 - t0, 3),
+                           "fit_seconds": round(t2 - t1, 3), "seconds": round(time.perf_counter() - t0, 3)})
+    return dict(run.counts)

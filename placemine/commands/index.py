@@ -50,18 +50,24 @@ def register(cli: click.Group) -> None:
                   help="Vocabulary size (default: from the collection size, 2^12..2^20).")
     @click.option("--max-train", type=click.IntRange(min=100), default=1_000_000, show_default=True,
                   help="Descriptors sampled for k-means.")
-    @click.option("--points-per-word", type=click.IntRange(min=1), default=64, show_default=True,
+    @click.option("--points-per-word", type=click.IntRange(min=1), default=256, show_default=True,
                   help="k-means trains on at most this many sampled descriptors per word.")
-    @click.option("--iterations", "n_iter", type=click.IntRange(min=1), default=10, show_default=True,
+    @click.option("--iterations", "n_iter", type=click.IntRange(min=1), default=20, show_default=True,
                   help="k-means iterations.")
+    @click.option("--method", type=click.Choice(["auto", "flat", "akm", "two-level"]), default="auto",
+                  show_default=True,
+                  help="k-means: exact (flat), approximate with an IVF/HNSW assignment index (akm, "
+                       "Philbin et al. 2007) or two-level; auto = akm from 2,048 words.")
+    @click.option("--akm-index", type=click.Choice(["ivf", "hnsw"]), default="ivf", show_default=True,
+                  help="Assignment index of the approximate k-means iterations.")
     @click.option("--index", "index_kind", type=click.Choice(["auto", "flat", "hnsw"]), default="auto",
                   show_default=True, help="faiss index used to assign words.")
     @click.option("--seed", type=int, default=0, show_default=True)
     @workers_option
     @dask_option
     @json_option
-    def vocab(db_path, n_words, max_train, points_per_word, n_iter, index_kind, seed, workers, dask_address,
-              as_json):
+    def vocab(db_path, n_words, max_train, points_per_word, n_iter, method, akm_index, index_kind, seed,
+              workers, dask_address, as_json):
         """Build the visual vocabulary (faiss k-means on RootSIFT descriptors)."""
         from index.vocab import VocabConfig, run_vocab
 
@@ -75,7 +81,8 @@ def register(cli: click.Group) -> None:
             try:
                 counts = run_vocab(store, VocabConfig(n_words=n_words, max_train=max_train,
                                                       points_per_word=points_per_word, n_iter=n_iter,
-                                                      seed=seed, index_kind=index_kind))
+                                                      seed=seed, index_kind=index_kind, method=method,
+                                                      akm_index=akm_index))
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
         emit(counts, as_json, key_value_lines)

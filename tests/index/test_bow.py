@@ -12,6 +12,7 @@ from index.bow import (
     BLOCK,
     InvertedFile,
     bag_of_words,
+    chunk_postings,
     compute_idf,
     idf_weights,
     read_inverted_file,
@@ -29,6 +30,19 @@ TF = np.array([1, 4, 1, 1, 2, 1], np.float32)
 def test_bag_of_words():
     w, c = bag_of_words(np.array([5, 3, 5, 5, 9]))
     assert list(w) == [3, 5, 9] and list(c) == [1, 3, 1]
+
+
+def test_chunk_postings_match_per_image_bags():
+    # the vectorised postings of a chunk equal bag_of_words image by image (an empty image too)
+    rng = np.random.default_rng(1)
+    counts = np.array([5, 0, 40, 1])
+    words = rng.integers(0, 7, counts.sum())
+    ids = np.array([3, 8, 11, 20])
+    w, i, tf = chunk_postings(words, counts, ids)
+    assert w.dtype == np.int32 and i.dtype == np.int32 and tf.dtype == np.float32
+    parts = np.split(words, np.cumsum(counts)[:-1])
+    exp = [(img, ww, c) for img, p in zip(ids, parts, strict=True) for ww, c in zip(*bag_of_words(p), strict=True)]
+    assert list(zip(i.tolist(), w.tolist(), tf.tolist(), strict=True)) == [(a, b, float(c)) for a, b, c in exp]
 
 
 def test_hand_computed_tfidf_sqrt():

@@ -103,5 +103,54 @@ def test_two_level_close_to_flat():
     w = two.predict(X)
     assert len(np.unique(w)) >= 33
     assert two.inertia_ < 1.5 * flat.inertia_
-    assert Vocabulary(n_words=4096)._resolve_method() == "two-level"
+
+
+def _recovered(labels, words) -> float:
+    # fraction of planted clusters that own one word, a word no other cluster got
+    owner: dict[int, set] = {}
+    for lab, w in zip(labels, words, strict=True):
+        owner.setdefault(int(w), set()).add(int(lab))
+    pure = {w for w, labs in owner.items() if len(labs) == 1}
+    per_cluster: dict[int, set] = {}
+    for lab, w in zip(labels, words, strict=True):
+        per_cluster.setdefault(int(lab), set()).add(int(w))
+    return float(np.mean([len(ws) == 1 and next(iter(ws)) in pure for ws in per_cluster.values()]))
+
+
+def test_approximate_kmeans_recovers_planted_clusters_as_flat():
+    # AKM (each iteration's assignment through an IVF index probing 16 of its 32 cells,
+    # Philbin et al. 2007) on 512 planted clusters: the same clusters recovered and the
+    # same objective as exact k-means from the same (k-means++) seeds
+    centers, labels, X = _planted(k=512, per=10, noise=0.01, seed=5)
+    kw = {"n_words": 512, "seed": 0, "n_iter": 20, "init": "kmeans++"}
+    flat = Vocabulary(method="flat", **kw).fit(X)
+    akm = Vocabulary(method="akm", akm_index="ivf", **kw).fit(X)
+    assert akm.method_ == "akm" and flat.method_ == "flat"
+    assert akm.centroids_.shape == (512, 128)
+    r_flat, r_akm = _recovered(labels, flat.predict(X)), _recovered(labels, akm.predict(X))
+    assert r_flat > 0.9  # k-means++ still leaves a few clusters split in two / merged
+    assert r_akm >= r_flat - 0.02
+    # the exact objective of both centroid sets on all points
+    exact = Vocabulary.from_centroids(akm.centroids_, index_kind="flat")
+    d_flat, d_akm = flat.index_.search(X, 1)[0].sum(), exact.index_.search(X, 1)[0].sum()
+    assert d_akm < 1.02 * d_flat
+    # a word sits on its planted centre: a mean of 10 points, 0.01 * sqrt(128 / 10) = 0.036 off
+    d = np.linalg.norm(akm.centroids_[:, None] - centers[None], axis=2).min(axis=1)
+    assert np.median(d) < 0.045
+
+
+def test_default_methods_by_size():
+    assert Vocabulary(n_words=4096)._resolve_method() == "akm"
     assert Vocabulary(n_words=1024)._resolve_method() == "flat"
+    with pytest.raises(ValueError):
+        Vocabulary(n_words=8, method="bogus")._resolve_method()
+
+
+def test_run_vocab_without_features_is_a_failed_run(tmp_path):
+    from index.vocab import VocabConfig, run_vocab
+
+    with Store(tmp_path / "db.duckdb") as s:
+        with pytest.raises(ValueError, match="too few descriptors"):
+            run_vocab(s, VocabConfig(), progress=False)
+        r = s.query_df("SELECT stage, status FROM runs")
+        assert list(r["stage"]) == ["vocab"] and list(r["status"]) == ["failed"]
