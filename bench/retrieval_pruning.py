@@ -210,6 +210,25 @@ def oracle_recall(ver: dict[tuple[int, int], int], k: int) -> tuple[float, float
 # --- collections -------------------------------------------------------------------------------
 
 
+def ground_truth_key(store: Store, verify_features: int) -> str:
+    """Short hash of what the exhaustive verification depends on: the collection's features
+    (extraction settings and counts), the verifier's settings and the features per image.
+
+    The ground-truth files are named by it, so a change of extractor or matcher starts a new
+    ground truth instead of mixing pairs verified by two versions.
+    """
+    import dataclasses
+
+    from index.retrieval import collection_extract_config
+    from index.store import config_hash
+    from sfm.match import MatchConfig
+
+    n = store.query_df("SELECT count(*) AS n, sum(n_features) AS f FROM features")
+    return config_hash({"extract": dataclasses.asdict(collection_extract_config(store)),
+                        "features": [int(n["n"][0]), int(n["f"][0] or 0)],
+                        "match": dataclasses.asdict(MatchConfig()), "verify_features": verify_features})[:10]
+
+
 def open_set(name: str, workers: int, db: str | None = None) -> tuple[Store, dict]:
     from index.features import ExtractConfig, run_extract
 
@@ -416,8 +435,10 @@ def main() -> None:
     from index.vocab import VocabConfig, has_vocabulary, run_vocab
 
     store, info = open_set(args.set, args.workers, args.db)
-    tsv = BENCH / f"{args.set}_exhaustive.tsv"
-    prefix = str(BENCH / f"{args.set}_feats")
+    gt_key = ground_truth_key(store, args.verify_features)
+    tsv = BENCH / f"{args.set}_{gt_key}_exhaustive.tsv"
+    prefix = str(BENCH / f"{args.set}_{gt_key}_feats")
+    info["ground_truth"] = str(tsv)
     res: dict = {"info": info, "pairs_mode": args.pairs, "verify_features_per_image": args.verify_features}
     if args.rebuild_vocab or not has_vocabulary(store):
         res["vocab"] = run_vocab(store, VocabConfig(), progress=False)

@@ -13,6 +13,7 @@ INDEX.csv set.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import multiprocessing as mp
@@ -93,17 +94,22 @@ def main() -> None:
     ap.add_argument("--anchor-json", default=None, help="use this pycolmap result (an earlier --json)")
     ap.add_argument("--max-image-size", type=int, default=1600)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--keep", default=None, help="work in this folder and keep it (photo links and "
+                    "placemine's database, to look at later) instead of a temporary one")
     args = ap.parse_args()
     rows = list(csv.DictReader(open(DATA / "INDEX.csv")))
     label_of = {r["relpath"]: r["place_label"] for r in rows}
     counts = Counter(label_of.values())
     rep = {"photos": len(rows)}
-    with tempfile.TemporaryDirectory(prefix="sfm-mixed-") as tmp:
+    with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="sfm-mixed-")) as tmp:
+        if args.keep and Path(tmp, "pm.duckdb").exists():
+            sys.exit(f"{tmp}/pm.duckdb exists: give an empty folder to --keep")
         photos = Path(tmp) / "photos"
         for r in rows:
             dst = photos / r["relpath"]
             dst.parent.mkdir(parents=True, exist_ok=True)
-            os.symlink(DATA / r["relpath"], dst)
+            if not dst.is_symlink():
+                os.symlink(DATA / r["relpath"], dst)
         if not args.pycolmap_only:
             t = time.perf_counter()
             pm = run_placemine(Path(tmp) / "pm.duckdb", photos, args.max_image_size)

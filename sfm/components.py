@@ -2,7 +2,10 @@
 
 Nodes are images, edges the verified pairs weighted by their track-consistent inlier count.
 A connected component of at least ``min_images`` photos is a *place* and gets reconstructed;
-smaller ones (and isolated photos) are recorded as unregistered.
+smaller ones (and isolated photos) are recorded as unregistered. Before that, a connected
+component is split where incremental mapping could never cross (:func:`split_unbridgeable`:
+no photo has enough inliers into the other part to be registered from it), so that places
+joined only by a few spurious matches are mapped, and relaxed, one by one.
 """
 
 from __future__ import annotations
@@ -31,24 +34,117 @@ def image_graph(image_ids: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray,
     return g
 
 
-def find_components(g: nx.Graph, min_images: int = 3) -> dict:
-    """Connected components, largest first (ties by smallest image id: ids are stable).
+def find_components(g: nx.Graph, min_images: int = 3, min_bridge: int | None = None) -> dict:
+    """Components of the image graph, largest first (ties by smallest image id: ids are stable).
+
+    Parameters
+    ----------
+    g : nx.Graph
+        The image graph (:func:`image_graph`).
+    min_images : int
+        Components of at least this many photos are places.
+    min_bridge : int, optional
+        Split each connected component into the parts that incremental mapping cannot join
+        (:func:`split_unbridgeable` with this many inliers); the parts are then the
+        components. ``None`` keeps the connected components whole.
 
     Returns
     -------
     dict
         ``image_id``, ``component_id`` (N,) int64 for every node; ``n_images``, ``n_edges``
-        (C,) int64 and ``is_place`` (C,) bool per component id ``0..C-1``.
+        (C,) int64, ``is_place`` (C,) bool and ``graph_component_id`` (C,) int64 (the
+        connected component holding it, numbered the same way) per component id ``0..C-1``.
     """
-    comps = [sorted(c) for c in nx.connected_components(g)]
-    comps.sort(key=lambda c: (-len(c), c[0]))
-    img, cid, n_img, n_edge = [], [], [], []
-    for k, c in enumerate(comps):
-        img.extend(c)
-        cid.extend([k] * len(c))
-        n_img.append(len(c))
-        n_edge.append(g.subgraph(c).number_of_edges())
-    n_img_a = np.asarray(n_img, np.int64)
-    return {"image_id": np.asarray(img, np.int64), "component_id": np.asarray(cid, np.int64),
-            "n_images": n_img_a, "n_edges": np.asarray(n_edge, np.int64),
-            "is_place": n_img_a >= min_images}
+    conn = [sorted(c) for c in nx.connected_components(g)]
+    conn.sort(key=lambda c: (-len(c), c[0]))
+    nodes = np.asarray([i for c in conn for i in c], np.int64)
+    conn_of = np.repeat(np.arange(len(conn)), [len(c) for c in conn]).astype(np.int64)
+    pos = {int(i): k for k, i in enumerate(nodes)}
+    e = np.array([(pos[u], pos[v], int(d.get("weight", 1))) for u, v, d in g.edges(data=True)],
+                 np.int64).reshape(-1, 3)
+    if min_bridge is not None and len(e):
+        part = split_unbridgeable(e[:, 0], e[:, 1], e[:, 2], len(nodes), min_bridge)
+    else:
+        part = conn_of
+    n_part = int(part.max()) + 1 if len(part) else 0
+    size = np.bincount(part, minlength=n_part)
+    first = np.full(n_part, np.iinfo(np.int64).max)
+    np.minimum.at(first, part, nodes)
+    order = np.lexsort((first, -size))  # largest first, then smallest image id
+    new_id = np.empty(n_part, np.int64)
+    new_id[order] = np.arange(n_part)
+    cid = new_id[part]
+    o = np.lexsort((nodes, cid))
+    n_edge = np.zeros(n_part, np.int64)
+    if len(e):
+        inside = cid[e[:, 0]] == cid[e[:, 1]]
+        n_edge = np.bincount(cid[e[inside, 0]], minlength=n_part).astype(np.int64)
+    graph_cid = np.zeros(n_part, np.int64)
+    graph_cid[cid] = conn_of
+    n_img = np.bincount(cid, minlength=n_part).astype(np.int64)
+    return {"image_id": nodes[o], "component_id": cid[o], "n_images": n_img, "n_edges": n_edge,
+            "is_place": n_img >= min_images, "graph_component_id": graph_cid}
+
+
+def split_unbridgeable(node_a: np.ndarray, node_b: np.ndarray, weight: np.ndarray, n_nodes: int,
+                       min_bridge: int) -> np.ndarray:
+    """Split the image graph into parts that incremental mapping can never join.
+
+    The incremental mapper registers a photo into a model by absolute pose from at least
+    ``abs_pose_min_num_inliers`` 2D-3D correspondences, and each of them comes from one of
+    the photo's inlier matches to a photo already in the model (COLMAP registers from direct
+    correspondences). So a photo whose inliers to a set of photos sum to less than that can
+    never join a model lying inside the set. Parts are grown until no photo has
+    ``min_bridge`` inliers into another part: then no model can start in one part and reach
+    another, and mapping the parts one by one loses no model the mapper could build, while
+    each part gets its own initial pair and its own relaxed retry. What this cuts is the
+    weak links between places: repeated facades, a shared poster, a few spurious matches
+    (15-16 inliers each on the mixed collection) that make one connected component of
+    several places.
+
+    Parameters
+    ----------
+    node_a, node_b : (E,) int
+        Edges between nodes ``0 .. n_nodes - 1``.
+    weight : (E,) int
+        Inliers of each edge.
+    n_nodes : int
+    min_bridge : int
+        Inliers a photo needs into a part to join it (``abs_pose_min_num_inliers``).
+
+    Returns
+    -------
+    (n_nodes,) int64
+        Part label of each node, ``0 .. P-1`` (numbered by each part's smallest node).
+    """
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    a = np.asarray(node_a, np.int64)
+    b = np.asarray(node_b, np.int64)
+    w = np.asarray(weight, np.int64)
+    label = np.arange(n_nodes, dtype=np.int64)
+    while True:
+        la, lb = label[a], label[b]
+        cross = la != lb
+        if not cross.any():
+            break
+        # inliers of each (node, other part), over both directions of every crossing edge
+        node = np.r_[a[cross], b[cross]]
+        other = np.r_[lb[cross], la[cross]]
+        key, inv = np.unique(node * n_nodes + other, return_inverse=True)
+        total = np.bincount(inv.ravel(), weights=np.r_[w[cross], w[cross]])
+        join = total >= min_bridge
+        if not join.any():
+            break
+        ja, jb = label[key[join] // n_nodes], key[join] % n_nodes
+        merge = sparse.coo_matrix((np.ones(len(ja)), (ja, jb)), shape=(n_nodes, n_nodes))
+        _, comp = connected_components(merge, directed=False)
+        label = comp[label].astype(np.int64)
+    # number parts by their smallest node (stable across runs)
+    first = np.full(label.max() + 1 if n_nodes else 0, n_nodes, np.int64)
+    np.minimum.at(first, label, np.arange(n_nodes))
+    used = np.unique(label)
+    rank = np.zeros(len(first), np.int64)
+    rank[used[np.argsort(first[used], kind="stable")]] = np.arange(len(used))
+    return rank[label]

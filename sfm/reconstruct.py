@@ -58,6 +58,12 @@ class ReconstructConfig:
         (``init_max_forward_motion`` 0.95) rejects every initial pair of a walk along a
         street: Lund (29 photos, exhaustive pairs) registered 2 photos at COLMAP's checks and
         all 29 relaxed, piazza_san_marco (5 Internet photos) 3 and 5.
+    split_components : bool
+        Map each connected component as the parts that no photo can be registered across
+        (fewer than ``abs_pose_min_num_inliers`` inliers into the other part, see
+        :func:`sfm.components.split_unbridgeable`): places joined by a few weak matches get
+        their own initial pair and relaxed retry. No model is lost by it: the mapper could
+        never have crossed.
     color_max_size : int
         Photos are decoded at this longer side to sample point colours.
     camera_sharing : {'auto', 'per-image', 'single'}
@@ -77,6 +83,7 @@ class ReconstructConfig:
     init_min_num_inliers: int = 50
     abs_pose_min_num_inliers: int = 20
     relax_init: bool = True
+    split_components: bool = True
     color_max_size: int = 1024
     camera_sharing: str = "auto"
     seed: int = 0
@@ -288,7 +295,8 @@ def _write_components(store: Store, comp: dict, edges: dict, reset: bool) -> Non
             "n_edges": pa.array(comp["n_edges"].astype(np.int32)),
             "is_place": pa.array(comp["is_place"]),
             "status": ["pending" if p else "skipped" for p in comp["is_place"]],
-            "n_models": pa.array(np.zeros(len(comp["n_images"]), np.int32))})
+            "n_models": pa.array(np.zeros(len(comp["n_images"]), np.int32)),
+            "graph_component_id": pa.array(comp["graph_component_id"].astype(np.int32))})
         store.insert_arrow("image_components", {"image_id": pa.array(img.astype(np.int32)),
                                                 "component_id": pa.array(cid.astype(np.int32))})
         store.insert_arrow("unregistered", {"image_id": pa.array(img[~place].astype(np.int32)),
@@ -431,7 +439,8 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         images = read_image_table(store)
         edges = _edges(store, cfg)
         g = image_graph(images["image_id"], edges["image_id_a"], edges["image_id_b"], edges["n_inliers"])
-        comp = find_components(g, cfg.min_component_images)
+        comp = find_components(g, cfg.min_component_images,
+                               cfg.abs_pose_min_num_inliers if cfg.split_components else None)
         reset = redo or not _same_partition(store, comp)
         if reset or store.count("components") == 0:
             _write_components(store, comp, edges, reset=True)

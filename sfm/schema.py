@@ -120,6 +120,12 @@ SFM_MIGRATIONS: list[str] = [
         feature_idx        INTEGER NOT NULL
     );
     """,
+    # v2: components are the parts mapped on their own (connected components split where no
+    # photo can be registered across, see sfm.components.split_unbridgeable); this column
+    # names the connected component of the image graph that holds each.
+    """
+    ALTER TABLE components ADD COLUMN graph_component_id INTEGER;
+    """,
 ]
 
 
