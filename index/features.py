@@ -21,6 +21,7 @@ centres as accurate as pycolmap's own pipeline on the Strecha scenes (``bench/sf
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Iterable, Iterator
@@ -30,7 +31,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.executor import Executor, TaskError
-from index.store import Store, decode_array, encode_array
+from index.store import Store, StoreError, decode_array, encode_array
 
 EXTRACTORS = ("opencv-sift", "pycolmap-sift")
 
@@ -258,6 +259,45 @@ def _write_chunk(store: Store, done: list, errors: list, extractor: str, run_id:
             }))
 
 
+# the settings that change what a feature is (not how the work is chunked)
+FEATURE_SETTINGS = ("max_image_size", "max_features", "extractor", "contrast_threshold", "precise_upscale")
+
+
+def collection_extract_config(store: Store) -> ExtractConfig:
+    """The settings the collection's features were extracted with.
+
+    Read from the last ``extract`` run that extracted images (a rerun that found every image
+    done extracted nothing, whatever it was given). A query photo must be extracted the same
+    way to match the collection.
+    """
+    rows = store.con.execute(
+        "SELECT config_json, counts_json FROM runs WHERE stage = 'extract' AND status = 'ok' ORDER BY run_id DESC"
+    ).fetchall()
+    for cfg_json, counts_json in rows:
+        counts = json.loads(counts_json) if counts_json else {}
+        if counts.get("images", 1) == 0:
+            continue
+        d = json.loads(cfg_json)
+        got = {k: v for k, v in d.items() if k in FEATURE_SETTINGS}
+        # Databases extracted before these settings existed used OpenCV's own defaults.
+        got.setdefault("contrast_threshold", 0.04)
+        got.setdefault("precise_upscale", False)
+        return ExtractConfig(**got)
+    return ExtractConfig()
+
+
+def _check_same_settings(store: Store, cfg: ExtractConfig) -> None:
+    """Refuse to add features made with other settings to a collection (they would not match)."""
+    if store.count("features") == 0:
+        return
+    have = collection_extract_config(store)
+    diff = [f"{k}={getattr(have, k)!r} (asked {getattr(cfg, k)!r})" for k in FEATURE_SETTINGS
+            if getattr(have, k) != getattr(cfg, k)]
+    if diff:
+        raise StoreError("this collection's features were extracted with " + ", ".join(diff) +
+                         "; extract with the same settings, or into a new database")
+
+
 def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int | None = None,
                 dask_address: str | None = None, progress: bool = True,
                 max_chunks: int | None = None) -> dict:
@@ -282,6 +322,7 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
         ``images`` (processed now), ``features`` (keypoints written), ``empty`` (images with
         no keypoint), ``errors`` (decode failures recorded), ``skipped`` (done before).
     """
+    _check_same_settings(store, cfg)
     with store.run("extract", cfg) as run:
         todo = _todo(store)
         n_total = store.count("images")

@@ -17,7 +17,6 @@ spatial matching"; Chum et al. 2007, "Total recall"):
 
 from __future__ import annotations
 
-import json
 import os
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
@@ -26,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from index.bow import InvertedFile, bag_of_words, read_inverted_file
-from index.features import ExtractConfig, extract_file, rootsift
+from index.features import ExtractConfig, collection_extract_config, extract_file, rootsift
 from index.store import Store, decode_array
 
 
@@ -495,24 +494,6 @@ def open_retriever(store: Store, cfg: RetrieveConfig = RetrieveConfig()) -> Retr
     if store.count("bow_images") == 0:
         raise LookupError("no inverted file in the database (run `placemine retrieve` first)")
     return Retriever(read_inverted_file(store, cfg.tf_mode), store_feature_source(store), cfg)
-
-
-def collection_extract_config(store: Store) -> ExtractConfig:
-    """The settings the collection's features were extracted with (last ``extract`` run)."""
-    rows = store.con.execute(
-        "SELECT config_json FROM runs WHERE stage = 'extract' AND status = 'ok' ORDER BY run_id DESC LIMIT 1"
-    ).fetchall()
-    row = rows[0] if rows else None
-    if row is None:
-        return ExtractConfig()
-    d = json.loads(row[0])
-    keys = {"max_image_size", "max_features", "extractor", "contrast_threshold", "precise_upscale"}
-    got = {k: v for k, v in d.items() if k in keys}
-    # Databases extracted before these settings existed used OpenCV's own defaults; a query
-    # photo must be extracted the same way to match them.
-    got.setdefault("contrast_threshold", 0.04)
-    got.setdefault("precise_upscale", False)
-    return ExtractConfig(**got)
 
 
 def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,

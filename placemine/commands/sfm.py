@@ -83,13 +83,17 @@ def register(cli: click.Group) -> None:
     @click.option("--no-relax-init", is_flag=True,
                   help="Don't map a partly registered component again with COLMAP's initial-pair "
                        "checks relaxed (forward motion allowed, 8 degree triangulation angle).")
+    @click.option("--no-split", is_flag=True,
+                  help="Map each connected component whole, instead of as the parts that no photo "
+                       "can be registered across (fewer inliers into the other part than the "
+                       "mapper's absolute-pose minimum).")
     @click.option("--seed", type=int, default=0, show_default=True)
     @click.option("--redo", is_flag=True, help="Rebuild every component's reconstruction.")
     @workers_option
     @dask_option
     @json_option
     def reconstruct(db_path, mapper, min_component_images, min_edge_inliers, camera_sharing, no_relax_init,
-                    seed, redo, workers, dask_address, as_json):
+                    no_split, seed, redo, workers, dask_address, as_json):
         """Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."""
         from sfm.reconstruct import ReconstructConfig, run_reconstruct
 
@@ -101,7 +105,8 @@ def register(cli: click.Group) -> None:
                 raise click.ClickException(f"no tracks in {db_path} (run `placemine tracks` first)")
             cfg = ReconstructConfig(mapper=mapper, min_component_images=min_component_images,
                                     min_edge_inliers=min_edge_inliers, camera_sharing=camera_sharing,
-                                    relax_init=not no_relax_init, seed=seed)
+                                    relax_init=not no_relax_init, split_components=not no_split,
+                                    seed=seed)
             counts = run_reconstruct(store, cfg, workers=workers, dask_address=dask_address,
                                      progress=is_tty() and not as_json, redo=redo)
         emit(counts, as_json, key_value_lines)

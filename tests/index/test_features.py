@@ -178,6 +178,25 @@ def test_extract_resumes_after_interruption(photo_store, tmp_path):
     other.close()
 
 
+def test_other_settings_are_refused_and_the_collection_config_is_the_one_used(photo_store):
+    from index.features import collection_extract_config
+    from index.store import StoreError
+
+    cfg = ExtractConfig(max_features=200, contrast_threshold=0.04, precise_upscale=False, chunk_images=2)
+    run_extract(photo_store, cfg, workers=1, progress=False, max_chunks=1)
+    assert collection_extract_config(photo_store) == ExtractConfig(
+        max_features=200, contrast_threshold=0.04, precise_upscale=False)
+    # finishing with other settings would mix two kinds of features in one collection
+    with pytest.raises(StoreError, match="contrast_threshold=0.04"):
+        run_extract(photo_store, ExtractConfig(max_features=200), workers=1, progress=False)
+    assert photo_store.count("features") + photo_store.count("feature_errors") < 7
+    run_extract(photo_store, cfg, workers=1, progress=False)
+    # a rerun that extracts nothing does not change what the collection was extracted with
+    run_extract(photo_store, cfg, workers=1, progress=False)
+    assert collection_extract_config(photo_store).contrast_threshold == 0.04
+    assert collection_extract_config(photo_store).chunk_images == ExtractConfig().chunk_images
+
+
 def test_iter_features_batches_and_order(photo_store):
     run_extract(photo_store, ExtractConfig(max_features=100), workers=1, progress=False)
     got = [i for i, _, _ in iter_features(photo_store, [5, 1, 3, 99], batch=2)]
