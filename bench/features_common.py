@@ -16,6 +16,20 @@ import numpy as np
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MIN_INLIERS = 15
+BENCH = Path("/tmp/placemine_bench")
+
+
+def bench_db(name: str) -> str:
+    """Path of a benchmark's cached database, named by the default extraction settings.
+
+    The cache holds features; when the extractor's defaults change, the name changes too,
+    so a benchmark never scores new code on features made by old settings.
+    """
+    from index.features import FEATURE_SETTINGS, ExtractConfig
+    from index.store import config_hash
+
+    key = config_hash({k: getattr(ExtractConfig(), k) for k in FEATURE_SETTINGS})[:8]
+    return str(BENCH / f"{name}_{key}.duckdb")
 
 
 def scene_images(folder: Path) -> list[Path]:

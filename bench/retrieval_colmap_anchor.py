@@ -1,6 +1,6 @@
 """pycolmap vocab-tree anchor on the real mixed collection (226 photos), next to placemine.
 
-One run on the same stored features (``/tmp/placemine_bench/real.duckdb``):
+One run on the same stored features (``bench_db("real")``, made by ``retrieval_real.py``):
 
 1. pycolmap: ``VisualIndex.create(128, 64)`` + ``build(BuildOptions, all descriptors)`` +
    ``write`` (offline; options reduced from the defaults so the build finishes here: they are
@@ -29,6 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.features_common import bench_db  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 from index.features import iter_features, rootsift  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -95,7 +96,7 @@ def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iteratio
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb")
+    ap.add_argument("--db", default=bench_db("real"))
     ap.add_argument("--words", type=int, default=8192)
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=1)

@@ -8,8 +8,10 @@ For one collection (``--set synth``: a synthetic collection of 310 photos; ``--s
    >= 15 inliers) on each image's ``--verify-features`` largest-scale features (default
    2,048; all of them costs ~4x more), over ``index.executor.Executor`` workers. The
    result (one line per pair: a, b, n_putative, n_inliers, verified) is appended to
-   ``/tmp/placemine_bench/<set>_exhaustive.tsv`` as pairs finish, so an interrupted run
-   resumes where it stopped;
+   ``/tmp/placemine_bench/<set>_<key>_exhaustive.tsv`` as pairs finish, so an interrupted
+   run resumes where it stopped. ``<key>`` hashes what verification depends on (the
+   extraction settings and feature counts, ``MatchConfig``, the features per image), so a
+   new extractor or matcher starts a new ground truth rather than mixing two;
 2. ``eval`` -- builds the vocabulary and the match graphs -- the old default (union of the
    top-20 lists), the new default (budgeted selection of 20 pairs per image from top-40
    lists with 2-hop expansion, :func:`index.pairs.select_pairs`) and variants -- and prints
@@ -24,8 +26,9 @@ threshold) are printed apart: ``recall_same_place_known`` is the recall of the o
     .venv/bin/python bench/retrieval_pruning.py --set synth --stage all
     .venv/bin/python bench/retrieval_pruning.py --set real --stage verify   # ~30 min on 2 cores
 
-The ground truth (``/tmp/placemine_bench/<set>_exhaustive.tsv`` and ``.plan.json``) is kept,
-so a rerun only verifies what is new:
+The collection's database is ``/tmp/placemine_bench/<set>_<extraction settings>.duckdb``
+(``bench.features_common.bench_db``). The ground truth (``<set>_<key>_exhaustive.tsv`` and,
+when stratified, ``.plan.json``) is kept, so a rerun only verifies what is new:
 
     .venv/bin/python bench/retrieval_pruning.py --set synth --pairs stratified --stage eval
     .venv/bin/python bench/retrieval_pruning.py --set real --pairs stratified --stage eval
@@ -44,6 +47,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.features_common import bench_db  # noqa: E402
 from index.executor import Executor, TaskError  # noqa: E402
 from index.store import Store  # noqa: E402
 
@@ -237,7 +241,7 @@ def open_set(name: str, workers: int, db: str | None = None) -> tuple[Store, dic
     if name == "real":
         from bench.retrieval_real import fill_images
 
-        store = Store(db or str(BENCH / "real.duckdb"))
+        store = Store(db or bench_db("real"))
         fill_images(store)
     else:
         from index.ingest import run_ingest
@@ -247,7 +251,7 @@ def open_set(name: str, workers: int, db: str | None = None) -> tuple[Store, dic
             t0 = time.perf_counter()
             generate(SYNTH_DIR, SynthConfig(**SYNTH_CFG), workers=workers)
             info["generate_seconds"] = round(time.perf_counter() - t0, 1)
-        store = Store(db or str(BENCH / "synth.duckdb"))
+        store = Store(db or bench_db("synth"))
         if store.count("images") == 0:
             run_ingest(store, str(SYNTH_DIR))
     t0 = time.perf_counter()
@@ -463,7 +467,7 @@ def main() -> None:
         dump_features(store, prefix, args.verify_features)
         store.close()  # the workers only read the .npy files; keep the database free for others
         res["exhaustive"] = exhaustive(prefix, ids, tsv, args.workers, pairs)
-        store = Store(args.db or str(BENCH / f"{args.set}.duckdb"))
+        store = Store(args.db or bench_db(args.set))
     if args.stage in ("eval", "all"):
         ver, tried = read_verified(tsv)
         strata = None

@@ -10,7 +10,7 @@ Prints, measured in one run on the same photos:
 * extract / vocabulary / index build seconds, query latency, peak memory; and the ratios to
   the cached pycolmap anchors in ``bench/anchors.json``.
 
-    .venv/bin/python bench/retrieval_real.py [--db /tmp/placemine_bench/real.duckdb] [--skip-verify]
+    .venv/bin/python bench/retrieval_real.py [--db /tmp/placemine_bench/real_<settings>.duckdb] [--skip-verify]
 
 It builds its database on first use: the 226 photos registered from INDEX.csv, features
 (~50 s on 2 cores), an 8,192-word vocabulary (~290 s), then the index; a rerun on the same
@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.features_common import DATA, MIN_INLIERS, index_rows, peak_rss_mb, verify_pair  # noqa: E402
+from bench.features_common import DATA, MIN_INLIERS, bench_db, index_rows, peak_rss_mb, verify_pair  # noqa: E402
 from index.executor import Executor  # noqa: E402
 from index.features import ExtractConfig, read_features, run_extract  # noqa: E402
 from index.pairs import read_candidate_pairs, run_retrieve  # noqa: E402
@@ -134,7 +134,7 @@ def exhaustive_verified(store: Store, max_features: int, workers: int) -> set[tu
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb")
+    ap.add_argument("--db", default=bench_db("real"))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--verify-features", type=int, default=2048)
     ap.add_argument("--skip-verify", action="store_true")

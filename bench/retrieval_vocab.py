@@ -16,7 +16,7 @@ written) and measures
   0.838 was measured on OTHER photos: 62 photos, 603k descriptors, 4,096 words) and to the
   REDUCED-options VisualIndex run on these 226 photos (503 s, mAP 0.752).
 
-The shared feature database (``/tmp/placemine_bench/real.duckdb``, made by
+The shared feature database (``bench_db("real")``, made by
 ``bench/retrieval_real.py``; built here if absent: ~1 min of extraction at 2 workers) is only
 read: the benchmark works on a copy (``--work-db``), since every configuration rewrites the
 vocabulary and the inverted file. mAP also depends on the retrieval code (``index/retrieval.py``)
@@ -38,6 +38,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.features_common import bench_db  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images  # noqa: E402
 from index.bow import run_bow  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -123,8 +124,8 @@ def reassign(store: Store, index_kind: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--db", default="/tmp/placemine_bench/real.duckdb", help="shared features (read only)")
-    ap.add_argument("--work-db", default="/tmp/placemine_bench/vocab_bench.duckdb")
+    ap.add_argument("--db", default=bench_db("real"), help="shared features (read only)")
+    ap.add_argument("--work-db", default=bench_db("vocab_bench"))
     ap.add_argument("--configs", default="old_default,default")
     ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_vocab.json")))
     args = ap.parse_args()

@@ -451,9 +451,12 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         counts["skipped_done"] = counts["places"] - len(todo)
         specs = camera_specs(images)
         img_row = {int(i): k for k, i in enumerate(images["image_id"])}
-        # Edges grouped by component (both ends share one).
+        # Edges grouped by component; an edge between two parts of a split connected
+        # component (a weak link the mapper could not cross) belongs to neither.
         comp_of = dict(zip(comp["image_id"].tolist(), comp["component_id"].tolist(), strict=True))
-        e_comp = np.array([comp_of[int(a)] for a in edges["image_id_a"]], np.int64)
+        ca = np.array([comp_of[int(a)] for a in edges["image_id_a"]], np.int64)
+        cb = np.array([comp_of[int(b)] for b in edges["image_id_b"]], np.int64)
+        e_comp = np.where(ca == cb, ca, -1)
         ex_workers = workers if workers is not None else 1
         ex = Executor(workers=ex_workers, dask_address=dask_address, max_pending=max(1, ex_workers))
         threads = -1 if ex_workers <= 1 and not dask_address else 1

@@ -15,7 +15,7 @@ SFM_MIGRATIONS: list[str] = [
         image_id_b     INTEGER NOT NULL,
         n_putative     INTEGER NOT NULL,     -- ratio-test + mutual nearest-neighbour matches
         n_inliers      INTEGER NOT NULL,     -- RANSAC inliers of the chosen model (0 if none)
-        verified       BOOLEAN NOT NULL,     -- n_inliers >= min_inliers and a usable model
+        verified       BOOLEAN NOT NULL,     -- n_inliers >= min_inliers, a usable model, NFA < max_nfa
         model          VARCHAR NOT NULL,     -- 'E', 'F', 'H' or 'none'
         config         VARCHAR NOT NULL,     -- COLMAP two-view configuration name
         inliers        BLOB,                 -- (K, 2) uint32 feature indexes (a, b); NULL if unverified

@@ -178,3 +178,57 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
     res = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
     assert res["n_putative"] >= 15 and res["config"] == "DEGENERATE"
     assert not res["verified"] and res["model"] == "none" and len(res["inliers"]) == 0
+
+
+def test_nfa_separates_chance_inliers_from_real_ones():
+    from sfm.match import log10_nfa
+
+    # what a random epipolar geometry fits on unrelated photos of repeated texture
+    assert log10_nfa(35, 15, 640, 480, 4.0) > 0
+    # the same 15 inliers alone, or 15 % of many matches at 100 inliers, are no accident
+    assert log10_nfa(15, 15, 640, 480, 4.0) < 0
+    assert log10_nfa(662, 100, 640, 480, 4.0) < -10
+    # more putative matches for the same inliers -> more likely by chance; larger photos
+    # (relative to the pixel threshold) -> less
+    assert log10_nfa(60, 15, 640, 480, 4.0) > log10_nfa(35, 15, 640, 480, 4.0)
+    assert log10_nfa(35, 15, 1600, 1200, 4.0) < log10_nfa(35, 15, 640, 480, 4.0)
+    v = log10_nfa(np.array([35, 15]), np.array([15, 15]), 640, 480, 4.0)
+    assert v.shape == (2,) and v[0] > 0 > v[1]
+    assert np.isinf(log10_nfa(10, 7, 640, 480, 4.0))
+
+
+def _two_views(n_true, n_random, seed=0):
+    """Correspondences of n_true 3D points seen by two cameras, plus n_random random pairs."""
+    rng = np.random.default_rng(seed)
+    pts = np.c_[rng.uniform(-2, 2, (n_true, 2)), rng.uniform(4, 8, n_true)]
+    k = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    r, _ = cv2.Rodrigues(np.array([0.0, 0.15, 0.02]))
+    xa = pts @ k.T
+    xb = (pts @ r.T + np.array([0.8, 0.0, 0.1])) @ k.T
+    xa, xb = xa[:, :2] / xa[:, 2:], xb[:, :2] / xb[:, 2:]
+    ra = rng.uniform([0, 0], [640, 480], (n_random, 2))
+    rb = rng.uniform([0, 0], [640, 480], (n_random, 2))
+    kp_a = np.zeros((n_true + n_random, 4), np.float32)
+    kp_b = np.zeros_like(kp_a)
+    kp_a[:, :2] = np.r_[xa, ra]
+    kp_b[:, :2] = np.r_[xb, rb]
+    putative = np.c_[np.arange(len(kp_a)), np.arange(len(kp_a))].astype(np.uint32)
+    return kp_a, kp_b, putative
+
+
+def test_verification_rejects_few_inliers_among_many_matches():
+    from sfm.match import _verify
+
+    cam = CameraSpec(640, 480)
+    # 12 geometric matches among 30 random ones: RANSAC reaches 15 inliers with a few
+    # random ones, which COLMAP's count alone accepts; so few among so many is chance level
+    kp_a, kp_b, put = _two_views(12, 30)
+    off = _verify(kp_a, kp_b, put, cam, cam, MatchConfig(max_nfa=None, screen=False))
+    assert off["verified"] and off["n_inliers"] >= 15
+    on = _verify(kp_a, kp_b, put, cam, cam, MatchConfig(screen=False))
+    assert not on["verified"] and len(on["inliers"]) == 0
+    # the same 16 matches with few others, or many geometric matches, pass the test
+    kp_a, kp_b, put = _two_views(16, 2)
+    assert _verify(kp_a, kp_b, put, cam, cam, MatchConfig(screen=False))["verified"]
+    kp_a, kp_b, put = _two_views(80, 40)
+    assert _verify(kp_a, kp_b, put, cam, cam, MatchConfig())["verified"]
