@@ -192,13 +192,14 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
                seed: int = 0, num_threads: int = -1, init_min_num_inliers: int = 100,
                abs_pose_min_num_inliers: int = 30, ba_refine_principal_point: bool = False,
                init_max_forward_motion: float = 0.95, init_min_tri_angle_deg: float = 16.0,
-               out_name: str = "sparse") -> list[pycolmap.Reconstruction]:
+               min_tri_angle_deg: float = 1.5, out_name: str = "sparse") -> list[pycolmap.Reconstruction]:
     """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment.
 
     ``init_max_forward_motion`` and ``init_min_tri_angle_deg`` are the incremental mapper's
     checks on an initial pair (COLMAP's defaults 0.95 and 16 degrees): the pair's relative
     translation must not point more than that along the viewing axis, and its points must be
-    seen under at least that angle. Models of fewer than ``min_model_size`` photos are dropped
+    seen under at least that angle. ``min_tri_angle_deg`` is the smallest triangulation angle
+    of a point (COLMAP's 1.5 degrees, for creating points and for keeping them). Models of fewer than ``min_model_size`` photos are dropped
     (COLMAP keeps its first model whatever its size, e.g. a lone two-view model). The model
     folders go to ``work_dir/out_name``.
 
@@ -213,14 +214,14 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
         return _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches, seed,
                            num_threads, init_min_num_inliers, abs_pose_min_num_inliers,
                            ba_refine_principal_point, init_max_forward_motion, init_min_tri_angle_deg,
-                           out_name)
+                           min_tri_angle_deg, out_name)
     finally:
         quiet()
 
 
 def _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches, seed, num_threads,
                 init_min_num_inliers, abs_pose_min_num_inliers, ba_refine_principal_point,
-                init_max_forward_motion, init_min_tri_angle_deg, out_name):
+                init_max_forward_motion, init_min_tri_angle_deg, min_tri_angle_deg, out_name):
     out = Path(work_dir) / out_name
     out.mkdir(parents=True, exist_ok=True)
     if mapper == "global":
@@ -242,6 +243,8 @@ def _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches
         opts.mapper.abs_pose_min_num_inliers = int(abs_pose_min_num_inliers)
         opts.mapper.init_max_forward_motion = float(init_max_forward_motion)
         opts.mapper.init_min_tri_angle = float(init_min_tri_angle_deg)
+        opts.triangulation.min_angle = float(min_tri_angle_deg)
+        opts.mapper.filter_min_tri_angle = float(min_tri_angle_deg)
         recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
     else:
         raise ValueError(f"unknown mapper {mapper!r} (incremental or global)")

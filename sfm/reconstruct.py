@@ -51,13 +51,18 @@ class ReconstructConfig:
     abs_pose_min_num_inliers : int
         2D-3D inliers to register a further photo (COLMAP: 30).
     relax_init : bool
-        When the incremental mapper leaves photos of a component unregistered, map it again
-        with relaxed checks on the initial pair (any forward motion, 8 instead of 16 degrees
-        of triangulation angle) and keep the run that registers more photos. COLMAP's own
+        When the incremental mapper leaves photos of a component unregistered or spreads
+        them over several models, map it again with relaxed checks for walks and forward
+        motion -- any forward motion and 8 instead of 16 degrees of triangulation angle for
+        the initial pair, 0.75 instead of 1.5 degrees for every point -- and keep the run
+        whose largest model (then whose registered photos) is larger. COLMAP's own
         relaxation only starts when no model at all came out; its forward-motion check
         (``init_max_forward_motion`` 0.95) rejects every initial pair of a walk along a
         street: Lund (29 photos, exhaustive pairs) registered 2 photos at COLMAP's checks and
-        all 29 relaxed, piazza_san_marco (5 Internet photos) 3 and 5.
+        all 29 relaxed, piazza_san_marco (5 Internet photos) 3 and 5. With the retrieved pairs
+        of the mixed collection Lund came out as two overlapping models (17 + 15 photos) at
+        1.5 degrees and as one of all 29 at 0.75: points ahead of a camera moving forward are
+        seen under small angles.
     split_components : bool
         Map each connected component as the parts that no photo can be registered across
         (fewer than ``abs_pose_min_num_inliers`` inliers into the other part, see
@@ -229,9 +234,11 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
                   init_min_num_inliers=cfg.init_min_num_inliers,
                   abs_pose_min_num_inliers=cfg.abs_pose_min_num_inliers)
         models = colmap.run_mapper(db_path, tmp, **kw)
-        if cfg.relax_init and cfg.mapper == "incremental" and _coverage(models)[1] < len(names):
+        if cfg.relax_init and cfg.mapper == "incremental" and _coverage(models)[0] < len(names):
+            # photos left out or split over several models (COLMAP's models may overlap)
             relaxed = colmap.run_mapper(db_path, tmp, init_max_forward_motion=1.0,
-                                        init_min_tri_angle_deg=8.0, out_name="relaxed", **kw)
+                                        init_min_tri_angle_deg=8.0, min_tri_angle_deg=0.75,
+                                        out_name="relaxed", **kw)
             if _coverage(relaxed) > _coverage(models):
                 models = relaxed
         out = []

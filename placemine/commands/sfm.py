@@ -28,6 +28,10 @@ def register(cli: click.Group) -> None:
                   help="Lowe's ratio test (Photo Tourism used 0.6).")
     @click.option("--min-inliers", type=click.IntRange(min=5), default=15, show_default=True,
                   help="RANSAC inliers a verified pair needs.")
+    @click.option("--max-nfa", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+                  help="A verified pair's inliers must be this unlikely by chance too: a-contrario "
+                       "number of false alarms below this.")
+    @click.option("--no-nfa", is_flag=True, help="Verify on the inlier count alone (COLMAP's rule).")
     @click.option("--max-error", "max_error_px", type=click.FloatRange(min=0, min_open=True), default=4.0,
                   show_default=True, help="RANSAC threshold in pixels.")
     @click.option("--no-mutual", is_flag=True, help="Skip the mutual nearest-neighbour check.")
@@ -40,7 +44,7 @@ def register(cli: click.Group) -> None:
     @workers_option
     @dask_option
     @json_option
-    def match(db_path, ratio, min_inliers, max_error_px, no_mutual, chunk_pairs, redo, nn, workers,
+    def match(db_path, ratio, min_inliers, max_nfa, no_nfa, max_error_px, no_mutual, chunk_pairs, redo, nn, workers,
               dask_address, as_json):
         """Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."""
         from sfm.match import MatchConfig, run_match
@@ -48,7 +52,8 @@ def register(cli: click.Group) -> None:
         with open_db(db_path, must_exist=True) as store:
             _need(store, "candidate_pairs", db_path, "retrieve")
             cfg = MatchConfig(ratio=ratio, mutual=not no_mutual, min_inliers=min_inliers,
-                              max_error_px=max_error_px, chunk_pairs=chunk_pairs, nn=nn)
+                              max_nfa=None if no_nfa else max_nfa, max_error_px=max_error_px,
+                              chunk_pairs=chunk_pairs, nn=nn)
             counts = run_match(store, cfg, workers=workers, dask_address=dask_address,
                                progress=is_tty() and not as_json, redo=redo)
         emit(counts, as_json, key_value_lines)
@@ -81,8 +86,9 @@ def register(cli: click.Group) -> None:
                   help="Share intrinsics between photos with identical EXIF camera and focal (auto), "
                        "never (per-image), or between all photos of one size (single).")
     @click.option("--no-relax-init", is_flag=True,
-                  help="Don't map a partly registered component again with COLMAP's initial-pair "
-                       "checks relaxed (forward motion allowed, 8 degree triangulation angle).")
+                  help="Don't map a component again with relaxed checks when photos are left out or "
+                       "split over several models (forward motion allowed; 8 degree initial and "
+                       "0.75 degree point triangulation angles).")
     @click.option("--no-split", is_flag=True,
                   help="Map each connected component whole, instead of as the parts that no photo "
                        "can be registered across (fewer inliers into the other part than the "
