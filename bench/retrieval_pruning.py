@@ -20,8 +20,10 @@ For one collection (``--set synth``: a synthetic collection of 310 photos; ``--s
    ``--pairs stratified`` ground truth, the graphs' pairs outside the plan are verified
    first (``--no-extend`` skips it) and join the enumerated stratum.
 
-On the synthetic set the verified pairs across places (3.9 %: 15-18 inliers, near the
-threshold) are printed apart: ``recall_same_place_known`` is the recall of the others.
+On the synthetic set the verified pairs between photos of different places are printed
+apart: ``recall_same_place_known`` is the recall of the others. (Before the verifier's
+a-contrario test, 1,069 of 5,416 verified pairs were such pairs at 15-17 inliers, chance fits
+on repeated texture; 206 remain.)
 
     .venv/bin/python bench/retrieval_pruning.py --set synth --stage all
     .venv/bin/python bench/retrieval_pruning.py --set real --stage verify   # ~30 min on 2 cores
