@@ -1,9 +1,11 @@
 """Strecha fountain-P11 and Herz-Jesus-P8: placemine vs pycolmap's own pipeline.
 
 Both run on the same photos (1536 px, as stored) with exhaustive pairs (these scenes are tiny);
-camera centres are compared with the ground truth after a similarity alignment.
+camera centres are compared with the ground truth after a similarity alignment. A scene
+without ground-truth cameras (``--scenes sceaux_castle``, a folder of ``../shared/data``) gets
+the rest: models, registered photos, reprojection error, time.
 
-    .venv/bin/python bench/sfm_strecha.py [--json out.json]
+    .venv/bin/python bench/sfm_strecha.py [--scenes fountain-P11 sceaux_castle] [--json out.json]
 """
 
 from __future__ import annotations
@@ -50,9 +52,9 @@ def main() -> None:
     report["_settings"] = {"extract": extract_kw, "match": match_kw, "reconstruct": recon_kw}
     print(json.dumps(report["_settings"]), flush=True)
     for scene in args.scenes:
-        d = DATA / scene
-        gt = read_strecha_centres(d / "gt_cameras")
-        n = len(gt)
+        d = DATA / scene if (DATA / scene).is_dir() else DATA.parent / scene
+        gt = read_strecha_centres(d / "gt_cameras") if (d / "gt_cameras").is_dir() else None
+        n = len(gt) if gt is not None else sum(1 for p in (d / "images").iterdir() if p.is_file())
         with tempfile.TemporaryDirectory(prefix="sfm-bench-") as tmp:
             t = time.perf_counter()
             # Each pipeline in a fresh spawned process: forking worker pools in a process where
@@ -73,7 +75,7 @@ def main() -> None:
         row = {"photos": n, "camera_sharing": args.camera_sharing}
         for name, res, secs in (("placemine", pm, pm_s), ("pycolmap", ref, ref_s)):
             m = res["models"][0] if res["models"] else None
-            err = centre_errors(m["names"], m["centres"], gt) if m else None
+            err = centre_errors(m["names"], m["centres"], gt) if m and gt is not None else None
             row[name] = {"models": len(res["models"]), "registered": len(m["names"]) if m else 0,
                          "median_centre_err_mm": None if err is None else float(np.median(err) * 1000),
                          "max_centre_err_mm": None if err is None else float(np.max(err) * 1000),
