@@ -30,7 +30,7 @@ demo: install
 
 # The long benchmarks (hours on 2 cores; most need ../shared/data). Each prints what it measured.
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning \
-          retrieval_colmap_anchor retrieval_scale sfm_strecha sfm_synth sfm_mixed \
+          retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha sfm_synth sfm_mixed \
           geoloc_describe geoloc_synth geoloc_real geoloc_scale
 
 bench: install
