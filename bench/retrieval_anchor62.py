@@ -22,9 +22,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.features_common import BENCH, DATA, index_rows  # noqa: E402
+from bench.features_common import BENCH, bench_db, index_rows  # noqa: E402
 from bench.retrieval_colmap_anchor import pycolmap_rankings  # noqa: E402
-from bench.retrieval_real import evaluate, ranking_metrics  # noqa: E402
+from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 
 PLACES = ("sceaux_castle", "fountain-P11", "Herz-Jesus-P8", "sacre_coeur", "object_kermit", "object_ET_doll")
 
@@ -36,8 +36,6 @@ def _cpu() -> float:
 
 
 def main() -> None:
-    import hashlib
-
     from index.features import ExtractConfig, iter_features, run_extract
     from index.pairs import run_retrieve
     from index.retrieval import RetrieveConfig
@@ -49,22 +47,9 @@ def main() -> None:
     ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_anchor62.json")))
     args = ap.parse_args()
     rows = [r for r in index_rows() if r["place_label"] in PLACES]
-    db = BENCH / "anchor62.duckdb"
     BENCH.mkdir(parents=True, exist_ok=True)
-    store = Store(db)
-    if store.count("images") == 0:
-        cols = {k: [] for k in ("image_id", "path", "root", "content_hash", "bytes", "width", "height")}
-        for i, r in enumerate(rows, start=1):
-            b = (DATA / r["relpath"]).read_bytes()
-            cols["image_id"].append(i)
-            cols["path"].append(r["relpath"])
-            cols["root"].append(str(DATA))
-            cols["content_hash"].append(hashlib.blake2b(b, digest_size=20).hexdigest() + f"-{i}")
-            cols["bytes"].append(len(b))
-            cols["width"].append(int(r["width"]))
-            cols["height"].append(int(r["height"]))
-        store.insert_arrow("images", cols)
-    labels = {i: r["place_label"] for i, r in enumerate(rows, start=1)}
+    store = Store(bench_db("anchor62"))
+    labels = fill_images(store, rows)
     run_extract(store, ExtractConfig(), workers=2, progress=False)
     res: dict = {"photos": len(rows), "places": list(PLACES), "load_avg_start": os.getloadavg()}
     # placemine: vocabulary + inverted file, default settings at the anchor's word count

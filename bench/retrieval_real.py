@@ -44,8 +44,9 @@ from index.vocab import VocabConfig, run_vocab  # noqa: E402
 UNIQUE = {"geotag_single"}
 
 
-def fill_images(store: Store) -> dict[int, str]:
-    rows = index_rows()
+def fill_images(store: Store, rows: list[dict] | None = None) -> dict[int, str]:
+    """Register the photos of ``rows`` (default: all of INDEX.csv) as images 1..n; their labels."""
+    rows = index_rows() if rows is None else rows
     if store.count("images") == 0:
         cols = {k: [] for k in ("image_id", "path", "root", "content_hash", "bytes", "width", "height")}
         for i, r in enumerate(rows, start=1):
