@@ -32,6 +32,13 @@ from geoloc.locate import (
 from geoloc.schema import GEOLOC_MIGRATIONS
 from index.executor import Executor, TaskError
 from index.imageio import load_image
+from index.images import (
+    image_ids_by_path,
+    image_ids_with_hash,
+    read_image_files,
+    read_image_paths,
+    read_images,
+)
 from index.store import Store, StoreError, decode_array, encode_array
 
 # Photos are decoded at most this large for description: every descriptor works at 256 px on
@@ -86,15 +93,13 @@ def _todo(store: Store, cfg: DescribeConfig, image_ids: Sequence[int] | None) ->
         done.setdefault(int(iid), set()).add(kind)
     failed = set() if cfg.retry_errors else set(
         store.query_df("SELECT image_id FROM scene_descriptor_errors")["image_id"].tolist())
-    rows = store.con.execute("SELECT image_id, root, path FROM images ORDER BY image_id").fetchall()
-    wanted = None if image_ids is None else {int(i) for i in image_ids}
     todo = []
-    for iid, root, path in rows:
-        if (wanted is not None and iid not in wanted) or iid in failed:
+    for iid, file in read_image_files(store, image_ids).items():
+        if iid in failed:
             continue
         missing = tuple(k for k in cfg.kinds if k not in done.get(iid, ()))
         if missing:
-            todo.append((int(iid), os.path.join(root, path), missing))
+            todo.append((iid, file, missing))
     return todo
 
 
@@ -154,8 +159,8 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
                         "image_id": np.asarray([e[0] for e in buf_err], np.int32),
                         "reason": [e[1] for e in buf_err]}, on_conflict="replace")
                 if buf_ok and cfg.retry_errors:
-                    store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN ("
-                                      + ",".join(str(i) for i, _ in buf_ok) + ")")
+                    store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN "
+                                      "(SELECT unnest(?::INTEGER[]))", [[int(i) for i, _ in buf_ok]])
             counts["vectors"] += len(ids)
             buf_ok.clear()
             buf_err.clear()
@@ -264,8 +269,7 @@ def read_positions(store: Store, extra_positions: np.ndarray | dict | None = Non
     (camera centres of geo-registered reconstructions, (M, 3) image_id, lat_deg, lon_deg or a
     dict of such arrays) fill in photos without GPS. A photo with neither is absent.
     """
-    r = store.query_df("SELECT image_id, lat_deg, lon_deg, gps_source FROM images "
-                       "WHERE lat_deg IS NOT NULL AND lon_deg IS NOT NULL")
+    r = read_images(store, columns=("lat_deg", "lon_deg", "gps_source"), with_gps_only=True)
     pos: dict[int, tuple] = {}
     for iid, la, lo, src in zip(r["image_id"].tolist(), r["lat_deg"].tolist(), r["lon_deg"].tolist(),
                                 r["gps_source"].tolist(), strict=True):
@@ -378,7 +382,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
 
         with open(path, "rb") as fh:
             h = hashlib.blake2b(fh.read(), digest_size=20).hexdigest()
-        exclude = store.query_df("SELECT image_id FROM images WHERE content_hash = ?", [h])["image_id"].tolist()
+        exclude = image_ids_with_hash(store, h)
     db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
     if len(db) == 0:
         raise StoreError(f"the geolocation database is empty: no photo with GPS has descriptors "
@@ -387,8 +391,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     index = DescriptorIndex(cfg.index).fit(db.descriptors)
     est = locate_many(index, db, qdesc, cfg)[0]
     rows = est["rows"]
-    paths = dict(store.con.execute("SELECT image_id, path FROM images WHERE image_id IN ("
-                                   + ",".join(str(int(db.image_ids[i])) for i in rows[:1]) + ")").fetchall())
+    paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])
     nn1 = int(db.image_ids[rows[0]])
     res = {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
            "confidence": est["confidence"], "neighbours_used": est["neighbours_used"],
@@ -462,11 +465,7 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
                          f"{','.join(cfg.geoloc.index.kinds)}; need at least 2 to evaluate")
     unmatched: list[str] = []
     if query_paths is not None:
-        rows = store.con.execute("SELECT image_id, path FROM images UNION SELECT image_id, path FROM image_paths"
-                                 ).fetchall()
-        by_path: dict[str, int] = {}
-        for iid, p in rows:
-            by_path.setdefault(p, int(iid))
+        by_path = image_ids_by_path(store)
         wanted = set()
         known = set(full.image_ids.tolist())
         for p in query_paths:

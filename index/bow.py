@@ -24,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.features import iter_features, rootsift
-from index.store import Store, decode_array, encode_array
+from index.store import Store, encode_array
 
 TF_MODES = ("sqrt", "raw", "log", "binary")
 BLOCK = 65536  # images per block: a uint16 local image index
@@ -448,14 +448,6 @@ def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
             yield r["word_id"], loc, r["tf"]
 
     return InvertedFile(len(idf), tf_mode).fit_blocks(blocks(), image_ids, idf)
-
-
-def read_feature_words(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarray]:
-    """Word of each keypoint, ``{image_id: (N,) int32}``, for the given images."""
-    ids = [int(i) for i in image_ids]
-    r = store.query_df("SELECT image_id, words FROM feature_words WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
-                       [ids])
-    return {int(i): decode_array(b, np.int32) for i, b in zip(r["image_id"], r["words"], strict=True)}
 
 
 def run_bow(store: Store, vocab, tf_mode: str = "sqrt", max_df_fraction: float = 0.05,

@@ -423,8 +423,3 @@ def read_features(store: Store, image_ids: Iterable[int] | None = None
     dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8)
     """
     return {i: (k, d) for i, k, d in iter_features(store, image_ids)}
-
-
-def read_feature_counts(store: Store) -> dict[str, np.ndarray]:
-    """``image_id`` and ``n_features`` of every extracted image (no BLOBs read)."""
-    return store.query_df("SELECT image_id, n_features FROM features ORDER BY image_id")

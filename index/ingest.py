@@ -16,12 +16,10 @@ import math
 import os
 import time
 import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
 from PIL import Image, ImageFile
 
@@ -622,33 +620,3 @@ def apply_gps_csv(store: Store, root: str, csv_path: str | os.PathLike) -> dict:
     return {"rows": len(rows) + sum(1 for p in problems if "invalid" in p), "applied": int(matched),
             "unmatched": n_unmatched, "invalid": sum(1 for p in problems if "invalid" in p),
             "problems": problems[:10]}
-
-
-# --- readers -----------------------------------------------------------------------------------
-
-
-def read_images(store: Store, with_gps_only: bool = False) -> dict[str, np.ndarray]:
-    """The ``images`` table as numpy columns (ordered by image_id).
-
-    Returns
-    -------
-    dict
-        ``image_id (N,) int32, path, root (N,) object, width, height (N,) int32, lat_deg,
-        lon_deg, alt_m, focal_px (N,) float64 (NaN where NULL)``, and the other columns.
-    """
-    where = "WHERE lat_deg IS NOT NULL AND lon_deg IS NOT NULL" if with_gps_only else ""
-    return store.query_df(f"SELECT * FROM images {where} ORDER BY image_id")
-
-
-def image_file(root: str, path: str) -> str:
-    """The absolute file of an image row."""
-    return os.path.join(root, path)
-
-
-def iter_image_files(store: Store, image_ids: list[int] | None = None) -> Iterator[tuple[int, str]]:
-    """``(image_id, absolute file)`` for the given images (all when None), by image_id."""
-    rows = store.con.execute("SELECT image_id, root, path FROM images ORDER BY image_id").fetchall()
-    wanted = set(image_ids) if image_ids is not None else None
-    for iid, root, path in rows:
-        if wanted is None or iid in wanted:
-            yield iid, image_file(root, path)

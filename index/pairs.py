@@ -454,9 +454,6 @@ def run_retrieve(store: Store, cfg: RetrieveConfig = RetrieveConfig(), progress:
     return dict(counts)
 
 
-run_pairs = run_retrieve
-
-
 def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
     """The pruned match graph.
 

@@ -389,8 +389,3 @@ class Store:
             "UPDATE runs SET finished_at = current_timestamp, seconds = ?, status = ?, counts_json = ? "
             "WHERE run_id = ?",
             [time.perf_counter() - run.started, status, json.dumps(run.counts, default=str), run.run_id])
-
-
-def open_store(path: str | os.PathLike = DEFAULT_DB, read_only: bool = False) -> Store:
-    """Open (or create) a placemine database. See :class:`Store`."""
-    return Store(path, read_only=read_only)

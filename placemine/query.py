@@ -83,6 +83,7 @@ def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = Query
         (GPS of the verified photos), ``knn`` (scene descriptors); ``exif_gps`` of the query.
     """
     from index.features import extract_file, read_features
+    from index.images import read_image_paths, read_images
     from index.retrieval import collection_extract_config, retrieve_features
     from sfm.colmap import CameraSpec
     from sfm.match import MatchConfig, match_pair
@@ -101,14 +102,12 @@ def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = Query
         raise StoreError(str(e)) from None
 
     ids = [int(h.image_id) for h in hits]
-    paths = dict(store.con.execute(
-        f"SELECT image_id, path FROM images WHERE image_id IN ({','.join(map(str, ids)) or 'NULL'})"
-    ).fetchall())
+    paths = read_image_paths(store, ids)
     top = ids[:cfg.verify_top]
     feats = read_features(store, top)
-    sizes = {int(i): (int(w), int(h), f) for i, w, h, f in store.con.execute(
-        f"SELECT image_id, width, height, focal_px FROM images WHERE image_id IN "
-        f"({','.join(map(str, top)) or 'NULL'})").fetchall()}
+    im = read_images(store, top, ("width", "height", "focal_px"))
+    sizes = {int(i): (int(w), int(h), float(f)) for i, w, h, f in zip(
+        im["image_id"], im["width"], im["height"], im["focal_px"], strict=True)}
     qcam = CameraSpec(meta["width"], meta["height"], meta["focal_px"])
     mcfg = MatchConfig(min_inliers=cfg.min_inliers)
     inliers: dict[int, int] = {}
@@ -143,9 +142,8 @@ def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = Query
         location = {"lat_deg": pose["lat_deg"], "lon_deg": pose["lon_deg"], "alt_m": pose.get("alt_m"),
                     "method": "pose", "detail": "camera centre in the geo-registered model"}
     if location is None and verified:
-        gps = store.query_df(
-            "SELECT image_id, lat_deg, lon_deg FROM images WHERE lat_deg IS NOT NULL AND image_id IN ("
-            + ",".join(str(s["image_id"]) for s in verified) + ")")
+        gps = read_images(store, [s["image_id"] for s in verified], ("lat_deg", "lon_deg"),
+                          with_gps_only=True)
         if len(gps["image_id"]):
             w = np.array([inliers[int(i)] for i in gps["image_id"]], float)
             lat, lon = _weighted_mean_position(np.asarray(gps["lat_deg"]), np.asarray(gps["lon_deg"]), w)
@@ -167,6 +165,7 @@ def _place_of(store: Store, verified: list[dict]) -> dict | None:
     """The component (and its largest model) holding most verified inliers, or None."""
     if not verified:
         return None
+    from index.images import read_image_paths
     from sfm.readers import read_components, read_poses
 
     comps = read_components(store)
@@ -187,26 +186,17 @@ def _place_of(store: Store, verified: list[dict]) -> dict | None:
     if in_comp.any():
         recs, counts = np.unique(poses["reconstruction_id"][in_comp], return_counts=True)
         rec_id = int(recs[np.argmax(counts)])
-    photos = [r[0] for r in store.con.execute(
-        f"SELECT path FROM images WHERE image_id IN ({','.join(map(str, members.tolist()))}) ORDER BY path"
-    ).fetchall()]
+    photos = sorted(read_image_paths(store, members.tolist()).values())
     return {"component_id": int(cid), "is_place": is_place, "n_images": int(len(members)),
             "reconstruction_id": rec_id, "photos": photos}
 
 
 def _knn_location(store: Store, path: Path) -> dict | None:
     """Scene-descriptor kNN geolocation, or None when no described photo has GPS."""
-    try:
-        from geoloc.stages import geolocate_photo
-    except ImportError:  # pragma: no cover
-        return None
-    extra = None
-    try:
-        from sfm import read_camera_geopositions
+    from geoloc.stages import geolocate_photo
+    from sfm import read_camera_geopositions
 
-        extra = read_camera_geopositions(store)
-    except (ImportError, AttributeError):  # pragma: no cover
-        pass
+    extra = read_camera_geopositions(store)
     try:
         r = geolocate_photo(store, path, extra_positions=extra)
     except StoreError:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from index.images import image_counts
 from index.store import Store
 
 
@@ -19,11 +20,7 @@ def collect_stats(store: Store, show_errors: bool = False) -> dict:
     tables = {t: store.count(t) for t in store.tables() if t not in ("placemine_meta",)}
     out: dict = {"db": str(store.path), "tables": tables}
     if "images" in tables:
-        row = store.con.execute(
-            "SELECT count(*), count(lat_deg), count(focal_px), count(taken_at), "
-            "(SELECT count(*) FROM image_paths) FROM images").fetchall()[0]
-        out["images"] = {"images": row[0], "with_gps": row[1], "with_focal": row[2],
-                         "with_time": row[3], "paths": row[4]}
+        out["images"] = image_counts(store)
     lim = "" if show_errors else "LIMIT 10"
     out["ingest_errors"] = [
         {"path": p, "reason": r} for p, r in store.con.execute(
@@ -33,13 +30,9 @@ def collect_stats(store: Store, show_errors: bool = False) -> dict:
         out["feature_errors"] = [
             {"image_id": i, "reason": r} for i, r in store.con.execute(
                 f"SELECT image_id, reason FROM feature_errors ORDER BY image_id {lim}").fetchall()]
-    try:  # sfm's own summary (track-length histogram, models) when the package has data
-        import sfm
+    import sfm  # sfm's own summary (track-length histogram, models)
 
-        if hasattr(sfm, "stats"):
-            out["sfm"] = sfm.stats(store)
-    except ImportError:
-        pass
+    out["sfm"] = sfm.stats(store)
     out["runs"] = [
         {"run_id": r[0], "stage": r[1], "status": r[2], "seconds": r[3],
          "counts": json.loads(r[4]) if r[4] else {}, "started_at": r[5]}

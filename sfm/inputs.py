@@ -48,19 +48,10 @@ def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
 def read_image_table(store: Store, image_ids: Iterable[int] | None = None) -> dict[str, np.ndarray]:
     """Image columns sfm needs, NULLs as NaN: image_id, path, root, width, height, focal_px,
     lat_deg, lon_deg, alt_m, make, model ('' when NULL) (ordered by image_id)."""
-    where = ""
-    params: list = []
-    if image_ids is not None:
-        where = "WHERE image_id IN (SELECT unnest(?::INTEGER[]))"
-        params = [[int(i) for i in image_ids]]
-    rows = store.con.execute(
-        "SELECT image_id, path, root, width, height, coalesce(focal_px, 'NaN'::DOUBLE) AS focal_px, "
-        "coalesce(lat_deg, 'NaN'::DOUBLE) AS lat_deg, coalesce(lon_deg, 'NaN'::DOUBLE) AS lon_deg, "
-        "coalesce(alt_m, 'NaN'::DOUBLE) AS alt_m, coalesce(make, '') AS make, coalesce(model, '') AS model "
-        f"FROM images {where} ORDER BY image_id", params
-    ).fetchnumpy()
-    out = {k: np.asarray(v) for k, v in rows.items()}
-    out["image_id"] = out["image_id"].astype(np.int64)
-    for k in ("focal_px", "lat_deg", "lon_deg", "alt_m"):
-        out[k] = out[k].astype(np.float64)
+    from index.images import read_images
+
+    out = read_images(store, image_ids, ("path", "root", "width", "height", "focal_px", "lat_deg",
+                                         "lon_deg", "alt_m", "make", "model"))
+    for k in ("make", "model"):
+        out[k] = np.array(["" if v is None else v for v in out[k]], dtype=object)
     return out

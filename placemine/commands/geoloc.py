@@ -19,21 +19,13 @@ from placemine.commands.common import (
 
 
 def _extra_positions(store):
-    """Camera centres of geo-registered reconstructions, when the sfm package provides them.
+    """Camera centres of geo-registered reconstructions (empty arrays before any).
 
     geoloc must not import sfm (imports flow index <- sfm, geoloc), so the CLI injects them.
     """
-    try:
-        from sfm import read_camera_geopositions
-    except (ImportError, AttributeError):
-        try:
-            from sfm.stages import read_camera_geopositions  # where a stage module may define it
-        except (ImportError, AttributeError):
-            return None
-    try:
-        return read_camera_geopositions(store)
-    except Exception:  # noqa: BLE001 - no reconstruction yet is not an error for geolocation
-        return None
+    from sfm import read_camera_geopositions
+
+    return read_camera_geopositions(store)
 
 
 def _kinds(value: str) -> tuple[str, ...]:

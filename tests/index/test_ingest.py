@@ -10,11 +10,11 @@ import pytest
 from PIL import Image
 
 from index.imageio import load_image
+from index.images import read_images
 from index.ingest import (
     IngestConfig,
     focal_px_from_exif,
     parse_gps,
-    read_images,
     run_ingest,
 )
 from index.store import Store

@@ -1,0 +1,130 @@
+"""Readers of the ``images`` and ``image_paths`` tables (written by :mod:`index.ingest`).
+
+Every other package reads photos through these functions, never through its own SQL, so the
+table layout can change in one place. Image ids go to DuckDB as a list parameter, never
+joined into an ``IN (...)`` string.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from index.store import Store, StoreError
+
+# Every column of ``images`` (index/schema.py), in table order.
+IMAGE_COLUMNS = ("image_id", "path", "root", "content_hash", "bytes", "format", "width", "height",
+                 "orientation", "lat_deg", "lon_deg", "alt_m", "gps_source", "taken_at", "focal_mm",
+                 "focal_35mm", "focal_px", "make", "model", "ingested_at")
+_FLOAT = {"lat_deg", "lon_deg", "alt_m", "focal_mm", "focal_35mm", "focal_px"}
+_INT = {"image_id": np.int64, "bytes": np.int64, "width": np.int32, "height": np.int32}
+
+
+def _ids_param(image_ids: Iterable[int]) -> list[int]:
+    return [int(i) for i in image_ids]
+
+
+def read_images(store: Store, image_ids: Iterable[int] | None = None,
+                columns: Sequence[str] | None = None, with_gps_only: bool = False
+                ) -> dict[str, np.ndarray]:
+    """Columns of ``images`` as numpy arrays, ordered by ``image_id``.
+
+    Parameters
+    ----------
+    image_ids : iterable of int, optional
+        Only these images (ids not in the table are absent from the result); all by default.
+    columns : sequence of str, optional
+        Names from :data:`IMAGE_COLUMNS` (``image_id`` is always included); all by default.
+    with_gps_only : bool
+        Only photos with both ``lat_deg`` and ``lon_deg``.
+
+    Returns
+    -------
+    dict
+        ``image_id`` (N,) int64; ``width``, ``height`` (N,) int32; ``bytes`` (N,) int64;
+        ``lat_deg``, ``lon_deg``, ``alt_m``, ``focal_mm``, ``focal_35mm``, ``focal_px`` (N,)
+        float64, NaN where NULL; ``orientation`` (N,) int16, 0 where NULL; text columns (N,)
+        object, None where NULL; ``taken_at``, ``ingested_at`` (N,) datetime64, NaT where NULL.
+    """
+    cols = list(IMAGE_COLUMNS) if columns is None else ["image_id"] + [c for c in columns if c != "image_id"]
+    bad = [c for c in cols if c not in IMAGE_COLUMNS]
+    if bad:
+        raise ValueError(f"images has no column(s) {', '.join(bad)}; columns: {', '.join(IMAGE_COLUMNS)}")
+    where, params = [], []
+    if image_ids is not None:
+        where.append("image_id IN (SELECT unnest(?::INTEGER[]))")
+        params.append(_ids_param(image_ids))
+    if with_gps_only:
+        where.append("lat_deg IS NOT NULL AND lon_deg IS NOT NULL")
+    sql = f"SELECT {', '.join(cols)} FROM images"
+    if where:
+        sql += " WHERE " + " AND ".join(where)
+    rows = store.con.execute(sql + " ORDER BY image_id", params).fetchnumpy()
+    out: dict[str, np.ndarray] = {}
+    for c in cols:
+        v = rows[c]
+        if c in _FLOAT:
+            out[c] = np.ma.asarray(v).astype(np.float64).filled(np.nan)
+        elif c in _INT:
+            out[c] = np.asarray(np.ma.asarray(v).filled(0), _INT[c])
+        elif c == "orientation":
+            out[c] = np.asarray(np.ma.asarray(v).filled(0), np.int16)
+        elif c in ("taken_at", "ingested_at"):
+            m = np.ma.asarray(v)
+            out[c] = np.where(np.ma.getmaskarray(m), np.datetime64("NaT"), m.data).astype("datetime64[us]")
+        else:
+            m = np.ma.asarray(v)
+            a = np.asarray(m.data, dtype=object)
+            a[np.ma.getmaskarray(m)] = None
+            out[c] = a
+    return out
+
+
+def image_file(root: str, path: str) -> str:
+    """The absolute file of an image row."""
+    return os.path.join(root, path)
+
+
+def read_image_paths(store: Store, image_ids: Iterable[int] | None = None) -> dict[int, str]:
+    """``{image_id: path}`` (the first path seen, relative to its root) of the given images."""
+    r = read_images(store, image_ids, ("path",))
+    return dict(zip(r["image_id"].tolist(), r["path"].tolist(), strict=True))
+
+
+def read_image_files(store: Store, image_ids: Iterable[int] | None = None) -> dict[int, str]:
+    """``{image_id: absolute file}`` of the given images (all when None), by image_id."""
+    r = read_images(store, image_ids, ("root", "path"))
+    return {int(i): image_file(root, p) for i, root, p in zip(r["image_id"], r["root"], r["path"], strict=True)}
+
+
+def image_ids_by_path(store: Store) -> dict[str, int]:
+    """``{path: image_id}`` over every path a photo was seen at (``image_paths`` included).
+
+    A path seen under two roots names the image of its first row (by image_id).
+    """
+    rows = store.con.execute(
+        "SELECT path, image_id FROM (SELECT path, image_id FROM images UNION "
+        "SELECT path, image_id FROM image_paths) ORDER BY image_id, path").fetchall()
+    out: dict[str, int] = {}
+    for p, iid in rows:
+        out.setdefault(p, int(iid))
+    return out
+
+
+def image_ids_with_hash(store: Store, content_hash: str) -> list[int]:
+    """Images whose file bytes hash to ``content_hash`` (blake2b-160 hex; at most one)."""
+    return [int(r[0]) for r in store.con.execute(
+        "SELECT image_id FROM images WHERE content_hash = ?", [str(content_hash)]).fetchall()]
+
+
+def image_counts(store: Store) -> dict[str, int]:
+    """``images``, ``with_gps``, ``with_focal``, ``with_time`` and ``paths`` (every path seen)."""
+    if not store.has_table("images"):
+        raise StoreError("the database has no images table (run `placemine ingest PHOTOS`)")
+    n, gps, focal, taken = store.con.execute(
+        "SELECT count(*), count(lat_deg), count(focal_px), count(taken_at) FROM images").fetchall()[0]
+    paths = store.count("image_paths")
+    return {"images": int(n), "with_gps": int(gps), "with_focal": int(focal), "with_time": int(taken),
+            "paths": int(paths)}
