@@ -28,9 +28,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from colmap_reference import reference_pipeline  # noqa: E402
 from sfm_common import run_placemine  # noqa: E402
-
-from sfm.colmap import reference_pipeline  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 ANCHORS = Path(__file__).resolve().parent / "anchors_sfm.json"

@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from colmap_reference import reference_pipeline  # noqa: E402
 from sfm_common import centre_errors, read_strecha_centres, run_placemine  # noqa: E402
-
-from sfm.colmap import reference_pipeline  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "strecha"
 

@@ -12,8 +12,10 @@ coordinates and shift by :data:`COLMAP_PX_OFFSET` at the boundary.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pycolmap
@@ -187,72 +189,146 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
     return {cid: k for k, cid in enumerate(colmap_ids)}
 
 
-def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike, *,
-               mapper: str = "incremental", min_model_size: int = 3, min_num_matches: int = 15,
-               seed: int = 0, num_threads: int = -1, init_min_num_inliers: int = 100,
-               abs_pose_min_num_inliers: int = 30, ba_refine_principal_point: bool = False,
-               init_max_forward_motion: float = 0.95, init_min_tri_angle_deg: float = 16.0,
-               min_tri_angle_deg: float = 1.5, out_name: str = "sparse") -> list[pycolmap.Reconstruction]:
+# pycolmap's option class per mapper: options are checked against these, key by key.
+MAPPER_OPTION_CLASSES = {"incremental": pycolmap.IncrementalPipelineOptions,
+                         "global": pycolmap.GlobalPipelineOptions}
+
+
+def _check_options(given: Mapping, default: dict, where: str) -> dict:
+    """``given`` merged over ``default`` (a pycolmap ``todict()``), every key and type checked."""
+    out = dict(default)
+    for key, value in given.items():
+        name = f"{where}.{key}"
+        if key not in default:
+            raise ValueError(f"unknown pycolmap option {name} (known: {', '.join(sorted(default))})")
+        ref = default[key]
+        if isinstance(ref, dict):
+            if not isinstance(value, Mapping):
+                raise ValueError(f"pycolmap option {name} takes a mapping of its own options, got {value!r}")
+            out[key] = _check_options(value, ref, name)
+            continue
+        if isinstance(ref, bool):
+            ok = isinstance(value, (bool, np.bool_))
+            value = bool(value) if ok else value
+        elif isinstance(ref, int):
+            ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+            value = int(value) if ok else value
+        elif isinstance(ref, float):
+            ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            value = float(value) if ok else value
+        elif isinstance(ref, str):
+            ok = isinstance(value, str)
+        else:  # enums, paths, sets: pycolmap converts them itself when the options are built
+            ok = True
+        if not ok:
+            raise ValueError(f"pycolmap option {name} is a {type(ref).__name__} (default {ref!r}), "
+                             f"got {value!r}")
+        out[key] = value
+    return out
+
+
+@dataclass(frozen=True)
+class MapperOptions:
+    """The options of one mapper run, by pycolmap's own names (as hloc passes them).
+
+    Parameters
+    ----------
+    mapper : {'incremental', 'global'}
+        pycolmap's incremental mapper (COLMAP, ``IncrementalPipelineOptions``) or global
+        mapper (GLOMAP, ``GlobalPipelineOptions``).
+    options : mapping
+        Fields of that class, nested for its sub-options, e.g. ``{"min_model_size": 3,
+        "mapper": {"init_min_num_inliers": 100}, "triangulation": {"min_angle": 1.5}}``.
+        Every key and value type is checked against pycolmap's class when the object is made
+        (a misspelt or moved option is a ``ValueError``, not silently ignored); the others keep
+        COLMAP's defaults.
+
+    Models of fewer than ``min_model_size`` photos are dropped after mapping (COLMAP keeps its
+    first model whatever its size, e.g. a lone two-view model). ``extract_colors`` is always
+    off: COLMAP's reader ignores EXIF orientation, so :mod:`sfm.reconstruct` samples colours
+    from placemine's decoder.
+    """
+
+    mapper: str = "incremental"
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.mapper not in MAPPER_OPTION_CLASSES:
+            raise ValueError(f"unknown mapper {self.mapper!r} (incremental or global)")
+        cls = MAPPER_OPTION_CLASSES[self.mapper]
+        checked = _check_options(self.options, cls().todict(), cls.__name__)
+        # Keep only what was given (checked and converted), so the object prints what it changes.
+        object.__setattr__(self, "options", _given(self.options, checked))
+
+    def merged(self, options: Mapping[str, Any]) -> MapperOptions:
+        """A copy with ``options`` (same form) laid over these, sub-options merged key by key."""
+        return MapperOptions(self.mapper, _merge(self.options, options))
+
+    def get(self, key: str, default: Any = None) -> Any:
+        """A top-level option as given, or its pycolmap default (``default`` when it has none)."""
+        if key in self.options:
+            return self.options[key]
+        return MAPPER_OPTION_CLASSES[self.mapper]().todict().get(key, default)
+
+    def to_pycolmap(self):
+        """The pycolmap options object (``IncrementalPipelineOptions`` or ``GlobalPipelineOptions``)."""
+        opts = dict(self.options)
+        if self.mapper == "incremental":
+            opts["extract_colors"] = False
+        return MAPPER_OPTION_CLASSES[self.mapper](opts)
+
+
+def _given(given: Mapping, checked: dict) -> dict:
+    return {k: _given(v, checked[k]) if isinstance(v, Mapping) else checked[k] for k, v in given.items()}
+
+
+def _merge(a: Mapping, b: Mapping) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
+               options: MapperOptions = MapperOptions(), out_name: str = "sparse"
+               ) -> list[pycolmap.Reconstruction]:
     """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment.
 
-    ``init_max_forward_motion`` and ``init_min_tri_angle_deg`` are the incremental mapper's
-    checks on an initial pair (COLMAP's defaults 0.95 and 16 degrees): the pair's relative
-    translation must not point more than that along the viewing axis, and its points must be
-    seen under at least that angle. ``min_tri_angle_deg`` is the smallest triangulation angle
-    of a point (COLMAP's 1.5 degrees, for creating points and for keeping them). Models of fewer than ``min_model_size`` photos are dropped
-    (COLMAP keeps its first model whatever its size, e.g. a lone two-view model). The model
-    folders go to ``work_dir/out_name``.
+    Parameters
+    ----------
+    database_path : path
+        A database from :func:`write_database`.
+    work_dir : path
+        The model folders go to ``work_dir/out_name``.
+    options : MapperOptions
+        Which mapper and its pycolmap options.
 
-    Returns the models, largest first. Colours are not extracted here: COLMAP's reader would
-    ignore EXIF orientation, so :mod:`sfm.reconstruct` samples them from placemine's decoder.
+    Returns
+    -------
+    list of pycolmap.Reconstruction
+        The models of at least ``min_model_size`` photos, largest first. Colours are not
+        extracted here (see :class:`MapperOptions`).
     """
     # glog re-reads its flags when first used in a process: set them again. Errors too are
     # silenced while mapping: "Failed to create any sparse model" is an outcome placemine
     # records (the photos stay unregistered) or retries (sfm.reconstruct's relax_init).
     quiet(3)
     try:
-        return _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches, seed,
-                           num_threads, init_min_num_inliers, abs_pose_min_num_inliers,
-                           ba_refine_principal_point, init_max_forward_motion, init_min_tri_angle_deg,
-                           min_tri_angle_deg, out_name)
+        out = Path(work_dir) / out_name
+        out.mkdir(parents=True, exist_ok=True)
+        opts = options.to_pycolmap()
+        if options.mapper == "global":
+            recs = pycolmap.global_mapping(str(database_path), str(work_dir), str(out), opts)
+        else:
+            recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
+        min_size = max(1, int(opts.min_model_size))
+        models = [r for r in recs.values() if r.num_reg_images() >= min_size]
+        for rec in models:
+            bundle_adjust(rec)
+        models.sort(key=lambda r: -r.num_reg_images())
+        return models
     finally:
         quiet()
-
-
-def _run_mapper(database_path, work_dir, mapper, min_model_size, min_num_matches, seed, num_threads,
-                init_min_num_inliers, abs_pose_min_num_inliers, ba_refine_principal_point,
-                init_max_forward_motion, init_min_tri_angle_deg, min_tri_angle_deg, out_name):
-    out = Path(work_dir) / out_name
-    out.mkdir(parents=True, exist_ok=True)
-    if mapper == "global":
-        opts = pycolmap.GlobalPipelineOptions()
-        opts.min_model_size = int(min_model_size)
-        opts.min_num_matches = int(min_num_matches)
-        opts.random_seed = int(seed)
-        opts.num_threads = int(num_threads)
-        recs = pycolmap.global_mapping(str(database_path), str(work_dir), str(out), opts)
-    elif mapper == "incremental":
-        opts = pycolmap.IncrementalPipelineOptions()
-        opts.min_model_size = int(min_model_size)
-        opts.min_num_matches = int(min_num_matches)
-        opts.extract_colors = False
-        opts.random_seed = int(seed)
-        opts.num_threads = int(num_threads)
-        opts.ba_refine_principal_point = bool(ba_refine_principal_point)
-        opts.mapper.init_min_num_inliers = int(init_min_num_inliers)
-        opts.mapper.abs_pose_min_num_inliers = int(abs_pose_min_num_inliers)
-        opts.mapper.init_max_forward_motion = float(init_max_forward_motion)
-        opts.mapper.init_min_tri_angle = float(init_min_tri_angle_deg)
-        opts.triangulation.min_angle = float(min_tri_angle_deg)
-        opts.mapper.filter_min_tri_angle = float(min_tri_angle_deg)
-        recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
-    else:
-        raise ValueError(f"unknown mapper {mapper!r} (incremental or global)")
-    models = [r for r in recs.values() if r.num_reg_images() >= max(1, int(min_model_size))]
-    for rec in models:
-        bundle_adjust(rec)
-    models.sort(key=lambda r: -r.num_reg_images())
-    return models
 
 
 def bundle_adjust(rec: pycolmap.Reconstruction, refine_focal: bool = True) -> None:
@@ -478,97 +554,6 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(3, 3) rotation of a qw, qx, qy, qz quaternion."""
     w, x, y, z = np.asarray(q, np.float64)
     return np.asarray(pycolmap.Rotation3d(np.array([x, y, z, w])).matrix(), np.float64)
-
-
-def synthesize_scene(n_images: int = 8, n_points: int = 400, width: int = 640, height: int = 480,
-                     focal_px: float = 600.0, n_noise_points: int = 20, seed: int = 0) -> dict:
-    """Correspondences of a synthetic scene without pixels (pycolmap's synthesizer; for tests).
-
-    Returns
-    -------
-    dict
-        ``keypoints`` list of (N_i, 2) float32 (placemine convention); ``point_ids`` list of
-        (N_i,) int64 (-1: no 3D point); ``cam_from_world`` (R, 7) qw..qz, tx..tz;
-        ``centres`` (R, 3); ``xyz`` (P, 3); ``point_index`` dict point id -> row of ``xyz``.
-    """
-    pycolmap.set_random_seed(int(seed))
-    opts = pycolmap.SyntheticDatasetOptions()
-    opts.num_rigs = int(n_images)
-    opts.num_cameras_per_rig = 1
-    opts.num_frames_per_rig = 1
-    opts.num_points3D = int(n_points)
-    opts.camera_width = int(width)
-    opts.camera_height = int(height)
-    opts.camera_model_id = pycolmap.CameraModelId.SIMPLE_PINHOLE
-    opts.camera_params = [float(focal_px), width / 2.0, height / 2.0]
-    opts.num_points2D_without_point3D = int(n_noise_points)
-    rec = pycolmap.synthesize_dataset(opts)
-    kps, pids, poses, centres = [], [], [], []
-    for iid in sorted(rec.images):
-        im = rec.images[iid]
-        kps.append(np.array([p.xy for p in im.points2D], np.float32).reshape(-1, 2) - COLMAP_PX_OFFSET)
-        pids.append(np.array([p.point3D_id if p.has_point3D() else -1 for p in im.points2D], np.int64))
-        poses.append(_rigid_to_array(im.cam_from_world()))
-        centres.append(np.asarray(im.projection_center(), np.float64))
-    ids = sorted(rec.points3D)
-    return {"keypoints": kps, "point_ids": pids, "cam_from_world": np.asarray(poses),
-            "centres": np.asarray(centres), "xyz": np.array([rec.points3D[i].xyz for i in ids]).reshape(-1, 3),
-            "point_index": {int(i): k for k, i in enumerate(ids)}}
-
-
-def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike,
-                       max_image_size: int = 1600, min_model_size: int | None = None,
-                       image_names: list[str] | None = None, camera_mode: str = "auto") -> dict:
-    """pycolmap's own pipeline (the benchmark anchor): SIFT extraction, exhaustive matching,
-    incremental mapping, with COLMAP's defaults except ``max_image_size``. ``camera_mode``
-    'auto' (COLMAP's default), 'per-image' or 'single'.
-
-    Returns
-    -------
-    dict
-        ``seconds`` {extract, match, map}; ``models``: list of dicts with ``names`` (R,) and
-        ``centres`` (R, 3) and ``mean_reproj_error_px``; ``verified_pairs``; ``pairs``.
-    """
-    import time
-
-    quiet()
-    work = Path(work_dir)
-    work.mkdir(parents=True, exist_ok=True)
-    db = work / "database.db"
-    t = {}
-    t0 = time.perf_counter()
-    ex = pycolmap.FeatureExtractionOptions()
-    ex.max_image_size = int(max_image_size)
-    reader = pycolmap.ImageReaderOptions()
-    kw = {"image_names": image_names} if image_names else {}
-    pycolmap.extract_features(str(db), str(image_dir), extraction_options=ex, reader_options=reader,
-                              camera_mode={"auto": pycolmap.CameraMode.AUTO,
-                                           "per-image": pycolmap.CameraMode.PER_IMAGE,
-                                           "single": pycolmap.CameraMode.SINGLE}[camera_mode], **kw)
-    t["extract"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pycolmap.match_exhaustive(str(db))
-    t["match"] = time.perf_counter() - t0
-    d = pycolmap.Database.open(str(db))
-    n_img = d.num_images()
-    verified = d.num_verified_image_pairs()
-    d.close()
-    t0 = time.perf_counter()
-    opts = pycolmap.IncrementalPipelineOptions()
-    if min_model_size is not None:
-        opts.min_model_size = int(min_model_size)
-    recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"), opts)
-    t["map"] = time.perf_counter() - t0
-    models = []
-    for rec in recs.values():
-        ids = sorted(rec.reg_image_ids())
-        models.append({"names": [rec.images[i].name for i in ids],
-                       "centres": np.array([rec.images[i].projection_center() for i in ids]).reshape(-1, 3),
-                       "mean_reproj_error_px": float(rec.compute_mean_reprojection_error()),
-                       "n_observations": int(rec.compute_num_observations())})
-    models.sort(key=lambda m: -len(m["names"]))
-    return {"seconds": t, "models": models, "verified_pairs": int(verified),
-            "pairs": n_img * (n_img - 1) // 2}
 
 
 # --- a cheap screen before two-view verification (added by the match stage) -------------------

@@ -201,6 +201,24 @@ def _coverage(models: list) -> tuple[int, int]:
     return (max(len(i) for i in ids), len(np.unique(np.concatenate(ids))))
 
 
+# The relaxed retry of ReconstructConfig.relax_init (pycolmap's IncrementalPipelineOptions names):
+# any forward motion and 8 instead of 16 degrees for the initial pair, 0.75 instead of 1.5
+# degrees of triangulation angle for creating and for keeping every point.
+RELAXED_INIT = {"mapper": {"init_max_forward_motion": 1.0, "init_min_tri_angle": 8.0,
+                           "filter_min_tri_angle": 0.75},
+                "triangulation": {"min_angle": 0.75}}
+
+
+def mapper_options(cfg: ReconstructConfig, num_threads: int = -1) -> colmap.MapperOptions:
+    """The pycolmap mapper options of ``cfg`` (checked against pycolmap's option classes)."""
+    opts: dict = {"min_model_size": cfg.min_component_images, "min_num_matches": cfg.min_edge_inliers,
+                  "random_seed": cfg.seed, "num_threads": num_threads}
+    if cfg.mapper == "incremental":
+        opts["mapper"] = {"init_min_num_inliers": cfg.init_min_num_inliers,
+                          "abs_pose_min_num_inliers": cfg.abs_pose_min_num_inliers}
+    return colmap.MapperOptions(cfg.mapper, opts)
+
+
 def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
                           pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
                           files: list[str] | None = None, num_threads: int = -1,
@@ -229,16 +247,11 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
     with tempfile.TemporaryDirectory(prefix="placemine-sfm-") as tmp:
         db_path = os.path.join(tmp, "database.db")
         c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups)
-        kw = dict(mapper=cfg.mapper, min_model_size=cfg.min_component_images,
-                  min_num_matches=cfg.min_edge_inliers, seed=cfg.seed, num_threads=num_threads,
-                  init_min_num_inliers=cfg.init_min_num_inliers,
-                  abs_pose_min_num_inliers=cfg.abs_pose_min_num_inliers)
-        models = colmap.run_mapper(db_path, tmp, **kw)
+        opts = mapper_options(cfg, num_threads)
+        models = colmap.run_mapper(db_path, tmp, opts)
         if cfg.relax_init and cfg.mapper == "incremental" and _coverage(models)[0] < len(names):
             # photos left out or split over several models (COLMAP's models may overlap)
-            relaxed = colmap.run_mapper(db_path, tmp, init_max_forward_motion=1.0,
-                                        init_min_tri_angle_deg=8.0, min_tri_angle_deg=0.75,
-                                        out_name="relaxed", **kw)
+            relaxed = colmap.run_mapper(db_path, tmp, opts.merged(RELAXED_INIT), out_name="relaxed")
             if _coverage(relaxed) > _coverage(models):
                 models = relaxed
         out = []

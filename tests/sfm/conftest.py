@@ -1,6 +1,6 @@
 """Fixtures for sfm: stores filled with synthetic correspondences (no pixels needed).
 
-Each place is a pycolmap synthetic scene (:func:`sfm.colmap.synthesize_scene`); every 3D point
+Each place is a pycolmap synthetic scene (:func:`tests.sfm.synthetic.synthesize_scene`); every 3D point
 gets a random SIFT-like descriptor, each observation a noisy copy of it, so the real matching
 stage (ratio test, mutual check, RANSAC) finds the true correspondences and nothing across
 places. Camera centres are placed in a local ENU frame (metres) and written as GPS.
@@ -33,6 +33,7 @@ def build_store(path, n_places: int = 2, n_images: int = 8, n_points: int = 300,
     frame of its place), centre in ENU metres and (lat, lon, alt).
     """
     from sfm import colmap
+    from tests.sfm.synthetic import synthesize_scene
 
     rng = np.random.default_rng(seed)
     store = Store(path)
@@ -43,7 +44,7 @@ def build_store(path, n_places: int = 2, n_images: int = 8, n_points: int = 300,
     gt = {}
     iid = 0
     for p in range(n_places):
-        sc = colmap.synthesize_scene(n_images, n_points, width, height, focal_px, seed=seed * 10 + p + 1)
+        sc = synthesize_scene(n_images, n_points, width, height, focal_px, seed=seed * 10 + p + 1)
         base_desc = rng.integers(0, 256, size=(len(sc["xyz"]), 128)).astype(np.int16)
         s, r, t = _enu_from_model(p)
         enu = s * sc["centres"] @ r.T + t

@@ -189,6 +189,35 @@ def test_models_below_min_size_are_dropped():
         db = os.path.join(tmp, "database.db")
         colmap.write_database(db, [f"s{i}.jpg" for i in range(4)], [CameraSpec(640, 480, 600.0)] * 4, kps,
                               pairs)
-        kw = {"init_max_forward_motion": 1.0, "init_min_tri_angle_deg": 8.0, "num_threads": 1}
-        assert [r.num_reg_images() for r in colmap.run_mapper(db, tmp, min_model_size=3, **kw)] == [4]
-        assert colmap.run_mapper(db, tmp, min_model_size=5, out_name="big", **kw) == []
+        opts = colmap.MapperOptions("incremental", {
+            "num_threads": 1, "mapper": {"init_max_forward_motion": 1.0, "init_min_tri_angle": 8.0}})
+        assert [r.num_reg_images() for r in colmap.run_mapper(db, tmp, opts.merged({"min_model_size": 3}))] == [4]
+        assert colmap.run_mapper(db, tmp, opts.merged({"min_model_size": 5}), out_name="big") == []
+
+
+def test_mapper_options_checked_against_pycolmap_classes():
+    from sfm.reconstruct import RELAXED_INIT, ReconstructConfig, mapper_options
+
+    opts = colmap.MapperOptions("incremental", {"min_model_size": 3, "mapper": {"init_min_tri_angle": 8}})
+    assert opts.options == {"min_model_size": 3, "mapper": {"init_min_tri_angle": 8.0}}
+    po = opts.to_pycolmap()
+    assert po.min_model_size == 3 and po.mapper.init_min_tri_angle == 8.0 and not po.extract_colors
+    assert po.mapper.init_min_num_inliers == 100  # untouched options keep COLMAP's defaults
+    relaxed = opts.merged(RELAXED_INIT).to_pycolmap()
+    assert relaxed.mapper.init_min_tri_angle == 8.0 and relaxed.triangulation.min_angle == 0.75
+    assert relaxed.min_model_size == 3  # merged, not replaced
+    with pytest.raises(ValueError, match="unknown pycolmap option IncrementalPipelineOptions.mapper.init_min_tri"):
+        colmap.MapperOptions("incremental", {"mapper": {"init_min_tri": 8.0}})
+    with pytest.raises(ValueError, match="min_model_size is a int"):
+        colmap.MapperOptions("incremental", {"min_model_size": 2.5})
+    with pytest.raises(ValueError, match="is a bool"):
+        colmap.MapperOptions("incremental", {"extract_colors": 1})
+    with pytest.raises(ValueError, match="unknown mapper"):
+        colmap.MapperOptions("hierarchical")
+    # the incremental mapper's options are not the global mapper's: no silent drop
+    with pytest.raises(ValueError, match="GlobalPipelineOptions.mapper.init_min_num_inliers"):
+        colmap.MapperOptions("global", {"mapper": {"init_min_num_inliers": 50}})
+    g = mapper_options(ReconstructConfig(mapper="global", min_component_images=4), num_threads=1)
+    assert g.to_pycolmap().min_model_size == 4 and "mapper" not in g.options
+    i = mapper_options(ReconstructConfig(init_min_num_inliers=42), num_threads=1).to_pycolmap()
+    assert i.mapper.init_min_num_inliers == 42

@@ -1,0 +1,126 @@
+"""pycolmap's own pipeline on a folder of photos: the anchor the sfm benchmarks compare against.
+
+SIFT extraction, exhaustive matching with COLMAP's two-view verification, incremental mapping,
+all with COLMAP's defaults except ``max_image_size``. It calls pycolmap directly because it *is*
+pycolmap's pipeline: placemine's own code reaches pycolmap only through :mod:`sfm.colmap`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+# Two-view configurations COLMAP's mapper builds on. UNDEFINED, DEGENERATE (fewer inliers than
+# TwoViewGeometryOptions.min_num_inliers, 15) and WATERMARK rows are pairs that failed.
+VERIFIED_CONFIGS = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC",
+                    "CALIBRATED_RIG", "MULTIPLE")
+
+
+def _config_name(cfg) -> str:
+    # 4.2 returns the configuration as a plain int; older releases as the enum.
+    return cfg.name if hasattr(cfg, "name") else pycolmap.TwoViewGeometryConfiguration(int(cfg)).name
+
+
+def count_pairs(database_path: str | os.PathLike) -> dict:
+    """Pairs of a COLMAP database after matching.
+
+    ``Database.num_verified_image_pairs`` counts every ``two_view_geometries`` row, failed
+    verifications included (25,425 "verified" of 25,425 pairs on the mixed collection; 28 of
+    28 on 4 + 4 photos of two unrelated objects, 12 of which verify); here a pair is verified
+    when its configuration is one the mapper uses and it kept inliers.
+
+    Returns
+    -------
+    dict
+        ``images``, ``pairs`` (n (n - 1) / 2), ``two_view_rows`` (pairs COLMAP tried to verify,
+        failed ones included), ``verified_pairs``, ``configs`` {name: pairs} of the verified.
+    """
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        n_img = db.num_images()
+        n_rows = db.num_verified_image_pairs()
+        _, tvgs = db.read_two_view_geometries()  # the rows with inliers only
+        configs: dict[str, int] = {}
+        verified = 0
+        for g in tvgs:
+            name = _config_name(g.config)
+            configs[name] = configs.get(name, 0) + 1
+            if name in VERIFIED_CONFIGS and len(np.asarray(g.inlier_matches).reshape(-1, 2)) > 0:
+                verified += 1
+    finally:
+        db.close()
+    return {"images": int(n_img), "pairs": n_img * (n_img - 1) // 2, "two_view_rows": int(n_rows),
+            "verified_pairs": verified, "configs": dict(sorted(configs.items()))}
+
+
+def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike,
+                       max_image_size: int = 1600, min_model_size: int | None = None,
+                       image_names: list[str] | None = None, camera_mode: str = "auto") -> dict:
+    """pycolmap's own pipeline (the benchmark anchor) with COLMAP's defaults but ``max_image_size``.
+
+    Parameters
+    ----------
+    camera_mode : {'auto', 'per-image', 'single'}
+        COLMAP's camera mode ('auto' is its default).
+    min_model_size : int, optional
+        The mapper's ``min_model_size`` (COLMAP's 10 by default).
+
+    Returns
+    -------
+    dict
+        ``seconds`` {extract, match, map}; ``loadavg`` {start, end} (1, 5, 15 min);
+        ``models``: list of dicts with ``names`` (R,), ``centres`` (R, 3),
+        ``mean_reproj_error_px``, ``n_observations``, largest first; ``pairs``,
+        ``verified_pairs`` and the rest of :func:`count_pairs`.
+    """
+    pycolmap.logging.minloglevel = 2
+    load0 = os.getloadavg()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / "database.db"
+    t = {}
+    t0 = time.perf_counter()
+    ex = pycolmap.FeatureExtractionOptions()
+    ex.max_image_size = int(max_image_size)
+    reader = pycolmap.ImageReaderOptions()
+    kw = {"image_names": image_names} if image_names else {}
+    pycolmap.extract_features(str(db), str(image_dir), extraction_options=ex, reader_options=reader,
+                              camera_mode={"auto": pycolmap.CameraMode.AUTO,
+                                           "per-image": pycolmap.CameraMode.PER_IMAGE,
+                                           "single": pycolmap.CameraMode.SINGLE}[camera_mode], **kw)
+    t["extract"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pycolmap.match_exhaustive(str(db))
+    t["match"] = time.perf_counter() - t0
+    counts = count_pairs(db)
+    t0 = time.perf_counter()
+    opts = pycolmap.IncrementalPipelineOptions()
+    if min_model_size is not None:
+        opts.min_model_size = int(min_model_size)
+    recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"), opts)
+    t["map"] = time.perf_counter() - t0
+    models = []
+    for rec in recs.values():
+        ids = sorted(rec.reg_image_ids())
+        models.append({"names": [rec.images[i].name for i in ids],
+                       "centres": np.array([rec.images[i].projection_center() for i in ids]).reshape(-1, 3),
+                       "mean_reproj_error_px": float(rec.compute_mean_reprojection_error()),
+                       "n_observations": int(rec.compute_num_observations())})
+    models.sort(key=lambda m: -len(m["names"]))
+    return {"seconds": t, "loadavg": {"start": load0, "end": os.getloadavg()}, "models": models, **counts}
+
+
+if __name__ == "__main__":  # a quick look: python bench/colmap_reference.py PHOTOS [MAX_SIZE]
+    import json
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        r = reference_pipeline(sys.argv[1], tmp, int(sys.argv[2]) if len(sys.argv) > 2 else 1600)
+    r["models"] = [{"images": len(m["names"]), "mean_reproj_error_px": m["mean_reproj_error_px"]}
+                   for m in r["models"]]
+    print(json.dumps(r, indent=1, default=str))
