@@ -46,15 +46,23 @@ def test_describe_geolocate_eval_json(toy_store, capsys, tmp_path):
     r = json.loads(out)
     assert set(r) == {"n", "median_km", "within_km"} and isinstance(r["n"], int)
     assert set(r["within_km"]) == {"knn", "1nn", "chance"} and set(r["median_km"]) == {"knn", "1nn", "chance"}
+    assert r["n"] == 3  # 20 % of the 15 photos with GPS and descriptors
     for m in ("knn", "1nn", "chance"):
-        assert set(r["within_km"][m]) == {"1", "25", "200", "750", "2500"}
-        assert all(0 <= v <= 100 for v in r["within_km"][m].values())
+        w = r["within_km"][m]
+        assert list(w) == ["1", "25", "200", "750", "2500"]
+        assert all(0 <= v <= 100 for v in w.values()) and list(w.values()) == sorted(w.values())
+    # three looks 10,000+ km apart: every held-out photo lands in its own region, chance does not
+    assert r["within_km"]["knn"]["2500"] == 100 and r["median_km"]["knn"] < 50
+    assert r["within_km"]["chance"]["2500"] < 50
 
     q = tmp_path / "queries.txt"
     q.write_text("r2/0.png\nr2/1.png\nnot/there.png\n")
     code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--queries", str(q), "--k", "5")
     assert code == 0 and "2 queries against 13 photos" in out
     assert "warning: 1 listed photo" in err
+    code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--queries", str(q), "--k", "5", "--json")
+    r = json.loads(out)
+    assert r["n"] == 2 and r["within_km"]["knn"]["2500"] == 100  # both Tokyo photos placed in Tokyo
 
     # errors: one clear line, non-zero exit
     q.write_text("not/there.png\n")

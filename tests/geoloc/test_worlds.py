@@ -15,15 +15,15 @@ from geoloc.stages import (
     read_geo_database,
     run_describe,
 )
+from index import ingest
 from index.store import Store
+from placemine import synth
 
 
 @pytest.fixture(scope="module")
 def world8(tmp_path_factory):
     """8 regions x 3 places x 5 photos (192x144) from placemine.synth, ingested with EXIF GPS and
     described; place 0 of every region is held out. Returns (database, queries)."""
-    synth = pytest.importorskip("placemine.synth")
-    ingest = pytest.importorskip("index.ingest")
     root = tmp_path_factory.mktemp("world8")
     synth.generate(root, synth.SynthConfig(places=24, per_place=5, regions=8, distractors=0, width=192,
                                            height=144, gps_fraction=1.0, seed=5))
@@ -74,7 +74,6 @@ def test_lund_leave_one_out_within_200_m(shared_data, tmp_path):
     lund = shared_data / "opensfm_lund" / "images"
     if not lund.is_dir():
         pytest.skip("opensfm_lund is absent")
-    ingest = pytest.importorskip("index.ingest")
     root = tmp_path / "lund"
     # a downscaled copy keeps the test fast (the EXIF GPS is what ingest reads, so copy as is)
     shutil.copytree(lund, root)
@@ -86,14 +85,17 @@ def test_lund_leave_one_out_within_200_m(shared_data, tmp_path):
     store.close()
     assert len(full) == n_images == 29        # every Lund photo has EXIF GPS
     cfg = GeolocConfig(IndexConfig(), LocateConfig(k=5, bandwidth_km=0.5, refine_km=0.05))
-    worst = []
+    err_m = {"knn": [], "1nn": []}
     for i in range(len(full)):
         mask = np.ones(len(full), bool)
         mask[i] = False
         _, err = evaluate_split(full.subset(mask), full.subset(~mask), cfg)
-        worst.append(min(err["knn"][0], err["1nn"][0]) * 1000)
-    print(f"\nLund leave-one-out: best of 1-NN/kNN error, max {max(worst):.0f} m, median {np.median(worst):.0f} m")
-    assert max(worst) < 200
+        for m in err_m:
+            err_m[m].append(float(err[m][0]) * 1000)
+    knn, nn1 = np.array(err_m["knn"]), np.array(err_m["1nn"])
+    print(f"\nLund leave-one-out: kNN max {knn.max():.0f} m, median {np.median(knn):.0f} m; "
+          f"1-NN max {nn1.max():.0f} m, median {np.median(nn1):.0f} m")
+    assert knn.max() < 200  # kNN itself, on every photo (not the better of kNN and 1-NN)
 
 
 def synth_descriptor_world(root, cfg, kinds: tuple[str, ...]):
@@ -102,7 +104,6 @@ def synth_descriptor_world(root, cfg, kinds: tuple[str, ...]):
     Returns (GeoDatabase of every photo, positions from the exact ground truth; (N,) bool,
     True for photos of place 0 of their region).
     """
-    synth = pytest.importorskip("placemine.synth")
     from geoloc.descriptors import describe_image
     from geoloc.stages import GeoDatabase
     from index.imageio import load_image
@@ -128,7 +129,6 @@ def test_knn_beats_1nn_when_appearance_only_statistically_tied_to_region(tmp_pat
     seeds, all counted (measured: kNN 47 / 50 / 77 %, 1-NN 30 / 43 / 67 %, chance 10 %). The
     full-size version with Gist is bench/geoloc_synth.py.
     """
-    synth = pytest.importorskip("placemine.synth")
     kinds = ("tiny", "lab")
     hits = {"knn": [], "1nn": [], "chance": []}
     for seed in (1, 2, 3):

@@ -28,10 +28,26 @@ def indexed(synth_small, tmp_path_factory):
 
 
 def test_index_runs_every_stage(indexed):
-    _, _, _, _, report = indexed
-    for stage in ("ingest", "extract", "vocab", "retrieve", "match", "tracks", "reconstruct", "describe"):
+    from index.store import Store
+
+    db, _, _, gt, report = indexed
+    stages = ("ingest", "extract", "vocab", "retrieve", "match", "tracks", "reconstruct", "describe")
+    for stage in stages:
         assert stage in report, stage
-    assert report["reconstruct"]["models"] >= 2
+    n_photos = len(gt["photos"]) - 1  # one moved out as the query
+    n_place_photos = sum(v["place"] is not None for v in gt["photos"].values()) - 1
+    with Store(db, read_only=True) as s:
+        status = dict(s.con.execute("SELECT stage, status FROM runs").fetchall())
+        assert all(status.get(st) == "ok" for st in stages), status
+        # every stage wrote its table: one row per photo where the stage works per photo
+        assert s.count("images") == n_photos == s.count("features")
+        assert s.count("vocab_words") > 0 and s.count("candidate_pairs") > 0
+        assert s.con.execute("SELECT count(*) FROM matches WHERE verified").fetchall()[0][0] > 0
+        assert s.count("tracks") > 0
+        assert s.con.execute("SELECT count(DISTINCT image_id) FROM scene_descriptors").fetchall()[0][0] == n_photos
+        registered = s.con.execute("SELECT count(DISTINCT image_id) FROM image_poses").fetchall()[0][0]
+    assert report["reconstruct"]["models"] >= 2  # the two places
+    assert registered >= 0.8 * n_place_photos
 
 
 def test_query_held_out_photo(indexed):

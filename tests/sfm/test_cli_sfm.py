@@ -34,4 +34,4 @@ def test_errors_are_one_line(tmp_path):
     r = _run("export", "--db", str(tmp_path / "none.duckdb"), "--ply", str(tmp_path / "x.ply"))
     assert r.exit_code != 0 and "no placemine database" in r.output
     r = _run("match", "--db", str(tmp_path / "none.duckdb"))
-    assert r.exit_code != 0
+    assert r.exit_code != 0 and "no placemine database" in r.output
