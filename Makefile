@@ -28,14 +28,26 @@ demo: install
 	$(BIN)/python -m placemine.demo_query query $(DEMO)
 	$(BIN)/placemine stats --db $(DEMO)/placemine.duckdb
 
-# The long benchmarks (hours on 2 cores; most need ../shared/data). Each prints what it measured.
-BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning \
-          retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha sfm_synth sfm_mixed \
-          geoloc_describe geoloc_synth geoloc_real geoloc_scale
+# The long benchmarks (hours on 2 cores; most need ../shared/data). Each prints what it measured
+# and writes bench/<name>.json; the last step prints every headline ratio from those runs.
+# sfm_mixed runs with --with-pycolmap (about 2 h here) so its ratios have both sides measured.
+BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
+          retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
+          sfm_synth sfm_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale
 
 bench: install
 	$(BIN)/python -m pytest -q -m bench
-	@for b in $(BENCHES); do echo "== bench/$$b.py"; $(BIN)/python bench/$$b.py || exit 1; done
+	@start=$$(date +%s); for b in $(BENCHES); do \
+	  case $$b in \
+	    retrieval_pruning_synth) cmd="retrieval_pruning.py --set synth --out bench/$$b.json";; \
+	    retrieval_pruning_real) cmd="retrieval_pruning.py --set real --pairs stratified --out bench/$$b.json";; \
+	    sfm_mixed) cmd="sfm_mixed.py --with-pycolmap --json bench/sfm_mixed.json";; \
+	    sfm_strecha|sfm_synth) cmd="$$b.py --json bench/$$b.json";; \
+	    geoloc_real) cmd="geoloc_real.py --json bench/geoloc_real.json";; \
+	    *) cmd="$$b.py";; \
+	  esac; \
+	  echo "== bench/$$cmd"; $(BIN)/python bench/$$cmd || exit 1; done; \
+	$(BIN)/python bench/summary.py --since $$start
 
 clean:
 	rm -rf $(DEMO) build *.egg-info

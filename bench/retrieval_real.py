@@ -7,8 +7,10 @@ Prints, measured in one run on the same photos:
 * verified-pair recall of ``candidate_pairs`` (the default graph: a budget of 20 pairs per
   photo, see ``index.pairs``) against exhaustive verification
   (ratio test + USAC F, >= 15 inliers, on up to ``--verify-features`` features per photo);
-* extract / vocabulary / index build seconds, query latency, peak memory; and the ratios to
-  the cached pycolmap anchors in ``bench/anchors.json``.
+* extract / vocabulary / index build seconds (each with the load average at its start and
+  end), query latency, peak memory. pycolmap's ``VisualIndex`` anchor of ``bench/anchors.json``
+  is shown beside them labelled "cached, other run" (62 other photos): no ratio divides by it.
+  The same-photos comparisons are ``retrieval_colmap_anchor.py`` and ``retrieval_anchor62.py``.
 
     .venv/bin/python bench/retrieval_real.py [--db /tmp/placemine_bench/real_<settings>.duckdb] [--skip-verify]
 
@@ -34,6 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, MIN_INLIERS, bench_db, index_rows, peak_rss_mb, verify_pair  # noqa: E402
+from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
 from index.executor import Executor  # noqa: E402
 from index.features import ExtractConfig, read_features, run_extract  # noqa: E402
 from index.pairs import read_candidate_pairs, run_retrieve  # noqa: E402
@@ -146,7 +149,9 @@ def main() -> None:
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     store = Store(args.db)
     labels = fill_images(store)
-    res: dict = {"images": len(labels)}
+    res: dict = {"images": len(labels), **run_started()}
+    timing: dict = {}
+    res["timing"] = timing
     if args.map_only:
         for name, rc in [("tfidf_only", RetrieveConfig(spatial=False)), ("spatial", RetrieveConfig())]:
             res[name] = evaluate(store, labels, rc)
@@ -154,19 +159,19 @@ def main() -> None:
         store.close()
         print(json.dumps(res, indent=1))
         return
-    t0 = time.perf_counter()
-    c = run_extract(store, ExtractConfig(), workers=args.workers, progress=False)
+    with timed(timing, "extract"):
+        c = run_extract(store, ExtractConfig(), workers=args.workers, progress=False)
     res["extract"] = {k: c[k] for k in ("images", "features", "empty", "errors")}
-    res["extract_seconds_this_run"] = round(time.perf_counter() - t0, 1)
+    res["extract_seconds_this_run"] = round(timing["extract"]["seconds"], 1)
     n_desc = int(store.query_df("SELECT sum(n_features) AS n FROM features")["n"][0])
     res["descriptors"] = n_desc
-    t0 = time.perf_counter()
-    v = run_vocab(store, VocabConfig())
-    t_vocab = time.perf_counter() - t0
+    with timed(timing, "vocab"):
+        v = run_vocab(store, VocabConfig())
+    t_vocab = timing["vocab"]["seconds"]
     cfg = RetrieveConfig()
-    t0 = time.perf_counter()
-    r = run_retrieve(store, cfg, progress=False)
-    t_retr = time.perf_counter() - t0
+    with timed(timing, "retrieve"):
+        r = run_retrieve(store, cfg, progress=False)
+    t_retr = timing["retrieve"]["seconds"]
     res["vocab"] = v
     res["retrieve"] = r
     res["build_seconds"] = {"vocab": round(t_vocab, 1), "bow_index": r["bow_seconds"],
@@ -178,9 +183,9 @@ def main() -> None:
         print(name, res[name], flush=True)
     anchors = json.loads(Path(__file__).with_name("anchors.json").read_text())
     vi = anchors["visual_index_default"]
-    res["ratios"] = {"vocab_plus_index_over_visualindex_build": round(
-        (t_vocab + r["bow_seconds"]) / vi["build_seconds"], 5),
-        "mAP_over_anchor_mAP": round(res["spatial"]["mAP"] / vi["mAP"], 3)}
+    res["visual_index_default"] = cached(
+        {k: vi[k] for k in ("photos", "descriptors", "num_visual_words", "build_seconds", "mAP")},
+        "bench/anchors.json visual_index_default (62 other photos)")
     pairs = read_candidate_pairs(store)
     cand = set(zip(pairs["image_id_a"].tolist(), pairs["image_id_b"].tolist(), strict=True))
     n_img = store.count("features")
@@ -188,13 +193,14 @@ def main() -> None:
     res["pairs_per_image"] = round(len(cand) / n_img, 2)
     res["all_pairs"] = n_img * (n_img - 1) // 2
     if not args.skip_verify:
-        t0 = time.perf_counter()
-        ver = exhaustive_verified(store, args.verify_features, args.workers)
-        res["exhaustive_verify_seconds"] = round(time.perf_counter() - t0, 1)
+        with timed(timing, "exhaustive_verify"):
+            ver = exhaustive_verified(store, args.verify_features, args.workers)
+        res["exhaustive_verify_seconds"] = round(timing["exhaustive_verify"]["seconds"], 1)
         res["verified_pairs"] = len(ver)
         res["verified_recall_k20"] = round(len(ver & cand) / max(1, len(ver)), 4)
         res["pairs_matched_fraction"] = round(len(cand) / res["all_pairs"], 4)
     res["peak_rss_mb"] = round(peak_rss_mb(), 1)
+    run_finished(res)
     print(json.dumps(res, indent=1, default=str))
     Path(args.out).write_text(json.dumps(res, indent=2, default=str) + "\n")
 

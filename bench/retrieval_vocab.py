@@ -11,10 +11,12 @@ written) and measures
   load average before and after;
 * mAP / P@5 / UKBench (of 4) with tf-idf only and with the spatial re-rank
   (``bench.retrieval_real.evaluate``, every photo a query);
-* the ratio of vocabulary + index build wall seconds to the cached 2,478 s
-  ``pycolmap.VisualIndex.build`` anchor with default options (``bench/anchors.json``; its mAP
-  0.838 was measured on OTHER photos: 62 photos, 603k descriptors, 4,096 words) and to the
-  REDUCED-options VisualIndex run on these 226 photos (503 s, mAP 0.752).
+* beside them, labelled "cached, other run" and divided into nothing: the
+  ``pycolmap.VisualIndex.build`` anchors of ``bench/anchors.json`` (default options: 2,478 s,
+  mAP 0.838 on OTHER photos -- 62 photos, 603k descriptors, 4,096 words; reduced options on
+  these 226 photos: 503 s, mAP 0.752, measured by ``retrieval_colmap_anchor.py`` in an earlier
+  run). Ratios compare configurations of this run only; pycolmap against placemine on the same
+  photos in one run is ``retrieval_anchor62.py`` / ``retrieval_colmap_anchor.py``.
 
 The shared feature database (``bench_db("real")``, made by
 ``bench/retrieval_real.py``; built here if absent: ~1 min of extraction at 2 workers) is only
@@ -39,6 +41,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
+from bench.measure import cached, run_finished, run_started  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images  # noqa: E402
 from index.bow import run_bow  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -140,11 +143,13 @@ def main() -> None:
     if not db.exists():
         ensure_features(db)
     shutil.copyfile(db, work)
-    res: dict = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cores": os.cpu_count(),
-                 "anchor_visualindex_build_seconds": vi["build_seconds"],
-                 "anchor_note": "VisualIndex default-options anchor measured on 62 other photos (603k "
-                                "descriptors, 4,096 words), mAP 0.838 there; the reduced-options run on "
-                                f"these photos: {vi_reduced['build_seconds']} s, mAP {vi_reduced['mAP']}",
+    res: dict = {**run_started(),
+                 "visualindex_anchors": [
+                     cached({k: vi[k] for k in ("photos", "descriptors", "num_visual_words", "build_seconds", "mAP")},
+                            "bench/anchors.json visual_index_default (62 other photos)"),
+                     cached({k: vi_reduced[k] for k in ("photos", "descriptors", "build_seconds", "mAP")},
+                            "bench/anchors.json visual_index_reduced_real_mixed (these photos, "
+                            "reduced build options, an earlier run)")],
                  "timing_note": "wall seconds depend on the load of the shared 2 cores; CPU seconds are "
                                 "of this process, all threads (faiss uses both cores)",
                  "runs": {}}
@@ -156,17 +161,13 @@ def main() -> None:
                 row = reassign(store, name.split("@")[1])
             else:
                 row = build(store, CONFIGS[name])
-                row["ratio_to_visualindex_build"] = round(
-                    row["vocab_plus_index_seconds"] / vi["build_seconds"], 4)
-                row["ratio_to_visualindex_reduced_build"] = round(
-                    row["vocab_plus_index_seconds"] / vi_reduced["build_seconds"], 4)
             print(name, row, flush=True)
             row.update(quality(store, labels))
             print(name, {k: row[k] for k in ("tfidf_only", "spatial")}, flush=True)
             res["runs"][name] = row
             # written after every configuration: a long run stopped early keeps what it measured
             Path(args.out).write_text(json.dumps(res, indent=2, default=str) + "\n")
-    res["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    run_finished(res)
     text = json.dumps(res, indent=2, default=str)
     print(text)
     Path(args.out).write_text(text + "\n")

@@ -1,11 +1,16 @@
 """The real mixed collection (the photos of ../shared/data/INDEX.csv): models, registered photos
 per place, whether any model mixes two places (by ``place_label`` majority), mean reprojection
-error, wall time and pairs matched; ratios against pycolmap's exhaustive pipeline on the same
-photos: the figures cached in ``bench/anchors_sfm.json`` (measured in issue 4) or, with
-``--with-pycolmap``, measured again here (~30 min on 2 cores).
+error, wall time and pairs matched, for placemine and -- with ``--with-pycolmap`` -- for
+pycolmap's exhaustive pipeline on the same photos in the same run, with their ratios.
+
+Without ``--with-pycolmap`` no ratio is printed: pycolmap's figures from earlier runs
+(``bench/anchors_sfm.json``: 1,807 s in issue 4; ``bench/sfm_mixed_pycolmap.json``: 7,375 s at
+nice 19) are shown beside placemine's, labelled "cached, other run", never divided into (their
+load and code differ from this run's). ``make bench`` runs it with ``--with-pycolmap`` (about
+2 h on 2 shared cores).
 
 The photos are linked (symlinks, in a temporary folder) so both pipelines see exactly the
-INDEX.csv set.
+INDEX.csv set. Every timing records the load average at its start and end.
 
     .venv/bin/python bench/sfm_mixed.py [--with-pycolmap | --pycolmap-only] [--json out.json]
 """
@@ -20,7 +25,6 @@ import multiprocessing as mp
 import os
 import sys
 import tempfile
-import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -29,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from colmap_reference import reference_pipeline  # noqa: E402
+from measure import cached, ratio, run_finished, run_started, timed  # noqa: E402
 from sfm_common import run_placemine  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -88,18 +93,27 @@ def _components(db: Path, label_of) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--with-pycolmap", action="store_true", help="also run pycolmap (~30 min here)")
+    ap.add_argument("--with-pycolmap", action="store_true",
+                    help="also run pycolmap's pipeline on the same photos (the ratios need it; ~2 h here)")
     ap.add_argument("--pycolmap-only", action="store_true", help="only the pycolmap anchor")
-    ap.add_argument("--anchor-json", default=None, help="use this pycolmap result (an earlier --json)")
+    ap.add_argument("--anchor-json", default=None,
+                    help="show this pycolmap result (an earlier --json) beside placemine's: cached, no ratios")
     ap.add_argument("--max-image-size", type=int, default=1600)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
     ap.add_argument("--keep", default=None, help="work in this folder and keep it (photo links and "
                     "placemine's database, to look at later) instead of a temporary one")
+    ap.add_argument("--labels", default=None,
+                    help="only the photos of these place_labels (comma-separated): a quick check, not the benchmark")
     args = ap.parse_args()
     rows = list(csv.DictReader(open(DATA / "INDEX.csv")))
+    if args.labels:
+        wanted = set(args.labels.split(","))
+        rows = [r for r in rows if r["place_label"] in wanted]
+        if not rows:
+            sys.exit(f"no photo has place_label in {sorted(wanted)}")
     label_of = {r["relpath"]: r["place_label"] for r in rows}
     counts = Counter(label_of.values())
-    rep = {"photos": len(rows)}
+    rep = {"photos": len(rows), "labels": args.labels or "all", **run_started()}
     with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="sfm-mixed-")) as tmp:
         if args.keep and Path(tmp, "pm.duckdb").exists():
             sys.exit(f"{tmp}/pm.duckdb exists: give an empty folder to --keep")
@@ -109,41 +123,52 @@ def main() -> None:
             dst.parent.mkdir(parents=True, exist_ok=True)
             if not dst.is_symlink():
                 os.symlink(DATA / r["relpath"], dst)
+        timing: dict = {}
         if not args.pycolmap_only:
-            t = time.perf_counter()
-            pm = run_placemine(Path(tmp) / "pm.duckdb", photos, args.max_image_size)
-            rep["placemine"] = {"seconds": round(time.perf_counter() - t, 1),
+            with timed(timing, "placemine"):
+                pm = run_placemine(Path(tmp) / "pm.duckdb", photos, args.max_image_size)
+            rep["placemine"] = {"seconds": round(timing["placemine"]["seconds"], 1),
+                                "loadavg": [timing["placemine"]["loadavg_start"], timing["placemine"]["loadavg_end"]],
                                 "stage_s": {k: round(v, 1) for k, v in pm["seconds"].items()},
                                 "pairs_matched": pm["match"]["pairs"], "pairs_verified": pm["match"]["verified"],
                                 **_summary(pm["models"], label_of, counts),
                                 "components": _components(Path(tmp) / "pm.duckdb", label_of)}
         if args.with_pycolmap or args.pycolmap_only:
-            t = time.perf_counter()
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-                ref = pool.submit(reference_pipeline, photos, Path(tmp) / "colmap", args.max_image_size).result()
-            rep["pycolmap"] = {"source": "measured in this run", "seconds": round(time.perf_counter() - t, 1),
+            with timed(timing, "pycolmap"):
+                with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                    ref = pool.submit(reference_pipeline, photos, Path(tmp) / "colmap", args.max_image_size).result()
+            rep["pycolmap"] = {"source": "measured in this run", "seconds": round(timing["pycolmap"]["seconds"], 1),
+                               "loadavg": [timing["pycolmap"]["loadavg_start"], timing["pycolmap"]["loadavg_end"]],
                                "stage_s": {k: round(v, 1) for k, v in ref["seconds"].items()},
                                "pairs_matched": ref["pairs"], "pairs_verified": ref["verified_pairs"],
+                               "two_view_rows": ref["two_view_rows"],
                                **_summary(ref["models"], label_of, counts)}
     if "pycolmap" not in rep:
         if args.anchor_json:
-            rep["pycolmap"] = json.loads(Path(args.anchor_json).read_text())["pycolmap"]
+            b = json.loads(Path(args.anchor_json).read_text())["pycolmap"]
+            rep["pycolmap_cached"] = [cached(b, f"{args.anchor_json} ({b.get('source', '')})")]
         else:
             a = json.loads(ANCHORS.read_text())["mixed_226_pycolmap_exhaustive"]
-            rep["pycolmap"] = {"source": "cached: " + a["source"], "seconds": a["seconds"]["total"],
-                               "stage_s": a["seconds"], "pairs_matched": a["pairs"],
-                               "pairs_verified": a["pairs_verified"], "models": a["models"],
-                               "registered": a["registered"], "mean_reproj_error_px": a["mean_reproj_error_px"]}
-    if "placemine" in rep:
+            rep["pycolmap_cached"] = [cached({"seconds": a["seconds"]["total"], "stage_s": a["seconds"],
+                                              "pairs_matched": a["pairs"], "pairs_verified": a["pairs_verified"],
+                                              "models": a["models"], "registered": a["registered"]},
+                                             "bench/anchors_sfm.json: " + a["source"])]
+            other = Path(__file__).with_name("sfm_mixed_pycolmap.json")
+            if other.exists():
+                b = json.loads(other.read_text())["pycolmap"]
+                # that run counted every two-view row as verified (fixed since): leave it out
+                rep["pycolmap_cached"].append(cached(
+                    {k: b[k] for k in ("seconds", "stage_s", "pairs_matched", "models", "registered",
+                                       "mean_reproj_error_px") if k in b},
+                    "bench/sfm_mixed_pycolmap.json (--pycolmap-only at nice 19)"))
+    if "placemine" in rep and "pycolmap" in rep:
         a, b = rep["placemine"], rep["pycolmap"]
         rep["ratios"] = {
-            "pycolmap_source": b["source"],
-            "time placemine/pycolmap": round(a["seconds"] / b["seconds"], 3),
-            "pairs_matched placemine/pycolmap": round(a["pairs_matched"] / b["pairs_matched"], 4),
-            "registered placemine/pycolmap": round(a["registered"] / max(1, b["registered"]), 3),
-            "reproj_error placemine/pycolmap": (round(a["mean_reproj_error_px"] / b["mean_reproj_error_px"], 3)
-                                                if a["mean_reproj_error_px"] and b.get("mean_reproj_error_px")
-                                                else None)}
+            "time placemine/pycolmap": ratio(a["seconds"], b["seconds"]),
+            "pairs_matched placemine/pycolmap": ratio(a["pairs_matched"], b["pairs_matched"], 4),
+            "registered placemine/pycolmap": ratio(a["registered"], max(1, b["registered"])),
+            "reproj_error placemine/pycolmap": ratio(a["mean_reproj_error_px"], b["mean_reproj_error_px"])}
+    run_finished(rep)
     print(json.dumps(rep, indent=1, default=str))
     if args.json:
         Path(args.json).write_text(json.dumps(rep, indent=1, default=str))

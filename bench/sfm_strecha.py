@@ -15,7 +15,6 @@ import json
 import multiprocessing as mp
 import sys
 import tempfile
-import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from colmap_reference import reference_pipeline  # noqa: E402
+from measure import ratio, run_finished, run_started, timed  # noqa: E402
 from sfm_common import centre_errors, read_strecha_centres, run_placemine  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "strecha"
@@ -40,10 +40,10 @@ def main() -> None:
                     "'{\"contrast_threshold\": 0.04}'")
     ap.add_argument("--match", default="{}", help="MatchConfig overrides as JSON, e.g. '{\"max_error_px\": 2}'")
     ap.add_argument("--recon", default="{}", help="ReconstructConfig overrides as JSON")
-    ap.add_argument("--no-pycolmap", action="store_true", help="placemine only (pycolmap figures: issue 4)")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--no-pycolmap", action="store_true", help="placemine only (no pycolmap figures, no ratios)")
+    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
     args = ap.parse_args()
-    report = {}
+    report = run_started()
     extract_kw = {k: v for k, v in (("extractor", args.extractor), ("max_features", args.max_features)) if v}
     extract_kw.update(json.loads(args.extract))
     match_kw = json.loads(args.match)
@@ -54,40 +54,38 @@ def main() -> None:
         d = DATA / scene if (DATA / scene).is_dir() else DATA.parent / scene
         gt = read_strecha_centres(d / "gt_cameras") if (d / "gt_cameras").is_dir() else None
         n = len(gt) if gt is not None else sum(1 for p in (d / "images").iterdir() if p.is_file())
+        timing: dict = {}
         with tempfile.TemporaryDirectory(prefix="sfm-bench-") as tmp:
-            t = time.perf_counter()
             # Each pipeline in a fresh spawned process: forking worker pools in a process where
             # pycolmap's mapper threads already ran deadlocks (seen here on the second scene).
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            with timed(timing, "placemine"), ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
                 pm = pool.submit(run_placemine, Path(tmp) / "pm.duckdb", d / "images", args.max_image_size,
                                  True, None, None, extract_kw, match_kw, **recon_kw).result()
-            pm_s = time.perf_counter() - t
-            # pycolmap runs in a spawned process: forking worker pools after pycolmap's threads
-            # ran in this process can deadlock the next scene's extraction.
-            t = time.perf_counter()
-            ref = {"models": []}
+            results = [("placemine", pm)]
             if not args.no_pycolmap:
-                with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                with timed(timing, "pycolmap"), ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
                     ref = pool.submit(reference_pipeline, d / "images", Path(tmp) / "colmap",
                                       args.max_image_size, None, None, args.camera_sharing).result()
-            ref_s = time.perf_counter() - t
+                results.append(("pycolmap", ref))
         row = {"photos": n, "camera_sharing": args.camera_sharing}
-        for name, res, secs in (("placemine", pm, pm_s), ("pycolmap", ref, ref_s)):
+        for name, res in results:
             m = res["models"][0] if res["models"] else None
             err = centre_errors(m["names"], m["centres"], gt) if m and gt is not None else None
             row[name] = {"models": len(res["models"]), "registered": len(m["names"]) if m else 0,
                          "median_centre_err_mm": None if err is None else float(np.median(err) * 1000),
                          "max_centre_err_mm": None if err is None else float(np.max(err) * 1000),
                          "mean_reproj_error_px": m["mean_reproj_error_px"] if m else None,
-                         "seconds": round(secs, 1)}
-        a, b = row["placemine"], row["pycolmap"]
-        row["ratios"] = {
-            "median_err placemine/pycolmap": (a["median_centre_err_mm"] / b["median_centre_err_mm"]
-                                              if a["median_centre_err_mm"] and b["median_centre_err_mm"] else None),
-            "time placemine/pycolmap": a["seconds"] / b["seconds"] if b["seconds"] > 1 else None,
-        }
+                         "seconds": round(timing[name]["seconds"], 1),
+                         "loadavg": [timing[name]["loadavg_start"], timing[name]["loadavg_end"]]}
+        if "pycolmap" in row:  # ratios of figures measured here, on these photos
+            a, b = row["placemine"], row["pycolmap"]
+            row["ratios"] = {
+                "median_err placemine/pycolmap": ratio(a["median_centre_err_mm"], b["median_centre_err_mm"]),
+                "time placemine/pycolmap": ratio(a["seconds"], b["seconds"]),
+            }
         report[scene] = row
         print(json.dumps({scene: row}, indent=1), flush=True)
+    run_finished(report)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
 

@@ -1,0 +1,192 @@
+"""The headline figures of the benchmarks, each ratio from one run: the last step of ``make bench``.
+
+Reads the JSON every benchmark wrote and prints, per headline, both figures and their ratio
+-- only where both were measured in the same run of that benchmark on the same photos. A
+benchmark whose anchor was not measured in its run (``sfm_mixed.py`` without
+``--with-pycolmap``) gets its own figure and the anchor's labelled "cached, other run", and
+no ratio. With ``--since`` (``make bench`` passes its start time) a JSON written before it is
+flagged as an earlier run: its figures are shown, but they are not this ``make bench``'s.
+
+The README and ``bench/README.md`` quote headline figures from this output only.
+
+    .venv/bin/python bench/summary.py [--since EPOCH_SECONDS] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import CACHED_LABEL, ratio  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+
+
+def _headline(name: str, placemine, anchor, r, unit: str = "", note: str = "") -> dict:
+    return {"headline": name, "placemine": placemine, "anchor": anchor, "ratio": r, "unit": unit, "note": note}
+
+
+def _sfm_mixed(d: dict) -> list[dict]:
+    pm, ref = d.get("placemine"), d.get("pycolmap")
+    if pm is None:
+        return []
+    if ref is not None and ref.get("source") == "measured in this run":
+        return [
+            _headline("mixed 226: index time, placemine / pycolmap exhaustive", pm["seconds"], ref["seconds"],
+                      ratio(pm["seconds"], ref["seconds"]), "s"),
+            _headline("mixed 226: photos registered, placemine / pycolmap", pm["registered"], ref["registered"],
+                      ratio(pm["registered"], ref["registered"])),
+            _headline("mixed 226: mean reprojection error, placemine / pycolmap", pm["mean_reproj_error_px"],
+                      ref["mean_reproj_error_px"], ratio(pm["mean_reproj_error_px"], ref["mean_reproj_error_px"]),
+                      "px"),
+        ]
+    cached = list(d.get("pycolmap_cached") or [])
+    if ref is not None:  # an older layout: the cached anchor under "pycolmap"
+        cached.append({"label": CACHED_LABEL, "source": ref.get("source", "?"), **ref})
+    note = "; ".join(f"{c['label']}: {c.get('seconds')} s, {c.get('registered')} registered ({c['source']})"
+                     for c in cached)
+    return [_headline("mixed 226: index time (pycolmap not run here: no ratio)", pm["seconds"], None, None, "s",
+                      note),
+            _headline("mixed 226: photos registered (pycolmap not run here: no ratio)", pm["registered"], None,
+                      None, "", f"{pm['models']} models, {pm['models_mixing_places']} mixing places")]
+
+
+def _sfm_strecha(d: dict) -> list[dict]:
+    out = []
+    for scene, row in d.items():
+        if not isinstance(row, dict) or "placemine" not in row:
+            continue
+        a, b = row["placemine"], row.get("pycolmap")
+        if b is None:
+            out.append(_headline(f"{scene}: median camera-centre error (pycolmap not run: no ratio)",
+                                 a["median_centre_err_mm"], None, None, "mm"))
+            continue
+        out.append(_headline(f"{scene}: median camera-centre error, placemine / pycolmap",
+                             a["median_centre_err_mm"], b["median_centre_err_mm"],
+                             ratio(a["median_centre_err_mm"], b["median_centre_err_mm"]), "mm"))
+    return out
+
+
+def _anchor62(d: dict) -> list[dict]:
+    a, b = d["placemine_build"], d["pycolmap_default"]
+    return [_headline("62 photos: vocabulary + index build, placemine / pycolmap VisualIndex (default options)",
+                      a["vocab_plus_index_seconds"], b["build_seconds"],
+                      ratio(a["vocab_plus_index_seconds"], b["build_seconds"], 4), "s"),
+            _headline("62 photos: mAP, placemine / pycolmap VisualIndex", d["placemine_spatial"]["mAP"], b["mAP"],
+                      ratio(d["placemine_spatial"]["mAP"], b["mAP"]))]
+
+
+def _colmap_anchor(d: dict) -> list[dict]:
+    a, b = d["placemine_spatial"], d["pycolmap_vocab_tree"]
+    return [_headline("mixed 226: mAP, placemine (spatial re-rank) / pycolmap vocab tree (reduced options)",
+                      a["mAP"], b["mAP"], ratio(a["mAP"], b["mAP"]))]
+
+
+def _pruning(label: str) -> Callable[[dict], list[dict]]:
+    def f(d: dict) -> list[dict]:
+        rows = [r for r in d.get("recall", []) if r.get("new_default")]
+        return [_headline(f"{label}: verified-pair recall of the default graph (vs exhaustive, same run)",
+                          r["recall"], None, None, "", f"{r['pairs_per_image']} pairs / photo; 95 % lower bound "
+                          f"{r.get('recall_lower_95')}") for r in rows[:1]]
+    return f
+
+
+# (JSON beside this file, the script that writes it, how to read its headlines)
+SOURCES = [
+    ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
+    ("sfm_strecha.json", "sfm_strecha.py", _sfm_strecha),
+    ("retrieval_anchor62.json", "retrieval_anchor62.py", _anchor62),
+    ("retrieval_colmap_anchor.json", "retrieval_colmap_anchor.py", _colmap_anchor),
+    ("retrieval_pruning_real.json", "retrieval_pruning.py --set real --pairs stratified",
+     _pruning("mixed 226")),
+    ("retrieval_pruning_synth.json", "retrieval_pruning.py --set synth", _pruning("synthetic 310")),
+]
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:,.4g}" if abs(v) < 1000 else f"{v:,.0f}"
+    return f"{v:,}" if isinstance(v, int) else str(v)
+
+
+def collect(since: float | None = None, bench_dir: Path = BENCH) -> list[dict]:
+    """One dict per source: ``file``, ``script``, ``written`` (its mtime), ``this_run`` (written
+    after ``since``; None without it), ``run`` (started / load averages it recorded),
+    ``headlines`` (or ``missing`` / ``error``)."""
+    out = []
+    for fname, script, read in SOURCES:
+        p = bench_dir / fname
+        item: dict = {"file": f"bench/{fname}", "script": f"bench/{script}"}
+        if not p.exists():
+            item["missing"] = True
+            out.append(item)
+            continue
+        try:
+            d = json.loads(p.read_text())
+            # when the run happened: its own stamp (a checkout resets file times), else the file's
+            stamp = d.get("started") if isinstance(d, dict) else None
+            when = (time.mktime(time.strptime(stamp, "%Y-%m-%d %H:%M:%S")) if stamp
+                    else os.path.getmtime(p))
+            item["written"] = (f"run started {stamp}" if stamp else
+                               "file dated " + time.strftime("%Y-%m-%d %H:%M", time.localtime(when))
+                               + " (the JSON records no start time)")
+            item["this_run"] = None if since is None else when >= since
+            item["run"] = {k: d.get(k) for k in ("started", "loadavg_start", "loadavg_end", "load_avg_start",
+                                                 "load_avg_end") if d.get(k) is not None}
+            item["headlines"] = read(d)
+        except (KeyError, TypeError, ValueError) as e:  # an older JSON layout
+            item["error"] = f"cannot read its headlines ({type(e).__name__}: {e})"
+        out.append(item)
+    return out
+
+
+def render(items: list[dict]) -> str:
+    lines = [f"Headline figures (ratios divide two figures of the same run; '{CACHED_LABEL}' figures "
+             f"are never divided into)"]
+    for it in items:
+        when = ("" if it.get("this_run") is None else
+                " [this make bench]" if it.get("this_run") else " [EARLIER RUN: not from this make bench]")
+        lines.append(f"\n{it['file']} ({it['script']}){when}")
+        if it.get("missing"):
+            lines.append("  not written: run the script")
+            continue
+        run = it.get("run", {})
+        lines.append(f"  {it['written']}; load average "
+                     f"{run.get('loadavg_start', run.get('load_avg_start', '?'))} -> "
+                     f"{run.get('loadavg_end', run.get('load_avg_end', '?'))}")
+        if "error" in it:
+            lines.append("  " + it["error"])
+            continue
+        for h in it["headlines"]:
+            u = f" {h['unit']}" if h["unit"] else ""
+            s = f"  {h['headline']}: {_fmt(h['placemine'])}{u}"
+            if h["anchor"] is not None:
+                s += f" vs {_fmt(h['anchor'])}{u} = {_fmt(h['ratio'])}x"
+            if h["note"]:
+                s += f"  ({h['note']})"
+            lines.append(s)
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--since", type=float, default=None,
+                    help="seconds since the epoch when this make bench started: older JSONs are flagged")
+    ap.add_argument("--json", default=None, help="also write the headlines here")
+    args = ap.parse_args()
+    items = collect(args.since)
+    print(render(items))
+    if args.json:
+        Path(args.json).write_text(json.dumps(items, indent=1, default=str) + "\n")
+
+
+if __name__ == "__main__":
+    main()
