@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -26,6 +25,7 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, MIN_INLIERS, scene_images, verify_pair  # noqa: E402
+from bench.measure import run_finished, run_started  # noqa: E402
 from index.features import extract_sift, to_full_resolution  # noqa: E402
 from index.imageio import load_image  # noqa: E402
 
@@ -52,7 +52,7 @@ def main() -> None:
     args = ap.parse_args()
     names = [v for v in VARIANTS if not (args.no_pycolmap and v == "pycolmap-sift")]
     cv2.setNumThreads(1)
-    results = {"max_image_size": args.max_size, "max_features": args.max_features,
+    results = {**run_started(), "max_image_size": args.max_size, "max_features": args.max_features,
                "threads": 1, "min_inliers": MIN_INLIERS, "scenes": {}}
     for scene, folder in SCENES.items():
         paths = scene_images(folder)
@@ -83,7 +83,7 @@ def main() -> None:
         tot[ex]["sec_per_image"] = round(sum(results["scenes"][s][ex]["sec_per_image"] * results["scenes"][s][ex]["images"]
                                              for s in SCENES) / tot[ex]["images"], 3)
     results["total"] = tot
-    results["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    run_finished(results)
     ref = tot.get("pycolmap-sift")
     if ref:
         results["ratios_over_pycolmap"] = {ex: {

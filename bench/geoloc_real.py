@@ -37,6 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.measure import run_finished, run_started  # noqa: E402
 from geoloc.geo import haversine_km  # noqa: E402
 from geoloc.knn import DescriptorIndex, IndexConfig  # noqa: E402
 from geoloc.locate import (  # noqa: E402
@@ -107,6 +108,7 @@ def main() -> None:
         print(f"skip: {IM2GPS} is absent")
         return
 
+    head = run_started()
     store = Store(args.db)
     t0 = time.perf_counter()
     run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
@@ -241,8 +243,9 @@ def main() -> None:
         results[name] = {"n": len(qlat), "rows": rows, "beats_baseline_25km_up": beats}
     if args.json_out:
         with open(args.json_out, "w") as fh:
-            json.dump({"settings": {"kinds": best_icfg.kinds, "weights": best_icfg.weights,
-                                    "locate": best_loc.__dict__}, "results": results}, fh, indent=1, default=str)
+            json.dump(run_finished({**head, "settings": {"kinds": best_icfg.kinds, "weights": best_icfg.weights,
+                                                         "locate": best_loc.__dict__}, "results": results}),
+                      fh, indent=1, default=str)
     store.close()
 
 

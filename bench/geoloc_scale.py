@@ -34,6 +34,7 @@ import faiss
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.measure import loadavg  # noqa: E402
 
 K = 120
 CHUNK = 500_000
@@ -108,6 +109,7 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
     dim = len(sim.sd)
     q = sim.queries(nq)
     r0 = rss_mb()
+    load0 = loadavg()
     t0 = time.perf_counter()
     index = faiss.index_factory(dim, f"IVF{nlist},PQ{m},Refine(SQ8)")
     ivf = faiss.downcast_index(faiss.extract_index_ivf(index))
@@ -134,11 +136,13 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
     mem_mb = faiss.serialize_index(index).nbytes / 1e6
     rss = rss_mb() - r0
     print(f"\n{n:,} vectors x {dim} dims: IVF{nlist},PQ{m},Refine(SQ8); build {build:.0f} s "
-          f"(train {t_train:.0f} s, add {t_add:.0f} s); exact top-{K} of {nq} queries {t_exact:.0f} s")
+          f"(train {t_train:.0f} s, add {t_add:.0f} s); exact top-{K} of {nq} queries {t_exact:.0f} s; "
+          f"load average {load0} -> {loadavg()}")
     print(f"  index {mem_mb:,.0f} MB serialized, process RSS +{rss:,.0f} MB "
           f"(raw float32 would be {n * dim * 4 / 1e9:.2f} GB)")
     print(f"  {'nprobe':>6} {'k_factor':>8} {'recall@120':>11} {'ms/query p50':>13} {'p95':>7} {'batched ms/q':>13}")
     faiss.omp_set_num_threads(1)
+    load0 = loadavg()
     for nprobe in nprobes:
         ivf.nprobe = nprobe
         faiss.downcast_index(index).k_factor = k_factor
@@ -157,6 +161,7 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
         rec = np.mean([len(set(exact[j]) & set(found[j])) / K for j in range(nq)])
         print(f"  {nprobe:6d} {k_factor:8d} {rec:11.3f} {1000 * np.median(lat):13.2f} "
               f"{1000 * np.percentile(lat, 95):7.2f} {1000 * batched:13.2f}")
+    print(f"  searches: load average {load0} -> {loadavg()}")
     faiss.omp_set_num_threads(2)
     del index
 

@@ -30,6 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
+from bench.measure import cached, run_finished, run_started  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 from index.features import iter_features, rootsift  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -111,11 +112,15 @@ def main() -> None:
     sizes = {int(i): (int(w), int(h)) for i, w, h in zip(imgs["image_id"], imgs["width"], imgs["height"],
                                                          strict=True)}
     ids = sorted(feats)
-    res: dict = {"photos": len(ids)}
+    res: dict = {"photos": len(ids), **run_started()}
     r = store.query_df("SELECT stage, config_json, counts_json FROM runs WHERE status = 'ok' ORDER BY run_id")
     vocab_runs = [(c, j) for s, c, j in zip(r["stage"], r["config_json"], r["counts_json"], strict=True)
                   if s == "vocab"]
-    res["placemine_vocab_run"] = {"config": json.loads(vocab_runs[-1][0]), "result": json.loads(vocab_runs[-1][1])}
+    # the vocabulary in the database was built by an earlier run (retrieval_real.py): its time is
+    # shown, not divided by pycolmap's build time measured here
+    res["placemine_vocab_run"] = cached({"config": json.loads(vocab_runs[-1][0]),
+                                         "result": json.loads(vocab_runs[-1][1])},
+                                        f"the runs table of {args.db} (the vocab stage that built it)")
     for name, rc in [("placemine_tfidf_only", RetrieveConfig(spatial=False)),
                      ("placemine_spatial", RetrieveConfig())]:
         res[name] = evaluate(store, labels, rc)
@@ -129,9 +134,8 @@ def main() -> None:
     pc = res["pycolmap_vocab_tree"]
     pm = res["placemine_spatial"]
     res["ratios"] = {"placemine_spatial_mAP_over_pycolmap": round(pm["mAP"] / pc["mAP"], 3),
-                     "placemine_tfidf_mAP_over_pycolmap": round(res["placemine_tfidf_only"]["mAP"] / pc["mAP"], 3),
-                     "placemine_vocab_fit_over_pycolmap_build": round(
-                         res["placemine_vocab_run"]["result"]["seconds"] / pc["build_seconds"], 3)}
+                     "placemine_tfidf_mAP_over_pycolmap": round(res["placemine_tfidf_only"]["mAP"] / pc["mAP"], 3)}
+    run_finished(res)
     text = json.dumps(res, indent=2, default=str)
     print(text)
     Path(args.out).write_text(text + "\n")

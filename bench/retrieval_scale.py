@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import peak_rss_mb  # noqa: E402
+from bench.measure import loadavg  # noqa: E402
 from index.bow import BLOCK, InvertedFile, bag_of_words, idf_weights, stop_words  # noqa: E402
 
 
@@ -95,7 +96,9 @@ def main() -> None:
     goals = {100_000: (50, None), 1_000_000: (300, 4.0)}
     out = []
     for n in args.images:
+        load0 = loadavg()
         r = simulate(n, args.vocab, args.words_per_image, args.zipf, args.queries, seed=n)
+        r["loadavg_start"], r["loadavg_end"] = load0, loadavg()
         g = goals.get(n)
         if g:
             r["goal_query_ms"] = g[0]

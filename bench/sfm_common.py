@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
+from measure import timed
 
 from index.store import Store
 
@@ -26,37 +26,39 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
     from sfm.reconstruct import ReconstructConfig, run_reconstruct
     from sfm.tracks import run_tracks
 
-    out: dict = {"seconds": {}}
+    out: dict = {"seconds": {}, "loadavg": {}}
+    timing: dict = {}
+
+    def stage(name):
+        return timed(timing, name)
+
     store = Store(db)
     try:
-        t = time.perf_counter()
-        run_ingest(store, photos, workers=workers)
-        out["seconds"]["ingest"] = time.perf_counter() - t
-        t = time.perf_counter()
-        run_extract(store, ExtractConfig(**{"max_image_size": max_image_size, **(extract_kw or {})}), workers=workers)
-        out["seconds"]["extract"] = time.perf_counter() - t
-        t = time.perf_counter()
-        if exhaustive:
-            run_retrieve(store, RetrieveConfig(mode="exhaustive"), progress=False)
-        else:
-            from index.vocab import VocabConfig, run_vocab
+        with stage("ingest"):
+            run_ingest(store, photos, workers=workers)
+        with stage("extract"):
+            run_extract(store, ExtractConfig(**{"max_image_size": max_image_size, **(extract_kw or {})}), workers=workers)
+        with stage("pairs"):
+            if exhaustive:
+                run_retrieve(store, RetrieveConfig(mode="exhaustive"), progress=False)
+            else:
+                from index.vocab import VocabConfig, run_vocab
 
-            run_vocab(store, VocabConfig())
-            kw = {"k": k} if k else {}
-            run_retrieve(store, RetrieveConfig(**kw), progress=False)
-        out["seconds"]["pairs"] = time.perf_counter() - t
-        t = time.perf_counter()
-        out["match"] = run_match(store, MatchConfig(**(match_kw or {})), workers=workers)
-        out["seconds"]["match"] = time.perf_counter() - t
-        t = time.perf_counter()
-        out["tracks"] = run_tracks(store)
-        out["seconds"]["tracks"] = time.perf_counter() - t
-        t = time.perf_counter()
-        out["reconstruct"] = run_reconstruct(store, ReconstructConfig(**recon_kw))
-        out["seconds"]["reconstruct"] = time.perf_counter() - t
+                run_vocab(store, VocabConfig())
+                kw = {"k": k} if k else {}
+                run_retrieve(store, RetrieveConfig(**kw), progress=False)
+        with stage("match"):
+            out["match"] = run_match(store, MatchConfig(**(match_kw or {})), workers=workers)
+        with stage("tracks"):
+            out["tracks"] = run_tracks(store)
+        with stage("reconstruct"):
+            out["reconstruct"] = run_reconstruct(store, ReconstructConfig(**recon_kw))
         out["models"] = models_of(store)
     finally:
         store.close()
+        for name, rec in timing.items():
+            out["seconds"][name] = rec["seconds"]
+            out["loadavg"][name] = [rec["loadavg_start"], rec["loadavg_end"]]
     out["seconds"]["total"] = sum(v for k_, v in out["seconds"].items() if k_ != "ingest") + out["seconds"]["ingest"]
     return out
 

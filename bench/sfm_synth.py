@@ -15,13 +15,13 @@ import argparse
 import json
 import sys
 import tempfile
-import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import run_finished, run_started, timed  # noqa: E402
 from sfm_common import run_placemine  # noqa: E402
 
 
@@ -44,29 +44,31 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--keep", default=None, help="generate into / keep the database in this folder")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
     args = ap.parse_args()
     from index.store import Store
     from placemine.synth import SynthConfig, generate
     from sfm.colmap import geodetic_to_enu, quat_to_matrix, sim3_from_points
 
+    head = run_started()
+    timing: dict = {}
     with tempfile.TemporaryDirectory(prefix="sfm-synth-") as tmp:
         base = Path(args.keep) if args.keep else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
         out = base / "synth"
-        t = time.perf_counter()
-        if not (out / "ground_truth.json").exists():
-            generate(out, SynthConfig(places=args.places, per_place=args.per_place, regions=args.regions,
-                                      distractors=args.distractors, width=args.size[0], height=args.size[1],
-                                      seed=args.seed))
-        gen_s = time.perf_counter() - t
+        with timed(timing, "generate"):
+            if not (out / "ground_truth.json").exists():
+                generate(out, SynthConfig(places=args.places, per_place=args.per_place, regions=args.regions,
+                                          distractors=args.distractors, width=args.size[0], height=args.size[1],
+                                          seed=args.seed))
+        gen_s = timing["generate"]["seconds"]
         gt = json.loads((out / "ground_truth.json").read_text())["photos"]
         db = base / "pm.duckdb"
         if db.exists():
             db.unlink()
-        t = time.perf_counter()
-        pm = run_placemine(db, out / "images", max(args.size), workers=args.workers)
-        wall = time.perf_counter() - t
+        with timed(timing, "placemine"):
+            pm = run_placemine(db, out / "images", max(args.size), workers=args.workers)
+        wall = timing["placemine"]["seconds"]
         store = Store(db, read_only=True)
         n_img = store.count("images")
         n_pairs = store.count("candidate_pairs")
@@ -120,8 +122,9 @@ def main() -> None:
         pos_all = [x for p in per.values() for x in p["pos"]]
         geo_all = [x for p in per.values() for x in p["geo"]]
         exhaustive = n_img * (n_img - 1) // 2
-        rep = {"photos": n_img, "places": len(n_place), "generate_s": round(gen_s, 1), "wall_s": round(wall, 1),
-               "stage_s": {k: round(v, 1) for k, v in pm["seconds"].items()},
+        rep = {**head, "photos": n_img, "places": len(n_place), "generate_s": round(gen_s, 1),
+               "wall_s": round(wall, 1), "timing": timing,
+               "stage_s": {k: round(v, 1) for k, v in pm["seconds"].items()}, "stage_loadavg": pm["loadavg"],
                "pairs_matched": n_pairs, "pairs_verified": pm["match"].get("verified"),
                "pairs_exhaustive": exhaustive, "pairs_matched/exhaustive": round(n_pairs / max(1, exhaustive), 4),
                "places_with_one_model": sum(p["models"] == 1 for p in places.values()),
@@ -132,6 +135,7 @@ def main() -> None:
                "rot_err_deg": _stats(rot_all), "pos_err_m": _stats(pos_all), "geo_err_m": _stats(geo_all),
                "per_place": places, "model_detail": models}
         store.close()
+    run_finished(rep)
     print(json.dumps(rep, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(rep, indent=1))
