@@ -423,3 +423,21 @@ def read_features(store: Store, image_ids: Iterable[int] | None = None
     dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8)
     """
     return {i: (k, d) for i, k, d in iter_features(store, image_ids)}
+
+
+def read_keypoints(store: Store, image_ids: Iterable[int], batch: int = 512) -> dict[int, np.ndarray]:
+    """Keypoints of the given images without decoding their descriptors.
+
+    Returns
+    -------
+    dict of int -> (N, 4) float32 x, y, scale, orientation (ids without features are absent)
+    """
+    ids = [int(i) for i in image_ids]
+    out: dict[int, np.ndarray] = {}
+    for s in range(0, len(ids), batch):
+        rows = store.query_df(
+            "SELECT image_id, keypoints FROM features WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+            [ids[s:s + batch]])
+        for i, kb in zip(rows["image_id"], rows["keypoints"], strict=True):
+            out[int(i)] = decode_array(kb, np.float32, (4,))
+    return out

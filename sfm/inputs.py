@@ -23,17 +23,9 @@ def read_features(store: Store, image_ids: Iterable[int] | None = None
 
 def read_keypoints(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarray]:
     """``{image_id: keypoints (N, 4) float32}`` without decoding descriptors."""
-    from index.store import decode_array
+    from index.features import read_keypoints as _read
 
-    ids = [int(i) for i in image_ids]
-    out: dict[int, np.ndarray] = {}
-    for s in range(0, len(ids), 512):
-        rows = store.query_df(
-            "SELECT image_id, keypoints FROM features WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
-            [ids[s:s + 512]])
-        for i, kb in zip(rows["image_id"], rows["keypoints"], strict=True):
-            out[int(i)] = decode_array(kb, np.float32, (4,))
-    return out
+    return _read(store, image_ids)
 
 
 def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:

@@ -15,6 +15,7 @@ from index.features import (
     extract_sift,
     iter_features,
     read_features,
+    read_keypoints,
     rootsift,
     run_extract,
     to_full_resolution,
@@ -147,6 +148,8 @@ def test_run_extract_records_empty_and_errors(photo_store):
     assert all(len(feats[i][0]) > 20 for i in range(1, 6))
     n = photo_store.query_df("SELECT n_features FROM features ORDER BY image_id")["n_features"]
     assert list(n) == [len(feats[i][0]) for i in range(1, 7)]
+    kps = read_keypoints(photo_store, [5, 7, 2])  # 7 failed: no features row
+    assert sorted(kps) == [2, 5] and all(np.array_equal(kps[i], feats[i][0]) for i in kps)
     # a second run has nothing left to do
     again = run_extract(photo_store, ExtractConfig(max_features=500), workers=1, progress=False)
     assert again["images"] == 0 and again["skipped"] == 7

@@ -28,10 +28,12 @@ def test_help_lists_every_command():
 
 def test_unknown_command_and_missing_folder_fail_cleanly(tmp_path):
     r = run("frobnicate")
-    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "No such command 'frobnicate'" in r.stderr
     r = run("ingest", str(tmp_path / "nope"), "--db", str(tmp_path / "x.duckdb"))
-    assert r.returncode != 0 and "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [f"placemine: error: no such folder: {tmp_path / 'nope'}"]
+    assert not (tmp_path / "x.duckdb").exists()  # a failed command leaves no empty database behind
 
 
 def test_stats_on_missing_db_is_one_line(tmp_path):
