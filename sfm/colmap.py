@@ -221,7 +221,7 @@ def _check_options(given: Mapping, default: dict, where: str) -> dict:
         else:  # enums, paths, sets: pycolmap converts them itself when the options are built
             ok = True
         if not ok:
-            raise ValueError(f"pycolmap option {name} is a {type(ref).__name__} (default {ref!r}), "
+            raise ValueError(f"pycolmap option {name} must be {type(ref).__name__} (default {ref!r}), "
                              f"got {value!r}")
         out[key] = value
     return out
@@ -263,12 +263,6 @@ class MapperOptions:
     def merged(self, options: Mapping[str, Any]) -> MapperOptions:
         """A copy with ``options`` (same form) laid over these, sub-options merged key by key."""
         return MapperOptions(self.mapper, _merge(self.options, options))
-
-    def get(self, key: str, default: Any = None) -> Any:
-        """A top-level option as given, or its pycolmap default (``default`` when it has none)."""
-        if key in self.options:
-            return self.options[key]
-        return MAPPER_OPTION_CLASSES[self.mapper]().todict().get(key, default)
 
     def to_pycolmap(self):
         """The pycolmap options object (``IncrementalPipelineOptions`` or ``GlobalPipelineOptions``)."""

@@ -208,9 +208,9 @@ def test_mapper_options_checked_against_pycolmap_classes():
     assert relaxed.min_model_size == 3  # merged, not replaced
     with pytest.raises(ValueError, match="unknown pycolmap option IncrementalPipelineOptions.mapper.init_min_tri"):
         colmap.MapperOptions("incremental", {"mapper": {"init_min_tri": 8.0}})
-    with pytest.raises(ValueError, match="min_model_size is a int"):
+    with pytest.raises(ValueError, match="min_model_size must be int"):
         colmap.MapperOptions("incremental", {"min_model_size": 2.5})
-    with pytest.raises(ValueError, match="is a bool"):
+    with pytest.raises(ValueError, match="extract_colors must be bool"):
         colmap.MapperOptions("incremental", {"extract_colors": 1})
     with pytest.raises(ValueError, match="unknown mapper"):
         colmap.MapperOptions("hierarchical")
