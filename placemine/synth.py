@@ -25,7 +25,18 @@ The world
 * **Photos** are taken from two to four popular viewpoints per place (as in real collections),
   each photo jittered around one, with varied focal length (0.7-1.5 x image width), roll,
   lighting (gain, gamma, colour cast, vignetting), noise, blur and JPEG quality.
+  With ``viewpoints = V > 0`` every place has instead V *well-separated* viewpoint clusters
+  (for scene summarization): the street front of the place is cut into V equal segments and
+  viewpoint k photographs segment k from its own direction (azimuths spread over +-30 degrees)
+  and from close enough that a photo of average focal length covers about its segment, so
+  photos of one viewpoint share most of their points and those of neighbouring viewpoints
+  only a strip at the edges (the wide-angle ones), which keeps the place one connected model.
   **Distractors** are photos of random textures belonging to no place.
+* **Tags** (``OUT/tags.csv``, as in Flickr/YFCC metadata): each place photo carries its place's
+  name with probability 0.7, its region's name with probability 0.4, one to three generic tags
+  drawn Zipf-like from a shared list (``travel``, ``vacation``, ...) and, with probability
+  0.05, the name of another place (a mislabel); distractors carry generic tags only. Tags
+  are separated by spaces or (for some photos) commas.
 
 Rendering
 ---------
@@ -48,6 +59,7 @@ Layout on disk::
     OUT/images/<place>/<NNNN>.jpg       place names r<region>_p<k>, e.g. r0_p1
     OUT/images/distractors/<NNNN>.jpg
     OUT/ground_truth.json
+    OUT/tags.csv                        columns path (relative to OUT), tags
 
 Everything is deterministic for a seed: each photo's random numbers come from
 ``(seed, photo index)`` and each place's scene from ``(seed, place index)``, so parallel
@@ -75,6 +87,7 @@ from PIL import Image
 from PIL.TiffImagePlugin import IFDRational
 
 GROUND_TRUTH = "ground_truth.json"
+TAGS_CSV = "tags.csv"
 DISTRACTOR_DIR = "distractors"
 
 # WGS84 ellipsoid.
@@ -136,6 +149,12 @@ class SynthConfig:
         region's style exactly, as before this option existed (same bytes for a seed); at 1
         every place looks like some other region. Region and place positions do not depend
         on it (a borrowed "massing" changes building sizes, and so the viewpoints around them).
+    viewpoints : int
+        0 (the default): two to four popular viewpoints per place, all in front of the main
+        facade (the collections made before this option existed, same bytes for a seed).
+        ``V > 0``: V well-separated viewpoint clusters per place, each photographing its own
+        segment of the place's street front from its own direction (see the module notes);
+        ``photos[path].viewpoint`` in the ground truth says which.
     """
 
     places: int = 4
@@ -149,6 +168,7 @@ class SynthConfig:
     gps_noise_m: float = 0.0
     jpeg_quality: tuple = (80, 95)
     appearance_overlap: float = 0.0
+    viewpoints: int = 0
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration."""
@@ -168,6 +188,8 @@ class SynthConfig:
             raise ValueError("appearance_overlap must be in [0, 1]")
         if self.gps_noise_m < 0:
             raise ValueError("gps_noise_m must be >= 0")
+        if not 0 <= self.viewpoints <= 12:
+            raise ValueError("viewpoints must be between 0 (the default layout) and 12")
         q = tuple(self.jpeg_quality)
         if len(q) != 2 or not (1 <= q[0] <= q[1] <= 100):
             raise ValueError("jpeg_quality must be (low, high) with 1 <= low <= high <= 100")
@@ -739,13 +761,16 @@ def _box_faces(rng, style, x0, x1, y0, y1, h, detail=1.0, front_only=False, skip
 
 
 @functools.lru_cache(maxsize=2)
-def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overlap: float = 0.0) -> Scene:
+def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overlap: float = 0.0,
+                n_viewpoints: int = 0) -> Scene:
     """The 3D scene of place ``place`` (deterministic for its arguments).
 
     ``detail`` scales the texture resolution (texels per metre; 1.0 suits 640-pixel-wide
     photos); the geometry and viewpoints do not depend on it (textures draw from their own
     random stream). ``overlap`` is :attr:`SynthConfig.appearance_overlap` (see
-    :func:`place_style`); the scene's style is its region's when it is 0.
+    :func:`place_style`); the scene's style is its region's when it is 0. ``n_viewpoints`` is
+    :attr:`SynthConfig.viewpoints` (0: the default popular viewpoints; the geometry does not
+    depend on it).
     """
     region = place % regions
     style, borrowed = place_style(seed, regions, place, overlap)
@@ -810,6 +835,11 @@ def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overla
         p.pyramid = _pyramid(p.pyramid[0])
     extent = max(float(np.max(np.hypot(p.corners()[:, 0], p.corners()[:, 1])))
                  for p in planes if p.kind != "ground")
+    if n_viewpoints > 0:
+        vps = _separated_viewpoints(np.random.default_rng([seed, 8, place]), n_viewpoints,
+                                    xl, xr, H, Rz)
+        return Scene(place=place, region=region, planes=planes, viewpoints=vps, style=style,
+                     yaw_rad=float(yaw), extent_m=extent, borrowed=borrowed)
     # Popular viewpoints: in front of the main facade, a few at raised spots (terraces).
     nvp = int(rng.integers(2, 5))
     weights = rng.dirichlet(np.full(nvp, 2.0))
@@ -825,6 +855,32 @@ def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overla
         vps.append({"center": Rz @ cen, "target": Rz @ tgt, "distance_m": d, "weight": float(weights[k])})
     return Scene(place=place, region=region, planes=planes, viewpoints=vps, style=style,
                  yaw_rad=float(yaw), extent_m=extent, borrowed=borrowed)
+
+
+def _separated_viewpoints(rng: np.random.Generator, n: int, xl: float, xr: float, H: float,
+                          Rz: np.ndarray) -> list[dict]:
+    """``n`` viewpoint clusters that see different parts of the street front ``[xl, xr]``.
+
+    Layout frame (before the place's yaw ``Rz``): facades face -y, cameras stand at y < 0.
+    Segment k of ``n`` equal segments is seen from azimuth ``-30 + 60 k / (n - 1)`` degrees
+    (left parts from the left) at a distance equal to the segment width (clipped to 8-40 m):
+    at the average focal length (1.1 x image width) a photo covers 0.9 of its segment, the
+    widest (0.7 x) 1.4 segments, so neighbouring clusters share only an edge strip.
+    """
+    seg = (xr - xl) / n
+    azs = np.linspace(-30.0, 30.0, n) if n > 1 else np.zeros(1)
+    # Concentration 3: sizes vary (as popular spots do) but rarely vanish.
+    weights = rng.dirichlet(np.full(n, 3.0))
+    vps = []
+    for k in range(n):
+        d = float(np.clip(seg * rng.uniform(0.95, 1.1), 8.0, 40.0))
+        az = math.radians(float(azs[k]) + rng.uniform(-4.0, 4.0))
+        hgt = 1.6 if rng.random() < 0.8 else rng.uniform(4.0, 8.0)
+        tx = xl + (k + 0.5) * seg + rng.uniform(-0.05, 0.05) * seg
+        tgt = np.array([tx, 0.0, min(H * rng.uniform(0.3, 0.45), 0.3 * d + 1.0)])
+        cen = np.array([tgt[0] + d * math.sin(az), -d * math.cos(az), hgt])
+        vps.append({"center": Rz @ cen, "target": Rz @ tgt, "distance_m": d, "weight": float(weights[k])})
+    return vps
 
 
 # --------------------------------------------------------------------------- rendering
@@ -1207,7 +1263,8 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
                                   "has_gps": False, "focal_px": f, "taken_at": taken,
                                   "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}))
         return records, None, None
-    scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width), cfg.appearance_overlap)
+    scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width), cfg.appearance_overlap,
+                        cfg.viewpoints)
     lat0, lon0, alt0 = task.geo[task.place]
     name = place_name(task.place, cfg.regions)
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
@@ -1327,6 +1384,7 @@ def _prepare_out(out: Path) -> None:
         # A previous synthetic collection: replace it whole, so no stale photo survives.
         shutil.rmtree(out / "images", ignore_errors=True)
         (out / GROUND_TRUTH).unlink()
+        (out / TAGS_CSV).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
 
 
@@ -1406,12 +1464,71 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
         # the default is left out so that a collection made without the option is
         # byte-identical to one made before it existed
         del conf["appearance_overlap"]
+    if cfg.viewpoints == 0:
+        del conf["viewpoints"]  # likewise
     gt = {"photos": photos, "places": places, "regions": regions, "config": conf,
           "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
                           "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",
                           "enu": "x east, y north, z up, metres, origin at the place's lat/lon/alt"}}
+    write_tags_csv(out / TAGS_CSV, synth_tags(cfg, photos), cfg.seed)
     (out / GROUND_TRUTH).write_text(json.dumps(gt, indent=1))
     return gt
+
+
+# Generic tags of a photo-sharing site, most frequent first (drawn Zipf-like): they occur in
+# every place and so must never become a place's distinctive tag.
+GENERIC_TAGS = ("travel", "vacation", "holiday", "city", "architecture", "trip", "summer",
+                "building", "street", "europe", "canon", "nikon", "friends", "family", "sky",
+                "old", "square", "night", "tourist", "geotagged", "2006", "2007", "photo", "me")
+TAG_PLACE_P, TAG_REGION_P, TAG_MISLABEL_P = 0.7, 0.4, 0.05
+
+
+def synth_tags(cfg: SynthConfig, photos: dict[str, dict]) -> list[tuple[str, list[str]]]:
+    """The tags of every photo (deterministic for the seed; see the module notes).
+
+    Parameters
+    ----------
+    cfg : SynthConfig
+    photos : dict
+        ``ground_truth["photos"]``: path -> record with ``place``, ``region``, ``index``.
+
+    Returns
+    -------
+    list of (path, tags)
+        In the order of ``photos``; ``tags`` may be empty.
+    """
+    zipf = 1.0 / np.arange(1, len(GENERIC_TAGS) + 1)
+    zipf /= zipf.sum()
+    names = [place_name(p, cfg.regions) for p in range(cfg.places)]
+    out = []
+    for path, rec in photos.items():
+        rng = np.random.default_rng([cfg.seed, 9, int(rec["index"])])
+        tags: list[str] = []
+        if rec["place"] is not None:
+            if rng.random() < TAG_PLACE_P:
+                tags.append(rec["place"])
+            if rng.random() < TAG_REGION_P:
+                tags.append(f"r{rec['region']}")
+            if len(names) > 1 and rng.random() < TAG_MISLABEL_P:
+                tags.append(str(rng.choice([n for n in names if n != rec["place"]])))
+        n_generic = int(rng.integers(1, 4) if rec["place"] is not None else rng.integers(0, 4))
+        for i in rng.choice(len(GENERIC_TAGS), size=n_generic, replace=False, p=zipf):
+            tags.append(GENERIC_TAGS[int(i)])
+        order = rng.permutation(len(tags))
+        out.append((path, [tags[int(i)] for i in order]))
+    return out
+
+
+def write_tags_csv(path: str | os.PathLike, tags: list[tuple[str, list[str]]], seed: int = 0) -> None:
+    """Write ``path,tags`` rows; a third of the rows separate tags by commas, the rest by spaces."""
+    import csv
+
+    rng = np.random.default_rng([seed, 10])
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["path", "tags"])
+        for rel, tt in tags:
+            w.writerow([rel, ("," if rng.random() < 1 / 3 else " ").join(tt)])
 
 
 def _jsonable(o):

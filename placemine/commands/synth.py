@@ -48,13 +48,18 @@ def register(cli: click.Group) -> None:
                        "lighting, ...) comes from one other region instead of its own: 0 keeps "
                        "regions visually distinct, higher values tie appearance to region only "
                        "statistically (im2gps-like).")
+    @click.option("--viewpoints", type=click.IntRange(0, 12), default=0, show_default=True,
+                  help="V > 0: V well-separated viewpoint clusters per place (distinct parts of "
+                       "the place seen from their own directions, sharing few points), recorded "
+                       "as photos[path].viewpoint in ground_truth.json; 0: two to four popular "
+                       "viewpoints in front of the main facade.")
     @click.option("--seed", type=int, default=0, show_default=True, help="Everything derives from it.")
     @workers_option
     @json_option
     def synth(out, places, per_place, regions, distractors, size, gps_fraction, gps_noise_m,
-              jpeg_quality, appearance_overlap, seed, workers, as_json):
+              jpeg_quality, appearance_overlap, viewpoints, seed, workers, as_json):
         """Generate a synthetic photo collection of places with exact ground truth."""
-        from placemine.synth import GROUND_TRUTH, SynthConfig, generate
+        from placemine.synth import GROUND_TRUTH, TAGS_CSV, SynthConfig, generate
 
         width, height = _parse_size(size)
         quality = _parse_quality(jpeg_quality)
@@ -63,7 +68,8 @@ def register(cli: click.Group) -> None:
         cfg = SynthConfig(places=places, per_place=per_place, regions=regions,
                           distractors=distractors, width=width, height=height,
                           gps_fraction=gps_fraction, seed=seed, gps_noise_m=gps_noise_m,
-                          jpeg_quality=quality, appearance_overlap=appearance_overlap)
+                          jpeg_quality=quality, appearance_overlap=appearance_overlap,
+                          viewpoints=viewpoints)
         try:
             cfg.validate()
         except ValueError as e:
@@ -84,7 +90,8 @@ def register(cli: click.Group) -> None:
                 bar.close()
         seconds = time.perf_counter() - t0
         n_gps = sum(1 for p in gt["photos"].values() if p["has_gps"])
-        result = {"out": str(out), "ground_truth": f"{out}/{GROUND_TRUTH}", "photos": len(gt["photos"]),
+        result = {"out": str(out), "ground_truth": f"{out}/{GROUND_TRUTH}",
+                  "tags_csv": f"{out}/{TAGS_CSV}", "photos": len(gt["photos"]),
                   "places": len(gt["places"]), "regions": len(gt["regions"]),
                   "distractors": distractors, "with_gps": n_gps, "seconds": round(seconds, 2),
                   "photos_per_s": round(len(gt["photos"]) / max(seconds, 1e-9), 1)}

@@ -40,7 +40,7 @@ def test_same_seed_identical_bytes_whatever_the_workers(tmp_path, overlap):
     generate(a, SynthConfig(**TINY, appearance_overlap=overlap), workers=1)
     generate(b, SynthConfig(**TINY, appearance_overlap=overlap), workers=2)
     fa, fb = _files(a), _files(b)
-    assert len(fa) == 2 * 3 + 1 + 1
+    assert len(fa) == 2 * 3 + 1 + 2  # photos, distractor, ground_truth.json, tags.csv
     assert fa == fb
 
 
@@ -68,7 +68,8 @@ def test_regenerating_replaces_and_foreign_folder_refused(tmp_path):
 
 @pytest.mark.parametrize("bad", [dict(regions=0), dict(gps_fraction=1.5), dict(width=10),
                                  dict(jpeg_quality=(95, 80)), dict(places=0, distractors=0),
-                                 dict(appearance_overlap=1.5), dict(appearance_overlap=-0.1)])
+                                 dict(appearance_overlap=1.5), dict(appearance_overlap=-0.1),
+                                 dict(viewpoints=-1), dict(viewpoints=13)])
 def test_bad_config_rejected(bad, tmp_path):
     with pytest.raises(ValueError):
         generate(tmp_path / "x", SynthConfig(**{**TINY, **bad}))
@@ -462,7 +463,7 @@ def test_cli_json_and_summary(tmp_path, capsys):
 @pytest.mark.parametrize("args", [["--size", "640"], ["--size", "10x10"], ["--places", "-1"],
                                   ["--gps-fraction", "2"], ["--jpeg-quality", "x"],
                                   ["--places", "0", "--distractors", "0"], ["--workers", "0"],
-                                  ["--appearance-overlap", "1.2"]])
+                                  ["--appearance-overlap", "1.2"], ["--viewpoints", "-1"]])
 def test_cli_bad_options_one_error_line(args, tmp_path, capsys):
     code, _, err = _run(["synth", str(tmp_path / "o"), *args], capsys)
     assert code not in (0, None)
@@ -474,6 +475,100 @@ def test_cli_refuses_foreign_folder(tmp_path, capsys):
     code, _, err = _run(["synth", str(tmp_path), "--places", "1", "--per-place", "1"], capsys)
     assert code == 1 and "not empty" in err
     assert (tmp_path / "keep.txt").read_text() == "mine"
+
+
+# --------------------------------------------------------------------------- viewpoints, tags
+
+
+@pytest.fixture(scope="module")
+def viewpoint_world(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth_vp")
+    cfg = SynthConfig(places=2, per_place=18, regions=2, distractors=4, width=160, height=120,
+                      seed=2, viewpoints=3)
+    return out, cfg, generate(out, cfg, workers=1)
+
+
+def test_default_collection_has_no_viewpoints_key(world):
+    _, _, gt = world
+    assert "viewpoints" not in gt["config"] and "appearance_overlap" not in gt["config"]
+
+
+def test_viewpoints_are_recorded_and_separated(viewpoint_world):
+    """V clusters per place; photos of one viewpoint share far more surface than of two."""
+    out, cfg, gt = viewpoint_world
+    assert gt["config"]["viewpoints"] == 3
+    rng = np.random.default_rng(0)
+    for name, pl in gt["places"].items():
+        assert len(pl["viewpoints"]) == 3
+        assert sum(v["weight"] for v in pl["viewpoints"]) == pytest.approx(1.0)
+        photos = [p for p in gt["photos"].values() if p["place"] == name]
+        assert {p["viewpoint"] for p in photos} <= {0, 1, 2}
+        X, _ = S.sample_surface_points(pl["planes"], 6000, rng, kinds=("facade",), border_m=0.3)
+        vis = np.stack([S.visible_mask(pl["planes"], p["K"], p["R"], p["t"], X, p["width"], p["height"])
+                        for p in photos]).astype(float)
+        vp = np.array([p["viewpoint"] for p in photos])
+        inter = vis @ vis.T
+        union = vis.sum(1)[:, None] + vis.sum(1)[None, :] - inter
+        iou = inter / np.maximum(union, 1)
+        same = vp[:, None] == vp[None, :]
+        off = ~np.eye(len(vp), dtype=bool)
+        within, across = np.median(iou[same & off]), np.median(iou[~same])
+        print(f"{name}: median IoU of visible facade within a viewpoint {within:.2f}, across {across:.2f}")
+        assert within > 0.3 and across < 0.5 * within
+        # The viewpoints look at different parts: their targets are far apart along the front.
+        tg = np.array([v["target_enu"] for v in pl["viewpoints"]])
+        assert np.min(np.linalg.norm(tg[:, None] - tg[None], axis=2)[~np.eye(3, dtype=bool)]) > 4.0
+
+
+def test_viewpoints_do_not_change_the_places(viewpoint_world, tmp_path):
+    """Same geometry, GPS and textures as without the option; only the cameras move."""
+    _, cfg, gt = viewpoint_world
+    plain = generate(tmp_path / "p", SynthConfig(**{**cfg.__dict__, "viewpoints": 0}), workers=1)
+    for name, pl in gt["places"].items():
+        assert pl["planes"] == plain["places"][name]["planes"]
+        assert pl["lat_deg"] == plain["places"][name]["lat_deg"]
+
+
+def _read_tags(out):
+    import csv
+
+    with open(out / S.TAGS_CSV, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {r["path"]: [t for t in r["tags"].replace(",", " ").split() if t] for r in rows}
+
+
+def test_tags_csv_names_places(viewpoint_world):
+    out, cfg, gt = viewpoint_world
+    tags = _read_tags(out)
+    assert set(tags) == set(gt["photos"])
+    places = set(gt["places"])
+    for name in places:
+        photos = [p for p, r in gt["photos"].items() if r["place"] == name]
+        share = np.mean([name in tags[p] for p in photos])
+        assert 0.4 < share < 0.95  # often, not always (TAG_PLACE_P = 0.7)
+    for p, r in gt["photos"].items():
+        if r["place"] is None:
+            assert set(tags[p]) <= set(S.GENERIC_TAGS)
+        else:
+            assert 1 <= len(set(tags[p]) & set(S.GENERIC_TAGS)) <= 3
+    raw = (out / S.TAGS_CSV).read_text()
+    assert raw.startswith("path,tags\n") and '","' not in raw
+
+
+def test_tags_are_deterministic(tmp_path):
+    a = generate(tmp_path / "a", SynthConfig(**TINY), workers=1)
+    generate(tmp_path / "b", SynthConfig(**TINY), workers=2)
+    assert (tmp_path / "a" / S.TAGS_CSV).read_bytes() == (tmp_path / "b" / S.TAGS_CSV).read_bytes()
+    assert [p for p, _ in S.synth_tags(SynthConfig(**TINY), a["photos"])] == list(a["photos"])
+
+
+def test_cli_viewpoints(tmp_path, capsys):
+    out = tmp_path / "v"
+    code, stdout, _ = _run(["synth", str(out), "--places", "1", "--per-place", "6", "--size", "128x96",
+                            "--viewpoints", "2", "--workers", "1", "--json"], capsys)
+    assert code == 0 and json.loads(stdout)["tags_csv"].endswith("tags.csv")
+    gt = json.loads((out / "ground_truth.json").read_text())
+    assert gt["config"]["viewpoints"] == 2 and len(gt["places"]["r0_p0"]["viewpoints"]) == 2
 
 
 @pytest.mark.bench
