@@ -128,3 +128,23 @@ def image_counts(store: Store) -> dict[str, int]:
     paths = store.count("image_paths")
     return {"images": int(n), "with_gps": int(gps), "with_focal": int(focal), "with_time": int(taken),
             "paths": int(paths)}
+
+
+def read_image_tags(store: Store, image_ids: Iterable[int] | None = None) -> dict[str, np.ndarray]:
+    """The ``image_tags`` table (written by ``ingest --tags-csv``) as columns.
+
+    Returns
+    -------
+    dict
+        ``image_id`` (T,) int64 and ``tag`` (T,) object, ordered by image_id then tag; empty
+        when the table is absent (a database read-only from before index schema v5).
+    """
+    empty = {"image_id": np.zeros(0, np.int64), "tag": np.zeros(0, object)}
+    if not store.has_table("image_tags"):
+        return empty
+    sql, params = "SELECT image_id, tag FROM image_tags", []
+    if image_ids is not None:
+        sql += " WHERE image_id IN (SELECT unnest(?::INTEGER[]))"
+        params.append(_ids_param(image_ids))
+    rows = store.con.execute(sql + " ORDER BY image_id, tag", params).fetchnumpy()
+    return {"image_id": np.asarray(rows["image_id"], np.int64), "tag": np.asarray(rows["tag"], object)}

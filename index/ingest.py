@@ -14,6 +14,7 @@ import datetime as dt
 import hashlib
 import math
 import os
+import re
 import time
 import warnings
 from dataclasses import dataclass
@@ -58,6 +59,10 @@ class IngestConfig:
     gps_csv : str, optional
         CSV with ``path`` (or ``file``), ``lat_deg``, ``lon_deg`` columns (paths relative to the
         ingested folder) that fills or overrides EXIF GPS.
+    tags_csv : str, optional
+        CSV with ``path`` (or ``file``) and ``tags`` columns (tags separated by spaces or
+        commas, paths relative to the ingested folder): the photos' tags, stored in
+        ``image_tags`` (replacing the tags of the photos it names).
     follow_links : bool
         Follow symbolic links to folders while walking.
     """
@@ -65,6 +70,7 @@ class IngestConfig:
     chunk_files: int = 256
     gps_csv: str | None = None
     follow_links: bool = False
+    tags_csv: str | None = None
 
 
 # --- EXIF parsing (pure) -----------------------------------------------------------------------
@@ -393,6 +399,7 @@ class IngestSummary:
     skipped_by_ext: dict | None = None
     seconds: float = 0.0
     gps_csv: dict | None = None
+    tags_csv: dict | None = None
 
     @property
     def images_per_s(self) -> float:
@@ -480,6 +487,8 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
             bar.close()
     if cfg.gps_csv:
         summary.gps_csv = apply_gps_csv(store, root_abs, cfg.gps_csv)
+    if cfg.tags_csv:
+        summary.tags_csv = apply_tags_csv(store, root_abs, cfg.tags_csv)
     summary.seconds = time.perf_counter() - t0
     store.finish_run(run, found=summary.found, new_images=summary.new_images,
                      duplicates=summary.duplicates, errors=summary.errors,
@@ -619,4 +628,102 @@ def apply_gps_csv(store: Store, root: str, csv_path: str | os.PathLike) -> dict:
     problems = problems + [f"no photo at {p}" for p in unmatched]
     return {"rows": len(rows) + sum(1 for p in problems if "invalid" in p), "applied": int(matched),
             "unmatched": n_unmatched, "invalid": sum(1 for p in problems if "invalid" in p),
+            "problems": problems[:10]}
+
+
+# --- tags from a metadata file -----------------------------------------------------------------
+
+_TAG_SPLIT = re.compile(r"[\s,;]+")
+
+
+def parse_tags(text: str | None) -> list[str]:
+    """Tags of one CSV cell: split on spaces, commas or semicolons, lower-cased, deduplicated.
+
+    Flickr's machine tags and multi-word tags arrive already joined (``eiffeltower``), so a
+    tag is a token; order of first appearance is kept.
+    """
+    out: list[str] = []
+    for t in _TAG_SPLIT.split((text or "").strip().lower()):
+        t = t.strip("\"'#")
+        if t and t not in out:
+            out.append(t)
+    return out
+
+
+def read_tags_csv(path: str | os.PathLike) -> tuple[list[tuple[str, list[str]]], list[str]]:
+    """Rows of a tags CSV and the problems found in it.
+
+    Returns
+    -------
+    rows : list of (relpath, tags)
+        ``tags`` may be empty (the photo has no tags: its stored tags are cleared).
+    problems : list of str
+        One line per unusable row.
+    """
+    rows, problems = [], []
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.DictReader(fh)
+        cols = {c.strip().lower(): c for c in (reader.fieldnames or [])}
+        pcol = cols.get("path") or cols.get("file")
+        tcol = cols.get("tags")
+        if not (pcol and tcol):
+            raise ValueError(f"{path}: a tags CSV needs columns path (or file) and tags; "
+                             f"it has {', '.join(reader.fieldnames or [])}")
+        for i, r in enumerate(reader, start=2):
+            p = (r.get(pcol) or "").strip().replace("\\", "/")
+            while p.startswith("./"):
+                p = p[2:]
+            if not p:
+                problems.append(f"line {i}: empty path")
+                continue
+            rows.append((p, parse_tags(r.get(tcol))))
+    return rows, problems
+
+
+def apply_tags_csv(store: Store, root: str, csv_path: str | os.PathLike) -> dict:
+    """Store the tags of the photos of ``root`` that a CSV names in ``image_tags``.
+
+    A photo named by the CSV gets exactly the CSV's tags (a rerun gives the same table); a
+    photo stored under several paths (identical files) gets the union of their rows' tags.
+
+    Returns
+    -------
+    dict
+        ``{"rows", "applied" (photos tagged), "tags" (rows of image_tags written),
+        "unmatched", "problems": [first lines]}``.
+    """
+    rows, problems = read_tags_csv(csv_path)
+    if not rows:
+        return {"rows": len(problems), "applied": 0, "tags": 0, "unmatched": 0, "problems": problems[:10]}
+    paths = pa.table({"path": [r[0] for r in rows]})
+    store.con.register("_tag_paths", paths)
+    try:
+        ids = dict(store.con.execute(
+            "SELECT p.path, p.image_id FROM _tag_paths t JOIN image_paths p "
+            "ON p.path = t.path AND p.root = ?", [root]).fetchall())
+    finally:
+        store.con.unregister("_tag_paths")
+    unmatched = [p for p, _ in rows if p not in ids]
+    tagged: dict[int, list[str]] = {}
+    for p, tags in rows:
+        if p in ids:
+            have = tagged.setdefault(int(ids[p]), [])
+            have += [t for t in tags if t not in have]
+    img = sorted(tagged)
+    flat_ids = [i for i in img for _ in tagged[i]]
+    flat_tags = [t for i in img for t in tagged[i]]
+    with store.transaction():
+        if img:
+            store.con.register("_tag_ids", pa.table({"image_id": pa.array(img, pa.int32())}))
+            try:
+                store.con.execute("DELETE FROM image_tags WHERE image_id IN (SELECT image_id FROM _tag_ids)")
+            finally:
+                store.con.unregister("_tag_ids")
+        if flat_ids:
+            store.insert_arrow("image_tags", pa.table({
+                "image_id": pa.array(flat_ids, pa.int32()), "tag": flat_tags,
+                "source": ["csv"] * len(flat_ids)}))
+    problems = problems + [f"no photo at {p}" for p in unmatched[:10]]
+    return {"rows": len(rows) + sum(1 for p in problems if p.startswith("line ")),
+            "applied": len(img), "tags": len(flat_ids), "unmatched": len(unmatched),
             "problems": problems[:10]}

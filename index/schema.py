@@ -125,4 +125,13 @@ INDEX_MIGRATIONS: list[str] = [
                                            --   computed with; a rerun with another state redoes all
     );
     """,
+    # v5: free-text tags of the photos (Flickr/YFCC-style metadata), from `ingest --tags-csv`.
+    """
+    CREATE TABLE image_tags (
+        image_id  INTEGER NOT NULL,
+        tag       VARCHAR NOT NULL,        -- lower-case, one word or token as written in the CSV
+        source    VARCHAR NOT NULL,        -- 'csv'
+        PRIMARY KEY (image_id, tag)
+    );
+    """,
 ]

@@ -234,6 +234,11 @@ class Store:
                 f"{meta['store_format']} > {STORE_FORMAT}); upgrade placemine")
         from index.schema import INDEX_MIGRATIONS  # the index package's own tables
 
+        have = self.schema_version("index")
+        if self.read_only and 4 <= have < len(INDEX_MIGRATIONS):
+            # A reader of a database made before the optional tables (v5: image_tags): they
+            # are simply absent (readers check ``has_table``); opening it for writing upgrades.
+            return
         self.ensure_schema("index", INDEX_MIGRATIONS)
 
     def schema_version(self, component: str) -> int:

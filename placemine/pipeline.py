@@ -52,15 +52,18 @@ def _stage_ingest(store: Store, ctx: dict) -> dict:
 
     if ctx.get("photos") is None:
         return {"skipped": "no folder given"}
-    s = run_ingest(store, ctx["photos"], IngestConfig(gps_csv=ctx.get("gps_csv")),
+    s = run_ingest(store, ctx["photos"], IngestConfig(gps_csv=ctx.get("gps_csv"), tags_csv=ctx.get("tags_csv")),
                    workers=ctx.get("workers"), dask_address=ctx.get("dask_address"),
                    progress=ctx.get("progress", False))
     d = s.as_dict()
-    return {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "images_per_s")}
+    out = {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "images_per_s")}
+    if d.get("tags_csv"):
+        out["tagged"] = d["tags_csv"]["applied"]
+    return out
 
 
 def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
-                 until: str | None = None, skip: set[str] | None = None,
+                 tags_csv: str | None = None, until: str | None = None, skip: set[str] | None = None,
                  workers: int | None = None, dask_address: str | None = None,
                  progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
     """Run the stages in order on ``photos`` (None: reuse what is ingested).
@@ -70,7 +73,7 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
     dict
         stage name -> that stage's summary (counts, seconds).
     """
-    ctx = dict(photos=photos, gps_csv=gps_csv, workers=workers, dask_address=dask_address,
+    ctx = dict(photos=photos, gps_csv=gps_csv, tags_csv=tags_csv, workers=workers, dask_address=dask_address,
                progress=progress)
     skip = skip or set()
     report: dict[str, Any] = {}

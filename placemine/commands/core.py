@@ -35,6 +35,11 @@ def _ingest_text(s: dict) -> str:
         lines.append(f"gps csv: {g['applied']} photos located, {g['unmatched']} rows match no photo, "
                      f"{g['invalid']} invalid")
         lines += [f"  {p}" for p in g["problems"]]
+    if s.get("tags_csv"):
+        t = s["tags_csv"]
+        lines.append(f"tags csv: {t['applied']} photos tagged ({t['tags']} tags), "
+                     f"{t['unmatched']} rows match no photo")
+        lines += [f"  {p}" for p in t["problems"]]
     if s["errors"]:
         lines.append("see the errors with `placemine stats --errors`")
     return "\n".join(lines)
@@ -45,10 +50,12 @@ def _ingest_text(s: dict) -> str:
 @db_option
 @click.option("--gps-csv", type=click.Path(dir_okay=False, exists=True), default=None,
               help="CSV with path (or file), lat_deg, lon_deg: fills or overrides EXIF GPS.")
+@click.option("--tags-csv", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="CSV with path (or file), tags (separated by spaces or commas): the photos' tags.")
 @workers_option
 @dask_option
 @json_option
-def ingest_cmd(photos, db_path, gps_csv, workers, dask_address, as_json):
+def ingest_cmd(photos, db_path, gps_csv, tags_csv, workers, dask_address, as_json):
     """Add the photos under PHOTOS (recursively) with their EXIF."""
     from index.ingest import IngestConfig, run_ingest
 
@@ -56,7 +63,7 @@ def ingest_cmd(photos, db_path, gps_csv, workers, dask_address, as_json):
         raise click.ClickException(f"no such folder: {photos}")
     with open_db(db_path) as store:
         try:
-            s = run_ingest(store, photos, IngestConfig(gps_csv=gps_csv), workers=workers,
+            s = run_ingest(store, photos, IngestConfig(gps_csv=gps_csv, tags_csv=tags_csv), workers=workers,
                            dask_address=dask_address, progress=is_tty() and not as_json)
         except ValueError as e:
             raise click.ClickException(str(e)) from None
@@ -68,12 +75,14 @@ def ingest_cmd(photos, db_path, gps_csv, workers, dask_address, as_json):
 @db_option
 @click.option("--gps-csv", type=click.Path(dir_okay=False, exists=True), default=None,
               help="CSV with path (or file), lat_deg, lon_deg for the photos.")
+@click.option("--tags-csv", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="CSV with path (or file), tags for the photos (names the places mined).")
 @click.option("--until", default=None, help="Stop after this stage.")
 @click.option("--skip", multiple=True, help="Skip a stage (repeatable).")
 @workers_option
 @dask_option
 @json_option
-def index_cmd(photos, db_path, gps_csv, until, skip, workers, dask_address, as_json):
+def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, workers, dask_address, as_json):
     """Run every stage on PHOTOS in order: ingest through reconstruction (resumable)."""
     from placemine.pipeline import STAGE_NAMES, run_pipeline
 
@@ -85,7 +94,7 @@ def index_cmd(photos, db_path, gps_csv, until, skip, workers, dask_address, as_j
     if photos is not None and not os.path.isdir(photos):
         raise click.ClickException(f"no such folder: {photos}")
     with open_db(db_path, must_exist=photos is None) as store:
-        report = run_pipeline(store, photos, gps_csv=gps_csv, until=until, skip=set(skip),
+        report = run_pipeline(store, photos, gps_csv=gps_csv, tags_csv=tags_csv, until=until, skip=set(skip),
                               workers=workers, dask_address=dask_address,
                               progress=is_tty() and not as_json,
                               log=None if as_json else (lambda m: click.echo(m, err=True)))

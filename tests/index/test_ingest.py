@@ -306,3 +306,70 @@ def test_duplicate_keeps_smallest_path_whatever_the_order(tmp_path):
         run_ingest(s, root, workers=1)
         assert s.con.execute("SELECT path FROM images").fetchall() == [("a/copy.jpg",)]
         assert s.count("image_paths") == 2
+
+
+def test_tags_csv_stores_tags_and_reruns_identically(tmp_path):
+    from index.images import read_image_tags
+    from index.ingest import parse_tags
+
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "a.jpg")
+    _jpeg(root / "b.jpg", seed=1)
+    _jpeg(root / "c.jpg", seed=2)
+    (root / "a_copy.jpg").write_bytes((root / "a.jpg").read_bytes())  # same image, two paths
+    tags = tmp_path / "tags.csv"
+    with open(tags, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["path", "tags"])
+        w.writerows([["a.jpg", "Eiffel Tower  paris"], ["./b.jpg", "louvre,paris;museum"],
+                     ["a_copy.jpg", "paris,night"], ["gone.jpg", "x"], ["", "y"], ["c.jpg", ""]])
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, IngestConfig(tags_csv=str(tags)), workers=1)
+        ids = dict(s.con.execute("SELECT path, image_id FROM image_paths").fetchall())
+        got = read_image_tags(s)
+        first = sorted(zip(got["image_id"].tolist(), got["tag"].tolist(), strict=True))
+        again = run_ingest(s, root, IngestConfig(tags_csv=str(tags)), workers=1)
+        got2 = read_image_tags(s)
+        second = sorted(zip(got2["image_id"].tolist(), got2["tag"].tolist(), strict=True))
+    a, b = ids["a.jpg"], ids["b.jpg"]
+    assert first == sorted([(a, "eiffel"), (a, "tower"), (a, "paris"), (a, "night"),
+                            (b, "louvre"), (b, "paris"), (b, "museum")])
+    assert second == first
+    t = summ.tags_csv
+    assert t["applied"] == 3 and t["tags"] == 7 and t["unmatched"] == 1
+    assert any("gone.jpg" in p for p in t["problems"]) and any("empty path" in p for p in t["problems"])
+    assert again.tags_csv["applied"] == 3
+    assert parse_tags(" A,a  b;;#c ") == ["a", "b", "c"]
+
+
+def test_tags_csv_without_tags_column_is_one_error(tmp_path, capsys):
+    from placemine.cli import main
+
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "a.jpg")
+    bad = tmp_path / "t.csv"
+    bad.write_text("path,labels\na.jpg,x\n")
+    with pytest.raises(SystemExit) as ex:
+        main(["ingest", str(root), "--db", str(tmp_path / "db.duckdb"), "--tags-csv", str(bad)])
+    code = ex.value.code
+    err = capsys.readouterr().err
+    assert code == 1 and "needs columns path (or file) and tags" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
+    from index.schema import INDEX_MIGRATIONS
+
+    db = tmp_path / "old.duckdb"
+    with Store(db) as s:  # make it look like a database written before v5
+        s.con.execute("DROP TABLE image_tags")
+        s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version = 5")
+    with Store(db, read_only=True) as s:
+        from index.images import read_image_tags
+
+        assert s.schema_version("index") == 4 and not s.has_table("image_tags")
+        assert len(read_image_tags(s)["tag"]) == 0
+    with Store(db) as s:
+        assert s.schema_version("index") == len(INDEX_MIGRATIONS) and s.has_table("image_tags")
