@@ -27,10 +27,10 @@ The world
   lighting (gain, gamma, colour cast, vignetting), noise, blur and JPEG quality.
   With ``viewpoints = V > 0`` every place has instead V *well-separated* viewpoint clusters
   (for scene summarization): the street front of the place is cut into V equal segments and
-  viewpoint k photographs segment k from its own direction (azimuths spread over +-30 degrees)
-  and from close enough that a photo of average focal length covers about its segment, so
-  photos of one viewpoint share most of their points and those of neighbouring viewpoints
-  only a strip at the edges (the wide-angle ones), which keeps the place one connected model.
+  viewpoint k photographs segment k from its own direction (azimuths spread over +-25 degrees)
+  and from close enough that a photo of average focal length covers little more than its
+  segment, so photos of one viewpoint share most of their points and those of neighbouring
+  viewpoints only a strip at the edges, which keeps the place one connected model.
   **Distractors** are photos of random textures belonging to no place.
 * **Tags** (``OUT/tags.csv``, as in Flickr/YFCC metadata): each place photo carries its place's
   name with probability 0.7, its region's name with probability 0.4, one to three generic tags
@@ -862,18 +862,19 @@ def _separated_viewpoints(rng: np.random.Generator, n: int, xl: float, xr: float
     """``n`` viewpoint clusters that see different parts of the street front ``[xl, xr]``.
 
     Layout frame (before the place's yaw ``Rz``): facades face -y, cameras stand at y < 0.
-    Segment k of ``n`` equal segments is seen from azimuth ``-30 + 60 k / (n - 1)`` degrees
-    (left parts from the left) at a distance equal to the segment width (clipped to 8-40 m):
-    at the average focal length (1.1 x image width) a photo covers 0.9 of its segment, the
-    widest (0.7 x) 1.4 segments, so neighbouring clusters share only an edge strip.
+    Segment k of ``n`` equal segments is seen from azimuth ``-25 + 50 k / (n - 1)`` degrees
+    (left parts from the left) at 1.2-1.35 segment widths (clipped to 8-45 m): at the average
+    focal length (1.1 x image width) a photo covers 1.1-1.2 segments, the widest (0.7 x) up to
+    1.9, so neighbouring clusters share an edge strip -- enough verified matches to keep the
+    place one model (at 1.0 segment widths, places fell apart into one model per viewpoint).
     """
     seg = (xr - xl) / n
-    azs = np.linspace(-30.0, 30.0, n) if n > 1 else np.zeros(1)
+    azs = np.linspace(-25.0, 25.0, n) if n > 1 else np.zeros(1)
     # Concentration 3: sizes vary (as popular spots do) but rarely vanish.
     weights = rng.dirichlet(np.full(n, 3.0))
     vps = []
     for k in range(n):
-        d = float(np.clip(seg * rng.uniform(0.95, 1.1), 8.0, 40.0))
+        d = float(np.clip(seg * rng.uniform(1.2, 1.35), 8.0, 45.0))
         az = math.radians(float(azs[k]) + rng.uniform(-4.0, 4.0))
         hgt = 1.6 if rng.random() < 0.8 else rng.uniform(4.0, 8.0)
         tx = xl + (k + 0.5) * seg + rng.uniform(-0.05, 0.05) * seg
