@@ -36,13 +36,16 @@ def _sfm_mixed(d: dict) -> list[dict]:
     pm, ref = d.get("placemine"), d.get("pycolmap")
     if pm is None:
         return []
+    what = f"mixed {d.get('photos', '?')}"
+    if d.get("labels", "all") != "all":
+        what += f" (quick check, labels {d['labels']}: not the benchmark)"
     if ref is not None and ref.get("source") == "measured in this run":
         return [
-            _headline("mixed 226: index time, placemine / pycolmap exhaustive", pm["seconds"], ref["seconds"],
+            _headline(f"{what}: index time, placemine / pycolmap exhaustive", pm["seconds"], ref["seconds"],
                       ratio(pm["seconds"], ref["seconds"]), "s"),
-            _headline("mixed 226: photos registered, placemine / pycolmap", pm["registered"], ref["registered"],
+            _headline(f"{what}: photos registered, placemine / pycolmap", pm["registered"], ref["registered"],
                       ratio(pm["registered"], ref["registered"])),
-            _headline("mixed 226: mean reprojection error, placemine / pycolmap", pm["mean_reproj_error_px"],
+            _headline(f"{what}: mean reprojection error, placemine / pycolmap", pm["mean_reproj_error_px"],
                       ref["mean_reproj_error_px"], ratio(pm["mean_reproj_error_px"], ref["mean_reproj_error_px"]),
                       "px"),
         ]
@@ -51,9 +54,9 @@ def _sfm_mixed(d: dict) -> list[dict]:
         cached.append({"label": CACHED_LABEL, "source": ref.get("source", "?"), **ref})
     note = "; ".join(f"{c['label']}: {c.get('seconds')} s, {c.get('registered')} registered ({c['source']})"
                      for c in cached)
-    return [_headline("mixed 226: index time (pycolmap not run here: no ratio)", pm["seconds"], None, None, "s",
+    return [_headline(f"{what}: index time (pycolmap not run here: no ratio)", pm["seconds"], None, None, "s",
                       note),
-            _headline("mixed 226: photos registered (pycolmap not run here: no ratio)", pm["registered"], None,
+            _headline(f"{what}: photos registered (pycolmap not run here: no ratio)", pm["registered"], None,
                       None, "", f"{pm['models']} models, {pm['models_mixing_places']} mixing places")]
 
 
