@@ -14,15 +14,12 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
+from sfm.colmap import two_view_config_name
+
 # Two-view configurations COLMAP's mapper builds on. UNDEFINED, DEGENERATE (fewer inliers than
 # TwoViewGeometryOptions.min_num_inliers, 15) and WATERMARK rows are pairs that failed.
 VERIFIED_CONFIGS = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC",
                     "CALIBRATED_RIG", "MULTIPLE")
-
-
-def _config_name(cfg) -> str:
-    # 4.2 returns the configuration as a plain int; older releases as the enum.
-    return cfg.name if hasattr(cfg, "name") else pycolmap.TwoViewGeometryConfiguration(int(cfg)).name
 
 
 def count_pairs(database_path: str | os.PathLike) -> dict:
@@ -47,7 +44,7 @@ def count_pairs(database_path: str | os.PathLike) -> dict:
         configs: dict[str, int] = {}
         verified = 0
         for g in tvgs:
-            name = _config_name(g.config)
+            name = two_view_config_name(g.config)
             configs[name] = configs.get(name, 0) + 1
             if name in VERIFIED_CONFIGS and len(np.asarray(g.inlier_matches).reshape(-1, 2)) > 0:
                 verified += 1

@@ -64,7 +64,8 @@ def make_camera(spec: CameraSpec) -> pycolmap.Camera:
     return cam
 
 
-def _config_name(cfg) -> str:
+def two_view_config_name(cfg) -> str:
+    """The name of a two-view geometry configuration (CALIBRATED, DEGENERATE, ...)."""
     # 4.2 returns the configuration as a plain int; older releases as the enum.
     if hasattr(cfg, "name"):
         return cfg.name
@@ -120,7 +121,7 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
         make_camera(cam_a), np.asarray(points_a, np.float64)[:, :2] + COLMAP_PX_OFFSET,
         make_camera(cam_b), np.asarray(points_b, np.float64)[:, :2] + COLMAP_PX_OFFSET,
         m, opts)
-    config = _config_name(tvg.config)
+    config = two_view_config_name(tvg.config)
     model = _CONFIG_MODEL.get(config, "none")
     inl = np.asarray(tvg.inlier_matches, dtype=np.uint32).reshape(-1, 2)
     if model == "none":
