@@ -167,7 +167,7 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
 
         t0 = time.perf_counter()
         # A child forked from a parent whose OpenCV thread pool has run deadlocks in the
-        # executor's cv2.setNumThreads(1) (OpenCV 5.1, see placemine.synth._map_tasks); one
+        # executor's cv2.setNumThreads(1) (OpenCV 5.1, see placemine.synth.generate._map_tasks); one
         # OpenCV thread in the parent before forking avoids it, and is undone afterwards.
         cv2_threads = cv2.getNumThreads()
         if dask_address is None and (workers is None or workers > 1):

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from geoloc.geo import haversine_km
 from placemine import synth as S
-from placemine.synth import SynthConfig, generate
+from placemine.synth import SynthConfig, generate, render, scene
 
 TINY = dict(places=2, per_place=3, regions=2, distractors=1, width=160, height=120, seed=3)
 
@@ -114,14 +115,14 @@ def test_ground_truth_structure(world):
 def test_regions_far_apart_places_near_their_centre(world):
     _, _, gt = world
     c = gt["regions"]
-    assert S.haversine_km(c["0"]["lat_deg"], c["0"]["lon_deg"], c["1"]["lat_deg"], c["1"]["lon_deg"]) > 1000
+    assert haversine_km(c["0"]["lat_deg"], c["0"]["lon_deg"], c["1"]["lat_deg"], c["1"]["lon_deg"]) > 1000
     for pl in gt["places"].values():
         r = c[str(pl["region"])]
-        d = S.haversine_km(r["lat_deg"], r["lon_deg"], pl["lat_deg"], pl["lon_deg"])
+        d = haversine_km(r["lat_deg"], r["lon_deg"], pl["lat_deg"], pl["lon_deg"])
         assert 1 < d < 100
         assert 5 < pl["extent_m"] < 120
     big = S.region_centers(0, 20)
-    d = S.haversine_km(big[:, None, 0], big[:, None, 1], big[None, :, 0], big[None, :, 1])
+    d = haversine_km(big[:, None, 0], big[:, None, 1], big[None, :, 0], big[None, :, 1])
     assert (d[~np.eye(20, dtype=bool)] > 1000).all()
 
 
@@ -131,7 +132,7 @@ def test_enu_geodetic_round_trip_and_scale():
         lla = S.enu_to_geodetic(enu, lat0, lon0, 100.0)
         assert np.allclose(S.geodetic_to_enu(lla, lat0, lon0, 100.0), enu, atol=1e-6)
         # 1 km east is 1 km on the sphere too (to the ellipsoid's ~0.5 % difference).
-        assert S.haversine_km(lat0, lon0, lla[1, 0], lla[1, 1]) == pytest.approx(1.0, rel=6e-3)
+        assert haversine_km(lat0, lon0, lla[1, 0], lla[1, 1]) == pytest.approx(1.0, rel=6e-3)
         # Going 1 km east along the tangent plane rises above the curved surface by d^2 / 2R.
         assert lla[1, 2] - 100.0 == pytest.approx(1000.0**2 / (2 * 6.371e6), rel=0.02)
 
@@ -248,8 +249,8 @@ def test_visibility_occlusion_and_back_faces():
     style = S.region_style(0, 0)
     rng = np.random.default_rng(0)
     # A 10 x 8 x 6 m box with its front at y = 0, and a 2 m cube in front of its left half.
-    planes = S._box_faces(rng, style, -5, 5, 0, 8, 6, detail=0.25)
-    planes += S._box_faces(rng, style, -4, -2, -6, -4, 2, detail=0.25)
+    planes = scene._box_faces(rng, style, -5, 5, 0, 8, 6, detail=0.25)
+    planes += scene._box_faces(rng, style, -4, -2, -6, -4, 2, detail=0.25)
     cam = np.array([0.0, -20.0, 1.0])
     R, t = S.look_at(cam, [0, 0, 1.0])
     K = np.array([[400, 0, 320], [0, 400, 240], [0, 0, 1.0]])
@@ -284,7 +285,7 @@ def test_no_plane_drawn_behind_the_camera():
     K = np.array([[300, 0, 160], [0, 300, 120], [0, 0, 1.0]])
     R, t = S.look_at([0, -20, 1.6], [0, 30, 1.6])
     img = S.render_view(scene, K, R, t, 320, 240)
-    bg = S._background(full.style, K, R, 320, 240)
+    bg = render._background(full.style, K, R, 320, 240)
     assert np.array_equal(img[:110], bg[:110])  # above the horizon (row 120): nothing drawn
     assert not np.array_equal(img[140:], bg[140:])  # below it: the ground
 

@@ -1,0 +1,466 @@
+"""Generating a collection: the world's layout (regions, places, viewpoints), rendering
+tasks in parallel, the photos, ``ground_truth.json`` and ``tags.csv`` (Flickr-like tags) on disk.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import shutil
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from geoloc.geo import haversine_km
+from placemine.synth.cameras import camera_center, look_at
+from placemine.synth.exif import make_exif, save_jpeg
+from placemine.synth.geodesy import enu_to_geodetic
+from placemine.synth.render import finish_photo, render_view
+from placemine.synth.scene import Scene, build_scene, rounded_list
+from placemine.synth.styles import random_texture, region_style
+
+GROUND_TRUTH = "ground_truth.json"
+TAGS_CSV = "tags.csv"
+DISTRACTOR_DIR = "distractors"
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What to generate.
+
+    Parameters
+    ----------
+    places : int
+        Number of places; place ``p`` belongs to region ``p % regions``.
+    per_place : int
+        Photos per place.
+    regions : int
+        Number of regions (> 1000 km apart; visually distinct unless ``appearance_overlap`` > 0).
+    distractors : int
+        Photos of random textures that belong to no place.
+    width, height : int
+        Photo size in pixels.
+    gps_fraction : float
+        Share of place photos whose EXIF carries GPS (a deterministic choice).
+    seed : int
+        Everything derives from it.
+    gps_noise_m : float
+        Standard deviation of noise added to the EXIF GPS (per axis, metres); the ground
+        truth stays exact.
+    jpeg_quality : tuple of int
+        ``(low, high)`` inclusive range of JPEG qualities.
+    appearance_overlap : float
+        In [0, 1]: how loosely appearance is tied to region. Each place picks one other region
+        at random and takes each group of its style (:data:`STYLE_GROUPS`: facade palette,
+        accents and signs, windows, massing, weathering, sky, ground, skyline, sun) from that
+        region with this probability, else from its own. 0 (the default) gives every place its
+        region's style exactly, as before this option existed (same bytes for a seed); at 1
+        every place looks like some other region. Region and place positions do not depend
+        on it (a borrowed "massing" changes building sizes, and so the viewpoints around them).
+    viewpoints : int
+        0 (the default): two to four popular viewpoints per place, all in front of the main
+        facade (the collections made before this option existed, same bytes for a seed).
+        ``V > 0``: V well-separated viewpoint clusters per place, each photographing its own
+        segment of the place's street front from its own direction (see the module notes);
+        ``photos[path].viewpoint`` in the ground truth says which.
+    """
+
+    places: int = 4
+    per_place: int = 20
+    regions: int = 2
+    distractors: int = 0
+    width: int = 640
+    height: int = 480
+    gps_fraction: float = 1.0
+    seed: int = 0
+    gps_noise_m: float = 0.0
+    jpeg_quality: tuple = (80, 95)
+    appearance_overlap: float = 0.0
+    viewpoints: int = 0
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` with one clear line for an impossible configuration."""
+        if self.places < 0 or self.distractors < 0:
+            raise ValueError("places and distractors must be >= 0")
+        if self.places > 0 and self.per_place < 1:
+            raise ValueError("per_place must be >= 1")
+        if self.regions < 1:
+            raise ValueError("regions must be >= 1")
+        if self.regions > 60:
+            raise ValueError("at most 60 regions fit on the globe more than 1000 km apart here")
+        if self.width < 64 or self.height < 48 or self.width > 8192 or self.height > 8192:
+            raise ValueError("photo size must be between 64x48 and 8192x8192")
+        if not 0.0 <= self.gps_fraction <= 1.0:
+            raise ValueError("gps_fraction must be in [0, 1]")
+        if not 0.0 <= self.appearance_overlap <= 1.0:
+            raise ValueError("appearance_overlap must be in [0, 1]")
+        if self.gps_noise_m < 0:
+            raise ValueError("gps_noise_m must be >= 0")
+        if not 0 <= self.viewpoints <= 12:
+            raise ValueError("viewpoints must be between 0 (the default layout) and 12")
+        q = tuple(self.jpeg_quality)
+        if len(q) != 2 or not (1 <= q[0] <= q[1] <= 100):
+            raise ValueError("jpeg_quality must be (low, high) with 1 <= low <= high <= 100")
+        if self.places + self.distractors == 0:
+            raise ValueError("nothing to generate (no places and no distractors)")
+
+
+def _taken_at(rng: np.random.Generator, base_day: int) -> str:
+    day = _dt.date(2005, 1, 1) + _dt.timedelta(days=int(base_day + rng.integers(0, 900)))
+    secs = int(rng.integers(7 * 3600, 20 * 3600))
+    return f"{day:%Y:%m:%d} {secs // 3600:02d}:{secs // 60 % 60:02d}:{secs % 60:02d}"
+
+
+@dataclass(frozen=True)
+class _Task:
+    out_dir: str
+    cfg: SynthConfig
+    geo: dict  # place -> (lat, lon, alt) of its ENU origin
+    place: int | None  # None: distractors
+    indices: tuple[int, ...]  # global photo indices
+    gps_ids: frozenset  # global indices of the photos whose EXIF carries GPS
+
+
+def _place_photo(cfg: SynthConfig, scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.random.Generator]:
+    """Camera of the place photo of global index ``g``: ``K, R, t, viewpoint, rng``.
+
+    The returned generator continues the photo's own stream (lighting, noise, time, quality).
+    """
+    rng = np.random.default_rng([cfg.seed, 3, g])
+    w, h = cfg.width, cfg.height
+    weights = np.array([vp["weight"] for vp in scene.viewpoints])
+    vi = int(rng.choice(len(weights), p=weights / weights.sum()))
+    vp = scene.viewpoints[vi]
+    d = vp["distance_m"]
+    center = vp["center"] + np.array([rng.normal(0, 0.07 * d), rng.normal(0, 0.07 * d), rng.normal(0, 0.15)])
+    center[2] = max(center[2], 0.5)
+    target = vp["target"] + rng.normal(0, 0.05 * d, 3) * np.array([1, 1, 0.5])
+    R, t = look_at(center, target, math.radians(rng.normal(0, 2.0)))
+    f = rng.uniform(0.7, 1.5) * w
+    K = np.array([[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]])
+    return K, R, t, vi, rng
+
+
+def _place_record(sc: Scene, lat: float, lon: float, alt: float) -> dict:
+    """The ``places`` entry of ``ground_truth.json`` for one scene."""
+    rec = {
+        "region": sc.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
+        "extent_m": round(sc.extent_m, 3), "yaw_deg": math.degrees(sc.yaw_rad),
+        "planes": [pl.to_json() for pl in sc.planes],
+        "viewpoints": [{"center_enu": rounded_list(v["center"]), "target_enu": rounded_list(v["target"]),
+                        "weight": v["weight"]} for v in sc.viewpoints],
+    }
+    if sc.borrowed is not None:  # only with appearance_overlap > 0 (default files unchanged)
+        rec["style_borrowed"] = sc.borrowed
+    return rec
+
+
+def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict | None]:
+    """Render and write the task's photos: ``(records, place, place_record)``."""
+    cfg = task.cfg
+    out = Path(task.out_dir)
+    w, h = cfg.width, cfg.height
+    q0, q1 = (int(v) for v in cfg.jpeg_quality)
+    records = []
+    if task.place is None:
+        for g in task.indices:
+            rng = np.random.default_rng([cfg.seed, 3, g])
+            pix, light = finish_photo(random_texture(rng, w, h).astype(np.float32), rng)
+            f = rng.uniform(0.7, 1.5) * w
+            taken = _taken_at(rng, int(rng.integers(0, 6000)))
+            quality = int(rng.integers(q0, q1 + 1))
+            rel = f"images/{DISTRACTOR_DIR}/{g - cfg.places * cfg.per_place:04d}.jpg"
+            save_jpeg(out / rel, pix, quality, make_exif(w, h, f, taken, None))
+            K = [[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]]
+            records.append((rel, {"place": None, "region": None, "lat_deg": None, "lon_deg": None,
+                                  "alt_m": None, "K": K, "R": None, "t": None, "viewpoint": None,
+                                  "has_gps": False, "focal_px": f, "taken_at": taken,
+                                  "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}))
+        return records, None, None
+    scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width), cfg.appearance_overlap,
+                        cfg.viewpoints)
+    lat0, lon0, alt0 = task.geo[task.place]
+    name = place_name(task.place, cfg.regions)
+    base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
+    for g in task.indices:
+        k = g - task.place * cfg.per_place
+        K, R, t, vi, rng = _place_photo(cfg, scene, g)
+        img = render_view(scene, K, R, t, w, h)
+        pix, light = finish_photo(img, rng)
+        C = camera_center(R, t)
+        lat, lon, alt = (float(v) for v in enu_to_geodetic(C, lat0, lon0, alt0))
+        noise = rng.normal(0, 1.0, 3) * cfg.gps_noise_m  # drawn always: GPS choice must not shift RNG
+        has_gps = g in task.gps_ids
+        elat, elon, ealt = (float(v) for v in enu_to_geodetic(C + noise, lat0, lon0, alt0))
+        taken = _taken_at(rng, base_day)
+        quality = int(rng.integers(q0, q1 + 1))
+        rel = f"images/{name}/{k:04d}.jpg"
+        save_jpeg(out / rel, pix, quality,
+                   make_exif(w, h, float(K[0, 0]), taken, (elat, elon, ealt) if has_gps else None))
+        rec = {"place": name, "region": scene.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
+               "K": K.tolist(), "R": R.tolist(), "t": t.tolist(), "viewpoint": vi, "has_gps": has_gps,
+               "center_enu": C.tolist(), "focal_px": float(K[0, 0]), "taken_at": taken,
+               "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}
+        if has_gps:
+            rec.update({"exif_lat_deg": elat, "exif_lon_deg": elon, "exif_alt_m": ealt})
+        records.append((rel, rec))
+    return records, task.place, _place_record(scene, lat0, lon0, alt0)
+
+
+def _map_tasks(tasks: list[_Task], workers: int):
+    """Yield each task's result, rendering in ``workers`` forked processes.
+
+    Not index.executor's pool: a child forked from a parent whose OpenCV thread pool has run
+    deadlocks when it calls ``cv2.setNumThreads`` (seen with OpenCV 5.1), which that pool's
+    initializer does. Setting one thread in the parent *before* forking is safe, gives each
+    worker a single OpenCV thread (the processes already use every core), and is undone after.
+    (A spawn/forkserver pool would re-run unguarded ``__main__`` scripts.)
+    """
+    if workers <= 1 or len(tasks) <= 1:
+        for task in tasks:
+            yield _render_task(task)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
+                                 mp_context=mp.get_context("fork")) as pool:
+            futs = {pool.submit(_render_task, t): t for t in tasks}
+            for fut in as_completed(futs):
+                task = futs[fut]
+                try:
+                    res = fut.result()
+                except Exception as e:
+                    for f in futs:
+                        f.cancel()
+                    raise RuntimeError(f"rendering photos {task.indices[0]}..{task.indices[-1]} "
+                                       f"failed: {e}") from e
+                yield res
+    finally:
+        cv2.setNumThreads(n_threads)
+
+
+def texture_detail(width: int) -> float:
+    """Texture resolution factor for photos ``width`` pixels wide (1.0 at 640, within [0.5, 2])."""
+    return float(np.clip(width / 640.0, 0.5, 2.0))
+
+
+def place_name(place: int, regions: int) -> str:
+    """``r<region>_p<k>``: place ``place`` is the k-th place of region ``place % regions``."""
+    return f"r{place % regions}_p{place // regions}"
+
+
+def region_centers(seed: int, regions: int) -> np.ndarray:
+    """(R, 3) float64 ``lat_deg, lon_deg, alt_m`` of region centres, > 1000 km apart.
+
+    Region ``r`` lies in hemisphere quadrant ``r % 4`` (NE, SW, NW, SE) so every combination of
+    GPS references occurs with a few regions.
+    """
+    rng = np.random.default_rng([seed, 0])
+    signs = [(1, 1), (-1, -1), (1, -1), (-1, 1)]
+    out = []
+    for r in range(regions):
+        sla, slo = signs[r % 4]
+        for attempt in range(5000):
+            lat = sla * rng.uniform(8, 58)
+            lon = slo * rng.uniform(5, 175)
+            min_km = 1500.0 if attempt < 2500 else 1000.0
+            if all(haversine_km(lat, lon, o[0], o[1]) > min_km for o in out):
+                break
+        else:
+            raise ValueError(f"could not place {regions} regions more than 1000 km apart")
+        out.append((lat, lon, float(rng.uniform(5, 1200))))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def place_origins(seed: int, regions: int, places: int, centers: np.ndarray) -> np.ndarray:
+    """(P, 3) float64 ``lat_deg, lon_deg, alt_m`` of place origins (3-80 km from their region centre)."""
+    out = []
+    for p in range(places):
+        rng = np.random.default_rng([seed, 6, p])
+        lat0, lon0, alt0 = centers[p % regions]
+        d = rng.uniform(3e3, 80e3)
+        b = rng.uniform(0, 2 * np.pi)
+        lat, lon, _ = enu_to_geodetic(np.array([d * math.sin(b), d * math.cos(b), 0.0]), lat0, lon0, alt0)
+        out.append((lat, lon, max(1.0, alt0 + rng.uniform(-60, 60))))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def _prepare_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not (out / GROUND_TRUTH).is_file():
+            raise ValueError(f"{out} is not empty and holds no {GROUND_TRUTH}: refusing to write into it")
+        # A previous synthetic collection: replace it whole, so no stale photo survives.
+        shutil.rmtree(out / "images", ignore_errors=True)
+        (out / GROUND_TRUTH).unlink()
+        (out / TAGS_CSV).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None = None,
+             progress: Callable[[int], Any] | None = None) -> dict:
+    """Write a synthetic collection to ``out_dir`` and return its ground truth.
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if missing; must be empty or hold an earlier synthetic collection (replaced).
+    cfg : SynthConfig
+    workers : int, optional
+        Processes (default: all cores; small collections render in this process). The result
+        does not depend on it.
+    progress : callable, optional
+        Called with the number of photos finished by each completed task.
+
+    Returns
+    -------
+    dict
+        The content of ``OUT/ground_truth.json``: ``photos`` (path relative to OUT -> place,
+        region (int), lat_deg, lon_deg, alt_m (exact camera centre), K, R, t (world to camera,
+        ENU of the place), viewpoint, has_gps, plus focal_px, taken_at, exif_* (the noisy values
+        written, when has_gps), center_enu, ...), ``places`` (name -> region, lat_deg, lon_deg,
+        alt_m of the ENU origin, extent_m, planes, viewpoints, and with ``appearance_overlap``
+        > 0 ``style_borrowed``: the other region and the style groups taken from it), ``regions`` (str(index) ->
+        name, lat_deg, lon_deg, alt_m, style) and ``config``.
+    """
+    from index.executor import default_workers
+
+    cfg.validate()
+    out = Path(out_dir)
+    _prepare_out(out)
+    centers = region_centers(cfg.seed, cfg.regions)
+    origins = place_origins(cfg.seed, cfg.regions, cfg.places, centers)
+    geo = {p: tuple(float(v) for v in origins[p]) for p in range(cfg.places)}
+    n_place_photos = cfg.places * cfg.per_place
+    n_gps = round(cfg.gps_fraction * n_place_photos)
+    gps_ids = frozenset(int(i) for i in np.random.default_rng([cfg.seed, 4]).permutation(n_place_photos)[:n_gps])
+    for p in range(cfg.places):
+        (out / "images" / place_name(p, cfg.regions)).mkdir(parents=True, exist_ok=True)
+    if cfg.distractors:
+        (out / "images" / DISTRACTOR_DIR).mkdir(parents=True, exist_ok=True)
+    # Tasks are runs of photos of one place, so a worker builds each scene once (lru_cache);
+    # places are split only when there are too few of them to keep every worker busy.
+    n_workers = workers or default_workers()
+    splits = max(1, math.ceil(2 * n_workers / max(1, cfg.places)))
+    chunk = max(1, math.ceil(cfg.per_place / splits))
+    tasks = []
+    for p in range(cfg.places):
+        idx = list(range(p * cfg.per_place, (p + 1) * cfg.per_place))
+        for i in range(0, len(idx), chunk):
+            tasks.append(_Task(str(out), cfg, geo, p, tuple(idx[i:i + chunk]), gps_ids))
+    didx = list(range(n_place_photos, n_place_photos + cfg.distractors))
+    for i in range(0, len(didx), 10):
+        tasks.append(_Task(str(out), cfg, geo, None, tuple(didx[i:i + 10]), gps_ids))
+    n_total = n_place_photos + cfg.distractors
+    if workers is None and n_total < 24:
+        workers = 1
+    photos: dict[str, dict] = {}
+    place_meta: dict[int, dict] = {}
+    for records, place, meta in _map_tasks(tasks, n_workers if workers is None else workers):
+        photos.update(records)
+        if place is not None:
+            place_meta[place] = meta
+        if progress is not None:
+            progress(len(records))
+    photos = dict(sorted(photos.items(), key=lambda kv: kv[1]["index"]))
+    places = {place_name(p, cfg.regions): place_meta[p] for p in range(cfg.places)}
+    regions = {str(r): {"name": f"r{r}", "lat_deg": float(centers[r, 0]), "lon_deg": float(centers[r, 1]),
+                        "alt_m": float(centers[r, 2]), "style": _jsonable(region_style(cfg.seed, r))}
+               for r in range(cfg.regions)}
+    conf = asdict(cfg)
+    conf["jpeg_quality"] = list(cfg.jpeg_quality)
+    if cfg.appearance_overlap == 0.0:
+        # the default is left out so that a collection made without the option is
+        # byte-identical to one made before it existed
+        del conf["appearance_overlap"]
+    if cfg.viewpoints == 0:
+        del conf["viewpoints"]  # likewise
+    gt = {"photos": photos, "places": places, "regions": regions, "config": conf,
+          "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
+                          "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",
+                          "enu": "x east, y north, z up, metres, origin at the place's lat/lon/alt"}}
+    write_tags_csv(out / TAGS_CSV, synth_tags(cfg, photos), cfg.seed)
+    (out / GROUND_TRUTH).write_text(json.dumps(gt, indent=1))
+    return gt
+
+
+# Generic tags of a photo-sharing site, most frequent first (drawn Zipf-like): they occur in
+# every place and so must never become a place's distinctive tag.
+GENERIC_TAGS = ("travel", "vacation", "holiday", "city", "architecture", "trip", "summer",
+                "building", "street", "europe", "canon", "nikon", "friends", "family", "sky",
+                "old", "square", "night", "tourist", "geotagged", "2006", "2007", "photo", "me")
+TAG_PLACE_P, TAG_REGION_P, TAG_MISLABEL_P = 0.7, 0.4, 0.05
+
+
+def synth_tags(cfg: SynthConfig, photos: dict[str, dict]) -> list[tuple[str, list[str]]]:
+    """The tags of every photo (deterministic for the seed; see the module notes).
+
+    Parameters
+    ----------
+    cfg : SynthConfig
+    photos : dict
+        ``ground_truth["photos"]``: path -> record with ``place``, ``region``, ``index``.
+
+    Returns
+    -------
+    list of (path, tags)
+        In the order of ``photos``; ``tags`` may be empty.
+    """
+    zipf = 1.0 / np.arange(1, len(GENERIC_TAGS) + 1)
+    zipf /= zipf.sum()
+    names = [place_name(p, cfg.regions) for p in range(cfg.places)]
+    out = []
+    for path, rec in photos.items():
+        rng = np.random.default_rng([cfg.seed, 9, int(rec["index"])])
+        tags: list[str] = []
+        if rec["place"] is not None:
+            if rng.random() < TAG_PLACE_P:
+                tags.append(rec["place"])
+            if rng.random() < TAG_REGION_P:
+                tags.append(f"r{rec['region']}")
+            if len(names) > 1 and rng.random() < TAG_MISLABEL_P:
+                tags.append(str(rng.choice([n for n in names if n != rec["place"]])))
+        n_generic = int(rng.integers(1, 4) if rec["place"] is not None else rng.integers(0, 4))
+        for i in rng.choice(len(GENERIC_TAGS), size=n_generic, replace=False, p=zipf):
+            tags.append(GENERIC_TAGS[int(i)])
+        order = rng.permutation(len(tags))
+        out.append((path, [tags[int(i)] for i in order]))
+    return out
+
+
+def write_tags_csv(path: str | os.PathLike, tags: list[tuple[str, list[str]]], seed: int = 0) -> None:
+    """Write ``path,tags`` rows; a third of the rows separate tags by commas, the rest by spaces."""
+    import csv
+
+    rng = np.random.default_rng([seed, 10])
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["path", "tags"])
+        for rel, tt in tags:
+            w.writerow([rel, ("," if rng.random() < 1 / 3 else " ").join(tt)])
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {k: _jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.generic):
+        return o.item()
+    return o
+
+
+def read_ground_truth(out_dir: str | os.PathLike) -> dict:
+    """Load ``OUT/ground_truth.json`` (K, R, t stay lists; wrap with ``np.asarray``)."""
+    return json.loads((Path(out_dir) / GROUND_TRUTH).read_text())
