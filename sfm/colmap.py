@@ -404,7 +404,8 @@ def reconstruction_arrays(rec: pycolmap.Reconstruction, colmap_to_pos: dict[int,
 def build_reconstruction(names: list[str], camera_models: list[str], camera_params: list[np.ndarray],
                          widths: np.ndarray, heights: np.ndarray, cam_from_world: np.ndarray,
                          keypoints: list[np.ndarray], point_xyz: np.ndarray, point_rgb: np.ndarray,
-                         point_obs: list[tuple[np.ndarray, np.ndarray]]) -> pycolmap.Reconstruction:
+                         point_obs: list[tuple[np.ndarray, np.ndarray]],
+                         camera_of_image: np.ndarray | None = None) -> pycolmap.Reconstruction:
     """Assemble a pycolmap model from stored arrays (for export).
 
     Parameters
@@ -416,15 +417,23 @@ def build_reconstruction(names: list[str], camera_models: list[str], camera_para
     keypoints : list of (N_i, 2) float, placemine pixel convention (all features of each image)
     point_xyz : (P, 3) float64 ; point_rgb : (P, 3) uint8
     point_obs : list of (image_pos (k,), feature_idx (k,)) per point
+    camera_of_image : (R,) int, optional
+        Index of each image's camera (images with the same index share one COLMAP camera, whose
+        model and parameters come from the first of them); default: one camera per image.
     """
     rec = pycolmap.Reconstruction()
+    cam_idx = np.arange(len(names)) if camera_of_image is None else np.asarray(camera_of_image, np.int64)
+    made: set[int] = set()
     for k in range(len(names)):
-        cam = pycolmap.Camera.create_from_model_name(
-            k + 1, camera_models[k], 1.0, int(widths[k]), int(heights[k]))
-        cam.params = np.asarray(camera_params[k], np.float64)
-        rec.add_camera_with_trivial_rig(cam)
+        cid = int(cam_idx[k]) + 1
+        if cid not in made:
+            cam = pycolmap.Camera.create_from_model_name(
+                cid, camera_models[k], 1.0, int(widths[k]), int(heights[k]))
+            cam.params = np.asarray(camera_params[k], np.float64)
+            rec.add_camera_with_trivial_rig(cam)
+            made.add(cid)
         xy = np.asarray(keypoints[k], np.float64)[:, :2] + COLMAP_PX_OFFSET
-        im = pycolmap.Image(name=names[k], keypoints=xy, camera_id=k + 1, image_id=k + 1)
+        im = pycolmap.Image(name=names[k], keypoints=xy, camera_id=cid, image_id=k + 1)
         rec.add_image_with_trivial_frame(im, _array_to_rigid(cam_from_world[k]))
     for p in range(len(point_xyz)):
         img_pos, feat = point_obs[p]
@@ -432,6 +441,24 @@ def build_reconstruction(names: list[str], camera_models: list[str], camera_para
         rec.add_point3D(np.asarray(point_xyz[p], np.float64), track, np.asarray(point_rgb[p], np.uint8))
     rec.update_point_3d_errors()
     return rec
+
+
+def _camera(model: str, params: np.ndarray) -> pycolmap.Camera:
+    cam = pycolmap.Camera.create_from_model_name(1, model, 1.0, 1, 1)
+    cam.params = np.asarray(params, np.float64)
+    return cam
+
+
+def camera_focal_lengths(model: str, params: np.ndarray) -> tuple[float, float]:
+    """(fx, fy) of a COLMAP camera model's parameter vector."""
+    cam = _camera(model, params)
+    return float(cam.focal_length_x), float(cam.focal_length_y)
+
+
+def camera_principal_point(model: str, params: np.ndarray) -> tuple[float, float]:
+    """(cx, cy) in COLMAP pixels (centres at +0.5) of a COLMAP camera's parameter vector."""
+    cam = _camera(model, params)
+    return float(cam.principal_point_x), float(cam.principal_point_y)
 
 
 def write_model(rec: pycolmap.Reconstruction, out_dir: str | os.PathLike) -> None:

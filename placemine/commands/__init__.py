@@ -7,7 +7,7 @@ import importlib
 import click
 
 # Order is the order `placemine --help` lists them in groups of concern.
-COMMAND_MODULES = ["core", "synth", "index", "sfm", "geoloc", "summarize"]
+COMMAND_MODULES = ["core", "synth", "index", "sfm", "geoloc", "summarize", "explore"]
 
 
 def load_commands(cli: click.Group, modules: list[str]) -> None:

@@ -1,4 +1,4 @@
-"""`placemine match`, `tracks`, `reconstruct`, `export`: structure from motion."""
+"""`placemine match`, `tracks`, `reconstruct`: structure from motion (`export` is in explore.py)."""
 
 from __future__ import annotations
 
@@ -116,33 +116,3 @@ def register(cli: click.Group) -> None:
             counts = run_reconstruct(store, cfg, workers=workers, dask_address=dask_address,
                                      progress=is_tty() and not as_json, redo=redo)
         emit(counts, as_json, key_value_lines)
-
-    @cli.command("export")
-    @db_option
-    @click.option("--colmap", "colmap_dir", type=click.Path(file_okay=False), default=None,
-                  help="Write each model as a COLMAP model under DIR/<reconstruction_id>/.")
-    @click.option("--ply", "ply_file", type=click.Path(dir_okay=False), default=None,
-                  help="Write coloured 3D points to this PLY file.")
-    @click.option("--reconstruction", "reconstruction_id", type=int, default=None,
-                  help="Only this model (default: all).")
-    @json_option
-    def export(db_path, colmap_dir, ply_file, reconstruction_id, as_json):
-        """Export reconstructions (COLMAP models readable by pycolmap, PLY points)."""
-        from sfm.export import export_colmap, export_ply, reconstruction_ids
-
-        if not colmap_dir and not ply_file:
-            raise click.UsageError("give --colmap DIR and/or --ply FILE")
-        with open_db(db_path, read_only=True) as store:
-            if store.schema_version("sfm") == 0 or not reconstruction_ids(store):
-                raise click.ClickException(f"no reconstructions in {db_path} (run `placemine reconstruct` first)")
-            ids = reconstruction_ids(store)
-            if reconstruction_id is not None and reconstruction_id not in ids:
-                raise click.ClickException(f"no reconstruction {reconstruction_id} (have {ids[:10]})")
-            out: dict = {}
-            if colmap_dir:
-                out["colmap"] = export_colmap(store, colmap_dir,
-                                              None if reconstruction_id is None else [reconstruction_id])
-            if ply_file:
-                out["ply"] = ply_file
-                out["points"] = export_ply(store, ply_file, reconstruction_id)
-        emit(out, as_json, key_value_lines)

@@ -22,16 +22,16 @@ def test_match_tracks_reconstruct_export(synth_db_path, tmp_path):
     r = _run("reconstruct", "--db", db, "--json")
     out = json.loads(r.output)
     assert out["models"] == 2 and out["registered"] == 12
-    r = _run("export", "--db", db, "--colmap", str(tmp_path / "m"), "--ply", str(tmp_path / "p.ply"), "--json")
+    r = _run("export", "--db", db, "--colmap", str(tmp_path / "m"), "--ply", str(tmp_path / "p"), "--json")
     out = json.loads(r.output)
-    assert len(out["colmap"]) == 2 and out["points"] == 400
+    assert len(out["colmap"]) == 2 and len(out["ply"]) == 2
     from sfm.colmap import read_model
 
     assert read_model(out["colmap"][1]).num_reg_images() == 6
 
 
 def test_errors_are_one_line(tmp_path):
-    r = _run("export", "--db", str(tmp_path / "none.duckdb"), "--ply", str(tmp_path / "x.ply"))
+    r = _run("export", "--db", str(tmp_path / "none.duckdb"), "--ply", str(tmp_path / "x"))
     assert r.exit_code != 0 and "no placemine database" in r.output
     r = _run("match", "--db", str(tmp_path / "none.duckdb"))
     assert r.exit_code != 0 and "no placemine database" in r.output

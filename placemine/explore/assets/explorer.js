@@ -1,0 +1,111 @@
+// placemine explorer: draws the page's figures and wires clicks. Reads the JSON data block
+// written by placemine/explore/pages.py; text that came from files is only ever set through
+// textContent or attributes, never as HTML.
+(function () {
+  "use strict";
+  var data = JSON.parse(document.getElementById("pm-data").textContent);
+  var config = {responsive: true, displaylogo: false, topojsonURL: "assets/", scrollZoom: true};
+  window.placemineReady = false;
+
+  function el(tag, cls, text) {
+    var e = document.createElement(tag);
+    if (cls) e.className = cls;
+    if (text !== undefined && text !== null) e.textContent = String(text);
+    return e;
+  }
+
+  function thumb(imageId) {
+    var p = data.photos[String(imageId)];
+    var fig = el("figure", "thumb");
+    if (p && p.thumb) {
+      var img = el("img");
+      img.src = "thumbs/" + p.thumb;
+      img.alt = p.path;
+      img.loading = "lazy";
+      fig.appendChild(img);
+    } else {
+      fig.appendChild(el("div", "missing", "photo not found"));
+    }
+    fig.appendChild(el("figcaption", null, p ? p.path : ("image " + imageId)));
+    return fig;
+  }
+
+  function showCamera(imageId) {
+    var panel = document.getElementById("camera-panel");
+    if (!panel) return;
+    var p = data.photos[String(imageId)];
+    panel.replaceChildren();
+    panel.appendChild(el("h3", null, "photo " + imageId));
+    var big = thumb(imageId);
+    big.classList.add("selected");
+    panel.appendChild(big);
+    if (p) {
+      var dl = el("dl");
+      [["path", p.path], ["camera", p.camera], ["taken", p.taken_at], ["GPS", p.gps],
+       ["status", p.status]].forEach(function (kv) {
+        if (kv[1]) { dl.appendChild(el("dt", null, kv[0])); dl.appendChild(el("dd", null, kv[1])); }
+      });
+      panel.appendChild(dl);
+    }
+    var nb = (data.neighbours || {})[String(imageId)] || [];
+    panel.appendChild(el("h4", null, nb.length ? ("match-graph neighbours (" + nb.length + ")") :
+                                                  "no verified neighbours"));
+    var grid = el("div", "grid small");
+    nb.forEach(function (pair) {
+      var f = thumb(pair[0]);
+      f.appendChild(el("span", "inliers", pair[1] + " inliers"));
+      f.dataset.imageId = pair[0];
+      f.addEventListener("click", function () { showCamera(pair[0]); });
+      grid.appendChild(f);
+    });
+    panel.appendChild(grid);
+    document.querySelectorAll("#photos figure").forEach(function (f) {
+      f.classList.toggle("selected", f.dataset.imageId === String(imageId));
+    });
+    var gd = document.getElementById("model3d");
+    if (gd && gd.data) {
+      var idx = gd.data.findIndex(function (t) { return t.name === "cameras"; });
+      if (idx >= 0) {
+        var ids = gd.data[idx].customdata;
+        var colours = [], sizes = [];
+        for (var i = 0; i < ids.length; i++) {
+          var sel = String(ids[i]) === String(imageId);
+          colours.push(sel ? "#ffbf00" : "#d62728");
+          sizes.push(sel ? 9 : 4);
+        }
+        Plotly.restyle(gd, {"marker.color": [colours], "marker.size": [sizes]}, [idx]);
+      }
+    }
+    window.placemineSelected = imageId;
+  }
+  window.placemineShowCamera = showCamera;
+
+  var plots = [];
+  Object.keys(data.figures || {}).forEach(function (id) {
+    var div = document.getElementById(id);
+    if (!div) return;
+    var fig = data.figures[id];
+    plots.push(Plotly.newPlot(div, fig.data, fig.layout, config).then(function (gd) {
+      gd.on("plotly_click", function (ev) {
+        if (!ev || !ev.points || !ev.points.length) return;
+        var pt = ev.points[0];
+        if (pt.customdata === undefined || pt.customdata === null) return;
+        if (id === "map" && typeof pt.customdata === "string") {
+          window.location.href = pt.customdata;  // a model's page (a generated file name)
+        } else if (id === "model3d") {
+          showCamera(pt.customdata);
+        }
+      });
+      return gd;
+    }));
+  });
+  document.querySelectorAll("#photos figure[data-image-id]").forEach(function (f) {
+    f.addEventListener("click", function () { showCamera(f.dataset.imageId); });
+  });
+  Promise.all(plots).then(function () {
+    if (data.initial_camera !== undefined && data.initial_camera !== null) showCamera(data.initial_camera);
+    window.placemineReady = true;
+  }, function (err) {
+    console.error("placemine: a figure failed to draw: " + err);
+  });
+})();

@@ -1,0 +1,80 @@
+"""A small indexed collection for the notebooks and tests: ``PLACEMINE_DB`` when set, else a
+synthetic one made and indexed here (a few places, well under a minute on 2 cores)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from index.store import Store, StoreError
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The synthetic collection (see :class:`placemine.synth.SynthConfig`)."""
+
+    places: int = 3
+    per_place: int = 6
+    regions: int = 2
+    distractors: int = 1
+    width: int = 320
+    height: int = 240
+    gps_fraction: float = 0.85
+    seed: int = 3
+
+
+def make_demo_photos(out_dir: str | os.PathLike, cfg: DemoConfig = DemoConfig(), workers: int | None = None) -> dict:
+    """Write the synthetic photos to ``out_dir`` (returns their ground truth)."""
+    from placemine.synth import SynthConfig, generate
+
+    return generate(out_dir, SynthConfig(places=cfg.places, per_place=cfg.per_place, regions=cfg.regions,
+                                         distractors=cfg.distractors, width=cfg.width, height=cfg.height,
+                                         gps_fraction=cfg.gps_fraction, seed=cfg.seed), workers=workers)
+
+
+def index_photos(photos: str | os.PathLike, db_path: str | os.PathLike, workers: int | None = None) -> dict:
+    """``placemine index PHOTOS --db DB`` from Python (every stage); returns the stage report."""
+    from placemine.pipeline import run_pipeline
+
+    with Store(db_path) as store:
+        return run_pipeline(store, str(photos), workers=workers)
+
+
+def demo_collection(work_dir: str | os.PathLike | None = None, cfg: DemoConfig = DemoConfig(),
+                    workers: int | None = None) -> Path:
+    """The database a notebook explores.
+
+    ``PLACEMINE_DB`` (an indexed database) when set; else a synthetic collection generated and
+    indexed under ``work_dir`` (default: a new temporary folder), reused when already indexed.
+
+    Returns
+    -------
+    Path of the DuckDB file (``work_dir/placemine.duckdb``); its photos are in ``work_dir/photos``
+    and the ground truth in ``work_dir/photos/ground_truth.json``.
+    """
+    env = os.environ.get("PLACEMINE_DB")
+    if env:
+        if not Path(env).is_file():
+            raise StoreError(f"PLACEMINE_DB={env}: no such database")
+        return Path(env)
+    work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="placemine-demo-"))
+    db = work / "placemine.duckdb"
+    done = work / ".indexed"
+    if db.is_file() and done.is_file():
+        return db
+    photos = work / "photos"
+    if not (photos / "ground_truth.json").is_file():
+        make_demo_photos(photos, cfg, workers)
+    index_photos(photos, db, workers)
+    done.write_text("ok\n")
+    return db
+
+
+def ground_truth(db_path: str | os.PathLike) -> dict | None:
+    """The synthetic collection's ``ground_truth.json`` beside the database, if there is one."""
+    import json
+
+    p = Path(db_path).parent / "photos" / "ground_truth.json"
+    return json.loads(p.read_text()) if p.is_file() else None

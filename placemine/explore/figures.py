@@ -1,0 +1,271 @@
+"""plotly figures of a collection, pure over arrays (the pages and the notebooks draw these).
+
+plotly is what hloc uses for its 3D views; its figures are JSON that plotly.js renders offline
+from one local script, and the same figure objects show in a notebook.
+"""
+
+from __future__ import annotations
+
+import html
+
+import numpy as np
+import plotly.graph_objects as go
+
+CAMERA_COLOUR = "#d62728"
+GPS_COLOUR = "#1f77b4"
+SOURCE_COLOURS = {"exif": "#1f77b4", "csv": "#9467bd", "pose": "#d62728", "knn": "#ff7f0e"}
+
+
+def esc(s) -> str:
+    """HTML-escape a file-derived string for plotly text (plotly renders a subset of HTML)."""
+    return html.escape(str(s), quote=True)
+
+
+def frustum_lines(centres: np.ndarray, world_from_cam: np.ndarray, width: np.ndarray, height: np.ndarray,
+                  focal_px: np.ndarray, cx_px: np.ndarray, cy_px: np.ndarray, size: float
+                  ) -> np.ndarray:
+    """Line segments of camera frusta (apex to the four image corners, and the image rectangle).
+
+    Parameters
+    ----------
+    centres : (R, 3) float, camera centres
+    world_from_cam : (R, 3, 3) float, rotations camera -> world
+    width, height, focal_px, cx_px, cy_px : (R,) float, pinhole intrinsics (COLMAP convention)
+    size : float, depth of the drawn image plane in world units
+
+    Returns
+    -------
+    (R * 12, 3) float64 with NaN rows separating polylines (plotly breaks lines at NaN/None).
+    """
+    centres = np.asarray(centres, np.float64).reshape(-1, 3)
+    rot = np.asarray(world_from_cam, np.float64).reshape(-1, 3, 3)
+    w, h, f, cx, cy = (np.asarray(a, np.float64).reshape(-1) for a in (width, height, focal_px, cx_px, cy_px))
+    # Image corners as rays at unit depth: ((u - cx) / f, (v - cy) / f, 1).
+    us = np.stack([np.zeros_like(w), w, w, np.zeros_like(w)], 1)
+    vs = np.stack([np.zeros_like(h), np.zeros_like(h), h, h], 1)
+    rays = np.stack([(us - cx[:, None]) / f[:, None], (vs - cy[:, None]) / f[:, None], np.ones_like(us)], -1)
+    corners = centres[:, None, :] + size * np.einsum("rij,rkj->rki", rot, rays)   # (R, 4, 3)
+    c = centres[:, None, :]
+    nan = np.full((len(centres), 1, 3), np.nan)
+    # One polyline per camera: apex-c0-c1-apex-c2-c3-apex, c0-c3 closing the rectangle (c1-c2 too).
+    seq = np.concatenate([c, corners[:, [0]], corners[:, [1]], c, corners[:, [2]], corners[:, [3]], c,
+                          corners[:, [0]], corners[:, [3]], corners[:, [2]], corners[:, [1]], nan], 1)
+    return seq.reshape(-1, 3)
+
+
+def scene_extent(xyz: np.ndarray, centres: np.ndarray) -> float:
+    """Robust size of a scene: diagonal of the 5-95 percentile box of points (or cameras)."""
+    pts = xyz if len(xyz) >= 10 else np.concatenate([xyz.reshape(-1, 3), centres.reshape(-1, 3)])
+    if len(pts) < 2:
+        return 1.0
+    lo, hi = np.percentile(pts, 5, axis=0), np.percentile(pts, 95, axis=0)
+    d = float(np.linalg.norm(hi - lo))
+    return d if d > 0 else 1.0
+
+
+def subsample(n: int, max_n: int, seed: int = 0) -> np.ndarray:
+    """Sorted indices of at most ``max_n`` of ``n`` items (all when n <= max_n)."""
+    if n <= max_n:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, size=max_n, replace=False))
+
+
+def model_figure(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, world_from_cam: np.ndarray,
+                 camera: dict, image_ids: np.ndarray, labels: list[str] | None = None,
+                 up: np.ndarray | None = None, max_points: int = 60000, gps: np.ndarray | None = None,
+                 units: str = "model units", height_px: int = 640) -> go.Figure:
+    """3D points and camera frusta of one model (orbit and zoom in plotly's scene).
+
+    Parameters
+    ----------
+    xyz : (P, 3) float points; rgb : (P, 3) uint8 colours
+    centres : (R, 3) float camera centres; world_from_cam : (R, 3, 3) float rotations
+    camera : dict of (R,) arrays ``width``, ``height``, ``focal_px``, ``cx_px``, ``cy_px``
+    image_ids : (R,) int, the ``customdata`` of the camera markers (what a click reports)
+    labels : R strings for the hover text (escaped here)
+    up : (3,) the scene's up direction (default: opposite the cameras' mean image-down axis)
+    max_points : points drawn at most (a seeded random subset beyond)
+    gps : (G, 3) float, optional GPS positions in the same frame (drawn as small markers)
+
+    Returns
+    -------
+    plotly.graph_objects.Figure with traces ``points``, ``frusta``, ``cameras`` (and ``GPS``).
+    """
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    centres = np.asarray(centres, np.float64).reshape(-1, 3)
+    rot = np.asarray(world_from_cam, np.float64).reshape(-1, 3, 3)
+    keep = subsample(len(xyz), max_points)
+    size = 0.04 * scene_extent(xyz, centres)
+    lines = frustum_lines(centres, rot, camera["width"], camera["height"], camera["focal_px"],
+                          camera["cx_px"], camera["cy_px"], size)
+    rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)[keep]
+    colours = [f"rgb({r},{g},{b})" for r, g, b in rgb.tolist()]
+    labels = [esc(s) for s in (labels or [str(int(i)) for i in image_ids])]
+    traces = [
+        go.Scatter3d(x=xyz[keep, 0], y=xyz[keep, 1], z=xyz[keep, 2], mode="markers", name="points",
+                     marker={"size": 1.6, "color": colours}, hoverinfo="skip"),
+        go.Scatter3d(x=lines[:, 0], y=lines[:, 1], z=lines[:, 2], mode="lines", name="frusta",
+                     line={"color": CAMERA_COLOUR, "width": 2}, hoverinfo="skip", connectgaps=False),
+        go.Scatter3d(x=centres[:, 0], y=centres[:, 1], z=centres[:, 2], mode="markers", name="cameras",
+                     marker={"size": 4, "color": CAMERA_COLOUR}, customdata=[int(i) for i in image_ids],  # a list: gd.data keeps it readable in JS
+                     hovertext=labels, hoverinfo="text"),
+    ]
+    if gps is not None and len(gps):
+        g = np.asarray(gps, np.float64).reshape(-1, 3)
+        traces.append(go.Scatter3d(x=g[:, 0], y=g[:, 1], z=g[:, 2], mode="markers", name="GPS",
+                                   marker={"size": 3, "color": GPS_COLOUR, "symbol": "diamond"},
+                                   hoverinfo="skip"))
+    if up is None:
+        up = -rot[:, :, 1].mean(0) if len(rot) else np.array([0.0, 0.0, 1.0])
+    up = np.asarray(up, np.float64)
+    up = up / (np.linalg.norm(up) or 1.0)
+    fig = go.Figure(traces)
+    axis = {"title": {"text": units}, "showbackground": False}
+    fig.update_layout(
+        height=height_px, margin={"l": 0, "r": 0, "t": 30, "b": 0}, uirevision="model",
+        legend={"x": 0, "y": 1, "bgcolor": "rgba(255,255,255,0.7)"},
+        scene={"aspectmode": "data", "xaxis": axis, "yaxis": {**axis, "title": {"text": ""}},
+               "zaxis": {**axis, "title": {"text": ""}}, "dragmode": "orbit",
+               "camera": {"up": {"x": float(up[0]), "y": float(up[1]), "z": float(up[2])}}})
+    return fig
+
+
+def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np.ndarray = 40,
+                     integer: bool = False, log_y: bool = False, height_px: int = 300) -> go.Figure:
+    """A bar histogram computed here (so the page holds counts, not every value).
+
+    Parameters
+    ----------
+    values : (N,) float or int
+    integer : one bar per integer value (track lengths)
+    """
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    if integer:
+        if len(v):
+            k, n = np.unique(v.astype(np.int64), return_counts=True)
+        else:
+            k, n = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        x, y, width = k, n, 0.9
+    else:
+        n, edges = np.histogram(v, bins=bins) if len(v) else (np.zeros(0), np.zeros(1))
+        x, y, width = (edges[:-1] + edges[1:]) / 2, n, np.diff(edges)
+    fig = go.Figure(go.Bar(x=x, y=y, width=width, marker={"color": "#4c72b0"}, name=title))
+    med = float(np.median(v)) if len(v) else float("nan")
+    fig.update_layout(title={"text": f"{title} (n = {len(v):,}, median {med:.3g})", "font": {"size": 14}},
+                      height=height_px, margin={"l": 50, "r": 10, "t": 40, "b": 40}, bargap=0.05,
+                      xaxis={"title": {"text": xlabel}}, yaxis={"title": {"text": "count"},
+                                                                 "type": "log" if log_y else "linear"})
+    return fig
+
+
+def map_view(lat_deg: np.ndarray, lon_deg: np.ndarray, min_span_deg: float = 30.0) -> dict:
+    """Centre and projection scale that frame the points (at least ``min_span_deg`` wide, so
+    a collection of one city still shows the coastlines around it)."""
+    lat = np.asarray(lat_deg, np.float64)
+    lon = np.asarray(lon_deg, np.float64)
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    if not ok.any():
+        return {"center": {"lat": 20.0, "lon": 0.0}, "projection": {"type": "natural earth", "scale": 1.0}}
+    lat, lon = lat[ok], lon[ok]
+    span = max(float(np.ptp(lon)) * 1.2, float(np.ptp(lat)) * 2.4, min_span_deg)
+    return {"center": {"lat": float(np.median(lat)), "lon": float(np.median(lon))},
+            "projection": {"type": "natural earth", "scale": float(np.clip(360.0 / span, 1.0, 40.0))}}
+
+
+def world_map_figure(layers: list[dict], height_px: int = 520, min_span_deg: float = 30.0) -> go.Figure:
+    """A world map (Natural Earth 1:110m land, coastlines, borders) with point layers.
+
+    Parameters
+    ----------
+    layers : list of dict with ``name``, ``lat_deg``, ``lon_deg`` (N,) arrays, optional
+        ``text`` (N strings, escaped here), ``size`` (scalar or (N,)), ``colour``, ``symbol``,
+        ``customdata`` (N,) (what a click reports), ``opacity``
+    """
+    fig = go.Figure()
+    all_lat, all_lon = [], []
+    for L in layers:
+        lat = np.asarray(L["lat_deg"], np.float64)
+        lon = np.asarray(L["lon_deg"], np.float64)
+        all_lat.append(lat)
+        all_lon.append(lon)
+        text = [esc(t) for t in L.get("text", [])] or None
+        fig.add_trace(go.Scattergeo(
+            lat=lat, lon=lon, mode="markers", name=esc(L["name"]), hovertext=text,
+            hoverinfo="text" if text else "lat+lon",
+            customdata=None if L.get("customdata") is None else
+            [c if isinstance(c, str) else int(c) for c in L["customdata"]],
+            marker={"size": L.get("size", 6), "color": L.get("colour"), "symbol": L.get("symbol", "circle"),
+                    "opacity": L.get("opacity", 0.8), "line": {"width": 0.5, "color": "white"}}))
+    view = map_view(np.concatenate(all_lat) if all_lat else np.zeros(0),
+                    np.concatenate(all_lon) if all_lon else np.zeros(0), min_span_deg)
+    fig.update_layout(
+        height=height_px, margin={"l": 0, "r": 0, "t": 10, "b": 0},
+        legend={"x": 0, "y": 0, "bgcolor": "rgba(255,255,255,0.8)"},
+        geo={"resolution": 110, "showland": True, "landcolor": "#eeeadf", "showocean": True,
+             "oceancolor": "#dbe8f3", "showcountries": True, "countrycolor": "#9a9a9a",
+             "showcoastlines": True, "coastlinecolor": "#6b6b6b", "showlakes": True, "lakecolor": "#dbe8f3",
+             "showframe": False, **view})
+    return fig
+
+
+def match_graph_figure(pos: dict[int, np.ndarray], edges: np.ndarray, component: dict[int, int],
+                       weights: np.ndarray | None = None, height_px: int = 520) -> go.Figure:
+    """The verified match graph drawn at ``pos``, nodes coloured by component.
+
+    Parameters
+    ----------
+    pos : {image_id: (2,) float} node positions (e.g. ``networkx.spring_layout``)
+    edges : (E, 2) int image ids
+    component : {image_id: component_id} (-1: in none)
+    weights : (E,) optional inlier counts (hover text)
+    """
+    ids = np.array(sorted(pos), np.int64)
+    xy = np.array([pos[int(i)] for i in ids]).reshape(-1, 2)
+    seg = []
+    for a, b in np.asarray(edges, np.int64).reshape(-1, 2).tolist():
+        if a in pos and b in pos:
+            seg += [pos[a], pos[b], (np.nan, np.nan)]
+    seg = np.array(seg, np.float64).reshape(-1, 2)
+    comp = np.array([component.get(int(i), -1) for i in ids])
+    fig = go.Figure([
+        go.Scatter(x=seg[:, 0], y=seg[:, 1], mode="lines", line={"width": 0.6, "color": "#999"},
+                   hoverinfo="skip", name="verified pairs"),
+        go.Scatter(x=xy[:, 0], y=xy[:, 1], mode="markers", name="photos",
+                   marker={"size": 8, "color": comp, "colorscale": "Turbo", "showscale": True,
+                           "colorbar": {"title": {"text": "component"}}},
+                   hovertext=[f"image {int(i)}, component {int(c)}" for i, c in zip(ids, comp, strict=True)],
+                   hoverinfo="text"),
+    ])
+    fig.update_layout(height=height_px, showlegend=False, margin={"l": 10, "r": 10, "t": 30, "b": 10},
+                      xaxis={"visible": False}, yaxis={"visible": False, "scaleanchor": "x"},
+                      title={"text": f"match graph: {len(ids)} photos, {len(edges)} verified pairs"})
+    return fig
+
+
+def cdf_figure(curves: dict[str, np.ndarray], xlabel: str = "error (km)", log_x: bool = True,
+               reference: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+               height_px: int = 380) -> go.Figure:
+    """Cumulative distributions of errors, one line per method.
+
+    Parameters
+    ----------
+    curves : {name: (N,) errors}
+    reference : {name: (x, fraction)} curves given as points (e.g. chance at thresholds)
+    """
+    fig = go.Figure()
+    for name, e in curves.items():
+        e = np.sort(np.asarray(e, np.float64)[np.isfinite(e)])
+        if not len(e):
+            continue
+        frac = np.arange(1, len(e) + 1) / len(e)
+        x = np.maximum(e, 1e-3) if log_x else e
+        fig.add_trace(go.Scatter(x=np.repeat(x, 2)[1:], y=np.repeat(frac, 2)[:-1], mode="lines",
+                                 name=f"{esc(name)} (median {np.median(e):.3g})"))
+    for name, (x, y) in (reference or {}).items():
+        fig.add_trace(go.Scatter(x=np.asarray(x, np.float64), y=np.asarray(y, np.float64),
+                                 mode="lines+markers", line={"dash": "dot"}, name=esc(name)))
+    fig.update_layout(height=height_px, margin={"l": 50, "r": 10, "t": 30, "b": 40},
+                      xaxis={"title": {"text": xlabel}, "type": "log" if log_x else "linear"},
+                      yaxis={"title": {"text": "fraction of photos"}, "range": [0, 1.02]})
+    return fig

@@ -1,0 +1,133 @@
+"""The explorer in a real browser: headless Chromium, network off, pages opened from disk.
+
+Checks what a user would see: no console errors or exceptions, no network request, the map
+and the 3D view drawn (non-blank pixels in their screenshots), and clicking a camera shows its
+photo and its match-graph neighbours. Screenshots are kept as artefacts (see conftest).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from index.store import Store
+from placemine.explore.browser import Chromium, find_chromium
+
+CHROMIUM = find_chromium()
+try:
+    import websocket  # noqa: F401
+    HAVE_WS = True
+except ImportError:
+    HAVE_WS = False
+
+pytestmark = [
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (apt-get install chromium)"),
+    pytest.mark.skipif(not HAVE_WS, reason="websocket-client is not installed"),
+]
+
+READY = "window.placemineReady === true"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with Chromium(width=1400, height=1000, timeout_s=120) as b:
+        yield b
+
+
+def _rect(page, selector: str) -> dict:
+    r = page.evaluate(f"(() => {{ const r = document.querySelector({selector!r}).getBoundingClientRect();"
+                      "return {x: r.x + window.scrollX, y: r.y + window.scrollY, width: r.width, height: r.height}; })()")
+    return {k: float(v) for k, v in r.items()}
+
+
+def _scroll_to(page, selector: str) -> dict:
+    page.evaluate(f"document.querySelector({selector!r}).scrollIntoView({{block: 'start'}})")
+    r = page.evaluate(f"(() => {{ const r = document.querySelector({selector!r}).getBoundingClientRect();"
+                      "return {x: r.x, y: r.y, width: r.width, height: r.height}; })()")
+    return {k: float(v) for k, v in r.items()}
+
+
+def _drawn_fraction(png) -> tuple[float, int]:
+    """Share of pixels that are not the page's plain background, and distinct colours."""
+    a = np.asarray(Image.open(png).convert("RGB"), np.int16)
+    bg = np.array([255, 255, 255])
+    drawn = np.abs(a - bg).sum(-1) > 30
+    return float(drawn.mean()), len(np.unique(a.reshape(-1, 3), axis=0))
+
+
+def _clean(page):
+    assert page.console_errors() == []
+    assert page.network_requests() == []
+    assert page.dialogs() == []
+
+
+def test_collection_page_map(browser, explorer_out, artefacts):
+    out, _ = explorer_out
+    page, seconds = browser.open_offline((out / "index.html").as_uri(), READY)
+    assert seconds < 60
+    _clean(page)
+    # plotly drew the Natural Earth layers from the preloaded topojson (none fetched)
+    n_land = page.evaluate("document.querySelectorAll('#map .layer.land path, #map .layer.coastlines path').length")
+    n_points = page.evaluate("document.querySelectorAll('#map .scattergeo .point').length")
+    assert n_land >= 1 and n_points >= 10
+    page.screenshot(artefacts / "index.png")
+    page.screenshot(artefacts / "index_map.png", clip=_rect(page, "#map"))
+    frac, colours = _drawn_fraction(artefacts / "index_map.png")
+    assert frac > 0.3 and colours > 20
+    # every thumbnail decodes from thumbs/ (lazy ones loaded now)
+    page.evaluate("document.querySelectorAll('details').forEach(d => d.open = true);"
+                  "Array.from(document.images).forEach(i => { i.loading = 'eager'; })")
+    page.wait_for("Array.from(document.images).every(i => i.complete)", 30)
+    thumbs = page.evaluate("Array.from(document.images).map(i => [i.getAttribute('src'), i.naturalWidth])")
+    assert thumbs and all(src.startswith("thumbs/") and w > 0 for src, w in thumbs)
+
+
+def test_model_page_3d_and_camera_click(browser, explorer_out, explore_db, artefacts):
+    out, _ = explorer_out
+    page, seconds = browser.open_offline((out / "model_1.html").as_uri(), READY)
+    assert seconds < 60
+    _clean(page)
+    assert page.evaluate("document.querySelectorAll('#model3d canvas').length") >= 1
+    page.screenshot(artefacts / "model_1.png")
+    page.screenshot(artefacts / "model_1_3d.png", clip=_rect(page, "#model3d"))
+    frac, colours = _drawn_fraction(artefacts / "model_1_3d.png")
+    a = np.asarray(Image.open(artefacts / "model_1_3d.png").convert("RGB"), np.int16)
+    red = ((a[..., 0] > 180) & (a[..., 1] < 90) & (a[..., 2] < 90)).sum()   # camera frusta
+    assert frac > 0.002 and colours > 50 and red > 30
+
+    with Store(explore_db, read_only=True) as store:
+        ids = [int(r[0]) for r in store.con.execute(
+            "SELECT image_id FROM image_poses WHERE reconstruction_id = 1 ORDER BY image_id").fetchall()]
+        target = ids[-1]
+        n_nb = store.con.execute("SELECT count(*) FROM matches WHERE verified AND (image_id_a = ? OR image_id_b = ?)",
+                                 [target, target]).fetchall()[0][0]
+    # a click on a camera marker reaches plotly's click event with the photo id
+    page.evaluate("document.getElementById('model3d').emit('plotly_click', "
+                  f"{{points: [{{customdata: {target}, data: {{name: 'cameras'}}}}]}})")
+    page.wait_for(f"window.placemineSelected == {target}", 10)
+    assert page.evaluate("document.querySelector('#camera-panel h3').textContent") == f"photo {target}"
+    page.wait_for("Array.from(document.querySelectorAll('#camera-panel img')).every(i => i.complete)", 10)
+    assert page.evaluate("Array.from(document.querySelectorAll('#camera-panel img'))"
+                         ".every(i => i.naturalWidth > 0)")
+    assert page.evaluate("document.querySelectorAll('#camera-panel .grid figure').length") == min(n_nb, 12)
+    # the selected camera is highlighted in the 3D view
+    colours = page.evaluate("document.getElementById('model3d').data.find(t => t.name === 'cameras').marker.color")
+    assert colours[ids.index(target)] != colours[0]
+    # a real mouse click on a photo of the grid selects it too
+    first = ids[0]
+    r = _scroll_to(page, f"#photos figure[data-image-id='{first}']")
+    for kind in ("mousePressed", "mouseReleased"):
+        page.send("Input.dispatchMouseEvent", type=kind, x=r["x"] + r["width"] / 2, y=r["y"] + 20,
+                  button="left", clickCount=1)
+    page.wait_for(f"window.placemineSelected == {first}", 10)
+    page.evaluate("window.scrollTo(0, 0)")
+    page.screenshot(artefacts / "model_1_selected.png")
+    _clean(page)
+
+
+def test_every_model_page_loads_clean(browser, explorer_out):
+    out, summary = explorer_out
+    for k in range(1, summary["models"] + 1):
+        page, _ = browser.open_offline((out / f"model_{k}.html").as_uri(), READY)
+        _clean(page)

@@ -1,0 +1,144 @@
+"""`placemine explore`: the files it writes, escaping, thumbnails, offline assets."""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+
+import numpy as np
+from click.testing import CliRunner
+from PIL import Image
+
+from index.store import Store
+from placemine.cli import cli
+from placemine.explore import data as D
+from placemine.explore.pages import json_for_script
+
+
+def _pages(out):
+    return {p.name: p.read_text(encoding="utf-8") for p in out.glob("*.html")}
+
+
+def test_writes_index_and_a_page_per_model(explorer_out, explore_db):
+    out, summary = explorer_out
+    with Store(explore_db, read_only=True) as store:
+        n_models = store.count("reconstructions")
+        n_photos = store.count("images")
+    pages = _pages(out)
+    assert "index.html" in pages
+    assert summary["models"] == n_models >= 2
+    assert sorted(pages) == sorted(["index.html"] + [f"model_{i}.html" for i in range(1, n_models + 1)])
+    assert summary["thumbnails"] == n_photos and summary["missing_photos"] == 0
+    # every model page is linked from the collection page
+    for i in range(1, n_models + 1):
+        assert f'href="model_{i}.html"' in pages["index.html"]
+    assert (out / "assets" / "plotly.min.js").stat().st_size > 1_000_000
+    topo = (out / "assets" / "world_110m.js").read_text()
+    assert "PlotlyGeoAssets.topojson.world_110m" in topo and '"coastlines"' in topo
+
+
+def test_pages_reference_only_local_files(explorer_out):
+    out, _ = explorer_out
+    for name, text in _pages(out).items():
+        for ref in re.findall(r'(?:src|href)="([^"]*)"', text):
+            assert not re.match(r"^[a-z]+:", ref), f"{name} refers to {ref}"
+            assert (out / html.unescape(ref)).exists(), f"{name}: {ref} is missing"
+        assert "cdn.plot.ly" not in text and "https://" not in text.split('id="pm-data"')[0]
+
+
+def test_thumbnails_are_small_jpegs_not_the_originals(explorer_out, explore_db):
+    out, _ = explorer_out
+    thumbs = sorted((out / "thumbs").glob("*.jpg"))
+    assert thumbs
+    for t in thumbs:
+        with Image.open(t) as im:
+            assert im.format == "JPEG" and max(im.size) <= 320
+    with Store(explore_db, read_only=True) as store:
+        root = store.con.execute("SELECT any_value(root) FROM images").fetchall()[0][0]
+    for text in _pages(out).values():
+        assert f'src="{root}' not in text and "file://" not in text
+
+
+def test_file_strings_are_escaped(explorer_out, hostile):
+    HOSTILE_NAME, HOSTILE_MAKE = hostile["name"], hostile["make"]
+    out, _ = explorer_out
+    pages = _pages(out)
+    everything = "".join(pages.values())
+    for raw in (HOSTILE_NAME, HOSTILE_MAKE, "<img src=x", "<script>alert"):
+        assert raw not in everything
+    # the hostile name is shown, escaped, on the page of the model that holds its photo
+    assert any(html.escape(HOSTILE_NAME, quote=True) in t for t in pages.values())
+    # and sits in the JSON data block only with < > & encoded
+    blocks = [t.split('id="pm-data">', 1)[1].split("</script>", 1)[0] for t in pages.values()]
+    assert all("<" not in b for b in blocks)
+    assert any(json.dumps(HOSTILE_NAME)[1:-1].replace("<", "\\u003c").replace(">", "\\u003e")
+               .replace("&", "\\u0026") in b for b in blocks)
+
+
+def test_json_for_script_round_trips():
+    s = "</script><script>alert(1)</script> & \u2028"
+    enc = json_for_script({"p": s})
+    assert "<" not in enc and ">" not in enc and "&" not in enc
+    assert json.loads(enc) == {"p": s}
+
+
+def test_rerun_reuses_thumbnails_and_reports_missing_photos(explore_db, tmp_path):
+    from placemine.explore import build_explorer
+
+    with Store(explore_db, read_only=True) as store:
+        first = build_explorer(store, tmp_path)
+        stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "thumbs").glob("*.jpg")}
+        second = build_explorer(store, tmp_path)
+    assert first["thumbnails"] == second["thumbnails"]
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "thumbs").glob("*.jpg")} == stamps
+
+
+def test_missing_original_is_a_placeholder(explore_db, tmp_path):
+    import shutil
+
+    from placemine.explore import build_explorer
+
+    db = tmp_path / "copy.duckdb"
+    shutil.copyfile(explore_db, db)
+    with Store(db) as store:
+        store.con.execute("UPDATE images SET root = ? WHERE image_id = 1", [str(tmp_path / "gone")])
+    with Store(db, read_only=True) as store:
+        out = build_explorer(store, tmp_path / "out")
+    assert out["missing_photos"] == 1
+    assert "photo not found" in "".join(_pages(tmp_path / "out").values())
+
+
+def test_places_ranked_by_photo_count(explore_db):
+    with Store(explore_db, read_only=True) as store:
+        places = D.read_places(store)
+        comp = dict(store.con.execute("SELECT component_id, n_images FROM components WHERE is_place").fetchall())
+    assert [p.component_id for p in places] == sorted(comp, key=lambda c: (-comp[c], c))
+    assert all(p.lat_deg is not None for p in places)
+
+
+def test_model_view_unregistered_and_neighbours(explore_db):
+    with Store(explore_db, read_only=True) as store:
+        v = D.read_model_view(store, 1)
+        verified = store.con.execute(
+            "SELECT count(*) FROM matches WHERE verified AND (image_id_a = ? OR image_id_b = ?)",
+            [int(v.image_ids[0])] * 2).fetchall()[0][0]
+    assert set(v.image_ids) <= set(v.component_image_ids)
+    assert len(v.neighbours[int(v.image_ids[0])]) == min(verified, 12)
+    c = v.centres
+    assert c.shape == (len(v.image_ids), 3) and np.isfinite(c).all()
+    enu = D.to_enu(v)
+    assert enu is not None
+    # geo-registered camera centres land near the photos' GPS (metres)
+    gps = np.array([v.gps_enu[int(i)] for i in v.image_ids if int(i) in v.gps_enu])
+    cen = np.array([enu[1][k] for k, i in enumerate(v.image_ids) if int(i) in v.gps_enu])
+    assert np.median(np.linalg.norm(gps - cen, axis=1)) < 5.0
+
+
+def test_cli_explore(explore_db, tmp_path):
+    r = CliRunner().invoke(cli, ["explore", str(tmp_path / "site"), "--db", str(explore_db), "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["out"].endswith("index.html") and out["pages"] >= 3
+    r = CliRunner().invoke(cli, ["explore", str(tmp_path / "x"), "--db", str(tmp_path / "none.duckdb")])
+    assert r.exit_code != 0 and "no placemine database" in r.output
