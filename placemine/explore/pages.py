@@ -147,30 +147,11 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
     """The HTML of ``index.html``."""
     rows = {int(i): k for k, i in enumerate(photos["image_id"].tolist())}
     photos_json = {str(i): _photo_info(photos, k, thumbs) for i, k in rows.items()}
-    # Map layers: GPS by source, geo-registered camera centres, models.
-    layers = []
+    from placemine.explore.plots import collection_map_layers
+
     has = np.isfinite(photos["lat_deg"]) & np.isfinite(photos["lon_deg"])
-    for src in sorted(set(photos["gps_source"][has].tolist()) or set()):
-        sel = has & (photos["gps_source"] == src)
-        layers.append({"name": f"photo GPS ({src or 'exif'})", "lat_deg": photos["lat_deg"][sel],
-                       "lon_deg": photos["lon_deg"][sel], "text": photos["path"][sel].tolist(), "size": 5,
-                       "colour": F.SOURCE_COLOURS.get(src or "exif", "#1f77b4"),
-                       "customdata": photos["image_id"][sel]})
-    pose = D.read_pose_positions(store)
-    if len(pose["image_id"]):
-        paths = [photos["path"][rows[int(i)]] if int(i) in rows else str(i) for i in pose["image_id"]]
-        layers.append({"name": "geo-registered camera", "lat_deg": pose["lat_deg"], "lon_deg": pose["lon_deg"],
-                       "text": paths, "size": 4, "colour": F.SOURCE_COLOURS["pose"], "symbol": "x",
-                       "customdata": pose["image_id"]})
     geo_models = [m for m in models if m["enu_from_model"] is not None and m.get("ref_lat_deg") is not None]
-    if geo_models:
-        layers.append({"name": "model (click to open)", "lat_deg": [m["ref_lat_deg"] for m in geo_models],
-                       "lon_deg": [m["ref_lon_deg"] for m in geo_models],
-                       "text": [f"model {m['reconstruction_id']}: {m['n_images']} photos, "
-                                f"{m['n_points3d']} points" for m in geo_models],
-                       "size": [float(np.clip(8 + 2 * np.sqrt(m["n_images"]), 8, 30)) for m in geo_models],
-                       "colour": "#2ca02c", "symbol": "square", "opacity": 0.6,
-                       "customdata": [model_page_name(m["reconstruction_id"]) for m in geo_models]})
+    layers = collection_map_layers(store, photos, models, link_models=True)
     map_fig = F.world_map_figure(layers)
     n_gps = int(has.sum())
 
