@@ -147,6 +147,21 @@ def read_place_summaries(store: Store) -> dict[int, dict]:
     return out
 
 
+def read_geo_clusters(store: Store, scale: str = "landmark") -> dict[str, np.ndarray]:
+    """summarize's GPS clusters at one scale: ``cluster_id``, ``n_photos`` (K,) int64,
+    ``lat_deg``, ``lon_deg`` (K,) float64, ``tags`` (K,) object (lists); empty without them."""
+    if not _table(store, "geo_clusters"):
+        return {"cluster_id": np.zeros(0, np.int64), "n_photos": np.zeros(0, np.int64),
+                "lat_deg": np.zeros(0), "lon_deg": np.zeros(0), "tags": np.zeros(0, object)}
+    cols = {c[0] for c in store.con.execute("DESCRIBE geo_clusters").fetchall()}
+    tags = "tags" if "tags" in cols else "NULL AS tags"
+    r = store.con.execute(f"SELECT cluster_id, n_photos, lat_deg, lon_deg, {tags} FROM geo_clusters "
+                          "WHERE scale = ? ORDER BY cluster_id", [scale]).fetchall()
+    return {"cluster_id": np.array([x[0] for x in r], np.int64), "n_photos": np.array([x[1] for x in r], np.int64),
+            "lat_deg": np.array([x[2] for x in r], np.float64), "lon_deg": np.array([x[3] for x in r], np.float64),
+            "tags": np.array([list(x[4] or []) for x in r] + [None], object)[:-1]}
+
+
 def stage_counts(store: Store) -> list[dict]:
     """One row per pipeline stage: ``stage``, ``what``, ``rows`` (None when the table is
     absent), ``seconds`` and ``status`` of its last run (None when never run)."""
@@ -199,8 +214,8 @@ class Place:
 
 
 def read_places(store: Store, photos: dict | None = None, models: list[dict] | None = None) -> list[Place]:
-    """Places (components of >= 3 photos), ranked: by summarize's ranking when
-    ``place_summaries`` exists (photos, distinct days, distinct cameras), else by photo count.
+    """Places (components of >= 3 photos), ranked: by summarize's ``place_summaries.rank`` when
+    summaries exist (distinct photographers, Crandall et al. 2009), else by photo count.
 
     Location: the geo-registered centre of the largest model, else the median GPS of its photos.
     """
@@ -240,7 +255,9 @@ def read_places(store: Store, photos: dict | None = None, models: list[dict] | N
 
     def key(p: Place):
         s = p.summary or {}
-        return (-(s.get("n_photos") or p.n_images), -(s.get("n_days") or 0), -(s.get("n_cameras") or 0),
+        if s.get("rank") is not None:   # summarize's ranking (distinct photographers first)
+            return (0, int(s["rank"]), p.component_id)
+        return (1, -(s.get("n_photos") or p.n_images), -(s.get("n_days") or 0), -(s.get("n_cameras") or 0),
                 p.component_id)
 
     return sorted(places, key=key)

@@ -166,11 +166,15 @@ def map_view(lat_deg: np.ndarray, lon_deg: np.ndarray, min_span_deg: float = 30.
     lon = np.asarray(lon_deg, np.float64)
     ok = np.isfinite(lat) & np.isfinite(lon)
     if not ok.any():
-        return {"center": {"lat": 20.0, "lon": 0.0}, "projection": {"type": "natural earth", "scale": 1.0}}
+        return {"center": {"lat": 20.0, "lon": 0.0},
+                "projection": {"type": "natural earth", "scale": 1.0, "rotation": {"lon": 0.0}}}
     lat, lon = lat[ok], lon[ok]
-    span = max(float(np.ptp(lon)) * 1.2, float(np.ptp(lat)) * 2.4, min_span_deg)
-    return {"center": {"lat": float(np.median(lat)), "lon": float(np.median(lon))},
-            "projection": {"type": "natural earth", "scale": float(np.clip(360.0 / span, 1.0, 40.0))}}
+    span = max(float(np.ptp(lon)) * 1.3, float(np.ptp(lat)) * 2.6, min_span_deg)
+    c_lat, c_lon = float(np.median(lat)), float(np.median(lon))
+    # Rotating the projection to the centre keeps a place near the antimeridian in one piece.
+    return {"center": {"lat": c_lat, "lon": c_lon},
+            "projection": {"type": "natural earth", "scale": float(np.clip(360.0 / span, 1.0, 40.0)),
+                           "rotation": {"lon": c_lon}}}
 
 
 def world_map_figure(layers: list[dict], height_px: int = 520, min_span_deg: float = 30.0) -> go.Figure:

@@ -43,6 +43,13 @@ def collection_map_layers(store: Store, photos: dict | None = None, models: list
         layers.append({"name": "geo-registered camera", "lat_deg": pose["lat_deg"], "lon_deg": pose["lon_deg"],
                        "text": paths, "size": 4, "colour": F.SOURCE_COLOURS["pose"], "symbol": "x",
                        "customdata": pose["image_id"]})
+    gc = D.read_geo_clusters(store, "landmark")
+    if len(gc["cluster_id"]):
+        layers.append({"name": "landmark GPS cluster", "lat_deg": gc["lat_deg"], "lon_deg": gc["lon_deg"],
+                       "text": [f"GPS cluster {c}: {n} photos {' '.join(t[:5])}"
+                                for c, n, t in zip(gc["cluster_id"], gc["n_photos"], gc["tags"], strict=True)],
+                       "size": np.clip(6 + 2 * np.sqrt(gc["n_photos"]), 6, 28), "colour": "#8c564b",
+                       "symbol": "circle-open", "opacity": 0.9})
     geo = [m for m in models if m["enu_from_model"] is not None and m.get("ref_lat_deg") is not None]
     if geo:
         layers.append({"name": "model (click to open)" if link_models else "model",

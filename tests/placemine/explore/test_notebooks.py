@@ -68,6 +68,14 @@ def test_notebook_runs_on_a_database(name, explore_db):
     plots = [o for o in outs if o.output_type == "display_data" and "application/vnd.plotly.v1+json" in o.data]
     expected = {"01_collection": 3, "02_reconstruction": 3, "03_geolocation": 2, "04_summaries": 0}[name]
     assert len(plots) >= expected, name
+    if name == "04_summaries":
+        from index.store import Store
+
+        with Store(explore_db, read_only=True) as store:
+            summarized = store.has_table("canonical_views") and store.count("canonical_views") > 0
+        grids = [o for o in outs if o.output_type == "display_data" and "<img" in o.data.get("text/html", "")]
+        # once summaries exist, every place shows its canonical views as an image grid
+        assert bool(grids) == summarized
     assert seconds < 120, f"{name} took {seconds:.0f} s"
 
 

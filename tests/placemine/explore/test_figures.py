@@ -1,0 +1,72 @@
+"""The pure figure builders: frustum geometry, map framing, histograms, escaping."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from placemine.explore import figures as F
+from placemine.explore.data import quat_to_matrix
+
+
+def test_frustum_lines_geometry():
+    # a camera at (1, 2, 3) looking down +x (camera z -> world x)
+    rot = np.array([[[0, 0, 1], [1, 0, 0], [0, 1, 0]]], float)   # world_from_cam columns: x_c, y_c, z_c
+    c = np.array([[1.0, 2.0, 3.0]])
+    seg = F.frustum_lines(c, rot, np.array([640]), np.array([480]), np.array([500.0]), np.array([320.0]),
+                          np.array([240.0]), size=2.0)
+    assert seg.shape == (12, 3) and np.isnan(seg[-1]).all()
+    pts = seg[~np.isnan(seg).any(1)]
+    assert np.allclose(pts[0], c[0])
+    corners = np.unique(pts[~np.all(np.isclose(pts, c[0]), 1)].round(9), axis=0)
+    assert len(corners) == 4
+    # every image corner sits at depth `size` along the optical axis (world +x)
+    assert np.allclose(corners[:, 0], 1.0 + 2.0)
+    # and spans the field of view: half-width 320 / 500 * size
+    assert np.isclose(np.ptp(corners[:, 1]), 2 * 320 / 500 * 2.0)
+    assert np.isclose(np.ptp(corners[:, 2]), 2 * 240 / 500 * 2.0)
+
+
+def test_quat_to_matrix_is_a_rotation():
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(5, 4))
+    r = quat_to_matrix(q)
+    assert np.allclose(r @ np.transpose(r, (0, 2, 1)), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(r), 1.0)
+    assert np.allclose(quat_to_matrix(np.array([1.0, 0, 0, 0])), np.eye(3))
+
+
+def test_map_view_frames_points():
+    v = F.map_view(np.array([48.85, 48.86]), np.array([2.35, 2.36]))
+    assert v["projection"]["scale"] == 360.0 / 30.0       # one city: at least 30 degrees shown
+    assert abs(v["center"]["lat"] - 48.855) < 1e-6
+    w = F.map_view(np.array([-40.0, 60.0]), np.array([-150.0, 150.0]))
+    assert w["projection"]["scale"] == 1.0                  # the whole world
+    assert F.map_view(np.array([np.nan]), np.array([np.nan]))["projection"]["scale"] == 1.0
+
+
+def test_histograms_count_every_value():
+    v = np.array([2, 2, 2, 3, 5, 5])
+    fig = F.histogram_figure(v, "t", "x", integer=True)
+    bar = fig.data[0]
+    assert list(bar.x) == [2, 3, 5] and list(bar.y) == [3, 1, 2]
+    e = np.random.default_rng(0).random(1000)
+    fig = F.histogram_figure(e, "e", "px", bins=np.linspace(0, 1, 11))
+    assert int(np.sum(fig.data[0].y)) == 1000
+
+
+def test_hover_text_is_escaped():
+    fig = F.world_map_figure([{"name": "<b>x</b>", "lat_deg": [1.0], "lon_deg": [2.0], "text": ["<script>"]}])
+    assert fig.data[0].hovertext[0] == "&lt;script&gt;" and fig.data[0].name == "&lt;b&gt;x&lt;/b&gt;"
+
+
+def test_model_figure_subsamples_points_and_keeps_every_camera():
+    rng = np.random.default_rng(0)
+    xyz = rng.normal(size=(5000, 3))
+    rgb = rng.integers(0, 255, size=(5000, 3)).astype(np.uint8)
+    c = rng.normal(size=(7, 3)) * 5
+    rot = np.tile(np.eye(3), (7, 1, 1))
+    cam = {k: np.full(7, v) for k, v in dict(width=640, height=480, focal_px=500, cx_px=320, cy_px=240).items()}
+    fig = F.model_figure(xyz, rgb, c, rot, cam, np.arange(10, 17), max_points=1000)
+    names = [t.name for t in fig.data]
+    assert names == ["points", "frusta", "cameras"]
+    assert len(fig.data[0].x) == 1000 and list(fig.data[2].customdata) == list(range(10, 17))
