@@ -33,7 +33,8 @@ def main() -> None:
                     help="also time each notebook building its own synthetic collection")
     args = ap.parse_args()
     if not Path(args.db).is_file():
-        sys.exit(f"no database at {args.db} (run bench/sfm_mixed.py --keep first)")
+        print(f"explore_mixed: skipped, no database at {args.db} (run bench/sfm_mixed.py --keep first)")
+        return
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
