@@ -73,6 +73,8 @@ def _sfm_strecha(d: dict) -> list[dict]:
         out.append(_headline(f"{scene}: median camera-centre error, placemine / pycolmap",
                              a["median_centre_err_mm"], b["median_centre_err_mm"],
                              ratio(a["median_centre_err_mm"], b["median_centre_err_mm"]), "mm"))
+        out.append(_headline(f"{scene}: wall time, placemine / pycolmap", a["seconds"], b["seconds"],
+                             ratio(a["seconds"], b["seconds"]), "s"))
     return out
 
 
