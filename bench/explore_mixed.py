@@ -46,10 +46,15 @@ def main() -> None:
     site = out / "site"
     report: dict = {"db": args.db, "load_start": os.getloadavg()}
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    import resource
+
     t0 = time.perf_counter()
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     r = subprocess.run([sys.executable, "-m", "placemine", "explore", str(site), "--db", str(db), "--json"],
                        capture_output=True, text=True, env=env)
     report["explore_seconds"] = round(time.perf_counter() - t0, 2)
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    report["explore_cpu_seconds"] = round(c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime, 2)
     if r.returncode != 0:
         sys.exit(f"placemine explore failed: {r.stderr.strip()}")
     report["explore"] = json.loads(r.stdout)
@@ -69,13 +74,23 @@ def main() -> None:
         loads = {}
         with Chromium(width=1400, height=1000, timeout_s=120) as browser:
             for name in pages:
+                cpu0 = browser.cpu_seconds()
                 page, seconds = browser.open_offline((site / name).as_uri(), "window.placemineReady === true")
-                loads[name] = {"seconds": round(seconds, 2), "console_errors": page.console_errors(),
+                cpu = browser.cpu_seconds() - cpu0 if cpu0 is not None else None
+                loads[name] = {"seconds": round(seconds, 2), "cpu_seconds": None if cpu is None else round(cpu, 2),
+                               "console_errors": page.console_errors(),
                                "network_requests": page.network_requests()}
                 page.screenshot(shots / (name.replace(".html", ".png")))
         report["page_load_seconds"] = {k: v["seconds"] for k, v in loads.items()}
         report["page_load_max_seconds"] = max(v["seconds"] for v in loads.values())
         report["page_load_median_seconds"] = sorted(v["seconds"] for v in loads.values())[len(loads) // 2]
+        # Browser CPU per page (all its processes): what the load would take on an idle machine
+        # at most, whatever the other processes on this one do.
+        report["page_load_cpu_seconds"] = {k: v["cpu_seconds"] for k, v in loads.items()}
+        cpus = sorted(v["cpu_seconds"] for v in loads.values() if v["cpu_seconds"] is not None)
+        if cpus:
+            report["page_load_cpu_max_seconds"] = cpus[-1]
+            report["page_load_cpu_median_seconds"] = cpus[len(cpus) // 2]
         report["console_errors"] = {k: v["console_errors"] for k, v in loads.items() if v["console_errors"]}
         report["network_requests"] = {k: v["network_requests"] for k, v in loads.items() if v["network_requests"]}
     report["size_mb"] = round(sum(p.stat().st_size for p in site.rglob("*") if p.is_file()) / 1e6, 1)

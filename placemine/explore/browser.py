@@ -245,6 +245,32 @@ class Chromium:
                   deviceScaleFactor=1, mobile=False)
         return page
 
+    def cpu_seconds(self) -> float | None:
+        """CPU time (user + system) used so far by the browser and all its child processes
+        (Linux /proc; None elsewhere). Differences of it measure a page's work independently of
+        how busy the machine is."""
+        if self._proc is None or not Path("/proc").is_dir():
+            return None
+        tick = os.sysconf("SC_CLK_TCK")
+        children: dict[int, list[int]] = {}
+        stats: dict[int, float] = {}
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                f = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            pid, ppid = int(d.name), int(f[1])
+            children.setdefault(ppid, []).append(pid)
+            stats[pid] = (int(f[11]) + int(f[12])) / tick
+        total, todo = 0.0, [self._proc.pid]
+        while todo:
+            pid = todo.pop()
+            total += stats.get(pid, 0.0)
+            todo += children.get(pid, [])
+        return total
+
     def open_offline(self, url: str, ready_expression: str = "document.readyState === 'complete'",
                      timeout_s: float | None = None) -> tuple[Page, float]:
         """Load ``url`` with the network off and wait for ``ready_expression``.

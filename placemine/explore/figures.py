@@ -99,11 +99,13 @@ def model_figure(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, world_fr
     lines = frustum_lines(centres, rot, camera["width"], camera["height"], camera["focal_px"],
                           camera["cx_px"], camera["cy_px"], size)
     rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)[keep]
-    colours = [f"rgb({r},{g},{b})" for r, g, b in rgb.tolist()]
+    colours = [f"#{r:02x}{g:02x}{b:02x}" for r, g, b in rgb.tolist()]
     labels = [esc(s) for s in (labels or [str(int(i)) for i in image_ids])]
+    # The points trace is a plain dict added without plotly's per-element validation (it would
+    # check every colour string: most of the explorer's time on a real collection).
+    points = {"type": "scatter3d", "x": xyz[keep, 0], "y": xyz[keep, 1], "z": xyz[keep, 2], "mode": "markers",
+              "name": "points", "marker": {"size": 1.6, "color": colours}, "hoverinfo": "skip"}
     traces = [
-        go.Scatter3d(x=xyz[keep, 0], y=xyz[keep, 1], z=xyz[keep, 2], mode="markers", name="points",
-                     marker={"size": 1.6, "color": colours}, hoverinfo="skip"),
         go.Scatter3d(x=lines[:, 0], y=lines[:, 1], z=lines[:, 2], mode="lines", name="frusta",
                      line={"color": CAMERA_COLOUR, "width": 2}, hoverinfo="skip", connectgaps=False),
         go.Scatter3d(x=centres[:, 0], y=centres[:, 1], z=centres[:, 2], mode="markers", name="cameras",
@@ -119,43 +121,83 @@ def model_figure(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, world_fr
         up = -rot[:, :, 1].mean(0) if len(rot) else np.array([0.0, 0.0, 1.0])
     up = np.asarray(up, np.float64)
     up = up / (np.linalg.norm(up) or 1.0)
-    fig = go.Figure(traces)
-    axis = {"title": {"text": units}, "showbackground": False}
+    fig = go.Figure([points], _validate=False)
+    fig.add_traces(traces)
+    lo, hi = view_box(xyz, centres)
+    span = np.maximum(hi - lo, 1e-9)
+    ratio = span / span.max()
+    axes = [{"title": {"text": t}, "showbackground": False, "range": [float(a), float(b)]}
+            for t, a, b in zip((units, "", ""), lo, hi, strict=True)]
     fig.update_layout(
         height=height_px, margin={"l": 0, "r": 0, "t": 30, "b": 0}, uirevision="model",
         legend={"x": 0, "y": 1, "bgcolor": "rgba(255,255,255,0.7)"},
-        scene={"aspectmode": "data", "xaxis": axis, "yaxis": {**axis, "title": {"text": ""}},
-               "zaxis": {**axis, "title": {"text": ""}}, "dragmode": "orbit",
+        scene={"aspectmode": "manual", "aspectratio": {"x": float(ratio[0]), "y": float(ratio[1]),
+                                                        "z": float(ratio[2])},
+               "xaxis": axes[0], "yaxis": axes[1], "zaxis": axes[2], "dragmode": "orbit",
                "camera": {"up": {"x": float(up[0]), "y": float(up[1]), "z": float(up[2])}}})
     return fig
 
 
+def view_box(xyz: np.ndarray, centres: np.ndarray, q: float = 2.0, pad: float = 0.08
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Axis ranges that show every camera and the bulk of the points.
+
+    A few stray triangulations hundreds of metres out would otherwise shrink the model to a dot
+    (plotly's ``aspectmode='data'`` fits every point); points beyond the box are clipped.
+
+    Returns
+    -------
+    lo, hi : (3,) float64, the ``q``-th and ``100 - q``-th percentiles of the points joined with
+    the cameras' extent, padded by ``pad`` of the span.
+    """
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    centres = np.asarray(centres, np.float64).reshape(-1, 3)
+    parts = [centres] if len(centres) else []
+    if len(xyz):
+        parts.append(np.percentile(xyz, [q, 100 - q], axis=0))
+    if not parts:
+        return -np.ones(3), np.ones(3)
+    allp = np.concatenate(parts)
+    lo, hi = allp.min(0), allp.max(0)
+    span = np.maximum(hi - lo, 1e-6 * max(float(np.abs(allp).max()), 1.0))
+    return lo - pad * span, hi + pad * span
+
+
 def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np.ndarray = 40,
                      integer: bool = False, log_y: bool = False, height_px: int = 300) -> go.Figure:
-    """A bar histogram computed here (so the page holds counts, not every value).
+    """A histogram computed here (the page holds counts, not every value), drawn as a filled
+    step line: a ``scatter`` trace, which every plotly.js bundle has (bars are not in gl3d's).
 
     Parameters
     ----------
     values : (N,) float or int
-    integer : one bar per integer value (track lengths)
+    bins : number of bins or (B + 1,) edges (ignored when ``integer``)
+    integer : one bin per integer value (track lengths)
+
+    Returns
+    -------
+    Figure whose trace ``meta`` holds ``edges`` (B + 1,) and ``counts`` (B,).
     """
     v = np.asarray(values, np.float64)
     v = v[np.isfinite(v)]
     if integer:
-        if len(v):
-            k, n = np.unique(v.astype(np.int64), return_counts=True)
-        else:
-            k, n = np.zeros(0, np.int64), np.zeros(0, np.int64)
-        x, y, width = k, n, 0.9
+        lo, hi = (int(v.min()), int(v.max())) if len(v) else (0, 1)
+        edges = np.arange(lo, hi + 2) - 0.5
     else:
-        n, edges = np.histogram(v, bins=bins) if len(v) else (np.zeros(0), np.zeros(1))
-        x, y, width = (edges[:-1] + edges[1:]) / 2, n, np.diff(edges)
-    fig = go.Figure(go.Bar(x=x, y=y, width=width, marker={"color": "#4c72b0"}, name=title))
+        edges = np.histogram_bin_edges(v, bins=bins) if len(v) else np.linspace(0, 1, 2)
+    counts, edges = np.histogram(v, bins=edges)
+    y = np.append(counts, counts[-1] if len(counts) else 0).astype(np.float64)
+    if log_y:
+        y = np.where(y > 0, y, np.nan)   # empty bins have no height on a log axis
+    fig = go.Figure(go.Scatter(x=edges, y=y, mode="lines", line={"shape": "hv", "color": "#4c72b0", "width": 1},
+                               fill="tozeroy", fillcolor="rgba(76,114,176,0.6)", name=esc(title),
+                               meta={"edges": edges.tolist(), "counts": counts.tolist()},
+                               hovertemplate="%{x}: %{y}<extra></extra>"))
     med = float(np.median(v)) if len(v) else float("nan")
-    fig.update_layout(title={"text": f"{title} (n = {len(v):,}, median {med:.3g})", "font": {"size": 14}},
-                      height=height_px, margin={"l": 50, "r": 10, "t": 40, "b": 40}, bargap=0.05,
-                      xaxis={"title": {"text": xlabel}}, yaxis={"title": {"text": "count"},
-                                                                 "type": "log" if log_y else "linear"})
+    fig.update_layout(title={"text": f"{esc(title)} (n = {len(v):,}, median {med:.3g})", "font": {"size": 14}},
+                      height=height_px, margin={"l": 50, "r": 10, "t": 40, "b": 40}, showlegend=False,
+                      xaxis={"title": {"text": esc(xlabel)}},
+                      yaxis={"title": {"text": "count"}, "type": "log" if log_y else "linear", "rangemode": "tozero"})
     return fig
 
 

@@ -58,7 +58,8 @@ def figure_json(fig) -> dict:
 
 
 def write_assets(out_dir: Path) -> None:
-    """plotly.js (from the plotly package), the basemap and the page script and style.
+    """plotly.js (its partial bundles shipped here, else the plotly package's full bundle), the
+    basemap and the page script and style.
 
     plotly.js draws ``scattergeo`` maps from topojson it normally fetches from a CDN; the
     plotly Python package ships no topojson, so the Natural Earth 1:110m file (public domain,
@@ -69,10 +70,11 @@ def write_assets(out_dir: Path) -> None:
 
     a = out_dir / "assets"
     a.mkdir(parents=True, exist_ok=True)
-    js = get_plotlyjs()
-    p = a / "plotly.min.js"
-    if not p.is_file() or p.stat().st_size != len(js.encode()):
-        p.write_text(js, encoding="utf-8")
+    if not partial_bundles():
+        js = get_plotlyjs()
+        p = a / "plotly.min.js"
+        if not p.is_file() or p.stat().st_size != len(js.encode()):
+            p.write_text(js, encoding="utf-8")
     topo = json.loads(WORLD_TOPOJSON.read_text())
     (a / "world_110m.js").write_text(
         "window.PlotlyGeoAssets = window.PlotlyGeoAssets || {topojson: {}};\n"
@@ -80,11 +82,29 @@ def write_assets(out_dir: Path) -> None:
         encoding="utf-8")
     for name in ("explorer.js", "explorer.css"):
         shutil.copyfile(ASSETS / name, a / name)
+    if partial_bundles():
+        for kind in ("gl3d", "geo"):
+            shutil.copyfile(ASSETS / f"plotly-{kind}.min.js", a / f"plotly-{kind}.min.js")
+
+
+# plotly.js's partial bundles shipped in assets/ (see PLOTLY_BUNDLES_NOTICE.txt): a page loads
+# only the traces it draws, a third of the full bundle's parse time.
+PARTIAL_BUNDLES_VERSION = "4.1.1"
+
+
+def partial_bundles() -> bool:
+    """Whether the shipped partial bundles match the plotly.js of the installed plotly package
+    (figures are written by plotly.py for its own plotly.js; otherwise the full bundle is used)."""
+    from plotly.offline import get_plotlyjs_version
+
+    return get_plotlyjs_version() == PARTIAL_BUNDLES_VERSION and all(
+        (ASSETS / f"plotly-{k}.min.js").is_file() for k in ("gl3d", "geo"))
 
 
 def _page(title: str, subtitle: str, body: str, payload: dict, geo: bool) -> str:
     scripts = ['<script src="assets/world_110m.js"></script>'] if geo else []
-    scripts.append('<script src="assets/plotly.min.js"></script>')
+    bundle = ("plotly-geo.min.js" if geo else "plotly-gl3d.min.js") if partial_bundles() else "plotly.min.js"
+    scripts.append(f'<script src="assets/{bundle}"></script>')
     return ("<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             "<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'self' 'unsafe-inline' "

@@ -47,11 +47,12 @@ def test_map_view_frames_points():
 def test_histograms_count_every_value():
     v = np.array([2, 2, 2, 3, 5, 5])
     fig = F.histogram_figure(v, "t", "x", integer=True)
-    bar = fig.data[0]
-    assert list(bar.x) == [2, 3, 5] and list(bar.y) == [3, 1, 2]
+    meta = fig.data[0].meta
+    assert meta["counts"] == [3, 1, 0, 2] and meta["edges"] == [1.5, 2.5, 3.5, 4.5, 5.5]
+    assert list(fig.data[0].y) == [3, 1, 0, 2, 2]          # step line: the last bin held to its edge
     e = np.random.default_rng(0).random(1000)
     fig = F.histogram_figure(e, "e", "px", bins=np.linspace(0, 1, 11))
-    assert int(np.sum(fig.data[0].y)) == 1000
+    assert sum(fig.data[0].meta["counts"]) == 1000 and fig.data[0].type == "scatter"
 
 
 def test_hover_text_is_escaped():
@@ -70,3 +71,11 @@ def test_model_figure_subsamples_points_and_keeps_every_camera():
     names = [t.name for t in fig.data]
     assert names == ["points", "frusta", "cameras"]
     assert len(fig.data[0].x) == 1000 and list(fig.data[2].customdata) == list(range(10, 17))
+
+
+def test_view_box_ignores_stray_points_but_keeps_cameras():
+    rng = np.random.default_rng(2)
+    xyz = np.concatenate([rng.normal(size=(2000, 3)), [[1000.0, 0, 0]]])
+    cams = np.array([[0.0, 0, -8], [0.5, 0, -9]])
+    lo, hi = F.view_box(xyz, cams)
+    assert hi[0] < 10 and lo[2] < -9 and hi[2] > 1.5

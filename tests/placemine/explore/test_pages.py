@@ -33,7 +33,8 @@ def test_writes_index_and_a_page_per_model(explorer_out, explore_db):
     # every model page is linked from the collection page
     for i in range(1, n_models + 1):
         assert f'href="model_{i}.html"' in pages["index.html"]
-    assert (out / "assets" / "plotly.min.js").stat().st_size > 1_000_000
+    bundles = [p.name for p in (out / "assets").glob("plotly*.js")]
+    assert bundles and all((out / "assets" / b).stat().st_size > 1_000_000 for b in bundles)
     topo = (out / "assets" / "world_110m.js").read_text()
     assert "PlotlyGeoAssets.topojson.world_110m" in topo and '"coastlines"' in topo
 
