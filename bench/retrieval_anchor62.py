@@ -37,7 +37,7 @@ def _cpu() -> float:
 
 def main() -> None:
     from index.features import ExtractConfig, iter_features, run_extract
-    from index.pairs import run_retrieve
+    from index.pairs import PairsConfig, run_retrieve
     from index.retrieval import RetrieveConfig
     from index.store import Store
     from index.vocab import VocabConfig, run_vocab
@@ -55,7 +55,7 @@ def main() -> None:
     # placemine: vocabulary + inverted file, default settings at the anchor's word count
     t0, c0 = time.perf_counter(), _cpu()
     v = run_vocab(store, VocabConfig(n_words=args.words), progress=False)
-    r = run_retrieve(store, RetrieveConfig(), progress=False)
+    r = run_retrieve(store, PairsConfig(), progress=False)
     res["placemine_build"] = {"vocab": v, "bow_seconds": r.get("bow_seconds"),
                               "vocab_plus_index_seconds": round(v["seconds"] + r.get("bow_seconds", 0.0), 1),
                               "wall_seconds_incl_queries": round(time.perf_counter() - t0, 1),

@@ -300,6 +300,7 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     import resource
 
     from index.pairs import (
+        PairsConfig,
         budget_mask,
         read_candidate_pairs,
         run_retrieve,
@@ -317,8 +318,8 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
 
     n_img = store.count("features")
     tables, timing = {}, {}
-    for name, cfg in [("topk20", RetrieveConfig(k=20, selection="topk", **retr_kw)),
-                      ("budget20", RetrieveConfig(k=20, **retr_kw))]:
+    for name, cfg in [("topk20", PairsConfig(k=20, selection="topk", retrieval=RetrieveConfig(**retr_kw))),
+                      ("budget20", PairsConfig(k=20, retrieval=RetrieveConfig(**retr_kw)))]:
         t0, c0 = time.perf_counter(), cpu()
         r = run_retrieve(store, cfg, progress=False)
         timing[name] = {"run_retrieve_seconds": round(time.perf_counter() - t0, 1),
@@ -355,7 +356,7 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     for list_k, budget, expand in [(40, 20.0, True), (40, 20.0, False), (20, 20.0, True), (40, 15.0, True),
                                    (40, 25.0, True)]:
         a, b, sc, rk = sym(list_k)
-        sel = select_pairs(a, b, sc, rk, n_img, budget, 5, RetrieveConfig().min_inliers, expand, list_k + 1)
+        sel = select_pairs(a, b, sc, rk, n_img, budget, 5, RetrieveConfig().min_spatial_inliers, expand, list_k + 1)
         cand = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
         row = {"selection": "budget", "list_k": list_k, "pairs_per_image_budget": budget, "expand": expand,
                "pairs_expansion": int(sel["expansion"].sum()), **retr_kw}

@@ -39,7 +39,7 @@ from bench.features_common import DATA, MIN_INLIERS, bench_db, index_rows, peak_
 from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
 from index.executor import Executor  # noqa: E402
 from index.features import ExtractConfig, read_features, run_extract  # noqa: E402
-from index.pairs import read_candidate_pairs, run_retrieve  # noqa: E402
+from index.pairs import PairsConfig, read_candidate_pairs, run_retrieve  # noqa: E402
 from index.retrieval import RetrieveConfig, open_retriever  # noqa: E402
 from index.store import Store  # noqa: E402
 from index.vocab import VocabConfig, run_vocab  # noqa: E402
@@ -170,7 +170,7 @@ def main() -> None:
     t_vocab = timing["vocab"]["seconds"]
     cfg = RetrieveConfig()
     with timed(timing, "retrieve"):
-        r = run_retrieve(store, cfg, progress=False)
+        r = run_retrieve(store, PairsConfig(retrieval=cfg), progress=False)
     t_retr = timing["retrieve"]["seconds"]
     res["vocab"] = v
     res["retrieve"] = r

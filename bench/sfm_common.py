@@ -20,8 +20,7 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
     """
     from index.features import ExtractConfig, run_extract
     from index.ingest import run_ingest
-    from index.pairs import run_retrieve
-    from index.retrieval import RetrieveConfig
+    from index.pairs import PairsConfig, run_retrieve
     from sfm.match import MatchConfig, run_match
     from sfm.reconstruct import ReconstructConfig, run_reconstruct
     from sfm.tracks import run_tracks
@@ -40,13 +39,13 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
             run_extract(store, ExtractConfig(**{"max_image_size": max_image_size, **(extract_kw or {})}), workers=workers)
         with stage("pairs"):
             if exhaustive:
-                run_retrieve(store, RetrieveConfig(mode="exhaustive"), progress=False)
+                run_retrieve(store, PairsConfig(mode="exhaustive"), progress=False)
             else:
                 from index.vocab import VocabConfig, run_vocab
 
                 run_vocab(store, VocabConfig())
                 kw = {"k": k} if k else {}
-                run_retrieve(store, RetrieveConfig(**kw), progress=False)
+                run_retrieve(store, PairsConfig(**kw), progress=False)
         with stage("match"):
             out["match"] = run_match(store, MatchConfig(**(match_kw or {})), workers=workers)
         with stage("tracks"):

@@ -40,6 +40,15 @@ KINDS: dict[str, dict] = {
 }
 DEFAULT_KINDS: tuple[str, ...] = ("gist", "tiny", "lab")
 
+
+def parse_kinds(value: str | tuple[str, ...]) -> tuple[str, ...]:
+    """``"gist, tiny"`` -> ``('gist', 'tiny')``, every kind known (``ValueError`` otherwise)."""
+    kinds = tuple(k.strip() for k in value.split(",") if k.strip()) if isinstance(value, str) else tuple(value)
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds:
+        raise ValueError(f"unknown kind(s) {', '.join(bad) or '(none)'}; known: {', '.join(KINDS)}")
+    return kinds
+
 GIST_SIZE = 256
 GIST_SCALES = 4
 GIST_ORIENTATIONS = 8

@@ -21,7 +21,20 @@ from dataclasses import dataclass
 import faiss
 import numpy as np
 
-from geoloc.descriptors import DEFAULT_KINDS, KINDS
+from geoloc.descriptors import DEFAULT_KINDS, KINDS, parse_kinds
+from index.config import setting, show_comma
+
+
+def parse_weights(value: str | tuple[float, ...] | None) -> tuple[float, ...] | None:
+    """``"2,1,1"`` -> ``(2.0, 1.0, 1.0)`` (``ValueError`` when not numbers)."""
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str):
+        return tuple(float(x) for x in value)
+    try:
+        return tuple(float(x) for x in value.split(","))
+    except ValueError:
+        raise ValueError(f"weights must be numbers, got {value!r}") from None
 
 
 @dataclass(frozen=True)
@@ -40,14 +53,23 @@ class IndexConfig:
     seed : randomness of the pair sample
     """
 
-    kinds: tuple[str, ...] = DEFAULT_KINDS
-    weights: tuple[float, ...] | None = None
-    shortlist: int = 1000
-    factory: str = "Flat"
-    nprobe: int = 32
-    gist_metric: str = "l2"
-    scale_pairs: int = 4000
-    seed: int = 0
+    kinds: tuple[str, ...] = setting(
+        DEFAULT_KINDS, "Descriptors searched (comma-separated; must have been described). Best on Im2GPS3k: "
+                       "gist_5x5,tiny,lab,texton,lines with --weights 2,1,1,1,1.",
+        parse=parse_kinds, show=show_comma, metavar="KIND,...")
+    weights: tuple[float, ...] | None = setting(None, "One weight per kind.", parse=parse_weights,
+                                                metavar="W,...", default_help="all count equally")
+    shortlist: int = setting(1000, "Candidates fetched from faiss and re-ranked exactly.", min=1)
+    factory: str = setting("Flat", "faiss index_factory string over the combined embedding.")
+    nprobe: int = setting(32, "Inverted lists visited (IVF factories only).", min=1)
+    gist_metric: str = setting("l2", "Distance between Gist descriptors (im2gps used L1).", choices=("l2", "l1"))
+    scale_pairs: int = setting(4000, "Random database pairs giving each descriptor's median distance.", min=1)
+    seed: int = setting(0, "Seed of the pair sample.")
+
+    def __post_init__(self):
+        parse_kinds(self.kinds)
+        if self.weights is not None and (len(self.weights) != len(self.kinds) or any(w < 0 for w in self.weights)):
+            raise ValueError(f"need {len(self.kinds)} non-negative weights (one per kind: {','.join(self.kinds)})")
 
 
 def metric_of(kind: str, cfg: IndexConfig) -> str:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoloc.geo import haversine_km, mean_shift_sphere
+from index.config import setting
 
 THRESHOLDS_KM: tuple[int, ...] = (1, 25, 200, 750, 2500)
 
@@ -39,11 +40,15 @@ class LocateConfig:
     # defaults: im2gps's k = 120 (for large databases) and uniform votes, which the Im2GPS3k
     # tuning split also chose (bench/geoloc_real.py), with its 200 km kernel and a 25 km
     # refinement
-    k: int | None = None
-    bandwidth_km: float = 200.0
-    weighting: str = "uniform"
-    tau: float = 0.15
-    refine_km: float | None = 25.0
+    k: int | None = setting(None, "Neighbours for the mean-shift mode.", flags=("--k",), min=1,
+                            default_help="min(120, sqrt(database size))")
+    bandwidth_km: float = setting(200.0, "Mean-shift kernel width on the sphere.", min=0.001)
+    weighting: str = setting("uniform", "Neighbour weights in the mean-shift (uniform = im2gps).",
+                             choices=("uniform", "distance"))
+    tau: float = setting(0.15, "Softness of the distance weighting.", min=0, min_open=True)
+    refine_km: float | None = setting(25.0, "Bandwidth of the second, narrow mean-shift of the mode's "
+                                            "members.", min=0, min_open=True,
+                                      none_flag=("--no-refine", "Keep the wide mode."))
 
 
 K_IM2GPS = 120

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image
+from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image, parse_kinds
 from geoloc.geo import haversine_km
 from geoloc.knn import DescriptorIndex, IndexConfig
 from geoloc.locate import (
@@ -30,6 +30,7 @@ from geoloc.locate import (
     neighbours_for,
 )
 from geoloc.schema import GEOLOC_MIGRATIONS
+from index.config import setting, show_comma
 from index.executor import Executor, TaskError
 from index.imageio import load_image
 from index.images import (
@@ -65,9 +66,14 @@ class DescribeConfig:
     retry_errors : describe again images whose earlier attempt failed
     """
 
-    kinds: tuple[str, ...] = DEFAULT_KINDS
-    chunk_images: int = 128
-    retry_errors: bool = False
+    kinds: tuple[str, ...] = setting(DEFAULT_KINDS, "Descriptors to compute: gist, gist_5x5, tiny, lab, "
+                                                    "texton, lines.", parse=parse_kinds, show=show_comma,
+                                     metavar="KIND,...")
+    chunk_images: int = setting(128, "Photos per committed chunk.", flags=("--chunk",), min=1)
+    retry_errors: bool = setting(False, "Try again photos that failed before.", flags=("--retry-errors",))
+
+    def __post_init__(self):
+        parse_kinds(self.kinds)
 
 
 def describe_file(item: tuple[int, str, tuple[str, ...]]) -> dict[str, np.ndarray]:
@@ -321,8 +327,8 @@ def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
 class GeolocConfig:
     """Search and estimation settings of ``placemine geolocate`` and ``geoloc-eval``."""
 
-    index: IndexConfig = IndexConfig()
-    locate: LocateConfig = LocateConfig()
+    index: IndexConfig = field(default_factory=IndexConfig)
+    locate: LocateConfig = field(default_factory=LocateConfig)
 
 
 def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.ndarray],

@@ -17,17 +17,49 @@ committed per chunk of images, resumable) and compute ``idf`` and ``bow_images``
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 
+from index.config import setting
 from index.features import iter_features, rootsift
 from index.store import Store, encode_array
 
 TF_MODES = ("sqrt", "raw", "log", "binary")
 BLOCK = 65536  # images per block: a uint16 local image index
+
+
+@dataclass(frozen=True)
+class BowConfig:
+    """Settings of the bag-of-words index (words, postings, idf, norms).
+
+    Parameters
+    ----------
+    tf_mode : {'sqrt', 'raw', 'log', 'binary'}
+        Burstiness damping of term frequencies (see :func:`tf_weight`). The stored norms are
+        computed with it, so queries of the collection use the same mode
+        (:func:`collection_tf_mode`).
+    max_df_fraction, min_df_images : float, int
+        Stop list (see :func:`stop_words`).
+    chunk_images : int
+        Images per committed chunk of word assignment.
+    """
+
+    tf_mode: str = setting("sqrt", "Burstiness damping of term frequencies.", choices=TF_MODES)
+    max_df_fraction: float = setting(0.05, "Stop list: words in more than this share of the photos ...",
+                                     min=0, max=1, min_open=True)
+    min_df_images: int = setting(1000, "... and in more than this many photos.", min=1)
+    chunk_images: int = setting(256, "Photos per committed chunk of word assignment.", min=1)
+
+    def __post_init__(self):
+        if self.tf_mode not in TF_MODES:
+            raise ValueError(f"unknown tf_mode {self.tf_mode!r}; choose one of {', '.join(TF_MODES)}")
+        if self.chunk_images < 1:
+            raise ValueError("chunk_images must be positive")
 
 
 def tf_weight(tf: np.ndarray, mode: str = "sqrt") -> np.ndarray:
@@ -450,13 +482,24 @@ def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
     return InvertedFile(len(idf), tf_mode).fit_blocks(blocks(), image_ids, idf)
 
 
-def run_bow(store: Store, vocab, tf_mode: str = "sqrt", max_df_fraction: float = 0.05,
-            min_df_images: int = 1000, chunk_images: int = 256, progress: bool = False) -> dict:
+def collection_tf_mode(store: Store) -> str:
+    """The ``tf_mode`` the stored norms were computed with (last ``retrieve`` run; ``'sqrt'``)."""
+    rows = store.con.execute("SELECT config_json FROM runs WHERE stage = 'retrieve' AND status = 'ok' "
+                             "ORDER BY run_id DESC LIMIT 1").fetchall()
+    if rows and rows[0][0]:
+        d = json.loads(rows[0][0])
+        mode = (d.get("bow") or {}).get("tf_mode", d.get("tf_mode"))  # flat in older databases
+        if mode in TF_MODES:
+            return mode
+    return "sqrt"
+
+
+def run_bow(store: Store, vocab, cfg: BowConfig = BowConfig(), progress: bool = False) -> dict:
     """Words, postings, idf and norms for the collection (the bag-of-words part of retrieve)."""
     t0 = time.perf_counter()
-    c = assign_words(store, vocab, chunk_images=chunk_images, progress=progress)
+    c = assign_words(store, vocab, chunk_images=cfg.chunk_images, progress=progress)
     t1 = time.perf_counter()
-    c.update(compute_idf(store, len(vocab.centroids_), tf_mode, max_df_fraction, min_df_images))
+    c.update(compute_idf(store, len(vocab.centroids_), cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images))
     c["idf_seconds"] = round(time.perf_counter() - t1, 3)
     c["seconds"] = round(time.perf_counter() - t0, 3)
     return c

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from index.config import setting
 from index.executor import Executor, TaskError
 from index.store import Store, StoreError, decode_array, encode_array
 
@@ -65,12 +66,15 @@ class ExtractConfig:
         Images per committed chunk (a crash loses at most one chunk of work).
     """
 
-    max_image_size: int = 1600
-    max_features: int = 8192
-    extractor: str = "opencv-sift"
-    contrast_threshold: float = 0.02
-    precise_upscale: bool = True
-    chunk_images: int = 64
+    max_image_size: int = setting(1600, "Downscale photos so the longer side is at most this many pixels.",
+                                  min=16)
+    max_features: int = setting(8192, "Keypoints kept per photo (strongest first).", min=1)
+    extractor: str = setting("opencv-sift", "SIFT implementation.", choices=EXTRACTORS)
+    contrast_threshold: float = setting(0.02, "OpenCV SIFT contrastThreshold (0.02 = COLMAP's peak "
+                                              "threshold).", min=0, min_open=True)
+    precise_upscale: bool = setting(True, "OpenCV's precise upscaling of the first octave (keypoints "
+                                          "where COLMAP's SIFT puts them).")
+    chunk_images: int = setting(64, "Photos per committed chunk.", flags=("--chunk",), min=1)
 
     def __post_init__(self):
         if self.extractor not in EXTRACTORS:

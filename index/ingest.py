@@ -24,6 +24,7 @@ from typing import Any
 import pyarrow as pa
 from PIL import Image, ImageFile
 
+from index.config import setting
 from index.executor import Executor, TaskError
 from index.imageio import MAX_PIXELS
 from index.store import Store
@@ -67,10 +68,12 @@ class IngestConfig:
         Follow symbolic links to folders while walking.
     """
 
-    chunk_files: int = 256
-    gps_csv: str | None = None
-    follow_links: bool = False
-    tags_csv: str | None = None
+    chunk_files: int = setting(256, "Files probed per committed chunk.", flags=("--chunk",), min=1)
+    gps_csv: str | None = setting(None, "CSV with path (or file), lat_deg, lon_deg: fills or overrides EXIF GPS.",
+                                  metavar="CSV")
+    follow_links: bool = setting(False, "Follow symbolic links to folders while walking.")
+    tags_csv: str | None = setting(None, "CSV with path (or file), tags (separated by spaces or commas): the "
+                                         "photos' tags.", metavar="CSV")
 
 
 # --- EXIF parsing (pure) -----------------------------------------------------------------------

@@ -26,7 +26,7 @@ exists), as the reference and for small collections.
 
 What the columns mean: for a retrieved pair (``source='retrieval'``) ``score`` is the
 retrieval score of the better direction (tf-idf cosine, plus the spatial inliers when the
-pair was spatially verified, so ``score >= min_inliers`` means verified) and ``rank`` the
+pair was spatially verified, so ``score >= min_spatial_inliers`` means verified) and ``rank`` the
 best rank of either image in the other's list. For an expansion pair (``source='expansion'``,
 in neither list) ``score`` is the number of spatially verified neighbours the two images
 share and ``rank`` is ``list_k + 1`` (beyond every list).
@@ -45,16 +45,107 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 
-from index.bow import read_inverted_file, run_bow
+from index.bow import BowConfig, read_inverted_file, run_bow
+from index.config import setting
 from index.retrieval import RetrieveConfig, Retriever, store_feature_source
 from index.store import Store, config_hash
 
 # settings that change only how the work is chunked or cached, not the lists
 _NOT_STATE = {"chunk_images", "cache_images"}
+
+
+@dataclass(frozen=True)
+class PairsConfig:
+    """Settings of the match graph (`placemine retrieve`): which pairs are worth matching.
+
+    Parameters
+    ----------
+    k : int
+        Size of the match graph: with ``selection='budget'`` (default) the budget, in pairs
+        per image on average (``floor(k * n_images)`` pairs in all); with ``'topk'`` each
+        image's top k neighbours, symmetrised.
+    mode : {'retrieval', 'exhaustive'}
+        ``exhaustive`` writes every pair (the reference, and fine for small collections).
+    selection : {'budget', 'topk'}
+        ``budget`` (default): retrieve each image's ``list_k`` best neighbours, then choose
+        ``floor(k * n_images)`` pairs for the whole collection (see :func:`select_pairs`):
+        every image's ``min_pairs_per_image`` best, then the spatially verified pairs, then
+        pairs sharing verified neighbours (2-hop expansion), then the rest by score.
+        ``topk``: the union of every image's top-k list (~12-16 pairs per image at k = 20,
+        as lists overlap).
+    max_pairs_per_image : float, optional
+        Budget of the match graph in pairs per image (on average). With
+        ``selection='budget'`` it replaces ``k`` as the budget; with ``selection='topk'`` the
+        merged top-k lists are cut to the best ``max_pairs_per_image * n_images`` pairs by
+        (rank, score).
+    list_k : int, optional
+        Neighbours retrieved per image for the budgeted selection (default ``2 * k``).
+    min_pairs_per_image : int
+        Each image keeps at least this many of its best pairs (no image is starved by the
+        global selection); at most ``k``.
+    expand : bool
+        Add 2-hop pairs: two images with a common spatially verified neighbour (A~B, B~C
+        verified -> A~C), ordered by how many such neighbours they share.
+    chunk_images : int
+        Queries per committed chunk of candidate pairs.
+    bow : BowConfig
+        The bag-of-words index the queries search.
+    retrieval : RetrieveConfig
+        How each image is queried (shortlist, spatial check); its ``k`` is not used, the
+        list length is :attr:`neighbours_per_query`.
+    """
+
+    k: int = setting(20, "Match-graph budget in pairs per photo (with --selection topk: each photo's "
+                         "top-k neighbours).", flags=("-k", "--k"), min=1)
+    mode: str = setting("retrieval", "exhaustive: every pair (small collections, reference).",
+                        choices=("retrieval", "exhaustive"))
+    selection: str = setting("budget", "budget: choose k x photos pairs from longer lists (verified first, "
+                                       "then 2-hop); topk: the union of every photo's top-k list.",
+                             choices=("budget", "topk"))
+    max_pairs_per_image: float | None = setting(
+        None, "Pair budget per photo on average; replaces k as the budget (with --selection topk it cuts "
+              "the merged lists).", min=0, min_open=True)
+    list_k: int | None = setting(None, "Neighbours retrieved per photo for the budgeted selection.", min=1,
+                                 default_help="2k")
+    min_pairs_per_image: int = setting(5, "Best pairs every photo keeps, whatever the global selection "
+                                          "(at most k).", min=0)
+    expand: bool = setting(True, "Add 2-hop pairs (A~B, B~C verified -> A~C).")
+    chunk_images: int = setting(256, "Queries per committed chunk.", flags=("--chunk",), min=1)
+    bow: BowConfig = setting(cli=False, default_factory=BowConfig)
+    retrieval: RetrieveConfig = setting(cli=False, default_factory=RetrieveConfig)
+
+    def __post_init__(self):
+        if self.max_pairs_per_image is not None and self.max_pairs_per_image <= 0:
+            raise ValueError("max_pairs_per_image must be positive")
+        if self.mode not in ("retrieval", "exhaustive"):
+            raise ValueError(f"unknown mode {self.mode!r}; choose 'retrieval' or 'exhaustive'")
+        if self.k < 1:
+            raise ValueError("k must be positive")
+        if self.selection not in ("budget", "topk"):
+            raise ValueError(f"unknown selection {self.selection!r}; choose 'budget' or 'topk'")
+        if self.list_k is not None and self.list_k < 1:
+            raise ValueError("list_k must be positive")
+        if self.min_pairs_per_image < 0:
+            raise ValueError("min_pairs_per_image must be >= 0")
+        if self.chunk_images < 1:
+            raise ValueError("chunk_images must be positive")
+
+    @property
+    def budget_pairs_per_image(self) -> float:
+        """Pairs per image the budgeted selection keeps on average."""
+        return float(self.max_pairs_per_image if self.max_pairs_per_image is not None else self.k)
+
+    @property
+    def neighbours_per_query(self) -> int:
+        """Length of each image's retrieved list."""
+        if self.selection == "topk":
+            return self.k
+        return self.list_k or 2 * self.k
 
 
 def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
@@ -151,7 +242,7 @@ def shared_neighbours(a: np.ndarray, b: np.ndarray, strong: np.ndarray, n_nodes:
 
 
 def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, n_images: int,
-                 pairs_per_image: float, min_pairs_per_image: int = 5, min_inliers: int = 12,
+                 pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
                  expand: bool = True, expansion_rank: int = 0) -> dict[str, np.ndarray]:
     """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
 
@@ -159,7 +250,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
 
     1. each image's ``min_pairs_per_image`` best pairs by (rank, score), so that no image
        is starved (an image keeps all of its pairs when it has fewer);
-    2. the rest in tiers, best first: pairs spatially verified (``score >= min_inliers``)
+    2. the rest in tiers, best first: pairs spatially verified (``score >= min_spatial_inliers``)
        by score; pairs whose images share spatially verified neighbours (2-hop, when
        ``expand``), by the number shared, then score -- including such pairs that no list
        holds (expansion pairs); the other pairs by score. Ties go to the smaller ids.
@@ -177,8 +268,8 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     pairs_per_image : float
     min_pairs_per_image : int
         Must not exceed ``pairs_per_image`` (the minimum then always fits the budget).
-    min_inliers : int
-        Spatial inliers of a verified pair (``RetrieveConfig.min_inliers``).
+    min_spatial_inliers : int
+        Spatial inliers of a verified pair (``RetrieveConfig.min_spatial_inliers``).
     expand : bool
     expansion_rank : int
         ``rank`` given to expansion pairs (``list_k + 1``: beyond every list).
@@ -199,7 +290,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     n_direct = len(a)
     ids, inv = np.unique(np.r_[a, b], return_inverse=True)
     da, db = inv[:n_direct], inv[n_direct:]
-    verified = score >= min_inliers
+    verified = score >= min_spatial_inliers
     shared = np.zeros(n_direct, np.int64)
     xa = xb = xs = np.zeros(0, np.int64)
     if expand and verified.any():
@@ -240,7 +331,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
             "tier": tier[keep][o]}
 
 
-def _final_graph(store: Store, cfg: RetrieveConfig, n_images: int) -> dict:
+def _final_graph(store: Store, cfg: PairsConfig, n_images: int) -> dict:
     """Turn the merged lists in ``candidate_pairs`` into the final graph (inside a transaction)."""
     p = read_candidate_pairs(store)
     n_listed = len(p["image_id_a"])
@@ -251,7 +342,7 @@ def _final_graph(store: Store, cfg: RetrieveConfig, n_images: int) -> dict:
     else:
         sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
                            cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
-                           cfg.min_inliers, cfg.expand, cfg.neighbours_per_query + 1)
+                           cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1)
     store.con.execute("DELETE FROM candidate_pairs").fetchall()
     store.insert_arrow("candidate_pairs", pa.table({
         "image_id_a": pa.array(sel["image_id_a"], pa.int32()), "image_id_b": pa.array(sel["image_id_b"], pa.int32()),
@@ -283,13 +374,17 @@ def _upsert_pairs(store: Store, a, b, score, rank, source: str) -> None:
         store.con.unregister(name)
 
 
-def pairs_state_hash(store: Store, cfg: RetrieveConfig) -> str:
+def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
     """A hash of what the candidate lists depend on: settings, vocabulary, inverted file.
 
     The inverted-file part is the images with a bag of words and their norms (which change
     with the idf whenever images are added).
     """
-    settings = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in _NOT_STATE}
+    def state(d: dict) -> dict:
+        return {k: state(v) if isinstance(v, dict) else v for k, v in d.items() if k not in _NOT_STATE}
+
+    settings = state(dataclasses.asdict(cfg))
+    settings["retrieval"].pop("k")  # a single query's result count; the lists have their own length
     vocab = store.con.execute("SELECT n_words, n_train, n_iter, seed, inertia, run_id, created_at "
                               "FROM vocabularies").fetchall()
     bow = store.con.execute("SELECT count(*), coalesce(sum(image_id), 0), coalesce(round(sum(norm), 3), 0) "
@@ -324,10 +419,10 @@ def _commit_queries(store: Store, a, b, score, rank, source: str, queries: list[
         return final() if final is not None else {}
 
 
-def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool,
+def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
                      max_chunks: int | None = None) -> dict:
-    ivf = read_inverted_file(store, cfg.tf_mode)
-    retr = Retriever(ivf, store_feature_source(store), cfg)
+    ivf = read_inverted_file(store, cfg.bow.tf_mode)
+    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval)
     state = pairs_state_hash(store, cfg)
     done = _resume_queries(store, state)
     ids = np.array([i for i in ivf.image_ids_ if int(i) not in done], np.int64)
@@ -352,7 +447,7 @@ def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool,
             t0 = time.perf_counter()
             hits = retr.query(kp, words, k=n_list, exclude_image_id=i)
             t_query += time.perf_counter() - t0
-            counts["verified_lists"] += int(any(h.n_inliers >= cfg.min_inliers for h in hits))
+            counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in hits))
             for r, h in enumerate(hits, start=1):
                 qa.append(i)
                 qb.append(h.image_id)
@@ -373,11 +468,11 @@ def _retrieval_pairs(store: Store, cfg: RetrieveConfig, progress: bool,
     return counts
 
 
-def _exhaustive_pairs(store: Store, cfg: RetrieveConfig, max_chunks: int | None = None) -> dict:
+def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = None) -> dict:
     ids = np.asarray(store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"], np.int64)
     have_ivf = store.count("bow_images") > 0
-    ivf = read_inverted_file(store, cfg.tf_mode) if have_ivf else None
-    retr = Retriever(ivf, store_feature_source(store), cfg) if have_ivf else None
+    ivf = read_inverted_file(store, cfg.bow.tf_mode) if have_ivf else None
+    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval) if have_ivf else None
     state = pairs_state_hash(store, cfg)
     done = _resume_queries(store, state)
     todo = np.array([i for i in ids if int(i) not in done], np.int64)
@@ -411,7 +506,7 @@ def _exhaustive_pairs(store: Store, cfg: RetrieveConfig, max_chunks: int | None 
     return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
 
-def run_retrieve(store: Store, cfg: RetrieveConfig = RetrieveConfig(), progress: bool = True,
+def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool = True,
                  max_chunks: int | None = None) -> dict:
     """Bag of words + inverted file + each image's neighbours -> ``candidate_pairs``.
 
@@ -440,8 +535,7 @@ def run_retrieve(store: Store, cfg: RetrieveConfig = RetrieveConfig(), progress:
         if has_vocabulary(store):
             vocab = read_vocabulary(store)
             counts.update({f"bow_{k}": v for k, v in run_bow(
-                store, vocab, cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images,
-                cfg.chunk_images, progress).items()})
+                store, vocab, cfg.bow, progress).items()})
         elif cfg.mode == "retrieval":
             raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
         if cfg.mode == "retrieval":

@@ -24,37 +24,35 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from index.bow import InvertedFile, bag_of_words, read_inverted_file
+from index.bow import InvertedFile, bag_of_words, collection_tf_mode, read_inverted_file
+from index.config import setting
 from index.features import ExtractConfig, collection_extract_config, extract_file, rootsift
 from index.store import Store, decode_array
 
 
 @dataclass(frozen=True)
 class RetrieveConfig:
-    """Settings of retrieval and of the candidate pairs built from it.
+    """Settings of one query: tf-idf shortlist, spatial re-ranking, query expansion.
+
+    The bag-of-words index has its own settings (:class:`index.bow.BowConfig`) and so has
+    the match graph built from every image's list (:class:`index.pairs.PairsConfig`).
 
     Parameters
     ----------
     k : int
-        Size of the match graph: with ``selection='budget'`` (default) the budget, in pairs
-        per image on average (``floor(k * n_images)`` pairs in all); with ``'topk'`` each
-        image's top k neighbours, symmetrised. Also the results of a single query.
-    mode : {'retrieval', 'exhaustive'}
-        ``exhaustive`` writes every pair (the reference, and fine for small collections).
+        Results of a single query (the match graph asks for its own list length).
     shortlist : int
         Images re-ranked by the spatial check (per query).
     spatial : bool
         Re-rank the shortlist geometrically.
-    min_inliers : int
-        Word-matched inliers for a shortlisted image to count as verified.
+    min_spatial_inliers : int
+        Word-matched inliers of the spatial check for a shortlisted image to count as
+        verified (12: fewer than the 15 of two-view verification, as the check is a cheap
+        similarity fit of word correspondences, not RANSAC on descriptor matches).
     query_expansion : bool
         Average query expansion with the verified results.
     qe_top : int
         Verified results averaged into the expanded query.
-    tf_mode : str
-        Burstiness damping of term frequencies (see :func:`index.bow.tf_weight`).
-    max_df_fraction, min_df_images : float, int
-        Stop list (see :func:`index.bow.stop_words`).
     max_word_occurrence : int
         Words occurring more often than this in either image make no correspondences in the
         spatial check (bursts of repeated texture match everything).
@@ -63,81 +61,32 @@ class RetrieveConfig:
         keypoint extent.
     max_hypotheses : int
         Similarity hypotheses tried per pair.
-    max_pairs_per_image : float, optional
-        Budget of the match graph in pairs per image (on average). With
-        ``selection='budget'`` it replaces ``k`` as the budget; with ``selection='topk'`` the
-        merged top-k lists are cut to the best ``max_pairs_per_image * n_images`` pairs by
-        (rank, score).
-    selection : {'budget', 'topk'}
-        ``budget`` (default): retrieve each image's ``list_k`` best neighbours, then choose
-        ``floor(k * n_images)`` pairs for the whole collection (see
-        :func:`index.pairs.select_pairs`): every image's ``min_pairs_per_image`` best, then the
-        spatially verified pairs, then pairs sharing verified neighbours (2-hop expansion), then
-        the rest by score. ``topk``: the union of every image's top-k list (~12-16 pairs per
-        image at k = 20, as lists overlap).
-    list_k : int, optional
-        Neighbours retrieved per image for the budgeted selection (default ``2 * k``).
-    min_pairs_per_image : int
-        Each image keeps at least this many of its best pairs (no image is starved by the
-        global selection); at most ``k``.
-    expand : bool
-        Add 2-hop pairs: two images with a common spatially verified neighbour (A~B, B~C
-        verified -> A~C), ordered by how many such neighbours they share.
-    chunk_images : int
-        Queries per committed chunk of candidate pairs, and images per chunk of word
-        assignment.
     cache_images : int
         Keypoints and words of this many images are kept in memory for the spatial check.
     seed : int
     """
 
-    k: int = 20
-    mode: str = "retrieval"
-    shortlist: int = 100
-    spatial: bool = True
-    min_inliers: int = 12
-    query_expansion: bool = False
-    qe_top: int = 5
-    tf_mode: str = "sqrt"
-    max_df_fraction: float = 0.05
-    min_df_images: int = 1000
-    max_word_occurrence: int = 4
-    tol_frac: float = 0.02
-    max_hypotheses: int = 64
-    chunk_images: int = 256
-    cache_images: int = 4096
-    seed: int = 0
-    max_pairs_per_image: float | None = None
-    selection: str = "budget"
-    list_k: int | None = None
-    min_pairs_per_image: int = 5
-    expand: bool = True
+    k: int = setting(20, "Results of a query.", flags=("-k", "--k"), min=1)
+    shortlist: int = setting(100, "Photos re-ranked by the spatial check per query.", min=1)
+    spatial: bool = setting(True, "Re-rank the shortlist by a spatial check of word correspondences.")
+    min_spatial_inliers: int = setting(12, "Word-matched inliers of the spatial check for a retrieved "
+                                           "photo to count as verified.", min=1)
+    query_expansion: bool = setting(False, "Average query expansion with the verified results.")
+    qe_top: int = setting(5, "Verified results averaged into the expanded query.", min=1)
+    max_word_occurrence: int = setting(4, "Words more frequent than this in a photo make no "
+                                          "correspondences in the spatial check.", min=1)
+    tol_frac: float = setting(0.02, "Spatial check tolerance, as a fraction of the photo's keypoint extent.",
+                              min=0, min_open=True)
+    max_hypotheses: int = setting(64, "Similarity hypotheses tried per pair in the spatial check.", min=1)
+    cache_images: int = setting(4096, "Photos whose keypoints and words stay in memory for the spatial "
+                                      "check.", min=1)
+    seed: int = setting(0, "Seed of the spatial check.")
 
     def __post_init__(self):
-        if self.max_pairs_per_image is not None and self.max_pairs_per_image <= 0:
-            raise ValueError("max_pairs_per_image must be positive")
-        if self.mode not in ("retrieval", "exhaustive"):
-            raise ValueError(f"unknown mode {self.mode!r}; choose 'retrieval' or 'exhaustive'")
         if self.k < 1:
             raise ValueError("k must be positive")
-        if self.selection not in ("budget", "topk"):
-            raise ValueError(f"unknown selection {self.selection!r}; choose 'budget' or 'topk'")
-        if self.list_k is not None and self.list_k < 1:
-            raise ValueError("list_k must be positive")
-        if self.min_pairs_per_image < 0:
-            raise ValueError("min_pairs_per_image must be >= 0")
-
-    @property
-    def budget_pairs_per_image(self) -> float:
-        """Pairs per image the budgeted selection keeps on average."""
-        return float(self.max_pairs_per_image if self.max_pairs_per_image is not None else self.k)
-
-    @property
-    def neighbours_per_query(self) -> int:
-        """Length of each image's retrieved list."""
-        if self.selection == "topk":
-            return self.k
-        return self.list_k or 2 * self.k
+        if self.shortlist < 1 or self.cache_images < 1:
+            raise ValueError("shortlist and cache_images must be positive")
 
 
 @dataclass
@@ -457,7 +406,7 @@ class Retriever:
                     gb, ext_b = self._check_cache(int(i), f[0], f[1])
                     inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
                                              cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b)
-        verified = inl >= cfg.min_inliers
+        verified = inl >= cfg.min_spatial_inliers
         if cfg.query_expansion and verified.any():
             top = np.argsort(-inl, kind="stable")[:cfg.qe_top]
             top = top[verified[top]]
@@ -483,17 +432,20 @@ class Retriever:
             ids = np.array(new_ids, np.int64)
             cos = np.array(new_cos, np.float32)
             inl = np.array(new_inl, np.int64)
-            verified = inl >= cfg.min_inliers
+            verified = inl >= cfg.min_spatial_inliers
         score = cos.astype(np.float64) + np.where(verified, inl, 0)
         order = np.lexsort((ids, -score))[:k]
         return [Hit(int(ids[j]), float(score[j]), float(cos[j]), int(inl[j])) for j in order]
 
 
 def open_retriever(store: Store, cfg: RetrieveConfig = RetrieveConfig()) -> Retriever:
-    """A :class:`Retriever` over the collection's stored inverted file."""
+    """A :class:`Retriever` over the collection's stored inverted file.
+
+    Term frequencies are weighted as the stored norms were (:func:`index.bow.collection_tf_mode`).
+    """
     if store.count("bow_images") == 0:
         raise LookupError("no inverted file in the database (run `placemine retrieve` first)")
-    return Retriever(read_inverted_file(store, cfg.tf_mode), store_feature_source(store), cfg)
+    return Retriever(read_inverted_file(store, collection_tf_mode(store)), store_feature_source(store), cfg)
 
 
 def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from index.config import setting
 from index.features import iter_features, rootsift
 from index.store import Store
 
@@ -330,14 +331,20 @@ class VocabConfig:
         The approximate index of AKM's iterations.
     """
 
-    n_words: int | None = None
-    max_train: int = 1_000_000
-    points_per_word: int = 256
-    n_iter: int = 20
-    seed: int = 0
-    index_kind: str = "auto"
-    method: str = "auto"
-    akm_index: str = "ivf"
+    n_words: int | None = setting(None, "Vocabulary size.", flags=("--words",), min=2, max=2**20,
+                                  default_help="from the collection size, 2^12..2^20")
+    max_train: int = setting(1_000_000, "Descriptors sampled for k-means.", min=100)
+    points_per_word: int = setting(256, "k-means trains on at most this many sampled descriptors per word.",
+                                   min=1)
+    n_iter: int = setting(20, "k-means iterations.", flags=("--iterations",), min=1)
+    seed: int = setting(0, "Sampling and k-means seed.")
+    index_kind: str = setting("auto", "faiss index used to assign words.", flags=("--index",),
+                              choices=("auto", "flat", "hnsw"))
+    method: str = setting("auto", "k-means: exact (flat), approximate with an IVF/HNSW assignment index "
+                                  "(akm, Philbin et al. 2007) or two-level; auto = akm from 2,048 words.",
+                          choices=("auto", "flat", "akm", "two-level"))
+    akm_index: str = setting("ivf", "Assignment index of the approximate k-means iterations.",
+                             choices=("ivf", "hnsw"))
 
     def __post_init__(self):
         if self.n_words is not None and not (2 <= self.n_words <= MAX_WORDS):

@@ -11,10 +11,10 @@ import sys
 
 import click
 
-from placemine.commands import COMMAND_MODULES, load_commands
+from placemine.commands import COMMAND_MODULES, LazyGroup
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110, "terminal_width": 110})
+@click.group(cls=LazyGroup, modules=COMMAND_MODULES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110, "terminal_width": 110})
 @click.version_option(package_name="placemine")
 def cli() -> None:
     """placemine: mine photo collections of places into one DuckDB file.
@@ -23,8 +23,6 @@ def cli() -> None:
     Every command takes --db PATH (default ./placemine.duckdb).
     """
 
-
-load_commands(cli, COMMAND_MODULES)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -65,8 +65,11 @@ def _stage_ingest(store: Store, ctx: dict) -> dict:
 def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
                  tags_csv: str | None = None, until: str | None = None, skip: set[str] | None = None,
                  workers: int | None = None, dask_address: str | None = None,
-                 progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
+                 progress: bool = False, log: Callable[[str], None] | None = None,
+                 configs: dict[str, Any] | None = None) -> dict:
     """Run the stages in order on ``photos`` (None: reuse what is ingested).
+
+    ``configs`` maps a stage name to its config (its package's defaults otherwise).
 
     Returns
     -------
@@ -74,7 +77,7 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
         stage name -> that stage's summary (counts, seconds).
     """
     ctx = dict(photos=photos, gps_csv=gps_csv, tags_csv=tags_csv, workers=workers, dask_address=dask_address,
-               progress=progress)
+               progress=progress, configs=dict(configs or {}))
     skip = skip or set()
     report: dict[str, Any] = {}
     for st in STAGES:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from index.config import setting
 from index.store import Store, StoreError
 
 
@@ -28,7 +29,7 @@ class QueryConfig:
         Photos retrieved by TF-IDF.
     verify_top : int
         Of those, how many are geometrically verified (ratio test + RANSAC).
-    min_inliers : int
+    min_place_inliers : int
         Verified matches for a photo to count as showing the same place. Photo Tourism's bar
         (20) rather than COLMAP's pair threshold (15): the answer lists the photos that show
         the place, and repeated facades of a neighbouring building give 15-16 inlier F fits.
@@ -36,10 +37,11 @@ class QueryConfig:
         Fall back on (and report) scene-descriptor kNN geolocation.
     """
 
-    k: int = 20
-    verify_top: int = 10
-    min_inliers: int = 20
-    geolocate: bool = True
+    k: int = setting(20, "Photos retrieved by TF-IDF.", flags=("-k", "--top-k"), min=1, max=1000)
+    verify_top: int = setting(10, "Retrieved photos checked geometrically.", flags=("--verify",), min=0, max=1000)
+    min_place_inliers: int = setting(20, "RANSAC inliers for a photo to count as showing the query's place.",
+                                     flags=("--min-place-inliers", "--min-inliers"), min=5, max=10000)
+    geolocate: bool = setting(True, "Scene-descriptor kNN geolocation.")
 
 
 def _probe(path: Path) -> dict:
@@ -109,7 +111,7 @@ def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = Query
     sizes = {int(i): (int(w), int(h), float(f)) for i, w, h, f in zip(
         im["image_id"], im["width"], im["height"], im["focal_px"], strict=True)}
     qcam = CameraSpec(meta["width"], meta["height"], meta["focal_px"])
-    mcfg = MatchConfig(min_inliers=cfg.min_inliers)
+    mcfg = MatchConfig(min_two_view_inliers=cfg.min_place_inliers)
     inliers: dict[int, int] = {}
     for iid in top:
         kb, db = feats.get(iid, (None, None))
@@ -122,7 +124,7 @@ def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = Query
         inliers[iid] = int(m["n_inliers"]) if m["verified"] else 0
     similar = [{"image_id": int(h.image_id), "path": paths.get(int(h.image_id)),
                 "score": round(float(h.score), 4), "n_inliers": inliers.get(int(h.image_id)),
-                "verified": inliers.get(int(h.image_id), 0) >= cfg.min_inliers} for h in hits]
+                "verified": inliers.get(int(h.image_id), 0) >= cfg.min_place_inliers} for h in hits]
     # Verified photos first (by inliers), then the rest in retrieval order.
     similar.sort(key=lambda s: (not s["verified"], -(s["n_inliers"] or 0)))
     verified = [s for s in similar if s["verified"]]

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from index.config import setting
 from index.executor import Executor, TaskError, chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
@@ -62,7 +63,7 @@ class MatchConfig:
     ivf_nprobe : int
         Lists visited per query (images with at most ``2 * ivf_nprobe`` lists are searched
         exactly).
-    min_inliers : int
+    min_two_view_inliers : int
         A pair is verified when its model has at least this many RANSAC inliers (Photo
         Tourism and COLMAP use 15-16).
     max_nfa : float, optional
@@ -81,18 +82,18 @@ class MatchConfig:
         RANSAC iteration cap.
     adaptive_trials : bool
         Also cap a pair's RANSAC trials at what COLMAP's own stopping rule would run once a
-        model with ``min_inliers`` inliers is found (see :func:`ransac_trial_cap`): a pair of
+        model with ``min_two_view_inliers`` inliers is found (see :func:`ransac_trial_cap`): a pair of
         few putative matches stops as soon as it can no longer verify.
     screen : bool
         Before COLMAP's two-view estimator, run only its F and H RANSACs
         (:func:`sfm.colmap.screen_two_view`, ~10x cheaper) and reject the pair when neither
-        reaches ``min_inliers`` inliers -- COLMAP's own rejection rule for an uncalibrated
+        reaches ``min_two_view_inliers`` inliers -- COLMAP's own rejection rule for an uncalibrated
         pair. Most candidate pairs fail verification (79 % at 226 real photos) and each
         failure used to cost the full estimator (E, F and H to ``max_trials``).
     screen_margin_calibrated : int
         When both photos have a focal prior COLMAP also fits E (5-point samples find a
         low-inlier-ratio model sooner than F's 7-point ones), so such a pair is screened out
-        only below ``min_inliers - screen_margin_calibrated`` F/H inliers.
+        only below ``min_two_view_inliers - screen_margin_calibrated`` F/H inliers.
     chunk_pairs : int
         Pairs per committed chunk.
     group_pairs : int
@@ -102,22 +103,30 @@ class MatchConfig:
         RANSAC and k-means seed (same config + same data = same matches).
     """
 
-    ratio: float = 0.8
-    mutual: bool = True
-    root_sift: bool = True
-    nn: str = "ivf"
-    ivf_points_per_list: int = 64
-    ivf_nprobe: int = 8
-    min_inliers: int = 15
-    max_nfa: float | None = 1.0
-    max_error_px: float = 4.0
-    max_trials: int = 10000
-    adaptive_trials: bool = True
-    screen: bool = True
-    screen_margin_calibrated: int = 2
-    chunk_pairs: int = 256
-    group_pairs: int = 16
-    seed: int = 0
+    ratio: float = setting(0.8, "Lowe's ratio test (Photo Tourism used 0.6).", min=0, max=1, min_open=True)
+    mutual: bool = setting(True, "Keep a match only if each feature is the other's nearest neighbour.")
+    root_sift: bool = setting(True, "Compare RootSIFT (Hellinger) descriptors instead of raw SIFT.")
+    nn: str = setting("ivf", "Descriptor search: a faiss inverted file per photo (the mutual check stays "
+                             "exact) or brute force.", choices=NN_METHODS)
+    ivf_points_per_list: int = setting(64, "Descriptors per inverted list of --nn ivf.", min=1)
+    ivf_nprobe: int = setting(8, "Inverted lists visited per descriptor with --nn ivf.", min=1)
+    min_two_view_inliers: int = setting(15, "RANSAC inliers a verified pair needs.",
+                                        flags=("--min-two-view-inliers", "--min-inliers"), min=5)
+    max_nfa: float | None = setting(
+        1.0, "A verified pair's inliers must be this unlikely by chance too: a-contrario number of "
+             "false alarms below this.", min=0, min_open=True,
+        none_flag=("--no-nfa", "Verify on the inlier count alone (COLMAP's rule)."))
+    max_error_px: float = setting(4.0, "RANSAC threshold in pixels.", flags=("--max-error", "--max-error-px"),
+                                  min=0, min_open=True)
+    max_trials: int = setting(10000, "RANSAC iteration cap.", min=RANSAC_MIN_TRIALS)
+    adaptive_trials: bool = setting(True, "Stop a pair's RANSAC once it can no longer verify (COLMAP's "
+                                          "stopping rule).")
+    screen: bool = setting(True, "Reject a pair early when neither F nor H reaches the inliers.")
+    screen_margin_calibrated: int = setting(2, "Screening margin of pairs with focal priors (in inliers).",
+                                            min=0)
+    chunk_pairs: int = setting(256, "Pairs per committed chunk.", flags=("--chunk",), min=1)
+    group_pairs: int = setting(16, "Pairs per worker task (they share one transfer of features).", min=1)
+    seed: int = setting(0, "RANSAC seed.")
 
     def __post_init__(self):
         if not 0 < self.ratio <= 1:
@@ -126,8 +135,8 @@ class MatchConfig:
             raise ValueError(f"unknown nn method {self.nn!r}; choose one of {', '.join(NN_METHODS)}")
         if self.ivf_points_per_list < 1 or self.ivf_nprobe < 1:
             raise ValueError("ivf_points_per_list and ivf_nprobe must be positive")
-        if self.min_inliers < 5:
-            raise ValueError("min_inliers must be at least 5 (the 5-point solver's sample)")
+        if self.min_two_view_inliers < 5:
+            raise ValueError("min_two_view_inliers must be at least 5 (the 5-point solver's sample)")
         if self.max_nfa is not None and not self.max_nfa > 0:
             raise ValueError("max_nfa must be positive (or None)")
         if self.max_trials < RANSAC_MIN_TRIALS:
@@ -370,14 +379,14 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
     out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
            "config": "UNDEFINED", "inliers": np.zeros((0, 2), np.uint32), "geometry": None,
            "cam_b_from_a": None, "tri_angle_deg": None}
-    if len(putative) < cfg.min_inliers:
+    if len(putative) < cfg.min_two_view_inliers:
         return out
-    trials = (ransac_trial_cap(len(putative), cfg.min_inliers, cfg.max_trials) if cfg.adaptive_trials
+    trials = (ransac_trial_cap(len(putative), cfg.min_two_view_inliers, cfg.max_trials) if cfg.adaptive_trials
               else cfg.max_trials)
     if cfg.screen:
         calibrated = all(c.focal_px is not None and np.isfinite(c.focal_px) and c.focal_px > 0
                          for c in (cam_a, cam_b))
-        need = cfg.min_inliers - (cfg.screen_margin_calibrated if calibrated else 0)
+        need = cfg.min_two_view_inliers - (cfg.screen_margin_calibrated if calibrated else 0)
         best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
                                       confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
                                       enough=need)
@@ -385,11 +394,11 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
             out["config"] = "DEGENERATE"  # COLMAP's name for "no model with enough inliers"
             return out
     tv = colmap.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
-                                min_inliers=cfg.min_inliers, max_error_px=cfg.max_error_px,
+                                min_inliers=cfg.min_two_view_inliers, max_error_px=cfg.max_error_px,
                                 confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed)
     out.update(tv)
     out["n_inliers"] = len(tv["inliers"])
-    out["verified"] = (tv["model"] != "none" and out["n_inliers"] >= cfg.min_inliers
+    out["verified"] = (tv["model"] != "none" and out["n_inliers"] >= cfg.min_two_view_inliers
                        and significant(out["n_putative"], out["n_inliers"], cam_a, cam_b, cfg))
     if not out["verified"]:
         out["inliers"] = np.zeros((0, 2), np.uint32)

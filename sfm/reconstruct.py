@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from index.config import setting
 from index.executor import Executor, TaskError
 from index.store import Store, encode_array
 from sfm import colmap, schema
@@ -82,17 +83,27 @@ class ReconstructConfig:
         Geo-registration settings.
     """
 
-    min_component_images: int = 3
-    min_edge_inliers: int = 15
-    mapper: str = "incremental"
-    init_min_num_inliers: int = 50
-    abs_pose_min_num_inliers: int = 20
-    relax_init: bool = True
-    split_components: bool = True
-    color_max_size: int = 1024
-    camera_sharing: str = "auto"
-    seed: int = 0
-    geo: GeoConfig = GeoConfig()
+    min_component_images: int = setting(3, "Smallest component reconstructed as a place.",
+                                        flags=("--min-images", "--min-component-images"), min=2)
+    min_edge_inliers: int = setting(15, "Track-consistent inliers an image-graph edge needs.",
+                                    flags=("--min-edge-inliers", "--min-inliers"), min=5)
+    mapper: str = setting("incremental", "pycolmap incremental (COLMAP) or global (GLOMAP) mapping.",
+                          choices=("incremental", "global"))
+    init_min_num_inliers: int = setting(50, "Inliers the mapper's initial pair needs (COLMAP: 100).", min=5)
+    abs_pose_min_num_inliers: int = setting(20, "2D-3D inliers to register a further photo (COLMAP: 30).",
+                                            min=4)
+    relax_init: bool = setting(True, "Map a component again with relaxed checks (forward motion allowed; "
+                                     "8 degree initial and 0.75 degree point triangulation angles) when "
+                                     "photos are left out or split over several models.")
+    split_components: bool = setting(True, "Map each connected component as the parts that no photo can "
+                                           "be registered across, instead of whole.",
+                                     flags=("--split/--no-split",))
+    color_max_size: int = setting(1024, "Longer side photos are decoded at to colour the points.", min=16)
+    camera_sharing: str = setting("auto", "Share intrinsics between photos with identical EXIF camera and "
+                                          "focal (auto), never (per-image), or between all photos of one "
+                                          "size (single).", choices=("auto", "per-image", "single"))
+    seed: int = setting(0, "Mapper seed.")
+    geo: GeoConfig = setting(cli=False, default_factory=GeoConfig)
 
     def __post_init__(self):
         if self.mapper not in ("incremental", "global"):

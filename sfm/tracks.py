@@ -17,6 +17,7 @@ import pyarrow as pa
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from index.config import setting
 from index.store import Store
 from sfm import schema
 
@@ -33,7 +34,7 @@ class TrackConfig:
         Tracks seen in fewer images are dropped (2 keeps every match).
     """
 
-    min_length: int = 2
+    min_length: int = setting(2, "Drop tracks seen in fewer photos.", min=2)
 
 
 def make_tracks(image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, feat_b: np.ndarray,

@@ -7,6 +7,9 @@ import os
 
 import click
 
+from geoloc.knn import IndexConfig
+from geoloc.locate import LocateConfig
+from geoloc.stages import DescribeConfig
 from placemine.commands.common import (
     dask_option,
     db_option,
@@ -16,6 +19,7 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
+from placemine.commands.options import config_options, make_config
 
 
 def _extra_positions(store):
@@ -28,69 +32,36 @@ def _extra_positions(store):
     return read_camera_geopositions(store)
 
 
-def _kinds(value: str) -> tuple[str, ...]:
-    from geoloc.descriptors import KINDS
-
-    kinds = tuple(k.strip() for k in value.split(",") if k.strip())
-    bad = [k for k in kinds if k not in KINDS]
-    if bad or not kinds:
-        raise click.BadParameter(f"unknown kind(s) {', '.join(bad) or '(none)'}; known: {', '.join(KINDS)}")
-    return kinds
-
-
-def _weights(value: str | None, kinds: tuple[str, ...]) -> tuple[float, ...] | None:
-    if not value:
-        return None
-    try:
-        w = tuple(float(x) for x in value.split(","))
-    except ValueError:
-        raise click.BadParameter(f"weights must be numbers, got {value!r}") from None
-    if len(w) != len(kinds) or any(x < 0 for x in w):
-        raise click.BadParameter(f"need {len(kinds)} non-negative weights (one per kind: {','.join(kinds)})")
-    return w
+_INDEX_OPTIONS = ("kinds", "weights")
+_LOCATE_OPTIONS = ("k", "bandwidth_km", "weighting")
 
 
 def _geoloc_options(f):
-    f = click.option("--kinds", default="gist,tiny,lab", show_default=True,
-                     help="Descriptors searched (comma-separated; must have been described). Best on "
-                          "Im2GPS3k: gist_5x5,tiny,lab,texton,lines with --weights 2,1,1,1,1.")(f)
-    f = click.option("--weights", default=None, help="One weight per kind (default: all count equally).")(f)
-    f = click.option("--k", "k", type=click.IntRange(1), default=None,
-                     help="Neighbours for the mean-shift mode [default: min(120, sqrt(database size))].")(f)
-    f = click.option("--bandwidth-km", type=click.FloatRange(min=0.001), default=200.0, show_default=True,
-                     help="Mean-shift kernel width on the sphere.")(f)
-    f = click.option("--weighting", type=click.Choice(["uniform", "distance"]), default="uniform",
-                     show_default=True, help="Neighbour weights in the mean-shift (uniform = im2gps).")(f)
-    return f
+    f = config_options(LocateConfig, only=_LOCATE_OPTIONS)(f)
+    return config_options(IndexConfig, only=_INDEX_OPTIONS)(f)
 
 
-def _geoloc_config(kinds, weights, k, bandwidth_km, weighting):
-    from geoloc.knn import IndexConfig
-    from geoloc.locate import LocateConfig
+def _geoloc_config(opts: dict):
     from geoloc.stages import GeolocConfig
 
-    kinds_t = _kinds(kinds)
-    return GeolocConfig(index=IndexConfig(kinds=kinds_t, weights=_weights(weights, kinds_t)),
-                        locate=LocateConfig(k=k, bandwidth_km=bandwidth_km, weighting=weighting))
+    return GeolocConfig(index=make_config(IndexConfig, opts), locate=make_config(LocateConfig, opts))
 
 
 def register(cli: click.Group) -> None:
     @cli.command("describe")
     @db_option
-    @click.option("--kinds", default="gist,tiny,lab", show_default=True,
-                  help="Descriptors to compute: gist, gist_5x5, tiny, lab, texton, lines.")
-    @click.option("--retry-errors", is_flag=True, help="Try again photos that failed before.")
+    @config_options(DescribeConfig)
     @workers_option
     @dask_option
     @json_option
-    def describe_cmd(db_path, kinds, retry_errors, workers, dask_address, as_json):
+    def describe_cmd(db_path, workers, dask_address, as_json, **opts):
         """Compute scene descriptors (Gist, tiny image, Lab histogram, ...) of every photo.
 
         Resumable: photos already described are skipped.
         """
-        from geoloc.stages import DescribeConfig, run_describe
+        from geoloc.stages import run_describe
 
-        cfg = DescribeConfig(kinds=_kinds(kinds), retry_errors=retry_errors)
+        cfg = make_config(DescribeConfig, opts)
         with open_db(db_path, must_exist=True) as store:
             bar = None
             if is_tty() and not as_json:
@@ -121,15 +92,14 @@ def register(cli: click.Group) -> None:
     @click.option("--include-self", is_flag=True,
                   help="Keep database photos identical to PHOTO (default: leave them out).")
     @json_option
-    def geolocate_cmd(photo, db_path, kinds, weights, k, bandwidth_km, weighting, map_png, geojson,
-                      include_self, as_json):
+    def geolocate_cmd(photo, db_path, map_png, geojson, include_self, as_json, **opts):
         """Estimate where PHOTO was taken from its nearest scenes in the database (im2gps)."""
         from geoloc.stages import geolocate_photo
         from index.store import StoreError
 
         if not os.path.isfile(photo):
             raise click.ClickException(f"no such photo: {photo}")
-        cfg = _geoloc_config(kinds, weights, k, bandwidth_km, weighting)
+        cfg = _geoloc_config(opts)
         store = open_db(db_path, read_only=True)
         try:
             res = geolocate_photo(store, photo, cfg, extra_positions=_extra_positions(store),
@@ -165,8 +135,7 @@ def register(cli: click.Group) -> None:
                   help="Text file with one images.path per line to hold out instead.")
     @_geoloc_options
     @json_option
-    def geoloc_eval_cmd(db_path, holdout_fraction, seed, queries_file, kinds, weights, k, bandwidth_km,
-                        weighting, as_json):
+    def geoloc_eval_cmd(db_path, holdout_fraction, seed, queries_file, as_json, **opts):
         """Hold out geotagged photos and score 1-NN, kNN mean-shift and chance at 1/25/200/750/2500 km."""
         from geoloc.stages import EvalConfig, run_geoloc_eval
         from index.store import StoreError
@@ -183,7 +152,7 @@ def register(cli: click.Group) -> None:
         elif not 0 < holdout_fraction < 1:
             raise click.BadParameter("must be between 0 and 1 (exclusive)", param_hint="--holdout-fraction")
         cfg = EvalConfig(holdout_fraction=holdout_fraction, seed=seed,
-                         geoloc=_geoloc_config(kinds, weights, k, bandwidth_km, weighting))
+                         geoloc=_geoloc_config(opts))
         store = open_db(db_path, must_exist=True)
         try:
             res = run_geoloc_eval(store, cfg, query_paths, extra_positions=_extra_positions(store))

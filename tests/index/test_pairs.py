@@ -131,7 +131,7 @@ def test_select_pairs_respects_budget_and_minimum():
     # fewer candidates than the budget: all direct pairs kept
     sel = select_pairs(a, b, s, r, n_img, 1000.0, expand=False)
     assert len(sel["image_id_a"]) == len(a)
-    # spatially verified pairs (score >= min_inliers) come before unverified ones
+    # spatially verified pairs (score >= min_spatial_inliers) come before unverified ones
     sel = select_pairs(a, b, s, r, n_img, 3.0, min_pairs_per_image=0, expand=False)
     kept_min = s[np.isin(a * 1000 + b, sel["image_id_a"] * 1000 + sel["image_id_b"])].min()
     assert kept_min >= 12 or (s >= 12).sum() < 3 * n_img

@@ -9,7 +9,7 @@ import pytest
 
 from index.features import ExtractConfig, run_extract
 from index.ingest import run_ingest
-from index.pairs import run_retrieve
+from index.pairs import PairsConfig, run_retrieve
 from index.retrieval import (
     Hit,
     RetrieveConfig,
@@ -90,7 +90,7 @@ def collection(synth_small, tmp_path_factory):
     run_ingest(store, root)
     run_extract(store, ExtractConfig(max_image_size=480, max_features=1500), workers=1, progress=False)
     run_vocab(store, VocabConfig(n_words=256))
-    run_retrieve(store, RetrieveConfig(k=5, shortlist=30), progress=False)
+    run_retrieve(store, PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30)), progress=False)
     im = store.query_df("SELECT image_id, path FROM images")
     labels = {int(i): p.split("/")[0] for i, p in zip(im["image_id"], im["path"], strict=True)}
     yield store, labels, held
@@ -141,7 +141,7 @@ def test_retrieve_resumes_without_duplicates(collection):
 
     store, labels, _ = collection
     n = len(labels)
-    cfg = RetrieveConfig(k=4, shortlist=30, chunk_images=4)
+    cfg = PairsConfig(k=4, chunk_images=4, retrieval=RetrieveConfig(shortlist=30))
     first = run_retrieve(store, cfg, progress=False, max_chunks=1)  # "interrupted" after a chunk
     assert first["queries"] == 4 and store.count("candidate_queries") == 4
     second = run_retrieve(store, cfg, progress=False)
@@ -149,7 +149,7 @@ def test_retrieve_resumes_without_duplicates(collection):
     resumed = read_candidate_pairs(store)
     assert run_retrieve(store, cfg, progress=False)["queries"] == 0  # all done: nothing redone
     store.con.execute("DELETE FROM candidate_queries").fetchall()  # forces a fresh full run
-    full = run_retrieve(store, RetrieveConfig(k=4, shortlist=30), progress=False)
+    full = run_retrieve(store, PairsConfig(k=4, retrieval=RetrieveConfig(shortlist=30)), progress=False)
     assert full["queries"] == n and full["queries_skipped"] == 0
     again = read_candidate_pairs(store)
     for key in ("image_id_a", "image_id_b", "rank"):
@@ -159,11 +159,11 @@ def test_retrieve_resumes_without_duplicates(collection):
     # the budgeted default: exactly the budget, the same graph whether resumed or not
     assert len(again["image_id_a"]) == 4 * n
     # other settings (top-k lists cut to one pair per image): old lists dropped, best ranks kept
-    topk = RetrieveConfig(k=4, shortlist=30, selection="topk")
+    topk = PairsConfig(k=4, selection="topk", retrieval=RetrieveConfig(shortlist=30))
     run_retrieve(store, topk, progress=False)
     lists = read_candidate_pairs(store)
-    c = run_retrieve(store, RetrieveConfig(k=4, shortlist=30, selection="topk", max_pairs_per_image=1.0),
-                     progress=False)
+    c = run_retrieve(store, PairsConfig(k=4, selection="topk", max_pairs_per_image=1.0,
+                                         retrieval=RetrieveConfig(shortlist=30)), progress=False)
     kept = read_candidate_pairs(store)
     assert c["queries"] == n and len(kept["image_id_a"]) == n < len(lists["image_id_a"])
     full_pairs = set(zip(lists["image_id_a"].tolist(), lists["image_id_b"].tolist(), strict=True))

@@ -18,6 +18,8 @@ def test_help_lists_every_command():
     assert r.returncode == 0
     for name in ("ingest", "index", "stats", "synth"):
         assert name in r.stdout
+    cli.load_all()
+    assert len(cli.commands) >= 15
     for name in cli.commands:
         assert name in r.stdout
         sub = run(name, "--help")

@@ -1,0 +1,160 @@
+"""Click options generated from the config dataclasses (one source for every setting).
+
+A stage command declares ``@config_options(ExtractConfig)`` and builds its config with
+``make_config(ExtractConfig, kwargs)``; the option names, types, ranges, choices, defaults and
+help come from the fields (see :func:`index.config.setting`). ``placemine index`` forwards a
+chosen few with ``only=...`` and a ``prefix`` that keeps two stages' ``seed`` apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import click
+
+from index.config import setting_meta
+
+
+def _fields(cls, only: Iterable[str] | None, exclude: Iterable[str]) -> list[dataclasses.Field]:
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    exclude = set(exclude)
+    if only is not None:
+        only = list(only)
+        unknown = [n for n in only if n not in fields]
+        if unknown:
+            raise AttributeError(f"{cls.__name__} has no field(s) {unknown}")
+        names = only
+    else:
+        names = list(fields)
+    out = []
+    for n in names:
+        meta = setting_meta(fields[n])
+        if n in exclude or meta is None or not meta["cli"]:
+            continue
+        out.append(fields[n])
+    return out
+
+
+def _base_type(hint: Any) -> tuple[Any, bool]:
+    """``int | None`` -> ``(int, True)``."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return (args[0] if len(args) == 1 else str), True
+    return hint, False
+
+
+def _click_type(base: Any, meta: dict) -> Any:
+    if meta["choices"]:
+        return click.Choice(list(meta["choices"]))
+    bounds = {k: meta[k] for k in ("min", "max") if meta[k] is not None}
+    if base is int:
+        return click.IntRange(**bounds, min_open=meta["min_open"]) if bounds else int
+    if base is float:
+        return click.FloatRange(**bounds, min_open=meta["min_open"]) if bounds else float
+    return str
+
+
+def param_name(prefix: str, name: str) -> str:
+    return f"{prefix}{name}"
+
+
+def _option(f: dataclasses.Field, hint: Any, prefix: str) -> Callable:
+    meta = setting_meta(f)
+    base, optional = _base_type(hint)
+    dash = f.name.replace("_", "-")
+    name = param_name(prefix, f.name)
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    help_ = meta["help"]
+    if base is bool and not meta["parse"]:
+        flags = meta["flags"] or (f"--{dash}/--no-{dash}",)
+        return click.option(*flags, name, default=bool(default), show_default=True, help=help_)
+    flags = meta["flags"] or (f"--{dash}",)
+    kw: dict[str, Any] = {"metavar": meta["metavar"]} if meta["metavar"] else {}
+    if meta["parse"]:
+        parse = meta["parse"]
+
+        def _cb(ctx, param, value, parse=parse):
+            if value is None:
+                return None
+            try:
+                return parse(value)
+            except ValueError as e:
+                raise click.BadParameter(str(e)) from None
+
+        show = meta["show"] or str
+        kw.update(type=str, callback=_cb, default=None if default is None else show(default))
+    else:
+        kw.update(type=_click_type(base, meta), default=default)
+    if default is None:
+        if meta["default_help"]:
+            help_ = f"{help_}  [default: {meta['default_help']}]"
+    else:
+        kw["show_default"] = True
+    opt = click.option(*flags, name, help=help_, **kw)
+    if meta["none_flag"] is None:
+        return opt
+    none_opt = click.option(meta["none_flag"][0], f"{name}__none", is_flag=True, help=meta["none_flag"][1])
+
+    def both(fn):
+        return opt(none_opt(fn))
+
+    return both
+
+
+def config_options(cls, only: Iterable[str] | None = None, exclude: Iterable[str] = (),
+                   prefix: str = "") -> Callable:
+    """A decorator adding one click option per :func:`~index.config.setting` field of ``cls``.
+
+    Parameters
+    ----------
+    cls : dataclass type
+    only : iterable of str, optional
+        These fields, in this order (default: every setting field, in field order).
+    exclude : iterable of str
+        Fields left out (a command that sets them itself).
+    prefix : str
+        Prepended to the parameter names the command function receives.
+    """
+    fields = _fields(cls, only, exclude)
+    hints = typing.get_type_hints(cls)
+
+    def deco(fn):
+        for f in reversed(fields):
+            fn = _option(f, hints[f.name], prefix)(fn)
+        return fn
+
+    return deco
+
+
+def make_config(cls, kwargs: dict, prefix: str = "", **overrides: Any) -> Any:
+    """Build ``cls`` from the options :func:`config_options` added (popped from ``kwargs``).
+
+    ``overrides`` win over the options (a command's own flags); a ``ValueError`` of the
+    config's checks becomes a usage error.
+    """
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        name = param_name(prefix, f.name)
+        if name in kwargs:
+            values[f.name] = kwargs.pop(name)
+        if kwargs.pop(f"{name}__none", False):
+            values[f.name] = None
+    values.update(overrides)
+    try:
+        return cls(**values)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from None
+
+
+def option_flag(cls, name: str) -> str:
+    """The canonical long flag of a field's option (for messages)."""
+    f = {f.name: f for f in dataclasses.fields(cls)}[name]
+    meta = setting_meta(f) or {}
+    flags = meta.get("flags") or (f"--{name.replace('_', '-')}",)
+    longs = [x.split("/")[0] for x in flags if x.startswith("--")]
+    return longs[0] if longs else flags[0]
