@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +31,6 @@ from geoloc.locate import (
 )
 from geoloc.schema import GEOLOC_MIGRATIONS
 from index.config import setting, show_comma
-from index.executor import Executor, TaskError
 from index.imageio import load_image
 from index.images import (
     image_ids_by_path,
@@ -40,6 +39,7 @@ from index.images import (
     read_image_paths,
     read_images,
 )
+from index.stage import Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
 
 # Photos are decoded at most this large for description: every descriptor works at 256 px on
@@ -111,7 +111,7 @@ def _todo(store: Store, cfg: DescribeConfig, image_ids: Sequence[int] | None) ->
 
 def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: int | None = None,
                  dask_address: str | None = None, image_ids: Sequence[int] | None = None,
-                 progress: Callable[[int], None] | None = None) -> dict:
+                 progress: Progress = False) -> dict:
     """Compute the scene descriptors of every image that lacks them.
 
     Parameters
@@ -120,7 +120,8 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
     cfg : DescribeConfig
     workers, dask_address : passed to :class:`index.executor.Executor`
     image_ids : restrict to these images (default: all)
-    progress : called with the number of images finished since the last call
+    progress : a progress bar on stderr (True) or a callback given the images finished since
+        its last call (see :class:`index.stage.ProgressBar`)
 
     Returns
     -------
@@ -135,66 +136,40 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
     todo = _todo(store, cfg, image_ids)
     n_images = store.count("images") if image_ids is None else len(set(image_ids))
     samples: list[str] = []
-    buf_ok: list[tuple[int, dict]] = []
-    buf_err: list[tuple[int, str]] = []
     import time
-
-    import cv2
 
     with store.run("describe", cfg) as run:
         counts = run.counts  # stored by store.run when the block ends (ok) or raises (failed)
         counts.update({"described": 0, "vectors": 0, "errors": 0, "skipped": max(0, n_images - len(todo))})
 
-        def flush() -> None:
-            if not buf_ok and not buf_err:
-                return
+        def write(done: list, failed: list) -> dict:
             ids, kinds, dims, vecs = [], [], [], []
-            for iid, res in buf_ok:
+            for item, res in done:
                 for k, v in res.items():
-                    ids.append(iid)
+                    ids.append(item[0])
                     kinds.append(k)
                     dims.append(int(v.shape[0]))
                     vecs.append(encode_array(np.asarray(v, np.float32)[None, :], np.float32, (v.shape[0],)))
-            with store.transaction():
-                if ids:
-                    store.insert_arrow("scene_descriptors", {
-                        "image_id": np.asarray(ids, np.int32), "kind": kinds, "dims": np.asarray(dims, np.int32),
-                        "vector": vecs, "run_id": np.full(len(ids), run.run_id, np.int32)}, on_conflict="ignore")
-                if buf_err:
-                    store.insert_arrow("scene_descriptor_errors", {
-                        "image_id": np.asarray([e[0] for e in buf_err], np.int32),
-                        "reason": [e[1] for e in buf_err]}, on_conflict="replace")
-                if buf_ok and cfg.retry_errors:
-                    store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN "
-                                      "(SELECT unnest(?::INTEGER[]))", [[int(i) for i, _ in buf_ok]])
-            counts["vectors"] += len(ids)
-            buf_ok.clear()
-            buf_err.clear()
+            if ids:
+                store.insert_arrow("scene_descriptors", {
+                    "image_id": np.asarray(ids, np.int32), "kind": kinds, "dims": np.asarray(dims, np.int32),
+                    "vector": vecs, "run_id": np.full(len(ids), run.run_id, np.int32)}, on_conflict="ignore")
+            if failed:
+                store.insert_arrow("scene_descriptor_errors", {
+                    "image_id": np.asarray([item[0] for item, _ in failed], np.int32),
+                    "reason": [err.message for _, err in failed]}, on_conflict="replace")
+                samples.extend(f"{item[1]}: {err.message}" for item, err in failed[:5 - len(samples)])
+            if done and cfg.retry_errors:
+                store.con.execute("DELETE FROM scene_descriptor_errors WHERE image_id IN "
+                                  "(SELECT unnest(?::INTEGER[]))", [[int(item[0]) for item, _ in done]])
+            return {"described": len(done), "errors": len(failed), "vectors": len(ids)}
 
         t0 = time.perf_counter()
-        # A child forked from a parent whose OpenCV thread pool has run deadlocks in the
-        # executor's cv2.setNumThreads(1) (OpenCV 5.1, see placemine.synth.generate._map_tasks); one
-        # OpenCV thread in the parent before forking avoids it, and is undone afterwards.
-        cv2_threads = cv2.getNumThreads()
-        if dask_address is None and (workers is None or workers > 1):
-            cv2.setNumThreads(1)
         try:
-            for item, res in Executor(workers, dask_address).map(describe_file, todo):
-                if isinstance(res, TaskError):
-                    counts["errors"] += 1
-                    buf_err.append((item[0], res.message))
-                    if len(samples) < 5:
-                        samples.append(f"{item[1]}: {res.message}")
-                else:
-                    counts["described"] += 1
-                    buf_ok.append((item[0], res))
-                if progress:
-                    progress(1)
-                if len(buf_ok) + len(buf_err) >= cfg.chunk_images:
-                    flush()
-            flush()
+            run_chunked(store, run, todo, describe_file, write, chunk=cfg.chunk_images, workers=workers,
+                        dask_address=dask_address, progress=progress, total=len(todo), desc="describe",
+                        unit="img")
         finally:
-            cv2.setNumThreads(cv2_threads)
             secs = time.perf_counter() - t0
             counts["seconds"] = round(secs, 3)
             counts["images_per_s"] = (round(counts["described"] / secs, 2)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 import traceback
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -33,7 +34,13 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+_IN_POOL_WORKER = False
+_LIMITED: set[str] = set()
+
+
 def _call(fn: Callable, item: Any) -> Any:
+    if _IN_POOL_WORKER:
+        _limit_loaded_libraries()
     try:
         return fn(item)
     except Exception as e:  # noqa: BLE001 - one bad item must not stop a batch
@@ -41,17 +48,35 @@ def _call(fn: Callable, item: Any) -> Any:
         return TaskError(message=msg, detail=traceback.format_exc())
 
 
-def _limit_threads() -> None:
-    # Several processes each spinning up all-core BLAS/OpenCV thread pools oversubscribe
-    # the machine; one thread per worker process is faster overall.
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    try:
-        import cv2
+def _limit_loaded_libraries() -> None:
+    # faiss' OpenMP pool and OpenCV's thread pool exist once their library is loaded; a task's
+    # module may load them after the initializer ran (unpickling the task imports it), so each
+    # call limits what is loaded by then, once per library.
+    if "cv2" in sys.modules and "cv2" not in _LIMITED:
+        _LIMITED.add("cv2")
+        sys.modules["cv2"].setNumThreads(1)
+    if "faiss" in sys.modules and "faiss" not in _LIMITED:
+        _LIMITED.add("faiss")
+        sys.modules["faiss"].omp_set_num_threads(1)
 
-        cv2.setNumThreads(1)
-    except Exception:  # pragma: no cover
+
+def _limit_threads() -> None:
+    """Initializer of every pool worker: one thread per library in each process.
+
+    The workers already use every core; all-core BLAS / OpenMP (faiss) / OpenCV pools in each
+    of them would oversubscribe the machine. This is the only place placemine sets thread
+    counts: the environment covers OpenMP / BLAS loaded later, :func:`_limit_loaded_libraries`
+    what is loaded (OpenCV always, faiss once a task's module loaded it). (The coordinator, and ``workers=1`` runs in it, keep every thread.)
+    """
+    global _IN_POOL_WORKER
+    _IN_POOL_WORKER = True
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    try:  # OpenCV reads no environment variable for its pool: load it and set it here
+        import cv2  # noqa: F401
+    except ImportError:  # pragma: no cover
         pass
+    _limit_loaded_libraries()
 
 
 class Executor:
@@ -91,6 +116,10 @@ class Executor:
         it = iter(items)
         # forkserver, not fork: a child forked from a parent that already ran OpenCV's thread
         # pool or faiss' OpenMP can deadlock on their inherited locks (seen with cv2 5.1).
+        # (forkserver starts workers from a fresh interpreter, so the start method is safe
+        # whatever the coordinator loaded; it is the only process pool placemine uses. Like
+        # spawn it imports the main module in the workers: scripts need the usual
+        # ``if __name__ == "__main__":`` guard.)
         ctx = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(max_workers=self.workers, initializer=_limit_threads,
                                  mp_context=ctx) as pool:
@@ -128,7 +157,12 @@ class Executor:
             ac = as_completed(list(futs))
             for fut in ac:
                 item = futs.pop(fut)
-                yield item, fut.result()
+                try:
+                    res = fut.result()
+                except Exception as e:  # noqa: BLE001 - e.g. KilledWorker after its retries
+                    res = TaskError(message=f"worker failed: {type(e).__name__}: {e}".splitlines()[0],
+                                    detail=traceback.format_exc())
+                yield item, res
                 nxt = next(it, _END)
                 if nxt is not _END:
                     nf = client.submit(_call, fn, nxt, pure=False)

@@ -31,7 +31,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.config import setting
-from index.executor import Executor, TaskError
+from index.stage import Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
 
 EXTRACTORS = ("opencv-sift", "pycolmap-sift")
@@ -245,22 +245,22 @@ def _todo(store: Store) -> list[tuple[int, str]]:
 
 
 def _write_chunk(store: Store, done: list, errors: list, extractor: str, run_id: int) -> None:
-    with store.transaction():
-        if done:
-            store.insert_arrow("features", pa.table({
-                "image_id": pa.array([d[0] for d in done], pa.int32()),
-                "n_features": pa.array([len(d[2]) for d in done], pa.int32()),
-                "keypoints": pa.array([encode_array(d[1], np.float32, (4,)) for d in done], pa.binary()),
-                "descriptors": pa.array([encode_array(d[2], np.uint8, (128,)) for d in done], pa.binary()),
-                "extract_scale": pa.array([d[3] for d in done], pa.float64()),
-                "extractor": pa.array([extractor] * len(done), pa.string()),
-                "run_id": pa.array([run_id] * len(done), pa.int32()),
-            }))
-        if errors:
-            store.insert_arrow("feature_errors", pa.table({
-                "image_id": pa.array([e[0] for e in errors], pa.int32()),
-                "reason": pa.array([e[1] for e in errors], pa.string()),
-            }))
+    # inside the stage runner's transaction of the chunk
+    if done:
+        store.insert_arrow("features", pa.table({
+            "image_id": pa.array([d[0] for d in done], pa.int32()),
+            "n_features": pa.array([len(d[2]) for d in done], pa.int32()),
+            "keypoints": pa.array([encode_array(d[1], np.float32, (4,)) for d in done], pa.binary()),
+            "descriptors": pa.array([encode_array(d[2], np.uint8, (128,)) for d in done], pa.binary()),
+            "extract_scale": pa.array([d[3] for d in done], pa.float64()),
+            "extractor": pa.array([extractor] * len(done), pa.string()),
+            "run_id": pa.array([run_id] * len(done), pa.int32()),
+        }))
+    if errors:
+        store.insert_arrow("feature_errors", pa.table({
+            "image_id": pa.array([e[0] for e in errors], pa.int32()),
+            "reason": pa.array([e[1] for e in errors], pa.string()),
+        }))
 
 
 # the settings that change what a feature is (not how the work is chunked)
@@ -303,7 +303,7 @@ def _check_same_settings(store: Store, cfg: ExtractConfig) -> None:
 
 
 def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int | None = None,
-                dask_address: str | None = None, progress: bool = True,
+                dask_address: str | None = None, progress: Progress = True,
                 max_chunks: int | None = None) -> dict:
     """Extract features of every image not yet done and store them in ``features``.
 
@@ -315,8 +315,9 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
         Local worker processes (default all cores).
     dask_address : str, optional
         Run the per-image tasks on this Dask scheduler.
-    progress : bool
-        Show a progress bar on stderr.
+    progress : bool or callable
+        A progress bar on stderr, or a callback given the photos finished (see
+        :class:`index.stage.ProgressBar`).
     max_chunks : int, optional
         Stop after committing this many chunks (used to test resuming).
 
@@ -332,46 +333,17 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
         n_total = store.count("images")
         counts = run.counts
         counts.update({"images": 0, "features": 0, "empty": 0, "errors": 0, "skipped": n_total - len(todo)})
-        items = [(i, p, cfg) for i, p in todo]
-        ex = Executor(workers=workers, dask_address=dask_address)
-        bar = None
-        if progress and items:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(items), desc="extract", unit="img", leave=False)
-        done: list = []
-        errors: list = []
-        chunks = 0
         t0 = time.perf_counter()
 
-        def flush() -> None:
-            _write_chunk(store, done, errors, cfg.extractor, run.run_id)
-            counts["images"] += len(done) + len(errors)
-            counts["features"] += sum(len(d[2]) for d in done)
-            counts["empty"] += sum(len(d[2]) == 0 for d in done)
-            counts["errors"] += len(errors)
-            done.clear()
-            errors.clear()
+        def write(done: list, failed: list) -> dict:
+            rows = [(item[0], *res) for item, res in done]
+            _write_chunk(store, rows, [(item[0], err.message) for item, err in failed], cfg.extractor, run.run_id)
+            return {"images": len(rows) + len(failed), "features": sum(len(r[2]) for r in rows),
+                    "empty": sum(len(r[2]) == 0 for r in rows), "errors": len(failed)}
 
-        try:
-            for item, res in ex.map(_extract_task, items):
-                if isinstance(res, TaskError):
-                    errors.append((item[0], res.message))
-                else:
-                    kp, desc, scale = res
-                    done.append((item[0], kp, desc, scale))
-                if bar is not None:
-                    bar.update(1)
-                if len(done) + len(errors) >= cfg.chunk_images:
-                    flush()
-                    chunks += 1
-                    if max_chunks is not None and chunks >= max_chunks:
-                        break
-            if done or errors:
-                flush()
-        finally:
-            if bar is not None:
-                bar.close()
+        run_chunked(store, run, [(i, p, cfg) for i, p in todo], _extract_task, write, chunk=cfg.chunk_images,
+                    workers=workers, dask_address=dask_address, progress=progress, total=len(todo),
+                    desc="extract", unit="img", max_chunks=max_chunks)
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)
 

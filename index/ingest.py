@@ -25,8 +25,8 @@ import pyarrow as pa
 from PIL import Image, ImageFile
 
 from index.config import setting
-from index.executor import Executor, TaskError
 from index.imageio import MAX_PIXELS
+from index.stage import Progress, run_chunked
 from index.store import Store
 
 PHOTO_EXTENSIONS = {".jpg": "JPEG", ".jpeg": "JPEG", ".jpe": "JPEG", ".png": "PNG",
@@ -418,7 +418,7 @@ class IngestSummary:
 
 def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = IngestConfig(),
                workers: int | None = None, dask_address: str | None = None,
-               progress: bool = False) -> IngestSummary:
+               progress: Progress = False) -> IngestSummary:
     """Ingest every photo under ``root`` that the store does not hold yet.
 
     Parameters
@@ -430,8 +430,9 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
     cfg : IngestConfig
     workers, dask_address
         Where probing runs (see :class:`index.executor.Executor`).
-    progress : bool
-        Show a progress bar on stderr.
+    progress : bool or callable
+        A progress bar on stderr, or a callback given the files probed (see
+        :class:`index.stage.ProgressBar`).
 
     Returns
     -------
@@ -452,42 +453,22 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
     todo = [p for p in photos if _safe_text(p) not in known]
     summary.already = len(photos) - len(todo)
 
-    ex = Executor(workers=workers if len(todo) > 8 else 1, dask_address=dask_address)
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(todo), unit="img", desc="ingest", leave=False)
-    pending: list[tuple[str, dict]] = []
-
-    def flush() -> None:
-        if pending:
-            _write_chunk(store, root_abs, pending, summary)
-            pending.clear()
+    def write(done: list, failed: list) -> None:
+        chunk = [(rel, res) for (_, rel), res in done]
+        chunk += [(rel, {"ok": False, "reason": f"probe failed: {err.message}", "bytes": None})
+                  for (_, rel), err in failed]
+        _write_chunk(store, root_abs, chunk, summary)
 
     try:
-        for (_, rel), res in ex.map(probe_file, ((root_abs, p) for p in todo)):
-            if isinstance(res, TaskError):
-                res = {"ok": False, "reason": f"probe failed: {res.message}", "bytes": None}
-            pending.append((rel, res))
-            if bar is not None:
-                bar.update(1)
-            if len(pending) >= cfg.chunk_files:
-                flush()
-        flush()
+        # Interrupted (Ctrl-C, a dead worker, a full disk): the runner still writes what was
+        # probed, so a rerun resumes after it; the run is recorded as not finished.
+        run_chunked(store, run, [(root_abs, p) for p in todo], probe_file, write, chunk=cfg.chunk_files,
+                    workers=workers if len(todo) > 8 else 1, dask_address=dask_address, progress=progress,
+                    total=len(todo), desc="ingest", unit="img")
     except BaseException:
-        # Interrupted (Ctrl-C, a dead worker, a full disk): keep what was already probed so a
-        # rerun resumes after it, and record that this run did not finish.
-        try:
-            flush()
-        except Exception:  # noqa: BLE001 - the original error is the one to report
-            pass
         store.finish_run(run, status="failed", found=summary.found, new_images=summary.new_images,
                          duplicates=summary.duplicates, errors=summary.errors)
         raise
-    finally:
-        if bar is not None:
-            bar.close()
     if cfg.gps_csv:
         summary.gps_csv = apply_gps_csv(store, root_abs, cfg.gps_csv)
     if cfg.tags_csv:
@@ -500,7 +481,7 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
 
 
 def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary: IngestSummary) -> None:
-    """Write one chunk of probe results in a single transaction."""
+    """Write one chunk of probe results (in the stage runner's transaction of the chunk)."""
     # Sorted, so the first path of a duplicate does not depend on which worker finished first.
     ok = sorted(((rel, r) for rel, r in chunk if r["ok"]), key=lambda x: x[0])
     bad = [(rel, r) for rel, r in chunk if not r["ok"]]
@@ -529,32 +510,32 @@ def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary
         existing[row["content_hash"]] = int(i)
     for rel, r in ok:
         path_rows.append({"image_id": existing[r["content_hash"]], "path": rel, "root": root})
-    with store.transaction():
-        if new_rows:
-            store.insert_arrow("images", _arrow(new_rows, _IMAGE_COLUMNS))
-        if path_rows:
-            store.insert_arrow("image_paths", pa.table({
-                "image_id": pa.array([p["image_id"] for p in path_rows], pa.int32()),
-                "path": [p["path"] for p in path_rows], "root": [p["root"] for p in path_rows]}),
-                on_conflict="ignore")
-            store.con.register("_okpaths", pa.table({"p": [p["path"] for p in path_rows]}))
-            try:
-                store.con.execute("DELETE FROM ingest_errors WHERE root = ? AND path IN "
-                                  "(SELECT p FROM _okpaths)", [root])
-                # An image's path is the smallest of its paths, whichever chunk found it first.
-                store.con.execute(
-                    "UPDATE images SET path = m.min_path FROM (SELECT image_id, min(path) AS min_path "
-                    "FROM image_paths WHERE root = ? AND path IN (SELECT p FROM _okpaths) "
-                    "GROUP BY image_id) m WHERE images.image_id = m.image_id AND images.root = ? "
-                    "AND m.min_path < images.path", [root, root])
-            finally:
-                store.con.unregister("_okpaths")
-        if bad:
-            store.insert_arrow("ingest_errors", pa.table({
-                "root": [root] * len(bad), "path": [_safe_text(rel) for rel, _ in bad],
-                "reason": [r["reason"] for _, r in bad],
-                "bytes": pa.array([r.get("bytes") for _, r in bad], pa.int64())}),
-                on_conflict="replace")
+    # inside the stage runner's transaction of the chunk
+    if new_rows:
+        store.insert_arrow("images", _arrow(new_rows, _IMAGE_COLUMNS))
+    if path_rows:
+        store.insert_arrow("image_paths", pa.table({
+            "image_id": pa.array([p["image_id"] for p in path_rows], pa.int32()),
+            "path": [p["path"] for p in path_rows], "root": [p["root"] for p in path_rows]}),
+            on_conflict="ignore")
+        store.con.register("_okpaths", pa.table({"p": [p["path"] for p in path_rows]}))
+        try:
+            store.con.execute("DELETE FROM ingest_errors WHERE root = ? AND path IN "
+                              "(SELECT p FROM _okpaths)", [root])
+            # An image's path is the smallest of its paths, whichever chunk found it first.
+            store.con.execute(
+                "UPDATE images SET path = m.min_path FROM (SELECT image_id, min(path) AS min_path "
+                "FROM image_paths WHERE root = ? AND path IN (SELECT p FROM _okpaths) "
+                "GROUP BY image_id) m WHERE images.image_id = m.image_id AND images.root = ? "
+                "AND m.min_path < images.path", [root, root])
+        finally:
+            store.con.unregister("_okpaths")
+    if bad:
+        store.insert_arrow("ingest_errors", pa.table({
+            "root": [root] * len(bad), "path": [_safe_text(rel) for rel, _ in bad],
+            "reason": [r["reason"] for _, r in bad],
+            "bytes": pa.array([r.get("bytes") for _, r in bad], pa.int64())}),
+            on_conflict="replace")
     summary.new_images += len(new_rows)
     summary.duplicates += len(ok) - len(new_rows)
     summary.errors += len(bad)

@@ -58,4 +58,5 @@ def stage_reconstruct(store: Store, ctx: dict) -> dict:
 def stage_describe(store: Store, ctx: dict) -> dict:
     from geoloc.stages import DescribeConfig, run_describe
 
-    return run_describe(store, _cfg(ctx, "describe", DescribeConfig), **_exec(ctx))
+    return run_describe(store, _cfg(ctx, "describe", DescribeConfig), progress=ctx.get("progress", False),
+                        **_exec(ctx))

@@ -23,7 +23,8 @@ import numpy as np
 import pyarrow as pa
 
 from index.config import setting
-from index.executor import Executor, TaskError, chunked
+from index.executor import TaskError, chunked
+from index.stage import Progress, Resolved, run_chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
 from sfm.colmap import CameraSpec
@@ -405,18 +406,6 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
     return out
 
 
-def _limit_faiss_threads() -> None:
-    # In a pool worker, one thread: the workers already use every core, and faiss' OpenMP
-    # threads would only contend with them (the executor sets OMP_NUM_THREADS, but faiss may
-    # have been imported before that took effect).
-    import multiprocessing
-
-    if multiprocessing.parent_process() is not None:
-        import faiss
-
-        faiss.omp_set_num_threads(1)
-
-
 def _match_group_task(item: tuple) -> list[tuple[int, int, dict | str]]:
     """Executor task: ``(pairs (G, 2), {image_id: (kp, desc)}, {image_id: CameraSpec}, cfg)``.
 
@@ -429,7 +418,6 @@ def _match_group_task(item: tuple) -> list[tuple[int, int, dict | str]]:
     list of (image_id_a, image_id_b, match_pair result dict or error str)
     """
     pairs, feats, cams, cfg = item
-    _limit_faiss_threads()
     prepared: dict[int, np.ndarray] = {}
     indexes: dict[int, DescriptorIndex] = {}
 
@@ -491,34 +479,34 @@ def _blob(a, dtype, tail):
 
 def _write_chunk(store: Store, rows: list[tuple[int, int, dict]], errors: list[tuple[int, int, str]],
                  run_id: int) -> None:
-    with store.transaction():
-        if rows:
-            store.insert_arrow("matches", pa.table({
-                "image_id_a": pa.array([r[0] for r in rows], pa.int32()),
-                "image_id_b": pa.array([r[1] for r in rows], pa.int32()),
-                "n_putative": pa.array([r[2]["n_putative"] for r in rows], pa.int32()),
-                "n_inliers": pa.array([r[2]["n_inliers"] for r in rows], pa.int32()),
-                "verified": pa.array([bool(r[2]["verified"]) for r in rows]),
-                "model": pa.array([r[2]["model"] if r[2]["verified"] else "none" for r in rows]),
-                "config": pa.array([r[2]["config"] for r in rows]),
-                "inliers": pa.array([encode_array(r[2]["inliers"].astype(np.uint32), np.uint32, (2,))
-                                     if r[2]["verified"] else None for r in rows], pa.binary()),
-                "geometry": pa.array([_blob(r[2]["geometry"], np.float64, (3,)) if r[2]["verified"] else None
-                                      for r in rows], pa.binary()),
-                "cam_b_from_a": pa.array([_blob(r[2]["cam_b_from_a"], np.float64, ()) if r[2]["verified"]
-                                          else None for r in rows], pa.binary()),
-                "tri_angle_deg": pa.array([r[2]["tri_angle_deg"] for r in rows], pa.float64()),
-                "run_id": pa.array([run_id] * len(rows), pa.int32()),
-            }))
-        if errors:
-            store.insert_arrow("match_errors", {
-                "image_id_a": pa.array([e[0] for e in errors], pa.int32()),
-                "image_id_b": pa.array([e[1] for e in errors], pa.int32()),
-                "reason": [e[2] for e in errors]})
+    # inside the stage runner's transaction of the chunk
+    if rows:
+        store.insert_arrow("matches", pa.table({
+            "image_id_a": pa.array([r[0] for r in rows], pa.int32()),
+            "image_id_b": pa.array([r[1] for r in rows], pa.int32()),
+            "n_putative": pa.array([r[2]["n_putative"] for r in rows], pa.int32()),
+            "n_inliers": pa.array([r[2]["n_inliers"] for r in rows], pa.int32()),
+            "verified": pa.array([bool(r[2]["verified"]) for r in rows]),
+            "model": pa.array([r[2]["model"] if r[2]["verified"] else "none" for r in rows]),
+            "config": pa.array([r[2]["config"] for r in rows]),
+            "inliers": pa.array([encode_array(r[2]["inliers"].astype(np.uint32), np.uint32, (2,))
+                                 if r[2]["verified"] else None for r in rows], pa.binary()),
+            "geometry": pa.array([_blob(r[2]["geometry"], np.float64, (3,)) if r[2]["verified"] else None
+                                  for r in rows], pa.binary()),
+            "cam_b_from_a": pa.array([_blob(r[2]["cam_b_from_a"], np.float64, ()) if r[2]["verified"]
+                                      else None for r in rows], pa.binary()),
+            "tri_angle_deg": pa.array([r[2]["tri_angle_deg"] for r in rows], pa.float64()),
+            "run_id": pa.array([run_id] * len(rows), pa.int32()),
+        }))
+    if errors:
+        store.insert_arrow("match_errors", {
+            "image_id_a": pa.array([e[0] for e in errors], pa.int32()),
+            "image_id_b": pa.array([e[1] for e in errors], pa.int32()),
+            "reason": [e[2] for e in errors]})
 
 
 def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | None = None,
-              dask_address: str | None = None, progress: bool = False, redo: bool = False) -> dict:
+              dask_address: str | None = None, progress: Progress = False, redo: bool = False) -> dict:
     """Match and verify every candidate pair not yet matched.
 
     Parameters
@@ -527,8 +515,9 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
     cfg : MatchConfig
     workers, dask_address
         Where pairs run (see :class:`index.executor.Executor`).
-    progress : bool
-        Show a progress bar on stderr.
+    progress : bool or callable
+        A progress bar on stderr (moving per group of pairs), or a callback given the pairs
+        finished (see :class:`index.stage.ProgressBar`).
     redo : bool
         Forget earlier matches (and their errors) first.
 
@@ -546,25 +535,17 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
     n_cand = store.count("candidate_pairs")
     todo = _todo_pairs(store)
     specs = camera_specs(read_image_table(store))
-    ex = Executor(workers=workers, dask_address=dask_address)
     with store.run("match", cfg) as run:
         counts = run.counts
         counts.update({"candidate_pairs": n_cand, "pairs": 0, "verified": 0, "errors": 0,
                        "skipped": n_cand - len(todo)})
-        bar = None
-        if progress and len(todo):
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(todo), desc="match", unit="pair")
-        cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        rows: list = []
-        errors: list = []
 
         def tasks():
             # One generator over every chunk feeds one process pool (a pool per chunk paid the
             # workers' start-up, imports included, every chunk: most of the stage's time at 500
-            # photos). Groups of pairs carry their images' features once.
-            nonlocal cache
+            # photos). Groups of pairs carry their images' features once; features are read
+            # per chunk of pairs, so memory follows the chunk.
+            cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
             for chunk in chunked(todo, cfg.chunk_pairs):
                 need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
                 cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
@@ -572,7 +553,7 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
                 group = []
                 for a, b in chunk.tolist():
                     if a not in cache or b not in cache or a not in specs or b not in specs:
-                        errors.append((a, b, "no features for one of the images"))
+                        yield Resolved(([(a, b)], None, None, cfg), TaskError("no features for one of the images"))
                         continue
                     group.append((a, b))
                     if len(group) == cfg.group_pairs:
@@ -581,37 +562,70 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
                 if group:
                     yield _group_item(group, cache, specs, cfg)
 
-        def flush():
+        def write(done: list, failed: list) -> dict:
+            rows, errors = [], []
+            for item, err in failed:
+                errors.extend((a, b, err.message) for a, b in item[0])
+            for _, res in done:
+                for a, b, r in res:
+                    if isinstance(r, str):
+                        errors.append((a, b, r))
+                    else:
+                        rows.append((a, b, r))
             _write_chunk(store, rows, errors, run.run_id)
-            counts["pairs"] += len(rows) + len(errors)
-            counts["verified"] += sum(1 for r in rows if r[2]["verified"])
-            counts["errors"] += len(errors)
-            if bar is not None:
-                bar.update(len(rows) + len(errors))
-            rows.clear()
-            errors.clear()
+            return {"pairs": len(rows) + len(errors), "verified": sum(1 for r in rows if r[2]["verified"]),
+                    "errors": len(errors)}
 
-        try:
-            for item, res in ex.map(_match_group_task, tasks()):
-                if isinstance(res, TaskError):
-                    errors.extend((a, b, res.message) for a, b in item[0])
-                else:
-                    for a, b, r in res:
-                        if isinstance(r, str):
-                            errors.append((a, b, r))
-                        else:
-                            rows.append((a, b, r))
-                if len(rows) + len(errors) >= cfg.chunk_pairs:
-                    flush()
-            flush()
-        finally:
-            if bar is not None:
-                bar.close()
+        run_chunked(store, run, tasks(), _match_group_task, write, chunk=cfg.chunk_pairs, workers=workers,
+                    dask_address=dask_address, progress=progress, total=len(todo), desc="match", unit="pair",
+                    weight=lambda item: len(item[0]))
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)
 
 
 # --- readers -----------------------------------------------------------------------------------
+
+
+def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = True, chunk_pairs: int = 4096,
+                 image_ids=None):
+    """:func:`read_matches` in chunks of ``chunk_pairs`` pairs (memory follows the chunk).
+
+    Pairs come in ``(image_id_a, image_id_b)`` order, each chunk a dict like
+    :func:`read_matches` returns; ``image_ids`` keeps the pairs with both images among them.
+    Paged by key (the last pair seen), so each chunk is one indexed range read.
+    """
+    from index.store import decode_array
+
+    schema.ensure(store)
+    cols = "image_id_a, image_id_b, n_putative, n_inliers, verified, model, config"
+    if with_inliers:
+        cols += ", inliers, geometry"
+    where = ["verified"] if verified_only else []
+    params: list = []
+    if image_ids is not None:
+        ids = [int(i) for i in image_ids]
+        where.append("image_id_a IN (SELECT unnest(?::INTEGER[])) AND image_id_b IN (SELECT unnest(?::INTEGER[]))")
+        params += [ids, ids]
+    last = (-1, -1)
+    while True:
+        cond = " AND ".join([*where, "(image_id_a > ? OR (image_id_a = ? AND image_id_b > ?))"])
+        rows = store.con.execute(f"SELECT {cols} FROM matches WHERE {cond} ORDER BY image_id_a, image_id_b "
+                                 f"LIMIT {int(chunk_pairs)}", [*params, last[0], last[0], last[1]]).fetchnumpy()
+        n = len(rows["image_id_a"])
+        if n == 0:
+            return
+        out = {k: np.asarray(rows[k]).astype(np.int64) for k in ("image_id_a", "image_id_b", "n_putative",
+                                                                 "n_inliers")}
+        out["verified"] = np.asarray(rows["verified"], bool)
+        out["model"] = np.asarray(rows["model"], object)
+        out["config"] = np.asarray(rows["config"], object)
+        if with_inliers:
+            out["inliers"] = [decode_array(b, np.uint32, (2,)) for b in rows["inliers"]]
+            out["geometry"] = [None if b is None else decode_array(b, np.float64, (3,)) for b in rows["geometry"]]
+        yield out
+        last = (int(out["image_id_a"][-1]), int(out["image_id_b"][-1]))
+        if n < chunk_pairs:
+            return
 
 
 def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = True) -> dict:

@@ -21,14 +21,14 @@ import numpy as np
 import pyarrow as pa
 
 from index.config import setting
-from index.executor import Executor, TaskError
+from index.stage import Progress, run_chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
 from sfm.colmap import CameraSpec
 from sfm.components import find_components, image_graph
 from sfm.georegister import GeoConfig, georegister
 from sfm.inputs import read_image_table, read_keypoints
-from sfm.match import camera_specs, read_matches
+from sfm.match import camera_specs, iter_matches
 from sfm.tracks import _SHIFT, flatten_matches
 
 RECON_TABLES = ("reconstructions", "cameras", "image_poses", "points3d", "observations")
@@ -79,6 +79,9 @@ class ReconstructConfig:
         in a component (one camera took every photo, as in the Strecha sets).
     seed : int
         Mapper seed.
+    chunk_pairs : int
+        Verified pairs read at a time to build the image graph and each component's inputs
+        (memory follows the chunk, not every match).
     geo : GeoConfig
         Geo-registration settings.
     """
@@ -103,6 +106,8 @@ class ReconstructConfig:
                                           "focal (auto), never (per-image), or between all photos of one "
                                           "size (single).", choices=("auto", "per-image", "single"))
     seed: int = setting(0, "Mapper seed.")
+    chunk_pairs: int = setting(4096, "Verified pairs read per chunk for the image graph.", flags=("--chunk",),
+                               min=1)
     geo: GeoConfig = setting(cli=False, default_factory=GeoConfig)
 
     def __post_init__(self):
@@ -293,20 +298,48 @@ def _reconstruct_task(item: dict) -> dict:
 # --- the adapter -------------------------------------------------------------------------------
 
 
-def _edges(store: Store, cfg: ReconstructConfig) -> dict:
-    """Verified pairs with their track-consistent inliers (edges of the image graph)."""
+def _consistent(store: Store, m: dict, cfg: ReconstructConfig) -> tuple[list[np.ndarray], np.ndarray]:
+    """Track-consistent inliers of a chunk of verified pairs, and which pairs are edges."""
     from sfm.tracks import read_tracks
 
-    m = read_matches(store, verified_only=True)
-    tr = read_tracks(store)
+    tr = read_tracks(store, np.unique(m["image_id_a"]).tolist())  # the first feature decides
     inl = consistent_edges(m["image_id_a"], m["image_id_b"], m["inliers"], tr["image_id"], tr["feature_idx"])
     n = np.array([len(x) for x in inl], np.int64)
-    keep = n >= cfg.min_edge_inliers
-    return {"image_id_a": m["image_id_a"][keep], "image_id_b": m["image_id_b"][keep],
-            "config": m["config"][keep], "model": m["model"][keep],
-            "geometry": [x for x, k in zip(m["geometry"], keep, strict=True) if k],
-            "inliers": [x for x, k in zip(inl, keep, strict=True) if k],
-            "n_inliers": n[keep]}
+    return inl, n >= cfg.min_edge_inliers
+
+
+def _edges(store: Store, cfg: ReconstructConfig) -> dict:
+    """Edges of the image graph: verified pairs with enough track-consistent inliers.
+
+    Read in chunks of pairs; only ``(image_id_a, image_id_b, n_inliers)`` of each edge is kept
+    (the inliers a component's mapping needs are read again per component,
+    :func:`_component_pairs`), so memory follows the chunk, not every match.
+    """
+    a, b, n = [], [], []
+    for m in iter_matches(store, verified_only=True, chunk_pairs=cfg.chunk_pairs):
+        inl, keep = _consistent(store, m, cfg)
+        a.append(m["image_id_a"][keep])
+        b.append(m["image_id_b"][keep])
+        n.append(np.array([len(x) for x in inl], np.int64)[keep])
+    cat = [np.concatenate(x) if x else np.zeros(0, np.int64) for x in (a, b, n)]
+    return {"image_id_a": cat[0], "image_id_b": cat[1], "n_inliers": cat[2]}
+
+
+def _component_pairs(store: Store, ids: np.ndarray, cfg: ReconstructConfig) -> list[tuple]:
+    """The edges inside one component as the mapper's two-view inputs.
+
+    ``ids`` sorted; returns ``(pos_a, pos_b, inliers (K, 2) uint32, config, model, geometry)``
+    with positions into ``ids``. An edge between two parts of a split connected component (a
+    weak link the mapper could not cross) has an image outside ``ids`` and is left out.
+    """
+    pos = {int(i): k for k, i in enumerate(ids)}
+    out = []
+    for m in iter_matches(store, verified_only=True, chunk_pairs=cfg.chunk_pairs, image_ids=ids.tolist()):
+        inl, keep = _consistent(store, m, cfg)
+        for e in np.nonzero(keep)[0]:
+            out.append((pos[int(m["image_id_a"][e])], pos[int(m["image_id_b"][e])], inl[e],
+                        str(m["config"][e]), str(m["model"][e]), m["geometry"][e]))
+    return out
 
 
 def _write_components(store: Store, comp: dict, edges: dict, reset: bool) -> None:
@@ -345,7 +378,7 @@ def _same_partition(store: Store, comp: dict) -> bool:
 
 def _write_models(store: Store, component_id: int, models: list[dict], image_ids: np.ndarray,
                   images: dict, cfg: ReconstructConfig, run_id: int, seconds: float) -> dict:
-    """Write one component's models (and its unregistered photos) in one transaction."""
+    """Write one component's models (and its unregistered photos), in the runner's transaction."""
     from sfm.tracks import read_tracks
 
     tr = read_tracks(store, image_ids.tolist())
@@ -355,100 +388,99 @@ def _write_models(store: Store, component_id: int, models: list[dict], image_ids
     img_row = {int(i): k for k, i in enumerate(images["image_id"])}
     counts = {"models": 0, "registered": 0, "points3d": 0, "geo_registered": 0}
     registered = set()
-    with store.transaction():
-        base = int(store.con.execute("SELECT coalesce(max(reconstruction_id), 0) FROM reconstructions"
-                                     ).fetchall()[0][0])
-        for k, arr in enumerate(models):
-            rid = base + 1 + k
-            iids = image_ids[arr["image_pos"]]
-            registered.update(iids.tolist())
-            rows = np.array([img_row[int(i)] for i in iids], np.int64)
-            geo = georegister(arr["centres"], images["lat_deg"][rows], images["lon_deg"][rows],
-                              images["alt_m"][rows], cfg.geo, seed=cfg.seed)
-            n_gps = int((np.isfinite(images["lat_deg"][rows]) & np.isfinite(images["lon_deg"][rows])).sum())
-            store.insert_arrow("reconstructions", {
-                "reconstruction_id": pa.array([rid], pa.int32()),
-                "component_id": pa.array([component_id], pa.int32()),
-                "mapper": [cfg.mapper], "n_images": pa.array([len(iids)], pa.int32()),
-                "n_points3d": pa.array([len(arr["point3d_id"])], pa.int32()),
-                "n_observations": pa.array([len(arr["obs_point3d_id"])], pa.int32()),
-                "mean_reproj_error_px": [arr["mean_reproj_error_px"]],
-                "mean_track_length": [arr["mean_track_length"]],
-                "seconds": [seconds if k == 0 else 0.0],
-                "geo_n_gps": pa.array([n_gps], pa.int32()),
-                "geo_n_inliers": pa.array([geo["n_inliers"] if geo else None], pa.int32()),
-                "geo_rmse_m": pa.array([geo["rmse_m"] if geo else None], pa.float64()),
-                "geo_scale": pa.array([geo["scale"] if geo else None], pa.float64()),
-                "geo_rotation": pa.array([encode_array(geo["quat"], np.float64) if geo else None], pa.binary()),
-                "geo_translation": pa.array([encode_array(geo["translation"], np.float64) if geo else None],
-                                            pa.binary()),
-                "ref_lat_deg": pa.array([geo["ref"][0] if geo else None], pa.float64()),
-                "ref_lon_deg": pa.array([geo["ref"][1] if geo else None], pa.float64()),
-                "ref_alt_m": pa.array([geo["ref"][2] if geo else None], pa.float64()),
-                "run_id": pa.array([run_id], pa.int32())})
-            r = len(iids)
-            store.insert_arrow("cameras", {
-                "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
-                "image_id": pa.array(iids.astype(np.int32)), "model": arr["camera_model"],
-                "width": pa.array(arr["width"].astype(np.int32)),
-                "height": pa.array(arr["height"].astype(np.int32)),
-                "focal_px": arr["focal_px"], "cx_px": arr["cx_px"], "cy_px": arr["cy_px"],
-                "params": pa.array([encode_array(p, np.float64) for p in arr["camera_params"]], pa.binary()),
-                "has_prior_focal": pa.array(arr["has_prior_focal"])})
-            lla = geo["lla"] if geo else np.full((r, 3), np.nan)
-            q = arr["cam_from_world"]
-            store.insert_arrow("image_poses", {
-                "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
-                "image_id": pa.array(iids.astype(np.int32)),
-                "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
-                "tx": q[:, 4], "ty": q[:, 5], "tz": q[:, 6],
-                "cx": arr["centres"][:, 0], "cy": arr["centres"][:, 1], "cz": arr["centres"][:, 2],
-                "n_points3d": pa.array(arr["n_points3d"].astype(np.int32)),
-                "lat_deg": pa.array(lla[:, 0], from_pandas=True),
-                "lon_deg": pa.array(lla[:, 1], from_pandas=True),
-                "alt_m": pa.array(lla[:, 2], from_pandas=True)})
-            # Track of each point: the track of its first observation (all its observations
-            # lie in one track, since COLMAP only saw correspondences inside tracks).
-            o_img = image_ids[arr["obs_image_pos"]]
-            o_key = o_img * _SHIFT + arr["obs_feature_idx"]
-            if len(tkeys):
-                pos = np.minimum(np.searchsorted(tkeys, o_key), len(tkeys) - 1)
-                o_track = np.where(tkeys[pos] == o_key, tids[pos], -1)
-            else:
-                o_track = np.full(len(o_key), -1, np.int64)
-            n_pts = len(arr["point3d_id"])
-            first = np.full(n_pts, -1, np.int64)
-            first[arr["obs_point_row"][::-1]] = o_track[::-1]
-            n_obs = np.bincount(arr["obs_point_row"], minlength=n_pts)
-            store.insert_arrow("points3d", {
-                "reconstruction_id": pa.array(np.full(n_pts, rid, np.int32)),
-                "point3d_id": pa.array(arr["point3d_id"]),
-                "x": arr["xyz"][:, 0], "y": arr["xyz"][:, 1], "z": arr["xyz"][:, 2],
-                "r": pa.array(arr["rgb"][:, 0]), "g": pa.array(arr["rgb"][:, 1]), "b": pa.array(arr["rgb"][:, 2]),
-                "error_px": arr["error_px"],
-                "track_id": pa.array(np.where(first >= 0, first, 0).astype(np.int32), mask=first < 0),
-                "n_obs": pa.array(n_obs.astype(np.int32))})
-            store.insert_arrow("observations", {
-                "reconstruction_id": pa.array(np.full(len(o_img), rid, np.int32)),
-                "point3d_id": pa.array(arr["obs_point3d_id"]),
-                "image_id": pa.array(o_img.astype(np.int32)),
-                "feature_idx": pa.array(arr["obs_feature_idx"].astype(np.int32))})
-            counts["models"] += 1
-            counts["points3d"] += n_pts
-            counts["geo_registered"] += int(geo is not None)
-        missing = [int(i) for i in image_ids if int(i) not in registered]
-        store.insert_arrow("unregistered", {"image_id": pa.array(missing, pa.int32()),
-                                            "reason": ["not registered"] * len(missing)},
-                           on_conflict="replace")
-        store.con.execute("UPDATE components SET status = 'done', n_models = ? WHERE component_id = ?",
-                          [len(models), component_id])
+    base = int(store.con.execute("SELECT coalesce(max(reconstruction_id), 0) FROM reconstructions"
+                                 ).fetchall()[0][0])
+    for k, arr in enumerate(models):
+        rid = base + 1 + k
+        iids = image_ids[arr["image_pos"]]
+        registered.update(iids.tolist())
+        rows = np.array([img_row[int(i)] for i in iids], np.int64)
+        geo = georegister(arr["centres"], images["lat_deg"][rows], images["lon_deg"][rows],
+                          images["alt_m"][rows], cfg.geo, seed=cfg.seed)
+        n_gps = int((np.isfinite(images["lat_deg"][rows]) & np.isfinite(images["lon_deg"][rows])).sum())
+        store.insert_arrow("reconstructions", {
+            "reconstruction_id": pa.array([rid], pa.int32()),
+            "component_id": pa.array([component_id], pa.int32()),
+            "mapper": [cfg.mapper], "n_images": pa.array([len(iids)], pa.int32()),
+            "n_points3d": pa.array([len(arr["point3d_id"])], pa.int32()),
+            "n_observations": pa.array([len(arr["obs_point3d_id"])], pa.int32()),
+            "mean_reproj_error_px": [arr["mean_reproj_error_px"]],
+            "mean_track_length": [arr["mean_track_length"]],
+            "seconds": [seconds if k == 0 else 0.0],
+            "geo_n_gps": pa.array([n_gps], pa.int32()),
+            "geo_n_inliers": pa.array([geo["n_inliers"] if geo else None], pa.int32()),
+            "geo_rmse_m": pa.array([geo["rmse_m"] if geo else None], pa.float64()),
+            "geo_scale": pa.array([geo["scale"] if geo else None], pa.float64()),
+            "geo_rotation": pa.array([encode_array(geo["quat"], np.float64) if geo else None], pa.binary()),
+            "geo_translation": pa.array([encode_array(geo["translation"], np.float64) if geo else None],
+                                        pa.binary()),
+            "ref_lat_deg": pa.array([geo["ref"][0] if geo else None], pa.float64()),
+            "ref_lon_deg": pa.array([geo["ref"][1] if geo else None], pa.float64()),
+            "ref_alt_m": pa.array([geo["ref"][2] if geo else None], pa.float64()),
+            "run_id": pa.array([run_id], pa.int32())})
+        r = len(iids)
+        store.insert_arrow("cameras", {
+            "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
+            "image_id": pa.array(iids.astype(np.int32)), "model": arr["camera_model"],
+            "width": pa.array(arr["width"].astype(np.int32)),
+            "height": pa.array(arr["height"].astype(np.int32)),
+            "focal_px": arr["focal_px"], "cx_px": arr["cx_px"], "cy_px": arr["cy_px"],
+            "params": pa.array([encode_array(p, np.float64) for p in arr["camera_params"]], pa.binary()),
+            "has_prior_focal": pa.array(arr["has_prior_focal"])})
+        lla = geo["lla"] if geo else np.full((r, 3), np.nan)
+        q = arr["cam_from_world"]
+        store.insert_arrow("image_poses", {
+            "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
+            "image_id": pa.array(iids.astype(np.int32)),
+            "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+            "tx": q[:, 4], "ty": q[:, 5], "tz": q[:, 6],
+            "cx": arr["centres"][:, 0], "cy": arr["centres"][:, 1], "cz": arr["centres"][:, 2],
+            "n_points3d": pa.array(arr["n_points3d"].astype(np.int32)),
+            "lat_deg": pa.array(lla[:, 0], from_pandas=True),
+            "lon_deg": pa.array(lla[:, 1], from_pandas=True),
+            "alt_m": pa.array(lla[:, 2], from_pandas=True)})
+        # Track of each point: the track of its first observation (all its observations
+        # lie in one track, since COLMAP only saw correspondences inside tracks).
+        o_img = image_ids[arr["obs_image_pos"]]
+        o_key = o_img * _SHIFT + arr["obs_feature_idx"]
+        if len(tkeys):
+            pos = np.minimum(np.searchsorted(tkeys, o_key), len(tkeys) - 1)
+            o_track = np.where(tkeys[pos] == o_key, tids[pos], -1)
+        else:
+            o_track = np.full(len(o_key), -1, np.int64)
+        n_pts = len(arr["point3d_id"])
+        first = np.full(n_pts, -1, np.int64)
+        first[arr["obs_point_row"][::-1]] = o_track[::-1]
+        n_obs = np.bincount(arr["obs_point_row"], minlength=n_pts)
+        store.insert_arrow("points3d", {
+            "reconstruction_id": pa.array(np.full(n_pts, rid, np.int32)),
+            "point3d_id": pa.array(arr["point3d_id"]),
+            "x": arr["xyz"][:, 0], "y": arr["xyz"][:, 1], "z": arr["xyz"][:, 2],
+            "r": pa.array(arr["rgb"][:, 0]), "g": pa.array(arr["rgb"][:, 1]), "b": pa.array(arr["rgb"][:, 2]),
+            "error_px": arr["error_px"],
+            "track_id": pa.array(np.where(first >= 0, first, 0).astype(np.int32), mask=first < 0),
+            "n_obs": pa.array(n_obs.astype(np.int32))})
+        store.insert_arrow("observations", {
+            "reconstruction_id": pa.array(np.full(len(o_img), rid, np.int32)),
+            "point3d_id": pa.array(arr["obs_point3d_id"]),
+            "image_id": pa.array(o_img.astype(np.int32)),
+            "feature_idx": pa.array(arr["obs_feature_idx"].astype(np.int32))})
+        counts["models"] += 1
+        counts["points3d"] += n_pts
+        counts["geo_registered"] += int(geo is not None)
+    missing = [int(i) for i in image_ids if int(i) not in registered]
+    store.insert_arrow("unregistered", {"image_id": pa.array(missing, pa.int32()),
+                                        "reason": ["not registered"] * len(missing)},
+                       on_conflict="replace")
+    store.con.execute("UPDATE components SET status = 'done', n_models = ? WHERE component_id = ?",
+                      [len(models), component_id])
     counts["registered"] = len(registered)
     return counts
 
 
 def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                     workers: int | None = None, dask_address: str | None = None,
-                    progress: bool = False, redo: bool = False) -> dict:
+                    progress: Progress = False, redo: bool = False) -> dict:
     """Components of the image graph, then one reconstruction per place.
 
     Components whose reconstruction is already stored are skipped when the image graph has
@@ -482,25 +514,14 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         counts["skipped_done"] = counts["places"] - len(todo)
         specs = camera_specs(images)
         img_row = {int(i): k for k, i in enumerate(images["image_id"])}
-        # Edges grouped by component; an edge between two parts of a split connected
-        # component (a weak link the mapper could not cross) belongs to neither.
-        comp_of = dict(zip(comp["image_id"].tolist(), comp["component_id"].tolist(), strict=True))
-        ca = np.array([comp_of[int(a)] for a in edges["image_id_a"]], np.int64)
-        cb = np.array([comp_of[int(b)] for b in edges["image_id_b"]], np.int64)
-        e_comp = np.where(ca == cb, ca, -1)
         ex_workers = workers if workers is not None else 1
-        ex = Executor(workers=ex_workers, dask_address=dask_address, max_pending=max(1, ex_workers))
         threads = -1 if ex_workers <= 1 and not dask_address else 1
 
         def items():
             for c in todo:
                 ids = np.sort(comp["image_id"][comp["component_id"] == c])
-                pos = {int(i): k for k, i in enumerate(ids)}
                 kps = read_keypoints(store, ids.tolist())
-                sel = np.nonzero(e_comp == c)[0]
-                pairs = [(pos[int(edges["image_id_a"][e])], pos[int(edges["image_id_b"][e])],
-                          edges["inliers"][e], str(edges["config"][e]), str(edges["model"][e]),
-                          edges["geometry"][e]) for e in sel]
+                pairs = _component_pairs(store, ids, cfg)
                 rows = [img_row[int(i)] for i in ids]
                 yield {"component_id": c, "image_ids": ids,
                        "names": [str(images["path"][r]) for r in rows],
@@ -512,27 +533,20 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                                                images["focal_px"][rows], images["make"][rows],
                                                images["model"][rows])}
 
-        bar = None
-        if progress and todo:
-            from tqdm import tqdm
+        def write(done: list, failed: list) -> dict:
+            got = {"failed": len(failed)}
+            for item, err in failed:
+                store.con.execute("UPDATE components SET status = ? WHERE component_id = ?",
+                                  [f"failed: {err.message}"[:500], item["component_id"]])
+            for item, res in done:
+                for k, v in _write_models(store, item["component_id"], res["models"], item["image_ids"], images,
+                                          cfg, run.run_id, res["seconds"]).items():
+                    got[k] = got.get(k, 0) + v
+            return got
 
-            bar = tqdm(total=len(todo), desc="reconstruct", unit="place")
-        try:
-            for item, res in ex.map(_reconstruct_task, items()):
-                c = item["component_id"]
-                if isinstance(res, TaskError):
-                    counts["failed"] += 1
-                    store.con.execute("UPDATE components SET status = ? WHERE component_id = ?",
-                                      [f"failed: {res.message}"[:500], c])
-                else:
-                    got = _write_models(store, c, res["models"], item["image_ids"], images, cfg,
-                                        run.run_id, res["seconds"])
-                    for k in ("models", "registered", "points3d", "geo_registered"):
-                        counts[k] += got[k]
-                if bar is not None:
-                    bar.update(1)
-        finally:
-            if bar is not None:
-                bar.close()
+        # one component per chunk: a place's models are committed as soon as it is mapped
+        run_chunked(store, run, items(), _reconstruct_task, write, chunk=1, workers=ex_workers,
+                    dask_address=dask_address, max_pending=max(1, ex_workers), progress=progress,
+                    total=len(todo), desc="reconstruct", unit="place")
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)

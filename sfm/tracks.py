@@ -32,9 +32,99 @@ class TrackConfig:
     ----------
     min_length : int
         Tracks seen in fewer images are dropped (2 keeps every match).
+    chunk_pairs : int
+        Verified pairs whose inlier matches are read and merged at a time: memory holds one
+        chunk of matches plus the nodes (matched features), not every match.
     """
 
     min_length: int = setting(2, "Drop tracks seen in fewer photos.", min=2)
+    chunk_pairs: int = setting(4096, "Verified pairs read per chunk (memory follows the chunk).",
+                               flags=("--chunk",), min=1)
+
+
+class TrackBuilder:
+    """Connected components of the match graph, built from chunks of matches.
+
+    Memory follows the nodes (features that have a match), not the matches: each chunk's
+    edges are merged with the components found so far, which enter as one edge from every
+    node to its component's first node (a star has the same connectivity as the edges that
+    made it). The result does not depend on how the matches were chunked.
+    """
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.int64)       # (n,) sorted image_id << 32 | feature_idx
+        self.label = np.zeros(0, np.int64)      # (n,) component of each node
+        self.n_matches_at = np.zeros(0, np.int64)  # (n,) matches whose first feature is the node
+        self.n_matches = 0
+
+    def add(self, image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, feat_b: np.ndarray
+            ) -> TrackBuilder:
+        """Merge a chunk of inlier matches ((M,) integer arrays each)."""
+        ka = np.asarray(image_a, np.int64) * _SHIFT + np.asarray(feat_a, np.int64)
+        kb = np.asarray(image_b, np.int64) * _SHIFT + np.asarray(feat_b, np.int64)
+        if not len(ka):
+            return self
+        keys = np.union1d(self.keys, np.concatenate([ka, kb]))
+        n = len(keys)
+        ia, ib = np.searchsorted(keys, ka), np.searchsorted(keys, kb)
+        old = np.searchsorted(keys, self.keys)
+        # star edges of the old components: node -> first node of its component
+        if len(self.label):
+            first = np.full(int(self.label.max()) + 1, n, np.int64)
+            np.minimum.at(first, self.label, old)
+            sa, sb = old, first[self.label]
+        else:
+            sa = sb = np.zeros(0, np.int64)
+        g = coo_matrix((np.ones(len(ia) + len(sa), np.int8), (np.concatenate([ia, sa]), np.concatenate([ib, sb]))),
+                       shape=(n, n))
+        _, self.label = connected_components(g, directed=False)
+        counts = np.zeros(n, np.int64)
+        counts[old] = self.n_matches_at
+        np.add.at(counts, ia, 1)
+        self.keys, self.n_matches_at = keys, counts
+        self.n_matches += len(ka)
+        return self
+
+    def node_of(self, image_id: np.ndarray, feature_idx: np.ndarray) -> np.ndarray:
+        """Node index of each (image, feature) (they must have a match)."""
+        return np.searchsorted(self.keys, np.asarray(image_id, np.int64) * _SHIFT + np.asarray(feature_idx, np.int64))
+
+    def tracks(self, min_length: int = 2) -> dict:
+        """The kept tracks (see :func:`make_tracks`), plus ``keep_node`` (n,) bool and
+        ``matches_used`` (matches inside kept tracks)."""
+        n = len(self.keys)
+        empty = {"track_id": np.zeros(0, np.int64), "image_id": np.zeros(0, np.int64),
+                 "feature_idx": np.zeros(0, np.int64), "n_inconsistent": 0, "n_short": 0,
+                 "keep_node": np.zeros(n, bool), "matches_used": 0}
+        if n == 0:
+            return empty
+        label = self.label
+        n_comp = int(label.max()) + 1
+        node_img = self.keys // _SHIFT
+        node_feat = self.keys % _SHIFT
+        # Inconsistent: a component with two nodes of one image (sort by component, image).
+        order = np.lexsort((node_img, label))
+        lab_s, img_s = label[order], node_img[order]
+        dup = (lab_s[1:] == lab_s[:-1]) & (img_s[1:] == img_s[:-1])
+        bad = np.zeros(n_comp, bool)
+        bad[lab_s[1:][dup]] = True
+        size = np.bincount(label, minlength=n_comp)  # consistent => nodes == images
+        short = (size < min_length) & ~bad
+        keep_comp = ~bad & ~short
+        keep_node = keep_comp[label]
+        # Renumber kept components 0.. in order of their first node.
+        first = np.full(n_comp, n, np.int64)
+        np.minimum.at(first, label, np.arange(n))
+        kept = np.nonzero(keep_comp)[0]
+        kept = kept[np.argsort(first[kept], kind="stable")]
+        new_id = np.full(n_comp, -1, np.int64)
+        new_id[kept] = np.arange(len(kept))
+        sel = np.nonzero(keep_node)[0]
+        tid = new_id[label[sel]]
+        o = np.lexsort((node_img[sel], tid))
+        return {"track_id": tid[o], "image_id": node_img[sel][o], "feature_idx": node_feat[sel][o],
+                "n_inconsistent": int(bad.sum()), "n_short": int(short.sum()), "keep_node": keep_node,
+                "matches_used": int(self.n_matches_at[keep_node].sum())}
 
 
 def make_tracks(image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, feat_b: np.ndarray,
@@ -56,43 +146,18 @@ def make_tracks(image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, fe
         track ids ``0..n_tracks-1`` ordered by first appearance; ``match_ok`` (M,) bool — the
         match lies in a kept track; ``n_inconsistent`` int — tracks dropped for holding two
         features of one image; ``n_short`` int — tracks dropped by ``min_length``.
+
+    See Also
+    --------
+    TrackBuilder : the same from chunks of matches (what :func:`run_tracks` uses).
     """
-    ia = np.asarray(image_a, np.int64)
-    ib = np.asarray(image_b, np.int64)
-    ka = ia * _SHIFT + np.asarray(feat_a, np.int64)
-    kb = ib * _SHIFT + np.asarray(feat_b, np.int64)
-    m = len(ka)
-    empty = {"track_id": np.zeros(0, np.int64), "image_id": np.zeros(0, np.int64),
-             "feature_idx": np.zeros(0, np.int64), "match_ok": np.zeros(m, bool),
-             "n_inconsistent": 0, "n_short": 0}
-    if m == 0:
-        return empty
-    keys, inv = np.unique(np.concatenate([ka, kb]), return_inverse=True)
-    n = len(keys)
-    g = coo_matrix((np.ones(m, np.int8), (inv[:m], inv[m:])), shape=(n, n))
-    n_comp, label = connected_components(g, directed=False)
-    node_img = keys // _SHIFT
-    node_feat = keys % _SHIFT
-    # Inconsistent: a component with two nodes of one image (sort by component, image).
-    order = np.lexsort((node_img, label))
-    lab_s, img_s = label[order], node_img[order]
-    dup = (lab_s[1:] == lab_s[:-1]) & (img_s[1:] == img_s[:-1])
-    bad = np.zeros(n_comp, bool)
-    bad[lab_s[1:][dup]] = True
-    size = np.bincount(label, minlength=n_comp)  # consistent => nodes == images
-    short = (size < min_length) & ~bad
-    keep_comp = ~bad & ~short
-    keep_node = keep_comp[label]
-    # Renumber kept components 0.. in order of their first node.
-    new_id = np.full(n_comp, -1, np.int64)
-    kept = np.nonzero(keep_comp)[0]
-    new_id[kept] = np.arange(len(kept))
-    sel = np.nonzero(keep_node)[0]
-    tid = new_id[label[sel]]
-    o = np.lexsort((node_img[sel], tid))
-    return {"track_id": tid[o], "image_id": node_img[sel][o], "feature_idx": node_feat[sel][o],
-            "match_ok": keep_node[inv[:m]], "n_inconsistent": int(bad.sum()),
-            "n_short": int(short.sum())}
+    b = TrackBuilder().add(image_a, feat_a, image_b, feat_b)
+    tr = b.tracks(min_length)
+    m = len(np.asarray(image_a))
+    ok = tr.pop("keep_node")[b.node_of(image_a, feat_a)] if m else np.zeros(0, bool)
+    tr.pop("matches_used")
+    tr["match_ok"] = ok
+    return tr
 
 
 def flatten_matches(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: list[np.ndarray]
@@ -121,7 +186,7 @@ def track_length_histogram_of(track_id: np.ndarray) -> dict[int, int]:
 
 
 def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
-    """Rebuild the ``tracks`` table from the verified matches (one transaction).
+    """Rebuild the ``tracks`` table from the verified matches (read in chunks; one write).
 
     Returns
     -------
@@ -129,14 +194,15 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
         ``tracks``, ``elements``, ``inconsistent`` (dropped), ``short`` (dropped),
         ``matches_used``, ``matches_dropped``, ``seconds``.
     """
-    from sfm.match import read_matches
+    from sfm.match import iter_matches
 
     schema.ensure(store)
     t0 = time.perf_counter()
     with store.run("tracks", cfg) as run:
-        m = read_matches(store, verified_only=True)
-        flat = flatten_matches(m["image_id_a"], m["image_id_b"], m["inliers"])
-        tr = make_tracks(*flat, min_length=cfg.min_length)
+        b = TrackBuilder()
+        for m in iter_matches(store, verified_only=True, chunk_pairs=cfg.chunk_pairs):
+            b.add(*flatten_matches(m["image_id_a"], m["image_id_b"], m["inliers"]))
+        tr = b.tracks(cfg.min_length)
         with store.transaction():
             store.con.execute("DELETE FROM tracks")
             store.insert_arrow("tracks", pa.table({
@@ -145,8 +211,8 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
                 "feature_idx": pa.array(tr["feature_idx"].astype(np.int32))}))
         counts = {"tracks": int(tr["track_id"].max() + 1) if len(tr["track_id"]) else 0,
                   "elements": len(tr["track_id"]), "inconsistent": tr["n_inconsistent"],
-                  "short": tr["n_short"], "matches_used": int(tr["match_ok"].sum()),
-                  "matches_dropped": int((~tr["match_ok"]).sum()),
+                  "short": tr["n_short"], "matches_used": tr["matches_used"],
+                  "matches_dropped": b.n_matches - tr["matches_used"],
                   "seconds": round(time.perf_counter() - t0, 3)}
         run.counts.update(counts)
     return counts

@@ -63,19 +63,11 @@ def register(cli: click.Group) -> None:
 
         cfg = make_config(DescribeConfig, opts)
         with open_db(db_path, must_exist=True) as store:
-            bar = None
-            if is_tty() and not as_json:
-                from tqdm import tqdm
-
-                bar = tqdm(desc="describe", unit="img")
             try:
                 res = run_describe(store, cfg, workers=workers, dask_address=dask_address,
-                                   progress=bar.update if bar else None)
+                                   progress=is_tty() and not as_json)
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
-            finally:
-                if bar:
-                    bar.close()
         emit(res, as_json, lambda r: (
             f"described {r['described']} photos ({r['vectors']} descriptors, {r['images_per_s']} img/s), "
             f"{r['skipped']} already done, {r['errors']} errors"

@@ -21,6 +21,28 @@ def done_store(synth_store):
     return store, gt
 
 
+def test_tracks_and_graph_read_in_chunks_give_the_same_tables(done_store, tmp_path):
+    """Memory follows the chunk: one pair per chunk gives the same tracks and components."""
+    import shutil
+
+    from index.store import Store
+    from sfm.tracks import TrackConfig
+
+    store, _ = done_store
+    cols = {"tracks": "track_id, image_id, feature_idx", "image_components": "image_id, component_id",
+            "components": "component_id, n_images, n_edges, is_place"}
+    before = {t: store.con.execute(f"SELECT {c} FROM {t} ORDER BY ALL").fetchall() for t, c in cols.items()}
+    store.con.execute("CHECKPOINT")
+    shutil.copy(store.path, tmp_path / "copy.duckdb")
+    with Store(tmp_path / "copy.duckdb") as s:
+        c = run_tracks(s, TrackConfig(chunk_pairs=1))
+        assert c["matches_dropped"] == 0 and c["matches_used"] > 0
+        run_reconstruct(s, ReconstructConfig(chunk_pairs=1), redo=True)
+        for t, cl in cols.items():
+            assert s.con.execute(f"SELECT {cl} FROM {t} ORDER BY ALL").fetchall() == before[t], t
+        assert s.count("image_poses") == store.count("image_poses")
+
+
 def _rot_err_deg(ra, rb):
     c = (np.trace(ra.T @ rb) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(c, -1, 1))))

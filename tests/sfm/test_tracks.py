@@ -60,3 +60,26 @@ def test_min_length_and_flatten():
 def test_empty():
     tr = make_tracks(*(np.zeros(0, np.int64),) * 4)
     assert len(tr["track_id"]) == 0
+
+
+def test_chunked_builder_equals_one_pass():
+    """TrackBuilder over chunks of matches gives exactly make_tracks' tracks, whatever the chunks."""
+    from sfm.tracks import TrackBuilder
+
+    rng = np.random.default_rng(3)
+    m = 3000
+    a = rng.integers(0, 30, m)
+    b = (a + rng.integers(1, 5, m)) % 30
+    fa, fb = rng.integers(0, 2000, m), rng.integers(0, 2000, m)
+    ref = make_tracks(a, fa, b, fb, min_length=3)
+    assert ref["n_inconsistent"] > 0 and len(ref["track_id"]) > 0  # both kinds of outcome occur
+    for n_chunks in (1, 2, 7, 50):
+        cuts = np.sort(rng.choice(np.arange(1, m), n_chunks - 1, replace=False)) if n_chunks > 1 else []
+        bld = TrackBuilder()
+        for s, e in zip([0, *cuts], [*cuts, m], strict=True):
+            bld.add(a[s:e], fa[s:e], b[s:e], fb[s:e])
+        got = bld.tracks(min_length=3)
+        for k in ("track_id", "image_id", "feature_idx"):
+            np.testing.assert_array_equal(got[k], ref[k])
+        assert (got["n_inconsistent"], got["n_short"]) == (ref["n_inconsistent"], ref["n_short"])
+        assert got["matches_used"] == int(ref["match_ok"].sum())
