@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +24,7 @@ import pyarrow as pa
 
 from index.config import setting
 from index.features import iter_features, rootsift
+from index.stage import Progress, ProgressBar
 from index.store import Store
 
 DIM = 128
@@ -51,6 +53,41 @@ AKM_IVF_NPROBE = 16
 HNSW_M, HNSW_EF_SEARCH = 32, 32
 # faiss.contrib's two-level k-means (sqrt(k) coarse cells, then words within each cell): kept
 # as an option; it lost ~0.03 mAP against one-level k-means (bench/retrieval_vocab.py).
+
+
+def _train_with_progress(clus, X: np.ndarray, index, progress: Callable[[int], None] | None) -> None:
+    """``clus.train(X, index)``, reporting finished iterations to ``progress`` as they end.
+
+    faiss runs every iteration in one C++ call (releasing the GIL) and appends one entry per
+    iteration to ``clus.iteration_stats``; a thread trains while this one polls that count.
+    """
+    if progress is None:
+        clus.train(X, index)
+        return
+    import threading
+
+    err: list[BaseException] = []
+
+    def train():
+        try:
+            clus.train(X, index)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+            err.append(e)
+
+    th = threading.Thread(target=train, name="faiss-kmeans", daemon=True)
+    th.start()
+    total = int(clus.niter) * max(1, int(clus.nredo))
+    seen = 0
+    while th.is_alive():
+        th.join(0.25)
+        now = min(total, max(seen, int(clus.iteration_stats.size())))
+        if now > seen:
+            progress(now - seen)
+            seen = now
+    if err:
+        raise err[0]
+    if total > seen:
+        progress(total - seen)
 
 
 def default_n_words(n_descriptors: int) -> int:
@@ -131,13 +168,16 @@ class Vocabulary:
         self.method = method
         self.akm_index = akm_index
 
-    def fit(self, X: np.ndarray) -> Vocabulary:
+    def fit(self, X: np.ndarray, progress: Callable[[int], None] | None = None) -> Vocabulary:
         """Cluster descriptors.
 
         Parameters
         ----------
         X : (N, 128) float32
             Training descriptors (RootSIFT), ``N >= n_words``.
+        progress : callable, optional
+            Called with the k-means iterations finished since its last call (``n_iter``
+            in all), while faiss trains.
 
         Returns
         -------
@@ -164,7 +204,7 @@ class Vocabulary:
         if self._resolve_init() == "kmeans++":
             faiss.copy_array_to_vector(self._kmeanspp(X).ravel(), clus.centroids)
         index = faiss.IndexFlatL2(DIM) if method == "flat" else self._akm_index()
-        clus.train(X, index)
+        _train_with_progress(clus, X, index, progress)
         self.centroids_ = faiss.vector_to_array(clus.centroids).astype(np.float32).reshape(k, DIM)
         stats = clus.iteration_stats
         self.inertia_ = float(stats.at(stats.size() - 1).obj) if stats.size() else float("nan")
@@ -359,10 +399,12 @@ class VocabConfig:
             raise ValueError(f"unknown index_kind {self.index_kind!r}")
 
 
-def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int = 256) -> np.ndarray:
+def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int = 256,
+                       progress: Callable[[int], None] | None = None) -> np.ndarray:
     """A uniform sample of at most ``max_train`` RootSIFT descriptors of the collection.
 
-    Streams the features table (memory bounded by the sample and one batch of images).
+    Streams the features table (memory bounded by the sample and one batch of images);
+    ``progress`` is called with the images read.
 
     Returns
     -------
@@ -375,6 +417,8 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
     rng = np.random.default_rng(seed)
     parts = []
     for _, _, d in iter_features(store, batch=batch):
+        if progress is not None:
+            progress(1)
         if len(d) == 0:
             continue
         if frac < 1.0:
@@ -433,8 +477,11 @@ def read_vocabulary(store: Store) -> Vocabulary:
     return v
 
 
-def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = True) -> dict:
+def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress = True) -> dict:
     """Build the vocabulary from a sample of the collection's descriptors and store it.
+
+    ``progress`` (a bar on stderr, or a callback; see :class:`index.stage.ProgressBar`) moves
+    per image sampled, then per k-means iteration.
 
     Returns
     -------
@@ -448,12 +495,18 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: bool = T
         if total < 2:
             raise ValueError("too few descriptors for a vocabulary (run `placemine extract` first)")
         k = cfg.n_words or default_n_words(total)
-        X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed)
+        with ProgressBar(progress, store.count("features"), "vocab: sample", "img") as bar:
+            X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed,
+                                   progress=bar.update)
         k = min(k, len(X))
         t1 = time.perf_counter()
         vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind,
                            max_points_per_centroid=cfg.points_per_word, method=cfg.method,
-                           akm_index=cfg.akm_index).fit(X)
+                           akm_index=cfg.akm_index)
+        # the two-level method trains in faiss' own helper, which reports nothing
+        n_steps = cfg.n_iter if vocab._resolve_method() != "two-level" else None
+        with ProgressBar(progress, n_steps, f"vocab: k-means {k} words", "iter") as bar:
+            vocab.fit(X, progress=bar.update)
         t2 = time.perf_counter()
         save_vocabulary(store, vocab, run.run_id)
         run.counts.update({"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,

@@ -68,7 +68,7 @@ def register(cli: click.Group) -> None:
 
                 faiss.omp_set_num_threads(workers)
             try:
-                counts = run_vocab(store, cfg)
+                counts = run_vocab(store, cfg, progress=is_tty() and not as_json)
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
         emit(counts, as_json, key_value_lines)

@@ -154,3 +154,29 @@ def test_run_vocab_without_features_is_a_failed_run(tmp_path):
             run_vocab(s, VocabConfig(), progress=False)
         r = s.query_df("SELECT stage, status FROM runs")
         assert list(r["stage"]) == ["vocab"] and list(r["status"]) == ["failed"]
+
+
+@pytest.mark.parametrize("method", ["flat", "akm"])
+def test_kmeans_reports_each_iteration_and_learns_the_same(method):
+    _, _, X = _planted(k=64, per=300, noise=0.05)
+    ticks = []
+    a = Vocabulary(n_words=64, n_iter=12, seed=2, method=method).fit(X, progress=ticks.append)
+    b = Vocabulary(n_words=64, n_iter=12, seed=2, method=method).fit(X)
+    assert sum(ticks) == 12 and all(t > 0 for t in ticks)
+    np.testing.assert_array_equal(a.centroids_, b.centroids_)  # training in a thread changes nothing
+
+
+def test_run_vocab_progress_moves_per_image_then_per_iteration(tmp_path):
+    from index.vocab import VocabConfig, run_vocab
+
+    rng = np.random.default_rng(0)
+    with Store(tmp_path / "v.duckdb") as s:
+        from index.features import _write_chunk
+
+        feats = [(i, np.zeros((50, 4), np.float32), rng.integers(0, 255, (50, 128)).astype(np.uint8), 1.0)
+                 for i in range(1, 7)]
+        with s.transaction():
+            _write_chunk(s, feats, [], "opencv-sift", 0)
+        ticks = []
+        run_vocab(s, VocabConfig(n_words=8, n_iter=5), progress=ticks.append)
+    assert sum(ticks) == 6 + 5 and ticks[:6] == [1] * 6
