@@ -161,7 +161,9 @@ def _run(name, pairs, feats, specs, cfg, old=False):
     """Match + verify every pair the way ``_match_group_task`` does, timing each part."""
     from dataclasses import replace
 
-    from sfm.match import DescriptorIndex, _match_indexed, _prepare, _verify
+    from sfm.nn import DescriptorIndex, _match_indexed
+    from sfm.nn import prepare_descriptors as _prepare
+    from sfm.verify import _verify
 
     if old:
         cfg = replace(cfg, adaptive_trials=False, screen=False)

@@ -15,7 +15,7 @@ import numpy as np
 from index.store import Store
 from sfm import colmap, schema
 from sfm.inputs import read_features
-from sfm.match import match_descriptors
+from sfm.nn import match_descriptors
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 
 from sfm.colmap import CameraSpec
-from sfm.match import MatchConfig, match_descriptors, match_pair
+from sfm.nn import match_descriptors
+from sfm.verify import MatchConfig, match_pair
 
 
 def _texture(h=360, w=480, seed=0):
@@ -65,7 +66,7 @@ def test_ratio_and_mutual_checks():
 
 
 def test_group_task_matches_like_match_pair_and_isolates_a_bad_pair():
-    from sfm.match import _match_group_task
+    from sfm.verify import match_group as _match_group_task
 
     a = _texture()
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]),
@@ -120,7 +121,8 @@ def test_exact_nn_equals_brute_force_reference():
 
 
 def test_ivf_nn_finds_most_exact_matches_and_builds_lists():
-    from sfm.match import DescriptorIndex, _prepare
+    from sfm.nn import DescriptorIndex
+    from sfm.nn import prepare_descriptors as _prepare
 
     a, b = _descriptor_pair(3000, 2500, 800, 7)
     ref = _reference_matches(a, b)
@@ -142,7 +144,7 @@ def test_unknown_nn_method_is_rejected():
 
 
 def test_ransac_trial_cap_follows_colmaps_stopping_rule():
-    from sfm.match import ransac_trial_cap
+    from sfm.verify import ransac_trial_cap
 
     # 15 inliers of 20 putatives: 0.75^7 = 0.1335 -> 3 * log(0.001) / log(1 - 0.1335) = 144.6
     assert ransac_trial_cap(20, 15, 10000) == 145
@@ -181,7 +183,7 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
 
 
 def test_nfa_separates_chance_inliers_from_real_ones():
-    from sfm.match import log10_nfa
+    from sfm.verify import log10_nfa
 
     # what a random epipolar geometry fits on unrelated photos of repeated texture
     assert log10_nfa(35, 15, 640, 480, 4.0) > 0
@@ -217,7 +219,7 @@ def _two_views(n_true, n_random, seed=0):
 
 
 def test_verification_rejects_few_inliers_among_many_matches():
-    from sfm.match import _verify
+    from sfm.verify import _verify
 
     cam = CameraSpec(640, 480)
     # 12 geometric matches among 30 random ones: RANSAC reaches 15 inliers with a few

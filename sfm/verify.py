@@ -1,0 +1,312 @@
+"""Geometric verification of putative matches (pure core of `placemine match`).
+
+COLMAP's two-view estimator (F by 8-point inside LO-RANSAC, E when both photos carry an EXIF
+focal length, H for planar scenes and pure rotations, through :mod:`sfm.colmap`), after a
+cheap F/H screen that rejects most unrelated pairs and a RANSAC trial cap past which a pair
+can no longer verify, and an a-contrario test of the inlier count. :func:`match_group` is the
+executor's task: a group of pairs with their images' features, no store.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from index.config import setting
+from sfm import colmap
+from sfm.colmap import CameraSpec
+from sfm.nn import NN_METHODS, DescriptorIndex, _match_indexed, prepare_descriptors
+
+# COLMAP's RANSAC defaults (TwoViewGeometryOptions): the confidence and the safety factor its
+# adaptive stopping rule multiplies the trial count by, and the trial floor.
+RANSAC_CONFIDENCE = 0.999
+RANSAC_TRIALS_MULTIPLIER = 3.0
+RANSAC_MIN_TRIALS = 100
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Settings of matching and verification.
+
+    Parameters
+    ----------
+    ratio : float
+        Lowe's ratio test on descriptor distances (0.8 as in Lowe 2004 and COLMAP; Photo
+        Tourism used 0.6).
+    mutual : bool
+        Keep a match only if each feature is the other's nearest neighbour.
+    root_sift : bool
+        Compare RootSIFT (Hellinger) instead of raw SIFT: more correct matches at one ratio.
+    nn : {'ivf', 'exact'}
+        Nearest-neighbour search. ``'exact'``: brute force (faiss, one GEMM per pair).
+        ``'ivf'``: an inverted file (faiss ``IndexIVFFlat``) over each image's descriptors,
+        built once per image and reused by its pairs, probing ``ivf_nprobe`` of its lists --
+        approximate, as COLMAP's CPU matcher (faiss since 3.12; FLANN kd-trees before, and
+        Photo Tourism's ANN kd-tree). Its cost per pair grows with Na + Nb, not Na x Nb:
+        ~4x cheaper than exact at 4k features per image, with >= 99 % of the exact matches
+        (``bench/sfm_match_speed.json``). The mutual check is exact either way.
+    ivf_points_per_list : int
+        Descriptors per inverted list (an image of N features gets N / this many lists).
+    ivf_nprobe : int
+        Lists visited per query (images with at most ``2 * ivf_nprobe`` lists are searched
+        exactly).
+    min_two_view_inliers : int
+        A pair is verified when its model has at least this many RANSAC inliers (Photo
+        Tourism and COLMAP use 15-16).
+    max_nfa : float, optional
+        A verified pair's inliers must also be more than chance would give: the a-contrario
+        number of false alarms (:func:`log10_nfa`, Moisan & Stival 2004) of its inliers among
+        its putative matches must stay below this (1: the classical threshold). Fifteen
+        inliers among 35 putative matches is what a random epipolar geometry fits on
+        unrelated photos of repeated texture (1,069 of 5,416 exhaustively verified pairs of
+        a 310-photo synthetic collection, 465 of them between places in different regions,
+        all 15-17 UNCALIBRATED F inliers); 15 among 15 is not. ``None`` turns the test off
+        (COLMAP's rule: the inlier count alone).
+    max_error_px : float
+        RANSAC inlier threshold (epipolar / transfer error, pixels of the full-res image;
+        COLMAP's default 4 px suits full-resolution SIFT).
+    max_trials : int
+        RANSAC iteration cap.
+    adaptive_trials : bool
+        Also cap a pair's RANSAC trials at what COLMAP's own stopping rule would run once a
+        model with ``min_two_view_inliers`` inliers is found (see :func:`ransac_trial_cap`): a pair of
+        few putative matches stops as soon as it can no longer verify.
+    screen : bool
+        Before COLMAP's two-view estimator, run only its F and H RANSACs
+        (:func:`sfm.colmap.screen_two_view`, ~10x cheaper) and reject the pair when neither
+        reaches ``min_two_view_inliers`` inliers -- COLMAP's own rejection rule for an uncalibrated
+        pair. Most candidate pairs fail verification (79 % at 226 real photos) and each
+        failure used to cost the full estimator (E, F and H to ``max_trials``).
+    screen_margin_calibrated : int
+        When both photos have a focal prior COLMAP also fits E (5-point samples find a
+        low-inlier-ratio model sooner than F's 7-point ones), so such a pair is screened out
+        only below ``min_two_view_inliers - screen_margin_calibrated`` F/H inliers.
+    chunk_pairs : int
+        Pairs per committed chunk.
+    group_pairs : int
+        Pairs per worker task (they share one transfer of their images' features and the
+        first image's nearest-neighbour index).
+    seed : int
+        RANSAC and k-means seed (same config + same data = same matches).
+    """
+
+    ratio: float = setting(0.8, "Lowe's ratio test (Photo Tourism used 0.6).", min=0, max=1, min_open=True)
+    mutual: bool = setting(True, "Keep a match only if each feature is the other's nearest neighbour.")
+    root_sift: bool = setting(True, "Compare RootSIFT (Hellinger) descriptors instead of raw SIFT.")
+    nn: str = setting("ivf", "Descriptor search: a faiss inverted file per photo (the mutual check stays "
+                             "exact) or brute force.", choices=NN_METHODS)
+    ivf_points_per_list: int = setting(64, "Descriptors per inverted list of --nn ivf.", min=1)
+    ivf_nprobe: int = setting(8, "Inverted lists visited per descriptor with --nn ivf.", min=1)
+    min_two_view_inliers: int = setting(15, "RANSAC inliers a verified pair needs.",
+                                        flags=("--min-two-view-inliers", "--min-inliers"), min=5)
+    max_nfa: float | None = setting(
+        1.0, "A verified pair's inliers must be this unlikely by chance too: a-contrario number of "
+             "false alarms below this.", min=0, min_open=True,
+        none_flag=("--no-nfa", "Verify on the inlier count alone (COLMAP's rule)."))
+    max_error_px: float = setting(4.0, "RANSAC threshold in pixels.", flags=("--max-error", "--max-error-px"),
+                                  min=0, min_open=True)
+    max_trials: int = setting(10000, "RANSAC iteration cap.", min=RANSAC_MIN_TRIALS)
+    adaptive_trials: bool = setting(True, "Stop a pair's RANSAC once it can no longer verify (COLMAP's "
+                                          "stopping rule).")
+    screen: bool = setting(True, "Reject a pair early when neither F nor H reaches the inliers.")
+    screen_margin_calibrated: int = setting(2, "Screening margin of pairs with focal priors (in inliers).",
+                                            min=0)
+    chunk_pairs: int = setting(256, "Pairs per committed chunk.", flags=("--chunk",), min=1)
+    group_pairs: int = setting(16, "Pairs per worker task (they share one transfer of features).", min=1)
+    seed: int = setting(0, "RANSAC seed.")
+
+    def __post_init__(self):
+        if not 0 < self.ratio <= 1:
+            raise ValueError("ratio must be in (0, 1]")
+        if self.nn not in NN_METHODS:
+            raise ValueError(f"unknown nn method {self.nn!r}; choose one of {', '.join(NN_METHODS)}")
+        if self.ivf_points_per_list < 1 or self.ivf_nprobe < 1:
+            raise ValueError("ivf_points_per_list and ivf_nprobe must be positive")
+        if self.min_two_view_inliers < 5:
+            raise ValueError("min_two_view_inliers must be at least 5 (the 5-point solver's sample)")
+        if self.max_nfa is not None and not self.max_nfa > 0:
+            raise ValueError("max_nfa must be positive (or None)")
+        if self.max_trials < RANSAC_MIN_TRIALS:
+            raise ValueError(f"max_trials must be at least {RANSAC_MIN_TRIALS} (COLMAP's minimum)")
+        if self.chunk_pairs < 1 or self.group_pairs < 1:
+            raise ValueError("chunk_pairs and group_pairs must be positive")
+
+
+def log10_nfa(n_putative, n_inliers, width_px, height_px, max_error_px: float, sample_size: int = 7):
+    """log10 of the a-contrario number of false alarms of a two-view model's inliers.
+
+    Moisan & Stival (2004): under the background model where the ``n`` putative matches of
+    image b fall uniformly and independently, a match lies within ``max_error_px`` of its
+    epipolar line with probability ``alpha = 2 * max_error_px * diagonal / area``, and the
+    expected number of models supported by ``k`` of ``n`` matches that well is
+
+        NFA = (n - s) * C(n, k) * C(k, s) * alpha ** (k - s),   s = 7 (the F solver's sample).
+
+    The epipolar constraint is the weakest of the three models (E and H inliers satisfy an
+    F too), so the test is conservative for E and H pairs. NFA < 1 means the inliers are
+    unlikely by chance; the fixed threshold (rather than the inliers' own residuals) makes
+    it a function of the counts alone.
+
+    Parameters
+    ----------
+    n_putative, n_inliers : int or (P,) int
+    width_px, height_px : int or (P,) int
+        Size of the image the distances are measured in (use the larger ``alpha`` of the two
+        images for a symmetric test).
+    max_error_px : float
+
+    Returns
+    -------
+    float or (P,) float64 (``-inf`` never; ``+inf`` when ``n_inliers <= s``)
+    """
+    from scipy.special import gammaln
+
+    n = np.asarray(n_putative, np.float64)
+    k = np.asarray(n_inliers, np.float64)
+    w = np.asarray(width_px, np.float64)
+    h = np.asarray(height_px, np.float64)
+    alpha = np.minimum(2.0 * max_error_px * np.hypot(w, h) / (w * h), 1.0)
+    s = float(sample_size)
+
+    def log_choose(a, b):
+        return gammaln(a + 1) - gammaln(b + 1) - gammaln(a - b + 1)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ln = (np.log(np.maximum(n - s, 1.0)) + log_choose(n, k) + log_choose(k, s)
+              + (k - s) * np.log(alpha))
+    out = np.where(k > s, ln / np.log(10.0), np.inf)
+    return float(out) if out.ndim == 0 else out
+
+
+def significant(n_putative, n_inliers, cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig):
+    """Whether a pair's inliers pass the ``max_nfa`` test (always True when it is off)."""
+    if cfg.max_nfa is None:
+        return True
+    nfa = max(log10_nfa(n_putative, n_inliers, c.width, c.height, cfg.max_error_px) for c in (cam_a, cam_b))
+    return bool(nfa < np.log10(cfg.max_nfa))
+
+
+def ransac_trial_cap(n_putative: int, min_inliers: int, max_trials: int,
+                     confidence: float = RANSAC_CONFIDENCE,
+                     multiplier: float = RANSAC_TRIALS_MULTIPLIER, sample_size: int = 7) -> int:
+    """RANSAC trials after which a pair can no longer verify (with COLMAP's own confidence).
+
+    COLMAP stops RANSAC once ``multiplier * log(1 - confidence) / log(1 - w**s)`` trials
+    have run, ``w`` being the best model's inlier ratio and ``s`` the sample size. A model
+    good enough to verify has ``w >= min_inliers / n_putative``, so after that many trials
+    (with ``s = 7``, the largest sample of the F / E / H solvers COLMAP runs) either such a
+    model was found -- and COLMAP had stopped by then anyway, giving the very same result --
+    or none exists with probability ``(1 - confidence) ** multiplier`` (1e-9). Pairs of
+    few putative matches (the unrelated pairs retrieval proposes) stop early instead of
+    running ``max_trials``.
+
+    Returns
+    -------
+    int
+        Between ``min(100, max_trials)`` (COLMAP's floor) and ``max_trials``.
+    """
+    if n_putative <= 0:
+        return int(max_trials)
+    w = min(1.0, min_inliers / n_putative)
+    p = w ** sample_size
+    if p >= 1.0:
+        trials = RANSAC_MIN_TRIALS
+    else:
+        trials = int(np.ceil(multiplier * np.log(1.0 - confidence) / np.log1p(-p)))
+    return int(min(max_trials, max(RANSAC_MIN_TRIALS, trials)))
+
+
+def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: np.ndarray,
+               cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
+    """Match and verify one image pair (as :func:`sfm.match.run_match` does).
+
+    Parameters
+    ----------
+    kp_a, kp_b : (N, 4) float32 keypoints (x_px, y_px, scale_px, orientation_rad)
+    desc_a, desc_b : (N, 128) uint8 descriptors
+    cam_a, cam_b : CameraSpec (size and EXIF focal prior)
+
+    Returns
+    -------
+    dict
+        ``n_putative``, ``n_inliers``, ``verified``, ``model``, ``config``,
+        ``inliers`` (K, 2) uint32, ``geometry`` (3, 3) or None, ``cam_b_from_a`` (7,) or None,
+        ``tri_angle_deg``.
+    """
+    return _match_verify(_index(desc_a, cfg), prepare_descriptors(desc_b, cfg.root_sift), kp_a, kp_b,
+                         cam_a, cam_b, cfg)
+
+
+def _index(desc: np.ndarray, cfg: MatchConfig) -> DescriptorIndex:
+    return DescriptorIndex(prepare_descriptors(desc, cfg.root_sift), cfg.nn, cfg.ivf_points_per_list,
+                           cfg.ivf_nprobe, cfg.seed)
+
+
+def _match_verify(index_a, xb, kp_a, kp_b, cam_a, cam_b, cfg) -> dict:
+    # b queries a's index: in run_match a pair's first image repeats across its group.
+    return _verify(kp_a, kp_b, _match_indexed(index_a, xb, cfg.ratio, cfg.mutual), cam_a, cam_b, cfg)
+
+
+def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
+    out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
+           "config": "UNDEFINED", "inliers": np.zeros((0, 2), np.uint32), "geometry": None,
+           "cam_b_from_a": None, "tri_angle_deg": None}
+    if len(putative) < cfg.min_two_view_inliers:
+        return out
+    trials = (ransac_trial_cap(len(putative), cfg.min_two_view_inliers, cfg.max_trials) if cfg.adaptive_trials
+              else cfg.max_trials)
+    if cfg.screen:
+        calibrated = all(c.focal_px is not None and np.isfinite(c.focal_px) and c.focal_px > 0
+                         for c in (cam_a, cam_b))
+        need = cfg.min_two_view_inliers - (cfg.screen_margin_calibrated if calibrated else 0)
+        best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
+                                      confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
+                                      enough=need)
+        if best < need:
+            out["config"] = "DEGENERATE"  # COLMAP's name for "no model with enough inliers"
+            return out
+    tv = colmap.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
+                                min_inliers=cfg.min_two_view_inliers, max_error_px=cfg.max_error_px,
+                                confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed)
+    out.update(tv)
+    out["n_inliers"] = len(tv["inliers"])
+    out["verified"] = (tv["model"] != "none" and out["n_inliers"] >= cfg.min_two_view_inliers
+                       and significant(out["n_putative"], out["n_inliers"], cam_a, cam_b, cfg))
+    if not out["verified"]:
+        out["inliers"] = np.zeros((0, 2), np.uint32)
+    return out
+
+
+def match_group(item: tuple) -> list[tuple[int, int, dict | str]]:
+    """Executor task: ``(pairs (G, 2), {image_id: (kp, desc)}, {image_id: CameraSpec}, cfg)``.
+
+    A group of pairs travels with the features of its images once; each image's descriptors
+    are normalised once and each first image's index is built once (pairs come sorted by
+    their first image); an error in one pair is that pair's, not the group's.
+
+    Returns
+    -------
+    list of (image_id_a, image_id_b, match_pair result dict or error str)
+    """
+    pairs, feats, cams, cfg = item
+    prepared: dict[int, np.ndarray] = {}
+    indexes: dict[int, DescriptorIndex] = {}
+
+    def prep(i):
+        if i not in prepared:
+            prepared[i] = prepare_descriptors(feats[i][1], cfg.root_sift)
+        return prepared[i]
+
+    def index(i):
+        if i not in indexes:
+            indexes[i] = DescriptorIndex(prep(i), cfg.nn, cfg.ivf_points_per_list, cfg.ivf_nprobe, cfg.seed)
+        return indexes[i]
+
+    out = []
+    for a, b in pairs:
+        try:
+            out.append((a, b, _match_verify(index(a), prep(b), feats[a][0], feats[b][0], cams[a], cams[b], cfg)))
+        except Exception as e:  # noqa: BLE001 - one bad pair must not stop its group
+            out.append((a, b, (str(e).splitlines() or [type(e).__name__])[0]))
+    return out
