@@ -461,10 +461,12 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
 
     try:
         # Interrupted (Ctrl-C, a dead worker, a full disk): the runner still writes what was
-        # probed, so a rerun resumes after it; the run is recorded as not finished.
+        # probed, so a rerun resumes after it; the run is recorded as not finished. In walk
+        # order, so chunks (and the image ids given per chunk) do not depend on which worker
+        # finished first.
         run_chunked(store, run, [(root_abs, p) for p in todo], probe_file, write, chunk=cfg.chunk_files,
                     workers=workers if len(todo) > 8 else 1, dask_address=dask_address, progress=progress,
-                    total=len(todo), desc="ingest", unit="img")
+                    total=len(todo), desc="ingest", unit="img", ordered=True)
     except BaseException:
         store.finish_run(run, status="failed", found=summary.found, new_images=summary.new_images,
                          duplicates=summary.duplicates, errors=summary.errors)

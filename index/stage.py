@@ -20,6 +20,7 @@ units finished since its last call; it moves per task result, not per chunk.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -89,6 +90,11 @@ class ProgressBar:
         self.close()
 
 
+def _sequenced(task: Callable[[Any], Any], seq_item: tuple[int, Any]) -> Any:
+    # the executor sees (sequence number, item); the task sees the item
+    return task(seq_item[1])
+
+
 def _add_counts(counts: dict, got: dict | None) -> None:
     for k, v in (got or {}).items():
         counts[k] = counts.get(k, 0) + v if isinstance(v, int | float) and not isinstance(v, bool) else v
@@ -99,7 +105,7 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
                 progress: Progress = False, total: int | None = None, desc: str = "", unit: str = "it",
                 weight: Callable[[Any], int] | None = None, max_pending: int | None = None,
                 max_chunks: int | None = None, executor: Executor | None = None,
-                counts: dict | None = None) -> dict:
+                counts: dict | None = None, ordered: bool = False) -> dict:
     """Map ``task`` over ``items`` and write the results chunk by chunk.
 
     Parameters
@@ -130,6 +136,10 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
         Stop after committing this many chunks (tests of resuming).
     counts : dict, optional
         Where counts go when there is no ``run``.
+    ordered : bool
+        Buffer results in the order of ``items``, whichever finishes first (results that
+        finish early wait in memory). For writers that assign ids as they write (images,
+        reconstructions): the same input then gives the same ids on any executor.
 
     Returns
     -------
@@ -149,7 +159,8 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
     failed: list[tuple[Any, TaskError]] = []
     buffered = 0
     n_chunks = 0
-    pending_resolved: list[Resolved] = []
+    ready: dict[int, tuple[Any, Any]] = {}  # sequence number -> (item, result) not yet buffered
+    next_seq = 0
 
     def flush() -> None:
         nonlocal buffered, n_chunks
@@ -164,11 +175,11 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
         n_chunks += 1
 
     def to_execute():
-        for it in items:
+        for seq, it in enumerate(items):
             if isinstance(it, Resolved):
-                pending_resolved.append(it)
+                ready[seq] = (it.item, it.result)
             else:
-                yield it
+                yield seq, it
 
     def take(item: Any, res: Any) -> bool:
         """Buffer one result; True when ``max_chunks`` chunks are committed."""
@@ -182,21 +193,30 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
             return max_chunks is not None and n_chunks >= max_chunks
         return False
 
-    def drain() -> bool:
-        while pending_resolved:
-            r = pending_resolved.pop(0)
-            if take(r.item, r.result):
+    def release() -> bool:
+        """Buffer what may be buffered now: everything, or (``ordered``) the next in line."""
+        nonlocal next_seq
+        while ready:
+            if ordered:
+                if next_seq not in ready:
+                    return False
+                item, res = ready.pop(next_seq)
+                next_seq += 1
+            else:
+                item, res = ready.pop(next(iter(ready)))
+            if take(item, res):
                 return True
         return False
 
     with ProgressBar(progress, total, desc, unit) as bar:
         try:
             stop = False
-            for item, res in ex.map(task, to_execute()):
-                if drain() or take(item, res):
+            for (seq, item), res in ex.map(functools.partial(_sequenced, task), to_execute()):
+                ready[seq] = (item, res)
+                if release():
                     stop = True
                     break
-            if not stop and not drain():
+            if not stop and not release():
                 flush()
         except BaseException:
             try:

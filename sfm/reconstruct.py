@@ -544,9 +544,10 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                     got[k] = got.get(k, 0) + v
             return got
 
-        # one component per chunk: a place's models are committed as soon as it is mapped
+        # one component per chunk, committed in component order (reconstruction ids are given
+        # as models are written: the same graph gives the same ids, locally or on Dask)
         run_chunked(store, run, items(), _reconstruct_task, write, chunk=1, workers=ex_workers,
                     dask_address=dask_address, max_pending=max(1, ex_workers), progress=progress,
-                    total=len(todo), desc="reconstruct", unit="place")
+                    total=len(todo), desc="reconstruct", unit="place", ordered=True)
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)

@@ -65,6 +65,27 @@ def test_weights_resolved_items_and_max_chunks(store):
     assert calls == [1, 1]
 
 
+class _ReversedExecutor:
+    """Results in the reverse order of the items (as a pool may finish them)."""
+
+    def map(self, fn, items):
+        items = list(items)
+        for it in reversed(items):
+            yield it, fn(it)
+
+
+def test_ordered_results_follow_the_items(store):
+    got = []
+    items = [0, 1, Resolved(2, TaskError("known")), 3, 4, 5]
+    run_chunked(store, None, items, abs, lambda ok, failed: got.extend(i for i, _ in ok + failed),
+                chunk=1, executor=_ReversedExecutor(), ordered=True)
+    assert got == [0, 1, 2, 3, 4, 5]
+    got.clear()
+    run_chunked(store, None, items, abs, lambda ok, failed: got.extend(i for i, _ in ok + failed),
+                chunk=2, executor=_ReversedExecutor())
+    assert sorted(got) == [0, 1, 2, 3, 4, 5] and got[0] != 0  # unordered: as they finish
+
+
 def test_interrupted_loop_keeps_what_was_computed(store):
     calls = []
 
