@@ -64,7 +64,7 @@ class ProgressBar:
         elif progress and (total is None or total > 0):
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True)
+            self._bar = tqdm(total=total, desc=desc, unit=unit, leave=False)
 
     def update(self, n: int = 1) -> None:
         if n <= 0:
