@@ -398,9 +398,10 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
 class EvalConfig:
     """``placemine geoloc-eval``: which photos are held out, and the search settings."""
 
-    holdout_fraction: float = 0.1
-    seed: int = 0
-    geoloc: GeolocConfig = GeolocConfig()
+    holdout_fraction: float = setting(0.1, "Share of geotagged photos held out as queries.", min=0, max=1,
+                                      min_open=True)
+    seed: int = setting(0, "Seed of the hold-out draw.")
+    geoloc: GeolocConfig = field(default_factory=GeolocConfig)
 
 
 def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig) -> tuple[dict, dict]:

@@ -9,7 +9,7 @@ import click
 
 from geoloc.knn import IndexConfig
 from geoloc.locate import LocateConfig
-from geoloc.stages import DescribeConfig
+from geoloc.stages import DescribeConfig, EvalConfig
 from placemine.commands.common import (
     dask_option,
     db_option,
@@ -120,14 +120,12 @@ def register(cli: click.Group) -> None:
 
     @cli.command("geoloc-eval")
     @db_option
-    @click.option("--holdout-fraction", type=float, default=0.1, show_default=True,
-                  help="Share of geotagged photos held out as queries.")
-    @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the hold-out draw.")
+    @config_options(EvalConfig)
     @click.option("--queries", "queries_file", type=click.Path(dir_okay=False), default=None,
                   help="Text file with one images.path per line to hold out instead.")
     @_geoloc_options
     @json_option
-    def geoloc_eval_cmd(db_path, holdout_fraction, seed, queries_file, as_json, **opts):
+    def geoloc_eval_cmd(db_path, queries_file, as_json, **opts):
         """Hold out geotagged photos and score 1-NN, kNN mean-shift and chance at 1/25/200/750/2500 km."""
         from geoloc.stages import EvalConfig, run_geoloc_eval
         from index.store import StoreError
@@ -141,10 +139,9 @@ def register(cli: click.Group) -> None:
                 raise click.ClickException(f"cannot read {queries_file}: {e.strerror}") from None
             if not query_paths:
                 raise click.ClickException(f"{queries_file} lists no photo")
-        elif not 0 < holdout_fraction < 1:
+        elif opts["holdout_fraction"] >= 1:
             raise click.BadParameter("must be between 0 and 1 (exclusive)", param_hint="--holdout-fraction")
-        cfg = EvalConfig(holdout_fraction=holdout_fraction, seed=seed,
-                         geoloc=_geoloc_config(opts))
+        cfg = make_config(EvalConfig, opts, geoloc=_geoloc_config(opts))
         store = open_db(db_path, must_exist=True)
         try:
             res = run_geoloc_eval(store, cfg, query_paths, extra_positions=_extra_positions(store))
