@@ -8,6 +8,8 @@ import time
 import click
 
 from placemine.commands.common import emit, is_tty, json_option, workers_option
+from placemine.commands.options import config_options, make_config
+from placemine.synth import SynthConfig
 
 
 def _parse_size(value: str) -> tuple[int, int]:
@@ -17,64 +19,26 @@ def _parse_size(value: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def _parse_quality(value: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", value or "")
-    if not m:
-        raise click.BadParameter(f"{value!r} is not LOW-HIGH (e.g. 80-95)", param_hint="--jpeg-quality")
-    lo = int(m.group(1))
-    return lo, int(m.group(2) or lo)
-
-
 def register(cli: click.Group) -> None:
     @cli.command("synth")
     @click.argument("out", type=click.Path(file_okay=False))
-    @click.option("--places", type=click.IntRange(min=0), default=4, show_default=True,
-                  help="Number of places (3D scenes).")
-    @click.option("--per-place", type=click.IntRange(min=1), default=20, show_default=True,
-                  help="Photos per place.")
-    @click.option("--regions", type=click.IntRange(min=1, max=60), default=2, show_default=True,
-                  help="Regions: places of one region look alike; regions are > 1000 km apart.")
-    @click.option("--distractors", type=click.IntRange(min=0), default=0, show_default=True,
-                  help="Photos of random textures that belong to no place.")
-    @click.option("--size", default="640x480", show_default=True, metavar="WxH", help="Photo size.")
-    @click.option("--gps-fraction", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True,
-                  help="Share of place photos with EXIF GPS.")
-    @click.option("--gps-noise-m", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
-                  help="Noise (metres, per axis) added to the EXIF GPS; ground truth stays exact.")
-    @click.option("--jpeg-quality", default="80-95", show_default=True, metavar="LO-HI",
-                  help="Range of JPEG qualities.")
-    @click.option("--appearance-overlap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True,
-                  help="Probability that each part of a place's look (facade palette, sky, ground, "
-                       "lighting, ...) comes from one other region instead of its own: 0 keeps "
-                       "regions visually distinct, higher values tie appearance to region only "
-                       "statistically (im2gps-like).")
-    @click.option("--viewpoints", type=click.IntRange(0, 12), default=0, show_default=True,
-                  help="V > 0: V well-separated viewpoint clusters per place (distinct parts of "
-                       "the place seen from their own directions, sharing few points), recorded "
-                       "as photos[path].viewpoint in ground_truth.json; 0: two to four popular "
-                       "viewpoints in front of the main facade.")
-    @click.option("--seed", type=int, default=0, show_default=True, help="Everything derives from it.")
+    @config_options(SynthConfig, only=("places", "per_place", "regions", "distractors"))
+    @click.option("--size", default=f"{SynthConfig.width}x{SynthConfig.height}", show_default=True,
+                  metavar="WxH", help="Photo size.")
+    @config_options(SynthConfig, exclude=("places", "per_place", "regions", "distractors"))
     @workers_option
     @json_option
-    def synth(out, places, per_place, regions, distractors, size, gps_fraction, gps_noise_m,
-              jpeg_quality, appearance_overlap, viewpoints, seed, workers, as_json):
+    def synth(out, size, workers, as_json, **opts):
         """Generate a synthetic photo collection of places with exact ground truth."""
-        from placemine.synth import GROUND_TRUTH, TAGS_CSV, SynthConfig, generate
+        from placemine.synth import GROUND_TRUTH, TAGS_CSV, generate
 
         width, height = _parse_size(size)
-        quality = _parse_quality(jpeg_quality)
-        if workers is not None and workers < 1:
-            raise click.BadParameter("must be >= 1", param_hint="--workers")
-        cfg = SynthConfig(places=places, per_place=per_place, regions=regions,
-                          distractors=distractors, width=width, height=height,
-                          gps_fraction=gps_fraction, seed=seed, gps_noise_m=gps_noise_m,
-                          jpeg_quality=quality, appearance_overlap=appearance_overlap,
-                          viewpoints=viewpoints)
+        cfg = make_config(SynthConfig, opts, width=width, height=height)
         try:
             cfg.validate()
         except ValueError as e:
             raise click.ClickException(str(e)) from None
-        n_total = places * per_place + distractors
+        n_total = cfg.places * cfg.per_place + cfg.distractors
         bar = None
         if is_tty() and not as_json:
             from tqdm import tqdm
@@ -93,7 +57,7 @@ def register(cli: click.Group) -> None:
         result = {"out": str(out), "ground_truth": f"{out}/{GROUND_TRUTH}",
                   "tags_csv": f"{out}/{TAGS_CSV}", "photos": len(gt["photos"]),
                   "places": len(gt["places"]), "regions": len(gt["regions"]),
-                  "distractors": distractors, "with_gps": n_gps, "seconds": round(seconds, 2),
+                  "distractors": cfg.distractors, "with_gps": n_gps, "seconds": round(seconds, 2),
                   "photos_per_s": round(len(gt["photos"]) / max(seconds, 1e-9), 1)}
         emit(result, as_json, lambda r: (
             f"wrote {r['photos']} photos of {r['places']} places in {r['regions']} regions "

@@ -14,10 +14,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from geoloc.geo import haversine_km
+from index.config import setting
 from placemine.synth.cameras import camera_center, look_at
 from placemine.synth.exif import make_exif, save_jpeg
 from placemine.synth.geodesy import enu_to_geodetic
@@ -28,6 +28,19 @@ from placemine.synth.styles import random_texture, region_style
 GROUND_TRUTH = "ground_truth.json"
 TAGS_CSV = "tags.csv"
 DISTRACTOR_DIR = "distractors"
+
+
+def parse_quality(value: str | tuple) -> tuple[int, int]:
+    """``"80-95"`` (or ``"90"``) -> ``(80, 95)``; ``ValueError`` otherwise."""
+    import re
+
+    if not isinstance(value, str):
+        return tuple(int(v) for v in value)
+    m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", value)
+    if not m:
+        raise ValueError(f"{value!r} is not LOW-HIGH (e.g. 80-95)")
+    lo = int(m.group(1))
+    return lo, int(m.group(2) or lo)
 
 
 @dataclass(frozen=True)
@@ -71,18 +84,28 @@ class SynthConfig:
         ``photos[path].viewpoint`` in the ground truth says which.
     """
 
-    places: int = 4
-    per_place: int = 20
-    regions: int = 2
-    distractors: int = 0
-    width: int = 640
-    height: int = 480
-    gps_fraction: float = 1.0
-    seed: int = 0
-    gps_noise_m: float = 0.0
-    jpeg_quality: tuple = (80, 95)
-    appearance_overlap: float = 0.0
-    viewpoints: int = 0
+    places: int = setting(4, "Number of places (3D scenes).", min=0)
+    per_place: int = setting(20, "Photos per place.", min=1)
+    regions: int = setting(2, "Regions: places of one region look alike; regions are > 1000 km apart.",
+                           min=1, max=60)
+    distractors: int = setting(0, "Photos of random textures that belong to no place.", min=0)
+    # one option, --size WxH, sets both (see placemine/commands/synth.py)
+    width: int = setting(640, "Photo width in pixels.", cli=False)
+    height: int = setting(480, "Photo height in pixels.", cli=False)
+    gps_fraction: float = setting(1.0, "Share of place photos with EXIF GPS.", min=0.0, max=1.0)
+    seed: int = setting(0, "Everything derives from it.")
+    gps_noise_m: float = setting(0.0, "Noise (metres, per axis) added to the EXIF GPS; ground truth stays "
+                                      "exact.", min=0.0)
+    jpeg_quality: tuple = setting((80, 95), "Range of JPEG qualities.", parse=parse_quality,
+                                  show=lambda q: f"{q[0]}-{q[1]}", metavar="LO-HI")
+    appearance_overlap: float = setting(
+        0.0, "Probability that each part of a place's look (facade palette, sky, ground, lighting, ...) "
+             "comes from one other region instead of its own: 0 keeps regions visually distinct, higher "
+             "values tie appearance to region only statistically (im2gps-like).", min=0.0, max=1.0)
+    viewpoints: int = setting(0, "V > 0: V well-separated viewpoint clusters per place (distinct parts of the "
+                                 "place seen from their own directions, sharing few points), recorded as "
+                                 "photos[path].viewpoint in ground_truth.json; 0: two to four popular "
+                                 "viewpoints in front of the main facade.", min=0, max=12)
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration."""
@@ -214,39 +237,18 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
 
 
 def _map_tasks(tasks: list[_Task], workers: int):
-    """Yield each task's result, rendering in ``workers`` forked processes.
+    """Yield each task's result, rendering in ``workers`` processes of :class:`index.executor.Executor`.
 
-    Not index.executor's pool: a child forked from a parent whose OpenCV thread pool has run
-    deadlocks when it calls ``cv2.setNumThreads`` (seen with OpenCV 5.1), which that pool's
-    initializer does. Setting one thread in the parent *before* forking is safe, gives each
-    worker a single OpenCV thread (the processes already use every core), and is undone after.
-    (A spawn/forkserver pool would re-run unguarded ``__main__`` scripts.)
+    The executor owns the process start method and the one-thread-per-library settings of
+    its workers; a task that fails stops the collection (a partial ground truth is no use).
     """
-    if workers <= 1 or len(tasks) <= 1:
-        for task in tasks:
-            yield _render_task(task)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from index.executor import Executor, TaskError
 
-    n_threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
-                                 mp_context=mp.get_context("fork")) as pool:
-            futs = {pool.submit(_render_task, t): t for t in tasks}
-            for fut in as_completed(futs):
-                task = futs[fut]
-                try:
-                    res = fut.result()
-                except Exception as e:
-                    for f in futs:
-                        f.cancel()
-                    raise RuntimeError(f"rendering photos {task.indices[0]}..{task.indices[-1]} "
-                                       f"failed: {e}") from e
-                yield res
-    finally:
-        cv2.setNumThreads(n_threads)
+    ex = Executor(workers=1 if len(tasks) <= 1 else min(workers, len(tasks)))
+    for task, res in ex.map(_render_task, tasks):
+        if isinstance(res, TaskError):
+            raise RuntimeError(f"rendering photos {task.indices[0]}..{task.indices[-1]} failed: {res.message}")
+        yield res
 
 
 def texture_detail(width: int) -> float:

@@ -174,3 +174,16 @@ def test_config_options_only_and_prefix():
     ctx = f.make_context("f", ["--max-features", "5"])
     assert ctx.params == {"x__max_features": 5}
     assert make_config(ExtractConfig, dict(ctx.params), prefix="x__") == ExtractConfig(max_features=5)
+
+
+def test_synth_options_are_the_dataclass():
+    from placemine.synth import SynthConfig
+
+    opts = parse("synth", "out")
+    assert opts.pop("size") == "640x480"
+    assert make_config(SynthConfig, opts, width=640, height=480) == SynthConfig()
+    opts = parse("synth", "out", "--jpeg-quality", "70-90", "--places", "3", "--viewpoints", "2")
+    opts.pop("size")
+    assert make_config(SynthConfig, opts) == SynthConfig(jpeg_quality=(70, 90), places=3, viewpoints=2)
+    with pytest.raises(click.BadParameter):
+        parse("synth", "out", "--jpeg-quality", "high")
