@@ -8,6 +8,7 @@ writes to DuckDB (DuckDB has one writer). An exception in one item is returned a
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import sys
@@ -77,6 +78,30 @@ def _limit_threads() -> None:
     except ImportError:  # pragma: no cover
         pass
     _limit_loaded_libraries()
+
+
+@contextlib.contextmanager
+def coordinator_threads(n: int | None) -> Iterator[None]:
+    """Run a block of coordinator-side work (faiss k-means, word assignment) on ``n`` threads.
+
+    ``--workers N`` means N cores for a stage's tasks; for the stages that compute in the
+    coordinator (vocab) it caps faiss' OpenMP and OpenCV threads the same way. ``None``
+    leaves every thread (the default: all cores).
+    """
+    if not n:
+        yield
+        return
+    import cv2
+    import faiss
+
+    before = faiss.omp_get_max_threads(), cv2.getNumThreads()
+    faiss.omp_set_num_threads(int(n))
+    cv2.setNumThreads(int(n))
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(before[0])
+        cv2.setNumThreads(before[1])
 
 
 class Executor:

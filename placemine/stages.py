@@ -26,9 +26,11 @@ def stage_extract(store: Store, ctx: dict) -> dict:
 
 
 def stage_vocab(store: Store, ctx: dict) -> dict:
+    from index.executor import coordinator_threads
     from index.vocab import VocabConfig, run_vocab
 
-    return run_vocab(store, _cfg(ctx, "vocab", VocabConfig), progress=ctx.get("progress", False))
+    with coordinator_threads(ctx.get("workers")):
+        return run_vocab(store, _cfg(ctx, "vocab", VocabConfig), progress=ctx.get("progress", False))
 
 
 def stage_retrieve(store: Store, ctx: dict) -> dict:

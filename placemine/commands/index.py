@@ -9,6 +9,7 @@ from __future__ import annotations
 import click
 
 from index.bow import BowConfig
+from index.executor import coordinator_threads
 from index.features import ExtractConfig
 from index.pairs import PairsConfig
 from index.retrieval import RetrieveConfig
@@ -63,12 +64,9 @@ def register(cli: click.Group) -> None:
         with open_db(db_path, must_exist=True) as store:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
-            if workers:
-                import faiss
-
-                faiss.omp_set_num_threads(workers)
             try:
-                counts = run_vocab(store, cfg, progress=is_tty() and not as_json)
+                with coordinator_threads(workers):
+                    counts = run_vocab(store, cfg, progress=is_tty() and not as_json)
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
         emit(counts, as_json, key_value_lines)

@@ -174,3 +174,17 @@ def test_dask_worker_death_is_a_task_error(dask_cluster):
     assert isinstance(res[1], TaskError) and "worker failed" in res[1].message
     dask_cluster.wait_for_workers(2, timeout=60)
     assert dict(Executor(dask_address=dask_cluster.scheduler_address).map(abs, [-3])) == {-3: 3}
+
+
+def test_coordinator_threads_caps_and_restores():
+    import cv2
+    import faiss
+
+    from index.executor import coordinator_threads
+
+    before = faiss.omp_get_max_threads(), cv2.getNumThreads()
+    with coordinator_threads(1):
+        assert (faiss.omp_get_max_threads(), cv2.getNumThreads()) == (1, 1)
+    assert (faiss.omp_get_max_threads(), cv2.getNumThreads()) == before
+    with coordinator_threads(None):
+        assert faiss.omp_get_max_threads() == before[0]
