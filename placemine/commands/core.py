@@ -86,11 +86,12 @@ INDEX_OPTIONS = {
     "retrieve": (PairsConfig, ("k",)),
     "reconstruct": (ReconstructConfig, ("mapper", "camera_sharing")),
 }
+_INDEX_HELP = {"k": "Candidate pairs per photo on average (the match graph's budget)."}
 
 
 def _index_options(f):
     for stage, (cls, names) in reversed(INDEX_OPTIONS.items()):
-        f = config_options(cls, only=names, prefix=f"{stage}__")(f)
+        f = config_options(cls, only=names, prefix=f"{stage}__", help=_INDEX_HELP)(f)
     return f
 
 

@@ -63,13 +63,13 @@ def param_name(prefix: str, name: str) -> str:
     return f"{prefix}{name}"
 
 
-def _option(f: dataclasses.Field, hint: Any, prefix: str) -> Callable:
+def _option(f: dataclasses.Field, hint: Any, prefix: str, help_text: str | None = None) -> Callable:
     meta = setting_meta(f)
     base, optional = _base_type(hint)
     dash = f.name.replace("_", "-")
     name = param_name(prefix, f.name)
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-    help_ = meta["help"]
+    help_ = help_text or meta["help"]
     if base is bool and not meta["parse"]:
         flags = meta["flags"] or (f"--{dash}/--no-{dash}",)
         return click.option(*flags, name, default=bool(default), show_default=True, help=help_)
@@ -107,7 +107,7 @@ def _option(f: dataclasses.Field, hint: Any, prefix: str) -> Callable:
 
 
 def config_options(cls, only: Iterable[str] | None = None, exclude: Iterable[str] = (),
-                   prefix: str = "") -> Callable:
+                   prefix: str = "", help: dict[str, str] | None = None) -> Callable:  # noqa: A002
     """A decorator adding one click option per :func:`~index.config.setting` field of ``cls``.
 
     Parameters
@@ -119,13 +119,16 @@ def config_options(cls, only: Iterable[str] | None = None, exclude: Iterable[str
         Fields left out (a command that sets them itself).
     prefix : str
         Prepended to the parameter names the command function receives.
+    help : dict, optional
+        Field name -> help text where this command says it differently (defaults, types and
+        ranges still come from the field).
     """
     fields = _fields(cls, only, exclude)
     hints = typing.get_type_hints(cls)
 
     def deco(fn):
         for f in reversed(fields):
-            fn = _option(f, hints[f.name], prefix)(fn)
+            fn = _option(f, hints[f.name], prefix, (help or {}).get(f.name))(fn)
         return fn
 
     return deco
