@@ -33,7 +33,7 @@ demo: install
 # sfm_mixed runs with --with-pycolmap (about 2 h here) so its ratios have both sides measured.
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
-          sfm_synth sfm_mixed explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale
+          sfm_synth sfm_mixed explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale dask_workers
 
 bench: install
 	$(BIN)/python -m pytest -q -m bench

@@ -102,6 +102,19 @@ def _pruning(label: str) -> Callable[[dict], list[dict]]:
     return f
 
 
+def _dask(d: dict) -> list[dict]:
+    runs = d.get("runs") or {}
+    if not {"dask_1_workers", "dask_2_workers", "process_pool_2"} <= set(runs):
+        return []
+    n = d.get("photos", {})
+    what = f"{n.get('places')}x{n.get('per_place')} synthetic"
+    note = f"same rows in every table: {d.get('same_rows')}"
+    return [_headline(f"{what}: index, Dask 1 worker / 2 workers (speed-up)", runs["dask_1_workers"]["seconds"],
+                      runs["dask_2_workers"]["seconds"], d.get("speedup_dask_2_over_1_workers"), "s", note),
+            _headline(f"{what}: index, Dask 2 workers / process pool", runs["dask_2_workers"]["seconds"],
+                      runs["process_pool_2"]["seconds"], d.get("dask_2_workers_over_process_pool_wall"), "s")]
+
+
 # (JSON beside this file, the script that writes it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -111,6 +124,7 @@ SOURCES = [
     ("retrieval_pruning_real.json", "retrieval_pruning.py --set real --pairs stratified",
      _pruning("mixed 226")),
     ("retrieval_pruning_synth.json", "retrieval_pruning.py --set synth", _pruning("synthetic 310")),
+    ("dask_workers.json", "dask_workers.py", _dask),
 ]
 
 
