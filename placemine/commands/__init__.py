@@ -3,7 +3,8 @@
 The options of a stage command are generated from its config dataclasses, so defining a
 command imports its package (cv2, faiss, pycolmap: seconds). :class:`LazyGroup` imports a
 command's module only when that command runs or shows its help; ``placemine --help`` lists
-the commands from :data:`COMMANDS` (a test checks it against the modules).
+the commands from their modules' source (:func:`scan_commands`; a test checks it against
+registering them).
 """
 
 from __future__ import annotations
@@ -15,25 +16,31 @@ import click
 # Order is the order `placemine --help` lists them in groups of concern.
 COMMAND_MODULES = ["core", "synth", "index", "sfm", "geoloc", "summarize", "explore"]
 
-#: command name -> (module under placemine.commands, the one-line help `placemine --help` shows)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "ingest": ("core", "Add the photos under PHOTOS (recursively) with their EXIF."),
-    "index": ("core", "Run every stage on PHOTOS in order: ingest through reconstruction (resumable)."),
-    "stats": ("core", "Counts per table, errors and the runs recorded."),
-    "query": ("core", "Which place PHOTO shows, the photos of it, its camera pose and where it was taken."),
-    "synth": ("synth", "Generate a synthetic photo collection of places with exact ground truth."),
-    "extract": ("index", "Extract SIFT features of every ingested photo not done yet (resumable)."),
-    "vocab": ("index", "Build the visual vocabulary (faiss k-means on RootSIFT descriptors)."),
-    "retrieve": ("index", "Bag of words, tf-idf inverted file and the budgeted match graph -> candidate_pairs."),
-    "match": ("sfm", "Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."),
-    "tracks": ("sfm", "Build feature tracks from the verified matches (inconsistent tracks dropped)."),
-    "reconstruct": ("sfm", "Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."),
-    "export": ("sfm", "Export reconstructions (COLMAP models readable by pycolmap, PLY points)."),
-    "describe": ("geoloc", "Compute scene descriptors (Gist, tiny image, Lab histogram, ...) of every photo."),
-    "geolocate": ("geoloc", "Estimate where PHOTO was taken from its nearest scenes in the database (im2gps)."),
-    "geoloc-eval": ("geoloc", "Hold out geotagged photos and score 1-NN, kNN mean-shift and chance at "
-                              "1/25/200/750/2500 km."),
-}
+def scan_commands(modules: list[str] | None = None) -> dict[str, tuple[str, str]]:
+    """``{command name: (module, help text)}`` read from the modules' source, not imported.
+
+    A command is a function decorated ``@<group>.command("name")`` or ``@click.command("name")``;
+    its help is its docstring (what click shows). Reading the source keeps ``placemine --help``
+    from importing cv2, faiss and pycolmap; a test checks it finds what registering finds.
+    """
+    import ast
+    import inspect
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    out: dict[str, tuple[str, str]] = {}
+    for module in modules or COMMAND_MODULES:
+        path = here / f"{module}.py"
+        if not path.is_file():
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for dec in node.decorator_list:
+                if (isinstance(dec, ast.Call) and isinstance(dec.func, ast.Attribute) and dec.func.attr == "command"
+                        and dec.args and isinstance(dec.args[0], ast.Constant) and isinstance(dec.args[0].value, str)):
+                    out[dec.args[0].value] = (module, inspect.cleandoc(ast.get_docstring(node) or ""))
+    return out
 
 
 def load_commands(cli: click.Group, modules: list[str]) -> None:
@@ -46,14 +53,21 @@ def load_commands(cli: click.Group, modules: list[str]) -> None:
 class LazyGroup(click.Group):
     """A group whose commands' modules are imported on first use.
 
-    Commands missing from :data:`COMMANDS` (a module's new command) are still found: listing
-    or resolving an unknown name imports every module.
+    A command the source scan misses is still found: resolving an unknown name imports every
+    module.
     """
 
     def __init__(self, *args, modules: list[str] | None = None, **kwargs):
         super().__init__(*args, **kwargs)
         self._modules = list(modules or COMMAND_MODULES)
         self._loaded: set[str] = set()
+        self._scanned: dict[str, tuple[str, str]] | None = None
+
+    @property
+    def scanned(self) -> dict[str, tuple[str, str]]:
+        if self._scanned is None:
+            self._scanned = scan_commands(self._modules)
+        return self._scanned
 
     def _load(self, module: str) -> None:
         if module not in self._loaded:
@@ -65,12 +79,12 @@ class LazyGroup(click.Group):
             self._load(m)
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(set(self.commands) | set(COMMANDS))
+        return sorted(set(self.commands) | set(self.scanned))
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands:
-            if cmd_name in COMMANDS:
-                self._load(COMMANDS[cmd_name][0])
+            if cmd_name in self.scanned:
+                self._load(self.scanned[cmd_name][0])
             if cmd_name not in self.commands:
                 self.load_all()
         return self.commands.get(cmd_name)
@@ -84,7 +98,7 @@ class LazyGroup(click.Group):
                     continue
                 rows.append((name, cmd.get_short_help_str(formatter.width - 6 - len(name))))
             else:
-                rows.append((name, click.utils.make_default_short_help(COMMANDS[name][1],
+                rows.append((name, click.utils.make_default_short_help(self.scanned[name][1],
                                                                        formatter.width - 6 - len(name))))
         if rows:
             with formatter.section("Commands"):

@@ -18,7 +18,6 @@ from index.pairs import PairsConfig
 from index.retrieval import RetrieveConfig
 from index.vocab import VocabConfig
 from placemine.cli import cli
-from placemine.commands import COMMANDS
 from placemine.commands.core import index_configs
 from placemine.commands.index import pairs_config
 from placemine.commands.options import config_options, make_config
@@ -145,15 +144,16 @@ def test_index_runs_with_forwarded_settings(tmp_path, synth_small):
     assert 0 < n_max <= 300
 
 
-def test_command_table_matches_the_modules():
-    """`placemine --help` lists commands from a table without importing them; it must be true."""
-    from placemine.commands import COMMAND_MODULES, load_commands
+def test_command_scan_matches_the_modules():
+    """`placemine --help` lists commands read from the source without importing them; it must be true."""
+    from placemine.commands import COMMAND_MODULES, load_commands, scan_commands
 
     g = click.Group()
     load_commands(g, COMMAND_MODULES)
-    assert set(g.commands) == set(COMMANDS)
+    scanned = scan_commands()
+    assert set(g.commands) == set(scanned) and len(scanned) >= 15
     for name, cmd in g.commands.items():
-        assert cmd.help.split("\n")[0].strip() == COMMANDS[name][1], name
+        assert cmd.get_short_help_str(200) == click.utils.make_default_short_help(scanned[name][1], 200), name
 
 
 def test_help_does_not_import_the_stage_packages():
