@@ -189,6 +189,7 @@ def read_scene_descriptors(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
     image_ids : (N,) int64, ascending
     descriptors : dict kind -> (N, dims) float32, rows aligned with ``image_ids``
     """
+    store.check_schema("geoloc", GEOLOC_MIGRATIONS)  # a newer geoloc schema is refused
     if not store.has_table("scene_descriptors"):
         raise StoreError(f"{store.path} has no scene descriptors; run `placemine describe` first")
     per_kind = {}
@@ -328,9 +329,35 @@ def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.n
     return out
 
 
+class GeoSearch:
+    """The geolocation database and its fitted descriptor index, built once for many photos.
+
+    ``placemine query A.jpg B.jpg ...`` geolocates every photo against the same database;
+    reading the descriptors and fitting the index is most of one geolocation's time.
+
+    Parameters
+    ----------
+    store, cfg, extra_positions
+        As :func:`geolocate_photo`.
+    """
+
+    def __init__(self, store: Store, cfg: GeolocConfig = GeolocConfig(),
+                 extra_positions: np.ndarray | dict | None = None):
+        self.store, self.cfg, self.extra_positions = store, cfg, extra_positions
+        self.db = read_geo_database(store, cfg.index.kinds, extra_positions)
+        self.index = DescriptorIndex(cfg.index).fit(self.db.descriptors) if len(self.db) else None
+
+    def locate(self, path: str | os.PathLike, exclude_same_file: bool = True, with_map: bool = False,
+               map_res_deg: float = 1.0) -> dict:
+        """:func:`geolocate_photo` of ``path`` against this database."""
+        return geolocate_photo(self.store, path, self.cfg, self.extra_positions, exclude_same_file,
+                               with_map, map_res_deg, search=self)
+
+
 def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = GeolocConfig(),
                     extra_positions: np.ndarray | dict | None = None, exclude_same_file: bool = True,
-                    with_map: bool = False, map_res_deg: float = 1.0) -> dict:
+                    with_map: bool = False, map_res_deg: float = 1.0,
+                    search: GeoSearch | None = None) -> dict:
     """Estimate where one photo was taken.
 
     Parameters
@@ -342,6 +369,9 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     exclude_same_file : leave out database photos with the same content (so a photo that is
         itself in the database is located from the others, not from its own GPS)
     with_map : also return ``prob_map`` ((180 / res, 360 / res) float64, sums to 1)
+    search : GeoSearch, optional
+        The database and index already built (for many photos); rebuilt without the photo
+        itself when it is in the database and ``exclude_same_file``.
 
     Returns
     -------
@@ -364,12 +394,17 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
         with open(path, "rb") as fh:
             h = hashlib.blake2b(fh.read(), digest_size=20).hexdigest()
         exclude = image_ids_with_hash(store, h)
-    db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
+    if search is not None and not np.isin(search.db.image_ids, np.asarray(exclude, np.int64)).any():
+        db, index = search.db, search.index
+    else:
+        db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
+        index = None
     if len(db) == 0:
         raise StoreError(f"the geolocation database is empty: no photo with GPS has descriptors "
                          f"{','.join(cfg.index.kinds)} (ingest photos with GPS, then run "
                          f"`placemine describe --kinds {','.join(cfg.index.kinds)}`)")
-    index = DescriptorIndex(cfg.index).fit(db.descriptors)
+    if index is None:
+        index = DescriptorIndex(cfg.index).fit(db.descriptors)
     est = locate_many(index, db, qdesc, cfg)[0]
     rows = est["rows"]
     paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])

@@ -104,6 +104,34 @@ def coordinator_threads(n: int | None) -> Iterator[None]:
         cv2.setNumThreads(before[1])
 
 
+def _die_with_coordinator() -> None:
+    """End this worker process as soon as the process that created it is gone.
+
+    A pool worker busy in a task (or with the items already queued to it) does not notice
+    that its coordinator was killed (``kill -9``, out of memory) and went on using the CPU for
+    minutes; the forkserver stays up as long as any worker does. multiprocessing gives each
+    child a sentinel of its creator (a pipe end that the kernel closes when the creator dies,
+    even as a zombie); a daemon thread waits on it and exits the worker.
+    """
+    import multiprocessing.connection
+    import threading
+
+    parent = multiprocessing.parent_process()
+    if parent is None or getattr(parent, "sentinel", None) is None:  # pragma: no cover
+        return
+
+    def watch() -> None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="placemine-watchdog", daemon=True).start()
+
+
+def _worker_init() -> None:
+    _limit_threads()
+    _die_with_coordinator()
+
+
 class Executor:
     """Map a function over items with local processes or a Dask cluster.
 
@@ -146,7 +174,7 @@ class Executor:
         # spawn it imports the main module in the workers: scripts need the usual
         # ``if __name__ == "__main__":`` guard.)
         ctx = multiprocessing.get_context("forkserver")
-        with ProcessPoolExecutor(max_workers=self.workers, initializer=_limit_threads,
+        with ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_init,
                                  mp_context=ctx) as pool:
             pending = {}
             for item in it:

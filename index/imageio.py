@@ -26,6 +26,19 @@ class ImageDecodeError(Exception):
     """The file could not be decoded as a photo (the message says why)."""
 
 
+def bomb_message(e: Exception) -> str:
+    """Our own words for Pillow's decompression-bomb refusal, with placemine's limit.
+
+    Pillow warns above ``MAX_IMAGE_PIXELS`` and raises above twice that, and its message quotes
+    whichever limit was hit (500 MP for the error); the limit a user can rely on is ours.
+    """
+    import re
+
+    m = re.search(r"\((\d+) pixels\)", str(e))
+    size = f"{int(m.group(1)) / 1e6:.0f} MP" if m else "the image"
+    return f"decompression bomb refused: {size} > {MAX_PIXELS / 1e6:.0f} MP"
+
+
 def open_oriented(path: str | os.PathLike) -> Image.Image:
     """Open a photo with PIL, apply its EXIF orientation and return it in RGB or L mode.
 
@@ -37,10 +50,8 @@ def open_oriented(path: str | os.PathLike) -> Image.Image:
             warnings.simplefilter("error", Image.DecompressionBombWarning)
             im = Image.open(path)
             im.load()
-    except Image.DecompressionBombError as e:
-        raise ImageDecodeError(f"decompression bomb refused ({e})") from None
-    except Image.DecompressionBombWarning as e:
-        raise ImageDecodeError(f"decompression bomb refused ({e})") from None
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
+        raise ImageDecodeError(bomb_message(e)) from None
     except OSError as e:
         raise ImageDecodeError(f"cannot decode image: {e}") from None
     except (ValueError, SyntaxError) as e:

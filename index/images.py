@@ -148,3 +148,10 @@ def read_image_tags(store: Store, image_ids: Iterable[int] | None = None) -> dic
         params.append(_ids_param(image_ids))
     rows = store.con.execute(sql + " ORDER BY image_id, tag", params).fetchnumpy()
     return {"image_id": np.asarray(rows["image_id"], np.int64), "tag": np.asarray(rows["tag"], object)}
+
+
+def ambiguous_paths(store: Store) -> set[str]:
+    """Relative paths that more than one ingested root holds (two folders with ``0000.jpg``):
+    a path alone does not name a photo there, its root must be shown too."""
+    return {r[0] for r in store.con.execute(
+        "SELECT path FROM image_paths GROUP BY path HAVING count(DISTINCT root) > 1").fetchall()}

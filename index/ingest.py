@@ -25,7 +25,7 @@ import pyarrow as pa
 from PIL import Image, ImageFile
 
 from index.config import setting
-from index.imageio import MAX_PIXELS
+from index.imageio import MAX_PIXELS, bomb_message
 from index.stage import Progress, run_chunked
 from index.store import Store
 
@@ -311,15 +311,17 @@ def probe_file(item: tuple[str, str]) -> dict[str, Any]:
             if min(w0, h0) < MIN_SIDE_PX:
                 return {"ok": False, "bytes": size, "reason":
                         f"image too small: {w0}x{h0} (need at least {MIN_SIDE_PX} px per side)"}
-            meta = parse_exif(im)
             # Decode every pixel once so truncated or corrupt files are caught here, not in a
             # later stage; JPEG draft mode decodes at 1/8 scale but still reads the whole stream.
+            # Before the EXIF: a PNG's getexif() loads the pixels itself and parse_exif
+            # swallows its errors, after which load() is a no-op and a corrupt stream passed.
             if fmt == "JPEG":
                 im.draft(im.mode if im.mode in ("RGB", "L") else None, (max(1, w0 // 8), max(1, h0 // 8)))
             ImageFile.LOAD_TRUNCATED_IMAGES = False
             im.load()
+            meta = parse_exif(im)
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
-        return {"ok": False, "reason": f"decompression bomb refused ({e})", "bytes": size}
+        return {"ok": False, "reason": bomb_message(e), "bytes": size}
     except Image.UnidentifiedImageError:
         return {"ok": False, "reason": "not an image (no decoder recognises its content)", "bytes": size}
     except (OSError, ValueError, SyntaxError, EOFError) as e:
@@ -344,14 +346,30 @@ def probe_file(item: tuple[str, str]) -> dict[str, Any]:
 # --- walking -----------------------------------------------------------------------------------
 
 
-def walk_photos(root: str, follow_links: bool = False) -> tuple[list[str], dict[str, int]]:
-    """Relative paths of photo files under ``root`` (sorted) and counts of skipped extensions.
+def walk_photos(root: str, follow_links: bool = False
+                ) -> tuple[list[str], dict[str, int], list[tuple[str, str]]]:
+    """Relative paths of photo files under ``root`` (sorted), counts of skipped extensions and
+    the folders that could not be read.
 
     Hidden folders and files (``.name``) are passed over, as every photo manager does.
+
+    Returns
+    -------
+    photos : list of str
+    skipped : dict extension -> count
+    folder_errors : list of (relpath, reason)
+        Folders ``os.walk`` could not list (no read permission, vanished mid-walk): their
+        photos are not ingested, and ``run_ingest`` records each as an ``ingest_errors`` row.
     """
     photos: list[str] = []
     skipped: dict[str, int] = {}
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=follow_links):
+    folder_errors: list[tuple[str, str]] = []
+
+    def onerror(e: OSError) -> None:
+        rel = os.path.relpath(e.filename or root, root).replace(os.sep, "/")
+        folder_errors.append((rel, f"unreadable folder: {e.strerror or e} (its photos were not ingested)"))
+
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=follow_links, onerror=onerror):
         dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
         for name in filenames:
             if name.startswith("."):
@@ -363,7 +381,8 @@ def walk_photos(root: str, follow_links: bool = False) -> tuple[list[str], dict[
             else:
                 skipped[ext or "(none)"] = skipped.get(ext or "(none)", 0) + 1
     photos.sort()
-    return photos, skipped
+    folder_errors.sort()
+    return photos, skipped, folder_errors
 
 
 def _safe_text(rel: str) -> str:
@@ -403,10 +422,11 @@ class IngestSummary:
     seconds: float = 0.0
     gps_csv: dict | None = None
     tags_csv: dict | None = None
+    unreadable_folders: int = 0
 
     @property
     def images_per_s(self) -> float:
-        done = self.new_images + self.duplicates + self.errors
+        done = self.new_images + self.duplicates + self.errors - self.unreadable_folders
         return done / self.seconds if self.seconds > 0 else 0.0
 
     def as_dict(self) -> dict:
@@ -441,13 +461,20 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
     root_abs = str(Path(root).resolve())
     if not os.path.isdir(root_abs):
         raise FileNotFoundError(f"no such folder: {root}")
+    try:
+        os.listdir(root_abs)
+    except OSError as e:
+        raise PermissionError(f"cannot read folder {root}: {e.strerror or e}") from None
+    # A bad GPS CSV is found before the folder is walked and anything is committed.
+    gps_rows = read_gps_csv(cfg.gps_csv) if cfg.gps_csv else None
     t0 = time.perf_counter()
     summary = IngestSummary(root=root_abs)
     run = store.start_run("ingest", {**cfg.__dict__, "root": root_abs})
-    photos, skipped = walk_photos(root_abs, cfg.follow_links)
+    photos, skipped, folder_errors = walk_photos(root_abs, cfg.follow_links)
     summary.found = len(photos)
     summary.skipped_other = sum(skipped.values())
     summary.skipped_by_ext = skipped
+    _write_folder_errors(store, root_abs, folder_errors, summary)
     known = {r[0] for r in store.con.execute(
         "SELECT path FROM image_paths WHERE root = ?", [root_abs]).fetchall()}
     todo = [p for p in photos if _safe_text(p) not in known]
@@ -472,14 +499,31 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
                          duplicates=summary.duplicates, errors=summary.errors)
         raise
     if cfg.gps_csv:
-        summary.gps_csv = apply_gps_csv(store, root_abs, cfg.gps_csv)
+        summary.gps_csv = apply_gps_csv(store, root_abs, cfg.gps_csv, parsed=gps_rows)
     if cfg.tags_csv:
         summary.tags_csv = apply_tags_csv(store, root_abs, cfg.tags_csv)
     summary.seconds = time.perf_counter() - t0
     store.finish_run(run, found=summary.found, new_images=summary.new_images,
                      duplicates=summary.duplicates, errors=summary.errors,
+                     unreadable_folders=summary.unreadable_folders,
                      images_per_s=round(summary.images_per_s, 1))
     return summary
+
+
+def _write_folder_errors(store: Store, root: str, folder_errors: list[tuple[str, str]],
+                         summary: IngestSummary) -> None:
+    """Record the folders that could not be read; forget those readable again."""
+    with store.transaction():
+        store.con.execute("DELETE FROM ingest_errors WHERE root = ? AND starts_with(reason, "
+                          "'unreadable folder')", [root])
+        if folder_errors:
+            store.insert_arrow("ingest_errors", pa.table({
+                "root": [root] * len(folder_errors),
+                "path": [_safe_text(rel) for rel, _ in folder_errors],
+                "reason": [r for _, r in folder_errors],
+                "bytes": pa.array([None] * len(folder_errors), pa.int64())}), on_conflict="replace")
+    summary.unreadable_folders = len(folder_errors)
+    summary.errors += len(folder_errors)
 
 
 def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary: IngestSummary) -> None:
@@ -546,75 +590,158 @@ def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary
 # --- GPS from a metadata file ------------------------------------------------------------------
 
 
-def read_gps_csv(path: str | os.PathLike) -> tuple[list[tuple[str, float, float]], list[str]]:
+class GpsCsvError(ValueError):
+    """A GPS CSV that cannot be read at all; the message names the file and the line."""
+
+
+def read_gps_csv(path: str | os.PathLike) -> tuple[list[tuple[str, float, float, int]], list[str]]:
     """Rows of a GPS CSV and the problems found in it.
+
+    Paths are normalised (``\\`` -> ``/``, leading ``./`` dropped) so ``./x.jpg`` and ``x.jpg``
+    are one photo. Coordinates must be finite, in range and not (0, 0): receivers without a
+    fix write (0, 0), and EXIF (0, 0) is treated as no position for the same reason.
 
     Returns
     -------
-    rows : list of (relpath, lat_deg, lon_deg)
+    rows : list of (relpath, lat_deg, lon_deg, line)
+        ``line`` is the 1-based line of the file (the header is line 1).
     problems : list of str
-        One line per row with invalid coordinates.
+        One ``FILE, line N: ...`` entry per row that was ignored.
+
+    Raises
+    ------
+    GpsCsvError
+        The file is not UTF-8 text, is not CSV, or lacks the columns.
     """
-    rows, problems = [], []
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        reader = csv.DictReader(fh)
-        cols = {c.strip().lower(): c for c in (reader.fieldnames or [])}
+    name = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as e:
+        raise GpsCsvError(f"{name}: cannot read the GPS CSV: {e.strerror or e}") from None
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise GpsCsvError(f"{name}: the GPS CSV is UTF-16 text; save it as UTF-8")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise GpsCsvError(f"{name}, line {line}: the GPS CSV is not UTF-8 text "
+                          f"(byte 0x{data[e.start]:02x}); save it as UTF-8") from None
+    import io
+
+    rows: list[tuple[str, float, float, int]] = []
+    problems: list[str] = []
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    try:
+        fields = reader.fieldnames
+        if not fields:
+            raise GpsCsvError(f"{name}, line 1: the GPS CSV is empty (it needs a header line "
+                              "path,lat_deg,lon_deg)")
+        cols = {c.strip().lower(): c for c in fields if c is not None}
         pcol = cols.get("path") or cols.get("file")
         lat_c, lon_c = cols.get("lat_deg"), cols.get("lon_deg")
         if not (pcol and lat_c and lon_c):
-            raise ValueError(f"{path}: a GPS CSV needs columns path (or file), lat_deg, lon_deg; "
-                             f"it has {', '.join(reader.fieldnames or [])}")
-        for i, r in enumerate(reader, start=2):
+            missing = [c for c, have in (("path (or file)", pcol), ("lat_deg", lat_c),
+                                         ("lon_deg", lon_c)) if not have]
+            raise GpsCsvError(f"{name}, line 1: the GPS CSV lacks column {', '.join(missing)} "
+                              f"(it has {', '.join(fields)})")
+        for r in reader:
+            i = reader.line_num
             p = (r.get(pcol) or "").strip().replace("\\", "/")
             while p.startswith("./"):
                 p = p[2:]
+            if not p:
+                problems.append(f"{name}, line {i}: empty path")
+                continue
             try:
                 lat, lon = float(r[lat_c]), float(r[lon_c])
-                if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90
-                        and -180 <= lon <= 180):
-                    raise ValueError
+                ok = (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90
+                      and -180 <= lon <= 180)
             except (TypeError, ValueError):
-                problems.append(f"line {i}: invalid coordinates ({r.get(lat_c)!r}, {r.get(lon_c)!r}) for {p!r}")
+                ok = False
+            if not ok:
+                problems.append(f"{name}, line {i}: invalid coordinates ({r.get(lat_c)!r}, "
+                                f"{r.get(lon_c)!r}) for {p}")
                 continue
-            if not p:
-                problems.append(f"line {i}: empty path")
+            if lat == 0 and lon == 0:
+                problems.append(f"{name}, line {i}: invalid coordinates (0, 0) for {p} (the "
+                                "position of a receiver without a fix)")
                 continue
-            rows.append((p, lat, lon))
+            rows.append((p, lat, lon, i))
+    except csv.Error as e:
+        raise GpsCsvError(f"{name}, line {reader.line_num}: not a valid CSV: {e}") from None
     return rows, problems
 
 
-def apply_gps_csv(store: Store, root: str, csv_path: str | os.PathLike) -> dict:
+def apply_gps_csv(store: Store, root: str, csv_path: str | os.PathLike,
+                  parsed: tuple[list, list] | None = None) -> dict:
     """Set ``images.lat_deg/lon_deg`` from a CSV for the photos of ``root`` it names.
+
+    When several rows give one photo a position (the same path twice, or two paths of one
+    identical file) the **last row of the file wins**; if their positions differ, the
+    conflict is reported with the path and every line.
+
+    Parameters
+    ----------
+    parsed : (rows, problems), optional
+        :func:`read_gps_csv` of ``csv_path`` when already read.
 
     Returns
     -------
     dict
-        ``{"rows", "applied", "unmatched", "invalid", "problems": [first lines]}``.
+        ``{"rows", "applied", "unmatched", "invalid", "conflicts", "problems": [lines]}``:
+        data rows read, photos located, rows that name no photo, rows ignored for their
+        values, photos given different positions; ``problems`` lists the first 20 problems.
     """
-    rows, problems = read_gps_csv(csv_path)
-    if not rows:
-        return {"rows": 0, "applied": 0, "unmatched": 0, "invalid": len(problems), "problems": problems[:10]}
-    tbl = pa.table({"path": [r[0] for r in rows], "lat": [r[1] for r in rows], "lon": [r[2] for r in rows]})
-    store.con.register("_gps_csv", tbl)
-    try:
-        with store.transaction():
-            matched = store.con.execute(
-                "SELECT count(DISTINCT g.path) FROM _gps_csv g JOIN image_paths p "
-                "ON p.path = g.path AND p.root = ?", [root]).fetchall()[0][0]
-            store.con.execute(
-                "UPDATE images SET lat_deg = g.lat, lon_deg = g.lon, alt_m = NULL, gps_source = 'csv' "
-                "FROM _gps_csv g, image_paths p WHERE p.path = g.path AND p.root = ? "
-                "AND p.image_id = images.image_id", [root])
-            unmatched = [r[0] for r in store.con.execute(
-                "SELECT g.path FROM _gps_csv g ANTI JOIN image_paths p ON p.path = g.path AND p.root = ? "
-                "ORDER BY g.path LIMIT 10", [root]).fetchall()]
-            n_unmatched = len(rows) - int(matched)
-    finally:
-        store.con.unregister("_gps_csv")
-    problems = problems + [f"no photo at {p}" for p in unmatched]
-    return {"rows": len(rows) + sum(1 for p in problems if "invalid" in p), "applied": int(matched),
-            "unmatched": n_unmatched, "invalid": sum(1 for p in problems if "invalid" in p),
-            "problems": problems[:10]}
+    name = os.fspath(csv_path)
+    rows, problems = parsed if parsed is not None else read_gps_csv(csv_path)
+    n_invalid = len(problems)
+    problems = list(problems)
+    by_path: dict[str, list[tuple[float, float, int]]] = {}
+    for p, lat, lon, line in rows:
+        by_path.setdefault(p, []).append((lat, lon, line))
+    n_conflicts = 0
+    for p, hits in by_path.items():
+        if len({(la, lo) for la, lo, _ in hits}) > 1:
+            n_conflicts += 1
+            problems.append(f"{name}: conflicting positions for {p} on lines "
+                            f"{', '.join(str(h[2]) for h in hits)}; the last (line {hits[-1][2]}) is used")
+    last = [(p, h[-1][0], h[-1][1], h[-1][2]) for p, h in by_path.items()]
+    applied = n_unmatched = 0
+    if last:
+        tbl = pa.table({"path": [r[0] for r in last], "lat": [r[1] for r in last],
+                        "lon": [r[2] for r in last], "line": pa.array([r[3] for r in last], pa.int64())})
+        store.con.register("_gps_csv", tbl)
+        try:
+            with store.transaction():
+                store.con.execute(
+                    "CREATE TEMP TABLE _gps_hit AS SELECT p.image_id, g.path, g.lat, g.lon, g.line "
+                    "FROM _gps_csv g JOIN image_paths p ON p.path = g.path AND p.root = ?", [root])
+                # Two paths of one identical file: the later line wins, as for one path.
+                for _iid, paths, lines in store.con.execute(
+                        "SELECT image_id, list(path ORDER BY line), list(line ORDER BY line) FROM _gps_hit "
+                        "GROUP BY image_id HAVING count(DISTINCT (lat, lon)) > 1 ORDER BY image_id").fetchall():
+                    n_conflicts += 1
+                    problems.append(f"{name}: conflicting positions for one photo ({', '.join(paths)}: "
+                                    f"identical files) on lines {', '.join(map(str, lines))}; the last "
+                                    f"(line {lines[-1]}) is used")
+                store.con.execute(
+                    "UPDATE images SET lat_deg = h.lat, lon_deg = h.lon, alt_m = NULL, gps_source = 'csv' "
+                    "FROM (SELECT image_id, arg_max(lat, line) AS lat, arg_max(lon, line) AS lon "
+                    "      FROM _gps_hit GROUP BY image_id) h WHERE h.image_id = images.image_id")
+                applied = int(store.con.execute(
+                    "SELECT count(DISTINCT image_id) FROM _gps_hit").fetchall()[0][0])
+                unmatched = store.con.execute(
+                    "SELECT g.path, g.line FROM _gps_csv g ANTI JOIN _gps_hit h USING (path) "
+                    "ORDER BY g.line").fetchall()
+                n_unmatched = len(unmatched)
+                store.con.execute("DROP TABLE _gps_hit")
+        finally:
+            store.con.unregister("_gps_csv")
+        problems += [f"{name}, line {line}: no photo at {p}" for p, line in unmatched[:20]]
+    return {"rows": len(rows) + n_invalid, "applied": applied, "unmatched": n_unmatched,
+            "invalid": n_invalid, "conflicts": n_conflicts, "problems": problems[:20],
+            "more_problems": max(0, len(problems) - 20)}
 
 
 # --- tags from a metadata file -----------------------------------------------------------------

@@ -134,6 +134,32 @@ class Run:
 # --- the store ---------------------------------------------------------------------------------
 
 
+def _lock_holder(msg: str) -> str:
+    """Who holds the DuckDB lock, from its message (``... held in PROGRAM (PID N)``).
+
+    A placemine process is named as one only when its command line says so; the holder may
+    be any program with the file open (the duckdb shell, a notebook).
+    """
+    m = re.search(r"held in (.+?) \(PID (\d+)\)", msg)
+    if not m:
+        pid = re.search(r"PID (\d+)", msg)
+        return "another process" + (f" (PID {pid.group(1)})" if pid else "")
+    prog, pid = os.path.basename(m.group(1)), m.group(2)
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            cmd = fh.read().replace(b"\0", b" ").decode("utf-8", "replace")
+    except OSError:
+        cmd = ""
+    if "placemine" in cmd:
+        return f"another placemine process (PID {pid})"
+    return f"another program ({prog}, PID {pid})"
+
+
+# Runs this process started and has not finished, per database file: the others that are
+# still 'running' when a run starts were left by a killed process.
+_OPEN_RUNS: dict[str, set[int]] = {}
+
+
 class Store:
     """An open placemine database.
 
@@ -148,6 +174,7 @@ class Store:
     def __init__(self, path: str | os.PathLike = DEFAULT_DB, read_only: bool = False):
         self.path = Path(path)
         self.read_only = read_only
+        self._key = str(self.path.resolve())
         if read_only and not self.path.exists():
             raise StoreError(f"no placemine database at {self.path}")
         if self.path.exists() and self.path.is_dir():
@@ -163,10 +190,8 @@ class Store:
         except duckdb.IOException as e:
             msg = str(e)
             if "lock" in msg.lower():
-                pid = re.search(r"PID (\d+)", msg)
-                who = f" (PID {pid.group(1)})" if pid else ""
                 raise StoreInUseError(
-                    f"database {self.path} is in use by another placemine process{who}; "
+                    f"database {self.path} is in use by {_lock_holder(msg)}; "
                     "wait for it to finish or use another --db") from None
             raise StoreError(f"cannot open {self.path}: {msg.splitlines()[0]}") from None
         except duckdb.Error as e:
@@ -222,7 +247,7 @@ class Store:
                         started_at   TIMESTAMP NOT NULL,
                         finished_at  TIMESTAMP,
                         seconds      DOUBLE,
-                        status       VARCHAR NOT NULL,   -- running, ok, failed
+                        status       VARCHAR NOT NULL,   -- running, ok, failed, interrupted
                         counts_json  VARCHAR
                     )""")
         meta = dict(self.con.execute("SELECT key, value FROM placemine_meta").fetchall())
@@ -247,6 +272,28 @@ class Store:
             "SELECT max(version) FROM schema_versions WHERE component = ?", [component]).fetchall()[0]
         return int(row[0] or 0)
 
+    def check_schema(self, component: str, migrations: Sequence[str]) -> int:
+        """Refuse a database whose ``component`` schema is newer than this code knows.
+
+        Every reader of a package's tables calls this (through the package), so a database
+        written by a newer placemine is refused by every command, not only by writers.
+
+        Returns
+        -------
+        int
+            The version the database holds (0: the tables do not exist yet).
+
+        Raises
+        ------
+        SchemaTooNewError
+        """
+        have = self.schema_version(component)
+        if have > len(migrations):
+            raise SchemaTooNewError(
+                f"{self.path} holds {component} schema v{have}, this placemine knows "
+                f"v{len(migrations)}; upgrade placemine")
+        return have
+
     def ensure_schema(self, component: str, migrations: Sequence[str]) -> None:
         """Apply the migrations of ``component`` that this database lacks.
 
@@ -262,11 +309,7 @@ class Store:
         SchemaTooNewError
             When the database already holds a newer version than the code knows.
         """
-        have = self.schema_version(component)
-        if have > len(migrations):
-            raise SchemaTooNewError(
-                f"{self.path} holds {component} schema v{have}, this placemine knows "
-                f"v{len(migrations)}; upgrade placemine")
+        have = self.check_schema(component, migrations)
         if have == len(migrations):
             return
         if self.read_only:
@@ -357,13 +400,23 @@ class Store:
     # -- runs
 
     def start_run(self, stage: str, cfg: Any = None) -> Run:
-        """Record that ``stage`` started with config ``cfg``; returns the open run."""
+        """Record that ``stage`` started with config ``cfg``; returns the open run.
+
+        Runs still ``running`` that this process did not start are marked ``interrupted``
+        first: DuckDB admits one writing process, so they belong to a process that was killed
+        (``kill -9``, a power cut) before it could record how it ended.
+        """
+        mine = _OPEN_RUNS.get(self._key, set())
+        self.con.execute(
+            "UPDATE runs SET status = 'interrupted' WHERE status = 'running' AND NOT "
+            "list_contains(?::INTEGER[], run_id)", [sorted(mine)])
         run_id = int(self.next_ids("run_id_seq", 1)[0])
         self.con.execute(
             "INSERT INTO runs (run_id, stage, config_json, config_hash, started_at, status) "
             "VALUES (?, ?, ?, ?, current_timestamp, 'running')",
             [run_id, stage, json.dumps(config_dict(cfg), sort_keys=True, default=str),
              config_hash(cfg)])
+        _OPEN_RUNS.setdefault(self._key, set()).add(run_id)
         return Run(run_id=run_id, stage=stage, started=time.perf_counter())
 
     @contextlib.contextmanager
@@ -394,3 +447,4 @@ class Store:
             "UPDATE runs SET finished_at = current_timestamp, seconds = ?, status = ?, counts_json = ? "
             "WHERE run_id = ?",
             [time.perf_counter() - run.started, status, json.dumps(run.counts, default=str), run.run_id])
+        _OPEN_RUNS.get(self._key, set()).discard(run.run_id)

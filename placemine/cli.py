@@ -27,8 +27,12 @@ def cli() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: run the CLI, one line per error, non-zero exit."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if not args:  # `placemine` alone prints the help and succeeds, as `git` does
+        click.echo(cli.get_help(click.Context(cli, info_name="placemine")))
+        sys.exit(0)
     try:
-        cli.main(args=argv, prog_name="placemine", standalone_mode=False)
+        cli.main(args=args, prog_name="placemine", standalone_mode=False)
     except click.exceptions.Abort:
         click.echo("placemine: aborted", err=True)
         sys.exit(130)
@@ -43,12 +47,15 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as e:  # noqa: BLE001 - a user sees one line, a developer asks for more
         if os.environ.get("PLACEMINE_DEBUG"):
             raise
+        from index.ingest import GpsCsvError
         from index.store import StoreError
 
-        kind = "" if isinstance(e, StoreError) else f"{type(e).__name__}: "
+        # errors about the user's input already say what is wrong and where
+        user_error = isinstance(e, StoreError | GpsCsvError)
+        kind = "" if user_error else f"{type(e).__name__}: "
         msg = str(e).splitlines()[0] if str(e) else ""
         click.echo(f"placemine: error: {kind}{msg}", err=True)
-        if not isinstance(e, StoreError):
+        if not user_error:
             click.echo("  (set PLACEMINE_DEBUG=1 for the traceback)", err=True)
         sys.exit(1)
 

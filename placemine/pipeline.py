@@ -47,6 +47,10 @@ STAGES: list[Stage] = [
 STAGE_NAMES = [s.name for s in STAGES]
 
 
+class NoPhotosError(Exception):
+    """`placemine index FOLDER` found no photo to work on."""
+
+
 def _stage_ingest(store: Store, ctx: dict) -> dict:
     from index.ingest import IngestConfig, run_ingest
 
@@ -56,7 +60,14 @@ def _stage_ingest(store: Store, ctx: dict) -> dict:
                    workers=ctx.get("workers"), dask_address=ctx.get("dask_address"),
                    progress=ctx.get("progress", False))
     d = s.as_dict()
-    out = {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "images_per_s")}
+    if d["found"] == 0 and store.count("images") == 0:
+        # Stop here with the reason, not two stages later with "too few descriptors".
+        raise NoPhotosError(f"no photos found in {ctx['photos']} (JPEG, PNG, TIFF or WebP files, "
+                            "searched recursively)")
+    out = {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "unreadable_folders",
+                             "images_per_s")}
+    if d.get("gps_csv"):
+        out["gps_csv"] = d["gps_csv"]
     if d.get("tags_csv"):
         out["tagged"] = d["tags_csv"]["applied"]
     return out
@@ -65,16 +76,28 @@ def _stage_ingest(store: Store, ctx: dict) -> dict:
 def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
                  tags_csv: str | None = None, until: str | None = None, skip: set[str] | None = None,
                  workers: int | None = None, dask_address: str | None = None,
-                 progress: bool = False, log: Callable[[str], None] | None = None,
+                 progress: bool = False,
+                 on_stage: Callable[[str, dict], None] | None = None,
                  configs: dict[str, Any] | None = None) -> dict:
     """Run the stages in order on ``photos`` (None: reuse what is ingested).
 
-    ``configs`` maps a stage name to its config (its package's defaults otherwise).
+    Parameters
+    ----------
+    on_stage : callable, optional
+        Called as ``on_stage(name, counts)`` after each stage (and for each skipped one), e.g.
+        to print :func:`placemine.console.stage_line`.
+    configs : dict, optional
+        Maps a stage name to its config (its package's defaults otherwise).
 
     Returns
     -------
     dict
         stage name -> that stage's summary (counts, seconds).
+
+    Raises
+    ------
+    NoPhotosError
+        The folder holds no photo and the database none either.
     """
     ctx = dict(photos=photos, gps_csv=gps_csv, tags_csv=tags_csv, workers=workers, dask_address=dask_address,
                progress=progress, configs=dict(configs or {}))
@@ -83,18 +106,18 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
     for st in STAGES:
         if st.name in skip:
             report[st.name] = {"skipped": "--skip"}
+            if on_stage:
+                on_stage(st.name, report[st.name])
         else:
             fn = st.load()
             if fn is None:
                 continue
             t0 = time.perf_counter()
-            if log:
-                log(f"[{st.name}] {st.help} ...")
             out = fn(store, ctx) or {}
             out["seconds"] = round(time.perf_counter() - t0, 2)
             report[st.name] = out
-            if log:
-                log(f"[{st.name}] " + ", ".join(f"{k}={v}" for k, v in out.items()))
+            if on_stage:
+                on_stage(st.name, out)
         if until and st.name == until:
             break
     return report

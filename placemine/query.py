@@ -1,21 +1,29 @@
-"""`placemine query PHOTO`: which place, which photos show it, the camera pose, where on Earth.
+"""`placemine query PHOTO ...`: which place, which photos show it, the camera pose, where on Earth.
 
 The answer combines every package: TF-IDF retrieval (index) shortlists collection photos,
 two-view verification (sfm) keeps the ones that really show the same scene, the place is the
 image-graph component most of the verified photos belong to, PnP against that place's model
 gives the pose (and, in a geo-registered model, the GPS position), and scene-level kNN
 (geoloc) estimates the position when no model holds the photo.
+
+:class:`QuerySession` loads what every query needs once (vocabulary, inverted file, image
+graph, models, the geolocation index) so `placemine query A.jpg B.jpg ...` pays for it once;
+:func:`query_photo` is one query in a session of its own.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from index.config import setting
+from index.images import ambiguous_paths, image_ids_with_hash, read_images
 from index.store import Store, StoreError
 
 
@@ -34,7 +42,8 @@ class QueryConfig:
         (20) rather than COLMAP's pair threshold (15): the answer lists the photos that show
         the place, and repeated facades of a neighbouring building give 15-16 inlier F fits.
     geolocate : bool
-        Fall back on (and report) scene-descriptor kNN geolocation.
+        Fall back on scene-descriptor kNN geolocation when neither a geo-registered pose
+        nor the verified photos' GPS give the position.
     """
 
     k: int = setting(20, "Photos retrieved by TF-IDF.", flags=("-k", "--top-k"), min=1, max=1000)
@@ -45,13 +54,28 @@ class QueryConfig:
 
 
 def _probe(path: Path) -> dict:
-    """Size, focal length prior and EXIF GPS of the query photo (same rules as ingest)."""
+    """Size, focal length prior, EXIF GPS and content hash of the query photo (as ingest)."""
     from index.ingest import probe_file
 
     r = probe_file((str(path.parent), path.name))
     if not r["ok"]:
         raise StoreError(f"{path}: {r['reason']}")
     return r
+
+
+@contextlib.contextmanager
+def _single_threaded_libraries():
+    """faiss' OpenMP and the BLAS pools at one thread inside the block (restored after)."""
+    import faiss
+    from threadpoolctl import threadpool_limits
+
+    before = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        faiss.omp_set_num_threads(before)
 
 
 def _weighted_mean_position(lat_deg: np.ndarray, lon_deg: np.ndarray, w: np.ndarray) -> tuple[float, float]:
@@ -63,177 +87,378 @@ def _weighted_mean_position(lat_deg: np.ndarray, lon_deg: np.ndarray, w: np.ndar
     return float(np.degrees(np.arcsin(m[2]))), float(np.degrees(np.arctan2(m[1], m[0])))
 
 
-def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = QueryConfig()) -> dict:
-    """Answer every question placemine can about one photo.
+class QuerySession:
+    """What queries of one collection share, loaded once.
 
     Parameters
     ----------
     store : Store
-        An indexed collection (features, vocabulary and inverted file at least).
-    photo : path-like
-        The query photo (need not be in the collection).
+        An indexed collection (read-only is enough): features at least; a vocabulary and
+        inverted file unless the collection is small enough to be searched exhaustively.
     cfg : QueryConfig
 
-    Returns
-    -------
-    dict
-        ``photo``; ``similar`` (list of ``{image_id, path, score, n_inliers, verified}``, best
-        first); ``place`` (``{component_id, n_images, reconstruction_id, photos: [paths]}`` or
-        None); ``pose`` (``{reconstruction_id, cam_from_world (qw qx qy qz tx ty tz),
-        centre, n_inliers, focal_px}`` or None); ``location`` (``{lat_deg, lon_deg, method,
-        ...}`` or None) with ``method`` one of ``pose`` (geo-registered model), ``neighbours``
-        (GPS of the verified photos), ``knn`` (scene descriptors); ``exif_gps`` of the query.
+    Notes
+    -----
+    Loading reads the vocabulary and the inverted file into memory, the image graph and
+    the models' summary, and (lazily, on the first query that needs it) fits the
+    scene-descriptor index of geolocation. Collection features are read per query, for the
+    photos it verifies.
     """
-    from index.features import extract_file, read_features
-    from index.images import read_image_paths, read_images
-    from index.retrieval import collection_extract_config, retrieve_features
-    from sfm.colmap import CameraSpec
-    from sfm.match import MatchConfig, match_pair
 
-    path = Path(photo)
-    if not path.is_file():
-        raise StoreError(f"no such photo: {photo}")
-    meta = _probe(path)
-    try:
-        kp, desc = extract_file(path, collection_extract_config(store))
-    except Exception as e:  # a photo the decoder takes but the extractor cannot use
-        raise StoreError(f"{path}: cannot extract features: {e}") from None
-    try:
-        hits = retrieve_features(store, kp, desc, k=cfg.k)
-    except LookupError as e:
-        raise StoreError(str(e)) from None
+    def __init__(self, store: Store, cfg: QueryConfig = QueryConfig()):
+        from index.executor import default_workers
+        from index.features import collection_extract_config
 
-    ids = [int(h.image_id) for h in hits]
-    paths = read_image_paths(store, ids)
-    top = ids[:cfg.verify_top]
-    feats = read_features(store, top)
-    im = read_images(store, top, ("width", "height", "focal_px"))
-    sizes = {int(i): (int(w), int(h), float(f)) for i, w, h, f in zip(
-        im["image_id"], im["width"], im["height"], im["focal_px"], strict=True)}
-    qcam = CameraSpec(meta["width"], meta["height"], meta["focal_px"])
-    mcfg = MatchConfig(min_two_view_inliers=cfg.min_place_inliers)
-    inliers: dict[int, int] = {}
-    for iid in top:
-        kb, db = feats.get(iid, (None, None))
-        if kb is None or len(kb) == 0 or len(kp) == 0:
-            inliers[iid] = 0
-            continue
-        w, h, f = sizes[iid]
-        cam = CameraSpec(w, h, float(f) if f is not None and np.isfinite(f) and f > 0 else None)
-        m = match_pair(kp, desc, kb, db, qcam, cam, mcfg)
-        inliers[iid] = int(m["n_inliers"]) if m["verified"] else 0
-    similar = [{"image_id": int(h.image_id), "path": paths.get(int(h.image_id)),
-                "score": round(float(h.score), 4), "n_inliers": inliers.get(int(h.image_id)),
-                "verified": inliers.get(int(h.image_id), 0) >= cfg.min_place_inliers} for h in hits]
-    # Verified photos first (by inliers), then the rest in retrieval order.
-    similar.sort(key=lambda s: (not s["verified"], -(s["n_inliers"] or 0)))
-    verified = [s for s in similar if s["verified"]]
+        self.store = store
+        self.cfg = cfg
+        self.threads = default_workers()
+        self.timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if store.count("features") == 0:
+            raise StoreError(f"{store.path} has no features yet (run `placemine index PHOTOS`)")
+        self.extract_cfg = collection_extract_config(store)
+        self.vocab = self.retriever = None
+        self.exhaustive_ids: list[int] | None = None
+        if store.count("vocabularies") and store.count("bow_images"):
+            from index.retrieval import RetrieveConfig, open_retriever
+            from index.vocab import read_vocabulary
 
-    place = _place_of(store, verified)
-    pose = None
-    if place is not None and place.get("reconstruction_id") is not None:
-        from sfm.localize import localize
+            self.vocab = read_vocabulary(store)
+            self.retriever = open_retriever(store, RetrieveConfig(k=cfg.k))
+        else:
+            from index.features import extracted_image_ids
+            from placemine.stages import SMALL_COLLECTION_PHOTOS
 
-        res = localize(store, kp, desc, meta["width"], meta["height"], focal_px=meta["focal_px"],
-                       candidate_image_ids=[s["image_id"] for s in verified])
-        if res is not None:
-            pose = res.as_dict()
+            ids = extracted_image_ids(store)
+            if len(ids) > SMALL_COLLECTION_PHOTOS:
+                raise StoreError("no vocabulary in the database (run `placemine vocab` and "
+                                 "`placemine retrieve` first)")
+            # A small collection has no vocabulary (see placemine.stages): check every photo.
+            self.exhaustive_ids = ids
+        t1 = time.perf_counter()
+        self._load_graph()
+        # Paths that more than one ingested root holds (two folders with 0000.jpg): shown
+        # with their root, so the user can tell them apart.
+        self.ambiguous = ambiguous_paths(store)
+        self._geo = None
+        self._geo_failed: str | None = None
+        self.timings.update(load_index_s=t1 - t0, load_graph_s=time.perf_counter() - t1)
 
-    location = None
-    if pose is not None and pose.get("lat_deg") is not None:
-        location = {"lat_deg": pose["lat_deg"], "lon_deg": pose["lon_deg"], "alt_m": pose.get("alt_m"),
-                    "method": "pose", "detail": "camera centre in the geo-registered model"}
-    if location is None and verified:
-        gps = read_images(store, [s["image_id"] for s in verified], ("lat_deg", "lon_deg"),
-                          with_gps_only=True)
-        if len(gps["image_id"]):
-            w = np.array([inliers[int(i)] for i in gps["image_id"]], float)
-            lat, lon = _weighted_mean_position(np.asarray(gps["lat_deg"]), np.asarray(gps["lon_deg"]), w)
-            location = {"lat_deg": lat, "lon_deg": lon, "method": "neighbours",
-                        "detail": f"inlier-weighted GPS of {len(w)} verified photos"}
-    knn = None
-    if cfg.geolocate:
-        knn = _knn_location(store, path)
-        if location is None and knn is not None:
-            location = knn
-    return {"photo": str(path), "width": meta["width"], "height": meta["height"],
-            "n_features": int(len(kp)), "similar": similar, "place": place, "pose": pose,
-            "location": location, "knn_location": knn,
-            "exif_gps": ({"lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"]}
-                         if meta["lat_deg"] is not None else None)}
+    # -- loading
+
+    def _load_graph(self) -> None:
+        from sfm.readers import read_components, read_geo_registered, read_poses
+
+        comps = read_components(self.store)
+        self.comp_of = dict(zip(comps["image_id"].tolist(), comps["component_id"].tolist(), strict=True))
+        self.comp_members: dict[int, np.ndarray] = {}
+        self.comp_is_place: dict[int, bool] = {}
+        if len(comps["image_id"]):
+            order = np.argsort(comps["component_id"], kind="stable")
+            cid, ids, isp = comps["component_id"][order], comps["image_id"][order], comps["is_place"][order]
+            u, start = np.unique(cid, return_index=True)
+            for j, c in enumerate(u.tolist()):
+                s, e = start[j], (start[j + 1] if j + 1 < len(start) else len(cid))
+                self.comp_members[c] = ids[s:e]
+                self.comp_is_place[c] = bool(isp[s])
+        poses = read_poses(self.store)
+        self.has_graph = bool(self.comp_of)
+        # each component's model: the one registering most of its photos
+        self.comp_model: dict[int, int] = {}
+        self.model_size: dict[int, int] = {}
+        if len(poses["image_id"]):
+            comp = np.array([self.comp_of.get(int(i), -1) for i in poses["image_id"]], np.int64)
+            best: dict[int, tuple[int, int]] = {}
+            pairs, counts = np.unique(np.stack([comp, poses["reconstruction_id"]], 1), axis=0,
+                                      return_counts=True)
+            for (c, r), n in zip(pairs.tolist(), counts.tolist(), strict=True):
+                self.model_size[int(r)] = self.model_size.get(int(r), 0) + int(n)
+                if c >= 0 and (c not in best or n > best[c][1] or (n == best[c][1] and r < best[c][0])):
+                    best[c] = (int(r), int(n))
+            self.comp_model = {c: r for c, (r, _) in best.items()}
+        geo = read_geo_registered(self.store)
+        self.model_geo = {r: r in geo for r in self.model_size}
+
+    def _geolocator(self):
+        """The scene-descriptor geolocation index, fitted on first use (None if unavailable)."""
+        if self._geo is None and self._geo_failed is None:
+            t0 = time.perf_counter()
+            try:
+                from geoloc.stages import GeoSearch
+                from sfm.readers import read_camera_geopositions
+
+                self._geo = GeoSearch(self.store, extra_positions=read_camera_geopositions(self.store))
+            except (StoreError, ImportError) as e:
+                self._geo_failed = str(e)
+            self.timings["load_geoloc_s"] = time.perf_counter() - t0
+        return self._geo
+
+    # -- helpers
+
+    def display_path(self, root: str, path: str) -> str:
+        """``path``, or ``root/path`` when another root holds the same relative path."""
+        return os.path.join(root, path) if path in self.ambiguous else path
+
+    def _images(self, ids) -> dict[int, tuple]:
+        """``{image_id: (root, path, width, height, focal_px, lat_deg, lon_deg)}`` (NaN: NULL)."""
+        cols = ("root", "path", "width", "height", "focal_px", "lat_deg", "lon_deg")
+        r = read_images(self.store, ids, cols)
+        return {int(i): row for i, *row in zip(r["image_id"].tolist(), *(r[c].tolist() for c in cols),
+                                                 strict=True)}
+
+    # -- the query
+
+    def query(self, photo: str | os.PathLike) -> dict:
+        """Answer every question placemine can about one photo.
+
+        Parameters
+        ----------
+        photo : path-like
+            The query photo (need not be in the collection; if it is, it is left out of its
+            own answer and ``in_collection`` says where it is).
+
+        Returns
+        -------
+        dict
+            ``photo``; ``in_collection`` (``{image_id, path}`` or None); ``similar`` (list of
+            ``{image_id, path, score, n_inliers, verified}``, best first); ``place``
+            (``{component_id, is_place, n_images, reconstruction_id, n_registered,
+            geo_registered, photos: [paths]}``, or ``{component_id: None, ...}`` when photos
+            verified but the collection has no image graph yet, or None); ``pose``
+            (``{reconstruction_id, cam_from_world (qw qx qy qz tx ty tz), centre, n_inliers,
+            focal_px}`` or None); ``location`` (``{lat_deg, lon_deg, method, ...}`` or None)
+            with ``method`` one of ``pose`` (geo-registered model), ``neighbours`` (GPS of
+            the verified photos), ``knn`` (scene descriptors); ``knn_location`` (the kNN
+            estimate when it was needed, else None);
+            ``exif_gps`` of the query; ``seconds`` per step.
+        """
+        from index.features import extract_file
+
+        cfg, store = self.cfg, self.store
+        t = {"start": time.perf_counter()}
+        path = Path(photo)
+        if not path.is_file():
+            raise StoreError(f"no such photo: {photo}")
+        meta = _probe(path)
+        t["probe"] = time.perf_counter()
+        try:
+            kp, desc = extract_file(path, self.extract_cfg)
+        except Exception as e:  # a photo the decoder takes but the extractor cannot use
+            raise StoreError(f"{path}: cannot extract features: {e}") from None
+        t["extract"] = time.perf_counter()
+        same = image_ids_with_hash(store, meta["content_hash"])
+        self_id = same[0] if same else None
+        hits = self._retrieve(kp, desc, self_id)
+        t["retrieve"] = time.perf_counter()
+
+        ids = [h[0] for h in hits]
+        info = self._images(ids + ([self_id] if self_id is not None else []))
+        top = ids[:cfg.verify_top] if self.exhaustive_ids is None else ids
+        inliers, matches = self._verify(kp, desc, meta, top, info)
+        t["verify"] = time.perf_counter()
+        similar = [{"image_id": iid, "path": self.display_path(*info[iid][:2]) if iid in info else None,
+                    "score": round(float(score), 4), "n_inliers": inliers.get(iid),
+                    "verified": inliers.get(iid, 0) >= cfg.min_place_inliers} for iid, score in hits]
+        # Verified photos first (by inliers), then the rest in retrieval order.
+        similar.sort(key=lambda s: (not s["verified"], -(s["n_inliers"] or 0)))
+        verified = [s for s in similar if s["verified"]]
+
+        place = self._place_of(verified)
+        pose = None
+        if place is not None and place.get("reconstruction_id") is not None:
+            from sfm.localize import localize
+
+            res = localize(store, kp, desc, meta["width"], meta["height"], focal_px=meta["focal_px"],
+                           candidate_image_ids=[s["image_id"] for s in verified],
+                           matches={s["image_id"]: matches[s["image_id"]] for s in verified})
+            if res is not None:
+                pose = res.as_dict()
+        t["localize"] = time.perf_counter()
+
+        location = None
+        if pose is not None and pose.get("lat_deg") is not None:
+            location = {"lat_deg": pose["lat_deg"], "lon_deg": pose["lon_deg"], "alt_m": pose.get("alt_m"),
+                        "method": "pose", "detail": "camera centre in the geo-registered model"}
+        if location is None and verified:
+            gps = [(info[s["image_id"]][5], info[s["image_id"]][6], inliers[s["image_id"]])
+                   for s in verified if np.isfinite(info[s["image_id"]][5])]
+            if gps:
+                la, lo, w = (np.array(c, float) for c in zip(*gps, strict=True))
+                lat, lon = _weighted_mean_position(la, lo, w)
+                location = {"lat_deg": lat, "lon_deg": lon, "method": "neighbours",
+                            "detail": f"inlier-weighted GPS of {len(w)} verified photos"}
+        knn = None
+        # kNN only as the fallback: describing the photo and (on the first query) fitting the
+        # descriptor index was most of a query's time when the place's model already knew.
+        if cfg.geolocate and location is None:
+            knn = location = self._knn(path)
+        t["geolocate"] = time.perf_counter()
+        steps = list(t)
+        seconds = {k: round(t[k] - t[p], 4) for p, k in zip(steps, steps[1:], strict=False)}
+        seconds["total"] = round(t[steps[-1]] - t["start"], 4)
+        in_coll = None
+        if self_id is not None:
+            in_coll = {"image_id": self_id, "path": self.display_path(*info[self_id][:2])}
+        return {"photo": str(path), "width": meta["width"], "height": meta["height"],
+                "n_features": int(len(kp)), "in_collection": in_coll, "similar": similar,
+                "place": place, "pose": pose, "location": location, "knn_location": knn,
+                "exif_gps": ({"lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"]}
+                             if meta["lat_deg"] is not None else None),
+                "searched": "exhaustive" if self.exhaustive_ids is not None else "retrieval",
+                "seconds": seconds}
+
+    def _retrieve(self, kp: np.ndarray, desc: np.ndarray, self_id: int | None) -> list[tuple[int, float]]:
+        """``(image_id, score)`` of the photos to consider, best first, the query itself left out."""
+        if self.exhaustive_ids is not None:
+            return [(i, 0.0) for i in self.exhaustive_ids if i != self_id]
+        from index.features import rootsift
+
+        words = self.vocab.predict(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
+        hits = self.retriever.query(np.asarray(kp, np.float32), words, k=self.cfg.k,
+                                    exclude_image_id=self_id)
+        return [(int(h.image_id), float(h.score)) for h in hits]
+
+    def _verify(self, kp, desc, meta, top: list[int], info: dict) -> tuple[dict, dict]:
+        """RANSAC inliers of the query against each photo of ``top`` (0: not verified), and
+        the inlier matches ``(query feature, photo feature)`` of the verified ones."""
+        from index.features import read_features
+        from sfm.colmap import CameraSpec
+        from sfm.nn import prepare_descriptors
+        from sfm.verify import MatchConfig, query_index, verify_query_pair
+
+        mcfg = MatchConfig(min_two_view_inliers=self.cfg.min_place_inliers)
+        inliers: dict[int, int] = {i: 0 for i in top}
+        matches: dict[int, np.ndarray] = {}
+        if not top or len(kp) < 2:
+            return inliers, matches
+        feats = read_features(self.store, top)
+        qcam = CameraSpec(meta["width"], meta["height"], meta["focal_px"])
+        qindex = query_index(desc, mcfg)  # the query's descriptors are indexed once for all
+
+        def one(iid: int):
+            kb, db = feats.get(iid, (None, None))
+            if kb is None or len(kb) < 2:
+                return iid, None
+            _root, _path, w, h, f = info[iid][:5]
+            cam = CameraSpec(w, h, float(f) if f is not None and np.isfinite(f) and f > 0 else None)
+            return iid, verify_query_pair(qindex, kp, prepare_descriptors(db, mcfg.root_sift), kb, qcam, cam, mcfg)
+
+        # One pair per core, each single-threaded: a pair's 2-NN search and mutual check are
+        # small (1-8k x 1-8k descriptors), and faiss' / BLAS' thread pools on them cost more
+        # in start-up and spinning than they gain (profiled: 0.3 s per pair in faiss.knn under
+        # load, against ~30 ms single-threaded); faiss, BLAS and pycolmap release the GIL.
+        with _single_threaded_libraries(), ThreadPoolExecutor(self.threads) as pool:
+            for iid, m in pool.map(one, top):
+                if m is not None and m["verified"]:
+                    inliers[iid] = int(m["n_inliers"])
+                    matches[iid] = np.asarray(m["inliers"], np.int64)
+        return inliers, matches
+
+    def _place_of(self, verified: list[dict]) -> dict | None:
+        """The component (and its largest model) holding most verified inliers, or None."""
+        if not verified:
+            return None
+        if not self.has_graph:
+            # Photos verified, but no image graph yet (tracks/reconstruct not run): the place
+            # is the verified photos, unnamed.
+            return {"component_id": None, "is_place": None, "n_images": len(verified),
+                    "reconstruction_id": None, "n_registered": 0, "geo_registered": False,
+                    "photos": sorted(s["path"] for s in verified)}
+        votes: dict[int, int] = {}
+        for s in verified:
+            c = self.comp_of.get(s["image_id"])
+            if c is not None:
+                votes[c] = votes.get(c, 0) + s["n_inliers"]
+        if not votes:
+            return None
+        cid = max(votes, key=lambda c: (votes[c], -c))
+        members = self.comp_members[cid]
+        rec_id = self.comp_model.get(cid)
+        r = read_images(self.store, members.tolist(), ("root", "path"))
+        rows = zip(r["root"].tolist(), r["path"].tolist(), strict=True)
+        return {"component_id": int(cid), "is_place": self.comp_is_place[cid], "n_images": int(len(members)),
+                "reconstruction_id": rec_id,
+                "n_registered": self.model_size.get(rec_id, 0) if rec_id is not None else 0,
+                "geo_registered": bool(self.model_geo.get(rec_id, False)) if rec_id is not None else False,
+                "photos": sorted(self.display_path(r, p) for r, p in rows)}
+
+    def _knn(self, path: Path) -> dict | None:
+        """Scene-descriptor kNN geolocation, or None when no described photo has GPS."""
+        geo = self._geolocator()
+        if geo is None:
+            return None
+        try:
+            r = geo.locate(path)
+        except StoreError:
+            return None
+        return {"lat_deg": r["lat_deg"], "lon_deg": r["lon_deg"], "method": "knn",
+                "confidence": r["confidence"], "neighbours_used": r["neighbours_used"],
+                "detail": "im2gps-style kNN mean-shift over scene descriptors"}
 
 
-def _place_of(store: Store, verified: list[dict]) -> dict | None:
-    """The component (and its largest model) holding most verified inliers, or None."""
-    if not verified:
-        return None
-    from index.images import read_image_paths
-    from sfm.readers import read_components, read_poses
-
-    comps = read_components(store)
-    comp_of = dict(zip(comps["image_id"].tolist(), comps["component_id"].tolist(), strict=True))
-    votes: dict[int, int] = {}
-    for s in verified:
-        c = comp_of.get(s["image_id"])
-        if c is not None:
-            votes[c] = votes.get(c, 0) + s["n_inliers"]
-    if not votes:
-        return None
-    cid = max(votes, key=votes.get)
-    members = comps["image_id"][comps["component_id"] == cid]
-    is_place = bool(comps["is_place"][comps["component_id"] == cid][0])
-    poses = read_poses(store)
-    in_comp = np.isin(poses["image_id"], members)
-    rec_id = None
-    if in_comp.any():
-        recs, counts = np.unique(poses["reconstruction_id"][in_comp], return_counts=True)
-        rec_id = int(recs[np.argmax(counts)])
-    photos = sorted(read_image_paths(store, members.tolist()).values())
-    return {"component_id": int(cid), "is_place": is_place, "n_images": int(len(members)),
-            "reconstruction_id": rec_id, "photos": photos}
+def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = QueryConfig()) -> dict:
+    """Answer one query in a session of its own (see :meth:`QuerySession.query`)."""
+    return QuerySession(store, cfg).query(photo)
 
 
-def _knn_location(store: Store, path: Path) -> dict | None:
-    """Scene-descriptor kNN geolocation, or None when no described photo has GPS."""
-    from geoloc.stages import geolocate_photo
-    from sfm import read_camera_geopositions
-
-    extra = read_camera_geopositions(store)
-    try:
-        r = geolocate_photo(store, path, extra_positions=extra)
-    except StoreError:
-        return None
-    return {"lat_deg": r["lat_deg"], "lon_deg": r["lon_deg"], "method": "knn",
-            "confidence": r["confidence"], "neighbours_used": r["neighbours_used"],
-            "detail": "im2gps-style kNN mean-shift over scene descriptors"}
+def _place_name(p: dict) -> str:
+    return f"place #{p['component_id']}"
 
 
 def format_answer(a: dict) -> str:
     """The human-readable answer to a query."""
-    lines = [f"photo {a['photo']} ({a['width']}x{a['height']}, {a['n_features']} features)"]
+    lines = [f"photo {a['photo']} ({a['width']}x{a['height']}, {a['n_features']:,} features)"]
+    if a.get("in_collection"):
+        lines.append(f"  this photo is in the collection as {a['in_collection']['path']}; "
+                     "it is left out of its own answer")
     p = a["place"]
+    ver = [s for s in a["similar"] if s["verified"]]
+    exhaustive = a.get("searched") == "exhaustive"
+    searched = (f"{len(a['similar'])} (every photo of the collection)" if exhaustive
+                else f"{len(a['similar'])} retrieved")
     if p is None:
         lines.append("place: none found (no collection photo verified against it)")
+    elif p["component_id"] is None:
+        lines.append(f"place: shown by the {p['n_images']} verified photos below, not named yet "
+                     "(the collection has no image graph: run `placemine index` to the end)")
     else:
-        kind = "place" if p["is_place"] else "small group (not reconstructed)"
-        lines.append(f"place: component {p['component_id']} ({kind}, {p['n_images']} photos"
-                     + (f", model {p['reconstruction_id']}" if p["reconstruction_id"] is not None else "")
-                     + ")")
-    ver = [s for s in a["similar"] if s["verified"]]
-    lines.append(f"photos showing it: {len(ver)} verified of {len(a['similar'])} retrieved")
+        if p["reconstruction_id"] is None:
+            kind = ("no 3D model" if p["is_place"] else "too few for a 3D model")
+        else:
+            kind = (f"3D model of {p['n_registered']}, "
+                    + ("geo-registered" if p["geo_registered"] else "not geo-registered"))
+        lines.append(f"place: {_place_name(p)} ({p['n_images']} photos, {kind})")
+    if ver:
+        lines.append(f"photos showing it: {len(ver)} verified of {searched}")
+    else:
+        lines.append(f"photos showing it: none verified of {searched}")
     for s in ver[:10]:
-        lines.append(f"  {s['path']}  ({s['n_inliers']} inliers, score {s['score']:.3f})")
+        lines.append(f"  {s['path']}  ({s['n_inliers']} inliers"
+                     + (")" if exhaustive else f", score {s['score']:.3f})"))
+    if len(ver) > 10:
+        lines.append(f"  ... {len(ver) - 10} more (--json lists all)")
     if a["pose"] is not None:
         q = a["pose"]
         qw, qx, qy, qz, tx, ty, tz = q["cam_from_world"]
-        lines.append(f"pose in model {q['reconstruction_id']}: cam_from_world q=({qw:.4f}, {qx:.4f}, "
-                     f"{qy:.4f}, {qz:.4f}) t=({tx:.3f}, {ty:.3f}, {tz:.3f}), {q['n_inliers']} 2D-3D inliers, "
-                     f"focal {q['focal_px']:.1f} px")
+        lines.append(f"pose in {_place_name(p)}'s model: cam_from_world q=({qw:.4f}, {qx:.4f}, "
+                     f"{qy:.4f}, {qz:.4f}) t=({tx:.3f}, {ty:.3f}, {tz:.3f}), {q['n_inliers']} 2D-3D "
+                     f"inliers, focal {q['focal_px']:.1f} px")
+    elif p is not None and p.get("reconstruction_id") is not None:
+        lines.append("pose: not localized (too few 2D-3D matches with the place's model)")
     else:
-        lines.append("pose: not localized")
+        lines.append("pose: not localized (no 3D model of this place)")
     loc = a["location"]
-    if loc is not None:
+    if (p is not None and p.get("component_id") is not None and not p["geo_registered"]
+            and loc is not None and loc["method"] == "knn"):
+        # The place is known but has no GPS: say so rather than silently answering by kNN.
+        lines.append(f"location: {_place_name(p)} is not geo-registered (none of its photos has GPS); "
+                     f"scene-descriptor guess {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} "
+                     f"(confidence {loc['confidence']:.2f})")
+    elif loc is not None:
         lines.append(f"location: {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} ({loc['method']}: {loc['detail']})")
+    elif p is not None and p.get("component_id") is not None:
+        lines.append(f"location: unknown ({_place_name(p)} is not geo-registered and no described "
+                     "photo has GPS)")
     else:
         lines.append("location: unknown (no GPS in the collection)")
     if a["exif_gps"]:

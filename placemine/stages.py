@@ -25,18 +25,42 @@ def stage_extract(store: Store, ctx: dict) -> dict:
     return run_extract(store, _cfg(ctx, "extract", ExtractConfig), progress=ctx.get("progress", False), **_exec(ctx))
 
 
+# Collections of at most this many photos are matched exhaustively and get no vocabulary
+# until they grow past it. At the default k = 20 pairs per photo the retrieval budget
+# floor(k * n) covers all n (n - 1) / 2 pairs up to n = 2k + 1 = 41, so retrieval cannot prune
+# there at all, and the vocabulary costs more than the pairs it would save a little above
+# (bench/small_collections.py measures both sides; bench/README.md has the figures).
+SMALL_COLLECTION_PHOTOS = 41
+
+
+def small_collection(store: Store) -> int | None:
+    """The number of photos with features when the collection is small enough to match
+    exhaustively without a vocabulary (see ``SMALL_COLLECTION_PHOTOS``), else None."""
+    n = int(store.con.execute("SELECT count(*) FROM features").fetchall()[0][0])
+    return n if n <= SMALL_COLLECTION_PHOTOS else None
+
+
 def stage_vocab(store: Store, ctx: dict) -> dict:
     from index.executor import coordinator_threads
     from index.vocab import VocabConfig, run_vocab
 
+    n = small_collection(store)
+    if n is not None:
+        return {"skipped": f"{n} photos, matched exhaustively (a vocabulary pays off above "
+                           f"{SMALL_COLLECTION_PHOTOS})"}
     with coordinator_threads(ctx.get("workers")):
         return run_vocab(store, _cfg(ctx, "vocab", VocabConfig), progress=ctx.get("progress", False))
 
 
 def stage_retrieve(store: Store, ctx: dict) -> dict:
+    import dataclasses
+
     from index.pairs import PairsConfig, run_retrieve
 
-    return run_retrieve(store, _cfg(ctx, "retrieve", PairsConfig), progress=ctx.get("progress", False))
+    cfg = _cfg(ctx, "retrieve", PairsConfig)
+    if small_collection(store) is not None and cfg.mode == "retrieval":
+        cfg = dataclasses.replace(cfg, mode="exhaustive")
+    return run_retrieve(store, cfg, progress=ctx.get("progress", False))
 
 
 def stage_match(store: Store, ctx: dict) -> dict:

@@ -71,7 +71,8 @@ class LocalizeResult:
 
 def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width: int, height: int,
              focal_px: float | None = None, candidate_image_ids: list[int] | None = None,
-             cfg: LocalizeConfig = LocalizeConfig()) -> LocalizeResult | None:
+             cfg: LocalizeConfig = LocalizeConfig(),
+             matches: dict[int, np.ndarray] | None = None) -> LocalizeResult | None:
     """Localize a query photo against the stored models.
 
     Parameters
@@ -87,6 +88,10 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
     candidate_image_ids : list of int
         Registered photos to match against (e.g. the retrieval shortlist); every
         registered photo when None (slow on big collections).
+    matches : dict image_id -> (M, 2) int, optional
+        Matches ``(query feature, candidate feature)`` already found for some candidates
+        (e.g. the inliers of the query's two-view verification): used as they are, so those
+        candidates are neither read nor matched again.
 
     Returns
     -------
@@ -110,10 +115,15 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
     o_rid = np.asarray(obs["reconstruction_id"], np.int64)
     o_key = np.asarray(obs["image_id"], np.int64) * (1 << 32) + np.asarray(obs["feature_idx"], np.int64)
     o_xyz = np.stack([obs["x"], obs["y"], obs["z"]], 1).astype(np.float64)
-    feats = read_features(store, sorted(set(np.asarray(obs["image_id"]).tolist())))
+    given = matches or {}
+    observed = sorted(set(np.asarray(obs["image_id"]).tolist()))
+    todo = [i for i in observed if i not in given]
+    feats = read_features(store, todo) if todo else {}
+    pairs = [(i, np.asarray(given[i], np.int64).reshape(-1, 2)) for i in observed if i in given]
+    pairs += [(i, match_descriptors(descriptors, d, ratio=cfg.ratio, mutual=True))
+              for i, (_kp, d) in feats.items()]
     q2, x3, rids, imgs = [], [], [], []
-    for iid, (_kp, desc) in feats.items():
-        m = match_descriptors(descriptors, desc, ratio=cfg.ratio, mutual=True)
+    for iid, m in pairs:
         if not len(m):
             continue
         key = iid * (1 << 32) + m[:, 1]

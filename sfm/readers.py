@@ -10,7 +10,7 @@ from index.store import Store
 def _ready(store: Store) -> bool:
     from sfm import schema
 
-    if store.schema_version("sfm") < len(schema.SFM_MIGRATIONS):
+    if store.check_schema("sfm", schema.SFM_MIGRATIONS) < len(schema.SFM_MIGRATIONS):
         if store.read_only:
             return False
         schema.ensure(store)
@@ -111,3 +111,11 @@ def stats(store: Store) -> dict:
         "mean_reproj_error_px": one("SELECT sum(mean_reproj_error_px * n_observations) / "
                                     "nullif(sum(n_observations), 0) FROM reconstructions"),
     }
+
+
+def read_geo_registered(store: Store) -> set[int]:
+    """Ids of the reconstructions that are geo-registered (have a model -> ENU transform)."""
+    if not _ready(store):
+        return set()
+    return {int(r[0]) for r in store.con.execute(
+        "SELECT reconstruction_id FROM reconstructions WHERE geo_scale IS NOT NULL").fetchall()}

@@ -238,6 +238,19 @@ def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: n
                          cam_a, cam_b, cfg)
 
 
+def query_index(desc: np.ndarray, cfg: MatchConfig = MatchConfig()) -> DescriptorIndex:
+    """The search index of one image's descriptors (N, 128) uint8, to match many photos
+    against it with :func:`verify_query_pair` (a query photo against its shortlist)."""
+    return _index(desc, cfg)
+
+
+def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray, kp_b: np.ndarray,
+                      cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
+    """:func:`match_pair` with image a's index built once (:func:`query_index`) and b's
+    descriptors prepared (:func:`sfm.nn.prepare_descriptors`); same result."""
+    return _match_verify(index_a, xb, kp_a, kp_b, cam_a, cam_b, cfg)
+
+
 def _index(desc: np.ndarray, cfg: MatchConfig) -> DescriptorIndex:
     return DescriptorIndex(prepare_descriptors(desc, cfg.root_sift), cfg.nn, cfg.ivf_points_per_list,
                            cfg.ivf_nprobe, cfg.seed)

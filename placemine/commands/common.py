@@ -29,9 +29,28 @@ def open_db(path: str, read_only: bool = False, must_exist: bool = False) -> Sto
     if (read_only or must_exist) and not os.path.exists(path):
         raise click.ClickException(f"no placemine database at {path} (run `placemine index PHOTOS` first)")
     try:
-        return Store(path, read_only=read_only)
+        store = Store(path, read_only=read_only)
     except StoreError as e:
         raise click.ClickException(str(e)) from None
+    try:
+        check_schemas(store)
+    except StoreError as e:
+        store.close()
+        raise click.ClickException(str(e)) from None
+    return store
+
+
+def check_schemas(store: Store) -> None:
+    """Refuse a database any of whose packages' schemas is newer than this placemine's.
+
+    The store checks the index schema when it opens; every command reads the others' tables
+    too (``stats`` all of them, ``query`` sfm and geoloc), so all are checked up front.
+    """
+    from geoloc.schema import GEOLOC_MIGRATIONS
+    from sfm.schema import SFM_MIGRATIONS
+
+    for component, migrations in (("sfm", SFM_MIGRATIONS), ("geoloc", GEOLOC_MIGRATIONS)):
+        store.check_schema(component, migrations)
 
 
 def emit(result: Any, as_json: bool, text: Callable[[Any], str] | None = None) -> None:

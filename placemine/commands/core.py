@@ -16,7 +16,6 @@ from placemine.commands.common import (
     emit,
     is_tty,
     json_option,
-    key_value_lines,
     open_db,
     workers_option,
 )
@@ -37,11 +36,16 @@ def _ingest_text(s: dict) -> str:
              f"{s['duplicates']} duplicate files, {s['already']} already stored, "
              f"{s['errors']} errors, {s['skipped_other']} other files skipped "
              f"({s['images_per_s']:.1f} images/s)"]
+    if s.get("unreadable_folders"):
+        lines.append(f"{s['unreadable_folders']} folders could not be read (their photos are not "
+                     "ingested; fix the permissions and rerun)")
     if s.get("gps_csv"):
         g = s["gps_csv"]
         lines.append(f"gps csv: {g['applied']} photos located, {g['unmatched']} rows match no photo, "
-                     f"{g['invalid']} invalid")
+                     f"{g['invalid']} invalid, {g['conflicts']} conflicting")
         lines += [f"  {p}" for p in g["problems"]]
+        if g.get("more_problems"):
+            lines.append(f"  ... and {g['more_problems']} more (see --json)")
     if s.get("tags_csv"):
         t = s["tags_csv"]
         lines.append(f"tags csv: {t['applied']} photos tagged ({t['tags']} tags), "
@@ -73,7 +77,7 @@ def ingest_cmd(photos, db_path, workers, dask_address, as_json, **opts):
         try:
             s = run_ingest(store, photos, cfg, workers=workers,
                            dask_address=dask_address, progress=is_tty() and not as_json)
-        except ValueError as e:
+        except (ValueError, PermissionError) as e:
             raise click.ClickException(str(e)) from None
     emit(s.as_dict(), as_json, _ingest_text)
 
@@ -116,16 +120,23 @@ def _stage_list() -> str:
 @_index_options
 @click.option("--until", default=None, metavar="STAGE", help=f"Stop after this stage ({_stage_list()}).")
 @click.option("--skip", multiple=True, metavar="STAGE", help="Skip a stage (repeatable).")
+@click.option("-v", "--verbose", is_flag=True,
+              help="Print every counter of each stage under its line (as stored in `runs`).")
 @workers_option
 @dask_option
 @json_option
-def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, workers, dask_address, as_json, **opts):
+def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers, dask_address, as_json,
+              **opts):
     """Run every stage on PHOTOS in order: ingest through reconstruction (resumable).
 
     The options of one stage not listed here are those of its own command
     (`placemine extract --help`, ...); here they keep their defaults.
     """
-    from placemine.pipeline import STAGE_NAMES, run_pipeline
+    import time
+
+    from placemine.console import counter_lines, format_seconds, stage_line
+    from placemine.pipeline import STAGE_NAMES, NoPhotosError, run_pipeline
+
 
     if until and until not in STAGE_NAMES:
         raise click.ClickException(f"unknown stage {until!r}; stages: {', '.join(STAGE_NAMES)}")
@@ -135,12 +146,31 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, workers, dask_add
     if photos is not None and not os.path.isdir(photos):
         raise click.ClickException(f"no such folder: {photos}")
     configs = index_configs(opts)
+    if gps_csv:  # a bad CSV stops the run before anything is walked or written
+        from index.ingest import read_gps_csv
+
+        read_gps_csv(gps_csv)
+
+    def on_stage(name: str, counts: dict) -> None:
+        click.echo(stage_line(name, counts))
+        if verbose:
+            click.echo("\n".join(counter_lines(counts)))
+
+    t0 = time.perf_counter()
     with open_db(db_path, must_exist=photos is None) as store:
-        report = run_pipeline(store, photos, gps_csv=gps_csv, tags_csv=tags_csv, until=until, skip=set(skip),
-                              workers=workers, dask_address=dask_address, configs=configs,
-                              progress=is_tty() and not as_json,
-                              log=None if as_json else (lambda m: click.echo(m, err=True)))
-    emit(report, as_json, key_value_lines)
+        try:
+            report = run_pipeline(store, photos, gps_csv=gps_csv, tags_csv=tags_csv,
+                                  until=until, skip=set(skip),
+                                  workers=workers, dask_address=dask_address, configs=configs,
+                                  progress=is_tty() and not as_json,
+                                  on_stage=None if as_json else on_stage)
+        except (NoPhotosError, PermissionError) as e:
+            raise click.ClickException(str(e)) from None
+    if as_json:
+        emit(report, as_json)
+    else:
+        click.echo(f"done in {format_seconds(time.perf_counter() - t0)}: {db_path} "
+                   "(`placemine stats` for the tables, `placemine query PHOTO` to ask)")
 
 
 @click.command("stats")
@@ -157,17 +187,43 @@ def stats_cmd(db_path, show_errors, as_json):
 
 
 @click.command("query")
-@click.argument("photo", type=click.Path(dir_okay=False))
+@click.argument("photos", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @db_option
 @config_options(QueryConfig)
 @json_option
-def query_cmd(photo, db_path, as_json, **opts):
-    """Which place PHOTO shows, the photos of it, its camera pose and where it was taken."""
-    from placemine.query import format_answer, query_photo
+def query_cmd(photos, db_path, as_json, **opts):
+    """Which place each PHOTO shows, the photos of it, its camera pose and where it was taken.
 
-    if not os.path.isfile(photo):
-        raise click.ClickException(f"no such photo: {photo}")
-    cfg = make_config(QueryConfig, opts)
+    Several photos are answered in turn with the index loaded once; a photo that cannot be
+    read gets its error and the others are still answered (exit code 1 if any failed).
+    """
+    import json
+
+    from placemine.commands.common import _json_default
+    from placemine.query import QuerySession, format_answer
+
+    if len(photos) == 1 and not os.path.isfile(photos[0]):
+        raise click.ClickException(f"no such photo: {photos[0]}")
+    from index.store import StoreError
+
+    failed = 0
+    answers = []
     with open_db(db_path, read_only=True) as store:
-        ans = query_photo(store, photo, cfg)
-    emit(ans, as_json, format_answer)
+        session = QuerySession(store, make_config(QueryConfig, opts))
+        for i, photo in enumerate(photos):
+            try:
+                ans = session.query(photo)
+            except StoreError as e:
+                if len(photos) == 1:
+                    raise click.ClickException(str(e)) from None
+                failed += 1
+                ans = {"photo": photo, "error": str(e)}
+                click.echo(f"placemine: error: {e}", err=True)
+            if as_json:
+                answers.append(ans)
+            elif "error" not in ans:
+                click.echo(("\n" if i else "") + format_answer(ans))
+    if as_json:
+        click.echo(json.dumps(answers[0] if len(photos) == 1 else answers, indent=2, default=_json_default))
+    if failed:
+        raise SystemExit(1)

@@ -373,3 +373,190 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
         assert len(read_image_tags(s)["tag"]) == 0
     with Store(db) as s:
         assert s.schema_version("index") == len(INDEX_MIGRATIONS) and s.has_table("image_tags")
+
+
+# --- defects found in bad-input testing (issue 14) ---------------------------------------------
+
+
+def _as_unprivileged_user() -> list[str] | None:
+    """A command prefix that runs a process without root's permission bypass, or None.
+
+    As root, chmod 000 does not stop reads, so the unreadable-folder case needs another user:
+    ``setpriv`` to uid/gid 65534 (nobody), which also drops every capability.
+    """
+    if os.geteuid() != 0:
+        return []
+    setpriv = shutil.which("setpriv")
+    return [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"] if setpriv else None
+
+
+def test_unreadable_folder_is_recorded_with_its_reason():
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    prefix = _as_unprivileged_user()
+    if prefix is None:
+        pytest.skip("running as root without setpriv: chmod 000 cannot block this process's reads")
+    # Under /tmp and world-writable: the unprivileged user must reach it and write the database.
+    work = tempfile.mkdtemp(prefix="pm_locked_")
+    try:
+        os.chmod(work, 0o777)
+        root = os.path.join(work, "P")
+        os.makedirs(os.path.join(root, "locked"))
+        os.makedirs(os.path.join(root, "open"))
+        _jpeg(os.path.join(root, "locked", "a.jpg"))
+        _jpeg(os.path.join(root, "open", "b.jpg"), seed=1)
+        for d in (root, os.path.join(root, "open")):
+            os.chmod(d, 0o755)
+        os.chmod(os.path.join(root, "locked"), 0o000)
+        db = os.path.join(work, "db.duckdb")
+        here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env = {**os.environ, "PYTHONPATH": here, "PYTHONDONTWRITEBYTECODE": "1"}
+        r = subprocess.run(prefix + [sys.executable, "-m", "placemine", "ingest", root, "--db", db,
+                                     "--workers", "1", "--json"],
+                           capture_output=True, text=True, env=env, cwd=work, timeout=300)
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout)
+        assert out["new_images"] == 1 and out["unreadable_folders"] == 1 and out["errors"] == 1
+        r = subprocess.run(prefix + [sys.executable, "-m", "placemine", "ingest", root, "--db", db,
+                                     "--workers", "1"],
+                           capture_output=True, text=True, env=env, cwd=work, timeout=300)
+        assert "1 folders could not be read" in r.stdout
+        os.chmod(os.path.join(root, "locked"), 0o755)
+        with Store(db, read_only=True) as s:
+            errors = s.con.execute("SELECT path, reason FROM ingest_errors").fetchall()
+        assert errors == [("locked", "unreadable folder: Permission denied (its photos were not "
+                                     "ingested)")]
+        # Readable again: the rerun ingests its photo and forgets the error.
+        with Store(db) as s:
+            summ = run_ingest(s, root, workers=1)
+            assert summ.new_images == 1 and summ.unreadable_folders == 0
+            assert s.count("ingest_errors") == 0
+    finally:
+        for dirpath, dirnames, _ in os.walk(work):
+            for d in dirnames:
+                os.chmod(os.path.join(dirpath, d), 0o755)
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _write_csv(path, rows, header=("path", "lat_deg", "lon_deg")):
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        if header:
+            w.writerow(header)
+        w.writerows(rows)
+
+
+def test_gps_csv_conflicts_are_reported_and_the_last_row_wins(tmp_path):
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "x.jpg")
+    _jpeg(root / "y.jpg", seed=1)
+    shutil.copy(root / "y.jpg", root / "y_copy.jpg")  # one photo, two paths
+    gps = tmp_path / "gps.csv"
+    _write_csv(gps, [["x.jpg", "10", "10"], ["x.jpg", "50", "50"], ["./x.jpg", "60", "60"],
+                     ["y.jpg", "1", "1"], ["y_copy.jpg", "2", "2"], ["z.jpg", "3", "3"]])
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, IngestConfig(gps_csv=str(gps)), workers=1)
+        got = dict((p, (la, lo)) for p, la, lo in s.con.execute(
+            "SELECT path, lat_deg, lon_deg FROM images").fetchall())
+    g = summ.gps_csv
+    assert got["x.jpg"] == (60.0, 60.0)  # line 4, the last of x.jpg
+    assert got["y.jpg"] == (2.0, 2.0)  # line 6 (y_copy.jpg) is later than line 5
+    assert g["applied"] == 2 and g["unmatched"] == 1 and g["conflicts"] == 2 and g["invalid"] == 0
+    assert any("conflicting positions for x.jpg on lines 2, 3, 4; the last (line 4)" in p
+               for p in g["problems"]), g["problems"]
+    assert any("y.jpg, y_copy.jpg" in p and "lines 5, 6" in p for p in g["problems"]), g["problems"]
+    assert any(p.endswith("line 7: no photo at z.jpg") for p in g["problems"]), g["problems"]
+
+
+def test_gps_csv_zero_zero_is_no_position(tmp_path):
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "a.jpg", exif=_gps_exif(1.0, 2.0))
+    gps = tmp_path / "gps.csv"
+    _write_csv(gps, [["a.jpg", "0", "0"]])
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, IngestConfig(gps_csv=str(gps)), workers=1)
+        la, lo, src = s.con.execute("SELECT lat_deg, lon_deg, gps_source FROM images").fetchall()[0]
+    assert src == "exif" and abs(la - 1.0) < 1e-5  # the EXIF position stays
+    assert summ.gps_csv["invalid"] == 1
+    assert "line 2: invalid coordinates (0, 0)" in summ.gps_csv["problems"][0]
+
+
+@pytest.mark.parametrize("kind", ["utf16", "latin1", "columns", "empty"])
+def test_bad_gps_csv_is_refused_before_the_walk(tmp_path, kind):
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "a.jpg")
+    gps = tmp_path / "gps.csv"
+    if kind == "utf16":
+        gps.write_text("path,lat_deg,lon_deg\na.jpg,1,2\n", encoding="utf-16")
+        expect = "the GPS CSV is UTF-16 text"
+    elif kind == "latin1":
+        gps.write_bytes("path,lat_deg,lon_deg\na.jpg,1,2\ncaf\u00e9.jpg,1,2\n".encode("latin-1"))
+        expect = "line 3: the GPS CSV is not UTF-8"
+    elif kind == "columns":
+        _write_csv(gps, [["a.jpg", "1"]], header=("path", "lat_deg"))
+        expect = "line 1: the GPS CSV lacks column lon_deg"
+    else:
+        gps.write_text("")
+        expect = "line 1: the GPS CSV is empty"
+    with Store(tmp_path / "db.duckdb") as s:
+        with pytest.raises(ValueError) as e:
+            run_ingest(s, root, IngestConfig(gps_csv=str(gps)), workers=1)
+        assert str(e.value).startswith(str(gps)) and expect in str(e.value), str(e.value)
+        # nothing was walked or committed
+        assert s.count("images") == 0 and s.count("runs") == 0
+
+
+def test_bad_gps_csv_is_one_line_from_the_cli(tmp_path):
+    import subprocess
+    import sys
+
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "a.jpg")
+    gps = tmp_path / "gps.csv"
+    gps.write_text("path,lat_deg,lon_deg\na.jpg,1,2\n", encoding="utf-16")
+    for cmd in ("ingest", "index"):
+        r = subprocess.run([sys.executable, "-m", "placemine", cmd, str(root), "--db",
+                            str(tmp_path / "db.duckdb"), "--gps-csv", str(gps)],
+                           capture_output=True, text=True)
+        assert r.returncode == 1, r.stderr
+        assert r.stderr.strip() == f"placemine: error: {gps}: the GPS CSV is UTF-16 text; save it as UTF-8"
+
+
+def test_png_with_corrupt_data_stream_fails_in_ingest(tmp_path):
+    import io
+
+    root = tmp_path / "p"
+    root.mkdir()
+    a = np.random.default_rng(0).integers(0, 255, (200, 300, 3), dtype=np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, "PNG")
+    data = bytearray(buf.getvalue())
+    i = data.find(b"IDAT")
+    for k in range(i + 200, i + 400):  # inside the zlib stream; the chunk CRC is not checked
+        data[k] ^= 0x5A
+    (root / "corrupt.png").write_bytes(bytes(data))
+    Image.fromarray(a).save(root / "good.png")
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, workers=1)
+        errors = dict(s.con.execute("SELECT path, reason FROM ingest_errors").fetchall())
+    assert summ.new_images == 1 and summ.errors == 1
+    assert errors["corrupt.png"].startswith("corrupt image:"), errors
+
+
+@pytest.mark.parametrize("w,h", [(20000, 15000), (60000, 60000)])
+def test_decompression_bomb_message_quotes_our_limit(tmp_path, w, h):
+    # 300 MP trips Pillow's warning (quoting 250 MP), 3600 MP its error (quoting 500 MP)
+    root = tmp_path / "p"
+    root.mkdir()
+    _png_header_only(root / "bomb.png", w, h)
+    with Store(tmp_path / "db.duckdb") as s:
+        run_ingest(s, root, workers=1)
+        (reason,) = s.con.execute("SELECT reason FROM ingest_errors").fetchall()[0]
+    assert reason == f"decompression bomb refused: {w * h / 1e6:.0f} MP > 250 MP"

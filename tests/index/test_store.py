@@ -144,12 +144,70 @@ def test_db_in_use_by_another_process(tmp_path):
     """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "ready"
-        with pytest.raises(StoreInUseError, match="in use by another placemine process"):
+        # the holder's command line does not say placemine: it is named as a program
+        with pytest.raises(StoreInUseError, match=r"in use by another program \(python[0-9.]*, PID \d+\)"):
             Store(p)
         r = subprocess.run([sys.executable, "-m", "placemine", "stats", "--db", str(p)],
                            capture_output=True, text=True)
         assert r.returncode != 0
-        assert "in use by another placemine process" in r.stderr
+        assert "in use by another program" in r.stderr
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     finally:
         holder.communicate("\n", timeout=20)
+
+
+def test_db_in_use_by_a_placemine_command_says_so(tmp_path):
+    p = tmp_path / "busy.duckdb"
+    Store(p).close()
+    # a process whose command line is a placemine command
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys
+        from index.store import Store
+        s = Store({str(p)!r})
+        print("ready", flush=True)
+        sys.stdin.readline()
+    """), "placemine", "index"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "ready"
+        with pytest.raises(StoreInUseError, match=r"in use by another placemine process \(PID \d+\)"):
+            Store(p)
+    finally:
+        holder.communicate("\n", timeout=20)
+
+
+def test_killed_runs_are_marked_interrupted_when_the_next_run_starts(tmp_path):
+    p = tmp_path / "a.duckdb"
+    # a process that starts a run and is killed before it can finish it
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
+        import os, signal
+        from index.store import Store
+        s = Store({str(p)!r})
+        s.start_run("extract", {{"x": 1}})
+        s.con.execute("CHECKPOINT")
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)], capture_output=True, text=True)
+    assert r.returncode == -9, r.stderr
+    with Store(p) as s:
+        assert s.con.execute("SELECT status FROM runs").fetchall() == [("running",)]
+        outer = s.start_run("retrieve")
+        inner = s.start_run("bow")  # a run this process has open is not touched
+        assert dict(s.con.execute("SELECT stage, status FROM runs").fetchall()) == {
+            "extract": "interrupted", "retrieve": "running", "bow": "running"}
+        s.finish_run(inner)
+        s.finish_run(outer)
+        assert dict(s.con.execute("SELECT stage, status FROM runs").fetchall()) == {
+            "extract": "interrupted", "retrieve": "ok", "bow": "ok"}
+
+
+def test_newer_component_schema_refused_by_readers(tmp_path):
+    from geoloc.stages import read_scene_descriptors
+    from sfm.readers import read_poses
+
+    p = tmp_path / "a.duckdb"
+    with Store(p) as s:
+        s.con.execute("INSERT INTO schema_versions (component, version) VALUES ('geoloc', 99), ('sfm', 99)")
+    with Store(p, read_only=True) as s:
+        with pytest.raises(SchemaTooNewError, match="geoloc schema v99"):
+            read_scene_descriptors(s)
+        with pytest.raises(SchemaTooNewError, match="sfm schema v99"):
+            read_poses(s)

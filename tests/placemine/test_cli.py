@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -69,3 +70,39 @@ def test_ingest_then_stats_json(tmp_path):
     assert st["runs"][0]["stage"] == "ingest"
     r = run("stats", "--db", db)
     assert "ingest errors: 1" in r.stdout and "bad.jpg" in r.stdout
+
+
+def test_no_arguments_prints_help_and_succeeds():
+    r = run()
+    assert r.returncode == 0 and r.stderr == ""
+    assert r.stdout.startswith("Usage: placemine") and "index" in r.stdout
+
+
+def test_index_of_an_empty_folder_stops_with_the_reason(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("no photos here")
+    r = run("index", str(empty), "--db", str(tmp_path / "db.duckdb"))
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines() == [
+        f"placemine: error: no photos found in {empty} (JPEG, PNG, TIFF or WebP files, searched recursively)"]
+
+
+def test_every_reader_refuses_a_newer_geoloc_schema(tmp_path):
+    import duckdb
+
+    from index.store import Store
+
+    db = tmp_path / "db.duckdb"
+    photo = tmp_path / "q.jpg"
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 80, 3), dtype=np.uint8)).save(photo)
+    Store(db).close()
+    con = duckdb.connect(str(db))
+    con.execute("INSERT INTO schema_versions (component, version) VALUES ('geoloc', 99)")
+    con.close()
+    for args in (["stats"], ["geolocate", str(photo)], ["query", str(photo)], ["describe"]):
+        r = run(*args, "--db", str(db))
+        assert r.returncode == 1, (args, r.stderr)
+        (line,) = r.stderr.strip().splitlines()
+        assert re.fullmatch(f"placemine: error: {re.escape(str(db))} holds geoloc schema v99, this "
+                            r"placemine knows v\d+; upgrade placemine", line), args

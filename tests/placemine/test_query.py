@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from geoloc.geo import haversine_km
 
@@ -73,7 +74,8 @@ def test_query_text_and_errors(indexed, tmp_path):
     db, query, _, _, _ = indexed
     r = subprocess.run([sys.executable, "-m", "placemine", "query", str(query), "--db", str(db)],
                        capture_output=True, text=True)
-    assert r.returncode == 0 and "place: component" in r.stdout and "pose in model" in r.stdout
+    assert r.returncode == 0 and "place: place #" in r.stdout and "pose in place #" in r.stdout
+    assert "component" not in r.stdout and "model 1" not in r.stdout  # the place is named once
     bad = tmp_path / "bad.jpg"
     bad.write_text("not a photo")
     r = subprocess.run([sys.executable, "-m", "placemine", "query", str(bad), "--db", str(db)],
@@ -82,3 +84,114 @@ def test_query_text_and_errors(indexed, tmp_path):
     r = subprocess.run([sys.executable, "-m", "placemine", "query", str(tmp_path / "none.jpg"), "--db", str(db)],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "no such photo" in r.stderr
+
+
+def _query(db, *photos, json_out=True):
+    args = [sys.executable, "-m", "placemine", "query", *map(str, photos), "--db", str(db)]
+    r = subprocess.run(args + (["--json"] if json_out else []), capture_output=True, text=True)
+    return r, (json.loads(r.stdout) if json_out and r.stdout.strip() else None)
+
+
+def _copy_db(db, tmp_path):
+    out = tmp_path / "copy.duckdb"
+    shutil.copy(db, out)
+    return out
+
+
+def test_many_photos_load_the_index_once_and_errors_do_not_stop_the_batch(indexed, tmp_path, monkeypatch):
+    db, query, truth, gt, _ = indexed
+    other = db.parent / "photos" / sorted(p for p, v in gt["photos"].items() if v["place"] == "r0_p0")[0]
+    bad = tmp_path / "bad.jpg"
+    bad.write_text("not a photo")
+    r, answers = _query(db, query, bad, other)
+    assert r.returncode == 1 and r.stderr.count("placemine: error:") == 1 and "not an image" in r.stderr
+    assert [a["photo"] for a in answers] == [str(query), str(bad), str(other)]
+    assert "error" in answers[1] and answers[0]["place"] is not None and answers[2]["place"] is not None
+
+    import index.features
+    import sfm.readers
+    from index.store import Store
+    from placemine.query import QuerySession
+
+    with Store(db, read_only=True) as s:
+        session = QuerySession(s)
+
+        def loaded_again(*a, **k):
+            raise AssertionError("a second query read the collection's index again")
+
+        for mod, name in ((sfm.readers, "read_components"), (sfm.readers, "read_poses"),
+                          (index.features, "collection_extract_config")):
+            monkeypatch.setattr(mod, name, loaded_again)
+        a1, a2 = session.query(query), session.query(query)
+    assert [s["image_id"] for s in a1["similar"]] == [s["image_id"] for s in a2["similar"]]
+
+
+def test_a_photo_of_the_collection_is_said_to_be_in_it(indexed):
+    db, _, _, gt, _ = indexed
+    rel = sorted(p for p, v in gt["photos"].items() if v["place"] == "r0_p0")[0]
+    r, ans = _query(db, db.parent / "photos" / rel)
+    assert r.returncode == 0, r.stderr
+    assert ans["in_collection"]["path"] == rel
+    assert ans["in_collection"]["image_id"] not in [s["image_id"] for s in ans["similar"]]
+    r, _ = _query(db, db.parent / "photos" / rel, json_out=False)
+    assert f"this photo is in the collection as {rel}" in r.stdout
+
+
+def test_paths_held_by_two_roots_are_shown_with_their_root(indexed, tmp_path):
+    db, query, _, gt, _ = indexed
+    _, ans = _query(db, query)
+    shown = next(s["path"] for s in ans["similar"] if s["verified"])
+    # another folder holds a different photo at the same relative path
+    root2 = tmp_path / "other"
+    (root2 / shown).parent.mkdir(parents=True)
+    Image.fromarray(np.random.default_rng(5).integers(0, 255, (48, 64, 3), dtype=np.uint8)).save(root2 / shown)
+    copy = _copy_db(db, tmp_path)
+    r = subprocess.run([sys.executable, "-m", "placemine", "ingest", str(root2), "--db", str(copy)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r, ans2 = _query(copy, query)
+    roots = {s["image_id"]: s["path"] for s in ans2["similar"]}
+    first = next(s for s in ans["similar"] if s["path"] == shown)["image_id"]
+    assert roots[first] == str(db.parent / "photos" / shown)  # the root tells them apart
+    unique = [s for s in ans["similar"] if s["path"] != shown and s["path"] is not None]
+    assert all(roots[s["image_id"]] == s["path"] for s in unique)  # the others stay short
+
+
+def test_a_place_without_gps_is_said_not_geo_registered(indexed, tmp_path):
+    import duckdb
+
+    db, query, _, _, _ = indexed
+    _, ans = _query(db, query)
+    place = ans["place"]
+    copy = _copy_db(db, tmp_path)
+    con = duckdb.connect(str(copy))
+    ids = ",".join(str(r[0]) for r in con.execute(
+        "SELECT image_id FROM image_components WHERE component_id = ?", [place["component_id"]]).fetchall())
+    con.execute(f"UPDATE images SET lat_deg = NULL, lon_deg = NULL, gps_source = NULL WHERE image_id IN ({ids})")
+    con.execute(f"UPDATE image_poses SET lat_deg = NULL, lon_deg = NULL, alt_m = NULL WHERE image_id IN ({ids})")
+    con.execute("UPDATE reconstructions SET geo_scale = NULL WHERE reconstruction_id = ?", [place["reconstruction_id"]])
+    con.close()
+    r, ans2 = _query(copy, query)
+    assert ans2["place"]["geo_registered"] is False and ans2["location"]["method"] == "knn"
+    r, _ = _query(copy, query, json_out=False)
+    assert f"location: place #{place['component_id']} is not geo-registered" in r.stdout, r.stdout
+
+
+def test_without_reconstructions_place_and_photos_agree(indexed, tmp_path):
+    import duckdb
+
+    db, query, _, _, _ = indexed
+    copy = _copy_db(db, tmp_path)
+    con = duckdb.connect(str(copy))
+    for t in ("observations", "points3d", "image_poses", "cameras", "reconstructions", "unregistered",
+              "image_components", "components"):
+        con.execute(f"DELETE FROM {t}")
+    con.close()
+    r, ans = _query(copy, query)
+    assert r.returncode == 0, r.stderr
+    n_ver = sum(s["verified"] for s in ans["similar"])
+    assert n_ver >= 4 and ans["place"]["n_images"] == n_ver and ans["pose"] is None
+    r, _ = _query(copy, query, json_out=False)
+    assert "none found" not in r.stdout
+    assert f"place: shown by the {n_ver} verified photos below" in r.stdout
+    assert f"photos showing it: {n_ver} verified" in r.stdout

@@ -1,0 +1,122 @@
+"""What `placemine index` prints: one short human line per stage.
+
+A stage's full counters (timings of its sub-steps, fractions, sizes) go to ``--json``,
+``--verbose`` and the ``runs`` table; the line says what was done, how many, how long.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+
+def _n(v) -> str:
+    """An integer with thousands separators (``1,234``); other values as they are."""
+    return f"{v:,}" if isinstance(v, int) and not isinstance(v, bool) else str(v)
+
+
+def _errors(c: dict) -> str:
+    e = int(c.get("errors") or 0) + int(c.get("failed") or 0)
+    return f", {_n(e)} error{'s' if e != 1 else ''}" if e else ""
+
+
+def _ingest(c: dict) -> str:
+    s = f"{_n(c.get('found', 0))} photos found, {_n(c.get('new_images', 0))} new"
+    if c.get("duplicates"):
+        s += f", {_n(c['duplicates'])} duplicate files"
+    if c.get("tagged"):
+        s += f", {_n(c['tagged'])} tagged from the CSV"
+    if c.get("unreadable_folders"):
+        s += f", {_n(c['unreadable_folders'])} unreadable folders"
+    g = c.get("gps_csv")
+    if g:
+        s += f", GPS for {_n(g.get('applied', 0))} from the CSV"
+        bad = int(g.get("unmatched", 0)) + int(g.get("invalid", 0)) + int(g.get("conflicts", 0))
+        if bad:
+            s += f" ({_n(bad)} CSV problems: `placemine ingest --json` lists them)"
+    return s + _errors(c)
+
+
+def _extract(c: dict) -> str:
+    n = int(c.get("images", 0))
+    s = f"{_n(n)} photos, {_n(c.get('features', 0))} features"
+    if n:
+        s += f" ({round(c.get('features', 0) / n):,} per photo)"
+    if c.get("skipped"):
+        s += f", {_n(c['skipped'])} already done"
+    return s + _errors(c)
+
+
+def _vocab(c: dict) -> str:
+    return (f"{_n(c.get('n_words', 0))} visual words from {_n(c.get('n_train', 0))} descriptors "
+            f"({c.get('method', '?')} k-means)")
+
+
+def _retrieve(c: dict) -> str:
+    s = f"{_n(c.get('pairs', 0))} candidate pairs ({c.get('pairs_per_image', 0):g} per photo"
+    return s + (", every pair)" if c.get("mode") == "exhaustive" else ")")
+
+
+def _match(c: dict) -> str:
+    return (f"{_n(c.get('verified', 0))} of {_n(c.get('pairs', 0))} pairs verified"
+            + (f", {_n(c['skipped'])} already matched" if c.get("skipped") else "") + _errors(c))
+
+
+def _tracks(c: dict) -> str:
+    return f"{_n(c.get('tracks', 0))} tracks over {_n(c.get('elements', 0))} observations"
+
+
+def _reconstruct(c: dict) -> str:
+    s = (f"{_n(c.get('models', 0))} models of {_n(c.get('places', 0))} places, "
+         f"{_n(c.get('registered', 0))} photos registered, {_n(c.get('points3d', 0))} 3D points")
+    if c.get("models"):
+        s += f", {_n(c.get('geo_registered', 0))} geo-registered"
+    return s + _errors(c)
+
+
+def _describe(c: dict) -> str:
+    s = f"{_n(c.get('described', 0))} photos described"
+    if c.get("skipped"):
+        s += f", {_n(c['skipped'])} already done"
+    return s + _errors(c)
+
+
+FORMATS: dict[str, Callable[[dict], str]] = {
+    "ingest": _ingest, "extract": _extract, "vocab": _vocab, "retrieve": _retrieve,
+    "match": _match, "tracks": _tracks, "reconstruct": _reconstruct, "describe": _describe}
+
+
+def format_seconds(s: float) -> str:
+    """``0.4 s``, ``12 s``, ``3 min 05 s``, ``1 h 02 min``."""
+    if s < 10:
+        return f"{s:.1f} s"
+    if s < 60:
+        return f"{s:.0f} s"
+    m, sec = divmod(round(s), 60)
+    if m < 60:
+        return f"{m} min {sec:02d} s"
+    h, m = divmod(m, 60)
+    return f"{h} h {m:02d} min"
+
+
+def stage_line(name: str, counts: dict, width: int = 12) -> str:
+    """One human line for a finished (or skipped) stage.
+
+    Parameters
+    ----------
+    name : str
+        The stage.
+    counts : dict
+        What its ``run_<stage>`` returned, plus ``seconds``; ``{"skipped": reason}`` when the
+        stage did not run.
+    """
+    if "skipped" in counts and isinstance(counts["skipped"], str):
+        return f"{name:<{width}} skipped: {counts['skipped']}"
+    fmt = FORMATS.get(name)
+    body = fmt(counts) if fmt else ", ".join(f"{k} {v}" for k, v in counts.items() if k != "seconds")
+    secs = counts.get("seconds")
+    return f"{name:<{width}} {body}" + (f" ({format_seconds(float(secs))})" if secs is not None else "")
+
+
+def counter_lines(counts: dict, indent: str = "    ") -> list[str]:
+    """Every counter of a stage, ``key: value`` (for ``--verbose``)."""
+    return [f"{indent}{k}: {v}" for k, v in counts.items()]

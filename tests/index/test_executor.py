@@ -1,0 +1,77 @@
+"""The executor's process pool: results, errors, and workers that die with their coordinator."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from index.executor import Executor, TaskError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _fails_on_three(x: int) -> int:
+    if x == 3:
+        raise ValueError("three is bad")
+    return x * x
+
+
+def test_map_returns_every_result_and_errors_per_item():
+    got = dict(Executor(workers=2).map(_fails_on_three, range(6)))
+    assert {k: v for k, v in got.items() if k != 3} == {0: 0, 1: 1, 2: 4, 4: 16, 5: 25}
+    assert isinstance(got[3], TaskError) and got[3].message == "three is bad"
+
+
+def _session_processes(sid: int) -> list[int]:
+    """Live (not zombie) processes of session ``sid``, from /proc."""
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        state, session = fields[0], int(fields[3])
+        if session == sid and state != "Z":
+            out.append(int(d))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_workers_die_with_a_killed_coordinator():
+    # The coordinator hands two workers 30 s tasks (and more queued), then is killed with
+    # SIGKILL: no cleanup runs in it. Its forkserver, workers and resource tracker must go.
+    script = textwrap.dedent("""
+        import sys, time
+        from index.executor import Executor
+        for _ in Executor(workers=2).map(time.sleep, [30.0] * 8):
+            pass
+    """)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and len(_session_processes(p.pid)) < 4:  # + forkserver, 2 workers
+            time.sleep(0.2)
+        assert len(_session_processes(p.pid)) >= 4, "the pool did not start"
+        time.sleep(1.0)  # the workers are inside their tasks
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and _session_processes(p.pid):
+            time.sleep(0.2)
+        left = _session_processes(p.pid)
+        assert not left, f"still running 10 s after the coordinator died: {left}"
+    finally:
+        for pid in _session_processes(p.pid):
+            os.kill(pid, signal.SIGKILL)
