@@ -417,3 +417,9 @@ def read_keypoints(store: Store, image_ids: Iterable[int], batch: int = 512) -> 
         for i, kb in zip(rows["image_id"], rows["keypoints"], strict=True):
             out[int(i)] = decode_array(kb, np.float32, (4,))
     return out
+
+
+def extracted_image_ids(store: Store) -> list[int]:
+    """Ids of the images with at least one feature, ascending (no BLOBs read)."""
+    return [int(r[0]) for r in store.con.execute(
+        "SELECT image_id FROM features WHERE n_features > 0 ORDER BY image_id").fetchall()]
