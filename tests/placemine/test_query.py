@@ -37,12 +37,16 @@ def test_index_runs_every_stage(indexed):
         assert stage in report, stage
     n_photos = len(gt["photos"]) - 1  # one moved out as the query
     n_place_photos = sum(v["place"] is not None for v in gt["photos"].values()) - 1
+    # a collection this small is matched exhaustively, without a vocabulary
+    assert "matched exhaustively" in report["vocab"]["skipped"]
     with Store(db, read_only=True) as s:
         status = dict(s.con.execute("SELECT stage, status FROM runs").fetchall())
-        assert all(status.get(st) == "ok" for st in stages), status
+        assert all(status.get(st) == "ok" for st in stages if st != "vocab"), status
+        assert "vocab" not in status
         # every stage wrote its table: one row per photo where the stage works per photo
         assert s.count("images") == n_photos == s.count("features")
-        assert s.count("vocab_words") > 0 and s.count("candidate_pairs") > 0
+        assert s.count("vocab_words") == 0
+        assert s.count("candidate_pairs") == n_photos * (n_photos - 1) // 2
         assert s.con.execute("SELECT count(*) FROM matches WHERE verified").fetchall()[0][0] > 0
         assert s.count("tracks") > 0
         assert s.con.execute("SELECT count(DISTINCT image_id) FROM scene_descriptors").fetchall()[0][0] == n_photos
