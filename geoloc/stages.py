@@ -308,18 +308,25 @@ class GeolocConfig:
 
 
 def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.ndarray],
-                cfg: GeolocConfig, chunk: int = 256) -> list[dict]:
+                cfg: GeolocConfig, chunk: int = 256, exclude_rows: np.ndarray | None = None) -> list[dict]:
     """Estimates (see :func:`geoloc.locate.estimate_location`) plus neighbour rows, per query.
 
     ``cfg.locate.k`` = None uses :func:`geoloc.locate.neighbours_for` of the database size.
+    ``exclude_rows`` (database rows, e.g. the query photo itself) are never neighbours: the
+    search asks for that many more and drops them, so the fitted index is reused as is.
     """
     out = []
     n = len(next(iter(queries.values())))
-    k = neighbours_for(cfg.locate, len(db))
+    excl = np.unique(np.asarray(exclude_rows if exclude_rows is not None else [], np.int64))
+    k = neighbours_for(cfg.locate, len(db) - len(excl))
     loc = dataclasses.replace(cfg.locate, k=k)
     for s in range(0, n, chunk):
         q = {kk: v[s:s + chunk] for kk, v in queries.items()}
-        dist, idx = index.search(q, k)
+        dist, idx = index.search(q, k + len(excl))
+        if len(excl):
+            keep = ~np.isin(idx, excl)
+            dist = np.stack([dr[kr][:k] for dr, kr in zip(dist, keep, strict=True)])
+            idx = np.stack([ir[kr][:k] for ir, kr in zip(idx, keep, strict=True)])
         for r in range(len(dist)):
             ok = idx[r] >= 0
             est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], loc)
@@ -394,8 +401,12 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
         with open(path, "rb") as fh:
             h = hashlib.blake2b(fh.read(), digest_size=20).hexdigest()
         exclude = image_ids_with_hash(store, h)
-    if search is not None and not np.isin(search.db.image_ids, np.asarray(exclude, np.int64)).any():
+    exclude_rows = None
+    if search is not None:
         db, index = search.db, search.index
+        exclude_rows = np.nonzero(np.isin(db.image_ids, np.asarray(exclude, np.int64)))[0]
+        if len(db) - len(exclude_rows) == 0:
+            db, index = db.subset(np.zeros(len(db), bool)), None
     else:
         db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
         index = None
@@ -405,7 +416,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
                          f"`placemine describe --kinds {','.join(cfg.index.kinds)}`)")
     if index is None:
         index = DescriptorIndex(cfg.index).fit(db.descriptors)
-    est = locate_many(index, db, qdesc, cfg)[0]
+    est = locate_many(index, db, qdesc, cfg, exclude_rows=exclude_rows)[0]
     rows = est["rows"]
     paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])
     nn1 = int(db.image_ids[rows[0]])
@@ -414,7 +425,8 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
            "neighbours_in_mode": est["neighbours_in_mode"], "modes": est["modes"],
            "nn1": {"image_id": nn1, "lat_deg": est["nn1_lat_deg"], "lon_deg": est["nn1_lon_deg"],
                    "path": paths.get(nn1)},
-           "database_size": len(db), "excluded_self": bool(exclude),
+           "database_size": len(db) - (len(exclude_rows) if exclude_rows is not None else 0),
+           "excluded_self": bool(exclude),
            "neighbours": [{"image_id": int(db.image_ids[i]), "lat_deg": float(db.lat_deg[i]),
                            "lon_deg": float(db.lon_deg[i]), "dist": float(d), "in_mode": bool(m)}
                           for i, d, m in zip(rows, est["dist"], est["members"], strict=True)]}

@@ -72,6 +72,26 @@ def test_geolocate_photo_finds_its_region(toy_store):
     assert info["gps_ids"][0] not in [n["image_id"] for n in r2["neighbours"]]
 
 
+def test_geo_search_answers_many_photos_as_geolocate_photo_does(toy_store):
+    from geoloc.stages import GeoSearch
+
+    store, _, info = toy_store
+    run_describe(store, DescribeConfig(), workers=1)
+    search = GeoSearch(store, SMALL)
+    a, b = geolocate_photo(store, info["query"], SMALL), search.locate(info["query"])
+    assert (a["lat_deg"], a["lon_deg"], a["database_size"]) == (b["lat_deg"], b["lon_deg"], b["database_size"])
+    assert [n["image_id"] for n in a["neighbours"]] == [n["image_id"] for n in b["neighbours"]]
+    # a photo of the database: the shared index is searched without it, never refitted
+    f = store.query_df("SELECT root || '/' || path AS f FROM images WHERE image_id = ?",
+                       [int(info["gps_ids"][0])])["f"][0]
+    index_before = search.index
+    r = search.locate(f)
+    assert search.index is index_before
+    assert r["excluded_self"] and r["database_size"] == 14
+    assert info["gps_ids"][0] not in [n["image_id"] for n in r["neighbours"]]
+    assert len(r["neighbours"]) == geolocate_photo(store, f, SMALL)["neighbours_used"]
+
+
 def test_geoloc_eval_holdout_and_queries(toy_store):
     store, _, info = toy_store
     run_describe(store, DescribeConfig(), workers=1)

@@ -1,0 +1,152 @@
+"""`placemine query` speed: one photo per process, and many photos in one process.
+
+Measures, in one run on the same photos and database:
+
+- **cold**: ``placemine query PHOTO --db DB`` in a process of its own for each of the first
+  ``--cold`` photos (wall time: interpreter start, imports, loading the index, extraction,
+  retrieval, verification, pose, geolocation) -- the goal is <= 1.5 s per photo on a 1,000-photo
+  collection on 2 cores;
+- **batch**: ``placemine query P1 ... Pn`` in one process: wall time, the load (wall minus the
+  photos' own times), the first photo's time and the others' (goal: <= 0.5 s each after the
+  first, for 20 photos);
+- where a query's time goes: the mean of each step (probe, extract, retrieve, verify, localize,
+  geolocate) over the batch, and a cProfile of one in-process query (top functions).
+
+Every figure is printed with the load average at the start and end of the run.
+
+    python bench/query_speed.py --db DB --photos DIR_OR_FILES... [--n 20] [--cold 3]
+    python bench/query_speed.py --build OUT    # synth 1,020 photos, hold out 20, index 1,000
+
+``--build`` makes the goal's setting: a synthetic collection of 40 places x 25 photos + 20
+distractors (640x480), 20 photos held out as queries (one of each of 20 places), the rest
+indexed with ``placemine index`` (hours on a loaded 2-core machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import os
+import pstats
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _placemine(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "placemine", *args], capture_output=True, text=True, env=env)
+
+
+def build(out: Path, workers: int) -> tuple[Path, list[Path]]:
+    photos, queries, db = out / "photos", out / "queries", out / "pm.duckdb"
+    if not photos.exists():
+        r = _placemine("synth", str(photos), "--places", "40", "--per-place", "25", "--regions", "4",
+                       "--distractors", "20", "--size", "640x480", "--seed", "0", "--workers", str(workers))
+        if r.returncode:
+            sys.exit(r.stderr)
+        queries.mkdir(parents=True, exist_ok=True)
+        gt = json.loads((photos / "ground_truth.json").read_text())
+        by_place: dict[str, list[str]] = {}
+        for p, v in sorted(gt["photos"].items()):
+            if v["place"] is not None:
+                by_place.setdefault(v["place"], []).append(p)
+        for place in sorted(by_place)[:20]:
+            p = by_place[place][len(by_place[place]) // 2]
+            shutil.move(photos / p, queries / p.replace("/", "_"))
+    r = _placemine("index", str(photos), "--db", str(db), "--workers", str(workers))
+    if r.returncode:
+        sys.exit(r.stderr)
+    return db, sorted(queries.glob("*.jpg"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--db")
+    ap.add_argument("--photos", nargs="*", default=[])
+    ap.add_argument("--build", help="make the 1,000-photo setting in this folder first")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--n", type=int, default=20, help="photos in the batch")
+    ap.add_argument("--cold", type=int, default=3, help="photos queried one process each")
+    ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
+    args = ap.parse_args()
+    if args.build:
+        db, photos = build(Path(args.build), args.workers)
+    else:
+        db = Path(args.db)
+        photos = []
+        for p in map(Path, args.photos):
+            photos += sorted(p.rglob("*.jpg")) if p.is_dir() else [p]
+    photos = photos[:args.n]
+    from index.images import image_counts
+    from index.store import Store
+
+    with Store(db, read_only=True) as s:
+        n_coll = image_counts(s)["images"]
+    load0 = os.getloadavg()
+    print(f"database {db}: {n_coll} photos; {len(photos)} query photos; load average {load0[0]:.2f}")
+
+    cold = []
+    for p in photos[:args.cold]:
+        t0 = time.perf_counter()
+        r = _placemine("query", str(p), "--db", str(db), "--json")
+        cold.append(time.perf_counter() - t0)
+        if r.returncode:
+            sys.exit(r.stderr)
+    print(f"cold (one process per photo, {len(cold)} photos): "
+          + ", ".join(f"{c:.2f}" for c in cold) + f" s; mean {sum(cold) / len(cold):.2f} s per photo")
+
+    t0 = time.perf_counter()
+    r = _placemine("query", *map(str, photos), "--db", str(db), "--json")
+    wall = time.perf_counter() - t0
+    if r.returncode:
+        sys.exit(r.stderr)
+    answers = json.loads(r.stdout)
+    answers = answers if isinstance(answers, list) else [answers]
+    per = [a["seconds"]["total"] for a in answers]
+    startup = wall - sum(per)
+    rest = per[1:]
+    print(f"batch ({len(per)} photos, one process): {wall:.2f} s wall; start-up + index load "
+          f"{startup:.2f} s; first photo {per[0]:.2f} s; after the first mean "
+          f"{(sum(rest) / len(rest)) if rest else float('nan'):.3f} s, max {max(rest) if rest else float('nan'):.3f} s")
+    steps = [k for k in answers[0]["seconds"] if k != "total"]
+    means = {k: sum(a["seconds"][k] for a in answers[1:] or answers) / len(answers[1:] or answers) for k in steps}
+    print("steps after the first (mean s): " + ", ".join(f"{k} {v:.3f}" for k, v in means.items()))
+    placed = sum(a["place"] is not None for a in answers)
+    posed = sum(a["pose"] is not None for a in answers)
+    print(f"answers: {placed}/{len(answers)} placed, {posed} posed")
+
+    # where one query's time goes, in this process
+    from placemine.query import QuerySession
+
+    with Store(db, read_only=True) as s:
+        t0 = time.perf_counter()
+        session = QuerySession(s)
+        load_s = time.perf_counter() - t0
+        session.query(photos[0])  # fits the geolocation index
+        pr = cProfile.Profile()
+        pr.enable()
+        session.query(photos[min(1, len(photos) - 1)])
+        pr.disable()
+    buf = io.StringIO()
+    pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(12)
+    top = [ln for ln in buf.getvalue().splitlines() if ln.strip() and ln.strip()[0].isdigit()][:12]
+    print(f"in-process session load {load_s:.2f} s ({session.timings}); profile of one query (tottime):")
+    print("\n".join("  " + ln for ln in top))
+    load1 = os.getloadavg()
+    print(f"load average at start {load0[0]:.2f}, at end {load1[0]:.2f}")
+    Path(args.out).write_text(json.dumps({
+        "db": str(db), "collection_photos": n_coll, "query_photos": len(photos), "cold_s": cold,
+        "batch_wall_s": wall, "batch_startup_s": startup, "batch_per_photo_s": per, "steps_mean_s": means,
+        "session_load_s": load_s, "session_timings": session.timings, "profile_top": top,
+        "load_start": load0, "load_end": load1}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
