@@ -467,6 +467,8 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
         raise PermissionError(f"cannot read folder {root}: {e.strerror or e}") from None
     # A bad GPS CSV is found before the folder is walked and anything is committed.
     gps_rows = read_gps_csv(cfg.gps_csv) if cfg.gps_csv else None
+    if cfg.tags_csv:
+        read_tags_csv(cfg.tags_csv)  # the same for a bad tags CSV (applied after the walk)
     t0 = time.perf_counter()
     summary = IngestSummary(root=root_abs)
     run = store.start_run("ingest", {**cfg.__dict__, "root": root_abs})
@@ -590,8 +592,31 @@ def _write_chunk(store: Store, root: str, chunk: list[tuple[str, dict]], summary
 # --- GPS from a metadata file ------------------------------------------------------------------
 
 
-class GpsCsvError(ValueError):
-    """A GPS CSV that cannot be read at all; the message names the file and the line."""
+class CsvError(ValueError):
+    """A metadata CSV (GPS, tags) that cannot be read at all; the message names the file and
+    the line."""
+
+
+GpsCsvError = CsvError  # the name the GPS reader's callers know
+
+
+def _csv_text(path: str | os.PathLike, what: str) -> str:
+    """The text of a metadata CSV, or a :class:`CsvError` naming the file (and line) when it
+    cannot be read or is not UTF-8 (UTF-16 from Excel, Latin-1)."""
+    name = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as e:
+        raise CsvError(f"{name}: cannot read the {what}: {e.strerror or e}") from None
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise CsvError(f"{name}: the {what} is UTF-16 text; save it as UTF-8")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise CsvError(f"{name}, line {line}: the {what} is not UTF-8 text "
+                       f"(byte 0x{data[e.start]:02x}); save it as UTF-8") from None
 
 
 def read_gps_csv(path: str | os.PathLike) -> tuple[list[tuple[str, float, float, int]], list[str]]:
@@ -614,19 +639,7 @@ def read_gps_csv(path: str | os.PathLike) -> tuple[list[tuple[str, float, float,
         The file is not UTF-8 text, is not CSV, or lacks the columns.
     """
     name = os.fspath(path)
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError as e:
-        raise GpsCsvError(f"{name}: cannot read the GPS CSV: {e.strerror or e}") from None
-    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise GpsCsvError(f"{name}: the GPS CSV is UTF-16 text; save it as UTF-8")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = data[:e.start].count(b"\n") + 1
-        raise GpsCsvError(f"{name}, line {line}: the GPS CSV is not UTF-8 text "
-                          f"(byte 0x{data[e.start]:02x}); save it as UTF-8") from None
+    text = _csv_text(path, "GPS CSV")
     import io
 
     rows: list[tuple[str, float, float, int]] = []
@@ -773,23 +786,29 @@ def read_tags_csv(path: str | os.PathLike) -> tuple[list[tuple[str, list[str]]],
     problems : list of str
         One line per unusable row.
     """
+    import io
+
+    name = os.fspath(path)
     rows, problems = [], []
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        reader = csv.DictReader(fh)
-        cols = {c.strip().lower(): c for c in (reader.fieldnames or [])}
+    reader = csv.DictReader(io.StringIO(_csv_text(path, "tags CSV"), newline=""))
+    try:
+        cols = {c.strip().lower(): c for c in (reader.fieldnames or []) if c is not None}
         pcol = cols.get("path") or cols.get("file")
         tcol = cols.get("tags")
         if not (pcol and tcol):
-            raise ValueError(f"{path}: a tags CSV needs columns path (or file) and tags; "
-                             f"it has {', '.join(reader.fieldnames or [])}")
-        for i, r in enumerate(reader, start=2):
+            raise CsvError(f"{name}, line 1: a tags CSV needs columns path (or file) and tags; "
+                           f"it has {', '.join(reader.fieldnames or []) or 'none'}")
+        for r in reader:
+            i = reader.line_num
             p = (r.get(pcol) or "").strip().replace("\\", "/")
             while p.startswith("./"):
                 p = p[2:]
             if not p:
-                problems.append(f"line {i}: empty path")
+                problems.append(f"{name}, line {i}: empty path")
                 continue
             rows.append((p, parse_tags(r.get(tcol))))
+    except csv.Error as e:
+        raise CsvError(f"{name}, line {reader.line_num}: not a valid CSV: {e}") from None
     return rows, problems
 
 

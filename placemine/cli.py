@@ -47,11 +47,11 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as e:  # noqa: BLE001 - a user sees one line, a developer asks for more
         if os.environ.get("PLACEMINE_DEBUG"):
             raise
-        from index.ingest import GpsCsvError
+        from index.ingest import CsvError
         from index.store import StoreError
 
         # errors about the user's input already say what is wrong and where
-        user_error = isinstance(e, StoreError | GpsCsvError)
+        user_error = isinstance(e, StoreError | CsvError)
         kind = "" if user_error else f"{type(e).__name__}: "
         msg = str(e).splitlines()[0] if str(e) else ""
         click.echo(f"placemine: error: {kind}{msg}", err=True)

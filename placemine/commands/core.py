@@ -146,10 +146,15 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers,
     if photos is not None and not os.path.isdir(photos):
         raise click.ClickException(f"no such folder: {photos}")
     configs = index_configs(opts)
-    if gps_csv:  # a bad CSV stops the run before anything is walked or written
+    # a bad CSV stops the run before anything is walked or written
+    if gps_csv:
         from index.ingest import read_gps_csv
 
         read_gps_csv(gps_csv)
+    if tags_csv:
+        from index.ingest import read_tags_csv
+
+        read_tags_csv(tags_csv)
 
     def on_stage(name: str, counts: dict) -> None:
         click.echo(stage_line(name, counts))

@@ -560,3 +560,19 @@ def test_decompression_bomb_message_quotes_our_limit(tmp_path, w, h):
         run_ingest(s, root, workers=1)
         (reason,) = s.con.execute("SELECT reason FROM ingest_errors").fetchall()[0]
     assert reason == f"decompression bomb refused: {w * h / 1e6:.0f} MP > 250 MP"
+
+
+def test_bad_tags_csv_is_refused_before_the_walk_with_file_and_line(tmp_path):
+    root = tmp_path / "p"
+    root.mkdir()
+    _jpeg(root / "a.jpg")
+    tags = tmp_path / "tags.csv"
+    tags.write_text("path,tags\na.jpg,eiffel\n", encoding="utf-16")
+    with Store(tmp_path / "db.duckdb") as s:
+        with pytest.raises(ValueError, match=f"^{tags}: the tags CSV is UTF-16 text; save it as UTF-8$"):
+            run_ingest(s, root, IngestConfig(tags_csv=str(tags)), workers=1)
+        assert s.count("images") == 0
+    tags.write_bytes(b"path,tags\na.jpg,caf\xe9\n")
+    with Store(tmp_path / "db.duckdb") as s:
+        with pytest.raises(ValueError, match="line 2: the tags CSV is not UTF-8 text"):
+            run_ingest(s, root, IngestConfig(tags_csv=str(tags)), workers=1)
