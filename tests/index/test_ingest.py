@@ -576,3 +576,19 @@ def test_bad_tags_csv_is_refused_before_the_walk_with_file_and_line(tmp_path):
     with Store(tmp_path / "db.duckdb") as s:
         with pytest.raises(ValueError, match="line 2: the tags CSV is not UTF-8 text"):
             run_ingest(s, root, IngestConfig(tags_csv=str(tags)), workers=1)
+
+
+def test_no_sql_injection_through_paths_or_csv_values(tmp_path):
+    root = tmp_path / "p"
+    root.mkdir()
+    evil = "x'); DROP TABLE images; --.jpg"
+    _jpeg(root / evil)
+    gps = tmp_path / "gps.csv"
+    _write_csv(gps, [[evil, "10", "20"], ["y'; DELETE FROM images; --", "1", "2"],
+                     ["z.jpg", "1); DROP TABLE runs; --", "2"]])
+    with Store(tmp_path / "db.duckdb") as s:
+        summ = run_ingest(s, root, IngestConfig(gps_csv=str(gps)), workers=1)
+        assert s.con.execute("SELECT path, lat_deg, lon_deg FROM images").fetchall() == [(evil, 10.0, 20.0)]
+        assert s.count("runs") == 1 and s.count("image_paths") == 1
+    g = summ.gps_csv
+    assert g["applied"] == 1 and g["unmatched"] == 1 and g["invalid"] == 1
