@@ -54,6 +54,14 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
+def _timestamp_text(t: np.datetime64) -> str:
+    """A timestamp as DuckDB prints it (``2024-05-01 10:20:30``, fractions trimmed), '' for NaT."""
+    if np.isnat(t):
+        return ""
+    text = np.datetime_as_string(t, unit="us").replace("T", " ")
+    return text[:-7] if text.endswith(".000000") else text.rstrip("0")
+
+
 def read_photos(store: Store) -> dict[str, np.ndarray]:
     """Every photo with what the pages show of it (NULL text as '', NULL numbers as NaN).
 
@@ -63,21 +71,25 @@ def read_photos(store: Store) -> dict[str, np.ndarray]:
     ``make``, ``model``, ``taken_at`` (str), ``lat_deg``, ``lon_deg`` float64, ``width``,
     ``height`` int64, ``component_id`` int64 (-1 when none).
     """
-    comp = "coalesce(c.component_id, -1)" if _table(store, "image_components") else "-1"
-    join = "LEFT JOIN image_components c USING (image_id)" if _table(store, "image_components") else ""
-    r = store.query_df(
-        "SELECT i.image_id, i.path, i.root, i.content_hash, coalesce(i.gps_source, '') AS gps_source, "
-        "coalesce(i.make, '') AS make, coalesce(i.model, '') AS model, "
-        "coalesce(CAST(i.taken_at AS VARCHAR), '') AS taken_at, "
-        "coalesce(i.lat_deg, 'NaN'::DOUBLE) AS lat_deg, coalesce(i.lon_deg, 'NaN'::DOUBLE) AS lon_deg, "
-        f"i.width, i.height, {comp} AS component_id FROM images i {join} ORDER BY i.image_id")
+    from index.images import read_images
+
+    r = read_images(store, columns=("path", "root", "content_hash", "gps_source", "make", "model", "taken_at",
+                                    "lat_deg", "lon_deg", "width", "height"))
     out = {k: np.asarray(v) for k, v in r.items()}
-    for k in ("image_id", "width", "height", "component_id"):
+    for k in ("image_id", "width", "height"):
         out[k] = out[k].astype(np.int64)
-    for k in ("lat_deg", "lon_deg"):
-        out[k] = out[k].astype(np.float64)
-    for k in ("path", "root", "content_hash", "gps_source", "make", "model", "taken_at"):
+    out["taken_at"] = np.array([_timestamp_text(t) for t in out["taken_at"]], dtype=object)
+    for k in ("path", "root", "content_hash", "gps_source", "make", "model"):
         out[k] = np.array([str(v) if v is not None else "" for v in out[k]], dtype=object)
+    out["component_id"] = np.full(len(out["image_id"]), -1, np.int64)
+    if _table(store, "image_components"):
+        from sfm.readers import read_components
+
+        comps = read_components(store)
+        pos = np.searchsorted(out["image_id"], comps["image_id"])
+        ok = (pos < len(out["image_id"])) & (out["image_id"][np.minimum(pos, len(out["image_id"]) - 1)]
+                                            == comps["image_id"])
+        out["component_id"][pos[ok]] = comps["component_id"][ok]
     return out
 
 
@@ -338,11 +350,11 @@ def read_model_view(store: Store, reconstruction_id: int, max_neighbours: int = 
         neighbours[k] = sorted(neighbours[k], key=lambda t: (-t[1], t[0]))[:max_neighbours]
     gps_enu: dict[int, np.ndarray] = {}
     if info["enu_from_model"] is not None and len(ids):
+        from index.images import read_images
         from sfm.colmap import geodetic_to_enu
 
-        g = store.query_df("SELECT image_id, lat_deg, lon_deg, coalesce(alt_m, ?) AS alt_m FROM images "
-                           "WHERE lat_deg IS NOT NULL AND image_id IN (SELECT unnest(?::INTEGER[])) "
-                           "ORDER BY image_id", [float(info.get("ref_alt_m") or 0.0), ids.tolist()])
+        g = read_images(store, ids.tolist(), ("lat_deg", "lon_deg", "alt_m"), with_gps_only=True)
+        g["alt_m"] = np.where(np.isnan(g["alt_m"]), float(info.get("ref_alt_m") or 0.0), g["alt_m"])
         if len(g["image_id"]):
             enu = geodetic_to_enu(np.asarray(g["lat_deg"], np.float64), np.asarray(g["lon_deg"], np.float64),
                                   np.asarray(g["alt_m"], np.float64),
