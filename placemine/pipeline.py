@@ -42,6 +42,7 @@ STAGES: list[Stage] = [
     Stage("match", "placemine.stages:stage_match", "matching + RANSAC verification"),
     Stage("tracks", "placemine.stages:stage_tracks", "tracks (union-find)"),
     Stage("reconstruct", "placemine.stages:stage_reconstruct", "one model per component, geo-registered"),
+    Stage("summarize", "placemine.stages:stage_summarize", "canonical views, ranked places, GPS clusters"),
     Stage("describe", "placemine.stages:stage_describe", "scene descriptors for geolocation"),
 ]
 STAGE_NAMES = [s.name for s in STAGES]

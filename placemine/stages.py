@@ -81,6 +81,13 @@ def stage_reconstruct(store: Store, ctx: dict) -> dict:
     return run_reconstruct(store, _cfg(ctx, "reconstruct", ReconstructConfig), progress=ctx.get("progress", False), **_exec(ctx))
 
 
+def stage_summarize(store: Store, ctx: dict) -> dict:
+    from summarize.stage import SummarizeConfig, run_summarize
+
+    s = run_summarize(store, SummarizeConfig(), progress=ctx.get("progress", False))
+    return {k: s[k] for k in ("places", "places_done", "canonical_views", "geo_clusters")}
+
+
 def stage_describe(store: Store, ctx: dict) -> dict:
     from geoloc.stages import DescribeConfig, run_describe
 

@@ -10,9 +10,15 @@ geo-registration -> ``reconstructions``, ``cameras``, ``image_poses``, ``points3
 
 from __future__ import annotations
 
-from sfm.readers import read_camera_geopositions, read_components, read_poses, stats
+from sfm.readers import (
+    read_camera_geopositions,
+    read_components,
+    read_observations,
+    read_poses,
+    stats,
+)
 
-__all__ = ["read_camera_geopositions", "read_components", "read_poses", "stats", "run_match",
+__all__ = ["read_camera_geopositions", "read_components", "read_observations", "read_poses", "stats", "run_match",
            "run_tracks", "run_reconstruct", "localize", "track_length_histogram"]
 
 

@@ -68,6 +68,29 @@ def read_components(store: Store) -> dict[str, np.ndarray]:
             "is_place": np.asarray(r["is_place"], bool)}
 
 
+def read_observations(store: Store, image_ids=None) -> dict[str, np.ndarray]:
+    """The 3D points each photo observes (optionally of some photos), with the points' tracks.
+
+    Returns
+    -------
+    dict
+        ``reconstruction_id``, ``point3d_id``, ``image_id`` (M,) int64 and ``track_id`` (M,)
+        int64 (the point's ``points3d.track_id``, -1 when NULL), ordered by image, model, point.
+    """
+    empty = {k: np.zeros(0, np.int64) for k in ("reconstruction_id", "point3d_id", "image_id", "track_id")}
+    if not _ready(store):
+        return empty
+    sql = ("SELECT o.reconstruction_id, o.point3d_id, o.image_id, coalesce(p.track_id, -1) AS track_id "
+           "FROM observations o JOIN points3d p USING (reconstruction_id, point3d_id)")
+    params: list = []
+    if image_ids is not None:
+        sql += " WHERE o.image_id IN (SELECT unnest(?::INTEGER[]))"
+        params = [[int(i) for i in image_ids]]
+    rows = store.con.execute(sql + " ORDER BY o.image_id, o.reconstruction_id, o.point3d_id",
+                             params).fetchnumpy()
+    return {k: np.asarray(rows[k], np.int64) for k in empty}
+
+
 def stats(store: Store) -> dict:
     """The sfm counts `placemine stats` shows.
 

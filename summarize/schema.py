@@ -1,0 +1,84 @@
+"""Schema migrations of the tables the ``summarize`` package writes.
+
+``SUMMARIZE_MIGRATIONS[i]`` brings the schema to version ``i + 1``; never edit an entry that
+has shipped, append a new one. Apply with :func:`ensure`.
+
+The column names of ``view_clusters``, ``canonical_views``, ``place_summaries``,
+``geo_clusters`` and ``image_geo_clusters`` are a contract (the explorer and checks read them).
+"""
+
+from __future__ import annotations
+
+SUMMARIZE_MIGRATIONS: list[str] = [
+    # v1: canonical views, view clusters, place summaries, geo clusters.
+    """
+    CREATE TABLE view_clusters (
+        image_id            INTEGER PRIMARY KEY,  -- every photo of a place (component, >= 3 photos)
+        component_id        INTEGER NOT NULL,
+        canonical_image_id  INTEGER NOT NULL,     -- the canonical view it is most similar to
+        similarity          DOUBLE NOT NULL       -- cosine of their visibility vectors, [0, 1]
+    );
+    CREATE TABLE canonical_views (
+        component_id  INTEGER NOT NULL,
+        rank          INTEGER NOT NULL,           -- 1 = largest view cluster
+        image_id      INTEGER NOT NULL,
+        cluster_size  INTEGER NOT NULL,           -- photos in its view cluster (itself included)
+        gain          DOUBLE NOT NULL,            -- greedy gain in E(C) when it was chosen
+        PRIMARY KEY (component_id, rank)
+    );
+    CREATE TABLE place_summaries (
+        component_id         INTEGER PRIMARY KEY,
+        rank                 INTEGER,             -- 1 = the place most photographers took (see README)
+        n_photos             INTEGER NOT NULL,
+        n_days               INTEGER NOT NULL,    -- distinct dates of EXIF taken_at
+        n_cameras            INTEGER NOT NULL,    -- distinct EXIF make + model
+        n_sessions           INTEGER NOT NULL,    -- distinct (date, camera): photographer proxy
+        n_registered         INTEGER NOT NULL,    -- photos with a pose in a model
+        n_canonical          INTEGER NOT NULL,
+        lat_deg              DOUBLE,              -- geo-registered centre, else median GPS
+        lon_deg              DOUBLE,
+        location_source      VARCHAR,             -- 'model', 'gps' or NULL
+        landmark_cluster_id  INTEGER,             -- geo_clusters (scale 'landmark') holding most photos
+        city_cluster_id      INTEGER,             -- geo_clusters (scale 'city')
+        tags                 VARCHAR[],           -- most distinctive first
+        tag_scores           DOUBLE[],
+        state_hash           VARCHAR NOT NULL     -- inputs + settings it was computed from
+    );
+    CREATE TABLE geo_clusters (
+        scale         VARCHAR NOT NULL,           -- 'landmark' or 'city'
+        cluster_id    INTEGER NOT NULL,           -- 0 = most photos
+        lat_deg       DOUBLE NOT NULL,            -- the mean-shift mode
+        lon_deg       DOUBLE NOT NULL,
+        n_photos      INTEGER NOT NULL,
+        radius_m      DOUBLE NOT NULL,            -- median distance of its photos to the mode
+        bandwidth_km  DOUBLE NOT NULL,
+        tags          VARCHAR[],
+        tag_scores    DOUBLE[],
+        PRIMARY KEY (scale, cluster_id)
+    );
+    CREATE TABLE image_geo_clusters (
+        image_id    INTEGER NOT NULL,             -- photos with GPS (EXIF or --gps-csv)
+        scale       VARCHAR NOT NULL,
+        cluster_id  INTEGER NOT NULL,
+        PRIMARY KEY (image_id, scale)
+    );
+    CREATE TABLE summarize_state (
+        key         VARCHAR PRIMARY KEY,          -- 'geo', 'final'
+        state_hash  VARCHAR NOT NULL
+    );
+    """,
+]
+
+
+def ensure(store) -> None:
+    """Create or upgrade the summarize tables of ``store``."""
+    store.ensure_schema("summarize", SUMMARIZE_MIGRATIONS)
+
+
+def ready(store) -> bool:
+    """Whether the summarize tables exist (a read-only store is never upgraded)."""
+    if store.schema_version("summarize") < len(SUMMARIZE_MIGRATIONS):
+        if store.read_only:
+            return False
+        ensure(store)
+    return True

@@ -1,0 +1,577 @@
+"""`placemine summarize`: the store adapter around the pure cores.
+
+Reads the places (image-graph components of >= 3 photos) with what their photos see (3D points
+of the place's models, tracks of verified matches for photos outside a model), the photos'
+EXIF time, camera, GPS and tags, and writes ``view_clusters``, ``canonical_views``,
+``place_summaries``, ``geo_clusters`` and ``image_geo_clusters``.
+
+Work is chunked by places and each chunk commits in one transaction with the state it was
+computed from (``place_summaries.state_hash``: settings, the photos of the place and their
+poses), so an interrupted run resumes with the places not done,
+a rerun on unchanged inputs writes nothing, and a place whose inputs changed is redone. The
+collection-wide parts (tag frequencies, ranks, links to geo clusters) are recomputed in a last
+transaction; everything is deterministic, so a rerun gives the same tables.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from index.store import Store, config_hash
+from summarize import schema
+from summarize.canonical import CanonicalConfig, summarize_place, visibility_matrix
+from summarize.geo import CITY_KM, LANDMARK_KM, mean_shift_gps, median_position
+from summarize.places import RANK_KEYS, place_counts, rank_places
+from summarize.tags import TagConfig, distinctive_tags
+
+SCALES = ("landmark", "city")
+_POINT_SHIFT = np.int64(1) << np.int64(40)  # (reconstruction_id, point3d_id) -> one int64
+
+
+@dataclass(frozen=True)
+class SummarizeConfig:
+    """Settings of ``placemine summarize``.
+
+    Parameters
+    ----------
+    canonical : CanonicalConfig
+        ``alpha``, ``beta`` of the canonical-view objective.
+    tags : TagConfig
+    landmark_km, city_km : float
+        Mean-shift bandwidths of the two geo-cluster scales (Crandall et al.: 100 m, 50 km).
+    rank_by : str
+        ``sessions`` (distinct (day, camera), the default), ``photos``, ``days`` or ``cameras``.
+    chunk_photos : int
+        Photos of places summarized per committed chunk.
+    """
+
+    canonical: CanonicalConfig = field(default_factory=CanonicalConfig)
+    tags: TagConfig = field(default_factory=TagConfig)
+    landmark_km: float = LANDMARK_KM
+    city_km: float = CITY_KM
+    rank_by: str = "sessions"
+    chunk_photos: int = 4000
+
+    def validate(self) -> None:
+        self.canonical.validate()
+        if not (self.landmark_km > 0 and self.city_km > 0):
+            raise ValueError("geo-cluster bandwidths must be > 0")
+        if self.rank_by not in RANK_KEYS:
+            raise ValueError(f"rank by one of {', '.join(RANK_KEYS)}, not {self.rank_by!r}")
+        if self.tags.top_k < 0 or self.tags.min_photos < 1:
+            raise ValueError("top_k must be >= 0 and min_photos >= 1")
+
+
+def _digest(*parts) -> str:
+    h = hashlib.blake2b(digest_size=10)
+    for p in parts:
+        h.update(p.tobytes() if isinstance(p, np.ndarray) else json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"|")
+    return h.hexdigest()
+
+
+def _place_states(cfg: SummarizeConfig, comp_ids, starts, ends, p_img: np.ndarray, poses: dict) -> dict:
+    """State of every place: settings, its photos and their poses (model id + pose).
+
+    A place is redone when any of these change (a new reconstruction moves every pose, a new
+    photo joins it); the collection-wide columns are recomputed on every run anyway.
+    """
+    base = config_hash(asdict(cfg.canonical))
+    order = np.argsort(poses["image_id"], kind="stable")
+    pimg = poses["image_id"][order]
+    prec = np.column_stack([poses["reconstruction_id"][order].astype(np.float64),
+                            np.round(poses["cam_from_world"][order], 9)]) if len(pimg) else np.zeros((0, 8))
+    out = {}
+    for c, s, e in zip(comp_ids, starts, ends, strict=True):
+        ids = p_img[s:e]
+        lo, hi = np.searchsorted(pimg, ids[0]), np.searchsorted(pimg, ids[-1], side="right")
+        sel = lo + np.flatnonzero(np.isin(pimg[lo:hi], ids))
+        out[int(c)] = _digest(base, ids, pimg[sel], prec[sel])
+    return out
+
+
+# --- inputs ------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Photos:
+    image_id: np.ndarray      # (N,) int64, sorted
+    path: np.ndarray          # (N,) object
+    lat_deg: np.ndarray       # (N,) float64, NaN without GPS
+    lon_deg: np.ndarray
+    day: np.ndarray           # (N,) int64 days since 1970, -1 unknown
+    camera: np.ndarray        # (N,) int64 index of (make, model), -1 unknown
+
+    def rows(self, image_ids: np.ndarray) -> np.ndarray:
+        return np.searchsorted(self.image_id, image_ids)
+
+
+def _read_photos(store: Store) -> _Photos:
+    from index.ingest import read_images
+
+    im = read_images(store)
+    ids = np.asarray(im["image_id"], np.int64)
+    order = np.argsort(ids)
+
+    def col(name, dtype=None):
+        v = im[name]
+        if np.ma.isMaskedArray(v):
+            v = v.astype(object).filled(None) if dtype is None else v.astype(dtype).filled(np.nan)
+        return np.asarray(v)[order] if dtype is None else np.asarray(v, dtype)[order]
+
+    lat = col("lat_deg", np.float64)
+    lon = col("lon_deg", np.float64)
+    taken = im["taken_at"]
+    if np.ma.isMaskedArray(taken):
+        mask = np.ma.getmaskarray(taken)
+        taken = np.asarray(taken.data)
+    else:
+        taken = np.asarray(taken)
+        mask = np.zeros(len(taken), bool)
+    if np.issubdtype(taken.dtype, np.datetime64):
+        mask = mask | np.isnat(taken)
+        day = np.where(mask, -1, taken.astype("datetime64[D]").astype(np.int64))
+    else:  # all NULL comes back as objects
+        day = np.array([-1 if (m or t is None) else int(np.datetime64(t, "D").astype(np.int64))
+                        for t, m in zip(taken, mask, strict=True)], np.int64)
+    make, model = col("make"), col("model")
+    cams = [None if (a is None and b is None) else f"{a or ''}\x1f{b or ''}" for a, b in
+            zip(make.tolist(), model.tolist(), strict=True)]
+    names = sorted({c for c in cams if c is not None})
+    cam_idx = {c: i for i, c in enumerate(names)}
+    camera = np.array([-1 if c is None else cam_idx[c] for c in cams], np.int64)
+    return _Photos(image_id=ids[order], path=col("path"), lat_deg=lat, lon_deg=lon,
+                   day=day[order], camera=camera)
+
+
+def _place_visibility(image_ids: np.ndarray, obs: dict, tracks: dict) -> tuple:
+    """Visibility matrix of one place's photos and each photo's count of points.
+
+    Registered photos see the 3D points they observe; a photo outside every model sees its
+    tracks (a track that became a 3D point counts as that point, so both kinds of photos
+    share one space).
+    """
+    n = len(image_ids)
+    pos_obs = np.searchsorted(image_ids, obs["image_id"])
+    in_obs = np.zeros(n, bool)
+    in_obs[pos_obs] = True
+    pkey = obs["reconstruction_id"] * _POINT_SHIFT + obs["point3d_id"]
+    # tracks of photos outside every model
+    t_img = tracks["image_id"]
+    pos_t = np.searchsorted(image_ids, t_img)
+    use = ~in_obs[pos_t]
+    t_pos, t_id = pos_t[use], tracks["track_id"][use]
+    # a track that became a point is that point
+    tp = obs["track_id"] >= 0
+    if tp.any():
+        tr_sorted, first = np.unique(obs["track_id"][tp], return_index=True)
+        point_of_track = pkey[tp][first]
+        j = np.searchsorted(tr_sorted, t_id)
+        j = np.minimum(j, len(tr_sorted) - 1)
+        hit = tr_sorted[j] == t_id
+        tkey = np.where(hit, point_of_track[j], -(t_id + 1))
+    else:
+        tkey = -(t_id + 1)
+    rows = np.concatenate([pos_obs, t_pos])
+    keys = np.concatenate([pkey, tkey])
+    _, cols = np.unique(keys, return_inverse=True)
+    vis = visibility_matrix(rows, cols.reshape(-1), n)
+    return vis, in_obs
+
+
+def _fallback(image_ids: np.ndarray, matches: dict) -> np.ndarray:
+    """Each photo's strongest verified match inside the place (index into image_ids), else -1."""
+    n = len(image_ids)
+    out = np.full(n, -1, np.int64)
+    if len(matches["image_id_a"]) == 0 or n == 0:
+        return out
+    a, b, w = matches["image_id_a"], matches["image_id_b"], matches["n_inliers"]
+    ia = np.minimum(np.searchsorted(image_ids, a), n - 1)
+    ib = np.minimum(np.searchsorted(image_ids, b), n - 1)
+    ok = (image_ids[ia] == a) & (image_ids[ib] == b)
+    ia, ib, w = ia[ok], ib[ok], w[ok]
+    src = np.concatenate([ia, ib])
+    dst = np.concatenate([ib, ia])
+    ww = np.concatenate([w, w])
+    order = np.lexsort((dst, -ww, src))
+    src, dst = src[order], dst[order]
+    first = np.unique(src, return_index=True)[1]
+    out[src[first]] = dst[first]
+    return out
+
+
+# --- the stage ---------------------------------------------------------------------------------
+
+
+def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progress: bool = False) -> dict:
+    """Summarize every place of the collection and cluster the photos' GPS.
+
+    Parameters
+    ----------
+    store : Store
+        Open for writing; ``reconstruct`` has run (places without models are summarized
+        from their tracks; without components there are only geo clusters).
+    cfg : SummarizeConfig
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    dict
+        ``places``, ``places_done`` (this run), ``canonical_views``, ``photos_in_places``,
+        ``geo_clusters`` {scale: clusters}, ``seconds``.
+    """
+    from sfm import read_camera_geopositions, read_components, read_observations, read_poses
+    from sfm.match import read_matches
+    from sfm.tracks import read_tracks
+
+    cfg.validate()
+    schema.ensure(store)
+    t0 = time.perf_counter()
+    counts: dict = {"places": 0, "places_done": 0, "places_kept": 0, "canonical_views": 0,
+                    "photos_in_places": 0}
+    with store.run("summarize", asdict(cfg)) as run:
+        photos = _read_photos(store)
+        counts["geo_clusters"] = _geo_clusters(store, photos, cfg)
+        comp = read_components(store)
+        place = comp["is_place"]
+        p_img, p_comp = comp["image_id"][place], comp["component_id"][place]
+        order = np.lexsort((p_img, p_comp))
+        p_img, p_comp = p_img[order], p_comp[order]
+        comp_ids, starts = np.unique(p_comp, return_index=True)
+        ends = np.append(starts[1:], len(p_comp))
+        states = _place_states(cfg, comp_ids, starts, ends, p_img, read_poses(store))
+        counts["places"] = len(comp_ids)
+        counts["photos_in_places"] = int(len(p_img))
+        # Drop summaries of places that are gone or whose inputs changed.
+        have = dict(store.con.execute("SELECT component_id, state_hash FROM place_summaries").fetchall())
+        stale = [c for c, h in have.items() if states.get(int(c)) != h]
+        if stale:
+            _delete_places(store, stale)
+        todo = [i for i, c in enumerate(comp_ids) if int(c) not in have or int(c) in stale]
+        counts["places_kept"] = len(comp_ids) - len(todo)
+        matches = read_matches(store, verified_only=True, with_inliers=False) if todo else None
+        bar = None
+        if progress and todo:
+            from tqdm import tqdm
+
+            bar = tqdm(total=int(sum(ends[i] - starts[i] for i in todo)), unit="photo",
+                       desc="summarize", leave=False)
+        try:
+            for chunk in _chunks(todo, ends - starts, cfg.chunk_photos):
+                ids_all = np.concatenate([p_img[starts[i]:ends[i]] for i in chunk])
+                obs = read_observations(store, ids_all.tolist())
+                trk = read_tracks(store, ids_all.tolist())
+                rows = [_summarize_one(int(comp_ids[i]), p_img[starts[i]:ends[i]], obs, trk, matches,
+                                       photos, cfg) for i in chunk]
+                _write_places(store, rows, states)
+                counts["places_done"] += len(chunk)
+                if bar is not None:
+                    bar.update(len(ids_all))
+        finally:
+            if bar is not None:
+                bar.close()
+        geo = read_camera_geopositions(store)
+        _finalize(store, photos, geo, cfg)
+        counts["canonical_views"] = int(store.con.execute("SELECT count(*) FROM canonical_views").fetchall()[0][0])
+        counts["seconds"] = round(time.perf_counter() - t0, 3)
+        run.counts.update(counts)
+    return counts
+
+
+def _chunks(todo: list[int], sizes: np.ndarray, max_photos: int):
+    chunk, n = [], 0
+    for i in todo:
+        if chunk and n + int(sizes[i]) > max_photos:
+            yield chunk
+            chunk, n = [], 0
+        chunk.append(i)
+        n += int(sizes[i])
+    if chunk:
+        yield chunk
+
+
+def _sub(d: dict, image_ids: np.ndarray) -> dict:
+    """Rows of a reader's columns whose image_id is in the (sorted) ``image_ids``."""
+    img = d["image_id"]
+    if len(img) == 0:
+        return d
+    j = np.minimum(np.searchsorted(image_ids, img), len(image_ids) - 1)
+    keep = image_ids[j] == img
+    return {k: v[keep] for k, v in d.items()}
+
+
+def _summarize_one(component_id: int, image_ids: np.ndarray, obs: dict, trk: dict, matches: dict,
+                   photos: _Photos, cfg: SummarizeConfig) -> dict:
+    vis, registered = _place_visibility(image_ids, _sub(obs, image_ids), _sub(trk, image_ids))
+    vc = summarize_place(vis, cfg.canonical, fallback=_fallback(image_ids, matches))
+    rows = photos.rows(image_ids)
+    pc = place_counts(np.zeros(len(image_ids), np.int64), photos.day[rows], photos.camera[rows], 1)
+    return {"component_id": component_id, "image_ids": image_ids, "vc": vc,
+            "n_photos": int(pc.n_photos[0]), "n_days": int(pc.n_days[0]),
+            "n_cameras": int(pc.n_cameras[0]), "n_sessions": int(pc.n_sessions[0]),
+            "n_registered": int(registered.sum())}
+
+
+def _delete_places(store: Store, component_ids: list[int]) -> None:
+    ids = pa.table({"c": pa.array([int(c) for c in component_ids], pa.int32())})
+    store.con.register("_stale", ids)
+    try:
+        with store.transaction():
+            for t in ("view_clusters", "canonical_views", "place_summaries"):
+                store.con.execute(f"DELETE FROM {t} WHERE component_id IN (SELECT c FROM _stale)")
+    finally:
+        store.con.unregister("_stale")
+
+
+def _write_places(store: Store, rows: list[dict], states: dict) -> None:
+    """One chunk of places in one transaction (location, tags, rank follow in _finalize)."""
+    vc_img, vc_comp, vc_can, vc_sim = [], [], [], []
+    cv_comp, cv_rank, cv_img, cv_size, cv_gain = [], [], [], [], []
+    for r in rows:
+        ids, vc, c = r["image_ids"], r["vc"], r["component_id"]
+        vc_img.append(ids)
+        vc_comp.append(np.full(len(ids), c))
+        vc_can.append(ids[vc.canonical])
+        vc_sim.append(vc.similarity)
+        k = len(vc.ranked_views)
+        cv_comp.append(np.full(k, c))
+        cv_rank.append(np.arange(1, k + 1))
+        cv_img.append(ids[vc.ranked_views])
+        cv_size.append(vc.cluster_size)
+        cv_gain.append(vc.gains)
+
+    def i32(parts):
+        return pa.array(np.concatenate(parts).astype(np.int32))
+
+    with store.transaction():
+        store.insert_arrow("view_clusters", {
+            "image_id": i32(vc_img), "component_id": i32(vc_comp),
+            "canonical_image_id": i32(vc_can), "similarity": np.concatenate(vc_sim).astype(np.float64)})
+        store.insert_arrow("canonical_views", {
+            "component_id": i32(cv_comp), "rank": i32(cv_rank), "image_id": i32(cv_img),
+            "cluster_size": i32(cv_size), "gain": np.concatenate(cv_gain).astype(np.float64)})
+        store.insert_arrow("place_summaries", {
+            "component_id": pa.array([r["component_id"] for r in rows], pa.int32()),
+            "rank": pa.array([None] * len(rows), pa.int32()),
+            **{k: pa.array([r[k] for r in rows], pa.int32())
+               for k in ("n_photos", "n_days", "n_cameras", "n_sessions", "n_registered")},
+            "n_canonical": pa.array([len(r["vc"].ranked_views) for r in rows], pa.int32()),
+            "lat_deg": pa.array([None] * len(rows), pa.float64()),
+            "lon_deg": pa.array([None] * len(rows), pa.float64()),
+            "location_source": pa.array([None] * len(rows), pa.string()),
+            "landmark_cluster_id": pa.array([None] * len(rows), pa.int32()),
+            "city_cluster_id": pa.array([None] * len(rows), pa.int32()),
+            "tags": pa.array([None] * len(rows), pa.list_(pa.string())),
+            "tag_scores": pa.array([None] * len(rows), pa.list_(pa.float64())),
+            "state_hash": [states[r["component_id"]] for r in rows]})
+
+
+def _tag_arrays(store: Store, photos: _Photos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(photo row, tag index) pairs and the tag vocabulary (sorted)."""
+    from index.ingest import read_image_tags
+
+    t = read_image_tags(store)
+    if len(t["tag"]) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, object)
+    vocab, tag_idx = np.unique(t["tag"].astype(str), return_inverse=True)
+    rows = photos.rows(t["image_id"])
+    ok = (rows < len(photos.image_id)) & (photos.image_id[np.minimum(rows, len(photos.image_id) - 1)] == t["image_id"])
+    return rows[ok], tag_idx.reshape(-1)[ok], vocab.astype(object)
+
+
+def _geo_clusters(store: Store, photos: _Photos, cfg: SummarizeConfig) -> dict:
+    """Mean-shift of the photos' GPS at both scales (recomputed only when GPS or settings change)."""
+    gps = np.isfinite(photos.lat_deg) & np.isfinite(photos.lon_deg)
+    ids = photos.image_id[gps]
+    lat, lon = photos.lat_deg[gps], photos.lon_deg[gps]
+    state = _digest([cfg.landmark_km, cfg.city_km], ids, lat, lon)
+    old = store.con.execute("SELECT state_hash FROM summarize_state WHERE key = 'geo'").fetchall()
+    if old and old[0][0] == state:
+        return dict(store.con.execute("SELECT scale, count(*) FROM geo_clusters GROUP BY scale "
+                                      "ORDER BY scale").fetchall())
+    out = {}
+    tables = []
+    for scale, bw in (("landmark", cfg.landmark_km), ("city", cfg.city_km)):
+        gc = mean_shift_gps(lat, lon, bw)
+        k = len(gc.n_photos)
+        out[scale] = k
+        tables.append((scale, bw, gc))
+    with store.transaction():
+        store.con.execute("DELETE FROM geo_clusters")
+        store.con.execute("DELETE FROM image_geo_clusters")
+        for scale, bw, gc in tables:
+            k = len(gc.n_photos)
+            store.insert_arrow("geo_clusters", {
+                "scale": [scale] * k, "cluster_id": pa.array(np.arange(k, dtype=np.int32)),
+                "lat_deg": gc.lat_deg, "lon_deg": gc.lon_deg,
+                "n_photos": pa.array(gc.n_photos.astype(np.int32)), "radius_m": gc.radius_m,
+                "bandwidth_km": np.full(k, bw), "tags": pa.array([None] * k, pa.list_(pa.string())),
+                "tag_scores": pa.array([None] * k, pa.list_(pa.float64()))})
+            store.insert_arrow("image_geo_clusters", {
+                "image_id": pa.array(ids.astype(np.int32)), "scale": [scale] * len(ids),
+                "cluster_id": pa.array(gc.labels.astype(np.int32))})
+        store.con.execute("INSERT OR REPLACE INTO summarize_state VALUES ('geo', ?)", [state])
+    return out
+
+
+def _majority(labels_of_photo: np.ndarray) -> int | None:
+    v = labels_of_photo[labels_of_photo >= 0]
+    if len(v) == 0:
+        return None
+    u, c = np.unique(v, return_counts=True)
+    return int(u[np.lexsort((u, -c))[0]])
+
+
+def _finalize(store: Store, photos: _Photos, geo: dict, cfg: SummarizeConfig) -> None:
+    """Collection-wide columns: location, geo-cluster links, distinctive tags, ranks."""
+    vc = store.query_df("SELECT image_id, component_id FROM view_clusters ORDER BY component_id, image_id")
+    ps = store.query_df("SELECT component_id, n_photos, n_days, n_cameras, n_sessions "
+                        "FROM place_summaries ORDER BY component_id")
+    comp_ids = np.asarray(ps["component_id"], np.int64)
+    n_places = len(comp_ids)
+    n = len(photos.image_id)
+    place_of = np.full(n, -1, np.int64)
+    rows = photos.rows(np.asarray(vc["image_id"], np.int64))
+    place_of[rows] = np.searchsorted(comp_ids, np.asarray(vc["component_id"], np.int64))
+    # geo-cluster label of every photo, per scale
+    glab = {}
+    for scale in SCALES:
+        g = store.query_df("SELECT image_id, cluster_id FROM image_geo_clusters WHERE scale = ?", [scale])
+        lab = np.full(n, -1, np.int64)
+        lab[photos.rows(np.asarray(g["image_id"], np.int64))] = np.asarray(g["cluster_id"], np.int64)
+        glab[scale] = lab
+    # location: geo-registered camera centres, else the photos' GPS
+    geo_lat = np.full(n, np.nan)
+    geo_lon = np.full(n, np.nan)
+    if len(geo["image_id"]):
+        r = photos.rows(geo["image_id"])
+        geo_lat[r], geo_lon[r] = geo["lat_deg"], geo["lon_deg"]
+    t_rows, t_idx, vocab = _tag_arrays(store, photos)
+    place_tags = distinctive_tags(place_of, t_rows, t_idx, vocab, n_places, cfg.tags)
+    by_place = np.argsort(place_of, kind="stable")
+    bounds = np.searchsorted(place_of[by_place], np.arange(n_places + 1))
+    out = {k: [] for k in ("lat", "lon", "src", "lm", "city")}
+    for k in range(n_places):
+        members = by_place[bounds[k]:bounds[k + 1]]
+        la, lo = median_position(geo_lat[members], geo_lon[members])
+        src = "model"
+        if not np.isfinite(la):
+            la, lo = median_position(photos.lat_deg[members], photos.lon_deg[members])
+            src = "gps" if np.isfinite(la) else None
+        out["lat"].append(la if np.isfinite(la) else None)
+        out["lon"].append(lo if np.isfinite(lo) else None)
+        out["src"].append(src)
+        out["lm"].append(_majority(glab["landmark"][members]))
+        out["city"].append(_majority(glab["city"][members]))
+    from summarize.places import PlaceCounts
+
+    pc = PlaceCounts(*(np.asarray(ps[k], np.int64) for k in ("n_photos", "n_days", "n_cameras", "n_sessions")))
+    rank = rank_places(pc, comp_ids, cfg.rank_by) if n_places else np.zeros(0, np.int64)
+    upd = pa.table({
+        "component_id": pa.array(comp_ids.astype(np.int32)), "rank": pa.array(rank.astype(np.int32)),
+        "lat_deg": pa.array(out["lat"], pa.float64()), "lon_deg": pa.array(out["lon"], pa.float64()),
+        "location_source": pa.array(out["src"], pa.string()),
+        "landmark_cluster_id": pa.array(out["lm"], pa.int32()),
+        "city_cluster_id": pa.array(out["city"], pa.int32()),
+        "tags": pa.array([[t for t, _ in tt] for tt in place_tags], pa.list_(pa.string())),
+        "tag_scores": pa.array([[round(s, 6) for _, s in tt] for tt in place_tags], pa.list_(pa.float64()))})
+    geo_tags = {}
+    for scale in SCALES:
+        k = int(glab[scale].max(initial=-1)) + 1
+        geo_tags[scale] = distinctive_tags(glab[scale], t_rows, t_idx, vocab, k, cfg.tags)
+    gtab = pa.table({
+        "scale": [s for s in SCALES for _ in geo_tags[s]],
+        "cluster_id": pa.array([i for s in SCALES for i in range(len(geo_tags[s]))], pa.int32()),
+        "tags": pa.array([[t for t, _ in tt] for s in SCALES for tt in geo_tags[s]], pa.list_(pa.string())),
+        "tag_scores": pa.array([[round(x, 6) for _, x in tt] for s in SCALES for tt in geo_tags[s]],
+                               pa.list_(pa.float64()))})
+    store.con.register("_ps_upd", upd)
+    store.con.register("_gc_upd", gtab)
+    try:
+        with store.transaction():
+            store.con.execute(
+                "UPDATE place_summaries SET rank = u.rank, lat_deg = u.lat_deg, lon_deg = u.lon_deg, "
+                "location_source = u.location_source, landmark_cluster_id = u.landmark_cluster_id, "
+                "city_cluster_id = u.city_cluster_id, tags = u.tags, tag_scores = u.tag_scores "
+                "FROM _ps_upd u WHERE place_summaries.component_id = u.component_id")
+            store.con.execute(
+                "UPDATE geo_clusters SET tags = u.tags, tag_scores = u.tag_scores FROM _gc_upd u "
+                "WHERE geo_clusters.scale = u.scale AND geo_clusters.cluster_id = u.cluster_id")
+    finally:
+        store.con.unregister("_ps_upd")
+        store.con.unregister("_gc_upd")
+
+
+# --- readers -----------------------------------------------------------------------------------
+
+
+def read_place_summaries(store: Store) -> list[dict]:
+    """Places in rank order, each with its canonical views.
+
+    Returns
+    -------
+    list of dict
+        The ``place_summaries`` columns (``tags`` a list) plus ``canonical_views``: a list of
+        ``{"rank", "image_id", "path", "root", "cluster_size", "gain"}`` by rank. Empty when
+        summarize has not run.
+    """
+    if not schema.ready(store) or not store.has_table("place_summaries"):
+        return []
+    cols = ("component_id, rank, n_photos, n_days, n_cameras, n_sessions, n_registered, n_canonical, "
+            "lat_deg, lon_deg, location_source, landmark_cluster_id, city_cluster_id, tags, tag_scores")
+    cur = store.con.execute(f"SELECT {cols} FROM place_summaries ORDER BY rank NULLS LAST, component_id")
+    names = [d[0] for d in cur.description]
+    places = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    views = store.con.execute(
+        "SELECT v.component_id, v.rank, v.image_id, i.path, i.root, v.cluster_size, v.gain "
+        "FROM canonical_views v JOIN images i USING (image_id) ORDER BY v.component_id, v.rank").fetchall()
+    by = {}
+    for c, rk, iid, path, root, size, gain in views:
+        by.setdefault(c, []).append({"rank": rk, "image_id": iid, "path": path, "root": root,
+                                     "cluster_size": size, "gain": gain})
+    for p in places:
+        p["tags"] = list(p["tags"] or [])
+        p["tag_scores"] = list(p["tag_scores"] or [])
+        p["canonical_views"] = by.get(p["component_id"], [])
+    return places
+
+
+def read_geo_clusters(store: Store, scale: str | None = None) -> list[dict]:
+    """Geo clusters (by scale, then size), each a dict of the ``geo_clusters`` columns."""
+    if not schema.ready(store):
+        return []
+    sql = ("SELECT scale, cluster_id, lat_deg, lon_deg, n_photos, radius_m, bandwidth_km, tags, tag_scores "
+           "FROM geo_clusters")
+    params: list = []
+    if scale is not None:
+        sql += " WHERE scale = ?"
+        params = [scale]
+    cur = store.con.execute(sql + " ORDER BY scale DESC, cluster_id", params)
+    names = [d[0] for d in cur.description]
+    out = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    for g in out:
+        g["tags"] = list(g["tags"] or [])
+        g["tag_scores"] = list(g["tag_scores"] or [])
+    return out
+
+
+def read_view_clusters(store: Store, component_id: int | None = None) -> dict[str, np.ndarray]:
+    """``image_id, component_id, canonical_image_id`` (N,) int64 and ``similarity`` (N,) float64."""
+    empty = {"image_id": np.zeros(0, np.int64), "component_id": np.zeros(0, np.int64),
+             "canonical_image_id": np.zeros(0, np.int64), "similarity": np.zeros(0)}
+    if not schema.ready(store):
+        return empty
+    sql = "SELECT image_id, component_id, canonical_image_id, similarity FROM view_clusters"
+    params: list = []
+    if component_id is not None:
+        sql += " WHERE component_id = ?"
+        params = [int(component_id)]
+    r = store.query_df(sql + " ORDER BY component_id, image_id", params)
+    return {k: np.asarray(r[k], np.float64 if k == "similarity" else np.int64) for k in empty}
