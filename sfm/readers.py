@@ -68,27 +68,49 @@ def read_components(store: Store) -> dict[str, np.ndarray]:
             "is_place": np.asarray(r["is_place"], bool)}
 
 
-def read_observations(store: Store, image_ids=None) -> dict[str, np.ndarray]:
-    """The 3D points each photo observes (optionally of some photos), with the points' tracks.
+def read_observations(store: Store, image_ids=None, with_track_ids: bool = False) -> dict[str, np.ndarray]:
+    """The 3D points each photo observes (optionally of some photos only).
+
+    Parameters
+    ----------
+    image_ids : iterable of int, optional
+    with_track_ids : bool
+        Also return each point's ``points3d.track_id`` (a join: slower).
 
     Returns
     -------
     dict
-        ``reconstruction_id``, ``point3d_id``, ``image_id`` (M,) int64 and ``track_id`` (M,)
-        int64 (the point's ``points3d.track_id``, -1 when NULL), ordered by image, model, point.
+        ``reconstruction_id``, ``point3d_id``, ``image_id`` (M,) int64 (in no particular order)
+        and, with ``with_track_ids``, ``track_id`` (M,) int64 (-1 where NULL).
     """
-    empty = {k: np.zeros(0, np.int64) for k in ("reconstruction_id", "point3d_id", "image_id", "track_id")}
+    keys = ["reconstruction_id", "point3d_id", "image_id"] + (["track_id"] if with_track_ids else [])
+    empty = {k: np.zeros(0, np.int64) for k in keys}
     if not _ready(store):
         return empty
-    sql = ("SELECT o.reconstruction_id, o.point3d_id, o.image_id, coalesce(p.track_id, -1) AS track_id "
-           "FROM observations o JOIN points3d p USING (reconstruction_id, point3d_id)")
+    if with_track_ids:
+        sql = ("SELECT o.reconstruction_id, o.point3d_id, o.image_id, coalesce(p.track_id, -1) AS track_id "
+               "FROM observations o JOIN points3d p USING (reconstruction_id, point3d_id)")
+    else:
+        sql = "SELECT o.reconstruction_id, o.point3d_id, o.image_id FROM observations o"
     params: list = []
     if image_ids is not None:
         sql += " WHERE o.image_id IN (SELECT unnest(?::INTEGER[]))"
         params = [[int(i) for i in image_ids]]
-    rows = store.con.execute(sql + " ORDER BY o.image_id, o.reconstruction_id, o.point3d_id",
-                             params).fetchnumpy()
-    return {k: np.asarray(rows[k], np.int64) for k in empty}
+    rows = store.con.execute(sql, params).fetchnumpy()
+    return {k: np.asarray(rows[k], np.int64) for k in keys}
+
+
+def read_point_tracks(store: Store, track_ids) -> dict[str, np.ndarray]:
+    """The 3D points made from the given tracks: ``track_id``, ``reconstruction_id``,
+    ``point3d_id`` (K,) int64."""
+    keys = ["track_id", "reconstruction_id", "point3d_id"]
+    if not _ready(store):
+        return {k: np.zeros(0, np.int64) for k in keys}
+    rows = store.con.execute(
+        "SELECT track_id, reconstruction_id, point3d_id FROM points3d WHERE track_id IN "
+        "(SELECT unnest(?::INTEGER[])) ORDER BY track_id, reconstruction_id, point3d_id",
+        [[int(t) for t in track_ids]]).fetchnumpy()
+    return {k: np.asarray(rows[k], np.int64) for k in keys}
 
 
 def stats(store: Store) -> dict:

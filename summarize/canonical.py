@@ -81,10 +81,16 @@ def visibility_matrix(photo_idx: np.ndarray, point_idx: np.ndarray, n_photos: in
     point_idx = np.asarray(point_idx, np.int64)
     if n_points is None:
         n_points = int(point_idx.max()) + 1 if len(point_idx) else 0
-    m = sp.csr_matrix((np.ones(len(photo_idx)), (photo_idx, point_idx)), shape=(n_photos, n_points))
-    m.sum_duplicates()
-    m.data[:] = 1.0
-    return m
+    # Sorted and deduplicated here, then handed to scipy as finished CSR arrays: scipy's COO
+    # route (sum_duplicates + sort_indices) costs twice as much on a million observations.
+    # (np.unique would hash here: numpy 2.3+ picks a hash table when no inverse is asked for,
+    # 10x slower than a sort on a million int64 keys.)
+    key = np.sort(photo_idx * max(n_points, 1) + point_idx)
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])] if len(key) else key
+    rows, cols = key // max(n_points, 1), key % max(n_points, 1)
+    indptr = np.zeros(n_photos + 1, np.int64)
+    np.cumsum(np.bincount(rows, minlength=n_photos), out=indptr[1:])
+    return sp.csr_matrix((np.ones(len(cols)), cols, indptr), shape=(n_photos, n_points))
 
 
 def view_similarity(vis: sp.spmatrix) -> np.ndarray:

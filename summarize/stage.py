@@ -150,39 +150,29 @@ def _read_photos(store: Store) -> _Photos:
                    day=day[order], camera=camera)
 
 
-def _place_visibility(image_ids: np.ndarray, obs: dict, tracks: dict) -> tuple:
-    """Visibility matrix of one place's photos and each photo's count of points.
+def _place_visibility(image_ids: np.ndarray, obs: dict, trk: dict, track_point: tuple) -> tuple:
+    """Visibility matrix of one place's photos (sorted ``image_ids``) and which are in a model.
 
     Registered photos see the 3D points they observe; a photo outside every model sees its
-    tracks (a track that became a 3D point counts as that point, so both kinds of photos
-    share one space).
+    tracks, a track that became a 3D point counting as that point, so both kinds of photos
+    share one space. ``track_point`` is ``(sorted track ids, their point keys)``.
     """
     n = len(image_ids)
     pos_obs = np.searchsorted(image_ids, obs["image_id"])
-    in_obs = np.zeros(n, bool)
-    in_obs[pos_obs] = True
+    in_model = np.zeros(n, bool)
+    in_model[pos_obs] = True
     pkey = obs["reconstruction_id"] * _POINT_SHIFT + obs["point3d_id"]
-    # tracks of photos outside every model
-    t_img = tracks["image_id"]
-    pos_t = np.searchsorted(image_ids, t_img)
-    use = ~in_obs[pos_t]
-    t_pos, t_id = pos_t[use], tracks["track_id"][use]
-    # a track that became a point is that point
-    tp = obs["track_id"] >= 0
-    if tp.any():
-        tr_sorted, first = np.unique(obs["track_id"][tp], return_index=True)
-        point_of_track = pkey[tp][first]
-        j = np.searchsorted(tr_sorted, t_id)
-        j = np.minimum(j, len(tr_sorted) - 1)
-        hit = tr_sorted[j] == t_id
-        tkey = np.where(hit, point_of_track[j], -(t_id + 1))
+    pos_t = np.searchsorted(image_ids, trk["image_id"])
+    t_id = trk["track_id"]
+    tr_sorted, tr_key = track_point
+    if len(tr_sorted) and len(t_id):
+        j = np.minimum(np.searchsorted(tr_sorted, t_id), len(tr_sorted) - 1)
+        tkey = np.where(tr_sorted[j] == t_id, tr_key[j], -(t_id + 1))
     else:
         tkey = -(t_id + 1)
-    rows = np.concatenate([pos_obs, t_pos])
-    keys = np.concatenate([pkey, tkey])
-    _, cols = np.unique(keys, return_inverse=True)
-    vis = visibility_matrix(rows, cols.reshape(-1), n)
-    return vis, in_obs
+    rows = np.concatenate([pos_obs, pos_t])
+    _, cols = np.unique(np.concatenate([pkey, tkey]), return_inverse=True)
+    return visibility_matrix(rows, cols.reshape(-1), n), in_model
 
 
 def _fallback(image_ids: np.ndarray, matches: dict) -> np.ndarray:
@@ -227,9 +217,7 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
         ``places``, ``places_done`` (this run), ``canonical_views``, ``photos_in_places``,
         ``geo_clusters`` {scale: clusters}, ``seconds``.
     """
-    from sfm import read_camera_geopositions, read_components, read_observations, read_poses
-    from sfm.match import read_matches
-    from sfm.tracks import read_tracks
+    from sfm import read_camera_geopositions, read_components, read_poses
 
     cfg.validate()
     schema.ensure(store)
@@ -246,7 +234,8 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
         p_img, p_comp = p_img[order], p_comp[order]
         comp_ids, starts = np.unique(p_comp, return_index=True)
         ends = np.append(starts[1:], len(p_comp))
-        states = _place_states(cfg, comp_ids, starts, ends, p_img, read_poses(store))
+        poses = read_poses(store)
+        states = _place_states(cfg, comp_ids, starts, ends, p_img, poses)
         counts["places"] = len(comp_ids)
         counts["photos_in_places"] = int(len(p_img))
         # Drop summaries of places that are gone or whose inputs changed.
@@ -256,7 +245,16 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
             _delete_places(store, stale)
         todo = [i for i, c in enumerate(comp_ids) if int(c) not in have or int(c) in stale]
         counts["places_kept"] = len(comp_ids) - len(todo)
-        matches = read_matches(store, verified_only=True, with_inliers=False) if todo else None
+        posed = np.unique(poses["image_id"])
+        matches: dict = {}
+
+        def get_matches() -> dict:
+            if not matches:  # only when a photo sees nothing: its strongest verified match
+                from sfm.match import read_matches
+
+                matches.update(read_matches(store, verified_only=True, with_inliers=False))
+            return matches
+
         bar = None
         if progress and todo:
             from tqdm import tqdm
@@ -265,15 +263,14 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
                        desc="summarize", leave=False)
         try:
             for chunk in _chunks(todo, ends - starts, cfg.chunk_photos):
-                ids_all = np.concatenate([p_img[starts[i]:ends[i]] for i in chunk])
-                obs = read_observations(store, ids_all.tolist())
-                trk = read_tracks(store, ids_all.tolist())
-                rows = [_summarize_one(int(comp_ids[i]), p_img[starts[i]:ends[i]], obs, trk, matches,
-                                       photos, cfg) for i in chunk]
+                rows = []
+                for sub, obs, trk, tp in _chunk_inputs(store, chunk, starts, ends, p_img, posed):
+                    i, ids = sub
+                    rows.append(_summarize_one(int(comp_ids[i]), ids, obs, trk, tp, get_matches, photos, cfg))
                 _write_places(store, rows, states)
                 counts["places_done"] += len(chunk)
                 if bar is not None:
-                    bar.update(len(ids_all))
+                    bar.update(int(sum(len(r["image_ids"]) for r in rows)))
         finally:
             if bar is not None:
                 bar.close()
@@ -297,20 +294,55 @@ def _chunks(todo: list[int], sizes: np.ndarray, max_photos: int):
         yield chunk
 
 
-def _sub(d: dict, image_ids: np.ndarray) -> dict:
-    """Rows of a reader's columns whose image_id is in the (sorted) ``image_ids``."""
-    img = d["image_id"]
-    if len(img) == 0:
-        return d
-    j = np.minimum(np.searchsorted(image_ids, img), len(image_ids) - 1)
-    keep = image_ids[j] == img
-    return {k: v[keep] for k, v in d.items()}
+def _split_by_place(d: dict, place_of_image: tuple, n_places: int) -> list[dict]:
+    """Rows of a reader's columns split by the place of their image_id."""
+    img_sorted, place = place_of_image
+    if len(d["image_id"]) == 0:
+        return [d] * n_places
+    if n_places == 1:
+        return [d]
+    k = place[np.searchsorted(img_sorted, d["image_id"])]
+    order = np.argsort(k, kind="stable")
+    bounds = np.searchsorted(k[order], np.arange(n_places + 1))
+    return [{c: v[order[bounds[j]:bounds[j + 1]]] for c, v in d.items()} for j in range(n_places)]
 
 
-def _summarize_one(component_id: int, image_ids: np.ndarray, obs: dict, trk: dict, matches: dict,
-                   photos: _Photos, cfg: SummarizeConfig) -> dict:
-    vis, registered = _place_visibility(image_ids, _sub(obs, image_ids), _sub(trk, image_ids))
-    vc = summarize_place(vis, cfg.canonical, fallback=_fallback(image_ids, matches))
+def _chunk_inputs(store: Store, chunk: list[int], starts, ends, p_img: np.ndarray, posed: np.ndarray):
+    """Per place of the chunk: ``((index, image ids), observations, tracks, track_point)``.
+
+    Observations are read for the photos in a model, tracks only for the photos outside
+    every model (most photos of a place are in its model, and their tracks are not needed).
+    """
+    from sfm import read_observations, read_point_tracks
+    from sfm.tracks import read_tracks
+
+    ids = [p_img[starts[i]:ends[i]] for i in chunk]
+    all_ids = np.concatenate(ids)
+    place = np.concatenate([np.full(len(x), j) for j, x in enumerate(ids)])
+    order = np.argsort(all_ids)
+    key = (all_ids[order], place[order])
+    reg = np.isin(all_ids, posed)
+    obs = read_observations(store, all_ids[reg].tolist())
+    trk = read_tracks(store, all_ids[~reg].tolist()) if (~reg).any() else {
+        "track_id": np.zeros(0, np.int64), "image_id": np.zeros(0, np.int64)}
+    if len(trk["track_id"]):
+        pt = read_point_tracks(store, np.unique(trk["track_id"]).tolist())
+        tr, first = np.unique(pt["track_id"], return_index=True)
+        track_point = (tr, pt["reconstruction_id"][first] * _POINT_SHIFT + pt["point3d_id"][first])
+    else:
+        track_point = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    obs_by = _split_by_place(obs, key, len(chunk))
+    trk_by = _split_by_place({"image_id": trk["image_id"], "track_id": trk["track_id"]}, key, len(chunk))
+    for j, i in enumerate(chunk):
+        yield (i, ids[j]), obs_by[j], trk_by[j], track_point
+
+
+def _summarize_one(component_id: int, image_ids: np.ndarray, obs: dict, trk: dict, track_point: tuple,
+                   get_matches, photos: _Photos, cfg: SummarizeConfig) -> dict:
+    vis, registered = _place_visibility(image_ids, obs, trk, track_point)
+    seen = np.diff(vis.indptr) > 0
+    fallback = None if seen.all() else _fallback(image_ids, get_matches())
+    vc = summarize_place(vis, cfg.canonical, fallback=fallback)
     rows = photos.rows(image_ids)
     pc = place_counts(np.zeros(len(image_ids), np.int64), photos.day[rows], photos.camera[rows], 1)
     return {"component_id": component_id, "image_ids": image_ids, "vc": vc,
