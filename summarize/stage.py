@@ -113,41 +113,19 @@ class _Photos:
 
 
 def _read_photos(store: Store) -> _Photos:
-    from index.ingest import read_images
+    from index.images import read_images
 
-    im = read_images(store)
-    ids = np.asarray(im["image_id"], np.int64)
-    order = np.argsort(ids)
-
-    def col(name, dtype=None):
-        v = im[name]
-        if np.ma.isMaskedArray(v):
-            v = v.astype(object).filled(None) if dtype is None else v.astype(dtype).filled(np.nan)
-        return np.asarray(v)[order] if dtype is None else np.asarray(v, dtype)[order]
-
-    lat = col("lat_deg", np.float64)
-    lon = col("lon_deg", np.float64)
-    taken = im["taken_at"]
-    if np.ma.isMaskedArray(taken):
-        mask = np.ma.getmaskarray(taken)
-        taken = np.asarray(taken.data)
-    else:
-        taken = np.asarray(taken)
-        mask = np.zeros(len(taken), bool)
-    if np.issubdtype(taken.dtype, np.datetime64):
-        mask = mask | np.isnat(taken)
-        day = np.where(mask, -1, taken.astype("datetime64[D]").astype(np.int64))
-    else:  # all NULL comes back as objects
-        day = np.array([-1 if (m or t is None) else int(np.datetime64(t, "D").astype(np.int64))
-                        for t, m in zip(taken, mask, strict=True)], np.int64)
-    make, model = col("make"), col("model")
+    im = read_images(store, columns=["path", "lat_deg", "lon_deg", "taken_at", "make", "model"])
+    taken = np.asarray(im["taken_at"]).astype("datetime64[us]")
+    day = np.where(np.isnat(taken), -1, taken.astype("datetime64[D]").astype(np.int64))
     cams = [None if (a is None and b is None) else f"{a or ''}\x1f{b or ''}" for a, b in
-            zip(make.tolist(), model.tolist(), strict=True)]
+            zip(im["make"].tolist(), im["model"].tolist(), strict=True)]
     names = sorted({c for c in cams if c is not None})
     cam_idx = {c: i for i, c in enumerate(names)}
     camera = np.array([-1 if c is None else cam_idx[c] for c in cams], np.int64)
-    return _Photos(image_id=ids[order], path=col("path"), lat_deg=lat, lon_deg=lon,
-                   day=day[order], camera=camera)
+    return _Photos(image_id=np.asarray(im["image_id"], np.int64), path=im["path"],
+                   lat_deg=np.asarray(im["lat_deg"], np.float64), lon_deg=np.asarray(im["lon_deg"], np.float64),
+                   day=day.astype(np.int64), camera=camera)
 
 
 def _place_visibility(image_ids: np.ndarray, obs: dict, trk: dict, track_point: tuple) -> tuple:
@@ -407,7 +385,7 @@ def _write_places(store: Store, rows: list[dict], states: dict) -> None:
 
 def _tag_arrays(store: Store, photos: _Photos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(photo row, tag index) pairs and the tag vocabulary (sorted)."""
-    from index.ingest import read_image_tags
+    from index.images import read_image_tags
 
     t = read_image_tags(store)
     if len(t["tag"]) == 0:
