@@ -38,19 +38,20 @@ class CanonicalConfig:
     alpha : float
         Cost of one more canonical view, in units of summed cosine similarity: a group of
         photos must add more than this much coverage to earn its own view. Ceres' port of the
-        paper uses 5.75 for its own similarity scale; with cosine similarities of visibility
-        vectors 1.0 keeps a viewpoint of a handful of photos (see the module notes).
+        paper uses 5.75 for its own similarity scale. With cosines of visibility vectors, 0.5
+        (calibrated on synthetic collections, ``bench/summarize_calibrate.py``: 0.5 to 1 with
+        ``beta`` 2 to 5 recovered every viewpoint; 2 and above merged small viewpoints).
     beta : float
         Weight of the similarity between canonical views (redundancy penalty). Ceres' port uses
-        100 for its scale; with cosines, 10 forbids a second view of one viewpoint (their cosine
-        is typically 0.2-0.6, a penalty of 2-6) while distinct viewpoints (cosine < 0.05) pay
-        almost nothing.
+        100 for its scale. With cosines, 3: two views of one viewpoint (cosine 0.2-0.6) pay
+        0.6-1.8 on top of alpha, two neighbouring viewpoints sharing an edge strip (cosine
+        0.05-0.2) little; at 10 and above neighbouring viewpoints merged.
     max_views : int
         Upper bound on canonical views per place (the greedy stops earlier when gains run out).
     """
 
-    alpha: float = 1.0
-    beta: float = 10.0
+    alpha: float = 0.5
+    beta: float = 3.0
     max_views: int = 50
 
     def validate(self) -> None:

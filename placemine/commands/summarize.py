@@ -36,9 +36,9 @@ def _text(r: dict) -> str:
 def register(cli: click.Group) -> None:
     @cli.command("summarize")
     @db_option
-    @click.option("--alpha", type=click.FloatRange(min=0), default=1.0, show_default=True,
+    @click.option("--alpha", type=click.FloatRange(min=0), default=0.5, show_default=True,
                   help="Cost of each canonical view in E(C) (summed cosine similarity).")
-    @click.option("--beta", type=click.FloatRange(min=0), default=10.0, show_default=True,
+    @click.option("--beta", type=click.FloatRange(min=0), default=3.0, show_default=True,
                   help="Penalty on the similarity between canonical views in E(C).")
     @click.option("--max-views", type=click.IntRange(min=1), default=50, show_default=True,
                   help="Canonical views per place at most.")
