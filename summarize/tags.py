@@ -11,8 +11,10 @@ distribution from the collection's,
 with ``p_c(t)`` the share of the cluster's photos tagged t and ``p(t)`` the share of all
 photos: a tag on every photo of a place and nowhere else scores ``log(N / n_c)``, a generic tag
 ("travel", "2006") about 0 wherever it is, a tag on one stray photo little (and it must occur
-on ``min_photos`` photos of the cluster and be ``min_lift`` times more frequent there than in
-the collection to count at all).
+on ``min_photos`` photos of the cluster, be ``min_lift`` times more frequent there than in
+the collection and be unlikely by chance -- Fisher's exact test, since small clusters of a small
+collection otherwise name themselves after whichever generic tag fluctuated up -- to count at
+all).
 """
 
 from __future__ import annotations
@@ -37,11 +39,19 @@ class TagConfig:
         collection (Crandall et al.'s ratio): a generic tag a little above its average in one
         place is not a name. A cluster holding a share f of all photos cannot lift a tag
         above 1 / f; its bar is ``min(min_lift, (1 + 1 / f) / 2)``.
+    max_p_value : float
+        The tag's count in the cluster must be this unlikely if the cluster's photos were
+        drawn at random from the collection (Fisher's exact test, one-sided: the
+        hypergeometric tail ``P(X >= count)`` of ``n_c`` photos drawn from ``N`` of which
+        ``df(t)`` carry the tag): in a small collection a generic tag on 3 of a place's 24
+        photos (against 4 of 72 overall) is chance, ``P = 0.11``; a place's name on 17 of them
+        is not.
     """
 
     top_k: int = 5
     min_photos: int = 2
     min_lift: float = 2.0
+    max_p_value: float = 0.01
 
 
 def distinctive_tags(labels: np.ndarray, tag_photo: np.ndarray, tag_id: np.ndarray,
@@ -94,7 +104,10 @@ def distinctive_tags(labels: np.ndarray, tag_photo: np.ndarray, tag_id: np.ndarr
     # A cluster of a fraction f of the collection cannot lift any tag above 1/f: there the
     # bar is halfway to that (a collection of one landmark still names it).
     lift_bar = np.minimum(cfg.min_lift, 0.5 * (1.0 + n / size[ck]))
-    ok = (counts >= need) & (score > 0) & (p_c >= lift_bar * p_all[cnt])
+    from scipy.stats import hypergeom
+
+    p_value = hypergeom.sf(counts - 1, n, df[cnt], size[ck])
+    ok = (counts >= need) & (score > 0) & (p_c >= lift_bar * p_all[cnt]) & (p_value <= cfg.max_p_value)
     ck, cnt, score = ck[ok], cnt[ok], score[ok]
     vocab = np.asarray(vocabulary, object)
     order = np.lexsort((vocab[cnt].astype(str), -score, ck))

@@ -28,7 +28,8 @@ def _toy():
 
 def test_distinctive_tags_name_the_clusters():
     labels, tp, tt, vocab = _toy()
-    out = distinctive_tags(labels, tp, tt, vocab, cfg=TagConfig(top_k=3, min_photos=2))
+    # a 14-photo toy cannot be significant at 0.01: ranking alone here
+    out = distinctive_tags(labels, tp, tt, vocab, cfg=TagConfig(top_k=3, min_photos=2, max_p_value=1.0))
     assert [t for t, _ in out[0]][0] == "eiffel"
     assert [t for t, _ in out[1]][0] == "louvre"
     assert [t for t, _ in out[2]][:2] == ["colosseum", "rome"]
@@ -44,12 +45,29 @@ def test_distinctive_tags_name_the_clusters():
     assert np.isclose(s, 0.75 * np.log(0.75 / (4 / 14)))
 
 
+def test_chance_fluctuations_are_not_names():
+    """72 photos, 3 places of 24: the name on 17 of a place's photos passes Fisher's test, a
+    generic tag on 3 of them (4 in the collection) does not, though its lift is 2.25."""
+    from scipy.stats import hypergeom
+
+    labels = np.repeat([0, 1, 2], 24)
+    tp = np.concatenate([np.arange(17), [0, 5, 9, 40]])
+    tt = np.concatenate([np.zeros(17, int), np.ones(4, int)])
+    vocab = np.array(["r0_p0", "2007"], object)
+    out = distinctive_tags(labels, tp, tt, vocab)
+    assert [t for t, _ in out[0]] == ["r0_p0"]
+    assert hypergeom.sf(2, 72, 4, 24) > 0.1
+    loose = distinctive_tags(labels, tp, tt, vocab, cfg=TagConfig(max_p_value=1.0))
+    assert [t for t, _ in loose[0]] == ["r0_p0", "2007"]
+
+
 def test_duplicates_empty_and_small_clusters():
     labels, tp, tt, vocab = _toy()
-    dup = distinctive_tags(labels, np.concatenate([tp, tp]), np.concatenate([tt, tt]), vocab)
-    assert dup == distinctive_tags(labels, tp, tt, vocab)
+    dup = distinctive_tags(labels, np.concatenate([tp, tp]), np.concatenate([tt, tt]), vocab,
+                           cfg=TagConfig(max_p_value=1.0))
+    assert dup == distinctive_tags(labels, tp, tt, vocab, cfg=TagConfig(max_p_value=1.0))
     assert distinctive_tags(labels, np.zeros(0, int), np.zeros(0, int), vocab, 3) == [[], [], []]
     # a one-photo cluster: min_photos shrinks to its size
     one = distinctive_tags(np.array([0, 1, 1, -1]), np.array([0, 1, 2]), np.array([0, 1, 1]),
-                           np.array(["solo", "pair"], object))
+                           np.array(["solo", "pair"], object), cfg=TagConfig(max_p_value=1.0))
     assert one[0][0][0] == "solo" and one[1][0][0] == "pair"
