@@ -94,7 +94,7 @@ def visibility_matrix(photo_idx: np.ndarray, point_idx: np.ndarray, n_photos: in
     return sp.csr_matrix((np.ones(len(cols)), cols, indptr), shape=(n_photos, n_points))
 
 
-def view_similarity(vis: sp.spmatrix) -> np.ndarray:
+def view_similarity(vis: sp.spmatrix) -> sp.csr_matrix:
     """Cosine similarity of the rows of a visibility matrix.
 
     Parameters
@@ -103,29 +103,39 @@ def view_similarity(vis: sp.spmatrix) -> np.ndarray:
 
     Returns
     -------
-    (N, N) float64 dense, symmetric, ``w_ii = 1`` for a photo that sees anything and 0 for
-    one that sees nothing (it is similar to no photo, not even itself).
+    (N, N) scipy.sparse.csr_matrix of float64, symmetric, ``w_ii = 1`` for a photo that sees
+    anything and 0 for one that sees nothing (it is similar to no photo, not even itself).
+    Sparse because in a large place most pairs of photos share no point (a 10,000-photo place
+    would need 800 MB dense).
     """
     vis = sp.csr_matrix(vis, dtype=np.float64)
     norm = np.sqrt(np.asarray(vis.multiply(vis).sum(axis=1)).ravel())
     inv = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0)
     vn = sp.diags(inv) @ vis
-    return np.asarray((vn @ vn.T).toarray(), np.float64)
+    w = sp.csr_matrix(vn @ vn.T)
+    w.data = np.minimum(w.data, 1.0)  # rounding: a photo with itself is 1, not 1 + 2e-16
+    w.eliminate_zeros()
+    return w
 
 
-def objective(w: np.ndarray, views, alpha: float, beta: float) -> float:
+def _dense(w) -> np.ndarray:
+    return w.toarray() if sp.issparse(w) else np.asarray(w, np.float64)
+
+
+def objective(w, views, alpha: float, beta: float) -> float:
     """``E(C)`` of the paper for the set ``views`` (indices into ``w``).
 
     Parameters
     ----------
-    w : (N, N) float similarity
+    w : (N, N) float similarity, dense or sparse
     views : sequence of int
     """
     c = np.asarray(list(views), np.int64)
     if len(c) == 0:
         return 0.0
-    cover = float(w[:, c].max(axis=1).sum())
-    sub = w[np.ix_(c, c)]
+    cols = _dense(w[:, c] if sp.issparse(w) else np.asarray(w)[:, c])
+    cover = float(cols.max(axis=1).sum())
+    sub = cols[c]
     redundancy = float(np.triu(sub, 1).sum())
     return cover - alpha * len(c) - beta * redundancy
 
@@ -159,7 +169,7 @@ def select_canonical_views(w: np.ndarray, cfg: CanonicalConfig = CanonicalConfig
 
     Parameters
     ----------
-    w : (N, N) float
+    w : (N, N) float, dense or scipy.sparse
         Symmetric similarity with values in [0, 1].
     cfg : CanonicalConfig
 
@@ -168,17 +178,21 @@ def select_canonical_views(w: np.ndarray, cfg: CanonicalConfig = CanonicalConfig
     Selection
     """
     cfg.validate()
-    w = np.asarray(w, np.float64)
+    w = sp.csr_matrix(w, dtype=np.float64)
     n = w.shape[0]
     if n == 0:
         return Selection(np.zeros(0, np.int64), np.zeros(0), 0.0)
+    # Sparse: each gain is a sum over the nonzeros of a row (w is symmetric, so row c holds
+    # w_ic for every photo i), so an iteration costs O(nnz), not O(N^2).
+    row_of = np.repeat(np.arange(n), np.diff(w.indptr))
     cover = np.zeros(n)
     redundancy = np.zeros(n)  # sum over chosen c' of w_c,c' for every candidate c
     chosen = np.zeros(n, bool)
     views, gains = [], []
     energy = 0.0
     for _ in range(min(cfg.max_views, n)):
-        g = np.maximum(w - cover[None, :], 0.0).sum(axis=1) - cfg.alpha - cfg.beta * redundancy
+        contrib = np.maximum(w.data - cover[w.indices], 0.0)
+        g = np.bincount(row_of, weights=contrib, minlength=n) - cfg.alpha - cfg.beta * redundancy
         g[chosen] = -np.inf
         c = int(np.argmax(g))
         if not g[c] > 0:
@@ -187,8 +201,10 @@ def select_canonical_views(w: np.ndarray, cfg: CanonicalConfig = CanonicalConfig
         gains.append(float(g[c]))
         energy += float(g[c])
         chosen[c] = True
-        cover = np.maximum(cover, w[c])
-        redundancy += w[:, c]
+        lo, hi = w.indptr[c], w.indptr[c + 1]
+        idx, val = w.indices[lo:hi], w.data[lo:hi]
+        cover[idx] = np.maximum(cover[idx], val)
+        redundancy[idx] += val
     return Selection(np.asarray(views, np.int64), np.asarray(gains, np.float64), energy)
 
 
@@ -203,6 +219,7 @@ def brute_force_canonical_views(w: np.ndarray, alpha: float, beta: float,
     """
     from itertools import combinations
 
+    w = _dense(w)
     n = w.shape[0]
     best, best_e = (), 0.0
     for k in range(1, (max_views or n) + 1):
@@ -244,7 +261,7 @@ def assign_view_clusters(w: np.ndarray, sel: Selection, fallback: np.ndarray | N
 
     Parameters
     ----------
-    w : (N, N) float similarity
+    w : (N, N) float similarity, dense or sparse
     sel : Selection
         At least one view when N > 0 (see :func:`summarize_place`).
     fallback : (N,) int, optional
@@ -263,11 +280,12 @@ def assign_view_clusters(w: np.ndarray, sel: Selection, fallback: np.ndarray | N
         return ViewClusters(z, np.zeros(0), z, z, np.zeros(0))
     if len(views) == 0:
         raise ValueError("a place needs at least one canonical view")
-    sims = w[:, views]
+    sims = _dense(sp.csr_matrix(w)[:, views]) if sp.issparse(w) else np.asarray(w, np.float64)[:, views]
     best = np.argmax(sims, axis=1)
     sim = sims[np.arange(n), best]
+    diag = w.diagonal() if sp.issparse(w) else np.diag(w)
     best[views] = np.arange(len(views))  # a view is its own cluster's centre (ties with twins)
-    sim[views] = np.diag(w)[views]
+    sim[views] = diag[views]
     lost = sim <= 0
     if lost.any():
         sizes = np.bincount(best[~lost], minlength=len(views))

@@ -100,14 +100,14 @@ def test_gain_stops_and_alpha_beta_monotone():
 def test_visibility_and_cosine():
     vis = visibility_matrix(np.array([0, 0, 1, 1, 1, 2, 0]), np.array([0, 1, 1, 2, 2, 3, 0]), 4)
     assert vis.shape == (4, 4) and vis.nnz == 5  # duplicates count once
-    w = view_similarity(vis)
+    w = view_similarity(vis).toarray()
     assert w[0, 1] == pytest.approx(1 / 2)  # {0,1} vs {1,2}
     assert w[0, 2] == 0 and w[2, 2] == 1 and w[3, 3] == 0  # photo 3 sees nothing
     # against dense cosine
     rng = np.random.default_rng(0)
     d = (rng.random((30, 80)) < 0.2).astype(float)
     d[5] = 0
-    got = view_similarity(sp.csr_matrix(d))
+    got = view_similarity(sp.csr_matrix(d)).toarray()
     nrm = np.linalg.norm(d, axis=1)
     ref = d @ d.T / np.maximum(np.outer(nrm, nrm), 1e-12)
     assert np.allclose(got, ref)
@@ -145,3 +145,15 @@ def test_place_without_shared_points_still_gets_a_view():
     vis = visibility_matrix(np.array([0, 1, 2]), np.array([0, 1, 2]), 3)
     vc = summarize_place(vis, CanonicalConfig(alpha=5.0, beta=10.0))
     assert len(vc.ranked_views) == 1 and len(vc.canonical) == 3
+
+
+def test_sparse_and_dense_similarity_select_the_same_views():
+    rng = np.random.default_rng(5)
+    w, _ = _blocks([8, 6, 3], within=0.5, across=0.0, rng=rng, noise=0.1)
+    w[w < 0.45] = 0.0  # a sparse matrix
+    np.fill_diagonal(w, 1.0)
+    cfg = CanonicalConfig(alpha=0.5, beta=3.0)
+    dense, sparse = select_canonical_views(w, cfg), select_canonical_views(sp.csr_matrix(w), cfg)
+    assert np.array_equal(dense.views, sparse.views) and np.allclose(dense.gains, sparse.gains)
+    a, b = assign_view_clusters(w, dense), assign_view_clusters(sp.csr_matrix(w), sparse)
+    assert np.array_equal(a.canonical, b.canonical) and np.allclose(a.similarity, b.similarity)
