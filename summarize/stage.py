@@ -211,7 +211,7 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
         order = np.lexsort((p_img, p_comp))
         p_img, p_comp = p_img[order], p_comp[order]
         comp_ids, starts = np.unique(p_comp, return_index=True)
-        ends = np.append(starts[1:], len(p_comp))
+        ends = np.append(starts[1:], len(p_comp)) if len(starts) else np.zeros(0, np.int64)
         poses = read_poses(store)
         states = _place_states(cfg, comp_ids, starts, ends, p_img, poses)
         counts["places"] = len(comp_ids)

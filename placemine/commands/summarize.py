@@ -73,8 +73,6 @@ def register(cli: click.Group) -> None:
         cfg = SummarizeConfig(canonical=CanonicalConfig(alpha=alpha, beta=beta, max_views=max_views),
                               tags=TagConfig(top_k=top_tags), landmark_km=landmark_km, city_km=city_km,
                               rank_by=rank_by)
-        if html_out and os.path.isdir(html_out):
-            raise click.ClickException(f"--html {html_out} is a folder; give a file name")
         with open_db(db_path, must_exist=True) as store:
             if store.count("images") == 0:
                 raise click.ClickException(f"{db_path} holds no photos (run `placemine index PHOTOS` first)")

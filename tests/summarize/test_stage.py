@@ -165,3 +165,22 @@ def test_cli_json_text_html(summary_store, tmp_path, capsys):
         main(["summarize", "--db", str(tmp_path / "nope.duckdb")])
     assert e.value.code == 1
     assert "no placemine database" in capsys.readouterr().err
+
+
+def test_collection_without_places_gets_geo_clusters_only(tmp_path):
+    """Ingested photos with GPS, nothing reconstructed: no place, GPS clusters all the same."""
+    import pyarrow as pa
+
+    from index.store import Store
+
+    with Store(tmp_path / "g.duckdb") as store:
+        lat = [48.8584, 48.8585, 48.8584, 41.89]
+        store.insert_arrow("images", {
+            "image_id": pa.array([1, 2, 3, 4], pa.int32()), "path": ["a", "b", "c", "d"], "root": ["/x"] * 4,
+            "content_hash": ["1", "2", "3", "4"], "bytes": pa.array([0] * 4, pa.int64()),
+            "width": pa.array([8] * 4, pa.int32()), "height": pa.array([8] * 4, pa.int32()),
+            "lat_deg": lat, "lon_deg": [2.2945, 2.2946, 2.2944, 12.49]})
+        s = run_summarize(store)
+        assert s["places"] == 0 and s["canonical_views"] == 0
+        assert s["geo_clusters"] == {"landmark": 2, "city": 2}
+        assert read_place_summaries(store) == []
