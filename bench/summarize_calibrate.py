@@ -27,7 +27,8 @@ BETAS = (0.0, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, nargs="+", default=[5, 7])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[5, 7],
+                    help="a kept calib<seed>/pm.duckdb that holds reconstructions is summarized as it is")
     ap.add_argument("--per-place", type=int, nargs="+", default=[24, 40])
     ap.add_argument("--places", type=int, default=3)
     ap.add_argument("--size", default="640x480")
@@ -54,7 +55,8 @@ def main() -> None:
                                           seed=seed, viewpoints=3), workers=args.workers)
             gt = json.loads((out / "ground_truth.json").read_text())["photos"]
             with Store(base / "pm.duckdb") as store:
-                run_pipeline(store, str(out), until="reconstruct", workers=args.workers)
+                if not (store.has_table("reconstructions") and store.count("reconstructions")):
+                    run_pipeline(store, str(out), until="reconstruct", workers=args.workers)
                 for a in ALPHAS:
                     for b in BETAS:
                         run_summarize(store, SummarizeConfig(canonical=CanonicalConfig(alpha=a, beta=b)))
@@ -65,7 +67,7 @@ def main() -> None:
                               f"views {[p['canonical_views'] for p in ev['places'].values()]} "
                               f"components {[p['components'] for p in ev['places'].values()]}")
     load1 = os.getloadavg()
-    print("settings with every place recovered on every seed (ARI min 1 or coverage 1):")
+    print("settings where every place got a view for each viewpoint of >= 10 % on every seed:")
     for a in ALPHAS:
         for b in BETAS:
             evs = [table[(s, a, b)] for s in args.seeds if (s, a, b) in table]
