@@ -24,7 +24,9 @@ import time
 from collections import Counter
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+# ../shared/data beside the checkout (a worktree under /work/wt/NAME has it two levels up)
+DATA = next((p / "shared" / "data" for p in Path(__file__).resolve().parents[1:4]
+             if (p / "shared" / "data" / "INDEX.csv").is_file()), Path(__file__).resolve().parents[2] / "shared" / "data")
 # Labels that group unrelated photos (one geotagged photo each, EXIF samples): as in sfm_mixed.py.
 NOT_PLACES = {"geotag_single", "arezzo_exif_samples"}
 

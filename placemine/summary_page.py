@@ -38,10 +38,10 @@ h1{font-size:22px;margin:0 0 4px} .sub{color:#666;margin-bottom:20px}
 .meta{color:#555;margin-bottom:8px} .tag{display:inline-block;background:#eef3ff;color:#234;
 border-radius:10px;padding:1px 8px;margin:0 4px 4px 0;font-size:13px}
 .views{display:flex;flex-wrap:wrap;gap:10px} figure{margin:0;width:244px}
-figure img{width:240px;height:auto;border:2px solid #ccc;border-radius:4px;display:block}
+figure img{width:240px;height:180px;object-fit:contain;background:#eee;border:2px solid #ccc;border-radius:4px;display:block}
 figure.first img{border-color:#4a7}
 figcaption{font-size:12px;color:#444;margin-top:2px;word-break:break-all}
-.noimg{width:240px;height:160px;background:#eee;color:#999;display:flex;align-items:center;justify-content:center}
+.noimg{width:240px;height:180px;background:#eee;color:#999;display:flex;align-items:center;justify-content:center}
 table{border-collapse:collapse;background:#fff} td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;font-size:13px}
 """
 
@@ -51,6 +51,20 @@ def _fmt_loc(p: dict) -> str:
         return "location unknown"
     src = {"model": "geo-registered model", "gps": "median GPS"}.get(p.get("location_source"), "")
     return f"{p['lat_deg']:.5f}, {p['lon_deg']:.5f} ({src})"
+
+
+def place_title(p: dict) -> str:
+    """A place's heading: its most distinctive tag, else the folder all its canonical views
+    share (photo collections are often filed by place), else its component id."""
+    if p["tags"]:
+        return p["tags"][0]
+    dirs = [os.path.dirname(v["path"]) for v in p["canonical_views"]]
+    common = os.path.commonpath(dirs) if dirs and all(dirs) else ""
+    return f"{common}/" if common else f"place {p['component_id']}"
+
+
+def _count(n: int, what: str, unknown: str) -> str:
+    return unknown if n == 0 else f"{n} {what}{'s' if n != 1 else ''}"
 
 
 def render_summary_page(places: list[dict], geo_clusters: list[dict], title: str,
@@ -79,13 +93,14 @@ def render_summary_page(places: list[dict], geo_clusters: list[dict], title: str
            "&amp; Seitz 2007) with the number of photos whose view cluster each one heads.</div>"]
     for p in shown:
         tags = "".join(f"<span class='tag'>{esc(t)}</span>" for t in p["tags"]) or "<i>no tags</i>"
-        name = esc(p["tags"][0]) if p["tags"] else f"place {p['component_id']}"
+        name = esc(place_title(p))
         out.append("<div class='place'>")
         out.append(f"<h2><span class='rank'>#{p['rank']}</span>{name}</h2>")
         lm = "" if p.get("landmark_cluster_id") is None else f" · landmark cluster {p['landmark_cluster_id']}"
         out.append(f"<div class='meta'>component {p['component_id']} · {p['n_photos']} photos "
-                   f"({p['n_registered']} in a model) · {p['n_days']} days · {p['n_cameras']} cameras · "
-                   f"{p['n_sessions']} sessions · {esc(_fmt_loc(p))}{lm}</div>")
+                   f"({p['n_registered']} in a model) · {_count(p['n_days'], 'day', 'no EXIF dates')} · "
+                   f"{_count(p['n_cameras'], 'camera', 'no EXIF camera')} · "
+                   f"{_count(p['n_sessions'], 'session', 'no sessions')} · {esc(_fmt_loc(p))}{lm}</div>")
         out.append(f"<div class='meta'>{tags}</div><div class='views'>")
         for k, v in enumerate(p["canonical_views"]):
             uri = thumbnail_data_uri(os.path.join(v["root"], v["path"]), thumb_px)
