@@ -25,6 +25,9 @@ from collections import Counter
 from pathlib import Path
 
 # ../shared/data beside the checkout (a worktree under /work/wt/NAME has it two levels up)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import run_finished, run_started  # noqa: E402
+
 DATA = next((p / "shared" / "data" for p in Path(__file__).resolve().parents[1:4]
              if (p / "shared" / "data" / "INDEX.csv").is_file()), Path(__file__).resolve().parents[2] / "shared" / "data")
 # Labels that group unrelated photos (one geotagged photo each, EXIF samples): as in sfm_mixed.py.
@@ -68,6 +71,7 @@ def main() -> None:
             shutil.copy(str(src) + ".wal", str(db) + ".wal")
         with Store(db) as store:
             load0 = os.getloadavg()
+            started = time.strftime("%Y-%m-%d %H:%M:%S")
             t, c = time.perf_counter(), time.process_time()
             s = run_summarize(store)
             wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -114,9 +118,13 @@ def main() -> None:
     gc = Counter(g["scale"] for g in geo)
     print(f"GPS clusters: {dict(gc)}")
     if args.json:
-        Path(args.json).write_text(json.dumps({
+        rep = run_started()
+        rep["started"] = started
+        rep["loadavg_start"] = load0
+        Path(args.json).write_text(json.dumps(run_finished(rep) | {
             "summarize_seconds": wall, "summarize_cpu_seconds": cpu, "load_start": load0, "load_end": load1,
-            "rerun_seconds": rerun, "index_seconds": idx, "entries_per_place": one_each, "mixing": mixing,
+            "rerun_seconds": rerun, "index_seconds": idx, "index_report": str(report_path),
+            "index_share": (wall / idx) if idx else None, "entries_per_place": one_each, "mixing": mixing,
             "places": [{k: v for k, v in p.items() if k != "canonical_views"} |
                        {"views": [v["cluster_size"] for v in p["canonical_views"]]} for p in places],
             "run": s}, indent=1, default=str))

@@ -24,6 +24,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import run_finished, run_started  # noqa: E402
+
 
 def build(path: Path, n: int, n_vp: int, obs: int, track_len: float, seed: int = 0):
     from index.store import Store
@@ -109,6 +112,7 @@ def main() -> None:
     args = ap.parse_args()
     from summarize.stage import run_summarize
 
+    rep = run_started()
     load0 = os.getloadavg()
     times, cpu, rerun = [], [], []
     with tempfile.TemporaryDirectory(prefix="summ-speed-") as tmp:
@@ -132,7 +136,7 @@ def main() -> None:
           f"{s['canonical_views']} canonical views")
     print(f"load average at start {load0[0]:.1f}, at end {load1[0]:.1f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"config": vars(args), "seconds": times, "rerun_seconds": rerun,
+        Path(args.json).write_text(json.dumps(run_finished(rep) | {"config": vars(args), "seconds": times, "rerun_seconds": rerun,
                                                "cpu_seconds": cpu, "observations": n_obs, "points": n_pts,
                                                "load_start": load0, "load_end": load1}, indent=1))
 

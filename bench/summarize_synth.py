@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import run_finished, run_started  # noqa: E402
 from summarize_common import evaluate  # noqa: E402
 
 
@@ -46,6 +47,7 @@ def main() -> None:
     from placemine.pipeline import run_pipeline
     from placemine.synth import TAGS_CSV, SynthConfig, generate
 
+    rep = run_started()
     load0 = os.getloadavg()
     w, h = (int(v) for v in args.size.split("x"))
     with tempfile.TemporaryDirectory(prefix="summ-synth-") as tmp:
@@ -89,7 +91,7 @@ def main() -> None:
           f"{summ_s / index_s:.2%} of it; per stage {stage_s}")
     print(f"load average at start {load0[0]:.1f}, at end {load1[0]:.1f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"config": vars(args), "eval": ev, "stage_seconds": stage_s,
+        Path(args.json).write_text(json.dumps(run_finished(rep) | {"config": vars(args), "eval": ev, "stage_seconds": stage_s,
                                                "index_seconds": index_s, "load_start": load0,
                                                "load_end": load1}, indent=1, default=str))
 

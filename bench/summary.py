@@ -115,6 +115,36 @@ def _dask(d: dict) -> list[dict]:
                       runs["process_pool_2"]["seconds"], d.get("dask_2_workers_over_process_pool_wall"), "s")]
 
 
+def _summarize_synth(d: dict) -> list[dict]:
+    ev, lm = d["eval"], d["eval"]["geo_purity"]["landmark"]
+    c = d["config"]
+    return [_headline(f"synthetic {c['places']} x {c['per_place']}, --viewpoints {c['viewpoints']}: median ARI "
+                      "of view clusters vs viewpoints (goal >= 0.8)", ev["ari_median"], None, None),
+            _headline("  share of places whose viewpoints of >= 10 % all got a canonical view (goal >= 0.9)",
+                      ev["coverage"], None, None),
+            _headline("  landmark-scale GPS cluster purity vs places (goal >= 0.95)", lm["purity"], None, None),
+            _headline("  summarize share of placemine index, same run", d["stage_seconds"].get("summarize", 0)
+                      / d["index_seconds"], None, None)]
+
+
+def _summarize_mixed(d: dict) -> list[dict]:
+    one = d["entries_per_place"]
+    return [_headline("mixed 226: places of >= 5 photos with exactly one summary entry", sum(v == 1 for v in
+                      one.values()), None, None, "", f"of {len(one)}; {len(d['mixing'])} entries mixing places"),
+            _headline("mixed 226: summarize seconds (wall)", d["summarize_seconds"], None, None, "s",
+                      f"{d['summarize_cpu_seconds']:.2f} s CPU; {d['index_share']:.2%} of placemine index "
+                      f"({d['index_seconds']} s, {CACHED_LABEL}: {d['index_report']})"
+                      if d.get("index_seconds") else "")]
+
+
+def _summarize_speed(d: dict) -> list[dict]:
+    import statistics
+
+    return [_headline(f"summarize, one {d['config']['photos']}-photo place: CPU seconds (goal <= 2 s)",
+                      statistics.median(d["cpu_seconds"]), None, None, "s",
+                      f"wall {statistics.median(d['seconds']):.2f} s")]
+
+
 # (JSON beside this file, the script that writes it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -125,6 +155,9 @@ SOURCES = [
      _pruning("mixed 226")),
     ("retrieval_pruning_synth.json", "retrieval_pruning.py --set synth", _pruning("synthetic 310")),
     ("dask_workers.json", "dask_workers.py", _dask),
+    ("summarize_synth.json", "summarize_synth.py", _summarize_synth),
+    ("summarize_mixed.json", "summarize_mixed.py", _summarize_mixed),
+    ("summarize_speed.json", "summarize_speed.py", _summarize_speed),
 ]
 
 
