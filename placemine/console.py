@@ -80,9 +80,18 @@ def _describe(c: dict) -> str:
     return s + _errors(c)
 
 
+def _summarize(c: dict) -> str:
+    g = c.get("geo_clusters") or {}
+    s = (f"{_n(c.get('places', 0))} places summarized, {_n(c.get('canonical_views', 0))} canonical views, "
+         f"GPS clusters {_n(g.get('landmark', 0))} landmark / {_n(g.get('city', 0))} city")
+    kept = c.get("places", 0) - c.get("places_done", 0)
+    return s + (f", {_n(kept)} places unchanged" if kept > 0 else "")
+
+
 FORMATS: dict[str, Callable[[dict], str]] = {
     "ingest": _ingest, "extract": _extract, "vocab": _vocab, "retrieve": _retrieve,
-    "match": _match, "tracks": _tracks, "reconstruct": _reconstruct, "describe": _describe}
+    "match": _match, "tracks": _tracks, "reconstruct": _reconstruct, "summarize": _summarize,
+    "describe": _describe}
 
 
 def format_seconds(s: float) -> str:
