@@ -126,7 +126,7 @@ def test_index_help_lists_stages_and_forwarded_options():
     for flag in ("--max-image-size", "--max-features", "--words", "-k", "--mapper", "--camera-sharing",
                  "--workers"):
         assert flag in text
-    assert "ingest, extract, vocab, retrieve, match, tracks, reconstruct, describe" in text
+    assert "ingest, extract, vocab, retrieve, match, tracks, reconstruct, summarize, describe" in text
 
 
 def test_index_runs_with_forwarded_settings(tmp_path, synth_small):
