@@ -14,7 +14,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+def _find_data() -> Path:
+    # ``../shared/data`` beside the checkout; a worktree sits one level deeper (wt/<name>)
+    here = Path(__file__).resolve().parents[1]
+    for up in (here.parent, here.parent.parent):
+        if (up / "shared" / "data").is_dir():
+            return up / "shared" / "data"
+    return here.parent / "shared" / "data"
+
+
+DATA = _find_data()
 MIN_INLIERS = 15
 BENCH = Path("/tmp/placemine_bench")
 

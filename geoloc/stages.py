@@ -388,7 +388,14 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
         excluded_self, neighbours [{image_id, lat_deg, lon_deg, dist, in_mode}]`` (+ ``prob_map``).
     """
     from index.imageio import ImageDecodeError
+    from index.ingest import probe_file
 
+    # the same rules as ingest and `placemine query`: a photo ingest would refuse (too small
+    # to describe, e.g. 1x1, corrupt, a decompression bomb) gets no location either
+    p = os.path.abspath(os.fspath(path))
+    probe = probe_file((os.path.dirname(p), os.path.basename(p)))
+    if not probe["ok"]:
+        raise StoreError(f"{path}: {probe['reason']}")
     try:
         image, _ = load_image(path, max_size=DECODE_MAX_PX)
     except (ImageDecodeError, OSError) as e:
@@ -396,11 +403,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     qdesc = {k: v[None, :] for k, v in describe_image(image, cfg.index.kinds).items()}
     exclude = []
     if exclude_same_file:
-        import hashlib
-
-        with open(path, "rb") as fh:
-            h = hashlib.blake2b(fh.read(), digest_size=20).hexdigest()
-        exclude = image_ids_with_hash(store, h)
+        exclude = image_ids_with_hash(store, probe["content_hash"])
     exclude_rows = None
     if search is not None:
         db, index = search.db, search.index

@@ -498,3 +498,78 @@ def retrieve(store: Store, photo_path: str | os.PathLike, k: int = 20, cfg: Retr
     """
     kp, desc = extract_file(photo_path, extract_cfg or collection_extract_config(store))
     return retrieve_features(store, kp, desc, k=k, cfg=cfg, retriever=retriever, vocab=vocab)
+
+
+class SimilarPhotos:
+    """``placemine similar``: rank the collection for photos, the index loaded once.
+
+    TF-IDF shortlist and spatial re-rank (:class:`Retriever`), no RANSAC. A photo that is in
+    the collection (same content hash as an ``images`` row) is ranked from its stored
+    keypoints and words and left out of its own list; any other photo is extracted with the
+    collection's settings.
+
+    Parameters
+    ----------
+    store : Store
+        An indexed collection (vocabulary and inverted file).
+    cfg : RetrieveConfig, optional
+
+    Raises
+    ------
+    LookupError
+        When the collection has no vocabulary or inverted file yet.
+    """
+
+    def __init__(self, store: Store, cfg: RetrieveConfig | None = None):
+        from index.vocab import has_vocabulary, read_vocabulary
+
+        if not has_vocabulary(store):
+            raise LookupError("no vocabulary in the database (run `placemine index` or `placemine vocab`)")
+        self.store = store
+        self.cfg = cfg or RetrieveConfig()
+        self.vocab = read_vocabulary(store)
+        self.retriever = open_retriever(store, self.cfg)
+        self.extract_cfg = collection_extract_config(store)
+        self._by_hash: dict[str, int] | None = None
+        self._paths: dict[int, str] | None = None
+
+    def _tables(self) -> None:
+        if self._paths is None:
+            r = self.store.query_df("SELECT image_id, path, content_hash FROM images")
+            self._paths = dict(zip(r["image_id"].astype(int).tolist(), r["path"].tolist(), strict=True))
+            self._by_hash = dict(zip(r["content_hash"].tolist(), r["image_id"].astype(int).tolist(), strict=True))
+
+    def query(self, photo: str | os.PathLike, k: int = 20) -> list[dict]:
+        """The ``k`` most similar collection photos, best first.
+
+        Returns
+        -------
+        list of dict
+            ``{"image_id": int, "path": str (images.path), "score": float (Hit.score),
+            "n_inliers": int}``
+
+        Raises
+        ------
+        ValueError
+            When the photo is unreadable or ingest would refuse it (too small, corrupt, ...).
+        """
+        from index.ingest import probe_file
+
+        self._tables()
+        p = os.path.abspath(os.fspath(photo))
+        probe = probe_file((os.path.dirname(p), os.path.basename(p)))
+        if not probe["ok"]:
+            raise ValueError(f"{photo}: {probe['reason']}")
+        own = self._by_hash.get(probe["content_hash"])
+        stored = self.retriever._get([own]).get(own) if own is not None else None
+        if stored is not None:
+            kp, words = stored
+        else:
+            try:
+                kp, desc = extract_file(p, self.extract_cfg)
+            except Exception as e:  # noqa: BLE001 - one line per bad photo, the batch goes on
+                raise ValueError(f"{photo}: cannot extract features: {e}") from None
+            words = self.vocab.predict(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
+        hits = self.retriever.query(np.asarray(kp, np.float32), words, k=k, exclude_image_id=own)
+        return [{"image_id": h.image_id, "path": self._paths.get(h.image_id), "score": round(h.score, 6),
+                 "n_inliers": h.n_inliers} for h in hits if h.image_id != own]

@@ -1,0 +1,104 @@
+"""`placemine similar`: ranked collection photos per query photo, JSON lines, self left out."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+from PIL import Image
+
+from index.features import ExtractConfig, run_extract
+from index.ingest import run_ingest
+from index.pairs import run_retrieve
+from index.retrieval import RetrieveConfig, SimilarPhotos
+from index.store import Store
+from index.vocab import VocabConfig, run_vocab
+
+
+@pytest.fixture(scope="module")
+def collection(synth_small, tmp_path_factory):
+    """synth_small minus one held-out photo per place, indexed up to retrieval."""
+    src = synth_small / "images"
+    work = tmp_path_factory.mktemp("similar")
+    root = work / "images"
+    held = {}
+    for place_dir in sorted(p for p in src.iterdir() if p.is_dir()):
+        files = sorted(place_dir.glob("*.jpg"))
+        (root / place_dir.name).mkdir(parents=True)
+        for f in files[1:]:
+            shutil.copy(f, root / place_dir.name / f.name)
+        if place_dir.name != "distractors":
+            held[place_dir.name] = files[0]
+    db = work / "db.duckdb"
+    with Store(db) as store:
+        run_ingest(store, root)
+        run_extract(store, ExtractConfig(max_image_size=480, max_features=1500), workers=1, progress=False)
+        run_vocab(store, VocabConfig(n_words=256))
+        run_retrieve(store, RetrieveConfig(k=5, shortlist=30), progress=False)
+    return db, root, held
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "placemine", "similar", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+def test_similar_json_lines_per_photo(collection):
+    db, root, held = collection
+    inside = sorted((root / "r0_p0").glob("*.jpg"))[0]
+    queries = [*held.values(), inside]
+    r = _run(*queries, "--db", db, "-k", "4", "--json")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == len(queries)  # one JSON object per line, in the order given
+    docs = [json.loads(ln) for ln in lines]
+    for doc, q in zip(docs, queries, strict=True):
+        assert set(doc) == {"query", "similar"} and doc["query"] == str(q)
+        assert len(doc["similar"]) == 4
+        assert all(set(s) == {"path", "score"} for s in doc["similar"])
+        scores = [s["score"] for s in doc["similar"]]
+        assert scores == sorted(scores, reverse=True)  # best first
+    for doc, place in zip(docs[:-1], held, strict=True):
+        # paths as images.path (relative to the ingested root), the held-out photo's place first
+        assert [s["path"].split("/")[0] for s in doc["similar"]] == [place] * 4
+    own = docs[-1]["similar"]
+    assert str(inside.relative_to(root)) not in [s["path"] for s in own]  # itself left out
+    assert all(s["path"].startswith("r0_p0/") for s in own)
+
+
+def test_similar_leaves_out_a_copy_by_content(collection, tmp_path):
+    db, root, _ = collection
+    inside = sorted((root / "r0_p1").glob("*.jpg"))[2]
+    copy = tmp_path / "renamed.jpg"
+    shutil.copy(inside, copy)  # same bytes, another name: still the same photo
+    with Store(db, read_only=True) as store:
+        hits = SimilarPhotos(store).query(copy, k=50)
+    assert str(inside.relative_to(root)) not in [h["path"] for h in hits]
+    assert len(hits) == len({h["image_id"] for h in hits})
+
+
+def test_similar_bad_photos_reported_batch_goes_on(collection, tmp_path):
+    db, _, held = collection
+    tiny = tmp_path / "tiny.png"
+    Image.new("RGB", (1, 1)).save(tiny)
+    bad = tmp_path / "bad.jpg"
+    bad.write_text("not a photo")
+    good = next(iter(held.values()))
+    r = _run(tiny, bad, tmp_path / "none.jpg", good, "--db", db, "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "too small" in r.stderr and "not an image" in r.stderr and "no such photo" in r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["query"] == str(good)
+    r = _run(good, "--db", db)
+    out = r.stdout.splitlines()
+    assert r.returncode == 0 and out[0] == str(good) and len(out) > 5 and out[1].startswith("  ")
+
+
+def test_similar_needs_an_index(tmp_path):
+    db = tmp_path / "empty.duckdb"
+    Store(db).close()
+    r = _run(tmp_path / "x.jpg", "--db", db)
+    assert r.returncode == 1 and "no vocabulary" in r.stderr and "Traceback" not in r.stderr
