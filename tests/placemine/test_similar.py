@@ -12,7 +12,7 @@ from PIL import Image
 
 from index.features import ExtractConfig, run_extract
 from index.ingest import run_ingest
-from index.pairs import run_retrieve
+from index.pairs import PairsConfig, run_retrieve
 from index.retrieval import RetrieveConfig, SimilarPhotos
 from index.store import Store
 from index.vocab import VocabConfig, run_vocab
@@ -37,7 +37,7 @@ def collection(synth_small, tmp_path_factory):
         run_ingest(store, root)
         run_extract(store, ExtractConfig(max_image_size=480, max_features=1500), workers=1, progress=False)
         run_vocab(store, VocabConfig(n_words=256))
-        run_retrieve(store, RetrieveConfig(k=5, shortlist=30), progress=False)
+        run_retrieve(store, PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30)), progress=False)
     return db, root, held
 
 
