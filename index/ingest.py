@@ -600,6 +600,14 @@ class CsvError(ValueError):
 GpsCsvError = CsvError  # the name the GPS reader's callers know
 
 
+def _csv_path(value: str | None) -> str:
+    """A CSV path cell as ``images.path`` spells it: forward slashes, no leading ``./``."""
+    p = (value or "").strip().replace("\\", "/")
+    while p.startswith("./"):
+        p = p[2:]
+    return p
+
+
 def _csv_text(path: str | os.PathLike, what: str) -> str:
     """The text of a metadata CSV, or a :class:`CsvError` naming the file (and line) when it
     cannot be read or is not UTF-8 (UTF-16 from Excel, Latin-1)."""
@@ -660,9 +668,7 @@ def read_gps_csv(path: str | os.PathLike) -> tuple[list[tuple[str, float, float,
                               f"(it has {', '.join(fields)})")
         for r in reader:
             i = reader.line_num
-            p = (r.get(pcol) or "").strip().replace("\\", "/")
-            while p.startswith("./"):
-                p = p[2:]
+            p = _csv_path(r.get(pcol))
             if not p:
                 problems.append(f"{name}, line {i}: empty path")
                 continue
@@ -800,9 +806,7 @@ def read_tags_csv(path: str | os.PathLike) -> tuple[list[tuple[str, list[str]]],
                            f"it has {', '.join(reader.fieldnames or []) or 'none'}")
         for r in reader:
             i = reader.line_num
-            p = (r.get(pcol) or "").strip().replace("\\", "/")
-            while p.startswith("./"):
-                p = p[2:]
+            p = _csv_path(r.get(pcol))
             if not p:
                 problems.append(f"{name}, line {i}: empty path")
                 continue

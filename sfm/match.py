@@ -187,7 +187,6 @@ def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
     :func:`read_matches` returns; ``image_ids`` keeps the pairs with both images among them.
     Paged by key (the last pair seen), so each chunk is one indexed range read.
     """
-    from index.store import decode_array
 
     schema.ensure(store)
     cols = "image_id_a, image_id_b, n_putative, n_inliers, verified, model, config"
@@ -207,14 +206,7 @@ def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
         n = len(rows["image_id_a"])
         if n == 0:
             return
-        out = {k: np.asarray(rows[k]).astype(np.int64) for k in ("image_id_a", "image_id_b", "n_putative",
-                                                                 "n_inliers")}
-        out["verified"] = np.asarray(rows["verified"], bool)
-        out["model"] = np.asarray(rows["model"], object)
-        out["config"] = np.asarray(rows["config"], object)
-        if with_inliers:
-            out["inliers"] = [decode_array(b, np.uint32, (2,)) for b in rows["inliers"]]
-            out["geometry"] = [None if b is None else decode_array(b, np.float64, (3,)) for b in rows["geometry"]]
+        out = _match_columns(rows, with_inliers)
         yield out
         last = (int(out["image_id_a"][-1]), int(out["image_id_b"][-1]))
         if n < chunk_pairs:
@@ -232,7 +224,6 @@ def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
         list of (K, 2) uint32 feature-index pairs, and ``geometry``: list of (3, 3) float64
         (E, F or H per ``model``) or None.
     """
-    from index.store import decode_array
 
     schema.ensure(store)
     cols = "image_id_a, image_id_b, n_putative, n_inliers, verified, model, config"
@@ -241,6 +232,13 @@ def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
     where = "WHERE verified" if verified_only else ""
     rows = store.con.execute(f"SELECT {cols} FROM matches {where} ORDER BY image_id_a, image_id_b"
                              ).fetchnumpy()
+    return _match_columns(rows, with_inliers)
+
+
+def _match_columns(rows: dict, with_inliers: bool) -> dict:
+    """``fetchnumpy`` rows of ``matches`` as the typed columns ``read_matches`` documents."""
+    from index.store import decode_array
+
     out = {k: np.asarray(rows[k]).astype(np.int64) for k in ("image_id_a", "image_id_b", "n_putative", "n_inliers")}
     out["verified"] = np.asarray(rows["verified"], bool)
     out["model"] = np.asarray(rows["model"], object)
