@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from index.store import DEFAULT_DB, Store, StoreError
+from placemine.jsonable import json_default
 
 db_option = click.option(
     "--db", "db_path", default=DEFAULT_DB, show_default=True, type=click.Path(dir_okay=False),
@@ -56,7 +57,7 @@ def check_schemas(store: Store) -> None:
 def emit(result: Any, as_json: bool, text: Callable[[Any], str] | None = None) -> None:
     """Print ``result`` as JSON or through ``text``."""
     if as_json:
-        click.echo(json.dumps(result, indent=2, default=_json_default))
+        click.echo(json.dumps(result, indent=2, default=json_default))
     else:
         click.echo(text(result) if text else str(result))
 
@@ -64,22 +65,6 @@ def emit(result: Any, as_json: bool, text: Callable[[Any], str] | None = None) -
 def key_value_lines(d: dict) -> str:
     """``key: value`` lines: the text form of a stage's counts."""
     return "\n".join(f"{k}: {v}" for k, v in d.items())
-
-
-def _json_default(o: Any) -> Any:
-    import datetime
-
-    import numpy as np
-
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, datetime.datetime | datetime.date):
-        return o.isoformat()
-    return str(o)
 
 
 def is_tty() -> bool:

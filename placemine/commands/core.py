@@ -204,7 +204,7 @@ def query_cmd(photos, db_path, as_json, **opts):
     """
     import json
 
-    from placemine.commands.common import _json_default
+    from placemine.jsonable import json_default
     from placemine.query import QuerySession, format_answer
 
     if len(photos) == 1 and not os.path.isfile(photos[0]):
@@ -229,6 +229,6 @@ def query_cmd(photos, db_path, as_json, **opts):
             elif "error" not in ans:
                 click.echo(("\n" if i else "") + format_answer(ans))
     if as_json:
-        click.echo(json.dumps(answers[0] if len(photos) == 1 else answers, indent=2, default=_json_default))
+        click.echo(json.dumps(answers[0] if len(photos) == 1 else answers, indent=2, default=json_default))
     if failed:
         raise SystemExit(1)

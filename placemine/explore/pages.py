@@ -22,6 +22,7 @@ from index.store import Store
 from placemine.explore import data as D
 from placemine.explore import figures as F
 from placemine.explore.thumbs import make_thumbnails
+from placemine.jsonable import json_default
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 WORLD_TOPOJSON = ASSETS / "world_110m.json"
@@ -35,19 +36,11 @@ def esc(s) -> str:
 def json_for_script(obj) -> str:
     """JSON safe inside ``<script type="application/json">``: no ``<``, ``>`` or ``&`` survive
     literally, so a path such as ``</script><script>...`` stays a string."""
-    s = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default)
+    s = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=json_default)
     return s.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026") \
         .replace("\u2028", "\\u2028").replace("\u2029", "\\u2029")
 
 
-def _json_default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def figure_json(fig) -> dict:
