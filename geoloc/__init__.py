@@ -4,6 +4,8 @@
 * :mod:`geoloc.knn` -- multi-descriptor kNN with per-descriptor normalised distances (faiss).
 * :mod:`geoloc.geo` -- haversine, spherical mean-shift, probability maps (PNG, GeoJSON).
 * :mod:`geoloc.locate` -- 1-NN / kNN mean-shift estimates and the 1-2500 km evaluation.
+* :mod:`geoloc.search` -- the geolocation database as arrays, the search of many queries, the
+  answer, the hold-out split (pure).
 * :mod:`geoloc.stages` -- adapters: ``run_describe``, ``read_scene_descriptors``,
   ``read_geo_database``, ``geolocate_photo``, ``run_geoloc_eval``.
 * :mod:`geoloc.schema` -- ``GEOLOC_MIGRATIONS`` (``scene_descriptors``, ``scene_descriptor_errors``).

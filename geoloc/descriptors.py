@@ -23,6 +23,7 @@ Every function takes an ``(H, W, 3) uint8`` RGB array; :func:`describe_image` de
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -66,6 +67,36 @@ class _Scale:
     filters: np.ndarray       # (orientations, size, size, 2) float32 transfer functions, repeated
                               #   over (re, im) so the product is a plain same-shape multiply
     pool: np.ndarray          # (grid, size) float32 cell-averaging matrix
+
+
+def missing_kinds(image_ids: Iterable[int], done: Mapping[int, Iterable[str]], kinds: Sequence[str],
+                  failed: Iterable[int] = ()) -> list[tuple[int, tuple[str, ...]]]:
+    """Which descriptors each image still lacks (the work of ``placemine describe``).
+
+    Parameters
+    ----------
+    image_ids : iterable of int
+        The images to describe, in the order the work is done.
+    done : dict image_id -> kinds stored
+    kinds : the kinds asked for
+    failed : images whose earlier attempt failed; passed over (unless the caller retries
+        them by leaving them out)
+
+    Returns
+    -------
+    list of (image_id, kinds missing)
+        Only images missing at least one kind; a kind keeps its order in ``kinds``.
+    """
+    failed = set(failed)
+    out = []
+    for iid in image_ids:
+        if iid in failed:
+            continue
+        have = done.get(iid, ())
+        missing = tuple(k for k in kinds if k not in have)
+        if missing:
+            out.append((iid, missing))
+    return out
 
 
 def _pool_matrix(size: int, grid: int) -> np.ndarray:

@@ -1,5 +1,9 @@
 """Adapters between the store and the geoloc cores: describe, read, geolocate, evaluate.
 
+The cores are pure and live apart: descriptors in :mod:`geoloc.descriptors`, the search in
+:mod:`geoloc.knn`, the estimate from neighbours in :mod:`geoloc.locate`, the database as
+arrays, the answer and the evaluation split in :mod:`geoloc.search`. Here they meet the store.
+
 * :func:`run_describe` computes scene descriptors of every image that lacks them (resumable:
   a rerun skips what is stored; chunks of images are committed one transaction each).
 * :func:`read_scene_descriptors` and :func:`read_geo_database` are the readers other packages
@@ -12,24 +16,27 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image, parse_kinds
-from geoloc.geo import haversine_km
-from geoloc.knn import DescriptorIndex, IndexConfig
-from geoloc.locate import (
-    LocateConfig,
-    chance_errors_within,
-    estimate_location,
-    evaluation_report,
-    neighbours_for,
-)
+from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image, missing_kinds, parse_kinds
+from geoloc.knn import DescriptorIndex
 from geoloc.schema import GEOLOC_MIGRATIONS
+from geoloc.search import (
+    GeoDatabase,
+    GeolocConfig,
+    build_geo_database,
+    common_image_ids,
+    compose_answer,
+    evaluate_split,
+    holdout_mask,
+    locate_many,
+    match_query_paths,
+    merge_positions,
+)
 from index.config import setting, show_comma
 from index.imageio import load_image
 from index.images import (
@@ -41,6 +48,12 @@ from index.images import (
 )
 from index.stage import Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
+
+# The pure cores moved to geoloc.search; their names stay importable from here.
+__all__ = ["DECODE_MAX_PX", "DescribeConfig", "EvalConfig", "GeoDatabase", "GeoSearch", "GeolocConfig",
+           "describe_file", "ensure_geoloc_schema", "evaluate_split", "geolocate_photo", "locate_many",
+           "read_geo_database", "read_positions", "read_scene_descriptors", "run_describe",
+           "run_geoloc_eval"]
 
 # Photos are decoded at most this large for description: every descriptor works at 256 px on
 # the shorter side, so decoding a 24 MP photo at full size only costs time.
@@ -99,14 +112,8 @@ def _todo(store: Store, cfg: DescribeConfig, image_ids: Sequence[int] | None) ->
         done.setdefault(int(iid), set()).add(kind)
     failed = set() if cfg.retry_errors else set(
         store.query_df("SELECT image_id FROM scene_descriptor_errors")["image_id"].tolist())
-    todo = []
-    for iid, file in read_image_files(store, image_ids).items():
-        if iid in failed:
-            continue
-        missing = tuple(k for k in cfg.kinds if k not in done.get(iid, ()))
-        if missing:
-            todo.append((iid, file, missing))
-    return todo
+    files = read_image_files(store, image_ids)
+    return [(iid, files[iid], missing) for iid, missing in missing_kinds(files, done, cfg.kinds, failed)]
 
 
 def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: int | None = None,
@@ -192,23 +199,12 @@ def read_scene_descriptors(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
     store.check_schema("geoloc", GEOLOC_MIGRATIONS)  # a newer geoloc schema is refused
     if not store.has_table("scene_descriptors"):
         raise StoreError(f"{store.path} has no scene descriptors; run `placemine describe` first")
-    per_kind = {}
-    for k in kinds:
-        r = store.query_df("SELECT image_id, dims, vector FROM scene_descriptors WHERE kind = ? "
-                           "ORDER BY image_id", [k])
-        per_kind[k] = r
-    common = None
-    for r in per_kind.values():
-        ids = np.asarray(r["image_id"], np.int64)
-        common = ids if common is None else np.intersect1d(common, ids)
-    if common is None:
-        common = np.zeros(0, np.int64)
-    if image_ids is not None:
-        common = np.intersect1d(common, np.asarray(list(image_ids), np.int64))
+    per_kind = {k: store.query_df("SELECT image_id, dims, vector FROM scene_descriptors WHERE kind = ? "
+                                  "ORDER BY image_id", [k]) for k in kinds}
+    common = common_image_ids((np.asarray(r["image_id"], np.int64) for r in per_kind.values()), image_ids)
     out = {}
     for k, r in per_kind.items():
-        ids = np.asarray(r["image_id"], np.int64)
-        pos = np.searchsorted(ids, common)
+        pos = np.searchsorted(np.asarray(r["image_id"], np.int64), common)
         d = KINDS[k]["dims"]
         mat = np.empty((len(common), d), np.float32)
         vecs = r["vector"]
@@ -216,32 +212,6 @@ def read_scene_descriptors(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
             mat[row] = decode_array(vecs[p], np.float32, (d,))[0]
         out[k] = mat
     return common, out
-
-
-@dataclass
-class GeoDatabase:
-    """The photos geolocation searches: descriptors and positions, rows aligned.
-
-    Attributes
-    ----------
-    image_ids : (N,) int64
-    lat_deg, lon_deg : (N,) float64
-    source : (N,) object, 'exif' / 'csv' (from ``images.gps_source``) or 'sfm' (injected)
-    descriptors : dict kind -> (N, d) float32
-    """
-
-    image_ids: np.ndarray
-    lat_deg: np.ndarray
-    lon_deg: np.ndarray
-    source: np.ndarray
-    descriptors: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.image_ids)
-
-    def subset(self, mask: np.ndarray) -> GeoDatabase:
-        return GeoDatabase(self.image_ids[mask], self.lat_deg[mask], self.lon_deg[mask], self.source[mask],
-                           {k: v[mask] for k, v in self.descriptors.items()})
 
 
 def read_positions(store: Store, extra_positions: np.ndarray | dict | None = None) -> dict[int, tuple]:
@@ -252,20 +222,8 @@ def read_positions(store: Store, extra_positions: np.ndarray | dict | None = Non
     dict of such arrays) fill in photos without GPS. A photo with neither is absent.
     """
     r = read_images(store, columns=("lat_deg", "lon_deg", "gps_source"), with_gps_only=True)
-    pos: dict[int, tuple] = {}
-    for iid, la, lo, src in zip(r["image_id"].tolist(), r["lat_deg"].tolist(), r["lon_deg"].tolist(),
-                                r["gps_source"].tolist(), strict=True):
-        if np.isfinite(la) and np.isfinite(lo) and abs(la) <= 90 and abs(lo) <= 180:
-            pos[int(iid)] = (float(la), float(lo), src if isinstance(src, str) else "exif")
-    if extra_positions is not None:
-        ex = extra_positions
-        if isinstance(ex, dict):
-            ex = np.column_stack([np.asarray(ex["image_id"], np.float64), np.asarray(ex["lat_deg"], np.float64),
-                                  np.asarray(ex["lon_deg"], np.float64)])
-        for iid, la, lo in np.asarray(ex, np.float64).reshape(-1, 3):
-            if int(iid) not in pos and np.isfinite(la) and np.isfinite(lo) and abs(la) <= 90 and abs(lo) <= 180:
-                pos[int(iid)] = (float(la), float(lo), "sfm")
-    return pos
+    return merge_positions(r["image_id"].tolist(), r["lat_deg"].tolist(), r["lon_deg"].tolist(),
+                           r["gps_source"].tolist(), extra_positions)
 
 
 def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
@@ -286,54 +244,10 @@ def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
     """
     pos = read_positions(store, extra_positions)
     ids, desc = read_scene_descriptors(store, kinds)
-    keep = np.array([int(i) in pos for i in ids], bool) if len(ids) else np.zeros(0, bool)
-    if exclude_image_ids is not None and len(ids):
-        keep &= ~np.isin(ids, np.asarray(list(exclude_image_ids), np.int64))
-    ids = ids[keep]
-    lat = np.array([pos[int(i)][0] for i in ids], np.float64)
-    lon = np.array([pos[int(i)][1] for i in ids], np.float64)
-    src = np.array([pos[int(i)][2] for i in ids], object)
-    return GeoDatabase(ids, lat, lon, src, {k: v[keep] for k, v in desc.items()})
+    return build_geo_database(pos, ids, desc, exclude_image_ids)
 
 
 # --- geolocate -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class GeolocConfig:
-    """Search and estimation settings of ``placemine geolocate`` and ``geoloc-eval``."""
-
-    index: IndexConfig = field(default_factory=IndexConfig)
-    locate: LocateConfig = field(default_factory=LocateConfig)
-
-
-def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.ndarray],
-                cfg: GeolocConfig, chunk: int = 256, exclude_rows: np.ndarray | None = None) -> list[dict]:
-    """Estimates (see :func:`geoloc.locate.estimate_location`) plus neighbour rows, per query.
-
-    ``cfg.locate.k`` = None uses :func:`geoloc.locate.neighbours_for` of the database size.
-    ``exclude_rows`` (database rows, e.g. the query photo itself) are never neighbours: the
-    search asks for that many more and drops them, so the fitted index is reused as is.
-    """
-    out = []
-    n = len(next(iter(queries.values())))
-    excl = np.unique(np.asarray(exclude_rows if exclude_rows is not None else [], np.int64))
-    k = neighbours_for(cfg.locate, len(db) - len(excl))
-    loc = dataclasses.replace(cfg.locate, k=k)
-    for s in range(0, n, chunk):
-        q = {kk: v[s:s + chunk] for kk, v in queries.items()}
-        dist, idx = index.search(q, k + len(excl))
-        if len(excl):
-            keep = ~np.isin(idx, excl)
-            dist = np.stack([dr[kr][:k] for dr, kr in zip(dist, keep, strict=True)])
-            idx = np.stack([ir[kr][:k] for ir, kr in zip(idx, keep, strict=True)])
-        for r in range(len(dist)):
-            ok = idx[r] >= 0
-            est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], loc)
-            est["rows"] = idx[r][ok]
-            est["dist"] = dist[r][ok]
-            out.append(est)
-    return out
 
 
 class GeoSearch:
@@ -388,7 +302,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
         excluded_self, neighbours [{image_id, lat_deg, lon_deg, dist, in_mode}]`` (+ ``prob_map``).
     """
     from index.imageio import ImageDecodeError
-    from index.ingest import probe_file
+    from index.photofiles import probe_file
 
     # the same rules as ingest and `placemine query`: a photo ingest would refuse (too small
     # to describe, e.g. 1x1, corrupt, a decompression bomb) gets no location either
@@ -422,17 +336,9 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     est = locate_many(index, db, qdesc, cfg, exclude_rows=exclude_rows)[0]
     rows = est["rows"]
     paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])
-    nn1 = int(db.image_ids[rows[0]])
-    res = {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
-           "confidence": est["confidence"], "neighbours_used": est["neighbours_used"],
-           "neighbours_in_mode": est["neighbours_in_mode"], "modes": est["modes"],
-           "nn1": {"image_id": nn1, "lat_deg": est["nn1_lat_deg"], "lon_deg": est["nn1_lon_deg"],
-                   "path": paths.get(nn1)},
-           "database_size": len(db) - (len(exclude_rows) if exclude_rows is not None else 0),
-           "excluded_self": bool(exclude),
-           "neighbours": [{"image_id": int(db.image_ids[i]), "lat_deg": float(db.lat_deg[i]),
-                           "lon_deg": float(db.lon_deg[i]), "dist": float(d), "in_mode": bool(m)}
-                          for i, d, m in zip(rows, est["dist"], est["members"], strict=True)]}
+    res = compose_answer(est, db, nn1_path=paths.get(int(db.image_ids[rows[0]])),
+                         database_size=len(db) - (len(exclude_rows) if exclude_rows is not None else 0),
+                         excluded_self=bool(exclude))
     if with_map:
         from geoloc.geo import probability_map
 
@@ -452,26 +358,6 @@ class EvalConfig:
                                       min_open=True)
     seed: int = setting(0, "Seed of the hold-out draw.")
     geoloc: GeolocConfig = field(default_factory=GeolocConfig)
-
-
-def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig) -> tuple[dict, dict]:
-    """Score 1-NN, kNN mean-shift and chance for ``query`` photos against ``db`` (pure).
-
-    Returns
-    -------
-    report : dict, see :func:`geoloc.locate.evaluation_report`
-    errors_km : {'knn': (Q,), '1nn': (Q,)} float64
-    """
-    if len(db) == 0:
-        raise ValueError("the geolocation database is empty")
-    index = DescriptorIndex(cfg.index).fit(db.descriptors)
-    ests = locate_many(index, db, query.descriptors, cfg) if len(query) else []
-    knn = np.array([[e["lat_deg"], e["lon_deg"]] for e in ests]).reshape(-1, 2)
-    nn1 = np.array([[e["nn1_lat_deg"], e["nn1_lon_deg"]] for e in ests]).reshape(-1, 2)
-    errors = {"knn": haversine_km(query.lat_deg, query.lon_deg, knn[:, 0], knn[:, 1]),
-              "1nn": haversine_km(query.lat_deg, query.lon_deg, nn1[:, 0], nn1[:, 1])}
-    chance = chance_errors_within(query.lat_deg, query.lon_deg, db.lat_deg, db.lon_deg)
-    return evaluation_report(errors, chance), errors
 
 
 def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: Sequence[str] | None = None,
@@ -497,23 +383,9 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
                          f"{','.join(cfg.geoloc.index.kinds)}; need at least 2 to evaluate")
     unmatched: list[str] = []
     if query_paths is not None:
-        by_path = image_ids_by_path(store)
-        wanted = set()
-        known = set(full.image_ids.tolist())
-        for p in query_paths:
-            iid = by_path.get(p)
-            if iid is None or iid not in known:
-                unmatched.append(p)
-            else:
-                wanted.add(iid)
-        is_q = np.isin(full.image_ids, np.asarray(sorted(wanted), np.int64))
+        is_q, unmatched = match_query_paths(query_paths, image_ids_by_path(store), full.image_ids)
     else:
-        if not 0 < cfg.holdout_fraction < 1:
-            raise ValueError(f"holdout fraction must be in (0, 1), got {cfg.holdout_fraction}")
-        rng = np.random.default_rng(cfg.seed)
-        nq = max(1, round(cfg.holdout_fraction * len(full)))
-        is_q = np.zeros(len(full), bool)
-        is_q[rng.choice(len(full), size=min(nq, len(full) - 1), replace=False)] = True
+        is_q = holdout_mask(len(full), cfg.holdout_fraction, cfg.seed)
     if is_q.all():
         raise StoreError("every photo is a query: the database would be empty")
     with store.run("geoloc-eval", cfg) as run:

@@ -148,11 +148,11 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers,
     configs = index_configs(opts)
     # a bad CSV stops the run before anything is walked or written
     if gps_csv:
-        from index.ingest import read_gps_csv
+        from index.csvinput import read_gps_csv
 
         read_gps_csv(gps_csv)
     if tags_csv:
-        from index.ingest import read_tags_csv
+        from index.csvinput import read_tags_csv
 
         read_tags_csv(tags_csv)
 

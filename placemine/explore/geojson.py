@@ -67,7 +67,8 @@ def knn_estimates(store: Store, image_ids: np.ndarray, extra_positions: dict | N
     """im2gps kNN estimates (``lat_deg``, ``lon_deg``, ``confidence``, ``neighbours_used``) of
     photos from their scene descriptors, against every positioned photo; {} without descriptors."""
     from geoloc.knn import DescriptorIndex
-    from geoloc.stages import GeolocConfig, locate_many, read_geo_database, read_scene_descriptors
+    from geoloc.search import GeolocConfig, locate_many
+    from geoloc.stages import read_geo_database, read_scene_descriptors
 
     if not store.has_table("scene_descriptors") or not len(image_ids):
         return {}

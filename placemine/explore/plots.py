@@ -156,7 +156,8 @@ def geolocation_holdout(store: Store, holdout_fraction: float = 0.3, seed: int =
     from geoloc.geo import haversine_km
     from geoloc.knn import DescriptorIndex
     from geoloc.locate import THRESHOLDS_KM, chance_errors_within
-    from geoloc.stages import GeolocConfig, locate_many, read_geo_database
+    from geoloc.search import GeolocConfig, locate_many
+    from geoloc.stages import read_geo_database
 
     cfg = GeolocConfig()
     full = read_geo_database(store, cfg.index.kinds)

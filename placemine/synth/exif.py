@@ -12,7 +12,7 @@ import numpy as np
 from PIL import Image
 from PIL.TiffImagePlugin import IFDRational
 
-from index.ingest import FULL_FRAME_DIAGONAL_MM
+from index.exif import FULL_FRAME_DIAGONAL_MM
 
 # Sensor width behind the EXIF focal length (a 1/1.7" compact); any value works as long as
 # FocalPlaneXResolution is written consistently with it.

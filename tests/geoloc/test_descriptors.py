@@ -76,3 +76,12 @@ def test_describe_image_all_kinds_and_unknown_kind():
         assert v.dtype == np.float32 and v.shape == (KINDS[k]["dims"],) and np.isfinite(v).all()
     with pytest.raises(ValueError, match="unknown descriptor"):
         describe_image(img, ("sift",))
+
+
+def test_missing_kinds_plans_the_describe_work():
+    from geoloc.descriptors import missing_kinds
+
+    done = {1: {"gist", "tiny"}, 2: {"gist", "tiny", "lab"}}
+    todo = missing_kinds([3, 1, 2, 4], done, ("gist", "tiny", "lab"), failed=[4])
+    assert todo == [(3, ("gist", "tiny", "lab")), (1, ("lab",))]
+    assert missing_kinds([4], {}, ("lab",)) == [(4, ("lab",))]  # a retry leaves `failed` empty

@@ -1,0 +1,296 @@
+"""The geolocation database as arrays, the search over it and the answers (pure cores).
+
+:class:`GeoDatabase` holds the photos geolocation searches (descriptors and positions, rows
+aligned); :func:`locate_many` finds each query's scene neighbours with a fitted
+:class:`~geoloc.knn.DescriptorIndex` and reads a position off them
+(:func:`geoloc.locate.estimate_location`); :func:`compose_answer` turns one estimate into the
+answer ``placemine geolocate`` prints; :func:`evaluate_split` scores held-out photos. The
+choices around them are pure too: which positions count (:func:`merge_positions`), which rows
+every descriptor kind has (:func:`common_image_ids`), which photos are held out
+(:func:`holdout_mask`, :func:`match_query_paths`). The store adapters are in
+:mod:`geoloc.stages`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from geoloc.geo import haversine_km
+from geoloc.knn import DescriptorIndex, IndexConfig
+from geoloc.locate import (
+    LocateConfig,
+    chance_errors_within,
+    estimate_location,
+    evaluation_report,
+    neighbours_for,
+)
+
+
+@dataclass(frozen=True)
+class GeolocConfig:
+    """Search and estimation settings of ``placemine geolocate`` and ``geoloc-eval``."""
+
+    index: IndexConfig = field(default_factory=IndexConfig)
+    locate: LocateConfig = field(default_factory=LocateConfig)
+
+
+@dataclass
+class GeoDatabase:
+    """The photos geolocation searches: descriptors and positions, rows aligned.
+
+    Attributes
+    ----------
+    image_ids : (N,) int64
+    lat_deg, lon_deg : (N,) float64
+    source : (N,) object, 'exif' / 'csv' (from ``images.gps_source``) or 'sfm' (injected)
+    descriptors : dict kind -> (N, d) float32
+    """
+
+    image_ids: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    source: np.ndarray
+    descriptors: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.image_ids)
+
+    def subset(self, mask: np.ndarray) -> GeoDatabase:
+        return GeoDatabase(self.image_ids[mask], self.lat_deg[mask], self.lon_deg[mask], self.source[mask],
+                           {k: v[mask] for k, v in self.descriptors.items()})
+
+
+def _valid(lat: float, lon: float) -> bool:
+    return bool(np.isfinite(lat) and np.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180)
+
+
+def merge_positions(image_ids: Sequence[int], lat_deg: Sequence[float], lon_deg: Sequence[float],
+                    gps_source: Sequence[object],
+                    extra_positions: np.ndarray | Mapping[str, Sequence] | None = None) -> dict[int, tuple]:
+    """Every known photo position: ``image_id -> (lat_deg, lon_deg, source)``.
+
+    Photos' own GPS (valid coordinates only) comes first; ``extra_positions`` (camera centres
+    of geo-registered reconstructions) fill in photos without GPS. A photo with neither is
+    absent.
+
+    Parameters
+    ----------
+    image_ids, lat_deg, lon_deg : (N,) int / float
+        The photos' GPS (NaN where unknown).
+    gps_source : (N,) object
+        ``images.gps_source`` ('exif', 'csv'); anything else counts as 'exif'.
+    extra_positions : (M, 3) float array of (image_id, lat_deg, lon_deg), or a dict of such
+        columns, optional
+
+    Returns
+    -------
+    dict int -> (float, float, str)
+    """
+    pos: dict[int, tuple] = {}
+    for iid, la, lo, src in zip(list(image_ids), list(lat_deg), list(lon_deg), list(gps_source), strict=True):
+        if _valid(la, lo):
+            pos[int(iid)] = (float(la), float(lo), src if isinstance(src, str) else "exif")
+    if extra_positions is not None:
+        ex = extra_positions
+        if isinstance(ex, Mapping):
+            ex = np.column_stack([np.asarray(ex["image_id"], np.float64), np.asarray(ex["lat_deg"], np.float64),
+                                  np.asarray(ex["lon_deg"], np.float64)])
+        for iid, la, lo in np.asarray(ex, np.float64).reshape(-1, 3):
+            if int(iid) not in pos and _valid(la, lo):
+                pos[int(iid)] = (float(la), float(lo), "sfm")
+    return pos
+
+
+def common_image_ids(ids_per_kind: Iterable[np.ndarray], image_ids: Iterable[int] | None = None) -> np.ndarray:
+    """The images that have every descriptor kind (and are among ``image_ids`` when given).
+
+    Parameters
+    ----------
+    ids_per_kind : iterable of (M_k,) int
+        The described images of each kind.
+    image_ids : iterable of int, optional
+
+    Returns
+    -------
+    (N,) int64, ascending
+    """
+    common = None
+    for ids in ids_per_kind:
+        ids = np.asarray(ids, np.int64)
+        common = ids if common is None else np.intersect1d(common, ids)
+    if common is None:
+        common = np.zeros(0, np.int64)
+    if image_ids is not None:
+        common = np.intersect1d(common, np.asarray(list(image_ids), np.int64))
+    return common
+
+
+def build_geo_database(positions: Mapping[int, tuple], image_ids: np.ndarray, descriptors: dict[str, np.ndarray],
+                       exclude_image_ids: Iterable[int] | None = None) -> GeoDatabase:
+    """The described photos that have a position, minus ``exclude_image_ids``.
+
+    Parameters
+    ----------
+    positions : dict image_id -> (lat_deg, lon_deg, source), see :func:`merge_positions`
+    image_ids : (N,) int64, the described photos
+    descriptors : dict kind -> (N, d) float32, rows aligned with ``image_ids``
+    exclude_image_ids : photos left out (held-out queries, the query photo itself)
+    """
+    ids = np.asarray(image_ids, np.int64)
+    keep = np.array([int(i) in positions for i in ids], bool) if len(ids) else np.zeros(0, bool)
+    if exclude_image_ids is not None and len(ids):
+        keep &= ~np.isin(ids, np.asarray(list(exclude_image_ids), np.int64))
+    ids = ids[keep]
+    lat = np.array([positions[int(i)][0] for i in ids], np.float64)
+    lon = np.array([positions[int(i)][1] for i in ids], np.float64)
+    src = np.array([positions[int(i)][2] for i in ids], object)
+    return GeoDatabase(ids, lat, lon, src, {k: v[keep] for k, v in descriptors.items()})
+
+
+def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.ndarray],
+                cfg: GeolocConfig, chunk: int = 256, exclude_rows: np.ndarray | None = None) -> list[dict]:
+    """Estimates (see :func:`geoloc.locate.estimate_location`) plus neighbour rows, per query.
+
+    ``cfg.locate.k`` = None uses :func:`geoloc.locate.neighbours_for` of the database size.
+    ``exclude_rows`` (database rows, e.g. the query photo itself) are never neighbours: the
+    search asks for that many more and drops them, so the fitted index is reused as is.
+
+    Parameters
+    ----------
+    index : DescriptorIndex fitted on ``db.descriptors``
+    db : GeoDatabase
+    queries : dict kind -> (Q, d) float32
+    cfg : GeolocConfig
+    chunk : queries searched at once
+    exclude_rows : (E,) int, optional
+
+    Returns
+    -------
+    list of Q dicts
+        :func:`~geoloc.locate.estimate_location`'s keys plus ``rows`` ((k,) int64 database
+        rows, nearest first) and ``dist`` ((k,) float32).
+    """
+    out = []
+    n = len(next(iter(queries.values())))
+    excl = np.unique(np.asarray(exclude_rows if exclude_rows is not None else [], np.int64))
+    k = neighbours_for(cfg.locate, len(db) - len(excl))
+    loc = dataclasses.replace(cfg.locate, k=k)
+    for s in range(0, n, chunk):
+        q = {kk: v[s:s + chunk] for kk, v in queries.items()}
+        dist, idx = index.search(q, k + len(excl))
+        if len(excl):
+            keep = ~np.isin(idx, excl)
+            dist = np.stack([dr[kr][:k] for dr, kr in zip(dist, keep, strict=True)])
+            idx = np.stack([ir[kr][:k] for ir, kr in zip(idx, keep, strict=True)])
+        for r in range(len(dist)):
+            ok = idx[r] >= 0
+            est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], loc)
+            est["rows"] = idx[r][ok]
+            est["dist"] = dist[r][ok]
+            out.append(est)
+    return out
+
+
+def compose_answer(est: dict, db: GeoDatabase, nn1_path: str | None = None, database_size: int | None = None,
+                   excluded_self: bool = False) -> dict:
+    """The answer of ``placemine geolocate`` from one :func:`locate_many` estimate.
+
+    Parameters
+    ----------
+    est : dict, one element of :func:`locate_many`
+    db : GeoDatabase the estimate's rows index
+    nn1_path : str, optional
+        ``images.path`` of the nearest neighbour.
+    database_size : int, optional
+        Photos searched (default ``len(db)``; fewer when rows were excluded).
+    excluded_self : bool
+        Database photos with the query's content were left out.
+
+    Returns
+    -------
+    dict
+        ``lat_deg, lon_deg, method ('knn-mean-shift'), confidence, neighbours_used,
+        neighbours_in_mode, modes, nn1 {image_id, lat_deg, lon_deg, path}, database_size,
+        excluded_self, neighbours [{image_id, lat_deg, lon_deg, dist, in_mode}]``.
+    """
+    rows = est["rows"]
+    nn1 = int(db.image_ids[rows[0]])
+    return {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
+            "confidence": est["confidence"], "neighbours_used": est["neighbours_used"],
+            "neighbours_in_mode": est["neighbours_in_mode"], "modes": est["modes"],
+            "nn1": {"image_id": nn1, "lat_deg": est["nn1_lat_deg"], "lon_deg": est["nn1_lon_deg"],
+                    "path": nn1_path},
+            "database_size": len(db) if database_size is None else int(database_size),
+            "excluded_self": bool(excluded_self),
+            "neighbours": [{"image_id": int(db.image_ids[i]), "lat_deg": float(db.lat_deg[i]),
+                            "lon_deg": float(db.lon_deg[i]), "dist": float(d), "in_mode": bool(m)}
+                           for i, d, m in zip(rows, est["dist"], est["members"], strict=True)]}
+
+
+# --- evaluation ------------------------------------------------------------------------------
+
+
+def holdout_mask(n: int, fraction: float, seed: int) -> np.ndarray:
+    """(n,) bool: the photos held out as queries, a seeded random ``fraction`` of them.
+
+    At least one photo is held out and at least one stays in the database (n >= 2).
+    """
+    if not 0 < fraction < 1:
+        raise ValueError(f"holdout fraction must be in (0, 1), got {fraction}")
+    rng = np.random.default_rng(seed)
+    nq = max(1, round(fraction * n))
+    is_q = np.zeros(n, bool)
+    is_q[rng.choice(n, size=min(nq, n - 1), replace=False)] = True
+    return is_q
+
+
+def match_query_paths(query_paths: Iterable[str], image_of_path: Mapping[str, int],
+                      database_ids: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Which database rows the given paths name.
+
+    Parameters
+    ----------
+    query_paths : paths as ``images.path`` (or ``image_paths``) spells them
+    image_of_path : dict path -> image_id
+    database_ids : (N,) int64, the database's image ids
+
+    Returns
+    -------
+    is_query : (N,) bool
+    unmatched : list of str
+        Paths that name no photo of the database (unknown, or without position or
+        descriptors), in the given order.
+    """
+    known = set(np.asarray(database_ids, np.int64).tolist())
+    wanted, unmatched = set(), []
+    for p in query_paths:
+        iid = image_of_path.get(p)
+        if iid is None or iid not in known:
+            unmatched.append(p)
+        else:
+            wanted.add(iid)
+    return np.isin(database_ids, np.asarray(sorted(wanted), np.int64)), unmatched
+
+
+def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig) -> tuple[dict, dict]:
+    """Score 1-NN, kNN mean-shift and chance for ``query`` photos against ``db``.
+
+    Returns
+    -------
+    report : dict, see :func:`geoloc.locate.evaluation_report`
+    errors_km : {'knn': (Q,), '1nn': (Q,)} float64
+    """
+    if len(db) == 0:
+        raise ValueError("the geolocation database is empty")
+    index = DescriptorIndex(cfg.index).fit(db.descriptors)
+    ests = locate_many(index, db, query.descriptors, cfg) if len(query) else []
+    knn = np.array([[e["lat_deg"], e["lon_deg"]] for e in ests]).reshape(-1, 2)
+    nn1 = np.array([[e["nn1_lat_deg"], e["nn1_lon_deg"]] for e in ests]).reshape(-1, 2)
+    errors = {"knn": haversine_km(query.lat_deg, query.lon_deg, knn[:, 0], knn[:, 1]),
+              "1nn": haversine_km(query.lat_deg, query.lon_deg, nn1[:, 0], nn1[:, 1])}
+    chance = chance_errors_within(query.lat_deg, query.lon_deg, db.lat_deg, db.lon_deg)
+    return evaluation_report(errors, chance), errors
