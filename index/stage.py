@@ -148,9 +148,12 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
 
     Notes
     -----
-    When the loop is interrupted (Ctrl-C, a dead coordinator-side read, a failing writer),
-    the results already computed are still written before the exception propagates, so
-    nothing finished is lost and a rerun resumes after it.
+    When the loop is interrupted (Ctrl-C, a dead coordinator-side read), the results
+    already computed are still written before the exception propagates, so nothing finished
+    is lost and a rerun resumes after it. When the writer itself fails (or is interrupted
+    while writing), its chunk is rolled back and the exception propagates at once: the
+    chunk is not written a second time behind the failure, so the tables hold exactly the
+    chunks committed before it.
     """
     counts = run.counts if run is not None else (counts if counts is not None else {})
     weight = weight or (lambda _item: 1)
@@ -162,12 +165,18 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
     ready: dict[int, tuple[Any, Any]] = {}  # sequence number -> (item, result) not yet buffered
     next_seq = 0
 
+    writer_failed = False
+
     def flush() -> None:
-        nonlocal buffered, n_chunks
+        nonlocal buffered, n_chunks, writer_failed
         if not ok and not failed:
             return
-        with store.transaction():
-            got = write(ok, failed)
+        try:
+            with store.transaction():
+                got = write(ok, failed)
+        except BaseException:
+            writer_failed = True
+            raise
         _add_counts(counts, got)
         ok.clear()
         failed.clear()
@@ -219,9 +228,10 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
             if not stop and not release():
                 flush()
         except BaseException:
-            try:
-                flush()
-            except Exception:  # noqa: BLE001 - the original error is the one to report
-                pass
+            if not writer_failed:  # a chunk the writer refused is not offered to it twice
+                try:
+                    flush()
+                except Exception:  # noqa: BLE001 - the original error is the one to report
+                    pass
             raise
     return counts

@@ -84,7 +84,7 @@ def stage_reconstruct(store: Store, ctx: dict) -> dict:
 def stage_summarize(store: Store, ctx: dict) -> dict:
     from summarize.stage import SummarizeConfig, run_summarize
 
-    s = run_summarize(store, SummarizeConfig(), progress=ctx.get("progress", False))
+    s = run_summarize(store, _cfg(ctx, "summarize", SummarizeConfig), progress=ctx.get("progress", False))
     return {k: s[k] for k in ("places", "places_done", "canonical_views", "geo_clusters")}
 
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from index.config import setting
+
 
 @dataclass(frozen=True)
 class CanonicalConfig:
@@ -50,9 +52,9 @@ class CanonicalConfig:
         Upper bound on canonical views per place (the greedy stops earlier when gains run out).
     """
 
-    alpha: float = 0.5
-    beta: float = 3.0
-    max_views: int = 50
+    alpha: float = setting(0.5, "Cost of each canonical view in E(C) (summed cosine similarity).", min=0)
+    beta: float = setting(3.0, "Penalty on the similarity between canonical views in E(C).", min=0)
+    max_views: int = setting(50, "Canonical views per place at most.", min=1)
 
     def validate(self) -> None:
         if not (self.alpha >= 0 and self.beta >= 0):

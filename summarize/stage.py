@@ -23,6 +23,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from index.config import setting
+from index.executor import Executor
+from index.stage import Progress, run_chunked
 from index.store import Store, config_hash
 from summarize import schema
 from summarize.canonical import CanonicalConfig, summarize_place, visibility_matrix
@@ -53,10 +56,12 @@ class SummarizeConfig:
 
     canonical: CanonicalConfig = field(default_factory=CanonicalConfig)
     tags: TagConfig = field(default_factory=TagConfig)
-    landmark_km: float = LANDMARK_KM
-    city_km: float = CITY_KM
-    rank_by: str = "sessions"
-    chunk_photos: int = 4000
+    landmark_km: float = setting(LANDMARK_KM, "Mean-shift bandwidth of landmark-scale GPS clusters.", min=0,
+                                 min_open=True)
+    city_km: float = setting(CITY_KM, "Mean-shift bandwidth of city-scale GPS clusters.", min=0, min_open=True)
+    rank_by: str = setting("sessions", "Rank places by distinct (day, camera) sessions, photos, days or cameras.",
+                           choices=RANK_KEYS)
+    chunk_photos: int = setting(4000, "Photos of places summarized per committed chunk.", flags=("--chunk",), min=1)
 
     def validate(self) -> None:
         self.canonical.validate()
@@ -177,8 +182,68 @@ def _fallback(image_ids: np.ndarray, matches: dict) -> np.ndarray:
 # --- the stage ---------------------------------------------------------------------------------
 
 
-def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progress: bool = False) -> dict:
+@dataclass
+class PlaceWork:
+    """What summarizing one place needs, as arrays (the stage runner's work item).
+
+    Attributes
+    ----------
+    component_id : int
+    image_ids : (n,) int64, sorted, the place's photos
+    obs : dict ``image_id, reconstruction_id, point3d_id`` (M,) int64, observations of the
+        photos in a model
+    trk : dict ``image_id, track_id`` (T,) int64, tracks of the photos outside every model
+    track_point : (sorted track ids, their point keys), tracks that became 3D points
+    matches : dict ``image_id_a, image_id_b, n_inliers`` of verified matches, or None when
+        every photo sees something (only a photo that sees nothing falls back to its strongest
+        verified match)
+    day, camera : (n,) int64, the photos' day (days since 1970, -1 unknown) and camera index
+    canonical : CanonicalConfig
+    """
+
+    component_id: int
+    image_ids: np.ndarray
+    obs: dict
+    trk: dict
+    track_point: tuple
+    matches: dict | None
+    day: np.ndarray
+    camera: np.ndarray
+    canonical: CanonicalConfig
+
+
+def summarize_place_work(work: PlaceWork) -> dict:
+    """The stage's task (pure): view clusters, canonical views and counts of one place.
+
+    Returns
+    -------
+    dict
+        ``component_id, image_ids, vc`` (:class:`summarize.canonical.ViewClusters`),
+        ``n_photos, n_days, n_cameras, n_sessions, n_registered``.
+    """
+    image_ids = work.image_ids
+    vis, registered = _place_visibility(image_ids, work.obs, work.trk, work.track_point)
+    seen = np.diff(vis.indptr) > 0
+    fallback = None if seen.all() else _fallback(image_ids, work.matches)
+    vc = summarize_place(vis, work.canonical, fallback=fallback)
+    pc = place_counts(np.zeros(len(image_ids), np.int64), work.day, work.camera, 1)
+    return {"component_id": work.component_id, "image_ids": image_ids, "vc": vc,
+            "n_photos": int(pc.n_photos[0]), "n_days": int(pc.n_days[0]),
+            "n_cameras": int(pc.n_cameras[0]), "n_sessions": int(pc.n_sessions[0]),
+            "n_registered": int(registered.sum())}
+
+
+class SummarizeError(RuntimeError):
+    """Places that could not be summarized (the others are stored; a rerun retries these)."""
+
+
+def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progress: Progress = False) -> dict:
     """Summarize every place of the collection and cluster the photos' GPS.
+
+    Places go through the stage runner (:func:`index.stage.run_chunked`): their inputs are
+    read from the store a chunk of places at a time, each place is summarized by the pure
+    :func:`summarize_place_work`, and every ``cfg.chunk_photos`` photos the finished places
+    are committed in one transaction, so an interrupted run resumes with the places not done.
 
     Parameters
     ----------
@@ -186,23 +251,32 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
         Open for writing; ``reconstruct`` has run (places without models are summarized
         from their tracks; without components there are only geo clusters).
     cfg : SummarizeConfig
-    progress : bool
-        Show a progress bar on stderr.
+    progress : bool or callable
+        A progress bar on stderr, or a callback given the photos summarized (see
+        :class:`index.stage.ProgressBar`).
 
     Returns
     -------
     dict
-        ``places``, ``places_done`` (this run), ``canonical_views``, ``photos_in_places``,
-        ``geo_clusters`` {scale: clusters}, ``seconds``.
+        ``places``, ``places_done`` (this run), ``places_kept`` (unchanged since the last run),
+        ``canonical_views``, ``photos_in_places``, ``geo_clusters`` {scale: clusters},
+        ``seconds``.
+
+    Raises
+    ------
+    SummarizeError
+        A place's summary failed; the other places are stored and the run is recorded as
+        failed.
     """
     from sfm import read_camera_geopositions, read_components, read_poses
 
     cfg.validate()
     schema.ensure(store)
     t0 = time.perf_counter()
-    counts: dict = {"places": 0, "places_done": 0, "places_kept": 0, "canonical_views": 0,
-                    "photos_in_places": 0}
     with store.run("summarize", asdict(cfg)) as run:
+        counts = run.counts  # stored by store.run when the block ends (ok) or raises (failed)
+        counts.update({"places": 0, "places_done": 0, "places_kept": 0, "canonical_views": 0,
+                       "photos_in_places": 0})
         photos = _read_photos(store)
         counts["geo_clusters"] = _geo_clusters(store, photos, cfg)
         comp = read_components(store)
@@ -233,31 +307,41 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
                 matches.update(read_matches(store, verified_only=True, with_inliers=False))
             return matches
 
-        bar = None
-        if progress and todo:
-            from tqdm import tqdm
-
-            bar = tqdm(total=int(sum(ends[i] - starts[i] for i in todo)), unit="photo",
-                       desc="summarize", leave=False)
-        try:
+        def work():
+            # inputs are read a chunk of places at a time, so memory follows the chunk
             for chunk in _chunks(todo, ends - starts, cfg.chunk_photos):
-                rows = []
-                for sub, obs, trk, tp in _chunk_inputs(store, chunk, starts, ends, p_img, posed):
-                    i, ids = sub
-                    rows.append(_summarize_one(int(comp_ids[i]), ids, obs, trk, tp, get_matches, photos, cfg))
-                _write_places(store, rows, states)
-                counts["places_done"] += len(chunk)
-                if bar is not None:
-                    bar.update(int(sum(len(r["image_ids"]) for r in rows)))
-        finally:
-            if bar is not None:
-                bar.close()
+                for (i, ids), obs, trk, tp in _chunk_inputs(store, chunk, starts, ends, p_img, posed):
+                    # a photo sees something iff it has an observation or a track (its row of the
+                    # visibility matrix is not empty)
+                    sees = np.isin(ids, np.concatenate([obs["image_id"], trk["image_id"]]))
+                    rows = photos.rows(ids)
+                    yield PlaceWork(int(comp_ids[i]), ids, obs, trk, tp, None if sees.all() else get_matches(),
+                                    photos.day[rows], photos.camera[rows], cfg.canonical)
+
+        errors: list[str] = []
+
+        def write(done: list, failed: list) -> dict:
+            if done:
+                _write_places(store, [r for _, r in done], states)
+            errors.extend(f"place {w.component_id}: {err.message}" for w, err in failed)
+            return {"places_done": len(done), "places_failed": len(failed)}
+
+        # In this process (one worker): a place's inputs are large arrays read from the store
+        # and its summary takes ~1 s per 1,000 photos (bench/summarize_speed.py), so shipping
+        # them to worker processes would cost about what it saves.
+        run_chunked(store, run, work(), summarize_place_work, write, chunk=cfg.chunk_photos,
+                    executor=Executor(workers=1), progress=progress,
+                    total=int(sum(ends[i] - starts[i] for i in todo)), desc="summarize", unit="photo",
+                    weight=lambda w: len(w.image_ids))
+        if errors:
+            raise SummarizeError(f"{len(errors)} place(s) could not be summarized (rerun to retry them): "
+                                 + "; ".join(errors[:3]))
+        counts.pop("places_failed", None)
         geo = read_camera_geopositions(store)
         _finalize(store, photos, geo, cfg)
         counts["canonical_views"] = int(store.con.execute("SELECT count(*) FROM canonical_views").fetchall()[0][0])
         counts["seconds"] = round(time.perf_counter() - t0, 3)
-        run.counts.update(counts)
-    return counts
+    return dict(counts)
 
 
 def _chunks(todo: list[int], sizes: np.ndarray, max_photos: int):
@@ -315,20 +399,6 @@ def _chunk_inputs(store: Store, chunk: list[int], starts, ends, p_img: np.ndarra
         yield (i, ids[j]), obs_by[j], trk_by[j], track_point
 
 
-def _summarize_one(component_id: int, image_ids: np.ndarray, obs: dict, trk: dict, track_point: tuple,
-                   get_matches, photos: _Photos, cfg: SummarizeConfig) -> dict:
-    vis, registered = _place_visibility(image_ids, obs, trk, track_point)
-    seen = np.diff(vis.indptr) > 0
-    fallback = None if seen.all() else _fallback(image_ids, get_matches())
-    vc = summarize_place(vis, cfg.canonical, fallback=fallback)
-    rows = photos.rows(image_ids)
-    pc = place_counts(np.zeros(len(image_ids), np.int64), photos.day[rows], photos.camera[rows], 1)
-    return {"component_id": component_id, "image_ids": image_ids, "vc": vc,
-            "n_photos": int(pc.n_photos[0]), "n_days": int(pc.n_days[0]),
-            "n_cameras": int(pc.n_cameras[0]), "n_sessions": int(pc.n_sessions[0]),
-            "n_registered": int(registered.sum())}
-
-
 def _delete_places(store: Store, component_ids: list[int]) -> None:
     ids = pa.table({"c": pa.array([int(c) for c in component_ids], pa.int32())})
     store.con.register("_stale", ids)
@@ -341,7 +411,8 @@ def _delete_places(store: Store, component_ids: list[int]) -> None:
 
 
 def _write_places(store: Store, rows: list[dict], states: dict) -> None:
-    """One chunk of places in one transaction (location, tags, rank follow in _finalize)."""
+    """One chunk of places, inside the stage runner's transaction of the chunk (location,
+    tags and rank follow in _finalize)."""
     vc_img, vc_comp, vc_can, vc_sim = [], [], [], []
     cv_comp, cv_rank, cv_img, cv_size, cv_gain = [], [], [], [], []
     for r in rows:
@@ -360,27 +431,26 @@ def _write_places(store: Store, rows: list[dict], states: dict) -> None:
     def i32(parts):
         return pa.array(np.concatenate(parts).astype(np.int32))
 
-    with store.transaction():
-        store.insert_arrow("view_clusters", {
-            "image_id": i32(vc_img), "component_id": i32(vc_comp),
-            "canonical_image_id": i32(vc_can), "similarity": np.concatenate(vc_sim).astype(np.float64)})
-        store.insert_arrow("canonical_views", {
-            "component_id": i32(cv_comp), "rank": i32(cv_rank), "image_id": i32(cv_img),
-            "cluster_size": i32(cv_size), "gain": np.concatenate(cv_gain).astype(np.float64)})
-        store.insert_arrow("place_summaries", {
-            "component_id": pa.array([r["component_id"] for r in rows], pa.int32()),
-            "rank": pa.array([None] * len(rows), pa.int32()),
-            **{k: pa.array([r[k] for r in rows], pa.int32())
-               for k in ("n_photos", "n_days", "n_cameras", "n_sessions", "n_registered")},
-            "n_canonical": pa.array([len(r["vc"].ranked_views) for r in rows], pa.int32()),
-            "lat_deg": pa.array([None] * len(rows), pa.float64()),
-            "lon_deg": pa.array([None] * len(rows), pa.float64()),
-            "location_source": pa.array([None] * len(rows), pa.string()),
-            "landmark_cluster_id": pa.array([None] * len(rows), pa.int32()),
-            "city_cluster_id": pa.array([None] * len(rows), pa.int32()),
-            "tags": pa.array([None] * len(rows), pa.list_(pa.string())),
-            "tag_scores": pa.array([None] * len(rows), pa.list_(pa.float64())),
-            "state_hash": [states[r["component_id"]] for r in rows]})
+    store.insert_arrow("view_clusters", {
+        "image_id": i32(vc_img), "component_id": i32(vc_comp),
+        "canonical_image_id": i32(vc_can), "similarity": np.concatenate(vc_sim).astype(np.float64)})
+    store.insert_arrow("canonical_views", {
+        "component_id": i32(cv_comp), "rank": i32(cv_rank), "image_id": i32(cv_img),
+        "cluster_size": i32(cv_size), "gain": np.concatenate(cv_gain).astype(np.float64)})
+    store.insert_arrow("place_summaries", {
+        "component_id": pa.array([r["component_id"] for r in rows], pa.int32()),
+        "rank": pa.array([None] * len(rows), pa.int32()),
+        **{k: pa.array([r[k] for r in rows], pa.int32())
+           for k in ("n_photos", "n_days", "n_cameras", "n_sessions", "n_registered")},
+        "n_canonical": pa.array([len(r["vc"].ranked_views) for r in rows], pa.int32()),
+        "lat_deg": pa.array([None] * len(rows), pa.float64()),
+        "lon_deg": pa.array([None] * len(rows), pa.float64()),
+        "location_source": pa.array([None] * len(rows), pa.string()),
+        "landmark_cluster_id": pa.array([None] * len(rows), pa.int32()),
+        "city_cluster_id": pa.array([None] * len(rows), pa.int32()),
+        "tags": pa.array([None] * len(rows), pa.list_(pa.string())),
+        "tag_scores": pa.array([None] * len(rows), pa.list_(pa.float64())),
+        "state_hash": [states[r["component_id"]] for r in rows]})
 
 
 def _tag_arrays(store: Store, photos: _Photos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

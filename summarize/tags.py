@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from index.config import setting
+
 
 @dataclass(frozen=True)
 class TagConfig:
@@ -48,10 +50,12 @@ class TagConfig:
         is not.
     """
 
-    top_k: int = 5
-    min_photos: int = 2
-    min_lift: float = 2.0
-    max_p_value: float = 0.01
+    top_k: int = setting(5, "Distinctive tags kept per place and geo cluster.", flags=("--top-tags",), min=0)
+    min_photos: int = setting(2, "Photos of a cluster that must carry a tag.", flags=("--tag-min-photos",), min=1)
+    min_lift: float = setting(2.0, "Times more frequent in the cluster than in the collection a tag must be.",
+                              flags=("--tag-min-lift",), min=0)
+    max_p_value: float = setting(0.01, "Fisher's exact test: how unlikely by chance a tag's count must be.",
+                                 flags=("--tag-max-p",), min=0, max=1)
 
 
 def distinctive_tags(labels: np.ndarray, tag_photo: np.ndarray, tag_id: np.ndarray,

@@ -22,6 +22,9 @@ from placemine.commands.common import (
 from placemine.commands.options import config_options, make_config
 from placemine.query import QueryConfig
 from sfm.reconstruct import ReconstructConfig
+from summarize.canonical import CanonicalConfig
+from summarize.stage import SummarizeConfig
+from summarize.tags import TagConfig
 
 
 def register(cli: click.Group) -> None:
@@ -89,6 +92,10 @@ INDEX_OPTIONS = {
     "vocab": (VocabConfig, ("n_words",)),
     "retrieve": (PairsConfig, ("k",)),
     "reconstruct": (ReconstructConfig, ("mapper", "camera_sharing")),
+    "summarize": (SummarizeConfig, ("rank_by",)),
+    # parts of a stage's config: STAGE__FIELD (the stage's config gets them as that field)
+    "summarize__canonical": (CanonicalConfig, ("max_views",)),
+    "summarize__tags": (TagConfig, ("top_k",)),
 }
 _INDEX_HELP = {"k": "Candidate pairs per photo on average (the match graph's budget)."}
 
@@ -101,7 +108,13 @@ def _index_options(f):
 
 def index_configs(opts: dict) -> dict:
     """Each stage's config from the options `placemine index` forwards (others: defaults)."""
-    return {stage: make_config(cls, opts, prefix=f"{stage}__") for stage, (cls, _) in INDEX_OPTIONS.items()}
+    parts: dict[str, dict] = {}
+    for key, (cls, _) in INDEX_OPTIONS.items():
+        if "__" in key:
+            stage, part = key.split("__")
+            parts.setdefault(stage, {})[part] = make_config(cls, opts, prefix=f"{key}__")
+    return {stage: make_config(cls, opts, prefix=f"{stage}__", **parts.get(stage, {}))
+            for stage, (cls, _) in INDEX_OPTIONS.items() if "__" not in stage}
 
 
 def _stage_list() -> str:
@@ -127,7 +140,7 @@ def _stage_list() -> str:
 @json_option
 def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers, dask_address, as_json,
               **opts):
-    """Run every stage on PHOTOS in order: ingest through reconstruction (resumable).
+    """Run every stage on PHOTOS in order: ingest through summarize and describe (resumable).
 
     The options of one stage not listed here are those of its own command
     (`placemine extract --help`, ...); here they keep their defaults.

@@ -1,4 +1,8 @@
-"""`placemine summarize`: canonical views, view clusters, ranked places, geo clusters, tags."""
+"""`placemine summarize`: canonical views, view clusters, ranked places, geo clusters, tags.
+
+Every stage setting is an option generated from :class:`summarize.stage.SummarizeConfig` and
+its parts (:class:`summarize.canonical.CanonicalConfig`, :class:`summarize.tags.TagConfig`).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,10 @@ import os
 import click
 
 from placemine.commands.common import db_option, emit, is_tty, json_option, open_db
+from placemine.commands.options import config_options, make_config
+from summarize.canonical import CanonicalConfig
+from summarize.stage import SummarizeConfig
+from summarize.tags import TagConfig
 
 
 def _text(r: dict) -> str:
@@ -33,24 +41,19 @@ def _text(r: dict) -> str:
     return "\n".join(lines)
 
 
+def summarize_config(opts: dict, prefix: str = "") -> SummarizeConfig:
+    """:class:`SummarizeConfig` (with its canonical-view and tag parts) from the generated options."""
+    return make_config(SummarizeConfig, opts, prefix=prefix,
+                       canonical=make_config(CanonicalConfig, opts, prefix=f"{prefix}canonical__"),
+                       tags=make_config(TagConfig, opts, prefix=f"{prefix}tags__"))
+
+
 def register(cli: click.Group) -> None:
     @cli.command("summarize")
     @db_option
-    @click.option("--alpha", type=click.FloatRange(min=0), default=0.5, show_default=True,
-                  help="Cost of each canonical view in E(C) (summed cosine similarity).")
-    @click.option("--beta", type=click.FloatRange(min=0), default=3.0, show_default=True,
-                  help="Penalty on the similarity between canonical views in E(C).")
-    @click.option("--max-views", type=click.IntRange(min=1), default=50, show_default=True,
-                  help="Canonical views per place at most.")
-    @click.option("--landmark-km", type=click.FloatRange(min=0, min_open=True), default=0.1,
-                  show_default=True, help="Mean-shift bandwidth of landmark-scale GPS clusters.")
-    @click.option("--city-km", type=click.FloatRange(min=0, min_open=True), default=50.0,
-                  show_default=True, help="Mean-shift bandwidth of city-scale GPS clusters.")
-    @click.option("--rank-by", type=click.Choice(["sessions", "photos", "days", "cameras"]),
-                  default="sessions", show_default=True,
-                  help="Rank places by distinct (day, camera) sessions, photos, days or cameras.")
-    @click.option("--top-tags", type=click.IntRange(min=0), default=5, show_default=True,
-                  help="Distinctive tags kept per place and geo cluster.")
+    @config_options(CanonicalConfig, prefix="canonical__")
+    @config_options(SummarizeConfig)
+    @config_options(TagConfig, prefix="tags__")
     @click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
                   help="Also write a self-contained HTML page of the summary here.")
     @click.option("--html-places", type=click.IntRange(min=1), default=200, show_default=True,
@@ -58,25 +61,23 @@ def register(cli: click.Group) -> None:
     @click.option("--show", type=click.IntRange(min=0), default=20, show_default=True,
                   help="Places listed in the text output.")
     @json_option
-    def summarize_cmd(db_path, alpha, beta, max_views, landmark_km, city_km, rank_by, top_tags,
-                      html_out, html_places, show, as_json):
+    def summarize_cmd(db_path, html_out, html_places, show, as_json, **opts):
         """Canonical views and view clusters of every place, places ranked, GPS clusters (resumable)."""
-        from summarize.canonical import CanonicalConfig
         from summarize.stage import (
-            SummarizeConfig,
+            SummarizeError,
             read_geo_clusters,
             read_place_summaries,
             run_summarize,
         )
-        from summarize.tags import TagConfig
 
-        cfg = SummarizeConfig(canonical=CanonicalConfig(alpha=alpha, beta=beta, max_views=max_views),
-                              tags=TagConfig(top_k=top_tags), landmark_km=landmark_km, city_km=city_km,
-                              rank_by=rank_by)
+        cfg = summarize_config(opts)
         with open_db(db_path, must_exist=True) as store:
             if store.count("images") == 0:
                 raise click.ClickException(f"{db_path} holds no photos (run `placemine index PHOTOS` first)")
-            s = run_summarize(store, cfg, progress=is_tty() and not as_json)
+            try:
+                s = run_summarize(store, cfg, progress=is_tty() and not as_json)
+            except SummarizeError as e:
+                raise click.ClickException(str(e)) from None
             places = read_place_summaries(store)
             geo = read_geo_clusters(store)
             result = {"run": s, "places": places, "geo_clusters": geo, "show": show}

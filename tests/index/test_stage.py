@@ -188,3 +188,22 @@ def test_coordinator_threads_caps_and_restores():
     assert (faiss.omp_get_max_threads(), cv2.getNumThreads()) == before
     with coordinator_threads(None):
         assert faiss.omp_get_max_threads() == before[0]
+
+
+def test_interrupted_writer_is_not_called_again(store):
+    """Ctrl-C inside the writer rolls its chunk back and stops: the chunk is not written a
+    second time behind the interruption (the tables hold the chunks committed before)."""
+    calls = []
+    inner = _writer(store, [])
+
+    def write(ok, failed):
+        calls.append(len(ok))
+        got = inner(ok, failed)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return got
+
+    with pytest.raises(KeyboardInterrupt):
+        run_chunked(store, None, [1, 2, 3, 4, 5], _inverse, write, chunk=2, workers=1)
+    assert calls == [2, 2]
+    assert sorted(r[0] for r in store.con.execute("SELECT item FROM out").fetchall()) == [1, 2]

@@ -25,6 +25,9 @@ from placemine.query import QueryConfig
 from sfm.match import MatchConfig
 from sfm.reconstruct import ReconstructConfig
 from sfm.tracks import TrackConfig
+from summarize.canonical import CanonicalConfig
+from summarize.stage import SummarizeConfig
+from summarize.tags import TagConfig
 
 
 def parse(name: str, *args: str) -> dict:
@@ -110,9 +113,13 @@ def test_tuple_settings_parse_and_validate():
 
 def test_index_forwards_the_stage_options_users_change():
     assert index_configs(parse("index")) == {"extract": ExtractConfig(), "vocab": VocabConfig(),
-                                             "retrieve": PairsConfig(), "reconstruct": ReconstructConfig()}
+                                             "retrieve": PairsConfig(), "reconstruct": ReconstructConfig(),
+                                             "summarize": SummarizeConfig()}
     c = index_configs(parse("index", "--max-image-size", "800", "--max-features", "2000", "--words", "1024",
-                            "-k", "9", "--mapper", "global", "--camera-sharing", "single"))
+                            "-k", "9", "--mapper", "global", "--camera-sharing", "single", "--rank-by", "photos",
+                            "--max-views", "7", "--top-tags", "2"))
+    assert c["summarize"] == SummarizeConfig(rank_by="photos", canonical=CanonicalConfig(max_views=7),
+                                             tags=TagConfig(top_k=2))
     assert c["extract"] == ExtractConfig(max_image_size=800, max_features=2000)
     assert c["vocab"] == VocabConfig(n_words=1024)
     assert c["retrieve"] == PairsConfig(k=9)
@@ -124,7 +131,7 @@ def test_index_help_lists_stages_and_forwarded_options():
     assert r.returncode == 0
     text = " ".join(r.stdout.split())
     for flag in ("--max-image-size", "--max-features", "--words", "-k", "--mapper", "--camera-sharing",
-                 "--workers"):
+                 "--rank-by", "--max-views", "--top-tags", "--workers"):
         assert flag in text
     assert "ingest, extract, vocab, retrieve, match, tracks, reconstruct, summarize, describe" in text
 
@@ -187,3 +194,25 @@ def test_synth_options_are_the_dataclass():
     assert make_config(SynthConfig, opts) == SynthConfig(jpeg_quality=(70, 90), places=3, viewpoints=2)
     with pytest.raises(click.BadParameter):
         parse("synth", "out", "--jpeg-quality", "high")
+
+
+def test_summarize_options_are_the_dataclasses():
+    from placemine.commands.summarize import summarize_config
+
+    assert summarize_config(parse("summarize")) == SummarizeConfig()
+    cli.load_all()
+    params = {p.name for p in cli.commands["summarize"].params}
+    for cls, prefix in ((SummarizeConfig, ""), (CanonicalConfig, "canonical__"), (TagConfig, "tags__")):
+        for f in dataclasses.fields(cls):
+            meta = setting_meta(f)
+            if meta is not None and meta["cli"]:
+                assert prefix + f.name in params and meta["help"], (cls.__name__, f.name)
+    cfg = summarize_config(parse("summarize", "--alpha", "1.5", "--beta", "4", "--max-views", "9", "--landmark-km",
+                                 "0.2", "--city-km", "20", "--rank-by", "days", "--top-tags", "3", "--chunk", "100",
+                                 "--tag-min-photos", "4", "--tag-max-p", "0.05"))
+    assert cfg == SummarizeConfig(canonical=CanonicalConfig(alpha=1.5, beta=4.0, max_views=9),
+                                  tags=TagConfig(top_k=3, min_photos=4, max_p_value=0.05), landmark_km=0.2,
+                                  city_km=20.0, rank_by="days", chunk_photos=100)
+    for args in (["--rank-by", "likes"], ["--landmark-km", "0"], ["--max-views", "0"], ["--tag-max-p", "2"]):
+        with pytest.raises(click.BadParameter):
+            parse("summarize", *args)

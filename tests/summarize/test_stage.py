@@ -184,3 +184,48 @@ def test_collection_without_places_gets_geo_clusters_only(tmp_path):
         assert s["places"] == 0 and s["canonical_views"] == 0
         assert s["geo_clusters"] == {"landmark": 2, "city": 2}
         assert read_place_summaries(store) == []
+
+
+def test_on_the_stage_runner_progress_and_a_failing_place(summary_store, monkeypatch):
+    """Progress moves per place by its photos; a place that fails is reported, the others are
+    stored, and a rerun summarizes only the failed one."""
+    from index import stage as runner
+    from summarize import stage
+
+    store, _ = summary_store
+    seen = []
+    calls = {"chunked": 0}
+    real_chunked = runner.run_chunked
+
+    def spy(*a, **k):
+        calls["chunked"] += 1
+        return real_chunked(*a, **k)
+
+    monkeypatch.setattr(stage, "run_chunked", spy)
+    real_task = stage.summarize_place_work
+
+    def broken(work):
+        if work.component_id == 1:
+            raise ValueError("no such view")
+        return real_task(work)
+
+    monkeypatch.setattr(stage, "summarize_place_work", broken)
+    with pytest.raises(stage.SummarizeError, match=r"1 place\(s\) could not be summarized.*place 1: no such view"):
+        run_summarize(store, SummarizeConfig(chunk_photos=10), progress=seen.append)
+    assert calls["chunked"] == 1 and sum(seen) == 36 and seen == [30, 6]
+    assert [r[0] for r in store.con.execute("SELECT component_id FROM place_summaries").fetchall()] == [0]
+    assert store.con.execute("SELECT status FROM runs WHERE stage = 'summarize'").fetchall()[-1][0] == "failed"
+    monkeypatch.setattr(stage, "summarize_place_work", real_task)
+    r = run_summarize(store, SummarizeConfig(chunk_photos=10))
+    assert r["places_done"] == 1 and r["places_kept"] == 1 and "places_failed" not in r
+
+
+def test_index_stage_takes_the_forwarded_config(summary_store):
+    from placemine.stages import stage_summarize
+    from summarize.tags import TagConfig
+
+    store, _ = summary_store
+    stage_summarize(store, {"configs": {"summarize": SummarizeConfig(rank_by="photos", tags=TagConfig(top_k=1))}})
+    cfg = json.loads(store.con.execute("SELECT config_json FROM runs WHERE stage = 'summarize'").fetchall()[-1][0])
+    assert cfg["rank_by"] == "photos" and cfg["tags"]["top_k"] == 1
+    assert all(len(p["tags"]) <= 1 for p in read_place_summaries(store))
