@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 EARTH_RADIUS_KM = 6371.0088
 
@@ -98,6 +97,10 @@ def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float
         return GeoClusters(np.zeros(0, np.int64), z, z, np.zeros(0, np.int64), z)
     if not (np.isfinite(lat).all() and np.isfinite(lon).all()):
         raise ValueError("mean-shift needs finite coordinates")
+    # here, not at the top: `placemine index` and `query` import this module for their options,
+    # and scipy.spatial costs ~0.1 s of every command's start
+    from scipy.spatial import cKDTree
+
     pts = to_xyz_km(lat, lon)
     tree = cKDTree(pts)
     # Binned seeding: one seed per occupied grid cell of half a bandwidth (the mean of its photos).
