@@ -8,13 +8,17 @@ pycolmap's pipeline: placemine's own code reaches pycolmap only through :mod:`sf
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
 from sfm.colmap import two_view_config_name
+
+try:  # as the other benchmarks import it (bench/ first on sys.path), or as bench.colmap_reference
+    from measure import timed
+except ImportError:  # pragma: no cover
+    from bench.measure import timed
 
 # Two-view configurations COLMAP's mapper builds on. UNDEFINED, DEGENERATE (fewer inliers than
 # TwoViewGeometryOptions.min_num_inliers, 15) and WATERMARK rows are pairs that failed.
@@ -69,7 +73,9 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
     Returns
     -------
     dict
-        ``seconds`` {extract, match, map}; ``loadavg`` {start, end} (1, 5, 15 min);
+        ``seconds`` {extract, match, map}; ``loadavg`` {start, end} (1, 5, 15 min) of the
+        whole pipeline; ``timings`` {extract, match, map}: each step's seconds with its load
+        averages at the start and the end (:func:`measure.timed`);
         ``models``: list of dicts with ``names`` (R,), ``centres`` (R, 3),
         ``mean_reproj_error_px``, ``n_observations``, largest first; ``pairs``,
         ``verified_pairs`` and the rest of :func:`count_pairs`.
@@ -79,27 +85,25 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     db = work / "database.db"
-    t = {}
-    t0 = time.perf_counter()
-    ex = pycolmap.FeatureExtractionOptions()
-    ex.max_image_size = int(max_image_size)
-    reader = pycolmap.ImageReaderOptions()
-    kw = {"image_names": image_names} if image_names else {}
-    pycolmap.extract_features(str(db), str(image_dir), extraction_options=ex, reader_options=reader,
-                              camera_mode={"auto": pycolmap.CameraMode.AUTO,
-                                           "per-image": pycolmap.CameraMode.PER_IMAGE,
-                                           "single": pycolmap.CameraMode.SINGLE}[camera_mode], **kw)
-    t["extract"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pycolmap.match_exhaustive(str(db))
-    t["match"] = time.perf_counter() - t0
+    timings: dict = {}
+    with timed(timings, "extract"):
+        ex = pycolmap.FeatureExtractionOptions()
+        ex.max_image_size = int(max_image_size)
+        reader = pycolmap.ImageReaderOptions()
+        kw = {"image_names": image_names} if image_names else {}
+        pycolmap.extract_features(str(db), str(image_dir), extraction_options=ex, reader_options=reader,
+                                  camera_mode={"auto": pycolmap.CameraMode.AUTO,
+                                               "per-image": pycolmap.CameraMode.PER_IMAGE,
+                                               "single": pycolmap.CameraMode.SINGLE}[camera_mode], **kw)
+    with timed(timings, "match"):
+        pycolmap.match_exhaustive(str(db))
     counts = count_pairs(db)
-    t0 = time.perf_counter()
-    opts = pycolmap.IncrementalPipelineOptions()
-    if min_model_size is not None:
-        opts.min_model_size = int(min_model_size)
-    recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"), opts)
-    t["map"] = time.perf_counter() - t0
+    with timed(timings, "map"):
+        opts = pycolmap.IncrementalPipelineOptions()
+        if min_model_size is not None:
+            opts.min_model_size = int(min_model_size)
+        recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"), opts)
+    t = {k: v["seconds"] for k, v in timings.items()}
     models = []
     for rec in recs.values():
         ids = sorted(rec.reg_image_ids())
@@ -108,7 +112,8 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
                        "mean_reproj_error_px": float(rec.compute_mean_reprojection_error()),
                        "n_observations": int(rec.compute_num_observations())})
     models.sort(key=lambda m: -len(m["names"]))
-    return {"seconds": t, "loadavg": {"start": load0, "end": os.getloadavg()}, "models": models, **counts}
+    return {"seconds": t, "loadavg": {"start": load0, "end": os.getloadavg()}, "timings": timings,
+            "models": models, **counts}
 
 
 if __name__ == "__main__":  # a quick look: python bench/colmap_reference.py PHOTOS [MAX_SIZE]

@@ -18,10 +18,12 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.measure import timed  # noqa: E402
 
 
 def main() -> None:
@@ -48,12 +50,14 @@ def main() -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     import resource
 
-    t0 = time.perf_counter()
-    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    r = subprocess.run([sys.executable, "-m", "placemine", "explore", str(site), "--db", str(db), "--json"],
-                       capture_output=True, text=True, env=env)
-    report["explore_seconds"] = round(time.perf_counter() - t0, 2)
-    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    timings: dict = {}
+    report["timings"] = timings  # every timing with its load average at the start and the end
+    with timed(timings, "explore"):
+        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        r = subprocess.run([sys.executable, "-m", "placemine", "explore", str(site), "--db", str(db), "--json"],
+                           capture_output=True, text=True, env=env)
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    report["explore_seconds"] = round(timings["explore"]["seconds"], 2)
     report["explore_cpu_seconds"] = round(c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime, 2)
     if r.returncode != 0:
         sys.exit(f"placemine explore failed: {r.stderr.strip()}")
@@ -72,7 +76,7 @@ def main() -> None:
         shots = out / "screens"
         shots.mkdir()
         loads = {}
-        with Chromium(width=1400, height=1000, timeout_s=120) as browser:
+        with timed(timings, "page_loads"), Chromium(width=1400, height=1000, timeout_s=120) as browser:
             for name in pages:
                 cpu0 = browser.cpu_seconds()
                 page, seconds = browser.open_offline((site / name).as_uri(), "window.placemineReady === true")
@@ -102,10 +106,10 @@ def main() -> None:
         nb_times = {}
         for nbp in sorted((ROOT / "notebooks").glob("*.ipynb")):
             nb = nbformat.read(nbp, as_version=4)
-            t = time.perf_counter()
-            NotebookClient(nb, timeout=600, kernel_name="python3",
-                           resources={"metadata": {"path": str(nbp.parent)}}).execute()
-            nb_times[nbp.stem] = round(time.perf_counter() - t, 1)
+            with timed(timings, f"notebook {nbp.stem}"):
+                NotebookClient(nb, timeout=600, kernel_name="python3",
+                               resources={"metadata": {"path": str(nbp.parent)}}).execute()
+            nb_times[nbp.stem] = round(timings[f"notebook {nbp.stem}"]["seconds"], 1)
         if env_db:
             os.environ["PLACEMINE_DB"] = env_db
         report["notebook_seconds_own_collection"] = nb_times

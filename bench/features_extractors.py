@@ -25,7 +25,7 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, MIN_INLIERS, scene_images, verify_pair  # noqa: E402
-from bench.measure import run_finished, run_started  # noqa: E402
+from bench.measure import run_finished, run_started, timed  # noqa: E402
 from index.features import extract_sift, to_full_resolution  # noqa: E402
 from index.imageio import load_image  # noqa: E402
 
@@ -61,17 +61,21 @@ def main() -> None:
         for ex in names:
             impl, kw = VARIANTS[ex]
             extract_sift(grey[0][0][:64, :64].copy(), args.max_features, impl, **kw)  # warm up
-            feats, t, wall = [], 0.0, 0.0
-            for g, s in grey:
-                t0, w0 = time.process_time(), time.perf_counter()
-                kp, d = extract_sift(g, args.max_features, impl, **kw)
-                t += time.process_time() - t0
-                wall += time.perf_counter() - w0
-                feats.append((to_full_resolution(kp, s), d))
+            feats, t = [], 0.0
+            timing: dict = {}
+            with timed(timing, "extract"):
+                for g, s in grey:
+                    t0 = time.process_time()
+                    kp, d = extract_sift(g, args.max_features, impl, **kw)
+                    t += time.process_time() - t0
+                    feats.append((to_full_resolution(kp, s), d))
+            wall = timing["extract"]["seconds"]
             inl = [verify_pair(feats[i][0], feats[i][1], feats[j][0], feats[j][1])
                    for i, j in itertools.combinations(range(len(feats)), 2)]
             res[ex] = {"images": len(paths), "sec_per_image": round(t / len(paths), 3),
                        "wall_sec_per_image": round(wall / len(paths), 3),
+                       "loadavg_start": timing["extract"]["loadavg_start"],
+                       "loadavg_end": timing["extract"]["loadavg_end"],
                        "keypoints_per_image": round(sum(len(f[1]) for f in feats) / len(feats)),
                        "pairs": len(inl), "verified_pairs": int(sum(v >= MIN_INLIERS for v in inl)),
                        "inliers_total": int(sum(inl))}

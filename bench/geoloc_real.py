@@ -29,7 +29,6 @@ import itertools
 import json
 import os
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -37,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.measure import run_finished, run_started  # noqa: E402
+from bench.measure import run_finished, run_started, timed  # noqa: E402
 from geoloc.geo import haversine_km  # noqa: E402
 from geoloc.knn import DescriptorIndex, IndexConfig  # noqa: E402
 from geoloc.locate import (  # noqa: E402
@@ -109,18 +108,19 @@ def main() -> None:
         return
 
     head = run_started()
+    timings: dict = {}
     store = Store(args.db)
-    t0 = time.perf_counter()
-    run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
-    have_osv = (OSV / "gps.csv").is_file()
-    if have_osv:
-        run_ingest(store, OSV, IngestConfig(), workers=args.workers)  # no GPS: never in the database
-    t_ing = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    d = run_describe(store, DescribeConfig(kinds=ALL_KINDS), workers=args.workers)
-    print(f"ingest {t_ing:.1f} s; describe: {d['described']} photos newly described "
+    with timed(timings, "ingest"):
+        run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
+        have_osv = (OSV / "gps.csv").is_file()
+        if have_osv:
+            run_ingest(store, OSV, IngestConfig(), workers=args.workers)  # no GPS: never in the database
+    with timed(timings, "describe"):
+        d = run_describe(store, DescribeConfig(kinds=ALL_KINDS), workers=args.workers)
+    print(f"ingest {timings['ingest']['seconds']:.1f} s; describe: {d['described']} photos newly described "
           f"({d['images_per_s']} img/s, all {len(ALL_KINDS)} kinds), {d['skipped']} already done, "
-          f"{d['errors']} errors, {time.perf_counter() - t0:.1f} s")
+          f"{d['errors']} errors, {timings['describe']['seconds']:.1f} s (load {timings['ingest']['loadavg_start'][0]}"
+          f" -> {timings['describe']['loadavg_end'][0]})")
 
     full = read_geo_database(store, ALL_KINDS)
     im = store.query_df("SELECT image_id, root, path FROM images")
@@ -168,25 +168,27 @@ def main() -> None:
     _, tb = neighbours(tune_db, tune_q.descriptors, IndexConfig(kinds=("tiny", "lab")), 1)
     tune_base = nn1(tune_db, tune_q.lat_deg, tune_q.lon_deg, tb)
     best = None
-    t0 = time.perf_counter()
     n_tried = 0
     cache = {}
-    for kinds in kind_sets:
-        for w in weight_sets[len(kinds)]:
-            icfg = IndexConfig(kinds=kinds, weights=w)
-            cache[icfg] = neighbours(tune_db, tune_q.descriptors, icfg, kmax)
-            for loc in probe:
-                r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[icfg], loc)
-                n_tried += 1
-                if best is None or objective(r, tune_base) > best[0]:
-                    best = (objective(r, tune_base), icfg, loc, r)
-    for loc in loc_grid:
-        r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[best[1]], loc)
-        n_tried += 1
-        if objective(r, tune_base) > best[0]:
-            best = (objective(r, tune_base), best[1], loc, r)
+    with timed(timings, "tuning"):
+        for kinds in kind_sets:
+            for w in weight_sets[len(kinds)]:
+                icfg = IndexConfig(kinds=kinds, weights=w)
+                cache[icfg] = neighbours(tune_db, tune_q.descriptors, icfg, kmax)
+                for loc in probe:
+                    r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[icfg], loc)
+                    n_tried += 1
+                    if best is None or objective(r, tune_base) > best[0]:
+                        best = (objective(r, tune_base), icfg, loc, r)
+        for loc in loc_grid:
+            r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[best[1]], loc)
+            n_tried += 1
+            if objective(r, tune_base) > best[0]:
+                best = (objective(r, tune_base), best[1], loc, r)
     _, best_icfg, best_loc, best_r = best
-    print(f"tuned {n_tried} settings in {time.perf_counter() - t0:.0f} s on the tune split; chosen: "
+    tt = timings["tuning"]
+    print(f"tuned {n_tried} settings in {tt['seconds']:.0f} s (load {tt['loadavg_start'][0]} -> "
+          f"{tt['loadavg_end'][0]}) on the tune split; chosen: "
           f"kinds={','.join(best_icfg.kinds)} weights={best_icfg.weights} k={best_loc.k} "
           f"bandwidth={best_loc.bandwidth_km:g} km weighting={best_loc.weighting} tau={best_loc.tau:g} "
           f"refine={best_loc.refine_km} km "
@@ -217,9 +219,9 @@ def main() -> None:
                        full.lat_deg[rand_q], full.lon_deg[rand_q]))
     for name, qd, qlat, qlon in query_sets:
         db = rand_db if name.startswith("Im2GPS3k random") else rep_db
-        t0 = time.perf_counter()
-        dist, idx = neighbours(db, qd, best_icfg, kmax)
-        t_q = (time.perf_counter() - t0) / len(qlat)
+        with timed(timings, f"search {name}") as ts:
+            dist, idx = neighbours(db, qd, best_icfg, kmax)
+        t_q = ts["seconds"] / len(qlat)
         _, bidx = neighbours(db, qd, base_cfg, 1)
         ch, ch_med = chance_errors_within(qlat, qlon, db.lat_deg, db.lon_deg)
         rows = {
@@ -234,17 +236,20 @@ def main() -> None:
             "chance": {"within": ch, "median_km": ch_med},
         }
         print()
-        print(table(f"{name}: {len(qlat)} queries, database {len(db)} ({t_q * 1000:.1f} ms/query search)", rows))
+        print(table(f"{name}: {len(qlat)} queries, database {len(db)} ({t_q * 1000:.1f} ms/query search, load "
+                    f"{ts['loadavg_start'][0]} -> {ts['loadavg_end'][0]})", rows))
         kn, bl = rows["placemine kNN mean-shift (tuned)"]["within"], rows["baseline tiny16+Lab 1-NN"]["within"]
         beats = {t: kn[str(t)] > bl[str(t)] for t in THRESHOLDS_KM[1:]}
         print("kNN beats the baseline at " + ", ".join(f"{t} km: {'yes' if b else 'NO'}" for t, b in beats.items()))
         for c in ("placemine kNN mean-shift (tuned)", "baseline tiny16+Lab 1-NN"):
             print(f"  {c} / chance at 750 km: {rows[c]['within']['750'] / max(ch['750'], 1e-9):.1f}x")
-        results[name] = {"n": len(qlat), "rows": rows, "beats_baseline_25km_up": beats}
+        results[name] = {"n": len(qlat), "rows": rows, "beats_baseline_25km_up": beats,
+                         "ms_per_query_search": round(t_q * 1000, 2)}
     if args.json_out:
         with open(args.json_out, "w") as fh:
             json.dump(run_finished({**head, "settings": {"kinds": best_icfg.kinds, "weights": best_icfg.weights,
-                                                         "locate": best_loc.__dict__}, "results": results}),
+                                                         "locate": best_loc.__dict__}, "results": results,
+                                          "timings": timings}),
                       fh, indent=1, default=str)
     store.close()
 

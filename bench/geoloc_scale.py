@@ -140,7 +140,8 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
           f"load average {load0} -> {loadavg()}")
     print(f"  index {mem_mb:,.0f} MB serialized, process RSS +{rss:,.0f} MB "
           f"(raw float32 would be {n * dim * 4 / 1e9:.2f} GB)")
-    print(f"  {'nprobe':>6} {'k_factor':>8} {'recall@120':>11} {'ms/query p50':>13} {'p95':>7} {'batched ms/q':>13}")
+    print(f"  {'nprobe':>6} {'k_factor':>8} {'recall@120':>11} {'ms/query p50':>13} {'p95':>7} {'batched ms/q':>13}"
+          f"  load average (1 min) start -> end")
     faiss.omp_set_num_threads(1)
     load0 = loadavg()
     for nprobe in nprobes:
@@ -148,6 +149,7 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
         faiss.downcast_index(index).k_factor = k_factor
         lat = []
         found = np.empty((nq, K), np.int64)
+        l0 = loadavg()
         for j in range(nq):
             t1 = time.perf_counter()
             _, ii = index.search(q[j:j + 1], K)
@@ -160,7 +162,7 @@ def run(n: int, sim: Simulator, nq: int, nlist: int, m: int, k_factor: int, npro
         faiss.omp_set_num_threads(1)
         rec = np.mean([len(set(exact[j]) & set(found[j])) / K for j in range(nq)])
         print(f"  {nprobe:6d} {k_factor:8d} {rec:11.3f} {1000 * np.median(lat):13.2f} "
-              f"{1000 * np.percentile(lat, 95):7.2f} {1000 * batched:13.2f}")
+              f"{1000 * np.percentile(lat, 95):7.2f} {1000 * batched:13.2f}  {l0[0]} -> {loadavg()[0]}")
     print(f"  searches: load average {load0} -> {loadavg()}")
     faiss.omp_set_num_threads(2)
     del index

@@ -92,19 +92,24 @@ def main() -> None:
     load0 = os.getloadavg()
     print(f"database {db}: {n_coll} photos; {len(photos)} query photos; load average {load0[0]:.2f}")
 
-    cold = []
-    for p in photos[:args.cold]:
-        t0 = time.perf_counter()
-        r = _placemine("query", str(p), "--db", str(db), "--json")
-        cold.append(time.perf_counter() - t0)
-        if r.returncode:
-            sys.exit(r.stderr)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.measure import timed
+
+    cold, timings = [], {}
+    # the per-photo figures inside one timed loop: its load averages are theirs
+    with timed(timings, "cold"):
+        for p in photos[:args.cold]:
+            t0 = time.perf_counter()
+            r = _placemine("query", str(p), "--db", str(db), "--json")
+            cold.append(time.perf_counter() - t0)
+            if r.returncode:
+                sys.exit(r.stderr)
     print(f"cold (one process per photo, {len(cold)} photos): "
           + ", ".join(f"{c:.2f}" for c in cold) + f" s; mean {sum(cold) / len(cold):.2f} s per photo")
 
-    t0 = time.perf_counter()
-    r = _placemine("query", *map(str, photos), "--db", str(db), "--json")
-    wall = time.perf_counter() - t0
+    with timed(timings, "batch"):
+        r = _placemine("query", *map(str, photos), "--db", str(db), "--json")
+    wall = timings["batch"]["seconds"]
     if r.returncode:
         sys.exit(r.stderr)
     answers = json.loads(r.stdout)
@@ -126,9 +131,9 @@ def main() -> None:
     from placemine.query import QuerySession
 
     with Store(db, read_only=True) as s:
-        t0 = time.perf_counter()
-        session = QuerySession(s)
-        load_s = time.perf_counter() - t0
+        with timed(timings, "session_load"):
+            session = QuerySession(s)
+        load_s = timings["session_load"]["seconds"]
         session.query(photos[0])  # fits the geolocation index
         pr = cProfile.Profile()
         pr.enable()
@@ -145,7 +150,7 @@ def main() -> None:
         "db": str(db), "collection_photos": n_coll, "query_photos": len(photos), "cold_s": cold,
         "batch_wall_s": wall, "batch_startup_s": startup, "batch_per_photo_s": per, "steps_mean_s": means,
         "session_load_s": load_s, "session_timings": session.timings, "profile_top": top,
-        "load_start": load0, "load_end": load1}, indent=2))
+        "load_start": load0, "load_end": load1, "timings": timings}, indent=2))
 
 
 if __name__ == "__main__":

@@ -17,12 +17,12 @@ import os
 import resource
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH, bench_db, index_rows  # noqa: E402
+from bench.measure import timed  # noqa: E402
 from bench.retrieval_colmap_anchor import pycolmap_rankings  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 
@@ -53,13 +53,17 @@ def main() -> None:
     run_extract(store, ExtractConfig(), workers=2, progress=False)
     res: dict = {"photos": len(rows), "places": list(PLACES), "load_avg_start": os.getloadavg()}
     # placemine: vocabulary + inverted file, default settings at the anchor's word count
-    t0, c0 = time.perf_counter(), _cpu()
-    v = run_vocab(store, VocabConfig(n_words=args.words), progress=False)
-    r = run_retrieve(store, PairsConfig(), progress=False)
+    timings: dict = {}
+    with timed(timings, "placemine_build") as tb:
+        c0 = _cpu()
+        v = run_vocab(store, VocabConfig(n_words=args.words), progress=False)
+        r = run_retrieve(store, PairsConfig(), progress=False)
+        cpu = _cpu() - c0
     res["placemine_build"] = {"vocab": v, "bow_seconds": r.get("bow_seconds"),
                               "vocab_plus_index_seconds": round(v["seconds"] + r.get("bow_seconds", 0.0), 1),
-                              "wall_seconds_incl_queries": round(time.perf_counter() - t0, 1),
-                              "cpu_seconds_incl_queries": round(_cpu() - c0, 1)}
+                              "wall_seconds_incl_queries": round(tb["seconds"], 1),
+                              "cpu_seconds_incl_queries": round(cpu, 1),
+                              "loadavg_start": tb["loadavg_start"], "loadavg_end": tb["loadavg_end"]}
     res["placemine_spatial"] = evaluate(store, labels, RetrieveConfig())
     print("placemine", res["placemine_build"], res["placemine_spatial"], flush=True)
     feats = {i: (k, d) for i, k, d in iter_features(store)}

@@ -22,7 +22,6 @@ import argparse
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
-from bench.measure import cached, run_finished, run_started  # noqa: E402
+from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 from index.features import iter_features, rootsift  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -57,11 +56,12 @@ def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iteratio
     bo.num_threads = threads
     info["build_options"] = {k: getattr(bo, k) for k in ("num_visual_words", "num_iterations", "num_rounds",
                                                          "num_checks", "num_threads")}
-    t0 = time.perf_counter()
-    vi.build(bo, pycolmap.FeatureDescriptorsFloat(sift, all_desc))
-    tree = work / "vocab_tree.bin"
-    vi.write(str(tree))
-    info["build_seconds"] = round(time.perf_counter() - t0, 1)
+    timings: dict = {}
+    with timed(timings, "build"):
+        vi.build(bo, pycolmap.FeatureDescriptorsFloat(sift, all_desc))
+        tree = work / "vocab_tree.bin"
+        vi.write(str(tree))
+    info["build_seconds"] = round(timings["build"]["seconds"], 1)
     info["num_visual_words_built"] = vi.num_visual_words()
     info["descriptors"] = len(all_desc)
     del all_desc
@@ -84,9 +84,10 @@ def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iteratio
     po.num_threads = threads
     info["pairing_options"] = {k: getattr(po, k) for k in ("num_images", "num_nearest_neighbors", "num_checks",
                                                            "num_images_after_verification", "max_num_features")}
-    t0 = time.perf_counter()
-    pairs = pycolmap.VocabTreePairGenerator(po, db).all_pairs()
-    info["pairing_seconds"] = round(time.perf_counter() - t0, 1)
+    with timed(timings, "pairing"):
+        pairs = pycolmap.VocabTreePairGenerator(po, db).all_pairs()
+    info["pairing_seconds"] = round(timings["pairing"]["seconds"], 1)
+    info["timings"] = timings  # with the load average at the start and the end of each
     db.close()
     rankings: dict[int, list[int]] = {}
     for q, r in pairs:  # query by query, each in score order

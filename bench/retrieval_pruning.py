@@ -50,6 +50,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
+from bench.measure import timed  # noqa: E402
 from index.executor import Executor, TaskError  # noqa: E402
 from index.store import Store  # noqa: E402
 
@@ -140,7 +141,8 @@ def exhaustive(prefix: str, ids: list[int], tsv: Path, workers: int,
     print(f"verify: {len(done)} pairs done before, {len(todo)} to verify", flush=True)
     t0 = time.perf_counter()
     n = 0
-    with open(tsv, "a") as fh:
+    timing: dict = {}
+    with timed(timing, "verify"), open(tsv, "a") as fh:
         for (_, a, b), res in Executor(workers=workers).map(_verify_task, todo):
             if isinstance(res, TaskError):
                 print(f"pair {a} {b} failed: {res.message}", flush=True)
@@ -149,9 +151,11 @@ def exhaustive(prefix: str, ids: list[int], tsv: Path, workers: int,
             n += 1
             if n % 2000 == 0:
                 fh.flush()
-                el = time.perf_counter() - t0
+                el = time.perf_counter() - t0  # progress only; the figure is the timed block's
                 print(f"  {n}/{len(todo)} pairs, {el:.0f} s ({1000 * el / n:.1f} ms/pair)", flush=True)
-    return {"pairs_verified_now": n, "seconds_now": round(time.perf_counter() - t0, 1)}
+    v = timing["verify"]
+    return {"pairs_verified_now": n, "seconds_now": round(v["seconds"], 1), "loadavg_start": v["loadavg_start"],
+            "loadavg_end": v["loadavg_end"]}
 
 
 def read_verified(tsv: Path) -> tuple[dict[tuple[int, int], int], set[tuple[int, int]]]:
@@ -250,15 +254,15 @@ def open_set(name: str, workers: int, db: str | None = None) -> tuple[Store, dic
         from placemine.synth import SynthConfig, generate
 
         if not (SYNTH_DIR / "ground_truth.json").exists():
-            t0 = time.perf_counter()
-            generate(SYNTH_DIR, SynthConfig(**SYNTH_CFG), workers=workers)
-            info["generate_seconds"] = round(time.perf_counter() - t0, 1)
+            with timed(info, "generate"):
+                generate(SYNTH_DIR, SynthConfig(**SYNTH_CFG), workers=workers)
+            info["generate_seconds"] = round(info["generate"]["seconds"], 1)
         store = Store(db or bench_db("synth"))
         if store.count("images") == 0:
             run_ingest(store, str(SYNTH_DIR))
-    t0 = time.perf_counter()
-    info["extract"] = run_extract(store, ExtractConfig(), workers=workers, progress=False)
-    info["extract_seconds_this_run"] = round(time.perf_counter() - t0, 1)
+    with timed(info, "extract_timing"):
+        info["extract"] = run_extract(store, ExtractConfig(), workers=workers, progress=False)
+    info["extract_seconds_this_run"] = round(info["extract_timing"]["seconds"], 1)
     info["images"] = store.count("features")
     info["descriptors"] = int(store.query_df("SELECT sum(n_features) AS n FROM features")["n"][0])
     return store, info
@@ -320,11 +324,15 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     tables, timing = {}, {}
     for name, cfg in [("topk20", PairsConfig(k=20, selection="topk", retrieval=RetrieveConfig(**retr_kw))),
                       ("budget20", PairsConfig(k=20, retrieval=RetrieveConfig(**retr_kw)))]:
-        t0, c0 = time.perf_counter(), cpu()
-        r = run_retrieve(store, cfg, progress=False)
-        timing[name] = {"run_retrieve_seconds": round(time.perf_counter() - t0, 1),
-                        "run_retrieve_cpu_seconds": round(cpu() - c0, 1),
-                        "load_avg_1min": round(__import__("os").getloadavg()[0], 2),
+        t: dict = {}
+        with timed(t, "run_retrieve"):
+            c0 = cpu()
+            r = run_retrieve(store, cfg, progress=False)
+            c1 = cpu()
+        timing[name] = {"run_retrieve_seconds": round(t["run_retrieve"]["seconds"], 1),
+                        "run_retrieve_cpu_seconds": round(c1 - c0, 1),
+                        "loadavg_start": t["run_retrieve"]["loadavg_start"],
+                        "loadavg_end": t["run_retrieve"]["loadavg_end"],
                         "query_ms_mean": r.get("query_ms_mean")}
         tables[name] = as_set(read_candidate_pairs(store))
         print(name, r, flush=True)

@@ -102,15 +102,20 @@ def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
     ids = [int(i) for i in retr.ivf.image_ids_]
     retr.prefetch(ids)
     lat, rankings = [], {}
-    for i in ids:
-        kp, words = retr._get([i])[i]
-        t0 = time.perf_counter()
-        hits = retr.query(kp, words, k=len(ids) - 1, exclude_image_id=i)
-        lat.append(time.perf_counter() - t0)
-        rankings[i] = [h.image_id for h in hits]
+    timing: dict = {}
+    # the per-query latencies are taken inside one timed loop: its load averages are theirs
+    with timed(timing, "queries"):
+        for i in ids:
+            kp, words = retr._get([i])[i]
+            t0 = time.perf_counter()
+            hits = retr.query(kp, words, k=len(ids) - 1, exclude_image_id=i)
+            lat.append(time.perf_counter() - t0)
+            rankings[i] = [h.image_id for h in hits]
     out = ranking_metrics(ids, labels, rankings)
     out.update({"query_ms_median": round(1000 * float(np.median(lat)), 2),
-                "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 2)})
+                "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 2),
+                "queries_loadavg_start": timing["queries"]["loadavg_start"],
+                "queries_loadavg_end": timing["queries"]["loadavg_end"]})
     return out
 
 

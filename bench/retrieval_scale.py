@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import peak_rss_mb  # noqa: E402
-from bench.measure import loadavg  # noqa: E402
+from bench.measure import loadavg, timed  # noqa: E402
 from index.bow import BLOCK, InvertedFile, bag_of_words, idf_weights, stop_words  # noqa: E402
 
 
@@ -39,16 +39,17 @@ def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: in
     df_expect = n_images * p
     stop = stop_words(df_expect, n_images)
     live = np.flatnonzero(~stop)
-    t0 = time.perf_counter()
-    # per-block document counts first (idf needs the whole collection's df), postings later,
-    # one block at a time, so memory holds one block of raw postings plus the index
-    starts = list(range(0, n_images, BLOCK))
-    counts = [rng.binomial(min(BLOCK, n_images - lo), p[live]) for lo in starts]
-    dfs = np.zeros(vocab, np.int64)
-    for cnt in counts:
-        dfs[live] += cnt
-    idf = idf_weights(dfs, n_images, stop)
-    t_gen = time.perf_counter() - t0
+    timings: dict = {}
+    with timed(timings, "df"):
+        # per-block document counts first (idf needs the whole collection's df), postings later,
+        # one block at a time, so memory holds one block of raw postings plus the index
+        starts = list(range(0, n_images, BLOCK))
+        counts = [rng.binomial(min(BLOCK, n_images - lo), p[live]) for lo in starts]
+        dfs = np.zeros(vocab, np.int64)
+        for cnt in counts:
+            dfs[live] += cnt
+        idf = idf_weights(dfs, n_images, stop)
+    t_gen = timings["df"]["seconds"]
 
     def blocks():
         for lo, cnt in zip(starts, counts, strict=True):
@@ -58,20 +59,22 @@ def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: in
             tf = np.minimum(1 + rng.poisson(np.repeat(lam[live], cnt)), 255).astype(np.uint8)
             yield w, loc, tf
 
-    t0 = time.perf_counter()
-    ivf = InvertedFile(vocab, "sqrt").fit_blocks(blocks(), np.arange(n_images, dtype=np.int64), idf)
-    t_build = time.perf_counter() - t0
+    with timed(timings, "generate_and_build"):
+        ivf = InvertedFile(vocab, "sqrt").fit_blocks(blocks(), np.arange(n_images, dtype=np.int64), idf)
+    t_build = timings["generate_and_build"]["seconds"]
     cdf = np.cumsum(q)
     lat, touched = [], []
-    for _ in range(queries):
-        words = np.minimum(np.searchsorted(cdf, rng.random(per_image)), vocab - 1)
-        w, tf = bag_of_words(words)
-        t1 = time.perf_counter()
-        qw, qv = ivf.weights(w, tf)
-        ivf.search(qw, qv, k=100)
-        lat.append(time.perf_counter() - t1)
-        touched.append(int(sum(int((off[qw.astype(np.int64) + 1] - off[qw.astype(np.int64)]).sum())
-                               for off in ivf.offsets_)))
+    # per-query latencies inside one timed loop: its load averages are theirs
+    with timed(timings, "queries"):
+        for _ in range(queries):
+            words = np.minimum(np.searchsorted(cdf, rng.random(per_image)), vocab - 1)
+            w, tf = bag_of_words(words)
+            t1 = time.perf_counter()
+            qw, qv = ivf.weights(w, tf)
+            ivf.search(qw, qv, k=100)
+            lat.append(time.perf_counter() - t1)
+            touched.append(int(sum(int((off[qw.astype(np.int64) + 1] - off[qw.astype(np.int64)]).sum())
+                                   for off in ivf.offsets_)))
     n_post = int(sum(len(x) for x in ivf.local_))
     return {"images": n_images, "vocab": vocab, "words_per_image": per_image, "zipf": zipf,
             "stop_words": int(stop.sum()), "postings": n_post,
@@ -81,7 +84,7 @@ def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: in
             "query_ms_median": round(1000 * float(np.median(lat)), 1),
             "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 1),
             "postings_touched_median": int(np.median(touched)),
-            "peak_rss_gb": round(peak_rss_mb() / 1024, 2)}
+            "peak_rss_gb": round(peak_rss_mb() / 1024, 2), "timings": timings}
 
 
 def main() -> None:

@@ -42,6 +42,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH, DATA, bench_db, index_rows  # noqa: E402
+from bench.measure import timed  # noqa: E402
 from bench.retrieval_real import fill_images  # noqa: E402
 
 TUNE62 = ("sceaux_castle", "fountain-P11", "Herz-Jesus-P8", "sacre_coeur", "object_kermit", "object_ET_doll")
@@ -123,15 +124,20 @@ def placemine_rankings(db: str, cfg) -> tuple[dict[int, list[int]], dict]:
         ids = [int(i) for i in retr.ivf.image_ids_]
         retr.prefetch(ids)
         lat, rankings = [], {}
-        for i in ids:
-            kp, words = retr._get([i])[i]
-            t0 = time.perf_counter()
-            hits = retr.query(kp, words, k=TOP, exclude_image_id=i)
-            lat.append(time.perf_counter() - t0)
-            rankings[i] = [h.image_id for h in hits]
+        timing: dict = {}
+        # per-query latencies inside one timed loop: its load averages are theirs
+        with timed(timing, "queries"):
+            for i in ids:
+                kp, words = retr._get([i])[i]
+                t0 = time.perf_counter()
+                hits = retr.query(kp, words, k=TOP, exclude_image_id=i)
+                lat.append(time.perf_counter() - t0)
+                rankings[i] = [h.image_id for h in hits]
     finally:
         store.close()
-    return rankings, {"query_ms_median": round(1000 * float(np.median(lat)), 1)}
+    return rankings, {"query_ms_median": round(1000 * float(np.median(lat)), 1),
+                      "queries_loadavg_start": timing["queries"]["loadavg_start"],
+                      "queries_loadavg_end": timing["queries"]["loadavg_end"]}
 
 
 def anchor_rankings(db: str, words: int, iterations: int, rounds: int, threads: int) -> tuple[dict, dict]:
@@ -176,10 +182,12 @@ def main() -> None:
     vs = variants()
     names = args.variants or list(vs)
     for s in args.sets:
-        t0 = time.perf_counter()
-        db, labels = prepare(s, args.workers)
-        out: dict = {"photos": len(labels), "prepare_seconds": round(time.perf_counter() - t0, 1),
-                     "tuning": s != "validation"}
+        prep: dict = {}
+        with timed(prep, "prepare"):
+            db, labels = prepare(s, args.workers)
+        out: dict = {"photos": len(labels), "prepare_seconds": round(prep["prepare"]["seconds"], 1),
+                     "prepare_loadavg_start": prep["prepare"]["loadavg_start"],
+                     "prepare_loadavg_end": prep["prepare"]["loadavg_end"], "tuning": s != "validation"}
         for n in names:
             rk, info = placemine_rankings(db, vs[n])
             out[f"placemine_{n}"] = {**top_map(sorted(labels), labels, rk), **info}

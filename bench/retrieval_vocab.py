@@ -41,7 +41,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
-from bench.measure import cached, run_finished, run_started  # noqa: E402
+from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images  # noqa: E402
 from index.bow import run_bow  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -88,12 +88,16 @@ def ensure_features(db: Path) -> None:
 
 def build(store: Store, cfg: VocabConfig) -> dict:
     load0 = os.getloadavg()[0]
-    t0, c0 = time.perf_counter(), time.process_time()
-    v = run_vocab(store, cfg, progress=False)
-    t_vocab, c_vocab = time.perf_counter() - t0, time.process_time() - c0
-    t0, c0 = time.perf_counter(), time.process_time()
-    b = run_bow(store, read_vocabulary(store))
-    t_bow, c_bow = time.perf_counter() - t0, time.process_time() - c0
+    timings: dict = {}
+    with timed(timings, "vocab"):
+        c0 = time.process_time()
+        v = run_vocab(store, cfg, progress=False)
+        c_vocab = time.process_time() - c0
+    with timed(timings, "bow_index"):
+        c0 = time.process_time()
+        b = run_bow(store, read_vocabulary(store))
+        c_bow = time.process_time() - c0
+    t_vocab, t_bow = timings["vocab"]["seconds"], timings["bow_index"]["seconds"]
     row = {"config": repr(cfg), "n_words": v["n_words"], "n_train": v["n_train"], "method": v["method"],
            "index_kind": v["index_kind"],
            "vocab_seconds": round(t_vocab, 1), "vocab_sample_seconds": v["sample_seconds"],
@@ -104,7 +108,8 @@ def build(store: Store, cfg: VocabConfig) -> dict:
            "vocab_plus_index_seconds": round(t_vocab + t_bow, 1),
            "vocab_cpu_seconds": round(c_vocab, 1), "bow_index_cpu_seconds": round(c_bow, 1),
            "vocab_plus_index_cpu_seconds": round(c_vocab + c_bow, 1),
-           "load_average_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+           "load_average_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)],
+           "timings": timings}
     return row
 
 
@@ -112,17 +117,21 @@ def reassign(store: Store, index_kind: str) -> dict:
     """The stored vocabulary's centroids with another assignment index, and the index rebuilt."""
     old = read_vocabulary(store)
     load0 = os.getloadavg()[0]
-    t0, c0 = time.perf_counter(), time.process_time()
-    v = Vocabulary.from_centroids(old.centroids_, index_kind=index_kind, n_iter=old.n_iter, seed=old.seed)
-    v.n_train_, v.inertia_ = old.n_train_, old.inertia_
-    save_vocabulary(store, v)
-    b = run_bow(store, read_vocabulary(store))
-    t_bow, c_bow = time.perf_counter() - t0, time.process_time() - c0
+    timings: dict = {}
+    with timed(timings, "bow_index"):
+        c0 = time.process_time()
+        v = Vocabulary.from_centroids(old.centroids_, index_kind=index_kind, n_iter=old.n_iter, seed=old.seed)
+        v.n_train_, v.inertia_ = old.n_train_, old.inertia_
+        save_vocabulary(store, v)
+        b = run_bow(store, read_vocabulary(store))
+        c_bow = time.process_time() - c0
+    t_bow = timings["bow_index"]["seconds"]
     return {"config": f"previous centroids, index_kind={index_kind!r}", "index_kind": index_kind,
             "bow_index_seconds": round(t_bow, 1), "bow_index_cpu_seconds": round(c_bow, 1),
             "bow_split_seconds": {k: b[k] for k in ("read_seconds", "assign_seconds", "write_seconds",
                                                     "idf_seconds")},
-            "load_average_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+            "load_average_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)],
+            "timings": timings}
 
 
 def main() -> None:

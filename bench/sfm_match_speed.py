@@ -39,6 +39,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.measure import timed  # noqa: E402
+
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 PHOTOS = [
@@ -213,9 +215,10 @@ def main() -> None:
     load = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="sfm-match-speed-") as tmp:
         db = Path(args.db) if args.db else Path(tmp) / "pm.duckdb"
-        t = time.perf_counter()
-        feats, specs, id_of = _features(db)
-        extract_s = time.perf_counter() - t
+        timings: dict = {}
+        with timed(timings, "extract"):
+            feats, specs, id_of = _features(db)
+        extract_s = timings["extract"]["seconds"]
     pairs = sorted((min(p), max(p)) for p in ((id_of[PHOTOS[int(i)]], id_of[PHOTOS[int(j)]])
                                              for i, j in (tok.split("-") for tok in PAIRS.split())))
     n_feat = np.array([len(feats[i][1]) for i in {i for p in pairs for i in p}])
@@ -224,7 +227,9 @@ def main() -> None:
     reps, outs = {}, {}
     for name, cfg, old in (("old", MatchConfig(), True), ("exact", MatchConfig(nn="exact"), False),
                            ("ivf", MatchConfig(), False)):
-        reps[name], outs[name] = _run(name, pairs, feats, specs, cfg, old)
+        with timed(timings, name):
+            reps[name], outs[name] = _run(name, pairs, feats, specs, cfg, old)
+        reps[name].update({k: timings[name][k] for k in ("loadavg_start", "loadavg_end")})
     ref = outs["exact"]  # the exact mutual ratio-test matches (ratio on b's side, as the new code)
     for name in ("old", "exact", "ivf"):
         o = outs[name]
@@ -250,7 +255,7 @@ def main() -> None:
     rep = {"pairs": len(pairs), "photos": len(n_feat), "features_per_photo_mean": round(float(n_feat.mean()), 1),
            "load_avg_1min_at_start": round(load[0], 2), "load_avg_1min_at_end": round(os.getloadavg()[0], 2),
            "measure": "CPU seconds (time.process_time) in one process, one thread",
-           "matchers": reps, "ratios": ratios}
+           "matchers": reps, "ratios": ratios, "timings": timings}
     print(json.dumps(rep, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(rep, indent=1) + "\n")

@@ -23,12 +23,13 @@ import os
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.measure import timed  # noqa: E402
 
 
 def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
@@ -65,24 +66,25 @@ def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
                       "candidate_pairs) WHERE list_contains(?::BIGINT[], r)", [keep])
         s.con.execute("DELETE FROM candidate_pairs c WHERE NOT EXISTS (SELECT 1 FROM keep k "
                       "WHERE k.image_id_a = c.image_id_a AND k.image_id_b = c.image_id_b)")
-        t0 = time.perf_counter()
-        mc = run_match(s, MatchConfig(), workers=workers, progress=False)
-        t_match = time.perf_counter() - t0
-    t_pair = t_match / max(1, mc["pairs"])
+        timings: dict = {}
+        with timed(timings, "match_sample"):
+            mc = run_match(s, MatchConfig(), workers=workers, progress=False)
+    t_pair = timings["match_sample"]["seconds"] / max(1, mc["pairs"])
     with Store(db) as s:
-        t0 = time.perf_counter()
-        vc = run_vocab(s, VocabConfig(), progress=False)
-        t1 = time.perf_counter()
-        rc = run_retrieve(s, RetrieveConfig(), progress=False)
-        t2 = time.perf_counter()
+        with timed(timings, "vocab"):
+            vc = run_vocab(s, VocabConfig(), progress=False)
+        with timed(timings, "retrieve"):
+            rc = run_retrieve(s, RetrieveConfig(), progress=False)
         p_r = s.count("candidate_pairs")
-    saved = (p_e - p_r) * t_pair - (t2 - t0)
+    t_vocab, t_retrieve = timings["vocab"]["seconds"], timings["retrieve"]["seconds"]
+    saved = (p_e - p_r) * t_pair - (t_vocab + t_retrieve)
     return {"photos": n_img, "pairs_exhaustive": p_e, "pairs_retrieval": p_r,
-            "pairs_pruned": p_e - p_r, "vocab_s": round(t1 - t0, 2), "retrieve_s": round(t2 - t1, 2),
+            "pairs_pruned": p_e - p_r, "vocab_s": round(t_vocab, 2), "retrieve_s": round(t_retrieve, 2),
             "n_words": vc["n_words"], "match_sample_pairs": mc["pairs"],
             "match_s_per_pair": round(t_pair, 4), "matching_saved_s": round((p_e - p_r) * t_pair, 1),
             "net_saved_s": round(saved, 1), "retrieval_pays": bool(saved > 0),
-            "retrieve_counts": {k: rc[k] for k in ("pairs", "pairs_per_image") if k in rc}}
+            "retrieve_counts": {k: rc[k] for k in ("pairs", "pairs_per_image") if k in rc},
+            "timings": timings}
 
 
 def main() -> None:

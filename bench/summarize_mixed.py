@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import shutil
 import sys
 import tempfile
@@ -26,7 +25,7 @@ from pathlib import Path
 
 # ../shared/data beside the checkout (a worktree under /work/wt/NAME has it two levels up)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import run_finished, run_started  # noqa: E402
+from measure import run_finished, run_started, timed  # noqa: E402
 
 DATA = next((p / "shared" / "data" for p in Path(__file__).resolve().parents[1:4]
              if (p / "shared" / "data" / "INDEX.csv").is_file()), Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -70,15 +69,16 @@ def main() -> None:
         if Path(str(src) + ".wal").exists():
             shutil.copy(str(src) + ".wal", str(db) + ".wal")
         with Store(db) as store:
-            load0 = os.getloadavg()
             started = time.strftime("%Y-%m-%d %H:%M:%S")
-            t, c = time.perf_counter(), time.process_time()
-            s = run_summarize(store)
-            wall, cpu = time.perf_counter() - t, time.process_time() - c
-            load1 = os.getloadavg()
-            t = time.perf_counter()
-            again = run_summarize(store)
-            rerun = time.perf_counter() - t
+            timings: dict = {}
+            with timed(timings, "summarize"):
+                c = time.process_time()
+                s = run_summarize(store)
+                cpu = time.process_time() - c
+            with timed(timings, "rerun"):
+                again = run_summarize(store)
+            wall, rerun = timings["summarize"]["seconds"], timings["rerun"]["seconds"]
+            load0, load1 = timings["summarize"]["loadavg_start"], timings["summarize"]["loadavg_end"]
             places = read_place_summaries(store)
             geo = read_geo_clusters(store)
             members = {}
@@ -93,7 +93,8 @@ def main() -> None:
     entries = {lab: [] for lab in big}
     mixing = []
     print(f"{len(places)} place summaries of {n_photos} photos; summarize {wall:.2f} s wall, {cpu:.2f} s CPU "
-          f"(load {load0[0]:.1f} -> {load1[0]:.1f}); rerun {rerun:.2f} s ({again['places_done']} places redone)")
+          f"(load {load0[0]:.1f} -> {load1[0]:.1f}); rerun {rerun:.2f} s ({again['places_done']} places redone, load "
+          f"{timings['rerun']['loadavg_start'][0]:.1f} -> {timings['rerun']['loadavg_end'][0]:.1f})")
     for p in places:
         labs = Counter(label_of.get(x, "?") for x in members.get(p["component_id"], []))
         real = {k: v for k, v in labs.items() if k not in NOT_PLACES}
@@ -127,7 +128,7 @@ def main() -> None:
             "index_share": (wall / idx) if idx else None, "entries_per_place": one_each, "mixing": mixing,
             "places": [{k: v for k, v in p.items() if k != "canonical_views"} |
                        {"views": [v["cluster_size"] for v in p["canonical_views"]]} for p in places],
-            "run": s}, indent=1, default=str))
+            "run": s, "timings": timings}, indent=1, default=str))
 
 
 if __name__ == "__main__":

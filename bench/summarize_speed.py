@@ -25,7 +25,7 @@ import numpy as np
 import pyarrow as pa
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import run_finished, run_started  # noqa: E402
+from measure import run_finished, run_started, timed  # noqa: E402
 
 
 def build(path: Path, n: int, n_vp: int, obs: int, track_len: float, seed: int = 0):
@@ -115,17 +115,19 @@ def main() -> None:
     rep = run_started()
     load0 = os.getloadavg()
     times, cpu, rerun = [], [], []
+    timings: dict = {}  # every run with its load average at the start and the end
     with tempfile.TemporaryDirectory(prefix="summ-speed-") as tmp:
         for r in range(args.repeat):
             store, vp, n_obs, n_pts = build(Path(tmp) / f"s{r}.duckdb", args.photos, args.viewpoints,
                                             args.obs, args.track_length, seed=r)
-            t, c = time.perf_counter(), time.process_time()
-            s = run_summarize(store)
-            times.append(time.perf_counter() - t)
-            cpu.append(time.process_time() - c)
-            t = time.perf_counter()
-            again = run_summarize(store)
-            rerun.append(time.perf_counter() - t)
+            with timed(timings, f"summarize {r}"):
+                c = time.process_time()
+                s = run_summarize(store)
+                cpu.append(time.process_time() - c)
+            times.append(timings[f"summarize {r}"]["seconds"])
+            with timed(timings, f"rerun {r}"):
+                again = run_summarize(store)
+            rerun.append(timings[f"rerun {r}"]["seconds"])
             store.close()
             assert again["places_done"] == 0
     load1 = os.getloadavg()
@@ -138,7 +140,8 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps(run_finished(rep) | {"config": vars(args), "seconds": times, "rerun_seconds": rerun,
                                                "cpu_seconds": cpu, "observations": n_obs, "points": n_pts,
-                                               "load_start": load0, "load_end": load1}, indent=1))
+                                               "load_start": load0, "load_end": load1, "timings": timings},
+                                              indent=1))
 
 
 if __name__ == "__main__":

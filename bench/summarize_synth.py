@@ -22,11 +22,10 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import run_finished, run_started  # noqa: E402
+from measure import run_finished, run_started, timed  # noqa: E402
 from summarize_common import evaluate  # noqa: E402
 
 
@@ -61,11 +60,11 @@ def main() -> None:
             generate(out, cfg, workers=args.workers)
         gt = json.loads((out / "ground_truth.json").read_text())
         db = base / "pm.duckdb"
-        t = time.perf_counter()
-        with Store(db) as store:
+        timings: dict = {}
+        with timed(timings, "index"), Store(db) as store:
             report = run_pipeline(store, str(out), tags_csv=str(out / TAGS_CSV), skip={"describe"},
                                   workers=args.workers)
-        wall = time.perf_counter() - t
+        wall = timings["index"]["seconds"]
         with Store(db, read_only=True) as store:
             ev = evaluate(store, gt["photos"])
     load1 = os.getloadavg()
@@ -87,13 +86,14 @@ def main() -> None:
     print(f"place summaries {ev['summaries']}, components mixing places {ev['mixing_components']}, "
           f"named by their top tag {ev['named_by_top_tag']}/{ev['summaries']}")
     summ_s = stage_s.get("summarize") or 0.0
-    print(f"placemine index {index_s:.1f} s (wall {wall:.1f} s), summarize {summ_s:.2f} s = "
+    print(f"placemine index {index_s:.1f} s (wall {wall:.1f} s, load {timings['index']['loadavg_start'][0]:.1f} -> "
+          f"{timings['index']['loadavg_end'][0]:.1f}), summarize {summ_s:.2f} s = "
           f"{summ_s / index_s:.2%} of it; per stage {stage_s}")
     print(f"load average at start {load0[0]:.1f}, at end {load1[0]:.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(run_finished(rep) | {"config": vars(args), "eval": ev, "stage_seconds": stage_s,
                                                "index_seconds": index_s, "load_start": load0,
-                                               "load_end": load1}, indent=1, default=str))
+                                               "load_end": load1, "timings": timings}, indent=1, default=str))
 
 
 if __name__ == "__main__":
