@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import sys
 import tempfile
@@ -22,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH, bench_db, index_rows  # noqa: E402
-from bench.measure import timed  # noqa: E402
+from bench.measure import run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_colmap_anchor import pycolmap_rankings  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 
@@ -51,7 +50,7 @@ def main() -> None:
     store = Store(bench_db("anchor62"))
     labels = fill_images(store, rows)
     run_extract(store, ExtractConfig(), workers=2, progress=False)
-    res: dict = {"photos": len(rows), "places": list(PLACES), "load_avg_start": os.getloadavg()}
+    res: dict = {**run_started(), "photos": len(rows), "places": list(PLACES)}
     # placemine: vocabulary + inverted file, default settings at the anchor's word count
     timings: dict = {}
     with timed(timings, "placemine_build") as tb:
@@ -75,7 +74,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         rankings, info = pycolmap_rankings(feats, sizes, Path(tmp), args.words, 100, 3, 2)
     res["pycolmap_default"] = {**info, **ranking_metrics(sorted(feats), labels, rankings)}
-    res["load_avg_end"] = os.getloadavg()
+    run_finished(res)
     a, b = res["placemine_build"], res["pycolmap_default"]
     res["ratios"] = {"build placemine/pycolmap": round(a["vocab_plus_index_seconds"] / b["build_seconds"], 4),
                      "mAP placemine/pycolmap": round(res["placemine_spatial"]["mAP"] / b["mAP"], 4)}

@@ -31,7 +31,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import os
 import sys
 import tempfile
 import time
@@ -42,7 +41,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH, DATA, bench_db, index_rows  # noqa: E402
-from bench.measure import timed  # noqa: E402
+from bench.measure import run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_real import fill_images  # noqa: E402
 
 TUNE62 = ("sceaux_castle", "fountain-P11", "Herz-Jesus-P8", "sacre_coeur", "object_kermit", "object_ET_doll")
@@ -178,7 +177,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    res: dict = {"load_avg_start": os.getloadavg(), "metric": f"mAP of the top-{TOP} list", "sets": {}}
+    res: dict = {**run_started(), "metric": f"mAP of the top-{TOP} list", "sets": {}}
     vs = variants()
     names = args.variants or list(vs)
     for s in args.sets:
@@ -199,7 +198,7 @@ def main() -> None:
             pc = out["pycolmap_vocab_tree"][f"mAP@{TOP}"]
             out["ratio_default_over_pycolmap"] = round(out.get("placemine_default", {}).get(f"mAP@{TOP}", 0) / pc, 3)
         res["sets"][s] = out
-    res["load_avg_end"] = os.getloadavg()
+    run_finished(res)
     text = json.dumps(res, indent=2, default=str)
     print(text)
     if args.out:

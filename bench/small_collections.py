@@ -35,8 +35,7 @@ from bench.measure import timed  # noqa: E402
 def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
     from index.features import ExtractConfig, run_extract
     from index.ingest import run_ingest
-    from index.pairs import run_retrieve
-    from index.retrieval import RetrieveConfig
+    from index.pairs import PairsConfig, run_retrieve
     from index.store import Store
     from index.vocab import VocabConfig, run_vocab
     from placemine.synth import SynthConfig, generate
@@ -57,7 +56,7 @@ def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
     ex_db = work / f"n{n}_ex.duckdb"
     shutil.copy(db, ex_db)
     with Store(ex_db) as s:
-        run_retrieve(s, RetrieveConfig(mode="exhaustive"), progress=False)
+        run_retrieve(s, PairsConfig(mode="exhaustive"), progress=False)
         p_e = s.count("candidate_pairs")
         rng = np.random.default_rng(seed)
         keep = sorted(rng.choice(p_e, size=min(sample, p_e), replace=False).tolist())
@@ -74,7 +73,7 @@ def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
         with timed(timings, "vocab"):
             vc = run_vocab(s, VocabConfig(), progress=False)
         with timed(timings, "retrieve"):
-            rc = run_retrieve(s, RetrieveConfig(), progress=False)
+            rc = run_retrieve(s, PairsConfig(), progress=False)
         p_r = s.count("candidate_pairs")
     t_vocab, t_retrieve = timings["vocab"]["seconds"], timings["retrieve"]["seconds"]
     saved = (p_e - p_r) * t_pair - (t_vocab + t_retrieve)

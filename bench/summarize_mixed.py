@@ -2,8 +2,9 @@
 
 Works on a copy of the database ``bench/sfm_mixed.py --keep`` built (default
 ``/work/cache/mixed/pm.duckdb``, never written), runs ``placemine summarize`` on it and prints:
-summarize's time (wall and CPU, load averages) and its share of that build's ``placemine index``
-time (from its ``report.json``, the same photos); for every place label of >= 5 photos how many
+summarize's time (wall and CPU, load averages) beside that build's ``placemine index`` time
+(from its ``report.json``: another run, so labelled "cached, other run" and never divided into;
+summarize's share of the index time in one run is ``summarize_synth.py``'s); for every place label of >= 5 photos how many
 summary entries hold it (the goal: exactly one each) and whether any entry mixes labels; each
 entry's photos, canonical views with their cluster sizes, days, cameras and location; and
 writes the HTML page (``--html``) to look at.
@@ -25,7 +26,7 @@ from pathlib import Path
 
 # ../shared/data beside the checkout (a worktree under /work/wt/NAME has it two levels up)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import run_finished, run_started, timed  # noqa: E402
+from measure import CACHED_LABEL, run_finished, run_started, timed  # noqa: E402
 
 DATA = next((p / "shared" / "data" for p in Path(__file__).resolve().parents[1:4]
              if (p / "shared" / "data" / "INDEX.csv").is_file()), Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -112,8 +113,10 @@ def main() -> None:
           f"entries mixing places: {len(mixing)} {mixing}")
     idx = _index_seconds(report)
     if idx:
-        print(f"placemine index on these photos took {idx:.1f} s ({report_path}); summarize {wall:.2f} s = "
-              f"{wall / idx:.2%} of it (goal <= 2 %)")
+        # another run's time (the build of the kept database): shown, never divided into; the
+        # same-run share of summarize in placemine index is summarize_synth.py's
+        print(f"placemine index on these photos took {idx:.1f} s ({CACHED_LABEL}: {report_path}); "
+              f"summarize {wall:.2f} s in this run (no share: not the same run)")
     else:
         print(f"no index time found in {report_path}")
     gc = Counter(g["scale"] for g in geo)
@@ -125,7 +128,7 @@ def main() -> None:
         Path(args.json).write_text(json.dumps(run_finished(rep) | {
             "summarize_seconds": wall, "summarize_cpu_seconds": cpu, "load_start": load0, "load_end": load1,
             "rerun_seconds": rerun, "index_seconds": idx, "index_report": str(report_path),
-            "index_share": (wall / idx) if idx else None, "entries_per_place": one_each, "mixing": mixing,
+            "index_label": CACHED_LABEL, "entries_per_place": one_each, "mixing": mixing,
             "places": [{k: v for k, v in p.items() if k != "canonical_views"} |
                        {"views": [v["cluster_size"] for v in p["canonical_views"]]} for p in places],
             "run": s, "timings": timings}, indent=1, default=str))

@@ -129,12 +129,13 @@ def _summarize_synth(d: dict) -> list[dict]:
 
 def _summarize_mixed(d: dict) -> list[dict]:
     one = d["entries_per_place"]
+    # the index time of the summarized build is another run's: shown, never divided into
+    idx = (f"; placemine index of that build {d['index_seconds']} s ({CACHED_LABEL}: {d['index_report']}), "
+           "no share") if d.get("index_seconds") else ""
     return [_headline("mixed 226: places of >= 5 photos with exactly one summary entry", sum(v == 1 for v in
                       one.values()), None, None, "", f"of {len(one)}; {len(d['mixing'])} entries mixing places"),
             _headline("mixed 226: summarize seconds (wall)", d["summarize_seconds"], None, None, "s",
-                      f"{d['summarize_cpu_seconds']:.2f} s CPU; {d['index_share']:.2%} of placemine index "
-                      f"({d['index_seconds']} s, {CACHED_LABEL}: {d['index_report']})"
-                      if d.get("index_seconds") else "")]
+                      f"{d['summarize_cpu_seconds']:.2f} s CPU{idx}")]
 
 
 def _summarize_speed(d: dict) -> list[dict]:
@@ -143,6 +144,145 @@ def _summarize_speed(d: dict) -> list[dict]:
     return [_headline(f"summarize, one {d['config']['photos']}-photo place: CPU seconds (goal <= 2 s)",
                       statistics.median(d["cpu_seconds"]), None, None, "s",
                       f"wall {statistics.median(d['seconds']):.2f} s")]
+
+
+def _sfm_mixed_pycolmap(d: dict) -> list[dict]:
+    p = d["pycolmap"]
+    return [_headline(f"mixed {d.get('photos', '?')}: pycolmap exhaustive pipeline alone (the anchor sfm_mixed.json "
+                      "shows as cached; no ratio)", p["seconds"], None, None, "s",
+                      f"{p['registered']} photos registered in {p['models']} models; the run's load: its 'note'")]
+
+
+def _sfm_synth(d: dict) -> list[dict]:
+    return [_headline(f"synthetic {d['photos']} photos, {d['places']} places: place photos registered",
+                      d["registered_place_photos"], None, None, "",
+                      f"{d['models']} models, {d['models_mixing_places']} mixing places; median rotation error "
+                      f"{d['rot_err_deg']['median']:.3g} deg, position {d['pos_err_m']['median']:.3g} m"),
+            _headline("  pairs matched / all pairs (same run)", d["pairs_matched"], d["pairs_exhaustive"],
+                      ratio(d["pairs_matched"], d["pairs_exhaustive"], 4), "",
+                      f"{d['pairs_verified']} verified")]
+
+
+def _sfm_match_speed(d: dict) -> list[dict]:
+    m = d["matchers"]
+    return [_headline(f"{d['pairs']} real pairs: CPU seconds per pair, previous matcher / ivf (default)",
+                      m["old"]["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"],
+                      ratio(m["old"]["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"], 2), "s"),
+            _headline("  verified pairs, ivf / previous matcher", m["ivf"]["verified"], m["old"]["verified"],
+                      ratio(m["ivf"]["verified"], m["old"]["verified"]))]
+
+
+def _features_extractors(d: dict) -> list[dict]:
+    tot = d["total"]
+    ref = tot.get("pycolmap-sift")
+    out = []
+    for ex, t in tot.items():
+        if ex == "pycolmap-sift":
+            continue
+        if ref is None:
+            out.append(_headline(f"{ex}: CPU seconds per photo (pycolmap not run: no ratio)", t["sec_per_image"],
+                                 None, None, "s"))
+            continue
+        out.append(_headline(f"{ex} / pycolmap SIFT: CPU seconds per photo (one thread)", t["sec_per_image"],
+                             ref["sec_per_image"], ratio(t["sec_per_image"], ref["sec_per_image"]), "s"))
+        out.append(_headline(f"  {ex} / pycolmap SIFT: verified pairs", t["verified_pairs"], ref["verified_pairs"],
+                             ratio(t["verified_pairs"], ref["verified_pairs"]), "",
+                             f"of {t['pairs']} pairs of {t['images']} photos"))
+    return out
+
+
+def _retrieval_real(d: dict) -> list[dict]:
+    sp, b = d["spatial"], d["build_seconds"]
+    vi = d.get("visual_index_default")
+    note = (f"pycolmap VisualIndex {vi.get('build_seconds')} s on {vi.get('photos')} other photos "
+            f"({CACHED_LABEL}), no ratio" if vi else
+            "older layout: its ratios divide by an anchor of another run and are not shown" if d.get("ratios") else "")
+    return [_headline(f"mixed {d['images']}: mAP (spatial re-rank)", sp["mAP"], None, None, "", f"P@5 {sp['P@5']}"),
+            _headline(f"mixed {d['images']}: vocabulary + index seconds", b["vocab_plus_index"], None, None, "s",
+                      note),
+            _headline(f"mixed {d['images']}: candidate pairs / all pairs (same run)", d["candidate_pairs"],
+                      d["all_pairs"], ratio(d["candidate_pairs"], d["all_pairs"], 4), "",
+                      f"{d['pairs_per_image']} pairs / photo")]
+
+
+def _retrieval_vocab(d: dict) -> list[dict]:
+    runs = d["runs"]
+    out = []
+    for name, r in runs.items():
+        secs = r.get("vocab_plus_index_seconds")
+        if secs is None:
+            continue
+        mp = (r.get("spatial") or {}).get("mAP")
+        out.append(_headline(f"{d.get('descriptors', '?')} descriptors, {name}: vocabulary + index seconds", secs,
+                             None, None, "s", f"{r.get('n_words')} words, mAP {mp}"))
+    if runs.get("old_default", {}).get("vocab_plus_index_seconds") and runs.get("default", {}).get(
+            "vocab_plus_index_seconds"):
+        a, b = runs["old_default"]["vocab_plus_index_seconds"], runs["default"]["vocab_plus_index_seconds"]
+        out.append(_headline("  previous default / default: vocabulary + index seconds (same run)", a, b,
+                             ratio(a, b)))
+    if out and any("ratio_to_visualindex_build" in r for r in runs.values()):
+        out[0]["note"] += ("; older layout: its ratios to pycolmap divide by an anchor of another run and are "
+                           "not shown")
+    return out
+
+
+def _retrieval_scale(d: list) -> list[dict]:
+    out = []
+    for r in d:
+        goal = r.get("goal_query_ms")
+        out.append(_headline(f"simulated {r['images']:,} photos x {r['words_per_image']} words: query ms (median)"
+                             + (" / goal" if goal else ""), r["query_ms_median"], goal,
+                             ratio(r["query_ms_median"], goal) if goal else None, "ms",
+                             f"index {r['index_gb']} GB" + (f" (goal {r['goal_index_gb']} GB)"
+                                                            if r.get("goal_index_gb") else "")))
+    return out
+
+
+def _geoloc_real(d: dict) -> list[dict]:
+    out = []
+    for name, r in d["results"].items():
+        rows = r["rows"]
+        knn = rows["placemine kNN mean-shift (tuned)"]["within"]["750"]
+        base = rows["baseline tiny16+Lab 1-NN"]["within"]["750"]
+        chance = rows["chance"]["within"]["750"]
+        out.append(_headline(f"{name} ({r['n']} queries): % within 750 km, kNN (tuned) / tiny16+Lab 1-NN baseline",
+                             knn, base, ratio(knn, base), "%", f"chance {chance:.3g} % (kNN / chance "
+                             f"{ratio(knn, chance, 2)}x)"))
+    return out
+
+
+def _geoloc_synth(d: dict) -> list[dict]:
+    r = d["report"]
+    w = r["mean_within_km"]
+    knn, nn1, chance = w["knn"]["750"], w["1nn"]["750"], w["chance"]["750"]
+    world = (d.get("sweep") or {}).get("world") or {}
+    regions = f"{world['regions']} regions, " if world.get("regions") else ""
+    what = f"synthetic worlds ({regions}overlap {r['appearance_overlap']}, seeds {r['seeds']})"
+    return [_headline(f"{what}: % within 750 km, kNN / 1-NN", knn, nn1, ratio(knn, nn1), "%",
+                      f"chance {chance:.3g} % (kNN / chance {ratio(knn, chance, 2)}x); mean of the seeds")]
+
+
+def _explore_mixed(d: dict) -> list[dict]:
+    pages = d.get("page_load_seconds") or {}
+    return [_headline("mixed 226: placemine explore seconds (wall)", d["explore_seconds"], None, None, "s",
+                      f"{d.get('explore_cpu_seconds')} s CPU; {d.get('size_mb')} MB"),
+            _headline(f"  {len(pages)} pages offline in headless Chromium: browser CPU seconds per page (median)",
+                      d.get("page_load_cpu_median_seconds"), None, None, "s",
+                      f"wall median {d.get('page_load_median_seconds')} s; console errors "
+                      f"{len(d.get('console_errors') or {})}, network requests {len(d.get('network_requests') or {})}")]
+
+
+def _small_collections(d: dict) -> list[dict]:
+    return [_headline(f"{r['photos']} photos: seconds retrieval saves net (matching saved - vocab - retrieve)",
+                      r["net_saved_s"], None, None, "s",
+                      f"{r['pairs_retrieval']} of {r['pairs_exhaustive']} pairs kept") for r in d["rows"]]
+
+
+def _query_speed(d: dict) -> list[dict]:
+    per = d["batch_per_photo_s"][1:] or d["batch_per_photo_s"]
+    return [_headline(f"query, {d['collection_photos']}-photo collection: seconds per photo after the first "
+                      "(mean, one process)", sum(per) / len(per), None, None, "s",
+                      f"start-up + index load {d['batch_startup_s']:.2f} s")]
 
 
 # (JSON beside this file, the script that writes it, how to read its headlines)
@@ -158,7 +298,24 @@ SOURCES = [
     ("summarize_synth.json", "summarize_synth.py", _summarize_synth),
     ("summarize_mixed.json", "summarize_mixed.py", _summarize_mixed),
     ("summarize_speed.json", "summarize_speed.py", _summarize_speed),
+    ("sfm_mixed_pycolmap.json", "sfm_mixed.py --pycolmap-only", _sfm_mixed_pycolmap),
+    ("sfm_strecha_single.json", "sfm_strecha.py --camera-sharing single", _sfm_strecha),
+    ("sfm_sceaux.json", "sfm_strecha.py (sceaux_castle)", _sfm_strecha),
+    ("sfm_synth.json", "sfm_synth.py", _sfm_synth),
+    ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
+    ("features_extractors.json", "features_extractors.py", _features_extractors),
+    ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
+    ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
+    ("retrieval_vocab_two_level.json", "retrieval_vocab.py --configs two-level", _retrieval_vocab),
+    ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),
+    ("geoloc_real.json", "geoloc_real.py", _geoloc_real),
+    ("geoloc_synth.json", "geoloc_synth.py", _geoloc_synth),
+    ("explore_mixed.json", "explore_mixed.py", _explore_mixed),
+    ("small_collections.json", "small_collections.py", _small_collections),
+    ("query_speed.json", "query_speed.py", _query_speed),
 ]
+# The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
+NOT_RUNS = ("anchors.json", "anchors_sfm.json")
 
 
 def _fmt(v) -> str:
@@ -167,6 +324,23 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:,.4g}" if abs(v) < 1000 else f"{v:,.0f}"
     return f"{v:,}" if isinstance(v, int) else str(v)
+
+
+# the names earlier layouts gave the load averages at the start and the end of a run
+_LOAD_KEYS = (("loadavg_start", "loadavg_end"), ("load_avg_start", "load_avg_end"), ("load_start", "load_end"),
+              ("load_average_at_start", "load_average_at_end"), ("load_avg_1min_at_start", "load_avg_1min_at_end"))
+
+
+def _run_stamp(d) -> dict:
+    """``started`` and ``loadavg_start`` / ``loadavg_end`` of a report, whatever its layout."""
+    if not isinstance(d, dict):
+        return {}
+    out = {"started": d["started"]} if d.get("started") else {}
+    for a, b in _LOAD_KEYS:
+        if d.get(a) is not None:
+            out.update(loadavg_start=d[a], loadavg_end=d.get(b))
+            break
+    return out
 
 
 def collect(since: float | None = None, bench_dir: Path = BENCH) -> list[dict]:
@@ -191,13 +365,26 @@ def collect(since: float | None = None, bench_dir: Path = BENCH) -> list[dict]:
                                "file dated " + time.strftime("%Y-%m-%d %H:%M", time.localtime(when))
                                + " (the JSON records no start time)")
             item["this_run"] = None if since is None else when >= since
-            item["run"] = {k: d.get(k) for k in ("started", "loadavg_start", "loadavg_end", "load_avg_start",
-                                                 "load_avg_end") if d.get(k) is not None}
+            item["run"] = _run_stamp(d)
             item["headlines"] = read(d)
         except (KeyError, TypeError, ValueError) as e:  # an older JSON layout
             item["error"] = f"cannot read its headlines ({type(e).__name__}: {e})"
         out.append(item)
     return out
+
+
+def _fmt_load(v) -> str:
+    if v is None:
+        return "? (not recorded)"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(f"{x:.2f}" for x in v) + "]"
+    return f"{v:.2f}"
+
+
+def unlisted(bench_dir: Path = BENCH) -> list[str]:
+    """Benchmark JSONs beside this file that no source reads (a new benchmark without headlines)."""
+    known = {f for f, _, _ in SOURCES} | set(NOT_RUNS)
+    return sorted(p.name for p in bench_dir.glob("*.json") if p.name not in known)
 
 
 def render(items: list[dict]) -> str:
@@ -211,9 +398,8 @@ def render(items: list[dict]) -> str:
             lines.append("  not written: run the script")
             continue
         run = it.get("run", {})
-        lines.append(f"  {it['written']}; load average "
-                     f"{run.get('loadavg_start', run.get('load_avg_start', '?'))} -> "
-                     f"{run.get('loadavg_end', run.get('load_avg_end', '?'))}")
+        lines.append(f"  {it['written']}; load average {_fmt_load(run.get('loadavg_start'))} -> "
+                     f"{_fmt_load(run.get('loadavg_end'))}")
         if "error" in it:
             lines.append("  " + it["error"])
             continue
@@ -236,6 +422,9 @@ def main() -> None:
     args = ap.parse_args()
     items = collect(args.since)
     print(render(items))
+    extra = unlisted()
+    if extra:
+        print(f"\nJSONs no headline reads (add them to SOURCES): {', '.join(extra)}")
     if args.json:
         Path(args.json).write_text(json.dumps(items, indent=1, default=str) + "\n")
 

@@ -57,3 +57,49 @@ def test_summary_divides_only_figures_of_one_run(tmp_path):
     assert "800 s vs 1,600 s = 0.5x" in text and "[this make bench]" in text
     # a JSON of a run before this make bench is flagged as such
     assert "[EARLIER RUN" in summary.render(summary.collect(time.time() + 60, tmp_path))
+
+
+def test_every_benchmark_json_has_headlines_and_no_share_of_a_cached_figure():
+    """Each JSON in bench/ is read by a source of summary.py (anchor files aside) without error,
+    and a figure of another run is never divided into (summarize_mixed's index time)."""
+    assert summary.unlisted() == []
+    items = summary.collect()
+    for it in items:
+        assert "error" not in it, (it["file"], it.get("error"))
+    by = {i["file"]: i for i in items}
+    for it in items:
+        for h in it.get("headlines", []):
+            if h["ratio"] is not None:
+                assert h["anchor"] is not None and "cached" not in str(h["anchor"]), (it["file"], h)
+    summ = by["bench/summarize_mixed.json"]
+    if not summ.get("missing"):
+        note = summ["headlines"][1]["note"]
+        assert "no share" in note and "%" not in note
+
+
+def test_summarize_mixed_shows_the_cached_index_time_without_a_share(tmp_path):
+    d = {**measure.run_started(), "entries_per_place": {"a": 1, "b": 2}, "mixing": [], "summarize_seconds": 4.0,
+         "summarize_cpu_seconds": 0.5, "index_seconds": 4000.0, "index_report": "report.json",
+         "index_share": 0.001}
+    (tmp_path / "summarize_mixed.json").write_text(json.dumps(measure.run_finished(d)))
+    it = {i["file"]: i for i in summary.collect(None, tmp_path)}["bench/summarize_mixed.json"]
+    one, secs = it["headlines"]
+    assert one["placemine"] == 1 and secs["placemine"] == 4.0 and secs["ratio"] is None
+    assert "4000.0 s (cached, other run" in secs["note"] and "0.10%" not in secs["note"]
+    text = summary.render([it])
+    assert "load average [" in text
+
+
+def test_older_load_average_keys_are_shown(tmp_path):
+    rows = [{"images": 1000, "words_per_image": 10, "query_ms_median": 5.0, "index_gb": 0.1,
+             "goal_query_ms": 50}]
+    (tmp_path / "retrieval_scale.json").write_text(json.dumps(rows))
+    (tmp_path / "sfm_match_speed.json").write_text(json.dumps({
+        "pairs": 2, "load_avg_1min_at_start": 1.5, "load_avg_1min_at_end": 2.5,
+        "matchers": {"old": {"cpu_s_per_pair": 0.2, "verified": 4}, "ivf": {"cpu_s_per_pair": 0.1, "verified": 5}}}))
+    items = {i["file"]: i for i in summary.collect(None, tmp_path)}
+    assert items["bench/retrieval_scale.json"]["headlines"][0]["ratio"] == 0.1
+    ms = items["bench/sfm_match_speed.json"]
+    assert ms["run"] == {"loadavg_start": 1.5, "loadavg_end": 2.5}
+    assert [h["ratio"] for h in ms["headlines"]] == [2.0, 1.25]
+    assert "load average 1.50 -> 2.50" in summary.render([ms])
