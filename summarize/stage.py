@@ -5,8 +5,9 @@ of the place's models, tracks of verified matches for photos outside a model), t
 EXIF time, camera, GPS and tags, and writes ``view_clusters``, ``canonical_views``,
 ``place_summaries``, ``geo_clusters`` and ``image_geo_clusters``.
 
-Work is chunked by places and each chunk commits in one transaction with the state it was
-computed from (``place_summaries.state_hash``: settings, the photos of the place and their
+Places go through the one stage runner (:func:`index.stage.run_chunked`): a place's inputs
+are read a chunk of places at a time, the pure :func:`summarize_place_work` summarizes it, and
+every chunk of places commits in one transaction with the state it was computed from (``place_summaries.state_hash``: settings, the photos of the place and their
 poses), so an interrupted run resumes with the places not done,
 a rerun on unchanged inputs writes nothing, and a place whose inputs changed is redone. The
 collection-wide parts (tag frequencies, ranks, links to geo clusters) are recomputed in a last
