@@ -157,18 +157,17 @@ def evaluation_report(errors_km: dict[str, np.ndarray], chance: tuple[dict, floa
 
     Parameters
     ----------
-    errors_km : {'knn': (Q,), '1nn': (Q,)} float, per-query great-circle errors
+    errors_km : {'knn': (Q,), '1nn': (Q,)[, 'auto': (Q,)]} float, per-query great-circle errors
     chance : output of :func:`chance_errors_within`
 
     Returns
     -------
-    dict ``{"n", "median_km": {"knn", "1nn", "chance"}, "within_km": {"knn": {...}, "1nn": {...},
-    "chance": {...}}}``
+    dict ``{"n", "median_km": {method: km, "chance": km}, "within_km": {method: {...},
+    "chance": {...}}}`` for every method given (``auto`` first when present)
     """
     n = len(errors_km["knn"])
+    methods = [m for m in ("auto", "knn", "1nn") if m in errors_km]
     return {"n": int(n),
-            "median_km": {"knn": float(np.median(errors_km["knn"])) if n else None,
-                          "1nn": float(np.median(errors_km["1nn"])) if n else None,
+            "median_km": {**{m: float(np.median(errors_km[m])) if n else None for m in methods},
                           "chance": chance[1]},
-            "within_km": {"knn": within_percent(errors_km["knn"]), "1nn": within_percent(errors_km["1nn"]),
-                          "chance": chance[0]}}
+            "within_km": {**{m: within_percent(errors_km[m]) for m in methods}, "chance": chance[0]}}

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geoloc.calibrate import AutoConfig, UncertaintyModel, choose_scene, instance_estimate
 from geoloc.geo import haversine_km
 from geoloc.knn import DescriptorIndex, IndexConfig
 from geoloc.locate import (
@@ -29,13 +30,30 @@ from geoloc.locate import (
     neighbours_for,
 )
 
+GEOLOC_METHODS = ("auto", "knn", "1nn")
+
 
 @dataclass(frozen=True)
 class GeolocConfig:
-    """Search and estimation settings of ``placemine geolocate`` and ``geoloc-eval``."""
+    """Search and estimation settings of ``placemine geolocate`` and ``geoloc-eval``.
+
+    Attributes
+    ----------
+    index, locate : the scene-descriptor search and the kNN mean-shift
+    method : 'auto' (default): the hierarchical answer (verified instance, else 1-NN when it
+        stands out, else the kNN mode; :mod:`geoloc.calibrate`); 'knn' or '1nn': that scene
+        estimate alone
+    auto : the level choice and the uncertainty calibration
+    """
 
     index: IndexConfig = field(default_factory=IndexConfig)
     locate: LocateConfig = field(default_factory=LocateConfig)
+    method: str = "auto"
+    auto: AutoConfig = field(default_factory=AutoConfig)
+
+    def __post_init__(self):
+        if self.method not in GEOLOC_METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose one of {', '.join(GEOLOC_METHODS)}")
 
 
 @dataclass
@@ -195,8 +213,130 @@ def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.n
     return out
 
 
+# --- the hierarchical answer ------------------------------------------------------------------
+
+# Two photos at the same coordinates to 1e-5 degrees (~1 m) are one author's batch geotag (a
+# Flickr upload placed on the map at once): a calibration photo never learns from its batch.
+SAME_SPOT_DEG = 1e-5
+
+
+def _same_spot(lat_a, lon_a, lat_b, lon_b) -> np.ndarray:
+    return (np.abs(np.asarray(lat_a) - np.asarray(lat_b)) < SAME_SPOT_DEG) & (
+        np.abs(np.asarray(lon_a) - np.asarray(lon_b)) < SAME_SPOT_DEG)
+
+
+def instance_level(links_of, pos: dict[int, tuple], exclude_ids=(), spot=None) -> tuple | None:
+    """The instance level: (lat_deg, lon_deg, evidence) from verified neighbours with a
+    position, or None.
+
+    Parameters
+    ----------
+    links_of : (neighbour image_ids (m,) int64, inliers (m,) int64), or None
+    pos : dict image_id -> (lat_deg, lon_deg)
+    exclude_ids : image ids that may not answer (the photo itself)
+    spot : (lat_deg, lon_deg) whose batch (photos at those exact coordinates) may not answer
+    """
+    if links_of is None:
+        return None
+    nb, inl = links_of
+    sel = [j for j, i in enumerate(nb.tolist()) if i in pos and i not in exclude_ids]
+    if spot is not None:
+        sel = [j for j in sel if not _same_spot(pos[int(nb[j])][0], pos[int(nb[j])][1], *spot)]
+    if not sel:
+        return None
+    lat = np.array([pos[int(nb[j])][0] for j in sel])
+    lon = np.array([pos[int(nb[j])][1] for j in sel])
+    return instance_estimate(lat, lon, inl[sel].astype(np.float64))
+
+
+def scene_level(est: dict, cfg: GeolocConfig) -> tuple[str, float, float, float]:
+    """(method, evidence, lat_deg, lon_deg) of the scene level for one estimate."""
+    if cfg.method == "knn":
+        m = "knn"
+    elif cfg.method == "1nn":
+        m = "1nn"
+    else:
+        m, _ = choose_scene(est["dist"], cfg.auto)
+    if m == "1nn":
+        _, ratio = choose_scene(est["dist"], cfg.auto)
+        return "1nn", ratio, est["nn1_lat_deg"], est["nn1_lon_deg"]
+    return "knn", float(est["confidence"]), est["lat_deg"], est["lon_deg"]
+
+
+def answer(est: dict | None, inst: tuple | None, cfg: GeolocConfig, model: UncertaintyModel | None) -> dict:
+    """The location answer for one query: level, position, evidence, ``uncertainty_km``.
+
+    Parameters
+    ----------
+    est : scene estimate of :func:`locate_many` (None without scene descriptors)
+    inst : (lat_deg, lon_deg, inliers) of the instance level, or None
+    cfg : GeolocConfig (``method`` 'knn' / '1nn' ignore the instance level)
+    model : the calibration (None: ``uncertainty_km`` is None)
+    """
+    if inst is not None and cfg.method == "auto":
+        m, ev, lat, lon = "instance", inst[2], inst[0], inst[1]
+    elif est is not None:
+        m, ev, lat, lon = scene_level(est, cfg)
+    else:
+        raise ValueError("no evidence to locate the photo from")
+    unc = model.predict(m, ev) if model is not None else None
+    return {"lat_deg": float(lat), "lon_deg": float(lon), "method": m, "evidence": float(ev),
+            "uncertainty_km": None if unc is None else float(unc)}
+
+
+def calibrate_uncertainty(index: DescriptorIndex | None, db: GeoDatabase, cfg: GeolocConfig,
+                          links: dict | None = None, seed: int = 0) -> UncertaintyModel:
+    """Learn ``uncertainty_km`` from held-out database photos (see :mod:`geoloc.calibrate`).
+
+    Each calibration photo (a seeded sample of ``cfg.auto.calibration_photos``) is located
+    from the rest of ``db`` -- without itself and without photos at its exact coordinates
+    (its batch) -- by the level ``cfg`` would answer it with, and its error recorded.
+
+    Parameters
+    ----------
+    index : the scene index over ``db`` (None: instance level only)
+    db : GeoDatabase
+    links : dict image_id -> (neighbour ids, inliers), as
+        :func:`geoloc.stages.read_instance_links` reads them (None or empty: no instance level)
+    """
+    n = len(db)
+    rng = np.random.default_rng(seed)
+    rows = np.sort(rng.choice(n, size=min(n, cfg.auto.calibration_photos), replace=False)) if n else np.zeros(0, int)
+    pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
+    k = neighbours_for(cfg.locate, max(1, n - 1))
+    loc = dataclasses.replace(cfg.locate, k=k)
+    extra = 32
+    dist = idx = None
+    if index is not None and len(rows) and n > 1:
+        dist, idx = index.search({kk: v[rows] for kk, v in db.descriptors.items()}, k + extra)
+    meth, ev, err, clat, clon = [], [], [], [], []
+    for r, row in enumerate(rows.tolist()):
+        la, lo = db.lat_deg[row], db.lon_deg[row]
+        iid = int(db.image_ids[row])
+        inst = instance_level((links or {}).get(iid), pos, {iid}, (la, lo)) if cfg.method == "auto" else None
+        est = None
+        if dist is not None:
+            ok = (idx[r] >= 0) & (idx[r] != row)
+            ok &= ~_same_spot(db.lat_deg[np.maximum(idx[r], 0)], db.lon_deg[np.maximum(idx[r], 0)], la, lo)
+            sel = idx[r][ok][:k]
+            if len(sel):
+                est = estimate_location(db.lat_deg[sel], db.lon_deg[sel], dist[r][ok][:k], loc)
+                est["dist"] = dist[r][ok][:k]
+        if inst is None and est is None:
+            continue
+        a = answer(est, inst, cfg, None)
+        meth.append(a["method"])
+        ev.append(a["evidence"])
+        err.append(float(haversine_km(la, lo, a["lat_deg"], a["lon_deg"])))
+        clat.append(la)
+        clon.append(lo)
+    return UncertaintyModel(cfg.auto).fit(np.array(meth, object), np.array(ev), np.array(err),
+                                          np.array(clat), np.array(clon))
+
+
 def compose_answer(est: dict, db: GeoDatabase, nn1_path: str | None = None, database_size: int | None = None,
-                   excluded_self: bool = False) -> dict:
+                   excluded_self: bool = False, level: dict | None = None, inst: tuple | None = None,
+                   model: UncertaintyModel | None = None) -> dict:
     """The answer of ``placemine geolocate`` from one :func:`locate_many` estimate.
 
     Parameters
@@ -209,17 +349,32 @@ def compose_answer(est: dict, db: GeoDatabase, nn1_path: str | None = None, data
         Photos searched (default ``len(db)``; fewer when rows were excluded).
     excluded_self : bool
         Database photos with the query's content were left out.
+    level : dict, optional
+        The hierarchical answer (:func:`answer`); without it the answer is the kNN mode alone.
+    inst : the instance level (:func:`instance_level`) the answer saw, or None
+    model : the calibration behind ``level``'s ``uncertainty_km``
 
     Returns
     -------
     dict
-        ``lat_deg, lon_deg, method ('knn-mean-shift'), confidence, neighbours_used,
-        neighbours_in_mode, modes, nn1 {image_id, lat_deg, lon_deg, path}, database_size,
-        excluded_self, neighbours [{image_id, lat_deg, lon_deg, dist, in_mode}]``.
+        ``lat_deg, lon_deg`` (the answer), ``method`` ('instance', '1nn' or 'knn': the level
+        that answered; 'knn-mean-shift' without ``level``), ``uncertainty_km`` (50 % radius),
+        ``evidence``, ``calibration {photos, places}``, ``instance`` ({lat_deg, lon_deg,
+        inliers} or None), ``knn`` {lat_deg, lon_deg, confidence}, ``confidence``,
+        ``neighbours_used``, ``neighbours_in_mode``, ``modes``, ``nn1 {image_id, lat_deg,
+        lon_deg, path}``, ``database_size``, ``excluded_self``, ``neighbours [{image_id,
+        lat_deg, lon_deg, dist, in_mode}]``.
     """
     rows = est["rows"]
     nn1 = int(db.image_ids[rows[0]])
-    return {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
+    if level is None:
+        level = {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
+                 "uncertainty_km": None, "evidence": float(est["confidence"])}
+    return {"lat_deg": level["lat_deg"], "lon_deg": level["lon_deg"], "method": level["method"],
+            "uncertainty_km": level["uncertainty_km"], "evidence": level["evidence"],
+            "calibration": None if model is None else {"photos": model.n_, "places": model.places_},
+            "instance": None if inst is None else {"lat_deg": inst[0], "lon_deg": inst[1], "inliers": inst[2]},
+            "knn": {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "confidence": est["confidence"]},
             "confidence": est["confidence"], "neighbours_used": est["neighbours_used"],
             "neighbours_in_mode": est["neighbours_in_mode"], "modes": est["modes"],
             "nn1": {"image_id": nn1, "lat_deg": est["nn1_lat_deg"], "lon_deg": est["nn1_lon_deg"],
@@ -276,13 +431,23 @@ def match_query_paths(query_paths: Iterable[str], image_of_path: Mapping[str, in
     return np.isin(database_ids, np.asarray(sorted(wanted), np.int64)), unmatched
 
 
-def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig) -> tuple[dict, dict]:
-    """Score 1-NN, kNN mean-shift and chance for ``query`` photos against ``db``.
+def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig, links: dict | None = None,
+                   ) -> tuple[dict, dict]:
+    """Score the answer of ``cfg.method``, 1-NN, kNN mean-shift and chance (pure).
+
+    Parameters
+    ----------
+    db, query : GeoDatabase (disjoint)
+    cfg : GeolocConfig
+    links : :func:`geoloc.stages.read_instance_links` of the collection (the instance level of ``auto``;
+        only links into ``db`` count)
 
     Returns
     -------
-    report : dict, see :func:`geoloc.locate.evaluation_report`
-    errors_km : {'knn': (Q,), '1nn': (Q,)} float64
+    report : dict, see :func:`geoloc.locate.evaluation_report` (with ``within_km.auto``, the
+        hierarchical answer; ``within_uncertainty``, the share of the ``cfg.method`` answers
+        within their ``uncertainty_km``; ``methods_used`` by those answers; ``calibration``)
+    errors_km : {'auto', 'knn', '1nn'} -> (Q,) float64
     """
     if len(db) == 0:
         raise ValueError("the geolocation database is empty")
@@ -290,7 +455,25 @@ def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig) -> tu
     ests = locate_many(index, db, query.descriptors, cfg) if len(query) else []
     knn = np.array([[e["lat_deg"], e["lon_deg"]] for e in ests]).reshape(-1, 2)
     nn1 = np.array([[e["nn1_lat_deg"], e["nn1_lon_deg"]] for e in ests]).reshape(-1, 2)
-    errors = {"knn": haversine_km(query.lat_deg, query.lon_deg, knn[:, 0], knn[:, 1]),
+    pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
+    per: dict[str, tuple] = {}
+    for m in dict.fromkeys(("auto", cfg.method)):  # the hierarchical answer, and the one asked for
+        c = dataclasses.replace(cfg, method=m)
+        model = calibrate_uncertainty(index, db, c, links)
+        ans = [answer(e, instance_level((links or {}).get(int(q)), pos), c, model)
+               for e, q in zip(ests, query.image_ids, strict=True)]
+        ll = np.array([[a["lat_deg"], a["lon_deg"]] for a in ans]).reshape(-1, 2)
+        per[m] = (ans, haversine_km(query.lat_deg, query.lon_deg, ll[:, 0], ll[:, 1]), model)
+    answers, err_sel, model = per[cfg.method]
+    errors = {"auto": per["auto"][1],
+              "knn": haversine_km(query.lat_deg, query.lon_deg, knn[:, 0], knn[:, 1]),
               "1nn": haversine_km(query.lat_deg, query.lon_deg, nn1[:, 0], nn1[:, 1])}
     chance = chance_errors_within(query.lat_deg, query.lon_deg, db.lat_deg, db.lon_deg)
-    return evaluation_report(errors, chance), errors
+    rep = evaluation_report(errors, chance)
+    unc = np.array([a["uncertainty_km"] for a in answers], np.float64)
+    rep["within_uncertainty"] = float(np.mean(err_sel <= unc)) if len(unc) else None
+    rep["median_uncertainty_km"] = float(np.median(unc)) if len(unc) else None
+    rep["method"] = cfg.method
+    rep["methods_used"] = {m: int(sum(a["method"] == m for a in answers)) for m in ("instance", "1nn", "knn")}
+    rep["calibration"] = {"photos": model.n_, "places": model.places_}
+    return rep, errors

@@ -10,8 +10,10 @@ arrays, the answer and the evaluation split in :mod:`geoloc.search`. Here they m
   use. The geolocation database holds only photos with a position: GPS in ``images``
   (EXIF or a GPS CSV) or, injected by the caller, camera centres of geo-registered
   reconstructions (``extra_positions``; geoloc never imports sfm).
-* :func:`geolocate_photo` answers for one photo file; :func:`run_geoloc_eval` holds photos out
-  and scores 1-NN, kNN mean-shift and chance at 1 / 25 / 200 / 750 / 2500 km.
+* :func:`geolocate_photo` answers for one photo file hierarchically (verified instance, 1-NN,
+  kNN; :mod:`geoloc.calibrate`) with a calibrated ``uncertainty_km``; :func:`run_geoloc_eval`
+  holds photos out and scores the answer, 1-NN, kNN mean-shift and chance at 1 / 25 / 200 /
+  750 / 2500 km.
 """
 
 from __future__ import annotations
@@ -22,17 +24,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geoloc.calibrate import UncertaintyModel, distinct_places
 from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image, missing_kinds, parse_kinds
 from geoloc.knn import DescriptorIndex
 from geoloc.schema import GEOLOC_MIGRATIONS
 from geoloc.search import (
     GeoDatabase,
     GeolocConfig,
+    answer,
     build_geo_database,
+    calibrate_uncertainty,
     common_image_ids,
     compose_answer,
     evaluate_split,
     holdout_mask,
+    instance_level,
     locate_many,
     match_query_paths,
     merge_positions,
@@ -250,6 +256,33 @@ def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
 # --- geolocate -------------------------------------------------------------------------------
 
 
+def read_instance_links(store: Store, min_inliers: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Spatially verified neighbours of every collection photo, from ``candidate_pairs``.
+
+    Returns
+    -------
+    dict image_id -> (neighbour image_ids (m,) int64, inliers (m,) int64); empty when the
+    collection has no match graph (``placemine retrieve`` not run)
+    """
+    try:
+        from index.pairs import read_candidate_pairs
+
+        p = read_candidate_pairs(store)
+    except Exception:  # noqa: BLE001 - no index tables: no instance evidence
+        return {}
+    if "n_inliers" not in p:
+        return {}
+    keep = p["n_inliers"] >= min_inliers
+    a, b, n = p["image_id_a"][keep], p["image_id_b"][keep], p["n_inliers"][keep]
+    out: dict[int, list] = {}
+    for x, y, c in zip(np.r_[a, b].tolist(), np.r_[b, a].tolist(), np.r_[n, n].tolist(), strict=True):
+        out.setdefault(int(x), []).append((int(y), int(c)))
+    return {k: (np.array([y for y, _ in v], np.int64), np.array([c for _, c in v], np.int64))
+            for k, v in out.items()}
+
+
+
+
 class GeoSearch:
     """The geolocation database and its fitted descriptor index, built once for many photos.
 
@@ -267,17 +300,33 @@ class GeoSearch:
         self.store, self.cfg, self.extra_positions = store, cfg, extra_positions
         self.db = read_geo_database(store, cfg.index.kinds, extra_positions)
         self.index = DescriptorIndex(cfg.index).fit(self.db.descriptors) if len(self.db) else None
+        self._links: dict | None = None
+        self._model: UncertaintyModel | None = None
+
+    def links(self) -> dict:
+        """:func:`read_instance_links` of the collection, read once."""
+        if self._links is None:
+            self._links = read_instance_links(self.store, self.cfg.auto.instance_min_inliers)
+        return self._links
+
+    def calibration(self) -> UncertaintyModel:
+        """:func:`~geoloc.search.calibrate_uncertainty` over the whole database, computed once."""
+        if self._model is None:
+            self._model = calibrate_uncertainty(self.index, self.db, self.cfg,
+                                                self.links() if self.cfg.method == "auto" else {})
+        return self._model
 
     def locate(self, path: str | os.PathLike, exclude_same_file: bool = True, with_map: bool = False,
-               map_res_deg: float = 1.0) -> dict:
+               map_res_deg: float = 1.0, instance_hits: Sequence[tuple[int, int]] | None = None) -> dict:
         """:func:`geolocate_photo` of ``path`` against this database."""
         return geolocate_photo(self.store, path, self.cfg, self.extra_positions, exclude_same_file,
-                               with_map, map_res_deg, search=self)
+                               with_map, map_res_deg, instance_hits=instance_hits, search=self)
 
 
 def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = GeolocConfig(),
                     extra_positions: np.ndarray | dict | None = None, exclude_same_file: bool = True,
                     with_map: bool = False, map_res_deg: float = 1.0,
+                    instance_hits: Sequence[tuple[int, int]] | None = None,
                     search: GeoSearch | None = None) -> dict:
     """Estimate where one photo was taken.
 
@@ -293,13 +342,16 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     search : GeoSearch, optional
         The database and index already built (for many photos); rebuilt without the photo
         itself when it is in the database and ``exclude_same_file``.
+    instance_hits : (image_id, spatial inliers) of collection photos already retrieved for
+        this photo (``placemine query`` passes its own); by default, with ``method='auto'``
+        and an indexed collection, the photo is retrieved here (TF-IDF + spatial re-rank)
 
     Returns
     -------
     dict
-        ``lat_deg, lon_deg, method ('knn-mean-shift'), confidence, neighbours_used,
-        neighbours_in_mode, nn1 {image_id, lat_deg, lon_deg, path}, database_size,
-        excluded_self, neighbours [{image_id, lat_deg, lon_deg, dist, in_mode}]`` (+ ``prob_map``).
+        :func:`geoloc.search.compose_answer`'s keys: the level that answered (``method``
+        'instance', '1nn' or 'knn'), ``uncertainty_km`` (50 % radius, calibrated on held-out
+        database photos), the scene estimate and its neighbours (+ ``prob_map``).
     """
     from index.imageio import ImageDecodeError
     from index.photofiles import probe_file
@@ -336,9 +388,24 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     est = locate_many(index, db, qdesc, cfg, exclude_rows=exclude_rows)[0]
     rows = est["rows"]
     paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])
+    pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
+    inst = None
+    links = {}
+    if cfg.method == "auto":
+        links = search.links() if search is not None else read_instance_links(store, cfg.auto.instance_min_inliers)
+        if instance_hits is None:
+            instance_hits = _retrieve_instance(store, path)
+        hits = [(int(i), int(n)) for i, n in (instance_hits or []) if n >= cfg.auto.instance_min_inliers]
+        if hits:
+            inst = instance_level((np.array([i for i, _ in hits], np.int64),
+                                   np.array([n for _, n in hits], np.int64)), pos, set(exclude))
+    # The calibration is leave-one-out over the whole database, so a session computes it once
+    # for all its photos (the query photo's own row, when excluded, is one of n held out).
+    model = search.calibration() if search is not None else calibrate_uncertainty(index, db, cfg, links)
     res = compose_answer(est, db, nn1_path=paths.get(int(db.image_ids[rows[0]])),
                          database_size=len(db) - (len(exclude_rows) if exclude_rows is not None else 0),
-                         excluded_self=bool(exclude))
+                         excluded_self=bool(exclude), level=answer(est, inst, cfg, model), inst=inst,
+                         model=model)
     if with_map:
         from geoloc.geo import probability_map
 
@@ -347,7 +414,26 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     return res
 
 
+def _retrieve_instance(store: Store, path) -> list[tuple[int, int]]:
+    """(image_id, spatial inliers) of the photo's retrieved collection photos ([] unindexed)."""
+    from index.retrieval import SimilarPhotos
+
+    try:
+        search = SimilarPhotos(store)
+    except (LookupError, StoreError):
+        return []
+    try:
+        return [(h["image_id"], h["n_inliers"]) for h in search.query(path, k=20)]
+    except ValueError:
+        return []
+
+
 # --- evaluation ------------------------------------------------------------------------------
+
+# Below these, geoloc-eval warns that its figures mean little: 50 queries give a share to
+# about +-7 points (one standard error at 50 %); a database of fewer than 100 photos or 20
+# distinct places cannot stand for the rest of the world.
+MIN_EVAL_QUERIES, MIN_EVAL_DATABASE, MIN_EVAL_PLACES = 50, 100, 20
 
 
 @dataclass(frozen=True)
@@ -388,9 +474,20 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
         is_q = holdout_mask(len(full), cfg.holdout_fraction, cfg.seed)
     if is_q.all():
         raise StoreError("every photo is a query: the database would be empty")
+    links = read_instance_links(store, cfg.geoloc.auto.instance_min_inliers) if cfg.geoloc.method == "auto" else {}
+    db = full.subset(~is_q)
     with store.run("geoloc-eval", cfg) as run:
-        report, _ = evaluate_split(full.subset(~is_q), full.subset(is_q), cfg.geoloc)
+        report, _ = evaluate_split(db, full.subset(is_q), cfg.geoloc, links)
         run.counts.update(n=report["n"], database=int((~is_q).sum()),
-                          median_km_knn=report["median_km"]["knn"])
-    return {**report, "database_size": int((~is_q).sum()), "unmatched_queries": unmatched,
-            "run_id": run.run_id}
+                          median_km_knn=report["median_km"]["knn"], median_km_auto=report["median_km"]["auto"],
+                          within_uncertainty=report["within_uncertainty"])
+    warnings = []
+    if report["n"] < MIN_EVAL_QUERIES:
+        warnings.append(f"only {report['n']} queries: a share within a radius is known to about "
+                        f"+-{100 * 0.5 / max(1, report['n']) ** 0.5:.0f} points")
+    places = distinct_places(db.lat_deg, db.lon_deg)
+    if len(db) < MIN_EVAL_DATABASE or places < MIN_EVAL_PLACES:
+        warnings.append(f"the database holds {len(db)} photos at {places} distinct places (25 km cells): "
+                        "too few to say how geolocation does on photos from elsewhere")
+    return {**report, "database_size": int((~is_q).sum()), "database_places": places,
+            "unmatched_queries": unmatched, "warnings": warnings, "run_id": run.run_id}

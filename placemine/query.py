@@ -78,13 +78,11 @@ def _single_threaded_libraries():
         faiss.omp_set_num_threads(before)
 
 
-def _weighted_mean_position(lat_deg: np.ndarray, lon_deg: np.ndarray, w: np.ndarray) -> tuple[float, float]:
-    """Weighted mean on the sphere (through unit vectors, so it works across the date line)."""
-    la, lo = np.radians(lat_deg), np.radians(lon_deg)
-    v = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], 1)
-    m = (v * w[:, None]).sum(0)
-    m /= np.linalg.norm(m)
-    return float(np.degrees(np.arcsin(m[2]))), float(np.degrees(np.arctan2(m[1], m[0])))
+# A camera centre in a geo-registered model is off by about the registration's residual: for
+# a 2D Gaussian error whose RMS is r, half of the errors fall within sqrt(ln 2) * r.
+POSE_MEDIAN_PER_RMSE = float(np.sqrt(np.log(2.0)))
+# Consumer GPS is good to about 10 m: no answer is surer than the positions it comes from.
+GPS_FLOOR_KM = 0.01
 
 
 class QuerySession:
@@ -178,6 +176,7 @@ class QuerySession:
             self.comp_model = {c: r for c, (r, _) in best.items()}
         geo = read_geo_registered(self.store)
         self.model_geo = {r: r in geo for r in self.model_size}
+        self.model_geo_rmse_m = {r: e for r, e in geo.items() if e is not None and np.isfinite(e)}
 
     def _geolocator(self):
         """The scene-descriptor geolocation index, fitted on first use (None if unavailable)."""
@@ -226,10 +225,14 @@ class QuerySession:
             geo_registered, photos: [paths]}``, or ``{component_id: None, ...}`` when photos
             verified but the collection has no image graph yet, or None); ``pose``
             (``{reconstruction_id, cam_from_world (qw qx qy qz tx ty tz), centre, n_inliers,
-            focal_px}`` or None); ``location`` (``{lat_deg, lon_deg, method, ...}`` or None)
-            with ``method`` one of ``pose`` (geo-registered model), ``neighbours`` (GPS of
-            the verified photos), ``knn`` (scene descriptors); ``knn_location`` (the kNN
-            estimate when it was needed, else None);
+            focal_px}`` or None); ``location`` (``{lat_deg, lon_deg, method, uncertainty_km,
+            detail, ...}`` or None), the strongest level of the hierarchical answer, with
+            ``method`` one of ``pose`` (geo-registered model), ``neighbours`` (GPS of the
+            verified photos), ``1nn`` or ``knn`` (scene descriptors) and ``uncertainty_km``
+            the radius holding the truth with probability 0.5 (pose: from the model's
+            geo-registration residual; neighbours and scene levels: calibrated on held-out
+            database photos; None when nothing calibrates it); ``knn_location`` (the scene
+            level's estimate when it was needed, else None);
             ``exif_gps`` of the query; ``seconds`` per step.
         """
         from index.features import extract_file
@@ -277,19 +280,25 @@ class QuerySession:
 
         location = None
         if pose is not None and pose.get("lat_deg") is not None:
+            rmse_m = self.model_geo_rmse_m.get(place["reconstruction_id"])
             location = {"lat_deg": pose["lat_deg"], "lon_deg": pose["lon_deg"], "alt_m": pose.get("alt_m"),
-                        "method": "pose", "detail": "camera centre in the geo-registered model"}
+                        "method": "pose", "detail": "camera centre in the geo-registered model",
+                        "uncertainty_km": (None if rmse_m is None
+                                           else max(GPS_FLOOR_KM, POSE_MEDIAN_PER_RMSE * rmse_m / 1000.0))}
         if location is None and verified:
             gps = [(info[s["image_id"]][5], info[s["image_id"]][6], inliers[s["image_id"]])
                    for s in verified if np.isfinite(info[s["image_id"]][5])]
             if gps:
+                from geoloc.calibrate import instance_estimate
+
                 la, lo, w = (np.array(c, float) for c in zip(*gps, strict=True))
-                lat, lon = _weighted_mean_position(la, lo, w)
+                lat, lon, evidence = instance_estimate(la, lo, w)
                 location = {"lat_deg": lat, "lon_deg": lon, "method": "neighbours",
-                            "detail": f"inlier-weighted GPS of {len(w)} verified photos"}
+                            "detail": f"inlier-weighted GPS of {len(w)} verified photos",
+                            "uncertainty_km": self._instance_uncertainty_km(evidence)}
         knn = None
-        # kNN only as the fallback: describing the photo and (on the first query) fitting the
-        # descriptor index was most of a query's time when the place's model already knew.
+        # The scene level only as the fallback: describing the photo and (on the first query)
+        # fitting the descriptor index was most of a query's time when the place's model knew.
         if cfg.geolocate and location is None:
             knn = location = self._knn(path)
         t["geolocate"] = time.perf_counter()
@@ -382,18 +391,30 @@ class QuerySession:
                 "geo_registered": bool(self.model_geo.get(rec_id, False)) if rec_id is not None else False,
                 "photos": sorted(self.display_path(r, p) for r, p in rows)}
 
+    def _instance_uncertainty_km(self, evidence: float) -> float | None:
+        """``uncertainty_km`` of an answer from verified photos' GPS: the geolocation
+        calibration's instance level (None when the collection has no geolocation database)."""
+        geo = self._geolocator()
+        if geo is None:
+            return None
+        return max(GPS_FLOOR_KM, float(geo.calibration().predict("instance", evidence)))
+
     def _knn(self, path: Path) -> dict | None:
-        """Scene-descriptor kNN geolocation, or None when no described photo has GPS."""
+        """The scene level of the hierarchical answer (1-NN when it stands out, else the kNN
+        mode), or None when no described photo has GPS."""
         geo = self._geolocator()
         if geo is None:
             return None
         try:
-            r = geo.locate(path)
+            # no instance hits: the query's own verification found none with GPS
+            r = geo.locate(path, instance_hits=[])
         except StoreError:
             return None
-        return {"lat_deg": r["lat_deg"], "lon_deg": r["lon_deg"], "method": "knn",
-                "confidence": r["confidence"], "neighbours_used": r["neighbours_used"],
-                "detail": "im2gps-style kNN mean-shift over scene descriptors"}
+        detail = {"1nn": "nearest scene-descriptor neighbour (it stands out from the rest)",
+                  "knn": "im2gps-style kNN mean-shift over scene descriptors"}.get(r["method"], r["method"])
+        return {"lat_deg": r["lat_deg"], "lon_deg": r["lon_deg"], "method": r["method"],
+                "uncertainty_km": r["uncertainty_km"], "confidence": r["confidence"],
+                "neighbours_used": r["neighbours_used"], "detail": detail}
 
 
 def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = QueryConfig()) -> dict:
@@ -405,6 +426,14 @@ def _place_name(p: dict) -> str:
     return f"place #{p['component_id']}"
 
 
+def _uncertainty(loc: dict) -> str:
+    u = loc.get("uncertainty_km")
+    if u is None:
+        return ""
+    r = f"{u * 1000:.0f} m" if u < 1 else f"{u:,.0f} km"
+    return f"; the truth within {r} with probability 0.5"
+
+
 def format_answer(a: dict) -> str:
     """The human-readable answer to a query."""
     lines = [f"photo {a['photo']} ({a['width']}x{a['height']}, {a['n_features']:,} features)"]
@@ -414,8 +443,11 @@ def format_answer(a: dict) -> str:
     p = a["place"]
     ver = [s for s in a["similar"] if s["verified"]]
     exhaustive = a.get("searched") == "exhaustive"
-    searched = (f"{len(a['similar'])} (every photo of the collection)" if exhaustive
-                else f"{len(a['similar'])} retrieved")
+    n = len(a["similar"])
+    # Say what was searched: a small collection is checked photo by photo (no retrieval), a
+    # large one only at its TF-IDF shortlist, so "verified of N" means different things.
+    searched = (f"verified (all {n} collection photos checked: a collection this small skips retrieval)"
+                if exhaustive else f"verified of the {n} retrieved by TF-IDF")
     if p is None:
         lines.append("place: none found (no collection photo verified against it)")
     elif p["component_id"] is None:
@@ -428,10 +460,7 @@ def format_answer(a: dict) -> str:
             kind = (f"3D model of {p['n_registered']}, "
                     + ("geo-registered" if p["geo_registered"] else "not geo-registered"))
         lines.append(f"place: {_place_name(p)} ({p['n_images']} photos, {kind})")
-    if ver:
-        lines.append(f"photos showing it: {len(ver)} verified of {searched}")
-    else:
-        lines.append(f"photos showing it: none verified of {searched}")
+    lines.append(f"photos showing it: {len(ver) or 'none'} {searched}")
     for s in ver[:10]:
         lines.append(f"  {s['path']}  ({s['n_inliers']} inliers"
                      + (")" if exhaustive else f", score {s['score']:.3f})"))
@@ -453,9 +482,10 @@ def format_answer(a: dict) -> str:
         # The place is known but has no GPS: say so rather than silently answering by kNN.
         lines.append(f"location: {_place_name(p)} is not geo-registered (none of its photos has GPS); "
                      f"scene-descriptor guess {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} "
-                     f"(confidence {loc['confidence']:.2f})")
+                     f"({loc['method']})" + _uncertainty(loc))
     elif loc is not None:
-        lines.append(f"location: {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} ({loc['method']}: {loc['detail']})")
+        lines.append(f"location: {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} ({loc['method']}: {loc['detail']})"
+                     + _uncertainty(loc))
     elif p is not None and p.get("component_id") is not None:
         lines.append(f"location: unknown ({_place_name(p)} is not geo-registered and no described "
                      "photo has GPS)")

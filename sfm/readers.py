@@ -158,9 +158,15 @@ def stats(store: Store) -> dict:
     }
 
 
-def read_geo_registered(store: Store) -> set[int]:
-    """Ids of the reconstructions that are geo-registered (have a model -> ENU transform)."""
+def read_geo_registered(store: Store) -> dict[int, float | None]:
+    """The geo-registered reconstructions (those with a model -> ENU transform).
+
+    Returns
+    -------
+    dict reconstruction_id -> ``geo_rmse_m`` (camera centres against their GPS over the
+    registration's inliers, metres; None when not recorded)
+    """
     if not _ready(store):
-        return set()
-    return {int(r[0]) for r in store.con.execute(
-        "SELECT reconstruction_id FROM reconstructions WHERE geo_scale IS NOT NULL").fetchall()}
+        return {}
+    return {int(r): (float(e) if e is not None else None) for r, e in store.con.execute(
+        "SELECT reconstruction_id, geo_rmse_m FROM reconstructions WHERE geo_scale IS NOT NULL").fetchall()}

@@ -37,6 +37,10 @@ _LOCATE_OPTIONS = ("k", "bandwidth_km", "weighting")
 
 
 def _geoloc_options(f):
+    f = click.option("--method", type=click.Choice(["auto", "knn", "1nn"]), default="auto", show_default=True,
+                     help="auto: a verified instance match first (collection photos the SIFT index "
+                          "verifies), else the 1-NN when it stands out, else the kNN mode; knn / 1nn: "
+                          "that scene estimate alone.")(f)
     f = config_options(LocateConfig, only=_LOCATE_OPTIONS)(f)
     return config_options(IndexConfig, only=_INDEX_OPTIONS)(f)
 
@@ -44,7 +48,16 @@ def _geoloc_options(f):
 def _geoloc_config(opts: dict):
     from geoloc.stages import GeolocConfig
 
-    return GeolocConfig(index=make_config(IndexConfig, opts), locate=make_config(LocateConfig, opts))
+    method = opts.pop("method", "auto")
+    return GeolocConfig(index=make_config(IndexConfig, opts), locate=make_config(LocateConfig, opts),
+                        method=method)
+
+
+_LEVEL = {"instance": "verified instance match", "1nn": "nearest scene (1-NN)", "knn": "kNN mean-shift mode"}
+
+
+def _km(x: float) -> str:
+    return f"{x:,.0f} km" if x >= 10 else f"{x:.2f} km"
 
 
 def register(cli: click.Group) -> None:
@@ -85,7 +98,13 @@ def register(cli: click.Group) -> None:
                   help="Keep database photos identical to PHOTO (default: leave them out).")
     @json_option
     def geolocate_cmd(photo, db_path, map_png, geojson, include_self, as_json, **opts):
-        """Estimate where PHOTO was taken from its nearest scenes in the database (im2gps)."""
+        """Estimate where PHOTO was taken, with the radius it lies within with probability 0.5.
+
+        The answer is hierarchical (--method auto): collection photos that the SIFT index
+        verifies against PHOTO, else its nearest scene when that stands out, else the mode of
+        its nearest scenes (im2gps). The radius (uncertainty_km) is calibrated on the
+        database's own photos, each located from the others.
+        """
         from geoloc.stages import geolocate_photo
         from index.store import StoreError
 
@@ -114,7 +133,10 @@ def register(cli: click.Group) -> None:
             with open(geojson, "w") as fh:
                 json.dump(gj, fh)
         emit(res, as_json, lambda r: (
-            f"{r['lat_deg']:.5f}, {r['lon_deg']:.5f}  (kNN mean-shift, confidence {r['confidence']:.2f}, "
+            f"{r['lat_deg']:.5f}, {r['lon_deg']:.5f}  within {_km(r['uncertainty_km'])} with probability 0.5 "
+            f"({_LEVEL[r['method']]}; radius calibrated on {r['calibration']['photos']} database photos "
+            f"at {r['calibration']['places']} places)\n"
+            f"kNN mode: {r['knn']['lat_deg']:.5f}, {r['knn']['lon_deg']:.5f}  (confidence {r['confidence']:.2f}, "
             f"{r['neighbours_in_mode']}/{r['neighbours_used']} neighbours in the mode)\n"
             f"1-NN: {r['nn1']['lat_deg']:.5f}, {r['nn1']['lon_deg']:.5f}  ({r['nn1']['path']})"))
 
@@ -126,7 +148,10 @@ def register(cli: click.Group) -> None:
     @_geoloc_options
     @json_option
     def geoloc_eval_cmd(db_path, queries_file, as_json, **opts):
-        """Hold out geotagged photos and score 1-NN, kNN mean-shift and chance at 1/25/200/750/2500 km."""
+        """Hold out geotagged photos; score the answer, 1-NN, kNN and chance at 1/25/200/750/2500 km.
+
+        Also the share of queries within their uncertainty_km (0.5 when it is calibrated).
+        """
         from geoloc.stages import EvalConfig, run_geoloc_eval
         from index.store import StoreError
 
@@ -141,7 +166,8 @@ def register(cli: click.Group) -> None:
                 raise click.ClickException(f"{queries_file} lists no photo")
         elif opts["holdout_fraction"] >= 1:
             raise click.BadParameter("must be between 0 and 1 (exclusive)", param_hint="--holdout-fraction")
-        cfg = make_config(EvalConfig, opts, geoloc=_geoloc_config(opts))
+        geo = _geoloc_config(opts)
+        cfg = make_config(EvalConfig, opts, geoloc=geo)
         store = open_db(db_path, must_exist=True)
         try:
             res = run_geoloc_eval(store, cfg, query_paths, extra_positions=_extra_positions(store))
@@ -155,18 +181,26 @@ def register(cli: click.Group) -> None:
                        f"(e.g. {u[0]})", err=True)
         if res["n"] == 0:
             raise click.ClickException("no query photo to evaluate")
+        for w in res["warnings"]:
+            click.echo(f"placemine: warning: {w}", err=True)
         if as_json:
-            emit({k_: res[k_] for k_ in ("n", "median_km", "within_km")}, True)
+            emit({k_: res[k_] for k_ in ("n", "median_km", "within_km", "within_uncertainty",
+                                         "median_uncertainty_km", "method", "methods_used", "calibration",
+                                         "database_size", "database_places", "warnings")}, True)
         else:
             click.echo(_eval_table(res))
 
 
 def _eval_table(res: dict) -> str:
     th = list(res["within_km"]["knn"])
-    lines = [f"{res['n']} queries against {res['database_size']} photos",
+    used = ", ".join(f"{n} {m}" for m, n in res["methods_used"].items() if n)
+    lines = [f"{res['n']} queries against {res['database_size']} photos ({res['database_places']} places)",
              f"{'':8}" + "".join(f"{t + ' km':>10}" for t in th) + f"{'median':>12}"]
-    for m in ("knn", "1nn", "chance"):
+    for m in ("auto", "knn", "1nn", "chance"):
         lines.append(f"{m:8}" + "".join(f"{res['within_km'][m][t]:9.1f}%" for t in th)
                      + (f"{res['median_km'][m]:10.0f} km" if res["median_km"][m] >= 100
                         else f"{res['median_km'][m]:10.2f} km"))
+    lines.append(f"auto = --method {res['method']} ({used}); within their uncertainty_km: "
+                 f"{100 * res['within_uncertainty']:.1f}% (calibrated: 50%; median radius "
+                 f"{_km(res['median_uncertainty_km'])})")
     return "\n".join(lines)

@@ -32,9 +32,11 @@ def test_describe_geolocate_eval_json(toy_store, capsys, tmp_path):
                               "--weighting", "uniform", "--json", "--map-png", str(png), "--geojson", str(gj))
     assert code == 0, err
     r = json.loads(out)
-    for key in ("lat_deg", "lon_deg", "method", "confidence", "neighbours_used"):
+    for key in ("lat_deg", "lon_deg", "method", "confidence", "neighbours_used", "uncertainty_km", "knn"):
         assert key in r
-    assert r["method"] == "knn-mean-shift" and r["neighbours_used"] == 5
+    assert r["method"] in ("1nn", "knn") and r["neighbours_used"] == 5  # no SIFT index: a scene level
+    # 15 photos at 3 places: the radius is mostly the know-nothing prior, not the toy's metres
+    assert r["uncertainty_km"] > 300 and r["calibration"]["places"] <= 6
     assert abs(r["lat_deg"] - -33.87) < 1 and abs(r["lon_deg"] - 151.21) < 1
     assert png.stat().st_size > 1000
     g = json.loads(gj.read_text())
@@ -44,32 +46,50 @@ def test_describe_geolocate_eval_json(toy_store, capsys, tmp_path):
                               "--k", "5", "--json")
     assert code == 0, err
     r = json.loads(out)
-    assert set(r) == {"n", "median_km", "within_km"} and isinstance(r["n"], int)
-    assert set(r["within_km"]) == {"knn", "1nn", "chance"} and set(r["median_km"]) == {"knn", "1nn", "chance"}
+    assert {"n", "median_km", "within_km", "within_uncertainty", "method"} <= set(r) and isinstance(r["n"], int)
+    assert set(r["within_km"]) == {"auto", "knn", "1nn", "chance"}
+    assert set(r["median_km"]) == {"auto", "knn", "1nn", "chance"}
+    assert r["method"] == "auto" and 0 <= r["within_uncertainty"] <= 1
+    assert "too few" in err  # a database of 3 places cannot stand for the world: it says so
     assert r["n"] == 3  # 20 % of the 15 photos with GPS and descriptors
-    for m in ("knn", "1nn", "chance"):
+    for m in ("auto", "knn", "1nn", "chance"):
         w = r["within_km"][m]
         assert list(w) == ["1", "25", "200", "750", "2500"]
         assert all(0 <= v <= 100 for v in w.values()) and list(w.values()) == sorted(w.values())
     # three looks 10,000+ km apart: every held-out photo lands in its own region, chance does not
     assert r["within_km"]["knn"]["2500"] == 100 and r["median_km"]["knn"] < 50
+    assert r["within_km"]["auto"]["2500"] == 100
     assert r["within_km"]["chance"]["2500"] < 50
 
     q = tmp_path / "queries.txt"
     q.write_text("r2/0.png\nr2/1.png\nnot/there.png\n")
     code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--queries", str(q), "--k", "5")
     assert code == 0 and "2 queries against 13 photos" in out
-    assert "warning: 1 listed photo" in err
+    assert "warning: 1 listed photo" in err and "within their uncertainty_km" in out
     code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--queries", str(q), "--k", "5", "--json")
     r = json.loads(out)
     assert r["n"] == 2 and r["within_km"]["knn"]["2500"] == 100  # both Tokyo photos placed in Tokyo
+    code, out, err = run_main(capsys, "geoloc-eval", "--db", db, "--queries", str(q), "--k", "5",
+                              "--method", "knn", "--json")
+    r = json.loads(out)
+    assert code == 0 and r["method"] == "knn" and r["methods_used"]["knn"] == 2
+    code, out, err = run_main(capsys, "geolocate", str(info["query"]), "--db", db, "--method", "1nn", "--json")
+    assert code == 0 and json.loads(out)["method"] == "1nn"
 
     # errors: one clear line, non-zero exit
     q.write_text("not/there.png\n")
+    from PIL import Image
+
+    tiny = tmp_path / "tiny.png"
+    Image.new("RGB", (1, 1)).save(tiny)
+    code, out, err = run_main(capsys, "geolocate", str(tiny), "--db", db)
+    assert code == 1 and "too small" in err  # refused as ingest and query refuse it
     for argv in (("geoloc-eval", "--db", db, "--queries", str(q)),
                  ("geoloc-eval", "--db", db, "--holdout-fraction", "1.5"),
                  ("geolocate", str(tmp_path / "missing.jpg"), "--db", db),
                  ("geolocate", str(info["query"]), "--db", db, "--kinds", "gist,nope"),
+                 ("geolocate", str(info["query"]), "--db", db, "--method", "best"),
+                 ("geolocate", str(tiny), "--db", db),
                  ("geolocate", str(info["query"]), "--db", str(tmp_path / "none.duckdb")),
                  ("describe", "--db", str(tmp_path / "none.duckdb"))):
         code, out, err = run_main(capsys, *argv)

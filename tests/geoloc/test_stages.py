@@ -61,7 +61,7 @@ def test_geolocate_photo_finds_its_region(toy_store):
     run_describe(store, DescribeConfig(), workers=1)
     res = geolocate_photo(store, info["query"], SMALL, with_map=True)
     assert haversine_km(res["lat_deg"], res["lon_deg"], -33.87, 151.21) < 50
-    assert res["method"] == "knn-mean-shift" and 0 < res["confidence"] <= 1
+    assert res["method"] in ("1nn", "knn") and 0 < res["confidence"] <= 1 and res["uncertainty_km"] > 0
     assert res["neighbours_used"] == 5 and res["database_size"] == 15 and not res["excluded_self"]
     assert res["prob_map"].shape == (180, 360)
     # a photo that is in the database is located from the others, not from itself
@@ -97,7 +97,8 @@ def test_geoloc_eval_holdout_and_queries(toy_store):
     run_describe(store, DescribeConfig(), workers=1)
     rep = run_geoloc_eval(store, EvalConfig(holdout_fraction=0.2, seed=1, geoloc=SMALL))
     assert rep["n"] == 3 and rep["database_size"] == 12
-    assert set(rep["within_km"]) == {"knn", "1nn", "chance"}
+    assert set(rep["within_km"]) == {"auto", "knn", "1nn", "chance"}
+    assert rep["warnings"] and 0 <= rep["within_uncertainty"] <= 1
     assert set(rep["within_km"]["knn"]) == {"1", "25", "200", "750", "2500"}
     assert rep["within_km"]["knn"]["750"] == 100.0   # the toy regions are unmistakable
     assert rep["within_km"]["chance"]["750"] == pytest.approx(100 / 3, abs=12)

@@ -72,6 +72,8 @@ def test_query_held_out_photo(indexed):
     assert loc["method"] == "pose"
     err_m = 1000 * haversine_km(loc["lat_deg"], loc["lon_deg"], truth["lat_deg"], truth["lon_deg"])
     assert float(np.asarray(err_m)) < 5.0
+    # the pose's 50 % radius comes from the model's geo-registration residual (metres here)
+    assert loc["uncertainty_km"] is not None and 0.01 <= loc["uncertainty_km"] < 0.1
 
 
 def test_query_text_and_errors(indexed, tmp_path):
@@ -176,9 +178,14 @@ def test_a_place_without_gps_is_said_not_geo_registered(indexed, tmp_path):
     con.execute("UPDATE reconstructions SET geo_scale = NULL WHERE reconstruction_id = ?", [place["reconstruction_id"]])
     con.close()
     r, ans2 = _query(copy, query)
-    assert ans2["place"]["geo_registered"] is False and ans2["location"]["method"] == "knn"
+    loc2 = ans2["location"]
+    assert ans2["place"]["geo_registered"] is False and loc2["method"] in ("knn", "1nn")
+    # the scene level's radius is calibrated on held-out database photos: a small synthetic
+    # world of a few regions gives tens to thousands of km, never the pose's metres
+    assert loc2["uncertainty_km"] is not None and loc2["uncertainty_km"] > 1.0
     r, _ = _query(copy, query, json_out=False)
     assert f"location: place #{place['component_id']} is not geo-registered" in r.stdout, r.stdout
+    assert "with probability 0.5" in r.stdout
 
 
 def test_without_reconstructions_place_and_photos_agree(indexed, tmp_path):
