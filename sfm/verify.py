@@ -9,6 +9,8 @@ executor's task: a group of pairs with their images' features, no store.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,8 +162,6 @@ def log10_nfa(n_putative, n_inliers, width_px, height_px, max_error_px: float, s
     -------
     float or (P,) float64 (``-inf`` never; ``+inf`` when ``n_inliers <= s``)
     """
-    from scipy.special import gammaln
-
     n = np.asarray(n_putative, np.float64)
     k = np.asarray(n_inliers, np.float64)
     w = np.asarray(width_px, np.float64)
@@ -170,13 +170,20 @@ def log10_nfa(n_putative, n_inliers, width_px, height_px, max_error_px: float, s
     s = float(sample_size)
 
     def log_choose(a, b):
-        return gammaln(a + 1) - gammaln(b + 1) - gammaln(a - b + 1)
+        return _lgamma(a + 1) - _lgamma(b + 1) - _lgamma(a - b + 1)
 
     with np.errstate(divide="ignore", invalid="ignore"):
         ln = (np.log(np.maximum(n - s, 1.0)) + log_choose(n, k) + log_choose(k, s)
               + (k - s) * np.log(alpha))
     out = np.where(k > s, ln / np.log(10.0), np.inf)
     return float(out) if out.ndim == 0 else out
+
+
+def _lgamma(x: np.ndarray) -> np.ndarray:
+    """log Gamma elementwise (float64). ``math.lgamma`` per value: the arrays are a chunk of
+    pairs at most, and importing scipy.special cost a cold `placemine query` 0.3-0.7 s."""
+    x = np.asarray(x, np.float64)
+    return np.frompyfunc(math.lgamma, 1, 1)(x).astype(np.float64) if x.ndim else np.float64(math.lgamma(x))
 
 
 def significant(n_putative, n_inliers, cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig):

@@ -20,7 +20,6 @@ from placemine.commands.common import (
     workers_option,
 )
 from placemine.commands.options import config_options, make_config
-from placemine.query import QueryConfig
 from sfm.reconstruct import ReconstructConfig
 from summarize.canonical import CanonicalConfig
 from summarize.stage import SummarizeConfig
@@ -31,7 +30,6 @@ def register(cli: click.Group) -> None:
     cli.add_command(ingest_cmd)
     cli.add_command(index_cmd)
     cli.add_command(stats_cmd)
-    cli.add_command(query_cmd)
 
 
 def _ingest_text(s: dict) -> str:
@@ -202,46 +200,3 @@ def stats_cmd(db_path, show_errors, as_json):
     with open_db(db_path, read_only=True) as store:
         st = collect_stats(store, show_errors=show_errors)
     emit(st, as_json, format_stats)
-
-
-@click.command("query")
-@click.argument("photos", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@db_option
-@config_options(QueryConfig)
-@json_option
-def query_cmd(photos, db_path, as_json, **opts):
-    """Which place each PHOTO shows, the photos of it, its camera pose and where it was taken.
-
-    Several photos are answered in turn with the index loaded once; a photo that cannot be
-    read gets its error and the others are still answered (exit code 1 if any failed).
-    """
-    import json
-
-    from placemine.jsonable import json_default
-    from placemine.query import QuerySession, format_answer
-
-    if len(photos) == 1 and not os.path.isfile(photos[0]):
-        raise click.ClickException(f"no such photo: {photos[0]}")
-    from index.store import StoreError
-
-    failed = 0
-    answers = []
-    with open_db(db_path, read_only=True) as store:
-        session = QuerySession(store, make_config(QueryConfig, opts))
-        for i, photo in enumerate(photos):
-            try:
-                ans = session.query(photo)
-            except StoreError as e:
-                if len(photos) == 1:
-                    raise click.ClickException(str(e)) from None
-                failed += 1
-                ans = {"photo": photo, "error": str(e)}
-                click.echo(f"placemine: error: {e}", err=True)
-            if as_json:
-                answers.append(ans)
-            elif "error" not in ans:
-                click.echo(("\n" if i else "") + format_answer(ans))
-    if as_json:
-        click.echo(json.dumps(answers[0] if len(photos) == 1 else answers, indent=2, default=json_default))
-    if failed:
-        raise SystemExit(1)

@@ -1,0 +1,62 @@
+"""`placemine query`: a module of its own so that a query imports only what answering needs.
+
+Loading ``placemine.commands.core`` pulls every stage's config (and with them scipy, networkx
+and pycolmap's mapper) for `placemine index`'s options; a cold query paid for all of it.
+"""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from placemine.commands.common import db_option, json_option, open_db
+from placemine.commands.options import config_options, make_config
+from placemine.query import QueryConfig
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(query_cmd)
+
+
+@click.command("query")
+@click.argument("photos", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@db_option
+@config_options(QueryConfig)
+@json_option
+def query_cmd(photos, db_path, as_json, **opts):
+    """Which place each PHOTO shows, the photos of it, its camera pose and where it was taken.
+
+    Several photos are answered in turn with the index loaded once; a photo that cannot be
+    read gets its error and the others are still answered (exit code 1 if any failed).
+    """
+    import json
+
+    from placemine.jsonable import json_default
+    from placemine.query import QuerySession, format_answer
+
+    if len(photos) == 1 and not os.path.isfile(photos[0]):
+        raise click.ClickException(f"no such photo: {photos[0]}")
+    from index.store import StoreError
+
+    failed = 0
+    answers = []
+    with open_db(db_path, read_only=True) as store:
+        session = QuerySession(store, make_config(QueryConfig, opts))
+        for i, photo in enumerate(photos):
+            try:
+                ans = session.query(photo)
+            except StoreError as e:
+                if len(photos) == 1:
+                    raise click.ClickException(str(e)) from None
+                failed += 1
+                ans = {"photo": photo, "error": str(e)}
+                click.echo(f"placemine: error: {e}", err=True)
+            if as_json:
+                answers.append(ans)
+            elif "error" not in ans:
+                click.echo(("\n" if i else "") + format_answer(ans))
+    if as_json:
+        click.echo(json.dumps(answers[0] if len(photos) == 1 else answers, indent=2, default=json_default))
+    if failed:
+        raise SystemExit(1)
