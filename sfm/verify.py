@@ -10,7 +10,6 @@ executor's task: a group of pairs with their images' features, no store.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np
