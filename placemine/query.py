@@ -231,7 +231,8 @@ class QuerySession:
             verified photos), ``1nn`` or ``knn`` (scene descriptors) and ``uncertainty_km``
             the radius holding the truth with probability 0.5 (pose: from the model's
             geo-registration residual; neighbours and scene levels: calibrated on held-out
-            database photos; None when nothing calibrates it); ``knn_location`` (the scene
+            database photos, or without a geolocation database the verified photos' spread);
+            ``knn_location`` (the scene
             level's estimate when it was needed, else None);
             ``exif_gps`` of the query; ``seconds`` per step.
         """
@@ -295,7 +296,7 @@ class QuerySession:
                 lat, lon, evidence = instance_estimate(la, lo, w)
                 location = {"lat_deg": lat, "lon_deg": lon, "method": "neighbours",
                             "detail": f"inlier-weighted GPS of {len(w)} verified photos",
-                            "uncertainty_km": self._instance_uncertainty_km(evidence)}
+                            "uncertainty_km": self._instance_uncertainty_km(evidence, la, lo, w, lat, lon)}
         knn = None
         # The scene level only as the fallback: describing the photo and (on the first query)
         # fitting the descriptor index was most of a query's time when the place's model knew.
@@ -391,13 +392,23 @@ class QuerySession:
                 "geo_registered": bool(self.model_geo.get(rec_id, False)) if rec_id is not None else False,
                 "photos": sorted(self.display_path(r, p) for r, p in rows)}
 
-    def _instance_uncertainty_km(self, evidence: float) -> float | None:
-        """``uncertainty_km`` of an answer from verified photos' GPS: the geolocation
-        calibration's instance level (None when the collection has no geolocation database)."""
+    def _instance_uncertainty_km(self, evidence: float, lat_deg: np.ndarray, lon_deg: np.ndarray,
+                                 inliers: np.ndarray, at_lat_deg: float, at_lon_deg: float) -> float:
+        """``uncertainty_km`` of an answer from verified photos' GPS.
+
+        The geolocation calibration's instance level when the collection has a geolocation
+        database; else the inlier-weighted median distance of the verified photos from the
+        answer (half of the evidence lies that close), at least GPS's own accuracy.
+        """
         geo = self._geolocator()
-        if geo is None:
-            return None
-        return max(GPS_FLOOR_KM, float(geo.calibration().predict("instance", evidence)))
+        if geo is not None:
+            return max(GPS_FLOOR_KM, float(geo.calibration().predict("instance", evidence)))
+        from geoloc.geo import haversine_km
+
+        d = np.asarray(haversine_km(at_lat_deg, at_lon_deg, lat_deg, lon_deg), np.float64).reshape(-1)
+        o = np.argsort(d, kind="stable")
+        cw = np.cumsum(np.asarray(inliers, np.float64)[o])
+        return max(GPS_FLOOR_KM, float(d[o][np.searchsorted(cw, 0.5 * cw[-1])]))
 
     def _knn(self, path: Path) -> dict | None:
         """The scene level of the hierarchical answer (1-NN when it stands out, else the kNN

@@ -202,6 +202,10 @@ def test_without_reconstructions_place_and_photos_agree(indexed, tmp_path):
     assert r.returncode == 0, r.stderr
     n_ver = sum(s["verified"] for s in ans["similar"])
     assert n_ver >= 4 and ans["place"]["n_images"] == n_ver and ans["pose"] is None
+    # no model: the verified photos' GPS answer, with a radius (the calibration's instance
+    # level, or their spread when the collection has no geolocation database)
+    assert ans["location"]["method"] == "neighbours"
+    assert ans["location"]["uncertainty_km"] is not None and ans["location"]["uncertainty_km"] >= 0.01
     r, _ = _query(copy, query, json_out=False)
     assert "none found" not in r.stdout
     assert f"place: shown by the {n_ver} verified photos below" in r.stdout
