@@ -494,12 +494,33 @@ def collection_tf_mode(store: Store) -> str:
     return "sqrt"
 
 
+def _idf_settings_changed(store: Store, cfg: BowConfig) -> bool:
+    """Whether the stored idf / norms were computed with other settings (last retrieve run)."""
+    rows = store.con.execute("SELECT config_json FROM runs WHERE stage = 'retrieve' AND status = 'ok' "
+                             "ORDER BY run_id DESC LIMIT 1").fetchall()
+    if not rows or not rows[0][0]:
+        return True
+    bow = (json.loads(rows[0][0]).get("bow") or {})
+    return any(bow.get(k) != getattr(cfg, k) for k in ("tf_mode", "max_df_fraction", "min_df_images"))
+
+
 def run_bow(store: Store, vocab, cfg: BowConfig = BowConfig(), progress: bool = False) -> dict:
-    """Words, postings, idf and norms for the collection (the bag-of-words part of retrieve)."""
+    """Words, postings, idf and norms for the collection (the bag-of-words part of retrieve).
+
+    ``vocab`` may be None when every photo is assigned already; idf and norms are recomputed
+    only when photos were assigned now (or they are missing): an unchanged collection costs
+    two counts.
+    """
     t0 = time.perf_counter()
-    c = assign_words(store, vocab, chunk_images=cfg.chunk_images, progress=progress)
+    if vocab is not None:
+        c = assign_words(store, vocab, chunk_images=cfg.chunk_images, progress=progress)
+    else:
+        c = {"images": 0, "postings": 0}
     t1 = time.perf_counter()
-    c.update(compute_idf(store, len(vocab.centroids_), cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images))
+    n_words = store.count("vocab_words")
+    stale = store.count("idf") != n_words or store.count("bow_images") != store.count("feature_words")
+    if c["images"] or stale or _idf_settings_changed(store, cfg):
+        c.update(compute_idf(store, n_words, cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images))
     c["idf_seconds"] = round(time.perf_counter() - t1, 3)
     c["seconds"] = round(time.perf_counter() - t0, 3)
     return c

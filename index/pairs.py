@@ -31,14 +31,16 @@ best rank of either image in the other's list. For an expansion pair (``source='
 in neither list) ``score`` is the number of spatially verified neighbours the two images
 share and ``rank`` is ``list_k + 1`` (beyond every list).
 
-The lists are written per chunk of queries with an upsert, so memory is bounded by the
-chunk during the queries (the final selection reads the collection's candidate pairs, about
-``list_k`` per image). The chunk's queries go into ``candidate_queries`` in the same
-transaction, tagged with a hash of everything their lists depend on (settings, vocabulary,
-inverted-file state): an interrupted run resumes with the queries not yet done, and the
-upsert (best score, best rank) makes a redone query harmless. The selection runs in the
-transaction of the last chunk, so a graph is either still being queried or final. A
-different state starts over.
+The lists are merged into ``candidate_lists`` per chunk of queries with an upsert, so memory
+is bounded by the chunk during the queries (the final selection reads the merged lists,
+about ``list_k`` pairs per image, and writes ``candidate_pairs``). The chunk's queries go into
+``candidate_queries`` in the same transaction, tagged with a hash of what their lists depend
+on (settings, vocabulary) and the score of their last listed neighbour: an interrupted run
+resumes with the queries not yet done, and the upsert (best score, best rank) makes a redone
+query harmless. The selection runs in the transaction of the last chunk, so a graph is either
+still being queried or final. Photos added later are queried against the whole collection and
+enter the earlier lists where they score above that last neighbour; other settings or a new
+vocabulary start over.
 """
 
 from __future__ import annotations
@@ -243,7 +245,8 @@ def shared_neighbours(a: np.ndarray, b: np.ndarray, strong: np.ndarray, n_nodes:
 
 def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, n_images: int,
                  pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
-                 expand: bool = True, expansion_rank: int = 0) -> dict[str, np.ndarray]:
+                 expand: bool = True, expansion_rank: int = 0,
+                 min_for: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
 
     At most ``floor(pairs_per_image * n_images)`` pairs are kept:
@@ -273,6 +276,10 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     expand : bool
     expansion_rank : int
         ``rank`` given to expansion pairs (``list_k + 1``: beyond every list).
+    min_for : (M,) int, optional
+        The images whose ``min_pairs_per_image`` best pairs are kept first (default every
+        image). Photos added to a selected graph: only the new ones, the earlier photos
+        having had their minimum already.
 
     Returns
     -------
@@ -316,7 +323,10 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
         o = np.lexsort((np.r_[db, da], -score[pid], rank[pid], img))
         img_o = img[o]
         within = np.arange(len(o)) - np.searchsorted(img_o, img_o, side="left")
-        keep[pid[o[within < min_pairs_per_image]]] = True
+        first = within < min_pairs_per_image
+        if min_for is not None:
+            first &= np.isin(ids[img_o], np.asarray(min_for, np.int64))
+        keep[pid[o[first]]] = True
         tier[keep] = 0
     room = int(np.floor(pairs_per_image * n_images)) - int(keep.sum())
     strength = np.where(tier == 2, c_shared.astype(np.float64), c_score)
@@ -331,9 +341,38 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
             "tier": tier[keep][o]}
 
 
+def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
+    """The merged neighbour lists the match graph is selected from (``candidate_lists``).
+
+    Returns
+    -------
+    dict with ``image_id_a``, ``image_id_b`` (P,) int64 (``a < b``), ``score`` (P,) float64,
+    ``rank`` (P,) int32, sorted by pair.
+    """
+    r = store.query_df("SELECT image_id_a, image_id_b, score, rank FROM candidate_lists "
+                       "ORDER BY image_id_a, image_id_b")
+    return {"image_id_a": np.asarray(r["image_id_a"], np.int64),
+            "image_id_b": np.asarray(r["image_id_b"], np.int64),
+            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32)}
+
+
 def _final_graph(store: Store, cfg: PairsConfig, n_images: int) -> dict:
-    """Turn the merged lists in ``candidate_pairs`` into the final graph (inside a transaction)."""
-    p = read_candidate_pairs(store)
+    """Select the final graph from the merged lists in ``candidate_lists`` (inside a transaction).
+
+    The first time, from every list, ``budget * n_images`` pairs. When photos were added to
+    a collection whose graph is selected already, the pairs selected before stay (they are
+    matched) and the new photos' pairs (their lists and the earlier lists they entered) are
+    selected under the budget of the new photos alone, ``budget * n_new``: the graph keeps
+    ``budget`` pairs per photo and a rerun matches about ``budget`` pairs per new photo.
+    """
+    p = read_candidate_lists(store)
+    new = np.asarray(store.query_df("SELECT image_id FROM candidate_queries WHERE NOT in_graph")["image_id"],
+                     np.int64)
+    incremental = store.count("candidate_queries") > len(new)
+    if incremental:
+        touch = np.isin(p["image_id_a"], new) | np.isin(p["image_id_b"], new)
+        p = {k: v[touch] for k, v in p.items()}
+        n_images = len(new)
     n_listed = len(p["image_id_a"])
     if cfg.selection == "topk":
         keep = budget_mask(p["score"], p["rank"], n_images, cfg.max_pairs_per_image)
@@ -342,43 +381,58 @@ def _final_graph(store: Store, cfg: PairsConfig, n_images: int) -> dict:
     else:
         sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
                            cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
-                           cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1)
-    store.con.execute("DELETE FROM candidate_pairs").fetchall()
+                           cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
+                           min_for=new if incremental else None)
+    if not incremental:
+        store.con.execute("DELETE FROM candidate_pairs").fetchall()
     store.insert_arrow("candidate_pairs", pa.table({
         "image_id_a": pa.array(sel["image_id_a"], pa.int32()), "image_id_b": pa.array(sel["image_id_b"], pa.int32()),
         "score": pa.array(sel["score"], pa.float64()), "rank": pa.array(sel["rank"], pa.int32()),
-        "source": pa.array(np.where(sel["expansion"], "expansion", "retrieval").tolist(), pa.string())}))
+        "source": pa.array(np.where(sel["expansion"], "expansion", "retrieval").tolist(), pa.string())}),
+        on_conflict="ignore")
+    store.con.execute("UPDATE candidate_queries SET in_graph = true WHERE NOT in_graph").fetchall()
     counts = {"pairs_listed": n_listed, "pairs_over_budget": n_listed - int((~sel["expansion"]).sum()),
-              "pairs_expansion": int(sel["expansion"].sum())}
+              "pairs_expansion": int(sel["expansion"].sum()), "graph_selection": "added" if incremental else "all",
+              "pairs_selected": int(len(sel["image_id_a"]))}
     if "tier" in sel:
         counts.update({f"pairs_{name}": int((sel["tier"] == t).sum())
                        for t, name in enumerate(("minimum", "verified", "shared_neighbours", "other"))})
     return counts
 
 
-def _upsert_pairs(store: Store, a, b, score, rank, source: str) -> None:
-    tbl = pa.table({"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(b, pa.int32()),
-                    "score": pa.array(score, pa.float64()), "rank": pa.array(rank, pa.int32()),
-                    "source": pa.array([source] * len(a), pa.string())})
+def _upsert_pairs(store: Store, a, b, score, rank, source: str, table: str = "candidate_pairs") -> None:
+    cols = {"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(b, pa.int32()),
+            "score": pa.array(score, pa.float64()), "rank": pa.array(rank, pa.int32())}
+    if table == "candidate_pairs":
+        cols["source"] = pa.array([source] * len(a), pa.string())
+    tbl = pa.table(cols)
     if tbl.num_rows == 0:
         return
     name = "_pairs_chunk"
     store.con.register(name, tbl)
     try:
         store.con.execute(f"""
-            INSERT INTO candidate_pairs SELECT image_id_a, image_id_b, score, rank, source FROM {name}
+            INSERT INTO {table} SELECT {", ".join(cols)} FROM {name}
             ON CONFLICT (image_id_a, image_id_b) DO UPDATE SET
-                score = greatest(candidate_pairs.score, excluded.score),
-                rank = least(candidate_pairs.rank, excluded.rank)""").fetchall()
+                score = greatest({table}.score, excluded.score),
+                rank = least({table}.rank, excluded.rank)""").fetchall()
     finally:
         store.con.unregister(name)
 
 
-def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
-    """A hash of what the candidate lists depend on: settings, vocabulary, inverted file.
+# Bumped when what candidate_queries / candidate_lists hold changes meaning: a database
+# queried under another version is queried again (v2: lists kept in candidate_lists, the
+# inverted-file state no longer part of the hash, so new photos add to the lists).
+_LISTS_VERSION = 2
 
-    The inverted-file part is the images with a bag of words and their norms (which change
-    with the idf whenever images are added).
+
+def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
+    """A hash of what the candidate lists depend on: the settings and the vocabulary.
+
+    Not the inverted file: a photo added later is queried against the whole grown collection
+    and enters the earlier photos' lists where it scores above their last neighbour (see
+    :func:`run_retrieve`), so the earlier lists stay; their scores were computed with the idf
+    of their time. A new vocabulary (or other settings) starts over.
     """
     def state(d: dict) -> dict:
         return {k: state(v) if isinstance(v, dict) else v for k, v in d.items() if k not in _NOT_STATE}
@@ -387,48 +441,91 @@ def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
     settings["retrieval"].pop("k")  # a single query's result count; the lists have their own length
     vocab = store.con.execute("SELECT n_words, n_train, n_iter, seed, inertia, run_id, created_at "
                               "FROM vocabularies").fetchall()
-    bow = store.con.execute("SELECT count(*), coalesce(sum(image_id), 0), coalesce(round(sum(norm), 3), 0) "
-                            "FROM bow_images").fetchall()
-    feats = store.con.execute("SELECT count(*), coalesce(sum(image_id), 0), coalesce(sum(n_features), 0) "
-                              "FROM features").fetchall()
-    return config_hash({"settings": settings, "vocab": vocab, "bow": bow, "features": feats})
+    return config_hash({"settings": settings, "vocab": vocab, "version": _LISTS_VERSION})
 
 
-def _resume_queries(store: Store, state: str) -> set[int]:
-    """Queries already done in this state; clears the graph when it was built in another."""
+def _resume_queries(store: Store, state: str) -> dict[int, tuple[float, int]]:
+    """Queries already done in this state (id -> (last listed score, list length)); clears
+    the graph when it was built in another."""
     other = store.con.execute("SELECT count(*) FROM candidate_queries WHERE state_hash <> ?",
                               [state]).fetchall()[0][0]
     n_done = store.count("candidate_queries")
-    if other or (n_done == 0 and store.count("candidate_pairs")):
+    if other or (n_done == 0 and (store.count("candidate_pairs") or store.count("candidate_lists"))):
         with store.transaction():
-            store.con.execute("DELETE FROM candidate_pairs").fetchall()
-            store.con.execute("DELETE FROM candidate_queries").fetchall()
-        return set()
-    return {int(i) for i in store.query_df("SELECT image_id FROM candidate_queries")["image_id"]}
+            for t in ("candidate_pairs", "candidate_lists", "candidate_queries"):
+                store.con.execute(f"DELETE FROM {t}").fetchall()
+        return {}
+    r = store.query_df("SELECT image_id, coalesce(list_min_score, -1e300) AS s, coalesce(list_len, 0) AS n "
+                       "FROM candidate_queries")
+    return {int(i): (float(sc), int(n)) for i, sc, n in zip(r["image_id"], r["s"], r["n"], strict=True)}
 
 
 def _commit_queries(store: Store, a, b, score, rank, source: str, queries: list[int], state: str,
-                    final=None) -> dict:
+                    final=None, list_min_score=None, list_len=None, table: str = "candidate_pairs") -> dict:
     """One chunk in one transaction: its pairs, its queries done, and (``final``) the selection."""
     with store.transaction():
-        _upsert_pairs(store, a, b, score, rank, source)
+        _upsert_pairs(store, a, b, score, rank, source, table)
         if queries:
-            store.insert_arrow("candidate_queries", pa.table({
-                "image_id": pa.array(queries, pa.int32()),
-                "state_hash": pa.array([state] * len(queries), pa.string())}))
+            cols = {"image_id": pa.array(queries, pa.int32()),
+                    "state_hash": pa.array([state] * len(queries), pa.string())}
+            if list_min_score is not None:
+                cols["list_min_score"] = pa.array(list_min_score, pa.float64())
+                cols["list_len"] = pa.array(list_len, pa.int32())
+                cols["in_graph"] = pa.array([False] * len(queries))
+            store.insert_arrow("candidate_queries", pa.table(cols))
         return final() if final is not None else {}
+
+
+def reverse_entries(hits_image: np.ndarray, hits_score: np.ndarray, own_len: int,
+                    list_min_score: dict[int, tuple[float, int]], list_k: int) -> np.ndarray:
+    """Which of a new photo's hits it enters the list of (pure core of the list update).
+
+    A photo queried earlier listed its ``list_k`` best neighbours; a photo added later that
+    scores above the last of them (or any score, when the list was short) would be in that
+    list had it been there, and the score is symmetric (tf-idf cosine plus spatial inliers of
+    the pair), so the new photo's own query tells. Its own top ``own_len`` hits are listed
+    anyway; this looks at the rest of its shortlist.
+
+    Parameters
+    ----------
+    hits_image : (H,) int
+        The new photo's hits, best first (its shortlist).
+    hits_score : (H,) float
+    own_len : int
+        How many of them its own list keeps.
+    list_min_score : dict
+        Earlier queries: image id -> (score of its last listed neighbour, list length).
+    list_k : int
+
+    Returns
+    -------
+    (H,) bool
+        Hits beyond ``own_len`` whose list the new photo enters.
+    """
+    out = np.zeros(len(hits_image), bool)
+    for j in range(own_len, len(hits_image)):
+        got = list_min_score.get(int(hits_image[j]))
+        if got is not None and (got[1] < list_k or hits_score[j] > got[0]):
+            out[j] = True
+    return out
 
 
 def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
                      max_chunks: int | None = None) -> dict:
-    ivf = read_inverted_file(store, cfg.bow.tf_mode)
-    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval)
     state = pairs_state_hash(store, cfg)
     done = _resume_queries(store, state)
-    ids = np.array([i for i in ivf.image_ids_ if int(i) not in done], np.int64)
-    n_images = len(ivf.image_ids_)
+    all_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"], np.int64)
+    ids = np.array([i for i in all_ids if int(i) not in done], np.int64)
+    n_images = len(all_ids)
     n_list = cfg.neighbours_per_query
-    counts = {"queries": 0, "queries_skipped": len(done), "pairs": 0, "verified_lists": 0}
+    counts = {"queries": 0, "queries_skipped": len(done), "pairs": 0, "verified_lists": 0, "lists_entered": 0}
+    if len(ids) == 0:  # nothing new: the graph selected with the last chunk stands
+        counts["pairs"] = store.count("candidate_pairs")
+        return counts
+    ivf = read_inverted_file(store, cfg.bow.tf_mode)
+    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval)
+    # the shortlist of a new photo also tells which earlier lists it enters (reverse_entries)
+    n_hits = max(n_list, cfg.retrieval.shortlist) if done else n_list
     bar = None
     if progress and len(ids):
         from tqdm import tqdm
@@ -441,24 +538,37 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
             break
         part = [int(i) for i in ids[s:s + cfg.chunk_images]]
         retr.prefetch(part)
-        qa, qb, qs, qr = [], [], [], []
+        qa, qb, qs, qr, q_min, q_len = [], [], [], [], [], []
         for i in part:
             kp, words = retr._get([i]).get(i, (np.zeros((0, 4), np.float32), np.zeros(0, np.int32)))
             t0 = time.perf_counter()
-            hits = retr.query(kp, words, k=n_list, exclude_image_id=i)
+            hits = retr.query(kp, words, k=n_hits, exclude_image_id=i)
             t_query += time.perf_counter() - t0
-            counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in hits))
-            for r, h in enumerate(hits, start=1):
+            own = hits[:n_list]
+            counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in own))
+            for r, h in enumerate(own, start=1):
                 qa.append(i)
                 qb.append(h.image_id)
                 qs.append(h.score)
                 qr.append(r)
+            if len(hits) > n_list:
+                enter = reverse_entries(np.array([h.image_id for h in hits]), np.array([h.score for h in hits]),
+                                        len(own), done, n_list)
+                for j in np.nonzero(enter)[0]:
+                    qa.append(i)
+                    qb.append(hits[j].image_id)
+                    qs.append(hits[j].score)
+                    qr.append(n_list)  # it enters at the end of that list
+                counts["lists_entered"] += int(enter.sum())
+            q_min.append(own[-1].score if own else -1e300)
+            q_len.append(len(own))
             if bar is not None:
                 bar.update(1)
         a, b, sc, rk = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr))
         last = n_chunk == len(starts) - 1
         counts.update(_commit_queries(store, a, b, sc, rk, "retrieval", part, state,
-                                      (lambda: _final_graph(store, cfg, n_images)) if last else None))
+                                      (lambda: _final_graph(store, cfg, n_images)) if last else None,
+                                      q_min, q_len, table="candidate_lists"))
         counts["queries"] += len(part)
     if bar is not None:
         bar.close()
@@ -470,12 +580,12 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
 
 def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = None) -> dict:
     ids = np.asarray(store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"], np.int64)
-    have_ivf = store.count("bow_images") > 0
-    ivf = read_inverted_file(store, cfg.bow.tf_mode) if have_ivf else None
-    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval) if have_ivf else None
     state = pairs_state_hash(store, cfg)
     done = _resume_queries(store, state)
     todo = np.array([i for i in ids if int(i) not in done], np.int64)
+    have_ivf = len(todo) > 0 and store.count("bow_images") > 0
+    ivf = read_inverted_file(store, cfg.bow.tf_mode) if have_ivf else None
+    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval) if have_ivf else None
     n = len(ids)
     for n_chunk, s in enumerate(range(0, len(todo), cfg.chunk_images)):
         if max_chunks is not None and n_chunk >= max_chunks:
@@ -483,7 +593,8 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
         part = todo[s:s + cfg.chunk_images]
         qa, qb, qs, qr = [], [], [], []
         for i in part:
-            others = ids[ids > i]
+            # every other photo, not only later ids: a photo added later pairs with the earlier ones
+            others = ids[ids != i]
             if len(others) == 0:
                 continue
             sc = np.zeros(len(ids))
@@ -495,14 +606,14 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
                 sc[np.searchsorted(ids, ivf.image_ids_)] = slot_sc
             qa.append(np.full(len(others), i))
             qb.append(others)
-            qs.append(sc[ids > i])
+            qs.append(sc[ids != i])
             # rank of each other image in i's ordering by score
             order = np.argsort(-sc, kind="stable")
             rk = np.empty(n, np.int64)
             rk[order] = np.arange(1, n + 1)
-            qr.append(rk[ids > i])
+            qr.append(rk[ids != i])
         cat = [np.concatenate(x) if x else np.zeros(0) for x in (qa, qb, qs, qr)]
-        _commit_queries(store, *cat, "exhaustive", [int(i) for i in part], state)
+        _commit_queries(store, *symmetrize(*cat), "exhaustive", [int(i) for i in part], state)
     return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
 
@@ -514,8 +625,13 @@ def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool 
     budgeted selection (``cfg.selection='budget'``: ``floor(k * n_images)`` pairs, see
     :func:`select_pairs`) or the union of the top-k lists (``'topk'``). In ``exhaustive`` mode
     the bag-of-words step runs when a vocabulary exists (to score pairs) and is skipped
-    otherwise (scores 0). Resumable: queries already merged with the same settings and index
-    state are skipped (``max_chunks`` stops after that many chunks of queries, for tests).
+    otherwise (scores 0). Resumable and incremental: queries already merged with the same
+    settings and vocabulary are skipped (``max_chunks`` stops after that many chunks of
+    queries, for tests), so a rerun queries only the photos added since, against the whole
+    collection; each enters the earlier photos' lists where it scores above their last
+    neighbour (:func:`reverse_entries`), and the graph is selected again from all the lists
+    (the pairs already matched are not matched again: `match` skips them). Nothing new: the
+    stored graph stands and the inverted file is not even loaded.
 
     Returns
     -------
@@ -533,7 +649,10 @@ def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool 
         if cfg.mode == "retrieval":
             counts["selection"] = cfg.selection
         if has_vocabulary(store):
-            vocab = read_vocabulary(store)
+            pending = store.con.execute("SELECT count(*) FROM features WHERE image_id NOT IN "
+                                        "(SELECT image_id FROM feature_words)").fetchall()[0][0]
+            # the vocabulary's assignment index is built only when there are photos to assign
+            vocab = read_vocabulary(store) if pending else None
             counts.update({f"bow_{k}": v for k, v in run_bow(
                 store, vocab, cfg.bow, progress).items()})
         elif cfg.mode == "retrieval":

@@ -134,4 +134,30 @@ INDEX_MIGRATIONS: list[str] = [
         PRIMARY KEY (image_id, tag)
     );
     """,
+    # v6: incremental reruns. What the vocabulary was trained on (its drift test compares new
+    # photos with it); the merged neighbour lists the match graph is selected from (kept so a
+    # rerun with new photos adds to them instead of querying every photo again); each query's
+    # weakest listed score (a new photo scoring above it enters that photo's list).
+    """
+    -- photos with features when the vocabulary was trained, and their descriptors
+    ALTER TABLE vocabularies ADD COLUMN n_images INTEGER;
+    ALTER TABLE vocabularies ADD COLUMN n_descriptors BIGINT;
+    -- mean squared RootSIFT distance of a sample of their descriptors to the nearest word
+    ALTER TABLE vocabularies ADD COLUMN quant_error DOUBLE;
+    -- hash of the VocabConfig settings it was built with (drift-test settings left out)
+    ALTER TABLE vocabularies ADD COLUMN settings_hash VARCHAR;
+    -- score of the query's last listed neighbour, and how many it listed
+    ALTER TABLE candidate_queries ADD COLUMN list_min_score DOUBLE;
+    ALTER TABLE candidate_queries ADD COLUMN list_len INTEGER;
+    -- its pairs have been through the selection of candidate_pairs
+    ALTER TABLE candidate_queries ADD COLUMN in_graph BOOLEAN DEFAULT true;
+    CREATE TABLE candidate_lists (
+        image_id_a  INTEGER NOT NULL,
+        image_id_b  INTEGER NOT NULL,
+        score       DOUBLE NOT NULL,      -- best of both directions (as candidate_pairs.score)
+        rank        INTEGER NOT NULL,     -- best rank of either image in the other's list
+        PRIMARY KEY (image_id_a, image_id_b),
+        CHECK (image_id_a < image_id_b)
+    );
+    """,
 ]

@@ -14,6 +14,7 @@ rebuilt from the centroids when read back (flat for small vocabularies, HNSW for
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -25,7 +26,7 @@ import pyarrow as pa
 from index.config import setting
 from index.features import iter_features, rootsift
 from index.stage import Progress, ProgressBar
-from index.store import Store
+from index.store import Store, config_hash
 
 DIM = 128
 MIN_WORDS, MAX_WORDS = 2**12, 2**20
@@ -322,6 +323,28 @@ class Vocabulary:
         v._build_index()
         return v
 
+    def quantization_error(self, X: np.ndarray) -> float:
+        """Mean squared distance of descriptors to their nearest word (the k-means objective
+        per point, on any descriptors).
+
+        Parameters
+        ----------
+        X : (N, 128) float32
+            RootSIFT descriptors.
+
+        Returns
+        -------
+        float
+            NaN when ``X`` is empty.
+        """
+        if not hasattr(self, "index_"):
+            raise RuntimeError("Vocabulary is not fitted")
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        if len(X) == 0:
+            return float("nan")
+        d, _ = self.index_.search(X, 1)
+        return float(np.mean(d[:, 0], dtype=np.float64))
+
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Nearest word of each descriptor.
 
@@ -369,6 +392,13 @@ class VocabConfig:
         2,048 words on.
     akm_index : {'hnsw', 'ivf'}
         The approximate index of AKM's iterations.
+    retrain_growth, retrain_drift : float
+        When a vocabulary is stored already, it is kept unless the collection has grown past
+        ``retrain_growth`` times the photos it was trained on, or the new photos'
+        descriptors lie farther from their words than ``retrain_drift`` times held-out
+        training descriptors do (:func:`vocabulary_drift`).
+    rebuild : bool
+        Rebuild whatever the drift test says.
     """
 
     n_words: int | None = setting(None, "Vocabulary size.", flags=("--words",), min=2, max=2**20,
@@ -385,6 +415,12 @@ class VocabConfig:
                           choices=("auto", "flat", "akm", "two-level"))
     akm_index: str = setting("ivf", "Assignment index of the approximate k-means iterations.",
                              choices=("ivf", "hnsw"))
+    retrain_growth: float = setting(2.0, "Retrain the stored vocabulary when the collection has grown to more "
+                                         "than this many times the photos it was trained on.", min=1)
+    retrain_drift: float = setting(1.25, "Retrain when new photos' descriptors lie this many times farther "
+                                         "(mean squared distance to their word) than held-out training "
+                                         "descriptors.", min=1)
+    rebuild: bool = setting(False, "Rebuild the vocabulary even when the stored one passes the drift test.")
 
     def __post_init__(self):
         if self.n_words is not None and not (2 <= self.n_words <= MAX_WORDS):
@@ -397,26 +433,49 @@ class VocabConfig:
             raise ValueError(f"unknown akm_index {self.akm_index!r}")
         if self.index_kind not in ("auto", "flat", "hnsw"):
             raise ValueError(f"unknown index_kind {self.index_kind!r}")
+        if self.retrain_growth < 1 or self.retrain_drift < 1:
+            raise ValueError("retrain_growth and retrain_drift must be at least 1")
+
+    def settings_hash(self) -> str:
+        """A hash of the settings that shape the vocabulary (the drift test's left out): a
+        stored vocabulary built with other settings is rebuilt."""
+        d = dataclasses.asdict(self)
+        for k in _REUSE_SETTINGS:
+            d.pop(k)
+        return config_hash(d)
+
+
+# settings of when to rebuild, not of what is built
+_REUSE_SETTINGS = ("retrain_growth", "retrain_drift", "rebuild")
+# descriptors held out of k-means to measure the quantization error of unseen descriptors
+# (5 % of the sample, at most this many), and sampled from new photos for the drift test
+HOLDOUT_FRACTION, MAX_DRIFT_SAMPLE = 0.05, 50_000
 
 
 def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int = 256,
-                       progress: Callable[[int], None] | None = None) -> np.ndarray:
+                       progress: Callable[[int], None] | None = None, image_ids=None) -> np.ndarray:
     """A uniform sample of at most ``max_train`` RootSIFT descriptors of the collection.
 
     Streams the features table (memory bounded by the sample and one batch of images);
-    ``progress`` is called with the images read.
+    ``progress`` is called with the images read. ``image_ids`` samples these photos only.
 
     Returns
     -------
     (M, 128) float32
     """
-    total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchall()[0][0])
+    if image_ids is None:
+        total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchall()[0][0])
+    else:
+        image_ids = [int(i) for i in image_ids]
+        total = int(store.con.execute(
+            "SELECT coalesce(sum(n_features), 0) FROM features WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+            [image_ids]).fetchall()[0][0])
     if total == 0:
         return np.zeros((0, DIM), np.float32)
     frac = min(1.0, max_train / total)
     rng = np.random.default_rng(seed)
     parts = []
-    for _, _, d in iter_features(store, batch=batch):
+    for _, _, d in iter_features(store, image_ids, batch=batch):
         if progress is not None:
             progress(1)
         if len(d) == 0:
@@ -430,20 +489,51 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
     return X
 
 
-def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None) -> None:
-    """Replace the stored vocabulary (and everything assigned with the old one)."""
+def split_holdout(X: np.ndarray, n_words: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Split a training sample into the descriptors k-means sees and a held-out part.
+
+    The held-out part (:data:`HOLDOUT_FRACTION` of the sample, at most
+    :data:`MAX_DRIFT_SAMPLE`, none when k-means would be left with fewer than ``n_words``
+    points) measures how far descriptors the words were not fitted to lie from them: the
+    baseline of the drift test (:func:`vocabulary_drift`). The training points' own
+    distance would be optimistic, the words having been fitted to them.
+
+    Returns
+    -------
+    train : (M - H, 128) float32
+    held_out : (H, 128) float32
+    """
+    n_hold = min(MAX_DRIFT_SAMPLE, int(len(X) * HOLDOUT_FRACTION))
+    if n_hold == 0 or len(X) - n_hold < n_words:
+        return X, X[:0]
+    perm = np.random.default_rng(seed + 1).permutation(len(X))
+    return X[np.sort(perm[n_hold:])], X[np.sort(perm[:n_hold])]
+
+
+def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, n_images: int | None = None,
+                    n_descriptors: int | None = None, quant_error: float | None = None,
+                    settings_hash: str | None = None) -> None:
+    """Replace the stored vocabulary (and everything assigned with the old one).
+
+    ``n_images``, ``n_descriptors`` (the collection it was trained on) and ``quant_error``
+    (mean squared distance of held-out descriptors to their word) are the drift test's
+    baseline; ``settings_hash`` is :meth:`VocabConfig.settings_hash`.
+    """
     k = len(vocab.centroids_)
     flat = pa.array(vocab.centroids_.reshape(-1), pa.float32())
     cents = pa.FixedSizeListArray.from_arrays(flat, DIM)
+    q = None if quant_error is None or not math.isfinite(quant_error) else float(quant_error)
     with store.transaction():
         # Word ids of the old vocabulary mean nothing in the new one.
         for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images"):
             store.con.execute(f"DELETE FROM {t}").fetchall()
         store.con.execute(
             "INSERT INTO vocabularies (vocab_id, n_words, dim, descriptor, index_kind, n_train, n_iter, "
-            "seed, inertia, run_id) VALUES (1, ?, ?, 'rootsift', ?, ?, ?, ?, ?, ?)",
+            "seed, inertia, run_id, n_images, n_descriptors, quant_error, settings_hash) "
+            "VALUES (1, ?, ?, 'rootsift', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             [k, DIM, vocab.index_kind_, vocab.n_train_, vocab.n_iter, vocab.seed,
-             None if math.isnan(vocab.inertia_) else vocab.inertia_, run_id]).fetchall()
+             None if math.isnan(vocab.inertia_) else vocab.inertia_, run_id, n_images, n_descriptors, q,
+             settings_hash]).fetchall()
         store.insert_arrow("vocab_words", pa.table({
             "word_id": pa.array(np.arange(k, dtype=np.int32)), "centroid": cents}))
 
@@ -477,8 +567,66 @@ def read_vocabulary(store: Store) -> Vocabulary:
     return v
 
 
+def _collection_size(store: Store) -> tuple[int, int]:
+    """(photos with features, their descriptors)."""
+    n, d = store.con.execute("SELECT count(*), coalesce(sum(n_features), 0) FROM features").fetchall()[0]
+    return int(n), int(d)
+
+
+def vocabulary_drift(store: Store, vocab: Vocabulary, cfg: VocabConfig = VocabConfig()) -> dict:
+    """Whether the stored vocabulary still serves the collection (the drift test).
+
+    The vocabulary is kept unless one of these holds (checked in this order):
+
+    1. it was built with other settings (:meth:`VocabConfig.settings_hash`);
+    2. the collection has more than ``cfg.retrain_growth`` times the photos it was trained
+       on (the default word count grows with the collection, and a vocabulary fitted to a
+       small part of it under-describes the rest);
+    3. the photos not yet assigned to words (new since it was trained) have descriptors
+       farther from their words than descriptors it was not fitted to but drawn from its
+       own training photos: the mean squared RootSIFT distance to the nearest word of a
+       sample of the new photos' descriptors (up to 50,000) over the stored
+       ``quant_error`` (the same measure on descriptors held out of k-means) exceeds
+       ``cfg.retrain_drift``. New photos of the places it was trained on score about 1;
+       photos of a different kind of scene (new textures, another city) score higher.
+
+    Returns
+    -------
+    dict
+        ``retrain`` (None, or the reason as a short phrase), ``new_photos``, ``growth``
+        (photos now / photos at training), ``drift`` (the distance ratio; None when no new
+        photo or no baseline).
+    """
+    row = store.con.execute("SELECT n_images, quant_error, settings_hash FROM vocabularies WHERE vocab_id = 1"
+                            ).fetchall()[0]
+    n_trained, base, settings = row
+    n_now, _ = _collection_size(store)
+    new_ids = store.query_df("SELECT image_id FROM features WHERE n_features > 0 AND image_id NOT IN "
+                             "(SELECT image_id FROM feature_words) ORDER BY image_id")["image_id"]
+    out = {"retrain": None, "new_photos": int(len(new_ids)), "growth": None, "drift": None}
+    if settings is not None and settings != cfg.settings_hash():
+        out["retrain"] = "settings changed"
+        return out
+    if n_trained is None:  # a vocabulary from before schema v6: what it was trained on is unknown
+        n_trained = store.count("feature_words")
+    if n_trained:
+        out["growth"] = round(n_now / n_trained, 3)
+        if n_now > cfg.retrain_growth * n_trained:
+            out["retrain"] = f"collection grew {out['growth']:g}x"
+            return out
+    if len(new_ids) and base:
+        X = sample_descriptors(store, MAX_DRIFT_SAMPLE, cfg.seed, image_ids=new_ids)
+        err = vocab.quantization_error(X)
+        if math.isfinite(err):
+            out["drift"] = round(err / float(base), 4)
+            if out["drift"] > cfg.retrain_drift:
+                out["retrain"] = f"new photos drift {out['drift']:g}x"
+    return out
+
+
 def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress = True) -> dict:
-    """Build the vocabulary from a sample of the collection's descriptors and store it.
+    """Build the vocabulary from a sample of the collection's descriptors and store it, or keep
+    the stored one when it passes the drift test (:func:`vocabulary_drift`).
 
     ``progress`` (a bar on stderr, or a callback; see :class:`index.stage.ProgressBar`) moves
     per image sampled, then per k-means iteration.
@@ -486,19 +634,32 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
     Returns
     -------
     dict
-        ``n_words``, ``n_train``, ``index_kind``, ``method``, and the seconds spent sampling
-        descriptors, in k-means, and in all (wall).
+        ``n_words``, ``n_train``, ``index_kind``, ``method``, ``quant_error``, and the seconds
+        spent sampling descriptors, in k-means, and in all (wall); when the stored vocabulary
+        is kept, ``reused`` True, ``new_photos``, ``growth`` and ``drift`` instead of the
+        training figures (``retrain_reason`` says why a stored one was rebuilt).
     """
     with store.run("vocab", cfg) as run:
         t0 = time.perf_counter()
-        total = int(store.con.execute("SELECT coalesce(sum(n_features), 0) FROM features").fetchall()[0][0])
+        n_images, total = _collection_size(store)
         if total < 2:
             raise ValueError("too few descriptors for a vocabulary (run `placemine extract` first)")
+        if has_vocabulary(store) and not cfg.rebuild:
+            old = read_vocabulary(store)
+            d = vocabulary_drift(store, old, cfg)
+            if d["retrain"] is None:
+                run.counts.update({"reused": True, "n_words": len(old.centroids_), "n_train": old.n_train_,
+                                   "index_kind": old.index_kind_, **{k: v for k, v in d.items() if k != "retrain"},
+                                   "retrain_drift": cfg.retrain_drift, "retrain_growth": cfg.retrain_growth,
+                                   "seconds": round(time.perf_counter() - t0, 3)})
+                return dict(run.counts)
+            run.counts["retrain_reason"] = d["retrain"]
         k = cfg.n_words or default_n_words(total)
-        with ProgressBar(progress, store.count("features"), "vocab: sample", "img") as bar:
+        with ProgressBar(progress, n_images, "vocab: sample", "img") as bar:
             X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed,
                                    progress=bar.update)
         k = min(k, len(X))
+        X, held_out = split_holdout(X, k, cfg.seed)
         t1 = time.perf_counter()
         vocab = Vocabulary(n_words=k, n_iter=cfg.n_iter, seed=cfg.seed, index_kind=cfg.index_kind,
                            max_points_per_centroid=cfg.points_per_word, method=cfg.method,
@@ -508,8 +669,11 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
         with ProgressBar(progress, n_steps, f"vocab: k-means {k} words", "iter") as bar:
             vocab.fit(X, progress=bar.update)
         t2 = time.perf_counter()
-        save_vocabulary(store, vocab, run.run_id)
+        quant = vocab.quantization_error(held_out) if len(held_out) else None
+        save_vocabulary(store, vocab, run.run_id, n_images=n_images, n_descriptors=total, quant_error=quant,
+                        settings_hash=cfg.settings_hash())
         run.counts.update({"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,
-                           "method": vocab.method_, "sample_seconds": round(t1 - t0, 3),
+                           "method": vocab.method_, "quant_error": None if quant is None else round(quant, 6),
+                           "sample_seconds": round(t1 - t0, 3),
                            "fit_seconds": round(t2 - t1, 3), "seconds": round(time.perf_counter() - t0, 3)})
     return dict(run.counts)

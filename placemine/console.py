@@ -47,8 +47,16 @@ def _extract(c: dict) -> str:
 
 
 def _vocab(c: dict) -> str:
+    if c.get("reused"):
+        s = f"{_n(c.get('n_words', 0))} visual words reused"
+        if c.get("new_photos"):
+            s += f" for {_n(c['new_photos'])} new photos"
+            if c.get("drift") is not None:
+                s += f" (drift {c['drift']:.2f}x, retrain above {c.get('retrain_drift', 1.25):g}x)"
+        return s
     return (f"{_n(c.get('n_words', 0))} visual words from {_n(c.get('n_train', 0))} descriptors "
-            f"({c.get('method', '?')} k-means)")
+            f"({c.get('method', '?')} k-means)"
+            + (f", rebuilt: {c['retrain_reason']}" if c.get("retrain_reason") else ""))
 
 
 def _retrieve(c: dict) -> str:

@@ -287,7 +287,8 @@ def _merge(a: Mapping, b: Mapping) -> dict:
 def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
                options: MapperOptions = MapperOptions(), out_name: str = "sparse"
                ) -> list[pycolmap.Reconstruction]:
-    """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment.
+    """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment
+    and COLMAP's filters (:func:`finish_models`: bogus cameras out, each photo in one model).
 
     Parameters
     ----------
@@ -301,8 +302,8 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
     Returns
     -------
     list of pycolmap.Reconstruction
-        The models of at least ``min_model_size`` photos, largest first. Colours are not
-        extracted here (see :class:`MapperOptions`).
+        The models of at least ``min_model_size`` photos, largest first, no photo in two.
+        Colours are not extracted here (see :class:`MapperOptions`).
     """
     # glog re-reads its flags when first used in a process: set them again. Errors too are
     # silenced while mapping: "Failed to create any sparse model" is an outcome placemine
@@ -316,14 +317,109 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
             recs = pycolmap.global_mapping(str(database_path), str(work_dir), str(out), opts)
         else:
             recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
-        min_size = max(1, int(opts.min_model_size))
-        models = [r for r in recs.values() if r.num_reg_images() >= min_size]
-        for rec in models:
-            bundle_adjust(rec)
-        models.sort(key=lambda r: -r.num_reg_images())
-        return models
+        return finish_models(list(recs.values()), opts)
     finally:
         quiet()
+
+
+def _filter_settings(opts) -> dict:
+    """The filter thresholds of a pycolmap pipeline options object (COLMAP's own checks)."""
+    mapper = getattr(opts, "mapper", None)
+    return {"min_focal_ratio": float(getattr(opts, "min_focal_length_ratio", 0.1)),
+            "max_focal_ratio": float(getattr(opts, "max_focal_length_ratio", 10.0)),
+            "max_extra_param": float(getattr(opts, "max_extra_param", 1.0)),
+            "max_reproj_error_px": float(getattr(mapper, "filter_max_reproj_error", 4.0)),
+            "min_tri_angle_deg": float(getattr(mapper, "filter_min_tri_angle", 1.5))}
+
+
+def filter_model(rec: pycolmap.Reconstruction, min_focal_ratio: float = 0.1, max_focal_ratio: float = 10.0,
+                 max_extra_param: float = 1.0, max_reproj_error_px: float = 4.0,
+                 min_tri_angle_deg: float = 1.5, max_rounds: int = 3) -> int:
+    """Bundle-adjust a model and apply COLMAP's filters after it, until nothing changes (in place).
+
+    The mapper's models can hold cameras with bogus intrinsics (a focal length outside
+    ``[min_focal_ratio, max_focal_ratio]`` times the larger image side, or a distortion
+    parameter beyond ``max_extra_param``), which the final bundle adjustment can push
+    further: on the 226-photo mixed collection one photo of a 5-photo Lund model came out of
+    the relaxed retry with focal 1.3e8 px and k = -1.5e8; after the final adjustment its
+    points reprojected 4e153 px off and the model's ``mean_reproj_error_px`` read 5.6e152.
+    COLMAP de-registers such photos after each global adjustment (``FilterFrames``) and
+    drops observations whose reprojection error exceeds ``filter_max_reproj_error`` or whose
+    points are seen under too small an angle; this does the same after placemine's final
+    adjustment: bogus photos out, adjust, filter points, and again while a photo turns bogus.
+
+    Returns
+    -------
+    int
+        Photos de-registered.
+    """
+    n_dereg = 0
+    for _ in range(max_rounds):
+        # bogus cameras leave before an adjustment: one of them drags the others' intrinsics
+        # (and the points they share) with it
+        om = pycolmap.ObservationManager(rec)
+        bad = om.filter_frames(float(min_focal_ratio), float(max_focal_ratio), float(max_extra_param), 0)
+        for frame_id in bad:
+            om.deregister_frame(int(frame_id))
+        n_dereg += len(bad)
+        if rec.num_reg_images() < 2:
+            break
+        bundle_adjust(rec)
+        om = pycolmap.ObservationManager(rec)
+        om.filter_all_points3D(float(max_reproj_error_px), float(min_tri_angle_deg))
+        if not om.filter_frames(float(min_focal_ratio), float(max_focal_ratio), float(max_extra_param), 0):
+            break
+    rec.update_point_3d_errors()
+    return n_dereg
+
+
+def drop_shared_images(models: list[pycolmap.Reconstruction]) -> None:
+    """Keep each photo in the first model that registered it (in place; pass largest first).
+
+    COLMAP lets a later model of the same database register photos an earlier one holds
+    (up to ``max_model_overlap`` of them): a photo would then have two poses and belong to
+    two places. It stays in the earlier (larger) model; in the later one it is
+    de-registered with its observations (points left with fewer than two go with them).
+    """
+    seen: set[int] = set()
+    for rec in models:
+        om = None
+        for image_id in sorted(rec.reg_image_ids()):
+            if int(image_id) in seen:
+                om = om or pycolmap.ObservationManager(rec)
+                om.deregister_frame(int(rec.images[image_id].frame_id))
+        seen.update(int(i) for i in rec.reg_image_ids())
+        if om is not None:
+            rec.update_point_3d_errors()
+
+
+def finish_models(recs: list[pycolmap.Reconstruction], opts=None) -> list[pycolmap.Reconstruction]:
+    """The mapper's models after the final bundle adjustment and filters, each photo in one.
+
+    Parameters
+    ----------
+    recs : list of pycolmap.Reconstruction
+        What the mapper returned.
+    opts : pycolmap pipeline options, optional
+        Where ``min_model_size`` and the filter thresholds come from (COLMAP's defaults
+        otherwise).
+
+    Returns
+    -------
+    list of pycolmap.Reconstruction
+        Models of at least ``min_model_size`` photos, largest first, no photo in two.
+    """
+    min_size = max(1, int(getattr(opts, "min_model_size", 1)))
+    fs = _filter_settings(opts)
+    models = [r for r in recs if r.num_reg_images() >= min_size]
+    for rec in models:
+        filter_model(rec, **fs)
+    models = [r for r in models if r.num_reg_images() >= min_size]
+    models.sort(key=lambda r: -r.num_reg_images())
+    drop_shared_images(models)
+    models = [r for r in models if r.num_reg_images() >= min_size]
+    models.sort(key=lambda r: -r.num_reg_images())
+    return models
 
 
 def bundle_adjust(rec: pycolmap.Reconstruction, refine_focal: bool = True) -> None:

@@ -35,7 +35,10 @@ def image_graph(image_ids: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray,
 
 
 def find_components(g: nx.Graph, min_images: int = 3, min_bridge: int | None = None) -> dict:
-    """Components of the image graph, largest first (ties by smallest image id: ids are stable).
+    """Components of the image graph, largest first (ties by smallest image id).
+
+    These ids are what a first run stores; a later run maps them onto the stored ones with
+    :func:`stable_component_ids`, so a place keeps its id as the collection grows.
 
     Parameters
     ----------
@@ -148,3 +151,73 @@ def split_unbridgeable(node_a: np.ndarray, node_b: np.ndarray, weight: np.ndarra
     rank = np.zeros(len(first), np.int64)
     rank[used[np.argsort(first[used], kind="stable")]] = np.arange(len(used))
     return rank[label]
+
+
+def stable_component_ids(image_id: np.ndarray, component_id: np.ndarray, old_image_id: np.ndarray,
+                         old_component_id: np.ndarray) -> dict:
+    """Carry stored component ids over to freshly found components (a rerun on a grown graph).
+
+    A fresh component with exactly the photos of a stored one is *unchanged* and keeps its
+    id. Every other (changed) component, in fresh order (largest first), takes the id of the
+    stored component it shares most photos with, when no other component took it yet (a
+    place that gained photos, or that two places merged into, stays the place it was); a
+    component sharing no photo with an unclaimed stored one gets a new id after every id
+    used so far.
+
+    Parameters
+    ----------
+    image_id, component_id : (N,) int
+        Fresh components (:func:`find_components`), ids ``0 .. C-1``.
+    old_image_id, old_component_id : (M,) int
+        The stored ones.
+
+    Returns
+    -------
+    dict
+        ``new_id`` (C,) int64 -- the id of each fresh component; ``unchanged`` (C,) bool;
+        ``overlaps`` -- list of C sorted (k,) int64 arrays: the stored components sharing
+        photos with each.
+    """
+    image_id = np.asarray(image_id, np.int64)
+    component_id = np.asarray(component_id, np.int64)
+    old_image_id = np.asarray(old_image_id, np.int64)
+    old_component_id = np.asarray(old_component_id, np.int64)
+    n_c = int(component_id.max()) + 1 if len(component_id) else 0
+    o = np.argsort(old_image_id)
+    oi, oc = old_image_id[o], old_component_id[o]
+    old_of = np.full(len(image_id), -1, np.int64)
+    if len(oi):
+        pos = np.minimum(np.searchsorted(oi, image_id), len(oi) - 1)
+        hit = oi[pos] == image_id
+        old_of[hit] = oc[pos[hit]]
+    old_size = dict(zip(*(x.tolist() for x in np.unique(old_component_id, return_counts=True)), strict=True))
+    new_id = np.full(n_c, -1, np.int64)
+    unchanged = np.zeros(n_c, bool)
+    overlaps: list[np.ndarray] = []
+    counts: list[tuple[np.ndarray, np.ndarray]] = []
+    order = np.argsort(component_id, kind="stable")
+    bounds = np.searchsorted(component_id[order], np.arange(n_c + 1))
+    for c in range(n_c):
+        olds = old_of[order[bounds[c]:bounds[c + 1]]]
+        known = olds[olds >= 0]
+        u, k = np.unique(known, return_counts=True)
+        overlaps.append(u.astype(np.int64))
+        counts.append((u, k))
+        if len(u) == 1 and len(known) == len(olds) and old_size.get(int(u[0])) == len(olds):
+            new_id[c] = int(u[0])
+            unchanged[c] = True
+    taken = set(new_id[unchanged].tolist())
+    next_id = max([*old_size.keys(), -1]) + 1
+    for c in range(n_c):
+        if unchanged[c]:
+            continue
+        u, k = counts[c]
+        for j in np.lexsort((u, -k)):
+            if int(u[j]) not in taken:
+                new_id[c] = int(u[j])
+                break
+        if new_id[c] < 0:
+            new_id[c] = next_id
+            next_id += 1
+        taken.add(int(new_id[c]))
+    return {"new_id": new_id, "unchanged": unchanged, "overlaps": overlaps}

@@ -10,9 +10,10 @@ from index.store import Store
 def _ready(store: Store) -> bool:
     from sfm import schema
 
-    if store.check_schema("sfm", schema.SFM_MIGRATIONS) < len(schema.SFM_MIGRATIONS):
+    have = store.check_schema("sfm", schema.SFM_MIGRATIONS)
+    if have < len(schema.SFM_MIGRATIONS):
         if store.read_only:
-            return False
+            return have >= 2  # v3 added a column only the writers use
         schema.ensure(store)
     return True
 

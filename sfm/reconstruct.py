@@ -25,7 +25,7 @@ from index.stage import Progress, run_chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
 from sfm.colmap import CameraSpec
-from sfm.components import find_components, image_graph
+from sfm.components import find_components, image_graph, stable_component_ids
 from sfm.georegister import GeoConfig, georegister
 from sfm.inputs import read_image_table, read_keypoints
 from sfm.match import camera_specs, iter_matches
@@ -342,38 +342,86 @@ def _component_pairs(store: Store, ids: np.ndarray, cfg: ReconstructConfig) -> l
     return out
 
 
-def _write_components(store: Store, comp: dict, edges: dict, reset: bool) -> None:
+def _write_components(store: Store, comp: dict, edges: dict, reset: bool, stable: dict | None = None) -> dict:
+    """Store the components (in one transaction); returns what changed.
+
+    ``reset``: every sfm output from components on is rebuilt, ids as found. Otherwise
+    ``stable`` (:func:`sfm.components.stable_component_ids`) gives each fresh component its
+    stored id: unchanged components keep their rows (status, models, unregistered photos),
+    changed ones become ``pending`` with the stored components they replace, whose models stay
+    until they are mapped again (:func:`_write_models` replaces them). Returns ``changed`` (ids
+    of changed components) and ``unchanged`` (count).
+    """
     img, cid = comp["image_id"], comp["component_id"]
+    n_c = len(comp["n_images"])
     place = comp["is_place"][cid]
-    deg = np.zeros(len(img), bool)
     linked = np.isin(img, np.concatenate([edges["image_id_a"], edges["image_id_b"]]))
-    deg[linked] = True
-    reason = np.where(deg, "small component", "no verified match")
+    reason = np.where(linked, "small component", "no verified match")
+    new_id = np.arange(n_c, dtype=np.int64) if stable is None else stable["new_id"]
+    unchanged = np.zeros(n_c, bool) if stable is None else stable["unchanged"]
+    status = ["pending" if p else "skipped" for p in comp["is_place"]]
+    n_models = np.zeros(n_c, np.int64)
+    replaces: list[list[int] | None] = [None] * n_c
+    drop_models: set[int] = set()
+    if stable is not None:
+        rows = store.con.execute("SELECT component_id, status, n_models, replaces FROM components").fetchall()
+        old = {int(r[0]): (r[1], int(r[2]), list(r[3] or [])) for r in rows}
+        for c in range(n_c):
+            if unchanged[c]:
+                status[c], n_models[c], replaces[c] = old[int(new_id[c])][0], old[int(new_id[c])][1], \
+                    old[int(new_id[c])][2] or None
+                continue
+            # the stored components it overlaps, and those they were still to replace
+            rep: set[int] = set()
+            for o in stable["overlaps"][c].tolist():
+                rep.add(int(o))
+                if o in old and old[o][0] != "done":
+                    rep.update(old[o][2])
+            if comp["is_place"][c]:
+                replaces[c] = sorted(rep)
+            else:
+                drop_models.update(rep)  # its photos are no place any more: their models go now
     with store.transaction():
         if reset:
             for t in (*RECON_TABLES, "components", "image_components", "unregistered"):
                 store.con.execute(f"DELETE FROM {t}")
-        store.insert_arrow("components", {
-            "component_id": pa.array(np.arange(len(comp["n_images"]), dtype=np.int32)),
+        else:
+            _delete_models(store, sorted(drop_models))
+            changed_imgs = img[~unchanged[cid]]
+            store.con.execute("DELETE FROM unregistered WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+                              [changed_imgs.astype(int).tolist()])
+            store.con.execute("DELETE FROM components")
+            store.con.execute("DELETE FROM image_components")
+        store.insert_arrow("components", pa.table({
+            "component_id": pa.array(new_id.astype(np.int32)),
             "n_images": pa.array(comp["n_images"].astype(np.int32)),
             "n_edges": pa.array(comp["n_edges"].astype(np.int32)),
             "is_place": pa.array(comp["is_place"]),
-            "status": ["pending" if p else "skipped" for p in comp["is_place"]],
-            "n_models": pa.array(np.zeros(len(comp["n_images"]), np.int32)),
-            "graph_component_id": pa.array(comp["graph_component_id"].astype(np.int32))})
+            "status": pa.array(status, pa.string()),
+            "n_models": pa.array(n_models.astype(np.int32)),
+            "graph_component_id": pa.array(comp["graph_component_id"].astype(np.int32)),
+            "replaces": pa.array(replaces, pa.list_(pa.int32()))}))
         store.insert_arrow("image_components", {"image_id": pa.array(img.astype(np.int32)),
-                                                "component_id": pa.array(cid.astype(np.int32))})
-        store.insert_arrow("unregistered", {"image_id": pa.array(img[~place].astype(np.int32)),
-                                            "reason": reason[~place].tolist()})
+                                                "component_id": pa.array(new_id[cid].astype(np.int32))})
+        fresh = ~place & ~unchanged[cid]
+        store.insert_arrow("unregistered", {"image_id": pa.array(img[fresh].astype(np.int32)),
+                                            "reason": reason[fresh].tolist()}, on_conflict="replace")
+    return {"changed": new_id[~unchanged].tolist(), "unchanged": int(unchanged.sum())}
 
 
-def _same_partition(store: Store, comp: dict) -> bool:
-    old = store.query_df("SELECT image_id, component_id FROM image_components ORDER BY image_id")
-    if len(old["image_id"]) != len(comp["image_id"]):
-        return False
-    o = np.argsort(comp["image_id"])
-    return bool(np.array_equal(np.asarray(old["image_id"], np.int64), comp["image_id"][o]) and
-                np.array_equal(np.asarray(old["component_id"], np.int64), comp["component_id"][o]))
+def _delete_models(store: Store, component_ids: list[int]) -> list[tuple[int, int]]:
+    """Delete the models of these components; returns their (reconstruction_id, n_images),
+    largest first (inside the caller's transaction)."""
+    if not component_ids:
+        return []
+    rows = store.con.execute(
+        "SELECT reconstruction_id, n_images FROM reconstructions WHERE component_id IN "
+        "(SELECT unnest(?::INTEGER[])) ORDER BY n_images DESC, reconstruction_id", [component_ids]).fetchall()
+    rids = [int(r[0]) for r in rows]
+    if rids:
+        for t in RECON_TABLES:
+            store.con.execute(f"DELETE FROM {t} WHERE reconstruction_id IN (SELECT unnest(?::INTEGER[]))", [rids])
+    return [(int(r[0]), int(r[1])) for r in rows]
 
 
 def _write_models(store: Store, component_id: int, models: list[dict], image_ids: np.ndarray,
@@ -390,8 +438,14 @@ def _write_models(store: Store, component_id: int, models: list[dict], image_ids
     registered = set()
     base = int(store.con.execute("SELECT coalesce(max(reconstruction_id), 0) FROM reconstructions"
                                  ).fetchall()[0][0])
+    # the models this component replaces (itself before it changed, places merged into it):
+    # deleted now, their ids given to the new models largest first, so `export` folder names
+    # of a place that grew stay
+    rep = store.con.execute("SELECT replaces FROM components WHERE component_id = ?", [component_id]).fetchall()
+    reuse = [r for r, _ in _delete_models(store, sorted({*(rep[0][0] or []), component_id}) if rep else
+                                          [component_id])]
     for k, arr in enumerate(models):
-        rid = base + 1 + k
+        rid = reuse[k] if k < len(reuse) else base + 1 + k - len(reuse)
         iids = image_ids[arr["image_pos"]]
         registered.update(iids.tolist())
         rows = np.array([img_row[int(i)] for i in iids], np.int64)
@@ -469,10 +523,12 @@ def _write_models(store: Store, component_id: int, models: list[dict], image_ids
         counts["points3d"] += n_pts
         counts["geo_registered"] += int(geo is not None)
     missing = [int(i) for i in image_ids if int(i) not in registered]
+    store.con.execute("DELETE FROM unregistered WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+                      [sorted(registered)])
     store.insert_arrow("unregistered", {"image_id": pa.array(missing, pa.int32()),
                                         "reason": ["not registered"] * len(missing)},
                        on_conflict="replace")
-    store.con.execute("UPDATE components SET status = 'done', n_models = ? WHERE component_id = ?",
+    store.con.execute("UPDATE components SET status = 'done', n_models = ?, replaces = NULL WHERE component_id = ?",
                       [len(models), component_id])
     counts["registered"] = len(registered)
     return counts
@@ -483,9 +539,14 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                     progress: Progress = False, redo: bool = False) -> dict:
     """Components of the image graph, then one reconstruction per place.
 
-    Components whose reconstruction is already stored are skipped when the image graph has
-    not changed; when it has (new matches or tracks), or with ``redo``, every sfm output
-    from components on is rebuilt.
+    Components whose reconstruction is already stored are skipped. When the image graph has
+    changed (photos added, new matches), the components are found again and matched to the
+    stored ones (:func:`sfm.components.stable_component_ids`): a component with the same
+    photos keeps its id, status and models (so its reconstruction ids, and `export` folder
+    names, stay); a changed one keeps the id of the stored component it overlaps most and is
+    mapped again, its new models replacing the old ones under their reconstruction ids
+    (largest first); a new one gets a new id. With ``redo`` every sfm output from components
+    on is rebuilt. A photo is in one model at most (:func:`sfm.colmap.finish_models`).
 
     Returns
     -------
@@ -493,10 +554,27 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         ``components``, ``places``, ``models``, ``registered``, ``points3d``,
         ``geo_registered``, ``failed``, ``seconds``.
     """
+    from index.store import config_hash
+    from sfm.tracks import last_run, matches_state
+
     schema.ensure(store)
     t0 = time.perf_counter()
+    # Nothing to do when the graph's inputs (matches, photos) are those of the last run with
+    # these settings and every place is mapped: the graph is not even read.
+    state = config_hash({"matches": matches_state(store), "images": store.count("images"),
+                         "tracks": store.count("tracks")})
+    prev = last_run(store, "reconstruct", cfg)
+    open_places = store.con.execute("SELECT count(*) FROM components WHERE is_place AND status <> 'done'"
+                                    ).fetchall()[0][0]
+    if not redo and prev is not None and prev.get("input_state") == state and not open_places \
+            and store.count("components"):
+        places = store.con.execute("SELECT count(*), count(*) FILTER (WHERE is_place) FROM components").fetchall()[0]
+        return {"components": int(places[0]), "places": int(places[1]), "models": 0, "registered": 0,
+                "points3d": 0, "geo_registered": 0, "failed": 0, "skipped_done": int(places[1]),
+                "unchanged": True, "seconds": round(time.perf_counter() - t0, 3)}
     with store.run("reconstruct", cfg) as run:
         counts = run.counts
+        counts["input_state"] = state
         counts.update({"components": 0, "places": 0, "models": 0, "registered": 0, "points3d": 0,
                        "geo_registered": 0, "failed": 0, "skipped_done": 0})
         images = read_image_table(store)
@@ -504,13 +582,23 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         g = image_graph(images["image_id"], edges["image_id_a"], edges["image_id_b"], edges["n_inliers"])
         comp = find_components(g, cfg.min_component_images,
                                cfg.abs_pose_min_num_inliers if cfg.split_components else None)
-        reset = redo or not _same_partition(store, comp)
-        if reset or store.count("components") == 0:
+        if redo or store.count("components") == 0:
             _write_components(store, comp, edges, reset=True)
+            new_id = np.arange(len(comp["n_images"]), dtype=np.int64)
+        else:
+            old = store.query_df("SELECT image_id, component_id FROM image_components")
+            st = stable_component_ids(comp["image_id"], comp["component_id"], old["image_id"],
+                                      old["component_id"])
+            new_id = st["new_id"]
+            if not st["unchanged"].all():
+                w = _write_components(store, comp, edges, reset=False, stable=st)
+                counts["components_changed"] = len(w["changed"])
         counts["components"] = len(comp["n_images"])
         counts["places"] = int(comp["is_place"].sum())
         status = dict(store.con.execute("SELECT component_id, status FROM components").fetchall())
-        todo = [c for c in np.nonzero(comp["is_place"])[0].tolist() if status.get(c) != "done"]
+        # places in fresh order (largest first), by their stored ids
+        todo = [(int(new_id[c]), c) for c in np.nonzero(comp["is_place"])[0].tolist()
+                if status.get(int(new_id[c])) != "done"]
         counts["skipped_done"] = counts["places"] - len(todo)
         specs = camera_specs(images)
         img_row = {int(i): k for k, i in enumerate(images["image_id"])}
@@ -518,12 +606,12 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         threads = -1 if ex_workers <= 1 and not dask_address else 1
 
         def items():
-            for c in todo:
+            for stored_id, c in todo:
                 ids = np.sort(comp["image_id"][comp["component_id"] == c])
                 kps = read_keypoints(store, ids.tolist())
                 pairs = _component_pairs(store, ids, cfg)
                 rows = [img_row[int(i)] for i in ids]
-                yield {"component_id": c, "image_ids": ids,
+                yield {"component_id": stored_id, "image_ids": ids,
                        "names": [str(images["path"][r]) for r in rows],
                        "files": [os.path.join(str(images["root"][r]), str(images["path"][r])) for r in rows],
                        "cameras": [specs[int(i)] for i in ids],

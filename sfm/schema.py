@@ -126,9 +126,22 @@ SFM_MIGRATIONS: list[str] = [
     """
     ALTER TABLE components ADD COLUMN graph_component_id INTEGER;
     """,
+    # v3: stable ids across reruns. A component that changed (new photos joined it, places
+    # merged) keeps the id of the earlier component it overlaps most; until it is mapped again
+    # the models of the earlier components it replaces stay, and mapping it replaces them
+    # (reusing their reconstruction ids, largest first).
+    """
+    ALTER TABLE components ADD COLUMN replaces INTEGER[];
+    """,
 ]
 
 
 def ensure(store) -> None:
-    """Create or upgrade the sfm tables of ``store``."""
+    """Create or upgrade the sfm tables of ``store``.
+
+    A database opened read-only from before v3 is read as it is (only the writers use the
+    ``components.replaces`` column); a newer one is refused.
+    """
+    if getattr(store, "read_only", False) and 2 <= store.check_schema("sfm", SFM_MIGRATIONS) < len(SFM_MIGRATIONS):
+        return
     store.ensure_schema("sfm", SFM_MIGRATIONS)

@@ -185,8 +185,34 @@ def track_length_histogram_of(track_id: np.ndarray) -> dict[int, int]:
 # --- the adapter -------------------------------------------------------------------------------
 
 
-def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
+def matches_state(store: Store) -> str:
+    """A fingerprint of the ``matches`` table (rows are only ever added, or all deleted)."""
+    from index.store import config_hash
+
+    schema.ensure(store)
+    row = store.con.execute("SELECT count(*), coalesce(sum(n_inliers), 0), coalesce(max(run_id), 0), "
+                            "count(*) FILTER (WHERE verified) FROM matches").fetchall()[0]
+    return config_hash({"matches": [int(v) for v in row]})
+
+
+def last_run(store: Store, stage: str, cfg) -> dict | None:
+    """The counts of the last successful run of ``stage`` with the settings ``cfg`` (or None)."""
+    import json
+
+    from index.store import config_hash
+
+    rows = store.con.execute("SELECT config_hash, counts_json FROM runs WHERE stage = ? AND status = 'ok' "
+                             "ORDER BY run_id DESC LIMIT 1", [stage]).fetchall()
+    if not rows or rows[0][0] != config_hash(cfg) or not rows[0][1]:
+        return None
+    return json.loads(rows[0][1])
+
+
+def run_tracks(store: Store, cfg: TrackConfig = TrackConfig(), redo: bool = False) -> dict:
     """Rebuild the ``tracks`` table from the verified matches (read in chunks; one write).
+
+    Skipped when the matches are those the stored tracks were built from, with the same
+    settings (``unchanged`` True, the stored run's counts), unless ``redo``.
 
     Returns
     -------
@@ -198,6 +224,12 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
 
     schema.ensure(store)
     t0 = time.perf_counter()
+    state = matches_state(store)
+    prev = last_run(store, "tracks", cfg)
+    if not redo and prev is not None and prev.get("input_state") == state:
+        out = {k: v for k, v in prev.items() if k != "seconds"}
+        out.update({"unchanged": True, "seconds": round(time.perf_counter() - t0, 3)})
+        return out
     with store.run("tracks", cfg) as run:
         b = TrackBuilder()
         for m in iter_matches(store, verified_only=True, chunk_pairs=cfg.chunk_pairs):
@@ -212,7 +244,7 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig()) -> dict:
         counts = {"tracks": int(tr["track_id"].max() + 1) if len(tr["track_id"]) else 0,
                   "elements": len(tr["track_id"]), "inconsistent": tr["n_inconsistent"],
                   "short": tr["n_short"], "matches_used": tr["matches_used"],
-                  "matches_dropped": b.n_matches - tr["matches_used"],
+                  "matches_dropped": b.n_matches - tr["matches_used"], "input_state": state,
                   "seconds": round(time.perf_counter() - t0, 3)}
         run.counts.update(counts)
     return counts

@@ -166,3 +166,30 @@ def test_two_hop_expansion_adds_a_chain_missing_pair():
     off = select_pairs(a, b, s, r, n_images=6, pairs_per_image=1.5, min_pairs_per_image=1, expand=False)
     assert (1, 3) not in set(zip(off["image_id_a"].tolist(), off["image_id_b"].tolist(), strict=True))
     assert not off["expansion"].any()
+
+
+def test_a_new_photo_enters_the_lists_it_beats():
+    from index.pairs import reverse_entries
+
+    # earlier queries: 10 listed 4 neighbours, the last at 0.5; 11 at 3.0; 12 listed only 2
+    done = {10: (0.5, 4), 11: (3.0, 4), 12: (9.0, 2)}
+    hits = np.array([20, 10, 11, 12, 13])   # the new photo's shortlist, best first
+    score = np.array([9.0, 0.8, 0.7, 0.1, 0.05])
+    got = reverse_entries(hits, score, own_len=1, list_min_score=done, list_k=4)
+    # 20 is in its own list; it beats 10's last; not 11's; 12's list was short; 13 is no earlier query
+    assert got.tolist() == [False, True, False, True, False]
+
+
+def test_added_photos_get_the_minimum_not_the_earlier_ones():
+    from index.pairs import select_pairs
+
+    # earlier photos 1..4, new photo 9 with a pair to each of them
+    a = np.array([1, 2, 3, 4])
+    b = np.array([9, 9, 9, 9])
+    score, rank = np.array([0.4, 0.3, 0.2, 0.1]), np.array([1, 2, 3, 4])
+    every = select_pairs(a, b, score, rank, n_images=1, pairs_per_image=2, min_pairs_per_image=2)
+    # every image's minimum: each earlier photo keeps its only pair, over the budget
+    assert len(every["image_id_a"]) == 4
+    new_only = select_pairs(a, b, score, rank, n_images=1, pairs_per_image=2, min_pairs_per_image=2,
+                            min_for=np.array([9]))
+    assert new_only["image_id_a"].tolist() == [1, 2]

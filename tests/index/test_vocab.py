@@ -180,3 +180,52 @@ def test_run_vocab_progress_moves_per_image_then_per_iteration(tmp_path):
         ticks = []
         run_vocab(s, VocabConfig(n_words=8, n_iter=5), progress=ticks.append)
     assert sum(ticks) == 6 + 5 and ticks[:6] == [1] * 6
+
+
+def test_stored_vocabulary_is_reused_until_the_drift_test_says_otherwise(tmp_path):
+    from index.features import _write_chunk
+    from index.vocab import VocabConfig, run_vocab
+
+    centers, _, X = _planted(k=16, per=300, noise=0.05, seed=3)
+    rng = np.random.default_rng(1)
+
+    def add(ids, desc):
+        rows = [(i, np.zeros((len(d), 4), np.float32), d, 1.0) for i, d in zip(ids, desc, strict=True)]
+        with s.transaction():
+            _write_chunk(s, rows, [], "opencv-sift", 0)
+
+    def sift_like(x):  # RootSIFT of these uint8 rows is close to the planted unit vectors
+        return np.clip(np.rint(255 * x ** 2 / (x ** 2).max()), 0, 255).astype(np.uint8)
+
+    with Store(tmp_path / "v.duckdb") as s:
+        X8 = sift_like(np.abs(X))
+        add(range(1, 7), np.array_split(X8[rng.permutation(len(X8))], 6))
+        first = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
+        assert "reused" not in first and first["quant_error"] > 0
+        # the words are not assigned here (no retrieve run): mark the six photos assigned
+        s.con.execute("INSERT INTO feature_words SELECT image_id, n_features, NULL FROM features")
+        again = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
+        assert again["reused"] and again["new_photos"] == 0 and again["drift"] is None
+        # two photos of the same kind: kept, drift about 1
+        _, _, Y = _planted(k=16, per=40, noise=0.05, seed=3)
+        add([7, 8], np.array_split(sift_like(np.abs(Y)), 2))
+        same = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
+        assert same["reused"] and same["new_photos"] == 2 and 0.7 < same["drift"] < 1.25
+        # two photos of something else: rebuilt
+        s.con.execute("INSERT INTO feature_words SELECT image_id, n_features, NULL FROM features "
+                      "WHERE image_id IN (7, 8)")
+        def peaked(n):  # a few strong bins: nothing like the planted words
+            d = np.zeros((n, 128), np.uint8)
+            d[np.arange(n)[:, None], rng.integers(0, 128, (n, 6))] = 255
+            return d
+
+        add([9, 10], [peaked(300), peaked(300)])
+        other = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
+        assert "reused" not in other, repr(other)
+        assert other["retrain_reason"].startswith("new photos drift")
+        # other settings: rebuilt; so is a collection grown past retrain_growth
+        assert run_vocab(s, VocabConfig(n_words=8, n_iter=10), progress=False)["retrain_reason"] == "settings changed"
+        assert run_vocab(s, VocabConfig(n_words=8, n_iter=10), progress=False)["reused"]
+        add(range(11, 33), [rng.integers(0, 256, (50, 128)).astype(np.uint8) for _ in range(22)])
+        grown = run_vocab(s, VocabConfig(n_words=8, n_iter=10), progress=False)
+        assert grown["retrain_reason"].startswith("collection grew")

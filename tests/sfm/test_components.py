@@ -102,3 +102,22 @@ def test_components_cover_every_image_once(min_bridge):
     c = find_components(_two_places([16]), 3, min_bridge)
     assert sorted(c["image_id"].tolist()) == [0, 1, 2, 10, 11, 12, 20]
     assert c["n_images"].sum() == 7
+
+
+def test_stable_ids_keep_unchanged_and_grown_places():
+    from sfm.components import stable_component_ids
+
+    # stored: place 0 = {1, 2, 3}, place 1 = {4, 5}, lone photo 2 = {6}, place 3 = {7, 8}
+    old_img, old_cid = np.array([1, 2, 3, 4, 5, 6, 7, 8]), np.array([0, 0, 0, 1, 1, 2, 3, 3])
+    # fresh: {1, 2, 3, 9} (photo 9 joined place 0) is now largest; {4, 5, 7, 8} (places 1 and 3
+    # merged), {6} unchanged, {10} a new lone photo
+    img = np.array([4, 5, 7, 8, 1, 2, 3, 9, 6, 10])
+    cid = np.array([0, 0, 0, 0, 1, 1, 1, 1, 2, 3])
+    got = stable_component_ids(img, cid, old_img, old_cid)
+    assert got["unchanged"].tolist() == [False, False, True, False]
+    # the merged place takes the lower id of the two it joined (equal overlap), the grown
+    # place keeps its own, the new lone photo gets an id no stored component had
+    assert got["new_id"].tolist() == [1, 0, 2, 4]
+    assert [o.tolist() for o in got["overlaps"]] == [[1, 3], [0], [2], []]
+    same = stable_component_ids(old_img, old_cid, old_img, old_cid)
+    assert same["unchanged"].all() and same["new_id"].tolist() == [0, 1, 2, 3]

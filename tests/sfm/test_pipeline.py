@@ -79,6 +79,14 @@ def test_two_places_two_components_two_models(done_store):
     assert st["reconstructions"] == 2 and st["registered_images"] == 16 and st["places"] == 2
     assert track_length_histogram(store) == {8: 600}
     assert st["mean_reproj_error_px"] < 1.0
+    # the stored statistic is the mean of the stored points' errors, each within COLMAP's filter
+    for rid, mean_px, pts_px, worst_px in store.con.execute(
+            "SELECT r.reconstruction_id, r.mean_reproj_error_px, avg(p.error_px), max(p.error_px) "
+            "FROM reconstructions r JOIN points3d p USING (reconstruction_id) GROUP BY ALL").fetchall():
+        assert abs(mean_px - pts_px) < 1e-6 and worst_px <= 4.0, rid
+    # a photo has one pose at most
+    assert store.con.execute("SELECT count(*) FROM (SELECT image_id FROM image_poses GROUP BY image_id "
+                             "HAVING count(*) > 1)").fetchall()[0][0] == 0
 
 
 def test_rotation_error_below_one_degree(done_store):
