@@ -284,9 +284,18 @@ def _merge(a: Mapping, b: Mapping) -> dict:
     return out
 
 
+def database_ids(database_path: str | os.PathLike) -> dict[str, tuple[int, int]]:
+    """``{image name: (COLMAP image id, camera id)}`` of a database from :func:`write_database`."""
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        return {im.name: (int(im.image_id), int(im.camera_id)) for im in db.read_all_images()}
+    finally:
+        db.close()
+
+
 def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
-               options: MapperOptions = MapperOptions(), out_name: str = "sparse"
-               ) -> list[pycolmap.Reconstruction]:
+               options: MapperOptions = MapperOptions(), out_name: str = "sparse",
+               input_model: pycolmap.Reconstruction | None = None) -> list[pycolmap.Reconstruction]:
     """Run COLMAP's incremental (or global, GLOMAP) mapper, then a final bundle adjustment
     and COLMAP's filters (:func:`finish_models`: bogus cameras out, each photo in one model).
 
@@ -298,6 +307,12 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
         The model folders go to ``work_dir/out_name``.
     options : MapperOptions
         Which mapper and its pycolmap options.
+    input_model : pycolmap.Reconstruction, optional
+        A model to continue from (incremental mapper only): its image and camera ids must be
+        the database's (:func:`database_ids`, :func:`build_reconstruction` ``image_ids`` /
+        ``camera_ids``). COLMAP then registers the database's other photos into it (and maps
+        what it cannot reach as further models), which costs a fraction of mapping the place
+        again.
 
     Returns
     -------
@@ -315,6 +330,12 @@ def run_mapper(database_path: str | os.PathLike, work_dir: str | os.PathLike,
         opts = options.to_pycolmap()
         if options.mapper == "global":
             recs = pycolmap.global_mapping(str(database_path), str(work_dir), str(out), opts)
+        elif input_model is not None:
+            inp = Path(work_dir) / f"{out_name}-input"
+            inp.mkdir(parents=True, exist_ok=True)
+            input_model.write(str(inp))
+            recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts,
+                                                input_path=str(inp))
         else:
             recs = pycolmap.incremental_mapping(str(database_path), str(work_dir), str(out), opts)
         return finish_models(list(recs.values()), opts)
@@ -501,7 +522,8 @@ def build_reconstruction(names: list[str], camera_models: list[str], camera_para
                          widths: np.ndarray, heights: np.ndarray, cam_from_world: np.ndarray,
                          keypoints: list[np.ndarray], point_xyz: np.ndarray, point_rgb: np.ndarray,
                          point_obs: list[tuple[np.ndarray, np.ndarray]],
-                         camera_of_image: np.ndarray | None = None) -> pycolmap.Reconstruction:
+                         camera_of_image: np.ndarray | None = None,
+                         image_ids: np.ndarray | None = None) -> pycolmap.Reconstruction:
     """Assemble a pycolmap model from stored arrays (for export).
 
     Parameters
@@ -515,10 +537,14 @@ def build_reconstruction(names: list[str], camera_models: list[str], camera_para
     point_obs : list of (image_pos (k,), feature_idx (k,)) per point
     camera_of_image : (R,) int, optional
         Index of each image's camera (images with the same index share one COLMAP camera, whose
-        model and parameters come from the first of them); default: one camera per image.
+        model and parameters come from the first of them; its COLMAP camera id is the index
+        + 1); default: one camera per image.
+    image_ids : (R,) int, optional
+        COLMAP image ids (default ``1..R``), e.g. those of a database to continue mapping in.
     """
     rec = pycolmap.Reconstruction()
     cam_idx = np.arange(len(names)) if camera_of_image is None else np.asarray(camera_of_image, np.int64)
+    iids = np.arange(1, len(names) + 1) if image_ids is None else np.asarray(image_ids, np.int64)
     made: set[int] = set()
     for k in range(len(names)):
         cid = int(cam_idx[k]) + 1
@@ -529,11 +555,11 @@ def build_reconstruction(names: list[str], camera_models: list[str], camera_para
             rec.add_camera_with_trivial_rig(cam)
             made.add(cid)
         xy = np.asarray(keypoints[k], np.float64)[:, :2] + COLMAP_PX_OFFSET
-        im = pycolmap.Image(name=names[k], keypoints=xy, camera_id=cid, image_id=k + 1)
+        im = pycolmap.Image(name=names[k], keypoints=xy, camera_id=cid, image_id=int(iids[k]))
         rec.add_image_with_trivial_frame(im, _array_to_rigid(cam_from_world[k]))
     for p in range(len(point_xyz)):
         img_pos, feat = point_obs[p]
-        track = pycolmap.Track([pycolmap.TrackElement(int(i) + 1, int(f)) for i, f in zip(img_pos, feat, strict=True)])
+        track = pycolmap.Track([pycolmap.TrackElement(int(iids[i]), int(f)) for i, f in zip(img_pos, feat, strict=True)])
         rec.add_point3D(np.asarray(point_xyz[p], np.float64), track, np.asarray(point_rgb[p], np.uint8))
     rec.update_point_3d_errors()
     return rec

@@ -70,6 +70,12 @@ class ReconstructConfig:
         :func:`sfm.components.split_unbridgeable`): places joined by a few weak matches get
         their own initial pair and relaxed retry. No model is lost by it: the mapper could
         never have crossed.
+    extend : bool
+        A place that gained photos since it was mapped is mapped by COLMAP's incremental
+        mapper continuing from its stored (largest) model: the new photos are registered into
+        it and the model bundle-adjusted, instead of mapping every photo again. When that
+        leaves photos out, the relaxed retry maps the place from scratch and the run that
+        covers more is kept.
     color_max_size : int
         Photos are decoded at this longer side to sample point colours.
     camera_sharing : {'auto', 'per-image', 'single'}
@@ -101,6 +107,8 @@ class ReconstructConfig:
     split_components: bool = setting(True, "Map each connected component as the parts that no photo can "
                                            "be registered across, instead of whole.",
                                      flags=("--split/--no-split",))
+    extend: bool = setting(True, "Map a place that gained photos by registering them into its stored model "
+                                 "(the mapper continues from it) instead of from scratch.")
     color_max_size: int = setting(1024, "Longer side photos are decoded at to colour the points.", min=16)
     camera_sharing: str = setting("auto", "Share intrinsics between photos with identical EXIF camera and "
                                           "focal (auto), never (per-image), or between all photos of one "
@@ -238,7 +246,7 @@ def mapper_options(cfg: ReconstructConfig, num_threads: int = -1) -> colmap.Mapp
 def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
                           pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
                           files: list[str] | None = None, num_threads: int = -1,
-                          groups: list[int] | None = None) -> list[dict]:
+                          groups: list[int] | None = None, init=None) -> list[dict]:
     """Map one component with pycolmap.
 
     Parameters
@@ -253,6 +261,9 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
         Photo files to sample point colours from (grey without).
     groups : list of int, optional
         Camera group per photo (:func:`camera_groups`); default one camera each.
+    init : sfm.export.ModelArrays, optional
+        A stored model of some of these photos to continue from (``cfg.extend``): its photos
+        keep their poses as a start, the others are registered into it.
 
     Returns
     -------
@@ -264,12 +275,21 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
         db_path = os.path.join(tmp, "database.db")
         c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups)
         opts = mapper_options(cfg, num_threads)
-        models = colmap.run_mapper(db_path, tmp, opts)
+        models = None
+        if init is not None and cfg.mapper == "incremental":
+            try:
+                models = colmap.run_mapper(db_path, tmp, opts, out_name="extended",
+                                           input_model=_input_model(init, colmap.database_ids(db_path)))
+            except Exception:  # noqa: BLE001 - COLMAP refused the stored model: map from scratch
+                models = None
+        extended = models is not None
+        if models is None:
+            models = colmap.run_mapper(db_path, tmp, opts)
         if cfg.relax_init and cfg.mapper == "incremental" and _coverage(models)[0] < len(names):
             # photos left out or split over several models (COLMAP's models may overlap)
             relaxed = colmap.run_mapper(db_path, tmp, opts.merged(RELAXED_INIT), out_name="relaxed")
             if _coverage(relaxed) > _coverage(models):
-                models = relaxed
+                models, extended = relaxed, False
         out = []
         for rec in models:
             arr = colmap.reconstruction_arrays(rec, c2p)
@@ -279,6 +299,7 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
                 arr[k] = arr[k][order]
             row = np.searchsorted(arr["point3d_id"], arr["obs_point3d_id"])
             arr["obs_point_row"] = row
+            arr["extended"] = extended  # continued from the stored model
             if files is not None:
                 arr["rgb"] = sample_colours(files, keypoints, arr["obs_image_pos"], arr["obs_feature_idx"],
                                             row, len(arr["point3d_id"]), cfg.color_max_size)
@@ -288,11 +309,53 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
         return out
 
 
+def _input_model(m, ids: dict[str, tuple[int, int]]):
+    """A stored model (:class:`sfm.export.ModelArrays`) as a pycolmap model with the image and
+    camera ids of the component's COLMAP database (photos it does not hold are left out)."""
+    keep = [k for k, n in enumerate(m.names) if n in ids]
+    if len(keep) < 2:
+        raise ValueError("the stored model shares fewer than two photos with the component")
+    pos = np.full(len(m.names), -1, np.int64)
+    pos[keep] = np.arange(len(keep))
+    obs = []
+    for img_pos, feat in m.point_obs:
+        ok = pos[img_pos] >= 0
+        obs.append((pos[img_pos[ok]], feat[ok]))
+    has = np.array([len(o[0]) >= 2 for o in obs], bool)
+    return colmap.build_reconstruction(
+        names=[m.names[k] for k in keep], camera_models=[m.camera_models[k] for k in keep],
+        camera_params=[m.camera_params[k] for k in keep], widths=m.widths[keep], heights=m.heights[keep],
+        cam_from_world=m.cam_from_world[keep], keypoints=[m.keypoints[k] for k in keep],
+        point_xyz=m.xyz[has], point_rgb=m.rgb[has], point_obs=[o for o, h in zip(obs, has, strict=True) if h],
+        camera_of_image=np.array([ids[m.names[k]][1] - 1 for k in keep], np.int64),
+        image_ids=np.array([ids[m.names[k]][0] for k in keep], np.int64))
+
+
+def _stored_model(store: Store, component_id: int, ids: np.ndarray):
+    """The largest stored model among those this (changed) component replaces, when all its
+    photos are in the component: the model to continue mapping from (or None)."""
+    from sfm.export import read_model_arrays
+
+    rep = store.con.execute("SELECT replaces FROM components WHERE component_id = ?", [component_id]).fetchall()
+    if not rep or not rep[0][0]:
+        return None
+    rows = store.con.execute(
+        "SELECT reconstruction_id FROM reconstructions WHERE component_id IN (SELECT unnest(?::INTEGER[])) "
+        "ORDER BY n_images DESC, reconstruction_id", [list(rep[0][0])]).fetchall()
+    for (rid,) in rows:
+        posed = np.asarray(store.query_df("SELECT image_id FROM image_poses WHERE reconstruction_id = ?",
+                                          [rid])["image_id"], np.int64)
+        if len(posed) >= 2 and np.isin(posed, ids).all():
+            return read_model_arrays(store, int(rid))
+    return None
+
+
 def _reconstruct_task(item: dict) -> dict:
     t0 = time.perf_counter()
     models = reconstruct_component(item["names"], item["cameras"], item["keypoints"], item["pairs"],
-                                   item["cfg"], item["files"], item["num_threads"], item.get("groups"))
-    return {"models": models, "seconds": time.perf_counter() - t0}
+                                   item["cfg"], item["files"], item["num_threads"], item.get("groups"),
+                                   item.get("init"))
+    return {"models": models, "seconds": time.perf_counter() - t0, "extended": any(m["extended"] for m in models)}
 
 
 # --- the adapter -------------------------------------------------------------------------------
@@ -608,6 +671,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         def items():
             for stored_id, c in todo:
                 ids = np.sort(comp["image_id"][comp["component_id"] == c])
+                init = _stored_model(store, stored_id, ids) if cfg.extend else None
                 kps = read_keypoints(store, ids.tolist())
                 pairs = _component_pairs(store, ids, cfg)
                 rows = [img_row[int(i)] for i in ids]
@@ -616,7 +680,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                        "files": [os.path.join(str(images["root"][r]), str(images["path"][r])) for r in rows],
                        "cameras": [specs[int(i)] for i in ids],
                        "keypoints": [kps.get(int(i), np.zeros((0, 4), np.float32)) for i in ids],
-                       "pairs": pairs, "cfg": cfg, "num_threads": threads,
+                       "pairs": pairs, "cfg": cfg, "num_threads": threads, "init": init,
                        "groups": camera_groups(cfg.camera_sharing, images["width"][rows], images["height"][rows],
                                                images["focal_px"][rows], images["make"][rows],
                                                images["model"][rows])}
@@ -627,6 +691,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                 store.con.execute("UPDATE components SET status = ? WHERE component_id = ?",
                                   [f"failed: {err.message}"[:500], item["component_id"]])
             for item, res in done:
+                got["extended"] = got.get("extended", 0) + int(bool(res.get("extended")))
                 for k, v in _write_models(store, item["component_id"], res["models"], item["image_ids"], images,
                                           cfg, run.run_id, res["seconds"]).items():
                     got[k] = got.get(k, 0) + v
