@@ -163,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             rec["pairs_matched"] = rep.get("match", {}).get("pairs")
             rec["vocab"] = {k: rep.get("vocab", {}).get(k) for k in ("reused", "drift", "growth", "retrain_reason")}
             rec["components_changed"] = rep.get("reconstruct", {}).get("components_changed")
+            rec["places_continued"] = rep.get("reconstruct", {}).get("extended")
+            rec["places_mapped"] = rep.get("reconstruct", {}).get("models")
         with timed(runs, "scratch_all") as rec:
             rep_all = index(db_all, photos, args.workers)
             rec["stages"] = stage_seconds(rep_all)
