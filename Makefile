@@ -34,7 +34,7 @@ demo: install
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
           sfm_synth sfm_mixed summarize_speed summarize_calibrate summarize_synth summarize_mixed \
-          explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale dask_workers
+          explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale dask_workers incremental
 
 bench: install
 	$(BIN)/python -m pytest -q -m bench
@@ -46,6 +46,7 @@ bench: install
 	    sfm_strecha|sfm_synth) cmd="$$b.py --json bench/$$b.json";; \
 	    geoloc_real) cmd="geoloc_real.py --json bench/geoloc_real.json";; \
 	    summarize_*) cmd="$$b.py --json bench/$$b.json";; \
+	    incremental) cmd="incremental.py --photos 240 --out bench/incremental.json";; \
 	    *) cmd="$$b.py";; \
 	  esac; \
 	  echo "== bench/$$cmd"; $(BIN)/python bench/$$cmd || exit 1; done; \

@@ -285,6 +285,18 @@ def _query_speed(d: dict) -> list[dict]:
                       f"start-up + index load {d['batch_startup_s']:.2f} s")]
 
 
+def _incremental(d: dict) -> list[dict]:
+    r, a = d["runs"], d["agreement"]
+    n, add = d["photos_base"], d["photos_added"]
+    return [_headline(f"rerun of `placemine index` on an unchanged {n}-photo database", r["unchanged"]["seconds"],
+                      None, None, "s"),
+            _headline(f"rerun after adding {add} photos to {n} vs indexing all {n + add} from scratch",
+                      r["added"]["seconds"], r["scratch_all"]["seconds"],
+                      ratio(r["added"]["seconds"], r["scratch_all"]["seconds"], 4), "s",
+                      f"same models as from scratch: {a['same_models']} ({a['models_a']} models); "
+                      f"goal <= 0.10")]
+
+
 # (JSON beside this file, the script that writes it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -313,6 +325,7 @@ SOURCES = [
     ("explore_mixed.json", "explore_mixed.py", _explore_mixed),
     ("small_collections.json", "small_collections.py", _small_collections),
     ("query_speed.json", "query_speed.py", _query_speed),
+    ("incremental.json", "incremental.py --photos 240", _incremental),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
