@@ -326,6 +326,7 @@ SOURCES = [
     ("small_collections.json", "small_collections.py", _small_collections),
     ("query_speed.json", "query_speed.py", _query_speed),
     ("incremental.json", "incremental.py --photos 240", _incremental),
+    ("incremental_300.json", "incremental.py --photos 300 --seed 1", _incremental),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
