@@ -404,6 +404,13 @@ def test_unreadable_folder_is_recorded_with_its_reason():
     prefix = _as_unprivileged_user()
     if prefix is None:
         pytest.skip("running as root without setpriv: chmod 000 cannot block this process's reads")
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    probe = subprocess.run(prefix + [sys.executable, "-c", "import placemine"], capture_output=True, text=True,
+                           env={**os.environ, "PYTHONPATH": here, "PYTHONDONTWRITEBYTECODE": "1"}, cwd="/")
+    if probe.returncode:
+        # a checkout (or venv) under a private folder, e.g. mktemp -d's 0700: the other user
+        # cannot even start the interpreter, so there is nothing this test could observe
+        pytest.skip(f"uid 65534 cannot run this checkout's python: {probe.stderr.strip().splitlines()[-1:]}")
     # Under /tmp and world-writable: the unprivileged user must reach it and write the database.
     work = tempfile.mkdtemp(prefix="pm_locked_")
     try:
@@ -417,7 +424,6 @@ def test_unreadable_folder_is_recorded_with_its_reason():
             os.chmod(d, 0o755)
         os.chmod(os.path.join(root, "locked"), 0o000)
         db = os.path.join(work, "db.duckdb")
-        here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env = {**os.environ, "PYTHONPATH": here, "PYTHONDONTWRITEBYTECODE": "1"}
         r = subprocess.run(prefix + [sys.executable, "-m", "placemine", "ingest", root, "--db", db,
                                      "--workers", "1", "--json"],
