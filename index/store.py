@@ -155,6 +155,9 @@ def _lock_holder(msg: str) -> str:
     return f"another program ({prog}, PID {pid})"
 
 
+# DuckDB compression methods placemine's writes never use (see Store.__init__).
+DISABLED_COMPRESSION = "zstd"
+
 # Runs this process started and has not finished, per database file: the others that are
 # still 'running' when a run starts were left by a killed process.
 _OPEN_RUNS: dict[str, set[int]] = {}
@@ -196,6 +199,12 @@ class Store:
             raise StoreError(f"cannot open {self.path}: {msg.splitlines()[0]}") from None
         except duckdb.Error as e:
             raise StoreError(f"cannot open {self.path}: {str(e).splitlines()[0]}") from None
+        if not read_only:
+            # ZSTD packs a whole row group's BLOBs (every photo's features, up to 122,880 rows)
+            # into one segment, so reading one photo's descriptors decompressed all of them:
+            # 200 ms per photo on a 1,000-photo collection against 0.2 ms uncompressed, for
+            # ~30 % more file. The other methods (bit-packing, dictionaries, FSST) stay.
+            self.con.execute(f"SET disabled_compression_methods = '{DISABLED_COMPRESSION}'")
         self._bootstrap()
 
     # -- lifecycle

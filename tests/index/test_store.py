@@ -211,3 +211,31 @@ def test_newer_component_schema_refused_by_readers(tmp_path):
             read_scene_descriptors(s)
         with pytest.raises(SchemaTooNewError, match="sfm schema v99"):
             read_poses(s)
+
+
+def _blob_compressions(con, table: str) -> set[str]:
+    return {r[0] for r in con.execute(
+        f"SELECT DISTINCT compression FROM pragma_storage_info('{table}') WHERE segment_type = 'BLOB'").fetchall()}
+
+
+def test_store_writes_blobs_without_zstd(tmp_path):
+    # SIFT-like blobs: compressible, so DuckDB's default picks ZSTD for them -- which packs a
+    # row group's blobs into one segment and makes reading one photo's features read all.
+    rng = np.random.default_rng(0)
+    blobs = [(rng.integers(0, 40, 64_000, dtype=np.uint8)).tobytes() for _ in range(64)]
+
+    def fill(con):
+        con.execute("CREATE TABLE t (i INTEGER, b BLOB)")
+        con.executemany("INSERT INTO t VALUES (?, ?)", list(enumerate(blobs)))
+        con.execute("CHECKPOINT")
+
+    plain = duckdb.connect(str(tmp_path / "plain.duckdb"))
+    fill(plain)
+    assert "ZSTD" in _blob_compressions(plain, "t")  # the premise: the default compresses them so
+    plain.close()
+    store = Store(tmp_path / "pm.duckdb")
+    fill(store.con)
+    assert "ZSTD" not in _blob_compressions(store.con, "t")
+    got = store.con.execute("SELECT b FROM t WHERE i = 17").fetchone()[0]
+    assert bytes(got) == blobs[17]
+    store.close()
