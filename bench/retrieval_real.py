@@ -97,20 +97,29 @@ def ranking_metrics(ids: list[int], labels: dict[int, str], rankings: dict[int, 
             "ukbench_score": round(float(np.mean(uk)), 3) if uk else None}
 
 
-def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
-    retr = open_retriever(store, cfg)
+def rank_every_photo(retr, k: int | None = None) -> tuple[list[int], dict[int, list[int]], list[float], dict]:
+    """Each indexed photo as a query against the rest (itself left out).
+
+    Returns the ids, ``{id: ranked ids}`` (top ``k``; all others when None), the per-query
+    latencies in seconds and the timing of the loop (``timing["queries"]``: the per-query
+    latencies are taken inside one timed loop, so its load averages are theirs).
+    """
     ids = [int(i) for i in retr.ivf.image_ids_]
     retr.prefetch(ids)
     lat, rankings = [], {}
     timing: dict = {}
-    # the per-query latencies are taken inside one timed loop: its load averages are theirs
     with timed(timing, "queries"):
         for i in ids:
             kp, words = retr._get([i])[i]
             t0 = time.perf_counter()
-            hits = retr.query(kp, words, k=len(ids) - 1, exclude_image_id=i)
+            hits = retr.query(kp, words, k=len(ids) - 1 if k is None else k, exclude_image_id=i)
             lat.append(time.perf_counter() - t0)
             rankings[i] = [h.image_id for h in hits]
+    return ids, rankings, lat, timing
+
+
+def evaluate(store: Store, labels: dict[int, str], cfg: RetrieveConfig) -> dict:
+    ids, rankings, lat, timing = rank_every_photo(open_retriever(store, cfg))
     out = ranking_metrics(ids, labels, rankings)
     out.update({"query_ms_median": round(1000 * float(np.median(lat)), 2),
                 "query_ms_p95": round(1000 * float(np.percentile(lat, 95)), 2),

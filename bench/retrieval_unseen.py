@@ -33,7 +33,6 @@ import dataclasses
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -114,24 +113,13 @@ def prepare(name: str, workers: int) -> tuple[str, dict[int, str]]:
 
 
 def placemine_rankings(db: str, cfg) -> tuple[dict[int, list[int]], dict]:
+    from bench.retrieval_real import rank_every_photo
     from index.retrieval import open_retriever
     from index.store import Store
 
     store = Store(db, read_only=True)
     try:
-        retr = open_retriever(store, cfg)
-        ids = [int(i) for i in retr.ivf.image_ids_]
-        retr.prefetch(ids)
-        lat, rankings = [], {}
-        timing: dict = {}
-        # per-query latencies inside one timed loop: its load averages are theirs
-        with timed(timing, "queries"):
-            for i in ids:
-                kp, words = retr._get([i])[i]
-                t0 = time.perf_counter()
-                hits = retr.query(kp, words, k=TOP, exclude_image_id=i)
-                lat.append(time.perf_counter() - t0)
-                rankings[i] = [h.image_id for h in hits]
+        _, rankings, lat, timing = rank_every_photo(open_retriever(store, cfg), TOP)
     finally:
         store.close()
     return rankings, {"query_ms_median": round(1000 * float(np.median(lat)), 1),

@@ -132,16 +132,22 @@ def test_codec_blob_through_duckdb(tmp_path):
     np.testing.assert_array_equal(decode_array(con.execute("SELECT b FROM t").fetchall()[0][0], np.uint8, (128,)), a)
 
 
-def test_db_in_use_by_another_process(tmp_path):
-    p = tmp_path / "busy.duckdb"
-    Store(p).close()
-    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
-        import sys, time
+def _hold_open(p, *argv: str) -> subprocess.Popen:
+    """A process that opens ``p`` writable, prints "ready" and waits for a line on stdin;
+    ``argv`` is appended to its command line (what the lock message reads)."""
+    return subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys
         from index.store import Store
         s = Store({str(p)!r})
         print("ready", flush=True)
         sys.stdin.readline()
-    """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    """), *argv], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
+def test_db_in_use_by_another_process(tmp_path):
+    p = tmp_path / "busy.duckdb"
+    Store(p).close()
+    holder = _hold_open(p)
     try:
         assert holder.stdout.readline().strip() == "ready"
         # the holder's command line does not say placemine: it is named as a program
@@ -160,13 +166,7 @@ def test_db_in_use_by_a_placemine_command_says_so(tmp_path):
     p = tmp_path / "busy.duckdb"
     Store(p).close()
     # a process whose command line is a placemine command
-    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
-        import sys
-        from index.store import Store
-        s = Store({str(p)!r})
-        print("ready", flush=True)
-        sys.stdin.readline()
-    """), "placemine", "index"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    holder = _hold_open(p, "placemine", "index")
     try:
         assert holder.stdout.readline().strip() == "ready"
         with pytest.raises(StoreInUseError, match=r"in use by another placemine process \(PID \d+\)"):
