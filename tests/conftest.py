@@ -38,3 +38,19 @@ def synth_world(tmp_path_factory) -> Path:
     """A small world for geolocation: 5 regions x 3 places x 6 photos, 320x240."""
     return _make_synth(tmp_path_factory, "synth_world", places=15, per_place=6, regions=5,
                        distractors=0, width=320, height=240, gps_fraction=1.0, seed=11)
+
+
+def hold_out_one_per_place(src: Path, root: Path) -> dict[str, Path]:
+    """Copy a synthetic collection's ``images/<place>/`` folders to ``root`` without each
+    folder's first photo; return ``{place: held-out photo}`` (distractors hold none out)."""
+    import shutil
+
+    held = {}
+    for place_dir in sorted(p for p in src.iterdir() if p.is_dir()):
+        files = sorted(place_dir.glob("*.jpg"))
+        (root / place_dir.name).mkdir(parents=True)
+        for f in files[1:]:
+            shutil.copy(f, root / place_dir.name / f.name)
+        if place_dir.name != "distractors":
+            held[place_dir.name] = files[0]
+    return held

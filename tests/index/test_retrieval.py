@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 
@@ -20,6 +18,7 @@ from index.retrieval import (
 )
 from index.store import Store
 from index.vocab import VocabConfig, run_vocab
+from tests.conftest import hold_out_one_per_place
 
 
 def test_word_correspondences():
@@ -78,14 +77,7 @@ def collection(synth_small, tmp_path_factory):
     """synth_small minus one held-out photo per place, indexed end to end."""
     src = synth_small / "images"
     root = tmp_path_factory.mktemp("coll") / "images"
-    held = {}
-    for place_dir in sorted(p for p in src.iterdir() if p.is_dir()):
-        files = sorted(place_dir.glob("*.jpg"))
-        (root / place_dir.name).mkdir(parents=True)
-        for f in files[1:]:
-            shutil.copy(f, root / place_dir.name / f.name)
-        if place_dir.name != "distractors":
-            held[place_dir.name] = files[0]
+    held = hold_out_one_per_place(src, root)
     store = Store(root.parent / "db.duckdb")
     run_ingest(store, root)
     run_extract(store, ExtractConfig(max_image_size=480, max_features=1500), workers=1, progress=False)

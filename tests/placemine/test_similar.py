@@ -16,6 +16,7 @@ from index.pairs import PairsConfig, run_retrieve
 from index.retrieval import RetrieveConfig, SimilarPhotos
 from index.store import Store
 from index.vocab import VocabConfig, run_vocab
+from tests.conftest import hold_out_one_per_place
 
 
 @pytest.fixture(scope="module")
@@ -24,14 +25,7 @@ def collection(synth_small, tmp_path_factory):
     src = synth_small / "images"
     work = tmp_path_factory.mktemp("similar")
     root = work / "images"
-    held = {}
-    for place_dir in sorted(p for p in src.iterdir() if p.is_dir()):
-        files = sorted(place_dir.glob("*.jpg"))
-        (root / place_dir.name).mkdir(parents=True)
-        for f in files[1:]:
-            shutil.copy(f, root / place_dir.name / f.name)
-        if place_dir.name != "distractors":
-            held[place_dir.name] = files[0]
+    held = hold_out_one_per_place(src, root)
     db = work / "db.duckdb"
     with Store(db) as store:
         run_ingest(store, root)
