@@ -239,9 +239,11 @@ class InvertedFile:
             tfq = np.clip(np.rint(np.asarray(tf, np.float64)), 1, 255).astype(np.uint8)
             keep = self.idf_[w] > 0
             w, loc, tfq = w[keep], loc[keep], tfq[keep]
-            # group by word; postings often arrive grouped already (SQL ORDER BY, simulation)
+            # group by word (postings may arrive grouped already). The order within a word's
+            # list does not matter: a query adds one weight per (word, image) into the image's
+            # score, so each image's sum is over the query's words in the query's order.
             if len(w) > 1 and not (w[1:] >= w[:-1]).all():
-                order = np.argsort(w * BLOCK + loc)
+                order = np.argsort(w)
                 w, loc, tfq = w[order], loc[order], tfq[order]
             off = np.zeros(self.n_words + 1, np.int64)
             np.cumsum(np.bincount(w, minlength=self.n_words), out=off[1:])
@@ -473,11 +475,16 @@ def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
     def blocks() -> Iterator:
         for lo in range(0, len(image_ids), BLOCK):
             ids = image_ids[lo:lo + BLOCK]
-            r = store.query_df("SELECT word_id, image_id, tf FROM postings WHERE image_id BETWEEN ? AND ? "
-                               "ORDER BY word_id, image_id",
+            # Unordered (fit_blocks groups by word): DuckDB's ORDER BY of 2M postings took
+            # 0.2 s of a query session's 0.25 s start.
+            r = store.query_df("SELECT word_id, image_id, tf FROM postings WHERE image_id BETWEEN ? AND ?",
                                [int(ids[0]), int(ids[-1])])
-            loc = np.searchsorted(ids, r["image_id"])
-            yield r["word_id"], loc, r["tf"]
+            # slots through a lookup table: searchsorted of 2M ids took another 0.25 s
+            slot = np.full(int(ids[-1] - ids[0]) + 1, -1, np.int64)
+            slot[ids - ids[0]] = np.arange(len(ids))
+            loc = slot[np.asarray(r["image_id"], np.int64) - ids[0]]
+            ok = loc >= 0  # postings of an image not in bow_images (none, unless interrupted)
+            yield r["word_id"][ok], loc[ok], r["tf"][ok]
 
     return InvertedFile(len(idf), tf_mode).fit_blocks(blocks(), image_ids, idf)
 

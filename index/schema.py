@@ -160,4 +160,10 @@ INDEX_MIGRATIONS: list[str] = [
         CHECK (image_id_a < image_id_b)
     );
     """,
+    # v7: the vocabulary's HNSW graph, stored so that a query session reads it instead of
+    # building it (the assignment index of large vocabularies; query photos' fast search).
+    """
+    -- faiss.serialize_index of an IndexHNSWFlat over the centroids (NULL: built on use)
+    ALTER TABLE vocabularies ADD COLUMN assign_index BLOB;
+    """,
 ]

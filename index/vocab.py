@@ -9,7 +9,9 @@ they found to match exact k-means' retrieval quality at a fraction of its cost.
 :class:`Vocabulary` follows scikit-learn's habits (parameters in ``__init__``, ``fit`` returns
 self, learned attributes end in ``_``, randomness from ``seed``). It persists to the
 ``vocabularies`` / ``vocab_words`` tables, never to a pickle; the faiss assignment index is
-rebuilt from the centroids when read back (flat for small vocabularies, HNSW for large ones).
+rebuilt from the centroids when read back (flat for small vocabularies), or read back as the
+stored HNSW graph (``vocabularies.assign_index``: the index of large vocabularies, and the fast
+search of query photos for every vocabulary).
 """
 
 from __future__ import annotations
@@ -298,29 +300,85 @@ class Vocabulary:
             index = faiss.IndexFlatL2(DIM)
             index.add(self.centroids_)
         else:
-            index = faiss.IndexHNSWFlat(DIM, int(self.hnsw_m))
-            index.hnsw.efSearch = int(self.ef_search)
-            # one thread: a graph built in parallel depends on thread timing, and the index is
-            # rebuilt from the stored centroids for every query session; built serially it is
-            # the same graph each time, so a query's words are the ones its database twin got
-            # (8,192 words: ~1 s)
-            n_threads = faiss.omp_get_max_threads()
-            faiss.omp_set_num_threads(1)
-            try:
-                index.add(self.centroids_)
-            finally:
-                faiss.omp_set_num_threads(n_threads)
+            index = self._hnsw()
         self.index_ = index
         self.index_kind_ = kind
+        self._graph = index if kind == "hnsw" else None
+
+    def _hnsw(self):
+        """An HNSW graph over the centroids, built serially."""
+        import faiss
+
+        index = faiss.IndexHNSWFlat(DIM, int(self.hnsw_m))
+        index.hnsw.efSearch = int(self.ef_search)
+        # one thread: a graph built in parallel depends on thread timing; built serially it is
+        # the same graph every time (and stored, see graph_bytes), so a query's words are the
+        # ones its database twin got (16,384 words: ~1 s)
+        n_threads = faiss.omp_get_max_threads()
+        faiss.omp_set_num_threads(1)
+        try:
+            index.add(self.centroids_)
+        finally:
+            faiss.omp_set_num_threads(n_threads)
+        return index
+
+    @property
+    def has_graph(self) -> bool:
+        """Whether the HNSW graph of :meth:`predict_fast` is at hand (else it is built on use)."""
+        return getattr(self, "_graph", None) is not None
+
+    def graph(self):
+        """The HNSW graph over the centroids (the assignment index itself for the ``hnsw``
+        kind; for ``flat``, built on first use or read back with the vocabulary)."""
+        if not hasattr(self, "centroids_"):
+            raise RuntimeError("Vocabulary is not fitted")
+        if getattr(self, "_graph", None) is None:
+            self._graph = self._hnsw()
+        return self._graph
+
+    def graph_bytes(self) -> np.ndarray:
+        """:meth:`graph` serialized by faiss, ``(B,) uint8`` (what ``vocabularies.assign_index``
+        stores)."""
+        import faiss
+
+        return faiss.serialize_index(self.graph())
+
+    def set_graph_bytes(self, data) -> bool:
+        """Adopt a serialized graph (:meth:`graph_bytes`) when it fits these centroids.
+
+        Returns False (and keeps whatever index it had) for bytes this faiss cannot read or a
+        graph of another vocabulary size.
+        """
+        import faiss
+
+        try:
+            g = faiss.deserialize_index(np.frombuffer(data, np.uint8))
+        except (RuntimeError, ValueError, TypeError):
+            return False
+        if g.ntotal != len(self.centroids_) or g.d != DIM or not hasattr(g, "hnsw"):
+            return False
+        g.hnsw.efSearch = int(self.ef_search)
+        self._graph = g
+        if self.index_kind_ == "hnsw":
+            self.index_ = g
+        return True
 
     @classmethod
-    def from_centroids(cls, centroids: np.ndarray, **params) -> Vocabulary:
-        """A fitted vocabulary from stored centroids ``(n_words, 128) float32``."""
+    def from_centroids(cls, centroids: np.ndarray, graph_bytes=None, **params) -> Vocabulary:
+        """A fitted vocabulary from stored centroids ``(n_words, 128) float32`` (and its
+        stored HNSW graph, :meth:`graph_bytes`, which an ``hnsw`` vocabulary then need not
+        rebuild)."""
         v = cls(n_words=len(centroids), **params)
         v.centroids_ = np.ascontiguousarray(centroids, dtype=np.float32)
         v.inertia_ = float("nan")
         v.n_train_ = 0
+        if graph_bytes is not None and v._resolve_kind() == "hnsw":
+            v.index_kind_ = "hnsw"
+            if v.set_graph_bytes(graph_bytes):
+                return v
         v._build_index()
+        if graph_bytes is not None and v.index_kind_ == "flat":
+            v.set_graph_bytes(graph_bytes)
         return v
 
     def quantization_error(self, X: np.ndarray) -> float:
@@ -363,6 +421,29 @@ class Vocabulary:
         if len(X) == 0:
             return np.zeros(0, np.int32)
         _, idx = self.index_.search(X, 1)
+        return idx[:, 0].astype(np.int32)
+
+    def predict_fast(self, X: np.ndarray) -> np.ndarray:
+        """Nearest word of each descriptor through the HNSW graph (:meth:`graph`).
+
+        What a query photo uses: for a ``flat`` vocabulary the exact search of every word
+        is most of a query's word assignment (2,000 descriptors x 16,384 words: 0.19 s on
+        2 cores), the graph finds the same word for 99.8 % of descriptors in a quarter of
+        the time; for an ``hnsw`` vocabulary it is :meth:`predict` itself.
+
+        Parameters
+        ----------
+        X : (N, 128) float32
+            RootSIFT descriptors.
+
+        Returns
+        -------
+        (N,) int32
+        """
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        if len(X) == 0:
+            return np.zeros(0, np.int32)
+        _, idx = self.graph().search(X, 1)
         return idx[:, 0].astype(np.int32)
 
 
@@ -529,17 +610,35 @@ def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, 
             store.con.execute(f"DELETE FROM {t}").fetchall()
         store.con.execute(
             "INSERT INTO vocabularies (vocab_id, n_words, dim, descriptor, index_kind, n_train, n_iter, "
-            "seed, inertia, run_id, n_images, n_descriptors, quant_error, settings_hash) "
-            "VALUES (1, ?, ?, 'rootsift', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "seed, inertia, run_id, n_images, n_descriptors, quant_error, settings_hash, assign_index) "
+            "VALUES (1, ?, ?, 'rootsift', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             [k, DIM, vocab.index_kind_, vocab.n_train_, vocab.n_iter, vocab.seed,
              None if math.isnan(vocab.inertia_) else vocab.inertia_, run_id, n_images, n_descriptors, q,
-             settings_hash]).fetchall()
+             settings_hash, vocab.graph_bytes().tobytes()]).fetchall()
         store.insert_arrow("vocab_words", pa.table({
             "word_id": pa.array(np.arange(k, dtype=np.int32)), "centroid": cents}))
 
 
 def has_vocabulary(store: Store) -> bool:
     return store.count("vocabularies") > 0
+
+
+def _has_graph_column(store: Store) -> bool:
+    return bool(store.con.execute(
+        "SELECT count(*) FROM duckdb_columns() WHERE table_name = 'vocabularies' AND column_name = 'assign_index' "
+        "AND database_name = current_database()").fetchall()[0][0])
+
+
+def store_graph(store: Store, vocab: Vocabulary) -> bool:
+    """Store the vocabulary's HNSW graph when the database has none yet (a vocabulary saved
+    before schema v7); True when it was written."""
+    if store.con.execute("SELECT count(*) FROM vocabularies WHERE vocab_id = 1 AND assign_index IS NULL"
+                         ).fetchall()[0][0] == 0:
+        return False
+    with store.transaction():
+        store.con.execute("UPDATE vocabularies SET assign_index = ? WHERE vocab_id = 1",
+                          [vocab.graph_bytes().tobytes()]).fetchall()
+    return True
 
 
 def read_vocabulary(store: Store) -> Vocabulary:
@@ -550,9 +649,11 @@ def read_vocabulary(store: Store) -> Vocabulary:
     LookupError
         When no vocabulary was built (run `placemine vocab`).
     """
+    # a database opened read-only before schema v7 has no stored graph (built on use)
+    graph_col = "assign_index" if _has_graph_column(store) else "NULL"
     rows = store.con.execute(
-        "SELECT n_words, index_kind, n_iter, seed, n_train, inertia FROM vocabularies WHERE vocab_id = 1"
-    ).fetchall()
+        f"SELECT n_words, index_kind, n_iter, seed, n_train, inertia, {graph_col} FROM vocabularies "
+        "WHERE vocab_id = 1").fetchall()
     row = rows[0] if rows else None
     if row is None:
         raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
@@ -561,7 +662,7 @@ def read_vocabulary(store: Store) -> Vocabulary:
     cents = np.asarray(col.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, DIM)
     if len(cents) != row[0]:
         raise LookupError(f"vocabulary is incomplete ({len(cents)} of {row[0]} words)")
-    v = Vocabulary.from_centroids(cents, index_kind=row[1], n_iter=row[2], seed=row[3])
+    v = Vocabulary.from_centroids(cents, graph_bytes=row[6], index_kind=row[1], n_iter=row[2], seed=row[3])
     v.n_train_ = int(row[4])
     v.inertia_ = float("nan") if row[5] is None else float(row[5])
     return v
@@ -648,6 +749,8 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
             old = read_vocabulary(store)
             d = vocabulary_drift(store, old, cfg)
             if d["retrain"] is None:
+                if store_graph(store, old):
+                    run.counts["graph_stored"] = True
                 run.counts.update({"reused": True, "n_words": len(old.centroids_), "n_train": old.n_train_,
                                    "index_kind": old.index_kind_, **{k: v for k, v in d.items() if k != "retrain"},
                                    "retrain_drift": cfg.retrain_drift, "retrain_growth": cfg.retrain_growth,

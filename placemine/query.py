@@ -85,6 +85,81 @@ POSE_MEDIAN_PER_RMSE = float(np.sqrt(np.log(2.0)))
 GPS_FLOOR_KM = 0.01
 
 
+class _Verifier:
+    """Two-view verification of one query photo against collection photos, on a thread pool.
+
+    ``submit(ids)`` starts verifying photos (each once; reading their features and image
+    rows happens in the calling thread, as the store's connection is not shared between
+    threads); ``results(ids)`` waits for those photos and returns RANSAC inliers per photo
+    (0: not verified) and the inlier matches ``(query feature, photo feature)`` of the
+    verified ones.
+    """
+
+    def __init__(self, session: QuerySession, kp: np.ndarray, desc: np.ndarray, meta: dict):
+        from sfm.colmap import CameraSpec
+        from sfm.verify import MatchConfig, query_index
+
+        self.session, self.kp = session, kp
+        self.mcfg = MatchConfig(min_two_view_inliers=session.cfg.min_place_inliers)
+        self.qcam = CameraSpec(meta["width"], meta["height"], meta["focal_px"])
+        self.ok = len(kp) >= 2
+        # the query's descriptors are indexed once for all its pairs
+        self.qindex = query_index(desc, self.mcfg) if self.ok else None
+        self.futures: dict[int, object] = {}
+        self.pool: ThreadPoolExecutor | None = None
+
+    def __enter__(self) -> _Verifier:
+        # One pair per core, each single-threaded: a pair's 2-NN search and mutual check are
+        # small (1-8k x 1-8k descriptors), and faiss' / BLAS' thread pools on them cost more
+        # in start-up and spinning than they gain (profiled: 0.3 s per pair in faiss.knn under
+        # load, against ~30 ms single-threaded); faiss, BLAS and pycolmap release the GIL.
+        self.pool = ThreadPoolExecutor(self.session.threads)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for f in self.futures.values():
+            f.cancel()  # speculative pairs the final list did not keep
+        self.pool.shutdown(wait=True)
+
+    def submit(self, ids: list[int]) -> None:
+        from index.features import read_features
+        from sfm.colmap import CameraSpec
+        from sfm.nn import prepare_descriptors
+        from sfm.verify import verify_query_pair
+
+        todo = [int(i) for i in ids if int(i) not in self.futures]
+        if not todo or not self.ok:
+            return
+        feats = read_features(self.session.store, todo)
+        info = self.session._images(todo)
+        mcfg = self.mcfg
+
+        def one(iid: int):
+            kb, db = feats.get(iid, (None, None))
+            if kb is None or len(kb) < 2:
+                return None
+            w, h, f = info[iid][2:5]
+            cam = CameraSpec(w, h, float(f) if f is not None and np.isfinite(f) and f > 0 else None)
+            return verify_query_pair(self.qindex, self.kp, prepare_descriptors(db, mcfg.root_sift), kb,
+                                     self.qcam, cam, mcfg)
+
+        for iid in todo:
+            self.futures[iid] = self.pool.submit(one, iid)
+
+    def results(self, ids: list[int]) -> tuple[dict[int, int], dict[int, np.ndarray]]:
+        self.submit(ids)
+        inliers: dict[int, int] = {int(i): 0 for i in ids}
+        matches: dict[int, np.ndarray] = {}
+        if not self.ok:
+            return inliers, matches
+        for iid in inliers:
+            m = self.futures[iid].result()
+            if m is not None and m["verified"]:
+                inliers[iid] = int(m["n_inliers"])
+                matches[iid] = np.asarray(m["inliers"], np.int64)
+        return inliers, matches
+
+
 class QuerySession:
     """What queries of one collection share, loaded once.
 
@@ -252,13 +327,20 @@ class QuerySession:
         t["extract"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
         self_id = same[0] if same else None
-        hits = self._retrieve(kp, desc, self_id)
-        t["retrieve"] = time.perf_counter()
-
-        ids = [h[0] for h in hits]
-        info = self._images(ids + ([self_id] if self_id is not None else []))
-        top = ids[:cfg.verify_top] if self.exhaustive_ids is None else ids
-        inliers, matches = self._verify(kp, desc, meta, top, info)
+        words = self._words(desc)
+        # Verification starts on the tf-idf shortlist's best photos while the spatial re-rank
+        # runs (the pairs' 2-NN search and RANSAC release the GIL, the re-rank mostly holds
+        # it), so most of it is done when the final list is known; "retrieve" includes that
+        # overlap, "verify" is what is left after it.
+        with _single_threaded_libraries(), _Verifier(self, kp, desc, meta) as ver:
+            n_verify = cfg.verify_top if self.exhaustive_ids is None else None
+            hits = self._retrieve(kp, words, self_id,
+                                  on_shortlist=lambda ids: ver.submit(ids[:cfg.verify_top].tolist()))
+            t["retrieve"] = time.perf_counter()
+            ids = [h[0] for h in hits]
+            info = self._images(ids + ([self_id] if self_id is not None else []))
+            top = ids[:n_verify] if n_verify is not None else ids
+            inliers, matches = ver.results(top)
         t["verify"] = time.perf_counter()
         similar = [{"image_id": iid, "path": self.display_path(*info[iid][:2]) if iid in info else None,
                     "score": round(float(score), 4), "n_inliers": inliers.get(iid),
@@ -317,52 +399,23 @@ class QuerySession:
                 "searched": "exhaustive" if self.exhaustive_ids is not None else "retrieval",
                 "seconds": seconds}
 
-    def _retrieve(self, kp: np.ndarray, desc: np.ndarray, self_id: int | None) -> list[tuple[int, float]]:
+    def _words(self, desc: np.ndarray) -> np.ndarray | None:
+        """Visual words of the query's descriptors (None when the collection has no vocabulary)."""
+        if self.vocab is None:
+            return None
+        from index.features import rootsift
+
+        # the vocabulary's HNSW graph: a flat vocabulary's exact search was a third of a query
+        return self.vocab.predict_fast(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
+
+    def _retrieve(self, kp: np.ndarray, words: np.ndarray | None, self_id: int | None,
+                  on_shortlist=None) -> list[tuple[int, float]]:
         """``(image_id, score)`` of the photos to consider, best first, the query itself left out."""
         if self.exhaustive_ids is not None:
             return [(i, 0.0) for i in self.exhaustive_ids if i != self_id]
-        from index.features import rootsift
-
-        words = self.vocab.predict(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
         hits = self.retriever.query(np.asarray(kp, np.float32), words, k=self.cfg.k,
-                                    exclude_image_id=self_id)
+                                    exclude_image_id=self_id, on_shortlist=on_shortlist)
         return [(int(h.image_id), float(h.score)) for h in hits]
-
-    def _verify(self, kp, desc, meta, top: list[int], info: dict) -> tuple[dict, dict]:
-        """RANSAC inliers of the query against each photo of ``top`` (0: not verified), and
-        the inlier matches ``(query feature, photo feature)`` of the verified ones."""
-        from index.features import read_features
-        from sfm.colmap import CameraSpec
-        from sfm.nn import prepare_descriptors
-        from sfm.verify import MatchConfig, query_index, verify_query_pair
-
-        mcfg = MatchConfig(min_two_view_inliers=self.cfg.min_place_inliers)
-        inliers: dict[int, int] = {i: 0 for i in top}
-        matches: dict[int, np.ndarray] = {}
-        if not top or len(kp) < 2:
-            return inliers, matches
-        feats = read_features(self.store, top)
-        qcam = CameraSpec(meta["width"], meta["height"], meta["focal_px"])
-        qindex = query_index(desc, mcfg)  # the query's descriptors are indexed once for all
-
-        def one(iid: int):
-            kb, db = feats.get(iid, (None, None))
-            if kb is None or len(kb) < 2:
-                return iid, None
-            _root, _path, w, h, f = info[iid][:5]
-            cam = CameraSpec(w, h, float(f) if f is not None and np.isfinite(f) and f > 0 else None)
-            return iid, verify_query_pair(qindex, kp, prepare_descriptors(db, mcfg.root_sift), kb, qcam, cam, mcfg)
-
-        # One pair per core, each single-threaded: a pair's 2-NN search and mutual check are
-        # small (1-8k x 1-8k descriptors), and faiss' / BLAS' thread pools on them cost more
-        # in start-up and spinning than they gain (profiled: 0.3 s per pair in faiss.knn under
-        # load, against ~30 ms single-threaded); faiss, BLAS and pycolmap release the GIL.
-        with _single_threaded_libraries(), ThreadPoolExecutor(self.threads) as pool:
-            for iid, m in pool.map(one, top):
-                if m is not None and m["verified"]:
-                    inliers[iid] = int(m["n_inliers"])
-                    matches[iid] = np.asarray(m["inliers"], np.int64)
-        return inliers, matches
 
     def _place_of(self, verified: list[dict]) -> dict | None:
         """The component (and its largest model) holding most verified inliers, or None."""

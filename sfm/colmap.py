@@ -728,9 +728,40 @@ def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
     int
         ``max(F inliers, H inliers)`` (0 when neither estimate succeeds).
     """
+    return len(fundamental_or_homography(points_a, points_b, matches, max_error_px, confidence,
+                                         max_trials, seed, enough)[1])
+
+
+def fundamental_or_homography(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
+                              max_error_px: float = 4.0, confidence: float = 0.999,
+                              max_trials: int = 10000, seed: int = 0, enough: int | None = None
+                              ) -> tuple[str, np.ndarray]:
+    """The fundamental matrix or homography with most LO-RANSAC inliers, and those inliers.
+
+    COLMAP's 7/8-point F and 4-point H estimators with its two-view RANSAC options: what
+    :func:`verify_two_view` runs without the 5-point E estimate (most of its cost when both
+    cameras have a focal prior) and the choice of configuration. Enough where only "do these
+    photos see one scene, through which matches" is asked (a query against its shortlist,
+    the screen of :func:`screen_two_view`), not a relative pose.
+
+    Parameters
+    ----------
+    points_a, points_b : (Na, 2), (Nb, 2) float
+        Keypoint positions (placemine pixel convention).
+    matches : (M, 2) integer
+        Putative matches, rows into ``points_a`` and ``points_b``.
+    enough : int, optional
+        Keep F without trying H when F has this many inliers.
+
+    Returns
+    -------
+    model : {'F', 'H', 'none'}
+    inliers : (K, 2) int64
+        The rows of ``matches`` consistent with it (empty for 'none').
+    """
     m = np.asarray(matches, np.int64).reshape(-1, 2)
     if len(m) < 8:
-        return 0
+        return "none", np.zeros((0, 2), np.int64)
     ro = pycolmap.TwoViewGeometryOptions().ransac  # COLMAP's two-view RANSAC defaults
     ro.max_error = float(max_error_px)
     ro.confidence = float(confidence)
@@ -739,12 +770,15 @@ def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
     ro.random_seed = int(seed)
     pa = np.asarray(points_a, np.float64)[m[:, 0], :2] + COLMAP_PX_OFFSET
     pb = np.asarray(points_b, np.float64)[m[:, 1], :2] + COLMAP_PX_OFFSET
+    best, mask = "none", None
     f = pycolmap.estimate_fundamental_matrix(pa, pb, ro)
-    best = int(f["num_inliers"]) if f else 0
-    if enough is not None and best >= enough:
-        return best
-    h = pycolmap.estimate_homography_matrix(pa, pb, ro)
-    return max(best, int(h["num_inliers"]) if h else 0)
+    if f and f["num_inliers"] > 0:
+        best, mask = "F", np.asarray(f["inlier_mask"], bool)
+    if enough is None or best == "none" or int(mask.sum()) < enough:
+        h = pycolmap.estimate_homography_matrix(pa, pb, ro)
+        if h and h["num_inliers"] > (0 if mask is None else int(mask.sum())):
+            best, mask = "H", np.asarray(h["inlier_mask"], bool)
+    return best, (m[mask] if mask is not None else np.zeros((0, 2), np.int64))
 
 
 def registered_image_ids(rec: pycolmap.Reconstruction) -> np.ndarray:

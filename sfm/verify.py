@@ -252,9 +252,37 @@ def query_index(desc: np.ndarray, cfg: MatchConfig = MatchConfig()) -> Descripto
 
 def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray, kp_b: np.ndarray,
                       cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
-    """:func:`match_pair` with image a's index built once (:func:`query_index`) and b's
-    descriptors prepared (:func:`sfm.nn.prepare_descriptors`); same result."""
-    return _match_verify(index_a, xb, kp_a, kp_b, cam_a, cam_b, cfg)
+    """Whether a query photo (a) sees the scene of a collection photo (b), and through which matches.
+
+    The matching of :func:`match_pair` (a's index built once, :func:`query_index`; b's
+    descriptors prepared, :func:`sfm.nn.prepare_descriptors`), then the fundamental matrix
+    or homography with most LO-RANSAC inliers (:func:`sfm.colmap.fundamental_or_homography`)
+    and the same inlier count and a-contrario tests as :func:`match_pair`. No essential
+    matrix and no configuration: a query needs the matches its pose is computed from, not a
+    relative pose, and the 5-point E estimate was three quarters of a query pair's cost
+    (63 of 85 ms on the 1,000-photo benchmark collection, whose photos have focal priors).
+
+    Returns
+    -------
+    dict
+        ``n_putative``, ``n_inliers``, ``verified``, ``model`` ('F', 'H' or 'none') and
+        ``inliers`` ((K, 2) uint32 rows (feature of a, feature of b); empty unless verified).
+    """
+    putative = _match_indexed(index_a, xb, cfg.ratio, cfg.mutual)
+    out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
+           "inliers": np.zeros((0, 2), np.uint32)}
+    if len(putative) < cfg.min_two_view_inliers:
+        return out
+    trials = (ransac_trial_cap(len(putative), cfg.min_two_view_inliers, cfg.max_trials) if cfg.adaptive_trials
+              else cfg.max_trials)
+    model, inl = colmap.fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], putative, cfg.max_error_px,
+                                                  RANSAC_CONFIDENCE, trials, cfg.seed,
+                                                  enough=cfg.min_two_view_inliers)
+    out.update(model=model, n_inliers=len(inl))
+    if (model != "none" and len(inl) >= cfg.min_two_view_inliers
+            and significant(len(putative), len(inl), cam_a, cam_b, cfg)):
+        out.update(verified=True, inliers=inl.astype(np.uint32))
+    return out
 
 
 def _index(desc: np.ndarray, cfg: MatchConfig) -> DescriptorIndex:
