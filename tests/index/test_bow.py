@@ -118,8 +118,11 @@ def test_sql_idf_and_norms_match_memory(tmp_path):
         s.insert_arrow("feature_words", {"image_id": np.array([10, 20, 30], np.int32),
                                          "n_features": np.array([5, 2, 3], np.int32),
                                          "words": [b"", b"", b""]})
-        s.insert_arrow("postings", {"word_id": WORDS.astype(np.int32),
-                                    "image_id": np.array([10, 10, 20, 20, 30, 30], np.int32), "tf": TF})
+        # rows in no particular order (the reader groups them by word itself)
+        back = np.arange(len(WORDS))[::-1]
+        s.insert_arrow("postings", {"word_id": WORDS.astype(np.int32)[back],
+                                    "image_id": np.array([10, 10, 20, 20, 30, 30], np.int32)[back],
+                                    "tf": np.asarray(TF)[back]})
         c = compute_idf(s, 4, "sqrt")
         assert c["n_images"] == 3 and c["stop_words"] == 0
         disk = read_inverted_file(s, "sqrt")

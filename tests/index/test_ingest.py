@@ -363,11 +363,12 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
     from index.schema import INDEX_MIGRATIONS
 
     db = tmp_path / "old.duckdb"
-    with Store(db) as s:  # make it look like a database written before v5 (and v6)
+    with Store(db) as s:  # make it look like a database written before v5 (and v6, v7)
         s.con.execute("DROP TABLE image_tags")
         s.con.execute("DROP TABLE candidate_lists")
         for t, c in (("vocabularies", "n_images"), ("vocabularies", "n_descriptors"), ("vocabularies", "quant_error"),
-                     ("vocabularies", "settings_hash"), ("candidate_queries", "list_min_score"),
+                     ("vocabularies", "settings_hash"), ("vocabularies", "assign_index"),
+                     ("candidate_queries", "list_min_score"),
                      ("candidate_queries", "list_len"), ("candidate_queries", "in_graph")):
             s.con.execute(f"ALTER TABLE {t} DROP COLUMN {c}")
         s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version >= 5")

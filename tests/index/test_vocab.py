@@ -229,3 +229,43 @@ def test_stored_vocabulary_is_reused_until_the_drift_test_says_otherwise(tmp_pat
         add(range(11, 33), [rng.integers(0, 256, (50, 128)).astype(np.uint8) for _ in range(22)])
         grown = run_vocab(s, VocabConfig(n_words=8, n_iter=10), progress=False)
         assert grown["retrain_reason"].startswith("collection grew")
+
+
+def test_stored_graph_gives_query_words_and_is_filled_in_for_older_databases(tmp_path):
+    from index.vocab import store_graph
+
+    _, labels, X = _planted(k=64, per=40, noise=0.05)
+    v = Vocabulary(n_words=64, seed=0).fit(X)
+    assert v.index_kind_ == "flat"
+    exact = v.predict(X)
+    with Store(tmp_path / "db.duckdb") as s:
+        save_vocabulary(s, v, run_id=None)
+        blob = s.con.execute("SELECT assign_index FROM vocabularies").fetchall()[0][0]
+        assert blob is not None and len(blob) > X.shape[1] * 4 * 64
+        w = read_vocabulary(s)
+        assert w.has_graph  # read back, not rebuilt
+        fast = w.predict_fast(X)
+        assert (fast == exact).mean() > 0.99
+        np.testing.assert_array_equal(w.predict(X), exact)  # the database's own words stay exact
+        # a vocabulary saved before schema v7 has none: reading it still works, the graph is
+        # built on use, and `vocab` (reusing the vocabulary) stores it
+        s.con.execute("UPDATE vocabularies SET assign_index = NULL")
+        old = read_vocabulary(s)
+        assert not old.has_graph
+        np.testing.assert_array_equal(old.predict_fast(X), fast)  # serial build: the same graph
+        assert store_graph(s, old) and not store_graph(s, old)
+        assert read_vocabulary(s).has_graph
+
+
+def test_hnsw_vocabulary_reads_its_stored_graph_instead_of_rebuilding(tmp_path, monkeypatch):
+    _, _, X = _planted(k=32, per=30)
+    v = Vocabulary(n_words=32, seed=0, index_kind="hnsw").fit(X)
+    with Store(tmp_path / "db.duckdb") as s:
+        save_vocabulary(s, v, run_id=None)
+        monkeypatch.setattr(Vocabulary, "_hnsw", lambda self: (_ for _ in ()).throw(AssertionError("rebuilt")))
+        w = read_vocabulary(s)
+        np.testing.assert_array_equal(w.predict(X), v.predict(X))
+        assert w.index_kind_ == "hnsw"
+    monkeypatch.undo()
+    # bytes this faiss cannot read are refused, and the vocabulary keeps its own index
+    assert not w.set_graph_bytes(b"not a faiss index") and w.has_graph

@@ -234,3 +234,45 @@ def test_verification_rejects_few_inliers_among_many_matches():
     assert _verify(kp_a, kp_b, put, cam, cam, MatchConfig(screen=False))["verified"]
     kp_a, kp_b, put = _two_views(80, 40)
     assert _verify(kp_a, kp_b, put, cam, cam, MatchConfig())["verified"]
+
+
+def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(monkeypatch):
+    from sfm import colmap
+    from sfm.nn import prepare_descriptors
+    from sfm.verify import query_index, verify_query_pair
+
+    a = _texture()
+    h_true = np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]])
+    b = cv2.warpPerspective(a, h_true, (a.shape[1], a.shape[0]))
+    (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
+    cam = CameraSpec(480, 360, 400.0)  # focal priors: COLMAP's estimator would try E
+    cfg = MatchConfig()
+    full = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, cfg)
+
+    def no_full_estimate(*args, **kw):
+        raise AssertionError("a query pair needs no essential matrix")
+
+    monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
+    qi = query_index(d_a, cfg)
+    res = verify_query_pair(qi, kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b, cam, cam, cfg)
+    assert res["verified"] and full["verified"]
+    assert res["n_putative"] == full["n_putative"]
+    assert abs(res["n_inliers"] - full["n_inliers"]) <= 0.05 * full["n_inliers"]
+    inl = res["inliers"].astype(np.int64)
+    pa = np.c_[kp_a[inl[:, 0], :2], np.ones(len(inl))] @ h_true.T
+    assert np.median(np.linalg.norm(pa[:, :2] / pa[:, 2:] - kp_b[inl[:, 1], :2], axis=1)) < 1.0
+    # unrelated: refused, no inliers handed on to localization
+    res = verify_query_pair(qi, kp_a, prepare_descriptors(d_c, cfg.root_sift), kp_c, cam, cam, cfg)
+    assert not res["verified"] and len(res["inliers"]) == 0
+
+
+def test_fundamental_or_homography_returns_the_consistent_matches():
+    from sfm.colmap import fundamental_or_homography, screen_two_view
+
+    kp_a, kp_b, put = _two_views(80, 40)
+    model, inl = fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put)
+    assert model == "F" and 75 <= len(inl) <= 90
+    # the true correspondences (rows 0..79) are the inliers, most random ones are not
+    assert np.isin(np.arange(80), inl[:, 0]).mean() > 0.95
+    assert screen_two_view(kp_a[:, :2], kp_b[:, :2], put) == len(inl)
+    assert fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put[:5])[0] == "none"
