@@ -55,7 +55,7 @@ class QueryConfig:
 
 def _probe(path: Path) -> dict:
     """Size, focal length prior, EXIF GPS and content hash of the query photo (as ingest)."""
-    from index.ingest import probe_file
+    from index.photofiles import probe_file
 
     r = probe_file((str(path.parent), path.name))
     if not r["ok"]:
