@@ -233,12 +233,19 @@ class InvertedFile:
         tfw = self._tf_table()
         self.offsets_, self.local_, self.tf_ = [], [], []
         norms2 = np.zeros(n, np.float64)
+        # int32 / float32 throughout: a block holds millions of postings, and every temporary
+        # of twice the width was fresh memory to fault in (a third of a query session's start)
+        wdt = np.int32 if self.n_words < 2**31 else np.int64
         for b, (w, loc, tf) in enumerate(blocks):
-            w = np.asarray(w, np.int64)
-            loc = np.asarray(loc, np.int64)
-            tfq = np.clip(np.rint(np.asarray(tf, np.float64)), 1, 255).astype(np.uint8)
+            w = np.asarray(w, wdt)
+            loc = np.asarray(loc, np.int32)
+            tfr = np.rint(np.asarray(tf, np.float32))
+            tfq = np.clip(tfr, 1, 255, out=tfr).astype(np.uint8)
+            del tfr
             keep = self.idf_[w] > 0
-            w, loc, tfq = w[keep], loc[keep], tfq[keep]
+            if not keep.all():
+                w, loc, tfq = w[keep], loc[keep], tfq[keep]
+            del keep
             # group by word (postings may arrive grouped already). The order within a word's
             # list does not matter: a query adds one weight per (word, image) into the image's
             # score, so each image's sum is over the query's words in the query's order.
@@ -253,8 +260,11 @@ class InvertedFile:
             lo = b * BLOCK
             nb = min(BLOCK, n - lo)
             if nb > 0 and len(w):
-                norms2[lo:lo + nb] += np.bincount(loc, weights=(tfw[tfq] * self.idf_[w]) ** 2,
-                                                  minlength=nb)[:nb]
+                x = tfw[tfq]  # float64, as the stored norms
+                x *= self.idf_[w]
+                x *= x
+                norms2[lo:lo + nb] += np.bincount(loc, weights=x, minlength=nb)[:nb]
+                del x
         self.norms_ = np.sqrt(norms2).astype(np.float32)
         return self
 
@@ -480,11 +490,17 @@ def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
             r = store.query_df("SELECT word_id, image_id, tf FROM postings WHERE image_id BETWEEN ? AND ?",
                                [int(ids[0]), int(ids[-1])])
             # slots through a lookup table: searchsorted of 2M ids took another 0.25 s
-            slot = np.full(int(ids[-1] - ids[0]) + 1, -1, np.int64)
-            slot[ids - ids[0]] = np.arange(len(ids))
-            loc = slot[np.asarray(r["image_id"], np.int64) - ids[0]]
+            slot = np.full(int(ids[-1] - ids[0]) + 1, -1, np.int32)
+            slot[ids - ids[0]] = np.arange(len(ids), dtype=np.int32)
+            img = np.asarray(r.pop("image_id"), np.int64 if ids[-1] >= 2**31 else np.int32)
+            img -= ids[0]
+            loc = slot[img]
+            del img
             ok = loc >= 0  # postings of an image not in bow_images (none, unless interrupted)
-            yield r["word_id"][ok], loc[ok], r["tf"][ok]
+            if ok.all():
+                yield r["word_id"], loc, r["tf"]
+            else:
+                yield r["word_id"][ok], loc[ok], r["tf"][ok]
 
     return InvertedFile(len(idf), tf_mode).fit_blocks(blocks(), image_ids, idf)
 
