@@ -109,6 +109,18 @@ def default_n_words(n_descriptors: int) -> int:
     return int(max(2, min(k, cap)))
 
 
+def graph_from_bytes(data):
+    """The faiss HNSW graph serialized in ``data`` (:meth:`Vocabulary.graph_bytes`), or None
+    when this faiss cannot read it or it is no HNSW index of 128-d vectors."""
+    import faiss
+
+    try:
+        g = faiss.deserialize_index(np.frombuffer(data, np.uint8))
+    except (RuntimeError, ValueError, TypeError):
+        return None
+    return g if g.d == DIM and hasattr(g, "hnsw") else None
+
+
 class Vocabulary:
     """k-means visual words in RootSIFT space, with a faiss index for assignment.
 
@@ -349,13 +361,10 @@ class Vocabulary:
         Returns False (and keeps whatever index it had) for bytes this faiss cannot read or a
         graph of another vocabulary size.
         """
-        import faiss
+        return self._adopt_graph(graph_from_bytes(data))
 
-        try:
-            g = faiss.deserialize_index(np.frombuffer(data, np.uint8))
-        except (RuntimeError, ValueError, TypeError):
-            return False
-        if g.ntotal != len(self.centroids_) or g.d != DIM or not hasattr(g, "hnsw"):
+    def _adopt_graph(self, g) -> bool:
+        if g is None or g.ntotal != len(self.centroids_):
             return False
         g.hnsw.efSearch = int(self.ef_search)
         self._graph = g
@@ -364,21 +373,23 @@ class Vocabulary:
         return True
 
     @classmethod
-    def from_centroids(cls, centroids: np.ndarray, graph_bytes=None, **params) -> Vocabulary:
-        """A fitted vocabulary from stored centroids ``(n_words, 128) float32`` (and its
-        stored HNSW graph, :meth:`graph_bytes`, which an ``hnsw`` vocabulary then need not
-        rebuild)."""
+    def from_centroids(cls, centroids: np.ndarray, graph=None, **params) -> Vocabulary:
+        """A fitted vocabulary from stored centroids ``(n_words, 128) float32`` and, optionally,
+        its stored HNSW graph (:meth:`graph_bytes`, or the index :func:`graph_from_bytes` read
+        from them), which an ``hnsw`` vocabulary then need not rebuild."""
         v = cls(n_words=len(centroids), **params)
         v.centroids_ = np.ascontiguousarray(centroids, dtype=np.float32)
         v.inertia_ = float("nan")
         v.n_train_ = 0
-        if graph_bytes is not None and v._resolve_kind() == "hnsw":
+        if isinstance(graph, (bytes, bytearray, memoryview, np.ndarray)):
+            graph = graph_from_bytes(graph)
+        if graph is not None and v._resolve_kind() == "hnsw":
             v.index_kind_ = "hnsw"
-            if v.set_graph_bytes(graph_bytes):
+            if v._adopt_graph(graph):
                 return v
         v._build_index()
-        if graph_bytes is not None and v.index_kind_ == "flat":
-            v.set_graph_bytes(graph_bytes)
+        if graph is not None and v.index_kind_ == "flat":
+            v._adopt_graph(graph)
         return v
 
     def quantization_error(self, X: np.ndarray) -> float:
@@ -657,12 +668,17 @@ def read_vocabulary(store: Store) -> Vocabulary:
     row = rows[0] if rows else None
     if row is None:
         raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
-    tbl = store.con.sql("SELECT centroid FROM vocab_words ORDER BY word_id").to_arrow_table()
-    col = tbl.column("centroid").combine_chunks()
-    cents = np.asarray(col.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, DIM)
+    g = graph_from_bytes(row[6]) if row[6] is not None else None
+    if g is not None and g.ntotal == row[0]:
+        # the graph stores the centroids themselves (float32, exact): no second read
+        cents = g.reconstruct_n(0, g.ntotal)
+    else:
+        tbl = store.con.sql("SELECT centroid FROM vocab_words ORDER BY word_id").to_arrow_table()
+        col = tbl.column("centroid").combine_chunks()
+        cents = np.asarray(col.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, DIM)
     if len(cents) != row[0]:
         raise LookupError(f"vocabulary is incomplete ({len(cents)} of {row[0]} words)")
-    v = Vocabulary.from_centroids(cents, graph_bytes=row[6], index_kind=row[1], n_iter=row[2], seed=row[3])
+    v = Vocabulary.from_centroids(cents, graph=g, index_kind=row[1], n_iter=row[2], seed=row[3])
     v.n_train_ = int(row[4])
     v.inertia_ = float("nan") if row[5] is None else float(row[5])
     return v
