@@ -405,8 +405,13 @@ class QuerySession:
             return None
         from index.features import rootsift
 
-        # the vocabulary's HNSW graph: a flat vocabulary's exact search was a third of a query
-        return self.vocab.predict_fast(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
+        if not len(desc):
+            return np.zeros(0, np.int32)
+        # The vocabulary's stored HNSW graph: a flat vocabulary's exact search was a third of
+        # a query. A database from before the graph was stored keeps the exact search (building
+        # the graph here would cost a single query more than it saves).
+        x = rootsift(desc)
+        return self.vocab.predict_fast(x) if self.vocab.has_graph else self.vocab.predict(x)
 
     def _retrieve(self, kp: np.ndarray, words: np.ndarray | None, self_id: int | None,
                   on_shortlist=None) -> list[tuple[int, float]]:
