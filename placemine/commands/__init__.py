@@ -10,6 +10,7 @@ registering them).
 from __future__ import annotations
 
 import importlib
+import re
 
 import click
 
@@ -40,6 +41,28 @@ def scan_commands(modules: list[str] | None = None) -> dict[str, tuple[str, str]
                 if (isinstance(dec, ast.Call) and isinstance(dec.func, ast.Attribute) and dec.func.attr == "command"
                         and dec.args and isinstance(dec.args[0], ast.Constant) and isinstance(dec.args[0].value, str)):
                     out[dec.args[0].value] = (module, inspect.cleandoc(ast.get_docstring(node) or ""))
+    return out
+
+
+# `@<group>.command("name"` / `@click.command("name"`: what scan_commands finds, by text
+_COMMAND_RE = re.compile(r"""^\s*@\w+\.command\(\s*["']([^"']+)["']""", re.MULTILINE)
+
+
+def command_modules(modules: list[str] | None = None) -> dict[str, str]:
+    """``{command name: module}`` from the modules' source by a regular expression.
+
+    What running one command needs: :func:`scan_commands` parses every module (its help
+    texts are for the listing), 40 ms of a cold `placemine query`'s start.
+    """
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    out: dict[str, str] = {}
+    for module in modules or COMMAND_MODULES:
+        path = here / f"{module}.py"
+        if path.is_file():
+            for name in _COMMAND_RE.findall(path.read_text(encoding="utf-8")):
+                out.setdefault(name, module)
     return out
 
 
@@ -83,8 +106,9 @@ class LazyGroup(click.Group):
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands:
-            if cmd_name in self.scanned:
-                self._load(self.scanned[cmd_name][0])
+            where = command_modules(self._modules)
+            if cmd_name in where:
+                self._load(where[cmd_name])
             if cmd_name not in self.commands:
                 self.load_all()
         return self.commands.get(cmd_name)
