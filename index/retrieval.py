@@ -370,8 +370,7 @@ class Retriever:
         return self.ivf.weights(w, tf)
 
     def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,
-              exclude_image_id: int | None = None,
-              on_shortlist: Callable[[np.ndarray], None] | None = None) -> list[Hit]:
+              exclude_image_id: int | None = None) -> list[Hit]:
         """Rank collection images for a query given by its keypoints and words.
 
         Parameters
@@ -382,9 +381,6 @@ class Retriever:
             Results returned (default ``cfg.k``).
         exclude_image_id : int, optional
             Leave this image out (the query itself when it belongs to the collection).
-        on_shortlist : callable, optional
-            Called with the tf-idf shortlist ``(S,) int64`` image ids, best first, before the
-            spatial re-rank (a caller can start work on the likely results meanwhile).
 
         Returns
         -------
@@ -397,8 +393,6 @@ class Retriever:
         n_short = max(cfg.shortlist, k) if cfg.spatial else k
         slots, cos = self.ivf.search(qw, qv, n_short, exclude_slot=excl)
         ids = self.ivf.image_ids_[slots].astype(np.int64)
-        if on_shortlist is not None:
-            on_shortlist(ids)
         inl = np.zeros(len(ids), np.int64)
         if cfg.spatial and len(ids):
             feats = self._get([int(i) for i in ids[:cfg.shortlist]])

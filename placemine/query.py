@@ -118,7 +118,7 @@ class _Verifier:
 
     def __exit__(self, *exc) -> None:
         for f in self.futures.values():
-            f.cancel()  # speculative pairs the final list did not keep
+            f.cancel()  # after an error: pairs not started yet are dropped
         self.pool.shutdown(wait=True)
 
     def submit(self, ids: list[int]) -> None:
@@ -327,19 +327,15 @@ class QuerySession:
         t["extract"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
         self_id = same[0] if same else None
-        words = self._words(desc)
-        # Verification starts on the tf-idf shortlist's best photos while the spatial re-rank
-        # runs (the pairs' 2-NN search and RANSAC release the GIL, the re-rank mostly holds
-        # it), so most of it is done when the final list is known; "retrieve" includes that
-        # overlap, "verify" is what is left after it.
+        hits = self._retrieve(kp, self._words(desc), self_id)
+        t["retrieve"] = time.perf_counter()
+        ids = [h[0] for h in hits]
+        info = self._images(ids + ([self_id] if self_id is not None else []))
+        top = ids[:cfg.verify_top] if self.exhaustive_ids is None else ids
+        # Not overlapped with the spatial re-rank: tried, the re-rank's many small numpy
+        # calls then waited for the GIL behind the pairs' threads (0.17 -> 0.40 s) and the
+        # two together took longer than one after the other.
         with _single_threaded_libraries(), _Verifier(self, kp, desc, meta) as ver:
-            n_verify = cfg.verify_top if self.exhaustive_ids is None else None
-            hits = self._retrieve(kp, words, self_id,
-                                  on_shortlist=lambda ids: ver.submit(ids[:cfg.verify_top].tolist()))
-            t["retrieve"] = time.perf_counter()
-            ids = [h[0] for h in hits]
-            info = self._images(ids + ([self_id] if self_id is not None else []))
-            top = ids[:n_verify] if n_verify is not None else ids
             inliers, matches = ver.results(top)
         t["verify"] = time.perf_counter()
         similar = [{"image_id": iid, "path": self.display_path(*info[iid][:2]) if iid in info else None,
@@ -413,13 +409,12 @@ class QuerySession:
         x = rootsift(desc)
         return self.vocab.predict_fast(x) if self.vocab.has_graph else self.vocab.predict(x)
 
-    def _retrieve(self, kp: np.ndarray, words: np.ndarray | None, self_id: int | None,
-                  on_shortlist=None) -> list[tuple[int, float]]:
+    def _retrieve(self, kp: np.ndarray, words: np.ndarray | None, self_id: int | None) -> list[tuple[int, float]]:
         """``(image_id, score)`` of the photos to consider, best first, the query itself left out."""
         if self.exhaustive_ids is not None:
             return [(i, 0.0) for i in self.exhaustive_ids if i != self_id]
         hits = self.retriever.query(np.asarray(kp, np.float32), words, k=self.cfg.k,
-                                    exclude_image_id=self_id, on_shortlist=on_shortlist)
+                                    exclude_image_id=self_id)
         return [(int(h.image_id), float(h.score)) for h in hits]
 
     def _place_of(self, verified: list[dict]) -> dict | None:

@@ -250,12 +250,38 @@ def query_index(desc: np.ndarray, cfg: MatchConfig = MatchConfig()) -> Descripto
     return _index(desc, cfg)
 
 
+def _one_to_one_ratio_matches(index_a: DescriptorIndex, xb: np.ndarray, ratio: float) -> np.ndarray:
+    """Lowe's ratio test of ``b``'s descriptors against ``a``'s index, one match per feature of a.
+
+    Where :func:`sfm.nn._match_indexed`'s mutual check searches all of b again for every
+    matched feature of a (a GEMM of matches x b: 40 % of a query pair's matching, and it
+    removed 4 % of the ratio-test matches on the benchmark collection), a feature of a
+    matched by several of b keeps the closest; RANSAC rejects the rest.
+
+    Returns
+    -------
+    (M, 2) int64
+        Rows ``(index in a, index in b)``, sorted by the index in ``a``.
+    """
+    if len(index_a) < 2 or len(xb) < 2:
+        return np.zeros((0, 2), np.int64)
+    d2, nn = index_a.search2(xb)
+    keep = (nn[:, 1] >= 0) & (d2[:, 0] < (ratio * ratio) * d2[:, 1])
+    ib = np.nonzero(keep)[0]
+    ia = nn[ib, 0].astype(np.int64)
+    order = np.lexsort((d2[ib, 0], ia))  # by a, closest first
+    ia, ib = ia[order], ib[order]
+    first = np.r_[True, ia[1:] != ia[:-1]]
+    return np.stack([ia[first], ib[first]], axis=1)
+
+
 def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray, kp_b: np.ndarray,
                       cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
     """Whether a query photo (a) sees the scene of a collection photo (b), and through which matches.
 
-    The matching of :func:`match_pair` (a's index built once, :func:`query_index`; b's
-    descriptors prepared, :func:`sfm.nn.prepare_descriptors`), then the fundamental matrix
+    Lowe's ratio test as :func:`match_pair` (a's index built once, :func:`query_index`; b's
+    descriptors prepared, :func:`sfm.nn.prepare_descriptors`) with one match per feature of a
+    instead of the mutual check (:func:`_one_to_one_ratio_matches`), then the fundamental matrix
     or homography with most LO-RANSAC inliers (:func:`sfm.colmap.fundamental_or_homography`)
     and the same inlier count and a-contrario tests as :func:`match_pair`. No essential
     matrix and no configuration: a query needs the matches its pose is computed from, not a
@@ -268,7 +294,7 @@ def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray
         ``n_putative``, ``n_inliers``, ``verified``, ``model`` ('F', 'H' or 'none') and
         ``inliers`` ((K, 2) uint32 rows (feature of a, feature of b); empty unless verified).
     """
-    putative = _match_indexed(index_a, xb, cfg.ratio, cfg.mutual)
+    putative = _one_to_one_ratio_matches(index_a, xb, cfg.ratio)
     out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
            "inliers": np.zeros((0, 2), np.uint32)}
     if len(putative) < cfg.min_two_view_inliers:
