@@ -120,7 +120,7 @@ def main() -> None:
     print(f"batch ({len(per)} photos, one process): {wall:.2f} s wall; start-up + index load "
           f"{startup:.2f} s; first photo {per[0]:.2f} s; after the first mean "
           f"{(sum(rest) / len(rest)) if rest else float('nan'):.3f} s, max {max(rest) if rest else float('nan'):.3f} s")
-    steps = [k for k in answers[0]["seconds"] if k != "total"]
+    steps = [k for k, v in answers[0]["seconds"].items() if k != "total" and not isinstance(v, bool)]
     means = {k: sum(a["seconds"][k] for a in answers[1:] or answers) / len(answers[1:] or answers) for k in steps}
     print("steps after the first (mean s): " + ", ".join(f"{k} {v:.3f}" for k, v in means.items()))
     placed = sum(a["place"] is not None for a in answers)

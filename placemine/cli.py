@@ -25,14 +25,34 @@ def cli() -> None:
 
 
 
+_FAST_EXIT = False
+
+
+def skip_teardown() -> None:
+    """Let a read-only command that has finished end the process without the interpreter's
+    teardown (freeing every module's objects, 0.1 s of a one-photo `placemine query`).
+
+    Call it when the database is closed and the output written; it takes effect only in the
+    console entry point (``main()`` of a process of its own, not ``main(argv)`` in a test).
+    """
+    global _FAST_EXIT
+    _FAST_EXIT = True
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: run the CLI, one line per error, non-zero exit."""
+    global _FAST_EXIT
     args = sys.argv[1:] if argv is None else list(argv)
     if not args:  # `placemine` alone prints the help and succeeds, as `git` does
         click.echo(cli.get_help(click.Context(cli, info_name="placemine")))
         sys.exit(0)
+    _FAST_EXIT = False
     try:
         cli.main(args=args, prog_name="placemine", standalone_mode=False)
+        if _FAST_EXIT and argv is None:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
     except click.exceptions.Abort:
         click.echo("placemine: aborted", err=True)
         sys.exit(130)

@@ -63,6 +63,35 @@ def _probe(path: Path) -> dict:
     return r
 
 
+def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, float, float]:
+    """Probe and extract one query photo: ``(meta, keypoints, descriptors, probe_s, extract_s)``.
+
+    Raises
+    ------
+    StoreError
+        A missing photo, or one that ingest would refuse or the extractor cannot use.
+    """
+    from index.features import extract_file
+
+    t0 = time.perf_counter()
+    if not path.is_file():
+        raise StoreError(f"no such photo: {path}")
+    meta = _probe(path)
+    t1 = time.perf_counter()
+    try:
+        kp, desc = extract_file(path, extract_cfg)
+    except Exception as e:  # a photo the decoder takes but the extractor cannot use
+        raise StoreError(f"{path}: cannot extract features: {e}") from None
+    t2 = time.perf_counter()
+    # what answering imports next (pycolmap: 0.14 s), here in the prefetch thread while the
+    # index loads rather than in the answer's path
+    import sfm.localize  # noqa: F401
+    import sfm.verify  # noqa: F401
+    import threadpoolctl  # noqa: F401
+
+    return meta, kp, desc, t1 - t0, t2 - t1
+
+
 @contextlib.contextmanager
 def _single_threaded_libraries():
     """faiss' OpenMP and the BLAS pools at one thread inside the block (restored after)."""
@@ -178,7 +207,7 @@ class QuerySession:
     photos it verifies.
     """
 
-    def __init__(self, store: Store, cfg: QueryConfig = QueryConfig()):
+    def __init__(self, store: Store, cfg: QueryConfig = QueryConfig(), prefetch=()):
         from index.executor import default_workers
         from index.features import collection_extract_config
 
@@ -190,6 +219,12 @@ class QuerySession:
         if store.count("features") == 0:
             raise StoreError(f"{store.path} has no features yet (run `placemine index PHOTOS`)")
         self.extract_cfg = collection_extract_config(store)
+        self._prep_pool: ThreadPoolExecutor | None = None
+        self._prepared: dict[str, object] = {}
+        # the first photo is decoded and extracted while the index loads (DuckDB's reads and
+        # OpenCV's SIFT both release the GIL): a third of a one-photo query's start
+        for p in prefetch:
+            self.prefetch(p)
         self.vocab = self.retriever = None
         self.exhaustive_ids: list[int] | None = None
         if store.count("vocabularies") and store.count("bow_images"):
@@ -216,6 +251,33 @@ class QuerySession:
         self._geo = None
         self._geo_failed: str | None = None
         self.timings.update(load_index_s=t1 - t0, load_graph_s=time.perf_counter() - t1)
+
+    def prefetch(self, photo: str | os.PathLike) -> None:
+        """Probe and extract ``photo`` in the background (one thread), for a later :meth:`query`.
+
+        `placemine query A.jpg B.jpg ...` prefetches each photo while the one before it is
+        answered.
+        """
+        key = str(photo)
+        if key not in self._prepared:
+            if self._prep_pool is None:
+                self._prep_pool = ThreadPoolExecutor(1, thread_name_prefix="placemine-prefetch")
+            self._prepared[key] = self._prep_pool.submit(_prepare, Path(photo), self.extract_cfg)
+
+    def close(self) -> None:
+        """Stop prefetching (photos not started are dropped)."""
+        if self._prep_pool is not None:
+            for f in self._prepared.values():
+                f.cancel()
+            self._prep_pool.shutdown(wait=True)
+            self._prep_pool = None
+        self._prepared.clear()
+
+    def __enter__(self) -> QuerySession:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # -- loading
 
@@ -309,22 +371,18 @@ class QuerySession:
             database photos, or without a geolocation database the verified photos' spread);
             ``knn_location`` (the scene
             level's estimate when it was needed, else None);
-            ``exif_gps`` of the query; ``seconds`` per step.
+            ``exif_gps`` of the query; ``seconds`` per step (``photo``: waiting for the probe
+            and extraction, which took ``probe`` and ``extract`` seconds, in a prefetch thread
+            when ``prefetched``).
         """
-        from index.features import extract_file
-
         cfg, store = self.cfg, self.store
         t = {"start": time.perf_counter()}
         path = Path(photo)
-        if not path.is_file():
-            raise StoreError(f"no such photo: {photo}")
-        meta = _probe(path)
-        t["probe"] = time.perf_counter()
-        try:
-            kp, desc = extract_file(path, self.extract_cfg)
-        except Exception as e:  # a photo the decoder takes but the extractor cannot use
-            raise StoreError(f"{path}: cannot extract features: {e}") from None
-        t["extract"] = time.perf_counter()
+        pending = self._prepared.pop(str(photo), None)
+        meta, kp, desc, probe_s, extract_s = (pending.result() if pending is not None
+                                              else _prepare(path, self.extract_cfg))
+        # "photo": the wait for the probe and extraction (all of them unless prefetched)
+        t["photo"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
         self_id = same[0] if same else None
         hits = self._retrieve(kp, self._words(desc), self_id)
@@ -384,6 +442,8 @@ class QuerySession:
         steps = list(t)
         seconds = {k: round(t[k] - t[p], 4) for p, k in zip(steps, steps[1:], strict=False)}
         seconds["total"] = round(t[steps[-1]] - t["start"], 4)
+        # where the probe and extraction ran: here, or in the prefetch thread meanwhile
+        seconds.update(probe=round(probe_s, 4), extract=round(extract_s, 4), prefetched=pending is not None)
         in_coll = None
         if self_id is not None:
             in_coll = {"image_id": self_id, "path": self.display_path(*info[self_id][:2])}

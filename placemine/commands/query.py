@@ -41,9 +41,11 @@ def query_cmd(photos, db_path, as_json, **opts):
 
     failed = 0
     answers = []
-    with open_db(db_path, read_only=True) as store:
-        session = QuerySession(store, make_config(QueryConfig, opts))
+    with open_db(db_path, read_only=True) as store, \
+            QuerySession(store, make_config(QueryConfig, opts), prefetch=photos[:1]) as session:
         for i, photo in enumerate(photos):
+            if i + 1 < len(photos):
+                session.prefetch(photos[i + 1])  # decoded and extracted while this one is answered
             try:
                 ans = session.query(photo)
             except StoreError as e:
@@ -60,3 +62,6 @@ def query_cmd(photos, db_path, as_json, **opts):
         click.echo(json.dumps(answers[0] if len(photos) == 1 else answers, indent=2, default=json_default))
     if failed:
         raise SystemExit(1)
+    from placemine.cli import skip_teardown
+
+    skip_teardown()  # the store is closed and the answer printed
