@@ -27,7 +27,7 @@ import pyarrow as pa
 
 from index.config import setting
 from index.features import iter_features, rootsift
-from index.store import Store, encode_array
+from index.store import Store, decode_array, encode_array
 
 TF_MODES = ("sqrt", "raw", "log", "binary")
 BLOCK = 65536  # images per block: a uint16 local image index
@@ -424,6 +424,7 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors
                 "words": pa.array([encode_array(w, np.int32) for w in per_image], pa.binary())}))
             store.insert_arrow("postings", pa.table({
                 "word_id": pa.array(p_w), "image_id": pa.array(p_i), "tf": pa.array(p_tf)}))
+            store.con.execute("DELETE FROM inverted_file").fetchall()  # no longer the postings'
         counts["read_seconds"] += t1 - t0
         counts["assign_seconds"] += t2 - t1
         counts["write_seconds"] += time.perf_counter() - t2
@@ -456,6 +457,7 @@ def compute_idf(store: Store, n_words: int, tf_mode: str = "sqrt", max_df_fracti
     with store.transaction():
         store.con.execute("DELETE FROM idf").fetchall()
         store.con.execute("DELETE FROM bow_images").fetchall()
+        store.con.execute("DELETE FROM inverted_file").fetchall()  # built from what changes here
         store.insert_arrow("idf", pa.table({
             "word_id": pa.array(np.arange(n_words, dtype=np.int32)), "df": pa.array(df.astype(np.int32)),
             "idf": pa.array(idf), "stop": pa.array(stop)}))
@@ -477,7 +479,73 @@ def read_idf(store: Store) -> np.ndarray:
 
 
 def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
-    """Load the inverted file from ``postings``/``idf``/``bow_images``, one block at a time."""
+    """The inverted file: its stored arrays (``inverted_file``, written by :func:`run_bow`)
+    when they were built from the postings and images there are now with this ``tf_mode``,
+    else built from ``postings``/``idf``/``bow_images``, one block at a time."""
+    stored = _read_stored_inverted_file(store, tf_mode)
+    return stored if stored is not None else build_inverted_file(store, tf_mode)
+
+
+def _stored_state(store: Store) -> tuple[int, int]:
+    return store.count("postings"), store.count("bow_images")
+
+
+def _read_stored_inverted_file(store: Store, tf_mode: str) -> InvertedFile | None:
+    if not store.has_table("inverted_file"):  # an older database opened read-only
+        return None
+    r = store.query_df("SELECT block, tf_mode, n_postings, n_images, image_ids, norms, offsets, local_slots, tf "
+                       "FROM inverted_file ORDER BY block")
+    if not len(r["block"]):
+        return None
+    n_post, n_img = _stored_state(store)
+    if (set(r["tf_mode"].tolist()) != {tf_mode} or set(r["n_postings"].tolist()) != {n_post}
+            or set(r["n_images"].tolist()) != {n_img} or r["block"].tolist() != list(range(len(r["block"])))):
+        return None
+    idf = read_idf(store)
+    ivf = InvertedFile(len(idf), tf_mode)
+    ivf.idf_ = idf
+    ivf.image_ids_ = np.concatenate([decode_array(b, np.int64) for b in r["image_ids"]])
+    ivf.norms_ = np.concatenate([decode_array(b, np.float32) for b in r["norms"]])
+    ivf.offsets_ = [decode_array(b, np.int64) for b in r["offsets"]]
+    ivf.local_ = [decode_array(b, np.uint16) for b in r["local_slots"]]
+    ivf.tf_ = [decode_array(b, np.uint8) for b in r["tf"]]
+    if (len(ivf.image_ids_) != n_img or any(len(o) != len(idf) + 1 for o in ivf.offsets_)
+            or any(len(lo) != len(t) or int(o[-1]) != len(t) for o, lo, t in zip(ivf.offsets_, ivf.local_, ivf.tf_,
+                                                                                   strict=True))):
+        return None
+    return ivf
+
+
+def store_inverted_file(store: Store, tf_mode: str = "sqrt") -> dict:
+    """Build the inverted file from the postings and store its arrays (``inverted_file``),
+    for query sessions to read instead of building (:func:`read_inverted_file`)."""
+    t0 = time.perf_counter()
+    n_post, n_img = _stored_state(store)
+    ivf = build_inverted_file(store, tf_mode)
+    rows: dict[str, list] = {k: [] for k in ("block", "tf_mode", "n_postings", "n_images", "image_ids", "norms",
+                                             "offsets", "local_slots", "tf")}
+    for b, (off, loc, tf) in enumerate(zip(ivf.offsets_, ivf.local_, ivf.tf_, strict=True)):
+        lo = b * BLOCK
+        rows["block"].append(b)
+        rows["tf_mode"].append(tf_mode)
+        rows["n_postings"].append(n_post)
+        rows["n_images"].append(n_img)
+        rows["image_ids"].append(encode_array(ivf.image_ids_[lo:lo + BLOCK], np.int64))
+        rows["norms"].append(encode_array(ivf.norms_[lo:lo + BLOCK], np.float32))
+        rows["offsets"].append(encode_array(off, np.int64))
+        rows["local_slots"].append(encode_array(loc, np.uint16))
+        rows["tf"].append(encode_array(tf, np.uint8))
+    with store.transaction():
+        store.con.execute("DELETE FROM inverted_file").fetchall()
+        store.insert_arrow("inverted_file", pa.table({
+            "block": pa.array(rows["block"], pa.int32()), "tf_mode": pa.array(rows["tf_mode"], pa.string()),
+            "n_postings": pa.array(rows["n_postings"], pa.int64()), "n_images": pa.array(rows["n_images"], pa.int32()),
+            **{k: pa.array(rows[k], pa.binary()) for k in ("image_ids", "norms", "offsets", "local_slots", "tf")}}))
+    return {"blocks": len(rows["block"]), "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def build_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
+    """Build the inverted file from ``postings``/``idf``/``bow_images``, one block at a time."""
     idf = read_idf(store)
     image_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"],
                            np.int64)
@@ -545,5 +613,7 @@ def run_bow(store: Store, vocab, cfg: BowConfig = BowConfig(), progress: bool = 
     if c["images"] or stale or _idf_settings_changed(store, cfg):
         c.update(compute_idf(store, n_words, cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images))
     c["idf_seconds"] = round(time.perf_counter() - t1, 3)
+    if store.count("bow_images") and _read_stored_inverted_file(store, cfg.tf_mode) is None:
+        c["inverted_file_seconds"] = store_inverted_file(store, cfg.tf_mode)["seconds"]
     c["seconds"] = round(time.perf_counter() - t0, 3)
     return c

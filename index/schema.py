@@ -160,10 +160,23 @@ INDEX_MIGRATIONS: list[str] = [
         CHECK (image_id_a < image_id_b)
     );
     """,
-    # v7: the vocabulary's HNSW graph, stored so that a query session reads it instead of
-    # building it (the assignment index of large vocabularies; query photos' fast search).
+    # v7: what a query session reads instead of building: the vocabulary's HNSW graph (the
+    # assignment index of large vocabularies; query photos' fast word search) and the inverted
+    # file's arrays (grouped by word from postings, idf and norms; 0.3 s of every session's
+    # start at 1,000 photos, where reading them back takes a few ms).
     """
     -- faiss.serialize_index of an IndexHNSWFlat over the centroids (NULL: built on use)
     ALTER TABLE vocabularies ADD COLUMN assign_index BLOB;
+    CREATE TABLE inverted_file (
+        block        INTEGER PRIMARY KEY,  -- slots block * 65536 .. (images in image_id order)
+        tf_mode      VARCHAR NOT NULL,     -- term-frequency weighting of the norms
+        n_postings   BIGINT NOT NULL,      -- rows of postings it was built from (all blocks)
+        n_images     INTEGER NOT NULL,     -- rows of bow_images it was built from (all blocks)
+        image_ids    BLOB NOT NULL,        -- (n,) int64 of this block
+        norms        BLOB NOT NULL,        -- (n,) float32 tf-idf norms
+        offsets      BLOB NOT NULL,        -- (n_words + 1,) int64 start of each word's postings
+        local_slots  BLOB NOT NULL,        -- (M,) uint16 image slot within the block
+        tf           BLOB NOT NULL         -- (M,) uint8 term frequency (clipped at 255)
+    );
     """,
 ]

@@ -617,7 +617,7 @@ def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, 
     q = None if quant_error is None or not math.isfinite(quant_error) else float(quant_error)
     with store.transaction():
         # Word ids of the old vocabulary mean nothing in the new one.
-        for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images"):
+        for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images", "inverted_file"):
             store.con.execute(f"DELETE FROM {t}").fetchall()
         store.con.execute(
             "INSERT INTO vocabularies (vocab_id, n_words, dim, descriptor, index_kind, n_train, n_iter, "

@@ -85,9 +85,10 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
     t2 = time.perf_counter()
     # what answering imports next (pycolmap: 0.14 s), here in the prefetch thread while the
     # index loads rather than in the answer's path
+    import threadpoolctl  # noqa: F401
+
     import sfm.localize  # noqa: F401
     import sfm.verify  # noqa: F401
-    import threadpoolctl  # noqa: F401
 
     return meta, kp, desc, t1 - t0, t2 - t1
 

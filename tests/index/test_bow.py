@@ -131,3 +131,54 @@ def test_sql_idf_and_norms_match_memory(tmp_path):
     np.testing.assert_allclose(disk.norms_, mem.norms_, rtol=1e-5)
     qw, qv = mem.weights(np.array([1, 2]), np.array([1, 1]))
     np.testing.assert_allclose(disk.score(qw, qv), mem.score(qw, qv), rtol=1e-5)
+
+
+def test_stored_inverted_file_is_read_back_and_ignored_once_stale(tmp_path, monkeypatch):
+    from index import bow
+
+    with Store(tmp_path / "db.duckdb") as s:
+        s.insert_arrow("feature_words", {"image_id": np.array([10, 20, 30], np.int32),
+                                         "n_features": np.array([5, 2, 3], np.int32),
+                                         "words": [b"", b"", b""]})
+        s.insert_arrow("postings", {"word_id": WORDS.astype(np.int32),
+                                    "image_id": np.array([10, 10, 20, 20, 30, 30], np.int32), "tf": TF})
+        compute_idf(s, 4, "sqrt")
+        built = bow.build_inverted_file(s, "sqrt")
+        assert bow._read_stored_inverted_file(s, "sqrt") is None  # nothing stored yet
+        assert bow.store_inverted_file(s, "sqrt")["blocks"] == 1
+        stored = bow._read_stored_inverted_file(s, "sqrt")
+        assert stored is not None
+        for a, b in zip(stored.offsets_ + stored.local_ + stored.tf_, built.offsets_ + built.local_ + built.tf_,
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(stored.norms_, built.norms_)
+        qw, qv = built.weights(np.array([1, 2]), np.array([1, 1]))
+        np.testing.assert_array_equal(read_inverted_file(s, "sqrt").score(qw, qv), built.score(qw, qv))
+        # another tf weighting, or postings that are no longer those it was built from: rebuilt
+        assert bow._read_stored_inverted_file(s, "raw") is None
+        s.insert_arrow("postings", {"word_id": np.array([3], np.int32), "image_id": np.array([20], np.int32),
+                                    "tf": np.array([1], np.float32)})
+        assert bow._read_stored_inverted_file(s, "sqrt") is None
+        monkeypatch.setattr(bow, "_read_stored_inverted_file", lambda *a: None)
+        assert read_inverted_file(s, "sqrt").n_images == 3  # built from the postings
+
+
+def test_run_bow_stores_the_inverted_file_and_compute_idf_drops_it(tmp_path):
+    from index import bow
+
+    with Store(tmp_path / "db.duckdb") as s:
+        s.insert_arrow("vocab_words", {"word_id": np.arange(4, dtype=np.int32),
+                                       "centroid": [np.zeros(128, np.float32).tolist()] * 4})
+        s.insert_arrow("feature_words", {"image_id": np.array([10, 20, 30], np.int32),
+                                         "n_features": np.array([5, 2, 3], np.int32),
+                                         "words": [b"", b"", b""]})
+        s.insert_arrow("postings", {"word_id": WORDS.astype(np.int32),
+                                    "image_id": np.array([10, 10, 20, 20, 30, 30], np.int32), "tf": TF})
+        c = bow.run_bow(s, None)
+        assert "inverted_file_seconds" in c and s.count("inverted_file") == 1
+        # recomputing idf (no retrieve run is recorded here, so its settings count as changed)
+        # stores it again
+        bow.run_bow(s, None)
+        assert bow._read_stored_inverted_file(s, "sqrt") is not None
+        compute_idf(s, 4, "sqrt")
+        assert s.count("inverted_file") == 0

@@ -366,6 +366,7 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
     with Store(db) as s:  # make it look like a database written before v5 (and v6, v7)
         s.con.execute("DROP TABLE image_tags")
         s.con.execute("DROP TABLE candidate_lists")
+        s.con.execute("DROP TABLE inverted_file")
         for t, c in (("vocabularies", "n_images"), ("vocabularies", "n_descriptors"), ("vocabularies", "quant_error"),
                      ("vocabularies", "settings_hash"), ("vocabularies", "assign_index"),
                      ("candidate_queries", "list_min_score"),
