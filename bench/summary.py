@@ -280,9 +280,19 @@ def _small_collections(d: dict) -> list[dict]:
 
 def _query_speed(d: dict) -> list[dict]:
     per = d["batch_per_photo_s"][1:] or d["batch_per_photo_s"]
+    cold = d["cold_s"]
+    ref = d.get("reference")
+    after, cold_mean = sum(per) / len(per), sum(cold) / len(cold)
+    ref_after = ref["after_first_mean_s"] if ref else None
+    ref_cold = sum(ref["cold_s"]) / len(ref["cold_s"]) if ref else None
+    # the reference is the same photos through another checkout's code in the same run
     return [_headline(f"query, {d['collection_photos']}-photo collection: seconds per photo after the first "
-                      "(mean, one process)", sum(per) / len(per), None, None, "s",
-                      f"start-up + index load {d['batch_startup_s']:.2f} s")]
+                      "(mean, one process)", after, ref_after, ratio(after, ref_after, 3) if ref else None, "s",
+                      f"start-up + index load {d['batch_startup_s']:.2f} s; goal <= 0.5"
+                      + ("; anchor: the reference checkout, same run" if ref else "")),
+            _headline(f"query, {d['collection_photos']}-photo collection: seconds per photo, one process each "
+                      f"(mean of {len(cold)})", cold_mean, ref_cold, ratio(cold_mean, ref_cold, 3) if ref else None,
+                      "s", "goal <= 1.5" + ("; anchor: the reference checkout, same run" if ref else ""))]
 
 
 def _incremental(d: dict) -> list[dict]:

@@ -85,10 +85,10 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
     t2 = time.perf_counter()
     # what answering imports next (pycolmap: 0.14 s), here in the prefetch thread while the
     # index loads rather than in the answer's path
-    import threadpoolctl  # noqa: F401
-
     import sfm.localize  # noqa: F401
     import sfm.verify  # noqa: F401
+
+    _threadpools()  # once its libraries (cv2's, faiss', pycolmap's) are loaded
 
     return meta, kp, desc, t1 - t0, t2 - t1
 
@@ -97,15 +97,28 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
 def _single_threaded_libraries():
     """faiss' OpenMP and the BLAS pools at one thread inside the block (restored after)."""
     import faiss
-    from threadpoolctl import threadpool_limits
 
     before = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)
     try:
-        with threadpool_limits(1):
+        with _threadpools().limit(limits=1):
             yield
     finally:
         faiss.omp_set_num_threads(before)
+
+
+_CONTROLLER = None
+
+
+def _threadpools():
+    """threadpoolctl's view of the loaded BLAS / OpenMP libraries, found once per process
+    (finding them took 0.11 s, at every `threadpool_limits` call 2-14 ms)."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER
 
 
 # A camera centre in a geo-registered model is off by about the registration's residual: for
