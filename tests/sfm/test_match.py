@@ -256,7 +256,8 @@ def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(m
     qi = query_index(d_a, cfg)
     res = verify_query_pair(qi, kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b, cam, cam, cfg)
     assert res["verified"] and full["verified"]
-    assert res["n_putative"] == full["n_putative"]
+    # one match per query feature instead of the mutual check: the same ratio test, a few more
+    assert full["n_putative"] <= res["n_putative"] <= 1.1 * full["n_putative"]
     assert abs(res["n_inliers"] - full["n_inliers"]) <= 0.05 * full["n_inliers"]
     inl = res["inliers"].astype(np.int64)
     pa = np.c_[kp_a[inl[:, 0], :2], np.ones(len(inl))] @ h_true.T
