@@ -109,6 +109,15 @@ def default_n_words(n_descriptors: int) -> int:
     return int(max(2, min(k, cap)))
 
 
+def _nearest(index, X: np.ndarray) -> np.ndarray:
+    """(N,) int32 nearest word of each row of X (N, 128) in a faiss index of the words."""
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    if len(X) == 0:
+        return np.zeros(0, np.int32)
+    _, idx = index.search(X, 1)
+    return idx[:, 0].astype(np.int32)
+
+
 def graph_from_bytes(data):
     """The faiss HNSW graph serialized in ``data`` (:meth:`Vocabulary.graph_bytes`), or None
     when this faiss cannot read it or it is no HNSW index of 128-d vectors."""
@@ -428,11 +437,7 @@ class Vocabulary:
         """
         if not hasattr(self, "index_"):
             raise RuntimeError("Vocabulary is not fitted")
-        X = np.ascontiguousarray(X, dtype=np.float32)
-        if len(X) == 0:
-            return np.zeros(0, np.int32)
-        _, idx = self.index_.search(X, 1)
-        return idx[:, 0].astype(np.int32)
+        return _nearest(self.index_, X)
 
     def predict_fast(self, X: np.ndarray) -> np.ndarray:
         """Nearest word of each descriptor through the HNSW graph (:meth:`graph`).
@@ -451,11 +456,7 @@ class Vocabulary:
         -------
         (N,) int32
         """
-        X = np.ascontiguousarray(X, dtype=np.float32)
-        if len(X) == 0:
-            return np.zeros(0, np.int32)
-        _, idx = self.graph().search(X, 1)
-        return idx[:, 0].astype(np.int32)
+        return _nearest(self.graph(), X)
 
 
 @dataclass(frozen=True)

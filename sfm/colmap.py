@@ -714,14 +714,8 @@ def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
     fewer F and H inliers than ``min_inliers`` cannot verify. About 10x cheaper than
     :func:`verify_two_view` on a pair that fails.
 
-    Parameters
-    ----------
-    points_a, points_b : (Na, 2), (Nb, 2) float
-        Keypoint positions (placemine pixel convention).
-    matches : (M, 2) integer
-        Putative matches, rows into ``points_a`` and ``points_b``.
-    enough : int, optional
-        Stop after F when it already has this many inliers.
+    Parameters and the estimates are those of :func:`fundamental_or_homography` (``enough``:
+    stop after F when it already has this many inliers).
 
     Returns
     -------

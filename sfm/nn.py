@@ -67,6 +67,17 @@ class DescriptorIndex:
         return faiss.knn(q, self.x, 2)
 
 
+def ratio_matches(index_a: DescriptorIndex, xb: np.ndarray, ratio: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lowe's ratio test of descriptors ``xb`` (M, 128) against ``index_a``: ``ia``, ``ib``
+    (K,) int64 of the kept matches and ``d2`` (K,) float32, the squared distance to the nearest."""
+    d2, nn = index_a.search2(xb)
+    d = np.sqrt(np.maximum(d2, 0))
+    keep = (nn[:, 1] >= 0) & (d[:, 0] < ratio * d[:, 1])
+    ib = np.nonzero(keep)[0]
+    return nn[ib, 0].astype(np.int64), ib.astype(np.int64), d2[ib, 0]
+
+
 def _match_indexed(index_a: DescriptorIndex, xb: np.ndarray, ratio: float, mutual: bool) -> np.ndarray:
     """Matches ``(ia, ib)`` of query descriptors ``xb`` against ``index_a``.
 
@@ -77,11 +88,7 @@ def _match_indexed(index_a: DescriptorIndex, xb: np.ndarray, ratio: float, mutua
     """
     if len(index_a) < 2 or len(xb) < 2:
         return np.zeros((0, 2), np.int64)
-    d2, nn = index_a.search2(xb)
-    d = np.sqrt(np.maximum(d2, 0))
-    keep = (nn[:, 1] >= 0) & (d[:, 0] < ratio * d[:, 1])
-    ib = np.nonzero(keep)[0]
-    ia = nn[ib, 0].astype(np.int64)
+    ia, ib, _ = ratio_matches(index_a, xb, ratio)
     if mutual and len(ib):
         # nearest = argmax(2 a.b - |b|^2) (|a|^2 is constant per row); in blocks to bound memory
         nb2 = np.einsum("ij,ij->i", xb, xb)

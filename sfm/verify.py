@@ -17,7 +17,7 @@ import numpy as np
 from index.config import setting
 from sfm import colmap
 from sfm.colmap import CameraSpec
-from sfm.nn import NN_METHODS, DescriptorIndex, _match_indexed, prepare_descriptors
+from sfm.nn import NN_METHODS, DescriptorIndex, _match_indexed, prepare_descriptors, ratio_matches
 
 # COLMAP's RANSAC defaults (TwoViewGeometryOptions): the confidence and the safety factor its
 # adaptive stopping rule multiplies the trial count by, and the trial floor.
@@ -265,11 +265,8 @@ def _one_to_one_ratio_matches(index_a: DescriptorIndex, xb: np.ndarray, ratio: f
     """
     if len(index_a) < 2 or len(xb) < 2:
         return np.zeros((0, 2), np.int64)
-    d2, nn = index_a.search2(xb)
-    keep = (nn[:, 1] >= 0) & (d2[:, 0] < (ratio * ratio) * d2[:, 1])
-    ib = np.nonzero(keep)[0]
-    ia = nn[ib, 0].astype(np.int64)
-    order = np.lexsort((d2[ib, 0], ia))  # by a, closest first
+    ia, ib, d2 = ratio_matches(index_a, xb, ratio)
+    order = np.lexsort((d2, ia))  # by a, closest first
     ia, ib = ia[order], ib[order]
     first = np.r_[True, ia[1:] != ia[:-1]]
     return np.stack([ia[first], ib[first]], axis=1)
