@@ -8,6 +8,8 @@ pycolmap's pipeline: placemine's own code reaches pycolmap only through :mod:`sf
 from __future__ import annotations
 
 import os
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,17 @@ VERIFIED_CONFIGS = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PANORAMIC", "PLANAR
                     "CALIBRATED_RIG", "MULTIPLE")
 
 
+@contextmanager
+def _timed_cpu(into: dict, key: str):
+    """:func:`measure.timed` plus ``cpu_s``: this process' CPU seconds (pycolmap's threads too)."""
+    c0 = time.process_time()
+    with timed(into, key) as rec:
+        try:
+            yield rec
+        finally:
+            rec["cpu_s"] = round(time.process_time() - c0, 3)
+
+
 def count_pairs(database_path: str | os.PathLike) -> dict:
     """Pairs of a COLMAP database after matching.
 
@@ -38,24 +51,31 @@ def count_pairs(database_path: str | os.PathLike) -> dict:
     -------
     dict
         ``images``, ``pairs`` (n (n - 1) / 2), ``two_view_rows`` (pairs COLMAP tried to verify,
-        failed ones included), ``verified_pairs``, ``configs`` {name: pairs} of the verified.
+        failed ones included), ``verified_pairs``, ``configs`` {name: pairs} of the verified,
+        ``verified_names``: sorted (name_a, name_b) of the verified pairs (name_a < name_b),
+        ``keypoints_per_image``: mean keypoints per image.
     """
     db = pycolmap.Database.open(str(database_path))
     try:
         n_img = db.num_images()
         n_rows = db.num_verified_image_pairs()
-        _, tvgs = db.read_two_view_geometries()  # the rows with inliers only
+        names = {im.image_id: im.name for im in db.read_all_images()}
+        n_kp = [db.num_keypoints_for_image(i) for i in names]
+        pair_ids, tvgs = db.read_two_view_geometries()  # the rows with inliers only
         configs: dict[str, int] = {}
-        verified = 0
-        for g in tvgs:
+        verified = []
+        for pid, g in zip(pair_ids, tvgs, strict=True):
             name = two_view_config_name(g.config)
             configs[name] = configs.get(name, 0) + 1
             if name in VERIFIED_CONFIGS and len(np.asarray(g.inlier_matches).reshape(-1, 2)) > 0:
-                verified += 1
+                a, b = pycolmap.pair_id_to_image_pair(pid)
+                verified.append(tuple(sorted((names.get(a, str(a)), names.get(b, str(b))))))
     finally:
         db.close()
     return {"images": int(n_img), "pairs": n_img * (n_img - 1) // 2, "two_view_rows": int(n_rows),
-            "verified_pairs": verified, "configs": dict(sorted(configs.items()))}
+            "verified_pairs": len(verified), "configs": dict(sorted(configs.items())),
+            "verified_names": sorted(verified),
+            "keypoints_per_image": round(float(np.mean(n_kp)), 1) if n_kp else 0.0}
 
 
 def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike,
@@ -75,7 +95,8 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
     dict
         ``seconds`` {extract, match, map}; ``loadavg`` {start, end} (1, 5, 15 min) of the
         whole pipeline; ``timings`` {extract, match, map}: each step's seconds with its load
-        averages at the start and the end (:func:`measure.timed`);
+        averages at the start and the end (:func:`measure.timed`) and ``cpu_s``, the CPU
+        seconds of the step (pycolmap's threads included);
         ``models``: list of dicts with ``names`` (R,), ``centres`` (R, 3),
         ``mean_reproj_error_px``, ``n_observations``, largest first; ``pairs``,
         ``verified_pairs`` and the rest of :func:`count_pairs`.
@@ -86,7 +107,7 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
     work.mkdir(parents=True, exist_ok=True)
     db = work / "database.db"
     timings: dict = {}
-    with timed(timings, "extract"):
+    with _timed_cpu(timings, "extract"):
         ex = pycolmap.FeatureExtractionOptions()
         ex.max_image_size = int(max_image_size)
         reader = pycolmap.ImageReaderOptions()
@@ -95,10 +116,10 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
                                   camera_mode={"auto": pycolmap.CameraMode.AUTO,
                                                "per-image": pycolmap.CameraMode.PER_IMAGE,
                                                "single": pycolmap.CameraMode.SINGLE}[camera_mode], **kw)
-    with timed(timings, "match"):
+    with _timed_cpu(timings, "match"):
         pycolmap.match_exhaustive(str(db))
     counts = count_pairs(db)
-    with timed(timings, "map"):
+    with _timed_cpu(timings, "map"):
         opts = pycolmap.IncrementalPipelineOptions()
         if min_model_size is not None:
             opts.min_model_size = int(min_model_size)

@@ -9,6 +9,7 @@ executor's task: a group of pairs with their images' features, no store.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -71,18 +72,21 @@ class MatchConfig:
         RANSAC iteration cap.
     adaptive_trials : bool
         Also cap a pair's RANSAC trials at what COLMAP's own stopping rule would run once a
-        model with ``min_two_view_inliers`` inliers is found (see :func:`ransac_trial_cap`): a pair of
-        few putative matches stops as soon as it can no longer verify.
+        model with the fewest inliers that can verify (:func:`required_inliers`) is found
+        (see :func:`ransac_trial_cap`): a pair of few putative matches stops as soon as it can
+        no longer verify.
     screen : bool
         Before COLMAP's two-view estimator, run only its F and H RANSACs
         (:func:`sfm.colmap.screen_two_view`, ~10x cheaper) and reject the pair when neither
-        reaches ``min_two_view_inliers`` inliers -- COLMAP's own rejection rule for an uncalibrated
-        pair. Most candidate pairs fail verification (79 % at 226 real photos) and each
-        failure used to cost the full estimator (E, F and H to ``max_trials``).
+        reaches the inliers it needs to verify (:func:`required_inliers`:
+        ``min_two_view_inliers``, or more where the a-contrario test asks for more) -- for an
+        uncalibrated pair COLMAP's own outcome, as its estimator runs the same F and H RANSACs.
+        Most candidate pairs fail verification (79 % at 226 real photos) and each failure used
+        to cost the full estimator (E, F and H to ``max_trials``).
     screen_margin_calibrated : int
         When both photos have a focal prior COLMAP also fits E (5-point samples find a
         low-inlier-ratio model sooner than F's 7-point ones), so such a pair is screened out
-        only below ``min_two_view_inliers - screen_margin_calibrated`` F/H inliers.
+        only below ``required_inliers - screen_margin_calibrated`` F/H inliers.
     chunk_pairs : int
         Pairs per committed chunk.
     group_pairs : int
@@ -191,6 +195,39 @@ def significant(n_putative, n_inliers, cam_a: CameraSpec, cam_b: CameraSpec, cfg
         return True
     nfa = max(log10_nfa(n_putative, n_inliers, c.width, c.height, cfg.max_error_px) for c in (cam_a, cam_b))
     return bool(nfa < np.log10(cfg.max_nfa))
+
+
+def required_inliers(n_putative: int, cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig) -> int:
+    """The fewest RANSAC inliers with which a pair of ``n_putative`` matches can verify.
+
+    ``min_two_view_inliers``, or more where the a-contrario test (:func:`significant`) turns
+    down that many inliers among so many putative matches (15 of 46 is chance level on
+    1024 x 768 photos; 17 is not). ``n_putative + 1`` when no count passes. The screen and
+    the RANSAC trial cap use it: a pair whose F / H RANSAC cannot reach it would be
+    estimated in full only to fail the test.
+    """
+    need = int(cfg.min_two_view_inliers)
+    if cfg.max_nfa is None or n_putative < need:
+        return need
+    thr = float(np.log10(cfg.max_nfa))
+    return max(need, *(_min_significant(int(n_putative), int(c.width), int(c.height), float(cfg.max_error_px), thr)
+                       for c in (cam_a, cam_b)))
+
+
+@functools.lru_cache(maxsize=8192)
+def _min_significant(n: int, width: int, height: int, max_error_px: float, log10_max_nfa: float,
+                     sample_size: int = 7) -> int:
+    # log10_nfa for every k of n at once, log-factorials as one cumulative sum
+    lf = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1, dtype=np.float64)))])
+    s = sample_size
+    k = np.arange(s + 1, n + 1)
+    alpha = min(2.0 * max_error_px * math.hypot(width, height) / (width * height), 1.0)
+    ln = (math.log(max(n - s, 1.0)) + (lf[n] - lf[k] - lf[n - k]) + (lf[k] - lf[s] - lf[k - s])
+          + (k - s) * math.log(alpha))
+    # log NFA rises with k up to about n * alpha + s and falls after it, so every count from
+    # the first one below the threshold on passes too
+    ok = np.nonzero(ln / math.log(10.0) < log10_max_nfa)[0]
+    return int(k[ok[0]]) if len(ok) else n + 1
 
 
 def ransac_trial_cap(n_putative: int, min_inliers: int, max_trials: int,
@@ -324,12 +361,18 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
            "cam_b_from_a": None, "tri_angle_deg": None}
     if len(putative) < cfg.min_two_view_inliers:
         return out
-    trials = (ransac_trial_cap(len(putative), cfg.min_two_view_inliers, cfg.max_trials) if cfg.adaptive_trials
+    # Every model that can verify has at least `required` inliers (the count and the
+    # a-contrario test): RANSAC may stop once such a model would have been found, and the
+    # screen rejects pairs whose F and H fall short of it.
+    required = required_inliers(len(putative), cam_a, cam_b, cfg)
+    if required > len(putative):
+        return out
+    trials = (ransac_trial_cap(len(putative), required, cfg.max_trials) if cfg.adaptive_trials
               else cfg.max_trials)
     if cfg.screen:
         calibrated = all(c.focal_px is not None and np.isfinite(c.focal_px) and c.focal_px > 0
                          for c in (cam_a, cam_b))
-        need = cfg.min_two_view_inliers - (cfg.screen_margin_calibrated if calibrated else 0)
+        need = required - (cfg.screen_margin_calibrated if calibrated else 0)
         best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
                                       confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
                                       enough=need)

@@ -277,3 +277,43 @@ def test_fundamental_or_homography_returns_the_consistent_matches():
     assert np.isin(np.arange(80), inl[:, 0]).mean() > 0.95
     assert screen_two_view(kp_a[:, :2], kp_b[:, :2], put) == len(inl)
     assert fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put[:5])[0] == "none"
+
+
+def test_required_inliers_is_the_first_count_the_a_contrario_test_accepts():
+    from sfm.verify import log10_nfa, required_inliers
+
+    cam = CameraSpec(1024, 768)
+    cfg = MatchConfig()
+    # 46 putative matches on 1024 x 768 photos: 16 inliers are chance level, 17 are not
+    assert required_inliers(46, cam, cam, cfg) == 17
+    assert log10_nfa(46, 16, 1024, 768, 4.0) >= 0 > log10_nfa(46, 17, 1024, 768, 4.0)
+    for n in (15, 20, 35, 60, 100, 400, 2000):
+        k = required_inliers(n, cam, cam, cfg)
+        assert k >= cfg.min_two_view_inliers
+        ks = np.arange(k, n + 1)
+        assert (log10_nfa(n, ks, 1024, 768, 4.0) < 0).all()  # every count from k on passes
+        if k > cfg.min_two_view_inliers:
+            assert log10_nfa(n, k - 1, 1024, 768, 4.0) >= 0
+    # the smaller photo of a pair sets the bar (its alpha is larger), as in significant()
+    small = CameraSpec(640, 480)
+    assert required_inliers(60, cam, small, cfg) == required_inliers(60, small, small, cfg) > \
+        required_inliers(60, cam, cam, cfg)
+    assert required_inliers(60, cam, cam, MatchConfig(max_nfa=None)) == 15  # the count alone
+
+
+def test_screen_rejects_pairs_whose_inliers_could_only_be_chance(monkeypatch):
+    from sfm import colmap
+    from sfm.verify import _verify
+
+    cam = CameraSpec(640, 480)
+    # 12 geometric matches among 30 random ones: F reaches 15 inliers, fewer than the 18
+    # the a-contrario test needs among 42 putatives, so the full estimator is not run
+    kp_a, kp_b, put = _two_views(12, 30)
+    assert _verify(kp_a, kp_b, put, cam, cam, MatchConfig(max_nfa=None, screen=False))["verified"]
+
+    def no_full_estimate(*args, **kw):
+        raise AssertionError("the screen should have rejected this pair")
+
+    monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
+    res = _verify(kp_a, kp_b, put, cam, cam, MatchConfig())
+    assert res["config"] == "DEGENERATE" and not res["verified"] and len(res["inliers"]) == 0
