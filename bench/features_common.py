@@ -26,7 +26,9 @@ def _find_data() -> Path:
 
 DATA = _find_data()
 MIN_INLIERS = 15
-BENCH = Path("/tmp/placemine_bench")
+# the benchmarks' cached databases; PLACEMINE_BENCH_DIR puts them elsewhere (a run of other
+# code that must not share, or upgrade, the default cache)
+BENCH = Path(os.environ.get("PLACEMINE_BENCH_DIR", "/tmp/placemine_bench"))
 
 
 def bench_db(name: str) -> str:

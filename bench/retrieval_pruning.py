@@ -1,7 +1,8 @@
 """Pruning benchmark (issue 3, benchmark 2): verified-pair recall of ``candidate_pairs``.
 
 For one collection (``--set synth``: a synthetic collection of 310 photos; ``--set real``: the
-226 photos of ``../shared/data/INDEX.csv``) this
+226 photos of ``../shared/data/INDEX.csv``; ``--set validation``: the 104 photos of
+``../shared/data/validation/INDEX.csv``, reporting only) this
 
 1. ``verify`` -- matches and verifies EVERY pair with the sfm package's verifier
    (``sfm.match.match_pair``: RootSIFT mutual ratio test + pycolmap two-view geometry,
@@ -49,12 +50,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.features_common import BENCH as _BENCH_DIR  # noqa: E402
 from bench.features_common import bench_db  # noqa: E402
 from bench.measure import timed  # noqa: E402
 from index.executor import Executor, TaskError  # noqa: E402
 from index.store import Store  # noqa: E402
 
-BENCH = Path("/tmp/placemine_bench")
+BENCH = _BENCH_DIR
 SYNTH_DIR = BENCH / "synth310"
 SYNTH_CFG = dict(places=10, per_place=30, regions=3, distractors=10, width=640, height=480, seed=0)
 
@@ -190,7 +192,7 @@ def stratified_plan(store: Store, ids: list[int], tsv: Path, k_plan: int, n_samp
     qa, qb = [], []
     for i in rids:
         kp, words = retr._get([i])[i]
-        for h in retr.query(kp, words, k=k_plan, exclude_image_id=i):
+        for h in retr.query(kp, words, k=k_plan, exclude_image_id=i, signatures=retr.signatures(i)):
             qa.append(i)
             qb.append(h.image_id)
     a, b, _, _ = symmetrize(np.array(qa), np.array(qb), np.zeros(len(qa)), np.ones(len(qa)))
@@ -249,6 +251,12 @@ def open_set(name: str, workers: int, db: str | None = None) -> tuple[Store, dic
 
         store = Store(db or bench_db("real"))
         fill_images(store)
+    elif name == "validation":
+        from bench.retrieval_real import fill_images
+        from bench.retrieval_unseen import set_rows
+
+        store = Store(db or bench_db("validation"))
+        fill_images(store, set_rows("validation"))
     else:
         from index.ingest import run_ingest
         from placemine.synth import SynthConfig, generate
@@ -343,7 +351,7 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     lists = {}
     for i in ids:
         kp, words = retr._get([i])[i]
-        lists[i] = retr.query(kp, words, k=max_k, exclude_image_id=i)
+        lists[i] = retr.query(kp, words, k=max_k, exclude_image_id=i, signatures=retr.signatures(i))
 
     def sym(k):
         qa = [i for i in ids for _ in lists[i][:k]]
@@ -429,7 +437,7 @@ def extend_plan(plan_path: Path, pairs: set[tuple[int, int]]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--set", choices=["synth", "real"], required=True)
+    ap.add_argument("--set", choices=["synth", "real", "validation"], required=True)
     ap.add_argument("--stage", choices=["verify", "eval", "all"], default="all")
     ap.add_argument("--pairs", choices=["all", "stratified"], default="all",
                     help="verify every pair, or the top-k_plan graph + a uniform sample of the rest")

@@ -112,7 +112,8 @@ def rank_every_photo(retr, k: int | None = None) -> tuple[list[int], dict[int, l
         for i in ids:
             kp, words = retr._get([i])[i]
             t0 = time.perf_counter()
-            hits = retr.query(kp, words, k=len(ids) - 1 if k is None else k, exclude_image_id=i)
+            hits = retr.query(kp, words, k=len(ids) - 1 if k is None else k, exclude_image_id=i,
+                              signatures=retr.signatures(i))
             lat.append(time.perf_counter() - t0)
             rankings[i] = [h.image_id for h in hits]
     return ids, rankings, lat, timing

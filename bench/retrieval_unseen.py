@@ -92,6 +92,7 @@ def prepare(name: str, workers: int) -> tuple[str, dict[int, str]]:
     """The set's database with features, vocabulary (defaults) and inverted file."""
     from index.bow import run_bow
     from index.features import ExtractConfig, run_extract
+    from index.hamming import missing_signatures
     from index.store import Store
     from index.vocab import VocabConfig, has_vocabulary, read_vocabulary, run_vocab
 
@@ -105,7 +106,9 @@ def prepare(name: str, workers: int) -> tuple[str, dict[int, str]]:
         run_extract(store, ExtractConfig(), workers=workers, progress=False)
         if not has_vocabulary(store):
             run_vocab(store, VocabConfig(), progress=False)
-        if store.count("bow_images") == 0:
+        # words, idf and (a cached database from before the Hamming embedding) the embedding
+        # and the features' signatures; an up-to-date database costs a few counts
+        if store.count("bow_images") == 0 or missing_signatures(store) or store.count("he_thresholds") == 0:
             run_bow(store, read_vocabulary(store))
     finally:
         store.close()
@@ -151,7 +154,12 @@ def variants() -> dict:
     from index.retrieval import RetrieveConfig
 
     base = RetrieveConfig()
-    return {"default": base, "tfidf_only": dataclasses.replace(base, spatial=False)}
+    # "before": the re-rank as it was before the Hamming embedding (cosine, every word
+    # correspondence, verified photos first by inliers), which is also what a query does on a
+    # database indexed before the embedding
+    return {"default": base,
+            "before (no embedding, tiered inliers)": dataclasses.replace(base, hamming=False, fusion="tiers"),
+            "tfidf_only": dataclasses.replace(base, spatial=False)}
 
 
 def main() -> None:

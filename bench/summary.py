@@ -307,6 +307,31 @@ def _incremental(d: dict) -> list[dict]:
                       f"goal <= 0.10")]
 
 
+def _retrieval_unseen(d: dict) -> list[dict]:
+    out = []
+    for name, row in d.get("sets", {}).items():
+        pm, pc = row.get("placemine_default"), row.get("pycolmap_vocab_tree")
+        if pm is None:
+            continue
+        what = f"{name} ({'tuning' if row.get('tuning') else 'reporting only'}, {row.get('photos', '?')} photos)"
+        before = row.get("placemine_before (no embedding, tiered inliers)")
+        note = f"before the embedding {before['mAP@20']}" if before else ""
+        if pc is None:
+            out.append(_headline(f"{what}: top-20 mAP (pycolmap not run here: no ratio)", pm["mAP@20"], None, None,
+                                 "", note))
+        else:
+            out.append(_headline(f"{what}: top-20 mAP, placemine / pycolmap vocab tree", pm["mAP@20"],
+                                 pc["mAP@20"], ratio(pm["mAP@20"], pc["mAP@20"]), "", note))
+    return out
+
+
+def _retrieval_fit_score(d: dict) -> list[dict]:
+    top = next((b for b in d.get("bands_fitted", []) if b["score"].startswith("[0.9")), None)
+    return [_headline(f"retrieval score logistic fitted on {', '.join(d['sets'])}: same-place share of "
+                      "pairs scored >= 0.9 (no anchor)", top and top["same_place_share"], None, None, "",
+                      f"{d['pairs']} pairs; FUSION_LOGIT {d['fitted']}")]
+
+
 # (JSON beside this file, the script that writes it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -327,6 +352,8 @@ SOURCES = [
     ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
+    ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
+    ("retrieval_fit_score.json", "retrieval_fit_score.py --sets tune62", _retrieval_fit_score),
     ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
     ("retrieval_vocab_two_level.json", "retrieval_vocab.py --configs two-level", _retrieval_vocab),
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),

@@ -413,15 +413,25 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors
         desc = np.concatenate([d for _, d in got]) if got else np.zeros((0, 128), np.uint8)
         t1 = time.perf_counter()
         words = np.empty(len(desc), np.int32)
+        # the Hamming embedding's signatures from the same RootSIFT batch (index.hamming)
+        he = getattr(vocab, "he_", None)
+        sigs = np.empty(len(desc), np.uint64) if he is not None else None
         for b in range(0, len(desc), batch_descriptors):
-            words[b:b + batch_descriptors] = vocab.predict(rootsift(desc[b:b + batch_descriptors]))
+            x = rootsift(desc[b:b + batch_descriptors])
+            words[b:b + batch_descriptors] = vocab.predict(x)
+            if sigs is not None:
+                sigs[b:b + batch_descriptors] = he.signatures(x, words[b:b + batch_descriptors])
         t2 = time.perf_counter()
-        per_image = np.split(words, np.cumsum(n_feat)[:-1]) if len(img) else []
+        split = np.cumsum(n_feat)[:-1]
+        per_image = np.split(words, split) if len(img) else []
+        per_sig = np.split(sigs, split) if len(img) and sigs is not None else [None] * len(img)
         p_w, p_i, p_tf = chunk_postings(words, n_feat, img)
         with store.transaction():
             store.insert_arrow("feature_words", pa.table({
                 "image_id": pa.array(img.astype(np.int32)), "n_features": pa.array(n_feat.astype(np.int32)),
-                "words": pa.array([encode_array(w, np.int32) for w in per_image], pa.binary())}))
+                "words": pa.array([encode_array(w, np.int32) for w in per_image], pa.binary()),
+                "signatures": pa.array([None if g is None else encode_array(g, np.uint64) for g in per_sig],
+                                       pa.binary())}))
             store.insert_arrow("postings", pa.table({
                 "word_id": pa.array(p_w), "image_id": pa.array(p_i), "tf": pa.array(p_tf)}))
             store.con.execute("DELETE FROM inverted_file").fetchall()  # no longer the postings'
@@ -598,13 +608,20 @@ def _idf_settings_changed(store: Store, cfg: BowConfig) -> bool:
 def run_bow(store: Store, vocab, cfg: BowConfig = BowConfig(), progress: bool = False) -> dict:
     """Words, postings, idf and norms for the collection (the bag-of-words part of retrieve).
 
-    ``vocab`` may be None when every photo is assigned already; idf and norms are recomputed
-    only when photos were assigned now (or they are missing): an unchanged collection costs
-    two counts.
+    ``vocab`` may be None when every photo is assigned already and has its Hamming
+    signatures; idf and norms are recomputed only when photos were assigned now (or they are
+    missing): an unchanged collection costs three counts. A vocabulary built before the
+    Hamming embedding existed gets one first (:func:`index.hamming.ensure_embedding`), and
+    photos assigned without signatures get them (:func:`index.hamming.backfill_signatures`).
     """
+    from index.hamming import backfill_signatures, ensure_embedding
+
     t0 = time.perf_counter()
     if vocab is not None:
+        fitted = ensure_embedding(store, vocab)
         c = assign_words(store, vocab, chunk_images=cfg.chunk_images, progress=progress)
+        c["embedding_fitted"] = fitted
+        c["signatures_backfilled"] = backfill_signatures(store, vocab, cfg.chunk_images)
     else:
         c = {"images": 0, "postings": 0}
     t1 = time.perf_counter()

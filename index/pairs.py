@@ -24,12 +24,22 @@ norms, queries every image against the inverted file with spatial re-ranking, an
 ``mode='exhaustive'`` writes every pair instead (scored by tf-idf cosine when a vocabulary
 exists), as the reference and for small collections.
 
-What the columns mean: for a retrieved pair (``source='retrieval'``) ``score`` is the
-retrieval score of the better direction (tf-idf cosine, plus the spatial inliers when the
-pair was spatially verified, so ``score >= min_spatial_inliers`` means verified) and ``rank`` the
-best rank of either image in the other's list. For an expansion pair (``source='expansion'``,
-in neither list) ``score`` is the number of spatially verified neighbours the two images
-share and ``rank`` is ``list_k + 1`` (beyond every list).
+What the columns of ``candidate_pairs`` mean (one meaning each):
+
+* ``score``: the retrieval score of the better direction, :class:`index.retrieval.Hit`'s
+  ``score``: the estimated probability that the two photos show the same place
+  (:func:`index.retrieval.fuse_scores`); 0 for an expansion pair (``source='expansion'``),
+  which no list holds, and the tf-idf cosine for ``source='exhaustive'``;
+* ``tfidf``: the tf-idf cosine of the two photos' bags of words (in [0, 1]);
+* ``n_inliers``: spatially consistent word matches found by the re-rank (the better
+  direction; 0 when the pair was not checked); ``>= min_spatial_inliers`` is what "spatially
+  verified" means for the selection's tiers;
+* ``n_shared``: spatially verified neighbours the two photos share (the 2-hop reason an
+  expansion pair is there; also counted for listed pairs);
+* ``rank``: the best rank of either photo in the other's list (``list_k + 1`` for expansion
+  pairs, beyond every list).
+
+``candidate_lists`` holds ``score``, ``tfidf``, ``n_inliers`` and ``rank`` of every listed pair.
 
 The lists are merged into ``candidate_lists`` per chunk of queries with an upsert, so memory
 is bounded by the chunk during the queries (the final selection reads the merged lists,
@@ -54,7 +64,8 @@ import pyarrow as pa
 
 from index.bow import BowConfig, read_inverted_file, run_bow
 from index.config import setting
-from index.retrieval import RetrieveConfig, Retriever, store_feature_source
+from index.hamming import missing_signatures
+from index.retrieval import RetrieveConfig, Retriever, fuse_scores, store_feature_source
 from index.store import Store, config_hash
 
 # settings that change only how the work is chunked or cached, not the lists
@@ -150,8 +161,7 @@ class PairsConfig:
         return self.list_k or 2 * self.k
 
 
-def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, extra=None):
     """Merge directed neighbour lists into undirected pairs.
 
     Parameters
@@ -161,12 +171,15 @@ def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
     score : (M,) float
     rank : (M,) int
         1-based rank of ``b`` in ``a``'s list.
+    extra : tuple of (M,) arrays, optional
+        More per-direction values (tf-idf cosine, spatial inliers), each merged by its maximum.
 
     Returns
     -------
     image_id_a, image_id_b : (P,) int64 with ``a < b`` (self pairs dropped)
     score : (P,) float64, the best of both directions
     rank : (P,) int32, the best of both directions
+    extra : tuple of (P,) float64, only when ``extra`` is given: each the best of both directions
     """
     a = np.asarray(a, np.int64)
     b = np.asarray(b, np.int64)
@@ -174,9 +187,11 @@ def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
     keep = lo != hi
     lo, hi = lo[keep], hi[keep]
     score, rank = np.asarray(score, np.float64)[keep], np.asarray(rank, np.int64)[keep]
+    ex = [np.asarray(e, np.float64)[keep] for e in extra] if extra is not None else None
     if len(lo) == 0:
         z = np.zeros(0, np.int64)
-        return z, z, np.zeros(0), np.zeros(0, np.int32)
+        out = (z, z, np.zeros(0), np.zeros(0, np.int32))
+        return out if ex is None else (*out, tuple(np.zeros(0) for _ in ex))
     key = np.stack([lo, hi], axis=1)
     uk, inv = np.unique(key, axis=0, return_inverse=True)
     inv = inv.ravel()
@@ -184,7 +199,15 @@ def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray
     np.maximum.at(best_score, inv, score)
     best_rank = np.full(len(uk), np.iinfo(np.int64).max)
     np.minimum.at(best_rank, inv, rank)
-    return uk[:, 0], uk[:, 1], best_score, best_rank.astype(np.int32)
+    out = (uk[:, 0], uk[:, 1], best_score, best_rank.astype(np.int32))
+    if ex is None:
+        return out
+    merged = []
+    for e in ex:
+        m = np.full(len(uk), -np.inf)
+        np.maximum.at(m, inv, e)
+        merged.append(m)
+    return (*out, tuple(merged))
 
 
 def budget_mask(score: np.ndarray, rank: np.ndarray, n_images: int, max_pairs_per_image: float | None
@@ -246,15 +269,15 @@ def shared_neighbours(a: np.ndarray, b: np.ndarray, strong: np.ndarray, n_nodes:
 def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, n_images: int,
                  pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
                  expand: bool = True, expansion_rank: int = 0,
-                 min_for: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                 min_for: np.ndarray | None = None, n_inliers: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
 
     At most ``floor(pairs_per_image * n_images)`` pairs are kept:
 
     1. each image's ``min_pairs_per_image`` best pairs by (rank, score), so that no image
        is starved (an image keeps all of its pairs when it has fewer);
-    2. the rest in tiers, best first: pairs spatially verified (``score >= min_spatial_inliers``)
-       by score; pairs whose images share spatially verified neighbours (2-hop, when
+    2. the rest in tiers, best first: pairs spatially verified (``n_inliers >= min_spatial_inliers``)
+       by inliers, then score; pairs whose images share spatially verified neighbours (2-hop, when
        ``expand``), by the number shared, then score -- including such pairs that no list
        holds (expansion pairs); the other pairs by score. Ties go to the smaller ids.
 
@@ -263,7 +286,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     a, b : (P,) int
         Symmetrised retrieved pairs (image ids, ``a < b``), see :func:`symmetrize`.
     score : (P,) float
-        Retrieval score: cosine, plus inliers when spatially verified.
+        Retrieval score (:func:`index.retrieval.fuse_scores`).
     rank : (P,) int
         Best rank of either image in the other's list.
     n_images : int
@@ -280,13 +303,18 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
         The images whose ``min_pairs_per_image`` best pairs are kept first (default every
         image). Photos added to a selected graph: only the new ones, the earlier photos
         having had their minimum already.
+    n_inliers : (P,) int, optional
+        Spatial inliers of each pair; by default read off the score as the ``'tiers'``
+        fusion made it (``score >= min_spatial_inliers`` is inliers + similarity).
 
     Returns
     -------
     dict of (S,) arrays sorted by ``(image_id_a, image_id_b)``: ``image_id_a``,
-    ``image_id_b`` (int64), ``score`` (float64; for expansion pairs the number of shared
-    verified neighbours), ``rank`` (int32), ``expansion`` (bool), ``tier`` (int8: 0 minimum,
-    1 verified, 2 shared neighbours, 3 other).
+    ``image_id_b`` (int64), ``score`` (float64; 0 for expansion pairs, which no list holds),
+    ``rank`` (int32), ``expansion`` (bool), ``n_shared`` (int64, verified neighbours the two
+    share), ``n_inliers`` (int64, 0 for expansion pairs), ``tier`` (int8: 0 minimum,
+    1 verified, 2 shared neighbours, 3 other), ``row`` (int64, the input pair each kept pair
+    is, -1 for expansion pairs).
     """
     if min_pairs_per_image > pairs_per_image:
         raise ValueError("min_pairs_per_image must not exceed the pairs per image budget")
@@ -297,7 +325,9 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     n_direct = len(a)
     ids, inv = np.unique(np.r_[a, b], return_inverse=True)
     da, db = inv[:n_direct], inv[n_direct:]
-    verified = score >= min_spatial_inliers
+    inl = np.asarray(n_inliers, np.int64) if n_inliers is not None else np.where(
+        score >= min_spatial_inliers, np.floor(score), 0).astype(np.int64)
+    verified = inl >= min_spatial_inliers
     shared = np.zeros(n_direct, np.int64)
     xa = xb = xs = np.zeros(0, np.int64)
     if expand and verified.any():
@@ -329,16 +359,21 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
         keep[pid[o[first]]] = True
         tier[keep] = 0
     room = int(np.floor(pairs_per_image * n_images)) - int(keep.sum())
-    strength = np.where(tier == 2, c_shared.astype(np.float64), c_score)
+    c_inl = np.r_[inl, np.zeros(len(xa), np.int64)]
+    # verified pairs by inliers, 2-hop pairs by neighbours shared, the rest by score
+    strength = np.where(tier == 1, c_inl.astype(np.float64),
+                        np.where(tier == 2, c_shared.astype(np.float64), c_score))
     o = np.lexsort((cb, ca, -c_score, -strength, tier))
     o = o[~keep[o]]
     keep[o[:max(room, 0)]] = True
     out_a, out_b = ids[ca[keep]], ids[cb[keep]]
     o = np.lexsort((out_b, out_a))
+    row = np.r_[np.arange(n_direct), np.full(len(xa), -1)]
     return {"image_id_a": out_a[o], "image_id_b": out_b[o],
-            "score": np.where(expansion, c_shared, c_score)[keep][o].astype(np.float64),
+            "score": c_score[keep][o].astype(np.float64),
             "rank": c_rank[keep][o].astype(np.int32), "expansion": expansion[keep][o],
-            "tier": tier[keep][o]}
+            "n_shared": c_shared[keep][o].astype(np.int64), "n_inliers": c_inl[keep][o].astype(np.int64),
+            "tier": tier[keep][o], "row": row[keep][o].astype(np.int64)}
 
 
 def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
@@ -347,16 +382,18 @@ def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
     Returns
     -------
     dict with ``image_id_a``, ``image_id_b`` (P,) int64 (``a < b``), ``score`` (P,) float64,
-    ``rank`` (P,) int32, sorted by pair.
+    ``rank`` (P,) int32, ``tfidf`` (P,) float64, ``n_inliers`` (P,) int64, sorted by pair.
     """
-    r = store.query_df("SELECT image_id_a, image_id_b, score, rank FROM candidate_lists "
+    r = store.query_df("SELECT image_id_a, image_id_b, score, rank, tfidf, n_inliers FROM candidate_lists "
                        "ORDER BY image_id_a, image_id_b")
     return {"image_id_a": np.asarray(r["image_id_a"], np.int64),
             "image_id_b": np.asarray(r["image_id_b"], np.int64),
-            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32)}
+            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32),
+            "tfidf": np.nan_to_num(np.asarray(r["tfidf"], np.float64)),
+            "n_inliers": np.nan_to_num(np.asarray(r["n_inliers"], np.float64)).astype(np.int64)}
 
 
-def _final_graph(store: Store, cfg: PairsConfig, n_images: int) -> dict:
+def _final_graph(store: Store, cfg: PairsConfig, n_images: int, retr: Retriever) -> dict:
     """Select the final graph from the merged lists in ``candidate_lists`` (inside a transaction).
 
     The first time, from every list, ``budget * n_images`` pairs. When photos were added to
@@ -378,17 +415,24 @@ def _final_graph(store: Store, cfg: PairsConfig, n_images: int) -> dict:
         keep = budget_mask(p["score"], p["rank"], n_images, cfg.max_pairs_per_image)
         sel = {k: v[keep] for k, v in p.items()}
         sel["expansion"] = np.zeros(int(keep.sum()), bool)
+        sel["n_shared"] = np.zeros(int(keep.sum()), np.int64)
     else:
         sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
                            cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
                            cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
-                           min_for=new if incremental else None)
+                           min_for=new if incremental else None, n_inliers=p["n_inliers"])
+        direct = sel["row"] >= 0
+        sel["tfidf"] = np.where(direct, p["tfidf"][np.maximum(sel["row"], 0)] if len(p["tfidf"]) else 0.0, 0.0)
+        # expansion pairs are in no list: their cosine is computed now
+        sel["tfidf"][~direct] = pair_cosines(retr, sel["image_id_a"][~direct], sel["image_id_b"][~direct])
     if not incremental:
         store.con.execute("DELETE FROM candidate_pairs").fetchall()
     store.insert_arrow("candidate_pairs", pa.table({
         "image_id_a": pa.array(sel["image_id_a"], pa.int32()), "image_id_b": pa.array(sel["image_id_b"], pa.int32()),
         "score": pa.array(sel["score"], pa.float64()), "rank": pa.array(sel["rank"], pa.int32()),
-        "source": pa.array(np.where(sel["expansion"], "expansion", "retrieval").tolist(), pa.string())}),
+        "source": pa.array(np.where(sel["expansion"], "expansion", "retrieval").tolist(), pa.string()),
+        "tfidf": pa.array(sel["tfidf"], pa.float64()), "n_inliers": pa.array(sel["n_inliers"], pa.int32()),
+        "n_shared": pa.array(sel["n_shared"], pa.int32())}),
         on_conflict="ignore")
     store.con.execute("UPDATE candidate_queries SET in_graph = true WHERE NOT in_graph").fetchall()
     counts = {"pairs_listed": n_listed, "pairs_over_budget": n_listed - int((~sel["expansion"]).sum()),
@@ -400,11 +444,33 @@ def _final_graph(store: Store, cfg: PairsConfig, n_images: int) -> dict:
     return counts
 
 
-def _upsert_pairs(store: Store, a, b, score, rank, source: str, table: str = "candidate_pairs") -> None:
+def pair_cosines(retr: Retriever, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """tf-idf cosine of image pairs (the expansion pairs, which no list scored), (P,) float64.
+
+    ``retr`` is the retriever of the run (its inverted file and feature cache)."""
+    out = np.zeros(len(a), np.float64)
+    if len(a) == 0:
+        return out
+    ivf = retr.ivf
+    slot = retr._slot
+    for q in np.unique(a).tolist():
+        sel = np.flatnonzero(a == q)
+        words = retr._get([q]).get(q, (None, np.zeros(0, np.int32)))[1]
+        sc = ivf.score(*retr._vector(words))
+        out[sel] = [sc[slot[int(x)]] if int(x) in slot else 0.0 for x in b[sel]]
+    return out
+
+
+def _upsert_pairs(store: Store, a, b, score, rank, source: str, table: str = "candidate_pairs",
+                  tfidf=None, n_inliers=None) -> None:
+    n = len(a)
     cols = {"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(b, pa.int32()),
             "score": pa.array(score, pa.float64()), "rank": pa.array(rank, pa.int32())}
     if table == "candidate_pairs":
-        cols["source"] = pa.array([source] * len(a), pa.string())
+        cols["source"] = pa.array([source] * n, pa.string())
+    cols["tfidf"] = pa.array(np.zeros(n) if tfidf is None else tfidf, pa.float64())
+    cols["n_inliers"] = pa.array(np.zeros(n, np.int32) if n_inliers is None else np.asarray(n_inliers, np.int32),
+                                 pa.int32())
     tbl = pa.table(cols)
     if tbl.num_rows == 0:
         return
@@ -412,18 +478,21 @@ def _upsert_pairs(store: Store, a, b, score, rank, source: str, table: str = "ca
     store.con.register(name, tbl)
     try:
         store.con.execute(f"""
-            INSERT INTO {table} SELECT {", ".join(cols)} FROM {name}
+            INSERT INTO {table} ({", ".join(cols)}) SELECT {", ".join(cols)} FROM {name}
             ON CONFLICT (image_id_a, image_id_b) DO UPDATE SET
                 score = greatest({table}.score, excluded.score),
-                rank = least({table}.rank, excluded.rank)""").fetchall()
+                rank = least({table}.rank, excluded.rank),
+                tfidf = greatest({table}.tfidf, excluded.tfidf),
+                n_inliers = greatest({table}.n_inliers, excluded.n_inliers)""").fetchall()
     finally:
         store.con.unregister(name)
 
 
 # Bumped when what candidate_queries / candidate_lists hold changes meaning: a database
 # queried under another version is queried again (v2: lists kept in candidate_lists, the
-# inverted-file state no longer part of the hash, so new photos add to the lists).
-_LISTS_VERSION = 2
+# inverted-file state no longer part of the hash, so new photos add to the lists; v3: scores
+# are probabilities from the Hamming-embedding re-rank, lists hold tfidf and n_inliers).
+_LISTS_VERSION = 3
 
 
 def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
@@ -441,7 +510,9 @@ def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
     settings["retrieval"].pop("k")  # a single query's result count; the lists have their own length
     vocab = store.con.execute("SELECT n_words, n_train, n_iter, seed, inertia, run_id, created_at "
                               "FROM vocabularies").fetchall()
-    return config_hash({"settings": settings, "vocab": vocab, "version": _LISTS_VERSION})
+    # lists scored without the Hamming embedding (a vocabulary from before it) are redone with it
+    he = store.count("he_thresholds") > 0
+    return config_hash({"settings": settings, "vocab": vocab, "version": _LISTS_VERSION, "he": he})
 
 
 def _resume_queries(store: Store, state: str) -> dict[int, tuple[float, int]]:
@@ -461,10 +532,11 @@ def _resume_queries(store: Store, state: str) -> dict[int, tuple[float, int]]:
 
 
 def _commit_queries(store: Store, a, b, score, rank, source: str, queries: list[int], state: str,
-                    final=None, list_min_score=None, list_len=None, table: str = "candidate_pairs") -> dict:
+                    final=None, list_min_score=None, list_len=None, table: str = "candidate_pairs",
+                    tfidf=None, n_inliers=None) -> dict:
     """One chunk in one transaction: its pairs, its queries done, and (``final``) the selection."""
     with store.transaction():
-        _upsert_pairs(store, a, b, score, rank, source, table)
+        _upsert_pairs(store, a, b, score, rank, source, table, tfidf, n_inliers)
         if queries:
             cols = {"image_id": pa.array(queries, pa.int32()),
                     "state_hash": pa.array([state] * len(queries), pa.string())}
@@ -482,8 +554,8 @@ def reverse_entries(hits_image: np.ndarray, hits_score: np.ndarray, own_len: int
 
     A photo queried earlier listed its ``list_k`` best neighbours; a photo added later that
     scores above the last of them (or any score, when the list was short) would be in that
-    list had it been there, and the score is symmetric (tf-idf cosine plus spatial inliers of
-    the pair), so the new photo's own query tells. Its own top ``own_len`` hits are listed
+    list had it been there, and the score is symmetric (the Hamming-embedding similarity and
+    the spatial inliers of the pair), so the new photo's own query tells. Its own top ``own_len`` hits are listed
     anyway; this looks at the rest of its shortlist.
 
     Parameters
@@ -538,11 +610,11 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
             break
         part = [int(i) for i in ids[s:s + cfg.chunk_images]]
         retr.prefetch(part)
-        qa, qb, qs, qr, q_min, q_len = [], [], [], [], [], []
+        qa, qb, qs, qr, qc, qn, q_min, q_len = [], [], [], [], [], [], [], []
         for i in part:
             kp, words = retr._get([i]).get(i, (np.zeros((0, 4), np.float32), np.zeros(0, np.int32)))
             t0 = time.perf_counter()
-            hits = retr.query(kp, words, k=n_hits, exclude_image_id=i)
+            hits = retr.query(kp, words, k=n_hits, exclude_image_id=i, signatures=retr.signatures(i))
             t_query += time.perf_counter() - t0
             own = hits[:n_list]
             counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in own))
@@ -551,6 +623,8 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
                 qb.append(h.image_id)
                 qs.append(h.score)
                 qr.append(r)
+                qc.append(h.tfidf)
+                qn.append(h.n_inliers)
             if len(hits) > n_list:
                 enter = reverse_entries(np.array([h.image_id for h in hits]), np.array([h.score for h in hits]),
                                         len(own), done, n_list)
@@ -559,16 +633,19 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
                     qb.append(hits[j].image_id)
                     qs.append(hits[j].score)
                     qr.append(n_list)  # it enters at the end of that list
+                    qc.append(hits[j].tfidf)
+                    qn.append(hits[j].n_inliers)
                 counts["lists_entered"] += int(enter.sum())
             q_min.append(own[-1].score if own else -1e300)
             q_len.append(len(own))
             if bar is not None:
                 bar.update(1)
-        a, b, sc, rk = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr))
+        a, b, sc, rk, (tf, ni) = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr),
+                                            extra=(np.array(qc), np.array(qn)))
         last = n_chunk == len(starts) - 1
         counts.update(_commit_queries(store, a, b, sc, rk, "retrieval", part, state,
-                                      (lambda: _final_graph(store, cfg, n_images)) if last else None,
-                                      q_min, q_len, table="candidate_lists"))
+                                      (lambda: _final_graph(store, cfg, n_images, retr)) if last else None,
+                                      q_min, q_len, table="candidate_lists", tfidf=tf, n_inliers=ni))
         counts["queries"] += len(part)
     if bar is not None:
         bar.close()
@@ -613,7 +690,9 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
             rk[order] = np.arange(1, n + 1)
             qr.append(rk[ids != i])
         cat = [np.concatenate(x) if x else np.zeros(0) for x in (qa, qb, qs, qr)]
-        _commit_queries(store, *symmetrize(*cat), "exhaustive", [int(i) for i in part], state)
+        a, b, sc, rk = symmetrize(*cat)
+        # the score of an exhaustive pair is its tf-idf cosine (0 without a vocabulary)
+        _commit_queries(store, a, b, sc, rk, "exhaustive", [int(i) for i in part], state, tfidf=sc)
     return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
 
@@ -651,6 +730,8 @@ def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool 
         if has_vocabulary(store):
             pending = store.con.execute("SELECT count(*) FROM features WHERE image_id NOT IN "
                                         "(SELECT image_id FROM feature_words)").fetchall()[0][0]
+            # (or photos assigned before the Hamming embedding existed, which get their signatures)
+            pending += missing_signatures(store) + (store.count("he_thresholds") == 0)
             # the vocabulary's assignment index is built only when there are photos to assign
             vocab = read_vocabulary(store) if pending else None
             counts.update({f"bow_{k}": v for k, v in run_bow(
@@ -673,10 +754,36 @@ def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
     Returns
     -------
     dict with ``image_id_a`` (P,) int64, ``image_id_b`` (P,) int64 (``a < b``),
-    ``score`` (P,) float64, ``rank`` (P,) int32, sorted by ``(image_id_a, image_id_b)``.
+    ``score`` (P,) float64, ``rank`` (P,) int32, ``tfidf`` (P,) float64, ``n_inliers``
+    (P,) int64, ``n_shared`` (P,) int64 (see the module docstring), sorted by
+    ``(image_id_a, image_id_b)``. A database of an earlier release opened read-only (index
+    schema v7 or older, one mixed ``score``) has the three split off its score as the v8
+    migration does.
     """
-    r = store.query_df("SELECT image_id_a, image_id_b, score, rank FROM candidate_pairs "
-                       "ORDER BY image_id_a, image_id_b")
+    cols = {r[0] for r in store.con.execute(
+        "SELECT column_name FROM information_schema.columns WHERE table_schema = 'main' "
+        "AND table_name = 'candidate_pairs'").fetchall()}
+    if "n_inliers" in cols:
+        r = store.query_df("SELECT image_id_a, image_id_b, score, rank, tfidf, n_inliers, n_shared "
+                           "FROM candidate_pairs ORDER BY image_id_a, image_id_b")
+    else:
+        r = store.query_df("""
+            SELECT image_id_a, image_id_b, rank, source,
+                   CASE WHEN source = 'expansion' THEN 0 ELSE score END AS score,
+                   CASE WHEN source = 'expansion' THEN 0 WHEN score >= 1 THEN score - floor(score)
+                        ELSE score END AS tfidf,
+                   CASE WHEN source <> 'expansion' AND score >= 1 THEN floor(score) ELSE 0 END AS n_inliers,
+                   CASE WHEN source = 'expansion' THEN score ELSE 0 END AS n_shared
+            FROM candidate_pairs ORDER BY image_id_a, image_id_b""")
+        # the score as the v8 migration rewrites it (a probability from the cosine and inliers)
+        ret = np.asarray(r["source"]) == "retrieval"
+        score = np.asarray(r["score"], np.float64).copy()
+        score[ret] = fuse_scores(np.asarray(r["tfidf"], np.float64)[ret], np.asarray(r["n_inliers"])[ret],
+                                 RetrieveConfig())
+        r["score"] = score
     return {"image_id_a": np.asarray(r["image_id_a"], np.int64),
             "image_id_b": np.asarray(r["image_id_b"], np.int64),
-            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32)}
+            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32),
+            "tfidf": np.nan_to_num(np.asarray(r["tfidf"], np.float64)),
+            "n_inliers": np.nan_to_num(np.asarray(r["n_inliers"], np.float64)).astype(np.int64),
+            "n_shared": np.nan_to_num(np.asarray(r["n_shared"], np.float64)).astype(np.int64)}

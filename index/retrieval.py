@@ -4,11 +4,15 @@ The pipeline (Philbin et al. 2007, "Object retrieval with large vocabularies and
 spatial matching"; Chum et al. 2007, "Total recall"):
 
 1. score the query's bag of words against the inverted file, keep a shortlist;
-2. re-rank the shortlist by a fast geometric check of the word-matched features: each
-   correspondence (same word in both images) carries position, scale and orientation, so
-   it alone proposes a similarity transform; the hypothesis with most consistent
-   correspondences wins, then an affine fit to its inliers is re-scored (local optimisation);
-3. optionally average the tf-idf vectors of the query and its best verified results and
+2. re-rank the shortlist: the word correspondences (same word in both images) are filtered
+   by the features' Hamming-embedding signatures (:mod:`index.hamming`, Jegou et al. 2008),
+   which give the pair's similarity, then checked geometrically: each correspondence carries
+   position, scale and orientation, so it alone proposes a similarity transform; the
+   hypothesis with most consistent correspondences wins, then an affine fit to its inliers is
+   re-scored (local optimisation);
+3. score each hit by the estimated probability that it shows the query's place, a logistic
+   model of the similarity and the spatial inliers (:func:`fuse_scores`);
+4. optionally average the tf-idf vectors of the query and its best verified results and
    query again (average query expansion), which recovers views the query alone misses.
 
 :func:`retrieve` does this for a photo outside the collection; :class:`Retriever` is what
@@ -27,7 +31,10 @@ import numpy as np
 from index.bow import InvertedFile, bag_of_words, collection_tf_mode, read_inverted_file
 from index.config import setting
 from index.features import ExtractConfig, collection_extract_config, extract_file, rootsift
+from index.hamming import hamming, has_signature_column, he_similarity, self_similarity
 from index.store import Store, decode_array
+
+FUSIONS = ("logistic", "tiers", "sim")
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,13 @@ class RetrieveConfig:
     cache_images : int
         Keypoints and words of this many images are kept in memory for the spatial check.
     seed : int
+    hamming : bool
+        Re-rank with the vocabulary's Hamming embedding (:mod:`index.hamming`): word
+        correspondences whose signatures differ in more than 24 of 64 bits are dropped before
+        the spatial check, and the similarity is the embedding's instead of the tf-idf cosine.
+        Photos (or queries) without signatures are re-ranked by cosine and spatial inliers.
+    fusion : {'logistic', 'tiers', 'sim'}
+        How the similarity and the spatial inliers make the score (:func:`fuse_scores`).
     """
 
     k: int = setting(20, "Results of a query.", flags=("-k", "--k"), min=1)
@@ -81,26 +95,38 @@ class RetrieveConfig:
     cache_images: int = setting(4096, "Photos whose keypoints and words stay in memory for the spatial "
                                       "check.", min=1)
     seed: int = setting(0, "Seed of the spatial check.")
+    hamming: bool = setting(True, "Re-rank with the Hamming embedding of the features (similarity and "
+                                  "correspondence filter).")
+    fusion: str = setting("logistic", "Score of a hit: logistic (probability of the same place, from "
+                                      "similarity and spatial inliers), tiers (verified first, "
+                                      "similarity + inliers), sim (similarity alone).", choices=FUSIONS)
 
     def __post_init__(self):
         if self.k < 1:
             raise ValueError("k must be positive")
         if self.shortlist < 1 or self.cache_images < 1:
             raise ValueError("shortlist and cache_images must be positive")
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"unknown fusion {self.fusion!r}; choose one of {', '.join(FUSIONS)}")
 
 
 @dataclass
 class Hit:
     """One retrieved image.
 
-    ``score`` orders the results: spatially verified images first (``n_inliers`` + cosine),
-    the rest by their tf-idf cosine.
+    ``score`` orders the results (:func:`fuse_scores`; by default the estimated probability
+    that the photo shows the query's place, from ``similarity`` and ``n_inliers``);
+    ``similarity`` is the Hamming-embedding similarity of the re-rank (the tf-idf cosine for
+    photos it did not score that way), ``tfidf`` the tf-idf cosine, ``n_inliers`` the
+    spatially consistent word matches (0 when not checked). Photos the re-rank checked come
+    first.
     """
 
     image_id: int
     score: float
     tfidf: float
     n_inliers: int = 0
+    similarity: float = 0.0
     extra: dict = field(default_factory=dict)
 
     def __iter__(self):  # unpacks as (image_id, score)
@@ -220,7 +246,8 @@ def _windowed_counts(dth: np.ndarray, H: np.ndarray, consistent) -> np.ndarray:
 def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,
                     max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
                     seed: int = 0, groups_a: WordGroups | None = None,
-                    groups_b: WordGroups | None = None, extent_px_b: float | None = None) -> int:
+                    groups_b: WordGroups | None = None, extent_px_b: float | None = None,
+                    correspondences: tuple[np.ndarray, np.ndarray] | None = None) -> int:
     """Inliers of the best similarity (then affine) transform between two word-matched images.
 
     Parameters
@@ -233,13 +260,19 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
         Their :func:`word_groups`, when cached.
     extent_px_b : float, optional
         Diagonal of b's keypoint bounding box (:func:`keypoint_extent_px`), when cached.
+    correspondences : (ia, ib), optional
+        The word correspondences to check (those the Hamming embedding kept); by default
+        every pair of features sharing a word (:func:`word_correspondences`).
 
     Returns
     -------
     int
         Distinct features consistent with the best transform (0 if fewer than 3 correspondences).
     """
-    ia, ib = word_correspondences(words_a, words_b, max_occurrence, groups_a, groups_b)
+    if correspondences is None:
+        ia, ib = word_correspondences(words_a, words_b, max_occurrence, groups_a, groups_b)
+    else:
+        ia, ib = (np.asarray(c, np.int64) for c in correspondences)
     P = len(ia)
     if P < 3:
         return 0
@@ -299,20 +332,32 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
 # --- the retriever -----------------------------------------------------------------------------
 
 
-FeatureSource = Callable[[list[int]], dict[int, tuple[np.ndarray, np.ndarray]]]
+FeatureSource = Callable[[list[int]], dict[int, tuple]]
 
 
 def store_feature_source(store: Store) -> FeatureSource:
-    """Keypoints and words of collection images, read from ``features`` + ``feature_words``."""
+    """Keypoints, words and Hamming signatures (or None) of collection images.
 
-    def read(ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    Read from ``features`` + ``feature_words``; a database of an earlier release opened
+    read-only (no ``signatures`` column) gives None signatures.
+    """
+    sig_col = "w.signatures" if has_signature_column(store) else "NULL::BLOB AS signatures"
+
+    def read(ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
         r = store.query_df(
-            "SELECT f.image_id, f.keypoints, w.words FROM features f JOIN feature_words w USING (image_id) "
-            "WHERE f.image_id IN (SELECT unnest(?::INTEGER[]))", [[int(i) for i in ids]])
-        return {int(i): (decode_array(k, np.float32, (4,)), decode_array(w, np.int32))
-                for i, k, w in zip(r["image_id"], r["keypoints"], r["words"], strict=True)}
+            f"SELECT f.image_id, f.keypoints, w.words, {sig_col} FROM features f JOIN feature_words w "
+            "USING (image_id) WHERE f.image_id IN (SELECT unnest(?::INTEGER[]))", [[int(i) for i in ids]])
+        return {int(i): (decode_array(k, np.float32, (4,)), decode_array(w, np.int32), _signatures(g))
+                for i, k, w, g in zip(r["image_id"], r["keypoints"], r["words"], r["signatures"], strict=True)}
 
     return read
+
+
+def _signatures(blob) -> np.ndarray | None:
+    # NULL comes back from fetchnumpy as the masked constant (None or NaN elsewhere)
+    if blob is None or blob is np.ma.masked or (isinstance(blob, float) and np.isnan(blob)):
+        return None
+    return decode_array(blob, np.uint64)
 
 
 class Retriever:
@@ -322,7 +367,8 @@ class Retriever:
     ----------
     ivf : InvertedFile
     features : callable
-        ``ids -> {image_id: (keypoints (N, 4) float32, words (N,) int32)}``.
+        ``ids -> {image_id: (keypoints (N, 4) float32, words (N,) int32[, signatures (N,)
+        uint64 or None])}``.
     cfg : RetrieveConfig
     """
 
@@ -330,33 +376,39 @@ class Retriever:
         self.ivf = ivf
         self.features = features
         self.cfg = cfg
-        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
-        self._groups: dict[int, tuple[WordGroups, float]] = {}  # of the cached images
+        self._cache: OrderedDict[int, tuple] = OrderedDict()
+        self._groups: dict[int, tuple[WordGroups, float, float]] = {}  # of the cached images
         self._slot = {int(i): s for s, i in enumerate(ivf.image_ids_)}
 
     def prefetch(self, ids: Iterable[int]) -> None:
-        """Load keypoints and words of these images into the cache in one read."""
+        """Load keypoints, words (and signatures) of these images into the cache in one read."""
         miss = [int(i) for i in ids if int(i) not in self._cache]
         if miss:
             for i, v in self.features(miss).items():
                 self._put(i, v)
 
     def _put(self, i: int, v) -> None:
-        self._cache[i] = v
+        self._cache[i] = tuple(v) if len(v) == 3 else (v[0], v[1], None)
         self._cache.move_to_end(i)
         self._groups.pop(i, None)
         while len(self._cache) > self.cfg.cache_images:
             old, _ = self._cache.popitem(last=False)
             self._groups.pop(old, None)
 
-    def _check_cache(self, i: int, keypoints: np.ndarray, words: np.ndarray) -> tuple[WordGroups, float]:
-        # what the spatial check derives from a collection image, kept while the image is cached
+    def _check_cache(self, i: int, keypoints: np.ndarray, words: np.ndarray) -> tuple[WordGroups, float, float]:
+        # what the re-rank derives from a collection image, kept while the image is cached
         g = self._groups.get(i)
         if g is None:
-            g = self._groups[i] = (word_groups(words), keypoint_extent_px(keypoints))
+            g = self._groups[i] = (word_groups(words), keypoint_extent_px(keypoints),
+                                   self_similarity(words, self.ivf.idf_, self.cfg.max_word_occurrence))
         return g
 
     def _get(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """``{image_id: (keypoints, words)}`` of cached (or now read) images."""
+        return {i: v[:2] for i, v in self._get_full(ids).items()}
+
+    def _get_full(self, ids: list[int]) -> dict[int, tuple]:
+        """``{image_id: (keypoints, words, signatures or None)}`` of cached (or now read) images."""
         self.prefetch(ids)
         out = {}
         for i in ids:
@@ -365,12 +417,17 @@ class Retriever:
                 out[i] = self._cache[i]
         return out
 
+    def signatures(self, image_id: int) -> np.ndarray | None:
+        """Hamming signatures ``(N,) uint64`` of a collection image (None when not stored)."""
+        v = self._get_full([int(image_id)]).get(int(image_id))
+        return None if v is None else v[2]
+
     def _vector(self, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         w, tf = bag_of_words(words)
         return self.ivf.weights(w, tf)
 
     def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,
-              exclude_image_id: int | None = None) -> list[Hit]:
+              exclude_image_id: int | None = None, signatures: np.ndarray | None = None) -> list[Hit]:
         """Rank collection images for a query given by its keypoints and words.
 
         Parameters
@@ -381,10 +438,16 @@ class Retriever:
             Results returned (default ``cfg.k``).
         exclude_image_id : int, optional
             Leave this image out (the query itself when it belongs to the collection).
+        signatures : (N,) uint64, optional
+            The query's Hamming signatures (:mod:`index.hamming`); with them (and stored
+            ones) the re-rank scores by Hamming-embedding similarity and checks only the
+            correspondences the embedding keeps. Without them (a database indexed before the
+            embedding) the re-rank is the one before the embedding: tf-idf cosine, every word
+            correspondence, and the ``'tiers'`` score (cosine plus inliers when verified).
 
         Returns
         -------
-        list of Hit, best first
+        list of Hit, best first (see :class:`Hit` for what ``score`` means)
         """
         cfg = self.cfg
         k = k or cfg.k
@@ -394,18 +457,30 @@ class Retriever:
         slots, cos = self.ivf.search(qw, qv, n_short, exclude_slot=excl)
         ids = self.ivf.image_ids_[slots].astype(np.int64)
         inl = np.zeros(len(ids), np.int64)
+        sim = cos.astype(np.float64).copy()
+        use_he = cfg.hamming and signatures is not None and len(signatures) == len(words)
+        checked = np.zeros(len(ids), bool)  # scored by the embedding's similarity
         if cfg.spatial and len(ids):
-            feats = self._get([int(i) for i in ids[:cfg.shortlist]])
+            feats = self._get_full([int(i) for i in ids[:cfg.shortlist]])
             # the query's words are grouped once for the whole shortlist, each collection
             # image's (and its keypoint extent) once while it stays cached: regrouping per
             # pair was a third of the check's cost
             gq = word_groups(words)
+            self_q = self_similarity(words, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
             for j, i in enumerate(ids[:cfg.shortlist]):
                 f = feats.get(int(i))
-                if f is not None:
-                    gb, ext_b = self._check_cache(int(i), f[0], f[1])
-                    inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
-                                             cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b)
+                if f is None:
+                    continue
+                gb, ext_b, self_b = self._check_cache(int(i), f[0], f[1])
+                corr = None
+                if use_he and f[2] is not None and len(f[2]) == len(f[1]):
+                    ia, ib = word_correspondences(words, f[1], cfg.max_word_occurrence, gq, gb)
+                    sim[j], keep = he_similarity(ia, ib, hamming(signatures[ia], f[2][ib]), words,
+                                                 self.ivf.idf_, self_q, self_b)
+                    corr = (ia[keep], ib[keep])
+                    checked[j] = True
+                inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
+                                         cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b, corr)
         verified = inl >= cfg.min_spatial_inliers
         if cfg.query_expansion and verified.any():
             top = np.argsort(-inl, kind="stable")[:cfg.qe_top]
@@ -419,23 +494,86 @@ class Retriever:
             s2, c2 = self.ivf.search(uw, av, n_short, exclude_slot=excl)
             # expanded scores rank everything not verified; verified keep their inliers
             known = {int(i): j for j, i in enumerate(ids)}
-            new_ids, new_cos, new_inl = list(ids), list(cos), list(inl)
+            new_ids, new_cos, new_inl, new_sim = list(ids), list(cos), list(inl), list(sim)
+            new_chk = list(checked)
             qe_cos = {int(self.ivf.image_ids_[s]): float(c) for s, c in zip(s2, c2, strict=True)}
             for j, i in enumerate(new_ids):
                 if not verified[j]:
                     new_cos[j] = max(float(new_cos[j]), qe_cos.get(int(i), 0.0))
+                    if not new_chk[j]:
+                        new_sim[j] = new_cos[j]
             for i, c in qe_cos.items():
                 if i not in known:
                     new_ids.append(i)
                     new_cos.append(c)
                     new_inl.append(0)
+                    new_sim.append(c)
+                    new_chk.append(False)
             ids = np.array(new_ids, np.int64)
             cos = np.array(new_cos, np.float32)
             inl = np.array(new_inl, np.int64)
-            verified = inl >= cfg.min_spatial_inliers
-        score = cos.astype(np.float64) + np.where(verified, inl, 0)
-        order = np.lexsort((ids, -score))[:k]
-        return [Hit(int(ids[j]), float(score[j]), float(cos[j]), int(inl[j])) for j in order]
+            sim = np.array(new_sim, np.float64)
+            checked = np.array(new_chk, bool)
+        # the logistic is fitted on Hamming-embedding similarities; a query without them (a
+        # database indexed before the embedding) is ranked and scored as before it: on tune62
+        # the logistic of the cosine ranked worse than that (top-20 mAP 0.869 against 0.885)
+        fusion = cfg.fusion if use_he or cfg.fusion != "logistic" else "tiers"
+        score = fuse_scores(sim, inl, cfg, fusion)
+        # photos the embedding scored rank above those it did not: their similarity is on
+        # another scale (a tf-idf cosine, not a Hamming-embedding similarity)
+        order = np.lexsort((ids, -score, ~checked))[:k]
+        return [Hit(int(ids[j]), float(score[j]), float(cos[j]), int(inl[j]), float(sim[j])) for j in order]
+
+
+# The logistic model of "the two photos show the same place" given the re-rank's evidence
+# (:func:`fuse_scores`): intercept, weight of ln(similarity + 1e-4), weight of ln(1 + inliers).
+# Fitted on tuning photos only (never ../shared/data/validation/): the 3,782 ordered pairs of
+# the 62 photos of six places of ../shared/data (bench/retrieval_unseen.py's set tune62), each
+# pair's Hamming-embedding similarity and spatial inliers against "same place_label", by
+# scikit-learn's LogisticRegression (C = 1e4), in bench/retrieval_fit_score.py (its output:
+# bench/retrieval_fit_score.json; on those pairs a score in [0.5, 0.9) held 86 % same-place
+# pairs, [0.9, 1] all 478 of them, [0, 0.1) 1.5 %). Refit after a change to the embedding, the
+# similarity or the spatial check: `python bench/retrieval_fit_score.py --sets tune62` prints
+# the three numbers to put here (and in the v8 migration's rewrite of stored scores only if
+# it has not shipped).
+FUSION_LOGIT = (-5.733, 0.912, 5.937)
+
+
+def fuse_scores(sim: np.ndarray, inliers: np.ndarray, cfg: RetrieveConfig, fusion: str | None = None) -> np.ndarray:
+    """The retrieval score of :class:`Hit`: similarity and spatial inliers on one scale.
+
+    ``fusion='logistic'`` (default): the estimated probability that the two photos show the
+    same place, ``1 / (1 + exp(-(b0 + b1 ln(sim + 1e-4) + b2 ln(1 + inliers))))`` with
+    :data:`FUSION_LOGIT`, fitted for ``sim`` the Hamming-embedding similarity (a query
+    without signatures is scored ``'tiers'`` by :meth:`Retriever.query`). ``fusion='tiers'``
+    (the rule before the embedding): ``sim + inliers`` when ``inliers >= min_spatial_inliers``
+    (verified photos first, by inliers), ``sim`` otherwise. ``fusion='sim'``: the similarity
+    alone.
+
+    Parameters
+    ----------
+    sim : (H,) float
+    inliers : (H,) int
+    cfg : RetrieveConfig
+    fusion : str, optional
+        Overrides ``cfg.fusion``.
+
+    Returns
+    -------
+    (H,) float64
+    """
+    sim = np.asarray(sim, np.float64)
+    inl = np.asarray(inliers, np.float64)
+    fusion = fusion or cfg.fusion
+    if fusion == "logistic":
+        b0, b1, b2 = FUSION_LOGIT
+        z = b0 + b1 * np.log(np.maximum(sim, 0.0) + 1e-4) + b2 * np.log1p(inl)
+        return 1.0 / (1.0 + np.exp(-z))
+    if fusion == "tiers":
+        return sim + np.where(inl >= cfg.min_spatial_inliers, inl, 0.0)
+    if fusion == "sim":
+        return sim
+    raise ValueError(f"unknown fusion {fusion!r}")
 
 
 def open_retriever(store: Store, cfg: RetrieveConfig = RetrieveConfig()) -> Retriever:
@@ -473,8 +611,31 @@ def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarr
     cfg = cfg or RetrieveConfig(k=k)
     vocab = vocab or read_vocabulary(store)
     retriever = retriever or open_retriever(store, cfg)
-    words = vocab.predict(rootsift(descriptors)) if len(descriptors) else np.zeros(0, np.int32)
-    return retriever.query(np.asarray(keypoints, np.float32), words, k=k)
+    words, sigs = assign_query_words(vocab, descriptors)
+    return retriever.query(np.asarray(keypoints, np.float32), words, k=k, signatures=sigs)
+
+
+def assign_query_words(vocab, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Words and Hamming signatures of a query photo's descriptors.
+
+    Parameters
+    ----------
+    vocab : index.vocab.Vocabulary
+        With its embedding ``he_`` (None for a vocabulary built before it existed).
+    descriptors : (N, 128) uint8
+        SIFT descriptors.
+
+    Returns
+    -------
+    words : (N,) int32
+    signatures : (N,) uint64, or None without an embedding
+    """
+    if len(descriptors) == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.uint64)
+    x = rootsift(descriptors)
+    words = vocab.predict(x)
+    he = getattr(vocab, "he_", None)
+    return words, (he.signatures(x, words) if he is not None else None)
 
 
 def retrieve(store: Store, photo_path: str | os.PathLike, k: int = 20, cfg: RetrieveConfig | None = None,
@@ -561,15 +722,16 @@ class SimilarPhotos:
         if not probe["ok"]:
             raise ValueError(f"{photo}: {probe['reason']}")
         own = self._by_hash.get(probe["content_hash"])
-        stored = self.retriever._get([own]).get(own) if own is not None else None
+        stored = self.retriever._get_full([own]).get(own) if own is not None else None
         if stored is not None:
-            kp, words = stored
+            kp, words, sigs = stored
         else:
             try:
                 kp, desc = extract_file(p, self.extract_cfg)
             except Exception as e:  # noqa: BLE001 - one line per bad photo, the batch goes on
                 raise ValueError(f"{photo}: cannot extract features: {e}") from None
-            words = self.vocab.predict(rootsift(desc)) if len(desc) else np.zeros(0, np.int32)
-        hits = self.retriever.query(np.asarray(kp, np.float32), words, k=k, exclude_image_id=own)
+            words, sigs = assign_query_words(self.vocab, desc)
+        hits = self.retriever.query(np.asarray(kp, np.float32), words, k=k, exclude_image_id=own,
+                                    signatures=sigs)
         return [{"image_id": h.image_id, "path": self._paths.get(h.image_id), "score": round(h.score, 6),
                  "n_inliers": h.n_inliers} for h in hits if h.image_id != own]

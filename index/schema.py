@@ -179,4 +179,45 @@ INDEX_MIGRATIONS: list[str] = [
         tf           BLOB NOT NULL         -- (M,) uint8 term frequency (clipped at 255)
     );
     """,
+    # v8: the Hamming embedding of the vocabulary (a 64-bit signature per feature, issue 13), and
+    # one meaning per column of the candidate tables: the v7 score was a tf-idf cosine (in
+    # [0, 1]), plus the spatial inliers when the re-rank verified the pair, or, for expansion
+    # pairs, the number of shared verified neighbours.
+    """
+    CREATE TABLE he_projection (
+        bit        INTEGER PRIMARY KEY,    -- 0 .. 63
+        direction  FLOAT[128] NOT NULL     -- a row of the random orthogonal projection (RootSIFT space)
+    );
+    CREATE TABLE he_thresholds (
+        word_id     INTEGER PRIMARY KEY,
+        thresholds  FLOAT[64] NOT NULL     -- the word's median projection on each direction
+    );
+    -- (N,) uint64 Hamming signatures in features.keypoints order; NULL for a photo assigned
+    -- before the vocabulary had an embedding (`placemine retrieve` fills them in)
+    ALTER TABLE feature_words ADD COLUMN signatures BLOB;
+    ALTER TABLE candidate_pairs ADD COLUMN tfidf DOUBLE DEFAULT 0;       -- tf-idf cosine
+    ALTER TABLE candidate_pairs ADD COLUMN n_inliers INTEGER DEFAULT 0;  -- spatial inliers of the re-rank
+    ALTER TABLE candidate_pairs ADD COLUMN n_shared INTEGER DEFAULT 0;   -- verified neighbours shared
+    ALTER TABLE candidate_lists ADD COLUMN tfidf DOUBLE DEFAULT 0;
+    ALTER TABLE candidate_lists ADD COLUMN n_inliers INTEGER DEFAULT 0;
+    -- split the old score exactly (the inliers were added only when >= 12, so a score >= 1
+    -- is inliers + cosine; an expansion pair's score was the count of shared neighbours)
+    UPDATE candidate_pairs SET n_shared = CAST(score AS INTEGER), score = 0 WHERE source = 'expansion';
+    UPDATE candidate_pairs SET n_inliers = CAST(floor(score) AS INTEGER), tfidf = score - floor(score)
+        WHERE source <> 'expansion' AND score >= 1;
+    UPDATE candidate_pairs SET tfidf = score WHERE source <> 'expansion' AND score < 1;
+    UPDATE candidate_lists SET n_inliers = CAST(floor(score) AS INTEGER), tfidf = score - floor(score)
+        WHERE score >= 1;
+    UPDATE candidate_lists SET tfidf = score WHERE score < 1;
+    -- the score of a retrieved pair becomes a probability of the same place estimated from what
+    -- is stored, the cosine and the inliers (index.retrieval.fuse_scores 'logistic' with the
+    -- cosine in place of the embedding's similarity and the FUSION_LOGIT of this release:
+    -- -5.733, 0.912, 5.937); `placemine retrieve` redoes the lists with the embedding (their
+    -- state hash changed)
+    UPDATE candidate_pairs SET score = 1 / (1 + exp(-(-5.733 + 0.912 * ln(greatest(tfidf, 0) + 1e-4)
+                                                      + 5.937 * ln(1 + n_inliers))))
+        WHERE source = 'retrieval';
+    UPDATE candidate_lists SET score = 1 / (1 + exp(-(-5.733 + 0.912 * ln(greatest(tfidf, 0) + 1e-4)
+                                                      + 5.937 * ln(1 + n_inliers))));
+    """,
 ]

@@ -618,7 +618,8 @@ def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, 
     q = None if quant_error is None or not math.isfinite(quant_error) else float(quant_error)
     with store.transaction():
         # Word ids of the old vocabulary mean nothing in the new one.
-        for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images", "inverted_file"):
+        for t in ("vocab_words", "vocabularies", "feature_words", "postings", "idf", "bow_images", "inverted_file",
+                  "he_projection", "he_thresholds"):
             store.con.execute(f"DELETE FROM {t}").fetchall()
         store.con.execute(
             "INSERT INTO vocabularies (vocab_id, n_words, dim, descriptor, index_kind, n_train, n_iter, "
@@ -629,6 +630,10 @@ def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, 
              settings_hash, vocab.graph_bytes().tobytes()]).fetchall()
         store.insert_arrow("vocab_words", pa.table({
             "word_id": pa.array(np.arange(k, dtype=np.int32)), "centroid": cents}))
+        if getattr(vocab, "he_", None) is not None:
+            from index.hamming import save_embedding
+
+            save_embedding(store, vocab.he_)
 
 
 def has_vocabulary(store: Store) -> bool:
@@ -682,6 +687,9 @@ def read_vocabulary(store: Store) -> Vocabulary:
     v = Vocabulary.from_centroids(cents, graph=g, index_kind=row[1], n_iter=row[2], seed=row[3])
     v.n_train_ = int(row[4])
     v.inertia_ = float("nan") if row[5] is None else float(row[5])
+    from index.hamming import read_embedding
+
+    v.he_ = read_embedding(store)  # None for a vocabulary built before the embedding existed
     return v
 
 
@@ -788,6 +796,10 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
         n_steps = cfg.n_iter if vocab._resolve_method() != "two-level" else None
         with ProgressBar(progress, n_steps, f"vocab: k-means {k} words", "iter") as bar:
             vocab.fit(X, progress=bar.update)
+        # the Hamming embedding learns its per-word medians on the same training sample
+        from index.hamming import HammingEmbedding
+
+        vocab.he_ = HammingEmbedding(seed=cfg.seed).fit(X, vocab.predict(X), k)
         t2 = time.perf_counter()
         quant = vocab.quantization_error(held_out) if len(held_out) else None
         save_vocabulary(store, vocab, run.run_id, n_images=n_images, n_descriptors=total, quant_error=quant,

@@ -469,26 +469,33 @@ class QuerySession:
                 "searched": "exhaustive" if self.exhaustive_ids is not None else "retrieval",
                 "seconds": seconds}
 
-    def _words(self, desc: np.ndarray) -> np.ndarray | None:
-        """Visual words of the query's descriptors (None when the collection has no vocabulary)."""
+    def _words(self, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """Visual words ``(N,) int32`` of the query's descriptors and their Hamming signatures
+        ``(N,) uint64`` (None without the vocabulary's embedding); None when the collection
+        has no vocabulary."""
         if self.vocab is None:
             return None
         from index.features import rootsift
 
         if not len(desc):
-            return np.zeros(0, np.int32)
+            return np.zeros(0, np.int32), np.zeros(0, np.uint64)
         # The vocabulary's stored HNSW graph: a flat vocabulary's exact search was a third of
         # a query. A database from before the graph was stored keeps the exact search (building
         # the graph here would cost a single query more than it saves).
         x = rootsift(desc)
-        return self.vocab.predict_fast(x) if self.vocab.has_graph else self.vocab.predict(x)
+        words = self.vocab.predict_fast(x) if self.vocab.has_graph else self.vocab.predict(x)
+        # without the embedding (a database indexed before it) the re-rank is the one before it
+        he = getattr(self.vocab, "he_", None)
+        return words, (he.signatures(x, words) if he is not None else None)
 
-    def _retrieve(self, kp: np.ndarray, words: np.ndarray | None, self_id: int | None) -> list[tuple[int, float]]:
-        """``(image_id, score)`` of the photos to consider, best first, the query itself left out."""
+    def _retrieve(self, kp: np.ndarray, words: tuple | None, self_id: int | None) -> list[tuple[int, float]]:
+        """``(image_id, score)`` of the photos to consider, best first, the query itself left out;
+        ``words`` is :meth:`_words`' answer."""
         if self.exhaustive_ids is not None:
             return [(i, 0.0) for i in self.exhaustive_ids if i != self_id]
+        words, sigs = words
         hits = self.retriever.query(np.asarray(kp, np.float32), words, k=self.cfg.k,
-                                    exclude_image_id=self_id)
+                                    exclude_image_id=self_id, signatures=sigs)
         return [(int(h.image_id), float(h.score)) for h in hits]
 
     def _place_of(self, verified: list[dict]) -> dict | None:

@@ -28,7 +28,8 @@ from placemine.commands.options import config_options, make_config
 
 # retrieval settings the pair search uses (k is the graph's; a single query's k is `query -k`)
 _RETRIEVAL_OPTIONS = ("shortlist", "spatial", "min_spatial_inliers", "query_expansion", "qe_top",
-                      "max_word_occurrence", "tol_frac", "max_hypotheses", "cache_images", "seed")
+                      "max_word_occurrence", "tol_frac", "max_hypotheses", "cache_images", "seed", "hamming",
+                      "fusion")
 
 
 def register(cli: click.Group) -> None:

@@ -363,10 +363,15 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
     from index.schema import INDEX_MIGRATIONS
 
     db = tmp_path / "old.duckdb"
-    with Store(db) as s:  # make it look like a database written before v5 (and v6, v7)
+    with Store(db) as s:  # make it look like a database written before v5 (and v6-v8)
         s.con.execute("DROP TABLE image_tags")
         s.con.execute("DROP TABLE candidate_lists")
         s.con.execute("DROP TABLE inverted_file")
+        s.con.execute("DROP TABLE he_projection")
+        s.con.execute("DROP TABLE he_thresholds")
+        for t, c in (("feature_words", "signatures"), ("candidate_pairs", "tfidf"), ("candidate_pairs", "n_inliers"),
+                     ("candidate_pairs", "n_shared")):
+            s.con.execute(f"ALTER TABLE {t} DROP COLUMN {c}")
         for t, c in (("vocabularies", "n_images"), ("vocabularies", "n_descriptors"), ("vocabularies", "quant_error"),
                      ("vocabularies", "settings_hash"), ("vocabularies", "assign_index"),
                      ("candidate_queries", "list_min_score"),

@@ -156,12 +156,22 @@ def test_two_hop_expansion_adds_a_chain_missing_pair():
     assert (na.tolist(), nb.tolist(), ns.tolist()) == ([0], [2], [1])
     # 9 pairs: each photo's best, the verified 3-4, the three 2-hop pairs, then the best weak one
     sel = select_pairs(a, b, s, r, n_images=6, pairs_per_image=1.5, min_pairs_per_image=1, expansion_rank=41)
-    got = {(int(x), int(y)): (float(sc), int(rk), bool(e)) for x, y, sc, rk, e in
-           zip(sel["image_id_a"], sel["image_id_b"], sel["score"], sel["rank"], sel["expansion"], strict=True)}
+    got = {(int(x), int(y)): (float(ns), int(rk), bool(e)) for x, y, ns, rk, e in
+           zip(sel["image_id_a"], sel["image_id_b"], sel["n_shared"], sel["rank"], sel["expansion"], strict=True)}
     assert len(got) == 9
     assert (1, 9) in got and (2, 9) not in got and (4, 9) not in got  # 2-hop pairs outrank weak ones
     for pair in [(1, 3), (2, 4), (3, 5)]:  # the chain's missing pairs, one shared neighbour each
         assert got[pair] == (1.0, 41, True)
+    exp = sel["expansion"]
+    assert (sel["score"][exp] == 0).all() and (sel["n_inliers"][exp] == 0).all()  # no list scored them
+    assert (sel["row"][exp] == -1).all() and (sel["row"][~exp] >= 0).all()
+    # the verified chain pairs keep their inliers, read off the tiered score by default
+    assert sorted(sel["n_inliers"][~exp & (sel["n_inliers"] > 0)].tolist()) == [30, 35, 40, 45]
+    # the inliers given apart, the score a probability: the same graph
+    same = select_pairs(a, b, s / 100, r, n_images=6, pairs_per_image=1.5, min_pairs_per_image=1,
+                        expansion_rank=41, n_inliers=np.floor(s).astype(int) * (s >= 12))
+    assert same["image_id_a"].tolist() == sel["image_id_a"].tolist()
+    assert same["image_id_b"].tolist() == sel["image_id_b"].tolist()
     assert all(got[(i, i + 1)][2] is False for i in range(1, 5))
     off = select_pairs(a, b, s, r, n_images=6, pairs_per_image=1.5, min_pairs_per_image=1, expand=False)
     assert (1, 3) not in set(zip(off["image_id_a"].tolist(), off["image_id_b"].tolist(), strict=True))

@@ -97,12 +97,21 @@ def test_collection_queries_rank_same_place_first(collection):
         if lab == "distractors":
             continue
         kp, words = retr._get([i])[i]
-        hits = retr.query(kp, words, k=3, exclude_image_id=i)
+        sigs = retr.signatures(i)
+        assert sigs is not None and sigs.dtype == np.uint64 and len(sigs) == len(words)
+        hits = retr.query(kp, words, k=3, exclude_image_id=i, signatures=sigs)
         assert i not in [h.image_id for h in hits]
         n_q += 1
         n_ok += all(labels[h.image_id] == lab for h in hits)
-        # verified same-place hits come first, with their inliers in the score
-        assert hits[0].n_inliers >= 12 and hits[0].score >= hits[0].n_inliers
+        # same-place hits come first; the score is a probability, high with many inliers
+        assert hits[0].n_inliers >= 12 and 0.9 < hits[0].score <= 1.0
+        assert all(0 <= h.score <= 1 and 0 <= h.similarity <= 1 for h in hits)
+        assert hits[0].similarity != hits[0].tfidf  # the Hamming-embedding similarity, not the cosine
+        # without signatures (a database indexed before the embedding): the re-rank before it,
+        # cosine similarity and verified photos first with their inliers in the score
+        plain = retr.query(kp, words, k=3, exclude_image_id=i)
+        assert plain[0].similarity == plain[0].tfidf and plain[0].score >= plain[0].n_inliers >= 12
+        assert all(labels[h.image_id] == lab for h in plain)
     assert n_ok == n_q
 
 
@@ -161,6 +170,71 @@ def test_retrieve_resumes_without_duplicates(collection):
     full_pairs = set(zip(lists["image_id_a"].tolist(), lists["image_id_b"].tolist(), strict=True))
     assert set(zip(kept["image_id_a"].tolist(), kept["image_id_b"].tolist(), strict=True)) <= full_pairs
     assert kept["rank"].max() <= np.sort(lists["rank"])[n - 1]
+
+
+def test_candidate_pairs_columns_have_one_meaning_each(collection):
+    from index.pairs import read_candidate_lists, read_candidate_pairs
+
+    store, labels, _ = collection
+    run_retrieve(store, PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30)), progress=False)
+    p = read_candidate_pairs(store)
+    src = store.query_df("SELECT source FROM candidate_pairs ORDER BY image_id_a, image_id_b")["source"]
+    ret, exp = src == "retrieval", src == "expansion"
+    assert ret.any()
+    assert ((p["score"][ret] >= 0) & (p["score"][ret] <= 1)).all()  # a probability
+    assert ((p["tfidf"] >= 0) & (p["tfidf"] <= 1 + 1e-6)).all() and (p["tfidf"][ret] > 0).all()
+    assert (p["n_inliers"] >= 0).all() and (p["n_inliers"][ret] >= 12).any()
+    assert (p["score"][exp] == 0).all() and (p["n_shared"][exp] >= 1).all() and (p["n_inliers"][exp] == 0).all()
+    # many spatial inliers: a high probability; a same-place pair scores above a cross-place one
+    strong = ret & (p["n_inliers"] >= 30)
+    assert strong.any() and (p["score"][strong] > 0.9).all()
+    same = np.array([labels[int(a)] == labels[int(b)] for a, b in zip(p["image_id_a"], p["image_id_b"], strict=True)])
+    if (ret & ~same).any():
+        assert np.median(p["score"][ret & same]) > np.median(p["score"][ret & ~same])
+    # the lists keep the split columns too, and the graph's pairs are taken from them
+    lists = read_candidate_lists(store)
+    key = dict(zip(zip(lists["image_id_a"].tolist(), lists["image_id_b"].tolist(), strict=True),
+                   zip(lists["score"].tolist(), lists["n_inliers"].tolist(), strict=True), strict=True))
+    for a, b, sc, n in zip(p["image_id_a"][ret], p["image_id_b"][ret], p["score"][ret], p["n_inliers"][ret],
+                           strict=True):
+        assert key[(int(a), int(b))] == (pytest.approx(sc), n)
+
+
+def test_retrieve_gives_an_older_database_its_embedding(collection, tmp_path):
+    """A database indexed before the Hamming embedding (no embedding, no signatures): retrieve
+    fits the embedding, backfills the signatures and redoes the lists with them; a query
+    before that re-ranks without it."""
+    import shutil
+
+    from index.hamming import missing_signatures, read_embedding
+    from index.pairs import read_candidate_pairs
+
+    store, labels, _ = collection
+    store.con.execute("CHECKPOINT").fetchall()
+    db = tmp_path / "copy.duckdb"
+    shutil.copy(store.path, db)
+    cfg = PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30))
+    with Store(db) as s:
+        with s.transaction():
+            s.con.execute("DELETE FROM he_projection").fetchall()
+            s.con.execute("DELETE FROM he_thresholds").fetchall()
+            s.con.execute("UPDATE feature_words SET signatures = NULL").fetchall()
+            s.con.execute("UPDATE candidate_queries SET state_hash = 'lists of v6'").fetchall()
+        assert read_embedding(s) is None and missing_signatures(s) == len(labels)
+        retr = open_retriever(s, RetrieveConfig(k=3, shortlist=30))
+        i = next(j for j, lab in labels.items() if lab != "distractors")
+        assert retr.signatures(i) is None
+        kp, words = retr._get([i])[i]
+        plain = retr.query(kp, words, k=3, exclude_image_id=i)  # the cosine re-rank, still ranked
+        assert all(h.similarity == h.tfidf for h in plain) and plain[0].n_inliers >= 12
+        c = run_retrieve(s, cfg, progress=False)
+        assert c["bow_embedding_fitted"] is True and c["bow_signatures_backfilled"] == len(labels)
+        assert c["queries"] == len(labels) and c["queries_skipped"] == 0  # the lists were redone
+        assert missing_signatures(s) == 0 and read_embedding(s) is not None
+        again = run_retrieve(s, cfg, progress=False)
+        assert again["queries"] == 0 and "bow_embedding_fitted" not in again  # nothing left to do
+        p = read_candidate_pairs(s)
+        assert len(p["image_id_a"]) == 5 * len(labels) and (p["n_inliers"] >= 12).any()
 
 
 @pytest.mark.bench

@@ -203,7 +203,8 @@ def test_stored_vocabulary_is_reused_until_the_drift_test_says_otherwise(tmp_pat
         first = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
         assert "reused" not in first and first["quant_error"] > 0
         # the words are not assigned here (no retrieve run): mark the six photos assigned
-        s.con.execute("INSERT INTO feature_words SELECT image_id, n_features, NULL FROM features")
+        s.con.execute("INSERT INTO feature_words (image_id, n_features, words) "
+                      "SELECT image_id, n_features, NULL FROM features")
         again = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
         assert again["reused"] and again["new_photos"] == 0 and again["drift"] is None
         # two photos of the same kind: kept, drift about 1
@@ -212,8 +213,8 @@ def test_stored_vocabulary_is_reused_until_the_drift_test_says_otherwise(tmp_pat
         same = run_vocab(s, VocabConfig(n_words=16, n_iter=10), progress=False)
         assert same["reused"] and same["new_photos"] == 2 and 0.7 < same["drift"] < 1.25
         # two photos of something else: rebuilt
-        s.con.execute("INSERT INTO feature_words SELECT image_id, n_features, NULL FROM features "
-                      "WHERE image_id IN (7, 8)")
+        s.con.execute("INSERT INTO feature_words (image_id, n_features, words) "
+                      "SELECT image_id, n_features, NULL FROM features WHERE image_id IN (7, 8)")
         def peaked(n):  # a few strong bins: nothing like the planted words
             d = np.zeros((n, 128), np.uint8)
             d[np.arange(n)[:, None], rng.integers(0, 128, (n, 6))] = 255
