@@ -31,7 +31,7 @@ import numpy as np
 from index.bow import InvertedFile, bag_of_words, collection_tf_mode, read_inverted_file
 from index.config import setting
 from index.features import ExtractConfig, collection_extract_config, extract_file, rootsift
-from index.hamming import hamming, has_signature_column, he_similarity, self_similarity
+from index.hamming import hamming, has_signature_column, he_similarity
 from index.store import Store, decode_array
 
 FUSIONS = ("logistic", "tiers", "sim")
@@ -332,6 +332,13 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
 # --- the retriever -----------------------------------------------------------------------------
 
 
+def _self_similarity(groups: WordGroups, idf: np.ndarray, max_occurrence: int) -> float:
+    """:func:`index.hamming.self_similarity` from an image's :func:`word_groups` (no second sort)."""
+    u, _, count, _ = groups
+    ok = count <= max_occurrence
+    return float(np.sum(count[ok] * idf[u[ok]].astype(np.float64) ** 2))
+
+
 FeatureSource = Callable[[list[int]], dict[int, tuple]]
 
 
@@ -377,7 +384,8 @@ class Retriever:
         self.features = features
         self.cfg = cfg
         self._cache: OrderedDict[int, tuple] = OrderedDict()
-        self._groups: dict[int, tuple[WordGroups, float, float]] = {}  # of the cached images
+        self._groups: dict[int, tuple[WordGroups, float]] = {}  # of the cached images
+        self._selfsim: dict[int, float] = {}
         self._slot = {int(i): s for s, i in enumerate(ivf.image_ids_)}
 
     def prefetch(self, ids: Iterable[int]) -> None:
@@ -391,17 +399,25 @@ class Retriever:
         self._cache[i] = tuple(v) if len(v) == 3 else (v[0], v[1], None)
         self._cache.move_to_end(i)
         self._groups.pop(i, None)
+        self._selfsim.pop(i, None)
         while len(self._cache) > self.cfg.cache_images:
             old, _ = self._cache.popitem(last=False)
             self._groups.pop(old, None)
+            self._selfsim.pop(old, None)
 
-    def _check_cache(self, i: int, keypoints: np.ndarray, words: np.ndarray) -> tuple[WordGroups, float, float]:
+    def _check_cache(self, i: int, keypoints: np.ndarray, words: np.ndarray) -> tuple[WordGroups, float]:
         # what the re-rank derives from a collection image, kept while the image is cached
         g = self._groups.get(i)
         if g is None:
-            g = self._groups[i] = (word_groups(words), keypoint_extent_px(keypoints),
-                                   self_similarity(words, self.ivf.idf_, self.cfg.max_word_occurrence))
+            g = self._groups[i] = (word_groups(words), keypoint_extent_px(keypoints))
         return g
+
+    def _self_similarity(self, i: int, groups: WordGroups) -> float:
+        # index.hamming.self_similarity from the cached word groups (only for the embedding)
+        s = self._selfsim.get(i)
+        if s is None:
+            s = self._selfsim[i] = _self_similarity(groups, self.ivf.idf_, self.cfg.max_word_occurrence)
+        return s
 
     def _get(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """``{image_id: (keypoints, words)}`` of cached (or now read) images."""
@@ -466,17 +482,17 @@ class Retriever:
             # image's (and its keypoint extent) once while it stays cached: regrouping per
             # pair was a third of the check's cost
             gq = word_groups(words)
-            self_q = self_similarity(words, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
+            self_q = _self_similarity(gq, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
             for j, i in enumerate(ids[:cfg.shortlist]):
                 f = feats.get(int(i))
                 if f is None:
                     continue
-                gb, ext_b, self_b = self._check_cache(int(i), f[0], f[1])
+                gb, ext_b = self._check_cache(int(i), f[0], f[1])
                 corr = None
                 if use_he and f[2] is not None and len(f[2]) == len(f[1]):
                     ia, ib = word_correspondences(words, f[1], cfg.max_word_occurrence, gq, gb)
                     sim[j], keep = he_similarity(ia, ib, hamming(signatures[ia], f[2][ib]), words,
-                                                 self.ivf.idf_, self_q, self_b)
+                                                 self.ivf.idf_, self_q, self._self_similarity(int(i), gb))
                     corr = (ia[keep], ib[keep])
                     checked[j] = True
                 inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,

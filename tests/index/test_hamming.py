@@ -140,3 +140,13 @@ def test_v8_migration_splits_the_old_score_and_adds_the_embedding(tmp_path, monk
     for k in ("score", "tfidf", "n_inliers", "n_shared"):
         np.testing.assert_allclose(old_view[k], p[k], rtol=1e-9)
     assert kp_words_sigs[1][2] is None  # the column exists, NULL until retrieve backfills it
+
+
+def test_self_similarity_from_word_groups_matches():
+    from index.retrieval import _self_similarity, word_groups
+
+    rng = np.random.default_rng(4)
+    idf = rng.random(50).astype(np.float32)
+    for n in (0, 7, 400):
+        words = rng.integers(0, 50, n)
+        assert _self_similarity(word_groups(words), idf, 4) == pytest.approx(self_similarity(words, idf, 4))
