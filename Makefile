@@ -34,7 +34,8 @@ demo: install
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
           sfm_synth sfm_mixed summarize_speed summarize_calibrate summarize_synth summarize_mixed \
-          explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale dask_workers incremental
+          explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale dask_workers incremental \
+          pipeline_vs_pycolmap
 
 bench: install
 	$(BIN)/python -m pytest -q -m bench

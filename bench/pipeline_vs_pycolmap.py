@@ -120,12 +120,13 @@ class TreeSampler:
         self._thread.join()
 
     def at(self, t: float) -> float:
-        """The tree's CPU seconds at time ``t`` (the last sample not after it)."""
+        """The tree's CPU seconds at time ``t``: the most of any sample not after it (a tree
+        that has exited reads 0)."""
         best = 0.0
         for ts, cpu in self.samples:
             if ts > t:
                 break
-            best = cpu
+            best = max(best, cpu)
         return best
 
 
@@ -166,7 +167,8 @@ def run_placemine_cli(code: Path, photos: Path, db: Path, max_image_size: int) -
         t_end = time.perf_counter()
     if rc != 0:
         raise RuntimeError(f"placemine index failed ({rc}): {err.strip().splitlines()[-1:]}")
-    cpu_total = sampler.at(t_end) - sampler.at(t0)
+    # the tree's CPU only grows while it lives; after the CLI exits the samples read nothing
+    cpu_total = max((c for _, c in sampler.samples), default=0.0)
     out_stages = {}
     for name, s in stages.items():
         out_stages[name] = {"wall_s": round(s["t1"] - s["t0"], 2),

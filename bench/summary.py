@@ -172,6 +172,38 @@ def _sfm_match_speed(d: dict) -> list[dict]:
                       ratio(m["ivf"]["verified"], m["old"]["verified"]))]
 
 
+def _pipeline_vs_pycolmap(d: dict) -> list[dict]:
+    pm, ref = d.get("placemine"), d.get("pycolmap")
+    if pm is None:
+        return []
+    what = f"{d.get('set', '?')} {d.get('photos', '?')} photos at {d.get('max_image_size', '?')} px"
+    if ref is None:
+        return [_headline(f"{what}: placemine index wall time (pycolmap not run: no ratio)", pm["wall_s"], None,
+                          None, "s")]
+    unit = "m" if "centre_err_m" in pm else "mm"
+    err_a, err_b = pm.get(f"centre_err_{unit}", {}), ref.get(f"centre_err_{unit}", {})
+    out = [
+        _headline(f"{what}: placemine index / pycolmap's pipeline, wall", pm["wall_s"], ref["wall_s"],
+                  ratio(pm["wall_s"], ref["wall_s"]), "s",
+                  f"match {pm['stages'].get('match', {}).get('wall_s')} s vs {ref['stages']['match']['wall_s']} s; "
+                  f"goal <= 1"),
+        _headline("  CPU, placemine / pycolmap", pm["cpu_s_total"], ref["cpu_s_total"],
+                  ratio(pm["cpu_s_total"], ref["cpu_s_total"]), "s"),
+        _headline("  registered photos, placemine / pycolmap", pm["registered"], ref["registered"],
+                  ratio(pm["registered"], ref["registered"]), "",
+                  f"verified pairs {pm['verified_pairs']} vs {ref['verified_pairs']}; median camera error "
+                  f"{err_a.get('median')} vs {err_b.get('median')} {unit}"),
+    ]
+    for k, v in d.items():
+        if k.startswith("placemine_before_") and isinstance(v, dict):
+            out.append(_headline(f"  match CPU, placemine / {k[len('placemine_'):]} (same run)",
+                                 pm["stages"].get("match", {}).get("cpu_s"), v["stages"].get("match", {}).get("cpu_s"),
+                                 ratio(pm["stages"].get("match", {}).get("cpu_s"),
+                                       v["stages"].get("match", {}).get("cpu_s")), "s",
+                                 f"verified pairs {pm['verified_pairs']} vs {v['verified_pairs']}"))
+    return out
+
+
 def _features_extractors(d: dict) -> list[dict]:
     tot = d["total"]
     ref = tot.get("pycolmap-sift")
@@ -350,6 +382,7 @@ SOURCES = [
     ("sfm_sceaux.json", "sfm_strecha.py (sceaux_castle)", _sfm_strecha),
     ("sfm_synth.json", "sfm_synth.py", _sfm_synth),
     ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
+    ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
     ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
