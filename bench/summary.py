@@ -373,6 +373,7 @@ SOURCES = [
     ("retrieval_pruning_real.json", "retrieval_pruning.py --set real --pairs stratified",
      _pruning("mixed 226")),
     ("retrieval_pruning_synth.json", "retrieval_pruning.py --set synth", _pruning("synthetic 310")),
+    ("retrieval_pruning_validation.json", "retrieval_pruning.py --set validation", _pruning("validation 104")),
     ("dask_workers.json", "dask_workers.py", _dask),
     ("summarize_synth.json", "summarize_synth.py", _summarize_synth),
     ("summarize_mixed.json", "summarize_mixed.py", _summarize_mixed),
