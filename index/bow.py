@@ -500,17 +500,24 @@ def _stored_state(store: Store) -> tuple[int, int]:
     return store.count("postings"), store.count("bow_images")
 
 
-def _read_stored_inverted_file(store: Store, tf_mode: str) -> InvertedFile | None:
+def _stored_inverted_file_current(store: Store, tf_mode: str) -> bool:
+    """Whether ``inverted_file`` holds arrays built from the postings and images there are
+    now with this ``tf_mode`` (its small columns only; no array is read)."""
     if not store.has_table("inverted_file"):  # an older database opened read-only
-        return None
-    r = store.query_df("SELECT block, tf_mode, n_postings, n_images, image_ids, norms, offsets, local_slots, tf "
-                       "FROM inverted_file ORDER BY block")
+        return False
+    r = store.query_df("SELECT block, tf_mode, n_postings, n_images FROM inverted_file ORDER BY block")
     if not len(r["block"]):
-        return None
+        return False
     n_post, n_img = _stored_state(store)
-    if (set(r["tf_mode"].tolist()) != {tf_mode} or set(r["n_postings"].tolist()) != {n_post}
-            or set(r["n_images"].tolist()) != {n_img} or r["block"].tolist() != list(range(len(r["block"])))):
+    return (set(r["tf_mode"].tolist()) == {tf_mode} and set(r["n_postings"].tolist()) == {n_post}
+            and set(r["n_images"].tolist()) == {n_img} and r["block"].tolist() == list(range(len(r["block"]))))
+
+
+def _read_stored_inverted_file(store: Store, tf_mode: str) -> InvertedFile | None:
+    if not _stored_inverted_file_current(store, tf_mode):
         return None
+    r = store.query_df("SELECT image_ids, norms, offsets, local_slots, tf FROM inverted_file ORDER BY block")
+    n_img = _stored_state(store)[1]
     idf = read_idf(store)
     ivf = InvertedFile(len(idf), tf_mode)
     ivf.idf_ = idf
@@ -630,7 +637,7 @@ def run_bow(store: Store, vocab, cfg: BowConfig = BowConfig(), progress: bool = 
     if c["images"] or stale or _idf_settings_changed(store, cfg):
         c.update(compute_idf(store, n_words, cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images))
     c["idf_seconds"] = round(time.perf_counter() - t1, 3)
-    if store.count("bow_images") and _read_stored_inverted_file(store, cfg.tf_mode) is None:
+    if store.count("bow_images") and not _stored_inverted_file_current(store, cfg.tf_mode):
         c["inverted_file_seconds"] = store_inverted_file(store, cfg.tf_mode)["seconds"]
     c["seconds"] = round(time.perf_counter() - t0, 3)
     return c
