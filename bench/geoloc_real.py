@@ -1,6 +1,6 @@
 """Real geolocation benchmark: Im2GPS3k as the database, held-out photos and OSV-5M as queries.
 
-    .venv/bin/python bench/geoloc_real.py [--db FILE] [--workers N] [--seed S]
+    .venv/bin/python bench/geoloc_real.py [--db FILE | --indexed-db FILE] [--workers N] [--seed S]
 
 Protocol (honest tuning): Im2GPS3k photos are grouped by Flickr author (an author's photos are
 often near-duplicates taken the same day, so a random photo split leaks them) and the authors
@@ -15,6 +15,19 @@ are split at random into three parts:
 
 The 121 OSV-5M street-level photos are ingested *without* GPS (so they can never enter the
 database) and scored as extra queries against the same database, GPS from their own CSV.
+
+The hierarchical answer (``--method auto``, the default of ``geolocate``, ``query`` and
+``geoloc-eval``) needs the collection's SIFT index: with ``--indexed-db`` (a copy of the database
+``bench/distractors.py --keep`` leaves: Im2GPS3k and the labelled photos after ``placemine
+index``) its verified photos are the instance level; without it the instance level is empty and
+the auto rows are the scene level alone (said in the output). The auto rows are scored with the
+defaults and with the tuned scene settings, each with ``within_uncertainty``, the share of
+queries whose error is within the answer's ``uncertainty_km`` (goal 0.45-0.55). The 1-NN / kNN
+rule's ``nn1_ratio`` is swept on the tune split only, beside the default.
+
+Every reported query is disjoint from every photo a setting was chosen on: the "random photos"
+split (an author's other photos stay in the database) draws its queries from the report authors
+only.
 
 Printed for each query set: placemine kNN (Gist + tiny + Lab [+ options], mean-shift), its own
 1-NN, the plain 16x16 tiny-image + Lab-histogram 1-NN baseline computed in the same run, and
@@ -37,6 +50,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.measure import run_finished, run_started, timed  # noqa: E402
+from geoloc.calibrate import AutoConfig  # noqa: E402
 from geoloc.geo import haversine_km  # noqa: E402
 from geoloc.knn import DescriptorIndex, IndexConfig  # noqa: E402
 from geoloc.locate import (  # noqa: E402
@@ -47,10 +61,11 @@ from geoloc.locate import (  # noqa: E402
     neighbours_for,
     within_percent,
 )
+from geoloc.search import GeoDatabase, GeolocConfig, evaluate_split  # noqa: E402
 from geoloc.stages import (  # noqa: E402
     DescribeConfig,
-    GeoDatabase,
     read_geo_database,
+    read_instance_links,
     read_scene_descriptors,
     run_describe,
 )
@@ -89,6 +104,11 @@ def table(title: str, rows: dict[str, dict]) -> str:
     return "\n".join(out)
 
 
+def is_im2gps(root: str, path: str, names: set[str]) -> bool:
+    """An Im2GPS3k photo: ingested from its folder, or linked under ``im2gps3k/`` of a collection."""
+    return Path(path).name in names and (root == str(IM2GPS.resolve()) or path.startswith("im2gps3k/"))
+
+
 def objective(r: dict, base: dict) -> float:
     # tuning target: the mean ratio to the baseline's percentage at 25 .. 2500 km (the
     # thresholds that count), so a gain at 25 km weighs as much as one at 2500 km; +1 % keeps
@@ -99,6 +119,10 @@ def objective(r: dict, base: dict) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", default="/tmp/placemine_geoloc_real.duckdb")
+    ap.add_argument("--indexed-db", default=None,
+                    help="a database where `placemine index` ran over Im2GPS3k (bench/distractors.py --keep; "
+                         "give a copy: OSV-5M photos and descriptors are added to it): its verified photos are "
+                         "the auto answer's instance level")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", dest="json_out", default=None, help="also write the results here")
@@ -109,9 +133,10 @@ def main() -> None:
 
     head = run_started()
     timings: dict = {}
-    store = Store(args.db)
+    store = Store(args.indexed_db or args.db)
     with timed(timings, "ingest"):
-        run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
+        if not args.indexed_db:  # an indexed database holds Im2GPS3k already (under its own root)
+            run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
         have_osv = (OSV / "gps.csv").is_file()
         if have_osv:
             run_ingest(store, OSV, IngestConfig(), workers=args.workers)  # no GPS: never in the database
@@ -125,7 +150,8 @@ def main() -> None:
     full = read_geo_database(store, ALL_KINDS)
     im = store.query_df("SELECT image_id, root, path FROM images")
     root_of = {int(i): (r, p) for i, r, p in zip(im["image_id"], im["root"], im["path"], strict=True)}
-    in_im2gps = np.array([root_of[int(i)][0] == str(IM2GPS.resolve()) for i in full.image_ids])
+    names = {Path(r["file"]).name for r in csv.DictReader(open(IM2GPS / "gps.csv"))}
+    in_im2gps = np.array([is_im2gps(*root_of[int(i)], names) for i in full.image_ids])
     full = full.subset(in_im2gps)
     author = np.array([root_of[int(i)][1].rsplit("_", 1)[-1].removesuffix(".jpg") for i in full.image_ids])
     authors = np.unique(author)
@@ -148,6 +174,11 @@ def main() -> None:
             part[a] = 2
     p = np.array([part[a] for a in author])
     tune_q, rep_q = full.subset(p == 0), full.subset(p == 1)
+    links = read_instance_links(store, AutoConfig().instance_min_inliers)
+    print(f"instance level: {len(links)} photos with a verified collection photo "
+          f"(>= {AutoConfig().instance_min_inliers} inliers)" if links else
+          "instance level: none (no SIFT index in this database; give --indexed-db): "
+          "the auto rows are the scene level alone")
     tune_db, rep_db = full.subset(p == 2), full.subset(p != 1)
     print(f"Im2GPS3k: {len(full)} photos, {len(authors)} authors -> tune queries {len(tune_q)}, "
           f"report queries {len(rep_q)}; tune database {len(tune_db)}, report database {len(rep_db)}")
@@ -194,10 +225,25 @@ def main() -> None:
           f"refine={best_loc.refine_km} km "
           f"(tune objective {best[0]:.2f})")
 
+    # --- the 1-NN / kNN rule of the auto answer, on the tune split only (defaults otherwise)
+    sweep = {}
+    for r_ in (0.0, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.01):
+        cfg = GeolocConfig(auto=replace(AutoConfig(), nn1_ratio=r_))
+        rep_, _ = evaluate_split(tune_db, tune_q, cfg, links)
+        sweep[r_] = {"objective": objective({"within": rep_["within_km"]["auto"]}, tune_base),
+                     "within": rep_["within_km"]["auto"], "within_uncertainty": rep_["within_uncertainty"],
+                     "methods_used": rep_["methods_used"]}
+    print("auto on the tune split, by nn1_ratio (objective: mean ratio to the baseline at 25-2500 km; "
+          f"default {AutoConfig().nn1_ratio}):")
+    for r_, v in sweep.items():
+        print(f"  {r_:5.2f}: objective {v['objective']:.3f}, " + " / ".join(f"{v['within'][str(t)]:.1f}"
+              for t in THRESHOLDS_KM) + f" %, within uncertainty {v['within_uncertainty']:.3f}, "
+              f"levels {v['methods_used']}")
+
     # --- report: chosen settings, fresh queries
     results = {}
     base_cfg = IndexConfig(kinds=("tiny", "lab"))
-    query_sets = [("Im2GPS3k held-out authors", rep_q.descriptors, rep_q.lat_deg, rep_q.lon_deg)]
+    query_sets = [("Im2GPS3k held-out authors", rep_q.descriptors, rep_q.lat_deg, rep_q.lon_deg, rep_q.image_ids)]
     if have_osv:
         gps = {}
         with open(OSV / "gps.csv") as fh:
@@ -207,17 +253,21 @@ def main() -> None:
         sel = [j for j, i in enumerate(ids) if root_of[int(i)][0] == str(OSV.resolve())
                and root_of[int(i)][1] in gps]
         ll = np.array([gps[root_of[int(ids[j])][1]] for j in sel])
-        query_sets.append(("OSV-5M sample (street level)", {k: v[sel] for k, v in desc.items()}, ll[:, 0], ll[:, 1]))
+        query_sets.append(("OSV-5M sample (street level)", {k: v[sel] for k, v in desc.items()}, ll[:, 0], ll[:, 1],
+                           ids[sel]))
         # the rule the database obeys: photos without GPS are never in it
         assert not np.isin(ids[sel], rep_db.image_ids).any()
     # for comparison only: a random photo split, where an author's other photos (often the
     # same day and place) stay in the database -- closer to a collection's own photos
+    # The queries are half of the report authors' photos (never a tuning photo); their other
+    # half and every other photo form the database.
     rand_q = np.zeros(len(full), bool)
-    rand_q[np.random.default_rng(args.seed + 1).choice(len(full), size=len(rep_q), replace=False)] = True
+    rep_rows = np.nonzero(p == 1)[0]
+    rand_q[np.random.default_rng(args.seed + 1).choice(rep_rows, size=len(rep_rows) // 2, replace=False)] = True
     rand_db = full.subset(~rand_q)
-    query_sets.append(("Im2GPS3k random photos (authors shared)", full.subset(rand_q).descriptors,
-                       full.lat_deg[rand_q], full.lon_deg[rand_q]))
-    for name, qd, qlat, qlon in query_sets:
+    query_sets.append(("Im2GPS3k random report photos (authors shared)", full.subset(rand_q).descriptors,
+                       full.lat_deg[rand_q], full.lon_deg[rand_q], full.image_ids[rand_q]))
+    for name, qd, qlat, qlon, qids in query_sets:
         db = rand_db if name.startswith("Im2GPS3k random") else rep_db
         with timed(timings, f"search {name}") as ts:
             dist, idx = neighbours(db, qd, best_icfg, kmax)
@@ -235,6 +285,17 @@ def main() -> None:
             "baseline tiny16+Lab 1-NN": nn1(db, qlat, qlon, bidx),
             "chance": {"within": ch, "median_km": ch_med},
         }
+        qdb = GeoDatabase(np.asarray(qids, np.int64), np.asarray(qlat, np.float64), np.asarray(qlon, np.float64),
+                          np.full(len(qlat), "csv", object), qd)
+        autos = {}
+        for label, cfg in (("defaults", GeolocConfig()),
+                           ("tuned scene settings", GeolocConfig(index=best_icfg, locate=best_loc))):
+            rep_, _ = evaluate_split(db, qdb, cfg, links)
+            rows[f"placemine auto ({label})"] = {"within": rep_["within_km"]["auto"],
+                                                 "median_km": rep_["median_km"]["auto"]}
+            autos[label] = {"within_uncertainty": rep_["within_uncertainty"],
+                            "median_uncertainty_km": rep_["median_uncertainty_km"],
+                            "methods_used": rep_["methods_used"], "calibration": rep_["calibration"]}
         print()
         print(table(f"{name}: {len(qlat)} queries, database {len(db)} ({t_q * 1000:.1f} ms/query search, load "
                     f"{ts['loadavg_start'][0]} -> {ts['loadavg_end'][0]})", rows))
@@ -243,8 +304,22 @@ def main() -> None:
         print("kNN beats the baseline at " + ", ".join(f"{t} km: {'yes' if b else 'NO'}" for t, b in beats.items()))
         for c in ("placemine kNN mean-shift (tuned)", "baseline tiny16+Lab 1-NN"):
             print(f"  {c} / chance at 750 km: {rows[c]['within']['750'] / max(ch['750'], 1e-9):.1f}x")
-        results[name] = {"n": len(qlat), "rows": rows, "beats_baseline_25km_up": beats,
-                         "ms_per_query_search": round(t_q * 1000, 2)}
+        au = rows["placemine auto (defaults)"]["within"]
+        goals = {"auto_at_least_baseline_every_threshold": all(au[str(t)] >= bl[str(t)] for t in THRESHOLDS_KM),
+                 "auto_over_baseline": {str(t): (round(au[str(t)] / bl[str(t)], 3) if bl[str(t)] else None)
+                                        for t in THRESHOLDS_KM},
+                 "auto_1.5x_baseline_at_200_750_2500": all(au[str(t)] >= 1.5 * bl[str(t)] for t in (200, 750, 2500)),
+                 "within_uncertainty_0.45_0.55": bool(0.45 <= (autos["defaults"]["within_uncertainty"] or 0) <= 0.55)}
+        for label, a in autos.items():
+            print(f"  auto ({label}): within its uncertainty_km {a['within_uncertainty']:.3f} (goal 0.45-0.55), "
+                  f"median radius {a['median_uncertainty_km']:.0f} km, levels {a['methods_used']}, "
+                  f"calibrated on {a['calibration']['photos']} photos at {a['calibration']['places']} places")
+        print("  auto (defaults) / baseline: " + ", ".join(
+            f"{t} km {v if v is not None else '-'}x" for t, v in goals["auto_over_baseline"].items())
+              + f"; >= baseline everywhere: {goals['auto_at_least_baseline_every_threshold']}; "
+              f">= 1.5x at 200/750/2500 km: {goals['auto_1.5x_baseline_at_200_750_2500']}")
+        results[name] = {"n": len(qlat), "rows": rows, "beats_baseline_25km_up": beats, "auto": autos,
+                         "goals": goals, "ms_per_query_search": round(t_q * 1000, 2)}
     if args.json_out:
         with open(args.json_out, "w") as fh:
             json.dump(run_finished({**head, "settings": {"kinds": best_icfg.kinds, "weights": best_icfg.weights,

@@ -274,6 +274,18 @@ def _geoloc_real(d: dict) -> list[dict]:
     out = []
     for name, r in d["results"].items():
         rows = r["rows"]
+        auto = rows.get("placemine auto (defaults)")
+        if auto is not None:
+            base = rows["baseline tiny16+Lab 1-NN"]["within"]
+            a = r["auto"]["defaults"]
+            for t in ("1", "25", "200", "750", "2500"):
+                out.append(_headline(f"{name} ({r['n']} queries): % within {t} km, auto (defaults) / tiny16+Lab "
+                                     "1-NN baseline", auto["within"][t], base[t], ratio(auto["within"][t], base[t]),
+                                     "%", f"chance {rows['chance']['within'][t]:.3g} %"))
+            out.append(_headline(f"{name}: share of auto answers within their uncertainty_km (goal 0.45-0.55)",
+                                 a["within_uncertainty"], None, None, "",
+                                 f"levels {a['methods_used']}; median radius {a['median_uncertainty_km']:.0f} km"))
+            continue
         knn = rows["placemine kNN mean-shift (tuned)"]["within"]["750"]
         base = rows["baseline tiny16+Lab 1-NN"]["within"]["750"]
         chance = rows["chance"]["within"]["750"]
@@ -281,6 +293,18 @@ def _geoloc_real(d: dict) -> list[dict]:
                              knn, base, ratio(knn, base), "%", f"chance {chance:.3g} % (kNN / chance "
                              f"{ratio(knn, chance, 2)}x)"))
     return out
+
+
+def _distractors(d: dict) -> list[dict]:
+    pm, m = d["placemine_index"], d["models"]
+    n = d["photos"]
+    what = f"{n['labelled']} labelled + {n['im2gps3k']:,} Im2GPS3k photos"
+    return [_headline(f"{what}: placemine index seconds (wall)", pm["seconds"], None, None, "s",
+                      f"peak RSS {pm['peak_rss_gb_largest_process']} GB (largest process)"),
+            _headline(f"{what}: models mixing places", m["models_mixing_places"], None, None, "",
+                      f"{m['models']} models, {m['registered']} photos registered "
+                      f"({m['registered_labelled']} labelled); {m['places_with_5_photos_one_model']} of "
+                      f"{m['places_with_5_photos']} labelled places of >= 5 photos in one model")]
 
 
 def _geoloc_synth(d: dict) -> list[dict]:
@@ -391,7 +415,8 @@ SOURCES = [
     ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
     ("retrieval_vocab_two_level.json", "retrieval_vocab.py --configs two-level", _retrieval_vocab),
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),
-    ("geoloc_real.json", "geoloc_real.py", _geoloc_real),
+    ("geoloc_real.json", "geoloc_real.py --indexed-db (a copy of distractors.py --keep's)", _geoloc_real),
+    ("distractors.json", "distractors.py", _distractors),
     ("geoloc_synth.json", "geoloc_synth.py", _geoloc_synth),
     ("explore_mixed.json", "explore_mixed.py", _explore_mixed),
     ("small_collections.json", "small_collections.py", _small_collections),
