@@ -19,11 +19,24 @@ the right region.
    maximises the mean kNN - 1-NN margin at 750 km among the values where mean kNN reaches 5x
    chance. It is then scored once on three fresh *report* seeds -- the figures the goal is
    judged on (mean kNN > mean 1-NN and >= 5x chance at 750 km).
+3. **The hierarchical answer on many worlds**: ``GeolocConfig()`` as ``placemine geoloc-eval``
+   runs it (``--method auto``: instance level, else the 1-NN when ``d1 / median(d)`` <
+   ``AutoConfig.nn1_ratio``, else the kNN mode; ``uncertainty_km`` from
+   ``geoloc.calibrate.UncertaintyModel``) beside kNN, 1-NN and chance, on
+   5 world shapes (``MANY_SHAPES``) x 3 fresh seeds (``MANY_SEEDS``) (none of them a tune
+   seed; nothing is chosen on them), among them the issue's (10 regions, 40 places of 8
+   photos, overlap 0.15, a quarter of the places held out). These worlds have no SIFT index,
+   so the instance level never answers: this scores the scene level's 1-NN / kNN choice and the
+   calibration (``within_uncertainty``: the share of queries within their ``uncertainty_km``;
+   goal 0.45-0.55). A comparison of ``nn1_ratio`` values is printed on the tune worlds of
+   section 2 only, for information: the default is kept whatever it says (the real Im2GPS3k
+   tune split decides it, ``bench/geoloc_real.py``).
 
 kNN is ``LocateConfig()``'s default: uniform votes, 200 km kernel, k = min(120, sqrt(N))
 (``geoloc.locate.neighbours_for``: 13 for these 160-photo databases); fixed k are printed for
-comparison. Everything printed is a count of queries (no timing), so it does not depend on the
-machine's load. Worlds are cached under ``--out`` (a rerun with the same folder only scores).
+comparison. Everything printed is a count of queries, so it does not depend on the machine's
+load (only the seconds of the many-worlds section and of the whole run do: printed with the load averages).
+Worlds are cached under ``--out`` (a rerun with the same folder only scores).
 """
 
 from __future__ import annotations
@@ -41,6 +54,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from geoloc.calibrate import AutoConfig  # noqa: E402
 from geoloc.knn import IndexConfig  # noqa: E402
 from geoloc.locate import THRESHOLDS_KM, LocateConfig, neighbours_for  # noqa: E402
 from geoloc.stages import (  # noqa: E402
@@ -54,6 +68,9 @@ from index.ingest import run_ingest  # noqa: E402
 from index.store import Store  # noqa: E402
 from placemine.synth import SynthConfig, generate  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import run_finished, run_started, timed  # noqa: E402
+
 DISTINCT = {
     "synth_world (5 regions)": SynthConfig(places=15, per_place=6, regions=5, distractors=0, width=320,
                                            height=240, gps_fraction=1.0, seed=11),
@@ -66,6 +83,23 @@ SWEEP = (0.0, 0.15, 0.25, 0.35, 0.5)
 TUNE_SEEDS = (1, 2, 3)
 REPORT_SEEDS = (4, 5, 6)
 FIXED_K = (5, 10, 20, 40, 120)
+
+# Section 4: the hierarchical answer on many worlds. Fresh seeds (not in TUNE_SEEDS); place 0 of
+# every region held out, as everywhere above (with 4 places per region: a quarter of them).
+MANY_SEEDS = (21, 22, 23)
+_SMALL = {"distractors": 0, "width": 192, "height": 144, "gps_fraction": 1.0}
+MANY_SHAPES = {
+    "issue: 10 reg x 4 pl x 8, ov 0.15": SynthConfig(places=40, per_place=8, regions=10, appearance_overlap=0.15,
+                                                     **_SMALL),
+    "5 reg x 4 pl x 4, ov 0": SynthConfig(places=20, per_place=4, regions=5, **_SMALL),
+    "5 reg x 4 pl x 8, ov 0.3": SynthConfig(places=20, per_place=8, regions=5, appearance_overlap=0.3, **_SMALL),
+    "10 reg x 5 pl x 4, ov 0.3": SynthConfig(places=50, per_place=4, regions=10, appearance_overlap=0.3,
+                                             **_SMALL),
+    "20 reg x 4 pl x 4, ov 0.15": SynthConfig(places=80, per_place=4, regions=20, appearance_overlap=0.15,
+                                              **_SMALL),
+}
+NN1_RATIOS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)  # compared on the tune worlds only (1.0: nearly always 1-NN)
+SCENE = ("auto", "knn", "1nn", "chance")
 
 
 def world_split(root: Path, cfg: SynthConfig, workers: int | None):
@@ -117,6 +151,107 @@ def mean_within(results: list[dict], est: str, method: str) -> dict:
     return {str(t): float(np.mean([r[est]["within_km"][method][str(t)] for r in results])) for t in THRESHOLDS_KM}
 
 
+def auto_scores(db, q, cfg: GeolocConfig | None = None) -> dict:
+    """The hierarchical answer beside kNN / 1-NN / chance on one split (``GeolocConfig()``)."""
+    rep, _ = evaluate_split(db, q, cfg or GeolocConfig())
+    wk = rep["within_km"]
+    return {"database": len(db), "queries": rep["n"], "within_km": wk, "median_km": rep["median_km"],
+            "auto_minus_best_750": wk["auto"]["750"] - max(wk["knn"]["750"], wk["1nn"]["750"]),
+            "auto_minus_best_25": wk["auto"]["25"] - max(wk["knn"]["25"], wk["1nn"]["25"]),
+            "within_uncertainty": rep["within_uncertainty"], "median_uncertainty_km": rep["median_uncertainty_km"],
+            "methods_used": rep["methods_used"], "calibration": rep["calibration"]}
+
+
+def mean_scores(rows: list[dict]) -> dict:
+    """Unweighted mean over worlds of :func:`auto_scores`' figures."""
+    return {"worlds": len(rows),
+            "within_km": {m: {str(t): float(np.mean([r["within_km"][m][str(t)] for r in rows])) for t in THRESHOLDS_KM}
+                          for m in SCENE},
+            **{k: float(np.mean([r[k] for r in rows]))
+               for k in ("auto_minus_best_750", "auto_minus_best_25", "within_uncertainty", "median_uncertainty_km")},
+            "methods_used": {m: int(sum(r["methods_used"][m] for r in rows)) for m in ("instance", "1nn", "knn")},
+            "queries": int(sum(r["queries"] for r in rows))}
+
+
+MANY_HEADER = (f"{'world':40}{'db':>5}{'q':>4} | {'auto':>5}{'kNN':>6}{'1-NN':>6}{'chnc':>6} @750 | "
+               f"{'auto':>5}{'kNN':>6}{'1-NN':>6}{'chnc':>6} @25 | {'a-best':>6}{'@25':>6} | "
+               f"{'w/in unc':>8}{'med unc':>9} | levels inst/1nn/knn")
+
+
+def many_row(name: str, r: dict) -> str:
+    wk, mu = r["within_km"], r["methods_used"]
+    db = f"{r['database']:5d}{r['queries']:4d}" if "database" in r else f"{'':5}{r['queries']:4d}"
+    return (f"{name:40}{db} | " + "".join(f"{wk[m]['750']:{6 if i else 5}.1f}" for i, m in enumerate(SCENE))
+            + "      | " + "".join(f"{wk[m]['25']:{6 if i else 5}.1f}" for i, m in enumerate(SCENE))
+            + f"     | {r['auto_minus_best_750']:+6.1f}{r['auto_minus_best_25']:+6.1f} | "
+            f"{r['within_uncertainty']:8.2f}{r['median_uncertainty_km']:7.0f}km | "
+            f"{mu['instance']}/{mu['1nn']}/{mu['knn']}")
+
+
+def many_worlds(base: Path, workers: int | None) -> dict:
+    """The many-worlds section: the hierarchical answer (``GeolocConfig()``) on every shape x fresh seed."""
+    assert not set(MANY_SEEDS) & set(TUNE_SEEDS)
+    cfg = GeolocConfig()
+    print(f"\nThe hierarchical answer (GeolocConfig() defaults: method {cfg.method}, nn1_ratio "
+          f"{cfg.auto.nn1_ratio}) on {len(MANY_SHAPES)} shapes x fresh seeds {MANY_SEEDS}, place 0 of each "
+          f"region held out. No SIFT index in these worlds: the instance level is empty, 'auto' is the "
+          f"scene level's 1-NN / kNN choice. % of queries within 750 and 25 km; a-best = auto - max(kNN, 1-NN); "
+          f"w/in unc = share within their uncertainty_km (goal 0.45-0.55); med unc = median uncertainty_km")
+    print(MANY_HEADER)
+    worlds, per_shape = [], {}
+    for name, shape in MANY_SHAPES.items():
+        rows = []
+        for s in MANY_SEEDS:
+            wcfg = replace(shape, seed=s)
+            db, q = world_split(root_of(base, wcfg), wcfg, workers)
+            r = {"shape": name, "seed": s, **auto_scores(db, q, cfg)}
+            print(many_row(f"{name} s{s}", r))
+            rows.append(r)
+        per_shape[name] = mean_scores(rows)
+        worlds += rows
+    print("mean per shape (over its seeds):")
+    for name, m in per_shape.items():
+        print(many_row(f"{name}", m))
+    mean = mean_scores(worlds)
+    print(many_row(f"MEAN over {len(worlds)} worlds", mean))
+    wk = mean["within_km"]
+    print(f"mean over {len(worlds)} worlds at 750 km: auto {wk['auto']['750']:.1f} %, kNN {wk['knn']['750']:.1f} %, "
+          f"1-NN {wk['1nn']['750']:.1f} %, chance {wk['chance']['750']:.1f} % (auto / chance "
+          f"{wk['auto']['750'] / max(wk['chance']['750'], 1e-9):.1f}x); auto - max(kNN, 1-NN) per world, mean "
+          f"{mean['auto_minus_best_750']:+.1f} points (at 25 km {mean['auto_minus_best_25']:+.1f}); within their "
+          f"uncertainty_km {mean['within_uncertainty']:.2f} (goal 0.45-0.55); levels used "
+          f"{mean['methods_used']} of {mean['queries']} queries")
+    return {"config": asdict(cfg), "seeds": MANY_SEEDS, "tune_seeds_excluded": TUNE_SEEDS,
+            "shapes": {n: asdict(c) for n, c in MANY_SHAPES.items()},
+            "instance_level": "never answers: these worlds have no SIFT index (links=None)",
+            "worlds": worlds, "mean_per_shape": per_shape, "mean": mean}
+
+
+def nn1_ratio_tune(base: Path, workers: int | None) -> dict:
+    """``AutoConfig.nn1_ratio`` values on section 2's tune worlds (report only: the default stays)."""
+    worlds = [(ov, s) for ov in SWEEP for s in TUNE_SEEDS]
+    splits = []
+    for ov, s in worlds:
+        cfg = replace(OVERLAP_WORLD, seed=s, appearance_overlap=ov)
+        splits.append(world_split(root_of(base, cfg), cfg, workers))
+    default = AutoConfig().nn1_ratio
+    print(f"\nnn1_ratio on the {len(worlds)} tune worlds of section 2 (overlap {SWEEP} x tune seeds {TUNE_SEEDS}; "
+          f"report only, the default {default} is kept: the Im2GPS3k tune split decides it)")
+    print(MANY_HEADER)
+    out = {}
+    for v in NN1_RATIOS:
+        rows = [auto_scores(db, q, GeolocConfig(auto=AutoConfig(nn1_ratio=v))) for db, q in splits]
+        m = mean_scores(rows)
+        out[f"{v:g}"] = {"mean": m, "per_world_auto_750": [r["within_km"]["auto"]["750"] for r in rows]}
+        print(many_row(f"nn1_ratio {v:g}{' (default)' if v == default else ''}", m))
+    best = max(out, key=lambda v: (out[v]["mean"]["within_km"]["auto"]["750"], float(v) == default))
+    print(f"largest mean auto within 750 km on the tune worlds: nn1_ratio {best} "
+          f"({out[best]['mean']['within_km']['auto']['750']:.1f} % vs {out[f'{default:g}']['mean']['within_km']['auto']['750']:.1f} % "
+          f"at the default {default:g}); AutoConfig is not changed here")
+    return {"worlds": [{"appearance_overlap": ov, "seed": s} for ov, s in worlds], "values": out,
+            "best_auto_750": best, "default": default}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="cache folder for the worlds (default: a new temp folder)")
@@ -124,9 +259,9 @@ def main() -> None:
     ap.add_argument("--json", dest="json_out", default=str(Path(__file__).with_suffix(".json")))
     args = ap.parse_args()
     base = Path(args.out or tempfile.mkdtemp(prefix="geoloc_synth_"))
-    t_start, load0 = time.perf_counter(), os.getloadavg()
+    t_start = time.perf_counter()
     doc: dict = {"protocol": "place 0 of every region held out (queries); the other places are the database",
-                 "load_average_at_start": [round(v, 2) for v in load0]}
+                 **run_started()}
 
     # --- 1. distinct regions
     doc["distinct"] = {}
@@ -199,8 +334,17 @@ def main() -> None:
     doc["report"] = {"appearance_overlap": chosen, "seeds": REPORT_SEEDS, "per_seed": rep, "mean_within_km": means,
                      "mean_within_km_fixed_k": {f"k{k}": mean_within(rep, f"k{k}", "knn") for k in FIXED_K},
                      "goal_750km": goal}
+
+    # --- 4. the hierarchical answer on many worlds (fresh seeds), and nn1_ratio on the tune worlds
+    # (docstring item 3)
+    with timed(doc, "many_worlds") as rec:
+        rec.update(many_worlds(base, args.workers))
+    print(f"many-worlds section: {rec['seconds']:.0f} s, load average {rec['loadavg_start']} -> {rec['loadavg_end']}")
+    with timed(doc, "nn1_ratio_tune") as rec:
+        rec.update(nn1_ratio_tune(base, args.workers))
     doc["seconds"] = round(time.perf_counter() - t_start, 1)
-    doc["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
+    run_finished(doc)
+    print(f"whole run: {doc['seconds']:.0f} s, load average {doc['loadavg_start']} -> {doc['loadavg_end']}")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(doc, indent=1, default=str))
         print(f"wrote {args.json_out}")

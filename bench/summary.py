@@ -314,8 +314,21 @@ def _geoloc_synth(d: dict) -> list[dict]:
     world = (d.get("sweep") or {}).get("world") or {}
     regions = f"{world['regions']} regions, " if world.get("regions") else ""
     what = f"synthetic worlds ({regions}overlap {r['appearance_overlap']}, seeds {r['seeds']})"
-    return [_headline(f"{what}: % within 750 km, kNN / 1-NN", knn, nn1, ratio(knn, nn1), "%",
-                      f"chance {chance:.3g} % (kNN / chance {ratio(knn, chance, 2)}x); mean of the seeds")]
+    out = [_headline(f"{what}: % within 750 km, kNN / 1-NN", knn, nn1, ratio(knn, nn1), "%",
+                     f"chance {chance:.3g} % (kNN / chance {ratio(knn, chance, 2)}x); mean of the seeds")]
+    many = d.get("many_worlds")
+    if many:  # the hierarchical answer (GeolocConfig() defaults) on many fresh worlds
+        m = many["mean"]
+        w = m["within_km"]
+        auto = w["auto"]["750"]
+        best = auto - m["auto_minus_best_750"]  # mean over worlds of max(kNN, 1-NN)
+        out.append(_headline(
+            f"synthetic worlds, auto answer ({m['worlds']} worlds: {len(many['shapes'])} shapes x seeds "
+            f"{tuple(many['seeds'])}, no instance level): % within 750 km, auto / per-world max(kNN, 1-NN)",
+            auto, best, ratio(auto, best), "%",
+            f"kNN {w['knn']['750']:.4g} %, 1-NN {w['1nn']['750']:.4g} %, chance {w['chance']['750']:.3g} %; "
+            f"within uncertainty_km {m['within_uncertainty']:.2f} (goal 0.45-0.55); mean of the worlds"))
+    return out
 
 
 def _explore_mixed(d: dict) -> list[dict]:

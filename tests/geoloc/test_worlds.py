@@ -121,23 +121,35 @@ def synth_descriptor_world(root, cfg, kinds: tuple[str, ...]):
                         {k: np.array(v, np.float32) for k, v in desc.items()}), held)
 
 
-def test_knn_beats_1nn_when_appearance_only_statistically_tied_to_region(tmp_path):
-    """im2gps's point on placemine.synth worlds with ``appearance_overlap``: whole places held out,
-    kNN mean-shift (default k = sqrt(N)) beats the single nearest neighbour and 5x chance.
+OVERLAP_KINDS = ("tiny", "lab")
 
-    10 regions x 5 places x 3 photos at 96x72, overlap 0.25, tiny image + Lab only (cheap); three
-    seeds, all counted (measured: kNN 47 / 50 / 77 %, 1-NN 30 / 43 / 67 %, chance 10 %). The
-    full-size version with Gist is bench/geoloc_synth.py.
-    """
-    kinds = ("tiny", "lab")
-    hits = {"knn": [], "1nn": [], "chance": []}
+
+@pytest.fixture(scope="module")
+def overlap_worlds(tmp_path_factory):
+    """Three placemine.synth worlds (seeds 1-3) of 10 regions x 5 places x 3 photos at 96x72,
+    ``appearance_overlap`` 0.25, described with tiny image + Lab only (cheap). Returns a list of
+    (GeoDatabase of every photo, (N,) bool: place 0 of its region, held out)."""
+    out = []
     for seed in (1, 2, 3):
         cfg = synth.SynthConfig(places=50, per_place=3, regions=10, width=96, height=72, seed=seed,
                                 appearance_overlap=0.25)
-        full, held = synth_descriptor_world(tmp_path / f"w{seed}", cfg, kinds)
+        full, held = synth_descriptor_world(tmp_path_factory.mktemp(f"overlap{seed}"), cfg, OVERLAP_KINDS)
         assert held.sum() == 30 and len(full) == 150
+        out.append((full, held))
+    return out
+
+
+def test_knn_beats_1nn_when_appearance_only_statistically_tied_to_region(overlap_worlds):
+    """im2gps's point on placemine.synth worlds with ``appearance_overlap``: whole places held out,
+    kNN mean-shift (default k = sqrt(N)) beats the single nearest neighbour and 5x chance.
+
+    Three seeds, all counted (measured: kNN 47 / 50 / 77 %, 1-NN 30 / 43 / 67 %, chance 10 %).
+    The full-size version with Gist is bench/geoloc_synth.py.
+    """
+    hits = {"knn": [], "1nn": [], "chance": []}
+    for full, held in overlap_worlds:
         rep, _ = evaluate_split(full.subset(~held), full.subset(held),
-                                GeolocConfig(IndexConfig(kinds=kinds), LocateConfig()))
+                                GeolocConfig(IndexConfig(kinds=OVERLAP_KINDS), LocateConfig()))
         for m in hits:
             hits[m].append(round(rep["within_km"][m]["750"], 1))
     knn, nn1, chance = (float(np.mean(hits[m])) for m in ("knn", "1nn", "chance"))
@@ -147,3 +159,45 @@ def test_knn_beats_1nn_when_appearance_only_statistically_tied_to_region(tmp_pat
     assert all(a >= b for a, b in zip(hits["knn"], hits["1nn"], strict=True))
     assert knn >= nn1 + 5
     assert knn >= 5 * chance
+
+
+def _auto_figures(rep: dict) -> tuple[float, float, float]:
+    """(auto, max(kNN, 1-NN), chance) within 750 km, percent."""
+    wk = rep["within_km"]
+    return wk["auto"]["750"], max(wk["knn"]["750"], wk["1nn"]["750"]), wk["chance"]["750"]
+
+
+def test_auto_answer_keeps_the_better_scene_estimate_and_a_calibrated_radius(overlap_worlds, world8):
+    """The hierarchical answer (``GeolocConfig()``'s ``method='auto'``) on unseen places: no SIFT
+    links, so its instance level is empty and it is the scene level's 1-NN / kNN choice.
+
+    It may not lose more than two queries to the better of kNN and 1-NN on any world, and must
+    beat 3x chance. On the overlap worlds (3 x 30 queries) the share within ``uncertainty_km``
+    must be a 50 % radius's: 0.2-0.8 per world and 0.35-0.65 over the 90 (+-3 binomial standard
+    deviations around 0.5). Measured: auto = kNN 47 / 50 / 77 %, share 0.47 / 0.47 / 0.73.
+    On world8 (distinct regions, 1-NN right 90 % of the time) errors are bimodal -- within the
+    region (< 100 km) or > 1,000 km off -- so any radius in between covers the same share, the
+    right-region one (measured 0.825): only overconfidence (< 0.2) is an error there.
+    """
+    shares = []
+    for full, held in overlap_worlds:
+        rep, err = evaluate_split(full.subset(~held), full.subset(held), GeolocConfig(IndexConfig(kinds=OVERLAP_KINDS)))
+        auto, best, chance = _auto_figures(rep)
+        assert rep["method"] == "auto" and rep["n"] == 30
+        assert rep["methods_used"]["instance"] == 0 and sum(rep["methods_used"].values()) == 30
+        assert auto >= best - 100 * 2 / 30 - 1e-9
+        assert auto > 3 * chance
+        assert 0.2 <= rep["within_uncertainty"] <= 0.8
+        assert len(err["auto"]) == 30
+        shares.append(rep["within_uncertainty"])
+    assert 0.35 <= float(np.mean(shares)) <= 0.65
+
+    db, q = world8
+    rep, _ = evaluate_split(db, q, GeolocConfig())
+    auto, best, chance = _auto_figures(rep)
+    print(f"\nauto within 750 km: world8 {auto:.1f} % (best scene estimate {best:.1f} %, chance {chance:.1f} %), "
+          f"within uncertainty {rep['within_uncertainty']:.2f}; overlap worlds' shares {[round(s, 2) for s in shares]}")
+    assert rep["methods_used"]["instance"] == 0 and rep["n"] == 40
+    assert auto >= best - 100 * 2 / 40 - 1e-9
+    assert auto > 3 * chance
+    assert rep["within_uncertainty"] >= 0.2
