@@ -190,7 +190,7 @@ def main() -> None:
     weight_sets = {3: [None, (2, 1, 1), (1, 1, 2)], 5: [None, (2, 1, 1, 1, 1), (2, 1, 2, 1, 1), (1, 1, 2, 0.5, 0.5)]}
     loc_grid = [LocateConfig(k=k, bandwidth_km=bw, weighting=w, tau=tau, refine_km=rf)
                 for k, bw, (w, tau), rf in itertools.product(
-                    (10, 20, 40, 120), (200, 500, 1000),
+                    (None, 10, 20, 40, 120), (200, 500, 1000),
                     (("uniform", 0.0), ("distance", 0.05), ("distance", 0.15), ("distance", 0.4)),
                     (None, 25.0))]
     # coordinate search: the index settings first (with a few estimators), then the estimator
@@ -216,13 +216,28 @@ def main() -> None:
             n_tried += 1
             if objective(r, tune_base) > best[0]:
                 best = (objective(r, tune_base), best[1], loc, r)
+        # then the coarse-to-fine mode (a continent-scale cluster first) on the chosen estimator
+        for coarse in (1000.0, 2000.0, 3000.0, 5000.0):
+            loc = replace(best[2], coarse_km=coarse)
+            r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[best[1]], loc)
+            n_tried += 1
+            print(f"  tune split, coarse {coarse:g} km: objective {objective(r, tune_base):.3f} "
+                  f"(without: {best[0]:.3f}); " + " / ".join(f"{r['within'][str(t)]:.1f}" for t in THRESHOLDS_KM))
+            if objective(r, tune_base) > best[0]:
+                best = (objective(r, tune_base), best[1], loc, r)
     _, best_icfg, best_loc, best_r = best
+    d_icfg = IndexConfig()
+    if d_icfg not in cache:
+        cache[d_icfg] = neighbours(tune_db, tune_q.descriptors, d_icfg, kmax)
+    r_def = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[d_icfg], LocateConfig())
+    print(f"tune split, kNN with the defaults (kinds={','.join(d_icfg.kinds)}, LocateConfig()): objective "
+          f"{objective(r_def, tune_base):.3f}; with the chosen settings {best[0]:.3f}")
     tt = timings["tuning"]
     print(f"tuned {n_tried} settings in {tt['seconds']:.0f} s (load {tt['loadavg_start'][0]} -> "
           f"{tt['loadavg_end'][0]}) on the tune split; chosen: "
-          f"kinds={','.join(best_icfg.kinds)} weights={best_icfg.weights} k={best_loc.k} "
+          f"kinds={','.join(best_icfg.kinds)} weights={best_icfg.weights} k={best_loc.k or 'adaptive'} "
           f"bandwidth={best_loc.bandwidth_km:g} km weighting={best_loc.weighting} tau={best_loc.tau:g} "
-          f"refine={best_loc.refine_km} km "
+          f"refine={best_loc.refine_km} km coarse={best_loc.coarse_km} km "
           f"(tune objective {best[0]:.2f})")
 
     # --- the 1-NN / kNN rule of the auto answer, on the tune split only (defaults otherwise)

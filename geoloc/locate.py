@@ -35,6 +35,11 @@ class LocateConfig:
         this narrow bandwidth places the answer where they agree most closely (a wide kernel
         picks the right region but averages a landmark's neighbours with the region's other
         photos); None keeps the wide mode
+    coarse_km : before the mode is chosen, a mean-shift with this wide bandwidth picks the
+        continent-scale cluster holding most of the neighbours' weight, and the mode is chosen
+        among its members only (coarse to fine, as the thresholds im2gps is scored at: a
+        200 km mode of a few near neighbours on another continent no longer outvotes the
+        region most neighbours agree on); None chooses among all neighbours
     """
 
     # defaults: im2gps's k = 120 (for large databases) and uniform votes, which the Im2GPS3k
@@ -49,6 +54,9 @@ class LocateConfig:
     refine_km: float | None = setting(25.0, "Bandwidth of the second, narrow mean-shift of the mode's "
                                             "members.", min=0, min_open=True,
                                       none_flag=("--no-refine", "Keep the wide mode."))
+    coarse_km: float | None = setting(None, "Bandwidth of a first, continent-scale mean-shift; the mode is "
+                                            "chosen inside its strongest cluster.", min=0, min_open=True,
+                                      none_flag=("--no-coarse", "Choose the mode among all neighbours."))
 
 
 K_IM2GPS = 120
@@ -109,16 +117,22 @@ def estimate_location(nbr_lat_deg: np.ndarray, nbr_lon_deg: np.ndarray, nbr_dist
         raise ValueError("no neighbours")
     lat, lon, dist = (np.asarray(a, np.float64)[:k] for a in (nbr_lat_deg, nbr_lon_deg, nbr_dist))
     w = neighbour_weights(dist, cfg)
-    mode = mean_shift_sphere(lat, lon, w, bandwidth_km=cfg.bandwidth_km)
+    inside = np.arange(k)
+    if cfg.coarse_km and cfg.coarse_km > cfg.bandwidth_km and k > 1:
+        inside = np.flatnonzero(mean_shift_sphere(lat, lon, w, bandwidth_km=cfg.coarse_km).members)
+    mode = mean_shift_sphere(lat[inside], lon[inside], w[inside], bandwidth_km=cfg.bandwidth_km)
+    members = np.zeros(k, bool)
+    members[inside[mode.members]] = True
     out_lat, out_lon = mode.lat_deg, mode.lon_deg
-    if cfg.refine_km and cfg.refine_km < cfg.bandwidth_km and mode.members.sum() > 1:
-        fine = mean_shift_sphere(lat[mode.members], lon[mode.members], w[mode.members],
-                                 bandwidth_km=cfg.refine_km)
+    if cfg.refine_km and cfg.refine_km < cfg.bandwidth_km and members.sum() > 1:
+        fine = mean_shift_sphere(lat[members], lon[members], w[members], bandwidth_km=cfg.refine_km)
         out_lat, out_lon = fine.lat_deg, fine.lon_deg
-    return {"lat_deg": out_lat, "lon_deg": out_lon, "confidence": mode.weight_share,
-            "neighbours_used": int(k), "neighbours_in_mode": int(mode.members.sum()),
+    # the mode's share of all k neighbours' weight (not of the coarse cluster's)
+    confidence = float(w[members].sum() / w.sum()) if w.sum() > 0 else float(members.mean())
+    return {"lat_deg": out_lat, "lon_deg": out_lon, "confidence": confidence,
+            "neighbours_used": int(k), "neighbours_in_mode": int(members.sum()),
             "modes": mode.n_modes, "nn1_lat_deg": float(lat[0]), "nn1_lon_deg": float(lon[0]),
-            "members": mode.members, "weights": w}
+            "members": members, "weights": w}
 
 
 def chance_errors_within(q_lat: np.ndarray, q_lon: np.ndarray, db_lat: np.ndarray, db_lon: np.ndarray,

@@ -73,3 +73,21 @@ def test_estimate_location_and_report():
     rep = evaluation_report({"knn": np.array([0.5, 30.0]), "1nn": np.array([3000.0, 10.0])}, ch)
     assert rep["within_km"]["knn"] == {"1": 50.0, "25": 50.0, "200": 100.0, "750": 100.0, "2500": 100.0}
     assert rep["within_km"]["1nn"]["25"] == 50.0 and rep["n"] == 2
+
+
+def test_coarse_mode_keeps_the_continent_most_neighbours_agree_on():
+    # three near-identical neighbours in Tokyo, and nine spread over Europe, each alone at
+    # the 200 km scale: the fine mode alone picks Tokyo; coarse-to-fine picks Europe
+    tokyo = np.array([[35.68, 139.69], [35.69, 139.70], [35.67, 139.68]])
+    la, lo = np.meshgrid([42.0, 47.0, 52.0], [0.0, 7.0, 14.0])  # 9 photos >= 475 km apart
+    europe = np.column_stack([la.ravel(), lo.ravel()])
+    ll = np.vstack([tokyo, europe])
+    dist = np.linspace(1.0, 2.0, len(ll))
+    fine = estimate_location(ll[:, 0], ll[:, 1], dist, LocateConfig(bandwidth_km=200, refine_km=None))
+    assert abs(fine["lat_deg"] - 35.68) < 0.5 and abs(fine["lon_deg"] - 139.69) < 0.5
+    both = estimate_location(ll[:, 0], ll[:, 1], dist, LocateConfig(bandwidth_km=200, refine_km=None,
+                                                                    coarse_km=2000))
+    assert 40 < both["lat_deg"] < 54 and -4 < both["lon_deg"] < 18
+    assert both["members"][3:].any() and not both["members"][:3].any()
+    # its confidence is the mode's share of all twelve neighbours, not of Europe's nine
+    assert both["confidence"] == pytest.approx(both["members"].sum() / len(ll))
