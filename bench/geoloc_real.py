@@ -222,7 +222,7 @@ def main() -> None:
             r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[best[1]], loc)
             n_tried += 1
             print(f"  tune split, coarse {coarse:g} km: objective {objective(r, tune_base):.3f} "
-                  f"(without: {best[0]:.3f}); " + " / ".join(f"{r['within'][str(t)]:.1f}" for t in THRESHOLDS_KM))
+                  f"(best so far: {best[0]:.3f}); " + " / ".join(f"{r['within'][str(t)]:.1f}" for t in THRESHOLDS_KM))
             if objective(r, tune_base) > best[0]:
                 best = (objective(r, tune_base), best[1], loc, r)
     _, best_icfg, best_loc, best_r = best

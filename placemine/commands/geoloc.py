@@ -33,7 +33,7 @@ def _extra_positions(store):
 
 
 _INDEX_OPTIONS = ("kinds", "weights")
-_LOCATE_OPTIONS = ("k", "bandwidth_km", "weighting")
+_LOCATE_OPTIONS = ("k", "bandwidth_km", "weighting", "coarse_km")
 
 
 def _geoloc_options(f):
