@@ -80,7 +80,10 @@ class ReconstructConfig:
         Photos are decoded at this longer side to sample point colours.
     camera_sharing : {'auto', 'per-image', 'single'}
         'auto' shares one camera (intrinsics) between photos whose EXIF make, model, size and
-        focal length agree (COLMAP's AUTO camera mode); 'per-image' gives every photo its own
+        focal length agree (COLMAP's AUTO camera mode), and between photos of one folder with
+        the same size and focal length whose EXIF names no make or model (Lund's street
+        sequence: 18 of 29 photos registered in 2 models with a camera per photo, all 29 in
+        one with one camera; see :func:`camera_groups`); 'per-image' gives every photo its own
         (Internet collections where EXIF is unreliable); 'single' one camera per image size
         in a component (one camera took every photo, as in the Strecha sets).
     seed : int
@@ -111,8 +114,9 @@ class ReconstructConfig:
                                  "(the mapper continues from it) instead of from scratch.")
     color_max_size: int = setting(1024, "Longer side photos are decoded at to colour the points.", min=16)
     camera_sharing: str = setting("auto", "Share intrinsics between photos with identical EXIF camera and "
-                                          "focal (auto), never (per-image), or between all photos of one "
-                                          "size (single).", choices=("auto", "per-image", "single"))
+                                          "focal, or one folder's photos of one focal that name no camera "
+                                          "(auto), never (per-image), or between all photos of one size "
+                                          "(single).", choices=("auto", "per-image", "single"))
     seed: int = setting(0, "Mapper seed.")
     chunk_pairs: int = setting(4096, "Verified pairs read per chunk for the image graph.", flags=("--chunk",),
                                min=1)
@@ -155,12 +159,23 @@ def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: li
 
 
 def camera_groups(mode: str, width: np.ndarray, height: np.ndarray, focal_px: np.ndarray,
-                  make: np.ndarray, model: np.ndarray) -> list[int]:
+                  make: np.ndarray, model: np.ndarray, folder: np.ndarray | None = None) -> list[int]:
     """Camera group of each photo (same group = shared intrinsics); see ``camera_sharing``.
+
+    In 'auto' mode photos share a camera when their size and EXIF focal length agree and so do
+    their EXIF make and model. A photo whose EXIF names no make or model (stripped by a resize,
+    or a camera that never wrote them, as the Lund street sequence's) shares only with photos
+    of the same folder that name none either (COLMAP's ``single_camera_per_folder`` for such
+    photos): one sequence of one camera gets one set of intrinsics to refine instead of one
+    per photo, which is what lets a walk along a street register as one model. A photo
+    without an EXIF focal length has a camera of its own.
 
     Parameters
     ----------
     width, height : (N,) int ; focal_px : (N,) float (NaN unknown) ; make, model : (N,) str
+    folder : (N,) str, optional
+        Each photo's folder (root and directory of its path); None: every photo without make
+        and model has a camera of its own.
     """
     n = len(width)
     if mode == "per-image":
@@ -170,12 +185,21 @@ def camera_groups(mode: str, width: np.ndarray, height: np.ndarray, focal_px: np
     for k in range(n):
         if mode == "single":
             key = (int(width[k]), int(height[k]))
-        elif np.isfinite(focal_px[k]) and make[k] and model[k]:
+        elif not np.isfinite(focal_px[k]):
+            key = ("own", k)
+        elif make[k] and model[k]:
             key = (int(width[k]), int(height[k]), round(float(focal_px[k]), 3), make[k], model[k])
+        elif folder is not None and not make[k] and not model[k]:
+            key = (int(width[k]), int(height[k]), round(float(focal_px[k]), 3), "folder", folder[k])
         else:
             key = ("own", k)
         out.append(keys.setdefault(key, len(keys)))
     return out
+
+
+def photo_folders(root: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(N,) object: the folder of each photo (its root and the directory of its path)."""
+    return np.array([f"{r}/{os.path.dirname(p)}" for r, p in zip(root, path, strict=True)], dtype=object)
 
 
 def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.ndarray,
@@ -683,7 +707,8 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                        "pairs": pairs, "cfg": cfg, "num_threads": threads, "init": init,
                        "groups": camera_groups(cfg.camera_sharing, images["width"][rows], images["height"][rows],
                                                images["focal_px"][rows], images["make"][rows],
-                                               images["model"][rows])}
+                                               images["model"][rows],
+                                               photo_folders(images["root"][rows], images["path"][rows]))}
 
         def write(done: list, failed: list) -> dict:
             got = {"failed": len(failed)}

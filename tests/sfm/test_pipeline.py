@@ -251,3 +251,23 @@ def test_mapper_options_checked_against_pycolmap_classes():
     assert g.to_pycolmap().min_model_size == 4 and "mapper" not in g.options
     i = mapper_options(ReconstructConfig(init_min_num_inliers=42), num_threads=1).to_pycolmap()
     assert i.mapper.init_min_num_inliers == 42
+
+
+def test_auto_camera_sharing_groups_photos_without_make_and_model_by_folder():
+    from sfm.reconstruct import camera_groups, photo_folders
+
+    n = 6
+    w, h = np.full(n, 1024), np.full(n, 768)
+    focal = np.array([1035.4, 1035.4, 1035.4, 1035.4, 800.0, np.nan])
+    make = np.array(["", "", "", "Canon", "", ""], object)
+    model = np.array(["", "", "", "EOS", "", ""], object)
+    folder = photo_folders(np.array(["/r"] * n, object),
+                           np.array(["street/01.jpg", "street/02.jpg", "other/01.jpg", "street/03.jpg",
+                                     "street/04.jpg", "street/05.jpg"], object))
+    g = camera_groups("auto", w, h, focal, make, model, folder)
+    assert g[0] == g[1]                       # one folder, one focal, no make or model: one camera
+    assert len(set(g[1:])) == 5               # another folder, a named camera, another focal, no focal
+    # without folders (or per-image) every such photo keeps its own camera, as before
+    assert len(set(camera_groups("auto", w, h, focal, make, model))) == n
+    assert camera_groups("per-image", w, h, focal, make, model, folder) == list(range(n))
+    assert len(set(camera_groups("single", w, h, focal, make, model, folder))) == 1
