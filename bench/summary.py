@@ -424,6 +424,7 @@ SOURCES = [
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
     ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
+    ("retrieval_unseen_mixed226.json", "retrieval_unseen.py --sets mixed226", _retrieval_unseen),
     ("retrieval_fit_score.json", "retrieval_fit_score.py --sets tune62", _retrieval_fit_score),
     ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
     ("retrieval_vocab_two_level.json", "retrieval_vocab.py --configs two-level", _retrieval_vocab),
