@@ -421,6 +421,8 @@ SOURCES = [
     ("sfm_synth.json", "sfm_synth.py", _sfm_synth),
     ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
     ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
+    ("pipeline_vs_pycolmap_run2.json", "pipeline_vs_pycolmap.py (a second run of the same code)",
+     _pipeline_vs_pycolmap),
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
     ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
