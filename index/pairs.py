@@ -104,6 +104,18 @@ class PairsConfig:
     expand : bool
         Add 2-hop pairs: two images with a common spatially verified neighbour (A~B, B~C
         verified -> A~C), ordered by how many such neighbours they share.
+    min_pair_probability : float, optional
+        The budgeted selection leaves out the pairs of its last tier whose score -- with the
+        logistic fusion, the probability that the two photos show one place -- is below this
+        (:func:`select_pairs`'s ``min_score``), instead of filling the budget with them. On a
+        collection with many unrelated photos (the 226 labelled photos with Im2GPS3k's 2,997)
+        most of the budget went to pairs of probability ~0.001, none of which verified;
+        0.005 was chosen on that collection's labelled photos (``bench/pair_floor.py``: of
+        the 591 pairs their own index verified, the graph keeps 589 with or without the
+        floor, with 21,484 pairs instead of 64,460; 0.01 keeps 588, 0.02 584). On the
+        validation photos (reporting only) it changes nothing: their budget is spent on pairs
+        above it. None fills the budget whatever the probability. A database whose lists were
+        selected before this setting existed is queried again once (the settings changed).
     chunk_images : int
         Queries per committed chunk of candidate pairs.
     bow : BowConfig
@@ -128,6 +140,10 @@ class PairsConfig:
     min_pairs_per_image: int = setting(5, "Best pairs every photo keeps, whatever the global selection "
                                           "(at most k).", min=0)
     expand: bool = setting(True, "Add 2-hop pairs (A~B, B~C verified -> A~C).")
+    min_pair_probability: float | None = setting(
+        0.005, "Leave out pairs below this probability of showing one place (neither spatially verified "
+               "nor 2-hop), whatever room the budget has; every photo keeps its best few.", min=0, max=1,
+        none_flag=("--no-min-pair-probability", "Fill the budget whatever the pairs' probability."))
     chunk_images: int = setting(256, "Queries per committed chunk.", flags=("--chunk",), min=1)
     bow: BowConfig = setting(cli=False, default_factory=BowConfig)
     retrieval: RetrieveConfig = setting(cli=False, default_factory=RetrieveConfig)
@@ -269,7 +285,8 @@ def shared_neighbours(a: np.ndarray, b: np.ndarray, strong: np.ndarray, n_nodes:
 def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, n_images: int,
                  pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
                  expand: bool = True, expansion_rank: int = 0,
-                 min_for: np.ndarray | None = None, n_inliers: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                 min_for: np.ndarray | None = None, n_inliers: np.ndarray | None = None,
+                 min_score: float | None = None) -> dict[str, np.ndarray]:
     """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
 
     At most ``floor(pairs_per_image * n_images)`` pairs are kept:
@@ -306,6 +323,12 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     n_inliers : (P,) int, optional
         Spatial inliers of each pair; by default read off the score as the ``'tiers'``
         fusion made it (``score >= min_spatial_inliers`` is inliers + similarity).
+    min_score : float, optional
+        Pairs of the last tier (neither spatially verified nor sharing verified neighbours)
+        scoring below this are not kept, even when the budget has room: with the logistic
+        fusion the score is the probability that the two photos show one place, and a pair
+        of probability 0.001 is a matching cost with nothing to gain. Each image's minimum
+        (step 1) is kept whatever its score. None keeps every pair the budget allows.
 
     Returns
     -------
@@ -365,6 +388,8 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
                         np.where(tier == 2, c_shared.astype(np.float64), c_score))
     o = np.lexsort((cb, ca, -c_score, -strength, tier))
     o = o[~keep[o]]
+    if min_score is not None:
+        o = o[(tier[o] != 3) | (c_score[o] >= min_score)]
     keep[o[:max(room, 0)]] = True
     out_a, out_b = ids[ca[keep]], ids[cb[keep]]
     o = np.lexsort((out_b, out_a))
@@ -374,6 +399,14 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
             "rank": c_rank[keep][o].astype(np.int32), "expansion": expansion[keep][o],
             "n_shared": c_shared[keep][o].astype(np.int64), "n_inliers": c_inl[keep][o].astype(np.int64),
             "tier": tier[keep][o], "row": row[keep][o].astype(np.int64)}
+
+
+def _probability_floor(cfg: PairsConfig) -> float | None:
+    """``cfg.min_pair_probability`` when the scores are probabilities (the logistic fusion of
+    the Hamming-embedding re-rank), else None: a floor on another scale would mean nothing."""
+    if cfg.retrieval.fusion == "logistic" and cfg.retrieval.hamming:
+        return cfg.min_pair_probability
+    return None
 
 
 def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
@@ -420,7 +453,8 @@ def _final_graph(store: Store, cfg: PairsConfig, n_images: int, retr: Retriever)
         sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
                            cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
                            cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
-                           min_for=new if incremental else None, n_inliers=p["n_inliers"])
+                           min_for=new if incremental else None, n_inliers=p["n_inliers"],
+                           min_score=_probability_floor(cfg))
         direct = sel["row"] >= 0
         sel["tfidf"] = np.where(direct, p["tfidf"][np.maximum(sel["row"], 0)] if len(p["tfidf"]) else 0.0, 0.0)
         # expansion pairs are in no list: their cosine is computed now
@@ -508,6 +542,8 @@ def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
 
     settings = state(dataclasses.asdict(cfg))
     settings["retrieval"].pop("k")  # a single query's result count; the lists have their own length
+    if settings.get("min_pair_probability") is None:
+        settings.pop("min_pair_probability", None)  # off: the state of databases from before it
     vocab = store.con.execute("SELECT n_words, n_train, n_iter, seed, inertia, run_id, created_at "
                               "FROM vocabularies").fetchall()
     # lists scored without the Hamming embedding (a vocabulary from before it) are redone with it

@@ -72,10 +72,17 @@ def test_cli_pipeline_and_modes(synth_small, tmp_path):
     lab = {int(i): q.split("/")[0] for i, q in zip(im["image_id"], im["path"], strict=True)}
     assert out["pairs"] == len(p["image_id_a"])
     assert (p["image_id_a"] < p["image_id_b"]).all() and (p["rank"] >= 1).all()
-    assert len(p["image_id_a"]) == 10 * 3  # the budget: k pairs per photo on average
+    # the budget, k pairs per photo on average, is a cap: pairs of next to no chance to show
+    # one place are left out (min_pair_probability), while every photo keeps its 3 best
+    assert len(p["image_id_a"]) <= 10 * 3
+    deg = np.bincount(np.r_[p["image_id_a"], p["image_id_b"]])
+    assert deg[list(lab)].min() >= 3
     same = np.array([lab[a] == lab[b] for a, b in zip(p["image_id_a"], p["image_id_b"], strict=True)])
     assert same[p["rank"] == 1].mean() >= 0.8  # photos' best neighbours show their place
     assert same.mean() > 2 * 10 / 45  # same-place pairs above their share of all pairs
+    r = _invoke(["retrieve", "--db", db, "-k", "3", "--shortlist", "9", "--no-min-pair-probability", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["pairs"] == 10 * 3  # without the floor the budget is spent exactly
     r = _invoke(["retrieve", "--db", db, "--mode", "exhaustive", "--json"])
     assert r.exit_code == 0, r.output
     with Store(db, read_only=True) as s:
@@ -203,3 +210,21 @@ def test_added_photos_get_the_minimum_not_the_earlier_ones():
     new_only = select_pairs(a, b, score, rank, n_images=1, pairs_per_image=2, min_pairs_per_image=2,
                             min_for=np.array([9]))
     assert new_only["image_id_a"].tolist() == [1, 2]
+
+
+def test_select_pairs_probability_floor_leaves_the_budget_unspent():
+    from index.pairs import select_pairs
+
+    # image 1 and 2 show one place (0.9); every other pair is a near-certain non-match
+    a = np.array([1, 1, 1, 2, 2, 3, 3, 4])
+    b = np.array([2, 3, 4, 3, 4, 4, 5, 5])
+    s = np.array([0.9, 0.002, 0.001, 0.003, 0.001, 0.2, 0.001, 0.002])
+    r = np.array([1, 2, 3, 2, 3, 1, 2, 2])
+    inl = np.zeros(len(a), np.int64)
+    full = select_pairs(a, b, s, r, 5, 10.0, min_pairs_per_image=1, expand=False, n_inliers=inl)
+    assert len(full["image_id_a"]) == len(a)  # room for all: without a floor every pair is kept
+    sel = select_pairs(a, b, s, r, 5, 10.0, min_pairs_per_image=1, expand=False, n_inliers=inl, min_score=0.05)
+    got = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+    # above the floor, plus each image's best pair (image 5's best is 0.002 to image 4)
+    assert got == {(1, 2), (3, 4), (4, 5)}
+    assert (sel["score"][sel["tier"] == 3] >= 0.05).all()

@@ -157,8 +157,10 @@ def test_retrieve_resumes_without_duplicates(collection):
         np.testing.assert_array_equal(resumed[key], again[key])
     assert store.query_df("SELECT status FROM runs WHERE stage = 'retrieve' ORDER BY run_id")["status"][-1] == "ok"
     np.testing.assert_allclose(resumed["score"], again["score"])
-    # the budgeted default: exactly the budget, the same graph whether resumed or not
-    assert len(again["image_id_a"]) == 4 * n
+    # the budgeted default: at most the budget (pairs of next to no chance are left out),
+    # every photo its 4 best, the same graph whether resumed or not
+    assert len(again["image_id_a"]) <= 4 * n
+    assert np.bincount(np.r_[again["image_id_a"], again["image_id_b"]])[1:].min() >= 4
     # other settings (top-k lists cut to one pair per image): old lists dropped, best ranks kept
     topk = PairsConfig(k=4, selection="topk", retrieval=RetrieveConfig(shortlist=30))
     run_retrieve(store, topk, progress=False)
@@ -234,7 +236,7 @@ def test_retrieve_gives_an_older_database_its_embedding(collection, tmp_path):
         again = run_retrieve(s, cfg, progress=False)
         assert again["queries"] == 0 and "bow_embedding_fitted" not in again  # nothing left to do
         p = read_candidate_pairs(s)
-        assert len(p["image_id_a"]) == 5 * len(labels) and (p["n_inliers"] >= 12).any()
+        assert len(p["image_id_a"]) <= 5 * len(labels) and (p["n_inliers"] >= 12).any()
 
 
 @pytest.mark.bench

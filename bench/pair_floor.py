@@ -1,0 +1,100 @@
+"""A probability floor on the match graph: pairs kept and verified pairs lost, per floor.
+
+The retrieval score (logistic fusion, the default) is the probability that two photos show
+one place. ``index.pairs.select_pairs(min_score=...)`` leaves out the pairs of the last tier
+(neither spatially verified nor sharing verified neighbours) below a floor, however much room
+the budget has; each photo's ``min_pairs_per_image`` best stay. This replays the default
+selection (``PairsConfig()``) on a database's stored neighbour lists (``candidate_lists``)
+with several floors -- no retrieval or matching is rerun -- and prints the pairs kept and,
+given every pair's verification (``--truth``: the TSV ``bench/retrieval_pruning.py`` writes,
+``a b n_putative n_inliers verified``), the verified pairs kept. ``--prefix-groups`` counts
+the kept pairs by the first folder of each photo's path (e.g. ``im2gps3k`` / ``mixed`` in the
+database ``bench/distractors.py`` builds).
+
+    .venv/bin/python bench/pair_floor.py --db DB [--truth TSV | --truth-db DB2 [--truth-prefix P]]
+        [--prefix-groups] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.measure import run_finished, run_started  # noqa: E402
+from index.pairs import PairsConfig, read_candidate_lists, select_pairs  # noqa: E402
+from index.store import Store  # noqa: E402
+
+FLOORS = (None, 0.001, 0.005, 0.01, 0.02, 0.05, 0.1)  # 0.005 is PairsConfig's default
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--db", required=True)
+    ap.add_argument("--truth", default=None)
+    ap.add_argument("--prefix-groups", action="store_true")
+    ap.add_argument("--truth-db", default=None,
+                    help="another database of (some of) the photos: its verified matches are the verified pairs "
+                         "known, photos matched by path (with --truth-prefix prepended)")
+    ap.add_argument("--truth-prefix", default="")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    cfg = PairsConfig()
+    with Store(args.db, read_only=True) as store:
+        p = read_candidate_lists(store)
+        # the photos the graph covers (the ones queried), as run_retrieve counts them
+        n_images = store.count("candidate_queries")
+        paths = dict(store.con.execute("SELECT image_id, path FROM images").fetchall())
+    truth = None
+    if args.truth:
+        t = np.loadtxt(args.truth, dtype=np.int64, ndmin=2)
+        v = t[t[:, 4] == 1]
+        truth = set(zip(np.minimum(v[:, 0], v[:, 1]).tolist(), np.maximum(v[:, 0], v[:, 1]).tolist(), strict=True))
+    if args.truth_db:
+        with Store(args.truth_db, read_only=True) as other:
+            rows = other.con.execute(
+                "SELECT ia.path, ib.path FROM matches m JOIN images ia ON ia.image_id = m.image_id_a "
+                "JOIN images ib ON ib.image_id = m.image_id_b WHERE m.verified").fetchall()
+        id_of = {v: k for k, v in paths.items()}
+        truth = set()
+        for pa_, pb_ in rows:
+            ia, ib = id_of.get(args.truth_prefix + pa_), id_of.get(args.truth_prefix + pb_)
+            if ia is not None and ib is not None:
+                truth.add((min(ia, ib), max(ia, ib)))
+    rep = {**run_started(), "db": args.db, "images": n_images, "listed_pairs": len(p["image_id_a"]),
+           "verified_pairs_known": None if truth is None else len(truth), "floors": []}
+    print(f"{args.db}: {n_images} photos, {len(p['image_id_a'])} listed pairs"
+          + (f", {len(truth)} verified pairs known" if truth is not None else ""))
+    for floor in FLOORS:
+        sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
+                           cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
+                           cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
+                           n_inliers=p["n_inliers"], min_score=floor)
+        row = {"floor": floor, "pairs": int(len(sel["image_id_a"])),
+               "pairs_per_photo": round(len(sel["image_id_a"]) / max(1, n_images), 2)}
+        if truth is not None:
+            kept = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+            row["verified_kept"] = len(kept & truth)
+            row["recall"] = round(row["verified_kept"] / max(1, len(truth)), 4)
+        if args.prefix_groups:
+            g = Counter("-".join(sorted((paths[int(a)].split("/")[0], paths[int(b)].split("/")[0])))
+                        for a, b in zip(sel["image_id_a"], sel["image_id_b"], strict=True))
+            row["by_folder"] = dict(g)
+        rep["floors"].append(row)
+        print(f"  floor {floor if floor is not None else 'none':>6}: {row['pairs']:6d} pairs "
+              f"({row['pairs_per_photo']:.2f} per photo)"
+              + (f", verified kept {row['verified_kept']} of {len(truth)} ({row['recall']:.4f})" if truth else "")
+              + (f", {row['by_folder']}" if args.prefix_groups else ""))
+    run_finished(rep)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rep, indent=1))
+
+
+if __name__ == "__main__":
+    main()
