@@ -307,6 +307,22 @@ def _distractors(d: dict) -> list[dict]:
                       f"{m['places_with_5_photos']} labelled places of >= 5 photos in one model")]
 
 
+def _pair_floor(d: dict) -> list[dict]:
+    rows = {r["floor"]: r for r in d["floors"]}
+    base, dflt = rows.get(None), rows.get(0.005)
+    if base is None or dflt is None:
+        return []
+    out = [_headline(f"{d['images']:,} photos: match-graph pairs with the 0.005 probability floor / without "
+                     "(replayed selection)", dflt["pairs"], base["pairs"], ratio(dflt["pairs"], base["pairs"], 4),
+                     "", f"{dflt['pairs_per_photo']} vs {base['pairs_per_photo']} per photo")]
+    if "recall" in dflt:
+        out.append(_headline(f"{d['images']:,} photos: known verified pairs kept, floor 0.005 / none",
+                             dflt["verified_kept"], base["verified_kept"],
+                             ratio(dflt["verified_kept"], base["verified_kept"], 4), "",
+                             f"of {d['verified_pairs_known']} known"))
+    return out
+
+
 def _geoloc_synth(d: dict) -> list[dict]:
     r = d["report"]
     w = r["mean_within_km"]
@@ -433,6 +449,9 @@ SOURCES = [
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),
     ("geoloc_real.json", "geoloc_real.py --indexed-db (a copy of distractors.py --keep's)", _geoloc_real),
     ("distractors.json", "distractors.py", _distractors),
+    ("pair_floor_distractors.json", "pair_floor.py --db (distractors' lists) --truth-db (mixed 226) --prefix-groups",
+     _pair_floor),
+    ("pair_floor_validation.json", "pair_floor.py --db (validation) --truth (all pairs verified)", _pair_floor),
     ("geoloc_synth.json", "geoloc_synth.py", _geoloc_synth),
     ("explore_mixed.json", "explore_mixed.py", _explore_mixed),
     ("small_collections.json", "small_collections.py", _small_collections),
