@@ -34,8 +34,11 @@ demo: install
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
           sfm_synth sfm_mixed summarize_speed summarize_calibrate summarize_synth summarize_mixed \
-          explore_mixed geoloc_describe geoloc_synth geoloc_real geoloc_scale dask_workers incremental \
+          explore_mixed geoloc_describe geoloc_synth distractors geoloc_real geoloc_scale dask_workers incremental \
           pipeline_vs_pycolmap
+
+# distractors.py keeps its indexed collection here for geoloc_real.py's instance level
+DISTRACTORS = /tmp/placemine_distractors
 
 bench: install
 	$(BIN)/python -m pytest -q -m bench
@@ -45,7 +48,8 @@ bench: install
 	    retrieval_pruning_real) cmd="retrieval_pruning.py --set real --pairs stratified --out bench/$$b.json";; \
 	    sfm_mixed) cmd="sfm_mixed.py --with-pycolmap --json bench/sfm_mixed.json";; \
 	    sfm_strecha|sfm_synth) cmd="$$b.py --json bench/$$b.json";; \
-	    geoloc_real) cmd="geoloc_real.py --json bench/geoloc_real.json";; \
+	    distractors) cmd="distractors.py --keep $(DISTRACTORS) --replace --json bench/distractors.json";; \
+	    geoloc_real) cmd="geoloc_real.py --indexed-db $(DISTRACTORS)/pm.duckdb --json bench/geoloc_real.json";; \
 	    summarize_*) cmd="$$b.py --json bench/$$b.json";; \
 	    incremental) cmd="incremental.py --photos 240 --out bench/incremental.json";; \
 	    *) cmd="$$b.py";; \

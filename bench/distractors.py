@@ -132,6 +132,7 @@ def read_models(db: Path) -> list[dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--keep", default=None, help="work in this folder and keep it (links, gps.csv, pm.duckdb)")
+    ap.add_argument("--replace", action="store_true", help="with --keep: start over from an empty database")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--mix-km", type=float, default=25.0)
     ap.add_argument("--alone-json", default=str(Path(__file__).with_name("sfm_mixed.json")),
@@ -145,8 +146,11 @@ def main() -> None:
     with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="distractors-")) as tmp:
         tmp = Path(tmp)
         db = tmp / "pm.duckdb"
+        if db.exists() and args.replace:
+            for f in (db, tmp / "pm.duckdb.wal"):
+                f.unlink(missing_ok=True)
         if db.exists():
-            sys.exit(f"{db} exists: give an empty folder to --keep")
+            sys.exit(f"{db} exists: give an empty folder to --keep (or --replace)")
         label_of, gps_of = link_collection(tmp / "photos")
         rep["photos"] = {"labelled": len(label_of), "im2gps3k": len(gps_of)}
         cmd = [sys.executable, "-m", "placemine", "index", str(tmp / "photos"), "--db", str(db),

@@ -17,9 +17,9 @@ The 121 OSV-5M street-level photos are ingested *without* GPS (so they can never
 database) and scored as extra queries against the same database, GPS from their own CSV.
 
 The hierarchical answer (``--method auto``, the default of ``geolocate``, ``query`` and
-``geoloc-eval``) needs the collection's SIFT index: with ``--indexed-db`` (a copy of the database
+``geoloc-eval``) needs the collection's SIFT index: with ``--indexed-db`` (the database
 ``bench/distractors.py --keep`` leaves: Im2GPS3k and the labelled photos after ``placemine
-index``) its verified photos are the instance level; without it the instance level is empty and
+index``; copied to ``--db`` first) its verified photos are the instance level; without it the instance level is empty and
 the auto rows are the scene level alone (said in the output). The auto rows are scored with the
 defaults and with the tuned scene settings, each with ``within_uncertainty``, the share of
 queries whose error is within the answer's ``uncertainty_km`` (goal 0.45-0.55). The 1-NN / kNN
@@ -120,9 +120,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", default="/tmp/placemine_geoloc_real.duckdb")
     ap.add_argument("--indexed-db", default=None,
-                    help="a database where `placemine index` ran over Im2GPS3k (bench/distractors.py --keep; "
-                         "give a copy: OSV-5M photos and descriptors are added to it): its verified photos are "
-                         "the auto answer's instance level")
+                    help="a database where `placemine index` ran over Im2GPS3k (bench/distractors.py --keep): "
+                         "copied to --db, which gets the OSV-5M photos and the descriptors; its verified photos "
+                         "are the auto answer's instance level")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", dest="json_out", default=None, help="also write the results here")
@@ -133,7 +133,16 @@ def main() -> None:
 
     head = run_started()
     timings: dict = {}
-    store = Store(args.indexed_db or args.db)
+    if args.indexed_db:
+        import shutil
+
+        # work on a copy: the indexed database stays as distractors.py left it
+        for suffix in ("", ".wal"):
+            Path(args.db + suffix).unlink(missing_ok=True)
+        shutil.copyfile(args.indexed_db, args.db)
+        if Path(args.indexed_db + ".wal").exists():
+            shutil.copyfile(args.indexed_db + ".wal", args.db + ".wal")
+    store = Store(args.db)
     with timed(timings, "ingest"):
         if not args.indexed_db:  # an indexed database holds Im2GPS3k already (under its own root)
             run_ingest(store, IM2GPS, IngestConfig(gps_csv=str(IM2GPS / "gps.csv")), workers=args.workers)
