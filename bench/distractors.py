@@ -38,13 +38,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.features_common import DATA, NOT_PLACES  # noqa: E402
 from bench.measure import run_finished, run_started, timed  # noqa: E402
 from geoloc.geo import haversine_km  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 IM2GPS = DATA / "geo" / "im2gps3k"
-# Labels that group unrelated photos (one geotagged photo each, EXIF samples): not places
-NOT_PLACES = {"geotag_single", "arezzo_exif_samples"}
 
 
 def link_collection(folder: Path) -> tuple[dict[str, str], dict[str, tuple[float, float]]]:

@@ -26,6 +26,9 @@ def _find_data() -> Path:
 
 DATA = _find_data()
 MIN_INLIERS = 15
+# INDEX.csv labels that group unrelated photos (one geotagged photo each, EXIF samples): a
+# model or summary entry holding several of them is not one place, so they are no place to find
+NOT_PLACES = frozenset({"geotag_single", "arezzo_exif_samples"})
 # the benchmarks' cached databases; PLACEMINE_BENCH_DIR puts them elsewhere (a run of other
 # code that must not share, or upgrade, the default cache)
 BENCH = Path(os.environ.get("PLACEMINE_BENCH_DIR", "/tmp/placemine_bench"))

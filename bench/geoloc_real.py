@@ -41,6 +41,7 @@ import csv
 import itertools
 import json
 import os
+import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -134,8 +135,6 @@ def main() -> None:
     head = run_started()
     timings: dict = {}
     if args.indexed_db:
-        import shutil
-
         # work on a copy: the indexed database stays as distractors.py left it
         for suffix in ("", ".wal"):
             Path(args.db + suffix).unlink(missing_ok=True)
@@ -159,7 +158,8 @@ def main() -> None:
     full = read_geo_database(store, ALL_KINDS)
     im = store.query_df("SELECT image_id, root, path FROM images")
     root_of = {int(i): (r, p) for i, r, p in zip(im["image_id"], im["root"], im["path"], strict=True)}
-    names = {Path(r["file"]).name for r in csv.DictReader(open(IM2GPS / "gps.csv"))}
+    with open(IM2GPS / "gps.csv") as fh:
+        names = {Path(r["file"]).name for r in csv.DictReader(fh)}
     in_im2gps = np.array([is_im2gps(*root_of[int(i)], names) for i in full.image_ids])
     full = full.subset(in_im2gps)
     author = np.array([root_of[int(i)][1].rsplit("_", 1)[-1].removesuffix(".jpg") for i in full.image_ids])

@@ -1,10 +1,10 @@
 """A probability floor on the match graph: pairs kept and verified pairs lost, per floor.
 
 The retrieval score (logistic fusion, the default) is the probability that two photos show
-one place. ``index.pairs.select_pairs(min_score=...)`` leaves out the pairs of the last tier
+one place. ``PairsConfig.min_pair_probability`` (``index.pairs.select_pairs``' ``min_score``) leaves out the pairs of the last tier
 (neither spatially verified nor sharing verified neighbours) below a floor, however much room
 the budget has; each photo's ``min_pairs_per_image`` best stay. This replays the default
-selection (``PairsConfig()``) on a database's stored neighbour lists (``candidate_lists``)
+selection (``index.pairs.select_from_lists`` with ``PairsConfig()``) on a database's stored neighbour lists (``candidate_lists``)
 with several floors -- no retrieval or matching is rerun -- and prints the pairs kept and,
 given every pair's verification (``--truth``: the TSV ``bench/retrieval_pruning.py`` writes,
 ``a b n_putative n_inliers verified``), the verified pairs kept. ``--prefix-groups`` counts
@@ -21,6 +21,7 @@ import argparse
 import json
 import sys
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.measure import run_finished, run_started  # noqa: E402
-from index.pairs import PairsConfig, read_candidate_lists, select_pairs  # noqa: E402
+from index.pairs import PairsConfig, read_candidate_lists, select_from_lists  # noqa: E402
 from index.store import Store  # noqa: E402
 
 FLOORS = (None, 0.001, 0.005, 0.01, 0.02, 0.05, 0.1)  # 0.005 is PairsConfig's default
@@ -72,10 +73,7 @@ def main() -> None:
     print(f"{args.db}: {n_images} photos, {len(p['image_id_a'])} listed pairs"
           + (f", {len(truth)} verified pairs known" if truth is not None else ""))
     for floor in FLOORS:
-        sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
-                           cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
-                           cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
-                           n_inliers=p["n_inliers"], min_score=floor)
+        sel = select_from_lists(p, replace(cfg, min_pair_probability=floor), n_images)
         row = {"floor": floor, "pairs": int(len(sel["image_id_a"])),
                "pairs_per_photo": round(len(sel["image_id_a"]) / max(1, n_images), 2)}
         if truth is not None:

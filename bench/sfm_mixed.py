@@ -33,14 +33,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from colmap_reference import reference_pipeline  # noqa: E402
+from features_common import NOT_PLACES  # noqa: E402
 from measure import cached, ratio, run_finished, run_started, timed  # noqa: E402
 from sfm_common import run_placemine  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 ANCHORS = Path(__file__).resolve().parent / "anchors_sfm.json"
-# Labels that group unrelated photos (one geotagged photo each, EXIF samples): a model holding
-# several of them is not one place, so they are not counted as places to model.
-NOT_PLACES = {"geotag_single", "arezzo_exif_samples"}
 
 
 def _summary(models, label_of, counts):

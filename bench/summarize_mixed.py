@@ -26,12 +26,11 @@ from pathlib import Path
 
 # ../shared/data beside the checkout (a worktree under /work/wt/NAME has it two levels up)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from features_common import NOT_PLACES  # noqa: E402
 from measure import CACHED_LABEL, run_finished, run_started, timed  # noqa: E402
 
 DATA = next((p / "shared" / "data" for p in Path(__file__).resolve().parents[1:4]
              if (p / "shared" / "data" / "INDEX.csv").is_file()), Path(__file__).resolve().parents[2] / "shared" / "data")
-# Labels that group unrelated photos (one geotagged photo each, EXIF samples): as in sfm_mixed.py.
-NOT_PLACES = {"geotag_single", "arezzo_exif_samples"}
 
 
 def _index_seconds(report: dict) -> float | None:

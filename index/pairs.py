@@ -409,6 +409,19 @@ def _probability_floor(cfg: PairsConfig) -> float | None:
     return None
 
 
+def select_from_lists(lists: dict[str, np.ndarray], cfg: PairsConfig, n_images: int,
+                      min_for: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """:func:`select_pairs` of merged lists (:func:`read_candidate_lists`) with ``cfg``'s budget.
+
+    What ``placemine retrieve`` selects (``selection='budget'``); ``bench/pair_floor.py``
+    replays it on stored lists.
+    """
+    return select_pairs(lists["image_id_a"], lists["image_id_b"], lists["score"], lists["rank"], n_images,
+                        cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
+                        cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
+                        min_for=min_for, n_inliers=lists["n_inliers"], min_score=_probability_floor(cfg))
+
+
 def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
     """The merged neighbour lists the match graph is selected from (``candidate_lists``).
 
@@ -450,11 +463,7 @@ def _final_graph(store: Store, cfg: PairsConfig, n_images: int, retr: Retriever)
         sel["expansion"] = np.zeros(int(keep.sum()), bool)
         sel["n_shared"] = np.zeros(int(keep.sum()), np.int64)
     else:
-        sel = select_pairs(p["image_id_a"], p["image_id_b"], p["score"], p["rank"], n_images,
-                           cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
-                           cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
-                           min_for=new if incremental else None, n_inliers=p["n_inliers"],
-                           min_score=_probability_floor(cfg))
+        sel = select_from_lists(p, cfg, n_images, min_for=new if incremental else None)
         direct = sel["row"] >= 0
         sel["tfidf"] = np.where(direct, p["tfidf"][np.maximum(sel["row"], 0)] if len(p["tfidf"]) else 0.0, 0.0)
         # expansion pairs are in no list: their cosine is computed now
