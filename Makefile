@@ -35,7 +35,7 @@ BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retr
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
           sfm_synth sfm_mixed summarize_speed summarize_calibrate summarize_synth summarize_mixed \
           explore_mixed geoloc_describe geoloc_synth distractors geoloc_real geoloc_scale dask_workers incremental \
-          pipeline_vs_pycolmap
+          incremental_1000 scale pipeline_vs_pycolmap
 
 # distractors.py keeps its indexed collection here for geoloc_real.py's instance level
 DISTRACTORS = /tmp/placemine_distractors
@@ -52,6 +52,8 @@ bench: install
 	    geoloc_real) cmd="geoloc_real.py --indexed-db $(DISTRACTORS)/pm.duckdb --json bench/geoloc_real.json";; \
 	    summarize_*) cmd="$$b.py --json bench/$$b.json";; \
 	    incremental) cmd="incremental.py --photos 240 --out bench/incremental.json";; \
+	    incremental_1000) cmd="incremental.py --photos 1000 --out bench/incremental_1000.json";; \
+	    scale) cmd="scale.py --sizes 500,1000,2000,5000 --out bench/scale.json";; \
 	    *) cmd="$$b.py";; \
 	  esac; \
 	  echo "== bench/$$cmd"; $(BIN)/python bench/$$cmd || exit 1; done; \

@@ -392,6 +392,23 @@ def _incremental(d: dict) -> list[dict]:
                       f"goal <= 0.10")]
 
 
+def _scale(d: dict) -> list[dict]:
+    runs, g = d.get("runs", {}), d.get("growth", {})
+    out = []
+    for n, r in runs.items():
+        ix, q = r.get("index", {}), r.get("quality", {})
+        out.append(_headline(f"`placemine index` of a {n}-photo synthetic collection: wall (no anchor)",
+                             ix.get("seconds"), None, None, "s",
+                             f"peak memory {ix.get('peak_pss_gb')} GB (summed PSS); places reconstructed "
+                             f"{q.get('reconstructed')} of {q.get('places')}, models mixing places "
+                             f"{q.get('mixing')}"))
+    if g.get("time_exponent_first_last") is not None:
+        ns = list(runs)
+        out.append(_headline(f"time growth exponent {ns[0]} -> {ns[-1]} photos (no anchor)",
+                             g["time_exponent_first_last"], None, None, "", "goal <= 1.05"))
+    return out
+
+
 def _retrieval_unseen(d: dict) -> list[dict]:
     out = []
     for name, row in d.get("sets", {}).items():
@@ -458,6 +475,8 @@ SOURCES = [
     ("query_speed.json", "query_speed.py", _query_speed),
     ("incremental.json", "incremental.py --photos 240", _incremental),
     ("incremental_300.json", "incremental.py --photos 300 --seed 1", _incremental),
+    ("incremental_1000.json", "incremental.py --photos 1000", _incremental),
+    ("scale.json", "scale.py --sizes 500,1000,2000,5000", _scale),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
