@@ -254,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             if not args.keep:
                 shutil.rmtree(gen, ignore_errors=True)
+            if args.out:  # what is measured so far survives an interrupted run
+                Path(args.out).write_text(json.dumps({**report, "runs": runs}, indent=2, default=str) + "\n")
         report["runs"] = runs
         ns = [int(k) for k in runs]
         t = {n: runs[str(n)]["index"]["seconds"] for n in ns}

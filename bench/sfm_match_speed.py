@@ -206,6 +206,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", default=None)
     ap.add_argument("--db", default=None, help="feature database to create or reuse")
+    ap.add_argument("--ivf-variants", default="", help="also run these inverted files, e.g. 32:4,32:8 "
+                                                       "(descriptors per list : lists probed)")
     args = ap.parse_args()
     import faiss
 
@@ -225,13 +227,16 @@ def main() -> None:
     print(f"{len(pairs)} pairs of {len(n_feat)} photos, features per photo mean {n_feat.mean():.0f} "
           f"(extract {extract_s:.0f} s wall), load {load[0]:.2f}", flush=True)
     reps, outs = {}, {}
+    variants = [(f"ivf_{ppl}x{npr}", MatchConfig(ivf_points_per_list=int(ppl), ivf_nprobe=int(npr)), False)
+                for ppl, npr in (v.split(":") for v in args.ivf_variants.split(",") if v.strip())]
+    names = ["old", "exact", "ivf", *(v[0] for v in variants)]
     for name, cfg, old in (("old", MatchConfig(), True), ("exact", MatchConfig(nn="exact"), False),
-                           ("ivf", MatchConfig(), False)):
+                           ("ivf", MatchConfig(), False), *variants):
         with timed(timings, name):
             reps[name], outs[name] = _run(name, pairs, feats, specs, cfg, old)
         reps[name].update({k: timings[name][k] for k in ("loadavg_start", "loadavg_end")})
     ref = outs["exact"]  # the exact mutual ratio-test matches (ratio on b's side, as the new code)
-    for name in ("old", "exact", "ivf"):
+    for name in names:
         o = outs[name]
         common = sum(len({tuple(r) for r in ref[p]["put"].tolist()} & {tuple(r) for r in o[p]["put"].tolist()})
                      for p in pairs)
@@ -244,14 +249,14 @@ def main() -> None:
     # Pairs of two large images (>= 6,000 features each, as most 1600 px photos of the 226-photo
     # collection): brute force grows with Na x Nb, the inverted file with Na + Nb.
     big = [p for p in pairs if min(len(feats[p[0]][1]), len(feats[p[1]][1])) >= 6000]
-    for name in ("old", "exact", "ivf"):
+    for name in names:
         reps[name]["large_pairs_cpu_s_per_pair"] = round(float(np.mean([outs[name][p]["cpu_s"] for p in big])), 4)
     ratios = {f"large pairs ({len(big)}) cpu per pair old/{k}": round(
-        reps["old"]["large_pairs_cpu_s_per_pair"] / reps[k]["large_pairs_cpu_s_per_pair"], 2) for k in ("exact", "ivf")}
+        reps["old"]["large_pairs_cpu_s_per_pair"] / reps[k]["large_pairs_cpu_s_per_pair"], 2) for k in names[1:]}
     ratios.update({f"cpu per pair old/{k}": round(reps["old"]["cpu_s_per_pair"] / reps[k]["cpu_s_per_pair"], 2)
-              for k in ("exact", "ivf")})
+              for k in names[1:]})
     ratios.update({f"verified {k}/old": round(reps[k]["verified"] / max(1, reps["old"]["verified"]), 3)
-                   for k in ("exact", "ivf")})
+                   for k in names[1:]})
     rep = {"pairs": len(pairs), "photos": len(n_feat), "features_per_photo_mean": round(float(n_feat.mean()), 1),
            "load_avg_1min_at_start": round(load[0], 2), "load_avg_1min_at_end": round(os.getloadavg()[0], 2),
            "measure": "CPU seconds (time.process_time) in one process, one thread",
