@@ -73,13 +73,17 @@ class HammingEmbedding:
         rng = np.random.default_rng(self.seed)
         q, _ = np.linalg.qr(rng.normal(size=(X.shape[1], X.shape[1])))
         self.projection_ = np.ascontiguousarray(q[:self.n_bits].astype(np.float32))
-        proj = np.asarray(X, np.float32) @ self.projection_.T
+        X = np.asarray(X, np.float32)
         w = np.asarray(words, np.int64)
-        thr = np.tile(np.median(proj, axis=0) if len(proj) else np.zeros(self.n_bits, np.float32), (n_words, 1))
+        o = np.argsort(w, kind="stable")
+        # the projections in word order, computed block by block in that order: one (N, bits)
+        # array, not the projections and a sorted copy of them (256 MB each at 1M descriptors)
+        ps = np.empty((len(X), self.n_bits), np.float32)
+        for s in range(0, len(X), 65_536):
+            ps[s:s + 65_536] = X[o[s:s + 65_536]] @ self.projection_.T
+        thr = np.tile(np.median(ps, axis=0) if len(ps) else np.zeros(self.n_bits, np.float32), (n_words, 1))
         if len(w):
-            o = np.argsort(w, kind="stable")
             u, start, count = np.unique(w[o], return_index=True, return_counts=True)
-            ps = proj[o]
             for word, s, c in zip(u.tolist(), start.tolist(), count.tolist(), strict=True):
                 thr[word] = np.median(ps[s:s + c], axis=0)
         self.thresholds_ = thr.astype(np.float32)

@@ -567,6 +567,11 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
         return np.zeros((0, DIM), np.float32)
     frac = min(1.0, max_train / total)
     rng = np.random.default_rng(seed)
+    # The sample is gathered as raw uint8 SIFT (a quarter of float32) and turned into RootSIFT
+    # in blocks straight into the one float32 array returned: at the 1M-descriptor cap the
+    # float32 parts and their concatenation held ~1 GB at once, the coordinator's largest
+    # allocation of `placemine index`. RootSIFT is per row, so the rows are the ones sampling
+    # float32 rows would give.
     parts = []
     for _, _, d in iter_features(store, image_ids, batch=batch):
         if progress is not None:
@@ -575,11 +580,20 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
             continue
         if frac < 1.0:
             d = d[rng.random(len(d)) < frac]
-        parts.append(rootsift(d))
-    X = np.concatenate(parts) if parts else np.zeros((0, DIM), np.float32)
-    if len(X) > max_train:
-        X = X[rng.choice(len(X), max_train, replace=False)]
+        parts.append(np.asarray(d))
+    raw = np.concatenate(parts) if parts else np.zeros((0, DIM), np.uint8)
+    del parts
+    rows = rng.choice(len(raw), max_train, replace=False) if len(raw) > max_train else None
+    n = len(raw) if rows is None else len(rows)
+    X = np.empty((n, DIM), np.float32)
+    for s in range(0, n, _ROOTSIFT_BLOCK):
+        block = raw[s:s + _ROOTSIFT_BLOCK] if rows is None else raw[rows[s:s + _ROOTSIFT_BLOCK]]
+        X[s:s + len(block)] = rootsift(block)
     return X
+
+
+# rows turned into RootSIFT at a time (32 MB of float32)
+_ROOTSIFT_BLOCK = 65_536
 
 
 def split_holdout(X: np.ndarray, n_words: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -600,7 +614,35 @@ def split_holdout(X: np.ndarray, n_words: int, seed: int = 0) -> tuple[np.ndarra
     if n_hold == 0 or len(X) - n_hold < n_words:
         return X, X[:0]
     perm = np.random.default_rng(seed + 1).permutation(len(X))
-    return X[np.sort(perm[n_hold:])], X[np.sort(perm[:n_hold])]
+    held_rows = np.sort(perm[:n_hold])
+    held = X[held_rows]
+    keep = np.ones(len(X), bool)
+    keep[held_rows] = False
+    return compact_rows(X, keep), held
+
+
+def compact_rows(X: np.ndarray, keep: np.ndarray, block: int = 65_536) -> np.ndarray:
+    """``X[keep]`` written over ``X`` itself, in order; returns a view of its first rows.
+
+    The training sample is the largest array of the vocabulary stage (512 MB at 1M
+    descriptors): ``X[keep]`` would copy it whole. Rows only move forward (the write position
+    never passes the read position), so block by block is safe; ``X`` is overwritten.
+
+    Parameters
+    ----------
+    X : (N, D) array, C-contiguous
+    keep : (N,) bool
+
+    Returns
+    -------
+    (K, D) view of ``X``, K = ``keep.sum()``
+    """
+    w = 0
+    for s in range(0, len(X), block):
+        rows = X[s:s + block][keep[s:s + block]]
+        X[w:w + len(rows)] = rows
+        w += len(rows)
+    return X[:w]
 
 
 def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, n_images: int | None = None,

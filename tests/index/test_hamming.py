@@ -150,3 +150,15 @@ def test_self_similarity_from_word_groups_matches():
     for n in (0, 7, 400):
         words = rng.integers(0, 50, n)
         assert _self_similarity(word_groups(words), idf, 4) == pytest.approx(self_similarity(words, idf, 4))
+
+
+def test_fit_medians_equal_the_unsorted_projection_medians():
+    # fit projects in word order block by block; the medians are those of each word's rows
+    rng = np.random.default_rng(4)
+    X = rng.random((70_000, 128)).astype(np.float32)   # more than one 65,536-row block
+    words = rng.integers(0, 300, len(X))
+    he = HammingEmbedding(seed=1).fit(X, words, 310)
+    proj = X @ he.projection_.T
+    for w in (0, 17, 299):
+        np.testing.assert_allclose(he.thresholds_[w], np.median(proj[words == w], axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(he.thresholds_[305], np.median(proj, axis=0), rtol=1e-5, atol=1e-6)  # no points

@@ -270,3 +270,76 @@ def test_hnsw_vocabulary_reads_its_stored_graph_instead_of_rebuilding(tmp_path, 
     monkeypatch.undo()
     # bytes this faiss cannot read are refused, and the vocabulary keeps its own index
     assert not w.set_graph_bytes(b"not a faiss index") and w.has_graph
+
+
+# --- the training sample's memory: the same rows, fewer copies ------------------------------------
+
+
+class _FakeStore:
+    """What sample_descriptors reads of a store: the feature total (features come from
+    a patched iter_features)."""
+
+    def __init__(self, total):
+        self.con = self
+        self._total = total
+
+    def execute(self, *_):
+        return self
+
+    def fetchall(self):
+        return [[self._total]]
+
+
+def _old_sample(batches, max_train, seed):
+    """sample_descriptors before the lean version: float32 parts, concatenated, subsampled."""
+    from index.features import rootsift
+
+    total = sum(len(d) for d in batches)
+    frac = min(1.0, max_train / total)
+    rng = np.random.default_rng(seed)
+    parts = []
+    for d in batches:
+        if frac < 1.0:
+            d = d[rng.random(len(d)) < frac]
+        parts.append(rootsift(d))
+    X = np.concatenate(parts)
+    if len(X) > max_train:
+        X = X[rng.choice(len(X), max_train, replace=False)]
+    return X
+
+
+def test_sample_descriptors_gives_the_rows_the_float32_sampler_gave(monkeypatch):
+    import index.vocab as vocab
+
+    rng = np.random.default_rng(5)
+    batches = [rng.integers(0, 256, (int(n), 128)).astype(np.uint8) for n in rng.integers(50, 400, 30)]
+    monkeypatch.setattr(vocab, "iter_features", lambda *a, **k: ((i, None, d) for i, d in enumerate(batches)))
+    monkeypatch.setattr(vocab, "_ROOTSIFT_BLOCK", 97)  # several blocks, one partial
+    total = sum(len(d) for d in batches)
+    subsampled = 0
+    for seed in range(8):
+        for max_train in (1000, total // 2, total * 2):
+            ref = _old_sample(batches, max_train, seed)
+            got = vocab.sample_descriptors(_FakeStore(total), max_train, seed)
+            assert got.dtype == np.float32 and got.flags.c_contiguous
+            np.testing.assert_array_equal(got, ref)
+            subsampled += len(got) == max_train
+    assert subsampled > 0   # the "more than max_train drawn" branch ran
+
+
+def test_split_holdout_and_compact_rows_keep_the_order_without_a_copy():
+    from index.vocab import HOLDOUT_FRACTION, MAX_DRIFT_SAMPLE, compact_rows, split_holdout
+
+    rng = np.random.default_rng(2)
+    X = rng.random((5000, 8)).astype(np.float32)
+    keep = rng.random(5000) < 0.9
+    ref = X[keep]
+    buf = X.copy()
+    out = compact_rows(buf, keep, block=333)
+    np.testing.assert_array_equal(out, ref)
+    assert np.shares_memory(out, buf)
+    n_hold = min(MAX_DRIFT_SAMPLE, int(len(X) * HOLDOUT_FRACTION))
+    perm = np.random.default_rng(1 + 1).permutation(len(X))
+    train, held = split_holdout(X.copy(), 16, seed=1)
+    np.testing.assert_array_equal(train, X[np.sort(perm[n_hold:])])
+    np.testing.assert_array_equal(held, X[np.sort(perm[:n_hold])])
