@@ -34,6 +34,8 @@ N_BITS = 64
 MAX_HAMMING = 24
 SIGMA_BITS = 16.0
 _POP8 = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+# training rows projected at a time by HammingEmbedding.fit (16 MB of float32 projections)
+_FIT_BLOCK = 65_536
 
 
 class HammingEmbedding:
@@ -75,17 +77,28 @@ class HammingEmbedding:
         self.projection_ = np.ascontiguousarray(q[:self.n_bits].astype(np.float32))
         X = np.asarray(X, np.float32)
         w = np.asarray(words, np.int64)
-        o = np.argsort(w, kind="stable")
-        # the projections in word order, computed block by block in that order: one (N, bits)
-        # array, not the projections and a sorted copy of them (256 MB each at 1M descriptors)
-        ps = np.empty((len(X), self.n_bits), np.float32)
-        for s in range(0, len(X), 65_536):
-            ps[s:s + 65_536] = X[o[s:s + 65_536]] @ self.projection_.T
-        thr = np.tile(np.median(ps, axis=0) if len(ps) else np.zeros(self.n_bits, np.float32), (n_words, 1))
+        P = self.projection_
+        # Never the (N, bits) projections at once (256 MB at the 1M-descriptor training
+        # sample, the vocabulary stage's largest allocation after the sample itself): the
+        # global medians (words without training points) come 8 bits at a time, the per-word
+        # medians from blocks of whole words in word order.
+        glob = (np.concatenate([np.median(X @ P[j:j + 8].T, axis=0) for j in range(0, self.n_bits, 8)])
+                if len(X) else np.zeros(self.n_bits, np.float32))
+        thr = np.tile(glob.astype(np.float32), (n_words, 1))
         if len(w):
+            o = np.argsort(w, kind="stable")
             u, start, count = np.unique(w[o], return_index=True, return_counts=True)
-            for word, s, c in zip(u.tolist(), start.tolist(), count.tolist(), strict=True):
-                thr[word] = np.median(ps[s:s + c], axis=0)
+            ends = start + count
+            g = 0
+            while g < len(u):
+                # words g .. h-1: about _FIT_BLOCK rows (one word may be more)
+                h = max(g + 1, int(np.searchsorted(ends, start[g] + _FIT_BLOCK, side="right")))
+                lo, hi = int(start[g]), int(ends[h - 1])
+                ps = X[o[lo:hi]] @ P.T
+                for word, s_, c in zip(u[g:h].tolist(), (start[g:h] - lo).tolist(), count[g:h].tolist(),
+                                       strict=True):
+                    thr[word] = np.median(ps[s_:s_ + c], axis=0)
+                g = h
         self.thresholds_ = thr.astype(np.float32)
         return self
 

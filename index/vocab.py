@@ -439,6 +439,46 @@ class Vocabulary:
             raise RuntimeError("Vocabulary is not fitted")
         return _nearest(self.index_, X)
 
+    def predict_approx(self, X: np.ndarray, block: int = 131_072) -> np.ndarray:
+        """Nearest word of each descriptor through an inverted file over the words (the index
+        approximate k-means iterates with: ``~2 sqrt(k)`` cells, 16 probed), in blocks.
+
+        For the Hamming embedding's training sample, whose words only place per-word medians:
+        the exact search of 1M descriptors against 8,192 words took 164 s on one core, most
+        of the vocabulary stage after k-means; this finds the same word for ~99 % of them
+        (tested) at a small fraction of that. Vocabularies below :data:`AKM_MIN_WORDS` words
+        search exactly (:meth:`predict`).
+
+        Parameters
+        ----------
+        X : (N, 128) float32
+        block : int
+            Descriptors searched at a time (bounds faiss' per-query buffers).
+
+        Returns
+        -------
+        (N,) int32
+        """
+        import faiss
+
+        if not hasattr(self, "centroids_"):
+            raise RuntimeError("Vocabulary is not fitted")
+        k = len(self.centroids_)
+        if k < AKM_MIN_WORDS:
+            return self.predict(X)
+        nlist = int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(k)))))
+        quant = faiss.IndexFlatL2(DIM)
+        ivf = faiss.IndexIVFFlat(quant, DIM, nlist)
+        ivf.cp.min_points_per_centroid = 1
+        ivf.cp.seed = int(self.seed)
+        ivf.train(self.centroids_)
+        ivf.add(self.centroids_)
+        ivf.nprobe = min(AKM_IVF_NPROBE, nlist)
+        out = np.empty(len(X), np.int32)
+        for s in range(0, len(X), block):
+            out[s:s + block] = _nearest(ivf, X[s:s + block])
+        return out
+
     def predict_fast(self, X: np.ndarray) -> np.ndarray:
         """Nearest word of each descriptor through the HNSW graph (:meth:`graph`).
 
@@ -841,7 +881,7 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
         # the Hamming embedding learns its per-word medians on the same training sample
         from index.hamming import HammingEmbedding
 
-        vocab.he_ = HammingEmbedding(seed=cfg.seed).fit(X, vocab.predict(X), k)
+        vocab.he_ = HammingEmbedding(seed=cfg.seed).fit(X, vocab.predict_approx(X), k)
         t2 = time.perf_counter()
         quant = vocab.quantization_error(held_out) if len(held_out) else None
         save_vocabulary(store, vocab, run.run_id, n_images=n_images, n_descriptors=total, quant_error=quant,

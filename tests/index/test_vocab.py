@@ -343,3 +343,17 @@ def test_split_holdout_and_compact_rows_keep_the_order_without_a_copy():
     train, held = split_holdout(X.copy(), 16, seed=1)
     np.testing.assert_array_equal(train, X[np.sort(perm[n_hold:])])
     np.testing.assert_array_equal(held, X[np.sort(perm[:n_hold])])
+
+
+def test_predict_approx_finds_the_exact_word_for_almost_every_descriptor():
+    from index.vocab import AKM_MIN_WORDS
+
+    rng = np.random.default_rng(3)
+    X = rng.random((40_000, 128)).astype(np.float32)
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    v = Vocabulary(n_words=AKM_MIN_WORDS, n_iter=2, seed=0).fit(X)
+    approx, exact = v.predict_approx(X, block=7_000), v.predict(X)
+    assert approx.dtype == np.int32 and len(approx) == len(X)
+    assert (approx == exact).mean() > 0.9
+    small = Vocabulary(n_words=64, n_iter=2, seed=0).fit(X[:5000])
+    np.testing.assert_array_equal(small.predict_approx(X[:3000]), small.predict(X[:3000]))  # exact below AKM
