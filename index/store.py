@@ -158,6 +158,14 @@ def _lock_holder(msg: str) -> str:
 # DuckDB compression methods placemine's writes never use (see Store.__init__).
 DISABLED_COMPRESSION = "zstd"
 
+# DuckDB's own memory (its buffer pool and query buffers). Its default, 80 % of RAM, lets the
+# cache of table blocks grow with the collection: every stage that reads the features keeps
+# their blocks (169 MB at 500 synthetic photos, ~1.7 GB at 5,000) in the coordinator. Capped,
+# DuckDB evicts cached blocks and spills large sorts and joins to ``<db>.tmp``; placemine's
+# largest results (a chunk of features, all postings of the inverted file) stay far below.
+# Override with PLACEMINE_DUCKDB_MEMORY (a DuckDB size such as '4GB').
+DUCKDB_MEMORY_LIMIT = "1GB"
+
 # Runs this process started and has not finished, per database file: the others that are
 # still 'running' when a run starts were left by a killed process.
 _OPEN_RUNS: dict[str, set[int]] = {}
@@ -205,6 +213,11 @@ class Store:
             # 200 ms per photo on a 1,000-photo collection against 0.2 ms uncompressed, for
             # ~30 % more file. The other methods (bit-packing, dictionaries, FSST) stay.
             self.con.execute(f"SET disabled_compression_methods = '{DISABLED_COMPRESSION}'")
+        limit = os.environ.get("PLACEMINE_DUCKDB_MEMORY", DUCKDB_MEMORY_LIMIT).strip()
+        if not re.fullmatch(r"\d+(\.\d+)?\s*([KMGT]i?B|[KMGT]B?|B)?", limit, re.IGNORECASE):
+            self.con.close()
+            raise StoreError(f"PLACEMINE_DUCKDB_MEMORY={limit!r} is not a memory size (e.g. 512MB, 4GB)")
+        self.con.execute(f"SET memory_limit = '{limit}'")
         self._bootstrap()
 
     # -- lifecycle

@@ -239,3 +239,17 @@ def test_store_writes_blobs_without_zstd(tmp_path):
     got = store.con.execute("SELECT b FROM t WHERE i = 17").fetchone()[0]
     assert bytes(got) == blobs[17]
     store.close()
+
+
+def test_duckdb_memory_is_capped_and_the_cap_can_be_set(tmp_path, monkeypatch):
+    from index.store import StoreError
+
+    with Store(tmp_path / "a.duckdb") as st:
+        limit = st.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0]
+        assert limit.replace(" ", "") in ("953.6MiB", "1.0GiB", "1000.0MiB", "976.5MiB")
+    monkeypatch.setenv("PLACEMINE_DUCKDB_MEMORY", "3GB")
+    with Store(tmp_path / "a.duckdb") as st:
+        assert st.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0].startswith("2.7")
+    monkeypatch.setenv("PLACEMINE_DUCKDB_MEMORY", "lots'; DROP TABLE x; --")
+    with pytest.raises(StoreError, match="not a memory size"):
+        Store(tmp_path / "a.duckdb")
