@@ -74,6 +74,26 @@ def _stage_ingest(store: Store, ctx: dict) -> dict:
     return out
 
 
+def release_memory() -> None:
+    """Give the memory a finished stage freed back to the system.
+
+    glibc keeps freed heap pages (a stage's arrays, Arrow buffers, pickled results from the
+    workers) in its arenas, so without this the coordinator's resident size after a stage is
+    its peak so far and each stage's peak adds to the ones before; ``malloc_trim`` returns
+    them. A no-op where the C library has no ``malloc_trim`` (musl, macOS).
+    """
+    import ctypes
+    import ctypes.util
+    import gc
+
+    gc.collect()
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
                  tags_csv: str | None = None, until: str | None = None, skip: set[str] | None = None,
                  workers: int | None = None, dask_address: str | None = None,
@@ -116,6 +136,7 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
             t0 = time.perf_counter()
             out = fn(store, ctx) or {}
             out["seconds"] = round(time.perf_counter() - t0, 2)
+            release_memory()
             report[st.name] = out
             if on_stage:
                 on_stage(st.name, out)
