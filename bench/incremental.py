@@ -24,7 +24,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -36,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.measure import loadavg, run_finished, run_started, timed  # noqa: E402
+from bench.measure import close_report, loadavg, run_started, timed  # noqa: E402
 
 
 def make_collection(out: Path, n_photos: int, added: float, per_place: int = 20, size: str = "320x240",
@@ -185,14 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                                 round((runs["added"]["pairs_matched"] or 0) / max(1, runs["scratch_all"]["pairs_matched"] or 0), 4)}
         report["goal_added_le_0.10"] = report["ratios"]["added_over_scratch_all"] <= 0.10
     finally:
-        run_finished(report)
-        report["work_dir"] = str(work) if args.keep else None
-        if not args.keep:
-            shutil.rmtree(work, ignore_errors=True)
-    text = json.dumps(report, indent=2, default=str)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+        close_report(report, args.out, work, bool(args.keep))
     return 0
 
 

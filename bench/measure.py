@@ -52,6 +52,30 @@ def run_finished(report: dict) -> dict:
     return report
 
 
+def close_report(report: dict, out: str | None, work=None, keep: bool = False) -> str:
+    """End a benchmark that works in a folder: stamp :func:`run_finished`, record ``work_dir``
+    (kept) or delete ``work`` (temporary), print the report as JSON and write it to ``out``.
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
+    import json
+    import shutil
+    from pathlib import Path
+
+    run_finished(report)
+    report["work_dir"] = str(work) if keep else None
+    if work is not None and not keep:
+        shutil.rmtree(work, ignore_errors=True)
+    text = json.dumps(report, indent=2, default=str)
+    print(text)
+    if out:
+        Path(out).write_text(text + "\n")
+    return text
+
+
 def cached(figures: dict, source: str) -> dict:
     """Figures from another run (another day, other photos or other load), labelled so."""
     return {"label": CACHED_LABEL, "source": source, **figures}

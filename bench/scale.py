@@ -40,7 +40,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.measure import loadavg, run_finished, run_started, timed  # noqa: E402
+from bench.incremental import places  # noqa: E402
+from bench.measure import close_report, loadavg, run_started, timed  # noqa: E402
 
 GB = 1024 ** 3
 
@@ -201,21 +202,6 @@ def index_measured(db: Path, photos: Path, workers: int, every_s: float) -> dict
             "samples": len(sampler.samples)}
 
 
-def read_models(db: Path) -> dict[int, list[str]]:
-    import duckdb
-
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        rows = con.execute("SELECT p.reconstruction_id, i.path FROM image_poses p JOIN images i USING (image_id) "
-                           "ORDER BY 1, 2").fetchall()
-    finally:
-        con.close()
-    models: dict[int, list[str]] = {}
-    for rid, path in rows:
-        models.setdefault(int(rid), []).append(path)
-    return models
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="500,1000,2000", help="comma-separated photo counts")
@@ -247,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
                 r.update(index_measured(db, gen / "images", args.workers, args.sample_s))
             gt = json.loads((gen / "ground_truth.json").read_text())["photos"]
             place_of = {k.removeprefix("images/"): v["place"] for k, v in gt.items()}
-            rec["quality"] = model_quality(read_models(db), place_of)
+            rec["quality"] = model_quality(places(db)["models"], place_of)
             runs[str(n)] = rec
             print(json.dumps({"photos": n, "seconds": rec["index"]["seconds"],
                               "peak_pss_gb": rec["index"]["peak_pss_gb"], "quality": rec["quality"]}),
@@ -273,14 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     finally:
         report.setdefault("runs", runs)
-        run_finished(report)
-        report["work_dir"] = str(work) if args.keep else None
-        if not args.keep:
-            shutil.rmtree(work, ignore_errors=True)
-    text = json.dumps(report, indent=2, default=str)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+        close_report(report, args.out, work, bool(args.keep))
     return 0
 
 
