@@ -169,7 +169,12 @@ def _sfm_match_speed(d: dict) -> list[dict]:
                       m["old"]["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"],
                       ratio(m["old"]["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"], 2), "s"),
             _headline("  verified pairs, ivf / previous matcher", m["ivf"]["verified"], m["old"]["verified"],
-                      ratio(m["ivf"]["verified"], m["old"]["verified"]))]
+                      ratio(m["ivf"]["verified"], m["old"]["verified"]))] + [
+        _headline(f"  inverted file {k[4:]} (descriptors per list x lists probed) / default: CPU per pair",
+                  v["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"],
+                  ratio(v["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"]), "s",
+                  f"verified {v['verified']} vs {m['ivf']['verified']}")
+        for k, v in m.items() if k.startswith("ivf_")]
 
 
 def _pipeline_vs_pycolmap(d: dict) -> list[dict]:
@@ -453,6 +458,7 @@ SOURCES = [
     ("sfm_sceaux.json", "sfm_strecha.py (sceaux_castle)", _sfm_strecha),
     ("sfm_synth.json", "sfm_synth.py", _sfm_synth),
     ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
+    ("sfm_match_speed_variants.json", "sfm_match_speed.py --ivf-variants 32:4,32:8,48:6,64:4", _sfm_match_speed),
     ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
     ("pipeline_vs_pycolmap_run2.json", "pipeline_vs_pycolmap.py (a second run of the same code)",
      _pipeline_vs_pycolmap),
