@@ -147,12 +147,26 @@ def _lock_holder(msg: str) -> str:
     prog, pid = os.path.basename(m.group(1)), m.group(2)
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as fh:
-            cmd = fh.read().replace(b"\0", b" ").decode("utf-8", "replace")
+            argv = [a.decode("utf-8", "replace") for a in fh.read().split(b"\0") if a]
     except OSError:
-        cmd = ""
-    if "placemine" in cmd:
+        argv = []
+    if _runs_placemine(argv):
         return f"another placemine process (PID {pid})"
     return f"another program ({prog}, PID {pid})"
+
+
+def _runs_placemine(argv: list[str]) -> bool:
+    """Whether a command line runs placemine: its ``placemine`` script or ``-m placemine``.
+
+    Not any mention of the word: an interpreter in ``.../placemine/.venv/bin/python`` (a
+    checkout named placemine) running something else is another program.
+    """
+    for i, a in enumerate(argv):
+        if os.path.basename(a) == "placemine":
+            return True
+        if a == "-m" and i + 1 < len(argv) and argv[i + 1].split(".")[0] == "placemine":
+            return True
+    return False
 
 
 # DuckDB compression methods placemine's writes never use (see Store.__init__).

@@ -253,3 +253,14 @@ def test_duckdb_memory_is_capped_and_the_cap_can_be_set(tmp_path, monkeypatch):
     monkeypatch.setenv("PLACEMINE_DUCKDB_MEMORY", "lots'; DROP TABLE x; --")
     with pytest.raises(StoreError, match="not a memory size"):
         Store(tmp_path / "a.duckdb")
+
+
+def test_only_a_command_that_runs_placemine_is_named_placemine():
+    from index.store import _runs_placemine
+
+    assert _runs_placemine(["/usr/bin/python3", "/home/u/.local/bin/placemine", "index", "photos"])
+    assert _runs_placemine(["python", "-m", "placemine", "stats"])
+    assert _runs_placemine(["python", "-m", "placemine.demo_query", "query"])
+    # an interpreter inside a checkout named placemine, running something else
+    assert not _runs_placemine(["/src/placemine/.venv/bin/python", "-c", "import duckdb"])
+    assert not _runs_placemine(["duckdb", "/data/placemine.duckdb"])
