@@ -482,7 +482,7 @@ SOURCES = [
     ("incremental.json", "incremental.py --photos 240", _incremental),
     ("incremental_300.json", "incremental.py --photos 300 --seed 1", _incremental),
     ("incremental_1000.json", "incremental.py --photos 1000", _incremental),
-    ("scale.json", "scale.py --sizes 500,1000,2000,5000", _scale),
+    ("scale.json", "scale.py --sizes 500,1000 (make bench runs 500,1000,2000,5000)", _scale),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
