@@ -483,6 +483,7 @@ SOURCES = [
     ("incremental_300.json", "incremental.py --photos 300 --seed 1", _incremental),
     ("incremental_1000.json", "incremental.py --photos 1000", _incremental),
     ("scale.json", "scale.py --sizes 500,1000 (make bench runs 500,1000,2000,5000)", _scale),
+    ("scale_after.json", "scale.py --sizes 500 after the memory changes (same collection; niced, under load)", _scale),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
