@@ -645,9 +645,12 @@ def split_holdout(X: np.ndarray, n_words: int, seed: int = 0) -> tuple[np.ndarra
     baseline of the drift test (:func:`vocabulary_drift`). The training points' own
     distance would be optimistic, the words having been fitted to them.
 
+    The training part is ``X`` itself compacted in place (:func:`compact_rows`): ``X`` is
+    overwritten, so callers rebind it (``X, held = split_holdout(X, k)``).
+
     Returns
     -------
-    train : (M - H, 128) float32
+    train : (M - H, 128) float32, a view of ``X``
     held_out : (H, 128) float32
     """
     n_hold = min(MAX_DRIFT_SAMPLE, int(len(X) * HOLDOUT_FRACTION))
