@@ -109,6 +109,19 @@ def default_n_words(n_descriptors: int) -> int:
     return int(max(2, min(k, cap)))
 
 
+def _words_ivf(n_words: int, seed: int):
+    """An empty inverted file for ``n_words`` words: ``~2 sqrt(k)`` cells (a power of two),
+    :data:`AKM_IVF_NPROBE` probed. AKM's assignment index, and :meth:`Vocabulary.predict_approx`'s."""
+    import faiss
+
+    nlist = int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(n_words)))))
+    index = faiss.IndexIVFFlat(faiss.IndexFlatL2(DIM), DIM, nlist)
+    index.cp.min_points_per_centroid = 1
+    index.cp.seed = int(seed)
+    index.nprobe = min(AKM_IVF_NPROBE, nlist)
+    return index
+
+
 def _nearest(index, X: np.ndarray) -> np.ndarray:
     """(N,) int32 nearest word of each row of X (N, 128) in a faiss index of the words."""
     X = np.ascontiguousarray(X, dtype=np.float32)
@@ -260,13 +273,8 @@ class Vocabulary:
             index.hnsw.efConstruction = AKM_EF_CONSTRUCTION
             return index
         if self.akm_index == "ivf":
-            nlist = int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(self.n_words)))))
-            index = faiss.IndexIVFFlat(faiss.IndexFlatL2(DIM), DIM, nlist)
             # Clustering trains the coarse cells once, on the initial centroids (k points)
-            index.cp.min_points_per_centroid = 1
-            index.cp.seed = int(self.seed)
-            index.nprobe = min(AKM_IVF_NPROBE, nlist)
-            return index
+            return _words_ivf(int(self.n_words), int(self.seed))
         raise ValueError(f"unknown akm_index {self.akm_index!r}")
 
     def _fit_two_level(self, X: np.ndarray) -> Vocabulary:
@@ -459,21 +467,14 @@ class Vocabulary:
         -------
         (N,) int32
         """
-        import faiss
-
         if not hasattr(self, "centroids_"):
             raise RuntimeError("Vocabulary is not fitted")
         k = len(self.centroids_)
         if k < AKM_MIN_WORDS:
             return self.predict(X)
-        nlist = int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(k)))))
-        quant = faiss.IndexFlatL2(DIM)
-        ivf = faiss.IndexIVFFlat(quant, DIM, nlist)
-        ivf.cp.min_points_per_centroid = 1
-        ivf.cp.seed = int(self.seed)
+        ivf = _words_ivf(k, int(self.seed))
         ivf.train(self.centroids_)
         ivf.add(self.centroids_)
-        ivf.nprobe = min(AKM_IVF_NPROBE, nlist)
         out = np.empty(len(X), np.int32)
         for s in range(0, len(X), block):
             out[s:s + block] = _nearest(ivf, X[s:s + block])

@@ -6,6 +6,7 @@ work already stored, so rerunning the pipeline after a crash resumes where it st
 
 from __future__ import annotations
 
+import functools
 import importlib
 import time
 from collections.abc import Callable
@@ -82,16 +83,24 @@ def release_memory() -> None:
     its peak so far and each stage's peak adds to the ones before; ``malloc_trim`` returns
     them. A no-op where the C library has no ``malloc_trim`` (musl, macOS).
     """
-    import ctypes
-    import ctypes.util
     import gc
 
     gc.collect()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+@functools.cache
+def _malloc_trim():
+    """glibc's ``malloc_trim``, or None (looked up once: ``find_library`` runs ldconfig)."""
+    import ctypes
+    import ctypes.util
+
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        libc.malloc_trim(0)
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
     except (OSError, AttributeError):
-        pass
+        return None
 
 
 def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,

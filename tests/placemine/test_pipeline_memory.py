@@ -1,12 +1,9 @@
 """placemine.pipeline.release_memory: what a finished stage freed leaves the process."""
 
-import ctypes
-import ctypes.util
-
 import numpy as np
 import pytest
 
-from placemine.pipeline import release_memory
+from placemine.pipeline import _malloc_trim, release_memory
 
 
 def _rss_mb() -> float:
@@ -15,11 +12,7 @@ def _rss_mb() -> float:
 
 
 def test_freed_heap_is_returned_to_the_system():
-    try:
-        has_trim = hasattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), "malloc_trim")
-    except OSError:
-        has_trim = False
-    if not has_trim:
+    if _malloc_trim() is None:
         pytest.skip("no glibc malloc_trim here")
     # many small arrays live on the heap (large ones are mmapped and unmapped when freed)
     arrays = [np.ones(2000, np.float64) for _ in range(20_000)]   # 320 MB
