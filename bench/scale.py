@@ -231,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
                 f.unlink(missing_ok=True)
             with timed(rec, "index") as r:
                 r.update(index_measured(db, gen / "images", args.workers, args.sample_s))
+            if rec["index"]["returncode"] != 0:  # no figures of a run that did not finish
+                runs[str(n)] = rec
+                raise SystemExit(f"placemine index of {n} photos failed (exit {rec['index']['returncode']})")
             gt = json.loads((gen / "ground_truth.json").read_text())["photos"]
             place_of = {k.removeprefix("images/"): v["place"] for k, v in gt.items()}
             rec["quality"] = model_quality(places(db)["models"], place_of)
