@@ -21,8 +21,15 @@ built on the same photos' descriptors (placemine's OpenCV SIFT as COLMAP uint8 R
 same features, so the comparison is of the retrieval method), then
 ``VocabTreePairGenerator``.
 
+``--assign exact hnsw`` compares the collection's word assignment instead (issue 12): one
+vocabulary built now with the defaults, then one copy of the database per assignment (``exact``:
+the flat search of every word, as ``placemine retrieve`` assigned collections up to 16,384
+words before; ``hnsw``: the stored HNSW graph, the search of query photos), both scored back
+to back with the same retrieval settings; the seconds of each assignment and the share of
+descriptors given the same word are printed too.
+
     nice .venv/bin/python bench/retrieval_unseen.py [--sets tune62 mixed226 validation]
-        [--variants default ...] [--no-anchor] [--out bench/retrieval_unseen.json]
+        [--variants default ...] [--assign exact hnsw] [--no-anchor] [--out bench/retrieval_unseen.json]
 """
 
 from __future__ import annotations
@@ -149,6 +156,70 @@ def anchor_rankings(db: str, words: int, iterations: int, rounds: int, threads: 
     return {q: r[:TOP] for q, r in rankings.items()}, info
 
 
+ASSIGN = ("exact", "hnsw")
+
+
+def _copy_db(src: str, dst: str) -> str:
+    import shutil
+
+    for suffix in ("", ".wal"):
+        if Path(dst + suffix).exists():
+            Path(dst + suffix).unlink()
+        if Path(src + suffix).exists():
+            shutil.copyfile(src + suffix, dst + suffix)
+    return dst
+
+
+def assigned_copies(db: str, name: str, kinds: list[str]) -> tuple[dict[str, str], dict]:
+    """One copy of the set's database per collection word assignment, from one vocabulary.
+
+    The vocabulary is rebuilt now with the defaults (the cached database's may be older), in
+    a copy; each assignment then gets a copy of that and assigns every photo. ``exact`` makes
+    the vocabulary's graph search the exact one (:meth:`Vocabulary.predict`) for this run.
+
+    Returns
+    -------
+    ``{kind: database path}`` and the figures of the run (vocabulary, assignment seconds with
+    load averages, same-word share between the kinds).
+    """
+    from index.bow import run_bow
+    from index.store import Store, decode_array
+    from index.vocab import VocabConfig, read_vocabulary, run_vocab
+
+    info: dict = {}
+    base = _copy_db(db, bench_db(f"unseen_{name}_assign_base"))
+    store = Store(base)
+    try:
+        with timed(info, "vocab"):
+            v = run_vocab(store, VocabConfig(rebuild=True), progress=False)
+        info["vocab"].update({k: v[k] for k in ("n_words", "n_train", "method", "index_kind")})
+    finally:
+        store.close()
+    out, words = {}, {}
+    for kind in kinds:
+        if kind not in ASSIGN:
+            raise ValueError(f"unknown assignment {kind!r}; choose from {', '.join(ASSIGN)}")
+        path = _copy_db(base, bench_db(f"unseen_{name}_assign_{kind}"))
+        store = Store(path)
+        try:
+            vocab = read_vocabulary(store)
+            if kind == "exact":
+                vocab.predict_fast = vocab.predict  # this instance only: the flat search of every word
+            with timed(info, f"assign_{kind}") as rec:
+                c = run_bow(store, vocab)
+            rec.update({"images": c["images"], "assign_seconds": c["assign_seconds"]})
+            fw = store.query_df("SELECT image_id, words FROM feature_words ORDER BY image_id")
+            words[kind] = np.concatenate([decode_array(b, np.int32) for b in fw["words"]])
+        finally:
+            store.close()
+        out[kind] = path
+    if len(words) == 2:
+        a, b = words.values()
+        info["same_word_share"] = round(float(np.mean(a == b)), 5) if len(a) == len(b) else None
+        info["descriptors"] = int(len(a))
+    return out, info
+
+
 def variants() -> dict:
     """Retrieval settings compared (``default`` is what ``placemine`` runs)."""
     from index.retrieval import RetrieveConfig
@@ -166,6 +237,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sets", nargs="+", default=["tune62", "mixed226", "validation"])
     ap.add_argument("--variants", nargs="+", default=None, help="names from variants() (default: all)")
+    ap.add_argument("--assign", nargs="+", default=None, choices=ASSIGN,
+                    help="compare the collection's word assignment (each its own copy of the database)")
     ap.add_argument("--no-anchor", action="store_true")
     ap.add_argument("--words", type=int, default=4096, help="pycolmap vocab tree words")
     ap.add_argument("--iterations", type=int, default=10)
@@ -183,7 +256,18 @@ def main() -> None:
         out: dict = {"photos": len(labels), "prepare_seconds": round(prep["prepare"]["seconds"], 1),
                      "prepare_loadavg_start": prep["prepare"]["loadavg_start"],
                      "prepare_loadavg_end": prep["prepare"]["loadavg_end"], "tuning": s != "validation"}
-        for n in names:
+        if args.assign:
+            dbs, out["assignment"] = assigned_copies(db, s, args.assign)
+            print(s, "assignment", out["assignment"], flush=True)
+            for kind, path in dbs.items():
+                for n in names:
+                    rk, info = placemine_rankings(path, vs[n])
+                    out[f"placemine_{n}_assign_{kind}"] = {**top_map(sorted(labels), labels, rk), **info}
+                    print(s, n, kind, out[f"placemine_{n}_assign_{kind}"], flush=True)
+            db = dbs.get("hnsw", db)  # the anchor's features are the same in every copy
+            if "placemine_default_assign_hnsw" in out:
+                out["placemine_default"] = out["placemine_default_assign_hnsw"]
+        for n in names if not args.assign else []:
             rk, info = placemine_rankings(db, vs[n])
             out[f"placemine_{n}"] = {**top_map(sorted(labels), labels, rk), **info}
             print(s, n, out[f"placemine_{n}"], flush=True)

@@ -227,7 +227,8 @@ def ensure_embedding(store: Store, vocab, max_train: int = 262_144, seed: int = 
     X = sample_descriptors(store, max_train, seed)
     if len(X) == 0:
         return False
-    vocab.he_ = HammingEmbedding(seed=seed).fit(X, vocab.predict(X), len(vocab.centroids_))
+    # the words descriptors get (the assignment graph), as placing per-word medians needs
+    vocab.he_ = HammingEmbedding(seed=seed).fit(X, vocab.predict_fast(X), len(vocab.centroids_))
     with store.transaction():
         save_embedding(store, vocab.he_)
     return True

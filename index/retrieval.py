@@ -649,7 +649,10 @@ def assign_query_words(vocab, descriptors: np.ndarray) -> tuple[np.ndarray, np.n
     if len(descriptors) == 0:
         return np.zeros(0, np.int32), np.zeros(0, np.uint64)
     x = rootsift(descriptors)
-    words = vocab.predict(x)
+    # the collection's own search (index.bow.assign_words): the stored HNSW graph. A database
+    # from before the graph was stored was assigned by the exact search, which a query then
+    # keeps (building the graph here would cost one query more than it saves)
+    words = vocab.predict_fast(x) if vocab.has_graph else vocab.predict(x)
     he = getattr(vocab, "he_", None)
     return words, (he.signatures(x, words) if he is not None else None)
 

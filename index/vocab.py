@@ -8,10 +8,13 @@ they found to match exact k-means' retrieval quality at a fraction of its cost.
 
 :class:`Vocabulary` follows scikit-learn's habits (parameters in ``__init__``, ``fit`` returns
 self, learned attributes end in ``_``, randomness from ``seed``). It persists to the
-``vocabularies`` / ``vocab_words`` tables, never to a pickle; the faiss assignment index is
-rebuilt from the centroids when read back (flat for small vocabularies), or read back as the
-stored HNSW graph (``vocabularies.assign_index``: the index of large vocabularies, and the fast
-search of query photos for every vocabulary).
+``vocabularies`` / ``vocab_words`` tables, never to a pickle. Every photo's words, the
+collection's (``placemine retrieve``) and a query's, are found through one HNSW graph over the
+centroids (:meth:`Vocabulary.predict_fast`), built serially (so the same graph every time) and
+stored with them (``vocabularies.assign_index``): a query's words are exactly the ones its
+database twin got, also after a rerun adds photos. The exact index (flat up to
+:data:`FLAT_MAX_WORDS` words, the graph above) serves :meth:`Vocabulary.predict` and the drift
+test's quantization error.
 """
 
 from __future__ import annotations
@@ -32,8 +35,12 @@ from index.store import Store, config_hash
 
 DIM = 128
 MIN_WORDS, MAX_WORDS = 2**12, 2**20
-# Above this many words an exact (flat) search per descriptor costs too much; HNSW keeps
-# assignment time logarithmic in the vocabulary size at a small loss in exactness.
+# Up to this many words the exact index (`predict`, the drift test's quantization error) is a
+# flat search; above it the HNSW graph. Photos are never assigned by the flat search: its cost
+# is descriptors x words, and the default word count grows with the collection, so assigning
+# the collection grew quadratically (bench/scale.json: 751 of the retrieve stage's 880 s at
+# 1,000 synthetic photos, 16,384 words). The graph's cost grows ~log(words); see
+# bench/README.md "Word assignment through the HNSW graph" for its seconds and mAP.
 FLAT_MAX_WORDS = 2**14
 # k-means++ seeding (scikit-learn's, on a subsample) only for small vocabularies: its cost is
 # sequential in k, and above a few hundred words random seeding loses little on real
@@ -51,8 +58,10 @@ AKM_MIN_WORDS = 2048
 # near-duplicates (on tight planted clusters the objective doubled), so IVF is the default.
 AKM_HNSW_M, AKM_EF_SEARCH, AKM_EF_CONSTRUCTION = 32, 16, 40
 AKM_IVF_NPROBE = 16
-# The assignment index read back with a vocabulary (`hnsw` kind): the same graph degree, a
-# slightly wider search than training uses (word assignment is done once per descriptor).
+# The assignment graph (`predict_fast`, every photo's words): the same graph degree as AKM, a
+# wider search than training uses (word assignment is done once per descriptor). At efSearch
+# 32 it finds the exact word for 99.8 % of a query's descriptors at 16,384 words (a quarter
+# of the flat search's time, 2 cores).
 HNSW_M, HNSW_EF_SEARCH = 32, 32
 # faiss.contrib's two-level k-means (sqrt(k) coarse cells, then words within each cell): kept
 # as an option; it lost ~0.03 mAP against one-level k-means (bench/retrieval_vocab.py).
@@ -155,11 +164,13 @@ class Vocabulary:
     seed : int
         Seed of faiss' initialisation and sampling.
     index_kind : {'auto', 'flat', 'hnsw'}
-        Assignment index; ``auto`` is flat up to 2^14 words, HNSW above.
+        The exact index of :meth:`predict` and :meth:`quantization_error`; ``auto`` is flat up
+        to 2^14 words, the HNSW graph above. Photos are assigned through the graph
+        (:meth:`predict_fast`) whatever the kind.
     hnsw_m : int
-        HNSW graph degree (assignment index).
+        HNSW graph degree (the assignment graph).
     ef_search : int
-        HNSW search breadth of the assignment index (higher: closer to exact, slower).
+        HNSW search breadth of the assignment graph (higher: closer to exact, slower).
     max_points_per_centroid : int
         faiss subsamples the training set to this many points per centroid.
     n_redo : int
@@ -432,7 +443,8 @@ class Vocabulary:
         return float(np.mean(d[:, 0], dtype=np.float64))
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Nearest word of each descriptor.
+        """Nearest word of each descriptor, by the exact index for up to :data:`FLAT_MAX_WORDS`
+        words (the graph above). Not how photos get their words (:meth:`predict_fast`).
 
         Parameters
         ----------
@@ -481,12 +493,16 @@ class Vocabulary:
         return out
 
     def predict_fast(self, X: np.ndarray) -> np.ndarray:
-        """Nearest word of each descriptor through the HNSW graph (:meth:`graph`).
+        """Nearest word of each descriptor through the HNSW graph (:meth:`graph`): how every
+        photo gets its words, the collection's (:func:`index.bow.assign_words`) and a
+        query's (:func:`index.retrieval.assign_query_words`).
 
-        What a query photo uses: for a ``flat`` vocabulary the exact search of every word
-        is most of a query's word assignment (2,000 descriptors x 16,384 words: 0.19 s on
-        2 cores), the graph finds the same word for 99.8 % of descriptors in a quarter of
-        the time; for an ``hnsw`` vocabulary it is :meth:`predict` itself.
+        One graph for both, so a collection photo queried gets exactly its stored words; the
+        graph is stored with the vocabulary and read back with it, so a rerun assigns new
+        photos with the same graph. Its cost grows ~log(words) where the exact search's grows
+        with the words (the default word count grows with the collection); it finds the exact
+        word (:meth:`predict`) for ~99.8 % of descriptors at 16,384 words. For an ``hnsw``
+        vocabulary it is :meth:`predict` itself.
 
         Parameters
         ----------
@@ -520,7 +536,8 @@ class VocabConfig:
         Lloyd iterations.
     seed : int
     index_kind : {'auto', 'flat', 'hnsw'}
-        Index assigning every descriptor to its word (see :class:`Vocabulary`).
+        The exact word index of the drift test's quantization error (see
+        :class:`Vocabulary`); photos are assigned through the HNSW graph whatever it is.
     method : {'auto', 'flat', 'akm', 'two-level'}
         k-means method (see :class:`Vocabulary`); ``auto`` is approximate k-means from
         2,048 words on.
@@ -542,7 +559,8 @@ class VocabConfig:
                                    min=1)
     n_iter: int = setting(20, "k-means iterations.", flags=("--iterations",), min=1)
     seed: int = setting(0, "Sampling and k-means seed.")
-    index_kind: str = setting("auto", "faiss index used to assign words.", flags=("--index",),
+    index_kind: str = setting("auto", "faiss index of the exact word search (drift test); photos are "
+                                      "assigned through the HNSW graph.", flags=("--index",),
                               choices=("auto", "flat", "hnsw"))
     method: str = setting("auto", "k-means: exact (flat), approximate with an IVF/HNSW assignment index "
                                   "(akm, Philbin et al. 2007) or two-level; auto = akm from 2,048 words.",
@@ -742,6 +760,35 @@ def store_graph(store: Store, vocab: Vocabulary) -> bool:
         store.con.execute("UPDATE vocabularies SET assign_index = ? WHERE vocab_id = 1",
                           [vocab.graph_bytes().tobytes()]).fetchall()
     return True
+
+
+def use_stored_graph(store: Store, vocab: Vocabulary) -> str | None:
+    """Make ``vocab``'s assignment graph (:meth:`Vocabulary.predict_fast`) the stored one
+    before it assigns collection photos, so every photo of the collection, whenever it was
+    added, and every query get their words from one graph.
+
+    The stored graph is adopted when it is a graph of ``vocab``'s own centroids; a database
+    whose vocabulary has no stored graph (saved before schema v7) gets ``vocab``'s.
+
+    Returns
+    -------
+    str or None
+        ``'adopted'``, ``'stored'``, or None (no stored vocabulary, or another one than
+        ``vocab``: nothing changed).
+    """
+    if not _has_graph_column(store):
+        return None
+    rows = store.con.execute("SELECT n_words, assign_index FROM vocabularies WHERE vocab_id = 1").fetchall()
+    if not rows or rows[0][0] != len(vocab.centroids_):
+        return None
+    if rows[0][1] is None:
+        return "stored" if store_graph(store, vocab) else None
+    g = graph_from_bytes(rows[0][1])
+    if g is None or g.ntotal != len(vocab.centroids_) or not np.array_equal(
+            g.reconstruct_n(0, g.ntotal), vocab.centroids_):
+        return None
+    vocab._adopt_graph(g)
+    return "adopted"
 
 
 def read_vocabulary(store: Store) -> Vocabulary:

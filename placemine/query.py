@@ -475,18 +475,11 @@ class QuerySession:
         has no vocabulary."""
         if self.vocab is None:
             return None
-        from index.features import rootsift
+        from index.retrieval import assign_query_words
 
-        if not len(desc):
-            return np.zeros(0, np.int32), np.zeros(0, np.uint64)
-        # The vocabulary's stored HNSW graph: a flat vocabulary's exact search was a third of
-        # a query. A database from before the graph was stored keeps the exact search (building
-        # the graph here would cost a single query more than it saves).
-        x = rootsift(desc)
-        words = self.vocab.predict_fast(x) if self.vocab.has_graph else self.vocab.predict(x)
-        # without the embedding (a database indexed before it) the re-rank is the one before it
-        he = getattr(self.vocab, "he_", None)
-        return words, (he.signatures(x, words) if he is not None else None)
+        # the collection's own assignment (the stored HNSW graph); without the embedding (a
+        # database indexed before it) the signatures are None and the re-rank the one before it
+        return assign_query_words(self.vocab, desc)
 
     def _retrieve(self, kp: np.ndarray, words: tuple | None, self_id: int | None) -> list[tuple[int, float]]:
         """``(image_id, score)`` of the photos to consider, best first, the query itself left out;

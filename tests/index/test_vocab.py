@@ -247,7 +247,7 @@ def test_stored_graph_gives_query_words_and_is_filled_in_for_older_databases(tmp
         assert w.has_graph  # read back, not rebuilt
         fast = w.predict_fast(X)
         assert (fast == exact).mean() > 0.99
-        np.testing.assert_array_equal(w.predict(X), exact)  # the database's own words stay exact
+        np.testing.assert_array_equal(w.predict(X), exact)  # predict stays the exact search
         # a vocabulary saved before schema v7 has none: reading it still works, the graph is
         # built on use, and `vocab` (reusing the vocabulary) stores it
         s.con.execute("UPDATE vocabularies SET assign_index = NULL")
