@@ -439,6 +439,28 @@ def _retrieval_fit_score(d: dict) -> list[dict]:
                       f"{d['pairs']} pairs; FUSION_LOGIT {d['fitted']}")]
 
 
+def _retrieval_assign(d: dict) -> list[dict]:
+    out = []
+    for name, row in d.get("sets", {}).items():
+        h, e = row.get("placemine_default_assign_hnsw"), row.get("placemine_default_assign_exact")
+        if h is None or e is None:
+            continue
+        a = row.get("assignment", {})
+        what = f"{name} ({'tuning' if row.get('tuning') else 'reporting only'}, {row.get('photos', '?')} photos)"
+        out.append(_headline(f"{what}: top-20 mAP, collection words by the HNSW graph / by the exact search",
+                             h["mAP@20"], e["mAP@20"], ratio(h["mAP@20"], e["mAP@20"], 4), "",
+                             f"{a.get('vocab', {}).get('n_words', '?')} words; same word for "
+                             f"{a.get('same_word_share', '?')} of descriptors"))
+    return out
+
+
+def _assign_speed(d: dict) -> list[dict]:
+    return [_headline(f"word assignment, {r['photos']} of {r['photos_in_db']} photos ({r['descriptors']:,} "
+                      f"descriptors, {r['n_words']:,} words): seconds, HNSW graph / exact search",
+                      r["hnsw"]["seconds"], r["exact"]["seconds"], ratio(r["hnsw"]["seconds"], r["exact"]["seconds"]),
+                      "s", f"same word for {r['same_word_share']} of descriptors") for r in d.get("dbs", [])]
+
+
 # (JSON beside this file, the script that writes it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -484,6 +506,9 @@ SOURCES = [
     ("incremental_1000.json", "incremental.py --photos 1000", _incremental),
     ("scale.json", "scale.py --sizes 500,1000 (make bench runs 500,1000,2000,5000)", _scale),
     ("scale_after.json", "scale.py --sizes 500 after the memory changes (same collection; niced, under load)", _scale),
+    ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
+                                   "--assign exact hnsw --no-anchor", _retrieval_assign),
+    ("assign_speed.json", "assign_speed.py --db (copies of scale.py's index_1000 and index_500)", _assign_speed),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
