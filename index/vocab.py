@@ -60,8 +60,9 @@ AKM_HNSW_M, AKM_EF_SEARCH, AKM_EF_CONSTRUCTION = 32, 16, 40
 AKM_IVF_NPROBE = 16
 # The assignment graph (`predict_fast`, every photo's words): the same graph degree as AKM, a
 # wider search than training uses (word assignment is done once per descriptor). At efSearch
-# 32 it finds the exact word for 99.8 % of a query's descriptors at 16,384 words (a quarter
-# of the flat search's time, 2 cores).
+# 32, on 437k descriptors of 200 synthetic photos, 16,384 words, 2 cores: the exact word for
+# 99.89 % of them in 18 s against the flat search's 112 s (bench/assign_speed.json); top-20
+# mAP on tune62 0.9601 against 0.9550 with the collection assigned exactly (4,096 words).
 HNSW_M, HNSW_EF_SEARCH = 32, 32
 # faiss.contrib's two-level k-means (sqrt(k) coarse cells, then words within each cell): kept
 # as an option; it lost ~0.03 mAP against one-level k-means (bench/retrieval_vocab.py).
@@ -396,6 +397,7 @@ class Vocabulary:
             return False
         g.hnsw.efSearch = int(self.ef_search)
         self._graph = g
+        self._graph_is_stored = False  # until a store says it holds this one (use_stored_graph)
         if self.index_kind_ == "hnsw":
             self.index_ = g
         return True
@@ -501,7 +503,8 @@ class Vocabulary:
         graph is stored with the vocabulary and read back with it, so a rerun assigns new
         photos with the same graph. Its cost grows ~log(words) where the exact search's grows
         with the words (the default word count grows with the collection); it finds the exact
-        word (:meth:`predict`) for ~99.8 % of descriptors at 16,384 words. For an ``hnsw``
+        word (:meth:`predict`) for 99.89 % of descriptors at 16,384 words, 6.2x faster
+        (:data:`HNSW_EF_SEARCH`). For an ``hnsw``
         vocabulary it is :meth:`predict` itself.
 
         Parameters
@@ -778,16 +781,26 @@ def use_stored_graph(store: Store, vocab: Vocabulary) -> str | None:
     """
     if not _has_graph_column(store):
         return None
-    rows = store.con.execute("SELECT n_words, assign_index FROM vocabularies WHERE vocab_id = 1").fetchall()
+    rows = store.con.execute("SELECT n_words, assign_index IS NULL FROM vocabularies WHERE vocab_id = 1"
+                             ).fetchall()
     if not rows or rows[0][0] != len(vocab.centroids_):
         return None
-    if rows[0][1] is None:
-        return "stored" if store_graph(store, vocab) else None
-    g = graph_from_bytes(rows[0][1])
+    if rows[0][1]:
+        if not store_graph(store, vocab):
+            return None
+        vocab._graph_is_stored = True
+        return "stored"
+    if getattr(vocab, "_graph_is_stored", False):
+        # read back with the vocabulary (read_vocabulary): a second copy of the graph and
+        # its centroids would cost ~0.8 GB at 2^20 words
+        return "adopted"
+    g = graph_from_bytes(store.con.execute("SELECT assign_index FROM vocabularies WHERE vocab_id = 1"
+                                           ).fetchall()[0][0])
     if g is None or g.ntotal != len(vocab.centroids_) or not np.array_equal(
             g.reconstruct_n(0, g.ntotal), vocab.centroids_):
         return None
     vocab._adopt_graph(g)
+    vocab._graph_is_stored = True
     return "adopted"
 
 
@@ -818,6 +831,7 @@ def read_vocabulary(store: Store) -> Vocabulary:
     if len(cents) != row[0]:
         raise LookupError(f"vocabulary is incomplete ({len(cents)} of {row[0]} words)")
     v = Vocabulary.from_centroids(cents, graph=g, index_kind=row[1], n_iter=row[2], seed=row[3])
+    v._graph_is_stored = g is not None and getattr(v, "_graph", None) is g  # see use_stored_graph
     v.n_train_ = int(row[4])
     v.inertia_ = float("nan") if row[5] is None else float(row[5])
     from index.hamming import read_embedding

@@ -106,3 +106,18 @@ def test_a_database_without_a_stored_graph_gets_the_one_its_photos_were_assigned
     for i, d in photos.items():
         np.testing.assert_array_equal(stored[i], user.predict_fast(rootsift(d)))
         np.testing.assert_array_equal(stored[i], assign_query_words(back, d)[0])
+
+
+def test_a_vocabulary_read_back_is_not_given_its_graph_a_second_time(tmp_path, monkeypatch):
+    from index import vocab as vocab_mod
+
+    v = Vocabulary.from_centroids(_centroids(7))
+    with Store(tmp_path / "db.duckdb") as s:
+        _add(s, _photos([1], seed=8))
+        save_vocabulary(s, v)
+        back = read_vocabulary(s)
+        monkeypatch.setattr(vocab_mod, "graph_from_bytes", lambda data: (_ for _ in ()).throw(AssertionError("read")))
+        assert use_stored_graph(s, back) == "adopted"
+        monkeypatch.undo()
+        # a graph set by hand is checked against the stored one again
+        assert back.set_graph_bytes(v.graph_bytes()) and use_stored_graph(s, back) == "adopted"
