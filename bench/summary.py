@@ -508,6 +508,8 @@ SOURCES = [
     ("scale_after.json", "scale.py --sizes 500 after the memory changes (same collection; niced, under load)", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
+    ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
+     _retrieval_unseen),
     ("assign_speed.json", "assign_speed.py --db (copies of scale.py's index_1000 and index_500)", _assign_speed),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
