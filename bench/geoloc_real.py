@@ -77,6 +77,9 @@ GEO = Path(__file__).resolve().parents[2] / "shared" / "data" / "geo"
 IM2GPS = GEO / "im2gps3k"
 OSV = GEO / "osv5m_sample"
 ALL_KINDS = ("gist", "tiny", "lab", "texton", "lines", "gist_5x5")
+# the scene level's defaults before the vote (for comparison): im2gps's mean-shift of
+# min(120, sqrt N) uniform votes with a 25 km refinement
+EARLIER_LOCATE = LocateConfig(estimator="mean-shift", weighting="uniform", tau=0.15)
 
 
 def neighbours(db: GeoDatabase, q: dict, cfg: IndexConfig, k: int):
@@ -193,19 +196,23 @@ def main() -> None:
           f"report queries {len(rep_q)}; tune database {len(tune_db)}, report database {len(rep_db)}")
 
     # --- tuning on the tune split only
-    kmax = 120
+    kmax = 600  # the most neighbours any setting below uses
     kind_sets = [("gist", "tiny", "lab"), ("gist", "tiny", "lab", "texton", "lines"),
                  ("gist_5x5", "tiny", "lab", "texton", "lines")]
     weight_sets = {3: [None, (2, 1, 1), (1, 1, 2)], 5: [None, (2, 1, 1, 1, 1), (2, 1, 2, 1, 1), (1, 1, 2, 0.5, 0.5)]}
-    loc_grid = [LocateConfig(k=k, bandwidth_km=bw, weighting=w, tau=tau, refine_km=rf)
+    weightings = (("uniform", 0.15), ("distance", 0.05), ("distance", 0.15), ("distance", 0.4))
+    loc_grid = [LocateConfig(estimator="mean-shift", k=k, bandwidth_km=bw, weighting=w, tau=tau, refine_km=rf)
                 for k, bw, (w, tau), rf in itertools.product(
-                    (None, 10, 20, 40, 120), (200, 500, 1000),
-                    (("uniform", 0.0), ("distance", 0.05), ("distance", 0.15), ("distance", 0.4)),
-                    (None, 25.0))]
+                    (None, 10, 20, 40, 120), (200, 500, 1000), weightings, (None, 25.0))]
+    # the vote: bandwidth and refinement play no part in its answer
+    loc_grid += [LocateConfig(estimator="vote", k=k, weighting=w, tau=tau)
+                 for k, (w, tau) in itertools.product((None, 45, 120, 300, 600), weightings)]
     # coordinate search: the index settings first (with a few estimators), then the estimator
-    probe = [LocateConfig(k=120, bandwidth_km=200, weighting="uniform"),
-             LocateConfig(k=120, bandwidth_km=500, weighting="distance", tau=0.15)]
-    _, tb = neighbours(tune_db, tune_q.descriptors, IndexConfig(kinds=("tiny", "lab")), 1)
+    probe = [LocateConfig(estimator="mean-shift", k=120, bandwidth_km=200, weighting="uniform"),
+             LocateConfig(estimator="mean-shift", k=120, bandwidth_km=500, weighting="distance", tau=0.15),
+             LocateConfig()]
+    base_cfg = IndexConfig(kinds=("tiny", "lab"), weights=(1.0, 1.0))  # the plain baseline: equal weights
+    _, tb = neighbours(tune_db, tune_q.descriptors, base_cfg, 1)
     tune_base = nn1(tune_db, tune_q.lat_deg, tune_q.lon_deg, tb)
     best = None
     n_tried = 0
@@ -226,7 +233,7 @@ def main() -> None:
             if objective(r, tune_base) > best[0]:
                 best = (objective(r, tune_base), best[1], loc, r)
         # then the coarse-to-fine mode (a continent-scale cluster first) on the chosen estimator
-        for coarse in (1000.0, 2000.0, 3000.0, 5000.0):
+        for coarse in ((1000.0, 2000.0, 3000.0, 5000.0) if best[2].estimator == "mean-shift" else ()):
             loc = replace(best[2], coarse_km=coarse)
             r = score(tune_db, tune_q.lat_deg, tune_q.lon_deg, *cache[best[1]], loc)
             n_tried += 1
@@ -266,7 +273,6 @@ def main() -> None:
 
     # --- report: chosen settings, fresh queries
     results = {}
-    base_cfg = IndexConfig(kinds=("tiny", "lab"))
     query_sets = [("Im2GPS3k held-out authors", rep_q.descriptors, rep_q.lat_deg, rep_q.lon_deg, rep_q.image_ids)]
     if have_osv:
         gps = {}
@@ -295,16 +301,20 @@ def main() -> None:
         db = rand_db if name.startswith("Im2GPS3k random") else rep_db
         with timed(timings, f"search {name}") as ts:
             dist, idx = neighbours(db, qd, best_icfg, kmax)
+        # the default descriptors' neighbours (the defaults rows; as many as the vote uses)
+        dist_d, idx_d = neighbours(db, qd, IndexConfig(), max(kmax, neighbours_for(LocateConfig(), len(db))))
         t_q = ts["seconds"] / len(qlat)
         _, bidx = neighbours(db, qd, base_cfg, 1)
         ch, ch_med = chance_errors_within(qlat, qlon, db.lat_deg, db.lon_deg)
         rows = {
             "placemine kNN mean-shift (tuned)": score(db, qlat, qlon, dist, idx, best_loc),
             "placemine kNN, im2gps k=120 uniform": score(db, qlat, qlon, dist, idx,
-                                                         LocateConfig(k=120, bandwidth_km=200, weighting="uniform",
-                                                                      refine_km=None)),
-            f"placemine kNN, defaults (k={neighbours_for(LocateConfig(), len(db))})":
-                score(db, qlat, qlon, dist, idx, LocateConfig()),
+                                                         LocateConfig(estimator="mean-shift", k=120, bandwidth_km=200,
+                                                                      weighting="uniform", refine_km=None)),
+            f"placemine kNN vote, defaults (k={neighbours_for(LocateConfig(), len(db))})":
+                score(db, qlat, qlon, dist_d, idx_d, LocateConfig()),
+            f"placemine kNN mean-shift, earlier defaults (k={neighbours_for(LocateConfig(estimator='mean-shift'), len(db))})":
+                score(db, qlat, qlon, dist_d, idx_d, EARLIER_LOCATE),
             "placemine 1-NN": nn1(db, qlat, qlon, idx),
             "baseline tiny16+Lab 1-NN": nn1(db, qlat, qlon, bidx),
             "chance": {"within": ch, "median_km": ch_med},

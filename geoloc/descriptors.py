@@ -39,7 +39,14 @@ KINDS: dict[str, dict] = {
     "texton": {"dims": 2 * 256, "metric": "chi2"},
     "lines": {"dims": 8 * 6, "metric": "chi2"},
 }
-DEFAULT_KINDS: tuple[str, ...] = ("gist", "tiny", "lab")
+# The kinds described and searched by default, and their weights in the combined distance
+# (IndexConfig.weights = None): chosen on the Im2GPS3k tune authors (bench/geoloc_real.py,
+# five-fold cross-validation over the non-report authors, 2,545 queries: gist_5x5 + tiny + lab
+# + texton + lines weighted 2, 1, 2, 1, 1 put 12.69 % within 750 km with the vote estimator
+# against 11.32 % for gist + tiny + lab). The extra kinds cost 23 % more describe time (46.5
+# against 37.9 ms a photo).
+DEFAULT_KINDS: tuple[str, ...] = ("gist_5x5", "tiny", "lab", "texton", "lines")
+KIND_WEIGHTS: dict[str, float] = {"gist_5x5": 2.0, "lab": 2.0}
 
 
 def parse_kinds(value: str | tuple[str, ...]) -> tuple[str, ...]:

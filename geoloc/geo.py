@@ -128,6 +128,70 @@ def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndar
                 members=members, n_modes=len(centres))
 
 
+@dataclass(frozen=True)
+class Vote:
+    """The winner of :func:`scale_vote`."""
+
+    index: int               # the winning point (an index into the points given)
+    score: float             # its score: weight within each scale, summed over the scales
+    members: np.ndarray      # (N,) bool: the points within ``member_km`` of the winner
+    weight_share: float      # their share of the total weight
+    n_modes: int             # distinct local maxima of the score at ``member_km``
+
+
+def scale_vote(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
+               scales_km: tuple[float, ...] = (1.0, 25.0, 200.0, 750.0, 2500.0),
+               scale_weights: tuple[float, ...] | None = None, member_km: float = 200.0) -> Vote:
+    """The point with most weight near it, counted at several scales at once.
+
+    Point ``j`` scores ``sum_s lambda_s * sum_i w_i [d(j, i) <= scale_s]``. With the weights a
+    posterior over the points' positions, this is the answer that maximises the expected
+    number of scales within which it lies of the truth (a Bayes decision under the im2gps score,
+    which counts the share of answers within 1 / 25 / 200 / 750 / 2,500 km). A single
+    mean-shift bandwidth commits to one scale: a narrow kernel picks the densest few photos
+    wherever they are, a wide one averages a region into a point no photo was taken at; the
+    vote weighs the continent-scale agreement and the street-scale one together, and it answers
+    with a position some point actually has.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : (N,) float, degrees (the candidates and the voters alike)
+    weights : (N,) float, optional, non-negative; uniform by default
+    scales_km : the radii counted
+    scale_weights : one ``lambda_s`` per scale (None: all 1)
+    member_km : radius of :attr:`Vote.members` and of the local maxima counted in ``n_modes``
+
+    Returns
+    -------
+    Vote
+    """
+    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    n = len(pts)
+    if n == 0:
+        raise ValueError("a vote needs at least one point")
+    w = np.ones(n) if weights is None else np.asarray(weights, np.float64).reshape(-1)
+    if w.sum() <= 0:
+        w = np.ones(n)
+    lam = np.ones(len(scales_km)) if scale_weights is None else np.asarray(scale_weights, np.float64)
+    if len(lam) != len(scales_km):
+        raise ValueError(f"need one weight per scale ({len(scales_km)}), got {len(lam)}")
+    # d <= r on the sphere is cos(angle) >= cos(r / R): one Gram matrix serves every scale
+    g = pts @ pts.T
+    score = np.zeros(n)
+    for r_km, lam_s in zip(scales_km, lam, strict=True):
+        if lam_s:
+            score += lam_s * ((g >= np.cos(min(r_km / EARTH_RADIUS_KM, np.pi))) @ w)
+    best = int(np.argmax(score))
+    near = g >= np.cos(min(member_km / EARTH_RADIUS_KM, np.pi))
+    members = near[best].copy()
+    # local maxima at member_km: points that no point within member_km outscores (points at
+    # one position count once)
+    local = score >= np.where(near, score[None, :], -np.inf).max(axis=1)
+    n_modes = len(np.unique(np.round(pts[local], 6), axis=0))
+    return Vote(index=best, score=float(score[best]), members=members,
+                weight_share=float(w[members].sum() / w.sum()), n_modes=int(n_modes))
+
+
 # --- probability maps ------------------------------------------------------------------------
 
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import faiss
 import numpy as np
 
-from geoloc.descriptors import DEFAULT_KINDS, KINDS, parse_kinds
+from geoloc.descriptors import DEFAULT_KINDS, KIND_WEIGHTS, KINDS, parse_kinds
 from index.config import setting, show_comma
 
 
@@ -44,7 +44,8 @@ class IndexConfig:
     Attributes
     ----------
     kinds : descriptor kinds used (keys of geoloc.descriptors.KINDS)
-    weights : one weight per kind (None: all 1, i.e. every descriptor counts equally)
+    weights : one weight per kind (None: each kind's :data:`geoloc.descriptors.KIND_WEIGHTS`
+        weight, 2 for gist_5x5 and lab and 1 for the rest, chosen on the Im2GPS3k tune authors)
     shortlist : candidates fetched from faiss and re-ranked exactly
     factory : faiss index_factory string over the combined embedding
     nprobe : inverted lists visited (IVF factories only)
@@ -54,11 +55,10 @@ class IndexConfig:
     """
 
     kinds: tuple[str, ...] = setting(
-        DEFAULT_KINDS, "Descriptors searched (comma-separated; must have been described). Best on Im2GPS3k: "
-                       "gist_5x5,tiny,lab,texton,lines with --weights 2,1,1,1,1.",
+        DEFAULT_KINDS, "Descriptors searched (comma-separated; must have been described).",
         parse=parse_kinds, show=show_comma, metavar="KIND,...")
     weights: tuple[float, ...] | None = setting(None, "One weight per kind.", parse=parse_weights,
-                                                metavar="W,...", default_help="all count equally")
+                                                metavar="W,...", default_help="2 for gist_5x5 and lab, 1 for the rest")
     shortlist: int = setting(1000, "Candidates fetched from faiss and re-ranked exactly.", min=1)
     factory: str = setting("Flat", "faiss index_factory string over the combined embedding.")
     nprobe: int = setting(32, "Inverted lists visited (IVF factories only).", min=1)
@@ -128,7 +128,7 @@ class DescriptorIndex:
         self.cfg = cfg
 
     def _weights(self) -> dict[str, float]:
-        w = self.cfg.weights or (1.0,) * len(self.cfg.kinds)
+        w = self.cfg.weights or tuple(KIND_WEIGHTS.get(k, 1.0) for k in self.cfg.kinds)
         if len(w) != len(self.cfg.kinds):
             raise ValueError(f"{len(w)} weights for {len(self.cfg.kinds)} descriptor kinds")
         return dict(zip(self.cfg.kinds, map(float, w), strict=True))

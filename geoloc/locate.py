@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geoloc.geo import haversine_km, mean_shift_sphere
+from geoloc.geo import haversine_km, mean_shift_sphere, scale_vote
 from index.config import setting
 
 THRESHOLDS_KM: tuple[int, ...] = (1, 25, 200, 750, 2500)
@@ -25,10 +25,17 @@ class LocateConfig:
 
     Attributes
     ----------
+    estimator : 'vote' (the default): :func:`geoloc.geo.scale_vote` over the neighbours, at
+        the five im2gps scales: the neighbour position with most weight within 1, 25, 200, 750
+        and 2,500 km of it, summed (``bandwidth_km`` is then only the radius of the mode's
+        members and confidence; ``refine_km`` and ``coarse_km`` do not apply: the scales play
+        their parts); 'mean-shift': im2gps's mode
     k : neighbours used; None (the default) adapts to the database: see :func:`neighbours_for`
-        (im2gps's 120 for a database of 14,400 photos or more)
-    bandwidth_km : mean-shift kernel sigma on the sphere
-    weighting : 'uniform' (im2gps), or 'distance': neighbour i weighs
+        (the vote: 3 sqrt(N) up to 600; the mean-shift: im2gps's 120 for a database of 14,400
+        photos or more)
+    bandwidth_km : mean-shift kernel sigma on the sphere; for the vote, the radius around
+        the answer within which neighbours count as its support (``confidence``, ``members``)
+    weighting : 'uniform' (im2gps), or 'distance' (the default): neighbour i weighs
         ``exp(-(d_i / d_1 - 1) / tau)`` so near-duplicates of the query dominate the mode
     tau : softness of the 'distance' weighting
     refine_km : after the mode is chosen, a second mean-shift of that mode's members with
@@ -42,15 +49,24 @@ class LocateConfig:
         region most neighbours agree on); None chooses among all neighbours
     """
 
-    # defaults: im2gps's k = 120 (for large databases) and uniform votes, which the Im2GPS3k
-    # tuning split also chose (bench/geoloc_real.py), with its 200 km kernel and a 25 km
-    # refinement
-    k: int | None = setting(None, "Neighbours for the mean-shift mode.", flags=("--k",), min=1,
-                            default_help="min(120, sqrt(database size))")
-    bandwidth_km: float = setting(200.0, "Mean-shift kernel width on the sphere.", min=0.001)
-    weighting: str = setting("uniform", "Neighbour weights in the mean-shift (uniform = im2gps).",
-                             choices=("uniform", "distance"))
-    tau: float = setting(0.15, "Softness of the distance weighting.", min=0, min_open=True)
+    estimator: str = setting("vote", "How the neighbours' positions become one answer: vote = the neighbour position "
+                                     "with most neighbour weight near it at 1 / 25 / 200 / 750 / 2,500 km at once; "
+                                     "mean-shift = im2gps's mode at --bandwidth-km.",
+                             choices=("vote", "mean-shift"))
+    # defaults: the vote of 3 sqrt(N) neighbours weighted by similarity (tau 0.4), chosen by a
+    # five-fold cross-validation over the Im2GPS3k authors that are never reported on
+    # (bench/geoloc_real.py: 2,545 queries; against the tiny-image + Lab 1-NN baseline 2.75x /
+    # 1.67x / 1.72x / 2.07x / 1.62x within 1 / 25 / 200 / 750 / 2,500 km, where the earlier
+    # default, the mean-shift of min(120, sqrt N) uniform votes, was 0.75x / 1.87x / 2.00x /
+    # 1.62x / 1.30x with the same descriptors); the mean-shift keeps im2gps's 200 km kernel and
+    # a 25 km refinement
+    k: int | None = setting(None, "Neighbours that vote.", flags=("--k",), min=1,
+                            default_help="vote: min(600, 3 sqrt(database size)); mean-shift: min(120, sqrt(database size))")
+    bandwidth_km: float = setting(200.0, "Mean-shift kernel width on the sphere (vote: the radius of the "
+                                         "answer's supporting neighbours).", min=0.001)
+    weighting: str = setting("distance", "Neighbour weights (uniform = im2gps; distance = nearer "
+                                         "neighbours count more).", choices=("uniform", "distance"))
+    tau: float = setting(0.4, "Softness of the distance weighting.", min=0, min_open=True)
     refine_km: float | None = setting(25.0, "Bandwidth of the second, narrow mean-shift of the mode's "
                                             "members.", min=0, min_open=True,
                                       none_flag=("--no-refine", "Keep the wide mode."))
@@ -60,10 +76,22 @@ class LocateConfig:
 
 
 K_IM2GPS = 120
+# The vote's k: 3 sqrt(N), at most 600. More neighbours carry more of the database's prior
+# over where photos are taken, which is most of what a scene descriptor knows at 2,500 km: on
+# the Im2GPS3k cross-validation (2,545 queries, databases of ~2,036) k = 45 / 90 / 135 / 600
+# put 30.61 / 32.85 / 34.11 / 37.21 % within 2,500 km (tau 0.4). But where descriptors do tell
+# regions apart (placemine.synth worlds of 120 photos, whole places held out) a k near N lets
+# every region vote: 37 against 53 % within 750 km on one of them, 47 % at 3 sqrt(N) = 33.
+# 3 sqrt(N) keeps the kNN estimate consistent (k grows, k / N shrinks) and meets 600 at
+# N = 40,000; the cost is k^2 distances a query.
+K_VOTE, K_VOTE_PER_SQRT_N = 600, 3.0
 
 
 def neighbours_for(cfg: LocateConfig, n_database: int) -> int:
-    """How many neighbours vote: ``cfg.k`` if set, else ``min(120, round(sqrt(N)))``.
+    """How many neighbours vote: ``cfg.k`` if set, else ``min(600, round(3 sqrt(N)), N)`` for
+    the vote (:data:`K_VOTE`) and ``min(120, round(sqrt(N)))`` for the mean-shift.
+
+    For the mean-shift:
 
     im2gps's k = 120 was chosen for a database of 6M photos, where 120 neighbours are a
     vanishing share of it. Over a small collection the same k takes in much of the database,
@@ -79,6 +107,15 @@ def neighbours_for(cfg: LocateConfig, n_database: int) -> int:
     """
     if cfg.k is not None:
         return max(1, int(cfg.k))
+    if cfg.estimator == "vote":
+        return int(max(1, min(K_VOTE, round(K_VOTE_PER_SQRT_N * np.sqrt(max(n_database, 1))), n_database)))
+    return sqrt_neighbours(n_database)
+
+
+def sqrt_neighbours(n_database: int) -> int:
+    """``min(120, round(sqrt(N)))``: the mean-shift's k, and the neighbours whose distances
+    the hierarchical answer's 1-NN test compares with (``AutoConfig.nn1_ratio`` was chosen with
+    that many)."""
     return int(max(1, min(K_IM2GPS, round(np.sqrt(max(n_database, 1))))))
 
 
@@ -117,6 +154,13 @@ def estimate_location(nbr_lat_deg: np.ndarray, nbr_lon_deg: np.ndarray, nbr_dist
         raise ValueError("no neighbours")
     lat, lon, dist = (np.asarray(a, np.float64)[:k] for a in (nbr_lat_deg, nbr_lon_deg, nbr_dist))
     w = neighbour_weights(dist, cfg)
+    if cfg.estimator == "vote":
+        v = scale_vote(lat, lon, w, scales_km=THRESHOLDS_KM, member_km=cfg.bandwidth_km)
+        return {"lat_deg": float(lat[v.index]), "lon_deg": float(lon[v.index]), "confidence": v.weight_share,
+                "neighbours_used": int(k), "neighbours_in_mode": int(v.members.sum()), "modes": v.n_modes,
+                "nn1_lat_deg": float(lat[0]), "nn1_lon_deg": float(lon[0]), "members": v.members, "weights": w}
+    if cfg.estimator != "mean-shift":
+        raise ValueError(f"unknown estimator {cfg.estimator!r} (vote, mean-shift)")
     inside = np.arange(k)
     if cfg.coarse_km and cfg.coarse_km > cfg.bandwidth_km and k > 1:
         inside = np.flatnonzero(mean_shift_sphere(lat, lon, w, bandwidth_km=cfg.coarse_km).members)

@@ -28,6 +28,7 @@ from geoloc.locate import (
     estimate_location,
     evaluation_report,
     neighbours_for,
+    sqrt_neighbours,
 )
 
 GEOLOC_METHODS = ("auto", "knn", "1nn")
@@ -197,6 +198,7 @@ def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.n
     excl = np.unique(np.asarray(exclude_rows if exclude_rows is not None else [], np.int64))
     k = neighbours_for(cfg.locate, len(db) - len(excl))
     loc = dataclasses.replace(cfg.locate, k=k)
+    window = min(k, sqrt_neighbours(len(db) - len(excl)))
     for s in range(0, n, chunk):
         q = {kk: v[s:s + chunk] for kk, v in queries.items()}
         dist, idx = index.search(q, k + len(excl))
@@ -209,6 +211,7 @@ def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.n
             est = estimate_location(db.lat_deg[idx[r][ok]], db.lon_deg[idx[r][ok]], dist[r][ok], loc)
             est["rows"] = idx[r][ok]
             est["dist"] = dist[r][ok]
+            est["nn1_window"] = window
             out.append(est)
     return out
 
@@ -251,14 +254,17 @@ def instance_level(links_of, pos: dict[int, tuple], exclude_ids=(), spot=None) -
 
 def scene_level(est: dict, cfg: GeolocConfig) -> tuple[str, float, float, float]:
     """(method, evidence, lat_deg, lon_deg) of the scene level for one estimate."""
+    # the 1-NN test compares d_1 with the first sqrt(N) neighbours' distances, however many
+    # vote: the neighbours nn1_ratio was chosen with
+    near = est["dist"][:est.get("nn1_window", len(est["dist"]))]
     if cfg.method == "knn":
         m = "knn"
     elif cfg.method == "1nn":
         m = "1nn"
     else:
-        m, _ = choose_scene(est["dist"], cfg.auto)
+        m, _ = choose_scene(near, cfg.auto)
     if m == "1nn":
-        _, ratio = choose_scene(est["dist"], cfg.auto)
+        _, ratio = choose_scene(near, cfg.auto)
         return "1nn", ratio, est["nn1_lat_deg"], est["nn1_lon_deg"]
     return "knn", float(est["confidence"]), est["lat_deg"], est["lon_deg"]
 
@@ -322,6 +328,7 @@ def calibrate_uncertainty(index: DescriptorIndex | None, db: GeoDatabase, cfg: G
             if len(sel):
                 est = estimate_location(db.lat_deg[sel], db.lon_deg[sel], dist[r][ok][:k], loc)
                 est["dist"] = dist[r][ok][:k]
+                est["nn1_window"] = min(k, sqrt_neighbours(max(1, n - 1)))
         if inst is None and est is None:
             continue
         a = answer(est, inst, cfg, None)

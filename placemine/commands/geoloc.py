@@ -33,7 +33,7 @@ def _extra_positions(store):
 
 
 _INDEX_OPTIONS = ("kinds", "weights")
-_LOCATE_OPTIONS = ("k", "bandwidth_km", "weighting", "coarse_km")
+_LOCATE_OPTIONS = ("estimator", "k", "bandwidth_km", "weighting", "tau", "coarse_km")
 
 
 def _geoloc_options(f):
@@ -53,7 +53,7 @@ def _geoloc_config(opts: dict):
                         method=method)
 
 
-_LEVEL = {"instance": "verified instance match", "1nn": "nearest scene (1-NN)", "knn": "kNN mean-shift mode"}
+_LEVEL = {"instance": "verified instance match", "1nn": "nearest scene (1-NN)", "knn": "vote of the k nearest scenes"}
 
 
 def _km(x: float) -> str:
@@ -136,8 +136,8 @@ def register(cli: click.Group) -> None:
             f"{r['lat_deg']:.5f}, {r['lon_deg']:.5f}  within {_km(r['uncertainty_km'])} with probability 0.5 "
             f"({_LEVEL[r['method']]}; radius calibrated on {r['calibration']['photos']} database photos "
             f"at {r['calibration']['places']} places)\n"
-            f"kNN mode: {r['knn']['lat_deg']:.5f}, {r['knn']['lon_deg']:.5f}  (confidence {r['confidence']:.2f}, "
-            f"{r['neighbours_in_mode']}/{r['neighbours_used']} neighbours in the mode)\n"
+            f"kNN estimate: {r['knn']['lat_deg']:.5f}, {r['knn']['lon_deg']:.5f}  (confidence {r['confidence']:.2f}, "
+            f"{r['neighbours_in_mode']}/{r['neighbours_used']} neighbours near it)\n"
             f"1-NN: {r['nn1']['lat_deg']:.5f}, {r['nn1']['lon_deg']:.5f}  ({r['nn1']['path']})"))
 
     @cli.command("geoloc-eval")

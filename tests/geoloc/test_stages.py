@@ -21,13 +21,14 @@ SMALL = GeolocConfig(index=IndexConfig(), locate=LocateConfig(k=5, weighting="un
 def test_describe_is_resumable_and_records_errors(toy_store):
     store, _, info = toy_store
     r1 = run_describe(store, DescribeConfig(), workers=1)
-    assert r1["described"] == 18 and r1["errors"] == 1 and r1["vectors"] == 18 * 3
+    n_kinds = len(DescribeConfig().kinds)
+    assert r1["described"] == 18 and r1["errors"] == 1 and r1["vectors"] == 18 * n_kinds
     assert "bad.png" in r1["error_samples"][0]
-    assert store.count("scene_descriptors") == 54
+    assert store.count("scene_descriptors") == 18 * n_kinds
     r2 = run_describe(store, DescribeConfig(), workers=1)
-    assert r2["described"] == 0 and r2["skipped"] == 19 and store.count("scene_descriptors") == 54
+    assert r2["described"] == 0 and r2["skipped"] == 19 and store.count("scene_descriptors") == 18 * n_kinds
     # a new kind only computes that kind
-    r3 = run_describe(store, DescribeConfig(kinds=("gist", "lines")), workers=1)
+    r3 = run_describe(store, DescribeConfig(kinds=("gist", "lines", "tiny")), workers=1)
     assert r3["described"] == 18 and r3["vectors"] == 18
     ids, desc = read_scene_descriptors(store, ("gist", "lines"))
     assert len(ids) == 18 and desc["lines"].shape == (18, 48)
