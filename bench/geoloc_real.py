@@ -120,6 +120,43 @@ def objective(r: dict, base: dict) -> float:
     return float(np.mean([(r["within"][str(t)] + 1) / (base["within"][str(t)] + 1) for t in THRESHOLDS_KM[1:]]))
 
 
+def im2gps_photos(store: Store) -> tuple[GeoDatabase, np.ndarray, dict]:
+    """The Im2GPS3k photos of a described database: (their GeoDatabase with every kind of
+    :data:`ALL_KINDS`, (N,) str Flickr author of each, image_id -> (root, path) of all images)."""
+    full = read_geo_database(store, ALL_KINDS)
+    im = store.query_df("SELECT image_id, root, path FROM images")
+    root_of = {int(i): (r, p) for i, r, p in zip(im["image_id"], im["root"], im["path"], strict=True)}
+    with open(IM2GPS / "gps.csv") as fh:
+        names = {Path(r["file"]).name for r in csv.DictReader(fh)}
+    full = full.subset(np.array([is_im2gps(*root_of[int(i)], names) for i in full.image_ids]))
+    author = np.array([root_of[int(i)][1].rsplit("_", 1)[-1].removesuffix(".jpg") for i in full.image_ids])
+    return full, author, root_of
+
+
+def author_split(author: np.ndarray, seed: int) -> np.ndarray:
+    """(N,) int part of each photo: 0 tune queries, 1 report queries, 2 the rest.
+
+    Flickr authors are assigned at random until each query part holds ~15 % of the photos.
+    """
+    authors = np.unique(author)
+    perm = np.random.default_rng(seed).permutation(authors)
+    counts = {a: int((author == a).sum()) for a in authors}
+    part = {}
+    target = 0.15 * len(author)
+    filled = [0, 0]
+    for a in perm:
+        c = counts[a]
+        if filled[0] + c <= target * 1.05 and filled[0] < target:
+            part[a] = 0
+            filled[0] += c
+        elif filled[1] + c <= target * 1.05 and filled[1] < target:
+            part[a] = 1
+            filled[1] += c
+        else:
+            part[a] = 2
+    return np.array([part[a] for a in author])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", default="/tmp/placemine_geoloc_real.duckdb")
@@ -158,33 +195,9 @@ def main() -> None:
           f"{d['errors']} errors, {timings['describe']['seconds']:.1f} s (load {timings['ingest']['loadavg_start'][0]}"
           f" -> {timings['describe']['loadavg_end'][0]})")
 
-    full = read_geo_database(store, ALL_KINDS)
-    im = store.query_df("SELECT image_id, root, path FROM images")
-    root_of = {int(i): (r, p) for i, r, p in zip(im["image_id"], im["root"], im["path"], strict=True)}
-    with open(IM2GPS / "gps.csv") as fh:
-        names = {Path(r["file"]).name for r in csv.DictReader(fh)}
-    in_im2gps = np.array([is_im2gps(*root_of[int(i)], names) for i in full.image_ids])
-    full = full.subset(in_im2gps)
-    author = np.array([root_of[int(i)][1].rsplit("_", 1)[-1].removesuffix(".jpg") for i in full.image_ids])
+    full, author, root_of = im2gps_photos(store)
     authors = np.unique(author)
-    rng = np.random.default_rng(args.seed)
-    perm = rng.permutation(authors)
-    # assign authors to parts until each query part holds ~15 % of the photos
-    counts = {a: int((author == a).sum()) for a in authors}
-    part = {}
-    target = 0.15 * len(full)
-    filled = [0, 0]
-    for a in perm:
-        c = counts[a]
-        if filled[0] + c <= target * 1.05 and filled[0] < target:
-            part[a] = 0
-            filled[0] += c
-        elif filled[1] + c <= target * 1.05 and filled[1] < target:
-            part[a] = 1
-            filled[1] += c
-        else:
-            part[a] = 2
-    p = np.array([part[a] for a in author])
+    p = author_split(author, args.seed)
     tune_q, rep_q = full.subset(p == 0), full.subset(p == 1)
     links = read_instance_links(store, AutoConfig().instance_min_inliers)
     print(f"instance level: {len(links)} photos with a verified collection photo "

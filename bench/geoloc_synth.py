@@ -32,9 +32,9 @@ the right region.
    section 2 only, for information: the default is kept whatever it says (the real Im2GPS3k
    tune split decides it, ``bench/geoloc_real.py``).
 
-kNN is ``LocateConfig()``'s default: uniform votes, 200 km kernel, k = min(120, sqrt(N))
-(``geoloc.locate.neighbours_for``: 13 for these 160-photo databases); fixed k are printed for
-comparison. Everything printed is a count of queries, so it does not depend on the machine's
+kNN is ``LocateConfig()``'s default: the vote (``geoloc.geo.scale_vote``) of k = 3 sqrt(N)
+similarity-weighted neighbours (``geoloc.locate.neighbours_for``: 38 for these 160-photo
+databases); fixed k are printed for comparison. Everything printed is a count of queries, so it does not depend on the machine's
 load (only the seconds of the many-worlds section and of the whole run do: printed with the load averages).
 Worlds are cached under ``--out`` (a rerun with the same folder only scores).
 """
@@ -108,8 +108,10 @@ def world_split(root: Path, cfg: SynthConfig, workers: int | None):
         generate(root, cfg, workers=workers)
         with Store(root / "w.duckdb.tmp") as store:
             run_ingest(store, root, workers=workers)
-            run_describe(store, DescribeConfig(kinds=("gist", "tiny", "lab")), workers=workers)
+            run_describe(store, DescribeConfig(), workers=workers)
         os.replace(root / "w.duckdb.tmp", root / "w.duckdb")  # a cached world is a complete one
+    with Store(root / "w.duckdb") as store:  # a world cached before the defaults' kinds changed
+        run_describe(store, DescribeConfig(), workers=workers)
     gt = json.loads((root / "ground_truth.json").read_text())
     with Store(root / "w.duckdb", read_only=True) as store:
         im = store.query_df("SELECT image_id, path FROM images")
