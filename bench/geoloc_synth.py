@@ -1,4 +1,4 @@
-"""Geolocation on synthetic worlds: kNN mean-shift vs 1-NN vs chance, whole places held out.
+"""Geolocation on synthetic worlds: the kNN estimate (the vote) vs 1-NN vs chance, whole places held out.
 
     .venv/bin/python bench/geoloc_synth.py [--out DIR] [--workers N] [--json bench/geoloc_synth.json]
 
@@ -275,11 +275,11 @@ def main() -> None:
         wk, ch = auto["within_km"], auto["within_km"]["chance"]["750"]
         print(row("1-NN", wk["1nn"], ch))
         print(row("chance", wk["chance"], ch))
-        print(row(f"kNN mean-shift k=auto ({auto['k']})", wk["knn"], ch))
+        print(row(f"kNN vote k=auto ({auto['k']})", wk["knn"], ch))
         entry = {"config": asdict(cfg), "database": len(db), "queries": len(q), "auto": auto}
         for k in FIXED_K:
             r = score(db, q, LocateConfig(k=k))
-            print(row(f"kNN mean-shift k={k}", r["within_km"]["knn"], ch))
+            print(row(f"kNN vote k={k}", r["within_km"]["knn"], ch))
             entry[f"k{k}"] = r
         doc["distinct"][name] = entry
 
@@ -320,7 +320,7 @@ def main() -> None:
             print(row(f"seed {s} {label}", wk[meth], ch))
     means = {meth: mean_within(rep, "auto", meth) for meth in ("knn", "1nn", "chance")}
     ch = means["chance"]["750"]
-    for meth, label in (("knn", "mean kNN mean-shift (k=auto)"), ("1nn", "mean 1-NN"), ("chance", "mean chance")):
+    for meth, label in (("knn", "mean kNN vote (k=auto)"), ("1nn", "mean 1-NN"), ("chance", "mean chance")):
         print(row(label, means[meth], ch))
     for k in FIXED_K:
         print(row(f"mean kNN k={k}", mean_within(rep, f"k{k}", "knn"), ch))
