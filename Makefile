@@ -34,7 +34,7 @@ demo: install
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
           sfm_synth sfm_mixed summarize_speed summarize_calibrate summarize_synth summarize_mixed \
-          explore_mixed geoloc_describe geoloc_synth distractors geoloc_real geoloc_scale dask_workers incremental \
+          explore_mixed geoloc_describe geoloc_synth distractors geoloc_real geoloc_cv geoloc_scale dask_workers incremental \
           incremental_1000 scale pipeline_vs_pycolmap
 
 # distractors.py keeps its indexed collection here for geoloc_real.py's instance level
@@ -50,6 +50,7 @@ bench: install
 	    sfm_strecha|sfm_synth) cmd="$$b.py --json bench/$$b.json";; \
 	    distractors) cmd="distractors.py --keep $(DISTRACTORS) --replace --json bench/distractors.json";; \
 	    geoloc_real) cmd="geoloc_real.py --indexed-db $(DISTRACTORS)/pm.duckdb --json bench/geoloc_real.json";; \
+	    geoloc_cv) cmd="geoloc_cv.py --db /tmp/placemine_geoloc_real.duckdb --json bench/geoloc_cv.json";; \
 	    summarize_*) cmd="$$b.py --json bench/$$b.json";; \
 	    incremental) cmd="incremental.py --photos 240 --out bench/incremental.json";; \
 	    incremental_1000) cmd="incremental.py --photos 1000 --out bench/incremental_1000.json";; \

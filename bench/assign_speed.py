@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.measure import run_finished, run_started, timed  # noqa: E402
+from bench.measure import run_started, timed, write_report  # noqa: E402
 
 
 def measure(db: str, n_photos: int, tmp: Path) -> dict:
@@ -90,11 +90,7 @@ def main() -> None:
             r = measure(db, args.photos, Path(tmp))
             print(json.dumps(r, default=str), flush=True)
             res["dbs"].append(r)
-    run_finished(res)
-    text = json.dumps(res, indent=2, default=str)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    write_report(res, args.out)
 
 
 if __name__ == "__main__":

@@ -61,14 +61,26 @@ def close_report(report: dict, out: str | None, work=None, keep: bool = False) -
     str
         The JSON text.
     """
-    import json
     import shutil
-    from pathlib import Path
 
-    run_finished(report)
     report["work_dir"] = str(work) if keep else None
     if work is not None and not keep:
         shutil.rmtree(work, ignore_errors=True)
+    return write_report(report, out)
+
+
+def write_report(report: dict, out: str | None) -> str:
+    """Stamp :func:`run_finished`, print the report as JSON and write it to ``out`` (if given).
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
+    import json
+    from pathlib import Path
+
+    run_finished(report)
     text = json.dumps(report, indent=2, default=str)
     print(text)
     if out:

@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
 import sys
 import tempfile
 from pathlib import Path
@@ -47,7 +46,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH, DATA, bench_db, index_rows  # noqa: E402
-from bench.measure import run_finished, run_started, timed  # noqa: E402
+from bench.measure import run_started, timed, write_report  # noqa: E402
 from bench.retrieval_real import fill_images  # noqa: E402
 
 TUNE62 = ("sceaux_castle", "fountain-P11", "Herz-Jesus-P8", "sacre_coeur", "object_kermit", "object_ET_doll")
@@ -278,11 +277,7 @@ def main() -> None:
             pc = out["pycolmap_vocab_tree"][f"mAP@{TOP}"]
             out["ratio_default_over_pycolmap"] = round(out.get("placemine_default", {}).get(f"mAP@{TOP}", 0) / pc, 3)
         res["sets"][s] = out
-    run_finished(res)
-    text = json.dumps(res, indent=2, default=str)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    write_report(res, args.out)
 
 
 if __name__ == "__main__":

@@ -275,6 +275,22 @@ def _retrieval_scale(d: list) -> list[dict]:
     return out
 
 
+def _geoloc_cv(d: dict) -> list[dict]:
+    rows = d["rows"]
+    base = rows["baseline tiny16+Lab 1-NN"]["within"]
+    out = []
+    for name in ("auto, defaults, nn1_ratio 0.7", "auto, earlier defaults"):
+        r = rows.get(name)
+        if r is None:
+            continue
+        for t in ("200", "750", "2500"):
+            out.append(_headline(f"Im2GPS3k author cross-validation ({d['queries']} queries): % within {t} km, "
+                                 f"{name} / tiny16+Lab 1-NN baseline", r["within"][t], base[t],
+                                 ratio(r["within"][t], base[t]), "%",
+                                 f"within uncertainty {r.get('within_uncertainty', float('nan')):.3f}"))
+    return out
+
+
 def _geoloc_real(d: dict) -> list[dict]:
     out = []
     for name, r in d["results"].items():
@@ -493,6 +509,7 @@ SOURCES = [
     ("retrieval_vocab_two_level.json", "retrieval_vocab.py --configs two-level", _retrieval_vocab),
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),
     ("geoloc_real.json", "geoloc_real.py --indexed-db (a copy of distractors.py --keep's)", _geoloc_real),
+    ("geoloc_cv.json", "geoloc_cv.py --db (geoloc_real.py's described copy)", _geoloc_cv),
     ("distractors.json", "distractors.py", _distractors),
     ("pair_floor_distractors.json", "pair_floor.py --db (distractors' lists) --truth-db (mixed 226) --prefix-groups",
      _pair_floor),

@@ -50,6 +50,18 @@ def _chord_sq_to_km(c2: np.ndarray) -> np.ndarray:
     return 2 * EARTH_RADIUS_KM * np.arcsin(np.clip(np.sqrt(np.maximum(c2, 0)) / 2, 0, 1))
 
 
+def _weighted_points(lat_deg, lon_deg, weights, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) unit vectors and (N,) float64 weights (uniform when none are given or all are
+    zero); ``ValueError`` naming ``what`` for no points."""
+    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    if len(pts) == 0:
+        raise ValueError(f"{what} needs at least one point")
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, np.float64).reshape(-1)
+    if w.sum() <= 0:
+        w = np.ones(len(pts))
+    return pts, w
+
+
 @dataclass(frozen=True)
 class Mode:
     """The strongest mode of a mean-shift run."""
@@ -82,13 +94,8 @@ def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndar
     -------
     Mode
     """
-    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    pts, w = _weighted_points(lat_deg, lon_deg, weights, "mean-shift")
     n = len(pts)
-    if n == 0:
-        raise ValueError("mean-shift needs at least one point")
-    w = np.ones(n) if weights is None else np.asarray(weights, np.float64).reshape(-1)
-    if w.sum() <= 0:
-        w = np.ones(n)
     h_rad = bandwidth_km / EARTH_RADIUS_KM
     x = pts.copy()
     active = np.ones(n, bool)
@@ -165,13 +172,8 @@ def scale_vote(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
     -------
     Vote
     """
-    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    pts, w = _weighted_points(lat_deg, lon_deg, weights, "a vote")
     n = len(pts)
-    if n == 0:
-        raise ValueError("a vote needs at least one point")
-    w = np.ones(n) if weights is None else np.asarray(weights, np.float64).reshape(-1)
-    if w.sum() <= 0:
-        w = np.ones(n)
     lam = np.ones(len(scales_km)) if scale_weights is None else np.asarray(scale_weights, np.float64)
     if len(lam) != len(scales_km):
         raise ValueError(f"need one weight per scale ({len(scales_km)}), got {len(lam)}")
