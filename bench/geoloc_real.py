@@ -315,7 +315,9 @@ def main() -> None:
         with timed(timings, f"search {name}") as ts:
             dist, idx = neighbours(db, qd, best_icfg, kmax)
         # the default descriptors' neighbours (the defaults rows; as many as the vote uses)
-        dist_d, idx_d = neighbours(db, qd, IndexConfig(), max(kmax, neighbours_for(LocateConfig(), len(db))))
+        k_d = max(kmax, neighbours_for(LocateConfig(), len(db)))
+        dist_d, idx_d = (dist, idx) if best_icfg == IndexConfig() and k_d == kmax else \
+            neighbours(db, qd, IndexConfig(), k_d)
         t_q = ts["seconds"] / len(qlat)
         _, bidx = neighbours(db, qd, base_cfg, 1)
         ch, ch_med = chance_errors_within(qlat, qlon, db.lat_deg, db.lon_deg)
