@@ -14,7 +14,12 @@ Matchers:
          COLMAP's two-view estimator with a fixed 10,000-trial cap;
   exact  one brute-force search (b->a, k=2) + exact mutual check on the candidates, the
          F/H screen and the adaptive trial cap (``MatchConfig(nn="exact")``);
-  ivf    the default (``MatchConfig()``): as exact, but a per-image faiss inverted file.
+  ivf_faiss  the default before issue 12's matching work (``MatchConfig(nn="ivf-faiss")``):
+         as exact, but a per-image faiss inverted file (``IndexIVFFlat``), descriptors
+         prepared and indexes built again in every group of pairs;
+  ivf    the default (``MatchConfig()``): the same inverted file scored list by list with
+         matrix products, and a photo's prepared descriptors and index kept across groups
+         (``sfm.verify.DescriptorCache``, ``cache_mb`` per worker) as ``match_group`` does.
 
     .venv/bin/python bench/sfm_match_speed.py [--json bench/sfm_match_speed.json] [--db DB]
 
@@ -159,29 +164,31 @@ def _old_match(xa, xb, ratio):
     return np.stack([ia, ib], axis=1).astype(np.int64)
 
 
-def _run(name, pairs, feats, specs, cfg, old=False):
-    """Match + verify every pair the way ``_match_group_task`` does, timing each part."""
+def _run(name, pairs, feats, specs, cfg, old=False, cache=False):
+    """Match + verify every pair the way ``sfm.verify.match_group`` does, timing each part
+    (``cache``: descriptors and indexes kept across groups within ``cfg.cache_mb``)."""
     from dataclasses import replace
 
     from sfm.nn import DescriptorIndex, _match_indexed
     from sfm.nn import prepare_descriptors as _prepare
-    from sfm.verify import _verify
+    from sfm.verify import DescriptorCache, _verify
 
     if old:
         cfg = replace(cfg, adaptive_trials=False, screen=False)
     t = {"prepare": 0.0, "index": 0.0, "nn": 0.0, "verify": 0.0}
     out = {}
+    kept = DescriptorCache(int(cfg.cache_mb * 2**20) if cache else 0)
     for g in range(0, len(pairs), cfg.group_pairs):  # run_match's groups (pairs sorted by a)
         prepared, indexes = {}, {}
         for a, b in pairs[g:g + cfg.group_pairs]:
             c0 = time.process_time()
             for i in (a, b):
                 if i not in prepared:
-                    prepared[i] = _prepare(feats[i][1], cfg.root_sift)
+                    prepared[i] = kept.get(("prepared", i), lambda i=i: _prepare(feats[i][1], cfg.root_sift))
             c1 = time.process_time()
             if not old and a not in indexes:
-                indexes[a] = DescriptorIndex(prepared[a], cfg.nn, cfg.ivf_points_per_list, cfg.ivf_nprobe,
-                                             cfg.seed)
+                indexes[a] = kept.get(("index", a), lambda x=prepared[a]: DescriptorIndex(
+                    x, cfg.nn, cfg.ivf_points_per_list, cfg.ivf_nprobe, cfg.seed))
             c2 = time.process_time()
             put = (_old_match(prepared[a], prepared[b], cfg.ratio) if old
                    else _match_indexed(indexes[a], prepared[b], cfg.ratio, cfg.mutual))
@@ -229,11 +236,12 @@ def main() -> None:
     reps, outs = {}, {}
     variants = [(f"ivf_{ppl}x{npr}", MatchConfig(ivf_points_per_list=int(ppl), ivf_nprobe=int(npr)), False)
                 for ppl, npr in (v.split(":") for v in args.ivf_variants.split(",") if v.strip())]
-    names = ["old", "exact", "ivf", *(v[0] for v in variants)]
+    names = ["old", "exact", "ivf_faiss", "ivf", *(v[0] for v in variants)]
     for name, cfg, old in (("old", MatchConfig(), True), ("exact", MatchConfig(nn="exact"), False),
-                           ("ivf", MatchConfig(), False), *variants):
+                           ("ivf_faiss", MatchConfig(nn="ivf-faiss"), False), ("ivf", MatchConfig(), False),
+                           *variants):
         with timed(timings, name):
-            reps[name], outs[name] = _run(name, pairs, feats, specs, cfg, old)
+            reps[name], outs[name] = _run(name, pairs, feats, specs, cfg, old, cache=cfg.nn == "ivf")
         reps[name].update({k: timings[name][k] for k in ("loadavg_start", "loadavg_end")})
     ref = outs["exact"]  # the exact mutual ratio-test matches (ratio on b's side, as the new code)
     for name in names:
@@ -257,6 +265,16 @@ def main() -> None:
               for k in names[1:]})
     ratios.update({f"verified {k}/old": round(reps[k]["verified"] / max(1, reps["old"]["verified"]), 3)
                    for k in names[1:]})
+    # this change: the matcher before it (faiss's IVF scanner, per-group preparation) / now
+    ratios.update({
+        "cpu per pair ivf_faiss/ivf": round(reps["ivf_faiss"]["cpu_s_per_pair"] / reps["ivf"]["cpu_s_per_pair"], 3),
+        "nn cpu per pair ivf_faiss/ivf": round(reps["ivf_faiss"]["split_cpu_s_per_pair"]["nn"]
+                                               / max(1e-9, reps["ivf"]["split_cpu_s_per_pair"]["nn"]), 3),
+        "large pairs cpu per pair ivf_faiss/ivf": round(reps["ivf_faiss"]["large_pairs_cpu_s_per_pair"]
+                                                        / reps["ivf"]["large_pairs_cpu_s_per_pair"], 3),
+        "verified ivf/ivf_faiss": round(reps["ivf"]["verified"] / max(1, reps["ivf_faiss"]["verified"]), 3),
+        "inliers_of_verified ivf/ivf_faiss": round(reps["ivf"]["inliers_of_verified"]
+                                                   / max(1, reps["ivf_faiss"]["inliers_of_verified"]), 4)})
     rep = {"pairs": len(pairs), "photos": len(n_feat), "features_per_photo_mean": round(float(n_feat.mean()), 1),
            "load_avg_1min_at_start": round(load[0], 2), "load_avg_1min_at_end": round(os.getloadavg()[0], 2),
            "measure": "CPU seconds (time.process_time) in one process, one thread",

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import functools
 import math
+import zlib
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,14 +42,16 @@ class MatchConfig:
         Keep a match only if each feature is the other's nearest neighbour.
     root_sift : bool
         Compare RootSIFT (Hellinger) instead of raw SIFT: more correct matches at one ratio.
-    nn : {'ivf', 'exact'}
+    nn : {'ivf', 'ivf-faiss', 'exact'}
         Nearest-neighbour search. ``'exact'``: brute force (faiss, one GEMM per pair).
-        ``'ivf'``: an inverted file (faiss ``IndexIVFFlat``) over each image's descriptors,
+        ``'ivf'``: an inverted file (faiss k-means lists) over each image's descriptors,
         built once per image and reused by its pairs, probing ``ivf_nprobe`` of its lists --
         approximate, as COLMAP's CPU matcher (faiss since 3.12; FLANN kd-trees before, and
-        Photo Tourism's ANN kd-tree). Its cost per pair grows with Na + Nb, not Na x Nb:
-        ~4x cheaper than exact at 4k features per image, with >= 99 % of the exact matches
-        (``bench/sfm_match_speed.json``). The mutual check is exact either way.
+        Photo Tourism's ANN kd-tree). Its cost per pair grows with Na + Nb, not Na x Nb, with
+        >= 99 % of the exact matches (``bench/sfm_match_speed.json``); each list is scored
+        against the queries probing it in one matrix product (:class:`sfm.nn.DescriptorIndex`).
+        ``'ivf-faiss'``: the same inverted file searched by faiss's ``IndexIVFFlat`` (the
+        matcher before; slower per query). The mutual check is exact either way.
     ivf_points_per_list : int
         Descriptors per inverted list (an image of N features gets N / this many lists).
     ivf_nprobe : int
@@ -92,6 +96,13 @@ class MatchConfig:
     group_pairs : int
         Pairs per worker task (they share one transfer of their images' features and the
         first image's nearest-neighbour index).
+    cache_mb : float
+        Memory per worker process for prepared descriptors and search indexes kept across
+        its tasks (least recently used first out; 0: none). A photo is in many pairs, and
+        pairs of one photo fall in several groups: without it, its descriptors were prepared
+        again in each group and its index rebuilt. The entries are keyed by the photo's id,
+        a checksum of its descriptors and the settings they depend on, so a cached one is
+        the one that would be built.
     seed : int
         RANSAC and k-means seed (same config + same data = same matches).
     """
@@ -99,8 +110,9 @@ class MatchConfig:
     ratio: float = setting(0.8, "Lowe's ratio test (Photo Tourism used 0.6).", min=0, max=1, min_open=True)
     mutual: bool = setting(True, "Keep a match only if each feature is the other's nearest neighbour.")
     root_sift: bool = setting(True, "Compare RootSIFT (Hellinger) descriptors instead of raw SIFT.")
-    nn: str = setting("ivf", "Descriptor search: a faiss inverted file per photo (the mutual check stays "
-                             "exact) or brute force.", choices=NN_METHODS)
+    nn: str = setting("ivf", "Descriptor search: an inverted file per photo scored by matrix products, the "
+                             "same searched by faiss (ivf-faiss), or brute force; the mutual check stays "
+                             "exact.", choices=NN_METHODS)
     ivf_points_per_list: int = setting(64, "Descriptors per inverted list of --nn ivf.", min=1)
     ivf_nprobe: int = setting(8, "Inverted lists visited per descriptor with --nn ivf.", min=1)
     min_two_view_inliers: int = setting(15, "RANSAC inliers a verified pair needs.",
@@ -119,6 +131,8 @@ class MatchConfig:
                                             min=0)
     chunk_pairs: int = setting(256, "Pairs per committed chunk.", flags=("--chunk",), min=1)
     group_pairs: int = setting(16, "Pairs per worker task (they share one transfer of features).", min=1)
+    cache_mb: float = setting(256.0, "Memory per worker for descriptors and search indexes reused across "
+                                     "tasks (0: none).", min=0)
     seed: int = setting(0, "RANSAC seed.")
 
     def __post_init__(self):
@@ -136,6 +150,8 @@ class MatchConfig:
             raise ValueError(f"max_trials must be at least {RANSAC_MIN_TRIALS} (COLMAP's minimum)")
         if self.chunk_pairs < 1 or self.group_pairs < 1:
             raise ValueError("chunk_pairs and group_pairs must be positive")
+        if not self.cache_mb >= 0:
+            raise ValueError("cache_mb must be >= 0")
 
 
 def log10_nfa(n_putative, n_inliers, width_px, height_px, max_error_px: float, sample_size: int = 7):
@@ -391,29 +407,91 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
     return out
 
 
-def match_group(item: tuple) -> list[tuple[int, int, dict | str]]:
+class DescriptorCache:
+    """Prepared descriptors and search indexes of photos, least recently used out past a
+    memory bound (one per worker process: :data:`WORKER_CACHE`).
+
+    Keys name what the value is computed from: the photo's id, the length and CRC-32 of its
+    uint8 descriptors and the settings of the preparation (and of the index), so an entry is
+    found only where recomputing it would give the same arrays.
+    """
+
+    def __init__(self, max_bytes: int = 0):
+        self.max_bytes = int(max_bytes)
+        self._items: OrderedDict = OrderedDict()
+        self.nbytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: tuple, make):
+        """The value of ``key``, made by ``make()`` (and kept, within the bound) when absent."""
+        if key in self._items:
+            self._items.move_to_end(key)
+            self.hits += 1
+            return self._items[key][0]
+        self.misses += 1
+        value = make()
+        size = int(value.nbytes)
+        if size <= self.max_bytes:
+            self._items[key] = (value, size)
+            self.nbytes += size
+            while self.nbytes > self.max_bytes:
+                _, (_, old) = self._items.popitem(last=False)
+                self.nbytes -= old
+        return value
+
+    def resize(self, max_bytes: int) -> None:
+        self.max_bytes = int(max_bytes)
+        while self.nbytes > self.max_bytes and self._items:
+            _, (_, old) = self._items.popitem(last=False)
+            self.nbytes -= old
+
+    def clear(self) -> None:
+        self._items.clear()
+        self.nbytes = 0
+
+
+# One per worker process (the executor's processes run many tasks each; Dask workers too).
+WORKER_CACHE = DescriptorCache()
+
+
+def match_group(item: tuple, cache: DescriptorCache | None = None) -> list[tuple[int, int, dict | str]]:
     """Executor task: ``(pairs (G, 2), {image_id: (kp, desc)}, {image_id: CameraSpec}, cfg)``.
 
     A group of pairs travels with the features of its images once; each image's descriptors
     are normalised once and each first image's index is built once (pairs come sorted by
-    their first image); an error in one pair is that pair's, not the group's.
+    their first image), and both are kept for the process's later groups in ``cache``
+    (default :data:`WORKER_CACHE`, bounded by ``cfg.cache_mb``); an error in one pair is that
+    pair's, not the group's.
 
     Returns
     -------
     list of (image_id_a, image_id_b, match_pair result dict or error str)
     """
     pairs, feats, cams, cfg = item
-    prepared: dict[int, np.ndarray] = {}
+    if cache is None:
+        cache = WORKER_CACHE
+        cache.resize(int(cfg.cache_mb * 2**20))
+    keys: dict[int, tuple] = {}
+    prepared: dict[int, np.ndarray] = {}  # this group's, whatever the cache keeps
     indexes: dict[int, DescriptorIndex] = {}
+
+    def key(i):
+        if i not in keys:
+            d = np.ascontiguousarray(feats[i][1])
+            keys[i] = (int(i), d.shape, str(d.dtype), zlib.crc32(memoryview(d).cast("B")), bool(cfg.root_sift))
+        return keys[i]
 
     def prep(i):
         if i not in prepared:
-            prepared[i] = prepare_descriptors(feats[i][1], cfg.root_sift)
+            prepared[i] = cache.get(("prepared", *key(i)), lambda: prepare_descriptors(feats[i][1], cfg.root_sift))
         return prepared[i]
 
     def index(i):
         if i not in indexes:
-            indexes[i] = DescriptorIndex(prep(i), cfg.nn, cfg.ivf_points_per_list, cfg.ivf_nprobe, cfg.seed)
+            indexes[i] = cache.get(("index", *key(i), cfg.nn, cfg.ivf_points_per_list, cfg.ivf_nprobe, cfg.seed),
+                                   lambda: DescriptorIndex(prep(i), cfg.nn, cfg.ivf_points_per_list,
+                                                           cfg.ivf_nprobe, cfg.seed))
         return indexes[i]
 
     out = []

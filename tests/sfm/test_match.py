@@ -82,6 +82,39 @@ def test_group_task_matches_like_match_pair_and_isolates_a_bad_pair():
     assert isinstance(out[1][2], str) or not out[1][2]["verified"]
 
 
+def test_worker_cache_gives_the_results_of_no_cache_and_keys_on_the_descriptors():
+    from sfm.verify import DescriptorCache, match_group
+
+    base = _texture()
+    views = [base] + [cv2.warpPerspective(base, np.array([[1 - 0.03 * k, 0.02 * k, 8 * k], [-0.02 * k, 1, 5 * k],
+                                                            [1e-5 * k, 0, 1]]), (480, 360)) for k in (1, 2, 3)]
+    feats = {i + 1: _sift(v) for i, v in enumerate(views)}
+    cams = dict.fromkeys(feats, CameraSpec(480, 360))
+    cfg = MatchConfig(group_pairs=2)
+    groups = [[(1, 2), (1, 3)], [(1, 4), (2, 3)], [(2, 4), (3, 4)], [(1, 2), (3, 4)]]
+    big, none = DescriptorCache(2**30), DescriptorCache(0)
+    for g in groups:
+        with_cache = match_group((g, feats, cams, cfg), big)
+        without = match_group((g, feats, cams, cfg), none)
+        for (a, b, r), (a2, b2, r2) in zip(with_cache, without, strict=True):
+            assert (a, b) == (a2, b2) and r["verified"] and r["n_putative"] == r2["n_putative"]
+            assert np.array_equal(r["inliers"], r2["inliers"]) and r["model"] == r2["model"]
+    assert big.hits > 0 and none.hits == 0 and none.nbytes == 0
+    # each photo's descriptors prepared once (4) and each first image's index built once (1, 2, 3)
+    assert big.misses == 7
+    # same image id, other descriptors (another database, same worker): not the cached ones
+    other = {1: feats[3], 2: feats[2]}
+    r_new = match_group(([(1, 2)], other, cams, cfg), big)[0][2]
+    r_ref = match_group(([(1, 2)], other, cams, cfg), DescriptorCache(0))[0][2]
+    assert np.array_equal(r_new["inliers"], r_ref["inliers"])
+    # the memory bound holds: a cache that fits about one photo keeps at most that
+    one = len(feats[1][1]) * 128 * 4
+    small = DescriptorCache(int(1.5 * one))
+    for g in groups:
+        match_group((g, feats, cams, cfg), small)
+    assert 0 < small.nbytes <= small.max_bytes
+
+
 # --- the nearest-neighbour methods against a brute-force numpy reference ------------------------
 
 
@@ -126,14 +159,17 @@ def test_ivf_nn_finds_most_exact_matches_and_builds_lists():
 
     a, b = _descriptor_pair(3000, 2500, 800, 7)
     ref = _reference_matches(a, b)
-    got = {tuple(r) for r in match_descriptors(a, b, nn="ivf").tolist()}
-    assert len(ref & got) >= 0.95 * len(ref)
-    # what it adds must still be mutual nearest neighbours passing the ratio test approximately:
-    # few, because the mutual check is exact
-    assert len(got - ref) <= 0.05 * len(ref)
+    for nn in ("ivf", "ivf-faiss"):
+        got = {tuple(r) for r in match_descriptors(a, b, nn=nn).tolist()}
+        assert len(ref & got) >= 0.95 * len(ref), nn
+        # what it adds must still be mutual nearest neighbours passing the ratio test
+        # approximately: few, because the mutual check is exact
+        assert len(got - ref) <= 0.05 * len(ref), nn
     # 2500 points / 64 per list: an inverted file really is used (not the exact fallback)
-    assert DescriptorIndex(_prepare(b, True), "ivf")._ivf is not None
-    assert DescriptorIndex(_prepare(b[:500], True), "ivf")._ivf is None  # too few lists: exact
+    assert DescriptorIndex(_prepare(b, True), "ivf")._lists is not None
+    assert DescriptorIndex(_prepare(b, True), "ivf-faiss")._ivf is not None
+    small = DescriptorIndex(_prepare(b[:500], True), "ivf")  # too few lists: exact
+    assert small._lists is None and small._ivf is None
 
 
 def test_unknown_nn_method_is_rejected():
@@ -161,7 +197,7 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
     (kp_a, d_a), (kp_b, d_b) = _sift(a), _sift(b)
     cam = CameraSpec(480, 360)
     n_inl = {}
-    for nn in ("exact", "ivf"):
+    for nn in ("exact", "ivf", "ivf-faiss"):
         for screen in (True, False):
             res = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(nn=nn, screen=screen))
             assert res["verified"] and res["model"] == "H"
