@@ -1,8 +1,8 @@
 """`placemine match`: every candidate pair matched and verified, written to ``matches``.
 
 The store adapter of two pure cores: :mod:`sfm.nn` (nearest neighbours with Lowe's ratio
-test and a mutual check, through a per-image faiss inverted file as COLMAP's CPU matcher
-searches approximately) and :mod:`sfm.verify` (COLMAP's two-view estimator after a cheap F/H
+test and a mutual check, through a per-image inverted file -- faiss k-means lists scored by
+matrix products -- as COLMAP's CPU matcher searches approximately) and :mod:`sfm.verify` (COLMAP's two-view estimator after a cheap F/H
 screen, a RANSAC trial cap and an a-contrario test). :func:`run_match` runs them over the
 ``candidate_pairs`` of the index on all cores or a Dask cluster through the stage runner,
 committing every ``chunk_pairs`` pairs; pairs already in ``matches`` or ``match_errors`` are
@@ -10,7 +10,9 @@ skipped, so a rerun resumes.
 
 Cost per pair against the previous brute-force-both-ways matcher, same 200 real candidate
 pairs (``bench/sfm_match_speed.py``): nearest neighbours ~3x cheaper, verification ~1.7x,
-the pair ~2x (2.3x for pairs of two large photos), with more pairs verified."""
+the pair ~2x (2.3x for pairs of two large photos), with more pairs verified. Each worker
+keeps its photos' prepared descriptors and indexes across groups of pairs
+(:class:`sfm.verify.DescriptorCache`, ``cache_mb``)."""
 
 from __future__ import annotations
 
@@ -26,7 +28,15 @@ from sfm import schema
 from sfm.colmap import CameraSpec
 from sfm.inputs import read_candidate_pairs, read_features, read_image_table
 from sfm.nn import DescriptorIndex, match_descriptors
-from sfm.verify import NN_METHODS, MatchConfig, log10_nfa, match_group, match_pair, ransac_trial_cap
+from sfm.verify import (
+    NN_METHODS,
+    WORKER_CACHE,
+    MatchConfig,
+    log10_nfa,
+    match_group,
+    match_pair,
+    ransac_trial_cap,
+)
 
 # the pure cores' public names, for callers of the stage's module
 __all__ = ["NN_METHODS", "DescriptorIndex", "MatchConfig", "camera_specs", "iter_matches", "log10_nfa",
@@ -169,9 +179,13 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
             return {"pairs": len(rows) + len(errors), "verified": sum(1 for r in rows if r[2]["verified"]),
                     "errors": len(errors)}
 
-        run_chunked(store, run, tasks(), match_group, write, chunk=cfg.chunk_pairs, workers=workers,
-                    dask_address=dask_address, progress=progress, total=len(todo), desc="match", unit="pair",
-                    weight=lambda item: len(item[0]))
+        try:
+            run_chunked(store, run, tasks(), match_group, write, chunk=cfg.chunk_pairs, workers=workers,
+                        dask_address=dask_address, progress=progress, total=len(todo), desc="match",
+                        unit="pair", weight=lambda item: len(item[0]))
+        finally:
+            # with workers=1 the groups ran here: the memory goes back to the later stages
+            WORKER_CACHE.clear()
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)
 

@@ -95,13 +95,14 @@ class DescriptorIndex:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held (descriptors and lists), for a cache's memory bound."""
-        n = self.x.nbytes
+        """Bytes held beyond the descriptors ``x`` it was built on (kept by their owner too:
+        :func:`sfm.verify.match_group` caches both), for a cache's memory bound."""
+        n = 0
         if self._lists is not None:
             n += sum(a.nbytes for a in self._lists)
         if self._ivf is not None:
             n += self.x.nbytes + self._ivf[0].nlist * self.x.shape[1] * 4
-        return n
+        return max(n, 1)
 
     def search2(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Squared L2 distances (M, 2) float32 and indexes (M, 2) int64 (-1: none) of the
@@ -131,8 +132,9 @@ class DescriptorIndex:
         c, c2, bounds, members, xs, x2 = self._lists
         nq, n_lists, p = len(q), len(c), min(self.nprobe, len(c))
         probe = _nearest_centroids(q, c, c2, p)  # (nq, p)
-        flat = probe.ravel()
-        by_list = np.argsort(flat, kind="stable")  # (query, probe) entries grouped by list
+        # (query, probe) entries grouped by list (numpy's stable sort of int16 is a radix sort)
+        flat = probe.ravel().astype(np.int16 if n_lists < 2**15 else np.int64)
+        by_list = np.argsort(flat, kind="stable")
         entry_list = flat[by_list]
         qb = np.searchsorted(entry_list, np.arange(n_lists + 1))
         query_of = by_list // p

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -131,7 +132,7 @@ class MatchConfig:
                                             min=0)
     chunk_pairs: int = setting(256, "Pairs per committed chunk.", flags=("--chunk",), min=1)
     group_pairs: int = setting(16, "Pairs per worker task (they share one transfer of features).", min=1)
-    cache_mb: float = setting(256.0, "Memory per worker for descriptors and search indexes reused across "
+    cache_mb: float = setting(128.0, "Memory per worker for descriptors and search indexes reused across "
                                      "tasks (0: none).", min=0)
     seed: int = setting(0, "RANSAC seed.")
 
@@ -419,36 +420,43 @@ class DescriptorCache:
     def __init__(self, max_bytes: int = 0):
         self.max_bytes = int(max_bytes)
         self._items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()  # a Dask worker runs tasks on several threads
         self.nbytes = 0
         self.hits = 0
         self.misses = 0
 
     def get(self, key: tuple, make):
         """The value of ``key``, made by ``make()`` (and kept, within the bound) when absent."""
-        if key in self._items:
-            self._items.move_to_end(key)
-            self.hits += 1
-            return self._items[key][0]
-        self.misses += 1
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return self._items[key][0]
+            self.misses += 1
         value = make()
         size = int(value.nbytes)
-        if size <= self.max_bytes:
-            self._items[key] = (value, size)
-            self.nbytes += size
-            while self.nbytes > self.max_bytes:
-                _, (_, old) = self._items.popitem(last=False)
-                self.nbytes -= old
+        with self._lock:
+            if size <= self.max_bytes and key not in self._items:
+                self._items[key] = (value, size)
+                self.nbytes += size
+                self._evict()
         return value
 
     def resize(self, max_bytes: int) -> None:
-        self.max_bytes = int(max_bytes)
-        while self.nbytes > self.max_bytes and self._items:
-            _, (_, old) = self._items.popitem(last=False)
-            self.nbytes -= old
+        """Set the bound (bytes), dropping the least recently used entries past it."""
+        with self._lock:
+            self.max_bytes = int(max_bytes)
+            self._evict()
 
     def clear(self) -> None:
-        self._items.clear()
-        self.nbytes = 0
+        with self._lock:
+            self._items.clear()
+            self.nbytes = 0
+
+    def _evict(self) -> None:
+        while self.nbytes > self.max_bytes and self._items:
+            _, (_, size) = self._items.popitem(last=False)
+            self.nbytes -= size
 
 
 # One per worker process (the executor's processes run many tasks each; Dask workers too).
