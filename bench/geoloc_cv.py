@@ -58,8 +58,10 @@ def scene_variants(n_db: int) -> dict[str, tuple[IndexConfig, LocateConfig]]:
     sqrt_n = int(round(np.sqrt(n_db)))
     out = {"mean-shift, earlier defaults (gist + tiny + Lab, k = sqrt N)": (EARLIER.index, EARLIER.locate),
            "mean-shift, five kinds, k = sqrt N": (IndexConfig(), EARLIER.locate)}
-    for k, tau in ((sqrt_n, 0.4), (None, 0.2), (None, 0.4), (None, 1e9), (600, 0.4)):
-        label = "3 sqrt N (default)" if k is None else ("sqrt N" if k == sqrt_n else str(k))
+    for k, tau in ((sqrt_n, 0.4), (3 * sqrt_n, 0.4), (int(round(n_db / 8)), 0.4), (None, 0.2), (None, 0.4),
+                   (None, 1e9), (600, 0.4)):
+        label = "N / 4 (default)" if k is None else {sqrt_n: "sqrt N", 3 * sqrt_n: "3 sqrt N (session 9's default)",
+                                                       int(round(n_db / 8)): "N / 8"}.get(k, str(k))
         out[f"vote, five kinds, k = {label}, tau {tau:g}"] = (IndexConfig(), LocateConfig(k=k, tau=tau))
     out["vote, gist + tiny + Lab, k = 600, tau 0.4"] = (EARLIER.index, LocateConfig(k=600, tau=0.4))
     return out
@@ -88,9 +90,14 @@ def main() -> None:
     share: dict[str, float] = {}
     n_total = 0
     timings: dict = {}
-    auto_cfgs = {f"auto, defaults, nn1_ratio {r:g}": GeolocConfig(auto=replace(AutoConfig(), nn1_ratio=r))
-                 for r in (0.5, 0.6, 0.7, 0.8)}
-    auto_cfgs["auto, earlier defaults"] = EARLIER
+
+    def auto_cfgs(n_db: int) -> dict[str, GeolocConfig]:
+        out = {f"auto, defaults, nn1_ratio {r:g}": GeolocConfig(auto=replace(AutoConfig(), nn1_ratio=r))
+               for r in (0.5, 0.6, 0.7, 0.8)}
+        out["auto, defaults but k = 3 sqrt N (session 9's defaults)"] = GeolocConfig(
+            locate=LocateConfig(k=int(round(3 * np.sqrt(n_db)))))
+        out["auto, earlier defaults"] = EARLIER
+        return out
 
     def add(name: str, within: dict, n: int) -> None:
         hits.setdefault(name, np.zeros(len(THRESHOLDS_KM)))
@@ -116,7 +123,7 @@ def main() -> None:
                     estimate_location(db.lat_deg[nb[r]], db.lon_deg[nb[r]], dist[r], loc_k) for r in range(len(q)))])
                 err = haversine_km(q.lat_deg, q.lon_deg, est[:, 0], est[:, 1])
                 add(name, {str(t): 100 * float(np.mean(err <= t)) for t in THRESHOLDS_KM}, len(q))
-            for name, cfg in auto_cfgs.items():
+            for name, cfg in auto_cfgs(len(db)).items():
                 rep, _ = evaluate_split(db, q, cfg, links)
                 add(name, rep["within_km"]["auto"], len(q))
                 share[name] = share.get(name, 0.0) + rep["within_uncertainty"] * len(q)

@@ -31,7 +31,7 @@ class LocateConfig:
         members and confidence; ``refine_km`` and ``coarse_km`` do not apply: the scales play
         their parts); 'mean-shift': im2gps's mode
     k : neighbours used; None (the default) adapts to the database: see :func:`neighbours_for`
-        (the vote: 3 sqrt(N) up to 600; the mean-shift: im2gps's 120 for a database of 14,400
+        (the vote: N / 4 up to 600; the mean-shift: im2gps's 120 for a database of 14,400
         photos or more)
     bandwidth_km : mean-shift kernel sigma on the sphere; for the vote, the radius around
         the answer within which neighbours count as its support (``confidence``, ``members``)
@@ -53,15 +53,12 @@ class LocateConfig:
                                      "with most neighbour weight near it at 1 / 25 / 200 / 750 / 2,500 km at once; "
                                      "mean-shift = im2gps's mode at --bandwidth-km.",
                              choices=("vote", "mean-shift"))
-    # defaults: the vote of 3 sqrt(N) neighbours weighted by similarity (tau 0.4), chosen by a
-    # five-fold cross-validation over the Im2GPS3k authors that are never reported on
-    # (bench/geoloc_real.py: 2,545 queries; against the tiny-image + Lab 1-NN baseline 2.75x /
-    # 1.67x / 1.72x / 2.07x / 1.62x within 1 / 25 / 200 / 750 / 2,500 km, where the earlier
-    # default, the mean-shift of min(120, sqrt N) uniform votes, was 0.75x / 1.87x / 2.00x /
-    # 1.62x / 1.30x with the same descriptors); the mean-shift keeps im2gps's 200 km kernel and
-    # a 25 km refinement
+    # defaults: the vote of N / 4 neighbours (at most 600) weighted by similarity (tau 0.4),
+    # chosen by a five-fold cross-validation over the Im2GPS3k authors that are never reported
+    # on (bench/geoloc_cv.py: 2,545 queries; see K_VOTE_SHARE); the mean-shift keeps im2gps's
+    # 200 km kernel and a 25 km refinement
     k: int | None = setting(None, "Neighbours that vote.", flags=("--k",), min=1,
-                            default_help="vote: min(600, 3 sqrt(database size)); mean-shift: min(120, sqrt(database size))")
+                            default_help="vote: min(600, database size / 4); mean-shift: min(120, sqrt(database size))")
     bandwidth_km: float = setting(200.0, "Mean-shift kernel width on the sphere (vote: the radius of the "
                                          "answer's supporting neighbours).", min=0.001)
     weighting: str = setting("distance", "Neighbour weights (uniform = im2gps; distance = nearer "
@@ -76,19 +73,25 @@ class LocateConfig:
 
 
 K_IM2GPS = 120
-# The vote's k: 3 sqrt(N), at most 600. More neighbours carry more of the database's prior
-# over where photos are taken, which is most of what a scene descriptor knows at 2,500 km: on
-# the Im2GPS3k cross-validation (2,545 queries, databases of ~2,036) k = 45 / 90 / 135 / 600
-# put 30.61 / 32.85 / 34.11 / 37.21 % within 2,500 km (tau 0.4). But where descriptors do tell
-# regions apart (placemine.synth worlds of 120 photos, whole places held out) a k near N lets
-# every region vote: 37 against 53 % within 750 km on one of them, 47 % at 3 sqrt(N) = 33.
-# 3 sqrt(N) keeps the kNN estimate consistent (k grows, k / N shrinks) and meets 600 at
-# N = 40,000; the cost is k^2 distances a query.
-K_VOTE, K_VOTE_PER_SQRT_N = 600, 3.0
+# The vote's k: a quarter of the database, at most 600. More neighbours carry more of the
+# database's prior over where photos are taken, which is most of what a scene descriptor knows
+# at 750 - 2,500 km. On the Im2GPS3k cross-validation by author (2,545 queries, databases of
+# ~2,036; bench/geoloc_cv.json), % within 1 / 25 / 200 / 750 / 2,500 km of the
+# kNN vote, tau 0.4:
+#   k = 3 sqrt(N) (~135, the previous rule)  0.39 / 1.49 / 2.36 / 12.18 / 34.11
+#   k = N / 8 (~255)                         0.51 / 1.53 / 2.16 / 12.26 / 35.80
+#   k = N / 4 (~510)                         0.55 / 1.45 / 2.20 / 12.53 / 36.90
+#   k = 600                                  0.55 / 1.49 / 2.32 / 12.69 / 37.21
+# Where descriptors do tell regions apart (placemine.synth worlds of 60 - 240 photos, whole
+# places held out) a k near N lets every region vote (37 against 53 % within 750 km on one world
+# of 120 photos, 47 % at k = 33), and k = N / 4 is what 3 sqrt(N) was there (40 against 38 at
+# N = 160). A quarter scales the vote with the database up to N = 2,400; above it the cap keeps
+# k / N shrinking (the kNN estimate stays consistent) and the cost at k^2 distances a query.
+K_VOTE, K_VOTE_SHARE = 600, 0.25
 
 
 def neighbours_for(cfg: LocateConfig, n_database: int) -> int:
-    """How many neighbours vote: ``cfg.k`` if set, else ``min(600, round(3 sqrt(N)), N)`` for
+    """How many neighbours vote: ``cfg.k`` if set, else ``min(600, round(N / 4))`` for
     the vote (:data:`K_VOTE`) and ``min(120, round(sqrt(N)))`` for the mean-shift.
 
     For the mean-shift:
@@ -108,7 +111,7 @@ def neighbours_for(cfg: LocateConfig, n_database: int) -> int:
     if cfg.k is not None:
         return max(1, int(cfg.k))
     if cfg.estimator == "vote":
-        return int(max(1, min(K_VOTE, round(K_VOTE_PER_SQRT_N * np.sqrt(max(n_database, 1))), n_database)))
+        return int(max(1, min(K_VOTE, round(K_VOTE_SHARE * n_database), n_database)))
     return sqrt_neighbours(n_database)
 
 
