@@ -32,8 +32,8 @@ the right region.
    section 2 only, for information: the default is kept whatever it says (the real Im2GPS3k
    tune split decides it, ``bench/geoloc_real.py``).
 
-kNN is ``LocateConfig()``'s default: the vote (``geoloc.geo.scale_vote``) of k = 3 sqrt(N)
-similarity-weighted neighbours (``geoloc.locate.neighbours_for``: 38 for these 160-photo
+kNN is ``LocateConfig()``'s default: the vote (``geoloc.geo.scale_vote``) of k = N / 4
+similarity-weighted neighbours (``geoloc.locate.neighbours_for``: 40 for these 160-photo
 databases); fixed k are printed for comparison. Everything printed is a count of queries, so it does not depend on the machine's
 load (only the seconds of the many-worlds section and of the whole run do: printed with the load averages).
 Worlds are cached under ``--out`` (a rerun with the same folder only scores).

@@ -51,8 +51,8 @@ def test_knn_beats_chance_5x_on_unseen_places_of_synth_world(world8):
     # placemine.synth's regions are so distinct that 1-NN is already right ~90 % of the time;
     # the voting must not lose to it there (it beats it where single matches are noisy, below)
     assert knn >= nn1
-    # the default estimator (the vote of 3 sqrt(N) similarity-weighted neighbours) too beats
-    # chance 5x (measured 77.5 %)
+    # the default estimator (the vote of N / 4 similarity-weighted neighbours) too beats
+    # chance 5x
     rep_v, _ = evaluate_split(db, q, GeolocConfig(IndexConfig(), LocateConfig()))
     assert rep_v["within_km"]["knn"]["750"] >= 5 * chance
 
