@@ -218,6 +218,30 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
     assert not res["verified"] and res["model"] == "none" and len(res["inliers"]) == 0
 
 
+def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monkeypatch):
+    from sfm import colmap
+    from sfm.verify import RANSAC_MIN_TRIALS
+
+    a = _texture()
+    b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
+    (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
+    cam = CameraSpec(480, 360)
+    calls = []
+    real = colmap.screen_two_view
+
+    def spy(*args, **kw):
+        calls.append(kw["max_trials"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(colmap, "screen_two_view", spy)
+    good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
+    assert good["verified"] and calls == [RANSAC_MIN_TRIALS]  # found in the short pass
+    calls.clear()
+    bad = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
+    assert bad["config"] == "DEGENERATE" and len(calls) == 2
+    assert calls[0] == RANSAC_MIN_TRIALS and calls[1] > RANSAC_MIN_TRIALS  # rejected by the full one
+
+
 def test_nfa_separates_chance_inliers_from_real_ones():
     from sfm.verify import log10_nfa
 
