@@ -174,7 +174,22 @@ def _sfm_match_speed(d: dict) -> list[dict]:
                   v["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"],
                   ratio(v["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"]), "s",
                   f"verified {v['verified']} vs {m['ivf']['verified']}")
-        for k, v in m.items() if k.startswith("ivf_")]
+        for k, v in m.items() if k.startswith("ivf_") and k != "ivf_faiss"] + ([
+        _headline("  faiss's IVF scanner, per-group preparation (the matcher before) / ivf: CPU per pair",
+                  m["ivf_faiss"]["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"],
+                  ratio(m["ivf_faiss"]["cpu_s_per_pair"], m["ivf"]["cpu_s_per_pair"]), "s",
+                  f"verified {m['ivf']['verified']} vs {m['ivf_faiss']['verified']}, inliers "
+                  f"{m['ivf']['inliers_of_verified']} vs {m['ivf_faiss']['inliers_of_verified']}")]
+        if "ivf_faiss" in m else [])
+
+
+def _match_group_ab(d: dict) -> list[dict]:
+    mean = d["cpu_s_per_pair_mean"]
+    feats = d["runs"]["now"][0]["features_per_photo"] if d["runs"]["now"] else "?"
+    return [_headline(f"match task, {d['pairs']} pairs of {d['db']} ({feats} features per photo): CPU per pair, "
+                      f"before ({d['before']}) / now", mean["before"], mean["now"],
+                      ratio(mean["before"], mean["now"]), "s",
+                      f"same verified pairs, inliers and putatives in every run: {d['same_results']}")]
 
 
 def _pipeline_vs_pycolmap(d: dict) -> list[dict]:
@@ -498,6 +513,8 @@ SOURCES = [
     ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
     ("sfm_match_speed_variants.json", "sfm_match_speed.py --ivf-variants 32:4,32:8,48:6,64:4", _sfm_match_speed),
     ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
+    ("match_group_ab.json", "match_group_ab.py --db index_500.duckdb --before 47b9ae6 --offset 3000",
+     _match_group_ab),
     ("pipeline_vs_pycolmap_run2.json", "pipeline_vs_pycolmap.py (a second run of the same code)",
      _pipeline_vs_pycolmap),
     ("features_extractors.json", "features_extractors.py", _features_extractors),
