@@ -515,6 +515,8 @@ SOURCES = [
     ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
     ("match_group_ab.json", "match_group_ab.py --db index_500.duckdb --before 47b9ae6 --offset 3000",
      _match_group_ab),
+    ("pipeline_vs_pycolmap_quiet.json", "pipeline_vs_pycolmap.py (the matching changes, on a quiet machine)",
+     _pipeline_vs_pycolmap),
     ("pipeline_vs_pycolmap_run2.json", "pipeline_vs_pycolmap.py (a second run of the same code)",
      _pipeline_vs_pycolmap),
     ("features_extractors.json", "features_extractors.py", _features_extractors),
