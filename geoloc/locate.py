@@ -78,7 +78,7 @@ K_IM2GPS = 120
 # at 750 - 2,500 km. On the Im2GPS3k cross-validation by author (2,545 queries, databases of
 # ~2,036; bench/geoloc_cv.json), % within 1 / 25 / 200 / 750 / 2,500 km of the
 # kNN vote, tau 0.4:
-#   k = 3 sqrt(N) (~135, the previous rule)  0.39 / 1.49 / 2.36 / 12.18 / 34.11
+#   k = 3 sqrt(N) (~135, the previous rule)  0.39 / 1.53 / 2.40 / 12.22 / 34.18
 #   k = N / 8 (~255)                         0.51 / 1.53 / 2.16 / 12.26 / 35.80
 #   k = N / 4 (~510)                         0.55 / 1.45 / 2.20 / 12.53 / 36.90
 #   k = 600                                  0.55 / 1.49 / 2.32 / 12.69 / 37.21
