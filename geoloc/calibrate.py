@@ -119,6 +119,8 @@ class UncertaintyModel:
     errors_ : dict method -> (n_m,) float64, their errors (km), aligned
     places_ : int, distinct 25 km cells of the calibration photos
     n_ : int, calibration photos
+    samples_ : dict of (n,) arrays ``method`` (object), ``evidence``, ``errors_km``,
+        ``lat_deg``, ``lon_deg`` (float64): what it was fitted on, as given (to store it)
     """
 
     def __init__(self, cfg: AutoConfig = AutoConfig()):
@@ -138,6 +140,8 @@ class UncertaintyModel:
         method = np.asarray(method, object)
         ev = np.asarray(evidence, np.float64)
         err = np.asarray(errors_km, np.float64)
+        self.samples_ = {"method": method, "evidence": ev, "errors_km": err,
+                         "lat_deg": np.asarray(lat_deg, np.float64), "lon_deg": np.asarray(lon_deg, np.float64)}
         self.evidence_, self.errors_ = {}, {}
         for m in METHODS:
             sel = method == m

@@ -23,4 +23,25 @@ GEOLOC_MIGRATIONS: list[str] = [
         noted_at  TIMESTAMP NOT NULL DEFAULT current_timestamp
     );
     """,
+    # v2: the uncertainty calibration of a geolocation database (``describe`` stores the
+    # default settings' one), so `geolocate` and `query` read it instead of locating hundreds
+    # of held-out photos on every start.
+    """
+    CREATE TABLE uncertainty_calibrations (
+        calibration_key VARCHAR PRIMARY KEY,  -- geoloc.stages.calibration_key: what it was computed
+                                              --   from (database rows, positions, descriptors,
+                                              --   verified links) and with which settings
+        settings_hash   VARCHAR NOT NULL,     -- config_hash of the GeolocConfig: one row per setting
+        photos          INTEGER NOT NULL,     -- calibration photos (each located from the others)
+        places          INTEGER NOT NULL,     -- distinct 25 km cells of those photos
+        method          BLOB NOT NULL,        -- (photos,) uint8 index into geoloc.calibrate.METHODS
+        evidence        BLOB NOT NULL,        -- (photos,) float64, the answering level's evidence
+        error_km        BLOB NOT NULL,        -- (photos,) float64, great-circle error of the answer
+        lat_deg         BLOB NOT NULL,        -- (photos,) float64, the photos' true positions
+        lon_deg         BLOB NOT NULL,
+        seconds         DOUBLE,               -- time the calibration took
+        run_id          INTEGER,              -- runs.run_id of the run that stored it
+        created_at      TIMESTAMP NOT NULL DEFAULT current_timestamp
+    );
+    """,
 ]

@@ -283,6 +283,118 @@ def read_instance_links(store: Store, min_inliers: int) -> dict[int, tuple[np.nd
 
 
 
+# --- the stored uncertainty calibration ---------------------------------------------------------
+
+# Part of every calibration key: bump it when calibrate_uncertainty's procedure changes, so
+# calibrations stored by older code are recomputed instead of read.
+CALIBRATION_PROCEDURE = 1
+
+
+def calibration_key(db: GeoDatabase, cfg: GeolocConfig, links: dict | None) -> str:
+    """A hash of everything :func:`~geoloc.search.calibrate_uncertainty` depends on.
+
+    The database's rows (image ids, positions, every descriptor), the verified instance
+    links it reads, the settings and :data:`CALIBRATION_PROCEDURE`: a stored calibration is
+    used only where recomputing it would give the same one. Hashing 2,545 photos' five
+    descriptors takes ~0.1 s, against seconds to calibrate.
+
+    Returns
+    -------
+    str, 32 hex digits
+    """
+    import hashlib
+
+    from index.store import config_hash
+
+    h = hashlib.blake2b(digest_size=16)
+    h.update(f"{CALIBRATION_PROCEDURE}:{config_hash(cfg)}".encode())
+    for a, dt in ((db.image_ids, "<i8"), (db.lat_deg, "<f8"), (db.lon_deg, "<f8")):
+        h.update(np.ascontiguousarray(a, dt).tobytes())
+    for k in sorted(db.descriptors):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(db.descriptors[k], "<f4").tobytes())
+    for iid in sorted(links or {}):
+        ids, inl = links[iid]
+        h.update(np.array([iid, len(ids)], "<i8").tobytes())
+        h.update(np.ascontiguousarray(ids, "<i8").tobytes())
+        h.update(np.ascontiguousarray(inl, "<i8").tobytes())
+    return h.hexdigest()
+
+
+def read_calibration(store: Store, key: str, cfg: GeolocConfig) -> UncertaintyModel | None:
+    """The stored calibration of ``key`` (:func:`calibration_key`), or None."""
+    from geoloc.calibrate import METHODS
+
+    if store.check_schema("geoloc", GEOLOC_MIGRATIONS) < 2:
+        return None  # a database from before stored calibrations (opened read-only)
+    rows = store.con.execute(
+        "SELECT method, evidence, error_km, lat_deg, lon_deg FROM uncertainty_calibrations "
+        "WHERE calibration_key = ?", [key]).fetchall()
+    if not rows:
+        return None
+    m, ev, err, lat, lon = rows[0]
+    codes = decode_array(m, np.uint8)
+    if codes.size and int(codes.max()) >= len(METHODS):
+        return None  # written by a placemine with more levels: recompute
+    return UncertaintyModel(cfg.auto).fit(np.array(METHODS, object)[codes], decode_array(ev, np.float64),
+                                          decode_array(err, np.float64), decode_array(lat, np.float64),
+                                          decode_array(lon, np.float64))
+
+
+def write_calibration(store: Store, key: str, cfg: GeolocConfig, model: UncertaintyModel,
+                      seconds: float | None = None, run_id: int | None = None) -> None:
+    """Store ``model`` under ``key``, replacing the calibration stored for the same settings
+    (a database changes; the calibration of its former state is no use)."""
+    from geoloc.calibrate import METHODS
+    from index.store import config_hash
+
+    ensure_geoloc_schema(store)
+    smp = model.samples_
+    codes = np.array([METHODS.index(m) for m in smp["method"]], np.uint8)
+    settings = config_hash(cfg)
+    with store.transaction():
+        store.con.execute("DELETE FROM uncertainty_calibrations WHERE settings_hash = ? OR calibration_key = ?",
+                          [settings, key])
+        store.insert_arrow("uncertainty_calibrations", {
+            "calibration_key": [key], "settings_hash": [settings], "photos": np.array([model.n_], np.int32),
+            "places": np.array([model.places_], np.int32), "method": [encode_array(codes, np.uint8)],
+            "evidence": [encode_array(smp["evidence"], np.float64)],
+            "error_km": [encode_array(smp["errors_km"], np.float64)],
+            "lat_deg": [encode_array(smp["lat_deg"], np.float64)],
+            "lon_deg": [encode_array(smp["lon_deg"], np.float64)],
+            "seconds": np.array([np.nan if seconds is None else seconds], np.float64),
+            "run_id": np.array([-1 if run_id is None else run_id], np.int32)})
+
+
+def store_calibration(store: Store, cfg: GeolocConfig = GeolocConfig(),
+                      extra_positions: np.ndarray | dict | None = None, run_id: int | None = None) -> dict:
+    """Calibrate ``uncertainty_km`` of the database as it is now and store it (``placemine
+    describe`` and ``index`` do, for the default settings), unless it is stored already.
+
+    Returns
+    -------
+    dict
+        ``calibration`` 'stored' (computed now), 'current' (already stored) or 'none' (no
+        photo with a position and descriptors), ``calibration_photos``,
+        ``calibration_seconds``.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    try:
+        search = GeoSearch(store, cfg, extra_positions)
+    except StoreError:
+        return {"calibration": "none", "calibration_photos": 0, "calibration_seconds": 0.0}
+    if len(search.db) < 2:
+        return {"calibration": "none", "calibration_photos": 0, "calibration_seconds": 0.0}
+    model = search.calibration()
+    if search.calibration_source == "computed":
+        write_calibration(store, search.calibration_key(), cfg, model,
+                          round(time.perf_counter() - t0, 3), run_id)
+    return {"calibration": "stored" if search.calibration_source == "computed" else "current",
+            "calibration_photos": int(model.n_), "calibration_seconds": round(time.perf_counter() - t0, 3)}
+
+
 class GeoSearch:
     """The geolocation database and its fitted descriptor index, built once for many photos.
 
@@ -302,6 +414,8 @@ class GeoSearch:
         self.index = DescriptorIndex(cfg.index).fit(self.db.descriptors) if len(self.db) else None
         self._links: dict | None = None
         self._model: UncertaintyModel | None = None
+        self._key: str | None = None
+        self.calibration_source: str | None = None  # 'stored' (read) or 'computed', once known
 
     def links(self) -> dict:
         """:func:`read_instance_links` of the collection, read once."""
@@ -309,11 +423,25 @@ class GeoSearch:
             self._links = read_instance_links(self.store, self.cfg.auto.instance_min_inliers)
         return self._links
 
+    def _calibration_links(self) -> dict:
+        return self.links() if self.cfg.method == "auto" else {}
+
+    def calibration_key(self) -> str:
+        """:func:`calibration_key` of this database and settings."""
+        if self._key is None:
+            self._key = calibration_key(self.db, self.cfg, self._calibration_links())
+        return self._key
+
     def calibration(self) -> UncertaintyModel:
-        """:func:`~geoloc.search.calibrate_uncertainty` over the whole database, computed once."""
+        """:func:`~geoloc.search.calibrate_uncertainty` over the whole database: the stored one
+        when the database still is what it was computed from (``placemine describe`` stores
+        it), else computed now; once per instance."""
         if self._model is None:
-            self._model = calibrate_uncertainty(self.index, self.db, self.cfg,
-                                                self.links() if self.cfg.method == "auto" else {})
+            self._model = read_calibration(self.store, self.calibration_key(), self.cfg)
+            self.calibration_source = "stored"
+            if self._model is None:
+                self._model = calibrate_uncertainty(self.index, self.db, self.cfg, self._calibration_links())
+                self.calibration_source = "computed"
         return self._model
 
     def locate(self, path: str | os.PathLike, exclude_same_file: bool = True, with_map: bool = False,
@@ -370,42 +498,38 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     exclude = []
     if exclude_same_file:
         exclude = image_ids_with_hash(store, probe["content_hash"])
-    exclude_rows = None
-    if search is not None:
-        db, index = search.db, search.index
-        exclude_rows = np.nonzero(np.isin(db.image_ids, np.asarray(exclude, np.int64)))[0]
-        if len(db) - len(exclude_rows) == 0:
-            db, index = db.subset(np.zeros(len(db), bool)), None
-    else:
-        db = read_geo_database(store, cfg.index.kinds, extra_positions, exclude)
-        index = None
+    # The whole database, the photo's own copies left out of the search only: its stored
+    # calibration is that of the whole database (leave-one-out, so the photo's own row is one
+    # of the photos held out), and one photo or many get the same answer.
+    if search is None:
+        search = GeoSearch(store, cfg, extra_positions)
+    db, index = search.db, search.index
+    exclude_rows = np.nonzero(np.isin(db.image_ids, np.asarray(exclude, np.int64)))[0]
+    if len(db) - len(exclude_rows) == 0:
+        db, index = db.subset(np.zeros(len(db), bool)), None
     if len(db) == 0:
         raise StoreError(f"the geolocation database is empty: no photo with GPS has descriptors "
                          f"{','.join(cfg.index.kinds)} (ingest photos with GPS, then run "
                          f"`placemine describe --kinds {','.join(cfg.index.kinds)}`)")
-    if index is None:
-        index = DescriptorIndex(cfg.index).fit(db.descriptors)
     est = locate_many(index, db, qdesc, cfg, exclude_rows=exclude_rows)[0]
     rows = est["rows"]
     paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])
     pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
     inst = None
-    links = {}
     if cfg.method == "auto":
-        links = search.links() if search is not None else read_instance_links(store, cfg.auto.instance_min_inliers)
         if instance_hits is None:
             instance_hits = _retrieve_instance(store, path)
         hits = [(int(i), int(n)) for i, n in (instance_hits or []) if n >= cfg.auto.instance_min_inliers]
         if hits:
             inst = instance_level((np.array([i for i, _ in hits], np.int64),
                                    np.array([n for _, n in hits], np.int64)), pos, set(exclude))
-    # The calibration is leave-one-out over the whole database, so a session computes it once
-    # for all its photos (the query photo's own row, when excluded, is one of n held out).
-    model = search.calibration() if search is not None else calibrate_uncertainty(index, db, cfg, links)
+    model = search.calibration()
     res = compose_answer(est, db, nn1_path=paths.get(int(db.image_ids[rows[0]])),
                          database_size=len(db) - (len(exclude_rows) if exclude_rows is not None else 0),
                          excluded_self=bool(exclude), level=answer(est, inst, cfg, model), inst=inst,
                          model=model)
+    if res.get("calibration") is not None:
+        res["calibration"]["source"] = search.calibration_source  # 'stored' by describe, or 'computed' now
     if with_map:
         from geoloc.geo import probability_map
 

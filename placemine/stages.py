@@ -89,7 +89,11 @@ def stage_summarize(store: Store, ctx: dict) -> dict:
 
 
 def stage_describe(store: Store, ctx: dict) -> dict:
-    from geoloc.stages import DescribeConfig, run_describe
+    from geoloc.stages import DescribeConfig, run_describe, store_calibration
+    from sfm import read_camera_geopositions
 
-    return run_describe(store, _cfg(ctx, "describe", DescribeConfig), progress=ctx.get("progress", False),
-                        **_exec(ctx))
+    res = run_describe(store, _cfg(ctx, "describe", DescribeConfig), progress=ctx.get("progress", False),
+                       **_exec(ctx))
+    # geolocate / query then read the uncertainty calibration instead of computing it per start
+    res.update(store_calibration(store, extra_positions=read_camera_geopositions(store), run_id=res.get("run_id")))
+    return res

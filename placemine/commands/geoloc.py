@@ -56,6 +56,15 @@ def _geoloc_config(opts: dict):
 _LEVEL = {"instance": "verified instance match", "1nn": "nearest scene (1-NN)", "knn": "vote of the k nearest scenes"}
 
 
+def _calibration_line(r: dict) -> str:
+    if r.get("calibration") == "stored":
+        return (f"\nuncertainty calibration: {r['calibration_photos']} photos located from the others, "
+                f"stored ({r['calibration_seconds']} s)")
+    if r.get("calibration") == "current":
+        return "\nuncertainty calibration: the stored one is current"
+    return "\nuncertainty calibration: none (no described photo with a position)"
+
+
 def _km(x: float) -> str:
     return f"{x:,.0f} km" if x >= 10 else f"{x:.2f} km"
 
@@ -72,7 +81,7 @@ def register(cli: click.Group) -> None:
 
         Resumable: photos already described are skipped.
         """
-        from geoloc.stages import run_describe
+        from geoloc.stages import run_describe, store_calibration
 
         cfg = make_config(DescribeConfig, opts)
         with open_db(db_path, must_exist=True) as store:
@@ -81,10 +90,12 @@ def register(cli: click.Group) -> None:
                                    progress=is_tty() and not as_json)
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
+            res.update(store_calibration(store, extra_positions=_extra_positions(store), run_id=res["run_id"]))
         emit(res, as_json, lambda r: (
             f"described {r['described']} photos ({r['vectors']} descriptors, {r['images_per_s']} img/s), "
             f"{r['skipped']} already done, {r['errors']} errors"
-            + "".join(f"\n  {s}" for s in r["error_samples"])))
+            + "".join(f"\n  {s}" for s in r["error_samples"])
+            + _calibration_line(r)))
 
     @cli.command("geolocate")
     @click.argument("photo", type=click.Path(dir_okay=False))

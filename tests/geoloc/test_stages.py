@@ -123,3 +123,49 @@ def test_geoloc_imports_only_index():
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             for n in names:
                 assert n.split(".")[0] not in ("sfm", "summarize", "placemine"), f"{f.name} imports {n}"
+
+
+def test_stored_calibration_is_read_while_the_database_is_unchanged(toy_store, monkeypatch):
+    import geoloc.stages as gs
+
+    store, _, info = toy_store
+    run_describe(store, DescribeConfig(), workers=1)
+    before = geolocate_photo(store, info["query"], SMALL)
+    assert before["calibration"]["source"] == "computed"  # nothing stored yet
+    r = gs.store_calibration(store, SMALL)
+    assert r["calibration"] == "stored" and r["calibration_photos"] == 15
+    assert store.count("uncertainty_calibrations") == 1
+    assert gs.store_calibration(store, SMALL)["calibration"] == "current"
+    # from now on nothing is calibrated while answering: the stored model gives the same radius
+    calls = []
+    real = gs.calibrate_uncertainty
+    monkeypatch.setattr(gs, "calibrate_uncertainty", lambda *a, **k: calls.append(1) or real(*a, **k))
+    after = geolocate_photo(store, info["query"], SMALL)
+    assert not calls and after["calibration"]["source"] == "stored"
+    assert after["uncertainty_km"] == pytest.approx(before["uncertainty_km"])
+    assert after["calibration"]["photos"] == before["calibration"]["photos"]
+    # other settings have their own calibration (computed, not the stored one)
+    other = GeolocConfig(index=IndexConfig(), locate=LocateConfig(k=3, weighting="uniform"))
+    assert geolocate_photo(store, info["query"], other)["calibration"]["source"] == "computed"
+    assert calls
+    # a changed database (a photo's position) is calibrated again; storing replaces the old row
+    calls.clear()
+    store.con.execute("UPDATE images SET lat_deg = lat_deg + 1 WHERE image_id = ?", [int(info["gps_ids"][0])])
+    assert geolocate_photo(store, info["query"], SMALL)["calibration"]["source"] == "computed" and calls
+    assert gs.store_calibration(store, SMALL)["calibration"] == "stored"
+    assert store.count("uncertainty_calibrations") == 1
+
+
+def test_stored_calibration_round_trips_the_model(toy_store):
+    import geoloc.stages as gs
+
+    store, _, _ = toy_store
+    run_describe(store, DescribeConfig(), workers=1)
+    search = gs.GeoSearch(store, SMALL)
+    model = search.calibration()
+    gs.write_calibration(store, search.calibration_key(), SMALL, model)
+    got = gs.read_calibration(store, search.calibration_key(), SMALL)
+    assert got is not None and (got.n_, got.places_) == (model.n_, model.places_)
+    for m in model.evidence_:
+        assert np.array_equal(got.evidence_[m], model.evidence_[m]) and np.array_equal(got.errors_[m], model.errors_[m])
+    assert gs.read_calibration(store, "0" * 32, SMALL) is None
