@@ -71,12 +71,19 @@ def _limit_threads() -> None:
     """
     global _IN_POOL_WORKER
     _IN_POOL_WORKER = True
+    # set, not defaulted: a coordinator started with OMP_NUM_THREADS=2 (for its own k-means)
+    # must not give each of its workers two OpenMP threads that spin-wait on a busy machine
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+        os.environ[var] = "1"
     try:  # OpenCV reads no environment variable for its pool: load it and set it here
         import cv2  # noqa: F401
     except ImportError:  # pragma: no cover
         pass
+    # BLAS / OpenMP already loaded (the forkserver preloads the main module, numpy with it)
+    # read their thread count at load time: set it on the loaded libraries too
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
     _limit_loaded_libraries()
 
 

@@ -29,6 +29,22 @@ def test_map_returns_every_result_and_errors_per_item():
     assert isinstance(got[3], TaskError) and got[3].message == "three is bad"
 
 
+def _thread_counts(_) -> list[tuple[str, int]]:
+    import numpy as np  # noqa: F401 - numpy's BLAS is loaded in every worker
+    from threadpoolctl import threadpool_info
+
+    return sorted({(d["internal_api"], int(d["num_threads"])) for d in threadpool_info()})
+
+
+def test_pool_workers_run_one_blas_and_openmp_thread(monkeypatch):
+    # the workers already use every core; a numpy matmul on two BLAS threads in each of two
+    # workers on two cores oversubscribes them (and spin-waits when the machine is busy), and
+    # a coordinator's OMP_NUM_THREADS must not reach them
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    for _, counts in Executor(workers=2).map(_thread_counts, range(2)):
+        assert counts and all(n == 1 for _, n in counts), counts
+
+
 def _session_processes(sid: int) -> list[int]:
     """Live (not zombie) processes of session ``sid``, from /proc."""
     out = []
