@@ -543,6 +543,7 @@ SOURCES = [
     ("scale.json", "scale.py --sizes 500,1000 (make bench runs 500,1000,2000,5000)", _scale),
     ("scale_after.json", "scale.py --sizes 500 after the memory changes (same collection; niced, under load)", _scale),
     ("scale_hnsw.json", "scale.py --sizes 500,1000 with the HNSW word assignment (under other jobs' load)", _scale),
+    ("scale_2000.json", "scale.py --sizes 500,2000 on a quiet machine", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",

@@ -295,8 +295,7 @@ def calibration_key(db: GeoDatabase, cfg: GeolocConfig, links: dict | None) -> s
 
     The database's rows (image ids, positions, every descriptor), the verified instance
     links it reads, the settings and :data:`CALIBRATION_PROCEDURE`: a stored calibration is
-    used only where recomputing it would give the same one. Hashing 2,545 photos' five
-    descriptors takes ~0.1 s, against seconds to calibrate.
+    used only where recomputing it would give the same one.
 
     Returns
     -------
