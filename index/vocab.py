@@ -57,6 +57,12 @@ AKM_MIN_WORDS = 2048
 # half, and its graph, rebuilt every iteration, loses centroids that k-means splits into
 # near-duplicates (on tight planted clusters the objective doubled), so IVF is the default.
 AKM_HNSW_M, AKM_EF_SEARCH, AKM_EF_CONSTRUCTION = 32, 16, 40
+# From this many words on, AKM's assignment scores the same IVF cells and probes by matrix
+# products (index/akm.py) instead of faiss' IVF scanner, which computes one 128-d distance at a
+# time. On the 979k sampled descriptors of a 1,000-photo synthetic collection, 32,768 words:
+# 14.9 s against 24.0 s wall an iteration (26 vs 46 CPU s), objective equal to 0.01 %; at
+# 8,192 words the scanner is cheaper (14.6 vs 23.1 CPU s), its cells being small.
+AKM_LISTS_MIN_WORDS = 2**15
 AKM_IVF_NPROBE = 16
 # The assignment graph (`predict_fast`, every photo's words): the same graph degree as AKM, a
 # wider search than training uses (word assignment is done once per descriptor). At efSearch
@@ -181,9 +187,12 @@ class Vocabulary:
         assignment through the ``akm_index`` (Philbin et al. 2007); ``two-level``: faiss'
         two-level clustering (``sqrt(k)`` coarse cells, then words within each cell);
         ``auto``: ``akm`` from 2,048 words on, ``flat`` below.
-    akm_index : {'ivf', 'hnsw'}
-        Approximate index of the AKM iterations: IVF (``~2 sqrt(k)`` cells, 16 probed) or
-        HNSW (``M=32, efSearch=16``).
+    akm_index : {'auto', 'ivf', 'lists', 'hnsw'}
+        Approximate index of the AKM iterations: IVF (``~2 sqrt(k)`` cells, 16 probed,
+        faiss' scanner), the same cells and probes scored by matrix products (``lists``,
+        :func:`index.akm.list_kmeans`: faiss' Python Lloyd loop, random seeding, one run)
+        or HNSW (``M=32, efSearch=16``); ``auto``: ``lists`` from
+        :data:`AKM_LISTS_MIN_WORDS` words on, ``ivf`` below.
     init : {'auto', 'kmeans++', 'random'}
         Seeding: scikit-learn's k-means++ on a subsample (4 points per word, at least 256)
         for vocabularies up to 512 words, where random seeding often leaves two seeds in one
@@ -204,7 +213,7 @@ class Vocabulary:
     def __init__(self, n_words: int = 4096, n_iter: int = 10, seed: int = 0,
                  index_kind: str = "auto", hnsw_m: int = HNSW_M, ef_search: int = HNSW_EF_SEARCH,
                  max_points_per_centroid: int = 64, n_redo: int = 1, init: str = "auto",
-                 method: str = "auto", akm_index: str = "ivf"):
+                 method: str = "auto", akm_index: str = "auto"):
         self.n_words = n_words
         self.n_iter = n_iter
         self.seed = seed
@@ -242,6 +251,8 @@ class Vocabulary:
         method = self._resolve_method()
         if method == "two-level":
             return self._fit_two_level(X)
+        if method == "akm" and self._resolve_akm_index() == "lists":
+            return self._fit_lists(X, progress)
         k = int(self.n_words)
         clus = faiss.Clustering(DIM, k)
         clus.niter = int(self.n_iter)
@@ -275,16 +286,45 @@ class Vocabulary:
             init, _ = kmeans_plusplus(sub, int(self.n_words), random_state=int(self.seed))
         return np.ascontiguousarray(init, dtype=np.float32)
 
+    def _fit_lists(self, X: np.ndarray, progress: Callable[[int], None] | None) -> Vocabulary:
+        from index.akm import list_kmeans
+
+        if self._resolve_init() == "kmeans++":
+            raise ValueError("akm_index 'lists' seeds at random: use it with init 'random' (or more than "
+                             f"{KMEANSPP_MAX_WORDS} words)")
+        k = int(self.n_words)
+        rng = np.random.default_rng(self.seed)
+        if len(X) > k * self.max_points_per_centroid:  # as faiss' Clustering subsamples
+            X = X[np.sort(rng.choice(len(X), k * self.max_points_per_centroid, replace=False))]
+        best = None
+        for r in range(max(1, int(self.n_redo))):
+            cents, obj = list_kmeans(X, k, int(self.n_iter), seed=int(self.seed) + r, nprobe=AKM_IVF_NPROBE,
+                                     progress=progress)
+            if best is None or obj < best[1]:
+                best = (cents, obj)
+        self.centroids_, self.inertia_ = best
+        self.n_train_ = int(len(X))
+        self.method_ = "akm"
+        self._build_index()
+        return self
+
+    def _resolve_akm_index(self) -> str:
+        if self.akm_index == "auto":
+            return "lists" if self.n_words >= AKM_LISTS_MIN_WORDS else "ivf"
+        if self.akm_index not in ("ivf", "lists", "hnsw"):
+            raise ValueError(f"unknown akm_index {self.akm_index!r}")
+        return self.akm_index
+
     def _akm_index(self):
         """The approximate index faiss' Clustering resets and refills with the centroids each iteration."""
         import faiss
 
-        if self.akm_index == "hnsw":
+        if self._resolve_akm_index() == "hnsw":
             index = faiss.IndexHNSWFlat(DIM, AKM_HNSW_M)
             index.hnsw.efSearch = AKM_EF_SEARCH
             index.hnsw.efConstruction = AKM_EF_CONSTRUCTION
             return index
-        if self.akm_index == "ivf":
+        if self._resolve_akm_index() == "ivf":
             # Clustering trains the coarse cells once, on the initial centroids (k points)
             return _words_ivf(int(self.n_words), int(self.seed))
         raise ValueError(f"unknown akm_index {self.akm_index!r}")
@@ -544,8 +584,11 @@ class VocabConfig:
     method : {'auto', 'flat', 'akm', 'two-level'}
         k-means method (see :class:`Vocabulary`); ``auto`` is approximate k-means from
         2,048 words on.
-    akm_index : {'hnsw', 'ivf'}
-        The approximate index of AKM's iterations.
+    akm_index : {'auto', 'ivf', 'lists', 'hnsw'}
+        The approximate index of AKM's iterations (see :class:`Vocabulary`). A vocabulary
+        stored under ``ivf`` (the default before ``auto``) is kept under ``auto``: both are
+        the same k-means up to the approximate assignment, so a changed default is no reason
+        to rebuild.
     retrain_growth, retrain_drift : float
         When a vocabulary is stored already, it is kept unless the collection has grown past
         ``retrain_growth`` times the photos it was trained on, or the new photos'
@@ -568,8 +611,10 @@ class VocabConfig:
     method: str = setting("auto", "k-means: exact (flat), approximate with an IVF/HNSW assignment index "
                                   "(akm, Philbin et al. 2007) or two-level; auto = akm from 2,048 words.",
                           choices=("auto", "flat", "akm", "two-level"))
-    akm_index: str = setting("ivf", "Assignment index of the approximate k-means iterations.",
-                             choices=("ivf", "hnsw"))
+    akm_index: str = setting("auto", "Assignment index of the approximate k-means iterations: faiss' IVF "
+                                     "scanner, the same IVF cells scored by matrix products (lists) or "
+                                     "HNSW; auto = lists from 32,768 words.",
+                             choices=("auto", "ivf", "lists", "hnsw"))
     retrain_growth: float = setting(2.0, "Retrain the stored vocabulary when the collection has grown to more "
                                          "than this many times the photos it was trained on.", min=1)
     retrain_drift: float = setting(1.25, "Retrain when new photos' descriptors lie this many times farther "
@@ -584,7 +629,7 @@ class VocabConfig:
             raise ValueError("points_per_word, n_iter and max_train must be positive")
         if self.method not in ("auto", "flat", "akm", "two-level"):
             raise ValueError(f"unknown method {self.method!r}")
-        if self.akm_index not in ("hnsw", "ivf"):
+        if self.akm_index not in ("auto", "ivf", "lists", "hnsw"):
             raise ValueError(f"unknown akm_index {self.akm_index!r}")
         if self.index_kind not in ("auto", "flat", "hnsw"):
             raise ValueError(f"unknown index_kind {self.index_kind!r}")
@@ -597,6 +642,9 @@ class VocabConfig:
         d = dataclasses.asdict(self)
         for k in _REUSE_SETTINGS:
             d.pop(k)
+        if d["akm_index"] == "auto":
+            # hashed as the default it replaced: a vocabulary stored under 'ivf' is kept
+            d["akm_index"] = "ivf"
         return config_hash(d)
 
 
