@@ -21,6 +21,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.config import setting
+from index.executor import default_workers
 from index.stage import Progress, run_chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
@@ -689,7 +690,10 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         counts["skipped_done"] = counts["places"] - len(todo)
         specs = camera_specs(images)
         img_row = {int(i): k for k, i in enumerate(images["image_id"])}
-        ex_workers = workers if workers is not None else 1
+        # Unset, all cores: one process per place up to the cores (a place's incremental mapping
+        # is mostly serial, so places in parallel use the cores better than one mapper's
+        # threads); one place gets one process with every thread.
+        ex_workers = workers if workers is not None else max(1, min(default_workers(), len(todo)))
         threads = -1 if ex_workers <= 1 and not dask_address else 1
 
         def items():

@@ -271,3 +271,31 @@ def test_auto_camera_sharing_groups_photos_without_make_and_model_by_folder():
     assert len(set(camera_groups("auto", w, h, focal, make, model))) == n
     assert camera_groups("per-image", w, h, focal, make, model, folder) == list(range(n))
     assert len(set(camera_groups("single", w, h, focal, make, model, folder))) == 1
+
+
+def test_reconstruct_default_workers_run_places_in_parallel(done_store, tmp_path, monkeypatch):
+    """Unset workers means all cores: two places get two processes (one thread each), and the
+    same models as one process."""
+    import shutil
+
+    import sfm.reconstruct as rec
+    from index.store import Store
+
+    store, _ = done_store
+    store.con.execute("CHECKPOINT")
+    shutil.copy(store.path, tmp_path / "copy.duckdb")
+    seen = []
+    real = rec.run_chunked
+
+    def spy(*a, **kw):
+        seen.append(kw["workers"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(rec, "run_chunked", spy)
+    monkeypatch.setattr(rec, "default_workers", lambda: 4)
+    with Store(tmp_path / "copy.duckdb") as s:
+        r = run_reconstruct(s, ReconstructConfig(), redo=True)
+        assert seen == [2]  # min(cores, places)
+        assert r["models"] == 2
+        q = "SELECT count(*) FROM image_poses"
+        assert s.con.execute(q).fetchall() == store.con.execute(q).fetchall()
