@@ -177,8 +177,13 @@ DISABLED_COMPRESSION = "zstd"
 # their blocks (169 MB at 500 synthetic photos, ~1.7 GB at 5,000) in the coordinator. Capped,
 # DuckDB evicts cached blocks and spills large sorts and joins to ``<db>.tmp``; placemine's
 # largest results (a chunk of features, all postings of the inverted file) stay far below.
+# 512 MB rather than 1 GB: drawing the vocabulary's 1M-descriptor sample from a 2,000-photo
+# collection (4.75M features) left DuckDB holding 0.686 GB at a 1 GB cap and 0.447 GB at 512 MB,
+# peak RSS 1.603-1.665 against 1.370-1.394 GB, in 3.55-3.59 against 3.60-4.41 s (two runs each,
+# load 0.7); the evicted blocks are read again from the OS' page cache. 6M-row inserts into a
+# two-column primary key (the tracks table at ~5,000 photos) pass at 256 MB.
 # Override with PLACEMINE_DUCKDB_MEMORY (a DuckDB size such as '4GB').
-DUCKDB_MEMORY_LIMIT = "1GB"
+DUCKDB_MEMORY_LIMIT = "512MB"
 
 # Runs this process started and has not finished, per database file: the others that are
 # still 'running' when a run starts were left by a killed process.

@@ -246,7 +246,7 @@ def test_duckdb_memory_is_capped_and_the_cap_can_be_set(tmp_path, monkeypatch):
 
     with Store(tmp_path / "a.duckdb") as st:
         limit = st.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0]
-        assert limit.replace(" ", "") in ("953.6MiB", "1.0GiB", "1000.0MiB", "976.5MiB")
+        assert limit.replace(" ", "") in ("488.2MiB", "512.0MiB")
     monkeypatch.setenv("PLACEMINE_DUCKDB_MEMORY", "3GB")
     with Store(tmp_path / "a.duckdb") as st:
         assert st.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0].startswith("2.7")
