@@ -544,6 +544,7 @@ SOURCES = [
     ("scale_after.json", "scale.py --sizes 500 after the memory changes (same collection; niced, under load)", _scale),
     ("scale_hnsw.json", "scale.py --sizes 500,1000 with the HNSW word assignment (under other jobs' load)", _scale),
     ("scale_2000.json", "scale.py --sizes 500,2000 on a quiet machine", _scale),
+    ("scale_2000_lists.json", "scale.py --sizes 500,2000 on a quiet machine, k-means by matrix products from 32,768 words", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
