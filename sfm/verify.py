@@ -93,6 +93,14 @@ class MatchConfig:
         COLMAP's minimum of 100 trials and stops there when they already find the inliers (a
         pair of good inlier ratio), else runs to the trial cap: a rejection always comes from
         the full screen.
+    screen_trials_multiplier : float
+        The screen's trial cap is :func:`ransac_trial_cap` with this safety factor instead of
+        COLMAP's 3: the screen then misses a model of exactly the required inlier ratio with
+        probability ``(1 - 0.999) ** multiplier`` (1e-3 at 1), and one of 1.2x that ratio with
+        probability ~1e-11, since the chance of drawing an all-inlier 7-point sample grows as
+        the ratio's seventh power. A pair that fails runs the whole cap (10,000 F trials for 44
+        putatives needing 18 inliers at 3), and half the synthetic benchmark's candidate pairs
+        fail; 3 gives COLMAP's outcome exactly.
     screen_margin_calibrated : int
         When both photos have a focal prior COLMAP also fits E (5-point samples find a
         low-inlier-ratio model sooner than F's 7-point ones), so such a pair is screened out
@@ -133,6 +141,8 @@ class MatchConfig:
     adaptive_trials: bool = setting(True, "Stop a pair's RANSAC once it can no longer verify (COLMAP's "
                                           "stopping rule).")
     screen: bool = setting(True, "Reject a pair early when neither F nor H reaches the inliers.")
+    screen_trials_multiplier: float = setting(1.0, "Safety factor of the screen's RANSAC trial cap (COLMAP's "
+                                                   "stopping rule uses 3).", min=0, min_open=True)
     screen_margin_calibrated: int = setting(2, "Screening margin of pairs with focal priors (in inliers).",
                                             min=0)
     chunk_pairs: int = setting(256, "Pairs per committed chunk.", flags=("--chunk",), min=1)
@@ -399,7 +409,9 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
         # them, and a pair passes either way only to be estimated in full (so the second, full
         # screen alone decides every rejection, as before). 31 % of the screen's time on Lund.
         best = -1
-        for screen_trials in sorted({min(SCREEN_FIRST_TRIALS, trials), trials}):
+        cap = (ransac_trial_cap(len(putative), required, cfg.max_trials, multiplier=cfg.screen_trials_multiplier)
+               if cfg.adaptive_trials else cfg.max_trials)
+        for screen_trials in sorted({min(SCREEN_FIRST_TRIALS, cap), cap}):
             best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
                                           confidence=RANSAC_CONFIDENCE, max_trials=screen_trials, seed=cfg.seed,
                                           enough=need)

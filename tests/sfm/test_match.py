@@ -242,6 +242,51 @@ def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monk
     assert calls[0] == RANSAC_MIN_TRIALS and calls[1] > RANSAC_MIN_TRIALS  # rejected by the full one
 
 
+def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_colmaps(monkeypatch):
+    from sfm import colmap
+    from sfm.verify import _verify, ransac_trial_cap, required_inliers
+
+    a, c = _texture(), _texture(seed=1)
+    (kp_a, d_a), (kp_c, d_c) = _sift(a), _sift(c)
+    cam = CameraSpec(480, 360)
+    calls = []
+    real = colmap.screen_two_view
+
+    def spy(*args, **kw):
+        calls.append(kw["max_trials"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(colmap, "screen_two_view", spy)
+    put = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig(screen=False))["n_putative"]
+    need = required_inliers(put, cam, cam, MatchConfig())
+    caps = {}
+    for mult in (3.0, 1.0, 0.5):
+        calls.clear()
+        res = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig(screen_trials_multiplier=mult))
+        assert res["config"] == "DEGENERATE" and not res["verified"]
+        caps[mult] = calls[-1]
+        assert caps[mult] == ransac_trial_cap(put, need, 10000, multiplier=mult)
+    # COLMAP's factor 3 is the old cap; the default 1 stops sooner
+    assert caps[3.0] == ransac_trial_cap(put, need, 10000)
+    assert caps[3.0] > caps[1.0] > caps[0.5]
+    # a pair that passes the screen is estimated with COLMAP's own cap, whatever the screen's
+    full = []
+    real_full = colmap.verify_two_view
+
+    def spy_full(*args, **kw):
+        full.append(kw["max_trials"])
+        return real_full(*args, **kw)
+
+    monkeypatch.setattr(colmap, "verify_two_view", spy_full)
+    b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
+    kp_b, d_b = _sift(b)
+    pa = _verify(kp_a, kp_b, np.stack([np.arange(10)] * 2, 1), cam, cam, MatchConfig())  # too few to try
+    assert not pa["verified"] and full == []
+    good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(screen_trials_multiplier=0.5))
+    n = good["n_putative"]
+    assert good["verified"] and full == [ransac_trial_cap(n, required_inliers(n, cam, cam, MatchConfig()), 10000)]
+
+
 def test_nfa_separates_chance_inliers_from_real_ones():
     from sfm.verify import log10_nfa
 
