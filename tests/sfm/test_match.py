@@ -218,6 +218,18 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
     assert not res["verified"] and res["model"] == "none" and len(res["inliers"]) == 0
 
 
+def _trials_spy(monkeypatch, module, name: str) -> list[int]:
+    """Wrap ``module.name`` so each call's ``max_trials`` is appended to the returned list."""
+    calls, real = [], getattr(module, name)
+
+    def spy(*args, **kw):
+        calls.append(kw["max_trials"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(module, name, spy)
+    return calls
+
+
 def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monkeypatch):
     from sfm import colmap
     from sfm.verify import RANSAC_MIN_TRIALS
@@ -226,14 +238,7 @@ def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monk
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
     (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
     cam = CameraSpec(480, 360)
-    calls = []
-    real = colmap.screen_two_view
-
-    def spy(*args, **kw):
-        calls.append(kw["max_trials"])
-        return real(*args, **kw)
-
-    monkeypatch.setattr(colmap, "screen_two_view", spy)
+    calls = _trials_spy(monkeypatch, colmap, "screen_two_view")
     good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
     assert good["verified"] and calls == [RANSAC_MIN_TRIALS]  # found in the short pass
     calls.clear()
@@ -249,14 +254,7 @@ def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_
     a, c = _texture(), _texture(seed=1)
     (kp_a, d_a), (kp_c, d_c) = _sift(a), _sift(c)
     cam = CameraSpec(480, 360)
-    calls = []
-    real = colmap.screen_two_view
-
-    def spy(*args, **kw):
-        calls.append(kw["max_trials"])
-        return real(*args, **kw)
-
-    monkeypatch.setattr(colmap, "screen_two_view", spy)
+    calls = _trials_spy(monkeypatch, colmap, "screen_two_view")
     put = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig(screen=False))["n_putative"]
     need = required_inliers(put, cam, cam, MatchConfig())
     caps = {}
@@ -270,14 +268,7 @@ def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_
     assert caps[3.0] == ransac_trial_cap(put, need, 10000)
     assert caps[3.0] > caps[1.0] > caps[0.5]
     # a pair that passes the screen is estimated with COLMAP's own cap, whatever the screen's
-    full = []
-    real_full = colmap.verify_two_view
-
-    def spy_full(*args, **kw):
-        full.append(kw["max_trials"])
-        return real_full(*args, **kw)
-
-    monkeypatch.setattr(colmap, "verify_two_view", spy_full)
+    full = _trials_spy(monkeypatch, colmap, "verify_two_view")
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
     kp_b, d_b = _sift(b)
     pa = _verify(kp_a, kp_b, np.stack([np.arange(10)] * 2, 1), cam, cam, MatchConfig())  # too few to try
