@@ -378,6 +378,23 @@ def _pair_floor(d: dict) -> list[dict]:
     return out
 
 
+def _pair_connected(d: dict) -> list[dict]:
+    """The connection rule against the filled budget (the floors' rows are as _pair_floor's)."""
+    rows = {r["connected_pairs_per_image"]: r for r in d.get("connected", [])}
+    base, dflt = rows.get(None), rows.get(10)
+    if base is None or dflt is None:
+        return []
+    out = [_headline(f"{d['images']:,} photos: match-graph pairs, 10 connections / filled budget "
+                     "(replayed selection)", dflt["pairs"], base["pairs"], ratio(dflt["pairs"], base["pairs"], 4),
+                     "", f"{dflt['pairs_per_photo']} vs {base['pairs_per_photo']} per photo")]
+    if "recall" in dflt:
+        out.append(_headline(f"{d['images']:,} photos: known pairs kept, 10 connections / filled budget",
+                             dflt["verified_kept"], base["verified_kept"],
+                             ratio(dflt["verified_kept"], base["verified_kept"], 4), "",
+                             f"of {d['verified_pairs_known']:,} known; recall {dflt['recall']} vs {base['recall']}"))
+    return out
+
+
 def _geoloc_synth(d: dict) -> list[dict]:
     r = d["report"]
     w = r["mean_within_km"]
@@ -553,6 +570,12 @@ SOURCES = [
     ("pair_floor_distractors.json", "pair_floor.py --db (distractors' lists) --truth-db (mixed 226) --prefix-groups",
      _pair_floor),
     ("pair_floor_validation.json", "pair_floor.py --db (validation) --truth (all pairs verified)", _pair_floor),
+    ("pair_floor_connected_real.json", "pair_floor.py --db (226 labelled) --truth-db (exhaustively matched)",
+     _pair_connected),
+    ("pair_floor_connected_validation.json", "pair_floor.py --db (validation) --truth-db (exhaustively matched)",
+     _pair_connected),
+    ("pair_floor_connected_synth2000.json", "pair_floor.py --db (2,000 synthetic) --truth-synth (same-place pairs)",
+     _pair_connected),
     ("geoloc_synth.json", "geoloc_synth.py", _geoloc_synth),
     ("explore_mixed.json", "explore_mixed.py", _explore_mixed),
     ("small_collections.json", "small_collections.py", _small_collections),

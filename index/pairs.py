@@ -116,6 +116,18 @@ class PairsConfig:
         validation photos (reporting only) it changes nothing: their budget is spent on pairs
         above it. None fills the budget whatever the probability. A database whose lists were
         selected before this setting existed is queried again once (the settings changed).
+    connected_pairs_per_image : int, optional
+        Spend what the budget has left after the pairs likely to verify (spatially verified,
+        2-hop, or of probability >= 0.5, :data:`LIKELY_PROBABILITY`) where it is needed: only a
+        photo with fewer such pairs than this takes its best other pairs, as many as it is
+        short (:func:`select_pairs`' ``connected_pairs``); a photo whose place is already well
+        connected costs no more pairs. 10 was chosen on tuning sets (``bench/pair_floor.py``):
+        of the 608 pairs that verify among all 25,425 pairs of the 226 labelled photos, the
+        graph keeps 586 with 2,227 pairs (9.85 per photo) instead of 589 with 4,520; of the
+        19,800 same-place pairs of a 2,000-photo synthetic collection, 19,734 with 23,899
+        pairs instead of 19,776 with 40,000. None fills the budget by score as before. Only
+        with the logistic fusion does a score make a pair likely; with another fusion only
+        verified and 2-hop pairs connect.
     chunk_images : int
         Queries per committed chunk of candidate pairs.
     bow : BowConfig
@@ -144,6 +156,11 @@ class PairsConfig:
         0.005, "Leave out pairs below this probability of showing one place (neither spatially verified "
                "nor 2-hop), whatever room the budget has; every photo keeps its best few.", min=0, max=1,
         none_flag=("--no-min-pair-probability", "Fill the budget whatever the pairs' probability."))
+    connected_pairs_per_image: int | None = setting(
+        10, "Pairs that are neither verified, 2-hop nor likely (probability >= 0.5) go only to photos "
+            "with fewer connections than this, each taking its best few; a well-connected photo gets no "
+            "more.", min=1,
+        none_flag=("--no-connected-pairs", "Fill the budget by score, on well-connected photos too."))
     chunk_images: int = setting(256, "Queries per committed chunk.", flags=("--chunk",), min=1)
     bow: BowConfig = setting(cli=False, default_factory=BowConfig)
     retrieval: RetrieveConfig = setting(cli=False, default_factory=RetrieveConfig)
@@ -286,7 +303,9 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
                  pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
                  expand: bool = True, expansion_rank: int = 0,
                  min_for: np.ndarray | None = None, n_inliers: np.ndarray | None = None,
-                 min_score: float | None = None) -> dict[str, np.ndarray]:
+                 min_score: float | None = None, connected_pairs: int | None = None,
+                 likely_score: float | None = None,
+                 connected_before: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
 
     At most ``floor(pairs_per_image * n_images)`` pairs are kept:
@@ -329,6 +348,23 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
         fusion the score is the probability that the two photos show one place, and a pair
         of probability 0.001 is a matching cost with nothing to gain. Each image's minimum
         (step 1) is kept whatever its score. None keeps every pair the budget allows.
+    connected_pairs : int, optional
+        Spend the last tier only where it is needed. A kept pair *connects* its two images
+        when it is spatially verified, shares verified neighbours, or scores at least
+        ``likely_score``; such pairs come first. An image with ``c`` connections fewer than
+        ``connected_pairs`` then takes its ``c`` best other pairs (by score), and a pair of the
+        last tier is kept only when one of its images takes it (and the budget has room): a
+        photo whose place is well connected costs no more pairs, a photo with no verified
+        neighbour gets ``connected_pairs`` tries. None spends the last tier on every image
+        alike, by score, until the budget is full.
+    likely_score : float, optional
+        With ``connected_pairs``: a pair of the last tier scoring at least this is kept like
+        a verified one (with probabilities, 0.5: more likely than not one place). None: no
+        score makes a pair of the last tier connect.
+    connected_before : (N,) int, optional
+        Connections each image of ``np.unique(r_[a, b])`` (sorted) has outside ``a, b``
+        (photos added to a selected graph: the earlier photos' pairs already selected);
+        default none.
 
     Returns
     -------
@@ -368,6 +404,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     c_rank = np.r_[rank, np.full(len(xa), expansion_rank)]
     expansion = np.r_[np.zeros(n_direct, bool), np.ones(len(xa), bool)]
     tier = np.where(np.r_[verified, np.zeros(len(xa), bool)], 1, np.where(c_shared > 0, 2, 3)).astype(np.int8)
+    kind = tier.copy()  # tier before step 1 relabels the minimum
     keep = np.zeros(len(ca), bool)
     if min_pairs_per_image > 0 and n_direct:
         # each image's pairs by (rank, -score, partner); the first few of every image stay
@@ -390,6 +427,15 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     o = o[~keep[o]]
     if min_score is not None:
         o = o[(tier[o] != 3) | (c_score[o] >= min_score)]
+    if connected_pairs is not None:
+        # the pairs likely to verify first (verified, 2-hop, probable); the others only
+        # where an image is short of connections
+        connecting = (kind != 3) | (c_score >= (np.inf if likely_score is None else likely_score))
+        strong, last = o[connecting[o]], o[~connecting[o]]
+        keep[strong[:max(room, 0)]] = True
+        room -= min(len(strong), max(room, 0))
+        connects = keep & connecting
+        o = last[_needed(ca[last], cb[last], connects, ca, cb, len(ids), connected_pairs, connected_before)]
     keep[o[:max(room, 0)]] = True
     out_a, out_b = ids[ca[keep]], ids[cb[keep]]
     o = np.lexsort((out_b, out_a))
@@ -401,25 +447,74 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
             "tier": tier[keep][o], "row": row[keep][o].astype(np.int64)}
 
 
+def _needed(la: np.ndarray, lb: np.ndarray, connected: np.ndarray, ca: np.ndarray, cb: np.ndarray,
+            n_nodes: int, target: int, before: np.ndarray | None) -> np.ndarray:
+    """Which of the last tier's pairs ``la, lb`` (best first) an image short of ``target``
+    connected pairs takes: its ``target - connected`` best (see :func:`select_pairs`).
+
+    ``connected`` (bool over the candidates ``ca, cb``) marks the kept pairs that connect.
+    """
+    deg = np.bincount(np.r_[ca[connected], cb[connected]], minlength=n_nodes)
+    if before is not None:
+        deg = deg + np.asarray(before, np.int64)
+    need = np.maximum(target - deg, 0)
+    n = len(la)
+    end = np.r_[la, lb]
+    o = np.lexsort((np.r_[np.arange(n), np.arange(n)], end))  # each image's pairs, best first
+    pos = np.empty(len(end), np.int64)
+    pos[o] = np.arange(len(end)) - np.searchsorted(end[o], end[o], side="left")
+    return (pos[:n] < need[la]) | (pos[n:] < need[lb])
+
+
+# A pair more likely than not to show one place (logistic fusion) connects its photos like
+# a spatially verified one (see PairsConfig.connected_pairs_per_image).
+LIKELY_PROBABILITY = 0.5
+
+
+def _scores_are_probabilities(cfg: PairsConfig) -> bool:
+    """Whether the lists' scores are probabilities (the logistic fusion of the Hamming-embedding
+    re-rank): a floor or a "likely" on another scale would mean nothing."""
+    return cfg.retrieval.fusion == "logistic" and cfg.retrieval.hamming
+
+
 def _probability_floor(cfg: PairsConfig) -> float | None:
-    """``cfg.min_pair_probability`` when the scores are probabilities (the logistic fusion of
-    the Hamming-embedding re-rank), else None: a floor on another scale would mean nothing."""
-    if cfg.retrieval.fusion == "logistic" and cfg.retrieval.hamming:
-        return cfg.min_pair_probability
-    return None
+    """``cfg.min_pair_probability`` when the scores are probabilities, else None."""
+    return cfg.min_pair_probability if _scores_are_probabilities(cfg) else None
 
 
 def select_from_lists(lists: dict[str, np.ndarray], cfg: PairsConfig, n_images: int,
-                      min_for: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                      min_for: np.ndarray | None = None,
+                      connected_before: dict[int, int] | None = None) -> dict[str, np.ndarray]:
     """:func:`select_pairs` of merged lists (:func:`read_candidate_lists`) with ``cfg``'s budget.
 
     What ``placemine retrieve`` selects (``selection='budget'``); ``bench/pair_floor.py``
-    replays it on stored lists.
+    replays it on stored lists. ``connected_before`` maps an image id to its connections in
+    the graph selected before (photos added to a collection, :func:`graph_connections`).
     """
+    before = None
+    if connected_before:
+        ids = np.unique(np.r_[lists["image_id_a"], lists["image_id_b"]]).astype(np.int64)
+        before = np.array([connected_before.get(int(i), 0) for i in ids], np.int64)
     return select_pairs(lists["image_id_a"], lists["image_id_b"], lists["score"], lists["rank"], n_images,
                         cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
                         cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
-                        min_for=min_for, n_inliers=lists["n_inliers"], min_score=_probability_floor(cfg))
+                        min_for=min_for, n_inliers=lists["n_inliers"], min_score=_probability_floor(cfg),
+                        connected_pairs=cfg.connected_pairs_per_image,
+                        likely_score=LIKELY_PROBABILITY if _scores_are_probabilities(cfg) else None,
+                        connected_before=before)
+
+
+def graph_connections(store: Store, cfg: PairsConfig) -> dict[int, int]:
+    """Connections of each photo in the selected graph (``candidate_pairs``): its pairs that
+    are spatially verified, share verified neighbours, or are likely (as
+    :func:`select_from_lists` counts them)."""
+    likely = LIKELY_PROBABILITY if _scores_are_probabilities(cfg) else np.inf
+    rows = store.con.execute(
+        "SELECT i, count(*) FROM (SELECT image_id_a AS i, n_inliers, n_shared, score FROM candidate_pairs "
+        "UNION ALL SELECT image_id_b, n_inliers, n_shared, score FROM candidate_pairs) "
+        "WHERE n_inliers >= ? OR n_shared > 0 OR score >= ? GROUP BY i",
+        [cfg.retrieval.min_spatial_inliers, likely]).fetchall()
+    return {int(i): int(n) for i, n in rows}
 
 
 def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
@@ -463,7 +558,8 @@ def _final_graph(store: Store, cfg: PairsConfig, n_images: int, retr: Retriever)
         sel["expansion"] = np.zeros(int(keep.sum()), bool)
         sel["n_shared"] = np.zeros(int(keep.sum()), np.int64)
     else:
-        sel = select_from_lists(p, cfg, n_images, min_for=new if incremental else None)
+        sel = select_from_lists(p, cfg, n_images, min_for=new if incremental else None,
+                                connected_before=graph_connections(store, cfg) if incremental else None)
         direct = sel["row"] >= 0
         sel["tfidf"] = np.where(direct, p["tfidf"][np.maximum(sel["row"], 0)] if len(p["tfidf"]) else 0.0, 0.0)
         # expansion pairs are in no list: their cosine is computed now
@@ -551,8 +647,9 @@ def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
 
     settings = state(dataclasses.asdict(cfg))
     settings["retrieval"].pop("k")  # a single query's result count; the lists have their own length
-    if settings.get("min_pair_probability") is None:
-        settings.pop("min_pair_probability", None)  # off: the state of databases from before it
+    for name in ("min_pair_probability", "connected_pairs_per_image"):
+        if settings.get(name) is None:
+            settings.pop(name, None)  # off: the state of databases from before it
     vocab = store.con.execute("SELECT n_words, n_train, n_iter, seed, inertia, run_id, created_at "
                               "FROM vocabularies").fetchall()
     # lists scored without the Hamming embedding (a vocabulary from before it) are redone with it

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 
@@ -228,3 +229,67 @@ def test_select_pairs_probability_floor_leaves_the_budget_unspent():
     # above the floor, plus each image's best pair (image 5's best is 0.002 to image 4)
     assert got == {(1, 2), (3, 4), (4, 5)}
     assert (sel["score"][sel["tier"] == 3] >= 0.05).all()
+
+
+def _connected_case():
+    # photos 1-4 (and 7 to 1) verified by the re-rank; 5 has no verified neighbour, 6 one
+    # probable pair (0.6, to 2); the rest are unverified pairs of low probability
+    pairs = [(1, 2, 20), (1, 3, 20), (1, 4, 20), (2, 3, 20), (2, 4, 20), (3, 4, 20), (1, 7, 20),
+             (2, 6, 0.6), (1, 6, 0.2), (3, 7, 0.1), (1, 5, 0.05), (2, 5, 0.04), (3, 5, 0.03),
+             (4, 5, 0.02), (5, 6, 0.01)]
+    a, b, s = (np.array(x) for x in zip(*pairs, strict=True))
+    inl = np.where(s >= 12, s, 0).astype(np.int64)
+    score = np.where(s >= 12, 0.99, s).astype(np.float64)
+    return a, b, score, np.ones(len(a), np.int64), inl
+
+
+def test_select_pairs_spends_unverified_pairs_only_on_photos_short_of_connections():
+    from index.pairs import select_pairs
+
+    a, b, s, r, inl = _connected_case()
+    kw = dict(n_images=7, pairs_per_image=100.0, min_pairs_per_image=0, expand=False, n_inliers=inl)
+    every = select_pairs(a, b, s, r, **kw)
+    assert len(every["image_id_a"]) == len(a)  # room for all: by score every pair is kept
+    sel = select_pairs(a, b, s, r, **kw, connected_pairs=3, likely_score=0.5)
+    got = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+    # 5 (no connection) takes its 3 best, 6 (one: the probable pair) its 2, 7 (one) its only
+    # other pair; (4, 5) is 5's fourth and 4 is connected: left out
+    assert got == set(zip(a.tolist(), b.tolist(), strict=True)) - {(4, 5)}
+    # without "likely", 6 has no connection yet but only two other pairs: the same graph
+    assert len(select_pairs(a, b, s, r, **kw, connected_pairs=3)["image_id_a"]) == len(a) - 1
+    # 5 had two connections in the graph selected before: it takes one more pair
+    ids = np.unique(np.r_[a, b])
+    before = np.where(ids == 5, 2, 0)
+    sel = select_pairs(a, b, s, r, **kw, connected_pairs=3, likely_score=0.5, connected_before=before)
+    got = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+    assert {(1, 5), (5, 6)} <= got and not got & {(2, 5), (3, 5), (4, 5)}
+
+
+def test_select_pairs_connected_photos_keep_their_verified_pairs_whatever_the_rule():
+    from index.pairs import select_pairs
+
+    a, b, s, r, inl = _connected_case()
+    sel = select_pairs(a, b, s, r, 7, 100.0, min_pairs_per_image=0, expand=False, n_inliers=inl,
+                       connected_pairs=1, likely_score=0.5)
+    got = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
+    assert {(x, y) for x, y, n in zip(a, b, inl, strict=True) if n} | {(2, 6)} <= got
+    # the budget still caps it: 2 pairs per photo of 7 -> 14 of the 15
+    capped = select_pairs(a, b, s, r, 7, 2.0, min_pairs_per_image=0, expand=False, n_inliers=inl,
+                          connected_pairs=3, likely_score=0.5)
+    assert len(capped["image_id_a"]) == 14
+
+
+def test_graph_connections_count_the_verified_2hop_and_likely_pairs_of_the_stored_graph(tmp_path):
+    from index.pairs import PairsConfig, graph_connections
+
+    with Store(tmp_path / "g.duckdb") as s:
+        s.insert_arrow("candidate_pairs", {
+            "image_id_a": [1, 1, 2, 3], "image_id_b": [2, 3, 3, 4], "score": [0.9, 0.01, 0.6, 0.01],
+            "rank": [1, 2, 1, 3], "source": ["retrieval"] * 4, "tfidf": [0.3, 0.1, 0.2, 0.1],
+            "n_inliers": [30, 0, 0, 0], "n_shared": [0, 1, 0, 0]})
+        got = graph_connections(s, PairsConfig())
+        # (1,2) verified, (1,3) 2-hop, (2,3) likely (0.6); (3,4) none of them
+        assert got == {1: 2, 2: 2, 3: 2}
+        # scores that are not probabilities make no pair likely
+        off = PairsConfig(retrieval=dataclasses.replace(PairsConfig().retrieval, fusion="sim"))
+        assert graph_connections(s, off) == {1: 2, 2: 1, 3: 1}
