@@ -244,18 +244,101 @@ def _todo(store: Store) -> list[tuple[int, str]]:
     return [(int(i), os.path.join(r, p)) for i, r, p in zip(rows["image_id"], rows["root"], rows["path"], strict=True)]
 
 
+# Features per row of feature_blocks: 256 x (128 + 16) bytes = 36 KiB, so the 2,048 rows of
+# a vector that DuckDB pins at once while checkpointing stay ~74 MiB, whatever the photos'
+# feature counts (one ~1.1 MiB row per photo at 8,192 features failed past ~900 photos).
+FEATURES_PER_BLOCK = 256
+# DuckDB's memory while moving an earlier release's arrays to blocks (at most half the RAM)
+LEGACY_MOVE_MEMORY_MB = 3072
+
+
+def feature_block_rows(image_id: int, keypoints: np.ndarray, descriptors: np.ndarray,
+                       per_block: int = FEATURES_PER_BLOCK) -> list[tuple[int, int, bytes, bytes]]:
+    """One photo's arrays as ``feature_blocks`` rows (pure).
+
+    Parameters
+    ----------
+    image_id : int
+    keypoints : (N, 4) float32
+    descriptors : (N, 128) uint8
+    per_block : int
+        Features per row.
+
+    Returns
+    -------
+    list of (image_id, block, keypoints BLOB, descriptors BLOB), ``ceil(N / per_block)`` rows
+    (none for N = 0); row ``b`` holds features ``b * per_block`` .. ``(b + 1) * per_block - 1``.
+    """
+    n = len(keypoints)
+    if len(descriptors) != n:
+        raise ValueError(f"{n} keypoints but {len(descriptors)} descriptors")
+    return [(int(image_id), b // per_block, encode_array(keypoints[b:b + per_block], np.float32, (4,)),
+             encode_array(descriptors[b:b + per_block], np.uint8, (128,))) for b in range(0, n, per_block)]
+
+
+def move_arrays_to_blocks(store: Store, batch: int = 64) -> int:
+    """Move the arrays of photos extracted by an earlier release (in their ``features`` row)
+    to ``feature_blocks``, once, so that a later checkpoint of ``features`` never pins them.
+
+    Per batch of photos one transaction writes their blocks (after deleting any a killed run
+    left, so a rerun resumes); the last one drops the old arrays (``DROP COLUMN`` reads no
+    data) and adds the columns back, NULL. Reading works throughout (:func:`read_arrays`).
+
+    Returns
+    -------
+    int
+        Photos moved (0 when there was nothing to move).
+    """
+    ids = [int(r[0]) for r in store.con.execute(
+        "SELECT image_id FROM features WHERE keypoints IS NOT NULL ORDER BY image_id").fetchall()]
+    if not ids:
+        return 0
+    # Reading those rows allocates a vector of them at once (~1 GiB for a few thousand photos
+    # of ~340 KB), more than the cap allows: the move runs once under a larger one.
+    cap = store.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0]
+    ram_mb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20
+    store.con.execute(f"SET memory_limit = '{max(512, min(LEGACY_MOVE_MEMORY_MB, ram_mb // 2))}MB'")
+    try:
+        for s in range(0, len(ids), batch):
+            part = ids[s:s + batch]
+            got = read_arrays(store, part)
+            rows = [r for i in part for r in feature_block_rows(i, *got[i])]
+            with store.transaction():
+                store.con.execute("DELETE FROM feature_blocks WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+                                  [part]).fetchall()
+                if rows:
+                    i, b, k, d = zip(*rows, strict=True)
+                    store.insert_arrow("feature_blocks", pa.table({
+                        "image_id": pa.array(i, pa.int32()), "block": pa.array(b, pa.int32()),
+                        "keypoints": pa.array(k, pa.binary()), "descriptors": pa.array(d, pa.binary())}))
+        with store.transaction():
+            for col in ("keypoints", "descriptors"):
+                store.con.execute(f"ALTER TABLE features DROP COLUMN {col}").fetchall()
+                store.con.execute(f"ALTER TABLE features ADD COLUMN {col} BLOB").fetchall()
+    finally:
+        store.con.execute(f"SET memory_limit = '{cap}'")
+    return len(ids)
+
+
 def _write_chunk(store: Store, done: list, errors: list, extractor: str, run_id: int) -> None:
-    # inside the stage runner's transaction of the chunk
+    # inside the stage runner's transaction of the chunk: the features row says the photo is
+    # done, its arrays go to feature_blocks (features.keypoints / descriptors stay NULL)
     if done:
         store.insert_arrow("features", pa.table({
             "image_id": pa.array([d[0] for d in done], pa.int32()),
             "n_features": pa.array([len(d[2]) for d in done], pa.int32()),
-            "keypoints": pa.array([encode_array(d[1], np.float32, (4,)) for d in done], pa.binary()),
-            "descriptors": pa.array([encode_array(d[2], np.uint8, (128,)) for d in done], pa.binary()),
+            "keypoints": pa.nulls(len(done), pa.binary()),
+            "descriptors": pa.nulls(len(done), pa.binary()),
             "extract_scale": pa.array([d[3] for d in done], pa.float64()),
             "extractor": pa.array([extractor] * len(done), pa.string()),
             "run_id": pa.array([run_id] * len(done), pa.int32()),
         }))
+        blocks = [r for d in done for r in feature_block_rows(d[0], d[1], d[2])]
+        if blocks:
+            i, b, k, dsc = zip(*blocks, strict=True)
+            store.insert_arrow("feature_blocks", pa.table({
+                "image_id": pa.array(i, pa.int32()), "block": pa.array(b, pa.int32()),
+                "keypoints": pa.array(k, pa.binary()), "descriptors": pa.array(dsc, pa.binary())}))
     if errors:
         store.insert_arrow("feature_errors", pa.table({
             "image_id": pa.array([e[0] for e in errors], pa.int32()),
@@ -329,9 +412,12 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
     """
     _check_same_settings(store, cfg)
     with store.run("extract", cfg) as run:
+        moved = move_arrays_to_blocks(store)
         todo = _todo(store)
         n_total = store.count("images")
         counts = run.counts
+        if moved:
+            counts["photos_moved_to_blocks"] = moved
         counts.update({"images": 0, "features": 0, "empty": 0, "errors": 0, "skipped": n_total - len(todo)})
         t0 = time.perf_counter()
 
@@ -351,9 +437,48 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
 # --- readers -----------------------------------------------------------------------------------
 
 
-def _decode_rows(rows: dict) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+def _is_null(blob) -> bool:
+    # NULL comes back from fetchnumpy as the masked constant
+    return blob is None or blob is np.ma.masked
+
+
+def read_arrays(store: Store, image_ids: list[int], descriptors: bool = True
+                ) -> dict[int, tuple[np.ndarray, np.ndarray | None]]:
+    """Keypoints (and descriptors) of the given photos: one query per table, blocks joined.
+
+    A photo extracted before ``feature_blocks`` existed has its arrays in its ``features``
+    row; a later one in its blocks (its ``features`` arrays are NULL).
+
+    Returns
+    -------
+    dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8 or None when not
+    asked for); photos without a ``features`` row are absent.
+    """
+    cols = "keypoints, descriptors" if descriptors else "keypoints, NULL::BLOB AS descriptors"
+    ids = [int(i) for i in image_ids]
+    rows = store.query_df(f"SELECT image_id, {cols} FROM features WHERE image_id IN "
+                          "(SELECT unnest(?::INTEGER[]))", [ids])
+    out: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+    blocked = []
     for i, kb, db in zip(rows["image_id"], rows["keypoints"], rows["descriptors"], strict=True):
-        yield int(i), decode_array(kb, np.float32, (4,)), decode_array(db, np.uint8, (128,))
+        if _is_null(kb):
+            blocked.append(int(i))
+        else:
+            out[int(i)] = (decode_array(kb, np.float32, (4,)),
+                           decode_array(db, np.uint8, (128,)) if descriptors else None)
+    if blocked:
+        b = store.query_df(f"SELECT image_id, {cols} FROM feature_blocks WHERE image_id IN "
+                           "(SELECT unnest(?::INTEGER[])) ORDER BY image_id, block", [blocked])
+        kp: dict[int, list] = {i: [] for i in blocked}
+        de: dict[int, list] = {i: [] for i in blocked}
+        for i, kb, db in zip(b["image_id"], b["keypoints"], b["descriptors"], strict=True):
+            kp[int(i)].append(decode_array(kb, np.float32, (4,)))
+            if descriptors:
+                de[int(i)].append(decode_array(db, np.uint8, (128,)))
+        for i in blocked:  # a photo with no feature has no block
+            out[i] = (np.concatenate(kp[i]) if kp[i] else np.zeros((0, 4), np.float32),
+                      (np.concatenate(de[i]) if de[i] else np.zeros((0, 128), np.uint8)) if descriptors else None)
+    return out
 
 
 def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: int = 256
@@ -381,10 +506,7 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
         ids = np.asarray(list(image_ids), dtype=np.int64)
     for s in range(0, len(ids), batch):
         part = [int(i) for i in ids[s:s + batch]]
-        rows = store.query_df(
-            "SELECT image_id, keypoints, descriptors FROM features "
-            "WHERE image_id IN (SELECT unnest(?::INTEGER[]))", [part])
-        got = {i: (k, d) for i, k, d in _decode_rows(rows)}
+        got = read_arrays(store, part)
         for i in part:
             if i in got:
                 yield i, got[i][0], got[i][1]
@@ -411,11 +533,7 @@ def read_keypoints(store: Store, image_ids: Iterable[int], batch: int = 512) -> 
     ids = [int(i) for i in image_ids]
     out: dict[int, np.ndarray] = {}
     for s in range(0, len(ids), batch):
-        rows = store.query_df(
-            "SELECT image_id, keypoints FROM features WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
-            [ids[s:s + batch]])
-        for i, kb in zip(rows["image_id"], rows["keypoints"], strict=True):
-            out[int(i)] = decode_array(kb, np.float32, (4,))
+        out.update({i: k for i, (k, _) in read_arrays(store, ids[s:s + batch], descriptors=False).items()})
     return out
 
 

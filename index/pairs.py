@@ -13,7 +13,9 @@ norms, queries every image against the inverted file with spatial re-ranking, an
   neighbour" expansion of the image graph (A~B and B~C verified -> match A~C), which is
   what a street sequence or a much-photographed place needs, ordered by how many
   neighbours they share -- including such pairs that neither list holds; (3) the rest by
-  retrieval score. The budget, not the list length, is what the matching cost depends on:
+  retrieval score, pairs of probability >= 0.5 first and the others only for photos short
+  of connections (``connected_pairs_per_image``: a photo whose place is well connected
+  costs no more pairs, one with no verified neighbour gets ten tries). The budget, not the list length, is what the matching cost depends on:
   COLMAP/hloc users know it as "pairs per image" of ``pairs_from_retrieval``, spent here
   where verification is most likely. On the benchmarks (``bench/retrieval_pruning.py``)
   it keeps 0.94 (synthetic, 310 photos) and 0.99 (226 real photos) of the exhaustively

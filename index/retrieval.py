@@ -351,11 +351,14 @@ def store_feature_source(store: Store) -> FeatureSource:
     sig_col = "w.signatures" if has_signature_column(store) else "NULL::BLOB AS signatures"
 
     def read(ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+        from index.features import read_keypoints
+
         r = store.query_df(
-            f"SELECT f.image_id, f.keypoints, w.words, {sig_col} FROM features f JOIN feature_words w "
-            "USING (image_id) WHERE f.image_id IN (SELECT unnest(?::INTEGER[]))", [[int(i) for i in ids]])
-        return {int(i): (decode_array(k, np.float32, (4,)), decode_array(w, np.int32), _signatures(g))
-                for i, k, w, g in zip(r["image_id"], r["keypoints"], r["words"], r["signatures"], strict=True)}
+            f"SELECT w.image_id, w.words, {sig_col} FROM feature_words w "
+            "WHERE w.image_id IN (SELECT unnest(?::INTEGER[]))", [[int(i) for i in ids]])
+        kp = read_keypoints(store, [int(i) for i in r["image_id"]])
+        return {int(i): (kp[int(i)], decode_array(w, np.int32), _signatures(g))
+                for i, w, g in zip(r["image_id"], r["words"], r["signatures"], strict=True) if int(i) in kp}
 
     return read
 

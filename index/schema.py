@@ -220,4 +220,19 @@ INDEX_MIGRATIONS: list[str] = [
     UPDATE candidate_lists SET score = 1 / (1 + exp(-(-5.733 + 0.912 * ln(greatest(tfidf, 0) + 1e-4)
                                                       + 5.937 * ln(1 + n_inliers))));
     """,
+    # v9: a photo's keypoints and descriptors in blocks of at most FEATURES_PER_BLOCK features
+    # (index.features): a checkpoint pins a vector of rows (2,048) of a BLOB column at once,
+    # so a row of ~1 MB (8,192 features) made DuckDB fail to checkpoint the features table
+    # under its memory cap past ~900 photos. New photos write NULL into features.keypoints /
+    # features.descriptors and their arrays here; earlier rows stay where they are.
+    # No primary key (as postings): the blocks are written in the transaction of their
+    # features row, and an ART index over millions of blocks would cost memory for nothing.
+    """
+    CREATE TABLE feature_blocks (
+        image_id     INTEGER NOT NULL,
+        block        INTEGER NOT NULL,   -- 0, 1, ...: features block * B .. (block + 1) * B - 1
+        keypoints    BLOB NOT NULL,      -- (n, 4) float32, as features.keypoints
+        descriptors  BLOB NOT NULL       -- (n, 128) uint8, as features.descriptors
+    );
+    """,
 ]

@@ -226,6 +226,23 @@ class Store:
             raise StoreError(f"cannot open {self.path}: {msg.splitlines()[0]}") from None
         except duckdb.Error as e:
             raise StoreError(f"cannot open {self.path}: {str(e).splitlines()[0]}") from None
+        # placemine draws its own progress bars; DuckDB's would interleave with them (in Jupyter
+        # without ipywidgets DuckDB refuses to change the setting, and has no bar to show)
+        try:
+            self.con.execute("SET enable_progress_bar = false")
+        except duckdb.Error:
+            pass
+        wal = Path(str(self.path) + ".wal")
+        if not read_only and wal.exists() and wal.stat().st_size > 0:
+            # A write-ahead log left by a killed process is replayed into memory at connect and
+            # checkpointed at the next commit. Do it now, before the memory cap below: a database
+            # of an earlier release (a photo's arrays in one features row of ~1 MB) could need
+            # more than the cap to checkpoint them, and a failed checkpoint invalidates it.
+            try:
+                self.con.execute("CHECKPOINT")
+            except duckdb.Error as e:
+                self.con.close()
+                raise StoreError(f"cannot recover {self.path}: {str(e).splitlines()[0]}") from None
         if not read_only:
             # ZSTD packs a whole row group's BLOBs (every photo's features, up to 122,880 rows)
             # into one segment, so reading one photo's descriptors decompressed all of them:

@@ -226,3 +226,100 @@ def test_failed_extract_is_recorded_as_failed(photo_store, monkeypatch):
         run_extract(photo_store, ExtractConfig(max_features=100), workers=1, progress=False)
     run = photo_store.query_df("SELECT status FROM runs WHERE stage = 'extract'")
     assert list(run["status"]) == ["failed"]
+
+
+def test_feature_block_rows_split_a_photo_into_bounded_rows():
+    from index.features import feature_block_rows
+
+    rng = np.random.default_rng(0)
+    kp = rng.random((600, 4), dtype=np.float32)
+    de = rng.integers(0, 255, (600, 128), dtype=np.uint8)
+    rows = feature_block_rows(7, kp, de, per_block=256)
+    assert [(r[0], r[1]) for r in rows] == [(7, 0), (7, 1), (7, 2)]
+    assert [len(r[3]) // 128 for r in rows] == [256, 256, 88]
+    assert feature_block_rows(7, kp[:0], de[:0]) == []
+    with pytest.raises(ValueError, match="600 keypoints but 599"):
+        feature_block_rows(7, kp, de[:-1])
+
+
+def _old_row(s, image_id, kp, de):
+    from index.store import encode_array
+
+    s.con.execute("INSERT INTO features (image_id, n_features, keypoints, descriptors, extract_scale, extractor, "
+                  "run_id) VALUES (?, ?, ?, ?, 1.0, 'opencv-sift', 1)",
+                  [image_id, len(kp), encode_array(kp, np.float32, (4,)), encode_array(de, np.uint8, (128,))])
+
+
+def _images(s, n):
+    s.insert_arrow("images", {"image_id": list(range(n)), "path": [str(i) for i in range(n)],
+                              "root": [str(i) for i in range(n)], "content_hash": [str(i) for i in range(n)],
+                              "bytes": [1] * n, "width": [9] * n, "height": [9] * n})
+
+
+def test_features_round_trip_through_blocks_and_rows_of_earlier_releases(tmp_path):
+    from index.features import _write_chunk, read_arrays
+
+    rng = np.random.default_rng(1)
+    arrays = {i: (rng.random((n, 4), dtype=np.float32), rng.integers(0, 255, (n, 128), dtype=np.uint8))
+              for i, n in ((1, 600), (2, 0), (3, 256))}
+    with Store(tmp_path / "f.duckdb") as s:
+        _images(s, 5)
+        with s.transaction():
+            _write_chunk(s, [(i, k, d, 1.0) for i, (k, d) in arrays.items()], [], "opencv-sift", 1)
+        # a photo extracted by a release before the blocks: its arrays in its features row
+        k4, d4 = rng.random((5, 4), dtype=np.float32), rng.integers(0, 255, (5, 128), dtype=np.uint8)
+        _old_row(s, 4, k4, d4)
+        arrays[4] = (k4, d4)
+        assert s.count("feature_blocks") == 3 + 0 + 1
+        got = dict((i, (k, d)) for i, k, d in iter_features(s, batch=2))
+        assert sorted(got) == [1, 2, 3, 4]
+        for i, (k, d) in arrays.items():
+            assert np.array_equal(got[i][0], k) and np.array_equal(got[i][1], d)
+            assert got[i][0].dtype == np.float32 and got[i][1].shape == (len(k), 128)
+        kp = read_arrays(s, [4, 1, 9], descriptors=False)
+        assert sorted(kp) == [1, 4] and kp[1][1] is None and np.array_equal(kp[1][0], arrays[1][0])
+
+
+def test_features_of_many_large_photos_checkpoint_under_a_small_memory_cap(tmp_path, monkeypatch):
+    from index.features import _write_chunk
+
+    # 120 photos of 8,192 features (~1.1 MiB each, 138 MiB in all) under a 96 MiB cap: as one
+    # row per photo the checkpoint had to pin more than the cap and invalidated the database
+    rng = np.random.default_rng(2)
+    kp = rng.random((8192, 4), dtype=np.float32)
+    de = rng.integers(0, 255, (8192, 128), dtype=np.uint8)
+    monkeypatch.setenv("PLACEMINE_DUCKDB_MEMORY", "96MB")
+    with Store(tmp_path / "big.duckdb") as s:
+        n = 120
+        _images(s, n)
+        for c in range(0, n, 20):
+            with s.transaction():
+                _write_chunk(s, [(i, kp, de, 1.0) for i in range(c, c + 20)], [], "opencv-sift", 1)
+            s.con.execute("CHECKPOINT")
+        assert s.count("features") == n
+        (i, k, d), = iter_features(s, [n - 1])
+        assert np.array_equal(d, de)
+
+
+def test_arrays_of_an_earlier_release_move_to_blocks_once_and_a_killed_move_resumes(tmp_path):
+    from index.features import feature_block_rows, move_arrays_to_blocks, read_arrays
+
+    rng = np.random.default_rng(3)
+    arrays = {i: (rng.random((n, 4), dtype=np.float32), rng.integers(0, 255, (n, 128), dtype=np.uint8))
+              for i, n in ((0, 300), (1, 0), (2, 513))}
+    with Store(tmp_path / "old.duckdb") as s:
+        _images(s, 3)
+        for i, (k, d) in arrays.items():
+            _old_row(s, i, k, d)
+        # a move killed after photo 2's blocks were written: they are not duplicated
+        i2, b2, k2, d2 = zip(*feature_block_rows(2, *arrays[2]), strict=True)
+        s.insert_arrow("feature_blocks", {"image_id": list(i2), "block": list(b2), "keypoints": list(k2),
+                                          "descriptors": list(d2)})
+        assert move_arrays_to_blocks(s, batch=2) == 3
+        assert s.con.execute("SELECT count(*) FROM features WHERE keypoints IS NOT NULL "
+                             "OR descriptors IS NOT NULL").fetchall()[0][0] == 0
+        assert s.count("feature_blocks") == 2 + 0 + 3
+        got = read_arrays(s, [0, 1, 2])
+        for i, (k, d) in arrays.items():
+            assert np.array_equal(got[i][0], k) and np.array_equal(got[i][1], d)
+        assert move_arrays_to_blocks(s) == 0

@@ -118,7 +118,7 @@ def test_v8_migration_splits_the_old_score_and_adds_the_embedding(tmp_path, monk
         old_view = read_candidate_pairs(store)
         assert store_feature_source(store)([1])[1][2] is None  # no signatures column: None
     with Store(path) as store:  # opening it for writing upgrades it
-        assert store.schema_version("index") == len(INDEX_MIGRATIONS) == 8
+        assert store.schema_version("index") == len(INDEX_MIGRATIONS) >= 8
         assert store.has_table("he_projection") and store.has_table("he_thresholds")
         p = read_candidate_pairs(store)
         lists = read_candidate_lists(store)

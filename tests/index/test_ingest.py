@@ -363,8 +363,9 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
     from index.schema import INDEX_MIGRATIONS
 
     db = tmp_path / "old.duckdb"
-    with Store(db) as s:  # make it look like a database written before v5 (and v6-v8)
+    with Store(db) as s:  # make it look like a database written before v5 (and v6-v9)
         s.con.execute("DROP TABLE image_tags")
+        s.con.execute("DROP TABLE feature_blocks")
         s.con.execute("DROP TABLE candidate_lists")
         s.con.execute("DROP TABLE inverted_file")
         s.con.execute("DROP TABLE he_projection")

@@ -1,6 +1,7 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import duckdb
 import numpy as np
@@ -264,3 +265,23 @@ def test_only_a_command_that_runs_placemine_is_named_placemine():
     # an interpreter inside a checkout named placemine, running something else
     assert not _runs_placemine(["/src/placemine/.venv/bin/python", "-c", "import duckdb"])
     assert not _runs_placemine(["duckdb", "/data/placemine.duckdb"])
+
+
+def test_a_write_ahead_log_left_by_a_killed_process_is_checkpointed_at_open(tmp_path):
+    db = tmp_path / "killed.duckdb"
+    Store(db).close()
+    # a process that commits and dies without closing leaves its write-ahead log
+    code = textwrap.dedent(f"""
+        import os
+        from index.store import Store
+        s = Store({str(db)!r})
+        s.con.execute("CREATE TABLE t AS SELECT range AS i FROM range(1000)")
+        os._exit(0)
+    """)
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(Path(__file__).resolve().parents[2]))
+    wal = Path(str(db) + ".wal")
+    assert wal.exists() and wal.stat().st_size > 0
+    with Store(db) as s:
+        # replayed and checkpointed before the memory cap applies: the log is empty already
+        assert not wal.exists() or wal.stat().st_size == 0
+        assert s.con.execute("SELECT count(*) FROM t").fetchall()[0][0] == 1000
