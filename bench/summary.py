@@ -588,6 +588,7 @@ SOURCES = [
     ("scale_hnsw.json", "scale.py --sizes 500,1000 with the HNSW word assignment (under other jobs' load)", _scale),
     ("scale_2000.json", "scale.py --sizes 500,2000 on a quiet machine", _scale),
     ("scale_2000_lists.json", "scale.py --sizes 500,2000 on a quiet machine, k-means by matrix products from 32,768 words", _scale),
+    ("scale_2000_blocks.json", "scale.py --sizes 500,2000 on a quiet machine, the connection rule and feature blocks", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
