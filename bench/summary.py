@@ -362,37 +362,31 @@ def _distractors(d: dict) -> list[dict]:
                       f"{m['places_with_5_photos']} labelled places of >= 5 photos in one model")]
 
 
-def _pair_floor(d: dict) -> list[dict]:
-    rows = {r["floor"]: r for r in d["floors"]}
-    base, dflt = rows.get(None), rows.get(0.005)
+def _replayed_graph(d: dict, rows: dict, key, pairs_what: str, kept_what: str) -> list[dict]:
+    """Headlines of a replayed match-graph selection: pairs and known pairs kept, row ``key``
+    against row ``None`` (``bench/pair_floor.py``)."""
+    base, dflt = rows.get(None), rows.get(key)
     if base is None or dflt is None:
         return []
-    out = [_headline(f"{d['images']:,} photos: match-graph pairs with the 0.005 probability floor / without "
-                     "(replayed selection)", dflt["pairs"], base["pairs"], ratio(dflt["pairs"], base["pairs"], 4),
+    out = [_headline(f"{d['images']:,} photos: match-graph pairs{pairs_what} (replayed selection)",
+                     dflt["pairs"], base["pairs"], ratio(dflt["pairs"], base["pairs"], 4),
                      "", f"{dflt['pairs_per_photo']} vs {base['pairs_per_photo']} per photo")]
     if "recall" in dflt:
-        out.append(_headline(f"{d['images']:,} photos: known verified pairs kept, floor 0.005 / none",
-                             dflt["verified_kept"], base["verified_kept"],
-                             ratio(dflt["verified_kept"], base["verified_kept"], 4), "",
-                             f"of {d['verified_pairs_known']} known"))
+        out.append(_headline(f"{d['images']:,} photos: known {kept_what}", dflt["verified_kept"],
+                             base["verified_kept"], ratio(dflt["verified_kept"], base["verified_kept"], 4), "",
+                             f"of {d['verified_pairs_known']:,} known; recall {dflt['recall']} vs {base['recall']}"))
     return out
+
+
+def _pair_floor(d: dict) -> list[dict]:
+    return _replayed_graph(d, {r["floor"]: r for r in d["floors"]}, 0.005,
+                           " with the 0.005 probability floor / without", "verified pairs kept, floor 0.005 / none")
 
 
 def _pair_connected(d: dict) -> list[dict]:
     """The connection rule against the filled budget (the floors' rows are as _pair_floor's)."""
-    rows = {r["connected_pairs_per_image"]: r for r in d.get("connected", [])}
-    base, dflt = rows.get(None), rows.get(10)
-    if base is None or dflt is None:
-        return []
-    out = [_headline(f"{d['images']:,} photos: match-graph pairs, 10 connections / filled budget "
-                     "(replayed selection)", dflt["pairs"], base["pairs"], ratio(dflt["pairs"], base["pairs"], 4),
-                     "", f"{dflt['pairs_per_photo']} vs {base['pairs_per_photo']} per photo")]
-    if "recall" in dflt:
-        out.append(_headline(f"{d['images']:,} photos: known pairs kept, 10 connections / filled budget",
-                             dflt["verified_kept"], base["verified_kept"],
-                             ratio(dflt["verified_kept"], base["verified_kept"], 4), "",
-                             f"of {d['verified_pairs_known']:,} known; recall {dflt['recall']} vs {base['recall']}"))
-    return out
+    return _replayed_graph(d, {r["connected_pairs_per_image"]: r for r in d.get("connected", [])}, 10,
+                           ", 10 connections / filled budget", "pairs kept, 10 connections / filled budget")
 
 
 def _geoloc_synth(d: dict) -> list[dict]:

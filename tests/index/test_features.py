@@ -256,12 +256,17 @@ def _images(s, n):
                               "bytes": [1] * n, "width": [9] * n, "height": [9] * n})
 
 
+def _random_arrays(rng, counts):
+    """{image_id: (keypoints (n, 4) float32, descriptors (n, 128) uint8)} for (image_id, n) pairs."""
+    return {i: (rng.random((n, 4), dtype=np.float32), rng.integers(0, 255, (n, 128), dtype=np.uint8))
+            for i, n in counts}
+
+
 def test_features_round_trip_through_blocks_and_rows_of_earlier_releases(tmp_path):
     from index.features import _write_chunk, read_arrays
 
     rng = np.random.default_rng(1)
-    arrays = {i: (rng.random((n, 4), dtype=np.float32), rng.integers(0, 255, (n, 128), dtype=np.uint8))
-              for i, n in ((1, 600), (2, 0), (3, 256))}
+    arrays = _random_arrays(rng, ((1, 600), (2, 0), (3, 256)))
     with Store(tmp_path / "f.duckdb") as s:
         _images(s, 5)
         with s.transaction():
@@ -305,8 +310,7 @@ def test_arrays_of_an_earlier_release_move_to_blocks_once_and_a_killed_move_resu
     from index.features import feature_block_rows, move_arrays_to_blocks, read_arrays
 
     rng = np.random.default_rng(3)
-    arrays = {i: (rng.random((n, 4), dtype=np.float32), rng.integers(0, 255, (n, 128), dtype=np.uint8))
-              for i, n in ((0, 300), (1, 0), (2, 513))}
+    arrays = _random_arrays(rng, ((0, 300), (1, 0), (2, 513)))
     with Store(tmp_path / "old.duckdb") as s:
         _images(s, 3)
         for i, (k, d) in arrays.items():
