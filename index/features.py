@@ -276,6 +276,15 @@ def feature_block_rows(image_id: int, keypoints: np.ndarray, descriptors: np.nda
              encode_array(descriptors[b:b + per_block], np.uint8, (128,))) for b in range(0, n, per_block)]
 
 
+def _insert_blocks(store: Store, rows: list[tuple[int, int, bytes, bytes]]) -> None:
+    # rows of feature_block_rows, one Arrow insert
+    if rows:
+        i, b, k, d = zip(*rows, strict=True)
+        store.insert_arrow("feature_blocks", pa.table({
+            "image_id": pa.array(i, pa.int32()), "block": pa.array(b, pa.int32()),
+            "keypoints": pa.array(k, pa.binary()), "descriptors": pa.array(d, pa.binary())}))
+
+
 def move_arrays_to_blocks(store: Store, batch: int = 64) -> int:
     """Move the arrays of photos extracted by an earlier release (in their ``features`` row)
     to ``feature_blocks``, once, so that a later checkpoint of ``features`` never pins them.
@@ -306,11 +315,7 @@ def move_arrays_to_blocks(store: Store, batch: int = 64) -> int:
             with store.transaction():
                 store.con.execute("DELETE FROM feature_blocks WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
                                   [part]).fetchall()
-                if rows:
-                    i, b, k, d = zip(*rows, strict=True)
-                    store.insert_arrow("feature_blocks", pa.table({
-                        "image_id": pa.array(i, pa.int32()), "block": pa.array(b, pa.int32()),
-                        "keypoints": pa.array(k, pa.binary()), "descriptors": pa.array(d, pa.binary())}))
+                _insert_blocks(store, rows)
         with store.transaction():
             for col in ("keypoints", "descriptors"):
                 store.con.execute(f"ALTER TABLE features DROP COLUMN {col}").fetchall()
@@ -333,12 +338,7 @@ def _write_chunk(store: Store, done: list, errors: list, extractor: str, run_id:
             "extractor": pa.array([extractor] * len(done), pa.string()),
             "run_id": pa.array([run_id] * len(done), pa.int32()),
         }))
-        blocks = [r for d in done for r in feature_block_rows(d[0], d[1], d[2])]
-        if blocks:
-            i, b, k, dsc = zip(*blocks, strict=True)
-            store.insert_arrow("feature_blocks", pa.table({
-                "image_id": pa.array(i, pa.int32()), "block": pa.array(b, pa.int32()),
-                "keypoints": pa.array(k, pa.binary()), "descriptors": pa.array(dsc, pa.binary())}))
+        _insert_blocks(store, [r for d in done for r in feature_block_rows(d[0], d[1], d[2])])
     if errors:
         store.insert_arrow("feature_errors", pa.table({
             "image_id": pa.array([e[0] for e in errors], pa.int32()),
