@@ -35,6 +35,7 @@ from index.store import Store, config_hash
 
 DIM = 128
 MIN_WORDS, MAX_WORDS = 2**12, 2**20
+MIN_TRAIN_PER_WORD = 16
 # Up to this many words the exact index (`predict`, the drift test's quantization error) is a
 # flat search; above it the HNSW graph. Photos are never assigned by the flat search: its cost
 # is descriptors x words, and the default word count grows with the collection, so assigning
@@ -109,19 +110,31 @@ def _train_with_progress(clus, X: np.ndarray, index, progress: Callable[[int], N
         progress(total - seen)
 
 
-def default_n_words(n_descriptors: int) -> int:
+def default_n_words(n_descriptors: int, max_train: int | None = None) -> int:
     """A vocabulary size for a collection with this many descriptors.
 
     About one word per 128 descriptors (4,096 words for 0.5M descriptors, as in the anchor
-    measurements; 2^20 for 1M+ images), rounded to a power of two and clipped to
-    2^12 .. 2^20. Tiny collections (tests) get fewer words so k-means keeps at least
-    16 training points per centroid.
+    measurements), rounded to a power of two and clipped to 2^12 .. 2^20, and never more
+    than k-means can train: at least :data:`MIN_TRAIN_PER_WORD` (16) training descriptors per
+    word, counted in the sample k-means sees (at most ``max_train``), not in the collection.
+    Philbin et al. (2007) trained their 1M words on 16.7M descriptors, ~16 a word. Without
+    the sample's bound a 5,000-photo synthetic collection (11.9M descriptors) asked for
+    131,072 words of a 1M-descriptor sample, 7 descriptors a word.
+    Tiny collections (tests) get fewer words by the same rule.
+
+    Parameters
+    ----------
+    n_descriptors : int
+        Descriptors of the collection.
+    max_train : int, optional
+        The most descriptors k-means samples (:attr:`VocabConfig.max_train`); None: all.
     """
     if n_descriptors <= 0:
         raise ValueError("no descriptors to build a vocabulary from")
     k = 2 ** round(math.log2(max(1.0, n_descriptors / 128.0)))
     k = int(min(max(k, MIN_WORDS), MAX_WORDS))
-    cap = 2 ** int(math.floor(math.log2(max(2, n_descriptors // 16))))
+    n_train = n_descriptors if max_train is None else min(n_descriptors, int(max_train))
+    cap = 2 ** int(math.floor(math.log2(max(2, n_train // MIN_TRAIN_PER_WORD))))
     return int(max(2, min(k, cap)))
 
 
@@ -977,7 +990,7 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
                                    "seconds": round(time.perf_counter() - t0, 3)})
                 return dict(run.counts)
             run.counts["retrain_reason"] = d["retrain"]
-        k = cfg.n_words or default_n_words(total)
+        k = cfg.n_words or default_n_words(total, cfg.max_train)
         with ProgressBar(progress, n_images, "vocab: sample", "img") as bar:
             X = sample_descriptors(store, min(cfg.max_train, k * cfg.points_per_word), cfg.seed,
                                    progress=bar.update)

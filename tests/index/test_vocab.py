@@ -81,6 +81,16 @@ def test_default_size():
     assert 2 <= default_n_words(40) <= 4
 
 
+def test_default_words_are_bounded_by_the_descriptors_k_means_samples():
+    # 5,000 synthetic photos: 11.9M descriptors ask for 2^17 words, but k-means samples 1M
+    assert default_n_words(11_900_000) == 2**17
+    assert default_n_words(11_900_000, max_train=1_000_000) == 2**15
+    assert default_n_words(11_900_000, max_train=1_000_000) * 16 <= 1_000_000
+    # a sample below the cap leaves the collection's own rule alone
+    assert default_n_words(1_100_000, max_train=1_000_000) == 8192
+    assert default_n_words(2_000 * 1_000_000, max_train=2**20 * 16) == 2**20
+
+
 def test_store_round_trip(tmp_path):
     _, labels, X = _planted(k=16, per=40)
     v = Vocabulary(n_words=16, seed=0).fit(X)
