@@ -472,7 +472,20 @@ def _scale(d: dict) -> list[dict]:
         ns = list(runs)
         out.append(_headline(f"time growth exponent {ns[0]} -> {ns[-1]} photos (no anchor)",
                              g["time_exponent_first_last"], None, None, "", "goal <= 1.05"))
+    for step, r in (g.get("peak_pss_ratio") or {}).items():
+        out.append(_headline(f"peak memory growth {step} photos (no anchor)", r, None, None, "x",
+                             "goal <= 1.2 from 1000 to 5000" if step == "1000->5000" else ""))
     return out
+
+
+def _retrieve_workers(d: dict) -> list[dict]:
+    runs = d.get("runs", {})
+    c, w = runs.get("coordinator"), runs.get("workers_2")
+    if c is None or w is None:
+        return []
+    return [_headline("`placemine retrieve` queries, wall: 2 query workers / the coordinator alone", w["wall_s"],
+                      c["wall_s"], d.get("wall_ratio_workers_2_over_coordinator"), "s",
+                      f"{c['counts'].get('queries')} queries; same tables: {d.get('same_tables')}")]
 
 
 def _retrieval_unseen(d: dict) -> list[dict]:
@@ -583,6 +596,8 @@ SOURCES = [
     ("scale_2000.json", "scale.py --sizes 500,2000 on a quiet machine", _scale),
     ("scale_2000_lists.json", "scale.py --sizes 500,2000 on a quiet machine, k-means by matrix products from 32,768 words", _scale),
     ("scale_2000_blocks.json", "scale.py --sizes 500,2000 on a quiet machine, the connection rule and feature blocks", _scale),
+    ("retrieve_workers.json", "retrieve_workers.py --db (a copy of scale.py's index_2000)", _retrieve_workers),
+    ("scale_5000.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words bounded by the k-means sample", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",

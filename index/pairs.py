@@ -58,6 +58,7 @@ vocabulary start over.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass
 
@@ -726,8 +727,83 @@ def reverse_entries(hits_image: np.ndarray, hits_score: np.ndarray, own_len: int
     return out
 
 
+# From this many queries on, `retrieve` re-ranks in worker processes (each starts in ~1-2 s
+# and loads the inverted file; a query takes ~80 ms at 640 x 480): a rerun adding a few photos
+# queries in the coordinator.
+PARALLEL_MIN_QUERIES = 200
+# Queries per worker task: their hits are small, and a task of a few keeps both cores busy
+# while the coordinator commits chunks.
+QUERY_BATCH = 8
+_EMPTY_FEATURES = (np.zeros((0, 4), np.float32), np.zeros(0, np.int32))
+
+
+def _query_one(retr: Retriever, i: int, n_hits: int) -> tuple[list, float]:
+    """A collection photo's hits against the rest (itself left out), and the query's seconds."""
+    kp, words = retr._get([i]).get(i, _EMPTY_FEATURES)
+    t0 = time.perf_counter()
+    hits = retr.query(kp, words, k=n_hits, exclude_image_id=i, signatures=retr.signatures(i))
+    return hits, time.perf_counter() - t0
+
+
+# one Retriever per worker process, over the arena it was last given
+_WORKER_RETRIEVER: dict[str, Retriever] = {}
+
+
+def _query_batch(item: tuple) -> list[tuple[int, list, float]]:
+    """Executor task: ``(arena folder, RetrieveConfig, n_hits, image ids)`` -> each id's hits."""
+    folder, rcfg, n_hits, ids = item
+    retr = _WORKER_RETRIEVER.get(folder)
+    if retr is None:
+        import pickle
+
+        from index.retrieval import FeatureArena
+
+        _WORKER_RETRIEVER.clear()
+        with open(os.path.join(folder, "inverted_file.pickle"), "rb") as f:
+            ivf = pickle.load(f)
+        retr = _WORKER_RETRIEVER[folder] = Retriever(ivf, FeatureArena(folder), rcfg)
+    return [(int(i), *_query_one(retr, int(i), n_hits)) for i in ids]
+
+
+def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: list[list[int]],
+                   workers: int, folder: str, on_batch=None):
+    """Yield ``(part, {image_id: (hits, seconds)})`` for each part, in order, the queries run
+    by ``workers`` processes over a :class:`index.retrieval.FeatureArena` written to ``folder``.
+
+    Results arrive in completion order; a part is yielded once all its queries are in, so the
+    caller commits it while the workers go on with the next ones.
+    """
+    import pickle
+
+    from index.executor import Executor, TaskError
+    from index.retrieval import FeatureArena
+
+    all_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"], np.int64)
+    FeatureArena.build(folder, store_feature_source(store), all_ids.tolist())
+    with open(os.path.join(folder, "inverted_file.pickle"), "wb") as f:
+        pickle.dump(ivf, f, protocol=pickle.HIGHEST_PROTOCOL)
+    items = ((folder, rcfg, n_hits, p[s:s + QUERY_BATCH]) for p in parts for s in range(0, len(p), QUERY_BATCH))
+    got: dict[int, tuple[list, float]] = {}
+    nxt = 0
+    for _, res in Executor(workers).map(_query_batch, items):
+        if isinstance(res, TaskError):
+            raise RuntimeError(f"a retrieval query failed in a worker: {res.message}\n{res.detail}")
+        for i, hits, sec in res:
+            got[i] = (hits, sec)
+        if on_batch is not None:
+            on_batch(len(res))
+        while nxt < len(parts) and all(i in got for i in parts[nxt]):
+            yield parts[nxt], {i: got.pop(i) for i in parts[nxt]}
+            nxt += 1
+
+
 def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
-                     max_chunks: int | None = None) -> dict:
+                     max_chunks: int | None = None, workers: int | None = None) -> dict:
+    import shutil
+    import tempfile
+
+    from index.executor import default_workers
+
     state = pairs_state_hash(store, cfg)
     done = _resume_queries(store, state)
     all_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"], np.int64)
@@ -747,53 +823,72 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
         from tqdm import tqdm
 
         bar = tqdm(total=len(ids), desc="retrieve", unit="img", leave=False)
-    t_query = 0.0
     starts = list(range(0, len(ids), cfg.chunk_images))
-    for n_chunk, s in enumerate(starts):
-        if max_chunks is not None and n_chunk >= max_chunks:
-            break
-        part = [int(i) for i in ids[s:s + cfg.chunk_images]]
-        retr.prefetch(part)
-        qa, qb, qs, qr, qc, qn, q_min, q_len = [], [], [], [], [], [], [], []
-        for i in part:
-            kp, words = retr._get([i]).get(i, (np.zeros((0, 4), np.float32), np.zeros(0, np.int32)))
-            t0 = time.perf_counter()
-            hits = retr.query(kp, words, k=n_hits, exclude_image_id=i, signatures=retr.signatures(i))
-            t_query += time.perf_counter() - t0
-            own = hits[:n_list]
-            counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in own))
-            for r, h in enumerate(own, start=1):
-                qa.append(i)
-                qb.append(h.image_id)
-                qs.append(h.score)
-                qr.append(r)
-                qc.append(h.tfidf)
-                qn.append(h.n_inliers)
-            if len(hits) > n_list:
-                enter = reverse_entries(np.array([h.image_id for h in hits]), np.array([h.score for h in hits]),
-                                        len(own), done, n_list)
-                for j in np.nonzero(enter)[0]:
+    if max_chunks is not None:
+        starts = starts[:max_chunks]
+    parts = [[int(i) for i in ids[s:s + cfg.chunk_images]] for s in starts]
+    n_workers = int(workers or default_workers())
+    n_todo = sum(len(p) for p in parts)
+    parallel = n_workers > 1 and n_todo >= PARALLEL_MIN_QUERIES
+    counts["query_workers"] = n_workers if parallel else 1
+    t_query = 0.0
+    folder = tempfile.mkdtemp(prefix="placemine-retrieve-") if parallel else None
+    try:
+        if parallel:
+            results = _parallel_hits(store, ivf, cfg.retrieval, n_hits, parts, n_workers, folder,
+                                     bar.update if bar is not None else None)
+        else:
+            def serial():
+                for part in parts:
+                    retr.prefetch(part)
+                    out = {}
+                    for i in part:
+                        out[i] = _query_one(retr, i, n_hits)
+                        if bar is not None:
+                            bar.update(1)
+                    yield part, out
+            results = serial()
+        for n_chunk, (part, hits_of) in enumerate(results):
+            qa, qb, qs, qr, qc, qn, q_min, q_len = [], [], [], [], [], [], [], []
+            for i in part:
+                hits, sec = hits_of[i]
+                t_query += sec
+                own = hits[:n_list]
+                counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in own))
+                for r, h in enumerate(own, start=1):
                     qa.append(i)
-                    qb.append(hits[j].image_id)
-                    qs.append(hits[j].score)
-                    qr.append(n_list)  # it enters at the end of that list
-                    qc.append(hits[j].tfidf)
-                    qn.append(hits[j].n_inliers)
-                counts["lists_entered"] += int(enter.sum())
-            q_min.append(own[-1].score if own else -1e300)
-            q_len.append(len(own))
-            if bar is not None:
-                bar.update(1)
-        a, b, sc, rk, (tf, ni) = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr),
-                                            extra=(np.array(qc), np.array(qn)))
-        last = n_chunk == len(starts) - 1
-        counts.update(_commit_queries(store, a, b, sc, rk, "retrieval", part, state,
-                                      (lambda: _final_graph(store, cfg, n_images, retr)) if last else None,
-                                      q_min, q_len, table="candidate_lists", tfidf=tf, n_inliers=ni))
-        counts["queries"] += len(part)
+                    qb.append(h.image_id)
+                    qs.append(h.score)
+                    qr.append(r)
+                    qc.append(h.tfidf)
+                    qn.append(h.n_inliers)
+                if len(hits) > n_list:
+                    enter = reverse_entries(np.array([h.image_id for h in hits]), np.array([h.score for h in hits]),
+                                            len(own), done, n_list)
+                    for j in np.nonzero(enter)[0]:
+                        qa.append(i)
+                        qb.append(hits[j].image_id)
+                        qs.append(hits[j].score)
+                        qr.append(n_list)  # it enters at the end of that list
+                        qc.append(hits[j].tfidf)
+                        qn.append(hits[j].n_inliers)
+                    counts["lists_entered"] += int(enter.sum())
+                q_min.append(own[-1].score if own else -1e300)
+                q_len.append(len(own))
+            a, b, sc, rk, (tf, ni) = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr),
+                                                extra=(np.array(qc), np.array(qn)))
+            last = starts[n_chunk] == range(0, len(ids), cfg.chunk_images)[-1]
+            counts.update(_commit_queries(store, a, b, sc, rk, "retrieval", part, state,
+                                          (lambda: _final_graph(store, cfg, n_images, retr)) if last else None,
+                                          q_min, q_len, table="candidate_lists", tfidf=tf, n_inliers=ni))
+            counts["queries"] += len(part)
+    finally:
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
     if bar is not None:
         bar.close()
     counts["pairs"] = store.count("candidate_pairs")
+    # the queries' own time (in parallel runs summed over the workers: CPU-like, not wall)
     counts["query_ms_mean"] = round(1000 * t_query / max(1, counts["queries"]), 3)
     counts["index_bytes"] = ivf.nbytes
     return counts
@@ -841,7 +936,7 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
 
 
 def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool = True,
-                 max_chunks: int | None = None) -> dict:
+                 max_chunks: int | None = None, workers: int | None = None) -> dict:
     """Bag of words + inverted file + each image's neighbours -> ``candidate_pairs``.
 
     In ``retrieval`` mode a vocabulary must exist (`placemine vocab`); the graph is the
@@ -883,7 +978,7 @@ def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool 
         elif cfg.mode == "retrieval":
             raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
         if cfg.mode == "retrieval":
-            counts.update(_retrieval_pairs(store, cfg, progress, max_chunks))
+            counts.update(_retrieval_pairs(store, cfg, progress, max_chunks, workers))
         else:
             counts.update(_exhaustive_pairs(store, cfg, max_chunks))
         n = max(1, store.count("features"))

@@ -363,6 +363,95 @@ def store_feature_source(store: Store) -> FeatureSource:
     return read
 
 
+class FeatureArena:
+    """Keypoints, words and Hamming signatures of many photos in three flat files, read back
+    through memory maps: a :data:`FeatureSource` that processes other than the database's
+    writer can open (DuckDB lets no other process read a database open for writing).
+
+    ``retrieve``'s query workers re-rank against it (:func:`index.pairs.run_retrieve`). The
+    pages read stay in the page cache, shared by every process that maps them, so the
+    workers' memory follows the photos they touch, not copies of the collection.
+
+    Parameters
+    ----------
+    folder : path
+        Written by :meth:`build`.
+    """
+
+    _DTYPES = {"keypoints": (np.float32, 4), "words": (np.int32, 0), "signatures": (np.uint64, 0)}
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = os.fspath(folder)
+        meta = np.load(os.path.join(self.folder, "index.npz"))
+        self.image_ids = meta["image_ids"]
+        self.offsets = meta["offsets"]
+        self.has_signatures = meta["has_signatures"]
+        self._pos = {int(i): j for j, i in enumerate(self.image_ids)}
+        self._maps: dict[str, np.ndarray] | None = None
+
+    @classmethod
+    def build(cls, folder: str | os.PathLike, source: FeatureSource, image_ids: Iterable[int],
+              batch: int = 256) -> FeatureArena:
+        """Write the features of ``image_ids`` read from ``source`` (``batch`` photos a read).
+
+        Photos ``source`` does not return are left out (as the source leaves them out).
+        """
+        folder = os.fspath(folder)
+        ids = [int(i) for i in image_ids]
+        kept, counts, has_sig = [], [], []
+        files = {k: open(os.path.join(folder, k), "wb") for k in cls._DTYPES}  # noqa: SIM115
+        try:
+            for s in range(0, len(ids), batch):
+                got = source(ids[s:s + batch])
+                for i in ids[s:s + batch]:
+                    v = got.get(i)
+                    if v is None:
+                        continue
+                    kp, words = np.asarray(v[0], np.float32).reshape(-1, 4), np.asarray(v[1], np.int32)
+                    sig = v[2] if len(v) > 2 else None
+                    ok = sig is not None and len(sig) == len(words)
+                    files["keypoints"].write(np.ascontiguousarray(kp).tobytes())
+                    files["words"].write(np.ascontiguousarray(words).tobytes())
+                    files["signatures"].write(np.ascontiguousarray(sig, np.uint64).tobytes() if ok
+                                              else np.zeros(len(words), np.uint64).tobytes())
+                    kept.append(i)
+                    counts.append(len(words))
+                    has_sig.append(ok)
+        finally:
+            for f in files.values():
+                f.close()
+        offsets = np.zeros(len(kept) + 1, np.int64)
+        np.cumsum(np.asarray(counts, np.int64), out=offsets[1:])
+        np.savez(os.path.join(folder, "index.npz"), image_ids=np.asarray(kept, np.int64), offsets=offsets,
+                 has_signatures=np.asarray(has_sig, bool))
+        return cls(folder)
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        if self._maps is None:
+            n = int(self.offsets[-1])
+            self._maps = {}
+            for k, (dt, tail) in self._DTYPES.items():
+                shape = (n, tail) if tail else (n,)
+                # a zero-length file cannot be mapped
+                self._maps[k] = (np.memmap(os.path.join(self.folder, k), dtype=dt, mode="r", shape=shape)
+                                 if n else np.zeros(shape, dt))
+        return self._maps
+
+    def __call__(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+        """``{image_id: (keypoints (N, 4) float32, words (N,) int32, signatures (N,) uint64 or
+        None)}`` of the photos held (read-only views of the maps)."""
+        m = self._arrays()
+        out = {}
+        for i in ids:
+            j = self._pos.get(int(i))
+            if j is None:
+                continue
+            a, b = int(self.offsets[j]), int(self.offsets[j + 1])
+            out[int(i)] = (m["keypoints"][a:b], m["words"][a:b],
+                           m["signatures"][a:b] if self.has_signatures[j] else None)
+        return out
+
+
 def _signatures(blob) -> np.ndarray | None:
     # NULL comes back from fetchnumpy as the masked constant (None or NaN elsewhere)
     if blob is None or blob is np.ma.masked or (isinstance(blob, float) and np.isnan(blob)):

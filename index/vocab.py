@@ -612,7 +612,7 @@ class VocabConfig:
     """
 
     n_words: int | None = setting(None, "Vocabulary size.", flags=("--words",), min=2, max=2**20,
-                                  default_help="from the collection size, 2^12..2^20")
+                                  default_help="one per 128 descriptors, 2^12..2^20, at most one per 16 sampled (32,768 at the default --max-train)")
     max_train: int = setting(1_000_000, "Descriptors sampled for k-means.", min=100)
     points_per_word: int = setting(256, "k-means trains on at most this many sampled descriptors per word.",
                                    min=1)

@@ -60,7 +60,10 @@ def stage_retrieve(store: Store, ctx: dict) -> dict:
     cfg = _cfg(ctx, "retrieve", PairsConfig)
     if small_collection(store) is not None and cfg.mode == "retrieval":
         cfg = dataclasses.replace(cfg, mode="exhaustive")
-    return run_retrieve(store, cfg, progress=ctx.get("progress", False))
+    # queries run in local worker processes (a Dask cluster's workers could not read the
+    # coordinator's feature arena: with --dask they run here)
+    workers = 1 if ctx.get("dask_address") else ctx.get("workers")
+    return run_retrieve(store, cfg, progress=ctx.get("progress", False), workers=workers)
 
 
 def stage_match(store: Store, ctx: dict) -> dict:

@@ -89,7 +89,9 @@ def register(cli: click.Group) -> None:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
             try:
-                counts = run_retrieve(store, cfg, progress=is_tty() and not as_json)
+                # the re-rank's workers read a local copy of the features: with --dask, here
+                counts = run_retrieve(store, cfg, progress=is_tty() and not as_json,
+                                      workers=1 if dask_address else workers)
             except LookupError as e:
                 raise click.ClickException(str(e).strip("'\"")) from None
         emit(counts, as_json, key_value_lines)

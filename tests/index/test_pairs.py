@@ -293,3 +293,83 @@ def test_graph_connections_count_the_verified_2hop_and_likely_pairs_of_the_store
         # scores that are not probabilities make no pair likely
         off = PairsConfig(retrieval=dataclasses.replace(PairsConfig().retrieval, fusion="sim"))
         assert graph_connections(s, off) == {1: 2, 2: 1, 3: 1}
+
+
+def _indexed_small(synth_small, tmp_path):
+    """The synthetic collection's 18 photos ingested, extracted and given a vocabulary."""
+    from index.features import ExtractConfig, run_extract
+    from index.ingest import run_ingest
+    from index.vocab import VocabConfig, run_vocab
+
+    db = tmp_path / "base.duckdb"
+    with Store(db) as s:
+        run_ingest(s, synth_small / "images")
+        run_extract(s, ExtractConfig(max_image_size=480, max_features=800), workers=1, progress=False)
+        run_vocab(s, VocabConfig(n_words=128), progress=False)
+    return db
+
+
+def _table(db, name):
+    with Store(db, read_only=True) as s:
+        cols = [c[0] for c in s.con.execute(f"DESCRIBE {name}").fetchall() if c[0] != "run_id"]
+        return s.con.execute(f"SELECT {', '.join(cols)} FROM {name} ORDER BY ALL").fetchall()
+
+
+def test_retrieve_queries_in_worker_processes_give_the_serial_lists_and_graph(synth_small, tmp_path, monkeypatch):
+    import index.pairs as pairs
+    from index.pairs import PairsConfig, run_retrieve
+
+    base = _indexed_small(synth_small, tmp_path)
+    serial, par = tmp_path / "serial.duckdb", tmp_path / "parallel.duckdb"
+    shutil.copy(base, serial)
+    shutil.copy(base, par)
+    # small chunks: several commits, with batches finishing out of order across two workers
+    cfg = PairsConfig(k=4, chunk_images=5)
+    with Store(serial) as s:
+        a = run_retrieve(s, cfg, progress=False, workers=1)
+    import tempfile
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    monkeypatch.setattr(pairs, "PARALLEL_MIN_QUERIES", 0)
+    monkeypatch.setattr(pairs, "QUERY_BATCH", 2)
+    with Store(par) as s:
+        b = run_retrieve(s, cfg, progress=False, workers=2)
+    assert a["query_workers"] == 1 and b["query_workers"] == 2
+    assert a["queries"] == b["queries"] == 18
+    for t in ("candidate_lists", "candidate_pairs"):
+        rows = _table(serial, t)
+        assert rows and rows == _table(par, t), t
+    assert not list(tmp.iterdir())  # the workers' copy of the features is gone with the stage
+
+
+def test_feature_arena_reads_what_the_store_holds(synth_small, tmp_path):
+    from index.bow import run_bow
+    from index.retrieval import FeatureArena, store_feature_source
+    from index.vocab import read_vocabulary
+
+    db = _indexed_small(synth_small, tmp_path)
+    (tmp_path / "arena").mkdir()
+    with Store(db) as s:
+        run_bow(s, read_vocabulary(s), progress=False)
+        src = store_feature_source(s)
+        ids = sorted(int(i) for i in s.query_df("SELECT image_id FROM bow_images")["image_id"])
+        want = src(ids)
+
+        def without_signatures_for_the_first(batch):
+            got = src(batch)
+            if ids[0] in got:
+                got[ids[0]] = got[ids[0]][:2] + (None,)
+            return got
+
+        arena = FeatureArena.build(tmp_path / "arena", without_signatures_for_the_first, ids + [10**6], batch=4)
+    got = FeatureArena(arena.folder)(ids + [10**6])
+    assert sorted(got) == ids  # a photo the source does not hold is left out
+    for i in ids:
+        np.testing.assert_array_equal(got[i][0], want[i][0])
+        np.testing.assert_array_equal(got[i][1], want[i][1])
+        if i == ids[0]:
+            assert got[i][2] is None
+        else:
+            np.testing.assert_array_equal(got[i][2], want[i][2])
