@@ -597,6 +597,7 @@ SOURCES = [
     ("scale_2000_lists.json", "scale.py --sizes 500,2000 on a quiet machine, k-means by matrix products from 32,768 words", _scale),
     ("scale_2000_blocks.json", "scale.py --sizes 500,2000 on a quiet machine, the connection rule and feature blocks", _scale),
     ("retrieve_workers.json", "retrieve_workers.py --db (a copy of scale.py's index_2000)", _retrieve_workers),
+    ("scale_5000_workers.json", "scale.py --sizes 5000 on a quiet machine, with the retrieve query workers", _scale),
     ("scale_5000.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words bounded by the k-means sample", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
