@@ -766,7 +766,7 @@ def _query_batch(item: tuple) -> list[tuple[int, list, float]]:
 
 
 def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: list[list[int]],
-                   workers: int, folder: str, on_batch=None):
+                   all_ids: np.ndarray, workers: int, folder: str, on_batch=None):
     """Yield ``(part, {image_id: (hits, seconds)})`` for each part, in order, the queries run
     by ``workers`` processes over a :class:`index.retrieval.FeatureArena` written to ``folder``.
 
@@ -778,7 +778,6 @@ def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: 
     from index.executor import Executor, TaskError
     from index.retrieval import FeatureArena
 
-    all_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"], np.int64)
     FeatureArena.build(folder, store_feature_source(store), all_ids.tolist())
     with open(os.path.join(folder, "inverted_file.pickle"), "wb") as f:
         pickle.dump(ivf, f, protocol=pickle.HIGHEST_PROTOCOL)
@@ -824,6 +823,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
 
         bar = tqdm(total=len(ids), desc="retrieve", unit="img", leave=False)
     starts = list(range(0, len(ids), cfg.chunk_images))
+    last_start = starts[-1]  # the chunk whose commit selects the graph (max_chunks may stop before it)
     if max_chunks is not None:
         starts = starts[:max_chunks]
     parts = [[int(i) for i in ids[s:s + cfg.chunk_images]] for s in starts]
@@ -835,7 +835,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
     folder = tempfile.mkdtemp(prefix="placemine-retrieve-") if parallel else None
     try:
         if parallel:
-            results = _parallel_hits(store, ivf, cfg.retrieval, n_hits, parts, n_workers, folder,
+            results = _parallel_hits(store, ivf, cfg.retrieval, n_hits, parts, all_ids, n_workers, folder,
                                      bar.update if bar is not None else None)
         else:
             def serial():
@@ -877,7 +877,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
                 q_len.append(len(own))
             a, b, sc, rk, (tf, ni) = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr),
                                                 extra=(np.array(qc), np.array(qn)))
-            last = starts[n_chunk] == range(0, len(ids), cfg.chunk_images)[-1]
+            last = starts[n_chunk] == last_start
             counts.update(_commit_queries(store, a, b, sc, rk, "retrieval", part, state,
                                           (lambda: _final_graph(store, cfg, n_images, retr)) if last else None,
                                           q_min, q_len, table="candidate_lists", tfidf=tf, n_inliers=ni))
