@@ -133,6 +133,20 @@ SFM_MIGRATIONS: list[str] = [
     """
     ALTER TABLE components ADD COLUMN replaces INTEGER[];
     """,
+    # v4: tracks without a primary key. Its index held every track element in memory: at
+    # 5,000 photos (5.9M elements) rewriting the tracks (delete all, insert all) needed more
+    # than DuckDB's memory cap and invalidated the database. A node is one (image, feature)
+    # of one connected component, so the builder cannot write a key twice.
+    """
+    CREATE TABLE tracks_v4 (
+        track_id     INTEGER NOT NULL,       -- 0..n_tracks-1, consistent tracks only
+        image_id     INTEGER NOT NULL,
+        feature_idx  INTEGER NOT NULL        -- row of the image's features.keypoints
+    );
+    INSERT INTO tracks_v4 SELECT track_id, image_id, feature_idx FROM tracks ORDER BY track_id, image_id;
+    DROP TABLE tracks;
+    ALTER TABLE tracks_v4 RENAME TO tracks;
+    """,
 ]
 
 

@@ -45,16 +45,19 @@ class TrackConfig:
 class TrackBuilder:
     """Connected components of the match graph, built from chunks of matches.
 
-    Memory follows the nodes (features that have a match), not the matches: each chunk's
-    edges are merged with the components found so far, which enter as one edge from every
-    node to its component's first node (a star has the same connectivity as the edges that
-    made it). The result does not depend on how the matches were chunked.
+    Memory follows the nodes (features that have a match), not the matches: the nodes are
+    one sorted key array with a component label and a match count each. A chunk adds its new
+    nodes as components of their own, then joins components with one connected-components
+    pass over a graph whose vertices are the components and whose edges are the chunk's
+    matches, so a chunk costs O(nodes) in memory and time, with no sort of all the nodes.
+    The result does not depend on how the matches were chunked.
     """
 
     def __init__(self):
         self.keys = np.zeros(0, np.int64)       # (n,) sorted image_id << 32 | feature_idx
-        self.label = np.zeros(0, np.int64)      # (n,) component of each node
-        self.n_matches_at = np.zeros(0, np.int64)  # (n,) matches whose first feature is the node
+        self.label = np.zeros(0, np.int32)      # (n,) component of each node, 0..n_comp-1
+        self.n_matches_at = np.zeros(0, np.int32)  # (n,) matches whose first feature is the node
+        self.n_comp = 0
         self.n_matches = 0
 
     def add(self, image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, feat_b: np.ndarray
@@ -64,24 +67,30 @@ class TrackBuilder:
         kb = np.asarray(image_b, np.int64) * _SHIFT + np.asarray(feat_b, np.int64)
         if not len(ka):
             return self
-        keys = np.union1d(self.keys, np.concatenate([ka, kb]))
-        n = len(keys)
-        ia, ib = np.searchsorted(keys, ka), np.searchsorted(keys, kb)
-        old = np.searchsorted(keys, self.keys)
-        # star edges of the old components: node -> first node of its component
-        if len(self.label):
-            first = np.full(int(self.label.max()) + 1, n, np.int64)
-            np.minimum.at(first, self.label, old)
-            sa, sb = old, first[self.label]
-        else:
-            sa = sb = np.zeros(0, np.int64)
-        g = coo_matrix((np.ones(len(ia) + len(sa), np.int8), (np.concatenate([ia, sa]), np.concatenate([ib, sb]))),
-                       shape=(n, n))
-        _, self.label = connected_components(g, directed=False)
-        counts = np.zeros(n, np.int64)
-        counts[old] = self.n_matches_at
-        np.add.at(counts, ia, 1)
-        self.keys, self.n_matches_at = keys, counts
+        # The chunk's distinct keys by sorting (numpy's hash-based unique took 1.8 s a chunk
+        # at 7M nodes), minus those already nodes.
+        new = np.concatenate([ka, kb])
+        new.sort()
+        new = new[np.r_[True, new[1:] != new[:-1]]]
+        n_old = len(self.keys)
+        pos = np.searchsorted(self.keys, new)
+        if n_old:
+            fresh = (pos == n_old) | (self.keys[np.minimum(pos, n_old - 1)] != new)
+            new, pos = new[fresh], pos[fresh]
+        n_vertices = self.n_comp + len(new)
+        # Insert in place of a merge: the keys stay sorted and every label and count stays
+        # aligned with its key; each new node is a component of its own until joined below.
+        self.keys = np.insert(self.keys, pos, new)
+        self.label = np.insert(self.label, pos, np.arange(self.n_comp, n_vertices, dtype=np.int32))
+        self.n_matches_at = np.insert(self.n_matches_at, pos, np.int32(0))
+        del new, pos
+        ia = np.searchsorted(self.keys, ka)
+        np.add.at(self.n_matches_at, ia, 1)
+        ca, cb = self.label[ia], self.label[np.searchsorted(self.keys, kb)]
+        del ia
+        g = coo_matrix((np.ones(len(ca), np.int8), (ca, cb)), shape=(n_vertices, n_vertices))
+        self.n_comp, joined = connected_components(g, directed=False)
+        self.label = joined.astype(np.int32, copy=False)[self.label]
         self.n_matches += len(ka)
         return self
 
@@ -93,21 +102,23 @@ class TrackBuilder:
         """The kept tracks (see :func:`make_tracks`), plus ``keep_node`` (n,) bool and
         ``matches_used`` (matches inside kept tracks)."""
         n = len(self.keys)
-        empty = {"track_id": np.zeros(0, np.int64), "image_id": np.zeros(0, np.int64),
-                 "feature_idx": np.zeros(0, np.int64), "n_inconsistent": 0, "n_short": 0,
+        empty = {"track_id": np.zeros(0, np.int32), "image_id": np.zeros(0, np.int32),
+                 "feature_idx": np.zeros(0, np.int32), "n_inconsistent": 0, "n_short": 0,
                  "keep_node": np.zeros(n, bool), "matches_used": 0}
         if n == 0:
             return empty
         label = self.label
-        n_comp = int(label.max()) + 1
-        node_img = self.keys // _SHIFT
-        node_feat = self.keys % _SHIFT
+        n_comp = self.n_comp
+        # One int64 temporary per step, sorted in place: at 7M nodes the argsorts, lexsorts
+        # and int64 copies of image and feature this replaced took 0.5 GB.
+        node_img = (self.keys >> 32).astype(np.int32)
         # Inconsistent: a component with two nodes of one image (sort by component, image).
-        order = np.lexsort((node_img, label))
-        lab_s, img_s = label[order], node_img[order]
-        dup = (lab_s[1:] == lab_s[:-1]) & (img_s[1:] == img_s[:-1])
+        comp_img = (label.astype(np.int64) << 32) | node_img
+        comp_img.sort()
+        dup = comp_img[1:] == comp_img[:-1]
         bad = np.zeros(n_comp, bool)
-        bad[lab_s[1:][dup]] = True
+        bad[(comp_img[1:][dup] >> 32).astype(np.int64)] = True
+        del comp_img, dup
         size = np.bincount(label, minlength=n_comp)  # consistent => nodes == images
         short = (size < min_length) & ~bad
         keep_comp = ~bad & ~short
@@ -117,12 +128,18 @@ class TrackBuilder:
         np.minimum.at(first, label, np.arange(n))
         kept = np.nonzero(keep_comp)[0]
         kept = kept[np.argsort(first[kept], kind="stable")]
-        new_id = np.full(n_comp, -1, np.int64)
-        new_id[kept] = np.arange(len(kept))
+        del first
+        new_id = np.full(n_comp, -1, np.int32)
+        new_id[kept] = np.arange(len(kept), dtype=np.int32)
         sel = np.nonzero(keep_node)[0]
-        tid = new_id[label[sel]]
-        o = np.lexsort((node_img[sel], tid))
-        return {"track_id": tid[o], "image_id": node_img[sel][o], "feature_idx": node_feat[sel][o],
+        # Element order: by track, then image (a kept track holds one feature per image).
+        order = (new_id[label[sel]].astype(np.int64) << 32) | node_img[sel]
+        o = np.argsort(order)
+        del order
+        sel = sel[o]
+        del o
+        return {"track_id": new_id[label[sel]], "image_id": node_img[sel],
+                "feature_idx": (self.keys[sel] & 0xFFFFFFFF).astype(np.int32),
                 "n_inconsistent": int(bad.sum()), "n_short": int(short.sum()), "keep_node": keep_node,
                 "matches_used": int(self.n_matches_at[keep_node].sum())}
 
@@ -142,7 +159,7 @@ def make_tracks(image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, fe
     Returns
     -------
     dict
-        ``track_id``, ``image_id``, ``feature_idx`` (T,) int64 — one row per track element,
+        ``track_id``, ``image_id``, ``feature_idx`` (T,) int32 — one row per track element,
         track ids ``0..n_tracks-1`` ordered by first appearance; ``match_ok`` (M,) bool — the
         match lies in a kept track; ``n_inconsistent`` int — tracks dropped for holding two
         features of one image; ``n_short`` int — tracks dropped by ``min_length``.
@@ -238,9 +255,8 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig(), redo: bool = Fals
         with store.transaction():
             store.con.execute("DELETE FROM tracks")
             store.insert_arrow("tracks", pa.table({
-                "track_id": pa.array(tr["track_id"].astype(np.int32)),
-                "image_id": pa.array(tr["image_id"].astype(np.int32)),
-                "feature_idx": pa.array(tr["feature_idx"].astype(np.int32))}))
+                "track_id": pa.array(tr["track_id"]), "image_id": pa.array(tr["image_id"]),
+                "feature_idx": pa.array(tr["feature_idx"])}))
         counts = {"tracks": int(tr["track_id"].max() + 1) if len(tr["track_id"]) else 0,
                   "elements": len(tr["track_id"]), "inconsistent": tr["n_inconsistent"],
                   "short": tr["n_short"], "matches_used": tr["matches_used"],

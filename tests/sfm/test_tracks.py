@@ -83,3 +83,48 @@ def test_chunked_builder_equals_one_pass():
             np.testing.assert_array_equal(got[k], ref[k])
         assert (got["n_inconsistent"], got["n_short"]) == (ref["n_inconsistent"], ref["n_short"])
         assert got["matches_used"] == int(ref["match_ok"].sum())
+
+
+def test_tracks_equal_networkx_components_of_the_match_graph():
+    """Against an independent reference: networkx's components, inconsistent and short ones out."""
+    import networkx as nx
+
+    from sfm.tracks import TrackBuilder
+
+    rng = np.random.default_rng(11)
+    m = 4000
+    a = rng.integers(0, 40, m)
+    b = (a + rng.integers(1, 6, m)) % 40
+    fa, fb = rng.integers(0, 3000, m), rng.integers(0, 3000, m)
+    g = nx.Graph()
+    ea = zip(a.tolist(), fa.tolist(), strict=True)
+    eb = zip(b.tolist(), fb.tolist(), strict=True)
+    g.add_edges_from(zip(ea, eb, strict=True))
+    want = []
+    for comp in nx.connected_components(g):
+        images = [i for i, _ in comp]
+        if len(set(images)) == len(images) and len(images) >= 3:
+            want.append(set(comp))
+    want.sort(key=lambda s: min(s))
+    bld = TrackBuilder()
+    for s in range(0, m, 333):  # chunks that share nodes
+        bld.add(a[s:s + 333], fa[s:s + 333], b[s:s + 333], fb[s:s + 333])
+    got = bld.tracks(min_length=3)
+    assert len(want) > 10
+    assert _as_sets(got) == want
+    assert np.all(np.diff(got["track_id"]) >= 0)
+
+
+def test_schema_v4_keeps_the_tracks_of_an_earlier_database_without_their_key(tmp_path):
+    from index.store import Store
+    from sfm import schema
+
+    with Store(tmp_path / "old.duckdb") as store:
+        store.ensure_schema("sfm", schema.SFM_MIGRATIONS[:3])
+        store.con.execute("INSERT INTO tracks VALUES (0, 1, 5), (0, 2, 7), (1, 1, 6)")
+    with Store(tmp_path / "old.duckdb") as store:
+        schema.ensure(store)
+        assert store.con.execute("SELECT * FROM tracks ORDER BY track_id, image_id").fetchall() == [
+            (0, 1, 5), (0, 2, 7), (1, 1, 6)]
+        # no key left to hold in memory: the builder alone keeps (image, feature) unique
+        store.con.execute("INSERT INTO tracks VALUES (2, 1, 5)")
