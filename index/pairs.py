@@ -781,7 +781,10 @@ def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: 
     FeatureArena.build(folder, store_feature_source(store), all_ids.tolist())
     with open(os.path.join(folder, "inverted_file.pickle"), "wb") as f:
         pickle.dump(ivf, f, protocol=pickle.HIGHEST_PROTOCOL)
-    items = ((folder, rcfg, n_hits, p[s:s + QUERY_BATCH]) for p in parts for s in range(0, len(p), QUERY_BATCH))
+    # the cache is shared out: each worker keeps its share of the photos (their derived word
+    # groups are private memory), so the workers together hold what one process would
+    wcfg = dataclasses.replace(rcfg, cache_images=max(1, rcfg.cache_images // max(1, workers)))
+    items = ((folder, wcfg, n_hits, p[s:s + QUERY_BATCH]) for p in parts for s in range(0, len(p), QUERY_BATCH))
     got: dict[int, tuple[list, float]] = {}
     nxt = 0
     for _, res in Executor(workers).map(_query_batch, items):

@@ -69,7 +69,9 @@ class RetrieveConfig:
     max_hypotheses : int
         Similarity hypotheses tried per pair.
     cache_images : int
-        Keypoints and words of this many images are kept in memory for the spatial check.
+        Keypoints and words of this many images are kept in memory for the spatial check,
+        split among ``retrieve``'s query workers (each keeps its share, at least a shortlist;
+        the lists do not depend on it).
     seed : int
     hamming : bool
         Re-rank with the vocabulary's Hamming embedding (:mod:`index.hamming`): word
@@ -93,7 +95,7 @@ class RetrieveConfig:
                               min=0, min_open=True)
     max_hypotheses: int = setting(64, "Similarity hypotheses tried per pair in the spatial check.", min=1)
     cache_images: int = setting(4096, "Photos whose keypoints and words stay in memory for the spatial "
-                                      "check.", min=1)
+                                      "check (shared out among the query workers).", min=1)
     seed: int = setting(0, "Seed of the spatial check.")
     hamming: bool = setting(True, "Re-rank with the Hamming embedding of the features (similarity and "
                                   "correspondence filter).")
@@ -144,15 +146,20 @@ def word_groups(words: np.ndarray) -> WordGroups:
 
     Returns
     -------
-    unique_words, start, count : (U,) int64
+    unique_words, start, count : (U,) int32
         Each word, where its features start in ``order`` and how many there are.
-    order : (N,) int64
+    order : (N,) int32
         Feature indices sorted by word (stable).
+
+    Notes
+    -----
+    32-bit: the re-rank keeps these for every cached collection photo, 16 bytes a feature
+    instead of 32 (a query worker caches thousands of photos).
     """
-    w = np.asarray(words, np.int64)
+    w = np.asarray(words, np.int32)
     order = np.argsort(w, kind="stable")
     u, start, count = np.unique(w[order], return_index=True, return_counts=True)
-    return u, start.astype(np.int64), count.astype(np.int64), order.astype(np.int64)
+    return u, start.astype(np.int32), count.astype(np.int32), order.astype(np.int32)
 
 
 def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrence: int = 4,
@@ -183,14 +190,14 @@ def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrenc
     na, nb = ca[xa], cb[xb]
     keep = (na <= max_occurrence) & (nb <= max_occurrence)
     sa, sb, na, nb = sa[xa][keep], sb[xb][keep], na[keep], nb[keep]
-    npair = na * nb
+    npair = na.astype(np.int64) * nb
     tot = int(npair.sum())
     if tot == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     grp = np.repeat(np.arange(len(npair)), npair)
     t = np.arange(tot) - np.repeat(np.cumsum(npair) - npair, npair)
-    ia = oa[sa[grp] + t // nb[grp]]
-    ib = ob[sb[grp] + t % nb[grp]]
+    ia = oa[sa[grp] + t // nb[grp]].astype(np.int64)
+    ib = ob[sb[grp] + t % nb[grp]].astype(np.int64)
     return ia, ib
 
 
@@ -481,18 +488,28 @@ class Retriever:
         self._slot = {int(i): s for s, i in enumerate(ivf.image_ids_)}
 
     def prefetch(self, ids: Iterable[int]) -> None:
-        """Load keypoints, words (and signatures) of these images into the cache in one read."""
-        miss = [int(i) for i in ids if int(i) not in self._cache]
+        """Load keypoints, words (and signatures) of these images into the cache in one read.
+
+        All of ``ids`` stay cached after it, even more than ``cache_images`` of them: the ones
+        already cached become the most recent first, so loading the others cannot evict them.
+        (Before, a cached shortlist photo could be evicted by the rest of its shortlist and
+        was then left out of the spatial re-rank: the lists depended on the cache size.)
+        """
+        ids = [int(i) for i in ids]
+        for i in ids:
+            if i in self._cache:
+                self._cache.move_to_end(i)
+        miss = [i for i in ids if i not in self._cache]
         if miss:
             for i, v in self.features(miss).items():
-                self._put(i, v)
+                self._put(i, v, keep=len(ids))
 
-    def _put(self, i: int, v) -> None:
+    def _put(self, i: int, v, keep: int = 1) -> None:
         self._cache[i] = tuple(v) if len(v) == 3 else (v[0], v[1], None)
         self._cache.move_to_end(i)
         self._groups.pop(i, None)
         self._selfsim.pop(i, None)
-        while len(self._cache) > self.cfg.cache_images:
+        while len(self._cache) > max(self.cfg.cache_images, keep):
             old, _ = self._cache.popitem(last=False)
             self._groups.pop(old, None)
             self._selfsim.pop(old, None)

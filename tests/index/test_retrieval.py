@@ -115,6 +115,28 @@ def test_collection_queries_rank_same_place_first(collection):
     assert n_ok == n_q
 
 
+def test_query_results_do_not_depend_on_the_cache_size(collection):
+    """A cache smaller than the shortlist still re-ranks every shortlisted photo.
+
+    Before, a cached photo could be evicted by loading the rest of its query's shortlist and
+    then was left out of the spatial check, so the lists changed with ``cache_images``.
+    """
+    store, labels, _ = collection
+    big = open_retriever(store, RetrieveConfig(k=5, shortlist=30, cache_images=4096))
+    small = open_retriever(store, RetrieveConfig(k=5, shortlist=30, cache_images=3))
+    n_checked = 0
+    for i in list(labels)[:12]:
+        got = []
+        for retr in (big, small):
+            kp, words = retr._get([i])[i]
+            hits = retr.query(kp, words, k=10, exclude_image_id=i, signatures=retr.signatures(i))
+            got.append([(h.image_id, h.n_inliers, h.score) for h in hits])
+        assert got[0] == got[1]
+        n_checked += sum(n > 0 for _, n, _ in got[0])
+    assert n_checked > 12  # the re-rank ran (photos with inliers), so the comparison means something
+    assert len(small._cache) <= 30  # bounded by the shortlist, not the collection
+
+
 def test_retrieve_photo_not_in_collection(collection):
     store, labels, held = collection
     for place, photo in held.items():
