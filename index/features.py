@@ -512,15 +512,16 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
                 yield i, got[i][0], got[i][1]
 
 
-def read_features(store: Store, image_ids: Iterable[int] | None = None
+def read_features(store: Store, image_ids: Iterable[int] | None = None, batch: int = 256
                   ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Features of the given images (default all) as ``{image_id: (keypoints, descriptors)}``.
+    """Features of the given images (default all) as ``{image_id: (keypoints, descriptors)}``,
+    read ``batch`` images per query (see :func:`iter_features`).
 
     Returns
     -------
     dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8)
     """
-    return {i: (k, d) for i, k, d in iter_features(store, image_ids)}
+    return {i: (k, d) for i, k, d in iter_features(store, image_ids, batch)}
 
 
 def read_keypoints(store: Store, image_ids: Iterable[int], batch: int = 512) -> dict[int, np.ndarray]:

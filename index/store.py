@@ -181,7 +181,8 @@ DISABLED_COMPRESSION = "zstd"
 # collection (4.75M features) left DuckDB holding 0.686 GB at a 1 GB cap and 0.447 GB at 512 MB,
 # peak RSS 1.603-1.665 against 1.370-1.394 GB, in 3.55-3.59 against 3.60-4.41 s (two runs each,
 # load 0.7); the evicted blocks are read again from the OS' page cache. 6M-row inserts into a
-# two-column primary key (the tracks table at ~5,000 photos) pass at 256 MB.
+# two-column primary key pass at 256 MB (but rewriting the tracks of 5,000 photos, 5.9M rows,
+# under that key overflowed 512 MB: the key is gone, sfm schema v4).
 # Override with PLACEMINE_DUCKDB_MEMORY (a DuckDB size such as '4GB').
 DUCKDB_MEMORY_LIMIT = "512MB"
 
@@ -254,9 +255,29 @@ class Store:
             self.con.close()
             raise StoreError(f"PLACEMINE_DUCKDB_MEMORY={limit!r} is not a memory size (e.g. 512MB, 4GB)")
         self.con.execute(f"SET memory_limit = '{limit}'")
+        self.memory_limit = limit
         self._bootstrap()
 
     # -- lifecycle
+
+    def release_cache(self) -> None:
+        """Hand back the memory DuckDB's buffer pool holds for blocks it only caches.
+
+        DuckDB keeps the blocks a stage read (up to its memory cap) until it needs the room,
+        and gives nothing back on its own: after a stage that read every photo's features
+        the process stays ~0.4-0.5 GB larger through every later stage. Lowering the cap
+        evicts them (unpinned blocks; they are read again from the file when needed); the
+        cap is then restored. Measured on a 5,000-photo database after reading 3,000 photos'
+        features: resident 0.756 -> 0.165 GB, DuckDB 0.386 -> 0.032 GB.
+        """
+        if getattr(self, "con", None) is None or getattr(self, "_tx_open", False):
+            return  # an error inside a transaction would abort it: only between transactions
+        try:
+            self.con.execute("SET memory_limit = '32MB'")
+        except duckdb.Error:
+            pass  # pinned blocks (an open transaction's data) above it: keep what cannot go
+        finally:
+            self.con.execute(f"SET memory_limit = '{self.memory_limit}'")
 
     def close(self) -> None:
         if getattr(self, "con", None) is not None:
@@ -388,9 +409,11 @@ class Store:
 
         def __enter__(self):
             self.store.con.execute("BEGIN TRANSACTION")
+            self.store._tx_open = True
             return self.store.con
 
         def __exit__(self, et, ev, tb):
+            self.store._tx_open = False
             if et is None:
                 self.store.con.execute("COMMIT")
             else:

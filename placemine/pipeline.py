@@ -75,16 +75,19 @@ def _stage_ingest(store: Store, ctx: dict) -> dict:
     return out
 
 
-def release_memory() -> None:
+def release_memory(store: Store | None = None) -> None:
     """Give the memory a finished stage freed back to the system.
 
     glibc keeps freed heap pages (a stage's arrays, Arrow buffers, pickled results from the
     workers) in its arenas, so without this the coordinator's resident size after a stage is
     its peak so far and each stage's peak adds to the ones before; ``malloc_trim`` returns
-    them. A no-op where the C library has no ``malloc_trim`` (musl, macOS).
+    them. A no-op where the C library has no ``malloc_trim`` (musl, macOS). With ``store``,
+    DuckDB's cached blocks go too (:meth:`index.store.Store.release_cache`).
     """
     import gc
 
+    if store is not None:
+        store.release_cache()
     gc.collect()
     trim = _malloc_trim()
     if trim is not None:
@@ -145,7 +148,7 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
             t0 = time.perf_counter()
             out = fn(store, ctx) or {}
             out["seconds"] = round(time.perf_counter() - t0, 2)
-            release_memory()
+            release_memory(store)
             report[st.name] = out
             if on_stage:
                 on_stage(st.name, out)

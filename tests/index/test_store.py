@@ -256,6 +256,24 @@ def test_duckdb_memory_is_capped_and_the_cap_can_be_set(tmp_path, monkeypatch):
         Store(tmp_path / "a.duckdb")
 
 
+def test_release_cache_hands_back_duckdbs_cached_blocks_and_keeps_the_cap(tmp_path):
+    def held(st):
+        return st.con.execute("SELECT sum(memory_usage_bytes) FROM duckdb_memory()").fetchall()[0][0]
+
+    with Store(tmp_path / "a.duckdb") as st:
+        st.con.execute("CREATE TABLE t AS SELECT i, md5(i::VARCHAR) || md5((i + 1)::VARCHAR) AS s "
+                       "FROM range(3000000) r(i)")
+        st.con.execute("CHECKPOINT")
+        assert st.con.execute("SELECT max(s), sum(i) FROM t").fetchall()[0][1] > 0
+        before = held(st)
+        st.release_cache()
+        after = held(st)
+        assert before > 80e6 and after < 40e6, (before, after)
+        limit = st.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0]
+        assert limit.replace(" ", "") in ("488.2MiB", "512.0MiB")
+        assert st.con.execute("SELECT count(*) FROM t").fetchall()[0][0] == 3000000  # nothing lost
+
+
 def test_only_a_command_that_runs_placemine_is_named_placemine():
     from index.store import _runs_placemine
 
