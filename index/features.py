@@ -492,7 +492,7 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
         Which images (default every image with a ``features`` row), in this order; ids
         without a row are skipped.
     batch : int
-        Images per database round trip.
+        Images per database round trip (at most :data:`MAX_QUERY_PHOTOS`).
 
     Yields
     ------
@@ -504,24 +504,34 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
         ids = store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"]
     else:
         ids = np.asarray(list(image_ids), dtype=np.int64)
-    for s in range(0, len(ids), batch):
-        part = [int(i) for i in ids[s:s + batch]]
+    step = max(1, min(int(batch), MAX_QUERY_PHOTOS))
+    for s in range(0, len(ids), step):
+        part = [int(i) for i in ids[s:s + step]]
         got = read_arrays(store, part)
+        # the caller holds what it keeps; DuckDB's copies of the blocks would only fill its
+        # cap (a streaming read of every photo left ~0.45 GB behind for the stages after)
+        store.release_cache()
         for i in part:
             if i in got:
                 yield i, got[i][0], got[i][1]
 
 
-def read_features(store: Store, image_ids: Iterable[int] | None = None, batch: int = 256
+# Photos per query when streaming features. Reading the ~230 photos of a match chunk of a
+# 5,000-photo database 256 a query peaked 0.55 GB above the features read, 32 a query 0.25
+# GB, and took 8.8 rather than 11.9 s (one run each).
+MAX_QUERY_PHOTOS = 32
+
+
+def read_features(store: Store, image_ids: Iterable[int] | None = None
                   ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Features of the given images (default all) as ``{image_id: (keypoints, descriptors)}``,
-    read ``batch`` images per query (see :func:`iter_features`).
+    """Features of the given images (default all) as ``{image_id: (keypoints, descriptors)}``
+    (read as :func:`iter_features` streams them).
 
     Returns
     -------
     dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8)
     """
-    return {i: (k, d) for i, k, d in iter_features(store, image_ids, batch)}
+    return {i: (k, d) for i, k, d in iter_features(store, image_ids)}
 
 
 def read_keypoints(store: Store, image_ids: Iterable[int], batch: int = 512) -> dict[int, np.ndarray]:

@@ -779,6 +779,7 @@ def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: 
     from index.retrieval import FeatureArena
 
     FeatureArena.build(folder, store_feature_source(store), all_ids.tolist())
+    store.release_cache()  # the coordinator only commits lists from here on
     with open(os.path.join(folder, "inverted_file.pickle"), "wb") as f:
         pickle.dump(ivf, f, protocol=pickle.HIGHEST_PROTOCOL)
     # the cache is shared out: each worker keeps its share of the photos (their derived word

@@ -13,13 +13,12 @@ import numpy as np
 from index.store import Store
 
 
-def read_features(store: Store, image_ids: Iterable[int] | None = None, batch: int = 256
+def read_features(store: Store, image_ids: Iterable[int] | None = None
                   ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """``{image_id: (keypoints (N, 4) float32, descriptors (N, 128) uint8)}`` (``batch``
-    images per query)."""
+    """``{image_id: (keypoints (N, 4) float32, descriptors (N, 128) uint8)}``."""
     from index.features import read_features as _read
 
-    return _read(store, image_ids, batch)
+    return _read(store, image_ids)
 
 
 def read_keypoints(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarray]:

@@ -45,11 +45,6 @@ __all__ = ["NN_METHODS", "DescriptorIndex", "MatchConfig", "camera_specs", "iter
 
 # --- the adapter -------------------------------------------------------------------------------
 
-# Photos per feature query of a chunk. Reading a chunk's ~230 photos of a 5,000-photo database
-# 256 at a time peaked 0.55 GB above the features read, 32 at a time 0.25 GB, and took 8.8
-# rather than 11.9 s (one run each).
-FEATURE_READ_BATCH = 32
-
 
 def _group_item(group: list[tuple[int, int]], cache: dict, specs: dict, cfg: MatchConfig) -> tuple:
     ids = {i for p in group for i in p}
@@ -157,11 +152,7 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
             for chunk in chunked(todo, cfg.chunk_pairs):
                 need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
                 cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
-                cache.update(read_features(store, [i for i in need if i not in cache], batch=FEATURE_READ_BATCH))
-                # the features are held here (and reused by the next chunk) so DuckDB's copies
-                # of the blocks only took room: without this the coordinator held up to its
-                # 512 MB cap of them all through the stage
-                store.release_cache()
+                cache.update(read_features(store, [i for i in need if i not in cache]))
                 group = []
                 for a, b in chunk.tolist():
                     if a not in cache or b not in cache or a not in specs or b not in specs:
