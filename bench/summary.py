@@ -598,6 +598,8 @@ SOURCES = [
     ("scale_2000_blocks.json", "scale.py --sizes 500,2000 on a quiet machine, the connection rule and feature blocks", _scale),
     ("retrieve_workers.json", "retrieve_workers.py --db (a copy of scale.py's index_2000)", _retrieve_workers),
     ("scale_5000_workers.json", "scale.py --sizes 5000 on a quiet machine, with the retrieve query workers", _scale),
+    ("scale_5000_chunked.json", "scale.py --sizes 500,1000,5000 on a quiet machine, memory following the chunk "
+                                "(tracks builder, shared re-rank cache, DuckDB's blocks handed back)", _scale),
     ("scale_5000.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words bounded by the k-means sample", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),

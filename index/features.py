@@ -505,12 +505,16 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
     else:
         ids = np.asarray(list(image_ids), dtype=np.int64)
     step = max(1, min(int(batch), MAX_QUERY_PHOTOS))
+    since_release = 0
     for s in range(0, len(ids), step):
         part = [int(i) for i in ids[s:s + step]]
         got = read_arrays(store, part)
-        # the caller holds what it keeps; DuckDB's copies of the blocks would only fill its
-        # cap (a streaming read of every photo left ~0.45 GB behind for the stages after)
-        store.release_cache()
+        since_release += len(part)
+        if since_release >= RELEASE_EVERY_PHOTOS or s + step >= len(ids):
+            # the caller holds what it keeps; DuckDB's copies of the blocks would only fill
+            # its cap (a streaming read of every photo left ~0.45 GB behind for later stages)
+            store.release_cache()
+            since_release = 0
         for i in part:
             if i in got:
                 yield i, got[i][0], got[i][1]
@@ -518,8 +522,13 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
 
 # Photos per query when streaming features. Reading the ~230 photos of a match chunk of a
 # 5,000-photo database 256 a query peaked 0.55 GB above the features read, 32 a query 0.25
-# GB, and took 8.8 rather than 11.9 s (one run each).
+# GB, and took 8.8 rather than 11.9 s (one run each, DuckDB's blocks handed back per chunk).
 MAX_QUERY_PHOTOS = 32
+# DuckDB's cached blocks are handed back after this many photos (and at the end). After every
+# query of 32, reading the 5,000 photos to assign words took 32.7 s in a scale run (11.5 s in
+# an earlier run that kept them); streaming a 1,000-photo database, back to back twice: 2.95
+# and 2.47 s releasing every 32 photos, 1.40 and 1.58 s every 256.
+RELEASE_EVERY_PHOTOS = 256
 
 
 def read_features(store: Store, image_ids: Iterable[int] | None = None

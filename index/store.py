@@ -270,14 +270,15 @@ class Store:
         cap is then restored. Measured on a 5,000-photo database after reading 3,000 photos'
         features: resident 0.756 -> 0.165 GB, DuckDB 0.386 -> 0.032 GB.
         """
-        if getattr(self, "con", None) is None or getattr(self, "_tx_open", False):
+        limit = getattr(self, "memory_limit", None)
+        if getattr(self, "con", None) is None or limit is None or getattr(self, "_tx_open", False):
             return  # an error inside a transaction would abort it: only between transactions
         try:
             self.con.execute("SET memory_limit = '32MB'")
         except duckdb.Error:
             pass  # pinned blocks (an open transaction's data) above it: keep what cannot go
         finally:
-            self.con.execute(f"SET memory_limit = '{self.memory_limit}'")
+            self.con.execute(f"SET memory_limit = '{limit}'")
 
     def close(self) -> None:
         if getattr(self, "con", None) is not None:

@@ -272,6 +272,11 @@ def test_release_cache_hands_back_duckdbs_cached_blocks_and_keeps_the_cap(tmp_pa
         limit = st.con.execute("SELECT current_setting('memory_limit')").fetchall()[0][0]
         assert limit.replace(" ", "") in ("488.2MiB", "512.0MiB")
         assert st.con.execute("SELECT count(*) FROM t").fetchall()[0][0] == 3000000  # nothing lost
+        # inside a transaction it does nothing (an error there would abort the transaction)
+        with st.transaction():
+            st.con.execute("INSERT INTO t VALUES (-1, 'x')")
+            st.release_cache()
+        assert st.con.execute("SELECT count(*) FROM t").fetchall()[0][0] == 3000001
 
 
 def test_only_a_command_that_runs_placemine_is_named_placemine():
