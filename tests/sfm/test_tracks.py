@@ -62,15 +62,20 @@ def test_empty():
     assert len(tr["track_id"]) == 0
 
 
+def _random_matches(rng, m: int, n_images: int, n_features: int, max_step: int):
+    """``m`` random matches between nearby images: (image_a, feat_a, image_b, feat_b)."""
+    a = rng.integers(0, n_images, m)
+    b = (a + rng.integers(1, max_step, m)) % n_images
+    return a, rng.integers(0, n_features, m), b, rng.integers(0, n_features, m)
+
+
 def test_chunked_builder_equals_one_pass():
     """TrackBuilder over chunks of matches gives exactly make_tracks' tracks, whatever the chunks."""
     from sfm.tracks import TrackBuilder
 
     rng = np.random.default_rng(3)
     m = 3000
-    a = rng.integers(0, 30, m)
-    b = (a + rng.integers(1, 5, m)) % 30
-    fa, fb = rng.integers(0, 2000, m), rng.integers(0, 2000, m)
+    a, fa, b, fb = _random_matches(rng, m, n_images=30, n_features=2000, max_step=5)
     ref = make_tracks(a, fa, b, fb, min_length=3)
     assert ref["n_inconsistent"] > 0 and len(ref["track_id"]) > 0  # both kinds of outcome occur
     for n_chunks in (1, 2, 7, 50):
@@ -91,11 +96,8 @@ def test_tracks_equal_networkx_components_of_the_match_graph():
 
     from sfm.tracks import TrackBuilder
 
-    rng = np.random.default_rng(11)
     m = 4000
-    a = rng.integers(0, 40, m)
-    b = (a + rng.integers(1, 6, m)) % 40
-    fa, fb = rng.integers(0, 3000, m), rng.integers(0, 3000, m)
+    a, fa, b, fb = _random_matches(np.random.default_rng(11), m, n_images=40, n_features=3000, max_step=6)
     g = nx.Graph()
     ea = zip(a.tolist(), fa.tolist(), strict=True)
     eb = zip(b.tolist(), fb.tolist(), strict=True)
