@@ -21,15 +21,16 @@ built on the same photos' descriptors (placemine's OpenCV SIFT as COLMAP uint8 R
 same features, so the comparison is of the retrieval method), then
 ``VocabTreePairGenerator``.
 
-``--assign exact hnsw`` compares the collection's word assignment instead (issue 12): one
-vocabulary built now with the defaults, then one copy of the database per assignment (``exact``:
-the flat search of every word, as ``placemine retrieve`` assigned collections up to 16,384
-words before; ``hnsw``: the stored HNSW graph, the search of query photos), both scored back
-to back with the same retrieval settings; the seconds of each assignment and the share of
-descriptors given the same word are printed too.
+``--assign exact hnsw lists`` compares the collection's word assignment instead (issue 12):
+one vocabulary built now with the defaults, then one copy of the database per assignment
+(``exact``: the flat search of every word, as ``placemine retrieve`` assigned collections up to
+16,384 words before; ``hnsw``: an HNSW graph stored with the vocabulary, as databases stored
+it before the words' inverted file; ``lists``: the words' inverted file, the default now), all
+scored back to back with the same retrieval settings; the seconds of each assignment and the
+share of descriptors given the same word are printed too.
 
     nice .venv/bin/python bench/retrieval_unseen.py [--sets tune62 mixed226 validation]
-        [--variants default ...] [--assign exact hnsw] [--no-anchor] [--out bench/retrieval_unseen.json]
+        [--variants default ...] [--assign exact hnsw lists] [--no-anchor] [--out bench/retrieval_unseen.json]
 """
 
 from __future__ import annotations
@@ -155,7 +156,7 @@ def anchor_rankings(db: str, words: int, iterations: int, rounds: int, threads: 
     return {q: r[:TOP] for q, r in rankings.items()}, info
 
 
-ASSIGN = ("exact", "hnsw")
+ASSIGN = ("exact", "hnsw", "lists")
 
 
 def _copy_db(src: str, dst: str) -> str:
@@ -201,7 +202,17 @@ def assigned_copies(db: str, name: str, kinds: list[str]) -> tuple[dict[str, str
         path = _copy_db(base, bench_db(f"unseen_{name}_assign_{kind}"))
         store = Store(path)
         try:
+            if kind == "hnsw":
+                # the graph databases stored before the words' inverted file: stored in this
+                # copy, it is the one read back and assigned with (as in such a database)
+                import faiss
+
+                graph = read_vocabulary(store)._hnsw()
+                store.con.execute("UPDATE vocabularies SET assign_index = ?",
+                                  [faiss.serialize_index(graph).tobytes()]).fetchall()
             vocab = read_vocabulary(store)
+            if kind in ("hnsw", "lists") and hasattr(vocab.graph(), "hnsw") != (kind == "hnsw"):
+                raise RuntimeError(f"{kind}: the vocabulary read back assigns through another index")
             if kind == "exact":
                 vocab.predict_fast = vocab.predict  # this instance only: the flat search of every word
             with timed(info, f"assign_{kind}") as rec:
@@ -212,10 +223,14 @@ def assigned_copies(db: str, name: str, kinds: list[str]) -> tuple[dict[str, str
         finally:
             store.close()
         out[kind] = path
-    if len(words) == 2:
-        a, b = words.values()
-        info["same_word_share"] = round(float(np.mean(a == b)), 5) if len(a) == len(b) else None
-        info["descriptors"] = int(len(a))
+    kinds_done = list(words)
+    for i, ka in enumerate(kinds_done):
+        for kb in kinds_done[i + 1:]:
+            a, b = words[ka], words[kb]
+            key = "same_word_share" if len(kinds_done) == 2 else f"same_word_share_{ka}_{kb}"
+            info[key] = round(float(np.mean(a == b)), 5) if len(a) == len(b) else None
+    if words:
+        info["descriptors"] = int(len(next(iter(words.values()))))
     return out, info
 
 
@@ -263,9 +278,11 @@ def main() -> None:
                     rk, info = placemine_rankings(path, vs[n])
                     out[f"placemine_{n}_assign_{kind}"] = {**top_map(sorted(labels), labels, rk), **info}
                     print(s, n, kind, out[f"placemine_{n}_assign_{kind}"], flush=True)
-            db = dbs.get("hnsw", db)  # the anchor's features are the same in every copy
-            if "placemine_default_assign_hnsw" in out:
-                out["placemine_default"] = out["placemine_default_assign_hnsw"]
+            db = dbs.get("lists", dbs.get("hnsw", db))  # the anchor's features are the same in every copy
+            for kind in ("lists", "hnsw"):  # the default's row: the assignment placemine runs
+                if f"placemine_default_assign_{kind}" in out:
+                    out["placemine_default"] = out[f"placemine_default_assign_{kind}"]
+                    break
         for n in names if not args.assign else []:
             rk, info = placemine_rankings(db, vs[n])
             out[f"placemine_{n}"] = {**top_map(sorted(labels), labels, rk), **info}

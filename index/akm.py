@@ -17,6 +17,10 @@ assignment is the same up to float rounding; faiss' IVF scanner computes them on
 distance at a time (~30 ns each on this machine), a GEMM at a fraction of that: the
 vocabulary stage's k-means is most of its time at large vocabularies (131,072 words on 1M
 descriptors: 45 s an iteration through faiss' scanner; ``bench/README.md``).
+
+The same search of probed cells (:func:`probe_cells`, :class:`CellMembers`,
+:func:`nearest_in_cells`) assigns every photo's descriptors to their words
+(:class:`index.vocab.WordLists`).
 """
 
 from __future__ import annotations
@@ -36,6 +40,96 @@ BLOCK_ROWS = 16_384
 def coarse_cells(n_words: int) -> int:
     """``~2 sqrt(k)`` cells, a power of two (the IVF of faiss-based AKM, see index.vocab)."""
     return int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(n_words)))))
+
+
+def probe_cells(x: np.ndarray, coarse: np.ndarray, nprobe: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's ``nprobe`` nearest coarse cells, grouped by cell.
+
+    Parameters
+    ----------
+    x : (N, D) float32
+    coarse : (nlist, D) float32
+    nprobe : int
+
+    Returns
+    -------
+    point_of : (N * nprobe,) int32
+        Point ids, those probing cell ``l`` at ``point_of[cell_bounds[l]:cell_bounds[l + 1]]``.
+    cell_bounds : (nlist + 1,) int64
+    """
+    import faiss
+
+    _, probe = faiss.knn(np.ascontiguousarray(x, np.float32), coarse, int(nprobe))
+    flat = probe.ravel()
+    order = np.argsort(flat, kind="stable")
+    # int32 point ids: 64 MB for 1M points x 16 probes (the sample is bounded far below 2^31)
+    return (order // nprobe).astype(np.int32), np.searchsorted(flat[order], np.arange(len(coarse) + 1))
+
+
+class CellMembers:
+    """Centroids grouped by their nearest coarse cell, with ``|c|^2 / 2`` (for the scores).
+
+    Attributes
+    ----------
+    order : (k,) int64
+        Centroid ids grouped by cell; cell ``l`` holds ``order[bounds[l]:bounds[l + 1]]``.
+    bounds : (nlist + 1,) int64
+    cents : (k, D) float32
+        The centroids in ``order``.
+    half_c2 : (k,) float32
+    """
+
+    def __init__(self, order: np.ndarray, bounds: np.ndarray, centroids: np.ndarray):
+        self.order = np.asarray(order, np.int64)
+        self.bounds = np.asarray(bounds, np.int64)
+        self.cents = np.ascontiguousarray(centroids[self.order], np.float32)
+        self.half_c2 = 0.5 * np.einsum("ij,ij->i", self.cents, self.cents)
+
+    @classmethod
+    def of(cls, centroids: np.ndarray, coarse: np.ndarray) -> CellMembers:
+        """Each centroid in its nearest coarse cell."""
+        import faiss
+
+        _, cell = faiss.knn(np.ascontiguousarray(centroids, np.float32), coarse, 1)
+        cell = cell[:, 0]
+        order = np.argsort(cell, kind="stable")
+        return cls(order, np.searchsorted(cell[order], np.arange(len(coarse) + 1)), centroids)
+
+
+def nearest_in_cells(x: np.ndarray, point_of: np.ndarray, cell_bounds: np.ndarray, cells: CellMembers
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's nearest centroid among those of the cells it probes (:func:`probe_cells`).
+
+    Every cell's centroids are scored against all points probing it in one BLAS product
+    ``x . c - |c|^2 / 2``, which the nearest centroid maximises.
+
+    Returns
+    -------
+    best : (N,) float32
+        The best score (``-inf``: no centroid in the probed cells); the squared distance is
+        ``|x|^2 - 2 best``.
+    arg : (N,) int64
+        The centroid id (-1: none).
+    """
+    best = np.full(len(x), -np.inf, np.float32)
+    arg = np.full(len(x), -1, np.int64)
+    for cl in range(len(cell_bounds) - 1):
+        c0, c1 = cells.bounds[cl], cells.bounds[cl + 1]
+        p0, p1 = cell_bounds[cl], cell_bounds[cl + 1]
+        if c0 == c1 or p0 == p1:
+            continue
+        ct, hc = cells.cents[c0:c1].T.copy(), cells.half_c2[c0:c1]
+        for s in range(p0, p1, BLOCK_ROWS):
+            pts = point_of[s:min(p1, s + BLOCK_ROWS)]
+            sc = x[pts] @ ct
+            sc -= hc
+            j = sc.argmax(axis=1)
+            v = sc[np.arange(len(pts)), j]
+            # a point probes a cell once, so `pts` has no repeats
+            up = v > best[pts]
+            best[pts[up]] = v[up]
+            arg[pts[up]] = cells.order[c0 + j[up]]
+    return best, arg
 
 
 class ListAssign:
@@ -86,45 +180,16 @@ class ListAssign:
         km.train(np.ascontiguousarray(centroids, np.float32))
         self.coarse = np.ascontiguousarray(km.centroids, np.float32)
         # every point's probes, once: the cells stay fixed while the centroids move
-        _, probe = faiss.knn(self.x, self.coarse, self.nprobe)
-        flat = probe.ravel()
-        order = np.argsort(flat, kind="stable")
-        # int32 point ids: 64 MB for 1M points x 16 probes (the sample is bounded far below 2^31)
-        self.point_of = (order // self.nprobe).astype(np.int32)
-        self.cell_bounds = np.searchsorted(flat[order], np.arange(self.nlist + 1))
+        self.point_of, self.cell_bounds = probe_cells(self.x, self.coarse, self.nprobe)
 
     def perform_search(self, centroids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Squared distance (N, 1) float32 and index (N, 1) int64 of each point's nearest
         centroid among those in its probed cells (-1 / inf: none there)."""
-        import faiss
-
         c = np.ascontiguousarray(centroids, np.float32)
         if self.coarse is None:
             self._train_coarse(c)
-        _, cell = faiss.knn(c, self.coarse, 1)
-        cell = cell[:, 0]
-        corder = np.argsort(cell, kind="stable")
-        cbounds = np.searchsorted(cell[corder], np.arange(self.nlist + 1))
-        cs = c[corder]
-        half_c2 = 0.5 * np.einsum("ij,ij->i", cs, cs)
-        best = np.full(len(self.x), -np.inf, np.float32)
-        arg = np.full(len(self.x), -1, np.int64)
-        for cl in range(self.nlist):
-            c0, c1 = cbounds[cl], cbounds[cl + 1]
-            p0, p1 = self.cell_bounds[cl], self.cell_bounds[cl + 1]
-            if c0 == c1 or p0 == p1:
-                continue
-            ct, hc = cs[c0:c1].T.copy(), half_c2[c0:c1]
-            for s in range(p0, p1, BLOCK_ROWS):
-                pts = self.point_of[s:min(p1, s + BLOCK_ROWS)]
-                sc = self.x[pts] @ ct
-                sc -= hc
-                j = sc.argmax(axis=1)
-                v = sc[np.arange(len(pts)), j]
-                # a point probes a cell once, so `pts` has no repeats
-                up = v > best[pts]
-                best[pts[up]] = v[up]
-                arg[pts[up]] = corder[c0 + j[up]]
+        cells = CellMembers.of(c, self.coarse)
+        best, arg = nearest_in_cells(self.x, self.point_of, self.cell_bounds, cells)
         d2 = np.where(arg >= 0, np.maximum(self.x2 - 2 * best, 0), np.inf).astype(np.float32)
         return d2[:, None], arg[:, None]
 

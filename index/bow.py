@@ -389,10 +389,10 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors
     chunk are converted to RootSIFT and searched in batches of ``batch_descriptors`` rows (one
     faiss call uses every thread; memory bounded by a batch's float32 copy, 64 MB).
 
-    Words come from the vocabulary's stored HNSW graph (:meth:`Vocabulary.predict_fast`,
+    Words come from the vocabulary's stored assignment index (:meth:`Vocabulary.predict_fast`,
     :func:`index.vocab.use_stored_graph`), the search query photos use: a collection photo
     queried gets exactly its stored words, and photos added by a rerun are assigned by the
-    same graph as the earlier ones.
+    same index as the earlier ones.
 
     Returns
     -------
@@ -427,9 +427,9 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors
         sigs = np.empty(len(desc), np.uint64) if he is not None else None
         for b in range(0, len(desc), batch_descriptors):
             x = rootsift(desc[b:b + batch_descriptors])
-            # the graph, not the exact search: its cost grows ~log(words), the flat search's
-            # with the words, which grow with the collection (quadratic in all: 751 s of the
-            # retrieve stage's 880 s at 1,000 synthetic photos, bench/scale.json)
+            # the assignment index, not the exact search: the flat search's cost grows with the
+            # words, which grow with the collection (quadratic in all: 751 s of the retrieve
+            # stage's 880 s at 1,000 synthetic photos, bench/scale.json)
             words[b:b + batch_descriptors] = vocab.predict_fast(x)
             if sigs is not None:
                 sigs[b:b + batch_descriptors] = he.signatures(x, words[b:b + batch_descriptors])

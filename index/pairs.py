@@ -771,7 +771,8 @@ def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: 
     by ``workers`` processes over a :class:`index.retrieval.FeatureArena` written to ``folder``.
 
     Results arrive in completion order; a part is yielded once all its queries are in, so the
-    caller commits it while the workers go on with the next ones.
+    caller commits it while the workers go on with the next ones; the last part once the
+    workers have stopped.
     """
     import pickle
 
@@ -795,9 +796,13 @@ def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: 
             got[i] = (hits, sec)
         if on_batch is not None:
             on_batch(len(res))
-        while nxt < len(parts) and all(i in got for i in parts[nxt]):
+        # the last part waits for the pool to stop: its commit selects the graph, which
+        # re-reads photos in this process, while the idle workers would still hold their caches
+        while nxt < len(parts) - 1 and all(i in got for i in parts[nxt]):
             yield parts[nxt], {i: got.pop(i) for i in parts[nxt]}
             nxt += 1
+    for part in parts[nxt:]:
+        yield part, {i: got.pop(i) for i in part}
 
 
 def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,

@@ -94,7 +94,7 @@ class RetrieveConfig:
     tol_frac: float = setting(0.02, "Spatial check tolerance, as a fraction of the photo's keypoint extent.",
                               min=0, min_open=True)
     max_hypotheses: int = setting(64, "Similarity hypotheses tried per pair in the spatial check.", min=1)
-    cache_images: int = setting(4096, "Photos whose keypoints and words stay in memory for the spatial "
+    cache_images: int = setting(1024, "Photos whose keypoints and words stay in memory for the spatial "
                                       "check (shared out among the query workers).", min=1)
     seed: int = setting(0, "Seed of the spatial check.")
     hamming: bool = setting(True, "Re-rank with the Hamming embedding of the features (similarity and "

@@ -105,7 +105,8 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
                 progress: Progress = False, total: int | None = None, desc: str = "", unit: str = "it",
                 weight: Callable[[Any], int] | None = None, max_pending: int | None = None,
                 max_chunks: int | None = None, executor: Executor | None = None,
-                counts: dict | None = None, ordered: bool = False) -> dict:
+                counts: dict | None = None, ordered: bool = False,
+                strip: Callable[[Any], Any] | None = None) -> dict:
     """Map ``task`` over ``items`` and write the results chunk by chunk.
 
     Parameters
@@ -140,6 +141,10 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
         Buffer results in the order of ``items``, whichever finishes first (results that
         finish early wait in memory). For writers that assign ids as they write (images,
         reconstructions): the same input then gives the same ids on any executor.
+    strip : callable, optional
+        ``strip(item) -> item``: what of a finished item the writer (and ``weight``) gets.
+        Items that carry their inputs (a group of pairs and its images' features) let them go
+        as soon as they finish instead of when their chunk is written.
 
     Returns
     -------
@@ -193,6 +198,8 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
     def take(item: Any, res: Any) -> bool:
         """Buffer one result; True when ``max_chunks`` chunks are committed."""
         nonlocal buffered
+        if strip is not None:
+            item = strip(item)
         (failed if isinstance(res, TaskError) else ok).append((item, res))
         w = weight(item)
         buffered += w

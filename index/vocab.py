@@ -9,12 +9,14 @@ they found to match exact k-means' retrieval quality at a fraction of its cost.
 :class:`Vocabulary` follows scikit-learn's habits (parameters in ``__init__``, ``fit`` returns
 self, learned attributes end in ``_``, randomness from ``seed``). It persists to the
 ``vocabularies`` / ``vocab_words`` tables, never to a pickle. Every photo's words, the
-collection's (``placemine retrieve``) and a query's, are found through one HNSW graph over the
-centroids (:meth:`Vocabulary.predict_fast`), built serially (so the same graph every time) and
-stored with them (``vocabularies.assign_index``): a query's words are exactly the ones its
-database twin got, also after a rerun adds photos. The exact index (flat up to
-:data:`FLAT_MAX_WORDS` words, the graph above) serves :meth:`Vocabulary.predict` and the drift
-test's quantization error.
+collection's (``placemine retrieve``) and a query's, are found through one assignment index
+over the centroids (:meth:`Vocabulary.predict_fast`): an inverted file of the words whose
+probed cells are scored by matrix products, trained serially (so the same index every time)
+and stored with them (``vocabularies.assign_index``): a query's words are exactly the ones its
+database twin got, also after a rerun adds photos. A vocabulary stored with an HNSW graph
+(before the inverted file) keeps assigning through that graph. The exact index (flat up to
+:data:`FLAT_MAX_WORDS` words, an HNSW graph above) serves :meth:`Vocabulary.predict` and the
+drift test's quantization error.
 """
 
 from __future__ import annotations
@@ -65,12 +67,19 @@ AKM_HNSW_M, AKM_EF_SEARCH, AKM_EF_CONSTRUCTION = 32, 16, 40
 # 8,192 words the scanner is cheaper (14.6 vs 23.1 CPU s), its cells being small.
 AKM_LISTS_MIN_WORDS = 2**15
 AKM_IVF_NPROBE = 16
-# The assignment graph (`predict_fast`, every photo's words): the same graph degree as AKM, a
-# wider search than training uses (word assignment is done once per descriptor). At efSearch
+# The HNSW assignment graph (`predict_fast` of a vocabulary stored with one, before the words'
+# inverted file below; still the exact index of `hnsw` vocabularies): the same graph degree as
+# AKM, a wider search than training uses (word assignment is done once per descriptor). At efSearch
 # 32, on 437k descriptors of 200 synthetic photos, 16,384 words, 2 cores: the exact word for
 # 99.89 % of them in 18 s against the flat search's 112 s (bench/assign_speed.json); top-20
 # mAP on tune62 0.9601 against 0.9550 with the collection assigned exactly (4,096 words).
 HNSW_M, HNSW_EF_SEARCH = 32, 32
+# The words' inverted file that assigns photos now (`WordLists`, predict_fast): each descriptor
+# scores the words of its ASSIGN_NPROBE nearest cells (of ~2 sqrt(k)) by matrix products. On
+# 161k descriptors of the 5,000-photo synthetic collection (32,768 words, 256 cells, 2 cores):
+# the exact word for 99.77 % of them at 15.6 us each, where the HNSW graph found 99.79 % at
+# 35-49 us (16 cells: 98.3 %; 24: 99.4 %). A vocabulary stored with an HNSW graph keeps it.
+ASSIGN_NPROBE = 32
 # faiss.contrib's two-level k-means (sqrt(k) coarse cells, then words within each cell): kept
 # as an option; it lost ~0.03 mAP against one-level k-means (bench/retrieval_vocab.py).
 
@@ -161,15 +170,122 @@ def _nearest(index, X: np.ndarray) -> np.ndarray:
 
 
 def graph_from_bytes(data):
-    """The faiss HNSW graph serialized in ``data`` (:meth:`Vocabulary.graph_bytes`), or None
-    when this faiss cannot read it or it is no HNSW index of 128-d vectors."""
+    """The assignment index serialized in ``data`` (:meth:`Vocabulary.graph_bytes`): the words'
+    inverted file, or the HNSW graph a vocabulary stored before it; None when this faiss
+    cannot read it or it is neither over 128-d vectors."""
     import faiss
 
     try:
         g = faiss.deserialize_index(np.frombuffer(data, np.uint8))
     except (RuntimeError, ValueError, TypeError):
         return None
-    return g if g.d == DIM and hasattr(g, "hnsw") else None
+    return g if g.d == DIM and (hasattr(g, "hnsw") or isinstance(g, faiss.IndexIVFFlat)) else None
+
+
+def index_vectors(g) -> np.ndarray:
+    """The ``(ntotal, 128) float32`` vectors a word index holds (HNSW or inverted file), by id."""
+    import faiss
+
+    if not hasattr(g, "hnsw"):
+        faiss.extract_index_ivf(g).make_direct_map()
+    return g.reconstruct_n(0, g.ntotal)
+
+
+class WordLists:
+    """Nearest-word search through the words' inverted file, scored by matrix products.
+
+    The inverted file (a faiss ``IndexIVFFlat`` holding the words, :func:`word_lists_index`)
+    gives the cells and which words each holds; a batch of descriptors finds its ``nprobe``
+    nearest cells (:func:`index.akm.probe_cells`) and each cell's words are scored against all
+    descriptors probing it in one BLAS product (:func:`index.akm.nearest_in_cells`), where
+    faiss' HNSW search computes one distance at a time along the graph.
+
+    Parameters
+    ----------
+    ivf : faiss.IndexIVFFlat
+        The words' inverted file.
+    centroids : (k, 128) float32
+        The words, by id (those ``ivf`` holds).
+    nprobe : int
+    """
+
+    def __init__(self, ivf, centroids: np.ndarray, nprobe: int):
+        from faiss.contrib.inspect_tools import get_invlist
+
+        from index.akm import CellMembers
+
+        self.nprobe = int(min(nprobe, ivf.nlist))
+        self.coarse = ivf.quantizer.reconstruct_n(0, ivf.nlist)
+        lists = [get_invlist(ivf.invlists, cell)[0] for cell in range(ivf.nlist)]
+        sizes = np.array([len(ids) for ids in lists], np.int64)
+        order = np.concatenate(lists) if lists else np.zeros(0, np.int64)
+        self.cells = CellMembers(order, np.concatenate([[0], np.cumsum(sizes)]), centroids)
+        self.centroids = centroids
+
+    def nearest(self, X: np.ndarray, block: int = 16_384, threads: int | None = None) -> np.ndarray:
+        """(N,) int32 nearest word of each row of X (N, 128) float32 among the probed cells'.
+
+        Blocks of ``block`` descriptors run on ``threads`` threads (default faiss' OpenMP
+        threads), each with one BLAS and OpenMP thread: besides the products, the search is
+        gathers and argmaxes numpy runs on one core (with a threaded BLAS the other cores sat
+        idle through them).
+        """
+        import faiss
+        from threadpoolctl import threadpool_limits
+
+        X = np.ascontiguousarray(X, np.float32)
+        out = np.empty(len(X), np.int32)
+        starts = range(0, len(X), block)
+        n_threads = max(1, min(int(threads or faiss.omp_get_max_threads()), len(starts)))
+
+        def one(s: int) -> None:
+            from index.akm import nearest_in_cells, probe_cells
+
+            x = X[s:s + block]
+            point_of, bounds = probe_cells(x, self.coarse, self.nprobe)
+            out[s:s + block] = nearest_in_cells(x, point_of, bounds, self.cells)[1]
+
+        if n_threads == 1:
+            for s in starts:
+                one(s)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            omp = faiss.omp_get_max_threads()
+            faiss.omp_set_num_threads(1)
+            try:
+                with threadpool_limits(limits=1), ThreadPoolExecutor(n_threads) as pool:
+                    list(pool.map(one, starts))
+            finally:
+                faiss.omp_set_num_threads(omp)
+        # no word in any probed cell (only when most cells are empty): the exact word
+        lost = np.nonzero(out < 0)[0]
+        if len(lost):
+            import faiss
+
+            out[lost] = faiss.knn(X[lost], self.centroids, 1)[1][:, 0]
+        return out
+
+
+def word_lists_index(centroids: np.ndarray, seed: int = 0):
+    """The words in an inverted file of ``~2 sqrt(k)`` cells (:func:`_words_ivf`), probed
+    :data:`ASSIGN_NPROBE` at a time: the assignment index of :meth:`Vocabulary.predict_fast`.
+
+    Trained serially (faiss' k-means on one thread is the same every time), so a vocabulary
+    read back without its stored index gets the same one.
+    """
+    import faiss
+
+    ivf = _words_ivf(len(centroids), seed)
+    n_threads = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        ivf.train(centroids)
+        ivf.add(centroids)
+    finally:
+        faiss.omp_set_num_threads(n_threads)
+    ivf.nprobe = min(ASSIGN_NPROBE, ivf.nlist)
+    return ivf
 
 
 class Vocabulary:
@@ -387,17 +503,31 @@ class Vocabulary:
         return self.index_kind
 
     def _build_index(self) -> None:
-        import faiss
+        # both indexes are built on first use: a vocabulary read back to assign words needs
+        # no exact index, one read for the drift test no assignment index
+        self.index_kind_ = self._resolve_kind()
+        self._index = None
+        self._graph = None
+        self._lists = None
 
-        kind = self._resolve_kind()
-        if kind == "flat":
-            index = faiss.IndexFlatL2(DIM)
-            index.add(self.centroids_)
-        else:
-            index = self._hnsw()
-        self.index_ = index
-        self.index_kind_ = kind
-        self._graph = index if kind == "hnsw" else None
+    @property
+    def index_(self):
+        """The exact word index of :meth:`predict` (flat, or an HNSW graph for the ``hnsw``
+        kind), built on first use."""
+        if getattr(self, "_index", None) is None:
+            if not hasattr(self, "centroids_"):
+                raise AttributeError("index_")  # not fitted
+            g = getattr(self, "_graph", None)
+            if self.index_kind_ == "hnsw" and g is not None and hasattr(g, "hnsw"):
+                self._index = g  # a stored graph of an earlier vocabulary serves as both
+            elif self.index_kind_ == "hnsw":
+                self._index = self._hnsw()
+            else:
+                import faiss
+
+                self._index = faiss.IndexFlatL2(DIM)
+                self._index.add(self.centroids_)
+        return self._index
 
     def _hnsw(self):
         """An HNSW graph over the centroids, built serially."""
@@ -418,16 +548,18 @@ class Vocabulary:
 
     @property
     def has_graph(self) -> bool:
-        """Whether the HNSW graph of :meth:`predict_fast` is at hand (else it is built on use)."""
+        """Whether the assignment index of :meth:`predict_fast` is at hand (else it is built on
+        use)."""
         return getattr(self, "_graph", None) is not None
 
     def graph(self):
-        """The HNSW graph over the centroids (the assignment index itself for the ``hnsw``
-        kind; for ``flat``, built on first use or read back with the vocabulary)."""
+        """The assignment index of :meth:`predict_fast`: the words' inverted file
+        (:func:`word_lists_index`), built on first use or read back with the vocabulary, or
+        the HNSW graph a vocabulary stored before the inverted file was read back with."""
         if not hasattr(self, "centroids_"):
             raise RuntimeError("Vocabulary is not fitted")
         if getattr(self, "_graph", None) is None:
-            self._graph = self._hnsw()
+            self._graph = word_lists_index(self.centroids_, int(self.seed))
         return self._graph
 
     def graph_bytes(self) -> np.ndarray:
@@ -448,30 +580,28 @@ class Vocabulary:
     def _adopt_graph(self, g) -> bool:
         if g is None or g.ntotal != len(self.centroids_):
             return False
-        g.hnsw.efSearch = int(self.ef_search)
+        if hasattr(g, "hnsw"):
+            g.hnsw.efSearch = int(self.ef_search)
+        else:
+            g.nprobe = min(ASSIGN_NPROBE, g.nlist)
         self._graph = g
+        self._lists = None
         self._graph_is_stored = False  # until a store says it holds this one (use_stored_graph)
-        if self.index_kind_ == "hnsw":
-            self.index_ = g
         return True
 
     @classmethod
     def from_centroids(cls, centroids: np.ndarray, graph=None, **params) -> Vocabulary:
         """A fitted vocabulary from stored centroids ``(n_words, 128) float32`` and, optionally,
-        its stored HNSW graph (:meth:`graph_bytes`, or the index :func:`graph_from_bytes` read
-        from them), which an ``hnsw`` vocabulary then need not rebuild."""
+        its stored assignment index (:meth:`graph_bytes`, or the index :func:`graph_from_bytes`
+        read from them)."""
         v = cls(n_words=len(centroids), **params)
         v.centroids_ = np.ascontiguousarray(centroids, dtype=np.float32)
         v.inertia_ = float("nan")
         v.n_train_ = 0
         if isinstance(graph, (bytes, bytearray, memoryview, np.ndarray)):
             graph = graph_from_bytes(graph)
-        if graph is not None and v._resolve_kind() == "hnsw":
-            v.index_kind_ = "hnsw"
-            if v._adopt_graph(graph):
-                return v
         v._build_index()
-        if graph is not None and v.index_kind_ == "flat":
+        if graph is not None:
             v._adopt_graph(graph)
         return v
 
@@ -548,17 +678,16 @@ class Vocabulary:
         return out
 
     def predict_fast(self, X: np.ndarray) -> np.ndarray:
-        """Nearest word of each descriptor through the HNSW graph (:meth:`graph`): how every
-        photo gets its words, the collection's (:func:`index.bow.assign_words`) and a
+        """Nearest word of each descriptor through the assignment index (:meth:`graph`): how
+        every photo gets its words, the collection's (:func:`index.bow.assign_words`) and a
         query's (:func:`index.retrieval.assign_query_words`).
 
-        One graph for both, so a collection photo queried gets exactly its stored words; the
-        graph is stored with the vocabulary and read back with it, so a rerun assigns new
-        photos with the same graph. Its cost grows ~log(words) where the exact search's grows
-        with the words (the default word count grows with the collection); it finds the exact
-        word (:meth:`predict`) for 99.89 % of descriptors at 16,384 words, 6.2x faster
-        (:data:`HNSW_EF_SEARCH`). For an ``hnsw``
-        vocabulary it is :meth:`predict` itself.
+        One index for both, so a collection photo queried gets exactly its stored words; the
+        index is stored with the vocabulary and read back with it, so a rerun assigns new
+        photos with the same one. The words' inverted file (:class:`WordLists`,
+        :data:`ASSIGN_NPROBE`) scores ``~nprobe / (2 sqrt(k))`` of the words per descriptor
+        by matrix products; a vocabulary stored with an HNSW graph keeps assigning through
+        it (:data:`HNSW_EF_SEARCH`), so its photos' words stay the ones they got.
 
         Parameters
         ----------
@@ -569,7 +698,12 @@ class Vocabulary:
         -------
         (N,) int32
         """
-        return _nearest(self.graph(), X)
+        g = self.graph()
+        if hasattr(g, "hnsw"):
+            return _nearest(g, X)
+        if getattr(self, "_lists", None) is None:
+            self._lists = WordLists(g, self.centroids_, g.nprobe)
+        return self._lists.nearest(X)
 
 
 @dataclass(frozen=True)
@@ -858,7 +992,7 @@ def use_stored_graph(store: Store, vocab: Vocabulary) -> str | None:
     g = graph_from_bytes(store.con.execute("SELECT assign_index FROM vocabularies WHERE vocab_id = 1"
                                            ).fetchall()[0][0])
     if g is None or g.ntotal != len(vocab.centroids_) or not np.array_equal(
-            g.reconstruct_n(0, g.ntotal), vocab.centroids_):
+            index_vectors(g), vocab.centroids_):
         return None
     vocab._adopt_graph(g)
     vocab._graph_is_stored = True
@@ -883,8 +1017,8 @@ def read_vocabulary(store: Store) -> Vocabulary:
         raise LookupError("no vocabulary in the database (run `placemine vocab` first)")
     g = graph_from_bytes(row[6]) if row[6] is not None else None
     if g is not None and g.ntotal == row[0]:
-        # the graph stores the centroids themselves (float32, exact): no second read
-        cents = g.reconstruct_n(0, g.ntotal)
+        # the index stores the centroids themselves (float32, exact): no second read
+        cents = index_vectors(g)
     else:
         tbl = store.con.sql("SELECT centroid FROM vocab_words ORDER BY word_id").to_arrow_table()
         col = tbl.column("centroid").combine_chunks()

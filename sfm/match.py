@@ -17,11 +17,12 @@ keeps its photos' prepared descriptors and indexes across groups of pairs
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pyarrow as pa
 
-from index.executor import TaskError, chunked
+from index.executor import TaskError
 from index.stage import Progress, Resolved, run_chunked
 from index.store import Store, encode_array
 from sfm import schema
@@ -73,6 +74,33 @@ def _todo_pairs(store: Store) -> np.ndarray:
         pairs = pairs[~np.isin(key, dkey)]
     # Pairs of an image stay together so a chunk reads few feature rows.
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+# Images whose features one read of `match` brings in at most (besides those the previous read
+# left that it needs again): the coordinator's features in memory then follow this, not the
+# collection. A chunk of 256 pairs named up to 148 images at 1,000 synthetic photos and 242 at
+# 5,000 (a photo's candidates spread over more of a larger collection); capped at 96, a
+# photo's features are read 2.47 times instead of 1.95 at 5,000.
+READ_IMAGES = 96
+
+
+def read_chunks(pairs: np.ndarray, max_pairs: int, max_images: int = READ_IMAGES) -> Iterator[np.ndarray]:
+    """Consecutive runs of ``pairs`` ``(P, 2)`` of at most ``max_pairs`` pairs naming at most
+    ``max_images`` distinct images (a run holds one pair at least, whatever it names)."""
+    start, n = 0, len(pairs)
+    rows = pairs.tolist()
+    while start < n:
+        seen: set[int] = set()
+        end = start
+        while end < n and end - start < max_pairs:
+            a, b = rows[end]
+            grown = len(seen) + (a not in seen) + (b not in seen)
+            if grown > max_images and end > start:
+                break
+            seen.update((a, b))
+            end += 1
+        yield pairs[start:end]
+        start = end
 
 
 def _blob(a, dtype, tail):
@@ -147,9 +175,9 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
             # One generator over every chunk feeds one process pool (a pool per chunk paid the
             # workers' start-up, imports included, every chunk: most of the stage's time at 500
             # photos). Groups of pairs carry their images' features once; features are read
-            # per chunk of pairs, so memory follows the chunk.
+            # per chunk of pairs naming at most READ_IMAGES images, so memory follows the chunk.
             cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-            for chunk in chunked(todo, cfg.chunk_pairs):
+            for chunk in read_chunks(todo, cfg.chunk_pairs):
                 need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
                 cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
                 cache.update(read_features(store, [i for i in need if i not in cache]))
@@ -182,7 +210,9 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
         try:
             run_chunked(store, run, tasks(), match_group, write, chunk=cfg.chunk_pairs, workers=workers,
                         dask_address=dask_address, progress=progress, total=len(todo), desc="match",
-                        unit="pair", weight=lambda item: len(item[0]))
+                        unit="pair", weight=lambda item: len(item[0]),
+                        # a finished group's features go at once, not when its chunk is written
+                        strip=lambda item: (item[0],))
         finally:
             # with workers=1 the groups ran here: the memory goes back to the later stages
             WORKER_CACHE.clear()

@@ -207,3 +207,30 @@ def test_interrupted_writer_is_not_called_again(store):
         run_chunked(store, None, [1, 2, 3, 4, 5], _inverse, write, chunk=2, workers=1)
     assert calls == [2, 2]
     assert sorted(r[0] for r in store.con.execute("SELECT item FROM out").fetchall()) == [1, 2]
+
+
+def test_strip_hands_the_writer_what_it_keeps_of_each_finished_item(store):
+    import gc
+    import weakref
+
+    class Payload:  # the inputs an item carries (a group's features)
+        pass
+
+    payloads = [Payload() for _ in range(6)]
+    alive_at_write, written = [], []
+    refs = [weakref.ref(p) for p in payloads]
+
+    def write(ok, failed):
+        gc.collect()
+        written.extend(item for item, _ in ok)
+        # of the items handed over so far (the rest still sit in `payloads`)
+        alive_at_write.append(sum(r() is not None for r in refs[:len(written)]))
+        return {}
+
+    items = ((k, payloads.pop(0)) for k in range(6))  # the generator hands its payloads over
+    run_chunked(store, None, items, operator.itemgetter(0), write, chunk=3, workers=1,
+                strip=operator.itemgetter(0), weight=lambda item: 1)
+    assert written == [0, 1, 2, 3, 4, 5]  # the writer got the kept part, in order
+    # the payloads of a written chunk's items are gone by the time it is written (one item of
+    # the loop may still be referenced by the runner itself)
+    assert alive_at_write[0] <= 1 and alive_at_write[1] <= 1

@@ -268,18 +268,59 @@ def test_stored_graph_gives_query_words_and_is_filled_in_for_older_databases(tmp
         assert read_vocabulary(s).has_graph
 
 
-def test_hnsw_vocabulary_reads_its_stored_graph_instead_of_rebuilding(tmp_path, monkeypatch):
+def test_hnsw_vocabulary_read_back_assigns_without_building_its_exact_graph(tmp_path, monkeypatch):
     _, _, X = _planted(k=32, per=30)
     v = Vocabulary(n_words=32, seed=0, index_kind="hnsw").fit(X)
     with Store(tmp_path / "db.duckdb") as s:
         save_vocabulary(s, v, run_id=None)
-        monkeypatch.setattr(Vocabulary, "_hnsw", lambda self: (_ for _ in ()).throw(AssertionError("rebuilt")))
+        monkeypatch.setattr(Vocabulary, "_hnsw", lambda self: (_ for _ in ()).throw(AssertionError("built")))
         w = read_vocabulary(s)
-        np.testing.assert_array_equal(w.predict(X), v.predict(X))
+        np.testing.assert_array_equal(w.predict_fast(X), v.predict_fast(X))
         assert w.index_kind_ == "hnsw"
     monkeypatch.undo()
+    np.testing.assert_array_equal(w.predict(X), v.predict(X))  # the exact graph, built on use
     # bytes this faiss cannot read are refused, and the vocabulary keeps its own index
     assert not w.set_graph_bytes(b"not a faiss index") and w.has_graph
+
+
+def test_a_vocabulary_stored_with_an_hnsw_graph_keeps_assigning_through_it(tmp_path):
+    import faiss
+
+    from index.vocab import use_stored_graph
+
+    _, _, X = _planted(k=64, per=40, noise=0.3)
+    v = Vocabulary(n_words=64, seed=0).fit(X)
+    graph = v._hnsw()  # what databases stored before the words' inverted file
+    with Store(tmp_path / "db.duckdb") as s:
+        save_vocabulary(s, v, run_id=None)
+        s.con.execute("UPDATE vocabularies SET assign_index = ?", [faiss.serialize_index(graph).tobytes()])
+        w = read_vocabulary(s)
+        assert hasattr(w.graph(), "hnsw") and use_stored_graph(s, w) == "adopted"
+        np.testing.assert_array_equal(w.predict_fast(X), graph.search(X, 1)[1][:, 0])
+        np.testing.assert_array_equal(w.centroids_, v.centroids_)
+
+
+def test_word_lists_find_the_exact_word_when_every_cell_is_probed_and_nearly_always_at_the_default():
+    from index.vocab import ASSIGN_NPROBE, WordLists, word_lists_index
+
+    rng = np.random.default_rng(3)
+    cents = rng.normal(size=(4096, 128)).astype(np.float32)
+    X = (cents[rng.integers(0, 4096, 20_000)] + rng.normal(scale=0.5, size=(20_000, 128))).astype(np.float32)
+    v = Vocabulary.from_centroids(cents)
+    exact = v.predict(X)
+    ivf = word_lists_index(cents)
+    assert ivf.nlist == 128 and ivf.nprobe == ASSIGN_NPROBE
+    np.testing.assert_array_equal(WordLists(ivf, cents, ivf.nlist).nearest(X, block=7_000), exact)
+    assert (v.predict_fast(X) == exact).mean() > 0.99
+    # trained serially: the same inverted file every time
+    again = word_lists_index(cents)
+    np.testing.assert_array_equal(faiss_bytes(again), faiss_bytes(ivf))
+
+
+def faiss_bytes(index) -> np.ndarray:
+    import faiss
+
+    return faiss.serialize_index(index)
 
 
 # --- the training sample's memory: the same rows, fewer copies ------------------------------------

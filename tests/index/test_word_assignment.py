@@ -1,7 +1,8 @@
-"""Collection and query photos get their words from one search: the vocabulary's stored HNSW graph.
+"""Collection and query photos get their words from one search: the vocabulary's stored
+assignment index (the words' inverted file).
 
-The descriptors are random, so the graph misses the exact nearest word for some of them (each
-test checks that it does): a collection assigned by the exact search, or by a graph other than
+The descriptors are random, so the index misses the exact nearest word for some of them (each
+test checks that it does): a collection assigned by the exact search, or by an index other than
 the stored one, would give a photo other words than a query of it gets.
 """
 
@@ -63,8 +64,8 @@ def test_a_collection_photo_gets_the_words_a_query_of_it_gets(tmp_path):
 
 def test_photos_added_by_a_rerun_are_assigned_with_the_stored_graph(tmp_path):
     cents = _centroids(2)
-    # a graph no fresh build would give (degree 8, not the default 32), stored with the words
-    built = Vocabulary.from_centroids(cents, hnsw_m=8)
+    # an index no fresh build would give (cells of another seed), stored with the words
+    built = Vocabulary.from_centroids(cents, seed=8)
     built.graph()
     first, later = _photos(range(1, 4), seed=3), _photos(range(4, 7), seed=4)
     x_later = {i: rootsift(d) for i, d in later.items()}
@@ -95,7 +96,7 @@ def test_a_database_without_a_stored_graph_gets_the_one_its_photos_were_assigned
         _add(s, photos)
         save_vocabulary(s, v)
         s.con.execute("UPDATE vocabularies SET assign_index = NULL")  # saved before schema v7
-        user = Vocabulary.from_centroids(cents, hnsw_m=12)
+        user = Vocabulary.from_centroids(cents, seed=12)
         assign_words(s, user)
         assert s.con.execute("SELECT assign_index IS NOT NULL FROM vocabularies").fetchall()[0][0]
         stored = _stored_words(s)

@@ -413,3 +413,21 @@ def test_screen_rejects_pairs_whose_inliers_could_only_be_chance(monkeypatch):
     monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
     res = _verify(kp_a, kp_b, put, cam, cam, MatchConfig())
     assert res["config"] == "DEGENERATE" and not res["verified"] and len(res["inliers"]) == 0
+
+
+def test_read_chunks_bound_the_images_a_read_names_and_keep_every_pair_once():
+    from sfm.match import read_chunks
+
+    rng = np.random.default_rng(0)
+    a = np.sort(rng.integers(0, 400, 3000))
+    pairs = np.stack([a, rng.integers(0, 4000, 3000)], axis=1)
+    chunks = list(read_chunks(pairs, max_pairs=256, max_images=50))
+    np.testing.assert_array_equal(np.concatenate(chunks), pairs)
+    assert max(len(c) for c in chunks) <= 256
+    assert max(len(np.unique(c)) for c in chunks) <= 50
+    # a chunk stops only where the next pair would name too many images
+    for c, nxt in zip(chunks, chunks[1:], strict=False):
+        if len(c) < 256:
+            assert len(np.unique(np.concatenate([c.ravel(), nxt[0]]))) > 50
+    # a pair is never split, even when its two images alone exceed the bound
+    assert [len(c) for c in read_chunks(pairs[:3], 10, max_images=1)] == [1, 1, 1]
