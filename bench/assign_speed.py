@@ -1,12 +1,13 @@
-"""Seconds of the collection's word assignment: the exact (flat) search against the HNSW graph.
+"""Seconds of the collection's word assignment: the exact (flat) search, the HNSW graph and the
+words' inverted file (the default since session 17).
 
 Issue 12: at 1,000 synthetic photos (16,384 words) the exact search of every word was 751 s of
 the retrieve stage's 880 s (``bench/scale.json``), and it grows with descriptors x words. This
-times both searches back to back on the same descriptors (RootSIFT of ``--photos`` photos of
-each database, every ``n / photos``-th image id) with the vocabulary stored there (its graph
-read back as ``placemine retrieve`` reads it), and prints the share of descriptors given the
-same word and the per-descriptor cost, so databases of two sizes (8,192 and 16,384 words) show
-how each search grows with the words.
+times the three searches back to back on the same descriptors (RootSIFT of ``--photos`` photos
+of each database, every ``n / photos``-th image id) over the vocabulary stored there (the
+graph and the inverted file built from its centroids as a new vocabulary builds them), and
+prints the share of descriptors given the exact word and the per-descriptor cost, so databases
+of several sizes (8,192 to 32,768 words) show how each search grows with the words.
 
 Each database is copied to a temporary folder first and opened read-only there: the original is
 never opened.
@@ -37,7 +38,7 @@ def measure(db: str, n_photos: int, tmp: Path) -> dict:
 
     from index.features import iter_features, rootsift
     from index.store import Store
-    from index.vocab import read_vocabulary
+    from index.vocab import WordLists, read_vocabulary, word_lists_index
 
     copy = tmp / Path(db).name
     for suffix in ("", ".wal"):
@@ -60,15 +61,25 @@ def measure(db: str, n_photos: int, tmp: Path) -> dict:
     out.update({"photos_in_db": int(len(ids)), "photos": int(len(pick)), "descriptors": int(len(x)),
                 "n_words": int(len(vocab.centroids_)), "index_kind": vocab.index_kind_,
                 "graph_stored": bool(vocab.has_graph), "faiss_threads": int(faiss.omp_get_max_threads())})
-    # same batches as index.bow.assign_words (2^17 descriptors a faiss call)
+    # the two assignment indexes, built here from the stored centroids as a vocabulary builds
+    # them (whichever the database stored): the HNSW graph (M 32, efSearch 32) and the
+    # words' inverted file (32 of ~2 sqrt(k) cells probed)
+    graph = vocab._hnsw()
+    ivf = word_lists_index(vocab.centroids_, int(vocab.seed))
+    lists = WordLists(ivf, vocab.centroids_, ivf.nprobe)
+    out["lists_cells"], out["lists_probed"] = int(ivf.nlist), int(lists.nprobe)
+    # same batches as index.bow.assign_words (2^17 descriptors a call)
     batch = 1 << 17
     res = {}
-    for name, fn in (("exact", vocab.predict), ("hnsw", vocab.predict_fast)):
+    for name, fn in (("exact", vocab.predict), ("hnsw", lambda b: graph.search(b, 1)[1][:, 0]),
+                     ("lists", lists.nearest)):
         with timed(out, name) as rec:
             res[name] = np.concatenate([fn(x[s:s + batch]) for s in range(0, len(x), batch)])
         rec["us_per_descriptor"] = round(1e6 * rec["seconds"] / len(x), 3)
-    out["same_word_share"] = round(float(np.mean(res["exact"] == res["hnsw"])), 5)
-    out["speedup_exact_over_hnsw"] = round(out["exact"]["seconds"] / out["hnsw"]["seconds"], 2)
+    for name in ("hnsw", "lists"):
+        out[f"same_word_share_{name}"] = round(float(np.mean(res["exact"] == res[name])), 5)
+        out[f"speedup_exact_over_{name}"] = round(out["exact"]["seconds"] / out[name]["seconds"], 2)
+    out["speedup_hnsw_over_lists"] = round(out["hnsw"]["seconds"] / out["lists"]["seconds"], 2)
     if len(stored):
         from index.store import decode_array
 

@@ -515,24 +515,36 @@ def _retrieval_fit_score(d: dict) -> list[dict]:
 
 def _retrieval_assign(d: dict) -> list[dict]:
     out = []
+    names = {"hnsw": "the HNSW graph", "lists": "the words' inverted file"}
     for name, row in d.get("sets", {}).items():
-        h, e = row.get("placemine_default_assign_hnsw"), row.get("placemine_default_assign_exact")
-        if h is None or e is None:
-            continue
+        e = row.get("placemine_default_assign_exact")
         a = row.get("assignment", {})
         what = f"{name} ({'tuning' if row.get('tuning') else 'reporting only'}, {row.get('photos', '?')} photos)"
-        out.append(_headline(f"{what}: top-20 mAP, collection words by the HNSW graph / by the exact search",
-                             h["mAP@20"], e["mAP@20"], ratio(h["mAP@20"], e["mAP@20"], 4), "",
-                             f"{a.get('vocab', {}).get('n_words', '?')} words; same word for "
-                             f"{a.get('same_word_share', '?')} of descriptors"))
+        for kind, label in names.items():
+            r = row.get(f"placemine_default_assign_{kind}")
+            if r is None or e is None:
+                continue
+            same = a.get(f"same_word_share_exact_{kind}", a.get("same_word_share", "?"))
+            out.append(_headline(f"{what}: top-20 mAP, collection words by {label} / by the exact search",
+                                 r["mAP@20"], e["mAP@20"], ratio(r["mAP@20"], e["mAP@20"], 4), "",
+                                 f"{a.get('vocab', {}).get('n_words', '?')} words; same word for "
+                                 f"{same} of descriptors"))
     return out
 
 
 def _assign_speed(d: dict) -> list[dict]:
-    return [_headline(f"word assignment, {r['photos']} of {r['photos_in_db']} photos ({r['descriptors']:,} "
-                      f"descriptors, {r['n_words']:,} words): seconds, HNSW graph / exact search",
-                      r["hnsw"]["seconds"], r["exact"]["seconds"], ratio(r["hnsw"]["seconds"], r["exact"]["seconds"]),
-                      "s", f"same word for {r['same_word_share']} of descriptors") for r in d.get("dbs", [])]
+    out = []
+    for r in d.get("dbs", []):
+        what = f"word assignment, {r['photos']} of {r['photos_in_db']} photos ({r['descriptors']:,} descriptors, " \
+               f"{r['n_words']:,} words)"
+        for kind, label in (("hnsw", "HNSW graph"), ("lists", "words' inverted file")):
+            if kind not in r:
+                continue
+            same = r.get(f"same_word_share_{kind}", r.get("same_word_share"))
+            out.append(_headline(f"{what}: seconds, {label} / exact search", r[kind]["seconds"],
+                                 r["exact"]["seconds"], ratio(r[kind]["seconds"], r["exact"]["seconds"]), "s",
+                                 f"same word for {same} of descriptors"))
+    return out
 
 
 # (JSON beside this file, the script that writes it, how to read its headlines)
@@ -606,6 +618,8 @@ SOURCES = [
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
      _retrieval_unseen),
     ("assign_speed.json", "assign_speed.py --db (copies of scale.py's index_1000 and index_500)", _assign_speed),
+    ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
+                                    "--assign exact hnsw lists --no-anchor", _retrieval_assign),
 ]
 # The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")

@@ -277,6 +277,12 @@ def word_lists_index(centroids: np.ndarray, seed: int = 0):
     import faiss
 
     ivf = _words_ivf(len(centroids), seed)
+    if ivf.nlist > len(centroids) // 4:
+        # a vocabulary of a few words (tests, tiny collections): few cells, each of several
+        # words (faiss' k-means needs a point per cell at least)
+        ivf = faiss.IndexIVFFlat(faiss.IndexFlatL2(DIM), DIM, max(1, len(centroids) // 4))
+        ivf.cp.min_points_per_centroid = 1
+        ivf.cp.seed = int(seed)
     n_threads = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)
     try:

@@ -317,6 +317,18 @@ def test_word_lists_find_the_exact_word_when_every_cell_is_probed_and_nearly_alw
     np.testing.assert_array_equal(faiss_bytes(again), faiss_bytes(ivf))
 
 
+@pytest.mark.parametrize("k", [2, 3, 9])
+def test_a_vocabulary_of_a_few_words_assigns_exactly(k):
+    from index.vocab import word_lists_index
+
+    rng = np.random.default_rng(k)
+    cents = rng.normal(size=(k, 128)).astype(np.float32)
+    X = rng.normal(size=(500, 128)).astype(np.float32)
+    v = Vocabulary.from_centroids(cents)
+    assert word_lists_index(cents).nlist <= max(1, k // 4)
+    np.testing.assert_array_equal(v.predict_fast(X), v.predict(X))
+
+
 def faiss_bytes(index) -> np.ndarray:
     import faiss
 
