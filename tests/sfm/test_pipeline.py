@@ -299,3 +299,20 @@ def test_reconstruct_default_workers_run_places_in_parallel(done_store, tmp_path
         assert r["models"] == 2
         q = "SELECT count(*) FROM image_poses"
         assert s.con.execute(q).fetchall() == store.con.execute(q).fetchall()
+
+
+def test_a_match_stream_hands_back_duckdbs_blocks_and_reads_every_pair(done_store, monkeypatch):
+    from sfm import match as match_mod
+    from sfm.match import iter_matches
+
+    store, _ = done_store
+    whole = read_matches(store)
+    released = []
+    monkeypatch.setattr(store, "release_cache", lambda: released.append(1))
+    chunks = list(iter_matches(store, chunk_pairs=3))
+    n = len(whole["image_id_a"])
+    assert sum(len(c["image_id_a"]) for c in chunks) == n
+    np.testing.assert_array_equal(np.concatenate([c["n_inliers"] for c in chunks]), whole["n_inliers"])
+    # every RELEASE_EVERY_CHUNKS chunks, and after the last
+    n_chunks = len(chunks) + (n % 3 == 0)  # a full last chunk is followed by an empty read
+    assert len(released) >= n_chunks // match_mod.RELEASE_EVERY_CHUNKS >= 1
