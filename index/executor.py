@@ -233,9 +233,3 @@ class Executor:
 
 
 _END = object()
-
-
-def chunked(seq: list, size: int) -> Iterator[list]:
-    """Consecutive slices of ``seq`` of at most ``size`` items."""
-    for i in range(0, len(seq), size):
-        yield seq[i:i + size]

@@ -149,7 +149,8 @@ def default_n_words(n_descriptors: int, max_train: int | None = None) -> int:
 
 def _words_ivf(n_words: int, seed: int):
     """An empty inverted file for ``n_words`` words: ``~2 sqrt(k)`` cells (a power of two),
-    :data:`AKM_IVF_NPROBE` probed. AKM's assignment index, and :meth:`Vocabulary.predict_approx`'s."""
+    :data:`AKM_IVF_NPROBE` probed. AKM's assignment index, :meth:`Vocabulary.predict_approx`'s, and
+    (probed :data:`ASSIGN_NPROBE` at a time) the words' inverted file (:func:`word_lists_index`)."""
     import faiss
 
     nlist = int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(n_words)))))
@@ -261,8 +262,6 @@ class WordLists:
         # no word in any probed cell (only when most cells are empty): the exact word
         lost = np.nonzero(out < 0)[0]
         if len(lost):
-            import faiss
-
             out[lost] = faiss.knn(X[lost], self.centroids, 1)[1][:, 0]
         return out
 
