@@ -126,8 +126,9 @@ PAIRS = """
 """
 
 
-def _features(db: Path) -> tuple[dict, dict, dict]:
-    """Ingest + extract the photos (reusing ``db`` when it has them): features, cameras, ids."""
+def _features(db: Path, photo_list: list[str] | None = None, root: Path = DATA) -> tuple[dict, dict, dict]:
+    """Ingest + extract ``photo_list`` (default :data:`PHOTOS`, paths under ``root``), reusing
+    ``db`` when it has them: features, cameras, ids."""
     from index.features import ExtractConfig, run_extract
     from index.ingest import run_ingest
     from index.store import Store
@@ -135,11 +136,11 @@ def _features(db: Path) -> tuple[dict, dict, dict]:
     from sfm.match import camera_specs
 
     photos = db.parent / "photos"
-    for rel in PHOTOS:
+    for rel in PHOTOS if photo_list is None else photo_list:
         dst = photos / rel
         if not dst.exists():
             dst.parent.mkdir(parents=True, exist_ok=True)
-            os.symlink(DATA / rel, dst)
+            os.symlink(root / rel, dst)
     with Store(db) as store:
         run_ingest(store, photos)
         run_extract(store, ExtractConfig(max_image_size=1600), progress=False)

@@ -194,16 +194,22 @@ def _match_group_ab(d: dict) -> list[dict]:
 
 def _match_screen(d: dict) -> list[dict]:
     out, base = [], f"{d['base']:g}"
-    real, syn = d.get("real", {}).get("runs", {}), d.get("synthetic", {}).get("runs", {})
-    for m, r in real.items():
-        if m != base:
-            out.append(_headline(f"screen trial cap x{m} / x{base}: CPU per real pair ({d['real']['pairs']} pairs)",
-                                 r["cpu_s_per_pair"], real[base]["cpu_s_per_pair"], r.get("cpu_ratio_to_base"), "s",
-                                 f"verified {r['verified']} vs {real[base]['verified']}; verify alone "
-                                 f"{r['split_cpu_s_per_pair']['verify']} vs {real[base]['split_cpu_s_per_pair']['verify']} s"))
+    setting = d.get("setting", "screen_trials_multiplier")
+    name = ("screen trial cap x{m} / x{b}" if setting == "screen_trials_multiplier"
+            else setting + " {m} / {b}")
+    syn = d.get("synthetic", {}).get("runs", {})
+    for part in ("real", "validation"):
+        runs = d.get(part, {}).get("runs", {})
+        for m, r in runs.items():
+            if m != base:
+                out.append(_headline(f"{name.format(m=m, b=base)}: CPU per {part} pair ({d[part]['pairs']} pairs)",
+                                     r["cpu_s_per_pair"], runs[base]["cpu_s_per_pair"], r.get("cpu_ratio_to_base"),
+                                     "s", f"verified {r['verified']} vs {runs[base]['verified']}; verify alone "
+                                     f"{r['split_cpu_s_per_pair']['verify']} vs "
+                                     f"{runs[base]['split_cpu_s_per_pair']['verify']} s"))
     for m, r in syn.items():
         if m != base:
-            out.append(_headline(f"screen trial cap x{m} / x{base}: match stage wall, synthetic", r["wall_s"],
+            out.append(_headline(f"{name.format(m=m, b=base)}: match stage wall, synthetic", r["wall_s"],
                                  syn[base]["wall_s"], r.get("wall_ratio_to_base"), "s",
                                  f"same-place verified {r['same_place']} vs {syn[base]['same_place']} of "
                                  f"{r['candidate_same_place']}; cross-place {r['cross_place']} vs "
@@ -569,6 +575,8 @@ SOURCES = [
     ("sfm_match_speed_variants.json", "sfm_match_speed.py --ivf-variants 32:4,32:8,48:6,64:4", _sfm_match_speed),
     ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
     ("match_screen.json", "match_screen.py --multipliers 3,2,1 --db index_500.duckdb --truth ...", _match_screen),
+    ("match_trials.json", "match_screen.py --setting min_trials --values 100,25 --validation --db index_500.duckdb "
+                          "--truth ...", _match_screen),
     ("match_group_ab.json", "match_group_ab.py --db index_500.duckdb --before 47b9ae6 --offset 3000",
      _match_group_ab),
     ("pipeline_vs_pycolmap_quiet.json", "pipeline_vs_pycolmap.py (the matching changes, on a quiet machine)",

@@ -87,7 +87,7 @@ def _array_to_rigid(a: np.ndarray) -> pycolmap.Rigid3d:
 def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
                     cam_a: CameraSpec, cam_b: CameraSpec, min_inliers: int = 15,
                     max_error_px: float = 4.0, confidence: float = 0.999,
-                    max_trials: int = 10000, seed: int = 0) -> dict:
+                    max_trials: int = 10000, seed: int = 0, min_trials: int = 100) -> dict:
     """Geometric verification of putative matches with COLMAP's two-view estimator.
 
     COLMAP estimates F (7/8-point inside LO-RANSAC), E (5-point) when both cameras carry a
@@ -101,6 +101,8 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
     matches : (M, 2) integer
         Putative matches, rows into ``points_a`` and ``points_b``.
     cam_a, cam_b : CameraSpec
+    min_trials : int
+        RANSAC's floor of trials before its stopping rule may end (COLMAP's default 100).
 
     Returns
     -------
@@ -115,6 +117,7 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
     opts.ransac.max_error = float(max_error_px)
     opts.ransac.confidence = float(confidence)
     opts.ransac.max_num_trials = int(max_trials)
+    opts.ransac.min_num_trials = min(int(min_trials), int(max_trials))
     opts.ransac.random_seed = int(seed)
     m = np.ascontiguousarray(matches, dtype=np.uint32).reshape(-1, 2)
     tvg = pycolmap.estimate_two_view_geometry(

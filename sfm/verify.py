@@ -28,8 +28,6 @@ from sfm.nn import NN_METHODS, DescriptorIndex, _match_indexed, prepare_descript
 RANSAC_CONFIDENCE = 0.999
 RANSAC_TRIALS_MULTIPLIER = 3.0
 RANSAC_MIN_TRIALS = 100
-# The screen's first, short pass (see _verify): COLMAP's floor of trials.
-SCREEN_FIRST_TRIALS = RANSAC_MIN_TRIALS
 
 
 @dataclass(frozen=True)
@@ -77,6 +75,19 @@ class MatchConfig:
         COLMAP's default 4 px suits full-resolution SIFT).
     max_trials : int
         RANSAC iteration cap.
+    min_trials : int
+        RANSAC trials run before its stopping rule may end a pair's estimate (COLMAP's floor is
+        100), in COLMAP's two-view estimator (its E, F and H RANSACs) and in the screen's first
+        pass. The stopping rule alone asks for a handful of trials once a model explains most
+        putative matches (3 for a 5-point sample at 97 % inliers, the median synthetic pair),
+        and each trial past it only re-finds that model: on 150 verified pairs of the
+        5,000-photo synthetic collection the estimator took 15.5 ms per pair at 100 and 8.9 ms
+        at 25, for 0.03 % fewer inliers. Pairs with few inliers run far more trials than
+        either floor (:func:`ransac_trial_cap`), so the floor only matters for good pairs.
+        25 against 100 (``bench/match_trials.json``, one run): the match stage of a 500-photo
+        synthetic collection 0.856x the wall time, the same 4,803 verified pairs; the 200
+        real tuning pairs the same 64 verified pairs and 26,281 inliers; 360 validation pairs
+        (reported only) the same 244 verified pairs, 0.04 % fewer inliers, 0.95x the CPU.
     adaptive_trials : bool
         Also cap a pair's RANSAC trials at what COLMAP's own stopping rule would run once a
         model with the fewest inliers that can verify (:func:`required_inliers`) is found
@@ -138,6 +149,8 @@ class MatchConfig:
     max_error_px: float = setting(4.0, "RANSAC threshold in pixels.", flags=("--max-error", "--max-error-px"),
                                   min=0, min_open=True)
     max_trials: int = setting(10000, "RANSAC iteration cap.", min=RANSAC_MIN_TRIALS)
+    min_trials: int = setting(25, "RANSAC trials before its stopping rule may end a pair's estimate "
+                                  "(COLMAP: 100).", min=1)
     adaptive_trials: bool = setting(True, "Stop a pair's RANSAC once it can no longer verify (COLMAP's "
                                           "stopping rule).")
     screen: bool = setting(True, "Reject a pair early when neither F nor H reaches the inliers.")
@@ -164,6 +177,8 @@ class MatchConfig:
             raise ValueError("max_nfa must be positive (or None)")
         if self.max_trials < RANSAC_MIN_TRIALS:
             raise ValueError(f"max_trials must be at least {RANSAC_MIN_TRIALS} (COLMAP's minimum)")
+        if not 1 <= self.min_trials <= self.max_trials:
+            raise ValueError("min_trials must be in [1, max_trials]")
         if self.chunk_pairs < 1 or self.group_pairs < 1:
             raise ValueError("chunk_pairs and group_pairs must be positive")
         if not self.cache_mb >= 0:
@@ -405,13 +420,13 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
         calibrated = all(c.focal_px is not None and np.isfinite(c.focal_px) and c.focal_px > 0
                          for c in (cam_a, cam_b))
         need = required - (cfg.screen_margin_calibrated if calibrated else 0)
-        # First COLMAP's minimum of trials: a pair with a good inlier ratio finds its model in
-        # them, and a pair passes either way only to be estimated in full (so the second, full
-        # screen alone decides every rejection, as before). 31 % of the screen's time on Lund.
+        # First the floor of trials (min_trials): a pair with a good inlier ratio finds its
+        # model in them, and a pair passes either way only to be estimated in full (so the
+        # second, full screen alone decides every rejection). 31 % of the screen's time on Lund.
         best = -1
         cap = (ransac_trial_cap(len(putative), required, cfg.max_trials, multiplier=cfg.screen_trials_multiplier)
                if cfg.adaptive_trials else cfg.max_trials)
-        for screen_trials in sorted({min(SCREEN_FIRST_TRIALS, cap), cap}):
+        for screen_trials in sorted({min(cfg.min_trials, cap), cap}):
             best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
                                           confidence=RANSAC_CONFIDENCE, max_trials=screen_trials, seed=cfg.seed,
                                           enough=need)
@@ -422,7 +437,8 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
             return out
     tv = colmap.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
                                 min_inliers=cfg.min_two_view_inliers, max_error_px=cfg.max_error_px,
-                                confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed)
+                                confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
+                                min_trials=cfg.min_trials)
     out.update(tv)
     out["n_inliers"] = len(tv["inliers"])
     out["verified"] = (tv["model"] != "none" and out["n_inliers"] >= cfg.min_two_view_inliers

@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from sfm.colmap import CameraSpec
 from sfm.nn import match_descriptors
@@ -232,19 +233,48 @@ def _trials_spy(monkeypatch, module, name: str) -> list[int]:
 
 def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monkeypatch):
     from sfm import colmap
-    from sfm.verify import RANSAC_MIN_TRIALS
 
+    floor = MatchConfig().min_trials
     a = _texture()
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
     (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
     cam = CameraSpec(480, 360)
     calls = _trials_spy(monkeypatch, colmap, "screen_two_view")
     good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
-    assert good["verified"] and calls == [RANSAC_MIN_TRIALS]  # found in the short pass
+    assert good["verified"] and calls == [floor]  # found in the short pass
     calls.clear()
     bad = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
     assert bad["config"] == "DEGENERATE" and len(calls) == 2
-    assert calls[0] == RANSAC_MIN_TRIALS and calls[1] > RANSAC_MIN_TRIALS  # rejected by the full one
+    assert calls[0] == floor and calls[1] > 100  # rejected by the full one
+
+
+def test_ransac_floor_of_trials_reaches_colmaps_estimator_and_keeps_a_good_pairs_inliers(monkeypatch):
+    import pycolmap
+
+    from sfm import colmap
+
+    a = _texture()
+    b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
+    (kp_a, d_a), (kp_b, d_b) = _sift(a), _sift(b)
+    cam = CameraSpec(480, 360, 500.0)
+    floors = []
+    real = pycolmap.estimate_two_view_geometry
+
+    def spy(*args):
+        floors.append(args[-1].ransac.min_num_trials)
+        return real(*args)
+
+    monkeypatch.setattr(pycolmap, "estimate_two_view_geometry", spy)
+    res = {t: match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(min_trials=t)) for t in (100, 25)}
+    assert floors == [100, 25]
+    assert res[100]["verified"] and res[25]["verified"]
+    # a pair of high inlier ratio: the shorter floor finds (nearly) the same consensus
+    assert abs(res[25]["n_inliers"] - res[100]["n_inliers"]) <= 0.02 * res[100]["n_inliers"]
+    with pytest.raises(ValueError, match="min_trials"):
+        MatchConfig(min_trials=0)
+    with pytest.raises(ValueError, match="min_trials"):
+        MatchConfig(min_trials=20000)
+    assert colmap.verify_two_view.__defaults__[-1] == 100  # COLMAP's own floor outside the stage
 
 
 def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_colmaps(monkeypatch):
