@@ -172,7 +172,7 @@ def child(db: str, photos: str, workers: int, events: str) -> int:
             fh.flush()
 
         with Store(db) as store:
-            run_pipeline(store, photos, workers=workers, on_stage=on_stage)
+            run_pipeline(store, photos, workers=workers, on_stage=on_stage, isolate=True)  # as `placemine index`
     return 0
 
 

@@ -285,6 +285,13 @@ class Store:
             self.con.close()
             self.con = None
 
+    def reopen(self) -> None:
+        """Connect again after :meth:`close`, to the same file in the same mode (a no-op while
+        connected). DuckDB admits one writing process at a time, so a store hands the file to
+        another process by closing and takes it back by reopening."""
+        if getattr(self, "con", None) is None:
+            self.__init__(self.path, self.read_only)
+
     def __enter__(self) -> Store:
         return self
 

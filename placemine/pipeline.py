@@ -2,6 +2,8 @@
 
 A stage here is a thin call into its package's ``run_<stage>`` adapter; the adapters skip
 work already stored, so rerunning the pipeline after a crash resumes where it stopped.
+`placemine index` runs each stage in a process of its own (:func:`run_pipeline` with
+``isolate``), so what one stage leaves in memory does not weigh on the next.
 """
 
 from __future__ import annotations
@@ -106,12 +108,71 @@ def _malloc_trim():
         return None
 
 
+class StageProcessError(RuntimeError):
+    """A stage's own process ended without a result (killed, out of memory)."""
+
+
+def _stage_child(db_path: str, name: str, ctx: dict, conn) -> None:
+    """Body of a stage's own process: open the database, run the stage, send back
+    ``("ok", counts)`` or ``("error", exception)`` (with the stage's traceback as a note)."""
+    import traceback
+
+    try:
+        fn = next(s for s in STAGES if s.name == name).load()
+        with Store(db_path) as store:
+            out = fn(store, ctx) or {}
+        conn.send(("ok", out))
+    except BaseException as e:  # noqa: BLE001 - every ending goes back to the caller, Ctrl-C too
+        e.add_note(f"(in the process of the {name} stage)\n" + "".join(traceback.format_exception(e)))
+        try:
+            conn.send(("error", e))
+        except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
+            conn.send(("error", RuntimeError(f"{name}: {type(e).__name__}: {e}")))
+    finally:
+        conn.close()
+
+
+def _run_isolated(store: Store, name: str, ctx: dict) -> dict:
+    """Run stage ``name`` in a fresh process (spawned: a new interpreter, nothing inherited
+    but the arguments) while ``store`` lends it the database file; ``store`` is connected
+    again however the stage ends."""
+    import multiprocessing
+
+    mp = multiprocessing.get_context("spawn")
+    recv, send = mp.Pipe(duplex=False)
+    store.close()
+    try:
+        proc = mp.Process(target=_stage_child, args=(str(store.path), name, ctx, send), name=f"placemine-{name}")
+        proc.start()
+        send.close()  # the child's end only: EOF when it dies
+        try:
+            kind, value = recv.recv()
+        except EOFError:
+            proc.join()
+            raise StageProcessError(f"the {name} stage's process ended without a result (exit code "
+                                    f"{proc.exitcode}); rerun to resume") from None
+        except KeyboardInterrupt:
+            # Ctrl-C reached the child too: let it record its run as failed and stop its workers
+            proc.join(timeout=60)
+            if proc.is_alive():
+                proc.terminate()
+            raise
+        finally:
+            proc.join()
+            recv.close()
+    finally:
+        store.reopen()
+    if kind == "error":
+        raise value
+    return value
+
+
 def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
                  tags_csv: str | None = None, until: str | None = None, skip: set[str] | None = None,
                  workers: int | None = None, dask_address: str | None = None,
                  progress: bool = False,
                  on_stage: Callable[[str, dict], None] | None = None,
-                 configs: dict[str, Any] | None = None) -> dict:
+                 configs: dict[str, Any] | None = None, isolate: bool = False) -> dict:
     """Run the stages in order on ``photos`` (None: reuse what is ingested).
 
     Parameters
@@ -121,6 +182,14 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
         to print :func:`placemine.console.stage_line`.
     configs : dict, optional
         Maps a stage name to its config (its package's defaults otherwise).
+    isolate : bool
+        Run each stage in a process of its own (``placemine index`` does), the store lending
+        it the database file meanwhile: the memory a stage used goes with its process, so no
+        stage starts with what earlier ones left (freed heap the C library keeps, DuckDB's
+        caches, imported libraries' buffers). A 5,000-photo collection's match stage peaked
+        at 1.04 GB in the coordinator after the earlier stages against 0.29 GB in a fresh
+        process. Costs a process start and the stage's imports (about a second or two per
+        stage). Ignored for an in-memory or read-only store.
 
     Returns
     -------
@@ -146,9 +215,12 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
             if fn is None:
                 continue
             t0 = time.perf_counter()
-            out = fn(store, ctx) or {}
+            if isolate and str(store.path) != ":memory:" and not store.read_only:
+                out = _run_isolated(store, st.name, ctx)
+            else:
+                out = fn(store, ctx) or {}
+                release_memory(store)
             out["seconds"] = round(time.perf_counter() - t0, 2)
-            release_memory(store)
             report[st.name] = out
             if on_stage:
                 on_stage(st.name, out)

@@ -146,7 +146,7 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers,
     import time
 
     from placemine.console import counter_lines, format_seconds, stage_line
-    from placemine.pipeline import STAGE_NAMES, NoPhotosError, run_pipeline
+    from placemine.pipeline import STAGE_NAMES, NoPhotosError, StageProcessError, run_pipeline
 
 
     if until and until not in STAGE_NAMES:
@@ -179,8 +179,8 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers,
                                   until=until, skip=set(skip),
                                   workers=workers, dask_address=dask_address, configs=configs,
                                   progress=is_tty() and not as_json,
-                                  on_stage=None if as_json else on_stage)
-        except (NoPhotosError, PermissionError) as e:
+                                  on_stage=None if as_json else on_stage, isolate=True)
+        except (NoPhotosError, PermissionError, StageProcessError) as e:
             raise click.ClickException(str(e)) from None
     if as_json:
         emit(report, as_json)
