@@ -623,6 +623,8 @@ SOURCES = [
     ("scale_5000.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words bounded by the k-means sample", _scale),
     ("scale_5000_lists.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words by the inverted file, "
                               "match reads bounded by images, retrieve's graph after its workers", _scale),
+    ("scale_5000_isolated.json", "scale.py --sizes 500,1000,5000 on a quiet machine, each stage in its own "
+                                 "process, RANSAC's floor of 25 trials", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
