@@ -11,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -135,8 +137,70 @@ def _die_with_coordinator() -> None:
 
 
 def _worker_init() -> None:
+    # Ctrl-C is the coordinator's to handle: it ends the workers itself (see
+    # Executor._map_processes); a worker idle or busy would otherwise print a KeyboardInterrupt
+    # traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _limit_threads()
     _die_with_coordinator()
+
+
+def _forkserver_ignoring_sigint() -> None:
+    """Start multiprocessing's forkserver (once per process) with SIGINT ignored.
+
+    Pool workers are forked from it and start with its signal dispositions, so a Ctrl-C that
+    lands while they are still starting (importing, before :func:`_worker_init`) does not
+    print a traceback in each of them either. Only the main thread may change a handler;
+    elsewhere the forkserver starts as multiprocessing starts it.
+    """
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C that arrives inside the block until the block is done.
+
+    ``pool.submit`` may start a worker process; interrupted between the start and the
+    pool's record of it, the worker would be left to start alone after the pool is gone (and
+    fail on its vanished semaphore, with a traceback). Python runs signal handlers in the main
+    thread only, so swapping the handler there defers the signal wherever it was delivered.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, _frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        if got:
+            if old is signal.default_int_handler:
+                raise KeyboardInterrupt
+            if old is signal.SIG_DFL:
+                os.kill(os.getpid(), signal.SIGINT)
+            elif callable(old):
+                old(signal.SIGINT, None)
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel what is queued and end the pool's worker processes now (they ignore SIGINT,
+    so after a Ctrl-C the pool would otherwise wait for their running tasks: a place's
+    mapping can take minutes). Python 3.14 has ``terminate_workers``; before it the
+    processes are only reachable as ``_processes``."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
 
 
 class Executor:
@@ -181,24 +245,36 @@ class Executor:
         # spawn it imports the main module in the workers: scripts need the usual
         # ``if __name__ == "__main__":`` guard.)
         ctx = multiprocessing.get_context("forkserver")
+        _forkserver_ignoring_sigint()
         with ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_init,
                                  mp_context=ctx) as pool:
-            pending = {}
-            for item in it:
+            try:
+                yield from self._pool_loop(pool, fn, it)
+            except BaseException:
+                # Ctrl-C in the coordinator, the consumer closing the stream after a failed
+                # write, or a failed read: what was yielded is the caller's, the rest is dropped
+                _end_workers(pool)
+                raise
+
+    def _pool_loop(self, pool, fn, it):
+        pending = {}
+        for item in it:
+            with _sigint_deferred():
                 pending[pool.submit(_call, fn, item)] = item
-                if len(pending) >= self.max_pending:
-                    break
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    item = pending.pop(fut)
-                    try:
-                        res = fut.result()
-                    except Exception as e:  # a worker died (e.g. out of memory)
-                        res = TaskError(message=f"worker failed: {e}")
-                    yield item, res
-                    nxt = next(it, _END)
-                    if nxt is not _END:
+            if len(pending) >= self.max_pending:
+                break
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                item = pending.pop(fut)
+                try:
+                    res = fut.result()
+                except Exception as e:  # a worker died (e.g. out of memory)
+                    res = TaskError(message=f"worker failed: {e}")
+                yield item, res
+                nxt = next(it, _END)
+                if nxt is not _END:
+                    with _sigint_deferred():
                         pending[pool.submit(_call, fn, nxt)] = nxt
 
     def _map_dask(self, fn, items):

@@ -91,3 +91,48 @@ def test_workers_die_with_a_killed_coordinator():
     finally:
         for pid in _session_processes(p.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("when", ["starting", "busy"])
+def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when):
+    # Ctrl-C reaches every process of the terminal's group: the coordinator and its workers.
+    # The workers must leave it to the coordinator, which ends them at once (their 30 s
+    # tasks are not waited for) and alone reports the interrupt.
+    script = textwrap.dedent("""
+        import signal, sys, time
+        # as in a terminal (a job started in the background of a script inherits SIGINT ignored)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        from index.executor import Executor
+        try:
+            for _ in Executor(workers=2).map(time.sleep, [30.0] * 8):
+                pass
+        except KeyboardInterrupt:
+            print("coordinator interrupted", file=sys.stderr)
+            sys.exit(130)
+    """)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 60
+        want = 2 if when == "starting" else 4  # the forkserver is up / + 2 workers in their tasks
+        while time.time() < deadline and len(_session_processes(p.pid)) < want:
+            time.sleep(0.05)
+        assert len(_session_processes(p.pid)) >= want, "the pool did not start"
+        if when == "busy":
+            time.sleep(1.0)
+        t0 = time.time()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=20)
+        took = time.time() - t0
+        deadline = time.time() + 10
+        while time.time() < deadline and _session_processes(p.pid):
+            time.sleep(0.2)
+        assert p.returncode == 130, err
+        assert "coordinator interrupted" in err
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert took < 10, f"the pool waited {took:.1f} s for its tasks"
+        assert not _session_processes(p.pid), "workers outlived the interrupted coordinator"
+    finally:
+        for pid in _session_processes(p.pid):
+            os.kill(pid, signal.SIGKILL)
