@@ -42,7 +42,8 @@ def coarse_cells(n_words: int) -> int:
     return int(2 ** round(math.log2(max(1.0, 2 * math.sqrt(n_words)))))
 
 
-def probe_cells(x: np.ndarray, coarse: np.ndarray, nprobe: int) -> tuple[np.ndarray, np.ndarray]:
+def probe_cells(x: np.ndarray, coarse: np.ndarray, nprobe: int, block: int = 65_536
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Each point's ``nprobe`` nearest coarse cells, grouped by cell.
 
     Parameters
@@ -50,20 +51,35 @@ def probe_cells(x: np.ndarray, coarse: np.ndarray, nprobe: int) -> tuple[np.ndar
     x : (N, D) float32
     coarse : (nlist, D) float32
     nprobe : int
+    block : int
+        Points searched at a time.
 
     Returns
     -------
     point_of : (N * nprobe,) int32
-        Point ids, those probing cell ``l`` at ``point_of[cell_bounds[l]:cell_bounds[l + 1]]``.
+        Point ids, those probing cell ``l`` at ``point_of[cell_bounds[l]:cell_bounds[l + 1]]``
+        (ascending within a cell).
     cell_bounds : (nlist + 1,) int64
     """
     import faiss
 
-    _, probe = faiss.knn(np.ascontiguousarray(x, np.float32), coarse, int(nprobe))
-    flat = probe.ravel()
-    order = np.argsort(flat, kind="stable")
+    n, nprobe = len(x), int(min(nprobe, len(coarse)))
+    # One int64 key per probe, cell * N + point, sorted in place: the points of each cell in
+    # ascending order, as a stable argsort of the cells gives them. faiss' (N, nprobe) distances
+    # and ids at once, the argsort and its gathers peaked ~500 MB above the 1M-descriptor
+    # training sample of the vocabulary; the keys are 128 MB, filled a block of points at a time.
+    key = np.empty(n * nprobe, np.int64)
+    for s in range(0, n, block):
+        _, probe = faiss.knn(np.ascontiguousarray(x[s:s + block], np.float32), coarse, nprobe)
+        pts = np.arange(s, s + len(probe), dtype=np.int64)
+        key[s * nprobe:(s + len(probe)) * nprobe] = (probe * n + pts[:, None]).ravel()
+    key.sort()
+    bounds = np.searchsorted(key, np.arange(len(coarse) + 1, dtype=np.int64) * n)
     # int32 point ids: 64 MB for 1M points x 16 probes (the sample is bounded far below 2^31)
-    return (order // nprobe).astype(np.int32), np.searchsorted(flat[order], np.arange(len(coarse) + 1))
+    point_of = np.empty(len(key), np.int32)
+    for s in range(0, len(key), block * nprobe):
+        point_of[s:s + block * nprobe] = key[s:s + block * nprobe] % max(n, 1)
+    return point_of, bounds
 
 
 class CellMembers:

@@ -136,11 +136,48 @@ def _die_with_coordinator() -> None:
     threading.Thread(target=watch, name="placemine-watchdog", daemon=True).start()
 
 
+# glibc's malloc thresholds (bytes): freed blocks at least this large go back to the kernel
+# (mmap'd), and a free heap top past it is trimmed. See return_freed_memory.
+MALLOC_THRESHOLD_BYTES = 128 * 1024
+
+
+def return_freed_memory() -> bool:
+    """Have this process's C heap give freed memory back to the kernel as it goes.
+
+    glibc raises its mmap threshold to the largest block freed so far (up to 32 MB) and
+    keeps freed heap memory for reuse: a process that allocates and frees many arrays of a
+    few hundred kB (a photo's descriptors, a query's rows) stays resident at its high-water
+    mark, and a long stage's workers and coordinator drift up with the collection. Fixing
+    both thresholds at 128 kB (glibc's own starting values; setting them stops the drift)
+    is what Dask's workers do through ``MALLOC_TRIM_THRESHOLD_``. Every stage process and
+    pool worker calls this at its start; elsewhere than glibc it does nothing.
+
+    Returns
+    -------
+    bool
+        Whether the thresholds were set.
+    """
+    import ctypes
+    import ctypes.util
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # pragma: no cover - musl and other C libraries
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    return bool(mallopt(m_mmap_threshold, MALLOC_THRESHOLD_BYTES)) and bool(
+        mallopt(m_trim_threshold, MALLOC_THRESHOLD_BYTES))
+
+
 def _worker_init() -> None:
     # Ctrl-C is the coordinator's to handle: it ends the workers itself (see
     # Executor._map_processes); a worker idle or busy would otherwise print a KeyboardInterrupt
     # traceback of its own
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return_freed_memory()
     _limit_threads()
     _die_with_coordinator()
 

@@ -21,6 +21,7 @@ spatial matching"; Chum et al. 2007, "Total recall"):
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
@@ -372,12 +373,14 @@ def store_feature_source(store: Store) -> FeatureSource:
 
 class FeatureArena:
     """Keypoints, words and Hamming signatures of many photos in three flat files, read back
-    through memory maps: a :data:`FeatureSource` that processes other than the database's
+    a photo at a time: a :data:`FeatureSource` that processes other than the database's
     writer can open (DuckDB lets no other process read a database open for writing).
 
-    ``retrieve``'s query workers re-rank against it (:func:`index.pairs.run_retrieve`). The
-    pages read stay in the page cache, shared by every process that maps them, so the
-    workers' memory follows the photos they touch, not copies of the collection.
+    ``retrieve``'s query workers re-rank against it (:func:`index.pairs.run_retrieve`). A
+    read copies the photo's arrays out of the page cache (``os.pread``), so a worker holds
+    the photos its retriever keeps, not the files: through memory maps every page a worker
+    had touched stayed in its resident set, and over a stage the workers touched most of the
+    files (28 bytes per feature: 0.34 GB at 5,000 synthetic photos against 0.07 at 1,000).
 
     Parameters
     ----------
@@ -394,7 +397,7 @@ class FeatureArena:
         self.offsets = meta["offsets"]
         self.has_signatures = meta["has_signatures"]
         self._pos = {int(i): j for j, i in enumerate(self.image_ids)}
-        self._maps: dict[str, np.ndarray] | None = None
+        self._fds: dict[str, int] | None = None
 
     @classmethod
     def build(cls, folder: str | os.PathLike, source: FeatureSource, image_ids: Iterable[int],
@@ -433,29 +436,36 @@ class FeatureArena:
                  has_signatures=np.asarray(has_sig, bool))
         return cls(folder)
 
-    def _arrays(self) -> dict[str, np.ndarray]:
-        if self._maps is None:
-            n = int(self.offsets[-1])
-            self._maps = {}
-            for k, (dt, tail) in self._DTYPES.items():
-                shape = (n, tail) if tail else (n,)
-                # a zero-length file cannot be mapped
-                self._maps[k] = (np.memmap(os.path.join(self.folder, k), dtype=dt, mode="r", shape=shape)
-                                 if n else np.zeros(shape, dt))
-        return self._maps
+    def _read(self, kind: str, a: int, b: int) -> np.ndarray:
+        """Rows ``a:b`` of one file, copied (read-only)."""
+        if self._fds is None:
+            self._fds = {k: os.open(os.path.join(self.folder, k), os.O_RDONLY) for k in self._DTYPES}
+        dt, tail = self._DTYPES[kind]
+        width = np.dtype(dt).itemsize * max(tail, 1)
+        buf = os.pread(self._fds[kind], (b - a) * width, a * width)
+        arr = np.frombuffer(buf, dt)
+        return arr.reshape(-1, tail) if tail else arr
+
+    def close(self) -> None:
+        for fd in (self._fds or {}).values():
+            os.close(fd)
+        self._fds = None
+
+    def __del__(self):
+        with contextlib.suppress(Exception):
+            self.close()
 
     def __call__(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
         """``{image_id: (keypoints (N, 4) float32, words (N,) int32, signatures (N,) uint64 or
-        None)}`` of the photos held (read-only views of the maps)."""
-        m = self._arrays()
+        None)}`` of the photos held (read-only arrays)."""
         out = {}
         for i in ids:
             j = self._pos.get(int(i))
             if j is None:
                 continue
             a, b = int(self.offsets[j]), int(self.offsets[j + 1])
-            out[int(i)] = (m["keypoints"][a:b], m["words"][a:b],
-                           m["signatures"][a:b] if self.has_signatures[j] else None)
+            out[int(i)] = (self._read("keypoints", a, b), self._read("words", a, b),
+                           self._read("signatures", a, b) if self.has_signatures[j] else None)
         return out
 
 

@@ -235,4 +235,12 @@ INDEX_MIGRATIONS: list[str] = [
         descriptors  BLOB NOT NULL       -- (n, 128) uint8, as features.descriptors
     );
     """,
+    # v10: an index of feature_blocks by photo. Without one every read of a few photos' blocks
+    # scanned the table's vectors and pinned blocks in proportion to the collection: 32 random
+    # photos took 0.175 s and 170 MB of DuckDB's buffers at 5,000 synthetic photos against
+    # 0.067 s and 57 MB at 1,000 (the match coordinator reads ~90 photos per chunk). Through
+    # the index: 0.054 s and 57 MB at 5,000. The index itself is small (5 MB per million rows).
+    """
+    CREATE INDEX IF NOT EXISTS feature_blocks_image ON feature_blocks (image_id);
+    """,
 ]

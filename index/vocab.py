@@ -834,7 +834,15 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
     # float32 parts and their concatenation held ~1 GB at once, the coordinator's largest
     # allocation of `placemine index`. RootSIFT is per row, so the rows are the ones sampling
     # float32 rows would give.
-    parts = []
+    # The raw rows go into one buffer sized for the draw (its count is binomial: the mean plus
+    # ten standard deviations, grown if ever exceeded), not into a list of per-photo parts
+    # joined at the end: at 5,000 photos a photo gives ~200 rows (25 KB), parts small enough
+    # for the C heap, and the 128 MB of them stayed resident after the join (the heap
+    # fragments), through the k-means that follows.
+    mean = total * frac
+    cap = int(mean + 10 * math.sqrt(mean * (1 - frac)) + 1024)
+    raw = np.empty((min(cap, total), DIM), np.uint8)
+    n_raw = 0
     for _, _, d in iter_features(store, image_ids, batch=batch):
         if progress is not None:
             progress(1)
@@ -842,9 +850,11 @@ def sample_descriptors(store: Store, max_train: int, seed: int = 0, batch: int =
             continue
         if frac < 1.0:
             d = d[rng.random(len(d)) < frac]
-        parts.append(np.asarray(d))
-    raw = np.concatenate(parts) if parts else np.zeros((0, DIM), np.uint8)
-    del parts
+        if n_raw + len(d) > len(raw):  # pragma: no cover - ten standard deviations
+            raw = np.concatenate([raw[:n_raw], np.empty((max(len(d), len(raw) // 2), DIM), np.uint8)])
+        raw[n_raw:n_raw + len(d)] = d
+        n_raw += len(d)
+    raw = raw[:n_raw]
     rows = rng.choice(len(raw), max_train, replace=False) if len(raw) > max_train else None
     n = len(raw) if rows is None else len(rows)
     X = np.empty((n, DIM), np.float32)

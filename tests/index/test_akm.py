@@ -6,7 +6,7 @@ import faiss
 import numpy as np
 import pytest
 
-from index.akm import ListAssign, coarse_cells, list_kmeans
+from index.akm import ListAssign, coarse_cells, list_kmeans, probe_cells
 from index.vocab import AKM_LISTS_MIN_WORDS, VocabConfig, Vocabulary
 
 
@@ -40,6 +40,21 @@ def test_list_assignment_is_faiss_ivf_search_over_the_same_cells():
     # and the exact nearest centroid for most points (16 of 32 cells would be almost all)
     _, exact = faiss.knn(X, np.ascontiguousarray(cents, np.float32), 1)
     assert np.mean(idx[:, 0] == exact[:, 0]) > 0.8
+
+
+@pytest.mark.parametrize("block", [4096, 100_000])
+def test_probe_cells_groups_each_points_probes_by_cell(block):
+    # whatever the block of points searched at a time: every point once in each of its
+    # nprobe nearest cells, ascending within a cell (as a stable argsort of the cells)
+    X = _blobs(n_centers=100, per=90)  # 9,000 points, three blocks of 4,096
+    coarse = np.ascontiguousarray(X[::300] + 0.01, np.float32)  # 30 cells
+    point_of, bounds = probe_cells(X, coarse, 5, block=block)
+    _, probe = faiss.knn(X, coarse, 5)
+    assert point_of.dtype == np.int32 and len(point_of) == len(X) * 5
+    assert bounds[0] == 0 and bounds[-1] == len(point_of) and np.all(np.diff(bounds) >= 0)
+    for cell in range(len(coarse)):
+        got = point_of[bounds[cell]:bounds[cell + 1]]
+        np.testing.assert_array_equal(got, np.nonzero((probe == cell).any(axis=1))[0])
 
 
 def test_assign_to_sums_each_centroids_points():

@@ -136,3 +136,32 @@ def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when):
     finally:
         for pid in _session_processes(p.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+def test_return_freed_memory_gives_freed_arrays_back_to_the_kernel():
+    # 400 arrays of 300 kB freed while small blocks allocated after them live on: by default
+    # glibc keeps the 115 MB resident (its mmap threshold rose to 300 kB at the first free)
+    script = textwrap.dedent("""
+        import sys
+        import numpy as np
+        from index.executor import return_freed_memory
+        if sys.argv[1] == "set":
+            assert return_freed_memory()
+        def rss_mb():
+            return int(open("/proc/self/statm").read().split()[1]) * 4096 / 2**20
+        base = rss_mb()
+        for _ in range(3):
+            big, small = [], []
+            for _ in range(400):
+                big.append(np.ones(300_000 // 8))
+                small.append(np.ones(64))
+            del big
+        print(rss_mb() - base)
+    """)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    held = {how: float(subprocess.run([sys.executable, "-c", script, how], env=env, check=True,
+                                      capture_output=True, text=True).stdout)
+            for how in ("default", "set")}
+    assert held["default"] > 60, held  # the effect exists here, so the check below means something
+    assert held["set"] < 15, held

@@ -285,6 +285,32 @@ def test_features_round_trip_through_blocks_and_rows_of_earlier_releases(tmp_pat
         assert sorted(kp) == [1, 4] and kp[1][1] is None and np.array_equal(kp[1][0], arrays[1][0])
 
 
+def test_a_few_photos_blocks_are_read_through_the_index_also_after_migrating(tmp_path):
+    # without the index every read scanned feature_blocks whole (its pinned blocks grew with
+    # the collection); a database of schema v9 gets the index when it is opened
+    from index.features import _write_chunk, read_arrays
+    from index.schema import INDEX_MIGRATIONS
+
+    rng = np.random.default_rng(2)
+    arrays = _random_arrays(rng, [(i, 300) for i in range(1, 41)])
+    path = tmp_path / "f.duckdb"
+    with Store(path) as s:
+        _images(s, 40)
+        with s.transaction():
+            _write_chunk(s, [(i, k, d, 1.0) for i, (k, d) in arrays.items()], [], "opencv-sift", 1)
+        s.con.execute("DROP INDEX feature_blocks_image")
+        s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version = 10")
+        assert s.schema_version("index") == 9
+    with Store(path) as s:
+        assert s.schema_version("index") == len(INDEX_MIGRATIONS) >= 10
+        plan = s.con.execute("EXPLAIN ANALYZE SELECT image_id, keypoints FROM feature_blocks WHERE image_id IN "
+                             "(SELECT unnest(?::INTEGER[]))", [[3, 17]]).fetchall()[0][1]
+        assert "Index Scan" in plan
+        got = read_arrays(s, [17, 3])
+        assert sorted(got) == [3, 17]
+        assert all(np.array_equal(got[i][1], arrays[i][1]) for i in (3, 17))
+
+
 def test_features_of_many_large_photos_checkpoint_under_a_small_memory_cap(tmp_path, monkeypatch):
     from index.features import _write_chunk
 
