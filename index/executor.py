@@ -49,6 +49,9 @@ def _call(fn: Callable, item: Any) -> Any:
     except Exception as e:  # noqa: BLE001 - one bad item must not stop a batch
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         return TaskError(message=msg, detail=traceback.format_exc())
+    finally:
+        if _IN_POOL_WORKER:
+            trim_heap()  # what the task freed goes back before the next one (see trim_heap)
 
 
 def _limit_loaded_libraries() -> None:
@@ -136,40 +139,40 @@ def _die_with_coordinator() -> None:
     threading.Thread(target=watch, name="placemine-watchdog", daemon=True).start()
 
 
-# glibc's malloc thresholds (bytes): freed blocks at least this large go back to the kernel
-# (mmap'd), and a free heap top past it is trimmed. See return_freed_memory.
-MALLOC_THRESHOLD_BYTES = 128 * 1024
+_LIBC = None
 
 
-def return_freed_memory() -> bool:
-    """Have this process's C heap give freed memory back to the kernel as it goes.
+def trim_heap() -> bool:
+    """Give the C heap's free pages back to the kernel (glibc's ``malloc_trim(0)``).
 
-    glibc raises its mmap threshold to the largest block freed so far (up to 32 MB) and
-    keeps freed heap memory for reuse: a process that allocates and frees many arrays of a
-    few hundred kB (a photo's descriptors, a query's rows) stays resident at its high-water
-    mark, and a long stage's workers and coordinator drift up with the collection. Fixing
-    both thresholds at 128 kB (glibc's own starting values; setting them stops the drift)
-    is what Dask's workers do through ``MALLOC_TRIM_THRESHOLD_``. Every stage process and
-    pool worker calls this at its start; elsewhere than glibc it does nothing.
+    glibc keeps freed memory for reuse, and raises its mmap threshold to the largest block
+    freed so far (up to 32 MB), so arrays of a few hundred kB (a photo's descriptors, a
+    pair's products) come from the heap: a long stage's workers, freeing thousands of them
+    among blocks that live on, stayed resident near their high-water mark, and more so the
+    more distinct photos they saw. Called after each task in a pool worker and after each
+    committed chunk in the coordinator: resident memory then follows what is live. (Fixing
+    the thresholds instead, as ``MALLOC_TRIM_THRESHOLD_`` does for Dask's workers, made every
+    such array a fresh mmap: the 500-photo synthetic ``match`` took 180.8 s against 84.8.)
+    Elsewhere than glibc it does nothing.
 
     Returns
     -------
     bool
-        Whether the thresholds were set.
+        Whether memory was returned.
     """
-    import ctypes
-    import ctypes.util
+    global _LIBC
+    if _LIBC is None:
+        _LIBC = False
+        if sys.platform.startswith("linux"):
+            import ctypes
+            import ctypes.util
 
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):  # pragma: no cover - musl and other C libraries
-        return False
-    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
-    return bool(mallopt(m_mmap_threshold, MALLOC_THRESHOLD_BYTES)) and bool(
-        mallopt(m_trim_threshold, MALLOC_THRESHOLD_BYTES))
+            try:
+                lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+                _LIBC = lib.malloc_trim
+            except (OSError, AttributeError):  # pragma: no cover - musl and other C libraries
+                _LIBC = False
+    return bool(_LIBC(0)) if _LIBC else False
 
 
 def _worker_init() -> None:
@@ -177,7 +180,6 @@ def _worker_init() -> None:
     # Executor._map_processes); a worker idle or busy would otherwise print a KeyboardInterrupt
     # traceback of its own
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return_freed_memory()
     _limit_threads()
     _die_with_coordinator()
 

@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from index.executor import Executor, TaskError
+from index.executor import Executor, TaskError, trim_heap
 from index.store import Run, Store
 
 Progress = bool | Callable[[int], None] | None
@@ -187,6 +187,7 @@ def run_chunked(store: Store, run: Run | None, items: Iterable[Any], task: Calla
         failed.clear()
         buffered = 0
         n_chunks += 1
+        trim_heap()  # the chunk's results and inputs are gone: their pages too (see trim_heap)
 
     def to_execute():
         for seq, it in enumerate(items):

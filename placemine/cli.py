@@ -47,10 +47,6 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(cli.get_help(click.Context(cli, info_name="placemine")))
         sys.exit(0)
     _FAST_EXIT = False
-    if argv is None:  # a process of its own (a test's main(argv) leaves pytest's heap alone)
-        from index.executor import return_freed_memory
-
-        return_freed_memory()
     try:
         cli.main(args=args, prog_name="placemine", standalone_mode=False)
         if _FAST_EXIT and argv is None:

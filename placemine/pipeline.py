@@ -117,9 +117,6 @@ def _stage_child(db_path: str, name: str, ctx: dict, conn) -> None:
     ``("ok", counts)`` or ``("error", exception)`` (with the stage's traceback as a note)."""
     import traceback
 
-    from index.executor import return_freed_memory
-
-    return_freed_memory()
     try:
         fn = next(s for s in STAGES if s.name == name).load()
         with Store(db_path) as store:

@@ -139,29 +139,30 @@ def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
-def test_return_freed_memory_gives_freed_arrays_back_to_the_kernel():
-    # 400 arrays of 300 kB freed while small blocks allocated after them live on: by default
-    # glibc keeps the 115 MB resident (its mmap threshold rose to 300 kB at the first free)
+def test_trim_heap_gives_freed_arrays_back_to_the_kernel():
+    # 400 arrays of 300 kB freed while small blocks allocated after them live on: glibc keeps
+    # the ~115 MB resident (its mmap threshold rose to 300 kB at the first free) until trimmed
     script = textwrap.dedent("""
         import sys
         import numpy as np
-        from index.executor import return_freed_memory
-        if sys.argv[1] == "set":
-            assert return_freed_memory()
+        from index.executor import trim_heap
         def rss_mb():
             return int(open("/proc/self/statm").read().split()[1]) * 4096 / 2**20
         base = rss_mb()
+        keep = []
         for _ in range(3):
-            big, small = [], []
+            big = []
             for _ in range(400):
                 big.append(np.ones(300_000 // 8))
-                small.append(np.ones(64))
+                keep.append(np.ones(64))
             del big
-        print(rss_mb() - base)
+        held = rss_mb() - base
+        trimmed = trim_heap()
+        print(held, rss_mb() - base, trimmed)
     """)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    held = {how: float(subprocess.run([sys.executable, "-c", script, how], env=env, check=True,
-                                      capture_output=True, text=True).stdout)
-            for how in ("default", "set")}
-    assert held["default"] > 60, held  # the effect exists here, so the check below means something
-    assert held["set"] < 15, held
+    out = subprocess.run([sys.executable, "-c", script], env=env, check=True, capture_output=True,
+                         text=True).stdout.split()
+    held, after, trimmed = float(out[0]), float(out[1]), out[2]
+    assert held > 60, held  # the effect exists here, so the check below means something
+    assert trimmed == "True" and after < 15, (held, after)
