@@ -625,9 +625,9 @@ SOURCES = [
                               "match reads bounded by images, retrieve's graph after its workers", _scale),
     ("scale_5000_isolated.json", "scale.py --sizes 500,1000,5000 on a quiet machine, each stage in its own "
                                  "process, RANSAC's floor of 25 trials", _scale),
-    ("scale_5000_mem.json", "scale.py --sizes 500,1000,5000 on a quiet machine, feature blocks indexed by "
-                            "photo, one-buffer vocabulary sample, arena by pread, glibc malloc thresholds "
-                            "fixed", _scale),
+    ("scale_5000_mem.json", "scale.py --sizes 500,1000,5000 (a clean-clone CI at nice 19 beside the 5,000), "
+                            "feature blocks indexed by photo, one-buffer vocabulary sample, arena by pread, "
+                            "malloc_trim after each task and chunk", _scale),
     ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                    "--assign exact hnsw --no-anchor", _retrieval_assign),
     ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
