@@ -152,7 +152,8 @@ def trim_heap() -> bool:
     more distinct photos they saw. Called after each task in a pool worker and after each
     committed chunk in the coordinator: resident memory then follows what is live. (Fixing
     the thresholds instead, as ``MALLOC_TRIM_THRESHOLD_`` does for Dask's workers, made every
-    such array a fresh mmap: the 500-photo synthetic ``match`` took 180.8 s against 84.8.)
+    such array a fresh mmap: the 500-photo synthetic ``match`` took 180.8 s in a scale run, against
+    84.8 s in the previous day's run of the same code without it.)
     Elsewhere than glibc it does nothing.
 
     Returns
