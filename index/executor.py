@@ -153,7 +153,7 @@ def trim_heap() -> bool:
     committed chunk in the coordinator: resident memory then follows what is live. (Fixing
     the thresholds instead, as ``MALLOC_TRIM_THRESHOLD_`` does for Dask's workers, made every
     such array a fresh mmap: the 500-photo synthetic ``match`` took 180.8 s in a scale run, against
-    84.8 s in the previous day's run of the same code without it.)
+    84.8 s in an earlier scale run without it (another run: shown, not divided).)
     Elsewhere than glibc it does nothing.
 
     Returns
