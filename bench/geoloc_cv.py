@@ -17,6 +17,8 @@ tiny-image + Lab 1-NN baseline of the same folds:
 * the kNN estimate alone (``--method knn``): im2gps's mean-shift (the earlier default), and the
   vote (``geoloc.geo.scale_vote``) at several k and tau, with five descriptor kinds and with
   gist + tiny + Lab;
+* the prior: every query answered with the database's densest point
+  (``geoloc.geo.prior_position``), what the database's geography alone gets right;
 * the hierarchical answer (``evaluate_split``: the 1-NN test, calibration) with the defaults,
   at several ``nn1_ratio``, and with the earlier defaults; with its share within
   ``uncertainty_km``.
@@ -111,6 +113,8 @@ def main() -> None:
             base, _ = evaluate_split(db, q, GeolocConfig(index=IndexConfig(kinds=("tiny", "lab"), weights=(1.0, 1.0)),
                                                          method="1nn"))
             add("baseline tiny16+Lab 1-NN", base["within_km"]["1nn"], len(q))
+            # the database's geography alone (one answer for every query of the fold)
+            add("prior only (the database's densest point)", base["within_km"]["prior"], len(q))
             cache: dict = {}
             for name, (icfg, loc) in scene_variants(len(db)).items():
                 k = neighbours_for(loc, len(db))

@@ -30,8 +30,10 @@ split (an author's other photos stay in the database) draws its queries from the
 only.
 
 Printed for each query set: placemine kNN (Gist + tiny + Lab [+ options], mean-shift), its own
-1-NN, the plain 16x16 tiny-image + Lab-histogram 1-NN baseline computed in the same run, and
-chance (a random database photo's GPS), at 1 / 25 / 200 / 750 / 2500 km.
+1-NN, the plain 16x16 tiny-image + Lab-histogram 1-NN baseline computed in the same run,
+chance (a random database photo's GPS) and the prior (every query answered with the
+database's densest point, ``geoloc.geo.prior_position``: what the database's geography alone
+gets right), at 1 / 25 / 200 / 750 / 2500 km.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.measure import run_finished, run_started, timed  # noqa: E402
 from geoloc.calibrate import AutoConfig  # noqa: E402
-from geoloc.geo import haversine_km  # noqa: E402
+from geoloc.geo import haversine_km, prior_position  # noqa: E402
 from geoloc.knn import DescriptorIndex, IndexConfig  # noqa: E402
 from geoloc.locate import (  # noqa: E402
     THRESHOLDS_KM,
@@ -100,10 +102,16 @@ def nn1(db, q_lat, q_lon, idx) -> dict:
     return {"within": within_percent(err), "median_km": float(np.median(err))}
 
 
+def nn1_at(q_lat, q_lon, lat_deg: float, lon_deg: float) -> dict:
+    """The score of answering every query with one position."""
+    err = haversine_km(q_lat, q_lon, lat_deg, lon_deg)
+    return {"within": within_percent(err), "median_km": float(np.median(err))}
+
+
 def table(title: str, rows: dict[str, dict]) -> str:
-    out = [title, f"{'':34}" + "".join(f"{str(t) + ' km':>9}" for t in THRESHOLDS_KM) + f"{'median':>11}"]
+    out = [title, f"{'':38}" + "".join(f"{str(t) + ' km':>9}" for t in THRESHOLDS_KM) + f"{'median':>11}"]
     for name, r in rows.items():
-        out.append(f"{name:34}" + "".join(f"{r['within'][str(t)]:8.1f}%" for t in THRESHOLDS_KM)
+        out.append(f"{name:38}" + "".join(f"{r['within'][str(t)]:8.1f}%" for t in THRESHOLDS_KM)
                    + f"{r['median_km']:9.0f} km")
     return "\n".join(out)
 
@@ -333,6 +341,8 @@ def main() -> None:
             "placemine 1-NN": nn1(db, qlat, qlon, idx),
             "baseline tiny16+Lab 1-NN": nn1(db, qlat, qlon, bidx),
             "chance": {"within": ch, "median_km": ch_med},
+            # the database's geography alone: one answer for every query
+            "prior (the database's densest point)": nn1_at(qlat, qlon, *prior_position(db.lat_deg, db.lon_deg)),
         }
         qdb = GeoDatabase(np.asarray(qids, np.int64), np.asarray(qlat, np.float64), np.asarray(qlon, np.float64),
                           np.full(len(qlat), "csv", object), qd)

@@ -146,6 +146,17 @@ class Vote:
     n_modes: int             # distinct local maxima of the score at ``member_km``
 
 
+def _scale_scores(gram: np.ndarray, w: np.ndarray, scales_km, lam) -> np.ndarray:
+    """(C,) float64: ``sum_s lam_s * sum_i w_i [d(c, i) <= scale_s]`` from the (C, N) dot
+    products of candidate and voter unit vectors."""
+    # d <= r on the sphere is cos(angle) >= cos(r / R): one Gram matrix serves every scale
+    score = np.zeros(len(gram))
+    for r_km, lam_s in zip(scales_km, lam, strict=True):
+        if lam_s:
+            score += lam_s * ((gram >= np.cos(min(r_km / EARTH_RADIUS_KM, np.pi))) @ w)
+    return score
+
+
 def scale_vote(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
                scales_km: tuple[float, ...] = (1.0, 25.0, 200.0, 750.0, 2500.0),
                scale_weights: tuple[float, ...] | None = None, member_km: float = 200.0) -> Vote:
@@ -173,16 +184,11 @@ def scale_vote(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
     Vote
     """
     pts, w = _weighted_points(lat_deg, lon_deg, weights, "a vote")
-    n = len(pts)
     lam = np.ones(len(scales_km)) if scale_weights is None else np.asarray(scale_weights, np.float64)
     if len(lam) != len(scales_km):
         raise ValueError(f"need one weight per scale ({len(scales_km)}), got {len(lam)}")
-    # d <= r on the sphere is cos(angle) >= cos(r / R): one Gram matrix serves every scale
     g = pts @ pts.T
-    score = np.zeros(n)
-    for r_km, lam_s in zip(scales_km, lam, strict=True):
-        if lam_s:
-            score += lam_s * ((g >= np.cos(min(r_km / EARTH_RADIUS_KM, np.pi))) @ w)
+    score = _scale_scores(g, w, scales_km, lam)
     best = int(np.argmax(score))
     near = g >= np.cos(min(member_km / EARTH_RADIUS_KM, np.pi))
     members = near[best].copy()
@@ -192,6 +198,41 @@ def scale_vote(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
     n_modes = len(np.unique(np.round(pts[local], 6), axis=0))
     return Vote(index=best, score=float(score[best]), members=members,
                 weight_share=float(w[members].sum() / w.sum()), n_modes=int(n_modes))
+
+
+def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
+                   scales_km: tuple[float, ...] = (1.0, 25.0, 200.0, 750.0, 2500.0),
+                   max_candidates: int = 2000, seed: int = 0, chunk: int = 4096) -> tuple[float, float]:
+    """The answer that knows nothing about the photo: the database position with most database
+    photos within each of ``scales_km`` of it, summed (:func:`scale_vote` with every photo
+    voting alike).
+
+    It is what the database's geography alone gets right, the anchor that tells how much the
+    photo's own evidence adds (on Im2GPS3k most of the kNN estimate's score at 2,500 km).
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : (N,) float, degrees, the database's positions
+    max_candidates : above this many photos the candidates are a seeded random sample of
+        them (every photo still votes), so the cost is ``max_candidates x N``, not ``N^2``
+    chunk : voters counted at a time (bounded memory)
+
+    Returns
+    -------
+    (lat_deg, lon_deg) : float, float
+    """
+    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    if len(pts) == 0:
+        raise ValueError("the prior needs at least one position")
+    cand = np.arange(len(pts))
+    if len(cand) > max_candidates:
+        cand = np.sort(np.random.default_rng(seed).choice(len(pts), max_candidates, replace=False))
+    lam = np.ones(len(scales_km))
+    score = np.zeros(len(cand))
+    for s in range(0, len(pts), chunk):
+        score += _scale_scores(pts[cand] @ pts[s:s + chunk].T, np.ones(len(pts[s:s + chunk])), scales_km, lam)
+    best = int(cand[np.argmax(score)])
+    return float(np.asarray(lat_deg, np.float64).reshape(-1)[best]), float(np.asarray(lon_deg, np.float64).reshape(-1)[best])
 
 
 # --- probability maps ------------------------------------------------------------------------

@@ -218,7 +218,9 @@ def evaluation_report(errors_km: dict[str, np.ndarray], chance: tuple[dict, floa
 
     Parameters
     ----------
-    errors_km : {'knn': (Q,), '1nn': (Q,)[, 'auto': (Q,)]} float, per-query great-circle errors
+    errors_km : {'knn': (Q,), '1nn': (Q,)[, 'auto': (Q,)][, 'prior': (Q,)]} float, per-query
+        great-circle errors (``prior``: every query answered with the database's
+        :func:`geoloc.geo.prior_position`)
     chance : output of :func:`chance_errors_within`
 
     Returns
@@ -227,7 +229,7 @@ def evaluation_report(errors_km: dict[str, np.ndarray], chance: tuple[dict, floa
     "chance": {...}}}`` for every method given (``auto`` first when present)
     """
     n = len(errors_km["knn"])
-    methods = [m for m in ("auto", "knn", "1nn") if m in errors_km]
+    methods = [m for m in ("auto", "knn", "1nn", "prior") if m in errors_km]
     return {"n": int(n),
             "median_km": {**{m: float(np.median(errors_km[m])) if n else None for m in methods},
                           "chance": chance[1]},

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from geoloc.calibrate import AutoConfig, UncertaintyModel, choose_scene, instance_estimate
-from geoloc.geo import haversine_km
+from geoloc.geo import haversine_km, prior_position
 from geoloc.knn import DescriptorIndex, IndexConfig
 from geoloc.locate import (
     LocateConfig,
@@ -454,7 +454,8 @@ def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig, links
     report : dict, see :func:`geoloc.locate.evaluation_report` (with ``within_km.auto``, the
         hierarchical answer; ``within_uncertainty``, the share of the ``cfg.method`` answers
         within their ``uncertainty_km``; ``methods_used`` by those answers; ``calibration``)
-    errors_km : {'auto', 'knn', '1nn'} -> (Q,) float64
+    errors_km : {'auto', 'knn', '1nn', 'prior'} -> (Q,) float64 (``prior``: the database's
+        :func:`geoloc.geo.prior_position` for every query, the photo's evidence ignored)
     """
     if len(db) == 0:
         raise ValueError("the geolocation database is empty")
@@ -474,7 +475,8 @@ def evaluate_split(db: GeoDatabase, query: GeoDatabase, cfg: GeolocConfig, links
     answers, err_sel, model = per[cfg.method]
     errors = {"auto": per["auto"][1],
               "knn": haversine_km(query.lat_deg, query.lon_deg, knn[:, 0], knn[:, 1]),
-              "1nn": haversine_km(query.lat_deg, query.lon_deg, nn1[:, 0], nn1[:, 1])}
+              "1nn": haversine_km(query.lat_deg, query.lon_deg, nn1[:, 0], nn1[:, 1]),
+              "prior": haversine_km(query.lat_deg, query.lon_deg, *prior_position(db.lat_deg, db.lon_deg))}
     chance = chance_errors_within(query.lat_deg, query.lon_deg, db.lat_deg, db.lon_deg)
     rep = evaluation_report(errors, chance)
     unc = np.array([a["uncertainty_km"] for a in answers], np.float64)

@@ -47,12 +47,12 @@ def test_describe_geolocate_eval_json(toy_store, capsys, tmp_path):
     assert code == 0, err
     r = json.loads(out)
     assert {"n", "median_km", "within_km", "within_uncertainty", "method"} <= set(r) and isinstance(r["n"], int)
-    assert set(r["within_km"]) == {"auto", "knn", "1nn", "chance"}
-    assert set(r["median_km"]) == {"auto", "knn", "1nn", "chance"}
+    assert set(r["within_km"]) == {"auto", "knn", "1nn", "prior", "chance"}
+    assert set(r["median_km"]) == {"auto", "knn", "1nn", "prior", "chance"}
     assert r["method"] == "auto" and 0 <= r["within_uncertainty"] <= 1
     assert "too few" in err  # a database of 3 places cannot stand for the world: it says so
     assert r["n"] == 3  # 20 % of the 15 photos with GPS and descriptors
-    for m in ("auto", "knn", "1nn", "chance"):
+    for m in ("auto", "knn", "1nn", "prior", "chance"):
         w = r["within_km"][m]
         assert list(w) == ["1", "25", "200", "750", "2500"]
         assert all(0 <= v <= 100 for v in w.values()) and list(w.values()) == sorted(w.values())

@@ -9,7 +9,9 @@ from geoloc.geo import (
     map_geojson,
     map_png,
     mean_shift_sphere,
+    prior_position,
     probability_map,
+    scale_vote,
 )
 
 CITIES = {"paris": (48.8566, 2.3522), "london": (51.5074, -0.1278), "new_york": (40.7128, -74.0060),
@@ -77,3 +79,29 @@ def test_probability_map_png_geojson(tmp_path):
     assert roles[0] == "estimate" and "neighbour" in roles and "cell" in roles
     cells = [f["properties"]["probability"] for f in gj["features"] if f["properties"]["role"] == "cell"]
     assert sum(cells) >= 0.95 - 1e-9
+
+
+def test_prior_position_is_the_densest_place_of_the_database():
+    rng = np.random.default_rng(0)
+    paris, ny, tokyo = CITIES["paris"], CITIES["new_york"], CITIES["tokyo"]
+    # 30 photos around Paris (within ~10 km), 20 around New York, 5 in Tokyo
+    lat = np.concatenate([c[0] + rng.normal(0, 0.05, n) for c, n in ((paris, 30), (ny, 20), (tokyo, 5))])
+    lon = np.concatenate([c[1] + rng.normal(0, 0.05, n) for c, n in ((paris, 30), (ny, 20), (tokyo, 5))])
+    la, lo = prior_position(lat, lon)
+    assert haversine_km(la, lo, *paris) < 25
+    # with every photo a voter and a candidate it is the uniform scale vote's winner
+    v = scale_vote(lat, lon)
+    assert (la, lo) == (lat[v.index], lon[v.index])
+    # a sample of candidates still lands in the densest place (every photo votes)
+    la2, lo2 = prior_position(lat, lon, max_candidates=10, seed=1, chunk=7)
+    assert haversine_km(la2, lo2, *paris) < 25
+    # London's 343 km from Paris count at 750 and 2,500 km: 20 photos in London and 25 in
+    # New York put the answer in Europe, though New York is the densest single city
+    lat3 = np.concatenate([paris[0] + rng.normal(0, 0.05, 15), CITIES["london"][0] + rng.normal(0, 0.05, 20),
+                           ny[0] + rng.normal(0, 0.05, 25)])
+    lon3 = np.concatenate([paris[1] + rng.normal(0, 0.05, 15), CITIES["london"][1] + rng.normal(0, 0.05, 20),
+                           ny[1] + rng.normal(0, 0.05, 25)])
+    la3, lo3 = prior_position(lat3, lon3)
+    assert haversine_km(la3, lo3, *CITIES["london"]) < 25
+    with pytest.raises(ValueError, match="at least one"):
+        prior_position(np.array([]), np.array([]))

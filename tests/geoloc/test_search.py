@@ -109,5 +109,7 @@ def test_evaluate_split_scores_the_regions():
     assert report["n"] == 4 and (errors["knn"] < 1).all() and (errors["1nn"] < 1).all()
     assert report["within_km"]["knn"]["25"] == 100.0
     assert report["within_km"]["chance"]["25"] == pytest.approx(50.0)  # half the database is each region
+    # the prior answers every query with one region: right for the two queries of that region
+    assert report["within_km"]["prior"]["25"] == 50.0 and len(np.unique(errors["prior"] < 1)) == 2
     with pytest.raises(ValueError, match="empty"):
         evaluate_split(db.subset(np.zeros(20, bool)), db, CFG)

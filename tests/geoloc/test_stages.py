@@ -98,7 +98,7 @@ def test_geoloc_eval_holdout_and_queries(toy_store):
     run_describe(store, DescribeConfig(), workers=1)
     rep = run_geoloc_eval(store, EvalConfig(holdout_fraction=0.2, seed=1, geoloc=SMALL))
     assert rep["n"] == 3 and rep["database_size"] == 12
-    assert set(rep["within_km"]) == {"auto", "knn", "1nn", "chance"}
+    assert set(rep["within_km"]) == {"auto", "knn", "1nn", "prior", "chance"}
     assert rep["warnings"] and 0 <= rep["within_uncertainty"] <= 1
     assert set(rep["within_km"]["knn"]) == {"1", "25", "200", "750", "2500"}
     assert rep["within_km"]["knn"]["750"] == 100.0   # the toy regions are unmistakable
