@@ -235,12 +235,16 @@ def _end_workers(pool: ProcessPoolExecutor) -> None:
     """Cancel what is queued and end the pool's worker processes now (they ignore SIGINT,
     so after a Ctrl-C the pool would otherwise wait for their running tasks: a place's
     mapping can take minutes). Python 3.14 has ``terminate_workers``; before it the
-    processes are only reachable as ``_processes``."""
+    processes are only reachable as ``_processes``.
+
+    They are killed, not terminated: pycolmap (glog) installs a handler that prints a stack
+    trace for SIGTERM, so a match stage's workers would each print one on a Ctrl-C. A worker
+    holds nothing the coordinator needs (it writes nothing to the database)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         with contextlib.suppress(Exception):
-            proc.terminate()
+            proc.kill()
 
 
 class Executor:

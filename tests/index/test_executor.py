@@ -93,24 +93,34 @@ def test_workers_die_with_a_killed_coordinator():
             os.kill(pid, signal.SIGKILL)
 
 
-@pytest.mark.parametrize("when", ["starting", "busy"])
-def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when):
+@pytest.mark.parametrize("when", ["starting", "busy", "busy after importing pycolmap"])
+def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when, tmp_path):
     # Ctrl-C reaches every process of the terminal's group: the coordinator and its workers.
     # The workers must leave it to the coordinator, which ends them at once (their 30 s
-    # tasks are not waited for) and alone reports the interrupt.
-    script = textwrap.dedent("""
+    # tasks are not waited for) and alone reports the interrupt. pycolmap (glog) installs a
+    # handler that prints a stack trace when its process is sent SIGTERM: a match stage's
+    # workers have it.
+    (tmp_path / "slow_task.py").write_text(textwrap.dedent("""
+        import time
+        def work(seconds):
+            import pycolmap  # noqa: F401
+            time.sleep(seconds)
+    """))
+    task = "slow_task.work" if "pycolmap" in when else "time.sleep"
+    script = textwrap.dedent(f"""
         import signal, sys, time
+        import slow_task
         # as in a terminal (a job started in the background of a script inherits SIGINT ignored)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         from index.executor import Executor
         try:
-            for _ in Executor(workers=2).map(time.sleep, [30.0] * 8):
+            for _ in Executor(workers=2).map({task}, [30.0] * 8):
                 pass
         except KeyboardInterrupt:
             print("coordinator interrupted", file=sys.stderr)
             sys.exit(130)
     """)
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{tmp_path}"}
     p = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -119,8 +129,8 @@ def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when):
         while time.time() < deadline and len(_session_processes(p.pid)) < want:
             time.sleep(0.05)
         assert len(_session_processes(p.pid)) >= want, "the pool did not start"
-        if when == "busy":
-            time.sleep(1.0)
+        if when.startswith("busy"):
+            time.sleep(3.0 if "pycolmap" in when else 1.0)  # pycolmap takes ~1 s to import
         t0 = time.time()
         os.killpg(p.pid, signal.SIGINT)
         _, err = p.communicate(timeout=20)
@@ -131,6 +141,7 @@ def test_ctrl_c_ends_the_pool_at_once_without_worker_tracebacks(when):
         assert p.returncode == 130, err
         assert "coordinator interrupted" in err
         assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert "SIGTERM" not in err and "Aborted at" not in err, err
         assert took < 10, f"the pool waited {took:.1f} s for its tasks"
         assert not _session_processes(p.pid), "workers outlived the interrupted coordinator"
     finally:
