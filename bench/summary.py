@@ -328,6 +328,26 @@ def _geoloc_cv(d: dict) -> list[dict]:
                                  f"{name} / tiny16+Lab 1-NN baseline", r["within"][t], base[t],
                                  ratio(r["within"][t], base[t]), "%",
                                  f"within uncertainty {r.get('within_uncertainty', float('nan')):.3f}"))
+    prior, auto = rows.get("prior only (the database's densest point)"), rows.get("auto, defaults, nn1_ratio 0.7")
+    for t in ("750", "2500") if prior and auto else ():
+        out.append(_headline(f"Im2GPS3k author cross-validation: % within {t} km, auto (defaults) / the prior "
+                             "(the database's densest point)", auto["within"][t], prior["within"][t],
+                             ratio(auto["within"][t], prior["within"][t]), "%",
+                             "what the photo's evidence adds to the database's geography"))
+    return out
+
+
+def _geoloc_words_cv(d: dict) -> list[dict]:
+    rows = d["rows"]
+    scene = rows["scene descriptors (the defaults' kNN vote)"]["within"]
+    out = []
+    for name, r in rows.items():
+        if not name.endswith(", fused"):
+            continue
+        for t in ("750", "2500"):
+            out.append(_headline(f"Im2GPS3k author cross-validation ({d['queries']} queries): % within {t} km, "
+                                 f"{name} / scene descriptors alone (kNN vote)", r["within"][t], scene[t],
+                                 ratio(r["within"][t], scene[t]), "%", "exploratory: not used by placemine"))
     return out
 
 
@@ -343,6 +363,12 @@ def _geoloc_real(d: dict) -> list[dict]:
                 out.append(_headline(f"{name} ({r['n']} queries): % within {t} km, auto (defaults) / tiny16+Lab "
                                      "1-NN baseline", auto["within"][t], base[t], ratio(auto["within"][t], base[t]),
                                      "%", f"chance {rows['chance']['within'][t]:.3g} %"))
+            prior = rows.get("prior (the database's densest point)")
+            for t in ("750", "2500") if prior else ():
+                out.append(_headline(f"{name}: % within {t} km, auto (defaults) / the prior (every query answered "
+                                     "with the database's densest point)", auto["within"][t], prior["within"][t],
+                                     ratio(auto["within"][t], prior["within"][t]), "%",
+                                     "what the photo's evidence adds to the database's geography"))
             out.append(_headline(f"{name}: share of auto answers within their uncertainty_km (goal 0.45-0.55)",
                                  a["within_uncertainty"], None, None, "",
                                  f"levels {a['methods_used']}; median radius {a['median_uncertainty_km']:.0f} km"))
@@ -593,6 +619,8 @@ SOURCES = [
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),
     ("geoloc_real.json", "geoloc_real.py --indexed-db (a copy of distractors.py --keep's)", _geoloc_real),
     ("geoloc_cv.json", "geoloc_cv.py --db (geoloc_real.py's described copy)", _geoloc_cv),
+    ("geoloc_words_cv.json", "geoloc_words_cv.py --db (distractors.py --keep's, described with every kind)",
+     _geoloc_words_cv),
     ("distractors.json", "distractors.py", _distractors),
     ("pair_floor_distractors.json", "pair_floor.py --db (distractors' lists) --truth-db (mixed 226) --prefix-groups",
      _pair_floor),

@@ -256,8 +256,52 @@ def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
 # --- geolocate -------------------------------------------------------------------------------
 
 
+def instance_links(pair_a: np.ndarray, pair_b: np.ndarray, pair_inliers: np.ndarray,
+                   judged_a: np.ndarray, judged_b: np.ndarray, judged_inliers: np.ndarray,
+                   judged_verified: np.ndarray, min_inliers: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Verified neighbours of every photo, from the match graph and the match stage's verdicts
+    (pure).
+
+    A pair the match stage has judged counts when it verified the pair with at least
+    ``min_inliers`` RANSAC inliers: its geometric check outranks the retrieval's. A candidate
+    pair it has not judged (``match`` not run yet, or not for this pair) counts by the
+    retrieval's spatial re-rank: at least ``min_inliers`` inliers there.
+
+    Parameters
+    ----------
+    pair_a, pair_b : (P,) int, the candidate pairs (``a < b``)
+    pair_inliers : (P,) int, their spatial inliers in the retrieval's re-rank
+    judged_a, judged_b : (M,) int, the pairs the match stage judged (``a < b``)
+    judged_inliers : (M,) int, RANSAC inliers of each
+    judged_verified : (M,) bool, the match stage's verdict
+
+    Returns
+    -------
+    dict image_id -> (neighbour image_ids (m,) int64, inliers (m,) int64), both directions
+    """
+    def key(a, b):
+        return (np.asarray(a, np.int64) << 32) | np.asarray(b, np.int64)
+
+    judged = key(judged_a, judged_b)
+    unjudged = ~np.isin(key(pair_a, pair_b), judged)
+    good = np.asarray(judged_verified, bool) & (np.asarray(judged_inliers) >= min_inliers)
+    keep_p = unjudged & (np.asarray(pair_inliers) >= min_inliers)
+    a = np.r_[np.asarray(pair_a, np.int64)[keep_p], np.asarray(judged_a, np.int64)[good]]
+    b = np.r_[np.asarray(pair_b, np.int64)[keep_p], np.asarray(judged_b, np.int64)[good]]
+    n = np.r_[np.asarray(pair_inliers, np.int64)[keep_p], np.asarray(judged_inliers, np.int64)[good]]
+    src, dst, cnt = np.r_[a, b], np.r_[b, a], np.r_[n, n]
+    order = np.argsort(src, kind="stable")
+    src, dst, cnt = src[order], dst[order], cnt[order]
+    if not len(src):
+        return {}
+    starts = np.flatnonzero(np.r_[True, src[1:] != src[:-1]])
+    ends = np.r_[starts[1:], len(src)]
+    return {int(src[s]): (dst[s:e].copy(), cnt[s:e].copy()) for s, e in zip(starts, ends, strict=True)}
+
+
 def read_instance_links(store: Store, min_inliers: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Spatially verified neighbours of every collection photo, from ``candidate_pairs``.
+    """Verified neighbours of every collection photo: :func:`instance_links` over
+    ``candidate_pairs`` and the match stage's ``matches``.
 
     Returns
     -------
@@ -272,15 +316,12 @@ def read_instance_links(store: Store, min_inliers: int) -> dict[int, tuple[np.nd
         return {}
     if "n_inliers" not in p:
         return {}
-    keep = p["n_inliers"] >= min_inliers
-    a, b, n = p["image_id_a"][keep], p["image_id_b"][keep], p["n_inliers"][keep]
-    out: dict[int, list] = {}
-    for x, y, c in zip(np.r_[a, b].tolist(), np.r_[b, a].tolist(), np.r_[n, n].tolist(), strict=True):
-        out.setdefault(int(x), []).append((int(y), int(c)))
-    return {k: (np.array([y for y, _ in v], np.int64), np.array([c for _, c in v], np.int64))
-            for k, v in out.items()}
-
-
+    empty = np.zeros(0, np.int64)
+    m = {"image_id_a": empty, "image_id_b": empty, "n_inliers": empty, "verified": np.zeros(0, bool)}
+    if store.has_table("matches"):  # the sfm package's table: read, never written here
+        m = store.query_df("SELECT image_id_a, image_id_b, n_inliers, verified FROM matches")
+    return instance_links(p["image_id_a"], p["image_id_b"], p["n_inliers"], m["image_id_a"], m["image_id_b"],
+                          m["n_inliers"], m["verified"], min_inliers)
 
 
 # --- the stored uncertainty calibration ---------------------------------------------------------

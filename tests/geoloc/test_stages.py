@@ -169,3 +169,37 @@ def test_stored_calibration_round_trips_the_model(toy_store):
     for m in model.evidence_:
         assert np.array_equal(got.evidence_[m], model.evidence_[m]) and np.array_equal(got.errors_[m], model.errors_[m])
     assert gs.read_calibration(store, "0" * 32, SMALL) is None
+
+
+def test_instance_links_take_the_match_stages_verdict_over_the_retrievals(tmp_path):
+    from geoloc.stages import instance_links, read_instance_links
+    from index.store import Store
+    from sfm.schema import ensure as ensure_sfm_schema
+
+    # candidate pairs with the retrieval's spatial inliers; the match stage judged three
+    pairs = [(1, 2, 5), (1, 3, 30), (2, 4, 25), (3, 4, 40), (5, 6, 3)]
+    judged = [(1, 2, 46, True),    # verified by RANSAC though the re-rank found 5 inliers: a link
+              (1, 3, 30, False),   # RANSAC rejected it: no link, whatever the re-rank said
+              (3, 4, 12, True)]    # verified, but below 20 inliers: no link
+    a, b, n = (np.array(c) for c in zip(*pairs, strict=True))
+    ja, jb, jn, jv = (np.array(c) for c in zip(*judged, strict=True))
+    links = instance_links(a, b, n, ja, jb, jn, jv, 20)
+    # (2, 4) was never judged: its 25 re-rank inliers count
+    assert {k: (v[0].tolist(), v[1].tolist()) for k, v in links.items()} == {
+        1: ([2], [46]), 2: ([4, 1], [25, 46]), 4: ([2], [25])}
+
+    store = Store(tmp_path / "l.duckdb")
+    assert read_instance_links(store, 20) == {}  # no match graph
+    for i, (x, y, k) in enumerate(pairs):
+        store.con.execute("INSERT INTO candidate_pairs (image_id_a, image_id_b, score, rank, source, tfidf, "
+                          "n_inliers, n_shared) VALUES (?, ?, 0.5, ?, 'retrieval', 0.1, ?, 0)", [x, y, i + 1, k])
+    before_match = read_instance_links(store, 20)
+    assert sorted(before_match) == [1, 2, 3, 4] and before_match[1][0].tolist() == [3]  # the re-rank alone
+    ensure_sfm_schema(store)
+    for x, y, k, v in judged:
+        store.con.execute("INSERT INTO matches (image_id_a, image_id_b, n_putative, n_inliers, verified, model, "
+                          "config) VALUES (?, ?, ?, ?, ?, 'F', 'UNCALIBRATED')", [x, y, k + 10, k, v])
+    got = read_instance_links(store, 20)
+    assert {k: (v[0].tolist(), v[1].tolist()) for k, v in got.items()} == {
+        k: (v[0].tolist(), v[1].tolist()) for k, v in links.items()}
+    store.close()
