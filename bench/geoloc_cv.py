@@ -69,6 +69,48 @@ def scene_variants(n_db: int) -> dict[str, tuple[IndexConfig, LocateConfig]]:
     return out
 
 
+def author_folds(author: np.ndarray, seed: int, folds: int) -> tuple[np.ndarray, np.ndarray]:
+    """The photos outside the report split and their fold: ((P,) int64 rows, (P,) int fold),
+    every author's photos in one fold."""
+    pool = np.flatnonzero(author_split(author, seed) != 1)   # never a report photo
+    authors = np.unique(author[pool])
+    fold_of = dict(zip(np.random.default_rng(seed + 123).permutation(authors),
+                       np.arange(len(authors)) % folds, strict=True))
+    print(f"{len(pool)} photos of {len(authors)} authors outside the report split, {folds} folds by author")
+    return pool, np.array([fold_of[a] for a in author[pool]])
+
+
+def report_rows(hits: dict[str, np.ndarray], n_total: int, share: dict[str, float] | None = None) -> dict:
+    """Print and return each row's % within the thresholds and its ratio to the baseline row
+    (``hits``: name -> (thresholds,) queries within; ``share``: name -> queries within their
+    ``uncertainty_km``)."""
+    share = share or {}
+    base = hits["baseline tiny16+Lab 1-NN"] / n_total * 100
+    rows = {}
+    print(f"\n{n_total} queries; % within " + " / ".join(f"{t}" for t in THRESHOLDS_KM) + " km, and / baseline")
+    for name, h in hits.items():
+        pct = h / n_total * 100
+        ratio = [round(float(a / b), 3) if b else None for a, b in zip(pct, base, strict=True)]
+        rows[name] = {"within": {str(t): float(v) for t, v in zip(THRESHOLDS_KM, pct, strict=True)},
+                      "over_baseline": dict(zip(map(str, THRESHOLDS_KM), ratio, strict=True))}
+        extra = ""
+        if name in share:
+            rows[name]["within_uncertainty"] = share[name] / n_total
+            extra = f"  within uncertainty {share[name] / n_total:.3f}"
+        print(f"{name:62}" + " / ".join(f"{v:5.2f}" for v in pct) + "   "
+              + " ".join(f"x{r:.2f}" if r else "x-" for r in ratio) + extra)
+    return rows
+
+
+def write_report(head: dict, n_total: int, folds: int, rows: dict, timings: dict, json_out: str | None) -> None:
+    t = timings["cross-validation"]
+    print(f"{t['seconds']:.0f} s, load {t['loadavg_start'][0]} -> {t['loadavg_end'][0]}")
+    if json_out:
+        Path(json_out).write_text(json.dumps(run_finished({**head, "queries": n_total, "folds": folds,
+                                                           "rows": rows, "timings": timings}),
+                                             indent=1, default=str) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", required=True, help="a database bench/geoloc_real.py described (its --db)")
@@ -81,12 +123,7 @@ def main() -> None:
     full, author, _ = im2gps_photos(store)
     links = read_instance_links(store, AutoConfig().instance_min_inliers)
     store.close()
-    pool = np.flatnonzero(author_split(author, args.seed) != 1)   # never a report photo
-    authors = np.unique(author[pool])
-    fold_of = dict(zip(np.random.default_rng(args.seed + 123).permutation(authors),
-                       np.arange(len(authors)) % args.folds, strict=True))
-    fold = np.array([fold_of[a] for a in author[pool]])
-    print(f"{len(pool)} photos of {len(authors)} authors outside the report split, {args.folds} folds by author")
+    pool, fold = author_folds(author, args.seed, args.folds)
 
     hits: dict[str, np.ndarray] = {}
     share: dict[str, float] = {}
@@ -132,27 +169,8 @@ def main() -> None:
                 add(name, rep["within_km"]["auto"], len(q))
                 share[name] = share.get(name, 0.0) + rep["within_uncertainty"] * len(q)
             print(f"fold {f}: {len(q)} queries against {len(db)}", flush=True)
-    base = hits["baseline tiny16+Lab 1-NN"] / n_total * 100
-    rows = {}
-    print(f"\n{n_total} queries; % within " + " / ".join(f"{t}" for t in THRESHOLDS_KM) + " km, and / baseline")
-    for name, h in hits.items():
-        pct = h / n_total * 100
-        ratio = [round(float(a / b), 3) if b else None for a, b in zip(pct, base, strict=True)]
-        rows[name] = {"within": {str(t): float(v) for t, v in zip(THRESHOLDS_KM, pct, strict=True)},
-                      "over_baseline": dict(zip(map(str, THRESHOLDS_KM), ratio, strict=True))}
-        extra = ""
-        if name in share:
-            rows[name]["within_uncertainty"] = share[name] / n_total
-            extra = f"  within uncertainty {share[name] / n_total:.3f}"
-        print(f"{name:62}" + " / ".join(f"{v:5.2f}" for v in pct) + "   "
-              + " ".join(f"x{r:.2f}" if r else "x-" for r in ratio) + extra)
-    t = timings["cross-validation"]
-    print(f"{t['seconds']:.0f} s, load {t['loadavg_start'][0]} -> {t['loadavg_end'][0]}")
-    if args.json_out:
-        Path(args.json_out).write_text(json.dumps(run_finished({**head, "queries": n_total, "folds": args.folds,
-                                                                "rows": rows, "timings": timings}),
-                                                  indent=1, default=str) + "\n")
-
+    rows = report_rows(hits, n_total, share)
+    write_report(head, n_total, args.folds, rows, timings, args.json_out)
 
 if __name__ == "__main__":
     os.environ.setdefault("OMP_NUM_THREADS", "2")

@@ -25,7 +25,6 @@ report photo.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -34,8 +33,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.geoloc_real import author_split, im2gps_photos  # noqa: E402
-from bench.measure import run_finished, run_started, timed  # noqa: E402
+from bench.geoloc_cv import author_folds, report_rows, write_report  # noqa: E402
+from bench.geoloc_real import im2gps_photos  # noqa: E402
+from bench.measure import run_started, timed  # noqa: E402
 from geoloc.geo import haversine_km, prior_position, scale_vote  # noqa: E402
 from geoloc.knn import DescriptorIndex, IndexConfig  # noqa: E402
 from geoloc.locate import THRESHOLDS_KM, LocateConfig, neighbour_weights, neighbours_for  # noqa: E402
@@ -99,11 +99,7 @@ def main() -> None:
         mats = {f"words, {g} groups" if g else "words, all": word_vectors(store, full.image_ids, g or None)
                 for g in dict.fromkeys((args.groups, 0))}
     store.close()
-    pool = np.flatnonzero(author_split(author, args.seed) != 1)  # never a report photo
-    authors = np.unique(author[pool])
-    fold_of = dict(zip(np.random.default_rng(args.seed + 123).permutation(authors),
-                       np.arange(len(authors)) % args.folds, strict=True))
-    fold = np.array([fold_of[a] for a in author[pool]])
+    pool, fold = author_folds(author, args.seed, args.folds)
     hits: dict[str, np.ndarray] = {}
     n_total = 0
     loc = LocateConfig()
@@ -137,23 +133,7 @@ def main() -> None:
                                            db.lat_deg, db.lon_deg, loc) for r in range(len(q))])
                 add(label, haversine_km(q.lat_deg, q.lon_deg, est[:, 0], est[:, 1]))
             print(f"fold {f}: {len(q)} queries against {len(db)}", flush=True)
-    base_pct = hits["baseline tiny16+Lab 1-NN"] / n_total * 100
-    rows = {}
-    print(f"\n{n_total} queries; % within " + " / ".join(map(str, THRESHOLDS_KM)) + " km, and / baseline")
-    for name, h in hits.items():
-        pct = h / n_total * 100
-        ratio = [round(float(a / b), 3) if b else None for a, b in zip(pct, base_pct, strict=True)]
-        rows[name] = {"within": dict(zip(map(str, THRESHOLDS_KM), map(float, pct), strict=True)),
-                      "over_baseline": dict(zip(map(str, THRESHOLDS_KM), ratio, strict=True))}
-        print(f"{name:58}" + " / ".join(f"{v:5.2f}" for v in pct) + "   "
-              + " ".join(f"x{r:.2f}" if r else "x-" for r in ratio))
-    t = timings["cross-validation"]
-    print(f"{t['seconds']:.0f} s, load {t['loadavg_start'][0]} -> {t['loadavg_end'][0]}")
-    if args.json_out:
-        Path(args.json_out).write_text(json.dumps(run_finished({**head, "queries": n_total, "folds": args.folds,
-                                                                "rows": rows, "timings": timings}),
-                                                  indent=1, default=str) + "\n")
-
+    write_report(head, n_total, args.folds, report_rows(hits, n_total), timings, args.json_out)
 
 if __name__ == "__main__":
     os.environ.setdefault("OMP_NUM_THREADS", "2")
