@@ -221,7 +221,8 @@ def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
     -------
     (lat_deg, lon_deg) : float, float
     """
-    pts = to_unit(lat_deg, lon_deg).reshape(-1, 3)
+    lat, lon = np.asarray(lat_deg, np.float64).reshape(-1), np.asarray(lon_deg, np.float64).reshape(-1)
+    pts = to_unit(lat, lon)
     if len(pts) == 0:
         raise ValueError("the prior needs at least one position")
     cand = np.arange(len(pts))
@@ -232,7 +233,7 @@ def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
     for s in range(0, len(pts), chunk):
         score += _scale_scores(pts[cand] @ pts[s:s + chunk].T, np.ones(len(pts[s:s + chunk])), scales_km, lam)
     best = int(cand[np.argmax(score)])
-    return float(np.asarray(lat_deg, np.float64).reshape(-1)[best]), float(np.asarray(lon_deg, np.float64).reshape(-1)[best])
+    return float(lat[best]), float(lon[best])
 
 
 # --- probability maps ------------------------------------------------------------------------

@@ -207,13 +207,12 @@ def _eval_table(res: dict) -> str:
     used = ", ".join(f"{n} {m}" for m, n in res["methods_used"].items() if n)
     lines = [f"{res['n']} queries against {res['database_size']} photos ({res['database_places']} places)",
              f"{'':8}" + "".join(f"{t + ' km':>10}" for t in th) + f"{'median':>12}"]
-    for m in [m for m in ("auto", "knn", "1nn", "prior") if m in res["within_km"]] + ["chance"]:
+    for m in ("auto", "knn", "1nn", "prior", "chance"):
         lines.append(f"{m:8}" + "".join(f"{res['within_km'][m][t]:9.1f}%" for t in th)
                      + (f"{res['median_km'][m]:10.0f} km" if res["median_km"][m] >= 100
                         else f"{res['median_km'][m]:10.2f} km"))
-    if "prior" in res["within_km"]:
-        lines.append("prior = every query answered with the database's densest point (what its geography "
-                     "alone gets right)")
+    lines.append("prior = every query answered with the database's densest point (what its geography "
+                 "alone gets right)")
     lines.append(f"auto = --method {res['method']} ({used}); within their uncertainty_km: "
                  f"{100 * res['within_uncertainty']:.1f}% (calibrated: 50%; median radius "
                  f"{_km(res['median_uncertainty_km'])})")
