@@ -29,7 +29,8 @@ demo: install
 	$(BIN)/placemine stats --db $(DEMO)/placemine.duckdb
 
 # The long benchmarks (hours on 2 cores; most need ../shared/data). Each prints what it measured
-# and writes bench/<name>.json; the last step prints every headline ratio from those runs.
+# and writes bench/results/<name>.json (one current result per benchmark; older runs are in git
+# history); the last step prints every headline ratio from those runs.
 # sfm_mixed runs with --with-pycolmap (about 2 h here) so its ratios have both sides measured.
 BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retrieval_pruning_synth \
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
@@ -44,17 +45,17 @@ bench: install
 	$(BIN)/python -m pytest -q -m bench
 	@start=$$(date +%s); for b in $(BENCHES); do \
 	  case $$b in \
-	    retrieval_pruning_synth) cmd="retrieval_pruning.py --set synth --out bench/$$b.json";; \
-	    retrieval_pruning_real) cmd="retrieval_pruning.py --set real --pairs stratified --out bench/$$b.json";; \
-	    sfm_mixed) cmd="sfm_mixed.py --with-pycolmap --json bench/sfm_mixed.json";; \
-	    sfm_strecha|sfm_synth) cmd="$$b.py --json bench/$$b.json";; \
-	    distractors) cmd="distractors.py --keep $(DISTRACTORS) --replace --json bench/distractors.json";; \
-	    geoloc_real) cmd="geoloc_real.py --indexed-db $(DISTRACTORS)/pm.duckdb --json bench/geoloc_real.json";; \
-	    geoloc_cv) cmd="geoloc_cv.py --db /tmp/placemine_geoloc_real.duckdb --json bench/geoloc_cv.json";; \
-	    summarize_*) cmd="$$b.py --json bench/$$b.json";; \
-	    incremental) cmd="incremental.py --photos 240 --out bench/incremental.json";; \
-	    incremental_1000) cmd="incremental.py --photos 1000 --out bench/incremental_1000.json";; \
-	    scale) cmd="scale.py --sizes 500,1000,2000,5000 --out bench/scale.json";; \
+	    retrieval_pruning_synth) cmd="retrieval_pruning.py --set synth --out bench/results/$$b.json";; \
+	    retrieval_pruning_real) cmd="retrieval_pruning.py --set real --pairs stratified --out bench/results/$$b.json";; \
+	    sfm_mixed) cmd="sfm_mixed.py --with-pycolmap --json bench/results/sfm_mixed.json";; \
+	    sfm_strecha|sfm_synth) cmd="$$b.py --json bench/results/$$b.json";; \
+	    distractors) cmd="distractors.py --keep $(DISTRACTORS) --replace --json bench/results/distractors.json";; \
+	    geoloc_real) cmd="geoloc_real.py --indexed-db $(DISTRACTORS)/pm.duckdb --json bench/results/geoloc_real.json";; \
+	    geoloc_cv) cmd="geoloc_cv.py --db /tmp/placemine_geoloc_real.duckdb --json bench/results/geoloc_cv.json";; \
+	    summarize_*) cmd="$$b.py --json bench/results/$$b.json";; \
+	    incremental) cmd="incremental.py --photos 240 --out bench/results/incremental.json";; \
+	    incremental_1000) cmd="incremental.py --photos 1000 --out bench/results/incremental_1000.json";; \
+	    scale) cmd="scale.py --sizes 500,1000,2000,5000 --out bench/results/scale.json";; \
 	    *) cmd="$$b.py";; \
 	  esac; \
 	  echo "== bench/$$cmd"; $(BIN)/python bench/$$cmd || exit 1; done; \

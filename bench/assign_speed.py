@@ -2,7 +2,7 @@
 words' inverted file (the default since session 17).
 
 Issue 12: at 1,000 synthetic photos (16,384 words) the exact search of every word was 751 s of
-the retrieve stage's 880 s (``bench/scale.json``), and it grows with descriptors x words. This
+the retrieve stage's 880 s (``bench/scale.py``, run of 2a7b20a), and it grows with descriptors x words. This
 times the three searches back to back on the same descriptors (RootSIFT of ``--photos`` photos
 of each database, every ``n / photos``-th image id) over the vocabulary stored there (the
 graph and the inverted file built from its centroids as a new vocabulary builds them), and
@@ -13,7 +13,7 @@ Each database is copied to a temporary folder first and opened read-only there: 
 never opened.
 
     nice .venv/bin/python bench/assign_speed.py --db /work/runs/scale/index_1000.duckdb \\
-        [--db /work/runs/scale/index_500.duckdb] [--photos 200] [--out bench/assign_speed.json]
+        [--db /work/runs/scale/index_500.duckdb] [--photos 200] [--out bench/results/assign_speed.json]
 """
 
 from __future__ import annotations

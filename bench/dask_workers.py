@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from measure import ratio, run_finished, run_started, timed  # noqa: E402
+from measure import ratio, result_path, run_finished, run_started, timed  # noqa: E402
 
 # the stages whose tasks run on the executor (vocab and retrieve run on the coordinator)
 TASK_STAGES = ("ingest", "extract", "match", "reconstruct", "describe")
@@ -44,7 +44,7 @@ def main() -> None:
     ap.add_argument("--per-place", type=int, default=12)
     ap.add_argument("--size", type=int, nargs=2, default=[640, 480])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", default=str(result_path(__file__)))
     args = ap.parse_args()
     import distributed
 

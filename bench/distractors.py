@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, NOT_PLACES  # noqa: E402
-from bench.measure import run_finished, run_started, timed  # noqa: E402
+from bench.measure import result_path, run_finished, run_started, timed  # noqa: E402
 from geoloc.geo import haversine_km  # noqa: E402
 
 IM2GPS = DATA / "geo" / "im2gps3k"
@@ -133,9 +133,9 @@ def main() -> None:
     ap.add_argument("--replace", action="store_true", help="with --keep: start over from an empty database")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--mix-km", type=float, default=25.0)
-    ap.add_argument("--alone-json", default=str(Path(__file__).with_name("sfm_mixed.json")),
+    ap.add_argument("--alone-json", default=str(result_path("sfm_mixed")),
                     help="an earlier bench/sfm_mixed.py JSON: the labelled photos indexed alone (cached)")
-    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", default=str(result_path(__file__)))
     args = ap.parse_args()
     if not (IM2GPS / "gps.csv").is_file() or not (DATA / "INDEX.csv").is_file():
         print(f"skip: {DATA} is absent")

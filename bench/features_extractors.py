@@ -6,7 +6,7 @@ the figure does not depend on the machine's load; wall seconds beside it), keypo
 image, and over every pair of the scene the number of pairs that verify (>= 15 F-inliers) and
 the total inliers. ``opencv-sift`` is placemine's default (contrast threshold 0.02, precise
 upscaling); ``opencv-sift-cv-defaults`` is OpenCV's own settings (0.04, biased upscaling), the
-default before issue 4. Writes ``bench/features_extractors.json``.
+default before issue 4. Writes ``bench/results/features_extractors.json``.
 
     .venv/bin/python bench/features_extractors.py [--max-size 1600] [--no-pycolmap]
 """
@@ -25,7 +25,7 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, MIN_INLIERS, scene_images, verify_pair  # noqa: E402
-from bench.measure import run_finished, run_started, timed  # noqa: E402
+from bench.measure import result_path, run_finished, run_started, timed  # noqa: E402
 from index.features import extract_sift, to_full_resolution  # noqa: E402
 from index.imageio import load_image  # noqa: E402
 
@@ -48,7 +48,7 @@ def main() -> None:
     ap.add_argument("--max-size", type=int, default=1600)
     ap.add_argument("--max-features", type=int, default=8192)
     ap.add_argument("--no-pycolmap", action="store_true", help="OpenCV variants only (fast)")
-    ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--out", default=str(result_path(__file__)))
     args = ap.parse_args()
     names = [v for v in VARIANTS if not (args.no_pycolmap and v == "pycolmap-sift")]
     cv2.setNumThreads(1)

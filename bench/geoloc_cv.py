@@ -1,7 +1,7 @@
 """Choosing the scene estimate without the report photos: five-fold cross-validation over the
 Im2GPS3k authors that ``bench/geoloc_real.py`` never reports on.
 
-    .venv/bin/python bench/geoloc_cv.py --db FILE [--seed S] [--json bench/geoloc_cv.json]
+    .venv/bin/python bench/geoloc_cv.py --db FILE [--seed S] [--json bench/results/geoloc_cv.json]
 
 ``--db`` is a database ``bench/geoloc_real.py`` left (Im2GPS3k ingested and described with
 every kind; its ``--db``). The photos outside the report split (``author_split`` with the same

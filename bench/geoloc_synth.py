@@ -1,6 +1,6 @@
 """Geolocation on synthetic worlds: the kNN estimate (the vote) vs 1-NN vs chance, whole places held out.
 
-    .venv/bin/python bench/geoloc_synth.py [--out DIR] [--workers N] [--json bench/geoloc_synth.json]
+    .venv/bin/python bench/geoloc_synth.py [--out DIR] [--workers N] [--json bench/results/geoloc_synth.json]
 
 In every world place 0 of every region is held out: its photos are the queries and none of
 them is in the database, so a photo can only be located by what its region's *other* places
@@ -69,7 +69,7 @@ from index.store import Store  # noqa: E402
 from placemine.synth import SynthConfig, generate  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import run_finished, run_started, timed  # noqa: E402
+from measure import result_path, run_finished, run_started, timed  # noqa: E402
 
 DISTINCT = {
     "synth_world (5 regions)": SynthConfig(places=15, per_place=6, regions=5, distractors=0, width=320,
@@ -258,7 +258,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="cache folder for the worlds (default: a new temp folder)")
     ap.add_argument("--workers", type=int, default=None)
-    ap.add_argument("--json", dest="json_out", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", dest="json_out", default=str(result_path(__file__)))
     args = ap.parse_args()
     base = Path(args.out or tempfile.mkdtemp(prefix="geoloc_synth_"))
     t_start = time.perf_counter()

@@ -13,8 +13,17 @@ import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 CACHED_LABEL = "cached, other run"
+# the one current result of every benchmark (older runs are in git history)
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def result_path(name: str) -> Path:
+    """Where benchmark ``name`` (a script's path or a bare name) writes its result by default:
+    ``bench/results/<stem>.json``."""
+    return RESULTS / (Path(name).stem + ".json")
 
 
 def loadavg() -> list[float]:
@@ -78,7 +87,6 @@ def write_report(report: dict, out: str | None) -> str:
         The JSON text.
     """
     import json
-    from pathlib import Path
 
     run_finished(report)
     text = json.dumps(report, indent=2, default=str)

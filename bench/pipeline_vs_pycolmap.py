@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 from colmap_reference import reference_pipeline  # noqa: E402
-from measure import loadavg, ratio, run_finished, run_started, timed  # noqa: E402
+from measure import loadavg, ratio, result_path, run_finished, run_started, timed  # noqa: E402
 from sfm_common import centre_errors, read_strecha_centres  # noqa: E402
 
 # ../shared/data beside the checkout (a git worktree one level deeper finds it one level up)
@@ -275,7 +275,7 @@ def main() -> None:
     ap.add_argument("--max-image-size", type=int, default=1536)
     ap.add_argument("--before", default=None, help="also run `placemine index` from this git revision")
     ap.add_argument("--no-pycolmap", action="store_true")
-    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", default=str(result_path(__file__)))
     args = ap.parse_args()
     rel, gt = SETS[args.set]
     photos = DATA / rel

@@ -38,6 +38,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from bench.measure import result_path  # noqa: E402
 
 
 def _placemine(*args: str, root: Path = ROOT) -> subprocess.CompletedProcess:
@@ -118,7 +120,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--n", type=int, default=20, help="photos in the batch")
     ap.add_argument("--cold", type=int, default=3, help="photos queried one process each")
-    ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--out", default=str(result_path(__file__)))
     ap.add_argument("--reference", nargs=2, metavar=("CHECKOUT", "DB"),
                     help="also measure another checkout's code on its database (same photos, this run)")
     args = ap.parse_args()

@@ -6,7 +6,7 @@ The 62 photos are every photo of the six places of 8-12 photos in ``../shared/da
 (sceaux_castle, fountain-P11, Herz-Jesus-P8, sacre_coeur, object_kermit, object_ET_doll).
 Their features are extracted with the current defaults into their own database.
 
-    .venv/bin/python bench/retrieval_anchor62.py [--out bench/retrieval_anchor62.json]
+    .venv/bin/python bench/retrieval_anchor62.py [--out bench/results/retrieval_anchor62.json]
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH, bench_db, index_rows  # noqa: E402
-from bench.measure import run_finished, run_started, timed  # noqa: E402
+from bench.measure import result_path, run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_colmap_anchor import pycolmap_rankings  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 
@@ -43,7 +43,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--words", type=int, default=4096)
-    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_anchor62.json")))
+    ap.add_argument("--out", default=str(result_path("retrieval_anchor62")))
     args = ap.parse_args()
     rows = [r for r in index_rows() if r["place_label"] in PLACES]
     BENCH.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,7 @@ One run on the same stored features (``bench_db("real")``, made by ``retrieval_r
    query in score order, which gives each photo's ranking;
 2. placemine: the stored vocabulary / inverted file, tf-idf only and with spatial re-rank;
 3. mAP, P@5 and UKBench score of both with ``bench.retrieval_real.ranking_metrics``, the
-   build seconds and their ratio; the pycolmap figures are cached in ``bench/anchors.json``.
+   build seconds and their ratio; the pycolmap figures are cached in ``bench/results/anchors.json``.
 
     .venv/bin/python bench/retrieval_colmap_anchor.py [--words 8192 --iterations 10 --rounds 1]
 """
@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
-from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
+from bench.measure import cached, result_path, run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
 from index.features import iter_features, rootsift  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -103,8 +103,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_colmap_anchor.json")))
-    ap.add_argument("--no-cache", action="store_true", help="do not update bench/anchors.json")
+    ap.add_argument("--out", default=str(result_path("retrieval_colmap_anchor")))
+    ap.add_argument("--no-cache", action="store_true", help="do not update bench/results/anchors.json")
     args = ap.parse_args()
     store = Store(args.db)
     labels = fill_images(store)
@@ -141,7 +141,7 @@ def main() -> None:
     print(text)
     Path(args.out).write_text(text + "\n")
     if not args.no_cache:
-        ap_path = Path(__file__).with_name("anchors.json")
+        ap_path = result_path("anchors")
         anchors = json.loads(ap_path.read_text())
         anchors["visual_index_reduced_real_mixed"] = {
             "what": "pycolmap 4.2.1 VisualIndex.create(128, 64).build with REDUCED BuildOptions (below), "

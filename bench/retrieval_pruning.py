@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import BENCH as _BENCH_DIR  # noqa: E402
 from bench.features_common import bench_db  # noqa: E402
-from bench.measure import timed  # noqa: E402
+from bench.measure import result_path, timed  # noqa: E402
 from index.executor import Executor, TaskError  # noqa: E402
 from index.store import Store  # noqa: E402
 
@@ -519,7 +519,7 @@ def main() -> None:
     store.close()
     text = json.dumps(res, indent=2, default=str)
     print(text)
-    out = args.out or str(Path(__file__).with_name(f"retrieval_pruning_{args.set}.json"))
+    out = args.out or str(result_path(f"retrieval_pruning_{args.set}"))
     Path(out).write_text(text + "\n")
 
 

@@ -8,7 +8,7 @@ Prints, measured in one run on the same photos:
   photo, see ``index.pairs``) against exhaustive verification
   (ratio test + USAC F, >= 15 inliers, on up to ``--verify-features`` features per photo);
 * extract / vocabulary / index build seconds (each with the load average at its start and
-  end), query latency, peak memory. pycolmap's ``VisualIndex`` anchor of ``bench/anchors.json``
+  end), query latency, peak memory. pycolmap's ``VisualIndex`` anchor of ``bench/results/anchors.json``
   is shown beside them labelled "cached, other run" (62 other photos): no ratio divides by it.
   The same-photos comparisons are ``retrieval_colmap_anchor.py`` and ``retrieval_anchor62.py``.
 
@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, MIN_INLIERS, bench_db, index_rows, peak_rss_mb, verify_pair  # noqa: E402
-from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
+from bench.measure import cached, result_path, run_finished, run_started, timed  # noqa: E402
 from index.executor import Executor  # noqa: E402
 from index.features import ExtractConfig, read_features, run_extract  # noqa: E402
 from index.pairs import PairsConfig, read_candidate_pairs, run_retrieve  # noqa: E402
@@ -159,7 +159,7 @@ def main() -> None:
     ap.add_argument("--skip-verify", action="store_true")
     ap.add_argument("--mAP-only", dest="map_only", action="store_true",
                     help="rankings only, on the database's existing vocabulary and index")
-    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_real.json")))
+    ap.add_argument("--out", default=str(result_path("retrieval_real")))
     args = ap.parse_args()
     Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     store = Store(args.db)
@@ -196,11 +196,11 @@ def main() -> None:
                      ("spatial_qe", RetrieveConfig(query_expansion=True))]:
         res[name] = evaluate(store, labels, rc)
         print(name, res[name], flush=True)
-    anchors = json.loads(Path(__file__).with_name("anchors.json").read_text())
+    anchors = json.loads(result_path("anchors").read_text())
     vi = anchors["visual_index_default"]
     res["visual_index_default"] = cached(
         {k: vi[k] for k in ("photos", "descriptors", "num_visual_words", "build_seconds", "mAP")},
-        "bench/anchors.json visual_index_default (62 other photos)")
+        "bench/results/anchors.json visual_index_default (62 other photos)")
     pairs = read_candidate_pairs(store)
     cand = set(zip(pairs["image_id_a"].tolist(), pairs["image_id_b"].tolist(), strict=True))
     n_img = store.count("features")

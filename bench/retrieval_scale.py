@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import peak_rss_mb  # noqa: E402
-from bench.measure import loadavg, timed  # noqa: E402
+from bench.measure import loadavg, result_path, timed  # noqa: E402
 from index.bow import BLOCK, InvertedFile, bag_of_words, idf_weights, stop_words  # noqa: E402
 
 
@@ -94,7 +94,7 @@ def main() -> None:
     ap.add_argument("--words-per-image", type=int, default=2000)
     ap.add_argument("--zipf", type=float, default=1.0)
     ap.add_argument("--queries", type=int, default=30)
-    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_scale.json")))
+    ap.add_argument("--out", default=str(result_path("retrieval_scale")))
     args = ap.parse_args()
     goals = {100_000: (50, None), 1_000_000: (300, 4.0)}
     out = []

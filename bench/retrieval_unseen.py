@@ -30,7 +30,7 @@ scored back to back with the same retrieval settings; the seconds of each assign
 share of descriptors given the same word are printed too.
 
     nice .venv/bin/python bench/retrieval_unseen.py [--sets tune62 mixed226 validation]
-        [--variants default ...] [--assign exact hnsw lists] [--no-anchor] [--out bench/retrieval_unseen.json]
+        [--variants default ...] [--assign exact hnsw lists] [--no-anchor] [--out bench/results/retrieval_unseen.json]
 """
 
 from __future__ import annotations

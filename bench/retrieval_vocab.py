@@ -12,7 +12,7 @@ written) and measures
 * mAP / P@5 / UKBench (of 4) with tf-idf only and with the spatial re-rank
   (``bench.retrieval_real.evaluate``, every photo a query);
 * beside them, labelled "cached, other run" and divided into nothing: the
-  ``pycolmap.VisualIndex.build`` anchors of ``bench/anchors.json`` (default options: 2,478 s,
+  ``pycolmap.VisualIndex.build`` anchors of ``bench/results/anchors.json`` (default options: 2,478 s,
   mAP 0.838 on OTHER photos -- 62 photos, 603k descriptors, 4,096 words; reduced options on
   these 226 photos: 503 s, mAP 0.752, measured by ``retrieval_colmap_anchor.py`` in an earlier
   run). Ratios compare configurations of this run only; pycolmap against placemine on the same
@@ -41,7 +41,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
-from bench.measure import cached, run_finished, run_started, timed  # noqa: E402
+from bench.measure import cached, result_path, run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images  # noqa: E402
 from index.bow import run_bow  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
@@ -139,14 +139,14 @@ def main() -> None:
     ap.add_argument("--db", default=bench_db("real"), help="shared features (read only)")
     ap.add_argument("--work-db", default=bench_db("vocab_bench"))
     ap.add_argument("--configs", default="old_default,default")
-    ap.add_argument("--out", default=str(Path(__file__).with_name("retrieval_vocab.json")))
+    ap.add_argument("--out", default=str(result_path("retrieval_vocab")))
     args = ap.parse_args()
     names = args.configs.split(",")
     # "NAME@hnsw": the centroids of the run before, assigned with an HNSW index instead
     unknown = [n for n in names if n.split("@")[0] not in CONFIGS and n.split("@")[0] != ""]
     if unknown:
         sys.exit(f"unknown configs {unknown}; choose from {', '.join(CONFIGS)}")
-    anchors = json.loads(Path(__file__).with_name("anchors.json").read_text())
+    anchors = json.loads(result_path("anchors").read_text())
     vi, vi_reduced = anchors["visual_index_default"], anchors["visual_index_reduced_real_mixed"]
     db, work = Path(args.db), Path(args.work_db)
     if not db.exists():
@@ -155,9 +155,9 @@ def main() -> None:
     res: dict = {**run_started(),
                  "visualindex_anchors": [
                      cached({k: vi[k] for k in ("photos", "descriptors", "num_visual_words", "build_seconds", "mAP")},
-                            "bench/anchors.json visual_index_default (62 other photos)"),
+                            "bench/results/anchors.json visual_index_default (62 other photos)"),
                      cached({k: vi_reduced[k] for k in ("photos", "descriptors", "build_seconds", "mAP")},
-                            "bench/anchors.json visual_index_reduced_real_mixed (these photos, "
+                            "bench/results/anchors.json visual_index_reduced_real_mixed (these photos, "
                             "reduced build options, an earlier run)")],
                  "timing_note": "wall seconds depend on the load of the shared 2 cores; CPU seconds are "
                                 "of this process, all threads (faiss uses both cores)",

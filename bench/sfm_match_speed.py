@@ -21,7 +21,7 @@ Matchers:
          matrix products, and a photo's prepared descriptors and index kept across groups
          (``sfm.verify.DescriptorCache``, ``cache_mb`` per worker) as ``match_group`` does.
 
-    .venv/bin/python bench/sfm_match_speed.py [--json bench/sfm_match_speed.json] [--db DB]
+    .venv/bin/python bench/sfm_match_speed.py [--json bench/results/sfm_match_speed.json] [--db DB]
 
 ``--db`` keeps (and reuses) the extracted features; about 3 min on 2 idle cores.
 """

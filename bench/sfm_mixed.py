@@ -4,7 +4,7 @@ error, wall time and pairs matched, for placemine and -- with ``--with-pycolmap`
 pycolmap's exhaustive pipeline on the same photos in the same run, with their ratios.
 
 Without ``--with-pycolmap`` no ratio is printed: pycolmap's figures from earlier runs
-(``bench/anchors_sfm.json``: 1,807 s in issue 4; ``bench/sfm_mixed_pycolmap.json``: 7,375 s at
+(``bench/results/anchors_sfm.json``: 1,807 s in issue 4; ``bench/results/sfm_mixed_pycolmap.json``: 7,375 s at
 nice 19) are shown beside placemine's, labelled "cached, other run", never divided into (their
 load and code differ from this run's). ``make bench`` runs it with ``--with-pycolmap`` (about
 2 h on 2 shared cores).
@@ -34,11 +34,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from colmap_reference import reference_pipeline  # noqa: E402
 from features_common import NOT_PLACES  # noqa: E402
-from measure import cached, ratio, run_finished, run_started, timed  # noqa: E402
+from measure import cached, ratio, result_path, run_finished, run_started, timed  # noqa: E402
 from sfm_common import run_placemine  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-ANCHORS = Path(__file__).resolve().parent / "anchors_sfm.json"
+ANCHORS = result_path("anchors_sfm")
 
 
 def _summary(models, label_of, counts):
@@ -97,7 +97,7 @@ def main() -> None:
     ap.add_argument("--anchor-json", default=None,
                     help="show this pycolmap result (an earlier --json) beside placemine's: cached, no ratios")
     ap.add_argument("--max-image-size", type=int, default=1600)
-    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", default=str(result_path(__file__)))
     ap.add_argument("--keep", default=None, help="work in this folder and keep it (photo links and "
                     "placemine's database, to look at later) instead of a temporary one")
     ap.add_argument("--labels", default=None,
@@ -150,15 +150,15 @@ def main() -> None:
             rep["pycolmap_cached"] = [cached({"seconds": a["seconds"]["total"], "stage_s": a["seconds"],
                                               "pairs_matched": a["pairs"], "pairs_verified": a["pairs_verified"],
                                               "models": a["models"], "registered": a["registered"]},
-                                             "bench/anchors_sfm.json: " + a["source"])]
-            other = Path(__file__).with_name("sfm_mixed_pycolmap.json")
+                                             "bench/results/anchors_sfm.json: " + a["source"])]
+            other = result_path("sfm_mixed_pycolmap")
             if other.exists():
                 b = json.loads(other.read_text())["pycolmap"]
                 # that run counted every two-view row as verified (fixed since): leave it out
                 rep["pycolmap_cached"].append(cached(
                     {k: b[k] for k in ("seconds", "stage_s", "pairs_matched", "models", "registered",
                                        "mean_reproj_error_px") if k in b},
-                    "bench/sfm_mixed_pycolmap.json (--pycolmap-only at nice 19)"))
+                    "bench/results/sfm_mixed_pycolmap.json (--pycolmap-only at nice 19)"))
     if "placemine" in rep and "pycolmap" in rep:
         a, b = rep["placemine"], rep["pycolmap"]
         rep["ratios"] = {

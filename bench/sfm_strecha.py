@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from colmap_reference import reference_pipeline  # noqa: E402
-from measure import ratio, run_finished, run_started, timed  # noqa: E402
+from measure import ratio, result_path, run_finished, run_started, timed  # noqa: E402
 from sfm_common import centre_errors, read_strecha_centres, run_placemine  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "strecha"
@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--match", default="{}", help="MatchConfig overrides as JSON, e.g. '{\"max_error_px\": 2}'")
     ap.add_argument("--recon", default="{}", help="ReconstructConfig overrides as JSON")
     ap.add_argument("--no-pycolmap", action="store_true", help="placemine only (no pycolmap figures, no ratios)")
-    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", default=str(result_path(__file__)))
     args = ap.parse_args()
     report = run_started()
     extract_kw = {k: v for k, v in (("extractor", args.extractor), ("max_features", args.max_features)) if v}

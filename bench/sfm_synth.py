@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import run_finished, run_started, timed  # noqa: E402
+from measure import result_path, run_finished, run_started, timed  # noqa: E402
 from sfm_common import run_placemine  # noqa: E402
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--keep", default=None, help="generate into / keep the database in this folder")
-    ap.add_argument("--json", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--json", default=str(result_path(__file__)))
     args = ap.parse_args()
     from index.store import Store
     from placemine.synth import SynthConfig, generate

@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.measure import timed  # noqa: E402
+from bench.measure import result_path, timed  # noqa: E402
 
 
 def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
@@ -92,7 +92,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sample", type=int, default=120, help="exhaustive pairs matched to time a pair")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
+    ap.add_argument("--out", default=str(result_path(__file__)))
     args = ap.parse_args()
     load0 = os.getloadavg()
     rows = []

@@ -1,6 +1,7 @@
 """The headline figures of the benchmarks, each ratio from one run: the last step of ``make bench``.
 
-Reads the JSON every benchmark wrote and prints, per headline, both figures and their ratio
+Reads the JSON every benchmark wrote (``bench/results/``, one current result per benchmark; older
+runs are in git history) and prints, per headline, both figures and their ratio
 -- only where both were measured in the same run of that benchmark on the same photos. A
 benchmark whose anchor was not measured in its run (``sfm_mixed.py`` without
 ``--with-pycolmap``) gets its own figure and the anchor's labelled "cached, other run", and
@@ -23,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure import CACHED_LABEL, ratio  # noqa: E402
+from measure import CACHED_LABEL, RESULTS, ratio  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
 
@@ -579,7 +580,7 @@ def _assign_speed(d: dict) -> list[dict]:
     return out
 
 
-# (JSON beside this file, the script that writes it, how to read its headlines)
+# (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
     ("sfm_strecha.json", "sfm_strecha.py", _sfm_strecha),
@@ -594,28 +595,22 @@ SOURCES = [
     ("summarize_mixed.json", "summarize_mixed.py", _summarize_mixed),
     ("summarize_speed.json", "summarize_speed.py", _summarize_speed),
     ("sfm_mixed_pycolmap.json", "sfm_mixed.py --pycolmap-only", _sfm_mixed_pycolmap),
-    ("sfm_strecha_single.json", "sfm_strecha.py --camera-sharing single", _sfm_strecha),
     ("sfm_sceaux.json", "sfm_strecha.py (sceaux_castle)", _sfm_strecha),
     ("sfm_synth.json", "sfm_synth.py", _sfm_synth),
     ("sfm_match_speed.json", "sfm_match_speed.py", _sfm_match_speed),
-    ("sfm_match_speed_variants.json", "sfm_match_speed.py --ivf-variants 32:4,32:8,48:6,64:4", _sfm_match_speed),
-    ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py --before REV", _pipeline_vs_pycolmap),
+    ("pipeline_vs_pycolmap.json", "pipeline_vs_pycolmap.py (the matching changes, on a quiet machine)",
+     _pipeline_vs_pycolmap),
     ("match_screen.json", "match_screen.py --multipliers 3,2,1 --db index_500.duckdb --truth ...", _match_screen),
     ("match_trials.json", "match_screen.py --setting min_trials --values 100,25 --validation --db index_500.duckdb "
                           "--truth ...", _match_screen),
     ("match_group_ab.json", "match_group_ab.py --db index_500.duckdb --before 47b9ae6 --offset 3000",
      _match_group_ab),
-    ("pipeline_vs_pycolmap_quiet.json", "pipeline_vs_pycolmap.py (the matching changes, on a quiet machine)",
-     _pipeline_vs_pycolmap),
-    ("pipeline_vs_pycolmap_run2.json", "pipeline_vs_pycolmap.py (a second run of the same code)",
-     _pipeline_vs_pycolmap),
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
     ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
     ("retrieval_unseen_mixed226.json", "retrieval_unseen.py --sets mixed226", _retrieval_unseen),
     ("retrieval_fit_score.json", "retrieval_fit_score.py --sets tune62", _retrieval_fit_score),
     ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
-    ("retrieval_vocab_two_level.json", "retrieval_vocab.py --configs two-level", _retrieval_vocab),
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),
     ("geoloc_real.json", "geoloc_real.py --indexed-db (a copy of distractors.py --keep's)", _geoloc_real),
     ("geoloc_cv.json", "geoloc_cv.py --db (geoloc_real.py's described copy)", _geoloc_cv),
@@ -624,7 +619,6 @@ SOURCES = [
     ("distractors.json", "distractors.py", _distractors),
     ("pair_floor_distractors.json", "pair_floor.py --db (distractors' lists) --truth-db (mixed 226) --prefix-groups",
      _pair_floor),
-    ("pair_floor_validation.json", "pair_floor.py --db (validation) --truth (all pairs verified)", _pair_floor),
     ("pair_floor_connected_real.json", "pair_floor.py --db (226 labelled) --truth-db (exhaustively matched)",
      _pair_connected),
     ("pair_floor_connected_validation.json", "pair_floor.py --db (validation) --truth-db (exhaustively matched)",
@@ -636,35 +630,16 @@ SOURCES = [
     ("small_collections.json", "small_collections.py", _small_collections),
     ("query_speed.json", "query_speed.py", _query_speed),
     ("incremental.json", "incremental.py --photos 240", _incremental),
-    ("incremental_300.json", "incremental.py --photos 300 --seed 1", _incremental),
     ("incremental_1000.json", "incremental.py --photos 1000", _incremental),
-    ("scale.json", "scale.py --sizes 500,1000 (make bench runs 500,1000,2000,5000)", _scale),
-    ("scale_after.json", "scale.py --sizes 500 after the memory changes (same collection; niced, under load)", _scale),
-    ("scale_hnsw.json", "scale.py --sizes 500,1000 with the HNSW word assignment (under other jobs' load)", _scale),
-    ("scale_2000.json", "scale.py --sizes 500,2000 on a quiet machine", _scale),
-    ("scale_2000_lists.json", "scale.py --sizes 500,2000 on a quiet machine, k-means by matrix products from 32,768 words", _scale),
-    ("scale_2000_blocks.json", "scale.py --sizes 500,2000 on a quiet machine, the connection rule and feature blocks", _scale),
+    ("scale.json", "scale.py --sizes 500,1000,5000 (a clean-clone CI at nice 19 beside the 5,000), "
+                   "feature blocks indexed by photo, one-buffer vocabulary sample, arena by pread, "
+                   "malloc_trim after each task and chunk", _scale),
     ("retrieve_workers.json", "retrieve_workers.py --db (a copy of scale.py's index_2000)", _retrieve_workers),
-    ("scale_5000_workers.json", "scale.py --sizes 5000 on a quiet machine, with the retrieve query workers", _scale),
-    ("scale_5000_chunked.json", "scale.py --sizes 500,1000,5000 on a quiet machine, memory following the chunk "
-                                "(tracks builder, shared re-rank cache, DuckDB's blocks handed back)", _scale),
-    ("scale_5000.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words bounded by the k-means sample", _scale),
-    ("scale_5000_lists.json", "scale.py --sizes 500,1000,5000 on a quiet machine, words by the inverted file, "
-                              "match reads bounded by images, retrieve's graph after its workers", _scale),
-    ("scale_5000_isolated.json", "scale.py --sizes 500,1000,5000 on a quiet machine, each stage in its own "
-                                 "process, RANSAC's floor of 25 trials", _scale),
-    ("scale_5000_mem.json", "scale.py --sizes 500,1000,5000 (a clean-clone CI at nice 19 beside the 5,000), "
-                            "feature blocks indexed by photo, one-buffer vocabulary sample, arena by pread, "
-                            "malloc_trim after each task and chunk", _scale),
-    ("retrieval_assign_hnsw.json", "retrieval_unseen.py --sets tune62 validation --variants default "
-                                   "--assign exact hnsw --no-anchor", _retrieval_assign),
-    ("retrieval_assign_hnsw_anchor.json", "retrieval_unseen.py --sets tune62 --variants default --assign hnsw",
-     _retrieval_unseen),
     ("assign_speed.json", "assign_speed.py --db (copies of scale.py's index_1000 and index_500)", _assign_speed),
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
 ]
-# The JSONs beside this file that hold no benchmark run: pycolmap anchor figures other scripts read.
+# The JSONs under bench/results/ that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
 
 
@@ -693,14 +668,14 @@ def _run_stamp(d) -> dict:
     return out
 
 
-def collect(since: float | None = None, bench_dir: Path = BENCH) -> list[dict]:
+def collect(since: float | None = None, results_dir: Path = RESULTS) -> list[dict]:
     """One dict per source: ``file``, ``script``, ``written`` (its mtime), ``this_run`` (written
     after ``since``; None without it), ``run`` (started / load averages it recorded),
     ``headlines`` (or ``missing`` / ``error``)."""
     out = []
     for fname, script, read in SOURCES:
-        p = bench_dir / fname
-        item: dict = {"file": f"bench/{fname}", "script": f"bench/{script}"}
+        p = results_dir / fname
+        item: dict = {"file": f"bench/results/{fname}", "script": f"bench/{script}"}
         if not p.exists():
             item["missing"] = True
             out.append(item)
@@ -731,10 +706,15 @@ def _fmt_load(v) -> str:
     return f"{v:.2f}"
 
 
-def unlisted(bench_dir: Path = BENCH) -> list[str]:
-    """Benchmark JSONs beside this file that no source reads (a new benchmark without headlines)."""
+def unlisted(results_dir: Path = RESULTS) -> list[str]:
+    """Benchmark JSONs under bench/results/ that no source reads (a new benchmark without headlines)."""
     known = {f for f, _, _ in SOURCES} | set(NOT_RUNS)
-    return sorted(p.name for p in bench_dir.glob("*.json") if p.name not in known)
+    return sorted(p.name for p in results_dir.glob("*.json") if p.name not in known)
+
+
+def stray(bench_dir: Path = BENCH) -> list[str]:
+    """JSONs directly in bench/ (a benchmark's old default path): results belong in bench/results/."""
+    return sorted(p.name for p in bench_dir.glob("*.json"))
 
 
 def render(items: list[dict]) -> str:
@@ -775,6 +755,10 @@ def main() -> None:
     extra = unlisted()
     if extra:
         print(f"\nJSONs no headline reads (add them to SOURCES): {', '.join(extra)}")
+    outside = stray()
+    if outside:
+        print(f"\nJSONs outside bench/results/ (move them there; one current result per benchmark): "
+              f"{', '.join(outside)}")
     if args.json:
         Path(args.json).write_text(json.dumps(items, indent=1, default=str) + "\n")
 

@@ -76,7 +76,7 @@ K_IM2GPS = 120
 # The vote's k: a quarter of the database, at most 600. More neighbours carry more of the
 # database's prior over where photos are taken, which is most of what a scene descriptor knows
 # at 750 - 2,500 km. On the Im2GPS3k cross-validation by author (2,545 queries, databases of
-# ~2,036; bench/geoloc_cv.json), % within 1 / 25 / 200 / 750 / 2,500 km of the
+# ~2,036; bench/results/geoloc_cv.json), % within 1 / 25 / 200 / 750 / 2,500 km of the
 # kNN vote, tau 0.4:
 #   k = 3 sqrt(N) (~135, the previous rule)  0.39 / 1.53 / 2.40 / 12.22 / 34.18
 #   k = N / 8 (~255)                         0.51 / 1.53 / 2.16 / 12.26 / 35.80
@@ -105,7 +105,7 @@ def neighbours_for(cfg: LocateConfig, n_database: int) -> int:
     worlds of bench/geoloc_synth.py (160 photos, 16 per region) it gives 13, within the
     k = 10 .. 20 that vote best there, where k = 120 falls to 1-NN's level or below.
     On Im2GPS3k (database 2,545, so k = 50) it is a wash against 120: 12.2 vs 10.0 % within
-    750 km on held-out authors, 12.4 vs 14.6 % on a random split (bench/geoloc_real.json).
+    750 km on held-out authors, 12.4 vs 14.6 % on a random split (bench/results/geoloc_real.json).
     Callers that pass ``k`` (the CLI's ``--k``) are unaffected.
     """
     if cfg.k is not None:

@@ -429,7 +429,7 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors
             x = rootsift(desc[b:b + batch_descriptors])
             # the assignment index, not the exact search: the flat search's cost grows with the
             # words, which grow with the collection (quadratic in all: 751 s of the retrieve
-            # stage's 880 s at 1,000 synthetic photos, bench/scale.json)
+            # stage's 880 s at 1,000 synthetic photos, bench/scale.py run of 2a7b20a)
             words[b:b + batch_descriptors] = vocab.predict_fast(x)
             if sigs is not None:
                 sigs[b:b + batch_descriptors] = he.signatures(x, words[b:b + batch_descriptors])

@@ -13,7 +13,7 @@ OpenCV's keypoint ``size`` (the radius of the described region) and pycolmap's s
 divided by the decode ``scale`` like the coordinates.
 
 The default extractor was chosen by measurement (``bench/features_extractors.py``, figures in
-``bench/features_extractors.json``): OpenCV's SIFT is about 5x faster than pycolmap's CPU SIFT
+``bench/results/features_extractors.json``): OpenCV's SIFT is about 5x faster than pycolmap's CPU SIFT
 on these photos at the same image size and yields as many verified pairs. Run with COLMAP's
 contrast threshold and unbiased upsampling (see :class:`ExtractConfig`), it also gives camera
 centres as accurate as pycolmap's own pipeline on the Strecha scenes (``bench/sfm_strecha.py``).

@@ -666,7 +666,7 @@ class Retriever:
 # the 62 photos of six places of ../shared/data (bench/retrieval_unseen.py's set tune62), each
 # pair's Hamming-embedding similarity and spatial inliers against "same place_label", by
 # scikit-learn's LogisticRegression (C = 1e4), in bench/retrieval_fit_score.py (its output:
-# bench/retrieval_fit_score.json; on those pairs a score in [0.5, 0.9) held 86 % same-place
+# bench/results/retrieval_fit_score.json; on those pairs a score in [0.5, 0.9) held 86 % same-place
 # pairs, [0.9, 1] all 478 of them, [0, 0.1) 1.5 %). Refit after a change to the embedding, the
 # similarity or the spatial check: `python bench/retrieval_fit_score.py --sets tune62` prints
 # the three numbers to put here (and in the v8 migration's rewrite of stored scores only if

@@ -41,7 +41,7 @@ MIN_TRAIN_PER_WORD = 16
 # Up to this many words the exact index (`predict`, the drift test's quantization error) is a
 # flat search; above it the HNSW graph. Photos are never assigned by the flat search: its cost
 # is descriptors x words, and the default word count grows with the collection, so assigning
-# the collection grew quadratically (bench/scale.json: 751 of the retrieve stage's 880 s at
+# the collection grew quadratically (bench/scale.py, run of 2a7b20a: 751 of the retrieve stage's 880 s at
 # 1,000 synthetic photos, 16,384 words). The graph's cost grows ~log(words); see
 # bench/README.md "Word assignment through the HNSW graph" for its seconds and mAP.
 FLAT_MAX_WORDS = 2**14
@@ -71,7 +71,7 @@ AKM_IVF_NPROBE = 16
 # inverted file below; still the exact index of `hnsw` vocabularies): the same graph degree as
 # AKM, a wider search than training uses (word assignment is done once per descriptor). At efSearch
 # 32, on 437k descriptors of 200 synthetic photos, 16,384 words, 2 cores: the exact word for
-# 99.89 % of them in 18 s against the flat search's 112 s (bench/assign_speed.json); top-20
+# 99.89 % of them in 18 s against the flat search's 112 s (bench/results/assign_speed.json); top-20
 # mAP on tune62 0.9601 against 0.9550 with the collection assigned exactly (4,096 words).
 HNSW_M, HNSW_EF_SEARCH = 32, 32
 # The words' inverted file that assigns photos now (`WordLists`, predict_fast): each descriptor
@@ -726,7 +726,7 @@ class VocabConfig:
         k-means trains on at most ``points_per_word * n_words`` sampled descriptors (also
         faiss' ``max_points_per_centroid``; 256 is faiss' own default). Fewer points (64)
         or iterations (10) cost retrieval quality on real photos (mAP 0.812 -> 0.78-0.79,
-        ``bench/retrieval_vocab.json``); approximate k-means makes the full setting cheap.
+        ``bench/results/retrieval_vocab.json``); approximate k-means makes the full setting cheap.
     n_iter : int
         Lloyd iterations.
     seed : int

@@ -49,7 +49,7 @@ class MatchConfig:
         built once per image and reused by its pairs, probing ``ivf_nprobe`` of its lists --
         approximate, as COLMAP's CPU matcher (faiss since 3.12; FLANN kd-trees before, and
         Photo Tourism's ANN kd-tree). Its cost per pair grows with Na + Nb, not Na x Nb, with
-        >= 99 % of the exact matches (``bench/sfm_match_speed.json``); each list is scored
+        >= 99 % of the exact matches (``bench/results/sfm_match_speed.json``); each list is scored
         against the queries probing it in one matrix product (:class:`sfm.nn.DescriptorIndex`).
         ``'ivf-faiss'``: the same inverted file searched by faiss's ``IndexIVFFlat`` (the
         matcher before; slower per query). The mutual check is exact either way.
@@ -84,7 +84,7 @@ class MatchConfig:
         5,000-photo synthetic collection the estimator took 15.5 ms per pair at 100 and 8.9 ms
         at 25, for 0.03 % fewer inliers. Pairs with few inliers run far more trials than
         either floor (:func:`ransac_trial_cap`), so the floor only matters for good pairs.
-        25 against 100 (``bench/match_trials.json``, one run): the match stage of a 500-photo
+        25 against 100 (``bench/results/match_trials.json``, one run): the match stage of a 500-photo
         synthetic collection 0.856x the wall time, the same 4,803 verified pairs; the 200
         real tuning pairs the same 64 verified pairs and 26,281 inliers; 360 validation pairs
         (reported only) the same 244 verified pairs, 0.04 % fewer inliers, 0.95x the CPU.

@@ -40,13 +40,13 @@ def _mixed(pycolmap: dict | None, cached: list | None = None) -> dict:
 def test_summary_divides_only_figures_of_one_run(tmp_path):
     since = time.time() - 5
     (tmp_path / "sfm_mixed.json").write_text(json.dumps(_mixed(None, [measure.cached(
-        {"seconds": 1807.0, "registered": 57}, "bench/anchors_sfm.json")])))
+        {"seconds": 1807.0, "registered": 57}, "bench/results/anchors_sfm.json")])))
     items = {i["file"]: i for i in summary.collect(since, tmp_path)}
-    mixed = items["bench/sfm_mixed.json"]
+    mixed = items["bench/results/sfm_mixed.json"]
     assert mixed["this_run"] is True
     assert all(h["ratio"] is None and h["anchor"] is None for h in mixed["headlines"])
     assert "cached, other run: 1807.0 s" in mixed["headlines"][0]["note"]
-    assert items["bench/sfm_strecha.json"]["missing"]
+    assert items["bench/results/sfm_strecha.json"]["missing"]
 
     measured = {"source": "measured in this run", "seconds": 1600.0, "registered": 60,
                 "mean_reproj_error_px": 0.39}
@@ -71,10 +71,24 @@ def test_every_benchmark_json_has_headlines_and_no_share_of_a_cached_figure():
         for h in it.get("headlines", []):
             if h["ratio"] is not None:
                 assert h["anchor"] is not None and "cached" not in str(h["anchor"]), (it["file"], h)
-    summ = by["bench/summarize_mixed.json"]
+    summ = by["bench/results/summarize_mixed.json"]
     if not summ.get("missing"):
         note = summ["headlines"][1]["note"]
         assert "no share" in note and "%" not in note
+
+
+def test_results_live_in_bench_results_one_per_source():
+    """Every benchmark result is under bench/results/ (none left at the old bench/<name>.json
+    path), each read by exactly one source, and a script's default output is under it."""
+    assert summary.stray() == []
+    names = [f for f, _, _ in summary.SOURCES]
+    assert len(names) == len(set(names))
+    assert summary.RESULTS == Path(summary.__file__).resolve().parent / "results"
+    assert measure.result_path("/x/bench/scale.py") == measure.RESULTS / "scale.json"
+    bench = Path(summary.__file__).resolve().parent
+    for script in bench.glob("*.py"):
+        text = script.read_text()
+        assert 'with_suffix(".json")' not in text and 'with_name("' not in text, script.name
 
 
 def test_summarize_mixed_shows_the_cached_index_time_without_a_share(tmp_path):
@@ -82,7 +96,7 @@ def test_summarize_mixed_shows_the_cached_index_time_without_a_share(tmp_path):
          "summarize_cpu_seconds": 0.5, "index_seconds": 4000.0, "index_report": "report.json",
          "index_share": 0.001}
     (tmp_path / "summarize_mixed.json").write_text(json.dumps(measure.run_finished(d)))
-    it = {i["file"]: i for i in summary.collect(None, tmp_path)}["bench/summarize_mixed.json"]
+    it = {i["file"]: i for i in summary.collect(None, tmp_path)}["bench/results/summarize_mixed.json"]
     one, secs = it["headlines"]
     assert one["placemine"] == 1 and secs["placemine"] == 4.0 and secs["ratio"] is None
     assert "4000.0 s (cached, other run" in secs["note"] and "0.10%" not in secs["note"]
@@ -98,8 +112,8 @@ def test_older_load_average_keys_are_shown(tmp_path):
         "pairs": 2, "load_avg_1min_at_start": 1.5, "load_avg_1min_at_end": 2.5,
         "matchers": {"old": {"cpu_s_per_pair": 0.2, "verified": 4}, "ivf": {"cpu_s_per_pair": 0.1, "verified": 5}}}))
     items = {i["file"]: i for i in summary.collect(None, tmp_path)}
-    assert items["bench/retrieval_scale.json"]["headlines"][0]["ratio"] == 0.1
-    ms = items["bench/sfm_match_speed.json"]
+    assert items["bench/results/retrieval_scale.json"]["headlines"][0]["ratio"] == 0.1
+    ms = items["bench/results/sfm_match_speed.json"]
     assert ms["run"] == {"loadavg_start": 1.5, "loadavg_end": 2.5}
     assert [h["ratio"] for h in ms["headlines"]] == [2.0, 1.25]
     assert "load average 1.50 -> 2.50" in summary.render([ms])
