@@ -31,6 +31,10 @@ _FORMATS = ("JPEG", "PNG", "TIFF", "WEBP", "MPO")
 # --- names and folders ---------------------------------------------------------------------------
 
 
+# A folder holding a file of this name is not walked (as Android's ``.nomedia``).
+IGNORE_MARKER = ".placemine-ignore"
+
+
 def is_hidden(name: str) -> bool:
     """A ``.name`` file or folder, passed over as every photo manager does."""
     return name.startswith(".")
@@ -60,7 +64,9 @@ def walk_photos(root: str, follow_links: bool = False
     """Relative paths of photo files under ``root`` (sorted), counts of skipped extensions and
     the folders that could not be read.
 
-    Hidden folders and files (``.name``) are passed over, as every photo manager does.
+    Hidden folders and files (``.name``) are passed over, as every photo manager does, and so
+    are folders holding a file named :data:`IGNORE_MARKER` (``placemine synth --labels`` marks
+    its label images so: they are images, not photos of the collection).
 
     Returns
     -------
@@ -80,6 +86,9 @@ def walk_photos(root: str, follow_links: bool = False
         folder_errors.append((rel, f"unreadable folder: {e.strerror or e} (its photos were not ingested)"))
 
     for dirpath, dirnames, filenames in os.walk(root, followlinks=follow_links, onerror=onerror):
+        if IGNORE_MARKER in filenames and dirpath != root:
+            dirnames[:] = []
+            continue
         dirnames[:] = sorted(d for d in dirnames if not is_hidden(d))
         for name in filenames:
             is_photo, ext = photo_name(name)

@@ -18,16 +18,18 @@ import numpy as np
 
 from geoloc.geo import haversine_km
 from index.config import setting
+from index.photofiles import IGNORE_MARKER
 from placemine.synth.cameras import camera_center, look_at
 from placemine.synth.exif import make_exif, save_jpeg
 from placemine.synth.geodesy import enu_to_geodetic
-from placemine.synth.render import finish_photo, render_view
+from placemine.synth.render import LABEL_VERTICAL, finish_photo, render_view
 from placemine.synth.scene import Scene, build_scene, rounded_list
 from placemine.synth.styles import random_texture, region_style
 
 GROUND_TRUTH = "ground_truth.json"
 TAGS_CSV = "tags.csv"
 DISTRACTOR_DIR = "distractors"
+LABELS_DIR = "labels"
 
 
 def parse_quality(value: str | tuple) -> tuple[int, int]:
@@ -82,6 +84,13 @@ class SynthConfig:
         ``V > 0``: V well-separated viewpoint clusters per place, each photographing its own
         segment of the place's street front from its own direction (see the module notes);
         ``photos[path].viewpoint`` in the ground truth says which.
+    labels : bool
+        Write a label image per photo (``photos[path].labels`` in the ground truth: its path
+        relative to OUT, ``labels/`` + the photo's path under ``images/`` as ``.png``), uint8
+        0 ground, 1 vertical (facades, roofs, the distant skyline), 2 sky at each pixel centre:
+        the plane that wins the renderer's own depth test. A distractor (a close-up of one
+        surface filling the frame) is all vertical. Photos and ground truth are otherwise the
+        same bytes as without it.
     """
 
     places: int = setting(4, "Number of places (3D scenes).", min=0)
@@ -106,6 +115,8 @@ class SynthConfig:
                                  "place seen from their own directions, sharing few points), recorded as "
                                  "photos[path].viewpoint in ground_truth.json; 0: two to four popular "
                                  "viewpoints in front of the main facade.", min=0, max=12)
+    labels: bool = setting(False, "Also write OUT/labels/<place>/<NNNN>.png per photo: 0 ground, 1 vertical, "
+                                  "2 sky at every pixel, from the scene's geometry (occlusion included).")
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration."""
@@ -201,10 +212,13 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
             rel = f"images/{DISTRACTOR_DIR}/{g - cfg.places * cfg.per_place:04d}.jpg"
             save_jpeg(out / rel, pix, quality, make_exif(w, h, f, taken, None))
             K = [[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]]
-            records.append((rel, {"place": None, "region": None, "lat_deg": None, "lon_deg": None,
-                                  "alt_m": None, "K": K, "R": None, "t": None, "viewpoint": None,
-                                  "has_gps": False, "focal_px": f, "taken_at": taken,
-                                  "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}))
+            rec = {"place": None, "region": None, "lat_deg": None, "lon_deg": None,
+                   "alt_m": None, "K": K, "R": None, "t": None, "viewpoint": None,
+                   "has_gps": False, "focal_px": f, "taken_at": taken,
+                   "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}
+            if cfg.labels:
+                rec["labels"] = _write_labels(out, rel, np.full((h, w), LABEL_VERTICAL, np.uint8))
+            records.append((rel, rec))
         return records, None, None
     scene = build_scene(cfg.seed, cfg.regions, task.place, texture_detail(cfg.width), cfg.appearance_overlap,
                         cfg.viewpoints)
@@ -214,7 +228,8 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     for g in task.indices:
         k = g - task.place * cfg.per_place
         K, R, t, vi, rng = _place_photo(cfg, scene, g)
-        img = render_view(scene, K, R, t, w, h)
+        labels = np.empty((h, w), np.uint8) if cfg.labels else None
+        img = render_view(scene, K, R, t, w, h, labels_out=labels)
         pix, light = finish_photo(img, rng)
         C = camera_center(R, t)
         lat, lon, alt = (float(v) for v in enu_to_geodetic(C, lat0, lon0, alt0))
@@ -232,8 +247,20 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
                "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}
         if has_gps:
             rec.update({"exif_lat_deg": elat, "exif_lon_deg": elon, "exif_alt_m": ealt})
+        if labels is not None:
+            rec["labels"] = _write_labels(out, rel, labels)
         records.append((rel, rec))
     return records, task.place, _place_record(scene, lat0, lon0, alt0)
+
+
+def _write_labels(out: Path, rel: str, labels: np.ndarray) -> str:
+    """Write a photo's (h, w) uint8 label image as a PNG; its path relative to ``out``."""
+    from PIL import Image
+
+    lrel = LABELS_DIR + "/" + str(Path(rel).relative_to("images").with_suffix(".png").as_posix())
+    (out / lrel).parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(labels).save(out / lrel)  # (h, w) uint8: 8-bit grey
+    return lrel
 
 
 def _map_tasks(tasks: list[_Task], workers: int):
@@ -305,6 +332,7 @@ def _prepare_out(out: Path) -> None:
             raise ValueError(f"{out} is not empty and holds no {GROUND_TRUTH}: refusing to write into it")
         # A previous synthetic collection: replace it whole, so no stale photo survives.
         shutil.rmtree(out / "images", ignore_errors=True)
+        shutil.rmtree(out / LABELS_DIR, ignore_errors=True)
         (out / GROUND_TRUTH).unlink()
         (out / TAGS_CSV).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -351,6 +379,9 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
         (out / "images" / place_name(p, cfg.regions)).mkdir(parents=True, exist_ok=True)
     if cfg.distractors:
         (out / "images" / DISTRACTOR_DIR).mkdir(parents=True, exist_ok=True)
+    if cfg.labels:
+        (out / LABELS_DIR).mkdir()
+        (out / LABELS_DIR / IGNORE_MARKER).write_text("label images of the photos in ../images, not photos\n")
     # Tasks are runs of photos of one place, so a worker builds each scene once (lru_cache);
     # places are split only when there are too few of them to keep every worker busy.
     n_workers = workers or default_workers()
@@ -388,6 +419,8 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
         del conf["appearance_overlap"]
     if cfg.viewpoints == 0:
         del conf["viewpoints"]  # likewise
+    if not cfg.labels:
+        del conf["labels"]  # likewise
     gt = {"photos": photos, "places": places, "regions": regions, "config": conf,
           "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
                           "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",

@@ -41,6 +41,42 @@ def _frustum(K: np.ndarray, w: int, h: int, margin: float = 2.0):
     return normals, np.array([NEAR_M, 0, 0, 0, 0])
 
 
+# Geometric classes of a pixel (``placemine synth --labels``; the pop-up classifier's targets).
+LABEL_GROUND, LABEL_VERTICAL, LABEL_SKY = 0, 1, 2
+# Roofs belong to the building standing on the ground (Hoiem et al.'s "vertical": what a
+# pop-up folds up), not to the ground it stands on.
+PLANE_LABELS = {"ground": LABEL_GROUND, "facade": LABEL_VERTICAL, "roof": LABEL_VERTICAL}
+
+
+def _ray_angles(K: np.ndarray, R: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Elevation (degrees above the horizontal) and azimuth (radians) of pixel rays. (N,) each."""
+    pix = np.stack([xs, ys, np.ones_like(xs)], -1).reshape(-1, 3)
+    d = pix @ (R.T @ np.linalg.inv(K)).T.astype(np.float32)
+    horiz = np.hypot(d[:, 0], d[:, 1])
+    return np.degrees(np.arctan2(d[:, 2], horiz)), np.arctan2(d[:, 0], d[:, 1])
+
+
+def _skyline_deg(style: dict, az: np.ndarray) -> np.ndarray:
+    """Elevation (degrees) of the distant skyline's top in the direction of azimuth ``az``."""
+    ph = style["skyline_phase"]
+    return style["skyline_deg"] * (0.55 + 0.25 * np.sin(2 * az + ph[0]) + 0.15 * np.sin(5 * az + ph[1])
+                                   + 0.05 * np.sin(11 * az + ph[2]))
+
+
+def background_labels(style: dict, K: np.ndarray, R: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Ground / vertical / sky of the background at every pixel centre. (h, w) uint8.
+
+    What :func:`_background` draws, exactly (not on its coarse grid): below the horizon the
+    far ground (0), the distant skyline (hills, town: 1), the sky above it (2).
+    """
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    el, az = _ray_angles(np.asarray(K, np.float64), np.asarray(R, np.float64), xs, ys)
+    lab = np.full(el.shape, LABEL_SKY, np.uint8)
+    lab[el < _skyline_deg(style, az)] = LABEL_VERTICAL
+    lab[el < 0] = LABEL_GROUND
+    return lab.reshape(h, w)
+
+
 def _background(style: dict, K: np.ndarray, R: np.ndarray, w: int, h: int) -> np.ndarray:
     """Sky gradient, distant skyline and far ground as functions of the ray direction. (h, w, 3) float32.
 
@@ -50,17 +86,11 @@ def _background(style: dict, K: np.ndarray, R: np.ndarray, w: int, h: int) -> np
     step = 4
     hs, ws = (h + step - 1) // step, (w + step - 1) // step
     ys, xs = np.mgrid[0:hs, 0:ws].astype(np.float32) * step + (step - 1) / 2.0
-    pix = np.stack([xs, ys, np.ones_like(xs)], -1).reshape(-1, 3)
-    d = pix @ (R.T @ np.linalg.inv(K)).T.astype(np.float32)
-    horiz = np.hypot(d[:, 0], d[:, 1])
-    el = np.degrees(np.arctan2(d[:, 2], horiz))
-    az = np.arctan2(d[:, 0], d[:, 1])
+    el, az = _ray_angles(K, R, xs, ys)
     zen, hor = np.array(style["sky_zenith"], np.float32), np.array(style["sky_horizon"], np.float32)
     a = np.clip(el / 60.0, 0, 1)[:, None] ** 0.7
     img = hor * (1 - a) + zen * a
-    ph = style["skyline_phase"]
-    prof = style["skyline_deg"] * (0.55 + 0.25 * np.sin(2 * az + ph[0]) + 0.15 * np.sin(5 * az + ph[1])
-                                   + 0.05 * np.sin(11 * az + ph[2]))
+    prof = _skyline_deg(style, az)
     hill = (el >= 0) & (el < prof)
     img[hill] = np.array(style["skyline_rgb"], np.float32) * (0.85 + 0.15 * (el[hill] / np.maximum(prof[hill], 1e-3)))[:, None]
     below = el < 0
@@ -69,8 +99,15 @@ def _background(style: dict, K: np.ndarray, R: np.ndarray, w: int, h: int) -> np
     return np.ascontiguousarray(img[:h, :w])
 
 
-def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: int, h: int) -> np.ndarray:
+def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: int, h: int,
+                labels_out: np.ndarray | None = None) -> np.ndarray:
     """Render the scene from camera ``(K, R, t)``.
+
+    Parameters
+    ----------
+    labels_out : (h, w) uint8, optional
+        Filled with each pixel's class (:data:`PLANE_LABELS` of the plane that wins the depth
+        test, else :func:`background_labels`): the same occlusion as the colours.
 
     Returns
     -------
@@ -78,6 +115,8 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
     """
     K, R, t = (np.asarray(a, dtype=np.float64) for a in (K, R, t))
     img = _background(scene.style, K, R, w, h)
+    if labels_out is not None:
+        labels_out[:] = background_labels(scene.style, K, R, w, h)
     inv_depth = np.zeros((h, w), np.float32)  # 0 = infinitely far (sky)
     Kinv = np.linalg.inv(K)
     fr_n, fr_b = _frustum(K, w, h)
@@ -128,6 +167,8 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
         # copyto with a mask is several times faster than boolean fancy indexing here.
         np.copyto(img[y0:y1, x0:x1], warped.astype(np.float32) * np.float32(pl.shade), where=sel[..., None])
         np.copyto(zb, iz, where=sel)
+        if labels_out is not None:
+            labels_out[y0:y1, x0:x1][sel] = PLANE_LABELS[pl.kind]
     return img
 
 
