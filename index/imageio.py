@@ -8,6 +8,7 @@ Pixel coordinates in placemine are always in the *oriented* image at full resolu
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 
@@ -39,17 +40,35 @@ def bomb_message(e: Exception) -> str:
     return f"decompression bomb refused: {size} > {MAX_PIXELS / 1e6:.0f} MP"
 
 
-def open_oriented(path: str | os.PathLike) -> Image.Image:
+def open_oriented(path: str | os.PathLike, draft_size: int | None = None) -> Image.Image:
+    """See :func:`open_oriented_scaled` (the image alone)."""
+    return open_oriented_scaled(path, draft_size)[0]
+
+
+def open_oriented_scaled(path: str | os.PathLike, draft_size: int | None = None) -> tuple[Image.Image, float]:
     """Open a photo with PIL, apply its EXIF orientation and return it in RGB or L mode.
 
     CMYK JPEGs (Adobe-inverted or not) are converted to RGB by PIL; 16-bit greyscale PNG/TIFF
-    is scaled down to 8 bits, not clipped.
+    is scaled down to 8 bits, not clipped. With ``draft_size``, a JPEG is decoded at the
+    smallest power-of-two reduction whose longer side is still at least ``draft_size``
+    (libjpeg's DCT scaling: a 1,600-pixel photo decodes in a quarter of the time at half size).
+
+    Returns
+    -------
+    image : PIL.Image
+    scale : float
+        Decoded pixels per pixel of the file (1.0 without a draft), along the longer side.
     """
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
             im = Image.open(path)
+            w0, h0 = im.size
+            if draft_size is not None and im.format == "JPEG":
+                k = max(1.0, max(w0, h0) / float(draft_size))
+                im.draft(im.mode, (math.ceil(w0 / k), math.ceil(h0 / k)))
             im.load()
+            scale = (im.size[0] / w0) if w0 >= h0 else (im.size[1] / h0)
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
         raise ImageDecodeError(bomb_message(e)) from None
     except OSError as e:
@@ -60,7 +79,7 @@ def open_oriented(path: str | os.PathLike) -> Image.Image:
         im = ImageOps.exif_transpose(im)
     except Exception:  # a broken orientation tag must not lose the photo
         pass
-    return to_8bit_rgb(im)
+    return to_8bit_rgb(im), scale
 
 
 def to_8bit_rgb(im: Image.Image) -> Image.Image:
@@ -77,7 +96,8 @@ def to_8bit_rgb(im: Image.Image) -> Image.Image:
     return im
 
 
-def load_image(path: str | os.PathLike, max_size: int | None = None, grey: bool = False) -> tuple[np.ndarray, float]:
+def load_image(path: str | os.PathLike, max_size: int | None = None, grey: bool = False,
+               draft: bool = False) -> tuple[np.ndarray, float]:
     """Decode a photo for processing.
 
     Parameters
@@ -88,6 +108,9 @@ def load_image(path: str | os.PathLike, max_size: int | None = None, grey: bool 
         Downscale (area interpolation) so the longer side is at most this many pixels.
     grey : bool
         Return a single channel.
+    draft : bool
+        Let a JPEG decode at a reduced size first (see :func:`open_oriented`): faster, and
+        the area resize to ``max_size`` sees a slightly softer image.
 
     Returns
     -------
@@ -97,16 +120,15 @@ def load_image(path: str | os.PathLike, max_size: int | None = None, grey: bool 
         ``processed_px / original_px`` (1.0 when not resized); divide processed pixel
         coordinates by it to get coordinates in the oriented full-resolution image.
     """
-    im = open_oriented(path)
+    im, scale = open_oriented_scaled(path, max_size if draft else None)
     a = np.asarray(im, dtype=np.uint8)
-    scale = 1.0
     h, w = a.shape[:2]
     if max_size is not None and max(h, w) > max_size:
-        scale = max_size / float(max(h, w))
-        nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
+        s = max_size / float(max(h, w))
+        nw, nh = max(1, round(w * s)), max(1, round(h * s))
         a = cv2.resize(a, (nw, nh), interpolation=cv2.INTER_AREA)
         # use the realised scale along the longer side
-        scale = (nw / w) if w >= h else (nh / h)
+        scale *= (nw / w) if w >= h else (nh / h)
     if grey:
         a = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)
     return np.ascontiguousarray(a), scale

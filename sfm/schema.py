@@ -147,6 +147,39 @@ SFM_MIGRATIONS: list[str] = [
     DROP TABLE tracks;
     ALTER TABLE tracks_v4 RENAME TO tracks;
     """,
+    # v5: each photo's vanishing points, horizon and calibration from its lines
+    # (sfm.vanishing); and which focal length prior each reconstructed camera started from.
+    """
+    CREATE TABLE vanishing_points (
+        image_id          INTEGER PRIMARY KEY,
+        n_segments        INTEGER NOT NULL,  -- line segments kept (long enough)
+        points            BLOB NOT NULL,     -- (K, 5) float64 x, y, w, n_segments, axis per point:
+                                             -- w 1: pixels, w 0: a direction; axis 0/1 horizontal,
+                                             -- 2 vertical, -1 none
+        horizon_a         DOUBLE,            -- a x + b y + c = 0 in pixels, a^2 + b^2 = 1
+        horizon_b         DOUBLE,
+        horizon_c         DOUBLE,
+        focal_px          DOUBLE,            -- from the lines alone; NULL when they do not fix it
+        focal_std_px      DOUBLE,            -- its standard error
+        cx_px             DOUBLE,            -- principal point (three finite points only)
+        cy_px             DOUBLE,
+        principal_std_px  DOUBLE,
+        rotation          BLOB,              -- (3, 3) float64 cam_from_scene (scene z up); with focal_px
+        rotation_std_deg  DOUBLE,
+        up_x              DOUBLE,            -- the scene's up in the camera frame (unit; OpenCV axes)
+        up_y              DOUBLE,
+        up_z              DOUBLE,
+        confidence        DOUBLE NOT NULL,   -- share of the segment length the frame explains
+        focal_hint_px     DOUBLE,            -- the EXIF focal the vertical used when the lines gave none
+        run_id            INTEGER
+    );
+    CREATE TABLE vanishing_errors (
+        image_id  INTEGER PRIMARY KEY,
+        reason    VARCHAR NOT NULL,
+        noted_at  TIMESTAMP NOT NULL DEFAULT current_timestamp
+    );
+    ALTER TABLE cameras ADD COLUMN focal_prior VARCHAR;  -- 'exif', 'vanishing' or 'none'
+    """,
 ]
 
 

@@ -15,7 +15,7 @@ import re
 import click
 
 # Order is the order `placemine --help` lists them in groups of concern.
-COMMAND_MODULES = ["core", "query", "synth", "index", "similar", "sfm", "geoloc", "summarize", "explore"]
+COMMAND_MODULES = ["core", "query", "synth", "index", "similar", "sfm", "photo", "geoloc", "summarize", "explore"]
 
 def scan_commands(modules: list[str] | None = None) -> dict[str, tuple[str, str]]:
     """``{command name: (module, help text)}`` read from the modules' source, not imported.

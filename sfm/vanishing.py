@@ -1,0 +1,769 @@
+"""Vanishing points, the horizon and calibration from one photo's lines (the pure core).
+
+The classic pipeline (Caprile & Torre, IJCV 1990; Cipolla, Drummond & Robertson, BMVC 1999):
+
+1. **Segments**: OpenCV's line segment detector (LSD, von Gioi et al. 2010) on the photo
+   decoded at ``max_side_px`` (:func:`detect_segments`).
+2. **Vanishing points**: RANSAC over pairs of segments -- the intersection of two segments
+   is a hypothesis, its support the summed length of the segments pointing at it -- the
+   point of largest support refined by least squares over its segments, its segments
+   removed, and again (:func:`find_vanishing_points`).
+3. **Orthogonality and calibration**: with the principal point at the image centre, two
+   finite vanishing points of orthogonal directions give the focal length,
+   ``f^2 = -(v1 - c) . (v2 - c)``; every pair of points and a few prior focal lengths are
+   tried as hypotheses of a Manhattan frame (three orthogonal scene directions), the one
+   whose three vanishing points explain most segment length is kept, and its focal length
+   and rotation are refined jointly by robust least squares over every segment assigned to
+   an axis (each segment's interpretation plane must contain its axis' direction). The
+   focal length is reported only where the fit constrains it (its standard error below
+   ``max_focal_rel_std``: a frontal facade seen level has two of its points at infinity,
+   and then no focal length can be read from it). With three finite vanishing points the
+   principal point is freed too (the orthocentre of their triangle, Caprile & Torre) and
+   reported with its standard error.
+4. **Vertical, horizon**: the frame's axis nearest the image's vertical is the scene's up;
+   the horizon is the vanishing line of the ground, ``l = K^-T up``.
+
+Coordinates: pixels of the oriented photo at full resolution, OpenCV's convention (the
+centre of the top-left pixel is ``(0, 0)``); the camera frame is OpenCV's (x right, y down,
+z forward). Homogeneous points ``[x, y, w]``: ``w = 1`` a point in pixels, ``w = 0`` a
+direction (a point at infinity).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from index.config import setting
+
+# Vanishing points farther than this many image sizes from the centre are reported as
+# directions (w = 0): beyond it their position carries no usable information.
+_FAR = 1e6
+
+
+@dataclass(frozen=True)
+class VanishingConfig:
+    """Settings of the vanishing point stage.
+
+    Parameters
+    ----------
+    max_side_px : int
+        Photos are decoded at this longer side for the segment detector (800: LSD takes
+        0.08 s on one core there against 0.34 s at 1,600 px, and the segments it loses are
+        short ones that vote badly anyway).
+    min_length : float
+        Segments shorter than this share of the image's longer side are dropped (short
+        segments' directions are too noisy to vote for a distant point).
+    max_segments : int
+        The longest segments kept (bounds the RANSAC's cost on busy photos).
+    inlier_deg : float
+        A segment supports a vanishing point when the line from its midpoint to the point is
+        within this angle of its direction.
+    n_hypotheses : int
+        Pairs of segments tried per vanishing point.
+    max_vps : int
+        Vanishing points searched at most (three orthogonal ones and a spare).
+    min_support : int
+        Segments a vanishing point needs.
+    max_focal_rel_std : float
+        The focal length is reported when its standard error is below this share of it.
+    max_up_spread_deg : float
+        Without a focal length, the vertical is still reported when it moves less than this
+        over the plausible focal lengths (0.6 to 2 image widths): the vertical vanishing
+        point is then nearly at infinity.
+    seed : int
+        RANSAC seed.
+    chunk_images : int
+        Photos per committed chunk of the stage.
+    """
+
+    max_side_px: int = setting(800, "Longer side photos are decoded at for the segment detector.", min=64)
+    min_length: float = setting(0.025, "Shortest segment kept, as a share of the image's longer side.",
+                                min=0.0, max=0.5)
+    max_segments: int = setting(600, "Longest segments kept per photo.", min=10)
+    inlier_deg: float = setting(1.0, "Angle within which a segment points at a vanishing point.", min=0.05,
+                                max=20.0)
+    n_hypotheses: int = setting(300, "Segment pairs tried per vanishing point (RANSAC).", min=10)
+    max_vps: int = setting(4, "Vanishing points searched at most.", min=1, max=8)
+    min_support: int = setting(8, "Segments a vanishing point needs.", min=2)
+    max_focal_rel_std: float = setting(0.03, "Report the focal length when its standard error is below "
+                                             "this share of it.", min=0.0, min_open=True)
+    max_up_spread_deg: float = setting(2.0, "Without a focal length, report the vertical when it moves less "
+                                            "than this over plausible focal lengths.", min=0.0)
+    seed: int = setting(0, "RANSAC seed.")
+    chunk_images: int = setting(64, "Photos per committed chunk.", flags=("--chunk",), min=1)
+
+    def __post_init__(self):
+        if self.max_side_px < 64:
+            raise ValueError("max_side_px must be at least 64")
+        if not 0.0 <= self.min_length <= 0.5:
+            raise ValueError("min_length must be in [0, 0.5] (a share of the longer side)")
+        if not 0.05 <= self.inlier_deg <= 20.0:
+            raise ValueError("inlier_deg must be in [0.05, 20] degrees")
+        if self.min_support < 2:
+            raise ValueError("min_support must be at least 2 segments")
+        if self.max_focal_rel_std <= 0:
+            raise ValueError("max_focal_rel_std must be > 0")
+
+
+@dataclass
+class VanishingResult:
+    """What one photo's lines say (see :func:`analyse_segments`).
+
+    Attributes
+    ----------
+    vanishing_points : (K, 4) float64
+        ``x, y, w, n_segments`` per point, largest support first (``w`` 1 or 0).
+    axis : (K,) int8
+        The Manhattan axis of each point: 0, 1 horizontal, 2 vertical, -1 none.
+    horizon : (3,) float64 or None
+        ``a, b, c`` of ``a x + b y + c = 0`` in pixels, ``a^2 + b^2 = 1``, ``b >= 0``.
+    focal_px, focal_std_px : float or None
+    principal_px, principal_std_px : (2,) float64 / float or None
+        The principal point where three finite vanishing points fix it.
+    rotation : (3, 3) float64 or None
+        ``cam_from_scene``: columns are the scene's x, y (horizontal) and z (up) axes in the
+        camera frame.
+    rotation_std_deg : float or None
+    up_camera : (3,) float64 or None
+        The scene's up in the camera frame (unit).
+    confidence : float
+        In [0, 1]: the share of the photo's segment length that points at the frame's
+        vanishing points (0 when nothing was found).
+    n_segments : int
+        Segments kept after the length filter.
+    """
+
+    vanishing_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    axis: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    horizon: np.ndarray | None = None
+    focal_px: float | None = None
+    focal_std_px: float | None = None
+    principal_px: np.ndarray | None = None
+    principal_std_px: float | None = None
+    rotation: np.ndarray | None = None
+    rotation_std_deg: float | None = None
+    up_camera: np.ndarray | None = None
+    confidence: float = 0.0
+    n_segments: int = 0
+
+
+# --- segments ----------------------------------------------------------------------------------
+
+
+def detect_segments(grey: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Line segments of a greyscale photo by OpenCV's LSD.
+
+    Parameters
+    ----------
+    grey : (H, W) uint8
+    scale : float
+        ``grey``'s pixels per full-resolution pixel (:func:`index.imageio.load_image`'s).
+
+    Returns
+    -------
+    (N, 4) float64
+        ``x1, y1, x2, y2`` in full-resolution pixels.
+    """
+    import cv2
+
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+    seg = lsd.detect(np.ascontiguousarray(grey, np.uint8))[0]
+    if seg is None:
+        return np.zeros((0, 4))
+    # LSD's coordinates are OpenCV's (pixel centres at integers, checked on a step edge);
+    # pixel i of the decoded image covers full-resolution [(i - 0.5) / scale, (i + 0.5) / scale]
+    seg = seg.reshape(-1, 4).astype(np.float64)
+    return (seg + 0.5) / scale - 0.5
+
+
+def _prepare(segments: np.ndarray, width: int, height: int, cfg: VanishingConfig):
+    """Segments in normalised coordinates (centre at the image centre, longer side 1).
+
+    Returns ``(p1, p2, lines, length, norm)``: endpoints (N, 2), unit lines (N, 3) with
+    ``a^2 + b^2 = 1``, lengths (N,), and ``(cx, cy, s)`` of the normalisation.
+    """
+    s = float(max(width, height))
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    seg = np.asarray(segments, np.float64).reshape(-1, 4)
+    p1 = (seg[:, :2] - [cx, cy]) / s
+    p2 = (seg[:, 2:] - [cx, cy]) / s
+    length = np.hypot(*(p2 - p1).T)
+    keep = length >= max(cfg.min_length, 1e-9)
+    p1, p2, length = p1[keep], p2[keep], length[keep]
+    if len(length) > cfg.max_segments:
+        top = np.argsort(-length, kind="stable")[:cfg.max_segments]
+        p1, p2, length = p1[top], p2[top], length[top]
+    h1 = np.column_stack([p1, np.ones(len(p1))])
+    h2 = np.column_stack([p2, np.ones(len(p2))])
+    lines = np.cross(h1, h2)
+    lines /= np.maximum(np.hypot(lines[:, 0], lines[:, 1]), 1e-12)[:, None]
+    return p1, p2, lines, length, (cx, cy, s)
+
+
+def _sin_to_vp(p1: np.ndarray, p2: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """|sin| of the angle between each segment and the line from its midpoint to each point.
+
+    ``v`` (M, 3) homogeneous points; returns (M, N).
+    """
+    mid = (p1 + p2) / 2.0
+    d = p2 - p1
+    d = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    # direction from the midpoint to v, valid for points at infinity too (w = 0)
+    ex = v[:, 0:1] - v[:, 2:3] * mid[None, :, 0]
+    ey = v[:, 1:2] - v[:, 2:3] * mid[None, :, 1]
+    nrm = np.maximum(np.hypot(ex, ey), 1e-12)
+    return np.abs(ex * d[None, :, 1] - ey * d[None, :, 0]) / nrm
+
+
+def _refine_vp(lines: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """The point minimising ``sum w (l . v)^2`` over unit ``v`` (least squares, homogeneous)."""
+    A = lines * np.sqrt(weight)[:, None]
+    _, _, vt = np.linalg.svd(A, full_matrices=False)
+    v = vt[-1]
+    return v / np.linalg.norm(v)
+
+
+def find_vanishing_points(p1: np.ndarray, p2: np.ndarray, lines: np.ndarray, length: np.ndarray,
+                          cfg: VanishingConfig, rng: np.random.Generator) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Sequential RANSAC: the point of largest support, its segments removed, and again.
+
+    Returns
+    -------
+    vps : list of (3,) float64 unit homogeneous points (normalised coordinates)
+    members : list of (N,) bool masks of their supporting segments
+    """
+    thr = math.sin(math.radians(cfg.inlier_deg))
+    free = np.ones(len(length), bool)
+    vps, members = [], []
+    for _ in range(cfg.max_vps):
+        idx = np.nonzero(free)[0]
+        if len(idx) < cfg.min_support:
+            break
+        w = length[idx] / length[idx].sum()
+        a = rng.choice(len(idx), cfg.n_hypotheses, p=w)
+        b = rng.choice(len(idx), cfg.n_hypotheses, p=w)
+        ok = a != b
+        hyp = np.cross(lines[idx[a[ok]]], lines[idx[b[ok]]])
+        hn = np.linalg.norm(hyp, axis=1)
+        hyp = hyp[hn > 1e-12] / hn[hn > 1e-12, None]
+        if not len(hyp):
+            break
+        inl = _sin_to_vp(p1[idx], p2[idx], hyp) < thr
+        score = inl.astype(np.float64) @ length[idx]
+        best = int(np.argmax(score))
+        mask = inl[best]
+        v = hyp[best]
+        for _ in range(2):  # least squares over the support, then the support of the refined point
+            if mask.sum() < 2:
+                break
+            v = _refine_vp(lines[idx[mask]], length[idx[mask]])
+            mask = _sin_to_vp(p1[idx], p2[idx], v[None])[0] < thr
+        if mask.sum() < cfg.min_support:
+            break
+        full = np.zeros(len(length), bool)
+        full[idx[mask]] = True
+        vps.append(v)
+        members.append(full)
+        free &= ~full
+    return vps, members
+
+
+# --- the Manhattan frame -----------------------------------------------------------------------
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * Kx @ Kx
+
+
+def _orthonormal(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
+    """The rotation whose first two columns are nearest ``d0``, ``d1`` (third their cross)."""
+    M = np.column_stack([d0, d1, np.cross(d0, d1)])
+    u, _, vt = np.linalg.svd(M)
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        R = u @ np.diag([1, 1, -1]) @ vt
+    return R
+
+
+def _plane_normals(lines: np.ndarray, f: float, pp: np.ndarray) -> np.ndarray:
+    """Unit normals (N, 3) of the segments' interpretation planes (camera frame, focal ``f``
+    and principal point ``pp`` in normalised coordinates): ``K^T l``."""
+    n = np.column_stack([f * lines[:, 0], f * lines[:, 1], lines[:, 0] * pp[0] + lines[:, 1] * pp[1] + lines[:, 2]])
+    return n / np.linalg.norm(n, axis=1)[:, None]
+
+
+def _assign(normals: np.ndarray, R: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarray]:
+    """Axis of each segment (-1 none) and its |residual| for a frame ``R``."""
+    r = np.abs(normals @ R)  # (N, 3): sin of the angle between each axis and each plane
+    ax = np.argmin(r, axis=1)
+    res = r[np.arange(len(r)), ax]
+    return np.where(res < thr, ax, -1), res
+
+
+def _vp_direction(v: np.ndarray, f: float) -> np.ndarray:
+    """Unit 3D direction (camera frame) of a normalised homogeneous point for focal ``f``."""
+    d = np.array([v[0], v[1], v[2] * f])
+    return d / np.linalg.norm(d)
+
+
+def _fit_frame(lines, length, axis, R0, f0, pp0, free_f: bool, free_pp: bool):
+    """Robust least squares of the frame (rotation, optionally focal and principal point)
+    over the segments assigned to axes. Returns ``(R, f, pp, cov, names)``."""
+    from scipy.optimize import least_squares
+
+    sel = axis >= 0
+    L, w, ax = lines[sel], np.sqrt(length[sel] / length[sel].mean()), axis[sel]
+    names = ["w0", "w1", "w2"] + (["logf"] if free_f else []) + (["px", "py"] if free_pp else [])
+
+    def unpack(x):
+        R = _rodrigues(x[:3]) @ R0
+        k = 3
+        f = f0
+        if free_f:
+            f = f0 * math.exp(x[k])
+            k += 1
+        pp = pp0 if not free_pp else np.array([x[k], x[k + 1]])
+        return R, f, pp
+
+    def resid(x):
+        R, f, pp = unpack(x)
+        n = _plane_normals(L, f, pp)
+        return w * np.einsum("ij,ji->i", n, R[:, ax])
+
+    x0 = np.zeros(len(names))
+    if free_pp:
+        x0[-2:] = pp0
+    thr = math.sin(math.radians(1.0))
+    lo, hi = np.full(len(x0), -np.inf), np.full(len(x0), np.inf)
+    if free_f:  # focal lengths between 0.2 and 8 image sizes (beyond, the fit has run off)
+        lo[3], hi[3] = math.log(0.2 / f0), math.log(8.0 / f0)
+    sol = least_squares(resid, x0, loss="soft_l1", f_scale=thr, method="trf", x_scale="jac", max_nfev=60,
+                        bounds=(lo, hi))
+    R, f, pp = unpack(sol.x)
+    J = sol.jac
+    dof = max(1, len(sol.fun) - len(x0))
+    sigma2 = float(np.sum(sol.fun ** 2) / dof)
+    try:
+        cov = np.linalg.inv(J.T @ J) * sigma2
+    except np.linalg.LinAlgError:
+        cov = np.full((len(x0), len(x0)), np.inf)
+    return R, f, pp, cov, names
+
+
+def _horizon_px(up: np.ndarray, f: float, pp: np.ndarray, norm) -> np.ndarray:
+    """The vanishing line of planes orthogonal to ``up`` (camera frame), in pixels."""
+    cx, cy, s = norm
+    # normalised K = [[f, 0, px], [0, f, py], [0, 0, 1]]; l = K^-T up
+    Kn = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
+    ln = np.linalg.solve(Kn.T, up)
+    # pixel = s * normalised + c: a line l_n in normalised coords is T^T l_n in pixels
+    T = np.array([[1 / s, 0, -cx / s], [0, 1 / s, -cy / s], [0, 0, 1.0]])
+    return _unit_line(T.T @ ln)
+
+
+def _unit_line(line: np.ndarray) -> np.ndarray:
+    n = math.hypot(line[0], line[1])
+    if n < 1e-12:
+        return np.asarray(line, np.float64) / max(np.linalg.norm(line), 1e-300)
+    line = np.asarray(line, np.float64) / n
+    return -line if (line[1] < 0 or (line[1] == 0 and line[0] < 0)) else line
+
+
+def _to_pixels(v: np.ndarray, norm) -> np.ndarray:
+    """Normalised homogeneous point -> ``[x, y, w]`` in pixels (``w`` 1, or 0 far away)."""
+    cx, cy, s = norm
+    x, y, w = v
+    if abs(w) * _FAR > math.hypot(x, y):
+        return np.array([x / w * s + cx, y / w * s + cy, 1.0])
+    d = np.array([x, y]) / max(math.hypot(x, y), 1e-300)
+    return np.array([d[0], d[1], 0.0])
+
+
+def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: VanishingConfig = VanishingConfig(),
+                     focal_hint_px: float | None = None) -> VanishingResult:
+    """Vanishing points, Manhattan frame, calibration and horizon of one photo's segments.
+
+    Parameters
+    ----------
+    segments : (N, 4) float
+        ``x1, y1, x2, y2`` in full-resolution pixels (:func:`detect_segments`).
+    width, height : int
+        The photo's size.
+    cfg : VanishingConfig
+    focal_hint_px : float, optional
+        A known focal length (EXIF): used for the vertical and the horizon when the lines
+        alone do not fix the focal length. Never reported as ``focal_px``, nor used to find it.
+
+    Returns
+    -------
+    VanishingResult
+        Empty (no points, every estimate None, confidence 0) when the photo has no lines.
+    """
+    rng = np.random.default_rng(cfg.seed)
+    p1, p2, lines, length, norm = _prepare(segments, width, height, cfg)
+    out = VanishingResult(n_segments=len(length))
+    if len(length) < cfg.min_support:
+        return out
+    vps, members = find_vanishing_points(p1, p2, lines, length, cfg, rng)
+    if not vps:
+        return out
+    thr = math.sin(math.radians(cfg.inlier_deg))
+    pp0 = np.zeros(2)
+    # Focal hypotheses: every pair of finite points of (nearly) orthogonal directions and a
+    # spread of plausible focal lengths (normalised: image widths)
+    # (never the hint: ``focal_px`` is what the lines say alone)
+    fs = [1.2, 0.6, 0.9, 1.8]
+    for i in range(len(vps)):
+        for j in range(i + 1, len(vps)):
+            vi, vj = vps[i], vps[j]
+            if abs(vi[2]) > 1e-9 and abs(vj[2]) > 1e-9:
+                f2 = -(vi[0] * vj[0] + vi[1] * vj[1]) / (vi[2] * vj[2])
+                if 0.25 ** 2 < f2 < 6.0 ** 2:
+                    fs.append(math.sqrt(f2))
+    best = None  # (score, f, R, {axis: index of its vanishing point})
+    seg_len = [float(length[m].sum()) for m in members]
+    # a third point joins a pair's frame only when it is this close to their cross product: a
+    # weak texture point within 5 degrees pulled the fitted focal length 13 % off
+    cos_same = math.cos(math.radians(2.0))
+    for f in fs:
+        dirs = [_vp_direction(v, f) for v in vps]
+        for i in range(len(vps)):
+            for j in range(i + 1, len(vps)):
+                if abs(dirs[i] @ dirs[j]) > math.sin(math.radians(10.0)):
+                    continue
+                R = _orthonormal(dirs[i], dirs[j])
+                used = {0: i, 1: j}
+                third = [k for k in range(len(vps)) if k not in (i, j) and abs(dirs[k] @ R[:, 2]) > cos_same]
+                if third:
+                    used[2] = max(third, key=lambda k: seg_len[k])
+                # support, less a little for a pair short of orthogonal: a pair with a point at
+                # infinity is orthogonal at every focal length, two finite ones at one only
+                score = sum(seg_len[k] for k in used.values()) * (1.0 - abs(float(dirs[i] @ dirs[j])))
+                if best is None or score > best[0] + 1e-12:
+                    best = (score, f, R, used)
+    if best is None:  # no two orthogonal directions: the points alone
+        out.vanishing_points = np.array([[*_to_pixels(v, norm), m.sum()] for v, m in zip(vps, members, strict=True)])
+        out.axis = np.full(len(vps), -1, np.int8)
+        out.confidence = float(sum(length[m].sum() for m in members) / length.sum())
+        return out
+    _, f, R, used = best
+    # Only the frame's own vanishing points' segments vote: texture edges that happen to lie
+    # near an axis of a wrong focal length (cobbles, tiles seen at grazing angles) would pull
+    # the fit towards that focal length.
+    axis = np.full(len(length), -1, np.int64)
+    for ax, k in used.items():
+        axis[members[k]] = ax
+    observed = sorted(used)
+    if len(used) == 3:
+        # Three points: every finite pair gives its own focal length (f^2 = -v_i . v_j); when they
+        # disagree, the weakest point is not the third direction (a texture point near it), and
+        # the fit must not bend the focal length to make it one.
+        pair_f = []
+        for a_, b_ in ((0, 1), (0, 2), (1, 2)):
+            vi, vj = vps[used[a_]], vps[used[b_]]
+            if abs(vi[2]) > 1e-9 and abs(vj[2]) > 1e-9:
+                f2 = -(vi[0] * vj[0] + vi[1] * vj[1]) / (vi[2] * vj[2])
+                if f2 > 0:
+                    pair_f.append(math.sqrt(f2))
+        if len(pair_f) >= 2 and max(pair_f) / min(pair_f) > 1.05:
+            weakest = min(used, key=lambda ax: seg_len[used[ax]])
+            axis[axis == weakest] = -1
+            del used[weakest]
+            observed = sorted(used)
+    R, f_fit, _, cov, names = _fit_frame(lines, length, axis, R, f, pp0, free_f=True, free_pp=False)
+    # reassign once among the observed axes (the sequential RANSAC hands a segment to the
+    # first point it fits), and refit
+    r = np.abs(_plane_normals(lines, f_fit, pp0) @ R[:, observed])
+    near = np.argmin(r, axis=1)
+    axis = np.where(r[np.arange(len(r)), near] < thr, np.asarray(observed)[near], -1)
+    counts = np.bincount(axis[axis >= 0], minlength=3)
+    if all(counts[k] >= cfg.min_support for k in observed):
+        R, f_fit, _, cov, names = _fit_frame(lines, length, axis, R, f_fit, pp0, free_f=True, free_pp=False)
+    counts = np.bincount(axis[axis >= 0], minlength=3)
+    finite = []
+    for k in observed:
+        d = R[:, k]
+        finite.append(abs(d[2]) > 0.02 * math.hypot(d[0], d[1]) / f_fit)  # within ~50 image sizes
+    f_rel_std = math.sqrt(max(cov[3, 3], 0.0)) if np.isfinite(cov[3, 3]) else math.inf
+    focal_ok = f_rel_std < cfg.max_focal_rel_std and 0.25 < f_fit < 6.0 and len(observed) >= 2
+    hint = float(focal_hint_px) / norm[2] if focal_hint_px and np.isfinite(focal_hint_px) and focal_hint_px > 0 \
+        else None
+    if not focal_ok:
+        # The lines do not fix the focal length, which then drifts anywhere in the fit: fit the
+        # rotation at the hint (or a typical focal length) so that the axes' image points,
+        # which the segments do fix, are read from a sane frame.
+        f_fit = hint or 1.2
+        R, _, _, cov, names = _fit_frame(lines, length, axis, R, f_fit, pp0, free_f=False, free_pp=False)
+    # Which axis is up: the one nearest the camera's -y (photos are taken upright, give or
+    # take less than 45 degrees of roll and pitch); horizontals ordered by camera x.
+    vert = int(np.argmax(np.abs(R[1, :])))
+    hor = [k for k in range(3) if k != vert]
+    hor.sort(key=lambda k: -abs(R[0, k]))
+    z = R[:, vert] * (-1.0 if R[1, vert] > 0 else 1.0)
+    x = R[:, hor[0]] * (1.0 if R[0, hor[0]] >= 0 else -1.0)
+    Rs = np.column_stack([x, np.cross(z, x), z])
+    remap = {hor[0]: 0, hor[1]: 1, vert: 2}
+    f_use = f_fit if focal_ok else hint
+    rot_std = math.degrees(math.sqrt(max(np.trace(cov[:3, :3]), 0.0))) if np.all(np.isfinite(cov[:3, :3])) else None
+    # The vertical needs its vanishing point observed; without a focal length, it is kept only
+    # when it hardly moves over the plausible focal lengths (a point nearly at infinity).
+    up = None
+    vert_seen = counts[vert] >= cfg.min_support
+    if vert_seen:
+        # its image point (normalised homogeneous), fixed by its segments whatever the focal
+        vv = np.array([R[0, vert], R[1, vert], R[2, vert] / max(f_fit, 1e-9)])
+        if f_use is not None:
+            up = _vp_direction(vv, f_use)
+        else:
+            a, b = _vp_direction(vv, 0.6), _vp_direction(vv, 2.0)
+            if math.degrees(math.acos(min(1.0, abs(float(a @ b))))) < cfg.max_up_spread_deg:
+                up = _vp_direction(vv, 1.2)
+        if up is not None and up[1] > 0:
+            up = -up
+    if up is not None and f_use is not None:
+        out.horizon = _horizon_px(up, f_use, pp0, norm)
+    elif up is not None and all(counts[k] >= cfg.min_support for k in hor):
+        # no focal length: the join of the two horizontal vanishing points (exact whatever it is)
+        a, b = (np.array([R[0, k], R[1, k], R[2, k] / max(f_fit, 1e-9)]) for k in hor)
+        cx, cy, s = norm
+        T = np.array([[1 / s, 0, -cx / s], [0, 1 / s, -cy / s], [0, 0, 1.0]])
+        out.horizon = _unit_line(T.T @ np.cross(a, b))
+    out.up_camera = up
+    if focal_ok:
+        out.focal_px = float(f_fit * norm[2])
+        out.focal_std_px = float(f_rel_std * f_fit * norm[2])
+        out.rotation = Rs
+        out.rotation_std_deg = rot_std
+        # Three finite points: the principal point is observable (the orthocentre).
+        if len(observed) == 3 and all(finite):
+            R3, f3, pp3, cov3, _ = _fit_frame(lines, length, axis, R, f_fit, pp0,
+                                              free_f=True, free_pp=True)
+            pp_std = math.sqrt(max(cov3[4, 4] + cov3[5, 5], 0.0)) if np.all(np.isfinite(cov3[4:, 4:])) else math.inf
+            if pp_std < 0.05:
+                cx, cy, s = norm
+                out.principal_px = np.array([pp3[0] * s + cx, pp3[1] * s + cy])
+                out.principal_std_px = float(pp_std * s)
+    # The points as found by the RANSAC, each labelled with the frame axis its segments vote for.
+    rows, labels = [], []
+    for v, m in zip(vps, members, strict=True):
+        rows.append([*_to_pixels(v, norm), float(m.sum())])
+        got = axis[m]
+        got = got[got >= 0]
+        lab = int(np.bincount(got, minlength=3).argmax()) if len(got) and np.bincount(got, minlength=3).max() \
+            >= 0.5 * m.sum() else -1
+        labels.append(remap[lab] if lab >= 0 else -1)
+    out.vanishing_points = np.array(rows, np.float64).reshape(-1, 4)
+    out.axis = np.array(labels, np.int8)
+    out.confidence = float(length[axis >= 0].sum() / length.sum())
+    return out
+
+
+def analyse_image(grey: np.ndarray, scale: float, width: int, height: int,
+                  cfg: VanishingConfig = VanishingConfig(), focal_hint_px: float | None = None) -> VanishingResult:
+    """:func:`detect_segments` then :func:`analyse_segments` (``grey`` decoded at ``scale``)."""
+    return analyse_segments(detect_segments(grey, scale), width, height, cfg, focal_hint_px)
+
+
+def result_json(photo: str, res: VanishingResult) -> dict:
+    """The ``placemine vanishing --json`` record of a result (the issue's contract, plus detail)."""
+    def lst(a):
+        return None if a is None else [float(v) for v in np.asarray(a).ravel()]
+
+    return {"photo": photo,
+            "vanishing_points": [[float(x), float(y), float(w), int(n)] for x, y, w, n in res.vanishing_points],
+            "axes": [int(a) for a in res.axis],
+            "horizon": lst(res.horizon),
+            "focal_px": res.focal_px, "focal_std_px": res.focal_std_px,
+            "principal_point_px": lst(res.principal_px), "principal_std_px": res.principal_std_px,
+            "rotation": None if res.rotation is None else np.asarray(res.rotation).tolist(),
+            "rotation_std_deg": res.rotation_std_deg,
+            "up_camera": lst(res.up_camera), "confidence": float(res.confidence),
+            "n_segments": int(res.n_segments)}
+
+
+# --- the stage ---------------------------------------------------------------------------------
+
+
+def analyse_file(path: str, width: int | None = None, height: int | None = None,
+                 cfg: VanishingConfig = VanishingConfig(), focal_hint_px: float | None = None) -> VanishingResult:
+    """Decode a photo (EXIF orientation applied, at ``cfg.max_side_px``) and analyse its lines.
+
+    ``width``, ``height`` default to the oriented photo's own size.
+    """
+    from index.imageio import load_image
+
+    grey, scale = load_image(path, max_size=cfg.max_side_px, grey=True, draft=True)
+    if width is None or height is None:
+        height, width = (round(n / scale) for n in grey.shape[:2])
+    return analyse_image(grey, scale, int(width), int(height), cfg, focal_hint_px)
+
+
+def _vanishing_task(item: tuple) -> VanishingResult:
+    """``(image_id, file, width, height, focal_hint_px, cfg)`` -> result (a worker's task)."""
+    _, path, w, h, hint, cfg = item
+    return analyse_file(path, w, h, cfg, hint)
+
+
+def _result_rows(image_ids: list[int], results: list[VanishingResult], hints: list, run_id: int | None) -> dict:
+    import pyarrow as pa
+
+    from index.store import encode_array
+
+    def col(vals):
+        return pa.array([None if v is None else float(v) for v in vals], pa.float64())
+
+    pts = [np.column_stack([r.vanishing_points.reshape(-1, 4), r.axis.reshape(-1, 1).astype(np.float64)])
+           for r in results]
+    hz = [r.horizon if r.horizon is not None else (None, None, None) for r in results]
+    up = [r.up_camera if r.up_camera is not None else (None, None, None) for r in results]
+    pp = [r.principal_px if r.principal_px is not None else (None, None) for r in results]
+    return {
+        "image_id": pa.array(image_ids, pa.int32()),
+        "n_segments": pa.array([r.n_segments for r in results], pa.int32()),
+        "points": pa.array([encode_array(p, np.float64, (5,)) for p in pts], pa.binary()),
+        "horizon_a": col([h[0] for h in hz]), "horizon_b": col([h[1] for h in hz]),
+        "horizon_c": col([h[2] for h in hz]),
+        "focal_px": col([r.focal_px for r in results]), "focal_std_px": col([r.focal_std_px for r in results]),
+        "cx_px": col([p[0] for p in pp]), "cy_px": col([p[1] for p in pp]),
+        "principal_std_px": col([r.principal_std_px for r in results]),
+        "rotation": pa.array([None if r.rotation is None else encode_array(r.rotation, np.float64, (3,))
+                              for r in results], pa.binary()),
+        "rotation_std_deg": col([r.rotation_std_deg for r in results]),
+        "up_x": col([u[0] for u in up]), "up_y": col([u[1] for u in up]), "up_z": col([u[2] for u in up]),
+        "confidence": col([r.confidence for r in results]),
+        "focal_hint_px": col(hints),
+        "run_id": pa.array([run_id] * len(results), pa.int32()),
+    }
+
+
+def run_vanishing(store, cfg: VanishingConfig = VanishingConfig(), workers: int | None = None,
+                  dask_address: str | None = None, progress=False, redo: bool = False) -> dict:
+    """Vanishing points of every photo not analysed yet (``vanishing_points``; resumable).
+
+    A photo that cannot be decoded gets a ``vanishing_errors`` row and the run goes on; each
+    chunk of ``cfg.chunk_images`` photos commits on its own.
+
+    Returns
+    -------
+    dict
+        ``photos`` analysed now, ``with_focal``, ``with_vertical``, ``errors``, ``skipped_done``.
+    """
+    import os
+
+    from index.stage import run_chunked
+    from sfm import schema
+    from sfm.inputs import read_image_table
+
+    schema.ensure(store)
+    with store.run("vanishing", cfg) as run:
+        if redo:
+            store.con.execute("DELETE FROM vanishing_points")
+            store.con.execute("DELETE FROM vanishing_errors")
+        images = read_image_table(store)
+        done = set(int(i) for i, in store.con.execute(
+            "SELECT image_id FROM vanishing_points UNION ALL SELECT image_id FROM vanishing_errors").fetchall())
+        todo = [k for k, i in enumerate(images["image_id"]) if int(i) not in done]
+        counts = run.counts
+        counts.update({"photos": 0, "with_focal": 0, "with_vertical": 0, "errors": 0,
+                       "skipped_done": len(images["image_id"]) - len(todo)})
+
+        def items():
+            for k in todo:
+                f = images["focal_px"][k]
+                yield (int(images["image_id"][k]),
+                       os.path.join(str(images["root"][k]), str(images["path"][k])),
+                       int(images["width"][k]), int(images["height"][k]),
+                       float(f) if np.isfinite(f) and f > 0 else None, cfg)
+
+        def write(ok, failed):
+            import pyarrow as pa
+
+            if ok:
+                res = [r for _, r in ok]
+                store.insert_arrow("vanishing_points", _result_rows(
+                    [it[0] for it, _ in ok], res, [it[4] if r.focal_px is None and r.up_camera is not None
+                                                   else None for it, r in ok], run.run_id),
+                    on_conflict="replace")
+            if failed:
+                store.insert_arrow("vanishing_errors", {
+                    "image_id": pa.array([it[0] for it, _ in failed], pa.int32()),
+                    "reason": [e.message[:500] for _, e in failed]}, on_conflict="replace")
+            return {"photos": len(ok), "errors": len(failed),
+                    "with_focal": sum(r.focal_px is not None for _, r in ok),
+                    "with_vertical": sum(r.up_camera is not None for _, r in ok)}
+
+        run_chunked(store, run, items(), _vanishing_task, write, chunk=cfg.chunk_images, workers=workers,
+                    dask_address=dask_address, progress=progress, total=len(todo), desc="vanishing",
+                    unit="img")
+    return dict(counts)
+
+
+def read_vanishing(store, image_ids=None) -> dict[str, np.ndarray]:
+    """The stored analyses (ordered by image_id; NULLs as NaN).
+
+    Returns
+    -------
+    dict
+        ``image_id`` (N,) int64; ``focal_px``, ``focal_std_px``, ``confidence`` (N,) float64;
+        ``horizon`` (N, 3), ``up_camera`` (N, 3), ``principal_px`` (N, 2) float64 (NaN rows
+        where unknown); ``points`` list of (K, 5) float64 (x, y, w, n_segments, axis);
+        ``rotation`` list of (3, 3) float64 or None; ``n_segments`` (N,) int64.
+    """
+    from index.store import decode_array
+    from sfm.readers import _ready
+
+    keys = ("image_id", "n_segments", "focal_px", "focal_std_px", "confidence")
+    if not _ready(store) or not store.has_table("vanishing_points"):
+        return {"image_id": np.zeros(0, np.int64), "n_segments": np.zeros(0, np.int64),
+                "focal_px": np.zeros(0), "focal_std_px": np.zeros(0), "confidence": np.zeros(0),
+                "horizon": np.zeros((0, 3)), "up_camera": np.zeros((0, 3)), "principal_px": np.zeros((0, 2)),
+                "points": [], "rotation": []}
+    sql = ("SELECT image_id, n_segments, focal_px, focal_std_px, confidence, horizon_a, horizon_b, horizon_c, "
+           "up_x, up_y, up_z, cx_px, cy_px, points, rotation FROM vanishing_points")
+    params: list = []
+    if image_ids is not None:
+        sql += " WHERE image_id IN (SELECT unnest(?::INTEGER[]))"
+        params = [[int(i) for i in image_ids]]
+    rows = store.con.execute(sql + " ORDER BY image_id", params).fetchall()
+
+    def f64(vals):
+        return np.array([np.nan if v is None else float(v) for v in vals], np.float64)
+
+    cols = list(zip(*rows, strict=True)) if rows else [[] for _ in range(15)]
+    out = {k: f64(cols[i]) for i, k in enumerate(keys) if k not in ("image_id", "n_segments")}
+    out["image_id"] = np.asarray(cols[0], np.int64)
+    out["n_segments"] = np.asarray(cols[1], np.int64)
+    out["horizon"] = np.column_stack([f64(cols[5]), f64(cols[6]), f64(cols[7])]).reshape(-1, 3)
+    out["up_camera"] = np.column_stack([f64(cols[8]), f64(cols[9]), f64(cols[10])]).reshape(-1, 3)
+    out["principal_px"] = np.column_stack([f64(cols[11]), f64(cols[12])]).reshape(-1, 2)
+    out["points"] = [decode_array(b, np.float64, (5,)) for b in cols[13]]
+    out["rotation"] = [None if b is None else decode_array(b, np.float64, (3,)).reshape(3, 3) for b in cols[14]]
+    return out
+
+
+def stored_result(store, image_id: int) -> VanishingResult | None:
+    """One photo's stored analysis as a :class:`VanishingResult` (None when not analysed)."""
+    got = read_vanishing(store, [image_id])
+    if not len(got["image_id"]):
+        return None
+
+    def opt(a):
+        a = np.asarray(a, np.float64)
+        return None if not np.all(np.isfinite(a)) else a
+
+    pts = got["points"][0].reshape(-1, 5)
+    f = float(got["focal_px"][0])
+    return VanishingResult(vanishing_points=pts[:, :4], axis=pts[:, 4].astype(np.int8), horizon=opt(got["horizon"][0]),
+                           focal_px=f if np.isfinite(f) else None,
+                           focal_std_px=float(got["focal_std_px"][0]) if np.isfinite(got["focal_std_px"][0]) else None,
+                           principal_px=opt(got["principal_px"][0]), rotation=got["rotation"][0],
+                           up_camera=opt(got["up_camera"][0]), confidence=float(got["confidence"][0]),
+                           n_segments=int(got["n_segments"][0]))
