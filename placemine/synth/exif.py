@@ -41,10 +41,13 @@ def _dms(value_deg: float) -> tuple[IFDRational, IFDRational, IFDRational]:
     return IFDRational(d, 1), IFDRational(m, 1), IFDRational(s_num, 10000)
 
 
-def make_exif(width: int, height: int, focal_px: float, taken_at: str, gps: tuple[float, float, float] | None) -> bytes:
+def make_exif(width: int, height: int, focal_px: float | None, taken_at: str,
+              gps: tuple[float, float, float] | None) -> bytes:
     """EXIF bytes: Make/Model, Orientation, DateTimeOriginal, focal length and, optionally, GPS.
 
-    ``focal_px = FocalLength_mm * FocalPlaneXResolution / 10`` (resolution in pixels per cm).
+    ``focal_px = FocalLength_mm * FocalPlaneXResolution / 10`` (resolution in pixels per cm);
+    ``focal_px`` None writes no focal length tag at all (nor the focal plane resolution and the
+    35 mm equivalent), as a photo whose EXIF lost it.
     """
     ex = Image.Exif()
     ex[TAG_MAKE] = "placemine"
@@ -52,13 +55,8 @@ def make_exif(width: int, height: int, focal_px: float, taken_at: str, gps: tupl
     ex[TAG_ORIENTATION] = 1
     e = ex.get_ifd(IFD_EXIF)
     e[TAG_DATETIME_ORIGINAL] = taken_at
-    e[TAG_FOCAL_LENGTH] = IFDRational(round(focal_px * SENSOR_WIDTH_MM / width * 10000), 10000)
-    res = IFDRational(round(width * 10.0 / SENSOR_WIDTH_MM * 1000), 1000)  # pixels per cm
-    e[TAG_FP_XRES] = res
-    e[TAG_FP_YRES] = res
-    e[TAG_FP_UNIT] = 3
-    # CIPA DC-004: the 35 mm equivalent keeps the diagonal angle of view (43.27 mm diagonal).
-    e[TAG_FOCAL_35MM] = round(focal_px * FULL_FRAME_DIAGONAL_MM / math.hypot(width, height))
+    if focal_px is not None:
+        _focal_tags(e, width, height, focal_px)
     e[TAG_PIXEL_X] = int(width)
     e[TAG_PIXEL_Y] = int(height)
     if gps is not None:
@@ -72,6 +70,16 @@ def make_exif(width: int, height: int, focal_px: float, taken_at: str, gps: tupl
         g[5] = b"\x00" if alt >= 0 else b"\x01"
         g[6] = IFDRational(round(abs(alt) * 1000), 1000)
     return ex.tobytes()
+
+
+def _focal_tags(e, width: int, height: int, focal_px: float) -> None:
+    e[TAG_FOCAL_LENGTH] = IFDRational(round(focal_px * SENSOR_WIDTH_MM / width * 10000), 10000)
+    res = IFDRational(round(width * 10.0 / SENSOR_WIDTH_MM * 1000), 1000)  # pixels per cm
+    e[TAG_FP_XRES] = res
+    e[TAG_FP_YRES] = res
+    e[TAG_FP_UNIT] = 3
+    # CIPA DC-004: the 35 mm equivalent keeps the diagonal angle of view (43.27 mm diagonal).
+    e[TAG_FOCAL_35MM] = round(focal_px * FULL_FRAME_DIAGONAL_MM / math.hypot(width, height))
 
 
 def save_jpeg(path: Path, pix: np.ndarray, quality: int, exif: bytes) -> None:

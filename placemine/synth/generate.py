@@ -5,6 +5,7 @@ tasks in parallel, the photos, ``ground_truth.json`` and ``tags.csv`` (Flickr-li
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import math
 import os
@@ -117,6 +118,9 @@ class SynthConfig:
                                  "viewpoints in front of the main facade.", min=0, max=12)
     labels: bool = setting(False, "Also write OUT/labels/<place>/<NNNN>.png per photo: 0 ground, 1 vertical, "
                                   "2 sky at every pixel, from the scene's geometry (occlusion included).")
+    exif_focal_fraction: float = setting(1.0, "Share of photos whose EXIF keeps its focal length (the others "
+                                              "carry none; photos[path].exif_focal in ground_truth.json says "
+                                              "which, the true focal_px stays).", min=0.0, max=1.0)
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration."""
@@ -136,6 +140,8 @@ class SynthConfig:
             raise ValueError("appearance_overlap must be in [0, 1]")
         if self.gps_noise_m < 0:
             raise ValueError("gps_noise_m must be >= 0")
+        if not 0.0 <= self.exif_focal_fraction <= 1.0:
+            raise ValueError("exif_focal_fraction must be in [0, 1]")
         if not 0 <= self.viewpoints <= 12:
             raise ValueError("viewpoints must be between 0 (the default layout) and 12")
         q = tuple(self.jpeg_quality)
@@ -143,6 +149,20 @@ class SynthConfig:
             raise ValueError("jpeg_quality must be (low, high) with 1 <= low <= high <= 100")
         if self.places + self.distractors == 0:
             raise ValueError("nothing to generate (no places and no distractors)")
+
+
+@functools.lru_cache(maxsize=4)
+def _exif_focal_ids(seed: int, n_total: int, fraction: float) -> frozenset:
+    """Global indices of the photos whose EXIF keeps its focal length (an exact share, drawn
+    from a stream of its own so that the default collection's bytes do not change)."""
+    n = round(fraction * n_total)
+    return frozenset(int(i) for i in np.random.default_rng([seed, 12]).permutation(n_total)[:n])
+
+
+def _exif_focal(cfg: SynthConfig, g: int) -> bool:
+    if cfg.exif_focal_fraction >= 1.0:
+        return True
+    return g in _exif_focal_ids(cfg.seed, cfg.places * cfg.per_place + cfg.distractors, cfg.exif_focal_fraction)
 
 
 def _taken_at(rng: np.random.Generator, base_day: int) -> str:
@@ -210,12 +230,15 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
             taken = _taken_at(rng, int(rng.integers(0, 6000)))
             quality = int(rng.integers(q0, q1 + 1))
             rel = f"images/{DISTRACTOR_DIR}/{g - cfg.places * cfg.per_place:04d}.jpg"
-            save_jpeg(out / rel, pix, quality, make_exif(w, h, f, taken, None))
+            keep = _exif_focal(cfg, g)
+            save_jpeg(out / rel, pix, quality, make_exif(w, h, f if keep else None, taken, None))
             K = [[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]]
             rec = {"place": None, "region": None, "lat_deg": None, "lon_deg": None,
                    "alt_m": None, "K": K, "R": None, "t": None, "viewpoint": None,
                    "has_gps": False, "focal_px": f, "taken_at": taken,
                    "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}
+            if cfg.exif_focal_fraction < 1.0:  # only then (the default files stay as they were)
+                rec["exif_focal"] = keep
             if cfg.labels:
                 rec["labels"] = _write_labels(out, rel, np.full((h, w), LABEL_VERTICAL, np.uint8))
             records.append((rel, rec))
@@ -239,14 +262,17 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
         taken = _taken_at(rng, base_day)
         quality = int(rng.integers(q0, q1 + 1))
         rel = f"images/{name}/{k:04d}.jpg"
+        keep = _exif_focal(cfg, g)
         save_jpeg(out / rel, pix, quality,
-                   make_exif(w, h, float(K[0, 0]), taken, (elat, elon, ealt) if has_gps else None))
+                   make_exif(w, h, float(K[0, 0]) if keep else None, taken, (elat, elon, ealt) if has_gps else None))
         rec = {"place": name, "region": scene.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
                "K": K.tolist(), "R": R.tolist(), "t": t.tolist(), "viewpoint": vi, "has_gps": has_gps,
                "center_enu": C.tolist(), "focal_px": float(K[0, 0]), "taken_at": taken,
                "jpeg_quality": quality, "width": w, "height": h, "index": g, **light}
         if has_gps:
             rec.update({"exif_lat_deg": elat, "exif_lon_deg": elon, "exif_alt_m": ealt})
+        if cfg.exif_focal_fraction < 1.0:
+            rec["exif_focal"] = keep
         if labels is not None:
             rec["labels"] = _write_labels(out, rel, labels)
         records.append((rel, rec))
@@ -421,6 +447,8 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
         del conf["viewpoints"]  # likewise
     if not cfg.labels:
         del conf["labels"]  # likewise
+    if cfg.exif_focal_fraction == 1.0:
+        del conf["exif_focal_fraction"]  # likewise
     gt = {"photos": photos, "places": places, "regions": regions, "config": conf,
           "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
                           "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",

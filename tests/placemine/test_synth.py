@@ -583,3 +583,29 @@ def test_bench_200_photos_under_30_s(tmp_path):
     print(f"synth: {len(gt['photos'])} photos at 640x480 in {seconds:.1f} s")
     assert len(gt["photos"]) == 200
     assert seconds < 30
+
+
+def test_exif_focal_fraction_removes_the_focal_of_an_exact_share(tmp_path):
+    from index.photofiles import probe_bytes
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    generate(a, SynthConfig(**TINY), workers=1)
+    gt = generate(b, SynthConfig(**TINY, exif_focal_fraction=0.5), workers=1)
+    kept = {rel: p["exif_focal"] for rel, p in gt["photos"].items()}
+    assert sum(kept.values()) == round(0.5 * len(kept))  # 7 photos: 4 keep it
+    fa, fb = _files(a), _files(b)
+    for rel, keep in kept.items():
+        got = probe_bytes(fb[rel])
+        assert (got["focal_px"] is not None) == keep, rel
+        if keep:
+            assert got["focal_px"] == pytest.approx(gt["photos"][rel]["focal_px"], rel=1e-3)
+            assert fa[rel] == fb[rel]  # nothing else changes
+        with Image.open(b / rel) as im:  # the pixels never change
+            assert np.array_equal(np.asarray(im), np.asarray(Image.open(a / rel)))
+        assert gt["photos"][rel]["K"][0][0] == gt["photos"][rel]["focal_px"]  # the truth stays
+    assert gt["config"]["exif_focal_fraction"] == 0.5
+    default = json.loads(fa["ground_truth.json"])
+    assert "exif_focal_fraction" not in default["config"]
+    assert all("exif_focal" not in p for p in default["photos"].values())
+    with pytest.raises(ValueError, match="exif_focal_fraction"):
+        SynthConfig(**TINY, exif_focal_fraction=1.5).validate()
