@@ -14,12 +14,13 @@ from sfm.readers import (
     read_camera_geopositions,
     read_components,
     read_observations,
+    read_photo_model,
     read_point_tracks,
     read_poses,
     stats,
 )
 
-__all__ = ["read_camera_geopositions", "read_components", "read_observations", "read_point_tracks", "read_poses", "stats", "run_match",
+__all__ = ["read_camera_geopositions", "read_components", "read_observations", "read_photo_model", "read_point_tracks", "read_poses", "stats", "run_match",
            "run_tracks", "run_reconstruct", "localize", "track_length_histogram"]
 
 

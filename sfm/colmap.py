@@ -586,6 +586,14 @@ def camera_principal_point(model: str, params: np.ndarray) -> tuple[float, float
     return float(cam.principal_point_x), float(cam.principal_point_y)
 
 
+def camera_rays(model: str, params: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 ``[x, y, 1]`` camera-frame rays of pixels (N, 2) (placemine convention),
+    the camera's distortion undone."""
+    px = np.asarray(pixels, np.float64).reshape(-1, 2) + COLMAP_PX_OFFSET
+    xy = np.asarray(_camera(model, params).cam_from_img(px), np.float64).reshape(-1, 2)
+    return np.column_stack([xy, np.ones(len(xy))])
+
+
 def write_model(rec: pycolmap.Reconstruction, out_dir: str | os.PathLike) -> None:
     """Write a model in COLMAP's binary format (cameras.bin, images.bin, points3D.bin, ...)."""
     Path(out_dir).mkdir(parents=True, exist_ok=True)

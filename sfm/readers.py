@@ -171,3 +171,42 @@ def read_geo_registered(store: Store) -> dict[int, float | None]:
         return {}
     return {int(r): (float(e) if e is not None else None) for r, e in store.con.execute(
         "SELECT reconstruction_id, geo_rmse_m FROM reconstructions WHERE geo_scale IS NOT NULL").fetchall()}
+
+
+def read_photo_model(store: Store, image_id: int) -> dict | None:
+    """The photo's pose, camera and observed points in its largest geo-registered model.
+
+    Returns
+    -------
+    dict or None
+        ``reconstruction_id`` int; ``cam_from_world`` (7,) float64 qw..qz, tx..tz;
+        ``camera_model`` str, ``camera_params`` (P,) float64 (COLMAP's); ``geo_scale`` float
+        (metres per model unit), ``geo_quat`` (4,) float64 qw..qz (model -> ENU);
+        ``points_xyz`` (M, 3) float64 model points the photo observes, ``points_px`` (M, 2)
+        float64 its keypoints of them. None when the photo is in no geo-registered model.
+    """
+    from index.store import decode_array
+    from sfm.inputs import read_keypoints
+
+    if not _ready(store):
+        return None
+    row = store.con.execute(
+        "SELECT p.reconstruction_id, p.qw, p.qx, p.qy, p.qz, p.tx, p.ty, p.tz, c.model, c.params, "
+        "r.geo_scale, r.geo_rotation FROM image_poses p JOIN cameras c USING (reconstruction_id, image_id) "
+        "JOIN reconstructions r USING (reconstruction_id) WHERE p.image_id = ? AND r.geo_scale IS NOT NULL "
+        "ORDER BY r.n_images DESC, p.reconstruction_id LIMIT 1", [int(image_id)]).fetchall()
+    if not row:
+        return None
+    rid, *pose, model, params, scale, rot = row[0]
+    obs = store.con.execute(
+        "SELECT o.feature_idx, p.x, p.y, p.z FROM observations o JOIN points3d p USING "
+        "(reconstruction_id, point3d_id) WHERE o.reconstruction_id = ? AND o.image_id = ? ORDER BY o.feature_idx",
+        [int(rid), int(image_id)]).fetchnumpy()
+    kp = read_keypoints(store, [int(image_id)]).get(int(image_id), np.zeros((0, 4), np.float32))
+    feat = np.asarray(obs["feature_idx"], np.int64)
+    ok = feat < len(kp)
+    return {"reconstruction_id": int(rid), "cam_from_world": np.asarray(pose, np.float64),
+            "camera_model": str(model), "camera_params": decode_array(params, np.float64),
+            "geo_scale": float(scale), "geo_quat": decode_array(rot, np.float64),
+            "points_xyz": np.column_stack([obs["x"], obs["y"], obs["z"]]).astype(np.float64)[ok],
+            "points_px": np.asarray(kp[feat[ok], :2], np.float64)}

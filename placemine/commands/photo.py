@@ -138,3 +138,148 @@ def register(cli: click.Group) -> None:
             counts = run_vanishing(store, cfg, workers=workers, dask_address=dask_address,
                                    progress=is_tty() and not as_json, redo=redo)
         emit(counts, as_json, key_value_lines)
+
+    register_measure(cli)
+
+
+def _floats(text: str, n: int, what: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n:
+        raise click.BadParameter(f"{text!r} is not {what}")
+    return vals
+
+
+def _parse_ref(ctx, param, value):
+    if value is None:
+        return None
+    seg, sep, h = value.partition("=")
+    if not sep:
+        raise click.BadParameter(f"{value!r} is not X1,Y1,X2,Y2=HEIGHT_M")
+    x1, y1, x2, y2 = _floats(seg, 4, "X1,Y1,X2,Y2=HEIGHT_M")
+    try:
+        height = float(h)
+    except ValueError:
+        raise click.BadParameter(f"{value!r}: the height {h!r} is not a number of metres") from None
+    if not height > 0:
+        raise click.BadParameter(f"{value!r}: the reference height must be > 0 m")
+    return ((x1, y1), (x2, y2)), height
+
+
+def _parse_segments(ctx, param, values):
+    out = []
+    for v in values:
+        x1, y1, x2, y2 = _floats(v, 4, "X1,Y1,X2,Y2 (pixels)")
+        out.append(((x1, y1), (x2, y2)))
+    return out
+
+
+def _parse_ground(ctx, param, values):
+    out = []
+    for v in values:
+        px, sep, g = v.partition("=")
+        if not sep:
+            raise click.BadParameter(f"{v!r} is not PX,PY=GX,GY")
+        out.append((tuple(_floats(px, 2, "PX,PY=GX,GY")), tuple(_floats(g, 2, "PX,PY=GX,GY"))))
+    if out and len(out) < 4:
+        raise click.BadParameter(f"four or more ground points are needed, got {len(out)}")
+    return out
+
+
+def measure_photo(photo: str, db_path: str, ref, targets: list, ground: list, distances: list,
+                  cfg: VanishingConfig) -> dict:
+    """What `placemine measure` prints (see its help)."""
+    import numpy as np
+
+    from sfm import metrology
+
+    out: dict = {"photo": photo, "reference": None, "targets": [], "ground_distances": [],
+                 "vertical_vp": None, "horizon": None, "model": None}
+    if targets:
+        res, info = photo_analysis(photo, db_path, cfg)
+        out["vanishing_source"] = info["source"]
+        vert = res.vanishing_points[res.axis == 2] if len(res.vanishing_points) else np.zeros((0, 4))
+        model = None
+        if info["image_id"] is not None and os.path.isfile(db_path):
+            from sfm import read_photo_model
+
+            with open_db(db_path, read_only=True) as store:
+                model = read_photo_model(store, info["image_id"])
+        checks = metrology.heights_from_photo_model(model, targets) if model is not None else [None] * len(targets)
+        if model is not None:
+            out["model"] = {"reconstruction_id": model["reconstruction_id"], "metres_per_unit": model["geo_scale"]}
+        heights = [None] * len(targets)
+        if ref is not None:
+            if not len(vert) or res.horizon is None:
+                raise click.ClickException(
+                    f"{photo}: its lines give no {'vertical vanishing point' if not len(vert) else 'horizon'}, "
+                    "so heights cannot be measured from a reference")
+            v, hz = vert[0, :3], res.horizon
+            out["vertical_vp"], out["horizon"] = [float(x) for x in v], [float(x) for x in hz]
+            try:
+                heights = metrology.heights_from_reference(ref[0], ref[1], targets, v, hz)
+            except ValueError as e:
+                raise click.ClickException(f"{photo}: {e}") from None
+            out["reference"] = {"bottom": list(ref[0][0]), "top": list(ref[0][1]), "height_m": ref[1]}
+        elif model is None:
+            raise click.ClickException(f"{photo}: give --ref X1,Y1,X2,Y2=HEIGHT_M (the photo is in no "
+                                       "geo-registered model to measure it from)")
+        for (b, t), h, chk in zip(targets, heights, checks, strict=True):
+            out["targets"].append({"bottom": list(b), "top": list(t),
+                                   "height_m": None if h is None or not np.isfinite(h) else float(h),
+                                   "model_height_m": None if chk is None else chk["height_m"],
+                                   "model_points": None if chk is None else chk["n_points"]})
+    if distances:
+        if not ground:
+            raise click.ClickException("--distance needs four or more --ground PX,PY=GX,GY points")
+        try:
+            H = metrology.ground_homography(np.array([p for p, _ in ground]), np.array([g for _, g in ground]))
+        except ValueError as e:
+            raise click.ClickException(str(e)) from None
+        for a, b in distances:
+            out["ground_distances"].append({"from": list(a), "to": list(b),
+                                            "distance_m": metrology.ground_distance_m(H, a, b)})
+    return out
+
+
+def _measure_text(d: dict) -> str:
+    lines = []
+    for k, t in enumerate(d["targets"], 1):
+        h = "?" if t["height_m"] is None else f"{t['height_m']:.2f} m"
+        chk = "" if t["model_height_m"] is None else f"  (model: {t['model_height_m']:.2f} m from " \
+                                                     f"{t['model_points']} points)"
+        lines.append(f"target {k}: {h}{chk}")
+    for k, g in enumerate(d["ground_distances"], 1):
+        lines.append(f"distance {k}: {g['distance_m']:.2f} m on the ground")
+    return "\n".join(lines) or "nothing to measure (give --target or --distance)"
+
+
+def register_measure(cli: click.Group) -> None:
+    @cli.command("measure")
+    @click.argument("photo", type=click.Path(dir_okay=False))
+    @click.option("--ref", callback=_parse_ref, metavar="X1,Y1,X2,Y2=HEIGHT_M",
+                  help="A reference standing on the ground: bottom pixel X1,Y1, top pixel X2,Y2, its height "
+                       "in metres.")
+    @click.option("--target", "targets", multiple=True, callback=_parse_segments, metavar="X1,Y1,X2,Y2",
+                  help="What to measure: bottom pixel (on the ground) X1,Y1, top pixel X2,Y2 (repeatable).")
+    @click.option("--ground", multiple=True, callback=_parse_ground, metavar="PX,PY=GX,GY",
+                  help="A ground point: pixel PX,PY and its ground coordinates GX,GY in metres "
+                       "(four or more, any metric frame).")
+    @click.option("--distance", "distances", multiple=True, callback=_parse_segments, metavar="X1,Y1,X2,Y2",
+                  help="Two pixels on the ground whose distance to measure (needs --ground; repeatable).")
+    @db_option
+    @json_option
+    def measure(photo, ref, targets, ground, distances, db_path, as_json):
+        """Heights and ground distances from one PHOTO (single view metrology).
+
+        A target's height comes from one reference height by the cross ratio along the
+        vertical (the photo's vertical vanishing point and horizon); where the photo is in a
+        geo-registered model of the database, the model's metric points give the same height,
+        printed beside it. Pixels are those of the photo as shown (EXIF orientation applied).
+        """
+        if not targets and not distances:
+            raise click.UsageError("give --target X1,Y1,X2,Y2 (with --ref) or --distance with --ground")
+        out = measure_photo(photo, db_path, ref, list(targets), list(ground), list(distances), VanishingConfig())
+        emit(out, as_json, _measure_text)

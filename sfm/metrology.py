@@ -1,0 +1,226 @@
+"""Single view metrology (Criminisi, Reid & Zisserman, IJCV 2000): heights from one photo.
+
+With the vertical vanishing point ``v`` and the vanishing line ``l`` of the ground (the
+horizon), the height ``Z`` of a segment from ``b`` (on the ground) to ``t`` (straight above
+it) satisfies ``alpha Z = -|b x t| / ((l . b) |v x t|)`` (homogeneous points with ``w = 1``,
+``l`` and ``v`` of any fixed scale): one reference of known height gives ``alpha``, and every
+other height follows -- a cross ratio along each vertical line. A homography from four or more
+ground points of known coordinates measures the ground plane itself.
+
+Where the photo is registered in a geo-registered model, :func:`height_from_model` gives the
+same height from the model's metric points, with no reference: the bottom point is placed
+where the 3D points seen around it lie, the top on the vertical through it.
+
+Pixels are OpenCV's (centre of the top-left pixel at ``(0, 0)``) in the oriented photo.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _h(p) -> np.ndarray:
+    p = np.asarray(p, np.float64).ravel()
+    return np.array([p[0], p[1], 1.0]) if len(p) == 2 else p
+
+
+def vertical_foot(bottom, top, vertical_vp) -> np.ndarray:
+    """``top`` moved onto the line through ``bottom`` and the vertical vanishing point.
+
+    Clicked points are never exactly on one vertical; the cross ratio assumes they are, so the
+    top is projected (orthogonally, in the image) onto the vertical line of the bottom.
+
+    Returns
+    -------
+    (2,) float64 pixels
+    """
+    b, t, v = _h(bottom), _h(top), _h(vertical_vp)
+    line = np.cross(b, v)
+    n = np.hypot(line[0], line[1])
+    if n < 1e-12:
+        return t[:2] / t[2]
+    line = line / n
+    tp = t[:2] / t[2]
+    return tp - (line[:2] @ tp + line[2]) * line[:2]
+
+
+def metric_factor(bottom, top, height_m: float, vertical_vp, horizon) -> float:
+    """``alpha`` of Criminisi et al. from one reference of known height (metres)."""
+    b, v, hz = _h(bottom), _h(vertical_vp), np.asarray(horizon, np.float64)
+    t = _h(vertical_foot(bottom, top, vertical_vp))
+    den = height_m * (hz @ b) * np.linalg.norm(np.cross(v, t))
+    if not np.isfinite(den) or abs(den) < 1e-300:
+        raise ValueError("the reference is degenerate (its bottom on the horizon, or its top at the "
+                         "vertical vanishing point)")
+    return float(-np.linalg.norm(np.cross(b, t)) / den)
+
+
+def height_from_alpha(bottom, top, alpha: float, vertical_vp, horizon) -> float:
+    """Height (metres) of a segment standing on the ground, from ``alpha`` (:func:`metric_factor`)."""
+    b, v, hz = _h(bottom), _h(vertical_vp), np.asarray(horizon, np.float64)
+    t = _h(vertical_foot(bottom, top, vertical_vp))
+    den = alpha * (hz @ b) * np.linalg.norm(np.cross(v, t))
+    if abs(den) < 1e-300:
+        return float("nan")
+    return float(-np.linalg.norm(np.cross(b, t)) / den)
+
+
+def heights_from_reference(ref: tuple, ref_height_m: float, targets: list[tuple], vertical_vp, horizon
+                           ) -> list[float]:
+    """Heights of ``targets`` (each ``(bottom, top)`` pixels) from one reference ``(bottom, top)``.
+
+    Parameters
+    ----------
+    ref : ((2,), (2,)) float
+        Bottom (on the ground) and top of the reference, pixels.
+    ref_height_m : float
+    targets : list of ((2,), (2,))
+    vertical_vp : (3,) float
+        The vertical vanishing point ``[x, y, w]`` (``w`` 0 at infinity).
+    horizon : (3,) float
+        ``a, b, c`` of the ground's vanishing line in pixels.
+
+    Returns
+    -------
+    list of float
+        Metres (NaN where a target is degenerate).
+    """
+    alpha = metric_factor(ref[0], ref[1], ref_height_m, vertical_vp, horizon)
+    return [height_from_alpha(b, t, alpha, vertical_vp, horizon) for b, t in targets]
+
+
+# --- the ground plane --------------------------------------------------------------------------
+
+
+def ground_homography(pixels: np.ndarray, ground_m: np.ndarray) -> np.ndarray:
+    """(3, 3) float64 homography from pixels to ground coordinates (metres), by normalised DLT.
+
+    Parameters
+    ----------
+    pixels : (N, 2) float, N >= 4
+    ground_m : (N, 2) float
+        Known coordinates of the same points on the ground plane (any metric frame).
+
+    Raises
+    ------
+    ValueError
+        Fewer than four points, or three of them on one line.
+    """
+    x = np.asarray(pixels, np.float64).reshape(-1, 2)
+    X = np.asarray(ground_m, np.float64).reshape(-1, 2)
+    if len(x) < 4 or len(x) != len(X):
+        raise ValueError(f"a ground homography needs four or more point pairs, got {len(x)}")
+
+    def norm(p):
+        c = p.mean(0)
+        s = np.sqrt(2) / max(np.mean(np.linalg.norm(p - c, axis=1)), 1e-12)
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+    Tx, TX = norm(x), norm(X)
+    xh = np.column_stack([x, np.ones(len(x))]) @ Tx.T
+    Xh = np.column_stack([X, np.ones(len(X))]) @ TX.T
+    A = []
+    for (u, v, w), (U, V, W) in zip(xh, Xh, strict=True):
+        A.append([0, 0, 0, -W * u, -W * v, -W * w, V * u, V * v, V * w])
+        A.append([W * u, W * v, W * w, 0, 0, 0, -U * u, -U * v, -U * w])
+    _, sv, vt = np.linalg.svd(np.asarray(A))
+    if sv[-2] < 1e-9 * sv[0]:
+        raise ValueError("the ground points are degenerate (three or more on one line)")
+    Hn = vt[-1].reshape(3, 3)
+    H = np.linalg.inv(TX) @ Hn @ Tx
+    return H / H[2, 2] if abs(H[2, 2]) > 1e-12 else H
+
+
+def to_ground(H: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(N, 2) ground coordinates (metres) of pixels (N, 2) through ``H``."""
+    p = np.column_stack([np.asarray(pixels, np.float64).reshape(-1, 2), np.ones(len(np.atleast_2d(pixels)))])
+    g = p @ np.asarray(H).T
+    return g[:, :2] / g[:, 2:3]
+
+
+def ground_distance_m(H: np.ndarray, a, b) -> float:
+    """Distance (metres) on the ground between the points seen at pixels ``a`` and ``b``."""
+    g = to_ground(H, np.array([a, b], np.float64))
+    return float(np.linalg.norm(g[1] - g[0]))
+
+
+# --- the same height from a geo-registered model ----------------------------------------------
+
+
+def height_from_model(bottom, top, K: np.ndarray | None, R: np.ndarray, t: np.ndarray, up_model: np.ndarray,
+                      metres_per_unit: float, points_xyz: np.ndarray, points_px: np.ndarray,
+                      radius_px: float = 25.0, min_points: int = 3, rays: tuple | None = None) -> dict | None:
+    """Height of a segment from a model's 3D points, no reference needed.
+
+    The bottom point's depth is the median depth, along its ray, of the model points the
+    photo observes within ``radius_px`` of it (a surface point at the foot of the object);
+    the top is the point of the top pixel's ray closest to the vertical through the bottom.
+
+    Parameters
+    ----------
+    bottom, top : (2,) float pixels
+    K : (3, 3) or None; R : (3, 3); t : (3,)
+        The photo's camera, ``x_cam = R X + t`` in the model frame.
+    rays : ((3,), (3,)), optional
+        The camera-frame rays of ``bottom`` and ``top`` (a camera with distortion:
+        :func:`sfm.colmap.camera_rays`); ``K`` is not used then.
+    up_model : (3,) float
+        The world's up in the model frame (from the geo-registration).
+    metres_per_unit : float
+        The geo-registration's scale.
+    points_xyz : (M, 3) float
+        Model points this photo observes; ``points_px`` (M, 2) where it observes them.
+
+    Returns
+    -------
+    dict or None
+        ``height_m``, ``n_points`` (points used for the bottom), ``bottom_xyz`` (3,) model
+        frame; None when too few points lie near the bottom.
+    """
+    xyz = np.asarray(points_xyz, np.float64).reshape(-1, 3)
+    px = np.asarray(points_px, np.float64).reshape(-1, 2)
+    d = np.linalg.norm(px - np.asarray(bottom, np.float64)[None], axis=1)
+    near = d < radius_px
+    if near.sum() < min_points:
+        return None
+    if rays is None:
+        Kinv = np.linalg.inv(K)
+        rays = (Kinv @ _h(bottom), Kinv @ _h(top))
+    C = -R.T @ t
+    ray_b = R.T @ np.asarray(rays[0], np.float64)
+    ray_b /= np.linalg.norm(ray_b)
+    depth = np.median((xyz[near] - C) @ ray_b)
+    if depth <= 0:
+        return None
+    B = C + depth * ray_b
+    up = np.asarray(up_model, np.float64) / np.linalg.norm(up_model)
+    ray_t = R.T @ np.asarray(rays[1], np.float64)
+    ray_t /= np.linalg.norm(ray_t)
+    # closest points of the lines B + h up and C + s ray_t
+    w0 = B - C
+    a, b, c = up @ up, up @ ray_t, ray_t @ ray_t
+    dd, e = up @ w0, ray_t @ w0
+    den = a * c - b * b
+    if abs(den) < 1e-12:
+        return None
+    h = (b * e - c * dd) / den
+    return {"height_m": float(h * metres_per_unit), "n_points": int(near.sum()), "bottom_xyz": B}
+
+
+def heights_from_photo_model(model: dict, targets: list[tuple], radius_px: float = 25.0) -> list[dict | None]:
+    """:func:`height_from_model` of each target ``(bottom, top)`` in a photo's stored model.
+
+    ``model`` is :func:`sfm.readers.read_photo_model`'s; the camera's distortion is undone
+    through :func:`sfm.colmap.camera_rays`.
+    """
+    from sfm import colmap
+
+    q = model["cam_from_world"]
+    R, t = colmap.quat_to_matrix(q[:4]), np.asarray(q[4:7], np.float64)
+    up_model = colmap.quat_to_matrix(model["geo_quat"]).T @ np.array([0.0, 0.0, 1.0])  # ENU up, model frame
+    out = []
+    for bottom, top in targets:
+        rays = colmap.camera_rays(model["camera_model"], model["camera_params"], np.array([bottom, top], np.float64))
+        out.append(height_from_model(bottom, top, None, R, t, up_model, model["geo_scale"], model["points_xyz"],
+                                     model["points_px"], radius_px=radius_px, rays=(rays[0], rays[1])))
+    return out
