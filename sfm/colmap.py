@@ -145,7 +145,8 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
 
 def write_database(path: str | os.PathLike, names: list[str], cameras: list[CameraSpec],
                    keypoints: list[np.ndarray], pairs: list[tuple],
-                   camera_groups: list[int] | None = None) -> dict[int, int]:
+                   camera_groups: list[int] | None = None,
+                   gravity: list[np.ndarray | None] | None = None) -> dict[int, int]:
     """Write a COLMAP database for one component.
 
     Parameters
@@ -162,6 +163,10 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
         Verified pairs as positions into ``names``; ``inliers`` (K, 2) feature indexes;
         ``model`` 'E', 'F' or 'H' and ``geometry`` its (3, 3) matrix or None (the global
         mapper decomposes it into a relative pose).
+    gravity : list of (3,) float or None, optional
+        Per photo, the direction of gravity (down) in its camera frame (OpenCV axes), or None:
+        written as COLMAP pose priors, which the global mapper's rotation averaging uses
+        when ``mapper.rotation_averaging.use_gravity`` is set (:func:`gravity_options`).
 
     Returns
     -------
@@ -181,6 +186,12 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
             xy = np.ascontiguousarray(np.asarray(kp, np.float32)[:, :2] + COLMAP_PX_OFFSET)
             db.write_keypoints(iid, xy)
             colmap_ids.append(iid)
+            g = gravity[len(colmap_ids) - 1] if gravity is not None else None
+            if g is not None:
+                prior = pycolmap.PosePrior()
+                prior.corr_data_id = pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, int(cid)), int(iid))
+                prior.gravity = np.asarray(g, np.float64) / np.linalg.norm(g)
+                db.write_pose_prior(prior)
         for i, j, inl, config, model, geometry in pairs:
             tvg = pycolmap.TwoViewGeometry()
             tvg.config = getattr(pycolmap.TwoViewGeometryConfiguration, config)
@@ -191,6 +202,15 @@ def write_database(path: str | os.PathLike, names: list[str], cameras: list[Came
     finally:
         db.close()
     return {cid: k for k, cid in enumerate(colmap_ids)}
+
+
+def gravity_options(mapper: str) -> dict:
+    """The mapper options that make it use the gravity priors of :func:`write_database`
+    (pycolmap 4.2: the global mapper's rotation averaging only; the incremental mapper has
+    no gravity option, so nothing)."""
+    if mapper == "global":
+        return {"mapper": {"rotation_averaging": {"use_gravity": True}}}
+    return {}
 
 
 # pycolmap's option class per mapper: options are checked against these, key by key.

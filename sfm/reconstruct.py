@@ -33,6 +33,7 @@ from sfm.match import camera_specs, iter_matches
 from sfm.tracks import _SHIFT, flatten_matches
 
 RECON_TABLES = ("reconstructions", "cameras", "image_poses", "points3d", "observations")
+FOCAL_PRIORS = ("auto", "exif", "none")
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,18 @@ class ReconstructConfig:
     chunk_pairs : int
         Verified pairs read at a time to build the image graph and each component's inputs
         (memory follows the chunk, not every match).
+    focal_prior : {'auto', 'exif', 'none'}
+        Where each camera's focal length prior comes from. 'auto': the EXIF focal length,
+        else the one the photo's vanishing points give (``vanishing_points.focal_px``, where
+        the vanishing point stage found three or two orthogonal directions that fix it);
+        'exif': EXIF only (a photo without it starts from COLMAP's guess, 1.2 x its longer
+        side, unconstrained); 'none': no prior for any photo. The choice per photo is
+        ``cameras.focal_prior``.
+    gravity_prior : bool
+        With the global mapper, each photo whose vanishing points give its vertical
+        (``vanishing_points.up_*``) gets gravity (down) in its camera frame as a COLMAP pose
+        prior, and rotation averaging uses it (``use_gravity``): the model comes out with
+        gravity along its +y axis. pycolmap 4.2's incremental mapper has no gravity option.
     geo : GeoConfig
         Geo-registration settings.
     """
@@ -121,9 +134,15 @@ class ReconstructConfig:
     seed: int = setting(0, "Mapper seed.")
     chunk_pairs: int = setting(4096, "Verified pairs read per chunk for the image graph.", flags=("--chunk",),
                                min=1)
+    gravity_prior: bool = setting(True, "Give the global mapper each photo's vertical from its vanishing points "
+                                        "as a gravity prior (the incremental mapper has no such option).")
+    focal_prior: str = setting("auto", "Focal length prior per photo: EXIF, else the vanishing points' (auto), "
+                                       "EXIF only (exif), or none.", choices=FOCAL_PRIORS)
     geo: GeoConfig = setting(cli=False, default_factory=GeoConfig)
 
     def __post_init__(self):
+        if self.focal_prior not in FOCAL_PRIORS:
+            raise ValueError(f"unknown focal_prior {self.focal_prior!r} (auto, exif or none)")
         if self.mapper not in ("incremental", "global"):
             raise ValueError(f"unknown mapper {self.mapper!r} (incremental or global)")
         if self.camera_sharing not in ("auto", "per-image", "single"):
@@ -133,6 +152,35 @@ class ReconstructConfig:
 
 
 # --- the pure core -----------------------------------------------------------------------------
+
+
+def focal_priors(mode: str, exif_focal_px: np.ndarray, vanishing_focal_px: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Each photo's focal length prior and where it comes from (see ``focal_prior``).
+
+    Parameters
+    ----------
+    mode : {'auto', 'exif', 'none'}
+    exif_focal_px, vanishing_focal_px : (N,) float
+        NaN where unknown.
+
+    Returns
+    -------
+    focal_px : (N,) float64
+        NaN: no prior.
+    source : (N,) object
+        'exif', 'vanishing' or 'none'.
+    """
+    ex = np.asarray(exif_focal_px, np.float64)
+    vp = np.asarray(vanishing_focal_px, np.float64)
+    has_ex = np.isfinite(ex) & (ex > 0)
+    has_vp = np.isfinite(vp) & (vp > 0)
+    if mode == "none":
+        return np.full(len(ex), np.nan), np.full(len(ex), "none", dtype=object)
+    use_vp = ~has_ex & has_vp if mode == "auto" else np.zeros(len(ex), bool)
+    focal = np.where(has_ex, ex, np.where(use_vp, vp, np.nan))
+    source = np.where(has_ex, "exif", np.where(use_vp, "vanishing", "none")).astype(object)
+    return focal, source
 
 
 def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: list[np.ndarray],
@@ -271,7 +319,8 @@ def mapper_options(cfg: ReconstructConfig, num_threads: int = -1) -> colmap.Mapp
 def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
                           pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
                           files: list[str] | None = None, num_threads: int = -1,
-                          groups: list[int] | None = None, init=None) -> list[dict]:
+                          groups: list[int] | None = None, init=None,
+                          gravity: list[np.ndarray | None] | None = None) -> list[dict]:
     """Map one component with pycolmap.
 
     Parameters
@@ -289,6 +338,9 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
     init : sfm.export.ModelArrays, optional
         A stored model of some of these photos to continue from (``cfg.extend``): its photos
         keep their poses as a start, the others are registered into it.
+    gravity : list of (3,) float or None, optional
+        Per photo, gravity (down) in its camera frame (the vanishing points' vertical): a
+        pose prior for the mappers that can use one (:func:`sfm.colmap.gravity_options`).
 
     Returns
     -------
@@ -298,8 +350,10 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
     """
     with tempfile.TemporaryDirectory(prefix="placemine-sfm-") as tmp:
         db_path = os.path.join(tmp, "database.db")
-        c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups)
+        c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups, gravity)
         opts = mapper_options(cfg, num_threads)
+        if gravity is not None and any(g is not None for g in gravity):
+            opts = opts.merged(colmap.gravity_options(cfg.mapper))
         models = None
         if init is not None and cfg.mapper == "incremental":
             try:
@@ -379,7 +433,7 @@ def _reconstruct_task(item: dict) -> dict:
     t0 = time.perf_counter()
     models = reconstruct_component(item["names"], item["cameras"], item["keypoints"], item["pairs"],
                                    item["cfg"], item["files"], item["num_threads"], item.get("groups"),
-                                   item.get("init"))
+                                   item.get("init"), item.get("gravity"))
     return {"models": models, "seconds": time.perf_counter() - t0, "extended": any(m["extended"] for m in models)}
 
 
@@ -512,8 +566,37 @@ def _delete_models(store: Store, component_ids: list[int]) -> list[tuple[int, in
     return [(int(r[0]), int(r[1])) for r in rows]
 
 
+def _camera_priors(store: Store, images: dict, cfg: ReconstructConfig
+                   ) -> tuple[dict[int, CameraSpec], np.ndarray, dict[int, np.ndarray]]:
+    """Each photo's :class:`CameraSpec` with its focal prior (``cfg.focal_prior``), the
+    prior's source per row of ``images``, and ``{image_id: gravity in the camera frame}``
+    where the global mapper gets a gravity prior (``cfg.gravity_prior``)."""
+    from sfm.vanishing import read_vanishing
+
+    vp = np.full(len(images["image_id"]), np.nan)
+    down: dict[int, np.ndarray] = {}
+    want_gravity = cfg.gravity_prior and cfg.mapper == "global"
+    if cfg.focal_prior == "auto" or want_gravity:
+        got = read_vanishing(store)
+        if len(got["image_id"]):
+            pos = np.searchsorted(got["image_id"], images["image_id"])
+            pos = np.minimum(pos, len(got["image_id"]) - 1)
+            hit = got["image_id"][pos] == images["image_id"]
+            if cfg.focal_prior == "auto":
+                vp[hit] = got["focal_px"][pos[hit]]
+            if want_gravity:
+                for i, p in zip(images["image_id"][hit], pos[hit], strict=True):
+                    up = got["up_camera"][p]
+                    if np.all(np.isfinite(up)):
+                        down[int(i)] = -up
+    focal, source = focal_priors(cfg.focal_prior, images["focal_px"], vp)
+    specs = camera_specs({**images, "focal_px": focal})
+    return specs, source, down
+
+
 def _write_models(store: Store, component_id: int, models: list[dict], image_ids: np.ndarray,
-                  images: dict, cfg: ReconstructConfig, run_id: int, seconds: float) -> dict:
+                  images: dict, cfg: ReconstructConfig, run_id: int, seconds: float,
+                  prior_source: np.ndarray | None = None) -> dict:
     """Write one component's models (and its unregistered photos), in the runner's transaction."""
     from sfm.tracks import read_tracks
 
@@ -568,7 +651,9 @@ def _write_models(store: Store, component_id: int, models: list[dict], image_ids
             "height": pa.array(arr["height"].astype(np.int32)),
             "focal_px": arr["focal_px"], "cx_px": arr["cx_px"], "cy_px": arr["cy_px"],
             "params": pa.array([encode_array(p, np.float64) for p in arr["camera_params"]], pa.binary()),
-            "has_prior_focal": pa.array(arr["has_prior_focal"])})
+            "has_prior_focal": pa.array(arr["has_prior_focal"]),
+            "focal_prior": pa.array([None if prior_source is None else str(prior_source[img_row[int(i)]])
+                                     for i in iids], pa.string())})
         lla = geo["lla"] if geo else np.full((r, 3), np.nan)
         q = arr["cam_from_world"]
         store.insert_arrow("image_poses", {
@@ -688,7 +773,8 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         todo = [(int(new_id[c]), c) for c in np.nonzero(comp["is_place"])[0].tolist()
                 if status.get(int(new_id[c])) != "done"]
         counts["skipped_done"] = counts["places"] - len(todo)
-        specs = camera_specs(images)
+        specs, prior_source, down = _camera_priors(store, images, cfg)
+        counts["focal_priors"] = {k: int(np.sum(prior_source == k)) for k in ("exif", "vanishing", "none")}
         img_row = {int(i): k for k, i in enumerate(images["image_id"])}
         # Unset, all cores: one process per place up to the cores (a place's incremental mapping
         # is mostly serial, so places in parallel use the cores better than one mapper's
@@ -709,6 +795,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                        "cameras": [specs[int(i)] for i in ids],
                        "keypoints": [kps.get(int(i), np.zeros((0, 4), np.float32)) for i in ids],
                        "pairs": pairs, "cfg": cfg, "num_threads": threads, "init": init,
+                       "gravity": [down.get(int(i)) for i in ids] if down else None,
                        "groups": camera_groups(cfg.camera_sharing, images["width"][rows], images["height"][rows],
                                                images["focal_px"][rows], images["make"][rows],
                                                images["model"][rows],
@@ -722,7 +809,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
             for item, res in done:
                 got["extended"] = got.get("extended", 0) + int(bool(res.get("extended")))
                 for k, v in _write_models(store, item["component_id"], res["models"], item["image_ids"], images,
-                                          cfg, run.run_id, res["seconds"]).items():
+                                          cfg, run.run_id, res["seconds"], prior_source).items():
                     got[k] = got.get(k, 0) + v
             return got
 
