@@ -56,7 +56,7 @@ def test_gravity_prior_aligns_the_global_model(tmp_path):
     """With the vertical as a gravity prior, the global mapper's model has gravity along +y
     (COLMAP's convention); without it the model's frame is arbitrary."""
     from sfm import colmap
-    from sfm.inputs import read_keypoints, read_image_table
+    from sfm.inputs import read_image_table, read_keypoints
     from sfm.match import MatchConfig, camera_specs, run_match
     from sfm.reconstruct import _component_pairs, reconstruct_component
     from sfm.tracks import TrackConfig, run_tracks
