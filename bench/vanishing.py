@@ -158,11 +158,12 @@ def _model_errors(db: Path, gt: dict) -> dict:
 
 
 def calibration_prior(work: Path, args, timing: dict) -> dict:
+    from sfm_common import run_placemine
+
     from index.store import Store
     from placemine.synth import SynthConfig, generate
     from sfm.reconstruct import ReconstructConfig, run_reconstruct
     from sfm.vanishing import VanishingConfig, run_vanishing
-    from sfm_common import run_placemine
 
     out: dict = {}
     base = dict(places=args.prior_places, per_place=args.prior_per_place, regions=2, width=1024, height=768,
