@@ -580,6 +580,35 @@ def _assign_speed(d: dict) -> list[dict]:
     return out
 
 
+def _vanishing(d: dict) -> list[dict]:
+    sy = d["synthetic"]
+    size = "x".join(str(v) for v in sy["size"])
+    met = sy["metrology"]
+    out = [_headline(f"synthetic {size} ({sy['photos']} photos): focal from lines, share of photos reporting it",
+                     sy["focal_reported_share"], None, None, "",
+                     f"{sy['focal_within_5pct_share']:.1%} of those within 5 % (median {sy['focal_median_rel_err']:.2%})"),
+           _headline("  vertical within 2 degrees, share of photos reporting it", sy["vertical_within_2deg_share"],
+                     None, None, "", f"reported by {sy['vertical_reported_share']:.1%} "
+                                     f"({sy['with_exif_hint']['vertical_reported_share']:.1%} with the EXIF focal)"),
+           _headline("  vanishing point stage, CPU seconds per photo (median)", sy["seconds_per_photo"]["cpu_median"],
+                     None, None, "s", f"p90 {sy['seconds_per_photo']['cpu_p90']} s"),
+           _headline(f"  metrology from one reference: median relative height error ({met['measurements']} heights)",
+                     met["median_rel_err"], None, None, "", f"{met['within_3pct_share']:.1%} within 3 %")]
+    cp = d.get("calibration_prior")
+    if cp:
+        vp, none, ex = cp["no_exif_vanishing_prior"], cp["no_exif_no_prior"], cp["with_exif"]
+        out.append(_headline(f"no EXIF focal ({cp['photos']} photos): median camera-centre error (m), "
+                             "vanishing prior / no prior", vp["median_centre_err_m"], none["median_centre_err_m"],
+                             ratio(vp["median_centre_err_m"], none["median_centre_err_m"]), "m",
+                             f"registered {vp['registered']} / {none['registered']}; with EXIF "
+                             f"{ex['median_centre_err_m']} m, {ex['registered']} registered"))
+    for name, r in (d.get("real_calibrated") or {}).items():
+        out.append(_headline(f"{name}: focal from lines, median relative error against calibrated K",
+                             r["vp_median_rel_err"], None, None, "",
+                             f"{r['vp_focal_reported']} of {r['photos']} photos reported, {r['vp_within_5pct']} within 5 %"))
+    return out
+
+
 # (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -636,6 +665,7 @@ SOURCES = [
                    "malloc_trim after each task and chunk", _scale),
     ("retrieve_workers.json", "retrieve_workers.py --db (a copy of scale.py's index_2000)", _retrieve_workers),
     ("assign_speed.json", "assign_speed.py --db (copies of scale.py's index_1000 and index_500)", _assign_speed),
+    ("vanishing.json", "vanishing.py", _vanishing),
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
 ]

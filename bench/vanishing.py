@@ -172,8 +172,11 @@ def calibration_prior(work: Path, args, timing: dict) -> dict:
     for name, frac in (("exif", 1.0), ("no_exif", 0.0)):
         with timed(timing, f"prior_{name}_generate"):
             gts[name] = generate(work / name, SynthConfig(**base, exif_focal_fraction=frac), workers=args.workers)
+        for p in (work / f"{name}.duckdb", work / f"{name}.duckdb.wal"):
+            p.unlink(missing_ok=True)  # a fresh index (a kept folder of an earlier run)
         with timed(timing, f"prior_{name}_index"):
-            run_placemine(work / f"{name}.duckdb", work / name / "images", max_image_size=1024,
+            # exhaustive pairs, as `placemine index` matches a collection this small
+            run_placemine(work / f"{name}.duckdb", work / name / "images", max_image_size=1024, exhaustive=True,
                           workers=args.workers, focal_prior="exif")
     out["with_exif"] = _model_errors(work / "exif.duckdb", gts["exif"])
     out["no_exif_no_prior"] = _model_errors(work / "no_exif.duckdb", gts["no_exif"])
@@ -217,6 +220,51 @@ def real_sets(data: Path, cfg) -> dict:
     return out
 
 
+def _true_focals(data: Path) -> dict[str, dict[str, float]]:
+    """``{set: {photo file: true focal (px)}}`` of the real sets with calibrated intrinsics:
+    Strecha's ground-truth cameras and Sceaux's ``K.txt``."""
+    out: dict[str, dict[str, float]] = {}
+    for scene in ("fountain-P11", "Herz-Jesus-P8"):
+        d = data / "strecha" / scene
+        if (d / "gt_cameras").is_dir():
+            out[f"strecha/{scene}"] = {
+                str(d / "images" / f.name.removesuffix(".camera")):
+                    float(np.mean([float(v) for v in np.array((d / "gt_cameras" / f.name).read_text().split()[:9],
+                                                              float)[[0, 4]]]))
+                for f in sorted((d / "gt_cameras").iterdir()) if f.name.endswith(".camera")}
+    k = data / "sceaux_castle" / "K.txt"
+    if k.is_file():
+        vals = [float(v) for v in k.read_text().split()]
+        f = (vals[0] + vals[4]) / 2
+        out["sceaux_castle"] = {str(p): f for p in sorted((data / "sceaux_castle" / "images").iterdir())
+                                if p.suffix.lower() in (".jpg", ".jpeg")}
+    return out
+
+
+def real_truth(data: Path, cfg) -> dict:
+    """The vanishing-point focal length against calibrated intrinsics (and EXIF's where any)."""
+    from index.photofiles import probe_bytes
+    from sfm.vanishing import analyse_file
+
+    out = {}
+    for name, photos in _true_focals(data).items():
+        vp, ex = [], []
+        for path, f_true in photos.items():
+            with open(path, "rb") as fh:
+                probe = probe_bytes(fh.read())
+            res = analyse_file(path, probe["width"], probe["height"], cfg)
+            if res.focal_px is not None:
+                vp.append(abs(res.focal_px / f_true - 1))
+            if probe.get("focal_px"):
+                ex.append(abs(probe["focal_px"] / f_true - 1))
+        vp_a = np.array(vp)
+        out[name] = {"photos": len(photos), "vp_focal_reported": len(vp),
+                     "vp_median_rel_err": _pct(np.median(vp_a), 4) if len(vp) else None,
+                     "vp_within_5pct": int(np.sum(vp_a < 0.05)), "vp_within_10pct": int(np.sum(vp_a < 0.10)),
+                     "exif_median_rel_err": _pct(np.median(ex), 4) if ex else None}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--places", type=int, default=8)
@@ -249,6 +297,7 @@ def main() -> None:
         report["synthetic"] = accuracy_and_metrology(acc, cfg)
     with timed(timing, "real"):
         report["real_exif"] = real_sets(Path(args.data).resolve(), cfg)
+        report["real_calibrated"] = real_truth(Path(args.data).resolve(), cfg)
     if not args.skip_prior:
         report["calibration_prior"] = calibration_prior(work, args, timing)
     close_report(report, args.json, work=work, keep=bool(args.keep))

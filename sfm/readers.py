@@ -124,7 +124,8 @@ def stats(store: Store) -> dict:
         ``tracks``, ``track_length_histogram`` {length: count}, ``tracks_length_2_fraction``,
         ``components``, ``places``, ``reconstructions``, ``registered_images``,
         ``unregistered`` {reason: count}, ``points3d``, ``geo_registered_models``,
-        ``mean_reproj_error_px`` (over models, weighted by observations).
+        ``mean_reproj_error_px`` (over models, weighted by observations); ``vanishing_analysed``,
+        ``vanishing_with_focal``, ``vanishing_with_vertical`` (photos of the vanishing point stage).
     """
     if not _ready(store):
         return {}
@@ -156,6 +157,10 @@ def stats(store: Store) -> dict:
         "geo_registered_models": int(one("SELECT count(*) FROM reconstructions WHERE geo_scale IS NOT NULL")),
         "mean_reproj_error_px": one("SELECT sum(mean_reproj_error_px * n_observations) / "
                                     "nullif(sum(n_observations), 0) FROM reconstructions"),
+        **({"vanishing_analysed": int(one("SELECT count(*) FROM vanishing_points")),
+            "vanishing_with_focal": int(one("SELECT count(focal_px) FROM vanishing_points")),
+            "vanishing_with_vertical": int(one("SELECT count(up_x) FROM vanishing_points"))}
+           if store.has_table("vanishing_points") else {}),
     }
 
 
