@@ -52,7 +52,7 @@ from index.images import (
     read_image_paths,
     read_images,
 )
-from index.stage import Progress, run_chunked
+from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
 
 # The pure cores moved to geoloc.search; their names stay importable from here.
@@ -179,9 +179,8 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
 
         t0 = time.perf_counter()
         try:
-            run_chunked(store, run, todo, describe_file, write, chunk=cfg.chunk_images, workers=workers,
-                        dask_address=dask_address, progress=progress, total=len(todo), desc="describe",
-                        unit="img")
+            work = Chunks(todo, describe_file, write, chunk=cfg.chunk_images, total=len(todo), unit="img")
+            run_chunked(store, run, work, Execution(workers, dask_address, progress))
         finally:
             secs = time.perf_counter() - t0
             counts["seconds"] = round(secs, 3)

@@ -31,7 +31,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.config import setting
-from index.stage import Progress, run_chunked
+from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
 
 EXTRACTORS = ("opencv-sift", "pycolmap-sift")
@@ -427,9 +427,9 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
             return {"images": len(rows) + len(failed), "features": sum(len(r[2]) for r in rows),
                     "empty": sum(len(r[2]) == 0 for r in rows), "errors": len(failed)}
 
-        run_chunked(store, run, [(i, p, cfg) for i, p in todo], _extract_task, write, chunk=cfg.chunk_images,
-                    workers=workers, dask_address=dask_address, progress=progress, total=len(todo),
-                    desc="extract", unit="img", max_chunks=max_chunks)
+        work = Chunks([(i, p, cfg) for i, p in todo], _extract_task, write, chunk=cfg.chunk_images,
+                      total=len(todo), unit="img")
+        run_chunked(store, run, work, Execution(workers, dask_address, progress, max_chunks=max_chunks))
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)
 

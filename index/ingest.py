@@ -33,7 +33,7 @@ from index.csvinput import (
 )
 from index.exif import FULL_FRAME_DIAGONAL_MM, focal_px_from_exif, parse_exif, parse_gps
 from index.photofiles import MIN_SIDE_PX, PHOTO_EXTENSIONS, probe_file, safe_text, walk_photos
-from index.stage import Progress, run_chunked
+from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store
 
 # Names callers knew here before the pure cores moved out (index.exif, index.csvinput,
@@ -174,9 +174,9 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
         # probed, so a rerun resumes after it; the run is recorded as not finished. In walk
         # order, so chunks (and the image ids given per chunk) do not depend on which worker
         # finished first.
-        run_chunked(store, run, [(root_abs, p) for p in todo], probe_file, write, chunk=cfg.chunk_files,
-                    workers=workers if len(todo) > 8 else 1, dask_address=dask_address, progress=progress,
-                    total=len(todo), desc="ingest", unit="img", ordered=True)
+        work = Chunks([(root_abs, p) for p in todo], probe_file, write, chunk=cfg.chunk_files, total=len(todo),
+                      unit="img", ordered=True)
+        run_chunked(store, run, work, Execution(workers if len(todo) > 8 else 1, dask_address, progress))
     except BaseException:
         store.finish_run(run, status="failed", found=summary.found, new_images=summary.new_images,
                          duplicates=summary.duplicates, errors=summary.errors)

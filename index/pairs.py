@@ -69,6 +69,7 @@ from index.bow import BowConfig, read_inverted_file, run_bow
 from index.config import setting
 from index.hamming import missing_signatures
 from index.retrieval import RetrieveConfig, Retriever, fuse_scores, store_feature_source
+from index.stage import Chunks, Execution, run_chunked
 from index.store import Store, config_hash
 
 # settings that change only how the work is chunked or cached, not the lists
@@ -676,21 +677,16 @@ def _resume_queries(store: Store, state: str) -> dict[int, tuple[float, int]]:
     return {int(i): (float(sc), int(n)) for i, sc, n in zip(r["image_id"], r["s"], r["n"], strict=True)}
 
 
-def _commit_queries(store: Store, a, b, score, rank, source: str, queries: list[int], state: str,
-                    final=None, list_min_score=None, list_len=None, table: str = "candidate_pairs",
-                    tfidf=None, n_inliers=None) -> dict:
-    """One chunk in one transaction: its pairs, its queries done, and (``final``) the selection."""
-    with store.transaction():
-        _upsert_pairs(store, a, b, score, rank, source, table, tfidf, n_inliers)
-        if queries:
-            cols = {"image_id": pa.array(queries, pa.int32()),
-                    "state_hash": pa.array([state] * len(queries), pa.string())}
-            if list_min_score is not None:
-                cols["list_min_score"] = pa.array(list_min_score, pa.float64())
-                cols["list_len"] = pa.array(list_len, pa.int32())
-                cols["in_graph"] = pa.array([False] * len(queries))
-            store.insert_arrow("candidate_queries", pa.table(cols))
-        return final() if final is not None else {}
+def _record_queries(store: Store, queries: list[int], state: str, list_min_score=None, list_len=None) -> None:
+    """Mark ``queries`` done in ``state`` (with their lists' last score and length)."""
+    if not queries:
+        return
+    cols = {"image_id": pa.array(queries, pa.int32()), "state_hash": pa.array([state] * len(queries), pa.string())}
+    if list_min_score is not None:
+        cols["list_min_score"] = pa.array(list_min_score, pa.float64())
+        cols["list_len"] = pa.array(list_len, pa.int32())
+        cols["in_graph"] = pa.array([False] * len(queries))
+    store.insert_arrow("candidate_queries", pa.table(cols))
 
 
 def reverse_entries(hits_image: np.ndarray, hits_score: np.ndarray, own_len: int,
@@ -745,12 +741,15 @@ def _query_one(retr: Retriever, i: int, n_hits: int) -> tuple[list, float]:
     return hits, time.perf_counter() - t0
 
 
-# one Retriever per worker process, over the arena it was last given
+# one Retriever per worker process, over the arena it was last given (the coordinator's own,
+# under _HERE, when the queries run in this process)
 _WORKER_RETRIEVER: dict[str, Retriever] = {}
+_HERE = ""
 
 
 def _query_batch(item: tuple) -> list[tuple[int, list, float]]:
-    """Executor task: ``(arena folder, RetrieveConfig, n_hits, image ids)`` -> each id's hits."""
+    """The retrieve stage's task: ``(arena folder, RetrieveConfig, n_hits, image ids)`` -> each
+    id's ``(image_id, hits, seconds)``."""
     folder, rcfg, n_hits, ids = item
     retr = _WORKER_RETRIEVER.get(folder)
     if retr is None:
@@ -765,48 +764,63 @@ def _query_batch(item: tuple) -> list[tuple[int, list, float]]:
     return [(int(i), *_query_one(retr, int(i), n_hits)) for i in ids]
 
 
-def _parallel_hits(store: Store, ivf, rcfg: RetrieveConfig, n_hits: int, parts: list[list[int]],
-                   all_ids: np.ndarray, workers: int, folder: str, on_batch=None):
-    """Yield ``(part, {image_id: (hits, seconds)})`` for each part, in order, the queries run
-    by ``workers`` processes over a :class:`index.retrieval.FeatureArena` written to ``folder``.
-
-    Results arrive in completion order; a part is yielded once all its queries are in, so the
-    caller commits it while the workers go on with the next ones; the last part once the
-    workers have stopped.
-    """
+def _share_with_workers(store: Store, ivf, all_ids: np.ndarray, folder: str) -> None:
+    """Write what the workers' :func:`_query_batch` reads: a :class:`index.retrieval.FeatureArena`
+    of the photos and the inverted file, in ``folder``."""
     import pickle
 
-    from index.executor import Executor, TaskError
     from index.retrieval import FeatureArena
 
     FeatureArena.build(folder, store_feature_source(store), all_ids.tolist())
     store.release_cache()  # the coordinator only commits lists from here on
     with open(os.path.join(folder, "inverted_file.pickle"), "wb") as f:
         pickle.dump(ivf, f, protocol=pickle.HIGHEST_PROTOCOL)
-    # the cache is shared out: each worker keeps its share of the photos (their derived word
-    # groups are private memory), so the workers together hold what one process would
-    wcfg = dataclasses.replace(rcfg, cache_images=max(1, rcfg.cache_images // max(1, workers)))
-    items = ((folder, wcfg, n_hits, p[s:s + QUERY_BATCH]) for p in parts for s in range(0, len(p), QUERY_BATCH))
-    got: dict[int, tuple[list, float]] = {}
-    nxt = 0
-    for _, res in Executor(workers).map(_query_batch, items):
-        if isinstance(res, TaskError):
-            raise RuntimeError(f"a retrieval query failed in a worker: {res.message}\n{res.detail}")
-        for i, hits, sec in res:
-            got[i] = (hits, sec)
-        if on_batch is not None:
-            on_batch(len(res))
-        # the last part waits for the pool to stop: its commit selects the graph, which
-        # re-reads photos in this process, while the idle workers would still hold their caches
-        while nxt < len(parts) - 1 and all(i in got for i in parts[nxt]):
-            yield parts[nxt], {i: got.pop(i) for i in parts[nxt]}
-            nxt += 1
-    for part in parts[nxt:]:
-        yield part, {i: got.pop(i) for i in part}
+
+
+def _query_items(parts: list[list[int]], folder: str | None, rcfg: RetrieveConfig, n_hits: int,
+                 retr: Retriever):
+    """The todo: batches of queries, part by part (a part is a committed chunk of them).
+
+    In worker processes (``folder``) a batch holds :data:`QUERY_BATCH` queries. Here, a batch
+    is one query (the bar moves per photo) and a part's photos are read in one go first.
+    """
+    if folder is not None:
+        for p in parts:
+            for s in range(0, len(p), QUERY_BATCH):
+                yield folder, rcfg, n_hits, p[s:s + QUERY_BATCH]
+        return
+    for p in parts:
+        retr.prefetch(p)
+        for i in p:
+            yield _HERE, rcfg, n_hits, [i]
+
+
+def _list_rows(i: int, hits: list, n_list: int, done: dict, rows: dict[str, list]) -> tuple[int, int]:
+    """Append query ``i``'s directed list rows (its own ``n_list`` best, then the earlier lists
+    it enters, see :func:`reverse_entries`) to ``rows``; ``(spatially verified hits in its
+    own list, lists entered)``."""
+    own = hits[:n_list]
+    picked = [(h, r) for r, h in enumerate(own, start=1)]
+    n_entered = 0
+    if len(hits) > n_list:
+        enter = reverse_entries(np.array([h.image_id for h in hits]), np.array([h.score for h in hits]),
+                                len(own), done, n_list)
+        picked += [(hits[j], n_list) for j in np.nonzero(enter)[0]]  # it enters at the end of that list
+        n_entered = int(enter.sum())
+    for h, r in picked:
+        for key, v in (("a", i), ("b", h.image_id), ("score", h.score), ("rank", r), ("tfidf", h.tfidf),
+                       ("n_inliers", h.n_inliers)):
+            rows[key].append(v)
+    rows["min_score"].append(own[-1].score if own else -1e300)
+    rows["len"].append(len(own))
+    return max((h.n_inliers for h in own), default=-1), n_entered
 
 
 def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
                      max_chunks: int | None = None, workers: int | None = None) -> dict:
+    """Query every photo not queried in this state and merge its list (chunks of
+    ``cfg.chunk_images`` queries on the stage runner); the chunk that completes the queries
+    also selects the graph, in its transaction."""
     import shutil
     import tempfile
 
@@ -815,90 +829,65 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
     state = pairs_state_hash(store, cfg)
     done = _resume_queries(store, state)
     all_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"], np.int64)
-    ids = np.array([i for i in all_ids if int(i) not in done], np.int64)
-    n_images = len(all_ids)
-    n_list = cfg.neighbours_per_query
+    ids = [int(i) for i in all_ids if int(i) not in done]
     counts = {"queries": 0, "queries_skipped": len(done), "pairs": 0, "verified_lists": 0, "lists_entered": 0}
-    if len(ids) == 0:  # nothing new: the graph selected with the last chunk stands
+    if not ids:  # nothing new: the graph selected with the last chunk stands
         counts["pairs"] = store.count("candidate_pairs")
         return counts
     ivf = read_inverted_file(store, cfg.bow.tf_mode)
     retr = Retriever(ivf, store_feature_source(store), cfg.retrieval)
     # the shortlist of a new photo also tells which earlier lists it enters (reverse_entries)
-    n_hits = max(n_list, cfg.retrieval.shortlist) if done else n_list
-    bar = None
-    if progress and len(ids):
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(ids), desc="retrieve", unit="img", leave=False)
-    starts = list(range(0, len(ids), cfg.chunk_images))
-    last_start = starts[-1]  # the chunk whose commit selects the graph (max_chunks may stop before it)
-    if max_chunks is not None:
-        starts = starts[:max_chunks]
-    parts = [[int(i) for i in ids[s:s + cfg.chunk_images]] for s in starts]
+    n_hits = max(cfg.neighbours_per_query, cfg.retrieval.shortlist) if done else cfg.neighbours_per_query
+    parts = [ids[s:s + cfg.chunk_images] for s in range(0, len(ids), cfg.chunk_images)][:max_chunks]
     n_workers = int(workers or default_workers())
-    n_todo = sum(len(p) for p in parts)
-    parallel = n_workers > 1 and n_todo >= PARALLEL_MIN_QUERIES
+    parallel = n_workers > 1 and sum(len(p) for p in parts) >= PARALLEL_MIN_QUERIES
     counts["query_workers"] = n_workers if parallel else 1
-    t_query = 0.0
+    t_query = [0.0]
+
+    def write(ok: list, failed: list) -> dict:
+        if failed:
+            raise RuntimeError(f"a retrieval query failed: {failed[0][1].message}\n{failed[0][1].detail}")
+        rows: dict[str, list] = {k: [] for k in ("a", "b", "score", "rank", "tfidf", "n_inliers", "min_score", "len")}
+        part, got = [], {"verified_lists": 0, "lists_entered": 0}
+        for _, res in ok:
+            for i, hits, sec in res:
+                t_query[0] += sec
+                part.append(i)
+                best, entered = _list_rows(i, hits, cfg.neighbours_per_query, done, rows)
+                got["verified_lists"] += int(best >= cfg.retrieval.min_spatial_inliers)
+                got["lists_entered"] += entered
+        a, b, sc, rk, (tf, ni) = symmetrize(np.array(rows["a"]), np.array(rows["b"]), np.array(rows["score"]),
+                                            np.array(rows["rank"]), extra=(np.array(rows["tfidf"]),
+                                                                           np.array(rows["n_inliers"])))
+        _upsert_pairs(store, a, b, sc, rk, "retrieval", "candidate_lists", tf, ni)
+        _record_queries(store, part, state, rows["min_score"], rows["len"])
+        got["queries"] = len(part)
+        if counts["queries"] + len(part) == len(ids):  # the last queries: select the graph
+            got.update(_final_graph(store, cfg, len(all_ids), retr))
+        counts["queries"] += len(part)
+        return got
+
     folder = tempfile.mkdtemp(prefix="placemine-retrieve-") if parallel else None
+    rcfg = cfg.retrieval
+    _WORKER_RETRIEVER[_HERE] = retr
     try:
         if parallel:
-            results = _parallel_hits(store, ivf, cfg.retrieval, n_hits, parts, all_ids, n_workers, folder,
-                                     bar.update if bar is not None else None)
-        else:
-            def serial():
-                for part in parts:
-                    retr.prefetch(part)
-                    out = {}
-                    for i in part:
-                        out[i] = _query_one(retr, i, n_hits)
-                        if bar is not None:
-                            bar.update(1)
-                    yield part, out
-            results = serial()
-        for n_chunk, (part, hits_of) in enumerate(results):
-            qa, qb, qs, qr, qc, qn, q_min, q_len = [], [], [], [], [], [], [], []
-            for i in part:
-                hits, sec = hits_of[i]
-                t_query += sec
-                own = hits[:n_list]
-                counts["verified_lists"] += int(any(h.n_inliers >= cfg.retrieval.min_spatial_inliers for h in own))
-                for r, h in enumerate(own, start=1):
-                    qa.append(i)
-                    qb.append(h.image_id)
-                    qs.append(h.score)
-                    qr.append(r)
-                    qc.append(h.tfidf)
-                    qn.append(h.n_inliers)
-                if len(hits) > n_list:
-                    enter = reverse_entries(np.array([h.image_id for h in hits]), np.array([h.score for h in hits]),
-                                            len(own), done, n_list)
-                    for j in np.nonzero(enter)[0]:
-                        qa.append(i)
-                        qb.append(hits[j].image_id)
-                        qs.append(hits[j].score)
-                        qr.append(n_list)  # it enters at the end of that list
-                        qc.append(hits[j].tfidf)
-                        qn.append(hits[j].n_inliers)
-                    counts["lists_entered"] += int(enter.sum())
-                q_min.append(own[-1].score if own else -1e300)
-                q_len.append(len(own))
-            a, b, sc, rk, (tf, ni) = symmetrize(np.array(qa), np.array(qb), np.array(qs), np.array(qr),
-                                                extra=(np.array(qc), np.array(qn)))
-            last = starts[n_chunk] == last_start
-            counts.update(_commit_queries(store, a, b, sc, rk, "retrieval", part, state,
-                                          (lambda: _final_graph(store, cfg, n_images, retr)) if last else None,
-                                          q_min, q_len, table="candidate_lists", tfidf=tf, n_inliers=ni))
-            counts["queries"] += len(part)
+            _share_with_workers(store, ivf, all_ids, folder)
+            # the cache is shared out: each worker keeps its share of the photos (their derived
+            # word groups are private memory), so the workers together hold what one process would
+            rcfg = dataclasses.replace(rcfg, cache_images=max(1, rcfg.cache_images // n_workers))
+        work = Chunks(_query_items(parts, folder, rcfg, n_hits, retr), _query_batch, write,
+                      chunk=cfg.chunk_images, total=len(ids), desc="retrieve", unit="img",
+                      weight=lambda item: len(item[3]), ordered=True)
+        got = run_chunked(store, None, work, Execution(workers=counts["query_workers"], progress=progress))
     finally:
+        _WORKER_RETRIEVER.pop(_HERE, None)
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
-    if bar is not None:
-        bar.close()
+    counts.update({k: v for k, v in got.items() if k != "queries"})
     counts["pairs"] = store.count("candidate_pairs")
     # the queries' own time (in parallel runs summed over the workers: CPU-like, not wall)
-    counts["query_ms_mean"] = round(1000 * t_query / max(1, counts["queries"]), 3)
+    counts["query_ms_mean"] = round(1000 * t_query[0] / max(1, counts["queries"]), 3)
     counts["index_bytes"] = ivf.nbytes
     return counts
 
@@ -940,7 +929,9 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
         cat = [np.concatenate(x) if x else np.zeros(0) for x in (qa, qb, qs, qr)]
         a, b, sc, rk = symmetrize(*cat)
         # the score of an exhaustive pair is its tf-idf cosine (0 without a vocabulary)
-        _commit_queries(store, a, b, sc, rk, "exhaustive", [int(i) for i in part], state, tfidf=sc)
+        with store.transaction():
+            _upsert_pairs(store, a, b, sc, rk, "exhaustive", tfidf=sc)
+            _record_queries(store, [int(i) for i in part], state)
     return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
 

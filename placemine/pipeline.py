@@ -1,7 +1,10 @@
-"""The pipeline behind `placemine index`: every stage in order, each resumable.
+"""The pipeline behind `placemine index`: every registered stage in order, each resumable.
 
-A stage here is a thin call into its package's ``run_<stage>`` adapter; the adapters skip
-work already stored, so rerunning the pipeline after a crash resumes where it stopped.
+The stages, their order and their configs' classes come from :mod:`placemine.registry`; a
+stage is its adapter (:mod:`placemine.stages`) or its chunks on the stage runner
+(:func:`run_stage`). The stages skip work already stored, so rerunning the pipeline after a
+crash resumes where it stopped. Every stage to run is loaded before the first one starts: one
+that cannot load is a :class:`placemine.registry.StageLoadError`, not a stage left out.
 `placemine index` runs each stage in a process of its own (:func:`run_pipeline` with
 ``isolate``), so what one stage leaves in memory does not weigh on the next.
 """
@@ -9,72 +12,35 @@ work already stored, so rerunning the pipeline after a crash resumes where it st
 from __future__ import annotations
 
 import functools
-import importlib
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from index.store import Store
+from placemine import registry
+from placemine.registry import StageContext, StageSpec
+from placemine.stages import NoPhotosError
+
+__all__ = ["NoPhotosError", "PipelineOptions", "StageProcessError", "run_pipeline", "run_stage"]
 
 
-@dataclass(frozen=True)
-class Stage:
-    """One pipeline stage: its name, the adapter ``module:function`` and what it needs."""
+def run_stage(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) -> dict:
+    """Run one registered stage with its config: its adapter, or its chunks on the runner.
 
-    name: str
-    target: str
-    help: str
+    A ``chunks`` stage runs inside ``store.run(spec.name, cfg)`` (its ``runs`` row) through
+    :func:`index.stage.run_chunked`; its counts are the writer's, plus ``seconds``.
+    """
+    fn = spec.load()
+    if spec.run is not None:
+        return fn(store, cfg, ctx) or {}
+    from index.stage import run_chunked
 
-    def load(self) -> Callable[..., Any] | None:
-        mod_name, fn_name = self.target.split(":")
-        try:
-            mod = importlib.import_module(mod_name)
-        except ModuleNotFoundError as e:
-            if e.name == mod_name:
-                return None
-            raise
-        return getattr(mod, fn_name, None)
-
-
-STAGES: list[Stage] = [
-    Stage("ingest", "placemine.pipeline:_stage_ingest", "walk the folder, read EXIF"),
-    Stage("extract", "placemine.stages:stage_extract", "SIFT features"),
-    Stage("vocab", "placemine.stages:stage_vocab", "visual vocabulary (faiss k-means)"),
-    Stage("retrieve", "placemine.stages:stage_retrieve", "TF-IDF retrieval, candidate pairs"),
-    Stage("match", "placemine.stages:stage_match", "matching + RANSAC verification"),
-    Stage("tracks", "placemine.stages:stage_tracks", "tracks (union-find)"),
-    Stage("reconstruct", "placemine.stages:stage_reconstruct", "one model per component, geo-registered"),
-    Stage("summarize", "placemine.stages:stage_summarize", "canonical views, ranked places, GPS clusters"),
-    Stage("describe", "placemine.stages:stage_describe", "scene descriptors for geolocation"),
-]
-STAGE_NAMES = [s.name for s in STAGES]
-
-
-class NoPhotosError(Exception):
-    """`placemine index FOLDER` found no photo to work on."""
-
-
-def _stage_ingest(store: Store, ctx: dict) -> dict:
-    from index.ingest import IngestConfig, run_ingest
-
-    if ctx.get("photos") is None:
-        return {"skipped": "no folder given"}
-    s = run_ingest(store, ctx["photos"], IngestConfig(gps_csv=ctx.get("gps_csv"), tags_csv=ctx.get("tags_csv")),
-                   workers=ctx.get("workers"), dask_address=ctx.get("dask_address"),
-                   progress=ctx.get("progress", False))
-    d = s.as_dict()
-    if d["found"] == 0 and store.count("images") == 0:
-        # Stop here with the reason, not two stages later with "too few descriptors".
-        raise NoPhotosError(f"no photos found in {ctx['photos']} (JPEG, PNG, TIFF or WebP files, "
-                            "searched recursively)")
-    out = {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "unreadable_folders",
-                             "images_per_s")}
-    if d.get("gps_csv"):
-        out["gps_csv"] = d["gps_csv"]
-    if d.get("tags_csv"):
-        out["tagged"] = d["tags_csv"]["applied"]
-    return out
+    t0 = time.perf_counter()
+    with store.run(spec.name, cfg) as run:
+        run_chunked(store, run, fn(store, cfg, run), ctx.execution())
+        run.counts["seconds"] = round(time.perf_counter() - t0, 3)
+    return dict(run.counts)
 
 
 def release_memory(store: Store | None = None) -> None:
@@ -112,15 +78,15 @@ class StageProcessError(RuntimeError):
     """A stage's own process ended without a result (killed, out of memory)."""
 
 
-def _stage_child(db_path: str, name: str, ctx: dict, conn) -> None:
+def _stage_child(db_path: str, spec: StageSpec, cfg: Any, ctx: StageContext, conn) -> None:
     """Body of a stage's own process: open the database, run the stage, send back
     ``("ok", counts)`` or ``("error", exception)`` (with the stage's traceback as a note)."""
     import traceback
 
+    name = spec.name
     try:
-        fn = next(s for s in STAGES if s.name == name).load()
         with Store(db_path) as store:
-            out = fn(store, ctx) or {}
+            out = run_stage(store, spec, cfg, ctx)
         conn.send(("ok", out))
     except BaseException as e:  # noqa: BLE001 - every ending goes back to the caller, Ctrl-C too
         e.add_note(f"(in the process of the {name} stage)\n" + "".join(traceback.format_exception(e)))
@@ -132,17 +98,18 @@ def _stage_child(db_path: str, name: str, ctx: dict, conn) -> None:
         conn.close()
 
 
-def _run_isolated(store: Store, name: str, ctx: dict) -> dict:
-    """Run stage ``name`` in a fresh process (spawned: a new interpreter, nothing inherited
+def _run_isolated(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) -> dict:
+    """Run stage ``spec`` in a fresh process (spawned: a new interpreter, nothing inherited
     but the arguments) while ``store`` lends it the database file; ``store`` is connected
     again however the stage ends."""
     import multiprocessing
 
+    name = spec.name
     mp = multiprocessing.get_context("spawn")
     recv, send = mp.Pipe(duplex=False)
     store.close()
     try:
-        proc = mp.Process(target=_stage_child, args=(str(store.path), name, ctx, send), name=f"placemine-{name}")
+        proc = mp.Process(target=_stage_child, args=(str(store.path), spec, cfg, ctx, send), name=f"placemine-{name}")
         proc.start()
         send.close()  # the child's end only: EOF when it dies
         try:
@@ -167,21 +134,27 @@ def _run_isolated(store: Store, name: str, ctx: dict) -> dict:
     return value
 
 
-def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
-                 tags_csv: str | None = None, until: str | None = None, skip: set[str] | None = None,
-                 workers: int | None = None, dask_address: str | None = None,
-                 progress: bool = False,
-                 on_stage: Callable[[str, dict], None] | None = None,
-                 configs: dict[str, Any] | None = None, isolate: bool = False) -> dict:
-    """Run the stages in order on ``photos`` (None: reuse what is ingested).
+@dataclass(frozen=True)
+class PipelineOptions:
+    """How :func:`run_pipeline` runs (its keyword arguments).
 
     Parameters
     ----------
+    gps_csv, tags_csv : str, optional
+        The ingest stage's CSVs (its :class:`index.ingest.IngestConfig` fields, when
+        ``configs`` has no ``ingest`` entry).
+    until : str, optional
+        Stop after this stage.
+    skip : set of str
+        Stages left out (reported as skipped).
+    workers, dask_address, progress
+        See :class:`placemine.registry.StageContext`.
     on_stage : callable, optional
         Called as ``on_stage(name, counts)`` after each stage (and for each skipped one), e.g.
         to print :func:`placemine.console.stage_line`.
     configs : dict, optional
-        Maps a stage name to its config (its package's defaults otherwise).
+        Stage name -> its config, an instance of the registry's config class of that stage
+        (the class's defaults otherwise).
     isolate : bool
         Run each stage in a process of its own (``placemine index`` does), the store lending
         it the database file meanwhile: the memory a stage used goes with its process, so no
@@ -190,6 +163,71 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
         at 1.04 GB in the coordinator after the earlier stages against 0.29 GB in a fresh
         process. Costs a process start and the stage's imports (about a second or two per
         stage). Ignored for an in-memory or read-only store.
+    """
+
+    gps_csv: str | None = None
+    tags_csv: str | None = None
+    until: str | None = None
+    skip: frozenset[str] = frozenset()
+    workers: int | None = None
+    dask_address: str | None = None
+    progress: bool = False
+    on_stage: Callable[[str, dict], None] | None = None
+    configs: dict[str, Any] = field(default_factory=dict)
+    isolate: bool = False
+
+
+def _plan(opts: PipelineOptions) -> list[tuple[StageSpec, Any]]:
+    """The stages to run, in order, each with its config: every stage loads first (a stage
+    that cannot load stops the run before anything is written)."""
+    names = registry.stage_names()
+    for name in [opts.until, *opts.skip, *opts.configs]:
+        if name is not None and name not in names:
+            raise KeyError(f"unknown stage {name!r}; stages: {', '.join(names)}")
+    specs = registry.STAGES[: names.index(opts.until) + 1] if opts.until else list(registry.STAGES)
+    plan = []
+    for spec in specs:
+        if spec.name in opts.skip:
+            plan.append((spec, None))
+            continue
+        spec.load_all()
+        plan.append((spec, _config(spec, opts)))
+    return plan
+
+
+def _config(spec: StageSpec, opts: PipelineOptions) -> Any:
+    cls = spec.config_class()
+    cfg = opts.configs.get(spec.name)
+    if cfg is None:
+        cfg = cls(gps_csv=opts.gps_csv, tags_csv=opts.tags_csv) if spec.name == "ingest" else cls()
+    if not isinstance(cfg, cls):
+        raise TypeError(f"the {spec.name} stage's config must be a {cls.__name__}, not {type(cfg).__name__}")
+    return cfg
+
+
+def _run_one(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext, isolate: bool) -> dict:
+    t0 = time.perf_counter()
+    if isolate and str(store.path) != ":memory:" and not store.read_only:
+        out = _run_isolated(store, spec, cfg, ctx)
+    else:
+        out = run_stage(store, spec, cfg, ctx)
+        release_memory(store)
+    out["seconds"] = round(time.perf_counter() - t0, 2)
+    return out
+
+
+def run_pipeline(store: Store, photos: str | None, **options: Any) -> dict:
+    """Run the registered stages (:data:`placemine.registry.STAGES`) in order on ``photos``
+    (None: reuse what is ingested).
+
+    Parameters
+    ----------
+    store : Store
+    photos : str, optional
+        The folder of photos.
+    **options
+        The fields of :class:`PipelineOptions` (``until``, ``skip``, ``workers``,
+        ``configs``, ``isolate``, ...).
 
     Returns
     -------
@@ -200,30 +238,19 @@ def run_pipeline(store: Store, photos: str | None, gps_csv: str | None = None,
     ------
     NoPhotosError
         The folder holds no photo and the database none either.
+    placemine.registry.StageLoadError
+        A stage to run cannot be loaded (before any stage runs).
+    KeyError
+        ``until``, ``skip`` or ``configs`` names no registered stage.
     """
-    ctx = dict(photos=photos, gps_csv=gps_csv, tags_csv=tags_csv, workers=workers, dask_address=dask_address,
-               progress=progress, configs=dict(configs or {}))
-    skip = skip or set()
+    opts = PipelineOptions(**{**options, "skip": frozenset(options.get("skip") or ()),
+                              "configs": dict(options.get("configs") or {})})
+    ctx = StageContext(photos=photos, workers=opts.workers, dask_address=opts.dask_address,
+                       progress=opts.progress)
     report: dict[str, Any] = {}
-    for st in STAGES:
-        if st.name in skip:
-            report[st.name] = {"skipped": "--skip"}
-            if on_stage:
-                on_stage(st.name, report[st.name])
-        else:
-            fn = st.load()
-            if fn is None:
-                continue
-            t0 = time.perf_counter()
-            if isolate and str(store.path) != ":memory:" and not store.read_only:
-                out = _run_isolated(store, st.name, ctx)
-            else:
-                out = fn(store, ctx) or {}
-                release_memory(store)
-            out["seconds"] = round(time.perf_counter() - t0, 2)
-            report[st.name] = out
-            if on_stage:
-                on_stage(st.name, out)
-        if until and st.name == until:
-            break
+    for spec, cfg in _plan(opts):
+        out = {"skipped": "--skip"} if cfg is None else _run_one(store, spec, cfg, ctx, opts.isolate)
+        report[spec.name] = out
+        if opts.on_stage:
+            opts.on_stage(spec.name, out)
     return report

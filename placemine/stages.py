@@ -1,28 +1,63 @@
-"""Adapters from the pipeline's context to each package's ``run_<stage>``.
+"""The pipeline's adapters: each registered stage's ``run`` (see :mod:`placemine.registry`).
 
-Each takes ``(store, ctx)`` where ``ctx`` carries the CLI's workers / Dask / progress settings
-and ``configs`` (stage name -> config; the package's default when absent) and returns the
-stage's counts. `placemine index` forwards a few settings; the per-stage commands
-(`placemine extract`, `placemine match`, ...) expose every option.
+Each is ``stage_<name>(store, cfg, ctx) -> counts``: ``cfg`` is the stage's config (the
+registry's config class; its defaults unless ``placemine index`` forwarded settings), ``ctx``
+a :class:`placemine.registry.StageContext` (the photos folder, workers / Dask, progress). They
+call the package's ``run_<stage>`` and add what the pipeline decides across packages (a small
+collection matched exhaustively, the camera positions geoloc calibrates with).
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from index.store import Store
+from placemine.registry import StageContext
+
+if TYPE_CHECKING:
+    from geoloc.stages import DescribeConfig
+    from index.features import ExtractConfig
+    from index.ingest import IngestConfig
+    from index.pairs import PairsConfig
+    from index.vocab import VocabConfig
+    from sfm.match import MatchConfig
+    from sfm.reconstruct import ReconstructConfig
+    from sfm.tracks import TrackConfig
+    from summarize.stage import SummarizeConfig
 
 
-def _cfg(ctx: dict, stage: str, default):
-    return (ctx.get("configs") or {}).get(stage) or default()
+class NoPhotosError(Exception):
+    """`placemine index FOLDER` found no photo to work on."""
 
 
-def _exec(ctx: dict) -> dict:
-    return {"workers": ctx.get("workers"), "dask_address": ctx.get("dask_address")}
+def _exec(ctx: StageContext) -> dict[str, Any]:
+    return {"workers": ctx.workers, "dask_address": ctx.dask_address}
 
 
-def stage_extract(store: Store, ctx: dict) -> dict:
-    from index.features import ExtractConfig, run_extract
+def stage_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> dict:
+    from index.ingest import run_ingest
 
-    return run_extract(store, _cfg(ctx, "extract", ExtractConfig), progress=ctx.get("progress", False), **_exec(ctx))
+    if ctx.photos is None:
+        return {"skipped": "no folder given"}
+    s = run_ingest(store, ctx.photos, cfg, progress=ctx.progress, **_exec(ctx))
+    d = s.as_dict()
+    if d["found"] == 0 and store.count("images") == 0:
+        # Stop here with the reason, not two stages later with "too few descriptors".
+        raise NoPhotosError(f"no photos found in {ctx.photos} (JPEG, PNG, TIFF or WebP files, "
+                            "searched recursively)")
+    out = {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "unreadable_folders",
+                             "images_per_s")}
+    if d.get("gps_csv"):
+        out["gps_csv"] = d["gps_csv"]
+    if d.get("tags_csv"):
+        out["tagged"] = d["tags_csv"]["applied"]
+    return out
+
+
+def stage_extract(store: Store, cfg: ExtractConfig, ctx: StageContext) -> dict:
+    from index.features import run_extract
+
+    return run_extract(store, cfg, progress=ctx.progress, **_exec(ctx))
 
 
 # Collections of at most this many photos are matched exhaustively and get no vocabulary
@@ -40,63 +75,61 @@ def small_collection(store: Store) -> int | None:
     return n if n <= SMALL_COLLECTION_PHOTOS else None
 
 
-def stage_vocab(store: Store, ctx: dict) -> dict:
+def stage_vocab(store: Store, cfg: VocabConfig, ctx: StageContext) -> dict:
     from index.executor import coordinator_threads
-    from index.vocab import VocabConfig, run_vocab
+    from index.vocab import run_vocab
 
     n = small_collection(store)
     if n is not None:
         return {"skipped": f"{n} photos, matched exhaustively (a vocabulary pays off above "
                            f"{SMALL_COLLECTION_PHOTOS})"}
-    with coordinator_threads(ctx.get("workers")):
-        return run_vocab(store, _cfg(ctx, "vocab", VocabConfig), progress=ctx.get("progress", False))
+    with coordinator_threads(ctx.workers):
+        return run_vocab(store, cfg, progress=ctx.progress)
 
 
-def stage_retrieve(store: Store, ctx: dict) -> dict:
+def stage_retrieve(store: Store, cfg: PairsConfig, ctx: StageContext) -> dict:
     import dataclasses
 
-    from index.pairs import PairsConfig, run_retrieve
+    from index.pairs import run_retrieve
 
-    cfg = _cfg(ctx, "retrieve", PairsConfig)
     if small_collection(store) is not None and cfg.mode == "retrieval":
         cfg = dataclasses.replace(cfg, mode="exhaustive")
     # queries run in local worker processes (a Dask cluster's workers could not read the
     # coordinator's feature arena: with --dask they run here)
-    workers = 1 if ctx.get("dask_address") else ctx.get("workers")
-    return run_retrieve(store, cfg, progress=ctx.get("progress", False), workers=workers)
+    workers = 1 if ctx.dask_address else ctx.workers
+    return run_retrieve(store, cfg, progress=ctx.progress, workers=workers)
 
 
-def stage_match(store: Store, ctx: dict) -> dict:
-    from sfm.match import MatchConfig, run_match
+def stage_match(store: Store, cfg: MatchConfig, ctx: StageContext) -> dict:
+    from sfm.match import run_match
 
-    return run_match(store, _cfg(ctx, "match", MatchConfig), progress=ctx.get("progress", False), **_exec(ctx))
-
-
-def stage_tracks(store: Store, ctx: dict) -> dict:
-    from sfm.tracks import TrackConfig, run_tracks
-
-    return run_tracks(store, _cfg(ctx, "tracks", TrackConfig))
+    return run_match(store, cfg, progress=ctx.progress, **_exec(ctx))
 
 
-def stage_reconstruct(store: Store, ctx: dict) -> dict:
-    from sfm.reconstruct import ReconstructConfig, run_reconstruct
+def stage_tracks(store: Store, cfg: TrackConfig, ctx: StageContext) -> dict:
+    from sfm.tracks import run_tracks
 
-    return run_reconstruct(store, _cfg(ctx, "reconstruct", ReconstructConfig), progress=ctx.get("progress", False), **_exec(ctx))
+    return run_tracks(store, cfg)
 
 
-def stage_summarize(store: Store, ctx: dict) -> dict:
-    from summarize.stage import SummarizeConfig, run_summarize
+def stage_reconstruct(store: Store, cfg: ReconstructConfig, ctx: StageContext) -> dict:
+    from sfm.reconstruct import run_reconstruct
 
-    s = run_summarize(store, _cfg(ctx, "summarize", SummarizeConfig), progress=ctx.get("progress", False))
+    return run_reconstruct(store, cfg, progress=ctx.progress, **_exec(ctx))
+
+
+def stage_summarize(store: Store, cfg: SummarizeConfig, ctx: StageContext) -> dict:
+    from summarize.stage import run_summarize
+
+    s = run_summarize(store, cfg, progress=ctx.progress)
     return {k: s[k] for k in ("places", "places_done", "canonical_views", "geo_clusters")}
 
 
-def stage_describe(store: Store, ctx: dict) -> dict:
-    from geoloc.stages import DescribeConfig, run_describe, store_calibration
+def stage_describe(store: Store, cfg: DescribeConfig, ctx: StageContext) -> dict:
+    from geoloc.stages import run_describe, store_calibration
     from sfm import read_camera_geopositions
 
-    res = run_describe(store, _cfg(ctx, "describe", DescribeConfig), progress=ctx.get("progress", False),
-                       **_exec(ctx))
+    res = run_describe(store, cfg, progress=ctx.progress, **_exec(ctx))
     # geolocate / query then read the uncertainty calibration instead of computing it per start
     res.update(store_calibration(store, extra_positions=read_camera_geopositions(store), run_id=res.get("run_id")))
     return res

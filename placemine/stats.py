@@ -14,11 +14,13 @@ def collect_stats(store: Store, show_errors: bool = False) -> dict:
     Returns
     -------
     dict
-        ``{"db", "tables": {name: rows}, "images": {...}, "ingest_errors": [...], "runs": [...]}``
-        plus per-package sections where those packages have data.
+        ``{"db", "tables": {name: rows}, "stages": {...}, "images": {...}, "ingest_errors": [...],
+        "runs": [...]}`` plus per-package sections where those packages have data. ``stages``
+        follows the registry (:mod:`placemine.registry`): per stage, in pipeline order, the
+        rows of each table it writes (None: not created yet) and its last run.
     """
     tables = {t: store.count(t) for t in store.tables() if t not in ("placemine_meta",)}
-    out: dict = {"db": str(store.path), "tables": tables}
+    out: dict = {"db": str(store.path), "tables": tables, "stages": stage_stats(store, tables)}
     if "images" in tables:
         out["images"] = image_counts(store)
     lim = "" if show_errors else "LIMIT 10"
@@ -42,11 +44,33 @@ def collect_stats(store: Store, show_errors: bool = False) -> dict:
     return out
 
 
+def stage_stats(store: Store, tables: dict[str, int]) -> dict:
+    """Per registered stage: ``{"tables": {name: rows or None}, "last_run": {...} or None}``."""
+    from placemine.registry import STAGES
+
+    last = {r[1]: {"run_id": r[0], "status": r[2], "seconds": r[3], "started_at": r[4]}
+            for r in store.con.execute(
+                "SELECT run_id, stage, status, seconds, started_at FROM runs ORDER BY run_id").fetchall()}
+    return {spec.name: {"tables": {t: tables.get(t) for t in spec.writes}, "last_run": last.get(spec.name)}
+            for spec in STAGES}
+
+
+def _stage_lines(stages: dict) -> list[str]:
+    lines = ["stages:"]
+    for name, s in stages.items():
+        run = s["last_run"]
+        status = f"{run['status']} (run #{run['run_id']})" if run else "not run"
+        rows = ", ".join(f"{t} {n:,}" for t, n in s["tables"].items() if n)
+        lines.append(f"  {name:<12} {status:<16} {rows}".rstrip())
+    return lines
+
+
 def format_stats(st: dict) -> str:
     """Human-readable text of :func:`collect_stats`."""
     lines = [f"database {st['db']}", "tables:"]
     for t, n in st["tables"].items():
         lines.append(f"  {t:<24} {n:>10,}")
+    lines += _stage_lines(st.get("stages", {}))
     if "images" in st:
         im = st["images"]
         lines.append(f"images: {im['images']:,} ({im['paths']:,} paths), {im['with_gps']:,} with GPS, "

@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.executor import TaskError
-from index.stage import Progress, Resolved, run_chunked
+from index.stage import Chunks, Execution, Progress, Resolved, run_chunked
 from index.store import Store, encode_array
 from sfm import schema
 from sfm.colmap import CameraSpec
@@ -136,6 +136,33 @@ def _write_chunk(store: Store, rows: list[tuple[int, int, dict]], errors: list[t
             "reason": [e[2] for e in errors]})
 
 
+def _match_items(store: Store, todo: np.ndarray, specs: dict, cfg: MatchConfig) -> Iterator:
+    """The match stage's todo: groups of pairs with their images' features (or a
+    :class:`Resolved` error for a pair missing them).
+
+    One generator over every chunk feeds one process pool (a pool per chunk paid the workers'
+    start-up, imports included, every chunk: most of the stage's time at 500 photos). Groups
+    of pairs carry their images' features once; features are read per chunk of pairs naming
+    at most READ_IMAGES images, so memory follows the chunk.
+    """
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for chunk in read_chunks(todo, cfg.chunk_pairs):
+        need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
+        cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
+        cache.update(read_features(store, [i for i in need if i not in cache]))
+        group = []
+        for a, b in chunk.tolist():
+            if a not in cache or b not in cache or a not in specs or b not in specs:
+                yield Resolved(([(a, b)], None, None, cfg), TaskError("no features for one of the images"))
+                continue
+            group.append((a, b))
+            if len(group) == cfg.group_pairs:
+                yield _group_item(group, cache, specs, cfg)
+                group = []
+        if group:
+            yield _group_item(group, cache, specs, cfg)
+
+
 def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | None = None,
               dask_address: str | None = None, progress: Progress = False, redo: bool = False) -> dict:
     """Match and verify every candidate pair not yet matched.
@@ -171,28 +198,6 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
         counts.update({"candidate_pairs": n_cand, "pairs": 0, "verified": 0, "errors": 0,
                        "skipped": n_cand - len(todo)})
 
-        def tasks():
-            # One generator over every chunk feeds one process pool (a pool per chunk paid the
-            # workers' start-up, imports included, every chunk: most of the stage's time at 500
-            # photos). Groups of pairs carry their images' features once; features are read
-            # per chunk of pairs naming at most READ_IMAGES images, so memory follows the chunk.
-            cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-            for chunk in read_chunks(todo, cfg.chunk_pairs):
-                need = sorted(set(chunk[:, 0].tolist()) | set(chunk[:, 1].tolist()))
-                cache = {i: cache[i] for i in need if i in cache}  # keep what the next chunk reuses
-                cache.update(read_features(store, [i for i in need if i not in cache]))
-                group = []
-                for a, b in chunk.tolist():
-                    if a not in cache or b not in cache or a not in specs or b not in specs:
-                        yield Resolved(([(a, b)], None, None, cfg), TaskError("no features for one of the images"))
-                        continue
-                    group.append((a, b))
-                    if len(group) == cfg.group_pairs:
-                        yield _group_item(group, cache, specs, cfg)
-                        group = []
-                if group:
-                    yield _group_item(group, cache, specs, cfg)
-
         def write(done: list, failed: list) -> dict:
             rows, errors = [], []
             for item, err in failed:
@@ -208,11 +213,11 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
                     "errors": len(errors)}
 
         try:
-            run_chunked(store, run, tasks(), match_group, write, chunk=cfg.chunk_pairs, workers=workers,
-                        dask_address=dask_address, progress=progress, total=len(todo), desc="match",
-                        unit="pair", weight=lambda item: len(item[0]),
-                        # a finished group's features go at once, not when its chunk is written
-                        strip=lambda item: (item[0],))
+            work = Chunks(_match_items(store, todo, specs, cfg), match_group, write, chunk=cfg.chunk_pairs, total=len(todo), unit="pair",
+                          weight=lambda item: len(item[0]),
+                          # a finished group's features go at once, not when its chunk is written
+                          strip=lambda item: (item[0],))
+            run_chunked(store, run, work, Execution(workers, dask_address, progress))
         finally:
             # with workers=1 the groups ran here: the memory goes back to the later stages
             WORKER_CACHE.clear()

@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from index.config import setting
 from index.executor import default_workers
-from index.stage import Progress, run_chunked
+from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
 from sfm.colmap import CameraSpec
@@ -815,8 +815,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
 
         # one component per chunk, committed in component order (reconstruction ids are given
         # as models are written: the same graph gives the same ids, locally or on Dask)
-        run_chunked(store, run, items(), _reconstruct_task, write, chunk=1, workers=ex_workers,
-                    dask_address=dask_address, max_pending=max(1, ex_workers), progress=progress,
-                    total=len(todo), desc="reconstruct", unit="place", ordered=True)
+        work = Chunks(items(), _reconstruct_task, write, chunk=1, total=len(todo), unit="place", ordered=True)
+        run_chunked(store, run, work, Execution(ex_workers, dask_address, progress, max_pending=max(1, ex_workers)))
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)

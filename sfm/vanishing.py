@@ -658,7 +658,7 @@ def run_vanishing(store, cfg: VanishingConfig = VanishingConfig(), workers: int 
     """
     import os
 
-    from index.stage import run_chunked
+    from index.stage import Chunks, Execution, run_chunked
     from sfm import schema
     from sfm.inputs import read_image_table
 
@@ -700,9 +700,8 @@ def run_vanishing(store, cfg: VanishingConfig = VanishingConfig(), workers: int 
                     "with_focal": sum(r.focal_px is not None for _, r in ok),
                     "with_vertical": sum(r.up_camera is not None for _, r in ok)}
 
-        run_chunked(store, run, items(), _vanishing_task, write, chunk=cfg.chunk_images, workers=workers,
-                    dask_address=dask_address, progress=progress, total=len(todo), desc="vanishing",
-                    unit="img")
+        work = Chunks(items(), _vanishing_task, write, chunk=cfg.chunk_images, total=len(todo), unit="img")
+        run_chunked(store, run, work, Execution(workers, dask_address, progress))
     return dict(counts)
 
 

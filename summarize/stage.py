@@ -25,8 +25,7 @@ import numpy as np
 import pyarrow as pa
 
 from index.config import setting
-from index.executor import Executor
-from index.stage import Progress, run_chunked
+from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, config_hash
 from summarize import schema
 from summarize.canonical import CanonicalConfig, summarize_place, visibility_matrix
@@ -330,10 +329,10 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
         # In this process (one worker): a place's inputs are large arrays read from the store
         # and its summary takes ~1 s per 1,000 photos (bench/summarize_speed.py), so shipping
         # them to worker processes would cost about what it saves.
-        run_chunked(store, run, work(), summarize_place_work, write, chunk=cfg.chunk_photos,
-                    executor=Executor(workers=1), progress=progress,
-                    total=int(sum(ends[i] - starts[i] for i in todo)), desc="summarize", unit="photo",
-                    weight=lambda w: len(w.image_ids))
+        places = Chunks(work(), summarize_place_work, write, chunk=cfg.chunk_photos,
+                        total=int(sum(ends[i] - starts[i] for i in todo)), unit="photo",
+                        weight=lambda w: len(w.image_ids))
+        run_chunked(store, run, places, Execution(workers=1, progress=progress))
         if errors:
             raise SummarizeError(f"{len(errors)} place(s) could not be summarized (rerun to retry them): "
                                  + "; ".join(errors[:3]))

@@ -4,7 +4,8 @@ The options of a stage command are generated from its config dataclasses, so def
 command imports its package (cv2, faiss, pycolmap: seconds). :class:`LazyGroup` imports a
 command's module only when that command runs or shows its help; ``placemine --help`` lists
 the commands from their modules' source (:func:`scan_commands`; a test checks it against
-registering them).
+registering them). The registered stages without a hand-written command get a generated one
+(:mod:`placemine.commands.stages`), listed from :mod:`placemine.registry`.
 """
 
 from __future__ import annotations
@@ -15,7 +16,17 @@ import re
 import click
 
 # Order is the order `placemine --help` lists them in groups of concern.
-COMMAND_MODULES = ["core", "query", "synth", "index", "similar", "sfm", "photo", "geoloc", "summarize", "explore"]
+COMMAND_MODULES = ["core", "query", "synth", "index", "similar", "sfm", "photo", "geoloc", "summarize", "explore", "stages"]
+# the module that generates the commands of registered stages (listed from the registry)
+GENERATED = "stages"
+
+
+def _generated_commands() -> dict[str, str]:
+    """Generated stage command -> its help, from the registry (imports no stage package)."""
+    from placemine.registry import command_help, generated_stages
+
+    return {spec.name: command_help(spec) for spec in generated_stages()}
+
 
 def scan_commands(modules: list[str] | None = None) -> dict[str, tuple[str, str]]:
     """``{command name: (module, help text)}`` read from the modules' source, not imported.
@@ -32,6 +43,9 @@ def scan_commands(modules: list[str] | None = None) -> dict[str, tuple[str, str]
     out: dict[str, tuple[str, str]] = {}
     for module in modules or COMMAND_MODULES:
         path = here / f"{module}.py"
+        if module == GENERATED:
+            out.update({name: (module, text) for name, text in _generated_commands().items()})
+            continue
         if not path.is_file():
             continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -60,7 +74,9 @@ def command_modules(modules: list[str] | None = None) -> dict[str, str]:
     out: dict[str, str] = {}
     for module in modules or COMMAND_MODULES:
         path = here / f"{module}.py"
-        if path.is_file():
+        if module == GENERATED:
+            out.update({name: module for name in _generated_commands() if name not in out})
+        elif path.is_file():
             for name in _COMMAND_RE.findall(path.read_text(encoding="utf-8")):
                 out.setdefault(name, module)
     return out

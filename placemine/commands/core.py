@@ -6,10 +6,7 @@ import os
 
 import click
 
-from index.features import ExtractConfig
 from index.ingest import IngestConfig
-from index.pairs import PairsConfig
-from index.vocab import VocabConfig
 from placemine.commands.common import (
     dask_option,
     db_option,
@@ -19,11 +16,9 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
-from placemine.commands.options import config_options, make_config
-from sfm.reconstruct import ReconstructConfig
-from summarize.canonical import CanonicalConfig
-from summarize.stage import SummarizeConfig
-from summarize.tags import TagConfig
+from placemine.commands.options import index_configs as stage_index_configs
+from placemine.commands.options import index_options, stage_config, stage_options
+from placemine.registry import STAGES, get_stage, stage_names
 
 
 def register(cli: click.Group) -> None:
@@ -60,7 +55,7 @@ def _ingest_text(s: dict) -> str:
 @click.command("ingest")
 @click.argument("photos", type=click.Path(file_okay=False))
 @db_option
-@config_options(IngestConfig)
+@stage_options(get_stage("ingest"))
 @workers_option
 @dask_option
 @json_option
@@ -70,7 +65,7 @@ def ingest_cmd(photos, db_path, workers, dask_address, as_json, **opts):
 
     if not os.path.isdir(photos):
         raise click.ClickException(f"no such folder: {photos}")
-    cfg = make_config(IngestConfig, opts)
+    cfg = stage_config(get_stage("ingest"), opts)
     for flag, path in (("--gps-csv", cfg.gps_csv), ("--tags-csv", cfg.tags_csv)):
         if path is not None and not os.path.isfile(path):
             raise click.BadParameter(f"no such file: {path}", param_hint=flag)
@@ -83,81 +78,21 @@ def ingest_cmd(photos, db_path, workers, dask_address, as_json, **opts):
     emit(s.as_dict(), as_json, _ingest_text)
 
 
-# The settings users change most, forwarded by `placemine index` to their stages (every other
-# setting keeps its stage's default; the stage commands expose all of them).
-INDEX_OPTIONS = {
-    "extract": (ExtractConfig, ("max_image_size", "max_features")),
-    "vocab": (VocabConfig, ("n_words",)),
-    "retrieve": (PairsConfig, ("k",)),
-    "reconstruct": (ReconstructConfig, ("mapper", "camera_sharing")),
-    "summarize": (SummarizeConfig, ("rank_by",)),
-    # parts of a stage's config: STAGE__FIELD (the stage's config gets them as that field)
-    "summarize__canonical": (CanonicalConfig, ("max_views",)),
-    "summarize__tags": (TagConfig, ("top_k",)),
-}
-_INDEX_HELP = {"k": "Candidate pairs per photo on average (the match graph's budget)."}
-
-
-def _index_options(f):
-    for stage, (cls, names) in reversed(INDEX_OPTIONS.items()):
-        f = config_options(cls, only=names, prefix=f"{stage}__", help=_INDEX_HELP)(f)
-    return f
-
-
 def index_configs(opts: dict) -> dict:
-    """Each stage's config from the options `placemine index` forwards (others: defaults)."""
-    parts: dict[str, dict] = {}
-    for key, (cls, _) in INDEX_OPTIONS.items():
-        if "__" in key:
-            stage, part = key.split("__")
-            parts.setdefault(stage, {})[part] = make_config(cls, opts, prefix=f"{key}__")
-    return {stage: make_config(cls, opts, prefix=f"{stage}__", **parts.get(stage, {}))
-            for stage, (cls, _) in INDEX_OPTIONS.items() if "__" not in stage}
+    """Each stage's config from the options `placemine index` forwards (others: defaults):
+    the registry's ``index_options``, the settings users change most (the stage commands
+    expose all of them)."""
+    return stage_index_configs(STAGES, opts)
 
 
-def _stage_list() -> str:
-    from placemine.pipeline import STAGE_NAMES
-
-    return ", ".join(STAGE_NAMES)
-
-
-@click.command("index")
-@click.argument("photos", type=click.Path(file_okay=False), required=False)
-@db_option
-@click.option("--gps-csv", type=click.Path(dir_okay=False, exists=True), default=None,
-              help="CSV with path (or file), lat_deg, lon_deg for the photos.")
-@click.option("--tags-csv", type=click.Path(dir_okay=False, exists=True), default=None,
-              help="CSV with path (or file), tags for the photos (names the places mined).")
-@_index_options
-@click.option("--until", default=None, metavar="STAGE", help=f"Stop after this stage ({_stage_list()}).")
-@click.option("--skip", multiple=True, metavar="STAGE", help="Skip a stage (repeatable).")
-@click.option("-v", "--verbose", is_flag=True,
-              help="Print every counter of each stage under its line (as stored in `runs`).")
-@workers_option
-@dask_option
-@json_option
-def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers, dask_address, as_json,
-              **opts):
-    """Run every stage on PHOTOS in order: ingest through summarize and describe (resumable).
-
-    The options of one stage not listed here are those of its own command
-    (`placemine extract --help`, ...); here they keep their defaults.
-    """
-    import time
-
-    from placemine.console import counter_lines, format_seconds, stage_line
-    from placemine.pipeline import STAGE_NAMES, NoPhotosError, StageProcessError, run_pipeline
+def _check_stage_names(until: str | None, skip: tuple[str, ...]) -> None:
+    for s in ([until] if until else []) + list(skip):
+        if s not in stage_names():
+            raise click.ClickException(f"unknown stage {s!r}; stages: {', '.join(stage_names())}")
 
 
-    if until and until not in STAGE_NAMES:
-        raise click.ClickException(f"unknown stage {until!r}; stages: {', '.join(STAGE_NAMES)}")
-    for s in skip:
-        if s not in STAGE_NAMES:
-            raise click.ClickException(f"unknown stage {s!r}; stages: {', '.join(STAGE_NAMES)}")
-    if photos is not None and not os.path.isdir(photos):
-        raise click.ClickException(f"no such folder: {photos}")
-    configs = index_configs(opts)
-    # a bad CSV stops the run before anything is walked or written
+def _check_csvs(gps_csv: str | None, tags_csv: str | None) -> None:
+    """A bad CSV stops the run before anything is walked or written."""
     if gps_csv:
         from index.csvinput import read_gps_csv
 
@@ -167,6 +102,42 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers,
 
         read_tags_csv(tags_csv)
 
+
+@click.command("index")
+@click.argument("photos", type=click.Path(file_okay=False), required=False)
+@db_option
+@click.option("--gps-csv", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="CSV with path (or file), lat_deg, lon_deg for the photos.")
+@click.option("--tags-csv", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="CSV with path (or file), tags for the photos (names the places mined).")
+@index_options(STAGES)
+@click.option("--until", default=None, metavar="STAGE", help=f"Stop after this stage ({', '.join(stage_names())}).")
+@click.option("--skip", multiple=True, metavar="STAGE", help="Skip a stage (repeatable).")
+@click.option("-v", "--verbose", is_flag=True,
+              help="Print every counter of each stage under its line (as stored in `runs`).")
+@workers_option
+@dask_option
+@json_option
+def index_cmd(photos, db_path, until, skip, as_json, **opts):
+    """Run every stage on PHOTOS in order: ingest through summarize and describe (resumable).
+
+    The options of one stage not listed here are those of its own command
+    (`placemine extract --help`, ...); here they keep their defaults.
+    """
+    import time
+
+    from placemine.console import counter_lines, format_seconds, stage_line
+    from placemine.pipeline import NoPhotosError, StageProcessError, run_pipeline
+    from placemine.registry import StageLoadError
+
+    gps_csv, tags_csv, verbose = opts.pop("gps_csv"), opts.pop("tags_csv"), opts.pop("verbose")
+    workers, dask_address = opts.pop("workers"), opts.pop("dask_address")
+    _check_stage_names(until, skip)
+    if photos is not None and not os.path.isdir(photos):
+        raise click.ClickException(f"no such folder: {photos}")
+    configs = {**index_configs(opts), "ingest": IngestConfig(gps_csv=gps_csv, tags_csv=tags_csv)}
+    _check_csvs(gps_csv, tags_csv)
+
     def on_stage(name: str, counts: dict) -> None:
         click.echo(stage_line(name, counts))
         if verbose:
@@ -175,12 +146,11 @@ def index_cmd(photos, db_path, gps_csv, tags_csv, until, skip, verbose, workers,
     t0 = time.perf_counter()
     with open_db(db_path, must_exist=photos is None) as store:
         try:
-            report = run_pipeline(store, photos, gps_csv=gps_csv, tags_csv=tags_csv,
-                                  until=until, skip=set(skip),
+            report = run_pipeline(store, photos, until=until, skip=set(skip),
                                   workers=workers, dask_address=dask_address, configs=configs,
                                   progress=is_tty() and not as_json,
                                   on_stage=None if as_json else on_stage, isolate=True)
-        except (NoPhotosError, PermissionError, StageProcessError) as e:
+        except (NoPhotosError, PermissionError, StageProcessError, StageLoadError) as e:
             raise click.ClickException(str(e)) from None
     if as_json:
         emit(report, as_json)

@@ -9,7 +9,7 @@ import click
 
 from geoloc.knn import IndexConfig
 from geoloc.locate import LocateConfig
-from geoloc.stages import DescribeConfig, EvalConfig
+from geoloc.stages import EvalConfig
 from placemine.commands.common import (
     dask_option,
     db_option,
@@ -19,7 +19,8 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
-from placemine.commands.options import config_options, make_config
+from placemine.commands.options import config_options, make_config, stage_config, stage_options
+from placemine.registry import get_stage
 
 
 def _extra_positions(store):
@@ -72,7 +73,7 @@ def _km(x: float) -> str:
 def register(cli: click.Group) -> None:
     @cli.command("describe")
     @db_option
-    @config_options(DescribeConfig)
+    @stage_options(get_stage("describe"))
     @workers_option
     @dask_option
     @json_option
@@ -83,7 +84,7 @@ def register(cli: click.Group) -> None:
         """
         from geoloc.stages import run_describe, store_calibration
 
-        cfg = make_config(DescribeConfig, opts)
+        cfg = stage_config(get_stage("describe"), opts)
         with open_db(db_path, must_exist=True) as store:
             try:
                 res = run_describe(store, cfg, workers=workers, dask_address=dask_address,

@@ -10,10 +10,8 @@ import click
 
 from index.bow import BowConfig
 from index.executor import coordinator_threads
-from index.features import ExtractConfig
 from index.pairs import PairsConfig
 from index.retrieval import RetrieveConfig
-from index.vocab import VocabConfig
 from placemine.commands.common import (
     dask_option,
     db_option,
@@ -24,18 +22,16 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
-from placemine.commands.options import config_options, make_config
+from placemine.commands.options import make_config, stage_config, stage_options
+from placemine.registry import get_stage
 
-# retrieval settings the pair search uses (k is the graph's; a single query's k is `query -k`)
-_RETRIEVAL_OPTIONS = ("shortlist", "spatial", "min_spatial_inliers", "query_expansion", "qe_top",
-                      "max_word_occurrence", "tol_frac", "max_hypotheses", "cache_images", "seed", "hamming",
-                      "fusion")
+EXTRACT, VOCAB, RETRIEVE = get_stage("extract"), get_stage("vocab"), get_stage("retrieve")
 
 
 def register(cli: click.Group) -> None:
     @cli.command("extract")
     @db_option
-    @config_options(ExtractConfig)
+    @stage_options(EXTRACT)
     @workers_option
     @dask_option
     @json_option
@@ -46,14 +42,14 @@ def register(cli: click.Group) -> None:
         with open_db(db_path, must_exist=True) as store:
             if store.count("images") == 0:
                 raise click.ClickException(f"no photos in {db_path} (run `placemine ingest PHOTOS` first)")
-            cfg = make_config(ExtractConfig, opts)
+            cfg = stage_config(EXTRACT, opts)
             counts = run_extract(store, cfg, workers=workers, dask_address=dask_address,
                                  progress=is_tty() and not as_json)
         emit(counts, as_json, key_value_lines)
 
     @cli.command("vocab")
     @db_option
-    @config_options(VocabConfig)
+    @stage_options(VOCAB)
     @workers_option
     @dask_option
     @json_option
@@ -61,7 +57,7 @@ def register(cli: click.Group) -> None:
         """Build the visual vocabulary (faiss k-means on RootSIFT descriptors)."""
         from index.vocab import run_vocab
 
-        cfg = make_config(VocabConfig, opts)
+        cfg = stage_config(VOCAB, opts)
         with open_db(db_path, must_exist=True) as store:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
@@ -74,9 +70,7 @@ def register(cli: click.Group) -> None:
 
     @cli.command("retrieve")
     @db_option
-    @config_options(PairsConfig)
-    @config_options(BowConfig, prefix="bow__", exclude=("chunk_images",))
-    @config_options(RetrieveConfig, prefix="retrieval__", only=_RETRIEVAL_OPTIONS)
+    @stage_options(RETRIEVE)
     @workers_option
     @dask_option
     @json_option
@@ -84,7 +78,7 @@ def register(cli: click.Group) -> None:
         """Bag of words, tf-idf inverted file and the budgeted match graph -> candidate_pairs."""
         from index.pairs import run_retrieve
 
-        cfg = pairs_config(opts)
+        cfg = stage_config(RETRIEVE, opts)
         with open_db(db_path, must_exist=True) as store:
             if store.count("features") == 0:
                 raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
@@ -98,7 +92,9 @@ def register(cli: click.Group) -> None:
 
 
 def pairs_config(opts: dict, prefix: str = "") -> PairsConfig:
-    """:class:`PairsConfig` (with its bow and retrieval parts) from the generated options."""
+    """:class:`PairsConfig` (with its bow and retrieval parts) from the generated options (the
+    retrieve stage's ``build`` in :mod:`placemine.registry`: bow's chunk is the stage's, and a
+    photo keeps at most ``k`` best pairs)."""
     k = opts.get(f"{prefix}k", PairsConfig.k)
     bow = make_config(BowConfig, opts, prefix=f"{prefix}bow__", chunk_images=opts.get(f"{prefix}chunk_images",
                                                                                       BowConfig.chunk_images))

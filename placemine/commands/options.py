@@ -161,3 +161,72 @@ def option_flag(cls, name: str) -> str:
     flags = meta.get("flags") or (f"--{name.replace('_', '-')}",)
     longs = [x.split("/")[0] for x in flags if x.startswith("--")]
     return longs[0] if longs else flags[0]
+
+
+# --- a registered stage's options (placemine.registry) ----------------------------------------
+
+
+def _compose(decorators: list[Callable]) -> Callable:
+    def deco(fn):
+        for d in reversed(decorators):
+            fn = d(fn)
+        return fn
+
+    return deco
+
+
+def stage_options(spec) -> Callable:
+    """The options of stage ``spec``'s command: its config's settings, then each part's
+    (parameter names prefixed ``<part>__``)."""
+    parts = spec.part_classes()
+    return _compose([config_options(spec.config_class())]
+                    + [config_options(parts[p.field], only=p.only, exclude=p.exclude, prefix=f"{p.field}__")
+                       for p in spec.parts])
+
+
+def stage_config(spec, opts: dict, prefix: str = "") -> Any:
+    """Stage ``spec``'s config from the options :func:`stage_options` added (popped from
+    ``opts``); the registry's ``build`` when it has one."""
+    build = spec.builder()
+    if build is not None:
+        return build(opts, prefix)
+    parts = {p.field: make_config(cls, opts, prefix=f"{prefix}{p.field}__")
+             for p, cls in zip(spec.parts, spec.part_classes().values(), strict=True)}
+    return make_config(spec.config_class(), opts, prefix=prefix, **parts)
+
+
+def _index_fields(spec) -> dict[str, list[str]]:
+    """``index_options`` of ``spec`` by part ('' for the config's own fields), in order."""
+    out: dict[str, list[str]] = {}
+    for name in spec.index_options:
+        part, _, fname = name.rpartition(".")
+        out.setdefault(part, []).append(fname)
+    return out
+
+
+def index_options(specs) -> Callable:
+    """The options ``placemine index`` forwards: each stage's ``index_options`` with the
+    parameter names prefixed ``<stage>__`` (``<stage>__<part>__`` for a part's), so two
+    stages' settings of the same name stay apart."""
+    decorators = []
+    for spec in specs:
+        classes = {"": spec.config_class(), **spec.part_classes()}
+        help_ = dict(spec.index_help)
+        for part, names in _index_fields(spec).items():
+            prefix = f"{spec.name}__{part}__" if part else f"{spec.name}__"
+            decorators.append(config_options(classes[part], only=names, prefix=prefix, help=help_))
+    return _compose(decorators)
+
+
+def index_configs(specs, opts: dict) -> dict[str, Any]:
+    """Stage name -> config for each stage with ``index_options``, from the options of
+    :func:`index_options` (the other settings keep their defaults)."""
+    out = {}
+    for spec in specs:
+        fields = _index_fields(spec)
+        if not fields:
+            continue
+        parts = {p: make_config(cls, opts, prefix=f"{spec.name}__{p}__")
+                 for p, cls in spec.part_classes().items() if p in fields}
+        out[spec.name] = make_config(spec.config_class(), opts, prefix=f"{spec.name}__", **parts)
+    return out

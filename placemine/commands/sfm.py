@@ -14,10 +14,10 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
-from placemine.commands.options import config_options, make_config
-from sfm.match import MatchConfig
-from sfm.reconstruct import ReconstructConfig
-from sfm.tracks import TrackConfig
+from placemine.commands.options import stage_config, stage_options
+from placemine.registry import get_stage
+
+MATCH, TRACKS, RECONSTRUCT = get_stage("match"), get_stage("tracks"), get_stage("reconstruct")
 
 
 def _need(store, table: str, db_path: str, hint: str) -> None:
@@ -28,7 +28,7 @@ def _need(store, table: str, db_path: str, hint: str) -> None:
 def register(cli: click.Group) -> None:
     @cli.command("match")
     @db_option
-    @config_options(MatchConfig)
+    @stage_options(MATCH)
     @click.option("--redo", is_flag=True, help="Forget stored matches first.")
     @workers_option
     @dask_option
@@ -37,7 +37,7 @@ def register(cli: click.Group) -> None:
         """Match and verify (RANSAC F/E/H) every candidate pair not done yet (resumable)."""
         from sfm.match import run_match
 
-        cfg = make_config(MatchConfig, opts)
+        cfg = stage_config(MATCH, opts)
         with open_db(db_path, must_exist=True) as store:
             _need(store, "candidate_pairs", db_path, "retrieve")
             counts = run_match(store, cfg, workers=workers, dask_address=dask_address,
@@ -46,13 +46,13 @@ def register(cli: click.Group) -> None:
 
     @cli.command("tracks")
     @db_option
-    @config_options(TrackConfig)
+    @stage_options(TRACKS)
     @json_option
     def tracks(db_path, as_json, **opts):
         """Build feature tracks from the verified matches (inconsistent tracks dropped)."""
         from sfm.tracks import run_tracks, track_length_histogram
 
-        cfg = make_config(TrackConfig, opts)
+        cfg = stage_config(TRACKS, opts)
         with open_db(db_path, must_exist=True) as store:
             _need(store, "matches", db_path, "match")
             counts = run_tracks(store, cfg)
@@ -61,7 +61,7 @@ def register(cli: click.Group) -> None:
 
     @cli.command("reconstruct")
     @db_option
-    @config_options(ReconstructConfig)
+    @stage_options(RECONSTRUCT)
     @click.option("--redo", is_flag=True, help="Rebuild every component's reconstruction.")
     @workers_option
     @dask_option
@@ -70,7 +70,7 @@ def register(cli: click.Group) -> None:
         """Reconstruct every place (component of >= 3 photos), bundle-adjust, geo-register."""
         from sfm.reconstruct import run_reconstruct
 
-        cfg = make_config(ReconstructConfig, opts)
+        cfg = stage_config(RECONSTRUCT, opts)
         with open_db(db_path, must_exist=True) as store:
             _need(store, "matches", db_path, "match")
             if not store.has_table("tracks") or (store.count("tracks") == 0 and

@@ -11,10 +11,11 @@ import os
 import click
 
 from placemine.commands.common import db_option, emit, is_tty, json_option, open_db
-from placemine.commands.options import config_options, make_config
-from summarize.canonical import CanonicalConfig
+from placemine.commands.options import stage_config, stage_options
+from placemine.registry import get_stage
 from summarize.stage import SummarizeConfig
-from summarize.tags import TagConfig
+
+SUMMARIZE = get_stage("summarize")
 
 
 def _text(r: dict) -> str:
@@ -43,17 +44,13 @@ def _text(r: dict) -> str:
 
 def summarize_config(opts: dict, prefix: str = "") -> SummarizeConfig:
     """:class:`SummarizeConfig` (with its canonical-view and tag parts) from the generated options."""
-    return make_config(SummarizeConfig, opts, prefix=prefix,
-                       canonical=make_config(CanonicalConfig, opts, prefix=f"{prefix}canonical__"),
-                       tags=make_config(TagConfig, opts, prefix=f"{prefix}tags__"))
+    return stage_config(SUMMARIZE, opts, prefix)
 
 
 def register(cli: click.Group) -> None:
     @cli.command("summarize")
     @db_option
-    @config_options(CanonicalConfig, prefix="canonical__")
-    @config_options(SummarizeConfig)
-    @config_options(TagConfig, prefix="tags__")
+    @stage_options(SUMMARIZE)
     @click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
                   help="Also write a self-contained HTML page of the summary here.")
     @click.option("--html-places", type=click.IntRange(min=1), default=200, show_default=True,

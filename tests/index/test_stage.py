@@ -8,7 +8,7 @@ import operator
 import pytest
 
 from index.executor import Executor, TaskError
-from index.stage import ProgressBar, Resolved, run_chunked
+from index.stage import Chunks, Execution, ProgressBar, Resolved, run_chunked
 from index.store import Store
 
 
@@ -39,8 +39,8 @@ def _inverse(x):
 def test_chunks_counts_errors_and_progress(store):
     calls, ticks = [], []
     with store.run("t") as run:
-        counts = run_chunked(store, run, range(10), _inverse, _writer(store, calls), chunk=4, workers=1,
-                             progress=ticks.append)
+        counts = run_chunked(store, run, Chunks(range(10), _inverse, _writer(store, calls), chunk=4),
+                             Execution(workers=1, progress=ticks.append))
     # item 0 raises ZeroDivisionError: recorded as that item's error, the batch goes on
     assert counts == {"done": 9, "failed": 1}
     assert [c[:2] for c in calls] == [(3, 1), (4, 0), (2, 0)]  # 4 + 4 + 2 items
@@ -54,14 +54,14 @@ def test_chunks_counts_errors_and_progress(store):
 def test_weights_resolved_items_and_max_chunks(store):
     calls, ticks = [], []
     items = [(1, 2), Resolved((3,), TaskError("no input")), (4, 5, 6), (7,)]
-    counts = run_chunked(store, None, items, len, lambda ok, failed: calls.append(
-        ([i for i, _ in ok], [i for i, _ in failed])) or {"n": len(ok)}, chunk=3, workers=1,
-        weight=len, progress=ticks.append)
+    counts = run_chunked(store, None, Chunks(items, len, lambda ok, failed: calls.append(
+        ([i for i, _ in ok], [i for i, _ in failed])) or {"n": len(ok)}, chunk=3, weight=len),
+        Execution(workers=1, progress=ticks.append))
     assert sum(ticks) == 2 + 1 + 3 + 1 and counts == {"n": 3}
     assert calls[0] == ([(1, 2)], [(3,)]) and calls[1] == ([(4, 5, 6)], [])
     calls.clear()
-    run_chunked(store, None, [(1,), (2,), (3,)], len, lambda ok, failed: calls.append(len(ok)), chunk=1,
-                workers=1, max_chunks=2)
+    run_chunked(store, None, Chunks([(1,), (2,), (3,)], len, lambda ok, failed: calls.append(len(ok)), chunk=1),
+                Execution(workers=1, max_chunks=2))
     assert calls == [1, 1]
 
 
@@ -77,12 +77,12 @@ class _ReversedExecutor:
 def test_ordered_results_follow_the_items(store):
     got = []
     items = [0, 1, Resolved(2, TaskError("known")), 3, 4, 5]
-    run_chunked(store, None, items, abs, lambda ok, failed: got.extend(i for i, _ in ok + failed),
-                chunk=1, executor=_ReversedExecutor(), ordered=True)
+    run_chunked(store, None, Chunks(items, abs, lambda ok, failed: got.extend(i for i, _ in ok + failed),
+                                    chunk=1, ordered=True), Execution(executor=_ReversedExecutor()))
     assert got == [0, 1, 2, 3, 4, 5]
     got.clear()
-    run_chunked(store, None, items, abs, lambda ok, failed: got.extend(i for i, _ in ok + failed),
-                chunk=2, executor=_ReversedExecutor())
+    run_chunked(store, None, Chunks(items, abs, lambda ok, failed: got.extend(i for i, _ in ok + failed),
+                                    chunk=2), Execution(executor=_ReversedExecutor()))
     assert sorted(got) == [0, 1, 2, 3, 4, 5] and got[0] != 0  # unordered: as they finish
 
 
@@ -94,7 +94,7 @@ def test_interrupted_loop_keeps_what_was_computed(store):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt), store.run("t") as run:
-        run_chunked(store, run, items(), _inverse, _writer(store, calls), chunk=100, workers=1)
+        run_chunked(store, run, Chunks(items(), _inverse, _writer(store, calls), chunk=100), Execution(workers=1))
     assert store.con.execute("SELECT count(*) FROM out").fetchall()[0][0] == 3
     assert store.con.execute("SELECT status FROM runs WHERE stage = 't'").fetchall()[0][0] == "failed"
 
@@ -106,7 +106,7 @@ def test_failing_writer_rolls_back_its_chunk(store):
         return {}
 
     with pytest.raises(Exception, match="onstraint"):
-        run_chunked(store, None, [1, 2, 3, 4, 5], _inverse, write, chunk=2, workers=1)
+        run_chunked(store, None, Chunks([1, 2, 3, 4, 5], _inverse, write, chunk=2), Execution(workers=1))
     # first chunk (1, 2) committed; the failing chunk (3, 4 -> keys 0, 1) rolled back whole
     assert sorted(r[0] for r in store.con.execute("SELECT item FROM out").fetchall()) == [1, 2]
 
@@ -204,7 +204,7 @@ def test_interrupted_writer_is_not_called_again(store):
         return got
 
     with pytest.raises(KeyboardInterrupt):
-        run_chunked(store, None, [1, 2, 3, 4, 5], _inverse, write, chunk=2, workers=1)
+        run_chunked(store, None, Chunks([1, 2, 3, 4, 5], _inverse, write, chunk=2), Execution(workers=1))
     assert calls == [2, 2]
     assert sorted(r[0] for r in store.con.execute("SELECT item FROM out").fetchall()) == [1, 2]
 
@@ -228,8 +228,8 @@ def test_strip_hands_the_writer_what_it_keeps_of_each_finished_item(store):
         return {}
 
     items = ((k, payloads.pop(0)) for k in range(6))  # the generator hands its payloads over
-    run_chunked(store, None, items, operator.itemgetter(0), write, chunk=3, workers=1,
-                strip=operator.itemgetter(0), weight=lambda item: 1)
+    run_chunked(store, None, Chunks(items, operator.itemgetter(0), write, chunk=3,
+                                    strip=operator.itemgetter(0), weight=lambda item: 1), Execution(workers=1))
     assert written == [0, 1, 2, 3, 4, 5]  # the writer got the kept part, in order
     # the payloads of a written chunk's items are gone by the time it is written (one item of
     # the loop may still be referenced by the runner itself)

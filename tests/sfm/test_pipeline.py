@@ -288,7 +288,7 @@ def test_reconstruct_default_workers_run_places_in_parallel(done_store, tmp_path
     real = rec.run_chunked
 
     def spy(*a, **kw):
-        seen.append(kw["workers"])
+        seen.append(a[3].workers)
         return real(*a, **kw)
 
     monkeypatch.setattr(rec, "run_chunked", spy)

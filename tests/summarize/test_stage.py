@@ -221,11 +221,12 @@ def test_on_the_stage_runner_progress_and_a_failing_place(summary_store, monkeyp
 
 
 def test_index_stage_takes_the_forwarded_config(summary_store):
+    from placemine.registry import StageContext
     from placemine.stages import stage_summarize
     from summarize.tags import TagConfig
 
     store, _ = summary_store
-    stage_summarize(store, {"configs": {"summarize": SummarizeConfig(rank_by="photos", tags=TagConfig(top_k=1))}})
+    stage_summarize(store, SummarizeConfig(rank_by="photos", tags=TagConfig(top_k=1)), StageContext())
     cfg = json.loads(store.con.execute("SELECT config_json FROM runs WHERE stage = 'summarize'").fetchall()[-1][0])
     assert cfg["rank_by"] == "photos" and cfg["tags"]["top_k"] == 1
     assert all(len(p["tags"]) <= 1 for p in read_place_summaries(store))
