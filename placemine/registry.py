@@ -106,6 +106,10 @@ class StageSpec:
         ``module:function``, ``chunks(store, cfg, run) -> index.stage.Chunks``: a stage
         whose whole run is one chunked loop (its todo, per-item task and writer), run by
         :func:`index.stage.run_chunked`. Exactly one of ``run`` and ``chunks``.
+    task : str, optional
+        ``module:function``, the pure per-item task the stage hands the runner (what runs
+        in worker processes or on Dask); None for a stage that does not run in chunks. The
+        registry test checks it is the task the runner gets.
     parts : tuple of Part
         Fields of ``config`` that are configs with their own options.
     index_options : tuple of str
@@ -127,6 +131,7 @@ class StageSpec:
     writes: tuple[str, ...] = ()
     run: str | None = None
     chunks: str | None = None
+    task: str | None = None
     parts: tuple[Part, ...] = ()
     index_options: tuple[str, ...] = ()
     index_help: tuple[tuple[str, str], ...] = ()
@@ -155,6 +160,8 @@ class StageSpec:
         self.part_classes()
         self.load()
         self.builder()
+        if self.task:
+            load_target(self.name, self.task)
 
     def builder(self) -> Any:
         """The ``build`` function, or None."""
@@ -190,10 +197,10 @@ class StageContext:
 STAGES: list[StageSpec] = [
     StageSpec("ingest", "walk the folder, read EXIF", config="index.ingest:IngestConfig",
               writes=("images", "image_paths", "image_tags", "ingest_errors"),
-              run="placemine.stages:stage_ingest", command="core"),
+              run="placemine.stages:stage_ingest", task="index.photofiles:probe_file", command="core"),
     StageSpec("extract", "SIFT features", config="index.features:ExtractConfig",
               needs=("images",), writes=("features", "feature_blocks", "feature_errors"),
-              run="placemine.stages:stage_extract", index_options=("max_image_size", "max_features"),
+              run="placemine.stages:stage_extract", task="index.features:_extract_task", index_options=("max_image_size", "max_features"),
               command="index"),
     StageSpec("vocab", "visual vocabulary (faiss k-means)", config="index.vocab:VocabConfig",
               needs=("features",), writes=("vocabularies", "vocab_words", "he_projection", "he_thresholds"),
@@ -202,7 +209,7 @@ STAGES: list[StageSpec] = [
               needs=("features",),
               writes=("feature_words", "bow_images", "postings", "idf", "inverted_file", "candidate_lists",
                       "candidate_queries", "candidate_pairs"),
-              run="placemine.stages:stage_retrieve",
+              run="placemine.stages:stage_retrieve", task="index.pairs:_query_batch",
               parts=(Part("bow", "index.bow:BowConfig", exclude=("chunk_images",)),
                      Part("retrieval", "index.retrieval:RetrieveConfig",
                           only=("shortlist", "spatial", "min_spatial_inliers", "query_expansion", "qe_top",
@@ -213,7 +220,7 @@ STAGES: list[StageSpec] = [
               build="placemine.commands.index:pairs_config", command="index"),
     StageSpec("match", "matching + RANSAC verification", config="sfm.match:MatchConfig",
               needs=("candidate_pairs", "features"), writes=("matches", "match_errors"),
-              run="placemine.stages:stage_match", command="sfm"),
+              run="placemine.stages:stage_match", task="sfm.verify:match_group", command="sfm"),
     StageSpec("tracks", "tracks (union-find)", config="sfm.tracks:TrackConfig",
               needs=("matches",), writes=("tracks",),
               run="placemine.stages:stage_tracks", command="sfm"),
@@ -221,19 +228,20 @@ STAGES: list[StageSpec] = [
               needs=("matches", "tracks"),
               writes=("components", "image_components", "unregistered", "reconstructions", "cameras",
                       "image_poses", "points3d", "observations"),
-              run="placemine.stages:stage_reconstruct", index_options=("mapper", "camera_sharing"),
+              run="placemine.stages:stage_reconstruct", task="sfm.reconstruct:_reconstruct_task",
+              index_options=("mapper", "camera_sharing"),
               command="sfm"),
     StageSpec("summarize", "canonical views, ranked places, GPS clusters", config="summarize.stage:SummarizeConfig",
               needs=("images", "components"),
               writes=("view_clusters", "canonical_views", "place_summaries", "geo_clusters",
                       "image_geo_clusters", "summarize_state"),
-              run="placemine.stages:stage_summarize",
+              run="placemine.stages:stage_summarize", task="summarize.stage:summarize_place_work",
               parts=(Part("canonical", "summarize.canonical:CanonicalConfig"),
                      Part("tags", "summarize.tags:TagConfig")),
               index_options=("rank_by", "canonical.max_views", "tags.top_k"), command="summarize"),
     StageSpec("describe", "scene descriptors for geolocation", config="geoloc.stages:DescribeConfig",
               needs=("images",), writes=("scene_descriptors", "scene_descriptor_errors", "uncertainty_calibrations"),
-              run="placemine.stages:stage_describe", command="geoloc"),
+              run="placemine.stages:stage_describe", task="geoloc.stages:describe_file", command="geoloc"),
 ]
 
 

@@ -87,9 +87,21 @@ def test_declared_tables_exist_in_their_owners_schemas(tmp_path):
 
 def test_each_stage_writes_the_tables_it_declares(synth_small, tmp_path, monkeypatch):
     """Run the pipeline; after each stage the tables whose rows changed are among its
-    ``writes``, and it wrote rows into at least one of them."""
+    ``writes``, it wrote rows into at least one of them, and the runner mapped its declared
+    per-item ``task`` (nothing for a stage without one)."""
+    import index.stage
+
     monkeypatch.setattr("placemine.stages.SMALL_COLLECTION_PHOTOS", 0)  # vocab and retrieval run
     changed: dict[str, set[str]] = {}
+    tasks: list[str] = []
+    ran: dict[str, set[str]] = {}
+    real_drive = index.stage._drive
+
+    def drive(buf, ex, task):
+        tasks.append(f"{task.__module__}:{task.__name__}")
+        return real_drive(buf, ex, task)
+
+    monkeypatch.setattr(index.stage, "_drive", drive)
     with Store(tmp_path / "pm.duckdb") as store:
         before = {t: store.count(t) for t in store.tables()}
 
@@ -98,6 +110,8 @@ def test_each_stage_writes_the_tables_it_declares(synth_small, tmp_path, monkeyp
             now = {t: store.count(t) for t in store.tables()}
             changed[name] = {t for t, n in now.items() if n != before.get(t, 0)} - BOOKKEEPING
             before = now
+            ran[name] = set(tasks)
+            tasks.clear()
 
         run_pipeline(store, str(synth_small / "images"), workers=1, on_stage=on_stage,
                      configs={"vocab": VocabConfig(n_words=256), "retrieve": PairsConfig(k=8)})
@@ -105,6 +119,7 @@ def test_each_stage_writes_the_tables_it_declares(synth_small, tmp_path, monkeyp
     for spec in STAGES:
         assert changed[spec.name] <= set(spec.writes), (spec.name, changed[spec.name] - set(spec.writes))
         assert changed[spec.name], spec.name
+        assert ran[spec.name] == ({spec.task} if spec.task else set()), spec.name
 
 
 def _broken_spec(config: str) -> StageSpec:
