@@ -17,19 +17,18 @@ Adding a stage
 --------------
 Write the stage in its package as the design says (a frozen config dataclass whose fields
 are :func:`index.config.setting` s, a pure per-item task, a writer into the tables its
-package's schema creates), then add **one entry** here::
+package's schema creates), then add **one entry** here, where it runs in the pipeline::
 
-    StageSpec("vanishing", "vanishing points of every photo",
-              config="sfm.vanishing:VanishingConfig",
-              needs=("images",), writes=("vanishing_points", "vanishing_errors"),
-              chunks="sfm.vanishing:vanishing_chunks")
+    StageSpec("sharpness", "sharpness of every photo",
+              config="geoloc.sharpness:SharpnessConfig",
+              needs=("images",), writes=("sharpness", "sharpness_errors"),
+              chunks="geoloc.sharpness:sharpness_chunks", task="geoloc.sharpness:sharpness_of")
 
 ``chunks(store, cfg, run) -> index.stage.Chunks`` returns the run's todo, task and writer;
 the runner (:func:`index.stage.run_chunked`) does the rest inside ``store.run(name, cfg)``.
-That entry alone puts the stage into ``placemine index`` (after the entries above it),
-gives it a ``placemine vanishing`` command with one option per setting (plus ``--workers``,
-``--dask``, ``--json``), its ``--until`` / ``--skip`` name, and its tables and runs in
-``placemine stats``. A stage that needs more than one chunked loop (a check before, a
+That entry alone puts the stage into ``placemine index``, gives it a ``placemine sharpness``
+command with one option per setting (plus ``--workers``, ``--dask``, ``--json``), its
+``--until`` / ``--skip`` name, and its tables and runs in ``placemine stats``. A stage that needs more than one chunked loop (a check before, a
 summary after) names an adapter in ``run`` instead: ``run(store, cfg, ctx) -> counts`` with
 ``ctx`` a :class:`StageContext` (see :mod:`placemine.stages`). A stage with options of its
 own beyond its config (``--redo``, ``--html``) keeps a hand-written command and names its
@@ -90,7 +89,8 @@ class StageSpec:
     Parameters
     ----------
     name : str
-        The stage's name: in ``runs.stage``, ``--until`` / ``--skip`` and its command's name.
+        The stage's name: in ``runs.stage``, ``--until`` / ``--skip`` and (unless
+        ``command_name``) its command's name.
     help : str
         One line for listings.
     config : str
@@ -122,6 +122,9 @@ class StageSpec:
         not map onto the config field by field (``retrieve``).
     command : str, optional
         The ``placemine.commands`` module of its hand-written command; None: generated.
+    command_name : str, optional
+        Its command's name when that is not ``name`` (``placemine vanishing PHOTO`` is
+        another command: the stage's is ``vanishing-points``).
     """
 
     name: str
@@ -137,10 +140,16 @@ class StageSpec:
     index_help: tuple[tuple[str, str], ...] = ()
     build: str | None = None
     command: str | None = None
+    command_name: str | None = None
 
     def __post_init__(self) -> None:
         if (self.run is None) == (self.chunks is None):
             raise ValueError(f"stage {self.name}: give exactly one of run and chunks")
+
+    @property
+    def cli_name(self) -> str:
+        """The name of the stage's command."""
+        return self.command_name or self.name
 
     def config_class(self) -> type:
         """The config dataclass (imports its module)."""

@@ -25,7 +25,7 @@ def _generated_commands() -> dict[str, str]:
     """Generated stage command -> its help, from the registry (imports no stage package)."""
     from placemine.registry import command_help, generated_stages
 
-    return {spec.name: command_help(spec) for spec in generated_stages()}
+    return {spec.cli_name: command_help(spec) for spec in generated_stages()}
 
 
 def scan_commands(modules: list[str] | None = None) -> dict[str, tuple[str, str]]:

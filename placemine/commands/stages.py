@@ -54,7 +54,7 @@ def stage_command(spec: StageSpec) -> click.Command:
     run.__doc__ = command_help(spec)
     for deco in reversed((db_option, stage_options(spec), workers_option, dask_option, json_option)):
         run = deco(run)
-    return click.command(spec.name)(run)
+    return click.command(spec.cli_name)(run)
 
 
 def register(cli: click.Group) -> None:

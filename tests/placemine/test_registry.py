@@ -59,12 +59,12 @@ def test_config_class_generates_the_command_options(spec):
     defaults build the config's defaults."""
     from placemine.cli import cli
 
-    cmd = cli.get_command(click.Context(cli), spec.name)
+    cmd = cli.get_command(click.Context(cli), spec.cli_name)
     params = {p.name for p in cmd.params}
     want = _setting_params(spec)
     assert want and want <= params, sorted(want - params)
     extra = ("photos",) if spec.name == "ingest" else ()
-    assert stage_config(spec, _parse(cli, spec.name, *extra)) == spec.config_class()()
+    assert stage_config(spec, _parse(cli, spec.cli_name, *extra)) == spec.config_class()()
 
 
 def test_declared_tables_exist_in_their_owners_schemas(tmp_path):
@@ -239,3 +239,16 @@ def test_a_generated_command_names_the_stage_that_writes_what_it_needs(with_test
     group = LazyGroup(name="placemine", modules=["stages"])
     r = CliRunner().invoke(group, ["brightness", "--db", str(db)])
     assert r.exit_code != 0 and "no images in" in r.output and "placemine ingest" in r.output
+
+
+def test_a_stage_command_can_have_another_name(monkeypatch):
+    from placemine.commands import LazyGroup, command_modules, scan_commands
+
+    spec = StageSpec("brightness", "mean brightness of every photo", config=f"{__name__}:BrightnessConfig",
+                     needs=("images",), writes=("brightness",), chunks=f"{__name__}:brightness_chunks",
+                     command_name="mean-brightness")
+    monkeypatch.setattr(registry, "STAGES", [*STAGES, spec])
+    group = LazyGroup(name="placemine", modules=["stages"])
+    assert "mean-brightness" in scan_commands(["stages"]) and "brightness" not in scan_commands(["stages"])
+    assert command_modules(["stages"]) == {"mean-brightness": "stages"}
+    assert group.get_command(click.Context(group), "mean-brightness").name == "mean-brightness"
