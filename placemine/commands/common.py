@@ -54,6 +54,18 @@ def check_schemas(store: Store) -> None:
         store.check_schema(component, migrations)
 
 
+def check_needs(store: Store, spec, db_path: str) -> None:
+    """One clear line when a table registered stage ``spec`` reads (its ``needs``) is missing
+    or empty, naming the stage that writes it."""
+    from placemine.registry import writer_of
+
+    for table in spec.needs:
+        if not store.has_table(table) or store.count(table) == 0:
+            writer = writer_of(table)
+            hint = f" (run `placemine {writer.cli_name}` first)" if writer is not None else ""
+            raise click.ClickException(f"no {table.replace('_', ' ')} in {db_path}{hint}")
+
+
 def emit(result: Any, as_json: bool, text: Callable[[Any], str] | None = None) -> None:
     """Print ``result`` as JSON or through ``text``."""
     if as_json:

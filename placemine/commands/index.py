@@ -13,6 +13,7 @@ from index.executor import coordinator_threads
 from index.pairs import PairsConfig
 from index.retrieval import RetrieveConfig
 from placemine.commands.common import (
+    check_needs,
     dask_option,
     db_option,
     emit,
@@ -59,8 +60,7 @@ def register(cli: click.Group) -> None:
 
         cfg = stage_config(VOCAB, opts)
         with open_db(db_path, must_exist=True) as store:
-            if store.count("features") == 0:
-                raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
+            check_needs(store, VOCAB, db_path)
             try:
                 with coordinator_threads(workers):
                     counts = run_vocab(store, cfg, progress=is_tty() and not as_json)
@@ -80,8 +80,7 @@ def register(cli: click.Group) -> None:
 
         cfg = stage_config(RETRIEVE, opts)
         with open_db(db_path, must_exist=True) as store:
-            if store.count("features") == 0:
-                raise click.ClickException(f"no features in {db_path} (run `placemine extract` first)")
+            check_needs(store, RETRIEVE, db_path)
             try:
                 # the re-rank's workers read a local copy of the features: with --dask, here
                 counts = run_retrieve(store, cfg, progress=is_tty() and not as_json,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from placemine.commands.common import (
+    check_needs,
     dask_option,
     db_option,
     emit,
@@ -18,11 +19,6 @@ from placemine.commands.options import stage_config, stage_options
 from placemine.registry import get_stage
 
 MATCH, TRACKS, RECONSTRUCT = get_stage("match"), get_stage("tracks"), get_stage("reconstruct")
-
-
-def _need(store, table: str, db_path: str, hint: str) -> None:
-    if not store.has_table(table) or store.count(table) == 0:
-        raise click.ClickException(f"no {table.replace('_', ' ')} in {db_path} (run `placemine {hint}` first)")
 
 
 def register(cli: click.Group) -> None:
@@ -39,7 +35,7 @@ def register(cli: click.Group) -> None:
 
         cfg = stage_config(MATCH, opts)
         with open_db(db_path, must_exist=True) as store:
-            _need(store, "candidate_pairs", db_path, "retrieve")
+            check_needs(store, MATCH, db_path)
             counts = run_match(store, cfg, workers=workers, dask_address=dask_address,
                                progress=is_tty() and not as_json, redo=redo)
         emit(counts, as_json, key_value_lines)
@@ -54,7 +50,7 @@ def register(cli: click.Group) -> None:
 
         cfg = stage_config(TRACKS, opts)
         with open_db(db_path, must_exist=True) as store:
-            _need(store, "matches", db_path, "match")
+            check_needs(store, TRACKS, db_path)
             counts = run_tracks(store, cfg)
             counts["track_length_histogram"] = track_length_histogram(store)
         emit(counts, as_json, key_value_lines)
@@ -72,7 +68,7 @@ def register(cli: click.Group) -> None:
 
         cfg = stage_config(RECONSTRUCT, opts)
         with open_db(db_path, must_exist=True) as store:
-            _need(store, "matches", db_path, "match")
+            check_needs(store, TRACKS, db_path)  # its matches (tracks may be none: checked next)
             if not store.has_table("tracks") or (store.count("tracks") == 0 and
                                                  store.con.execute("SELECT count(*) FROM matches WHERE verified"
                                                                    ).fetchall()[0][0] > 0):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import click
 
 from placemine.commands.common import (
+    check_needs,
     dask_option,
     db_option,
     emit,
@@ -21,16 +22,7 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
-from placemine.registry import StageSpec, command_help, generated_stages, writer_of
-
-
-def check_needs(store, spec: StageSpec, db_path: str) -> None:
-    """One clear line when a table the stage reads is missing or empty."""
-    for table in spec.needs:
-        if not store.has_table(table) or store.count(table) == 0:
-            writer = writer_of(table)
-            hint = f" (run `placemine {writer.name}` first)" if writer is not None else ""
-            raise click.ClickException(f"no {table.replace('_', ' ')} in {db_path}{hint}")
+from placemine.registry import StageSpec, command_help, generated_stages
 
 
 def stage_command(spec: StageSpec) -> click.Command:
