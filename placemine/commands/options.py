@@ -210,6 +210,8 @@ def index_options(specs) -> Callable:
     stages' settings of the same name stay apart."""
     decorators = []
     for spec in specs:
+        if not spec.index_options:
+            continue  # (its config is loaded when it runs)
         classes = {"": spec.config_class(), **spec.part_classes()}
         help_ = dict(spec.index_help)
         for part, names in _index_fields(spec).items():

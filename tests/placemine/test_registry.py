@@ -138,6 +138,11 @@ def test_a_stage_that_cannot_load_is_an_error_before_anything_runs(config, tmp_p
         with pytest.raises(StageLoadError, match="stage broken: cannot load"):
             run_pipeline(store, str(photos), workers=1)
         assert store.count("runs") == 0  # no stage ran
+    # `placemine index`: one line, non-zero exit, nothing written
+    from placemine.cli import cli
+
+    r = CliRunner().invoke(cli, ["index", str(photos), "--db", str(tmp_path / "cli.duckdb"), "--workers", "1"])
+    assert r.exit_code == 1 and "stage broken: cannot load" in r.output, (r.output, r.exception)
     sys.modules.pop("broken_stage_module", None)
 
 
