@@ -76,8 +76,15 @@ def ensure(store) -> None:
 
 
 def ready(store) -> bool:
-    """Whether the summarize tables exist (a read-only store is never upgraded)."""
-    if store.schema_version("summarize") < len(SUMMARIZE_MIGRATIONS):
+    """Whether the summarize tables exist (a read-only store is never upgraded).
+
+    Raises
+    ------
+    index.store.SchemaTooNewError
+        When the database holds a summarize schema newer than this code knows (every reader
+        calls this first, so a newer database is refused rather than misread).
+    """
+    if store.check_schema("summarize", SUMMARIZE_MIGRATIONS) < len(SUMMARIZE_MIGRATIONS):
         if store.read_only:
             return False
         ensure(store)
