@@ -63,6 +63,209 @@ def _weighted_points(lat_deg, lon_deg, weights, what: str) -> tuple[np.ndarray, 
 
 
 @dataclass(frozen=True)
+class Modes:
+    """Every mode of a :func:`mean_shift` run, strongest first.
+
+    Attributes
+    ----------
+    lat_deg, lon_deg : (K,) float64
+        The modes.
+    centres : (K, 3) float64
+        The modes as the mean shift left them, in unit-sphere coordinates (the flat kernel's
+        means lie slightly inside the sphere; distances to them are chords).
+    mass : (K,) float64
+        Weight of the points that joined each mode.
+    share : (K,) float64
+        ``mass`` over the total weight.
+    labels : (N,) int64
+        The mode each point joined.
+    """
+
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    centres: np.ndarray
+    mass: np.ndarray
+    share: np.ndarray
+    labels: np.ndarray
+
+
+KERNELS = ("gaussian", "flat")
+SEEDS = ("points", "grid")
+
+
+def _grid_seeds(pts: np.ndarray, bandwidth_km: float) -> np.ndarray:
+    """One seed per occupied cell of a grid of half a bandwidth (the mean of its points)."""
+    cell = np.floor(pts * EARTH_RADIUS_KM / (bandwidth_km / 2.0)).astype(np.int64)
+    _, inv = np.unique(cell, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    n_seeds = int(inv.max()) + 1
+    seeds = np.zeros((n_seeds, 3))
+    np.add.at(seeds, inv, pts)
+    return seeds / np.bincount(inv, minlength=n_seeds)[:, None]
+
+
+class _Gaussian:
+    """Gaussian kernel in great-circle distance over every point; the weighted mean of the
+    unit vectors is projected back to the sphere (Kobayashi & Otsu 2010)."""
+
+    def __init__(self, pts: np.ndarray, w: np.ndarray, bandwidth_km: float):
+        self.pts, self.w, self.h_rad = pts, w, bandwidth_km / EARTH_RADIUS_KM
+
+    def _kernel(self, x: np.ndarray) -> np.ndarray:
+        ang = np.arccos(np.clip(x @ self.pts.T, -1.0, 1.0))
+        return np.exp(-0.5 * (ang / self.h_rad) ** 2) * self.w[None, :]
+
+    def shift(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        new = self._kernel(x) @ self.pts
+        norm = np.linalg.norm(new, axis=1, keepdims=True)
+        ok = norm[:, 0] > 1e-12
+        new[ok] /= norm[ok]
+        new[~ok] = x[~ok]
+        return new, ok
+
+    def density(self, x: np.ndarray) -> np.ndarray:
+        return self._kernel(x).sum(axis=1)
+
+
+class _Flat:
+    """Flat kernel: the (weighted) mean of the points within ``bandwidth_km`` (a chord, which
+    is the great-circle distance to better than 0.01 % below 100 km), from a k-d tree radius
+    query, so each step costs the points near a seed, not all points. The mean is not
+    projected back to the sphere (Comaniciu & Meer's mean shift in 3-D)."""
+
+    def __init__(self, pts: np.ndarray, w: np.ndarray | None, bandwidth_km: float):
+        # here, not at the top: `placemine index` and `query` import geoloc for their
+        # options, and scipy.spatial costs ~0.1 s of every command's start
+        from scipy.spatial import cKDTree
+
+        self.pts, self.w = pts, w
+        self.r = bandwidth_km / EARTH_RADIUS_KM
+        self.tree = cKDTree(pts)
+
+    def shift(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        new = x.copy()
+        ok = np.zeros(len(x), bool)
+        for j, nb in enumerate(self.tree.query_ball_point(x, r=self.r)):
+            if not nb:  # cannot happen for a seed at its points' mean, kept for safety
+                continue
+            ok[j] = True
+            if self.w is None:
+                new[j] = self.pts[nb].mean(axis=0)
+            else:
+                wj = self.w[nb]
+                new[j] = (wj @ self.pts[nb]) / max(wj.sum(), 1e-300)
+        return new, ok
+
+    def density(self, x: np.ndarray) -> np.ndarray:
+        nbrs = self.tree.query_ball_point(x, r=self.r)
+        if self.w is None:
+            return np.array([len(v) for v in nbrs], np.float64)
+        return np.array([self.w[v].sum() for v in nbrs], np.float64)
+
+
+def mean_shift(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
+               bandwidth_km: float = 200.0, kernel: str = "gaussian", seeds: str = "points",
+               max_iter: int = 50, tol_km: float = 0.05, merge_km: float | None = None) -> Modes:
+    """Mean shift of positions on the sphere, returning every mode.
+
+    The one mean shift over GPS of the project: geolocation's strongest mode of a photo's
+    neighbours (:func:`mean_shift_sphere`: Gaussian kernel, a trajectory from every point) and
+    the summaries' landmark and city clusters (``summarize.geo.mean_shift_gps``: flat kernel,
+    grid seeds, Crandall et al. 2009) are two settings of it.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : (N,) float, degrees, finite
+    weights : (N,) float, optional
+        Non-negative weight of each point; uniform by default (and when all are zero).
+    bandwidth_km : float
+        The Gaussian's sigma, or the flat kernel's radius.
+    kernel : {'gaussian', 'flat'}
+    seeds : {'points', 'grid'}
+        ``'points'``: a trajectory from every point; points whose trajectories end within
+        ``merge_km`` (default a quarter of the bandwidth) of the heaviest unmerged point's
+        form one mode. ``'grid'``: one seed per occupied cell of half a bandwidth (the binned
+        seeding of Carreira-Perpinan's accelerations); converged seeds within ``merge_km``
+        (default one bandwidth) of a denser one are suppressed (scikit-learn's MeanShift), and
+        every point joins its nearest mode.
+    max_iter : int
+        Steps per seed.
+    tol_km : float
+        A seed has converged when a step moves it less than this.
+
+    Returns
+    -------
+    Modes
+        Ordered by mass, heaviest first (ties: the mode formed first). Modes no point joined
+        are dropped.
+    """
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if seeds not in SEEDS:
+        raise ValueError(f"seeds must be one of {', '.join(SEEDS)}, got {seeds!r}")
+    if bandwidth_km <= 0:
+        raise ValueError("bandwidth_km must be > 0")
+    pts, w = _weighted_points(lat_deg, lon_deg, weights, "mean-shift")
+    if not np.isfinite(pts).all():
+        raise ValueError("mean-shift needs finite coordinates")
+    # the flat kernel's unweighted mean is numpy's (as the summaries always computed it)
+    core = (_Gaussian(pts, w, bandwidth_km) if kernel == "gaussian"
+            else _Flat(pts, None if weights is None else w, bandwidth_km))
+    x = pts.copy() if seeds == "points" else _grid_seeds(pts, bandwidth_km)
+    active = np.ones(len(x), bool)
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if len(idx) == 0:
+            break
+        new, ok = core.shift(x[idx])
+        moved = _chord_sq_to_km(np.sum((new - x[idx]) ** 2, axis=1))
+        x[idx] = new
+        active[idx[(moved < tol_km) | ~ok]] = False
+    if seeds == "points":
+        # group the trajectories' ends, heaviest point first
+        labels = -np.ones(len(pts), np.int64)
+        groups: list[np.ndarray] = []
+        merge = bandwidth_km / 4 if merge_km is None else merge_km
+        for i in np.argsort(-w, kind="stable"):
+            if labels[i] >= 0:
+                continue
+            d = _chord_sq_to_km(np.sum((x - x[i]) ** 2, axis=1))
+            sel = (d < merge) & (labels < 0)
+            labels[sel] = len(groups)
+            groups.append(sel)
+        # a mode's position: the mean of its converged points (they agree to within tol)
+        centres = np.stack([x[g].mean(axis=0) for g in groups])
+    else:
+        from scipy.spatial import cKDTree
+
+        # non-maximum suppression, densest window first (ties by position: the result does
+        # not depend on the input order)
+        density = core.density(x)
+        order = np.lexsort((x[:, 2], x[:, 1], x[:, 0], -density))
+        r = (bandwidth_km if merge_km is None else merge_km) / EARTH_RADIUS_KM
+        stree = cKDTree(x)
+        suppressed = np.zeros(len(x), bool)
+        keep: list[int] = []
+        for s in order:
+            if suppressed[s]:
+                continue
+            keep.append(int(s))
+            suppressed[stree.query_ball_point(x[s], r=r)] = True
+        centres = x[keep]
+        _, near = cKDTree(centres).query(pts)
+        labels = np.asarray(near, np.int64).reshape(-1)
+    mass = np.bincount(labels, weights=w, minlength=len(centres))
+    count = np.bincount(labels, minlength=len(centres))
+    order = np.flatnonzero(count > 0)
+    order = order[np.argsort(-mass[order], kind="stable")]
+    relabel = np.full(len(centres), -1, np.int64)
+    relabel[order] = np.arange(len(order))
+    lat, lon = from_unit(centres[order])
+    return Modes(lat_deg=lat, lon_deg=lon, centres=centres[order], mass=mass[order],
+                 share=mass[order] / w.sum(), labels=relabel[labels])
+
+
+@dataclass(frozen=True)
 class Mode:
     """The strongest mode of a mean-shift run."""
 
@@ -75,7 +278,8 @@ class Mode:
 
 def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
                       bandwidth_km: float = 200.0, max_iter: int = 50, tol_km: float = 0.05) -> Mode:
-    """Mean-shift with a Gaussian kernel in great-circle distance, started from every point.
+    """The strongest mode of a Gaussian mean shift in great-circle distance, started from every
+    point (:func:`mean_shift` with ``kernel='gaussian'``, ``seeds='points'``).
 
     The mean of the kernel-weighted unit vectors is projected back to the sphere at each step
     (the spherical mean-shift of Kobayashi & Otsu 2010), so modes near the poles and the date
@@ -94,45 +298,11 @@ def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndar
     -------
     Mode
     """
-    pts, w = _weighted_points(lat_deg, lon_deg, weights, "mean-shift")
-    n = len(pts)
-    h_rad = bandwidth_km / EARTH_RADIUS_KM
-    x = pts.copy()
-    active = np.ones(n, bool)
-    for _ in range(max_iter):
-        if not active.any():
-            break
-        xa = x[active]
-        # great-circle distance via the dot product; Gaussian kernel in angle
-        ang = np.arccos(np.clip(xa @ pts.T, -1.0, 1.0))
-        k = np.exp(-0.5 * (ang / h_rad) ** 2) * w[None, :]
-        new = k @ pts
-        norm = np.linalg.norm(new, axis=1, keepdims=True)
-        ok = norm[:, 0] > 1e-12
-        new[ok] /= norm[ok]
-        new[~ok] = xa[~ok]
-        moved = _chord_sq_to_km(np.sum((new - xa) ** 2, axis=1))
-        x[active] = new
-        idx = np.flatnonzero(active)
-        active[idx[moved < tol_km]] = False
-    # merge converged points into modes, strongest (by weight) first
-    label = -np.ones(n, np.int64)
-    centres: list[np.ndarray] = []
-    merge_km = bandwidth_km / 4
-    for i in np.argsort(-w, kind="stable"):
-        if label[i] >= 0:
-            continue
-        d = _chord_sq_to_km(np.sum((x - x[i]) ** 2, axis=1))
-        sel = (d < merge_km) & (label < 0)
-        label[sel] = len(centres)
-        centres.append(x[i])
-    mass = np.bincount(label, weights=w, minlength=len(centres))
-    best = int(np.argmax(mass))
-    members = label == best
-    # the mode's position: the mean of its converged points (they agree to within tol)
-    lat, lon = from_unit(x[members].mean(axis=0)[None])
-    return Mode(lat_deg=float(lat[0]), lon_deg=float(lon[0]), weight_share=float(mass[best] / w.sum()),
-                members=members, n_modes=len(centres))
+    m = mean_shift(lat_deg, lon_deg, weights, bandwidth_km=bandwidth_km, kernel="gaussian",
+                   seeds="points", max_iter=max_iter, tol_km=tol_km)
+    return Mode(lat_deg=float(m.lat_deg[0]), lon_deg=float(m.lon_deg[0]),
+                weight_share=float(m.share[0]), members=m.labels == 0,
+                n_modes=len(m.mass))
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ than 0.01 % below 100 km, and clusters across the date line or near a pole are f
 other. The kernel is flat (every photo within ``bandwidth_km`` counts equally, as in Crandall et
 al. and Comaniciu & Meer's mean-shift), each iteration a radius query in a k-d tree
 (scipy's cKDTree), so the cost grows with the photos near each seed, not with all photos.
+The mean shift itself is geolocation's (``geoloc.geo.mean_shift``), with that kernel.
 
 Seeds are the occupied cells of a grid of ``bandwidth / 2`` (the binned seeding of
 Carreira-Perpinan's accelerations): one seed per cell instead of one per photo, so a dense
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-EARTH_RADIUS_KM = 6371.0088
+from geoloc.geo import EARTH_RADIUS_KM, from_unit, mean_shift, to_unit
 
 # The two scales of Crandall et al. 2009.
 LANDMARK_KM = 0.1
@@ -30,18 +31,7 @@ CITY_KM = 50.0
 
 def to_xyz_km(lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
     """(N, 3) float64 points on a sphere of the Earth's mean radius, km."""
-    la = np.radians(np.asarray(lat_deg, np.float64))
-    lo = np.radians(np.asarray(lon_deg, np.float64))
-    return EARTH_RADIUS_KM * np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], -1)
-
-
-def from_xyz(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Latitude and longitude (degrees) of (N, 3) points (any radius)."""
-    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
-    r = np.linalg.norm(xyz, axis=1)
-    r = np.where(r > 0, r, 1.0)
-    return (np.degrees(np.arcsin(np.clip(xyz[:, 2] / r, -1, 1))),
-            np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0])))
+    return EARTH_RADIUS_KM * to_unit(lat_deg, lon_deg)
 
 
 @dataclass
@@ -69,7 +59,8 @@ class GeoClusters:
 
 def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float,
                    max_iter: int = 100, tol_frac: float = 1e-3) -> GeoClusters:
-    """Flat-kernel mean-shift of GPS positions.
+    """Flat-kernel mean-shift of GPS positions from grid seeds (``geoloc.geo.mean_shift`` with
+    ``kernel='flat'``, ``seeds='grid'``).
 
     Parameters
     ----------
@@ -91,69 +82,21 @@ def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float
         raise ValueError("bandwidth_km must be > 0")
     lat = np.asarray(lat_deg, np.float64).reshape(-1)
     lon = np.asarray(lon_deg, np.float64).reshape(-1)
-    n = len(lat)
-    if n == 0:
+    if len(lat) == 0:
         z = np.zeros(0)
         return GeoClusters(np.zeros(0, np.int64), z, z, np.zeros(0, np.int64), z)
-    if not (np.isfinite(lat).all() and np.isfinite(lon).all()):
-        raise ValueError("mean-shift needs finite coordinates")
-    # here, not at the top: `placemine index` and `query` import this module for their options,
-    # and scipy.spatial costs ~0.1 s of every command's start
-    from scipy.spatial import cKDTree
-
-    pts = to_xyz_km(lat, lon)
-    tree = cKDTree(pts)
-    # Binned seeding: one seed per occupied grid cell of half a bandwidth (the mean of its photos).
-    cell = np.floor(pts / (bandwidth_km / 2.0)).astype(np.int64)
-    _, inv = np.unique(cell, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    n_seeds = int(inv.max()) + 1
-    seeds = np.zeros((n_seeds, 3))
-    np.add.at(seeds, inv, pts)
-    seeds /= np.bincount(inv, minlength=n_seeds)[:, None]
-    tol = tol_frac * bandwidth_km
-    active = np.ones(n_seeds, bool)
-    for _ in range(max_iter):
-        idx = np.flatnonzero(active)
-        if len(idx) == 0:
-            break
-        nbrs = tree.query_ball_point(seeds[idx], r=bandwidth_km)
-        for j, nb in zip(idx, nbrs, strict=True):
-            if not nb:  # cannot happen for a seed at its photos' mean, kept for safety
-                active[j] = False
-                continue
-            new = pts[nb].mean(axis=0)
-            if np.linalg.norm(new - seeds[j]) < tol:
-                active[j] = False
-            seeds[j] = new
-    # Merge modes within one bandwidth: the densest window first (its photo count).
-    density = np.array([len(v) for v in tree.query_ball_point(seeds, r=bandwidth_km)], np.int64)
-    order = np.lexsort((seeds[:, 2], seeds[:, 1], seeds[:, 0], -density))
-    # Non-maximum suppression as in scikit-learn's MeanShift: a kept mode removes every
-    # weaker one within a bandwidth (a k-d tree over the seeds keeps this O(K log K)).
-    stree = cKDTree(seeds)
-    suppressed = np.zeros(n_seeds, bool)
-    keep: list[int] = []
-    for s in order:
-        if suppressed[s]:
-            continue
-        keep.append(int(s))
-        suppressed[stree.query_ball_point(seeds[s], r=bandwidth_km)] = True
-    modes = seeds[keep]
-    _, near = cKDTree(modes).query(pts)
-    near = np.asarray(near, np.int64).reshape(-1)
-    counts = np.bincount(near, minlength=len(modes))
-    # Modes without photos (a seed pulled between two denser ones) are dropped.
-    m_lat, m_lon = from_xyz(modes)
-    live = np.flatnonzero(counts > 0)
-    order = live[np.lexsort((m_lon[live], m_lat[live], -counts[live]))]
-    relabel = np.full(len(modes), -1, np.int64)
+    m = mean_shift(lat, lon, bandwidth_km=bandwidth_km, kernel="flat", seeds="grid",
+                   max_iter=max_iter, tol_km=tol_frac * bandwidth_km)
+    counts = np.rint(m.mass).astype(np.int64)
+    order = np.lexsort((m.lon_deg, m.lat_deg, -counts))
+    relabel = np.empty(len(order), np.int64)
     relabel[order] = np.arange(len(order))
-    labels = relabel[near]
-    dist_m = 1000.0 * np.linalg.norm(pts - modes[near], axis=1)
+    labels = relabel[m.labels]
+    # chord distance of each photo to its mode (the mode lies where the flat mean left it)
+    dist_m = 1000.0 * EARTH_RADIUS_KM * np.linalg.norm(to_unit(lat, lon) - m.centres[m.labels], axis=1)
     radius = np.array([np.median(dist_m[labels == k]) for k in range(len(order))])
-    return GeoClusters(labels=labels, lat_deg=m_lat[order], lon_deg=m_lon[order],
-                       n_photos=counts[order].astype(np.int64), radius_m=radius)
+    return GeoClusters(labels=labels, lat_deg=m.lat_deg[order], lon_deg=m.lon_deg[order],
+                       n_photos=counts[order], radius_m=radius)
 
 
 def median_position(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[float, float]:
@@ -169,5 +112,5 @@ def median_position(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[float, fl
         return float("nan"), float("nan")
     p = to_xyz_km(lat[ok], lon[ok])
     med = np.median(p, axis=0)
-    la, lo = from_xyz(med[None])
+    la, lo = from_unit(med[None])
     return float(la[0]), float(lo[0])

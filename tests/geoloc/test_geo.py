@@ -8,6 +8,7 @@ from geoloc.geo import (
     haversine_km,
     map_geojson,
     map_png,
+    mean_shift,
     mean_shift_sphere,
     prior_position,
     probability_map,
@@ -105,3 +106,37 @@ def test_prior_position_is_the_densest_place_of_the_database():
     assert haversine_km(la3, lo3, *CITIES["london"]) < 25
     with pytest.raises(ValueError, match="at least one"):
         prior_position(np.array([]), np.array([]))
+
+
+def test_one_mean_shift_two_kernels():
+    # the same planted clusters: the Gaussian from every point and the flat kernel from grid
+    # seeds (the summaries' settings) both find them, heaviest first; weights reorder both
+    rng = np.random.default_rng(3)
+    parts = [planted(rng, CITIES["tokyo"], 40, 20), planted(rng, (-17.7, 179.95), 25, 20),
+             planted(rng, CITIES["paris"], 10, 20)]
+    lat = np.concatenate([p[0] for p in parts])
+    lon = np.concatenate([p[1] for p in parts])
+    truth = np.repeat([0, 1, 2], [40, 25, 10])
+    for kernel, seeds, bw in (("gaussian", "points", 100.0), ("flat", "grid", 150.0)):
+        m = mean_shift(lat, lon, bandwidth_km=bw, kernel=kernel, seeds=seeds)
+        assert len(m.mass) == 3, kernel
+        assert list(m.mass) == [40, 25, 10], kernel
+        assert np.array_equal(m.labels, truth), kernel
+        assert m.share == pytest.approx(m.mass / 75)
+        assert haversine_km(m.lat_deg[1], m.lon_deg[1], -17.7, 179.95) < 15, kernel
+        w = np.where(truth == 2, 10.0, 1.0)
+        mw = mean_shift(lat, lon, w, bandwidth_km=bw, kernel=kernel, seeds=seeds)
+        assert np.array_equal(mw.labels == 0, truth == 2) and mw.mass[0] == 100, kernel
+    mode = mean_shift_sphere(lat, lon, bandwidth_km=100.0)
+    assert np.array_equal(mode.members, truth == 0) and mode.n_modes == 3
+
+
+def test_mean_shift_names_a_bad_setting():
+    with pytest.raises(ValueError, match="kernel must be one of gaussian, flat"):
+        mean_shift(np.zeros(3), np.zeros(3), kernel="epanechnikov")
+    with pytest.raises(ValueError, match="seeds must be"):
+        mean_shift(np.zeros(3), np.zeros(3), seeds="random")
+    with pytest.raises(ValueError, match="bandwidth_km must be > 0"):
+        mean_shift(np.zeros(3), np.zeros(3), bandwidth_km=0.0)
+    with pytest.raises(ValueError, match="finite"):
+        mean_shift(np.array([np.nan]), np.zeros(1), kernel="flat", seeds="grid")
