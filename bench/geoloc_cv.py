@@ -48,6 +48,7 @@ from geoloc.locate import THRESHOLDS_KM, LocateConfig, estimate_location, neighb
 from geoloc.search import GeolocConfig, evaluate_split  # noqa: E402
 from geoloc.stages import read_instance_links  # noqa: E402
 from index.store import Store  # noqa: E402
+from sfm.readers import read_match_verdicts  # noqa: E402
 
 FIVE = ("gist_5x5", "tiny", "lab", "texton", "lines")
 THREE = ("gist", "tiny", "lab")
@@ -121,7 +122,7 @@ def main() -> None:
     head = run_started()
     store = Store(args.db, read_only=True)
     full, author, _ = im2gps_photos(store)
-    links = read_instance_links(store, AutoConfig().instance_min_inliers)
+    links = read_instance_links(store, AutoConfig().instance_min_inliers, read_match_verdicts(store))
     store.close()
     pool, fold = author_folds(author, args.seed, args.folds)
 

@@ -74,6 +74,7 @@ from geoloc.stages import (  # noqa: E402
 )
 from index.ingest import IngestConfig, run_ingest  # noqa: E402
 from index.store import Store  # noqa: E402
+from sfm.readers import read_match_verdicts  # noqa: E402
 
 GEO = Path(__file__).resolve().parents[2] / "shared" / "data" / "geo"
 IM2GPS = GEO / "im2gps3k"
@@ -207,7 +208,7 @@ def main() -> None:
     authors = np.unique(author)
     p = author_split(author, args.seed)
     tune_q, rep_q = full.subset(p == 0), full.subset(p == 1)
-    links = read_instance_links(store, AutoConfig().instance_min_inliers)
+    links = read_instance_links(store, AutoConfig().instance_min_inliers, read_match_verdicts(store))
     print(f"instance level: {len(links)} photos with a verified collection photo "
           f"(>= {AutoConfig().instance_min_inliers} inliers)" if links else
           "instance level: none (no SIFT index in this database; give --indexed-db): "

@@ -54,7 +54,8 @@ def main() -> None:
     args = ap.parse_args()
     from index.store import Store
     from placemine.summary_page import render_summary_page
-    from summarize.stage import read_geo_clusters, read_place_summaries, run_summarize
+    from summarize.readers import read_geo_clusters, read_place_summaries
+    from summarize.stage import run_summarize
 
     src = Path(args.db)
     if not src.exists():

@@ -6,10 +6,12 @@ arrays, the answer and the evaluation split in :mod:`geoloc.search`. Here they m
 
 * :func:`run_describe` computes scene descriptors of every image that lacks them (resumable:
   a rerun skips what is stored; chunks of images are committed one transaction each).
-* :func:`read_scene_descriptors` and :func:`read_geo_database` are the readers other packages
-  use. The geolocation database holds only photos with a position: GPS in ``images``
-  (EXIF or a GPS CSV) or, injected by the caller, camera centres of geo-registered
-  reconstructions (``extra_positions``; geoloc never imports sfm).
+* :func:`read_scene_descriptors` and :func:`read_geo_database` (in :mod:`geoloc.readers`,
+  importable from here) are the readers other packages use. The geolocation database holds
+  only photos with a position: GPS in ``images`` (EXIF or a GPS CSV) or, injected by the
+  caller, camera centres of geo-registered reconstructions (``extra_positions``); the match
+  stage's verdicts reach the instance level the same way (``verdicts``): geoloc never imports
+  sfm nor reads its tables.
 * :func:`geolocate_photo` answers for one photo file hierarchically (verified instance, 1-NN,
   kNN; :mod:`geoloc.calibrate`) with a calibrated ``uncertainty_km``; :func:`run_geoloc_eval`
   holds photos out and scores the answer, 1-NN, kNN mean-shift and chance at 1 / 25 / 200 /
@@ -27,21 +29,24 @@ import numpy as np
 from geoloc.calibrate import UncertaintyModel, distinct_places
 from geoloc.descriptors import DEFAULT_KINDS, KINDS, describe_image, missing_kinds, parse_kinds
 from geoloc.knn import DescriptorIndex
+from geoloc.readers import (
+    has_scene_descriptors,
+    read_geo_database,
+    read_positions,
+    read_scene_descriptors,
+)
 from geoloc.schema import GEOLOC_MIGRATIONS
 from geoloc.search import (
     GeoDatabase,
     GeolocConfig,
     answer,
-    build_geo_database,
     calibrate_uncertainty,
-    common_image_ids,
     compose_answer,
     evaluate_split,
     holdout_mask,
     instance_level,
     locate_many,
     match_query_paths,
-    merge_positions,
 )
 from index.config import setting, show_comma
 from index.imageio import load_image
@@ -50,15 +55,14 @@ from index.images import (
     image_ids_with_hash,
     read_image_files,
     read_image_paths,
-    read_images,
 )
 from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
 
 # The pure cores moved to geoloc.search; their names stay importable from here.
 __all__ = ["DECODE_MAX_PX", "DescribeConfig", "EvalConfig", "GeoDatabase", "GeoSearch", "GeolocConfig",
-           "describe_file", "ensure_geoloc_schema", "evaluate_split", "geolocate_photo", "locate_many",
-           "read_geo_database", "read_positions", "read_scene_descriptors", "run_describe",
+           "describe_file", "ensure_geoloc_schema", "evaluate_split", "geolocate_photo",
+           "has_scene_descriptors", "locate_many", "read_geo_database", "read_positions", "read_scene_descriptors", "run_describe",
            "run_geoloc_eval"]
 
 # Photos are decoded at most this large for description: every descriptor works at 256 px on
@@ -189,69 +193,6 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
     return {**counts, "run_id": run.run_id, "error_samples": samples}
 
 
-# --- readers ---------------------------------------------------------------------------------
-
-
-def read_scene_descriptors(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
-                           image_ids: Sequence[int] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The stored descriptors of the images that have every requested kind.
-
-    Returns
-    -------
-    image_ids : (N,) int64, ascending
-    descriptors : dict kind -> (N, dims) float32, rows aligned with ``image_ids``
-    """
-    store.check_schema("geoloc", GEOLOC_MIGRATIONS)  # a newer geoloc schema is refused
-    if not store.has_table("scene_descriptors"):
-        raise StoreError(f"{store.path} has no scene descriptors; run `placemine describe` first")
-    per_kind = {k: store.query_df("SELECT image_id, dims, vector FROM scene_descriptors WHERE kind = ? "
-                                  "ORDER BY image_id", [k]) for k in kinds}
-    common = common_image_ids((np.asarray(r["image_id"], np.int64) for r in per_kind.values()), image_ids)
-    out = {}
-    for k, r in per_kind.items():
-        pos = np.searchsorted(np.asarray(r["image_id"], np.int64), common)
-        d = KINDS[k]["dims"]
-        mat = np.empty((len(common), d), np.float32)
-        vecs = r["vector"]
-        for row, p in enumerate(pos):
-            mat[row] = decode_array(vecs[p], np.float32, (d,))[0]
-        out[k] = mat
-    return common, out
-
-
-def read_positions(store: Store, extra_positions: np.ndarray | dict | None = None) -> dict[int, tuple]:
-    """Every known photo position: ``image_id -> (lat_deg, lon_deg, source)``.
-
-    Photos with GPS in ``images`` (valid coordinates only) come first; ``extra_positions``
-    (camera centres of geo-registered reconstructions, (M, 3) image_id, lat_deg, lon_deg or a
-    dict of such arrays) fill in photos without GPS. A photo with neither is absent.
-    """
-    r = read_images(store, columns=("lat_deg", "lon_deg", "gps_source"), with_gps_only=True)
-    return merge_positions(r["image_id"].tolist(), r["lat_deg"].tolist(), r["lon_deg"].tolist(),
-                           r["gps_source"].tolist(), extra_positions)
-
-
-def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
-                      extra_positions: np.ndarray | dict | None = None,
-                      exclude_image_ids: Sequence[int] | None = None) -> GeoDatabase:
-    """The geolocation database: described photos that have a position.
-
-    Parameters
-    ----------
-    store : Store
-    kinds : descriptor kinds every row must have
-    extra_positions : (M, 3) float array or dict, optional (see :func:`read_positions`)
-    exclude_image_ids : photos left out (held-out queries)
-
-    Returns
-    -------
-    GeoDatabase
-    """
-    pos = read_positions(store, extra_positions)
-    ids, desc = read_scene_descriptors(store, kinds)
-    return build_geo_database(pos, ids, desc, exclude_image_ids)
-
-
 # --- geolocate -------------------------------------------------------------------------------
 
 
@@ -298,9 +239,18 @@ def instance_links(pair_a: np.ndarray, pair_b: np.ndarray, pair_inliers: np.ndar
     return {int(src[s]): (dst[s:e].copy(), cnt[s:e].copy()) for s, e in zip(starts, ends, strict=True)}
 
 
-def read_instance_links(store: Store, min_inliers: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def read_instance_links(store: Store, min_inliers: int, verdicts: dict | None = None
+                        ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Verified neighbours of every collection photo: :func:`instance_links` over
-    ``candidate_pairs`` and the match stage's ``matches``.
+    ``candidate_pairs`` and the match stage's verdicts.
+
+    Parameters
+    ----------
+    verdicts : dict, optional
+        The pairs the match stage judged: ``image_id_a``, ``image_id_b``, ``n_inliers`` (M,)
+        int and ``verified`` (M,) bool, as ``sfm.readers.read_match_verdicts`` returns them
+        (the CLI passes them in: geoloc does not depend on sfm). None: only the retrieval's
+        spatial inliers count.
 
     Returns
     -------
@@ -316,9 +266,8 @@ def read_instance_links(store: Store, min_inliers: int) -> dict[int, tuple[np.nd
     if "n_inliers" not in p:
         return {}
     empty = np.zeros(0, np.int64)
-    m = {"image_id_a": empty, "image_id_b": empty, "n_inliers": empty, "verified": np.zeros(0, bool)}
-    if store.has_table("matches"):  # the sfm package's table: read, never written here
-        m = store.query_df("SELECT image_id_a, image_id_b, n_inliers, verified FROM matches")
+    m = verdicts if verdicts is not None else {"image_id_a": empty, "image_id_b": empty, "n_inliers": empty,
+                                               "verified": np.zeros(0, bool)}
     return instance_links(p["image_id_a"], p["image_id_b"], p["n_inliers"], m["image_id_a"], m["image_id_b"],
                           m["n_inliers"], m["verified"], min_inliers)
 
@@ -406,7 +355,8 @@ def write_calibration(store: Store, key: str, cfg: GeolocConfig, model: Uncertai
 
 
 def store_calibration(store: Store, cfg: GeolocConfig = GeolocConfig(),
-                      extra_positions: np.ndarray | dict | None = None, run_id: int | None = None) -> dict:
+                      extra_positions: np.ndarray | dict | None = None, run_id: int | None = None,
+                      verdicts: dict | None = None) -> dict:
     """Calibrate ``uncertainty_km`` of the database as it is now and store it (``placemine
     describe`` and ``index`` do, for the default settings), unless it is stored already.
 
@@ -421,7 +371,7 @@ def store_calibration(store: Store, cfg: GeolocConfig = GeolocConfig(),
 
     t0 = time.perf_counter()
     try:
-        search = GeoSearch(store, cfg, extra_positions)
+        search = GeoSearch(store, cfg, extra_positions, verdicts)
     except StoreError:
         return {"calibration": "none", "calibration_photos": 0, "calibration_seconds": 0.0}
     if len(search.db) < 2:
@@ -442,13 +392,14 @@ class GeoSearch:
 
     Parameters
     ----------
-    store, cfg, extra_positions
+    store, cfg, extra_positions, verdicts
         As :func:`geolocate_photo`.
     """
 
     def __init__(self, store: Store, cfg: GeolocConfig = GeolocConfig(),
-                 extra_positions: np.ndarray | dict | None = None):
+                 extra_positions: np.ndarray | dict | None = None, verdicts: dict | None = None):
         self.store, self.cfg, self.extra_positions = store, cfg, extra_positions
+        self.verdicts = verdicts
         self.db = read_geo_database(store, cfg.index.kinds, extra_positions)
         self.index = DescriptorIndex(cfg.index).fit(self.db.descriptors) if len(self.db) else None
         self._links: dict | None = None
@@ -459,7 +410,7 @@ class GeoSearch:
     def links(self) -> dict:
         """:func:`read_instance_links` of the collection, read once."""
         if self._links is None:
-            self._links = read_instance_links(self.store, self.cfg.auto.instance_min_inliers)
+            self._links = read_instance_links(self.store, self.cfg.auto.instance_min_inliers, self.verdicts)
         return self._links
 
     def _calibration_links(self) -> dict:
@@ -494,7 +445,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
                     extra_positions: np.ndarray | dict | None = None, exclude_same_file: bool = True,
                     with_map: bool = False, map_res_deg: float = 1.0,
                     instance_hits: Sequence[tuple[int, int]] | None = None,
-                    search: GeoSearch | None = None) -> dict:
+                    search: GeoSearch | None = None, verdicts: dict | None = None) -> dict:
     """Estimate where one photo was taken.
 
     Parameters
@@ -512,6 +463,8 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     instance_hits : (image_id, spatial inliers) of collection photos already retrieved for
         this photo (``placemine query`` passes its own); by default, with ``method='auto'``
         and an indexed collection, the photo is retrieved here (TF-IDF + spatial re-rank)
+    verdicts : the match stage's judged pairs, see :func:`read_instance_links` (unused with
+        ``search``, which holds its own)
 
     Returns
     -------
@@ -541,7 +494,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     # calibration is that of the whole database (leave-one-out, so the photo's own row is one
     # of the photos held out), and one photo or many get the same answer.
     if search is None:
-        search = GeoSearch(store, cfg, extra_positions)
+        search = GeoSearch(store, cfg, extra_positions, verdicts)
     db, index = search.db, search.index
     exclude_rows = np.nonzero(np.isin(db.image_ids, np.asarray(exclude, np.int64)))[0]
     if len(db) - len(exclude_rows) == 0:
@@ -610,7 +563,7 @@ class EvalConfig:
 
 
 def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: Sequence[str] | None = None,
-                    extra_positions: np.ndarray | dict | None = None) -> dict:
+                    extra_positions: np.ndarray | dict | None = None, verdicts: dict | None = None) -> dict:
     """Hold geotagged photos out, locate them from the rest, score at 1 / 25 / 200 / 750 / 2500 km.
 
     Parameters
@@ -619,6 +572,7 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
     cfg : EvalConfig; ``holdout_fraction`` and ``seed`` pick queries when ``query_paths`` is None
     query_paths : ``images.path`` values (or other known paths of a photo) to hold out
     extra_positions : see :func:`read_positions`
+    verdicts : the match stage's judged pairs, see :func:`read_instance_links`
 
     Returns
     -------
@@ -637,7 +591,8 @@ def run_geoloc_eval(store: Store, cfg: EvalConfig = EvalConfig(), query_paths: S
         is_q = holdout_mask(len(full), cfg.holdout_fraction, cfg.seed)
     if is_q.all():
         raise StoreError("every photo is a query: the database would be empty")
-    links = read_instance_links(store, cfg.geoloc.auto.instance_min_inliers) if cfg.geoloc.method == "auto" else {}
+    links = (read_instance_links(store, cfg.geoloc.auto.instance_min_inliers, verdicts)
+             if cfg.geoloc.method == "auto" else {})
     db = full.subset(~is_q)
     with store.run("geoloc-eval", cfg) as run:
         report, _ = evaluate_split(db, full.subset(is_q), cfg.geoloc, links)

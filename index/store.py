@@ -5,6 +5,12 @@ array codecs. Each package that writes tables declares its migrations (a list of
 one per schema version) and calls :func:`Store.ensure_schema` before it writes; the versions
 applied are recorded in ``schema_versions`` so a database written by a newer placemine is
 refused with one clear line instead of being silently misread.
+
+The raw DuckDB connection (``Store.con``, and ``query_df`` over it) is for the packages that
+own tables: their schema, writers and ``read_*`` functions, and the readers of packages that
+depend on the owner (sfm, geoloc and summarize join index's tables). ``placemine`` (the CLI,
+the explorer, the pages) never touches it: it calls the owners' readers
+(``tests/test_ownership.py`` fails otherwise).
 """
 
 from __future__ import annotations
@@ -101,6 +107,32 @@ def decode_array(blob: bytes | bytearray | memoryview | None, dtype: Any,
         raise ValueError(f"BLOB of {len(buf)} bytes is not a whole number of {dt}{tuple(tail_shape)} rows")
     a = np.frombuffer(buf, dtype=dt.newbyteorder("<")).astype(dt, copy=True)
     return a.reshape((-1, *tail_shape))
+
+
+# --- SQL parameters ----------------------------------------------------------------------------
+
+
+def where_id(sql: str, column: str, value: int | None) -> tuple[str, list]:
+    """``sql`` narrowed to ``column = value`` when a value is given, and its parameters.
+
+    Ids are parameters, never joined into the SQL string.
+
+    Returns
+    -------
+    (str, list)
+        The SQL (``sql`` itself when ``value`` is None) and the parameters to execute it with.
+    """
+    if value is None:
+        return sql, []
+    return sql + f" WHERE {column} = ?", [int(value)]
+
+
+def where_in(sql: str, column: str, values) -> tuple[str, list]:
+    """``sql`` narrowed to rows whose ``column`` is one of ``values`` (an iterable of ints)
+    when given, and its parameters (one list parameter, never an ``IN (...)`` string)."""
+    if values is None:
+        return sql, []
+    return sql + f" WHERE {column} IN (SELECT unnest(?::INTEGER[]))", [[int(v) for v in values]]
 
 
 # --- runs --------------------------------------------------------------------------------------

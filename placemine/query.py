@@ -24,6 +24,7 @@ import numpy as np
 
 from index.config import setting
 from index.images import ambiguous_paths, image_ids_with_hash, read_images
+from index.readers import count_features, has_bag_of_words
 from index.store import Store, StoreError
 
 
@@ -230,7 +231,7 @@ class QuerySession:
         self.threads = default_workers()
         self.timings: dict[str, float] = {}
         t0 = time.perf_counter()
-        if store.count("features") == 0:
+        if count_features(store) == 0:
             raise StoreError(f"{store.path} has no features yet (run `placemine index PHOTOS`)")
         self.extract_cfg = collection_extract_config(store)
         self._prep_pool: ThreadPoolExecutor | None = None
@@ -241,7 +242,7 @@ class QuerySession:
             self.prefetch(p)
         self.vocab = self.retriever = None
         self.exhaustive_ids: list[int] | None = None
-        if store.count("vocabularies") and store.count("bow_images"):
+        if has_bag_of_words(store):
             from index.retrieval import RetrieveConfig, open_retriever
             from index.vocab import read_vocabulary
 
@@ -335,9 +336,9 @@ class QuerySession:
             t0 = time.perf_counter()
             try:
                 from geoloc.stages import GeoSearch
-                from sfm.readers import read_camera_geopositions
+                from placemine.wiring import geoloc_inputs
 
-                self._geo = GeoSearch(self.store, extra_positions=read_camera_geopositions(self.store))
+                self._geo = GeoSearch(self.store, **geoloc_inputs(self.store))
             except (StoreError, ImportError) as e:
                 self._geo_failed = str(e)
             self.timings["load_geoloc_s"] = time.perf_counter() - t0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from index.readers import count_features, count_images
 from index.store import Store
 from placemine.registry import StageContext
 
@@ -41,7 +42,7 @@ def stage_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> dict:
         return {"skipped": "no folder given"}
     s = run_ingest(store, ctx.photos, cfg, progress=ctx.progress, **_exec(ctx))
     d = s.as_dict()
-    if d["found"] == 0 and store.count("images") == 0:
+    if d["found"] == 0 and count_images(store) == 0:
         # Stop here with the reason, not two stages later with "too few descriptors".
         raise NoPhotosError(f"no photos found in {ctx.photos} (JPEG, PNG, TIFF or WebP files, "
                             "searched recursively)")
@@ -71,7 +72,7 @@ SMALL_COLLECTION_PHOTOS = 41
 def small_collection(store: Store) -> int | None:
     """The number of photos with features when the collection is small enough to match
     exhaustively without a vocabulary (see ``SMALL_COLLECTION_PHOTOS``), else None."""
-    n = int(store.con.execute("SELECT count(*) FROM features").fetchall()[0][0])
+    n = count_features(store)
     return n if n <= SMALL_COLLECTION_PHOTOS else None
 
 
@@ -127,9 +128,9 @@ def stage_summarize(store: Store, cfg: SummarizeConfig, ctx: StageContext) -> di
 
 def stage_describe(store: Store, cfg: DescribeConfig, ctx: StageContext) -> dict:
     from geoloc.stages import run_describe, store_calibration
-    from sfm import read_camera_geopositions
+    from placemine.wiring import geoloc_inputs
 
     res = run_describe(store, cfg, progress=ctx.progress, **_exec(ctx))
     # geolocate / query then read the uncertainty calibration instead of computing it per start
-    res.update(store_calibration(store, extra_positions=read_camera_geopositions(store), run_id=res.get("run_id")))
+    res.update(store_calibration(store, run_id=res.get("run_id"), **geoloc_inputs(store)))
     return res

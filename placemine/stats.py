@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 from index.images import image_counts
+from index.readers import (
+    read_feature_errors,
+    read_ingest_errors,
+    read_runs,
+    row_counts,
+)
 from index.store import Store
 
 
@@ -19,28 +23,19 @@ def collect_stats(store: Store, show_errors: bool = False) -> dict:
         follows the registry (:mod:`placemine.registry`): per stage, in pipeline order, the
         rows of each table it writes (None: not created yet) and its last run.
     """
-    tables = {t: store.count(t) for t in store.tables() if t not in ("placemine_meta",)}
+    tables = row_counts(store)
     out: dict = {"db": str(store.path), "tables": tables, "stages": stage_stats(store, tables)}
     if "images" in tables:
         out["images"] = image_counts(store)
-    lim = "" if show_errors else "LIMIT 10"
-    out["ingest_errors"] = [
-        {"path": p, "reason": r} for p, r in store.con.execute(
-            f"SELECT path, reason FROM ingest_errors ORDER BY path {lim}").fetchall()]
+    lim = None if show_errors else 10
+    out["ingest_errors"] = read_ingest_errors(store, lim)
     out["ingest_error_count"] = tables.get("ingest_errors", 0)
     if "feature_errors" in tables:
-        out["feature_errors"] = [
-            {"image_id": i, "reason": r} for i, r in store.con.execute(
-                f"SELECT image_id, reason FROM feature_errors ORDER BY image_id {lim}").fetchall()]
+        out["feature_errors"] = read_feature_errors(store, lim)
     import sfm  # sfm's own summary (track-length histogram, models)
 
     out["sfm"] = sfm.stats(store)
-    out["runs"] = [
-        {"run_id": r[0], "stage": r[1], "status": r[2], "seconds": r[3],
-         "counts": json.loads(r[4]) if r[4] else {}, "started_at": r[5]}
-        for r in store.con.execute(
-            "SELECT run_id, stage, status, seconds, counts_json, started_at FROM runs "
-            "ORDER BY run_id DESC LIMIT 20").fetchall()]
+    out["runs"] = read_runs(store, 20)
     return out
 
 
@@ -48,9 +43,8 @@ def stage_stats(store: Store, tables: dict[str, int]) -> dict:
     """Per registered stage: ``{"tables": {name: rows or None}, "last_run": {...} or None}``."""
     from placemine.registry import STAGES
 
-    last = {r[1]: {"run_id": r[0], "status": r[2], "seconds": r[3], "started_at": r[4]}
-            for r in store.con.execute(
-                "SELECT run_id, stage, status, seconds, started_at FROM runs ORDER BY run_id").fetchall()}
+    last = {r["stage"]: {k: r[k] for k in ("run_id", "status", "seconds", "started_at")}
+            for r in read_runs(store, newest_first=False)}
     return {spec.name: {"tables": {t: tables.get(t) for t in spec.writes}, "last_run": last.get(spec.name)}
             for spec in STAGES}
 

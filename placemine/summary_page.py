@@ -74,9 +74,9 @@ def render_summary_page(places: list[dict], geo_clusters: list[dict], title: str
     Parameters
     ----------
     places : list of dict
-        :func:`summarize.stage.read_place_summaries` (rank order).
+        :func:`summarize.readers.read_place_summaries` (rank order).
     geo_clusters : list of dict
-        :func:`summarize.stage.read_geo_clusters`.
+        :func:`summarize.readers.read_geo_clusters`.
     title : str
         Shown as the heading (the database's name).
     max_places : int, optional

@@ -57,10 +57,12 @@ def check_schemas(store: Store) -> None:
 def check_needs(store: Store, spec, db_path: str) -> None:
     """One clear line when a table registered stage ``spec`` reads (its ``needs``) is missing
     or empty, naming the stage that writes it."""
+    from index.readers import row_counts
     from placemine.registry import writer_of
 
+    rows = row_counts(store, spec.needs)
     for table in spec.needs:
-        if not store.has_table(table) or store.count(table) == 0:
+        if not rows.get(table):
             writer = writer_of(table)
             hint = f" (run `placemine {writer.cli_name}` first)" if writer is not None else ""
             raise click.ClickException(f"no {table.replace('_', ' ')} in {db_path}{hint}")

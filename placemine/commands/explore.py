@@ -26,10 +26,11 @@ def register(cli: click.Group) -> None:
     def explore(out_dir, db_path, max_points, workers, as_json):
         """Write an offline HTML explorer: OUT_DIR/index.html (map, places, stages) and a page per
         model (3D points and cameras, histograms, photos). Opens from disk, fetches nothing."""
+        from index.readers import count_images
         from placemine.explore import build_explorer
 
         with open_db(db_path, read_only=True) as store:
-            if not store.has_table("images") or store.count("images") == 0:
+            if count_images(store) == 0:
                 raise click.ClickException(f"no photos in {db_path} (run `placemine index PHOTOS` first)")
             out = build_explorer(store, out_dir, max_points=max_points, workers=workers,
                                  progress=is_tty() and not as_json)

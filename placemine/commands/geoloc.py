@@ -21,17 +21,7 @@ from placemine.commands.common import (
 )
 from placemine.commands.options import config_options, make_config, stage_config, stage_options
 from placemine.registry import get_stage
-
-
-def _extra_positions(store):
-    """Camera centres of geo-registered reconstructions (empty arrays before any).
-
-    geoloc must not import sfm (imports flow index <- sfm, geoloc), so the CLI injects them.
-    """
-    from sfm import read_camera_geopositions
-
-    return read_camera_geopositions(store)
-
+from placemine.wiring import geoloc_inputs
 
 _INDEX_OPTIONS = ("kinds", "weights")
 _LOCATE_OPTIONS = ("estimator", "k", "bandwidth_km", "weighting", "tau", "coarse_km")
@@ -91,7 +81,7 @@ def register(cli: click.Group) -> None:
                                    progress=is_tty() and not as_json)
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
-            res.update(store_calibration(store, extra_positions=_extra_positions(store), run_id=res["run_id"]))
+            res.update(store_calibration(store, run_id=res["run_id"], **geoloc_inputs(store)))
         emit(res, as_json, lambda r: (
             f"described {r['described']} photos ({r['vectors']} descriptors, {r['images_per_s']} img/s), "
             f"{r['skipped']} already done, {r['errors']} errors"
@@ -125,7 +115,7 @@ def register(cli: click.Group) -> None:
         cfg = _geoloc_config(opts)
         store = open_db(db_path, read_only=True)
         try:
-            res = geolocate_photo(store, photo, cfg, extra_positions=_extra_positions(store),
+            res = geolocate_photo(store, photo, cfg, **geoloc_inputs(store),
                                   exclude_same_file=not include_self, with_map=bool(map_png or geojson))
         except StoreError as e:
             raise click.ClickException(str(e)) from None
@@ -182,7 +172,7 @@ def register(cli: click.Group) -> None:
         cfg = make_config(EvalConfig, opts, geoloc=geo)
         store = open_db(db_path, must_exist=True)
         try:
-            res = run_geoloc_eval(store, cfg, query_paths, extra_positions=_extra_positions(store))
+            res = run_geoloc_eval(store, cfg, query_paths, **geoloc_inputs(store))
         except (StoreError, ValueError) as e:
             raise click.ClickException(str(e)) from None
         finally:

@@ -11,6 +11,7 @@ import click
 from index.bow import BowConfig
 from index.executor import coordinator_threads
 from index.pairs import PairsConfig
+from index.readers import count_images
 from index.retrieval import RetrieveConfig
 from placemine.commands.common import (
     check_needs,
@@ -41,7 +42,7 @@ def register(cli: click.Group) -> None:
         from index.features import run_extract
 
         with open_db(db_path, must_exist=True) as store:
-            if store.count("images") == 0:
+            if count_images(store) == 0:
                 raise click.ClickException(f"no photos in {db_path} (run `placemine ingest PHOTOS` first)")
             cfg = stage_config(EXTRACT, opts)
             counts = run_extract(store, cfg, workers=workers, dask_address=dask_address,

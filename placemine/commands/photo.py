@@ -129,11 +129,12 @@ def register(cli: click.Group) -> None:
     @json_option
     def vanishing_points(db_path, redo, workers, dask_address, as_json, **opts):
         """Vanishing points, horizon and calibration of every ingested photo (resumable)."""
+        from index.readers import count_images
         from sfm.vanishing import run_vanishing
 
         cfg = make_config(VanishingConfig, opts)
         with open_db(db_path, must_exist=True) as store:
-            if not store.has_table("images") or store.count("images") == 0:
+            if count_images(store) == 0:
                 raise click.ClickException(f"no images in {db_path} (run `placemine ingest` first)")
             counts = run_vanishing(store, cfg, workers=workers, dask_address=dask_address,
                                    progress=is_tty() and not as_json, redo=redo)

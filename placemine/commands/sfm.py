@@ -17,6 +17,7 @@ from placemine.commands.common import (
 )
 from placemine.commands.options import stage_config, stage_options
 from placemine.registry import get_stage
+from sfm.readers import count_matches, count_tracks
 
 MATCH, TRACKS, RECONSTRUCT = get_stage("match"), get_stage("tracks"), get_stage("reconstruct")
 
@@ -69,9 +70,7 @@ def register(cli: click.Group) -> None:
         cfg = stage_config(RECONSTRUCT, opts)
         with open_db(db_path, must_exist=True) as store:
             check_needs(store, TRACKS, db_path)  # its matches (tracks may be none: checked next)
-            if not store.has_table("tracks") or (store.count("tracks") == 0 and
-                                                 store.con.execute("SELECT count(*) FROM matches WHERE verified"
-                                                                   ).fetchall()[0][0] > 0):
+            if count_tracks(store) == 0 and count_matches(store, verified_only=True) > 0:
                 raise click.ClickException(f"no tracks in {db_path} (run `placemine tracks` first)")
             counts = run_reconstruct(store, cfg, workers=workers, dask_address=dask_address,
                                      progress=is_tty() and not as_json, redo=redo)

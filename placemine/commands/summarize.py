@@ -60,16 +60,13 @@ def register(cli: click.Group) -> None:
     @json_option
     def summarize_cmd(db_path, html_out, html_places, show, as_json, **opts):
         """Canonical views and view clusters of every place, places ranked, GPS clusters (resumable)."""
-        from summarize.stage import (
-            SummarizeError,
-            read_geo_clusters,
-            read_place_summaries,
-            run_summarize,
-        )
+        from index.readers import count_images
+        from summarize.readers import read_geo_clusters, read_place_summaries
+        from summarize.stage import SummarizeError, run_summarize
 
         cfg = summarize_config(opts)
         with open_db(db_path, must_exist=True) as store:
-            if store.count("images") == 0:
+            if count_images(store) == 0:
                 raise click.ClickException(f"{db_path} holds no photos (run `placemine index PHOTOS` first)")
             try:
                 s = run_summarize(store, cfg, progress=is_tty() and not as_json)

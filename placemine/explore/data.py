@@ -1,18 +1,34 @@
 """What the explorer and the notebooks show, read from the store (read-only) into arrays.
 
-The explorer's store adapter: every query of the pages lives here, the figures
-(:mod:`placemine.explore.figures`) and pages (:mod:`placemine.explore.pages`) take what these
-functions return. Readers of other packages are used where they exist.
+The explorer's adapter over the tables' owners: the figures (:mod:`placemine.explore.figures`)
+and pages (:mod:`placemine.explore.pages`) take what these functions return, and these take
+what the owners' readers return (``index.readers``, ``sfm.readers``, ``geoloc.readers``,
+``summarize.readers``). No SQL here: a table is read by the package that creates it.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from index.store import Store, decode_array
+from index.readers import read_runs, row_counts
+from index.store import Store
+from sfm.readers import (
+    count_matches,
+    count_registered_images,
+    count_tracks,
+    read_component_table,
+    read_components,
+    read_model_cameras,
+    read_points3d,
+    read_reconstructions,
+    read_registrations,
+    read_unregistered,
+    read_verified_pairs,
+    registered_per_component,
+)
+from summarize import readers as summarize_readers
 
 # Stages in pipeline order: (stage in ``runs``, table whose rows it produced, what a row is).
 STAGES = (
@@ -28,10 +44,6 @@ STAGES = (
 )
 
 SUMMARY_TABLES = ("canonical_views", "place_summaries", "view_clusters")
-
-
-def _table(store: Store, name: str) -> bool:
-    return store.has_table(name)
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -82,10 +94,8 @@ def read_photos(store: Store) -> dict[str, np.ndarray]:
     for k in ("path", "root", "content_hash", "gps_source", "make", "model"):
         out[k] = np.array([str(v) if v is not None else "" for v in out[k]], dtype=object)
     out["component_id"] = np.full(len(out["image_id"]), -1, np.int64)
-    if _table(store, "image_components"):
-        from sfm.readers import read_components
-
-        comps = read_components(store)
+    comps = read_components(store)
+    if len(comps["image_id"]):
         pos = np.searchsorted(out["image_id"], comps["image_id"])
         ok = (pos < len(out["image_id"])) & (out["image_id"][np.minimum(pos, len(out["image_id"]) - 1)]
                                             == comps["image_id"])
@@ -107,18 +117,12 @@ def read_models(store: Store) -> list[dict]:
     Each dict has the table's columns plus ``enu_from_model`` (``scale``, ``rotation`` (3, 3),
     ``translation`` (3,)) or None when the model is not geo-registered.
     """
-    if not _table(store, "reconstructions"):
-        return []
-    cur = store.con.execute("SELECT * FROM reconstructions ORDER BY n_images DESC, reconstruction_id")
-    cols = [d[0] for d in cur.description]
     out = []
-    for row in cur.fetchall():
-        m = dict(zip(cols, row, strict=True))
+    for m in read_reconstructions(store):
         geo = None
         if m.get("geo_scale") is not None and m.get("geo_rotation") is not None:
-            geo = {"scale": float(m["geo_scale"]),
-                   "rotation": quat_to_matrix(decode_array(m["geo_rotation"], np.float64)),
-                   "translation": decode_array(m["geo_translation"], np.float64).reshape(3)}
+            geo = {"scale": float(m["geo_scale"]), "rotation": quat_to_matrix(m["geo_rotation"]),
+                   "translation": np.asarray(m["geo_translation"], np.float64).reshape(3)}
         m.pop("geo_rotation", None)
         m.pop("geo_translation", None)
         m["enu_from_model"] = geo
@@ -129,10 +133,7 @@ def read_models(store: Store) -> list[dict]:
 def read_canonical_views(store: Store) -> dict[int, list[dict]]:
     """``{component_id: [{rank, image_id, cluster_size}, ...]}`` from summarize's
     ``canonical_views`` (empty when summaries were not built)."""
-    if not _table(store, "canonical_views"):
-        return {}
-    r = store.query_df("SELECT component_id, rank, image_id, cluster_size FROM canonical_views "
-                       "ORDER BY component_id, rank")
+    r = summarize_readers.read_canonical_views(store)
     out: dict[int, list[dict]] = {}
     for c, k, i, n in zip(r["component_id"], r["rank"], r["image_id"], r["cluster_size"], strict=True):
         out.setdefault(int(c), []).append({"rank": int(k), "image_id": int(i), "cluster_size": int(n)})
@@ -140,71 +141,39 @@ def read_canonical_views(store: Store) -> dict[int, list[dict]]:
 
 
 def read_place_summaries(store: Store) -> dict[int, dict]:
-    """``{component_id: place_summaries row}`` (empty when summaries were not built)."""
-    if not _table(store, "place_summaries"):
-        return {}
-    cur = store.con.execute("SELECT * FROM place_summaries")
-    cols = [d[0] for d in cur.description]
-    out = {}
-    for row in cur.fetchall():
-        d = dict(zip(cols, row, strict=True))
-        tags = d.get("tags")
-        if isinstance(tags, str):
-            try:
-                tags = json.loads(tags)
-            except ValueError:
-                tags = [t for t in tags.replace(",", " ").split() if t]
-        d["tags"] = [str(t) for t in tags] if tags else []
-        out[int(d["component_id"])] = d
-    return out
+    """``{component_id: place summary}`` (see ``summarize.readers.read_place_summaries``;
+    empty when summaries were not built)."""
+    return {int(p["component_id"]): p for p in summarize_readers.read_place_summaries(store)}
 
 
 def read_geo_clusters(store: Store, scale: str = "landmark") -> dict[str, np.ndarray]:
     """summarize's GPS clusters at one scale: ``cluster_id``, ``n_photos`` (K,) int64,
     ``lat_deg``, ``lon_deg`` (K,) float64, ``tags`` (K,) object (lists); empty without them."""
-    if not _table(store, "geo_clusters"):
-        return {"cluster_id": np.zeros(0, np.int64), "n_photos": np.zeros(0, np.int64),
-                "lat_deg": np.zeros(0), "lon_deg": np.zeros(0), "tags": np.zeros(0, object)}
-    cols = {c[0] for c in store.con.execute("DESCRIBE geo_clusters").fetchall()}
-    tags = "tags" if "tags" in cols else "NULL AS tags"
-    r = store.con.execute(f"SELECT cluster_id, n_photos, lat_deg, lon_deg, {tags} FROM geo_clusters "
-                          "WHERE scale = ? ORDER BY cluster_id", [scale]).fetchall()
-    return {"cluster_id": np.array([x[0] for x in r], np.int64), "n_photos": np.array([x[1] for x in r], np.int64),
-            "lat_deg": np.array([x[2] for x in r], np.float64), "lon_deg": np.array([x[3] for x in r], np.float64),
-            "tags": np.array([list(x[4] or []) for x in r] + [None], object)[:-1]}
+    r = summarize_readers.read_geo_clusters(store, scale)
+    return {"cluster_id": np.array([x["cluster_id"] for x in r], np.int64),
+            "n_photos": np.array([x["n_photos"] for x in r], np.int64),
+            "lat_deg": np.array([x["lat_deg"] for x in r], np.float64),
+            "lon_deg": np.array([x["lon_deg"] for x in r], np.float64),
+            "tags": np.array([list(x["tags"]) for x in r] + [None], object)[:-1]}
 
 
 def stage_counts(store: Store) -> list[dict]:
     """One row per pipeline stage: ``stage``, ``what``, ``rows`` (None when the table is
     absent), ``seconds`` and ``status`` of its last run (None when never run)."""
-    tables = set(store.tables())
-    last: dict[str, tuple] = {}
-    if "runs" in tables:
-        for stage, status, sec in store.con.execute(
-                "SELECT stage, status, seconds FROM runs ORDER BY run_id").fetchall():
-            last[stage] = (status, sec)
+    tables = row_counts(store)
+    last = {r["stage"]: (r["status"], r["seconds"]) for r in read_runs(store, newest_first=False)}
     out = []
     for stage, table, what in STAGES:
-        if table == "features" and "features" in tables:
-            rows = int(store.con.execute("SELECT count(*) FROM features").fetchall()[0][0])
-        elif table == "matches" and "matches" in tables:
-            n, v = store.con.execute("SELECT count(*), count(*) FILTER (WHERE verified) FROM matches").fetchall()[0]
-            out.append({"stage": stage, "what": "pairs matched / verified", "rows": int(n), "extra": int(v),
-                        "status": last.get(stage, (None, None))[0], "seconds": last.get(stage, (None, None))[1]})
-            continue
-        elif table == "tracks" and "tracks" in tables:
-            rows = int(store.con.execute("SELECT count(DISTINCT track_id) FROM tracks").fetchall()[0][0])
-            what = "tracks"
-        elif table == "reconstructions" and table in tables:
-            rows = store.count(table)
-            reg = int(store.con.execute("SELECT count(DISTINCT image_id) FROM image_poses").fetchall()[0][0])
-            out.append({"stage": stage, "what": "models / photos registered", "rows": rows, "extra": reg,
-                        "status": last.get(stage, (None, None))[0], "seconds": last.get(stage, (None, None))[1]})
-            continue
-        else:
-            rows = store.count(table) if table in tables else None
         st, sec = last.get(stage, (None, None))
-        out.append({"stage": stage, "what": what, "rows": rows, "extra": None, "status": st, "seconds": sec})
+        row = {"stage": stage, "what": what, "rows": tables.get(table), "extra": None, "status": st,
+               "seconds": sec}
+        if table == "matches" and table in tables:
+            row.update(what="pairs matched / verified", extra=count_matches(store, verified_only=True))
+        elif table == "tracks" and table in tables:
+            row.update(what="tracks", rows=count_tracks(store))
+        elif table == "reconstructions" and table in tables:
+            row.update(what="models / photos registered", extra=count_registered_images(store))
+        out.append(row)
     return out
 
 
@@ -231,25 +200,20 @@ def read_places(store: Store, photos: dict | None = None, models: list[dict] | N
 
     Location: the geo-registered centre of the largest model, else the median GPS of its photos.
     """
-    if not _table(store, "components"):
+    rows = read_component_table(store, places_only=True)
+    if not rows:
         return []
     photos = read_photos(store) if photos is None else photos
     models = read_models(store) if models is None else models
     canon = read_canonical_views(store)
     summ = read_place_summaries(store)
-    reg = {}
-    if _table(store, "image_poses"):
-        for c, n in store.con.execute(
-                "SELECT r.component_id, count(DISTINCT p.image_id) FROM image_poses p "
-                "JOIN reconstructions r USING (reconstruction_id) GROUP BY r.component_id").fetchall():
-            reg[int(c)] = int(n)
-    rows = store.con.execute("SELECT component_id, n_images, is_place, status FROM components "
-                             "WHERE is_place ORDER BY component_id").fetchall()
+    reg = registered_per_component(store)
     by_comp: dict[int, list[dict]] = {}
     for m in models:
         by_comp.setdefault(int(m["component_id"]), []).append(m)
     places = []
-    for cid, n, is_place, status in rows:
+    for row in rows:
+        cid, n, is_place, status = row["component_id"], row["n_images"], row["is_place"], row["status"]
         ids = photos["image_id"][photos["component_id"] == cid]
         p = Place(int(cid), int(n), bool(is_place), str(status), ids, by_comp.get(int(cid), []),
                   reg.get(int(cid), 0), canonical=canon.get(int(cid), []), summary=summ.get(int(cid)))
@@ -315,33 +279,24 @@ def read_model_view(store: Store, reconstruction_id: int, max_neighbours: int = 
     info = next((m for m in read_models(store) if int(m["reconstruction_id"]) == rid), None)
     if info is None:
         raise KeyError(f"no reconstruction {rid}")
-    pts = store.query_df("SELECT x, y, z, r, g, b, error_px, n_obs FROM points3d WHERE reconstruction_id = ? "
-                         "ORDER BY point3d_id", [rid])
-    xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64).reshape(-1, 3)
-    rgb = np.stack([pts["r"], pts["g"], pts["b"]], 1).astype(np.uint8).reshape(-1, 3)
-    cams = store.query_df(
-        "SELECT p.image_id, p.qw, p.qx, p.qy, p.qz, p.tx, p.ty, p.tz, c.width, c.height, c.focal_px, "
-        "c.cx_px, c.cy_px FROM image_poses p JOIN cameras c USING (reconstruction_id, image_id) "
-        "WHERE p.reconstruction_id = ? ORDER BY p.image_id", [rid])
-    ids = np.asarray(cams["image_id"], np.int64)
-    cfw = np.stack([cams[k] for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")], 1).astype(np.float64).reshape(-1, 7)
-    camera = {k: np.asarray(cams[k], np.float64) for k in ("width", "height", "focal_px", "cx_px", "cy_px")}
-    comp_ids = np.asarray(store.query_df("SELECT image_id FROM image_components WHERE component_id = ? "
-                                         "ORDER BY image_id", [int(info["component_id"])])["image_id"], np.int64)
+    pts = read_points3d(store, rid)
+    cams = read_model_cameras(store, rid)
+    ids, cfw = cams["image_id"], cams["cam_from_world"]
+    camera = {k: cams[k] for k in ("width", "height", "focal_px", "cx_px", "cy_px")}
+    comps = read_components(store)
+    comp_ids = comps["image_id"][comps["component_id"] == int(info["component_id"])]
     reasons: dict[int, str] = {}
     missing = np.setdiff1d(comp_ids, ids)
     if len(missing):
-        other = dict(store.con.execute(
-            "SELECT image_id, min(reconstruction_id) FROM image_poses WHERE reconstruction_id <> ? AND "
-            "image_id IN (SELECT unnest(?::INTEGER[])) GROUP BY image_id", [rid, missing.tolist()]).fetchall())
-        why = dict(store.con.execute("SELECT image_id, reason FROM unregistered WHERE image_id IN "
-                                     "(SELECT unnest(?::INTEGER[]))", [missing.tolist()]).fetchall())
+        reg = read_registrations(store, missing.tolist())
+        other: dict[int, int] = {}
+        for i, r in zip(reg["image_id"].tolist(), reg["reconstruction_id"].tolist(), strict=True):
+            if r != rid:
+                other.setdefault(i, r)  # by photo then model: the first is the smallest id
+        why = read_unregistered(store, missing.tolist())
         for i in missing.tolist():
             reasons[i] = f"in model {other[i]}" if i in other else str(why.get(i, "not registered"))
-    nb = store.query_df(
-        "SELECT image_id_a, image_id_b, n_inliers FROM matches WHERE verified AND "
-        "image_id_a IN (SELECT unnest(?::INTEGER[])) AND image_id_b IN (SELECT unnest(?::INTEGER[]))",
-        [comp_ids.tolist(), comp_ids.tolist()])
+    nb = read_verified_pairs(store, comp_ids.tolist())
     neighbours: dict[int, list[tuple[int, int]]] = {}
     for a, b, n in zip(nb["image_id_a"].tolist(), nb["image_id_b"].tolist(), nb["n_inliers"].tolist(), strict=True):
         neighbours.setdefault(int(a), []).append((int(b), int(n)))
@@ -360,8 +315,8 @@ def read_model_view(store: Store, reconstruction_id: int, max_neighbours: int = 
                                   np.asarray(g["alt_m"], np.float64),
                                   (info["ref_lat_deg"], info["ref_lon_deg"], info["ref_alt_m"] or 0.0))
             gps_enu = {int(i): e for i, e in zip(g["image_id"], np.asarray(enu), strict=True)}
-    return ModelView(rid, info, xyz, rgb, np.asarray(pts["error_px"], np.float64),
-                     np.asarray(pts["n_obs"], np.int64), ids, cfw, camera, comp_ids, reasons, neighbours, gps_enu)
+    return ModelView(rid, info, pts["xyz"], pts["rgb"], pts["error_px"], pts["n_obs"], ids, cfw, camera,
+                     comp_ids, reasons, neighbours, gps_enu)
 
 
 def to_enu(view: ModelView) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

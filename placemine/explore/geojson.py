@@ -67,10 +67,10 @@ def knn_estimates(store: Store, image_ids: np.ndarray, extra_positions: dict | N
     """im2gps kNN estimates (``lat_deg``, ``lon_deg``, ``confidence``, ``neighbours_used``) of
     photos from their scene descriptors, against every positioned photo; {} without descriptors."""
     from geoloc.knn import DescriptorIndex
+    from geoloc.readers import has_scene_descriptors, read_geo_database, read_scene_descriptors
     from geoloc.search import GeolocConfig, locate_many
-    from geoloc.stages import read_geo_database, read_scene_descriptors
 
-    if not store.has_table("scene_descriptors") or not len(image_ids):
+    if not len(image_ids) or not has_scene_descriptors(store):
         return {}
     cfg = GeolocConfig()
     db = read_geo_database(store, cfg.index.kinds, extra_positions)
@@ -95,11 +95,11 @@ def collection_geojson(store: Store, knn: bool = True) -> dict:
     ``n_images``, ``n_points3d``, ``geo_rmse_m``.
     """
     photos = D.read_photos(store)
-    place_of = {}
-    if store.has_table("components"):
-        places = {int(c) for (c,) in store.con.execute("SELECT component_id FROM components WHERE is_place").fetchall()}
-        place_of = {int(i): int(c) for i, c in zip(photos["image_id"], photos["component_id"], strict=True)
-                    if int(c) in places}
+    from sfm.readers import read_components
+
+    comps = read_components(store)
+    place_of = {int(i): int(c) for i, c, p in zip(comps["image_id"], comps["component_id"], comps["is_place"],
+                                                  strict=True) if p}
     feats = []
     has_gps = np.isfinite(photos["lat_deg"]) & np.isfinite(photos["lon_deg"])
     for k in np.flatnonzero(has_gps):

@@ -23,6 +23,7 @@ from placemine.explore import data as D
 from placemine.explore import figures as F
 from placemine.explore.thumbs import make_thumbnails
 from placemine.jsonable import json_default
+from summarize import readers as summarize_readers
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 WORLD_TOPOJSON = ASSETS / "world_110m.json"
@@ -176,7 +177,7 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
         stage_rows.append(f"<tr><td>{esc(s['stage'])}</td><td>{esc(s['what'])}</td>"
                           f"<td class=\"num\">{rows_txt}</td><td>{esc(s['status'] or 'not run')}</td>"
                           f"<td class=\"num\">{_fmt(s['seconds'])}</td></tr>")
-    has_summaries = store.has_table("canonical_views")
+    has_summaries = summarize_readers.has_summaries(store)
     place_rows = []
     for rank, p in enumerate(places, 1):
         links = " ".join(f"<a href=\"{model_page_name(m['reconstruction_id'])}\">model {int(m['reconstruction_id'])}"

@@ -72,7 +72,9 @@ def match_graph(store: Store, seed: int = 0, **kw):
     """The verified match graph (spring layout), nodes coloured by image-graph component."""
     import networkx as nx
 
-    m = store.query_df("SELECT image_id_a, image_id_b, n_inliers FROM matches WHERE verified")
+    from sfm.readers import read_verified_pairs
+
+    m = read_verified_pairs(store)
     comp = D.read_photos(store)
     g = nx.Graph()
     g.add_nodes_from(comp["image_id"].tolist())
@@ -86,8 +88,9 @@ def match_graph(store: Store, seed: int = 0, **kw):
 
 def track_lengths(store: Store, **kw):
     """Histogram of track lengths (photos per track) over all tracks (Photo Tourism's figure)."""
-    r = store.query_df("SELECT count(*) AS n FROM tracks GROUP BY track_id")
-    return F.histogram_figure(np.asarray(r["n"]), "track length", "photos observing the track",
+    from sfm.readers import read_track_lengths
+
+    return F.histogram_figure(read_track_lengths(store), "track length", "photos observing the track",
                               integer=True, log_y=True, **kw)
 
 
@@ -111,8 +114,9 @@ def model_3d(store: Store, reconstruction_id: int, max_points: int = 60000, **kw
 
 def reprojection_errors(store: Store, reconstruction_id: int | None = None, **kw):
     """Histogram of per-point mean reprojection errors (one model, or all)."""
-    where, params = ("WHERE reconstruction_id = ?", [int(reconstruction_id)]) if reconstruction_id else ("", [])
-    e = np.asarray(store.query_df(f"SELECT error_px FROM points3d {where}", params)["error_px"], np.float64)
+    from sfm.readers import read_points3d
+
+    e = read_points3d(store, int(reconstruction_id) if reconstruction_id else None)["error_px"]
     hi = max(float(np.percentile(e, 99.5)) if len(e) else 1.0, 1e-3)
     return F.histogram_figure(e, "reprojection error per point", "mean reprojection error (px)",
                               bins=np.linspace(0, hi, 41), **kw)
@@ -122,14 +126,17 @@ def georegistration_residuals(store: Store) -> dict[int, np.ndarray]:
     """Per geo-registered model: horizontal distance (m) of each GPS photo's registered camera
     centre from its GPS. Returns ``{reconstruction_id: (n,) float64}``."""
     from geoloc.geo import haversine_km
+    from index.images import read_images
+    from sfm.readers import read_pose_geopositions
 
-    r = store.query_df(
-        "SELECT p.reconstruction_id, p.lat_deg AS plat, p.lon_deg AS plon, i.lat_deg, i.lon_deg "
-        "FROM image_poses p JOIN images i USING (image_id) "
-        "WHERE p.lat_deg IS NOT NULL AND i.lat_deg IS NOT NULL ORDER BY p.reconstruction_id")
-    d = haversine_km(np.asarray(r["plat"], np.float64), np.asarray(r["plon"], np.float64),
-                     np.asarray(r["lat_deg"], np.float64), np.asarray(r["lon_deg"], np.float64)) * 1000.0
-    rid = np.asarray(r["reconstruction_id"], np.int64)
+    p = read_pose_geopositions(store)
+    g = read_images(store, np.unique(p["image_id"]).tolist(), ("lat_deg", "lon_deg"))
+    row = np.searchsorted(g["image_id"], p["image_id"])
+    ok = row < len(g["image_id"])
+    ok[ok] = g["image_id"][row[ok]] == p["image_id"][ok]
+    ok[ok] = np.isfinite(g["lat_deg"][row[ok]])
+    d = haversine_km(p["lat_deg"][ok], p["lon_deg"][ok], g["lat_deg"][row[ok]], g["lon_deg"][row[ok]]) * 1000.0
+    rid = p["reconstruction_id"][ok]
     return {int(k): np.asarray(d[rid == k]) for k in np.unique(rid)}
 
 

@@ -174,6 +174,7 @@ def test_stored_calibration_round_trips_the_model(toy_store):
 def test_instance_links_take_the_match_stages_verdict_over_the_retrievals(tmp_path):
     from geoloc.stages import instance_links, read_instance_links
     from index.store import Store
+    from sfm.readers import read_match_verdicts
     from sfm.schema import ensure as ensure_sfm_schema
 
     # candidate pairs with the retrieval's spatial inliers; the match stage judged three
@@ -199,7 +200,12 @@ def test_instance_links_take_the_match_stages_verdict_over_the_retrievals(tmp_pa
     for x, y, k, v in judged:
         store.con.execute("INSERT INTO matches (image_id_a, image_id_b, n_putative, n_inliers, verified, model, "
                           "config) VALUES (?, ?, ?, ?, ?, 'F', 'UNCALIBRATED')", [x, y, k + 10, k, v])
-    got = read_instance_links(store, 20)
+    # the verdicts come from sfm's reader, passed in (geoloc never reads sfm's tables)
+    def plain(links):
+        return {k: (v[0].tolist(), v[1].tolist()) for k, v in links.items()}
+
+    assert plain(read_instance_links(store, 20)) == plain(before_match)
+    got = read_instance_links(store, 20, read_match_verdicts(store))
     assert {k: (v[0].tolist(), v[1].tolist()) for k, v in got.items()} == {
         k: (v[0].tolist(), v[1].tolist()) for k, v in links.items()}
     store.close()

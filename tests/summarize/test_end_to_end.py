@@ -25,7 +25,7 @@ def indexed(tmp_path_factory):
 
 def test_index_summarizes_every_place(indexed):
     from index.store import Store
-    from summarize.stage import read_place_summaries
+    from summarize.readers import read_place_summaries
 
     db, gt, report = indexed
     assert report["summarize"]["places"] >= 2

@@ -6,7 +6,7 @@ import pytest
 
 from index.store import SchemaTooNewError, Store
 from summarize import schema
-from summarize.stage import read_geo_clusters, read_place_summaries, read_view_clusters
+from summarize.readers import read_geo_clusters, read_place_summaries, read_view_clusters
 
 
 def test_ready_creates_the_tables_on_a_writable_store(tmp_path):

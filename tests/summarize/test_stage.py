@@ -7,7 +7,8 @@ import json
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
-from summarize.stage import SummarizeConfig, read_geo_clusters, read_place_summaries, run_summarize
+from summarize.readers import read_geo_clusters, read_place_summaries
+from summarize.stage import SummarizeConfig, run_summarize
 
 TABLES = {"view_clusters": ["image_id", "component_id", "canonical_image_id", "similarity"],
           "canonical_views": ["component_id", "rank", "image_id", "cluster_size"],

@@ -1,0 +1,97 @@
+"""Readers of the tables the ``summarize`` package owns, for the packages above it.
+
+The explorer, ``placemine summarize`` and the summary page read the summaries here, never
+through their own SQL. Every reader refuses a database with a newer summarize schema
+(:func:`summarize.schema.ready`) and returns an empty result where summarize has not run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from index.store import Store, where_id
+from summarize.schema import ready
+
+
+def has_summaries(store: Store) -> bool:
+    """Whether ``placemine summarize`` has stored canonical views."""
+    return ready(store) and store.count("canonical_views") > 0
+
+
+def read_canonical_views(store: Store) -> dict[str, np.ndarray]:
+    """Every place's canonical views, by place then rank.
+
+    Returns
+    -------
+    dict
+        ``component_id``, ``rank`` (1 = largest view cluster), ``image_id``, ``cluster_size``
+        (V,) int64, ``gain`` (V,) float64.
+    """
+    keys = ("component_id", "rank", "image_id", "cluster_size")
+    if not ready(store):
+        return {**{k: np.zeros(0, np.int64) for k in keys}, "gain": np.zeros(0)}
+    r = store.query_df("SELECT component_id, rank, image_id, cluster_size, gain FROM canonical_views "
+                       "ORDER BY component_id, rank")
+    return {**{k: np.asarray(r[k], np.int64) for k in keys}, "gain": np.asarray(r["gain"], np.float64)}
+
+
+def read_place_summaries(store: Store) -> list[dict]:
+    """Places in rank order, each with its canonical views.
+
+    Returns
+    -------
+    list of dict
+        The ``place_summaries`` columns (``tags`` a list) plus ``canonical_views``: a list of
+        ``{"rank", "image_id", "path", "root", "cluster_size", "gain"}`` by rank. Empty when
+        summarize has not run.
+    """
+    if not ready(store) or not store.has_table("place_summaries"):
+        return []
+    cols = ("component_id, rank, n_photos, n_days, n_cameras, n_sessions, n_registered, n_canonical, "
+            "lat_deg, lon_deg, location_source, landmark_cluster_id, city_cluster_id, tags, tag_scores")
+    cur = store.con.execute(f"SELECT {cols} FROM place_summaries ORDER BY rank NULLS LAST, component_id")
+    names = [d[0] for d in cur.description]
+    places = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    views = store.con.execute(
+        "SELECT v.component_id, v.rank, v.image_id, i.path, i.root, v.cluster_size, v.gain "
+        "FROM canonical_views v JOIN images i USING (image_id) ORDER BY v.component_id, v.rank").fetchall()
+    by = {}
+    for c, rk, iid, path, root, size, gain in views:
+        by.setdefault(c, []).append({"rank": rk, "image_id": iid, "path": path, "root": root,
+                                     "cluster_size": size, "gain": gain})
+    for p in places:
+        p["tags"] = list(p["tags"] or [])
+        p["tag_scores"] = list(p["tag_scores"] or [])
+        p["canonical_views"] = by.get(p["component_id"], [])
+    return places
+
+
+def read_geo_clusters(store: Store, scale: str | None = None) -> list[dict]:
+    """Geo clusters (by scale, then size), each a dict of the ``geo_clusters`` columns."""
+    if not ready(store):
+        return []
+    sql = ("SELECT scale, cluster_id, lat_deg, lon_deg, n_photos, radius_m, bandwidth_km, tags, tag_scores "
+           "FROM geo_clusters")
+    params: list = []
+    if scale is not None:
+        sql += " WHERE scale = ?"
+        params = [scale]
+    cur = store.con.execute(sql + " ORDER BY scale DESC, cluster_id", params)
+    names = [d[0] for d in cur.description]
+    out = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    for g in out:
+        g["tags"] = list(g["tags"] or [])
+        g["tag_scores"] = list(g["tag_scores"] or [])
+    return out
+
+
+def read_view_clusters(store: Store, component_id: int | None = None) -> dict[str, np.ndarray]:
+    """``image_id, component_id, canonical_image_id`` (N,) int64 and ``similarity`` (N,) float64."""
+    empty = {"image_id": np.zeros(0, np.int64), "component_id": np.zeros(0, np.int64),
+             "canonical_image_id": np.zeros(0, np.int64), "similarity": np.zeros(0)}
+    if not ready(store):
+        return empty
+    sql, params = where_id("SELECT image_id, component_id, canonical_image_id, similarity FROM view_clusters",
+                           "component_id", component_id)
+    r = store.query_df(sql + " ORDER BY component_id, image_id", params)
+    return {k: np.asarray(r[k], np.float64 if k == "similarity" else np.int64) for k in empty}
