@@ -20,7 +20,7 @@ def store(tmp_path):
                   "VALUES (?, ?, ?, ?, ?, 'E', 'CALIBRATED')", [a, b, n + 5, n, v])
     c.execute("INSERT INTO components (component_id, n_images, n_edges, is_place, status) VALUES "
               "(0, 3, 2, true, 'done'), (1, 1, 0, false, 'skipped')")
-    c.execute("INSERT INTO image_components VALUES (1, 0), (2, 0), (3, 0), (4, 1)")
+    c.execute("INSERT INTO image_components (image_id, component_id) VALUES (1, 0), (2, 0), (3, 0), (4, 1)")
     rot = encode_array(np.array([1.0, 0, 0, 0]), np.float64)
     tra = encode_array(np.array([1.0, 2.0, 3.0]), np.float64)
     c.execute("INSERT INTO reconstructions (reconstruction_id, component_id, mapper, n_images, n_points3d, "
@@ -28,14 +28,17 @@ def store(tmp_path):
               "(7, 0, 'incremental', 2, 2, 4, 2.0, ?, ?), (8, 0, 'incremental', 1, 0, 0, NULL, NULL, NULL)",
               [rot, tra])
     for rid, iid, lat in ((7, 1, 48.1), (7, 2, None), (8, 3, 48.3)):
-        c.execute("INSERT INTO image_poses VALUES (?, ?, 1, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 5, ?, 2.0, 30.0)",
+        c.execute("INSERT INTO image_poses (reconstruction_id, image_id, qw, qx, qy, qz, tx, ty, tz, cx, cy, cz, "
+                  "n_points3d, lat_deg, lon_deg, alt_m) VALUES (?, ?, 1, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 5, ?, 2.0, 30.0)",
                   [rid, iid, lat])
         c.execute("INSERT INTO cameras (reconstruction_id, image_id, model, width, height, focal_px, cx_px, cy_px, "
                   "params, has_prior_focal) VALUES (?, ?, 'SIMPLE_RADIAL', 640, 480, 500.0, 320.0, 240.0, ?, true)",
                   [rid, iid, encode_array(np.array([500.0, 320, 240, 0]), np.float64)])
-    c.execute("INSERT INTO points3d VALUES (7, 11, 1, 2, 3, 255, 0, 0, 0.5, 0, 2), (7, 10, 4, 5, 6, 0, 255, 0, 1.5, 1, 3)")
-    c.execute("INSERT INTO unregistered VALUES (4, 'small component')")
-    c.execute("INSERT INTO tracks VALUES (0, 1, 5), (0, 2, 6), (0, 3, 7), (1, 1, 8), (1, 2, 9)")
+    c.execute("INSERT INTO points3d (reconstruction_id, point3d_id, x, y, z, r, g, b, error_px, track_id, n_obs) "
+              "VALUES (7, 11, 1, 2, 3, 255, 0, 0, 0.5, 0, 2), (7, 10, 4, 5, 6, 0, 255, 0, 1.5, 1, 3)")
+    c.execute("INSERT INTO unregistered (image_id, reason) VALUES (4, 'small component')")
+    c.execute("INSERT INTO tracks (track_id, image_id, feature_idx) VALUES (0, 1, 5), (0, 2, 6), (0, 3, 7), "
+              "(1, 1, 8), (1, 2, 9)")
     yield s
     s.close()
 

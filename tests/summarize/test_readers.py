@@ -11,7 +11,8 @@ def test_canonical_views_and_has_summaries(tmp_path):
     with Store(tmp_path / "r.duckdb") as s:
         assert not R.has_summaries(s) and len(R.read_canonical_views(s)["image_id"]) == 0
         ensure(s)
-        s.con.execute("INSERT INTO canonical_views VALUES (1, 2, 30, 4, 0.25), (1, 1, 31, 6, 0.5), (0, 1, 5, 9, 1.0)")
+        s.con.execute("INSERT INTO canonical_views (component_id, rank, image_id, cluster_size, gain) VALUES "
+                      "(1, 2, 30, 4, 0.25), (1, 1, 31, 6, 0.5), (0, 1, 5, 9, 1.0)")
         assert R.has_summaries(s)
         v = R.read_canonical_views(s)
         assert list(zip(v["component_id"].tolist(), v["rank"].tolist(), v["image_id"].tolist(), strict=True)) == [
