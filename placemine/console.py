@@ -46,6 +46,14 @@ def _extract(c: dict) -> str:
     return s + _errors(c)
 
 
+def _vanishing(c: dict) -> str:
+    s = (f"{_n(c.get('photos', 0))} photos, {_n(c.get('with_focal', 0))} with a focal length from their lines, "
+         f"{_n(c.get('with_vertical', 0))} with their vertical")
+    if c.get("skipped_done"):
+        s += f", {_n(c['skipped_done'])} already done"
+    return s + _errors(c)
+
+
 def _vocab(c: dict) -> str:
     if c.get("reused"):
         s = f"{_n(c.get('n_words', 0))} visual words reused"
@@ -97,7 +105,7 @@ def _summarize(c: dict) -> str:
 
 
 FORMATS: dict[str, Callable[[dict], str]] = {
-    "ingest": _ingest, "extract": _extract, "vocab": _vocab, "retrieve": _retrieve,
+    "ingest": _ingest, "extract": _extract, "vanishing-points": _vanishing, "vocab": _vocab, "retrieve": _retrieve,
     "match": _match, "tracks": _tracks, "reconstruct": _reconstruct, "summarize": _summarize,
     "describe": _describe}
 

@@ -644,65 +644,78 @@ def _result_rows(image_ids: list[int], results: list[VanishingResult], hints: li
     }
 
 
+STAGE = "vanishing-points"  # the stage's name (runs.stage, `placemine vanishing-points`, --until)
+
+
+def vanishing_chunks(store, cfg: VanishingConfig, run):
+    """The stage's work for the runner (:class:`index.stage.Chunks`): every photo without a
+    ``vanishing_points`` or ``vanishing_errors`` row (so a rerun resumes), analysed by
+    :func:`_vanishing_task`, written a chunk of ``cfg.chunk_images`` photos at a time. A photo
+    that cannot be decoded gets a ``vanishing_errors`` row and the run goes on.
+
+    ``run.counts`` gets ``photos`` analysed, ``with_focal``, ``with_vertical``, ``errors`` and
+    ``skipped_done``.
+    """
+    import os
+
+    import pyarrow as pa
+
+    from index.stage import Chunks
+    from sfm import schema
+    from sfm.inputs import read_image_table
+
+    schema.ensure(store)
+    images = read_image_table(store)
+    done = set(int(i) for i, in store.con.execute(
+        "SELECT image_id FROM vanishing_points UNION ALL SELECT image_id FROM vanishing_errors").fetchall())
+    todo = [k for k, i in enumerate(images["image_id"]) if int(i) not in done]
+    run.counts.update({"photos": 0, "with_focal": 0, "with_vertical": 0, "errors": 0,
+                       "skipped_done": len(images["image_id"]) - len(todo)})
+
+    def items():
+        for k in todo:
+            f = images["focal_px"][k]
+            yield (int(images["image_id"][k]), os.path.join(str(images["root"][k]), str(images["path"][k])),
+                   int(images["width"][k]), int(images["height"][k]),
+                   float(f) if np.isfinite(f) and f > 0 else None, cfg)
+
+    def write(ok, failed):
+        if ok:
+            # the EXIF focal is recorded where it gave the vertical (the lines fixed no focal)
+            hints = [it[4] if r.focal_px is None and r.up_camera is not None else None for it, r in ok]
+            store.insert_arrow("vanishing_points", _result_rows([it[0] for it, _ in ok], [r for _, r in ok],
+                                                                hints, run.run_id), on_conflict="replace")
+        if failed:
+            store.insert_arrow("vanishing_errors", {
+                "image_id": pa.array([it[0] for it, _ in failed], pa.int32()),
+                "reason": [e.message[:500] for _, e in failed]}, on_conflict="replace")
+        return {"photos": len(ok), "errors": len(failed),
+                "with_focal": sum(r.focal_px is not None for _, r in ok),
+                "with_vertical": sum(r.up_camera is not None for _, r in ok)}
+
+    return Chunks(items(), _vanishing_task, write, chunk=cfg.chunk_images, total=len(todo), unit="img")
+
+
 def run_vanishing(store, cfg: VanishingConfig = VanishingConfig(), workers: int | None = None,
                   dask_address: str | None = None, progress=False, redo: bool = False) -> dict:
-    """Vanishing points of every photo not analysed yet (``vanishing_points``; resumable).
-
-    A photo that cannot be decoded gets a ``vanishing_errors`` row and the run goes on; each
-    chunk of ``cfg.chunk_images`` photos commits on its own.
+    """Vanishing points of every photo not analysed yet (``vanishing_points``; resumable):
+    :func:`vanishing_chunks` on the runner, after forgetting every stored analysis with ``redo``.
 
     Returns
     -------
     dict
         ``photos`` analysed now, ``with_focal``, ``with_vertical``, ``errors``, ``skipped_done``.
     """
-    import os
-
-    from index.stage import Chunks, Execution, run_chunked
+    from index.stage import Execution, run_chunked
     from sfm import schema
-    from sfm.inputs import read_image_table
 
     schema.ensure(store)
-    with store.run("vanishing", cfg) as run:
+    with store.run(STAGE, cfg) as run:
         if redo:
             store.con.execute("DELETE FROM vanishing_points")
             store.con.execute("DELETE FROM vanishing_errors")
-        images = read_image_table(store)
-        done = set(int(i) for i, in store.con.execute(
-            "SELECT image_id FROM vanishing_points UNION ALL SELECT image_id FROM vanishing_errors").fetchall())
-        todo = [k for k, i in enumerate(images["image_id"]) if int(i) not in done]
-        counts = run.counts
-        counts.update({"photos": 0, "with_focal": 0, "with_vertical": 0, "errors": 0,
-                       "skipped_done": len(images["image_id"]) - len(todo)})
-
-        def items():
-            for k in todo:
-                f = images["focal_px"][k]
-                yield (int(images["image_id"][k]),
-                       os.path.join(str(images["root"][k]), str(images["path"][k])),
-                       int(images["width"][k]), int(images["height"][k]),
-                       float(f) if np.isfinite(f) and f > 0 else None, cfg)
-
-        def write(ok, failed):
-            import pyarrow as pa
-
-            if ok:
-                res = [r for _, r in ok]
-                store.insert_arrow("vanishing_points", _result_rows(
-                    [it[0] for it, _ in ok], res, [it[4] if r.focal_px is None and r.up_camera is not None
-                                                   else None for it, r in ok], run.run_id),
-                    on_conflict="replace")
-            if failed:
-                store.insert_arrow("vanishing_errors", {
-                    "image_id": pa.array([it[0] for it, _ in failed], pa.int32()),
-                    "reason": [e.message[:500] for _, e in failed]}, on_conflict="replace")
-            return {"photos": len(ok), "errors": len(failed),
-                    "with_focal": sum(r.focal_px is not None for _, r in ok),
-                    "with_vertical": sum(r.up_camera is not None for _, r in ok)}
-
-        work = Chunks(items(), _vanishing_task, write, chunk=cfg.chunk_images, total=len(todo), unit="img")
-        run_chunked(store, run, work, Execution(workers, dask_address, progress))
-    return dict(counts)
+        run_chunked(store, run, vanishing_chunks(store, cfg, run), Execution(workers, dask_address, progress))
+    return dict(run.counts)
 
 
 def read_vanishing(store, image_ids=None) -> dict[str, np.ndarray]:

@@ -59,7 +59,7 @@ def test_index_measured_reports_every_stage_with_its_memory(tmp_path):
     gen = make_collection(tmp_path / "synth", 30, 12, "160x120", seed=3, workers=1)
     r = index_measured(tmp_path / "pm.duckdb", gen / "images", workers=1, every_s=0.05)
     assert r["returncode"] == 0
-    assert list(r["stages"])[:5] == ["ingest", "extract", "vocab", "retrieve", "match"]
+    assert list(r["stages"])[:6] == ["ingest", "extract", "vanishing-points", "vocab", "retrieve", "match"]
     assert r["peak_pss_gb"] > 0.05 and r["peak_rss_largest_gb"] > 0.05
     assert r["stages"]["match"]["pairs"] > 0
     assert sum(s["seconds"] for s in r["stages"].values()) <= r["seconds"] + 1

@@ -17,7 +17,8 @@ from placemine.commands.common import (
     open_db,
     workers_option,
 )
-from placemine.commands.options import config_options, make_config
+from placemine.commands.options import config_options, make_config, stage_config, stage_options
+from placemine.registry import get_stage
 from sfm.vanishing import VanishingConfig
 
 
@@ -122,7 +123,7 @@ def register(cli: click.Group) -> None:
 
     @cli.command("vanishing-points")
     @db_option
-    @config_options(VanishingConfig)
+    @stage_options(get_stage("vanishing-points"))
     @click.option("--redo", is_flag=True, help="Forget stored analyses first.")
     @workers_option
     @dask_option
@@ -132,7 +133,7 @@ def register(cli: click.Group) -> None:
         from index.readers import count_images
         from sfm.vanishing import run_vanishing
 
-        cfg = make_config(VanishingConfig, opts)
+        cfg = stage_config(get_stage("vanishing-points"), opts)
         with open_db(db_path, must_exist=True) as store:
             if count_images(store) == 0:
                 raise click.ClickException(f"no images in {db_path} (run `placemine ingest` first)")

@@ -32,7 +32,7 @@ def test_index_runs_every_stage(indexed):
     from index.store import Store
 
     db, _, _, gt, report = indexed
-    stages = ("ingest", "extract", "vocab", "retrieve", "match", "tracks", "reconstruct", "describe")
+    stages = ("ingest", "extract", "vanishing-points", "vocab", "retrieve", "match", "tracks", "reconstruct", "describe")
     for stage in stages:
         assert stage in report, stage
     n_photos = len(gt["photos"]) - 1  # one moved out as the query
