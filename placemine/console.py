@@ -47,11 +47,9 @@ def _extract(c: dict) -> str:
 
 
 def _vanishing(c: dict) -> str:
-    s = (f"{_n(c.get('photos', 0))} photos, {_n(c.get('with_focal', 0))} with a focal length from their lines, "
-         f"{_n(c.get('with_vertical', 0))} with their vertical")
-    if c.get("skipped_done"):
-        s += f", {_n(c['skipped_done'])} already done"
-    return s + _errors(c)
+    done = f", {_n(c['skipped_done'])} already done" if c.get("skipped_done") else ""
+    return (f"{_n(c.get('photos', 0))} photos, {_n(c.get('with_focal', 0))} with a focal length from their "
+            f"lines, {_n(c.get('with_vertical', 0))} with their vertical{done}{_errors(c)}")
 
 
 def _vocab(c: dict) -> str:
