@@ -609,6 +609,21 @@ def _vanishing(d: dict) -> list[dict]:
     return out
 
 
+def _popup(d: dict) -> list[dict]:
+    syn = d["synthetic"]
+    base = syn["baseline_majority"]["pixel_accuracy"]
+    pc = syn["per_class"]
+    real = [r for r in d.get("real", []) if "error" not in r]
+    return [_headline(f"pop-up labels, {syn['photos']} synthetic photos of unseen worlds {tuple(syn['seeds'])}: "
+                      "pixel accuracy / every pixel the commonest class", syn["pixel_accuracy"], base,
+                      ratio(syn["pixel_accuracy"], base), "",
+                      f"ground {pc['ground']}, vertical {pc['vertical']}, sky {pc['sky']}; "
+                      f"per photo min {syn['per_photo_min']}; row prior {syn['baseline_row_prior']}"),
+            _headline(f"  {len(real)} real photos popped up (looked at: bench/README.md)",
+                      len(real), None, None, "photos",
+                      f"median {sorted(r['wall_s'] for r in real)[len(real) // 2] if real else None} s each")]
+
+
 # (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -666,6 +681,8 @@ SOURCES = [
     ("retrieve_workers.json", "retrieve_workers.py --db (a copy of scale.py's index_2000)", _retrieve_workers),
     ("assign_speed.json", "assign_speed.py --db (copies of scale.py's index_1000 and index_500)", _assign_speed),
     ("vanishing.json", "vanishing.py", _vanishing),
+
+    ("popup.json", "popup.py", _popup),
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
 ]

@@ -21,11 +21,14 @@ def register(cli: click.Group) -> None:
     @db_option
     @click.option("--max-points", type=click.IntRange(min=1), default=60000, show_default=True,
                   help="3D points drawn per model at most (a seeded random subset beyond).")
+    @click.option("--no-popups", is_flag=True,
+                  help="No pop-up page (ground / vertical / sky labels, folded 3D model) of each model's first photo.")
     @workers_option
     @json_option
-    def explore(out_dir, db_path, max_points, workers, as_json):
+    def explore(out_dir, db_path, max_points, no_popups, workers, as_json):
         """Write an offline HTML explorer: OUT_DIR/index.html (map, places, stages) and a page per
-        model (3D points and cameras, histograms, photos). Opens from disk, fetches nothing."""
+        model (3D points and cameras, histograms, photos, the pop-up of one photo). Opens from disk,
+        fetches nothing."""
         from index.readers import count_images
         from placemine.explore import build_explorer
 
@@ -33,7 +36,7 @@ def register(cli: click.Group) -> None:
             if count_images(store) == 0:
                 raise click.ClickException(f"no photos in {db_path} (run `placemine index PHOTOS` first)")
             out = build_explorer(store, out_dir, max_points=max_points, workers=workers,
-                                 progress=is_tty() and not as_json)
+                                 progress=is_tty() and not as_json, popups=not no_popups)
         emit(out, as_json, key_value_lines)
 
     @cli.command("export")

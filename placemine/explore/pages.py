@@ -227,8 +227,9 @@ geo-registered (squares; click one to open it). Scroll to zoom, drag to pan.</p>
     return _page("placemine: collection", sub, body, payload, geo=True)
 
 
-def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000) -> str:
-    """The HTML of one model's page."""
+def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000,
+               popup_href: str | None = None) -> str:
+    """The HTML of one model's page (``popup_href``: the pop-up page of one of its photos)."""
     rows = {int(i): k for k, i in enumerate(photos["image_id"].tolist())}
     reg = set(view.image_ids.tolist())
     shown = set(view.component_image_ids.tolist()) | reg
@@ -270,8 +271,10 @@ def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_
     geo_txt = (f"geo-registered from {info.get('geo_n_inliers')} of {info.get('geo_n_gps')} GPS photos, "
                f"RMSE {_fmt(info.get('geo_rmse_m'))} m, centre {info['ref_lat_deg']:.5f}, {info['ref_lon_deg']:.5f}"
                if enu is not None else "not geo-registered (fewer than 3 photos with agreeing GPS)")
+    popup_link = (f' · <a href="{esc(popup_href)}">pop-up of one photo (ground, billboards, sky)</a>'
+                  if popup_href else "")
     body = f"""
-<p><a href="index.html">← collection</a></p>
+<p><a href="index.html">← collection</a>{popup_link}</p>
 <section><h2>3D: {len(view.image_ids)} cameras, {len(view.xyz):,} points{f' ({n_shown:,} drawn)' if n_shown < len(view.xyz) else ''}</h2>
 <p class="note">{esc(geo_txt)}. Drag to orbit, scroll to zoom; click a camera (red) to see its photo and
 its neighbours in the match graph.</p>
@@ -296,8 +299,43 @@ its neighbours in the match graph.</p>
     return _page(f"placemine: model {view.reconstruction_id}", sub, body, payload, geo=False)
 
 
+def popup_page_name(image_id: int) -> str:
+    return f"popup_{int(image_id)}.html"
+
+
+def _model_popup(out: Path, view: D.ModelView, photos: dict, model_href: str, state: dict) -> str | None:
+    """The pop-up page of the model's first registered photo (its file must be readable);
+    None when there is none. ``state`` caches the classifier and counts failures."""
+    from placemine.popup import popup_photo
+    from sfm.popup import load_model
+
+    if not len(view.image_ids):
+        return None
+    iid = int(view.image_ids[0])
+    rows = np.flatnonzero(photos["image_id"] == iid)
+    if not len(rows):
+        return None
+    r = int(rows[0])
+    src = Path(str(photos["root"][r])) / str(photos["path"][r])
+    if not src.is_file():
+        return None
+    try:
+        if "model" not in state:
+            state["model"] = load_model()
+        # The model's own focal length for this photo, at the photo's full size.
+        k = int(np.flatnonzero(view.image_ids == iid)[0])
+        focal = float(view.camera["focal_px"][k]) * float(photos["width"][r]) / max(float(view.camera["width"][k]), 1.0)
+        page = popup_page_name(iid)
+        popup_photo(src, out / "popup", state["model"], focal_px=focal, name=page[:-5], page_dir=out,
+                    back_href=model_href)
+    except Exception as e:  # noqa: BLE001 - a photo that cannot be popped up must not stop the explorer
+        state.setdefault("errors", []).append(f"{iid}: {type(e).__name__}: {e}")
+        return None
+    return page
+
+
 def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 60000,
-                   workers: int | None = None, progress: bool = False) -> dict:
+                   workers: int | None = None, progress: bool = False, popups: bool = True) -> dict:
     """Write the explorer: ``index.html``, a page per model, assets and thumbnails.
 
     Parameters
@@ -306,11 +344,14 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     out_dir : folder to write into (created; files of an earlier run are overwritten, thumbnails
         of unchanged photos reused)
     max_points : 3D points drawn per model at most (a seeded random subset beyond)
+    popups : a pop-up page (``popup_<image_id>.html``: labels and the folded model) for the
+        first registered photo of each model, linked from the model's page
 
     Returns
     -------
     dict ``out``, ``pages`` (files written), ``models``, ``places``, ``photos``, ``thumbnails``,
-    ``missing_photos`` (originals that could not be read), ``seconds``.
+    ``missing_photos`` (originals that could not be read), ``popups`` (pop-up pages written),
+    ``popup_errors``, ``seconds``.
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -324,6 +365,7 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     (out / "index.html").write_text(collection_page(store, photos, models, places, thumbs), encoding="utf-8")
     pages.append(str(out / "index.html"))
     it = models
+    state: dict = {}
     if progress:
         from tqdm import tqdm
 
@@ -331,9 +373,13 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     for m in it:
         view = D.read_model_view(store, m["reconstruction_id"])
         p = out / model_page_name(m["reconstruction_id"])
-        p.write_text(model_page(store, view, photos, thumbs, max_points), encoding="utf-8")
+        href = _model_popup(out, view, photos, p.name, state) if popups else None
+        if href:
+            pages.append(str(out / href))
+        p.write_text(model_page(store, view, photos, thumbs, max_points, popup_href=href), encoding="utf-8")
         pages.append(str(p))
     missing = sum(1 for v in thumbs.values() if v is None)
     return {"out": str(out / "index.html"), "pages": len(pages), "models": len(models), "places": len(places),
             "photos": len(photos["image_id"]), "thumbnails": len(thumbs) - missing, "missing_photos": missing,
-            "seconds": round(time.perf_counter() - t0, 3)}
+            "popups": sum(1 for q in pages if Path(q).name.startswith("popup_")),
+            "popup_errors": state.get("errors", []), "seconds": round(time.perf_counter() - t0, 3)}

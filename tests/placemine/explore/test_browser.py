@@ -131,3 +131,19 @@ def test_every_model_page_loads_clean(browser, explorer_out):
     for k in range(1, summary["models"] + 1):
         page, _ = browser.open_offline((out / f"model_{k}.html").as_uri(), READY)
         _clean(page)
+
+
+def test_popup_pages_draw_the_folded_model(browser, explorer_out, artefacts):
+    out, summary = explorer_out
+    popups = sorted(out.glob("popup_*.html"))
+    assert len(popups) == summary["popups"] >= 1
+    for k, path in enumerate(popups):
+        page, _ = browser.open_offline(path.as_uri(), READY)
+        _clean(page)
+        n = page.evaluate("document.getElementById('popup3d').data[0].i.length")
+        assert n > 100  # faces drawn
+        if k == 0:
+            r = _scroll_to(page, "#popup3d")
+            png = page.screenshot(artefacts / "popup.png", clip={**r, "scale": 1})
+            frac, colours = _drawn_fraction(png)
+            assert frac > 0.05 and colours > 200

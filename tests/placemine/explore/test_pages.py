@@ -28,7 +28,15 @@ def test_writes_index_and_a_page_per_model(explorer_out, explore_db):
     pages = _pages(out)
     assert "index.html" in pages
     assert summary["models"] == n_models >= 2
-    assert sorted(pages) == sorted(["index.html"] + [f"model_{i}.html" for i in range(1, n_models + 1)])
+    popups = sorted(n for n in pages if n.startswith("popup_"))
+    assert sorted(set(pages) - set(popups)) == sorted(["index.html"] + [f"model_{i}.html"
+                                                                        for i in range(1, n_models + 1)])
+    # one pop-up per model (its first registered photo), linked from the model's page
+    assert len(popups) == summary["popups"] == n_models and summary["popup_errors"] == []
+    for i in range(1, n_models + 1):
+        linked = re.findall(r'href="(popup_\d+\.html)"', pages[f"model_{i}.html"])
+        assert len(linked) == 1 and linked[0] in popups
+        assert 'href="model_' in pages[linked[0]] and '"type":"mesh3d"' in pages[linked[0]]
     assert summary["thumbnails"] == n_photos and summary["missing_photos"] == 0
     # every model page is linked from the collection page
     for i in range(1, n_models + 1):

@@ -1,0 +1,267 @@
+"""Photo pop-up for one photo (``placemine popup``) and the classifier's reproducible fit on
+the generator's labelled renders (``placemine popup-train``).
+
+The pure parts live in :mod:`sfm.popup` (labelling, folding, PLY) and :mod:`sfm.popup_model`
+(the trees); this module reads photos, makes training collections and writes files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sfm.popup import (
+    FoldError,
+    PopupConfig,
+    estimate_horizon,
+    fold,
+    label_photo,
+    shares,
+    vertex_colours,
+    write_ply,
+)
+from sfm.popup_model import GeometricClassifier
+from sfm.regions import region_labels
+
+# Label colours of overlays and pages: ground green, vertical red, sky blue (Hoiem et al.'s).
+LABEL_RGB = np.array([[40, 190, 60], [220, 50, 50], [50, 110, 240]], np.float32)
+
+
+@dataclass(frozen=True)
+class PopupTrainConfig:
+    """The training collections and the classifier's parameters.
+
+    Parameters
+    ----------
+    seeds : tuple of int
+        Synthetic worlds rendered for training (``placemine synth --seed S --labels``); the
+        evaluation (``bench/popup.py``) uses seeds from 1000 on, which training never sees.
+        Six worlds (180 photos, ~70,000 regions) fit as well as more on unseen worlds.
+    places, per_place, regions : int
+        Per world: one place per region covers the generator's five skies and grounds.
+    width, height : int
+    max_iter, learning_rate, max_leaf_nodes, l2_regularization : boosting parameters
+    """
+
+    seeds: tuple = tuple(range(6))
+    places: int = 5
+    per_place: int = 6
+    regions: int = 5
+    width: int = 640
+    height: int = 480
+    max_iter: int = 100
+    learning_rate: float = 0.1
+    max_leaf_nodes: int = 15
+    l2_regularization: float = 1.0
+
+    def __post_init__(self):
+        if not self.seeds:
+            raise ValueError("seeds must name at least one synthetic world")
+        if any(int(s) >= 1000 for s in self.seeds):
+            raise ValueError("seeds must be below 1000 (1000 and above are held out for evaluation)")
+        if self.places < 1 or self.per_place < 1 or self.regions < 1:
+            raise ValueError("places, per_place and regions must be positive")
+
+
+def labelled_collection(out_dir: str | os.PathLike, seed: int, places: int, per_place: int, regions: int,
+                        width: int = 640, height: int = 480, workers: int | None = None) -> list[tuple[Path, Path]]:
+    """Render a synthetic collection with label images; ``[(photo, labels png), ...]`` of its
+    place photos (distractors have no geometry to learn)."""
+    from placemine.synth import SynthConfig, generate
+
+    cfg = SynthConfig(places=places, per_place=per_place, regions=regions, width=width, height=height,
+                      seed=int(seed), labels=True)
+    gt = generate(out_dir, cfg, workers=workers)
+    out = Path(out_dir)
+    return [(out / rel, out / rec["labels"]) for rel, rec in gt["photos"].items() if rec["place"] is not None]
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a photo, EXIF orientation applied."""
+    from index.imageio import load_image
+
+    return load_image(path)[0]
+
+
+def read_labels(path: str | os.PathLike) -> np.ndarray:
+    """(H, W) uint8 of a label PNG."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("L"), np.uint8)
+
+
+def region_training_rows(photo: np.ndarray, labels: np.ndarray, cfg: PopupConfig = PopupConfig()
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Features, majority class and pixel count of one photo's regions.
+
+    Returns
+    -------
+    X : (R, F) float32; y : (R,) int64; weight : (R,) float64 (pixels at labelling size)
+    """
+    import cv2
+
+    from sfm.popup import photo_regions
+
+    small, regions, feats = photo_regions(photo, cfg)
+    lab = cv2.resize(labels, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+    y, n = region_labels(lab, regions)
+    return feats, y, n.astype(np.float64)
+
+
+def train_popup_model(cfg: PopupTrainConfig = PopupTrainConfig(), work_dir: str | os.PathLike | None = None,
+                      popup_cfg: PopupConfig = PopupConfig(), workers: int | None = None,
+                      progress=None) -> tuple[GeometricClassifier, dict]:
+    """Render the training worlds, collect region rows, fit the classifier.
+
+    Returns
+    -------
+    model : GeometricClassifier (fitted)
+    info : dict ``seeds``, ``photos``, ``regions``, ``train_pixel_accuracy``, ``seconds``
+    """
+    t0 = time.perf_counter()
+    Xs, ys, ws = [], [], []
+    n_photos = 0
+    with tempfile.TemporaryDirectory(dir=work_dir, prefix="popup-train-") as tmp:
+        for seed in cfg.seeds:
+            pairs = labelled_collection(Path(tmp) / f"seed{seed}", seed, cfg.places, cfg.per_place, cfg.regions,
+                                        cfg.width, cfg.height, workers=workers)
+            for photo, lab in pairs:
+                X, y, w = region_training_rows(read_rgb(photo), read_labels(lab), popup_cfg)
+                Xs.append(X)
+                ys.append(y)
+                ws.append(w)
+                n_photos += 1
+            if progress is not None:
+                progress(seed, n_photos)
+    X, y, w = np.concatenate(Xs), np.concatenate(ys), np.concatenate(ws)
+    model = GeometricClassifier(max_iter=cfg.max_iter, learning_rate=cfg.learning_rate,
+                                max_leaf_nodes=cfg.max_leaf_nodes,
+                                l2_regularization=cfg.l2_regularization, seed=0).fit(X, y, sample_weight=w)
+    acc = float((w * (model.predict(X) == y)).sum() / w.sum())
+    info = {"seeds": [int(s) for s in cfg.seeds], "photos": n_photos, "regions": int(len(y)),
+            "train_pixel_accuracy": round(acc, 4), "seconds": round(time.perf_counter() - t0, 1)}
+    return model, info
+
+
+def photo_focal_px(path: str | os.PathLike) -> float | None:
+    """The focal length in pixels that the photo's EXIF gives (oriented image), or None."""
+    from index.photofiles import probe_bytes
+
+    try:
+        info = probe_bytes(Path(path).read_bytes())
+    except Exception:  # noqa: BLE001 - a photo without readable EXIF uses the default field of view
+        return None
+    f = info.get("focal_px") if info.get("ok") else None
+    return float(f) if f else None
+
+
+def _vanishing(path: str | os.PathLike, width: int, height: int, focal_px: float | None):
+    """The vanishing-point analysis of the photo (:mod:`sfm.vanishing`), None if it fails."""
+    from sfm.vanishing import analyse_file
+
+    try:
+        return analyse_file(str(path), width, height, focal_hint_px=focal_px)
+    except Exception:  # noqa: BLE001 - without lines the labels alone place the horizon
+        return None
+
+
+def overlay(photo: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
+    """(H, W, 3) uint8: the photo tinted by its labels (ground green, vertical red, sky blue)."""
+    return np.clip((1 - alpha) * photo.astype(np.float32) + alpha * LABEL_RGB[labels], 0, 255).astype(np.uint8)
+
+
+def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: GeometricClassifier,
+                cfg: PopupConfig = PopupConfig(), focal_px: float | None = None, page: bool = True,
+                name: str | None = None, page_dir: str | os.PathLike | None = None,
+                back_href: str | None = None) -> dict:
+    """Label a photo, fold it and write the results into ``out_dir``.
+
+    Writes ``<name>.labels.png`` (8-bit, the photo's size: 0 ground, 1 vertical, 2 sky),
+    ``<name>.overlay.jpg``, ``<name>.ply`` (the folded mesh, vertex colours) and, with ``page``,
+    ``<name>.html`` (the photo, its labels and the mesh in 3D, offline) in ``page_dir``
+    (default ``out_dir``; the explorer puts its pages beside its other pages).
+
+    Returns
+    -------
+    dict ``photo``, ``labels``, ``mesh`` (None when the labelling cannot be folded, with
+    ``note`` saying why), ``shares`` {ground, vertical, sky}, ``overlay``, ``page``,
+    ``focal_px``, ``focal_source`` ("exif", "given", "vanishing" or "default"),
+    ``horizon_row_px``, ``horizon_source`` ("labels" or "vanishing": the vanishing line of the
+    ground, kept within what the labels allow), ``fold_lines``, ``vertices``, ``faces``,
+    ``seconds``.
+    """
+    from PIL import Image
+
+    t0 = time.perf_counter()
+    rgb = read_rgb(path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = name or Path(path).stem
+    labels = label_photo(rgb, model, cfg)
+    lab_path = out / f"{stem}.labels.png"
+    Image.fromarray(labels).save(lab_path)
+    ov_path = out / f"{stem}.overlay.jpg"
+    Image.fromarray(overlay(rgb, labels)).save(ov_path, quality=88)
+    source = "given" if focal_px else None
+    if not focal_px:
+        focal_px = photo_focal_px(path)
+        source = "exif" if focal_px else "default"
+    # The photo's lines: the horizon (the ground's vanishing line) and, without EXIF, a focal.
+    horizon, horizon_source = None, "labels"
+    vp = _vanishing(path, rgb.shape[1], rgb.shape[0], focal_px)
+    if vp is not None:
+        if source == "default" and vp.focal_px:
+            focal_px, source = float(vp.focal_px), "vanishing"
+        if vp.horizon is not None and abs(vp.horizon[1]) > 0.9:  # within ~25 degrees of level
+            a, b, c = (float(v) for v in vp.horizon)
+            horizon = -(a * (rgb.shape[1] - 1) / 2.0 + c) / b
+    if horizon is not None:
+        # The lines' horizon where the labels allow it (no ground above it, no sky below).
+        lab_small = labels[::4, ::4]
+        clipped = estimate_horizon(lab_small, horizon / 4.0) * 4.0
+        horizon_source = "vanishing" if abs(clipped - horizon) < 8 else "vanishing, clipped by labels"
+        horizon = clipped
+    res = {"photo": str(path), "labels": str(lab_path), "mesh": None, "shares": shares(labels),
+           "overlay": str(ov_path), "page": None, "focal_px": None, "focal_source": source,
+           "horizon_row_px": None, "horizon_source": horizon_source, "fold_lines": 0, "vertices": 0,
+           "faces": 0}
+    mesh = None
+    try:
+        mesh = fold(labels, focal_px, cfg, horizon_row_px=horizon)
+    except FoldError as e:
+        res["note"] = str(e)
+    if mesh is not None:
+        ply = write_ply(out / f"{stem}.ply", mesh, vertex_colours(rgb, mesh.uv))
+        res.update({"mesh": str(ply), "focal_px": round(mesh.camera["focal_px"], 2),
+                    "horizon_row_px": round(mesh.camera["horizon_row_px"], 2),
+                    "fold_lines": int(len(mesh.fold_lines)), "vertices": int(len(mesh.vertices)),
+                    "faces": int(len(mesh.faces))})
+        if not (mesh.face_class == 1).any():
+            res["note"] = "no billboard: no vertical region stands on the ground (ground plane only)"
+    if page:
+        from placemine.explore.popup import write_popup_page
+
+        res["page"] = str(write_popup_page(Path(page_dir or out), out, stem, rgb, ov_path, mesh, res,
+                                           back_href=back_href, assets=page_dir is None))
+    res["seconds"] = round(time.perf_counter() - t0, 3)
+    return res
+
+
+def pixel_accuracy(pred: np.ndarray, truth: np.ndarray) -> dict:
+    """Share of pixels whose class is right, overall and per true class; the confusion counts."""
+    conf = np.bincount(truth.ravel().astype(np.int64) * 3 + pred.ravel(), minlength=9).reshape(3, 3)
+    per = {name: (round(float(conf[k, k] / conf[k].sum()), 4) if conf[k].sum() else None)
+           for k, name in enumerate(("ground", "vertical", "sky"))}
+    return {"pixel_accuracy": round(float(np.trace(conf) / max(conf.sum(), 1)), 4), "per_class": per,
+            "confusion": conf.tolist()}
+
+
+def dump_json(obj, path: str | os.PathLike) -> None:
+    Path(path).write_text(json.dumps(obj, indent=1) + "\n")
