@@ -134,16 +134,22 @@ def test_every_model_page_loads_clean(browser, explorer_out):
 
 
 def test_popup_pages_draw_the_folded_model(browser, explorer_out, artefacts):
+    import re
+
     out, summary = explorer_out
     popups = sorted(out.glob("popup_*.html"))
     assert len(popups) == summary["popups"] >= 1
-    for k, path in enumerate(popups):
+    drawn = {}
+    for path in popups:
         page, _ = browser.open_offline(path.as_uri(), READY)
         _clean(page)
-        n = page.evaluate("document.getElementById('popup3d').data[0].i.length")
-        assert n > 100  # faces drawn
-        if k == 0:
-            r = _scroll_to(page, "#popup3d")
-            png = page.screenshot(artefacts / "popup.png", clip={**r, "scale": 1})
-            frac, colours = _drawn_fraction(png)
-            assert frac > 0.05 and colours > 200
+        n = page.evaluate("document.getElementById('popup3d')._fullData[0].i.length")
+        header = (out / "popup" / f"{path.stem}.ply").read_bytes()[:600].decode("ascii", "replace")
+        assert n == int(re.search(r"element face (\d+)", header).group(1)) > 0  # every face of the PLY
+        drawn[path] = n
+    best = max(drawn, key=drawn.get)  # the photo with the most ground and facade in view
+    page, _ = browser.open_offline(best.as_uri(), READY)
+    r = _scroll_to(page, "#popup3d")
+    png = page.screenshot(artefacts / "popup.png", clip=r)
+    frac, colours = _drawn_fraction(png)
+    assert frac > 0.05 and colours > 200
