@@ -25,7 +25,7 @@ def test_help_lists_every_command():
         assert name in r.stdout
         sub = run(name, "--help")
         assert sub.returncode == 0, name
-        if name != "synth":  # synth writes photos, not a database
+        if name not in ("synth", "popup-train"):  # they write photos or a model file, not a database
             assert "--db" in sub.stdout, name
 
 
