@@ -13,12 +13,13 @@ from placemine.commands.common import db_option, emit, is_tty, json_option, work
 def _stored_photo(photo: str, db_path: str) -> tuple[str, float | None]:
     """The file and stored focal length of a photo named by image id or stored path."""
     from index.images import image_ids_by_path, read_image_files, read_images
+    from index.readers import count_images
     from placemine.commands.common import open_db
 
     if not os.path.exists(db_path):
         raise click.ClickException(f"no such photo: {photo} (and no database at {db_path} to look it up in)")
     with open_db(db_path, read_only=True) as store:
-        if not store.has_table("images"):
+        if count_images(store) == 0:
             raise click.ClickException(f"no such photo: {photo} (the database {db_path} has no photos)")
         iid = int(photo) if photo.isdigit() else image_ids_by_path(store).get(photo.replace(os.sep, "/"))
         files = read_image_files(store, [iid]) if iid is not None else {}

@@ -103,3 +103,20 @@ def test_a_labelling_without_ground_gives_no_mesh_and_says_why(photo, tmp_path, 
     assert r["mesh"] is None and "no ground" in r["note"] and r["shares"]["ground"] == 0
     assert r["faces"] == 0 and r["page"] and "no folded model" in open(r["page"], encoding="utf-8").read()
     assert not list((tmp_path / "o").glob("*.ply"))
+
+
+def test_a_stored_photo_by_image_id_and_by_path(photo, tmp_path, capsys):
+    src, _ = photo
+    root = src.parents[2]  # the synthetic collection's folder
+    db = tmp_path / "pm.duckdb"
+    code, _, err = _run(capsys, "ingest", str(root), "--db", str(db))
+    assert code == 0, err
+    rel = str(src.relative_to(root)).replace("\\", "/")
+    for name in ("1", rel):
+        code, out, err = _run(capsys, "popup", name, "--db", str(db), "--out", str(tmp_path / name.replace("/", "_")),
+                              "--json", "--no-page")
+        assert code == 0, err
+        r = json.loads(out)
+        assert r["photo"] == str(root / rel) and r["focal_source"] == "stored" and r["mesh"]
+    code, _, err = _run(capsys, "popup", "999", "--db", str(db), "--out", str(tmp_path / "x"))
+    assert code != 0 and "no such photo" in err
