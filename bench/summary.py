@@ -602,6 +602,11 @@ def _vanishing(d: dict) -> list[dict]:
                              ratio(vp["median_centre_err_m"], none["median_centre_err_m"]), "m",
                              f"registered {vp['registered']} / {none['registered']}; with EXIF "
                              f"{ex['median_centre_err_m']} m, {ex['registered']} registered"))
+        mc = cp.get("model_check")
+        if mc:
+            out.append(_headline(f"measure's check from the model: median relative height error "
+                                 f"({mc['with_model_height']} of {mc['visible_edges']} facade lines)",
+                                 mc["median_rel_err"], None, None, "", f"{mc['within_5pct_share']:.1%} within 5 %"))
     for name, r in (d.get("real_calibrated") or {}).items():
         out.append(_headline(f"{name}: focal from lines, median relative error against calibrated K",
                              r["vp_median_rel_err"], None, None, "",

@@ -157,6 +157,64 @@ def _model_errors(db: Path, gt: dict) -> dict:
             "median_focal_rel_err": _pct(np.median(ferrs), 4) if ferrs else None, "focal_priors": priors}
 
 
+def model_check(db: Path, root: Path) -> dict:
+    """`measure`'s check from the model: heights of facade edges (pixels projected from the
+    true camera, >= 90 % of each edge visible) from the geo-registered model's points alone."""
+    from index.images import image_ids_with_hash
+    from index.photofiles import probe_bytes
+    from index.store import Store
+    from placemine.synth import build_scene, read_ground_truth, texture_detail
+    from placemine.synth.visibility import visible_mask
+    from sfm import read_photo_model
+    from sfm.metrology import heights_from_photo_model
+
+    gt = read_ground_truth(root)
+    cfg = gt["config"]
+    errs, n_edges = [], 0
+    with Store(db, read_only=True) as store:
+        for rel, rec in gt["photos"].items():
+            with open(root / rel, "rb") as fh:
+                ids = image_ids_with_hash(store, probe_bytes(fh.read())["content_hash"])
+            model = read_photo_model(store, ids[0]) if ids else None
+            if model is None:
+                continue
+            K, R, t = (np.asarray(rec[k], np.float64) for k in ("K", "R", "t"))
+            w, h = rec["width"], rec["height"]
+            place = next(int(k) for k in range(cfg["places"]) if _place_name(k, cfg["regions"]) == rec["place"])
+            planes = build_scene(cfg["seed"], cfg["regions"], place, texture_detail(w)).planes
+            for pl in gt["places"][rec["place"]]["planes"]:
+                if pl["kind"] != "facade":
+                    continue
+                o, u, v = (np.asarray(pl[k], np.float64) for k in ("origin", "u_axis", "v_axis"))
+                for frac in (0.2, 0.4, 0.6, 0.8):  # vertical lines across the facade
+                    top = o + frac * pl["size_m"][0] * u
+                    bottom = top + pl["size_m"][1] * v
+                    pts = np.stack([bottom, top]) @ R.T + t
+                    if np.any(pts[:, 2] < 1.0):
+                        continue
+                    px = pts @ K.T
+                    px = px[:, :2] / px[:, 2:3]
+                    if not np.all((px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)):
+                        continue
+                    along = [bottom + (top - bottom) * q for q in np.linspace(0.02, 0.98, 9)]
+                    if visible_mask(planes, K, R, t, np.array(along), w, h).mean() < 0.9:
+                        continue
+                    n_edges += 1
+                    got = heights_from_photo_model(model, [(px[0], px[1])])[0]
+                    if got is not None:
+                        errs.append(abs(got["height_m"] / pl["size_m"][1] - 1))
+    e = np.array(errs)
+    return {"visible_edges": n_edges, "with_model_height": int(len(e)),
+            "median_rel_err": _pct(np.median(e), 4) if len(e) else None,
+            "within_5pct_share": _pct(np.mean(e < 0.05)) if len(e) else None}
+
+
+def _place_name(place: int, regions: int) -> str:
+    from placemine.synth import place_name
+
+    return place_name(place, regions)
+
+
 def calibration_prior(work: Path, args, timing: dict) -> dict:
     from sfm_common import run_placemine
 
@@ -179,6 +237,8 @@ def calibration_prior(work: Path, args, timing: dict) -> dict:
             run_placemine(work / f"{name}.duckdb", work / name / "images", max_image_size=1024, exhaustive=True,
                           workers=args.workers, focal_prior="exif")
     out["with_exif"] = _model_errors(work / "exif.duckdb", gts["exif"])
+    with timed(timing, "model_check"):
+        out["model_check"] = model_check(work / "exif.duckdb", work / "exif")
     out["no_exif_no_prior"] = _model_errors(work / "no_exif.duckdb", gts["no_exif"])
     with Store(work / "no_exif.duckdb") as store:
         with timed(timing, "prior_vanishing"):

@@ -149,65 +149,67 @@ def ground_distance_m(H: np.ndarray, a, b) -> float:
 
 def height_from_model(bottom, top, K: np.ndarray | None, R: np.ndarray, t: np.ndarray, up_model: np.ndarray,
                       metres_per_unit: float, points_xyz: np.ndarray, points_px: np.ndarray,
-                      radius_px: float = 25.0, min_points: int = 3, rays: tuple | None = None) -> dict | None:
+                      radius_px: float = 15.0, min_points: int = 3, rays: tuple | None = None) -> dict | None:
     """Height of a segment from a model's 3D points, no reference needed.
 
-    The bottom point's depth is the median depth, along its ray, of the model points the
-    photo observes within ``radius_px`` of it (a surface point at the foot of the object);
-    the top is the point of the top pixel's ray closest to the vertical through the bottom.
+    Everything on a vertical segment (a facade's edge, a pole) lies at one horizontal distance
+    from the camera, so the model points the photo observes within ``radius_px`` of the segment
+    in the image give it (their median): the bottom and the top are the points of their pixels'
+    rays at that horizontal distance, and the height is their difference along the up
+    direction. The bottom itself needs no 3D point (the foot of a facade rarely has any).
 
     Parameters
     ----------
     bottom, top : (2,) float pixels
     K : (3, 3) or None; R : (3, 3); t : (3,)
         The photo's camera, ``x_cam = R X + t`` in the model frame.
-    rays : ((3,), (3,)), optional
-        The camera-frame rays of ``bottom`` and ``top`` (a camera with distortion:
-        :func:`sfm.colmap.camera_rays`); ``K`` is not used then.
     up_model : (3,) float
         The world's up in the model frame (from the geo-registration).
     metres_per_unit : float
         The geo-registration's scale.
     points_xyz : (M, 3) float
         Model points this photo observes; ``points_px`` (M, 2) where it observes them.
+    rays : ((3,), (3,)), optional
+        The camera-frame rays of ``bottom`` and ``top`` (a camera with distortion:
+        :func:`sfm.colmap.camera_rays`); ``K`` is not used then.
 
     Returns
     -------
     dict or None
-        ``height_m``, ``n_points`` (points used for the bottom), ``bottom_xyz`` (3,) model
-        frame; None when too few points lie near the bottom.
+        ``height_m``, ``n_points`` (points used), ``distance_m`` (horizontal, camera to the
+        segment); None when fewer than ``min_points`` points lie near the segment.
     """
     xyz = np.asarray(points_xyz, np.float64).reshape(-1, 3)
     px = np.asarray(points_px, np.float64).reshape(-1, 2)
-    d = np.linalg.norm(px - np.asarray(bottom, np.float64)[None], axis=1)
-    near = d < radius_px
+    b, tp = np.asarray(bottom, np.float64), np.asarray(top, np.float64)
+    d = tp - b
+    along = np.clip((px - b) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+    near = np.linalg.norm(px - (b + along[:, None] * d), axis=1) < radius_px
     if near.sum() < min_points:
         return None
     if rays is None:
         Kinv = np.linalg.inv(K)
         rays = (Kinv @ _h(bottom), Kinv @ _h(top))
-    C = -R.T @ t
-    ray_b = R.T @ np.asarray(rays[0], np.float64)
-    ray_b /= np.linalg.norm(ray_b)
-    depth = np.median((xyz[near] - C) @ ray_b)
-    if depth <= 0:
-        return None
-    B = C + depth * ray_b
     up = np.asarray(up_model, np.float64) / np.linalg.norm(up_model)
-    ray_t = R.T @ np.asarray(rays[1], np.float64)
-    ray_t /= np.linalg.norm(ray_t)
-    # closest points of the lines B + h up and C + s ray_t
-    w0 = B - C
-    a, b, c = up @ up, up @ ray_t, ray_t @ ray_t
-    dd, e = up @ w0, ray_t @ w0
-    den = a * c - b * b
-    if abs(den) < 1e-12:
-        return None
-    h = (b * e - c * dd) / den
-    return {"height_m": float(h * metres_per_unit), "n_points": int(near.sum()), "bottom_xyz": B}
+    C = -R.T @ t
+
+    def horizontal(v):  # (N, 3) -> horizontal lengths
+        v = np.atleast_2d(v)
+        return np.linalg.norm(v - np.outer(v @ up, up), axis=1)
+
+    dist = float(np.median(horizontal(xyz[near] - C)))
+    z = []
+    for ray in rays:
+        r = R.T @ np.asarray(ray, np.float64)
+        hr = float(horizontal(r)[0])
+        if hr < 1e-9:  # a ray straight up or down meets no vertical line at a distance
+            return None
+        z.append(dist / hr * float(r @ up))
+    return {"height_m": float((z[1] - z[0]) * metres_per_unit), "n_points": int(near.sum()),
+            "distance_m": dist * metres_per_unit}
 
 
-def heights_from_photo_model(model: dict, targets: list[tuple], radius_px: float = 25.0) -> list[dict | None]:
+def heights_from_photo_model(model: dict, targets: list[tuple], radius_px: float = 15.0) -> list[dict | None]:
     """:func:`height_from_model` of each target ``(bottom, top)`` in a photo's stored model.
 
     ``model`` is :func:`sfm.readers.read_photo_model`'s; the camera's distortion is undone
