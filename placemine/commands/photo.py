@@ -220,10 +220,16 @@ def measure_photo(photo: str, db_path: str, ref, targets: list, ground: list, di
                     "so heights cannot be measured from a reference")
             v, hz = vert[0, :3], res.horizon
             out["vertical_vp"], out["horizon"] = [float(x) for x in v], [float(x) for x in hz]
+            # a point on the ground lies below the horizon (the horizon's normal points down the
+            # image): a bottom above it is a top given first
+            if float(np.dot(hz, [*ref[0][0], 1.0])) <= 0:
+                raise click.ClickException(f"{photo}: the reference's first point {ref[0][0]} is above the horizon, "
+                                           "so it is not on the ground: give its bottom first (X1,Y1 bottom, X2,Y2 top)")
             try:
                 heights = metrology.heights_from_reference(ref[0], ref[1], targets, v, hz)
             except ValueError as e:
                 raise click.ClickException(f"{photo}: {e}") from None
+            heights = [h if float(np.dot(hz, [*b, 1.0])) > 0 else None for h, (b, _) in zip(heights, targets, strict=True)]
             out["reference"] = {"bottom": list(ref[0][0]), "top": list(ref[0][1]), "height_m": ref[1]}
         elif model is None:
             raise click.ClickException(f"{photo}: give --ref X1,Y1,X2,Y2=HEIGHT_M (the photo is in no "

@@ -164,7 +164,8 @@ def test_measure_cli_json_and_errors(camera, tmp_path):
     for bad, msg in [(["--ref", "1,2,3=4", "--target", "1,2,3,4"], "X1,Y1,X2,Y2=HEIGHT_M"),
                      (["--ref", "1,2,3,4=-1", "--target", "1,2,3,4"], "must be > 0"),
                      (["--distance", "1,2,3,4", "--ground", "1,2=3,4"], "four or more"),
-                     (["--target", "1,2,3,4"], "--ref")]:
+                     (["--target", "1,2,3,4"], "--ref"),
+                     (["--ref", fmt(_segment(K, R, 15, 20, 18.0)[::-1]) + "=18", "--target", "1,2,3,4"], "bottom first")]:
         r = CliRunner().invoke(cli, ["measure", str(photo), "--db", str(tmp_path / "none.duckdb"), *bad])
         assert r.exit_code != 0 and msg in r.output, (bad, r.output)
     blank = tmp_path / "blank.png"

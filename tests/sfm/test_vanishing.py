@@ -164,3 +164,17 @@ def test_cli_json_contract(line_photos, tmp_path):
     assert out["source"] == "stored" and abs(out["focal_px"] / 700 - 1) < 0.03
     r = CliRunner().invoke(cli, ["vanishing", str(tmp_path / "missing.jpg"), "--db", db])
     assert r.exit_code != 0 and "no such photo" in r.output
+
+
+def test_an_older_database_gets_the_tables(tmp_path):
+    from index.store import Store
+    from sfm import schema
+
+    with Store(tmp_path / "old.duckdb") as store:
+        store.ensure_schema("sfm", schema.SFM_MIGRATIONS[:4])  # a database from before v5
+        assert not store.has_table("vanishing_points")
+    with Store(tmp_path / "old.duckdb") as store:
+        assert len(read_vanishing(store)["image_id"]) == 0  # the reader upgrades it
+        assert store.has_table("vanishing_points") and store.has_table("vanishing_errors")
+        cols = [r[0] for r in store.con.execute("DESCRIBE cameras").fetchall()]
+        assert "focal_prior" in cols
