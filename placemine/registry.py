@@ -214,6 +214,7 @@ STAGES: list[StageSpec] = [
     StageSpec("vanishing-points", "vanishing points, horizon and focal length from each photo's lines",
               config="sfm.vanishing:VanishingConfig", needs=("images",),
               writes=("vanishing_points", "vanishing_errors"), chunks="sfm.vanishing:vanishing_chunks",
+              task="sfm.vanishing:_vanishing_task",
               command="photo"),
     StageSpec("vocab", "visual vocabulary (faiss k-means)", config="index.vocab:VocabConfig",
               needs=("features",), writes=("vocabularies", "vocab_words", "he_projection", "he_thresholds"),
