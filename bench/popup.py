@@ -24,20 +24,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from measure import result_path, run_started, timed, write_report  # noqa: E402
 
 REAL_SETS = ("sceaux_castle", "opensfm_lund", "hloc_sacre_coeur")
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = (Path(__file__).resolve().parents[1] / ".." / "shared" / "data").resolve()
 
 
 def synthetic_accuracy(seeds, work: Path, look: Path, model, per_place: int = 4) -> dict:
     from placemine.popup import (
         LABEL_RGB,
         labelled_collection,
+        lines_horizon,
+        photo_focal_px,
         pixel_accuracy,
         read_labels,
         read_rgb,
     )
     from sfm.popup import label_photo
 
-    preds, truths, rows, per_photo = [], [], [], []
+    preds, truths, rows, per_photo, with_lines, n_horizon = [], [], [], [], [], 0
     for seed in seeds:
         pairs = labelled_collection(work / f"eval{seed}", seed, places=5, per_place=per_place, regions=5)
         for photo, lab in pairs:
@@ -46,6 +48,10 @@ def synthetic_accuracy(seeds, work: Path, look: Path, model, per_place: int = 4)
             preds.append(pred)
             truths.append(truth)
             per_photo.append(float((pred == truth).mean()))
+            # as `placemine popup` labels: the lines' horizon constrains the classes
+            line, _ = lines_horizon(photo, rgb.shape[1], rgb.shape[0], photo_focal_px(photo))
+            n_horizon += line is not None
+            with_lines.append(label_photo(rgb, model, horizon=line).ravel())
             if len(rows) < 6:
                 rows.append(np.concatenate([rgb, LABEL_RGB[truth].astype(np.uint8), LABEL_RGB[pred].astype(np.uint8)], 1))
     P, T = np.concatenate([p.ravel() for p in preds]), np.concatenate([t.ravel() for t in truths])
@@ -57,7 +63,9 @@ def synthetic_accuracy(seeds, work: Path, look: Path, model, per_place: int = 4)
     rows_t = np.stack([t for t in truths])  # (n, H, W)
     best_per_row = np.array([np.bincount(rows_t[:, r].ravel(), minlength=3).argmax() for r in range(h)])
     row_pred = np.broadcast_to(best_per_row[None, :, None], rows_t.shape)
-    acc.update({"photos": len(preds), "seeds": list(seeds),
+    lines_acc = pixel_accuracy(np.concatenate(with_lines), T)
+    acc.update({"with_lines_horizon": {**lines_acc, "photos_with_horizon": n_horizon},
+                "photos": len(preds), "seeds": list(seeds),
                 "per_photo_min": round(min(per_photo), 4), "per_photo_median": round(float(np.median(per_photo)), 4),
                 "baseline_majority": {"class": major, "pixel_accuracy": round(float((T == major).mean()), 4)},
                 "baseline_row_prior": round(float((row_pred == rows_t).mean()), 4),

@@ -162,14 +162,21 @@ def photo_focal_px(path: str | os.PathLike) -> float | None:
     return float(f) if f else None
 
 
-def _vanishing(path: str | os.PathLike, width: int, height: int, focal_px: float | None):
-    """The vanishing-point analysis of the photo (:mod:`sfm.vanishing`), None if it fails."""
+def lines_horizon(path: str | os.PathLike, width: int, height: int, focal_px: float | None
+                  ) -> tuple[np.ndarray | None, float | None]:
+    """The horizon ``(a, b, c)`` from the photo's vanishing points (:mod:`sfm.vanishing`) when
+    it is within about 25 degrees of level, and their focal length; ``(None, None)`` when the
+    lines say nothing."""
     from sfm.vanishing import analyse_file
 
     try:
-        return analyse_file(str(path), width, height, focal_hint_px=focal_px)
+        vp = analyse_file(str(path), width, height, focal_hint_px=focal_px)
     except Exception:  # noqa: BLE001 - without lines the labels alone place the horizon
-        return None
+        return None, None
+    line = None
+    if vp.horizon is not None and abs(float(vp.horizon[1])) > 0.9:
+        line = np.asarray(vp.horizon, np.float64)
+    return line, (float(vp.focal_px) if vp.focal_px else None)
 
 
 def overlay(photo: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
@@ -180,13 +187,16 @@ def overlay(photo: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.nd
 def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: GeometricClassifier,
                 cfg: PopupConfig = PopupConfig(), focal_px: float | None = None, page: bool = True,
                 name: str | None = None, page_dir: str | os.PathLike | None = None,
-                back_href: str | None = None) -> dict:
+                back_href: str | None = None, use_lines: bool = True) -> dict:
     """Label a photo, fold it and write the results into ``out_dir``.
 
     Writes ``<name>.labels.png`` (8-bit, the photo's size: 0 ground, 1 vertical, 2 sky),
     ``<name>.overlay.jpg``, ``<name>.ply`` (the folded mesh, vertex colours) and, with ``page``,
     ``<name>.html`` (the photo, its labels and the mesh in 3D, offline) in ``page_dir``
-    (default ``out_dir``; the explorer puts its pages beside its other pages).
+    (default ``out_dir``; the explorer puts its pages beside its other pages). With
+    ``use_lines`` the photo's vanishing points (:mod:`sfm.vanishing`) give the horizon, which
+    constrains the labels (nothing above it is ground, nothing below it sky) and places the
+    fold, and a focal length when neither ``focal_px`` nor EXIF has one.
 
     Returns
     -------
@@ -204,24 +214,24 @@ def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: Geom
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = name or Path(path).stem
-    labels = label_photo(rgb, model, cfg)
-    lab_path = out / f"{stem}.labels.png"
-    Image.fromarray(labels).save(lab_path)
-    ov_path = out / f"{stem}.overlay.jpg"
-    Image.fromarray(overlay(rgb, labels)).save(ov_path, quality=88)
     source = "given" if focal_px else None
     if not focal_px:
         focal_px = photo_focal_px(path)
         source = "exif" if focal_px else "default"
     # The photo's lines: the horizon (the ground's vanishing line) and, without EXIF, a focal.
-    horizon, horizon_source = None, "labels"
-    vp = _vanishing(path, rgb.shape[1], rgb.shape[0], focal_px)
-    if vp is not None:
-        if source == "default" and vp.focal_px:
-            focal_px, source = float(vp.focal_px), "vanishing"
-        if vp.horizon is not None and abs(vp.horizon[1]) > 0.9:  # within ~25 degrees of level
-            a, b, c = (float(v) for v in vp.horizon)
+    horizon, horizon_line, horizon_source = None, None, "labels"
+    if use_lines:
+        horizon_line, vp_focal = lines_horizon(path, rgb.shape[1], rgb.shape[0], focal_px)
+        if source == "default" and vp_focal:
+            focal_px, source = vp_focal, "vanishing"
+        if horizon_line is not None:
+            a, b, c = (float(v) for v in horizon_line)
             horizon = -(a * (rgb.shape[1] - 1) / 2.0 + c) / b
+    labels = label_photo(rgb, model, cfg, horizon=horizon_line)
+    lab_path = out / f"{stem}.labels.png"
+    Image.fromarray(labels).save(lab_path)
+    ov_path = out / f"{stem}.overlay.jpg"
+    Image.fromarray(overlay(rgb, labels)).save(ov_path, quality=88)
     if horizon is not None:
         # The lines' horizon where the labels allow it (no ground above it, no sky below).
         lab_small = labels[::4, ::4]

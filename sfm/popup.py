@@ -58,6 +58,9 @@ class PopupConfig:
     fold_tolerance_px : float
         Douglas-Peucker tolerance of the ground-vertical boundary polyline (pixels at
         ``work_px``): its segments are the fold lines.
+    horizon_veto_max : float
+        The largest share of the pixels labelled ground (or sky) that a horizon from the lines
+        may relabel (:func:`label_photo`); beyond it the labels are kept.
     """
 
     work_px: int = 320
@@ -68,6 +71,7 @@ class PopupConfig:
     max_distance_m: float = 150.0
     grid_px: int = 2
     fold_tolerance_px: float = 4.0
+    horizon_veto_max: float = 0.5
 
     def __post_init__(self):
         if self.work_px < 64:
@@ -84,6 +88,8 @@ class PopupConfig:
             raise ValueError("grid_px must be at least 1")
         if not self.fold_tolerance_px > 0:
             raise ValueError("fold_tolerance_px must be positive")
+        if not 0.0 <= self.horizon_veto_max <= 1.0:
+            raise ValueError("horizon_veto_max must be in [0, 1]")
 
 
 def work_image(rgb: np.ndarray, cfg: PopupConfig) -> np.ndarray:
@@ -120,23 +126,51 @@ def load_model(path: str | os.PathLike | None = None) -> GeometricClassifier:
     return GeometricClassifier.load(p)
 
 
-def label_photo(rgb: np.ndarray, model: GeometricClassifier, cfg: PopupConfig = PopupConfig()
-                ) -> np.ndarray:
+def label_photo(rgb: np.ndarray, model: GeometricClassifier, cfg: PopupConfig = PopupConfig(),
+                horizon: np.ndarray | None = None) -> np.ndarray:
     """Ground (0) / vertical (1) / sky (2) of every pixel of the photo.
 
     Parameters
     ----------
     rgb : (H, W, 3) uint8
     model : the fitted region classifier
+    horizon : (3,) float, optional
+        The horizon ``a x + b y + c = 0`` in the photo's pixels (``b > 0``: positive below it),
+        e.g. the ground's vanishing line from :mod:`sfm.vanishing`. The ground is seen only
+        below it and the sky only above it, so a region wholly above it is not ground and one
+        wholly below it not sky: each takes its likelier allowed class, unless that would
+        relabel more than ``cfg.horizon_veto_max`` of a class.
 
     Returns
     -------
     (H, W) uint8
     """
     small, regions, feats = photo_regions(rgb, cfg)
-    cls = model.predict(feats).astype(np.uint8)
-    lab = cls[regions]
+    proba = model.predict_proba(feats)
     h, w = rgb.shape[:2]
+    if horizon is not None:
+        a, b, c = (float(v) for v in horizon)
+        hs, ws = small.shape[:2]
+        ys, xs = np.mgrid[0:hs, 0:ws]
+        # the line's value at each labelling pixel, in full-size pixels (b > 0: positive below)
+        val = a * ((xs + 0.5) * w / ws - 0.5) + b * ((ys + 0.5) * h / hs - 0.5) + c
+        margin = 0.02 * h  # the lines' horizon is good to about this (bench/vanishing.py)
+        R = len(proba)
+        n = np.maximum(np.bincount(regions.ravel(), minlength=R), 1)
+        below = np.bincount(regions.ravel(), (val > margin).ravel(), minlength=R) / n
+        above = np.bincount(regions.ravel(), (val < -margin).ravel(), minlength=R) / n
+        free = proba.argmax(1)
+        proba = proba.copy()
+        for k, banned in ((GROUND, below < 0.02), (SKY, above < 0.02)):
+            had = n[free == k].sum()
+            lost = n[(free == k) & banned].sum()
+            # The horizon takes a class away only where lines and labels mostly agree: if it
+            # would remove most of what looks like ground (a street climbing a hill, stairs) or
+            # sky, one of them is wrong and the labels stand.
+            if had and lost <= cfg.horizon_veto_max * had:
+                proba[banned, k] = 0.0
+    cls = proba.argmax(1).astype(np.uint8)
+    lab = cls[regions]
     if lab.shape != (h, w):
         lab = cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST)
     return lab

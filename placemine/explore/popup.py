@@ -32,8 +32,13 @@ def popup_figure(mesh, colours: np.ndarray, height_px: int = 560) -> go.Figure:
              "lighting": {"ambient": 1.0, "diffuse": 0.0, "specular": 0.0, "roughness": 1.0, "fresnel": 0.0},
              "hoverinfo": "skip"}
     cam = np.array([0.0, float(mesh.camera.get("camera_height_m", 1.6)), 0.0])
-    lo = np.minimum(V.min(0), cam)
-    hi = np.maximum(V.max(0), cam)
+    # The box around most of the model (a few far billboards would shrink the rest to a dot;
+    # what lies beyond is clipped by the axes' ranges, and shown by zooming out).
+    lo = np.minimum(np.percentile(V, 3, axis=0), cam)
+    hi = np.maximum(np.percentile(V, 97, axis=0), cam)
+    pad = 0.05 * (hi - lo)
+    lo, hi = lo - pad, hi + pad
+    lo[1] = min(lo[1], 0.0)
     span = np.maximum(hi - lo, 1e-6)
     centre = (lo + hi) / 2
     # plotly's eye is in the box's normalised units (the box spans aspectratio, centred at 0):

@@ -91,7 +91,7 @@ def test_not_an_image_is_one_error_line(tmp_path, capsys):
 def test_a_labelling_without_ground_gives_no_mesh_and_says_why(photo, tmp_path, capsys, monkeypatch):
     import placemine.popup as P
 
-    def no_ground(rgb, model, cfg=None):
+    def no_ground(rgb, model, cfg=None, horizon=None):
         lab = np.full(rgb.shape[:2], 1, np.uint8)
         lab[: rgb.shape[0] // 3] = 2
         return lab

@@ -182,3 +182,22 @@ def test_no_ground_is_refused_and_contacts_need_vertical_above_ground():
     assert (cr[:40] == 50).all() and np.isnan(cr[40:]).all()
     s = shares(lab)
     assert math.isclose(sum(s.values()), 1.0, abs_tol=1e-5) and s["ground"] == pytest.approx(400 / 4800, abs=1e-5)
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.is_file(), reason="no shipped model")
+def test_the_horizon_forbids_ground_above_it_and_sky_below_it(held_out):
+    m = load_model()
+    rgb, truth = next((r, t) for r, t in held_out if (t == GROUND).mean() > 0.05 and (t == SKY).mean() > 0.05)
+    h = rgb.shape[0]
+    free = label_photo(rgb, m)
+    assert (free == GROUND).any() and (free == SKY).any()
+    everything = PopupConfig(horizon_veto_max=1.0)
+    high = label_photo(rgb, m, everything, horizon=np.array([0.0, 1.0, 100.0]))  # y = -100: all below it
+    low = label_photo(rgb, m, everything, horizon=np.array([0.0, 1.0, -(h + 100.0)]))  # all above it
+    assert not (high == SKY).any() and not (low == GROUND).any()
+    # by default a horizon that would take away all the sky (or ground) is not believed
+    assert (label_photo(rgb, m, horizon=np.array([0.0, 1.0, 100.0])) == free).all()
+    # where it forbids nothing, nothing changes
+    mid = -float(np.flatnonzero((truth == SKY).any(1)).max() + np.flatnonzero((truth == GROUND).any(1)).min()) / 2
+    kept = label_photo(rgb, m, horizon=np.array([0.0, 1.0, mid]))
+    assert (kept == free).mean() > 0.97
