@@ -96,7 +96,7 @@ def _vanishing_text(d: dict) -> str:
     up = d["up_camera"]
     lines.append(f"up (camera frame): ({up[0]:.4f}, {up[1]:.4f}, {up[2]:.4f})" if up else "up: unknown")
     hz = d["horizon"]
-    lines.append(f"horizon: {hz[0]:.4f} x + {hz[1]:.4f} y + {hz[2]:.1f} = 0" if hz else "horizon: unknown")
+    lines.append(f"horizon: {hz[0]:.4f} x {hz[1]:+.4f} y {hz[2]:+.1f} = 0" if hz else "horizon: unknown")
     return "\n".join(lines)
 
 
