@@ -81,8 +81,9 @@ def test_wheel_holds_every_subpackage(installed):
             assert rel in names, f"{rel} missing from the wheel"
     assert "placemine/commands/index.py" in names
     # data files the packages read at run time (the explorer's scripts, styles, basemap)
-    for f in ROOT.glob("placemine/explore/assets/*"):
+    for f in [*ROOT.glob("placemine/explore/assets/*"), *ROOT.glob("sfm/data/*.npz")]:
         assert f.relative_to(ROOT).as_posix() in names, f"{f.name} missing from the wheel"
+    assert "sfm/data/popup_model.npz" in names  # the pop-up's classifier
 
 
 def test_installed_cli_runs_outside_the_checkout(installed):
