@@ -16,7 +16,7 @@ The candidates are those of faiss' IVF search with the same cells and probes, so
 assignment is the same up to float rounding; faiss' IVF scanner computes them one 128-d
 distance at a time (~30 ns each on this machine), a GEMM at a fraction of that: the
 vocabulary stage's k-means is most of its time at large vocabularies (131,072 words on 1M
-descriptors: 45 s an iteration through faiss' scanner; ``bench/README.md``).
+descriptors: 45 s an iteration through faiss' scanner; ``bench/README.md`` of a9ad351).
 
 The same search of probed cells (:func:`probe_cells`, :class:`CellMembers`,
 :func:`nearest_in_cells`) assigns every photo's descriptors to their words

@@ -43,7 +43,7 @@ MIN_TRAIN_PER_WORD = 16
 # is descriptors x words, and the default word count grows with the collection, so assigning
 # the collection grew quadratically (bench/scale.py, run of 2a7b20a: 751 of the retrieve stage's 880 s at
 # 1,000 synthetic photos, 16,384 words). The graph's cost grows ~log(words); see
-# bench/README.md "Word assignment through the HNSW graph" for its seconds and mAP.
+# docs/retrieval.md "Word assignment" for its seconds and mAP.
 FLAT_MAX_WORDS = 2**14
 # k-means++ seeding (scikit-learn's, on a subsample) only for small vocabularies: its cost is
 # sequential in k, and above a few hundred words random seeding loses little on real

@@ -28,7 +28,7 @@ SUMMARIZE_MIGRATIONS: list[str] = [
     );
     CREATE TABLE place_summaries (
         component_id         INTEGER PRIMARY KEY,
-        rank                 INTEGER,             -- 1 = the place most photographers took (see README)
+        rank                 INTEGER,             -- 1 = the place most photographers took (docs/summarize.md)
         n_photos             INTEGER NOT NULL,
         n_days               INTEGER NOT NULL,    -- distinct dates of EXIF taken_at
         n_cameras            INTEGER NOT NULL,    -- distinct EXIF make + model
