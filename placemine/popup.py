@@ -163,6 +163,21 @@ def photo_focal_px(path: str | os.PathLike) -> float | None:
     return float(f) if f else None
 
 
+# Below this standard deviation of the grey levels (of the photo at 160 pixels) a photo shows
+# nothing to label: a flat or blank frame (JPEG noise of a uniform frame stays under 1).
+FEATURELESS_GREY_STD = 2.0
+
+
+def grey_spread(rgb: np.ndarray) -> float:
+    """Standard deviation of the photo's grey levels at 160 pixels on its longer side."""
+    import cv2
+
+    h, w = rgb.shape[:2]
+    s = min(1.0, 160.0 / max(h, w))
+    small = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+    return float(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY).std())
+
+
 def lines_horizon(path: str | os.PathLike, width: int, height: int, focal_px: float | None
                   ) -> tuple[np.ndarray | None, float | None]:
     """The horizon ``(a, b, c)`` from the photo's vanishing points (:mod:`sfm.vanishing`) when
@@ -244,10 +259,17 @@ def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: Geom
            "horizon_row_px": None, "horizon_source": horizon_source, "fold_lines": 0, "vertices": 0,
            "faces": 0}
     mesh = None
-    try:
-        mesh = fold(labels, focal_px, cfg, horizon_row_px=horizon)
-    except FoldError as e:
-        res["note"] = str(e)
+    spread = grey_spread(rgb)
+    if spread < FEATURELESS_GREY_STD:
+        # Nothing in the photo tells ground from sky: the classifier's answer is its position
+        # prior alone, and a model folded from it would be made up.
+        res["note"] = (f"featureless photo (grey-level spread {spread:.2f}): the labels follow position "
+                       "alone, nothing to fold")
+    else:
+        try:
+            mesh = fold(labels, focal_px, cfg, horizon_row_px=horizon)
+        except FoldError as e:
+            res["note"] = str(e)
     if mesh is not None:
         ply = write_ply(out / f"{stem}.ply", mesh, vertex_colours(rgb, mesh.uv))
         res.update({"mesh": str(ply), "focal_px": round(mesh.camera["focal_px"], 2),

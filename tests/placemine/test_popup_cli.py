@@ -62,16 +62,15 @@ def test_json_contract_and_files(photo, tmp_path, capsys):
 
 def test_uniform_photo_is_handled_honestly(tmp_path, capsys):
     p = tmp_path / "grey.png"
-    Image.fromarray(np.full((150, 200, 3), 128, np.uint8)).save(p)
+    rng = np.random.default_rng(0)  # a flat frame with sensor noise
+    Image.fromarray(np.clip(128 + rng.normal(0, 0.8, (150, 200, 3)), 0, 255).astype(np.uint8)).save(p)
     code, out, err = _run(capsys, "popup", str(p), "--out", str(tmp_path / "o"), "--json", "--no-page")
     assert code == 0, err
     r = json.loads(out)
     assert sum(r["shares"].values()) == pytest.approx(1.0, abs=1e-5)
     assert r["focal_source"] == "default" and r["page"] is None
-    if r["shares"]["ground"] == 0:
-        assert r["mesh"] is None and "no ground" in r["note"]
-    else:  # whatever was called ground lies on the ground plane, and the file says so
-        assert r["mesh"] and (r["faces"] > 0 or "note" in r)
+    assert r["mesh"] is None and r["faces"] == 0 and "featureless" in r["note"]
+    assert not list((tmp_path / "o").glob("*.ply"))
 
 
 def test_missing_photo_is_one_error_line(tmp_path, capsys):
