@@ -38,7 +38,8 @@ def measure(db: str, n_photos: int, tmp: Path) -> dict:
 
     from index.features import iter_features, rootsift
     from index.store import Store
-    from index.vocab import WordLists, read_vocabulary, word_lists_index
+    from index.vocab import read_vocabulary
+    from index.vocab_assign import WordLists, word_lists_index
 
     copy = tmp / Path(db).name
     for suffix in ("", ".wal"):

@@ -39,7 +39,8 @@ def main() -> None:
     from index.pairs import PairsConfig, run_retrieve
     from index.retrieval import RetrieveConfig
     from index.store import Store
-    from index.vocab import VocabConfig, run_vocab
+    from index.vocab import run_vocab
+    from index.vocab_settings import VocabConfig
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--words", type=int, default=4096)

@@ -455,7 +455,8 @@ def main() -> None:
                     help="do not verify the compared graphs' pairs outside the plan (sampled ground truth)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    from index.vocab import VocabConfig, has_vocabulary, run_vocab
+    from index.vocab import has_vocabulary, run_vocab
+    from index.vocab_settings import VocabConfig
 
     store, info = open_set(args.set, args.workers, args.db)
     gt_key = ground_truth_key(store, args.verify_features)

@@ -42,7 +42,8 @@ from index.features import ExtractConfig, read_features, run_extract  # noqa: E4
 from index.pairs import PairsConfig, read_candidate_pairs, run_retrieve  # noqa: E402
 from index.retrieval import RetrieveConfig, open_retriever  # noqa: E402
 from index.store import Store  # noqa: E402
-from index.vocab import VocabConfig, run_vocab  # noqa: E402
+from index.vocab import run_vocab  # noqa: E402
+from index.vocab_settings import VocabConfig  # noqa: E402
 
 UNIQUE = {"geotag_single"}
 

@@ -101,7 +101,8 @@ def prepare(name: str, workers: int) -> tuple[str, dict[int, str]]:
     from index.features import ExtractConfig, run_extract
     from index.hamming import missing_signatures
     from index.store import Store
-    from index.vocab import VocabConfig, has_vocabulary, read_vocabulary, run_vocab
+    from index.vocab import has_vocabulary, read_vocabulary, run_vocab
+    from index.vocab_settings import VocabConfig
 
     rows = set_rows(name)
     BENCH.mkdir(parents=True, exist_ok=True)
@@ -184,7 +185,8 @@ def assigned_copies(db: str, name: str, kinds: list[str]) -> tuple[dict[str, str
     """
     from index.bow import run_bow
     from index.store import Store, decode_array
-    from index.vocab import VocabConfig, read_vocabulary, run_vocab
+    from index.vocab import read_vocabulary, run_vocab
+    from index.vocab_settings import VocabConfig
 
     info: dict = {}
     base = _copy_db(db, bench_db(f"unseen_{name}_assign_base"))

@@ -46,7 +46,9 @@ from bench.retrieval_real import evaluate, fill_images  # noqa: E402
 from index.bow import run_bow  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
 from index.store import Store  # noqa: E402
-from index.vocab import VocabConfig, Vocabulary, read_vocabulary, run_vocab, save_vocabulary  # noqa: E402
+from index.vocab import read_vocabulary, run_vocab, save_vocabulary  # noqa: E402
+from index.vocab_settings import VocabConfig  # noqa: E402
+from index.vocabulary import Vocabulary  # noqa: E402
 
 # The previous default (before AKM): exact faiss k-means on every descriptor, 20 iterations,
 # exact (flat) assignment -- 287 s and mAP 0.812 in the earlier runs.
@@ -120,7 +122,7 @@ def reassign(store: Store, index_kind: str) -> dict:
     timings: dict = {}
     with timed(timings, "bow_index"):
         c0 = time.process_time()
-        v = Vocabulary.from_centroids(old.centroids_, index_kind=index_kind, n_iter=old.n_iter, seed=old.seed)
+        v = Vocabulary.from_centroids(old.centroids_, cfg=VocabConfig(index_kind=index_kind, n_iter=old.n_iter, seed=old.seed))
         v.n_train_, v.inertia_ = old.n_train_, old.inertia_
         save_vocabulary(store, v)
         b = run_bow(store, read_vocabulary(store))

@@ -41,7 +41,8 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
             if exhaustive:
                 run_retrieve(store, PairsConfig(mode="exhaustive"), progress=False)
             else:
-                from index.vocab import VocabConfig, run_vocab
+                from index.vocab import run_vocab
+                from index.vocab_settings import VocabConfig
 
                 run_vocab(store, VocabConfig())
                 kw = {"k": k} if k else {}

@@ -37,7 +37,8 @@ def one_size(n: int, work: Path, workers: int, sample: int, seed: int) -> dict:
     from index.ingest import run_ingest
     from index.pairs import PairsConfig, run_retrieve
     from index.store import Store
-    from index.vocab import VocabConfig, run_vocab
+    from index.vocab import run_vocab
+    from index.vocab_settings import VocabConfig
     from placemine.synth import SynthConfig, generate
     from sfm.match import MatchConfig, run_match
 

@@ -20,7 +20,7 @@ descriptors: 45 s an iteration through faiss' scanner; ``bench/README.md`` of a9
 
 The same search of probed cells (:func:`probe_cells`, :class:`CellMembers`,
 :func:`nearest_in_cells`) assigns every photo's descriptors to their words
-(:class:`index.vocab.WordLists`).
+(:class:`index.vocab_assign.WordLists`).
 """
 
 from __future__ import annotations

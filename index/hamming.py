@@ -26,7 +26,9 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+from index.features import iter_features, rootsift
 from index.store import Store, decode_array, encode_array
+from index.vocab_sample import sample_descriptors
 
 N_BITS = 64
 # Jegou et al. 2008/2010 (64-bit signatures): matches beyond 24 differing bits are dropped,
@@ -43,10 +45,11 @@ class HammingEmbedding:
 
     Parameters
     ----------
+    seed : int
+        Seed of the random orthogonal projection (the vocabulary's; an embedding read back
+        keeps its stored projection, whatever the seed).
     n_bits : int
         Signature length (64: one uint64 per feature).
-    seed : int
-        Seed of the random orthogonal projection.
 
     Attributes
     ----------
@@ -54,7 +57,7 @@ class HammingEmbedding:
     thresholds_ : (n_words, n_bits) float32, per-word medians of the projections
     """
 
-    def __init__(self, n_bits: int = N_BITS, seed: int = 0):
+    def __init__(self, seed: int, n_bits: int = N_BITS):
         if n_bits != N_BITS:
             raise ValueError("signatures are stored as one uint64: n_bits must be 64")
         self.n_bits = n_bits
@@ -200,7 +203,7 @@ def read_embedding(store: Store) -> HammingEmbedding | None:
     """The stored embedding, or None (a vocabulary built before it existed)."""
     if not store.has_table("he_projection") or store.count("he_projection") == 0:
         return None
-    he = HammingEmbedding()
+    he = HammingEmbedding(seed=0)  # the projection is read, not drawn
     p = store.con.sql("SELECT direction FROM he_projection ORDER BY bit").to_arrow_table().column(0).combine_chunks()
     he.projection_ = np.asarray(p.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, 128)
     t = store.con.sql("SELECT thresholds FROM he_thresholds ORDER BY word_id").to_arrow_table().column(0)
@@ -209,11 +212,16 @@ def read_embedding(store: Store) -> HammingEmbedding | None:
     return he
 
 
-def ensure_embedding(store: Store, vocab, max_train: int = 262_144, seed: int = 0) -> bool:
+# descriptors sampled to fit the embedding of a vocabulary stored without one
+BACKFILL_SAMPLE = 262_144
+
+
+def ensure_embedding(store: Store, vocab) -> bool:
     """Give a vocabulary built before the Hamming embedding existed its embedding.
 
-    The per-word medians are learned on a uniform sample of the collection's descriptors (as
-    ``placemine vocab`` does on its k-means sample) and stored; ``vocab.he_`` is set.
+    The per-word medians are learned on a uniform sample of :data:`BACKFILL_SAMPLE` of the
+    collection's descriptors (as ``placemine vocab`` does on its k-means sample), drawn with
+    the vocabulary's seed, and stored; ``vocab.he_`` is set.
 
     Returns
     -------
@@ -222,9 +230,8 @@ def ensure_embedding(store: Store, vocab, max_train: int = 262_144, seed: int = 
     """
     if getattr(vocab, "he_", None) is not None:
         return False
-    from index.vocab import sample_descriptors
-
-    X = sample_descriptors(store, max_train, seed)
+    seed = int(vocab.seed)
+    X = sample_descriptors(store, BACKFILL_SAMPLE, seed)
     if len(X) == 0:
         return False
     # the words descriptors get (the assignment graph), as placing per-word medians needs
@@ -241,7 +248,7 @@ def missing_signatures(store: Store) -> int:
                                  "AND n_features > 0").fetchall()[0][0])
 
 
-def backfill_signatures(store: Store, vocab, chunk_images: int = 256) -> int:
+def backfill_signatures(store: Store, vocab, chunk_images: int) -> int:
     """Hamming signatures of photos assigned before the vocabulary had an embedding.
 
     Their words are kept (the vocabulary is the same); each chunk of photos is one
@@ -251,8 +258,6 @@ def backfill_signatures(store: Store, vocab, chunk_images: int = 256) -> int:
     -------
     int, photos given signatures
     """
-    from index.features import iter_features, rootsift
-
     he = getattr(vocab, "he_", None)
     if he is None:
         return 0

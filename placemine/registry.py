@@ -216,7 +216,7 @@ STAGES: list[StageSpec] = [
               writes=("vanishing_points", "vanishing_errors"), chunks="sfm.vanishing:vanishing_chunks",
               task="sfm.vanishing:_vanishing_task",
               command="photo"),
-    StageSpec("vocab", "visual vocabulary (faiss k-means)", config="index.vocab:VocabConfig",
+    StageSpec("vocab", "visual vocabulary (faiss k-means)", config="index.vocab_settings:VocabConfig",
               needs=("features",), writes=("vocabularies", "vocab_words", "he_projection", "he_thresholds"),
               run="placemine.stages:stage_vocab", index_options=("n_words",), command="index"),
     StageSpec("retrieve", "TF-IDF retrieval, candidate pairs", config="index.pairs:PairsConfig",

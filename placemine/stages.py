@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from index.features import ExtractConfig
     from index.ingest import IngestConfig
     from index.pairs import PairsConfig
-    from index.vocab import VocabConfig
+    from index.vocab_settings import VocabConfig
     from sfm.match import MatchConfig
     from sfm.reconstruct import ReconstructConfig
     from sfm.tracks import TrackConfig

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from index.akm import ListAssign, coarse_cells, list_kmeans, probe_cells
-from index.vocab import AKM_LISTS_MIN_WORDS, VocabConfig, Vocabulary
+from index.vocab_settings import AKM_LISTS_MIN_WORDS, VocabConfig, resolve_akm_index
+from index.vocabulary import Vocabulary
 
 
 def _blobs(n_centers=300, per=40, noise=0.05, seed=0):
@@ -94,23 +95,23 @@ def test_list_kmeans_objective_matches_faiss_ivf_kmeans():
 
 
 def test_vocabulary_auto_uses_lists_from_its_threshold():
-    assert Vocabulary(n_words=AKM_LISTS_MIN_WORDS)._resolve_akm_index() == "lists"
-    assert Vocabulary(n_words=AKM_LISTS_MIN_WORDS // 2)._resolve_akm_index() == "ivf"
-    assert Vocabulary(n_words=AKM_LISTS_MIN_WORDS, akm_index="ivf")._resolve_akm_index() == "ivf"
+    assert resolve_akm_index("auto", AKM_LISTS_MIN_WORDS) == "lists"
+    assert resolve_akm_index("auto", AKM_LISTS_MIN_WORDS // 2) == "ivf"
+    assert resolve_akm_index("ivf", AKM_LISTS_MIN_WORDS) == "ivf"
     with pytest.raises(ValueError):
-        Vocabulary(n_words=4096, akm_index="bogus")._resolve_akm_index()
+        resolve_akm_index("bogus", 4096)
 
 
 def test_vocabulary_fits_through_lists():
     X = _blobs(n_centers=600, per=12, noise=0.03, seed=4)
-    v = Vocabulary(n_words=1024, n_iter=6, seed=0, method="akm", akm_index="lists", init="random").fit(X)
+    v = Vocabulary(1024, VocabConfig(n_iter=6, seed=0, method="akm", akm_index="lists"), init="random").fit(X)
     assert v.method_ == "akm" and v.centroids_.shape == (1024, 128)
-    ivf = Vocabulary(n_words=1024, n_iter=6, seed=0, method="akm", akm_index="ivf", init="random").fit(X)
+    ivf = Vocabulary(1024, VocabConfig(n_iter=6, seed=0, method="akm", akm_index="ivf"), init="random").fit(X)
     d_l = faiss.knn(X, v.centroids_, 1)[0].sum()
     d_i = faiss.knn(X, ivf.centroids_, 1)[0].sum()
     assert d_l < 1.05 * d_i
     with pytest.raises(ValueError, match="seeds at random"):
-        Vocabulary(n_words=64, method="akm", akm_index="lists", init="kmeans++").fit(X)
+        Vocabulary(64, VocabConfig(method="akm", akm_index="lists"), init="kmeans++").fit(X)
 
 
 def test_auto_keeps_vocabularies_stored_under_ivf():

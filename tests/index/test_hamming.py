@@ -43,7 +43,7 @@ def test_hamming_distance_separates_near_from_unrelated_descriptors():
     rng = np.random.default_rng(1)
     X = _descriptors(2000, rng)
     words = np.zeros(len(X), np.int64)
-    he = HammingEmbedding().fit(X, words, 1)
+    he = HammingEmbedding(seed=0).fit(X, words, 1)
     noisy = rootsift(np.clip(rng.integers(0, 60, (1, 128)) + 0, 0, 255).astype(np.uint8).repeat(200, 0)
                      + rng.integers(0, 3, (200, 128)).astype(np.uint8))
     s = he.signatures(noisy, np.zeros(200, np.int64))

@@ -299,7 +299,8 @@ def _indexed_small(synth_small, tmp_path):
     """The synthetic collection's 18 photos ingested, extracted and given a vocabulary."""
     from index.features import ExtractConfig, run_extract
     from index.ingest import run_ingest
-    from index.vocab import VocabConfig, run_vocab
+    from index.vocab import run_vocab
+    from index.vocab_settings import VocabConfig
 
     db = tmp_path / "base.duckdb"
     with Store(db) as s:

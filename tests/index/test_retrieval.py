@@ -17,7 +17,8 @@ from index.retrieval import (
     word_correspondences,
 )
 from index.store import Store
-from index.vocab import VocabConfig, run_vocab
+from index.vocab import run_vocab
+from index.vocab_settings import VocabConfig
 from tests.conftest import hold_out_one_per_place
 
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from index.store import Store
-from index.vocab import Vocabulary, default_n_words, read_vocabulary, save_vocabulary
+from index.vocab import read_vocabulary, run_vocab, save_vocabulary, store_graph, use_stored_graph
+from index.vocab_settings import VocabConfig, default_n_words, resolve_method
+from index.vocabulary import Vocabulary
 
 
 def _planted(k: int = 16, per: int = 200, noise: float = 0.01, seed: int = 0):
@@ -29,7 +31,7 @@ def _is_bijection(labels, words, k):
 def test_planted_clusters_recovered():
     centers, labels, X = _planted()
     # all 200 points of a cluster train it (faiss subsamples above max_points_per_centroid)
-    v = Vocabulary(n_words=16, seed=1, max_points_per_centroid=256).fit(X)
+    v = Vocabulary(16, VocabConfig(seed=1, points_per_word=256)).fit(X)
     assert v.centroids_.shape == (16, 128) and v.centroids_.dtype == np.float32
     words = v.predict(X)
     assert words.dtype == np.int32
@@ -40,11 +42,11 @@ def test_planted_clusters_recovered():
     assert v.inertia_ > 0 and v.n_train_ == len(X)
 
 
-def test_planted_clusters_recovered_from_default_sample():
-    # the default trains on 64 of the 200 points per word: same words, each centroid a mean
-    # of ~64 points (expected error 0.01 * sqrt(128 / 64) = 0.014)
+def test_planted_clusters_recovered_from_a_subsample():
+    # trained on 64 of the 200 points per word: same words, each centroid a mean of ~64
+    # points (expected error 0.01 * sqrt(128 / 64) = 0.014)
     centers, labels, X = _planted(seed=2)
-    v = Vocabulary(n_words=16, seed=0).fit(X)
+    v = Vocabulary(16, VocabConfig(seed=0, points_per_word=64)).fit(X)
     assert _is_bijection(labels, v.predict(X), 16)
     d = np.linalg.norm(v.centroids_[:, None] - centers[None], axis=2).min(axis=1)
     assert 0.01 < d.max() < 0.025  # coarser than from all points, as expected
@@ -52,38 +54,38 @@ def test_planted_clusters_recovered_from_default_sample():
 
 def test_hnsw_assignment_agrees_with_flat():
     _, labels, X = _planted(k=32, per=50)
-    flat = Vocabulary(n_words=32, seed=0, index_kind="flat").fit(X)
-    hnsw = Vocabulary.from_centroids(flat.centroids_, index_kind="hnsw")
+    flat = Vocabulary(32, VocabConfig(seed=0, index_kind="flat")).fit(X)
+    hnsw = Vocabulary.from_centroids(flat.centroids_, cfg=VocabConfig(index_kind="hnsw"))
     assert hnsw.index_kind_ == "hnsw"
     assert (hnsw.predict(X) == flat.predict(X)).mean() > 0.99
 
 
 def test_seeded_and_fit_returns_self():
     _, _, X = _planted(k=8, per=100)
-    a = Vocabulary(n_words=8, seed=3)
+    a = Vocabulary(8, VocabConfig(seed=3))
     assert a.fit(X) is a
-    b = Vocabulary(n_words=8, seed=3).fit(X)
+    b = Vocabulary(8, VocabConfig(seed=3)).fit(X)
     np.testing.assert_array_equal(a.centroids_, b.centroids_)
 
 
 def test_too_few_descriptors():
     with pytest.raises(ValueError):
-        Vocabulary(n_words=100).fit(np.zeros((10, 128), np.float32))
+        Vocabulary(100).fit(np.zeros((10, 128), np.float32))
     with pytest.raises(RuntimeError):
-        Vocabulary().predict(np.zeros((1, 128), np.float32))
+        Vocabulary(4096).predict(np.zeros((1, 128), np.float32))
 
 
 def test_default_size():
-    assert default_n_words(600_000) == 4096
-    assert default_n_words(1_100_000) == 8192
-    assert default_n_words(2_000 * 1_000_000) == 2**20
-    assert default_n_words(10_000) == 512  # tiny collection: >= 16 points per centroid
-    assert 2 <= default_n_words(40) <= 4
+    assert default_n_words(600_000, None) == 4096
+    assert default_n_words(1_100_000, None) == 8192
+    assert default_n_words(2_000 * 1_000_000, None) == 2**20
+    assert default_n_words(10_000, None) == 512  # tiny collection: >= 16 points per centroid
+    assert 2 <= default_n_words(40, None) <= 4
 
 
 def test_default_words_are_bounded_by_the_descriptors_k_means_samples():
     # 5,000 synthetic photos: 11.9M descriptors ask for 2^17 words, but k-means samples 1M
-    assert default_n_words(11_900_000) == 2**17
+    assert default_n_words(11_900_000, None) == 2**17
     assert default_n_words(11_900_000, max_train=1_000_000) == 2**15
     assert default_n_words(11_900_000, max_train=1_000_000) * 16 <= 1_000_000
     # a sample below the cap leaves the collection's own rule alone
@@ -93,7 +95,7 @@ def test_default_words_are_bounded_by_the_descriptors_k_means_samples():
 
 def test_store_round_trip(tmp_path):
     _, labels, X = _planted(k=16, per=40)
-    v = Vocabulary(n_words=16, seed=0).fit(X)
+    v = Vocabulary(16, VocabConfig(seed=0)).fit(X)
     with Store(tmp_path / "db.duckdb") as s:
         save_vocabulary(s, v, run_id=None)
         w = read_vocabulary(s)
@@ -107,8 +109,8 @@ def test_store_round_trip(tmp_path):
 def test_two_level_close_to_flat():
     # faiss' two-level clustering: every word used, objective near the one-level k-means'
     _, labels, X = _planted(k=36, per=40, noise=0.05, seed=4)
-    flat = Vocabulary(n_words=36, seed=0, method="flat", init="random").fit(X)
-    two = Vocabulary(n_words=36, seed=0, method="two-level").fit(X)
+    flat = Vocabulary(36, VocabConfig(seed=0, method="flat"), init="random").fit(X)
+    two = Vocabulary(36, VocabConfig(seed=0, method="two-level")).fit(X)
     assert two.centroids_.shape == (36, 128)
     w = two.predict(X)
     assert len(np.unique(w)) >= 33
@@ -132,16 +134,15 @@ def test_approximate_kmeans_recovers_planted_clusters_as_flat():
     # Philbin et al. 2007) on 512 planted clusters: the same clusters recovered and the
     # same objective as exact k-means from the same (k-means++) seeds
     centers, labels, X = _planted(k=512, per=10, noise=0.01, seed=5)
-    kw = {"n_words": 512, "seed": 0, "n_iter": 20, "init": "kmeans++"}
-    flat = Vocabulary(method="flat", **kw).fit(X)
-    akm = Vocabulary(method="akm", akm_index="ivf", **kw).fit(X)
+    flat = Vocabulary(512, VocabConfig(seed=0, n_iter=20, method="flat"), init="kmeans++").fit(X)
+    akm = Vocabulary(512, VocabConfig(seed=0, n_iter=20, method="akm", akm_index="ivf"), init="kmeans++").fit(X)
     assert akm.method_ == "akm" and flat.method_ == "flat"
     assert akm.centroids_.shape == (512, 128)
     r_flat, r_akm = _recovered(labels, flat.predict(X)), _recovered(labels, akm.predict(X))
     assert r_flat > 0.9  # k-means++ still leaves a few clusters split in two / merged
     assert r_akm >= r_flat - 0.02
     # the exact objective of both centroid sets on all points
-    exact = Vocabulary.from_centroids(akm.centroids_, index_kind="flat")
+    exact = Vocabulary.from_centroids(akm.centroids_, cfg=VocabConfig(index_kind="flat"))
     d_flat, d_akm = flat.index_.search(X, 1)[0].sum(), exact.index_.search(X, 1)[0].sum()
     assert d_akm < 1.02 * d_flat
     # a word sits on its planted centre: a mean of 10 points, 0.01 * sqrt(128 / 10) = 0.036 off
@@ -150,14 +151,13 @@ def test_approximate_kmeans_recovers_planted_clusters_as_flat():
 
 
 def test_default_methods_by_size():
-    assert Vocabulary(n_words=4096)._resolve_method() == "akm"
-    assert Vocabulary(n_words=1024)._resolve_method() == "flat"
+    assert resolve_method("auto", 4096) == "akm"
+    assert resolve_method("auto", 1024) == "flat"
     with pytest.raises(ValueError):
-        Vocabulary(n_words=8, method="bogus")._resolve_method()
+        resolve_method("bogus", 8)
 
 
 def test_run_vocab_without_features_is_a_failed_run(tmp_path):
-    from index.vocab import VocabConfig, run_vocab
 
     with Store(tmp_path / "db.duckdb") as s:
         with pytest.raises(ValueError, match="too few descriptors"):
@@ -170,14 +170,13 @@ def test_run_vocab_without_features_is_a_failed_run(tmp_path):
 def test_kmeans_reports_each_iteration_and_learns_the_same(method):
     _, _, X = _planted(k=64, per=300, noise=0.05)
     ticks = []
-    a = Vocabulary(n_words=64, n_iter=12, seed=2, method=method).fit(X, progress=ticks.append)
-    b = Vocabulary(n_words=64, n_iter=12, seed=2, method=method).fit(X)
+    a = Vocabulary(64, VocabConfig(n_iter=12, seed=2, method=method)).fit(X, progress=ticks.append)
+    b = Vocabulary(64, VocabConfig(n_iter=12, seed=2, method=method)).fit(X)
     assert sum(ticks) == 12 and all(t > 0 for t in ticks)
     np.testing.assert_array_equal(a.centroids_, b.centroids_)  # training in a thread changes nothing
 
 
 def test_run_vocab_progress_moves_per_image_then_per_iteration(tmp_path):
-    from index.vocab import VocabConfig, run_vocab
 
     rng = np.random.default_rng(0)
     with Store(tmp_path / "v.duckdb") as s:
@@ -194,7 +193,6 @@ def test_run_vocab_progress_moves_per_image_then_per_iteration(tmp_path):
 
 def test_stored_vocabulary_is_reused_until_the_drift_test_says_otherwise(tmp_path):
     from index.features import _write_chunk
-    from index.vocab import VocabConfig, run_vocab
 
     centers, _, X = _planted(k=16, per=300, noise=0.05, seed=3)
     rng = np.random.default_rng(1)
@@ -243,10 +241,9 @@ def test_stored_vocabulary_is_reused_until_the_drift_test_says_otherwise(tmp_pat
 
 
 def test_stored_graph_gives_query_words_and_is_filled_in_for_older_databases(tmp_path):
-    from index.vocab import store_graph
 
     _, labels, X = _planted(k=64, per=40, noise=0.05)
-    v = Vocabulary(n_words=64, seed=0).fit(X)
+    v = Vocabulary(64, VocabConfig(seed=0)).fit(X)
     assert v.index_kind_ == "flat"
     exact = v.predict(X)
     with Store(tmp_path / "db.duckdb") as s:
@@ -270,7 +267,7 @@ def test_stored_graph_gives_query_words_and_is_filled_in_for_older_databases(tmp
 
 def test_hnsw_vocabulary_read_back_assigns_without_building_its_exact_graph(tmp_path, monkeypatch):
     _, _, X = _planted(k=32, per=30)
-    v = Vocabulary(n_words=32, seed=0, index_kind="hnsw").fit(X)
+    v = Vocabulary(32, VocabConfig(seed=0, index_kind="hnsw")).fit(X)
     with Store(tmp_path / "db.duckdb") as s:
         save_vocabulary(s, v, run_id=None)
         monkeypatch.setattr(Vocabulary, "_hnsw", lambda self: (_ for _ in ()).throw(AssertionError("built")))
@@ -286,10 +283,9 @@ def test_hnsw_vocabulary_read_back_assigns_without_building_its_exact_graph(tmp_
 def test_a_vocabulary_stored_with_an_hnsw_graph_keeps_assigning_through_it(tmp_path):
     import faiss
 
-    from index.vocab import use_stored_graph
 
     _, _, X = _planted(k=64, per=40, noise=0.3)
-    v = Vocabulary(n_words=64, seed=0).fit(X)
+    v = Vocabulary(64, VocabConfig(seed=0)).fit(X)
     graph = v._hnsw()  # what databases stored before the words' inverted file
     with Store(tmp_path / "db.duckdb") as s:
         save_vocabulary(s, v, run_id=None)
@@ -301,31 +297,31 @@ def test_a_vocabulary_stored_with_an_hnsw_graph_keeps_assigning_through_it(tmp_p
 
 
 def test_word_lists_find_the_exact_word_when_every_cell_is_probed_and_nearly_always_at_the_default():
-    from index.vocab import ASSIGN_NPROBE, WordLists, word_lists_index
+    from index.vocab_assign import ASSIGN_NPROBE, WordLists, word_lists_index
 
     rng = np.random.default_rng(3)
     cents = rng.normal(size=(4096, 128)).astype(np.float32)
     X = (cents[rng.integers(0, 4096, 20_000)] + rng.normal(scale=0.5, size=(20_000, 128))).astype(np.float32)
     v = Vocabulary.from_centroids(cents)
     exact = v.predict(X)
-    ivf = word_lists_index(cents)
+    ivf = word_lists_index(cents, 0)
     assert ivf.nlist == 128 and ivf.nprobe == ASSIGN_NPROBE
     np.testing.assert_array_equal(WordLists(ivf, cents, ivf.nlist).nearest(X, block=7_000), exact)
     assert (v.predict_fast(X) == exact).mean() > 0.99
     # trained serially: the same inverted file every time
-    again = word_lists_index(cents)
+    again = word_lists_index(cents, 0)
     np.testing.assert_array_equal(faiss_bytes(again), faiss_bytes(ivf))
 
 
 @pytest.mark.parametrize("k", [2, 3, 9])
 def test_a_vocabulary_of_a_few_words_assigns_exactly(k):
-    from index.vocab import word_lists_index
+    from index.vocab_assign import word_lists_index
 
     rng = np.random.default_rng(k)
     cents = rng.normal(size=(k, 128)).astype(np.float32)
     X = rng.normal(size=(500, 128)).astype(np.float32)
     v = Vocabulary.from_centroids(cents)
-    assert word_lists_index(cents).nlist <= max(1, k // 4)
+    assert word_lists_index(cents, 0).nlist <= max(1, k // 4)
     np.testing.assert_array_equal(v.predict_fast(X), v.predict(X))
 
 
@@ -372,7 +368,7 @@ def _old_sample(batches, max_train, seed):
 
 
 def test_sample_descriptors_gives_the_rows_the_float32_sampler_gave(monkeypatch):
-    import index.vocab as vocab
+    import index.vocab_sample as vocab
 
     rng = np.random.default_rng(5)
     batches = [rng.integers(0, 256, (int(n), 128)).astype(np.uint8) for n in rng.integers(50, 400, 30)]
@@ -391,7 +387,7 @@ def test_sample_descriptors_gives_the_rows_the_float32_sampler_gave(monkeypatch)
 
 
 def test_split_holdout_and_compact_rows_keep_the_order_without_a_copy():
-    from index.vocab import HOLDOUT_FRACTION, MAX_DRIFT_SAMPLE, compact_rows, split_holdout
+    from index.vocab_sample import HOLDOUT_FRACTION, MAX_DRIFT_SAMPLE, compact_rows, split_holdout
 
     rng = np.random.default_rng(2)
     X = rng.random((5000, 8)).astype(np.float32)
@@ -409,14 +405,14 @@ def test_split_holdout_and_compact_rows_keep_the_order_without_a_copy():
 
 
 def test_predict_approx_finds_the_exact_word_for_almost_every_descriptor():
-    from index.vocab import AKM_MIN_WORDS
+    from index.vocab_settings import AKM_MIN_WORDS
 
     rng = np.random.default_rng(3)
     X = rng.random((40_000, 128)).astype(np.float32)
     X /= np.linalg.norm(X, axis=1, keepdims=True)
-    v = Vocabulary(n_words=AKM_MIN_WORDS, n_iter=2, seed=0).fit(X)
+    v = Vocabulary(AKM_MIN_WORDS, VocabConfig(n_iter=2, seed=0)).fit(X)
     approx, exact = v.predict_approx(X, block=7_000), v.predict(X)
     assert approx.dtype == np.int32 and len(approx) == len(X)
     assert (approx == exact).mean() > 0.9
-    small = Vocabulary(n_words=64, n_iter=2, seed=0).fit(X[:5000])
+    small = Vocabulary(64, VocabConfig(n_iter=2, seed=0)).fit(X[:5000])
     np.testing.assert_array_equal(small.predict_approx(X[:3000]), small.predict(X[:3000]))  # exact below AKM

@@ -14,7 +14,9 @@ from index.bow import assign_words
 from index.features import _write_chunk, rootsift
 from index.retrieval import assign_query_words
 from index.store import Store, decode_array
-from index.vocab import Vocabulary, read_vocabulary, save_vocabulary, use_stored_graph
+from index.vocab import read_vocabulary, save_vocabulary, use_stored_graph
+from index.vocab_settings import VocabConfig
+from index.vocabulary import Vocabulary
 
 N_WORDS = 2048
 
@@ -65,7 +67,7 @@ def test_a_collection_photo_gets_the_words_a_query_of_it_gets(tmp_path):
 def test_photos_added_by_a_rerun_are_assigned_with_the_stored_graph(tmp_path):
     cents = _centroids(2)
     # an index no fresh build would give (cells of another seed), stored with the words
-    built = Vocabulary.from_centroids(cents, seed=8)
+    built = Vocabulary.from_centroids(cents, cfg=VocabConfig(seed=8))
     built.graph()
     first, later = _photos(range(1, 4), seed=3), _photos(range(4, 7), seed=4)
     x_later = {i: rootsift(d) for i, d in later.items()}
@@ -96,7 +98,7 @@ def test_a_database_without_a_stored_graph_gets_the_one_its_photos_were_assigned
         _add(s, photos)
         save_vocabulary(s, v)
         s.con.execute("UPDATE vocabularies SET assign_index = NULL")  # saved before schema v7
-        user = Vocabulary.from_centroids(cents, seed=12)
+        user = Vocabulary.from_centroids(cents, cfg=VocabConfig(seed=12))
         assign_words(s, user)
         assert s.con.execute("SELECT assign_index IS NOT NULL FROM vocabularies").fetchall()[0][0]
         stored = _stored_words(s)

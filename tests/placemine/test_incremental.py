@@ -9,7 +9,7 @@ import pytest
 
 from index.pairs import PairsConfig
 from index.store import Store
-from index.vocab import VocabConfig
+from index.vocab_settings import VocabConfig
 from placemine.pipeline import run_pipeline
 
 SKIP = {"summarize", "describe"}  # their own reruns are tested with their packages

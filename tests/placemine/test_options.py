@@ -16,7 +16,7 @@ from index.features import ExtractConfig
 from index.ingest import IngestConfig
 from index.pairs import PairsConfig
 from index.retrieval import RetrieveConfig
-from index.vocab import VocabConfig
+from index.vocab_settings import VocabConfig
 from placemine.cli import cli
 from placemine.commands.core import index_configs
 from placemine.commands.index import pairs_config

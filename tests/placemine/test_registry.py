@@ -15,7 +15,7 @@ from index.config import setting, setting_meta
 from index.pairs import PairsConfig
 from index.stage import Chunks
 from index.store import Store
-from index.vocab import VocabConfig
+from index.vocab_settings import VocabConfig
 from placemine import registry
 from placemine.commands.options import stage_config
 from placemine.pipeline import run_pipeline

@@ -15,7 +15,8 @@ from index.ingest import run_ingest
 from index.pairs import PairsConfig, run_retrieve
 from index.retrieval import RetrieveConfig, SimilarPhotos
 from index.store import Store
-from index.vocab import VocabConfig, run_vocab
+from index.vocab import run_vocab
+from index.vocab_settings import VocabConfig
 from tests.conftest import hold_out_one_per_place
 
 
