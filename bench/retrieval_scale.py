@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import peak_rss_mb  # noqa: E402
 from bench.measure import loadavg, result_path, timed  # noqa: E402
-from index.bow import BLOCK, InvertedFile, bag_of_words, idf_weights, stop_words  # noqa: E402
+from index.bow import BLOCK, BowConfig, InvertedFile, bag_of_words, idf_weights, stop_words  # noqa: E402
 
 
 def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: int, seed: int) -> dict:
@@ -37,7 +37,7 @@ def simulate(n_images: int, vocab: int, per_image: int, zipf: float, queries: in
     lam = per_image * q
     p = -np.expm1(-lam)  # P(word in an image)
     df_expect = n_images * p
-    stop = stop_words(df_expect, n_images)
+    stop = stop_words(df_expect, n_images, BowConfig().max_df_fraction, BowConfig().min_df_images)
     live = np.flatnonzero(~stop)
     timings: dict = {}
     with timed(timings, "df"):

@@ -349,7 +349,7 @@ def line_histogram(image: np.ndarray, orientations: int = 8, length_bins: int = 
 WORK_SIDE = 256
 
 
-def describe_image(image: np.ndarray, kinds: tuple[str, ...] = DEFAULT_KINDS) -> dict[str, np.ndarray]:
+def describe_image(image: np.ndarray, kinds: tuple[str, ...]) -> dict[str, np.ndarray]:
     """Every requested descriptor of one photo.
 
     Parameters

@@ -205,7 +205,7 @@ class DescriptorIndex:
         return dist, idx
 
 
-def build_faiss_index(x: np.ndarray, factory: str = "Flat", nprobe: int = 32, seed: int = 0,
+def build_faiss_index(x: np.ndarray, factory: str, nprobe: int, seed: int,
                       train_size: int = 200_000, chunk: int = 500_000) -> faiss.Index:
     """A faiss index over ``x`` (trained on a sample, filled in chunks).
 

@@ -168,7 +168,7 @@ class ListAssign:
         Called with 1 after each assignment (one k-means iteration).
     """
 
-    def __init__(self, x: np.ndarray, nlist: int, nprobe: int, seed: int = 0,
+    def __init__(self, x: np.ndarray, nlist: int, nprobe: int, seed: int,
                  progress: Callable[[int], None] | None = None):
         self.x = np.ascontiguousarray(x, np.float32)
         self.nlist = int(nlist)
@@ -232,7 +232,7 @@ class ListAssign:
         return a, d, sums
 
 
-def list_kmeans(x: np.ndarray, k: int, n_iter: int, seed: int = 0, nprobe: int = 16,
+def list_kmeans(x: np.ndarray, k: int, n_iter: int, seed: int, nprobe: int = 16,
                 progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, float]:
     """Approximate k-means of ``x`` (N, D) float32 into ``k`` centroids.
 

@@ -62,7 +62,7 @@ class BowConfig:
             raise ValueError("chunk_images must be positive")
 
 
-def tf_weight(tf: np.ndarray, mode: str = "sqrt") -> np.ndarray:
+def tf_weight(tf: np.ndarray, mode: str) -> np.ndarray:
     """Weight of a term frequency (burstiness damping).
 
     Parameters
@@ -109,8 +109,7 @@ def bag_of_words(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return w.astype(np.int32), c.astype(np.float32)
 
 
-def stop_words(df: np.ndarray, n_images: int, max_df_fraction: float = 0.05,
-               min_df_images: int = 1000) -> np.ndarray:
+def stop_words(df: np.ndarray, n_images: int, max_df_fraction: float, min_df_images: int) -> np.ndarray:
     """Words present in too many images to be worth their postings.
 
     A word is stopped when its document frequency exceeds
@@ -139,7 +138,7 @@ def idf_weights(df: np.ndarray, n_images: int, stop: np.ndarray | None = None) -
     return idf.astype(np.float32)
 
 
-def query_weights(words: np.ndarray, tf: np.ndarray, idf: np.ndarray, tf_mode: str = "sqrt"
+def query_weights(words: np.ndarray, tf: np.ndarray, idf: np.ndarray, tf_mode: str
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The L2-normalised tf-idf vector of a bag of words, zero entries dropped.
 
@@ -178,7 +177,7 @@ class InvertedFile:
     tf_ : list of (M_b,) uint8 -- term frequency (clipped at 255)
     """
 
-    def __init__(self, n_words: int, tf_mode: str = "sqrt"):
+    def __init__(self, n_words: int, tf_mode: str):
         if tf_mode not in TF_MODES:
             raise ValueError(f"unknown tf_mode {tf_mode!r}")
         self.n_words = int(n_words)
@@ -187,8 +186,7 @@ class InvertedFile:
     # -- building
 
     def fit(self, word_ids: np.ndarray, slots: np.ndarray, tf: np.ndarray, image_ids: np.ndarray,
-            idf: np.ndarray | None = None, max_df_fraction: float = 0.05,
-            min_df_images: int = 1000) -> InvertedFile:
+            idf: np.ndarray | None = None, cfg: BowConfig = BowConfig()) -> InvertedFile:
         """Build from postings held in memory (small collections, tests).
 
         Parameters
@@ -200,14 +198,16 @@ class InvertedFile:
         image_ids : (n,) int
             Sorted image ids (slot order).
         idf : (V,) float32, optional
-            Given weights; by default computed from these postings with a stop list.
+            Given weights; by default computed from these postings with ``cfg``'s stop list.
+        cfg : BowConfig
+            Its ``max_df_fraction`` and ``min_df_images`` (the stop list, :func:`stop_words`).
         """
         word_ids = np.asarray(word_ids, np.int64)
         slots = np.asarray(slots, np.int64)
         n = len(image_ids)
         if idf is None:
             df = np.bincount(word_ids, minlength=self.n_words)
-            idf = idf_weights(df, n, stop_words(df, n, max_df_fraction, min_df_images))
+            idf = idf_weights(df, n, stop_words(df, n, cfg.max_df_fraction, cfg.min_df_images))
         blocks = []
         for b in range(0, max(n, 1), BLOCK):
             sel = (slots >= b) & (slots < b + BLOCK)
@@ -380,7 +380,7 @@ def chunk_postings(words: np.ndarray, counts: np.ndarray, image_ids: np.ndarray
             tf.astype(np.float32))
 
 
-def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors: int = 1 << 17,
+def assign_words(store: Store, vocab, chunk_images: int, batch_descriptors: int = 1 << 17,
                  progress: bool = False) -> dict:
     """Assign every extracted image's keypoints to words; write ``feature_words`` and ``postings``.
 
@@ -461,9 +461,9 @@ def assign_words(store: Store, vocab, chunk_images: int = 256, batch_descriptors
     return counts
 
 
-def compute_idf(store: Store, n_words: int, tf_mode: str = "sqrt", max_df_fraction: float = 0.05,
-                min_df_images: int = 1000) -> dict:
-    """Rewrite ``idf`` (with the stop list) and ``bow_images`` (norms) from ``postings``.
+def compute_idf(store: Store, n_words: int, cfg: BowConfig) -> dict:
+    """Rewrite ``idf`` (with ``cfg``'s stop list) and ``bow_images`` (norms, ``cfg.tf_mode``)
+    from ``postings``.
 
     Returns
     -------
@@ -474,7 +474,7 @@ def compute_idf(store: Store, n_words: int, tf_mode: str = "sqrt", max_df_fracti
     dfr = store.query_df("SELECT word_id, count(*) AS df FROM postings GROUP BY word_id")
     df = np.zeros(n_words, np.int64)
     df[dfr["word_id"].astype(np.int64)] = dfr["df"]
-    stop = stop_words(df, n_images, max_df_fraction, min_df_images)
+    stop = stop_words(df, n_images, cfg.max_df_fraction, cfg.min_df_images)
     idf = idf_weights(df, n_images, stop)
     with store.transaction():
         store.con.execute("DELETE FROM idf").fetchall()
@@ -488,7 +488,7 @@ def compute_idf(store: Store, n_words: int, tf_mode: str = "sqrt", max_df_fracti
             SELECT f.image_id, coalesce(s.n_words, 0), coalesce(s.norm, 0)
             FROM feature_words f LEFT JOIN (
                 SELECT p.image_id, count(*) AS n_words,
-                       sqrt(sum(pow({_tf_sql(tf_mode)} * i.idf, 2))) AS norm
+                       sqrt(sum(pow({_tf_sql(cfg.tf_mode)} * i.idf, 2))) AS norm
                 FROM postings p JOIN idf i USING (word_id) GROUP BY p.image_id) s
             USING (image_id)""").fetchall()
     return {"n_images": n_images, "stop_words": int(stop.sum()), "words_seen": int((df > 0).sum())}
@@ -500,7 +500,7 @@ def read_idf(store: Store) -> np.ndarray:
     return np.asarray(r["idf"], np.float32)
 
 
-def read_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
+def read_inverted_file(store: Store, tf_mode: str) -> InvertedFile:
     """The inverted file: its stored arrays (``inverted_file``, written by :func:`run_bow`)
     when they were built from the postings and images there are now with this ``tf_mode``,
     else built from ``postings``/``idf``/``bow_images``, one block at a time."""
@@ -545,7 +545,7 @@ def _read_stored_inverted_file(store: Store, tf_mode: str) -> InvertedFile | Non
     return ivf
 
 
-def store_inverted_file(store: Store, tf_mode: str = "sqrt") -> dict:
+def store_inverted_file(store: Store, tf_mode: str) -> dict:
     """Build the inverted file from the postings and store its arrays (``inverted_file``),
     for query sessions to read instead of building (:func:`read_inverted_file`)."""
     t0 = time.perf_counter()
@@ -573,7 +573,7 @@ def store_inverted_file(store: Store, tf_mode: str = "sqrt") -> dict:
     return {"blocks": len(rows["block"]), "seconds": round(time.perf_counter() - t0, 3)}
 
 
-def build_inverted_file(store: Store, tf_mode: str = "sqrt") -> InvertedFile:
+def build_inverted_file(store: Store, tf_mode: str) -> InvertedFile:
     """Build the inverted file from ``postings``/``idf``/``bow_images``, one block at a time."""
     idf = read_idf(store)
     image_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"],
@@ -647,7 +647,7 @@ def run_bow(store: Store, vocab, cfg: BowConfig = BowConfig(), progress: bool = 
     n_words = store.count("vocab_words")
     stale = store.count("idf") != n_words or store.count("bow_images") != store.count("feature_words")
     if c["images"] or stale or _idf_settings_changed(store, cfg):
-        c.update(compute_idf(store, n_words, cfg.tf_mode, cfg.max_df_fraction, cfg.min_df_images))
+        c.update(compute_idf(store, n_words, cfg))
     c["idf_seconds"] = round(time.perf_counter() - t1, 3)
     if store.count("bow_images") and not _stored_inverted_file_current(store, cfg.tf_mode):
         c["inverted_file_seconds"] = store_inverted_file(store, cfg.tf_mode)["seconds"]

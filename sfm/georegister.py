@@ -36,7 +36,7 @@ class GeoConfig:
 
 
 def georegister(centres: np.ndarray, lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
-                cfg: GeoConfig = GeoConfig(), seed: int = 0) -> dict | None:
+                cfg: GeoConfig, seed: int) -> dict | None:
     """Align a model to GPS.
 
     Parameters

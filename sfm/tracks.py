@@ -98,7 +98,7 @@ class TrackBuilder:
         """Node index of each (image, feature) (they must have a match)."""
         return np.searchsorted(self.keys, np.asarray(image_id, np.int64) * _SHIFT + np.asarray(feature_idx, np.int64))
 
-    def tracks(self, min_length: int = 2) -> dict:
+    def tracks(self, min_length: int) -> dict:
         """The kept tracks (see :func:`make_tracks`), plus ``keep_node`` (n,) bool and
         ``matches_used`` (matches inside kept tracks)."""
         n = len(self.keys)
@@ -145,7 +145,7 @@ class TrackBuilder:
 
 
 def make_tracks(image_a: np.ndarray, feat_a: np.ndarray, image_b: np.ndarray, feat_b: np.ndarray,
-                min_length: int = 2) -> dict[str, np.ndarray]:
+                min_length: int) -> dict[str, np.ndarray]:
     """Connected components of the match graph, inconsistent ones removed.
 
     Parameters

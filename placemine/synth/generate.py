@@ -502,7 +502,7 @@ def synth_tags(cfg: SynthConfig, photos: dict[str, dict]) -> list[tuple[str, lis
     return out
 
 
-def write_tags_csv(path: str | os.PathLike, tags: list[tuple[str, list[str]]], seed: int = 0) -> None:
+def write_tags_csv(path: str | os.PathLike, tags: list[tuple[str, list[str]]], seed: int) -> None:
     """Write ``path,tags`` rows; a third of the rows separate tags by commas, the rest by spaces."""
     import csv
 

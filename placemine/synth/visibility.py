@@ -68,7 +68,7 @@ def visible_mask(planes, K, R, t, X, width: int, height: int, margin_px: float =
     return ok
 
 
-def sample_surface_points(planes, n: int, rng: np.random.Generator, kinds=("facade",),
+def sample_surface_points(planes, n: int, rng: np.random.Generator, kinds: tuple[str, ...],
                           border_m: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Random points on planes of the given kinds (area-weighted), away from their edges.
 

@@ -10,6 +10,7 @@ import scipy.sparse as sp
 
 from index.bow import (
     BLOCK,
+    BowConfig,
     InvertedFile,
     bag_of_words,
     chunk_postings,
@@ -85,7 +86,7 @@ def test_stop_list_and_idf():
     df = np.array([0, 10, 600, 5000])
     assert list(stop_words(df, 10_000, 0.05, 1000)) == [False, False, False, True]
     assert not stop_words(np.array([0, 10, 200, 226]), 226, 0.05, 1000).any()  # small collections keep every word
-    idf = idf_weights(df, 10_000, stop_words(df, 10_000))
+    idf = idf_weights(df, 10_000, stop_words(df, 10_000, 0.05, 1000))
     assert idf[0] == 0 and idf[3] == 0 and idf[1] == pytest.approx(math.log(1000))
 
 
@@ -123,7 +124,7 @@ def test_sql_idf_and_norms_match_memory(tmp_path):
         s.insert_arrow("postings", {"word_id": WORDS.astype(np.int32)[back],
                                     "image_id": np.array([10, 10, 20, 20, 30, 30], np.int32)[back],
                                     "tf": np.asarray(TF)[back]})
-        c = compute_idf(s, 4, "sqrt")
+        c = compute_idf(s, 4, BowConfig())
         assert c["n_images"] == 3 and c["stop_words"] == 0
         disk = read_inverted_file(s, "sqrt")
     mem = InvertedFile(4, "sqrt").fit(WORDS, SLOTS, TF, np.array([10, 20, 30]))
@@ -142,7 +143,7 @@ def test_stored_inverted_file_is_read_back_and_ignored_once_stale(tmp_path, monk
                                          "words": [b"", b"", b""]})
         s.insert_arrow("postings", {"word_id": WORDS.astype(np.int32),
                                     "image_id": np.array([10, 10, 20, 20, 30, 30], np.int32), "tf": TF})
-        compute_idf(s, 4, "sqrt")
+        compute_idf(s, 4, BowConfig())
         built = bow.build_inverted_file(s, "sqrt")
         assert bow._read_stored_inverted_file(s, "sqrt") is None  # nothing stored yet
         assert bow.store_inverted_file(s, "sqrt")["blocks"] == 1
@@ -180,5 +181,5 @@ def test_run_bow_stores_the_inverted_file_and_compute_idf_drops_it(tmp_path):
         # stores it again
         bow.run_bow(s, None)
         assert bow._read_stored_inverted_file(s, "sqrt") is not None
-        compute_idf(s, 4, "sqrt")
+        compute_idf(s, 4, BowConfig())
         assert s.count("inverted_file") == 0

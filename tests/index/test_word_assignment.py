@@ -49,7 +49,7 @@ def test_a_collection_photo_gets_the_words_a_query_of_it_gets(tmp_path):
     with Store(tmp_path / "db.duckdb") as s:
         _add(s, photos)
         save_vocabulary(s, v)
-        c = assign_words(s, v)
+        c = assign_words(s, v, 256)
         assert c["images"] == 4
         stored = _stored_words(s)
         reloaded = read_vocabulary(s)
@@ -79,11 +79,11 @@ def test_photos_added_by_a_rerun_are_assigned_with_the_stored_graph(tmp_path):
         # a caller's vocabulary without the stored graph (centroids only) adopts it
         bare = Vocabulary.from_centroids(cents)
         assert not bare.has_graph
-        assign_words(s, bare)
+        assign_words(s, bare, 256)
         # the rerun: a new process reads the vocabulary back and assigns the new photos
         _add(s, later)
         again = read_vocabulary(s)
-        assert assign_words(s, again)["images"] == 3
+        assert assign_words(s, again, 256)["images"] == 3
         stored = _stored_words(s)
     for i, d in {**first, **later}.items():
         np.testing.assert_array_equal(stored[i], built.predict_fast(rootsift(d)))
@@ -99,7 +99,7 @@ def test_a_database_without_a_stored_graph_gets_the_one_its_photos_were_assigned
         save_vocabulary(s, v)
         s.con.execute("UPDATE vocabularies SET assign_index = NULL")  # saved before schema v7
         user = Vocabulary.from_centroids(cents, cfg=VocabConfig(seed=12))
-        assign_words(s, user)
+        assign_words(s, user, 256)
         assert s.con.execute("SELECT assign_index IS NOT NULL FROM vocabularies").fetchall()[0][0]
         stored = _stored_words(s)
         back = read_vocabulary(s)

@@ -7,7 +7,7 @@ from sfm.tracks import flatten_matches, make_tracks, track_length_histogram_of
 
 def _tracks(rows):
     a = np.array(rows, np.int64).reshape(-1, 4)
-    return make_tracks(a[:, 0], a[:, 1], a[:, 2], a[:, 3])
+    return make_tracks(a[:, 0], a[:, 1], a[:, 2], a[:, 3], min_length=2)
 
 
 def _as_sets(tr):
@@ -58,7 +58,7 @@ def test_min_length_and_flatten():
 
 
 def test_empty():
-    tr = make_tracks(*(np.zeros(0, np.int64),) * 4)
+    tr = make_tracks(*(np.zeros(0, np.int64),) * 4, min_length=2)
     assert len(tr["track_id"]) == 0
 
 
