@@ -41,7 +41,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.measure import run_finished, run_started  # noqa: E402
-from index.pairs import PairsConfig, read_candidate_lists, select_from_lists  # noqa: E402
+from index.pair_store import read_candidate_lists  # noqa: E402
+from index.pairs import PairsConfig, select_from_lists  # noqa: E402
 from index.store import Store  # noqa: E402
 
 FLOORS = (None, 0.001, 0.005, 0.01, 0.02, 0.05, 0.1)  # 0.005 is PairsConfig's default

@@ -15,7 +15,7 @@ For one collection (``--set synth``: a synthetic collection of 310 photos; ``--s
    new extractor or matcher starts a new ground truth rather than mixing two;
 2. ``eval`` -- builds the vocabulary and the match graphs -- the old default (union of the
    top-20 lists), the new default (budgeted selection of 20 pairs per image from top-40
-   lists with 2-hop expansion, :func:`index.pairs.select_pairs`) and variants -- and prints
+   lists with 2-hop expansion, :func:`index.pair_select.select_pairs`) and variants -- and prints
    the fraction of exhaustively verified pairs each contains, against the pairs per image
    matched, with ``run_retrieve``'s wall and CPU seconds and the load average. With
    ``--pairs stratified`` ground truth, the graphs' pairs outside the plan are verified
@@ -183,7 +183,7 @@ def stratified_plan(store: Store, ids: list[int], tsv: Path, k_plan: int, n_samp
     sample of ``n_sample`` pairs, whose verified fraction estimates the verified pairs that E
     misses. Written to ``tsv.with_suffix('.plan.json')``.
     """
-    from index.pairs import symmetrize
+    from index.pair_select import symmetrize
     from index.retrieval import RetrieveConfig, open_retriever
 
     retr = open_retriever(store, RetrieveConfig(k=k_plan))
@@ -305,20 +305,15 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     ``run_retrieve`` (the product path, timed) writes ``candidate_pairs`` twice: the old
     default (``selection='topk'``, k = 20) and the new default (budgeted selection with 2-hop
     expansion, k = 20). The other graphs come from the same per-image lists (a top-k list is
-    a prefix of the top-max(k) list) through the same :func:`index.pairs.symmetrize`,
-    :func:`index.pairs.budget_mask` and :func:`index.pairs.select_pairs`, each checked
+    a prefix of the top-max(k) list) through the same :func:`index.pair_select.symmetrize`,
+    :func:`index.pair_select.budget_mask` and :func:`index.pair_select.select_pairs`, each checked
     against the table where the product wrote the same graph.
     """
     import resource
 
-    from index.pairs import (
-        PairsConfig,
-        budget_mask,
-        read_candidate_pairs,
-        run_retrieve,
-        select_pairs,
-        symmetrize,
-    )
+    from index.pair_select import budget_mask, select_pairs, symmetrize
+    from index.pair_store import read_candidate_pairs
+    from index.pairs import PairsConfig, run_retrieve
     from index.retrieval import RetrieveConfig, open_retriever
 
     def as_set(p):

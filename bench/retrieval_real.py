@@ -39,7 +39,8 @@ from bench.features_common import DATA, MIN_INLIERS, bench_db, index_rows, peak_
 from bench.measure import cached, result_path, run_finished, run_started, timed  # noqa: E402
 from index.executor import Executor  # noqa: E402
 from index.features import ExtractConfig, read_features, run_extract  # noqa: E402
-from index.pairs import PairsConfig, read_candidate_pairs, run_retrieve  # noqa: E402
+from index.pair_store import read_candidate_pairs  # noqa: E402
+from index.pairs import PairsConfig, run_retrieve  # noqa: E402
 from index.retrieval import RetrieveConfig, open_retriever  # noqa: E402
 from index.store import Store  # noqa: E402
 from index.vocab import run_vocab  # noqa: E402

@@ -258,7 +258,7 @@ def read_instance_links(store: Store, min_inliers: int, verdicts: dict | None = 
     collection has no match graph (``placemine retrieve`` not run)
     """
     try:
-        from index.pairs import read_candidate_pairs
+        from index.pair_store import read_candidate_pairs
 
         p = read_candidate_pairs(store)
     except Exception:  # noqa: BLE001 - no index tables: no instance evidence

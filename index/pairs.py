@@ -68,7 +68,15 @@ import pyarrow as pa
 from index.bow import BowConfig, read_inverted_file, run_bow
 from index.config import setting
 from index.hamming import missing_signatures
-from index.retrieval import RetrieveConfig, Retriever, fuse_scores, store_feature_source
+from index.pair_select import budget_mask, reverse_entries, select_pairs, symmetrize
+from index.pair_store import (
+    LISTS_VERSION,
+    read_candidate_lists,
+    record_queries,
+    resume_queries,
+    upsert_pairs,
+)
+from index.retrieval import RetrieveConfig, Retriever, store_feature_source
 from index.stage import Chunks, Execution, run_chunked
 from index.store import Store, config_hash
 
@@ -198,278 +206,6 @@ class PairsConfig:
         return self.list_k or 2 * self.k
 
 
-def symmetrize(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, extra=None):
-    """Merge directed neighbour lists into undirected pairs.
-
-    Parameters
-    ----------
-    a, b : (M,) int
-        Query image and retrieved image.
-    score : (M,) float
-    rank : (M,) int
-        1-based rank of ``b`` in ``a``'s list.
-    extra : tuple of (M,) arrays, optional
-        More per-direction values (tf-idf cosine, spatial inliers), each merged by its maximum.
-
-    Returns
-    -------
-    image_id_a, image_id_b : (P,) int64 with ``a < b`` (self pairs dropped)
-    score : (P,) float64, the best of both directions
-    rank : (P,) int32, the best of both directions
-    extra : tuple of (P,) float64, only when ``extra`` is given: each the best of both directions
-    """
-    a = np.asarray(a, np.int64)
-    b = np.asarray(b, np.int64)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    keep = lo != hi
-    lo, hi = lo[keep], hi[keep]
-    score, rank = np.asarray(score, np.float64)[keep], np.asarray(rank, np.int64)[keep]
-    ex = [np.asarray(e, np.float64)[keep] for e in extra] if extra is not None else None
-    if len(lo) == 0:
-        z = np.zeros(0, np.int64)
-        out = (z, z, np.zeros(0), np.zeros(0, np.int32))
-        return out if ex is None else (*out, tuple(np.zeros(0) for _ in ex))
-    key = np.stack([lo, hi], axis=1)
-    uk, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    best_score = np.full(len(uk), -np.inf)
-    np.maximum.at(best_score, inv, score)
-    best_rank = np.full(len(uk), np.iinfo(np.int64).max)
-    np.minimum.at(best_rank, inv, rank)
-    out = (uk[:, 0], uk[:, 1], best_score, best_rank.astype(np.int32))
-    if ex is None:
-        return out
-    merged = []
-    for e in ex:
-        m = np.full(len(uk), -np.inf)
-        np.maximum.at(m, inv, e)
-        merged.append(m)
-    return (*out, tuple(merged))
-
-
-def budget_mask(score: np.ndarray, rank: np.ndarray, n_images: int, max_pairs_per_image: float | None
-                ) -> np.ndarray:
-    """Which symmetrised pairs a budget of ``max_pairs_per_image`` keeps.
-
-    The best ``floor(max_pairs_per_image * n_images)`` pairs by rank (best rank of either
-    direction), ties by score: the top-k graph for the largest k within the budget.
-
-    Returns
-    -------
-    (P,) bool
-    """
-    keep = np.ones(len(rank), bool)
-    if max_pairs_per_image is None:
-        return keep
-    cap = int(max_pairs_per_image * n_images)
-    if len(rank) <= cap:
-        return keep
-    order = np.lexsort((-np.asarray(score, np.float64), np.asarray(rank, np.int64)))
-    keep[:] = False
-    keep[order[:cap]] = True
-    return keep
-
-
-def shared_neighbours(a: np.ndarray, b: np.ndarray, strong: np.ndarray, n_nodes: int
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pairs of nodes linked through common strong neighbours (2-hop expansion).
-
-    Parameters
-    ----------
-    a, b : (P,) int
-        Undirected edges between nodes ``0 .. n_nodes - 1``.
-    strong : (P,) bool
-        Which edges count (the spatially verified ones).
-    n_nodes : int
-
-    Returns
-    -------
-    node_a, node_b : (Q,) int64 with ``node_a < node_b``
-        Every pair with at least one common strong neighbour (strong edges included).
-    n_shared : (Q,) int64
-        How many strong neighbours they share: the off-diagonal of ``A @ A`` for the
-        strong adjacency matrix ``A`` (sparse; its size is the sum of squared degrees).
-    """
-    from scipy import sparse
-
-    sa = np.asarray(a, np.int64)[strong]
-    sb = np.asarray(b, np.int64)[strong]
-    adj = sparse.csr_matrix((np.ones(2 * len(sa), np.int64), (np.r_[sa, sb], np.r_[sb, sa])),
-                            shape=(n_nodes, n_nodes))
-    adj.sum_duplicates()
-    adj.data[:] = 1
-    two = sparse.triu(adj @ adj, k=1).tocoo()
-    o = np.lexsort((two.col, two.row))
-    return two.row[o].astype(np.int64), two.col[o].astype(np.int64), two.data[o].astype(np.int64)
-
-
-def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, n_images: int,
-                 pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
-                 expand: bool = True, expansion_rank: int = 0,
-                 min_for: np.ndarray | None = None, n_inliers: np.ndarray | None = None,
-                 min_score: float | None = None, connected_pairs: int | None = None,
-                 likely_score: float | None = None,
-                 connected_before: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
-
-    At most ``floor(pairs_per_image * n_images)`` pairs are kept:
-
-    1. each image's ``min_pairs_per_image`` best pairs by (rank, score), so that no image
-       is starved (an image keeps all of its pairs when it has fewer);
-    2. the rest in tiers, best first: pairs spatially verified (``n_inliers >= min_spatial_inliers``)
-       by inliers, then score; pairs whose images share spatially verified neighbours (2-hop, when
-       ``expand``), by the number shared, then score -- including such pairs that no list
-       holds (expansion pairs); the other pairs by score. Ties go to the smaller ids.
-
-    Parameters
-    ----------
-    a, b : (P,) int
-        Symmetrised retrieved pairs (image ids, ``a < b``), see :func:`symmetrize`.
-    score : (P,) float
-        Retrieval score (:func:`index.retrieval.fuse_scores`).
-    rank : (P,) int
-        Best rank of either image in the other's list.
-    n_images : int
-        Images of the collection (the budget's unit).
-    pairs_per_image : float
-    min_pairs_per_image : int
-        Must not exceed ``pairs_per_image`` (the minimum then always fits the budget).
-    min_spatial_inliers : int
-        Spatial inliers of a verified pair (``RetrieveConfig.min_spatial_inliers``).
-    expand : bool
-    expansion_rank : int
-        ``rank`` given to expansion pairs (``list_k + 1``: beyond every list).
-    min_for : (M,) int, optional
-        The images whose ``min_pairs_per_image`` best pairs are kept first (default every
-        image). Photos added to a selected graph: only the new ones, the earlier photos
-        having had their minimum already.
-    n_inliers : (P,) int, optional
-        Spatial inliers of each pair; by default read off the score as the ``'tiers'``
-        fusion made it (``score >= min_spatial_inliers`` is inliers + similarity).
-    min_score : float, optional
-        Pairs of the last tier (neither spatially verified nor sharing verified neighbours)
-        scoring below this are not kept, even when the budget has room: with the logistic
-        fusion the score is the probability that the two photos show one place, and a pair
-        of probability 0.001 is a matching cost with nothing to gain. Each image's minimum
-        (step 1) is kept whatever its score. None keeps every pair the budget allows.
-    connected_pairs : int, optional
-        Spend the last tier only where it is needed. A kept pair *connects* its two images
-        when it is spatially verified, shares verified neighbours, or scores at least
-        ``likely_score``; such pairs come first. An image with ``c`` connections fewer than
-        ``connected_pairs`` then takes its ``c`` best other pairs (by score), and a pair of the
-        last tier is kept only when one of its images takes it (and the budget has room): a
-        photo whose place is well connected costs no more pairs, a photo with no verified
-        neighbour gets ``connected_pairs`` tries. None spends the last tier on every image
-        alike, by score, until the budget is full.
-    likely_score : float, optional
-        With ``connected_pairs``: a pair of the last tier scoring at least this is kept like
-        a verified one (with probabilities, 0.5: more likely than not one place). None: no
-        score makes a pair of the last tier connect.
-    connected_before : (N,) int, optional
-        Connections each image of ``np.unique(r_[a, b])`` (sorted) has outside ``a, b``
-        (photos added to a selected graph: the earlier photos' pairs already selected);
-        default none.
-
-    Returns
-    -------
-    dict of (S,) arrays sorted by ``(image_id_a, image_id_b)``: ``image_id_a``,
-    ``image_id_b`` (int64), ``score`` (float64; 0 for expansion pairs, which no list holds),
-    ``rank`` (int32), ``expansion`` (bool), ``n_shared`` (int64, verified neighbours the two
-    share), ``n_inliers`` (int64, 0 for expansion pairs), ``tier`` (int8: 0 minimum,
-    1 verified, 2 shared neighbours, 3 other), ``row`` (int64, the input pair each kept pair
-    is, -1 for expansion pairs).
-    """
-    if min_pairs_per_image > pairs_per_image:
-        raise ValueError("min_pairs_per_image must not exceed the pairs per image budget")
-    a = np.asarray(a, np.int64)
-    b = np.asarray(b, np.int64)
-    score = np.asarray(score, np.float64)
-    rank = np.asarray(rank, np.int64)
-    n_direct = len(a)
-    ids, inv = np.unique(np.r_[a, b], return_inverse=True)
-    da, db = inv[:n_direct], inv[n_direct:]
-    inl = np.asarray(n_inliers, np.int64) if n_inliers is not None else np.where(
-        score >= min_spatial_inliers, np.floor(score), 0).astype(np.int64)
-    verified = inl >= min_spatial_inliers
-    shared = np.zeros(n_direct, np.int64)
-    xa = xb = xs = np.zeros(0, np.int64)
-    if expand and verified.any():
-        ta, tb, ts = shared_neighbours(da, db, verified, len(ids))
-        key = da * len(ids) + db
-        tkey = ta * len(ids) + tb
-        o = np.argsort(key)
-        pos = np.minimum(np.searchsorted(key[o], tkey), n_direct - 1)
-        found = key[o][pos] == tkey
-        shared[o[pos[found]]] = ts[found]
-        xa, xb, xs = ta[~found], tb[~found], ts[~found]
-    ca, cb = np.r_[da, xa], np.r_[db, xb]
-    c_score = np.r_[score, np.zeros(len(xa))]
-    c_shared = np.r_[shared, xs]
-    c_rank = np.r_[rank, np.full(len(xa), expansion_rank)]
-    expansion = np.r_[np.zeros(n_direct, bool), np.ones(len(xa), bool)]
-    tier = np.where(np.r_[verified, np.zeros(len(xa), bool)], 1, np.where(c_shared > 0, 2, 3)).astype(np.int8)
-    kind = tier.copy()  # tier before step 1 relabels the minimum
-    keep = np.zeros(len(ca), bool)
-    if min_pairs_per_image > 0 and n_direct:
-        # each image's pairs by (rank, -score, partner); the first few of every image stay
-        img = np.r_[da, db]
-        pid = np.r_[np.arange(n_direct), np.arange(n_direct)]
-        o = np.lexsort((np.r_[db, da], -score[pid], rank[pid], img))
-        img_o = img[o]
-        within = np.arange(len(o)) - np.searchsorted(img_o, img_o, side="left")
-        first = within < min_pairs_per_image
-        if min_for is not None:
-            first &= np.isin(ids[img_o], np.asarray(min_for, np.int64))
-        keep[pid[o[first]]] = True
-        tier[keep] = 0
-    room = int(np.floor(pairs_per_image * n_images)) - int(keep.sum())
-    c_inl = np.r_[inl, np.zeros(len(xa), np.int64)]
-    # verified pairs by inliers, 2-hop pairs by neighbours shared, the rest by score
-    strength = np.where(tier == 1, c_inl.astype(np.float64),
-                        np.where(tier == 2, c_shared.astype(np.float64), c_score))
-    o = np.lexsort((cb, ca, -c_score, -strength, tier))
-    o = o[~keep[o]]
-    if min_score is not None:
-        o = o[(tier[o] != 3) | (c_score[o] >= min_score)]
-    if connected_pairs is not None:
-        # the pairs likely to verify first (verified, 2-hop, probable); the others only
-        # where an image is short of connections
-        connecting = (kind != 3) | (c_score >= (np.inf if likely_score is None else likely_score))
-        strong, last = o[connecting[o]], o[~connecting[o]]
-        keep[strong[:max(room, 0)]] = True
-        room -= min(len(strong), max(room, 0))
-        connects = keep & connecting
-        o = last[_needed(ca[last], cb[last], connects, ca, cb, len(ids), connected_pairs, connected_before)]
-    keep[o[:max(room, 0)]] = True
-    out_a, out_b = ids[ca[keep]], ids[cb[keep]]
-    o = np.lexsort((out_b, out_a))
-    row = np.r_[np.arange(n_direct), np.full(len(xa), -1)]
-    return {"image_id_a": out_a[o], "image_id_b": out_b[o],
-            "score": c_score[keep][o].astype(np.float64),
-            "rank": c_rank[keep][o].astype(np.int32), "expansion": expansion[keep][o],
-            "n_shared": c_shared[keep][o].astype(np.int64), "n_inliers": c_inl[keep][o].astype(np.int64),
-            "tier": tier[keep][o], "row": row[keep][o].astype(np.int64)}
-
-
-def _needed(la: np.ndarray, lb: np.ndarray, connected: np.ndarray, ca: np.ndarray, cb: np.ndarray,
-            n_nodes: int, target: int, before: np.ndarray | None) -> np.ndarray:
-    """Which of the last tier's pairs ``la, lb`` (best first) an image short of ``target``
-    connected pairs takes: its ``target - connected`` best (see :func:`select_pairs`).
-
-    ``connected`` (bool over the candidates ``ca, cb``) marks the kept pairs that connect.
-    """
-    deg = np.bincount(np.r_[ca[connected], cb[connected]], minlength=n_nodes)
-    if before is not None:
-        deg = deg + np.asarray(before, np.int64)
-    need = np.maximum(target - deg, 0)
-    n = len(la)
-    end = np.r_[la, lb]
-    o = np.lexsort((np.r_[np.arange(n), np.arange(n)], end))  # each image's pairs, best first
-    pos = np.empty(len(end), np.int64)
-    pos[o] = np.arange(len(end)) - np.searchsorted(end[o], end[o], side="left")
-    return (pos[:n] < need[la]) | (pos[n:] < need[lb])
-
-
 # A pair more likely than not to show one place (logistic fusion) connects its photos like
 # a spatially verified one (see PairsConfig.connected_pairs_per_image).
 LIKELY_PROBABILITY = 0.5
@@ -519,23 +255,6 @@ def graph_connections(store: Store, cfg: PairsConfig) -> dict[int, int]:
         "WHERE n_inliers >= ? OR n_shared > 0 OR score >= ? GROUP BY i",
         [cfg.retrieval.min_spatial_inliers, likely]).fetchall()
     return {int(i): int(n) for i, n in rows}
-
-
-def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
-    """The merged neighbour lists the match graph is selected from (``candidate_lists``).
-
-    Returns
-    -------
-    dict with ``image_id_a``, ``image_id_b`` (P,) int64 (``a < b``), ``score`` (P,) float64,
-    ``rank`` (P,) int32, ``tfidf`` (P,) float64, ``n_inliers`` (P,) int64, sorted by pair.
-    """
-    r = store.query_df("SELECT image_id_a, image_id_b, score, rank, tfidf, n_inliers FROM candidate_lists "
-                       "ORDER BY image_id_a, image_id_b")
-    return {"image_id_a": np.asarray(r["image_id_a"], np.int64),
-            "image_id_b": np.asarray(r["image_id_b"], np.int64),
-            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32),
-            "tfidf": np.nan_to_num(np.asarray(r["tfidf"], np.float64)),
-            "n_inliers": np.nan_to_num(np.asarray(r["n_inliers"], np.float64)).astype(np.int64)}
 
 
 def _final_graph(store: Store, cfg: PairsConfig, n_images: int, retr: Retriever) -> dict:
@@ -604,40 +323,6 @@ def pair_cosines(retr: Retriever, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _upsert_pairs(store: Store, a, b, score, rank, source: str, table: str = "candidate_pairs",
-                  tfidf=None, n_inliers=None) -> None:
-    n = len(a)
-    cols = {"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(b, pa.int32()),
-            "score": pa.array(score, pa.float64()), "rank": pa.array(rank, pa.int32())}
-    if table == "candidate_pairs":
-        cols["source"] = pa.array([source] * n, pa.string())
-    cols["tfidf"] = pa.array(np.zeros(n) if tfidf is None else tfidf, pa.float64())
-    cols["n_inliers"] = pa.array(np.zeros(n, np.int32) if n_inliers is None else np.asarray(n_inliers, np.int32),
-                                 pa.int32())
-    tbl = pa.table(cols)
-    if tbl.num_rows == 0:
-        return
-    name = "_pairs_chunk"
-    store.con.register(name, tbl)
-    try:
-        store.con.execute(f"""
-            INSERT INTO {table} ({", ".join(cols)}) SELECT {", ".join(cols)} FROM {name}
-            ON CONFLICT (image_id_a, image_id_b) DO UPDATE SET
-                score = greatest({table}.score, excluded.score),
-                rank = least({table}.rank, excluded.rank),
-                tfidf = greatest({table}.tfidf, excluded.tfidf),
-                n_inliers = greatest({table}.n_inliers, excluded.n_inliers)""").fetchall()
-    finally:
-        store.con.unregister(name)
-
-
-# Bumped when what candidate_queries / candidate_lists hold changes meaning: a database
-# queried under another version is queried again (v2: lists kept in candidate_lists, the
-# inverted-file state no longer part of the hash, so new photos add to the lists; v3: scores
-# are probabilities from the Hamming-embedding re-rank, lists hold tfidf and n_inliers).
-_LISTS_VERSION = 3
-
-
 def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
     """A hash of what the candidate lists depend on: the settings and the vocabulary.
 
@@ -658,69 +343,7 @@ def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
                               "FROM vocabularies").fetchall()
     # lists scored without the Hamming embedding (a vocabulary from before it) are redone with it
     he = store.count("he_thresholds") > 0
-    return config_hash({"settings": settings, "vocab": vocab, "version": _LISTS_VERSION, "he": he})
-
-
-def _resume_queries(store: Store, state: str) -> dict[int, tuple[float, int]]:
-    """Queries already done in this state (id -> (last listed score, list length)); clears
-    the graph when it was built in another."""
-    other = store.con.execute("SELECT count(*) FROM candidate_queries WHERE state_hash <> ?",
-                              [state]).fetchall()[0][0]
-    n_done = store.count("candidate_queries")
-    if other or (n_done == 0 and (store.count("candidate_pairs") or store.count("candidate_lists"))):
-        with store.transaction():
-            for t in ("candidate_pairs", "candidate_lists", "candidate_queries"):
-                store.con.execute(f"DELETE FROM {t}").fetchall()
-        return {}
-    r = store.query_df("SELECT image_id, coalesce(list_min_score, -1e300) AS s, coalesce(list_len, 0) AS n "
-                       "FROM candidate_queries")
-    return {int(i): (float(sc), int(n)) for i, sc, n in zip(r["image_id"], r["s"], r["n"], strict=True)}
-
-
-def _record_queries(store: Store, queries: list[int], state: str, list_min_score=None, list_len=None) -> None:
-    """Mark ``queries`` done in ``state`` (with their lists' last score and length)."""
-    if not queries:
-        return
-    cols = {"image_id": pa.array(queries, pa.int32()), "state_hash": pa.array([state] * len(queries), pa.string())}
-    if list_min_score is not None:
-        cols["list_min_score"] = pa.array(list_min_score, pa.float64())
-        cols["list_len"] = pa.array(list_len, pa.int32())
-        cols["in_graph"] = pa.array([False] * len(queries))
-    store.insert_arrow("candidate_queries", pa.table(cols))
-
-
-def reverse_entries(hits_image: np.ndarray, hits_score: np.ndarray, own_len: int,
-                    list_min_score: dict[int, tuple[float, int]], list_k: int) -> np.ndarray:
-    """Which of a new photo's hits it enters the list of (pure core of the list update).
-
-    A photo queried earlier listed its ``list_k`` best neighbours; a photo added later that
-    scores above the last of them (or any score, when the list was short) would be in that
-    list had it been there, and the score is symmetric (the Hamming-embedding similarity and
-    the spatial inliers of the pair), so the new photo's own query tells. Its own top ``own_len`` hits are listed
-    anyway; this looks at the rest of its shortlist.
-
-    Parameters
-    ----------
-    hits_image : (H,) int
-        The new photo's hits, best first (its shortlist).
-    hits_score : (H,) float
-    own_len : int
-        How many of them its own list keeps.
-    list_min_score : dict
-        Earlier queries: image id -> (score of its last listed neighbour, list length).
-    list_k : int
-
-    Returns
-    -------
-    (H,) bool
-        Hits beyond ``own_len`` whose list the new photo enters.
-    """
-    out = np.zeros(len(hits_image), bool)
-    for j in range(own_len, len(hits_image)):
-        got = list_min_score.get(int(hits_image[j]))
-        if got is not None and (got[1] < list_k or hits_score[j] > got[0]):
-            out[j] = True
-    return out
+    return config_hash({"settings": settings, "vocab": vocab, "version": LISTS_VERSION, "he": he})
 
 
 # From this many queries on, `retrieve` re-ranks in worker processes (each starts in ~1-2 s
@@ -827,7 +450,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
     from index.executor import default_workers
 
     state = pairs_state_hash(store, cfg)
-    done = _resume_queries(store, state)
+    done = resume_queries(store, state)
     all_ids = np.asarray(store.query_df("SELECT image_id FROM bow_images ORDER BY image_id")["image_id"], np.int64)
     ids = [int(i) for i in all_ids if int(i) not in done]
     counts = {"queries": 0, "queries_skipped": len(done), "pairs": 0, "verified_lists": 0, "lists_entered": 0}
@@ -859,8 +482,8 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
         a, b, sc, rk, (tf, ni) = symmetrize(np.array(rows["a"]), np.array(rows["b"]), np.array(rows["score"]),
                                             np.array(rows["rank"]), extra=(np.array(rows["tfidf"]),
                                                                            np.array(rows["n_inliers"])))
-        _upsert_pairs(store, a, b, sc, rk, "retrieval", "candidate_lists", tf, ni)
-        _record_queries(store, part, state, rows["min_score"], rows["len"])
+        upsert_pairs(store, a, b, sc, rk, "retrieval", "candidate_lists", tf, ni)
+        record_queries(store, part, state, rows["min_score"], rows["len"])
         got["queries"] = len(part)
         if counts["queries"] + len(part) == len(ids):  # the last queries: select the graph
             got.update(_final_graph(store, cfg, len(all_ids), retr))
@@ -895,7 +518,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
 def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = None) -> dict:
     ids = np.asarray(store.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"], np.int64)
     state = pairs_state_hash(store, cfg)
-    done = _resume_queries(store, state)
+    done = resume_queries(store, state)
     todo = np.array([i for i in ids if int(i) not in done], np.int64)
     have_ivf = len(todo) > 0 and store.count("bow_images") > 0
     ivf = read_inverted_file(store, cfg.bow.tf_mode) if have_ivf else None
@@ -930,8 +553,8 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
         a, b, sc, rk = symmetrize(*cat)
         # the score of an exhaustive pair is its tf-idf cosine (0 without a vocabulary)
         with store.transaction():
-            _upsert_pairs(store, a, b, sc, rk, "exhaustive", tfidf=sc)
-            _record_queries(store, [int(i) for i in part], state)
+            upsert_pairs(store, a, b, sc, rk, "exhaustive", tfidf=sc)
+            record_queries(store, [int(i) for i in part], state)
     return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
 
@@ -987,42 +610,3 @@ def run_retrieve(store: Store, cfg: PairsConfig = PairsConfig(), progress: bool 
     return dict(counts)
 
 
-def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
-    """The pruned match graph.
-
-    Returns
-    -------
-    dict with ``image_id_a`` (P,) int64, ``image_id_b`` (P,) int64 (``a < b``),
-    ``score`` (P,) float64, ``rank`` (P,) int32, ``tfidf`` (P,) float64, ``n_inliers``
-    (P,) int64, ``n_shared`` (P,) int64 (see the module docstring), sorted by
-    ``(image_id_a, image_id_b)``. A database of an earlier release opened read-only (index
-    schema v7 or older, one mixed ``score``) has the three split off its score as the v8
-    migration does.
-    """
-    cols = {r[0] for r in store.con.execute(
-        "SELECT column_name FROM information_schema.columns WHERE table_schema = 'main' "
-        "AND table_name = 'candidate_pairs'").fetchall()}
-    if "n_inliers" in cols:
-        r = store.query_df("SELECT image_id_a, image_id_b, score, rank, tfidf, n_inliers, n_shared "
-                           "FROM candidate_pairs ORDER BY image_id_a, image_id_b")
-    else:
-        r = store.query_df("""
-            SELECT image_id_a, image_id_b, rank, source,
-                   CASE WHEN source = 'expansion' THEN 0 ELSE score END AS score,
-                   CASE WHEN source = 'expansion' THEN 0 WHEN score >= 1 THEN score - floor(score)
-                        ELSE score END AS tfidf,
-                   CASE WHEN source <> 'expansion' AND score >= 1 THEN floor(score) ELSE 0 END AS n_inliers,
-                   CASE WHEN source = 'expansion' THEN score ELSE 0 END AS n_shared
-            FROM candidate_pairs ORDER BY image_id_a, image_id_b""")
-        # the score as the v8 migration rewrites it (a probability from the cosine and inliers)
-        ret = np.asarray(r["source"]) == "retrieval"
-        score = np.asarray(r["score"], np.float64).copy()
-        score[ret] = fuse_scores(np.asarray(r["tfidf"], np.float64)[ret], np.asarray(r["n_inliers"])[ret],
-                                 RetrieveConfig())
-        r["score"] = score
-    return {"image_id_a": np.asarray(r["image_id_a"], np.int64),
-            "image_id_b": np.asarray(r["image_id_b"], np.int64),
-            "score": np.asarray(r["score"], np.float64), "rank": np.asarray(r["rank"], np.int32),
-            "tfidf": np.nan_to_num(np.asarray(r["tfidf"], np.float64)),
-            "n_inliers": np.nan_to_num(np.asarray(r["n_inliers"], np.float64)).astype(np.int64),
-            "n_shared": np.nan_to_num(np.asarray(r["n_shared"], np.float64)).astype(np.int64)}

@@ -30,7 +30,7 @@ def read_keypoints(store: Store, image_ids: Iterable[int]) -> dict[int, np.ndarr
 
 def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
     """``image_id_a``, ``image_id_b`` (P,) int64 of the pruned match graph, ordered."""
-    from index.pairs import read_candidate_pairs as _read
+    from index.pair_store import read_candidate_pairs as _read
 
     got = _read(store)
     return {"image_id_a": np.asarray(got["image_id_a"], np.int64),

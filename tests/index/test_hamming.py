@@ -106,7 +106,7 @@ def _v7_database(path, monkeypatch):
 
 
 def test_v8_migration_splits_the_old_score_and_adds_the_embedding(tmp_path, monkeypatch):
-    from index.pairs import read_candidate_lists, read_candidate_pairs
+    from index.pair_store import read_candidate_lists, read_candidate_pairs
     from index.retrieval import RetrieveConfig, fuse_scores, store_feature_source
     from index.schema import INDEX_MIGRATIONS
 

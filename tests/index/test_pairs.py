@@ -9,7 +9,8 @@ import shutil
 import numpy as np
 from click.testing import CliRunner
 
-from index.pairs import read_candidate_pairs, symmetrize
+from index.pair_select import symmetrize
+from index.pair_store import read_candidate_pairs
 from index.store import Store
 from placemine.cli import cli
 
@@ -96,7 +97,7 @@ def test_cli_pipeline_and_modes(synth_small, tmp_path):
 
 
 def test_budget_keeps_best_ranks_first():
-    from index.pairs import budget_mask
+    from index.pair_select import budget_mask
 
     score = np.array([0.9, 0.1, 0.5, 0.7, 0.2])
     rank = np.array([1, 1, 2, 3, 2])
@@ -118,7 +119,7 @@ def _random_lists(n_img: int, list_k: int, seed: int = 0):
 
 
 def test_select_pairs_respects_budget_and_minimum():
-    from index.pairs import select_pairs
+    from index.pair_select import select_pairs
 
     n_img = 60
     a, b, s, r = _random_lists(n_img, 12)
@@ -152,7 +153,7 @@ def test_select_pairs_respects_budget_and_minimum():
 
 
 def test_two_hop_expansion_adds_a_chain_missing_pair():
-    from index.pairs import select_pairs, shared_neighbours
+    from index.pair_select import select_pairs, shared_neighbours
 
     # a street sequence 1-2-3-4-5: consecutive photos verified; each list misses the photo two
     # steps away. Weak unverified pairs to a distractor 9 compete for the budget.
@@ -187,7 +188,7 @@ def test_two_hop_expansion_adds_a_chain_missing_pair():
 
 
 def test_a_new_photo_enters_the_lists_it_beats():
-    from index.pairs import reverse_entries
+    from index.pair_select import reverse_entries
 
     # earlier queries: 10 listed 4 neighbours, the last at 0.5; 11 at 3.0; 12 listed only 2
     done = {10: (0.5, 4), 11: (3.0, 4), 12: (9.0, 2)}
@@ -199,7 +200,7 @@ def test_a_new_photo_enters_the_lists_it_beats():
 
 
 def test_added_photos_get_the_minimum_not_the_earlier_ones():
-    from index.pairs import select_pairs
+    from index.pair_select import select_pairs
 
     # earlier photos 1..4, new photo 9 with a pair to each of them
     a = np.array([1, 2, 3, 4])
@@ -214,7 +215,7 @@ def test_added_photos_get_the_minimum_not_the_earlier_ones():
 
 
 def test_select_pairs_probability_floor_leaves_the_budget_unspent():
-    from index.pairs import select_pairs
+    from index.pair_select import select_pairs
 
     # image 1 and 2 show one place (0.9); every other pair is a near-certain non-match
     a = np.array([1, 1, 1, 2, 2, 3, 3, 4])
@@ -244,7 +245,7 @@ def _connected_case():
 
 
 def test_select_pairs_spends_unverified_pairs_only_on_photos_short_of_connections():
-    from index.pairs import select_pairs
+    from index.pair_select import select_pairs
 
     a, b, s, r, inl = _connected_case()
     kw = dict(n_images=7, pairs_per_image=100.0, min_pairs_per_image=0, expand=False, n_inliers=inl)
@@ -266,7 +267,7 @@ def test_select_pairs_spends_unverified_pairs_only_on_photos_short_of_connection
 
 
 def test_select_pairs_connected_photos_keep_their_verified_pairs_whatever_the_rule():
-    from index.pairs import select_pairs
+    from index.pair_select import select_pairs
 
     a, b, s, r, inl = _connected_case()
     sel = select_pairs(a, b, s, r, 7, 100.0, min_pairs_per_image=0, expand=False, n_inliers=inl,

@@ -161,7 +161,7 @@ def test_query_expansion_and_no_spatial(collection):
 
 
 def test_retrieve_resumes_without_duplicates(collection):
-    from index.pairs import read_candidate_pairs
+    from index.pair_store import read_candidate_pairs
 
     store, labels, _ = collection
     n = len(labels)
@@ -198,7 +198,7 @@ def test_retrieve_resumes_without_duplicates(collection):
 
 
 def test_candidate_pairs_columns_have_one_meaning_each(collection):
-    from index.pairs import read_candidate_lists, read_candidate_pairs
+    from index.pair_store import read_candidate_lists, read_candidate_pairs
 
     store, labels, _ = collection
     run_retrieve(store, PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30)), progress=False)
@@ -232,7 +232,7 @@ def test_retrieve_gives_an_older_database_its_embedding(collection, tmp_path):
     import shutil
 
     from index.hamming import missing_signatures, read_embedding
-    from index.pairs import read_candidate_pairs
+    from index.pair_store import read_candidate_pairs
 
     store, labels, _ = collection
     store.con.execute("CHECKPOINT").fetchall()
