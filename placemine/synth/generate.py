@@ -123,32 +123,28 @@ class SynthConfig:
                                               "which, the true focal_px stays).", min=0.0, max=1.0)
 
     def validate(self) -> None:
-        """Raise ``ValueError`` with one clear line for an impossible configuration."""
-        if self.places < 0 or self.distractors < 0:
-            raise ValueError("places and distractors must be >= 0")
-        if self.places > 0 and self.per_place < 1:
-            raise ValueError("per_place must be >= 1")
-        if self.regions < 1:
-            raise ValueError("regions must be >= 1")
-        if self.regions > 60:
-            raise ValueError("at most 60 regions fit on the globe more than 1000 km apart here")
-        if self.width < 64 or self.height < 48 or self.width > 8192 or self.height > 8192:
-            raise ValueError("photo size must be between 64x48 and 8192x8192")
-        if not 0.0 <= self.gps_fraction <= 1.0:
-            raise ValueError("gps_fraction must be in [0, 1]")
-        if not 0.0 <= self.appearance_overlap <= 1.0:
-            raise ValueError("appearance_overlap must be in [0, 1]")
-        if self.gps_noise_m < 0:
-            raise ValueError("gps_noise_m must be >= 0")
-        if not 0.0 <= self.exif_focal_fraction <= 1.0:
-            raise ValueError("exif_focal_fraction must be in [0, 1]")
-        if not 0 <= self.viewpoints <= 12:
-            raise ValueError("viewpoints must be between 0 (the default layout) and 12")
+        """Raise ``ValueError`` with one clear line for an impossible configuration (the first
+        rule broken, in this order)."""
         q = tuple(self.jpeg_quality)
-        if len(q) != 2 or not (1 <= q[0] <= q[1] <= 100):
-            raise ValueError("jpeg_quality must be (low, high) with 1 <= low <= high <= 100")
-        if self.places + self.distractors == 0:
-            raise ValueError("nothing to generate (no places and no distractors)")
+        rules = (
+            (self.places < 0 or self.distractors < 0, "places and distractors must be >= 0"),
+            (self.places > 0 and self.per_place < 1, "per_place must be >= 1"),
+            (self.regions < 1, "regions must be >= 1"),
+            (self.regions > 60, "at most 60 regions fit on the globe more than 1000 km apart here"),
+            (self.width < 64 or self.height < 48 or self.width > 8192 or self.height > 8192,
+             "photo size must be between 64x48 and 8192x8192"),
+            (not 0.0 <= self.gps_fraction <= 1.0, "gps_fraction must be in [0, 1]"),
+            (not 0.0 <= self.appearance_overlap <= 1.0, "appearance_overlap must be in [0, 1]"),
+            (self.gps_noise_m < 0, "gps_noise_m must be >= 0"),
+            (not 0.0 <= self.exif_focal_fraction <= 1.0, "exif_focal_fraction must be in [0, 1]"),
+            (not 0 <= self.viewpoints <= 12, "viewpoints must be between 0 (the default layout) and 12"),
+            (len(q) != 2 or not (1 <= q[0] <= q[1] <= 100),
+             "jpeg_quality must be (low, high) with 1 <= low <= high <= 100"),
+            (self.places + self.distractors == 0, "nothing to generate (no places and no distractors)"),
+        )
+        for broken, message in rules:
+            if broken:
+                raise ValueError(message)
 
 
 @functools.lru_cache(maxsize=4)
@@ -364,6 +360,46 @@ def _prepare_out(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
+def _make_folders(out: Path, cfg: SynthConfig) -> None:
+    """A folder per place, the distractors' and the labels' (marked as no photos)."""
+    for p in range(cfg.places):
+        (out / "images" / place_name(p, cfg.regions)).mkdir(parents=True, exist_ok=True)
+    if cfg.distractors:
+        (out / "images" / DISTRACTOR_DIR).mkdir(parents=True, exist_ok=True)
+    if cfg.labels:
+        (out / LABELS_DIR).mkdir()
+        (out / LABELS_DIR / IGNORE_MARKER).write_text("label images of the photos in ../images, not photos\n")
+
+
+def _tasks(out: Path, cfg: SynthConfig, geo: dict, gps_ids: frozenset, n_workers: int) -> list[_Task]:
+    """Tasks are runs of photos of one place, so a worker builds each scene once (lru_cache);
+    places are split only when there are too few of them to keep every worker busy."""
+    splits = max(1, math.ceil(2 * n_workers / max(1, cfg.places)))
+    chunk = max(1, math.ceil(cfg.per_place / splits))
+    tasks = []
+    for p in range(cfg.places):
+        idx = list(range(p * cfg.per_place, (p + 1) * cfg.per_place))
+        for i in range(0, len(idx), chunk):
+            tasks.append(_Task(str(out), cfg, geo, p, tuple(idx[i:i + chunk]), gps_ids))
+    n_place_photos = cfg.places * cfg.per_place
+    didx = list(range(n_place_photos, n_place_photos + cfg.distractors))
+    for i in range(0, len(didx), 10):
+        tasks.append(_Task(str(out), cfg, geo, None, tuple(didx[i:i + 10]), gps_ids))
+    return tasks
+
+
+def _config_json(cfg: SynthConfig) -> dict:
+    """``config`` of the ground truth: an option at its default is left out, so that a
+    collection made without it is byte-identical to one made before it existed."""
+    conf = asdict(cfg)
+    conf["jpeg_quality"] = list(cfg.jpeg_quality)
+    for name, default in (("appearance_overlap", 0.0), ("viewpoints", 0), ("labels", False),
+                          ("exif_focal_fraction", 1.0)):
+        if getattr(cfg, name) == default:
+            del conf[name]
+    return conf
+
+
 def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None = None,
              progress: Callable[[int], Any] | None = None) -> dict:
     """Write a synthetic collection to ``out_dir`` and return its ground truth.
@@ -401,26 +437,9 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
     n_place_photos = cfg.places * cfg.per_place
     n_gps = round(cfg.gps_fraction * n_place_photos)
     gps_ids = frozenset(int(i) for i in np.random.default_rng([cfg.seed, 4]).permutation(n_place_photos)[:n_gps])
-    for p in range(cfg.places):
-        (out / "images" / place_name(p, cfg.regions)).mkdir(parents=True, exist_ok=True)
-    if cfg.distractors:
-        (out / "images" / DISTRACTOR_DIR).mkdir(parents=True, exist_ok=True)
-    if cfg.labels:
-        (out / LABELS_DIR).mkdir()
-        (out / LABELS_DIR / IGNORE_MARKER).write_text("label images of the photos in ../images, not photos\n")
-    # Tasks are runs of photos of one place, so a worker builds each scene once (lru_cache);
-    # places are split only when there are too few of them to keep every worker busy.
+    _make_folders(out, cfg)
     n_workers = workers or default_workers()
-    splits = max(1, math.ceil(2 * n_workers / max(1, cfg.places)))
-    chunk = max(1, math.ceil(cfg.per_place / splits))
-    tasks = []
-    for p in range(cfg.places):
-        idx = list(range(p * cfg.per_place, (p + 1) * cfg.per_place))
-        for i in range(0, len(idx), chunk):
-            tasks.append(_Task(str(out), cfg, geo, p, tuple(idx[i:i + chunk]), gps_ids))
-    didx = list(range(n_place_photos, n_place_photos + cfg.distractors))
-    for i in range(0, len(didx), 10):
-        tasks.append(_Task(str(out), cfg, geo, None, tuple(didx[i:i + 10]), gps_ids))
+    tasks = _tasks(out, cfg, geo, gps_ids, n_workers)
     n_total = n_place_photos + cfg.distractors
     if workers is None and n_total < 24:
         workers = 1
@@ -437,19 +456,7 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
     regions = {str(r): {"name": f"r{r}", "lat_deg": float(centers[r, 0]), "lon_deg": float(centers[r, 1]),
                         "alt_m": float(centers[r, 2]), "style": _jsonable(region_style(cfg.seed, r))}
                for r in range(cfg.regions)}
-    conf = asdict(cfg)
-    conf["jpeg_quality"] = list(cfg.jpeg_quality)
-    if cfg.appearance_overlap == 0.0:
-        # the default is left out so that a collection made without the option is
-        # byte-identical to one made before it existed
-        del conf["appearance_overlap"]
-    if cfg.viewpoints == 0:
-        del conf["viewpoints"]  # likewise
-    if not cfg.labels:
-        del conf["labels"]  # likewise
-    if cfg.exif_focal_fraction == 1.0:
-        del conf["exif_focal_fraction"]  # likewise
-    gt = {"photos": photos, "places": places, "regions": regions, "config": conf,
+    gt = {"photos": photos, "places": places, "regions": regions, "config": _config_json(cfg),
           "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
                           "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",
                           "enu": "x east, y north, z up, metres, origin at the place's lat/lon/alt"}}
