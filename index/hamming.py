@@ -148,7 +148,7 @@ def he_similarity(ia: np.ndarray, ib: np.ndarray, h: np.ndarray, words_a: np.nda
     Parameters
     ----------
     ia, ib : (P,) int
-        Feature pairs sharing a word (:func:`index.retrieval.word_correspondences`).
+        Feature pairs sharing a word (:func:`index.spatial.word_correspondences`).
     h : (P,) int
         Hamming distance of each pair's signatures.
     words_a : (Na,) int

@@ -67,6 +67,7 @@ import pyarrow as pa
 
 from index.bow import BowConfig, read_inverted_file, run_bow
 from index.config import setting
+from index.feature_source import store_feature_source
 from index.hamming import missing_signatures
 from index.pair_select import budget_mask, reverse_entries, select_pairs, symmetrize
 from index.pair_store import (
@@ -76,7 +77,7 @@ from index.pair_store import (
     resume_queries,
     upsert_pairs,
 )
-from index.retrieval import RetrieveConfig, Retriever, store_feature_source
+from index.retrieval import RetrieveConfig, Retriever
 from index.stage import Chunks, Execution, run_chunked
 from index.store import Store, config_hash
 
@@ -378,7 +379,7 @@ def _query_batch(item: tuple) -> list[tuple[int, list, float]]:
     if retr is None:
         import pickle
 
-        from index.retrieval import FeatureArena
+        from index.feature_source import FeatureArena
 
         _WORKER_RETRIEVER.clear()
         with open(os.path.join(folder, "inverted_file.pickle"), "rb") as f:
@@ -388,11 +389,11 @@ def _query_batch(item: tuple) -> list[tuple[int, list, float]]:
 
 
 def _share_with_workers(store: Store, ivf, all_ids: np.ndarray, folder: str) -> None:
-    """Write what the workers' :func:`_query_batch` reads: a :class:`index.retrieval.FeatureArena`
+    """Write what the workers' :func:`_query_batch` reads: a :class:`index.feature_source.FeatureArena`
     of the photos and the inverted file, in ``folder``."""
     import pickle
 
-    from index.retrieval import FeatureArena
+    from index.feature_source import FeatureArena
 
     FeatureArena.build(folder, store_feature_source(store), all_ids.tolist())
     store.release_cache()  # the coordinator only commits lists from here on

@@ -21,19 +21,27 @@ spatial matching"; Chum et al. 2007, "Total recall"):
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections import OrderedDict
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from index.bow import InvertedFile, bag_of_words, collection_tf_mode, read_inverted_file
 from index.config import setting
+from index.feature_source import FeatureSource, store_feature_source
 from index.features import ExtractConfig, collection_extract_config, extract_file, rootsift
-from index.hamming import hamming, has_signature_column, he_similarity
-from index.store import Store, decode_array
+from index.hamming import hamming, he_similarity
+from index.spatial import (
+    WordGroups,
+    keypoint_extent_px,
+    self_similarity,
+    spatial_inliers,
+    word_correspondences,
+    word_groups,
+)
+from index.store import Store
 
 FUSIONS = ("logistic", "tiers", "sim")
 
@@ -139,341 +147,7 @@ class Hit:
 # --- spatial verification (pure) ---------------------------------------------------------------
 
 
-WordGroups = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-
-
-def word_groups(words: np.ndarray) -> WordGroups:
-    """An image's features grouped by visual word, for :func:`word_correspondences`.
-
-    Returns
-    -------
-    unique_words, start, count : (U,) int32
-        Each word, where its features start in ``order`` and how many there are.
-    order : (N,) int32
-        Feature indices sorted by word (stable).
-
-    Notes
-    -----
-    32-bit: the re-rank keeps these for every cached collection photo, 16 bytes a feature
-    instead of 32 (a query worker caches thousands of photos).
-    """
-    w = np.asarray(words, np.int32)
-    order = np.argsort(w, kind="stable")
-    u, start, count = np.unique(w[order], return_index=True, return_counts=True)
-    return u, start.astype(np.int32), count.astype(np.int32), order.astype(np.int32)
-
-
-def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrence: int = 4,
-                         groups_a: WordGroups | None = None, groups_b: WordGroups | None = None
-                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Feature pairs that share a visual word.
-
-    Parameters
-    ----------
-    words_a, words_b : (Na,), (Nb,) int
-        Word of each keypoint.
-    max_occurrence : int
-        Words repeated more often than this in either image are skipped.
-    groups_a, groups_b : optional
-        :func:`word_groups` of the two images, when already computed (a query is checked
-        against a whole shortlist, and collection images against many queries).
-
-    Returns
-    -------
-    ia, ib : (P,) int64
-        Every combination of the features of a word in a with those in b.
-    """
-    if len(words_a) == 0 or len(words_b) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    ua, sa, ca, oa = groups_a if groups_a is not None else word_groups(words_a)
-    ub, sb, cb, ob = groups_b if groups_b is not None else word_groups(words_b)
-    common, xa, xb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
-    na, nb = ca[xa], cb[xb]
-    keep = (na <= max_occurrence) & (nb <= max_occurrence)
-    sa, sb, na, nb = sa[xa][keep], sb[xb][keep], na[keep], nb[keep]
-    npair = na.astype(np.int64) * nb
-    tot = int(npair.sum())
-    if tot == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    grp = np.repeat(np.arange(len(npair)), npair)
-    t = np.arange(tot) - np.repeat(np.cumsum(npair) - npair, npair)
-    ia = oa[sa[grp] + t // nb[grp]].astype(np.int64)
-    ib = ob[sb[grp] + t % nb[grp]].astype(np.int64)
-    return ia, ib
-
-
-def _count_unique(ia: np.ndarray, ib: np.ndarray) -> int:
-    # many-to-many word matches: an inlier set counts the features it uses, not the pairs
-    return int(min(len(np.unique(ia)), len(np.unique(ib))))
-
-
-def keypoint_extent_px(keypoints: np.ndarray) -> float:
-    """Diagonal of the keypoints' bounding box, (N, 4) float32 -> float (0 when empty)."""
-    if len(keypoints) == 0:
-        return 0.0
-    ext = keypoints[:, :2].max(axis=0) - keypoints[:, :2].min(axis=0)
-    return float(np.hypot(*ext))
-
-
-# Above this many correspondences the hypotheses are only tested against the correspondences
-# whose orientation change is within 30 degrees of theirs (the others fail the test anyway).
-_WINDOW_MIN_CORRESPONDENCES = 384
-_WINDOW_BLOCK = 16
-
-
-def _windowed_counts(dth: np.ndarray, H: np.ndarray, consistent) -> np.ndarray:
-    """Consistent correspondences of each hypothesis, testing only its orientation window.
-
-    Exact (the same counts as testing every correspondence): correspondences are sorted by
-    their orientation change, wrapped to [-pi, pi) and tiled over three turns, so the
-    correspondences within 30 degrees (plus a margin for float32 rounding) of a hypothesis
-    are one contiguous run; hypotheses sorted the same way are tested in blocks against the
-    union of their runs, each masked to its own. On real photos, where most word matches
-    are wrong and their orientation changes uniform, this tests about a third of the pairs.
-    """
-    w = np.mod(dth.astype(np.float64) + np.pi, 2 * np.pi) - np.pi
-    o = np.argsort(w, kind="stable")
-    w_ext = np.r_[w[o] - 2 * np.pi, w[o], w[o] + 2 * np.pi]
-    idx_ext = np.r_[o, o, o]
-    half = np.pi / 6 + 1e-3
-    wh = w[H]
-    lo = np.searchsorted(w_ext, wh - half, side="left")
-    hi = np.searchsorted(w_ext, wh + half, side="right")
-    counts = np.zeros(len(H), np.int64)
-    oh = np.argsort(wh, kind="stable")
-    for s in range(0, len(oh), _WINDOW_BLOCK):
-        h = oh[s:s + _WINDOW_BLOCK]
-        s0, s1 = int(lo[h].min()), int(hi[h].max())
-        pos = np.arange(s0, s1)
-        ok = consistent(h, idx_ext[s0:s1])
-        ok &= (pos >= lo[h, None]) & (pos < hi[h, None])
-        counts[h] = np.count_nonzero(ok, axis=1)
-    return counts
-
-
-def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,
-                    max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
-                    seed: int = 0, groups_a: WordGroups | None = None,
-                    groups_b: WordGroups | None = None, extent_px_b: float | None = None,
-                    correspondences: tuple[np.ndarray, np.ndarray] | None = None) -> int:
-    """Inliers of the best similarity (then affine) transform between two word-matched images.
-
-    Parameters
-    ----------
-    kp_a, kp_b : (N, 4) float32
-        ``x_px, y_px, scale_px, orientation_rad``.
-    words_a, words_b : (N,) int
-        Word of each keypoint.
-    groups_a, groups_b : optional
-        Their :func:`word_groups`, when cached.
-    extent_px_b : float, optional
-        Diagonal of b's keypoint bounding box (:func:`keypoint_extent_px`), when cached.
-    correspondences : (ia, ib), optional
-        The word correspondences to check (those the Hamming embedding kept); by default
-        every pair of features sharing a word (:func:`word_correspondences`).
-
-    Returns
-    -------
-    int
-        Distinct features consistent with the best transform (0 if fewer than 3 correspondences).
-    """
-    if correspondences is None:
-        ia, ib = word_correspondences(words_a, words_b, max_occurrence, groups_a, groups_b)
-    else:
-        ia, ib = (np.asarray(c, np.int64) for c in correspondences)
-    P = len(ia)
-    if P < 3:
-        return 0
-    pa_ = kp_a[ia, :2].astype(np.float32)
-    pb = kp_b[ib, :2].astype(np.float32)
-    if extent_px_b is None:
-        extent_px_b = keypoint_extent_px(kp_b)
-    tol = max(2.0, tol_frac * extent_px_b)
-    ls = np.log(np.maximum(kp_b[ib, 2], 1e-3) / np.maximum(kp_a[ia, 2], 1e-3)).astype(np.float32)
-    dth = (kp_b[ib, 3] - kp_a[ia, 3]).astype(np.float32)
-    cth, sth = np.cos(dth), np.sin(dth)
-    rng = np.random.default_rng(seed)
-    H = np.arange(P) if P <= max_hypotheses else rng.choice(P, max_hypotheses, replace=False)
-    s = np.exp(ls[H])
-    c, si = s * cth[H], s * sth[H]
-    # hypothesis h maps p -> [[c, -s], [s, c]] p + t, with t fixing its own correspondence
-    tx = pb[H, 0] - (c * pa_[H, 0] - si * pa_[H, 1])
-    ty = pb[H, 1] - (si * pa_[H, 0] + c * pa_[H, 1])
-    cos30, ln2 = np.float32(np.cos(np.pi / 6)), np.float32(np.log(2.0))
-    tol2 = tol * tol
-    ls_h, cth_h, sth_h = ls[H], cth[H], sth[H]
-
-    def consistent(h, cor):
-        # hypotheses h (indices into H) x correspondences cor: transfer error within tol,
-        # loose scale (x2) and orientation (30 deg, via the cosine of the difference) agreement
-        px, py = pa_[cor, 0], pa_[cor, 1]
-        ex = (c[h, None] * px - si[h, None] * py) + (tx[h, None] - pb[cor, 0])
-        ey = (si[h, None] * px + c[h, None] * py) + (ty[h, None] - pb[cor, 1])
-        ok = ex * ex + ey * ey < tol2
-        ok &= np.abs(ls[cor] - ls_h[h, None]) < ln2
-        ok &= (cth_h[h, None] * cth[cor] + sth_h[h, None] * sth[cor]) > cos30
-        return ok
-
-    if P <= _WINDOW_MIN_CORRESPONDENCES:
-        counts = np.count_nonzero(consistent(np.arange(len(H)), np.arange(P)), axis=1)
-    else:
-        counts = _windowed_counts(dth, H, consistent)
-    best = int(np.argmax(counts))
-    inl = consistent(np.array([best]), np.arange(P))[0]
-    hb = H[best]
-    shape_ok = (np.abs(ls - ls[hb]) < ln2) & (cth * cth[hb] + sth * sth[hb] > cos30)
-    # local optimisation: an affine fit to the inliers re-scores position (perspective bends a
-    # similarity), keeping the hypothesis' scale and orientation test
-    for _ in range(2):
-        if inl.sum() < 4:
-            break
-        A = np.c_[pa_[inl], np.ones(int(inl.sum()))]
-        M, *_ = np.linalg.lstsq(A, pb[inl], rcond=None)
-        pred = np.c_[pa_, np.ones(P)] @ M
-        new = (((pred - pb) ** 2).sum(axis=1) < tol * tol) & shape_ok
-        if new.sum() <= inl.sum():
-            break
-        inl = new
-    return _count_unique(ia[inl], ib[inl])
-
-
 # --- the retriever -----------------------------------------------------------------------------
-
-
-def _self_similarity(groups: WordGroups, idf: np.ndarray, max_occurrence: int) -> float:
-    """:func:`index.hamming.self_similarity` from an image's :func:`word_groups` (no second sort)."""
-    u, _, count, _ = groups
-    ok = count <= max_occurrence
-    return float(np.sum(count[ok] * idf[u[ok]].astype(np.float64) ** 2))
-
-
-FeatureSource = Callable[[list[int]], dict[int, tuple]]
-
-
-def store_feature_source(store: Store) -> FeatureSource:
-    """Keypoints, words and Hamming signatures (or None) of collection images.
-
-    Read from ``features`` + ``feature_words``; a database of an earlier release opened
-    read-only (no ``signatures`` column) gives None signatures.
-    """
-    sig_col = "w.signatures" if has_signature_column(store) else "NULL::BLOB AS signatures"
-
-    def read(ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
-        from index.features import read_keypoints
-
-        r = store.query_df(
-            f"SELECT w.image_id, w.words, {sig_col} FROM feature_words w "
-            "WHERE w.image_id IN (SELECT unnest(?::INTEGER[]))", [[int(i) for i in ids]])
-        kp = read_keypoints(store, [int(i) for i in r["image_id"]])
-        return {int(i): (kp[int(i)], decode_array(w, np.int32), _signatures(g))
-                for i, w, g in zip(r["image_id"], r["words"], r["signatures"], strict=True) if int(i) in kp}
-
-    return read
-
-
-class FeatureArena:
-    """Keypoints, words and Hamming signatures of many photos in three flat files, read back
-    a photo at a time: a :data:`FeatureSource` that processes other than the database's
-    writer can open (DuckDB lets no other process read a database open for writing).
-
-    ``retrieve``'s query workers re-rank against it (:func:`index.pairs.run_retrieve`). A
-    read copies the photo's arrays out of the page cache (``os.pread``), so a worker holds
-    the photos its retriever keeps, not the files: through memory maps every page a worker
-    had touched stayed in its resident set, and over a stage the workers touched most of the
-    files (28 bytes per feature: 0.34 GB at 5,000 synthetic photos against 0.07 at 1,000).
-
-    Parameters
-    ----------
-    folder : path
-        Written by :meth:`build`.
-    """
-
-    _DTYPES = {"keypoints": (np.float32, 4), "words": (np.int32, 0), "signatures": (np.uint64, 0)}
-
-    def __init__(self, folder: str | os.PathLike):
-        self.folder = os.fspath(folder)
-        meta = np.load(os.path.join(self.folder, "index.npz"))
-        self.image_ids = meta["image_ids"]
-        self.offsets = meta["offsets"]
-        self.has_signatures = meta["has_signatures"]
-        self._pos = {int(i): j for j, i in enumerate(self.image_ids)}
-        self._fds: dict[str, int] | None = None
-
-    @classmethod
-    def build(cls, folder: str | os.PathLike, source: FeatureSource, image_ids: Iterable[int],
-              batch: int = 256) -> FeatureArena:
-        """Write the features of ``image_ids`` read from ``source`` (``batch`` photos a read).
-
-        Photos ``source`` does not return are left out (as the source leaves them out).
-        """
-        folder = os.fspath(folder)
-        ids = [int(i) for i in image_ids]
-        kept, counts, has_sig = [], [], []
-        files = {k: open(os.path.join(folder, k), "wb") for k in cls._DTYPES}  # noqa: SIM115
-        try:
-            for s in range(0, len(ids), batch):
-                got = source(ids[s:s + batch])
-                for i in ids[s:s + batch]:
-                    v = got.get(i)
-                    if v is None:
-                        continue
-                    kp, words = np.asarray(v[0], np.float32).reshape(-1, 4), np.asarray(v[1], np.int32)
-                    sig = v[2] if len(v) > 2 else None
-                    ok = sig is not None and len(sig) == len(words)
-                    files["keypoints"].write(np.ascontiguousarray(kp).tobytes())
-                    files["words"].write(np.ascontiguousarray(words).tobytes())
-                    files["signatures"].write(np.ascontiguousarray(sig, np.uint64).tobytes() if ok
-                                              else np.zeros(len(words), np.uint64).tobytes())
-                    kept.append(i)
-                    counts.append(len(words))
-                    has_sig.append(ok)
-        finally:
-            for f in files.values():
-                f.close()
-        offsets = np.zeros(len(kept) + 1, np.int64)
-        np.cumsum(np.asarray(counts, np.int64), out=offsets[1:])
-        np.savez(os.path.join(folder, "index.npz"), image_ids=np.asarray(kept, np.int64), offsets=offsets,
-                 has_signatures=np.asarray(has_sig, bool))
-        return cls(folder)
-
-    def _read(self, kind: str, a: int, b: int) -> np.ndarray:
-        """Rows ``a:b`` of one file, copied (read-only)."""
-        if self._fds is None:
-            self._fds = {k: os.open(os.path.join(self.folder, k), os.O_RDONLY) for k in self._DTYPES}
-        dt, tail = self._DTYPES[kind]
-        width = np.dtype(dt).itemsize * max(tail, 1)
-        buf = os.pread(self._fds[kind], (b - a) * width, a * width)
-        arr = np.frombuffer(buf, dt)
-        return arr.reshape(-1, tail) if tail else arr
-
-    def close(self) -> None:
-        for fd in (self._fds or {}).values():
-            os.close(fd)
-        self._fds = None
-
-    def __del__(self):
-        with contextlib.suppress(Exception):
-            self.close()
-
-    def __call__(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
-        """``{image_id: (keypoints (N, 4) float32, words (N,) int32, signatures (N,) uint64 or
-        None)}`` of the photos held (read-only arrays)."""
-        out = {}
-        for i in ids:
-            j = self._pos.get(int(i))
-            if j is None:
-                continue
-            a, b = int(self.offsets[j]), int(self.offsets[j + 1])
-            out[int(i)] = (self._read("keypoints", a, b), self._read("words", a, b),
-                           self._read("signatures", a, b) if self.has_signatures[j] else None)
-        return out
-
-
-def _signatures(blob) -> np.ndarray | None:
-    # NULL comes back from fetchnumpy as the masked constant (None or NaN elsewhere)
-    if blob is None or blob is np.ma.masked or (isinstance(blob, float) and np.isnan(blob)):
-        return None
-    return decode_array(blob, np.uint64)
 
 
 class Retriever:
@@ -535,7 +209,7 @@ class Retriever:
         # index.hamming.self_similarity from the cached word groups (only for the embedding)
         s = self._selfsim.get(i)
         if s is None:
-            s = self._selfsim[i] = _self_similarity(groups, self.ivf.idf_, self.cfg.max_word_occurrence)
+            s = self._selfsim[i] = self_similarity(groups, self.ivf.idf_, self.cfg.max_word_occurrence)
         return s
 
     def _get(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -601,7 +275,7 @@ class Retriever:
             # image's (and its keypoint extent) once while it stays cached: regrouping per
             # pair was a third of the check's cost
             gq = word_groups(words)
-            self_q = _self_similarity(gq, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
+            self_q = self_similarity(gq, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
             for j, i in enumerate(ids[:cfg.shortlist]):
                 f = feats.get(int(i))
                 if f is None:

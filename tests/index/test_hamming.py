@@ -106,8 +106,9 @@ def _v7_database(path, monkeypatch):
 
 
 def test_v8_migration_splits_the_old_score_and_adds_the_embedding(tmp_path, monkeypatch):
+    from index.feature_source import store_feature_source
     from index.pair_store import read_candidate_lists, read_candidate_pairs
-    from index.retrieval import RetrieveConfig, fuse_scores, store_feature_source
+    from index.retrieval import RetrieveConfig, fuse_scores
     from index.schema import INDEX_MIGRATIONS
 
     path = tmp_path / "old.duckdb"
@@ -143,13 +144,14 @@ def test_v8_migration_splits_the_old_score_and_adds_the_embedding(tmp_path, monk
 
 
 def test_self_similarity_from_word_groups_matches():
-    from index.retrieval import _self_similarity, word_groups
+    from index.spatial import self_similarity as groups_self_similarity
+    from index.spatial import word_groups
 
     rng = np.random.default_rng(4)
     idf = rng.random(50).astype(np.float32)
     for n in (0, 7, 400):
         words = rng.integers(0, 50, n)
-        assert _self_similarity(word_groups(words), idf, 4) == pytest.approx(self_similarity(words, idf, 4))
+        assert groups_self_similarity(word_groups(words), idf, 4) == pytest.approx(self_similarity(words, idf, 4))
 
 
 def test_fit_medians_equal_the_unsorted_projection_medians():

@@ -348,7 +348,7 @@ def test_retrieve_queries_in_worker_processes_give_the_serial_lists_and_graph(sy
 
 def test_feature_arena_reads_what_the_store_holds(synth_small, tmp_path):
     from index.bow import run_bow
-    from index.retrieval import FeatureArena, store_feature_source
+    from index.feature_source import FeatureArena, store_feature_source
     from index.vocab import read_vocabulary
 
     db = _indexed_small(synth_small, tmp_path)

@@ -8,14 +8,8 @@ import pytest
 from index.features import ExtractConfig, run_extract
 from index.ingest import run_ingest
 from index.pairs import PairsConfig, run_retrieve
-from index.retrieval import (
-    Hit,
-    RetrieveConfig,
-    open_retriever,
-    retrieve,
-    spatial_inliers,
-    word_correspondences,
-)
+from index.retrieval import Hit, RetrieveConfig, open_retriever, retrieve
+from index.spatial import spatial_inliers, word_correspondences
 from index.store import Store
 from index.vocab import run_vocab
 from index.vocab_settings import VocabConfig
@@ -49,13 +43,13 @@ def _similar_pair(n_in: int, n_out: int, seed: int = 0, th: float = 0.4):
 
 
 def test_spatial_inliers_windowed_equals_dense(monkeypatch):
-    import index.retrieval as retrieval
+    import index.spatial as spatial
 
     # many correspondences (the orientation-window path), rotations near +-pi (its wrap-around)
     cases = [_similar_pair(80, 900, seed=s, th=th) for s, th in [(0, 0.4), (1, 3.1), (2, -3.1), (3, 0.0)]]
     windowed = [spatial_inliers(*c) for c in cases]
-    assert all(len(c[1]) > retrieval._WINDOW_MIN_CORRESPONDENCES for c in cases)
-    monkeypatch.setattr(retrieval, "_WINDOW_MIN_CORRESPONDENCES", 10**9)
+    assert all(len(c[1]) > spatial._WINDOW_MIN_CORRESPONDENCES for c in cases)
+    monkeypatch.setattr(spatial, "_WINDOW_MIN_CORRESPONDENCES", 10**9)
     dense = [spatial_inliers(*c) for c in cases]
     assert windowed == dense
     assert all(70 <= n <= 95 for n in dense)
