@@ -25,14 +25,15 @@ from index.executor import default_workers
 from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, encode_array
 from sfm import colmap, schema
+from sfm.camera_priors import camera_groups, focal_priors, photo_folders
 from sfm.colmap import CameraSpec
 from sfm.components import find_components, image_graph, stable_component_ids
 from sfm.georegister import GeoConfig, georegister
 from sfm.inputs import read_image_table, read_keypoints
 from sfm.match import camera_specs, iter_matches
+from sfm.recon_store import delete_models, stored_model, write_components
 from sfm.tracks import _SHIFT, flatten_matches
 
-RECON_TABLES = ("reconstructions", "cameras", "image_poses", "points3d", "observations")
 FOCAL_PRIORS = ("auto", "exif", "none")
 
 
@@ -154,35 +155,6 @@ class ReconstructConfig:
 # --- the pure core -----------------------------------------------------------------------------
 
 
-def focal_priors(mode: str, exif_focal_px: np.ndarray, vanishing_focal_px: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each photo's focal length prior and where it comes from (see ``focal_prior``).
-
-    Parameters
-    ----------
-    mode : {'auto', 'exif', 'none'}
-    exif_focal_px, vanishing_focal_px : (N,) float
-        NaN where unknown.
-
-    Returns
-    -------
-    focal_px : (N,) float64
-        NaN: no prior.
-    source : (N,) object
-        'exif', 'vanishing' or 'none'.
-    """
-    ex = np.asarray(exif_focal_px, np.float64)
-    vp = np.asarray(vanishing_focal_px, np.float64)
-    has_ex = np.isfinite(ex) & (ex > 0)
-    has_vp = np.isfinite(vp) & (vp > 0)
-    if mode == "none":
-        return np.full(len(ex), np.nan), np.full(len(ex), "none", dtype=object)
-    use_vp = ~has_ex & has_vp if mode == "auto" else np.zeros(len(ex), bool)
-    focal = np.where(has_ex, ex, np.where(use_vp, vp, np.nan))
-    source = np.where(has_ex, "exif", np.where(use_vp, "vanishing", "none")).astype(object)
-    return focal, source
-
-
 def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: list[np.ndarray],
                      track_image: np.ndarray, track_feat: np.ndarray) -> list[np.ndarray]:
     """Each pair's inliers restricted to matches inside consistent tracks.
@@ -205,50 +177,6 @@ def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: li
         out.append(np.asarray(x, np.uint32).reshape(-1, 2)[ok[s:s + n]])
         s += n
     return out
-
-
-def camera_groups(mode: str, width: np.ndarray, height: np.ndarray, focal_px: np.ndarray,
-                  make: np.ndarray, model: np.ndarray, folder: np.ndarray | None = None) -> list[int]:
-    """Camera group of each photo (same group = shared intrinsics); see ``camera_sharing``.
-
-    In 'auto' mode photos share a camera when their size and EXIF focal length agree and so do
-    their EXIF make and model. A photo whose EXIF names no make or model (stripped by a resize,
-    or a camera that never wrote them, as the Lund street sequence's) shares only with photos
-    of the same folder that name none either (COLMAP's ``single_camera_per_folder`` for such
-    photos): one sequence of one camera gets one set of intrinsics to refine instead of one
-    per photo, which is what lets a walk along a street register as one model. A photo
-    without an EXIF focal length has a camera of its own.
-
-    Parameters
-    ----------
-    width, height : (N,) int ; focal_px : (N,) float (NaN unknown) ; make, model : (N,) str
-    folder : (N,) str, optional
-        Each photo's folder (root and directory of its path); None: every photo without make
-        and model has a camera of its own.
-    """
-    n = len(width)
-    if mode == "per-image":
-        return list(range(n))
-    keys: dict[tuple, int] = {}
-    out = []
-    for k in range(n):
-        if mode == "single":
-            key = (int(width[k]), int(height[k]))
-        elif not np.isfinite(focal_px[k]):
-            key = ("own", k)
-        elif make[k] and model[k]:
-            key = (int(width[k]), int(height[k]), round(float(focal_px[k]), 3), make[k], model[k])
-        elif folder is not None and not make[k] and not model[k]:
-            key = (int(width[k]), int(height[k]), round(float(focal_px[k]), 3), "folder", folder[k])
-        else:
-            key = ("own", k)
-        out.append(keys.setdefault(key, len(keys)))
-    return out
-
-
-def photo_folders(root: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """(N,) object: the folder of each photo (its root and the directory of its path)."""
-    return np.array([f"{r}/{os.path.dirname(p)}" for r, p in zip(root, path, strict=True)], dtype=object)
 
 
 def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.ndarray,
@@ -410,25 +338,6 @@ def _input_model(m, ids: dict[str, tuple[int, int]]):
         image_ids=np.array([ids[m.names[k]][0] for k in keep], np.int64))
 
 
-def _stored_model(store: Store, component_id: int, ids: np.ndarray):
-    """The largest stored model among those this (changed) component replaces, when all its
-    photos are in the component: the model to continue mapping from (or None)."""
-    from sfm.export import read_model_arrays
-
-    rep = store.con.execute("SELECT replaces FROM components WHERE component_id = ?", [component_id]).fetchall()
-    if not rep or not rep[0][0]:
-        return None
-    rows = store.con.execute(
-        "SELECT reconstruction_id FROM reconstructions WHERE component_id IN (SELECT unnest(?::INTEGER[])) "
-        "ORDER BY n_images DESC, reconstruction_id", [list(rep[0][0])]).fetchall()
-    for (rid,) in rows:
-        posed = np.asarray(store.query_df("SELECT image_id FROM image_poses WHERE reconstruction_id = ?",
-                                          [rid])["image_id"], np.int64)
-        if len(posed) >= 2 and np.isin(posed, ids).all():
-            return read_model_arrays(store, int(rid))
-    return None
-
-
 def _reconstruct_task(item: dict) -> dict:
     t0 = time.perf_counter()
     models = reconstruct_component(item["names"], item["cameras"], item["keypoints"], item["pairs"],
@@ -484,88 +393,6 @@ def _component_pairs(store: Store, ids: np.ndarray, cfg: ReconstructConfig) -> l
     return out
 
 
-def _write_components(store: Store, comp: dict, edges: dict, reset: bool, stable: dict | None = None) -> dict:
-    """Store the components (in one transaction); returns what changed.
-
-    ``reset``: every sfm output from components on is rebuilt, ids as found. Otherwise
-    ``stable`` (:func:`sfm.components.stable_component_ids`) gives each fresh component its
-    stored id: unchanged components keep their rows (status, models, unregistered photos),
-    changed ones become ``pending`` with the stored components they replace, whose models stay
-    until they are mapped again (:func:`_write_models` replaces them). Returns ``changed`` (ids
-    of changed components) and ``unchanged`` (count).
-    """
-    img, cid = comp["image_id"], comp["component_id"]
-    n_c = len(comp["n_images"])
-    place = comp["is_place"][cid]
-    linked = np.isin(img, np.concatenate([edges["image_id_a"], edges["image_id_b"]]))
-    reason = np.where(linked, "small component", "no verified match")
-    new_id = np.arange(n_c, dtype=np.int64) if stable is None else stable["new_id"]
-    unchanged = np.zeros(n_c, bool) if stable is None else stable["unchanged"]
-    status = ["pending" if p else "skipped" for p in comp["is_place"]]
-    n_models = np.zeros(n_c, np.int64)
-    replaces: list[list[int] | None] = [None] * n_c
-    drop_models: set[int] = set()
-    if stable is not None:
-        rows = store.con.execute("SELECT component_id, status, n_models, replaces FROM components").fetchall()
-        old = {int(r[0]): (r[1], int(r[2]), list(r[3] or [])) for r in rows}
-        for c in range(n_c):
-            if unchanged[c]:
-                status[c], n_models[c], replaces[c] = old[int(new_id[c])][0], old[int(new_id[c])][1], \
-                    old[int(new_id[c])][2] or None
-                continue
-            # the stored components it overlaps, and those they were still to replace
-            rep: set[int] = set()
-            for o in stable["overlaps"][c].tolist():
-                rep.add(int(o))
-                if o in old and old[o][0] != "done":
-                    rep.update(old[o][2])
-            if comp["is_place"][c]:
-                replaces[c] = sorted(rep)
-            else:
-                drop_models.update(rep)  # its photos are no place any more: their models go now
-    with store.transaction():
-        if reset:
-            for t in (*RECON_TABLES, "components", "image_components", "unregistered"):
-                store.con.execute(f"DELETE FROM {t}")
-        else:
-            _delete_models(store, sorted(drop_models))
-            changed_imgs = img[~unchanged[cid]]
-            store.con.execute("DELETE FROM unregistered WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
-                              [changed_imgs.astype(int).tolist()])
-            store.con.execute("DELETE FROM components")
-            store.con.execute("DELETE FROM image_components")
-        store.insert_arrow("components", pa.table({
-            "component_id": pa.array(new_id.astype(np.int32)),
-            "n_images": pa.array(comp["n_images"].astype(np.int32)),
-            "n_edges": pa.array(comp["n_edges"].astype(np.int32)),
-            "is_place": pa.array(comp["is_place"]),
-            "status": pa.array(status, pa.string()),
-            "n_models": pa.array(n_models.astype(np.int32)),
-            "graph_component_id": pa.array(comp["graph_component_id"].astype(np.int32)),
-            "replaces": pa.array(replaces, pa.list_(pa.int32()))}))
-        store.insert_arrow("image_components", {"image_id": pa.array(img.astype(np.int32)),
-                                                "component_id": pa.array(new_id[cid].astype(np.int32))})
-        fresh = ~place & ~unchanged[cid]
-        store.insert_arrow("unregistered", {"image_id": pa.array(img[fresh].astype(np.int32)),
-                                            "reason": reason[fresh].tolist()}, on_conflict="replace")
-    return {"changed": new_id[~unchanged].tolist(), "unchanged": int(unchanged.sum())}
-
-
-def _delete_models(store: Store, component_ids: list[int]) -> list[tuple[int, int]]:
-    """Delete the models of these components; returns their (reconstruction_id, n_images),
-    largest first (inside the caller's transaction)."""
-    if not component_ids:
-        return []
-    rows = store.con.execute(
-        "SELECT reconstruction_id, n_images FROM reconstructions WHERE component_id IN "
-        "(SELECT unnest(?::INTEGER[])) ORDER BY n_images DESC, reconstruction_id", [component_ids]).fetchall()
-    rids = [int(r[0]) for r in rows]
-    if rids:
-        for t in RECON_TABLES:
-            store.con.execute(f"DELETE FROM {t} WHERE reconstruction_id IN (SELECT unnest(?::INTEGER[]))", [rids])
-    return [(int(r[0]), int(r[1])) for r in rows]
-
-
 def _camera_priors(store: Store, images: dict, cfg: ReconstructConfig
                    ) -> tuple[dict[int, CameraSpec], np.ndarray, dict[int, np.ndarray]]:
     """Each photo's :class:`CameraSpec` with its focal prior (``cfg.focal_prior``), the
@@ -613,7 +440,7 @@ def _write_models(store: Store, component_id: int, models: list[dict], image_ids
     # deleted now, their ids given to the new models largest first, so `export` folder names
     # of a place that grew stay
     rep = store.con.execute("SELECT replaces FROM components WHERE component_id = ?", [component_id]).fetchall()
-    reuse = [r for r, _ in _delete_models(store, sorted({*(rep[0][0] or []), component_id}) if rep else
+    reuse = [r for r, _ in delete_models(store, sorted({*(rep[0][0] or []), component_id}) if rep else
                                           [component_id])]
     for k, arr in enumerate(models):
         rid = reuse[k] if k < len(reuse) else base + 1 + k - len(reuse)
@@ -756,7 +583,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         comp = find_components(g, cfg.min_component_images,
                                cfg.abs_pose_min_num_inliers if cfg.split_components else None)
         if redo or store.count("components") == 0:
-            _write_components(store, comp, edges, reset=True)
+            write_components(store, comp, edges, reset=True)
             new_id = np.arange(len(comp["n_images"]), dtype=np.int64)
         else:
             old = store.query_df("SELECT image_id, component_id FROM image_components")
@@ -764,7 +591,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                                       old["component_id"])
             new_id = st["new_id"]
             if not st["unchanged"].all():
-                w = _write_components(store, comp, edges, reset=False, stable=st)
+                w = write_components(store, comp, edges, reset=False, stable=st)
                 counts["components_changed"] = len(w["changed"])
         counts["components"] = len(comp["n_images"])
         counts["places"] = int(comp["is_place"].sum())
@@ -785,7 +612,7 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
         def items():
             for stored_id, c in todo:
                 ids = np.sort(comp["image_id"][comp["component_id"] == c])
-                init = _stored_model(store, stored_id, ids) if cfg.extend else None
+                init = stored_model(store, stored_id, ids) if cfg.extend else None
                 kps = read_keypoints(store, ids.tolist())
                 pairs = _component_pairs(store, ids, cfg)
                 rows = [img_row[int(i)] for i in ids]

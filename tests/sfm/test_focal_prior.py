@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sfm.reconstruct import ReconstructConfig, focal_priors, run_reconstruct
+from sfm.camera_priors import focal_priors
+from sfm.reconstruct import ReconstructConfig, run_reconstruct
 
 
 def test_focal_priors_choose_exif_then_vanishing():

@@ -254,7 +254,7 @@ def test_mapper_options_checked_against_pycolmap_classes():
 
 
 def test_auto_camera_sharing_groups_photos_without_make_and_model_by_folder():
-    from sfm.reconstruct import camera_groups, photo_folders
+    from sfm.camera_priors import camera_groups, photo_folders
 
     n = 6
     w, h = np.full(n, 1024), np.full(n, 768)
