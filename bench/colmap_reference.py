@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from sfm.colmap import two_view_config_name
+from sfm.colmap_estimators import two_view_config_name
 
 try:  # as the other benchmarks import it (bench/ first on sys.path), or as bench.colmap_reference
     from measure import timed

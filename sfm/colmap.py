@@ -24,14 +24,6 @@ COLMAP_PX_OFFSET = 0.5
 # A focal length guess when EXIF gives none: COLMAP's own default (1.2 x the longer side).
 DEFAULT_FOCAL_FACTOR = 1.2
 
-_CONFIG_MODEL = {
-    "CALIBRATED": "E",
-    "UNCALIBRATED": "F",
-    "PLANAR": "H",
-    "PANORAMIC": "H",
-    "PLANAR_OR_PANORAMIC": "H",
-}
-
 
 def quiet(level: int = 2) -> None:
     """Silence pycolmap's glog output below ``level`` (0 info, 1 warning, 2 error, 3 fatal)."""
@@ -64,15 +56,7 @@ def make_camera(spec: CameraSpec) -> pycolmap.Camera:
     return cam
 
 
-def two_view_config_name(cfg) -> str:
-    """The name of a two-view geometry configuration (CALIBRATED, DEGENERATE, ...)."""
-    # 4.2 returns the configuration as a plain int; older releases as the enum.
-    if hasattr(cfg, "name"):
-        return cfg.name
-    return pycolmap.TwoViewGeometryConfiguration(int(cfg)).name
-
-
-def _rigid_to_array(rig) -> np.ndarray:
+def rigid_to_array(rig) -> np.ndarray:
     """(7,) float64 qw, qx, qy, qz, tx, ty, tz of a pycolmap Rigid3d (quat is xyzw there)."""
     x, y, z, w = np.asarray(rig.rotation.quat, dtype=np.float64)
     return np.array([w, x, y, z, *np.asarray(rig.translation, dtype=np.float64)])
@@ -82,62 +66,6 @@ def _array_to_rigid(a: np.ndarray) -> pycolmap.Rigid3d:
     w, x, y, z = a[:4]
     return pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([x, y, z, w], dtype=np.float64)),
                             np.asarray(a[4:7], dtype=np.float64))
-
-
-def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
-                    cam_a: CameraSpec, cam_b: CameraSpec, min_inliers: int = 15,
-                    max_error_px: float = 4.0, confidence: float = 0.999,
-                    max_trials: int = 10000, seed: int = 0, min_trials: int = 100) -> dict:
-    """Geometric verification of putative matches with COLMAP's two-view estimator.
-
-    COLMAP estimates F (7/8-point inside LO-RANSAC), E (5-point) when both cameras carry a
-    focal prior, and H, and picks the configuration: CALIBRATED (E explains almost as many
-    inliers as F), UNCALIBRATED (F), or PLANAR / PANORAMIC (H explains most of them).
-
-    Parameters
-    ----------
-    points_a, points_b : (Na, 2), (Nb, 2) float
-        Keypoint positions (placemine pixel convention).
-    matches : (M, 2) integer
-        Putative matches, rows into ``points_a`` and ``points_b``.
-    cam_a, cam_b : CameraSpec
-    min_trials : int
-        RANSAC's floor of trials before its stopping rule may end (COLMAP's default 100).
-
-    Returns
-    -------
-    dict
-        ``config`` (str), ``model`` ('E', 'F', 'H' or 'none'), ``inliers`` ((K, 2) uint32),
-        ``geometry`` ((3, 3) float64 or None), ``cam_b_from_a`` ((7,) float64 or None),
-        ``tri_angle_deg`` (float or None).
-    """
-    opts = pycolmap.TwoViewGeometryOptions()
-    opts.min_num_inliers = int(min_inliers)
-    opts.compute_relative_pose = True
-    opts.ransac.max_error = float(max_error_px)
-    opts.ransac.confidence = float(confidence)
-    opts.ransac.max_num_trials = int(max_trials)
-    opts.ransac.min_num_trials = min(int(min_trials), int(max_trials))
-    opts.ransac.random_seed = int(seed)
-    m = np.ascontiguousarray(matches, dtype=np.uint32).reshape(-1, 2)
-    tvg = pycolmap.estimate_two_view_geometry(
-        make_camera(cam_a), np.asarray(points_a, np.float64)[:, :2] + COLMAP_PX_OFFSET,
-        make_camera(cam_b), np.asarray(points_b, np.float64)[:, :2] + COLMAP_PX_OFFSET,
-        m, opts)
-    config = two_view_config_name(tvg.config)
-    model = _CONFIG_MODEL.get(config, "none")
-    inl = np.asarray(tvg.inlier_matches, dtype=np.uint32).reshape(-1, 2)
-    if model == "none":
-        inl = np.zeros((0, 2), np.uint32)
-    geometry = {"E": tvg.E, "F": tvg.F, "H": tvg.H}.get(model)
-    rel = None
-    tri = None
-    if model == "E":
-        rel = _rigid_to_array(tvg.cam2_from_cam1)
-        tri = float(np.degrees(tvg.tri_angle))
-    return {"config": config, "model": model, "inliers": inl,
-            "geometry": None if geometry is None else np.asarray(geometry, np.float64),
-            "cam_b_from_a": rel, "tri_angle_deg": tri}
 
 
 # --- database and mapping ----------------------------------------------------------------------
@@ -504,7 +432,7 @@ def reconstruction_arrays(rec: pycolmap.Reconstruction, colmap_to_pos: dict[int,
         im = rec.images[iid]
         cam = rec.cameras[im.camera_id]
         pos.append(colmap_to_pos[iid])
-        poses.append(_rigid_to_array(im.cam_from_world()))
+        poses.append(rigid_to_array(im.cam_from_world()))
         centres.append(np.asarray(im.projection_center(), np.float64))
         npts.append(im.num_points3D)
         models.append(cam.model.name)
@@ -628,36 +556,6 @@ def read_model(path: str | os.PathLike) -> pycolmap.Reconstruction:
 # --- similarity, geodesy, absolute pose --------------------------------------------------------
 
 
-def estimate_sim3_robust(src: np.ndarray, tgt: np.ndarray, max_error: float, seed: int = 0
-                         ) -> dict | None:
-    """LO-RANSAC similarity ``tgt ~ scale * R @ src + t`` (Umeyama inside).
-
-    Parameters
-    ----------
-    src, tgt : (M, 3) float64, M >= 3
-    max_error : float
-        Inlier threshold in ``tgt`` units.
-
-    Returns
-    -------
-    dict or None
-        ``scale`` float, ``rotation`` (3, 3), ``quat`` (4,) qw..qz, ``translation`` (3,),
-        ``inliers`` (M,) bool.
-    """
-    opts = pycolmap.RANSACOptions()
-    opts.max_error = float(max_error)
-    opts.min_inlier_ratio = 0.2
-    opts.random_seed = int(seed)
-    res = pycolmap.estimate_sim3d_robust(np.asarray(src, np.float64), np.asarray(tgt, np.float64), opts)
-    if res is None:
-        return None
-    sim = res["tgt_from_src"]
-    x, y, z, w = np.asarray(sim.rotation.quat, np.float64)
-    return {"scale": float(sim.scale), "rotation": np.asarray(sim.rotation.matrix(), np.float64),
-            "quat": np.array([w, x, y, z]), "translation": np.asarray(sim.translation, np.float64),
-            "inliers": np.asarray(res["inlier_mask"], bool)}
-
-
 def sim3_from_points(src: np.ndarray, tgt: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Least-squares similarity (Umeyama) ``tgt ~ scale * R @ src + t``; returns (scale, R, t)."""
     sim = pycolmap.estimate_sim3d(np.asarray(src, np.float64), np.asarray(tgt, np.float64))
@@ -689,42 +587,6 @@ def enu_to_geodetic(enu: np.ndarray, ref: tuple[float, float, float]) -> np.ndar
                                                *map(float, ref)), np.float64)
 
 
-def estimate_absolute_pose(points2d: np.ndarray, points3d: np.ndarray, width: int, height: int,
-                           focal_px: float | None = None, max_error_px: float = 12.0,
-                           seed: int = 0) -> dict | None:
-    """P3P / P4Pf LO-RANSAC + refinement of a query camera from 2D-3D matches.
-
-    Parameters
-    ----------
-    points2d : (M, 2) float, placemine pixel convention
-    points3d : (M, 3) float64, model frame
-    focal_px : float, optional
-        Known focal; when ``None`` the focal length is estimated too.
-
-    Returns
-    -------
-    dict or None
-        ``cam_from_world`` (7,) qw..qz, tx..tz; ``n_inliers`` int; ``inliers`` (M,) bool;
-        ``focal_px`` float.
-    """
-    known = focal_px is not None and np.isfinite(focal_px) and focal_px > 0
-    cam = make_camera(CameraSpec(width, height, focal_px if known else None, model="SIMPLE_PINHOLE"))
-    est = pycolmap.AbsolutePoseEstimationOptions()
-    est.estimate_focal_length = not known
-    est.ransac.max_error = float(max_error_px)
-    est.ransac.random_seed = int(seed)
-    ref = pycolmap.AbsolutePoseRefinementOptions()
-    ref.refine_focal_length = not known
-    res = pycolmap.estimate_and_refine_absolute_pose(
-        np.asarray(points2d, np.float64)[:, :2] + COLMAP_PX_OFFSET, np.asarray(points3d, np.float64),
-        cam, est, ref)
-    if res is None:
-        return None
-    mask = np.asarray(res["inlier_mask"], bool)
-    return {"cam_from_world": _rigid_to_array(res["cam_from_world"]), "n_inliers": int(mask.sum()),
-            "inliers": mask, "focal_px": float(cam.mean_focal_length())}
-
-
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(3, 3) rotation of a qw, qx, qy, qz quaternion."""
     w, x, y, z = np.asarray(q, np.float64)
@@ -732,78 +594,6 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 # --- a cheap screen before two-view verification (added by the match stage) -------------------
-
-
-def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
-                    max_error_px: float = 4.0, confidence: float = 0.999, max_trials: int = 10000,
-                    seed: int = 0, enough: int | None = None) -> int:
-    """Most RANSAC inliers of a fundamental matrix or a homography over putative matches.
-
-    The same LO-RANSAC estimators (7/8-point F, 4-point H) and options that
-    :func:`verify_two_view` runs inside COLMAP's two-view estimator, without its E estimate
-    (the 5-point solver, most of its cost) and model selection: an uncalibrated pair with
-    fewer F and H inliers than ``min_inliers`` cannot verify. About 10x cheaper than
-    :func:`verify_two_view` on a pair that fails.
-
-    Parameters and the estimates are those of :func:`fundamental_or_homography` (``enough``:
-    stop after F when it already has this many inliers).
-
-    Returns
-    -------
-    int
-        ``max(F inliers, H inliers)`` (0 when neither estimate succeeds).
-    """
-    return len(fundamental_or_homography(points_a, points_b, matches, max_error_px, confidence,
-                                         max_trials, seed, enough)[1])
-
-
-def fundamental_or_homography(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
-                              max_error_px: float = 4.0, confidence: float = 0.999,
-                              max_trials: int = 10000, seed: int = 0, enough: int | None = None
-                              ) -> tuple[str, np.ndarray]:
-    """The fundamental matrix or homography with most LO-RANSAC inliers, and those inliers.
-
-    COLMAP's 7/8-point F and 4-point H estimators with its two-view RANSAC options: what
-    :func:`verify_two_view` runs without the 5-point E estimate (most of its cost when both
-    cameras have a focal prior) and the choice of configuration. Enough where only "do these
-    photos see one scene, through which matches" is asked (a query against its shortlist,
-    the screen of :func:`screen_two_view`), not a relative pose.
-
-    Parameters
-    ----------
-    points_a, points_b : (Na, 2), (Nb, 2) float
-        Keypoint positions (placemine pixel convention).
-    matches : (M, 2) integer
-        Putative matches, rows into ``points_a`` and ``points_b``.
-    enough : int, optional
-        Keep F without trying H when F has this many inliers.
-
-    Returns
-    -------
-    model : {'F', 'H', 'none'}
-    inliers : (K, 2) int64
-        The rows of ``matches`` consistent with it (empty for 'none').
-    """
-    m = np.asarray(matches, np.int64).reshape(-1, 2)
-    if len(m) < 8:
-        return "none", np.zeros((0, 2), np.int64)
-    ro = pycolmap.TwoViewGeometryOptions().ransac  # COLMAP's two-view RANSAC defaults
-    ro.max_error = float(max_error_px)
-    ro.confidence = float(confidence)
-    ro.max_num_trials = int(max_trials)
-    ro.min_num_trials = min(ro.min_num_trials, int(max_trials))
-    ro.random_seed = int(seed)
-    pa = np.asarray(points_a, np.float64)[m[:, 0], :2] + COLMAP_PX_OFFSET
-    pb = np.asarray(points_b, np.float64)[m[:, 1], :2] + COLMAP_PX_OFFSET
-    best, mask = "none", None
-    f = pycolmap.estimate_fundamental_matrix(pa, pb, ro)
-    if f and f["num_inliers"] > 0:
-        best, mask = "F", np.asarray(f["inlier_mask"], bool)
-    if enough is None or best == "none" or int(mask.sum()) < enough:
-        h = pycolmap.estimate_homography_matrix(pa, pb, ro)
-        if h and h["num_inliers"] > (0 if mask is None else int(mask.sum())):
-            best, mask = "H", np.asarray(h["inlier_mask"], bool)
-    return best, (m[mask] if mask is not None else np.zeros((0, 2), np.int64))
 
 
 def registered_image_ids(rec: pycolmap.Reconstruction) -> np.ndarray:

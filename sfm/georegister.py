@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sfm import colmap
+from sfm import colmap, colmap_estimators
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ def georegister(centres: np.ndarray, lat_deg: np.ndarray, lon_deg: np.ndarray, a
     if sv[0] <= 0 or sv[1] / sv[0] < cfg.min_spread_ratio:
         return None
     src = centres[has]
-    fit = colmap.estimate_sim3_robust(src, enu, cfg.max_error_m, seed=seed)
+    fit = colmap_estimators.estimate_sim3_robust(src, enu, cfg.max_error_m, seed=seed)
     if fit is None or fit["inliers"].sum() < cfg.min_photos:
         return None
     inl = fit["inliers"]

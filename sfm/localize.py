@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from index.store import Store
-from sfm import colmap, schema
+from sfm import colmap, colmap_estimators, schema
 from sfm.inputs import read_features
 from sfm.nn import match_descriptors
 
@@ -151,7 +151,7 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
         sel = sel[first]
         if len(sel) < max(cfg.min_inliers, 4):
             continue
-        res = colmap.estimate_absolute_pose(kp[q2[sel]], x3[sel], width, height, focal_px,
+        res = colmap_estimators.estimate_absolute_pose(kp[q2[sel]], x3[sel], width, height, focal_px,
                                             cfg.max_error_px)
         if res is None or res["n_inliers"] < cfg.min_inliers:
             continue

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from index.config import setting
-from sfm import colmap
+from sfm import colmap_estimators
 from sfm.colmap import CameraSpec
 from sfm.nn import NN_METHODS, DescriptorIndex, _match_indexed, prepare_descriptors, ratio_matches
 
@@ -95,7 +95,7 @@ class MatchConfig:
         no longer verify.
     screen : bool
         Before COLMAP's two-view estimator, run only its F and H RANSACs
-        (:func:`sfm.colmap.screen_two_view`, ~10x cheaper) and reject the pair when neither
+        (:func:`sfm.colmap_estimators.screen_two_view`, ~10x cheaper) and reject the pair when neither
         reaches the inliers it needs to verify (:func:`required_inliers`:
         ``min_two_view_inliers``, or more where the a-contrario test asks for more) -- for an
         uncalibrated pair COLMAP's own outcome, as its estimator runs the same F and H RANSACs.
@@ -363,7 +363,7 @@ def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray
     Lowe's ratio test as :func:`match_pair` (a's index built once, :func:`query_index`; b's
     descriptors prepared, :func:`sfm.nn.prepare_descriptors`) with one match per feature of a
     instead of the mutual check (:func:`_one_to_one_ratio_matches`), then the fundamental matrix
-    or homography with most LO-RANSAC inliers (:func:`sfm.colmap.fundamental_or_homography`)
+    or homography with most LO-RANSAC inliers (:func:`sfm.colmap_estimators.fundamental_or_homography`)
     and the same inlier count and a-contrario tests as :func:`match_pair`. No essential
     matrix and no configuration: a query needs the matches its pose is computed from, not a
     relative pose, and the 5-point E estimate was three quarters of a query pair's cost
@@ -382,7 +382,7 @@ def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray
         return out
     trials = (ransac_trial_cap(len(putative), cfg.min_two_view_inliers, cfg.max_trials) if cfg.adaptive_trials
               else cfg.max_trials)
-    model, inl = colmap.fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], putative, cfg.max_error_px,
+    model, inl = colmap_estimators.fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], putative, cfg.max_error_px,
                                                   RANSAC_CONFIDENCE, trials, cfg.seed,
                                                   enough=cfg.min_two_view_inliers)
     out.update(model=model, n_inliers=len(inl))
@@ -427,7 +427,7 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
         cap = (ransac_trial_cap(len(putative), required, cfg.max_trials, multiplier=cfg.screen_trials_multiplier)
                if cfg.adaptive_trials else cfg.max_trials)
         for screen_trials in sorted({min(cfg.min_trials, cap), cap}):
-            best = colmap.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
+            best = colmap_estimators.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
                                           confidence=RANSAC_CONFIDENCE, max_trials=screen_trials, seed=cfg.seed,
                                           enough=need)
             if best >= need:
@@ -435,7 +435,7 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
         if best < need:
             out["config"] = "DEGENERATE"  # COLMAP's name for "no model with enough inliers"
             return out
-    tv = colmap.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
+    tv = colmap_estimators.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
                                 min_inliers=cfg.min_two_view_inliers, max_error_px=cfg.max_error_px,
                                 confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
                                 min_trials=cfg.min_trials)

@@ -208,12 +208,12 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
     # unrelated textures (42 putatives pass the ratio test by chance; F and H reach 14
     # inliers at most): screened out without COLMAP's full estimator
     kp_c, d_c = _sift(_texture(seed=1))
-    from sfm import colmap
+    from sfm import colmap_estimators
 
     def no_full_estimate(*args, **kw):
         raise AssertionError("the screen should have rejected this pair")
 
-    monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
+    monkeypatch.setattr(colmap_estimators, "verify_two_view", no_full_estimate)
     res = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
     assert res["n_putative"] >= 15 and res["config"] == "DEGENERATE"
     assert not res["verified"] and res["model"] == "none" and len(res["inliers"]) == 0
@@ -232,14 +232,14 @@ def _trials_spy(monkeypatch, module, name: str) -> list[int]:
 
 
 def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monkeypatch):
-    from sfm import colmap
+    from sfm import colmap_estimators
 
     floor = MatchConfig().min_trials
     a = _texture()
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
     (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
     cam = CameraSpec(480, 360)
-    calls = _trials_spy(monkeypatch, colmap, "screen_two_view")
+    calls = _trials_spy(monkeypatch, colmap_estimators, "screen_two_view")
     good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
     assert good["verified"] and calls == [floor]  # found in the short pass
     calls.clear()
@@ -251,7 +251,7 @@ def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monk
 def test_ransac_floor_of_trials_reaches_colmaps_estimator_and_keeps_a_good_pairs_inliers(monkeypatch):
     import pycolmap
 
-    from sfm import colmap
+    from sfm import colmap_estimators
 
     a = _texture()
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
@@ -274,17 +274,17 @@ def test_ransac_floor_of_trials_reaches_colmaps_estimator_and_keeps_a_good_pairs
         MatchConfig(min_trials=0)
     with pytest.raises(ValueError, match="min_trials"):
         MatchConfig(min_trials=20000)
-    assert colmap.verify_two_view.__defaults__[-1] == 100  # COLMAP's own floor outside the stage
+    assert colmap_estimators.verify_two_view.__defaults__[-1] == 100  # COLMAP's own floor outside the stage
 
 
 def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_colmaps(monkeypatch):
-    from sfm import colmap
+    from sfm import colmap_estimators
     from sfm.verify import _verify, ransac_trial_cap, required_inliers
 
     a, c = _texture(), _texture(seed=1)
     (kp_a, d_a), (kp_c, d_c) = _sift(a), _sift(c)
     cam = CameraSpec(480, 360)
-    calls = _trials_spy(monkeypatch, colmap, "screen_two_view")
+    calls = _trials_spy(monkeypatch, colmap_estimators, "screen_two_view")
     put = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig(screen=False))["n_putative"]
     need = required_inliers(put, cam, cam, MatchConfig())
     caps = {}
@@ -298,7 +298,7 @@ def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_
     assert caps[3.0] == ransac_trial_cap(put, need, 10000)
     assert caps[3.0] > caps[1.0] > caps[0.5]
     # a pair that passes the screen is estimated with COLMAP's own cap, whatever the screen's
-    full = _trials_spy(monkeypatch, colmap, "verify_two_view")
+    full = _trials_spy(monkeypatch, colmap_estimators, "verify_two_view")
     b = cv2.warpPerspective(a, np.array([[0.9, 0.05, 20], [-0.04, 0.95, 10], [1e-4, -5e-5, 1]]), (480, 360))
     kp_b, d_b = _sift(b)
     pa = _verify(kp_a, kp_b, np.stack([np.arange(10)] * 2, 1), cam, cam, MatchConfig())  # too few to try
@@ -363,7 +363,7 @@ def test_verification_rejects_few_inliers_among_many_matches():
 
 
 def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(monkeypatch):
-    from sfm import colmap
+    from sfm import colmap_estimators
     from sfm.nn import prepare_descriptors
     from sfm.verify import query_index, verify_query_pair
 
@@ -378,7 +378,7 @@ def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(m
     def no_full_estimate(*args, **kw):
         raise AssertionError("a query pair needs no essential matrix")
 
-    monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
+    monkeypatch.setattr(colmap_estimators, "verify_two_view", no_full_estimate)
     qi = query_index(d_a, cfg)
     res = verify_query_pair(qi, kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b, cam, cam, cfg)
     assert res["verified"] and full["verified"]
@@ -394,7 +394,7 @@ def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(m
 
 
 def test_fundamental_or_homography_returns_the_consistent_matches():
-    from sfm.colmap import fundamental_or_homography, screen_two_view
+    from sfm.colmap_estimators import fundamental_or_homography, screen_two_view
 
     kp_a, kp_b, put = _two_views(80, 40)
     model, inl = fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put)
@@ -428,7 +428,7 @@ def test_required_inliers_is_the_first_count_the_a_contrario_test_accepts():
 
 
 def test_screen_rejects_pairs_whose_inliers_could_only_be_chance(monkeypatch):
-    from sfm import colmap
+    from sfm import colmap_estimators
     from sfm.verify import _verify
 
     cam = CameraSpec(640, 480)
@@ -440,7 +440,7 @@ def test_screen_rejects_pairs_whose_inliers_could_only_be_chance(monkeypatch):
     def no_full_estimate(*args, **kw):
         raise AssertionError("the screen should have rejected this pair")
 
-    monkeypatch.setattr(colmap, "verify_two_view", no_full_estimate)
+    monkeypatch.setattr(colmap_estimators, "verify_two_view", no_full_estimate)
     res = _verify(kp_a, kp_b, put, cam, cam, MatchConfig())
     assert res["config"] == "DEGENERATE" and not res["verified"] and len(res["inliers"]) == 0
 
