@@ -37,10 +37,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from index.config import setting
-
-# Vanishing points farther than this many image sizes from the centre are reported as
-# directions (w = 0): beyond it their position carries no usable information.
-_FAR = 1e6
+from sfm.manhattan import (
+    fit_frame,
+    horizon_px,
+    orthonormal,
+    plane_normals,
+    to_pixels,
+    unit_line,
+    vp_direction,
+)
 
 
 @dataclass(frozen=True)
@@ -274,119 +279,6 @@ def find_vanishing_points(p1: np.ndarray, p2: np.ndarray, lines: np.ndarray, len
 # --- the Manhattan frame -----------------------------------------------------------------------
 
 
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * Kx @ Kx
-
-
-def _orthonormal(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
-    """The rotation whose first two columns are nearest ``d0``, ``d1`` (third their cross)."""
-    M = np.column_stack([d0, d1, np.cross(d0, d1)])
-    u, _, vt = np.linalg.svd(M)
-    R = u @ vt
-    if np.linalg.det(R) < 0:
-        R = u @ np.diag([1, 1, -1]) @ vt
-    return R
-
-
-def _plane_normals(lines: np.ndarray, f: float, pp: np.ndarray) -> np.ndarray:
-    """Unit normals (N, 3) of the segments' interpretation planes (camera frame, focal ``f``
-    and principal point ``pp`` in normalised coordinates): ``K^T l``."""
-    n = np.column_stack([f * lines[:, 0], f * lines[:, 1], lines[:, 0] * pp[0] + lines[:, 1] * pp[1] + lines[:, 2]])
-    return n / np.linalg.norm(n, axis=1)[:, None]
-
-
-def _assign(normals: np.ndarray, R: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarray]:
-    """Axis of each segment (-1 none) and its |residual| for a frame ``R``."""
-    r = np.abs(normals @ R)  # (N, 3): sin of the angle between each axis and each plane
-    ax = np.argmin(r, axis=1)
-    res = r[np.arange(len(r)), ax]
-    return np.where(res < thr, ax, -1), res
-
-
-def _vp_direction(v: np.ndarray, f: float) -> np.ndarray:
-    """Unit 3D direction (camera frame) of a normalised homogeneous point for focal ``f``."""
-    d = np.array([v[0], v[1], v[2] * f])
-    return d / np.linalg.norm(d)
-
-
-def _fit_frame(lines, length, axis, R0, f0, pp0, free_f: bool, free_pp: bool):
-    """Robust least squares of the frame (rotation, optionally focal and principal point)
-    over the segments assigned to axes. Returns ``(R, f, pp, cov, names)``."""
-    from scipy.optimize import least_squares
-
-    sel = axis >= 0
-    L, w, ax = lines[sel], np.sqrt(length[sel] / length[sel].mean()), axis[sel]
-    names = ["w0", "w1", "w2"] + (["logf"] if free_f else []) + (["px", "py"] if free_pp else [])
-
-    def unpack(x):
-        R = _rodrigues(x[:3]) @ R0
-        k = 3
-        f = f0
-        if free_f:
-            f = f0 * math.exp(x[k])
-            k += 1
-        pp = pp0 if not free_pp else np.array([x[k], x[k + 1]])
-        return R, f, pp
-
-    def resid(x):
-        R, f, pp = unpack(x)
-        n = _plane_normals(L, f, pp)
-        return w * np.einsum("ij,ji->i", n, R[:, ax])
-
-    x0 = np.zeros(len(names))
-    if free_pp:
-        x0[-2:] = pp0
-    thr = math.sin(math.radians(1.0))
-    lo, hi = np.full(len(x0), -np.inf), np.full(len(x0), np.inf)
-    if free_f:  # focal lengths between 0.2 and 8 image sizes (beyond, the fit has run off)
-        lo[3], hi[3] = math.log(0.2 / f0), math.log(8.0 / f0)
-    sol = least_squares(resid, x0, loss="soft_l1", f_scale=thr, method="trf", x_scale="jac", max_nfev=60,
-                        bounds=(lo, hi))
-    R, f, pp = unpack(sol.x)
-    J = sol.jac
-    dof = max(1, len(sol.fun) - len(x0))
-    sigma2 = float(np.sum(sol.fun ** 2) / dof)
-    try:
-        cov = np.linalg.inv(J.T @ J) * sigma2
-    except np.linalg.LinAlgError:
-        cov = np.full((len(x0), len(x0)), np.inf)
-    return R, f, pp, cov, names
-
-
-def _horizon_px(up: np.ndarray, f: float, pp: np.ndarray, norm) -> np.ndarray:
-    """The vanishing line of planes orthogonal to ``up`` (camera frame), in pixels."""
-    cx, cy, s = norm
-    # normalised K = [[f, 0, px], [0, f, py], [0, 0, 1]]; l = K^-T up
-    Kn = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
-    ln = np.linalg.solve(Kn.T, up)
-    # pixel = s * normalised + c: a line l_n in normalised coords is T^T l_n in pixels
-    T = np.array([[1 / s, 0, -cx / s], [0, 1 / s, -cy / s], [0, 0, 1.0]])
-    return _unit_line(T.T @ ln)
-
-
-def _unit_line(line: np.ndarray) -> np.ndarray:
-    n = math.hypot(line[0], line[1])
-    if n < 1e-12:
-        return np.asarray(line, np.float64) / max(np.linalg.norm(line), 1e-300)
-    line = np.asarray(line, np.float64) / n
-    return -line if (line[1] < 0 or (line[1] == 0 and line[0] < 0)) else line
-
-
-def _to_pixels(v: np.ndarray, norm) -> np.ndarray:
-    """Normalised homogeneous point -> ``[x, y, w]`` in pixels (``w`` 1, or 0 far away)."""
-    cx, cy, s = norm
-    x, y, w = v
-    if abs(w) * _FAR > math.hypot(x, y):
-        return np.array([x / w * s + cx, y / w * s + cy, 1.0])
-    d = np.array([x, y]) / max(math.hypot(x, y), 1e-300)
-    return np.array([d[0], d[1], 0.0])
-
-
 def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: VanishingConfig = VanishingConfig(),
                      focal_hint_px: float | None = None) -> VanishingResult:
     """Vanishing points, Manhattan frame, calibration and horizon of one photo's segments.
@@ -434,12 +326,12 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
     # weak texture point within 5 degrees pulled the fitted focal length 13 % off
     cos_same = math.cos(math.radians(2.0))
     for f in fs:
-        dirs = [_vp_direction(v, f) for v in vps]
+        dirs = [vp_direction(v, f) for v in vps]
         for i in range(len(vps)):
             for j in range(i + 1, len(vps)):
                 if abs(dirs[i] @ dirs[j]) > math.sin(math.radians(10.0)):
                     continue
-                R = _orthonormal(dirs[i], dirs[j])
+                R = orthonormal(dirs[i], dirs[j])
                 used = {0: i, 1: j}
                 third = [k for k in range(len(vps)) if k not in (i, j) and abs(dirs[k] @ R[:, 2]) > cos_same]
                 if third:
@@ -450,7 +342,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
                 if best is None or score > best[0] + 1e-12:
                     best = (score, f, R, used)
     if best is None:  # no two orthogonal directions: the points alone
-        out.vanishing_points = np.array([[*_to_pixels(v, norm), m.sum()] for v, m in zip(vps, members, strict=True)])
+        out.vanishing_points = np.array([[*to_pixels(v, norm), m.sum()] for v, m in zip(vps, members, strict=True)])
         out.axis = np.full(len(vps), -1, np.int8)
         out.confidence = float(sum(length[m].sum() for m in members) / length.sum())
         return out
@@ -478,15 +370,15 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
             axis[axis == weakest] = -1
             del used[weakest]
             observed = sorted(used)
-    R, f_fit, _, cov, names = _fit_frame(lines, length, axis, R, f, pp0, free_f=True, free_pp=False)
+    R, f_fit, _, cov, names = fit_frame(lines, length, axis, R, f, pp0, free_f=True, free_pp=False)
     # reassign once among the observed axes (the sequential RANSAC hands a segment to the
     # first point it fits), and refit
-    r = np.abs(_plane_normals(lines, f_fit, pp0) @ R[:, observed])
+    r = np.abs(plane_normals(lines, f_fit, pp0) @ R[:, observed])
     near = np.argmin(r, axis=1)
     axis = np.where(r[np.arange(len(r)), near] < thr, np.asarray(observed)[near], -1)
     counts = np.bincount(axis[axis >= 0], minlength=3)
     if all(counts[k] >= cfg.min_support for k in observed):
-        R, f_fit, _, cov, names = _fit_frame(lines, length, axis, R, f_fit, pp0, free_f=True, free_pp=False)
+        R, f_fit, _, cov, names = fit_frame(lines, length, axis, R, f_fit, pp0, free_f=True, free_pp=False)
     counts = np.bincount(axis[axis >= 0], minlength=3)
     finite = []
     for k in observed:
@@ -501,7 +393,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
         # rotation at the hint (or a typical focal length) so that the axes' image points,
         # which the segments do fix, are read from a sane frame.
         f_fit = hint or 1.2
-        R, _, _, cov, names = _fit_frame(lines, length, axis, R, f_fit, pp0, free_f=False, free_pp=False)
+        R, _, _, cov, names = fit_frame(lines, length, axis, R, f_fit, pp0, free_f=False, free_pp=False)
     # Which axis is up: the one nearest the camera's -y (photos are taken upright, give or
     # take less than 45 degrees of roll and pitch); horizontals ordered by camera x.
     vert = int(np.argmax(np.abs(R[1, :])))
@@ -521,21 +413,21 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
         # its image point (normalised homogeneous), fixed by its segments whatever the focal
         vv = np.array([R[0, vert], R[1, vert], R[2, vert] / max(f_fit, 1e-9)])
         if f_use is not None:
-            up = _vp_direction(vv, f_use)
+            up = vp_direction(vv, f_use)
         else:
-            a, b = _vp_direction(vv, 0.6), _vp_direction(vv, 2.0)
+            a, b = vp_direction(vv, 0.6), vp_direction(vv, 2.0)
             if math.degrees(math.acos(min(1.0, abs(float(a @ b))))) < cfg.max_up_spread_deg:
-                up = _vp_direction(vv, 1.2)
+                up = vp_direction(vv, 1.2)
         if up is not None and up[1] > 0:
             up = -up
     if up is not None and f_use is not None:
-        out.horizon = _horizon_px(up, f_use, pp0, norm)
+        out.horizon = horizon_px(up, f_use, pp0, norm)
     elif up is not None and all(counts[k] >= cfg.min_support for k in hor):
         # no focal length: the join of the two horizontal vanishing points (exact whatever it is)
         a, b = (np.array([R[0, k], R[1, k], R[2, k] / max(f_fit, 1e-9)]) for k in hor)
         cx, cy, s = norm
         T = np.array([[1 / s, 0, -cx / s], [0, 1 / s, -cy / s], [0, 0, 1.0]])
-        out.horizon = _unit_line(T.T @ np.cross(a, b))
+        out.horizon = unit_line(T.T @ np.cross(a, b))
     out.up_camera = up
     if focal_ok:
         out.focal_px = float(f_fit * norm[2])
@@ -544,7 +436,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
         out.rotation_std_deg = rot_std
         # Three finite points: the principal point is observable (the orthocentre).
         if len(observed) == 3 and all(finite):
-            R3, f3, pp3, cov3, _ = _fit_frame(lines, length, axis, R, f_fit, pp0,
+            R3, f3, pp3, cov3, _ = fit_frame(lines, length, axis, R, f_fit, pp0,
                                               free_f=True, free_pp=True)
             pp_std = math.sqrt(max(cov3[4, 4] + cov3[5, 5], 0.0)) if np.all(np.isfinite(cov3[4:, 4:])) else math.inf
             if pp_std < 0.05:
@@ -554,7 +446,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
     # The points as found by the RANSAC, each labelled with the frame axis its segments vote for.
     rows, labels = [], []
     for v, m in zip(vps, members, strict=True):
-        rows.append([*_to_pixels(v, norm), float(m.sum())])
+        rows.append([*to_pixels(v, norm), float(m.sum())])
         got = axis[m]
         got = got[got >= 0]
         lab = int(np.bincount(got, minlength=3).argmax()) if len(got) and np.bincount(got, minlength=3).max() \
