@@ -80,41 +80,46 @@ def _ascii(v: Any) -> str | None:
     return s or None
 
 
+def _signed(value: float | None, ref: str | None, positive: str, negative: str) -> float | None:
+    """A latitude or longitude signed by its hemisphere reference (``N``/``S``, ``E``/``W``).
+
+    Without a reference the sign is unknown (None); a negative value is itself a sign.
+    """
+    if value is None:
+        return None
+    ref = (ref or "").upper()[:1]
+    if ref not in (positive, negative) and value >= 0:
+        return None
+    return -abs(value) if ref == negative else value
+
+
+def _altitude(gps: dict) -> float | None:
+    """Altitude (m) of a GPS IFD, below sea level when its reference says so, None when absent
+    or beyond plausible."""
+    alt = _num(gps.get(GPS_ALT))
+    if alt is None:
+        return None
+    ref = gps.get(GPS_ALT_REF)
+    if isinstance(ref, bytes):
+        ref = ref[:1][0] if ref else 0
+    if ref in (1, "1"):
+        alt = -abs(alt)
+    return alt if -1000.0 <= alt <= 100_000.0 else None  # below the Dead Sea shore or above balloons
+
+
 def parse_gps(gps: dict) -> tuple[float | None, float | None, float | None]:
     """Latitude, longitude (degrees, WGS84, N and E positive) and altitude (m) of a GPS IFD.
 
     Anything missing or malformed gives None, never a wrong number: an absent hemisphere
-    reference, out-of-range values and the (0, 0) that receivers write without a fix.
+    reference, out-of-range values and the (0, 0) that receivers write without a fix. No
+    position, no altitude.
     """
-    lat, lon = _dms(gps.get(GPS_LAT)), _dms(gps.get(GPS_LON))
-    lat_ref, lon_ref = _ascii(gps.get(GPS_LAT_REF)), _ascii(gps.get(GPS_LON_REF))
-    if lat is not None and lon is not None:
-        lat_ref = (lat_ref or "").upper()[:1]
-        lon_ref = (lon_ref or "").upper()[:1]
-        # Without a hemisphere the sign is unknown; a negative value is itself a sign.
-        if lat_ref not in ("N", "S") and lat >= 0:
-            lat = None
-        elif lat_ref == "S":
-            lat = -abs(lat)
-        if lon_ref not in ("E", "W") and lon is not None and lon >= 0:
-            lon = None
-        elif lon_ref == "W" and lon is not None:
-            lon = -abs(lon)
+    lat = _signed(_dms(gps.get(GPS_LAT)), _ascii(gps.get(GPS_LAT_REF)), "N", "S")
+    lon = _signed(_dms(gps.get(GPS_LON)), _ascii(gps.get(GPS_LON_REF)), "E", "W")
     if lat is None or lon is None or not (-90 <= lat <= 90) or not (-180 <= lon <= 180) or (
             lat == 0 and lon == 0):
-        lat = lon = None
-    alt = _num(gps.get(GPS_ALT))
-    if alt is not None:
-        ref = gps.get(GPS_ALT_REF)
-        if isinstance(ref, bytes):
-            ref = ref[:1][0] if ref else 0
-        if ref in (1, "1"):
-            alt = -abs(alt)
-        if not (-1000.0 <= alt <= 100_000.0):  # below the Dead Sea shore or above balloons
-            alt = None
-    if lat is None:
-        alt = None
-    return lat, lon, alt
+        return None, None, None
+    return lat, lon, _altitude(gps)
 
 
 def parse_time(s: str | None) -> dt.datetime | None:
