@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -25,15 +26,22 @@ from index.vocab_settings import VocabConfig, default_n_words, resolve_method
 from index.vocabulary import Vocabulary
 
 
-def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None, n_images: int | None = None,
-                    n_descriptors: int | None = None, quant_error: float | None = None,
-                    settings_hash: str | None = None) -> None:
+class TrainingBaseline(NamedTuple):
+    """What the drift test compares a grown collection with (:func:`vocabulary_drift`)."""
+
+    n_images: int | None  # photos of the collection the vocabulary was trained on
+    n_descriptors: int | None  # and their descriptors
+    quant_error: float | None  # mean squared distance of held-out descriptors to their word
+
+
+def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None,
+                    baseline: TrainingBaseline | None = None, settings_hash: str | None = None) -> None:
     """Replace the stored vocabulary (and everything assigned with the old one).
 
-    ``n_images``, ``n_descriptors`` (the collection it was trained on) and ``quant_error``
-    (mean squared distance of held-out descriptors to their word) are the drift test's
-    baseline; ``settings_hash`` is :meth:`VocabConfig.settings_hash`.
+    ``baseline`` is the drift test's (none: unknown); ``settings_hash`` is
+    :meth:`VocabConfig.settings_hash`.
     """
+    n_images, n_descriptors, quant_error = baseline or TrainingBaseline(None, None, None)
     k = len(vocab.centroids_)
     flat = pa.array(vocab.centroids_.reshape(-1), pa.float32())
     cents = pa.FixedSizeListArray.from_arrays(flat, DIM)
@@ -256,7 +264,7 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
         vocab.he_ = HammingEmbedding(seed=cfg.seed).fit(X, vocab.predict_approx(X), k)
         t2 = time.perf_counter()
         quant = vocab.quantization_error(held_out) if len(held_out) else None
-        save_vocabulary(store, vocab, run.run_id, n_images=n_images, n_descriptors=total, quant_error=quant,
+        save_vocabulary(store, vocab, run.run_id, TrainingBaseline(n_images, total, quant),
                         settings_hash=cfg.settings_hash())
         run.counts.update({"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,
                            "method": vocab.method_, "quant_error": None if quant is None else round(quant, 6),
