@@ -143,8 +143,10 @@ def _jit(rng, rgb, amount: float) -> tuple:
     return tuple(float(c) for c in np.clip(np.asarray(rgb) + rng.uniform(-amount, amount, 3), 0, 255))
 
 
-def _glyphs(rng, img, x0, y0, x1, y1, colour, scale) -> None:
-    """Random text-like strokes inside a box: dense, distinctive corners for SIFT."""
+def _glyphs(rng, img, box, colour, scale) -> None:
+    """Random text-like strokes inside ``box`` ``(x0, y0, x1, y1)``: dense, distinctive corners
+    for SIFT."""
+    x0, y0, x1, y1 = box
     hgt = max(4, int((y1 - y0) * rng.uniform(0.4, 0.7)))
     x = x0 + 2
     ybase = int((y0 + y1) / 2 + hgt / 2)
@@ -250,7 +252,7 @@ def facade_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float
                 sy0 = int(sy1 - rng.uniform(0.4, 0.8) * ppm)
                 sign = _jit(rng, _rgb(sign_hue(), 0.7, 0.8), 10)
                 cv2.rectangle(img, (p0[0], sy0), (p1[0], sy1), sign, -1)
-                _glyphs(rng, img, p0[0], sy0, p1[0], sy1, _jit(rng, (255 - np.array(sign)) * 0.8, 20),
+                _glyphs(rng, img, (p0[0], sy0, p1[0], sy1), _jit(rng, (255 - np.array(sign)) * 0.8, 20),
                         max(1, ppm / 20))
     # Posters and plaques.
     for _ in range(int(rng.poisson(3 + 2 * style["strokes"]))):
