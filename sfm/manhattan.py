@@ -59,9 +59,12 @@ def vp_direction(v: np.ndarray, f: float) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
-def fit_frame(lines, length, axis, R0, f0, pp0, free_f: bool, free_pp: bool):
+def fit_frame(lines, length, axis, start: tuple, free: tuple[bool, bool]):
     """Robust least squares of the frame (rotation, optionally focal and principal point)
-    over the segments assigned to axes. Returns ``(R, f, pp, cov, names)``."""
+    over the segments assigned to axes, from ``start`` ``(R0, f0, pp0)``; ``free`` says whether
+    the focal length and the principal point are fitted. Returns ``(R, f, pp, cov, names)``."""
+    R0, f0, pp0 = start
+    free_f, free_pp = free
     from scipy.optimize import least_squares
 
     sel = axis >= 0

@@ -370,7 +370,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
             axis[axis == weakest] = -1
             del used[weakest]
             observed = sorted(used)
-    R, f_fit, _, cov, names = fit_frame(lines, length, axis, R, f, pp0, free_f=True, free_pp=False)
+    R, f_fit, _, cov, names = fit_frame(lines, length, axis, (R, f, pp0), free=(True, False))
     # reassign once among the observed axes (the sequential RANSAC hands a segment to the
     # first point it fits), and refit
     r = np.abs(plane_normals(lines, f_fit, pp0) @ R[:, observed])
@@ -378,7 +378,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
     axis = np.where(r[np.arange(len(r)), near] < thr, np.asarray(observed)[near], -1)
     counts = np.bincount(axis[axis >= 0], minlength=3)
     if all(counts[k] >= cfg.min_support for k in observed):
-        R, f_fit, _, cov, names = fit_frame(lines, length, axis, R, f_fit, pp0, free_f=True, free_pp=False)
+        R, f_fit, _, cov, names = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(True, False))
     counts = np.bincount(axis[axis >= 0], minlength=3)
     finite = []
     for k in observed:
@@ -393,7 +393,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
         # rotation at the hint (or a typical focal length) so that the axes' image points,
         # which the segments do fix, are read from a sane frame.
         f_fit = hint or 1.2
-        R, _, _, cov, names = fit_frame(lines, length, axis, R, f_fit, pp0, free_f=False, free_pp=False)
+        R, _, _, cov, names = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(False, False))
     # Which axis is up: the one nearest the camera's -y (photos are taken upright, give or
     # take less than 45 degrees of roll and pitch); horizontals ordered by camera x.
     vert = int(np.argmax(np.abs(R[1, :])))
@@ -436,8 +436,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
         out.rotation_std_deg = rot_std
         # Three finite points: the principal point is observable (the orthocentre).
         if len(observed) == 3 and all(finite):
-            R3, f3, pp3, cov3, _ = fit_frame(lines, length, axis, R, f_fit, pp0,
-                                              free_f=True, free_pp=True)
+            R3, f3, pp3, cov3, _ = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(True, True))
             pp_std = math.sqrt(max(cov3[4, 4] + cov3[5, 5], 0.0)) if np.all(np.isfinite(cov3[4:, 4:])) else math.inf
             if pp_std < 0.05:
                 cx, cy, s = norm
