@@ -32,11 +32,17 @@ def read_candidate_lists(store: Store) -> dict[str, np.ndarray]:
             "n_inliers": np.nan_to_num(np.asarray(r["n_inliers"], np.float64)).astype(np.int64)}
 
 
-def upsert_pairs(store: Store, a, b, score, rank, source: str, table: str = "candidate_pairs",
-                  tfidf=None, n_inliers=None) -> None:
+def upsert_pairs(store: Store, table: str, pairs: dict[str, np.ndarray], source: str | None = None) -> None:
+    """Merge ``pairs`` into ``table`` (``candidate_lists``, or ``candidate_pairs`` whose rows
+    say their ``source``), keeping each pair's best score, rank, tfidf and inliers.
+
+    ``pairs`` holds ``image_id_a``, ``image_id_b`` (``a < b``), ``score``, ``rank`` and
+    optionally ``tfidf`` and ``n_inliers`` (0 when absent), each ``(P,)``.
+    """
+    a, tfidf, n_inliers = pairs["image_id_a"], pairs.get("tfidf"), pairs.get("n_inliers")
     n = len(a)
-    cols = {"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(b, pa.int32()),
-            "score": pa.array(score, pa.float64()), "rank": pa.array(rank, pa.int32())}
+    cols = {"image_id_a": pa.array(a, pa.int32()), "image_id_b": pa.array(pairs["image_id_b"], pa.int32()),
+            "score": pa.array(pairs["score"], pa.float64()), "rank": pa.array(pairs["rank"], pa.int32())}
     if table == "candidate_pairs":
         cols["source"] = pa.array([source] * n, pa.string())
     cols["tfidf"] = pa.array(np.zeros(n) if tfidf is None else tfidf, pa.float64())

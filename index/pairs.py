@@ -483,7 +483,8 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
         a, b, sc, rk, (tf, ni) = symmetrize(np.array(rows["a"]), np.array(rows["b"]), np.array(rows["score"]),
                                             np.array(rows["rank"]), extra=(np.array(rows["tfidf"]),
                                                                            np.array(rows["n_inliers"])))
-        upsert_pairs(store, a, b, sc, rk, "retrieval", "candidate_lists", tf, ni)
+        upsert_pairs(store, "candidate_lists", {"image_id_a": a, "image_id_b": b, "score": sc, "rank": rk,
+                                                 "tfidf": tf, "n_inliers": ni})
         record_queries(store, part, state, rows["min_score"], rows["len"])
         got["queries"] = len(part)
         if counts["queries"] + len(part) == len(ids):  # the last queries: select the graph
@@ -554,7 +555,8 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
         a, b, sc, rk = symmetrize(*cat)
         # the score of an exhaustive pair is its tf-idf cosine (0 without a vocabulary)
         with store.transaction():
-            upsert_pairs(store, a, b, sc, rk, "exhaustive", tfidf=sc)
+            upsert_pairs(store, "candidate_pairs", {"image_id_a": a, "image_id_b": b, "score": sc, "rank": rk,
+                                                     "tfidf": sc}, source="exhaustive")
             record_queries(store, [int(i) for i in part], state)
     return {"queries": len(todo), "queries_skipped": len(done), "pairs": store.count("candidate_pairs")}
 
