@@ -119,6 +119,12 @@ def stage_reconstruct(store: Store, cfg: ReconstructConfig, ctx: StageContext) -
     return run_reconstruct(store, cfg, progress=ctx.progress, **_exec(ctx))
 
 
+def stage_related(store: Store, cfg, ctx: StageContext) -> dict:
+    from sfm.views import run_related
+
+    return run_related(store, cfg)
+
+
 def stage_summarize(store: Store, cfg: SummarizeConfig, ctx: StageContext) -> dict:
     from summarize.stage import run_summarize
 

@@ -180,6 +180,36 @@ SFM_MIGRATIONS: list[str] = [
     );
     ALTER TABLE cameras ADD COLUMN focal_prior VARCHAR;  -- 'exif', 'vanishing' or 'none'
     """,
+    # v6: browsing (sfm.views, sfm.annotate): each photo's related views, computed after
+    # reconstruct; labels on 3D points, kept by the source photo's features (stable across
+    # model rebuilds: re-attached through the points' tracks).
+    """
+    CREATE TABLE related_views (
+        reconstruction_id  INTEGER NOT NULL,
+        image_id           INTEGER NOT NULL,
+        relation           VARCHAR NOT NULL,  -- left, right, up, down, closer, wider, similar
+        rank               INTEGER NOT NULL,  -- 0 = best
+        other_image_id     INTEGER NOT NULL,
+        n_shared           INTEGER NOT NULL,  -- 3D points both observe
+        score              DOUBLE NOT NULL,   -- shared / sqrt(n_image * n_other)
+        run_id             INTEGER
+    );
+    CREATE TABLE annotations (
+        annotation_id    INTEGER PRIMARY KEY,
+        label            VARCHAR NOT NULL,
+        source_image_id  INTEGER NOT NULL,
+        x0 DOUBLE NOT NULL, y0 DOUBLE NOT NULL, x1 DOUBLE NOT NULL, y1 DOUBLE NOT NULL,  -- file px
+        created_at       TIMESTAMP NOT NULL DEFAULT current_timestamp
+    );
+    CREATE TABLE annotation_points (
+        annotation_id      INTEGER NOT NULL,
+        reconstruction_id  INTEGER NOT NULL,  -- the model the point was in when annotated
+        point3d_id         BIGINT NOT NULL,
+        track_id           INTEGER,           -- tracks.track_id then (-1: none)
+        image_id           INTEGER NOT NULL,  -- the source photo's observation of it: what a
+        feature_idx        INTEGER NOT NULL   -- rebuilt model's points are found by
+    );
+    """,
 ]
 
 

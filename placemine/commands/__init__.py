@@ -16,7 +16,7 @@ import re
 import click
 
 # Order is the order `placemine --help` lists them in groups of concern.
-COMMAND_MODULES = ["core", "query", "synth", "index", "similar", "sfm", "photo", "popup", "geoloc", "summarize", "explore", "stages"]
+COMMAND_MODULES = ["core", "query", "synth", "index", "similar", "sfm", "photo", "popup", "browse", "geoloc", "summarize", "explore", "stages"]
 # the module that generates the commands of registered stages (listed from the registry)
 GENERATED = "stages"
 

@@ -1,0 +1,175 @@
+"""Browsing a reconstructed collection as Photo Tourism does: `placemine related PHOTO`,
+`placemine photos-of PHOTO --box ...`, `placemine annotate PHOTO --box ... --label ...` and
+`placemine annotations`. Photos are named as `placemine similar` names them (the stored path,
+relative to the collection, or the file's absolute path; an image id works too) and printed
+as stored paths."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import click
+
+from placemine.commands.common import db_option, json_option, open_db
+
+
+def _photo_id(store, photo: str) -> int:
+    """The image id of a photo named by stored path, absolute path or id (ClickException)."""
+    from index.images import image_ids_by_path, read_image_files
+
+    by_path = image_ids_by_path(store)
+    iid = by_path.get(photo.replace(os.sep, "/"))
+    if iid is None and os.path.exists(photo):
+        real = os.path.realpath(photo)
+        iid = next((i for i, f in read_image_files(store).items() if os.path.realpath(f) == real), None)
+    if iid is None and photo.isdigit() and int(photo) in set(by_path.values()):
+        iid = int(photo)
+    if iid is None:
+        raise click.ClickException(f"{photo}: not a photo of this database")
+    return int(iid)
+
+
+def _registered(store, photo: str) -> int:
+    """The image id of a photo that some model registered (one clear error line otherwise)."""
+    from sfm.readers import read_unregistered
+    from sfm.views import photo_model
+
+    iid = _photo_id(store, photo)
+    if photo_model(store, iid) is None:
+        why = read_unregistered(store, [iid]).get(iid)
+        raise click.ClickException(f"{photo}: not registered in any model"
+                                   + (f" ({why})" if why else " (run placemine index or placemine sfm first)"))
+    return iid
+
+
+def _box(text: str) -> tuple[float, float, float, float]:
+    try:
+        v = [float(s) for s in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 4:
+        raise click.BadParameter(f"{text!r}: expected X0,Y0,X1,Y1 (file pixels)", param_hint="--box")
+    return tuple(v)
+
+
+def _paths(store, ids) -> dict[int, str]:
+    from index.images import read_image_paths
+
+    ids = sorted({int(i) for i in ids if i is not None})
+    return read_image_paths(store, ids) if ids else {}
+
+
+def register(cli: click.Group) -> None:
+    @cli.command("related")
+    @click.argument("photo")
+    @db_option
+    @json_option
+    def related(photo, db_path, as_json):
+        """List PHOTO's related views (Photo Tourism): the registered photos to its left, right,
+        up, down, a closer view, a wider one and similar views, best first (the related views
+        stage, run by `placemine index`, stores them)."""
+        from sfm.views import RELATIONS, read_related
+
+        with open_db(db_path, read_only=True, must_exist=True) as store:
+            iid = _registered(store, photo)
+            try:
+                rel = read_related(store, iid) or {r: [] for r in RELATIONS}
+            except LookupError as e:
+                raise click.ClickException(str(e).strip("'\"")) from None
+            paths = _paths(store, [iid] + [o for v in rel.values() for o in v])
+        res = {"photo": paths[iid], **{r: [paths[o] for o in rel[r]] for r in RELATIONS}}
+        if as_json:
+            click.echo(json.dumps(res))
+            return
+        click.echo(res["photo"])
+        for r in RELATIONS:
+            click.echo(f"  {r:8s} " + (", ".join(res[r]) if res[r] else "-"))
+
+    @cli.command("photos-of")
+    @click.argument("photo")
+    @click.option("--box", "box", required=True, metavar="X0,Y0,X1,Y1",
+                  help="A box in PHOTO's file pixels (origin top-left, x right, y down).")
+    @db_option
+    @json_option
+    def photos_of_cmd(photo, box, db_path, as_json):
+        """The registered photos that see the 3D points inside a box of PHOTO, best view first
+        (the share of the points each observes x the square root of the image share their
+        projection covers x how frontally it sees their surface), each with the points'
+        projected box in its own file pixels. PHOTO itself is listed too."""
+        from sfm.views import photos_of
+
+        b = _box(box)
+        with open_db(db_path, read_only=True, must_exist=True) as store:
+            iid = _registered(store, photo)
+            try:
+                hits = photos_of(store, iid, b)
+            except ValueError as e:
+                raise click.ClickException(f"{photo}: {e}") from None
+            paths = _paths(store, [h["image_id"] for h in hits])
+        res = [{"photo": paths[h["image_id"]], "score": h["score"], "box": h["box"], "n_points": h["n_points"]}
+               for h in hits]
+        if as_json:
+            click.echo(json.dumps(res))
+            return
+        if not res:
+            click.echo("no reconstructed points inside the box")
+        for h in res:
+            click.echo(f"  {h['score']:.4f}  {h['photo']}  box {','.join(f'{v:g}' for v in h['box'])}  "
+                       f"({h['n_points']} points)")
+
+    @cli.command("annotate")
+    @click.argument("photo")
+    @click.option("--box", "box", required=True, metavar="X0,Y0,X1,Y1",
+                  help="A box in PHOTO's file pixels (origin top-left, x right, y down).")
+    @click.option("--label", required=True, help="The label's text.")
+    @db_option
+    @json_option
+    def annotate_cmd(photo, box, label, db_path, as_json):
+        """Store LABEL on the 3D points inside a box of PHOTO; `placemine annotations` shows it
+        on every registered photo that observes enough of them (a model rebuilt later gets it
+        back through the points' tracks)."""
+        from sfm.annotate import annotate
+
+        b = _box(box)
+        with open_db(db_path, must_exist=True) as store:
+            iid = _registered(store, photo)
+            try:
+                res = annotate(store, iid, b, label)
+            except ValueError as e:
+                raise click.ClickException(f"{photo}: {e}") from None
+        res = {"annotation_id": res["annotation_id"], "photo": photo, "label": label, "n_points": res["n_points"]}
+        if as_json:
+            click.echo(json.dumps(res))
+        else:
+            click.echo(f"annotation {res['annotation_id']}: {label!r} on {res['n_points']} points of {photo}")
+
+    @cli.command("annotations")
+    @click.option("--photo", default=None, help="Only the labels shown on this photo.")
+    @db_option
+    @json_option
+    def annotations_cmd(photo, db_path, as_json):
+        """List the labels per photo that shows them: the label, its box (the projection of its
+        points the photo observes, clipped to the photo, file pixels), the points and the photo
+        it was written on. A label that can no longer be placed (its points are gone from the
+        rebuilt models) is listed with photo and box null and a status saying so."""
+        from sfm.annotate import transfers
+
+        with open_db(db_path, read_only=True, must_exist=True) as store:
+            iid = _registered(store, photo) if photo else None
+            rows = transfers(store, iid)
+            paths = _paths(store, [r["image_id"] for r in rows] + [r["source_image_id"] for r in rows])
+        res = [{"photo": paths.get(r["image_id"]), "label": r["label"], "box": r["box"], "n_points": r["n_points"],
+                "source": paths[r["source_image_id"]], "annotation_id": r["annotation_id"], "status": r["status"]}
+               for r in rows]
+        if as_json:
+            click.echo(json.dumps(res))
+            return
+        if not res:
+            click.echo("no annotations")
+        for r in res:
+            if r["photo"] is None:
+                click.echo(f"  {r['label']!r} (from {r['source']}): {r['status']}")
+            else:
+                click.echo(f"  {r['photo']}  {r['label']!r}  box {','.join(f'{v:g}' for v in r['box'])}  "
+                           f"({r['n_points']} points, from {r['source']})")

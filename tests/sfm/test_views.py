@@ -1,0 +1,98 @@
+"""Views of points, related views and annotations (sfm.views, sfm.annotate)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sfm.views import Cameras, RelatedConfig, project, related_views, surface_normal, view_scores
+
+
+def _cams(centres, forward=None, focal=500.0, size=(640, 480)):
+    """Cameras at ``centres`` all looking along +z (identity rotation) unless ``forward`` gives
+    rotations."""
+    C = np.asarray(centres, np.float64)
+    R = np.repeat(np.eye(3)[None], len(C), 0) if forward is None else np.asarray(forward, np.float64)
+    t = -np.einsum("kab,kb->ka", R, C)
+    n = len(C)
+    return Cameras(image_id=np.arange(1, n + 1, dtype=np.int64), R=R, t=t, centre=C,
+                   focal_px=np.full(n, focal), cx_px=np.full(n, size[0] / 2), cy_px=np.full(n, size[1] / 2),
+                   k1=np.zeros(n), k2=np.zeros(n), width=np.full(n, float(size[0])), height=np.full(n, float(size[1])))
+
+
+def _observe(cams, xyz, margin=0.0):
+    obs_i, obs_p = [], []
+    for r in range(len(cams.image_id)):
+        px, z = project(cams, r, xyz)
+        ok = (z > 0) & (px[:, 0] >= margin) & (px[:, 0] <= cams.width[r] - margin) \
+            & (px[:, 1] >= margin) & (px[:, 1] <= cams.height[r] - margin)
+        obs_i.append(np.full(ok.sum(), r))
+        obs_p.append(np.flatnonzero(ok))
+    return np.concatenate(obs_i), np.concatenate(obs_p)
+
+
+def _wall(n=40, z=10.0, half=6.0):
+    g = np.linspace(-half, half, n)
+    x, y = np.meshgrid(g, g)
+    return np.column_stack([x.ravel(), y.ravel(), np.full(x.size, z)])
+
+
+def test_project_centre_and_sign():
+    cams = _cams([[0, 0, 0]])
+    px, z = project(cams, 0, np.array([[0, 0, 10.0], [1, 0, 10.0], [0, 1, 10.0]]))
+    assert np.allclose(px[0], [320, 240]) and np.allclose(z, 10)
+    assert px[1, 0] > 320 and px[2, 1] > 240  # x right, y down
+
+
+def test_related_directions():
+    # source 0 at the origin; 1 two metres to its right (+x), 2 to its left, 3 above it (-y,
+    # image y is down), 4 four metres closer to the wall, 5 ten metres further back
+    cams = _cams([[0, 0, 0], [2, 0, 0], [-2, 0, 0], [0, -2, 0], [0, 0, 5], [0, 0, -10]])
+    xyz = _wall()
+    oi, op = _observe(cams, xyz)
+    rel = related_views(cams, oi, op, xyz, RelatedConfig(min_shared=5))
+    of0 = {}
+    for i, o, r in zip(rel["image_id"], rel["other_image_id"], rel["relation"], strict=True):
+        if i == 1:
+            of0.setdefault(str(r), []).append(int(o))
+    assert 2 in of0["right"] and 2 not in of0.get("left", [])
+    assert 3 in of0["left"] and 3 not in of0.get("right", [])
+    assert 4 in of0["up"] and 4 not in of0.get("down", [])
+    assert of0["closer"] == [5]
+    assert of0["wider"] == [6]
+    # and the reverse: from the camera on the right, the source is to its left
+    from_right = {str(r): [] for r in rel["relation"]}
+    for i, o, r in zip(rel["image_id"], rel["other_image_id"], rel["relation"], strict=True):
+        if i == 2:
+            from_right[str(r)].append(int(o))
+    assert 1 in from_right["left"]
+
+
+def test_related_turned_camera_uses_its_own_frame():
+    # a camera turned 180 degrees about y (looking -z at a wall behind it): its right is -x
+    Ry = np.diag([-1.0, 1.0, -1.0])
+    cams = _cams([[0, 0, 20], [-2, 0, 20]], forward=[Ry, Ry])
+    xyz = _wall()
+    oi, op = _observe(cams, xyz)
+    rel = related_views(cams, oi, op, xyz, RelatedConfig(min_shared=5))
+    got = {(int(i), int(o)): str(r) for i, o, r in zip(rel["image_id"], rel["other_image_id"], rel["relation"],
+                                                         strict=True)}
+    assert got[(1, 2)] == "right" and got[(2, 1)] == "left"
+
+
+def test_view_score_prefers_frontal_and_large():
+    xyz = _wall(10, half=2.0)
+    a = np.radians(50)
+    Ry = np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+    # 0 head-on at 10 m, 1 head-on at 5 m, 2 at 50 degrees to the wall's normal, 10 m away
+    C2 = np.array([0, 0, 10.0]) - 10 * (Ry.T @ np.array([0, 0, 1.0]))
+    cams = _cams([[0, 0, 0], [0, 0, 5], C2], forward=[np.eye(3), np.eye(3), Ry])
+    seen = np.ones((3, len(xyz)), bool)
+    sc = view_scores(cams, xyz, seen, surface_normal(xyz, cams.centre[0]))
+    assert sc["score"][1] > sc["score"][0] > sc["score"][2]
+    assert sc["frontal"][0] == pytest.approx(1.0) and sc["frontal"][2] == pytest.approx(np.cos(a), abs=1e-6)
+    # the head-on box: 4 m at 10 m with f = 500 is 200 px wide, centred
+    assert np.allclose(sc["box"][0], [220, 140, 420, 340])
+    # a photo that does not observe the points (occluded) does not get them
+    seen[2] = False
+    assert view_scores(cams, xyz, seen, None)["n_points"][2] == 0
