@@ -7,10 +7,11 @@ is re-attached to the rebuilt model's points that those features (or, when the s
 is no longer registered, the tracks through them) became. A label whose points can no
 longer be found says so instead of disappearing.
 
-The transfer itself is :func:`sfm.views.views_of`: the photos observing at least
-``max(min_points, min_fraction * N)`` of the points (a photo that does not observe a point,
-because it is occluded or outside, does not count it), each with the box of the observed
-points' projection clipped to the photo.
+The transfer itself is :func:`sfm.views.views_of` with the label's box: the box's pixels are
+lifted to 3D at the depth of their nearest labelled point; a photo shows the label when it
+observes at least ``min_points`` of the points and sees ``min_fraction`` of the samples (a
+sample whose point the photo does not observe, because it is occluded or outside, is not
+seen), its box the projection of the samples it sees, clipped to the photo.
 """
 
 from __future__ import annotations
@@ -113,8 +114,10 @@ def _attach(store: Store, source: int, features: np.ndarray, cache: dict) -> tup
     return mv, np.unique(np.searchsorted(mv.point3d_id, pid))
 
 
-def transfers(store: Store, image_id: int | None = None, cfg: TransferConfig = TransferConfig()) -> list[dict]:
-    """Every stored label on the photos that show it (optionally on one photo only).
+def transfers(store: Store, image_id: int | None = None, cfg: TransferConfig = TransferConfig(),
+              annotation_id: int | None = None) -> list[dict]:
+    """Every stored label on the photos that show it (optionally on one photo, or one label,
+    only). See :func:`sfm.views.views_of` for which photos and which box.
 
     Returns
     -------
@@ -128,11 +131,15 @@ def transfers(store: Store, image_id: int | None = None, cfg: TransferConfig = T
 
     if not _ready(store) or not store.has_table("annotations"):
         return []
-    anns = store.con.execute("SELECT annotation_id, label, source_image_id FROM annotations "
-                             "ORDER BY annotation_id").fetchall()
+    sql = "SELECT annotation_id, label, source_image_id, x0, y0, x1, y1 FROM annotations"
+    params: list = []
+    if annotation_id is not None:
+        sql += " WHERE annotation_id = ?"
+        params = [int(annotation_id)]
+    anns = store.con.execute(sql + " ORDER BY annotation_id", params).fetchall()
     out: list[dict] = []
     cache: dict = {}
-    for aid, label, source in anns:
+    for aid, label, source, *box in anns:
         feats = np.asarray(store.query_df("SELECT feature_idx FROM annotation_points WHERE annotation_id = ?",
                                           [int(aid)])["feature_idx"], np.int64)
         mv, pts = _attach(store, int(source), feats, cache)
@@ -143,8 +150,10 @@ def transfers(store: Store, image_id: int | None = None, cfg: TransferConfig = T
                             "status": f"cannot be placed: {len(pts)} of its {len(feats)} points are in the "
                                       "current models"})
             continue
-        for v in views_of(mv, pts, int(source) if int(source) in mv.cams.image_id else None,
-                          cfg.min_points, cfg.min_fraction):
+        # the box is sampled where the source photo is in the model; else its points alone
+        here = int(source) in mv.cams.image_id
+        for v in views_of(mv, pts, int(source) if here else None, cfg.min_points, cfg.min_fraction,
+                          box=tuple(box) if here else None):
             if image_id is None or v["image_id"] == int(image_id):
                 out.append({**base, **v, "status": "placed"})
     return out

@@ -218,8 +218,8 @@ def related_views(cams: Cameras, obs_image: np.ndarray, obs_point: np.ndarray, x
 
     For a photo ``i`` and a photo ``j`` sharing at least ``min_shared`` points, with
     ``d = R_i (C_j - C_i) / depth_i`` the other centre in ``i``'s camera frame (x right, y
-    down, z forward) over ``i``'s median point depth, and ``s`` the median apparent size of
-    the shared points in ``j`` over that in ``i`` (focal / depth, in image widths):
+    down, z forward) over ``i``'s median point depth, and ``s`` the apparent size of the
+    shared points in ``j`` over that in ``i`` (focal in image widths over their mean depth):
 
     - ``closer`` if ``s >= zoom_ratio`` and ``j``'s points are mostly shared (``subset``);
       ``wider`` if ``s <= 1 / zoom_ratio`` and ``i``'s points are mostly shared;
@@ -252,31 +252,35 @@ def related_views(cams: Cameras, obs_image: np.ndarray, obs_point: np.ndarray, x
     A.sum_duplicates()
     A.data[:] = 1.0
     n_own = np.asarray(A.sum(1)).ravel()
-    S = (A @ A.T).tocoo()
+    # per observation its depth; the shared points' summed depth in i of each pair (i, j) is
+    # (D A^T)_ij and in j (A D^T)_ij: products with the pattern of the co-observation counts
+    # A A^T, so the three line up entry for entry
+    depth = np.einsum("mk,mk->m", xyz[obs_point], cams.R[obs_image, 2, :]) + cams.t[obs_image, 2]
+    D = sparse.csr_matrix((np.maximum(depth, 1e-9), (obs_image, obs_point)), shape=(R, len(xyz)))
+    D.sum_duplicates()
+    n_obs = np.diff(D.indptr)
+    med_depth = np.array([np.median(D.data[D.indptr[r]:D.indptr[r + 1]]) if n_obs[r] else np.nan
+                          for r in range(R)])
+    mats = []
+    for m in (A @ A.T, D @ A.T, A @ D.T):
+        m = m.tocsr()
+        m.sort_indices()
+        mats.append(m.tocoo())
+    S, DA, AD = mats
+    if not (np.array_equal(S.row, DA.row) and np.array_equal(S.col, DA.col) and np.array_equal(S.col, AD.col)):
+        raise AssertionError("co-observation products do not line up")  # depths are > 0: they do
     keep = (S.row != S.col) & (S.data >= cfg.min_shared)
     ii, jj, shared = S.row[keep], S.col[keep], S.data[keep].astype(np.int64)
+    sum_i, sum_j = DA.data[keep], AD.data[keep]
     axis = cams.R[:, 2, :]  # optical axes in the world frame
     cos_max = np.cos(np.radians(cfg.max_angle_deg))
     ok = (axis[ii] * axis[jj]).sum(1) >= cos_max
-    ii, jj, shared = ii[ok], jj[ok], shared[ok]
-    # per photo: its points' depths (median) and each point's depth, for the apparent sizes
-    depth = np.einsum("mk,mk->m", xyz[obs_point], cams.R[obs_image, 2, :]) + cams.t[obs_image, 2]
-    D = sparse.csr_matrix((depth, (obs_image, obs_point)), shape=(R, len(xyz)))
-    med_depth = np.array([np.median(D.data[D.indptr[r]:D.indptr[r + 1]]) if D.indptr[r + 1] > D.indptr[r]
-                          else np.nan for r in range(R)])
+    ii, jj, shared, sum_i, sum_j = ii[ok], jj[ok], shared[ok], sum_i[ok], sum_j[ok]
     f_w = cams.focal_px / cams.width  # apparent size per unit at depth 1, in image widths
-    order = np.argsort(ii, kind="stable")
-    ii, jj, shared = ii[order], jj[order], shared[order]
-    rel = np.empty(len(ii), object)
     d = np.einsum("kab,kb->ka", cams.R[ii], cams.centre[jj] - cams.centre[ii]) / med_depth[ii][:, None]
-    scale = np.empty(len(ii))
-    for k, (i, j) in enumerate(zip(ii, jj, strict=True)):
-        a0, a1 = D.indptr[i], D.indptr[i + 1]
-        b0, b1 = D.indptr[j], D.indptr[j + 1]
-        _, ia, ib = np.intersect1d(D.indices[a0:a1], D.indices[b0:b1], assume_unique=True, return_indices=True)
-        zi, zj = D.data[a0:a1][ia], D.data[b0:b1][ib]
-        good = (zi > 0) & (zj > 0)
-        scale[k] = np.median(f_w[j] * zi[good] / (f_w[i] * zj[good])) if good.any() else 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(sum_j > 0, f_w[jj] * sum_i / (f_w[ii] * sum_j), 1.0)
+    rel = np.empty(len(ii), object)
     frac_i, frac_j = shared / n_own[ii], shared / n_own[jj]
     closer = (scale >= cfg.zoom_ratio) & (frac_j >= cfg.subset)
     wider = (scale <= 1 / cfg.zoom_ratio) & (frac_i >= cfg.subset)
@@ -407,27 +411,123 @@ def box_points(mv: ModelViews, image_id: int, box) -> np.ndarray:
     return own[points_in_box(px, z, box)]
 
 
+def box_samples(cams: Cameras, row: int, box, xyz: np.ndarray, n: int = 15, k: int = 6
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """A grid of the box's pixels lifted to 3D: each at the depth of the point nearest it in
+    the image (the sparse points rarely reach the box's edges; the samples fill it).
+
+    Parameters
+    ----------
+    cams : Cameras ; row : int the source photo ; box : (x0, y0, x1, y1) file pixels
+    xyz : (N, 3) float64 the points inside the box (N >= 1)
+    n : int samples per side
+    k : int nearest points kept per sample (a photo observes only some of the points it sees:
+        a sample is seen where any of its ``k`` nearest points is observed)
+
+    Returns
+    -------
+    samples : (S, 3) float64 world points, the box's centre first, then the grid's pixels
+        within twice the points' mean spacing of a point (S <= n * n + 1)
+    nearest : (S, k) int64 rows of ``xyz`` nearest each sample in the image, the
+        first of which gave its depth
+    """
+    x0, y0, x1, y1 = box
+    gx, gy = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
+    g = np.vstack([[(x0 + x1) / 2, (y0 + y1) / 2], np.column_stack([gx.ravel(), gy.ravel()])])
+    px, z = project(cams, row, xyz)
+    d2 = ((g[:, None, :] - px[None, :, :]) ** 2).sum(-1)
+    k = min(k, len(xyz))
+    nearest = np.argsort(d2, axis=1, kind="stable")[:, :k]
+    # a pixel far from every point (sky, a bare wall) is not part of what the points show:
+    # farther than twice the points' mean spacing in the box, it is left out (the centre stays)
+    spacing = np.sqrt(max(x1 - x0, 1e-9) * max(y1 - y0, 1e-9) / len(xyz))
+    near = np.sqrt(d2[np.arange(len(g)), nearest[:, 0]]) <= 2.0 * spacing
+    near[0] = True
+    g, nearest = g[near], nearest[near]
+    # back-project at that depth (the pinhole inverse: distortion is small at these sizes)
+    ray = np.column_stack([(g[:, 0] - cams.cx_px[row]) / cams.focal_px[row],
+                           (g[:, 1] - cams.cy_px[row]) / cams.focal_px[row], np.ones(len(g))])
+    X_cam = ray * z[nearest[:, 0]][:, None]
+    return (X_cam - cams.t[row]) @ cams.R[row], nearest
+
+
+def sample_views(cams: Cameras, samples: np.ndarray, nearest: np.ndarray, seen: np.ndarray
+                 ) -> dict[str, np.ndarray]:
+    """Which photos see a box's samples: a sample is seen when it projects inside the photo and
+    one of its nearest points is observed there (so occluded parts, whose points the photo does
+    not observe, are not).
+
+    Parameters
+    ----------
+    samples : (S, 3) float64, the box's centre first ; nearest : (S, k) int64 columns of ``seen``
+    seen : (R, N) bool which photo observes which point
+
+    Returns
+    -------
+    dict
+        ``share`` (R,) float64 of the samples seen, ``centre`` (R,) bool the box's centre
+        seen, ``box`` (R, 4) float64 the seen samples' projection clipped (NaN where none).
+    """
+    R = len(cams.image_id)
+    share = np.zeros(R)
+    centre = np.zeros(R, bool)
+    box = np.full((R, 4), np.nan)
+    for r in np.flatnonzero(seen.any(1)):
+        px, z = project(cams, r, samples)
+        w, h = cams.width[r], cams.height[r]
+        ok = seen[r][nearest].any(1) & (z > 0) & (px[:, 0] >= 0) & (px[:, 0] <= w) & (px[:, 1] >= 0) & (px[:, 1] <= h)
+        share[r] = ok.mean()
+        centre[r] = ok[0]
+        if ok.any():
+            q = px[ok]
+            box[r] = [q[:, 0].min(), q[:, 1].min(), q[:, 0].max(), q[:, 1].max()]
+    return {"share": share, "centre": centre, "box": box}
+
+
 def views_of(mv: ModelViews, points: np.ndarray, source_image_id: int | None = None,
-             min_points: int = 3, min_fraction: float = 0.2) -> list[dict]:
-    """The photos observing at least ``max(min_points, min_fraction * N)`` of the point rows
-    ``points``, best view first: ``image_id``, ``score``, ``box`` [x0, y0, x1, y1] (file
-    pixels), ``n_points`` (the source photo, when given, is included like any other)."""
+             min_points: int = 3, min_fraction: float = 0.2, box=None, need_centre: bool = False) -> list[dict]:
+    """The photos that see a set of points, best view first.
+
+    Without ``box``: a photo observing at least ``max(min_points, min_fraction * N)`` of the
+    point rows ``points``, its box the projection of those it observes. With the source
+    photo's ``box`` (the points being those inside it), the box is sampled
+    (:func:`box_samples`): a photo qualifies when it observes ``min_points`` of the points and
+    sees ``min_fraction`` of the samples (and, with ``need_centre``, the box's centre), its
+    box the projection of the samples it sees; the score's visibility is that share.
+
+    Returns
+    -------
+    list of dict
+        ``image_id``, ``score``, ``box`` [x0, y0, x1, y1] file pixels clipped to the photo,
+        ``n_points`` (points it observes); the source photo is included like any other.
+    """
     if not len(points):
         return []
+    cams = mv.cams
     xyz = mv.xyz[points]
     seen = mv.seen(points)
-    towards = (mv.cams.centre[mv.cams.row(source_image_id)] if source_image_id is not None
-               else mv.cams.centre[seen.sum(1).argmax()])
-    sc = view_scores(mv.cams, xyz, seen, surface_normal(xyz, towards))
-    need = max(min_points, int(np.ceil(min_fraction * len(points))))
-    rows = np.flatnonzero(sc["n_points"] >= need)
-    rows = rows[np.lexsort((mv.cams.image_id[rows], -sc["score"][rows]))]
-    return [{"image_id": int(mv.cams.image_id[r]), "score": round(float(sc["score"][r]), 6),
+    towards = (cams.centre[cams.row(source_image_id)] if source_image_id is not None
+               else cams.centre[seen.sum(1).argmax()])
+    sc = view_scores(cams, xyz, seen, surface_normal(xyz, towards))
+    if box is not None and source_image_id is not None:
+        sv = sample_views(cams, *box_samples(cams, cams.row(source_image_id), box, xyz), seen)
+        ok = (sc["n_points"] >= min_points) & (sv["share"] >= min_fraction) & (sv["centre"] | (not need_centre))
+        b = np.column_stack([np.clip(sv["box"][:, 0], 0, cams.width), np.clip(sv["box"][:, 1], 0, cams.height),
+                             np.clip(sv["box"][:, 2], 0, cams.width), np.clip(sv["box"][:, 3], 0, cams.height)])
+        size = np.sqrt(np.maximum(b[:, 2] - b[:, 0], 0) * np.maximum(b[:, 3] - b[:, 1], 0)
+                       / (cams.width * cams.height))
+        sc = {**sc, "box": b, "score": sv["share"] * np.minimum(np.nan_to_num(size), 1.0) * sc["frontal"]}
+    else:
+        ok = sc["n_points"] >= max(min_points, int(np.ceil(min_fraction * len(points))))
+    rows = np.flatnonzero(ok)
+    rows = rows[np.lexsort((cams.image_id[rows], -sc["score"][rows]))]
+    return [{"image_id": int(cams.image_id[r]), "score": round(float(sc["score"][r]), 6),
              "box": [round(float(v), 2) for v in sc["box"][r]], "n_points": int(sc["n_points"][r])} for r in rows]
 
 
 def photos_of(store: Store, image_id: int, box, min_points: int = 3, min_fraction: float = 0.2) -> list[dict]:
-    """Photos that see the 3D points inside ``box`` of photo ``image_id`` (see :func:`views_of`).
+    """Photos that see the 3D points inside ``box`` of photo ``image_id``, and its centre (see
+    :func:`views_of`).
 
     Raises
     ------
@@ -440,7 +540,9 @@ def photos_of(store: Store, image_id: int, box, min_points: int = 3, min_fractio
     if rid is None:
         raise LookupError("not registered in any model")
     mv = read_model_views(store, rid)
-    return views_of(mv, box_points(mv, image_id, box), image_id, min_points, min_fraction)
+    r = mv.cams.row(image_id)
+    box = check_box(box, mv.cams.width[r], mv.cams.height[r])
+    return views_of(mv, box_points(mv, image_id, box), image_id, min_points, min_fraction, box=box, need_centre=True)
 
 
 def run_related(store: Store, cfg: RelatedConfig = RelatedConfig()) -> dict:

@@ -60,6 +60,21 @@ def _paths(store, ids) -> dict[int, str]:
     return read_image_paths(store, ids) if ids else {}
 
 
+def _fmt_box(box) -> str:
+    return ",".join(f"{v:g}" for v in box)
+
+
+def _echo_list(rows: list[dict], as_json: bool, empty: str, line) -> None:
+    """A JSON list, or one line per row (``empty`` when there is none)."""
+    if as_json:
+        click.echo(json.dumps(rows))
+        return
+    if not rows:
+        click.echo(empty)
+    for r in rows:
+        click.echo(line(r))
+
+
 def register(cli: click.Group) -> None:
     @cli.command("related")
     @click.argument("photo")
@@ -109,14 +124,8 @@ def register(cli: click.Group) -> None:
             paths = _paths(store, [h["image_id"] for h in hits])
         res = [{"photo": paths[h["image_id"]], "score": h["score"], "box": h["box"], "n_points": h["n_points"]}
                for h in hits]
-        if as_json:
-            click.echo(json.dumps(res))
-            return
-        if not res:
-            click.echo("no reconstructed points inside the box")
-        for h in res:
-            click.echo(f"  {h['score']:.4f}  {h['photo']}  box {','.join(f'{v:g}' for v in h['box'])}  "
-                       f"({h['n_points']} points)")
+        _echo_list(res, as_json, "no reconstructed points inside the box",
+                   lambda h: f"  {h['score']:.4f}  {h['photo']}  box {_fmt_box(h['box'])}  ({h['n_points']} points)")
 
     @cli.command("annotate")
     @click.argument("photo")
@@ -162,14 +171,7 @@ def register(cli: click.Group) -> None:
         res = [{"photo": paths.get(r["image_id"]), "label": r["label"], "box": r["box"], "n_points": r["n_points"],
                 "source": paths[r["source_image_id"]], "annotation_id": r["annotation_id"], "status": r["status"]}
                for r in rows]
-        if as_json:
-            click.echo(json.dumps(res))
-            return
-        if not res:
-            click.echo("no annotations")
-        for r in res:
-            if r["photo"] is None:
-                click.echo(f"  {r['label']!r} (from {r['source']}): {r['status']}")
-            else:
-                click.echo(f"  {r['photo']}  {r['label']!r}  box {','.join(f'{v:g}' for v in r['box'])}  "
-                           f"({r['n_points']} points, from {r['source']})")
+        _echo_list(res, as_json, "no annotations",
+                   lambda r: f"  {r['label']!r} (from {r['source']}): {r['status']}" if r["photo"] is None else
+                   f"  {r['photo']}  {r['label']!r}  box {_fmt_box(r['box'])}  ({r['n_points']} points, "
+                   f"from {r['source']})")

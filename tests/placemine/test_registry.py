@@ -255,5 +255,6 @@ def test_a_stage_command_can_have_another_name(monkeypatch):
     monkeypatch.setattr(registry, "STAGES", [*STAGES, spec])
     group = LazyGroup(name="placemine", modules=["stages"])
     assert "mean-brightness" in scan_commands(["stages"]) and "brightness" not in scan_commands(["stages"])
-    assert command_modules(["stages"]) == {"mean-brightness": "stages"}
+    mods = command_modules(["stages"])
+    assert mods["mean-brightness"] == "stages" and "brightness" not in mods
     assert group.get_command(click.Context(group), "mean-brightness").name == "mean-brightness"

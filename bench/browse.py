@@ -1,0 +1,275 @@
+"""Browsing (issue 34, parts 1-4) against a synthetic collection's exact cameras and planes:
+annotation transfer (IoU of transferred boxes with the true projection), photos-of recall and
+precision, related views' directions, and speed.
+
+    .venv/bin/python bench/browse.py [--work /tmp/browse-synth] [--places 2] [--per-place 25]
+                                     [--out bench/results/browse.json]
+
+The collection (``placemine synth`` + ``placemine index --until reconstruct``) is built in
+``--work`` unless it is there. Truth: a box drawn on a source photo is sampled on a grid of
+pixels; each ray is intersected with the true planes (the nearest hit); the other photo's
+true view of the box is the true projection of the samples its true camera sees (occlusion by
+the planes included), and it truly sees the box when at least ``--see`` of them are visible.
+The box centre's hit is the point photos-of must find. Speed at 1,000 photos is measured on
+arrays of a synthetic ring of 1,000 cameras around a cylinder of points (the core the stage
+runs), since indexing 1,000 photos does not fit this machine's session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from measure import result_path, run_started, write_report  # noqa: E402
+
+
+def build(work: Path, places: int, per_place: int) -> Path:
+    db = work / "pm.duckdb"
+    if db.exists():
+        return db
+    py = [sys.executable, "-m", "placemine"]
+    subprocess.run(py + ["synth", str(work), "--places", str(places), "--per-place", str(per_place),
+                         "--regions", "1", "--size", "480x360", "--seed", "3"], check=True)
+    subprocess.run(py + ["index", str(work / "images"), "--db", str(db), "--until", "reconstruct"], check=True)
+    return db
+
+
+def ray_hits(planes, K, R, t, px: np.ndarray) -> np.ndarray:
+    """(N, 3) the nearest plane hit of each pixel's ray (NaN where none); px OpenCV pixels."""
+    C = -R.T @ t
+    d = (R.T @ (np.linalg.inv(K) @ np.column_stack([px, np.ones(len(px))]).T)).T
+    best = np.full(len(px), np.inf)
+    out = np.full((len(px), 3), np.nan)
+    for pl in planes:
+        o, u, v, n = (np.asarray(pl[k], np.float64) for k in ("origin", "u_axis", "v_axis", "normal"))
+        w, h = pl["size_m"]
+        den = d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = ((o - C) @ n) / den
+        X = C + s[:, None] * d
+        a, b = (X - o) @ u, (X - o) @ v
+        ok = np.isfinite(s) & (s > 1e-6) & (a >= 0) & (a <= w) & (b >= 0) & (b <= h) & (s < best)
+        best[ok] = s[ok]
+        out[ok] = X[ok]
+    return out
+
+
+def iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    ua = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / ua if ua > 0 else 0.0
+
+
+def synthetic_ring(n: int = 1000, n_points: int = 20000, seed: int = 0):
+    """A ring of ``n`` cameras around a cylinder of points, each looking at the axis, with 30 %
+    of the points it sees (front side, inside the image) as observations."""
+    from sfm.views import Cameras, project
+
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 2 * np.pi, n_points)
+    xyz = np.column_stack([10 * np.cos(a), 10 * np.sin(a), rng.uniform(-5, 5, n_points)])
+    normals = np.column_stack([np.cos(a), np.sin(a), np.zeros(n_points)])
+    th = np.sort(rng.uniform(0, 2 * np.pi, n))
+    rad = rng.uniform(25, 40, n)
+    C = np.column_stack([rad * np.cos(th), rad * np.sin(th), rng.uniform(-2, 2, n)])
+    Rs = []
+    for c in C:
+        z = -c / np.linalg.norm(c)
+        x = np.cross(z, [0, 0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        Rs.append(np.stack([x, y, z]))
+    R = np.asarray(Rs)
+    cams = Cameras(image_id=np.arange(1, n + 1), R=R, t=-np.einsum("kab,kb->ka", R, C), centre=C,
+                   focal_px=rng.uniform(400, 900, n), cx_px=np.full(n, 320.0), cy_px=np.full(n, 240.0),
+                   k1=np.zeros(n), k2=np.zeros(n), width=np.full(n, 640.0), height=np.full(n, 480.0))
+    oi, op = [], []
+    for r in range(n):
+        px, z = project(cams, r, xyz)
+        ok = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] <= 640) & (px[:, 1] >= 0) & (px[:, 1] <= 480) \
+            & (((C[r] - xyz) * normals).sum(1) > 0)
+        keep = np.flatnonzero(ok)
+        keep = keep[rng.random(len(keep)) < 0.3]  # a photo observes some of the points it sees
+        oi.append(np.full(len(keep), r))
+        op.append(keep)
+    return cams, np.concatenate(oi), np.concatenate(op), xyz
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", default="/tmp/browse-synth")
+    ap.add_argument("--places", type=int, default=2)
+    ap.add_argument("--per-place", type=int, default=25)
+    ap.add_argument("--boxes", type=int, default=3, help="Boxes per source photo.")
+    ap.add_argument("--see", type=float, default=0.2, help="Share of box samples a photo must truly see.")
+    ap.add_argument("--ring", type=int, default=1000, help="Cameras of the speed ring (0: skip).")
+    ap.add_argument("--out", default=str(result_path("browse.json")))
+    args = ap.parse_args()
+
+    from index.images import read_image_paths
+    from index.store import Store
+    from placemine.synth import read_ground_truth
+    from placemine.synth.visibility import visible_mask
+    from sfm.annotate import annotate, transfers
+    from sfm.views import photo_model, photos_of, read_related, related_views, run_related
+
+    report = {"bench": "browse", **run_started()}
+    work = Path(args.work)
+    db = build(work, args.places, args.per_place)
+    copy = Path(f"/tmp/browse-bench-{time.time_ns()}.duckdb")
+    shutil.copy(db, copy)
+    gt = read_ground_truth(work)
+    rng = np.random.default_rng(0)
+    low: list[dict] = []
+    ious, false_transfers, n_not_seeing, n_seeing, missed = [], 0, 0, 0, 0
+    po_tp = po_fp = po_fn = 0
+    rel_ok: dict[str, list[bool]] = {}
+    t_annotate, t_photos_of, t_transfer = [], [], []
+    with Store(copy) as store:
+        t0 = time.perf_counter()
+        counts = run_related(store)
+        report["related_stage"] = {**counts, "seconds": round(time.perf_counter() - t0, 3)}
+        paths = read_image_paths(store)
+        truth = {iid: gt["photos"]["images/" + p] for iid, p in paths.items() if "images/" + p in gt["photos"]}
+        registered = [i for i in sorted(truth) if photo_model(store, i) is not None]
+        report["photos"] = len(truth)
+        report["registered"] = len(registered)
+
+        def cam(i):
+            g = truth[i]
+            return np.asarray(g["K"]), np.asarray(g["R"]), np.asarray(g["t"])
+
+        # --- related views against the true centres -------------------------------------------
+        for i in registered:
+            K, R, t = cam(i)
+            C = -R.T @ t
+            planes = gt["places"][truth[i]["place"]]["planes"]
+            xc = ray_hits(planes, K, R, t, np.array([[K[0, 2], K[1, 2]]]))[0]
+            for name, others in read_related(store, i).items():
+                for o in others:
+                    Ko, Ro, to = cam(o)
+                    Co = -Ro.T @ to
+                    d = R @ (Co - C)
+                    if name in ("left", "right", "up", "down"):
+                        ok = {"right": d[0] > 0, "left": d[0] < 0, "down": d[1] > 0, "up": d[1] < 0}[name]
+                    elif name in ("closer", "wider") and np.isfinite(xc).all():
+                        size_s = K[0, 0] / truth[i]["width"] / np.linalg.norm(xc - C)
+                        size_o = Ko[0, 0] / truth[o]["width"] / np.linalg.norm(xc - Co)
+                        ok = size_o > size_s if name == "closer" else size_o < size_s
+                    else:
+                        continue
+                    rel_ok.setdefault(name, []).append(bool(ok))
+
+        # --- annotations and photos-of against the true projections -----------------------------
+        sources = registered[:: max(1, len(registered) // 10)]
+        for s in sources:
+            K, R, t = cam(s)
+            W, H = truth[s]["width"], truth[s]["height"]
+            planes = gt["places"][truth[s]["place"]]["planes"]
+            others = [o for o in registered if o != s and truth[o]["place"] == truth[s]["place"]]
+            for _ in range(args.boxes):
+                bw, bh = rng.uniform(0.2, 0.4) * W, rng.uniform(0.2, 0.4) * H
+                x0, y0 = rng.uniform(0, W - bw), rng.uniform(0, H - bh)
+                box = (x0, y0, x0 + bw, y0 + bh)
+                gx, gy = np.meshgrid(np.linspace(x0, x0 + bw, 15), np.linspace(y0, y0 + bh, 15))
+                X = ray_hits(planes, K, R, t, np.column_stack([gx.ravel(), gy.ravel()]) - 0.5)
+                X = X[np.isfinite(X).all(1)]
+                centre = ray_hits(planes, K, R, t, np.array([[x0 + bw / 2 - 0.5, y0 + bh / 2 - 0.5]]))[0]
+                if len(X) < 20 or not np.isfinite(centre).all():
+                    continue
+                try:
+                    t1 = time.perf_counter()
+                    a = annotate(store, s, box, f"box{s}")
+                    t_annotate.append(time.perf_counter() - t1)
+                except ValueError:
+                    continue  # too few reconstructed points in the box (sky, bare ground)
+                t1 = time.perf_counter()
+                got = {r["image_id"]: r for r in transfers(store, annotation_id=a["annotation_id"])}
+                t_transfer.append(time.perf_counter() - t1)
+                t1 = time.perf_counter()
+                hits = {h["image_id"] for h in photos_of(store, s, box)} - {s}
+                t_photos_of.append(time.perf_counter() - t1)
+                for o in others:
+                    Ko, Ro, to = cam(o)
+                    vis = visible_mask(planes, Ko, Ro, to, X, truth[o]["width"], truth[o]["height"])
+                    sees = vis.mean() >= args.see
+                    if sees:
+                        n_seeing += 1
+                        px = (Ko @ (Ro @ X[vis].T + to[:, None])).T
+                        px = px[:, :2] / px[:, 2:] + 0.5  # OpenCV -> corner-origin pixels
+                        tb = [max(px[:, 0].min(), 0), max(px[:, 1].min(), 0),
+                              min(px[:, 0].max(), truth[o]["width"]), min(px[:, 1].max(), truth[o]["height"])]
+                        if o in got:
+                            ious.append(iou(got[o]["box"], tb))
+                            if ious[-1] < 0.7:
+                                low.append({"source": paths[s], "photo": paths[o], "box": [round(v, 1) for v in box],
+                                            "got": got[o]["box"], "true": [round(float(v), 1) for v in tb],
+                                            "true_share": round(float(vis.mean()), 3), "iou": round(ious[-1], 3)})
+                        else:
+                            missed += 1
+                            ious.append(0.0)
+                    else:
+                        n_not_seeing += 1
+                        false_transfers += o in got
+                    cvis = bool(visible_mask(planes, Ko, Ro, to, centre[None], truth[o]["width"],
+                                             truth[o]["height"])[0])
+                    po_tp += cvis and o in hits
+                    po_fp += (not cvis) and o in hits
+                    po_fn += cvis and o not in hits
+        ious_a = np.asarray(ious)
+        report["annotations"] = {
+            "boxes": len(t_annotate), "photo_box_pairs_truly_seeing": n_seeing,
+            "iou_ge_0.7_share": round(float((ious_a >= 0.7).mean()), 4) if len(ious_a) else None,
+            "iou_median": round(float(np.median(ious_a)), 4) if len(ious_a) else None,
+            "not_transferred_to_seeing": missed,
+            "photo_box_pairs_not_seeing": n_not_seeing,
+            "false_transfer_share": round(false_transfers / n_not_seeing, 4) if n_not_seeing else None,
+            "low_iou_examples": low[:8],
+            "annotate_s_median": round(float(np.median(t_annotate)), 4) if t_annotate else None,
+            "transfers_s_median": round(float(np.median(t_transfer)), 4) if t_transfer else None}
+        report["photos_of"] = {
+            "recall": round(po_tp / (po_tp + po_fn), 4) if po_tp + po_fn else None,
+            "precision": round(po_tp / (po_tp + po_fp), 4) if po_tp + po_fp else None,
+            "tp": po_tp, "fp": po_fp, "fn": po_fn,
+            "seconds_median": round(float(np.median(t_photos_of)), 4) if t_photos_of else None}
+        report["related"] = {k: {"given": len(v), "correct_share": round(float(np.mean(v)), 4)}
+                             for k, v in sorted(rel_ok.items())}
+        allv = [x for v in rel_ok.values() for x in v]
+        report["related"]["all_directional"] = {"given": len(allv),
+                                                "correct_share": round(float(np.mean(allv)), 4) if allv else None}
+    copy.unlink()
+
+    if args.ring:
+        from sfm.views import surface_normal, view_scores
+
+        cams, oi, op, xyz = synthetic_ring(args.ring)
+        t1 = time.perf_counter()
+        rel = related_views(cams, oi, op, xyz)
+        t_rel = time.perf_counter() - t1
+        pts = op[oi == 0][:200]
+        seen = np.zeros((len(cams.image_id), len(pts)), bool)
+        col = np.full(len(xyz), -1)
+        col[pts] = np.arange(len(pts))
+        m = col[op] >= 0
+        seen[oi[m], col[op[m]]] = True
+        t1 = time.perf_counter()
+        view_scores(cams, xyz[pts], seen, surface_normal(xyz[pts], cams.centre[0]))
+        t_vs = time.perf_counter() - t1
+        report["speed_ring"] = {"photos": args.ring, "observations": int(len(oi)), "points": int(len(xyz)),
+                                "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
+                                "view_scores_200_points_s": round(t_vs, 4)}
+    write_report(report, args.out)
+
+
+if __name__ == "__main__":
+    main()
