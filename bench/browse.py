@@ -110,7 +110,7 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/browse-synth")
     ap.add_argument("--places", type=int, default=2)
     ap.add_argument("--per-place", type=int, default=25)
-    ap.add_argument("--boxes", type=int, default=3, help="Boxes per source photo.")
+    ap.add_argument("--boxes", type=int, default=6, help="Boxes per source photo.")
     ap.add_argument("--see", type=float, default=0.2, help="Share of box samples a photo must truly see.")
     ap.add_argument("--ring", type=int, default=1000, help="Cameras of the speed ring (0: skip).")
     ap.add_argument("--out", default=str(result_path("browse.json")))
@@ -131,6 +131,7 @@ def main() -> None:
     gt = read_ground_truth(work)
     rng = np.random.default_rng(0)
     low: list[dict] = []
+    false_examples: list[dict] = []
     ious, false_transfers, n_not_seeing, n_seeing, missed = [], 0, 0, 0, 0
     po_tp = po_fp = po_fn = 0
     rel_ok: dict[str, list[bool]] = {}
@@ -221,6 +222,10 @@ def main() -> None:
                     else:
                         n_not_seeing += 1
                         false_transfers += o in got
+                        if o in got:
+                            false_examples.append({"source": paths[s], "photo": paths[o], "box": [round(v, 1) for v in box],
+                                                   "got": got[o]["box"], "n_points": got[o]["n_points"],
+                                                   "true_share": round(float(vis.mean()), 3)})
                     cvis = bool(visible_mask(planes, Ko, Ro, to, centre[None], truth[o]["width"],
                                              truth[o]["height"])[0])
                     po_tp += cvis and o in hits
@@ -235,6 +240,7 @@ def main() -> None:
             "photo_box_pairs_not_seeing": n_not_seeing,
             "false_transfer_share": round(false_transfers / n_not_seeing, 4) if n_not_seeing else None,
             "low_iou_examples": low[:8],
+            "false_transfer_examples": false_examples[:8],
             "annotate_s_median": round(float(np.median(t_annotate)), 4) if t_annotate else None,
             "transfers_s_median": round(float(np.median(t_transfer)), 4) if t_transfer else None}
         report["photos_of"] = {
