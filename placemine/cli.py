@@ -67,17 +67,28 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as e:  # noqa: BLE001 - a user sees one line, a developer asks for more
         if os.environ.get("PLACEMINE_DEBUG"):
             raise
-        from index.ingest import CsvError
-        from index.store import StoreError
-
-        # errors about the user's input already say what is wrong and where
-        user_error = isinstance(e, StoreError | CsvError)
-        kind = "" if user_error else f"{type(e).__name__}: "
-        msg = str(e).splitlines()[0] if str(e) else ""
-        click.echo(f"placemine: error: {kind}{msg}", err=True)
+        msg, user_error = error_line(e)
+        click.echo(f"placemine: error: {msg}", err=True)
         if not user_error:
             click.echo("  (set PLACEMINE_DEBUG=1 for the traceback)", err=True)
         sys.exit(1)
+
+
+def error_line(e: Exception) -> tuple[str, bool]:
+    """An error as the one line a user sees, and whether it is about their input.
+
+    Errors about the user's input (:class:`index.store.StoreError`, a CSV's) already say what
+    is wrong and where; any other is prefixed with its type (a bug: ``PLACEMINE_DEBUG=1``
+    shows its traceback). A batch command (`query`, `similar`) records this line for the
+    photo that failed and goes on with the others.
+    """
+    from index.ingest import CsvError
+    from index.store import StoreError
+
+    user_error = isinstance(e, StoreError | CsvError)
+    kind = "" if user_error else f"{type(e).__name__}: "
+    msg = str(e).splitlines()[0] if str(e) else ""
+    return f"{kind}{msg}", user_error
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -24,7 +24,7 @@ import numpy as np
 
 from index.config import setting
 from index.images import ambiguous_paths, image_ids_with_hash, read_images
-from index.readers import count_features, has_bag_of_words
+from index.readers import count_features
 from index.store import Store, StoreError
 
 
@@ -240,24 +240,13 @@ class QuerySession:
         # OpenCV's SIFT both release the GIL): a third of a one-photo query's start
         for p in prefetch:
             self.prefetch(p)
-        self.vocab = self.retriever = None
-        self.exhaustive_ids: list[int] | None = None
-        if has_bag_of_words(store):
-            from index.retrieval import RetrieveConfig, open_retriever
-            from index.vocab import read_vocabulary
+        from index.retrieval import RetrieveConfig, open_search
 
-            self.vocab = read_vocabulary(store)
-            self.retriever = open_retriever(store, RetrieveConfig(k=cfg.k))
-        else:
-            from index.features import extracted_image_ids
-            from placemine.stages import SMALL_COLLECTION_PHOTOS
-
-            ids = extracted_image_ids(store)
-            if len(ids) > SMALL_COLLECTION_PHOTOS:
-                raise StoreError("no vocabulary in the database (run `placemine vocab` and "
-                                 "`placemine retrieve` first)")
-            # A small collection has no vocabulary (see placemine.stages): check every photo.
-            self.exhaustive_ids = ids
+        try:
+            # the vocabulary's retrieval, or in a collection too small for one every photo scored
+            self.search = open_search(store, RetrieveConfig(k=cfg.k))
+        except LookupError as e:
+            raise StoreError(str(e).strip("'\"")) from None
         t1 = time.perf_counter()
         self._load_graph()
         # Paths that more than one ingested root holds (two folders with 0000.jpg): shown
@@ -400,11 +389,14 @@ class QuerySession:
         t["photo"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
         self_id = same[0] if same else None
-        hits = self._retrieve(kp, self._words(desc), self_id)
+        exhaustive = self.search.exhaustive
+        # a small collection's every photo is scored, listed and verified
+        hits = [(h.image_id, h.score) for h in self.search.query(
+            kp, desc, k=len(self.search) if exhaustive else cfg.k, exclude_image_id=self_id)]
         t["retrieve"] = time.perf_counter()
         ids = [h[0] for h in hits]
         info = self._images(ids + ([self_id] if self_id is not None else []))
-        top = ids[:cfg.verify_top] if self.exhaustive_ids is None else ids
+        top = ids if exhaustive else ids[:cfg.verify_top]
         # Not overlapped with the spatial re-rank: tried, the re-rank's many small numpy
         # calls then waited for the GIL behind the pairs' threads (0.17 -> 0.40 s) and the
         # two together took longer than one after the other.
@@ -467,30 +459,8 @@ class QuerySession:
                 "place": place, "pose": pose, "location": location, "knn_location": knn,
                 "exif_gps": ({"lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"]}
                              if meta["lat_deg"] is not None else None),
-                "searched": "exhaustive" if self.exhaustive_ids is not None else "retrieval",
+                "searched": "exhaustive" if exhaustive else "retrieval",
                 "seconds": seconds}
-
-    def _words(self, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
-        """Visual words ``(N,) int32`` of the query's descriptors and their Hamming signatures
-        ``(N,) uint64`` (None without the vocabulary's embedding); None when the collection
-        has no vocabulary."""
-        if self.vocab is None:
-            return None
-        from index.retrieval import assign_query_words
-
-        # the collection's own assignment (the stored HNSW graph); without the embedding (a
-        # database indexed before it) the signatures are None and the re-rank the one before it
-        return assign_query_words(self.vocab, desc)
-
-    def _retrieve(self, kp: np.ndarray, words: tuple | None, self_id: int | None) -> list[tuple[int, float]]:
-        """``(image_id, score)`` of the photos to consider, best first, the query itself left out;
-        ``words`` is :meth:`_words`' answer."""
-        if self.exhaustive_ids is not None:
-            return [(i, 0.0) for i in self.exhaustive_ids if i != self_id]
-        words, sigs = words
-        hits = self.retriever.query(np.asarray(kp, np.float32), words, k=self.cfg.k,
-                                    exclude_image_id=self_id, signatures=sigs)
-        return [(int(h.image_id), float(h.score)) for h in hits]
 
     def _place_of(self, verified: list[dict]) -> dict | None:
         """The component (and its largest model) holding most verified inliers, or None."""
@@ -601,8 +571,7 @@ def format_answer(a: dict) -> str:
         lines.append(f"place: {_place_name(p)} ({p['n_images']} photos, {kind})")
     lines.append(f"photos showing it: {len(ver) or 'none'} {searched}")
     for s in ver[:10]:
-        lines.append(f"  {s['path']}  ({s['n_inliers']} inliers"
-                     + (")" if exhaustive else f", score {s['score']:.3f})"))
+        lines.append(f"  {s['path']}  ({s['n_inliers']} inliers, score {s['score']:.3f})")
     if len(ver) > 10:
         lines.append(f"  ... {len(ver) - 10} more (--json lists all)")
     if a["pose"] is not None:
@@ -613,6 +582,8 @@ def format_answer(a: dict) -> str:
                      f"inliers, focal {q['focal_px']:.1f} px")
     elif p is not None and p.get("reconstruction_id") is not None:
         lines.append("pose: not localized (too few 2D-3D matches with the place's model)")
+    elif p is None:
+        lines.append("pose: not localized (no place found)")
     else:
         lines.append("pose: not localized (no 3D model of this place)")
     loc = a["location"]

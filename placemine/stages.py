@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from index.readers import count_features, count_images
+from index.readers import count_images
 from index.store import Store
 from placemine.registry import StageContext
 
@@ -61,25 +61,12 @@ def stage_extract(store: Store, cfg: ExtractConfig, ctx: StageContext) -> dict:
     return run_extract(store, cfg, progress=ctx.progress, **_exec(ctx))
 
 
-# Collections of at most this many photos are matched exhaustively and get no vocabulary
-# until they grow past it. At the default k = 20 pairs per photo the retrieval budget
-# floor(k * n) covers all n (n - 1) / 2 pairs up to n = 2k + 1 = 41, so retrieval cannot prune
-# there at all, and the vocabulary costs more than the pairs it would save a little above
-# (bench/small_collections.py measures both sides; bench/README.md has the figures).
-SMALL_COLLECTION_PHOTOS = 41
-
-
-def small_collection(store: Store) -> int | None:
-    """The number of photos with features when the collection is small enough to match
-    exhaustively without a vocabulary (see ``SMALL_COLLECTION_PHOTOS``), else None."""
-    n = count_features(store)
-    return n if n <= SMALL_COLLECTION_PHOTOS else None
-
-
 def stage_vocab(store: Store, cfg: VocabConfig, ctx: StageContext) -> dict:
     from index.executor import coordinator_threads
+    from index.retrieval import SMALL_COLLECTION_PHOTOS, small_collection
     from index.vocab import run_vocab
 
+    # a small collection is matched exhaustively and searched photo by photo (index.retrieval)
     n = small_collection(store)
     if n is not None:
         return {"skipped": f"{n} photos, matched exhaustively (a vocabulary pays off above "
@@ -92,6 +79,7 @@ def stage_retrieve(store: Store, cfg: PairsConfig, ctx: StageContext) -> dict:
     import dataclasses
 
     from index.pairs import run_retrieve
+    from index.retrieval import small_collection
 
     if small_collection(store) is not None and cfg.mode == "retrieval":
         cfg = dataclasses.replace(cfg, mode="exhaustive")

@@ -352,8 +352,10 @@ def _one_to_one_ratio_matches(index_a: DescriptorIndex, xb: np.ndarray, ratio: f
     ia, ib, d2 = ratio_matches(index_a, xb, ratio)
     order = np.lexsort((d2, ia))  # by a, closest first
     ia, ib = ia[order], ib[order]
-    first = np.r_[True, ia[1:] != ia[:-1]]
-    return np.stack([ia[first], ib[first]], axis=1)
+    # the first of each run of a; no match at all (a photo of nothing in common) is no row
+    first = np.ones(len(ia), bool)
+    first[1:] = ia[1:] != ia[:-1]
+    return np.stack([ia[first], ib[first]], axis=1).astype(np.int64, copy=False)
 
 
 def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray, kp_b: np.ndarray,

@@ -28,7 +28,9 @@ def query_cmd(photos, db_path, as_json, **opts):
     """Which place each PHOTO shows, the photos of it, its camera pose and where it was taken.
 
     Several photos are answered in turn with the index loaded once; a photo that cannot be
-    read gets its error and the others are still answered (exit code 1 if any failed).
+    read gets its error and the others are still answered (exit code 1 if any failed). A
+    photo that matches nothing (noise, a blank frame, another place) is an answer, not an
+    error: no place, no verified photos, at most a scene-level location.
     """
     import json
 
@@ -38,6 +40,7 @@ def query_cmd(photos, db_path, as_json, **opts):
     if len(photos) == 1 and not os.path.isfile(photos[0]):
         raise click.ClickException(f"no such photo: {photos[0]}")
     from index.store import StoreError
+    from placemine.cli import error_line
 
     failed = 0
     answers = []
@@ -54,6 +57,13 @@ def query_cmd(photos, db_path, as_json, **opts):
                 failed += 1
                 ans = {"photo": photo, "error": str(e)}
                 click.echo(f"placemine: error: {e}", err=True)
+            except Exception as e:  # noqa: BLE001 - one photo's failure is its own line, the batch goes on
+                if len(photos) == 1 or os.environ.get("PLACEMINE_DEBUG"):
+                    raise
+                failed += 1
+                msg, _ = error_line(e)
+                ans = {"photo": photo, "error": msg}
+                click.echo(f"placemine: error: {photo}: {msg}", err=True)
             if as_json:
                 answers.append(ans)
             elif "error" not in ans:

@@ -27,8 +27,11 @@ def similar_cmd(photos, db_path, k, as_json):
 
     A photo that is itself in the collection (same content) is left out of its own list.
     Paths are as stored in `images.path`; `score` is the retrieval score (see the README,
-    "Retrieval scores"). The index is loaded once for all the photos. A photo that cannot
-    be read is reported on stderr and the others are still answered (exit code 1).
+    "Retrieval scores"). A collection too small for a vocabulary (at most 41 photos) has
+    every photo scored instead: `score` is then the share of matching features (spatially
+    consistent ratio-test matches / sqrt of the two photos' feature counts). The index is
+    loaded once for all the photos. A photo that cannot be read is reported on stderr and
+    the others are still answered (exit code 1).
     """
     from index.retrieval import SimilarPhotos
 
@@ -48,6 +51,14 @@ def similar_cmd(photos, db_path, k, as_json):
                 hits = search.query(photo, k=k)
             except ValueError as e:
                 click.echo(f"placemine: error: {e}", err=True)
+                failed += 1
+                continue
+            except Exception as e:  # noqa: BLE001 - one photo's failure is its own line, the batch goes on
+                if os.environ.get("PLACEMINE_DEBUG"):
+                    raise
+                from placemine.cli import error_line
+
+                click.echo(f"placemine: error: {photo}: {error_line(e)[0]}", err=True)
                 failed += 1
                 continue
             if as_json:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from index.features import ExtractConfig, run_extract
+from index.features import ExtractConfig, rootsift, run_extract
 from index.ingest import run_ingest
 from index.pairs import PairsConfig, run_retrieve
-from index.retrieval import Hit, RetrieveConfig, open_retriever, retrieve
+from index.retrieval import Hit, RetrieveConfig, feature_overlap, open_retriever, ratio_correspondences, retrieve
 from index.spatial import spatial_inliers, word_correspondences
 from index.store import Store
 from index.vocab import run_vocab
@@ -267,3 +268,37 @@ def test_bench_scale_100k_images():
 
     r = simulate(100_000, 2**20, 2000, 1.0, queries=10, seed=0)
     assert r["query_ms_median"] <= 50
+
+
+def _sift(img):
+    kps, desc = cv2.SIFT_create(1500).detectAndCompute(img, None)
+    kp = np.array([[k.pt[0], k.pt[1], k.size / 2, np.radians(k.angle)] for k in kps], np.float32).reshape(-1, 4)
+    return kp, rootsift(desc.reshape(-1, 128).astype(np.uint8))
+
+
+def _texture(seed, h=360, w=480):
+    rng = np.random.default_rng(seed)
+    img = np.full((h, w), 128, np.uint8)
+    for _ in range(400):
+        x, y, r = int(rng.integers(0, w)), int(rng.integers(0, h)), int(rng.integers(2, 14))
+        cv2.circle(img, (x, y), r, int(rng.integers(0, 256)), -1)
+    return cv2.GaussianBlur(img, (3, 3), 0.8)
+
+
+def test_feature_overlap_finds_a_shifted_view_and_nothing_in_empty_inputs():
+    a = _texture(0)
+    b = np.roll(a, 25, axis=1)
+    (kp_a, x_a), (kp_b, x_b), (kp_c, x_c) = _sift(a), _sift(b), _sift(_texture(1))
+    n, inl = feature_overlap(kp_a, x_a, kp_b, x_b)
+    assert inl >= 0.5 * n > 50  # a translated view: most matches agree on the shift
+    iq, ib = ratio_correspondences(x_a, x_b)
+    assert len(np.unique(ib)) == len(ib) and np.all(np.diff(iq) > 0)  # one match per feature
+    shift = kp_b[ib, 0] - kp_a[iq, 0]
+    assert abs(np.median(shift) - 25) < 1
+    assert feature_overlap(kp_a, x_a, kp_c, x_c)[1] < 10  # another texture
+    none_kp, none_x = np.zeros((0, 4), np.float32), np.zeros((0, 128), np.float32)
+    for q, b_ in (((none_kp, none_x), (kp_b, x_b)), ((kp_a, x_a), (none_kp, none_x)),
+                  ((kp_a[:1], x_a[:1]), (kp_b[:1], x_b[:1]))):
+        assert feature_overlap(*q, *b_) == (0, 0)
+    # every feature twice: the two nearest are equally near, Lowe's ratio test keeps nothing
+    assert feature_overlap(kp_a, x_a, np.repeat(kp_a, 2, 0), np.repeat(x_a, 2, 0)) == (0, 0)

@@ -210,3 +210,82 @@ def test_without_reconstructions_place_and_photos_agree(indexed, tmp_path):
     assert "none found" not in r.stdout
     assert f"place: shown by the {n_ver} verified photos below" in r.stdout
     assert f"photos showing it: {n_ver} verified" in r.stdout
+
+
+@pytest.fixture(scope="module")
+def strangers(tmp_path_factory):
+    """Photos that match nothing in the collection: 640x480 uniform noise, a black frame, and a
+    photo of another place (a synthetic collection of another seed)."""
+    from placemine.synth import SynthConfig, generate
+
+    d = tmp_path_factory.mktemp("strangers")
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)).save(d / "noise.jpg")
+    Image.new("RGB", (640, 480)).save(d / "black.jpg")
+    generate(d / "other", SynthConfig(places=1, per_place=1, regions=1, width=480, height=360, seed=3))
+    return {"noise": d / "noise.jpg", "black": d / "black.jpg",
+            "other place": next((d / "other" / "images").rglob("*.jpg"))}
+
+
+def _with_vocabulary(db, tmp_path):
+    """A copy of the small collection with a vocabulary and inverted file: queries retrieve."""
+    from index.pairs import PairsConfig, run_retrieve
+    from index.retrieval import RetrieveConfig
+    from index.store import Store
+    from index.vocab import VocabConfig, run_vocab
+
+    copy = _copy_db(db, tmp_path)
+    with Store(copy) as s:
+        run_vocab(s, VocabConfig(n_words=256))
+        run_retrieve(s, PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30)), progress=False)
+    return copy
+
+
+@pytest.mark.parametrize("searched", ["exhaustive", "retrieval"])
+def test_photos_that_match_nothing_are_answered_beside_a_good_one(indexed, strangers, tmp_path, searched):
+    """Noise, black and another place each get their answer (no place) and the good photo
+    its own; none is an error, so the exit code is 0 (it was an IndexError for the batch)."""
+    db, query, truth, gt, _ = indexed
+    if searched == "retrieval":
+        db = _with_vocabulary(db, tmp_path)
+    noise, black, other = strangers.values()
+    r, answers = _query(db, noise, query, black, query, other, query)
+    assert r.returncode == 0 and "error" not in r.stderr, r.stderr[-2000:]
+    assert [a["photo"] for a in answers] == list(map(str, (noise, query, black, query, other, query)))
+    assert all(a["searched"] == searched for a in answers)
+    lost, good = answers[0::2], answers[1::2]
+    for a in lost:
+        assert "error" not in a and a["place"] is None and a["pose"] is None, a["photo"]
+        assert not any(s["verified"] for s in a["similar"])
+    assert answers[2]["n_features"] == 0 and answers[2]["similar"] == []  # black: nothing to match
+    for a in good:
+        verified = [s for s in a["similar"] if s["verified"]]
+        assert a["place"] is not None and a["pose"] is not None and len(verified) >= 4
+        assert all(gt["photos"][s["path"]]["place"] == truth["place"] for s in verified)
+    r, _ = _query(db, noise, query, json_out=False)
+    assert r.returncode == 0 and r.stdout.count("\nplace: ") == 2
+    assert "place: none found (no collection photo verified against it)" in r.stdout
+    assert "pose: not localized (no place found)" in r.stdout
+
+
+def test_a_small_collections_answer_scores_every_photo(indexed):
+    """No vocabulary: every photo is scored by its matching features, not listed at score 0."""
+    db, query, truth, gt, _ = indexed
+    _, ans = _query(db, query)
+    assert ans["searched"] == "exhaustive"
+    scores = {s["path"]: s["score"] for s in ans["similar"]}
+    same = [v for p, v in scores.items() if gt["photos"][p]["place"] == truth["place"]]
+    others = [v for p, v in scores.items() if gt["photos"][p]["place"] != truth["place"]]
+    assert same and others and 0 < min(same) and max(others) < min(same) <= max(same) <= 1
+
+
+def test_geolocate_in_a_small_collection_has_its_instance_level(indexed):
+    """The instance level retrieves the photo's scene: in a collection without a vocabulary
+    every photo is checked (it answered by scene descriptors alone)."""
+    db, query, truth, _, _ = indexed
+    r = subprocess.run([sys.executable, "-m", "placemine", "geolocate", str(query), "--db", str(db), "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ans = json.loads(r.stdout)
+    assert ans["method"] == "instance" and ans["instance"] is not None
+    err_km = float(np.asarray(haversine_km(ans["lat_deg"], ans["lon_deg"], truth["lat_deg"], truth["lon_deg"])))
+    assert err_km < 0.5

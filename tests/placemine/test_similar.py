@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -96,4 +97,55 @@ def test_similar_needs_an_index(tmp_path):
     db = tmp_path / "empty.duckdb"
     Store(db).close()
     r = _run(tmp_path / "x.jpg", "--db", db)
-    assert r.returncode == 1 and "no vocabulary" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "no features" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.fixture(scope="module")
+def small(synth_small, tmp_path_factory):
+    """synth_small minus one held-out photo per place, only extracted: as `placemine index`
+    leaves a collection of at most 41 photos, without a vocabulary."""
+    work = tmp_path_factory.mktemp("similar_small")
+    root = work / "images"
+    held = hold_out_one_per_place(synth_small / "images", root)
+    db = work / "db.duckdb"
+    with Store(db) as store:
+        run_ingest(store, root)
+        run_extract(store, ExtractConfig(max_image_size=480, max_features=1500), workers=1, progress=False)
+    return db, root, held
+
+
+def test_similar_scores_every_photo_of_a_collection_without_vocabulary(small, tmp_path):
+    """The JSON-lines contract of a vocabulary's collection (it said "no vocabulary")."""
+    db, root, held = small
+    inside = sorted((root / "r0_p0").glob("*.jpg"))[0]
+    noise = tmp_path / "noise.jpg"
+    Image.frombytes("RGB", (640, 480), np.random.default_rng(0).integers(0, 256, 640 * 480 * 3, np.uint8)
+                    .tobytes()).save(noise)
+    queries = [*held.values(), inside, noise]
+    r = _run(*queries, "--db", db, "-k", "4", "--json")
+    assert r.returncode == 0, r.stderr
+    docs = [json.loads(ln) for ln in r.stdout.strip().splitlines()]
+    assert [d["query"] for d in docs] == list(map(str, queries))
+    for doc in docs:
+        assert set(doc) == {"query", "similar"}
+        assert all(set(s) == {"path", "score"} for s in doc["similar"])
+        scores = [s["score"] for s in doc["similar"]]
+        assert scores == sorted(scores, reverse=True) and all(0 <= v <= 1 for v in scores)
+    for doc, place in zip(docs[:2], held, strict=True):
+        # the held-out photo's place first, scored by matching features
+        assert [s["path"].split("/")[0] for s in doc["similar"]] == [place] * 4
+        assert min(s["score"] for s in doc["similar"]) > 0.02
+    own = docs[2]["similar"]
+    assert str(inside.relative_to(root)) not in [s["path"] for s in own]  # itself left out
+    assert all(s["path"].startswith("r0_p0/") for s in own)
+    # noise shares a stray ratio-test match at most, never a spatially consistent set
+    assert all(s["score"] < 0.01 for s in docs[3]["similar"])
+
+
+def test_a_large_collection_without_vocabulary_is_told_to_index(small, monkeypatch):
+    import index.retrieval
+
+    db, _, held = small
+    monkeypatch.setattr(index.retrieval, "SMALL_COLLECTION_PHOTOS", 3)
+    with Store(db, read_only=True) as store, pytest.raises(LookupError, match="no vocabulary"):
+        SimilarPhotos(store)

@@ -461,3 +461,32 @@ def test_read_chunks_bound_the_images_a_read_names_and_keep_every_pair_once():
             assert len(np.unique(np.concatenate([c.ravel(), nxt[0]]))) > 50
     # a pair is never split, even when its two images alone exceed the bound
     assert [len(c) for c in read_chunks(pairs[:3], 10, max_images=1)] == [1, 1, 1]
+
+
+def test_query_pair_verification_takes_empty_inputs_as_no_match():
+    """A query photo of noise, of black or of another place: no features, no putative match
+    or too few; each is "not verified", never an error (it was an IndexError)."""
+    from sfm.nn import prepare_descriptors
+    from sfm.verify import query_index, verify_query_pair
+
+    kp, d = _sift(_texture())
+    cam = CameraSpec(480, 360, None)
+    cfg = MatchConfig()
+    empty_kp, empty_d = np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
+    # the query's every descriptor twice: each collection feature's two nearest are equally
+    # near, so Lowe's ratio test keeps no match at all
+    twice_kp, twice_d = np.repeat(kp, 2, axis=0), np.repeat(d, 2, axis=0)
+    cases = [((twice_kp, twice_d), (kp, d)),      # features, no putative match
+             ((empty_kp, empty_d), (kp, d)),     # a query without features
+             ((kp, d), (empty_kp, empty_d)),     # a collection photo without features
+             ((kp[:1], d[:1]), (kp[:1], d[:1])),  # one feature each
+             ((kp[:10], d[:10]), (kp[:10], d[:10]))]  # a few putative matches, fewer than needed
+    for (kp_a, d_a), (kp_b, d_b) in cases:
+        res = verify_query_pair(query_index(d_a, cfg), kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b,
+                                cam, cam, cfg)
+        assert not res["verified"] and res["n_inliers"] == 0, (len(d_a), len(d_b))
+        assert res["inliers"].shape == (0, 2) and res["inliers"].dtype == np.uint32
+    assert verify_query_pair(query_index(twice_d, cfg), twice_kp, prepare_descriptors(d, True), kp,
+                             cam, cam, cfg)["n_putative"] == 0
+    # the same pair matched with itself verifies: the cases above fail for want of matches only
+    assert verify_query_pair(query_index(d, cfg), kp, prepare_descriptors(d, True), kp, cam, cam, cfg)["verified"]
