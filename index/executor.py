@@ -116,6 +116,43 @@ def coordinator_threads(n: int | None) -> Iterator[None]:
         cv2.setNumThreads(before[1])
 
 
+# threadpoolctl's view of the loaded BLAS / OpenMP libraries, by the native libraries loaded
+# when it was taken (finding them took 0.11 s; a `threadpool_limits` call, which finds them
+# again, 2-14 ms): one per process, taken again once faiss / OpenCV / pycolmap load.
+_CONTROLLER: tuple[tuple, Any] | None = None
+
+
+def _threadpools():
+    global _CONTROLLER
+    key = tuple(m in sys.modules for m in ("numpy", "faiss", "cv2", "pycolmap"))
+    if _CONTROLLER is None or _CONTROLLER[0] != key:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = (key, ThreadpoolController())
+    return _CONTROLLER[1]
+
+
+@contextlib.contextmanager
+def single_threaded() -> Iterator[None]:
+    """One thread in faiss' OpenMP and in the BLAS / OpenMP pools inside the block (restored after).
+
+    For small products in the coordinator (a query photo's words and pairs): a BLAS or OpenMP
+    pool on a few thousand descriptors costs more in waking and spinning threads than it
+    gains, and on a loaded machine far more. Measured on a 640x480 query photo (2,357
+    descriptors, 4,096 words): its word assignment took 0.47 s of CPU with the BLAS pool and
+    0.027 s on one thread, at load 19 on 2 cores.
+    """
+    import faiss
+
+    before = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        with _threadpools().limit(limits=1):
+            yield
+    finally:
+        faiss.omp_set_num_threads(before)
+
+
 def _die_with_coordinator() -> None:
     """End this worker process as soon as the process that created it is gone.
 

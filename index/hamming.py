@@ -204,11 +204,8 @@ def read_embedding(store: Store) -> HammingEmbedding | None:
     if not store.has_table("he_projection") or store.count("he_projection") == 0:
         return None
     he = HammingEmbedding(seed=0)  # the projection is read, not drawn
-    p = store.con.sql("SELECT direction FROM he_projection ORDER BY bit").to_arrow_table().column(0).combine_chunks()
-    he.projection_ = np.asarray(p.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, 128)
-    t = store.con.sql("SELECT thresholds FROM he_thresholds ORDER BY word_id").to_arrow_table().column(0)
-    t = t.combine_chunks()
-    he.thresholds_ = np.asarray(t.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, N_BITS)
+    he.projection_ = store.query_matrix("SELECT direction FROM he_projection ORDER BY bit").reshape(-1, 128)
+    he.thresholds_ = store.query_matrix("SELECT thresholds FROM he_thresholds ORDER BY word_id").reshape(-1, N_BITS)
     return he
 
 

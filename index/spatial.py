@@ -198,12 +198,15 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
     shape_ok = (np.abs(ls - ls[hb]) < ln2) & (cth * cth[hb] + sth * sth[hb] > cos30)
     # local optimisation: an affine fit to the inliers re-scores position (perspective bends a
     # similarity), keeping the hypothesis' scale and orientation test
+    pa_h = None  # a's points in homogeneous coordinates (float64, as np.c_ made them)
     for _ in range(2):
         if inl.sum() < 4:
             break
-        A = np.c_[pa_[inl], np.ones(int(inl.sum()))]
-        M, *_ = np.linalg.lstsq(A, pb[inl], rcond=None)
-        pred = np.c_[pa_, np.ones(P)] @ M
+        if pa_h is None:
+            pa_h = np.ones((P, 3), np.float64)
+            pa_h[:, :2] = pa_
+        M, *_ = np.linalg.lstsq(pa_h[inl], pb[inl], rcond=None)
+        pred = pa_h @ M
         new = (((pred - pb) ** 2).sum(axis=1) < tol * tol) & shape_ok
         if new.sum() <= inl.sum():
             break

@@ -508,6 +508,21 @@ class Store:
         """Run a query and return its columns as numpy arrays (fully fetched)."""
         return self.con.execute(sql, list(params) if params is not None else []).fetchnumpy()
 
+    def query_matrix(self, sql: str, params: Iterable | None = None, dtype=np.float32) -> np.ndarray:
+        """A query's single fixed-size ARRAY column (``FLOAT[128]``, ...) as one ``(rows, width)``
+        array, without a Python object per row.
+
+        Read through Arrow's child values (a column's ``flatten()`` loads ``pyarrow.compute``,
+        0.35 s of a one-photo `placemine query`).
+        """
+        tbl = self.con.sql(sql, params=list(params) if params is not None else None).to_arrow_table()
+        col = tbl.column(0).combine_chunks()
+        width = col.type.list_size
+        if col.null_count:
+            raise StoreError(f"NULL arrays in {sql!r}")
+        flat = col.values.slice(col.offset * width, len(col) * width)
+        return np.asarray(flat.to_numpy(zero_copy_only=False), dtype).reshape(len(col), width)
+
     def count(self, table: str) -> int:
         return int(self.con.execute(f"SELECT count(*) FROM {table}").fetchall()[0][0])
 

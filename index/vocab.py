@@ -146,9 +146,7 @@ def read_vocabulary(store: Store) -> Vocabulary:
         # the index stores the centroids themselves (float32, exact): no second read
         cents = index_vectors(g)
     else:
-        tbl = store.con.sql("SELECT centroid FROM vocab_words ORDER BY word_id").to_arrow_table()
-        col = tbl.column("centroid").combine_chunks()
-        cents = np.asarray(col.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, DIM)
+        cents = store.query_matrix("SELECT centroid FROM vocab_words ORDER BY word_id").reshape(-1, DIM)
     if len(cents) != row[0]:
         raise LookupError(f"vocabulary is incomplete ({len(cents)} of {row[0]} words)")
     v = Vocabulary.from_centroids(cents, graph=g, cfg=VocabConfig(index_kind=row[1], n_iter=row[2], seed=row[3]))

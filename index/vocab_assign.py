@@ -117,7 +117,8 @@ class WordLists:
         idle through them).
         """
         import faiss
-        from threadpoolctl import threadpool_limits
+
+        from index.executor import single_threaded
 
         X = np.ascontiguousarray(X, np.float32)
         out = np.empty(len(X), np.int32)
@@ -131,19 +132,17 @@ class WordLists:
             point_of, bounds = probe_cells(x, self.coarse, self.nprobe)
             out[s:s + block] = nearest_in_cells(x, point_of, bounds, self.cells)[1]
 
-        if n_threads == 1:
-            for s in starts:
-                one(s)
-        else:
-            from concurrent.futures import ThreadPoolExecutor
+        # one block too (a query photo's descriptors): the products are per cell, a few
+        # thousand rows by ~64 words, and BLAS' pool on them cost 17x the CPU of one thread
+        with single_threaded():
+            if n_threads == 1:
+                for s in starts:
+                    one(s)
+            else:
+                from concurrent.futures import ThreadPoolExecutor
 
-            omp = faiss.omp_get_max_threads()
-            faiss.omp_set_num_threads(1)
-            try:
-                with threadpool_limits(limits=1), ThreadPoolExecutor(n_threads) as pool:
+                with ThreadPoolExecutor(n_threads) as pool:
                     list(pool.map(one, starts))
-            finally:
-                faiss.omp_set_num_threads(omp)
         # no word in any probed cell (only when most cells are empty): the exact word
         lost = np.nonzero(out < 0)[0]
         if len(lost):

@@ -13,7 +13,6 @@ graph, models, the geolocation index) so `placemine query A.jpg B.jpg ...` pays 
 
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -88,38 +87,12 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
     # index loads rather than in the answer's path
     import sfm.localize  # noqa: F401
     import sfm.verify  # noqa: F401
+    from index.executor import single_threaded
 
-    _threadpools()  # once its libraries (cv2's, faiss', pycolmap's) are loaded
+    with single_threaded():  # finds the thread pools of the libraries now loaded, once
+        pass
 
     return meta, kp, desc, t1 - t0, t2 - t1
-
-
-@contextlib.contextmanager
-def _single_threaded_libraries():
-    """faiss' OpenMP and the BLAS pools at one thread inside the block (restored after)."""
-    import faiss
-
-    before = faiss.omp_get_max_threads()
-    faiss.omp_set_num_threads(1)
-    try:
-        with _threadpools().limit(limits=1):
-            yield
-    finally:
-        faiss.omp_set_num_threads(before)
-
-
-_CONTROLLER = None
-
-
-def _threadpools():
-    """threadpoolctl's view of the loaded BLAS / OpenMP libraries, found once per process
-    (finding them took 0.11 s, at every `threadpool_limits` call 2-14 ms)."""
-    global _CONTROLLER
-    if _CONTROLLER is None:
-        from threadpoolctl import ThreadpoolController
-
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER
 
 
 # A camera centre in a geo-registered model is off by about the registration's residual: for
@@ -389,10 +362,14 @@ class QuerySession:
         t["photo"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
         self_id = same[0] if same else None
+        from index.executor import single_threaded
+
         exhaustive = self.search.exhaustive
         # a small collection's every photo is scored, listed and verified
-        hits = [(h.image_id, h.score) for h in self.search.query(
-            kp, desc, k=len(self.search) if exhaustive else cfg.k, exclude_image_id=self_id)]
+        with single_threaded():
+            found = self.search.query(kp, desc, k=len(self.search) if exhaustive else cfg.k,
+                                      exclude_image_id=self_id)
+        hits = [(h.image_id, h.score) for h in found]
         t["retrieve"] = time.perf_counter()
         ids = [h[0] for h in hits]
         info = self._images(ids + ([self_id] if self_id is not None else []))
@@ -400,7 +377,7 @@ class QuerySession:
         # Not overlapped with the spatial re-rank: tried, the re-rank's many small numpy
         # calls then waited for the GIL behind the pairs' threads (0.17 -> 0.40 s) and the
         # two together took longer than one after the other.
-        with _single_threaded_libraries(), _Verifier(self, kp, desc, meta) as ver:
+        with single_threaded(), _Verifier(self, kp, desc, meta) as ver:
             inliers, matches = ver.results(top)
         t["verify"] = time.perf_counter()
         similar = [{"image_id": iid, "path": self.display_path(*info[iid][:2]) if iid in info else None,

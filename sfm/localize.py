@@ -131,8 +131,11 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
         hit = np.nonzero(np.isin(o_key, key))[0]
         if not len(hit):
             continue
-        qidx = dict(zip(key.tolist(), m[:, 0].tolist(), strict=True))
-        q2.extend(qidx[int(k)] for k in o_key[hit])
+        # the query feature of each hit observation (of a key matched twice, the last match),
+        # by sorted search: a dict of every match cost a query 6 ms
+        order = np.argsort(key, kind="stable")
+        at = np.searchsorted(key[order], o_key[hit], side="right") - 1
+        q2.extend(m[order[at], 0].tolist())
         x3.append(o_xyz[hit])
         rids.append(o_rid[hit])
         imgs.extend([iid] * len(hit))

@@ -177,3 +177,18 @@ def test_trim_heap_gives_freed_arrays_back_to_the_kernel():
     held, after, trimmed = float(out[0]), float(out[1]), out[2]
     assert held > 60, held  # the effect exists here, so the check below means something
     assert trimmed == "True" and after < 15, (held, after)
+
+
+def test_single_threaded_limits_faiss_and_blas_inside_the_block_only():
+    import faiss
+    from threadpoolctl import threadpool_info
+
+    from index.executor import single_threaded
+
+    before = faiss.omp_get_max_threads()
+    blas_before = {(i["internal_api"], i["filepath"]): i["num_threads"] for i in threadpool_info()}
+    with single_threaded():
+        assert faiss.omp_get_max_threads() == 1
+        assert all(i["num_threads"] == 1 for i in threadpool_info())
+    assert faiss.omp_get_max_threads() == before
+    assert {(i["internal_api"], i["filepath"]): i["num_threads"] for i in threadpool_info()} == blas_before

@@ -289,3 +289,25 @@ def test_geolocate_in_a_small_collection_has_its_instance_level(indexed):
     assert ans["method"] == "instance" and ans["instance"] is not None
     err_km = float(np.asarray(haversine_km(ans["lat_deg"], ans["lon_deg"], truth["lat_deg"], truth["lon_deg"])))
     assert err_km < 0.5
+
+
+# Modules a query photo's answer never needs: plotting, dataframes, graphs and learning, the
+# cluster, the stages that build the index, and pyarrow's compute kernels (0.35 s of a cold
+# query when reading the Hamming embedding loaded them).
+NOT_IMPORTED_BY_QUERY = ("scipy", "sklearn", "networkx", "plotly", "dask", "distributed", "pandas",
+                         "matplotlib", "pyarrow.compute", "summarize", "placemine.explore",
+                         "placemine.pipeline", "index.ingest", "index.pairs", "sfm.match", "sfm.tracks",
+                         "sfm.reconstruct", "sfm.export", "geoloc.stages")
+
+
+def test_a_query_imports_only_what_it_uses(indexed, tmp_path):
+    db, query, _, _, _ = indexed
+    db = _with_vocabulary(db, tmp_path)  # the retrieval path: vocabulary, embedding, inverted file
+    code = ("import sys, json\nfrom placemine.cli import main\ntry:\n    main(sys.argv[1:])\n"
+            "except SystemExit:\n    pass\nprint(json.dumps(sorted(sys.modules)), file=sys.stderr)")
+    r = subprocess.run([sys.executable, "-c", code, "query", str(query), "--db", str(db), "--json"],
+                       capture_output=True, text=True)
+    ans = json.loads(r.stdout)
+    assert ans["pose"] is not None and ans["searched"] == "retrieval"  # it answered in full
+    loaded = set(json.loads(r.stderr.strip().splitlines()[-1]))
+    assert not [m for m in NOT_IMPORTED_BY_QUERY if m in loaded or any(x.startswith(m + ".") for x in loaded)]
