@@ -546,7 +546,10 @@ def format_answer(a: dict) -> str:
             kind = (f"3D model of {p['n_registered']}, "
                     + ("geo-registered" if p["geo_registered"] else "not geo-registered"))
         lines.append(f"place: {_place_name(p)} ({p['n_images']} photos, {kind})")
-    lines.append(f"photos showing it: {len(ver) or 'none'} {searched}")
+    if a["n_features"] == 0:
+        lines.append("photos showing it: none (no features found in the photo: nothing to match)")
+    else:
+        lines.append(f"photos showing it: {len(ver) or 'none'} {searched}")
     for s in ver[:10]:
         lines.append(f"  {s['path']}  ({s['n_inliers']} inliers, score {s['score']:.3f})")
     if len(ver) > 10:

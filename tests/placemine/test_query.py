@@ -261,10 +261,11 @@ def test_photos_that_match_nothing_are_answered_beside_a_good_one(indexed, stran
         verified = [s for s in a["similar"] if s["verified"]]
         assert a["place"] is not None and a["pose"] is not None and len(verified) >= 4
         assert all(gt["photos"][s["path"]]["place"] == truth["place"] for s in verified)
-    r, _ = _query(db, noise, query, json_out=False)
-    assert r.returncode == 0 and r.stdout.count("\nplace: ") == 2
-    assert "place: none found (no collection photo verified against it)" in r.stdout
-    assert "pose: not localized (no place found)" in r.stdout
+    r, _ = _query(db, noise, black, query, json_out=False)
+    assert r.returncode == 0 and r.stdout.count("\nplace: ") == 3
+    assert r.stdout.count("place: none found (no collection photo verified against it)") == 2
+    assert r.stdout.count("pose: not localized (no place found)") == 2
+    assert "photos showing it: none (no features found in the photo: nothing to match)" in r.stdout
 
 
 def test_a_small_collections_answer_scores_every_photo(indexed):
