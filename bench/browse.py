@@ -1,4 +1,4 @@
-"""Browsing (issue 34, parts 1-4) against a synthetic collection's exact cameras and planes:
+"""Browsing (issue 34, parts 1-4 and 6) against a synthetic collection's exact cameras and planes:
 annotation transfer (IoU of transferred boxes with the true projection), photos-of recall and
 precision, related views' directions, and speed.
 
@@ -231,6 +231,30 @@ def main() -> None:
                     po_tp += cvis and o in hits
                     po_fp += (not cvis) and o in hits
                     po_fn += cvis and o not in hits
+        # --- paths: random pairs of photos of a model ------------------------------------------------
+        from sfm.paths import find_path
+
+        by_model: dict = {}
+        for i in registered:
+            by_model.setdefault(photo_model(store, i), []).append(i)
+        n_paths = good_paths = no_path = 0
+        n_steps, t_path = [], []
+        for members in by_model.values():
+            for _ in range(20 if len(members) > 1 else 0):
+                a, b = (int(v) for v in rng.choice(members, 2, replace=False))
+                t1 = time.perf_counter()
+                try:
+                    res = find_path(store, a, b)
+                except LookupError:
+                    no_path += 1
+                    continue
+                t_path.append(time.perf_counter() - t1)
+                n_paths += 1
+                n_steps.append(len(res["steps"]))
+                good_paths += all(st["inliers"] >= 50 and st["angle_deg"] <= 45 for st in res["steps"])
+        report["paths"] = {"asked": n_paths + no_path, "found": n_paths, "every_step_ok": good_paths,
+                           "mean_steps": round(float(np.mean(n_steps)), 2) if n_steps else None,
+                           "seconds_median": round(float(np.median(t_path)), 4) if t_path else None}
         ious_a = np.asarray(ious)
         report["annotations"] = {
             "boxes": len(t_annotate), "photo_box_pairs_truly_seeing": n_seeing,

@@ -175,3 +175,29 @@ def register(cli: click.Group) -> None:
                    lambda r: f"  {r['label']!r} (from {r['source']}): {r['status']}" if r["photo"] is None else
                    f"  {r['photo']}  {r['label']!r}  box {_fmt_box(r['box'])}  ({r['n_points']} points, "
                    f"from {r['source']})")
+
+    @cli.command("path")
+    @click.argument("photo_a")
+    @click.argument("photo_b")
+    @db_option
+    @json_option
+    def path_cmd(photo_a, photo_b, db_path, as_json):
+        """A path of registered photos from PHOTO_A to PHOTO_B in which every step is a small,
+        well-supported move (>= 50 verified inliers, a turn of at most 45 degrees), the cheapest
+        by Finding Paths' transition cost rather than the fewest hops."""
+        from sfm.paths import find_path
+
+        with open_db(db_path, read_only=True, must_exist=True) as store:
+            a, b = _registered(store, photo_a), _registered(store, photo_b)
+            try:
+                res = find_path(store, a, b)
+            except LookupError as e:
+                raise click.ClickException(str(e).strip("'\"")) from None
+            paths = _paths(store, res["image_ids"])
+        out = {"photos": [paths[i] for i in res["image_ids"]], "steps": res["steps"]}
+        if as_json:
+            click.echo(json.dumps(out))
+            return
+        click.echo(out["photos"][0])
+        for p, st in zip(out["photos"][1:], out["steps"], strict=True):
+            click.echo(f"  -> {p}  ({st['inliers']} inliers, {st['angle_deg']:g} degrees)")

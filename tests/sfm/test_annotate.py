@@ -132,3 +132,15 @@ def test_unregistered_photo_is_one_error_line(db):
     assert r.exit_code != 0 and "outside the photo" in r.output
     r = _run("related", "nosuch.jpg", "--db", path)
     assert r.exit_code != 0 and "not a photo of this database" in r.output
+
+
+def test_path_json_contract(db):
+    path, _, _ = db
+    r = _run("path", "place0/img000.jpg", "place0/img005.jpg", "--db", path, "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["photos"][0] == "place0/img000.jpg" and out["photos"][-1] == "place0/img005.jpg"
+    assert len(out["steps"]) == len(out["photos"]) - 1
+    assert all(s["inliers"] >= 50 and 0 <= s["angle_deg"] <= 45 for s in out["steps"])
+    r = _run("path", "place0/img000.jpg", "lonely.jpg", "--db", path)
+    assert r.exit_code != 0 and "not registered" in r.output

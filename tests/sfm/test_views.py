@@ -96,3 +96,18 @@ def test_view_score_prefers_frontal_and_large():
     # a photo that does not observe the points (occluded) does not get them
     seen[2] = False
     assert view_scores(cams, xyz, seen, None)["n_points"][2] == 0
+
+
+def test_path_takes_small_supported_steps_not_fewest_hops():
+    from sfm.paths import PathConfig, plan_path
+
+    # five cameras turning 20 degrees each; 0 -> 4 directly is a 80 degree turn
+    ang = np.radians(np.arange(5) * 20.0)
+    axes = np.column_stack([np.sin(ang), np.zeros(5), np.cos(ang)])
+    a = np.array([0, 1, 2, 3, 0, 0])
+    b = np.array([1, 2, 3, 4, 4, 2])
+    inl = np.array([200, 200, 200, 200, 500, 30])  # 0-2 (40 degrees) has too few inliers
+    rows, steps = plan_path(axes, a, b, inl, 0, 4, PathConfig())
+    assert rows == [0, 1, 2, 3, 4]
+    assert all(s["inliers"] >= 50 and s["angle_deg"] <= 45 for s in steps) and len(steps) == 4
+    assert plan_path(axes, a[:2], b[:2], inl[:2], 0, 4) is None
