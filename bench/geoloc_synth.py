@@ -55,6 +55,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geoloc.calibrate import AutoConfig  # noqa: E402
+from geoloc.descriptors import DEFAULT_KINDS  # noqa: E402
 from geoloc.knn import IndexConfig  # noqa: E402
 from geoloc.locate import THRESHOLDS_KM, LocateConfig, neighbours_for  # noqa: E402
 from geoloc.stages import (  # noqa: E402
@@ -115,7 +116,7 @@ def world_split(root: Path, cfg: SynthConfig, workers: int | None):
     gt = json.loads((root / "ground_truth.json").read_text())
     with Store(root / "w.duckdb", read_only=True) as store:
         im = store.query_df("SELECT image_id, path FROM images")
-        full = read_geo_database(store)
+        full = read_geo_database(store, DEFAULT_KINDS)
     place = {int(i): gt["photos"][p]["place"] for i, p in zip(im["image_id"], im["path"], strict=True)}
     is_q = np.array([place[int(i)].endswith("_p0") for i in full.image_ids])
     return full.subset(~is_q), full.subset(is_q)

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from geoloc.descriptors import DEFAULT_KINDS, KINDS
+from geoloc.descriptors import KINDS
 from geoloc.schema import GEOLOC_MIGRATIONS
 from geoloc.search import GeoDatabase, build_geo_database, common_image_ids, merge_positions
 from index.images import read_images
@@ -26,7 +26,7 @@ def has_scene_descriptors(store: Store) -> bool:
     return store.has_table("scene_descriptors") and store.count("scene_descriptors") > 0
 
 
-def read_scene_descriptors(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
+def read_scene_descriptors(store: Store, kinds: Sequence[str],
                            image_ids: Sequence[int] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The stored descriptors of the images that have every requested kind.
 
@@ -65,7 +65,7 @@ def read_positions(store: Store, extra_positions: np.ndarray | dict | None = Non
                            r["gps_source"].tolist(), extra_positions)
 
 
-def read_geo_database(store: Store, kinds: Sequence[str] = DEFAULT_KINDS,
+def read_geo_database(store: Store, kinds: Sequence[str],
                       extra_positions: np.ndarray | dict | None = None,
                       exclude_image_ids: Sequence[int] | None = None) -> GeoDatabase:
     """The geolocation database: described photos that have a position.

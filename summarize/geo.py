@@ -58,7 +58,7 @@ class GeoClusters:
 
 
 def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float,
-                   max_iter: int = 100, tol_frac: float = 1e-3) -> GeoClusters:
+                   max_iter: int = 100, converge_frac: float = 1e-3) -> GeoClusters:
     """Flat-kernel mean-shift of GPS positions from grid seeds (``geoloc.geo.mean_shift`` with
     ``kernel='flat'``, ``seeds='grid'``).
 
@@ -69,7 +69,7 @@ def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float
         Kernel radius (0.1 for landmarks, 50 for cities in Crandall et al.).
     max_iter : int
         Iterations per seed.
-    tol_frac : float
+    converge_frac : float
         A seed has converged when it moves less than this fraction of the bandwidth.
 
     Returns
@@ -86,7 +86,7 @@ def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float
         z = np.zeros(0)
         return GeoClusters(np.zeros(0, np.int64), z, z, np.zeros(0, np.int64), z)
     m = mean_shift(lat, lon, bandwidth_km=bandwidth_km, kernel="flat", seeds="grid",
-                   max_iter=max_iter, tol_km=tol_frac * bandwidth_km)
+                   max_iter=max_iter, tol_km=converge_frac * bandwidth_km)
     counts = np.rint(m.mass).astype(np.int64)
     order = np.lexsort((m.lon_deg, m.lat_deg, -counts))
     relabel = np.empty(len(order), np.int64)

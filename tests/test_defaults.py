@@ -26,8 +26,6 @@ KNOWN = {
     ('geoloc.geo', 'mean_shift_sphere', 'bandwidth_km'),
     ('geoloc.geo', 'prior_position', 'seed'),
     ('geoloc.geo', 'probability_map', 'bandwidth_km'),
-    ('geoloc.readers', 'read_geo_database', 'kinds'),
-    ('geoloc.readers', 'read_scene_descriptors', 'kinds'),
     ('geoloc.search', 'calibrate_uncertainty', 'seed'),
     ('index.features', '_opencv_sift', 'contrast_threshold'),
     ('index.features', '_opencv_sift', 'precise_upscale'),
@@ -80,7 +78,6 @@ KNOWN = {
     ('sfm.popup_model', '__init__', 'seed'),
     ('sfm.regions', 'slic', 'compactness'),
     ('sfm.regions', 'slic', 'region_px'),
-    ('summarize.geo', 'mean_shift_gps', 'tol_frac'),
 }
 
 

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from geoloc.descriptors import DEFAULT_KINDS
 from geoloc.geo import haversine_km
 from geoloc.knn import IndexConfig
 from geoloc.locate import LocateConfig
@@ -39,7 +40,7 @@ def test_describe_is_resumable_and_records_errors(toy_store):
 def test_photo_without_gps_is_never_in_the_database(toy_store):
     store, _, info = toy_store
     run_describe(store, DescribeConfig(), workers=1)
-    db = read_geo_database(store)
+    db = read_geo_database(store, DEFAULT_KINDS)
     assert set(db.image_ids.tolist()) == set(info["gps_ids"].tolist())
     assert not np.isin(info["nogps_ids"], db.image_ids).any()
     # the no-GPS photos look like region 0; a region-0 query still never gets them as neighbours
@@ -49,7 +50,7 @@ def test_photo_without_gps_is_never_in_the_database(toy_store):
     assert not set(n["image_id"] for n in res["neighbours"]) & set(info["nogps_ids"].tolist())
     # injected camera centres put a photo without GPS in
     extra = np.array([[info["nogps_ids"][0], 10.0, 20.0], [info["gps_ids"][0], -5.0, -5.0]])
-    db2 = read_geo_database(store, extra_positions=extra)
+    db2 = read_geo_database(store, DEFAULT_KINDS, extra_positions=extra)
     assert len(db2) == len(db) + 1
     row = list(db2.image_ids).index(info["nogps_ids"][0])
     assert (db2.lat_deg[row], db2.source[row]) == (10.0, "sfm")

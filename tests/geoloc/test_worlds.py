@@ -6,6 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
+from geoloc.descriptors import DEFAULT_KINDS
 from geoloc.knn import IndexConfig
 from geoloc.locate import LocateConfig
 from geoloc.stages import (
@@ -33,7 +34,7 @@ def world8(tmp_path_factory):
     gt = json.loads((root / "ground_truth.json").read_text())
     im = store.query_df("SELECT image_id, path FROM images")
     place = {int(i): gt["photos"][p]["place"] for i, p in zip(im["image_id"], im["path"], strict=True)}
-    full = read_geo_database(store)
+    full = read_geo_database(store, DEFAULT_KINDS)
     store.close()
     is_q = np.array([place[int(i)].endswith("_p0") for i in full.image_ids])
     return full.subset(~is_q), full.subset(is_q)
@@ -85,7 +86,7 @@ def test_lund_leave_one_out_within_200_m(shared_data, tmp_path):
     store = Store(tmp_path / "lund.duckdb")
     ingest.run_ingest(store, root, workers=1)
     run_describe(store, DescribeConfig(), workers=2)
-    full = read_geo_database(store)
+    full = read_geo_database(store, DEFAULT_KINDS)
     n_images = store.count("images")
     store.close()
     assert len(full) == n_images == 29        # every Lund photo has EXIF GPS

@@ -201,6 +201,7 @@ def test_killed_runs_are_marked_interrupted_when_the_next_run_starts(tmp_path):
 
 
 def test_newer_component_schema_refused_by_readers(tmp_path):
+    from geoloc.descriptors import DEFAULT_KINDS
     from geoloc.stages import read_scene_descriptors
     from sfm.readers import read_poses
 
@@ -209,7 +210,7 @@ def test_newer_component_schema_refused_by_readers(tmp_path):
         s.con.execute("INSERT INTO schema_versions (component, version) VALUES ('geoloc', 99), ('sfm', 99)")
     with Store(p, read_only=True) as s:
         with pytest.raises(SchemaTooNewError, match="geoloc schema v99"):
-            read_scene_descriptors(s)
+            read_scene_descriptors(s, DEFAULT_KINDS)
         with pytest.raises(SchemaTooNewError, match="sfm schema v99"):
             read_poses(s)
 
