@@ -69,6 +69,7 @@ KNOWN = {
     ('sfm.colmap_estimators', 'verify_two_view', 'min_trials'),
     ('sfm.colmap_estimators', 'verify_two_view', 'seed'),
     ('sfm.match', 'iter_matches', 'chunk_pairs'),
+    ('sfm.metrology', 'height_from_model', 'min_points'),
     ('sfm.nn', '__init__', 'nn'),
     ('sfm.nn', '__init__', 'seed'),
     ('sfm.nn', 'match_descriptors', 'mutual'),
@@ -77,7 +78,13 @@ KNOWN = {
     ('sfm.nn', 'match_descriptors', 'root_sift'),
     ('sfm.popup_model', '__init__', 'seed'),
     ('sfm.regions', 'slic', 'compactness'),
+    ('sfm.regions', 'slic', 'min_fraction'),
     ('sfm.regions', 'slic', 'region_px'),
+    ('sfm.views', 'box_samples', 'k'),
+    ('sfm.views', 'photos_of', 'min_fraction'),
+    ('sfm.views', 'photos_of', 'min_points'),
+    ('sfm.views', 'views_of', 'min_fraction'),
+    ('sfm.views', 'views_of', 'min_points'),
 }
 
 
