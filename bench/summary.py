@@ -629,6 +629,26 @@ def _popup(d: dict) -> list[dict]:
                       f"median {sorted(r['wall_s'] for r in real)[len(real) // 2] if real else None} s each")]
 
 
+def _browse(d: dict) -> list[dict]:
+    a, po, rel, paths = d["annotations"], d["photos_of"], d["related"]["all_directional"], d["paths"]
+    ring = d.get("speed_ring", {})
+    what = f"synthetic {d.get('photos', '?')} photos"
+    return [
+        _headline(f"{what}: annotation transfers with IoU >= 0.7, share of photos truly seeing the box (goal >= 0.9)",
+                  a["iou_ge_0.7_share"], None, None, "",
+                  f"{a['boxes']} boxes, {a['photo_box_pairs_truly_seeing']} photo-box pairs; median IoU {a['iou_median']}"),
+        _headline("  transfers to photos that do not see the box, share (goal <= 0.05)", a["false_transfer_share"],
+                  None, None, "", f"of {a['photo_box_pairs_not_seeing']} such pairs"),
+        _headline("  photos-of recall (goal >= 0.9)", po["recall"], None, None, "", f"precision {po['precision']}"),
+        _headline("  related views: directional relations right, share (goal >= 0.9)", rel["correct_share"], None,
+                  None, "", f"of {rel['given']} given"),
+        _headline("  paths found, every step >= 50 inliers and <= 45 degrees", paths["every_step_ok"], paths["asked"],
+                  ratio(paths["every_step_ok"], paths["asked"]), "", f"mean {paths['mean_steps']} steps"),
+        _headline(f"  related-views core on {ring.get('photos', '?')} simulated cameras: seconds (goal <= 60)",
+                  ring.get("related_core_s"), None, None, "s", f"{ring.get('relations')} relations"),
+    ]
+
+
 # (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -688,6 +708,7 @@ SOURCES = [
     ("vanishing.json", "vanishing.py", _vanishing),
 
     ("popup.json", "popup.py", _popup),
+    ("browse.json", "browse.py", _browse),
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
 ]
