@@ -10,7 +10,7 @@ photos:
 
 and prints the balance ``saved = (P_e - P_r) * t_pair - (vocab + retrieve)``: retrieval is worth
 it where ``saved > 0``. ``placemine index`` matches exhaustively (no vocabulary) at N <= 41
-(``index.retrieval.SMALL_COLLECTION_PHOTOS``).
+(``index.search.SMALL_COLLECTION_PHOTOS``).
 
     python bench/small_collections.py [--sizes 24,41,60,90] [--workers 2] [--sample 120]
 """

@@ -532,7 +532,7 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
 
 def _retrieve_instance(store: Store, path) -> list[tuple[int, int]]:
     """(image_id, spatial inliers) of the photo's retrieved collection photos ([] unindexed)."""
-    from index.retrieval import SimilarPhotos
+    from index.search import SimilarPhotos
 
     try:
         search = SimilarPhotos(store)

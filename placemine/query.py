@@ -213,7 +213,8 @@ class QuerySession:
         # OpenCV's SIFT both release the GIL): a third of a one-photo query's start
         for p in prefetch:
             self.prefetch(p)
-        from index.retrieval import RetrieveConfig, open_search
+        from index.retrieval import RetrieveConfig
+        from index.search import open_search
 
         try:
             # the vocabulary's retrieval, or in a collection too small for one every photo scored

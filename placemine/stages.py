@@ -63,7 +63,7 @@ def stage_extract(store: Store, cfg: ExtractConfig, ctx: StageContext) -> dict:
 
 def stage_vocab(store: Store, cfg: VocabConfig, ctx: StageContext) -> dict:
     from index.executor import coordinator_threads
-    from index.retrieval import SMALL_COLLECTION_PHOTOS, small_collection
+    from index.search import SMALL_COLLECTION_PHOTOS, small_collection
     from index.vocab import run_vocab
 
     # a small collection is matched exhaustively and searched photo by photo (index.retrieval)
@@ -79,7 +79,7 @@ def stage_retrieve(store: Store, cfg: PairsConfig, ctx: StageContext) -> dict:
     import dataclasses
 
     from index.pairs import run_retrieve
-    from index.retrieval import small_collection
+    from index.search import small_collection
 
     if small_collection(store) is not None and cfg.mode == "retrieval":
         cfg = dataclasses.replace(cfg, mode="exhaustive")

@@ -37,7 +37,7 @@ KNOWN = {
     ('index.pair_select', 'select_pairs', 'min_pairs_per_image'),
     ('index.pair_select', 'select_pairs', 'min_spatial_inliers'),
     ('index.photofiles', 'walk_photos', 'follow_links'),
-    ('index.retrieval', 'query', 'k'),
+    ('index.search', 'query', 'k'),
     ('index.retrieval', 'retrieve', 'k'),
     ('index.retrieval', 'retrieve_features', 'k'),
     ('index.spatial', 'spatial_inliers', 'max_hypotheses'),

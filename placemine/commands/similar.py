@@ -33,7 +33,7 @@ def similar_cmd(photos, db_path, k, as_json):
     loaded once for all the photos. A photo that cannot be read is reported on stderr and
     the others are still answered (exit code 1).
     """
-    from index.retrieval import SimilarPhotos
+    from index.search import SimilarPhotos
 
     store = open_db(db_path, read_only=True)
     failed = 0

@@ -9,14 +9,8 @@ import pytest
 from index.features import ExtractConfig, rootsift, run_extract
 from index.ingest import run_ingest
 from index.pairs import PairsConfig, run_retrieve
-from index.retrieval import (
-    Hit,
-    RetrieveConfig,
-    feature_overlap,
-    open_retriever,
-    ratio_correspondences,
-    retrieve,
-)
+from index.retrieval import Hit, RetrieveConfig, open_retriever, retrieve
+from index.search import feature_overlap, ratio_correspondences
 from index.spatial import spatial_inliers, word_correspondences
 from index.store import Store
 from index.vocab import run_vocab

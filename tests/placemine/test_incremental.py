@@ -37,7 +37,7 @@ def collection(tmp_path_factory):
 def _index(db, photos, monkeypatch):
     # the small-collection shortcut (exhaustive pairs, no vocabulary) is off: this is about
     # the vocabulary and retrieval of a grown collection, at a size a test can afford
-    monkeypatch.setattr("index.retrieval.SMALL_COLLECTION_PHOTOS", 0)
+    monkeypatch.setattr("index.search.SMALL_COLLECTION_PHOTOS", 0)
     configs = {"vocab": VocabConfig(n_words=256), "retrieve": PairsConfig(k=8)}
     with Store(db) as store:
         return run_pipeline(store, str(photos), workers=1, skip=SKIP, configs=configs)

@@ -91,7 +91,7 @@ def test_each_stage_writes_the_tables_it_declares(synth_small, tmp_path, monkeyp
     per-item ``task`` (nothing for a stage without one)."""
     import index.stage
 
-    monkeypatch.setattr("index.retrieval.SMALL_COLLECTION_PHOTOS", 0)  # vocab and retrieval run
+    monkeypatch.setattr("index.search.SMALL_COLLECTION_PHOTOS", 0)  # vocab and retrieval run
     changed: dict[str, set[str]] = {}
     tasks: list[str] = []
     ran: dict[str, set[str]] = {}

@@ -14,7 +14,8 @@ from PIL import Image
 from index.features import ExtractConfig, run_extract
 from index.ingest import run_ingest
 from index.pairs import PairsConfig, run_retrieve
-from index.retrieval import RetrieveConfig, SimilarPhotos
+from index.retrieval import RetrieveConfig
+from index.search import SimilarPhotos
 from index.store import Store
 from index.vocab import run_vocab
 from index.vocab_settings import VocabConfig
@@ -143,9 +144,9 @@ def test_similar_scores_every_photo_of_a_collection_without_vocabulary(small, tm
 
 
 def test_a_large_collection_without_vocabulary_is_told_to_index(small, monkeypatch):
-    import index.retrieval
+    import index.search
 
     db, _, held = small
-    monkeypatch.setattr(index.retrieval, "SMALL_COLLECTION_PHOTOS", 3)
+    monkeypatch.setattr(index.search, "SMALL_COLLECTION_PHOTOS", 3)
     with Store(db, read_only=True) as store, pytest.raises(LookupError, match="no vocabulary"):
         SimilarPhotos(store)
