@@ -50,3 +50,46 @@ def test_pycolmap_only_in_the_sfm_adapter_and_index_features():
                 if any(n and n.split(".")[0] == "pycolmap" for n in names):
                     users.add(str(f.relative_to(ROOT)))
     assert users <= {"sfm/colmap.py"}, users
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Library module -> the library modules it imports, function-level imports included."""
+    files = {_module_name(f): f for pkg in OURS for f in (ROOT / pkg).rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for mod, f in files.items():
+        deps = set()
+        for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
+            if isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name in files}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module in files:
+                # `from pkg import module` names a module; `from module import name` the module
+                subs = {f"{node.module}.{a.name}" for a in node.names} & files.keys()
+                deps |= subs or {node.module}
+        graph[mod] = deps - {mod}
+    return graph
+
+
+# Left to undo (issue 37): the explorer's pages import its plots and the pop-up page, which
+# import the pages' HTML helpers back (function-level imports). The way out is the shared
+# piece (esc, figure_json, write_assets, the page template, model_page_name) moved into a
+# module below pages, plots and popup. Only shrinks: a module that leaves the circle fails.
+KNOWN_CIRCLE = {"placemine.explore.pages", "placemine.explore.plots", "placemine.explore.popup",
+                "placemine.popup"}
+
+
+def test_no_import_circle_between_modules():
+    # a circle hidden in function-level imports (index.hamming <-> index.vocab) still means
+    # neither module can be read, tested or moved without the other: the shared piece
+    # belongs in a module below both
+    import networkx as nx
+
+    g = nx.DiGraph([(m, d) for m, deps in _module_graph().items() for d in deps])
+    circles = [set(c) for c in nx.strongly_connected_components(g) if len(c) > 1]
+    assert all(c <= KNOWN_CIRCLE for c in circles), f"import circles: {[sorted(c) for c in circles]}"
+    left = set().union(*circles) if circles else set()
+    assert left == KNOWN_CIRCLE, f"no longer in a circle, remove from KNOWN_CIRCLE: {sorted(KNOWN_CIRCLE - left)}"
