@@ -20,6 +20,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any
 
+from index.processes import STOP_SIGNALS, die_with_parent, ignore_stop_signals, stop_signals_ignored
+
 
 @dataclass
 class TaskError:
@@ -153,29 +155,6 @@ def single_threaded() -> Iterator[None]:
         faiss.omp_set_num_threads(before)
 
 
-def _die_with_coordinator() -> None:
-    """End this worker process as soon as the process that created it is gone.
-
-    A pool worker busy in a task (or with the items already queued to it) does not notice
-    that its coordinator was killed (``kill -9``, out of memory) and went on using the CPU for
-    minutes; the forkserver stays up as long as any worker does. multiprocessing gives each
-    child a sentinel of its creator (a pipe end that the kernel closes when the creator dies,
-    even as a zombie); a daemon thread waits on it and exits the worker.
-    """
-    import multiprocessing.connection
-    import threading
-
-    parent = multiprocessing.parent_process()
-    if parent is None or getattr(parent, "sentinel", None) is None:  # pragma: no cover
-        return
-
-    def watch() -> None:
-        multiprocessing.connection.wait([parent.sentinel])
-        os._exit(1)
-
-    threading.Thread(target=watch, name="placemine-watchdog", daemon=True).start()
-
-
 _LIBC = None
 
 
@@ -214,58 +193,61 @@ def trim_heap() -> bool:
 
 
 def _worker_init() -> None:
-    # Ctrl-C is the coordinator's to handle: it ends the workers itself (see
-    # Executor._map_processes); a worker idle or busy would otherwise print a KeyboardInterrupt
-    # traceback of its own
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C, SIGTERM and SIGHUP are the coordinator's to handle: it ends the workers itself
+    # (see Executor._map_processes). A worker would otherwise print a KeyboardInterrupt
+    # traceback of its own, or die first and turn its item into a recorded error.
+    ignore_stop_signals()
     _limit_threads()
-    _die_with_coordinator()
+    # a busy worker does not notice that its coordinator was killed (kill -9, out of memory)
+    # and went on for minutes; the forkserver stays up as long as any worker does
+    die_with_parent()
 
 
 def _forkserver_ignoring_sigint() -> None:
-    """Start multiprocessing's forkserver (once per process) with SIGINT ignored.
+    """Start multiprocessing's forkserver (once per process) with the stop signals ignored.
 
     Pool workers are forked from it and start with its signal dispositions, so a Ctrl-C that
     lands while they are still starting (importing, before :func:`_worker_init`) does not
-    print a traceback in each of them either. Only the main thread may change a handler;
-    elsewhere the forkserver starts as multiprocessing starts it.
+    print a traceback in each of them either, and a SIGTERM or SIGHUP sent to the whole
+    process group does not kill the forkserver (and with it every worker, whose items would
+    be recorded as failed) before the coordinator has committed what finished. Only the main
+    thread may change a handler; elsewhere the forkserver starts as multiprocessing starts it.
     """
     from multiprocessing import forkserver
 
-    if threading.current_thread() is not threading.main_thread():
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
+    with stop_signals_ignored():
         forkserver.ensure_running()
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 @contextlib.contextmanager
 def _sigint_deferred() -> Iterator[None]:
-    """Hold a Ctrl-C that arrives inside the block until the block is done.
+    """Hold a stop signal (Ctrl-C, SIGTERM, SIGHUP) that arrives inside the block until the
+    block is done.
 
     ``pool.submit`` may start a worker process; interrupted between the start and the
     pool's record of it, the worker would be left to start alone after the pool is gone (and
     fail on its vanished semaphore, with a traceback). Python runs signal handlers in the main
-    thread only, so swapping the handler there defers the signal wherever it was delivered.
+    thread only, so swapping the handlers there defers the signal wherever it was delivered.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     got: list[int] = []
-    old = signal.signal(signal.SIGINT, lambda signum, _frame: got.append(signum))
+    old = {s: signal.signal(s, lambda signum, _frame: got.append(signum)) for s in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        for s, h in old.items():
+            signal.signal(s, h)
         if got:
-            if old is signal.default_int_handler:
+            signum = got[0]
+            h = old[signum]
+            if h is signal.default_int_handler:
                 raise KeyboardInterrupt
-            if old is signal.SIG_DFL:
-                os.kill(os.getpid(), signal.SIGINT)
-            elif callable(old):
-                old(signal.SIGINT, None)
+            if h is signal.SIG_DFL:
+                os.kill(os.getpid(), signum)
+            elif callable(h):
+                h(signum, None)
 
 
 def _end_workers(pool: ProcessPoolExecutor) -> None:

@@ -115,7 +115,10 @@ def _opencv_sift(grey: np.ndarray, max_features: int, contrast_threshold: float 
 
 
 def _pycolmap_sift(grey: np.ndarray, max_features: int) -> tuple[np.ndarray, np.ndarray]:
-    import pycolmap
+    from index.processes import keep_signal_handlers
+
+    with keep_signal_handlers():  # glog's SIGTERM handler would print a C stack trace
+        import pycolmap
 
     key = ("colmap", max_features)
     sift = _SIFT_CACHE.get(key)

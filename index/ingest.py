@@ -34,7 +34,7 @@ from index.csvinput import (
 from index.exif import FULL_FRAME_DIAGONAL_MM, focal_px_from_exif, parse_exif, parse_gps
 from index.photofiles import MIN_SIDE_PX, PHOTO_EXTENSIONS, probe_file, safe_text, walk_photos
 from index.stage import Chunks, Execution, Progress, run_chunked
-from index.store import Store
+from index.store import Store, ended_status
 
 # Names callers knew here before the pure cores moved out (index.exif, index.csvinput,
 # index.photofiles); `probe_file` is also looked up here by run_ingest at call time.
@@ -177,8 +177,8 @@ def run_ingest(store: Store, root: str | os.PathLike, cfg: IngestConfig = Ingest
         work = Chunks([(root_abs, p) for p in todo], probe_file, write, chunk=cfg.chunk_files, total=len(todo),
                       unit="img", ordered=True)
         run_chunked(store, run, work, Execution(workers if len(todo) > 8 else 1, dask_address, progress))
-    except BaseException:
-        store.finish_run(run, status="failed", found=summary.found, new_images=summary.new_images,
+    except BaseException as e:
+        store.finish_run(run, status=ended_status(e), found=summary.found, new_images=summary.new_images,
                          duplicates=summary.duplicates, errors=summary.errors)
         raise
     if cfg.gps_csv:

@@ -163,6 +163,12 @@ class Run:
     counts: dict = field(default_factory=dict)
 
 
+def ended_status(exc: BaseException) -> str:
+    """The ``runs`` status of a run that ``exc`` ended: ``interrupted`` for Ctrl-C, SIGTERM
+    and SIGHUP (a ``KeyboardInterrupt``: :class:`index.processes.Interrupted`), else ``failed``."""
+    return "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+
+
 # --- the store ---------------------------------------------------------------------------------
 
 
@@ -542,10 +548,7 @@ class Store:
         first: DuckDB admits one writing process, so they belong to a process that was killed
         (``kill -9``, a power cut) before it could record how it ended.
         """
-        mine = _OPEN_RUNS.get(self._key, set())
-        self.con.execute(
-            "UPDATE runs SET status = 'interrupted' WHERE status = 'running' AND NOT "
-            "list_contains(?::INTEGER[], run_id)", [sorted(mine)])
+        self.interrupt_stale_runs()
         run_id = int(self.next_ids("run_id_seq", 1)[0])
         self.con.execute(
             "INSERT INTO runs (run_id, stage, config_json, config_hash, started_at, status) "
@@ -555,13 +558,26 @@ class Store:
         _OPEN_RUNS.setdefault(self._key, set()).add(run_id)
         return Run(run_id=run_id, stage=stage, started=time.perf_counter())
 
+    def interrupt_stale_runs(self) -> None:
+        """Mark ``interrupted`` the runs left ``running`` by a process that is gone.
+
+        DuckDB admits one writing process, so a ``running`` run this process did not start
+        belongs to one that was killed (``kill -9``, a power cut, a stage process killed
+        after its grace) before it could record how it ended.
+        """
+        mine = _OPEN_RUNS.get(self._key, set())
+        self.con.execute(
+            "UPDATE runs SET status = 'interrupted' WHERE status = 'running' AND NOT "
+            "list_contains(?::INTEGER[], run_id)", [sorted(mine)])
+
     @contextlib.contextmanager
     def run(self, stage: str, cfg: Any = None) -> Iterator[Run]:
         """Record a stage run around a ``with`` block.
 
         The block fills ``run.counts``; they are stored when it ends. The run is recorded as
-        ``ok`` when the block finishes and as ``failed`` (with the counts reached so far) when it
-        raises, including on Ctrl-C, so an interrupted job shows in ``runs`` and a rerun resumes.
+        ``ok`` when the block finishes, ``interrupted`` when Ctrl-C, SIGTERM or SIGHUP cut it
+        short (a ``KeyboardInterrupt``) and ``failed`` when it raises anything else, with the
+        counts reached so far, so a cut-short job shows in ``runs`` and a rerun resumes.
 
         Examples
         --------
@@ -571,8 +587,8 @@ class Store:
         run = self.start_run(stage, cfg)
         try:
             yield run
-        except BaseException:
-            self.finish_run(run, status="failed")
+        except BaseException as e:
+            self.finish_run(run, status=ended_status(e))
             raise
         self.finish_run(run)
 

@@ -7,6 +7,7 @@ group; this module only builds the group and turns errors into one clear line.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 import click
@@ -14,7 +15,28 @@ import click
 from placemine.commands import COMMAND_MODULES, LazyGroup
 
 
-@click.group(cls=LazyGroup, modules=COMMAND_MODULES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110, "terminal_width": 110})
+class _Stopped(Exception):  # noqa: N818 - not an error: SIGTERM or SIGHUP
+    """SIGTERM or SIGHUP ended the command (not a KeyboardInterrupt, so click does not print
+    the blank line that closes a terminal's ``^C`` echo before ``placemine: aborted``)."""
+
+    def __init__(self, exit_code: int):
+        super().__init__(exit_code)
+        self.exit_code = exit_code
+
+
+class _Group(LazyGroup):
+    def invoke(self, ctx: click.Context):
+        from index.processes import Interrupted
+
+        try:
+            return super().invoke(ctx)
+        except Interrupted as e:
+            if e.signum == signal.SIGINT:
+                raise
+            raise _Stopped(e.exit_code) from None
+
+
+@click.group(cls=_Group, modules=COMMAND_MODULES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110, "terminal_width": 110})
 @click.version_option(package_name="placemine")
 def cli() -> None:
     """placemine: mine photo collections of places into one DuckDB file.
@@ -47,23 +69,32 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(cli.get_help(click.Context(cli, info_name="placemine")))
         sys.exit(0)
     _FAST_EXIT = False
+    from index.processes import STOP_SIGNALS, exit_code, interrupt_on_signals
+
+    # SIGTERM and SIGHUP (the terminal closed) stop a command as Ctrl-C does: what finished is
+    # committed, the run recorded `interrupted`, one line, exit 128 + the signal's number
+    handlers = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    interrupt_on_signals()
     try:
         cli.main(args=args, prog_name="placemine", standalone_mode=False)
         if _FAST_EXIT and argv is None:
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(0)
-    except click.exceptions.Abort:
+    except click.exceptions.Abort as e:
         click.echo("placemine: aborted", err=True)
-        sys.exit(130)
+        sys.exit(exit_code(e))
+    except _Stopped as e:
+        click.echo("placemine: aborted", err=True)
+        sys.exit(e.exit_code)
     except click.ClickException as e:
         click.echo(f"placemine: error: {e.format_message()}", err=True)
         sys.exit(e.exit_code or 1)
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
-    except KeyboardInterrupt:
-        click.echo("placemine: interrupted (what was committed is kept; rerun to resume)", err=True)
-        sys.exit(130)
+    except KeyboardInterrupt as e:  # outside the command (click turns one inside into Abort)
+        click.echo("placemine: aborted", err=True)
+        sys.exit(exit_code(e))
     except Exception as e:  # noqa: BLE001 - a user sees one line, a developer asks for more
         if os.environ.get("PLACEMINE_DEBUG"):
             raise
@@ -72,6 +103,11 @@ def main(argv: list[str] | None = None) -> None:
         if not user_error:
             click.echo("  (set PLACEMINE_DEBUG=1 for the traceback)", err=True)
         sys.exit(1)
+    finally:
+        if argv is not None:  # called in-process (tests): leave the caller's handlers as they were
+            for s, h in handlers.items():
+                if h is not None:
+                    signal.signal(s, h)
 
 
 def error_line(e: Exception) -> tuple[str, bool]:

@@ -11,7 +11,9 @@ that cannot load is a :class:`placemine.registry.StageLoadError`, not a stage le
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -78,13 +80,28 @@ class StageProcessError(RuntimeError):
     """A stage's own process ended without a result (killed, out of memory)."""
 
 
+# How long a stage process may take to stop after a stop signal (commit the chunk that
+# finished, record its run ``interrupted``, end its workers) before it is killed. Its Python
+# handler runs between bytecodes: a long C call (faiss k-means) delays it.
+STOP_GRACE_S = 10.0
+
+
 def _stage_child(db_path: str, spec: StageSpec, cfg: Any, ctx: StageContext, conn) -> None:
     """Body of a stage's own process: open the database, run the stage, send back
-    ``("ok", counts)`` or ``("error", exception)`` (with the stage's traceback as a note)."""
+    ``("ok", counts)`` or ``("error", exception)`` (with the stage's traceback as a note).
+
+    It dies with the coordinator (:func:`index.processes.die_with_parent`) and takes Ctrl-C,
+    SIGTERM and SIGHUP as an interrupt; it started with them blocked, so one that came while
+    it was importing is delivered now, to that handler."""
     import traceback
 
+    from index.processes import die_with_parent, interrupt_on_signals, unblock_stop_signals
+
+    die_with_parent()
+    interrupt_on_signals()
     name = spec.name
     try:
+        unblock_stop_signals()
         with Store(db_path) as store:
             out = run_stage(store, spec, cfg, ctx)
         conn.send(("ok", out))
@@ -101,16 +118,26 @@ def _stage_child(db_path: str, spec: StageSpec, cfg: Any, ctx: StageContext, con
 def _run_isolated(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) -> dict:
     """Run stage ``spec`` in a fresh process (spawned: a new interpreter, nothing inherited
     but the arguments) while ``store`` lends it the database file; ``store`` is connected
-    again however the stage ends."""
+    again however the stage ends.
+
+    Interrupted (Ctrl-C, SIGTERM, SIGHUP: :class:`index.processes.Interrupted`), the
+    coordinator passes the interrupt on to the stage process (a SIGTERM sent to the
+    coordinator alone reaches nothing else), which commits what finished and records its run
+    ``interrupted``; after :data:`STOP_GRACE_S` it is killed and its run marked so here."""
     import multiprocessing
+    import signal
+
+    from index.processes import stop_signals_blocked
 
     name = spec.name
     mp = multiprocessing.get_context("spawn")
     recv, send = mp.Pipe(duplex=False)
     store.close()
+    killed = False
     try:
         proc = mp.Process(target=_stage_child, args=(str(store.path), spec, cfg, ctx, send), name=f"placemine-{name}")
-        proc.start()
+        with stop_signals_blocked():  # the child (and the resource tracker) start with them blocked
+            proc.start()
         send.close()  # the child's end only: EOF when it dies
         try:
             kind, value = recv.recv()
@@ -119,16 +146,21 @@ def _run_isolated(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) ->
             raise StageProcessError(f"the {name} stage's process ended without a result (exit code "
                                     f"{proc.exitcode}); rerun to resume") from None
         except KeyboardInterrupt:
-            # Ctrl-C reached the child too: let it record its run as failed and stop its workers
-            proc.join(timeout=60)
+            if proc.is_alive():  # it ignores a second one (a Ctrl-C reached it too)
+                with contextlib.suppress(OSError):
+                    os.kill(proc.pid, signal.SIGINT)
+            proc.join(timeout=STOP_GRACE_S)
             if proc.is_alive():
-                proc.terminate()
+                proc.kill()  # SIGKILL: pycolmap's SIGTERM handler would print a stack trace
+                killed = True
             raise
         finally:
             proc.join()
             recv.close()
     finally:
         store.reopen()
+        if killed:
+            store.interrupt_stale_runs()
     if kind == "error":
         raise value
     return value

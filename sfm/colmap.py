@@ -18,7 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pycolmap
+
+from index.processes import keep_signal_handlers
+
+with keep_signal_handlers():  # glog's SIGTERM handler would print a C stack trace
+    import pycolmap
 
 COLMAP_PX_OFFSET = 0.5
 # A focal length guess when EXIF gives none: COLMAP's own default (1.2 x the longer side).

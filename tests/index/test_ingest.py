@@ -267,7 +267,7 @@ def test_index_csv_photos_and_gps(shared_data, tmp_path):
             assert la is None
 
 
-def test_interrupted_ingest_keeps_probed_photos_and_records_failure(corpus, tmp_path, monkeypatch):
+def test_interrupted_ingest_keeps_probed_photos_and_records_the_interruption(corpus, tmp_path, monkeypatch):
     import index.ingest as ingest
 
     root, _ = corpus
@@ -287,7 +287,7 @@ def test_interrupted_ingest_keeps_probed_photos_and_records_failure(corpus, tmp_
         kept_ok = s.count("image_paths")
         kept = kept_ok + s.count("ingest_errors")
         status = s.con.execute("SELECT status FROM runs ORDER BY run_id DESC LIMIT 1").fetchall()[0][0]
-        assert kept == 4 and status == "failed"
+        assert kept == 4 and status == "interrupted"
         monkeypatch.setattr(ingest, "probe_file", real)
         again = run_ingest(s, root, workers=1)
         assert again.already == kept_ok  # stored photos are not probed again

@@ -80,15 +80,23 @@ def test_runs_recorded(tmp_path):
         assert stage == "demo" and status == "ok" and '"rows": 5' in counts and len(h) == 16
 
 
-def test_run_context_records_ok_and_failed(tmp_path):
+def test_run_context_records_ok_failed_and_interrupted(tmp_path):
+    from index.processes import Interrupted
+
     with Store(tmp_path / "a.duckdb") as s:
         with s.run("good", {"k": 1}) as r:
             r.counts["rows"] = 2
-        with pytest.raises(KeyboardInterrupt), s.run("bad") as r:
+        with pytest.raises(ValueError), s.run("bad") as r:
             r.counts["rows"] = 7
+            raise ValueError("bad input")
+        # Ctrl-C, and SIGTERM / SIGHUP (Interrupted), cut a run short: it did not fail
+        with pytest.raises(KeyboardInterrupt), s.run("ctrl-c") as r:
             raise KeyboardInterrupt
+        with pytest.raises(KeyboardInterrupt), s.run("sigterm") as r:
+            raise Interrupted(15)
         rows = s.con.execute("SELECT stage, status, counts_json FROM runs ORDER BY run_id").fetchall()
-        assert [(a, b) for a, b, _ in rows] == [("good", "ok"), ("bad", "failed")]
+        assert [(a, b) for a, b, _ in rows] == [("good", "ok"), ("bad", "failed"), ("ctrl-c", "interrupted"),
+                                                ("sigterm", "interrupted")]
         assert '"rows": 2' in rows[0][2] and '"rows": 7' in rows[1][2]
 
 
