@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -124,6 +124,16 @@ def _todo(store: Store, cfg: DescribeConfig, image_ids: Sequence[int] | None) ->
         store.query_df("SELECT image_id FROM scene_descriptor_errors")["image_id"].tolist())
     files = read_image_files(store, image_ids)
     return [(iid, files[iid], missing) for iid, missing in missing_kinds(files, done, cfg.kinds, failed)]
+
+
+def images_not_described(store: Store, cfg: DescribeConfig | None = None) -> np.ndarray:
+    """Photos lacking a scene descriptor of ``cfg.kinds`` without a recorded describe error,
+    ascending ``(N,) int64``: none once the stage has run."""
+    cfg = cfg or DescribeConfig()
+    if not store.has_table("scene_descriptors"):
+        return np.zeros(0, np.int64)
+    return np.asarray(sorted(i for i, _, _ in _todo(store, replace(cfg, retry_errors=False), None)),
+                      np.int64)
 
 
 def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: int | None = None,

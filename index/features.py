@@ -247,6 +247,12 @@ def _todo(store: Store) -> list[tuple[int, str]]:
     return [(int(i), os.path.join(r, p)) for i, r, p in zip(rows["image_id"], rows["root"], rows["path"], strict=True)]
 
 
+def images_not_extracted(store: Store, cfg: ExtractConfig | None = None) -> np.ndarray:
+    """Ingested photos with neither features nor a recorded feature error (what a rerun of
+    `extract` would do), ascending ``(N,) int64``: none once the stage has run."""
+    return np.asarray([i for i, _ in _todo(store)], np.int64)
+
+
 # Features per row of feature_blocks: 256 x (128 + 16) bytes = 36 KiB, so the 2,048 rows of
 # a vector that DuckDB pins at once while checkpointing stay ~74 MiB, whatever the photos'
 # feature counts (one ~1.1 MiB row per photo at 8,192 features failed past ~900 photos).

@@ -88,6 +88,18 @@ def resume_queries(store: Store, state: str) -> dict[int, tuple[float, int]]:
     return {int(i): (float(sc), int(n)) for i, sc, n in zip(r["image_id"], r["s"], r["n"], strict=True)}
 
 
+def images_not_queried(store: Store, cfg=None) -> np.ndarray:
+    """Photos with features whose candidate list was never computed (the retrieve stage's
+    queries), ascending ``(N,) int64``: none once the stage has run. A photo without features
+    has nothing to query with (its extract row says so). ``cfg`` (the stage's config) is
+    not needed."""
+    if not store.has_table("candidate_queries"):
+        return np.zeros(0, np.int64)
+    r = store.query_df("SELECT image_id FROM features WHERE n_features > 0 AND image_id NOT IN "
+                       "(SELECT image_id FROM candidate_queries) ORDER BY image_id")
+    return np.asarray(r["image_id"], np.int64)
+
+
 def record_queries(store: Store, queries: list[int], state: str, list_min_score=None, list_len=None) -> None:
     """Mark ``queries`` done in ``state`` (with their lists' last score and length)."""
     if not queries:

@@ -234,6 +234,9 @@ class _ChunkBuffer:
             self.flush()
             if self.max_chunks is not None and self.n_chunks >= self.max_chunks:
                 raise _StopChunks
+        # a reader (`query`, `stats`) waiting for the file gets it now, between two results:
+        # it sees every chunk committed so far (see index.dblock)
+        self.store.let_readers_in()
 
     def _next_ready(self) -> tuple[Any, Any] | None:
         if not self.work.ordered:

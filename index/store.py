@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import re
+import sys
 import time
 import uuid
 from collections.abc import Iterable, Iterator, Sequence
@@ -30,6 +31,9 @@ from typing import Any
 import duckdb
 import numpy as np
 import pyarrow as pa
+
+from index.dblock import LockHeld, ReaderTicket, WriterLock, holder
+from index.dblock import runs_placemine as _runs_placemine
 
 DEFAULT_DB = "placemine.duckdb"
 APP_NAME = "placemine"
@@ -193,20 +197,6 @@ def _lock_holder(msg: str) -> str:
     return f"another program ({prog}, PID {pid})"
 
 
-def _runs_placemine(argv: list[str]) -> bool:
-    """Whether a command line runs placemine: its ``placemine`` script or ``-m placemine``.
-
-    Not any mention of the word: an interpreter in ``.../placemine/.venv/bin/python`` (a
-    checkout named placemine) running something else is another program.
-    """
-    for i, a in enumerate(argv):
-        if os.path.basename(a) == "placemine":
-            return True
-        if a == "-m" and i + 1 < len(argv) and argv[i + 1].split(".")[0] == "placemine":
-            return True
-    return False
-
-
 # DuckDB compression methods placemine's writes never use (see Store.__init__).
 DISABLED_COMPRESSION = "zstd"
 
@@ -224,6 +214,12 @@ DISABLED_COMPRESSION = "zstd"
 # Override with PLACEMINE_DUCKDB_MEMORY (a DuckDB size such as '4GB').
 DUCKDB_MEMORY_LIMIT = "512MB"
 
+# A reader that finds the file open by a placemine writer waits this long for it to pause
+# (it does between two results of a stage, and between stages); a writer waits this long for
+# the readers it let in to close the file.
+READ_WAIT_S = float(os.environ.get("PLACEMINE_READ_WAIT_S", "60"))
+WRITE_WAIT_S = float(os.environ.get("PLACEMINE_WRITE_WAIT_S", "300"))
+
 # Runs this process started and has not finished, per database file: the others that are
 # still 'running' when a run starts were left by a killed process.
 _OPEN_RUNS: dict[str, set[int]] = {}
@@ -240,61 +236,180 @@ class Store:
         Open without write access (several readers may share the file).
     """
 
-    def __init__(self, path: str | os.PathLike = DEFAULT_DB, read_only: bool = False):
+    def __init__(self, path: str | os.PathLike = DEFAULT_DB, read_only: bool = False,
+                 inherit_lock: bool = False):
         self.path = Path(path)
         self.read_only = read_only
         self._key = str(self.path.resolve())
+        self._con = None
+        self._lock: WriterLock | None = None
+        self._ticket: ReaderTicket | None = None
+        self._lent = False  # connection closed to let readers in: reconnect on next use
         if read_only and not self.path.exists():
             raise StoreError(f"no placemine database at {self.path}")
         if self.path.exists() and self.path.is_dir():
             raise StoreError(f"{self.path} is a folder, not a database file")
-        if self.path.exists() and self.path.stat().st_size > 0:
-            with open(self.path, "rb") as fh:
-                head = fh.read(16)
-            # DuckDB files carry the magic 'DUCK' at offset 8.
-            if head[8:12] != b"DUCK":
-                raise NotPlacemineError(f"{self.path} is not a placemine database (not a DuckDB file)")
+        if not read_only and str(path) != ":memory:":
+            self._take_writer_lock(inherit_lock)
         try:
-            self.con = duckdb.connect(str(self.path), read_only=read_only)
-        except duckdb.IOException as e:
-            msg = str(e)
-            if "lock" in msg.lower():
-                raise StoreInUseError(
-                    f"database {self.path} is in use by {_lock_holder(msg)}; "
-                    "wait for it to finish or use another --db") from None
-            raise StoreError(f"cannot open {self.path}: {msg.splitlines()[0]}") from None
-        except duckdb.Error as e:
-            raise StoreError(f"cannot open {self.path}: {str(e).splitlines()[0]}") from None
+            if self.path.exists() and self.path.stat().st_size > 0:
+                with open(self.path, "rb") as fh:
+                    head = fh.read(16)
+                # DuckDB files carry the magic 'DUCK' at offset 8.
+                if head[8:12] != b"DUCK":
+                    raise NotPlacemineError(f"{self.path} is not a placemine database (not a DuckDB file)")
+            self._connect(first=True)
+            self._bootstrap()
+        except BaseException:
+            self.close()
+            raise
+
+    def _take_writer_lock(self, inherit: bool) -> None:
+        try:
+            self._lock = WriterLock.inherited(self.path) if inherit else WriterLock.acquire(self.path)
+        except LockHeld as e:
+            raise StoreInUseError(f"database {self.path} is in use by {e}; "
+                                  "wait for it to finish or use another --db") from None
+        except OSError:
+            self._lock = None  # a folder we may not write lock files in: DuckDB's own lock still holds
+
+    def _connect(self, first: bool = False) -> None:
+        """Connect to the file (``first``: at open, else again after :meth:`let_readers_in`).
+
+        A writer holding the writer lock first lets waiting readers in, then waits while a
+        reader has the file open (:data:`WRITE_WAIT_S`). A reader that finds the file open by
+        a placemine writer announces itself and waits for the writer to pause
+        (:data:`READ_WAIT_S`).
+        """
+        if self._lock is not None and not self._lock.wait_for_readers(WRITE_WAIT_S):
+            raise StoreInUseError(f"database {self.path} is still read by another process after "
+                                  f"{WRITE_WAIT_S:.0f} s; close it and rerun to resume")
+        deadline = None
+        told = False
+        while True:
+            try:
+                self._con = duckdb.connect(str(self.path), read_only=self.read_only)
+                break
+            except duckdb.IOException as e:
+                msg = str(e)
+                if "lock" not in msg.lower():
+                    raise StoreError(f"cannot open {self.path}: {msg.splitlines()[0]}") from None
+                wait = self._lock_wait(msg, first)
+                if wait is None:
+                    raise StoreInUseError(
+                        f"database {self.path} is in use by {_lock_holder(msg)}; "
+                        "wait for it to finish or use another --db") from None
+                if deadline is None:
+                    deadline = time.monotonic() + wait
+                if time.monotonic() > deadline:
+                    self._drop_ticket()
+                    if self.read_only:
+                        h = holder(self.path)
+                        raise StoreInUseError(
+                            f"database {self.path} is being written by "
+                            f"{h.describe() if h else _lock_holder(msg)}, which did not pause for "
+                            f"readers in {wait:.0f} s; try again") from None
+                    raise StoreInUseError(
+                        f"database {self.path} is in use by {_lock_holder(msg)}; "
+                        "wait for it to finish or use another --db") from None
+                if not told and time.monotonic() > deadline - wait + 2.0:
+                    told = True
+                    if self.read_only:
+                        h = holder(self.path)
+                        what = f"{h.describe() if h else 'the writer'} to let readers in"
+                    else:
+                        what = f"{_lock_holder(msg)} to close the database"
+                    print(f"placemine: waiting for {what}", file=sys.stderr, flush=True)
+                time.sleep(0.02)
+            except duckdb.Error as e:
+                raise StoreError(f"cannot open {self.path}: {str(e).splitlines()[0]}") from None
+        self._lent = False
+        self._configure(first)
+
+    def _lock_wait(self, msg: str, first: bool) -> float | None:
+        """How long to retry a connection DuckDB refused for its lock; None: refuse now."""
+        if self.read_only:
+            # a placemine command pauses for announced readers (between two results of its
+            # stages); another program holding the writer lock (a script, a notebook) is refused
+            h = holder(self.path)
+            if h is None:
+                return None
+            if not h.command.startswith("placemine "):
+                raise StoreInUseError(f"database {self.path} is in use by {h.describe()}; "
+                                      "wait for it to finish") from None
+            if self._ticket is None:
+                self._ticket = ReaderTicket.take(self.path)
+            return READ_WAIT_S
+        if self._lock is None:
+            return None
+        # we hold the writer lock: the file is open for reading (a placemine reader, or a
+        # program such as the duckdb shell). Wait for it, except for another program when the
+        # command starts (refused at once, as before the lock); a stage process under way waits.
+        if (first and self._lock.owned and not self._lock.readers_waiting()
+                and not _lock_holder(msg).startswith("another placemine")):
+            return None
+        return WRITE_WAIT_S
+
+    def _drop_ticket(self) -> None:
+        if self._ticket is not None:
+            self._ticket.release()
+            self._ticket = None
+
+    def _configure(self, first: bool) -> None:
         # placemine draws its own progress bars; DuckDB's would interleave with them (in Jupyter
         # without ipywidgets DuckDB refuses to change the setting, and has no bar to show)
         try:
-            self.con.execute("SET enable_progress_bar = false")
+            self._con.execute("SET enable_progress_bar = false")
         except duckdb.Error:
             pass
         wal = Path(str(self.path) + ".wal")
-        if not read_only and wal.exists() and wal.stat().st_size > 0:
+        if first and not self.read_only and wal.exists() and wal.stat().st_size > 0:
             # A write-ahead log left by a killed process is replayed into memory at connect and
             # checkpointed at the next commit. Do it now, before the memory cap below: a database
             # of an earlier release (a photo's arrays in one features row of ~1 MB) could need
             # more than the cap to checkpoint them, and a failed checkpoint invalidates it.
             try:
-                self.con.execute("CHECKPOINT")
+                self._con.execute("CHECKPOINT")
             except duckdb.Error as e:
-                self.con.close()
                 raise StoreError(f"cannot recover {self.path}: {str(e).splitlines()[0]}") from None
-        if not read_only:
+        if not self.read_only:
             # ZSTD packs a whole row group's BLOBs (every photo's features, up to 122,880 rows)
             # into one segment, so reading one photo's descriptors decompressed all of them:
             # 200 ms per photo on a 1,000-photo collection against 0.2 ms uncompressed, for
             # ~30 % more file. The other methods (bit-packing, dictionaries, FSST) stay.
-            self.con.execute(f"SET disabled_compression_methods = '{DISABLED_COMPRESSION}'")
+            self._con.execute(f"SET disabled_compression_methods = '{DISABLED_COMPRESSION}'")
         limit = os.environ.get("PLACEMINE_DUCKDB_MEMORY", DUCKDB_MEMORY_LIMIT).strip()
         if not re.fullmatch(r"\d+(\.\d+)?\s*([KMGT]i?B|[KMGT]B?|B)?", limit, re.IGNORECASE):
-            self.con.close()
             raise StoreError(f"PLACEMINE_DUCKDB_MEMORY={limit!r} is not a memory size (e.g. 512MB, 4GB)")
-        self.con.execute(f"SET memory_limit = '{limit}'")
+        self._con.execute(f"SET memory_limit = '{limit}'")
         self.memory_limit = limit
-        self._bootstrap()
+
+    @property
+    def con(self) -> duckdb.DuckDBPyConnection | None:
+        """The DuckDB connection (None once closed); connected again on use after the store
+        let readers in (:meth:`let_readers_in`)."""
+        if self._con is None and self._lent:
+            self._connect()
+        return self._con
+
+    def let_readers_in(self) -> bool:
+        """Between two writes: if a reader waits for the file, close it until the readers are
+        done (the next use of :attr:`con` connects again). Only where no transaction is open
+        and no result is being fetched or table registered (the chunked runner calls it after
+        each result); a no-op without a waiting reader (one ``flock`` call).
+
+        Returns
+        -------
+        bool
+            Whether the file was closed for readers.
+        """
+        if (self._lock is None or self._con is None or getattr(self, "_tx_open", False)
+                or not self._lock.readers_waiting()):
+            return False
+        self._con.close()
+        self._con = None
+        self._lent = True
+        return True
 
     # -- lifecycle
 
@@ -309,7 +424,7 @@ class Store:
         features: resident 0.756 -> 0.165 GB, DuckDB 0.386 -> 0.032 GB.
         """
         limit = getattr(self, "memory_limit", None)
-        if getattr(self, "con", None) is None or limit is None or getattr(self, "_tx_open", False):
+        if self._con is None or limit is None or getattr(self, "_tx_open", False):
             return  # an error inside a transaction would abort it: only between transactions
         try:
             self.con.execute("SET memory_limit = '32MB'")
@@ -319,16 +434,30 @@ class Store:
             self.con.execute(f"SET memory_limit = '{limit}'")
 
     def close(self) -> None:
-        if getattr(self, "con", None) is not None:
-            self.con.close()
-            self.con = None
+        """Close the file and give up the writer lock (a reader: its place in line)."""
+        self.lend()
+        self._lent = False
+        self._drop_ticket()
+        if getattr(self, "_lock", None) is not None:
+            self._lock.release()
+            self._lock = None
+
+    def lend(self) -> None:
+        """Close the file but keep the writer lock: a stage process of this command
+        (``Store(path, inherit_lock=True)``) opens it meanwhile; :meth:`reopen` takes it back."""
+        if getattr(self, "_con", None) is not None:
+            self._con.close()
+            self._con = None
 
     def reopen(self) -> None:
-        """Connect again after :meth:`close`, to the same file in the same mode (a no-op while
-        connected). DuckDB admits one writing process at a time, so a store hands the file to
-        another process by closing and takes it back by reopening."""
-        if getattr(self, "con", None) is None:
+        """Connect again after :meth:`lend` or :meth:`close`, to the same file in the same mode
+        (a no-op while connected)."""
+        if self._con is not None:
+            return
+        if self._lock is None and not self.read_only:
             self.__init__(self.path, self.read_only)
+        else:
+            self._connect()
 
     def __enter__(self) -> Store:
         return self

@@ -24,7 +24,7 @@ from placemine import registry
 from placemine.registry import StageContext, StageSpec
 from placemine.stages import NoPhotosError
 
-__all__ = ["NoPhotosError", "PipelineOptions", "StageProcessError", "run_pipeline", "run_stage"]
+__all__ = ["NoPhotosError", "PipelineOptions", "StageProcessError", "run_pipeline", "run_stage", "unreached_photos"]
 
 
 def run_stage(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) -> dict:
@@ -76,6 +76,25 @@ def _malloc_trim():
         return None
 
 
+def unreached_photos(store: Store, report: dict, configs: dict[str, Any] | None = None) -> dict[str, list[int]]:
+    """The photos that a stage of ``report`` (what :func:`run_pipeline` returned) ran for
+    and did not reach, without a recorded error: ``{stage: image ids}``, stages with none
+    left out. A stage skipped (``--skip``, or one that said why it did nothing) is not asked.
+
+    After a whole run every stage has reached every photo; a photo missing means the
+    database changed under the run (another writer) or a stage lost work.
+    """
+    out = {}
+    for spec in registry.STAGES:
+        counts = report.get(spec.name)
+        if spec.unreached is None or counts is None or isinstance(counts.get("skipped"), str):
+            continue
+        ids = spec.unreached_reader()(store, (configs or {}).get(spec.name))
+        if len(ids):
+            out[spec.name] = [int(i) for i in ids]
+    return out
+
+
 class StageProcessError(RuntimeError):
     """A stage's own process ended without a result (killed, out of memory)."""
 
@@ -102,7 +121,7 @@ def _stage_child(db_path: str, spec: StageSpec, cfg: Any, ctx: StageContext, con
     name = spec.name
     try:
         unblock_stop_signals()
-        with Store(db_path) as store:
+        with Store(db_path, inherit_lock=True) as store:  # under the coordinator's writer lock
             out = run_stage(store, spec, cfg, ctx)
         conn.send(("ok", out))
     except BaseException as e:  # noqa: BLE001 - every ending goes back to the caller, Ctrl-C too
@@ -132,7 +151,7 @@ def _run_isolated(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) ->
     name = spec.name
     mp = multiprocessing.get_context("spawn")
     recv, send = mp.Pipe(duplex=False)
-    store.close()
+    store.lend()  # the file, not the writer lock: no other writer gets in between two stages
     killed = False
     try:
         proc = mp.Process(target=_stage_child, args=(str(store.path), spec, cfg, ctx, send), name=f"placemine-{name}")

@@ -125,6 +125,10 @@ class StageSpec:
     command_name : str, optional
         Its command's name when that is not ``name`` (``placemine vanishing PHOTO`` is
         another command: the stage's is ``vanishing-points``).
+    unreached : str, optional
+        ``module:function``, ``unreached(store, cfg) -> (N,) int64``: the photos the stage has
+        not reached, those done and those with a recorded error left out (what a rerun would
+        do): none once it has run. `placemine index` ends by asking every stage it ran.
     """
 
     name: str
@@ -141,6 +145,7 @@ class StageSpec:
     build: str | None = None
     command: str | None = None
     command_name: str | None = None
+    unreached: str | None = None
 
     def __post_init__(self) -> None:
         if (self.run is None) == (self.chunks is None):
@@ -171,6 +176,11 @@ class StageSpec:
         self.builder()
         if self.task:
             load_target(self.name, self.task)
+        self.unreached_reader()
+
+    def unreached_reader(self) -> Any:
+        """The ``unreached`` function, or None."""
+        return load_target(self.name, self.unreached) if self.unreached else None
 
     def builder(self) -> Any:
         """The ``build`` function, or None."""
@@ -210,12 +220,12 @@ STAGES: list[StageSpec] = [
     StageSpec("extract", "SIFT features", config="index.features:ExtractConfig",
               needs=("images",), writes=("features", "feature_blocks", "feature_errors"),
               run="placemine.stages:stage_extract", task="index.features:_extract_task", index_options=("max_image_size", "max_features"),
-              command="index"),
+              command="index", unreached="index.features:images_not_extracted"),
     StageSpec("vanishing-points", "vanishing points, horizon and focal length from each photo's lines",
               config="sfm.vanishing:VanishingConfig", needs=("images",),
               writes=("vanishing_points", "vanishing_errors"), chunks="sfm.vanishing:vanishing_chunks",
               task="sfm.vanishing:_vanishing_task",
-              command="photo"),
+              command="photo", unreached="sfm.vanishing:images_not_vanished"),
     StageSpec("vocab", "visual vocabulary (faiss k-means)", config="index.vocab_settings:VocabConfig",
               needs=("features",), writes=("vocabularies", "vocab_words", "he_projection", "he_thresholds"),
               run="placemine.stages:stage_vocab", index_options=("n_words",), command="index"),
@@ -231,10 +241,12 @@ STAGES: list[StageSpec] = [
                                 "hamming", "fusion"))),
               index_options=("k",),
               index_help=(("k", "Candidate pairs per photo on average (the match graph's budget)."),),
-              build="placemine.commands.index:pairs_config", command="index"),
+              build="placemine.commands.index:pairs_config", command="index",
+              unreached="index.pair_store:images_not_queried"),
     StageSpec("match", "matching + RANSAC verification", config="sfm.match:MatchConfig",
               needs=("candidate_pairs", "features"), writes=("matches", "match_errors"),
-              run="placemine.stages:stage_match", task="sfm.verify:match_group", command="sfm"),
+              run="placemine.stages:stage_match", task="sfm.verify:match_group", command="sfm",
+              unreached="sfm.match:images_not_matched"),
     StageSpec("tracks", "tracks (union-find)", config="sfm.tracks:TrackConfig",
               needs=("matches",), writes=("tracks",),
               run="placemine.stages:stage_tracks", command="sfm"),
@@ -244,7 +256,7 @@ STAGES: list[StageSpec] = [
                       "image_poses", "points3d", "observations"),
               run="placemine.stages:stage_reconstruct", task="sfm.reconstruct:_reconstruct_task",
               index_options=("mapper", "camera_sharing"),
-              command="sfm"),
+              command="sfm", unreached="sfm.reconstruct:images_not_placed"),
     StageSpec("related", "related views of every registered photo (left, right, up, down, closer, wider, similar)",
               config="sfm.views:RelatedConfig", needs=("image_poses", "points3d", "observations"),
               writes=("related_views",), run="placemine.stages:stage_related", command_name="related-views"),
@@ -258,7 +270,8 @@ STAGES: list[StageSpec] = [
               index_options=("rank_by", "canonical.max_views", "tags.top_k"), command="summarize"),
     StageSpec("describe", "scene descriptors for geolocation", config="geoloc.stages:DescribeConfig",
               needs=("images",), writes=("scene_descriptors", "scene_descriptor_errors", "uncertainty_calibrations"),
-              run="placemine.stages:stage_describe", task="geoloc.stages:describe_file", command="geoloc"),
+              run="placemine.stages:stage_describe", task="geoloc.stages:describe_file", command="geoloc",
+              unreached="geoloc.stages:images_not_described"),
 ]
 
 

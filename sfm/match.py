@@ -76,6 +76,14 @@ def _todo_pairs(store: Store) -> np.ndarray:
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
+def images_not_matched(store: Store, cfg: MatchConfig | None = None) -> np.ndarray:
+    """Photos of candidate pairs with neither a match row nor a recorded match error (what a
+    rerun of `match` would do), ascending ``(N,) int64``: none once the stage has run."""
+    if not store.has_table("matches"):
+        return np.zeros(0, np.int64)
+    return np.unique(_todo_pairs(store).reshape(-1))
+
+
 # Images whose features one read of `match` brings in at most (besides those the previous read
 # left that it needs again): the coordinator's features in memory then follow this, not the
 # collection. A chunk of 256 pairs named up to 148 images at 1,000 synthetic photos and 242 at

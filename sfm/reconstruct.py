@@ -534,6 +534,25 @@ def _write_models(store: Store, component_id: int, models: list[dict], image_ids
     return counts
 
 
+def images_not_placed(store: Store, cfg: ReconstructConfig | None = None) -> np.ndarray:
+    """Photos with features that the reconstruct stage has not accounted for, ascending
+    ``(N,) int64``: none once it has run. Every such photo is in a component, and one of a
+    component that is done is posed or listed in ``unregistered`` with its reason (a failed
+    or skipped component records why in its status)."""
+    if not store.has_table("image_components"):
+        return np.zeros(0, np.int64)
+    r = store.query_df("""
+        SELECT f.image_id FROM features f
+        LEFT JOIN image_components ic USING (image_id)
+        LEFT JOIN components c USING (component_id)
+        WHERE f.n_features > 0 AND (
+            c.component_id IS NULL OR c.status = 'pending'
+            OR (c.status = 'done' AND f.image_id NOT IN (SELECT image_id FROM image_poses)
+                AND f.image_id NOT IN (SELECT image_id FROM unregistered)))
+        ORDER BY f.image_id""")
+    return np.asarray(r["image_id"], np.int64)
+
+
 def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                     workers: int | None = None, dask_address: str | None = None,
                     progress: Progress = False, redo: bool = False) -> dict:

@@ -538,6 +538,16 @@ def _result_rows(image_ids: list[int], results: list[VanishingResult], hints: li
 STAGE = "vanishing-points"  # the stage's name (runs.stage, `placemine vanishing-points`, --until)
 
 
+def images_not_vanished(store, cfg: VanishingConfig | None = None) -> np.ndarray:
+    """Photos with neither vanishing points nor a recorded vanishing error (what a rerun of
+    the stage would do), ascending ``(N,) int64``: none once the stage has run."""
+    if not store.has_table("vanishing_points"):
+        return np.zeros(0, np.int64)
+    r = store.query_df("SELECT image_id FROM images WHERE image_id NOT IN (SELECT image_id FROM vanishing_points) "
+                       "AND image_id NOT IN (SELECT image_id FROM vanishing_errors) ORDER BY image_id")
+    return np.asarray(r["image_id"], np.int64)
+
+
 def vanishing_chunks(store, cfg: VanishingConfig, run):
     """The stage's work for the runner (:class:`index.stage.Chunks`): every photo without a
     ``vanishing_points`` or ``vanishing_errors`` row (so a rerun resumes), analysed by

@@ -126,8 +126,9 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
     """
     import time
 
+    from index.images import read_image_paths
     from placemine.console import counter_lines, format_seconds, stage_line
-    from placemine.pipeline import NoPhotosError, StageProcessError, run_pipeline
+    from placemine.pipeline import NoPhotosError, StageProcessError, run_pipeline, unreached_photos
     from placemine.registry import StageLoadError
 
     gps_csv, tags_csv, verbose = opts.pop("gps_csv"), opts.pop("tags_csv"), opts.pop("verbose")
@@ -144,6 +145,7 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
             click.echo("\n".join(counter_lines(counts)))
 
     t0 = time.perf_counter()
+    missing: dict[str, list[int]] = {}
     with open_db(db_path, must_exist=photos is None) as store:
         try:
             report = run_pipeline(store, photos, until=until, skip=set(skip),
@@ -152,6 +154,22 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
                                   on_stage=None if as_json else on_stage, isolate=True)
         except (NoPhotosError, PermissionError, StageProcessError, StageLoadError) as e:
             raise click.ClickException(str(e)) from None
+        missing = unreached_photos(store, report, configs)
+        if missing:
+            report["unreached"] = missing
+            names = read_image_paths(store, sorted({i for ids in missing.values() for i in ids}))
+    if missing:
+        # one line: which stage left which photos without a result or a recorded error
+        parts = []
+        for stage, ids in missing.items():
+            shown = ", ".join(names.get(i, f"image {i}") for i in ids[:3])
+            parts.append(f"{stage} {len(ids)} ({shown}{', ...' if len(ids) > 3 else ''})")
+        n = len({i for ids in missing.values() for i in ids})
+        if as_json:
+            emit(report, as_json)
+        raise click.ClickException(
+            f"{n} photo{'s' if n != 1 else ''} did not reach every stage and have no recorded error: "
+            f"{'; '.join(parts)}; rerun `placemine index` to finish them")
     if as_json:
         emit(report, as_json)
     else:

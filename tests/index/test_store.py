@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 import textwrap
@@ -141,31 +142,37 @@ def test_codec_blob_through_duckdb(tmp_path):
     np.testing.assert_array_equal(decode_array(con.execute("SELECT b FROM t").fetchall()[0][0], np.uint8, (128,)), a)
 
 
-def _hold_open(p, *argv: str) -> subprocess.Popen:
-    """A process that opens ``p`` writable, prints "ready" and waits for a line on stdin;
-    ``argv`` is appended to its command line (what the lock message reads)."""
+def _hold_open(p, *argv: str, raw: bool = False) -> subprocess.Popen:
+    """A process that opens ``p`` writable (``raw``: with duckdb itself, not a Store), prints
+    "ready" and waits for a line on stdin; ``argv`` is appended to its command line (what the
+    lock message reads)."""
+    opener = f"import duckdb; s = duckdb.connect({str(p)!r})" if raw else \
+        f"from index.store import Store; s = Store({str(p)!r})"
     return subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import sys
-        from index.store import Store
-        s = Store({str(p)!r})
+        {opener}
         print("ready", flush=True)
         sys.stdin.readline()
     """), *argv], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
 
-def test_db_in_use_by_another_process(tmp_path):
+@pytest.mark.parametrize("raw", [False, True], ids=["a Store", "duckdb itself"])
+def test_db_in_use_by_another_process(tmp_path, raw):
     p = tmp_path / "busy.duckdb"
     Store(p).close()
-    holder = _hold_open(p)
+    holder = _hold_open(p, raw=raw)
+    # the holder's command line does not say placemine: it is named as a program (with its
+    # start when it holds placemine's writer lock), and readers are refused at once too
+    want = r"in use by another program \(python[0-9.]*, PID \d+\)" if raw else \
+        r"in use by python[0-9.]* -c … \(PID \d+, since \d\d:\d\d\)"
     try:
         assert holder.stdout.readline().strip() == "ready"
-        # the holder's command line does not say placemine: it is named as a program
-        with pytest.raises(StoreInUseError, match=r"in use by another program \(python[0-9.]*, PID \d+\)"):
+        with pytest.raises(StoreInUseError, match=want):
             Store(p)
         r = subprocess.run([sys.executable, "-m", "placemine", "stats", "--db", str(p)],
                            capture_output=True, text=True)
         assert r.returncode != 0
-        assert "in use by another program" in r.stderr
+        assert re.search(want, r.stderr), r.stderr
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     finally:
         holder.communicate("\n", timeout=20)
@@ -175,10 +182,11 @@ def test_db_in_use_by_a_placemine_command_says_so(tmp_path):
     p = tmp_path / "busy.duckdb"
     Store(p).close()
     # a process whose command line is a placemine command
-    holder = _hold_open(p, "placemine", "index")
+    holder = _hold_open(p, "placemine", "index", "photos", "--db", str(p))
     try:
         assert holder.stdout.readline().strip() == "ready"
-        with pytest.raises(StoreInUseError, match=r"in use by another placemine process \(PID \d+\)"):
+        with pytest.raises(StoreInUseError,
+                           match=r"in use by placemine index photos \(PID \d+, since \d\d:\d\d\); wait"):
             Store(p)
     finally:
         holder.communicate("\n", timeout=20)

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -169,3 +170,130 @@ def test_a_stop_signal_commits_what_finished_and_says_aborted(synth_small, tmp_p
     assert f"{n - done} photos" in r.stdout, r.stdout
     con = duckdb.connect(str(db), read_only=True)
     assert con.execute("SELECT count(DISTINCT image_id), count(*) FROM features").fetchall()[0] == (n, n)
+
+
+RACER = textwrap.dedent("""
+    # opens the database for writing in a tight loop (until it gets in once) and for reading
+    # every 0.3 s, until told to stop
+    import json, sys, time
+    from pathlib import Path
+    from index.store import Store, StoreError
+    db, stop = sys.argv[1], Path(sys.argv[2])
+    got_in_at, refusals, reads, last_read = None, set(), [], 0.0
+    while not stop.exists() and got_in_at is None:
+        try:
+            Store(db).close()
+            got_in_at = time.time()
+        except StoreError as e:
+            refusals.add(str(e))
+        if time.time() - last_read > 0.3:
+            t0 = time.perf_counter()
+            try:
+                with Store(db, read_only=True) as s:
+                    runs = s.con.execute("SELECT stage, status FROM runs ORDER BY run_id").fetchall()
+                    n = s.count("images")
+                reads.append([time.perf_counter() - t0, n, runs[-1] if runs else None])
+            except StoreError as e:
+                reads.append([time.perf_counter() - t0, str(e), None])
+            last_read = time.time()
+        time.sleep(0.005)
+    print(json.dumps({"got_in_at": got_in_at, "refusals": sorted(refusals), "reads": reads}))
+""")
+
+
+def test_one_writer_for_the_whole_index_run_and_readers_meanwhile(synth_small, tmp_path, slow_env):
+    # A second writer racing the run (between stages too, where the file passes from one stage
+    # process to the next) never gets in and is told which command holds the database; readers
+    # are let in between two results of a stage and see what is committed.
+    import json
+
+    env, mark = slow_env
+    photos, db = synth_small / "images", tmp_path / "w.duckdb"
+    other = tmp_path / "other"
+    other.mkdir()
+    for f in sorted(photos.rglob("*.jpg"))[:2]:
+        (other / f"x_{f.name}").write_bytes(f.read_bytes())
+    stop = tmp_path / "stop"
+    env = {**env, "PLACEMINE_TEST_SLOW_S": "2.0"}  # the extract stage lasts while the commands below run
+    p = start_index(photos, db, env)
+    lines: list[tuple[float, str]] = []  # the coordinator's stage lines, as they come
+    reader = threading.Thread(target=lambda: lines.extend((time.time(), ln) for ln in p.stdout), daemon=True)
+    reader.start()
+    racer = None
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and not db.exists() and p.poll() is None:
+            time.sleep(0.01)
+        racer = subprocess.Popen([sys.executable, "-c", RACER, str(db), str(stop)], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for(mark, p)
+        plain = {**os.environ, "PYTHONPATH": str(ROOT)}
+        ing = subprocess.run([sys.executable, "-m", "placemine", "ingest", str(other), "--db", str(db)],
+                             env=plain, capture_output=True, text=True, timeout=120)
+        stats = subprocess.run([sys.executable, "-m", "placemine", "stats", "--db", str(db)],
+                               env=plain, capture_output=True, text=True, timeout=120)
+        p.wait(timeout=300)
+        reader.join(timeout=10)
+        err = p.stderr.read()
+        stop.touch()
+        race = json.loads(racer.communicate(timeout=60)[0])
+    finally:
+        stop.touch()
+        kill_session(p.pid)
+        if racer is not None and racer.poll() is None:
+            racer.kill()
+    assert p.returncode == 0, err
+    holder = f"in use by placemine index {photos} --until extract --workers 2 (PID {p.pid}, since "
+    assert ing.returncode == 1 and ing.stderr.count("\n") == 1, ing.stderr
+    assert ing.stderr.startswith(f"placemine: error: database {db} is {holder}"), ing.stderr
+    assert stats.returncode == 0 and "images" in stats.stdout, stats.stderr
+    # it got in once the run had ended (its last stage's line was printed before the lock went)
+    extract_done = next(t for t, ln in lines if ln.startswith("extract"))
+    assert race["got_in_at"] is None or race["got_in_at"] > extract_done, (race, lines)
+    assert race["refusals"] and all(holder in r for r in race["refusals"]), race["refusals"]
+    n = len(list(photos.rglob("*.jpg")))
+    # read while the extract stage ran: every photo ingest committed
+    during = [r for r in race["reads"] if r[2] == ["extract", "running"]]
+    assert during and all(r[1] == n for r in during), race["reads"]
+    assert all(isinstance(r[1], int) for r in race["reads"]), race["reads"]  # no reader refused
+    con = duckdb.connect(str(db), read_only=True)
+    assert con.execute("SELECT count(*) FROM images").fetchall()[0][0] == n  # OTHER never got in
+    assert con.execute("SELECT count(*) FROM features").fetchall()[0][0] == n
+
+
+def test_index_says_which_photos_did_not_reach_a_stage(synth_small, tmp_path, monkeypatch, capsys):
+    # The race of the issue, played in-process: photos ingested under a run after its extract
+    # stage (another writer, as before the writer lock). `index` must not print `done`.
+    import placemine.pipeline as pipeline
+    from index.ingest import run_ingest
+    from placemine.cli import main
+
+    photos, db = synth_small / "images", tmp_path / "c.duckdb"
+    other = tmp_path / "other"
+    other.mkdir()
+    for f in sorted(photos.rglob("*.jpg"))[:2]:
+        img = bytearray(f.read_bytes())
+        img[-3] ^= 0xFF  # another file (another hash), the same picture
+        (other / f"late_{f.name}").write_bytes(bytes(img))
+    real = pipeline.run_pipeline
+
+    def run_with_a_late_ingest(store, *args, **kw):
+        report = real(store, *args, **{**kw, "isolate": False, "workers": 1})
+        run_ingest(store, str(other))
+        return report
+
+    monkeypatch.setattr(pipeline, "run_pipeline", run_with_a_late_ingest)
+    with pytest.raises(SystemExit) as info:
+        main(["index", str(photos), "--db", str(db), "--until", "extract"])
+    out, err = capsys.readouterr()
+    assert info.value.code == 1
+    assert "done in" not in out
+    line = err.strip()
+    assert "\n" not in line, err
+    assert line.startswith("placemine: error: 2 photos did not reach every stage and have no recorded error: "
+                           "extract 2 (late_"), line
+    # a rerun finishes them: every photo extracted, nothing to report
+    monkeypatch.setattr(pipeline, "run_pipeline", real)
+    main(["index", "--db", str(db), "--until", "extract", "--workers", "1"])
+    out, err = capsys.readouterr()
+    assert "done in" in out and "did not reach" not in err, err
