@@ -96,7 +96,7 @@ def test_interrupted_loop_keeps_what_was_computed(store):
     with pytest.raises(KeyboardInterrupt), store.run("t") as run:
         run_chunked(store, run, Chunks(items(), _inverse, _writer(store, calls), chunk=100), Execution(workers=1))
     assert store.con.execute("SELECT count(*) FROM out").fetchall()[0][0] == 3
-    assert store.con.execute("SELECT status FROM runs WHERE stage = 't'").fetchall()[0][0] == "failed"
+    assert store.con.execute("SELECT status FROM runs WHERE stage = 't'").fetchall()[0][0] == "interrupted"
 
 
 def test_failing_writer_rolls_back_its_chunk(store):
