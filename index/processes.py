@@ -80,10 +80,14 @@ def interrupt_on_signals(signums: tuple[int, ...] = STOP_SIGNALS) -> bool:
     if threading.current_thread() is not threading.main_thread():
         return False
 
+    fired: list[int] = []
+
     def handler(signum, _frame):
-        for s in signums:
-            with contextlib.suppress(ValueError, OSError):
-                signal.signal(s, signal.SIG_IGN)
+        # stays installed, a no-op after the first: set to SIG_IGN here, a second signal that
+        # arrived before this ran would raise "Signal 2 ignored due to race condition"
+        if fired:
+            return
+        fired.append(signum)
         raise Interrupted(signum)
 
     for s in signums:

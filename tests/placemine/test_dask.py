@@ -118,3 +118,34 @@ def test_dask_worker_killed_mid_stage_loses_and_duplicates_nothing(photos, local
     assert killed, "no task was seen running on a worker"
     assert p.returncode == 0, err
     assert table_digests(db) == table_digests(local_db)
+
+
+def test_a_killed_coordinator_takes_its_dask_tasks_with_it(photos, cluster, tmp_path):
+    # kill -9 of `placemine index --dask` while its tasks run: its stage process dies with it,
+    # its client's connection closes and the scheduler forgets the client's tasks (a task
+    # already running finishes on its worker; nothing waits for its result)
+    import signal
+
+    client = distributed.Client(cluster.scheduler_address)
+    p = _index(photos, tmp_path / "k.duckdb", "--dask", cluster.scheduler_address, "--until", "extract")
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and p.poll() is None and \
+                not any(k.startswith("_call") for ks in client.processing().values() for k in ks):
+            time.sleep(0.02)
+        assert p.poll() is None, p.communicate()
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+        t0 = time.time()
+        while time.time() - t0 < 2.0 and client.run_on_scheduler(
+                lambda dask_scheduler: len(dask_scheduler.tasks) + len(dask_scheduler.clients)) > 2:
+            time.sleep(0.05)
+        left = client.run_on_scheduler(
+            lambda dask_scheduler: (len(dask_scheduler.tasks), sorted(dask_scheduler.clients)))
+    finally:
+        if p.poll() is None:
+            p.kill()
+        client.close()
+    # what is left is this test's own client (and the scheduler's fire-and-forget one)
+    assert left[0] == 0, left
+    assert len(left[1]) <= 2, left
