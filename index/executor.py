@@ -20,7 +20,13 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any
 
-from index.processes import STOP_SIGNALS, die_with_parent, ignore_stop_signals, stop_signals_ignored
+from index.processes import (
+    STOP_SIGNALS,
+    die_with_parent,
+    ignore_stop_signals,
+    start_resource_tracker,
+    stop_signals_ignored,
+)
 
 
 @dataclass
@@ -215,6 +221,7 @@ def _forkserver_ignoring_sigint() -> None:
     """
     from multiprocessing import forkserver
 
+    start_resource_tracker()
     with stop_signals_ignored():
         forkserver.ensure_running()
 

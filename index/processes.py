@@ -138,6 +138,26 @@ def stop_signals_blocked() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+def start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker (a no-op while it runs) for the processes
+    this one starts: with the stop signals blocked (it outlives a SIGHUP sent to the whole
+    group) and without its warning about the semaphores of a pool whose coordinator was killed
+    (``kill -9``): it still removes them, quietly."""
+    from multiprocessing import resource_tracker
+
+    quiet = "ignore::UserWarning:multiprocessing.resource_tracker"
+    old = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = f"{old},{quiet}" if old else quiet
+    try:
+        with stop_signals_blocked():
+            resource_tracker.ensure_running()
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = old
+
+
 def unblock_stop_signals() -> None:
     """Deliver the stop signals again (a child started by :func:`stop_signals_blocked`)."""
     if hasattr(signal, "pthread_sigmask"):

@@ -146,7 +146,7 @@ def _run_isolated(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) ->
     import multiprocessing
     import signal
 
-    from index.processes import stop_signals_blocked
+    from index.processes import start_resource_tracker, stop_signals_blocked
 
     name = spec.name
     mp = multiprocessing.get_context("spawn")
@@ -155,7 +155,8 @@ def _run_isolated(store: Store, spec: StageSpec, cfg: Any, ctx: StageContext) ->
     killed = False
     try:
         proc = mp.Process(target=_stage_child, args=(str(store.path), spec, cfg, ctx, send), name=f"placemine-{name}")
-        with stop_signals_blocked():  # the child (and the resource tracker) start with them blocked
+        start_resource_tracker()
+        with stop_signals_blocked():  # the child starts with them blocked
             proc.start()
         send.close()  # the child's end only: EOF when it dies
         try:

@@ -122,6 +122,9 @@ def test_kill_9_of_the_coordinator_takes_the_stage_and_its_workers_within_2_s(sy
         p.wait()
         left = wait_gone(p.pid, 2.0)
         assert not left, f"alive 2 s after the coordinator's kill -9: {left}"
+        err = p.stderr.read()  # every process that had it is gone: at its end
+        for text in ("Traceback", "warn", "leaked"):
+            assert text not in err, err
     finally:
         kill_session(p.pid)
     # nothing holds the database: an immediate rerun resumes and finishes the stage
