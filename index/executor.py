@@ -273,6 +273,10 @@ def _end_workers(pool: ProcessPoolExecutor) -> None:
             proc.kill()
 
 
+# How often a waiting coordinator offers its idle time (Executor.on_idle).
+IDLE_S = 0.2
+
+
 class Executor:
     """Map a function over items with local processes or a Dask cluster.
 
@@ -285,6 +289,13 @@ class Executor:
         ``tcp://host:8786`` of a Dask scheduler; items then run as Dask tasks.
     max_pending : int
         Bound on items in flight, so memory is bounded by the window, not the collection.
+
+    Attributes
+    ----------
+    on_idle : callable, optional
+        Called every :data:`IDLE_S` while local workers compute and no result has come (the
+        stage runner lets a waiting reader into the database then: a place's mapping can
+        take minutes).
     """
 
     def __init__(self, workers: int | None = None, dask_address: str | None = None,
@@ -292,6 +303,7 @@ class Executor:
         self.workers = workers or default_workers()
         self.dask_address = dask_address
         self.max_pending = max_pending or max(4, 4 * self.workers)
+        self.on_idle: Callable[[], Any] | None = None
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
         """Yield ``(item, result)`` as results complete (order not guaranteed).
@@ -334,7 +346,10 @@ class Executor:
             if len(pending) >= self.max_pending:
                 break
         while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            done, _ = wait(pending, timeout=IDLE_S if self.on_idle else None, return_when=FIRST_COMPLETED)
+            if not done:
+                self.on_idle()
+                continue
             for fut in done:
                 item = pending.pop(fut)
                 try:

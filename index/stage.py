@@ -267,6 +267,10 @@ class _ChunkBuffer:
 
 def _drive(buf: _ChunkBuffer, ex: Any, task: Callable[[Any], Any]) -> None:
     """The loop: results in, chunks out, the last partial chunk at the end."""
+    # while the workers compute, a reader waiting for the file gets it (see index.dblock)
+    lend = isinstance(ex, Executor) and ex.on_idle is None
+    if lend:
+        ex.on_idle = buf.store.let_readers_in
     try:
         for (seq, item), res in ex.map(functools.partial(_sequenced, task), buf.to_execute()):
             buf.ready[seq] = (item, res)
@@ -275,6 +279,9 @@ def _drive(buf: _ChunkBuffer, ex: Any, task: Callable[[Any], Any]) -> None:
         buf.flush()
     except _StopChunks:
         return
+    finally:
+        if lend:
+            ex.on_idle = None
 
 
 def run_chunked(store: Store, run: Run | None, work: Chunks, execution: Execution = Execution()) -> dict:
