@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from index.executor import Executor, TaskError
+from tests.processes import session_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,19 +48,7 @@ def test_pool_workers_run_one_blas_and_openmp_thread(monkeypatch):
 
 def _session_processes(sid: int) -> list[int]:
     """Live (not zombie) processes of session ``sid``, from /proc."""
-    out = []
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{d}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        state, session = fields[0], int(fields[3])
-        if session == sid and state != "Z":
-            out.append(int(d))
-    return out
+    return list(session_processes(sid))
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")

@@ -19,6 +19,8 @@ from pathlib import Path
 import duckdb
 import pytest
 
+from tests.processes import session_processes
+
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 
@@ -44,22 +46,6 @@ SLOW_HOOK = textwrap.dedent("""
 """)
 
 
-def session_processes(sid: int) -> list[str]:
-    """``pid command`` of every live (not zombie) process of session ``sid``, from /proc."""
-    out = []
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            fields = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()
-            cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]
-        except OSError:
-            continue
-        if int(fields[3]) == sid and fields[0] != "Z":
-            out.append(f"{d} {cmd}")
-    return out
-
-
 def wait_gone(sid: int, seconds: float) -> list[str]:
     deadline = time.time() + seconds
     while time.time() < deadline and session_processes(sid):
@@ -68,9 +54,9 @@ def wait_gone(sid: int, seconds: float) -> list[str]:
 
 
 def kill_session(sid: int) -> None:
-    for line in session_processes(sid):
+    for pid in session_processes(sid):
         try:
-            os.kill(int(line.split()[0]), signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
         except OSError:
             pass
 
