@@ -70,7 +70,9 @@ def interrupt_on_signals(signums: tuple[int, ...] = STOP_SIGNALS) -> bool:
 
     After the first one, further stop signals are ignored: the cleanup the first started
     (committing the finished chunk, recording the run, ending the workers) must not be cut
-    short by a second Ctrl-C or by the SIGINT a coordinator forwards to its stage.
+    short by a second Ctrl-C or by the SIGINT a coordinator forwards to its stage. A signal
+    this process was started ignoring stays ignored (``nohup placemine index ...``, a job in
+    the background of a script), as Python leaves an ignored SIGINT.
 
     Returns
     -------
@@ -91,7 +93,8 @@ def interrupt_on_signals(signums: tuple[int, ...] = STOP_SIGNALS) -> bool:
         raise Interrupted(signum)
 
     for s in signums:
-        signal.signal(s, handler)
+        if signal.getsignal(s) != signal.SIG_IGN:
+            signal.signal(s, handler)
     return True
 
 

@@ -286,3 +286,18 @@ def test_index_says_which_photos_did_not_reach_a_stage(synth_small, tmp_path, mo
     main(["index", "--db", str(db), "--until", "extract", "--workers", "1"])
     out, err = capsys.readouterr()
     assert "done in" in out and "did not reach" not in err, err
+
+
+def test_nohup_keeps_a_command_going_through_a_hangup():
+    # a SIGHUP the command was started ignoring (nohup) stays ignored: only the others stop it
+    script = textwrap.dedent("""
+        import os, signal
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+        from index.processes import interrupt_on_signals
+        interrupt_on_signals()
+        os.kill(os.getpid(), signal.SIGHUP)
+        print("still here", signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, None))
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "still here True", (r.stdout, r.stderr)
