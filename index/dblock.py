@@ -202,9 +202,13 @@ class WriterLock:
         else:
             raise LockHeld(holder(db))
         line = json.dumps({"command": command_line(), "pid": os.getpid(), "since": time.time()}).encode()
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, line + b"\n", 0)
-        readers_fd = os.open(readers_path(db), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, line + b"\n", 0)
+            readers_fd = os.open(readers_path(db), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError:
+            os.close(fd)  # no half-taken lock: the caller goes on without one
+            raise
         lock = cls(db, fd, readers_fd, owned=True)
         _HELD[key] = [lock, 1]
         return lock
