@@ -462,6 +462,12 @@ class Store:
     def __enter__(self) -> Store:
         return self
 
+    def __del__(self) -> None:
+        # a store dropped without close() gives its writer lock back, as DuckDB closes a
+        # dropped connection
+        with contextlib.suppress(Exception):
+            self.close()
+
     def __exit__(self, *exc) -> None:
         self.close()
 
