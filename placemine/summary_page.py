@@ -7,9 +7,7 @@ tags, counts and location; then the geo clusters. Nothing is fetched from the ne
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import os
 
 THUMB_PX = 240
@@ -17,17 +15,9 @@ THUMB_PX = 240
 
 def thumbnail_data_uri(path: str, max_px: int = THUMB_PX) -> str | None:
     """A JPEG data URI of the photo scaled to ``max_px`` on its longer side (None if unreadable)."""
-    from PIL import Image
+    from placemine.explore.thumbs import thumbnail_data_uri as uri
 
-    from index.imageio import load_image
-
-    try:
-        rgb, _ = load_image(path, max_size=max_px)
-    except Exception:  # noqa: BLE001 - a missing or broken file is shown as a placeholder
-        return None
-    buf = io.BytesIO()
-    Image.fromarray(rgb).save(buf, "JPEG", quality=82)
-    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    return uri(path, max_px)
 
 
 _CSS = """

@@ -20,22 +20,32 @@ def thumbnail_name(content_hash: str, image_id: int) -> str:
 
 def make_thumbnail(src: str | os.PathLike, dst: str | os.PathLike, max_px: int = THUMB_MAX_PX) -> bool:
     """Write a JPEG of ``src`` no larger than ``max_px`` on its long side (EXIF orientation
-    applied). Returns False when the photo cannot be read (moved, truncated)."""
-    from PIL import Image, ImageOps
+    applied; decoded reduced, :func:`index.imageio.thumbnail_jpeg`). Returns False when the
+    photo cannot be read (moved, truncated)."""
+    from index.imageio import ImageDecodeError, thumbnail_jpeg
 
     try:
-        with Image.open(src) as im:
-            # JPEG draft mode decodes at 1/2, 1/4 or 1/8 scale: a 12 MP photo in ~20 ms.
-            im.draft("RGB", (max_px * 2, max_px * 2))
-            im = ImageOps.exif_transpose(im)
-            im = im.convert("RGB")
-            im.thumbnail((max_px, max_px), Image.Resampling.LANCZOS)
-            tmp = Path(str(dst) + ".part")
-            im.save(tmp, "JPEG", quality=THUMB_QUALITY, optimize=True)
-            os.replace(tmp, dst)
+        data = thumbnail_jpeg(src, max_px, THUMB_QUALITY)
+        tmp = Path(str(dst) + ".part")
+        tmp.write_bytes(data)
+        os.replace(tmp, dst)
         return True
-    except (OSError, ValueError, Image.DecompressionBombError, SyntaxError):
+    except (OSError, ImageDecodeError):
         return False
+
+
+def thumbnail_data_uri(path: str | os.PathLike, max_px: int = 200) -> str | None:
+    """A small JPEG of a photo as a ``data:`` URI, for self-contained pages and notebook
+    output (None when the photo cannot be read)."""
+    import base64
+
+    from index.imageio import ImageDecodeError, thumbnail_jpeg
+
+    try:
+        data = thumbnail_jpeg(path, max_px, 80)
+    except (OSError, ImageDecodeError):
+        return None
+    return "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
 
 
 def make_thumbnails(photos: dict[str, np.ndarray], out_dir: str | os.PathLike, image_ids=None,
