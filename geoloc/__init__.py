@@ -15,3 +15,9 @@ Imports flow one way: geoloc uses ``index`` only; positions from reconstructions
 by the caller (``extra_positions``), and so are the match stage's verdicts (``verdicts``):
 never read from ``sfm`` here.
 """
+
+# The smallest radius any location answer states (geolocate, query, geoloc-eval): 10 m, the
+# accuracy of a consumer GPS fix. Calibration photos that agree to the metre are still no
+# better than their own GPS, so a radius of 1.8 m would promise what the data cannot hold.
+# Here, not in geoloc.calibrate, so that a query imports it without cv2.
+RADIUS_FLOOR_KM = 0.01

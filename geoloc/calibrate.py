@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geoloc import RADIUS_FLOOR_KM
 from geoloc.geo import EARTH_RADIUS_KM
 
 # Median great-circle distance between two independent uniform points on a sphere: the
@@ -174,22 +175,23 @@ class UncertaintyModel:
 
         Returns
         -------
-        float, km (at most :data:`KNOW_NOTHING_KM` times a little: the prior dominates small
-        calibrations)
+        float, km, at least :data:`RADIUS_FLOOR_KM` (at most :data:`KNOW_NOTHING_KM` times a
+        little: the prior dominates small calibrations)
         """
         r = self.local_median_km(method, evidence)
         if method == "instance":
             # a verified match shows the query's own scene: the database's errors apply as they
             # are (no shrinkage); without calibration photos of this level, the radius within
             # which instance_estimate gathers its photos
-            return float(max(r, 0.001)) if r is not None else INSTANCE_RADIUS_KM
+            return float(max(r, RADIUS_FLOOR_KM)) if r is not None else INSTANCE_RADIUS_KM
         if r is None:  # no calibration photo answered this way: the other scene level's
             r = next((x for x in (self.local_median_km(m, evidence) for m in ("knn", "1nn")) if x), None)
         n0 = float(self.cfg.prior_places)
         if r is None:
             return KNOW_NOTHING_KM
         a = self.places_ / (self.places_ + n0) if self.places_ + n0 > 0 else 0.0
-        return float(np.exp(a * np.log(max(r, 0.01)) + (1 - a) * np.log(KNOW_NOTHING_KM)))
+        return float(max(RADIUS_FLOOR_KM, np.exp(a * np.log(max(r, RADIUS_FLOOR_KM))
+                                                 + (1 - a) * np.log(KNOW_NOTHING_KM))))
 
 
 def instance_estimate(nbr_lat_deg: np.ndarray, nbr_lon_deg: np.ndarray, inliers: np.ndarray,

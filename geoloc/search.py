@@ -57,6 +57,20 @@ class GeolocConfig:
             raise ValueError(f"unknown method {self.method!r}; choose one of {', '.join(GEOLOC_METHODS)}")
 
 
+def method_label(method: str, cfg: GeolocConfig = GeolocConfig()) -> str:
+    """What answered, in words, the same in `placemine geolocate` and `placemine query`.
+
+    Parameters
+    ----------
+    method : 'instance', '1nn' or 'knn' (an answer's ``method``)
+    cfg : the settings that answered (the kNN level is named by its estimator)
+    """
+    if method == "knn":
+        how = "scale vote" if cfg.locate.estimator == "vote" else "mean-shift mode"
+        return f"{how} of the k nearest scenes (kNN)"
+    return {"instance": "verified instance match", "1nn": "nearest scene (1-NN)"}.get(method, method)
+
+
 @dataclass
 class GeoDatabase:
     """The photos geolocation searches: descriptors and positions, rows aligned.

@@ -36,7 +36,9 @@ class _Group(LazyGroup):
             raise _Stopped(e.exit_code) from None
 
 
-@click.group(cls=_Group, modules=COMMAND_MODULES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110, "terminal_width": 110})
+# Help is wrapped at the terminal's width (click reads it, COLUMNS too), at most 110 columns.
+@click.group(cls=_Group, modules=COMMAND_MODULES,
+             context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
 @click.version_option(package_name="placemine")
 def cli() -> None:
     """placemine: mine photo collections of places into one DuckDB file.
@@ -66,7 +68,8 @@ def main(argv: list[str] | None = None) -> None:
     global _FAST_EXIT
     args = sys.argv[1:] if argv is None else list(argv)
     if not args:  # `placemine` alone prints the help and succeeds, as `git` does
-        click.echo(cli.get_help(click.Context(cli, info_name="placemine")))
+        # the group's context settings (-h, the width) as `placemine --help` has them
+        click.echo(cli.get_help(click.Context(cli, info_name="placemine", **cli.context_settings)))
         sys.exit(0)
     _FAST_EXIT = False
     from index.processes import STOP_SIGNALS, exit_code, interrupt_on_signals

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from placemine.wording import count
+
 
 def _n(v) -> str:
     """An integer with thousands separators (``1,234``); other values as they are."""
@@ -16,29 +18,29 @@ def _n(v) -> str:
 
 def _errors(c: dict) -> str:
     e = int(c.get("errors") or 0) + int(c.get("failed") or 0)
-    return f", {_n(e)} error{'s' if e != 1 else ''}" if e else ""
+    return f", {count(e, 'error')}" if e else ""
 
 
 def _ingest(c: dict) -> str:
-    s = f"{_n(c.get('found', 0))} photos found, {_n(c.get('new_images', 0))} new"
+    s = f"{count(c.get('found', 0), 'photo')} found, {_n(c.get('new_images', 0))} new"
     if c.get("duplicates"):
-        s += f", {_n(c['duplicates'])} duplicate files"
+        s += f", {count(c['duplicates'], 'duplicate file')}"
     if c.get("tagged"):
         s += f", {_n(c['tagged'])} tagged from the CSV"
     if c.get("unreadable_folders"):
-        s += f", {_n(c['unreadable_folders'])} unreadable folders"
+        s += f", {count(c['unreadable_folders'], 'unreadable folder')}"
     g = c.get("gps_csv")
     if g:
         s += f", GPS for {_n(g.get('applied', 0))} from the CSV"
         bad = int(g.get("unmatched", 0)) + int(g.get("invalid", 0)) + int(g.get("conflicts", 0))
         if bad:
-            s += f" ({_n(bad)} CSV problems: `placemine ingest --json` lists them)"
+            s += f" ({count(bad, 'CSV problem')}: `placemine ingest --json` lists them)"
     return s + _errors(c)
 
 
 def _extract(c: dict) -> str:
     n = int(c.get("images", 0))
-    s = f"{_n(n)} photos, {_n(c.get('features', 0))} features"
+    s = f"{count(n, 'photo')}, {count(c.get('features', 0), 'feature')}"
     if n:
         s += f" ({round(c.get('features', 0) / n):,} per photo)"
     if c.get("skipped"):
@@ -54,41 +56,41 @@ def _vanishing(c: dict) -> str:
 
 def _vocab(c: dict) -> str:
     if c.get("reused"):
-        s = f"{_n(c.get('n_words', 0))} visual words reused"
+        s = f"{count(c.get('n_words', 0), 'visual word')} reused"
         if c.get("new_photos"):
-            s += f" for {_n(c['new_photos'])} new photos"
+            s += f" for {count(c['new_photos'], 'new photo')}"
             if c.get("drift") is not None:
                 s += f" (drift {c['drift']:.2f}x, retrain above {c.get('retrain_drift', 1.25):g}x)"
         return s
-    return (f"{_n(c.get('n_words', 0))} visual words from {_n(c.get('n_train', 0))} descriptors "
+    return (f"{count(c.get('n_words', 0), 'visual word')} from {count(c.get('n_train', 0), 'descriptor')} "
             f"({c.get('method', '?')} k-means)"
             + (f", rebuilt: {c['retrain_reason']}" if c.get("retrain_reason") else ""))
 
 
 def _retrieve(c: dict) -> str:
-    s = f"{_n(c.get('pairs', 0))} candidate pairs ({c.get('pairs_per_image', 0):g} per photo"
+    s = f"{count(c.get('pairs', 0), 'candidate pair')} ({c.get('pairs_per_image', 0):g} per photo"
     return s + (", every pair)" if c.get("mode") == "exhaustive" else ")")
 
 
 def _match(c: dict) -> str:
-    return (f"{_n(c.get('verified', 0))} of {_n(c.get('pairs', 0))} pairs verified"
+    return (f"{_n(c.get('verified', 0))} of {count(c.get('pairs', 0), 'pair')} verified"
             + (f", {_n(c['skipped'])} already matched" if c.get("skipped") else "") + _errors(c))
 
 
 def _tracks(c: dict) -> str:
-    return f"{_n(c.get('tracks', 0))} tracks over {_n(c.get('elements', 0))} observations"
+    return f"{count(c.get('tracks', 0), 'track')} over {count(c.get('elements', 0), 'observation')}"
 
 
 def _reconstruct(c: dict) -> str:
-    s = (f"{_n(c.get('models', 0))} models of {_n(c.get('places', 0))} places, "
-         f"{_n(c.get('registered', 0))} photos registered, {_n(c.get('points3d', 0))} 3D points")
+    s = (f"{count(c.get('models', 0), 'model')} of {count(c.get('places', 0), 'place')}, "
+         f"{count(c.get('registered', 0), 'photo')} registered, {count(c.get('points3d', 0), '3D point')}")
     if c.get("models"):
         s += f", {_n(c.get('geo_registered', 0))} geo-registered"
     return s + _errors(c)
 
 
 def _describe(c: dict) -> str:
-    s = f"{_n(c.get('described', 0))} photos described"
+    s = f"{count(c.get('described', 0), 'photo')} described"
     if c.get("skipped"):
         s += f", {_n(c['skipped'])} already done"
     return s + _errors(c)
@@ -96,10 +98,10 @@ def _describe(c: dict) -> str:
 
 def _summarize(c: dict) -> str:
     g = c.get("geo_clusters") or {}
-    s = (f"{_n(c.get('places', 0))} places summarized, {_n(c.get('canonical_views', 0))} canonical views, "
+    s = (f"{count(c.get('places', 0), 'place')} summarized, {count(c.get('canonical_views', 0), 'canonical view')}, "
          f"GPS clusters {_n(g.get('landmark', 0))} landmark / {_n(g.get('city', 0))} city")
     kept = c.get("places", 0) - c.get("places_done", 0)
-    return s + (f", {_n(kept)} places unchanged" if kept > 0 else "")
+    return s + (f", {count(kept, 'place')} unchanged" if kept > 0 else "")
 
 
 FORMATS: dict[str, Callable[[dict], str]] = {

@@ -21,10 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc import RADIUS_FLOOR_KM
 from index.config import setting
 from index.images import ambiguous_paths, image_ids_with_hash, read_images
 from index.readers import count_features
 from index.store import Store, StoreError
+from placemine.wording import count, distance
 
 
 @dataclass(frozen=True)
@@ -98,8 +100,9 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
 # A camera centre in a geo-registered model is off by about the registration's residual: for
 # a 2D Gaussian error whose RMS is r, half of the errors fall within sqrt(ln 2) * r.
 POSE_MEDIAN_PER_RMSE = float(np.sqrt(np.log(2.0)))
-# Consumer GPS is good to about 10 m: no answer is surer than the positions it comes from.
-GPS_FLOOR_KM = 0.01
+# Consumer GPS is good to about 10 m: no answer is surer than the positions it comes from
+# (the one floor of every radius, geolocate's included).
+GPS_FLOOR_KM = RADIUS_FLOOR_KM
 
 
 class _Verifier:
@@ -416,7 +419,7 @@ class QuerySession:
                 la, lo, w = (np.array(c, float) for c in zip(*gps, strict=True))
                 lat, lon, evidence = instance_estimate(la, lo, w)
                 location = {"lat_deg": lat, "lon_deg": lon, "method": "neighbours",
-                            "detail": f"inlier-weighted GPS of {len(w)} verified photos",
+                            "detail": f"inlier-weighted GPS of {count(len(w), 'verified photo')}",
                             "uncertainty_km": self._instance_uncertainty_km(evidence, la, lo, w, lat, lon)}
         knn = None
         # The scene level only as the fallback: describing the photo and (on the first query)
@@ -497,8 +500,10 @@ class QuerySession:
             r = geo.locate(path, instance_hits=[])
         except StoreError:
             return None
-        detail = {"1nn": "nearest scene-descriptor neighbour (it stands out from the rest)",
-                  "knn": "im2gps-style kNN mean-shift over scene descriptors"}.get(r["method"], r["method"])
+        from geoloc.search import method_label
+
+        # labelled as `placemine geolocate` labels it, by the estimator that answered
+        detail = method_label(r["method"], geo.cfg) + " over scene descriptors"
         return {"lat_deg": r["lat_deg"], "lon_deg": r["lon_deg"], "method": r["method"],
                 "uncertainty_km": r["uncertainty_km"], "confidence": r["confidence"],
                 "neighbours_used": r["neighbours_used"], "detail": detail}
@@ -510,20 +515,20 @@ def query_photo(store: Store, photo: str | os.PathLike, cfg: QueryConfig = Query
 
 
 def _place_name(p: dict) -> str:
-    return f"place #{p['component_id']}"
+    # the component id, as `summarize`, `stats` and the explorer name places ("#N" is a rank)
+    return f"place {p['component_id']}"
 
 
 def _uncertainty(loc: dict) -> str:
     u = loc.get("uncertainty_km")
     if u is None:
         return ""
-    r = f"{u * 1000:.0f} m" if u < 1 else f"{u:,.0f} km"
-    return f"; the truth within {r} with probability 0.5"
+    return f"; the truth within {distance(u)} with probability 0.5"
 
 
 def format_answer(a: dict) -> str:
     """The human-readable answer to a query."""
-    lines = [f"photo {a['photo']} ({a['width']}x{a['height']}, {a['n_features']:,} features)"]
+    lines = [f"photo {a['photo']} ({a['width']}x{a['height']}, {count(a['n_features'], 'feature')})"]
     if a.get("in_collection"):
         lines.append(f"  this photo is in the collection as {a['in_collection']['path']}; "
                      "it is left out of its own answer")
@@ -538,7 +543,7 @@ def format_answer(a: dict) -> str:
     if p is None:
         lines.append("place: none found (no collection photo verified against it)")
     elif p["component_id"] is None:
-        lines.append(f"place: shown by the {p['n_images']} verified photos below, not named yet "
+        lines.append(f"place: shown by the {count(p['n_images'], 'verified photo')} below, not named yet "
                      "(the collection has no image graph: run `placemine index` to the end)")
     else:
         if p["reconstruction_id"] is None:
@@ -546,21 +551,21 @@ def format_answer(a: dict) -> str:
         else:
             kind = (f"3D model of {p['n_registered']}, "
                     + ("geo-registered" if p["geo_registered"] else "not geo-registered"))
-        lines.append(f"place: {_place_name(p)} ({p['n_images']} photos, {kind})")
+        lines.append(f"place: {_place_name(p)} ({count(p['n_images'], 'photo')}, {kind})")
     if a["n_features"] == 0:
         lines.append("photos showing it: none (no features found in the photo: nothing to match)")
     else:
         lines.append(f"photos showing it: {len(ver) or 'none'} {searched}")
     for s in ver[:10]:
-        lines.append(f"  {s['path']}  ({s['n_inliers']} inliers, score {s['score']:.3f})")
+        lines.append(f"  {s['path']}  ({count(s['n_inliers'], 'inlier')}, score {s['score']:.3f})")
     if len(ver) > 10:
         lines.append(f"  ... {len(ver) - 10} more (--json lists all)")
     if a["pose"] is not None:
         q = a["pose"]
         qw, qx, qy, qz, tx, ty, tz = q["cam_from_world"]
         lines.append(f"pose in {_place_name(p)}'s model: cam_from_world q=({qw:.4f}, {qx:.4f}, "
-                     f"{qy:.4f}, {qz:.4f}) t=({tx:.3f}, {ty:.3f}, {tz:.3f}), {q['n_inliers']} 2D-3D "
-                     f"inliers, focal {q['focal_px']:.1f} px")
+                     f"{qy:.4f}, {qz:.4f}) t=({tx:.3f}, {ty:.3f}, {tz:.3f}), "
+                     f"{count(q['n_inliers'], '2D-3D inlier')}, focal {q['focal_px']:.1f} px")
     elif p is not None and p.get("reconstruction_id") is not None:
         lines.append("pose: not localized (too few 2D-3D matches with the place's model)")
     elif p is None:

@@ -69,7 +69,9 @@ def stage_vocab(store: Store, cfg: VocabConfig, ctx: StageContext) -> dict:
     # a small collection is matched exhaustively and searched photo by photo (index.retrieval)
     n = small_collection(store)
     if n is not None:
-        return {"skipped": f"{n} photos, matched exhaustively (a vocabulary pays off above "
+        from placemine.wording import count
+
+        return {"skipped": f"{count(n, 'photo')}, matched exhaustively (a vocabulary pays off above "
                            f"{SMALL_COLLECTION_PHOTOS})"}
     with coordinator_threads(ctx.workers):
         return run_vocab(store, cfg, progress=ctx.progress)

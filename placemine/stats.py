@@ -10,6 +10,7 @@ from index.readers import (
     row_counts,
 )
 from index.store import Store
+from placemine.wording import count, value
 
 
 def collect_stats(store: Store, show_errors: bool = False) -> dict:
@@ -67,10 +68,10 @@ def format_stats(st: dict) -> str:
     lines += _stage_lines(st.get("stages", {}))
     if "images" in st:
         im = st["images"]
-        lines.append(f"images: {im['images']:,} ({im['paths']:,} paths), {im['with_gps']:,} with GPS, "
+        lines.append(f"images: {im['images']:,} ({count(im['paths'], 'path')}), {im['with_gps']:,} with GPS, "
                      f"{im['with_focal']:,} with focal length, {im['with_time']:,} with time")
     if st["ingest_error_count"]:
-        lines.append(f"ingest errors: {st['ingest_error_count']}")
+        lines.append(f"ingest errors: {st['ingest_error_count']:,}")
         lines += [f"  {e['path']}: {e['reason']}" for e in st["ingest_errors"]]
         if len(st["ingest_errors"]) < st["ingest_error_count"]:
             lines.append("  ... (all with --errors)")
@@ -80,11 +81,12 @@ def format_stats(st: dict) -> str:
     if "sfm" in st:
         lines.append("sfm:")
         for k, v in st["sfm"].items():
-            lines.append(f"  {k}: {v}")
+            lines.append(f"  {k}: {value(v)}")
     if st["runs"]:
         lines.append("recent runs:")
         for r in st["runs"][:10]:
-            secs = f"{r['seconds']:.1f}s" if r["seconds"] is not None else "-"
-            counts = ", ".join(f"{k}={v}" for k, v in r["counts"].items())
-            lines.append(f"  #{r['run_id']} {r['stage']:<12} {r['status']:<8} {secs:>8}  {counts}")
+            secs = f"{r['seconds']:.1f} s" if r["seconds"] is not None else "-"
+            counts = "; ".join(f"{k} {value(v)}" for k, v in r["counts"].items())
+            # "run N": an id (a "#N" is a rank wherever placemine prints one)
+            lines.append(f"  run {r['run_id']:<4} {r['stage']:<12} {r['status']:<11} {secs:>8}  {counts}")
     return "\n".join(lines)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -23,10 +24,76 @@ dask_option = click.option(
     help="Run tasks on this Dask scheduler instead of local processes.")
 
 
+class OutputPath(click.ParamType):
+    """A folder or file a command writes, checked when the command line is read.
+
+    Every option and argument naming an output (``explore OUT``, ``export --ply DIR``,
+    ``summarize --html F``, ``geolocate --map-png F``, ``synth OUT``) has this type, so a
+    folder that cannot be written stops the command before any work, with one line naming it
+    (a read-only mount, no permission, a file where a folder should be), instead of an
+    ``OSError`` when the first file is written. Nothing is created here: the folder to write
+    in, or the nearest one that exists above it, is probed with a temporary file.
+
+    Parameters
+    ----------
+    kind : 'dir' (a folder the command fills, created when missing) or 'file'
+    """
+
+    name = "path"
+
+    def __init__(self, kind: str = "dir"):
+        if kind not in ("dir", "file"):
+            raise ValueError(f"kind must be 'dir' or 'file', not {kind!r}")
+        self.kind = kind
+
+    def get_metavar(self, param, ctx=None) -> str | None:  # click >= 8.2 passes ctx
+        if getattr(param, "param_type_name", "") == "argument":
+            return None  # an argument shows its own name (OUT_DIR)
+        return "DIR" if self.kind == "dir" else "FILE"
+
+    def convert(self, value, param, ctx):
+        problem = output_problem(value, self.kind)
+        if problem:
+            self.fail(problem, param, ctx)
+        return value
+
+
+def output_problem(path: str | os.PathLike, kind: str = "dir") -> str | None:
+    """Why ``path`` cannot be written (None: it can), naming the folder that stops it.
+
+    Parameters
+    ----------
+    path : the output folder (``kind='dir'``) or file (``'file'``)
+    """
+    import tempfile
+
+    p = os.path.abspath(os.fspath(path))
+    if kind == "file" and os.path.isdir(p):
+        return f"{p} is a folder, not a file"
+    if kind == "dir" and os.path.lexists(p) and not os.path.isdir(p):
+        return f"cannot write to the folder {p}: it is a file"
+    folder = p if kind == "dir" else os.path.dirname(p)
+    probe = folder
+    while not os.path.lexists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        return f"cannot write to the folder {folder}: {probe} is a file, not a folder"
+    try:
+        fd, tmp = tempfile.mkstemp(dir=probe, prefix=".placemine-write-check-")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        why = e.strerror or str(e)
+        if probe != folder:
+            return f"cannot create the folder {folder}: {probe} cannot be written ({why})"
+        return f"cannot write to the folder {folder} ({why})"
+    if kind == "file" and os.path.exists(p) and not os.access(p, os.W_OK):
+        return f"cannot write {p} (no permission to replace it)"
+    return None
+
+
 def open_db(path: str, read_only: bool = False, must_exist: bool = False) -> Store:
     """Open the database or fail with one clear line."""
-    import os
-
     if (read_only or must_exist) and not os.path.exists(path):
         raise click.ClickException(f"no placemine database at {path} (run `placemine index PHOTOS` first)")
     try:

@@ -28,24 +28,26 @@ def register(cli: click.Group) -> None:
 
 
 def _ingest_text(s: dict) -> str:
-    lines = [f"ingested {s['root']}: {s['found']} photos found, {s['new_images']} new, "
-             f"{s['duplicates']} duplicate files, {s['already']} already stored, "
-             f"{s['errors']} errors, {s['skipped_other']} other files skipped "
+    from placemine.wording import count
+
+    lines = [f"ingested {s['root']}: {count(s['found'], 'photo')} found, {s['new_images']:,} new, "
+             f"{count(s['duplicates'], 'duplicate file')}, {s['already']:,} already stored, "
+             f"{count(s['errors'], 'error')}, {count(s['skipped_other'], 'other file')} skipped "
              f"({s['images_per_s']:.1f} images/s)"]
     if s.get("unreadable_folders"):
-        lines.append(f"{s['unreadable_folders']} folders could not be read (their photos are not "
+        lines.append(f"{count(s['unreadable_folders'], 'folder')} could not be read (their photos are not "
                      "ingested; fix the permissions and rerun)")
     if s.get("gps_csv"):
         g = s["gps_csv"]
-        lines.append(f"gps csv: {g['applied']} photos located, {g['unmatched']} rows match no photo, "
-                     f"{g['invalid']} invalid, {g['conflicts']} conflicting")
+        lines.append(f"gps csv: {count(g['applied'], 'photo')} located, {count(g['unmatched'], 'row')} "
+                     f"matching no photo, {g['invalid']:,} invalid, {g['conflicts']:,} conflicting")
         lines += [f"  {p}" for p in g["problems"]]
         if g.get("more_problems"):
-            lines.append(f"  ... and {g['more_problems']} more (see --json)")
+            lines.append(f"  ... and {g['more_problems']:,} more (see --json)")
     if s.get("tags_csv"):
         t = s["tags_csv"]
-        lines.append(f"tags csv: {t['applied']} photos tagged ({t['tags']} tags), "
-                     f"{t['unmatched']} rows match no photo")
+        lines.append(f"tags csv: {count(t['applied'], 'photo')} tagged ({count(t['tags'], 'tag')}), "
+                     f"{count(t['unmatched'], 'row')} matching no photo")
         lines += [f"  {p}" for p in t["problems"]]
     if s["errors"]:
         lines.append("see the errors with `placemine stats --errors`")

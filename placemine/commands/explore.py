@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import click
 
 from placemine.commands.common import (
+    OutputPath,
     db_option,
     emit,
     is_tty,
@@ -14,10 +17,29 @@ from placemine.commands.common import (
     workers_option,
 )
 
+_EXPORT_WHAT = {"colmap": "COLMAP model", "ply": "PLY file", "nvm": "NVM file", "bundler": "Bundler model"}
+
+
+def _export_text(out: dict) -> str:
+    """What `placemine export` wrote, a line per format: how many models, where."""
+    from placemine.wording import count, value
+
+    frame = {"model": "model coordinates", "enu": "east-north-up metres"}.get(out["frame"], out["frame"])
+    lines = []
+    for key, what in _EXPORT_WHAT.items():
+        if key in out:
+            paths = out[key]
+            where = os.path.dirname(os.path.normpath(paths[0])) if paths else ""
+            lines.append(f"{key}: {count(len(paths), what)} in {where or '.'} ({frame})")
+    if "geojson" in out:
+        feats = {k.replace("_", " "): v for k, v in out["geojson_features"].items()}
+        lines.append(f"geojson: {out['geojson']} ({value(feats)})")
+    return "\n".join(lines)
+
 
 def register(cli: click.Group) -> None:
     @cli.command("explore")
-    @click.argument("out_dir", type=click.Path(file_okay=False))
+    @click.argument("out_dir", type=OutputPath("dir"))
     @db_option
     @click.option("--max-points", type=click.IntRange(min=1), default=60000, show_default=True,
                   help="3D points drawn per model at most (a seeded random subset beyond).")
@@ -41,20 +63,20 @@ def register(cli: click.Group) -> None:
 
     @cli.command("export")
     @db_option
-    @click.option("--colmap", "colmap_dir", type=click.Path(file_okay=False), default=None,
+    @click.option("--colmap", "colmap_dir", type=OutputPath("dir"), default=None,
                   help="Write each model as a COLMAP binary model under DIR/<reconstruction_id>/.")
     @click.option("--frame", type=click.Choice(["model", "enu"]), default="model", show_default=True,
                   help="Coordinates of --colmap, --ply, --nvm, --bundler: as reconstructed, or "
                        "geo-registered models in local east-north-up metres (model_aligner's output).")
-    @click.option("--ply", "ply_dir", type=click.Path(file_okay=False), default=None,
+    @click.option("--ply", "ply_dir", type=OutputPath("dir"), default=None,
                   help="One PLY per model, DIR/<reconstruction_id>.ply: coloured points and camera centres.")
-    @click.option("--geojson", "geojson_file", type=click.Path(dir_okay=False), default=None,
+    @click.option("--geojson", "geojson_file", type=OutputPath("file"), default=None,
                   help="Every photo position (EXIF, CSV, geo-registered pose, kNN estimate) and model "
                        "footprints as GeoJSON.")
     @click.option("--no-knn", is_flag=True, help="Leave kNN estimates out of --geojson.")
-    @click.option("--nvm", "nvm_dir", type=click.Path(file_okay=False), default=None,
+    @click.option("--nvm", "nvm_dir", type=OutputPath("dir"), default=None,
                   help="One VisualSfM NVM_V3 file per model, DIR/<reconstruction_id>.nvm.")
-    @click.option("--bundler", "bundler_dir", type=click.Path(file_okay=False), default=None,
+    @click.option("--bundler", "bundler_dir", type=OutputPath("dir"), default=None,
                   help="Bundler v0.3 per model: DIR/<reconstruction_id>/bundle.out and list.txt.")
     @click.option("--reconstruction", "reconstruction_ids", type=int, multiple=True,
                   help="Only this model (repeat for several; default: all).")
@@ -62,8 +84,6 @@ def register(cli: click.Group) -> None:
     def export(db_path, colmap_dir, frame, ply_dir, geojson_file, no_knn, nvm_dir, bundler_dir,
                reconstruction_ids, as_json):
         """Export reconstructions and positions for other tools (options combine)."""
-        import os
-
         from sfm.export import export_bundler, export_colmap, export_nvm, export_ply_models
         from sfm.export import reconstruction_ids as stored_ids
 
@@ -95,4 +115,4 @@ def register(cli: click.Group) -> None:
 
                 out["geojson"] = geojson_file
                 out["geojson_features"] = export_geojson(store, geojson_file, knn=not no_knn)
-        emit(out, as_json, key_value_lines)
+        emit(out, as_json, _export_text)

@@ -11,6 +11,7 @@ from geoloc.knn import IndexConfig
 from geoloc.locate import LocateConfig
 from geoloc.stages import EvalConfig
 from placemine.commands.common import (
+    OutputPath,
     dask_option,
     db_option,
     emit,
@@ -44,9 +45,6 @@ def _geoloc_config(opts: dict):
                         method=method)
 
 
-_LEVEL = {"instance": "verified instance match", "1nn": "nearest scene (1-NN)", "knn": "vote of the k nearest scenes"}
-
-
 def _calibration_line(r: dict) -> str:
     if r.get("calibration") == "stored":
         return (f"\nuncertainty calibration: {r['calibration_photos']} photos located from the others, "
@@ -57,7 +55,9 @@ def _calibration_line(r: dict) -> str:
 
 
 def _km(x: float) -> str:
-    return f"{x:,.0f} km" if x >= 10 else f"{x:.2f} km"
+    from placemine.wording import distance
+
+    return distance(x)
 
 
 def register(cli: click.Group) -> None:
@@ -82,9 +82,11 @@ def register(cli: click.Group) -> None:
             except ValueError as e:
                 raise click.ClickException(str(e)) from None
             res.update(store_calibration(store, run_id=res["run_id"], **geoloc_inputs(store)))
+        from placemine.wording import count
+
         emit(res, as_json, lambda r: (
-            f"described {r['described']} photos ({r['vectors']} descriptors, {r['images_per_s']} img/s), "
-            f"{r['skipped']} already done, {r['errors']} errors"
+            f"described {count(r['described'], 'photo')} ({count(r['vectors'], 'descriptor')}, "
+            f"{r['images_per_s']} img/s), {r['skipped']} already done, {count(r['errors'], 'error')}"
             + "".join(f"\n  {s}" for s in r["error_samples"])
             + _calibration_line(r)))
 
@@ -92,9 +94,9 @@ def register(cli: click.Group) -> None:
     @click.argument("photo", type=click.Path(dir_okay=False))
     @db_option
     @_geoloc_options
-    @click.option("--map-png", type=click.Path(dir_okay=False), default=None,
+    @click.option("--map-png", type=OutputPath("file"), default=None,
                   help="Write the probability map over the globe as a PNG.")
-    @click.option("--geojson", type=click.Path(dir_okay=False), default=None,
+    @click.option("--geojson", type=OutputPath("file"), default=None,
                   help="Write the estimate, neighbours and probable cells as GeoJSON.")
     @click.option("--include-self", is_flag=True,
                   help="Keep database photos identical to PHOTO (default: leave them out).")
@@ -134,10 +136,14 @@ def register(cli: click.Group) -> None:
                                "in_mode": n["in_mode"]} for n in res["neighbours"]])
             with open(geojson, "w") as fh:
                 json.dump(gj, fh)
+        from geoloc.search import method_label
+        from placemine.wording import count
+
         emit(res, as_json, lambda r: (
             f"{r['lat_deg']:.5f}, {r['lon_deg']:.5f}  within {_km(r['uncertainty_km'])} with probability 0.5 "
-            f"({_LEVEL[r['method']]}; radius calibrated on {r['calibration']['photos']} database photos "
-            f"at {r['calibration']['places']} places)\n"
+            f"({method_label(r['method'], cfg)}; radius calibrated on "
+            f"{count(r['calibration']['photos'], 'database photo')} "
+            f"at {count(r['calibration']['places'], 'place')})\n"
             f"kNN estimate: {r['knn']['lat_deg']:.5f}, {r['knn']['lon_deg']:.5f}  (confidence {r['confidence']:.2f}, "
             f"{r['neighbours_in_mode']}/{r['neighbours_used']} neighbours near it)\n"
             f"1-NN: {r['nn1']['lat_deg']:.5f}, {r['nn1']['lon_deg']:.5f}  ({r['nn1']['path']})"))

@@ -65,10 +65,12 @@ def similar_cmd(photos, db_path, k, as_json):
                 click.echo(json.dumps({"query": photo, "similar": [{"path": h["path"], "score": h["score"]}
                                                                    for h in hits]}))
             else:
+                from placemine.wording import count
+
                 click.echo(photo)
                 for h in hits:
                     click.echo(f"  {h['score']:9.4f}  {h['path']}"
-                               + (f"  ({h['n_inliers']} inliers)" if h["n_inliers"] else ""))
+                               + (f"  ({count(h['n_inliers'], 'inlier')})" if h["n_inliers"] else ""))
     finally:
         store.close()
     if failed:

@@ -10,9 +10,10 @@ import os
 
 import click
 
-from placemine.commands.common import db_option, emit, is_tty, json_option, open_db
+from placemine.commands.common import OutputPath, db_option, emit, is_tty, json_option, open_db
 from placemine.commands.options import stage_config, stage_options
 from placemine.registry import get_stage
+from placemine.wording import count, number
 from summarize.stage import SummarizeConfig
 
 SUMMARIZE = get_stage("summarize")
@@ -20,26 +21,54 @@ SUMMARIZE = get_stage("summarize")
 
 def _text(r: dict) -> str:
     s = r["run"]
-    gc = s.get("geo_clusters", {})
-    lines = [f"summarized {s['places']} places ({s['photos_in_places']} photos, {s['places_done']} "
-             f"computed, {s['places_kept']} unchanged): {s['canonical_views']} canonical views; "
-             f"GPS clusters: {gc.get('landmark', 0)} landmark, {gc.get('city', 0)} city "
-             f"({s['seconds']:.2f} s)"]
+    lines = []
+    if s is None:  # shown from a database that cannot be written: nothing was recomputed
+        lines.append(f"stored summaries of {count(len(r['places']), 'place')} (not recomputed)")
+    else:
+        gc = s.get("geo_clusters", {})
+        lines += [f"summarized {count(s['places'], 'place')} ({count(s['photos_in_places'], 'photo')}, "
+                  f"{number(s['places_done'])} computed, {number(s['places_kept'])} unchanged): "
+                  f"{count(s['canonical_views'], 'canonical view')}; "
+                  f"GPS clusters: {number(gc.get('landmark', 0))} landmark, {number(gc.get('city', 0))} city "
+                  f"({s['seconds']:.2f} s)"]
     for p in r["places"][: r["show"]]:
         loc = ("location unknown" if p["lat_deg"] is None else
                f"{p['lat_deg']:.5f}, {p['lon_deg']:.5f} ({p['location_source']})")
         tags = f" [{', '.join(p['tags'])}]" if p["tags"] else ""
-        lines.append(f"#{p['rank']:<3} place {p['component_id']}: {p['n_photos']} photos, {p['n_days']} days, "
-                     f"{p['n_cameras']} cameras, {p['n_sessions']} sessions, {loc}{tags}")
+        # "#N" is a rank wherever placemine prints one; ids are "place N", "model N", "run N"
+        lines.append(f"#{p['rank']:<3} place {p['component_id']}: {count(p['n_photos'], 'photo')}, "
+                     f"{count(p['n_days'], 'day')}, {count(p['n_cameras'], 'camera')}, "
+                     f"{count(p['n_sessions'], 'session')}, {loc}{tags}")
         for v in p["canonical_views"][:5]:
-            lines.append(f"       view {v['rank']}: {v['path']} ({v['cluster_size']} photos)")
+            lines.append(f"       view {v['rank']}: {v['path']} ({count(v['cluster_size'], 'photo')})")
         if len(p["canonical_views"]) > 5:
-            lines.append(f"       ... {len(p['canonical_views']) - 5} more views")
+            lines.append(f"       ... {count(len(p['canonical_views']) - 5, 'more view')}")
     if len(r["places"]) > r["show"]:
-        lines.append(f"... {len(r['places']) - r['show']} more places (--json lists all)")
+        lines.append(f"... {count(len(r['places']) - r['show'], 'more place')} (--json lists all)")
     if r.get("html"):
         lines.append(f"wrote {r['html']}")
     return "\n".join(lines)
+
+
+def _read_only(db_path: str) -> bool:
+    """The database exists but cannot be written (a read-only file, folder or mount: DuckDB
+    writes its log beside the file)."""
+    if not os.path.exists(db_path):
+        return False
+    folder = os.path.dirname(os.path.abspath(db_path))
+    return not (os.access(db_path, os.W_OK) and os.access(folder, os.W_OK))
+
+
+def _write_page(places: list, geo: dict, db_path: str, html_out: str, max_places: int) -> str:
+    """Write the summary page atomically (a reader never sees half a page); returns its path."""
+    from placemine.summary_page import render_summary_page
+
+    page = render_summary_page(places, geo, os.path.basename(db_path), max_places=max_places)
+    tmp = html_out + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(page)
+    os.replace(tmp, html_out)
+    return html_out
 
 
 def summarize_config(opts: dict, prefix: str = "") -> SummarizeConfig:
@@ -51,7 +80,7 @@ def register(cli: click.Group) -> None:
     @cli.command("summarize")
     @db_option
     @stage_options(SUMMARIZE)
-    @click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
+    @click.option("--html", "html_out", type=OutputPath("file"), default=None,
                   help="Also write a self-contained HTML page of the summary here.")
     @click.option("--html-places", type=click.IntRange(min=1), default=200, show_default=True,
                   help="Places shown on the HTML page at most.")
@@ -65,6 +94,25 @@ def register(cli: click.Group) -> None:
         from summarize.stage import SummarizeError, run_summarize
 
         cfg = summarize_config(opts)
+        if _read_only(db_path):
+            # Nothing can be recomputed, but the summaries stored need no write to be shown
+            # (or drawn as the --html page): show those, and say they were not recomputed.
+            with open_db(db_path, read_only=True) as store:
+                places = read_place_summaries(store) if store.has_table("place_summaries") else []
+                if not places:
+                    raise click.ClickException(
+                        f"{db_path} cannot be written and holds no summaries to show (run "
+                        "`placemine summarize` where the database can be written)")
+                geo = read_geo_clusters(store)
+            click.echo(f"placemine: note: {db_path} cannot be written: showing the summaries stored in "
+                       "it, not recomputed", err=True)
+            result = {"run": None, "places": places, "geo_clusters": geo, "show": show}
+            if html_out:
+                result["html"] = _write_page(places, geo, db_path, html_out, html_places)
+            if as_json:
+                result.pop("show")
+            emit(result, as_json, _text)
+            return
         with open_db(db_path, must_exist=True) as store:
             if count_images(store) == 0:
                 raise click.ClickException(f"{db_path} holds no photos (run `placemine index PHOTOS` first)")
@@ -76,14 +124,7 @@ def register(cli: click.Group) -> None:
             geo = read_geo_clusters(store)
             result = {"run": s, "places": places, "geo_clusters": geo, "show": show}
             if html_out:
-                from placemine.summary_page import render_summary_page
-
-                page = render_summary_page(places, geo, os.path.basename(db_path), max_places=html_places)
-                tmp = html_out + ".tmp"
-                with open(tmp, "w", encoding="utf-8") as fh:
-                    fh.write(page)
-                os.replace(tmp, html_out)
-                result["html"] = html_out
+                result["html"] = _write_page(places, geo, db_path, html_out, html_places)
         if as_json:
             result.pop("show")
         emit(result, as_json, _text)

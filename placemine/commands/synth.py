@@ -7,7 +7,7 @@ import time
 
 import click
 
-from placemine.commands.common import emit, is_tty, json_option, workers_option
+from placemine.commands.common import OutputPath, emit, is_tty, json_option, workers_option
 from placemine.commands.options import config_options, make_config
 from placemine.synth import SynthConfig
 
@@ -21,7 +21,7 @@ def _parse_size(value: str) -> tuple[int, int]:
 
 def register(cli: click.Group) -> None:
     @cli.command("synth")
-    @click.argument("out", type=click.Path(file_okay=False))
+    @click.argument("out", type=OutputPath("dir"))
     @config_options(SynthConfig, only=("places", "per_place", "regions", "distractors"))
     @click.option("--size", default=f"{SynthConfig.width}x{SynthConfig.height}", show_default=True,
                   metavar="WxH", help="Photo size.")

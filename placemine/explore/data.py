@@ -157,16 +157,54 @@ def read_geo_clusters(store: Store, scale: str = "landmark") -> dict[str, np.nda
             "tags": np.array([list(x["tags"]) for x in r] + [None], object)[:-1]}
 
 
+# The counter of a stage's run that says how much new work it did: 0 in a resume that found
+# everything done (the rows it reports were made by an earlier run).
+WORK_COUNTERS = {"ingest": "new_images", "extract": "images", "retrieve": "queries", "match": "pairs",
+                 "summarize": "places_done", "describe": "described", "reconstruct": "registered"}
+
+
+def did_work(stage: str, counts: dict) -> bool:
+    """Whether a finished run of ``stage`` did work (False: a resume that skipped it all, or a
+    vocabulary reused as it was)."""
+    if stage == "vocab":
+        return not counts.get("reused") or bool(counts.get("new_photos"))
+    key = WORK_COUNTERS.get(stage)
+    return key is None or key not in counts or bool(counts[key])
+
+
+def last_work_runs(runs: list[tuple]) -> dict[str, tuple]:
+    """Per stage, the run a person wants to see: the last one that did the work.
+
+    Parameters
+    ----------
+    runs : ``(run_id, stage, status, seconds, counts)`` in run order (``counts`` a dict)
+
+    Returns
+    -------
+    dict stage -> ``(status, seconds, resumed)``: the last run that did work, or failed or was
+    cut short (that is news too), else the last run; ``resumed`` counts the later runs that
+    found nothing to do.
+    """
+    out: dict[str, tuple] = {}
+    for _, stage, status, sec, counts in runs:
+        if status != "ok" or did_work(stage, counts or {}) or stage not in out:
+            out[stage] = (status, sec, 0)
+        else:
+            st, s0, n = out[stage]
+            out[stage] = (st, s0, n + 1)
+    return out
+
+
 def stage_counts(store: Store) -> list[dict]:
     """One row per pipeline stage: ``stage``, ``what``, ``rows`` (None when the table is
-    absent), ``seconds`` and ``status`` of its last run (None when never run)."""
+    absent), ``seconds`` and ``status`` of the last run that did its work (None when never
+    run; :func:`last_work_runs`) and ``resumed``, the later runs that found nothing to do."""
     tables = row_counts(store)
-    last = {r["stage"]: (r["status"], r["seconds"]) for r in read_runs(store, newest_first=False)}
+    last = last_work_runs([(r["run_id"], r["stage"], r["status"], r["seconds"], r["counts"])
+                           for r in read_runs(store, newest_first=False)])
     out = []
     for stage, table, what in STAGES:
-        st, sec = last.get(stage, (None, None))
-        row = {"stage": stage, "what": what, "rows": tables.get(table), "extra": None, "status": st,
-               "seconds": sec}
+        row = {"stage": stage, "what": what, "rows": tables.get(table), "extra": None, **_last(last, stage)}
         if table == "matches" and table in tables:
             row.update(what="pairs matched / verified", extra=count_matches(store, verified_only=True))
         elif table == "tracks" and table in tables:
@@ -175,6 +213,11 @@ def stage_counts(store: Store) -> list[dict]:
             row.update(what="models / photos registered", extra=count_registered_images(store))
         out.append(row)
     return out
+
+
+def _last(last: dict[str, tuple], stage: str) -> dict:
+    st, sec, resumed = last.get(stage, (None, None, 0))
+    return {"status": st, "seconds": sec, "resumed": resumed}
 
 
 @dataclass

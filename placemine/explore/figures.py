@@ -11,6 +11,8 @@ import html
 import numpy as np
 import plotly.graph_objects as go
 
+from placemine.wording import count
+
 CAMERA_COLOUR = "#d62728"
 GPS_COLOUR = "#1f77b4"
 SOURCE_COLOURS = {"exif": "#1f77b4", "csv": "#9467bd", "pose": "#d62728", "knn": "#ff7f0e"}
@@ -256,7 +258,8 @@ def world_map_figure(layers: list[dict], height_px: int = 520, min_span_deg: flo
 
 
 def match_graph_figure(pos: dict[int, np.ndarray], edges: np.ndarray, component: dict[int, int],
-                       weights: np.ndarray | None = None, height_px: int = 520) -> go.Figure:
+                       weights: np.ndarray | None = None, height_px: int = 520,
+                       names: dict[int, str] | None = None) -> go.Figure:
     """The verified match graph drawn at ``pos``, nodes coloured by component.
 
     Parameters
@@ -265,6 +268,7 @@ def match_graph_figure(pos: dict[int, np.ndarray], edges: np.ndarray, component:
     edges : (E, 2) int image ids
     component : {image_id: component_id} (-1: in none)
     weights : (E,) optional inlier counts (hover text)
+    names : {image_id: file name} for the hover text (photos are named by file)
     """
     ids = np.array(sorted(pos), np.int64)
     xy = np.array([pos[int(i)] for i in ids]).reshape(-1, 2)
@@ -280,12 +284,13 @@ def match_graph_figure(pos: dict[int, np.ndarray], edges: np.ndarray, component:
         go.Scatter(x=xy[:, 0], y=xy[:, 1], mode="markers", name="photos",
                    marker={"size": 8, "color": comp, "colorscale": "Turbo", "showscale": True,
                            "colorbar": {"title": {"text": "component"}}},
-                   hovertext=[f"image {int(i)}, component {int(c)}" for i, c in zip(ids, comp, strict=True)],
+                   hovertext=[esc(f"{(names or {}).get(int(i), 'photo')}, component {int(c)}")
+                              for i, c in zip(ids, comp, strict=True)],
                    hoverinfo="text"),
     ])
     fig.update_layout(height=height_px, showlegend=False, margin={"l": 10, "r": 10, "t": 30, "b": 10},
                       xaxis={"visible": False}, yaxis={"visible": False, "scaleanchor": "x"},
-                      title={"text": f"match graph: {len(ids)} photos, {len(edges)} verified pairs"})
+                      title={"text": f"match graph: {count(len(ids), 'photo')}, {count(len(edges), 'verified pair')}"})
     return fig
 
 

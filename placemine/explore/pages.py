@@ -23,6 +23,7 @@ from placemine.explore import data as D
 from placemine.explore import figures as F
 from placemine.explore.thumbs import make_thumbnails
 from placemine.jsonable import json_default
+from placemine.wording import count
 from summarize import readers as summarize_readers
 
 ASSETS = Path(__file__).resolve().parent / "assets"
@@ -150,7 +151,7 @@ def _unplaced_html(photos: dict, places: list[D.Place], photos_json: dict, limit
     if not rest:
         return ""
     more = f" (first {limit} shown)" if len(rest) > limit else ""
-    return (f"<section><details><summary>{len(rest):,} photos in no place{more}: matched too few others "
+    return (f"<section><details><summary>{count(len(rest), 'photo')} in no place{more}: matched too few others "
             f"to be reconstructed</summary><div class=\"grid\">"
             + "".join(_thumb_html(i, photos_json, "unregistered") for i in rest[:limit])
             + "</div></details></section>")
@@ -174,8 +175,11 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
         rows_txt = _fmt(s["rows"]) if s["rows"] is not None else "–"
         if s.get("extra") is not None:
             rows_txt += f" / {_fmt(s['extra'])}"
+        # the run that did the work; resumes after it that found it all done say so
+        resumed = (f" <span class=\"note\">(then {count(s['resumed'], 'resume')} with nothing new)</span>"
+                   if s.get("resumed") else "")
         stage_rows.append(f"<tr><td>{esc(s['stage'])}</td><td>{esc(s['what'])}</td>"
-                          f"<td class=\"num\">{rows_txt}</td><td>{esc(s['status'] or 'not run')}</td>"
+                          f"<td class=\"num\">{rows_txt}</td><td>{esc(s['status'] or 'not run')}{resumed}</td>"
                           f"<td class=\"num\">{_fmt(s['seconds'])}</td></tr>")
     has_summaries = summarize_readers.has_summaries(store)
     place_rows = []
@@ -184,7 +188,7 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
                          f"</a> ({int(m['n_images'])})" for m in p.models) or esc(p.status)
         loc = f"{p.lat_deg:.4f}, {p.lon_deg:.4f}" if p.lat_deg is not None else "–"
         if p.canonical:
-            views = "".join(_thumb_html(c["image_id"], photos_json, extra=f" · {c['cluster_size']} photos")
+            views = "".join(_thumb_html(c["image_id"], photos_json, extra=f" · {count(c['cluster_size'], 'photo')}")
                             for c in p.canonical[:6])
         else:
             views = "".join(_thumb_html(int(i), photos_json) for i in p.image_ids[:4])
@@ -201,8 +205,8 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
     n_models, n_geo = len(models), len(geo_models)
     body = f"""
 <section><h2>Map</h2>
-<p class="note">{n_gps:,} of {len(photos['image_id']):,} photos have GPS; {n_geo} of {n_models} models are
-geo-registered (squares; click one to open it). Scroll to zoom, drag to pan.</p>
+<p class="note">{n_gps:,} of {count(len(photos['image_id']), 'photo')} {'has' if n_gps == 1 else 'have'} GPS;
+{n_geo} of {count(n_models, 'model')} {'is' if n_geo == 1 else 'are'} geo-registered (squares; click one to open it). Scroll to zoom, drag to pan.</p>
 <div id="map" class="plot"></div></section>
 <section><h2>Places ({len(places)}), ranked</h2>
 <table><thead><tr><th class="num">rank</th><th>place</th><th class="num">photos</th>
@@ -222,7 +226,8 @@ geo-registered (squares; click one to open it). Scroll to zoom, drag to pan.</p>
                 f'<td class="num">{_fmt(m["mean_track_length"])}</td><td class="num">{_fmt(m.get("geo_rmse_m"))}</td></tr>'
                 for m in models)}</tbody></table></section>
 """
-    sub = f"{esc(store.path)} · {len(photos['image_id']):,} photos · {len(places)} places · {n_models} models"
+    sub = (f"{esc(store.path)} · {count(len(photos['image_id']), 'photo')} · {count(len(places), 'place')} · "
+           f"{count(n_models, 'model')}")
     payload = {"figures": {"map": figure_json(map_fig)}, "photos": {}}
     return _page("placemine: collection", sub, body, payload, geo=True)
 
@@ -275,7 +280,7 @@ def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_
                   if popup_href else "")
     body = f"""
 <p><a href="index.html">← collection</a>{popup_link}</p>
-<section><h2>3D: {len(view.image_ids)} cameras, {len(view.xyz):,} points{f' ({n_shown:,} drawn)' if n_shown < len(view.xyz) else ''}</h2>
+<section><h2>3D: {count(len(view.image_ids), 'camera')}, {count(len(view.xyz), 'point')}{f' ({n_shown:,} drawn)' if n_shown < len(view.xyz) else ''}</h2>
 <p class="note">{esc(geo_txt)}. Drag to orbit, scroll to zoom; click a camera (red) to see its photo and
 its neighbours in the match graph.</p>
 <div id="viewer"><div id="model3d" class="plot"></div>

@@ -6,9 +6,7 @@ with :mod:`placemine.explore.figures`; ``fig.show()`` in a notebook, or the expl
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,8 @@ import numpy as np
 from index.store import Store
 from placemine.explore import data as D
 from placemine.explore import figures as F
+from placemine.explore.thumbs import thumbnail_data_uri
+from placemine.wording import count
 
 
 def collection_map_layers(store: Store, photos: dict | None = None, models: list[dict] | None = None,
@@ -46,7 +46,7 @@ def collection_map_layers(store: Store, photos: dict | None = None, models: list
     gc = D.read_geo_clusters(store, "landmark")
     if len(gc["cluster_id"]):
         layers.append({"name": "landmark GPS cluster", "lat_deg": gc["lat_deg"], "lon_deg": gc["lon_deg"],
-                       "text": [f"GPS cluster {c}: {n} photos {' '.join(t[:5])}"
+                       "text": [f"GPS cluster {c}: {count(n, 'photo')} {' '.join(t[:5])}"
                                 for c, n, t in zip(gc["cluster_id"], gc["n_photos"], gc["tags"], strict=True)],
                        "size": np.clip(6 + 2 * np.sqrt(gc["n_photos"]), 6, 28), "colour": "#8c564b",
                        "symbol": "circle-open", "opacity": 0.9})
@@ -54,7 +54,8 @@ def collection_map_layers(store: Store, photos: dict | None = None, models: list
     if geo:
         layers.append({"name": "model (click to open)" if link_models else "model",
                        "lat_deg": [m["ref_lat_deg"] for m in geo], "lon_deg": [m["ref_lon_deg"] for m in geo],
-                       "text": [f"model {m['reconstruction_id']}: {m['n_images']} photos, {m['n_points3d']} points"
+                       "text": [f"model {m['reconstruction_id']}: {count(m['n_images'], 'photo')}, "
+                                f"{count(m['n_points3d'], 'point')}"
                                 for m in geo],
                        "size": [float(np.clip(8 + 2 * np.sqrt(m["n_images"]), 8, 30)) for m in geo],
                        "colour": "#2ca02c", "symbol": "square", "opacity": 0.6,
@@ -82,8 +83,9 @@ def match_graph(store: Store, seed: int = 0, **kw):
     g.add_weighted_edges_from([(int(a), int(b), float(w)) for (a, b), w in zip(edges, m["n_inliers"], strict=True)])
     pos = nx.spring_layout(g, seed=seed, weight=None)
     component = dict(zip(comp["image_id"].tolist(), comp["component_id"].tolist(), strict=True))
+    names = dict(zip(comp["image_id"].tolist(), comp["path"].tolist(), strict=True))
     return F.match_graph_figure({int(k): np.asarray(v) for k, v in pos.items()}, edges, component,
-                                np.asarray(m["n_inliers"]), **kw)
+                                np.asarray(m["n_inliers"]), names=names, **kw)
 
 
 def track_lengths(store: Store, **kw):
@@ -209,22 +211,6 @@ def geolocation_cdf(result: dict, **kw):
     return F.cdf_figure(result["errors_km"], reference={"chance": result["chance"]}, **kw)
 
 
-def thumbnail_data_uri(path: str | Path, max_px: int = 200) -> str | None:
-    """A small JPEG of a photo as a ``data:`` URI (for self-contained notebook output)."""
-    from PIL import Image, ImageOps
-
-    try:
-        with Image.open(path) as im:
-            im.draft("RGB", (max_px * 2, max_px * 2))
-            im = ImageOps.exif_transpose(im).convert("RGB")
-            im.thumbnail((max_px, max_px))
-            buf = io.BytesIO()
-            im.save(buf, "JPEG", quality=80)
-    except (OSError, ValueError):
-        return None
-    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-
-
 def canonical_views_html(store: Store, max_places: int = 20, max_views: int = 8, thumb_px: int = 160) -> str:
     """Each place's canonical views as an image grid (rank order, cluster sizes), as HTML with
     embedded thumbnails; every file-derived string escaped. Empty string without summaries."""
@@ -243,10 +229,10 @@ def canonical_views_html(store: Store, max_places: int = 20, max_views: int = 8,
             uri = thumbnail_data_uri(Path(str(photos["root"][k])) / str(photos["path"][k]), thumb_px)
             img = f'<img src="{uri}" style="height:{thumb_px * 3 // 4}px">' if uri else "<div>photo not found</div>"
             cells.append(f'<figure style="margin:0;display:inline-block;width:{thumb_px}px;vertical-align:top">{img}'
-                         f'<figcaption style="font-size:11px">#{c["rank"]}: {c["cluster_size"]} photos<br>'
+                         f'<figcaption style="font-size:11px">#{c["rank"]}: {count(c["cluster_size"], "photo")}<br>'
                          f'{html.escape(str(photos["path"][k]))}</figcaption></figure>')
         tags = " ".join((p.summary or {}).get("tags", [])[:6])
-        out.append(f'<div style="margin:8px 0"><b>{rank}. place {p.component_id}</b> · {p.n_images} photos'
+        out.append(f'<div style="margin:8px 0"><b>{rank}. place {p.component_id}</b> · {count(p.n_images, "photo")}'
                    f'{" · " + html.escape(tags) if tags else ""}<div style="display:flex;gap:6px;flex-wrap:wrap">'
                    + "".join(cells) + "</div></div>")
     return "".join(out)

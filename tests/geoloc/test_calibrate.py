@@ -91,3 +91,19 @@ def test_instance_estimate_keeps_the_best_photos_place():
     assert haversine_km(la, lo, 48.8867, 2.3431) < 0.05 and ev == 120.0
     with pytest.raises(ValueError):
         instance_estimate(np.zeros(0), np.zeros(0), np.zeros(0))
+
+
+def test_every_radius_has_the_10_m_floor():
+    # calibration photos that agree to 1.8 m (a synthetic collection's exact GPS) still state
+    # 10 m, the accuracy of the GPS they come from: geolocate printed 0.0018 km
+    from geoloc import RADIUS_FLOOR_KM
+
+    n = 40
+    rng = np.random.default_rng(3)
+    lat, lon = rng.uniform(-60, 60, n), rng.uniform(-180, 180, n)
+    m = UncertaintyModel().fit(np.array(["instance"] * n + ["knn"] * n, object),
+                               np.concatenate([np.full(n, 100.0), np.full(n, 1.0)]),
+                               np.full(2 * n, 0.0018), np.tile(lat, 2), np.tile(lon, 2))
+    assert RADIUS_FLOOR_KM == 0.01
+    assert m.predict("instance", 100.0) == pytest.approx(RADIUS_FLOOR_KM)
+    assert m.predict("knn", 1.0) >= RADIUS_FLOOR_KM

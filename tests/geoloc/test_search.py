@@ -113,3 +113,12 @@ def test_evaluate_split_scores_the_regions():
     assert report["within_km"]["prior"]["25"] == 50.0 and len(np.unique(errors["prior"] < 1)) == 2
     with pytest.raises(ValueError, match="empty"):
         evaluate_split(db.subset(np.zeros(20, bool)), db, CFG)
+
+
+def test_method_label_names_the_estimator():
+    from geoloc.locate import LocateConfig
+    from geoloc.search import GeolocConfig, method_label
+
+    assert method_label("knn", GeolocConfig()).startswith("scale vote")
+    assert method_label("knn", GeolocConfig(locate=LocateConfig(estimator="mean-shift"))).startswith("mean-shift")
+    assert method_label("instance") == "verified instance match" and "1-NN" in method_label("1nn")

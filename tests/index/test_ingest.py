@@ -442,7 +442,7 @@ def test_unreadable_folder_is_recorded_with_its_reason():
         r = subprocess.run(prefix + [sys.executable, "-m", "placemine", "ingest", root, "--db", db,
                                      "--workers", "1"],
                            capture_output=True, text=True, env=env, cwd=work, timeout=300)
-        assert "1 folders could not be read" in r.stdout
+        assert "1 folder could not be read" in r.stdout
         os.chmod(os.path.join(root, "locked"), 0o755)
         with Store(db, read_only=True) as s:
             errors = s.con.execute("SELECT path, reason FROM ingest_errors").fetchall()

@@ -106,3 +106,13 @@ def test_every_reader_refuses_a_newer_geoloc_schema(tmp_path):
         (line,) = r.stderr.strip().splitlines()
         assert re.fullmatch(f"placemine: error: {re.escape(str(db))} holds geoloc schema v99, this "
                             r"placemine knows v\d+; upgrade placemine", line), args
+
+
+def test_no_arguments_uses_the_terminal_width_and_lists_h():
+    import os
+
+    r = subprocess.run([sys.executable, "-m", "placemine"], capture_output=True, text=True,
+                       env={**os.environ, "COLUMNS": "72"})
+    assert r.returncode == 0
+    assert "-h, --help" in r.stdout  # as `placemine --help` lists it
+    assert max(len(line) for line in r.stdout.splitlines()) <= 72  # was 110 whatever the terminal

@@ -1,6 +1,7 @@
 """End to end on a tiny synthetic collection: index it, then query a held-out photo."""
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -80,8 +81,12 @@ def test_query_text_and_errors(indexed, tmp_path):
     db, query, _, _, _ = indexed
     r = subprocess.run([sys.executable, "-m", "placemine", "query", str(query), "--db", str(db)],
                        capture_output=True, text=True)
-    assert r.returncode == 0 and "place: place #" in r.stdout and "pose in place #" in r.stdout
+    assert r.returncode == 0 and "place: place " in r.stdout and "pose in place " in r.stdout
     assert "component" not in r.stdout and "model 1" not in r.stdout  # the place is named once
+    # "#N" is a rank everywhere (summarize's list); a place is named by its id, as summarize does
+    assert "#" not in r.stdout
+    # every count agrees with its noun ("1 inliers" was printed)
+    assert not re.search(r"\b1 (inliers|photos|features|2D-3D inliers)\b", r.stdout)
     bad = tmp_path / "bad.jpg"
     bad.write_text("not a photo")
     r = subprocess.run([sys.executable, "-m", "placemine", "query", str(bad), "--db", str(db)],
@@ -183,8 +188,15 @@ def test_a_place_without_gps_is_said_not_geo_registered(indexed, tmp_path):
     # the scene level's radius is calibrated on held-out database photos: a small synthetic
     # world of a few regions gives tens to thousands of km, never the pose's metres
     assert loc2["uncertainty_km"] is not None and loc2["uncertainty_km"] > 1.0
+    # labelled by the estimator that answered, as `placemine geolocate` labels it (the default
+    # is the scale vote; the label said "mean-shift")
+    from geoloc.search import method_label
+
+    assert loc2["detail"].startswith(method_label(loc2["method"]))
+    if loc2["method"] == "knn":
+        assert "scale vote" in loc2["detail"] and "mean-shift" not in loc2["detail"]
     r, _ = _query(copy, query, json_out=False)
-    assert f"location: place #{place['component_id']} is not geo-registered" in r.stdout, r.stdout
+    assert f"location: place {place['component_id']} is not geo-registered" in r.stdout, r.stdout
     assert "with probability 0.5" in r.stdout
 
 

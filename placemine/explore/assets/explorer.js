@@ -14,6 +14,9 @@
     return e;
   }
 
+  // "1 inlier", "2 inliers": counts agree with their noun, as placemine/wording.py writes them
+  function count(n, noun) { return n + " " + (n === 1 ? noun : noun + "s"); }
+
   function thumb(imageId) {
     var p = data.photos[String(imageId)];
     var fig = el("figure", "thumb");
@@ -26,7 +29,7 @@
     } else {
       fig.appendChild(el("div", "missing", "photo not found"));
     }
-    fig.appendChild(el("figcaption", null, p ? p.path : ("image " + imageId)));
+    fig.appendChild(el("figcaption", null, p ? p.path : "photo not in the database"));
     return fig;
   }
 
@@ -35,7 +38,8 @@
     if (!panel) return;
     var p = data.photos[String(imageId)];
     panel.replaceChildren();
-    panel.appendChild(el("h3", null, "photo " + imageId));
+    // a photo is named by its file, as everywhere a person reads (the database id is internal)
+    panel.appendChild(el("h3", null, p ? p.path : "photo not in the database"));
     var big = thumb(imageId);
     big.classList.add("selected");
     panel.appendChild(big);
@@ -53,7 +57,7 @@
     var grid = el("div", "grid small");
     nb.forEach(function (pair) {
       var f = thumb(pair[0]);
-      f.appendChild(el("span", "inliers", pair[1] + " inliers"));
+      f.appendChild(el("span", "inliers", count(pair[1], "inlier")));
       f.dataset.imageId = pair[0];
       f.addEventListener("click", function () { showCamera(pair[0]); });
       grid.appendChild(f);

@@ -102,11 +102,13 @@ def test_model_page_3d_and_camera_click(browser, explorer_out, explore_db, artef
         target = ids[-1]
         n_nb = store.con.execute("SELECT count(*) FROM matches WHERE verified AND (image_id_a = ? OR image_id_b = ?)",
                                  [target, target]).fetchall()[0][0]
+        path = store.con.execute("SELECT path FROM images WHERE image_id = ?", [target]).fetchall()[0][0]
     # a click on a camera marker reaches plotly's click event with the photo id
     page.evaluate("document.getElementById('model3d').emit('plotly_click', "
                   f"{{points: [{{customdata: {target}, data: {{name: 'cameras'}}}}]}})")
     page.wait_for(f"window.placemineSelected == {target}", 10)
-    assert page.evaluate("document.querySelector('#camera-panel h3').textContent") == f"photo {target}"
+    # the panel names the photo by its file, not by the database's id
+    assert page.evaluate("document.querySelector('#camera-panel h3').textContent") == path
     page.wait_for("Array.from(document.querySelectorAll('#camera-panel img')).every(i => i.complete)", 10)
     assert page.evaluate("Array.from(document.querySelectorAll('#camera-panel img'))"
                          ".every(i => i.naturalWidth > 0)")

@@ -151,3 +151,35 @@ def test_cli_explore(explore_db, tmp_path):
     assert out["out"].endswith("index.html") and out["pages"] >= 3
     r = CliRunner().invoke(cli, ["explore", str(tmp_path / "x"), "--db", str(tmp_path / "none.duckdb")])
     assert r.exit_code != 0 and "no placemine database" in r.output
+
+
+def test_stage_table_shows_the_run_that_did_the_work(explore_db, tmp_path):
+    """A resume that found every photo extracted does not replace the run that extracted them."""
+    import shutil
+
+    from placemine.explore import build_explorer
+
+    db = tmp_path / "copy.duckdb"
+    shutil.copy(explore_db, db)
+    with Store(db) as store:
+        before = {s["stage"]: s for s in D.stage_counts(store)}
+        n = store.count("features")
+        store.finish_run(store.start_run("extract"), "ok", images=0, features=0, skipped=n)
+        store.finish_run(store.start_run("match"), "ok", pairs=0, verified=0, skipped=10)
+    with Store(db, read_only=True) as store:
+        after = {s["stage"]: s for s in D.stage_counts(store)}
+        build_explorer(store, tmp_path / "out")
+    for stage in ("extract", "match"):
+        assert after[stage]["seconds"] == before[stage]["seconds"] and after[stage]["resumed"] == 1
+    assert after["ingest"]["resumed"] == 0
+    page = (tmp_path / "out" / "index.html").read_text(encoding="utf-8")
+    assert page.count("(then 1 resume with nothing new)") == 2
+
+
+def test_last_work_runs_keeps_failures_and_work():
+    runs = [(1, "extract", "ok", 5.0, {"images": 18}), (2, "extract", "ok", 0.01, {"images": 0, "skipped": 18}),
+            (3, "vocab", "ok", 9.0, {"n_words": 10}), (4, "vocab", "ok", 0.1, {"reused": True}),
+            (5, "match", "ok", 7.0, {"pairs": 9}), (6, "match", "interrupted", 1.0, {"pairs": 0})]
+    last = D.last_work_runs(runs)
+    assert last["extract"] == ("ok", 5.0, 1) and last["vocab"] == ("ok", 9.0, 1)
+    assert last["match"] == ("interrupted", 1.0, 0)  # a run cut short is news
