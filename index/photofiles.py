@@ -101,6 +101,16 @@ def walk_photos(root: str, follow_links: bool = False
     return photos, skipped, folder_errors
 
 
+def has_photo(root: str, follow_links: bool = False) -> bool:
+    """Whether :func:`walk_photos` would find at least one photo under ``root`` (stops at the
+    first, so a command can refuse an empty folder before it creates anything)."""
+    for _, dirnames, filenames in os.walk(root, followlinks=follow_links):
+        dirnames[:] = [d for d in dirnames if not is_hidden(d)]
+        if any(photo_name(name)[0] for name in filenames):
+            return True
+    return False
+
+
 def relpath_problem(rel: str) -> str | None:
     """None when the name is storable, else why not (DuckDB text must be valid UTF-8)."""
     try:

@@ -31,6 +31,11 @@ class NoPhotosError(Exception):
     """`placemine index FOLDER` found no photo to work on."""
 
 
+def no_photos_message(folder: str) -> str:
+    """What `placemine index` says of a folder without photos (before or after ingesting it)."""
+    return f"no photos found in {folder} (JPEG, PNG, TIFF or WebP files, searched recursively)"
+
+
 def _exec(ctx: StageContext) -> dict[str, Any]:
     return {"workers": ctx.workers, "dask_address": ctx.dask_address}
 
@@ -44,8 +49,7 @@ def stage_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> dict:
     d = s.as_dict()
     if d["found"] == 0 and count_images(store) == 0:
         # Stop here with the reason, not two stages later with "too few descriptors".
-        raise NoPhotosError(f"no photos found in {ctx.photos} (JPEG, PNG, TIFF or WebP files, "
-                            "searched recursively)")
+        raise NoPhotosError(no_photos_message(ctx.photos))
     out = {k: d[k] for k in ("found", "new_images", "duplicates", "errors", "unreadable_folders",
                              "images_per_s")}
     if d.get("gps_csv"):

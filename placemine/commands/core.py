@@ -146,6 +146,13 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
         if verbose:
             click.echo("\n".join(counter_lines(counts)))
 
+    if photos is not None and not os.path.exists(db_path):
+        from index.photofiles import has_photo
+        from placemine.stages import no_photos_message
+
+        # refused before the database is created: a failed first run leaves nothing behind
+        if not has_photo(photos):
+            raise click.ClickException(no_photos_message(photos))
     t0 = time.perf_counter()
     missing: dict[str, list[int]] = {}
     with open_db(db_path, must_exist=photos is None) as store:

@@ -86,6 +86,13 @@ def test_index_of_an_empty_folder_stops_with_the_reason(tmp_path):
     assert r.returncode == 1
     assert r.stderr.strip().splitlines() == [
         f"placemine: error: no photos found in {empty} (JPEG, PNG, TIFF or WebP files, searched recursively)"]
+    # nothing is created: the database (and its log) was left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]
+    # a hidden folder's photos are not found, as the walk passes them over
+    (empty / ".thumbs").mkdir()
+    (empty / ".thumbs" / "a.jpg").write_bytes(b"x")
+    assert run("index", str(empty), "--db", str(tmp_path / "db.duckdb")).returncode == 1
+    assert not (tmp_path / "db.duckdb").exists()
 
 
 def test_every_reader_refuses_a_newer_geoloc_schema(tmp_path):
