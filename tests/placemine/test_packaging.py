@@ -46,9 +46,10 @@ def installed(tmp_path_factory) -> dict:
         shutil.copy(ROOT / name, src / name)
     dist = tmp / "dist"
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                        "--no-index", "-q", "-w", str(dist), str(src)],
+                        "--no-index", "-v", "-w", str(dist), str(src)],
                        capture_output=True, text=True, cwd=tmp)
     assert r.returncode == 0, r.stderr[-2000:]
+    build_log = r.stdout + r.stderr
     (whl,) = dist.glob("placemine-*.whl")
     env_dir = tmp / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
@@ -63,7 +64,16 @@ def installed(tmp_path_factory) -> dict:
                         "--no-index", "-q", str(whl)], capture_output=True, text=True, cwd=tmp)
     assert r.returncode == 0, r.stderr[-2000:]
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
-    return {"tmp": tmp, "whl": whl, "py": py, "bin": env_dir / "bin", "site": site, "env": env}
+    return {"tmp": tmp, "whl": whl, "py": py, "bin": env_dir / "bin", "site": site, "env": env,
+            "build_log": build_log}
+
+
+def test_build_prints_no_deprecation(installed):
+    """`project.license` as a table printed about 30 setuptools deprecation lines per build
+    (`pip install .`, `make demo`): an SPDX string needs setuptools >= 77."""
+    log = installed["build_log"]
+    assert "Building wheel for placemine" in log  # the backend's output is in the log (-v)
+    assert "deprecated" not in log.lower() and "BuildBackendWarning" not in log, log[-3000:]
 
 
 def _run(inst: dict, *args: str) -> subprocess.CompletedProcess:
