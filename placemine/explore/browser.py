@@ -127,7 +127,9 @@ class Page:
         """Save a PNG of the viewport (or of ``clip`` {x, y, width, height} in CSS pixels)."""
         params: dict = {"format": "png"}
         if clip:
+            # a clip below the fold (a notebook's later figure) is drawn, not cut to the viewport
             params["clip"] = {**clip, "scale": 1}
+            params["captureBeyondViewport"] = True
         data = self.send("Page.captureScreenshot", **params)["data"]
         p = Path(path)
         p.write_bytes(base64.b64decode(data))

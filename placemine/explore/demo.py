@@ -4,7 +4,6 @@ synthetic one made and indexed here (a few places, well under a minute on 2 core
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,11 +34,30 @@ def make_demo_photos(out_dir: str | os.PathLike, cfg: DemoConfig = DemoConfig(),
 
 
 def index_photos(photos: str | os.PathLike, db_path: str | os.PathLike, workers: int | None = None) -> dict:
-    """``placemine index PHOTOS --db DB`` from Python (every stage); returns the stage report."""
+    """``placemine index PHOTOS --db DB`` from Python (every stage); returns the stage report.
+
+    Each stage runs in a process of its own, as `placemine index` runs them: the caller (a
+    notebook's kernel) never loads pycolmap, whose failure handler printed a stack trace when
+    Jupyter stopped the kernel with SIGTERM, nor keeps the stages' memory.
+    """
     from placemine.pipeline import run_pipeline
 
     with Store(db_path) as store:
-        return run_pipeline(store, str(photos), workers=workers)
+        return run_pipeline(store, str(photos), workers=workers, isolate=True)
+
+
+def demo_dir(cfg: DemoConfig = DemoConfig()) -> Path:
+    """Where the synthetic collection of ``cfg`` is kept between runs: a folder of the user's
+    cache (``$XDG_CACHE_HOME/placemine``, else ``~/.cache/placemine``), named by the settings,
+    so every notebook reuses one collection instead of leaving one per run in the temporary
+    folder."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "placemine"
+    key = hashlib.blake2b(json.dumps(asdict(cfg), sort_keys=True).encode(), digest_size=4).hexdigest()
+    return base / f"demo-{key}"
 
 
 def demo_collection(work_dir: str | os.PathLike | None = None, cfg: DemoConfig = DemoConfig(),
@@ -47,7 +65,8 @@ def demo_collection(work_dir: str | os.PathLike | None = None, cfg: DemoConfig =
     """The database a notebook explores.
 
     ``PLACEMINE_DB`` (an indexed database) when set; else a synthetic collection generated and
-    indexed under ``work_dir`` (default: a new temporary folder), reused when already indexed.
+    indexed under ``work_dir`` (default: :func:`demo_dir`, in the user's cache), reused when
+    already indexed (an interrupted indexing resumes).
 
     Returns
     -------
@@ -59,16 +78,23 @@ def demo_collection(work_dir: str | os.PathLike | None = None, cfg: DemoConfig =
         if not Path(env).is_file():
             raise StoreError(f"PLACEMINE_DB={env}: no such database")
         return Path(env)
-    work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="placemine-demo-"))
+    work = Path(work_dir) if work_dir is not None else demo_dir(cfg)
+    work.mkdir(parents=True, exist_ok=True)
     db = work / "placemine.duckdb"
     done = work / ".indexed"
     if db.is_file() and done.is_file():
         return db
-    photos = work / "photos"
-    if not (photos / "ground_truth.json").is_file():
-        make_demo_photos(photos, cfg, workers)
-    index_photos(photos, db, workers)
-    done.write_text("ok\n")
+    import fcntl
+
+    # two notebooks started together: one builds the shared collection, the other waits
+    with open(work / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_file():
+            photos = work / "photos"
+            if not (photos / "ground_truth.json").is_file():
+                make_demo_photos(photos, cfg, workers)
+            index_photos(photos, db, workers)
+            done.write_text("ok\n")
     return db
 
 

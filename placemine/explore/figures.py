@@ -203,22 +203,76 @@ def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np
     return fig
 
 
-def map_view(lat_deg: np.ndarray, lon_deg: np.ndarray, min_span_deg: float = 30.0) -> dict:
-    """Centre and projection scale that frame the points (at least ``min_span_deg`` wide, so
-    a collection of one city still shows the coastlines around it)."""
+def lon_arc(lon_deg: np.ndarray) -> tuple[float, float]:
+    """The shortest arc of longitudes holding every point: ``(west_deg, width_deg)``.
+
+    Points at 170 E and 170 W lie 20 degrees apart across the antimeridian, not 340: the arc is
+    the circle less its largest gap between sorted longitudes.
+    """
+    lon = np.sort(np.mod(np.asarray(lon_deg, np.float64) + 180.0, 360.0) - 180.0)
+    if len(lon) == 0:
+        return -180.0, 360.0
+    gaps = np.diff(np.concatenate([lon, lon[:1] + 360.0]))
+    k = int(np.argmax(gaps))
+    west = float(lon[(k + 1) % len(lon)])
+    return west, float(360.0 - gaps[k])
+
+
+def map_view(lat_deg: np.ndarray, lon_deg: np.ndarray, min_span_deg: float = 30.0,
+             aspect: float = 2.2) -> dict:
+    """What the map shows: a box holding every point, padded, at least ``min_span_deg`` wide.
+
+    The box's longitudes are the shortest arc holding the points (:func:`lon_arc`), so places
+    at 170 E and 170 W are 20 degrees apart, and places at (40, 50) and (-31, -120) are both on
+    screen; plotly.js fits the projection to the axis ranges.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : (N,) float, NaN where unknown
+    min_span_deg : the narrowest map, in degrees of longitude
+    aspect : the figure's width over its height (the box is widened to it)
+
+    Returns
+    -------
+    dict
+        plotly ``layout.geo`` settings: ``projection`` (natural earth, rotated to the box's
+        middle longitude so a collection across the antimeridian is one piece), ``lonaxis``
+        and ``lataxis`` ranges (degrees; longitudes may run past 180 to stay increasing).
+    """
     lat = np.asarray(lat_deg, np.float64)
     lon = np.asarray(lon_deg, np.float64)
     ok = np.isfinite(lat) & np.isfinite(lon)
     if not ok.any():
-        return {"center": {"lat": 20.0, "lon": 0.0},
-                "projection": {"type": "natural earth", "scale": 1.0, "rotation": {"lon": 0.0}}}
+        return {"projection": {"type": "natural earth", "rotation": {"lon": 0.0}},
+                "lonaxis": {"range": [-180.0, 180.0]}, "lataxis": {"range": [-90.0, 90.0]}}
     lat, lon = lat[ok], lon[ok]
-    span = max(float(np.ptp(lon)) * 1.3, float(np.ptp(lat)) * 2.6, min_span_deg)
-    c_lat, c_lon = float(np.median(lat)), float(np.median(lon))
-    # Rotating the projection to the centre keeps a place near the antimeridian in one piece.
-    return {"center": {"lat": c_lat, "lon": c_lon},
-            "projection": {"type": "natural earth", "scale": float(np.clip(360.0 / span, 1.0, 40.0)),
-                           "rotation": {"lon": c_lon}}}
+    west, width = lon_arc(lon)
+    lat0, lat1 = float(lat.min()), float(lat.max())
+    # a margin around the points, then at least the minimum span (twice as wide as tall)
+    pad = 0.1 * max(width, lat1 - lat0)
+    west, width = west - pad, width + 2 * pad
+    lat0, lat1 = lat0 - pad, lat1 + pad
+    if width < min_span_deg:
+        west, width = west - (min_span_deg - width) / 2, min_span_deg
+    if lat1 - lat0 < min_span_deg / 2:
+        mid = (lat0 + lat1) / 2
+        lat0, lat1 = mid - min_span_deg / 4, mid + min_span_deg / 4
+    # the box in the figure's proportions (degrees of longitude per degree of latitude), so
+    # the projection fills the figure instead of leaving blank bands beside or above it
+    if width < aspect * (lat1 - lat0):
+        west, width = west - (aspect * (lat1 - lat0) - width) / 2, aspect * (lat1 - lat0)
+    else:
+        grow = (width / aspect - (lat1 - lat0)) / 2
+        lat0, lat1 = lat0 - grow, lat1 + grow
+    if lat0 < -90.0:
+        lat0, lat1 = -90.0, min(90.0, lat1 - 90.0 - lat0)
+    if lat1 > 90.0:
+        lat0, lat1 = max(-90.0, lat0 - (lat1 - 90.0)), 90.0
+    if width >= 300:  # most of the way round: the whole world, unclipped
+        west, width = -180.0, 360.0
+    c_lon = float(np.mod(west + width / 2 + 180.0, 360.0) - 180.0)
+    return {"projection": {"type": "natural earth", "rotation": {"lon": c_lon}},
+            "lonaxis": {"range": [c_lon - width / 2, c_lon + width / 2]}, "lataxis": {"range": [lat0, lat1]}}
 
 
 def world_map_figure(layers: list[dict], height_px: int = 520, min_span_deg: float = 30.0) -> go.Figure:

@@ -52,6 +52,16 @@ def figure_json(fig) -> dict:
     return json.loads(pio.to_json(fig, validate=False, engine="json"))
 
 
+def geo_assets_js() -> str:
+    """JavaScript that preloads the shipped Natural Earth basemap into
+    ``window.PlotlyGeoAssets``, where plotly.js looks before it fetches its topojson (the
+    explorer's pages and the notebooks' figures draw their maps offline with it)."""
+    topo = json.loads(WORLD_TOPOJSON.read_text())
+    return ("window.PlotlyGeoAssets = window.PlotlyGeoAssets || {topojson: {}};\n"
+            "window.PlotlyGeoAssets.topojson = window.PlotlyGeoAssets.topojson || {};\n"
+            "window.PlotlyGeoAssets.topojson.world_110m = " + json.dumps(topo, separators=(",", ":")) + ";\n")
+
+
 def write_assets(out_dir: Path) -> None:
     """plotly.js (its partial bundles shipped here, else the plotly package's full bundle), the
     basemap and the page script and style.
@@ -70,11 +80,7 @@ def write_assets(out_dir: Path) -> None:
         p = a / "plotly.min.js"
         if not p.is_file() or p.stat().st_size != len(js.encode()):
             p.write_text(js, encoding="utf-8")
-    topo = json.loads(WORLD_TOPOJSON.read_text())
-    (a / "world_110m.js").write_text(
-        "window.PlotlyGeoAssets = window.PlotlyGeoAssets || {topojson: {}};\n"
-        "window.PlotlyGeoAssets.topojson.world_110m = " + json.dumps(topo, separators=(",", ":")) + ";\n",
-        encoding="utf-8")
+    (a / "world_110m.js").write_text(geo_assets_js(), encoding="utf-8")
     for name in ("explorer.js", "explorer.css"):
         shutil.copyfile(ASSETS / name, a / name)
     if partial_bundles():

@@ -239,7 +239,27 @@ def canonical_views_html(store: Store, max_places: int = 20, max_views: int = 8,
 
 
 def use_offline_renderer() -> None:
-    """Make ``fig.show()`` in a notebook embed plotly.js (no CDN) and emit plotly's JSON."""
+    """Make ``fig.show()`` in a notebook draw offline: plotly.js and the Natural Earth basemap
+    the explorer ships are embedded once (in this call's output), no figure loads anything
+    from the network (plotly's own notebook renderer links MathJax from a CDN and plotly.js
+    fetches the map's topojson from one), and plotly's JSON is emitted beside the HTML."""
     import plotly.io as pio
+    from plotly.io._base_renderers import NotebookRenderer
 
-    pio.renderers.default = "plotly_mimetype+notebook"
+    class OfflineNotebookRenderer(NotebookRenderer):
+        def activate(self):
+            from IPython.display import display_html
+            from plotly.offline import get_plotlyjs
+
+            from placemine.explore.pages import geo_assets_js
+
+            display_html("<script>window.PlotlyConfig = {MathJaxConfig: 'local'};</script>"
+                         f"<script>{get_plotlyjs()}</script><script>{geo_assets_js()}</script>", raw=True)
+
+        def to_mimebundle(self, fig_dict):
+            return {"text/html": pio.to_html(fig_dict, config=self.config, include_plotlyjs=False,
+                                              include_mathjax=False, full_html=False, default_width="100%",
+                                              default_height=525, validate=False)}
+
+    pio.renderers["placemine_offline"] = OfflineNotebookRenderer()
+    pio.renderers.default = "plotly_mimetype+placemine_offline"

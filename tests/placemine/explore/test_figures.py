@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from placemine.explore import figures as F
 from placemine.explore.data import quat_to_matrix
@@ -37,11 +38,29 @@ def test_quat_to_matrix_is_a_rotation():
 
 def test_map_view_frames_points():
     v = F.map_view(np.array([48.85, 48.86]), np.array([2.35, 2.36]))
-    assert v["projection"]["scale"] == 360.0 / 30.0       # one city: at least 30 degrees shown
-    assert abs(v["center"]["lat"] - 48.855) < 1e-6
-    w = F.map_view(np.array([-40.0, 60.0]), np.array([-150.0, 150.0]))
-    assert w["projection"]["scale"] == 1.0                  # the whole world
-    assert F.map_view(np.array([np.nan]), np.array([np.nan]))["projection"]["scale"] == 1.0
+    lon, lat = v["lonaxis"]["range"], v["lataxis"]["range"]
+    assert lon[1] - lon[0] >= 30.0 and lat[1] - lat[0] >= 13.0   # one city: at least 30 degrees shown
+    assert (lon[1] - lon[0]) / (lat[1] - lat[0]) == pytest.approx(2.2)  # the figure's proportions
+    assert lon[0] < 2.35 < lon[1] and lat[0] < 48.85 < lat[1]
+    # across the antimeridian: the 20-degree arc through 180, not the world
+    w = F.map_view(np.array([-10.0, 10.0]), np.array([-170.0, 170.0]))
+    assert abs(w["projection"]["rotation"]["lon"]) == 180.0 and w["lonaxis"]["range"][1] - w["lonaxis"]["range"][0] < 90
+    assert F.map_view(np.array([np.nan]), np.array([np.nan]))["lonaxis"]["range"] == [-180.0, 180.0]
+
+
+def test_map_view_holds_every_place():
+    """The map was centred on the median place at a fixed zoom: a place at (-31, -120) beside
+    places at (40, 50) was off screen, and the map was cut near 10 N."""
+    lat = np.array([39.9, 40.1, 40.0, -31.0, -9.1])
+    lon = np.array([51.2, 51.3, 51.25, -120.0, -143.8])
+    v = F.map_view(lat, lon)
+    lo, hi = v["lonaxis"]["range"]
+    la0, la1 = v["lataxis"]["range"]
+    for a, o in zip(lat, lon, strict=True):
+        o = o if lo <= o <= hi else o + 360.0  # the range runs past 180 to stay increasing
+        assert lo < o < hi and la0 < a < la1, (a, o, v)
+    assert la1 > 40.0 + 5 and la0 < -31.0 - 5  # a margin, not cut at the points
+    assert hi - lo < 300  # the shortest arc (across the Pacific), not the whole world
 
 
 def test_histograms_count_every_value():
