@@ -443,14 +443,23 @@ def probability_map(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarra
 
 
 def map_png(prob: np.ndarray, path: str, estimate: tuple[float, float] | None = None,
-            truth: tuple[float, float] | None = None, width_px: int = 1440) -> None:
-    """Write a probability map as a colour PNG (equirectangular, graticule every 30 degrees).
+            truth: tuple[float, float] | None = None, width_px: int = 1440,
+            coastlines: list[np.ndarray] | None = None, title: str | None = None,
+            estimate_label: str | None = None) -> None:
+    """Write a probability map as a colour PNG (equirectangular, graticule every 30 degrees
+    labelled in degrees, coastlines when given, a legend).
 
     Parameters
     ----------
     prob : (R, C) float, from :func:`probability_map`
     estimate, truth : (lat_deg, lon_deg), optional
-        Drawn as a white circle and a green cross.
+        Drawn as a white circle and a green cross, each labelled.
+    coastlines : list of (N, 2) float arrays (lon_deg, lat_deg), optional
+        Polylines drawn over the map (the caller supplies them: geoloc ships no basemap).
+    title : str, optional
+        A line of text at the top.
+    estimate_label : str, optional
+        The estimate's label (default: its coordinates).
     """
     h_px = width_px // 2
     v = np.sqrt(prob / max(prob.max(), 1e-300))  # sqrt stretch so the tails stay visible
@@ -460,14 +469,44 @@ def map_png(prob: np.ndarray, path: str, estimate: tuple[float, float] | None = 
     def px(lat, lon):
         return int((lon + 180) / 360 * width_px), int((90 - lat) / 180 * h_px)
 
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, max(0.35, width_px / 3200)
+
+    def text(s, org, colour=(235, 235, 235), scale=fs):
+        # a dark outline under the text keeps it readable on any colour of the map
+        cv2.putText(img, s, org, font, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, s, org, font, scale, colour, 1, cv2.LINE_AA)
+
     for lon in range(-180, 181, 30):
         cv2.line(img, px(90, lon), px(-90, lon), (90, 90, 90), 1)
     for lat in range(-90, 91, 30):
         cv2.line(img, px(lat, -180), px(lat, 180), (90, 90, 90), 1)
+    for line in coastlines or []:
+        ll = np.asarray(line, np.float64).reshape(-1, 2)
+        xy = np.column_stack([(ll[:, 0] + 180) / 360 * width_px, (90 - ll[:, 1]) / 180 * h_px])
+        # split where a line crosses the antimeridian rather than drawing across the map
+        cut = np.flatnonzero(np.abs(np.diff(ll[:, 0])) > 180) + 1
+        for seg in np.split(np.round(xy).astype(np.int32), cut):
+            if len(seg) > 1:
+                cv2.polylines(img, [seg.reshape(-1, 1, 2)], False, (200, 200, 200), 1, cv2.LINE_AA)
+    for lon in range(-150, 180, 30):
+        text(f"{abs(lon)}{'E' if lon > 0 else 'W' if lon < 0 else ''}", (px(0, lon)[0] + 3, h_px - 6))
+    for lat in range(-60, 90, 30):
+        text(f"{abs(lat)}{'N' if lat > 0 else 'S' if lat < 0 else ''}", (4, px(lat, 0)[1] - 4))
     if estimate is not None:
-        cv2.circle(img, px(*estimate), 8, (255, 255, 255), 2)
+        x, y = px(*estimate)
+        cv2.circle(img, (x, y), 8, (255, 255, 255), 2)
+        label = estimate_label or f"estimate {estimate[0]:.2f}, {estimate[1]:.2f}"
+        (tw, _), _ = cv2.getTextSize(label, font, fs, 1)
+        text(label, (x + 12 if x + 12 + tw < width_px else x - 12 - tw, y - 10), (255, 255, 255))
     if truth is not None:
-        cv2.drawMarker(img, px(*truth), (0, 255, 0), cv2.MARKER_CROSS, 16, 2)
+        x, y = px(*truth)
+        cv2.drawMarker(img, (x, y), (0, 255, 0), cv2.MARKER_CROSS, 16, 2)
+        text("truth", (x + 10, y + 18), (0, 255, 0))
+    if title:
+        text(title, (8, int(22 * fs / 0.45)), (255, 255, 255), fs * 1.2)
+    legend = "probability (square root): dark = low, yellow = high"
+    (lw, lh), _ = cv2.getTextSize(legend, font, fs, 1)
+    text(legend, (width_px - lw - 8, lh + 8))
     if not cv2.imwrite(str(path), img):
         raise OSError(f"cannot write {path}")
 

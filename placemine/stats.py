@@ -54,7 +54,7 @@ def _stage_lines(stages: dict) -> list[str]:
     lines = ["stages:"]
     for name, s in stages.items():
         run = s["last_run"]
-        status = f"{run['status']} (run #{run['run_id']})" if run else "not run"
+        status = f"{run['status']} (run {run['run_id']})" if run else "not run"
         rows = ", ".join(f"{t} {n:,}" for t, n in s["tables"].items() if n)
         lines.append(f"  {name:<12} {status:<16} {rows}".rstrip())
     return lines

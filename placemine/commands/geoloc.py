@@ -126,8 +126,12 @@ def register(cli: click.Group) -> None:
         prob = res.pop("prob_map", None)
         if map_png:
             from geoloc.geo import map_png as write_png
+            from placemine.explore.pages import coastlines_lonlat
 
-            write_png(prob, map_png, estimate=(res["lat_deg"], res["lon_deg"]))
+            write_png(prob, map_png, estimate=(res["lat_deg"], res["lon_deg"]), coastlines=coastlines_lonlat(),
+                      title=f"where {os.path.basename(photo)} was taken",
+                      estimate_label=f"estimate {res['lat_deg']:.3f}, {res['lon_deg']:.3f} "
+                                     f"(within {_km(res['uncertainty_km'])}, p = 0.5)")
         if geojson:
             from geoloc.geo import map_geojson
 

@@ -52,6 +52,32 @@ def figure_json(fig) -> dict:
     return json.loads(pio.to_json(fig, validate=False, engine="json"))
 
 
+def coastlines_lonlat() -> list:
+    """The Natural Earth 1:110m coastlines the explorer ships, as polylines.
+
+    Returns
+    -------
+    list of (N, 2) float64 arrays, longitude and latitude in degrees (decoded from the
+    topojson's quantized, delta-encoded arcs)
+    """
+    import numpy as np
+
+    topo = json.loads(WORLD_TOPOJSON.read_text())
+    sx, sy = topo["transform"]["scale"]
+    tx, ty = topo["transform"]["translate"]
+    arcs = [np.cumsum(np.asarray(a, np.float64), axis=0) * [sx, sy] + [tx, ty] for a in topo["arcs"]]
+
+    def arc(i: int):
+        return arcs[i] if i >= 0 else arcs[~i][::-1]  # ~i: arc i reversed
+
+    lines = []
+    for g in topo["objects"]["coastlines"]["geometries"]:
+        parts = [g["arcs"]] if g["type"] == "LineString" else g["arcs"] if g["type"] == "MultiLineString" else []
+        for part in parts:
+            lines.append(np.concatenate([arc(i) for i in part]))
+    return lines
+
+
 def geo_assets_js() -> str:
     """JavaScript that preloads the shipped Natural Earth basemap into
     ``window.PlotlyGeoAssets``, where plotly.js looks before it fetches its topojson (the

@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from placemine.cli import main
@@ -39,6 +40,13 @@ def test_describe_geolocate_eval_json(toy_store, capsys, tmp_path):
     assert r["uncertainty_km"] > 300 and r["calibration"]["places"] <= 6
     assert abs(r["lat_deg"] - -33.87) < 1 and abs(r["lon_deg"] - 151.21) < 1
     assert png.stat().st_size > 1000
+    # the map has the explorer's Natural Earth coastlines (light grey) and labels (white text)
+    import cv2
+
+    img = cv2.imread(str(png))
+    coast = (np.abs(img.astype(int) - 200).max(-1) <= 12).sum()
+    assert coast > 1200, coast  # ~2,300 at 1,440 px; a bare probability map with its graticule has none
+    assert (img[-20:, :, :].min(-1) > 200).sum() > 100  # the longitude labels along the bottom
     g = json.loads(gj.read_text())
     assert g["type"] == "FeatureCollection" and g["features"][0]["properties"]["role"] == "estimate"
 

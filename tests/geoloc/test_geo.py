@@ -140,3 +140,25 @@ def test_mean_shift_names_a_bad_setting():
         mean_shift(np.zeros(3), np.zeros(3), bandwidth_km=0.0)
     with pytest.raises(ValueError, match="finite"):
         mean_shift(np.array([np.nan]), np.zeros(1), kernel="flat", seeds="grid")
+
+
+def test_map_png_draws_coastlines_and_labels(tmp_path):
+    import cv2
+
+    from geoloc.geo import map_png
+    from placemine.explore.pages import coastlines_lonlat
+
+    lines = coastlines_lonlat()
+    assert len(lines) > 100 and all(ln.shape[1] == 2 for ln in lines)
+    allpts = np.concatenate(lines)
+    assert allpts[:, 0].min() >= -180 and allpts[:, 0].max() <= 180 and np.abs(allpts[:, 1]).max() <= 90
+    prob = np.zeros((90, 180))
+    prob[40, 100] = 1.0
+    bare, drawn = tmp_path / "bare.png", tmp_path / "drawn.png"
+    map_png(prob, str(bare), width_px=720)
+    map_png(prob, str(drawn), estimate=(0.5, 20.5), width_px=720, coastlines=lines, title="where",
+            estimate_label="estimate here")
+    a, b = cv2.imread(str(bare)).astype(int), cv2.imread(str(drawn)).astype(int)
+    light = (np.abs(b - 200).max(-1) <= 12) & ~(np.abs(a - 200).max(-1) <= 12)
+    assert light.sum() > 500  # coastlines (anti-aliased: ~870 px at this size)
+    assert (b.min(-1) > 220).sum() > (a.min(-1) > 220).sum() + 200  # labels, title, legend
