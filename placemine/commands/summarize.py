@@ -90,36 +90,29 @@ def register(cli: click.Group) -> None:
     def summarize_cmd(db_path, html_out, html_places, show, as_json, **opts):
         """Canonical views and view clusters of every place, places ranked, GPS clusters (resumable)."""
         from index.readers import count_images
-        from summarize.readers import read_geo_clusters, read_place_summaries
+        from summarize.readers import has_summaries, read_geo_clusters, read_place_summaries
         from summarize.stage import SummarizeError, run_summarize
 
         cfg = summarize_config(opts)
-        if _read_only(db_path):
-            # Nothing can be recomputed, but the summaries stored need no write to be shown
-            # (or drawn as the --html page): show those, and say they were not recomputed.
-            with open_db(db_path, read_only=True) as store:
-                places = read_place_summaries(store) if store.has_table("place_summaries") else []
-                if not places:
+        read_only = _read_only(db_path)
+        with open_db(db_path, read_only=read_only, must_exist=True) as store:
+            if read_only:
+                # Nothing can be recomputed, but the summaries stored need no write to be
+                # shown (or drawn as the --html page): show those, saying they were not.
+                s = None
+                if not has_summaries(store):
                     raise click.ClickException(
                         f"{db_path} cannot be written and holds no summaries to show (run "
                         "`placemine summarize` where the database can be written)")
-                geo = read_geo_clusters(store)
-            click.echo(f"placemine: note: {db_path} cannot be written: showing the summaries stored in "
-                       "it, not recomputed", err=True)
-            result = {"run": None, "places": places, "geo_clusters": geo, "show": show}
-            if html_out:
-                result["html"] = _write_page(places, geo, db_path, html_out, html_places)
-            if as_json:
-                result.pop("show")
-            emit(result, as_json, _text)
-            return
-        with open_db(db_path, must_exist=True) as store:
-            if count_images(store) == 0:
-                raise click.ClickException(f"{db_path} holds no photos (run `placemine index PHOTOS` first)")
-            try:
-                s = run_summarize(store, cfg, progress=is_tty() and not as_json)
-            except SummarizeError as e:
-                raise click.ClickException(str(e)) from None
+                click.echo(f"placemine: note: {db_path} cannot be written: showing the summaries stored "
+                           "in it, not recomputed", err=True)
+            else:
+                if count_images(store) == 0:
+                    raise click.ClickException(f"{db_path} holds no photos (run `placemine index PHOTOS` first)")
+                try:
+                    s = run_summarize(store, cfg, progress=is_tty() and not as_json)
+                except SummarizeError as e:
+                    raise click.ClickException(str(e)) from None
             places = read_place_summaries(store)
             geo = read_geo_clusters(store)
             result = {"run": s, "places": places, "geo_clusters": geo, "show": show}
