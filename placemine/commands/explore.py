@@ -20,17 +20,16 @@ from placemine.commands.common import (
 _EXPORT_WHAT = {"colmap": "COLMAP model", "ply": "PLY file", "nvm": "NVM file", "bundler": "Bundler model"}
 
 
-def _export_text(out: dict) -> str:
-    """What `placemine export` wrote, a line per format: how many models, where."""
+def _export_text(out: dict, dirs: dict[str, str | None]) -> str:
+    """What `placemine export` wrote, a line per format: how many models, in which folder
+    (``dirs``: the folder given to each option)."""
     from placemine.wording import count, value
 
     frame = {"model": "model coordinates", "enu": "east-north-up metres"}.get(out["frame"], out["frame"])
     lines = []
     for key, what in _EXPORT_WHAT.items():
         if key in out:
-            paths = out[key]
-            where = os.path.dirname(os.path.normpath(paths[0])) if paths else ""
-            lines.append(f"{key}: {count(len(paths), what)} in {where or '.'} ({frame})")
+            lines.append(f"{key}: {count(len(out[key]), what)} in {dirs.get(key)} ({frame})")
     if "geojson" in out:
         feats = {k.replace("_", " "): v for k, v in out["geojson_features"].items()}
         lines.append(f"geojson: {out['geojson']} ({value(feats)})")
@@ -115,4 +114,5 @@ def register(cli: click.Group) -> None:
 
                 out["geojson"] = geojson_file
                 out["geojson_features"] = export_geojson(store, geojson_file, knn=not no_knn)
-        emit(out, as_json, _export_text)
+        dirs = {"colmap": colmap_dir, "ply": ply_dir, "nvm": nvm_dir, "bundler": bundler_dir}
+        emit(out, as_json, lambda o: _export_text(o, dirs))

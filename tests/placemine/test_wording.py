@@ -69,7 +69,8 @@ def test_export_text_says_what_was_written_where():
     from placemine.commands.explore import _export_text
 
     out = _export_text({"frame": "model", "ply": ["/o/ply/1.ply"], "colmap": ["/o/c/1", "/o/c/2"],
-                        "geojson": "/o/g.json", "geojson_features": {"exif": 16, "model_footprints": 1}})
+                        "geojson": "/o/g.json", "geojson_features": {"exif": 16, "model_footprints": 1}},
+                       {"ply": "/o/ply", "colmap": "/o/c"})
     assert "ply: 1 PLY file in /o/ply" in out and "colmap: 2 COLMAP models in /o/c" in out
     assert "geojson: /o/g.json (exif: 16 / model footprints: 1)" in out
     assert "[" not in out and "{" not in out
