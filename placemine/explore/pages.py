@@ -247,7 +247,7 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
 </section>
 {_unplaced_html(photos, places, photos_json)}
 <section><h2>Stages</h2>
-<table><thead><tr><th>stage</th><th>rows are</th><th class="num">rows</th><th>last run</th><th class="num">seconds</th></tr></thead>
+<table><thead><tr><th>stage</th><th>rows are</th><th class="num">rows</th><th>last run that did the work</th><th class="num">seconds</th></tr></thead>
 <tbody>{''.join(stage_rows)}</tbody></table></section>
 <section><h2>Models ({n_models})</h2>
 <table><thead><tr><th>model</th><th>place</th><th class="num">photos</th><th class="num">points</th>
