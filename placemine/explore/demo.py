@@ -7,7 +7,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from index.store import Store, StoreError
+from index.store import StoreError
 
 
 @dataclass(frozen=True)
@@ -34,16 +34,29 @@ def make_demo_photos(out_dir: str | os.PathLike, cfg: DemoConfig = DemoConfig(),
 
 
 def index_photos(photos: str | os.PathLike, db_path: str | os.PathLike, workers: int | None = None) -> dict:
-    """``placemine index PHOTOS --db DB`` from Python (every stage); returns the stage report.
+    """``placemine index PHOTOS --db DB`` (every stage); returns its ``--json`` report.
 
-    Each stage runs in a process of its own, as `placemine index` runs them: the caller (a
-    notebook's kernel) never loads pycolmap, whose failure handler printed a stack trace when
-    Jupyter stopped the kernel with SIGTERM, nor keeps the stages' memory.
+    Run as that command, in a process of its own: the caller (a notebook's kernel) never loads
+    the stages' libraries nor keeps their memory. pycolmap, once imported, prints a C stack
+    trace on SIGTERM, which is how Jupyter stops a kernel that is slow to exit.
+
+    Raises
+    ------
+    RuntimeError
+        The command failed (its last line of error output is the message).
     """
-    from placemine.pipeline import run_pipeline
+    import json
+    import subprocess
+    import sys
 
-    with Store(db_path) as store:
-        return run_pipeline(store, str(photos), workers=workers, isolate=True)
+    cmd = [sys.executable, "-m", "placemine", "index", str(photos), "--db", str(db_path), "--json"]
+    if workers is not None:
+        cmd += ["--workers", str(int(workers))]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode:
+        lines = r.stderr.strip().splitlines()
+        raise RuntimeError(lines[-1] if lines else f"placemine index exited with {r.returncode}")
+    return json.loads(r.stdout)
 
 
 def demo_dir(cfg: DemoConfig = DemoConfig()) -> Path:
