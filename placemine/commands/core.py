@@ -148,9 +148,17 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
 
     if photos is not None and not os.path.exists(db_path):
         from index.photofiles import has_photo
+        from placemine import registry
         from placemine.stages import no_photos_message
 
         # refused before the database is created: a failed first run leaves nothing behind
+        # (a stage that cannot load is said first, as the pipeline says it before any stage)
+        try:
+            for spec in registry.STAGES:
+                if spec.name not in skip:
+                    spec.load_all()
+        except StageLoadError as e:
+            raise click.ClickException(str(e)) from None
         if not has_photo(photos):
             raise click.ClickException(no_photos_message(photos))
     t0 = time.perf_counter()
