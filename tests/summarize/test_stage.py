@@ -115,7 +115,7 @@ def test_rerun_same_tables_and_resume_after_interrupt(summary_store, make_summar
     with pytest.raises(KeyboardInterrupt):
         run_summarize(s2, SummarizeConfig(chunk_photos=10))
     assert s2.con.execute("SELECT count(*) FROM place_summaries").fetchall()[0][0] == 1
-    assert s2.con.execute("SELECT status FROM runs WHERE stage = 'summarize'").fetchall()[-1][0] == "failed"
+    assert s2.con.execute("SELECT status FROM runs WHERE stage = 'summarize'").fetchall()[-1][0] == "interrupted"
     monkeypatch.setattr(stage, "_write_places", real)
     r = run_summarize(s2, SummarizeConfig(chunk_photos=10))
     assert r["places_done"] == 1 and r["places_kept"] == 1
