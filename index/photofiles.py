@@ -101,7 +101,7 @@ def walk_photos(root: str, follow_links: bool = False
     return photos, skipped, folder_errors
 
 
-def has_photo(root: str, follow_links: bool = False) -> bool:
+def has_photo(root: str, follow_links: bool) -> bool:
     """Whether :func:`walk_photos` would find at least one photo under ``root`` (stops at the
     first, so a command can refuse an empty folder before it creates anything)."""
     for _, dirnames, filenames in os.walk(root, followlinks=follow_links):

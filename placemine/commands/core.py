@@ -159,7 +159,7 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
                     spec.load_all()
         except StageLoadError as e:
             raise click.ClickException(str(e)) from None
-        if not has_photo(photos):
+        if not has_photo(photos, configs["ingest"].follow_links):
             raise click.ClickException(no_photos_message(photos))
     t0 = time.perf_counter()
     missing: dict[str, list[int]] = {}

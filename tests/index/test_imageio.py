@@ -60,18 +60,22 @@ def test_108_megapixel_photo_without_warnings_or_a_full_decode(tmp_path):
     and was decoded in full (1.1 GB peak); in a fresh process, as a command runs."""
     big = tmp_path / "big108.jpg"
     Image.new("RGB", (12000, 9000), (120, 140, 160)).save(big, "JPEG", quality=70)
-    code = ("import resource, sys, warnings\n"
+    code = ("import sys, warnings\n"
             "warnings.simplefilter('always')\n"
             "from placemine.explore.thumbs import make_thumbnail\n"
             "assert make_thumbnail(sys.argv[1], sys.argv[2], 320)\n"
             "from index.imageio import load_image\n"
             "a, s = load_image(sys.argv[1], max_size=1600, grey=True)\n"
-            "print(a.shape[0], a.shape[1], resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+            # VmHWM, not ru_maxrss: Linux keeps ru_maxrss across exec, so a child of a large
+            # pytest process reported the parent's size (1,018 MB in a full run, 362 alone)
+            "from pathlib import Path\n"
+            "hwm = [l for l in Path('/proc/self/status').read_text().splitlines() if l.startswith('VmHWM')][0]\n"
+            "print(a.shape[0], a.shape[1], int(hwm.split()[1]) // 1024)\n")
     r = subprocess.run([sys.executable, "-c", code, str(big), str(tmp_path / "t.jpg")], capture_output=True,
                        text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "Warning" not in r.stderr, r.stderr
     h, w, peak_mb = map(int, r.stdout.split())
     assert (h, w) == (1200, 1600)
-    # measured 362 MB here (one run under load showed 797); the full decode peaked at 1,136 MB
-    assert peak_mb < 950, peak_mb
+    # VmHWM measured 356 MB this way; a full decode (to grey, then resized) peaks at 558 MB
+    assert peak_mb < 450, peak_mb
