@@ -1,7 +1,7 @@
 """The placemine store: one DuckDB file holding every stage's results.
 
-The store owns the connection, the versioned schema migrations, the ``runs`` table and the
-array codecs. Each package that writes tables declares its migrations (a list of SQL scripts,
+The store owns the connection, the versioned schema migrations and the ``runs`` table (the
+array codecs are in :mod:`index.codecs`). Each package that writes tables declares its migrations (a list of SQL scripts,
 one per schema version) and calls :func:`Store.ensure_schema` before it writes; the versions
 applied are recorded in ``schema_versions`` so a database written by a newer placemine is
 refused with one clear line instead of being silently misread.
@@ -16,7 +16,6 @@ the explorer, the pages) never touches it: it calls the owners' readers
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import os
 import re
@@ -24,7 +23,7 @@ import sys
 import time
 import uuid
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,8 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 
+# the codecs and SQL helpers live in index.codecs; the store's callers import them from here too
+from index.codecs import config_dict, config_hash, decode_array, encode_array, where_id, where_in  # noqa: F401
 from index.dblock import LockHeld, ReaderTicket, WriterLock, holder
 from index.dblock import runs_placemine as _runs_placemine
 
@@ -63,98 +64,6 @@ def _split_sql(script: str) -> list[str]:
     # DuckDB executes one statement per call reliably; split on ';' at line ends.
     parts = [p.strip() for p in re.split(r";\s*(?:\n|$)", script)]
     return [p for p in parts if p and not all(ln.strip().startswith("--") for ln in p.splitlines())]
-
-
-# --- array codecs ------------------------------------------------------------------------------
-
-
-def encode_array(a: np.ndarray, dtype: Any, tail_shape: Sequence[int] = ()) -> bytes:
-    """Encode an array as a BLOB after checking its dtype and trailing shape.
-
-    Parameters
-    ----------
-    a : ndarray
-        Array of shape ``(N, *tail_shape)``.
-    dtype : numpy dtype
-        The dtype the column holds; ``a`` must already have it (no silent casts).
-    tail_shape : sequence of int
-        Shape of one row; ``()`` for a flat vector.
-
-    Returns
-    -------
-    bytes
-        C-order little-endian bytes.
-    """
-    dt = np.dtype(dtype)
-    if a.dtype != dt:
-        raise ValueError(f"array has dtype {a.dtype}, column holds {dt}")
-    if tuple(a.shape[1:]) != tuple(tail_shape) or a.ndim != 1 + len(tail_shape):
-        raise ValueError(f"array has shape {a.shape}, column holds (N, {', '.join(map(str, tail_shape))})")
-    return np.ascontiguousarray(a, dtype=dt.newbyteorder("<")).tobytes()
-
-
-def decode_array(blob: bytes | bytearray | memoryview | None, dtype: Any,
-                 tail_shape: Sequence[int] = ()) -> np.ndarray:
-    """Decode a BLOB written by :func:`encode_array`.
-
-    Returns
-    -------
-    ndarray
-        Shape ``(N, *tail_shape)``, the given dtype (a fresh, writable copy).
-    """
-    dt = np.dtype(dtype)
-    if blob is None:
-        return np.zeros((0, *tail_shape), dtype=dt)
-    buf = bytes(blob)
-    row = int(np.prod(tail_shape, dtype=np.int64)) if tail_shape else 1
-    if row == 0 or len(buf) % (dt.itemsize * row):
-        raise ValueError(f"BLOB of {len(buf)} bytes is not a whole number of {dt}{tuple(tail_shape)} rows")
-    a = np.frombuffer(buf, dtype=dt.newbyteorder("<")).astype(dt, copy=True)
-    return a.reshape((-1, *tail_shape))
-
-
-# --- SQL parameters ----------------------------------------------------------------------------
-
-
-def where_id(sql: str, column: str, value: int | None) -> tuple[str, list]:
-    """``sql`` narrowed to ``column = value`` when a value is given, and its parameters.
-
-    Ids are parameters, never joined into the SQL string.
-
-    Returns
-    -------
-    (str, list)
-        The SQL (``sql`` itself when ``value`` is None) and the parameters to execute it with.
-    """
-    if value is None:
-        return sql, []
-    return sql + f" WHERE {column} = ?", [int(value)]
-
-
-def where_in(sql: str, column: str, values) -> tuple[str, list]:
-    """``sql`` narrowed to rows whose ``column`` is one of ``values`` (an iterable of ints)
-    when given, and its parameters (one list parameter, never an ``IN (...)`` string)."""
-    if values is None:
-        return sql, []
-    return sql + f" WHERE {column} IN (SELECT unnest(?::INTEGER[]))", [[int(v) for v in values]]
-
-
-# --- runs --------------------------------------------------------------------------------------
-
-
-def config_dict(cfg: Any) -> dict:
-    """A JSON-ready dict of a config dataclass (or dict)."""
-    if cfg is None:
-        return {}
-    if is_dataclass(cfg):
-        return asdict(cfg)
-    return dict(cfg)
-
-
-def config_hash(cfg: Any) -> str:
-    """A short stable hash of a config: same settings, same hash."""
-    blob = json.dumps(config_dict(cfg), sort_keys=True, default=str).encode()
-    return hashlib.blake2b(blob, digest_size=8).hexdigest()
 
 
 @dataclass
