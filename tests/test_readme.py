@@ -1,5 +1,6 @@
 """The README is for users: short, no folders they lack, and every command and option it lists
-is one the CLI has (a renamed option fails here, not in a user's shell)."""
+is one the CLI has (a renamed option fails here, not in a user's shell). The commands' detail
+(`docs/commands.md`) is held to the same: its sections name commands, their options exist."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from pathlib import Path
 from placemine.cli import cli
 
 README = Path(__file__).resolve().parents[1] / "README.md"
+COMMANDS_DOC = README.parent / "docs" / "commands.md"
+OPTION = r"(?<![\w-])(--[a-z][a-z0-9-]*|-[a-z])\b"
 
 
 def _rows(text: str) -> list[tuple[str, str]]:
@@ -44,8 +47,31 @@ def test_every_command_and_option_the_readme_lists_exists():
     assert listed == set(cli.commands), (sorted(set(cli.commands) - listed), sorted(listed - set(cli.commands)))
     for name, row in rows:
         opts = _options(name)
-        for opt in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*|-[a-z])\b", row):
+        for opt in re.findall(OPTION, row):
             assert opt in opts, f"README lists {opt} for `placemine {name}`, which has no such option"
     # commands named anywhere in the text exist too
     for name in re.findall(r"`placemine ([a-z][a-z-]+)", text):
         assert name in cli.commands, name
+
+
+def test_the_commands_doc_names_real_commands_and_their_options():
+    cli.load_all()
+    text = COMMANDS_DOC.read_text()
+    assert "docs/commands.md" in README.read_text()  # the README points to it
+    sections = text.split("\n## ")[1:]
+    assert len(sections) >= 5
+    covered = set()
+    for section in sections:
+        title, body = section.split("\n", 1)
+        names = re.findall(r"`([a-z][a-z-]*)`", title.split(":", 1)[0])
+        assert names, title
+        for name in names:
+            assert name in cli.commands, f"docs/commands.md: section {title!r} names no command {name}"
+        covered.update(names)
+        opts = set().union(*(_options(name) for name in names))
+        for opt in re.findall(OPTION, body):
+            assert opt in opts, f"docs/commands.md: {opt} is no option of {', '.join(names)} (section {title!r})"
+        for name in re.findall(r"`placemine ([a-z][a-z-]+)", body):
+            assert name in cli.commands, name
+    # the commands whose output the README leaves to this file
+    assert {"query", "similar", "geolocate", "vanishing", "measure", "popup", "related", "explore"} <= covered
