@@ -383,17 +383,31 @@ def finish_models(recs: list[pycolmap.Reconstruction], opts=None) -> list[pycolm
     Returns
     -------
     list of pycolmap.Reconstruction
-        Models of at least ``min_model_size`` photos, largest first, no photo in two.
+        Models of at least ``min_model_size`` photos and at least one 3D point, largest
+        first, no photo in two.
+
+    Notes
+    -----
+    A model whose points all went in the filters is no model: photos from one fixed spot (a
+    webcam: no parallax) register by rotation alone, and every point triangulated between
+    them is seen under less than ``filter_min_tri_angle``. Stored, it counted its photos as
+    registered with poses nothing constrains ("1 models of 3 places, 6 photos registered, 0
+    3D points" from the three webcam sets); dropped here, its photos stay unregistered and
+    their place is summarized from its tracks.
     """
     min_size = max(1, int(getattr(opts, "min_model_size", 1)))
     fs = _filter_settings(opts)
-    models = [r for r in recs if r.num_reg_images() >= min_size]
+
+    def accepted(rec: pycolmap.Reconstruction) -> bool:
+        return rec.num_reg_images() >= min_size and rec.num_points3D() > 0
+
+    models = [r for r in recs if accepted(r)]
     for rec in models:
         filter_model(rec, **fs)
-    models = [r for r in models if r.num_reg_images() >= min_size]
+    models = [r for r in models if accepted(r)]
     models.sort(key=lambda r: -r.num_reg_images())
     drop_shared_images(models)
-    models = [r for r in models if r.num_reg_images() >= min_size]
+    models = [r for r in models if accepted(r)]
     models.sort(key=lambda r: -r.num_reg_images())
     return models
 

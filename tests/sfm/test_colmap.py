@@ -75,3 +75,17 @@ def test_a_photo_stays_in_one_model_only():
     models = colmap.finish_models([_model(8, seed=1), _model(8, seed=1)],
                                   pycolmap.IncrementalPipelineOptions({"min_model_size": 2}))
     assert [_reg(m) for m in models] == [list(range(1, 9))]
+
+
+def test_a_model_without_points_is_no_model():
+    # Three webcams (fixed spots: no parallax) gave "1 models of 3 places, 6 photos
+    # registered, 0 3D points": the mapper registered their photos by rotation and the
+    # filters removed every point (each seen under too small an angle).
+    rec = _model()
+    for pid in list(rec.points3D):
+        rec.delete_point3D(pid)
+    assert rec.num_reg_images() == 8 and rec.num_points3D() == 0
+    models = colmap.finish_models([rec], pycolmap.IncrementalPipelineOptions({"min_model_size": 3}))
+    assert models == []
+    # the same photos with their points are a model
+    assert len(colmap.finish_models([_model()], pycolmap.IncrementalPipelineOptions({"min_model_size": 3}))) == 1
