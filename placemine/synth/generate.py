@@ -21,6 +21,7 @@ from geoloc.geo import haversine_km
 from index.config import setting
 from index.photofiles import IGNORE_MARKER
 from placemine.synth.cameras import camera_center, look_at
+from placemine.synth.capture import CAPTURES, capture_plan, shot_fields
 from placemine.synth.exif import make_exif, save_jpeg
 from placemine.synth.geodesy import enu_to_geodetic
 from placemine.synth.render import LABEL_VERTICAL, finish_photo, render_view
@@ -92,6 +93,13 @@ class SynthConfig:
         the plane that wins the renderer's own depth test. A distractor (a close-up of one
         surface filling the frame) is all vertical. Photos and ground truth are otherwise the
         same bytes as without it.
+    capture : str
+        ``free`` (the default): every photo from the place's popular viewpoints, the
+        collections made before this option existed. ``orbit``, ``panorama``, ``mixed``:
+        some photos of each place form orbits (circling a point of interest) or panoramas
+        (one spot, turning), see :mod:`placemine.synth.capture`; ``photos[path].capture_group``
+        (null for a free photo) and ``capture_order``, and ``places[name].capture_groups``
+        record them.
     """
 
     places: int = setting(4, "Number of places (3D scenes).", min=0)
@@ -121,6 +129,9 @@ class SynthConfig:
     exif_focal_fraction: float = setting(1.0, "Share of photos whose EXIF keeps its focal length (the others "
                                               "carry none; photos[path].exif_focal in ground_truth.json says "
                                               "which, the true focal_px stays).", min=0.0, max=1.0)
+    capture: str = setting("free", "free: photos from the popular viewpoints; orbit / panorama / mixed: some of each "
+                                   "place's photos circle a point of interest or turn on one spot, recorded as "
+                                   "photos[path].capture_group in ground_truth.json.", choices=CAPTURES)
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration (the first
@@ -138,6 +149,10 @@ class SynthConfig:
             (self.gps_noise_m < 0, "gps_noise_m must be >= 0"),
             (not 0.0 <= self.exif_focal_fraction <= 1.0, "exif_focal_fraction must be in [0, 1]"),
             (not 0 <= self.viewpoints <= 12, "viewpoints must be between 0 (the default layout) and 12"),
+            (self.capture not in CAPTURES, f"capture must be one of {', '.join(CAPTURES)}"),
+            (self.capture != "free" and self.viewpoints > 0, "capture and viewpoints do not combine: choose one"),
+            (self.capture != "free" and self.places > 0 and self.per_place < 6,
+             "capture orbit, panorama or mixed needs per_place >= 6 (groups beside free photos)"),
             (len(q) != 2 or not (1 <= q[0] <= q[1] <= 100),
              "jpeg_quality must be (low, high) with 1 <= low <= high <= 100"),
             (self.places + self.distractors == 0, "nothing to generate (no places and no distractors)"),
@@ -244,9 +259,13 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     lat0, lon0, alt0 = task.geo[task.place]
     name = place_name(task.place, cfg.regions)
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
+    plan = capture_plan(cfg.capture, cfg.seed, task.place, name, cfg.per_place, scene, w, h)
     for g in task.indices:
         k = g - task.place * cfg.per_place
         K, R, t, vi, rng = _place_photo(cfg, scene, g)
+        shot = plan.shots.get(k) if plan else None
+        if shot is not None:  # the free camera's draws are made all the same: the photo's stream goes on unchanged
+            K, R, t, vi = shot.K, shot.R, shot.t, None
         labels = np.empty((h, w), np.uint8) if cfg.labels else None
         img = render_view(scene, K, R, t, w, h, labels_out=labels)
         pix, light = finish_photo(img, rng)
@@ -269,10 +288,15 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
             rec.update({"exif_lat_deg": elat, "exif_lon_deg": elon, "exif_alt_m": ealt})
         if cfg.exif_focal_fraction < 1.0:
             rec["exif_focal"] = keep
+        if plan is not None:  # only then (the default files stay as they were)
+            rec.update(shot_fields(shot))
         if labels is not None:
             rec["labels"] = _write_labels(out, rel, labels)
         records.append((rel, rec))
-    return records, task.place, _place_record(scene, lat0, lon0, alt0)
+    place_rec = _place_record(scene, lat0, lon0, alt0)
+    if plan is not None:
+        place_rec["capture_groups"] = plan.groups
+    return records, task.place, place_rec
 
 
 def _write_labels(out: Path, rel: str, labels: np.ndarray) -> str:
@@ -394,7 +418,7 @@ def _config_json(cfg: SynthConfig) -> dict:
     conf = asdict(cfg)
     conf["jpeg_quality"] = list(cfg.jpeg_quality)
     for name, default in (("appearance_overlap", 0.0), ("viewpoints", 0), ("labels", False),
-                          ("exif_focal_fraction", 1.0)):
+                          ("exif_focal_fraction", 1.0), ("capture", "free")):
         if getattr(cfg, name) == default:
             del conf[name]
     return conf
