@@ -72,32 +72,44 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(cli.get_help(click.Context(cli, info_name="placemine", **cli.context_settings)))
         sys.exit(0)
     _FAST_EXIT = False
-    from index.processes import STOP_SIGNALS, exit_code, interrupt_on_signals
+    from index.processes import STOP_SIGNALS, interrupt_on_signals
 
     # SIGTERM and SIGHUP (the terminal closed) stop a command as Ctrl-C does: what finished is
     # committed, the run recorded `interrupted`, one line, exit 128 + the signal's number
     handlers = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     interrupt_on_signals()
     try:
+        code = _run(args, console=argv is None)
+    finally:
+        if argv is not None:  # called in-process (tests): leave the caller's handlers as they were
+            for s, h in handlers.items():
+                if h is not None:
+                    signal.signal(s, h)
+    if code is not None:
+        sys.exit(code)
+
+
+def _run(args: list[str], console: bool) -> int | None:
+    """Run the group on ``args``; the exit code to leave with (None: the command returned).
+
+    Every way a command can end becomes one line on stderr and its exit code here.
+    """
+    from index.processes import exit_code
+
+    try:
         cli.main(args=args, prog_name="placemine", standalone_mode=False)
-        if _FAST_EXIT and argv is None:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(0)
-    except click.exceptions.Abort as e:
+    except (click.exceptions.Abort, KeyboardInterrupt) as e:
+        # KeyboardInterrupt: outside the command (click turns one inside into Abort)
         click.echo("placemine: aborted", err=True)
-        sys.exit(exit_code(e))
+        return exit_code(e)
     except _Stopped as e:
         click.echo("placemine: aborted", err=True)
-        sys.exit(e.exit_code)
+        return e.exit_code
     except click.ClickException as e:
         click.echo(f"placemine: error: {e.format_message()}", err=True)
-        sys.exit(e.exit_code or 1)
+        return e.exit_code or 1
     except click.exceptions.Exit as e:
-        sys.exit(e.exit_code)
-    except KeyboardInterrupt as e:  # outside the command (click turns one inside into Abort)
-        click.echo("placemine: aborted", err=True)
-        sys.exit(exit_code(e))
+        return e.exit_code
     except Exception as e:  # noqa: BLE001 - a user sees one line, a developer asks for more
         if os.environ.get("PLACEMINE_DEBUG"):
             raise
@@ -105,12 +117,12 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(f"placemine: error: {msg}", err=True)
         if not user_error:
             click.echo("  (set PLACEMINE_DEBUG=1 for the traceback)", err=True)
-        sys.exit(1)
-    finally:
-        if argv is not None:  # called in-process (tests): leave the caller's handlers as they were
-            for s, h in handlers.items():
-                if h is not None:
-                    signal.signal(s, h)
+        return 1
+    if _FAST_EXIT and console:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+    return None
 
 
 def error_line(e: Exception) -> tuple[str, bool]:

@@ -526,6 +526,67 @@ def _uncertainty(loc: dict) -> str:
     return f"; the truth within {distance(u)} with probability 0.5"
 
 
+def _place_line(p: dict | None) -> str:
+    if p is None:
+        return "place: none found (no collection photo verified against it)"
+    if p["component_id"] is None:
+        return (f"place: shown by the {count(p['n_images'], 'verified photo')} below, not named yet "
+                "(the collection has no image graph: run `placemine index` to the end)")
+    if p["reconstruction_id"] is None:
+        kind = ("no 3D model" if p["is_place"] else "too few for a 3D model")
+    else:
+        kind = (f"3D model of {p['n_registered']}, "
+                + ("geo-registered" if p["geo_registered"] else "not geo-registered"))
+    return f"place: {_place_name(p)} ({count(p['n_images'], 'photo')}, {kind})"
+
+
+def _verified_lines(a: dict) -> list[str]:
+    ver = [s for s in a["similar"] if s["verified"]]
+    n = len(a["similar"])
+    # Say what was searched: a small collection is checked photo by photo (no retrieval), a
+    # large one only at its TF-IDF shortlist, so "verified of N" means different things.
+    searched = (f"verified (all {n} collection photos checked: a collection this small skips retrieval)"
+                if a.get("searched") == "exhaustive" else f"verified of the {n} retrieved by TF-IDF")
+    if a["n_features"] == 0:
+        lines = ["photos showing it: none (no features found in the photo: nothing to match)"]
+    else:
+        lines = [f"photos showing it: {len(ver) or 'none'} {searched}"]
+    for s in ver[:10]:
+        lines.append(f"  {s['path']}  ({count(s['n_inliers'], 'inlier')}, score {s['score']:.3f})")
+    if len(ver) > 10:
+        lines.append(f"  ... {len(ver) - 10} more (--json lists all)")
+    return lines
+
+
+def _pose_line(q: dict | None, p: dict | None) -> str:
+    if q is not None:
+        qw, qx, qy, qz, tx, ty, tz = q["cam_from_world"]
+        return (f"pose in {_place_name(p)}'s model: cam_from_world q=({qw:.4f}, {qx:.4f}, "
+                f"{qy:.4f}, {qz:.4f}) t=({tx:.3f}, {ty:.3f}, {tz:.3f}), "
+                f"{count(q['n_inliers'], '2D-3D inlier')}, focal {q['focal_px']:.1f} px")
+    if p is not None and p.get("reconstruction_id") is not None:
+        return "pose: not localized (too few 2D-3D matches with the place's model)"
+    if p is None:
+        return "pose: not localized (no place found)"
+    return "pose: not localized (no 3D model of this place)"
+
+
+def _location_line(loc: dict | None, p: dict | None) -> str:
+    named = p is not None and p.get("component_id") is not None
+    if named and not p["geo_registered"] and loc is not None and loc["method"] == "knn":
+        # The place is known but has no GPS: say so rather than silently answering by kNN.
+        return (f"location: {_place_name(p)} is not geo-registered (none of its photos has GPS); "
+                f"scene-descriptor guess {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} "
+                f"({loc['method']})" + _uncertainty(loc))
+    if loc is not None:
+        return (f"location: {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} ({loc['method']}: {loc['detail']})"
+                + _uncertainty(loc))
+    if named:
+        return (f"location: unknown ({_place_name(p)} is not geo-registered and no described "
+                "photo has GPS)")
+    return "location: unknown (no GPS in the collection)"
+
+
 def format_answer(a: dict) -> str:
     """The human-readable answer to a query."""
     lines = [f"photo {a['photo']} ({a['width']}x{a['height']}, {count(a['n_features'], 'feature')})"]
@@ -533,60 +594,10 @@ def format_answer(a: dict) -> str:
         lines.append(f"  this photo is in the collection as {a['in_collection']['path']}; "
                      "it is left out of its own answer")
     p = a["place"]
-    ver = [s for s in a["similar"] if s["verified"]]
-    exhaustive = a.get("searched") == "exhaustive"
-    n = len(a["similar"])
-    # Say what was searched: a small collection is checked photo by photo (no retrieval), a
-    # large one only at its TF-IDF shortlist, so "verified of N" means different things.
-    searched = (f"verified (all {n} collection photos checked: a collection this small skips retrieval)"
-                if exhaustive else f"verified of the {n} retrieved by TF-IDF")
-    if p is None:
-        lines.append("place: none found (no collection photo verified against it)")
-    elif p["component_id"] is None:
-        lines.append(f"place: shown by the {count(p['n_images'], 'verified photo')} below, not named yet "
-                     "(the collection has no image graph: run `placemine index` to the end)")
-    else:
-        if p["reconstruction_id"] is None:
-            kind = ("no 3D model" if p["is_place"] else "too few for a 3D model")
-        else:
-            kind = (f"3D model of {p['n_registered']}, "
-                    + ("geo-registered" if p["geo_registered"] else "not geo-registered"))
-        lines.append(f"place: {_place_name(p)} ({count(p['n_images'], 'photo')}, {kind})")
-    if a["n_features"] == 0:
-        lines.append("photos showing it: none (no features found in the photo: nothing to match)")
-    else:
-        lines.append(f"photos showing it: {len(ver) or 'none'} {searched}")
-    for s in ver[:10]:
-        lines.append(f"  {s['path']}  ({count(s['n_inliers'], 'inlier')}, score {s['score']:.3f})")
-    if len(ver) > 10:
-        lines.append(f"  ... {len(ver) - 10} more (--json lists all)")
-    if a["pose"] is not None:
-        q = a["pose"]
-        qw, qx, qy, qz, tx, ty, tz = q["cam_from_world"]
-        lines.append(f"pose in {_place_name(p)}'s model: cam_from_world q=({qw:.4f}, {qx:.4f}, "
-                     f"{qy:.4f}, {qz:.4f}) t=({tx:.3f}, {ty:.3f}, {tz:.3f}), "
-                     f"{count(q['n_inliers'], '2D-3D inlier')}, focal {q['focal_px']:.1f} px")
-    elif p is not None and p.get("reconstruction_id") is not None:
-        lines.append("pose: not localized (too few 2D-3D matches with the place's model)")
-    elif p is None:
-        lines.append("pose: not localized (no place found)")
-    else:
-        lines.append("pose: not localized (no 3D model of this place)")
-    loc = a["location"]
-    if (p is not None and p.get("component_id") is not None and not p["geo_registered"]
-            and loc is not None and loc["method"] == "knn"):
-        # The place is known but has no GPS: say so rather than silently answering by kNN.
-        lines.append(f"location: {_place_name(p)} is not geo-registered (none of its photos has GPS); "
-                     f"scene-descriptor guess {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} "
-                     f"({loc['method']})" + _uncertainty(loc))
-    elif loc is not None:
-        lines.append(f"location: {loc['lat_deg']:.6f}, {loc['lon_deg']:.6f} ({loc['method']}: {loc['detail']})"
-                     + _uncertainty(loc))
-    elif p is not None and p.get("component_id") is not None:
-        lines.append(f"location: unknown ({_place_name(p)} is not geo-registered and no described "
-                     "photo has GPS)")
-    else:
-        lines.append("location: unknown (no GPS in the collection)")
+    lines.append(_place_line(p))
+    lines += _verified_lines(a)
+    lines.append(_pose_line(a["pose"], p))
+    lines.append(_location_line(a["location"], p))
     if a["exif_gps"]:
         lines.append(f"  (the photo's own EXIF GPS: {a['exif_gps']['lat_deg']:.6f}, {a['exif_gps']['lon_deg']:.6f})")
     return "\n".join(lines)

@@ -76,128 +76,139 @@ def _echo_list(rows: list[dict], as_json: bool, empty: str, line) -> None:
 
 
 def register(cli: click.Group) -> None:
-    @cli.command("related")
-    @click.argument("photo")
-    @db_option
-    @json_option
-    def related(photo, db_path, as_json):
-        """List PHOTO's related views (Photo Tourism): the registered photos to its left, right,
-        up, down, a closer view, a wider one and similar views, best first (the related views
-        stage, run by `placemine index`, stores them)."""
-        from sfm.views import RELATIONS, read_related
+    cli.add_command(related)
+    cli.add_command(photos_of_cmd)
+    cli.add_command(annotate_cmd)
+    cli.add_command(annotations_cmd)
+    cli.add_command(path_cmd)
 
-        with open_db(db_path, read_only=True, must_exist=True) as store:
-            iid = _registered(store, photo)
-            try:
-                rel = read_related(store, iid) or {r: [] for r in RELATIONS}
-            except LookupError as e:
-                raise click.ClickException(str(e).strip("'\"")) from None
-            paths = _paths(store, [iid] + [o for v in rel.values() for o in v])
-        res = {"photo": paths[iid], **{r: [paths[o] for o in rel[r]] for r in RELATIONS}}
-        if as_json:
-            click.echo(json.dumps(res))
-            return
-        click.echo(res["photo"])
-        for r in RELATIONS:
-            click.echo(f"  {r:8s} " + (", ".join(res[r]) if res[r] else "-"))
 
-    @cli.command("photos-of")
-    @click.argument("photo")
-    @click.option("--box", "box", required=True, metavar="X0,Y0,X1,Y1",
-                  help="A box in PHOTO's file pixels (origin top-left, x right, y down).")
-    @db_option
-    @json_option
-    def photos_of_cmd(photo, box, db_path, as_json):
-        """The registered photos that see the 3D points inside a box of PHOTO, best view first
-        (the share of the points each observes x the square root of the image share their
-        projection covers x how frontally it sees their surface), each with the points'
-        projected box in its own file pixels. PHOTO itself is listed too."""
-        from sfm.views import photos_of
+@click.command("related")
+@click.argument("photo")
+@db_option
+@json_option
+def related(photo, db_path, as_json):
+    """List PHOTO's related views (Photo Tourism): the registered photos to its left, right,
+    up, down, a closer view, a wider one and similar views, best first (the related views
+    stage, run by `placemine index`, stores them)."""
+    from sfm.views import RELATIONS, read_related
 
-        b = _box(box)
-        with open_db(db_path, read_only=True, must_exist=True) as store:
-            iid = _registered(store, photo)
-            try:
-                hits = photos_of(store, iid, b)
-            except ValueError as e:
-                raise click.ClickException(f"{photo}: {e}") from None
-            paths = _paths(store, [h["image_id"] for h in hits])
-        res = [{"photo": paths[h["image_id"]], "score": h["score"], "box": h["box"], "n_points": h["n_points"]}
-               for h in hits]
-        _echo_list(res, as_json, "no reconstructed points inside the box",
-                   lambda h: f"  {h['score']:.4f}  {h['photo']}  box {_fmt_box(h['box'])}  ({h['n_points']} points)")
+    with open_db(db_path, read_only=True, must_exist=True) as store:
+        iid = _registered(store, photo)
+        try:
+            rel = read_related(store, iid) or {r: [] for r in RELATIONS}
+        except LookupError as e:
+            raise click.ClickException(str(e).strip("'\"")) from None
+        paths = _paths(store, [iid] + [o for v in rel.values() for o in v])
+    res = {"photo": paths[iid], **{r: [paths[o] for o in rel[r]] for r in RELATIONS}}
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    click.echo(res["photo"])
+    for r in RELATIONS:
+        click.echo(f"  {r:8s} " + (", ".join(res[r]) if res[r] else "-"))
 
-    @cli.command("annotate")
-    @click.argument("photo")
-    @click.option("--box", "box", required=True, metavar="X0,Y0,X1,Y1",
-                  help="A box in PHOTO's file pixels (origin top-left, x right, y down).")
-    @click.option("--label", required=True, help="The label's text.")
-    @db_option
-    @json_option
-    def annotate_cmd(photo, box, label, db_path, as_json):
-        """Store LABEL on the 3D points inside a box of PHOTO; `placemine annotations` shows it
-        on every registered photo that observes enough of them (a model rebuilt later gets it
-        back through the points' tracks)."""
-        from sfm.annotate import annotate
 
-        b = _box(box)
-        with open_db(db_path, must_exist=True) as store:
-            iid = _registered(store, photo)
-            try:
-                res = annotate(store, iid, b, label)
-            except ValueError as e:
-                raise click.ClickException(f"{photo}: {e}") from None
-        res = {"annotation_id": res["annotation_id"], "photo": photo, "label": label, "n_points": res["n_points"]}
-        if as_json:
-            click.echo(json.dumps(res))
-        else:
-            click.echo(f"annotation {res['annotation_id']}: {label!r} on {res['n_points']} points of {photo}")
+@click.command("photos-of")
+@click.argument("photo")
+@click.option("--box", "box", required=True, metavar="X0,Y0,X1,Y1",
+              help="A box in PHOTO's file pixels (origin top-left, x right, y down).")
+@db_option
+@json_option
+def photos_of_cmd(photo, box, db_path, as_json):
+    """The registered photos that see the 3D points inside a box of PHOTO, best view first
+    (the share of the points each observes x the square root of the image share their
+    projection covers x how frontally it sees their surface), each with the points'
+    projected box in its own file pixels. PHOTO itself is listed too."""
+    from sfm.views import photos_of
 
-    @cli.command("annotations")
-    @click.option("--photo", default=None, help="Only the labels shown on this photo.")
-    @db_option
-    @json_option
-    def annotations_cmd(photo, db_path, as_json):
-        """List the labels per photo that shows them: the label, its box (the projection of its
-        points the photo observes, clipped to the photo, file pixels), the points and the photo
-        it was written on. A label that can no longer be placed (its points are gone from the
-        rebuilt models) is listed with photo and box null and a status saying so."""
-        from sfm.annotate import transfers
+    b = _box(box)
+    with open_db(db_path, read_only=True, must_exist=True) as store:
+        iid = _registered(store, photo)
+        try:
+            hits = photos_of(store, iid, b)
+        except ValueError as e:
+            raise click.ClickException(f"{photo}: {e}") from None
+        paths = _paths(store, [h["image_id"] for h in hits])
+    res = [{"photo": paths[h["image_id"]], "score": h["score"], "box": h["box"], "n_points": h["n_points"]}
+           for h in hits]
+    _echo_list(res, as_json, "no reconstructed points inside the box",
+               lambda h: f"  {h['score']:.4f}  {h['photo']}  box {_fmt_box(h['box'])}  ({h['n_points']} points)")
 
-        with open_db(db_path, read_only=True, must_exist=True) as store:
-            iid = _registered(store, photo) if photo else None
-            rows = transfers(store, iid)
-            paths = _paths(store, [r["image_id"] for r in rows] + [r["source_image_id"] for r in rows])
-        res = [{"photo": paths.get(r["image_id"]), "label": r["label"], "box": r["box"], "n_points": r["n_points"],
-                "source": paths[r["source_image_id"]], "annotation_id": r["annotation_id"], "status": r["status"]}
-               for r in rows]
-        _echo_list(res, as_json, "no annotations",
-                   lambda r: f"  {r['label']!r} (from {r['source']}): {r['status']}" if r["photo"] is None else
-                   f"  {r['photo']}  {r['label']!r}  box {_fmt_box(r['box'])}  ({r['n_points']} points, "
-                   f"from {r['source']})")
 
-    @cli.command("path")
-    @click.argument("photo_a")
-    @click.argument("photo_b")
-    @db_option
-    @json_option
-    def path_cmd(photo_a, photo_b, db_path, as_json):
-        """A path of registered photos from PHOTO_A to PHOTO_B in which every step is a small,
-        well-supported move (>= 50 verified inliers, a turn of at most 45 degrees), the cheapest
-        by Finding Paths' transition cost rather than the fewest hops."""
-        from sfm.paths import find_path
+@click.command("annotate")
+@click.argument("photo")
+@click.option("--box", "box", required=True, metavar="X0,Y0,X1,Y1",
+              help="A box in PHOTO's file pixels (origin top-left, x right, y down).")
+@click.option("--label", required=True, help="The label's text.")
+@db_option
+@json_option
+def annotate_cmd(photo, box, label, db_path, as_json):
+    """Store LABEL on the 3D points inside a box of PHOTO; `placemine annotations` shows it
+    on every registered photo that observes enough of them (a model rebuilt later gets it
+    back through the points' tracks)."""
+    from sfm.annotate import annotate
 
-        with open_db(db_path, read_only=True, must_exist=True) as store:
-            a, b = _registered(store, photo_a), _registered(store, photo_b)
-            try:
-                res = find_path(store, a, b)
-            except LookupError as e:
-                raise click.ClickException(str(e).strip("'\"")) from None
-            paths = _paths(store, res["image_ids"])
-        out = {"photos": [paths[i] for i in res["image_ids"]], "steps": res["steps"]}
-        if as_json:
-            click.echo(json.dumps(out))
-            return
-        click.echo(out["photos"][0])
-        for p, st in zip(out["photos"][1:], out["steps"], strict=True):
-            click.echo(f"  -> {p}  ({st['inliers']} inliers, {st['angle_deg']:g} degrees)")
+    b = _box(box)
+    with open_db(db_path, must_exist=True) as store:
+        iid = _registered(store, photo)
+        try:
+            res = annotate(store, iid, b, label)
+        except ValueError as e:
+            raise click.ClickException(f"{photo}: {e}") from None
+    res = {"annotation_id": res["annotation_id"], "photo": photo, "label": label, "n_points": res["n_points"]}
+    if as_json:
+        click.echo(json.dumps(res))
+    else:
+        click.echo(f"annotation {res['annotation_id']}: {label!r} on {res['n_points']} points of {photo}")
+
+
+@click.command("annotations")
+@click.option("--photo", default=None, help="Only the labels shown on this photo.")
+@db_option
+@json_option
+def annotations_cmd(photo, db_path, as_json):
+    """List the labels per photo that shows them: the label, its box (the projection of its
+    points the photo observes, clipped to the photo, file pixels), the points and the photo
+    it was written on. A label that can no longer be placed (its points are gone from the
+    rebuilt models) is listed with photo and box null and a status saying so."""
+    from sfm.annotate import transfers
+
+    with open_db(db_path, read_only=True, must_exist=True) as store:
+        iid = _registered(store, photo) if photo else None
+        rows = transfers(store, iid)
+        paths = _paths(store, [r["image_id"] for r in rows] + [r["source_image_id"] for r in rows])
+    res = [{"photo": paths.get(r["image_id"]), "label": r["label"], "box": r["box"], "n_points": r["n_points"],
+            "source": paths[r["source_image_id"]], "annotation_id": r["annotation_id"], "status": r["status"]}
+           for r in rows]
+    _echo_list(res, as_json, "no annotations",
+               lambda r: f"  {r['label']!r} (from {r['source']}): {r['status']}" if r["photo"] is None else
+               f"  {r['photo']}  {r['label']!r}  box {_fmt_box(r['box'])}  ({r['n_points']} points, "
+               f"from {r['source']})")
+
+
+@click.command("path")
+@click.argument("photo_a")
+@click.argument("photo_b")
+@db_option
+@json_option
+def path_cmd(photo_a, photo_b, db_path, as_json):
+    """A path of registered photos from PHOTO_A to PHOTO_B in which every step is a small,
+    well-supported move (>= 50 verified inliers, a turn of at most 45 degrees), the cheapest
+    by Finding Paths' transition cost rather than the fewest hops."""
+    from sfm.paths import find_path
+
+    with open_db(db_path, read_only=True, must_exist=True) as store:
+        a, b = _registered(store, photo_a), _registered(store, photo_b)
+        try:
+            res = find_path(store, a, b)
+        except LookupError as e:
+            raise click.ClickException(str(e).strip("'\"")) from None
+        paths = _paths(store, res["image_ids"])
+    out = {"photos": [paths[i] for i in res["image_ids"]], "steps": res["steps"]}
+    if as_json:
+        click.echo(json.dumps(out))
+        return
+    click.echo(out["photos"][0])
+    for p, st in zip(out["photos"][1:], out["steps"], strict=True):
+        click.echo(f"  -> {p}  ({st['inliers']} inliers, {st['angle_deg']:g} degrees)")

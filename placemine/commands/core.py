@@ -105,6 +105,36 @@ def _check_csvs(gps_csv: str | None, tags_csv: str | None) -> None:
         read_tags_csv(tags_csv)
 
 
+def _refuse_before_creating(photos: str, skip: tuple[str, ...], follow_links: bool) -> None:
+    """Refuse a first run before the database is created, so a failed one leaves nothing
+    behind: a stage that cannot load is said first (as the pipeline says it before any
+    stage), then a folder without photos."""
+    from index.photofiles import has_photo
+    from placemine import registry
+    from placemine.registry import StageLoadError
+    from placemine.stages import no_photos_message
+
+    try:
+        for spec in registry.STAGES:
+            if spec.name not in skip:
+                spec.load_all()
+    except StageLoadError as e:
+        raise click.ClickException(str(e)) from None
+    if not has_photo(photos, follow_links):
+        raise click.ClickException(no_photos_message(photos))
+
+
+def _unreached_line(missing: dict[str, list[int]], names: dict[int, str]) -> str:
+    """One line: which stage left which photos without a result or a recorded error."""
+    parts = []
+    for stage, ids in missing.items():
+        shown = ", ".join(names.get(i, f"image {i}") for i in ids[:3])
+        parts.append(f"{stage} {len(ids)} ({shown}{', ...' if len(ids) > 3 else ''})")
+    n = len({i for ids in missing.values() for i in ids})
+    return (f"{n} photo{'s' if n != 1 else ''} did not reach every stage and have no recorded error: "
+            f"{'; '.join(parts)}; rerun `placemine index` to finish them")
+
+
 @click.command("index")
 @click.argument("photos", type=click.Path(file_okay=False), required=False)
 @db_option
@@ -147,20 +177,7 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
             click.echo("\n".join(counter_lines(counts)))
 
     if photos is not None and not os.path.exists(db_path):
-        from index.photofiles import has_photo
-        from placemine import registry
-        from placemine.stages import no_photos_message
-
-        # refused before the database is created: a failed first run leaves nothing behind
-        # (a stage that cannot load is said first, as the pipeline says it before any stage)
-        try:
-            for spec in registry.STAGES:
-                if spec.name not in skip:
-                    spec.load_all()
-        except StageLoadError as e:
-            raise click.ClickException(str(e)) from None
-        if not has_photo(photos, configs["ingest"].follow_links):
-            raise click.ClickException(no_photos_message(photos))
+        _refuse_before_creating(photos, skip, configs["ingest"].follow_links)
     t0 = time.perf_counter()
     missing: dict[str, list[int]] = {}
     with open_db(db_path, must_exist=photos is None) as store:
@@ -176,17 +193,9 @@ def index_cmd(photos, db_path, until, skip, as_json, **opts):
             report["unreached"] = missing
             names = read_image_paths(store, sorted({i for ids in missing.values() for i in ids}))
     if missing:
-        # one line: which stage left which photos without a result or a recorded error
-        parts = []
-        for stage, ids in missing.items():
-            shown = ", ".join(names.get(i, f"image {i}") for i in ids[:3])
-            parts.append(f"{stage} {len(ids)} ({shown}{', ...' if len(ids) > 3 else ''})")
-        n = len({i for ids in missing.values() for i in ids})
         if as_json:
             emit(report, as_json)
-        raise click.ClickException(
-            f"{n} photo{'s' if n != 1 else ''} did not reach every stage and have no recorded error: "
-            f"{'; '.join(parts)}; rerun `placemine index` to finish them")
+        raise click.ClickException(_unreached_line(missing, names))
     if as_json:
         emit(report, as_json)
     else:

@@ -19,6 +19,27 @@ def register(cli: click.Group) -> None:
     cli.add_command(query_cmd)
 
 
+def _answer(session, photo: str, single: bool) -> dict:
+    """One photo's answer; in a batch (not ``single``) a failure is ``{"photo", "error"}``
+    and its line on stderr, and the batch goes on."""
+    from index.store import StoreError
+    from placemine.cli import error_line
+
+    try:
+        return session.query(photo)
+    except StoreError as e:
+        if single:
+            raise click.ClickException(str(e)) from None
+        click.echo(f"placemine: error: {e}", err=True)
+        return {"photo": photo, "error": str(e)}
+    except Exception as e:  # noqa: BLE001 - one photo's failure is its own line, the batch goes on
+        if single or os.environ.get("PLACEMINE_DEBUG"):
+            raise
+        msg, _ = error_line(e)
+        click.echo(f"placemine: error: {photo}: {msg}", err=True)
+        return {"photo": photo, "error": msg}
+
+
 @click.command("query")
 @click.argument("photos", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @db_option
@@ -39,9 +60,6 @@ def query_cmd(photos, db_path, as_json, **opts):
 
     if len(photos) == 1 and not os.path.isfile(photos[0]):
         raise click.ClickException(f"no such photo: {photos[0]}")
-    from index.store import StoreError
-    from placemine.cli import error_line
-
     failed = 0
     answers = []
     with open_db(db_path, read_only=True) as store, \
@@ -49,21 +67,8 @@ def query_cmd(photos, db_path, as_json, **opts):
         for i, photo in enumerate(photos):
             if i + 1 < len(photos):
                 session.prefetch(photos[i + 1])  # decoded and extracted while this one is answered
-            try:
-                ans = session.query(photo)
-            except StoreError as e:
-                if len(photos) == 1:
-                    raise click.ClickException(str(e)) from None
-                failed += 1
-                ans = {"photo": photo, "error": str(e)}
-                click.echo(f"placemine: error: {e}", err=True)
-            except Exception as e:  # noqa: BLE001 - one photo's failure is its own line, the batch goes on
-                if len(photos) == 1 or os.environ.get("PLACEMINE_DEBUG"):
-                    raise
-                failed += 1
-                msg, _ = error_line(e)
-                ans = {"photo": photo, "error": msg}
-                click.echo(f"placemine: error: {photo}: {msg}", err=True)
+            ans = _answer(session, photo, single=len(photos) == 1)
+            failed += "error" in ans
             if as_json:
                 answers.append(ans)
             elif "error" not in ans:
