@@ -163,9 +163,28 @@ class _Flat:
         return np.array([self.w[v].sum() for v in nbrs], np.float64)
 
 
+@dataclass(frozen=True)
+class MeanShift:
+    """The settings of :func:`mean_shift` (they travel together); checked at construction."""
+
+    bandwidth_km: float = 200.0
+    kernel: str = "gaussian"
+    seeds: str = "points"
+    max_iter: int = 50
+    tol_km: float = 0.05
+    merge_km: float | None = None
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {self.kernel!r}")
+        if self.seeds not in SEEDS:
+            raise ValueError(f"seeds must be one of {', '.join(SEEDS)}, got {self.seeds!r}")
+        if self.bandwidth_km <= 0:
+            raise ValueError("bandwidth_km must be > 0")
+
+
 def mean_shift(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
-               bandwidth_km: float = 200.0, kernel: str = "gaussian", seeds: str = "points",
-               max_iter: int = 50, tol_km: float = 0.05, merge_km: float | None = None) -> Modes:
+               opts: MeanShift | None = None) -> Modes:
     """Mean shift of positions on the sphere, returning every mode.
 
     The one mean shift over GPS of the project: geolocation's strongest mode of a photo's
@@ -178,6 +197,8 @@ def mean_shift(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
     lat_deg, lon_deg : (N,) float, degrees, finite
     weights : (N,) float, optional
         Non-negative weight of each point; uniform by default (and when all are zero).
+    opts : MeanShift, optional
+        The kernel, seeds and stopping rule (defaults: :class:`MeanShift`'s). Its fields:
     bandwidth_km : float
         The Gaussian's sigma, or the flat kernel's radius.
     kernel : {'gaussian', 'flat'}
@@ -199,61 +220,28 @@ def mean_shift(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
         Ordered by mass, heaviest first (ties: the mode formed first). Modes no point joined
         are dropped.
     """
-    if kernel not in KERNELS:
-        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
-    if seeds not in SEEDS:
-        raise ValueError(f"seeds must be one of {', '.join(SEEDS)}, got {seeds!r}")
-    if bandwidth_km <= 0:
-        raise ValueError("bandwidth_km must be > 0")
+    opts = MeanShift() if opts is None else opts
     pts, w = _weighted_points(lat_deg, lon_deg, weights, "mean-shift")
     if not np.isfinite(pts).all():
         raise ValueError("mean-shift needs finite coordinates")
+    bw = opts.bandwidth_km
     # the flat kernel's unweighted mean is numpy's (as the summaries always computed it)
-    core = (_Gaussian(pts, w, bandwidth_km) if kernel == "gaussian"
-            else _Flat(pts, None if weights is None else w, bandwidth_km))
-    x = pts.copy() if seeds == "points" else _grid_seeds(pts, bandwidth_km)
+    core = (_Gaussian(pts, w, bw) if opts.kernel == "gaussian"
+            else _Flat(pts, None if weights is None else w, bw))
+    x = pts.copy() if opts.seeds == "points" else _grid_seeds(pts, bw)
     active = np.ones(len(x), bool)
-    for _ in range(max_iter):
+    for _ in range(opts.max_iter):
         idx = np.flatnonzero(active)
         if len(idx) == 0:
             break
         new, ok = core.shift(x[idx])
         moved = _chord_sq_to_km(np.sum((new - x[idx]) ** 2, axis=1))
         x[idx] = new
-        active[idx[(moved < tol_km) | ~ok]] = False
-    if seeds == "points":
-        # group the trajectories' ends, heaviest point first
-        labels = -np.ones(len(pts), np.int64)
-        groups: list[np.ndarray] = []
-        merge = bandwidth_km / 4 if merge_km is None else merge_km
-        for i in np.argsort(-w, kind="stable"):
-            if labels[i] >= 0:
-                continue
-            d = _chord_sq_to_km(np.sum((x - x[i]) ** 2, axis=1))
-            sel = (d < merge) & (labels < 0)
-            labels[sel] = len(groups)
-            groups.append(sel)
-        # a mode's position: the mean of its converged points (they agree to within tol)
-        centres = np.stack([x[g].mean(axis=0) for g in groups])
+        active[idx[(moved < opts.tol_km) | ~ok]] = False
+    if opts.seeds == "points":
+        centres, labels = _group_ends(x, w, bw / 4 if opts.merge_km is None else opts.merge_km)
     else:
-        from scipy.spatial import cKDTree
-
-        # non-maximum suppression, densest window first (ties by position: the result does
-        # not depend on the input order)
-        density = core.density(x)
-        order = np.lexsort((x[:, 2], x[:, 1], x[:, 0], -density))
-        r = (bandwidth_km if merge_km is None else merge_km) / EARTH_RADIUS_KM
-        stree = cKDTree(x)
-        suppressed = np.zeros(len(x), bool)
-        keep: list[int] = []
-        for s in order:
-            if suppressed[s]:
-                continue
-            keep.append(int(s))
-            suppressed[stree.query_ball_point(x[s], r=r)] = True
-        centres = x[keep]
-        _, near = cKDTree(centres).query(pts)
-        labels = np.asarray(near, np.int64).reshape(-1)
+        centres, labels = _suppress(x, pts, core, bw if opts.merge_km is None else opts.merge_km)
     mass = np.bincount(labels, weights=w, minlength=len(centres))
     count = np.bincount(labels, minlength=len(centres))
     order = np.flatnonzero(count > 0)
@@ -263,6 +251,44 @@ def mean_shift(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
     lat, lon = from_unit(centres[order])
     return Modes(lat_deg=lat, lon_deg=lon, centres=centres[order], mass=mass[order],
                  share=mass[order] / w.sum(), labels=relabel[labels])
+
+
+def _group_ends(x: np.ndarray, w: np.ndarray, merge_km: float) -> tuple[np.ndarray, np.ndarray]:
+    """Group the trajectories' ends ``x`` (N, 3), heaviest point first: the ends within
+    ``merge_km`` of it form a mode. Returns the modes' centres (M, 3) and each point's mode."""
+    labels = -np.ones(len(x), np.int64)
+    groups: list[np.ndarray] = []
+    for i in np.argsort(-w, kind="stable"):
+        if labels[i] >= 0:
+            continue
+        d = _chord_sq_to_km(np.sum((x - x[i]) ** 2, axis=1))
+        sel = (d < merge_km) & (labels < 0)
+        labels[sel] = len(groups)
+        groups.append(sel)
+    # a mode's position: the mean of its converged points (they agree to within tol)
+    return np.stack([x[g].mean(axis=0) for g in groups]), labels
+
+
+def _suppress(x: np.ndarray, pts: np.ndarray, core, merge_km: float) -> tuple[np.ndarray, np.ndarray]:
+    """Non-maximum suppression of the converged seeds ``x``, densest window first (ties by
+    position: the result does not depend on the input order); every point of ``pts`` joins
+    its nearest kept seed. Returns the centres (M, 3) and each point's mode."""
+    from scipy.spatial import cKDTree
+
+    density = core.density(x)
+    order = np.lexsort((x[:, 2], x[:, 1], x[:, 0], -density))
+    r = merge_km / EARTH_RADIUS_KM
+    stree = cKDTree(x)
+    suppressed = np.zeros(len(x), bool)
+    keep: list[int] = []
+    for s in order:
+        if suppressed[s]:
+            continue
+        keep.append(int(s))
+        suppressed[stree.query_ball_point(x[s], r=r)] = True
+    centres = x[keep]
+    _, near = cKDTree(centres).query(pts)
+    return centres, np.asarray(near, np.int64).reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -298,8 +324,8 @@ def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndar
     -------
     Mode
     """
-    m = mean_shift(lat_deg, lon_deg, weights, bandwidth_km=bandwidth_km, kernel="gaussian",
-                   seeds="points", max_iter=max_iter, tol_km=tol_km)
+    m = mean_shift(lat_deg, lon_deg, weights, MeanShift(bandwidth_km=bandwidth_km, kernel="gaussian",
+                                                        seeds="points", max_iter=max_iter, tol_km=tol_km))
     return Mode(lat_deg=float(m.lat_deg[0]), lon_deg=float(m.lon_deg[0]),
                 weight_share=float(m.share[0]), members=m.labels == 0,
                 n_modes=len(m.mass))
@@ -442,72 +468,101 @@ def probability_map(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarra
     return p / p.sum()
 
 
-def map_png(prob: np.ndarray, path: str, estimate: tuple[float, float] | None = None,
-            truth: tuple[float, float] | None = None, width_px: int = 1440,
-            coastlines: list[np.ndarray] | None = None, title: str | None = None,
-            estimate_label: str | None = None) -> None:
+@dataclass(frozen=True)
+class MapMarks:
+    """What :func:`map_png` draws over the probability: the estimate (a white circle, labelled
+    ``estimate_label`` or its coordinates), the truth (a green cross), a title line."""
+
+    estimate: tuple[float, float] | None = None  # (lat_deg, lon_deg)
+    estimate_label: str | None = None
+    truth: tuple[float, float] | None = None  # (lat_deg, lon_deg)
+    title: str | None = None
+
+
+class _Canvas:
+    """An equirectangular BGR image of ``width_px`` x ``width_px / 2`` and its text style."""
+
+    def __init__(self, img: np.ndarray):
+        self.img = img
+        self.h_px, self.w_px = img.shape[:2]
+        self.font, self.fs = cv2.FONT_HERSHEY_SIMPLEX, max(0.35, self.w_px / 3200)
+
+    def px(self, lat: float, lon: float) -> tuple[int, int]:
+        return int((lon + 180) / 360 * self.w_px), int((90 - lat) / 180 * self.h_px)
+
+    def text(self, s: str, org, colour=(235, 235, 235), scale: float | None = None) -> None:
+        scale = self.fs if scale is None else scale
+        # a dark outline under the text keeps it readable on any colour of the map
+        cv2.putText(self.img, s, org, self.font, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(self.img, s, org, self.font, scale, colour, 1, cv2.LINE_AA)
+
+    def width_of(self, s: str) -> tuple[int, int]:
+        return cv2.getTextSize(s, self.font, self.fs, 1)[0]
+
+    def graticule(self) -> None:
+        """Lines every 30 degrees, labelled in degrees."""
+        for lon in range(-180, 181, 30):
+            cv2.line(self.img, self.px(90, lon), self.px(-90, lon), (90, 90, 90), 1)
+        for lat in range(-90, 91, 30):
+            cv2.line(self.img, self.px(lat, -180), self.px(lat, 180), (90, 90, 90), 1)
+
+    def graticule_labels(self) -> None:
+        for lon in range(-150, 180, 30):
+            self.text(f"{abs(lon)}{'E' if lon > 0 else 'W' if lon < 0 else ''}",
+                      (self.px(0, lon)[0] + 3, self.h_px - 6))
+        for lat in range(-60, 90, 30):
+            self.text(f"{abs(lat)}{'N' if lat > 0 else 'S' if lat < 0 else ''}", (4, self.px(lat, 0)[1] - 4))
+
+    def polylines(self, lines: list[np.ndarray]) -> None:
+        """(N, 2) (lon_deg, lat_deg) polylines, split where they cross the antimeridian rather
+        than drawn across the map."""
+        for line in lines:
+            ll = np.asarray(line, np.float64).reshape(-1, 2)
+            xy = np.column_stack([(ll[:, 0] + 180) / 360 * self.w_px, (90 - ll[:, 1]) / 180 * self.h_px])
+            cut = np.flatnonzero(np.abs(np.diff(ll[:, 0])) > 180) + 1
+            for seg in np.split(np.round(xy).astype(np.int32), cut):
+                if len(seg) > 1:
+                    cv2.polylines(self.img, [seg.reshape(-1, 1, 2)], False, (200, 200, 200), 1, cv2.LINE_AA)
+
+    def marks(self, m: MapMarks) -> None:
+        if m.estimate is not None:
+            x, y = self.px(*m.estimate)
+            cv2.circle(self.img, (x, y), 8, (255, 255, 255), 2)
+            label = m.estimate_label or f"estimate {m.estimate[0]:.2f}, {m.estimate[1]:.2f}"
+            tw, _ = self.width_of(label)
+            self.text(label, (x + 12 if x + 12 + tw < self.w_px else x - 12 - tw, y - 10), (255, 255, 255))
+        if m.truth is not None:
+            x, y = self.px(*m.truth)
+            cv2.drawMarker(self.img, (x, y), (0, 255, 0), cv2.MARKER_CROSS, 16, 2)
+            self.text("truth", (x + 10, y + 18), (0, 255, 0))
+        if m.title:
+            self.text(m.title, (8, int(22 * self.fs / 0.45)), (255, 255, 255), self.fs * 1.2)
+
+
+def map_png(prob: np.ndarray, path: str, marks: MapMarks | None = None, width_px: int = 1440,
+            coastlines: list[np.ndarray] | None = None) -> None:
     """Write a probability map as a colour PNG (equirectangular, graticule every 30 degrees
     labelled in degrees, coastlines when given, a legend).
 
     Parameters
     ----------
     prob : (R, C) float, from :func:`probability_map`
-    estimate, truth : (lat_deg, lon_deg), optional
-        Drawn as a white circle and a green cross, each labelled.
+    marks : MapMarks, optional
+        The estimate and truth, each labelled, and a title at the top.
     coastlines : list of (N, 2) float arrays (lon_deg, lat_deg), optional
         Polylines drawn over the map (the caller supplies them: geoloc ships no basemap).
-    title : str, optional
-        A line of text at the top.
-    estimate_label : str, optional
-        The estimate's label (default: its coordinates).
     """
-    h_px = width_px // 2
     v = np.sqrt(prob / max(prob.max(), 1e-300))  # sqrt stretch so the tails stay visible
-    img = cv2.resize((v * 255).astype(np.uint8), (width_px, h_px), interpolation=cv2.INTER_NEAREST)
-    img = cv2.applyColorMap(img, cv2.COLORMAP_INFERNO)
-
-    def px(lat, lon):
-        return int((lon + 180) / 360 * width_px), int((90 - lat) / 180 * h_px)
-
-    font, fs = cv2.FONT_HERSHEY_SIMPLEX, max(0.35, width_px / 3200)
-
-    def text(s, org, colour=(235, 235, 235), scale=fs):
-        # a dark outline under the text keeps it readable on any colour of the map
-        cv2.putText(img, s, org, font, scale, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(img, s, org, font, scale, colour, 1, cv2.LINE_AA)
-
-    for lon in range(-180, 181, 30):
-        cv2.line(img, px(90, lon), px(-90, lon), (90, 90, 90), 1)
-    for lat in range(-90, 91, 30):
-        cv2.line(img, px(lat, -180), px(lat, 180), (90, 90, 90), 1)
-    for line in coastlines or []:
-        ll = np.asarray(line, np.float64).reshape(-1, 2)
-        xy = np.column_stack([(ll[:, 0] + 180) / 360 * width_px, (90 - ll[:, 1]) / 180 * h_px])
-        # split where a line crosses the antimeridian rather than drawing across the map
-        cut = np.flatnonzero(np.abs(np.diff(ll[:, 0])) > 180) + 1
-        for seg in np.split(np.round(xy).astype(np.int32), cut):
-            if len(seg) > 1:
-                cv2.polylines(img, [seg.reshape(-1, 1, 2)], False, (200, 200, 200), 1, cv2.LINE_AA)
-    for lon in range(-150, 180, 30):
-        text(f"{abs(lon)}{'E' if lon > 0 else 'W' if lon < 0 else ''}", (px(0, lon)[0] + 3, h_px - 6))
-    for lat in range(-60, 90, 30):
-        text(f"{abs(lat)}{'N' if lat > 0 else 'S' if lat < 0 else ''}", (4, px(lat, 0)[1] - 4))
-    if estimate is not None:
-        x, y = px(*estimate)
-        cv2.circle(img, (x, y), 8, (255, 255, 255), 2)
-        label = estimate_label or f"estimate {estimate[0]:.2f}, {estimate[1]:.2f}"
-        (tw, _), _ = cv2.getTextSize(label, font, fs, 1)
-        text(label, (x + 12 if x + 12 + tw < width_px else x - 12 - tw, y - 10), (255, 255, 255))
-    if truth is not None:
-        x, y = px(*truth)
-        cv2.drawMarker(img, (x, y), (0, 255, 0), cv2.MARKER_CROSS, 16, 2)
-        text("truth", (x + 10, y + 18), (0, 255, 0))
-    if title:
-        text(title, (8, int(22 * fs / 0.45)), (255, 255, 255), fs * 1.2)
+    img = cv2.resize((v * 255).astype(np.uint8), (width_px, width_px // 2), interpolation=cv2.INTER_NEAREST)
+    c = _Canvas(cv2.applyColorMap(img, cv2.COLORMAP_INFERNO))
+    c.graticule()
+    c.polylines(coastlines or [])
+    c.graticule_labels()
+    c.marks(marks or MapMarks())
     legend = "probability (square root): dark = low, yellow = high"
-    (lw, lh), _ = cv2.getTextSize(legend, font, fs, 1)
-    text(legend, (width_px - lw - 8, lh + 8))
-    if not cv2.imwrite(str(path), img):
+    lw, lh = c.width_of(legend)
+    c.text(legend, (width_px - lw - 8, lh + 8))
+    if not cv2.imwrite(str(path), c.img):
         raise OSError(f"cannot write {path}")
 
 

@@ -60,7 +60,7 @@ from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
 
 # The pure cores moved to geoloc.search; their names stay importable from here.
-__all__ = ["DECODE_MAX_PX", "DescribeConfig", "EvalConfig", "GeoDatabase", "GeoSearch", "GeolocConfig",
+__all__ = ["DECODE_MAX_PX", "DescribeConfig", "EvalConfig", "GeoDatabase", "GeoSearch", "GeolocConfig", "QueryPhoto",
            "describe_file", "ensure_geoloc_schema", "evaluate_split", "geolocate_photo",
            "has_scene_descriptors", "locate_many", "read_geo_database", "read_positions", "read_scene_descriptors", "run_describe",
            "run_geoloc_eval"]
@@ -206,9 +206,7 @@ def run_describe(store: Store, cfg: DescribeConfig = DescribeConfig(), workers: 
 # --- geolocate -------------------------------------------------------------------------------
 
 
-def instance_links(pair_a: np.ndarray, pair_b: np.ndarray, pair_inliers: np.ndarray,
-                   judged_a: np.ndarray, judged_b: np.ndarray, judged_inliers: np.ndarray,
-                   judged_verified: np.ndarray, min_inliers: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def instance_links(pairs: dict, judged: dict, min_inliers: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Verified neighbours of every photo, from the match graph and the match stage's verdicts
     (pure).
 
@@ -219,11 +217,12 @@ def instance_links(pair_a: np.ndarray, pair_b: np.ndarray, pair_inliers: np.ndar
 
     Parameters
     ----------
-    pair_a, pair_b : (P,) int, the candidate pairs (``a < b``)
-    pair_inliers : (P,) int, their spatial inliers in the retrieval's re-rank
-    judged_a, judged_b : (M,) int, the pairs the match stage judged (``a < b``)
-    judged_inliers : (M,) int, RANSAC inliers of each
-    judged_verified : (M,) bool, the match stage's verdict
+    pairs : dict of the candidate pairs' columns
+        ``image_id_a``, ``image_id_b`` (P,) int (``a < b``) and ``n_inliers`` (P,) int, their
+        spatial inliers in the retrieval's re-rank.
+    judged : dict of the columns of the pairs the match stage judged
+        ``image_id_a``, ``image_id_b`` (M,) int (``a < b``), ``n_inliers`` (M,) int, RANSAC
+        inliers of each, and ``verified`` (M,) bool, the match stage's verdict.
 
     Returns
     -------
@@ -232,8 +231,10 @@ def instance_links(pair_a: np.ndarray, pair_b: np.ndarray, pair_inliers: np.ndar
     def key(a, b):
         return (np.asarray(a, np.int64) << 32) | np.asarray(b, np.int64)
 
-    judged = key(judged_a, judged_b)
-    unjudged = ~np.isin(key(pair_a, pair_b), judged)
+    pair_a, pair_b, pair_inliers = pairs["image_id_a"], pairs["image_id_b"], pairs["n_inliers"]
+    judged_a, judged_b = judged["image_id_a"], judged["image_id_b"]
+    judged_inliers, judged_verified = judged["n_inliers"], judged["verified"]
+    unjudged = ~np.isin(key(pair_a, pair_b), key(judged_a, judged_b))
     good = np.asarray(judged_verified, bool) & (np.asarray(judged_inliers) >= min_inliers)
     keep_p = unjudged & (np.asarray(pair_inliers) >= min_inliers)
     a = np.r_[np.asarray(pair_a, np.int64)[keep_p], np.asarray(judged_a, np.int64)[good]]
@@ -278,8 +279,7 @@ def read_instance_links(store: Store, min_inliers: int, verdicts: dict | None = 
     empty = np.zeros(0, np.int64)
     m = verdicts if verdicts is not None else {"image_id_a": empty, "image_id_b": empty, "n_inliers": empty,
                                                "verified": np.zeros(0, bool)}
-    return instance_links(p["image_id_a"], p["image_id_b"], p["n_inliers"], m["image_id_a"], m["image_id_b"],
-                          m["n_inliers"], m["verified"], min_inliers)
+    return instance_links(p, m, min_inliers)
 
 
 # --- the stored uncertainty calibration ---------------------------------------------------------
@@ -444,19 +444,108 @@ class GeoSearch:
                 self.calibration_source = "computed"
         return self._model
 
-    def locate(self, path: str | os.PathLike, exclude_same_file: bool = True, with_map: bool = False,
-               map_res_deg: float = 1.0, instance_hits: Sequence[tuple[int, int]] | None = None) -> dict:
-        """:func:`geolocate_photo` of ``path`` against this database."""
-        return geolocate_photo(self.store, path, self.cfg, self.extra_positions, exclude_same_file,
-                               with_map, map_res_deg, instance_hits=instance_hits, search=self)
+    def locate(self, photo: str | os.PathLike | QueryPhoto, exclude_same_file: bool = True,
+               with_map: bool = False, map_res_deg: float = 1.0,
+               instance_hits: Sequence[tuple[int, int]] | None = None) -> dict:
+        """Estimate where one photo was taken, against this database.
+
+        Parameters
+        ----------
+        photo : the photo file (need not be in the database), or its :class:`QueryPhoto`
+        exclude_same_file : leave out database photos with the same content (so a photo that
+            is itself in the database is located from the others, not from its own GPS)
+        with_map : also return ``prob_map`` ((180 / res, 360 / res) float64, sums to 1)
+        map_res_deg : the map's cell size
+        instance_hits : (image_id, spatial inliers) of collection photos already retrieved for
+            this photo (``placemine query`` passes its own); by default, with ``method='auto'``
+            and an indexed collection, the photo is retrieved here (TF-IDF + spatial re-rank)
+
+        Returns
+        -------
+        dict
+            :func:`geoloc.search.compose_answer`'s keys: the level that answered (``method``
+            'instance', '1nn' or 'knn'), ``uncertainty_km`` (50 % radius, calibrated on
+            held-out database photos), the scene estimate and its neighbours (+ ``prob_map``).
+        """
+        cfg = self.cfg
+        q = photo if isinstance(photo, QueryPhoto) else QueryPhoto.read(photo, cfg.index.kinds)
+        exclude = image_ids_with_hash(self.store, q.content_hash) if exclude_same_file else []
+        # The whole database, the photo's own copies left out of the search only: its stored
+        # calibration is that of the whole database (leave-one-out, so the photo's own row is one
+        # of the photos held out), and one photo or many get the same answer.
+        db, index = self.db, self.index
+        exclude_rows = np.nonzero(np.isin(db.image_ids, np.asarray(exclude, np.int64)))[0]
+        if len(db) - len(exclude_rows) == 0:
+            db, index = db.subset(np.zeros(len(db), bool)), None
+        if len(db) == 0:
+            raise StoreError(f"the geolocation database is empty: no photo with GPS has descriptors "
+                             f"{','.join(cfg.index.kinds)} (ingest photos with GPS, then run "
+                             f"`placemine describe --kinds {','.join(cfg.index.kinds)}`)")
+        est = locate_many(index, db, q.descriptors, cfg, exclude_rows=exclude_rows)[0]
+        rows = est["rows"]
+        paths = read_image_paths(self.store, [int(db.image_ids[i]) for i in rows[:1]])
+        inst = self._instance(q.path, db, instance_hits, set(exclude)) if cfg.method == "auto" else None
+        model = self.calibration()
+        res = compose_answer(est, db, nn1_path=paths.get(int(db.image_ids[rows[0]])),
+                             database_size=len(db) - len(exclude_rows),
+                             excluded_self=bool(exclude), level=answer(est, inst, cfg, model), inst=inst,
+                             model=model)
+        if res.get("calibration") is not None:
+            res["calibration"]["source"] = self.calibration_source  # 'stored' by describe, or 'computed' now
+        if with_map:
+            from geoloc.geo import probability_map
+
+            res["prob_map"] = probability_map(db.lat_deg[rows], db.lon_deg[rows], est["weights"],
+                                              bandwidth_km=cfg.locate.bandwidth_km, res_deg=map_res_deg)
+        return res
+
+    def _instance(self, path, db: GeoDatabase, instance_hits, exclude: set[int]) -> tuple | None:
+        """The instance level: the GPS of collection photos verified against the photo."""
+        if instance_hits is None:
+            instance_hits = _retrieve_instance(self.store, path)
+        hits = [(int(i), int(n)) for i, n in (instance_hits or []) if n >= self.cfg.auto.instance_min_inliers]
+        if not hits:
+            return None
+        pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
+        return instance_level((np.array([i for i, _ in hits], np.int64),
+                               np.array([n for _, n in hits], np.int64)), pos, exclude)
+
+
+@dataclass(frozen=True)
+class QueryPhoto:
+    """A photo to geolocate, read once: its path, content hash and scene descriptors."""
+
+    path: str | os.PathLike
+    content_hash: str
+    descriptors: dict  # kind -> (1, D) float32
+
+    @classmethod
+    def read(cls, path: str | os.PathLike, kinds: Sequence[str]) -> QueryPhoto:
+        """Probe, decode and describe ``path`` (StoreError when it is no usable photo).
+
+        The same rules as ingest and `placemine query`: a photo ingest would refuse (too
+        small to describe, e.g. 1x1, corrupt, a decompression bomb) gets no location either.
+        """
+        from index.imageio import ImageDecodeError
+        from index.photofiles import probe_file
+
+        p = os.path.abspath(os.fspath(path))
+        probe = probe_file((os.path.dirname(p), os.path.basename(p)))
+        if not probe["ok"]:
+            raise StoreError(f"{path}: {probe['reason']}")
+        try:
+            image, _ = load_image(path, max_size=DECODE_MAX_PX)
+        except (ImageDecodeError, OSError) as e:
+            raise StoreError(f"{path}: {e}") from None
+        desc = {k: v[None, :] for k, v in describe_image(image, kinds).items()}
+        return cls(path, probe["content_hash"], desc)
 
 
 def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = GeolocConfig(),
-                    extra_positions: np.ndarray | dict | None = None, exclude_same_file: bool = True,
-                    with_map: bool = False, map_res_deg: float = 1.0,
-                    instance_hits: Sequence[tuple[int, int]] | None = None,
-                    search: GeoSearch | None = None, verdicts: dict | None = None) -> dict:
-    """Estimate where one photo was taken.
+                    extra_positions: np.ndarray | dict | None = None, verdicts: dict | None = None,
+                    **how) -> dict:
+    """Estimate where one photo was taken: :meth:`GeoSearch.locate` against a database built
+    for it (for many photos, build one :class:`GeoSearch` and call its ``locate``).
 
     Parameters
     ----------
@@ -464,80 +553,16 @@ def geolocate_photo(store: Store, path: str | os.PathLike, cfg: GeolocConfig = G
     path : the photo file (need not be in the database)
     cfg : GeolocConfig
     extra_positions : injected positions, see :func:`read_positions`
-    exclude_same_file : leave out database photos with the same content (so a photo that is
-        itself in the database is located from the others, not from its own GPS)
-    with_map : also return ``prob_map`` ((180 / res, 360 / res) float64, sums to 1)
-    search : GeoSearch, optional
-        The database and index already built (for many photos); rebuilt without the photo
-        itself when it is in the database and ``exclude_same_file``.
-    instance_hits : (image_id, spatial inliers) of collection photos already retrieved for
-        this photo (``placemine query`` passes its own); by default, with ``method='auto'``
-        and an indexed collection, the photo is retrieved here (TF-IDF + spatial re-rank)
-    verdicts : the match stage's judged pairs, see :func:`read_instance_links` (unused with
-        ``search``, which holds its own)
+    verdicts : the match stage's judged pairs, see :func:`read_instance_links`
+    **how : :meth:`GeoSearch.locate`'s ``exclude_same_file``, ``with_map``, ``map_res_deg``,
+        ``instance_hits``
 
     Returns
     -------
-    dict
-        :func:`geoloc.search.compose_answer`'s keys: the level that answered (``method``
-        'instance', '1nn' or 'knn'), ``uncertainty_km`` (50 % radius, calibrated on held-out
-        database photos), the scene estimate and its neighbours (+ ``prob_map``).
+    dict, as :meth:`GeoSearch.locate`
     """
-    from index.imageio import ImageDecodeError
-    from index.photofiles import probe_file
-
-    # the same rules as ingest and `placemine query`: a photo ingest would refuse (too small
-    # to describe, e.g. 1x1, corrupt, a decompression bomb) gets no location either
-    p = os.path.abspath(os.fspath(path))
-    probe = probe_file((os.path.dirname(p), os.path.basename(p)))
-    if not probe["ok"]:
-        raise StoreError(f"{path}: {probe['reason']}")
-    try:
-        image, _ = load_image(path, max_size=DECODE_MAX_PX)
-    except (ImageDecodeError, OSError) as e:
-        raise StoreError(f"{path}: {e}") from None
-    qdesc = {k: v[None, :] for k, v in describe_image(image, cfg.index.kinds).items()}
-    exclude = []
-    if exclude_same_file:
-        exclude = image_ids_with_hash(store, probe["content_hash"])
-    # The whole database, the photo's own copies left out of the search only: its stored
-    # calibration is that of the whole database (leave-one-out, so the photo's own row is one
-    # of the photos held out), and one photo or many get the same answer.
-    if search is None:
-        search = GeoSearch(store, cfg, extra_positions, verdicts)
-    db, index = search.db, search.index
-    exclude_rows = np.nonzero(np.isin(db.image_ids, np.asarray(exclude, np.int64)))[0]
-    if len(db) - len(exclude_rows) == 0:
-        db, index = db.subset(np.zeros(len(db), bool)), None
-    if len(db) == 0:
-        raise StoreError(f"the geolocation database is empty: no photo with GPS has descriptors "
-                         f"{','.join(cfg.index.kinds)} (ingest photos with GPS, then run "
-                         f"`placemine describe --kinds {','.join(cfg.index.kinds)}`)")
-    est = locate_many(index, db, qdesc, cfg, exclude_rows=exclude_rows)[0]
-    rows = est["rows"]
-    paths = read_image_paths(store, [int(db.image_ids[i]) for i in rows[:1]])
-    pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
-    inst = None
-    if cfg.method == "auto":
-        if instance_hits is None:
-            instance_hits = _retrieve_instance(store, path)
-        hits = [(int(i), int(n)) for i, n in (instance_hits or []) if n >= cfg.auto.instance_min_inliers]
-        if hits:
-            inst = instance_level((np.array([i for i, _ in hits], np.int64),
-                                   np.array([n for _, n in hits], np.int64)), pos, set(exclude))
-    model = search.calibration()
-    res = compose_answer(est, db, nn1_path=paths.get(int(db.image_ids[rows[0]])),
-                         database_size=len(db) - (len(exclude_rows) if exclude_rows is not None else 0),
-                         excluded_self=bool(exclude), level=answer(est, inst, cfg, model), inst=inst,
-                         model=model)
-    if res.get("calibration") is not None:
-        res["calibration"]["source"] = search.calibration_source  # 'stored' by describe, or 'computed' now
-    if with_map:
-        from geoloc.geo import probability_map
-
-        res["prob_map"] = probability_map(db.lat_deg[rows], db.lon_deg[rows], est["weights"],
-                                          bandwidth_km=cfg.locate.bandwidth_km, res_deg=map_res_deg)
-    return res
+    photo = QueryPhoto.read(path, cfg.index.kinds)  # a bad photo is refused before the database is read
+    return GeoSearch(store, cfg, extra_positions, verdicts).locate(photo, **how)
 
 
 def _retrieve_instance(store: Store, path) -> list[tuple[int, int]]:

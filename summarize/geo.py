@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geoloc.geo import EARTH_RADIUS_KM, from_unit, mean_shift, to_unit
+from geoloc.geo import EARTH_RADIUS_KM, MeanShift, from_unit, mean_shift, to_unit
 
 # The two scales of Crandall et al. 2009.
 LANDMARK_KM = 0.1
@@ -85,8 +85,8 @@ def mean_shift_gps(lat_deg: np.ndarray, lon_deg: np.ndarray, bandwidth_km: float
     if len(lat) == 0:
         z = np.zeros(0)
         return GeoClusters(np.zeros(0, np.int64), z, z, np.zeros(0, np.int64), z)
-    m = mean_shift(lat, lon, bandwidth_km=bandwidth_km, kernel="flat", seeds="grid",
-                   max_iter=max_iter, tol_km=converge_frac * bandwidth_km)
+    m = mean_shift(lat, lon, opts=MeanShift(bandwidth_km=bandwidth_km, kernel="flat", seeds="grid",
+                                            max_iter=max_iter, tol_km=converge_frac * bandwidth_km))
     counts = np.rint(m.mass).astype(np.int64)
     order = np.lexsort((m.lon_deg, m.lat_deg, -counts))
     relabel = np.empty(len(order), np.int64)

@@ -131,13 +131,15 @@ def geolocate_cmd(photo, db_path, map_png, geojson, include_self, as_json, **opt
         store.close()
     prob = res.pop("prob_map", None)
     if map_png:
+        from geoloc.geo import MapMarks
         from geoloc.geo import map_png as write_png
         from placemine.explore.pages import coastlines_lonlat
 
-        write_png(prob, map_png, estimate=(res["lat_deg"], res["lon_deg"]), coastlines=coastlines_lonlat(),
-                  title=f"where {os.path.basename(photo)} was taken",
-                  estimate_label=f"estimate {res['lat_deg']:.3f}, {res['lon_deg']:.3f} "
-                                 f"(within {_km(res['uncertainty_km'])}, p = 0.5)")
+        marks = MapMarks(estimate=(res["lat_deg"], res["lon_deg"]),
+                         estimate_label=f"estimate {res['lat_deg']:.3f}, {res['lon_deg']:.3f} "
+                                        f"(within {_km(res['uncertainty_km'])}, p = 0.5)",
+                         title=f"where {os.path.basename(photo)} was taken")
+        write_png(prob, map_png, marks, coastlines=coastlines_lonlat())
     if geojson:
         from geoloc.geo import map_geojson
 

@@ -5,6 +5,8 @@ import pytest
 
 from geoloc.geo import (
     EARTH_RADIUS_KM,
+    MapMarks,
+    MeanShift,
     haversine_km,
     map_geojson,
     map_png,
@@ -71,7 +73,7 @@ def test_probability_map_png_geojson(tmp_path):
     r, c = np.unravel_index(np.argmax(p), p.shape)
     assert haversine_km(90 - 2 * (r + 0.5), -180 + 2 * (c + 0.5), *CITIES["sydney"]) < 250
     png = tmp_path / "m.png"
-    map_png(p, str(png), estimate=CITIES["sydney"])
+    map_png(p, str(png), MapMarks(estimate=CITIES["sydney"]))
     assert png.stat().st_size > 1000
     gj = map_geojson(p, {"lat_deg": -33.9, "lon_deg": 151.2, "confidence": 0.5},
                      [{"lat_deg": float(lat[0]), "lon_deg": float(lon[0])}])
@@ -118,14 +120,14 @@ def test_one_mean_shift_two_kernels():
     lon = np.concatenate([p[1] for p in parts])
     truth = np.repeat([0, 1, 2], [40, 25, 10])
     for kernel, seeds, bw in (("gaussian", "points", 100.0), ("flat", "grid", 150.0)):
-        m = mean_shift(lat, lon, bandwidth_km=bw, kernel=kernel, seeds=seeds)
+        m = mean_shift(lat, lon, opts=MeanShift(bandwidth_km=bw, kernel=kernel, seeds=seeds))
         assert len(m.mass) == 3, kernel
         assert list(m.mass) == [40, 25, 10], kernel
         assert np.array_equal(m.labels, truth), kernel
         assert m.share == pytest.approx(m.mass / 75)
         assert haversine_km(m.lat_deg[1], m.lon_deg[1], -17.7, 179.95) < 15, kernel
         w = np.where(truth == 2, 10.0, 1.0)
-        mw = mean_shift(lat, lon, w, bandwidth_km=bw, kernel=kernel, seeds=seeds)
+        mw = mean_shift(lat, lon, w, MeanShift(bandwidth_km=bw, kernel=kernel, seeds=seeds))
         assert np.array_equal(mw.labels == 0, truth == 2) and mw.mass[0] == 100, kernel
     mode = mean_shift_sphere(lat, lon, bandwidth_km=100.0)
     assert np.array_equal(mode.members, truth == 0) and mode.n_modes == 3
@@ -133,19 +135,19 @@ def test_one_mean_shift_two_kernels():
 
 def test_mean_shift_names_a_bad_setting():
     with pytest.raises(ValueError, match="kernel must be one of gaussian, flat"):
-        mean_shift(np.zeros(3), np.zeros(3), kernel="epanechnikov")
+        MeanShift(kernel="epanechnikov")
     with pytest.raises(ValueError, match="seeds must be"):
-        mean_shift(np.zeros(3), np.zeros(3), seeds="random")
+        MeanShift(seeds="random")
     with pytest.raises(ValueError, match="bandwidth_km must be > 0"):
-        mean_shift(np.zeros(3), np.zeros(3), bandwidth_km=0.0)
+        MeanShift(bandwidth_km=0.0)
     with pytest.raises(ValueError, match="finite"):
-        mean_shift(np.array([np.nan]), np.zeros(1), kernel="flat", seeds="grid")
+        mean_shift(np.array([np.nan]), np.zeros(1), opts=MeanShift(kernel="flat", seeds="grid"))
 
 
 def test_map_png_draws_coastlines_and_labels(tmp_path):
     import cv2
 
-    from geoloc.geo import map_png
+    from geoloc.geo import MapMarks, map_png
     from placemine.explore.pages import coastlines_lonlat
 
     lines = coastlines_lonlat()
@@ -156,8 +158,8 @@ def test_map_png_draws_coastlines_and_labels(tmp_path):
     prob[40, 100] = 1.0
     bare, drawn = tmp_path / "bare.png", tmp_path / "drawn.png"
     map_png(prob, str(bare), width_px=720)
-    map_png(prob, str(drawn), estimate=(0.5, 20.5), width_px=720, coastlines=lines, title="where",
-            estimate_label="estimate here")
+    map_png(prob, str(drawn), MapMarks(estimate=(0.5, 20.5), estimate_label="estimate here", title="where"),
+            width_px=720, coastlines=lines)
     a, b = cv2.imread(str(bare)).astype(int), cv2.imread(str(drawn)).astype(int)
     light = (np.abs(b - 200).max(-1) <= 12) & ~(np.abs(a - 200).max(-1) <= 12)
     assert light.sum() > 500  # coastlines (anti-aliased: ~870 px at this size)

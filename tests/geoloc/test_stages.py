@@ -185,7 +185,8 @@ def test_instance_links_take_the_match_stages_verdict_over_the_retrievals(tmp_pa
               (3, 4, 12, True)]    # verified, but below 20 inliers: no link
     a, b, n = (np.array(c) for c in zip(*pairs, strict=True))
     ja, jb, jn, jv = (np.array(c) for c in zip(*judged, strict=True))
-    links = instance_links(a, b, n, ja, jb, jn, jv, 20)
+    links = instance_links({"image_id_a": a, "image_id_b": b, "n_inliers": n},
+                           {"image_id_a": ja, "image_id_b": jb, "n_inliers": jn, "verified": jv}, 20)
     # (2, 4) was never judged: its 25 re-rank inliers count
     assert {k: (v[0].tolist(), v[1].tolist()) for k, v in links.items()} == {
         1: ([2], [46]), 2: ([4, 1], [25, 46]), 4: ([2], [25])}
