@@ -74,6 +74,8 @@ Modules
 * :mod:`placemine.synth.render` -- rendering a view and the photographic finish;
 * :mod:`placemine.synth.visibility` -- occlusion, surface points, plane homographies;
 * :mod:`placemine.synth.exif` -- the EXIF block and JPEG writing;
+* :mod:`placemine.synth.time` -- dates over a span, daylight, seasons, lasting changes, events and
+  passing occluders (``--time-span``, ``--lasting-changes``, ``--events``, ``--transients``);
 * :mod:`placemine.synth.generate` -- the world's layout, parallel rendering, files on disk
   (:class:`SynthConfig`, :func:`generate`, :func:`read_ground_truth`).
 """

@@ -19,6 +19,7 @@ from index.exif import FULL_FRAME_DIAGONAL_MM
 SENSOR_WIDTH_MM = 7.6
 # EXIF tags.
 TAG_MAKE, TAG_MODEL, TAG_ORIENTATION = 0x010F, 0x0110, 0x0112
+TAG_ARTIST = 0x013B
 IFD_EXIF, IFD_GPS = 0x8769, 0x8825
 TAG_DATETIME_ORIGINAL = 0x9003
 TAG_FOCAL_LENGTH = 0x920A
@@ -42,8 +43,10 @@ def _dms(value_deg: float) -> tuple[IFDRational, IFDRational, IFDRational]:
 
 
 def make_exif(width: int, height: int, focal_px: float | None, taken_at: str,
-              gps: tuple[float, float, float] | None) -> bytes:
-    """EXIF bytes: Make/Model, Orientation, DateTimeOriginal, focal length and, optionally, GPS.
+              gps: tuple[float, float, float] | None, model: str = "synthcam",
+              artist: str | None = None) -> bytes:
+    """EXIF bytes: Make/Model, Orientation, DateTimeOriginal, focal length and, optionally, GPS
+    and Artist (``placemine synth --time-span`` names each photo's photographer and camera).
 
     ``focal_px = FocalLength_mm * FocalPlaneXResolution / 10`` (resolution in pixels per cm);
     ``focal_px`` None writes no focal length tag at all (nor the focal plane resolution and the
@@ -51,8 +54,10 @@ def make_exif(width: int, height: int, focal_px: float | None, taken_at: str,
     """
     ex = Image.Exif()
     ex[TAG_MAKE] = "placemine"
-    ex[TAG_MODEL] = "synthcam"
+    ex[TAG_MODEL] = model
     ex[TAG_ORIENTATION] = 1
+    if artist is not None:
+        ex[TAG_ARTIST] = artist
     e = ex.get_ifd(IFD_EXIF)
     e[TAG_DATETIME_ORIGINAL] = taken_at
     if focal_px is not None:

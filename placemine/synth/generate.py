@@ -20,13 +20,15 @@ import numpy as np
 from geoloc.geo import haversine_km
 from index.config import setting
 from index.photofiles import IGNORE_MARKER
+from placemine.synth import time as st
 from placemine.synth.cameras import camera_center, look_at
 from placemine.synth.capture import CAPTURES, capture_plan, shot_fields
 from placemine.synth.exif import make_exif, save_jpeg
 from placemine.synth.geodesy import enu_to_geodetic
 from placemine.synth.render import LABEL_VERTICAL, finish_photo, render_view
 from placemine.synth.scene import Scene, build_scene, rounded_list
-from placemine.synth.styles import random_texture, region_style
+from placemine.synth.styles import random_texture, region_style, texture_detail
+from placemine.synth.time import CLEAN_DIR, MASKS_DIR, parse_time_span, time_rules, timed
 
 GROUND_TRUTH = "ground_truth.json"
 TAGS_CSV = "tags.csv"
@@ -100,6 +102,18 @@ class SynthConfig:
         (one spot, turning), see :mod:`placemine.synth.capture`; ``photos[path].capture_group``
         (null for a free photo) and ``capture_order``, and ``places[name].capture_groups``
         record them.
+    time_span : str
+        ``START:END`` (ISO dates): photos are dated within it, with daylight, seasons, lasting
+        changes and events (see :mod:`placemine.synth.time`); ``""`` (the default) keeps the
+        collections made before it existed.
+    lasting_changes : int
+        Changes per place (a structure added, a facade repainted) on a date of the span.
+    events : int
+        Places that are events (most photos within one to three days, with temporary objects).
+    transients : float
+        Share of place photos with passing occluders (people, cars).
+    transient_truth : bool
+        Also write each occluded photo's occluder mask and the photo without its occluders.
     """
 
     places: int = setting(4, "Number of places (3D scenes).", min=0)
@@ -132,6 +146,19 @@ class SynthConfig:
     capture: str = setting("free", "free: photos from the popular viewpoints; orbit / panorama / mixed: some of each "
                                    "place's photos circle a point of interest or turn on one spot, recorded as "
                                    "photos[path].capture_group in ground_truth.json.", choices=CAPTURES)
+    time_span: str = setting("", "START:END dates (e.g. 2015-01-01:2016-12-31): photos dated within it, with "
+                                 "daylight and seasons by hour and month; places' kind and changes in "
+                                 "ground_truth.json (none: dated as before, one look).", parse=parse_time_span,
+                             metavar="START:END")
+    lasting_changes: int = setting(0, "Lasting changes per place on a date of the span (a structure added to a "
+                                      "facade, a facade repainted): places[name].changes.", min=0, max=4)
+    events: int = setting(0, "Places that are events: most photos within one to three days, with temporary "
+                             "objects (stalls, a banner) while it lasts.", min=0)
+    transients: float = setting(0.0, "Share of place photos with passing occluders (people, cars): "
+                                     "photos[path].transients.", min=0.0, max=1.0)
+    transient_truth: bool = setting(False, "Also write OUT/transient_masks/<place>/<NNNN>.png and "
+                                           "OUT/clean/<place>/<NNNN>.png: each occluded photo's mask and "
+                                           "itself without its occluders (same light and noise).")
 
     def validate(self) -> None:
         """Raise ``ValueError`` with one clear line for an impossible configuration (the first
@@ -156,6 +183,7 @@ class SynthConfig:
             (len(q) != 2 or not (1 <= q[0] <= q[1] <= 100),
              "jpeg_quality must be (low, high) with 1 <= low <= high <= 100"),
             (self.places + self.distractors == 0, "nothing to generate (no places and no distractors)"),
+            *time_rules(self),
         )
         for broken, message in rules:
             if broken:
@@ -239,6 +267,8 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
             pix, light = finish_photo(random_texture(rng, w, h).astype(np.float32), rng)
             f = rng.uniform(0.7, 1.5) * w
             taken = _taken_at(rng, int(rng.integers(0, 6000)))
+            if cfg.time_span:
+                taken = st.exif_time(st.distractor_moment(cfg, g))
             quality = int(rng.integers(q0, q1 + 1))
             rel = f"images/{DISTRACTOR_DIR}/{g - cfg.places * cfg.per_place:04d}.jpg"
             keep = _exif_focal(cfg, g)
@@ -260,6 +290,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     name = place_name(task.place, cfg.regions)
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
     plan = capture_plan(cfg.capture, cfg.seed, task.place, name, cfg.per_place, scene, w, h)
+    pt = st.place_time(cfg, scene, lat0) if cfg.time_span else None
     for g in task.indices:
         k = g - task.place * cfg.per_place
         K, R, t, vi, rng = _place_photo(cfg, scene, g)
@@ -267,19 +298,27 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
         if shot is not None:  # the free camera's draws are made all the same: the photo's stream goes on unchanged
             K, R, t, vi = shot.K, shot.R, shot.t, None
         labels = np.empty((h, w), np.uint8) if cfg.labels else None
-        img = render_view(scene, K, R, t, w, h, labels_out=labels)
-        pix, light = finish_photo(img, rng)
+        tp = None
+        if timed(cfg):  # never called without the time options: the default bytes stay
+            tp = st.render_timed(cfg, scene, pt, g, lat0, functools.partial(_view, K, R, t, w, h, labels))
+            pix, light, clean = st.finish_both(finish_photo, tp, rng)
+        else:
+            img = render_view(scene, K, R, t, w, h, labels_out=labels)
+            pix, light = finish_photo(img, rng)
         C = camera_center(R, t)
         lat, lon, alt = (float(v) for v in enu_to_geodetic(C, lat0, lon0, alt0))
         noise = rng.normal(0, 1.0, 3) * cfg.gps_noise_m  # drawn always: GPS choice must not shift RNG
         has_gps = g in task.gps_ids
         elat, elon, ealt = (float(v) for v in enu_to_geodetic(C + noise, lat0, lon0, alt0))
-        taken = _taken_at(rng, base_day)
+        taken = _taken_at(rng, base_day)  # drawn always: the time span must not shift the JPEG quality
+        if tp is not None and tp.taken is not None:
+            taken = tp.taken
         quality = int(rng.integers(q0, q1 + 1))
         rel = f"images/{name}/{k:04d}.jpg"
         keep = _exif_focal(cfg, g)
-        save_jpeg(out / rel, pix, quality,
-                   make_exif(w, h, float(K[0, 0]) if keep else None, taken, (elat, elon, ealt) if has_gps else None))
+        exif = make_exif(w, h, float(K[0, 0]) if keep else None, taken, (elat, elon, ealt) if has_gps else None,
+                         **({"model": tp.model, "artist": tp.artist} if tp is not None else {}))
+        save_jpeg(out / rel, pix, quality, exif)
         rec = {"place": name, "region": scene.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
                "K": K.tolist(), "R": R.tolist(), "t": t.tolist(), "viewpoint": vi, "has_gps": has_gps,
                "center_enu": C.tolist(), "focal_px": float(K[0, 0]), "taken_at": taken,
@@ -292,11 +331,39 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
             rec.update(shot_fields(shot))
         if labels is not None:
             rec["labels"] = _write_labels(out, rel, labels)
+        if tp is not None:
+            rec.update(tp.record)
+            if cfg.transient_truth and tp.mask is not None:
+                rec.update(_write_transient_truth(out, rel, clean, tp.mask))
         records.append((rel, rec))
-    place_rec = _place_record(scene, lat0, lon0, alt0)
+    meta = _place_record(scene, lat0, lon0, alt0)
     if plan is not None:
-        place_rec["capture_groups"] = plan.groups
-    return records, task.place, place_rec
+        meta["capture_groups"] = plan.groups
+    if pt is not None:
+        meta.update(pt.to_json())
+    return records, task.place, meta
+
+
+def _view(K, R, t, w, h, labels, scene, planes_px, labels_px):
+    """render_view for :func:`placemine.synth.time.render_timed`: fills the generator's labels too."""
+    img = render_view(scene, K, R, t, w, h, labels_out=labels if labels_px is None else labels_px,
+                      planes_out=planes_px)
+    if labels is not None and labels_px is not None:
+        labels[:] = labels_px
+    return img
+
+
+def _write_transient_truth(out: Path, rel: str, clean: np.ndarray, mask: np.ndarray) -> dict:
+    """Write a photo's occluder-free twin and occluder mask (PNGs); their paths relative to ``out``."""
+    from PIL import Image
+
+    paths = {}
+    for key, folder, pix in (("clean", CLEAN_DIR, clean), ("transient_mask", MASKS_DIR, mask)):
+        prel = folder + "/" + str(Path(rel).relative_to("images").with_suffix(".png").as_posix())
+        (out / prel).parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(pix).save(out / prel)
+        paths[key] = prel
+    return paths
 
 
 def _write_labels(out: Path, rel: str, labels: np.ndarray) -> str:
@@ -322,11 +389,6 @@ def _map_tasks(tasks: list[_Task], workers: int):
         if isinstance(res, TaskError):
             raise RuntimeError(f"rendering photos {task.indices[0]}..{task.indices[-1]} failed: {res.message}")
         yield res
-
-
-def texture_detail(width: int) -> float:
-    """Texture resolution factor for photos ``width`` pixels wide (1.0 at 640, within [0.5, 2])."""
-    return float(np.clip(width / 640.0, 0.5, 2.0))
 
 
 def place_name(place: int, regions: int) -> str:
@@ -378,7 +440,8 @@ def _prepare_out(out: Path) -> None:
             raise ValueError(f"{out} is not empty and holds no {GROUND_TRUTH}: refusing to write into it")
         # A previous synthetic collection: replace it whole, so no stale photo survives.
         shutil.rmtree(out / "images", ignore_errors=True)
-        shutil.rmtree(out / LABELS_DIR, ignore_errors=True)
+        for folder in (LABELS_DIR, CLEAN_DIR, MASKS_DIR):
+            shutil.rmtree(out / folder, ignore_errors=True)
         (out / GROUND_TRUTH).unlink()
         (out / TAGS_CSV).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -393,6 +456,11 @@ def _make_folders(out: Path, cfg: SynthConfig) -> None:
     if cfg.labels:
         (out / LABELS_DIR).mkdir()
         (out / LABELS_DIR / IGNORE_MARKER).write_text("label images of the photos in ../images, not photos\n")
+    if cfg.transient_truth:
+        for folder, what in ((CLEAN_DIR, "the photos in ../images without their passing occluders"),
+                             (MASKS_DIR, "masks of the passing occluders of the photos in ../images")):
+            (out / folder).mkdir()
+            (out / folder / IGNORE_MARKER).write_text(f"{what}, not photos\n")
 
 
 def _tasks(out: Path, cfg: SynthConfig, geo: dict, gps_ids: frozenset, n_workers: int) -> list[_Task]:
@@ -418,7 +486,9 @@ def _config_json(cfg: SynthConfig) -> dict:
     conf = asdict(cfg)
     conf["jpeg_quality"] = list(cfg.jpeg_quality)
     for name, default in (("appearance_overlap", 0.0), ("viewpoints", 0), ("labels", False),
-                          ("exif_focal_fraction", 1.0), ("capture", "free")):
+                          ("exif_focal_fraction", 1.0), ("capture", "free"),
+                          ("time_span", ""), ("lasting_changes", 0),
+                          ("events", 0), ("transients", 0.0), ("transient_truth", False)):
         if getattr(cfg, name) == default:
             del conf[name]
     return conf
@@ -484,7 +554,10 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, workers: int | None =
           "conventions": {"pose": "x_cam = R @ X_enu + t (OpenCV: x right, y down, z forward)",
                           "pixels": "OpenCV: centre of the top-left pixel at (0, 0)",
                           "enu": "x east, y north, z up, metres, origin at the place's lat/lon/alt"}}
-    write_tags_csv(out / TAGS_CSV, synth_tags(cfg, photos), cfg.seed)
+    tags = synth_tags(cfg, photos)
+    if cfg.time_span:
+        tags = st.add_event_tags(cfg, tags, photos, places)
+    write_tags_csv(out / TAGS_CSV, tags, cfg.seed)
     (out / GROUND_TRUTH).write_text(json.dumps(gt, indent=1))
     return gt
 

@@ -100,7 +100,7 @@ def _background(style: dict, K: np.ndarray, R: np.ndarray, w: int, h: int) -> np
 
 
 def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: int, h: int,
-                labels_out: np.ndarray | None = None) -> np.ndarray:
+                labels_out: np.ndarray | None = None, planes_out: np.ndarray | None = None) -> np.ndarray:
     """Render the scene from camera ``(K, R, t)``.
 
     Parameters
@@ -108,6 +108,9 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
     labels_out : (h, w) uint8, optional
         Filled with each pixel's class (:data:`PLANE_LABELS` of the plane that wins the depth
         test, else :func:`background_labels`): the same occlusion as the colours.
+    planes_out : (h, w) int16, optional
+        Filled with the index in ``scene.planes`` of the plane that wins the depth test at each
+        pixel, -1 where the background (sky, skyline, far ground) shows.
 
     Returns
     -------
@@ -117,10 +120,12 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
     img = _background(scene.style, K, R, w, h)
     if labels_out is not None:
         labels_out[:] = background_labels(scene.style, K, R, w, h)
+    if planes_out is not None:
+        planes_out[:] = -1
     inv_depth = np.zeros((h, w), np.float32)  # 0 = infinitely far (sky)
     Kinv = np.linalg.inv(K)
     fr_n, fr_b = _frustum(K, w, h)
-    for pl in scene.planes:
+    for i_plane, pl in enumerate(scene.planes):
         n_c = R @ pl.normal
         p_c = R @ pl.origin + t
         d_c = float(n_c @ p_c)
@@ -169,6 +174,8 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
         np.copyto(zb, iz, where=sel)
         if labels_out is not None:
             labels_out[y0:y1, x0:x1][sel] = PLANE_LABELS[pl.kind]
+        if planes_out is not None:
+            planes_out[y0:y1, x0:x1][sel] = i_plane
     return img
 
 

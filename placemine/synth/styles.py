@@ -15,6 +15,11 @@ FACADE_PX_PER_M = 32.0
 GROUND_PX_PER_M = 12.0
 
 
+def texture_detail(width: int) -> float:
+    """Texture resolution factor for photos ``width`` pixels wide (1.0 at 640, within [0.5, 2])."""
+    return float(np.clip(width / 640.0, 0.5, 2.0))
+
+
 def _rgb(h: float, s: float, v: float) -> np.ndarray:
     return np.array(colorsys.hsv_to_rgb(h % 1.0, float(np.clip(s, 0, 1)), float(np.clip(v, 0, 1)))) * 255.0
 
