@@ -22,7 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 # just added (module, function, parameter). Remove an entry with its default; one that is gone already
 # fails the test, so the list only shrinks.
 KNOWN = {
-    ('geoloc.geo', 'mean_shift', 'bandwidth_km'),
     ('geoloc.geo', 'mean_shift_sphere', 'bandwidth_km'),
     ('geoloc.geo', 'prior_position', 'seed'),
     ('geoloc.geo', 'probability_map', 'bandwidth_km'),
