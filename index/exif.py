@@ -136,15 +136,23 @@ def parse_time(s: str | None) -> dt.datetime | None:
     return None
 
 
-def focal_px_from_exif(width: int, height: int, focal_mm: float | None, focal_35mm: float | None,
-                       fp_xres: float | None, fp_unit: int | None,
-                       exif_width: int | None = None, exif_height: int | None = None) -> float | None:
+def focal_px_from_exif(width: int, height: int, exif: Mapping[str, Any]) -> float | None:
     """Focal length in pixels of the (oriented) image from its EXIF, or None.
 
     Uses the focal-plane resolution with the true focal length when the EXIF has them (exact),
     otherwise the 35 mm-equivalent focal length scaled by the image diagonal. When both exist and
     disagree by more than 25 %, the focal-plane values are taken for bogus (common on phones).
+
+    Parameters
+    ----------
+    width, height : int, the oriented image's size in pixels
+    exif : mapping, as :func:`exif_fields` returns it
+        ``focal_mm``, ``focal_35mm``, ``fp_xres``, ``fp_unit``, ``exif_width``,
+        ``exif_height``; an absent key or None is a field the file lacks.
     """
+    focal_mm, focal_35mm = exif.get("focal_mm"), exif.get("focal_35mm")
+    fp_xres, fp_unit = exif.get("fp_xres"), exif.get("fp_unit")
+    exif_width, exif_height = exif.get("exif_width"), exif.get("exif_height")
     long_px = float(max(width, height))
     f35 = None
     if focal_35mm is not None and focal_35mm > 0:

@@ -185,8 +185,7 @@ def probe_bytes(data: bytes) -> dict[str, Any]:
     if fmt not in _FORMATS:
         return {"ok": False, "reason": f"unsupported format {fmt} behind a photo extension", "bytes": size}
     w, h = oriented_size(w0, h0, meta["orientation"])
-    focal_px = focal_px_from_exif(w, h, meta["focal_mm"], meta["focal_35mm"], meta["fp_xres"],
-                                  meta["fp_unit"], meta["exif_width"], meta["exif_height"])
+    focal_px = focal_px_from_exif(w, h, meta)
     return {"ok": True, "content_hash": digest, "bytes": size, "format": "JPEG" if fmt == "MPO" else fmt,
             "width": w, "height": h, "orientation": meta["orientation"],
             "lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"], "alt_m": meta["alt_m"],

@@ -394,9 +394,10 @@ class QuerySession:
         place = self._place_of(verified)
         pose = None
         if place is not None and place.get("reconstruction_id") is not None:
+            from sfm.colmap import CameraSpec
             from sfm.localize import localize
 
-            res = localize(store, kp, desc, meta["width"], meta["height"], focal_px=meta["focal_px"],
+            res = localize(store, (kp, desc), CameraSpec(meta["width"], meta["height"], meta["focal_px"]),
                            candidate_image_ids=[s["image_id"] for s in verified],
                            matches={s["image_id"]: matches[s["image_id"]] for s in verified})
             if res is not None:

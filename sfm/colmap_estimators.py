@@ -8,6 +8,8 @@ module uses: pycolmap is imported in one place.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from sfm.colmap import COLMAP_PX_OFFSET, CameraSpec, make_camera, pycolmap, rigid_to_array
@@ -29,10 +31,35 @@ def two_view_config_name(cfg) -> str:
     return pycolmap.TwoViewGeometryConfiguration(int(cfg)).name
 
 
+@dataclass(frozen=True)
+class Ransac:
+    """The RANSAC options the adapter sets on COLMAP's estimators (they travel together; the
+    caller's config holds their values: ``MatchConfig``'s ``max_error_px``, ``max_trials``,
+    ``min_trials``, ``seed``).
+
+    ``confidence`` and ``min_trials`` left None keep COLMAP's own (0.999 and 100 trials for
+    two-view geometry); ``min_trials`` never exceeds ``max_trials``.
+    """
+
+    max_error_px: float
+    max_trials: int
+    seed: int
+    confidence: float | None = None
+    min_trials: int | None = None
+
+    def set_on(self, ro) -> None:
+        """Set these options on a ``pycolmap.RANSACOptions``."""
+        ro.max_error = float(self.max_error_px)
+        if self.confidence is not None:
+            ro.confidence = float(self.confidence)
+        ro.max_num_trials = int(self.max_trials)
+        floor = ro.min_num_trials if self.min_trials is None else int(self.min_trials)
+        ro.min_num_trials = min(floor, int(self.max_trials))
+        ro.random_seed = int(self.seed)
+
+
 def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
-                    cam_a: CameraSpec, cam_b: CameraSpec, min_inliers: int = 15,
-                    max_error_px: float = 4.0, confidence: float = 0.999,
-                    max_trials: int = 10000, seed: int = 0, min_trials: int = 100) -> dict:
+                    cams: tuple[CameraSpec, CameraSpec], min_inliers: int, ransac: Ransac) -> dict:
     """Geometric verification of putative matches with COLMAP's two-view estimator.
 
     COLMAP estimates F (7/8-point inside LO-RANSAC), E (5-point) when both cameras carry a
@@ -45,9 +72,11 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
         Keypoint positions (placemine pixel convention).
     matches : (M, 2) integer
         Putative matches, rows into ``points_a`` and ``points_b``.
-    cam_a, cam_b : CameraSpec
-    min_trials : int
-        RANSAC's floor of trials before its stopping rule may end (COLMAP's default 100).
+    cams : (CameraSpec, CameraSpec), the cameras of a and b
+    min_inliers : int
+        Fewest inliers of a configuration (COLMAP's ``min_num_inliers``).
+    ransac : Ransac
+        ``min_trials``: RANSAC's floor of trials before its stopping rule may end.
 
     Returns
     -------
@@ -56,14 +85,11 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
         ``geometry`` ((3, 3) float64 or None), ``cam_b_from_a`` ((7,) float64 or None),
         ``tri_angle_deg`` (float or None).
     """
+    cam_a, cam_b = cams
     opts = pycolmap.TwoViewGeometryOptions()
     opts.min_num_inliers = int(min_inliers)
     opts.compute_relative_pose = True
-    opts.ransac.max_error = float(max_error_px)
-    opts.ransac.confidence = float(confidence)
-    opts.ransac.max_num_trials = int(max_trials)
-    opts.ransac.min_num_trials = min(int(min_trials), int(max_trials))
-    opts.ransac.random_seed = int(seed)
+    ransac.set_on(opts.ransac)
     m = np.ascontiguousarray(matches, dtype=np.uint32).reshape(-1, 2)
     tvg = pycolmap.estimate_two_view_geometry(
         make_camera(cam_a), np.asarray(points_a, np.float64)[:, :2] + COLMAP_PX_OFFSET,
@@ -85,8 +111,7 @@ def verify_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
             "cam_b_from_a": rel, "tri_angle_deg": tri}
 
 
-def estimate_sim3_robust(src: np.ndarray, tgt: np.ndarray, max_error: float, seed: int = 0
-                         ) -> dict | None:
+def estimate_sim3_robust(src: np.ndarray, tgt: np.ndarray, max_error: float, seed: int) -> dict | None:
     """LO-RANSAC similarity ``tgt ~ scale * R @ src + t`` (Umeyama inside).
 
     Parameters
@@ -115,17 +140,17 @@ def estimate_sim3_robust(src: np.ndarray, tgt: np.ndarray, max_error: float, see
             "inliers": np.asarray(res["inlier_mask"], bool)}
 
 
-def estimate_absolute_pose(points2d: np.ndarray, points3d: np.ndarray, width: int, height: int,
-                           focal_px: float | None = None, max_error_px: float = 12.0,
-                           seed: int = 0) -> dict | None:
+def estimate_absolute_pose(points2d: np.ndarray, points3d: np.ndarray, camera: CameraSpec,
+                           max_error_px: float, seed: int) -> dict | None:
     """P3P / P4Pf LO-RANSAC + refinement of a query camera from 2D-3D matches.
 
     Parameters
     ----------
     points2d : (M, 2) float, placemine pixel convention
     points3d : (M, 3) float64, model frame
-    focal_px : float, optional
-        Known focal; when ``None`` the focal length is estimated too.
+    camera : CameraSpec
+        The photo's size and focal length; when its ``focal_px`` is None (or not a positive
+        number) the focal length is estimated too.
 
     Returns
     -------
@@ -133,8 +158,9 @@ def estimate_absolute_pose(points2d: np.ndarray, points3d: np.ndarray, width: in
         ``cam_from_world`` (7,) qw..qz, tx..tz; ``n_inliers`` int; ``inliers`` (M,) bool;
         ``focal_px`` float.
     """
+    focal_px = camera.focal_px
     known = focal_px is not None and np.isfinite(focal_px) and focal_px > 0
-    cam = make_camera(CameraSpec(width, height, focal_px if known else None, model="SIMPLE_PINHOLE"))
+    cam = make_camera(CameraSpec(camera.width, camera.height, focal_px if known else None, model="SIMPLE_PINHOLE"))
     est = pycolmap.AbsolutePoseEstimationOptions()
     est.estimate_focal_length = not known
     est.ransac.max_error = float(max_error_px)
@@ -152,8 +178,7 @@ def estimate_absolute_pose(points2d: np.ndarray, points3d: np.ndarray, width: in
 
 
 def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
-                    max_error_px: float = 4.0, confidence: float = 0.999, max_trials: int = 10000,
-                    seed: int = 0, enough: int | None = None) -> int:
+                    ransac: Ransac, enough: int | None = None) -> int:
     """Most RANSAC inliers of a fundamental matrix or a homography over putative matches.
 
     The same LO-RANSAC estimators (7/8-point F, 4-point H) and options that
@@ -170,14 +195,11 @@ def screen_two_view(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndar
     int
         ``max(F inliers, H inliers)`` (0 when neither estimate succeeds).
     """
-    return len(fundamental_or_homography(points_a, points_b, matches, max_error_px, confidence,
-                                         max_trials, seed, enough)[1])
+    return len(fundamental_or_homography(points_a, points_b, matches, ransac, enough)[1])
 
 
 def fundamental_or_homography(points_a: np.ndarray, points_b: np.ndarray, matches: np.ndarray,
-                              max_error_px: float = 4.0, confidence: float = 0.999,
-                              max_trials: int = 10000, seed: int = 0, enough: int | None = None
-                              ) -> tuple[str, np.ndarray]:
+                              ransac: Ransac, enough: int | None = None) -> tuple[str, np.ndarray]:
     """The fundamental matrix or homography with most LO-RANSAC inliers, and those inliers.
 
     COLMAP's 7/8-point F and 4-point H estimators with its two-view RANSAC options: what
@@ -192,6 +214,8 @@ def fundamental_or_homography(points_a: np.ndarray, points_b: np.ndarray, matche
         Keypoint positions (placemine pixel convention).
     matches : (M, 2) integer
         Putative matches, rows into ``points_a`` and ``points_b``.
+    ransac : Ransac
+        On COLMAP's two-view RANSAC defaults.
     enough : int, optional
         Keep F without trying H when F has this many inliers.
 
@@ -205,11 +229,7 @@ def fundamental_or_homography(points_a: np.ndarray, points_b: np.ndarray, matche
     if len(m) < 8:
         return "none", np.zeros((0, 2), np.int64)
     ro = pycolmap.TwoViewGeometryOptions().ransac  # COLMAP's two-view RANSAC defaults
-    ro.max_error = float(max_error_px)
-    ro.confidence = float(confidence)
-    ro.max_num_trials = int(max_trials)
-    ro.min_num_trials = min(ro.min_num_trials, int(max_trials))
-    ro.random_seed = int(seed)
+    ransac.set_on(ro)
     pa = np.asarray(points_a, np.float64)[m[:, 0], :2] + COLMAP_PX_OFFSET
     pb = np.asarray(points_b, np.float64)[m[:, 1], :2] + COLMAP_PX_OFFSET
     best, mask = "none", None

@@ -14,6 +14,7 @@ import numpy as np
 
 from index.store import Store
 from sfm import colmap, colmap_estimators, schema
+from sfm.colmap import CameraSpec
 from sfm.inputs import read_features
 from sfm.nn import match_descriptors
 
@@ -69,22 +70,23 @@ class LocalizeResult:
                 "lon_deg": self.lon_deg, "alt_m": self.alt_m}
 
 
-def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width: int, height: int,
-             focal_px: float | None = None, candidate_image_ids: list[int] | None = None,
-             cfg: LocalizeConfig = LocalizeConfig(),
+# The absolute-pose RANSAC's seed: a query gives the same pose on every run.
+POSE_SEED = 0
+
+
+def localize(store: Store, features: tuple[np.ndarray, np.ndarray], camera: CameraSpec,
+             candidate_image_ids: list[int] | None = None, cfg: LocalizeConfig = LocalizeConfig(),
              matches: dict[int, np.ndarray] | None = None) -> LocalizeResult | None:
     """Localize a query photo against the stored models.
 
     Parameters
     ----------
     store : Store
-    keypoints : (N, 4) float32 or (N, 2)
-        Query keypoints in its oriented full-resolution image (placemine convention).
-    descriptors : (N, 128) uint8
-    width, height : int
-        Query image size.
-    focal_px : float, optional
-        EXIF focal in pixels; estimated when None.
+    features : (keypoints, descriptors)
+        The query's keypoints (N, 4) float32 or (N, 2) in its oriented full-resolution image
+        (placemine convention) and descriptors (N, 128) uint8.
+    camera : CameraSpec
+        The query image's size and EXIF focal in pixels (``focal_px`` None: estimated).
     candidate_image_ids : list of int
         Registered photos to match against (e.g. the retrieval shortlist); every
         registered photo when None (slow on big collections).
@@ -98,6 +100,7 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
     LocalizeResult or None
         None when no model gives ``min_inliers`` inliers.
     """
+    keypoints, descriptors = features
     schema.ensure(store)
     if candidate_image_ids is None:
         cand = [int(r[0]) for r in store.con.execute(
@@ -106,6 +109,35 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
         cand = [int(i) for i in candidate_image_ids]
     if not cand or len(descriptors) < 2:
         return None
+    found = _correspondences(store, descriptors, cand, cfg, matches or {})
+    if found is None:
+        return None
+    q2, x3, rids, imgs = found
+    kp = np.asarray(keypoints, np.float64)[:, :2]
+    order = np.unique(rids, return_counts=True)
+    for rid in order[0][np.argsort(-order[1])][:cfg.max_models]:
+        sel = np.nonzero(rids == rid)[0]
+        # One correspondence per query feature (its first 3D point) so RANSAC sees no duplicates.
+        _, first = np.unique(q2[sel], return_index=True)
+        sel = sel[first]
+        if len(sel) < max(cfg.min_inliers, 4):
+            continue
+        res = colmap_estimators.estimate_absolute_pose(kp[q2[sel]], x3[sel], camera, cfg.max_error_px, POSE_SEED)
+        if res is None or res["n_inliers"] < cfg.min_inliers:
+            continue
+        return _result(store, int(rid), res, len(sel), sorted(set(imgs[sel][res["inliers"]].tolist())))
+    return None
+
+
+def _correspondences(store: Store, descriptors: np.ndarray, cand: list[int], cfg: LocalizeConfig,
+                     given: dict[int, np.ndarray]):
+    """The query's 2D-3D correspondences through the candidates' observations.
+
+    Returns
+    -------
+    (query feature (C,) int64, 3D point (C, 3) float64, its model (C,) int64, the candidate
+    photo (C,) int64), or None when no query feature meets a 3D point.
+    """
     obs = store.query_df(
         "SELECT o.reconstruction_id, o.image_id, o.feature_idx, p.x, p.y, p.z FROM observations o "
         "JOIN points3d p USING (reconstruction_id, point3d_id) "
@@ -115,7 +147,6 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
     o_rid = np.asarray(obs["reconstruction_id"], np.int64)
     o_key = np.asarray(obs["image_id"], np.int64) * (1 << 32) + np.asarray(obs["feature_idx"], np.int64)
     o_xyz = np.stack([obs["x"], obs["y"], obs["z"]], 1).astype(np.float64)
-    given = matches or {}
     observed = sorted(set(np.asarray(obs["image_id"]).tolist()))
     todo = [i for i in observed if i not in given]
     feats = read_features(store, todo) if todo else {}
@@ -141,35 +172,21 @@ def localize(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, width
         imgs.extend([iid] * len(hit))
     if not q2:
         return None
-    q2 = np.asarray(q2, np.int64)
-    x3 = np.concatenate(x3)
-    rids = np.concatenate(rids)
-    imgs = np.asarray(imgs, np.int64)
-    kp = np.asarray(keypoints, np.float64)[:, :2]
-    order = np.unique(rids, return_counts=True)
-    for rid in order[0][np.argsort(-order[1])][:cfg.max_models]:
-        sel = np.nonzero(rids == rid)[0]
-        # One correspondence per query feature (its first 3D point) so RANSAC sees no duplicates.
-        _, first = np.unique(q2[sel], return_index=True)
-        sel = sel[first]
-        if len(sel) < max(cfg.min_inliers, 4):
-            continue
-        res = colmap_estimators.estimate_absolute_pose(kp[q2[sel]], x3[sel], width, height, focal_px,
-                                            cfg.max_error_px)
-        if res is None or res["n_inliers"] < cfg.min_inliers:
-            continue
-        pose = res["cam_from_world"]
-        r = colmap.quat_to_matrix(pose[:4])
-        centre = -r.T @ pose[4:]
-        out = LocalizeResult(int(rid), pose, centre, res["n_inliers"], len(sel), res["focal_px"],
-                             sorted(set(imgs[sel][res["inliers"]].tolist())))
-        geo = _geo_transform(store, int(rid))
-        if geo is not None:
-            s, rot, t, ref = geo
-            lla = colmap.enu_to_geodetic((s * rot @ centre + t)[None], ref)[0]
-            out.lat_deg, out.lon_deg, out.alt_m = (float(v) for v in lla)
-        return out
-    return None
+    return np.asarray(q2, np.int64), np.concatenate(x3), np.concatenate(rids), np.asarray(imgs, np.int64)
+
+
+def _result(store: Store, rid: int, res: dict, n_correspondences: int, matched: list[int]) -> LocalizeResult:
+    """The pose ``res`` in model ``rid``, placed on the globe when the model is geo-registered."""
+    pose = res["cam_from_world"]
+    r = colmap.quat_to_matrix(pose[:4])
+    centre = -r.T @ pose[4:]
+    out = LocalizeResult(rid, pose, centre, res["n_inliers"], n_correspondences, res["focal_px"], matched)
+    geo = _geo_transform(store, rid)
+    if geo is not None:
+        s, rot, t, ref = geo
+        lla = colmap.enu_to_geodetic((s * rot @ centre + t)[None], ref)[0]
+        out.lat_deg, out.lon_deg, out.alt_m = (float(v) for v in lla)
+    return out
 
 
 def _geo_transform(store: Store, rid: int):

@@ -384,9 +384,9 @@ def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray
         return out
     trials = (ransac_trial_cap(len(putative), cfg.min_two_view_inliers, cfg.max_trials) if cfg.adaptive_trials
               else cfg.max_trials)
-    model, inl = colmap_estimators.fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], putative, cfg.max_error_px,
-                                                  RANSAC_CONFIDENCE, trials, cfg.seed,
-                                                  enough=cfg.min_two_view_inliers)
+    ransac = colmap_estimators.Ransac(cfg.max_error_px, trials, cfg.seed, RANSAC_CONFIDENCE)
+    model, inl = colmap_estimators.fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], putative, ransac,
+                                                             enough=cfg.min_two_view_inliers)
     out.update(model=model, n_inliers=len(inl))
     if (model != "none" and len(inl) >= cfg.min_two_view_inliers
             and significant(len(putative), len(inl), cam_a, cam_b, cfg)):
@@ -429,18 +429,16 @@ def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
         cap = (ransac_trial_cap(len(putative), required, cfg.max_trials, multiplier=cfg.screen_trials_multiplier)
                if cfg.adaptive_trials else cfg.max_trials)
         for screen_trials in sorted({min(cfg.min_trials, cap), cap}):
-            best = colmap_estimators.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, max_error_px=cfg.max_error_px,
-                                          confidence=RANSAC_CONFIDENCE, max_trials=screen_trials, seed=cfg.seed,
-                                          enough=need)
+            ransac = colmap_estimators.Ransac(cfg.max_error_px, screen_trials, cfg.seed, RANSAC_CONFIDENCE)
+            best = colmap_estimators.screen_two_view(kp_a[:, :2], kp_b[:, :2], putative, ransac, enough=need)
             if best >= need:
                 break
         if best < need:
             out["config"] = "DEGENERATE"  # COLMAP's name for "no model with enough inliers"
             return out
-    tv = colmap_estimators.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, cam_a, cam_b,
-                                min_inliers=cfg.min_two_view_inliers, max_error_px=cfg.max_error_px,
-                                confidence=RANSAC_CONFIDENCE, max_trials=trials, seed=cfg.seed,
-                                min_trials=cfg.min_trials)
+    ransac = colmap_estimators.Ransac(cfg.max_error_px, trials, cfg.seed, RANSAC_CONFIDENCE, cfg.min_trials)
+    tv = colmap_estimators.verify_two_view(kp_a[:, :2], kp_b[:, :2], putative, (cam_a, cam_b),
+                                           cfg.min_two_view_inliers, ransac)
     out.update(tv)
     out["n_inliers"] = len(tv["inliers"])
     out["verified"] = (tv["model"] != "none" and out["n_inliers"] >= cfg.min_two_view_inliers

@@ -108,16 +108,16 @@ def test_gps_hemispheres_nikon_minutes_and_no_fix():
 
 def test_focal_px_rules():
     # 35 mm equivalent scales by the image diagonal (CIPA DC-004)
-    f = focal_px_from_exif(4000, 3000, None, 28.0, None, None)
+    f = focal_px_from_exif(4000, 3000, {"focal_35mm": 28.0})
     assert f == pytest.approx(28.0 / FULL_FRAME_DIAGONAL_MM * 5000.0)
     # focal-plane resolution is exact and follows a resize of the stored image
-    f = focal_px_from_exif(2000, 1500, 10.0, None, 4000.0, 3, exif_width=4000, exif_height=3000)
+    f = focal_px_from_exif(2000, 1500, {"focal_mm": 10.0, "fp_xres": 4000.0, "fp_unit": 3, "exif_width": 4000, "exif_height": 3000})
     assert f == pytest.approx(10.0 * 400.0 * 0.5)
     # the two disagree by more than 25 %: the focal-plane values are taken for bogus
-    bogus = focal_px_from_exif(4000, 3000, 4.0, 28.0, 100000.0, 3)
+    bogus = focal_px_from_exif(4000, 3000, {"focal_mm": 4.0, "focal_35mm": 28.0, "fp_xres": 100000.0, "fp_unit": 3})
     assert bogus == pytest.approx(28.0 / FULL_FRAME_DIAGONAL_MM * 5000.0)
-    assert focal_px_from_exif(4000, 3000, None, None, None, None) is None
-    assert focal_px_from_exif(4000, 3000, None, 0.01, None, None) is None  # absurd: 0.2 px
+    assert focal_px_from_exif(4000, 3000, {}) is None
+    assert focal_px_from_exif(4000, 3000, {"focal_35mm": 0.01}) is None  # absurd: 0.2 px
 
 
 def test_oriented_size():

@@ -204,13 +204,13 @@ def test_parse_gps_never_wrong(gps, expect):
 
 def test_focal_px_from_exif():
     # focal plane: 5 mm lens, 200 px/mm sensor -> 1000 px, image at sensor resolution
-    assert abs(focal_px_from_exif(4000, 3000, 5.0, None, 2000.0, 3) - 1000.0) < 1e-9
+    assert abs(focal_px_from_exif(4000, 3000, {"focal_mm": 5.0, "fp_xres": 2000.0, "fp_unit": 3}) - 1000.0) < 1e-9
     # same, image downscaled 4x relative to the EXIF pixel dimensions
-    f = focal_px_from_exif(1000, 750, 5.0, None, 2000.0, 3, 4000, 3000)
+    f = focal_px_from_exif(1000, 750, {"focal_mm": 5.0, "fp_xres": 2000.0, "fp_unit": 3, "exif_width": 4000, "exif_height": 3000})
     assert abs(f - 250.0) < 1e-9
     # 35 mm equivalent on a 3:2 frame: 36 mm across the long side
-    assert abs(focal_px_from_exif(3600, 2400, None, 36.0, None, None) - 3600.0) < 1e-6
-    assert focal_px_from_exif(640, 480, None, None, None, None) is None
+    assert abs(focal_px_from_exif(3600, 2400, {"focal_35mm": 36.0}) - 3600.0) < 1e-6
+    assert focal_px_from_exif(640, 480, {}) is None
 
 
 def test_gps_csv_fills_and_reports(tmp_path):

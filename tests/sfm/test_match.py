@@ -220,11 +220,14 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
 
 
 def _trials_spy(monkeypatch, module, name: str) -> list[int]:
-    """Wrap ``module.name`` so each call's ``max_trials`` is appended to the returned list."""
+    """Wrap ``module.name`` so each call's ``max_trials`` (of its Ransac options) is appended
+    to the returned list."""
+    from sfm.colmap_estimators import Ransac
+
     calls, real = [], getattr(module, name)
 
     def spy(*args, **kw):
-        calls.append(kw["max_trials"])
+        calls.append(next(a for a in (*args, *kw.values()) if isinstance(a, Ransac)).max_trials)
         return real(*args, **kw)
 
     monkeypatch.setattr(module, name, spy)
@@ -274,7 +277,10 @@ def test_ransac_floor_of_trials_reaches_colmaps_estimator_and_keeps_a_good_pairs
         MatchConfig(min_trials=0)
     with pytest.raises(ValueError, match="min_trials"):
         MatchConfig(min_trials=20000)
-    assert colmap_estimators.verify_two_view.__defaults__[-1] == 100  # COLMAP's own floor outside the stage
+    # outside the stage (no min_trials given) the floor is COLMAP's own
+    ro = pycolmap.TwoViewGeometryOptions().ransac
+    colmap_estimators.Ransac(4.0, 10000, 0).set_on(ro)
+    assert ro.min_num_trials == 100
 
 
 def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_colmaps(monkeypatch):
@@ -394,15 +400,19 @@ def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(m
 
 
 def test_fundamental_or_homography_returns_the_consistent_matches():
-    from sfm.colmap_estimators import fundamental_or_homography, screen_two_view
+    from sfm.colmap_estimators import Ransac, fundamental_or_homography, screen_two_view
+    from sfm.verify import MatchConfig
+
+    cfg = MatchConfig()
+    ransac = Ransac(cfg.max_error_px, cfg.max_trials, cfg.seed, 0.999)
 
     kp_a, kp_b, put = _two_views(80, 40)
-    model, inl = fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put)
+    model, inl = fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put, ransac)
     assert model == "F" and 75 <= len(inl) <= 90
     # the true correspondences (rows 0..79) are the inliers, most random ones are not
     assert np.isin(np.arange(80), inl[:, 0]).mean() > 0.95
-    assert screen_two_view(kp_a[:, :2], kp_b[:, :2], put) == len(inl)
-    assert fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put[:5])[0] == "none"
+    assert screen_two_view(kp_a[:, :2], kp_b[:, :2], put, ransac) == len(inl)
+    assert fundamental_or_homography(kp_a[:, :2], kp_b[:, :2], put[:5], ransac)[0] == "none"
 
 
 def test_required_inliers_is_the_first_count_the_a_contrario_test_accepts():

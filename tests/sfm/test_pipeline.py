@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from sfm import colmap
+from sfm.colmap import CameraSpec
 from sfm.export import export_colmap, export_ply, load_model
 from sfm.localize import localize
 from sfm.match import MatchConfig, read_matches, run_match
@@ -142,7 +143,7 @@ def test_localize_a_registered_view(done_store):
     from sfm.inputs import read_features
 
     kp, desc = read_features(store, [3])[3]
-    res = localize(store, kp, desc, 640, 480, focal_px=600.0, candidate_image_ids=[1, 2, 4, 5])
+    res = localize(store, (kp, desc), CameraSpec(640, 480, 600.0), candidate_image_ids=[1, 2, 4, 5])
     assert res is not None and res.n_inliers >= 100
     stored = store.con.execute("SELECT reconstruction_id, cx, cy, cz FROM image_poses WHERE image_id = 3"
                                ).fetchall()[0]
@@ -151,7 +152,7 @@ def test_localize_a_registered_view(done_store):
     assert res.lat_deg is not None and abs(res.lat_deg - gt[3]["lla"][0]) < 1e-4
     # descriptors of another place localize nowhere
     kp9, desc9 = read_features(store, [9])[9]
-    assert localize(store, kp9, desc9, 640, 480, 600.0, candidate_image_ids=[1, 2]) is None
+    assert localize(store, (kp9, desc9), CameraSpec(640, 480, 600.0), candidate_image_ids=[1, 2]) is None
 
 
 def test_match_is_resumable_and_reconstruct_skips_done(done_store):
