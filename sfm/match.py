@@ -282,8 +282,14 @@ def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
             return
 
 
-def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = True) -> dict:
+def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = True,
+                 image_ids=None) -> dict:
     """The ``matches`` table as numpy columns (ordered by pair).
+
+    Parameters
+    ----------
+    image_ids : iterable of int, optional
+        Only the pairs of two of these photos.
 
     Returns
     -------
@@ -298,9 +304,14 @@ def read_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
     cols = "image_id_a, image_id_b, n_putative, n_inliers, verified, model, config"
     if with_inliers:
         cols += ", inliers, geometry"
-    where = "WHERE verified" if verified_only else ""
-    rows = store.con.execute(f"SELECT {cols} FROM matches {where} ORDER BY image_id_a, image_id_b"
-                             ).fetchnumpy()
+    cond, params = (["verified"] if verified_only else []), []
+    if image_ids is not None:
+        ids = [int(i) for i in image_ids]
+        cond += ["image_id_a IN (SELECT unnest(?::INTEGER[]))", "image_id_b IN (SELECT unnest(?::INTEGER[]))"]
+        params = [ids, ids]
+    where = ("WHERE " + " AND ".join(cond)) if cond else ""
+    rows = store.con.execute(f"SELECT {cols} FROM matches {where} ORDER BY image_id_a, image_id_b",
+                             params).fetchnumpy()
     return _match_columns(rows, with_inliers)
 
 

@@ -69,7 +69,8 @@ def read_components(store: Store) -> dict[str, np.ndarray]:
             "is_place": np.asarray(r["is_place"], bool)}
 
 
-def read_observations(store: Store, image_ids=None, with_track_ids: bool = False) -> dict[str, np.ndarray]:
+def read_observations(store: Store, image_ids=None, with_track_ids: bool = False,
+                      with_feature_idx: bool = False) -> dict[str, np.ndarray]:
     """The 3D points each photo observes (optionally of some photos only).
 
     Parameters
@@ -77,22 +78,27 @@ def read_observations(store: Store, image_ids=None, with_track_ids: bool = False
     image_ids : iterable of int, optional
     with_track_ids : bool
         Also return each point's ``points3d.track_id`` (a join: slower).
+    with_feature_idx : bool
+        Also return the photo's keypoint of each observation (``features.keypoints`` row).
 
     Returns
     -------
     dict
         ``reconstruction_id``, ``point3d_id``, ``image_id`` (M,) int64 (in no particular order)
-        and, with ``with_track_ids``, ``track_id`` (M,) int64 (-1 where NULL).
+        and, with ``with_track_ids``, ``track_id`` (M,) int64 (-1 where NULL), with
+        ``with_feature_idx``, ``feature_idx`` (M,) int64.
     """
-    keys = ["reconstruction_id", "point3d_id", "image_id"] + (["track_id"] if with_track_ids else [])
+    keys = (["reconstruction_id", "point3d_id", "image_id"] + (["track_id"] if with_track_ids else [])
+            + (["feature_idx"] if with_feature_idx else []))
     empty = {k: np.zeros(0, np.int64) for k in keys}
     if not _ready(store):
         return empty
+    extra = ", o.feature_idx" if with_feature_idx else ""
     if with_track_ids:
-        sql = ("SELECT o.reconstruction_id, o.point3d_id, o.image_id, coalesce(p.track_id, -1) AS track_id "
+        sql = (f"SELECT o.reconstruction_id, o.point3d_id, o.image_id, coalesce(p.track_id, -1) AS track_id{extra} "
                "FROM observations o JOIN points3d p USING (reconstruction_id, point3d_id)")
     else:
-        sql = "SELECT o.reconstruction_id, o.point3d_id, o.image_id FROM observations o"
+        sql = f"SELECT o.reconstruction_id, o.point3d_id, o.image_id{extra} FROM observations o"
     sql, params = where_in(sql, "o.image_id", image_ids)
     rows = store.con.execute(sql, params).fetchnumpy()
     return {k: np.asarray(rows[k], np.int64) for k in keys}

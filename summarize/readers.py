@@ -95,3 +95,42 @@ def read_view_clusters(store: Store, component_id: int | None = None) -> dict[st
                            "component_id", component_id)
     r = store.query_df(sql + " ORDER BY component_id, image_id", params)
     return {k: np.asarray(r[k], np.float64 if k == "similarity" else np.int64) for k in empty}
+
+
+def read_timelapses(store: Store, component_id: int | None = None) -> list[dict]:
+    """Stored time-lapses (``placemine timelapse``), by place then view cluster.
+
+    Returns
+    -------
+    list of dict
+        ``timelapse_id``, ``place`` (component id), ``view_cluster`` (its canonical view's
+        rank), ``reference_image_id``, ``reference`` (photo path), ``video`` (file),
+        ``frames_dir``, ``n_frames``, ``taken_from``, ``taken_to`` (datetime), ``width``,
+        ``height``, ``fps``, ``median_window`` and ``frames``: a list of ``{"frame", "image_id",
+        "photo", "taken" (datetime), "file", "warp", "n_points", "residual_px"}`` in date
+        order. Empty before the command ran.
+    """
+    if not ready(store) or not store.has_table("timelapses"):
+        return []
+    sql, params = where_id(
+        "SELECT t.timelapse_id, t.component_id, t.view_cluster, t.reference_image_id, i.path, t.video_file, "
+        "t.frames_dir, t.n_frames, t.taken_from, t.taken_to, t.width, t.height, t.fps, t.median_window "
+        "FROM timelapses t JOIN images i ON i.image_id = t.reference_image_id", "t.component_id", component_id)
+    rows = store.con.execute(sql + " ORDER BY t.component_id, t.view_cluster", params).fetchall()
+    keys = ("timelapse_id", "place", "view_cluster", "reference_image_id", "reference", "video", "frames_dir",
+            "n_frames", "taken_from", "taken_to", "width", "height", "fps", "median_window")
+    out = [dict(zip(keys, r, strict=True)) for r in rows]
+    if not out:
+        return out
+    frames = store.con.execute(
+        "SELECT f.timelapse_id, f.frame, f.image_id, i.path, f.taken_at, f.file, f.warp, f.n_points, f.residual_px "
+        "FROM timelapse_frames f JOIN images i USING (image_id) "
+        "WHERE f.timelapse_id IN (SELECT unnest(?::INTEGER[])) ORDER BY f.timelapse_id, f.frame",
+        [[int(t["timelapse_id"]) for t in out]]).fetchall()
+    by: dict[int, list] = {}
+    fk = ("frame", "image_id", "photo", "taken", "file", "warp", "n_points", "residual_px")
+    for r in frames:
+        by.setdefault(int(r[0]), []).append(dict(zip(fk, r[1:], strict=True)))
+    for t in out:
+        t["frames"] = by.get(int(t["timelapse_id"]), [])
+    return out

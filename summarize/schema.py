@@ -4,7 +4,7 @@
 has shipped, append a new one. Apply with :func:`ensure`.
 
 The column names of ``view_clusters``, ``canonical_views``, ``place_summaries``,
-``geo_clusters`` and ``image_geo_clusters`` are a contract (the explorer and checks read them).
+``geo_clusters``, ``image_geo_clusters``, ``timelapses`` and ``timelapse_frames`` are a contract (the explorer and checks read them).
 """
 
 from __future__ import annotations
@@ -65,6 +65,38 @@ SUMMARIZE_MIGRATIONS: list[str] = [
     CREATE TABLE summarize_state (
         key         VARCHAR PRIMARY KEY,          -- 'geo', 'final'
         state_hash  VARCHAR NOT NULL
+    );
+    """,
+    # v2: time-lapses of viewpoint clusters (summarize.timelapse_stage, `placemine timelapse`):
+    # one row per time-lapse, one per frame. Files are paths as written (the PNG frames and
+    # the video under the command's --out folder).
+    """
+    CREATE TABLE timelapses (
+        timelapse_id        INTEGER PRIMARY KEY,
+        component_id        INTEGER NOT NULL,     -- the place
+        view_cluster        INTEGER NOT NULL,     -- canonical_views.rank of its reference
+        reference_image_id  INTEGER NOT NULL,     -- the canonical view: frames are in its pixels
+        n_frames            INTEGER NOT NULL,
+        taken_from          TIMESTAMP NOT NULL,   -- first and last frame's EXIF taken_at
+        taken_to            TIMESTAMP NOT NULL,
+        width               INTEGER NOT NULL,     -- frame size, px
+        height              INTEGER NOT NULL,
+        fps                 DOUBLE NOT NULL,
+        median_window       INTEGER NOT NULL,     -- frames of the sliding median ("window" is reserved)
+        frames_dir          VARCHAR NOT NULL,
+        video_file          VARCHAR NOT NULL,     -- animated WebP
+        run_id              INTEGER
+    );
+    CREATE TABLE timelapse_frames (
+        timelapse_id  INTEGER NOT NULL,
+        frame         INTEGER NOT NULL,           -- 0 = earliest
+        image_id      INTEGER NOT NULL,
+        taken_at      TIMESTAMP NOT NULL,
+        file          VARCHAR NOT NULL,           -- the frame's PNG
+        warp          VARCHAR NOT NULL,           -- 'identity', 'homography' or 'piecewise-affine'
+        n_points      INTEGER NOT NULL,           -- correspondences with the reference it was fitted to
+        residual_px   DOUBLE NOT NULL,            -- median alignment residual, frame px
+        PRIMARY KEY (timelapse_id, frame)
     );
     """,
 ]

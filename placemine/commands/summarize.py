@@ -9,9 +9,10 @@ from __future__ import annotations
 import os
 
 import click
+import numpy as np
 
 from placemine.commands.common import OutputPath, db_option, emit, is_tty, json_option, open_db
-from placemine.commands.options import stage_config, stage_options
+from placemine.commands.options import config_options, make_config, stage_config, stage_options
 from placemine.registry import get_stage
 from placemine.wording import count, number
 from summarize.stage import SummarizeConfig
@@ -121,3 +122,84 @@ def register(cli: click.Group) -> None:
         if as_json:
             result.pop("show")
         emit(result, as_json, _text)
+
+    register_timelapse(cli)
+
+
+def _timelapse_json(tl: list[dict]) -> list[dict]:
+    """The ``--json`` contract: ``[{"place", "view_cluster", "reference", "video", "frames":
+    [{"photo", "taken", "file", "residual_px"}, ...]}, ...]`` (plus the warp and span)."""
+    return [{"place": t["place"], "view_cluster": t["view_cluster"], "reference": t["reference"],
+             "video": t["video"], "taken_from": t["taken_from"], "taken_to": t["taken_to"],
+             "frames": [{"photo": f["photo"], "taken": f["taken"], "file": f["file"],
+                         "residual_px": round(float(f["residual_px"]), 3), "warp": f["warp"]}
+                        for f in t["frames"]]} for t in tl]
+
+
+def _too_few(c: dict, min_photos: int) -> str:
+    why = []
+    if c["undated"]:
+        why.append(f"{number(c['undated'])} undated")
+    if c["unaligned"]:
+        why.append(f"{number(c['unaligned'])} not aligned to it")
+    more = f" ({', '.join(why)})" if why else ""
+    return (f"place {c['place']}, view {c['view_cluster']}: too few dated registered photos for a time-lapse: "
+            f"{c['dated_aligned']} of {count(c['photos'], 'photo')}{more}; at least {min_photos} needed")
+
+
+def _timelapse_text(r: dict) -> str:
+    lines = []
+    by_id = {t["timelapse_id"]: t for t in r["timelapses"]}
+    for c in r["clusters"]:
+        t = by_id.get(c["timelapse_id"])
+        if t is None:
+            lines.append(_too_few(c, r["min_photos"]))
+            continue
+        warps: dict[str, int] = {}
+        for f in t["frames"]:
+            warps[f["warp"]] = warps.get(f["warp"], 0) + 1
+        res = np.median([f["residual_px"] for f in t["frames"]]) if t["frames"] else float("nan")
+        how = ", ".join(f"{w} {n}" for w, n in sorted(warps.items()))
+        lines.append(f"place {t['place']}, view {t['view_cluster']}: {count(t['n_frames'], 'frame')} "
+                     f"{t['taken_from']:%Y-%m-%d} .. {t['taken_to']:%Y-%m-%d} ({how}; median residual {res:.2f} px)"
+                     f"{' from one fixed spot' if c['fixed_spot'] else ''} -> {t['video']}")
+    if not r["clusters"]:
+        lines.append("no viewpoint clusters (run `placemine summarize` first)")
+    return "\n".join(lines)
+
+
+def register_timelapse(cli: click.Group) -> None:
+    from summarize.timelapse import TimelapseConfig
+
+    @cli.command("timelapse")
+    @db_option
+    @click.option("--place", "place", type=click.IntRange(min=0), default=None, help="Only this place (its id).")
+    @click.option("--all", "all_places", is_flag=True, help="Every place (the default).")
+    @click.option("--out", "out_dir", type=OutputPath("dir"), default="timelapses", show_default=True,
+                  help="Folder of the frames and videos (place_<id>/view_<rank>/).")
+    @config_options(TimelapseConfig)
+    @json_option
+    def timelapse_cmd(db_path, place, all_places, out_dir, as_json, **opts):
+        """Time-lapses of each place's viewpoint clusters: photos warped into the canonical view, in date order."""
+        from summarize.readers import has_summaries, read_timelapses
+        from summarize.timelapse_stage import run_timelapse
+
+        if place is not None and all_places:
+            raise click.UsageError("give --place N or --all, not both")
+        cfg = make_config(TimelapseConfig, opts)
+        with open_db(db_path, must_exist=True) as store:
+            if not has_summaries(store):
+                raise click.ClickException(f"{db_path} holds no view clusters (run `placemine summarize` first)")
+            s = run_timelapse(store, cfg, out_dir, None if place is None else [place])
+            if place is not None and not s["clusters"]:
+                raise click.ClickException(f"place {place} has no view clusters in {db_path}")
+            tl = [t for t in read_timelapses(store) if t["timelapse_id"] in set(s["timelapses"])]
+        if place is not None and not tl:
+            raise click.ClickException("; ".join(_too_few(c, cfg.min_photos) for c in s["clusters"]))
+        if as_json:
+            for c in s["clusters"]:
+                if c["timelapse_id"] is None:
+                    click.echo(f"placemine: note: {_too_few(c, cfg.min_photos)}", err=True)
+            emit(_timelapse_json(tl), True)
+        else:
+            emit({**s, "timelapses": tl, "min_photos": cfg.min_photos}, False, _timelapse_text)

@@ -1,0 +1,370 @@
+"""Time-lapses (issue 35): alignment, lasting change, stabilisation, speed.
+
+Parts (``--part``, repeatable; default all):
+
+- ``fixed``: a synthetic webcam (``placemine.synth.fixed_spot``: one fixed spot, shake,
+  daylight and seasons, passing occluders in 30 % of the photos, a facade patch repainted
+  half-way): alignment; the lasting change told apart by a detector on the generator-known
+  patch (>= 95 % of the frames before its date without it, >= 95 % after with it); the
+  temporal filter against the occluder-free photos (``clean/``, warped the same way).
+- ``model``: a synthetic place photographed around one viewpoint (``placemine synth
+  --viewpoints 1``, dated EXIF): photos in a model, warped through their shared 3D points.
+- ``webcam``: the three real webcams of ``../shared/data/webcam_tilde`` (dated).
+- ``internet``: Sacre Coeur and the phototourism sample (``../shared/data``), undated: the
+  copies get dates assigned here (one per 10 days in file-name order) and say so.
+- ``speed``: ``placemine timelapse`` on a 200-photo viewpoint cluster at 640x480 (a
+  synthetic webcam), whole process.
+
+Alignment: between each output frame and its reference frame (the reference photo at the
+frame size), SIFT (OpenCV, ratio 0.8) matches, RANSAC homography inliers at 8 px, and the
+median distance between the matched points of the inliers: 0 when the frame sits exactly on
+the reference. Reported per time-lapse: the median over frames and the share of frames
+within 2 px.
+
+    .venv/bin/python bench/timelapse.py [--part fixed --part model ...] [--keep DIR] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import loadavg, result_path, run_finished, run_started, timed  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+if not SHARED.is_dir():
+    SHARED = Path("/work/shared/data")
+PY = sys.executable
+
+
+def placemine(*args: str) -> str:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([PY, "-m", "placemine", *args], capture_output=True, text=True, env=env)
+    if r.returncode != 0:
+        raise RuntimeError(f"placemine {' '.join(args)} failed: {r.stderr.strip()[-800:]}")
+    return r.stdout
+
+
+def index(photos: Path, db: Path, *extra: str) -> dict:
+    if db.exists():
+        return {"reused": True}
+    t0 = time.perf_counter()
+    placemine("index", str(photos), "--db", str(db), "--skip", "describe", *extra)
+    return {"seconds": round(time.perf_counter() - t0, 1)}
+
+
+def alignment_px(frame: np.ndarray, ref: np.ndarray) -> tuple[float, int]:
+    """Median distance (px) between SIFT matches of a frame and its reference that are RANSAC
+    homography inliers, and how many there are (NaN, 0 when fewer than 8)."""
+    import cv2
+
+    sift = cv2.SIFT_create(4000)
+    g1 = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+    g2 = cv2.cvtColor(ref, cv2.COLOR_RGB2GRAY)
+    k1, d1 = sift.detectAndCompute(g1, None)
+    k2, d2 = sift.detectAndCompute(g2, None)
+    if d1 is None or d2 is None or len(k1) < 8 or len(k2) < 8:
+        return float("nan"), 0
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+    good = [m for m, n in (p for p in pairs if len(p) == 2) if m.distance < 0.8 * n.distance]
+    if len(good) < 8:
+        return float("nan"), 0
+    p1 = np.float64([k1[m.queryIdx].pt for m in good])
+    p2 = np.float64([k2[m.trainIdx].pt for m in good])
+    H, mask = cv2.findHomography(p1, p2, cv2.RANSAC, 8.0)
+    if H is None:
+        return float("nan"), 0
+    inl = mask.reshape(-1).astype(bool)
+    if inl.sum() < 8:
+        return float("nan"), int(inl.sum())
+    return float(np.median(np.linalg.norm(p1[inl] - p2[inl], axis=1))), int(inl.sum())
+
+
+def measure_alignment(db: Path) -> list[dict]:
+    """Alignment of every stored time-lapse's frames."""
+    from PIL import Image
+
+    from index.imageio import load_image
+    from index.images import read_images
+    from index.store import Store
+    from summarize.readers import read_timelapses
+
+    out = []
+    with Store(db, read_only=True) as store:
+        tls = read_timelapses(store)
+        im = read_images(store, None, ["path", "root"])
+    files = {int(i): os.path.join(str(r), str(p)) for i, p, r in zip(im["image_id"], im["path"], im["root"], strict=True)}
+    for t in tls:
+        ref, _ = load_image(files[t["reference_image_id"]], max_size=max(t["width"], t["height"]))
+        ref = ref[: t["height"], : t["width"]]
+        per = []
+        for f in t["frames"]:
+            if f["image_id"] == t["reference_image_id"]:
+                continue
+            frame = np.asarray(Image.open(f["file"]).convert("RGB"))
+            px, n = alignment_px(frame, ref)
+            per.append({"photo": f["photo"], "warp": f["warp"], "alignment_px": round(px, 3), "inliers": n,
+                        "residual_px": round(float(f["residual_px"]), 3)})
+        vals = np.array([p["alignment_px"] for p in per if np.isfinite(p["alignment_px"])])
+        warps: dict = {}
+        for p in per:
+            warps[p["warp"]] = warps.get(p["warp"], 0) + 1
+        out.append({"place": t["place"], "view_cluster": t["view_cluster"], "reference": t["reference"],
+                    "frames": t["n_frames"], "taken_from": str(t["taken_from"]), "taken_to": str(t["taken_to"]),
+                    "warps": warps, "measured_frames": int(len(vals)),
+                    "median_alignment_px": round(float(np.median(vals)), 3) if len(vals) else None,
+                    "share_within_2px": round(float(np.mean(vals <= 2.0)), 3) if len(vals) else None,
+                    "median_residual_px": round(float(np.median([p["residual_px"] for p in per])), 3) if per else None,
+                    "per_frame": per})
+    return out
+
+
+def _print_alignment(name: str, rows: list[dict]) -> None:
+    for r in rows:
+        print(f"  {name}: place {r['place']} view {r['view_cluster']}: {r['frames']} frames "
+              f"{r['taken_from'][:10]}..{r['taken_to'][:10]} warps {r['warps']}: median alignment "
+              f"{r['median_alignment_px']} px over {r['measured_frames']} frames "
+              f"({r['share_within_2px']} within 2 px), median fit residual {r['median_residual_px']} px")
+
+
+def index_timelapse_align(name: str, photos: Path, work: Path, res: dict, *timelapse_args: str) -> Path:
+    """Index ``photos`` into ``work/pm.duckdb`` (reused when there), make its time-lapses into
+    ``work/tl`` and measure their alignment (into ``res``); returns the database."""
+    db = work / "pm.duckdb"
+    with timed(res, "index") as t:
+        t.update(index(photos, db))
+    with timed(res, "timelapse"):
+        res["timelapse_text"] = placemine("timelapse", "--db", str(db), "--out", str(work / "tl"),
+                                          *timelapse_args).splitlines()
+    print(f"  {name}: " + f"\n  {name}: ".join(res["timelapse_text"]))
+    res["alignment"] = measure_alignment(db)
+    _print_alignment(name, res["alignment"])
+    return db
+
+
+# --- parts -------------------------------------------------------------------------------------
+
+
+def part_fixed(base: Path, rep: dict) -> None:
+    """Synthetic webcam: alignment, change detection, stabilisation."""
+    from placemine.synth.fixed_spot import FixedSpotConfig, generate_fixed_spot
+
+    work = base / "fixed"
+    cfg = FixedSpotConfig(photos=40, width=640, height=480, days=240, transients=0.3, change_at=0.5, seed=1)
+    gt = generate_fixed_spot(work, cfg) if not (work / "fixed_spot.json").exists() else \
+        json.loads((work / "fixed_spot.json").read_text())
+    res: dict = {"config": gt["config"]}
+    db = index_timelapse_align("fixed", work / "images", work, res)
+    res["change"] = change_detection(db, gt)
+    c = res["change"]
+    print(f"  fixed: lasting change ({c['detector']}): absent in {c['absent_before']:.1%} of "
+          f"{c['frames_before']} frames before {c['date'][:10]}, present in {c['present_after']:.1%} of "
+          f"{c['frames_after']} after")
+    res["stabilisation"] = stabilisation(db, work, gt)
+    s = res["stabilisation"]
+    print(f"  fixed: mean abs difference from the occluder-free photos: filtered {s['filtered_mad']:.2f}, "
+          f"unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f}; in occluded pixels "
+          f"{s['filtered_mad_occluded']:.1f} vs {s['unfiltered_mad_occluded']:.1f})")
+    rep["fixed"] = res
+
+
+def _frames(db: Path) -> tuple[dict, list[np.ndarray], dict]:
+    from PIL import Image
+
+    from index.images import read_images
+    from index.store import Store
+    from summarize.readers import read_timelapses
+
+    with Store(db, read_only=True) as store:
+        t = read_timelapses(store)[0]
+        im = read_images(store, None, ["path"])
+    paths = dict(zip(im["image_id"].tolist(), im["path"].tolist(), strict=True))
+    return t, [np.asarray(Image.open(f["file"]).convert("RGB")) for f in t["frames"]], paths
+
+
+def change_detection(db: Path, gt: dict) -> dict:
+    """The repainted patch in each frame, told by its colour against its surroundings.
+
+    The detector sees only the patch (the generator's box, mapped into the reference frame)
+    and the frames: per frame, the patch's mean colour minus that of a ring around it (light
+    changes both alike), projected on the direction that separates the frames most (the
+    first principal component), split in two by the largest gap (1-D 2-means). The group
+    whose frames are later on average is "present". Then each frame's verdict is checked
+    against the generator's date.
+    """
+    t, frames, paths = _frames(db)
+    ref_path = "images/" + paths[t["reference_image_id"]]
+    M = np.array(gt["photos"][ref_path]["view_to_photo"])
+    x0, y0, x1, y1 = gt["change"]["box_view"]
+    q = np.array([[x0, y0, 1], [x1, y0, 1], [x1, y1, 1], [x0, y1, 1]], float) @ M.T
+    q = q[:, :2] / q[:, 2:]
+    s = t["width"] / gt["config"]["width"]
+    bx0, by0 = q.min(0) * s
+    bx1, by1 = q.max(0) * s
+    m = 3  # px inside and outside the box's edge
+    inner = (slice(int(by0) + m, int(by1) - m), slice(int(bx0) + m, int(bx1) - m))
+    ring_mask = np.zeros(frames[0].shape[:2], bool)
+    ring_mask[max(int(by0) - 12, 0):int(by1) + 12, max(int(bx0) - 12, 0):int(bx1) + 12] = True
+    ring_mask[int(by0) - m:int(by1) + m, int(bx0) - m:int(bx1) + m] = False
+    d = np.array([f[inner].reshape(-1, 3).mean(0) - f[ring_mask].mean(0) for f in frames])
+    dc = d - d.mean(0)
+    _, _, vt = np.linalg.svd(dc, full_matrices=False)
+    z = dc @ vt[0]
+    order = np.sort(z)
+    cut = order[int(np.argmax(np.diff(order)))] if len(order) > 1 else order[0]
+    hi = z > cut
+    idx = np.arange(len(z))
+    present = hi if idx[hi].mean() > idx[~hi].mean() else ~hi
+    date = dt.datetime.fromisoformat(gt["change"]["date"])
+    after = np.array([f["taken"] >= date for f in t["frames"]])
+    return {"detector": "patch minus ring colour, 1-D 2-means on its first principal component",
+            "date": gt["change"]["date"], "frames_before": int((~after).sum()), "frames_after": int(after.sum()),
+            "absent_before": float(np.mean(~present[~after])) if (~after).any() else None,
+            "present_after": float(np.mean(present[after])) if after.any() else None}
+
+
+def stabilisation(db: Path, work: Path, gt: dict) -> dict:
+    """Filtered and unfiltered warped frames against the same photos without occluders,
+    warped and colour-matched by the same warps (mean absolute difference over the pixels
+    every version covers, 0..255)."""
+    from index.images import read_images
+    from index.store import Store
+    from summarize.timelapse import TimelapseConfig
+    from summarize.timelapse_stage import plan_clusters, render_cluster
+
+    cfg = TimelapseConfig()
+    with Store(db, read_only=True) as store:
+        plan = plan_clusters(store, cfg)[0]
+        im = read_images(store, None, ["path", "root"])
+    files = {int(i): os.path.join(str(r), str(p)) for i, p, r in zip(im["image_id"], im["path"], im["root"], strict=True)}
+    clean = {i: str(work / gt["photos"]["images/" + str(p)]["clean"]) for i, p in zip(im["image_id"].tolist(), im["path"], strict=True)}
+    got = render_cluster(plan, files, cfg, work / "stab" / "with", keep_warped=True)
+    truth = render_cluster(plan, clean, cfg, work / "stab" / "clean", keep_warped=True)
+    from PIL import Image
+
+    filt = [np.asarray(Image.open(f).convert("RGB")) for f in got["files"]]
+    e_f, e_u, e_fo, e_uo = [], [], [], []
+    for k in range(len(plan.frames)):
+        v = got["valid"][k] & truth["valid"][k]
+        c = truth["warped"][k].astype(np.float32)
+        df = np.abs(filt[k].astype(np.float32) - c).mean(-1)
+        du = np.abs(got["warped"][k].astype(np.float32) - c).mean(-1)
+        e_f.append(df[v].mean())
+        e_u.append(du[v].mean())
+        occ = v & (du > 30)  # where an occluder changed the warped photo
+        if occ.any():
+            e_fo.append(df[occ].mean())
+            e_uo.append(du[occ].mean())
+    f, u = float(np.mean(e_f)), float(np.mean(e_u))
+    return {"filtered_mad": round(f, 3), "unfiltered_mad": round(u, 3), "ratio": round(f / u, 3),
+            "filtered_mad_occluded": round(float(np.mean(e_fo)), 2) if e_fo else None,
+            "unfiltered_mad_occluded": round(float(np.mean(e_uo)), 2) if e_uo else None,
+            "window": cfg.window, "frames": len(plan.frames)}
+
+
+def part_model(base: Path, rep: dict) -> None:
+    work = base / "model"
+    res: dict = {}
+    if not (work / "images").is_dir():
+        placemine("synth", str(work), "--places", "1", "--per-place", "40", "--regions", "1", "--viewpoints", "1",
+                  "--seed", "3", "--size", "640x480")
+    index_timelapse_align("model", work / "images", work, res)
+    rep["model"] = res
+
+
+def part_webcam(base: Path, rep: dict) -> None:
+    src = SHARED / "webcam_tilde"
+    if not src.is_dir():
+        print("  webcam: ../shared/data/webcam_tilde is absent: skipped")
+        return
+    work = base / "webcam"
+    db = work / "pm.duckdb"
+    work.mkdir(parents=True, exist_ok=True)
+    res: dict = {}
+    index_timelapse_align("webcam", src, work, res)
+    res["stats_text"] = placemine("stats", "--db", str(db)).splitlines()[:12]
+    rep["webcam"] = res
+
+
+def part_internet(base: Path, rep: dict) -> None:
+    """Sacre Coeur and the phototourism photos with dates assigned here (EXIF rewritten)."""
+    from PIL import Image
+
+    work = base / "internet"
+    photos = work / "photos"
+    res: dict = {"dates": "assigned by this benchmark: one per 10 days from 2015-01-01 in file-name order "
+                          "(the photos are undated)"}
+    if not photos.is_dir():
+        k = 0
+        for sub in ("hloc_sacre_coeur/images", "superglue_phototourism_sample/images"):
+            for p in sorted((SHARED / sub).rglob("*.jpg")):
+                d = photos / sub.split("/")[0] / p.relative_to(SHARED / sub)
+                d.parent.mkdir(parents=True, exist_ok=True)
+                with Image.open(p) as im:
+                    exif = im.getexif()
+                    when = dt.datetime(2015, 1, 1, 12) + dt.timedelta(days=10 * k)
+                    exif.get_ifd(0x8769)[0x9003] = f"{when:%Y:%m:%d %H:%M:%S}"
+                    im.save(d, "JPEG", quality=95, exif=exif.tobytes())
+                k += 1
+    index_timelapse_align("internet", photos, work, res, "--min-photos", "3")
+    rep["internet"] = res
+
+
+def part_speed(base: Path, rep: dict) -> None:
+    from placemine.synth.fixed_spot import FixedSpotConfig, generate_fixed_spot
+
+    work = base / "speed"
+    if not (work / "fixed_spot.json").exists():
+        generate_fixed_spot(work, FixedSpotConfig(photos=200, width=640, height=480, seed=2))
+    db = work / "pm.duckdb"
+    res: dict = {}
+    with timed(res, "index") as t:
+        t.update(index(work / "images", db))
+    with timed(res, "timelapse") as t:
+        got = json.loads(placemine("timelapse", "--db", str(db), "--out", str(work / "tl"), "--json"))
+        t["frames"] = [len(x["frames"]) for x in got]
+    s = res["timelapse"]
+    print(f"  speed: `placemine timelapse` of a {s['frames']}-frame cluster at 640x480: {s['seconds']:.1f} s "
+          f"(whole process; load {s['loadavg_start']} -> {s['loadavg_end']})")
+    rep["speed"] = res
+
+
+PARTS = {"fixed": part_fixed, "model": part_model, "webcam": part_webcam, "internet": part_internet,
+         "speed": part_speed}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--part", action="append", choices=sorted(PARTS))
+    ap.add_argument("--keep", default=None, help="work in (and reuse) this folder")
+    ap.add_argument("--json", default=str(result_path(__file__)))
+    args = ap.parse_args()
+    rep = run_started()
+    with tempfile.TemporaryDirectory(prefix="timelapse-bench-") as tmp:
+        base = Path(args.keep) if args.keep else Path(tmp)
+        base.mkdir(parents=True, exist_ok=True)
+        for name in args.part or list(PARTS):
+            print(f"{name} (load {loadavg()})")
+            PARTS[name](base, rep)
+        if args.json:
+            old = json.loads(Path(args.json).read_text()) if Path(args.json).exists() and args.part else {}
+            old.update(run_finished(rep))
+            Path(args.json).write_text(json.dumps(old, indent=1, default=str))
+        if not args.keep:
+            shutil.rmtree(base, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,409 @@
+"""Time-lapses of a viewpoint cluster: the pure core (warps, colour, temporal filter, video).
+
+Martin-Brualla, Gallup & Seitz, "Time-lapse Mining from Internet Photos" (SIGGRAPH 2015): for
+a popular viewpoint, pick a reference view, warp every photo of it into the reference through
+the scene's geometry, order them by date and stabilise their appearance so passing things
+(people, cars, light flicker) fade and lasting change stays. Without dense depth maps, the
+sparse 3D points a photo shares with the reference carry its warp: one homography when those
+points lie near one plane, else a piecewise-affine warp over their Delaunay triangulation.
+Photos from one fixed spot (a webcam: no parallax, so no model) are aligned by the homography
+of their verified matches.
+
+Everything here works on arrays; :mod:`summarize.timelapse_stage` reads the store and the
+photos and writes the frames and tables.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from index.config import setting
+
+WARPS = ("identity", "homography", "piecewise-affine")
+
+
+@dataclass(frozen=True)
+class TimelapseConfig:
+    """Settings of ``placemine timelapse``.
+
+    Parameters
+    ----------
+    min_photos : int
+        Dated photos aligned to a view cluster's reference a time-lapse needs (fewer: the
+        command says so and makes none).
+    window : int
+        Frames of the sliding per-pixel median (odd; 1 turns the temporal filter off). A
+        passer-by in one photo is outvoted by the others of its window; a change that lasts
+        more than half the window stays (the paper's robust temporal filter).
+    fps : float
+        Frames per second of the video.
+    max_size : int
+        Longer side of the frames in pixels (the reference photo downscaled to it).
+    plane_px : float
+        Distance (frame px) within which a shared point lies on the homography's plane.
+    plane_share : float
+        Share of the shared points a homography must explain within ``plane_px`` to be the
+        warp; below it the points do not lie near one plane and the warp is piecewise affine.
+    min_points : int
+        Correspondences with the reference a photo needs to be warped at all.
+    normalize : bool
+        Match each frame's colours to the reference's before the temporal filter.
+    """
+
+    min_photos: int = setting(5, "Dated photos aligned to a view cluster's reference a time-lapse needs.", min=2)
+    window: int = setting(5, "Frames of the sliding per-pixel median (odd; 1: no temporal filter).", min=1)
+    fps: float = setting(4.0, "Frames per second of the video.", min=0, min_open=True)
+    max_size: int = setting(800, "Longer side of the frames in pixels.", min=16)
+    plane_px: float = setting(3.0, "Distance (frame px) within which a shared point lies on the homography's plane.",
+                              min=0, min_open=True)
+    plane_share: float = setting(0.8, "Share of the shared points a homography must explain to be the warp "
+                                      "(else piecewise affine).", min=0, max=1)
+    min_points: int = setting(8, "Correspondences with the reference a photo needs to be warped.", min=4)
+    normalize: bool = setting(True, "Match each frame's colours to the reference's.")
+
+    def __post_init__(self) -> None:
+        if self.window < 1 or self.window % 2 == 0:
+            raise ValueError(f"window must be an odd number of frames >= 1, not {self.window}")
+        if self.min_photos < 2:
+            raise ValueError(f"min_photos must be >= 2, not {self.min_photos}")
+        if not self.fps > 0:
+            raise ValueError(f"fps must be > 0, not {self.fps}")
+        if self.max_size < 16:
+            raise ValueError(f"max_size must be >= 16, not {self.max_size}")
+        if not self.plane_px > 0:
+            raise ValueError(f"plane_px must be > 0, not {self.plane_px}")
+        if not 0 <= self.plane_share <= 1:
+            raise ValueError(f"plane_share must be in [0, 1], not {self.plane_share}")
+        if self.min_points < 4:
+            raise ValueError(f"min_points must be >= 4 (a homography), not {self.min_points}")
+
+
+# --- geometry ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Warp:
+    """How one photo maps into its reference frame.
+
+    Attributes
+    ----------
+    method : str
+        One of :data:`WARPS`.
+    H : (3, 3) float64
+        Reference frame px -> photo px (the homography; for a piecewise-affine warp the
+        homography of all its points, used outside their triangulation).
+    ref_px, photo_px : (K, 2) float64
+        The triangulation's vertices in the reference frame and in the photo (piecewise
+        affine only; empty otherwise).
+    residual_px : float
+        Median distance in reference frame px between where the warp puts the photo's points
+        and where the reference sees them (for a piecewise-affine warp, points held out of
+        the triangulation: its vertices fit exactly by construction).
+    n_points : int
+        Correspondences it was fitted to.
+    """
+
+    method: str
+    H: np.ndarray
+    ref_px: np.ndarray
+    photo_px: np.ndarray
+    residual_px: float
+    n_points: int
+
+
+def identity_warp() -> Warp:
+    """The reference's own warp."""
+    return Warp("identity", np.eye(3), np.zeros((0, 2)), np.zeros((0, 2)), 0.0, 0)
+
+
+def _homography(ref_px: np.ndarray, photo_px: np.ndarray, thresh_px: float) -> tuple[np.ndarray | None, np.ndarray]:
+    import cv2
+
+    if len(ref_px) < 4:
+        return None, np.zeros(len(ref_px), bool)
+    H, mask = cv2.findHomography(ref_px.astype(np.float64), photo_px.astype(np.float64), cv2.RANSAC,
+                                 float(thresh_px), maxIters=2000, confidence=0.999)
+    if H is None or not np.all(np.isfinite(H)):
+        return None, np.zeros(len(ref_px), bool)
+    return H, mask.reshape(-1).astype(bool)
+
+
+def _project(H: np.ndarray, px: np.ndarray) -> np.ndarray:
+    q = np.c_[px, np.ones(len(px))] @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return q[:, :2] / q[:, 2:3]
+
+
+def _inverse_residual(H: np.ndarray, ref_px: np.ndarray, photo_px: np.ndarray) -> np.ndarray:
+    """Distances in reference px between the photo's points mapped back and the reference's."""
+    try:
+        Hi = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return np.full(len(ref_px), np.inf)
+    return np.linalg.norm(_project(Hi, photo_px) - ref_px, axis=1)
+
+
+def fit_warp(ref_px: np.ndarray, photo_px: np.ndarray, cfg: TimelapseConfig,
+             planar: bool = False) -> Warp | None:
+    """The warp of one photo into the reference frame from their correspondences.
+
+    Parameters
+    ----------
+    ref_px : (N, 2) float
+        Where the reference frame sees the correspondences (frame px).
+    photo_px : (N, 2) float
+        Where the photo sees them (px of the photo as it is warped).
+    cfg : TimelapseConfig
+    planar : bool
+        A homography whatever the points (a fixed spot: no parallax, and the correspondences
+        are verified matches, not 3D points).
+
+    Returns
+    -------
+    Warp or None
+        None when fewer than ``cfg.min_points`` correspondences or no homography fits them.
+    """
+    ref_px = np.asarray(ref_px, np.float64).reshape(-1, 2)
+    photo_px = np.asarray(photo_px, np.float64).reshape(-1, 2)
+    n = len(ref_px)
+    if n < cfg.min_points:
+        return None
+    H, inl = _homography(ref_px, photo_px, cfg.plane_px)
+    if H is None or inl.sum() < 4:
+        return None
+    err = _inverse_residual(H, ref_px, photo_px)
+    share = float(np.mean(err <= cfg.plane_px))
+    if planar or share >= cfg.plane_share or n < max(cfg.min_points, 8):
+        resid = err[inl] if planar else err
+        return Warp("homography", H, np.zeros((0, 2)), np.zeros((0, 2)), float(np.median(resid)), n)
+    # The shared points do not lie near one plane: a piecewise-affine warp over their
+    # triangulation in the reference frame. Its residual is measured on every fifth point,
+    # held out of a triangulation of the others.
+    keep = _unique_rows(ref_px)
+    ref_px, photo_px = ref_px[keep], photo_px[keep]
+    held = np.arange(len(ref_px)) % 5 == 4
+    resid = float(np.median(_inverse_residual(H, ref_px, photo_px)))
+    if held.sum() >= 1 and (~held).sum() >= 4:
+        got = _piecewise_map(ref_px[~held], photo_px[~held], ref_px[held])
+        ok = np.isfinite(got[:, 0])
+        if ok.any():
+            # held-out points outside the others' hull fall back to the homography there
+            pred = np.where(ok[:, None], got, _project(H, ref_px[held]))
+            resid = float(np.median(_photo_to_ref_error(H, pred, photo_px[held])))
+    return Warp("piecewise-affine", H, ref_px, photo_px, resid, n)
+
+
+def _photo_to_ref_error(H: np.ndarray, pred_photo_px: np.ndarray, photo_px: np.ndarray) -> np.ndarray:
+    """An error in the photo (predicted vs seen) expressed in reference px through the local
+    scale of the homography (the warp's own scale is close to it)."""
+    try:
+        Hi = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return np.linalg.norm(pred_photo_px - photo_px, axis=1)
+    return np.linalg.norm(_project(Hi, pred_photo_px) - _project(Hi, photo_px), axis=1)
+
+
+def _unique_rows(px: np.ndarray) -> np.ndarray:
+    """Indexes of the first of each distinct (rounded to 0.01 px) point (Delaunay needs them
+    distinct)."""
+    _, first = np.unique(np.round(px, 2), axis=0, return_index=True)
+    return np.sort(first)
+
+
+def _piecewise_map(ref_px: np.ndarray, photo_px: np.ndarray, query_px: np.ndarray) -> np.ndarray:
+    """Photo px of ``query_px`` (reference px) by barycentric interpolation in the Delaunay
+    triangulation of ``ref_px``; NaN outside it. (Q, 2) float64."""
+    from scipy.spatial import Delaunay, QhullError
+
+    out = np.full((len(query_px), 2), np.nan)
+    try:
+        tri = Delaunay(ref_px)
+    except (QhullError, ValueError):
+        return out
+    s = tri.find_simplex(query_px)
+    inside = s >= 0
+    if not inside.any():
+        return out
+    T = tri.transform[s[inside]]
+    b = np.einsum("nij,nj->ni", T[:, :2], query_px[inside] - T[:, 2])
+    bary = np.c_[b, 1.0 - b.sum(1)]
+    out[inside] = np.einsum("ni,nij->nj", bary, photo_px[tri.simplices[s[inside]]])
+    return out
+
+
+def warp_photo(photo: np.ndarray, warp: Warp, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a photo into the reference frame.
+
+    Parameters
+    ----------
+    photo : (h, w, 3) uint8
+        In the pixels ``warp`` maps into.
+    warp : Warp
+    size : (width, height) of the frame
+
+    Returns
+    -------
+    frame : (height, width, 3) uint8
+    valid : (height, width) bool
+        Pixels the photo covers.
+    """
+    import cv2
+
+    w, h = size
+    if warp.method == "identity" and photo.shape[:2] == (h, w):
+        return photo.copy(), np.ones((h, w), bool)
+    ys, xs = np.mgrid[0:h, 0:w]
+    grid = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
+    src = _project(warp.H, grid)
+    if warp.method == "piecewise-affine" and len(warp.ref_px) >= 3:
+        got = _piecewise_map(warp.ref_px, warp.photo_px, grid)
+        ok = np.isfinite(got[:, 0])
+        src[ok] = got[ok]
+    src = np.where(np.isfinite(src), src, -1e6)
+    mx = src[:, 0].reshape(h, w).astype(np.float32)
+    my = src[:, 1].reshape(h, w).astype(np.float32)
+    frame = cv2.remap(photo, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    ph, pw = photo.shape[:2]
+    valid = (mx >= 0) & (my >= 0) & (mx <= pw - 1) & (my <= ph - 1)
+    return frame, valid
+
+
+def scale_matrix(scale: float) -> np.ndarray:
+    """(3, 3) px of the full-resolution photo -> px of it resized by ``scale`` (pixel centres
+    at integers: ``x' + 0.5 = (x + 0.5) * scale``)."""
+    return np.array([[scale, 0, 0.5 * scale - 0.5], [0, scale, 0.5 * scale - 0.5], [0, 0, 1.0]])
+
+
+def to_scaled(px: np.ndarray, scale: float) -> np.ndarray:
+    """(N, 2) full-resolution px -> px of the photo resized by ``scale``."""
+    return (np.asarray(px, np.float64) + 0.5) * scale - 0.5
+
+
+# --- appearance --------------------------------------------------------------------------------
+
+
+def match_colours(frame: np.ndarray, valid: np.ndarray, reference: np.ndarray,
+                  ref_valid: np.ndarray | None = None) -> np.ndarray:
+    """Each channel's median and interquartile spread matched to the reference's.
+
+    Computed over the pixels both cover, so what the photo misses does not weigh; robust
+    statistics, so a passer-by or a patch of snow moves them little. (h, w, 3) uint8 in and
+    out.
+    """
+    both = valid if ref_valid is None else (valid & ref_valid)
+    if both.sum() < 64:
+        return frame
+    out = frame.astype(np.float32)
+    for c in range(frame.shape[2]):
+        a = frame[..., c][both].astype(np.float32)
+        b = reference[..., c][both].astype(np.float32)
+        qa = np.percentile(a, (25, 50, 75))
+        qb = np.percentile(b, (25, 50, 75))
+        gain = float(np.clip((qb[2] - qb[0]) / max(qa[2] - qa[0], 1.0), 0.25, 4.0))
+        out[..., c] = (out[..., c] - qa[1]) * gain + qb[1]
+    out[~valid] = 0
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def masked_median(frames: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel median over the frames that cover each pixel.
+
+    Parameters
+    ----------
+    frames : (T, h, w, 3) uint8
+    valid : (T, h, w) bool
+
+    Returns
+    -------
+    median : (h, w, 3) uint8 (0 where no frame covers the pixel)
+    covered : (h, w) bool
+    """
+    x = frames.astype(np.float32)
+    x[~valid] = np.nan
+    x.sort(axis=0)  # NaN last
+    n = valid.sum(0)
+    lo = np.maximum((n - 1) // 2, 0)
+    hi = np.maximum(n // 2, 0)
+    a = np.take_along_axis(x, lo[None, :, :, None].repeat(3, -1), 0)[0]
+    b = np.take_along_axis(x, hi[None, :, :, None].repeat(3, -1), 0)[0]
+    med = np.where(n[..., None] > 0, 0.5 * (a + b), 0.0)
+    return np.clip(med + 0.5, 0, 255).astype(np.uint8), n > 0
+
+
+def sliding_median(stream: Iterable[tuple[np.ndarray, np.ndarray]], window: int) -> Iterator[np.ndarray]:
+    """The robust temporal filter: frame ``t`` becomes the per-pixel median of frames
+    ``t - window // 2 .. t + window // 2`` (fewer at the ends), holding ``window`` frames.
+
+    Parameters
+    ----------
+    stream : iterable of ``(frame (h, w, 3) uint8, valid (h, w) bool)`` in time order
+    window : odd int
+
+    Yields
+    ------
+    (h, w, 3) uint8, one per input frame, in order
+    """
+    half = window // 2
+    buf: deque = deque()
+    t_in = 0   # frames read
+    t_out = 0  # frames yielded
+    for frame, valid in stream:
+        buf.append((t_in, frame, valid))
+        t_in += 1
+        while buf and t_out + half < t_in:
+            yield _window_median(buf, t_out, half)
+            t_out += 1
+            while buf and buf[0][0] < t_out - half:
+                buf.popleft()
+    while t_out < t_in:
+        yield _window_median(buf, t_out, half)
+        t_out += 1
+        while buf and buf[0][0] < t_out - half:
+            buf.popleft()
+
+
+def _window_median(buf: deque, t: int, half: int) -> np.ndarray:
+    sel = [(f, v) for k, f, v in buf if abs(k - t) <= half]
+    if len(sel) == 1:
+        return sel[0][0]
+    med, _ = masked_median(np.stack([f for f, _ in sel]), np.stack([v for _, v in sel]))
+    return med
+
+
+# --- video -------------------------------------------------------------------------------------
+
+
+def write_webp(frames: Iterable[np.ndarray], path, fps: float, quality: int = 80) -> int:
+    """An animated WebP (plays in every current browser; Pillow's libwebp, no system binary).
+
+    Parameters
+    ----------
+    frames : iterable of (h, w, 3) uint8
+    path : file to write
+    fps : frames per second
+
+    Returns
+    -------
+    int : frames written
+    """
+    from PIL import Image
+
+    it = iter(frames)
+    try:
+        first = next(it)
+    except StopIteration:
+        raise ValueError("a video needs at least one frame") from None
+    n = [1]
+
+    def rest():
+        for f in it:
+            n[0] += 1
+            yield Image.fromarray(f)
+
+    Image.fromarray(first).save(path, format="WEBP", save_all=True, append_images=rest(),
+                                duration=max(1, round(1000.0 / fps)), loop=0, quality=quality, method=0)
+    return n[0]
