@@ -16,6 +16,7 @@ from placemine.commands.options import config_options, make_config, stage_config
 from placemine.registry import get_stage
 from placemine.wording import count, number
 from summarize.stage import SummarizeConfig
+from summarize.timelapse import TimelapseConfig
 
 SUMMARIZE = get_stage("summarize")
 
@@ -123,7 +124,7 @@ def register(cli: click.Group) -> None:
             result.pop("show")
         emit(result, as_json, _text)
 
-    register_timelapse(cli)
+    cli.add_command(timelapse_cmd)
 
 
 def _timelapse_json(tl: list[dict]) -> list[dict]:
@@ -168,38 +169,35 @@ def _timelapse_text(r: dict) -> str:
     return "\n".join(lines)
 
 
-def register_timelapse(cli: click.Group) -> None:
-    from summarize.timelapse import TimelapseConfig
+@click.command("timelapse")
+@db_option
+@click.option("--place", "place", type=click.IntRange(min=0), default=None, help="Only this place (its id).")
+@click.option("--all", "all_places", is_flag=True, help="Every place (the default).")
+@click.option("--out", "out_dir", type=OutputPath("dir"), default="timelapses", show_default=True,
+              help="Folder of the frames and videos (place_<id>/view_<rank>/).")
+@config_options(TimelapseConfig)
+@json_option
+def timelapse_cmd(db_path, place, all_places, out_dir, as_json, **opts):
+    """Time-lapses of each place's viewpoint clusters: photos warped into the canonical view, in date order."""
+    from summarize.readers import has_summaries, read_timelapses
+    from summarize.timelapse_stage import run_timelapse
 
-    @cli.command("timelapse")
-    @db_option
-    @click.option("--place", "place", type=click.IntRange(min=0), default=None, help="Only this place (its id).")
-    @click.option("--all", "all_places", is_flag=True, help="Every place (the default).")
-    @click.option("--out", "out_dir", type=OutputPath("dir"), default="timelapses", show_default=True,
-                  help="Folder of the frames and videos (place_<id>/view_<rank>/).")
-    @config_options(TimelapseConfig)
-    @json_option
-    def timelapse_cmd(db_path, place, all_places, out_dir, as_json, **opts):
-        """Time-lapses of each place's viewpoint clusters: photos warped into the canonical view, in date order."""
-        from summarize.readers import has_summaries, read_timelapses
-        from summarize.timelapse_stage import run_timelapse
-
-        if place is not None and all_places:
-            raise click.UsageError("give --place N or --all, not both")
-        cfg = make_config(TimelapseConfig, opts)
-        with open_db(db_path, must_exist=True) as store:
-            if not has_summaries(store):
-                raise click.ClickException(f"{db_path} holds no view clusters (run `placemine summarize` first)")
-            s = run_timelapse(store, cfg, out_dir, None if place is None else [place])
-            if place is not None and not s["clusters"]:
-                raise click.ClickException(f"place {place} has no view clusters in {db_path}")
-            tl = [t for t in read_timelapses(store) if t["timelapse_id"] in set(s["timelapses"])]
-        if place is not None and not tl:
-            raise click.ClickException("; ".join(_too_few(c, cfg.min_photos) for c in s["clusters"]))
-        if as_json:
-            for c in s["clusters"]:
-                if c["timelapse_id"] is None:
-                    click.echo(f"placemine: note: {_too_few(c, cfg.min_photos)}", err=True)
-            emit(_timelapse_json(tl), True)
-        else:
-            emit({**s, "timelapses": tl, "min_photos": cfg.min_photos}, False, _timelapse_text)
+    if place is not None and all_places:
+        raise click.UsageError("give --place N or --all, not both")
+    cfg = make_config(TimelapseConfig, opts)
+    with open_db(db_path, must_exist=True) as store:
+        if not has_summaries(store):
+            raise click.ClickException(f"{db_path} holds no view clusters (run `placemine summarize` first)")
+        s = run_timelapse(store, cfg, out_dir, None if place is None else [place])
+        if place is not None and not s["clusters"]:
+            raise click.ClickException(f"place {place} has no view clusters in {db_path}")
+        tl = [t for t in read_timelapses(store) if t["timelapse_id"] in set(s["timelapses"])]
+    if place is not None and not tl:
+        raise click.ClickException("; ".join(_too_few(c, cfg.min_photos) for c in s["clusters"]))
+    if as_json:
+        for c in s["clusters"]:
+            if c["timelapse_id"] is None:
+                click.echo(f"placemine: note: {_too_few(c, cfg.min_photos)}", err=True)
+        emit(_timelapse_json(tl), True)
+    else:
+        emit({**s, "timelapses": tl, "min_photos": cfg.min_photos}, False, _timelapse_text)

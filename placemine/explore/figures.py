@@ -374,3 +374,34 @@ def cdf_figure(curves: dict[str, np.ndarray], xlabel: str = "error (km)", log_x:
                       xaxis={"title": {"text": xlabel}, "type": "log" if log_x else "linear"},
                       yaxis={"title": {"text": "fraction of photos"}, "range": [0, 1.02]})
     return fig
+
+
+def timelapse_axis_figure(taken: list, labels: list[str], residual_px: list[float],
+                          height_px: int = 170) -> go.Figure:
+    """The time axis of a time-lapse: one marker per frame at its capture time (the frames
+    are evenly spaced in the video, the photos are not), its alignment residual as height.
+
+    Parameters
+    ----------
+    taken : list of datetime (or ISO strings), one per frame, in order
+    labels : photo file per frame (hover text)
+    residual_px : alignment residual per frame
+
+    Returns
+    -------
+    Figure with two traces: ``frames`` (customdata: frame index) and ``current`` (the frame
+    shown, moved by the page's player).
+    """
+    x = [t.isoformat() if hasattr(t, "isoformat") else str(t) for t in taken]
+    y = [float(r) for r in residual_px]
+    fig = go.Figure()
+    fig.add_trace(go.Scatter(x=x, y=y, mode="markers", name="frames", customdata=list(range(len(x))),
+                             text=[esc(s) for s in labels], marker={"size": 7, "color": "#4c72b0"},
+                             hovertemplate="%{x}<br>%{text}<br>residual %{y:.2f} px<extra></extra>"))
+    fig.add_trace(go.Scatter(x=x[:1], y=y[:1], mode="markers", name="current",
+                             marker={"size": 13, "color": "#ffbf00", "line": {"color": "#333", "width": 1}},
+                             hoverinfo="skip"))
+    fig.update_layout(height=height_px, margin={"l": 50, "r": 10, "t": 10, "b": 40}, showlegend=False,
+                      xaxis={"type": "date", "title": "taken"}, yaxis={"title": "residual (px)", "rangemode": "tozero"},
+                      plot_bgcolor="#fff")
+    return fig
