@@ -179,8 +179,8 @@ def consistent_edges(image_id_a: np.ndarray, image_id_b: np.ndarray, inliers: li
     return out
 
 
-def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.ndarray,
-                   obs_feat: np.ndarray, obs_point: np.ndarray, n_points: int,
+def sample_colours(files: list[str], keypoints: list[np.ndarray],
+                   obs: tuple[np.ndarray, np.ndarray, np.ndarray], n_points: int,
                    max_size: int = 1024) -> np.ndarray:
     """Mean RGB of each point over its observations, read through placemine's decoder.
 
@@ -188,7 +188,7 @@ def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.nd
     ----------
     files : list of str, one per image position
     keypoints : list of (N_i, 4) float32
-    obs_pos, obs_feat, obs_point : (O,) int64
+    obs : (obs_pos, obs_feat, obs_point), each (O,) int64
         Image position, feature index and point row of every observation.
     n_points : int
 
@@ -198,6 +198,7 @@ def sample_colours(files: list[str], keypoints: list[np.ndarray], obs_pos: np.nd
     """
     from index.imageio import ImageDecodeError, load_image
 
+    obs_pos, obs_feat, obs_point = obs
     acc = np.zeros((n_points, 3), np.float64)
     cnt = np.zeros(n_points, np.float64)
     for p in np.unique(obs_pos):
@@ -244,12 +245,10 @@ def mapper_options(cfg: ReconstructConfig, num_threads: int = -1) -> colmap.Mapp
     return colmap.MapperOptions(cfg.mapper, opts)
 
 
-def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints: list[np.ndarray],
-                          pairs: list[tuple], cfg: ReconstructConfig = ReconstructConfig(),
-                          files: list[str] | None = None, num_threads: int = -1,
-                          groups: list[int] | None = None, init=None,
-                          gravity: list[np.ndarray | None] | None = None) -> list[dict]:
-    """Map one component with pycolmap.
+@dataclass(frozen=True)
+class Component:
+    """What the mapper needs of one component (picklable: it travels to a worker). The
+    per-photo lists are aligned: position ``k`` of each is one photo.
 
     Parameters
     ----------
@@ -269,6 +268,28 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
     gravity : list of (3,) float or None, optional
         Per photo, gravity (down) in its camera frame (the vanishing points' vertical): a
         pose prior for the mappers that can use one (:func:`sfm.colmap.gravity_options`).
+    """
+
+    names: list[str]
+    cameras: list[CameraSpec]
+    keypoints: list[np.ndarray]
+    pairs: list[tuple]
+    files: list[str] | None = None
+    groups: list[int] | None = None
+    init: object = None
+    gravity: list[np.ndarray | None] | None = None
+
+
+def reconstruct_component(c: Component, cfg: ReconstructConfig = ReconstructConfig(),
+                          num_threads: int = -1) -> list[dict]:
+    """Map one component with pycolmap.
+
+    Parameters
+    ----------
+    c : Component
+    cfg : ReconstructConfig
+    num_threads : int
+        The mapper's threads (-1: every core).
 
     Returns
     -------
@@ -276,9 +297,10 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
         One per model, largest first: :func:`sfm.colmap.reconstruction_arrays` plus ``rgb``
         (P, 3) uint8 and ``obs_point_row`` (O,) int64 (row of ``point3d_id`` per observation).
     """
+    names, keypoints, gravity, init = c.names, c.keypoints, c.gravity, c.init
     with tempfile.TemporaryDirectory(prefix="placemine-sfm-") as tmp:
         db_path = os.path.join(tmp, "database.db")
-        c2p = colmap.write_database(db_path, names, cameras, keypoints, pairs, groups, gravity)
+        c2p = colmap.write_database(db_path, names, c.cameras, keypoints, c.pairs, c.groups, gravity)
         opts = mapper_options(cfg, num_threads)
         if gravity is not None and any(g is not None for g in gravity):
             opts = opts.merged(colmap.gravity_options(cfg.mapper))
@@ -307,9 +329,9 @@ def reconstruct_component(names: list[str], cameras: list[CameraSpec], keypoints
             row = np.searchsorted(arr["point3d_id"], arr["obs_point3d_id"])
             arr["obs_point_row"] = row
             arr["extended"] = extended  # continued from the stored model
-            if files is not None:
-                arr["rgb"] = sample_colours(files, keypoints, arr["obs_image_pos"], arr["obs_feature_idx"],
-                                            row, len(arr["point3d_id"]), cfg.color_max_size)
+            if c.files is not None:
+                arr["rgb"] = sample_colours(c.files, keypoints, (arr["obs_image_pos"], arr["obs_feature_idx"], row),
+                                            len(arr["point3d_id"]), cfg.color_max_size)
             else:
                 arr["rgb"] = np.full((len(arr["point3d_id"]), 3), 128, np.uint8)
             out.append(arr)
@@ -340,9 +362,7 @@ def _input_model(m, ids: dict[str, tuple[int, int]]):
 
 def _reconstruct_task(item: dict) -> dict:
     t0 = time.perf_counter()
-    models = reconstruct_component(item["names"], item["cameras"], item["keypoints"], item["pairs"],
-                                   item["cfg"], item["files"], item["num_threads"], item.get("groups"),
-                                   item.get("init"), item.get("gravity"))
+    models = reconstruct_component(item["component"], item["cfg"], item["num_threads"])
     return {"models": models, "seconds": time.perf_counter() - t0, "extended": any(m["extended"] for m in models)}
 
 
@@ -421,117 +441,126 @@ def _camera_priors(store: Store, images: dict, cfg: ReconstructConfig
     return specs, source, down
 
 
-def _write_models(store: Store, component_id: int, models: list[dict], image_ids: np.ndarray,
-                  images: dict, cfg: ReconstructConfig, run_id: int, seconds: float,
-                  prior_source: np.ndarray | None = None) -> dict:
-    """Write one component's models (and its unregistered photos), in the runner's transaction."""
-    from sfm.tracks import read_tracks
+class _ModelWriter:
+    """Writes components' models (and their unregistered photos), in the runner's transaction:
+    the run's context (store, image table, config, run, focal-prior sources) once, a
+    component per call."""
 
-    tr = read_tracks(store, image_ids.tolist())
-    tkeys = tr["image_id"] * _SHIFT + tr["feature_idx"]
-    torder = np.argsort(tkeys)
-    tkeys, tids = tkeys[torder], tr["track_id"][torder]
-    img_row = {int(i): k for k, i in enumerate(images["image_id"])}
-    counts = {"models": 0, "registered": 0, "points3d": 0, "geo_registered": 0}
-    registered = set()
-    base = int(store.con.execute("SELECT coalesce(max(reconstruction_id), 0) FROM reconstructions"
-                                 ).fetchall()[0][0])
-    # the models this component replaces (itself before it changed, places merged into it):
-    # deleted now, their ids given to the new models largest first, so `export` folder names
-    # of a place that grew stay
-    rep = store.con.execute("SELECT replaces FROM components WHERE component_id = ?", [component_id]).fetchall()
-    reuse = [r for r, _ in delete_models(store, sorted({*(rep[0][0] or []), component_id}) if rep else
-                                          [component_id])]
-    for k, arr in enumerate(models):
-        rid = reuse[k] if k < len(reuse) else base + 1 + k - len(reuse)
-        iids = image_ids[arr["image_pos"]]
-        registered.update(iids.tolist())
-        rows = np.array([img_row[int(i)] for i in iids], np.int64)
-        geo = georegister(arr["centres"], images["lat_deg"][rows], images["lon_deg"][rows],
-                          images["alt_m"][rows], cfg.geo, seed=cfg.seed)
-        n_gps = int((np.isfinite(images["lat_deg"][rows]) & np.isfinite(images["lon_deg"][rows])).sum())
-        store.insert_arrow("reconstructions", {
-            "reconstruction_id": pa.array([rid], pa.int32()),
-            "component_id": pa.array([component_id], pa.int32()),
-            "mapper": [cfg.mapper], "n_images": pa.array([len(iids)], pa.int32()),
-            "n_points3d": pa.array([len(arr["point3d_id"])], pa.int32()),
-            "n_observations": pa.array([len(arr["obs_point3d_id"])], pa.int32()),
-            "mean_reproj_error_px": [arr["mean_reproj_error_px"]],
-            "mean_track_length": [arr["mean_track_length"]],
-            "seconds": [seconds if k == 0 else 0.0],
-            "geo_n_gps": pa.array([n_gps], pa.int32()),
-            "geo_n_inliers": pa.array([geo["n_inliers"] if geo else None], pa.int32()),
-            "geo_rmse_m": pa.array([geo["rmse_m"] if geo else None], pa.float64()),
-            "geo_scale": pa.array([geo["scale"] if geo else None], pa.float64()),
-            "geo_rotation": pa.array([encode_array(geo["quat"], np.float64) if geo else None], pa.binary()),
-            "geo_translation": pa.array([encode_array(geo["translation"], np.float64) if geo else None],
-                                        pa.binary()),
-            "ref_lat_deg": pa.array([geo["ref"][0] if geo else None], pa.float64()),
-            "ref_lon_deg": pa.array([geo["ref"][1] if geo else None], pa.float64()),
-            "ref_alt_m": pa.array([geo["ref"][2] if geo else None], pa.float64()),
-            "run_id": pa.array([run_id], pa.int32())})
-        r = len(iids)
-        store.insert_arrow("cameras", {
-            "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
-            "image_id": pa.array(iids.astype(np.int32)), "model": arr["camera_model"],
-            "width": pa.array(arr["width"].astype(np.int32)),
-            "height": pa.array(arr["height"].astype(np.int32)),
-            "focal_px": arr["focal_px"], "cx_px": arr["cx_px"], "cy_px": arr["cy_px"],
-            "params": pa.array([encode_array(p, np.float64) for p in arr["camera_params"]], pa.binary()),
-            "has_prior_focal": pa.array(arr["has_prior_focal"]),
-            "focal_prior": pa.array([None if prior_source is None else str(prior_source[img_row[int(i)]])
-                                     for i in iids], pa.string())})
-        lla = geo["lla"] if geo else np.full((r, 3), np.nan)
-        q = arr["cam_from_world"]
-        store.insert_arrow("image_poses", {
-            "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
-            "image_id": pa.array(iids.astype(np.int32)),
-            "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
-            "tx": q[:, 4], "ty": q[:, 5], "tz": q[:, 6],
-            "cx": arr["centres"][:, 0], "cy": arr["centres"][:, 1], "cz": arr["centres"][:, 2],
-            "n_points3d": pa.array(arr["n_points3d"].astype(np.int32)),
-            "lat_deg": pa.array(lla[:, 0], from_pandas=True),
-            "lon_deg": pa.array(lla[:, 1], from_pandas=True),
-            "alt_m": pa.array(lla[:, 2], from_pandas=True)})
-        # Track of each point: the track of its first observation (all its observations
-        # lie in one track, since COLMAP only saw correspondences inside tracks).
-        o_img = image_ids[arr["obs_image_pos"]]
-        o_key = o_img * _SHIFT + arr["obs_feature_idx"]
-        if len(tkeys):
-            pos = np.minimum(np.searchsorted(tkeys, o_key), len(tkeys) - 1)
-            o_track = np.where(tkeys[pos] == o_key, tids[pos], -1)
-        else:
-            o_track = np.full(len(o_key), -1, np.int64)
-        n_pts = len(arr["point3d_id"])
-        first = np.full(n_pts, -1, np.int64)
-        first[arr["obs_point_row"][::-1]] = o_track[::-1]
-        n_obs = np.bincount(arr["obs_point_row"], minlength=n_pts)
-        store.insert_arrow("points3d", {
-            "reconstruction_id": pa.array(np.full(n_pts, rid, np.int32)),
-            "point3d_id": pa.array(arr["point3d_id"]),
-            "x": arr["xyz"][:, 0], "y": arr["xyz"][:, 1], "z": arr["xyz"][:, 2],
-            "r": pa.array(arr["rgb"][:, 0]), "g": pa.array(arr["rgb"][:, 1]), "b": pa.array(arr["rgb"][:, 2]),
-            "error_px": arr["error_px"],
-            "track_id": pa.array(np.where(first >= 0, first, 0).astype(np.int32), mask=first < 0),
-            "n_obs": pa.array(n_obs.astype(np.int32))})
-        store.insert_arrow("observations", {
-            "reconstruction_id": pa.array(np.full(len(o_img), rid, np.int32)),
-            "point3d_id": pa.array(arr["obs_point3d_id"]),
-            "image_id": pa.array(o_img.astype(np.int32)),
-            "feature_idx": pa.array(arr["obs_feature_idx"].astype(np.int32))})
-        counts["models"] += 1
-        counts["points3d"] += n_pts
-        counts["geo_registered"] += int(geo is not None)
-    missing = [int(i) for i in image_ids if int(i) not in registered]
-    store.con.execute("DELETE FROM unregistered WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
-                      [sorted(registered)])
-    store.insert_arrow("unregistered", {"image_id": pa.array(missing, pa.int32()),
-                                        "reason": ["not registered"] * len(missing)},
-                       on_conflict="replace")
-    store.con.execute("UPDATE components SET status = 'done', n_models = ?, replaces = NULL WHERE component_id = ?",
-                      [len(models), component_id])
-    counts["registered"] = len(registered)
-    return counts
+    def __init__(self, store: Store, images: dict, cfg: ReconstructConfig, run_id: int,
+                 prior_source: np.ndarray | None = None):
+        self.store, self.images, self.cfg = store, images, cfg
+        self.run_id, self.prior_source = run_id, prior_source
+
+    def __call__(self, component_id: int, models: list[dict], image_ids: np.ndarray, seconds: float) -> dict:
+        """Write one component's models; its counts."""
+        store, images, cfg, run_id, prior_source = self.store, self.images, self.cfg, self.run_id, self.prior_source
+        from sfm.tracks import read_tracks
+
+        tr = read_tracks(store, image_ids.tolist())
+        tkeys = tr["image_id"] * _SHIFT + tr["feature_idx"]
+        torder = np.argsort(tkeys)
+        tkeys, tids = tkeys[torder], tr["track_id"][torder]
+        img_row = {int(i): k for k, i in enumerate(images["image_id"])}
+        counts = {"models": 0, "registered": 0, "points3d": 0, "geo_registered": 0}
+        registered = set()
+        base = int(store.con.execute("SELECT coalesce(max(reconstruction_id), 0) FROM reconstructions"
+                                     ).fetchall()[0][0])
+        # the models this component replaces (itself before it changed, places merged into it):
+        # deleted now, their ids given to the new models largest first, so `export` folder names
+        # of a place that grew stay
+        rep = store.con.execute("SELECT replaces FROM components WHERE component_id = ?", [component_id]).fetchall()
+        reuse = [r for r, _ in delete_models(store, sorted({*(rep[0][0] or []), component_id}) if rep else
+                                              [component_id])]
+        for k, arr in enumerate(models):
+            rid = reuse[k] if k < len(reuse) else base + 1 + k - len(reuse)
+            iids = image_ids[arr["image_pos"]]
+            registered.update(iids.tolist())
+            rows = np.array([img_row[int(i)] for i in iids], np.int64)
+            geo = georegister(arr["centres"], images["lat_deg"][rows], images["lon_deg"][rows],
+                              images["alt_m"][rows], cfg.geo, seed=cfg.seed)
+            n_gps = int((np.isfinite(images["lat_deg"][rows]) & np.isfinite(images["lon_deg"][rows])).sum())
+            store.insert_arrow("reconstructions", {
+                "reconstruction_id": pa.array([rid], pa.int32()),
+                "component_id": pa.array([component_id], pa.int32()),
+                "mapper": [cfg.mapper], "n_images": pa.array([len(iids)], pa.int32()),
+                "n_points3d": pa.array([len(arr["point3d_id"])], pa.int32()),
+                "n_observations": pa.array([len(arr["obs_point3d_id"])], pa.int32()),
+                "mean_reproj_error_px": [arr["mean_reproj_error_px"]],
+                "mean_track_length": [arr["mean_track_length"]],
+                "seconds": [seconds if k == 0 else 0.0],
+                "geo_n_gps": pa.array([n_gps], pa.int32()),
+                "geo_n_inliers": pa.array([geo["n_inliers"] if geo else None], pa.int32()),
+                "geo_rmse_m": pa.array([geo["rmse_m"] if geo else None], pa.float64()),
+                "geo_scale": pa.array([geo["scale"] if geo else None], pa.float64()),
+                "geo_rotation": pa.array([encode_array(geo["quat"], np.float64) if geo else None], pa.binary()),
+                "geo_translation": pa.array([encode_array(geo["translation"], np.float64) if geo else None],
+                                            pa.binary()),
+                "ref_lat_deg": pa.array([geo["ref"][0] if geo else None], pa.float64()),
+                "ref_lon_deg": pa.array([geo["ref"][1] if geo else None], pa.float64()),
+                "ref_alt_m": pa.array([geo["ref"][2] if geo else None], pa.float64()),
+                "run_id": pa.array([run_id], pa.int32())})
+            r = len(iids)
+            store.insert_arrow("cameras", {
+                "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
+                "image_id": pa.array(iids.astype(np.int32)), "model": arr["camera_model"],
+                "width": pa.array(arr["width"].astype(np.int32)),
+                "height": pa.array(arr["height"].astype(np.int32)),
+                "focal_px": arr["focal_px"], "cx_px": arr["cx_px"], "cy_px": arr["cy_px"],
+                "params": pa.array([encode_array(p, np.float64) for p in arr["camera_params"]], pa.binary()),
+                "has_prior_focal": pa.array(arr["has_prior_focal"]),
+                "focal_prior": pa.array([None if prior_source is None else str(prior_source[img_row[int(i)]])
+                                         for i in iids], pa.string())})
+            lla = geo["lla"] if geo else np.full((r, 3), np.nan)
+            q = arr["cam_from_world"]
+            store.insert_arrow("image_poses", {
+                "reconstruction_id": pa.array(np.full(r, rid, np.int32)),
+                "image_id": pa.array(iids.astype(np.int32)),
+                "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+                "tx": q[:, 4], "ty": q[:, 5], "tz": q[:, 6],
+                "cx": arr["centres"][:, 0], "cy": arr["centres"][:, 1], "cz": arr["centres"][:, 2],
+                "n_points3d": pa.array(arr["n_points3d"].astype(np.int32)),
+                "lat_deg": pa.array(lla[:, 0], from_pandas=True),
+                "lon_deg": pa.array(lla[:, 1], from_pandas=True),
+                "alt_m": pa.array(lla[:, 2], from_pandas=True)})
+            # Track of each point: the track of its first observation (all its observations
+            # lie in one track, since COLMAP only saw correspondences inside tracks).
+            o_img = image_ids[arr["obs_image_pos"]]
+            o_key = o_img * _SHIFT + arr["obs_feature_idx"]
+            if len(tkeys):
+                pos = np.minimum(np.searchsorted(tkeys, o_key), len(tkeys) - 1)
+                o_track = np.where(tkeys[pos] == o_key, tids[pos], -1)
+            else:
+                o_track = np.full(len(o_key), -1, np.int64)
+            n_pts = len(arr["point3d_id"])
+            first = np.full(n_pts, -1, np.int64)
+            first[arr["obs_point_row"][::-1]] = o_track[::-1]
+            n_obs = np.bincount(arr["obs_point_row"], minlength=n_pts)
+            store.insert_arrow("points3d", {
+                "reconstruction_id": pa.array(np.full(n_pts, rid, np.int32)),
+                "point3d_id": pa.array(arr["point3d_id"]),
+                "x": arr["xyz"][:, 0], "y": arr["xyz"][:, 1], "z": arr["xyz"][:, 2],
+                "r": pa.array(arr["rgb"][:, 0]), "g": pa.array(arr["rgb"][:, 1]), "b": pa.array(arr["rgb"][:, 2]),
+                "error_px": arr["error_px"],
+                "track_id": pa.array(np.where(first >= 0, first, 0).astype(np.int32), mask=first < 0),
+                "n_obs": pa.array(n_obs.astype(np.int32))})
+            store.insert_arrow("observations", {
+                "reconstruction_id": pa.array(np.full(len(o_img), rid, np.int32)),
+                "point3d_id": pa.array(arr["obs_point3d_id"]),
+                "image_id": pa.array(o_img.astype(np.int32)),
+                "feature_idx": pa.array(arr["obs_feature_idx"].astype(np.int32))})
+            counts["models"] += 1
+            counts["points3d"] += n_pts
+            counts["geo_registered"] += int(geo is not None)
+        missing = [int(i) for i in image_ids if int(i) not in registered]
+        store.con.execute("DELETE FROM unregistered WHERE image_id IN (SELECT unnest(?::INTEGER[]))",
+                          [sorted(registered)])
+        store.insert_arrow("unregistered", {"image_id": pa.array(missing, pa.int32()),
+                                            "reason": ["not registered"] * len(missing)},
+                           on_conflict="replace")
+        store.con.execute("UPDATE components SET status = 'done', n_models = ?, replaces = NULL WHERE component_id = ?",
+                          [len(models), component_id])
+        counts["registered"] = len(registered)
+        return counts
 
 
 def images_not_placed(store: Store, cfg: ReconstructConfig | None = None) -> np.ndarray:
@@ -635,17 +664,20 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                 kps = read_keypoints(store, ids.tolist())
                 pairs = _component_pairs(store, ids, cfg)
                 rows = [img_row[int(i)] for i in ids]
-                yield {"component_id": stored_id, "image_ids": ids,
-                       "names": [str(images["path"][r]) for r in rows],
-                       "files": [os.path.join(str(images["root"][r]), str(images["path"][r])) for r in rows],
-                       "cameras": [specs[int(i)] for i in ids],
-                       "keypoints": [kps.get(int(i), np.zeros((0, 4), np.float32)) for i in ids],
-                       "pairs": pairs, "cfg": cfg, "num_threads": threads, "init": init,
-                       "gravity": [down.get(int(i)) for i in ids] if down else None,
-                       "groups": camera_groups(cfg.camera_sharing, images["width"][rows], images["height"][rows],
-                                               images["focal_px"][rows], images["make"][rows],
-                                               images["model"][rows],
-                                               photo_folders(images["root"][rows], images["path"][rows]))}
+                component = Component(
+                    names=[str(images["path"][r]) for r in rows],
+                    cameras=[specs[int(i)] for i in ids],
+                    keypoints=[kps.get(int(i), np.zeros((0, 4), np.float32)) for i in ids],
+                    pairs=pairs,
+                    files=[os.path.join(str(images["root"][r]), str(images["path"][r])) for r in rows],
+                    groups=camera_groups(cfg.camera_sharing, images["width"][rows], images["height"][rows],
+                                         images["focal_px"][rows], images["make"][rows], images["model"][rows],
+                                         photo_folders(images["root"][rows], images["path"][rows])),
+                    init=init, gravity=[down.get(int(i)) for i in ids] if down else None)
+                yield {"component_id": stored_id, "image_ids": ids, "component": component, "cfg": cfg,
+                       "num_threads": threads}
+
+        write_models = _ModelWriter(store, images, cfg, run.run_id, prior_source)
 
         def write(done: list, failed: list) -> dict:
             got = {"failed": len(failed)}
@@ -654,8 +686,8 @@ def run_reconstruct(store: Store, cfg: ReconstructConfig = ReconstructConfig(),
                                   [f"failed: {err.message}"[:500], item["component_id"]])
             for item, res in done:
                 got["extended"] = got.get("extended", 0) + int(bool(res.get("extended")))
-                for k, v in _write_models(store, item["component_id"], res["models"], item["image_ids"], images,
-                                          cfg, run.run_id, res["seconds"], prior_source).items():
+                for k, v in write_models(item["component_id"], res["models"], item["image_ids"],
+                                         res["seconds"]).items():
                     got[k] = got.get(k, 0) + v
             return got
 

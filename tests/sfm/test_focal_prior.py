@@ -59,7 +59,7 @@ def test_gravity_prior_aligns_the_global_model(tmp_path):
     from sfm import colmap
     from sfm.inputs import read_image_table, read_keypoints
     from sfm.match import MatchConfig, camera_specs, run_match
-    from sfm.reconstruct import _component_pairs, reconstruct_component
+    from sfm.reconstruct import Component, _component_pairs, reconstruct_component
     from sfm.tracks import TrackConfig, run_tracks
     from tests.sfm.conftest import build_store
 
@@ -72,9 +72,9 @@ def test_gravity_prior_aligns_the_global_model(tmp_path):
     pairs = _component_pairs(store, ids, cfg)
     down_world = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])
     down = [colmap.quat_to_matrix(gt[int(i)]["cam_from_world"][:4]) @ down_world for i in ids]
-    args = ([f"i{i}" for i in ids], [specs[int(i)] for i in ids], [kps[int(i)] for i in ids], pairs, cfg)
+    args = ([f"i{i}" for i in ids], [specs[int(i)] for i in ids], [kps[int(i)] for i in ids], pairs)
     for gravity, aligned in ((down, True), (None, False)):
-        m = reconstruct_component(*args, gravity=gravity)[0]
+        m = reconstruct_component(Component(*args, gravity=gravity), cfg)[0]
         assert len(m["image_pos"]) == 8
         world_down = np.array([colmap.quat_to_matrix(q[:4]).T @ down[p]
                                for q, p in zip(m["cam_from_world"], m["image_pos"], strict=True)])

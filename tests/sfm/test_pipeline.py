@@ -190,15 +190,16 @@ def _street(n_images=8, n_points=600, step_m=1.0, seed=0, f=600.0, w=640, h=480)
 
 def test_forward_walk_needs_relaxed_initialisation(capfd):
     from sfm.colmap import CameraSpec
-    from sfm.reconstruct import reconstruct_component
+    from sfm.reconstruct import Component, reconstruct_component
 
     kps, pairs, gt = _street()
     names = [f"s{i}.jpg" for i in range(len(kps))]
     cams = [CameraSpec(640, 480, 600.0)] * len(kps)
-    strict = reconstruct_component(names, cams, kps, pairs, ReconstructConfig(relax_init=False), num_threads=1)
+    strict = reconstruct_component(Component(names, cams, kps, pairs), ReconstructConfig(relax_init=False),
+                                   num_threads=1)
     # COLMAP's forward-motion check rejects every initial pair (its own relaxation does not lift it)
     assert sum(len(m["image_pos"]) for m in strict) < len(names)
-    models = reconstruct_component(names, cams, kps, pairs, ReconstructConfig(), num_threads=1)
+    models = reconstruct_component(Component(names, cams, kps, pairs), ReconstructConfig(), num_threads=1)
     assert len(models) == 1 and sorted(models[0]["image_pos"].tolist()) == list(range(len(names)))
     c = models[0]["centres"]
     s, r, t = colmap.sim3_from_points(c, gt[models[0]["image_pos"]])
