@@ -307,21 +307,89 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
     vps, members = find_vanishing_points(p1, p2, lines, length, cfg, rng)
     if not vps:
         return out
-    thr = math.sin(math.radians(cfg.inlier_deg))
     pp0 = np.zeros(2)
+    seg_len = [float(length[m].sum()) for m in members]
+    best = _best_frame(vps, seg_len)
+    if best is None:  # no two orthogonal directions: the points alone
+        out.vanishing_points = np.array([[*to_pixels(v, norm), m.sum()] for v, m in zip(vps, members, strict=True)])
+        out.axis = np.full(len(vps), -1, np.int8)
+        out.confidence = float(sum(length[m].sum() for m in members) / length.sum())
+        return out
+    _, f, R, used = best
+    # Only the frame's own vanishing points' segments vote: texture edges that happen to lie
+    # near an axis of a wrong focal length (cobbles, tiles seen at grazing angles) would pull
+    # the fit towards that focal length.
+    axis = np.full(len(length), -1, np.int64)
+    for ax, k in used.items():
+        axis[members[k]] = ax
+    if len(used) == 3:
+        _drop_a_stray_third(vps, used, axis, seg_len)
+    observed = sorted(used)
+    R, f_fit, axis, cov = _fit_observed(lines, length, axis, (R, f, pp0), observed, cfg)
+    counts = np.bincount(axis[axis >= 0], minlength=3)
+    finite = []
+    for k in observed:
+        d = R[:, k]
+        finite.append(abs(d[2]) > 0.02 * math.hypot(d[0], d[1]) / f_fit)  # within ~50 image sizes
+    f_rel_std = math.sqrt(max(cov[3, 3], 0.0)) if np.isfinite(cov[3, 3]) else math.inf
+    focal_ok = f_rel_std < cfg.max_focal_rel_std and 0.25 < f_fit < 6.0 and len(observed) >= 2
+    hint = float(focal_hint_px) / norm[2] if focal_hint_px and np.isfinite(focal_hint_px) and focal_hint_px > 0 \
+        else None
+    if not focal_ok:
+        # The lines do not fix the focal length, which then drifts anywhere in the fit: fit the
+        # rotation at the hint (or a typical focal length) so that the axes' image points,
+        # which the segments do fix, are read from a sane frame.
+        f_fit = hint or 1.2
+        R, _, _, cov, _ = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(False, False))
+    # Which axis is up: the one nearest the camera's -y (photos are taken upright, give or
+    # take less than 45 degrees of roll and pitch); horizontals ordered by camera x.
+    vert = int(np.argmax(np.abs(R[1, :])))
+    hor = [k for k in range(3) if k != vert]
+    hor.sort(key=lambda k: -abs(R[0, k]))
+    f_use = f_fit if focal_ok else hint
+    out.up_camera, out.horizon = _up_and_horizon(R, (f_fit, f_use), (vert, hor), counts, norm, cfg)
+    if focal_ok:
+        z = R[:, vert] * (-1.0 if R[1, vert] > 0 else 1.0)
+        x = R[:, hor[0]] * (1.0 if R[0, hor[0]] >= 0 else -1.0)
+        out.focal_px = float(f_fit * norm[2])
+        out.focal_std_px = float(f_rel_std * f_fit * norm[2])
+        out.rotation = np.column_stack([x, np.cross(z, x), z])
+        out.rotation_std_deg = (math.degrees(math.sqrt(max(np.trace(cov[:3, :3]), 0.0)))
+                                if np.all(np.isfinite(cov[:3, :3])) else None)
+        # Three finite points: the principal point is observable (the orthocentre).
+        if len(observed) == 3 and all(finite):
+            _principal_point(out, lines, length, axis, (R, f_fit, pp0), norm)
+    out.vanishing_points, out.axis = _labelled_points(vps, members, axis, {hor[0]: 0, hor[1]: 1, vert: 2}, norm)
+    out.confidence = float(length[axis >= 0].sum() / length.sum())
+    return out
+
+
+def _pair_focal(vi: np.ndarray, vj: np.ndarray) -> float | None:
+    """f^2 = -v_i . v_j of two finite vanishing points of orthogonal directions (normalised
+    homogeneous image points), or None when either is at infinity."""
+    if abs(vi[2]) > 1e-9 and abs(vj[2]) > 1e-9:
+        return -(vi[0] * vj[0] + vi[1] * vj[1]) / (vi[2] * vj[2])
+    return None
+
+
+def _best_frame(vps: list[np.ndarray], seg_len: list[float]):
+    """The Manhattan frame the vanishing points support best over focal hypotheses.
+
+    Returns
+    -------
+    (score, f, R (3, 3), {axis: index of its vanishing point}) or None (no two orthogonal
+    directions at any hypothesis)
+    """
     # Focal hypotheses: every pair of finite points of (nearly) orthogonal directions and a
     # spread of plausible focal lengths (normalised: image widths)
     # (never the hint: ``focal_px`` is what the lines say alone)
     fs = [1.2, 0.6, 0.9, 1.8]
     for i in range(len(vps)):
         for j in range(i + 1, len(vps)):
-            vi, vj = vps[i], vps[j]
-            if abs(vi[2]) > 1e-9 and abs(vj[2]) > 1e-9:
-                f2 = -(vi[0] * vj[0] + vi[1] * vj[1]) / (vi[2] * vj[2])
-                if 0.25 ** 2 < f2 < 6.0 ** 2:
-                    fs.append(math.sqrt(f2))
+            f2 = _pair_focal(vps[i], vps[j])
+            if f2 is not None and 0.25 ** 2 < f2 < 6.0 ** 2:
+                fs.append(math.sqrt(f2))
     best = None  # (score, f, R, {axis: index of its vanishing point})
-    seg_len = [float(length[m].sum()) for m in members]
     # a third point joins a pair's frame only when it is this close to their cross product: a
     # weak texture point within 5 degrees pulled the fitted focal length 13 % off
     cos_same = math.cos(math.radians(2.0))
@@ -341,75 +409,57 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
                 score = sum(seg_len[k] for k in used.values()) * (1.0 - abs(float(dirs[i] @ dirs[j])))
                 if best is None or score > best[0] + 1e-12:
                     best = (score, f, R, used)
-    if best is None:  # no two orthogonal directions: the points alone
-        out.vanishing_points = np.array([[*to_pixels(v, norm), m.sum()] for v, m in zip(vps, members, strict=True)])
-        out.axis = np.full(len(vps), -1, np.int8)
-        out.confidence = float(sum(length[m].sum() for m in members) / length.sum())
-        return out
-    _, f, R, used = best
-    # Only the frame's own vanishing points' segments vote: texture edges that happen to lie
-    # near an axis of a wrong focal length (cobbles, tiles seen at grazing angles) would pull
-    # the fit towards that focal length.
-    axis = np.full(len(length), -1, np.int64)
-    for ax, k in used.items():
-        axis[members[k]] = ax
-    observed = sorted(used)
-    if len(used) == 3:
-        # Three points: every finite pair gives its own focal length (f^2 = -v_i . v_j); when they
-        # disagree, the weakest point is not the third direction (a texture point near it), and
-        # the fit must not bend the focal length to make it one.
-        pair_f = []
-        for a_, b_ in ((0, 1), (0, 2), (1, 2)):
-            vi, vj = vps[used[a_]], vps[used[b_]]
-            if abs(vi[2]) > 1e-9 and abs(vj[2]) > 1e-9:
-                f2 = -(vi[0] * vj[0] + vi[1] * vj[1]) / (vi[2] * vj[2])
-                if f2 > 0:
-                    pair_f.append(math.sqrt(f2))
-        if len(pair_f) >= 2 and max(pair_f) / min(pair_f) > 1.05:
-            weakest = min(used, key=lambda ax: seg_len[used[ax]])
-            axis[axis == weakest] = -1
-            del used[weakest]
-            observed = sorted(used)
-    R, f_fit, _, cov, names = fit_frame(lines, length, axis, (R, f, pp0), free=(True, False))
-    # reassign once among the observed axes (the sequential RANSAC hands a segment to the
-    # first point it fits), and refit
+    return best
+
+
+def _drop_a_stray_third(vps: list[np.ndarray], used: dict[int, int], axis: np.ndarray,
+                        seg_len: list[float]) -> None:
+    """Three points: every finite pair gives its own focal length (f^2 = -v_i . v_j); when they
+    disagree, the weakest point is not the third direction (a texture point near it), and the
+    fit must not bend the focal length to make it one. Drops it from ``used`` and ``axis``."""
+    pair_f = []
+    for a_, b_ in ((0, 1), (0, 2), (1, 2)):
+        f2 = _pair_focal(vps[used[a_]], vps[used[b_]])
+        if f2 is not None and f2 > 0:
+            pair_f.append(math.sqrt(f2))
+    if len(pair_f) >= 2 and max(pair_f) / min(pair_f) > 1.05:
+        weakest = min(used, key=lambda ax: seg_len[used[ax]])
+        axis[axis == weakest] = -1
+        del used[weakest]
+
+
+def _fit_observed(lines, length, axis, start, observed: list[int], cfg: VanishingConfig):
+    """Fit the frame to the observed axes' segments, reassign every segment once among them
+    (the sequential RANSAC hands a segment to the first point it fits) and refit.
+
+    Returns ``(R, f, axis, cov)``.
+    """
+    pp0 = start[2]
+    thr = math.sin(math.radians(cfg.inlier_deg))
+    R, f_fit, _, cov, _ = fit_frame(lines, length, axis, start, free=(True, False))
     r = np.abs(plane_normals(lines, f_fit, pp0) @ R[:, observed])
     near = np.argmin(r, axis=1)
     axis = np.where(r[np.arange(len(r)), near] < thr, np.asarray(observed)[near], -1)
     counts = np.bincount(axis[axis >= 0], minlength=3)
     if all(counts[k] >= cfg.min_support for k in observed):
-        R, f_fit, _, cov, names = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(True, False))
-    counts = np.bincount(axis[axis >= 0], minlength=3)
-    finite = []
-    for k in observed:
-        d = R[:, k]
-        finite.append(abs(d[2]) > 0.02 * math.hypot(d[0], d[1]) / f_fit)  # within ~50 image sizes
-    f_rel_std = math.sqrt(max(cov[3, 3], 0.0)) if np.isfinite(cov[3, 3]) else math.inf
-    focal_ok = f_rel_std < cfg.max_focal_rel_std and 0.25 < f_fit < 6.0 and len(observed) >= 2
-    hint = float(focal_hint_px) / norm[2] if focal_hint_px and np.isfinite(focal_hint_px) and focal_hint_px > 0 \
-        else None
-    if not focal_ok:
-        # The lines do not fix the focal length, which then drifts anywhere in the fit: fit the
-        # rotation at the hint (or a typical focal length) so that the axes' image points,
-        # which the segments do fix, are read from a sane frame.
-        f_fit = hint or 1.2
-        R, _, _, cov, names = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(False, False))
-    # Which axis is up: the one nearest the camera's -y (photos are taken upright, give or
-    # take less than 45 degrees of roll and pitch); horizontals ordered by camera x.
-    vert = int(np.argmax(np.abs(R[1, :])))
-    hor = [k for k in range(3) if k != vert]
-    hor.sort(key=lambda k: -abs(R[0, k]))
-    z = R[:, vert] * (-1.0 if R[1, vert] > 0 else 1.0)
-    x = R[:, hor[0]] * (1.0 if R[0, hor[0]] >= 0 else -1.0)
-    Rs = np.column_stack([x, np.cross(z, x), z])
-    remap = {hor[0]: 0, hor[1]: 1, vert: 2}
-    f_use = f_fit if focal_ok else hint
-    rot_std = math.degrees(math.sqrt(max(np.trace(cov[:3, :3]), 0.0))) if np.all(np.isfinite(cov[:3, :3])) else None
-    # The vertical needs its vanishing point observed; without a focal length, it is kept only
-    # when it hardly moves over the plausible focal lengths (a point nearly at infinity).
+        R, f_fit, _, cov, _ = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(True, False))
+    return R, f_fit, axis, cov
+
+
+def _up_and_horizon(R: np.ndarray, focal: tuple[float, float | None], axes: tuple[int, list[int]],
+                    counts: np.ndarray, norm, cfg: VanishingConfig):
+    """The camera's up (3,) and the horizon line in pixels (3,), each None when not fixed.
+
+    ``focal``: the fitted focal length and the one to use (None: not known); ``axes``: the
+    vertical axis and the two horizontal ones.
+
+    The vertical needs its vanishing point observed; without a focal length (``f_use``
+    None), it is kept only when it hardly moves over the plausible focal lengths (a point
+    nearly at infinity).
+    """
+    (f_fit, f_use), (vert, hor) = focal, axes
     up = None
-    vert_seen = counts[vert] >= cfg.min_support
-    if vert_seen:
+    if counts[vert] >= cfg.min_support:
         # its image point (normalised homogeneous), fixed by its segments whatever the focal
         vv = np.array([R[0, vert], R[1, vert], R[2, vert] / max(f_fit, 1e-9)])
         if f_use is not None:
@@ -420,29 +470,32 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
                 up = vp_direction(vv, 1.2)
         if up is not None and up[1] > 0:
             up = -up
+    horizon = None
     if up is not None and f_use is not None:
-        out.horizon = horizon_px(up, f_use, pp0, norm)
+        horizon = horizon_px(up, f_use, np.zeros(2), norm)
     elif up is not None and all(counts[k] >= cfg.min_support for k in hor):
         # no focal length: the join of the two horizontal vanishing points (exact whatever it is)
         a, b = (np.array([R[0, k], R[1, k], R[2, k] / max(f_fit, 1e-9)]) for k in hor)
         cx, cy, s = norm
         T = np.array([[1 / s, 0, -cx / s], [0, 1 / s, -cy / s], [0, 0, 1.0]])
-        out.horizon = unit_line(T.T @ np.cross(a, b))
-    out.up_camera = up
-    if focal_ok:
-        out.focal_px = float(f_fit * norm[2])
-        out.focal_std_px = float(f_rel_std * f_fit * norm[2])
-        out.rotation = Rs
-        out.rotation_std_deg = rot_std
-        # Three finite points: the principal point is observable (the orthocentre).
-        if len(observed) == 3 and all(finite):
-            R3, f3, pp3, cov3, _ = fit_frame(lines, length, axis, (R, f_fit, pp0), free=(True, True))
-            pp_std = math.sqrt(max(cov3[4, 4] + cov3[5, 5], 0.0)) if np.all(np.isfinite(cov3[4:, 4:])) else math.inf
-            if pp_std < 0.05:
-                cx, cy, s = norm
-                out.principal_px = np.array([pp3[0] * s + cx, pp3[1] * s + cy])
-                out.principal_std_px = float(pp_std * s)
-    # The points as found by the RANSAC, each labelled with the frame axis its segments vote for.
+        horizon = unit_line(T.T @ np.cross(a, b))
+    return up, horizon
+
+
+def _principal_point(out: VanishingResult, lines, length, axis, start, norm) -> None:
+    """Three finite points: the principal point is observable (the orthocentre); set on
+    ``out`` when the fit fixes it to 5 % of the image width."""
+    _, _, pp3, cov3, _ = fit_frame(lines, length, axis, start, free=(True, True))
+    pp_std = math.sqrt(max(cov3[4, 4] + cov3[5, 5], 0.0)) if np.all(np.isfinite(cov3[4:, 4:])) else math.inf
+    if pp_std < 0.05:
+        cx, cy, s = norm
+        out.principal_px = np.array([pp3[0] * s + cx, pp3[1] * s + cy])
+        out.principal_std_px = float(pp_std * s)
+
+
+def _labelled_points(vps, members, axis: np.ndarray, remap: dict[int, int], norm):
+    """The points as found by the RANSAC, (K, 4) pixels + support, each labelled (K,) int8
+    with the frame axis its segments vote for (-1: none)."""
     rows, labels = [], []
     for v, m in zip(vps, members, strict=True):
         rows.append([*to_pixels(v, norm), float(m.sum())])
@@ -451,10 +504,7 @@ def analyse_segments(segments: np.ndarray, width: int, height: int, cfg: Vanishi
         lab = int(np.bincount(got, minlength=3).argmax()) if len(got) and np.bincount(got, minlength=3).max() \
             >= 0.5 * m.sum() else -1
         labels.append(remap[lab] if lab >= 0 else -1)
-    out.vanishing_points = np.array(rows, np.float64).reshape(-1, 4)
-    out.axis = np.array(labels, np.int8)
-    out.confidence = float(length[axis >= 0].sum() / length.sum())
-    return out
+    return np.array(rows, np.float64).reshape(-1, 4), np.array(labels, np.int8)
 
 
 def analyse_image(grey: np.ndarray, scale: float, width: int, height: int,
