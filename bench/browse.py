@@ -1,8 +1,10 @@
-"""Browsing (issue 34, parts 1-4 and 6) against a synthetic collection's exact cameras and planes:
+"""Browsing (issue 34) against a synthetic collection's exact cameras and planes:
 annotation transfer (IoU of transferred boxes with the true projection), photos-of recall and
-precision, related views' directions, and speed.
+precision, related views' directions, orbits and panoramas against ``synth --capture``'s
+groups, and speed.
 
     .venv/bin/python bench/browse.py [--work /tmp/browse-synth] [--places 2] [--per-place 25]
+                                     [--captures mixed,orbit,panorama] [--capture-work /tmp/browse-capture]
                                      [--out bench/results/browse.json]
 
 The collection (``placemine synth`` + ``placemine index --until reconstruct``) is built in
@@ -13,6 +15,14 @@ the planes included), and it truly sees the box when at least ``--see`` of them 
 The box centre's hit is the point photos-of must find. Speed at 1,000 photos is measured on
 arrays of a synthetic ring of 1,000 cameras around a cylinder of points (the core the stage
 runs), since indexing 1,000 photos does not fit this machine's session.
+
+Orbits and panoramas: a collection per capture pattern (``synth --capture C --places 2
+--per-place 30 --regions 1 --size 480x360 --seed 3``, indexed to ``reconstruct``; built in
+``--capture-work``/C unless there); each true group's share found in the detected group holding
+most of it, whether any detected group holds photos of two true groups, and detected groups
+of free photos only. Speed at 1,000 photos: related views and orbits on the arrays of a
+synthetic street (:func:`synthetic_street`: 40 orbits, 20 panoramas and 50 viewpoint clusters
+of free photos, 10 / 10 / 8 photos each), scored against its groups too.
 """
 
 from __future__ import annotations
@@ -40,6 +50,124 @@ def build(work: Path, places: int, per_place: int) -> Path:
                          "--regions", "1", "--size", "480x360", "--seed", "3"], check=True)
     subprocess.run(py + ["index", str(work / "images"), "--db", str(db), "--until", "reconstruct"], check=True)
     return db
+
+
+def build_capture(work: Path, capture: str) -> Path:
+    db = work / "pm.duckdb"
+    if db.exists():
+        return db
+    py = [sys.executable, "-m", "placemine"]
+    subprocess.run(py + ["synth", str(work), "--places", "2", "--per-place", "30", "--regions", "1",
+                         "--size", "480x360", "--seed", "3", "--capture", capture], check=True)
+    subprocess.run(py + ["index", str(work / "images"), "--db", str(db), "--until", "reconstruct"], check=True)
+    return db
+
+
+def score_groups(truth: dict, found: list[list], registered: set | None = None) -> dict:
+    """Detected groups against true ones.
+
+    truth : {photo: true group or None} ; found : [[photo, ...], ...] detected groups.
+    Per true group: the share of its photos in the detected group holding most of them
+    (``recovered``) and of its registered ones; a detected group ``mixes`` when it holds photos
+    of two true groups; ``free_only`` groups hold no true group's photo; ``free_in_groups``
+    counts free photos put in a group beside true members.
+    """
+    members: dict = {}
+    for p, g in truth.items():
+        if g is not None:
+            members.setdefault(g, set()).add(p)
+    per = {}
+    for g, mem in sorted(members.items()):
+        best = max((len(mem & set(f)) for f in found), default=0)
+        reg = mem & registered if registered is not None else mem
+        best_reg = max((len(reg & set(f)) for f in found), default=0)
+        per[g] = {"photos": len(mem), "registered": len(reg), "recovered": round(best / len(mem), 4),
+                  "recovered_of_registered": round(best_reg / len(reg), 4) if reg else None}
+    labels = [{truth.get(p) for p in f} - {None} for f in found]
+    rec = [v["recovered"] for v in per.values()]
+    return {"true_groups": len(per), "found_groups": len(found),
+            "groups_recovered_ge_0.9": sum(r >= 0.9 for r in rec),
+            "recovered_min": min(rec) if rec else None,
+            "recovered_mean": round(float(np.mean(rec)), 4) if rec else None,
+            "mixing_two": sum(len(labs) > 1 for labs in labels),
+            "free_only": sum(len(labs) == 0 for labs in labels),
+            "free_in_groups": sum(truth.get(p) is None for f, labs in zip(found, labels, strict=True) if labs
+                                  for p in f),
+            "per_group": per}
+
+
+def synthetic_street(n_orbits: int = 40, n_panoramas: int = 20, n_free: int = 50, seed: int = 0):
+    """A street front (the plane y = 0, facades 12 m high) photographed by orbits of 10 cameras
+    around a point on it (10-20 m, 60-90 degrees of arc), panoramas of 10 photos (one spot 15-25
+    m out, 60-80 degrees of turn) and clusters of 8 free photos around a viewpoint (centres
+    jittered by 7 % of the distance, aims by 5 %), each in a slot of its own 40 m of street.
+    A camera observes 30 % of the street's points in its frame (focal 500 px, 640x480).
+
+    Returns cams (:class:`sfm.views.Cameras`), obs rows (image, point), xyz and the true group
+    (or None) of each camera row."""
+    from sfm.views import Cameras, project
+
+    rng = np.random.default_rng(seed)
+    kinds = ["orbit"] * n_orbits + ["panorama"] * n_panoramas + ["free"] * n_free
+    kinds = [kinds[i] for i in rng.permutation(len(kinds))]
+    length = 40.0 * len(kinds)
+    n_pts = int(length * 100)
+    xyz = np.column_stack([rng.uniform(-20, length + 20, n_pts), np.zeros(n_pts), rng.uniform(0, 12, n_pts)])
+
+    def look(c, target):
+        fwd = (target - c) / np.linalg.norm(target - c)
+        right = np.cross(fwd, [0, 0, 1.0])
+        right /= np.linalg.norm(right)
+        return np.stack([right, np.cross(fwd, right), fwd])
+
+    C, R, truth = [], [], []
+    for k, kind in enumerate(kinds):
+        x0 = 40.0 * k + 20
+        if kind == "orbit":
+            P = np.array([x0, 0.0, rng.uniform(3, 6)])
+            r, mid, span = rng.uniform(10, 20), rng.uniform(-15, 15), rng.uniform(60, 90)
+            for a in np.radians(mid + np.linspace(-span / 2, span / 2, 10) + rng.normal(0, 1, 10)):
+                c = P + r * (1 + rng.normal(0, 0.02)) * np.array([np.sin(a), -np.cos(a), 0])
+                c[2] = 1.6
+                C.append(c)
+                R.append(look(c, P + rng.normal(0, 0.01 * r, 3)))
+                truth.append(f"orbit{k}")
+        elif kind == "panorama":
+            spot = np.array([x0, -rng.uniform(15, 25), 1.6])
+            mid, span = rng.uniform(-10, 10), rng.uniform(60, 80)
+            for h in np.radians(mid + np.linspace(-span / 2, span / 2, 10) + rng.normal(0, 0.5, 10)):
+                c = spot + rng.normal(0, 0.03, 3)
+                C.append(c)
+                R.append(look(c, c + [np.sin(h), np.cos(h), 0.05]))
+                truth.append(f"panorama{k}")
+        else:
+            d = rng.uniform(12, 30)
+            az = np.radians(rng.uniform(-40, 40))
+            tgt = np.array([x0, 0.0, rng.uniform(3, 5)])
+            for _ in range(8):
+                c = tgt + d * np.array([np.sin(az), -np.cos(az), 0]) + rng.normal(0, 0.07 * d, 3) * [1, 1, 0]
+                c[2] = 1.6
+                C.append(c)
+                R.append(look(c, tgt + rng.normal(0, 0.05 * d, 3) * [1, 1, 0.5]))
+                truth.append(None)
+    C, R = np.asarray(C), np.asarray(R)
+    n = len(C)
+    cams = Cameras(image_id=np.arange(1, n + 1), R=R, t=-np.einsum("kab,kb->ka", R, C), centre=C,
+                   focal_px=np.full(n, 500.0), cx_px=np.full(n, 320.0), cy_px=np.full(n, 240.0),
+                   k1=np.zeros(n), k2=np.zeros(n), width=np.full(n, 640.0), height=np.full(n, 480.0))
+    order = np.argsort(xyz[:, 0])
+    xs = xyz[order, 0]
+    oi, op = [], []
+    for r in range(n):
+        lo, hi = np.searchsorted(xs, [C[r, 0] - 80, C[r, 0] + 80])
+        near = order[lo:hi]
+        px, z = project(cams, r, xyz[near])
+        ok = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] <= 640) & (px[:, 1] >= 0) & (px[:, 1] <= 480)
+        keep = near[ok]
+        keep = keep[rng.random(len(keep)) < 0.3]
+        oi.append(np.full(len(keep), r))
+        op.append(keep)
+    return cams, np.concatenate(oi), np.concatenate(op), xyz, truth
 
 
 def ray_hits(planes, K, R, t, px: np.ndarray) -> np.ndarray:
@@ -113,6 +241,10 @@ def main() -> None:
     ap.add_argument("--boxes", type=int, default=6, help="Boxes per source photo.")
     ap.add_argument("--see", type=float, default=0.2, help="Share of box samples a photo must truly see.")
     ap.add_argument("--ring", type=int, default=1000, help="Cameras of the speed ring (0: skip).")
+    ap.add_argument("--captures", default="mixed,orbit,panorama", help="Capture patterns scored ('' : none).")
+    ap.add_argument("--capture-work", default="/tmp/browse-capture")
+    ap.add_argument("--street", type=int, default=1, help="Time related views + orbits on the 1,000-photo "
+                                                          "street (0: skip).")
     ap.add_argument("--out", default=str(result_path("browse.json")))
     args = ap.parse_args()
 
@@ -278,6 +410,48 @@ def main() -> None:
         report["related"]["all_directional"] = {"given": len(allv),
                                                 "correct_share": round(float(np.mean(allv)), 4) if allv else None}
     copy.unlink()
+
+    report["orbits"] = {}
+    for cap in [c for c in args.captures.split(",") if c]:
+        from sfm.readers import read_registrations
+        from summarize.orbits import run_orbits
+        from summarize.readers import read_capture_groups
+
+        cw = Path(args.capture_work) / cap
+        cdb = build_capture(cw, cap)
+        cgt = read_ground_truth(cw)
+        ccopy = Path(f"/tmp/browse-bench-{time.time_ns()}.duckdb")
+        shutil.copy(cdb, ccopy)
+        with Store(ccopy) as store:
+            t1 = time.perf_counter()
+            counts = run_orbits(store)
+            t_orb = time.perf_counter() - t1
+            cpaths = read_image_paths(store)
+            reg = set(read_registrations(store)["image_id"].tolist())
+            found = [[cpaths[i] for i in g["image_ids"]] for g in read_capture_groups(store)]
+        ccopy.unlink()
+        ctruth = {p: cgt["photos"]["images/" + p].get("capture_group") for p in cpaths.values()}
+        report["orbits"][cap] = {"photos": len(cpaths), "registered": len(reg), "stage_s": round(t_orb, 3),
+                                 "found": {k: counts[k] for k in ("orbits", "panoramas", "photos")},
+                                 **score_groups(ctruth, found, {cpaths[i] for i in reg})}
+
+    if args.street:
+        from summarize.orbits import capture_groups, scene_depths
+
+        cams, oi, op, xyz, struth = synthetic_street()
+        t1 = time.perf_counter()
+        rel = related_views(cams, oi, op, xyz)
+        t_rel = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        groups = capture_groups(cams.centre, cams.R[:, 2, :], cams.R[:, 1, :],
+                                scene_depths(cams.R, cams.t, oi, op, xyz), points=xyz)
+        t_orb = time.perf_counter() - t1
+        sc = score_groups(dict(enumerate(struth)), [list(g["rows"]) for g in groups])
+        sc.pop("per_group")
+        report["speed_street"] = {"photos": len(cams.image_id), "observations": int(len(oi)), "points": int(len(xyz)),
+                                  "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
+                                  "orbits_core_s": round(t_orb, 2), "related_plus_orbits_s": round(t_rel + t_orb, 2),
+                                  **sc}
 
     if args.ring:
         from sfm.views import surface_normal, view_scores

@@ -119,6 +119,12 @@ def stage_related(store: Store, cfg, ctx: StageContext) -> dict:
     return run_related(store, cfg)
 
 
+def stage_orbits(store: Store, cfg, ctx: StageContext) -> dict:
+    from summarize.orbits import run_orbits
+
+    return run_orbits(store, cfg)
+
+
 def stage_summarize(store: Store, cfg: SummarizeConfig, ctx: StageContext) -> dict:
     from summarize.stage import run_summarize
 

@@ -134,3 +134,70 @@ def read_timelapses(store: Store, component_id: int | None = None) -> list[dict]
     for t in out:
         t["frames"] = by.get(int(t["timelapse_id"]), [])
     return out
+
+
+def read_capture_groups(store: Store, kind: str | None = None, reconstruction_id: int | None = None) -> list[dict]:
+    """Orbits and panoramas (the orbits stage's ``capture_groups``), each with its members in order.
+
+    Parameters
+    ----------
+    kind : 'orbit' or 'panorama', optional
+    reconstruction_id : int, optional
+        Only the groups of this model.
+
+    Returns
+    -------
+    list of dict
+        By place, kind, then group id: ``group_id``, ``kind``, ``reconstruction_id``,
+        ``component_id`` (the place), ``n_photos``, ``span_deg``, ``point`` [x, y, z] (the
+        orbit's point of interest or the panorama's spot, model frame), ``radius`` (orbit:
+        median camera distance to the point, model units; None for a panorama),
+        ``image_ids`` and ``angles_deg`` (azimuth / heading from the first) in order. Empty
+        when the stage has not run.
+    """
+    if not ready(store) or not store.has_table("capture_groups"):
+        return []
+    sql = ("SELECT group_id, kind, reconstruction_id, component_id, n_photos, span_deg, x, y, z, radius "
+           "FROM capture_groups WHERE true")
+    params: list = []
+    if kind is not None:
+        sql += " AND kind = ?"
+        params.append(str(kind))
+    if reconstruction_id is not None:
+        sql += " AND reconstruction_id = ?"
+        params.append(int(reconstruction_id))
+    rows = store.con.execute(sql + " ORDER BY component_id, kind, group_id", params).fetchall()
+    if not rows:
+        return []
+    members: dict[int, tuple[list, list]] = {}
+    for gid, iid, ang in store.con.execute(
+            "SELECT group_id, image_id, angle_deg FROM capture_group_members WHERE group_id IN "
+            "(SELECT unnest(?::INTEGER[])) ORDER BY group_id, position", [[int(r[0]) for r in rows]]).fetchall():
+        m = members.setdefault(int(gid), ([], []))
+        m[0].append(int(iid))
+        m[1].append(float(ang))
+    return [{"group_id": int(g), "kind": str(k), "reconstruction_id": int(rid), "component_id": int(c),
+             "n_photos": int(n), "span_deg": float(span), "point": [float(x), float(y), float(z)],
+             "radius": None if rad is None else float(rad), "image_ids": members.get(int(g), ([], []))[0],
+             "angles_deg": members.get(int(g), ([], []))[1]}
+            for g, k, rid, c, n, span, x, y, z, rad in rows]
+
+
+def read_photo_capture_groups(store: Store, image_id: int) -> list[dict]:
+    """The orbits and panoramas photo ``image_id`` is in: ``group_id``, ``kind``, ``position``
+    (0-based, in the group's order), ``n_photos``. Empty when it is in none or the stage has
+    not run."""
+    if not ready(store) or not store.has_table("capture_groups"):
+        return []
+    return [{"group_id": int(g), "kind": str(k), "position": int(p), "n_photos": int(n)}
+            for g, k, p, n in store.con.execute(
+                "SELECT m.group_id, g.kind, m.position, g.n_photos FROM capture_group_members m "
+                "JOIN capture_groups g USING (group_id) WHERE m.image_id = ? ORDER BY m.group_id",
+                [int(image_id)]).fetchall()]
+
+
+def count_searched_models(store: Store) -> int:
+    """Models the orbits stage searched for orbits and panoramas (0: it has not run)."""
+    if not ready(store) or not store.has_table("capture_group_models"):
+        return 0
+    return store.count("capture_group_models")

@@ -4,7 +4,9 @@
 has shipped, append a new one. Apply with :func:`ensure`.
 
 The column names of ``view_clusters``, ``canonical_views``, ``place_summaries``,
-``geo_clusters``, ``image_geo_clusters``, ``timelapses`` and ``timelapse_frames`` are a contract (the explorer and checks read them).
+``geo_clusters``, ``image_geo_clusters``, ``timelapses``, ``timelapse_frames``,
+``capture_groups``, ``capture_group_members`` and ``capture_group_models`` are a contract (the
+explorer and checks read them).
 """
 
 from __future__ import annotations
@@ -97,6 +99,36 @@ SUMMARIZE_MIGRATIONS: list[str] = [
         n_points      INTEGER NOT NULL,           -- correspondences with the reference it was fitted to
         residual_px   DOUBLE NOT NULL,            -- median alignment residual, frame px
         PRIMARY KEY (timelapse_id, frame)
+    );
+    """,
+    # v3: orbits and panoramas (summarize/orbits.py), members in order.
+    """
+    CREATE TABLE capture_groups (
+        group_id           INTEGER PRIMARY KEY,
+        kind               VARCHAR NOT NULL,      -- 'orbit' or 'panorama'
+        reconstruction_id  INTEGER NOT NULL,      -- the model its cameras are in
+        component_id       INTEGER NOT NULL,      -- the place
+        n_photos           INTEGER NOT NULL,
+        span_deg           DOUBLE NOT NULL,       -- orbit: azimuths around the point; panorama: headings
+        x                  DOUBLE NOT NULL,       -- orbit: the point of interest; panorama: the spot
+        y                  DOUBLE NOT NULL,       --   (the model's frame)
+        z                  DOUBLE NOT NULL,
+        radius             DOUBLE,                -- orbit: median camera distance to the point; panorama NULL
+        run_id             BIGINT
+    );
+    CREATE TABLE capture_group_members (
+        group_id   INTEGER NOT NULL,
+        position   INTEGER NOT NULL,              -- 0, 1, ... along the arc or the turn
+        image_id   INTEGER NOT NULL,
+        angle_deg  DOUBLE NOT NULL,               -- azimuth (orbit) / heading (panorama) from position 0
+        PRIMARY KEY (group_id, position)
+    );
+    CREATE TABLE capture_group_models (           -- the models searched (none found is an answer too)
+        reconstruction_id  INTEGER PRIMARY KEY,
+        n_photos           INTEGER NOT NULL,      -- registered photos examined
+        n_orbits           INTEGER NOT NULL,
+        n_panoramas        INTEGER NOT NULL,
+        run_id             BIGINT
     );
     """,
 ]

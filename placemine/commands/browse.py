@@ -81,6 +81,7 @@ def register(cli: click.Group) -> None:
     cli.add_command(annotate_cmd)
     cli.add_command(annotations_cmd)
     cli.add_command(path_cmd)
+    cli.add_command(orbits_cmd)
 
 
 @click.command("related")
@@ -212,3 +213,27 @@ def path_cmd(photo_a, photo_b, db_path, as_json):
     click.echo(out["photos"][0])
     for p, st in zip(out["photos"][1:], out["steps"], strict=True):
         click.echo(f"  -> {p}  ({st['inliers']} inliers, {st['angle_deg']:g} degrees)")
+
+
+@click.command("orbits")
+@click.option("--kind", type=click.Choice(["orbit", "panorama"]), default=None, help="Only this kind.")
+@db_option
+@json_option
+def orbits_cmd(kind, db_path, as_json):
+    """List the orbits (photos circling a point of interest) and panoramas (photos taken from
+    one spot, turning) found in the models, each with its photos in order along the arc or
+    the turn (the orbits stage, `placemine find-orbits` or `placemine index`, finds them)."""
+    from summarize.readers import count_searched_models, read_capture_groups
+
+    with open_db(db_path, read_only=True, must_exist=True) as store:
+        groups = read_capture_groups(store, kind)
+        searched = count_searched_models(store)
+        paths = _paths(store, [i for g in groups for i in g["image_ids"]])
+    res = [{"kind": g["kind"], "place": g["component_id"], "photos": [paths[i] for i in g["image_ids"]],
+            "group_id": g["group_id"], "model": g["reconstruction_id"], "span_deg": round(g["span_deg"], 1)}
+           for g in groups]
+    empty = (f"no orbits or panoramas in the {searched} model(s)" if searched else
+             "no orbits or panoramas searched for yet (placemine find-orbits, or placemine index)")
+    _echo_list(res, as_json, empty,
+               lambda g: f"  {g['kind']:8s} place {g['place']}  {len(g['photos'])} photos over "
+               f"{g['span_deg']:g} degrees: " + ", ".join(g["photos"]))

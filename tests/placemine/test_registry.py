@@ -21,7 +21,7 @@ from placemine.commands.options import stage_config
 from placemine.pipeline import run_pipeline
 from placemine.registry import STAGES, StageLoadError, StageSpec
 
-INDEX_STAGES = ["ingest", "extract", "vanishing-points", "vocab", "retrieve", "match", "tracks", "reconstruct", "related", "summarize", "describe"]
+INDEX_STAGES = ["ingest", "extract", "vanishing-points", "vocab", "retrieve", "match", "tracks", "reconstruct", "related", "summarize", "orbits", "describe"]
 # tables every run touches, owned by the store itself
 BOOKKEEPING = {"runs", "placemine_meta", "schema_versions"}
 
