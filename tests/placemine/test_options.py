@@ -133,7 +133,7 @@ def test_index_help_lists_stages_and_forwarded_options():
     for flag in ("--max-image-size", "--max-features", "--words", "-k", "--mapper", "--camera-sharing",
                  "--rank-by", "--max-views", "--top-tags", "--workers"):
         assert flag in text
-    assert "ingest, extract, vanishing-points, vocab, retrieve, match, tracks, reconstruct, related, summarize, describe" in text
+    assert "ingest, extract, vanishing-points, vocab, retrieve, match, tracks, reconstruct, related, summarize, orbits, describe" in text
 
 
 def test_index_runs_with_forwarded_settings(tmp_path, synth_small):
