@@ -295,33 +295,68 @@ def fold(labels: np.ndarray, focal_px: float | None = None, cfg: PopupConfig = P
         raise FoldError("no ground in the labelling: nothing for the billboards to stand on")
     vh = estimate_horizon(lab, cy) if horizon_row_px is None else float(horizon_row_px) * sy
     pitch = math.atan2(vh - cy, f)  # horizon below the centre: the camera looks up
-    C = np.array([0.0, cfg.camera_height_m, 0.0])
+    view = _View(f, cx, cy, pitch, np.array([0.0, cfg.camera_height_m, 0.0]))
+    planes, lines = _billboards(_fold_segments(lab, cfg), view, cfg)
+    V, uv, faces, fcls = _mesh(lab, planes, view, cfg)
+    uv = np.column_stack([(uv[:, 0] + 0.5) / sx - 0.5, (uv[:, 1] + 0.5) / sy - 0.5])
+    cam = {"focal_px": f / sx, "cx_px": (cx + 0.5) / sx - 0.5, "cy_px": (cy + 0.5) / sy - 0.5,
+           "horizon_row_px": (vh + 0.5) / sy - 0.5, "pitch_deg": math.degrees(pitch),
+           "camera_height_m": cfg.camera_height_m}
+    return PopupMesh(vertices=V, faces=faces, uv=uv, face_class=fcls,
+                     fold_lines=np.array(lines, np.float64).reshape(-1, 2, 3), camera=cam)
 
-    # The fold lines: the contact polyline simplified (Douglas-Peucker), in image columns.
+
+@dataclass(frozen=True)
+class _View:
+    """The folding camera: focal length and principal point in pixels of the working labels,
+    its pitch (radians, up) and its centre ``C`` (3,), ``camera_height_m`` above the ground."""
+
+    f: float
+    cx: float
+    cy: float
+    pitch: float
+    C: np.ndarray
+
+    def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return _rays(u, v, self.f, self.cx, self.cy, self.pitch)
+
+
+def _fold_segments(lab: np.ndarray, cfg: PopupConfig) -> list[tuple]:
+    """The fold lines: the contact polyline simplified (Douglas-Peucker), as image segments
+    ``(u0, v0, u1, v1)`` with u increasing."""
     cr = contact_rows(lab)
     cols = np.flatnonzero(np.isfinite(cr))
-    segs = []  # (u0, v0, u1, v1) image fold segments, u increasing
-    if len(cols):
-        med = cr.copy()
-        k = 5
-        for c in cols:  # a running median over the columns that have a contact
-            nb = cols[(cols >= c - k) & (cols <= c + k)]
-            med[c] = np.median(cr[nb])
-        # split where columns without contact interrupt the boundary for long
-        breaks = np.flatnonzero(np.diff(cols) > 8)
-        for run in np.split(cols, breaks + 1):
-            if len(run) < 3:
-                continue
-            pts = np.stack([run, med[run]], 1).astype(np.float32).reshape(-1, 1, 2)
-            poly = cv2.approxPolyDP(pts, cfg.fold_tolerance_px, False).reshape(-1, 2).astype(np.float64)
-            for a, b in zip(poly[:-1], poly[1:], strict=True):
-                if b[0] > a[0]:
-                    segs.append((a[0], a[1], b[0], b[1]))
-    # Each fold segment's ground line and the vertical plane through it.
-    planes = []  # (point on plane (3,), horizontal normal (3,))
-    lines = []
+    segs = []
+    if not len(cols):
+        return segs
+    med = cr.copy()
+    k = 5
+    for c in cols:  # a running median over the columns that have a contact
+        nb = cols[(cols >= c - k) & (cols <= c + k)]
+        med[c] = np.median(cr[nb])
+    # split where columns without contact interrupt the boundary for long
+    breaks = np.flatnonzero(np.diff(cols) > 8)
+    for run in np.split(cols, breaks + 1):
+        if len(run) < 3:
+            continue
+        pts = np.stack([run, med[run]], 1).astype(np.float32).reshape(-1, 1, 2)
+        poly = cv2.approxPolyDP(pts, cfg.fold_tolerance_px, False).reshape(-1, 2).astype(np.float64)
+        for a, b in zip(poly[:-1], poly[1:], strict=True):
+            if b[0] > a[0]:
+                segs.append((a[0], a[1], b[0], b[1]))
+    return segs
+
+
+def _billboards(segs: list[tuple], view: _View, cfg: PopupConfig) -> tuple[list, list]:
+    """Each fold segment's ground line and the vertical plane through it.
+
+    Returns the planes ``(point on plane (3,), horizontal normal (3,), u0, u1)`` and the
+    ground lines ((2, 3) each), of the segments that lie on the ground within reach.
+    """
+    planes, lines = [], []
+    C = view.C
     for u0, v0, u1, v1 in segs:
-        d = _rays(np.array([u0, u1]), np.array([v0, v1]), f, cx, cy, pitch)
+        d = view.rays(np.array([u0, u1]), np.array([v0, v1]))
         if not (d[:, 1] < 0).all():
             continue
         G = C[None] + (cfg.camera_height_m / -d[:, 1])[:, None] * d
@@ -334,36 +369,76 @@ def fold(labels: np.ndarray, focal_px: float | None = None, cfg: PopupConfig = P
             continue
         planes.append((G[0], n / nn, u0, u1))
         lines.append(G)
-    # Which billboard each column uses: the fold segment over it, else the nearest one.
-    col_plane = np.full(w + 1, -1)
-    if planes:
-        mids = np.array([(p[2] + p[3]) / 2 for p in planes])
-        spans = np.array([(p[2], p[3]) for p in planes])
-        us = np.arange(w + 1, dtype=np.float64) - 0.5
-        inside = (us[:, None] >= spans[None, :, 0]) & (us[:, None] <= spans[None, :, 1])
-        dist = np.where(inside, 0.0, np.minimum(np.abs(us[:, None] - spans[None, :, 0]),
-                                                np.abs(us[:, None] - spans[None, :, 1])))
-        dist = dist + 1e-6 * np.abs(us[:, None] - mids[None])
-        col_plane = dist.argmin(1)
+    return planes, lines
 
-    # The grid: vertices at cell corners, cells classed by their centre pixel.
-    g = cfg.grid_px
+
+def _column_planes(planes: list, w: int) -> np.ndarray:
+    """Which billboard each of the ``w + 1`` pixel-corner columns uses: the fold segment over
+    it, else the nearest one (-1 without billboards)."""
+    if not planes:
+        return np.full(w + 1, -1)
+    mids = np.array([(p[2] + p[3]) / 2 for p in planes])
+    spans = np.array([(p[2], p[3]) for p in planes])
+    us = np.arange(w + 1, dtype=np.float64) - 0.5
+    inside = (us[:, None] >= spans[None, :, 0]) & (us[:, None] <= spans[None, :, 1])
+    dist = np.where(inside, 0.0, np.minimum(np.abs(us[:, None] - spans[None, :, 0]),
+                                            np.abs(us[:, None] - spans[None, :, 1])))
+    dist = dist + 1e-6 * np.abs(us[:, None] - mids[None])
+    return dist.argmin(1)
+
+
+def _grid(w: int, h: int, g: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cell corners every ``g`` pixels, the image's edges included: (columns, rows)."""
     gu = np.arange(0, w + 1, g, dtype=np.float64)
     gv = np.arange(0, h + 1, g, dtype=np.float64)
     if gu[-1] != w:
         gu = np.r_[gu, w]
     if gv[-1] != h:
         gv = np.r_[gv, h]
+    return gu, gv
+
+
+def _on_billboards(keys: np.ndarray, D: np.ndarray, planes: list, view: _View, cfg: PopupConfig):
+    """Billboard cells' corners ``keys`` (corner * n_planes + plane): where each lies on its
+    plane. Returns the kept cells' keys, the positions and corners of the distinct keys, and
+    the row of each distinct key."""
+    n_pl = max(1, len(planes))
+    C = view.C
+    used = np.unique(keys)
+    corner, plane = used // n_pl, used % n_pl
+    P0 = np.array([q[0] for q in planes])[plane]
+    N = np.array([q[1] for q in planes])[plane]
+    d = D[corner]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sv = ((P0 - C[None]) * N).sum(1) / (d * N).sum(1)
+    P = C[None] + sv[:, None] * d
+    ok = (np.isfinite(sv) & (sv > 0) & (P[:, 1] >= -1e-6)
+          & (np.linalg.norm(P - C, axis=1) <= cfg.max_distance_m))
+    P[:, 1] = np.maximum(P[:, 1], 0.0)
+    good = ok[np.searchsorted(used, keys)].all(1)
+    return keys[good], P, corner, dict(zip(used.tolist(), range(len(used)), strict=True))
+
+
+def _mesh(lab: np.ndarray, planes: list, view: _View, cfg: PopupConfig):
+    """The grid mesh of the ground cells and the billboard cells (vertices at cell corners,
+    cells classed by their centre pixel; a billboard cell lies whole on its column's plane).
+
+    Returns vertices (V, 3), their uv (V, 2) in pixels of ``lab``, faces (F, 3) int32 and
+    each face's class (F,) uint8.
+    """
+    h, w = lab.shape
+    C = view.C
+    col_plane = _column_planes(planes, w)
+    gu, gv = _grid(w, h, cfg.grid_px)
     nu, nv = len(gu), len(gv)
     UU, VV = np.meshgrid(gu - 0.5, gv - 0.5)  # corners of pixels, in pixel-centre coordinates
-    D = _rays(UU.ravel(), VV.ravel(), f, cx, cy, pitch)
+    D = view.rays(UU.ravel(), VV.ravel())
     # Ground positions of every corner.
     with np.errstate(divide="ignore", invalid="ignore"):
         sg = np.where(D[:, 1] < 0, cfg.camera_height_m / -D[:, 1], np.nan)
     Pg = C[None] + sg[:, None] * D
     Pg[:, 1] = 0.0
     okg = np.isfinite(sg) & (np.linalg.norm(Pg - C, axis=1) <= cfg.max_distance_m)
-    # Cells, classed by their centre pixel; a billboard cell lies whole on its column's plane.
     ci, cj = np.meshgrid(np.arange(nv - 1), np.arange(nu - 1), indexing="ij")
     ccy = np.clip(((gv[ci] + gv[ci + 1]) / 2).astype(int), 0, h - 1).ravel()
     ccx = np.clip(((gu[cj] + gu[cj + 1]) / 2).astype(int), 0, w - 1).ravel()
@@ -379,25 +454,11 @@ def fold(labels: np.ndarray, focal_px: float | None = None, cfg: PopupConfig = P
         if cls_id == VERTICAL:
             if not planes:
                 continue
-            keys = corners[sel] * n_pl + col_plane[ccx[sel]][:, None]
-            used = np.unique(keys)
-            corner, plane = used // n_pl, used % n_pl
-            P0 = np.array([q[0] for q in planes])[plane]
-            N = np.array([q[1] for q in planes])[plane]
-            d = D[corner]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                sv = ((P0 - C[None]) * N).sum(1) / (d * N).sum(1)
-            P = C[None] + sv[:, None] * d
-            ok = (np.isfinite(sv) & (sv > 0) & (P[:, 1] >= -1e-6)
-                  & (np.linalg.norm(P - C, axis=1) <= cfg.max_distance_m))
-            P[:, 1] = np.maximum(P[:, 1], 0.0)
-            good = ok[np.searchsorted(used, keys)].all(1)
-            keys = keys[good]
-            table = dict(zip(used.tolist(), range(len(used)), strict=True))
+            keys, P, corner, table = _on_billboards(corners[sel] * n_pl + col_plane[ccx[sel]][:, None],
+                                                    D, planes, view, cfg)
         else:
             keys = corners[sel]
-            good = okg[keys].all(1)
-            keys = keys[good]
+            keys = keys[okg[keys].all(1)]
             P, corner, table = Pg, np.arange(len(Pg)), None
         if not len(keys):
             continue
@@ -412,15 +473,8 @@ def fold(labels: np.ndarray, focal_px: float | None = None, cfg: PopupConfig = P
         n_vert += len(ukeys)
     if not faces:
         raise FoldError("no ground within reach: every ground pixel lies at or above the horizon")
-    V = np.concatenate(verts)
-    uv = np.concatenate(uvs)
-    uv = np.column_stack([(uv[:, 0] + 0.5) / sx - 0.5, (uv[:, 1] + 0.5) / sy - 0.5])
-    cam = {"focal_px": f / sx, "cx_px": (cx + 0.5) / sx - 0.5, "cy_px": (cy + 0.5) / sy - 0.5,
-           "horizon_row_px": (vh + 0.5) / sy - 0.5, "pitch_deg": math.degrees(pitch),
-           "camera_height_m": cfg.camera_height_m}
-    return PopupMesh(vertices=V, faces=np.concatenate(faces).astype(np.int32), uv=uv,
-                     face_class=np.concatenate(fcls),
-                     fold_lines=np.array(lines, np.float64).reshape(-1, 2, 3), camera=cam)
+    return (np.concatenate(verts), np.concatenate(uvs), np.concatenate(faces).astype(np.int32),
+            np.concatenate(fcls))
 
 
 def vertex_colours(rgb: np.ndarray, uv: np.ndarray) -> np.ndarray:
