@@ -37,11 +37,13 @@ def synthetic_accuracy(seeds, work: Path, look: Path, model, per_place: int = 4)
         read_labels,
         read_rgb,
     )
+    from placemine.synth import SynthConfig
     from sfm.popup import label_photo
 
     preds, truths, rows, per_photo, with_lines, n_horizon = [], [], [], [], [], 0
     for seed in seeds:
-        pairs = labelled_collection(work / f"eval{seed}", seed, places=5, per_place=per_place, regions=5)
+        pairs = labelled_collection(work / f"eval{seed}", SynthConfig(places=5, per_place=per_place, regions=5,
+                                                                      seed=seed))
         for photo, lab in pairs:
             rgb, truth = read_rgb(photo), read_labels(lab)
             pred = label_photo(rgb, model)
@@ -77,7 +79,7 @@ def synthetic_accuracy(seeds, work: Path, look: Path, model, per_place: int = 4)
 
 
 def real_popups(n_per_set: int, look: Path, model) -> list[dict]:
-    from placemine.popup import popup_photo
+    from placemine.popup import PopupOutput, popup_photo
 
     out = []
     for s in REAL_SETS:
@@ -89,7 +91,7 @@ def real_popups(n_per_set: int, look: Path, model) -> list[dict]:
         step = max(1, len(photos) // max(1, n_per_set))
         for p in photos[::step][:n_per_set]:
             t0 = time.perf_counter()
-            r = popup_photo(p, look, model, name=f"{s}_{p.stem}")
+            r = popup_photo(p, look, model, output=PopupOutput(name=f"{s}_{p.stem}"))
             r["set"] = s
             r["wall_s"] = round(time.perf_counter() - t0, 2)
             out.append(r)

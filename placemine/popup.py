@@ -70,15 +70,15 @@ class PopupTrainConfig:
             raise ValueError("places, per_place and regions must be positive")
 
 
-def labelled_collection(out_dir: str | os.PathLike, seed: int, places: int, per_place: int, regions: int,
-                        width: int = 640, height: int = 480, workers: int | None = None) -> list[tuple[Path, Path]]:
-    """Render a synthetic collection with label images; ``[(photo, labels png), ...]`` of its
-    place photos (distractors have no geometry to learn)."""
-    from placemine.synth import SynthConfig, generate
+def labelled_collection(out_dir: str | os.PathLike, cfg, workers: int | None = None) -> list[tuple[Path, Path]]:
+    """Render the synthetic collection of ``cfg`` (a :class:`placemine.synth.SynthConfig`) with
+    label images; ``[(photo, labels png), ...]`` of its place photos (distractors have no
+    geometry to learn)."""
+    from dataclasses import replace
 
-    cfg = SynthConfig(places=places, per_place=per_place, regions=regions, width=width, height=height,
-                      seed=int(seed), labels=True)
-    gt = generate(out_dir, cfg, workers=workers)
+    from placemine.synth import generate
+
+    gt = generate(out_dir, replace(cfg, labels=True), workers=workers)
     out = Path(out_dir)
     return [(out / rel, out / rec["labels"]) for rel, rec in gt["photos"].items() if rec["place"] is not None]
 
@@ -116,6 +116,14 @@ def region_training_rows(photo: np.ndarray, labels: np.ndarray, cfg: PopupConfig
     return feats, y, n.astype(np.float64)
 
 
+def _synth_config(cfg: PopupTrainConfig, seed: int):
+    """The training world ``seed`` of ``cfg``."""
+    from placemine.synth import SynthConfig
+
+    return SynthConfig(places=cfg.places, per_place=cfg.per_place, regions=cfg.regions, width=cfg.width,
+                       height=cfg.height, seed=int(seed), labels=True)
+
+
 def train_popup_model(cfg: PopupTrainConfig = PopupTrainConfig(), work_dir: str | os.PathLike | None = None,
                       popup_cfg: PopupConfig = PopupConfig(), workers: int | None = None,
                       progress=None) -> tuple[GeometricClassifier, dict]:
@@ -131,8 +139,7 @@ def train_popup_model(cfg: PopupTrainConfig = PopupTrainConfig(), work_dir: str 
     n_photos = 0
     with tempfile.TemporaryDirectory(dir=work_dir, prefix="popup-train-") as tmp:
         for seed in cfg.seeds:
-            pairs = labelled_collection(Path(tmp) / f"seed{seed}", seed, cfg.places, cfg.per_place, cfg.regions,
-                                        cfg.width, cfg.height, workers=workers)
+            pairs = labelled_collection(Path(tmp) / f"seed{seed}", _synth_config(cfg, seed), workers=workers)
             for photo, lab in pairs:
                 X, y, w = region_training_rows(read_rgb(photo), read_labels(lab), popup_cfg)
                 Xs.append(X)
@@ -200,19 +207,30 @@ def overlay(photo: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.nd
     return np.clip((1 - alpha) * photo.astype(np.float32) + alpha * LABEL_RGB[labels], 0, 255).astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class PopupOutput:
+    """What :func:`popup_photo` writes besides the labels, overlay and mesh: the files' stem
+    (default the photo's), whether to write the HTML page, the page's folder (default the
+    output folder) and the page's link back (the explorer's model page)."""
+
+    name: str | None = None
+    page: bool = True
+    page_dir: str | os.PathLike | None = None
+    back_href: str | None = None
+
+
 def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: GeometricClassifier,
-                cfg: PopupConfig = PopupConfig(), focal_px: float | None = None, page: bool = True,
-                name: str | None = None, page_dir: str | os.PathLike | None = None,
-                back_href: str | None = None, use_lines: bool = True) -> dict:
+                cfg: PopupConfig = PopupConfig(), focal_px: float | None = None,
+                output: PopupOutput = PopupOutput()) -> dict:
     """Label a photo, fold it and write the results into ``out_dir``.
 
     Writes ``<name>.labels.png`` (8-bit, the photo's size: 0 ground, 1 vertical, 2 sky),
-    ``<name>.overlay.jpg``, ``<name>.ply`` (the folded mesh, vertex colours) and, with ``page``,
-    ``<name>.html`` (the photo, its labels and the mesh in 3D, offline) in ``page_dir``
-    (default ``out_dir``; the explorer puts its pages beside its other pages). With
-    ``use_lines`` the photo's vanishing points (:mod:`sfm.vanishing`) give the horizon, which
-    constrains the labels (nothing above it is ground, nothing below it sky) and places the
-    fold, and a focal length when neither ``focal_px`` nor EXIF has one.
+    ``<name>.overlay.jpg``, ``<name>.ply`` (the folded mesh, vertex colours) and, with
+    ``output.page``, ``<name>.html`` (the photo, its labels and the mesh in 3D, offline) in
+    ``output.page_dir`` (default ``out_dir``; the explorer puts its pages beside its other
+    pages). With ``cfg.use_lines`` the photo's vanishing points (:mod:`sfm.vanishing`) give
+    the horizon, which constrains the labels (nothing above it is ground, nothing below it
+    sky) and places the fold, and a focal length when neither ``focal_px`` nor EXIF has one.
 
     Returns
     -------
@@ -229,25 +247,14 @@ def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: Geom
     rgb = read_rgb(path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stem = name or Path(path).stem
-    source = "given" if focal_px else None
-    if not focal_px:
-        focal_px = photo_focal_px(path)
-        source = "exif" if focal_px else "default"
-    # The photo's lines: the horizon (the ground's vanishing line) and, without EXIF, a focal.
-    horizon, horizon_line, horizon_source = None, None, "labels"
-    if use_lines:
-        horizon_line, vp_focal = lines_horizon(path, rgb.shape[1], rgb.shape[0], focal_px)
-        if source == "default" and vp_focal:
-            focal_px, source = vp_focal, "vanishing"
-        if horizon_line is not None:
-            a, b, c = (float(v) for v in horizon_line)
-            horizon = -(a * (rgb.shape[1] - 1) / 2.0 + c) / b
+    stem = output.name or Path(path).stem
+    focal_px, source, horizon, horizon_line = _focal_and_horizon(path, rgb, focal_px, cfg.use_lines)
     labels = label_photo(rgb, model, cfg, horizon=horizon_line)
     lab_path = out / f"{stem}.labels.png"
     Image.fromarray(labels).save(lab_path)
     ov_path = out / f"{stem}.overlay.jpg"
     Image.fromarray(overlay(rgb, labels)).save(ov_path, quality=88)
+    horizon_source = "labels"
     if horizon is not None:
         # The lines' horizon where the labels allow it (no ground above it, no sky below).
         lab_small = labels[::4, ::4]
@@ -258,18 +265,7 @@ def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: Geom
            "overlay": str(ov_path), "page": None, "focal_px": None, "focal_source": source,
            "horizon_row_px": None, "horizon_source": horizon_source, "fold_lines": 0, "vertices": 0,
            "faces": 0}
-    mesh = None
-    spread = grey_spread(rgb)
-    if spread < FEATURELESS_GREY_STD:
-        # Nothing in the photo tells ground from sky: the classifier's answer is its position
-        # prior alone, and a model folded from it would be made up.
-        res["note"] = (f"featureless photo (grey-level spread {spread:.2f}): the labels follow position "
-                       "alone, nothing to fold")
-    else:
-        try:
-            mesh = fold(labels, focal_px, cfg, horizon_row_px=horizon)
-        except FoldError as e:
-            res["note"] = str(e)
+    mesh = _fold_photo(rgb, labels, (focal_px, horizon), cfg, res)
     if mesh is not None:
         ply = write_ply(out / f"{stem}.ply", mesh, vertex_colours(rgb, mesh.uv))
         res.update({"mesh": str(ply), "focal_px": round(mesh.camera["focal_px"], 2),
@@ -278,13 +274,50 @@ def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: Geom
                     "faces": int(len(mesh.faces))})
         if not (mesh.face_class == 1).any():
             res["note"] = "no billboard: no vertical region stands on the ground (ground plane only)"
-    if page:
+    if output.page:
         from placemine.explore.popup import write_popup_page
 
-        res["page"] = str(write_popup_page(Path(page_dir or out), out, stem, rgb, ov_path, mesh, res,
-                                           back_href=back_href, assets=page_dir is None))
+        res["page"] = str(write_popup_page(Path(output.page_dir or out), out, stem, rgb, ov_path, mesh, res,
+                                           back_href=output.back_href, assets=output.page_dir is None))
     res["seconds"] = round(time.perf_counter() - t0, 3)
     return res
+
+
+def _focal_and_horizon(path, rgb: np.ndarray, focal_px: float | None, use_lines: bool):
+    """The focal length and where it came from ("given", "exif", "vanishing" or "default"),
+    and the lines' horizon: its row at the image's centre and its line (None without)."""
+    source = "given" if focal_px else None
+    if not focal_px:
+        focal_px = photo_focal_px(path)
+        source = "exif" if focal_px else "default"
+    # The photo's lines: the horizon (the ground's vanishing line) and, without EXIF, a focal.
+    horizon, horizon_line = None, None
+    if use_lines:
+        horizon_line, vp_focal = lines_horizon(path, rgb.shape[1], rgb.shape[0], focal_px)
+        if source == "default" and vp_focal:
+            focal_px, source = vp_focal, "vanishing"
+        if horizon_line is not None:
+            a, b, c = (float(v) for v in horizon_line)
+            horizon = -(a * (rgb.shape[1] - 1) / 2.0 + c) / b
+    return focal_px, source, horizon, horizon_line
+
+
+def _fold_photo(rgb: np.ndarray, labels: np.ndarray, camera: tuple, cfg: PopupConfig, res: dict):
+    """The folded mesh of the labels (``camera``: focal length and horizon row), or None with
+    ``res["note"]`` saying why."""
+    focal_px, horizon = camera
+    spread = grey_spread(rgb)
+    if spread < FEATURELESS_GREY_STD:
+        # Nothing in the photo tells ground from sky: the classifier's answer is its position
+        # prior alone, and a model folded from it would be made up.
+        res["note"] = (f"featureless photo (grey-level spread {spread:.2f}): the labels follow position "
+                       "alone, nothing to fold")
+        return None
+    try:
+        return fold(labels, focal_px, cfg, horizon_row_px=horizon)
+    except FoldError as e:
+        res["note"] = str(e)
+        return None
 
 
 def pixel_accuracy(pred: np.ndarray, truth: np.ndarray) -> dict:

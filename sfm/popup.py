@@ -61,6 +61,9 @@ class PopupConfig:
     horizon_veto_max : float
         The largest share of the pixels labelled ground (or sky) that a horizon from the lines
         may relabel (:func:`label_photo`); beyond it the labels are kept.
+    use_lines : bool
+        ``placemine.popup.popup_photo``: the photo's vanishing points give the horizon (and a
+        focal length when neither the caller nor EXIF has one).
     """
 
     work_px: int = 320
@@ -72,6 +75,7 @@ class PopupConfig:
     grid_px: int = 2
     fold_tolerance_px: float = 4.0
     horizon_veto_max: float = 0.5
+    use_lines: bool = True
 
     def __post_init__(self):
         if self.work_px < 64:

@@ -50,8 +50,6 @@ KNOWN = {
     ('placemine.explore.plots', 'geolocation_holdout', 'holdout_fraction'),
     ('placemine.explore.plots', 'geolocation_holdout', 'seed'),
     ('placemine.explore.plots', 'match_graph', 'seed'),
-    ('placemine.popup', 'labelled_collection', 'height'),
-    ('placemine.popup', 'labelled_collection', 'width'),
     ('placemine.popup', 'overlay', 'alpha'),
     ('sfm.match', 'iter_matches', 'chunk_pairs'),
     ('sfm.metrology', 'height_from_model', 'min_points'),

@@ -51,7 +51,7 @@ def popup(photo, out_dir, focal_px, model_path, no_page, db_path, as_json):  # n
     database needed) or a stored photo's image id or path. Writes DIR/<name>.labels.png
     (0 ground, 1 vertical, 2 sky), DIR/<name>.ply and DIR/<name>.html."""
     from index.imageio import ImageDecodeError
-    from placemine.popup import popup_photo
+    from placemine.popup import PopupOutput, popup_photo
     from sfm.popup import load_model
 
     path, stored_focal = (photo, None) if os.path.isfile(photo) else _stored_photo(photo, db_path)
@@ -60,7 +60,8 @@ def popup(photo, out_dir, focal_px, model_path, no_page, db_path, as_json):  # n
     except ValueError as e:
         raise click.ClickException(str(e)) from None
     try:
-        res = popup_photo(path, out_dir, model, focal_px=focal_px or stored_focal, page=not no_page)
+        res = popup_photo(path, out_dir, model, focal_px=focal_px or stored_focal,
+                          output=PopupOutput(page=not no_page))
     except OSError as e:
         raise click.ClickException(f"cannot write into {out_dir}: {e.strerror or e}") from None
     except (ValueError, ImageDecodeError) as e:

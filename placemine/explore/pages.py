@@ -343,7 +343,7 @@ def popup_page_name(image_id: int) -> str:
 def _model_popup(out: Path, view: D.ModelView, photos: dict, model_href: str, state: dict) -> str | None:
     """The pop-up page of the model's first registered photo (its file must be readable);
     None when there is none. ``state`` caches the classifier and counts failures."""
-    from placemine.popup import popup_photo
+    from placemine.popup import PopupOutput, popup_photo
     from sfm.popup import load_model
 
     if not len(view.image_ids):
@@ -363,8 +363,8 @@ def _model_popup(out: Path, view: D.ModelView, photos: dict, model_href: str, st
         k = int(np.flatnonzero(view.image_ids == iid)[0])
         focal = float(view.camera["focal_px"][k]) * float(photos["width"][r]) / max(float(view.camera["width"][k]), 1.0)
         page = popup_page_name(iid)
-        popup_photo(src, out / "popup", state["model"], focal_px=focal, name=page[:-5], page_dir=out,
-                    back_href=model_href)
+        popup_photo(src, out / "popup", state["model"], focal_px=focal,
+                    output=PopupOutput(name=page[:-5], page_dir=out, back_href=model_href))
     except Exception as e:  # noqa: BLE001 - a photo that cannot be popped up must not stop the explorer
         state.setdefault("errors", []).append(f"{iid}: {type(e).__name__}: {e}")
         return None

@@ -70,8 +70,10 @@ def test_trees_as_arrays_predict_what_scikit_learn_predicts(tmp_path):
 
 
 def _rows(tmp, seed):
-    pairs = labelled_collection(tmp / f"s{seed}", seed, places=3, per_place=2, regions=3, width=320, height=240,
-                                workers=1)
+    from placemine.synth import SynthConfig
+
+    pairs = labelled_collection(tmp / f"s{seed}", SynthConfig(places=3, per_place=2, regions=3, width=320,
+                                                              height=240, seed=seed), workers=1)
     out = [region_training_rows(read_rgb(p), read_labels(lab)) for p, lab in pairs]
     return pairs, out
 
