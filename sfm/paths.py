@@ -46,6 +46,31 @@ class PathConfig:
             raise ValueError("step must be >= 0")
 
 
+def path_edges(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers: np.ndarray,
+               cfg: PathConfig = PathConfig()) -> dict[str, np.ndarray]:
+    """The path graph's edges: the verified pairs a step may take, with their transition cost.
+
+    Parameters
+    ----------
+    axes : (R, 3) float64 unit optical axes in the world frame
+    pair_a, pair_b : (E,) int64 rows of the verified pairs ; inliers : (E,) int64
+
+    Returns
+    -------
+    dict
+        ``a``, ``b`` (K,) int64 rows, ``inliers`` (K,) int64, ``angle_deg``, ``cost`` (K,)
+        float64: the pairs with ``min_inliers`` inliers turning at most ``max_angle_deg``.
+    """
+    pair_a, pair_b = np.asarray(pair_a, np.int64), np.asarray(pair_b, np.int64)
+    inliers = np.asarray(inliers, np.int64)
+    cosang = np.clip((axes[pair_a] * axes[pair_b]).sum(1), -1, 1)
+    angle = np.degrees(np.arccos(cosang))
+    ok = (inliers >= cfg.min_inliers) & (angle <= cfg.max_angle_deg) & (pair_a != pair_b)
+    a, b, n, ang = pair_a[ok], pair_b[ok], inliers[ok], angle[ok]
+    cost = (ang / cfg.max_angle_deg) ** 2 + cfg.min_inliers / n + cfg.step
+    return {"a": a, "b": b, "inliers": n, "angle_deg": ang, "cost": cost}
+
+
 def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers: np.ndarray, start: int, goal: int,
               cfg: PathConfig = PathConfig()) -> tuple[list[int], list[dict]] | None:
     """The cheapest path between two photos (rows), or None when none exists.
@@ -64,11 +89,8 @@ def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers:
     from scipy.sparse.csgraph import dijkstra
 
     R = len(axes)
-    cosang = np.clip((axes[pair_a] * axes[pair_b]).sum(1), -1, 1)
-    angle = np.degrees(np.arccos(cosang))
-    ok = (inliers >= cfg.min_inliers) & (angle <= cfg.max_angle_deg) & (pair_a != pair_b)
-    a, b, n, ang = pair_a[ok], pair_b[ok], inliers[ok], angle[ok]
-    cost = (ang / cfg.max_angle_deg) ** 2 + cfg.min_inliers / n + cfg.step
+    e = path_edges(axes, pair_a, pair_b, inliers, cfg)
+    a, b, n, ang, cost = e["a"], e["b"], e["inliers"], e["angle_deg"], e["cost"]
     G = csr_matrix((np.r_[cost, cost], (np.r_[a, b], np.r_[b, a])), shape=(R, R))
     dist, pred = dijkstra(G, indices=start, return_predecessors=True)
     if not np.isfinite(dist[goal]):
@@ -84,6 +106,25 @@ def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers:
     return rows, steps
 
 
+def read_path_graph(store: Store, reconstruction_id: int) -> dict[str, np.ndarray]:
+    """One model's photos and the verified pairs among them, as :func:`plan_path` takes them.
+
+    Returns
+    -------
+    dict
+        ``image_id`` (R,) int64 by id, ``axes`` (R, 3) float64 optical axes (model frame),
+        ``a``, ``b`` (E,) int64 rows of the verified pairs, ``inliers`` (E,) int64.
+    """
+    from sfm.readers import read_verified_pairs
+    from sfm.views import read_model_cameras_px
+
+    cams = read_model_cameras_px(store, reconstruction_id)
+    pairs = read_verified_pairs(store, cams.image_id)
+    return {"image_id": cams.image_id, "axes": cams.R[:, 2, :],
+            "a": np.searchsorted(cams.image_id, pairs["image_id_a"]),
+            "b": np.searchsorted(cams.image_id, pairs["image_id_b"]), "inliers": pairs["n_inliers"]}
+
+
 def find_path(store: Store, image_a: int, image_b: int, cfg: PathConfig = PathConfig()) -> dict:
     """The path from photo ``image_a`` to ``image_b`` in the largest model registering both.
 
@@ -97,8 +138,7 @@ def find_path(store: Store, image_a: int, image_b: int, cfg: PathConfig = PathCo
     LookupError
         A photo is not registered, the two are in no common model, or no path joins them.
     """
-    from sfm.readers import read_reconstructions, read_registrations, read_verified_pairs
-    from sfm.views import read_model_cameras_px
+    from sfm.readers import read_reconstructions, read_registrations
 
     reg = read_registrations(store, [image_a, image_b])
     models = {i: set(reg["reconstruction_id"][reg["image_id"] == i].tolist()) for i in (image_a, image_b)}
@@ -109,14 +149,12 @@ def find_path(store: Store, image_a: int, image_b: int, cfg: PathConfig = PathCo
     if not common:
         raise LookupError("the two photos are in different models: no path joins them")
     rid = next(int(m["reconstruction_id"]) for m in read_reconstructions(store) if m["reconstruction_id"] in common)
-    cams = read_model_cameras_px(store, rid)
-    pairs = read_verified_pairs(store, cams.image_id)
-    axes = cams.R[:, 2, :]
-    ra = np.searchsorted(cams.image_id, pairs["image_id_a"])
-    rb = np.searchsorted(cams.image_id, pairs["image_id_b"])
-    res = plan_path(axes, ra, rb, pairs["n_inliers"], cams.row(image_a), cams.row(image_b), cfg)
+    g = read_path_graph(store, rid)
+    ids = g["image_id"]
+    res = plan_path(g["axes"], g["a"], g["b"], g["inliers"], int(np.searchsorted(ids, image_a)),
+                    int(np.searchsorted(ids, image_b)), cfg)
     if res is None:
         raise LookupError(f"no path: no chain of steps with >= {cfg.min_inliers} inliers and turns <= "
                           f"{cfg.max_angle_deg:g} degrees joins the two photos")
     rows, steps = res
-    return {"image_ids": [int(cams.image_id[r]) for r in rows], "steps": steps}
+    return {"image_ids": [int(ids[r]) for r in rows], "steps": steps}

@@ -602,3 +602,16 @@ def read_related(store: Store, image_id: int) -> dict[str, list[int]] | None:
             "ORDER BY relation, rank", [rid, int(image_id)]).fetchall():
         out[str(rel)].append(int(other))
     return out
+
+
+def read_model_related(store: Store, reconstruction_id: int) -> dict[int, dict[str, list[int]]]:
+    """Every photo's related views in one model: ``{image_id: {relation: [other image id, ...]}}``
+    best first (only the relations a photo has; empty before the related views stage ran)."""
+    if not _ready(store) or not store.has_table("related_views"):
+        return {}
+    out: dict[int, dict[str, list[int]]] = {}
+    for iid, rel, other in store.con.execute(
+            "SELECT image_id, relation, other_image_id FROM related_views WHERE reconstruction_id = ? "
+            "ORDER BY image_id, relation, rank", [int(reconstruction_id)]).fetchall():
+        out.setdefault(int(iid), {}).setdefault(str(rel), []).append(int(other))
+    return out

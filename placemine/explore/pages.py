@@ -22,6 +22,7 @@ from index.store import Store
 from placemine.explore import data as D
 from placemine.explore import figures as F
 from placemine.explore.thumbs import make_thumbnails
+from placemine.explore.viewer import model_viewer, model_viewer_annotations, viewer_section_html
 from placemine.jsonable import json_default
 from placemine.wording import count
 from summarize import readers as summarize_readers
@@ -107,7 +108,7 @@ def write_assets(out_dir: Path) -> None:
         if not p.is_file() or p.stat().st_size != len(js.encode()):
             p.write_text(js, encoding="utf-8")
     (a / "world_110m.js").write_text(geo_assets_js(), encoding="utf-8")
-    for name in ("explorer.js", "explorer.css"):
+    for name in ("explorer.js", "explorer.css", "viewer.js"):
         shutil.copyfile(ASSETS / name, a / name)
     if partial_bundles():
         for kind in ("gl3d", "geo"):
@@ -128,7 +129,7 @@ def partial_bundles() -> bool:
         (ASSETS / f"plotly-{k}.min.js").is_file() for k in ("gl3d", "geo"))
 
 
-def _page(title: str, subtitle: str, body: str, payload: dict, geo: bool) -> str:
+def _page(title: str, subtitle: str, body: str, payload: dict, geo: bool, after: tuple[str, ...] = ()) -> str:
     scripts = ['<script src="assets/world_110m.js"></script>'] if geo else []
     bundle = ("plotly-geo.min.js" if geo else "plotly-gl3d.min.js") if partial_bundles() else "plotly.min.js"
     scripts.append(f'<script src="assets/{bundle}"></script>')
@@ -140,7 +141,8 @@ def _page(title: str, subtitle: str, body: str, payload: dict, geo: bool) -> str
             f"{''.join(scripts)}</head><body>\n<header><h1>{esc(title)}</h1>"
             f"<div class=\"sub\">{subtitle}</div></header>\n<main>\n{body}\n</main>\n"
             f"<script type=\"application/json\" id=\"pm-data\">{json_for_script(payload)}</script>\n"
-            "<script src=\"assets/explorer.js\"></script>\n</body></html>\n")
+            "<script src=\"assets/explorer.js\"></script>\n"
+            + "".join(f"<script src=\"assets/{esc(a)}\"></script>\n" for a in after) + "</body></html>\n")
 
 
 def _fmt(v, digits: int = 3) -> str:
@@ -265,8 +267,9 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
 
 
 def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000,
-               popup_href: str | None = None) -> str:
-    """The HTML of one model's page (``popup_href``: the pop-up page of one of its photos)."""
+               popup_href: str | None = None, viewer: dict | None = None) -> str:
+    """The HTML of one model's page (``popup_href``: the pop-up page of one of its photos;
+    ``viewer``: :func:`placemine.explore.viewer.viewer_payload`, the photo viewer's data)."""
     rows = {int(i): k for k, i in enumerate(photos["image_id"].tolist())}
     reg = set(view.image_ids.tolist())
     shown = set(view.component_image_ids.tolist()) | reg
@@ -317,6 +320,7 @@ def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_
 its neighbours in the match graph.</p>
 <div id="viewer"><div id="model3d" class="plot"></div>
 <aside id="camera-panel"><p class="note">Click a camera or a photo.</p></aside></div></section>
+{viewer_section_html() if viewer else ""}
 <section><h2>Quality</h2><div class="row"><div id="hist_err" class="plot"></div><div id="hist_len" class="plot"></div></div>
 <table><tr><th>mean reprojection error (px)</th><td class="num">{_fmt(info.get('mean_reproj_error_px'))}</td>
 <th>mean track length</th><td class="num">{_fmt(info.get('mean_track_length'))}</td>
@@ -332,8 +336,11 @@ its neighbours in the match graph.</p>
                "photos": photos_json,
                "neighbours": {str(k): v for k, v in view.neighbours.items()},
                "initial_camera": int(view.image_ids[0]) if len(view.image_ids) else None}
+    if viewer:
+        payload["viewer"] = viewer
     sub = (f"model {view.reconstruction_id} of place {int(info['component_id'])} · {esc(store.path)}")
-    return _page(f"placemine: model {view.reconstruction_id}", sub, body, payload, geo=False)
+    return _page(f"placemine: model {view.reconstruction_id}", sub, body, payload, geo=False,
+                 after=("viewer.js",) if viewer else ())
 
 
 def popup_page_name(image_id: int) -> str:
@@ -403,6 +410,7 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     pages.append(str(out / "index.html"))
     it = models
     state: dict = {}
+    annotations = model_viewer_annotations(store)
     if progress:
         from tqdm import tqdm
 
@@ -413,7 +421,9 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
         href = _model_popup(out, view, photos, p.name, state) if popups else None
         if href:
             pages.append(str(out / href))
-        p.write_text(model_page(store, view, photos, thumbs, max_points, popup_href=href), encoding="utf-8")
+        viewer = model_viewer(store, view, photos, annotations, out) if len(view.image_ids) else None
+        p.write_text(model_page(store, view, photos, thumbs, max_points, popup_href=href, viewer=viewer),
+                     encoding="utf-8")
         pages.append(str(p))
     missing = sum(1 for v in thumbs.values() if v is None)
     return {"out": str(out / "index.html"), "pages": len(pages), "models": len(models), "places": len(places),

@@ -51,6 +51,16 @@
       });
       panel.appendChild(dl);
     }
+    var pv = window.placemineViewer;
+    if (pv && data.viewer && data.viewer.cams.image_id.indexOf(Number(imageId)) >= 0) {
+      var go = el("button", "pv-view-from", "view from this photo");
+      go.type = "button";
+      go.addEventListener("click", function () {
+        pv.goTo(Number(imageId));
+        document.getElementById("photoview").scrollIntoView({block: "start"});
+      });
+      panel.appendChild(go);
+    }
     var nb = (data.neighbours || {})[String(imageId)] || [];
     panel.appendChild(el("h4", null, nb.length ? ("match-graph neighbours (" + nb.length + ")") :
                                                   "no verified neighbours"));
