@@ -92,13 +92,16 @@ def views_script_name(reconstruction_id: int) -> str:
     return f"model_{int(reconstruction_id)}_views.js"
 
 
-def viewer_payload(store: Store, view, mv, annotations: list[dict], paths: dict[int, str]) -> dict:
-    """The model page's ``viewer`` data.
+def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: dict[str, np.ndarray],
+                   annotations: list[dict], paths: dict[int, str]) -> dict:
+    """The model page's ``viewer`` data (pure: the store is read by :func:`model_viewer`).
 
     Parameters
     ----------
     view : :class:`placemine.explore.data.ModelView` (its frame: ENU when geo-registered)
     mv : :class:`sfm.views.ModelViews` of the same model
+    related : :func:`sfm.views.read_model_related` of the model
+    graph : :func:`sfm.paths.read_path_graph` of the model (rows of ``mv.cams``)
     annotations : :func:`sfm.annotate.transfers` of the store (placed ones are kept)
     paths : {image_id: stored path}
 
@@ -113,8 +116,7 @@ def viewer_payload(store: Store, view, mv, annotations: list[dict], paths: dict[
         ``cost``, ``inliers``, ``angle_deg``); ``photos_of`` settings; ``views_src``;
         ``orbits`` [{kind, photos: [image_id, ...]}].
     """
-    from sfm.paths import path_edges, read_path_graph
-    from sfm.views import read_model_related
+    from sfm.paths import path_edges
 
     c = mv.cams
     geo = view.info.get("enu_from_model")
@@ -124,10 +126,9 @@ def viewer_payload(store: Store, view, mv, annotations: list[dict], paths: dict[
         R = np.einsum("nij,kj->nik", R, r)   # cam_from_enu = cam_from_model r^T (scale drops out)
         centre = s * centre @ r.T + t
         depth = s * depth
-    g = read_path_graph(store, view.reconstruction_id)
-    if not np.array_equal(g["image_id"], c.image_id):
-        raise AssertionError("the path graph and the cameras disagree on the model's photos")
-    e = path_edges(g["axes"], g["a"], g["b"], g["inliers"])
+    if not np.array_equal(graph["image_id"], c.image_id):
+        raise ValueError("the path graph and the cameras disagree on the model's photos")
+    e = path_edges(graph["axes"], graph["a"], graph["b"], graph["inliers"])
     ids = set(c.image_id.tolist())
     anns: dict[str, list[dict]] = {}
     for a in annotations:
@@ -135,13 +136,12 @@ def viewer_payload(store: Store, view, mv, annotations: list[dict], paths: dict[
             anns.setdefault(str(a["image_id"]), []).append(
                 {"label": a["label"], "box": a["box"], "n_points": a["n_points"],
                  "source": paths.get(a["source_image_id"], str(a["source_image_id"]))})
-    related = {str(k): v for k, v in read_model_related(store, view.reconstruction_id).items() if k in ids}
     return {"reconstruction_id": int(view.reconstruction_id),
             "cams": {"image_id": c.image_id.tolist(), "centre": _rounded(centre), "rotation": _rounded(R, 8),
                      "focal_px": _rounded(c.focal_px, 3), "cx_px": _rounded(c.cx_px, 3), "cy_px": _rounded(c.cy_px, 3),
                      "width": _rounded(c.width, 1), "height": _rounded(c.height, 1),
                      "depth": [None if not np.isfinite(d) else round(float(d), 6) for d in depth]},
-            "related": related, "annotations": anns,
+            "related": {str(k): v for k, v in related.items() if k in ids}, "annotations": anns,
             "graph": {"a": e["a"].tolist(), "b": e["b"].tolist(), "cost": [float(v) for v in e["cost"]],
                       "inliers": e["inliers"].tolist(), "angle_deg": _rounded(e["angle_deg"], 2)},
             "photos_of": photos_of_settings(), "views_src": views_script_name(view.reconstruction_id),
@@ -161,12 +161,14 @@ def model_viewer(store: Store, view, photos: dict, annotations: list[dict], out_
     (:func:`viewer_payload`)."""
     from pathlib import Path
 
-    from sfm.views import read_model_views
+    from sfm.paths import read_path_graph
+    from sfm.views import read_model_related, read_model_views
 
-    mv = read_model_views(store, view.reconstruction_id)
-    (Path(out_dir) / views_script_name(view.reconstruction_id)).write_text(views_script(mv), encoding="utf-8")
+    rid = view.reconstruction_id
+    mv = read_model_views(store, rid)
+    (Path(out_dir) / views_script_name(rid)).write_text(views_script(mv), encoding="utf-8")
     paths = {int(i): str(p) for i, p in zip(photos["image_id"].tolist(), photos["path"], strict=True)}
-    return viewer_payload(store, view, mv, annotations, paths)
+    return viewer_payload(view, mv, read_model_related(store, rid), read_path_graph(store, rid), annotations, paths)
 
 
 def viewer_section_html() -> str:

@@ -224,12 +224,12 @@
     return Promise.resolve(Number(id));
   }
 
-  var DURATION_MS = 900;
+  var DURATION_MS = 900;  // a transition's length (placemineViewer.duration_ms overrides it)
   function goTo(id, ms) {
     var r = rowOf[String(id)];
     if (r === undefined) return Promise.reject(new Error("not a registered photo of this model: " + id));
     if (S.row === null || S.row === r) return viewFrom(id);
-    var from = S.view, to = photoView(r), r0 = S.row, dur = ms === undefined ? DURATION_MS : ms;
+    var from = S.view, to = photoView(r), r0 = S.row, dur = ms !== undefined ? ms : (window.placemineViewer || {}).duration_ms || DURATION_MS;
     S.busy = true; S.row = null; updateControls();
     return new Promise(function (resolve) {
       var t0 = performance.now();
@@ -258,27 +258,25 @@
   }
 
   // --- paths: Dijkstra over the path graph's edges and costs (sfm.paths.path_edges) ---------------
-  var adj = null;
-  function pathRows(a, b) {
-    if (!adj) {
-      adj = []; for (var r = 0; r < nCams; r++) adj.push([]);
-      var g = V.graph;
-      for (var e = 0; e < g.a.length; e++) { adj[g.a[e]].push([g.b[e], g.cost[e]]); adj[g.b[e]].push([g.a[e], g.cost[e]]); }
-    }
-    var dist = new Float64Array(nCams).fill(Infinity), pred = new Int32Array(nCams).fill(-1), done = new Uint8Array(nCams);
-    dist[a] = 0;
-    for (;;) {
+  function dijkstra(n, g, start, goal) {  // rows of the cheapest path over edges {a, b, cost}, or null
+    var adj = [], r, e;
+    for (r = 0; r < n; r++) adj.push([]);
+    for (e = 0; e < g.a.length; e++) { adj[g.a[e]].push([g.b[e], g.cost[e]]); adj[g.b[e]].push([g.a[e], g.cost[e]]); }
+    var dist = new Float64Array(n).fill(Infinity), pred = new Int32Array(n).fill(-1), done = new Uint8Array(n);
+    dist[start] = 0;
+    for (;;) {  // O(n^2): a model's photos are a few thousand at most
       var u = -1;
-      for (var k = 0; k < nCams; k++) if (!done[k] && dist[k] < Infinity && (u < 0 || dist[k] < dist[u])) u = k;
-      if (u < 0 || u === b) break;
+      for (var k = 0; k < n; k++) if (!done[k] && dist[k] < Infinity && (u < 0 || dist[k] < dist[u])) u = k;
+      if (u < 0 || u === goal) break;
       done[u] = 1;
       adj[u].forEach(function (nb) { var d = dist[u] + nb[1]; if (d < dist[nb[0]]) { dist[nb[0]] = d; pred[nb[0]] = u; } });
     }
-    if (!isFinite(dist[b])) return null;
-    var rows = [b];
-    while (rows[rows.length - 1] !== a) rows.push(pred[rows[rows.length - 1]]);
+    if (!isFinite(dist[goal])) return null;
+    var rows = [goal];
+    while (rows[rows.length - 1] !== start) rows.push(pred[rows[rows.length - 1]]);
     return rows.reverse();
   }
+  function pathRows(a, b) { return dijkstra(nCams, V.graph, a, b); }
   function pathTo(fromId, toId) {
     var rows = pathRows(rowOf[String(fromId)], rowOf[String(toId)]);
     return rows ? rows.map(function (r) { return cams.image_id[r]; }) : null;
@@ -543,11 +541,12 @@
   });
 
   window.placemineViewer = {
-    viewFrom: viewFrom, goTo: goTo, step: step, pathTo: pathTo, play: play, photosOf: photosOf,
+    viewFrom: viewFrom, goTo: goTo, step: step, pathTo: pathTo, play: play, photosOf: photosOf, dijkstra: dijkstra,
     related: related,
     state: function () {
       var v = S.view;
       return {image_id: S.row === null ? null : cams.image_id[S.row], busy: S.busy, played: S.played.slice(),
+              drawn: S.drawn, highlight: S.highlight,
               frames: S.frames, canvas: [CW, CH],
               camera: v ? {centre: v.c.slice(), rotation: matFromQuat(v.q), focal_px: v.f, principal_px: [v.px, v.py],
                            fov_deg: [2 * Math.atan(CW / 2 / v.f) * 180 / Math.PI, 2 * Math.atan(CH / 2 / v.f) * 180 / Math.PI]} : null,
