@@ -113,7 +113,7 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
         ``width``, ``height`` (R,) in file pixels, ``depth`` (R,) median point depth in that
         frame; ``related`` {image_id: {relation: [image_id, ...]}}; ``annotations``
         {image_id: [{label, box, n_points, source}]}; ``graph`` (rows of ``cams``: ``a``, ``b``,
-        ``cost``, ``inliers``, ``angle_deg``); ``photos_of`` settings; ``views_src``;
+        ``cost``); ``photos_of`` settings; ``views_src``;
         ``orbits`` [{kind, photos: [image_id, ...]}].
     """
     from sfm.paths import path_edges
@@ -142,8 +142,8 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
                      "width": _rounded(c.width, 1), "height": _rounded(c.height, 1),
                      "depth": [None if not np.isfinite(d) else round(float(d), 6) for d in depth]},
             "related": {str(k): v for k, v in related.items() if k in ids}, "annotations": anns,
-            "graph": {"a": e["a"].tolist(), "b": e["b"].tolist(), "cost": [float(v) for v in e["cost"]],
-                      "inliers": e["inliers"].tolist(), "angle_deg": _rounded(e["angle_deg"], 2)},
+            # costs to 1e-10: two paths closer than that in cost are equally good moves
+            "graph": {"a": e["a"].tolist(), "b": e["b"].tolist(), "cost": _rounded(e["cost"], 10)},
             "photos_of": photos_of_settings(), "views_src": views_script_name(view.reconstruction_id),
             "orbits": []}
 

@@ -215,12 +215,33 @@
     render(); updateControls();
   }
 
+  // plotly's overview stands at the camera too (its field of view is fixed at 45 degrees, so
+  // the photo view above is the exact one): plotly's scene coordinates put each axis's range
+  // at [-aspect / 2, aspect / 2]
+  function plotlyCamera(r) {
+    var gd = document.getElementById("model3d");
+    if (!gd || !gd.layout || !gd.layout.scene || !window.Plotly) return null;
+    var sc = gd.layout.scene, ax = [sc.xaxis, sc.yaxis, sc.zaxis], asp = sc.aspectratio || {x: 1, y: 1, z: 1};
+    var a = [asp.x, asp.y, asp.z];
+    if (!ax.every(function (x) { return x && x.range; })) return null;
+    var span = ax.map(function (x) { return x.range[1] - x.range[0]; });
+    function pos(X) { return [0, 1, 2].map(function (i) { return a[i] * (X[i] - (ax[i].range[0] + ax[i].range[1]) / 2) / span[i]; }); }
+    function dir(D) { return [0, 1, 2].map(function (i) { return a[i] * D[i] / span[i]; }); }
+    var m = rot(r), c = centre(r), d = cams.depth[r] || 1;
+    var eye = pos(c), at = pos([c[0] + d * m[6], c[1] + d * m[7], c[2] + d * m[8]]), up = dir([-m[3], -m[4], -m[5]]);
+    var xyz = function (v) { return {x: v[0], y: v[1], z: v[2]}; };
+    var cam = {eye: xyz(eye), center: xyz(at), up: xyz(up)};
+    Plotly.relayout(gd, {"scene.camera": cam});
+    return cam;
+  }
+
   function viewFrom(id) {
     var r = rowOf[String(id)];
     if (r === undefined) throw new Error("not a registered photo of this model: " + id);
     S.played.push(Number(id));
     rest(r);
     if (window.placemineShowCamera) window.placemineShowCamera(cams.image_id[r], true);
+    if (!S.playing) S.plotly = plotlyCamera(r);
     return Promise.resolve(Number(id));
   }
 
@@ -283,9 +304,14 @@
   }
   function play(ids, ms) {
     S.played = [];
+    S.playing = true;  // the overview follows at the end, not at every photo (each redraw is slow)
     var p = viewFrom(ids[0]);
     ids.slice(1).forEach(function (id) { p = p.then(function () { return goTo(id, ms); }); });
-    return p.then(function () { return S.played.slice(); });
+    return p.then(function () {
+      S.playing = false;
+      S.plotly = plotlyCamera(S.row);
+      return S.played.slice();
+    });
   }
 
   // --- photos-of a drawn box: sfm.views.photos_of's formula over the shipped observations --------
@@ -546,7 +572,7 @@
     state: function () {
       var v = S.view;
       return {image_id: S.row === null ? null : cams.image_id[S.row], busy: S.busy, played: S.played.slice(),
-              drawn: S.drawn, highlight: S.highlight,
+              drawn: S.drawn, highlight: S.highlight, overview_camera: S.plotly || null,
               frames: S.frames, canvas: [CW, CH],
               camera: v ? {centre: v.c.slice(), rotation: matFromQuat(v.q), focal_px: v.f, principal_px: [v.px, v.py],
                            fov_deg: [2 * Math.atan(CW / 2 / v.f) * 180 / Math.PI, 2 * Math.atan(CH / 2 / v.f) * 180 / Math.PI]} : null,

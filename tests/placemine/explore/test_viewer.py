@@ -136,15 +136,25 @@ def test_view_from_photo_sets_camera_and_shows_photo(model_page, explorer_out, e
                        .resize((got.shape[1], got.shape[0])), np.float64)
     assert np.abs(got - ref).mean() < 12
     assert np.abs(got - other).mean() > 2 * np.abs(got - ref).mean()  # that photo, not another
-    page.screenshot(artefacts / "viewer_page.png")
+    # plotly's overview stands there too: its eye is the camera centre in plotly's scene units
+    # (each axis's range mapped to [-aspect / 2, aspect / 2])
+    page.wait_for("document.getElementById('model3d')._fullLayout.scene.camera.eye.x === "
+                  "placemineViewer.state().overview_camera.eye.x", 30)
+    scene = page.evaluate("document.getElementById('model3d').layout.scene")
+    eye = page.evaluate("document.getElementById('model3d')._fullLayout.scene.camera.eye")
+    for k, ax in enumerate("xyz"):
+        lo, hi = scene[f"{ax}axis"]["range"]
+        assert eye[ax] == pytest.approx(scene["aspectratio"][ax] * (want["centre"][k] - (lo + hi) / 2) / (hi - lo),
+                                        abs=1e-6)
+    page.evaluate("window.scrollTo(0, 0)")
+    page.screenshot(artefacts / "viewer_overview_at_camera.png")
     _clean(page)
 
 
 @browser_test
-def test_step_along_an_arrow(model_page, explorer_out, explore_db, artefacts):
+def test_step_along_an_arrow(model_page, explore_db, artefacts):
     from sfm.views import read_related
 
-    out, _ = explorer_out
     page = model_page
     with Store(explore_db, read_only=True) as store:
         ids = _registered(store)
@@ -227,10 +237,9 @@ def test_photos_of_a_drawn_box_is_photos_of(model_page, explorer_out, explore_db
 
 
 @browser_test
-def test_path_played(model_page, explorer_out, explore_db, artefacts):
+def test_path_played(model_page, explore_db, artefacts):
     from sfm.paths import find_path
 
-    out, _ = explorer_out
     page = model_page
     with Store(explore_db, read_only=True) as store:
         ids = _registered(store)
@@ -247,12 +256,11 @@ def test_path_played(model_page, explorer_out, explore_db, artefacts):
 
 
 @browser_test
-def test_page_dijkstra_is_plan_paths(model_page, explorer_out):
+def test_page_dijkstra_is_plan_paths(model_page):
     """On a graph where the cheapest path takes several steps, the page's search finds the one
     ``sfm.paths.plan_path`` finds over ``path_edges``' costs."""
     from sfm.paths import path_edges, plan_path
 
-    out, _ = explorer_out
     page = model_page
     rng = np.random.default_rng(4)
     n = 40
