@@ -240,6 +240,7 @@ def main() -> None:
     ap.add_argument("--per-place", type=int, default=25)
     ap.add_argument("--boxes", type=int, default=6, help="Boxes per source photo.")
     ap.add_argument("--see", type=float, default=0.2, help="Share of box samples a photo must truly see.")
+    ap.add_argument("--fractions", default="0.2,0.25,0.3", help="Transfer min_fraction values also scored.")
     ap.add_argument("--ring", type=int, default=1000, help="Cameras of the speed ring (0: skip).")
     ap.add_argument("--captures", default="mixed,orbit,panorama", help="Capture patterns scored ('' : none).")
     ap.add_argument("--capture-work", default="/tmp/browse-capture")
@@ -252,7 +253,7 @@ def main() -> None:
     from index.store import Store
     from placemine.synth import read_ground_truth
     from placemine.synth.visibility import visible_mask
-    from sfm.annotate import annotate, transfers
+    from sfm.annotate import TransferConfig, annotate, transfers
     from sfm.views import photo_model, photos_of, read_related, related_views, run_related
 
     report = {"bench": "browse", **run_started()}
@@ -268,6 +269,8 @@ def main() -> None:
     po_tp = po_fp = po_fn = 0
     rel_ok: dict[str, list[bool]] = {}
     t_annotate, t_photos_of, t_transfer = [], [], []
+    fractions = [float(v) for v in args.fractions.split(",") if v]
+    sweep = {f: {"iou": [], "false": 0} for f in fractions}
     with Store(copy) as store:
         t0 = time.perf_counter()
         counts = run_related(store)
@@ -329,6 +332,9 @@ def main() -> None:
                 t1 = time.perf_counter()
                 got = {r["image_id"]: r for r in transfers(store, annotation_id=a["annotation_id"])}
                 t_transfer.append(time.perf_counter() - t1)
+                alt = {f: {r["image_id"]: r["box"] for r in transfers(store, cfg=TransferConfig(min_fraction=f),
+                                                                     annotation_id=a["annotation_id"])}
+                       for f in fractions}
                 t1 = time.perf_counter()
                 hits = {h["image_id"] for h in photos_of(store, s, box)} - {s}
                 t_photos_of.append(time.perf_counter() - t1)
@@ -342,6 +348,8 @@ def main() -> None:
                         px = px[:, :2] / px[:, 2:] + 0.5  # OpenCV -> corner-origin pixels
                         tb = [max(px[:, 0].min(), 0), max(px[:, 1].min(), 0),
                               min(px[:, 0].max(), truth[o]["width"]), min(px[:, 1].max(), truth[o]["height"])]
+                        for f in fractions:
+                            sweep[f]["iou"].append(iou(alt[f][o], tb) if o in alt[f] else 0.0)
                         if o in got:
                             ious.append(iou(got[o]["box"], tb))
                             if ious[-1] < 0.7:
@@ -354,6 +362,8 @@ def main() -> None:
                     else:
                         n_not_seeing += 1
                         false_transfers += o in got
+                        for f in fractions:
+                            sweep[f]["false"] += o in alt[f]
                         if o in got:
                             false_examples.append({"source": paths[s], "photo": paths[o], "box": [round(v, 1) for v in box],
                                                    "got": got[o]["box"], "n_points": got[o]["n_points"],
@@ -398,7 +408,11 @@ def main() -> None:
             "low_iou_examples": low[:8],
             "false_transfer_examples": false_examples[:8],
             "annotate_s_median": round(float(np.median(t_annotate)), 4) if t_annotate else None,
-            "transfers_s_median": round(float(np.median(t_transfer)), 4) if t_transfer else None}
+            "transfers_s_median": round(float(np.median(t_transfer)), 4) if t_transfer else None,
+            "min_fraction_sweep": {str(f): {
+                "iou_ge_0.7_share": round(float((np.asarray(v["iou"]) >= 0.7).mean()), 4) if v["iou"] else None,
+                "false_transfer_share": round(v["false"] / n_not_seeing, 4) if n_not_seeing else None}
+                for f, v in sweep.items()}}
         report["photos_of"] = {
             "recall": round(po_tp / (po_tp + po_fn), 4) if po_tp + po_fn else None,
             "precision": round(po_tp / (po_tp + po_fp), 4) if po_tp + po_fp else None,
@@ -469,8 +483,16 @@ def main() -> None:
         t1 = time.perf_counter()
         view_scores(cams, xyz[pts], seen, surface_normal(xyz[pts], cams.centre[0]))
         t_vs = time.perf_counter() - t1
+        from summarize.orbits import capture_groups, scene_depths
+
+        t1 = time.perf_counter()
+        ring_groups = capture_groups(cams.centre, cams.R[:, 2, :], cams.R[:, 1, :],
+                                     scene_depths(cams.R, cams.t, oi, op, xyz), points=xyz)
+        t_orb = time.perf_counter() - t1
         report["speed_ring"] = {"photos": args.ring, "observations": int(len(oi)), "points": int(len(xyz)),
                                 "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
+                                "orbits_core_s": round(t_orb, 2), "related_plus_orbits_s": round(t_rel + t_orb, 2),
+                                "ring_orbits_found": len(ring_groups),
                                 "view_scores_200_points_s": round(t_vs, 4)}
     write_report(report, args.out)
 

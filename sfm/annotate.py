@@ -33,11 +33,17 @@ class TransferConfig:
     ----------
     min_points : int
     min_fraction : float
-        Share of the label's points (0.2: a photo that sees a fifth of a facade shows its label).
+        Share of the label's box a photo must see (its samples, :func:`sfm.views.views_of`).
+        0.25, a margin over the fifth of a box that counts as seeing it: the share is estimated
+        from sparse points (box pixels away from every point are lifted onto the nearest
+        points' surface, and left out past two point spacings), with a median error of 0.024
+        against the truth (bench/browse.py), so at 0.2 photos that truly see 18-19 % of a box
+        showed its label (4 of 43 photos not seeing a box); at 0.25 2 of 43, while 91 % of the
+        photos that see one still show it with IoU >= 0.7 (92 % at 0.2).
     """
 
     min_points: int = 3
-    min_fraction: float = 0.2
+    min_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         if self.min_points < 1:

@@ -111,3 +111,30 @@ def test_path_takes_small_supported_steps_not_fewest_hops():
     assert rows == [0, 1, 2, 3, 4]
     assert all(s["inliers"] >= 50 and s["angle_deg"] <= 45 for s in steps) and len(steps) == 4
     assert plan_path(axes, a[:2], b[:2], inl[:2], 0, 4) is None
+
+
+def test_label_is_not_shown_on_a_photo_seeing_under_a_quarter_of_its_box():
+    """A photo that frames 4 of the box's 15 sample columns and 14 of its 15 rows (a quarter
+    of the box less a sliver) does not show the label; one framing 9 columns does, its box the
+    part it sees. At the old min_fraction (0.2) the first showed it too: a photo truly seeing
+    18-19 % of a box got the label (bench/browse.py's false transfers)."""
+    from sfm.annotate import TransferConfig
+    from sfm.views import ModelViews, views_of
+
+    xyz = _wall(n=60)
+    cams = _cams([[0, 0, 0], [-7.4, 2.94, 0], [-6.0, 0, 0]])
+    oi, op = _observe(cams, xyz)
+    mv = ModelViews(1, cams, np.arange(len(xyz)), xyz, np.arange(len(xyz)), oi, op, np.arange(len(oi)))
+    box = (220.0, 140.0, 420.0, 340.0)  # the wall's x, y in [-2, 2] at 10 m
+    px, z = project(cams, 0, xyz)
+    inside = np.flatnonzero((px[:, 0] >= 220) & (px[:, 0] <= 420) & (px[:, 1] >= 140) & (px[:, 1] <= 340))
+    cfg = TransferConfig()
+    shown = {v["image_id"]: v for v in views_of(mv, inside, 1, cfg.min_points, cfg.min_fraction, box=box)}
+    assert set(shown) == {1, 3}
+    # camera 3 sees the wall's x up to 0.4: the box's left edge (x = -2) at 320 + 50 * 4 px,
+    # its ninth sample column (x = -2 + 8 * 4 / 14) near the frame's right edge
+    x0, y0, x1, y1 = shown[3]["box"]
+    assert x0 == pytest.approx(520, abs=1) and y0 == pytest.approx(140, abs=1) and y1 == pytest.approx(340, abs=1)
+    assert 320 + 50 * (-2 + 8 * 4 / 14 + 6.0) - 1 <= x1 <= 640
+    old = {v["image_id"] for v in views_of(mv, inside, 1, cfg.min_points, 0.2, box=box)}
+    assert old == {1, 2, 3}
