@@ -45,7 +45,8 @@ class OrbitsConfig:
         Panorama: headings covered.
     ray_miss_deg : float
         Orbit: largest angle between a camera's optical axis and its direction to the point
-        of interest (people keep the object near the centre of the frame).
+        of interest (people keep the object near the centre of the frame; Strecha's fountain-P11,
+        an orbit of 11 photos by its true cameras, aims within 1.0-3.4 degrees of one point).
     radius_ratio : float
         Orbit: the cameras' distances to the point stay within this factor of their median
         (an orbit keeps its distance; a zoom-in towards the point is not one).
@@ -67,7 +68,7 @@ class OrbitsConfig:
     spot_tol: float = setting(0.03, "Panorama: centres within this share of the scene depth.", min=0.0,
                               min_open=True)
     min_turn_deg: float = setting(30.0, "Panorama: headings covered (degrees).", min=0.0, max=360.0)
-    ray_miss_deg: float = setting(3.0, "Orbit: largest angle between an axis and the direction to the point.",
+    ray_miss_deg: float = setting(4.0, "Orbit: largest angle between an axis and the direction to the point.",
                                   min=0.0, max=45.0, min_open=True)
     radius_ratio: float = setting(1.35, "Orbit: distances to the point within this factor of their median.",
                                   min=1.0, min_open=True)
