@@ -74,14 +74,6 @@ def _module_graph() -> dict[str, set[str]]:
     return graph
 
 
-# Left to undo (issue 37): the explorer's pages import its plots and the pop-up page, which
-# import the pages' HTML helpers back (function-level imports). The way out is the shared
-# piece (esc, figure_json, write_assets, the page template, model_page_name) moved into a
-# module below pages, plots and popup. Only shrinks: a module that leaves the circle fails.
-KNOWN_CIRCLE = {"placemine.explore.pages", "placemine.explore.plots", "placemine.explore.popup",
-                "placemine.popup"}
-
-
 def test_no_import_circle_between_modules():
     # a circle hidden in function-level imports (index.hamming <-> index.vocab) still means
     # neither module can be read, tested or moved without the other: the shared piece
@@ -89,7 +81,17 @@ def test_no_import_circle_between_modules():
     import networkx as nx
 
     g = nx.DiGraph([(m, d) for m, deps in _module_graph().items() for d in deps])
-    circles = [set(c) for c in nx.strongly_connected_components(g) if len(c) > 1]
-    assert all(c <= KNOWN_CIRCLE for c in circles), f"import circles: {[sorted(c) for c in circles]}"
-    left = set().union(*circles) if circles else set()
-    assert left == KNOWN_CIRCLE, f"no longer in a circle, remove from KNOWN_CIRCLE: {sorted(KNOWN_CIRCLE - left)}"
+    circles = [sorted(c) for c in nx.strongly_connected_components(g) if len(c) > 1]
+    assert not circles, f"import circles: {circles}"
+
+
+def test_the_circle_check_sees_a_circle():
+    # the check itself: a function-level import back is a circle (the explorer's pages and
+    # plots were one until their shared HTML moved into placemine.explore.html)
+    import networkx as nx
+
+    graph = _module_graph()
+    assert "placemine.explore.html" in graph["placemine.explore.pages"]
+    graph["placemine.explore.html"] = graph["placemine.explore.html"] | {"placemine.explore.pages"}
+    g = nx.DiGraph([(m, d) for m, deps in graph.items() for d in deps])
+    assert [c for c in nx.strongly_connected_components(g) if len(c) > 1]

@@ -133,7 +133,7 @@ def geolocate_cmd(photo, db_path, map_png, geojson, include_self, as_json, **opt
     if map_png:
         from geoloc.geo import MapMarks
         from geoloc.geo import map_png as write_png
-        from placemine.explore.pages import coastlines_lonlat
+        from placemine.explore.html import coastlines_lonlat
 
         marks = MapMarks(estimate=(res["lat_deg"], res["lon_deg"]),
                          estimate_label=f"estimate {res['lat_deg']:.3f}, {res['lon_deg']:.3f} "

@@ -24,7 +24,7 @@ def collection_map_layers(store: Store, photos: dict | None = None, models: list
 
     With ``link_models`` a model marker's ``customdata`` is its explorer page (a click opens it).
     """
-    from placemine.explore.pages import model_page_name
+    from placemine.explore.html import model_page_name
 
     photos = D.read_photos(store) if photos is None else photos
     models = D.read_models(store) if models is None else models
@@ -251,7 +251,7 @@ def use_offline_renderer() -> None:
             from IPython.display import display_html
             from plotly.offline import get_plotlyjs
 
-            from placemine.explore.pages import geo_assets_js
+            from placemine.explore.html import geo_assets_js
 
             display_html("<script>window.PlotlyConfig = {MathJaxConfig: 'local'};</script>"
                          f"<script>{get_plotlyjs()}</script><script>{geo_assets_js()}</script>", raw=True)

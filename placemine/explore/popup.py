@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import plotly.graph_objects as go
 
-from placemine.explore.pages import _page, esc, figure_json, write_assets
+from placemine.explore.html import esc, figure_json, write_assets
+from placemine.explore.html import page_html as _page
 
 
 def popup_figure(mesh, colours: np.ndarray, height_px: int = 560) -> go.Figure:

@@ -148,7 +148,7 @@ def test_map_png_draws_coastlines_and_labels(tmp_path):
     import cv2
 
     from geoloc.geo import MapMarks, map_png
-    from placemine.explore.pages import coastlines_lonlat
+    from placemine.explore.html import coastlines_lonlat
 
     lines = coastlines_lonlat()
     assert len(lines) > 100 and all(ln.shape[1] == 2 for ln in lines)

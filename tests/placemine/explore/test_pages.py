@@ -13,7 +13,7 @@ from PIL import Image
 from index.store import Store
 from placemine.cli import cli
 from placemine.explore import data as D
-from placemine.explore.pages import json_for_script
+from placemine.explore.html import json_for_script
 
 
 def _pages(out):
