@@ -87,7 +87,8 @@ def main() -> None:
 
     from index.store import Store
     from placemine.explore.browser import Chromium, find_chromium
-    from placemine.explore.pages import model_page, write_assets
+    from placemine.explore.html import write_assets
+    from placemine.explore.pages import model_page
     from placemine.explore.viewer import viewer_payload, views_script, views_script_name
 
     report = run_started()
