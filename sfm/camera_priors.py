@@ -37,8 +37,7 @@ def focal_priors(mode: str, exif_focal_px: np.ndarray, vanishing_focal_px: np.nd
     return focal, source
 
 
-def camera_groups(mode: str, width: np.ndarray, height: np.ndarray, focal_px: np.ndarray,
-                  make: np.ndarray, model: np.ndarray, folder: np.ndarray | None = None) -> list[int]:
+def camera_groups(mode: str, cams: dict, folder: np.ndarray | None = None) -> list[int]:
     """Camera group of each photo (same group = shared intrinsics); see ``camera_sharing``.
 
     In 'auto' mode photos share a camera when their size and EXIF focal length agree and so do
@@ -51,11 +50,15 @@ def camera_groups(mode: str, width: np.ndarray, height: np.ndarray, focal_px: np
 
     Parameters
     ----------
-    width, height : (N,) int ; focal_px : (N,) float (NaN unknown) ; make, model : (N,) str
+    cams : dict of the photos' image-table columns
+        ``width``, ``height`` (N,) int; ``focal_px`` (N,) float (NaN unknown); ``make``,
+        ``model`` (N,) str.
     folder : (N,) str, optional
         Each photo's folder (root and directory of its path); None: every photo without make
         and model has a camera of its own.
     """
+    width, height, focal_px = cams["width"], cams["height"], cams["focal_px"]
+    make, model = cams["make"], cams["model"]
     n = len(width)
     if mode == "per-image":
         return list(range(n))

@@ -16,6 +16,8 @@ Pixels are OpenCV's (centre of the top-left pixel at ``(0, 0)``) in the oriented
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 
@@ -147,9 +149,36 @@ def ground_distance_m(H: np.ndarray, a, b) -> float:
 # --- the same height from a geo-registered model ----------------------------------------------
 
 
-def height_from_model(bottom, top, K: np.ndarray | None, R: np.ndarray, t: np.ndarray, up_model: np.ndarray,
-                      metres_per_unit: float, points_xyz: np.ndarray, points_px: np.ndarray,
-                      radius_px: float = 15.0, min_points: int = 3, rays: tuple | None = None) -> dict | None:
+# Fewest model points near a segment that give its distance (a median of three).
+MIN_MODEL_POINTS = 3
+
+
+@dataclass(frozen=True)
+class PhotoInModel:
+    """A photo registered in a geo-registered model, as :func:`height_from_model` reads it.
+
+    ``R`` (3, 3), ``t`` (3,): the camera, ``x_cam = R X + t`` in the model frame; ``up_model``
+    (3,): the world's up in the model frame (from the geo-registration); ``metres_per_unit``:
+    the geo-registration's scale; ``points_xyz`` (M, 3): the model points the photo observes,
+    ``points_px`` (M, 2) where it observes them.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    up_model: np.ndarray
+    metres_per_unit: float
+    points_xyz: np.ndarray
+    points_px: np.ndarray
+
+
+def pinhole_rays(K: np.ndarray, *pixels) -> tuple[np.ndarray, ...]:
+    """Camera-frame rays (3,) of pixels through a pinhole camera ``K`` (3, 3)."""
+    Kinv = np.linalg.inv(K)
+    return tuple(Kinv @ _h(p) for p in pixels)
+
+
+def height_from_model(bottom, top, rays: tuple, photo: PhotoInModel, radius_px: float,
+                      min_points: int) -> dict | None:
     """Height of a segment from a model's 3D points, no reference needed.
 
     Everything on a vertical segment (a facade's edge, a pole) lies at one horizontal distance
@@ -161,17 +190,12 @@ def height_from_model(bottom, top, K: np.ndarray | None, R: np.ndarray, t: np.nd
     Parameters
     ----------
     bottom, top : (2,) float pixels
-    K : (3, 3) or None; R : (3, 3); t : (3,)
-        The photo's camera, ``x_cam = R X + t`` in the model frame.
-    up_model : (3,) float
-        The world's up in the model frame (from the geo-registration).
-    metres_per_unit : float
-        The geo-registration's scale.
-    points_xyz : (M, 3) float
-        Model points this photo observes; ``points_px`` (M, 2) where it observes them.
-    rays : ((3,), (3,)), optional
-        The camera-frame rays of ``bottom`` and ``top`` (a camera with distortion:
-        :func:`sfm.colmap.camera_rays`); ``K`` is not used then.
+    rays : ((3,), (3,))
+        The camera-frame rays of ``bottom`` and ``top`` (:func:`pinhole_rays`; a camera with
+        distortion: :func:`sfm.colmap.camera_rays`).
+    photo : PhotoInModel
+    radius_px : float
+    min_points : int
 
     Returns
     -------
@@ -179,6 +203,8 @@ def height_from_model(bottom, top, K: np.ndarray | None, R: np.ndarray, t: np.nd
         ``height_m``, ``n_points`` (points used), ``distance_m`` (horizontal, camera to the
         segment); None when fewer than ``min_points`` points lie near the segment.
     """
+    R, t, up_model, metres_per_unit = photo.R, photo.t, photo.up_model, photo.metres_per_unit
+    points_xyz, points_px = photo.points_xyz, photo.points_px
     xyz = np.asarray(points_xyz, np.float64).reshape(-1, 3)
     px = np.asarray(points_px, np.float64).reshape(-1, 2)
     b, tp = np.asarray(bottom, np.float64), np.asarray(top, np.float64)
@@ -187,9 +213,6 @@ def height_from_model(bottom, top, K: np.ndarray | None, R: np.ndarray, t: np.nd
     near = np.linalg.norm(px - (b + along[:, None] * d), axis=1) < radius_px
     if near.sum() < min_points:
         return None
-    if rays is None:
-        Kinv = np.linalg.inv(K)
-        rays = (Kinv @ _h(bottom), Kinv @ _h(top))
     up = np.asarray(up_model, np.float64) / np.linalg.norm(up_model)
     C = -R.T @ t
 
@@ -220,9 +243,9 @@ def heights_from_photo_model(model: dict, targets: list[tuple], radius_px: float
     q = model["cam_from_world"]
     R, t = colmap.quat_to_matrix(q[:4]), np.asarray(q[4:7], np.float64)
     up_model = colmap.quat_to_matrix(model["geo_quat"]).T @ np.array([0.0, 0.0, 1.0])  # ENU up, model frame
+    photo = PhotoInModel(R, t, up_model, model["geo_scale"], model["points_xyz"], model["points_px"])
     out = []
     for bottom, top in targets:
         rays = colmap.camera_rays(model["camera_model"], model["camera_params"], np.array([bottom, top], np.float64))
-        out.append(height_from_model(bottom, top, None, R, t, up_model, model["geo_scale"], model["points_xyz"],
-                                     model["points_px"], radius_px=radius_px, rays=(rays[0], rays[1])))
+        out.append(height_from_model(bottom, top, (rays[0], rays[1]), photo, radius_px, MIN_MODEL_POINTS))
     return out

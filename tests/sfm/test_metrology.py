@@ -85,13 +85,16 @@ def test_height_from_model_points(camera):
     t_m = t
     b, top = _segment(K, R, 4, 25, 7.5)
     px = project(K, R, CENTRE, pts_w)
-    got = M.height_from_model(b, top, K, R_m, t_m / s, Rm @ [0, 0, 1.0], s, pts_m, px)
+    def height(b, top, xyz, px):
+        photo = M.PhotoInModel(R_m, t_m / s, Rm @ [0, 0, 1.0], s, xyz, px)
+        return M.height_from_model(b, top, M.pinhole_rays(K, b, top), photo, 15.0, M.MIN_MODEL_POINTS)
+
+    got = height(b, top, pts_m, px)
     assert got["height_m"] == pytest.approx(7.5, rel=1e-6) and got["n_points"] == 9
-    assert M.height_from_model(b + [200, 0], top, K, R_m, t_m / s, Rm @ [0, 0, 1.0], s, pts_m, px) is None
+    assert height(b + [200, 0], top, pts_m, px) is None
     # points on the object above its foot only (a facade whose foot has no 3D point)
     wall_w = np.array([[4.0 + dx, 25.0, z] for dx in (-0.2, 0, 0.2) for z in (2.0, 4.0, 6.0)])
-    got = M.height_from_model(b, top, K, R_m, t_m / s, Rm @ [0, 0, 1.0], s, wall_w @ Rm.T / s,
-                              project(K, R, CENTRE, wall_w))
+    got = height(b, top, wall_w @ Rm.T / s, project(K, R, CENTRE, wall_w))
     assert got["height_m"] == pytest.approx(7.5, rel=1e-3) and got["n_points"] == 9
     assert got["distance_m"] == pytest.approx(math.hypot(4.0, 30.0), rel=1e-3)
 

@@ -266,13 +266,14 @@ def test_auto_camera_sharing_groups_photos_without_make_and_model_by_folder():
     folder = photo_folders(np.array(["/r"] * n, object),
                            np.array(["street/01.jpg", "street/02.jpg", "other/01.jpg", "street/03.jpg",
                                      "street/04.jpg", "street/05.jpg"], object))
-    g = camera_groups("auto", w, h, focal, make, model, folder)
+    cams = {"width": w, "height": h, "focal_px": focal, "make": make, "model": model}
+    g = camera_groups("auto", cams, folder)
     assert g[0] == g[1]                       # one folder, one focal, no make or model: one camera
     assert len(set(g[1:])) == 5               # another folder, a named camera, another focal, no focal
     # without folders (or per-image) every such photo keeps its own camera, as before
-    assert len(set(camera_groups("auto", w, h, focal, make, model))) == n
-    assert camera_groups("per-image", w, h, focal, make, model, folder) == list(range(n))
-    assert len(set(camera_groups("single", w, h, focal, make, model, folder))) == 1
+    assert len(set(camera_groups("auto", cams))) == n
+    assert camera_groups("per-image", cams, folder) == list(range(n))
+    assert len(set(camera_groups("single", cams, folder))) == 1
 
 
 def test_reconstruct_default_workers_run_places_in_parallel(done_store, tmp_path, monkeypatch):
