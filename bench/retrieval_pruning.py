@@ -311,7 +311,7 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     """
     import resource
 
-    from index.pair_select import budget_mask, select_pairs, symmetrize
+    from index.pair_select import PairRule, budget_mask, select_pairs, symmetrize
     from index.pair_store import read_candidate_pairs
     from index.pairs import PairsConfig, run_retrieve
     from index.retrieval import RetrieveConfig, open_retriever
@@ -367,7 +367,8 @@ def build_graphs(store: Store, ks: list[int], budgets: tuple[float, ...] = (20.0
     for list_k, budget, expand in [(40, 20.0, True), (40, 20.0, False), (20, 20.0, True), (40, 15.0, True),
                                    (40, 25.0, True)]:
         a, b, sc, rk = sym(list_k)
-        sel = select_pairs(a, b, sc, rk, n_img, budget, 5, RetrieveConfig().min_spatial_inliers, expand, list_k + 1)
+        rule = PairRule(budget, 5, RetrieveConfig().min_spatial_inliers, expand, list_k + 1)
+        sel = select_pairs({"image_id_a": a, "image_id_b": b, "score": sc, "rank": rk}, n_img, rule)
         cand = set(zip(sel["image_id_a"].tolist(), sel["image_id_b"].tolist(), strict=True))
         row = {"selection": "budget", "list_k": list_k, "pairs_per_image_budget": budget, "expand": expand,
                "pairs_expansion": int(sel["expansion"].sum()), **retr_kw}

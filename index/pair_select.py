@@ -9,6 +9,8 @@ lists a photo added later enters (:func:`reverse_entries`). Arrays in, arrays ou
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 
@@ -117,12 +119,28 @@ def shared_neighbours(a: np.ndarray, b: np.ndarray, strong: np.ndarray, n_nodes:
     return two.row[o].astype(np.int64), two.col[o].astype(np.int64), two.data[o].astype(np.int64)
 
 
-def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarray, n_images: int,
-                 pairs_per_image: float, min_pairs_per_image: int = 5, min_spatial_inliers: int = 12,
-                 expand: bool = True, expansion_rank: int = 0,
-                 min_for: np.ndarray | None = None, n_inliers: np.ndarray | None = None,
-                 min_score: float | None = None, connected_pairs: int | None = None,
-                 likely_score: float | None = None,
+@dataclass(frozen=True)
+class PairRule:
+    """How :func:`select_pairs` spends its budget: ``PairsConfig``'s settings, as
+    :func:`index.pairs.select_from_lists` reads them (see :func:`select_pairs` for each).
+    ``min_pairs_per_image`` must not exceed ``pairs_per_image`` (the minimum then always
+    fits the budget)."""
+
+    pairs_per_image: float
+    min_pairs_per_image: int
+    min_spatial_inliers: int
+    expand: bool
+    expansion_rank: int
+    min_score: float | None = None
+    connected_pairs: int | None = None
+    likely_score: float | None = None
+
+    def __post_init__(self):
+        if self.min_pairs_per_image > self.pairs_per_image:
+            raise ValueError("min_pairs_per_image must not exceed the pairs per image budget")
+
+
+def select_pairs(lists: dict, n_images: int, rule: PairRule, min_for: np.ndarray | None = None,
                  connected_before: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Choose the match graph under a budget of pairs per image (the pure core of ``budget``).
 
@@ -137,14 +155,15 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
 
     Parameters
     ----------
-    a, b : (P,) int
-        Symmetrised retrieved pairs (image ids, ``a < b``), see :func:`symmetrize`.
-    score : (P,) float
-        Retrieval score (:func:`index.retrieval.fuse_scores`).
-    rank : (P,) int
-        Best rank of either image in the other's list.
+    lists : dict of (P,) arrays, the symmetrised retrieved pairs (:func:`symmetrize`)
+        ``image_id_a``, ``image_id_b`` (int, ``a < b``); ``score`` (float, the retrieval's,
+        :func:`index.retrieval.fuse_scores`); ``rank`` (int, the best rank of either image
+        in the other's list); ``n_inliers`` (int, optional: spatial inliers of each pair; by
+        default read off the score as the ``'tiers'`` fusion made it, ``score >=
+        min_spatial_inliers`` being inliers + similarity).
     n_images : int
         Images of the collection (the budget's unit).
+    rule : PairRule, whose fields are:
     pairs_per_image : float
     min_pairs_per_image : int
         Must not exceed ``pairs_per_image`` (the minimum then always fits the budget).
@@ -153,13 +172,6 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     expand : bool
     expansion_rank : int
         ``rank`` given to expansion pairs (``list_k + 1``: beyond every list).
-    min_for : (M,) int, optional
-        The images whose ``min_pairs_per_image`` best pairs are kept first (default every
-        image). Photos added to a selected graph: only the new ones, the earlier photos
-        having had their minimum already.
-    n_inliers : (P,) int, optional
-        Spatial inliers of each pair; by default read off the score as the ``'tiers'``
-        fusion made it (``score >= min_spatial_inliers`` is inliers + similarity).
     min_score : float, optional
         Pairs of the last tier (neither spatially verified nor sharing verified neighbours)
         scoring below this are not kept, even when the budget has room: with the logistic
@@ -179,6 +191,10 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
         With ``connected_pairs``: a pair of the last tier scoring at least this is kept like
         a verified one (with probabilities, 0.5: more likely than not one place). None: no
         score makes a pair of the last tier connect.
+    min_for : (M,) int, optional
+        The images whose ``min_pairs_per_image`` best pairs are kept first (default every
+        image). Photos added to a selected graph: only the new ones, the earlier photos
+        having had their minimum already.
     connected_before : (N,) int, optional
         Connections each image of ``np.unique(r_[a, b])`` (sorted) has outside ``a, b``
         (photos added to a selected graph: the earlier photos' pairs already selected);
@@ -193,12 +209,13 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     1 verified, 2 shared neighbours, 3 other), ``row`` (int64, the input pair each kept pair
     is, -1 for expansion pairs).
     """
-    if min_pairs_per_image > pairs_per_image:
-        raise ValueError("min_pairs_per_image must not exceed the pairs per image budget")
-    a = np.asarray(a, np.int64)
-    b = np.asarray(b, np.int64)
-    score = np.asarray(score, np.float64)
-    rank = np.asarray(rank, np.int64)
+    pairs_per_image, min_pairs_per_image = rule.pairs_per_image, rule.min_pairs_per_image
+    min_spatial_inliers, min_score = rule.min_spatial_inliers, rule.min_score
+    a = np.asarray(lists["image_id_a"], np.int64)
+    b = np.asarray(lists["image_id_b"], np.int64)
+    score = np.asarray(lists["score"], np.float64)
+    rank = np.asarray(lists["rank"], np.int64)
+    n_inliers = lists.get("n_inliers")
     n_direct = len(a)
     ids, inv = np.unique(np.r_[a, b], return_inverse=True)
     da, db = inv[:n_direct], inv[n_direct:]
@@ -207,7 +224,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     verified = inl >= min_spatial_inliers
     shared = np.zeros(n_direct, np.int64)
     xa = xb = xs = np.zeros(0, np.int64)
-    if expand and verified.any():
+    if rule.expand and verified.any():
         ta, tb, ts = shared_neighbours(da, db, verified, len(ids))
         key = da * len(ids) + db
         tkey = ta * len(ids) + tb
@@ -219,7 +236,7 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     ca, cb = np.r_[da, xa], np.r_[db, xb]
     c_score = np.r_[score, np.zeros(len(xa))]
     c_shared = np.r_[shared, xs]
-    c_rank = np.r_[rank, np.full(len(xa), expansion_rank)]
+    c_rank = np.r_[rank, np.full(len(xa), rule.expansion_rank)]
     expansion = np.r_[np.zeros(n_direct, bool), np.ones(len(xa), bool)]
     tier = np.where(np.r_[verified, np.zeros(len(xa), bool)], 1, np.where(c_shared > 0, 2, 3)).astype(np.int8)
     kind = tier.copy()  # tier before step 1 relabels the minimum
@@ -245,15 +262,16 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
     o = o[~keep[o]]
     if min_score is not None:
         o = o[(tier[o] != 3) | (c_score[o] >= min_score)]
-    if connected_pairs is not None:
+    if rule.connected_pairs is not None:
         # the pairs likely to verify first (verified, 2-hop, probable); the others only
         # where an image is short of connections
-        connecting = (kind != 3) | (c_score >= (np.inf if likely_score is None else likely_score))
+        connecting = (kind != 3) | (c_score >= (np.inf if rule.likely_score is None else rule.likely_score))
         strong, last = o[connecting[o]], o[~connecting[o]]
         keep[strong[:max(room, 0)]] = True
         room -= min(len(strong), max(room, 0))
         connects = keep & connecting
-        o = last[_needed(ca[last], cb[last], connects, ca, cb, len(ids), connected_pairs, connected_before)]
+        o = last[_needed((ca[last], cb[last]), (ca, cb, connects), len(ids), rule.connected_pairs,
+                         connected_before)]
     keep[o[:max(room, 0)]] = True
     out_a, out_b = ids[ca[keep]], ids[cb[keep]]
     o = np.lexsort((out_b, out_a))
@@ -265,13 +283,16 @@ def select_pairs(a: np.ndarray, b: np.ndarray, score: np.ndarray, rank: np.ndarr
             "tier": tier[keep][o], "row": row[keep][o].astype(np.int64)}
 
 
-def _needed(la: np.ndarray, lb: np.ndarray, connected: np.ndarray, ca: np.ndarray, cb: np.ndarray,
+def _needed(last: tuple[np.ndarray, np.ndarray], kept: tuple[np.ndarray, np.ndarray, np.ndarray],
             n_nodes: int, target: int, before: np.ndarray | None) -> np.ndarray:
-    """Which of the last tier's pairs ``la, lb`` (best first) an image short of ``target``
-    connected pairs takes: its ``target - connected`` best (see :func:`select_pairs`).
+    """Which of the last tier's pairs ``last = (la, lb)`` (best first) an image short of
+    ``target`` connected pairs takes: its ``target - connected`` best (see :func:`select_pairs`).
 
-    ``connected`` (bool over the candidates ``ca, cb``) marks the kept pairs that connect.
+    ``kept = (ca, cb, connected)``: the candidates and (bool over them) the kept pairs that
+    connect.
     """
+    la, lb = last
+    ca, cb, connected = kept
     deg = np.bincount(np.r_[ca[connected], cb[connected]], minlength=n_nodes)
     if before is not None:
         deg = deg + np.asarray(before, np.int64)

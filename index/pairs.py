@@ -69,7 +69,7 @@ from index.bow import BowConfig, read_inverted_file, run_bow
 from index.config import setting
 from index.feature_source import store_feature_source
 from index.hamming import missing_signatures
-from index.pair_select import budget_mask, reverse_entries, select_pairs, symmetrize
+from index.pair_select import PairRule, budget_mask, reverse_entries, select_pairs, symmetrize
 from index.pair_store import (
     LISTS_VERSION,
     read_candidate_lists,
@@ -236,13 +236,11 @@ def select_from_lists(lists: dict[str, np.ndarray], cfg: PairsConfig, n_images: 
     if connected_before:
         ids = np.unique(np.r_[lists["image_id_a"], lists["image_id_b"]]).astype(np.int64)
         before = np.array([connected_before.get(int(i), 0) for i in ids], np.int64)
-    return select_pairs(lists["image_id_a"], lists["image_id_b"], lists["score"], lists["rank"], n_images,
-                        cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
-                        cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
-                        min_for=min_for, n_inliers=lists["n_inliers"], min_score=_probability_floor(cfg),
-                        connected_pairs=cfg.connected_pairs_per_image,
-                        likely_score=LIKELY_PROBABILITY if _scores_are_probabilities(cfg) else None,
-                        connected_before=before)
+    rule = PairRule(cfg.budget_pairs_per_image, min(cfg.min_pairs_per_image, int(cfg.budget_pairs_per_image)),
+                    cfg.retrieval.min_spatial_inliers, cfg.expand, cfg.neighbours_per_query + 1,
+                    min_score=_probability_floor(cfg), connected_pairs=cfg.connected_pairs_per_image,
+                    likely_score=LIKELY_PROBABILITY if _scores_are_probabilities(cfg) else None)
+    return select_pairs(lists, n_images, rule, min_for=min_for, connected_before=before)
 
 
 def graph_connections(store: Store, cfg: PairsConfig) -> dict[int, int]:

@@ -15,6 +15,23 @@ from index.store import Store
 from placemine.cli import cli
 
 
+def select_pairs(a, b, score, rank, n_images, pairs_per_image, min_pairs_per_image=5, min_spatial_inliers=12,
+                 expand=True, expansion_rank=0, min_for=None, n_inliers=None, min_score=None,
+                 connected_pairs=None, likely_score=None, connected_before=None):
+    """index.pair_select.select_pairs with the arrays and the rule spelled out (these tests'
+    own values, not the settings' defaults)."""
+    from index.pair_select import PairRule
+    from index.pair_select import select_pairs as select
+
+    lists = {"image_id_a": a, "image_id_b": b, "score": score, "rank": rank}
+    if n_inliers is not None:
+        lists["n_inliers"] = n_inliers
+    rule = PairRule(pairs_per_image, min_pairs_per_image, min_spatial_inliers, expand, expansion_rank,
+                    min_score=min_score, connected_pairs=connected_pairs, likely_score=likely_score)
+    return select(lists, n_images, rule, min_for=min_for, connected_before=connected_before)
+
+
+
 def test_symmetrize_keeps_best_score_and_rank():
     a = np.array([1, 2, 1, 3, 2])
     b = np.array([2, 1, 3, 1, 2])
@@ -119,8 +136,6 @@ def _random_lists(n_img: int, list_k: int, seed: int = 0):
 
 
 def test_select_pairs_respects_budget_and_minimum():
-    from index.pair_select import select_pairs
-
     n_img = 60
     a, b, s, r = _random_lists(n_img, 12)
     for budget, m in [(4.0, 3), (2.5, 2), (6.0, 0)]:
@@ -153,7 +168,7 @@ def test_select_pairs_respects_budget_and_minimum():
 
 
 def test_two_hop_expansion_adds_a_chain_missing_pair():
-    from index.pair_select import select_pairs, shared_neighbours
+    from index.pair_select import shared_neighbours
 
     # a street sequence 1-2-3-4-5: consecutive photos verified; each list misses the photo two
     # steps away. Weak unverified pairs to a distractor 9 compete for the budget.
@@ -200,8 +215,6 @@ def test_a_new_photo_enters_the_lists_it_beats():
 
 
 def test_added_photos_get_the_minimum_not_the_earlier_ones():
-    from index.pair_select import select_pairs
-
     # earlier photos 1..4, new photo 9 with a pair to each of them
     a = np.array([1, 2, 3, 4])
     b = np.array([9, 9, 9, 9])
@@ -215,8 +228,6 @@ def test_added_photos_get_the_minimum_not_the_earlier_ones():
 
 
 def test_select_pairs_probability_floor_leaves_the_budget_unspent():
-    from index.pair_select import select_pairs
-
     # image 1 and 2 show one place (0.9); every other pair is a near-certain non-match
     a = np.array([1, 1, 1, 2, 2, 3, 3, 4])
     b = np.array([2, 3, 4, 3, 4, 4, 5, 5])
@@ -245,8 +256,6 @@ def _connected_case():
 
 
 def test_select_pairs_spends_unverified_pairs_only_on_photos_short_of_connections():
-    from index.pair_select import select_pairs
-
     a, b, s, r, inl = _connected_case()
     kw = dict(n_images=7, pairs_per_image=100.0, min_pairs_per_image=0, expand=False, n_inliers=inl)
     every = select_pairs(a, b, s, r, **kw)
@@ -267,8 +276,6 @@ def test_select_pairs_spends_unverified_pairs_only_on_photos_short_of_connection
 
 
 def test_select_pairs_connected_photos_keep_their_verified_pairs_whatever_the_rule():
-    from index.pair_select import select_pairs
-
     a, b, s, r, inl = _connected_case()
     sel = select_pairs(a, b, s, r, 7, 100.0, min_pairs_per_image=0, expand=False, n_inliers=inl,
                        connected_pairs=1, likely_score=0.5)
