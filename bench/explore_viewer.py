@@ -1,7 +1,8 @@
 """The model page's photo viewer at 1,000 photos: page bytes, load time, photos-of, path and
 transition times in headless Chromium (issue 34 part 7).
 
-    .venv/bin/python bench/explore_viewer.py [--photos 1000] [--points 60000] [--work DIR]
+    .venv/bin/python bench/explore_viewer.py [--photos 1000] [--points 200000] [--obs-per-photo 1500]
+                                             [--pairs-per-photo 20] [--work DIR]
                                              [--out bench/results/explore_viewer.json]
 
 Indexing 1,000 photos does not fit this machine's session, so the model is ``bench/browse.py``'s
@@ -30,8 +31,13 @@ from browse import synthetic_ring  # noqa: E402
 from measure import loadavg, result_path, run_started, write_report  # noqa: E402
 
 
-def ring_model(n: int, n_points: int):
-    """The ring as the explorer's ModelView, sfm's ModelViews, related views and path graph."""
+def ring_model(n: int, n_points: int, obs_per_photo: int, pairs_per_photo: int):
+    """The ring as the explorer's ModelView, sfm's ModelViews, related views and path graph.
+
+    The ring's photos observe 30 % of what they see (track lengths of ~100); a real model's
+    points are seen by a few photos each, so observations are kept at random down to
+    ``obs_per_photo`` per photo, and each photo keeps its ``pairs_per_photo`` most co-observing
+    others as verified pairs (retrieval keeps k candidates per photo, not every pair)."""
     from scipy import sparse
     from scipy.spatial.transform import Rotation
 
@@ -39,6 +45,10 @@ def ring_model(n: int, n_points: int):
     from sfm.views import ModelViews, related_views
 
     cams, oi, op, xyz = synthetic_ring(n, n_points)
+    keep = np.random.default_rng(2).random(len(oi)) < min(1.0, obs_per_photo * n / max(len(oi), 1))
+    oi, op = oi[keep], op[keep]
+    seen = np.unique(op)
+    xyz, op = xyz[seen], np.searchsorted(seen, op)
     q = Rotation.from_matrix(cams.R).as_quat()  # x, y, z, w
     cfw = np.column_stack([q[:, 3], q[:, :3], cams.t])
     rng = np.random.default_rng(1)
@@ -58,10 +68,19 @@ def ring_model(n: int, n_points: int):
     for i, r, o in zip(rel["image_id"].tolist(), rel["relation"].tolist(), rel["other_image_id"].tolist(), strict=True):
         related.setdefault(i, {}).setdefault(r, []).append(o)
     A = sparse.csr_matrix((np.ones(len(oi)), (oi, op)), shape=(n, len(xyz)))
-    S = sparse.triu(A @ A.T, 1).tocoo()
-    keep = S.data >= 15
-    graph = {"image_id": cams.image_id, "axes": cams.R[:, 2, :], "a": S.row[keep].astype(np.int64),
-             "b": S.col[keep].astype(np.int64), "inliers": S.data[keep].astype(np.int64)}
+    S = (A @ A.T).tolil()
+    S.setdiag(0)
+    S = S.tocsr()
+    pairs = {}
+    for r in range(n):
+        lo, hi = S.indptr[r], S.indptr[r + 1]
+        cols, vals = S.indices[lo:hi], S.data[lo:hi]
+        for k in np.argsort(-vals, kind="stable")[:pairs_per_photo]:
+            if vals[k] >= 15:
+                pairs[(min(r, int(cols[k])), max(r, int(cols[k])))] = int(vals[k])
+    ab = np.array(sorted(pairs), np.int64).reshape(-1, 2)
+    graph = {"image_id": cams.image_id, "axes": cams.R[:, 2, :], "a": ab[:, 0], "b": ab[:, 1],
+             "inliers": np.array([pairs[tuple(p)] for p in ab.tolist()], np.int64)}
     return view, mv, related, graph, rel_s
 
 
@@ -78,7 +97,9 @@ def photos_table(n: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=int, default=1000)
-    ap.add_argument("--points", type=int, default=60000)
+    ap.add_argument("--points", type=int, default=200000)
+    ap.add_argument("--obs-per-photo", type=int, default=1500)
+    ap.add_argument("--pairs-per-photo", type=int, default=20)
     ap.add_argument("--work", default=None, help="Output folder (default: a temporary one, deleted).")
     ap.add_argument("--out", default=str(result_path(__file__)))
     args = ap.parse_args()
@@ -92,13 +113,15 @@ def main() -> None:
     from placemine.explore.viewer import viewer_payload, views_script, views_script_name
 
     report = run_started()
-    report.update(photos=args.photos, points=args.points)
+    report.update(photos=args.photos, points=args.points, obs_per_photo=args.obs_per_photo,
+                  pairs_per_photo=args.pairs_per_photo)
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="explore-viewer-"))
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    view, mv, related, graph, rel_s = ring_model(args.photos, args.points)
+    view, mv, related, graph, rel_s = ring_model(args.photos, args.points, args.obs_per_photo, args.pairs_per_photo)
     report.update(model_seconds=round(time.perf_counter() - t0, 2), related_views_seconds=round(rel_s, 2),
-                  observations=int(len(mv.obs_image)), relations=int(sum(len(v) for r in related.values()
+                  observations=int(len(mv.obs_image)), points_observed=int(len(mv.xyz)),
+                  mean_track_length=round(len(mv.obs_image) / max(len(mv.xyz), 1), 2), relations=int(sum(len(v) for r in related.values()
                                                                         for v in r.values())),
                   verified_pairs=int(len(graph["a"])))
     photos = photos_table(args.photos)
@@ -128,11 +151,11 @@ def main() -> None:
     if find_chromium() is None:
         report["browser"] = "no chromium: not measured"
     else:
-        with Chromium(width=1400, height=1000, timeout_s=300) as b:
+        with Chromium(width=1400, height=1000, timeout_s=1500) as b:
             cpu0 = b.cpu_seconds()
             la = loadavg()
             p, secs = b.open_offline((work / "model_1.html").as_uri(),
-                                     "window.placemineReady === true && window.placemineViewerReady === true", 300)
+                                     "window.placemineReady === true && window.placemineViewerReady === true", 1500)
             cpu1 = b.cpu_seconds()
             errors = p.console_errors() + p.network_requests()
             ids = viewer["cams"]["image_id"]

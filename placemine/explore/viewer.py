@@ -14,7 +14,8 @@ shipped, except what depends on what the user picks:
 - **paths** between two photos the user picks: the edges of :func:`sfm.paths.path_edges`
   with their transition costs are shipped and the page runs Dijkstra over them, the search
   :func:`sfm.paths.plan_path` runs.
-- related views, annotations (:func:`sfm.annotate.transfers`) and orbits are stored tables:
+- related views, annotations (:func:`sfm.annotate.transfers`) and orbits and panoramas
+  (:func:`summarize.readers.read_capture_groups`, played in their order) are stored tables:
   shipped as they are read.
 """
 
@@ -93,7 +94,7 @@ def views_script_name(reconstruction_id: int) -> str:
 
 
 def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: dict[str, np.ndarray],
-                   annotations: list[dict], paths: dict[int, str]) -> dict:
+                   annotations: list[dict], paths: dict[int, str], groups: list[dict] = ()) -> dict:
     """The model page's ``viewer`` data (pure: the store is read by :func:`model_viewer`).
 
     Parameters
@@ -104,6 +105,7 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
     graph : :func:`sfm.paths.read_path_graph` of the model (rows of ``mv.cams``)
     annotations : :func:`sfm.annotate.transfers` of the store (placed ones are kept)
     paths : {image_id: stored path}
+    groups : :func:`summarize.readers.read_capture_groups` of the model (orbits, panoramas)
 
     Returns
     -------
@@ -112,9 +114,10 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
         (9R,, cam_from_world) in the page's 3D frame, ``focal_px``, ``cx_px``, ``cy_px``,
         ``width``, ``height`` (R,) in file pixels, ``depth`` (R,) median point depth in that
         frame; ``related`` {image_id: {relation: [image_id, ...]}}; ``annotations``
-        {image_id: [{label, box, n_points, source}]}; ``graph`` (rows of ``cams``: ``a``, ``b``,
-        ``cost``); ``photos_of`` settings; ``views_src``;
-        ``orbits`` [{kind, photos: [image_id, ...]}].
+        {image_id: [{label, box, n_points, source}]}; ``graph``: ``n_edges``, ``a``, ``b``
+        (rows of ``cams``, base64 ``rows_type`` 'u2' or 'u4'), ``cost`` (base64 float64);
+        ``photos_of`` settings; ``views_src``;
+        ``orbits`` [{kind, photos: [image_id, ...] in order, span_deg}].
     """
     from sfm.paths import path_edges
 
@@ -130,6 +133,7 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
         raise ValueError("the path graph and the cameras disagree on the model's photos")
     e = path_edges(graph["axes"], graph["a"], graph["b"], graph["inliers"])
     ids = set(c.image_id.tolist())
+    row_t = "u2" if len(c.image_id) < 2 ** 16 else "u4"
     anns: dict[str, list[dict]] = {}
     for a in annotations:
         if a.get("image_id") in ids and a.get("box") is not None:
@@ -142,10 +146,13 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
                      "width": _rounded(c.width, 1), "height": _rounded(c.height, 1),
                      "depth": [None if not np.isfinite(d) else round(float(d), 6) for d in depth]},
             "related": {str(k): v for k, v in related.items() if k in ids}, "annotations": anns,
-            # costs to 1e-10: two paths closer than that in cost are equally good moves
-            "graph": {"a": e["a"].tolist(), "b": e["b"].tolist(), "cost": _rounded(e["cost"], 10)},
+            # typed arrays as base64: a 1,000-photo model has tens of thousands of edges
+            "graph": {"n_edges": int(len(e["a"])), "rows_type": row_t, "a": _b64(e["a"], row_t),
+                      "b": _b64(e["b"], row_t), "cost": _b64(e["cost"], "f8")},
             "photos_of": photos_of_settings(), "views_src": views_script_name(view.reconstruction_id),
-            "orbits": []}
+            "orbits": [{"kind": g["kind"], "photos": [int(i) for i in g["image_ids"] if i in ids],
+                        "span_deg": round(float(g["span_deg"]), 1)} for g in groups
+                       if sum(1 for i in g["image_ids"] if i in ids) >= 2]}
 
 
 def model_viewer_annotations(store: Store) -> list[dict]:
@@ -163,12 +170,14 @@ def model_viewer(store: Store, view, photos: dict, annotations: list[dict], out_
 
     from sfm.paths import read_path_graph
     from sfm.views import read_model_related, read_model_views
+    from summarize.readers import read_capture_groups
 
     rid = view.reconstruction_id
     mv = read_model_views(store, rid)
     (Path(out_dir) / views_script_name(rid)).write_text(views_script(mv), encoding="utf-8")
     paths = {int(i): str(p) for i, p in zip(photos["image_id"].tolist(), photos["path"], strict=True)}
-    return viewer_payload(view, mv, read_model_related(store, rid), read_path_graph(store, rid), annotations, paths)
+    return viewer_payload(view, mv, read_model_related(store, rid), read_path_graph(store, rid), annotations, paths,
+                          read_capture_groups(store, reconstruction_id=rid))
 
 
 def viewer_section_html() -> str:

@@ -297,7 +297,14 @@
     while (rows[rows.length - 1] !== start) rows.push(pred[rows[rows.length - 1]]);
     return rows.reverse();
   }
-  function pathRows(a, b) { return dijkstra(nCams, V.graph, a, b); }
+  var graph = null;
+  function pathRows(a, b) {
+    if (!graph) {
+      var T = {u2: Uint16Array, u4: Uint32Array}, g = V.graph;
+      graph = {a: decode(g.a, T[g.rows_type]), b: decode(g.b, T[g.rows_type]), cost: decode(g.cost, Float64Array)};
+    }
+    return dijkstra(nCams, graph, a, b);
+  }
   function pathTo(fromId, toId) {
     var rows = pathRows(rowOf[String(fromId)], rowOf[String(toId)]);
     return rows ? rows.map(function (r) { return cams.image_id[r]; }) : null;
@@ -485,7 +492,8 @@
   cams.image_id.map(function (id) { return [photoPath(id), id]; }).sort(function (a, b) { return a[0] < b[0] ? -1 : a[0] > b[0] ? 1 : 0; })
     .forEach(function (pi) { var o = el("option", null, pi[0]); o.value = pi[1]; target.appendChild(o); });
   (V.orbits || []).forEach(function (o, k) {
-    var opt = el("option", null, o.kind + " " + (k + 1) + " (" + o.photos.length + " photos)"); opt.value = k; orbitSel.appendChild(opt);
+    var opt = el("option", null, o.kind + " " + (k + 1) + " (" + o.photos.length + " photos, " + o.span_deg + "\u00b0)");
+    opt.value = k; orbitSel.appendChild(opt);
   });
   if (!(V.orbits || []).length) { orbitSel.disabled = true; document.getElementById("pv-play-orbit").disabled = true; }
   document.getElementById("pv-play-path").addEventListener("click", function () {

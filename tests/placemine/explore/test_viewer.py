@@ -279,27 +279,38 @@ def test_page_dijkstra_is_plan_paths(model_page):
 
 @pytest.fixture(scope="module")
 def annotated(explore_db, tmp_path_factory):
-    """A copy of explore_db with a label on the middle of a photo, and its explorer."""
+    """A copy of explore_db with a label on the middle of a photo and an orbit of the model's
+    photos in a stated order (a 6-photo model holds no orbit the stage would find: the
+    player is tested on a stored one), and its explorer."""
     from placemine.explore import build_explorer
     from sfm.annotate import annotate
+    from summarize import schema
 
     work = tmp_path_factory.mktemp("viewer_annotated")
     db = work / "placemine.duckdb"
     shutil.copyfile(explore_db, db)
     with Store(db) as store:
-        src = _registered(store)[1]
+        ids = _registered(store)
+        src = ids[1]
         w, h = store.con.execute("SELECT width, height FROM images WHERE image_id = ?", [src]).fetchall()[0]
         res = annotate(store, src, (0.25 * w, 0.25 * h, 0.75 * w, 0.75 * h), "<b>door</b>")
+        schema.ensure(store)
+        order = ids[::-1]
+        with store.transaction():
+            store.con.execute("INSERT INTO capture_groups VALUES (90, 'orbit', ?, 0, ?, 50.0, 0, 0, 0, 1.0, NULL)",
+                              [MODEL, len(order)])
+            for k, i in enumerate(order):
+                store.con.execute("INSERT INTO capture_group_members VALUES (90, ?, ?, ?)", [k, i, 10.0 * k])
     with Store(db, read_only=True) as store:
         build_explorer(store, work / "out", popups=False)
-    return db, work / "out", src, res
+    return db, work / "out", src, res, order
 
 
 @browser_test
 def test_annotations_shown(browser, annotated, artefacts):
     from sfm.annotate import transfers
 
-    db, out, src, res = annotated
+    db, out, src, res, _ = annotated
     page, _ = browser.open_offline((out / f"model_{MODEL}.html").as_uri(), READY)
     with Store(db, read_only=True) as store:
         placed = [t for t in transfers(store) if t["image_id"] is not None]
@@ -362,4 +373,22 @@ def test_viewer_payload_frame_and_relations(explore_db):
     for i, r in rel.items():
         assert v["related"].get(str(i), {}) == {k: x for k, x in r.items() if x}
     assert all(d > 0 for d in v["cams"]["depth"])
-    assert len(v["graph"]["a"]) == len(v["graph"]["cost"]) > 0
+    g = v["graph"]
+    a = np.frombuffer(base64.b64decode(g["a"]), "<" + g["rows_type"])
+    cost = np.frombuffer(base64.b64decode(g["cost"]), "<f8")
+    assert len(a) == len(cost) == g["n_edges"] > 0
+
+
+@browser_test
+def test_orbit_played(browser, annotated, artefacts):
+    """A stored orbit (summarize.readers.read_capture_groups) plays its photos in its order."""
+    db, out, _, _, order = annotated
+    page, _ = browser.open_offline((out / f"model_{MODEL}.html").as_uri(), READY)
+    options = page.evaluate("Array.from(document.querySelectorAll('#pv-orbit option')).map(o => o.textContent)")
+    assert len(options) == 1 and options[0].startswith(f"orbit 1 ({len(order)} photos")
+    page.evaluate("placemineViewer.duration_ms = 300; document.getElementById('pv-play-orbit').click()")
+    _wait_rest(page, order[-1])
+    page.wait_for(f"placemineViewer.state().played.length === {len(order)}", 60)
+    assert page.evaluate("placemineViewer.state().played") == order
+    page.screenshot(artefacts / "viewer_orbit_end.png", clip=_canvas_rect(page))
+    _clean(page)
