@@ -190,7 +190,7 @@ def _ray_meets(centre, axis, i, j):
 
 def find_orbits(centre: np.ndarray, axis: np.ndarray, down: np.ndarray, depth: np.ndarray,
                 cfg: OrbitsConfig = OrbitsConfig(), exclude: np.ndarray | None = None,
-                points: np.ndarray | None = None, max_pairs: int = 2_000_000) -> list[dict]:
+                points: np.ndarray | None = None, neighbours: int = 40) -> list[dict]:
     """Orbits among one model's photos.
 
     Every pair of photos whose optical axes cross in front of both (closer than
@@ -213,9 +213,9 @@ def find_orbits(centre: np.ndarray, axis: np.ndarray, down: np.ndarray, depth: n
         Photos never put in an orbit (the panoramas' members).
     points : (P, 3) float64, optional
         The model's points (without them a point of interest is not checked for being seen).
-    max_pairs : int
-        Pairs examined at most (a larger model is sampled: photos are paired with their
-        nearest cameras only).
+    neighbours : int
+        Each photo is paired with its nearest cameras only (an orbit's photos stand beside
+        each other), so the votes grow with the photos, not their square.
 
     Returns
     -------
@@ -231,16 +231,13 @@ def find_orbits(centre: np.ndarray, axis: np.ndarray, down: np.ndarray, depth: n
     ok = np.flatnonzero(free)
     if len(ok) < cfg.min_photos:
         return []
-    if len(ok) * (len(ok) - 1) // 2 <= max_pairs:
-        i, j = np.triu_indices(len(ok), 1)
-    else:  # pair each photo with its nearest cameras (an orbit's neighbours are near it)
-        k = max(2, min(len(ok) - 1, max_pairs // len(ok)))
-        _, nn = cKDTree(centre[ok]).query(centre[ok], k + 1)
-        i = np.repeat(np.arange(len(ok)), k)
-        j = nn[:, 1:].ravel()
-        i, j = np.minimum(i, j), np.maximum(i, j)
-        keep = np.unique(i * len(ok) + j)
-        i, j = keep // len(ok), keep % len(ok)
+    k = min(len(ok) - 1, neighbours)
+    _, nn = cKDTree(centre[ok]).query(centre[ok], k + 1)
+    i = np.repeat(np.arange(len(ok)), k)
+    j = nn[:, 1:].ravel()
+    i, j = np.minimum(i, j), np.maximum(i, j)
+    keep = np.unique(i * len(ok) + j)
+    i, j = keep // len(ok), keep % len(ok)
     i, j = ok[i], ok[j]
     tan_miss = np.tan(np.radians(cfg.ray_miss_deg))
     si, sj, mid, gap, cosang = _ray_meets(centre, axis, i, j)
@@ -257,11 +254,18 @@ def find_orbits(centre: np.ndarray, axis: np.ndarray, down: np.ndarray, depth: n
     used = np.zeros(len(mid), bool)
     taken = np.zeros(len(centre), bool) if exclude is None else exclude.copy()
     out = []
+    # a few candidates per cell of half the votes' typical spread: where every ray crosses near
+    # every other (a ring of cameras round a tower), the votes are many and each has thousands
+    # of neighbours; trying each would cost a query apiece for about the same point
+    cell = float(np.median(scale)) / 2
+    tried: dict = {}
     for v in np.argsort(-counts, kind="stable"):
         if counts[v] < cfg.min_photos - 1:  # n photos aiming at one point cast up to n (n - 1) / 2 votes
             break
-        if used[v]:
+        key = tuple(np.floor(mid[v] / cell).astype(np.int64))
+        if used[v] or tried.get(key, 0) >= 3:
             continue
+        tried[key] = tried.get(key, 0) + 1
         votes = np.asarray(tree.query_ball_point(mid[v], scale[v]), np.int64)
         votes = votes[~used[votes]]
         used[votes] = True
