@@ -24,75 +24,26 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import bench_db  # noqa: E402
 from bench.measure import cached, result_path, run_finished, run_started, timed  # noqa: E402
 from bench.retrieval_real import evaluate, fill_images, ranking_metrics  # noqa: E402
-from index.features import iter_features, rootsift  # noqa: E402
+from index.features import iter_features  # noqa: E402
 from index.retrieval import RetrieveConfig  # noqa: E402
 from index.store import Store  # noqa: E402
 
 
-def colmap_uint8(desc: np.ndarray) -> np.ndarray:
-    """COLMAP's stored SIFT: L1-root normalised, scaled by 512, uint8."""
-    return np.clip(np.rint(rootsift(desc) * 512.0), 0, 255).astype(np.uint8)
-
-
 def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iterations: int, rounds: int,
                       threads: int) -> tuple[dict[int, list[int]], dict]:
-    import pycolmap
+    """pycolmap's vocab-tree rankings of every photo (``sfm.colmap.vocab_tree_rankings``), timed
+    with the load average at the start and the end."""
+    from sfm.colmap import vocab_tree_rankings
 
-    info: dict = {}
-    sift = pycolmap.FeatureExtractorType.SIFT
-    all_desc = np.concatenate([colmap_uint8(d) for _, (_, d) in sorted(feats.items())]).astype(np.float32)
-    vi = pycolmap.VisualIndex.create(128, 64)
-    bo = pycolmap.VisualIndex.BuildOptions()
-    bo.num_visual_words = words
-    bo.num_iterations = iterations
-    bo.num_rounds = rounds
-    bo.num_threads = threads
-    info["build_options"] = {k: getattr(bo, k) for k in ("num_visual_words", "num_iterations", "num_rounds",
-                                                         "num_checks", "num_threads")}
     timings: dict = {}
-    with timed(timings, "build"):
-        vi.build(bo, pycolmap.FeatureDescriptorsFloat(sift, all_desc))
-        tree = work / "vocab_tree.bin"
-        vi.write(str(tree))
-    info["build_seconds"] = round(timings["build"]["seconds"], 1)
-    info["num_visual_words_built"] = vi.num_visual_words()
-    info["descriptors"] = len(all_desc)
-    del all_desc
-    db_path = work / "database.db"
-    db = pycolmap.Database.open(str(db_path))
-    colmap_to_ours = {}
-    for i, (kp, d) in sorted(feats.items()):
-        w, h = sizes[i]
-        cid = db.write_camera(pycolmap.Camera.create_from_model_name(0, "SIMPLE_RADIAL", 1.2 * max(w, h),
-                                                                     int(w), int(h)))
-        iid = db.write_image(pycolmap.Image(name=f"{i}.jpg", camera_id=cid))
-        db.write_keypoints(iid, np.ascontiguousarray(kp[:, :2] + 0.5, np.float32))
-        db.write_descriptors(iid, pycolmap.FeatureDescriptors(sift, colmap_uint8(d)))
-        colmap_to_ours[iid] = i
-    db.close()
-    db = pycolmap.Database.open(str(db_path))
-    po = pycolmap.VocabTreePairingOptions()
-    po.vocab_tree_path = str(tree)
-    po.num_images = len(feats)
-    po.num_threads = threads
-    info["pairing_options"] = {k: getattr(po, k) for k in ("num_images", "num_nearest_neighbors", "num_checks",
-                                                           "num_images_after_verification", "max_num_features")}
-    with timed(timings, "pairing"):
-        pairs = pycolmap.VocabTreePairGenerator(po, db).all_pairs()
-    info["pairing_seconds"] = round(timings["pairing"]["seconds"], 1)
-    info["timings"] = timings  # with the load average at the start and the end of each
-    db.close()
-    rankings: dict[int, list[int]] = {}
-    for q, r in pairs:  # query by query, each in score order
-        rankings.setdefault(colmap_to_ours[q], []).append(colmap_to_ours[r])
-    info["pairs_returned"] = len(pairs)
+    with timed(timings, "build_and_pairing"):
+        rankings, info = vocab_tree_rankings(feats, sizes, work, words, iterations, rounds, threads)
+    info["timings"] = timings
     return rankings, info
 
 

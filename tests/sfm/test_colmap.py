@@ -89,3 +89,21 @@ def test_a_model_without_points_is_no_model():
     assert models == []
     # the same photos with their points are a model
     assert len(colmap.finish_models([_model()], pycolmap.IncrementalPipelineOptions({"min_model_size": 3}))) == 1
+
+
+def test_vocab_tree_rankings_rank_a_photo_with_its_copy_first(tmp_path):
+    from sfm.colmap import vocab_tree_rankings
+
+    rng = np.random.default_rng(0)
+    feats = {}
+    for place in range(3):
+        d = rng.integers(0, 120, (300, 128)).astype(np.uint8)
+        kp = rng.uniform(0, 300, (300, 4)).astype(np.float32)
+        feats[2 * place + 1] = (kp, d)
+        feats[2 * place + 2] = (kp + 1.0, d)  # the same place seen again
+    rankings, info = vocab_tree_rankings(feats, {i: (320, 320) for i in feats}, tmp_path, 64, 2, 1, 1)
+    assert sorted(rankings) == sorted(feats)
+    twin = {1: 2, 2: 1, 3: 4, 4: 3, 5: 6, 6: 5}
+    # pycolmap lists the query itself among its images (num_images counts it)
+    assert all([j for j in rankings[i] if j != i][0] == twin[i] for i in feats), rankings
+    assert info["descriptors"] == 1800 and info["pairing_options"]["num_images"] == 6
