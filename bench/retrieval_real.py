@@ -49,16 +49,17 @@ from index.vocab_settings import VocabConfig  # noqa: E402
 UNIQUE = {"geotag_single"}
 
 
-def fill_images(store: Store, rows: list[dict] | None = None) -> dict[int, str]:
-    """Register the photos of ``rows`` (default: all of INDEX.csv) as images 1..n; their labels."""
+def fill_images(store: Store, rows: list[dict] | None = None, root: Path = DATA) -> dict[int, str]:
+    """Register the photos of ``rows`` (default: all of INDEX.csv; ``relpath`` from ``root``) as
+    images 1..n; their labels."""
     rows = index_rows() if rows is None else rows
     if store.count("images") == 0:
         cols = {k: [] for k in ("image_id", "path", "root", "content_hash", "bytes", "width", "height")}
         for i, r in enumerate(rows, start=1):
-            b = (DATA / r["relpath"]).read_bytes()
+            b = (Path(root) / r["relpath"]).read_bytes()
             cols["image_id"].append(i)
             cols["path"].append(r["relpath"])
-            cols["root"].append(str(DATA))
+            cols["root"].append(str(root))
             cols["content_hash"].append(hashlib.blake2b(b, digest_size=20).hexdigest() + f"-{i}")
             cols["bytes"].append(len(b))
             cols["width"].append(int(r["width"]))

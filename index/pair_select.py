@@ -174,7 +174,7 @@ def select_pairs(lists: dict, n_images: int, rule: PairRule, min_for: np.ndarray
         ``rank`` given to expansion pairs (``list_k + 1``: beyond every list).
     min_score : float, optional
         Pairs of the last tier (neither spatially verified nor sharing verified neighbours)
-        scoring below this are not kept, even when the budget has room: with the logistic
+        scoring below this are not kept, even when the budget has room: with the default
         fusion the score is the probability that the two photos show one place, and a pair
         of probability 0.001 is a matching cost with nothing to gain. Each image's minimum
         (step 1) is kept whatever its score. None keeps every pair the budget allows.

@@ -119,7 +119,7 @@ class PairsConfig:
         verified -> A~C), ordered by how many such neighbours they share.
     min_pair_probability : float, optional
         The budgeted selection leaves out the pairs of its last tier whose score -- with the
-        logistic fusion, the probability that the two photos show one place -- is below this
+        default fusion, the probability that the two photos show one place -- is below this
         (:func:`select_pairs`'s ``min_score``), instead of filling the budget with them. On a
         collection with many unrelated photos (the 226 labelled photos with Im2GPS3k's 2,997)
         most of the budget went to pairs of probability ~0.001, none of which verified;
@@ -139,7 +139,7 @@ class PairsConfig:
         graph keeps 586 with 2,227 pairs (9.85 per photo) instead of 589 with 4,520; of the
         19,800 same-place pairs of a 2,000-photo synthetic collection, 19,734 with 23,899
         pairs instead of 19,776 with 40,000. None fills the budget by score as before. Only
-        with the logistic fusion does a score make a pair likely; with another fusion only
+        with a probability fusion (verified, logistic) does a score make a pair likely; with another fusion only
         verified and 2-hop pairs connect.
     chunk_images : int
         Queries per committed chunk of candidate pairs.
@@ -207,15 +207,15 @@ class PairsConfig:
         return self.list_k or 2 * self.k
 
 
-# A pair more likely than not to show one place (logistic fusion) connects its photos like
+# A pair more likely than not to show one place (a probability fusion) connects its photos like
 # a spatially verified one (see PairsConfig.connected_pairs_per_image).
 LIKELY_PROBABILITY = 0.5
 
 
 def _scores_are_probabilities(cfg: PairsConfig) -> bool:
-    """Whether the lists' scores are probabilities (the logistic fusion of the Hamming-embedding
+    """Whether the lists' scores are probabilities (the verified or logistic fusion of the Hamming-embedding
     re-rank): a floor or a "likely" on another scale would mean nothing."""
-    return cfg.retrieval.fusion == "logistic" and cfg.retrieval.hamming
+    return cfg.retrieval.fusion in ("verified", "verified_only", "logistic") and cfg.retrieval.hamming
 
 
 def _probability_floor(cfg: PairsConfig) -> float | None:

@@ -43,7 +43,7 @@ from index.spatial import (
 )
 from index.store import Store
 
-FUSIONS = ("logistic", "tiers", "sim")
+FUSIONS = ("verified", "verified_only", "logistic", "tiers", "sim")
 
 
 @dataclass(frozen=True)
@@ -87,8 +87,13 @@ class RetrieveConfig:
         correspondences whose signatures differ in more than 24 of 64 bits are dropped before
         the spatial check, and the similarity is the embedding's instead of the tf-idf cosine.
         Photos (or queries) without signatures are re-ranked by cosine and spatial inliers.
-    fusion : {'logistic', 'tiers', 'sim'}
+    fusion : {'verified', 'verified_only', 'logistic', 'tiers', 'sim'}
         How the similarity and the spatial inliers make the score (:func:`fuse_scores`).
+    inlier_spread : float
+        0: a spatial check counts the distinct features of its inliers. > 0: once per visual
+        word and once per cell of a grid of this fraction of each photo's keypoint extent
+        (:func:`index.spatial.distinct_inliers`), so repeated structure -- one window
+        matched ten times -- counts once.
     """
 
     k: int = setting(20, "Results of a query.", flags=("-k", "--k"), min=1)
@@ -108,9 +113,13 @@ class RetrieveConfig:
     seed: int = setting(0, "Seed of the spatial check.")
     hamming: bool = setting(True, "Re-rank with the Hamming embedding of the features (similarity and "
                                   "correspondence filter).")
-    fusion: str = setting("logistic", "Score of a hit: logistic (probability of the same place, from "
-                                      "similarity and spatial inliers), tiers (verified first, "
-                                      "similarity + inliers), sim (similarity alone).", choices=FUSIONS)
+    fusion: str = setting("verified", "Score of a hit: verified (the probability of the same place from "
+                                      "similarity and spatial inliers, verified hits first), "
+                                      "verified_only (the same, inliers counted only when verified), "
+                                      "logistic (the probability without the tiers), tiers (verified "
+                                      "first, similarity + inliers), sim (similarity alone).", choices=FUSIONS)
+    inlier_spread: float = setting(0.0, "Spatial inliers count once per word and per grid cell of this "
+                                        "fraction of the photo's extent (0: once per feature).", min=0.0, max=1.0)
 
     def __post_init__(self):
         if self.k < 1:
@@ -126,7 +135,8 @@ class Hit:
     """One retrieved image.
 
     ``score`` orders the results (:func:`fuse_scores`; by default the estimated probability
-    that the photo shows the query's place, from ``similarity`` and ``n_inliers``);
+    that the photo shows the query's place, from ``similarity`` and ``n_inliers``, every
+    spatially verified photo above every unverified one);
     ``similarity`` is the Hamming-embedding similarity of the re-rank (the tf-idf cosine for
     photos it did not score that way), ``tfidf`` the tf-idf cosine, ``n_inliers`` the
     spatially consistent word matches (0 when not checked). Photos the re-rank checked come
@@ -275,6 +285,7 @@ class Retriever:
             # image's (and its keypoint extent) once while it stays cached: regrouping per
             # pair was a third of the check's cost
             gq = word_groups(words)
+            ext_q = keypoint_extent_px(keypoints) if cfg.inlier_spread > 0 else None
             self_q = self_similarity(gq, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
             for j, i in enumerate(ids[:cfg.shortlist]):
                 f = feats.get(int(i))
@@ -289,7 +300,8 @@ class Retriever:
                     corr = (ia[keep], ib[keep])
                     checked[j] = True
                 inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
-                                         cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b, corr)
+                                         cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b, corr,
+                                         cfg.inlier_spread, ext_q)
         verified = inl >= cfg.min_spatial_inliers
         if cfg.query_expansion and verified.any():
             top = np.argsort(-inl, kind="stable")[:cfg.qe_top]
@@ -326,7 +338,7 @@ class Retriever:
         # the logistic is fitted on Hamming-embedding similarities; a query without them (a
         # database indexed before the embedding) is ranked and scored as before it: on tune62
         # the logistic of the cosine ranked worse than that (top-20 mAP 0.869 against 0.885)
-        fusion = cfg.fusion if use_he or cfg.fusion != "logistic" else "tiers"
+        fusion = cfg.fusion if use_he or cfg.fusion not in ("logistic", "verified", "verified_only") else "tiers"
         score = fuse_scores(sim, inl, cfg, fusion)
         # photos the embedding scored rank above those it did not: their similarity is on
         # another scale (a tf-idf cosine, not a Hamming-embedding similarity)
@@ -351,13 +363,18 @@ FUSION_LOGIT = (-5.733, 0.912, 5.937)
 def fuse_scores(sim: np.ndarray, inliers: np.ndarray, cfg: RetrieveConfig, fusion: str | None = None) -> np.ndarray:
     """The retrieval score of :class:`Hit`: similarity and spatial inliers on one scale.
 
-    ``fusion='logistic'`` (default): the estimated probability that the two photos show the
-    same place, ``1 / (1 + exp(-(b0 + b1 ln(sim + 1e-4) + b2 ln(1 + inliers))))`` with
-    :data:`FUSION_LOGIT`, fitted for ``sim`` the Hamming-embedding similarity (a query
-    without signatures is scored ``'tiers'`` by :meth:`Retriever.query`). ``fusion='tiers'``
-    (the rule before the embedding): ``sim + inliers`` when ``inliers >= min_spatial_inliers``
-    (verified photos first, by inliers), ``sim`` otherwise. ``fusion='sim'``: the similarity
-    alone.
+    ``fusion='verified'`` (default): the estimated probability that the two photos show the
+    same place, ``p = 1 / (1 + exp(-(b0 + b1 ln(sim + 1e-4) + b2 ln(1 + inliers))))`` with
+    :data:`FUSION_LOGIT`, fitted for ``sim`` the Hamming-embedding similarity, and verified
+    hits first: a hit with fewer than ``min_spatial_inliers`` inliers scores ``p`` times the
+    least a verified hit can score (``sim`` 0, ``min_spatial_inliers`` inliers), so every
+    verified hit ranks above every unverified one and the unverified keep their order (a
+    conservative probability for them). ``'verified_only'``: the same with the inliers of an
+    unverified hit counted 0 (its order is by similarity alone). ``'logistic'``: ``p`` without
+    the tiers (the score before issue 38). A query without signatures is scored ``'tiers'``
+    by :meth:`Retriever.query`. ``fusion='tiers'`` (the rule before the embedding):
+    ``sim + inliers`` when ``inliers >= min_spatial_inliers`` (verified photos first, by
+    inliers), ``sim`` otherwise. ``fusion='sim'``: the similarity alone.
 
     Parameters
     ----------
@@ -374,6 +391,16 @@ def fuse_scores(sim: np.ndarray, inliers: np.ndarray, cfg: RetrieveConfig, fusio
     sim = np.asarray(sim, np.float64)
     inl = np.asarray(inliers, np.float64)
     fusion = fusion or cfg.fusion
+    if fusion in ("verified", "verified_only"):
+        b0, b1, b2 = FUSION_LOGIT
+        ok = inl >= cfg.min_spatial_inliers
+        counted = inl if fusion == "verified" else np.where(ok, inl, 0.0)
+        p = 1.0 / (1.0 + np.exp(-(b0 + b1 * np.log(np.maximum(sim, 0.0) + 1e-4) + b2 * np.log1p(counted))))
+        # the least a verified hit can score (similarity 0, the fewest inliers): an unverified
+        # hit's probability is scaled by it, so verified hits always come first and the
+        # unverified keep their order
+        floor = 1.0 / (1.0 + np.exp(-(b0 + b1 * np.log(1e-4) + b2 * np.log1p(cfg.min_spatial_inliers))))
+        return np.where(ok, p, p * np.nextafter(floor, 0.0))
     if fusion == "logistic":
         b0, b1, b2 = FUSION_LOGIT
         z = b0 + b1 * np.log(np.maximum(sim, 0.0) + 1e-4) + b2 * np.log1p(inl)

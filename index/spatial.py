@@ -79,6 +79,45 @@ def _count_unique(ia: np.ndarray, ib: np.ndarray) -> int:
     return int(min(len(np.unique(ia)), len(np.unique(ib))))
 
 
+def _cells(xy: np.ndarray, cell_px: float) -> int:
+    # occupied cells of a square grid (int64 cell ids: x and y in 32 bits each)
+    c = np.floor(np.asarray(xy, np.float64) / cell_px).astype(np.int64)
+    return len(np.unique((c[:, 0] << 32) + c[:, 1]))
+
+
+def distinct_inliers(ia: np.ndarray, ib: np.ndarray, kp_a: np.ndarray, kp_b: np.ndarray, words_a: np.ndarray,
+                     cell_a_px: float, cell_b_px: float) -> int:
+    """Inliers counted as distinct, spread-out evidence.
+
+    Repeated structure (a row of windows, a tiled floor) gives a transform many inliers that
+    are one pattern seen again: the same visual word at several places, or many features of
+    one small patch. Here an inlier set counts its distinct features, but at most once per
+    visual word and once per occupied cell of a square grid in each photo (cells of
+    ``cell_a_px`` / ``cell_b_px``): one window matched ten times counts once.
+
+    Parameters
+    ----------
+    ia, ib : (K,) int
+        The inlier correspondences (feature indices into a and b).
+    kp_a, kp_b : (Na, 2+), (Nb, 2+) float32 keypoints
+    words_a : (Na,) int
+        Words of a's features (a correspondence shares its word).
+    cell_a_px, cell_b_px : float
+        Grid cell side in each photo, in pixels (> 0).
+
+    Returns
+    -------
+    int
+        ``min(distinct features of a, of b, distinct words, occupied cells of a, of b)``.
+    """
+    ia = np.asarray(ia, np.int64)
+    ib = np.asarray(ib, np.int64)
+    if len(ia) == 0:
+        return 0
+    n = min(_count_unique(ia, ib), len(np.unique(np.asarray(words_a)[ia])))
+    return int(min(n, _cells(kp_a[ia, :2], cell_a_px), _cells(kp_b[ib, :2], cell_b_px)))
+
+
 def keypoint_extent_px(keypoints: np.ndarray) -> float:
     """Diagonal of the keypoints' bounding box, (N, 4) float32 -> float (0 when empty)."""
     if len(keypoints) == 0:
@@ -129,7 +168,8 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
                     max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
                     seed: int = 0, groups_a: WordGroups | None = None,
                     groups_b: WordGroups | None = None, extent_px_b: float | None = None,
-                    correspondences: tuple[np.ndarray, np.ndarray] | None = None) -> int:
+                    correspondences: tuple[np.ndarray, np.ndarray] | None = None,
+                    spread_frac: float = 0.0, extent_px_a: float | None = None) -> int:
     """Inliers of the best similarity (then affine) transform between two word-matched images.
 
     Parameters
@@ -145,11 +185,18 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
     correspondences : (ia, ib), optional
         The word correspondences to check (those the Hamming embedding kept); by default
         every pair of features sharing a word (:func:`word_correspondences`).
+    spread_frac : float
+        0: the inliers count their distinct features. > 0: they count as
+        :func:`distinct_inliers`, once per word and once per grid cell, the cells
+        ``spread_frac`` times each photo's keypoint extent.
+    extent_px_a : float, optional
+        Diagonal of a's keypoint bounding box, when cached (used when ``spread_frac > 0``).
 
     Returns
     -------
     int
-        Distinct features consistent with the best transform (0 if fewer than 3 correspondences).
+        Distinct features (or distinct spread-out evidence) consistent with the best
+        transform (0 if fewer than 3 correspondences).
     """
     if correspondences is None:
         ia, ib = word_correspondences(words_a, words_b, max_occurrence, groups_a, groups_b)
@@ -211,6 +258,11 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
         if new.sum() <= inl.sum():
             break
         inl = new
+    if spread_frac > 0:
+        if extent_px_a is None:
+            extent_px_a = keypoint_extent_px(kp_a)
+        return distinct_inliers(ia[inl], ib[inl], kp_a, kp_b, words_a, max(1.0, spread_frac * extent_px_a),
+                                max(1.0, spread_frac * extent_px_b))
     return _count_unique(ia[inl], ib[inl])
 
 

@@ -238,7 +238,7 @@ STAGES: list[StageSpec] = [
                      Part("retrieval", "index.retrieval:RetrieveConfig",
                           only=("shortlist", "spatial", "min_spatial_inliers", "query_expansion", "qe_top",
                                 "max_word_occurrence", "tol_frac", "max_hypotheses", "cache_images", "seed",
-                                "hamming", "fusion"))),
+                                "hamming", "fusion", "inlier_spread"))),
               index_options=("k",),
               index_help=(("k", "Candidate pairs per photo on average (the match graph's budget)."),),
               build="placemine.commands.index:pairs_config", command="index",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -67,6 +69,88 @@ def test_spatial_inliers_find_planted_transform():
     kp_r[:, :2] = rng.uniform(0, 1000, (len(kp_b), 2))
     assert spatial_inliers(kp_a, wa, kp_r, wb) < 12
     assert spatial_inliers(kp_a[:2], wa[:2], kp_b[:2], wb[:2]) == 0
+
+
+def _repeated_structure_collection():
+    """A query, its true match and a distractor that shares only a row of repeated windows.
+
+    The query shows 30 distinct features (words 100-129) and four identical windows (each
+    four features of words 10-13). The true match (image 1) sees 14 of the distinct features,
+    shifted; the distractor (image 2, another place) has the same row of windows one window
+    along, so the shift by one window period aligns 16 correspondences. Images 3-5 are noise.
+    """
+    from index.bow import InvertedFile, bag_of_words
+
+    rng = np.random.default_rng(38)
+
+    def kp(xy):
+        xy = np.asarray(xy, np.float32).reshape(-1, 2)
+        return np.c_[xy, np.full(len(xy), 3.0), np.zeros(len(xy))].astype(np.float32)
+
+    corners = np.array([[0, 0], [20, 0], [0, 30], [20, 30]], np.float32)
+    windows = np.concatenate([corners + [x, 800] for x in (100, 300, 500, 700)])
+    wwin = np.tile(np.arange(10, 14), 4)
+    true_xy = rng.uniform(50, 950, (30, 2))
+    q = (kp(np.r_[true_xy, windows]), np.r_[np.arange(100, 130), wwin].astype(np.int32))
+    noise = [(kp(rng.uniform(0, 1000, (40, 2))), (500 + 40 * i + np.arange(40)).astype(np.int32)) for i in range(5)]
+    t = (kp(np.r_[true_xy[:14] + [50, 20], noise[0][0][:, :2]]), np.r_[np.arange(100, 114), noise[0][1]].astype(np.int32))
+    d = (kp(np.r_[windows + [200, 0], noise[1][0][:, :2]]), np.r_[wwin, noise[1][1]].astype(np.int32))
+    imgs = {1: t, 2: d, 3: noise[2], 4: noise[3], 5: noise[4]}
+    w_all, s_all, tf_all = [], [], []
+    for slot, i in enumerate(sorted(imgs)):
+        w, tf = bag_of_words(imgs[i][1])
+        w_all.append(w)
+        s_all.append(np.full(len(w), slot))
+        tf_all.append(tf)
+    ivf = InvertedFile(1000, "sqrt").fit(np.concatenate(w_all), np.concatenate(s_all), np.concatenate(tf_all),
+                                         np.array(sorted(imgs)))
+
+    def features(ids):
+        return {i: (*imgs[i], np.zeros(len(imgs[i][1]), np.uint64)) for i in ids if i in imgs}
+
+    return q, ivf, features
+
+
+def test_repeated_structure_counts_once_and_the_true_match_ranks_first():
+    from index.retrieval import Retriever
+    from index.spatial import distinct_inliers
+
+    (kq, wq), ivf, features = _repeated_structure_collection()
+    sig = np.zeros(len(wq), np.uint64)
+    feats = features([1, 2])
+    # the shift by one window period: 16 distinct features agree, but they are four words
+    # repeated four times, inside four small windows
+    assert spatial_inliers(kq, wq, feats[2][0], feats[2][1]) == 16
+    ia = np.arange(30, 46)
+    ib = np.r_[np.arange(4, 16), np.arange(0, 4)]  # query window k -> distractor window k - 1
+    assert distinct_inliers(ia, ib, kq, feats[2][0], wq, 50.0, 50.0) == 4
+    cfg = RetrieveConfig(inlier_spread=0.02)
+    hits = Retriever(ivf, features, cfg).query(kq, wq, k=5, signatures=sig)
+    assert [h.image_id for h in hits[:2]] == [1, 2], [(h.image_id, h.n_inliers, h.score) for h in hits]
+    assert hits[0].n_inliers >= cfg.min_spatial_inliers > hits[1].n_inliers
+    # counted per feature (the count before issue 38) the distractor verified and came first
+    old = Retriever(ivf, features, dataclasses.replace(cfg, inlier_spread=0.0, fusion="logistic"))
+    assert old.query(kq, wq, k=5, signatures=sig)[0].image_id == 2
+
+
+def test_verified_hits_rank_above_unverified_ones():
+    from index.retrieval import fuse_scores
+
+    cfg = RetrieveConfig()
+    n = cfg.min_spatial_inliers
+    sim = np.array([1e-3, 0.9, 1.0, 0.0])
+    inl = np.array([n, n - 1, 0, n])
+    score = fuse_scores(sim, inl, cfg)
+    assert min(score[[0, 3]]) > max(score[[1, 2]])
+    assert np.all((score >= 0) & (score <= 1))
+    # within a tier the score grows with the similarity and with verified inliers
+    assert fuse_scores(np.array([0.1, 0.2]), np.array([n, n]), cfg)[1] > fuse_scores(np.array([0.1]),
+                                                                                      np.array([n]), cfg)[0]
+    assert fuse_scores(np.array([0.1]), np.array([n + 5]), cfg)[0] > fuse_scores(np.array([0.1]),
+                                                                                  np.array([n]), cfg)[0]
+    # the logistic of every inlier (the score before issue 38) let an unverified hit first
+    old = fuse_scores(sim, inl, cfg, "logistic")
+    assert old[1] > old[0]
 
 
 @pytest.fixture(scope="module")
