@@ -172,7 +172,7 @@ def part_fixed(base: Path, rep: dict) -> None:
     print(f"  fixed: lasting change ({c['detector']}): absent in {c['absent_before']:.1%} of "
           f"{c['frames_before']} frames before {c['date'][:10]}, present in {c['present_after']:.1%} of "
           f"{c['frames_after']} after")
-    res["stabilisation"] = stabilisation(db, work, gt)
+    res["stabilisation"] = stabilisation(db, work, lambda p, f: str(work / gt["photos"]["images/" + p]["clean"]))
     s = res["stabilisation"]
     print(f"  fixed: mean abs difference from the occluder-free photos: filtered {s['filtered_mad']:.2f}, "
           f"unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f}; in occluded pixels "
@@ -180,7 +180,7 @@ def part_fixed(base: Path, rep: dict) -> None:
     rep["fixed"] = res
 
 
-def _frames(db: Path) -> tuple[dict, list[np.ndarray], dict]:
+def _frames(db: Path, k: int = 0) -> tuple[dict, list[np.ndarray], dict]:
     from PIL import Image
 
     from index.images import read_images
@@ -188,37 +188,31 @@ def _frames(db: Path) -> tuple[dict, list[np.ndarray], dict]:
     from summarize.readers import read_timelapses
 
     with Store(db, read_only=True) as store:
-        t = read_timelapses(store)[0]
+        t = read_timelapses(store)[k]
         im = read_images(store, None, ["path"])
     paths = dict(zip(im["image_id"].tolist(), im["path"].tolist(), strict=True))
     return t, [np.asarray(Image.open(f["file"]).convert("RGB")) for f in t["frames"]], paths
 
 
-def change_detection(db: Path, gt: dict) -> dict:
-    """The repainted patch in each frame, told by its colour against its surroundings.
+def detect_change(frames: list[np.ndarray], taken: list, mask: np.ndarray, date: dt.datetime) -> dict:
+    """The changed region in each frame, told by its colour against its surroundings.
 
-    The detector sees only the patch (the generator's box, mapped into the reference frame)
-    and the frames: per frame, the patch's mean colour minus that of a ring around it (light
-    changes both alike), projected on the direction that separates the frames most (the
-    first principal component), split in two by the largest gap (1-D 2-means). The group
-    whose frames are later on average is "present". Then each frame's verdict is checked
-    against the generator's date.
+    The detector sees only the region (the generator's, in the reference frame) and the
+    frames: per frame, the region's mean colour minus that of a ring around it (light changes
+    both alike), projected on the direction that separates the frames most (the first
+    principal component), split in two at the largest gap (1-D 2-means). The group whose
+    frames are later on average is "present". Each verdict is then checked against the
+    generator's date.
     """
-    t, frames, paths = _frames(db)
-    ref_path = "images/" + paths[t["reference_image_id"]]
-    M = np.array(gt["photos"][ref_path]["view_to_photo"])
-    x0, y0, x1, y1 = gt["change"]["box_view"]
-    q = np.array([[x0, y0, 1], [x1, y0, 1], [x1, y1, 1], [x0, y1, 1]], float) @ M.T
-    q = q[:, :2] / q[:, 2:]
-    s = t["width"] / gt["config"]["width"]
-    bx0, by0 = q.min(0) * s
-    bx1, by1 = q.max(0) * s
-    m = 3  # px inside and outside the box's edge
-    inner = (slice(int(by0) + m, int(by1) - m), slice(int(bx0) + m, int(bx1) - m))
-    ring_mask = np.zeros(frames[0].shape[:2], bool)
-    ring_mask[max(int(by0) - 12, 0):int(by1) + 12, max(int(bx0) - 12, 0):int(bx1) + 12] = True
-    ring_mask[int(by0) - m:int(by1) + m, int(bx0) - m:int(bx1) + m] = False
-    d = np.array([f[inner].reshape(-1, 3).mean(0) - f[ring_mask].mean(0) for f in frames])
+    import cv2
+
+    k = np.ones((7, 7), np.uint8)
+    inner = cv2.erode(mask.astype(np.uint8), k, iterations=1).astype(bool)
+    ring = cv2.dilate(mask.astype(np.uint8), k, iterations=3).astype(bool) & ~cv2.dilate(
+        mask.astype(np.uint8), k, iterations=1).astype(bool)
+    if inner.sum() < 20 or ring.sum() < 20:
+        return {"measured": False, "why": "region too small in the frame"}
+    d = np.array([f[inner].reshape(-1, 3).mean(0) - f[ring].reshape(-1, 3).mean(0) for f in frames])
     dc = d - d.mean(0)
     _, _, vt = np.linalg.svd(dc, full_matrices=False)
     z = dc @ vt[0]
@@ -227,18 +221,39 @@ def change_detection(db: Path, gt: dict) -> dict:
     hi = z > cut
     idx = np.arange(len(z))
     present = hi if idx[hi].mean() > idx[~hi].mean() else ~hi
-    date = dt.datetime.fromisoformat(gt["change"]["date"])
-    after = np.array([f["taken"] >= date for f in t["frames"]])
-    return {"detector": "patch minus ring colour, 1-D 2-means on its first principal component",
-            "date": gt["change"]["date"], "frames_before": int((~after).sum()), "frames_after": int(after.sum()),
-            "absent_before": float(np.mean(~present[~after])) if (~after).any() else None,
-            "present_after": float(np.mean(present[after])) if after.any() else None}
+    after = np.array([t >= date for t in taken])
+    return {"measured": True, "detector": "region minus ring colour, 1-D 2-means on its first principal component",
+            "date": date.isoformat(), "region_px": int(mask.sum()), "frames_before": int((~after).sum()),
+            "frames_after": int(after.sum()),
+            "absent_before": round(float(np.mean(~present[~after])), 3) if (~after).any() else None,
+            "present_after": round(float(np.mean(present[after])), 3) if after.any() else None}
 
 
-def stabilisation(db: Path, work: Path, gt: dict) -> dict:
-    """Filtered and unfiltered warped frames against the same photos without occluders,
-    warped and colour-matched by the same warps (mean absolute difference over the pixels
-    every version covers, 0..255)."""
+def change_detection(db: Path, gt: dict) -> dict:
+    """The synthetic webcam's repainted patch (its box mapped into the reference frame)."""
+    t, frames, paths = _frames(db)[:3]
+    M = np.array(gt["photos"]["images/" + paths[t["reference_image_id"]]]["view_to_photo"])
+    x0, y0, x1, y1 = gt["change"]["box_view"]
+    q = np.array([[x0, y0, 1], [x1, y0, 1], [x1, y1, 1], [x0, y1, 1]], float) @ M.T
+    mask = _polygon_mask(q[:, :2] / q[:, 2:] * (t["width"] / gt["config"]["width"]), frames[0].shape[:2])
+    return detect_change(frames, [f["taken"] for f in t["frames"]], mask, dt.datetime.fromisoformat(gt["change"]["date"]))
+
+
+def _polygon_mask(px: np.ndarray, shape: tuple) -> np.ndarray:
+    import cv2
+    from scipy.spatial import ConvexHull
+
+    hull = px[ConvexHull(px).vertices] if len(px) >= 3 else px
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.round(hull).astype(np.int32)], 1)
+    return m.astype(bool)
+
+
+def stabilisation(db: Path, work: Path, clean_file) -> dict:
+    """Filtered and unfiltered warped frames against the same photos without occluders
+    (``clean_file(path) -> file``), warped and colour-matched by the same warps (mean
+    absolute difference over the pixels every version covers, 0..255), on the largest
+    viewpoint cluster."""
     from index.images import read_images
     from index.store import Store
     from summarize.timelapse import TimelapseConfig
@@ -246,10 +261,10 @@ def stabilisation(db: Path, work: Path, gt: dict) -> dict:
 
     cfg = TimelapseConfig()
     with Store(db, read_only=True) as store:
-        plan = plan_clusters(store, cfg)[0]
+        plan = max(plan_clusters(store, cfg), key=lambda p: len(p.frames))
         im = read_images(store, None, ["path", "root"])
     files = {int(i): os.path.join(str(r), str(p)) for i, p, r in zip(im["image_id"], im["path"], im["root"], strict=True)}
-    clean = {i: str(work / gt["photos"]["images/" + str(p)]["clean"]) for i, p in zip(im["image_id"].tolist(), im["path"], strict=True)}
+    clean = {i: clean_file(str(p), files[i]) for i, p in zip(im["image_id"].tolist(), im["path"], strict=True)}
     got = render_cluster(plan, files, cfg, work / "stab" / "with", keep_warped=True)
     truth = render_cluster(plan, clean, cfg, work / "stab" / "clean", keep_warped=True)
     from PIL import Image
@@ -272,6 +287,78 @@ def stabilisation(db: Path, work: Path, gt: dict) -> dict:
             "filtered_mad_occluded": round(float(np.mean(e_fo)), 2) if e_fo else None,
             "unfiltered_mad_occluded": round(float(np.mean(e_uo)), 2) if e_uo else None,
             "window": cfg.window, "frames": len(plan.frames)}
+
+
+def part_time(base: Path, rep: dict) -> None:
+    """``placemine synth`` with time (daylight, seasons, lasting changes, transients): the
+    changes told apart on the frames, the filter against the occluder-free twins."""
+    work = base / "time"
+    if not (work / "ground_truth.json").exists():
+        placemine("synth", str(work), "--places", "1", "--per-place", "60", "--regions", "1", "--viewpoints", "1",
+                  "--seed", "5", "--size", "640x480", "--time-span", "2015-01-01:2016-12-31",
+                  "--lasting-changes", "4", "--transients", "0.3", "--transient-truth")
+    gt = json.loads((work / "ground_truth.json").read_text())
+    res: dict = {"synth": "1 place x 60 photos, --viewpoints 1, 640x480, --time-span 2015-01-01:2016-12-31, "
+                          "--lasting-changes 4, --transients 0.3, seed 5"}
+    db = index_timelapse_align("time", work / "images", work, res)
+    res["changes"] = synth_changes(db, gt)
+    for c in res["changes"]:
+        if c.get("measured"):
+            print(f"  time: view {c['view_cluster']}, {c['kind']} change on {c['date'][:10]} ({c['region_px']} px): "
+                  f"absent in {c['absent_before']:.1%} of {c['frames_before']} frames before, present in "
+                  f"{c['present_after']:.1%} of {c['frames_after']} after")
+        else:
+            print(f"  time: view {c.get('view_cluster')}, change on {c.get('date', '')[:10]}: not measured ({c['why']})")
+
+    def clean(path: str, file: str) -> str:
+        rel = "images/" + path
+        if gt["photos"][rel].get("transients"):
+            return str(work / "clean" / Path(path).with_suffix(".png"))
+        return file
+
+    res["stabilisation"] = stabilisation(db, work, clean)
+    s = res["stabilisation"]
+    print(f"  time: mean abs difference from the occluder-free photos: filtered {s['filtered_mad']:.2f}, "
+          f"unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f})")
+    rep["time"] = res
+
+
+def synth_changes(db: Path, gt: dict) -> list[dict]:
+    """Every lasting change of the collection's place seen in a time-lapse's reference view
+    (its corners projected with the reference's true camera, >= 80 % inside the frame)."""
+    from index.store import Store
+    from summarize.readers import read_timelapses
+
+    with Store(db, read_only=True) as store:
+        n = len(read_timelapses(store))
+    out = []
+    for k in range(n):
+        t, frames, paths = _frames(db, k)
+        cam = gt["photos"]["images/" + paths[t["reference_image_id"]]]
+        K, R, tt = np.array(cam["K"]), np.array(cam["R"]), np.array(cam["t"])
+        place = gt["places"][cam["place"]]
+        for ch in place.get("changes", []):
+            X = np.array(ch["corners_enu"], float)
+            xc = X @ R.T + tt
+            row = {"view_cluster": t["view_cluster"], "kind": ch["kind"], "date": ch["date"]}
+            if (xc[:, 2] <= 0).any():
+                out.append({**row, "measured": False, "why": "behind the reference camera"})
+                continue
+            px = (xc @ K.T)[:, :2] / (xc @ K.T)[:, 2:] * (t["width"] / cam["width"])
+            mask = _polygon_mask(px, frames[0].shape[:2])
+            area = _polygon_area(px)
+            if area <= 0 or mask.sum() < 0.8 * area:
+                out.append({**row, "measured": False, "why": "not in the reference view"})
+                continue
+            when = dt.datetime.fromisoformat(ch["date"])
+            out.append({**row, **detect_change(frames, [f["taken"] for f in t["frames"]], mask, when)})
+    return out
+
+
+def _polygon_area(px: np.ndarray) -> float:
+    from scipy.spatial import ConvexHull
+
+    return float(ConvexHull(px).volume) if len(px) >= 3 else 0.0
 
 
 def part_model(base: Path, rep: dict) -> None:
@@ -329,9 +416,9 @@ def part_speed(base: Path, rep: dict) -> None:
     if not (work / "fixed_spot.json").exists():
         generate_fixed_spot(work, FixedSpotConfig(photos=200, width=640, height=480, seed=2))
     db = work / "pm.duckdb"
-    res: dict = {}
+    res: dict = {"index_settings": "--max-features 2048 (setup only: the time-lapse is what is timed)"}
     with timed(res, "index") as t:
-        t.update(index(work / "images", db))
+        t.update(index(work / "images", db, "--max-features", "2048"))
     with timed(res, "timelapse") as t:
         got = json.loads(placemine("timelapse", "--db", str(db), "--out", str(work / "tl"), "--json"))
         t["frames"] = [len(x["frames"]) for x in got]
@@ -341,7 +428,7 @@ def part_speed(base: Path, rep: dict) -> None:
     rep["speed"] = res
 
 
-PARTS = {"fixed": part_fixed, "model": part_model, "webcam": part_webcam, "internet": part_internet,
+PARTS = {"fixed": part_fixed, "time": part_time, "model": part_model, "webcam": part_webcam, "internet": part_internet,
          "speed": part_speed}
 
 

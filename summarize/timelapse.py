@@ -298,6 +298,11 @@ def match_colours(frame: np.ndarray, valid: np.ndarray, reference: np.ndarray,
     if both.sum() < 64:
         return frame
     out = frame.astype(np.float32)
+    # the quartiles of one pixel in 16 (a 4 x 4 grid) are those of all to a level
+    sub = np.zeros_like(both)
+    sub[::4, ::4] = both[::4, ::4]
+    if sub.sum() >= 64:
+        both = sub
     for c in range(frame.shape[2]):
         a = frame[..., c][both].astype(np.float32)
         b = reference[..., c][both].astype(np.float32)
@@ -322,6 +327,13 @@ def masked_median(frames: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np
     median : (h, w, 3) uint8 (0 where no frame covers the pixel)
     covered : (h, w) bool
     """
+    n_all = len(frames)
+    if valid.all():  # the common case: every frame covers every pixel
+        if n_all % 2:
+            return np.partition(frames, n_all // 2, axis=0)[n_all // 2], np.ones(valid.shape[1:], bool)
+        part = np.partition(frames, (n_all // 2 - 1, n_all // 2), axis=0)
+        med = (part[n_all // 2 - 1].astype(np.uint16) + part[n_all // 2] + 1) // 2
+        return med.astype(np.uint8), np.ones(valid.shape[1:], bool)
     x = frames.astype(np.float32)
     x[~valid] = np.nan
     x.sort(axis=0)  # NaN last

@@ -59,6 +59,23 @@ def index_photos(photos: str | os.PathLike, db_path: str | os.PathLike, workers:
     return json.loads(r.stdout)
 
 
+def make_timelapses(db_path: str | os.PathLike, out_dir: str | os.PathLike, min_photos: int = 3) -> list:
+    """``placemine timelapse --db DB --out OUT --json`` in a process of its own (as
+    :func:`index_photos`); returns its time-lapses. A view cluster of the demo's six-photo
+    places has three or more photos: ``min_photos`` 3 makes some."""
+    import json
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "placemine", "timelapse", "--db", str(db_path), "--out", str(out_dir),
+           "--min-photos", str(int(min_photos)), "--json"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode:
+        lines = r.stderr.strip().splitlines()
+        raise RuntimeError(lines[-1] if lines else f"placemine timelapse exited with {r.returncode}")
+    return json.loads(r.stdout)
+
+
 def demo_dir(cfg: DemoConfig = DemoConfig()) -> Path:
     """Where the synthetic collection of ``cfg`` is kept between runs: a folder of the user's
     cache (``$XDG_CACHE_HOME/placemine``, else ``~/.cache/placemine``), named by the settings,
@@ -83,8 +100,9 @@ def demo_collection(work_dir: str | os.PathLike | None = None, cfg: DemoConfig =
 
     Returns
     -------
-    Path of the DuckDB file (``work_dir/placemine.duckdb``); its photos are in ``work_dir/photos``
-    and the ground truth in ``work_dir/photos/ground_truth.json``.
+    Path of the DuckDB file (``work_dir/placemine.duckdb``); its photos are in ``work_dir/photos``,
+    the ground truth in ``work_dir/photos/ground_truth.json`` and its time-lapses' frames in
+    ``work_dir/timelapses``.
     """
     env = os.environ.get("PLACEMINE_DB")
     if env:
@@ -107,6 +125,7 @@ def demo_collection(work_dir: str | os.PathLike | None = None, cfg: DemoConfig =
             if not (photos / "ground_truth.json").is_file():
                 make_demo_photos(photos, cfg, workers)
             index_photos(photos, db, workers)
+            make_timelapses(db, work / "timelapses")
             done.write_text("ok\n")
     return db
 

@@ -27,6 +27,7 @@ from placemine.explore.html import (
 )
 from placemine.explore.html import page_html as _page
 from placemine.explore.thumbs import make_thumbnails
+from placemine.explore.timelapse_page import write_place_pages
 from placemine.explore.viewer import model_viewer, model_viewer_annotations, viewer_section_html
 from placemine.wording import count
 from summarize import readers as summarize_readers
@@ -75,8 +76,8 @@ def _unplaced_html(photos: dict, places: list[D.Place], photos_json: dict, limit
 
 
 def collection_page(store: Store, photos: dict, models: list[dict], places: list[D.Place],
-                    thumbs: dict) -> str:
-    """The HTML of ``index.html``."""
+                    thumbs: dict, place_pages: dict | None = None) -> str:
+    """The HTML of ``index.html`` (``place_pages``: component id -> its time-lapse page)."""
     rows = {int(i): k for k, i in enumerate(photos["image_id"].tolist())}
     photos_json = {str(i): _photo_info(photos, k, thumbs) for i, k in rows.items()}
     from placemine.explore.plots import collection_map_layers
@@ -103,6 +104,8 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
     for rank, p in enumerate(places, 1):
         links = " ".join(f"<a href=\"{model_page_name(m['reconstruction_id'])}\">model {int(m['reconstruction_id'])}"
                          f"</a> ({int(m['n_images'])})" for m in p.models) or esc(p.status)
+        if place_pages and p.component_id in place_pages:
+            links += f" · <a href=\"{esc(place_pages[p.component_id])}\">time-lapse</a>"
         loc = f"{p.lat_deg:.4f}, {p.lon_deg:.4f}" if p.lat_deg is not None else "–"
         if p.canonical:
             views = "".join(_thumb_html(c["image_id"], photos_json, extra=f" · {count(c['cluster_size'], 'photo')}")
@@ -274,6 +277,8 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     -------
     dict ``out``, ``pages`` (files written), ``models``, ``places``, ``photos``, ``thumbnails``,
     ``missing_photos`` (originals that could not be read), ``popups`` (pop-up pages written),
+    ``timelapse_pages`` (a page per place with time-lapses: ``place_<id>.html``),
+    ``timelapse_frames_missing`` (stored frame files not found),
     ``popup_errors``, ``seconds``.
     """
     t0 = time.perf_counter()
@@ -285,7 +290,10 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     places = D.read_places(store, photos, models)
     thumbs = make_thumbnails(photos, out / "thumbs", workers=workers)
     pages = []
-    (out / "index.html").write_text(collection_page(store, photos, models, places, thumbs), encoding="utf-8")
+    tl = write_place_pages(store, out)
+    pages += [str(out / f) for f in tl["pages"].values()]
+    (out / "index.html").write_text(collection_page(store, photos, models, places, thumbs, tl["pages"]),
+                                    encoding="utf-8")
     pages.append(str(out / "index.html"))
     it = models
     state: dict = {}
@@ -308,4 +316,5 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
     return {"out": str(out / "index.html"), "pages": len(pages), "models": len(models), "places": len(places),
             "photos": len(photos["image_id"]), "thumbnails": len(thumbs) - missing, "missing_photos": missing,
             "popups": sum(1 for q in pages if Path(q).name.startswith("popup_")),
+            "timelapse_pages": len(tl["pages"]), "timelapse_frames_missing": tl["missing"],
             "popup_errors": state.get("errors", []), "seconds": round(time.perf_counter() - t0, 3)}

@@ -263,3 +263,35 @@ def use_offline_renderer() -> None:
 
     pio.renderers["placemine_offline"] = OfflineNotebookRenderer()
     pio.renderers.default = "plotly_mimetype+placemine_offline"
+
+
+def timelapse_html(timelapse: dict, width_px: int = 480) -> str:
+    """One stored time-lapse (a :func:`summarize.readers.read_timelapses` entry) as HTML: its
+    video (the animated WebP, embedded, so it plays offline) beside its first and last frames,
+    with its span. Every file-derived string escaped."""
+    import base64
+
+    def uri(path: str, mime: str) -> str | None:
+        p = Path(path)
+        return f"data:{mime};base64," + base64.b64encode(p.read_bytes()).decode() if p.is_file() else None
+
+    t = timelapse
+    parts = []
+    for label, src, mime in (("time-lapse", t["video"], "image/webp"),
+                             ("first frame", t["frames"][0]["file"] if t["frames"] else "", "image/png"),
+                             ("last frame", t["frames"][-1]["file"] if t["frames"] else "", "image/png")):
+        u = uri(src, mime) if src else None
+        img = f'<img src="{u}" style="width:{width_px}px">' if u else "<div>file not found</div>"
+        parts.append(f'<figure style="margin:0;display:inline-block;vertical-align:top">{img}'
+                     f'<figcaption style="font-size:11px">{label}</figcaption></figure>')
+    head = (f"<b>place {int(t['place'])}, view {int(t['view_cluster'])}</b> · {count(int(t['n_frames']), 'frame')}, "
+            f"{t['taken_from']:%Y-%m-%d} to {t['taken_to']:%Y-%m-%d} · reference {html.escape(str(t['reference']))}")
+    return f'<div style="margin:8px 0">{head}<div style="display:flex;gap:6px;flex-wrap:wrap">{"".join(parts)}</div></div>'
+
+
+def timelapse_axis(timelapse: dict, **kw):
+    """The time axis of a stored time-lapse: a marker per frame at its date, its residual as
+    height (:func:`placemine.explore.figures.timelapse_axis_figure`)."""
+    t = timelapse
+    return F.timelapse_axis_figure([f["taken"] for f in t["frames"]], [f["photo"] for f in t["frames"]],
+                                   [f["residual_px"] for f in t["frames"]], **kw)

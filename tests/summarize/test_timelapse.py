@@ -107,6 +107,12 @@ def test_the_median_ignores_pixels_a_photo_does_not_cover():
     med, covered = masked_median(f, valid)
     assert covered.all()
     assert (med[:2] == 15).all() and (med[2:] == 20).all()
+    # every frame covering every pixel (the fast path) gives what the masked path gives
+    for k in (2, 3):
+        fast, _ = masked_median(f[:k], np.ones((k, 4, 4), bool))
+        junk = np.concatenate([f[:k], np.full((1, 4, 4, 3), 99, np.uint8)])  # a frame covering nothing
+        slow, _ = masked_median(junk, np.concatenate([np.ones((k, 4, 4), bool), np.zeros((1, 4, 4), bool)]))
+        assert (fast == slow).all() and (fast == (15 if k == 2 else 20)).all()
     med, covered = masked_median(f, np.zeros((3, 4, 4), bool))
     assert not covered.any() and (med == 0).all()
 
@@ -140,3 +146,31 @@ def test_the_video_is_an_animated_webp(tmp_path):
         im.seek(1)
         im.load()
         assert im.info.get("duration") == 200  # ms per frame at 5 fps
+
+
+def test_a_photo_without_a_direct_match_is_chained_and_rematched():
+    from summarize.timelapse import TimelapseConfig
+    from summarize.timelapse_stage import _chained_homographies, _guided
+
+    rng = np.random.default_rng(4)
+    n = 300
+    pts = rng.uniform([0, 0], [640, 480], (n, 2))
+    H_ab = np.array([[1.0, 0.01, 5.0], [-0.01, 1.0, 3.0], [0, 0, 1.0]])
+    H_bc = np.array([[1.01, 0.0, -4.0], [0.0, 0.99, 6.0], [1e-5, 0, 1.0]])
+    kp = {1: pts, 2: _project(H_ab, pts), 3: _project(H_bc @ H_ab, pts)}
+    kps = {i: np.c_[p, np.ones((n, 2))].astype(np.float32) for i, p in kp.items()}
+    inl = np.c_[np.arange(n), np.arange(n)].astype(np.uint32)
+    # verified matches 1-2 and 2-3 only: photo 3 reaches the reference 1 through 2
+    matches = {"image_id_a": np.array([1, 2]), "image_id_b": np.array([2, 3]), "n_inliers": np.array([n, n]),
+               "inliers": [inl, inl]}
+    got = _chained_homographies(np.array([1, 2, 3]), 1, matches, kps, TimelapseConfig())
+    assert set(got) == {2, 3}
+    H = got[3][0]
+    assert np.abs(_project(H, pts) - kp[3]).max() < 0.01
+    # re-matched near where the chain puts them: the right keypoint among shuffled ones
+    desc = rng.integers(0, 255, (n, 128)).astype(np.uint8)
+    perm = rng.permutation(n)
+    noisy = H @ np.diag([1.0, 1.0, 1.0])
+    noisy[0, 2] += 2.5  # the chain is a few px off
+    a, b = _guided(noisy, kps[1], kps[3][perm], desc, desc[perm], radius_px=8.0)
+    assert len(a) > 0.9 * n and (perm[b] == a).all()

@@ -116,7 +116,48 @@
   document.querySelectorAll("#photos figure[data-image-id]").forEach(function (f) {
     f.addEventListener("click", function () { showCamera(f.dataset.imageId); });
   });
+  // time-lapses: each plays its frames on its time axis (a marker per frame at its date)
+  function player(tl) {
+    var box = document.getElementById(tl.id);
+    if (!box) return;
+    var img = box.querySelector("img.tl-frame"), slider = box.querySelector(".tl-slider");
+    var label = box.querySelector(".tl-label"), button = box.querySelector(".tl-play");
+    var cache = tl.frames.map(function (f) {
+      if (!f.src) return null;
+      var im = new Image();
+      im.src = f.src;
+      return im;
+    });
+    var k = 0, timer = null;
+    function show(i) {
+      k = (i + tl.frames.length) % tl.frames.length;
+      var f = tl.frames[k];
+      if (f.src) img.src = f.src; else img.removeAttribute("src");
+      img.alt = f.photo;
+      slider.value = String(k);
+      label.textContent = "frame " + (k + 1) + " of " + tl.frames.length + " · " + f.taken + " · " + f.photo +
+        " · " + f.warp + ", residual " + f.residual_px + " px";
+      box.dataset.frame = String(k);
+      var gd = document.getElementById(tl.axis);
+      if (gd && gd.data) Plotly.restyle(gd, {x: [[gd.data[0].x[k]]], y: [[gd.data[0].y[k]]]}, [1]);
+    }
+    function stop() { if (timer) { clearInterval(timer); timer = null; } button.textContent = "play"; }
+    button.addEventListener("click", function () {
+      if (timer) { stop(); return; }
+      button.textContent = "pause";
+      timer = setInterval(function () { show(k + 1); }, Math.max(20, 1000 / (tl.fps || 4)));
+    });
+    slider.addEventListener("input", function () { stop(); show(parseInt(slider.value, 10)); });
+    var gd = document.getElementById(tl.axis);
+    if (gd && gd.on) gd.on("plotly_click", function (ev) {
+      if (ev && ev.points && ev.points.length && ev.points[0].curveNumber === 0) { stop(); show(ev.points[0].pointIndex); }
+    });
+    show(0);
+    return cache;
+  }
+
   Promise.all(plots).then(function () {
+    (data.timelapses || []).forEach(player);
     if (data.initial_camera !== undefined && data.initial_camera !== null) showCamera(data.initial_camera);
     window.placemineReady = true;
   }, function (err) {

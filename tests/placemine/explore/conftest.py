@@ -49,7 +49,7 @@ def _make_hostile(photos: Path) -> tuple[str, str]:
 @pytest.fixture(scope="session")
 def explore_db(tmp_path_factory) -> Path:
     """The indexed database (photos beside it in ``photos/``), read-only for tests."""
-    from placemine.explore.demo import DemoConfig, index_photos, make_demo_photos
+    from placemine.explore.demo import DemoConfig, index_photos, make_demo_photos, make_timelapses
 
     work = tmp_path_factory.mktemp("explore")
     photos = work / "photos"
@@ -57,6 +57,7 @@ def explore_db(tmp_path_factory) -> Path:
     _make_hostile(photos)
     db = work / "placemine.duckdb"
     index_photos(photos, db)
+    make_timelapses(db, work / "timelapses")
     (work / ".indexed").write_text("ok\n")
     return db
 

@@ -155,3 +155,38 @@ def test_popup_pages_draw_the_folded_model(browser, explorer_out, artefacts):
     png = page.screenshot(artefacts / "popup.png", clip=r)
     frac, colours = _drawn_fraction(png)
     assert frac > 0.05 and colours > 200
+
+
+def test_place_page_plays_its_time_lapse(browser, explorer_out, artefacts):
+    """The time-lapse plays: its frames decode from the copied PNGs, play advances them, the
+    time axis marks the frame shown, and the slider and the axis jump to a frame."""
+    out, summary = explorer_out
+    pages = sorted(out.glob("place_*.html"))
+    assert pages and summary["timelapse_pages"] == len(pages)
+    page, seconds = browser.open_offline(pages[0].as_uri(), READY)
+    assert seconds < 60
+    _clean(page)
+    state = """(() => { const b = document.querySelector('section.timelapse'); const img = b.querySelector('img.tl-frame');
+        const gd = b.querySelector('.tl-axis'); return {frame: parseInt(b.dataset.frame, 10), src: img.getAttribute('src'),
+        w: img.naturalWidth, complete: img.complete, n: gd.data[0].x.length, marker: gd.data[1].x[0], xs: gd.data[0].x,
+        drawn: !!gd.querySelector('.main-svg'), label: b.querySelector('.tl-label').textContent}; })()"""
+    page.wait_for("document.querySelector('img.tl-frame').complete && document.querySelector('img.tl-frame').naturalWidth > 0", 20)
+    s0 = page.evaluate(state)
+    assert s0["frame"] == 0 and s0["w"] > 0 and s0["drawn"] and s0["n"] >= 3
+    assert s0["marker"] == s0["xs"][0] and "frame 1 of" in s0["label"]
+    page.screenshot(artefacts / "timelapse_place_page.png")
+    page.evaluate("document.querySelector('.tl-play').click()")
+    page.wait_for("parseInt(document.querySelector('section.timelapse').dataset.frame, 10) >= 2", 20)
+    page.evaluate("document.querySelector('.tl-play').click()")  # pause
+    s1 = page.evaluate(state)
+    assert s1["frame"] >= 2 and s1["src"] != s0["src"] and s1["marker"] == s1["xs"][s1["frame"]]
+    page.wait_for("document.querySelector('img.tl-frame').complete && document.querySelector('img.tl-frame').naturalWidth > 0", 20)
+    # the slider jumps to the last frame
+    page.evaluate("(() => { const s = document.querySelector('.tl-slider'); s.value = s.max;"
+                  "s.dispatchEvent(new Event('input')); })()")
+    s2 = page.evaluate(state)
+    assert s2["frame"] == s2["n"] - 1 and s2["marker"] == s2["xs"][-1]
+    page.screenshot(artefacts / "timelapse_place_page_last.png")
+    frac, colours = _drawn_fraction(artefacts / "timelapse_place_page_last.png")
+    assert frac > 0.1 and colours > 50
+    _clean(page)

@@ -123,12 +123,18 @@ def test_notebook_runs_on_a_database(name, explore_db, tmp_path, artefacts):
     assert len(plots) >= expected, name
     if name == "04_summaries":
         from index.store import Store
+        from summarize.readers import read_timelapses
 
         with Store(explore_db, read_only=True) as store:
             summarized = store.has_table("canonical_views") and store.count("canonical_views") > 0
-        grids = [o for o in outs if o.output_type == "display_data" and "<img" in o.data.get("text/html", "")]
+            timelapses = read_timelapses(store)
+        html = [o.data.get("text/html", "") for o in outs if o.output_type == "display_data"]
+        grids = [h for h in html if "<img" in h and "image/webp" not in h]
         # once summaries exist, every place shows its canonical views as an image grid
         assert bool(grids) == summarized
+        # a stored time-lapse plays (its animated WebP embedded) on its time axis
+        videos = [h for h in html if "data:image/webp;base64," in h]
+        assert bool(videos) == bool(timelapses) and len(plots) == (1 if timelapses else 0)
     assert seconds < 120, f"{name} took {seconds:.0f} s"
     got = _check_figures_offline(name, nb, tmp_path, artefacts)
     assert got["figures"] >= expected

@@ -5,6 +5,7 @@ from __future__ import annotations
 import html
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 from click.testing import CliRunner
@@ -29,8 +30,9 @@ def test_writes_index_and_a_page_per_model(explorer_out, explore_db):
     assert "index.html" in pages
     assert summary["models"] == n_models >= 2
     popups = sorted(n for n in pages if n.startswith("popup_"))
-    assert sorted(set(pages) - set(popups)) == sorted(["index.html"] + [f"model_{i}.html"
-                                                                        for i in range(1, n_models + 1)])
+    places = sorted(n for n in pages if n.startswith("place_"))
+    assert sorted(set(pages) - set(popups) - set(places)) == sorted(["index.html"] + [f"model_{i}.html"
+                                                                                      for i in range(1, n_models + 1)])
     # one pop-up per model (its first registered photo), linked from the model's page
     assert len(popups) == summary["popups"] == n_models and summary["popup_errors"] == []
     for i in range(1, n_models + 1):
@@ -45,6 +47,32 @@ def test_writes_index_and_a_page_per_model(explorer_out, explore_db):
     assert bundles and all((out / "assets" / b).stat().st_size > 1_000_000 for b in bundles)
     topo = (out / "assets" / "world_110m.js").read_text()
     assert "PlotlyGeoAssets.topojson.world_110m" in topo and '"coastlines"' in topo
+
+
+def test_a_place_page_per_place_with_time_lapses(explorer_out, explore_db):
+    """Each time-lapse is on its place's page, its frames and video copied beside it (the
+    folder opens anywhere), the page linked from the collection page."""
+    from summarize.readers import read_timelapses
+
+    out, summary = explorer_out
+    with Store(explore_db, read_only=True) as store:
+        tls = read_timelapses(store)
+    assert tls, "the demo collection has time-lapses (tests/placemine/explore/conftest.py)"
+    pages = _pages(out)
+    by_place = {t["place"] for t in tls}
+    assert sorted(n for n in pages if n.startswith("place_")) == sorted(f"place_{c}.html" for c in by_place)
+    assert summary["timelapse_pages"] == len(by_place) and summary["timelapse_frames_missing"] == 0
+    for t in tls:
+        page = pages[f"place_{t['place']}.html"]
+        assert f'href="place_{t["place"]}.html"' in pages["index.html"]
+        data = json.loads(html.unescape(page.split('id="pm-data">', 1)[1].split("</script>", 1)[0]))
+        player = next(p for p in data["timelapses"] if p["id"] == f"place_{t['place']}_view_{t['view_cluster']}")
+        assert [f["photo"] for f in player["frames"]] == [f["photo"] for f in t["frames"]]
+        for f, stored in zip(player["frames"], t["frames"], strict=True):
+            assert not f["src"].startswith("/") and (out / f["src"]).read_bytes() == Path(stored["file"]).read_bytes()
+        # its time axis: one marker per frame at its date
+        axis = data["figures"][player["axis"]]["data"][0]
+        assert len(axis["x"]) == len(t["frames"]) and axis["x"][0][:10] == f"{t['taken_from']:%Y-%m-%d}"
 
 
 def test_pages_reference_only_local_files(explorer_out):
