@@ -416,9 +416,17 @@ def part_speed(base: Path, rep: dict) -> None:
     if not (work / "fixed_spot.json").exists():
         generate_fixed_spot(work, FixedSpotConfig(photos=200, width=640, height=480, seed=2))
     db = work / "pm.duckdb"
-    res: dict = {"index_settings": "--max-features 2048 (setup only: the time-lapse is what is timed)"}
+    # Setup only (the time-lapse is what is timed): few features and candidate pairs, and the
+    # mapper's first pair made impossible (a fixed spot has no model: it would try every pair
+    # of 200 photos before saying so).
+    res: dict = {"index_settings": "index --until tracks --max-features 1024 -k 8 --skip vanishing-points; "
+                                   "reconstruct --init-min-num-inliers 100000; summarize"}
     with timed(res, "index") as t:
-        t.update(index(work / "images", db, "--max-features", "2048"))
+        if not db.exists():
+            placemine("index", str(work / "images"), "--db", str(db), "--until", "tracks", "--max-features", "1024",
+                      "-k", "8", "--skip", "vanishing-points")
+            placemine("reconstruct", "--db", str(db), "--init-min-num-inliers", "100000", "--no-relax-init")
+            placemine("summarize", "--db", str(db))
     with timed(res, "timelapse") as t:
         got = json.loads(placemine("timelapse", "--db", str(db), "--out", str(work / "tl"), "--json"))
         t["frames"] = [len(x["frames"]) for x in got]
