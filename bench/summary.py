@@ -539,6 +539,21 @@ def _retrieval_unseen(d: dict) -> list[dict]:
     return out
 
 
+def _retrieval_transfer(d: dict) -> list[dict]:
+    summ = d.get("summary", {})
+    default = d.get("choice", {}).get("default")
+    pm, pc = summ.get(f"placemine_{default}"), summ.get("pycolmap")
+    if pm is None or pc is None:
+        return []
+    n = len(d.get("tuning_sets", []))
+    note = (f"pycolmap's rankings computed on the same databases by an earlier invocation; "
+            f"leave-one-set-out {d['choice'].get('loso_mean')} / {d['choice'].get('loso_worst')}")
+    return [_headline(f"{n} tuning sets, top-20 mAP mean: placemine ({default}) / pycolmap vocab tree", pm["mean"],
+                      pc["mean"], ratio(pm["mean"], pc["mean"]), "", note),
+            _headline(f"{n} tuning sets, top-20 mAP of the worst set ({pm['worst_set']} / {pc['worst_set']}): "
+                      "placemine / pycolmap", pm["worst"], pc["worst"], ratio(pm["worst"], pc["worst"]), "")]
+
+
 def _retrieval_fit_score(d: dict) -> list[dict]:
     top = next((b for b in d.get("bands_fitted", []) if b["score"].startswith("[0.9")), None)
     return [_headline(f"retrieval score logistic fitted on {', '.join(d['sets'])}: same-place share of "
@@ -677,6 +692,8 @@ SOURCES = [
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
     ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
+    ("retrieval_transfer.json", "retrieval_transfer.py --variants before verified verified_spread0.01 verified_qe",
+     _retrieval_transfer),
     ("retrieval_unseen_mixed226.json", "retrieval_unseen.py --sets mixed226", _retrieval_unseen),
     ("retrieval_fit_score.json", "retrieval_fit_score.py --sets tune62", _retrieval_fit_score),
     ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
