@@ -664,6 +664,23 @@ def _browse(d: dict) -> list[dict]:
     ]
 
 
+def _events(d: dict) -> list[dict]:
+    e2e = d.get("end_to_end") or {}
+    heads = [_headline(f"objects / events, synthetic seeds {d['test_seeds']}: places labelled right (goal >= 0.9)",
+                       d["test_accuracy_shipped"], None, None, "",
+                       f"{d['test_places']} places, {d['test_events']} events; thresholds from seeds {d['train_seeds']}")]
+    if e2e:
+        heads.append(_headline("  end to end through placemine index: places labelled right", e2e["accuracy"], None,
+                               None, "", f"{e2e['places_found']} places found"))
+    return heads
+
+
+def _events_real(d: dict) -> list[dict]:
+    places = d["places"]
+    return [_headline("objects / events, real folders: places labelled object", sum(p["kind"] == "object" for p in places),
+                      len(places), None, "", ", ".join(f"{p['folder']} {p['kind']}" for p in places))]
+
+
 # (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
@@ -726,6 +743,9 @@ SOURCES = [
 
     ("popup.json", "popup.py", _popup),
     ("browse.json", "browse.py", _browse),
+    ("events.json", "events.py --cache DIR --e2e 300", _events),
+    ("events_real.json", "events.py's _real (webcam_tilde, sceaux_castle, kapture_maupertuis), run on its own",
+     _events_real),
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
 ]

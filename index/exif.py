@@ -18,6 +18,8 @@ from typing import Any
 # EXIF tag numbers (EXIF 2.32); Pillow's names move between releases, the numbers do not.
 TAG_MAKE, TAG_MODEL, TAG_ORIENTATION = 0x010F, 0x0110, 0x0112
 TAG_DATETIME = 0x0132
+TAG_ARTIST = 0x013B  # who took the photo (Flickr-era cameras let the owner set it)
+TAG_BODY_SERIAL = 0xA431  # the camera's serial number (Exif 2.3 BodySerialNumber)
 IFD_EXIF, IFD_GPS = 0x8769, 0x8825
 TAG_DATETIME_ORIGINAL, TAG_OFFSET_ORIGINAL = 0x9003, 0x9011
 TAG_FOCAL_LENGTH, TAG_FOCAL_35MM = 0x920A, 0xA405
@@ -32,7 +34,7 @@ _FP_UNIT_MM = {1: 25.4, 2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
 
 # The fields placemine stores, each None when absent.
 EXIF_FIELDS = ("orientation", "lat_deg", "lon_deg", "alt_m", "taken_at", "focal_mm", "focal_35mm", "make",
-               "model", "fp_xres", "fp_unit", "exif_width", "exif_height")
+               "model", "fp_xres", "fp_unit", "exif_width", "exif_height", "artist", "camera_serial")
 
 
 def _num(v: Any) -> float | None:
@@ -197,7 +199,8 @@ def exif_fields(ifd0: Mapping[int, Any], exif_ifd: Mapping[int, Any] | None = No
     dict
         ``orientation`` (int 1-8), ``lat_deg, lon_deg, alt_m`` (float), ``taken_at``
         (datetime), ``focal_mm, focal_35mm, fp_xres`` (float > 0), ``fp_unit`` (int),
-        ``make, model`` (str), ``exif_width, exif_height`` (int > 0); absent or malformed
+        ``make, model, artist, camera_serial`` (str), ``exif_width, exif_height`` (int > 0);
+        absent or malformed
         values are None.
     """
     sub = exif_ifd or {}
@@ -206,6 +209,7 @@ def exif_fields(ifd0: Mapping[int, Any], exif_ifd: Mapping[int, Any] | None = No
     o = ifd0.get(TAG_ORIENTATION)
     out["orientation"] = int(o) if isinstance(o, int) and 1 <= o <= 8 else None
     out["make"], out["model"] = _ascii(ifd0.get(TAG_MAKE)), _ascii(ifd0.get(TAG_MODEL))
+    out["artist"], out["camera_serial"] = _ascii(ifd0.get(TAG_ARTIST)), _ascii(sub.get(TAG_BODY_SERIAL))
     out["taken_at"] = parse_time(_ascii(sub.get(TAG_DATETIME_ORIGINAL)) or _ascii(ifd0.get(TAG_DATETIME)))
     f = _num(sub.get(TAG_FOCAL_LENGTH))
     out["focal_mm"] = f if f and f > 0 else None

@@ -17,7 +17,7 @@ from index.store import Store, StoreError
 # Every column of ``images`` (index/schema.py), in table order.
 IMAGE_COLUMNS = ("image_id", "path", "root", "content_hash", "bytes", "format", "width", "height",
                  "orientation", "lat_deg", "lon_deg", "alt_m", "gps_source", "taken_at", "focal_mm",
-                 "focal_35mm", "focal_px", "make", "model", "ingested_at")
+                 "focal_35mm", "focal_px", "make", "model", "ingested_at", "artist", "camera_serial")
 _FLOAT = {"lat_deg", "lon_deg", "alt_m", "focal_mm", "focal_35mm", "focal_px"}
 _INT = {"image_id": np.int64, "bytes": np.int64, "width": np.int32, "height": np.int32}
 

@@ -75,7 +75,7 @@ class IngestConfig:
 
 _IMAGE_COLUMNS = ["image_id", "path", "root", "content_hash", "bytes", "format", "width", "height",
                   "orientation", "lat_deg", "lon_deg", "alt_m", "gps_source", "taken_at",
-                  "focal_mm", "focal_35mm", "focal_px", "make", "model"]
+                  "focal_mm", "focal_35mm", "focal_px", "make", "model", "artist", "camera_serial"]
 
 _ARROW_TYPES = {"image_id": pa.int32(), "bytes": pa.int64(), "width": pa.int32(),
                 "height": pa.int32(), "orientation": pa.int16(), "lat_deg": pa.float64(),

@@ -144,7 +144,8 @@ def probe_bytes(data: bytes) -> dict[str, Any]:
     dict
         ``{"ok": True, "content_hash" (blake2b-160 hex), "bytes", "format", "width", "height"
         (as shown, after the EXIF orientation), "orientation", "lat_deg", "lon_deg", "alt_m",
-        "taken_at", "focal_mm", "focal_35mm", "focal_px", "make", "model"}`` or
+        "taken_at", "focal_mm", "focal_35mm", "focal_px", "make", "model", "artist",
+        "camera_serial"}`` or
         ``{"ok": False, "reason": str, "bytes": int}``.
     """
     size = len(data)
@@ -191,7 +192,8 @@ def probe_bytes(data: bytes) -> dict[str, Any]:
             "lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"], "alt_m": meta["alt_m"],
             "taken_at": meta["taken_at"], "focal_mm": meta["focal_mm"],
             "focal_35mm": meta["focal_35mm"], "focal_px": focal_px,
-            "make": meta["make"], "model": meta["model"]}
+            "make": meta["make"], "model": meta["model"], "artist": meta["artist"],
+            "camera_serial": meta["camera_serial"]}
 
 
 def probe_file(item: tuple[str, str]) -> dict[str, Any]:

@@ -243,4 +243,11 @@ INDEX_MIGRATIONS: list[str] = [
     """
     CREATE INDEX IF NOT EXISTS feature_blocks_image ON feature_blocks (image_id);
     """,
+    # v11: who took a photo, where its EXIF says (Artist, BodySerialNumber): distinct
+    # photographers tell an event (many people within days) from an object (summarize's
+    # place kinds, Quack et al. 2008). Photos ingested before keep NULL.
+    """
+    ALTER TABLE images ADD COLUMN artist VARCHAR;
+    ALTER TABLE images ADD COLUMN camera_serial VARCHAR;
+    """,
 ]

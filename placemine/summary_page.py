@@ -25,7 +25,9 @@ body{font:14px/1.4 system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:24p
 h1{font-size:22px;margin:0 0 4px} .sub{color:#666;margin-bottom:20px}
 .place{background:#fff;border:1px solid #ddd;border-radius:8px;padding:12px 16px;margin:0 0 16px}
 .place h2{font-size:17px;margin:0 0 6px} .rank{color:#888;font-weight:normal;margin-right:6px}
-.meta{color:#555;margin-bottom:8px} .tag{display:inline-block;background:#eef3ff;color:#234;
+.meta{color:#555;margin-bottom:8px} .kind{font-size:12px;border-radius:4px;padding:1px 6px;margin-left:8px;
+vertical-align:middle;background:#e8f0e8;color:#264} .kind.event{background:#fde8cf;color:#843}
+.tag{display:inline-block;background:#eef3ff;color:#234;
 border-radius:10px;padding:1px 8px;margin:0 4px 4px 0;font-size:13px}
 .views{display:flex;flex-wrap:wrap;gap:10px} figure{margin:0;width:244px}
 figure img{width:240px;height:180px;object-fit:contain;background:#eee;border:2px solid #ccc;border-radius:4px;display:block}
@@ -51,6 +53,21 @@ def place_title(p: dict) -> str:
     dirs = [os.path.dirname(v["path"]) for v in p["canonical_views"]]
     common = os.path.commonpath(dirs) if dirs and all(dirs) else ""
     return f"{common}/" if common else f"place {p['component_id']}"
+
+
+def kind_text(kind: str | None, ev: dict | None) -> str:
+    """``event (83% of 12 dated photos in the densest window, 3 days, 9 photographers then)`` or ``object (...)``."""
+    if kind is None:
+        return ""
+    if not ev or ev.get("window_share") is None:
+        tags = f"event tags on {ev['event_tag_share']:.0%} of its photos" if ev and ev.get("event_tags") else \
+            "no dated photos"
+        return f"{kind} ({tags})"
+    people = ev["window_photographers"]
+    tags = f", tags {', '.join(ev['event_tags'][:3])}" if ev.get("event_tags") else ""
+    return (f"{kind} ({ev['window_share']:.0%} of {ev['n_dated']} dated photos in the densest window, "
+            f"{ev['n_days']} day{'s' if ev['n_days'] != 1 else ''}, {people} photographer{'s' if people != 1 else ''} "
+            f"then{tags})")
 
 
 def _count(n: int, what: str, unknown: str) -> str:
@@ -85,12 +102,16 @@ def render_summary_page(places: list[dict], geo_clusters: list[dict], title: str
         tags = "".join(f"<span class='tag'>{esc(t)}</span>" for t in p["tags"]) or "<i>no tags</i>"
         name = esc(place_title(p))
         out.append("<div class='place'>")
-        out.append(f"<h2><span class='rank'>#{p['rank']}</span>{name}</h2>")
+        kind = p.get("kind")
+        label = f"<span class='kind {esc(kind)}'>{esc(kind)}</span>" if kind else ""
+        out.append(f"<h2><span class='rank'>#{p['rank']}</span>{name}{label}</h2>")
         lm = "" if p.get("landmark_cluster_id") is None else f" · landmark cluster {p['landmark_cluster_id']}"
         out.append(f"<div class='meta'>component {p['component_id']} · {p['n_photos']} photos "
                    f"({p['n_registered']} in a model) · {_count(p['n_days'], 'day', 'no EXIF dates')} · "
                    f"{_count(p['n_cameras'], 'camera', 'no EXIF camera')} · "
                    f"{_count(p['n_sessions'], 'session', 'no sessions')} · {esc(_fmt_loc(p))}{lm}</div>")
+        if kind:
+            out.append(f"<div class='meta'>{esc(kind_text(kind, p.get('kind_evidence')))}</div>")
         out.append(f"<div class='meta'>{tags}</div><div class='views'>")
         for k, v in enumerate(p["canonical_views"]):
             uri = thumbnail_data_uri(os.path.join(v["root"], v["path"]), thumb_px)
@@ -109,10 +130,12 @@ def render_summary_page(places: list[dict], geo_clusters: list[dict], title: str
         bw = rows[0]["bandwidth_km"]
         out.append(f"<h2>GPS clusters at the {scale} scale (mean-shift, {bw:g} km; "
                    f"{len(rows)} clusters)</h2><table><tr><th>cluster</th><th>photos</th>"
-                   "<th>lat, lon</th><th>median radius</th><th>tags</th></tr>")
+                   "<th>lat, lon</th><th>median radius</th><th>kind</th><th>tags</th></tr>")
         for g in rows[:50]:
+            gk = g.get("kind")
             out.append(f"<tr><td>{g['cluster_id']}</td><td>{g['n_photos']}</td>"
                        f"<td>{g['lat_deg']:.5f}, {g['lon_deg']:.5f}</td><td>{g['radius_m']:.0f} m</td>"
+                       f"<td title='{esc(kind_text(gk, g.get('kind_evidence')))}'>{esc(gk or '')}</td>"
                        f"<td>{esc(', '.join(g['tags']))}</td></tr>")
         out.append("</table>")
         if len(rows) > 50:

@@ -35,15 +35,43 @@ def read_canonical_views(store: Store) -> dict[str, np.ndarray]:
     return {**{k: np.asarray(r[k], np.int64) for k in keys}, "gain": np.asarray(r["gain"], np.float64)}
 
 
+_KIND_EVIDENCE = ("window_share", "window_start", "window_photos", "n_dated", "n_days", "n_photographers",
+                  "window_photographers", "event_tags", "event_tag_share")
+
+
+def read_kinds(store: Store, scope: str) -> dict[int, dict]:
+    """Object or event of every place (``scope`` 'place') or landmark cluster ('landmark').
+
+    Returns
+    -------
+    dict
+        id -> ``{"kind": "object" | "event", "evidence": {window_share, window_start (ISO
+        text or None), window_photos, n_dated, n_days, n_photographers, window_photographers,
+        event_tags, event_tag_share}}``; empty before summarize has run with this schema.
+    """
+    if not ready(store) or not store.has_table("place_kinds"):
+        return {}
+    cur = store.con.execute(f"SELECT id, kind, {', '.join(_KIND_EVIDENCE)} FROM place_kinds WHERE scope = ? "
+                            "ORDER BY id", [scope])
+    out = {}
+    for row in cur.fetchall():
+        ev = dict(zip(_KIND_EVIDENCE, row[2:], strict=True))
+        ev["window_start"] = None if ev["window_start"] is None else ev["window_start"].isoformat()
+        ev["event_tags"] = list(ev["event_tags"] or [])
+        out[int(row[0])] = {"kind": row[1], "evidence": ev}
+    return out
+
+
 def read_place_summaries(store: Store) -> list[dict]:
-    """Places in rank order, each with its canonical views.
+    """Places in rank order, each with its canonical views and kind.
 
     Returns
     -------
     list of dict
         The ``place_summaries`` columns (``tags`` a list) plus ``canonical_views``: a list of
-        ``{"rank", "image_id", "path", "root", "cluster_size", "gain"}`` by rank. Empty when
-        summarize has not run.
+        ``{"rank", "image_id", "path", "root", "cluster_size", "gain"}`` by rank, ``kind``
+        (``"object"`` or ``"event"``, None before summarize ran with place kinds) and
+        ``kind_evidence`` (see :func:`read_kinds`). Empty when summarize has not run.
     """
     if not ready(store) or not store.has_table("place_summaries"):
         return []
@@ -59,15 +87,19 @@ def read_place_summaries(store: Store) -> list[dict]:
     for c, rk, iid, path, root, size, gain in views:
         by.setdefault(c, []).append({"rank": rk, "image_id": iid, "path": path, "root": root,
                                      "cluster_size": size, "gain": gain})
+    kinds = read_kinds(store, "place")
     for p in places:
         p["tags"] = list(p["tags"] or [])
         p["tag_scores"] = list(p["tag_scores"] or [])
         p["canonical_views"] = by.get(p["component_id"], [])
+        k = kinds.get(int(p["component_id"]), {})
+        p["kind"], p["kind_evidence"] = k.get("kind"), k.get("evidence")
     return places
 
 
 def read_geo_clusters(store: Store, scale: str | None = None) -> list[dict]:
-    """Geo clusters (by scale, then size), each a dict of the ``geo_clusters`` columns."""
+    """Geo clusters (by scale, then size), each a dict of the ``geo_clusters`` columns plus
+    ``kind`` and ``kind_evidence`` (landmark scale; None at the city scale, see :func:`read_kinds`)."""
     if not ready(store):
         return []
     sql = ("SELECT scale, cluster_id, lat_deg, lon_deg, n_photos, radius_m, bandwidth_km, tags, tag_scores "
@@ -79,9 +111,12 @@ def read_geo_clusters(store: Store, scale: str | None = None) -> list[dict]:
     cur = store.con.execute(sql + " ORDER BY scale DESC, cluster_id", params)
     names = [d[0] for d in cur.description]
     out = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    kinds = read_kinds(store, "landmark")
     for g in out:
         g["tags"] = list(g["tags"] or [])
         g["tag_scores"] = list(g["tag_scores"] or [])
+        k = kinds.get(int(g["cluster_id"]), {}) if g["scale"] == "landmark" else {}
+        g["kind"], g["kind_evidence"] = k.get("kind"), k.get("evidence")
     return out
 
 

@@ -5,8 +5,8 @@ has shipped, append a new one. Apply with :func:`ensure`.
 
 The column names of ``view_clusters``, ``canonical_views``, ``place_summaries``,
 ``geo_clusters``, ``image_geo_clusters``, ``timelapses``, ``timelapse_frames``,
-``capture_groups``, ``capture_group_members`` and ``capture_group_models`` are a contract (the
-explorer and checks read them).
+``capture_groups``, ``capture_group_members``, ``capture_group_models`` and ``place_kinds`` are
+a contract (the explorer and checks read them).
 """
 
 from __future__ import annotations
@@ -129,6 +129,27 @@ SUMMARIZE_MIGRATIONS: list[str] = [
         n_orbits           INTEGER NOT NULL,
         n_panoramas        INTEGER NOT NULL,
         run_id             BIGINT
+    );
+    """,
+    # v4: object or event of every place and landmark-scale GPS cluster, with the evidence
+    # (summarize/kinds.py, Quack et al. 2008); rewritten whole by every summarize run.
+    """
+    CREATE TABLE place_kinds (
+        scope                 VARCHAR NOT NULL,   -- 'place' (id: component_id) or 'landmark'
+                                                  --   (id: geo_clusters.cluster_id at scale 'landmark')
+        id                    INTEGER NOT NULL,
+        kind                  VARCHAR NOT NULL,   -- 'object' or 'event'
+        n_photos              INTEGER NOT NULL,
+        n_dated               INTEGER NOT NULL,   -- with an EXIF taken_at
+        window_share          DOUBLE,             -- dated photos in the densest window / n_dated (NULL: none dated)
+        window_start          TIMESTAMP,          -- its first photo's time
+        window_photos         INTEGER NOT NULL,
+        n_days                INTEGER NOT NULL,   -- distinct dates
+        n_photographers       INTEGER NOT NULL,   -- distinct EXIF Artist, else serial, else make + model
+        window_photographers  INTEGER NOT NULL,   -- of those, inside the window
+        event_tags            VARCHAR[],          -- tags that speak of an event, most frequent first
+        event_tag_share       DOUBLE NOT NULL,    -- photos carrying one / n_photos
+        PRIMARY KEY (scope, id)
     );
     """,
 ]

@@ -30,6 +30,7 @@ from index.store import Store, config_hash
 from summarize import schema
 from summarize.canonical import CanonicalConfig, summarize_place, visibility_matrix
 from summarize.geo import CITY_KM, LANDMARK_KM, mean_shift_gps, median_position
+from summarize.kinds import KindConfig, cluster_kinds
 from summarize.places import RANK_KEYS, place_counts, rank_places
 from summarize.tags import TagConfig, distinctive_tags
 
@@ -46,6 +47,8 @@ class SummarizeConfig:
     canonical : CanonicalConfig
         ``alpha``, ``beta`` of the canonical-view objective.
     tags : TagConfig
+    kinds : KindConfig
+        Object or event of each place and landmark cluster (Quack et al. 2008).
     landmark_km, city_km : float
         Mean-shift bandwidths of the two geo-cluster scales (Crandall et al.: 100 m, 50 km).
     rank_by : str
@@ -56,6 +59,7 @@ class SummarizeConfig:
 
     canonical: CanonicalConfig = field(default_factory=CanonicalConfig)
     tags: TagConfig = field(default_factory=TagConfig)
+    kinds: KindConfig = field(default_factory=KindConfig)
     landmark_km: float = setting(LANDMARK_KM, "Mean-shift bandwidth of landmark-scale GPS clusters.", min=0,
                                  min_open=True)
     city_km: float = setting(CITY_KM, "Mean-shift bandwidth of city-scale GPS clusters.", min=0, min_open=True)
@@ -65,6 +69,7 @@ class SummarizeConfig:
 
     def validate(self) -> None:
         self.canonical.validate()
+        self.kinds.validate()
         if not (self.landmark_km > 0 and self.city_km > 0):
             raise ValueError("geo-cluster bandwidths must be > 0")
         if self.rank_by not in RANK_KEYS:
@@ -112,6 +117,8 @@ class _Photos:
     lon_deg: np.ndarray
     day: np.ndarray           # (N,) int64 days since 1970, -1 unknown
     camera: np.ndarray        # (N,) int64 index of (make, model), -1 unknown
+    t_days: np.ndarray        # (N,) float64 days since 1970 of the EXIF time, NaN unknown
+    photographer: np.ndarray  # (N,) int64 index of the photographer (Artist, serial, camera), -1 unknown
 
     def rows(self, image_ids: np.ndarray) -> np.ndarray:
         return np.searchsorted(self.image_id, image_ids)
@@ -120,17 +127,27 @@ class _Photos:
 def _read_photos(store: Store) -> _Photos:
     from index.images import read_images
 
-    im = read_images(store, columns=["path", "lat_deg", "lon_deg", "taken_at", "make", "model"])
+    im = read_images(store, columns=["path", "lat_deg", "lon_deg", "taken_at", "make", "model", "artist",
+                                     "camera_serial"])
     taken = np.asarray(im["taken_at"]).astype("datetime64[us]")
     day = np.where(np.isnat(taken), -1, taken.astype("datetime64[D]").astype(np.int64))
+    t_days = np.where(np.isnat(taken), np.nan, taken.astype(np.int64) / 86400e6)
     cams = [None if (a is None and b is None) else f"{a or ''}\x1f{b or ''}" for a, b in
             zip(im["make"].tolist(), im["model"].tolist(), strict=True)]
     names = sorted({c for c in cams if c is not None})
     cam_idx = {c: i for i, c in enumerate(names)}
     camera = np.array([-1 if c is None else cam_idx[c] for c in cams], np.int64)
+    # A photographer is the EXIF Artist where written, else the camera body's serial number,
+    # else the camera model (the weakest proxy: many people own one model).
+    who = [f"a\x1f{a}" if a else (f"s\x1f{m}\x1f{s}" if s else (None if c is None else f"c\x1f{c}"))
+           for a, s, m, c in zip(im["artist"].tolist(), im["camera_serial"].tolist(), im["make"].tolist(), cams,
+                                 strict=True)]
+    who_idx = {k: i for i, k in enumerate(sorted({k for k in who if k is not None}))}
+    photographer = np.array([-1 if k is None else who_idx[k] for k in who], np.int64)
     return _Photos(image_id=np.asarray(im["image_id"], np.int64), path=im["path"],
                    lat_deg=np.asarray(im["lat_deg"], np.float64), lon_deg=np.asarray(im["lon_deg"], np.float64),
-                   day=day.astype(np.int64), camera=camera)
+                   day=day.astype(np.int64), camera=camera, t_days=t_days.astype(np.float64),
+                   photographer=photographer)
 
 
 def _place_visibility(image_ids: np.ndarray, obs: dict, trk: dict, track_point: tuple) -> tuple:
@@ -338,7 +355,7 @@ def run_summarize(store: Store, cfg: SummarizeConfig = SummarizeConfig(), progre
                                  + "; ".join(errors[:3]))
         counts.pop("places_failed", None)
         geo = read_camera_geopositions(store)
-        _finalize(store, photos, geo, cfg)
+        counts["events"] = _finalize(store, photos, geo, cfg)
         counts["canonical_views"] = int(store.con.execute("SELECT count(*) FROM canonical_views").fetchall()[0][0])
         counts["seconds"] = round(time.perf_counter() - t0, 3)
     return dict(counts)
@@ -509,8 +526,42 @@ def _majority(labels_of_photo: np.ndarray) -> int | None:
     return int(u[np.lexsort((u, -c))[0]])
 
 
-def _finalize(store: Store, photos: _Photos, geo: dict, cfg: SummarizeConfig) -> None:
-    """Collection-wide columns: location, geo-cluster links, distinctive tags, ranks."""
+def kind_inputs(store: Store) -> dict:
+    """What :func:`summarize.kinds.cluster_kinds` reads of every photo, as the stage reads it.
+
+    Returns
+    -------
+    dict
+        ``image_id``, ``path`` (N,), ``t_days`` (N,) float64 (NaN undated), ``photographer``
+        (N,) int64 (-1 unknown), ``tag_photo``, ``tag_id`` (M,) int64 (rows into the photos)
+        and ``vocab`` (T,) object.
+    """
+    photos = _read_photos(store)
+    t_rows, t_idx, vocab = _tag_arrays(store, photos)
+    return {"image_id": photos.image_id, "path": photos.path, "t_days": photos.t_days,
+            "photographer": photos.photographer, "tag_photo": t_rows, "tag_id": t_idx, "vocab": vocab}
+
+
+def _kinds_table(scope: str, ids: np.ndarray, kinds) -> pa.Table:
+    """``place_kinds`` rows of one scope ('place' or 'landmark')."""
+    start = np.asarray(kinds.window_start_days) * 86400e6
+    return pa.table({
+        "scope": [scope] * len(ids), "id": pa.array(np.asarray(ids).astype(np.int32)),
+        "kind": pa.array(list(kinds.kind), pa.string()), "n_photos": pa.array(kinds.n_photos.astype(np.int32)),
+        "n_dated": pa.array(kinds.n_dated.astype(np.int32)),
+        "window_share": pa.array(kinds.window_share, pa.float64(), from_pandas=True),
+        "window_start": pa.array([None if np.isnan(s) else int(s) for s in start], pa.timestamp("us")),
+        "window_photos": pa.array(kinds.window_photos.astype(np.int32)),
+        "n_days": pa.array(kinds.n_days.astype(np.int32)),
+        "n_photographers": pa.array(kinds.n_photographers.astype(np.int32)),
+        "window_photographers": pa.array(kinds.window_photographers.astype(np.int32)),
+        "event_tags": pa.array(kinds.event_tags, pa.list_(pa.string())),
+        "event_tag_share": pa.array(kinds.event_tag_share, pa.float64())})
+
+
+def _finalize(store: Store, photos: _Photos, geo: dict, cfg: SummarizeConfig) -> int:
+    """Collection-wide columns: location, geo-cluster links, distinctive tags, ranks, and the
+    kind (object or event) of every place and landmark cluster. Returns the places that are events."""
     vc = store.query_df("SELECT image_id, component_id FROM view_clusters ORDER BY component_id, image_id")
     ps = store.query_df("SELECT component_id, n_photos, n_days, n_cameras, n_sessions "
                         "FROM place_summaries ORDER BY component_id")
@@ -572,10 +623,17 @@ def _finalize(store: Store, photos: _Photos, geo: dict, cfg: SummarizeConfig) ->
         "tags": pa.array([[t for t, _ in tt] for s in SCALES for tt in geo_tags[s]], pa.list_(pa.string())),
         "tag_scores": pa.array([[round(x, 6) for _, x in tt] for s in SCALES for tt in geo_tags[s]],
                                pa.list_(pa.float64()))})
+    kinds = cluster_kinds(place_of, photos.t_days, photos.photographer, t_rows, t_idx, vocab, n_places, cfg.kinds)
+    n_lm = int(glab["landmark"].max(initial=-1)) + 1
+    lm_kinds = cluster_kinds(glab["landmark"], photos.t_days, photos.photographer, t_rows, t_idx, vocab, n_lm,
+                             cfg.kinds)
     store.con.register("_ps_upd", upd)
     store.con.register("_gc_upd", gtab)
     try:
         with store.transaction():
+            store.con.execute("DELETE FROM place_kinds")
+            store.insert_arrow("place_kinds", _kinds_table("place", comp_ids, kinds))
+            store.insert_arrow("place_kinds", _kinds_table("landmark", np.arange(n_lm), lm_kinds))
             store.con.execute(
                 "UPDATE place_summaries SET rank = u.rank, lat_deg = u.lat_deg, lon_deg = u.lon_deg, "
                 "location_source = u.location_source, landmark_cluster_id = u.landmark_cluster_id, "
@@ -587,3 +645,4 @@ def _finalize(store: Store, photos: _Photos, geo: dict, cfg: SummarizeConfig) ->
     finally:
         store.con.unregister("_ps_upd")
         store.con.unregister("_gc_upd")
+    return int(np.sum(kinds.kind == "event"))

@@ -14,6 +14,7 @@ import numpy as np
 from placemine.commands.common import OutputPath, db_option, emit, is_tty, json_option, open_db
 from placemine.commands.options import config_options, make_config, stage_config, stage_options
 from placemine.registry import get_stage
+from placemine.summary_page import kind_text
 from placemine.wording import count, number
 from summarize.stage import SummarizeConfig
 from summarize.timelapse import TimelapseConfig
@@ -31,16 +32,18 @@ def _text(r: dict) -> str:
         lines += [f"summarized {count(s['places'], 'place')} ({count(s['photos_in_places'], 'photo')}, "
                   f"{number(s['places_done'])} computed, {number(s['places_kept'])} unchanged): "
                   f"{count(s['canonical_views'], 'canonical view')}; "
+                  f"{count(s.get('events', 0), 'event')}; "
                   f"GPS clusters: {number(gc.get('landmark', 0))} landmark, {number(gc.get('city', 0))} city "
                   f"({s['seconds']:.2f} s)"]
     for p in r["places"][: r["show"]]:
         loc = ("location unknown" if p["lat_deg"] is None else
                f"{p['lat_deg']:.5f}, {p['lon_deg']:.5f} ({p['location_source']})")
         tags = f" [{', '.join(p['tags'])}]" if p["tags"] else ""
+        kind = f", {kind_text(p['kind'], p['kind_evidence'])}" if p.get("kind") else ""
         # "#N" is a rank wherever placemine prints one; ids are "place N", "model N", "run N"
         lines.append(f"#{p['rank']:<3} place {p['component_id']}: {count(p['n_photos'], 'photo')}, "
                      f"{count(p['n_days'], 'day')}, {count(p['n_cameras'], 'camera')}, "
-                     f"{count(p['n_sessions'], 'session')}, {loc}{tags}")
+                     f"{count(p['n_sessions'], 'session')}, {loc}{kind}{tags}")
         for v in p["canonical_views"][:5]:
             lines.append(f"       view {v['rank']}: {v['path']} ({count(v['cluster_size'], 'photo')})")
         if len(p["canonical_views"]) > 5:

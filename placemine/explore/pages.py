@@ -29,6 +29,7 @@ from placemine.explore.html import page_html as _page
 from placemine.explore.thumbs import make_thumbnails
 from placemine.explore.timelapse_page import write_place_pages
 from placemine.explore.viewer import model_viewer, model_viewer_annotations, viewer_section_html
+from placemine.summary_page import kind_text
 from placemine.wording import count
 from summarize import readers as summarize_readers
 
@@ -114,6 +115,9 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
             views = "".join(_thumb_html(int(i), photos_json) for i in p.image_ids[:4])
         s = p.summary or {}
         tags = f"<div class=\"tags\">{esc(' '.join(s['tags'][:8]))}</div>" if s.get("tags") else ""
+        if s.get("kind"):  # object or event (summarize's place kinds), its evidence on hover
+            tags = (f" <span class=\"kind {esc(s['kind'])}\" title=\"{esc(kind_text(s['kind'], s.get('kind_evidence')))}\">"
+                    f"{esc(s['kind'])}</span>{tags}")
         extra = (f"<td class=\"num\">{_fmt(s.get('n_days'))}</td><td class=\"num\">{_fmt(s.get('n_cameras'))}</td>"
                  if has_summaries else "")
         place_rows.append(f"<tr><td class=\"num\">{rank}</td><td>place {p.component_id}{tags}</td>"

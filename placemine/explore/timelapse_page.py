@@ -20,6 +20,18 @@ def place_page_name(component_id: int) -> str:
     return f"place_{int(component_id)}.html"
 
 
+def _kind_label(store, component_id: int) -> str:
+    """The place's kind (object / event, summarize's place kinds) as a small label, its evidence on hover."""
+    from placemine.summary_page import kind_text
+    from summarize.readers import read_kinds
+
+    k = read_kinds(store, "place").get(int(component_id))
+    if not k:
+        return ""
+    return (f' <span class="kind {esc(k["kind"])}" title="{esc(kind_text(k["kind"], k["evidence"]))}">'
+            f'{esc(k["kind"])}</span>')
+
+
 def _copy(src: str, dst: Path) -> bool:
     s = Path(src)
     if not s.is_file():
@@ -74,7 +86,7 @@ lasting change stays.{note}</p>
 <div id="{esc(axis_id)}" class="plot tl-axis"></div></div></section>""")
     payload = {"figures": figs, "photos": {}, "timelapses": players}
     html = page_html(f"placemine: place {int(component_id)} time-lapses",
-                 f"place {int(component_id)} · {esc(store.path)}",
+                 f"place {int(component_id)}{_kind_label(store, component_id)} · {esc(store.path)}",
                  '<p><a href="index.html">← collection</a></p>\n' + "\n".join(body), payload, geo=False)
     return html, {"frames": copied, "missing": missing}
 

@@ -376,7 +376,8 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
         for t, c in (("vocabularies", "n_images"), ("vocabularies", "n_descriptors"), ("vocabularies", "quant_error"),
                      ("vocabularies", "settings_hash"), ("vocabularies", "assign_index"),
                      ("candidate_queries", "list_min_score"),
-                     ("candidate_queries", "list_len"), ("candidate_queries", "in_graph")):
+                     ("candidate_queries", "list_len"), ("candidate_queries", "in_graph"),
+                     ("images", "artist"), ("images", "camera_serial")):
             s.con.execute(f"ALTER TABLE {t} DROP COLUMN {c}")
         s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version >= 5")
     with Store(db, read_only=True) as s:
@@ -386,6 +387,32 @@ def test_older_database_opens_read_only_without_the_tags_table(tmp_path):
         assert len(read_image_tags(s)["tag"]) == 0
     with Store(db) as s:
         assert s.schema_version("index") == len(INDEX_MIGRATIONS) and s.has_table("image_tags")
+
+
+def test_artist_and_camera_serial_stored_and_added_to_an_older_database(tmp_path):
+    """EXIF Artist and BodySerialNumber reach images (v11); a database from before gets the
+    columns (NULL for its photos) and stores them for the photos ingested after."""
+    from index.exif import TAG_ARTIST, TAG_BODY_SERIAL
+
+    root = tmp_path / "photos"
+    root.mkdir()
+    _jpeg(root / "a.jpg", seed=1)
+    db = tmp_path / "db.duckdb"
+    with Store(db) as s:
+        run_ingest(s, root, workers=1)
+        s.con.execute("ALTER TABLE images DROP COLUMN artist")
+        s.con.execute("ALTER TABLE images DROP COLUMN camera_serial")
+        s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version >= 11")
+    ex = Image.Exif()
+    ex[TAG_ARTIST] = "Ann Example"
+    ex.get_ifd(0x8769)[TAG_BODY_SERIAL] = "SN-0042"
+    rng = np.random.default_rng(2)
+    Image.fromarray(rng.integers(0, 255, (64, 80, 3), dtype=np.uint8)).save(root / "b.jpg", exif=ex.tobytes())
+    with Store(db) as s:
+        run_ingest(s, root, workers=1)
+        im = read_images(s, columns=["path", "artist", "camera_serial"])
+    got = {p: (a, c) for p, a, c in zip(im["path"], im["artist"], im["camera_serial"], strict=True)}
+    assert got == {"a.jpg": (None, None), "b.jpg": ("Ann Example", "SN-0042")}
 
 
 # --- defects found in bad-input testing (issue 14) ---------------------------------------------
