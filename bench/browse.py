@@ -340,7 +340,8 @@ def main() -> None:
                 t_photos_of.append(time.perf_counter() - t1)
                 for o in others:
                     Ko, Ro, to = cam(o)
-                    vis = visible_mask(planes, Ko, Ro, to, X, truth[o]["width"], truth[o]["height"])
+                    cam_o = {"K": Ko, "R": Ro, "t": to, "width": truth[o]["width"], "height": truth[o]["height"]}
+                    vis = visible_mask(planes, cam_o, X)
                     sees = vis.mean() >= args.see
                     if sees:
                         n_seeing += 1
@@ -368,8 +369,7 @@ def main() -> None:
                             false_examples.append({"source": paths[s], "photo": paths[o], "box": [round(v, 1) for v in box],
                                                    "got": got[o]["box"], "n_points": got[o]["n_points"],
                                                    "true_share": round(float(vis.mean()), 3)})
-                    cvis = bool(visible_mask(planes, Ko, Ro, to, centre[None], truth[o]["width"],
-                                             truth[o]["height"])[0])
+                    cvis = bool(visible_mask(planes, cam_o, centre[None])[0])
                     po_tp += cvis and o in hits
                     po_fp += (not cvis) and o in hits
                     po_fn += cvis and o not in hits

@@ -197,7 +197,8 @@ def model_check(db: Path, root: Path) -> dict:
                     if not np.all((px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)):
                         continue
                     along = [bottom + (top - bottom) * q for q in np.linspace(0.02, 0.98, 9)]
-                    if visible_mask(planes, K, R, t, np.array(along), w, h).mean() < 0.9:
+                    if visible_mask(planes, {"K": K, "R": R, "t": t, "width": w, "height": h},
+                                    np.array(along)).mean() < 0.9:
                         continue
                     n_edges += 1
                     got = heights_from_photo_model(model, [(px[0], px[1])])[0]

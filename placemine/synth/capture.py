@@ -95,8 +95,11 @@ def _K(f: float, w: int, h: int) -> np.ndarray:
     return np.array([[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]])
 
 
-def _orbit(rng: np.random.Generator, fronts, y_min: float, n: int, w: int, h: int, taken: list):
-    """Cameras of one orbit (layout frame) and its record."""
+def _orbit(rng: np.random.Generator, street: tuple, n: int, size_px: tuple[int, int], taken: list):
+    """Cameras of one orbit (layout frame) and its record; ``street``: the facades facing the
+    cameras (:func:`_layout_fronts`) and the nearest one's y."""
+    fronts, y_min = street
+    w, h = size_px
     widths = np.array([x1 - x0 for x0, x1, _, _ in fronts])
     for _ in range(50):  # a point of interest away from the earlier groups' points
         x0, x1, y, hgt = fronts[int(rng.choice(len(fronts), p=widths / widths.sum()))]
@@ -118,9 +121,11 @@ def _orbit(rng: np.random.Generator, fronts, y_min: float, n: int, w: int, h: in
     return cams, {"kind": "orbit", "poi": poi, "radius_m": round(float(radius), 6)}
 
 
-def _panorama(rng: np.random.Generator, fronts, y_min: float, viewpoints: list, n: int, w: int, h: int,
+def _panorama(rng: np.random.Generator, street: tuple, viewpoints: list, n: int, size_px: tuple[int, int],
               taken: list):
-    """Cameras of one panorama (layout frame) and its record."""
+    """Cameras of one panorama (layout frame) and its record (``street`` as :func:`_orbit`'s)."""
+    fronts, y_min = street
+    w, h = size_px
     xl, xr = min(f[0] for f in fronts), max(f[1] for f in fronts)
     f = rng.uniform(0.75, 0.95) * w
     fov = 2 * math.atan(w / (2 * f))
@@ -148,9 +153,10 @@ def _panorama(rng: np.random.Generator, fronts, y_min: float, viewpoints: list, 
     return cams, {"kind": "panorama", "spot": spot}
 
 
-def capture_plan(capture: str, seed: int, place: int, name: str, per_place: int, scene: Scene,
-                 width: int, height: int) -> Plan | None:
-    """The capture groups of place ``place`` (None for ``free``; see the module notes).
+def capture_plan(cfg, place: int, name: str, scene: Scene) -> Plan | None:
+    """The capture groups of place ``place`` (None for ``free``; see the module notes), by the
+    ``capture``, ``seed``, ``per_place`` and photo size of ``cfg`` (a
+    :class:`placemine.synth.SynthConfig`).
 
     Returns
     -------
@@ -158,6 +164,7 @@ def capture_plan(capture: str, seed: int, place: int, name: str, per_place: int,
         Cameras ``K, R, t`` (world to camera, the place's ENU frame, OpenCV) of the photos
         in groups, keyed by their index within the place (``0 .. per_place - 1``).
     """
+    capture, seed, per_place, size_px = cfg.capture, cfg.seed, cfg.per_place, (cfg.width, cfg.height)
     if capture == "free":
         return None
     if capture not in CAPTURES:
@@ -180,9 +187,9 @@ def capture_plan(capture: str, seed: int, place: int, name: str, per_place: int,
     counters = {"orbit": 0, "panorama": 0}
     for size, kind in zip(sizes, kinds, strict=False):
         if kind == "orbit":
-            cams, rec = _orbit(rng, fronts, y_min, size, width, height, taken_poi)
+            cams, rec = _orbit(rng, (fronts, y_min), size, size_px, taken_poi)
         else:
-            cams, rec = _panorama(rng, fronts, y_min, viewpoints, size, width, height, taken_spot)
+            cams, rec = _panorama(rng, (fronts, y_min), viewpoints, size, size_px, taken_spot)
         gid = f"{name}/{kind}{counters[kind]}"
         counters[kind] += 1
         idx = [int(i) for i in members[start:start + size]]

@@ -42,7 +42,7 @@ def _dms(value_deg: float) -> tuple[IFDRational, IFDRational, IFDRational]:
     return IFDRational(d, 1), IFDRational(m, 1), IFDRational(s_num, 10000)
 
 
-def make_exif(width: int, height: int, focal_px: float | None, taken_at: str,
+def make_exif(size: tuple[int, int], focal_px: float | None, taken_at: str,
               gps: tuple[float, float, float] | None, model: str = "synthcam",
               artist: str | None = None) -> bytes:
     """EXIF bytes: Make/Model, Orientation, DateTimeOriginal, focal length and, optionally, GPS
@@ -52,6 +52,7 @@ def make_exif(width: int, height: int, focal_px: float | None, taken_at: str,
     ``focal_px`` None writes no focal length tag at all (nor the focal plane resolution and the
     35 mm equivalent), as a photo whose EXIF lost it.
     """
+    width, height = size
     ex = Image.Exif()
     ex[TAG_MAKE] = "placemine"
     ex[TAG_MODEL] = model

@@ -79,7 +79,7 @@ def _view(cfg: FixedSpotConfig, margin: int) -> np.ndarray:
     R, t = look_at(vp["center"], vp["target"], 0.0)
     f = 0.9 * w
     K = np.array([[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]])
-    return np.clip(render_view(scene, K, R, t, w, h), 0, 255).astype(np.uint8)
+    return np.clip(render_view(scene, (K, R, t), (w, h)), 0, 255).astype(np.uint8)
 
 
 def _shake(rng: np.random.Generator, cfg: FixedSpotConfig, margin: int) -> np.ndarray:
@@ -160,7 +160,7 @@ def generate_fixed_spot(out_dir: str | Path, cfg: FixedSpotConfig = FixedSpotCon
                 occ.append([ox, oy, ox + ow, oy + oh])
         rel = f"images/webcam/{k:04d}.jpg"
         stamp = f"{taken:%Y:%m:%d %H:%M:%S}"
-        save_jpeg(out / rel, pix, 95, make_exif(cfg.width, cfg.height, None, stamp, None))
+        save_jpeg(out / rel, pix, 95, make_exif((cfg.width, cfg.height), None, stamp, None))
         cv2.imwrite(str(out / "clean" / f"{k:04d}.png"), clean[..., ::-1])
         photos[rel] = {"taken_at": stamp, "view_to_photo": M.tolist(), "occluders": occ, "changed": bool(changed),
                        "clean": f"clean/{k:04d}.png"}

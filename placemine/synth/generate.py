@@ -272,7 +272,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
             quality = int(rng.integers(q0, q1 + 1))
             rel = f"images/{DISTRACTOR_DIR}/{g - cfg.places * cfg.per_place:04d}.jpg"
             keep = _exif_focal(cfg, g)
-            save_jpeg(out / rel, pix, quality, make_exif(w, h, f if keep else None, taken, None))
+            save_jpeg(out / rel, pix, quality, make_exif((w, h), f if keep else None, taken, None))
             K = [[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]]
             rec = {"place": None, "region": None, "lat_deg": None, "lon_deg": None,
                    "alt_m": None, "K": K, "R": None, "t": None, "viewpoint": None,
@@ -289,7 +289,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     lat0, lon0, alt0 = task.geo[task.place]
     name = place_name(task.place, cfg.regions)
     base_day = int(np.random.default_rng([cfg.seed, 5, task.place]).integers(0, 6000))
-    plan = capture_plan(cfg.capture, cfg.seed, task.place, name, cfg.per_place, scene, w, h)
+    plan = capture_plan(cfg, task.place, name, scene)
     pt = st.place_time(cfg, scene, lat0) if cfg.time_span else None
     for g in task.indices:
         k = g - task.place * cfg.per_place
@@ -300,10 +300,10 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
         labels = np.empty((h, w), np.uint8) if cfg.labels else None
         tp = None
         if timed(cfg):  # never called without the time options: the default bytes stay
-            tp = st.render_timed(cfg, scene, pt, g, lat0, functools.partial(_view, K, R, t, w, h, labels))
+            tp = st.render_timed(cfg, scene, pt, g, lat0, functools.partial(_view, (K, R, t), (w, h), labels))
             pix, light, clean = st.finish_both(finish_photo, tp, rng)
         else:
-            img = render_view(scene, K, R, t, w, h, labels_out=labels)
+            img = render_view(scene, (K, R, t), (w, h), labels_out=labels)
             pix, light = finish_photo(img, rng)
         C = camera_center(R, t)
         lat, lon, alt = (float(v) for v in enu_to_geodetic(C, lat0, lon0, alt0))
@@ -316,7 +316,7 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
         quality = int(rng.integers(q0, q1 + 1))
         rel = f"images/{name}/{k:04d}.jpg"
         keep = _exif_focal(cfg, g)
-        exif = make_exif(w, h, float(K[0, 0]) if keep else None, taken, (elat, elon, ealt) if has_gps else None,
+        exif = make_exif((w, h), float(K[0, 0]) if keep else None, taken, (elat, elon, ealt) if has_gps else None,
                          **({"model": tp.model, "artist": tp.artist} if tp is not None else {}))
         save_jpeg(out / rel, pix, quality, exif)
         rec = {"place": name, "region": scene.region, "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
@@ -344,9 +344,9 @@ def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict 
     return records, task.place, meta
 
 
-def _view(K, R, t, w, h, labels, scene, planes_px, labels_px):
+def _view(camera, size, labels, scene, planes_px, labels_px):
     """render_view for :func:`placemine.synth.time.render_timed`: fills the generator's labels too."""
-    img = render_view(scene, K, R, t, w, h, labels_out=labels if labels_px is None else labels_px,
+    img = render_view(scene, camera, size, labels_out=labels if labels_px is None else labels_px,
                       planes_out=planes_px)
     if labels is not None and labels_px is not None:
         labels[:] = labels_px

@@ -99,9 +99,10 @@ def _background(style: dict, K: np.ndarray, R: np.ndarray, w: int, h: int) -> np
     return np.ascontiguousarray(img[:h, :w])
 
 
-def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: int, h: int,
+def render_view(scene: Scene, camera: tuple, size: tuple[int, int],
                 labels_out: np.ndarray | None = None, planes_out: np.ndarray | None = None) -> np.ndarray:
-    """Render the scene from camera ``(K, R, t)``.
+    """Render the scene from camera ``(K, R, t)`` (world to camera) into an image of
+    ``size = (w, h)`` pixels.
 
     Parameters
     ----------
@@ -116,7 +117,8 @@ def render_view(scene: Scene, K: np.ndarray, R: np.ndarray, t: np.ndarray, w: in
     -------
     (h, w, 3) float32 RGB in [0, 255], before lighting, noise and compression.
     """
-    K, R, t = (np.asarray(a, dtype=np.float64) for a in (K, R, t))
+    K, R, t = (np.asarray(a, dtype=np.float64) for a in camera)
+    w, h = size
     img = _background(scene.style, K, R, w, h)
     if labels_out is not None:
         labels_out[:] = background_labels(scene.style, K, R, w, h)

@@ -78,12 +78,14 @@ def _rotz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _box_faces(rng, style, x0, x1, y0, y1, h, detail=1.0, front_only=False, skip=()) -> list[Plane]:
-    """Front (-y), left (-x), right (+x) faces and roof of an axis-aligned box (layout frame).
+def _box_faces(rng, style, box: tuple, detail=1.0, front_only=False, skip=()) -> list[Plane]:
+    """Front (-y), left (-x), right (+x) faces and roof of an axis-aligned box (layout frame)
+    ``box = (x0, x1, y0, y1, h)`` (metres; its foot on the ground).
 
     Back faces are omitted: every camera stands on the -y side of the scene, where they are
     always culled (and the front faces occlude them in any case).
     """
+    x0, x1, y0, y1, h = box
     z = np.array([0.0, 0.0, 1.0])
     faces = []
     spec = [("front", np.array([0, -1.0, 0]), np.array([x0, y0, 0.0]), x1 - x0),
@@ -125,13 +127,13 @@ def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overla
     W = rng.uniform(wmin, wmax)
     H = rng.uniform(hmin, hmax)
     D = rng.uniform(8, 14)
-    planes = _box_faces(trng, style, -W / 2, W / 2, 0.0, D, H, detail)
+    planes = _box_faces(trng, style, (-W / 2, W / 2, 0.0, D, H), detail)
     # A protruding portico or tower makes the main facade non-planar (SfM needs depth).
     pw = W * rng.uniform(0.2, 0.35)
     px = rng.uniform(-W / 4, W / 4)
     pd = rng.uniform(1.5, 3.0)
     ph = H * (rng.uniform(0.35, 0.6) if rng.random() < 0.6 else rng.uniform(1.15, 1.5))
-    planes += _box_faces(trng, style, px - pw / 2, px + pw / 2, -pd, 0.0, ph, detail)
+    planes += _box_faces(trng, style, (px - pw / 2, px + pw / 2, -pd, 0.0, ph), detail)
     # Neighbours on either side, set back or forward.
     xl, xr = -W / 2, W / 2
     sides = ["left", "right"]
@@ -150,7 +152,7 @@ def build_scene(seed: int, regions: int, place: int, detail: float = 1.0, overla
             x0 = xr + gap
             x1 = x0 + w2
             xr = x1
-        planes += _box_faces(trng, style, x0, x1, yf, yf + rng.uniform(6, 12), h2, detail)
+        planes += _box_faces(trng, style, (x0, x1, yf, yf + rng.uniform(6, 12), h2), detail)
     # Ground: tiles so each gets its own mip level (near tiles sharp, far ones filtered).
     gx0, gx1, gy0, gy1 = xl - 20.0, xr + 20.0, -60.0, 40.0
     gtex = ground_texture(trng, style, gx1 - gx0, gy1 - gy0, GROUND_PX_PER_M * detail)

@@ -162,8 +162,10 @@ def _glyphs(rng, img, box, colour, scale) -> None:
         x += gw + max(2, int(hgt * 0.2))
 
 
-def _speckles(rng, img, base, density_per_m2: float, ppm: float, r_m=(0.04, 0.22), contrast=45.0) -> None:
-    """Small blobs of random contrast (weathering, stones, gravel): multi-scale SIFT blobs."""
+def _speckles(rng, img, base, density_per_m2: float, ppm: float, blobs=((0.04, 0.22), 45.0)) -> None:
+    """Small blobs of random contrast (weathering, stones, gravel): multi-scale SIFT blobs;
+    ``blobs``: their range of radii in metres and their contrast."""
+    r_m, contrast = blobs
     H, W = img.shape[:2]
     n = int(rng.poisson(density_per_m2 * W * H / ppm**2))
     xs, ys = rng.uniform(0, W, n), rng.uniform(0, H, n)
@@ -312,7 +314,7 @@ def ground_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float
             cv2.line(img, (0, y), (W - 1, y), grout, 1)
         for x in range(0, W, tile):
             cv2.line(img, (x, 0), (x, H - 1), grout, 1)
-    _speckles(rng, img, base, density_per_m2=4.0, ppm=px_per_m, r_m=(0.08, 0.5), contrast=35.0)
+    _speckles(rng, img, base, density_per_m2=4.0, ppm=px_per_m, blobs=((0.08, 0.5), 35.0))
     for _ in range(int(rng.poisson(25))):
         ax = (int(rng.uniform(0.3, 3) * px_per_m), int(rng.uniform(0.3, 3) * px_per_m))
         cv2.ellipse(img, (int(rng.uniform(0, W)), int(rng.uniform(0, H))), ax, float(rng.uniform(0, 180)), 0, 360,

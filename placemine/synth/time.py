@@ -418,9 +418,10 @@ def _layout(scene: Scene):
     return Rz, n_ground, (fx0, fx0 + front.size_m[0]), (px0, px0 + portico.size_m[0]), front.size_m[1], -py
 
 
-def _box(rng, style, Rz, x0, x1, y0, y1, z0, z1, detail: float, kind: str = "facade"):
-    """Faces of a box in the layout frame (front -y, left, right, top, and bottom when raised),
-    rotated into ENU; returns (planes, 8 corners ENU)."""
+def _box(rng, style, Rz, box: tuple, detail: float, kind: str = "facade"):
+    """Faces of the box ``(x0, x1, y0, y1, z0, z1)`` in the layout frame (front -y, left,
+    right, top, and bottom when raised), rotated into ENU; returns (planes, 8 corners ENU)."""
+    x0, x1, y0, y1, z0, z1 = box
     z = np.array([0.0, 0.0, 1.0])
     ppm = FACADE_PX_PER_M * detail
     h = z1 - z0
@@ -468,7 +469,7 @@ def _added(rng, scene: Scene, detail: float) -> tuple[list[Plane], tuple]:
     else:  # raised bay
         z0 = max(2.5, 0.35 * H)
         depth, z1 = rng.uniform(0.8, 1.5), min(H - 0.3, z0 + rng.uniform(2.0, 3.0))
-    return _box(rng, style, Rz, x0, x0 + w, -depth, -0.02, z0, z1, detail)
+    return _box(rng, style, Rz, (x0, x0 + w, -depth, -0.02, z0, z1), detail)
 
 
 def _repainted(rng, scene: Scene) -> tuple[int, tuple, tuple]:

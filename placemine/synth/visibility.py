@@ -23,21 +23,23 @@ def _planes_arrays(planes) -> tuple[np.ndarray, ...]:
     return o, u, v, n, s
 
 
-def visible_mask(planes, K, R, t, X, width: int, height: int, margin_px: float = 0.0) -> np.ndarray:
+def visible_mask(planes, camera, X, margin_px: float = 0.0) -> np.ndarray:
     """Which world points a camera sees (in front, inside the image, not occluded).
 
     Parameters
     ----------
     planes : list of Plane or of the ``"planes"`` dicts of ``ground_truth.json``'s places
-    K, R, t : camera (world to camera)
+    camera : mapping with ``K``, ``R``, ``t`` (world to camera) and the image's ``width``,
+        ``height`` (a photo's record of ``ground_truth.json`` is one)
     X : (N, 3) float world points, normally on the scene's surfaces
-    width, height : int image size
     margin_px : float keep points at least this far inside the image border
 
     Returns
     -------
     (N,) bool
     """
+    K, R, t = (np.asarray(camera[k], np.float64) for k in ("K", "R", "t"))
+    width, height = camera["width"], camera["height"]
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
     o, u, v, n, s = _planes_arrays(planes)
     C = camera_center(R, t)
@@ -97,11 +99,16 @@ def sample_surface_points(planes, n: int, rng: np.random.Generator, kinds: tuple
     return o[pick] + a[:, None] * u[pick] + b[:, None] * v[pick], pick.astype(np.int64)
 
 
-def plane_homography(K, R, t, origin, u_axis, v_axis, m_per_px: float) -> np.ndarray:
+def plane_homography(camera, frame, m_per_px: float) -> np.ndarray:
     """(3, 3) homography from a metric grid on a plane (``origin + i*m_per_px*u + j*m_per_px*v``,
     pixel (i, j)) to image pixels. Use with ``cv2.warpPerspective(photo, H, size,
-    flags=cv2.WARP_INVERSE_MAP)`` to rectify a patch of a facade seen in any photo."""
-    K, R, t = (np.asarray(a, dtype=np.float64) for a in (K, R, t))
+    flags=cv2.WARP_INVERSE_MAP)`` to rectify a patch of a facade seen in any photo.
+
+    ``camera``: a mapping with ``K``, ``R``, ``t`` (a photo's record of ``ground_truth.json``);
+    ``frame``: the plane's ``(origin, u_axis, v_axis)``.
+    """
+    K, R, t = (np.asarray(camera[k], dtype=np.float64) for k in ("K", "R", "t"))
+    origin, u_axis, v_axis = frame
     U = np.asarray(u_axis, dtype=np.float64) * m_per_px
     V = np.asarray(v_axis, dtype=np.float64) * m_per_px
     return K @ np.column_stack([R @ U, R @ V, R @ np.asarray(origin, dtype=np.float64) + t])

@@ -205,7 +205,7 @@ def _rectify(img, p, X, u, v, half_m=0.6, n=24):
     """A metric patch of the plane (u, v) centred on X, as seen in photo p."""
     m = 2 * half_m / n
     origin = np.asarray(X) - half_m * np.asarray(u) - half_m * np.asarray(v)
-    H = S.plane_homography(p["K"], p["R"], p["t"], origin, u, v, m)
+    H = S.plane_homography(p, (origin, u, v), m)
     return cv2.warpPerspective(img, H, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
 
 
@@ -217,8 +217,7 @@ def test_ground_truth_point_projects_to_same_texture_spot(synth_small):
     photos = sorted((k, v) for k, v in gt["photos"].items() if v["place"] == place)
     (ka, a), (kb, b) = photos[0], photos[1]
     X, pi = S.sample_surface_points(planes, 4000, rng, kinds=("facade",), border_m=1.2)
-    vis = (S.visible_mask(planes, a["K"], a["R"], a["t"], X, a["width"], a["height"], margin_px=25)
-           & S.visible_mask(planes, b["K"], b["R"], b["t"], X, b["width"], b["height"], margin_px=25))
+    vis = S.visible_mask(planes, a, X, margin_px=25) & S.visible_mask(planes, b, X, margin_px=25)
     assert vis.sum() >= 20, "the two photos should share visible facade points"
     ia = cv2.imread(str(synth_small / ka), cv2.IMREAD_GRAYSCALE)
     ib = cv2.imread(str(synth_small / kb), cv2.IMREAD_GRAYSCALE)
@@ -249,8 +248,8 @@ def test_visibility_occlusion_and_back_faces():
     style = S.region_style(0, 0)
     rng = np.random.default_rng(0)
     # A 10 x 8 x 6 m box with its front at y = 0, and a 2 m cube in front of its left half.
-    planes = scene._box_faces(rng, style, -5, 5, 0, 8, 6, detail=0.25)
-    planes += scene._box_faces(rng, style, -4, -2, -6, -4, 2, detail=0.25)
+    planes = scene._box_faces(rng, style, (-5, 5, 0, 8, 6), detail=0.25)
+    planes += scene._box_faces(rng, style, (-4, -2, -6, -4, 2), detail=0.25)
     cam = np.array([0.0, -20.0, 1.0])
     R, t = S.look_at(cam, [0, 0, 1.0])
     K = np.array([[400, 0, 320], [0, 400, 240], [0, 0, 1.0]])
@@ -262,14 +261,17 @@ def test_visibility_occlusion_and_back_faces():
         [-3.0, -6.0, 1.0],  # the small cube's front face: visible
         [5.0, 4.0, 1.0],    # the big box's right side, seen edge-on from (0, -20): hidden
     ])
-    m = S.visible_mask(planes, K, R, t, X, 640, 480)
+    def cam(R, t):
+        return {"K": K, "R": R, "t": t, "width": 640, "height": 480}
+
+    m = S.visible_mask(planes, cam(R, t), X)
     assert m.tolist() == [True, False, False, False, True, False]
     # From (20, -20) the right side faces the camera.
     R2, t2 = S.look_at([20.0, -20.0, 1.0], [5.0, 4.0, 1.0])
-    assert S.visible_mask(planes, K, R2, t2, X[5:6], 640, 480).tolist() == [True]
+    assert S.visible_mask(planes, cam(R2, t2), X[5:6]).tolist() == [True]
     # From inside the box, looking at the back of its front face: culled.
     R3, t3 = S.look_at([0.0, 2.0, 1.0], [2.0, 0.0, 1.0])
-    assert S.visible_mask(planes, K, R3, t3, X[:1], 640, 480).tolist() == [False]
+    assert S.visible_mask(planes, cam(R3, t3), X[:1]).tolist() == [False]
 
 
 def test_no_plane_drawn_behind_the_camera():
@@ -284,7 +286,7 @@ def test_no_plane_drawn_behind_the_camera():
                     yaw_rad=0.0, extent_m=0.0)
     K = np.array([[300, 0, 160], [0, 300, 120], [0, 0, 1.0]])
     R, t = S.look_at([0, -20, 1.6], [0, 30, 1.6])
-    img = S.render_view(scene, K, R, t, 320, 240)
+    img = S.render_view(scene, (K, R, t), (320, 240))
     bg = render._background(full.style, K, R, 320, 240)
     assert np.array_equal(img[:110], bg[:110])  # above the horizon (row 120): nothing drawn
     assert not np.array_equal(img[140:], bg[140:])  # below it: the ground
@@ -505,8 +507,7 @@ def test_viewpoints_are_recorded_and_separated(viewpoint_world):
         photos = [p for p in gt["photos"].values() if p["place"] == name]
         assert {p["viewpoint"] for p in photos} <= {0, 1, 2}
         X, _ = S.sample_surface_points(pl["planes"], 6000, rng, kinds=("facade",), border_m=0.3)
-        vis = np.stack([S.visible_mask(pl["planes"], p["K"], p["R"], p["t"], X, p["width"], p["height"])
-                        for p in photos]).astype(float)
+        vis = np.stack([S.visible_mask(pl["planes"], p, X) for p in photos]).astype(float)
         vp = np.array([p["viewpoint"] for p in photos])
         inter = vis @ vis.T
         union = vis.sum(1)[:, None] + vis.sum(1)[None, :] - inter

@@ -158,8 +158,8 @@ def test_a_lasting_change_shows_only_from_its_date_and_where_it_is(kind):
     before, shown_b, _ = st.scene_at(sc, pt, ch.date - day)
     after, shown_a, _ = st.scene_at(sc, pt, ch.date)
     assert pt.changes.index(ch) in shown_a and pt.changes.index(ch) not in shown_b
-    a = render.render_view(before, K, R, t, 160, 120)
-    b = render.render_view(after, K, R, t, 160, 120)
+    a = render.render_view(before, (K, R, t), (160, 120))
+    b = render.render_view(after, (K, R, t), (160, 120))
     changed = np.abs(a - b).mean(2) > 10
     assert changed.sum() > 100
     import cv2
@@ -192,7 +192,7 @@ def test_dusk_is_darker_and_warmer_than_noon():
     K, R, t = _camera(sc)
     labels = np.empty((120, 160), np.uint8)
     planes = np.empty((120, 160), np.int16)
-    img = render.render_view(sc, K, R, t, 160, 120, labels_out=labels, planes_out=planes)
+    img = render.render_view(sc, (K, R, t), (160, 120), labels_out=labels, planes_out=planes)
     assert (planes >= 0).any() and (planes[labels == render.LABEL_SKY] == -1).all()
     noon, look_n = st.apply_time_look(img, labels, planes, sc, 40.0, dt.datetime(2015, 6, 21, 12, 0))
     dusk, look_d = st.apply_time_look(img, labels, planes, sc, 40.0, dt.datetime(2015, 6, 21, 19, 40))

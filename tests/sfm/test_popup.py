@@ -153,7 +153,7 @@ def test_fold_recovers_the_ground_of_a_pitched_synthetic_camera():
     R, t = look_at(C, tgt + np.array([0, 0, 4.0]), 0.0)  # looking up: horizon below the centre
     K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
     lab = np.empty((h, w), np.uint8)
-    render_view(sc, K, R, t, w, h, labels_out=lab)
+    render_view(sc, (K, R, t), (w, h), labels_out=lab)
     fwd = R[2].copy()
     fwd[2] = 0
     x = K @ (R @ (fwd / np.linalg.norm(fwd)))
