@@ -88,7 +88,7 @@ def _verify_task(item: tuple[str, int, int]) -> tuple[int, int]:
         out.append((np.asarray(z["kp"][s:e]), np.asarray(z["desc"][s:e]),
                     CameraSpec(int(w), int(h), None if not np.isfinite(f) or f <= 0 else float(f))))
     (ka, da, ca), (kb, db, cb) = out
-    r = match_pair(ka, da, kb, db, ca, cb, MatchConfig())
+    r = match_pair(ka, da, kb, db, (ca, cb), MatchConfig())
     return int(r["n_putative"]), int(r["n_inliers"]) if r["verified"] else 0
 
 

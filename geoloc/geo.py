@@ -302,8 +302,8 @@ class Mode:
     n_modes: int             # distinct modes found
 
 
-def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
-                      bandwidth_km: float = 200.0, max_iter: int = 50, tol_km: float = 0.05) -> Mode:
+def mean_shift_sphere(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None, *,
+                      bandwidth_km: float, max_iter: int = 50, tol_km: float = 0.05) -> Mode:
     """The strongest mode of a Gaussian mean shift in great-circle distance, started from every
     point (:func:`mean_shift` with ``kernel='gaussian'``, ``seeds='points'``).
 
@@ -435,8 +435,8 @@ def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
 # --- probability maps ------------------------------------------------------------------------
 
 
-def probability_map(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None,
-                    bandwidth_km: float = 200.0, res_deg: float = 1.0) -> np.ndarray:
+def probability_map(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | None = None, *,
+                    bandwidth_km: float, res_deg: float = 1.0) -> np.ndarray:
     """Kernel density of the neighbours' positions on an equirectangular grid, summing to 1.
 
     Each cell's value is the probability that the photo was taken in that cell (density times

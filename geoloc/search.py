@@ -356,8 +356,7 @@ def calibrate_uncertainty(index: DescriptorIndex | None, db: GeoDatabase, cfg: G
 
 
 def compose_answer(est: dict, db: GeoDatabase, nn1_path: str | None = None, database_size: int | None = None,
-                   excluded_self: bool = False, level: dict | None = None, inst: tuple | None = None,
-                   model: UncertaintyModel | None = None) -> dict:
+                   excluded_self: bool = False, levels: tuple | None = None) -> dict:
     """The answer of ``placemine geolocate`` from one :func:`locate_many` estimate.
 
     Parameters
@@ -370,10 +369,10 @@ def compose_answer(est: dict, db: GeoDatabase, nn1_path: str | None = None, data
         Photos searched (default ``len(db)``; fewer when rows were excluded).
     excluded_self : bool
         Database photos with the query's content were left out.
-    level : dict, optional
-        The hierarchical answer (:func:`answer`); without it the answer is the kNN mode alone.
-    inst : the instance level (:func:`instance_level`) the answer saw, or None
-    model : the calibration behind ``level``'s ``uncertainty_km``
+    levels : (level, inst, model), optional
+        The hierarchical answer (:func:`answer`), the instance level (:func:`instance_level`)
+        it saw (or None) and the calibration behind its ``uncertainty_km``; without them the
+        answer is the kNN mode alone.
 
     Returns
     -------
@@ -388,6 +387,7 @@ def compose_answer(est: dict, db: GeoDatabase, nn1_path: str | None = None, data
     """
     rows = est["rows"]
     nn1 = int(db.image_ids[rows[0]])
+    level, inst, model = levels if levels is not None else (None, None, None)
     if level is None:
         level = {"lat_deg": est["lat_deg"], "lon_deg": est["lon_deg"], "method": "knn-mean-shift",
                  "uncertainty_km": None, "evidence": float(est["confidence"])}

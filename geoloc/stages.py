@@ -488,8 +488,7 @@ class GeoSearch:
         model = self.calibration()
         res = compose_answer(est, db, nn1_path=paths.get(int(db.image_ids[rows[0]])),
                              database_size=len(db) - len(exclude_rows),
-                             excluded_self=bool(exclude), level=answer(est, inst, cfg, model), inst=inst,
-                             model=model)
+                             excluded_self=bool(exclude), levels=(answer(est, inst, cfg, model), inst, model))
         if res.get("calibration") is not None:
             res["calibration"]["source"] = self.calibration_source  # 'stored' by describe, or 'computed' now
         if with_map:

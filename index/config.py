@@ -17,7 +17,7 @@ from typing import Any
 _MISSING = dataclasses.MISSING
 
 
-def setting(default: Any = _MISSING, help: str = "", *, flags: Sequence[str] | None = None,  # noqa: A002
+def setting(default: Any = _MISSING, help: str = "", *, flags: Sequence[str] | None = None,  # noqa: A002, PLR0913 - a field factory: dataclasses.field's keywords plus the CLI option's
             min: float | None = None, max: float | None = None,  # noqa: A002
             min_open: bool = False, choices: Sequence[str] | None = None,
             parse: Callable[[str], Any] | None = None, show: Callable[[Any], str] | None = None,

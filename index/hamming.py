@@ -141,7 +141,7 @@ def self_similarity(words: np.ndarray, idf: np.ndarray, max_occurrence: int = 4)
     return float(np.sum(idf[w[ok]].astype(np.float64) ** 2))
 
 
-def he_similarity(ia: np.ndarray, ib: np.ndarray, h: np.ndarray, words_a: np.ndarray, idf: np.ndarray,
+def he_similarity(ia: np.ndarray, ib: np.ndarray, h: np.ndarray, words_a: np.ndarray, idf: np.ndarray,  # noqa: PLR0913 - one shortlisted photo's correspondences, distances and both self-similarities, per query hit
                   self_a: float, self_b: float) -> tuple[float, np.ndarray]:
     """Hamming-embedding similarity of two images from their word correspondences.
 

@@ -59,8 +59,7 @@ def photo_name(name: str) -> tuple[bool, str | None]:
     return False, ext or "(none)"
 
 
-def walk_photos(root: str, follow_links: bool = False
-                ) -> tuple[list[str], dict[str, int], list[tuple[str, str]]]:
+def walk_photos(root: str, follow_links: bool) -> tuple[list[str], dict[str, int], list[tuple[str, str]]]:
     """Relative paths of photo files under ``root`` (sorted), counts of skipped extensions and
     the folders that could not be read.
 

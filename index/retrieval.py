@@ -245,7 +245,7 @@ class Retriever:
         w, tf = bag_of_words(words)
         return self.ivf.weights(w, tf)
 
-    def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,
+    def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,  # noqa: C901 - the query's shortlist, spatial check, expansion and fusion over cached features in one pass
               exclude_image_id: int | None = None, signatures: np.ndarray | None = None) -> list[Hit]:
         """Rank collection images for a query given by its keypoints and words.
 
@@ -422,7 +422,7 @@ def open_retriever(store: Store, cfg: RetrieveConfig = RetrieveConfig()) -> Retr
     return Retriever(read_inverted_file(store, collection_tf_mode(store)), store_feature_source(store), cfg)
 
 
-def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,
+def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,  # noqa: PLR0913 - the query's features, k and the optional prebuilt retriever and vocabulary
                       cfg: RetrieveConfig | None = None, retriever: Retriever | None = None,
                       vocab=None) -> list[Hit]:
     """Rank collection images for a query given as already-extracted features.
@@ -477,7 +477,7 @@ def assign_query_words(vocab, descriptors: np.ndarray) -> tuple[np.ndarray, np.n
     return words, (he.signatures(x, words) if he is not None else None)
 
 
-def retrieve(store: Store, photo_path: str | os.PathLike, k: int = 20, cfg: RetrieveConfig | None = None,
+def retrieve(store: Store, photo_path: str | os.PathLike, k: int = 20, cfg: RetrieveConfig | None = None,  # noqa: PLR0913 - the photo, k, both configs and the optional prebuilt retriever and vocabulary
              extract_cfg: ExtractConfig | None = None, retriever: Retriever | None = None,
              vocab=None) -> list[Hit]:
     """Rank collection images for a photo that is not in the collection.

@@ -164,7 +164,7 @@ def _windowed_counts(dth: np.ndarray, H: np.ndarray, consistent) -> np.ndarray:
     return counts
 
 
-def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,
+def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,  # noqa: PLR0913 - both photos' keypoints and words, RANSAC's settings and the caller's caches (groups, extent, correspondences)
                     max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
                     seed: int = 0, groups_a: WordGroups | None = None,
                     groups_b: WordGroups | None = None, extent_px_b: float | None = None,

@@ -182,6 +182,26 @@ class Store:
         except OSError:
             self._lock = None  # a folder we may not write lock files in: DuckDB's own lock still holds
 
+    def _gave_up(self, msg: str, wait: float) -> StoreInUseError:
+        """The error of a connection that waited ``wait`` s for the lock (``msg``: DuckDB's)."""
+        if self.read_only:
+            h = holder(self.path)
+            return StoreInUseError(
+                f"database {self.path} is being written by "
+                f"{h.describe() if h else _lock_holder(msg)}, which did not pause for "
+                f"readers in {wait:.0f} s; try again")
+        return StoreInUseError(f"database {self.path} is in use by {_lock_holder(msg)}; "
+                               "wait for it to finish or use another --db")
+
+    def _say_waiting(self, msg: str) -> None:
+        """One line on stderr: what this connection waits for."""
+        if self.read_only:
+            h = holder(self.path)
+            what = f"{h.describe() if h else 'the writer'} to let readers in"
+        else:
+            what = f"{_lock_holder(msg)} to close the database"
+        print(f"placemine: waiting for {what}", file=sys.stderr, flush=True)
+
     def _connect(self, first: bool = False) -> None:
         """Connect to the file (``first``: at open, else again after :meth:`let_readers_in`).
 
@@ -212,23 +232,10 @@ class Store:
                     deadline = time.monotonic() + wait
                 if time.monotonic() > deadline:
                     self._drop_ticket()
-                    if self.read_only:
-                        h = holder(self.path)
-                        raise StoreInUseError(
-                            f"database {self.path} is being written by "
-                            f"{h.describe() if h else _lock_holder(msg)}, which did not pause for "
-                            f"readers in {wait:.0f} s; try again") from None
-                    raise StoreInUseError(
-                        f"database {self.path} is in use by {_lock_holder(msg)}; "
-                        "wait for it to finish or use another --db") from None
+                    raise self._gave_up(msg, wait) from None
                 if not told and time.monotonic() > deadline - wait + 2.0:
                     told = True
-                    if self.read_only:
-                        h = holder(self.path)
-                        what = f"{h.describe() if h else 'the writer'} to let readers in"
-                    else:
-                        what = f"{_lock_holder(msg)} to close the database"
-                    print(f"placemine: waiting for {what}", file=sys.stderr, flush=True)
+                    self._say_waiting(msg)
                 time.sleep(0.02)
             except duckdb.Error as e:
                 raise StoreError(f"cannot open {self.path}: {str(e).splitlines()[0]}") from None

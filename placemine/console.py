@@ -123,7 +123,11 @@ def format_seconds(s: float) -> str:
     return f"{h} h {m:02d} min"
 
 
-def stage_line(name: str, counts: dict, width: int = 12) -> str:
+# The stage name's column in `placemine index`'s lines (the longest common name, 'reconstruct', fits).
+STAGE_COLUMN = 12
+
+
+def stage_line(name: str, counts: dict) -> str:
     """One human line for a finished (or skipped) stage.
 
     Parameters
@@ -135,11 +139,11 @@ def stage_line(name: str, counts: dict, width: int = 12) -> str:
         stage did not run.
     """
     if "skipped" in counts and isinstance(counts["skipped"], str):
-        return f"{name:<{width}} skipped: {counts['skipped']}"
+        return f"{name:<{STAGE_COLUMN}} skipped: {counts['skipped']}"
     fmt = FORMATS.get(name)
     body = fmt(counts) if fmt else ", ".join(f"{k} {v}" for k, v in counts.items() if k != "seconds")
     secs = counts.get("seconds")
-    return f"{name:<{width}} {body}" + (f" ({format_seconds(float(secs))})" if secs is not None else "")
+    return f"{name:<{STAGE_COLUMN}} {body}" + (f" ({format_seconds(float(secs))})" if secs is not None else "")
 
 
 def counter_lines(counts: dict, indent: str = "    ") -> list[str]:

@@ -277,8 +277,8 @@ def popup_photo(path: str | os.PathLike, out_dir: str | os.PathLike, model: Geom
     if output.page:
         from placemine.explore.popup import write_popup_page
 
-        res["page"] = str(write_popup_page(Path(output.page_dir or out), out, stem, rgb, ov_path, mesh, res,
-                                           back_href=output.back_href, assets=output.page_dir is None))
+        where = (Path(output.page_dir or out), out, stem, output.page_dir is None)
+        res["page"] = str(write_popup_page(where, rgb, ov_path, mesh, res, back_href=output.back_href))
     res["seconds"] = round(time.perf_counter() - t0, 3)
     return res
 

@@ -161,7 +161,7 @@ class _Verifier:
             w, h, f = info[iid][2:5]
             cam = CameraSpec(w, h, float(f) if f is not None and np.isfinite(f) and f > 0 else None)
             return verify_query_pair(self.qindex, self.kp, prepare_descriptors(db, mcfg.root_sift), kb,
-                                     self.qcam, cam, mcfg)
+                                     (self.qcam, cam), mcfg)
 
         for iid in todo:
             self.futures[iid] = self.pool.submit(one, iid)

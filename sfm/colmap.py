@@ -75,7 +75,7 @@ def _array_to_rigid(a: np.ndarray) -> pycolmap.Rigid3d:
 # --- database and mapping ----------------------------------------------------------------------
 
 
-def write_database(path: str | os.PathLike, names: list[str], cameras: list[CameraSpec],
+def write_database(path: str | os.PathLike, names: list[str], cameras: list[CameraSpec],  # noqa: PLR0913 - a COLMAP database's tables, aligned per photo
                    keypoints: list[np.ndarray], pairs: list[tuple],
                    camera_groups: list[int] | None = None,
                    gravity: list[np.ndarray | None] | None = None) -> dict[int, int]:
@@ -308,7 +308,7 @@ def _filter_settings(opts) -> dict:
             "min_tri_angle_deg": float(getattr(mapper, "filter_min_tri_angle", 1.5))}
 
 
-def filter_model(rec: pycolmap.Reconstruction, min_focal_ratio: float = 0.1, max_focal_ratio: float = 10.0,
+def filter_model(rec: pycolmap.Reconstruction, min_focal_ratio: float = 0.1, max_focal_ratio: float = 10.0,  # noqa: PLR0913 - COLMAP's filter thresholds, as its own options name them
                  max_extra_param: float = 1.0, max_reproj_error_px: float = 4.0,
                  min_tri_angle_deg: float = 1.5, max_rounds: int = 3) -> int:
     """Bundle-adjust a model and apply COLMAP's filters after it, until nothing changes (in place).
@@ -487,7 +487,7 @@ def reconstruction_arrays(rec: pycolmap.Reconstruction, colmap_to_pos: dict[int,
     }
 
 
-def build_reconstruction(names: list[str], camera_models: list[str], camera_params: list[np.ndarray],
+def build_reconstruction(names: list[str], camera_models: list[str], camera_params: list[np.ndarray],  # noqa: PLR0913 - a pycolmap Reconstruction's parts, aligned per photo and per point
                          widths: np.ndarray, heights: np.ndarray, cam_from_world: np.ndarray,
                          keypoints: list[np.ndarray], point_xyz: np.ndarray, point_rgb: np.ndarray,
                          point_obs: list[tuple[np.ndarray, np.ndarray]],

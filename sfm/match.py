@@ -240,7 +240,7 @@ def run_match(store: Store, cfg: MatchConfig = MatchConfig(), workers: int | Non
 RELEASE_EVERY_CHUNKS = 4
 
 
-def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = True, chunk_pairs: int = 4096,
+def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = True, *, chunk_pairs: int,
                  image_ids=None):
     """:func:`read_matches` in chunks of ``chunk_pairs`` pairs (memory follows the chunk).
 

@@ -71,7 +71,7 @@ def path_edges(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers
     return {"a": a, "b": b, "inliers": n, "angle_deg": ang, "cost": cost}
 
 
-def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers: np.ndarray, start: int, goal: int,
+def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers: np.ndarray, start: int, goal: int,  # noqa: PLR0913 - the path graph's arrays (axes, edges, inliers), its ends and the config
               cfg: PathConfig = PathConfig()) -> tuple[list[int], list[dict]] | None:
     """The cheapest path between two photos (rows), or None when none exists.
 

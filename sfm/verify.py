@@ -308,14 +308,14 @@ def ransac_trial_cap(n_putative: int, min_inliers: int, max_trials: int,
 
 
 def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: np.ndarray,
-               cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
+               cams: tuple[CameraSpec, CameraSpec], cfg: MatchConfig = MatchConfig()) -> dict:
     """Match and verify one image pair (as :func:`sfm.match.run_match` does).
 
     Parameters
     ----------
     kp_a, kp_b : (N, 4) float32 keypoints (x_px, y_px, scale_px, orientation_rad)
     desc_a, desc_b : (N, 128) uint8 descriptors
-    cam_a, cam_b : CameraSpec (size and EXIF focal prior)
+    cams : (CameraSpec, CameraSpec), a's and b's (size and EXIF focal prior)
 
     Returns
     -------
@@ -324,8 +324,7 @@ def match_pair(kp_a: np.ndarray, desc_a: np.ndarray, kp_b: np.ndarray, desc_b: n
         ``inliers`` (K, 2) uint32, ``geometry`` (3, 3) or None, ``cam_b_from_a`` (7,) or None,
         ``tri_angle_deg``.
     """
-    return _match_verify(_index(desc_a, cfg), prepare_descriptors(desc_b, cfg.root_sift), kp_a, kp_b,
-                         cam_a, cam_b, cfg)
+    return _match_verify(_index(desc_a, cfg), prepare_descriptors(desc_b, cfg.root_sift), kp_a, kp_b, cams, cfg)
 
 
 def query_index(desc: np.ndarray, cfg: MatchConfig = MatchConfig()) -> DescriptorIndex:
@@ -359,7 +358,7 @@ def _one_to_one_ratio_matches(index_a: DescriptorIndex, xb: np.ndarray, ratio: f
 
 
 def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray, kp_b: np.ndarray,
-                      cam_a: CameraSpec, cam_b: CameraSpec, cfg: MatchConfig = MatchConfig()) -> dict:
+                      cams: tuple[CameraSpec, CameraSpec], cfg: MatchConfig = MatchConfig()) -> dict:
     """Whether a query photo (a) sees the scene of a collection photo (b), and through which matches.
 
     Lowe's ratio test as :func:`match_pair` (a's index built once, :func:`query_index`; b's
@@ -377,6 +376,7 @@ def verify_query_pair(index_a: DescriptorIndex, kp_a: np.ndarray, xb: np.ndarray
         ``n_putative``, ``n_inliers``, ``verified``, ``model`` ('F', 'H' or 'none') and
         ``inliers`` ((K, 2) uint32 rows (feature of a, feature of b); empty unless verified).
     """
+    cam_a, cam_b = cams
     putative = _one_to_one_ratio_matches(index_a, xb, cfg.ratio)
     out = {"n_putative": len(putative), "n_inliers": 0, "verified": False, "model": "none",
            "inliers": np.zeros((0, 2), np.uint32)}
@@ -399,9 +399,9 @@ def _index(desc: np.ndarray, cfg: MatchConfig) -> DescriptorIndex:
                            cfg.ivf_nprobe, cfg.seed)
 
 
-def _match_verify(index_a, xb, kp_a, kp_b, cam_a, cam_b, cfg) -> dict:
+def _match_verify(index_a, xb, kp_a, kp_b, cams, cfg) -> dict:
     # b queries a's index: in run_match a pair's first image repeats across its group.
-    return _verify(kp_a, kp_b, _match_indexed(index_a, xb, cfg.ratio, cfg.mutual), cam_a, cam_b, cfg)
+    return _verify(kp_a, kp_b, _match_indexed(index_a, xb, cfg.ratio, cfg.mutual), *cams, cfg)
 
 
 def _verify(kp_a, kp_b, putative, cam_a, cam_b, cfg) -> dict:
@@ -545,7 +545,7 @@ def match_group(item: tuple, cache: DescriptorCache | None = None) -> list[tuple
     out = []
     for a, b in pairs:
         try:
-            out.append((a, b, _match_verify(index(a), prep(b), feats[a][0], feats[b][0], cams[a], cams[b], cfg)))
+            out.append((a, b, _match_verify(index(a), prep(b), feats[a][0], feats[b][0], (cams[a], cams[b]), cfg)))
         except Exception as e:  # noqa: BLE001 - one bad pair must not stop its group
             out.append((a, b, (str(e).splitlines() or [type(e).__name__])[0]))
     return out

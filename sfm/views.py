@@ -484,8 +484,8 @@ def sample_views(cams: Cameras, samples: np.ndarray, nearest: np.ndarray, seen: 
     return {"share": share, "centre": centre, "box": box}
 
 
-def views_of(mv: ModelViews, points: np.ndarray, source_image_id: int | None = None,
-             min_points: int = 3, min_fraction: float = 0.2, box=None, need_centre: bool = False) -> list[dict]:
+def views_of(mv: ModelViews, points: np.ndarray, source_image_id: int | None,  # noqa: PLR0913 - the points, the source photo, the box and the thresholds of one lookup
+             min_points: int, min_fraction: float, box=None, need_centre: bool = False) -> list[dict]:
     """The photos that see a set of points, best view first.
 
     Without ``box``: a photo observing at least ``max(min_points, min_fraction * N)`` of the

@@ -188,7 +188,7 @@ def _ray_meets(centre, axis, i, j):
     return si, sj, (pi + pj) / 2, np.linalg.norm(pi - pj, axis=1), ab
 
 
-def find_orbits(centre: np.ndarray, axis: np.ndarray, down: np.ndarray, depth: np.ndarray,
+def find_orbits(centre: np.ndarray, axis: np.ndarray, down: np.ndarray, depth: np.ndarray,  # noqa: C901, PLR0913 - the cameras' rays (centre, axis, down, depth), the voting loop over crossings
                 cfg: OrbitsConfig = OrbitsConfig(), exclude: np.ndarray | None = None,
                 points: np.ndarray | None = None, neighbours: int = 40) -> list[dict]:
     """Orbits among one model's photos.

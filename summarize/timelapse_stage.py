@@ -171,7 +171,7 @@ def _guided(H: np.ndarray, kp_ref: np.ndarray, kp_photo: np.ndarray, desc_ref: n
     return np.asarray(ra, np.int64), np.asarray(rb, np.int64)
 
 
-def plan_clusters(store: Store, cfg: TimelapseConfig, component_ids=None) -> list[ClusterPlan]:
+def plan_clusters(store: Store, cfg: TimelapseConfig, component_ids=None) -> list[ClusterPlan]:  # noqa: C901 - reads, groups and plans every cluster in one pass over the places
     """Every viewpoint cluster of the places (all, or ``component_ids``) with its frames' warps.
 
     Reads view clusters and canonical views (summarize), registrations, observations and
@@ -265,6 +265,26 @@ def _frame_size(width: int, height: int, max_size: int) -> tuple[tuple[int, int]
     return (max(1, round(width * s)), max(1, round(height * s))), s
 
 
+def _warped_frame(file: str, warp: Warp, ref: tuple, cfg: TimelapseConfig) -> tuple[np.ndarray, np.ndarray]:
+    """One photo warped into the reference frame (``ref``: its image, decode scale and the
+    inverse of that scale's matrix), its colours matched to it with ``cfg.normalize``."""
+    from index.imageio import load_image
+
+    ref_img, ref_scale, S_ref_inv = ref
+    h, w = ref_img.shape[:2]
+    # the photo decoded at about the frame's resolution: its warp's output px map back into
+    # it through its own decode scale
+    photo, s = load_image(file, max_size=max(cfg.max_size, 16))
+    H = scale_matrix(s) @ warp.H @ S_ref_inv
+    ref_px = to_scaled(warp.ref_px, ref_scale) if len(warp.ref_px) else warp.ref_px
+    photo_px = to_scaled(warp.photo_px, s) if len(warp.photo_px) else warp.photo_px
+    frame, valid = warp_photo(photo, Warp(warp.method, H, ref_px, photo_px, warp.residual_px, warp.n_points),
+                              (w, h))
+    if cfg.normalize:
+        frame = match_colours(frame, valid, ref_img)
+    return frame, valid
+
+
 def render_cluster(plan: ClusterPlan, files: dict[int, str], cfg: TimelapseConfig, out_dir: Path,
                    keep_warped: bool = False) -> dict:
     """Warp, normalise, filter and write one planned cluster's frames and video.
@@ -299,17 +319,7 @@ def render_cluster(plan: ClusterPlan, files: dict[int, str], cfg: TimelapseConfi
             if image_id == plan.reference:
                 frame, valid = ref_img.copy(), np.ones((h, w), bool)
             else:
-                # the photo decoded at about the frame's resolution: its warp's output px
-                # map back into it through its own decode scale
-                photo, s = load_image(files[image_id], max_size=max(cfg.max_size, 16))
-                Sm = scale_matrix(s)
-                H = Sm @ warp.H @ S_ref_inv
-                ref_px = to_scaled(warp.ref_px, ref_scale) if len(warp.ref_px) else warp.ref_px
-                photo_px = to_scaled(warp.photo_px, s) if len(warp.photo_px) else warp.photo_px
-                frame, valid = warp_photo(photo, Warp(warp.method, H, ref_px, photo_px, warp.residual_px,
-                                                      warp.n_points), (w, h))
-                if cfg.normalize:
-                    frame = match_colours(frame, valid, ref_img)
+                frame, valid = _warped_frame(files[image_id], warp, (ref_img, ref_scale, S_ref_inv), cfg)
             if keep_warped:
                 kept["warped"].append(frame)
                 kept["valid"].append(valid)

@@ -22,9 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # just added (module, function, parameter). Remove an entry with its default; one that is gone already
 # fails the test, so the list only shrinks.
 KNOWN = {
-    ('geoloc.geo', 'mean_shift_sphere', 'bandwidth_km'),
     ('geoloc.geo', 'prior_position', 'seed'),
-    ('geoloc.geo', 'probability_map', 'bandwidth_km'),
     ('geoloc.search', 'calibrate_uncertainty', 'seed'),
     ('index.features', '_opencv_sift', 'contrast_threshold'),
     ('index.features', '_opencv_sift', 'precise_upscale'),
@@ -32,23 +30,19 @@ KNOWN = {
     ('index.features', 'extract_sift', 'extractor'),
     ('index.features', 'extract_sift', 'max_features'),
     ('index.features', 'extract_sift', 'precise_upscale'),
-    ('index.photofiles', 'walk_photos', 'follow_links'),
     ('index.search', 'query', 'k'),
     ('index.retrieval', 'retrieve', 'k'),
     ('index.retrieval', 'retrieve_features', 'k'),
     ('index.spatial', 'spatial_inliers', 'max_hypotheses'),
     ('index.spatial', 'spatial_inliers', 'seed'),
     ('index.spatial', 'spatial_inliers', 'tol_frac'),
-    ('placemine.console', 'stage_line', 'width'),
     ('placemine.explore.browser', '__init__', 'height'),
     ('placemine.explore.browser', '__init__', 'width'),
-    ('placemine.explore.figures', 'subsample', 'seed'),
     ('placemine.explore.plots', 'canonical_views_html', 'max_views'),
     ('placemine.explore.plots', 'geolocation_holdout', 'holdout_fraction'),
     ('placemine.explore.plots', 'geolocation_holdout', 'seed'),
     ('placemine.explore.plots', 'match_graph', 'seed'),
     ('placemine.popup', 'overlay', 'alpha'),
-    ('sfm.match', 'iter_matches', 'chunk_pairs'),
     ('sfm.nn', '__init__', 'nn'),
     ('sfm.nn', '__init__', 'seed'),
     ('sfm.nn', 'match_descriptors', 'mutual'),
@@ -62,8 +56,6 @@ KNOWN = {
     ('sfm.views', 'box_samples', 'k'),
     ('sfm.views', 'photos_of', 'min_fraction'),
     ('sfm.views', 'photos_of', 'min_points'),
-    ('sfm.views', 'views_of', 'min_fraction'),
-    ('sfm.views', 'views_of', 'min_points'),
 }
 
 

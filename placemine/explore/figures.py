@@ -23,7 +23,7 @@ def esc(s) -> str:
     return html.escape(str(s), quote=True)
 
 
-def frustum_lines(centres: np.ndarray, world_from_cam: np.ndarray, width: np.ndarray, height: np.ndarray,
+def frustum_lines(centres: np.ndarray, world_from_cam: np.ndarray, width: np.ndarray, height: np.ndarray,  # noqa: PLR0913 - per-camera intrinsic columns, aligned arrays
                   focal_px: np.ndarray, cx_px: np.ndarray, cy_px: np.ndarray, size: float
                   ) -> np.ndarray:
     """Line segments of camera frusta (apex to the four image corners, and the image rectangle).
@@ -65,14 +65,19 @@ def scene_extent(xyz: np.ndarray, centres: np.ndarray) -> float:
     return d if d > 0 else 1.0
 
 
-def subsample(n: int, max_n: int, seed: int = 0) -> np.ndarray:
-    """Sorted indices of at most ``max_n`` of ``n`` items (all when n <= max_n)."""
+# The seed of the points a model page draws when it has more than it may: one subset per model.
+SUBSAMPLE_SEED = 0
+
+
+def subsample(n: int, max_n: int) -> np.ndarray:
+    """Sorted indices of at most ``max_n`` of ``n`` items (all when n <= max_n; a seeded
+    random subset beyond)."""
     if n <= max_n:
         return np.arange(n)
-    return np.sort(np.random.default_rng(seed).choice(n, size=max_n, replace=False))
+    return np.sort(np.random.default_rng(SUBSAMPLE_SEED).choice(n, size=max_n, replace=False))
 
 
-def model_figure(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, world_from_cam: np.ndarray,
+def model_figure(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, world_from_cam: np.ndarray,  # noqa: PLR0913 - a figure's data arrays and presentation keywords
                  camera: dict, image_ids: np.ndarray, labels: list[str] | None = None,
                  up: np.ndarray | None = None, max_points: int = 60000, gps: np.ndarray | None = None,
                  units: str = "model units", height_px: int = 640) -> go.Figure:
@@ -165,7 +170,7 @@ def view_box(xyz: np.ndarray, centres: np.ndarray, q: float = 2.0, pad: float = 
     return lo - pad * span, hi + pad * span
 
 
-def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np.ndarray = 40,
+def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np.ndarray = 40,  # noqa: PLR0913 - plotly presentation keywords (title, labels, bins, scale, height)
                      integer: bool = False, log_y: bool = False, height_px: int = 300) -> go.Figure:
     """A histogram computed here (the page holds counts, not every value), drawn as a filled
     step line: a ``scatter`` trace, which every plotly.js bundle has (bars are not in gl3d's).

@@ -156,7 +156,7 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
     return _page("placemine: collection", sub, body, payload, geo=True)
 
 
-def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000,
+def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000,  # noqa: PLR0913 - the page's data plus its optional pop-up link and viewer payload
                popup_href: str | None = None, viewer: dict | None = None) -> str:
     """The HTML of one model's page (``popup_href``: the pop-up page of one of its photos;
     ``viewer``: :func:`placemine.explore.viewer.viewer_payload`, the photo viewer's data)."""

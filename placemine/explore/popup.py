@@ -62,9 +62,10 @@ def popup_figure(mesh, colours: np.ndarray, height_px: int = 560) -> go.Figure:
     return fig
 
 
-def popup_html(title: str, photo_src: str, overlay_src: str, mesh, colours: np.ndarray | None,
+def popup_html(title: str, images: tuple[str, str], mesh, colours: np.ndarray | None,
                res: dict, back_href: str | None = None) -> str:
-    """The page's HTML (paths relative to the page)."""
+    """The page's HTML; ``images``: the photo's and the overlay's paths relative to the page."""
+    photo_src, overlay_src = images
     sh = res["shares"]
     facts = (f"ground {sh['ground']:.1%} · vertical {sh['vertical']:.1%} · sky {sh['sky']:.1%}"
              f" · focal {res.get('focal_px') or '–'} px ({res.get('focal_source')})")
@@ -90,15 +91,16 @@ above the ground. Drag to orbit, scroll to zoom.</p>{note}
     return _page(title, esc(res["photo"]), body, payload, geo=False)
 
 
-def write_popup_page(page_dir: str | os.PathLike, files_dir: str | os.PathLike, stem: str, rgb: np.ndarray,
-                     overlay_file: str | os.PathLike, mesh, res: dict, back_href: str | None = None,
-                     assets: bool = True) -> Path:
+def write_popup_page(where: tuple, rgb: np.ndarray, overlay_file: str | os.PathLike, mesh, res: dict,
+                     back_href: str | None = None) -> Path:
     """Write ``page_dir/<stem>.html``, its photo as ``files_dir/<stem>.photo.jpg`` (and with
-    ``assets`` the explorer's ``assets/`` into ``page_dir``)."""
+    ``assets`` the explorer's ``assets/`` into ``page_dir``); ``where = (page_dir, files_dir,
+    stem, assets)``."""
     from PIL import Image
 
     from sfm.popup import vertex_colours
 
+    page_dir, files_dir, stem, assets = where
     page_dir, files_dir = Path(page_dir), Path(files_dir)
     if assets:
         write_assets(page_dir)
@@ -115,6 +117,6 @@ def write_popup_page(page_dir: str | os.PathLike, files_dir: str | os.PathLike, 
         return Path(os.path.relpath(p, page_dir)).as_posix()
 
     page = page_dir / f"{stem}.html"
-    page.write_text(popup_html(f"placemine: pop-up of {Path(res['photo']).name}", rel(photo_file),
-                               rel(overlay_file), mesh, colours, res, back_href), encoding="utf-8")
+    page.write_text(popup_html(f"placemine: pop-up of {Path(res['photo']).name}", (rel(photo_file),
+                               rel(overlay_file)), mesh, colours, res, back_href), encoding="utf-8")
     return page

@@ -254,7 +254,7 @@ def _place_record(sc: Scene, lat: float, lon: float, alt: float) -> dict:
     return rec
 
 
-def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict | None]:
+def _render_task(task: _Task) -> tuple[list[tuple[str, dict]], int | None, dict | None]:  # noqa: C901 - one pass over a task's photos: distractors, capture groups, timed scenes, labels, EXIF
     """Render and write the task's photos: ``(records, place, place_record)``."""
     cfg = task.cfg
     out = Path(task.out_dir)

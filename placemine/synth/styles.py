@@ -181,7 +181,7 @@ def _speckles(rng, img, base, density_per_m2: float, ppm: float, blobs=((0.04, 0
         cv2.ellipse(img, c, a, g, 0, 360, col, -1, cv2.LINE_AA)
 
 
-def facade_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float,
+def facade_texture(rng: np.random.Generator, style: dict, w_m: float, h_m: float,  # noqa: C901 - a procedural texture: one branch per facade element (floors, windows, shops, posters, graffiti, stains)
                    px_per_m: float = FACADE_PX_PER_M, ground_floor: bool = True) -> np.ndarray:
     """A procedural facade: wall colour, floors, windows, shop signs, posters, graffiti, stains.
 

@@ -40,7 +40,7 @@ def test_walk_passes_over_hidden_and_counts_skipped(tmp_path):
         p = tmp_path / rel
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(b"x")
-    photos, skipped, errors = walk_photos(str(tmp_path))
+    photos, skipped, errors = walk_photos(str(tmp_path), follow_links=False)
     assert photos == ["a/1.PNG", "b/2.jpg", "c.jpeg"]
     assert skipped == {".txt": 1, "(none)": 1} and errors == []
 

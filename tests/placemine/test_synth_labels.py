@@ -105,6 +105,6 @@ def test_distractor_is_all_vertical_and_ingest_skips_labels(labelled):
     out, gt = labelled
     rec = gt["photos"]["images/distractors/0000.jpg"]
     assert (np.array(Image.open(out / rec["labels"])) == 1).all()
-    photos, _, _ = walk_photos(str(out))
+    photos, _, _ = walk_photos(str(out), follow_links=False)
     assert photos and all(p.startswith("images/") for p in photos)
     assert json.loads((out / "ground_truth.json").read_text())["config"]["labels"] is True

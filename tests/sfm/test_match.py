@@ -35,7 +35,7 @@ def test_planar_pair_is_verified_by_a_homography():
     b = cv2.warpPerspective(a, h_true, (a.shape[1], a.shape[0]))
     kp_a, d_a = _sift(a)
     kp_b, d_b = _sift(b)
-    res = match_pair(kp_a, d_a, kp_b, d_b, CameraSpec(480, 360), CameraSpec(480, 360), MatchConfig())
+    res = match_pair(kp_a, d_a, kp_b, d_b, (CameraSpec(480, 360), CameraSpec(480, 360)), MatchConfig())
     assert res["verified"] and res["model"] == "H"
     inl = res["inliers"].astype(np.int64)
     pa = np.c_[kp_a[inl[:, 0], :2], np.ones(len(inl))] @ h_true.T
@@ -46,7 +46,7 @@ def test_planar_pair_is_verified_by_a_homography():
 def test_unrelated_images_are_not_verified():
     kp_a, d_a = _sift(_texture(seed=1))
     kp_b, d_b = _sift(_texture(seed=2))
-    res = match_pair(kp_a, d_a, kp_b, d_b, CameraSpec(480, 360), CameraSpec(480, 360), MatchConfig())
+    res = match_pair(kp_a, d_a, kp_b, d_b, (CameraSpec(480, 360), CameraSpec(480, 360)), MatchConfig())
     assert not res["verified"] and len(res["inliers"]) == 0
 
 
@@ -77,7 +77,7 @@ def test_group_task_matches_like_match_pair_and_isolates_a_bad_pair():
     feats = {1: (kp_a, d_a), 2: (kp_b, d_b), 3: (kp_b[:5], d_b[:4])}  # 3: keypoints/descriptors disagree
     out = _match_group_task(([(1, 2), (1, 3)], feats, {1: cam, 2: cam, 3: cam}, MatchConfig()))
     assert [(x[0], x[1]) for x in out] == [(1, 2), (1, 3)]
-    one = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
+    one = match_pair(kp_a, d_a, kp_b, d_b, (cam, cam), MatchConfig())
     assert out[0][2]["verified"] and np.array_equal(out[0][2]["inliers"], one["inliers"])
     # the bad pair yields either an error string or an unverified result, never a crash
     assert isinstance(out[1][2], str) or not out[1][2]["verified"]
@@ -200,7 +200,7 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
     n_inl = {}
     for nn in ("exact", "ivf", "ivf-faiss"):
         for screen in (True, False):
-            res = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(nn=nn, screen=screen))
+            res = match_pair(kp_a, d_a, kp_b, d_b, (cam, cam), MatchConfig(nn=nn, screen=screen))
             assert res["verified"] and res["model"] == "H"
             n_inl[nn, screen] = len(res["inliers"])
     assert min(n_inl.values()) >= 50
@@ -214,7 +214,7 @@ def test_synthetic_pair_verifies_with_every_method_and_the_screen_rejects_unrela
         raise AssertionError("the screen should have rejected this pair")
 
     monkeypatch.setattr(colmap_estimators, "verify_two_view", no_full_estimate)
-    res = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
+    res = match_pair(kp_a, d_a, kp_c, d_c, (cam, cam), MatchConfig())
     assert res["n_putative"] >= 15 and res["config"] == "DEGENERATE"
     assert not res["verified"] and res["model"] == "none" and len(res["inliers"]) == 0
 
@@ -243,10 +243,10 @@ def test_screen_runs_a_short_pass_first_and_rejects_only_after_the_full_one(monk
     (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
     cam = CameraSpec(480, 360)
     calls = _trials_spy(monkeypatch, colmap_estimators, "screen_two_view")
-    good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig())
+    good = match_pair(kp_a, d_a, kp_b, d_b, (cam, cam), MatchConfig())
     assert good["verified"] and calls == [floor]  # found in the short pass
     calls.clear()
-    bad = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig())
+    bad = match_pair(kp_a, d_a, kp_c, d_c, (cam, cam), MatchConfig())
     assert bad["config"] == "DEGENERATE" and len(calls) == 2
     assert calls[0] == floor and calls[1] > 100  # rejected by the full one
 
@@ -268,7 +268,7 @@ def test_ransac_floor_of_trials_reaches_colmaps_estimator_and_keeps_a_good_pairs
         return real(*args)
 
     monkeypatch.setattr(pycolmap, "estimate_two_view_geometry", spy)
-    res = {t: match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(min_trials=t)) for t in (100, 25)}
+    res = {t: match_pair(kp_a, d_a, kp_b, d_b, (cam, cam), MatchConfig(min_trials=t)) for t in (100, 25)}
     assert floors == [100, 25]
     assert res[100]["verified"] and res[25]["verified"]
     # a pair of high inlier ratio: the shorter floor finds (nearly) the same consensus
@@ -291,12 +291,12 @@ def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_
     (kp_a, d_a), (kp_c, d_c) = _sift(a), _sift(c)
     cam = CameraSpec(480, 360)
     calls = _trials_spy(monkeypatch, colmap_estimators, "screen_two_view")
-    put = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig(screen=False))["n_putative"]
+    put = match_pair(kp_a, d_a, kp_c, d_c, (cam, cam), MatchConfig(screen=False))["n_putative"]
     need = required_inliers(put, cam, cam, MatchConfig())
     caps = {}
     for mult in (3.0, 1.0, 0.5):
         calls.clear()
-        res = match_pair(kp_a, d_a, kp_c, d_c, cam, cam, MatchConfig(screen_trials_multiplier=mult))
+        res = match_pair(kp_a, d_a, kp_c, d_c, (cam, cam), MatchConfig(screen_trials_multiplier=mult))
         assert res["config"] == "DEGENERATE" and not res["verified"]
         caps[mult] = calls[-1]
         assert caps[mult] == ransac_trial_cap(put, need, 10000, multiplier=mult)
@@ -309,7 +309,7 @@ def test_the_screen_rejects_after_its_own_trial_cap_and_the_full_estimate_keeps_
     kp_b, d_b = _sift(b)
     pa = _verify(kp_a, kp_b, np.stack([np.arange(10)] * 2, 1), cam, cam, MatchConfig())  # too few to try
     assert not pa["verified"] and full == []
-    good = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, MatchConfig(screen_trials_multiplier=0.5))
+    good = match_pair(kp_a, d_a, kp_b, d_b, (cam, cam), MatchConfig(screen_trials_multiplier=0.5))
     n = good["n_putative"]
     assert good["verified"] and full == [ransac_trial_cap(n, required_inliers(n, cam, cam, MatchConfig()), 10000)]
 
@@ -379,14 +379,14 @@ def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(m
     (kp_a, d_a), (kp_b, d_b), (kp_c, d_c) = _sift(a), _sift(b), _sift(_texture(seed=1))
     cam = CameraSpec(480, 360, 400.0)  # focal priors: COLMAP's estimator would try E
     cfg = MatchConfig()
-    full = match_pair(kp_a, d_a, kp_b, d_b, cam, cam, cfg)
+    full = match_pair(kp_a, d_a, kp_b, d_b, (cam, cam), cfg)
 
     def no_full_estimate(*args, **kw):
         raise AssertionError("a query pair needs no essential matrix")
 
     monkeypatch.setattr(colmap_estimators, "verify_two_view", no_full_estimate)
     qi = query_index(d_a, cfg)
-    res = verify_query_pair(qi, kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b, cam, cam, cfg)
+    res = verify_query_pair(qi, kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b, (cam, cam), cfg)
     assert res["verified"] and full["verified"]
     # one match per query feature instead of the mutual check: the same ratio test, a few more
     assert full["n_putative"] <= res["n_putative"] <= 1.1 * full["n_putative"]
@@ -395,7 +395,7 @@ def test_query_pair_verification_agrees_with_match_pair_without_the_e_estimate(m
     pa = np.c_[kp_a[inl[:, 0], :2], np.ones(len(inl))] @ h_true.T
     assert np.median(np.linalg.norm(pa[:, :2] / pa[:, 2:] - kp_b[inl[:, 1], :2], axis=1)) < 1.0
     # unrelated: refused, no inliers handed on to localization
-    res = verify_query_pair(qi, kp_a, prepare_descriptors(d_c, cfg.root_sift), kp_c, cam, cam, cfg)
+    res = verify_query_pair(qi, kp_a, prepare_descriptors(d_c, cfg.root_sift), kp_c, (cam, cam), cfg)
     assert not res["verified"] and len(res["inliers"]) == 0
 
 
@@ -493,10 +493,10 @@ def test_query_pair_verification_takes_empty_inputs_as_no_match():
              ((kp[:10], d[:10]), (kp[:10], d[:10]))]  # a few putative matches, fewer than needed
     for (kp_a, d_a), (kp_b, d_b) in cases:
         res = verify_query_pair(query_index(d_a, cfg), kp_a, prepare_descriptors(d_b, cfg.root_sift), kp_b,
-                                cam, cam, cfg)
+                                (cam, cam), cfg)
         assert not res["verified"] and res["n_inliers"] == 0, (len(d_a), len(d_b))
         assert res["inliers"].shape == (0, 2) and res["inliers"].dtype == np.uint32
     assert verify_query_pair(query_index(twice_d, cfg), twice_kp, prepare_descriptors(d, True), kp,
-                             cam, cam, cfg)["n_putative"] == 0
+                             (cam, cam), cfg)["n_putative"] == 0
     # the same pair matched with itself verifies: the cases above fail for want of matches only
-    assert verify_query_pair(query_index(d, cfg), kp, prepare_descriptors(d, True), kp, cam, cam, cfg)["verified"]
+    assert verify_query_pair(query_index(d, cfg), kp, prepare_descriptors(d, True), kp, (cam, cam), cfg)["verified"]
