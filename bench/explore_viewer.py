@@ -134,12 +134,12 @@ def main() -> None:
         shutil.copyfile(work / "thumbs" / "one.jpg", work / "thumbs" / name)
         thumbs[i] = name
     t0 = time.perf_counter()
-    viewer = viewer_payload(view, mv, related, graph, [], {int(i): p for i, p in zip(photos["image_id"], photos["path"],
+    viewer = viewer_payload(view, mv, (related, graph), [], {int(i): p for i, p in zip(photos["image_id"], photos["path"],
                                                                                       strict=True)})
     (work / views_script_name(1)).write_text(views_script(mv), encoding="utf-8")
     viewer_s = time.perf_counter() - t0
     with Store(work / "empty.duckdb") as store:
-        page = model_page(store, view, photos, thumbs, viewer=viewer)
+        page = model_page(store, view, photos, thumbs, extras={"viewer": viewer})
     without = None
     with Store(work / "empty.duckdb") as store:
         without = model_page(store, view, photos, thumbs)

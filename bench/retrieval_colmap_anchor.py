@@ -42,7 +42,7 @@ def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iteratio
 
     timings: dict = {}
     with timed(timings, "build_and_pairing"):
-        rankings, info = vocab_tree_rankings(feats, sizes, work, words, iterations, rounds, threads)
+        rankings, info = vocab_tree_rankings(feats, sizes, work, (words, iterations, rounds, threads))
     info["timings"] = timings
     return rankings, info
 

@@ -86,7 +86,7 @@ def _cells(xy: np.ndarray, cell_px: float) -> int:
 
 
 def distinct_inliers(ia: np.ndarray, ib: np.ndarray, kp_a: np.ndarray, kp_b: np.ndarray, words_a: np.ndarray,
-                     cell_a_px: float, cell_b_px: float) -> int:
+                     cells_px: tuple[float, float]) -> int:
     """Inliers counted as distinct, spread-out evidence.
 
     Repeated structure (a row of windows, a tiled floor) gives a transform many inliers that
@@ -102,7 +102,7 @@ def distinct_inliers(ia: np.ndarray, ib: np.ndarray, kp_a: np.ndarray, kp_b: np.
     kp_a, kp_b : (Na, 2+), (Nb, 2+) float32 keypoints
     words_a : (Na,) int
         Words of a's features (a correspondence shares its word).
-    cell_a_px, cell_b_px : float
+    cells_px : (cell_a_px, cell_b_px) float
         Grid cell side in each photo, in pixels (> 0).
 
     Returns
@@ -110,6 +110,7 @@ def distinct_inliers(ia: np.ndarray, ib: np.ndarray, kp_a: np.ndarray, kp_b: np.
     int
         ``min(distinct features of a, of b, distinct words, occupied cells of a, of b)``.
     """
+    cell_a_px, cell_b_px = cells_px
     ia = np.asarray(ia, np.int64)
     ib = np.asarray(ib, np.int64)
     if len(ia) == 0:
@@ -164,7 +165,7 @@ def _windowed_counts(dth: np.ndarray, H: np.ndarray, consistent) -> np.ndarray:
     return counts
 
 
-def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,  # noqa: PLR0913 - both photos' keypoints and words, RANSAC's settings and the caller's caches (groups, extent, correspondences)
+def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,  # noqa: C901, PLR0913 - one RANSAC over word correspondences, its counting (distinct or not) and both photos' keypoints and words, RANSAC's settings and the caller's caches (groups, extent, correspondences)
                     max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
                     seed: int = 0, groups_a: WordGroups | None = None,
                     groups_b: WordGroups | None = None, extent_px_b: float | None = None,
@@ -261,8 +262,8 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
     if spread_frac > 0:
         if extent_px_a is None:
             extent_px_a = keypoint_extent_px(kp_a)
-        return distinct_inliers(ia[inl], ib[inl], kp_a, kp_b, words_a, max(1.0, spread_frac * extent_px_a),
-                                max(1.0, spread_frac * extent_px_b))
+        return distinct_inliers(ia[inl], ib[inl], kp_a, kp_b, words_a, (max(1.0, spread_frac * extent_px_a),
+                                                                        max(1.0, spread_frac * extent_px_b)))
     return _count_unique(ia[inl], ib[inl])
 
 

@@ -630,8 +630,8 @@ def colmap_sift_uint8(descriptors: np.ndarray) -> np.ndarray:
 
 
 def vocab_tree_rankings(features: Mapping[int, tuple[np.ndarray, np.ndarray]], sizes: Mapping[int, tuple[int, int]],
-                        work_dir: str | os.PathLike, words: int, iterations: int, rounds: int,
-                        threads: int, num_images: int | None = None) -> tuple[dict[int, list[int]], dict]:
+                        work_dir: str | os.PathLike, build: tuple[int, int, int, int],
+                        num_images: int | None = None) -> tuple[dict[int, list[int]], dict]:
     """pycolmap's vocabulary-tree retrieval of every photo against the others (a benchmark anchor).
 
     ``VisualIndex.create(128, 64)`` is built on the photos' own descriptors (offline: the
@@ -646,7 +646,8 @@ def vocab_tree_rankings(features: Mapping[int, tuple[np.ndarray, np.ndarray]], s
     sizes : {image_id: (width_px, height_px)}
     work_dir : path
         An empty folder (the tree file and the database go there).
-    words, iterations, rounds, threads : int
+    build : (words, iterations, rounds, threads), int
+        The vocabulary tree's build options (the threads pair the photos too).
         ``VisualIndex.BuildOptions``.
     num_images : int, optional
         Pairs per query (``VocabTreePairingOptions.num_images``; default every photo).
@@ -665,6 +666,7 @@ def vocab_tree_rankings(features: Mapping[int, tuple[np.ndarray, np.ndarray]], s
     all_desc = np.concatenate([colmap_sift_uint8(features[i][1]) for i in ids]).astype(np.float32)
     vi = pycolmap.VisualIndex.create(128, 64)
     bo = pycolmap.VisualIndex.BuildOptions()
+    words, iterations, rounds, threads = build
     bo.num_visual_words, bo.num_iterations, bo.num_rounds, bo.num_threads = words, iterations, rounds, threads
     info["build_options"] = {k: getattr(bo, k) for k in ("num_visual_words", "num_iterations", "num_rounds",
                                                          "num_checks", "num_threads")}

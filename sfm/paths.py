@@ -71,14 +71,14 @@ def path_edges(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers
     return {"a": a, "b": b, "inliers": n, "angle_deg": ang, "cost": cost}
 
 
-def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers: np.ndarray, start: int, goal: int,  # noqa: PLR0913 - the path graph's arrays (axes, edges, inliers), its ends and the config
-              cfg: PathConfig = PathConfig()) -> tuple[list[int], list[dict]] | None:
+def plan_path(graph: dict, start: int, goal: int, cfg: PathConfig = PathConfig()) -> tuple[list[int], list[dict]] | None:
     """The cheapest path between two photos (rows), or None when none exists.
 
     Parameters
     ----------
-    axes : (R, 3) float64 unit optical axes in the world frame
-    pair_a, pair_b : (E,) int64 rows of the verified pairs ; inliers : (E,) int64
+    graph : dict, as :func:`read_path_graph` returns it
+        ``axes`` (R, 3) float64 unit optical axes in the world frame; ``a``, ``b`` (E,) int64
+        rows of the verified pairs; ``inliers`` (E,) int64.
     start, goal : int rows
 
     Returns
@@ -88,8 +88,9 @@ def plan_path(axes: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, inliers:
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
+    axes = graph["axes"]
     R = len(axes)
-    e = path_edges(axes, pair_a, pair_b, inliers, cfg)
+    e = path_edges(axes, graph["a"], graph["b"], graph["inliers"], cfg)
     a, b, n, ang, cost = e["a"], e["b"], e["inliers"], e["angle_deg"], e["cost"]
     G = csr_matrix((np.r_[cost, cost], (np.r_[a, b], np.r_[b, a])), shape=(R, R))
     dist, pred = dijkstra(G, indices=start, return_predecessors=True)
@@ -151,8 +152,7 @@ def find_path(store: Store, image_a: int, image_b: int, cfg: PathConfig = PathCo
     rid = next(int(m["reconstruction_id"]) for m in read_reconstructions(store) if m["reconstruction_id"] in common)
     g = read_path_graph(store, rid)
     ids = g["image_id"]
-    res = plan_path(g["axes"], g["a"], g["b"], g["inliers"], int(np.searchsorted(ids, image_a)),
-                    int(np.searchsorted(ids, image_b)), cfg)
+    res = plan_path(g, int(np.searchsorted(ids, image_a)), int(np.searchsorted(ids, image_b)), cfg)
     if res is None:
         raise LookupError(f"no path: no chain of steps with >= {cfg.min_inliers} inliers and turns <= "
                           f"{cfg.max_angle_deg:g} degrees joins the two photos")

@@ -23,16 +23,15 @@ def esc(s) -> str:
     return html.escape(str(s), quote=True)
 
 
-def frustum_lines(centres: np.ndarray, world_from_cam: np.ndarray, width: np.ndarray, height: np.ndarray,  # noqa: PLR0913 - per-camera intrinsic columns, aligned arrays
-                  focal_px: np.ndarray, cx_px: np.ndarray, cy_px: np.ndarray, size: float
-                  ) -> np.ndarray:
+def frustum_lines(centres: np.ndarray, world_from_cam: np.ndarray, camera: dict, size: float) -> np.ndarray:
     """Line segments of camera frusta (apex to the four image corners, and the image rectangle).
 
     Parameters
     ----------
     centres : (R, 3) float, camera centres
     world_from_cam : (R, 3, 3) float, rotations camera -> world
-    width, height, focal_px, cx_px, cy_px : (R,) float, pinhole intrinsics (COLMAP convention)
+    camera : dict of (R,) float pinhole intrinsics ``width``, ``height``, ``focal_px``, ``cx_px``,
+        ``cy_px`` (COLMAP convention)
     size : float, depth of the drawn image plane in world units
 
     Returns
@@ -41,7 +40,8 @@ def frustum_lines(centres: np.ndarray, world_from_cam: np.ndarray, width: np.nda
     """
     centres = np.asarray(centres, np.float64).reshape(-1, 3)
     rot = np.asarray(world_from_cam, np.float64).reshape(-1, 3, 3)
-    w, h, f, cx, cy = (np.asarray(a, np.float64).reshape(-1) for a in (width, height, focal_px, cx_px, cy_px))
+    w, h, f, cx, cy = (np.asarray(camera[k], np.float64).reshape(-1)
+                       for k in ("width", "height", "focal_px", "cx_px", "cy_px"))
     # Image corners as rays at unit depth: ((u - cx) / f, (v - cy) / f, 1).
     us = np.stack([np.zeros_like(w), w, w, np.zeros_like(w)], 1)
     vs = np.stack([np.zeros_like(h), np.zeros_like(h), h, h], 1)
@@ -103,8 +103,7 @@ def model_figure(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, world_fr
     rot = np.asarray(world_from_cam, np.float64).reshape(-1, 3, 3)
     keep = subsample(len(xyz), max_points)
     size = 0.04 * scene_extent(xyz, centres)
-    lines = frustum_lines(centres, rot, camera["width"], camera["height"], camera["focal_px"],
-                          camera["cx_px"], camera["cy_px"], size)
+    lines = frustum_lines(centres, rot, camera, size)
     rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)[keep]
     colours = [f"#{r:02x}{g:02x}{b:02x}" for r, g, b in rgb.tolist()]
     labels = [esc(s) for s in (labels or [str(int(i)) for i in image_ids])]
@@ -170,7 +169,7 @@ def view_box(xyz: np.ndarray, centres: np.ndarray, q: float = 2.0, pad: float = 
     return lo - pad * span, hi + pad * span
 
 
-def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np.ndarray = 40,  # noqa: PLR0913 - plotly presentation keywords (title, labels, bins, scale, height)
+def histogram_figure(values: np.ndarray, labels: tuple[str, str], bins: int | np.ndarray = 40,
                      integer: bool = False, log_y: bool = False, height_px: int = 300) -> go.Figure:
     """A histogram computed here (the page holds counts, not every value), drawn as a filled
     step line: a ``scatter`` trace, which every plotly.js bundle has (bars are not in gl3d's).
@@ -178,6 +177,7 @@ def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np
     Parameters
     ----------
     values : (N,) float or int
+    labels : (title, x-axis label)
     bins : number of bins or (B + 1,) edges (ignored when ``integer``)
     integer : one bin per integer value (track lengths)
 
@@ -185,6 +185,7 @@ def histogram_figure(values: np.ndarray, title: str, xlabel: str, bins: int | np
     -------
     Figure whose trace ``meta`` holds ``edges`` (B + 1,) and ``counts`` (B,).
     """
+    title, xlabel = labels
     v = np.asarray(values, np.float64)
     v = v[np.isfinite(v)]
     if integer:

@@ -156,10 +156,12 @@ def collection_page(store: Store, photos: dict, models: list[dict], places: list
     return _page("placemine: collection", sub, body, payload, geo=True)
 
 
-def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000,  # noqa: PLR0913 - the page's data plus its optional pop-up link and viewer payload
-               popup_href: str | None = None, viewer: dict | None = None) -> str:
-    """The HTML of one model's page (``popup_href``: the pop-up page of one of its photos;
-    ``viewer``: :func:`placemine.explore.viewer.viewer_payload`, the photo viewer's data)."""
+def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_points: int = 60000,
+               extras: dict | None = None) -> str:
+    """The HTML of one model's page; ``extras``, its optional parts: ``popup_href`` (the pop-up
+    page of one of its photos) and ``viewer`` (:func:`placemine.explore.viewer.viewer_payload`,
+    the photo viewer's data)."""
+    popup_href, viewer = (extras or {}).get("popup_href"), (extras or {}).get("viewer")
     rows = {int(i): k for k, i in enumerate(photos["image_id"].tolist())}
     reg = set(view.image_ids.tolist())
     shown = set(view.component_image_ids.tolist()) | reg
@@ -184,10 +186,10 @@ def model_page(store: Store, view: D.ModelView, photos: dict, thumbs: dict, max_
     labels = [photos["path"][rows[int(i)]] if int(i) in rows else str(i) for i in view.image_ids]
     fig3d = F.model_figure(xyz, view.rgb, centres, rot, view.camera, view.image_ids, labels, up=up,
                            max_points=max_points, gps=gps, units=units)
-    h_err = F.histogram_figure(view.error_px, "reprojection error per point", "mean reprojection error (px)",
+    h_err = F.histogram_figure(view.error_px, ("reprojection error per point", "mean reprojection error (px)"),
                                bins=np.linspace(0, max(float(np.percentile(view.error_px, 99.5)) if len(view.error_px)
                                                        else 1.0, 1e-3), 41))
-    h_len = F.histogram_figure(view.track_length, "track length per point", "photos observing the point",
+    h_len = F.histogram_figure(view.track_length, ("track length per point", "photos observing the point"),
                                integer=True, log_y=True)
     info = view.info
     grid = []
@@ -313,7 +315,7 @@ def build_explorer(store: Store, out_dir: str | os.PathLike, max_points: int = 6
         if href:
             pages.append(str(out / href))
         viewer = model_viewer(store, view, photos, annotations, out) if len(view.image_ids) else None
-        p.write_text(model_page(store, view, photos, thumbs, max_points, popup_href=href, viewer=viewer),
+        p.write_text(model_page(store, view, photos, thumbs, max_points, extras={"popup_href": href, "viewer": viewer}),
                      encoding="utf-8")
         pages.append(str(p))
     missing = sum(1 for v in thumbs.values() if v is None)

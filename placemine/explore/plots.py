@@ -92,7 +92,7 @@ def track_lengths(store: Store, **kw):
     """Histogram of track lengths (photos per track) over all tracks (Photo Tourism's figure)."""
     from sfm.readers import read_track_lengths
 
-    return F.histogram_figure(read_track_lengths(store), "track length", "photos observing the track",
+    return F.histogram_figure(read_track_lengths(store), ("track length", "photos observing the track"),
                               integer=True, log_y=True, **kw)
 
 
@@ -120,7 +120,7 @@ def reprojection_errors(store: Store, reconstruction_id: int | None = None, **kw
 
     e = read_points3d(store, int(reconstruction_id) if reconstruction_id else None)["error_px"]
     hi = max(float(np.percentile(e, 99.5)) if len(e) else 1.0, 1e-3)
-    return F.histogram_figure(e, "reprojection error per point", "mean reprojection error (px)",
+    return F.histogram_figure(e, ("reprojection error per point", "mean reprojection error (px)"),
                               bins=np.linspace(0, hi, 41), **kw)
 
 

@@ -93,16 +93,17 @@ def views_script_name(reconstruction_id: int) -> str:
     return f"model_{int(reconstruction_id)}_views.js"
 
 
-def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: dict[str, np.ndarray],
-                   annotations: list[dict], paths: dict[int, str], groups: list[dict] = ()) -> dict:
+def viewer_payload(view, mv, model_reads: tuple[dict, dict], annotations: list[dict], paths: dict[int, str],
+                   groups: list[dict] = ()) -> dict:
     """The model page's ``viewer`` data (pure: the store is read by :func:`model_viewer`).
 
     Parameters
     ----------
     view : :class:`placemine.explore.data.ModelView` (its frame: ENU when geo-registered)
     mv : :class:`sfm.views.ModelViews` of the same model
-    related : :func:`sfm.views.read_model_related` of the model
-    graph : :func:`sfm.paths.read_path_graph` of the model (rows of ``mv.cams``)
+    model_reads : (related, graph)
+        :func:`sfm.views.read_model_related` of the model and its :func:`sfm.paths.read_path_graph`
+        (rows of ``mv.cams``).
     annotations : :func:`sfm.annotate.transfers` of the store (placed ones are kept)
     paths : {image_id: stored path}
     groups : :func:`summarize.readers.read_capture_groups` of the model (orbits, panoramas)
@@ -119,6 +120,7 @@ def viewer_payload(view, mv, related: dict[int, dict[str, list[int]]], graph: di
         ``photos_of`` settings; ``views_src``;
         ``orbits`` [{kind, photos: [image_id, ...] in order, span_deg}].
     """
+    related, graph = model_reads
     from sfm.paths import path_edges
 
     c = mv.cams
@@ -176,8 +178,8 @@ def model_viewer(store: Store, view, photos: dict, annotations: list[dict], out_
     mv = read_model_views(store, rid)
     (Path(out_dir) / views_script_name(rid)).write_text(views_script(mv), encoding="utf-8")
     paths = {int(i): str(p) for i, p in zip(photos["image_id"].tolist(), photos["path"], strict=True)}
-    return viewer_payload(view, mv, read_model_related(store, rid), read_path_graph(store, rid), annotations, paths,
-                          read_capture_groups(store, reconstruction_id=rid))
+    return viewer_payload(view, mv, (read_model_related(store, rid), read_path_graph(store, rid)), annotations,
+                          paths, read_capture_groups(store, reconstruction_id=rid))
 
 
 def viewer_section_html() -> str:

@@ -123,7 +123,7 @@ def test_repeated_structure_counts_once_and_the_true_match_ranks_first():
     assert spatial_inliers(kq, wq, feats[2][0], feats[2][1]) == 16
     ia = np.arange(30, 46)
     ib = np.r_[np.arange(4, 16), np.arange(0, 4)]  # query window k -> distractor window k - 1
-    assert distinct_inliers(ia, ib, kq, feats[2][0], wq, 50.0, 50.0) == 4
+    assert distinct_inliers(ia, ib, kq, feats[2][0], wq, (50.0, 50.0)) == 4
     cfg = RetrieveConfig(inlier_spread=0.02)
     hits = Retriever(ivf, features, cfg).query(kq, wq, k=5, signatures=sig)
     assert [h.image_id for h in hits[:2]] == [1, 2], [(h.image_id, h.n_inliers, h.score) for h in hits]

@@ -101,7 +101,7 @@ def test_vocab_tree_rankings_rank_a_photo_with_its_copy_first(tmp_path):
         kp = rng.uniform(0, 300, (300, 4)).astype(np.float32)
         feats[2 * place + 1] = (kp, d)
         feats[2 * place + 2] = (kp + 1.0, d)  # the same place seen again
-    rankings, info = vocab_tree_rankings(feats, {i: (320, 320) for i in feats}, tmp_path, 64, 2, 1, 1)
+    rankings, info = vocab_tree_rankings(feats, {i: (320, 320) for i in feats}, tmp_path, (64, 2, 1, 1))
     assert sorted(rankings) == sorted(feats)
     twin = {1: 2, 2: 1, 3: 4, 4: 3, 5: 6, 6: 5}
     # pycolmap lists the query itself among its images (num_images counts it)

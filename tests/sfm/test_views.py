@@ -107,10 +107,10 @@ def test_path_takes_small_supported_steps_not_fewest_hops():
     a = np.array([0, 1, 2, 3, 0, 0])
     b = np.array([1, 2, 3, 4, 4, 2])
     inl = np.array([200, 200, 200, 200, 500, 30])  # 0-2 (40 degrees) has too few inliers
-    rows, steps = plan_path(axes, a, b, inl, 0, 4, PathConfig())
+    rows, steps = plan_path({"axes": axes, "a": a, "b": b, "inliers": inl}, 0, 4, PathConfig())
     assert rows == [0, 1, 2, 3, 4]
     assert all(s["inliers"] >= 50 and s["angle_deg"] <= 45 for s in steps) and len(steps) == 4
-    assert plan_path(axes, a[:2], b[:2], inl[:2], 0, 4) is None
+    assert plan_path({"axes": axes, "a": a[:2], "b": b[:2], "inliers": inl[:2]}, 0, 4) is None
 
 
 def test_label_is_not_shown_on_a_photo_seeing_under_a_quarter_of_its_box():

@@ -13,8 +13,9 @@ def test_frustum_lines_geometry():
     # a camera at (1, 2, 3) looking down +x (camera z -> world x)
     rot = np.array([[[0, 0, 1], [1, 0, 0], [0, 1, 0]]], float)   # world_from_cam columns: x_c, y_c, z_c
     c = np.array([[1.0, 2.0, 3.0]])
-    seg = F.frustum_lines(c, rot, np.array([640]), np.array([480]), np.array([500.0]), np.array([320.0]),
-                          np.array([240.0]), size=2.0)
+    cam = {"width": np.array([640]), "height": np.array([480]), "focal_px": np.array([500.0]),
+           "cx_px": np.array([320.0]), "cy_px": np.array([240.0])}
+    seg = F.frustum_lines(c, rot, cam, size=2.0)
     assert seg.shape == (12, 3) and np.isnan(seg[-1]).all()
     pts = seg[~np.isnan(seg).any(1)]
     assert np.allclose(pts[0], c[0])
@@ -65,12 +66,12 @@ def test_map_view_holds_every_place():
 
 def test_histograms_count_every_value():
     v = np.array([2, 2, 2, 3, 5, 5])
-    fig = F.histogram_figure(v, "t", "x", integer=True)
+    fig = F.histogram_figure(v, ("t", "x"), integer=True)
     meta = fig.data[0].meta
     assert meta["counts"] == [3, 1, 0, 2] and meta["edges"] == [1.5, 2.5, 3.5, 4.5, 5.5]
     assert list(fig.data[0].y) == [3, 1, 0, 2, 2]          # step line: the last bin held to its edge
     e = np.random.default_rng(0).random(1000)
-    fig = F.histogram_figure(e, "e", "px", bins=np.linspace(0, 1, 11))
+    fig = F.histogram_figure(e, ("e", "px"), bins=np.linspace(0, 1, 11))
     assert sum(fig.data[0].meta["counts"]) == 1000 and fig.data[0].type == "scatter"
 
 

@@ -271,7 +271,7 @@ def test_page_dijkstra_is_plan_paths(model_page):
     pa, pb = pa[keep], pb[keep]
     inl = rng.integers(30, 400, len(pa))
     e = path_edges(axes, pa, pb, inl)
-    rows, _ = plan_path(axes, pa, pb, inl, 0, n - 1)
+    rows, _ = plan_path({"axes": axes, "a": pa, "b": pb, "inliers": inl}, 0, n - 1)
     assert len(rows) >= 4
     g = {"a": e["a"].tolist(), "b": e["b"].tolist(), "cost": e["cost"].tolist()}
     assert page.evaluate(f"placemineViewer.dijkstra({n}, {json.dumps(g)}, 0, {n - 1})") == rows
@@ -364,7 +364,7 @@ def test_viewer_payload_frame_and_relations(explore_db):
     with Store(explore_db, read_only=True) as store:
         view = D.read_model_view(store, MODEL)
         mv = read_model_views(store, MODEL)
-        v = viewer_payload(view, mv, read_model_related(store, MODEL), read_path_graph(store, MODEL), [], {})
+        v = viewer_payload(view, mv, (read_model_related(store, MODEL), read_path_graph(store, MODEL)), [], {})
         rel = {i: read_related(store, i) for i in view.image_ids.tolist()}
         cams = [_expected_camera(store, i) for i in view.image_ids.tolist()]
     assert v["cams"]["image_id"] == view.image_ids.tolist()
