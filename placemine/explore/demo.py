@@ -59,16 +59,20 @@ def index_photos(photos: str | os.PathLike, db_path: str | os.PathLike, workers:
     return json.loads(r.stdout)
 
 
-def make_timelapses(db_path: str | os.PathLike, out_dir: str | os.PathLike, min_photos: int = 3) -> list:
-    """``placemine timelapse --db DB --out OUT --json`` in a process of its own (as
-    :func:`index_photos`); returns its time-lapses. A view cluster of the demo's six-photo
-    places has three or more photos: ``min_photos`` 3 makes some."""
+# A view cluster of the demo's six-photo places has three or more photos: time-lapses of three
+# photos make some (the setting's own default asks for more).
+DEMO_TIMELAPSE_MIN_PHOTOS = 3
+
+
+def make_timelapses(db_path: str | os.PathLike, out_dir: str | os.PathLike) -> list:
+    """``placemine timelapse --db DB --out OUT --min-photos 3 --json`` in a process of its own
+    (as :func:`index_photos`); returns its time-lapses (:data:`DEMO_TIMELAPSE_MIN_PHOTOS`)."""
     import json
     import subprocess
     import sys
 
     cmd = [sys.executable, "-m", "placemine", "timelapse", "--db", str(db_path), "--out", str(out_dir),
-           "--min-photos", str(int(min_photos)), "--json"]
+           "--min-photos", str(DEMO_TIMELAPSE_MIN_PHOTOS), "--json"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode:
         lines = r.stderr.strip().splitlines()
