@@ -100,8 +100,8 @@ def _accuracy(inputs: list[dict], cfg) -> tuple[float, list[dict]]:
 
     rows = []
     for inp in inputs:
-        k = cluster_kinds(inp["labels"], inp["t_days"], inp["photographer"], inp["tag_photo"], inp["tag_id"],
-                          inp["vocab"], len(inp["names"]), cfg)
+        k = cluster_kinds(inp["labels"], inp["t_days"], inp["photographer"],
+                          (inp["tag_photo"], inp["tag_id"], inp["vocab"]), len(inp["names"]), cfg)
         for j, name in enumerate(inp["names"]):
             rows.append({"seed": inp["config"]["seed"], "place": name, "truth": inp["truth"][j],
                          "kind": str(k.kind[j]), "window_share": round(float(k.window_share[j]), 3),

@@ -178,8 +178,8 @@ def event_tag_mask(vocab: np.ndarray, words: tuple[str, ...]) -> np.ndarray:
     return out
 
 
-def cluster_kinds(labels: np.ndarray, t_days: np.ndarray, photographer: np.ndarray, tag_photo: np.ndarray,
-                  tag_id: np.ndarray, vocab: np.ndarray, n: int, cfg: KindConfig) -> Kinds:
+def cluster_kinds(labels: np.ndarray, t_days: np.ndarray, photographer: np.ndarray, tags: tuple,
+                  n: int, cfg: KindConfig) -> Kinds:
     """Object or event, with the evidence, for each of ``n`` clusters of photos.
 
     Parameters
@@ -187,8 +187,9 @@ def cluster_kinds(labels: np.ndarray, t_days: np.ndarray, photographer: np.ndarr
     labels : (N,) int, cluster of each photo in ``[0, n)``, -1 for none.
     t_days : (N,) float, EXIF time in days since 1970 (NaN undated).
     photographer : (N,) int, photographer index, -1 unknown.
-    tag_photo, tag_id : (M,) int, (photo row, tag index) pairs of the photos' tags.
-    vocab : (T,) str, the tags.
+    tags : (tag_photo, tag_id, vocab)
+        ``tag_photo``, ``tag_id`` (M,) int, (photo row, tag index) pairs of the photos' tags;
+        ``vocab`` (T,) str, the tags.
     n : int, clusters.
     cfg : KindConfig
 
@@ -210,6 +211,7 @@ def cluster_kinds(labels: np.ndarray, t_days: np.ndarray, photographer: np.ndarr
     n_people = _distinct(labels, who, n)
     win_people = _distinct(np.where(in_win, labels, -1), who, n)
     # event tags: photos of each cluster carrying one, and which tags they are
+    tag_photo, tag_id, vocab = tags
     is_ev = event_tag_mask(vocab, tuple(cfg.event_words))
     tag_photo, tag_id = np.asarray(tag_photo, np.int64), np.asarray(tag_id, np.int64)
     sel = is_ev[tag_id] & (labels[tag_photo] >= 0) if len(tag_id) else np.zeros(0, bool)

@@ -623,9 +623,9 @@ def _finalize(store: Store, photos: _Photos, geo: dict, cfg: SummarizeConfig) ->
         "tags": pa.array([[t for t, _ in tt] for s in SCALES for tt in geo_tags[s]], pa.list_(pa.string())),
         "tag_scores": pa.array([[round(x, 6) for _, x in tt] for s in SCALES for tt in geo_tags[s]],
                                pa.list_(pa.float64()))})
-    kinds = cluster_kinds(place_of, photos.t_days, photos.photographer, t_rows, t_idx, vocab, n_places, cfg.kinds)
+    kinds = cluster_kinds(place_of, photos.t_days, photos.photographer, (t_rows, t_idx, vocab), n_places, cfg.kinds)
     n_lm = int(glab["landmark"].max(initial=-1)) + 1
-    lm_kinds = cluster_kinds(glab["landmark"], photos.t_days, photos.photographer, t_rows, t_idx, vocab, n_lm,
+    lm_kinds = cluster_kinds(glab["landmark"], photos.t_days, photos.photographer, (t_rows, t_idx, vocab), n_lm,
                              cfg.kinds)
     store.con.register("_ps_upd", upd)
     store.con.register("_gc_upd", gtab)

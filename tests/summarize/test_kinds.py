@@ -28,7 +28,7 @@ def _kinds(labels, t, who, tags=(), n=None):
     tp = np.array([p for p, _ in tags], np.int64)
     ti = np.array([idx[tg] for _, tg in tags], np.int64)
     n = int(max(labels)) + 1 if n is None else n
-    return cluster_kinds(np.asarray(labels), np.asarray(t, float), np.asarray(who), tp, ti, vocab, n, CFG)
+    return cluster_kinds(np.asarray(labels), np.asarray(t, float), np.asarray(who), (tp, ti, vocab), n, CFG)
 
 
 def test_densest_window_counts_per_cluster_and_marks_its_photos():
