@@ -1,7 +1,7 @@
 """The model page's photo viewer at 1,000 photos: page bytes, load time, photos-of, path and
 transition times in headless Chromium (issue 34 part 7).
 
-    .venv/bin/python bench/explore_viewer.py [--photos 1000] [--points 200000] [--obs-per-photo 1500]
+    .venv/bin/python bench/explore_viewer.py [--photos 1000] [--points 150000] [--obs-per-photo 1500]
                                              [--pairs-per-photo 20] [--work DIR]
                                              [--out bench/results/explore_viewer.json]
 
@@ -35,8 +35,8 @@ def ring_model(n: int, n_points: int, obs_per_photo: int, pairs_per_photo: int):
     """The ring as the explorer's ModelView, sfm's ModelViews, related views and path graph.
 
     The ring's photos observe 30 % of what they see (track lengths of ~100); a real model's
-    points are seen by a few photos each, so observations are kept at random down to
-    ``obs_per_photo`` per photo, and each photo keeps its ``pairs_per_photo`` most co-observing
+    points are seen by a few neighbouring photos each, so a point keeps only the observations
+    of the cameras near one of its observers, about ``obs_per_photo`` per photo, and each photo keeps its ``pairs_per_photo`` most co-observing
     others as verified pairs (retrieval keeps k candidates per photo, not every pair)."""
     from scipy import sparse
     from scipy.spatial.transform import Rotation
@@ -45,7 +45,22 @@ def ring_model(n: int, n_points: int, obs_per_photo: int, pairs_per_photo: int):
     from sfm.views import ModelViews, related_views
 
     cams, oi, op, xyz = synthetic_ring(n, n_points)
-    keep = np.random.default_rng(2).random(len(oi)) < min(1.0, obs_per_photo * n / max(len(oi), 1))
+    # a point keeps the observations of the cameras beside one of its observers (a real track
+    # links photos matched to each other, neighbours on the ring), the window sized to leave
+    # about obs_per_photo observations per photo
+    rng = np.random.default_rng(2)
+    order = np.argsort(op, kind="stable")
+    oi, op = oi[order], op[order]
+    start = np.searchsorted(op, np.arange(len(xyz)))
+    cnt = np.bincount(op, minlength=len(xyz))
+    pick = start + np.floor(rng.random(len(xyz)) * np.maximum(cnt, 1)).astype(np.int64)
+    anchor = oi[np.minimum(pick, len(oi) - 1)][op]
+    gap = np.abs(oi - anchor)
+    gap = np.minimum(gap, n - gap)
+    for w in range(1, n):
+        if (gap <= w).sum() >= obs_per_photo * n:
+            break
+    keep = gap <= w
     oi, op = oi[keep], op[keep]
     seen = np.unique(op)
     xyz, op = xyz[seen], np.searchsorted(seen, op)
@@ -97,7 +112,7 @@ def photos_table(n: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=int, default=1000)
-    ap.add_argument("--points", type=int, default=200000)
+    ap.add_argument("--points", type=int, default=150000)
     ap.add_argument("--obs-per-photo", type=int, default=1500)
     ap.add_argument("--pairs-per-photo", type=int, default=20)
     ap.add_argument("--work", default=None, help="Output folder (default: a temporary one, deleted).")
@@ -144,6 +159,7 @@ def main() -> None:
     with Store(work / "empty.duckdb") as store:
         without = model_page(store, view, photos, thumbs)
     (work / "model_1.html").write_text(page, encoding="utf-8")
+    (work / "model_1_without_viewer.html").write_text(without, encoding="utf-8")
     report.update(viewer_python_seconds=round(viewer_s, 2), page_bytes=len(page.encode()),
                   page_bytes_without_viewer=len(without.encode()),
                   viewer_json_bytes=len(json.dumps(viewer, separators=(",", ":")).encode()),
@@ -151,6 +167,13 @@ def main() -> None:
     if find_chromium() is None:
         report["browser"] = "no chromium: not measured"
     else:
+        with Chromium(width=1400, height=1000, timeout_s=1500) as b:   # the same page without the viewer
+            cpu0, la = b.cpu_seconds(), loadavg()
+            _, secs = b.open_offline((work / "model_1_without_viewer.html").as_uri(), "window.placemineReady === true",
+                                     1500)
+            report["browser_without_viewer"] = {"load_seconds": round(secs, 2),
+                                                "load_cpu_seconds": round(b.cpu_seconds() - cpu0, 2),
+                                                "loadavg_at_load": la}
         with Chromium(width=1400, height=1000, timeout_s=1500) as b:
             cpu0 = b.cpu_seconds()
             la = loadavg()

@@ -593,7 +593,10 @@
   };
   var start = data.initial_camera !== undefined && rowOf[String(data.initial_camera)] !== undefined ? data.initial_camera : cams.image_id[0];
   if (start !== undefined) {
-    viewFrom(start);
+    // at load only the canvas: the 3D figure is still being drawn (explorer.js selects the
+    // initial camera when it is), and moving plotly's camera now would draw the scene twice
+    S.played.push(Number(start));
+    rest(rowOf[String(start)]);
     var im0 = photoImage(start);
     var fin = function () { window.placemineViewerReady = true; };
     if (ready(im0) || !(data.photos[String(start)] || {}).thumb) fin(); else { im0.addEventListener("load", fin); im0.addEventListener("error", fin); }
