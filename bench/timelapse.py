@@ -378,9 +378,26 @@ def part_webcam(base: Path, rep: dict) -> None:
         return
     work = base / "webcam"
     db = work / "pm.duckdb"
-    work.mkdir(parents=True, exist_ok=True)
-    res: dict = {}
-    index_timelapse_align("webcam", src, work, res)
+    photos = work / "photos"
+    if not photos.is_dir():
+        # copies downscaled to 480 px (EXIF, with its DateTimeOriginal, kept): the machine's
+        # budget, not the method's
+        from PIL import Image
+
+        for p in sorted(src.rglob("*.jpg")):
+            d = photos / p.relative_to(src)
+            d.parent.mkdir(parents=True, exist_ok=True)
+            with Image.open(p) as im:
+                exif = im.getexif()
+                small = im.convert("RGB")
+                small.thumbnail((480, 480), Image.LANCZOS)
+                small.save(d, "JPEG", quality=92, exif=exif.tobytes())
+    res: dict = {"photos": "copies downscaled to 480 px; index --max-features 1024 -k 8 --skip vanishing-points"}
+    if not db.exists():
+        with timed(res, "index_full"):
+            placemine("index", str(photos), "--db", str(db), "--max-features", "1024", "-k", "8",
+                      "--skip", "describe", "--skip", "vanishing-points")
+    index_timelapse_align("webcam", photos, work, res)
     res["stats_text"] = placemine("stats", "--db", str(db)).splitlines()[:12]
     rep["webcam"] = res
 
@@ -405,6 +422,11 @@ def part_internet(base: Path, rep: dict) -> None:
                     exif.get_ifd(0x8769)[0x9003] = f"{when:%Y:%m:%d %H:%M:%S}"
                     im.save(d, "JPEG", quality=95, exif=exif.tobytes())
                 k += 1
+    res["index_settings"] = "--max-image-size 800 --max-features 2048 (the machine's budget)"
+    if not (work / "pm.duckdb").exists():
+        with timed(res, "index_full"):
+            placemine("index", str(photos), "--db", str(work / "pm.duckdb"), "--max-image-size", "800",
+                      "--max-features", "2048", "--skip", "describe", "--skip", "vanishing-points")
     index_timelapse_align("internet", photos, work, res, "--min-photos", "3")
     rep["internet"] = res
 

@@ -57,7 +57,9 @@ class ClusterPlan:
     skipped : dict
         Counts of members left out: ``undated``, ``unaligned``.
     fixed_spot : bool
-        A place no model holds (aligned by homographies of verified matches).
+        A place no model holds, aligned by homographies of verified matches as photos from
+        one fixed spot are (a webcam; also a place with too few photos to reconstruct, for
+        which a homography is an approximation).
     """
 
     component_id: int

@@ -166,7 +166,8 @@ def _timelapse_text(r: dict) -> str:
         how = ", ".join(f"{w} {n}" for w, n in sorted(warps.items()))
         lines.append(f"place {t['place']}, view {t['view_cluster']}: {count(t['n_frames'], 'frame')} "
                      f"{t['taken_from']:%Y-%m-%d} .. {t['taken_to']:%Y-%m-%d} ({how}; median residual {res:.2f} px)"
-                     f"{' from one fixed spot' if c['fixed_spot'] else ''} -> {t['video']}")
+                     f"{'; no model: aligned by the homographies of its verified matches' if c['fixed_spot'] else ''}"
+                     f" -> {t['video']}")
     if not r["clusters"]:
         lines.append("no viewpoint clusters (run `placemine summarize` first)")
     return "\n".join(lines)
