@@ -174,9 +174,7 @@ def part_fixed(base: Path, rep: dict) -> None:
           f"{c['frames_after']} after")
     res["stabilisation"] = stabilisation(db, work, lambda p, f: str(work / gt["photos"]["images/" + p]["clean"]))
     s = res["stabilisation"]
-    print(f"  fixed: mean abs difference from the occluder-free photos: filtered {s['filtered_mad']:.2f}, "
-          f"unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f}; in occluded pixels "
-          f"{s['filtered_mad_occluded']:.1f} vs {s['unfiltered_mad_occluded']:.1f})")
+    _print_stabilisation("fixed", s)
     rep["fixed"] = res
 
 
@@ -270,7 +268,7 @@ def stabilisation(db: Path, work: Path, clean_file) -> dict:
     from PIL import Image
 
     filt = [np.asarray(Image.open(f).convert("RGB")) for f in got["files"]]
-    e_f, e_u, e_fo, e_uo = [], [], [], []
+    e_f, e_u, e_fo, e_uo, s_f, s_u = [], [], [], [], [], []
     for k in range(len(plan.frames)):
         v = got["valid"][k] & truth["valid"][k]
         c = truth["warped"][k].astype(np.float32)
@@ -278,15 +276,26 @@ def stabilisation(db: Path, work: Path, clean_file) -> dict:
         du = np.abs(got["warped"][k].astype(np.float32) - c).mean(-1)
         e_f.append(df[v].mean())
         e_u.append(du[v].mean())
+        s_f.append(float((df[v] ** 2).mean()))
+        s_u.append(float((du[v] ** 2).mean()))
         occ = v & (du > 30)  # where an occluder changed the warped photo
         if occ.any():
             e_fo.append(df[occ].mean())
             e_uo.append(du[occ].mean())
     f, u = float(np.mean(e_f)), float(np.mean(e_u))
+    rf, ru = float(np.sqrt(np.mean(s_f))), float(np.sqrt(np.mean(s_u)))
     return {"filtered_mad": round(f, 3), "unfiltered_mad": round(u, 3), "ratio": round(f / u, 3),
+            "filtered_rmse": round(rf, 3), "unfiltered_rmse": round(ru, 3), "ratio_rmse": round(rf / ru, 3),
             "filtered_mad_occluded": round(float(np.mean(e_fo)), 2) if e_fo else None,
             "unfiltered_mad_occluded": round(float(np.mean(e_uo)), 2) if e_uo else None,
             "window": cfg.window, "frames": len(plan.frames)}
+
+
+def _print_stabilisation(name: str, s: dict) -> None:
+    print(f"  {name}: difference from the occluder-free photos over {s['frames']} frames: mean abs filtered "
+          f"{s['filtered_mad']:.2f} vs unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f}); RMS "
+          f"{s['filtered_rmse']:.2f} vs {s['unfiltered_rmse']:.2f} (ratio {s['ratio_rmse']:.2f}); in the pixels an "
+          f"occluder changed: mean abs {s['filtered_mad_occluded']} vs {s['unfiltered_mad_occluded']}")
 
 
 def part_time(base: Path, rep: dict) -> None:
@@ -318,8 +327,7 @@ def part_time(base: Path, rep: dict) -> None:
 
     res["stabilisation"] = stabilisation(db, work, clean)
     s = res["stabilisation"]
-    print(f"  time: mean abs difference from the occluder-free photos: filtered {s['filtered_mad']:.2f}, "
-          f"unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f})")
+    _print_stabilisation("time", s)
     rep["time"] = res
 
 
