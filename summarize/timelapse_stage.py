@@ -6,7 +6,7 @@ view) the reference is its canonical view and every dated member photo is warped
 - a photo in the reference's model: through the 3D points the two share (their keypoints in
   both photos), a homography where those points lie near one plane, else piecewise affine;
 - a photo outside it with a verified match to the reference: through the match's inliers;
-- a place no model holds, photographed from one fixed spot (a webcam: no parallax), is one
+- a place most of whose photos no model holds (one fixed spot, a webcam: no parallax), is one
   viewpoint cluster: every photo is aligned by the homography of its verified matches with
   the reference, or chained through the verified matches of other photos of the place.
 
@@ -202,11 +202,13 @@ def plan_clusters(store: Store, cfg: TimelapseConfig, component_ids=None) -> lis
         model_of: dict[int, int] = {}
         for i, r in zip(regs["image_id"].tolist(), regs["reconstruction_id"].tolist(), strict=True):
             model_of.setdefault(int(i), int(r))
-        fixed_spot = not model_of
+        # Most photos outside every model: photos from one spot (a webcam's few registered
+        # photos make a model of a handful of points triangulated over no baseline), or too
+        # few to reconstruct. The whole place is one viewpoint cluster (its view clusters
+        # split it by what their tracks see, light and season among it), referenced to its
+        # largest view cluster's canonical view, aligned by verified matches' homographies.
+        fixed_spot = len(model_of) < 0.5 * len(ids)
         if fixed_spot:
-            # No model: photos from one spot. The whole place is one viewpoint cluster (its
-            # view clusters split it by what their tracks see, light and season among it),
-            # referenced to its largest view cluster's canonical view.
             ranked = sorted({int(x) for x in canon}, key=lambda i: rank_of.get((c, i), 1 << 30))
             groups = {ranked[0]: ids}
         else:
