@@ -682,6 +682,29 @@ def _events_real(d: dict) -> list[dict]:
 
 
 # (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
+def _timelapse(d: dict) -> list[dict]:
+    out = []
+    for part in ("fixed", "webcam", "internet"):
+        for a in d.get(part, {}).get("alignment", []):
+            out.append(_headline(f"time-lapse {part} place {a['place']} view {a['view_cluster']}, {a['frames']} frames: "
+                                 "median alignment to the reference (goal <= 2 px)", a["median_alignment_px"], None,
+                                 None, "px", f"share within 2 px {a['share_within_2px']}"))
+    fx = d.get("fixed", {})
+    if "change" in fx:
+        c = fx["change"]
+        out.append(_headline("  synthetic webcam lasting change: absent before / present after (goal >= 0.95 each)",
+                             c["absent_before"], None, None, "", f"present after {c['present_after']}"))
+    if "stabilisation" in fx:
+        s = fx["stabilisation"]
+        out.append(_headline("  filtered vs unfiltered difference from occluder-free photos, RMS (goal < 0.5)",
+                             s.get("ratio_rmse"), None, None, "", f"mean-abs ratio {s['ratio']}"))
+    if "speed" in d:
+        t = d["speed"]["timelapse"]
+        out.append(_headline(f"  placemine timelapse of {t['frames']} frames at 640x480, whole process (goal <= 60 s)",
+                             t["seconds"], None, None, "s", f"load {t['loadavg_start']} -> {t['loadavg_end']}"))
+    return out
+
+
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
     ("sfm_strecha.json", "sfm_strecha.py", _sfm_strecha),
@@ -748,6 +771,7 @@ SOURCES = [
      _events_real),
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
+    ("timelapse.json", "timelapse.py", _timelapse),
 ]
 # The JSONs under bench/results/ that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
