@@ -28,6 +28,10 @@ from index.processes import (
     stop_signals_ignored,
 )
 
+# the thread helpers live in index.threads (a query imports them without the process pool);
+# the executor's callers import them from here too
+from index.threads import _threadpools, default_workers, single_threaded  # noqa: F401
+
 
 @dataclass
 class TaskError:
@@ -35,14 +39,6 @@ class TaskError:
 
     message: str
     detail: str = ""
-
-
-def default_workers() -> int:
-    """All cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 _IN_POOL_WORKER = False
@@ -122,43 +118,6 @@ def coordinator_threads(n: int | None) -> Iterator[None]:
     finally:
         faiss.omp_set_num_threads(before[0])
         cv2.setNumThreads(before[1])
-
-
-# threadpoolctl's view of the loaded BLAS / OpenMP libraries, by the native libraries loaded
-# when it was taken (finding them took 0.11 s; a `threadpool_limits` call, which finds them
-# again, 2-14 ms): one per process, taken again once faiss / OpenCV / pycolmap load.
-_CONTROLLER: tuple[tuple, Any] | None = None
-
-
-def _threadpools():
-    global _CONTROLLER
-    key = tuple(m in sys.modules for m in ("numpy", "faiss", "cv2", "pycolmap"))
-    if _CONTROLLER is None or _CONTROLLER[0] != key:
-        from threadpoolctl import ThreadpoolController
-
-        _CONTROLLER = (key, ThreadpoolController())
-    return _CONTROLLER[1]
-
-
-@contextlib.contextmanager
-def single_threaded() -> Iterator[None]:
-    """One thread in faiss' OpenMP and in the BLAS / OpenMP pools inside the block (restored after).
-
-    For small products in the coordinator (a query photo's words and pairs): a BLAS or OpenMP
-    pool on a few thousand descriptors costs more in waking and spinning threads than it
-    gains, and on a loaded machine far more. Measured on a 640x480 query photo (2,357
-    descriptors, 4,096 words): its word assignment took 0.47 s of CPU with the BLAS pool and
-    0.027 s on one thread, at load 19 on 2 cores.
-    """
-    import faiss
-
-    before = faiss.omp_get_max_threads()
-    faiss.omp_set_num_threads(1)
-    try:
-        with _threadpools().limit(limits=1):
-            yield
-    finally:
-        faiss.omp_set_num_threads(before)
 
 
 _LIBC = None
@@ -296,6 +255,10 @@ class Executor:
         Called every :data:`IDLE_S` while local workers compute and no result has come (the
         stage runner lets a waiting reader into the database then: a place's mapping can
         take minutes).
+    in_process : callable, optional
+        With ``workers=1``: a context manager factory each task runs inside (the stage runner
+        gives :meth:`index.store.Store.released`, so a reader gets the database while a task
+        computes in this process).
     """
 
     def __init__(self, workers: int | None = None, dask_address: str | None = None,
@@ -304,6 +267,7 @@ class Executor:
         self.dask_address = dask_address
         self.max_pending = max_pending or max(4, 4 * self.workers)
         self.on_idle: Callable[[], Any] | None = None
+        self.in_process: Callable[[], contextlib.AbstractContextManager] | None = None
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
         """Yield ``(item, result)`` as results complete (order not guaranteed).
@@ -314,7 +278,9 @@ class Executor:
             yield from self._map_dask(fn, items)
         elif self.workers <= 1:
             for it in items:
-                yield it, _call(fn, it)
+                with self.in_process() if self.in_process is not None else contextlib.nullcontext():
+                    res = _call(fn, it)
+                yield it, res
         else:
             yield from self._map_processes(fn, items)
 

@@ -26,13 +26,16 @@ import os
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
 
 from index.config import setting
-from index.stage import Chunks, Execution, Progress, run_chunked
 from index.store import Store, StoreError, decode_array, encode_array
+
+if TYPE_CHECKING:  # the stage runner (and its process pool) only for run_extract
+    from index.stage import Progress
 
 EXTRACTORS = ("opencv-sift", "pycolmap-sift")
 
@@ -420,6 +423,8 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
         no keypoint), ``errors`` (decode failures recorded), ``skipped`` (done before).
     """
     _check_same_settings(store, cfg)
+    from index.stage import Chunks, Execution, run_chunked
+
     with store.run("extract", cfg) as run:
         moved = move_arrays_to_blocks(store)
         todo = _todo(store)
@@ -524,6 +529,9 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
             # its cap (a streaming read of every photo left ~0.45 GB behind for later stages)
             store.release_cache()
             since_release = 0
+        # a writer streaming every photo (the vocabulary's sample) lets a waiting reader in
+        # between two reads (a no-op otherwise, see index.dblock)
+        store.let_readers_in()
         for i in part:
             if i in got:
                 yield i, got[i][0], got[i][1]

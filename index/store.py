@@ -20,6 +20,7 @@ import json
 import os
 import re
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Iterable, Iterator, Sequence
@@ -128,6 +129,8 @@ DUCKDB_MEMORY_LIMIT = "512MB"
 # the readers it let in to close the file.
 READ_WAIT_S = float(os.environ.get("PLACEMINE_READ_WAIT_S", "60"))
 WRITE_WAIT_S = float(os.environ.get("PLACEMINE_WRITE_WAIT_S", "300"))
+# How often a writer inside :meth:`Store.released` looks for a waiting reader (one ``flock``).
+RELEASE_POLL_S = 0.05
 
 # Runs this process started and has not finished, per database file: the others that are
 # still 'running' when a run starts were left by a killed process.
@@ -326,6 +329,36 @@ class Store:
         self._con = None
         self._lent = True
         return True
+
+    @contextlib.contextmanager
+    def released(self) -> Iterator[None]:
+        """``with store.released():`` around a long computation that does not use the store.
+
+        A reader that asks for the file meanwhile (see :mod:`index.dblock`) gets it within
+        :data:`RELEASE_POLL_S` instead of waiting for the computation to end: a watcher thread
+        sees it waiting and closes the file (:meth:`let_readers_in`); the first use of
+        :attr:`con` after the block connects again, once the readers are done. Vocabulary
+        k-means, building tracks or summarizing a large place run for a minute or more with
+        no result in between, and readers waited that long. A no-op for readers, in a
+        transaction, and without the writer lock.
+        """
+        if self._lock is None or self.read_only or getattr(self, "_tx_open", False):
+            yield
+            return
+        stop = threading.Event()
+
+        def watch() -> None:
+            while not stop.wait(RELEASE_POLL_S):
+                self.let_readers_in()
+
+        self.let_readers_in()  # one already waiting gets in now
+        t = threading.Thread(target=watch, name="placemine-readers", daemon=True)
+        t.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            t.join()
 
     # -- lifecycle
 

@@ -12,18 +12,20 @@ from __future__ import annotations
 
 import math
 import time
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pyarrow as pa
 
 from index.hamming import HammingEmbedding, read_embedding, save_embedding
-from index.stage import Progress, ProgressBar
 from index.store import Store
 from index.vocab_assign import DIM, graph_from_bytes, index_vectors
 from index.vocab_sample import MAX_DRIFT_SAMPLE, sample_descriptors, split_holdout
 from index.vocab_settings import VocabConfig, default_n_words, resolve_method
 from index.vocabulary import Vocabulary
+
+if TYPE_CHECKING:  # the stage runner (and its process pool) only for run_vocab
+    from index.stage import Progress
 
 
 class TrainingBaseline(NamedTuple):
@@ -229,6 +231,8 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
         is kept, ``reused`` True, ``new_photos``, ``growth`` and ``drift`` instead of the
         training figures (``retrain_reason`` says why a stored one was rebuilt).
     """
+    from index.stage import ProgressBar
+
     with store.run("vocab", cfg) as run:
         t0 = time.perf_counter()
         n_images, total = _collection_size(store)
@@ -256,12 +260,13 @@ def run_vocab(store: Store, cfg: VocabConfig = VocabConfig(), progress: Progress
         vocab = Vocabulary(k, cfg)
         # the two-level method trains in faiss' own helper, which reports nothing
         n_steps = cfg.n_iter if resolve_method(cfg.method, k) != "two-level" else None
-        with ProgressBar(progress, n_steps, f"vocab: k-means {k} words", "iter") as bar:
+        # minutes without touching the database: readers get it meanwhile
+        with store.released(), ProgressBar(progress, n_steps, f"vocab: k-means {k} words", "iter") as bar:
             vocab.fit(X, progress=bar.update)
-        # the Hamming embedding learns its per-word medians on the same training sample
-        vocab.he_ = HammingEmbedding(seed=cfg.seed).fit(X, vocab.predict_approx(X), k)
-        t2 = time.perf_counter()
-        quant = vocab.quantization_error(held_out) if len(held_out) else None
+            # the Hamming embedding learns its per-word medians on the same training sample
+            vocab.he_ = HammingEmbedding(seed=cfg.seed).fit(X, vocab.predict_approx(X), k)
+            t2 = time.perf_counter()
+            quant = vocab.quantization_error(held_out) if len(held_out) else None
         save_vocabulary(store, vocab, run.run_id, TrainingBaseline(n_images, total, quant),
                         settings_hash=cfg.settings_hash())
         run.counts.update({"n_words": k, "n_train": int(len(X)), "index_kind": vocab.index_kind_,

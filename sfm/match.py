@@ -276,6 +276,7 @@ def iter_matches(store: Store, verified_only: bool = True, with_inliers: bool = 
             # (a stream of the 49,743 verified pairs of 5,000 photos left 237 MB of them
             # behind; released after every chunk it took 3.6 s against 2.0)
             store.release_cache()
+        store.let_readers_in()  # a waiting reader gets the file between two reads (index.dblock)
         yield out
         last = (int(out["image_id_a"][-1]), int(out["image_id_b"][-1]))
         if n < chunk_pairs:

@@ -250,8 +250,10 @@ def run_tracks(store: Store, cfg: TrackConfig = TrackConfig(), redo: bool = Fals
     with store.run("tracks", cfg) as run:
         b = TrackBuilder()
         for m in iter_matches(store, verified_only=True, chunk_pairs=cfg.chunk_pairs):
-            b.add(*flatten_matches(m["image_id_a"], m["image_id_b"], m["inliers"]))
-        tr = b.tracks(cfg.min_length)
+            with store.released():  # a reader waiting for the file gets it between two chunks
+                b.add(*flatten_matches(m["image_id_a"], m["image_id_b"], m["inliers"]))
+        with store.released():  # union-find over every match: a minute at 5,000 photos
+            tr = b.tracks(cfg.min_length)
         with store.transaction():
             store.con.execute("DELETE FROM tracks")
             store.insert_arrow("tracks", pa.table({

@@ -103,3 +103,94 @@ def test_command_line_names_a_placemine_command_without_its_db():
         "placemine ingest 'my photos' --workers 2"
     assert command_line(["/usr/bin/python3.11", "-c", "import this"]) == "python3.11 -c …"
     assert command_line(["/usr/bin/python3", "job.py", "--n", "3"]) == "python3 job.py --n 3"
+
+
+def _reader_wait(p: Path, w: subprocess.Popen, signal_line: str) -> float:
+    """Seconds a reader waits for ``p`` once writer ``w`` printed ``signal_line``."""
+    assert w.stdout.readline().strip() == "ready"
+    assert w.stdout.readline().strip() == signal_line
+    time.sleep(0.3)  # the long step is under way
+    t0 = time.perf_counter()
+    with Store(p, read_only=True) as r:
+        waited = time.perf_counter() - t0
+        assert r.count("features") == 6
+    return waited
+
+
+def test_a_reader_gets_in_during_a_long_computation_of_a_stage(tmp_path):
+    """Vocabulary k-means (here made to take 8 s) touches no table: the writer does not hold
+    the file through it, and a reader waits well under the computation (it waited all 8 s)."""
+    p = tmp_path / "v.duckdb"
+    w = _writer(p, """
+        import numpy as np
+        from index.features import _write_chunk
+        from index.vocab import read_vocabulary, run_vocab
+        from index.vocab_settings import VocabConfig
+        from index.vocabulary import Vocabulary
+
+        rng = np.random.default_rng(0)
+        feats = [(i, np.zeros((50, 4), np.float32), rng.integers(0, 255, (50, 128)).astype(np.uint8), 1.0)
+                 for i in range(1, 7)]
+        with s.transaction():
+            _write_chunk(s, feats, [], "opencv-sift", 0)
+        fit = Vocabulary.fit
+
+        def slow_fit(self, X, progress=None):
+            print("fitting", flush=True)
+            time.sleep(8)
+            return fit(self, X, progress=progress)
+
+        Vocabulary.fit = slow_fit
+        t0 = time.perf_counter()
+        run_vocab(s, VocabConfig(n_words=8, n_iter=5), progress=False)
+        print(round(time.perf_counter() - t0, 2), len(read_vocabulary(s).centroids_), flush=True)
+        s.close()
+    """, "placemine", "index", "photos")
+    try:
+        waited = _reader_wait(p, w, "fitting")
+    finally:
+        out, err = w.communicate("", timeout=120)
+    assert w.returncode == 0, err[-2000:]
+    assert waited < 2.0, waited
+    stage_s, n_words = out.split()[-2:]
+    assert int(n_words) == 8 and float(stage_s) >= 8  # the writer went on and stored it
+    with Store(p, read_only=True) as r:
+        assert r.con.execute("SELECT status FROM runs WHERE stage = 'vocab'").fetchall() == [("ok",)]
+
+
+def test_a_reader_gets_in_while_a_stage_task_computes_in_the_writers_process(tmp_path):
+    """A stage run with one worker computes its tasks in the writing process (here one task of
+    8 s): a reader gets the file meanwhile, not after the task."""
+    p = tmp_path / "t.duckdb"
+    w = _writer(p, """
+        import numpy as np
+        from index.features import _write_chunk
+        from index.stage import Chunks, Execution, run_chunked
+
+        rng = np.random.default_rng(0)
+        feats = [(i, np.zeros((50, 4), np.float32), rng.integers(0, 255, (50, 128)).astype(np.uint8), 1.0)
+                 for i in range(1, 7)]
+        with s.transaction():
+            _write_chunk(s, feats, [], "opencv-sift", 0)
+
+        def task(i):
+            print("computing", flush=True)
+            time.sleep(8)
+            return i * 2
+
+        def write(ok, failed):
+            s.con.executemany("INSERT INTO t VALUES (?)", [[r] for _, r in ok])
+            return {"rows": len(ok)}
+
+        with s.run("test-stage") as run:
+            run_chunked(s, run, Chunks([21], task, write, chunk=1), Execution(workers=1))
+        print(s.count("t"), flush=True)
+        s.close()
+    """, "placemine", "index", "photos")
+    try:
+        waited = _reader_wait(p, w, "computing")
+    finally:
+        out, err = w.communicate("", timeout=120)
+    assert w.returncode == 0, err[-2000:]
+    assert waited < 2.0, waited
+    assert out.split()[-1] == "1"  # the writer connected again and wrote the task's result
