@@ -1,37 +1,47 @@
-"""`placemine query` speed: one photo per process, and many photos in one process.
+"""`placemine query` speed: one photo per process, many photos in one process, where the time goes.
 
-Measures, in one run on the same photos and database:
+For each collection (a database and its photos), in one run:
 
-- **cold**: ``placemine query PHOTO --db DB`` in a process of its own for each of the first
-  ``--cold`` photos (wall time: interpreter start, imports, loading the index, extraction,
-  retrieval, verification, pose, geolocation) -- the goal is <= 1.5 s per photo on a 1,000-photo
-  collection on 2 cores;
-- **batch**: ``placemine query P1 ... Pn`` in one process: wall time, the load (wall minus the
-  photos' own times), the first photo's time and the others' (goal: <= 0.5 s each after the
-  first, for 20 photos);
-- where a query's time goes: the mean of each step (probe, extract, retrieve, verify, localize,
-  geolocate) over the batch, and a cProfile of one in-process query (top functions).
+- **one query**: ``placemine query PHOTO --db DB --json`` in a process of its own, ``--runs``
+  times after one warm-up (whole-process wall time: interpreter start, imports, loading the
+  index, extraction, retrieval, verification, pose, geolocation), and its CPU (user + system);
+  medians. Goal (issue 33): <= 0.8 s on the 200-photo collection, <= 1.2 s at 5,000 photos;
+- **batch**: ``placemine query P1 ... Pn`` (``--n`` photos, 20) in one process, ``--runs``
+  times; median wall, and per photo after the first ``(batch - one query) / (n - 1)`` (goal
+  <= 0.2 s), with the mean of the answers' own ``seconds.total`` after the first;
+- **where a query's time goes**: a fresh process per run times one query's steps one after
+  the other (no prefetch thread): interpreter start, imports, opening the database, loading
+  the index (vocabulary, inverted file, graph), extraction (probe + SIFT), the answer
+  (retrieval, verification, pose, geolocation); medians of wall and CPU seconds;
+- **answers**: against the collection's ``ground_truth.json`` when there is one (a synthetic
+  collection): places right (the place's photos are mostly of the photo's place; none for a
+  distractor), photos posed, location error of the located ones.
 
-Every figure is printed with the load average at the start and end of the run.
+With several collections it ends with the growth table (photos -> one query, batch per
+photo). Every figure is printed with the load average at its start and end.
 
-    python bench/query_speed.py --db DB --photos DIR_OR_FILES... [--n 20] [--cold 3]
-        [--reference CHECKOUT DB]   # also another checkout's code (e.g. main) on its database
+    python bench/query_speed.py --collection DB PHOTOS [--collection DB2 PHOTOS2 ...]
+        [--n 20] [--runs 5] [--reference CHECKOUT]
+    python bench/query_speed.py --db DB --photos DIR_OR_FILES...     # one collection
     python bench/query_speed.py --build OUT    # synth 1,020 photos, hold out 20, index 1,000
 
-``--build`` makes the goal's setting: a synthetic collection of 40 places x 25 photos + 20
-distractors (640x480), 20 photos held out as queries (one of each of 20 places), the rest
-indexed with ``placemine index`` (hours on a loaded 2-core machine).
+The query photos are ``--n`` of the collection's photos at an even stride (a 640x480
+collection photo is the goal's query; it is left out of its own answer). ``--reference
+CHECKOUT`` measures another checkout's code (e.g. main before a change) on the same
+databases and photos in the same run, and counts the answers that differ.
+
+The checkout's modules are byte-compiled first (``compileall``, as ``pip install`` does): with
+``PYTHONDONTWRITEBYTECODE`` set and no ``__pycache__``, every run would compile them again.
 """
 
 from __future__ import annotations
 
 import argparse
-import cProfile
-import io
 import json
 import os
-import pstats
+import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -39,55 +49,211 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from bench.measure import result_path  # noqa: E402
+from bench.measure import loadavg, result_path, run_started, write_report  # noqa: E402
+
+PACKAGES = ("index", "sfm", "geoloc", "summarize", "placemine")
+
+
+def _env(root: Path) -> dict:
+    return {**os.environ, "PYTHONPATH": str(root)}
 
 
 def _placemine(*args: str, root: Path = ROOT) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    return subprocess.run([sys.executable, "-m", "placemine", *args], capture_output=True, text=True, env=env,
-                          cwd=str(root))
+    return subprocess.run([sys.executable, "-m", "placemine", *args], capture_output=True, text=True,
+                          env=_env(root), cwd=str(root))
 
 
-def measure_cli(root: Path, db: Path, photos: list[Path], n_cold: int, timings: dict, label: str) -> dict:
-    """Cold (one process per photo) and batch (one process) `placemine query` of ``root``'s code."""
-    from bench.measure import timed
-
-    cold = []
-    # the per-photo figures inside one timed loop: its load averages are theirs
-    with timed(timings, f"{label}cold"):
-        for p in photos[:n_cold]:
-            t0 = time.perf_counter()
-            r = _placemine("query", str(p), "--db", str(db), "--json", root=root)
-            cold.append(time.perf_counter() - t0)
-            if r.returncode:
-                sys.exit(r.stderr)
-    print(f"{label}cold (one process per photo, {len(cold)} photos): " + ", ".join(f"{c:.2f}" for c in cold)
-          + f" s; mean {sum(cold) / len(cold):.2f} s per photo")
-    with timed(timings, f"{label}batch"):
-        r = _placemine("query", *map(str, photos), "--db", str(db), "--json", root=root)
-    wall = timings[f"{label}batch"]["seconds"]
+def _timed_run(cmd: list[str], root: Path) -> tuple[float, float, subprocess.CompletedProcess]:
+    """Wall and CPU (user + system of the child) seconds of one process."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=_env(root), cwd=str(root))
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if r.returncode:
-        sys.exit(r.stderr)
-    answers = json.loads(r.stdout)
+        sys.exit(f"{' '.join(cmd[:4])} ... failed:\n{r.stderr[-3000:]}")
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), r
+
+
+def _median(xs: list[float]) -> float:
+    return round(statistics.median(xs), 4)
+
+
+def compile_checkout(root: Path) -> None:
+    import compileall
+
+    for p in PACKAGES:
+        compileall.compile_dir(str(root / p), quiet=1)
+
+
+# --- one query's steps, in a process of its own -------------------------------------------------
+
+
+def split_one(db: str, photo: str, launched: float) -> dict:
+    """Time one query's steps one after the other in this (fresh) process: wall and CPU."""
+    steps: dict[str, dict] = {"start": {"wall_s": time.time() - launched, "cpu_s": time.process_time()}}
+    marks = [(time.perf_counter(), time.process_time())]
+
+    def mark(name: str) -> None:
+        t, c = time.perf_counter(), time.process_time()
+        steps[name] = {"wall_s": t - marks[-1][0], "cpu_s": c - marks[-1][1]}
+        marks.append((t, c))
+
+    from concurrent.futures import Future
+    from pathlib import Path as P
+
+    import placemine.cli  # noqa: F401 - what `placemine query` imports, in its order
+    import placemine.commands.query  # noqa: F401
+    from index.store import Store
+    from placemine.query import QuerySession, _prepare
+
+    mark("imports")
+    store = Store(db, read_only=True)
+    mark("open")
+    session = QuerySession(store)
+    mark("index_load")
+    prepared = _prepare(P(photo), session.extract_cfg)
+    mark("extract")
+    fut: Future = Future()
+    fut.set_result(prepared)
+    session._prepared[photo] = fut  # the answer alone, from the features just extracted
+    ans = session.query(photo)
+    mark("answer")
+    store.close()
+    steps["answer_steps_s"] = {k: v for k, v in ans["seconds"].items() if not isinstance(v, bool)}
+    return steps
+
+
+# --- answers against the ground truth ----------------------------------------------------------
+
+
+def _ground_truth(photos_dir: Path) -> tuple[Path, dict] | None:
+    for d in (photos_dir, *list(photos_dir.parents)[:2]):
+        f = d / "ground_truth.json"
+        if f.is_file():
+            return d, json.loads(f.read_text())["photos"]
+    return None
+
+
+def score_answers(answers: list[dict], photos_dir: Path) -> dict | None:
+    """Places right, photos posed and location errors of a batch's answers (synthetic collections)."""
+    from geoloc.geo import haversine_km
+
+    found = _ground_truth(photos_dir)
+    if found is None:
+        return None
+    base, gt = found
+    right, posed, err_m, methods = 0, 0, [], {}
+    for a in answers:
+        truth = gt.get(os.path.relpath(a["photo"], base))
+        if truth is None:
+            continue
+        place = a["place"]
+        if truth["place"] is None:
+            right += place is None
+        elif place is not None and place.get("photos"):
+            labels = [gt.get(p, {}).get("place") for p in place["photos"]]
+            right += labels.count(truth["place"]) > len(labels) / 2
+        posed += a["pose"] is not None
+        loc = a["location"]
+        if loc is not None and truth.get("lat_deg") is not None:
+            methods[loc["method"]] = methods.get(loc["method"], 0) + 1
+            err_m.append(1000 * float(haversine_km(loc["lat_deg"], loc["lon_deg"], truth["lat_deg"],
+                                                   truth["lon_deg"])))
+    return {"photos": len(answers), "places_right": right, "posed": posed, "located": len(err_m),
+            "location_methods": methods,
+            "location_error_median_m": round(statistics.median(err_m), 3) if err_m else None,
+            "location_error_max_m": round(max(err_m), 3) if err_m else None}
+
+
+def _strip(a: dict) -> dict:
+    return {k: v for k, v in a.items() if k != "seconds"}
+
+
+# --- one collection -----------------------------------------------------------------------------
+
+
+def pick_photos(spec: list[str], n: int) -> list[Path]:
+    photos: list[Path] = []
+    for p in map(Path, spec):
+        photos += sorted(p.rglob("*.jpg")) if p.is_dir() else [p]
+    step = max(1, len(photos) // n)
+    return photos[::step][:n]
+
+
+def measure(root: Path, db: Path, photos: list[Path], photos_dir: Path | None, runs: int, label: str) -> dict:
+    """One query, the batch, the split and the answers of ``root``'s code on one collection."""
+    py = sys.executable
+    gt = _ground_truth(photos_dir) if photos_dir else None
+    one = photos[0]
+    if gt is not None:  # the first photo of a place (a distractor answers with less work)
+        base, truth = gt
+        one = next((p for p in photos if (truth.get(os.path.relpath(p, base)) or {}).get("place")), one)
+    cmd1 = [py, "-m", "placemine", "query", str(one), "--db", str(db), "--json"]
+    out: dict = {"one_photo": str(one)}
+    la0 = loadavg()
+    _timed_run(cmd1, root)  # warm-up: the page cache
+    one_runs = [_timed_run(cmd1, root)[:2] for _ in range(runs)]
+    out["one_query"] = {"wall_s": [round(w, 4) for w, _ in one_runs], "cpu_s": [round(c, 4) for _, c in one_runs],
+                        "wall_median_s": _median([w for w, _ in one_runs]),
+                        "cpu_median_s": _median([c for _, c in one_runs]), "loadavg": [la0, loadavg()]}
+    o = out["one_query"]
+    print(f"{label}one query ({one.name}, {runs} runs): wall median {o['wall_median_s']:.3f} s "
+          f"(min {min(o['wall_s']):.3f}, max {max(o['wall_s']):.3f}), CPU median {o['cpu_median_s']:.3f} s; "
+          f"load {la0[0]:.2f} -> {loadavg()[0]:.2f}")
+
+    cmdn = [py, "-m", "placemine", "query", *map(str, photos), "--db", str(db), "--json"]
+    la0 = loadavg()
+    batch_runs, answers = [], None
+    for _ in range(runs):
+        w, c, r = _timed_run(cmdn, root)
+        batch_runs.append((w, c))
+        answers = json.loads(r.stdout)
     answers = answers if isinstance(answers, list) else [answers]
-    per = [a["seconds"]["total"] for a in answers]
-    startup = wall - sum(per)
-    rest = per[1:]
-    print(f"{label}batch ({len(per)} photos, one process): {wall:.2f} s wall; start-up + index load "
-          f"{startup:.2f} s; first photo {per[0]:.2f} s; after the first mean "
-          f"{(sum(rest) / len(rest)) if rest else float('nan'):.3f} s, max {max(rest) if rest else float('nan'):.3f} s")
-    steps = [k for k, v in answers[0]["seconds"].items() if k != "total" and not isinstance(v, bool)]
-    later = answers[1:] or answers
-    means = {k: sum(a["seconds"][k] for a in later) / len(later) for k in steps}
-    print(f"{label}steps after the first (mean s): " + ", ".join(f"{k} {v:.3f}" for k, v in means.items()))
-    placed = sum(a["place"] is not None for a in answers)
-    posed = sum(a["pose"] is not None for a in answers)
-    print(f"{label}answers: {placed}/{len(answers)} placed, {posed} posed")
-    return {"cold_s": cold, "batch_wall_s": wall, "batch_startup_s": startup, "batch_per_photo_s": per,
-            "after_first_mean_s": (sum(rest) / len(rest)) if rest else None, "steps_mean_s": means,
-            "answers": [{"place": (a["place"] or {}).get("component_id"),
-                         "verified": sorted(s["image_id"] for s in a["similar"] if s["verified"]),
-                         "posed": a["pose"] is not None} for a in answers]}
+    wall = _median([w for w, _ in batch_runs])
+    n = len(photos)
+    after = (wall - o["wall_median_s"]) / (n - 1) if n > 1 else None
+    own = [a["seconds"]["total"] for a in answers[1:]] or [answers[0]["seconds"]["total"]]
+    out["batch"] = {"photos": n, "wall_s": [round(w, 4) for w, _ in batch_runs],
+                    "cpu_s": [round(c, 4) for _, c in batch_runs], "wall_median_s": wall,
+                    "cpu_median_s": _median([c for _, c in batch_runs]),
+                    "per_photo_after_first_s": round(after, 4) if after is not None else None,
+                    "answer_total_after_first_mean_s": round(sum(own) / len(own), 4), "loadavg": [la0, loadavg()]}
+    b = out["batch"]
+    print(f"{label}batch of {n} ({runs} runs): wall median {wall:.3f} s, CPU median {b['cpu_median_s']:.3f} s; "
+          f"per photo after the first {after:.3f} s (batch - one query) / {n - 1}; the answers' own "
+          f"seconds after the first: mean {b['answer_total_after_first_mean_s']:.3f} s; "
+          f"load {la0[0]:.2f} -> {loadavg()[0]:.2f}")
+
+    la0 = loadavg()
+    splits = []
+    for _ in range(runs):
+        r = subprocess.run([py, str(Path(__file__).resolve()), "--split", str(db), str(one), repr(time.time())],
+                           capture_output=True, text=True, env=_env(root), cwd=str(root))
+        if r.returncode:
+            sys.exit(f"--split failed:\n{r.stderr[-3000:]}")
+        splits.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    names = [k for k in splits[0] if k != "answer_steps_s"]
+    out["split"] = {k: {"wall_median_s": _median([s[k]["wall_s"] for s in splits]),
+                        "cpu_median_s": _median([s[k]["cpu_s"] for s in splits])} for k in names}
+    out["split"]["answer_steps_median_s"] = {k: _median([s["answer_steps_s"][k] for s in splits])
+                                             for k in splits[0]["answer_steps_s"]}
+    out["split"]["loadavg"] = [la0, loadavg()]
+    sp = out["split"]
+    print(f"{label}one query's steps one after the other ({runs} fresh processes, medians; wall / CPU s): "
+          + ", ".join(f"{k} {sp[k]['wall_median_s']:.3f} / {sp[k]['cpu_median_s']:.3f}" for k in names)
+          + f"; total {sum(sp[k]['wall_median_s'] for k in names):.3f} / "
+          f"{sum(sp[k]['cpu_median_s'] for k in names):.3f}; load {la0[0]:.2f} -> {loadavg()[0]:.2f}")
+    print(f"{label}  the answer's steps (s): " + ", ".join(f"{k} {v:.3f}" for k, v in sp["answer_steps_median_s"].items()))
+
+    out["answers"] = answers
+    score = score_answers(answers, photos_dir) if photos_dir else None
+    out["score"] = score
+    if score:
+        print(f"{label}answers: {score['places_right']}/{score['photos']} places right, {score['posed']} posed, "
+              f"{score['located']} located ({score['location_methods']}), location error median "
+              f"{score['location_error_median_m']} m, max {score['location_error_max_m']} m")
+    return out
 
 
 def build(out: Path, workers: int) -> tuple[Path, list[Path]]:
@@ -113,79 +279,78 @@ def build(out: Path, workers: int) -> tuple[Path, list[Path]]:
 
 
 def main() -> None:
+    if len(sys.argv) == 5 and sys.argv[1] == "--split":
+        print(json.dumps(split_one(sys.argv[2], sys.argv[3], float(sys.argv[4]))))
+        return
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--collection", nargs=2, action="append", default=[], metavar=("DB", "PHOTOS"),
+                    help="a database and its photos (a folder); repeat for the growth table")
     ap.add_argument("--db")
     ap.add_argument("--photos", nargs="*", default=[])
     ap.add_argument("--build", help="make the 1,000-photo setting in this folder first")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--n", type=int, default=20, help="photos in the batch")
-    ap.add_argument("--cold", type=int, default=3, help="photos queried one process each")
+    ap.add_argument("--runs", type=int, default=5, help="runs of each measurement (medians)")
     ap.add_argument("--out", default=str(result_path(__file__)))
-    ap.add_argument("--reference", nargs=2, metavar=("CHECKOUT", "DB"),
-                    help="also measure another checkout's code on its database (same photos, this run)")
+    ap.add_argument("--reference", metavar="CHECKOUT",
+                    help="also measure another checkout's code on the same databases and photos (this run)")
     args = ap.parse_args()
+    collections: list[tuple[Path, list[Path], Path | None]] = []
     if args.build:
         db, photos = build(Path(args.build), args.workers)
-    else:
-        db = Path(args.db)
-        photos = []
-        for p in map(Path, args.photos):
-            photos += sorted(p.rglob("*.jpg")) if p.is_dir() else [p]
-    photos = photos[:args.n]
+        collections.append((db, photos[:args.n], None))
+    if args.db:
+        collections.append((Path(args.db), pick_photos(args.photos, args.n),
+                            Path(args.photos[0]) if len(args.photos) == 1 and Path(args.photos[0]).is_dir() else None))
+    for db, photos_dir in args.collection:
+        collections.append((Path(db), pick_photos([photos_dir], args.n), Path(photos_dir)))
+    if not collections:
+        ap.error("give --collection DB PHOTOS, --db DB --photos ..., or --build OUT")
+    roots = [ROOT] + ([Path(args.reference).resolve()] if args.reference else [])
+    for r in roots:
+        compile_checkout(r)
     from index.images import image_counts
     from index.store import Store
 
-    with Store(db, read_only=True) as s:
-        n_coll = image_counts(s)["images"]
-    load0 = os.getloadavg()
-    print(f"database {db}: {n_coll} photos; {len(photos)} query photos; load average {load0[0]:.2f}")
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from bench.measure import timed
-
-    timings: dict = {}
-    here = measure_cli(ROOT, db, photos, args.cold, timings, "")
-    ref = None
-    if args.reference:
-        # the same photos through another checkout's code (e.g. main before a change) on its
-        # own database, in this run: the before/after ratio divides figures of one run
-        ref_root, ref_db = Path(args.reference[0]).resolve(), Path(args.reference[1])
-        ref = measure_cli(ref_root, ref_db, photos, args.cold, timings, "reference: ")
-        ref["root"], ref["db"] = str(ref_root), str(ref_db)
-        cm = lambda d: sum(d["cold_s"]) / len(d["cold_s"])  # noqa: E731
-        same = sum(a == b for a, b in zip(here["answers"], ref["answers"], strict=True))
-        same_place = sum(a["place"] == b["place"] for a, b in zip(here["answers"], ref["answers"], strict=True))
-        print(f"this code / reference, same run: cold {cm(here) / cm(ref):.3f}x, after the first "
-              f"{here['after_first_mean_s'] / ref['after_first_mean_s']:.3f}x; same place for {same_place}/"
-              f"{len(photos)} photos, same place + verified photos + posed for {same}")
-    cold, wall, startup, per, means = (here["cold_s"], here["batch_wall_s"], here["batch_startup_s"],
-                                       here["batch_per_photo_s"], here["steps_mean_s"])
-
-    # where one query's time goes, in this process
-    from placemine.query import QuerySession
-
-    with Store(db, read_only=True) as s:
-        with timed(timings, "session_load"):
-            session = QuerySession(s)
-        load_s = timings["session_load"]["seconds"]
-        session.query(photos[0])  # fits the geolocation index
-        pr = cProfile.Profile()
-        pr.enable()
-        session.query(photos[min(1, len(photos) - 1)])
-        pr.disable()
-    buf = io.StringIO()
-    pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(12)
-    top = [ln for ln in buf.getvalue().splitlines() if ln.strip() and ln.strip()[0].isdigit()][:12]
-    print(f"in-process session load {load_s:.2f} s ({session.timings}); profile of one query (tottime):")
-    print("\n".join("  " + ln for ln in top))
-    load1 = os.getloadavg()
-    print(f"load average at start {load0[0]:.2f}, at end {load1[0]:.2f}")
-    Path(args.out).write_text(json.dumps({
-        "db": str(db), "collection_photos": n_coll, "query_photos": len(photos), "cold_s": cold,
-        "batch_wall_s": wall, "batch_startup_s": startup, "batch_per_photo_s": per, "steps_mean_s": means,
-        "session_load_s": load_s, "session_timings": session.timings, "profile_top": top,
-        "answers": here["answers"], "reference": ref,
-        "load_start": load0, "load_end": load1, "timings": timings}, indent=2))
+    report = run_started()
+    report.update({"runs": args.runs, "collections": []})
+    print(f"load average at start {report['loadavg_start']}")
+    for db, photos, photos_dir in collections:
+        with Store(db, read_only=True) as s:
+            n_coll = image_counts(s)["images"]
+        print(f"\n== {db}: {n_coll} photos; {len(photos)} query photos from {photos_dir or 'the list given'}")
+        row = {"db": str(db), "collection_photos": n_coll, "query_photos": [str(p) for p in photos],
+               "here": measure(ROOT, db, photos, photos_dir, args.runs, "")}
+        if args.reference:
+            ref = measure(roots[1], db, photos, photos_dir, args.runs, "reference: ")
+            same = sum(_strip(a) == _strip(b) for a, b in zip(row["here"]["answers"], ref["answers"], strict=True))
+            h, f = row["here"], ref
+            print(f"this code / reference, same run: one query {h['one_query']['wall_median_s'] / f['one_query']['wall_median_s']:.3f}x "
+                  f"wall, {h['one_query']['cpu_median_s'] / f['one_query']['cpu_median_s']:.3f}x CPU; batch "
+                  f"{h['batch']['wall_median_s'] / f['batch']['wall_median_s']:.3f}x wall; "
+                  f"same answers (all but seconds) for {same}/{len(photos)} photos")
+            row["reference"] = {"root": str(roots[1]), **ref, "same_answers": same}
+        report["collections"].append(row)
+    print(f"\ngrowth (medians of {args.runs} runs; wall s):")
+    print(f"  {'photos':>7}  {'one query':>9}  {'batch per photo after the first':>32}")
+    for row in report["collections"]:
+        h = row["here"]
+        print(f"  {row['collection_photos']:>7}  {h['one_query']['wall_median_s']:>9.3f}  "
+              f"{h['batch']['per_photo_after_first_s']:>32.3f}")
+    # the first collection's figures under the keys bench/summary.py reads
+    first = report["collections"][0]
+    report.update({"collection_photos": first["collection_photos"],
+                   "one_query_wall_median_s": first["here"]["one_query"]["wall_median_s"],
+                   "batch_per_photo_after_first_s": first["here"]["batch"]["per_photo_after_first_s"]})
+    print(f"load average at end {loadavg()}")
+    for row in report["collections"]:  # the answers themselves stay out of the printed report
+        for side in ("here", "reference"):
+            if side in row:
+                row[side]["answers"] = [{"photo": a["photo"], "place": (a["place"] or {}).get("component_id"),
+                                         "posed": a["pose"] is not None,
+                                         "verified": sorted(s["image_id"] for s in a["similar"] if s["verified"])}
+                                        for a in row[side]["answers"]]
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":

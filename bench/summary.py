@@ -463,6 +463,21 @@ def _small_collections(d: dict) -> list[dict]:
 
 
 def _query_speed(d: dict) -> list[dict]:
+    if "collections" in d:  # medians of whole processes, per collection (issue 33's goals)
+        rows = []
+        for c in d["collections"]:
+            h, ref = c["here"], c.get("reference")
+            one, after = h["one_query"]["wall_median_s"], h["batch"]["per_photo_after_first_s"]
+            r1 = ref["one_query"]["wall_median_s"] if ref else None
+            ra = ref["batch"]["per_photo_after_first_s"] if ref else None
+            note = "; anchor: the reference checkout, same run" if ref else ""
+            rows += [_headline(f"query, {c['collection_photos']}-photo collection: one photo, one process "
+                               f"(wall, median of {d['runs']})", one, r1, ratio(one, r1, 3) if ref else None, "s",
+                               f"goal <= 0.8 at 200 photos, 1.2 at 5,000{note}"),
+                     _headline(f"query, {c['collection_photos']}-photo collection: seconds per photo after the "
+                               f"first of {h['batch']['photos']} (one process, median of {d['runs']})", after, ra,
+                               ratio(after, ra, 3) if ref else None, "s", f"goal <= 0.2{note}")]
+        return rows
     per = d["batch_per_photo_s"][1:] or d["batch_per_photo_s"]
     cold = d["cold_s"]
     ref = d.get("reference")

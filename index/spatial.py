@@ -9,6 +9,8 @@ optimisation), as Philbin et al. (2007) re-rank a shortlist. Arrays in, arrays o
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 WordGroups = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -59,7 +61,12 @@ def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrenc
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     ua, sa, ca, oa = groups_a if groups_a is not None else word_groups(words_a)
     ub, sb, cb, ob = groups_b if groups_b is not None else word_groups(words_b)
-    common, xa, xb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
+    # the words of both, as np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
+    # finds them, by one binary search of b's sorted words in a's (no sort of both: a query
+    # does this for each of its 100 shortlisted photos)
+    pos = np.minimum(np.searchsorted(ua, ub), len(ua) - 1)
+    xb = np.flatnonzero(ua[pos] == ub)
+    xa = pos[xb]
     na, nb = ca[xa], cb[xb]
     keep = (na <= max_occurrence) & (nb <= max_occurrence)
     sa, sb, na, nb = sa[xa][keep], sb[xb][keep], na[keep], nb[keep]
@@ -76,7 +83,23 @@ def word_correspondences(words_a: np.ndarray, words_b: np.ndarray, max_occurrenc
 
 def _count_unique(ia: np.ndarray, ib: np.ndarray) -> int:
     # many-to-many word matches: an inlier set counts the features it uses, not the pairs
-    return int(min(len(np.unique(ia)), len(np.unique(ib))))
+    # (distinct feature indices, counted by bincount rather than two sorts)
+    if len(ia) == 0:
+        return 0
+    return int(min(np.count_nonzero(np.bincount(ia)), np.count_nonzero(np.bincount(ib))))
+
+
+@functools.lru_cache(maxsize=4096)
+def _hypotheses(n: int, max_hypotheses: int, seed: int) -> np.ndarray:
+    """The correspondences that propose transforms: all ``n``, or ``max_hypotheses`` of them
+    drawn without replacement by a generator of ``seed`` (a function of ``n`` alone, so drawn
+    once per ``n``: a query checks 100 photos)."""
+    if n <= max_hypotheses:
+        h = np.arange(n)
+    else:
+        h = np.random.default_rng(seed).choice(n, max_hypotheses, replace=False)
+    h.flags.writeable = False
+    return h
 
 
 def _cells(xy: np.ndarray, cell_px: float) -> int:
@@ -214,8 +237,7 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
     ls = np.log(np.maximum(kp_b[ib, 2], 1e-3) / np.maximum(kp_a[ia, 2], 1e-3)).astype(np.float32)
     dth = (kp_b[ib, 3] - kp_a[ia, 3]).astype(np.float32)
     cth, sth = np.cos(dth), np.sin(dth)
-    rng = np.random.default_rng(seed)
-    H = np.arange(P) if P <= max_hypotheses else rng.choice(P, max_hypotheses, replace=False)
+    H = _hypotheses(P, int(max_hypotheses), int(seed))
     s = np.exp(ls[H])
     c, si = s * cth[H], s * sth[H]
     # hypothesis h maps p -> [[c, -s], [s, c]] p + t, with t fixing its own correspondence

@@ -118,7 +118,7 @@ class WordLists:
         """
         import faiss
 
-        from index.executor import single_threaded
+        from index.threads import single_threaded
 
         X = np.ascontiguousarray(X, np.float32)
         out = np.empty(len(X), np.int32)

@@ -50,6 +50,9 @@ def cli() -> None:
 
 
 _FAST_EXIT = False
+# Commands that parallelize with threads of their own over small products: their BLAS and
+# OpenMP pools get one thread from the start (index.threads.start_single_threaded).
+SINGLE_THREADED_COMMANDS = ("query",)
 
 
 def skip_teardown() -> None:
@@ -72,6 +75,10 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(cli.get_help(click.Context(cli, info_name="placemine", **cli.context_settings)))
         sys.exit(0)
     _FAST_EXIT = False
+    if args[0] in SINGLE_THREADED_COMMANDS:
+        from index.threads import start_single_threaded
+
+        start_single_threaded()  # before anything loads numpy
     from index.processes import STOP_SIGNALS, interrupt_on_signals
 
     # SIGTERM and SIGHUP (the terminal closed) stop a command as Ctrl-C does: what finished is

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,7 +90,7 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
     # index loads rather than in the answer's path
     import sfm.localize  # noqa: F401
     import sfm.verify  # noqa: F401
-    from index.executor import single_threaded
+    from index.threads import single_threaded
 
     with single_threaded():  # finds the thread pools of the libraries now loaded, once
         pass
@@ -142,7 +143,6 @@ class _Verifier:
         self.pool.shutdown(wait=True)
 
     def submit(self, ids: list[int]) -> None:
-        from index.features import read_features
         from sfm.colmap import CameraSpec
         from sfm.nn import prepare_descriptors
         from sfm.verify import verify_query_pair
@@ -150,18 +150,19 @@ class _Verifier:
         todo = [int(i) for i in ids if int(i) not in self.futures]
         if not todo or not self.ok:
             return
-        feats = read_features(self.session.store, todo)
+        feats = self.session._features(todo)
         info = self.session._images(todo)
         mcfg = self.mcfg
 
         def one(iid: int):
-            kb, db = feats.get(iid, (None, None))
-            if kb is None or len(kb) < 2:
+            f = feats.get(iid)
+            if f is None or len(f.keypoints) < 2:
                 return None
-            w, h, f = info[iid][2:5]
-            cam = CameraSpec(w, h, float(f) if f is not None and np.isfinite(f) and f > 0 else None)
-            return verify_query_pair(self.qindex, self.kp, prepare_descriptors(db, mcfg.root_sift), kb,
-                                     (self.qcam, cam), mcfg)
+            if f.prepared is None:  # here, in the pool: the pairs prepare theirs in parallel
+                f.prepared = prepare_descriptors(f.descriptors, mcfg.root_sift)
+            w, h, fo = info[iid][2:5]
+            cam = CameraSpec(w, h, float(fo) if fo is not None and np.isfinite(fo) and fo > 0 else None)
+            return verify_query_pair(self.qindex, self.kp, f.prepared, f.keypoints, (self.qcam, cam), mcfg)
 
         for iid in todo:
             self.futures[iid] = self.pool.submit(one, iid)
@@ -178,6 +179,26 @@ class _Verifier:
                 inliers[iid] = int(m["n_inliers"])
                 matches[iid] = np.asarray(m["inliers"], np.int64)
         return inliers, matches
+
+
+class _Features:
+    """A collection photo's features as verification uses them (``prepared``: its
+    :func:`sfm.nn.prepare_descriptors`, made by the first pair that needs them)."""
+
+    __slots__ = ("keypoints", "descriptors", "prepared")
+
+    def __init__(self, keypoints: np.ndarray, descriptors: np.ndarray):
+        self.keypoints, self.descriptors, self.prepared = keypoints, descriptors, None
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.keypoints.nbytes + self.descriptors.nbytes
+                   + (self.descriptors.size * 4 if self.prepared is None else self.prepared.nbytes))
+
+
+# Features of the photos verified by the last queries of a batch, kept for the next ones:
+# queries of one place verify mostly the same photos (a photo of 2,400 features: 1.6 MB).
+FEATURE_CACHE_MB = 64
 
 
 class QuerySession:
@@ -199,8 +220,8 @@ class QuerySession:
     """
 
     def __init__(self, store: Store, cfg: QueryConfig = QueryConfig(), prefetch=()):
-        from index.executor import default_workers
         from index.features import collection_extract_config
+        from index.threads import default_workers
 
         self.store = store
         self.cfg = cfg
@@ -231,6 +252,10 @@ class QuerySession:
         self.ambiguous = ambiguous_paths(store)
         self._geo = None
         self._geo_failed: str | None = None
+        # what the queries of a batch share: image rows, component photos, verified features
+        self._image_rows: dict[int, tuple] = {}
+        self._place_photos: dict[int, list[tuple[str, str]]] = {}
+        self._feature_cache: OrderedDict[int, _Features] = OrderedDict()
         self.timings.update(load_index_s=t1 - t0, load_graph_s=time.perf_counter() - t1)
 
     def prefetch(self, photo: str | os.PathLike) -> None:
@@ -317,11 +342,39 @@ class QuerySession:
         return os.path.join(root, path) if path in self.ambiguous else path
 
     def _images(self, ids) -> dict[int, tuple]:
-        """``{image_id: (root, path, width, height, focal_px, lat_deg, lon_deg)}`` (NaN: NULL)."""
-        cols = ("root", "path", "width", "height", "focal_px", "lat_deg", "lon_deg")
-        r = read_images(self.store, ids, cols)
-        return {int(i): row for i, *row in zip(r["image_id"].tolist(), *(r[c].tolist() for c in cols),
-                                                 strict=True)}
+        """``{image_id: (root, path, width, height, focal_px, lat_deg, lon_deg)}`` (NaN: NULL),
+        read once per session."""
+        miss = sorted({int(i) for i in ids} - self._image_rows.keys())
+        if miss:
+            cols = ("root", "path", "width", "height", "focal_px", "lat_deg", "lon_deg")
+            r = read_images(self.store, miss, cols)
+            self._image_rows.update({int(i): tuple(row) for i, *row in zip(
+                r["image_id"].tolist(), *(r[c].tolist() for c in cols), strict=True)})
+        return {int(i): self._image_rows[int(i)] for i in ids if int(i) in self._image_rows}
+
+    def _features(self, ids: list[int]) -> dict[int, _Features]:
+        """Features of collection photos for verification, the last queries' kept (least
+        recently used out past :data:`FEATURE_CACHE_MB`)."""
+        from index.features import read_features
+
+        cache = self._feature_cache
+        miss = [i for i in ids if i not in cache]
+        if miss:
+            for i, (k, d) in read_features(self.store, miss).items():
+                cache[i] = _Features(k, d)
+        out = {}
+        for i in ids:
+            if i in cache:
+                cache.move_to_end(i)
+                out[i] = cache[i]
+        budget, total, old = FEATURE_CACHE_MB * 2**20, 0, []
+        for i in reversed(cache):  # newest first; the photos of this query always stay
+            total += cache[i].nbytes
+            if total > budget and i not in out:
+                old.append(i)
+        for i in old:
+            del cache[i]
+        return out
 
     # -- the query
 
@@ -366,7 +419,7 @@ class QuerySession:
         t["photo"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
         self_id = same[0] if same else None
-        from index.executor import single_threaded
+        from index.threads import single_threaded
 
         exhaustive = self.search.exhaustive
         # a small collection's every photo is scored, listed and verified
@@ -464,8 +517,10 @@ class QuerySession:
         cid = max(votes, key=lambda c: (votes[c], -c))
         members = self.comp_members[cid]
         rec_id = self.comp_model.get(cid)
-        r = read_images(self.store, members.tolist(), ("root", "path"))
-        rows = zip(r["root"].tolist(), r["path"].tolist(), strict=True)
+        rows = self._place_photos.get(int(cid))
+        if rows is None:
+            r = read_images(self.store, members.tolist(), ("root", "path"))
+            rows = self._place_photos[int(cid)] = list(zip(r["root"].tolist(), r["path"].tolist(), strict=True))
         return {"component_id": int(cid), "is_place": self.comp_is_place[cid], "n_images": int(len(members)),
                 "reconstruction_id": rec_id,
                 "n_registered": self.model_size.get(rec_id, 0) if rec_id is not None else 0,

@@ -82,6 +82,17 @@ def command_modules(modules: list[str] | None = None) -> dict[str, str]:
     return out
 
 
+def command_module(name: str, modules: list[str] | None = None) -> str | None:
+    """The module of command ``name`` as :func:`command_modules` finds it (the first module
+    that defines it), reading the modules' source only up to that one: the registry of
+    generated stage commands (last in the list) is not imported for a hand-written command
+    such as `placemine query`."""
+    for module in modules or COMMAND_MODULES:
+        if name in command_modules([module]):
+            return module
+    return None
+
+
 def load_commands(cli: click.Group, modules: list[str]) -> None:
     """Register every command of these modules on ``cli`` now (imports them all)."""
     for name in modules:
@@ -122,9 +133,9 @@ class LazyGroup(click.Group):
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands:
-            where = command_modules(self._modules)
-            if cmd_name in where:
-                self._load(where[cmd_name])
+            module = command_module(cmd_name, self._modules)
+            if module is not None:
+                self._load(module)
             if cmd_name not in self.commands:
                 self.load_all()
         return self.commands.get(cmd_name)

@@ -153,7 +153,13 @@ def test_index_runs_with_forwarded_settings(tmp_path, synth_small):
 
 def test_command_scan_matches_the_modules():
     """`placemine --help` lists commands read from the source without importing them; it must be true."""
-    from placemine.commands import COMMAND_MODULES, command_modules, load_commands, scan_commands
+    from placemine.commands import (
+        COMMAND_MODULES,
+        command_module,
+        command_modules,
+        load_commands,
+        scan_commands,
+    )
 
     g = click.Group()
     load_commands(g, COMMAND_MODULES)
@@ -161,6 +167,7 @@ def test_command_scan_matches_the_modules():
     assert set(g.commands) == set(scanned) and len(scanned) >= 15
     # the quick lookup of a command's module (running one command) finds the same
     assert command_modules() == {name: module for name, (module, _) in scanned.items()}
+    assert all(command_module(name) == module for name, (module, _) in scanned.items())
     for name, cmd in g.commands.items():
         assert cmd.get_short_help_str(200) == click.utils.make_default_short_help(scanned[name][1], 200), name
 

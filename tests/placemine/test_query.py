@@ -306,11 +306,15 @@ def test_geolocate_in_a_small_collection_has_its_instance_level(indexed):
 
 # Modules a query photo's answer never needs: plotting, dataframes, graphs and learning, the
 # cluster, the stages that build the index, and pyarrow's compute kernels (0.35 s of a cold
-# query when reading the Hamming embedding loaded them).
+# query when reading the Hamming embedding loaded them); the stage runner with its process
+# pool (multiprocessing) and the registry of stage commands; threadpoolctl (its BLAS and
+# OpenMP pools have one thread from the start).
 NOT_IMPORTED_BY_QUERY = ("scipy", "sklearn", "networkx", "plotly", "dask", "distributed", "pandas",
                          "matplotlib", "pyarrow.compute", "summarize", "placemine.explore",
                          "placemine.pipeline", "index.ingest", "index.pairs", "sfm.match", "sfm.tracks",
-                         "sfm.reconstruct", "sfm.export", "geoloc.stages")
+                         "sfm.reconstruct", "sfm.export", "geoloc.stages", "index.stage", "index.executor",
+                         "multiprocessing", "concurrent.futures.process", "placemine.registry", "threadpoolctl",
+                         "tqdm")
 
 
 def test_a_query_imports_only_what_it_uses(indexed, tmp_path):
