@@ -105,6 +105,19 @@ def test_command_line_names_a_placemine_command_without_its_db():
     assert command_line(["/usr/bin/python3", "job.py", "--n", "3"]) == "python3 job.py --n 3"
 
 
+# a writer's first step: six photos' features (what a reader counts)
+_SIX_PHOTOS = """
+        import numpy as np
+        from index.features import _write_chunk
+
+        rng = np.random.default_rng(0)
+        feats = [(i, np.zeros((50, 4), np.float32), rng.integers(0, 255, (50, 128)).astype(np.uint8), 1.0)
+                 for i in range(1, 7)]
+        with s.transaction():
+            _write_chunk(s, feats, [], "opencv-sift", 0)
+"""
+
+
 def _reader_wait(p: Path, w: subprocess.Popen, signal_line: str) -> float:
     """Seconds a reader waits for ``p`` once writer ``w`` printed ``signal_line``."""
     assert w.stdout.readline().strip() == "ready"
@@ -121,18 +134,11 @@ def test_a_reader_gets_in_during_a_long_computation_of_a_stage(tmp_path):
     """Vocabulary k-means (here made to take 8 s) touches no table: the writer does not hold
     the file through it, and a reader waits well under the computation (it waited all 8 s)."""
     p = tmp_path / "v.duckdb"
-    w = _writer(p, """
-        import numpy as np
-        from index.features import _write_chunk
+    w = _writer(p, _SIX_PHOTOS + """
         from index.vocab import read_vocabulary, run_vocab
         from index.vocab_settings import VocabConfig
         from index.vocabulary import Vocabulary
 
-        rng = np.random.default_rng(0)
-        feats = [(i, np.zeros((50, 4), np.float32), rng.integers(0, 255, (50, 128)).astype(np.uint8), 1.0)
-                 for i in range(1, 7)]
-        with s.transaction():
-            _write_chunk(s, feats, [], "opencv-sift", 0)
         fit = Vocabulary.fit
 
         def slow_fit(self, X, progress=None):
@@ -162,16 +168,8 @@ def test_a_reader_gets_in_while_a_stage_task_computes_in_the_writers_process(tmp
     """A stage run with one worker computes its tasks in the writing process (here one task of
     8 s): a reader gets the file meanwhile, not after the task."""
     p = tmp_path / "t.duckdb"
-    w = _writer(p, """
-        import numpy as np
-        from index.features import _write_chunk
+    w = _writer(p, _SIX_PHOTOS + """
         from index.stage import Chunks, Execution, run_chunked
-
-        rng = np.random.default_rng(0)
-        feats = [(i, np.zeros((50, 4), np.float32), rng.integers(0, 255, (50, 128)).astype(np.uint8), 1.0)
-                 for i in range(1, 7)]
-        with s.transaction():
-            _write_chunk(s, feats, [], "opencv-sift", 0)
 
         def task(i):
             print("computing", flush=True)
