@@ -30,13 +30,17 @@ collection photo is the goal's query; it is left out of its own answer). ``--ref
 CHECKOUT`` measures another checkout's code (e.g. main before a change) on the same
 databases and photos in the same run, and counts the answers that differ.
 
-The checkout's modules are byte-compiled first (``compileall``, as ``pip install`` does): with
-``PYTHONDONTWRITEBYTECODE`` set and no ``__pycache__``, every run would compile them again.
+Bytecode: the measured processes keep their compiled modules in a folder of their own per
+checkout (``PYTHONPYCACHEPREFIX`` under the temporary directory, written by the warm-up run),
+as an installed placemine has them; with ``PYTHONDONTWRITEBYTECODE`` set and no
+``__pycache__`` beside the sources every run would compile the project's modules again. The
+checkouts themselves are not written to.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -44,6 +48,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -51,11 +56,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from bench.measure import loadavg, result_path, run_started, write_report  # noqa: E402
 
-PACKAGES = ("index", "sfm", "geoloc", "summarize", "placemine")
+_PYCACHE = Path(tempfile.gettempdir()) / "placemine-query-speed-pycache"
 
 
 def _env(root: Path) -> dict:
-    return {**os.environ, "PYTHONPATH": str(root)}
+    env = {**os.environ, "PYTHONPATH": str(root),
+           "PYTHONPYCACHEPREFIX": str(_PYCACHE / hashlib.sha1(str(root).encode()).hexdigest()[:12])}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
 
 
 def _placemine(*args: str, root: Path = ROOT) -> subprocess.CompletedProcess:
@@ -79,13 +87,6 @@ def _median(xs: list[float]) -> float:
     return round(statistics.median(xs), 4)
 
 
-def compile_checkout(root: Path) -> None:
-    import compileall
-
-    for p in PACKAGES:
-        compileall.compile_dir(str(root / p), quiet=1)
-
-
 # --- one query's steps, in a process of its own -------------------------------------------------
 
 
@@ -106,6 +107,10 @@ def split_one(db: str, photo: str, launched: float) -> dict:
     import placemine.commands.query  # noqa: F401
     from index.store import Store
     from placemine.query import QuerySession, _prepare
+
+    # and what answering imports on the way (SIFT, search, verification, pose)
+    for m in ("index.photofiles", "index.features", "index.search", "index.vocab", "sfm.verify", "sfm.localize"):
+        __import__(m)
 
     mark("imports")
     store = Store(db, read_only=True)
@@ -280,6 +285,8 @@ def build(out: Path, workers: int) -> tuple[Path, list[Path]]:
 
 def main() -> None:
     if len(sys.argv) == 5 and sys.argv[1] == "--split":
+        # the code measured is PYTHONPATH's checkout (this one, or the reference), not ours
+        sys.path.remove(str(ROOT))  # our insert (the first one): PYTHONPATH's entry stays
         print(json.dumps(split_one(sys.argv[2], sys.argv[3], float(sys.argv[4]))))
         return
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -307,8 +314,6 @@ def main() -> None:
     if not collections:
         ap.error("give --collection DB PHOTOS, --db DB --photos ..., or --build OUT")
     roots = [ROOT] + ([Path(args.reference).resolve()] if args.reference else [])
-    for r in roots:
-        compile_checkout(r)
     from index.images import image_counts
     from index.store import Store
 

@@ -300,7 +300,11 @@ def run_pipeline(store: Store, photos: str | None, **options: Any) -> dict:
     ctx = StageContext(photos=photos, workers=opts.workers, dask_address=opts.dask_address,
                        progress=opts.progress)
     report: dict[str, Any] = {}
-    for spec, cfg in _plan(opts):
+    # loading every stage imports cv2, faiss, pycolmap, scipy, ... (seconds; a minute on a
+    # loaded machine) and touches no table: readers get the file meanwhile
+    with store.released():
+        plan = _plan(opts)
+    for spec, cfg in plan:
         out = {"skipped": "--skip"} if cfg is None else _run_one(store, spec, cfg, ctx, opts.isolate)
         report[spec.name] = out
         if opts.on_stage:
