@@ -136,8 +136,9 @@ class ExhaustiveSearch:
         return len(self.image_ids)
 
     def query(self, keypoints: np.ndarray, descriptors: np.ndarray, k: int | None = None,
-              exclude_image_id: int | None = None) -> list[Hit]:
+              exclude_image_id: int | None = None, assigned=None) -> list[Hit]:
         """Score every collection photo (see the class); the best ``k`` (default ``cfg.k``).
+        (``assigned`` is for :class:`VocabularySearch`'s signature: there are no words here.)
 
         Parameters
         ----------
@@ -192,11 +193,17 @@ class VocabularySearch:
         self.vocab = read_vocabulary(store)
         self.retriever = open_retriever(store, cfg)
 
+    def assign(self, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """A photo's words and Hamming signatures (:func:`index.retrieval.assign_query_words`):
+        what :meth:`query` needs of its descriptors, computable ahead of it (another thread:
+        the vocabulary is only read)."""
+        return assign_query_words(self.vocab, descriptors)
+
     def query(self, keypoints: np.ndarray, descriptors: np.ndarray, k: int | None = None,
-              exclude_image_id: int | None = None) -> list[Hit]:
-        """:meth:`Retriever.query` of a photo's features (its words assigned here); no features,
-        no hits."""
-        words, sigs = assign_query_words(self.vocab, descriptors)
+              exclude_image_id: int | None = None, assigned=None) -> list[Hit]:
+        """:meth:`Retriever.query` of a photo's features (its words assigned here, unless
+        ``assigned`` gives :meth:`assign` of them); no features, no hits."""
+        words, sigs = assigned if assigned is not None else self.assign(descriptors)
         if len(words) == 0:
             return []
         return self.retriever.query(np.asarray(keypoints, np.float32), words, k=k,

@@ -66,8 +66,10 @@ def _probe(path: Path) -> dict:
     return r
 
 
-def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, float, float]:
-    """Probe and extract one query photo: ``(meta, keypoints, descriptors, probe_s, extract_s)``.
+def _prepare(path: Path, extract_cfg, search=None) -> tuple:
+    """Probe and extract one query photo: ``(meta, keypoints, descriptors, probe_s, extract_s,
+    assigned, assign_s)``; ``assigned`` its words and signatures when ``search`` assigns them
+    (:meth:`index.search.VocabularySearch.assign`), else None.
 
     Raises
     ------
@@ -94,8 +96,13 @@ def _prepare(path: Path, extract_cfg) -> tuple[dict, np.ndarray, np.ndarray, flo
 
     with single_threaded():  # finds the thread pools of the libraries now loaded, once
         pass
-
-    return meta, kp, desc, t1 - t0, t2 - t1
+    assigned, t3 = None, time.perf_counter()
+    if getattr(search, "assign", None) is not None:
+        # the next photo of a batch gets its words here, in the prefetch thread, while the
+        # photo before it is verified (a tenth of its retrieval, off the answer's path)
+        with single_threaded():
+            assigned = search.assign(desc)
+    return meta, kp, desc, t1 - t0, t2 - t1, assigned, time.perf_counter() - t3
 
 
 # A camera centre in a geo-registered model is off by about the registration's residual: for
@@ -268,7 +275,9 @@ class QuerySession:
         if key not in self._prepared:
             if self._prep_pool is None:
                 self._prep_pool = ThreadPoolExecutor(1, thread_name_prefix="placemine-prefetch")
-            self._prepared[key] = self._prep_pool.submit(_prepare, Path(photo), self.extract_cfg)
+            # the first photo, prefetched while the index loads, gets its words in query()
+            self._prepared[key] = self._prep_pool.submit(_prepare, Path(photo), self.extract_cfg,
+                                                         getattr(self, "search", None))
 
     def close(self) -> None:
         """Stop prefetching (photos not started are dropped)."""
@@ -407,14 +416,15 @@ class QuerySession:
             level's estimate when it was needed, else None);
             ``exif_gps`` of the query; ``seconds`` per step (``photo``: waiting for the probe
             and extraction, which took ``probe`` and ``extract`` seconds, in a prefetch thread
-            when ``prefetched``).
+            when ``prefetched``; ``assign``: the words' assignment there, else 0 and part of
+            ``retrieve``).
         """
         cfg, store = self.cfg, self.store
         t = {"start": time.perf_counter()}
         path = Path(photo)
         pending = self._prepared.pop(str(photo), None)
-        meta, kp, desc, probe_s, extract_s = (pending.result() if pending is not None
-                                              else _prepare(path, self.extract_cfg))
+        meta, kp, desc, probe_s, extract_s, assigned, assign_s = (pending.result() if pending is not None
+                                                                  else _prepare(path, self.extract_cfg))
         # "photo": the wait for the probe and extraction (all of them unless prefetched)
         t["photo"] = time.perf_counter()
         same = image_ids_with_hash(store, meta["content_hash"])
@@ -425,7 +435,7 @@ class QuerySession:
         # a small collection's every photo is scored, listed and verified
         with single_threaded():
             found = self.search.query(kp, desc, k=len(self.search) if exhaustive else cfg.k,
-                                      exclude_image_id=self_id)
+                                      exclude_image_id=self_id, assigned=assigned)
         hits = [(h.image_id, h.score) for h in found]
         t["retrieve"] = time.perf_counter()
         ids = [h[0] for h in hits]
@@ -485,7 +495,8 @@ class QuerySession:
         seconds = {k: round(t[k] - t[p], 4) for p, k in zip(steps, steps[1:], strict=False)}
         seconds["total"] = round(t[steps[-1]] - t["start"], 4)
         # where the probe and extraction ran: here, or in the prefetch thread meanwhile
-        seconds.update(probe=round(probe_s, 4), extract=round(extract_s, 4), prefetched=pending is not None)
+        seconds.update(probe=round(probe_s, 4), extract=round(extract_s, 4), assign=round(assign_s, 4),
+                       prefetched=pending is not None)
         in_coll = None
         if self_id is not None:
             in_coll = {"image_id": self_id, "path": self.display_path(*info[self_id][:2])}
