@@ -213,6 +213,7 @@ class Store:
         a placemine writer announces itself and waits for the writer to pause
         (:data:`READ_WAIT_S`).
         """
+        self._tables_read_only = None  # a writer may have added tables while it was closed
         if self._lock is not None and not self._lock.wait_for_readers(WRITE_WAIT_S):
             raise StoreInUseError(f"database {self.path} is still read by another process after "
                                   f"{WRITE_WAIT_S:.0f} s; close it and rerun to resume")
@@ -423,9 +424,17 @@ class Store:
     # -- schema
 
     def _tables(self) -> set[str]:
+        # read-only, the tables cannot change while the file is open (no writer gets in): a
+        # query asks for them a few times, 3-14 ms each
+        cached = getattr(self, "_tables_read_only", None)
+        if cached is not None and self.read_only:
+            return cached
         rows = self.con.execute(
             "SELECT table_name FROM information_schema.tables WHERE table_schema = 'main'").fetchall()
-        return {r[0] for r in rows}
+        tables = {r[0] for r in rows}
+        if self.read_only:
+            self._tables_read_only = tables
+        return tables
 
     def _bootstrap(self) -> None:
         tables = self._tables()

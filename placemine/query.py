@@ -206,6 +206,8 @@ class _Features:
 # Features of the photos verified by the last queries of a batch, kept for the next ones:
 # queries of one place verify mostly the same photos (a photo of 2,400 features: 1.6 MB).
 FEATURE_CACHE_MB = 64
+# Image rows kept across a batch (a query reads about k of them).
+IMAGE_ROWS_KEPT = 50_000
 
 
 class QuerySession:
@@ -354,6 +356,8 @@ class QuerySession:
         """``{image_id: (root, path, width, height, focal_px, lat_deg, lon_deg)}`` (NaN: NULL),
         read once per session."""
         miss = sorted({int(i) for i in ids} - self._image_rows.keys())
+        if miss and len(self._image_rows) > IMAGE_ROWS_KEPT:
+            self._image_rows.clear()  # a batch of thousands of photos: bounded, not grown
         if miss:
             cols = ("root", "path", "width", "height", "focal_px", "lat_deg", "lon_deg")
             r = read_images(self.store, miss, cols)
