@@ -148,6 +148,14 @@ def score_answers(answers: list[dict], photos_dir: Path) -> dict | None:
     if found is None:
         return None
     base, gt = found
+    # the answers name photos relative to the folder the collection was ingested from, which
+    # may be below the ground truth's: look them up by their trailing path components
+    by_tail: dict[str, str | None] = {}
+    for key in gt:
+        parts = key.split("/")
+        for i in range(len(parts)):
+            tail = "/".join(parts[i:])
+            by_tail[tail] = key if tail not in by_tail else None
     right, posed, err_m, methods = 0, 0, [], {}
     for a in answers:
         truth = gt.get(os.path.relpath(a["photo"], base))
@@ -157,7 +165,7 @@ def score_answers(answers: list[dict], photos_dir: Path) -> dict | None:
         if truth["place"] is None:
             right += place is None
         elif place is not None and place.get("photos"):
-            labels = [gt.get(p, {}).get("place") for p in place["photos"]]
+            labels = [gt[by_tail[p]]["place"] if by_tail.get(p) else None for p in place["photos"]]
             right += labels.count(truth["place"]) > len(labels) / 2
         posed += a["pose"] is not None
         loc = a["location"]
