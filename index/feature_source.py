@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Callable, Iterable
 
 import numpy as np
@@ -139,7 +140,9 @@ class FeatureArena:
 
 
 def _signatures(blob) -> np.ndarray | None:
-    # NULL comes back from fetchnumpy as the masked constant (None or NaN elsewhere)
-    if blob is None or blob is np.ma.masked or (isinstance(blob, float) and np.isnan(blob)):
+    # NULL comes back from fetchnumpy as the masked constant (None or NaN elsewhere); without
+    # numpy.ma loaded there is none (and `np.ma` would load it: 20-90 ms of a cold query)
+    ma = sys.modules.get("numpy.ma")
+    if blob is None or (ma is not None and blob is ma.masked) or (isinstance(blob, float) and np.isnan(blob)):
         return None
     return decode_array(blob, np.uint64)

@@ -451,11 +451,6 @@ def run_extract(store: Store, cfg: ExtractConfig = ExtractConfig(), workers: int
 # --- readers -----------------------------------------------------------------------------------
 
 
-def _is_null(blob) -> bool:
-    # NULL comes back from fetchnumpy as the masked constant
-    return blob is None or blob is np.ma.masked
-
-
 def read_arrays(store: Store, image_ids: list[int], descriptors: bool = True
                 ) -> dict[int, tuple[np.ndarray, np.ndarray | None]]:
     """Keypoints (and descriptors) of the given photos: one query per table, blocks joined.
@@ -468,27 +463,32 @@ def read_arrays(store: Store, image_ids: list[int], descriptors: bool = True
     dict of int -> (keypoints (N, 4) float32, descriptors (N, 128) uint8 or None when not
     asked for); photos without a ``features`` row are absent.
     """
-    cols = "keypoints, descriptors" if descriptors else "keypoints, NULL::BLOB AS descriptors"
+    # No NULL comes back (the arrays of a photo stored in blocks are NULL in its features row):
+    # a column with NULLs is a masked array, and the first one loads numpy.ma (a tenth of the
+    # first query's answer on a loaded machine)
+    arrays = ("coalesce(keypoints, ''::BLOB) AS keypoints, coalesce(descriptors, ''::BLOB) AS descriptors"
+              if descriptors else "coalesce(keypoints, ''::BLOB) AS keypoints")
     ids = [int(i) for i in image_ids]
-    rows = store.query_df(f"SELECT image_id, {cols} FROM features WHERE image_id IN "
-                          "(SELECT unnest(?::INTEGER[]))", [ids])
+    rows = store.query_df(f"SELECT image_id, keypoints IS NULL AS in_blocks, {arrays} FROM features "
+                          "WHERE image_id IN (SELECT unnest(?::INTEGER[]))", [ids])
     out: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
     blocked = []
-    for i, kb, db in zip(rows["image_id"], rows["keypoints"], rows["descriptors"], strict=True):
-        if _is_null(kb):
+    for j, (i, in_blocks, kb) in enumerate(zip(rows["image_id"], rows["in_blocks"], rows["keypoints"], strict=True)):
+        if in_blocks:
             blocked.append(int(i))
         else:
             out[int(i)] = (decode_array(kb, np.float32, (4,)),
-                           decode_array(db, np.uint8, (128,)) if descriptors else None)
+                           decode_array(rows["descriptors"][j], np.uint8, (128,)) if descriptors else None)
     if blocked:
+        cols = "keypoints, descriptors" if descriptors else "keypoints"
         b = store.query_df(f"SELECT image_id, {cols} FROM feature_blocks WHERE image_id IN "
                            "(SELECT unnest(?::INTEGER[])) ORDER BY image_id, block", [blocked])
         kp: dict[int, list] = {i: [] for i in blocked}
         de: dict[int, list] = {i: [] for i in blocked}
-        for i, kb, db in zip(b["image_id"], b["keypoints"], b["descriptors"], strict=True):
+        for j, (i, kb) in enumerate(zip(b["image_id"], b["keypoints"], strict=True)):
             kp[int(i)].append(decode_array(kb, np.float32, (4,)))
             if descriptors:
-                de[int(i)].append(decode_array(db, np.uint8, (128,)))
+                de[int(i)].append(decode_array(b["descriptors"][j], np.uint8, (128,)))
         for i in blocked:  # a photo with no feature has no block
             out[i] = (np.concatenate(kp[i]) if kp[i] else np.zeros((0, 4), np.float32),
                       (np.concatenate(de[i]) if de[i] else np.zeros((0, 128), np.uint8)) if descriptors else None)

@@ -65,20 +65,27 @@ def read_images(store: Store, image_ids: Iterable[int] | None = None,
     out: dict[str, np.ndarray] = {}
     for c in cols:
         v = rows[c]
+        # a column with NULLs comes back masked; one without, plain (and numpy.ma, which a
+        # query would load for nothing, stays unloaded: 20-90 ms)
+        mask = np.ma.getmaskarray(v) if hasattr(v, "mask") else None
+        data = np.asarray(v.data if mask is not None else v)
         if c in _FLOAT:
-            out[c] = np.ma.asarray(v).astype(np.float64).filled(np.nan)
-        elif c in _INT:
-            out[c] = np.asarray(np.ma.asarray(v).filled(0), _INT[c])
-        elif c == "orientation":
-            out[c] = np.asarray(np.ma.asarray(v).filled(0), np.int16)
+            a = data.astype(np.float64)
+            if mask is not None:
+                a[mask] = np.nan
+        elif c in _INT or c == "orientation":
+            a = np.asarray(data, _INT.get(c, np.int16))
+            if mask is not None:
+                a[mask] = 0
         elif c in ("taken_at", "ingested_at"):
-            m = np.ma.asarray(v)
-            out[c] = np.where(np.ma.getmaskarray(m), np.datetime64("NaT"), m.data).astype("datetime64[us]")
+            a = data.astype("datetime64[us]")
+            if mask is not None:
+                a[mask] = np.datetime64("NaT")
         else:
-            m = np.ma.asarray(v)
-            a = np.asarray(m.data, dtype=object)
-            a[np.ma.getmaskarray(m)] = None
-            out[c] = a
+            a = np.asarray(data, dtype=object)
+            if mask is not None:
+                a[mask] = None
+        out[c] = a
     return out
 
 
