@@ -58,6 +58,10 @@ def _call(fn: Callable, item: Any) -> Any:
             trim_heap()  # what the task freed goes back before the next one (see trim_heap)
 
 
+def _started() -> None:
+    """A first task that only starts a worker (see ``Executor.idle_context``)."""
+
+
 def _limit_loaded_libraries() -> None:
     # faiss' OpenMP pool and OpenCV's thread pool exist once their library is loaded; a task's
     # module may load them after the initializer ran (unpickling the task imports it), so each
@@ -255,10 +259,12 @@ class Executor:
         Called every :data:`IDLE_S` while local workers compute and no result has come (the
         stage runner lets a waiting reader into the database then: a place's mapping can
         take minutes).
-    in_process : callable, optional
-        With ``workers=1``: a context manager factory each task runs inside (the stage runner
-        gives :meth:`index.store.Store.released`, so a reader gets the database while a task
-        computes in this process).
+    idle_context : callable, optional
+        A context manager factory for what the coordinator does without touching its data:
+        each task run in this process (``workers=1``) and the start of the worker processes
+        (the forkserver imports the stage's modules first: seconds, a minute on a loaded
+        machine). The stage runner gives :meth:`index.store.Store.released`, so a reader gets
+        the database meanwhile.
     """
 
     def __init__(self, workers: int | None = None, dask_address: str | None = None,
@@ -267,7 +273,7 @@ class Executor:
         self.dask_address = dask_address
         self.max_pending = max_pending or max(4, 4 * self.workers)
         self.on_idle: Callable[[], Any] | None = None
-        self.in_process: Callable[[], contextlib.AbstractContextManager] | None = None
+        self.idle_context: Callable[[], contextlib.AbstractContextManager] | None = None
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
         """Yield ``(item, result)`` as results complete (order not guaranteed).
@@ -278,11 +284,14 @@ class Executor:
             yield from self._map_dask(fn, items)
         elif self.workers <= 1:
             for it in items:
-                with self.in_process() if self.in_process is not None else contextlib.nullcontext():
+                with self._idle():
                     res = _call(fn, it)
                 yield it, res
         else:
             yield from self._map_processes(fn, items)
+
+    def _idle(self) -> contextlib.AbstractContextManager:
+        return self.idle_context() if self.idle_context is not None else contextlib.nullcontext()
 
     def _map_processes(self, fn, items):
         it = iter(items)
@@ -297,6 +306,9 @@ class Executor:
         with ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_init,
                                  mp_context=ctx) as pool:
             try:
+                if self.idle_context is not None:
+                    with self._idle():  # the forkserver and a first worker start here
+                        pool.submit(_started).result()
                 yield from self._pool_loop(pool, fn, it)
             except BaseException:
                 # Ctrl-C in the coordinator, the consumer closing the stream after a failed

@@ -268,10 +268,11 @@ class _ChunkBuffer:
 def _drive(buf: _ChunkBuffer, ex: Any, task: Callable[[Any], Any]) -> None:
     """The loop: results in, chunks out, the last partial chunk at the end."""
     # while the workers compute, a reader waiting for the file gets it (see index.dblock)
-    lend = isinstance(ex, Executor) and ex.on_idle is None and ex.in_process is None
+    lend = isinstance(ex, Executor) and ex.on_idle is None and ex.idle_context is None
     if lend:
         ex.on_idle = buf.store.let_readers_in
-        ex.in_process = buf.store.released  # tasks run here (workers=1): the same, meanwhile
+        # tasks run here (workers=1), the workers' start: the same, meanwhile
+        ex.idle_context = buf.store.released
     try:
         for (seq, item), res in ex.map(functools.partial(_sequenced, task), buf.to_execute()):
             buf.ready[seq] = (item, res)
@@ -282,7 +283,7 @@ def _drive(buf: _ChunkBuffer, ex: Any, task: Callable[[Any], Any]) -> None:
         return
     finally:
         if lend:
-            ex.on_idle = ex.in_process = None
+            ex.on_idle = ex.idle_context = None
 
 
 def run_chunked(store: Store, run: Run | None, work: Chunks, execution: Execution = Execution()) -> dict:
