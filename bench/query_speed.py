@@ -28,7 +28,8 @@ photo). Every figure is printed with the load average at its start and end.
 The query photos are ``--n`` of the collection's photos at an even stride (a 640x480
 collection photo is the goal's query; it is left out of its own answer). ``--reference
 CHECKOUT`` measures another checkout's code (e.g. main before a change) on the same
-databases and photos in the same run, and counts the answers that differ.
+databases and photos in the same run, its runs alternating with this checkout's (A B A B ...),
+and counts the answers that differ.
 
 Bytecode: the measured processes keep their compiled modules in a folder of their own per
 checkout (``PYTHONPYCACHEPREFIX`` under the temporary directory, written by the warm-up run),
@@ -194,79 +195,99 @@ def pick_photos(spec: list[str], n: int) -> list[Path]:
     return photos[::step][:n]
 
 
-def measure(root: Path, db: Path, photos: list[Path], photos_dir: Path | None, runs: int, label: str) -> dict:
-    """One query, the batch, the split and the answers of ``root``'s code on one collection."""
+def measure(roots: list[Path], db: Path, photos: list[Path], photos_dir: Path | None, runs: int) -> list[dict]:
+    """One query, the batch, the split and the answers of each checkout's code on one collection.
+
+    With several checkouts (this one and a reference) each run goes through every checkout in
+    turn (A B A B ...), so a machine whose load drifts slows both alike: their ratio compares
+    figures taken side by side.
+    """
     py = sys.executable
+    labels = ["" if i == 0 else "reference: " for i in range(len(roots))]
     gt = _ground_truth(photos_dir) if photos_dir else None
     one = photos[0]
     if gt is not None:  # the first photo of a place (a distractor answers with less work)
         base, truth = gt
         one = next((p for p in photos if (truth.get(os.path.relpath(p, base)) or {}).get("place")), one)
+    outs: list[dict] = [{"one_photo": str(one)} for _ in roots]
+
     cmd1 = [py, "-m", "placemine", "query", str(one), "--db", str(db), "--json"]
-    out: dict = {"one_photo": str(one)}
     la0 = loadavg()
-    _timed_run(cmd1, root)  # warm-up: the page cache
-    one_runs = [_timed_run(cmd1, root)[:2] for _ in range(runs)]
-    out["one_query"] = {"wall_s": [round(w, 4) for w, _ in one_runs], "cpu_s": [round(c, 4) for _, c in one_runs],
-                        "wall_median_s": _median([w for w, _ in one_runs]),
-                        "cpu_median_s": _median([c for _, c in one_runs]), "loadavg": [la0, loadavg()]}
-    o = out["one_query"]
-    print(f"{label}one query ({one.name}, {runs} runs): wall median {o['wall_median_s']:.3f} s "
-          f"(min {min(o['wall_s']):.3f}, max {max(o['wall_s']):.3f}), CPU median {o['cpu_median_s']:.3f} s; "
-          f"load {la0[0]:.2f} -> {loadavg()[0]:.2f}")
+    for root in roots:
+        _timed_run(cmd1, root)  # warm-up: the page cache, the bytecode
+    one_runs: list[list] = [[] for _ in roots]
+    for _ in range(runs):
+        for i, root in enumerate(roots):
+            one_runs[i].append(_timed_run(cmd1, root)[:2])
+    la1 = loadavg()
+    for out, rs, label in zip(outs, one_runs, labels, strict=True):
+        out["one_query"] = {"wall_s": [round(w, 4) for w, _ in rs], "cpu_s": [round(c, 4) for _, c in rs],
+                            "wall_median_s": _median([w for w, _ in rs]),
+                            "cpu_median_s": _median([c for _, c in rs]), "loadavg": [la0, la1]}
+        o = out["one_query"]
+        print(f"{label}one query ({one.name}, {runs} runs): wall median {o['wall_median_s']:.3f} s "
+              f"(min {min(o['wall_s']):.3f}, max {max(o['wall_s']):.3f}), CPU median {o['cpu_median_s']:.3f} s; "
+              f"load {la0[0]:.2f} -> {la1[0]:.2f}")
 
     cmdn = [py, "-m", "placemine", "query", *map(str, photos), "--db", str(db), "--json"]
     la0 = loadavg()
-    batch_runs, answers = [], None
+    batch_runs: list[list] = [[] for _ in roots]
+    answers: list = [None for _ in roots]
     for _ in range(runs):
-        w, c, r = _timed_run(cmdn, root)
-        batch_runs.append((w, c))
-        answers = json.loads(r.stdout)
-    answers = answers if isinstance(answers, list) else [answers]
-    wall = _median([w for w, _ in batch_runs])
+        for i, root in enumerate(roots):
+            w, c, r = _timed_run(cmdn, root)
+            batch_runs[i].append((w, c))
+            answers[i] = json.loads(r.stdout)
+    la1 = loadavg()
     n = len(photos)
-    after = (wall - o["wall_median_s"]) / (n - 1) if n > 1 else None
-    own = [a["seconds"]["total"] for a in answers[1:]] or [answers[0]["seconds"]["total"]]
-    out["batch"] = {"photos": n, "wall_s": [round(w, 4) for w, _ in batch_runs],
-                    "cpu_s": [round(c, 4) for _, c in batch_runs], "wall_median_s": wall,
-                    "cpu_median_s": _median([c for _, c in batch_runs]),
-                    "per_photo_after_first_s": round(after, 4) if after is not None else None,
-                    "answer_total_after_first_mean_s": round(sum(own) / len(own), 4), "loadavg": [la0, loadavg()]}
-    b = out["batch"]
-    print(f"{label}batch of {n} ({runs} runs): wall median {wall:.3f} s, CPU median {b['cpu_median_s']:.3f} s; "
-          f"per photo after the first {after:.3f} s (batch - one query) / {n - 1}; the answers' own "
-          f"seconds after the first: mean {b['answer_total_after_first_mean_s']:.3f} s; "
-          f"load {la0[0]:.2f} -> {loadavg()[0]:.2f}")
+    for i, (out, rs, label) in enumerate(zip(outs, batch_runs, labels, strict=True)):
+        ans = answers[i] if isinstance(answers[i], list) else [answers[i]]
+        wall = _median([w for w, _ in rs])
+        after = (wall - out["one_query"]["wall_median_s"]) / (n - 1) if n > 1 else None
+        own = [a["seconds"]["total"] for a in ans[1:]] or [ans[0]["seconds"]["total"]]
+        out["batch"] = {"photos": n, "wall_s": [round(w, 4) for w, _ in rs],
+                        "cpu_s": [round(c, 4) for _, c in rs], "wall_median_s": wall,
+                        "cpu_median_s": _median([c for _, c in rs]),
+                        "per_photo_after_first_s": round(after, 4) if after is not None else None,
+                        "answer_total_after_first_mean_s": round(sum(own) / len(own), 4), "loadavg": [la0, la1]}
+        b = out["batch"]
+        print(f"{label}batch of {n} ({runs} runs): wall median {wall:.3f} s, CPU median {b['cpu_median_s']:.3f} s; "
+              f"per photo after the first {after:.3f} s (batch - one query) / {n - 1}; the answers' own "
+              f"seconds after the first: mean {b['answer_total_after_first_mean_s']:.3f} s; "
+              f"load {la0[0]:.2f} -> {la1[0]:.2f}")
+        out["answers"] = ans
 
     la0 = loadavg()
-    splits = []
+    splits: list[list] = [[] for _ in roots]
     for _ in range(runs):
-        r = subprocess.run([py, str(Path(__file__).resolve()), "--split", str(db), str(one), repr(time.time())],
-                           capture_output=True, text=True, env=_env(root), cwd=str(root))
-        if r.returncode:
-            sys.exit(f"--split failed:\n{r.stderr[-3000:]}")
-        splits.append(json.loads(r.stdout.strip().splitlines()[-1]))
-    names = [k for k in splits[0] if k != "answer_steps_s"]
-    out["split"] = {k: {"wall_median_s": _median([s[k]["wall_s"] for s in splits]),
-                        "cpu_median_s": _median([s[k]["cpu_s"] for s in splits])} for k in names}
-    out["split"]["answer_steps_median_s"] = {k: _median([s["answer_steps_s"][k] for s in splits])
-                                             for k in splits[0]["answer_steps_s"]}
-    out["split"]["loadavg"] = [la0, loadavg()]
-    sp = out["split"]
-    print(f"{label}one query's steps one after the other ({runs} fresh processes, medians; wall / CPU s): "
-          + ", ".join(f"{k} {sp[k]['wall_median_s']:.3f} / {sp[k]['cpu_median_s']:.3f}" for k in names)
-          + f"; total {sum(sp[k]['wall_median_s'] for k in names):.3f} / "
-          f"{sum(sp[k]['cpu_median_s'] for k in names):.3f}; load {la0[0]:.2f} -> {loadavg()[0]:.2f}")
-    print(f"{label}  the answer's steps (s): " + ", ".join(f"{k} {v:.3f}" for k, v in sp["answer_steps_median_s"].items()))
-
-    out["answers"] = answers
-    score = score_answers(answers, photos_dir) if photos_dir else None
-    out["score"] = score
-    if score:
-        print(f"{label}answers: {score['places_right']}/{score['photos']} places right, {score['posed']} posed, "
-              f"{score['located']} located ({score['location_methods']}), location error median "
-              f"{score['location_error_median_m']} m, max {score['location_error_max_m']} m")
-    return out
+        for i, root in enumerate(roots):
+            r = subprocess.run([py, str(Path(__file__).resolve()), "--split", str(db), str(one), repr(time.time())],
+                               capture_output=True, text=True, env=_env(root), cwd=str(root))
+            if r.returncode:
+                sys.exit(f"--split failed:\n{r.stderr[-3000:]}")
+            splits[i].append(json.loads(r.stdout.strip().splitlines()[-1]))
+    la1 = loadavg()
+    for out, sps, label in zip(outs, splits, labels, strict=True):
+        names = [k for k in sps[0] if k != "answer_steps_s"]
+        out["split"] = {k: {"wall_median_s": _median([s[k]["wall_s"] for s in sps]),
+                            "cpu_median_s": _median([s[k]["cpu_s"] for s in sps])} for k in names}
+        out["split"]["answer_steps_median_s"] = {k: _median([s["answer_steps_s"][k] for s in sps])
+                                                 for k in sps[0]["answer_steps_s"]}
+        out["split"]["loadavg"] = [la0, la1]
+        sp = out["split"]
+        print(f"{label}one query's steps one after the other ({runs} fresh processes, medians; wall / CPU s): "
+              + ", ".join(f"{k} {sp[k]['wall_median_s']:.3f} / {sp[k]['cpu_median_s']:.3f}" for k in names)
+              + f"; total {sum(sp[k]['wall_median_s'] for k in names):.3f} / "
+              f"{sum(sp[k]['cpu_median_s'] for k in names):.3f}; load {la0[0]:.2f} -> {la1[0]:.2f}")
+        print(f"{label}  the answer's steps (s): "
+              + ", ".join(f"{k} {v:.3f}" for k, v in sp["answer_steps_median_s"].items()))
+        score = score_answers(out["answers"], photos_dir) if photos_dir else None
+        out["score"] = score
+        if score:
+            print(f"{label}answers: {score['places_right']}/{score['photos']} places right, {score['posed']} posed, "
+                  f"{score['located']} located ({score['location_methods']}), location error median "
+                  f"{score['location_error_median_m']} m, max {score['location_error_max_m']} m")
+    return outs
 
 
 def build(out: Path, workers: int) -> tuple[Path, list[Path]]:
@@ -332,17 +353,19 @@ def main() -> None:
         with Store(db, read_only=True) as s:
             n_coll = image_counts(s)["images"]
         print(f"\n== {db}: {n_coll} photos; {len(photos)} query photos from {photos_dir or 'the list given'}")
+        got = measure(roots, db, photos, photos_dir, args.runs)
         row = {"db": str(db), "collection_photos": n_coll, "query_photos": [str(p) for p in photos],
-               "here": measure(ROOT, db, photos, photos_dir, args.runs, "")}
+               "here": got[0]}
         if args.reference:
-            ref = measure(roots[1], db, photos, photos_dir, args.runs, "reference: ")
-            same = sum(_strip(a) == _strip(b) for a, b in zip(row["here"]["answers"], ref["answers"], strict=True))
-            h, f = row["here"], ref
-            print(f"this code / reference, same run: one query {h['one_query']['wall_median_s'] / f['one_query']['wall_median_s']:.3f}x "
-                  f"wall, {h['one_query']['cpu_median_s'] / f['one_query']['cpu_median_s']:.3f}x CPU; batch "
-                  f"{h['batch']['wall_median_s'] / f['batch']['wall_median_s']:.3f}x wall; "
+            h, f = got
+            same = sum(_strip(a) == _strip(b) for a, b in zip(h["answers"], f["answers"], strict=True))
+            print(f"this code / reference, same run, runs alternating: one query "
+                  f"{h['one_query']['wall_median_s'] / f['one_query']['wall_median_s']:.3f}x wall, "
+                  f"{h['one_query']['cpu_median_s'] / f['one_query']['cpu_median_s']:.3f}x CPU; batch "
+                  f"{h['batch']['wall_median_s'] / f['batch']['wall_median_s']:.3f}x wall, "
+                  f"{h['batch']['cpu_median_s'] / f['batch']['cpu_median_s']:.3f}x CPU; "
                   f"same answers (all but seconds) for {same}/{len(photos)} photos")
-            row["reference"] = {"root": str(roots[1]), **ref, "same_answers": same}
+            row["reference"] = {"root": str(roots[1]), **f, "same_answers": same}
         report["collections"].append(row)
     print(f"\ngrowth (medians of {args.runs} runs; wall s):")
     print(f"  {'photos':>7}  {'one query':>9}  {'batch per photo after the first':>32}")
