@@ -456,6 +456,13 @@ def _explore_mixed(d: dict) -> list[dict]:
                       f"{len(d.get('console_errors') or {})}, network requests {len(d.get('network_requests') or {})}")]
 
 
+def _reader_waits(d: dict) -> list[dict]:
+    a = d["all"]
+    return [_headline("readers while `placemine index` writes: largest wait of a read-only open (s)", a["max_s"],
+                      None, None, "s", f"median {a['median_s']:.3f} s over {a['reads']} reads; "
+                      f"{len(d.get('refused') or [])} refused; goal: a few seconds")]
+
+
 def _small_collections(d: dict) -> list[dict]:
     return [_headline(f"{r['photos']} photos: seconds retrieval saves net (matching saved - vocab - retrieve)",
                       r["net_saved_s"], None, None, "s",
@@ -770,6 +777,7 @@ SOURCES = [
     ("explore_mixed.json", "explore_mixed.py", _explore_mixed),
     ("small_collections.json", "small_collections.py", _small_collections),
     ("query_speed.json", "query_speed.py", _query_speed),
+    ("reader_waits.json", "reader_waits.py", _reader_waits),
     ("incremental.json", "incremental.py --photos 240", _incremental),
     ("incremental_1000.json", "incremental.py --photos 1000", _incremental),
     ("scale.json", "scale.py --sizes 500,1000,5000 (a clean-clone CI at nice 19 beside the 5,000), "
