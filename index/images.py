@@ -62,31 +62,26 @@ def read_images(store: Store, image_ids: Iterable[int] | None = None,
     if where:
         sql += " WHERE " + " AND ".join(where)
     rows = store.con.execute(sql + " ORDER BY image_id", params).fetchnumpy()
-    out: dict[str, np.ndarray] = {}
-    for c in cols:
-        v = rows[c]
-        # a column with NULLs comes back masked; one without, plain (and numpy.ma, which a
-        # query would load for nothing, stays unloaded: 20-90 ms)
-        mask = np.ma.getmaskarray(v) if hasattr(v, "mask") else None
-        data = np.asarray(v.data if mask is not None else v)
-        if c in _FLOAT:
-            a = data.astype(np.float64)
-            if mask is not None:
-                a[mask] = np.nan
-        elif c in _INT or c == "orientation":
-            a = np.asarray(data, _INT.get(c, np.int16))
-            if mask is not None:
-                a[mask] = 0
-        elif c in ("taken_at", "ingested_at"):
-            a = data.astype("datetime64[us]")
-            if mask is not None:
-                a[mask] = np.datetime64("NaT")
-        else:
-            a = np.asarray(data, dtype=object)
-            if mask is not None:
-                a[mask] = None
-        out[c] = a
-    return out
+    return {c: _column(c, rows[c]) for c in cols}
+
+
+def _column(c: str, v: np.ndarray) -> np.ndarray:
+    """One fetched column of ``images`` with its NULLs filled (NaN, 0, NaT or None)."""
+    # a column with NULLs comes back masked; one without, plain (and numpy.ma, which a query
+    # would load for nothing, stays unloaded: 20-90 ms)
+    mask = np.ma.getmaskarray(v) if hasattr(v, "mask") else None
+    data = np.asarray(v.data if mask is not None else v)
+    if c in _FLOAT:
+        a, fill = data.astype(np.float64), np.nan
+    elif c in _INT or c == "orientation":
+        a, fill = np.asarray(data, _INT.get(c, np.int16)), 0
+    elif c in ("taken_at", "ingested_at"):
+        a, fill = data.astype("datetime64[us]"), np.datetime64("NaT")
+    else:
+        a, fill = np.asarray(data, dtype=object), None
+    if mask is not None:
+        a[mask] = fill
+    return a
 
 
 def image_file(root: str, path: str) -> str:
