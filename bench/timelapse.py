@@ -314,8 +314,8 @@ def part_time(base: Path, rep: dict) -> None:
     for c in res["changes"]:
         if c.get("measured"):
             print(f"  time: view {c['view_cluster']}, {c['kind']} change on {c['date'][:10]} ({c['region_px']} px): "
-                  f"absent in {c['absent_before']:.1%} of {c['frames_before']} frames before, present in "
-                  f"{c['present_after']:.1%} of {c['frames_after']} after")
+                  f"absent in {c['absent_before']} of {c['frames_before']} frames before, present in "
+                  f"{c['present_after']} of {c['frames_after']} after (shares; None: no frame)")
         else:
             print(f"  time: view {c.get('view_cluster')}, change on {c.get('date', '')[:10]}: not measured ({c['why']})")
 
