@@ -727,6 +727,20 @@ def _timelapse(d: dict) -> list[dict]:
     return out
 
 
+def _explore_viewer(d: dict) -> list[dict]:
+    b = d.get("browser", {})
+    return [
+        _headline(f"photo viewer on a {d['photos']:,}-photo model: page bytes (views file loaded on the first box)",
+                  d["page_bytes"], None, None, "B", f"without the viewer {d['page_bytes_without_viewer']:,}; "
+                  f"views file {d['views_file_bytes']:,}"),
+        _headline("  page load in headless Chromium, wall", b.get("load_seconds"), None, None, "s",
+                  f"CPU {b.get('load_cpu_seconds')} s at load {b.get('loadavg_at_load')}"),
+        _headline("  photos-of a drawn box in the page (after the first)", b.get("photos_of_seconds"), None, None, "s",
+                  f"first {b.get('photos_of_first_seconds (loads the views file)')} s; "
+                  f"{b.get('path_photos')}-photo path {b.get('path_seconds')} s"),
+    ]
+
+
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
     ("sfm_strecha.json", "sfm_strecha.py", _sfm_strecha),
@@ -795,6 +809,7 @@ SOURCES = [
     ("retrieval_assign_lists.json", "retrieval_unseen.py --sets tune62 validation --variants default "
                                     "--assign exact hnsw lists --no-anchor", _retrieval_assign),
     ("timelapse.json", "timelapse.py", _timelapse),
+    ("explore_viewer.json", "explore_viewer.py", _explore_viewer),
 ]
 # The JSONs under bench/results/ that hold no benchmark run: pycolmap anchor figures other scripts read.
 NOT_RUNS = ("anchors.json", "anchors_sfm.json")
