@@ -139,11 +139,11 @@ def read_candidate_pairs(store: Store) -> dict[str, np.ndarray]:
                    CASE WHEN source <> 'expansion' AND score >= 1 THEN floor(score) ELSE 0 END AS n_inliers,
                    CASE WHEN source = 'expansion' THEN score ELSE 0 END AS n_shared
             FROM candidate_pairs ORDER BY image_id_a, image_id_b""")
-        # the score as the v8 migration rewrites it (a probability from the cosine and inliers)
+        # the score as the v8 migration rewrites it (the 'logistic' fusion of the cosine and inliers)
         ret = np.asarray(r["source"]) == "retrieval"
         score = np.asarray(r["score"], np.float64).copy()
         score[ret] = fuse_scores(np.asarray(r["tfidf"], np.float64)[ret], np.asarray(r["n_inliers"])[ret],
-                                 RetrieveConfig())
+                                 RetrieveConfig(), fusion="logistic")
         r["score"] = score
     return {"image_id_a": np.asarray(r["image_id_a"], np.int64),
             "image_id_b": np.asarray(r["image_id_b"], np.int64),

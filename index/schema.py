@@ -247,7 +247,7 @@ INDEX_MIGRATIONS: list[str] = [
     # photographers tell an event (many people within days) from an object (summarize's
     # place kinds, Quack et al. 2008). Photos ingested before keep NULL.
     """
-    ALTER TABLE images ADD COLUMN artist VARCHAR;
-    ALTER TABLE images ADD COLUMN camera_serial VARCHAR;
+    ALTER TABLE images ADD COLUMN IF NOT EXISTS artist VARCHAR;
+    ALTER TABLE images ADD COLUMN IF NOT EXISTS camera_serial VARCHAR;
     """,
 ]

@@ -299,7 +299,8 @@ def test_a_few_photos_blocks_are_read_through_the_index_also_after_migrating(tmp
         with s.transaction():
             _write_chunk(s, [(i, k, d, 1.0) for i, (k, d) in arrays.items()], [], "opencv-sift", 1)
         s.con.execute("DROP INDEX feature_blocks_image")
-        s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version = 10")
+        # back to v9: every later version's row goes (their migrations run again on opening)
+        s.con.execute("DELETE FROM schema_versions WHERE component = 'index' AND version >= 10")
         assert s.schema_version("index") == 9
     with Store(path) as s:
         assert s.schema_version("index") == len(INDEX_MIGRATIONS) >= 10

@@ -132,7 +132,9 @@ def test_v8_migration_splits_the_old_score_and_adds_the_embedding(tmp_path, monk
     assert got[(3, 4)] == (pytest.approx(0.3), 0, 0)
     # one meaning for score: the probability a query without the embedding gives, 0 for the
     # expansion pair (in no list), the cosine for the exhaustive one
-    want = fuse_scores(np.array([0.42, 0.25]), np.array([0, 37]), RetrieveConfig())
+    # (the migration's formula is the 'logistic' fusion of its release, index/schema.py v8;
+    # `placemine retrieve` redoes the lists with the default fusion)
+    want = fuse_scores(np.array([0.42, 0.25]), np.array([0, 37]), RetrieveConfig(fusion="logistic"))
     np.testing.assert_allclose(p["score"], [want[0], want[1], 0.0, 0.3], rtol=1e-9)
     assert 0 < p["score"][0] < 0.01 < 0.99 < p["score"][1] <= 1
     np.testing.assert_allclose(lists["score"], want, rtol=1e-9)
