@@ -36,9 +36,9 @@ from index.store import Store  # noqa: E402
 
 def pycolmap_rankings(feats: dict, sizes: dict, work: Path, words: int, iterations: int, rounds: int,
                       threads: int) -> tuple[dict[int, list[int]], dict]:
-    """pycolmap's vocab-tree rankings of every photo (``sfm.colmap.vocab_tree_rankings``), timed
+    """pycolmap's vocab-tree rankings of every photo (``sfm.colmap_retrieval.vocab_tree_rankings``), timed
     with the load average at the start and the end."""
-    from sfm.colmap import vocab_tree_rankings
+    from sfm.colmap_retrieval import vocab_tree_rankings
 
     timings: dict = {}
     with timed(timings, "build_and_pairing"):

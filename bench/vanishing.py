@@ -222,7 +222,8 @@ def calibration_prior(work: Path, args, timing: dict) -> dict:
     from index.store import Store
     from placemine.synth import SynthConfig, generate
     from sfm.reconstruct import ReconstructConfig, run_reconstruct
-    from sfm.vanishing import VanishingConfig, run_vanishing
+    from sfm.vanishing import VanishingConfig
+    from sfm.vanishing_stage import run_vanishing
 
     out: dict = {}
     base = dict(places=args.prior_places, per_place=args.prior_per_place, regions=2, width=1024, height=768,

@@ -418,7 +418,7 @@ def _camera_priors(store: Store, images: dict, cfg: ReconstructConfig
     """Each photo's :class:`CameraSpec` with its focal prior (``cfg.focal_prior``), the
     prior's source per row of ``images``, and ``{image_id: gravity in the camera frame}``
     where the global mapper gets a gravity prior (``cfg.gravity_prior``)."""
-    from sfm.vanishing import read_vanishing
+    from sfm.vanishing_stage import read_vanishing
 
     vp = np.full(len(images["image_id"]), np.nan)
     down: dict[int, np.ndarray] = {}

@@ -95,3 +95,14 @@ def test_the_circle_check_sees_a_circle():
     graph["placemine.explore.html"] = graph["placemine.explore.html"] | {"placemine.explore.pages"}
     g = nx.DiGraph([(m, d) for m, deps in graph.items() for d in deps])
     assert [c for c in nx.strongly_connected_components(g) if len(c) > 1]
+
+
+MAX_LINES = 700  # issue 37: a library file longer than this holds more than one concern
+
+
+def test_no_library_file_over_700_lines():
+    sizes = {str(f.relative_to(ROOT)): len(f.read_text().splitlines())
+             for pkg in sorted(OURS) for f in (ROOT / pkg).rglob("*.py")}
+    assert sizes, "no library file found"
+    over = {f: n for f, n in sorted(sizes.items()) if n > MAX_LINES}
+    assert not over, f"library files over {MAX_LINES} lines (split them by concern): {over}"

@@ -43,7 +43,7 @@ def _stored_analysis(photo: str, db_path: str, probe: dict | None):
     """
     from index.images import image_ids_by_path, image_ids_with_hash, read_image_files
     from index.store import StoreError
-    from sfm.vanishing import stored_result
+    from sfm.vanishing_stage import stored_result
 
     image_id = None
     try:
@@ -157,7 +157,7 @@ def vanishing(photo, db_path, as_json, **opts):
 def vanishing_points(db_path, redo, workers, dask_address, as_json, **opts):
     """Vanishing points, horizon and calibration of every ingested photo (resumable)."""
     from index.readers import count_images
-    from sfm.vanishing import run_vanishing
+    from sfm.vanishing_stage import run_vanishing
 
     cfg = stage_config(get_stage("vanishing-points"), opts)
     with open_db(db_path, must_exist=True) as store:

@@ -76,6 +76,8 @@ Modules
 * :mod:`placemine.synth.exif` -- the EXIF block and JPEG writing;
 * :mod:`placemine.synth.time` -- dates over a span, daylight, seasons, lasting changes, events and
   passing occluders (``--time-span``, ``--lasting-changes``, ``--events``, ``--transients``);
+* :mod:`placemine.synth.changes` -- the geometry of lasting changes (an added structure, a
+  repainted facade) and of an event's stalls and banner;
 * :mod:`placemine.synth.generate` -- the world's layout, parallel rendering, files on disk
   (:class:`SynthConfig`, :func:`generate`, :func:`read_ground_truth`).
 """

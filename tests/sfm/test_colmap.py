@@ -92,7 +92,7 @@ def test_a_model_without_points_is_no_model():
 
 
 def test_vocab_tree_rankings_rank_a_photo_with_its_copy_first(tmp_path):
-    from sfm.colmap import vocab_tree_rankings
+    from sfm.colmap_retrieval import vocab_tree_rankings
 
     rng = np.random.default_rng(0)
     feats = {}

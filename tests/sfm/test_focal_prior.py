@@ -27,7 +27,8 @@ def test_vanishing_focal_becomes_the_prior_where_exif_has_none(tmp_path):
     from sfm import schema
     from sfm.match import MatchConfig, run_match
     from sfm.tracks import TrackConfig, run_tracks
-    from sfm.vanishing import VanishingResult, _result_rows
+    from sfm.vanishing import VanishingResult
+    from sfm.vanishing_stage import _result_rows
     from tests.sfm.conftest import build_store
 
     store, _ = build_store(tmp_path / "p.duckdb", n_places=1, n_images=6, n_points=200, focal_prior=False,

@@ -10,13 +10,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from sfm.vanishing import (
-    VanishingConfig,
-    analyse_image,
-    analyse_segments,
-    read_vanishing,
-    run_vanishing,
-)
+from sfm.vanishing import VanishingConfig, analyse_image, analyse_segments
+from sfm.vanishing_stage import read_vanishing, run_vanishing
 from tests.sfm.lines import camera_rotation, draw_lines, project
 
 W, H = 800, 600
