@@ -26,10 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.features_common import DATA, MIN_INLIERS, scene_images, verify_pair  # noqa: E402
 from bench.measure import result_path, run_finished, run_started, timed  # noqa: E402
-from index.features import extract_sift, to_full_resolution  # noqa: E402
+from index.features import ExtractConfig, extract_sift, to_full_resolution  # noqa: E402
 from index.imageio import load_image  # noqa: E402
 
-# extractor name -> (ExtractConfig.extractor, extract_sift keyword arguments)
+# extractor name -> (ExtractConfig.extractor, other ExtractConfig settings)
 VARIANTS = {
     "opencv-sift": ("opencv-sift", {}),
     "opencv-sift-cv-defaults": ("opencv-sift", {"contrast_threshold": 0.04, "precise_upscale": False}),
@@ -60,13 +60,14 @@ def main() -> None:
         res = {}
         for ex in names:
             impl, kw = VARIANTS[ex]
-            extract_sift(grey[0][0][:64, :64].copy(), args.max_features, impl, **kw)  # warm up
+            cfg = ExtractConfig(max_image_size=args.max_size, max_features=args.max_features, extractor=impl, **kw)
+            extract_sift(grey[0][0][:64, :64].copy(), cfg)  # warm up
             feats, t = [], 0.0
             timing: dict = {}
             with timed(timing, "extract"):
                 for g, s in grey:
                     t0 = time.process_time()
-                    kp, d = extract_sift(g, args.max_features, impl, **kw)
+                    kp, d = extract_sift(g, cfg)
                     t += time.process_time() - t0
                     feats.append((to_full_resolution(kp, s), d))
             wall = timing["extract"]["seconds"]

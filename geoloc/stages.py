@@ -573,7 +573,7 @@ def _retrieve_instance(store: Store, path) -> list[tuple[int, int]]:
     except (LookupError, StoreError):
         return []
     try:
-        return [(h["image_id"], h["n_inliers"]) for h in search.query(path, k=20)]
+        return [(h["image_id"], h["n_inliers"]) for h in search.query(path)]
     except ValueError:
         return []
 

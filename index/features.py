@@ -97,8 +97,8 @@ class ExtractConfig:
 _SIFT_CACHE: dict = {}
 
 
-def _opencv_sift(grey: np.ndarray, max_features: int, contrast_threshold: float = 0.02,
-                 precise_upscale: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def _opencv_sift(grey: np.ndarray, max_features: int, contrast_threshold: float,
+                 precise_upscale: bool) -> tuple[np.ndarray, np.ndarray]:
     import cv2
 
     key = ("cv", max_features, float(contrast_threshold), bool(precise_upscale))
@@ -141,20 +141,17 @@ def _pycolmap_sift(grey: np.ndarray, max_features: int) -> tuple[np.ndarray, np.
     return kp[:max_features], d[:max_features]
 
 
-def extract_sift(grey: np.ndarray, max_features: int = 8192, extractor: str = "opencv-sift",
-                 contrast_threshold: float = 0.02, precise_upscale: bool = True
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def extract_sift(grey: np.ndarray, cfg: ExtractConfig = ExtractConfig()) -> tuple[np.ndarray, np.ndarray]:
     """SIFT keypoints and descriptors of one greyscale image.
 
     Parameters
     ----------
     grey : (H, W) uint8
-        The image (already resized by the caller).
-    max_features : int
-        At most this many keypoints (strongest first).
-    extractor : {'opencv-sift', 'pycolmap-sift'}
-    contrast_threshold, precise_upscale
-        OpenCV's detector settings (see :class:`ExtractConfig`); pycolmap uses COLMAP's own.
+        The image (already resized by the caller: ``cfg.max_image_size`` is not read here).
+    cfg : ExtractConfig
+        ``max_features`` (at most this many keypoints, strongest first), ``extractor``, and
+        OpenCV's detector settings ``contrast_threshold``, ``precise_upscale`` (pycolmap uses
+        COLMAP's own).
 
     Returns
     -------
@@ -165,11 +162,11 @@ def extract_sift(grey: np.ndarray, max_features: int = 8192, extractor: str = "o
     """
     if grey.ndim != 2 or grey.dtype != np.uint8:
         raise ValueError(f"extract_sift needs an (H, W) uint8 image, got {grey.shape} {grey.dtype}")
-    if extractor == "opencv-sift":
-        return _opencv_sift(grey, max_features, contrast_threshold, precise_upscale)
-    if extractor == "pycolmap-sift":
-        return _pycolmap_sift(grey, max_features)
-    raise ValueError(f"unknown extractor {extractor!r}")
+    if cfg.extractor == "opencv-sift":
+        return _opencv_sift(grey, cfg.max_features, cfg.contrast_threshold, cfg.precise_upscale)
+    if cfg.extractor == "pycolmap-sift":
+        return _pycolmap_sift(grey, cfg.max_features)
+    raise ValueError(f"unknown extractor {cfg.extractor!r}")
 
 
 def to_full_resolution(keypoints: np.ndarray, scale: float) -> np.ndarray:
@@ -221,8 +218,7 @@ def _extract_task(item: tuple) -> tuple[np.ndarray, np.ndarray, float]:
 
     _, path, cfg = item
     grey, scale = load_image(path, max_size=cfg.max_image_size, grey=True)
-    kp, desc = extract_sift(grey, max_features=cfg.max_features, extractor=cfg.extractor,
-                            contrast_threshold=cfg.contrast_threshold, precise_upscale=cfg.precise_upscale)
+    kp, desc = extract_sift(grey, cfg)
     return to_full_resolution(kp, scale), desc, float(scale)
 
 

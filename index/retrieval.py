@@ -422,7 +422,7 @@ def open_retriever(store: Store, cfg: RetrieveConfig = RetrieveConfig()) -> Retr
     return Retriever(read_inverted_file(store, collection_tf_mode(store)), store_feature_source(store), cfg)
 
 
-def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int = 20,  # noqa: PLR0913 - the query's features, k and the optional prebuilt retriever and vocabulary
+def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarray, k: int | None = None,  # noqa: PLR0913 - the query's features, k and the optional prebuilt retriever and vocabulary
                       cfg: RetrieveConfig | None = None, retriever: Retriever | None = None,
                       vocab=None) -> list[Hit]:
     """Rank collection images for a query given as already-extracted features.
@@ -433,8 +433,10 @@ def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarr
         In the query photo's oriented full-resolution pixels.
     descriptors : (N, 128) uint8
         SIFT descriptors.
-    k : int
+    k : int, optional
+        Hits returned (default ``cfg.k``).
     cfg : RetrieveConfig, optional
+        Default: ``RetrieveConfig`` with ``k``.
     retriever, vocab : optional
         Reuse across many queries (see :func:`open_retriever`, :func:`index.vocab.read_vocabulary`).
 
@@ -444,7 +446,8 @@ def retrieve_features(store: Store, keypoints: np.ndarray, descriptors: np.ndarr
     """
     from index.vocab import read_vocabulary
 
-    cfg = cfg or RetrieveConfig(k=k)
+    cfg = cfg or (RetrieveConfig() if k is None else RetrieveConfig(k=k))
+    k = cfg.k if k is None else k
     vocab = vocab or read_vocabulary(store)
     retriever = retriever or open_retriever(store, cfg)
     words, sigs = assign_query_words(vocab, descriptors)
@@ -477,13 +480,14 @@ def assign_query_words(vocab, descriptors: np.ndarray) -> tuple[np.ndarray, np.n
     return words, (he.signatures(x, words) if he is not None else None)
 
 
-def retrieve(store: Store, photo_path: str | os.PathLike, k: int = 20, cfg: RetrieveConfig | None = None,  # noqa: PLR0913 - the photo, k, both configs and the optional prebuilt retriever and vocabulary
+def retrieve(store: Store, photo_path: str | os.PathLike, k: int | None = None, cfg: RetrieveConfig | None = None,  # noqa: PLR0913 - the photo, k, both configs and the optional prebuilt retriever and vocabulary
              extract_cfg: ExtractConfig | None = None, retriever: Retriever | None = None,
              vocab=None) -> list[Hit]:
     """Rank collection images for a photo that is not in the collection.
 
     The photo's features are extracted with the collection's own settings (last ``extract``
-    run) unless ``extract_cfg`` is given.
+    run) unless ``extract_cfg`` is given; ``k`` hits (default ``cfg.k``) as
+    :func:`retrieve_features` ranks them.
 
     Returns
     -------

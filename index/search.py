@@ -97,7 +97,7 @@ def feature_overlap(kp_q: np.ndarray, xq: np.ndarray, kp_b: np.ndarray, xb: np.n
     if len(iq) == 0:
         return 0, 0
     inl = spatial_inliers(kp_q, np.zeros(len(kp_q), np.int32), kp_b, np.zeros(len(kp_b), np.int32),
-                          tol_frac=cfg.tol_frac, max_hypotheses=cfg.max_hypotheses, seed=cfg.seed,
+                          cfg.max_word_occurrence, cfg.tol_frac, cfg.max_hypotheses, cfg.seed,
                           correspondences=(iq, ib))
     return int(len(iq)), int(inl)
 
@@ -283,8 +283,8 @@ class SimilarPhotos:
             self._paths = dict(zip(r["image_id"].astype(int).tolist(), r["path"].tolist(), strict=True))
             self._by_hash = dict(zip(r["content_hash"].tolist(), r["image_id"].astype(int).tolist(), strict=True))
 
-    def query(self, photo: str | os.PathLike, k: int = 20) -> list[dict]:
-        """The ``k`` most similar collection photos, best first.
+    def query(self, photo: str | os.PathLike, k: int | None = None) -> list[dict]:
+        """The ``k`` most similar collection photos (default ``cfg.k``), best first.
 
         Returns
         -------
@@ -299,6 +299,7 @@ class SimilarPhotos:
         """
         from index.ingest import probe_file
 
+        k = self.cfg.k if k is None else k
         self._tables()
         p = os.path.abspath(os.fspath(photo))
         probe = probe_file((os.path.dirname(p), os.path.basename(p)))

@@ -189,8 +189,8 @@ def _windowed_counts(dth: np.ndarray, H: np.ndarray, consistent) -> np.ndarray:
 
 
 def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, words_b: np.ndarray,  # noqa: C901, PLR0913 - one RANSAC over word correspondences, its counting (distinct or not) and both photos' keypoints and words, RANSAC's settings and the caller's caches (groups, extent, correspondences)
-                    max_occurrence: int = 4, tol_frac: float = 0.02, max_hypotheses: int = 64,
-                    seed: int = 0, groups_a: WordGroups | None = None,
+                    max_occurrence: int, tol_frac: float, max_hypotheses: int,
+                    seed: int, groups_a: WordGroups | None = None,
                     groups_b: WordGroups | None = None, extent_px_b: float | None = None,
                     correspondences: tuple[np.ndarray, np.ndarray] | None = None,
                     spread_frac: float = 0.0, extent_px_a: float | None = None) -> int:
@@ -202,6 +202,11 @@ def spatial_inliers(kp_a: np.ndarray, words_a: np.ndarray, kp_b: np.ndarray, wor
         ``x_px, y_px, scale_px, orientation_rad``.
     words_a, words_b : (N,) int
         Word of each keypoint.
+    max_occurrence, tol_frac, max_hypotheses, seed
+        The check's settings (``RetrieveConfig``'s ``max_word_occurrence``, ``tol_frac``,
+        ``max_hypotheses``, ``seed``): words more frequent than ``max_occurrence`` in a photo
+        make no correspondence; an inlier lies within ``tol_frac`` of b's keypoint extent of
+        where the transform puts it; ``max_hypotheses`` similarities tried, drawn with ``seed``.
     groups_a, groups_b : optional
         Their :func:`word_groups`, when cached.
     extent_px_b : float, optional

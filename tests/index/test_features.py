@@ -86,7 +86,7 @@ def test_full_resolution_mapping():
 
 @pytest.mark.parametrize("extractor", ["opencv-sift", "pycolmap-sift"])
 def test_extract_sift_shapes_and_limit(extractor):
-    kp, d = extract_sift(_texture(1), max_features=200, extractor=extractor)
+    kp, d = extract_sift(_texture(1), ExtractConfig(max_features=200, extractor=extractor))
     assert kp.dtype == np.float32 and kp.shape[1] == 4
     assert d.dtype == np.uint8 and d.shape == (len(kp), 128)
     assert 20 < len(kp) <= 200
@@ -105,7 +105,7 @@ def test_keypoints_sit_on_blob_centres(extractor):
     # pixel centres at integers: a blob drawn around (x, y) is found at (x, y), whichever
     # extractor ran (OpenCV's default upsampling would put it 0.25 px right and down)
     centres = [(60.3, 50.6), (150.0, 120.0), (100.7, 160.2)]
-    kp, _ = extract_sift(_blobs(centres), 100, extractor)
+    kp, _ = extract_sift(_blobs(centres), ExtractConfig(max_features=100, extractor=extractor))
     for cx, cy in centres:
         d = np.hypot(kp[:, 0] - cx, kp[:, 1] - cy)
         assert d.min() < 0.06, (extractor, cx, cy, d.min())
@@ -113,15 +113,15 @@ def test_keypoints_sit_on_blob_centres(extractor):
 
 def test_opencv_upsampling_bias_is_what_precise_upscale_removes():
     centres = [(60.3, 50.6), (150.0, 120.0), (100.7, 160.2)]
-    kp, _ = extract_sift(_blobs(centres), 100, "opencv-sift", precise_upscale=False)
+    kp, _ = extract_sift(_blobs(centres), ExtractConfig(max_features=100, precise_upscale=False))
     off = np.array([kp[np.argmin(np.hypot(kp[:, 0] - cx, kp[:, 1] - cy)), :2] - (cx, cy) for cx, cy in centres])
     assert np.all((off > 0.15) & (off < 0.35))
 
 
 def test_lower_contrast_threshold_keeps_more_keypoints():
     img = (_texture(2).astype(np.float32) * 0.25 + 96).astype(np.uint8)  # a faint texture
-    n_cv, _ = extract_sift(img, 5000, "opencv-sift", contrast_threshold=0.04)
-    n_colmap, _ = extract_sift(img, 5000, "opencv-sift", contrast_threshold=0.02)
+    n_cv, _ = extract_sift(img, ExtractConfig(max_features=5000, contrast_threshold=0.04))
+    n_colmap, _ = extract_sift(img, ExtractConfig(max_features=5000, contrast_threshold=0.02))
     assert len(n_colmap) > 1.3 * len(n_cv)
 
 

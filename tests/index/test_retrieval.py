@@ -13,11 +13,12 @@ from index.ingest import run_ingest
 from index.pairs import PairsConfig, run_retrieve
 from index.retrieval import Hit, RetrieveConfig, open_retriever, retrieve
 from index.search import feature_overlap, ratio_correspondences
-from index.spatial import spatial_inliers, word_correspondences
+from index.spatial import word_correspondences
 from index.store import Store
 from index.vocab import run_vocab
 from index.vocab_settings import VocabConfig
 from tests.conftest import hold_out_one_per_place
+from tests.index.test_spatial import spatial_check
 
 
 def test_word_correspondences():
@@ -51,24 +52,24 @@ def test_spatial_inliers_windowed_equals_dense(monkeypatch):
 
     # many correspondences (the orientation-window path), rotations near +-pi (its wrap-around)
     cases = [_similar_pair(80, 900, seed=s, th=th) for s, th in [(0, 0.4), (1, 3.1), (2, -3.1), (3, 0.0)]]
-    windowed = [spatial_inliers(*c) for c in cases]
+    windowed = [spatial_check(*c) for c in cases]
     assert all(len(c[1]) > spatial._WINDOW_MIN_CORRESPONDENCES for c in cases)
     monkeypatch.setattr(spatial, "_WINDOW_MIN_CORRESPONDENCES", 10**9)
-    dense = [spatial_inliers(*c) for c in cases]
+    dense = [spatial_check(*c) for c in cases]
     assert windowed == dense
     assert all(70 <= n <= 95 for n in dense)
 
 
 def test_spatial_inliers_find_planted_transform():
     kp_a, wa, kp_b, wb = _similar_pair(60, 300)
-    n = spatial_inliers(kp_a, wa, kp_b, wb)
+    n = spatial_check(kp_a, wa, kp_b, wb)
     assert 55 <= n <= 70
     # the same words at unrelated positions: few inliers
     rng = np.random.default_rng(1)
     kp_r = kp_b.copy()
     kp_r[:, :2] = rng.uniform(0, 1000, (len(kp_b), 2))
-    assert spatial_inliers(kp_a, wa, kp_r, wb) < 12
-    assert spatial_inliers(kp_a[:2], wa[:2], kp_b[:2], wb[:2]) == 0
+    assert spatial_check(kp_a, wa, kp_r, wb) < 12
+    assert spatial_check(kp_a[:2], wa[:2], kp_b[:2], wb[:2]) == 0
 
 
 def _repeated_structure_collection():
@@ -120,7 +121,7 @@ def test_repeated_structure_counts_once_and_the_true_match_ranks_first():
     feats = features([1, 2])
     # the shift by one window period: 16 distinct features agree, but they are four words
     # repeated four times, inside four small windows
-    assert spatial_inliers(kq, wq, feats[2][0], feats[2][1]) == 16
+    assert spatial_check(kq, wq, feats[2][0], feats[2][1]) == 16
     ia = np.arange(30, 46)
     ib = np.r_[np.arange(4, 16), np.arange(0, 4)]  # query window k -> distractor window k - 1
     assert distinct_inliers(ia, ib, kq, feats[2][0], wq, (50.0, 50.0)) == 4

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from index.retrieval import RetrieveConfig
 from index.spatial import (
     _count_unique,
     _hypotheses,
@@ -9,6 +10,12 @@ from index.spatial import (
     word_correspondences,
     word_groups,
 )
+
+
+def spatial_check(kp_a, words_a, kp_b, words_b, cfg: RetrieveConfig = RetrieveConfig()) -> int:
+    """:func:`spatial_inliers` with the retrieval's settings (as :class:`index.retrieval.Retriever` runs it)."""
+    return spatial_inliers(kp_a, words_a, kp_b, words_b, cfg.max_word_occurrence, cfg.tol_frac,
+                           cfg.max_hypotheses, cfg.seed)
 
 
 def _brute_correspondences(wa, wb, max_occurrence):
@@ -56,5 +63,5 @@ def test_spatial_inliers_find_a_planted_similarity():
     kp_b[n:, 3] = rng.uniform(-np.pi, np.pi, 40)
     words_a = np.arange(n, dtype=np.int32)
     words_b = np.concatenate([words_a, rng.integers(0, n, 40).astype(np.int32)])
-    assert spatial_inliers(kp_a, words_a, kp_b, words_b) == n
-    assert spatial_inliers(kp_a, words_a, kp_b[n:], words_b[n:]) < 5  # the outliers alone
+    assert spatial_check(kp_a, words_a, kp_b, words_b) == n
+    assert spatial_check(kp_a, words_a, kp_b[n:], words_b[n:]) < 5  # the outliers alone
