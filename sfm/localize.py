@@ -16,7 +16,7 @@ from index.store import Store
 from sfm import colmap, colmap_estimators, schema
 from sfm.colmap import CameraSpec
 from sfm.inputs import read_features
-from sfm.nn import match_descriptors
+from sfm.verify import MatchConfig, match_descriptors
 
 
 @dataclass(frozen=True)
@@ -151,8 +151,9 @@ def _correspondences(store: Store, descriptors: np.ndarray, cand: list[int], cfg
     todo = [i for i in observed if i not in given]
     feats = read_features(store, todo) if todo else {}
     pairs = [(i, np.asarray(given[i], np.int64).reshape(-1, 2)) for i in observed if i in given]
-    pairs += [(i, match_descriptors(descriptors, d, ratio=cfg.ratio, mutual=True))
-              for i, (_kp, d) in feats.items()]
+    # a query against the few photos observing the candidates' points: exact search
+    match_cfg = MatchConfig(ratio=cfg.ratio, mutual=True, nn="exact")
+    pairs += [(i, match_descriptors(descriptors, d, match_cfg)) for i, (_kp, d) in feats.items()]
     q2, x3, rids, imgs = [], [], [], []
     for iid, m in pairs:
         if not len(m):

@@ -28,12 +28,13 @@ from index.store import Store, encode_array
 from sfm import schema
 from sfm.colmap import CameraSpec
 from sfm.inputs import read_candidate_pairs, read_features, read_image_table
-from sfm.nn import DescriptorIndex, match_descriptors
+from sfm.nn import DescriptorIndex
 from sfm.verify import (
     NN_METHODS,
     WORKER_CACHE,
     MatchConfig,
     log10_nfa,
+    match_descriptors,
     match_group,
     match_pair,
     ransac_trial_cap,

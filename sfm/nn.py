@@ -50,11 +50,11 @@ class DescriptorIndex:
         :meth:`search2`). ``'ivf-faiss'``: the same inverted file as a faiss
         ``IndexIVFFlat``, searched by faiss. ``'exact'``: brute force.
     points_per_list, nprobe, seed
-        Inverted-file settings (see :class:`sfm.verify.MatchConfig`).
+        Inverted-file settings: :class:`sfm.verify.MatchConfig`'s ``ivf_points_per_list``,
+        ``ivf_nprobe``, ``seed`` (``sfm.verify`` builds it from one).
     """
 
-    def __init__(self, x: np.ndarray, nn: str = "exact", points_per_list: int = 64, nprobe: int = 8,
-                 seed: int = 0):
+    def __init__(self, x: np.ndarray, nn: str, points_per_list: int, nprobe: int, seed: int):
         import faiss
 
         if nn not in NN_METHODS:
@@ -240,36 +240,3 @@ def _match_indexed(index_a: DescriptorIndex, xb: np.ndarray, ratio: float, mutua
         ia, ib = ia[ok], ib[ok]
     order = np.lexsort((ib, ia))
     return np.stack([ia[order], ib[order]], axis=1).astype(np.int64)
-
-
-def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8,
-                      mutual: bool = True, root_sift: bool = True, nn: str = "exact") -> np.ndarray:
-    """Nearest-neighbour matches passing the ratio test (and the mutual check).
-
-    Parameters
-    ----------
-    desc_a : (Na, 128) uint8 or float
-    desc_b : (Nb, 128) uint8 or float
-    ratio : float
-        Keep ``a -> b`` when ``d1 < ratio * d2`` (Euclidean distances of ``a``'s two
-        nearest in ``b``).
-    mutual : bool
-        Also require ``b``'s nearest neighbour in ``a`` to be ``a``.
-    root_sift : bool
-        Compare RootSIFT vectors (else L2-normalised SIFT).
-    nn : {'exact', 'ivf'}
-        Search method (see :class:`sfm.verify.MatchConfig`).
-
-    Returns
-    -------
-    (M, 2) int64
-        Rows ``(index in a, index in b)``, sorted by the index in ``a``.
-    """
-    if len(desc_a) < 2 or len(desc_b) < 2:
-        return np.zeros((0, 2), np.int64)
-    if nn not in NN_METHODS:
-        raise ValueError(f"unknown nn method {nn!r}")
-    m = _match_indexed(DescriptorIndex(prepare_descriptors(desc_b, root_sift), nn),
-                       prepare_descriptors(desc_a, root_sift),
-                       ratio, mutual)[:, ::-1]
-    return np.ascontiguousarray(m[np.lexsort((m[:, 1], m[:, 0]))])

@@ -21,7 +21,8 @@ FEATURES_VERSION = 1
 
 class GeometricClassifier:
     """Boosted trees over region features, scikit-learn style (``fit`` returns self, learned
-    attributes end in ``_``).
+    attributes end in ``_``). Its settings have no defaults: ``placemine popup-train`` passes
+    ``PopupTrainConfig``'s, :meth:`load` the stored ones.
 
     Parameters
     ----------
@@ -42,8 +43,8 @@ class GeometricClassifier:
     n_features_in_ : int
     """
 
-    def __init__(self, max_iter: int = 200, learning_rate: float = 0.1, max_leaf_nodes: int = 31,
-                 l2_regularization: float = 1.0, seed: int = 0):
+    def __init__(self, max_iter: int, learning_rate: float, max_leaf_nodes: int, l2_regularization: float,
+                 seed: int):
         self.max_iter = max_iter
         self.learning_rate = learning_rate
         self.max_leaf_nodes = max_leaf_nodes

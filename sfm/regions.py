@@ -12,9 +12,12 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+# Connected pieces of a SLIC region smaller than this share of S x S join their largest
+# neighbour (SLIC's own post-processing; a quarter keeps the regions near their seed size).
+MIN_PIECE_FRACTION = 0.25
 
-def slic(rgb: np.ndarray, region_px: int = 14, compactness: float = 12.0, iterations: int = 6,
-         min_fraction: float = 0.25) -> np.ndarray:
+
+def slic(rgb: np.ndarray, region_px: int, compactness: float, iterations: int = 6) -> np.ndarray:
     """SLIC superpixels (Achanta et al., TPAMI 2012): k-means in (Lab, x, y), each centre
     competing for the pixels of the 3 x 3 grid cells around its seed cell only.
 
@@ -22,13 +25,12 @@ def slic(rgb: np.ndarray, region_px: int = 14, compactness: float = 12.0, iterat
     ----------
     rgb : (H, W, 3) uint8
     region_px : int
-        Seed spacing S in pixels (regions of about S x S pixels).
+        Seed spacing S in pixels (regions of about S x S pixels; ``PopupConfig.region_px``).
     compactness : float
         m of SLIC's distance ``d_lab**2 + (m / S)**2 d_xy**2`` (Lab units per S pixels): larger
-        gives squarer regions, smaller ones that follow colour more closely.
+        gives squarer regions, smaller ones that follow colour more closely
+        (``PopupConfig.compactness``).
     iterations : int
-    min_fraction : float
-        Connected pieces smaller than this share of S x S join their largest neighbour.
 
     Returns
     -------
@@ -65,7 +67,7 @@ def slic(rgb: np.ndarray, region_px: int = 14, compactness: float = 12.0, iterat
         sums = np.stack([np.bincount(assign, v, minlength=n) for v in flat], 1)
         keep = cnt > 0
         centres[keep] = (sums[keep] / cnt[keep, None]).astype(np.float32)
-    return _connected_regions(assign.reshape(h, w), int(min_fraction * S * S))
+    return _connected_regions(assign.reshape(h, w), int(MIN_PIECE_FRACTION * S * S))
 
 
 def _pixel_edges(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -399,6 +399,31 @@ def _index(desc: np.ndarray, cfg: MatchConfig) -> DescriptorIndex:
                            cfg.ivf_nprobe, cfg.seed)
 
 
+def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """Nearest-neighbour matches passing the ratio test (and the mutual check).
+
+    Parameters
+    ----------
+    desc_a : (Na, 128) uint8 or float
+    desc_b : (Nb, 128) uint8 or float
+    cfg : MatchConfig
+        ``ratio`` (keep ``a -> b`` when ``d1 < ratio * d2``, the Euclidean distances of
+        ``a``'s two nearest in ``b``), ``mutual`` (also require ``b``'s nearest neighbour in
+        ``a`` to be ``a``), ``root_sift`` (RootSIFT, else L2-normalised SIFT), ``nn`` and the
+        inverted file's settings (the search method).
+
+    Returns
+    -------
+    (M, 2) int64
+        Rows ``(index in a, index in b)``, sorted by the index in ``a``.
+    """
+    if len(desc_a) < 2 or len(desc_b) < 2:
+        return np.zeros((0, 2), np.int64)
+    m = _match_indexed(_index(desc_b, cfg), prepare_descriptors(desc_a, cfg.root_sift), cfg.ratio,
+                       cfg.mutual)[:, ::-1]
+    return np.ascontiguousarray(m[np.lexsort((m[:, 1], m[:, 0]))])
+
+
 def _match_verify(index_a, xb, kp_a, kp_b, cams, cfg) -> dict:
     # b queries a's index: in run_match a pair's first image repeats across its group.
     return _verify(kp_a, kp_b, _match_indexed(index_a, xb, cfg.ratio, cfg.mutual), *cams, cfg)

@@ -24,6 +24,11 @@ from index.config import setting
 from index.store import Store, decode_array
 
 RELATIONS = ("left", "right", "up", "down", "closer", "wider", "similar")
+# A box of a photo is sampled on a grid of this many pixels per side (and its centre), each
+# sample lifted at the depth of its nearest point; a photo sees a sample where one of its
+# BOX_NEAREST_POINTS nearest points is observed (a photo observes only some of the points it sees).
+BOX_SAMPLES_PER_SIDE = 15
+BOX_NEAREST_POINTS = 6
 
 
 # --- pure geometry --------------------------------------------------------------------------------
@@ -411,8 +416,7 @@ def box_points(mv: ModelViews, image_id: int, box) -> np.ndarray:
     return own[points_in_box(px, z, box)]
 
 
-def box_samples(cams: Cameras, row: int, box, xyz: np.ndarray, n: int = 15, k: int = 6
-                ) -> tuple[np.ndarray, np.ndarray]:
+def box_samples(cams: Cameras, row: int, box, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A grid of the box's pixels lifted to 3D: each at the depth of the point nearest it in
     the image (the sparse points rarely reach the box's edges; the samples fill it).
 
@@ -420,17 +424,16 @@ def box_samples(cams: Cameras, row: int, box, xyz: np.ndarray, n: int = 15, k: i
     ----------
     cams : Cameras ; row : int the source photo ; box : (x0, y0, x1, y1) file pixels
     xyz : (N, 3) float64 the points inside the box (N >= 1)
-    n : int samples per side
-    k : int nearest points kept per sample (a photo observes only some of the points it sees:
-        a sample is seen where any of its ``k`` nearest points is observed)
 
     Returns
     -------
     samples : (S, 3) float64 world points, the box's centre first, then the grid's pixels
-        within twice the points' mean spacing of a point (S <= n * n + 1)
-    nearest : (S, k) int64 rows of ``xyz`` nearest each sample in the image, the
-        first of which gave its depth
+        (:data:`BOX_SAMPLES_PER_SIDE` per side) within twice the points' mean spacing of a
+        point (S <= n * n + 1)
+    nearest : (S, k) int64 rows of ``xyz`` nearest each sample in the image, the first of
+        which gave its depth (``k`` = :data:`BOX_NEAREST_POINTS`, or N when fewer)
     """
+    n, k = BOX_SAMPLES_PER_SIDE, BOX_NEAREST_POINTS
     x0, y0, x1, y1 = box
     gx, gy = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
     g = np.vstack([[(x0 + x1) / 2, (y0 + y1) / 2], np.column_stack([gx.ravel(), gy.ravel()])])
@@ -525,9 +528,34 @@ def views_of(mv: ModelViews, points: np.ndarray, source_image_id: int | None,  #
              "box": [round(float(v), 2) for v in sc["box"][r]], "n_points": int(sc["n_points"][r])} for r in rows]
 
 
-def photos_of(store: Store, image_id: int, box, min_points: int = 3, min_fraction: float = 0.2) -> list[dict]:
+@dataclass(frozen=True)
+class PhotosOfConfig:
+    """Thresholds of :func:`photos_of` (``placemine photos-of``, the explorer's photos-of).
+
+    Parameters
+    ----------
+    min_points : int
+        Points inside the box a photo must observe.
+    min_fraction : float
+        Share of the box's samples a photo must see (:func:`views_of`). 0.2 lists the photos
+        that see a fifth of the box; an annotation's transfer asks more
+        (:class:`sfm.annotate.TransferConfig`, 0.25: a label is not shown where a photo sees
+        18-19 % of its box).
+    """
+
+    min_points: int = 3
+    min_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.min_points < 1:
+            raise ValueError("min_points must be at least 1")
+        if not 0.0 <= self.min_fraction <= 1.0:
+            raise ValueError("min_fraction must be within [0, 1]")
+
+
+def photos_of(store: Store, image_id: int, box, cfg: PhotosOfConfig = PhotosOfConfig()) -> list[dict]:
     """Photos that see the 3D points inside ``box`` of photo ``image_id``, and its centre (see
-    :func:`views_of`).
+    :func:`views_of`, with ``cfg``'s thresholds).
 
     Raises
     ------
@@ -542,7 +570,8 @@ def photos_of(store: Store, image_id: int, box, min_points: int = 3, min_fractio
     mv = read_model_views(store, rid)
     r = mv.cams.row(image_id)
     box = check_box(box, mv.cams.width[r], mv.cams.height[r])
-    return views_of(mv, box_points(mv, image_id, box), image_id, min_points, min_fraction, box=box, need_centre=True)
+    return views_of(mv, box_points(mv, image_id, box), image_id, cfg.min_points, cfg.min_fraction, box=box,
+                    need_centre=True)
 
 
 def run_related(store: Store, cfg: RelatedConfig = RelatedConfig()) -> dict:

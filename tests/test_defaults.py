@@ -31,19 +31,6 @@ KNOWN = {
     ('placemine.explore.plots', 'geolocation_holdout', 'seed'),
     ('placemine.explore.plots', 'match_graph', 'seed'),
     ('placemine.popup', 'overlay', 'alpha'),
-    ('sfm.nn', '__init__', 'nn'),
-    ('sfm.nn', '__init__', 'seed'),
-    ('sfm.nn', 'match_descriptors', 'mutual'),
-    ('sfm.nn', 'match_descriptors', 'nn'),
-    ('sfm.nn', 'match_descriptors', 'ratio'),
-    ('sfm.nn', 'match_descriptors', 'root_sift'),
-    ('sfm.popup_model', '__init__', 'seed'),
-    ('sfm.regions', 'slic', 'compactness'),
-    ('sfm.regions', 'slic', 'min_fraction'),
-    ('sfm.regions', 'slic', 'region_px'),
-    ('sfm.views', 'box_samples', 'k'),
-    ('sfm.views', 'photos_of', 'min_fraction'),
-    ('sfm.views', 'photos_of', 'min_points'),
 }
 
 

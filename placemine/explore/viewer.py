@@ -22,7 +22,6 @@ shipped, except what depends on what the user picks:
 from __future__ import annotations
 
 import base64
-import inspect
 
 import numpy as np
 
@@ -54,12 +53,12 @@ def median_depths(mv) -> np.ndarray:
 
 def photos_of_settings() -> dict:
     """The thresholds and box sampling the page's photos-of uses: :func:`sfm.views.photos_of`'s
-    and :func:`sfm.views.box_samples`'s defaults (one source: those functions)."""
-    from sfm.views import box_samples, photos_of
+    (one source: :class:`sfm.views.PhotosOfConfig` and :func:`sfm.views.box_samples`'s grid)."""
+    from sfm.views import BOX_NEAREST_POINTS, BOX_SAMPLES_PER_SIDE, PhotosOfConfig
 
-    po, bs = inspect.signature(photos_of).parameters, inspect.signature(box_samples).parameters
-    return {"min_points": int(po["min_points"].default), "min_fraction": float(po["min_fraction"].default),
-            "need_centre": True, "samples_per_side": int(bs["n"].default), "nearest": int(bs["k"].default)}
+    cfg = PhotosOfConfig()
+    return {"min_points": int(cfg.min_points), "min_fraction": float(cfg.min_fraction),
+            "need_centre": True, "samples_per_side": BOX_SAMPLES_PER_SIDE, "nearest": BOX_NEAREST_POINTS}
 
 
 def views_script(mv) -> str:

@@ -1,12 +1,15 @@
 """Matching + verification on real pixels (cv2 SIFT on rendered views)."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
 
 from sfm.colmap import CameraSpec
-from sfm.nn import match_descriptors
-from sfm.verify import MatchConfig, match_pair
+from sfm.verify import MatchConfig, match_descriptors, match_pair
+
+EXACT = MatchConfig(nn="exact")  # what match_descriptors searched by default before it took a MatchConfig
 
 
 def _texture(h=360, w=480, seed=0):
@@ -55,15 +58,15 @@ def test_ratio_and_mutual_checks():
     base = rng.integers(0, 256, (50, 128))
     a = base.astype(np.uint8)
     b = np.clip(base + rng.integers(-3, 4, base.shape), 0, 255).astype(np.uint8)
-    m = match_descriptors(a, b)
+    m = match_descriptors(a, b, EXACT)
     assert (m[:, 0] == m[:, 1]).all() and len(m) == 50
     # two identical candidates in b for every a: the ratio test rejects them all
     b2 = np.concatenate([b, b])
-    assert len(match_descriptors(a, b2, ratio=0.8)) == 0
+    assert len(match_descriptors(a, b2, dataclasses.replace(EXACT, ratio=0.8))) == 0
     # many a's close to one b: only the mutual nearest survives the mutual check
     a3 = np.clip(base[:1] + rng.integers(-6, 7, (5, 128)), 0, 255).astype(np.uint8)
-    assert len(match_descriptors(a3, b, mutual=False)) == 5
-    assert len(match_descriptors(a3, b, mutual=True)) == 1
+    assert len(match_descriptors(a3, b, dataclasses.replace(EXACT, mutual=False))) == 5
+    assert len(match_descriptors(a3, b, EXACT)) == 1
 
 
 def test_group_task_matches_like_match_pair_and_isolates_a_bad_pair():
@@ -149,27 +152,27 @@ def test_exact_nn_equals_brute_force_reference():
     for seed, (n_a, n_b, shared) in enumerate([(300, 250, 120), (40, 500, 30), (700, 90, 60)]):
         a, b = _descriptor_pair(n_a, n_b, shared, seed)
         for mutual in (True, False):
-            got = {tuple(r) for r in match_descriptors(a, b, mutual=mutual, nn="exact").tolist()}
+            got = {tuple(r) for r in match_descriptors(a, b, dataclasses.replace(EXACT, mutual=mutual)).tolist()}
             assert got == _reference_matches(a, b, mutual=mutual)
         assert len(got) > 0.8 * shared  # the noisy copies are found
 
 
 def test_ivf_nn_finds_most_exact_matches_and_builds_lists():
-    from sfm.nn import DescriptorIndex
     from sfm.nn import prepare_descriptors as _prepare
+    from tests.sfm.test_nn import index_of
 
     a, b = _descriptor_pair(3000, 2500, 800, 7)
     ref = _reference_matches(a, b)
     for nn in ("ivf", "ivf-faiss"):
-        got = {tuple(r) for r in match_descriptors(a, b, nn=nn).tolist()}
+        got = {tuple(r) for r in match_descriptors(a, b, MatchConfig(nn=nn)).tolist()}
         assert len(ref & got) >= 0.95 * len(ref), nn
         # what it adds must still be mutual nearest neighbours passing the ratio test
         # approximately: few, because the mutual check is exact
         assert len(got - ref) <= 0.05 * len(ref), nn
     # 2500 points / 64 per list: an inverted file really is used (not the exact fallback)
-    assert DescriptorIndex(_prepare(b, True), "ivf")._lists is not None
-    assert DescriptorIndex(_prepare(b, True), "ivf-faiss")._ivf is not None
-    small = DescriptorIndex(_prepare(b[:500], True), "ivf")  # too few lists: exact
+    assert index_of(_prepare(b, True), "ivf")._lists is not None
+    assert index_of(_prepare(b, True), "ivf-faiss")._ivf is not None
+    small = index_of(_prepare(b[:500], True), "ivf")  # too few lists: exact
     assert small._lists is None and small._ivf is None
 
 

@@ -34,7 +34,7 @@ def test_slic_regions_cover_the_image_each_connected():
     img[:40] = (60, 120, 220)
     img[40:] = (120, 100, 80)
     img = np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)
-    reg = slic(img, region_px=10)
+    reg = slic(img, region_px=10, compactness=PopupConfig().compactness)
     R = int(reg.max()) + 1
     assert set(np.unique(reg).tolist()) == set(range(R)) and 40 <= R <= 200
     for r in range(R):
@@ -54,7 +54,7 @@ def test_trees_as_arrays_predict_what_scikit_learn_predicts(tmp_path):
     X = rng.normal(size=(600, 5))
     y = np.digitize(X[:, 0] + 0.5 * X[:, 1] ** 2, [-0.3, 0.8])
     with threadpool_limits(1):  # OpenMP threads only wait on each other on a busy machine
-        m = GeometricClassifier(max_iter=20, max_leaf_nodes=7, seed=0)
+        m = GeometricClassifier(max_iter=20, learning_rate=0.1, max_leaf_nodes=7, l2_regularization=1.0, seed=0)
         assert m.fit(X, y) is m
         ref = HistGradientBoostingClassifier(max_iter=20, max_leaf_nodes=7, l2_regularization=1.0,
                                              early_stopping=False, random_state=0).fit(X, y)
@@ -93,8 +93,8 @@ def test_classifier_fitted_on_two_worlds_beats_the_majority_class_on_a_third(tmp
             ys.append(y)
             ws.append(w)
     with threadpool_limits(1):
-        m = GeometricClassifier(max_iter=40, max_leaf_nodes=15).fit(np.concatenate(Xs), np.concatenate(ys),
-                                                                     np.concatenate(ws))
+        m = GeometricClassifier(max_iter=40, learning_rate=0.1, max_leaf_nodes=15, l2_regularization=1.0,
+                                seed=0).fit(np.concatenate(Xs), np.concatenate(ys), np.concatenate(ws))
     pred = np.concatenate([label_photo(rgb, m).ravel() for rgb, _ in held_out])
     truth = np.concatenate([t.ravel() for _, t in held_out])
     acc = float((pred == truth).mean())
