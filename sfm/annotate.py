@@ -22,12 +22,20 @@ import numpy as np
 import pyarrow as pa
 
 from index.store import Store
-from sfm.views import ModelViews, box_points, photo_model, read_model_views, views_of
+from sfm.views import (
+    ModelViews,
+    PhotosOfConfig,
+    box_points,
+    photo_model,
+    read_model_views,
+    views_of,
+)
 
 
 @dataclass(frozen=True)
-class TransferConfig:
-    """How many of a label's points a photo must observe to show it.
+class TransferConfig(PhotosOfConfig):
+    """How many of a label's points a photo must observe to show it: photos-of's thresholds
+    (:class:`sfm.views.PhotosOfConfig`, validated there) with a larger ``min_fraction``.
 
     Parameters
     ----------
@@ -42,14 +50,7 @@ class TransferConfig:
         photos that see one still show it with IoU >= 0.7 (92 % at 0.2).
     """
 
-    min_points: int = 3
     min_fraction: float = 0.25
-
-    def __post_init__(self) -> None:
-        if self.min_points < 1:
-            raise ValueError("min_points must be at least 1")
-        if not 0.0 <= self.min_fraction <= 1.0:
-            raise ValueError("min_fraction must be within [0, 1]")
 
 
 def annotate(store: Store, image_id: int, box, label: str, cfg: TransferConfig = TransferConfig()) -> dict:
