@@ -91,6 +91,9 @@ class Modes:
 
 KERNELS = ("gaussian", "flat")
 SEEDS = ("points", "grid")
+# The prior's candidate sample (above max_candidates photos) is one fixed sample: the same
+# prior for the same database.
+PRIOR_SAMPLE_SEED = 0
 
 
 def _grid_seeds(pts: np.ndarray, bandwidth_km: float) -> np.ndarray:
@@ -398,7 +401,7 @@ def scale_vote(lat_deg: np.ndarray, lon_deg: np.ndarray, weights: np.ndarray | N
 
 def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
                    scales_km: tuple[float, ...] = (1.0, 25.0, 200.0, 750.0, 2500.0),
-                   max_candidates: int = 2000, seed: int = 0, chunk: int = 4096) -> tuple[float, float]:
+                   max_candidates: int = 2000, chunk: int = 4096) -> tuple[float, float]:
     """The answer that knows nothing about the photo: the database position with most database
     photos within each of ``scales_km`` of it, summed (:func:`scale_vote` with every photo
     voting alike).
@@ -409,8 +412,9 @@ def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
     Parameters
     ----------
     lat_deg, lon_deg : (N,) float, degrees, the database's positions
-    max_candidates : above this many photos the candidates are a seeded random sample of
-        them (every photo still votes), so the cost is ``max_candidates x N``, not ``N^2``
+    max_candidates : above this many photos the candidates are a random sample of them
+        (seeded by :data:`PRIOR_SAMPLE_SEED`; every photo still votes), so the cost is
+        ``max_candidates x N``, not ``N^2``
     chunk : voters counted at a time (bounded memory)
 
     Returns
@@ -423,7 +427,7 @@ def prior_position(lat_deg: np.ndarray, lon_deg: np.ndarray,
         raise ValueError("the prior needs at least one position")
     cand = np.arange(len(pts))
     if len(cand) > max_candidates:
-        cand = np.sort(np.random.default_rng(seed).choice(len(pts), max_candidates, replace=False))
+        cand = np.sort(np.random.default_rng(PRIOR_SAMPLE_SEED).choice(len(pts), max_candidates, replace=False))
     lam = np.ones(len(scales_km))
     score = np.zeros(len(cand))
     for s in range(0, len(pts), chunk):

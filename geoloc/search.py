@@ -235,6 +235,8 @@ def locate_many(index: DescriptorIndex, db: GeoDatabase, queries: dict[str, np.n
 # Two photos at the same coordinates to 1e-5 degrees (~1 m) are one author's batch geotag (a
 # Flickr upload placed on the map at once): a calibration photo never learns from its batch.
 SAME_SPOT_DEG = 1e-5
+# The calibration photos are one fixed sample of the database (the same model on a rerun).
+CALIBRATION_SEED = 0
 
 
 def _same_spot(lat_a, lon_a, lat_b, lon_b) -> np.ndarray:
@@ -305,10 +307,11 @@ def answer(est: dict | None, inst: tuple | None, cfg: GeolocConfig, model: Uncer
 
 
 def calibrate_uncertainty(index: DescriptorIndex | None, db: GeoDatabase, cfg: GeolocConfig,
-                          links: dict | None = None, seed: int = 0) -> UncertaintyModel:
+                          links: dict | None = None) -> UncertaintyModel:
     """Learn ``uncertainty_km`` from held-out database photos (see :mod:`geoloc.calibrate`).
 
-    Each calibration photo (a seeded sample of ``cfg.auto.calibration_photos``) is located
+    Each calibration photo (a sample of ``cfg.auto.calibration_photos``, seeded by
+    :data:`CALIBRATION_SEED`) is located
     from the rest of ``db`` -- without itself and without photos at its exact coordinates
     (its batch) -- by the level ``cfg`` would answer it with, and its error recorded.
 
@@ -320,7 +323,7 @@ def calibrate_uncertainty(index: DescriptorIndex | None, db: GeoDatabase, cfg: G
         :func:`geoloc.stages.read_instance_links` reads them (None or empty: no instance level)
     """
     n = len(db)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(CALIBRATION_SEED)
     rows = np.sort(rng.choice(n, size=min(n, cfg.auto.calibration_photos), replace=False)) if n else np.zeros(0, int)
     pos = {int(i): (float(a), float(b)) for i, a, b in zip(db.image_ids, db.lat_deg, db.lon_deg, strict=True)}
     k = neighbours_for(cfg.locate, max(1, n - 1))

@@ -31,6 +31,7 @@ from sfm.regions import region_labels
 
 # Label colours of overlays and pages: ground green, vertical red, sky blue (Hoiem et al.'s).
 LABEL_RGB = np.array([[40, 190, 60], [220, 50, 50], [50, 110, 240]], np.float32)
+OVERLAY_ALPHA = 0.45  # the labels' tint over the photo in the overlay (the photo stays readable)
 
 
 @dataclass(frozen=True)
@@ -202,9 +203,11 @@ def lines_horizon(path: str | os.PathLike, width: int, height: int, focal_px: fl
     return line, (float(vp.focal_px) if vp.focal_px else None)
 
 
-def overlay(photo: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
-    """(H, W, 3) uint8: the photo tinted by its labels (ground green, vertical red, sky blue)."""
-    return np.clip((1 - alpha) * photo.astype(np.float32) + alpha * LABEL_RGB[labels], 0, 255).astype(np.uint8)
+def overlay(photo: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8: the photo tinted by its labels (ground green, vertical red, sky blue;
+    :data:`OVERLAY_ALPHA` of the label's colour)."""
+    a = OVERLAY_ALPHA
+    return np.clip((1 - a) * photo.astype(np.float32) + a * LABEL_RGB[labels], 0, 255).astype(np.uint8)
 
 
 @dataclass(frozen=True)

@@ -18,21 +18,6 @@ from tests.test_layering import ALLOWED, OURS
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Left to do: parameters in files other helpers were editing when this test landed, or had
-# just added (module, function, parameter). Remove an entry with its default; one that is gone already
-# fails the test, so the list only shrinks.
-KNOWN = {
-    ('geoloc.geo', 'prior_position', 'seed'),
-    ('geoloc.search', 'calibrate_uncertainty', 'seed'),
-    ('placemine.explore.browser', '__init__', 'height'),
-    ('placemine.explore.browser', '__init__', 'width'),
-    ('placemine.explore.plots', 'canonical_views_html', 'max_views'),
-    ('placemine.explore.plots', 'geolocation_holdout', 'holdout_fraction'),
-    ('placemine.explore.plots', 'geolocation_holdout', 'seed'),
-    ('placemine.explore.plots', 'match_graph', 'seed'),
-    ('placemine.popup', 'overlay', 'alpha'),
-}
-
 
 def _files():
     for pkg in sorted(OURS):
@@ -59,39 +44,42 @@ def config_fields() -> dict[str, set[str]]:
     return out
 
 
+def _repeats(mod: str, tree: ast.AST, names: set[str]) -> set[tuple[str, str, str]]:
+    """``(module, function, parameter)`` of each parameter of ``tree`` named in ``names`` with a
+    default other than None (positional or keyword-only)."""
+    found = set()
+    for node in ast.walk(tree):
+        if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        a = node.args
+        pos = a.posonlyargs + a.args
+        with_default = list(zip(pos[len(pos) - len(a.defaults):], a.defaults, strict=True))
+        with_default += [(k, d) for k, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d is not None]
+        for arg, default in with_default:
+            if arg.arg in names and not (isinstance(default, ast.Constant) and default.value is None):
+                found.add((mod, node.name, arg.arg))
+    return found
+
+
 def repeated_defaults() -> set[tuple[str, str, str]]:
     fields = config_fields()
     found = set()
     for pkg, mod, tree in _files():
-        names = set().union(*(fields[p] for p in ALLOWED[pkg]))
-        for node in ast.walk(tree):
-            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                continue
-            a = node.args
-            pos = a.posonlyargs + a.args
-            with_default = list(zip(pos[len(pos) - len(a.defaults):], a.defaults, strict=True))
-            with_default += [(k, d) for k, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d is not None]
-            for arg, default in with_default:
-                if arg.arg in names and not (isinstance(default, ast.Constant) and default.value is None):
-                    found.add((mod, node.name, arg.arg))
+        found |= _repeats(mod, tree, set().union(*(fields[p] for p in ALLOWED[pkg])))
     return found
 
 
 def test_no_function_repeats_a_config_default():
-    found = repeated_defaults()
-    new = sorted(found - KNOWN)
-    assert not new, ("parameters named like a config field with a default of their own (take the config "
-                     f"object, or no default): {new}")
-    assert not sorted(KNOWN - found), f"fixed already, remove from KNOWN: {sorted(KNOWN - found)}"
+    found = sorted(repeated_defaults())
+    assert not found, ("parameters named like a config field with a default of their own (take the config "
+                       f"object, or no default): {found}")
 
 
-def test_the_check_sees_a_repeated_default(tmp_path):
-    # the check itself: a parameter repeating VocabConfig's n_iter is found, one without a
-    # default or defaulting to None is not
-    tree = ast.parse("def f(x, n_iter=10, seed=None, *, max_train):\n    pass\n")
-    fn = tree.body[0]
-    a = fn.args
-    pos = a.posonlyargs + a.args
-    named = [arg.arg for arg, d in zip(pos[len(pos) - len(a.defaults):], a.defaults, strict=True)
-             if not (isinstance(d, ast.Constant) and d.value is None)]
-    assert named == ["n_iter"] and "n_iter" in config_fields()["index"]
+def test_the_check_sees_a_repeated_default():
+    # the check itself: parameters repeating VocabConfig's n_iter (positional or keyword-only)
+    # are found, ones without a default or defaulting to None are not
+    names = config_fields()["index"]
+    assert {"n_iter", "seed", "max_train"} <= names
+    tree = ast.parse("def f(x, n_iter=10, seed=None, *, max_train, k_means=3):\n    pass\n"
+                     "def g(*, n_iter=20):\n    pass\n")
+    assert _repeats("m", tree, names) == {("m", "f", "n_iter"), ("m", "g", "n_iter")}

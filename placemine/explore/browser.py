@@ -170,14 +170,16 @@ class Page:
 class Chromium:
     """A headless Chromium with a fresh profile; ``open(url)`` gives a :class:`Page`.
 
+    ``width``, ``height`` are the window's size in CSS pixels (what a screenshot shows); the
+    caller says them (the tests and benchmarks pick theirs).
+
     Examples
     --------
-    >>> with Chromium() as browser:                       # doctest: +SKIP
+    >>> with Chromium(width=1400, height=1000) as browser:     # doctest: +SKIP
     ...     page, seconds = browser.open_offline("file:///tmp/out/index.html", "window.ready")
     """
 
-    def __init__(self, executable: str | None = None, width: int = 1280, height: int = 900,
-                 timeout_s: float = 60.0):
+    def __init__(self, executable: str | None = None, *, width: int, height: int, timeout_s: float = 60.0):
         self.executable = executable or find_chromium()
         if not self.executable:
             raise BrowserError("no chromium binary found (install Debian's `chromium` package)")

@@ -17,6 +17,8 @@ from placemine.explore import figures as F
 from placemine.explore.thumbs import thumbnail_data_uri
 from placemine.wording import count
 
+LAYOUT_SEED = 0  # the match graph's spring layout: the same picture on every run
+
 
 def collection_map_layers(store: Store, photos: dict | None = None, models: list[dict] | None = None,
                           link_models: bool = True) -> list[dict]:
@@ -69,8 +71,9 @@ def collection_map(store: Store, **kw):
     return F.world_map_figure(collection_map_layers(store, link_models=False), **kw)
 
 
-def match_graph(store: Store, seed: int = 0, **kw):
-    """The verified match graph (spring layout), nodes coloured by image-graph component."""
+def match_graph(store: Store, **kw):
+    """The verified match graph (spring layout seeded by :data:`LAYOUT_SEED`), nodes coloured by
+    image-graph component."""
     import networkx as nx
 
     from sfm.readers import read_verified_pairs
@@ -81,7 +84,7 @@ def match_graph(store: Store, seed: int = 0, **kw):
     g.add_nodes_from(comp["image_id"].tolist())
     edges = np.column_stack([m["image_id_a"], m["image_id_b"]]).astype(np.int64).reshape(-1, 2)
     g.add_weighted_edges_from([(int(a), int(b), float(w)) for (a, b), w in zip(edges, m["n_inliers"], strict=True)])
-    pos = nx.spring_layout(g, seed=seed, weight=None)
+    pos = nx.spring_layout(g, seed=LAYOUT_SEED, weight=None)
     component = dict(zip(comp["image_id"].tolist(), comp["component_id"].tolist(), strict=True))
     names = dict(zip(comp["image_id"].tolist(), comp["path"].tolist(), strict=True))
     return F.match_graph_figure({int(k): np.asarray(v) for k, v in pos.items()}, edges, component,
@@ -154,8 +157,12 @@ def georegistration_figure(store: Store, height_px: int = 360):
     return fig
 
 
-def geolocation_holdout(store: Store, holdout_fraction: float = 0.3, seed: int = 0) -> dict:
+def geolocation_holdout(store: Store, holdout_fraction: float, seed: int) -> dict:
     """im2gps on held-out geotagged photos: predictions, truth, errors of kNN and 1-NN, chance.
+
+    ``holdout_fraction`` of the described photos with GPS (a draw seeded by ``seed``) are the
+    queries, the rest the database (``placemine geoloc-eval``'s ``EvalConfig`` names the same
+    two settings; the notebook holds out more than its 0.1 of a small collection).
 
     Returns
     -------
@@ -211,9 +218,13 @@ def geolocation_cdf(result: dict, **kw):
     return F.cdf_figure(result["errors_km"], reference={"chance": result["chance"]}, **kw)
 
 
-def canonical_views_html(store: Store, max_places: int = 20, max_views: int = 8, thumb_px: int = 160) -> str:
+def canonical_views_html(store: Store, *, max_views: int, max_places: int = 20, thumb_px: int = 160) -> str:
     """Each place's canonical views as an image grid (rank order, cluster sizes), as HTML with
-    embedded thumbnails; every file-derived string escaped. Empty string without summaries."""
+    embedded thumbnails; every file-derived string escaped. Empty string without summaries.
+
+    ``max_views`` of each place's canonical views are shown (the summarize stage keeps up to
+    ``CanonicalConfig.max_views`` of them), for ``max_places`` places.
+    """
     photos = D.read_photos(store)
     rows = {int(i): k for k, i in enumerate(photos["image_id"].tolist())}
     places = D.read_places(store, photos)

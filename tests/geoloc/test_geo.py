@@ -96,7 +96,7 @@ def test_prior_position_is_the_densest_place_of_the_database():
     v = scale_vote(lat, lon)
     assert (la, lo) == (lat[v.index], lon[v.index])
     # a sample of candidates still lands in the densest place (every photo votes)
-    la2, lo2 = prior_position(lat, lon, max_candidates=10, seed=1, chunk=7)
+    la2, lo2 = prior_position(lat, lon, max_candidates=10, chunk=7)
     assert haversine_km(la2, lo2, *paris) < 25
     # London's 343 km from Paris count at 750 and 2,500 km: 20 photos in London and 25 in
     # New York put the answer in Europe, though New York is the densest single city
