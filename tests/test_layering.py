@@ -106,3 +106,27 @@ def test_no_library_file_over_700_lines():
     assert sizes, "no library file found"
     over = {f: n for f, n in sorted(sizes.items()) if n > MAX_LINES}
     assert not over, f"library files over {MAX_LINES} lines (split them by concern): {over}"
+
+
+COMPLEXITY_BUDGET = 20  # issue 37: C901 (> 10 branches) + PLR0913 (> 6 arguments) in the library
+
+
+def complexity_findings(root: Path = ROOT) -> list[str]:
+    """ruff's C901 and PLR0913 findings in the library, the ``# noqa``'d ones included."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "ruff", "check", "--select", "C901,PLR0913", "--ignore-noqa",
+                          "--output-format", "json", "--exit-zero", *sorted(OURS)],
+                         cwd=root, capture_output=True, text=True, check=True).stdout
+    return sorted(f"{Path(d['filename']).relative_to(root)}:{d['location']['row']}: {d['code']}"
+                  for d in json.loads(out))
+
+
+def test_complexity_findings_stay_within_the_budget():
+    # each finding carries a noqa comment saying why (pyproject.toml); the budget keeps new
+    # ones from being waved through that way
+    found = complexity_findings()
+    assert len(found) <= COMPLEXITY_BUDGET, f"{len(found)} C901/PLR0913 findings (budget {COMPLEXITY_BUDGET}):\n" + \
+        "\n".join(found)
