@@ -97,7 +97,8 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
         whole pipeline; ``timings`` {extract, match, map}: each step's seconds with its load
         averages at the start and the end (:func:`measure.timed`) and ``cpu_s``, the CPU
         seconds of the step (pycolmap's threads included);
-        ``models``: list of dicts with ``names`` (R,), ``centres`` (R, 3),
+        ``models``: list of dicts with ``names`` (R,), ``centres`` (R, 3), ``focal_px`` (R,),
+        ``n_cameras`` (distinct cameras of its photos),
         ``mean_reproj_error_px``, ``n_observations``, largest first; ``pairs``,
         ``verified_pairs`` and the rest of :func:`count_pairs`.
     """
@@ -120,21 +121,35 @@ def reference_pipeline(image_dir: str | os.PathLike, work_dir: str | os.PathLike
         pycolmap.match_exhaustive(str(db))
     counts = count_pairs(db)
     with _timed_cpu(timings, "map"):
-        opts = pycolmap.IncrementalPipelineOptions()
-        if min_model_size is not None:
-            opts.min_model_size = int(min_model_size)
-        recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"), opts)
+        models = map_database(db, image_dir, work / "sparse", min_model_size)
     t = {k: v["seconds"] for k, v in timings.items()}
+    return {"seconds": t, "loadavg": {"start": load0, "end": os.getloadavg()}, "timings": timings,
+            "models": models, **counts}
+
+
+def map_database(database_path: str | os.PathLike, image_dir: str | os.PathLike, out_dir: str | os.PathLike,
+                 min_model_size: int | None = None) -> list[dict]:
+    """pycolmap's incremental mapping of a matched database (COLMAP's defaults but
+    ``min_model_size``): the ``models`` of :func:`reference_pipeline`, largest first. A second
+    call on one database maps it again with other options (extraction and matching reused)."""
+    pycolmap.logging.minloglevel = 2
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    opts = pycolmap.IncrementalPipelineOptions()
+    if min_model_size is not None:
+        opts.min_model_size = int(min_model_size)
+    recs = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(out_dir), opts)
     models = []
     for rec in recs.values():
         ids = sorted(rec.reg_image_ids())
         models.append({"names": [rec.images[i].name for i in ids],
                        "centres": np.array([rec.images[i].projection_center() for i in ids]).reshape(-1, 3),
+                       "focal_px": np.array([rec.cameras[rec.images[i].camera_id].mean_focal_length()
+                                             for i in ids], np.float64),
+                       "n_cameras": len({rec.images[i].camera_id for i in ids}),
                        "mean_reproj_error_px": float(rec.compute_mean_reprojection_error()),
                        "n_observations": int(rec.compute_num_observations())})
     models.sort(key=lambda m: -len(m["names"]))
-    return {"seconds": t, "loadavg": {"start": load0, "end": os.getloadavg()}, "timings": timings,
-            "models": models, **counts}
+    return models
 
 
 if __name__ == "__main__":  # a quick look: python bench/colmap_reference.py PHOTOS [MAX_SIZE]

@@ -64,15 +64,20 @@ def run_placemine(db: Path, photos: Path, max_image_size: int = 1600, exhaustive
 
 
 def models_of(store: Store) -> list[dict]:
-    """Each stored model's image names, centres and reprojection error, largest first."""
+    """Each stored model's image names, centres, focal lengths (px), distinct cameras and
+    reprojection error, largest first."""
     recs = store.con.execute("SELECT reconstruction_id, mean_reproj_error_px, n_observations "
                              "FROM reconstructions ORDER BY n_images DESC").fetchall()
     out = []
     for rid, err, n_obs in recs:
         rows = store.con.execute(
-            "SELECT i.path, p.cx, p.cy, p.cz FROM image_poses p JOIN images i USING (image_id) "
+            "SELECT i.path, p.cx, p.cy, p.cz, c.focal_px, c.params FROM image_poses p "
+            "JOIN images i USING (image_id) JOIN cameras c USING (reconstruction_id, image_id) "
             "WHERE p.reconstruction_id = ? ORDER BY i.path", [rid]).fetchall()
-        out.append({"names": [r[0] for r in rows], "centres": np.array([r[1:] for r in rows]).reshape(-1, 3),
+        out.append({"names": [r[0] for r in rows], "centres": np.array([r[1:4] for r in rows]).reshape(-1, 3),
+                    "focal_px": np.array([r[4] for r in rows], np.float64),
+                    # photos with identical intrinsics share a camera (one COLMAP camera each)
+                    "n_cameras": len({bytes(r[5]) for r in rows}),
                     "mean_reproj_error_px": err, "n_observations": n_obs})
     return out
 
@@ -83,6 +88,15 @@ def read_strecha_centres(gt_dir: Path) -> dict[str, np.ndarray]:
     for f in sorted(Path(gt_dir).glob("*.camera")):
         v = np.array(f.read_text().split(), float)
         out[f.name[: -len(".camera")]] = v[3 * 3 + 3 + 9: 3 * 3 + 3 + 9 + 3]
+    return out
+
+
+def read_strecha_focals(gt_dir: Path) -> dict[str, float]:
+    """``{image name: mean focal length (px of the stored photo)}`` from Strecha ``*.camera`` files."""
+    out = {}
+    for f in sorted(Path(gt_dir).glob("*.camera")):
+        v = np.array(f.read_text().split(), float)
+        out[f.name[: -len(".camera")]] = float((v[0] + v[4]) / 2)
     return out
 
 

@@ -79,6 +79,36 @@ def _sfm_strecha(d: dict) -> list[dict]:
     return out
 
 
+def _sfm_small_sets(d: dict) -> list[dict]:
+    out = []
+    for split in ("tune", "report"):
+        row = d.get(split)
+        if not isinstance(row, dict):
+            continue
+        a, b = row.get("placemine default", {}), row.get("pycolmap", {})
+        b3 = row.get("pycolmap min_model_size=3", {})
+        out.append(_headline(f"small sets ({split}, {row['photos']} photos): sets with >= {d.get('bar', 5)} photos "
+                             f"in one model, placemine / pycolmap", a.get("sets_at_bar"), b.get("sets_at_bar"),
+                             ratio(a.get("sets_at_bar"), b.get("sets_at_bar")), f"of {a.get('n_sets')}",
+                             f"pycolmap at min_model_size 3: {b3.get('sets_at_bar')}; models mixing sets: "
+                             f"placemine {a.get('models_mixing_sets')}, pycolmap {b.get('models_mixing_sets')}"))
+    return out
+
+
+def _sfm_strecha_together(d: dict) -> list[dict]:
+    out = []
+    for layout in ("separate", "together"):
+        row = d.get(layout)
+        if not isinstance(row, dict):
+            continue
+        for scene in ("fountain-P11", "Herz-Jesus-P8"):
+            a = row.get("placemine auto", {}).get(scene, {}).get("median_centre_err_mm")
+            b = row.get("pycolmap auto", {}).get(scene, {}).get("median_centre_err_mm")
+            out.append(_headline(f"Strecha {scene} mapped {layout}: median camera-centre error, placemine / pycolmap",
+                                 a, b, ratio(a, b), "mm", f"{d.get('max_image_size')} px"))
+    return out
+
+
 def _anchor62(d: dict) -> list[dict]:
     a, b = d["placemine_build"], d["pycolmap_default"]
     return [_headline("62 photos: vocabulary + index build, placemine / pycolmap VisualIndex (default options)",
@@ -744,6 +774,8 @@ def _explore_viewer(d: dict) -> list[dict]:
 SOURCES = [
     ("sfm_mixed.json", "sfm_mixed.py --with-pycolmap", _sfm_mixed),
     ("sfm_strecha.json", "sfm_strecha.py", _sfm_strecha),
+    ("sfm_strecha_together.json", "sfm_strecha_together.py", _sfm_strecha_together),
+    ("sfm_small_sets.json", "sfm_small_sets.py --variant ...", _sfm_small_sets),
     ("retrieval_anchor62.json", "retrieval_anchor62.py", _anchor62),
     ("retrieval_colmap_anchor.json", "retrieval_colmap_anchor.py", _colmap_anchor),
     ("retrieval_pruning_real.json", "retrieval_pruning.py --set real --pairs stratified",
