@@ -5,15 +5,21 @@ Parts (``--part``, repeatable; default all):
 - ``fixed``: a synthetic webcam (``placemine.synth.fixed_spot``: one fixed spot, shake,
   daylight and seasons, passing occluders in 30 % of the photos, a facade patch repainted
   half-way): alignment; the lasting change told apart by a detector on the generator-known
-  patch (>= 95 % of the frames before its date without it, >= 95 % after with it); the
-  temporal filter against the occluder-free photos (``clean/``, warped the same way).
+  patch (>= 95 % of the frames before its date without it, >= 95 % after with it,
+  :func:`detect_changes`); the temporal filter against the occluder-free photos (``clean/``,
+  warped the same way).
+- ``time``: ``placemine synth --time-span --lasting-changes 4 --transients 0.3`` collections,
+  one per seed of :data:`TIME_SEEDS` (tuning seeds and report seeds): alignment, every
+  lasting change judged on the frames where it has >= 3 frames on each side of its date, the
+  filter against the occluder-free twins.
 - ``model``: a synthetic place photographed around one viewpoint (``placemine synth
   --viewpoints 1``, dated EXIF): photos in a model, warped through their shared 3D points.
 - ``webcam``: the three real webcams of ``../shared/data/webcam_tilde`` (dated).
 - ``internet``: Sacre Coeur and the phototourism sample (``../shared/data``), undated: the
   copies get dates assigned here (one per 10 days in file-name order) and say so.
 - ``speed``: ``placemine timelapse`` on a 200-photo viewpoint cluster at 640x480 (a
-  synthetic webcam), whole process.
+  synthetic webcam), whole process: medians of ``--speed-runs`` runs, wall and CPU (the
+  children's user + system time), with the load average of each.
 
 Alignment: between each output frame and its reference frame (the reference photo at the
 frame size), SIFT (OpenCV, ratio 0.8) matches, RANSAC homography inliers at 8 px, and the
@@ -22,6 +28,7 @@ the reference. Reported per time-lapse: the median over frames and the share of 
 within 2 px.
 
     .venv/bin/python bench/timelapse.py [--part fixed --part model ...] [--keep DIR] [--json out.json]
+        [--speed-runs 5]
 """
 
 from __future__ import annotations
@@ -192,39 +199,119 @@ def _frames(db: Path, k: int = 0) -> tuple[dict, list[np.ndarray], dict]:
     return t, [np.asarray(Image.open(f["file"]).convert("RGB")) for f in t["frames"]], paths
 
 
-def detect_change(frames: list[np.ndarray], taken: list, mask: np.ndarray, date: dt.datetime) -> dict:
-    """The changed region in each frame, told by its colour against its surroundings.
+def _grid_features(frame: np.ndarray, cells: np.ndarray, n_cells: int) -> np.ndarray:
+    """Log mean colour of each grid cell of a region: (n_cells, 3) float64."""
+    x = frame.reshape(-1, 3).astype(np.float64)
+    sums = np.zeros((n_cells, 3))
+    np.add.at(sums, cells[:, 1], x[cells[:, 0]])
+    counts = np.bincount(cells[:, 1], minlength=n_cells)[:, None]
+    return np.log(sums / np.maximum(counts, 1) + 1.0)
 
-    The detector sees only the region (the generator's, in the reference frame) and the
-    frames: per frame, the region's mean colour minus that of a ring around it (light changes
-    both alike), projected on the direction that separates the frames most (the first
-    principal component), split in two at the largest gap (1-D 2-means). The group whose
-    frames are later on average is "present". Each verdict is then checked against the
-    generator's date.
+
+def _state_distance(F: np.ndarray, S: np.ndarray, P: np.ndarray, SP: np.ndarray) -> float:
+    """How far a frame's region (cells ``F``) is from a state's (``P``), its light matched
+    first: the per-channel gain (a log offset) that takes the frame's static cells ``S`` to
+    the state's ``SP`` is their median difference. Mean absolute log difference."""
+    g = np.median(SP - S, axis=0)
+    return float(np.abs(F + g - P).mean())
+
+
+def _region_cells(mask: np.ndarray, cell_px: int = 8, min_share: float = 0.6) -> tuple[np.ndarray, int]:
+    """Pixels of ``mask`` (eroded by 2 px: alignment tolerance) grouped in ``cell_px`` cells
+    the region fills to ``min_share``: ((P, 2) int (flat pixel, cell), number of cells)."""
+    import cv2
+
+    m = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    h, w = m.shape
+    ys, xs = np.nonzero(m)
+    cell = (ys // cell_px) * ((w + cell_px - 1) // cell_px) + xs // cell_px
+    ids, inv, cnt = np.unique(cell, return_inverse=True, return_counts=True)
+    keep = cnt >= min_share * cell_px * cell_px
+    remap = np.full(len(ids), -1)
+    remap[keep] = np.arange(keep.sum())
+    c = remap[inv]
+    sel = c >= 0
+    return np.c_[(ys * w + xs)[sel], c[sel]], int(keep.sum())
+
+
+def detect_changes(frames: list[np.ndarray], taken: list, changes: list[tuple[np.ndarray, dt.datetime]]) -> list[dict]:
+    """Whether each lasting change is in each frame, told from its region of the frames.
+
+    A region the generator knows (its mask in the frame) goes through a state per change that
+    alters it: before the first, between each two, after the last. For change ``c`` its own
+    region is its mask less the masks of later changes (they alter those pixels again; the
+    whole mask when that leaves under 30 %), and the states it goes through are those of the
+    changes whose masks overlap it. A frame's appearance there (chromaticity of 8 px
+    cells) is compared with each state's (the per-cell median over the frames of that state,
+    the frame itself left out): the nearest state (mean absolute difference) is the frame's,
+    and ``c`` is present in it when that state comes on or after ``c``'s date. So each change
+    is decided against the states just before and after its own date within its own region,
+    not against whatever split the frames most (an earlier change, snow, dusk). Checked
+    against the date: ``absent_before`` / ``present_after`` are the shares of the frames
+    before / after it told right.
+
+    Parameters
+    ----------
+    frames : list of (h, w, 3) uint8, in date order
+    taken : list of datetime, per frame
+    changes : list of (mask (h, w) bool, date)
+
+    Returns
+    -------
+    list of dict, one per change (``measured`` False with ``why`` when its region is too small)
     """
     import cv2
 
-    k = np.ones((7, 7), np.uint8)
-    inner = cv2.erode(mask.astype(np.uint8), k, iterations=1).astype(bool)
-    ring = cv2.dilate(mask.astype(np.uint8), k, iterations=3).astype(bool) & ~cv2.dilate(
-        mask.astype(np.uint8), k, iterations=1).astype(bool)
-    if inner.sum() < 20 or ring.sum() < 20:
-        return {"measured": False, "why": "region too small in the frame"}
-    d = np.array([f[inner].reshape(-1, 3).mean(0) - f[ring].reshape(-1, 3).mean(0) for f in frames])
-    dc = d - d.mean(0)
-    _, _, vt = np.linalg.svd(dc, full_matrices=False)
-    z = dc @ vt[0]
-    order = np.sort(z)
-    cut = order[int(np.argmax(np.diff(order)))] if len(order) > 1 else order[0]
-    hi = z > cut
-    idx = np.arange(len(z))
-    present = hi if idx[hi].mean() > idx[~hi].mean() else ~hi
-    after = np.array([t >= date for t in taken])
-    return {"measured": True, "detector": "region minus ring colour, 1-D 2-means on its first principal component",
-            "date": date.isoformat(), "region_px": int(mask.sum()), "frames_before": int((~after).sum()),
-            "frames_after": int(after.sum()),
-            "absent_before": round(float(np.mean(~present[~after])), 3) if (~after).any() else None,
-            "present_after": round(float(np.mean(present[after])), 3) if after.any() else None}
+    out = []
+    # the static scene: away from every change, covered in every frame (its light, not its
+    # content, differs between frames)
+    anywhere = np.zeros(frames[0].shape[:2], np.uint8)
+    for m, _ in changes:
+        anywhere |= m.astype(np.uint8)
+    covered = np.all([f.max(-1) > 0 for f in frames], axis=0)
+    static = covered & ~cv2.dilate(anywhere, np.ones((31, 31), np.uint8)).astype(bool)
+    static_cells, n_static = _region_cells(static)
+    for mask, date in changes:
+        later = np.zeros_like(mask)
+        for m, d in changes:
+            if d > date:
+                later |= m
+        own = mask & ~later
+        whole = own.sum() < 0.3 * mask.sum()
+        if whole:
+            own = mask
+        cells, n_cells = _region_cells(own)
+        if n_cells < 4:
+            out.append({"measured": False, "why": "region too small in the frame", "date": date.isoformat()})
+            continue
+        bounds = sorted({d for m, d in changes if (m & own).any()} | {date})
+        state = np.array([sum(t >= d for d in bounds) for t in taken])
+        mine = bounds.index(date) + 1  # the first state with c
+        F = np.array([_grid_features(f, cells, n_cells) for f in frames])
+        S = np.array([_grid_features(f, static_cells, n_static) for f in frames])
+        present = np.zeros(len(frames), bool)
+        nearest = np.zeros(len(frames), int)
+        for k in range(len(frames)):
+            best, best_s = np.inf, -1
+            for s in np.unique(state):
+                sel = (state == s) & (np.arange(len(frames)) != k)
+                if not sel.any():
+                    continue
+                dist = _state_distance(F[k], S[k], np.median(F[sel], axis=0), np.median(S[sel], axis=0))
+                if dist < best:
+                    best, best_s = dist, s
+            present[k] = best_s >= mine
+            nearest[k] = best_s
+        after = np.array([t >= date for t in taken])
+        out.append({"measured": True, "detector": "nearest state (chromaticity of 8 px cells, leave-one-out "
+                                                  "medians) among the states of its own region",
+                    "date": date.isoformat(), "region_px": int(mask.sum()), "own_region_px": int(own.sum()),
+                    "later_changes_excluded": not whole, "states": len(np.unique(state)),
+                    "frames_before": int((~after).sum()), "frames_after": int(after.sum()),
+                    "absent_before": round(float(np.mean(~present[~after])), 3) if (~after).any() else None,
+                    "present_after": round(float(np.mean(present[after])), 3) if after.any() else None,
+                    "state_per_frame": state.tolist(), "nearest_state_per_frame": nearest.tolist()})
+    return out
 
 
 def change_detection(db: Path, gt: dict) -> dict:
@@ -234,7 +321,8 @@ def change_detection(db: Path, gt: dict) -> dict:
     x0, y0, x1, y1 = gt["change"]["box_view"]
     q = np.array([[x0, y0, 1], [x1, y0, 1], [x1, y1, 1], [x0, y1, 1]], float) @ M.T
     mask = _polygon_mask(q[:, :2] / q[:, 2:] * (t["width"] / gt["config"]["width"]), frames[0].shape[:2])
-    return detect_change(frames, [f["taken"] for f in t["frames"]], mask, dt.datetime.fromisoformat(gt["change"]["date"]))
+    return detect_changes(frames, [f["taken"] for f in t["frames"]],
+                          [(mask, dt.datetime.fromisoformat(gt["change"]["date"]))])[0]
 
 
 def _polygon_mask(px: np.ndarray, shape: tuple) -> np.ndarray:
@@ -268,7 +356,12 @@ def stabilisation(db: Path, work: Path, clean_file) -> dict:
     from PIL import Image
 
     filt = [np.asarray(Image.open(f).convert("RGB")) for f in got["files"]]
-    e_f, e_u, e_fo, e_uo, s_f, s_u = [], [], [], [], [], []
+    e_f, e_u, e_fo, e_uo, s_f, s_u, e_fc, e_uc = [], [], [], [], [], [], [], []
+    half = cfg.window // 2
+    occluded = [got["valid"][k] & truth["valid"][k] & (np.abs(got["warped"][k].astype(np.float32)
+                                                              - truth["warped"][k]).mean(-1) > 30)
+                for k in range(len(plan.frames))]
+    occ_any = [np.any(occluded[max(0, k - half):k + half + 1], axis=0) for k in range(len(plan.frames))]
     for k in range(len(plan.frames)):
         v = got["valid"][k] & truth["valid"][k]
         c = truth["warped"][k].astype(np.float32)
@@ -282,42 +375,90 @@ def stabilisation(db: Path, work: Path, clean_file) -> dict:
         if occ.any():
             e_fo.append(df[occ].mean())
             e_uo.append(du[occ].mean())
+        # where the window's frames show no occluder: what the filter costs everywhere (the
+        # median of several photos is none of them: their noise, light and resampling differ)
+        calm = v & ~occ_any[k]
+        e_fc.append(df[calm].mean())
+        e_uc.append(du[calm].mean())
     f, u = float(np.mean(e_f)), float(np.mean(e_u))
     rf, ru = float(np.sqrt(np.mean(s_f))), float(np.sqrt(np.mean(s_u)))
     return {"filtered_mad": round(f, 3), "unfiltered_mad": round(u, 3), "ratio": round(f / u, 3),
             "filtered_rmse": round(rf, 3), "unfiltered_rmse": round(ru, 3), "ratio_rmse": round(rf / ru, 3),
             "filtered_mad_occluded": round(float(np.mean(e_fo)), 2) if e_fo else None,
             "unfiltered_mad_occluded": round(float(np.mean(e_uo)), 2) if e_uo else None,
-            "window": cfg.window, "frames": len(plan.frames)}
+            "filtered_mad_calm": round(float(np.mean(e_fc)), 3), "unfiltered_mad_calm": round(float(np.mean(e_uc)), 3),
+            "window": cfg.window, "window_days": cfg.window_days, "frames": len(plan.frames)}
 
 
 def _print_stabilisation(name: str, s: dict) -> None:
     print(f"  {name}: difference from the occluder-free photos over {s['frames']} frames: mean abs filtered "
           f"{s['filtered_mad']:.2f} vs unfiltered warped {s['unfiltered_mad']:.2f} (ratio {s['ratio']:.2f}); RMS "
           f"{s['filtered_rmse']:.2f} vs {s['unfiltered_rmse']:.2f} (ratio {s['ratio_rmse']:.2f}); in the pixels an "
-          f"occluder changed: mean abs {s['filtered_mad_occluded']} vs {s['unfiltered_mad_occluded']}")
+          f"occluder changed: mean abs {s['filtered_mad_occluded']} vs {s['unfiltered_mad_occluded']}; where no frame of "
+          f"the window has one: {s['filtered_mad_calm']} vs {s['unfiltered_mad_calm']}")
+
+
+# Seeds of the synthtime collections: the detector and the filter's settings were chosen
+# looking at the tuning seeds only; the report seeds were made and measured after.
+TIME_SEEDS = {"tuning": (5, 6), "report": (7, 8)}
+# A lasting change is judged where the time-lapse has this many frames on each side of its
+# date: with fewer, a state of the place is no more frames than a passer-by is (the median's
+# half window is 2) and a leave-one-out state of one frame has no frame left to stand for it.
+MIN_SIDE_FRAMES = 3
 
 
 def part_time(base: Path, rep: dict) -> None:
-    """``placemine synth`` with time (daylight, seasons, lasting changes, transients): the
-    changes told apart on the frames, the filter against the occluder-free twins."""
-    work = base / "time"
+    """``placemine synth`` with time (daylight, seasons, four lasting changes per place,
+    transients), one collection per seed of :data:`TIME_SEEDS`: the changes told apart on the
+    frames, the filter against the occluder-free twins."""
+    res: dict = {"synth": "1 place x 60 photos, --viewpoints 1, 640x480, --time-span 2015-01-01:2016-12-31, "
+                          "--lasting-changes 4, --transients 0.3 --transient-truth",
+                 "index_settings": "--skip describe --skip vanishing-points --max-features 1024 -k 8 "
+                                   "(the machine's budget)",
+                 "min_side_frames": MIN_SIDE_FRAMES, "seeds": {}}
+    for role, seeds in TIME_SEEDS.items():
+        for seed in seeds:
+            print(f"  time: seed {seed} ({role})")
+            res["seeds"][str(seed)] = {"role": role, **_time_seed(base / "time" / f"s{seed}", seed)}
+    for role in TIME_SEEDS:
+        rows = [c for r in res["seeds"].values() if r["role"] == role for c in r["changes"] if c.get("judged")]
+        shares = [min(c["absent_before"], c["present_after"]) for c in rows]
+        res[role] = {"seeds": list(TIME_SEEDS[role]), "changes_judged": len(rows),
+                     "changes_passing": int(sum(v >= 0.95 for v in shares)),
+                     "worst_share": round(min(shares), 3) if shares else None,
+                     "changes_seen_not_judged": sum(1 for r in res["seeds"].values() if r["role"] == role
+                                                    for c in r["changes"] if c.get("measured") and not c["judged"])}
+        g = res[role]
+        print(f"  time ({role} seeds {g['seeds']}): {g['changes_passing']} of {g['changes_judged']} changes with "
+              f">= {MIN_SIDE_FRAMES} frames each side pass (>= 95 % absent before and present after; worst "
+              f"{g['worst_share']}); {g['changes_seen_not_judged']} seen with fewer frames on a side")
+    rep["time"] = res
+
+
+def _time_seed(work: Path, seed: int) -> dict:
     if not (work / "ground_truth.json").exists():
         placemine("synth", str(work), "--places", "1", "--per-place", "60", "--regions", "1", "--viewpoints", "1",
-                  "--seed", "5", "--size", "640x480", "--time-span", "2015-01-01:2016-12-31",
+                  "--seed", str(seed), "--size", "640x480", "--time-span", "2015-01-01:2016-12-31",
                   "--lasting-changes", "4", "--transients", "0.3", "--transient-truth")
     gt = json.loads((work / "ground_truth.json").read_text())
-    res: dict = {"synth": "1 place x 60 photos, --viewpoints 1, 640x480, --time-span 2015-01-01:2016-12-31, "
-                          "--lasting-changes 4, --transients 0.3, seed 5"}
-    db = index_timelapse_align("time", work / "images", work, res)
+    res: dict = {}
+    db = work / "pm.duckdb"
+    with timed(res, "index") as t:
+        t.update(index(work / "images", db, "--skip", "vanishing-points", "--max-features", "1024", "-k", "8"))
+    index_timelapse_align(f"time s{seed}", work / "images", work, res)
     res["changes"] = synth_changes(db, gt)
     for c in res["changes"]:
         if c.get("measured"):
-            print(f"  time: view {c['view_cluster']}, {c['kind']} change on {c['date'][:10]} ({c['region_px']} px): "
-                  f"absent in {c['absent_before']} of {c['frames_before']} frames before, present in "
-                  f"{c['present_after']} of {c['frames_after']} after (shares; None: no frame)")
+            c["judged"] = min(c["frames_before"], c["frames_after"]) >= MIN_SIDE_FRAMES
+            ok = c["judged"] and min(c["absent_before"], c["present_after"]) >= 0.95
+            print(f"  time s{seed}: view {c['view_cluster']}, {c['kind']} change on {c['date'][:10]} "
+                  f"({c['own_region_px']} of {c['region_px']} px its own, {c['states']} states): absent in "
+                  f"{c['absent_before']} of {c['frames_before']} frames before, present in {c['present_after']} of "
+                  f"{c['frames_after']} after" + ("" if c["judged"] else " (not judged: too few frames on a side)")
+                  + (" PASS" if ok else ""))
         else:
-            print(f"  time: view {c.get('view_cluster')}, change on {c.get('date', '')[:10]}: not measured ({c['why']})")
+            print(f"  time s{seed}: view {c.get('view_cluster')}, change on {c.get('date', '')[:10]}: "
+                  f"not measured ({c['why']})")
 
     def clean(path: str, file: str) -> str:
         rel = "images/" + path
@@ -326,9 +467,8 @@ def part_time(base: Path, rep: dict) -> None:
         return file
 
     res["stabilisation"] = stabilisation(db, work, clean)
-    s = res["stabilisation"]
-    _print_stabilisation("time", s)
-    rep["time"] = res
+    _print_stabilisation(f"time s{seed}", res["stabilisation"])
+    return res
 
 
 def synth_changes(db: Path, gt: dict) -> list[dict]:
@@ -343,24 +483,34 @@ def synth_changes(db: Path, gt: dict) -> list[dict]:
     for k in range(n):
         t, frames, paths = _frames(db, k)
         cam = gt["photos"]["images/" + paths[t["reference_image_id"]]]
-        K, R, tt = np.array(cam["K"]), np.array(cam["R"]), np.array(cam["t"])
-        place = gt["places"][cam["place"]]
-        for ch in place.get("changes", []):
-            X = np.array(ch["corners_enu"], float)
-            xc = X @ R.T + tt
-            row = {"view_cluster": t["view_cluster"], "kind": ch["kind"], "date": ch["date"]}
-            if (xc[:, 2] <= 0).any():
-                out.append({**row, "measured": False, "why": "behind the reference camera"})
-                continue
-            px = (xc @ K.T)[:, :2] / (xc @ K.T)[:, 2:] * (t["width"] / cam["width"])
-            mask = _polygon_mask(px, frames[0].shape[:2])
-            area = _polygon_area(px)
-            if area <= 0 or mask.sum() < 0.8 * area:
-                out.append({**row, "measured": False, "why": "not in the reference view"})
-                continue
-            when = dt.datetime.fromisoformat(ch["date"])
-            out.append({**row, **detect_change(frames, [f["taken"] for f in t["frames"]], mask, when)})
+        rows, seen = change_masks(gt["places"][cam["place"]].get("changes", []), cam, t["width"], frames[0].shape[:2])
+        got = iter(detect_changes(frames, [f["taken"] for f in t["frames"]], seen))
+        out += [{"view_cluster": t["view_cluster"], **r, **(next(got) if r.pop("seen") else {})} for r in rows]
     return out
+
+
+def change_masks(changes: list[dict], cam: dict, width: int, shape: tuple) -> tuple[list[dict], list]:
+    """Each change's region in a reference view of ``width`` px (``cam``: its true camera):
+    ``rows`` (kind, date, ``seen``, and ``measured``/``why`` when not seen) and the seen ones'
+    ``(mask, date)``."""
+    K, R, tt = np.array(cam["K"]), np.array(cam["R"]), np.array(cam["t"])
+    rows, seen = [], []
+    for ch in changes:
+        xc = np.array(ch["corners_enu"], float) @ R.T + tt
+        row = {"kind": ch["kind"], "date": ch["date"], "seen": False}
+        rows.append(row)
+        if (xc[:, 2] <= 0).any():
+            row.update(measured=False, why="behind the reference camera")
+            continue
+        px = (xc @ K.T)[:, :2] / (xc @ K.T)[:, 2:] * (width / cam["width"])
+        mask = _polygon_mask(px, shape)
+        area = _polygon_area(px)
+        if area <= 0 or mask.sum() < 0.8 * area:
+            row.update(measured=False, why="not in the reference view")
+            continue
+        row["seen"] = True
+        seen.append((mask, dt.datetime.fromisoformat(ch["date"])))
+    return rows, seen
 
 
 def _polygon_area(px: np.ndarray) -> float:
@@ -439,6 +589,9 @@ def part_internet(base: Path, rep: dict) -> None:
     rep["internet"] = res
 
 
+SPEED_RUNS = 5  # whole-process runs of the speed part (``--speed-runs``): their medians
+
+
 def part_speed(base: Path, rep: dict) -> None:
     from placemine.synth.fixed_spot import FixedSpotConfig, generate_fixed_spot
 
@@ -457,12 +610,30 @@ def part_speed(base: Path, rep: dict) -> None:
                       "-k", "8", "--skip", "vanishing-points")
             placemine("reconstruct", "--db", str(db), "--init-min-num-inliers", "100000", "--no-relax-init")
             placemine("summarize", "--db", str(db))
-    with timed(res, "timelapse") as t:
-        got = json.loads(placemine("timelapse", "--db", str(db), "--out", str(work / "tl"), "--json"))
+    runs = []
+    for k in range(SPEED_RUNS):
+        out = work / f"tl_run{k}"
+        shutil.rmtree(out, ignore_errors=True)
+        before = os.times()
+        with timed({}, "run") as t:
+            got = json.loads(placemine("timelapse", "--db", str(db), "--out", str(out), "--json"))
+        after = os.times()
+        t["cpu_seconds"] = round((after.children_user - before.children_user)
+                                 + (after.children_system - before.children_system), 2)
         t["frames"] = [len(x["frames"]) for x in got]
+        runs.append(t)
+        print(f"  speed: run {k + 1}: {t['seconds']:.1f} s wall, {t['cpu_seconds']:.1f} s CPU, "
+              f"load {t['loadavg_start']} -> {t['loadavg_end']}")
+    res["runs"] = runs
+    res["timelapse"] = {"runs": len(runs), "frames": runs[0]["frames"],
+                        "median_seconds": round(float(np.median([r["seconds"] for r in runs])), 2),
+                        "median_cpu_seconds": round(float(np.median([r["cpu_seconds"] for r in runs])), 2),
+                        "loadavg_1min_median": round(float(np.median([r["loadavg_start"][0] for r in runs])), 2),
+                        "goal_seconds": 60}
     s = res["timelapse"]
-    print(f"  speed: `placemine timelapse` of a {s['frames']}-frame cluster at 640x480: {s['seconds']:.1f} s "
-          f"(whole process; load {s['loadavg_start']} -> {s['loadavg_end']})")
+    print(f"  speed: `placemine timelapse` of a {s['frames']}-frame cluster at 640x480, median of {s['runs']} "
+          f"whole-process runs: {s['median_seconds']:.1f} s wall, {s['median_cpu_seconds']:.1f} s CPU "
+          f"(2 cores; 1-min load median {s['loadavg_1min_median']})")
     rep["speed"] = res
 
 
@@ -475,7 +646,9 @@ def main() -> None:
     ap.add_argument("--part", action="append", choices=sorted(PARTS))
     ap.add_argument("--keep", default=None, help="work in (and reuse) this folder")
     ap.add_argument("--json", default=str(result_path(__file__)))
+    ap.add_argument("--speed-runs", type=int, default=SPEED_RUNS, help="runs of the speed part (medians)")
     args = ap.parse_args()
+    globals()["SPEED_RUNS"] = max(1, args.speed_runs)
     rep = run_started()
     with tempfile.TemporaryDirectory(prefix="timelapse-bench-") as tmp:
         base = Path(args.keep) if args.keep else Path(tmp)

@@ -39,6 +39,11 @@ class TimelapseConfig:
         Frames of the sliding per-pixel median (odd; 1 turns the temporal filter off). A
         passer-by in one photo is outvoted by the others of its window; a change that lasts
         more than half the window stays (the paper's robust temporal filter).
+    window_days : float
+        Days from a frame within which the frames of its window are taken: a frame after a
+        long gap in the photos is filtered with the frames near it in time only (alone, when
+        none is), so a state of the place seen only before or after the gap is not outvoted
+        by photos taken months away (two months: less than a season).
     fps : float
         Frames per second of the video.
     max_size : int
@@ -51,11 +56,14 @@ class TimelapseConfig:
     min_points : int
         Correspondences with the reference a photo needs to be warped at all.
     normalize : bool
-        Match each frame's colours to the reference's before the temporal filter.
+        Match each frame's light to the reference's (a gain per channel, from the pixels
+        whose content did not change) before the temporal filter.
     """
 
     min_photos: int = setting(5, "Dated photos aligned to a view cluster's reference a time-lapse needs.", min=2)
     window: int = setting(5, "Frames of the sliding per-pixel median (odd; 1: no temporal filter).", min=1)
+    window_days: float = setting(60.0, "Days from a frame within which its window's frames are taken.",
+                                 min=0, min_open=True)
     fps: float = setting(4.0, "Frames per second of the video.", min=0, min_open=True)
     max_size: int = setting(800, "Longer side of the frames in pixels.", min=16)
     plane_px: float = setting(3.0, "Distance (frame px) within which a shared point lies on the homography's plane.",
@@ -63,13 +71,15 @@ class TimelapseConfig:
     plane_share: float = setting(0.8, "Share of the shared points a homography must explain to be the warp "
                                       "(else piecewise affine).", min=0, max=1)
     min_points: int = setting(8, "Correspondences with the reference a photo needs to be warped.", min=4)
-    normalize: bool = setting(True, "Match each frame's colours to the reference's.")
+    normalize: bool = setting(True, "Match each frame's light to the reference's (a gain per channel).")
 
     def __post_init__(self) -> None:
         if self.window < 1 or self.window % 2 == 0:
             raise ValueError(f"window must be an odd number of frames >= 1, not {self.window}")
         if self.min_photos < 2:
             raise ValueError(f"min_photos must be >= 2, not {self.min_photos}")
+        if not self.window_days > 0:
+            raise ValueError(f"window_days must be > 0, not {self.window_days}")
         if not self.fps > 0:
             raise ValueError(f"fps must be > 0, not {self.fps}")
         if self.max_size < 16:
@@ -256,20 +266,40 @@ def warp_photo(photo: np.ndarray, warp: Warp, size: tuple[int, int]) -> tuple[np
     w, h = size
     if warp.method == "identity" and photo.shape[:2] == (h, w):
         return photo.copy(), np.ones((h, w), bool)
+    ph, pw = photo.shape[:2]
+    if warp.method != "piecewise-affine" or len(warp.ref_px) < 3:
+        # one homography: OpenCV maps every pixel itself (H takes frame px to photo px, the
+        # inverse map it asks for); the pixels whose source lies inside the photo are valid
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        frame = cv2.warpPerspective(photo, warp.H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return frame, _inside(warp.H, (w, h), (pw, ph))
     ys, xs = np.mgrid[0:h, 0:w]
     grid = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
     src = _project(warp.H, grid)
-    if warp.method == "piecewise-affine" and len(warp.ref_px) >= 3:
-        got = _piecewise_map(warp.ref_px, warp.photo_px, grid)
-        ok = np.isfinite(got[:, 0])
-        src[ok] = got[ok]
+    got = _piecewise_map(warp.ref_px, warp.photo_px, grid)
+    ok = np.isfinite(got[:, 0])
+    src[ok] = got[ok]
     src = np.where(np.isfinite(src), src, -1e6)
     mx = src[:, 0].reshape(h, w).astype(np.float32)
     my = src[:, 1].reshape(h, w).astype(np.float32)
     frame = cv2.remap(photo, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    ph, pw = photo.shape[:2]
     valid = (mx >= 0) & (my >= 0) & (mx <= pw - 1) & (my <= ph - 1)
     return frame, valid
+
+
+def _inside(H: np.ndarray, size: tuple[int, int], photo_size: tuple[int, int]) -> np.ndarray:
+    """(h, w) bool: the frame pixels whose source ``H @ (x, y, 1)`` lies in front of the
+    photo and inside it (its pixel centres 0 .. w - 1, 0 .. h - 1)."""
+    w, h = size
+    pw, ph = photo_size
+    xs = np.arange(w, dtype=np.float32)[None, :]
+    ys = np.arange(h, dtype=np.float32)[:, None]
+    Hf = H.astype(np.float32)
+    den = Hf[2, 0] * xs + Hf[2, 1] * ys + Hf[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mx = (Hf[0, 0] * xs + Hf[0, 1] * ys + Hf[0, 2]) / den
+        my = (Hf[1, 0] * xs + Hf[1, 1] * ys + Hf[1, 2]) / den
+    return (den > 0) & (mx >= 0) & (my >= 0) & (mx <= pw - 1) & (my <= ph - 1)
 
 
 def scale_matrix(scale: float) -> np.ndarray:
@@ -288,28 +318,37 @@ def to_scaled(px: np.ndarray, scale: float) -> np.ndarray:
 
 def match_colours(frame: np.ndarray, valid: np.ndarray, reference: np.ndarray,
                   ref_valid: np.ndarray | None = None) -> np.ndarray:
-    """Each channel's median and interquartile spread matched to the reference's.
+    """Each channel scaled by the gain that maps the frame's light onto the reference's.
 
-    Computed over the pixels both cover, so what the photo misses does not weigh; robust
-    statistics, so a passer-by or a patch of snow moves them little. (h, w, 3) uint8 in and
-    out.
+    Light and exposure scale a scene's colours (a gain per channel: brightness and white
+    balance); what changes in the scene (snow on the ground, a new facade, a passer-by) does
+    not: it moves the ratio of its pixels every which way. So the gain is taken from the pixels
+    that agree on one: the mode of the per-pixel log luminance ratio (frame to reference),
+    then each channel's median log ratio over the pixels near that mode. Matching statistics
+    of the whole frame instead (its quartiles) would turn a snowy frame's white ground into
+    the reference's and tint everything else to pay for it. Computed over the pixels both
+    cover, on one pixel in 16. (h, w, 3) uint8 in and out.
     """
     both = valid if ref_valid is None else (valid & ref_valid)
-    if both.sum() < 64:
-        return frame
-    out = frame.astype(np.float32)
-    # the quartiles of one pixel in 16 (a 4 x 4 grid) are those of all to a level
+    # one pixel in 16 (a 4 x 4 grid) estimates the gains as well as all of them
     sub = np.zeros_like(both)
     sub[::4, ::4] = both[::4, ::4]
     if sub.sum() >= 64:
         both = sub
-    for c in range(frame.shape[2]):
-        a = frame[..., c][both].astype(np.float32)
-        b = reference[..., c][both].astype(np.float32)
-        qa = np.percentile(a, (25, 50, 75))
-        qb = np.percentile(b, (25, 50, 75))
-        gain = float(np.clip((qb[2] - qb[0]) / max(qa[2] - qa[0], 1.0), 0.25, 4.0))
-        out[..., c] = (out[..., c] - qa[1]) * gain + qb[1]
+    a = frame[both].astype(np.float32)
+    b = reference[both].astype(np.float32)
+    # black and clipped pixels carry no ratio
+    ok = (a.min(1) >= 4) & (a.max(1) <= 250) & (b.min(1) >= 4) & (b.max(1) <= 250)
+    if ok.sum() < 64:
+        return frame
+    d = np.log(b[ok]) - np.log(a[ok])  # (N, 3) log gains each pixel asks for
+    lum = d.mean(1)
+    hist, edges = np.histogram(lum, bins=np.arange(-3.0, 3.0 + 1e-9, 0.02))
+    smooth = np.convolve(hist, np.ones(5), mode="same")
+    peak = 0.5 * (edges[np.argmax(smooth)] + edges[np.argmax(smooth) + 1])
+    near = np.abs(lum - peak) <= 0.1
+    gains = np.exp(np.clip(np.median(d[near], axis=0), np.log(0.25), np.log(4.0)))
+    out = frame.astype(np.float32) * gains.astype(np.float32)
     out[~valid] = 0
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
@@ -327,39 +366,75 @@ def masked_median(frames: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np
     median : (h, w, 3) uint8 (0 where no frame covers the pixel)
     covered : (h, w) bool
     """
-    n_all = len(frames)
-    if valid.all():  # the common case: every frame covers every pixel
-        if n_all % 2:
-            return np.partition(frames, n_all // 2, axis=0)[n_all // 2], np.ones(valid.shape[1:], bool)
-        part = np.partition(frames, (n_all // 2 - 1, n_all // 2), axis=0)
-        med = (part[n_all // 2 - 1].astype(np.uint16) + part[n_all // 2] + 1) // 2
-        return med.astype(np.uint8), np.ones(valid.shape[1:], bool)
-    x = frames.astype(np.float32)
-    x[~valid] = np.nan
+    full = valid.all(0)
+    med = _median_all(frames) if full.any() else np.zeros(frames.shape[1:], np.uint8)
+    if full.all():  # the common case: every frame covers every pixel
+        return med, full
+    # the few pixels some frame misses (a shaken camera's borders): the median of those that
+    # cover them, by a sort with the missing values last
+    part = ~full
+    x = frames[:, part].astype(np.float32)  # (T, P, 3)
+    x[~valid[:, part]] = np.nan
     x.sort(axis=0)  # NaN last
-    n = valid.sum(0)
+    n = valid[:, part].sum(0)
     lo = np.maximum((n - 1) // 2, 0)
     hi = np.maximum(n // 2, 0)
-    a = np.take_along_axis(x, lo[None, :, :, None].repeat(3, -1), 0)[0]
-    b = np.take_along_axis(x, hi[None, :, :, None].repeat(3, -1), 0)[0]
-    med = np.where(n[..., None] > 0, 0.5 * (a + b), 0.0)
-    return np.clip(med + 0.5, 0, 255).astype(np.uint8), n > 0
+    cols = np.arange(x.shape[1])
+    a = x[lo, cols]
+    b = x[hi, cols]
+    med[part] = np.clip(np.where(n[:, None] > 0, 0.5 * (a + b), 0.0) + 0.5, 0, 255).astype(np.uint8)
+    return med, full | (valid.sum(0) > 0)
 
 
-def sliding_median(stream: Iterable[tuple[np.ndarray, np.ndarray]], window: int) -> Iterator[np.ndarray]:
+def _median_all(frames: np.ndarray) -> np.ndarray:
+    """Per-pixel median of (T, h, w, 3) uint8 frames, the middle two averaged (rounded up)
+    for an even T: (h, w, 3) uint8.
+
+    For the windows a time-lapse uses, an odd-even transposition sort of the T frames (T
+    passes of element-wise minima and maxima over whole frames) is several times faster than
+    ``np.partition`` along the first axis, which works pixel by pixel.
+    """
+    n_all = len(frames)
+    if n_all > 25:
+        part = np.partition(frames, (n_all // 2 - (1 - n_all % 2), n_all // 2), axis=0)
+        lo, hi = part[n_all // 2 - (1 - n_all % 2)], part[n_all // 2]
+    else:
+        x = list(frames)
+        for p in range(n_all):
+            for i in range(p % 2, n_all - 1, 2):
+                x[i], x[i + 1] = np.minimum(x[i], x[i + 1]), np.maximum(x[i], x[i + 1])
+        lo, hi = x[(n_all - 1) // 2], x[n_all // 2]
+    if n_all % 2:
+        return np.array(hi)
+    return ((lo.astype(np.uint16) + hi + 1) // 2).astype(np.uint8)
+
+
+def sliding_median(stream: Iterable[tuple[np.ndarray, np.ndarray]], window: int, times=None,
+                   window_days: float | None = None) -> Iterator[np.ndarray]:
     """The robust temporal filter: frame ``t`` becomes the per-pixel median of frames
     ``t - window // 2 .. t + window // 2`` (fewer at the ends), holding ``window`` frames.
+
+    A step (a lasting change from frame ``t`` on) stays a step on frame ``t``: the median of
+    a window holding ``half + 1`` frames after it and ``half`` before is an after value.
 
     Parameters
     ----------
     stream : iterable of ``(frame (h, w, 3) uint8, valid (h, w) bool)`` in time order
     window : odd int
+    times : sequence of numpy datetime64, optional
+        When each frame was taken; with ``window_days``, a frame's window keeps only the
+        frames within that many days of it.
+    window_days : float, optional
 
     Yields
     ------
     (h, w, 3) uint8, one per input frame, in order
     """
     half = window // 2
+    near = None
+    if times is not None and window_days is not None:
+        t_s = np.asarray(times, "datetime64[s]").astype(np.int64)
+        near = lambda a, b: abs(int(t_s[a]) - int(t_s[b])) <= window_days * 86400.0  # noqa: E731
     buf: deque = deque()
     t_in = 0   # frames read
     t_out = 0  # frames yielded
@@ -367,19 +442,19 @@ def sliding_median(stream: Iterable[tuple[np.ndarray, np.ndarray]], window: int)
         buf.append((t_in, frame, valid))
         t_in += 1
         while buf and t_out + half < t_in:
-            yield _window_median(buf, t_out, half)
+            yield _window_median(buf, t_out, half, near)
             t_out += 1
             while buf and buf[0][0] < t_out - half:
                 buf.popleft()
     while t_out < t_in:
-        yield _window_median(buf, t_out, half)
+        yield _window_median(buf, t_out, half, near)
         t_out += 1
         while buf and buf[0][0] < t_out - half:
             buf.popleft()
 
 
-def _window_median(buf: deque, t: int, half: int) -> np.ndarray:
-    sel = [(f, v) for k, f, v in buf if abs(k - t) <= half]
+def _window_median(buf: deque, t: int, half: int, near=None) -> np.ndarray:
+    sel = [(f, v) for k, f, v in buf if abs(k - t) <= half and (near is None or near(k, t))]
     if len(sel) == 1:
         return sel[0][0]
     med, _ = masked_median(np.stack([f for f, _ in sel]), np.stack([v for _, v in sel]))

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -144,33 +145,41 @@ def _chained_homographies(ids: np.ndarray, ref: int, matches: dict, kps: dict,
     return out
 
 
+# Photo keypoints a guided match weighs per reference keypoint: those nearest its predicted
+# place (a 12 px disc holds a handful at the frame sizes here).
+GUIDED_CANDIDATES = 32
+
+
 def _guided(H: np.ndarray, kp_ref: np.ndarray, kp_photo: np.ndarray, desc_ref: np.ndarray,
             desc_photo: np.ndarray, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Correspondences reference -> photo found near where ``H`` predicts them: each
     reference keypoint's nearest photo keypoint in descriptor space among those within
-    ``radius_px`` of its prediction, kept when clearly nearer than the second (ratio 0.8).
-    Returns (reference rows, photo rows)."""
+    ``radius_px`` of its prediction (its ``GUIDED_CANDIDATES`` nearest there), kept when clearly
+    nearer than the second (ratio 0.8). Returns (reference rows, photo rows)."""
     from scipy.spatial import cKDTree
 
     from summarize.timelapse import _project
 
     pred = _project(H, kp_ref[:, :2].astype(np.float64))
-    ok = np.isfinite(pred).all(1)
-    tree = cKDTree(kp_photo[:, :2].astype(np.float64))
-    ra, rb = [], []
-    dr = desc_ref.astype(np.float32)
+    ok = np.flatnonzero(np.isfinite(pred).all(1))
+    n_photo = len(kp_photo)
+    if not len(ok) or not n_photo:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    k = min(GUIDED_CANDIDATES, n_photo)
+    _, cand = cKDTree(kp_photo[:, :2].astype(np.float64)).query(pred[ok], k=k, distance_upper_bound=radius_px)
+    cand = cand.reshape(len(ok), k)
+    real = cand < n_photo  # misses come back as n_photo
     dp = desc_photo.astype(np.float32)
-    for i in np.flatnonzero(ok):
-        cand = tree.query_ball_point(pred[i], radius_px)
-        if not cand:
-            continue
-        d = np.linalg.norm(dp[cand] - dr[i], axis=1)
-        order = np.argsort(d)
-        if len(order) > 1 and d[order[0]] > 0.8 * d[order[1]]:
-            continue
-        ra.append(i)
-        rb.append(cand[order[0]])
-    return np.asarray(ra, np.int64), np.asarray(rb, np.int64)
+    dr = desc_ref[ok].astype(np.float32)
+    d = np.full(cand.shape, np.inf, np.float32)
+    rows, cols = np.nonzero(real)
+    d[rows, cols] = np.linalg.norm(dp[cand[rows, cols]] - dr[rows], axis=1)
+    order = np.argsort(d, axis=1)
+    r = np.arange(len(ok))
+    best = d[r, order[:, 0]]
+    second = d[r, order[:, 1]] if k > 1 else np.full(len(ok), np.inf, np.float32)
+    keep = np.isfinite(best) & ~(best > 0.8 * second)
+    return ok[keep].astype(np.int64), cand[r, order[:, 0]][keep].astype(np.int64)
 
 
 def plan_clusters(store: Store, cfg: TimelapseConfig, component_ids=None) -> list[ClusterPlan]:  # noqa: C901 - reads, groups and plans every cluster in one pass over the places
@@ -305,9 +314,10 @@ def render_cluster(plan: ClusterPlan, files: dict[int, str], cfg: TimelapseConfi
         ``frames_dir``, ``video``, ``size`` (w, h), ``files`` (PNG per frame), ``seconds``,
         and with ``keep_warped``, ``warped`` (list of (h, w, 3) uint8) and ``valid``.
     """
-    from PIL import Image
+    from concurrent.futures import ThreadPoolExecutor
 
     from index.imageio import load_image
+    from index.threads import default_workers
 
     t0 = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -317,36 +327,61 @@ def render_cluster(plan: ClusterPlan, files: dict[int, str], cfg: TimelapseConfi
     h, w = ref_img.shape[:2]
     S_ref_inv = np.linalg.inv(scale_matrix(ref_scale))
     kept: dict = {"warped": [], "valid": []}
+    workers = default_workers()
 
-    def warped():
-        for image_id, _, warp in plan.frames:
-            if image_id == plan.reference:
-                frame, valid = ref_img.copy(), np.ones((h, w), bool)
-            else:
-                frame, valid = _warped_frame(files[image_id], warp, (ref_img, ref_scale, S_ref_inv), cfg)
-            if keep_warped:
-                kept["warped"].append(frame)
-                kept["valid"].append(valid)
-            yield frame, valid
+    def one(item):
+        image_id, _, warp = item
+        if image_id == plan.reference:
+            return ref_img.copy(), np.ones((h, w), bool)
+        return _warped_frame(files[image_id], warp, (ref_img, ref_scale, S_ref_inv), cfg)
 
-    names = []
-    for k, frame in enumerate(sliding_median(warped(), cfg.window)):
-        p = out_dir / f"frame_{k + 1:04d}.png"
-        Image.fromarray(frame).save(p, compress_level=1)
-        names.append(str(p))
-    video = out_dir / "timelapse.webp"
+    # Decoding, warping and colour matching (OpenCV, Pillow and numpy let go of the GIL) run
+    # a few frames ahead on every core, the PNGs are written beside; the median and the
+    # video take the frames in order. Measured on a 200-frame 640x480 fixed spot: see
+    # bench/timelapse.py's speed part.
+    with ThreadPoolExecutor(max_workers=workers) as pool:
 
-    def reread():
-        for p in names:
-            with Image.open(p) as im:
-                yield np.asarray(im.convert("RGB"))
+        def warped():
+            for frame, valid in _in_order_ahead(pool, one, plan.frames, 2 * workers):
+                if keep_warped:
+                    kept["warped"].append(frame)
+                    kept["valid"].append(valid)
+                yield frame, valid
 
-    write_webp(reread(), video, cfg.fps)
+        names, writes, video_frames = [], [], []
+        for k, frame in enumerate(sliding_median(warped(), cfg.window, [t for _, t, _ in plan.frames], cfg.window_days)):
+            p = out_dir / f"frame_{k + 1:04d}.png"
+            writes.append(pool.submit(_write_png, p, frame))
+            names.append(str(p))
+            video_frames.append(frame)
+        video = out_dir / "timelapse.webp"
+        write_webp(iter(video_frames), video, cfg.fps)
+        for f in writes:
+            f.result()
     res = {"frames_dir": str(out_dir), "video": str(video), "size": (w, h), "files": names,
            "seconds": time.perf_counter() - t0}
     if keep_warped:
         res.update(kept)
     return res
+
+
+def _in_order_ahead(pool, fn, items, depth: int):
+    """``fn(item)`` for each item in order, computed on ``pool`` up to ``depth`` items ahead."""
+    ahead: deque = deque()
+    for item in items:
+        ahead.append(pool.submit(fn, item))
+        if len(ahead) > depth:
+            yield ahead.popleft().result()
+    while ahead:
+        yield ahead.popleft().result()
+
+
+def _write_png(path: Path, frame: np.ndarray) -> None:
+    """A frame as a PNG (zlib level 1: a fifth of the time of the default for 10 % more bytes)."""
+    import cv2
+
+    if not cv2.imwrite(str(path), frame[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise OSError(f"cannot write {path}")
 
 
 def _delete(store: Store, component_id: int, view_cluster: int) -> None:

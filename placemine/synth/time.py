@@ -47,7 +47,7 @@ import numpy as np
 
 from placemine.synth.changes import added_structure, event_objects, repainted_facade
 from placemine.synth.render import LABEL_GROUND, LABEL_SKY, LABEL_VERTICAL
-from placemine.synth.scene import Plane, Scene, rounded_list
+from placemine.synth.scene import Plane, Scene, _pyramid, rounded_list
 from placemine.synth.styles import texture_detail
 
 CLEAN_DIR = "clean"
@@ -392,7 +392,15 @@ def _variant(scene: Scene, pt: PlaceTime, shown: tuple, event: bool) -> Scene:
         c = pt.changes[i]
         if c.kind == "repainted":
             old = planes[c.plane_index]
-            planes[c.plane_index] = replace(old, pyramid=list(c.pyramid))
+            pyr = list(c.pyramid)
+            if old is not scene.planes[c.plane_index]:
+                # an earlier repaint of this facade stands: this one repaints its own
+                # rectangle (the texels it changed) over it, it does not undo it
+                tex = old.pyramid[0].copy()
+                mine = np.any(c.pyramid[0] != scene.planes[c.plane_index].pyramid[0], axis=-1)
+                tex[mine] = c.pyramid[0][mine]
+                pyr = _pyramid(tex)
+            planes[c.plane_index] = replace(old, pyramid=pyr)
         else:
             extra += c.planes
     if event:

@@ -232,3 +232,29 @@ def test_cli_time_options(tmp_path, capsys):
         code, _, err = _run(["synth", str(tmp_path / "d"), *args], capsys)
         assert code not in (0, None) and "time_span" in err
         assert err.startswith("placemine: error:") and len(err.strip().splitlines()) == 1
+
+
+def test_a_second_repaint_of_a_facade_keeps_the_first():
+    """Two repaints of one facade: after both, the first's texels outside the second's
+    rectangle stay repainted (the second's texture was made from the unpainted facade)."""
+    from placemine.synth.changes import repainted_facade
+
+    sc = scene.build_scene(2, 1, 0, 0.1)
+    made = []
+    for k in range(200):
+        i, pyr, corners = repainted_facade(np.random.default_rng([7, k]), sc)
+        if not made or i == made[0][0]:
+            made.append((i, pyr, corners))
+        if len(made) == 2 and (made[0][1][0] != made[1][1][0]).any():
+            break
+    assert len(made) == 2
+    first, second = (st.Change(dt.date(2015, m, 1), "repainted", c, plane_index=i, pyramid=p)
+                     for m, (i, p, c) in zip((3, 6), made, strict=True))
+    pt = st.PlaceTime("object", (), (), (first, second))
+    tex = st._variant(sc, pt, (0, 1), False).planes[first.plane_index].pyramid[0]
+    orig = sc.planes[first.plane_index].pyramid[0]
+    by_second = np.any(second.pyramid[0] != orig, axis=-1)
+    only_first = np.any(first.pyramid[0] != orig, axis=-1) & ~by_second
+    assert only_first.sum() > 100
+    assert (tex[only_first] == first.pyramid[0][only_first]).all()
+    assert (tex[by_second] == second.pyramid[0][by_second]).all()

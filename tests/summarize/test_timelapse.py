@@ -100,6 +100,20 @@ def test_the_temporal_median_removes_a_passer_by_and_keeps_a_lasting_change():
     assert all((a == f).all() for a, (f, _) in zip(sliding_median(frames, 1), frames, strict=True))
 
 
+def test_a_frame_after_a_long_gap_is_filtered_with_its_neighbours_in_time_only():
+    """Photos on days 0-3, one on day 200 (a stall stood that day), then days 400-401: the
+    day-200 state is outvoted by photos taken months away unless the window keeps to 60 days."""
+    days = [0, 1, 2, 3, 200, 400, 401]
+    frames = [(np.full((4, 4, 3), 200 if d == 200 else 50, np.uint8), np.ones((4, 4), bool)) for d in days]
+    frames[1][0][0, 0] = 255  # a passer-by among neighbours in time: still removed
+    times = [np.datetime64("2015-01-01") + np.timedelta64(d, "D") for d in days]
+    plain = list(sliding_median(frames, 5))
+    assert plain[4][0, 0, 0] == 50  # outvoted by days 2, 3
+    got = list(sliding_median(frames, 5, times, window_days=60))
+    assert (got[4] == 200).all()
+    assert got[1][0, 0, 0] == 50 and (got[5] == 50).all()
+
+
 def test_the_median_ignores_pixels_a_photo_does_not_cover():
     f = np.stack([np.full((4, 4, 3), v, np.uint8) for v in (10, 20, 250)])
     valid = np.ones((3, 4, 4), bool)
@@ -119,11 +133,25 @@ def test_the_median_ignores_pixels_a_photo_does_not_cover():
 
 def test_colours_are_matched_to_the_reference():
     ref = _texture()
-    darker = np.clip(ref.astype(np.float32) * 0.6 + 10, 0, 255).astype(np.uint8)
+    gains = np.array([0.6, 0.7, 0.5], np.float32)  # dimmer and warmer light
+    darker = np.clip(ref.astype(np.float32) * gains, 0, 255).astype(np.uint8)
     valid = np.ones(ref.shape[:2], bool)
     got = match_colours(darker, valid, ref)
     assert np.abs(got.astype(int) - ref.astype(int)).mean() < 3
     assert np.abs(darker.astype(int) - ref.astype(int)).mean() > 20
+
+
+def test_a_change_of_content_does_not_tint_the_rest():
+    """Snow on the lower 40 % of a frame: the light is matched on the rest, which keeps its
+    colours (matching the frame's quartiles would turn the snow into the reference's ground
+    and tint everything else)."""
+    ref = _texture()
+    frame = np.clip(ref.astype(np.float32) * np.array([0.8, 0.75, 0.7], np.float32), 0, 255).astype(np.uint8)
+    rows = ref.shape[0] * 6 // 10
+    frame[rows:] = (235, 238, 245)
+    got = match_colours(frame, np.ones(ref.shape[:2], bool), ref)
+    assert np.abs(got[:rows].astype(int) - ref[:rows].astype(int)).mean() < 3
+    assert got[rows:].min() > 200  # the snow stays white
 
 
 def test_config_checks_name_the_option():

@@ -102,7 +102,14 @@ def test_the_command_writes_frames_video_tables_and_json(indexed, tmp_path, caps
             assert set(f) >= {"photo", "taken", "file", "residual_px"}
             assert Image.open(f["file"]).size == Image.open(t["frames"][0]["file"]).size
         with Image.open(t["video"]) as v:
-            assert v.format == "WEBP" and v.n_frames == len(t["frames"])
+            # libwebp shows a frame equal to the one before as a longer frame (filtered
+            # frames with the same window are equal): it lasts as long as the frames do
+            ms = []
+            for k in range(v.n_frames):
+                v.seek(k)
+                v.load()
+                ms.append(v.info["duration"])
+            assert v.format == "WEBP" and sum(ms) == len(t["frames"]) * round(1000 / 6.0)
     webcam = next(t for t in got if t["place"] == cam)
     assert len(webcam["frames"]) == 8 and max(f["residual_px"] for f in webcam["frames"]) < 1.0
     # the place with a model: its frames warped through the points they share with the reference
