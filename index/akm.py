@@ -102,6 +102,14 @@ class CellMembers:
         self.half_c2 = 0.5 * np.einsum("ij,ij->i", self.cents, self.cents)
 
     @classmethod
+    def from_arrays(cls, order: np.ndarray, bounds: np.ndarray, cents: np.ndarray, half_c2: np.ndarray
+                    ) -> CellMembers:
+        """The grouping from its attributes (as kept by :class:`index.query_cache.QueryArrays`)."""
+        c = cls.__new__(cls)
+        c.order, c.bounds, c.cents, c.half_c2 = order, bounds, cents, half_c2
+        return c
+
+    @classmethod
     def of(cls, centroids: np.ndarray, coarse: np.ndarray) -> CellMembers:
         """Each centroid in its nearest coarse cell."""
         import faiss

@@ -520,9 +520,11 @@ def iter_features(store: Store, image_ids: Iterable[int] | None = None, batch: i
         part = [int(i) for i in ids[s:s + step]]
         got = read_arrays(store, part)
         since_release += len(part)
-        if since_release >= RELEASE_EVERY_PHOTOS or s + step >= len(ids):
+        if since_release >= RELEASE_EVERY_PHOTOS or (len(ids) > step and s + step >= len(ids)):
             # the caller holds what it keeps; DuckDB's copies of the blocks would only fill
-            # its cap (a streaming read of every photo left ~0.45 GB behind for later stages)
+            # its cap (a streaming read of every photo left ~0.45 GB behind for later stages).
+            # Not after one read (a query's few photos): their blocks are a few MB, and
+            # evicting them cost a one-photo `placemine query` 20-70 ms
             store.release_cache()
             since_release = 0
         # a writer streaming every photo (the vocabulary's sample) lets a waiting reader in

@@ -95,7 +95,35 @@ def interrupt_on_signals(signums: tuple[int, ...] = STOP_SIGNALS) -> bool:
     for s in signums:
         if signal.getsignal(s) != signal.SIG_IGN:
             signal.signal(s, handler)
+    _HANDLED["fired"] = fired
+    if sys.unraisablehook is not _redeliver_unraisable:
+        _HANDLED["hook"] = sys.unraisablehook
+        sys.unraisablehook = _redeliver_unraisable
     return True
+
+
+# the stop signals' state of the handler last installed (see _redeliver_unraisable), and
+# how long after a finalizer swallowed an interrupt it is sent again
+REDELIVER_S = 0.05
+_HANDLED: dict = {"fired": None, "hook": sys.unraisablehook}
+
+
+def _redeliver_unraisable(unraisable) -> None:
+    """An :class:`Interrupted` raised where Python cannot raise it (a finalizer: Ctrl-C as a
+    pool shut down landed in a multiprocessing semaphore's cleanup) is delivered again, to
+    the main thread's next line, instead of being printed as "Exception ignored in ..." with
+    its traceback and lost (the process went on as if never interrupted)."""
+    fired = _HANDLED["fired"]
+    exc = unraisable.exc_value
+    if isinstance(exc, Interrupted) and fired:
+        fired.clear()  # the handler raises once more
+        # sent again a moment later, once this hook and the finalizer have returned (sent
+        # now, the handler runs at once, inside the hook, and raises where it cannot again)
+        t = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), exc.signum))
+        t.daemon = True
+        t.start()
+        return
+    _HANDLED["hook"](unraisable)
 
 
 def ignore_stop_signals() -> None:

@@ -187,11 +187,21 @@ class VocabularySearch:
     exhaustive = False
 
     def __init__(self, store: Store, cfg: RetrieveConfig = RetrieveConfig()):
+        from index.query_cache import query_arrays
+        from index.retrieval import Retriever
         from index.vocab import read_vocabulary
 
         self.cfg = cfg
-        self.vocab = read_vocabulary(store)
-        self.retriever = open_retriever(store, cfg)
+        # the query-time arrays mapped from beside the database (built there when missing or
+        # stale); the database's tables when they cannot be had
+        arrays = query_arrays(store)
+        self.cached = arrays is not None
+        if arrays is not None:
+            self.vocab = arrays.vocabulary()
+            self.retriever = Retriever(arrays.inverted_file(), arrays.feature_source(), cfg)
+        else:
+            self.vocab = read_vocabulary(store)
+            self.retriever = open_retriever(store, cfg)
 
     def assign(self, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """A photo's words and Hamming signatures (:func:`index.retrieval.assign_query_words`):

@@ -108,6 +108,15 @@ class WordLists:
         self.cells = CellMembers(order, np.concatenate([[0], np.cumsum(sizes)]), centroids)
         self.centroids = centroids
 
+    @classmethod
+    def from_arrays(cls, coarse: np.ndarray, cells, centroids: np.ndarray, nprobe: int) -> WordLists:
+        """The search from its arrays (:class:`index.query_cache.QueryArrays` keeps them):
+        ``coarse`` (nlist, 128) float32 cell centres, ``cells`` the
+        :class:`index.akm.CellMembers`, ``centroids`` (k, 128) float32 the words by id."""
+        w = cls.__new__(cls)
+        w.nprobe, w.coarse, w.cells, w.centroids = int(nprobe), coarse, cells, centroids
+        return w
+
     def nearest(self, X: np.ndarray, block: int = 16_384, threads: int | None = None) -> np.ndarray:
         """(N,) int32 nearest word of each row of X (N, 128) float32 among the probed cells'.
 

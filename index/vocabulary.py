@@ -309,8 +309,24 @@ class Vocabulary:
     @property
     def has_graph(self) -> bool:
         """Whether the assignment index of :meth:`predict_fast` is at hand (else it is built on
-        use)."""
-        return getattr(self, "_graph", None) is not None
+        use): the graph, or its word lists alone (:meth:`adopt_lists`)."""
+        return getattr(self, "_graph", None) is not None or getattr(self, "_lists", None) is not None
+
+    def word_lists(self):
+        """The :class:`index.vocab_assign.WordLists` of the words' inverted file :meth:`graph`
+        (what :meth:`predict_fast` searches), made on first use."""
+        if getattr(self, "_lists", None) is None:
+            g = self.graph()
+            self._lists = WordLists(g, self.centroids_, g.nprobe)
+        return self._lists
+
+    def adopt_lists(self, lists) -> None:
+        """Assign words through ``lists`` (:class:`index.vocab_assign.WordLists` of this
+        vocabulary's stored inverted file, read back from flat files by
+        :class:`index.query_cache.QueryArrays`) without the faiss index they came from: for
+        queries only, which never write the vocabulary (:meth:`graph_bytes` would build a
+        new index)."""
+        self._lists = lists
 
     def graph(self):
         """The assignment index of :meth:`predict_fast`: the words' inverted file
@@ -459,10 +475,7 @@ class Vocabulary:
         -------
         (N,) int32
         """
-        g = self.graph()
-        if hasattr(g, "hnsw"):
-            return nearest_word(g, X)
-        if getattr(self, "_lists", None) is None:
-            self._lists = WordLists(g, self.centroids_, g.nprobe)
-        return self._lists.nearest(X)
+        if getattr(self, "_lists", None) is None and hasattr(self.graph(), "hnsw"):
+            return nearest_word(self.graph(), X)
+        return self.word_lists().nearest(X)
 

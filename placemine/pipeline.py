@@ -309,4 +309,10 @@ def run_pipeline(store: Store, photos: str | None, **options: Any) -> dict:
         report[spec.name] = out
         if opts.on_stage:
             opts.on_stage(spec.name, out)
+    if not store.read_only and str(store.path) != ":memory:":
+        from index.query_cache import query_arrays
+
+        # the query-time arrays beside the database, so that the first query maps them
+        # rather than building them (a no-op when current or without a vocabulary)
+        query_arrays(store)
     return report

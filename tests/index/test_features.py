@@ -354,3 +354,21 @@ def test_arrays_of_an_earlier_release_move_to_blocks_once_and_a_killed_move_resu
         for i, (k, d) in arrays.items():
             assert np.array_equal(got[i][0], k) and np.array_equal(got[i][1], d)
         assert move_arrays_to_blocks(s) == 0
+
+
+def test_a_few_photos_read_keep_duckdbs_blocks_and_a_stream_hands_them_back(retrieval_db, tmp_path, monkeypatch):
+    """A query's read of a few photos' features does not evict DuckDB's cached blocks (20-70 ms
+    of a one-photo query); a stream of several reads still hands them back at its end."""
+    import shutil
+
+    from index.features import iter_features, read_features
+    from index.store import Store
+
+    db = tmp_path / "copy.duckdb"
+    shutil.copy(retrieval_db[0], db)
+    with Store(db, read_only=True) as s:
+        released = []
+        monkeypatch.setattr(s, "release_cache", lambda: released.append(1))
+        ids = [int(i) for i in s.query_df("SELECT image_id FROM features ORDER BY image_id")["image_id"]]
+        assert len(read_features(s, ids[:3])) == 3 and released == []
+        assert len(list(iter_features(s, ids, batch=4))) == len(ids) and released == [1]

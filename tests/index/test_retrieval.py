@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 
 import cv2
 import numpy as np
 import pytest
 
-from index.features import ExtractConfig, rootsift, run_extract
-from index.ingest import run_ingest
+from index.features import rootsift
 from index.pairs import PairsConfig, run_retrieve
 from index.retrieval import Hit, RetrieveConfig, open_retriever, retrieve
 from index.search import feature_overlap, ratio_correspondences
 from index.spatial import word_correspondences
 from index.store import Store
-from index.vocab import run_vocab
-from index.vocab_settings import VocabConfig
-from tests.conftest import hold_out_one_per_place
 from tests.index.test_spatial import spatial_check
 
 
@@ -155,16 +152,12 @@ def test_verified_hits_rank_above_unverified_ones():
 
 
 @pytest.fixture(scope="module")
-def collection(synth_small, tmp_path_factory):
-    """synth_small minus one held-out photo per place, indexed end to end."""
-    src = synth_small / "images"
-    root = tmp_path_factory.mktemp("coll") / "images"
-    held = hold_out_one_per_place(src, root)
-    store = Store(root.parent / "db.duckdb")
-    run_ingest(store, root)
-    run_extract(store, ExtractConfig(max_image_size=480, max_features=1500), workers=1, progress=False)
-    run_vocab(store, VocabConfig(n_words=256))
-    run_retrieve(store, PairsConfig(k=5, retrieval=RetrieveConfig(shortlist=30)), progress=False)
+def collection(retrieval_db, tmp_path_factory):
+    """synth_small minus one held-out photo per place, indexed end to end (a copy)."""
+    db, held = retrieval_db
+    copy = tmp_path_factory.mktemp("coll") / "db.duckdb"
+    shutil.copy(db, copy)
+    store = Store(copy)
     im = store.query_df("SELECT image_id, path FROM images")
     labels = {int(i): p.split("/")[0] for i, p in zip(im["image_id"], im["path"], strict=True)}
     yield store, labels, held
