@@ -24,6 +24,14 @@ photo). Every figure is printed with the load average at its start and end.
         [--n 20] [--runs 5] [--reference CHECKOUT]
     python bench/query_speed.py --db DB --photos DIR_OR_FILES...     # one collection
     python bench/query_speed.py --build OUT    # synth 1,020 photos, hold out 20, index 1,000
+    python bench/query_speed.py --build-goal OUT [--collection DB PHOTOS ...]   # + the goal's 200
+
+``--build-goal OUT`` makes (or reuses) the goal's collection, ``synth --places 4 --per-place 45
+--regions 2 --distractors 20`` at 640x480 indexed by ``placemine index``, and measures it first.
+Before a collection is measured its query-time arrays (``DB.query/``, :mod:`index.query_cache`)
+are made current with this checkout's code and the time it took printed, so that no measured
+run builds them (``placemine index`` leaves them current; a database indexed by older code
+gets them here, written beside it).
 
 The query photos are ``--n`` of the collection's photos at an even stride (a 640x480
 collection photo is the goal's query; it is left out of its own answer). ``--reference
@@ -290,6 +298,39 @@ def measure(roots: list[Path], db: Path, photos: list[Path], photos_dir: Path | 
     return outs
 
 
+def build_goal(out: Path, workers: int) -> tuple[Path, Path]:
+    """The goal's collection (issue 33): ``synth --places 4 --per-place 45 --regions 2
+    --distractors 20`` at 640x480 in ``out/photos``, indexed into ``out/pm.duckdb`` (each step
+    skipped when done)."""
+    photos, db = out / "photos", out / "pm.duckdb"
+    if not (photos / "ground_truth.json").is_file():
+        r = _placemine("synth", str(photos), "--places", "4", "--per-place", "45", "--regions", "2",
+                       "--distractors", "20", "--size", "640x480", "--seed", "0", "--workers", str(workers))
+        if r.returncode:
+            sys.exit(r.stderr)
+    r = _placemine("index", str(photos / "images"), "--db", str(db), "--workers", str(workers))
+    if r.returncode:
+        sys.exit(r.stderr)
+    return db, photos / "images"
+
+
+def prepare_arrays(db: Path, root: Path) -> dict:
+    """Make the query-time arrays beside ``db`` current with ``root``'s code (a checkout
+    without them: nothing to do), timed, so that no measured run builds them."""
+    code = ("import json, sys, time\nfrom index.store import Store\n"
+            "try:\n    from index.query_cache import open_query_arrays, query_arrays\n"
+            "except ImportError:\n    print(json.dumps(None)); sys.exit()\n"
+            "with Store(sys.argv[1], read_only=True) as s:\n    fresh = open_query_arrays(s) is not None\n"
+            "    t0 = time.perf_counter(); ok = query_arrays(s) is not None\n"
+            "    print(json.dumps({'current_before': fresh, 'available': ok,"
+            " 'seconds': round(time.perf_counter() - t0, 3)}))")
+    r = subprocess.run([sys.executable, "-c", code, str(db)], capture_output=True, text=True, env=_env(root),
+                       cwd=str(root))
+    if r.returncode:
+        sys.exit(f"query arrays of {db}:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def build(out: Path, workers: int) -> tuple[Path, list[Path]]:
     photos, queries, db = out / "photos", out / "queries", out / "pm.duckdb"
     if not photos.exists():
@@ -324,6 +365,8 @@ def main() -> None:
     ap.add_argument("--db")
     ap.add_argument("--photos", nargs="*", default=[])
     ap.add_argument("--build", help="make the 1,000-photo setting in this folder first")
+    ap.add_argument("--build-goal", metavar="OUT",
+                    help="make (or reuse) the goal's 200-photo collection in this folder and measure it first")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--n", type=int, default=20, help="photos in the batch")
     ap.add_argument("--runs", type=int, default=5, help="runs of each measurement (medians)")
@@ -332,6 +375,9 @@ def main() -> None:
                     help="also measure another checkout's code on the same databases and photos (this run)")
     args = ap.parse_args()
     collections: list[tuple[Path, list[Path], Path | None]] = []
+    if args.build_goal:
+        db, images = build_goal(Path(args.build_goal), args.workers)
+        collections.append((db, pick_photos([str(images)], args.n), images))
     if args.build:
         db, photos = build(Path(args.build), args.workers)
         collections.append((db, photos[:args.n], None))
@@ -353,9 +399,13 @@ def main() -> None:
         with Store(db, read_only=True) as s:
             n_coll = image_counts(s)["images"]
         print(f"\n== {db}: {n_coll} photos; {len(photos)} query photos from {photos_dir or 'the list given'}")
+        arrays = prepare_arrays(db, ROOT)
+        if arrays is not None:
+            print(f"query arrays ({db}.query): " + ("current" if arrays["current_before"] else
+                  f"built in {arrays['seconds']:.2f} s" if arrays["available"] else "none (the tables are read)"))
         got = measure(roots, db, photos, photos_dir, args.runs)
         row = {"db": str(db), "collection_photos": n_coll, "query_photos": [str(p) for p in photos],
-               "here": got[0]}
+               "query_arrays": arrays, "here": got[0]}
         if args.reference:
             h, f = got
             same = sum(_strip(a) == _strip(b) for a, b in zip(h["answers"], f["answers"], strict=True))

@@ -23,7 +23,6 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
-import pyarrow as pa
 
 from index.config import setting
 from index.features import iter_features, rootsift
@@ -400,6 +399,8 @@ def assign_words(store: Store, vocab, chunk_images: int, batch_descriptors: int 
         ``images`` assigned now, ``postings`` written, and the wall seconds spent reading
         features, assigning words (RootSIFT + faiss search) and writing rows.
     """
+    import pyarrow as pa
+
     ids = store.query_df(
         "SELECT image_id FROM features WHERE image_id NOT IN (SELECT image_id FROM feature_words) "
         "ORDER BY image_id")["image_id"]
@@ -470,6 +471,8 @@ def compute_idf(store: Store, n_words: int, cfg: BowConfig) -> dict:
     dict
         ``n_images``, ``stop_words``, ``words_seen``.
     """
+    import pyarrow as pa
+
     n_images = store.count("feature_words")
     dfr = store.query_df("SELECT word_id, count(*) AS df FROM postings GROUP BY word_id")
     df = np.zeros(n_words, np.int64)
@@ -548,6 +551,8 @@ def _read_stored_inverted_file(store: Store, tf_mode: str) -> InvertedFile | Non
 def store_inverted_file(store: Store, tf_mode: str) -> dict:
     """Build the inverted file from the postings and store its arrays (``inverted_file``),
     for query sessions to read instead of building (:func:`read_inverted_file`)."""
+    import pyarrow as pa
+
     t0 = time.perf_counter()
     n_post, n_img = _stored_state(store)
     ivf = build_inverted_file(store, tf_mode)

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pyarrow as pa
 
 from index.config import setting
 from index.store import Store, StoreError, decode_array, encode_array
@@ -285,6 +284,8 @@ def feature_block_rows(image_id: int, keypoints: np.ndarray, descriptors: np.nda
 
 
 def _insert_blocks(store: Store, rows: list[tuple[int, int, bytes, bytes]]) -> None:
+    import pyarrow as pa
+
     # rows of feature_block_rows, one Arrow insert
     if rows:
         i, b, k, d = zip(*rows, strict=True)
@@ -334,6 +335,8 @@ def move_arrays_to_blocks(store: Store, batch: int = 64) -> int:
 
 
 def _write_chunk(store: Store, done: list, errors: list, extractor: str, run_id: int) -> None:
+    import pyarrow as pa
+
     # inside the stage runner's transaction of the chunk: the features row says the photo is
     # done, its arrays go to feature_blocks (features.keypoints / descriptors stay NULL)
     if done:

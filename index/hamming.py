@@ -24,7 +24,6 @@ stored features their signatures; until then queries re-rank without it.
 from __future__ import annotations
 
 import numpy as np
-import pyarrow as pa
 
 from index.features import iter_features, rootsift
 from index.store import Store, decode_array, encode_array
@@ -180,6 +179,8 @@ def he_similarity(ia: np.ndarray, ib: np.ndarray, h: np.ndarray, words_a: np.nda
 
 def save_embedding(store: Store, he: HammingEmbedding) -> None:
     """Replace the stored embedding (call inside the vocabulary's transaction)."""
+    import pyarrow as pa
+
     store.con.execute("DELETE FROM he_projection").fetchall()
     store.con.execute("DELETE FROM he_thresholds").fetchall()
     store.insert_arrow("he_projection", pa.table({
@@ -255,6 +256,8 @@ def backfill_signatures(store: Store, vocab, chunk_images: int) -> int:
     -------
     int, photos given signatures
     """
+    import pyarrow as pa
+
     he = getattr(vocab, "he_", None)
     if he is None:
         return 0

@@ -202,7 +202,12 @@ def query_arrays(store: Store, build: bool = True) -> QueryArrays | None:
     beside the database that this process cannot write, a full disk. The caller then reads
     the database.
     """
-    version = index_version(store)
+    import duckdb
+
+    try:
+        version = index_version(store)
+    except duckdb.Error:  # an old database read read-only, without one of the tables
+        return None
     arrays = open_query_arrays(store, version)
     if arrays is not None or not build:
         return arrays
@@ -219,7 +224,7 @@ def query_arrays(store: Store, build: bool = True) -> QueryArrays | None:
         except OSError:  # another process put its own in place meanwhile
             pass
         shutil.rmtree(old, ignore_errors=True)
-    except (OSError, LookupError):
+    except (OSError, LookupError, duckdb.Error):
         return None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -26,16 +26,18 @@ import uuid
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import duckdb
 import numpy as np
-import pyarrow as pa
 
 # the codecs and SQL helpers live in index.codecs; the store's callers import them from here too
 from index.codecs import config_dict, config_hash, decode_array, encode_array, where_id, where_in  # noqa: F401
 from index.dblock import LockHeld, ReaderTicket, WriterLock, holder
 from index.dblock import runs_placemine as _runs_placemine
+
+if TYPE_CHECKING:  # pyarrow is imported by the writers that use it (a query needs none: 35-50 ms)
+    import pyarrow as pa
 
 DEFAULT_DB = "placemine.duckdb"
 APP_NAME = "placemine"
@@ -581,6 +583,8 @@ class Store:
         int
             Number of rows offered.
         """
+        import pyarrow as pa
+
         if isinstance(data, dict):
             data = pa.table({k: (v if isinstance(v, pa.Array | pa.ChunkedArray) else pa.array(v))
                              for k, v in data.items()})

@@ -15,7 +15,6 @@ import time
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import pyarrow as pa
 
 from index.hamming import HammingEmbedding, read_embedding, save_embedding
 from index.store import Store
@@ -43,6 +42,8 @@ def save_vocabulary(store: Store, vocab: Vocabulary, run_id: int | None = None,
     ``baseline`` is the drift test's (none: unknown); ``settings_hash`` is
     :meth:`VocabConfig.settings_hash`.
     """
+    import pyarrow as pa
+
     n_images, n_descriptors, quant_error = baseline or TrainingBaseline(None, None, None)
     k = len(vocab.centroids_)
     flat = pa.array(vocab.centroids_.reshape(-1), pa.float32())

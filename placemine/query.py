@@ -88,8 +88,8 @@ def _prepare(path: Path, extract_cfg, search=None) -> tuple:
     except Exception as e:  # a photo the decoder takes but the extractor cannot use
         raise StoreError(f"{path}: cannot extract features: {e}") from None
     t2 = time.perf_counter()
-    # what answering imports next (pycolmap: 0.14 s), here in the prefetch thread while the
-    # index loads rather than in the answer's path
+    # what answering imports next (pycolmap: 0.14 s), imported meanwhile by the session
+    # (QuerySession) when it prefetches; here for a photo prepared without one
     import sfm.localize  # noqa: F401
     import sfm.verify  # noqa: F401
     from index.threads import single_threaded
@@ -266,6 +266,13 @@ class QuerySession:
         self._place_photos: dict[int, list[tuple[str, str]]] = {}
         self._feature_cache: OrderedDict[int, _Features] = OrderedDict()
         self.timings.update(load_index_s=t1 - t0, load_graph_s=time.perf_counter() - t1)
+        # what answering imports (pycolmap, faiss: ~0.15 s of CPU), here while the prefetch
+        # thread extracts the first photo (OpenCV's SIFT releases the GIL): with the index
+        # mapped from its files this thread would otherwise wait idle for the extraction
+        import numpy.random  # noqa: F401 - the spatial re-rank's hypotheses (20 ms, loaded lazily)
+
+        import sfm.localize  # noqa: F401
+        import sfm.verify  # noqa: F401
 
     def prefetch(self, photo: str | os.PathLike) -> None:
         """Probe and extract ``photo`` in the background (one thread), for a later :meth:`query`.

@@ -308,8 +308,9 @@ def test_geolocate_in_a_small_collection_has_its_instance_level(indexed):
 # cluster, the stages that build the index, and pyarrow's compute kernels (0.35 s of a cold
 # query when reading the Hamming embedding loaded them); the stage runner with its process
 # pool (multiprocessing) and the registry of stage commands; threadpoolctl (its BLAS and
-# OpenMP pools have one thread from the start).
-NOT_IMPORTED_BY_QUERY = ("scipy", "sklearn", "networkx", "plotly", "dask", "distributed", "pandas",
+# OpenMP pools have one thread from the start); pyarrow (35-50 ms: the query-time arrays are
+# mapped from their files, DuckDB's results fetched as numpy).
+NOT_IMPORTED_BY_QUERY = ("pyarrow", "scipy", "sklearn", "networkx", "plotly", "dask", "distributed", "pandas",
                          "matplotlib", "pyarrow.compute", "summarize", "placemine.explore",
                          "placemine.pipeline", "index.ingest", "index.pairs", "sfm.match", "sfm.tracks",
                          "sfm.reconstruct", "sfm.export", "geoloc.stages", "index.stage", "index.executor",
@@ -320,6 +321,12 @@ NOT_IMPORTED_BY_QUERY = ("scipy", "sklearn", "networkx", "plotly", "dask", "dist
 def test_a_query_imports_only_what_it_uses(indexed, tmp_path):
     db, query, _, _, _ = indexed
     db = _with_vocabulary(db, tmp_path)  # the retrieval path: vocabulary, embedding, inverted file
+    # the first query writes the query-time arrays beside the database (placemine index would
+    # have): the second, measured, maps them
+    first = subprocess.run([sys.executable, "-m", "placemine", "query", str(query), "--db", str(db), "--json"],
+                           capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert (db.parent / f"{db.name}.query" / "meta.json").is_file()
     code = ("import sys, json\nfrom placemine.cli import main\ntry:\n    main(sys.argv[1:])\n"
             "except SystemExit:\n    pass\nprint(json.dumps(sorted(sys.modules)), file=sys.stderr)")
     r = subprocess.run([sys.executable, "-c", code, "query", str(query), "--db", str(db), "--json"],
