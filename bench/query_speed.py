@@ -117,8 +117,10 @@ def split_one(db: str, photo: str, launched: float) -> dict:
     from index.store import Store
     from placemine.query import QuerySession, _prepare
 
-    # and what answering imports on the way (SIFT, search, verification, pose)
-    for m in ("index.photofiles", "index.features", "index.search", "index.vocab", "sfm.verify", "sfm.localize"):
+    # and what answering imports on the way (SIFT, search, verification, pose; faiss, which
+    # a checkout imports while loading the index or only for the first search)
+    for m in ("index.photofiles", "index.features", "index.search", "index.vocab", "sfm.verify", "sfm.localize",
+              "faiss", "numpy.random"):
         __import__(m)
 
     mark("imports")

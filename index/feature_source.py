@@ -106,10 +106,14 @@ class FeatureArena:
                  has_signatures=np.asarray(has_sig, bool))
         return cls(folder)
 
-    def _read(self, kind: str, a: int, b: int) -> np.ndarray:
-        """Rows ``a:b`` of one file, copied (read-only)."""
+    def open(self) -> None:
+        """Open the three files (done by the first read otherwise)."""
         if self._fds is None:
             self._fds = {k: os.open(os.path.join(self.folder, k), os.O_RDONLY) for k in self._DTYPES}
+
+    def _read(self, kind: str, a: int, b: int) -> np.ndarray:
+        """Rows ``a:b`` of one file, copied (read-only)."""
+        self.open()
         dt, tail = self._DTYPES[kind]
         width = np.dtype(dt).itemsize * max(tail, 1)
         buf = os.pread(self._fds[kind], (b - a) * width, a * width)

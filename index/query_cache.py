@@ -124,7 +124,9 @@ class QueryArrays:
         (:class:`index.feature_source.FeatureArena`)."""
         from index.feature_source import FeatureArena
 
-        return FeatureArena(self.folder / "features")
+        arena = FeatureArena(self.folder / "features")
+        arena.open()  # now, with the offsets: a folder replaced later cannot mix with these
+        return arena
 
     # -- writing
 
@@ -147,6 +149,10 @@ class QueryArrays:
         folder = Path(folder)
         folder.mkdir(parents=True)
         vocab = read_vocabulary(store)
+        if not vocab.has_graph:
+            # stored before its assignment index: the collection was assigned by the exact
+            # search, which its queries keep (index.retrieval.assign_query_words)
+            raise LookupError("the vocabulary has no stored assignment index")
         g = vocab.graph()
         if hasattr(g, "hnsw"):
             raise LookupError("the vocabulary assigns words through an HNSW graph (no word lists to cache)")

@@ -93,3 +93,15 @@ def test_a_query_reads_the_database_when_the_arrays_cannot_be_written(indexed, t
         assert not search.cached and not cache_dir(db).exists()
         i = int(search.retriever.ivf.image_ids_[0])
         assert search.query_stored(i)  # it still answers
+
+
+def test_a_vocabulary_stored_without_its_assignment_index_keeps_the_exact_search(indexed, tmp_path):
+    """Its photos were assigned by the exact search, which its queries keep: no arrays (their
+    word lists would assign by the approximate search)."""
+    db = _copy(indexed[0], tmp_path)
+    with Store(db) as s:
+        s.con.execute("UPDATE vocabularies SET assign_index = NULL")
+    with Store(db, read_only=True) as s:
+        assert query_arrays(s) is None and not cache_dir(db).exists()
+        search = VocabularySearch(s, RetrieveConfig(k=5, shortlist=30))
+        assert not search.cached and not search.vocab.has_graph
