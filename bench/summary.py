@@ -736,7 +736,7 @@ def _events_real(d: dict) -> list[dict]:
 # (JSON under bench/results/, the script and options that wrote it, how to read its headlines)
 def _timelapse(d: dict) -> list[dict]:
     out = []
-    for part in ("fixed", "webcam", "internet"):
+    for part in ("fixed", "model", "webcam", "internet"):
         for a in d.get(part, {}).get("alignment", []):
             out.append(_headline(f"time-lapse {part} place {a['place']} view {a['view_cluster']}, {a['frames']} frames: "
                                  "median alignment to the reference (goal <= 2 px)", a["median_alignment_px"], None,
@@ -746,14 +746,25 @@ def _timelapse(d: dict) -> list[dict]:
         c = fx["change"]
         out.append(_headline("  synthetic webcam lasting change: absent before / present after (goal >= 0.95 each)",
                              c["absent_before"], None, None, "", f"present after {c['present_after']}"))
+    for role in ("tuning", "report"):
+        g = d.get("time", {}).get(role)
+        if g:
+            out.append(_headline(f"  synthtime lasting changes, {role} seeds {g['seeds']}: passing (>= 0.95 absent before "
+                                 "and present after)", g["changes_passing"], None, None, "",
+                                 f"of {g['changes_judged']} judged; worst share {g['worst_share']}"))
     if "stabilisation" in fx:
         s = fx["stabilisation"]
         out.append(_headline("  filtered vs unfiltered difference from occluder-free photos, RMS (goal < 0.5)",
                              s.get("ratio_rmse"), None, None, "", f"mean-abs ratio {s['ratio']}"))
     if "speed" in d:
         t = d["speed"]["timelapse"]
-        out.append(_headline(f"  placemine timelapse of {t['frames']} frames at 640x480, whole process (goal <= 60 s)",
-                             t["seconds"], None, None, "s", f"load {t['loadavg_start']} -> {t['loadavg_end']}"))
+        if "median_seconds" in t:
+            out.append(_headline(f"  placemine timelapse of {t['frames']} frames at 640x480, whole process, median of "
+                                 f"{t['runs']} (goal <= 60 s)", t["median_seconds"], None, None, "s",
+                                 f"CPU {t['median_cpu_seconds']} s; 1-min load {t['loadavg_1min_median']}"))
+        else:
+            out.append(_headline(f"  placemine timelapse of {t['frames']} frames at 640x480, whole process (goal <= 60 s)",
+                                 t["seconds"], None, None, "s", f"load {t['loadavg_start']} -> {t['loadavg_end']}"))
     return out
 
 

@@ -234,6 +234,10 @@ def _region_cells(mask: np.ndarray, cell_px: int = 8, min_share: float = 0.6) ->
     return np.c_[(ys * w + xs)[sel], c[sel]], int(keep.sum())
 
 
+DETECTOR = ("nearest state (log mean colour of 8 px cells, light matched on the static scene; leave-one-out "
+            "medians) among the states of its own region")
+
+
 def detect_changes(frames: list[np.ndarray], taken: list, changes: list[tuple[np.ndarray, dt.datetime]]) -> list[dict]:
     """Whether each lasting change is in each frame, told from its region of the frames.
 
@@ -241,7 +245,7 @@ def detect_changes(frames: list[np.ndarray], taken: list, changes: list[tuple[np
     alters it: before the first, between each two, after the last. For change ``c`` its own
     region is its mask less the masks of later changes (they alter those pixels again; the
     whole mask when that leaves under 30 %), and the states it goes through are those of the
-    changes whose masks overlap it. A frame's appearance there (chromaticity of 8 px
+    changes whose masks overlap it. A frame's appearance there (log mean colour of 8 px
     cells) is compared with each state's (the per-cell median over the frames of that state,
     the frame itself left out): the nearest state (mean absolute difference) is the frame's,
     and ``c`` is present in it when that state comes on or after ``c``'s date. So each change
@@ -303,8 +307,7 @@ def detect_changes(frames: list[np.ndarray], taken: list, changes: list[tuple[np
             present[k] = best_s >= mine
             nearest[k] = best_s
         after = np.array([t >= date for t in taken])
-        out.append({"measured": True, "detector": "nearest state (chromaticity of 8 px cells, leave-one-out "
-                                                  "medians) among the states of its own region",
+        out.append({"measured": True, "detector": DETECTOR,
                     "date": date.isoformat(), "region_px": int(mask.sum()), "own_region_px": int(own.sum()),
                     "later_changes_excluded": not whole, "states": len(np.unique(state)),
                     "frames_before": int((~after).sum()), "frames_after": int(after.sum()),
@@ -649,17 +652,20 @@ def main() -> None:
     ap.add_argument("--speed-runs", type=int, default=SPEED_RUNS, help="runs of the speed part (medians)")
     args = ap.parse_args()
     globals()["SPEED_RUNS"] = max(1, args.speed_runs)
-    rep = run_started()
     with tempfile.TemporaryDirectory(prefix="timelapse-bench-") as tmp:
         base = Path(args.keep) if args.keep else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
         for name in args.part or list(PARTS):
             print(f"{name} (load {loadavg()})")
-            PARTS[name](base, rep)
-        if args.json:
-            old = json.loads(Path(args.json).read_text()) if Path(args.json).exists() and args.part else {}
-            old.update(run_finished(rep))
-            Path(args.json).write_text(json.dumps(old, indent=1, default=str))
+            run, got = run_started(), {}
+            PARTS[name](base, got)
+            if args.json and name in got:
+                # each part keeps its own run header: parts are run (and rerun) separately
+                path = Path(args.json)
+                old = json.loads(path.read_text()) if path.exists() else {}
+                old[name] = {**got[name], "run": run_finished(run)}
+                old["not_measured"] = [p for p in PARTS if p not in old]
+                path.write_text(json.dumps(old, indent=1, default=str))
         if not args.keep:
             shutil.rmtree(base, ignore_errors=True)
 

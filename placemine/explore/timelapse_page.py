@@ -77,7 +77,7 @@ def place_timelapse_page(store, component_id: int, timelapses: list[dict], out: 
         body.append(f"""<section class="timelapse" id="{esc(key)}"><h2>View {int(t['view_cluster'])}:
 {count(len(frames), 'frame')}, {esc(span)}</h2>
 <p class="note">Reference (every frame is warped into it): {esc(t['reference'])}{vid}.
-Colours matched to the reference, then a per-pixel median of {count(int(t['median_window']), 'frame')}: passers-by fade,
+Light matched to the reference (a gain per channel), then a per-pixel median of {count(int(t['median_window']), 'frame')}: passers-by fade,
 lasting change stays.{note}</p>
 <div class="player"><img class="tl-frame" alt="time-lapse frame" width="{int(t['width'])}" height="{int(t['height'])}">
 <div class="controls"><button type="button" class="tl-play">play</button>
