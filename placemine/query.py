@@ -68,7 +68,8 @@ def _probe(path: Path) -> dict:
 
 def _prepare(path: Path, extract_cfg, search=None) -> tuple:
     """Probe and extract one query photo: ``(meta, keypoints, descriptors, probe_s, extract_s,
-    assigned, assign_s)``; ``assigned`` its words and signatures when ``search`` assigns them
+    assigned, assign_s)``; ``assigned`` its words and signatures when ``search`` (or what it
+    returns, called once the photo is extracted) assigns them
     (:meth:`index.search.VocabularySearch.assign`), else None.
 
     Raises
@@ -97,6 +98,8 @@ def _prepare(path: Path, extract_cfg, search=None) -> tuple:
     with single_threaded():  # finds the thread pools of the libraries now loaded, once
         pass
     assigned, t3 = None, time.perf_counter()
+    if callable(search) and not hasattr(search, "assign"):
+        search = search()  # the session's, once loaded (see QuerySession.prefetch)
     if getattr(search, "assign", None) is not None:
         # the next photo of a batch gets its words here, in the prefetch thread, while the
         # photo before it is verified (a tenth of its retrieval, off the answer's path)
@@ -284,9 +287,11 @@ class QuerySession:
         if key not in self._prepared:
             if self._prep_pool is None:
                 self._prep_pool = ThreadPoolExecutor(1, thread_name_prefix="placemine-prefetch")
-            # the first photo, prefetched while the index loads, gets its words in query()
+            # the search as it is once the photo is extracted: the first photo, prefetched
+            # while the index loads (the mapped arrays: a fifth of the extraction's time), gets
+            # its words here too, not in query()
             self._prepared[key] = self._prep_pool.submit(_prepare, Path(photo), self.extract_cfg,
-                                                         getattr(self, "search", None))
+                                                         lambda: getattr(self, "search", None))
 
     def close(self) -> None:
         """Stop prefetching (photos not started are dropped)."""

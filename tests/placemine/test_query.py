@@ -333,5 +333,7 @@ def test_a_query_imports_only_what_it_uses(indexed, tmp_path):
                        capture_output=True, text=True)
     ans = json.loads(r.stdout)
     assert ans["pose"] is not None and ans["searched"] == "retrieval"  # it answered in full
+    # the photo's words were assigned in the prefetch thread, beside its extraction
+    assert ans["seconds"]["prefetched"] and ans["seconds"]["assign"] > 0
     loaded = set(json.loads(r.stderr.strip().splitlines()[-1]))
     assert not [m for m in NOT_IMPORTED_BY_QUERY if m in loaded or any(x.startswith(m + ".") for x in loaded)]
