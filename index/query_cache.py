@@ -14,7 +14,8 @@ runs of the stages that write the tables it copies (``extract``, ``vocab``, ``re
 write to them happens inside one of their runs), the index schema version and the tables'
 sizes; a run of any of them (even one still running or interrupted) changes it. A query
 opens the folder only when its key is the database's, and builds it when missing or stale if
-it can write beside the database (:func:`query_arrays`); ``placemine index`` builds it at its end.
+it can write beside the database and no cached stage is running (:func:`query_arrays`);
+``placemine index`` builds it at its end.
 """
 
 from __future__ import annotations
@@ -52,12 +53,18 @@ def index_version(store: Store) -> str:
         changes it.
     """
     con = store.con
-    runs = con.execute("SELECT run_id, stage, status, coalesce(CAST(finished_at AS VARCHAR), '') FROM runs "
-                       "WHERE list_contains(?::VARCHAR[], stage) ORDER BY run_id", [list(CACHED_STAGES)]).fetchall()
+    runs = _cached_runs(store)
     sizes = con.execute("SELECT (SELECT count(*) FROM features), (SELECT count(*) FROM feature_words), "
                         "(SELECT count(*) FROM vocabularies), (SELECT count(*) FROM bow_images)").fetchall()
     h = hashlib.sha1(json.dumps([CACHE_FORMAT, store.schema_version("index"), runs, sizes], default=str).encode())
     return h.hexdigest()
+
+
+def _cached_runs(store: Store) -> list[tuple]:
+    """``(run_id, stage, status, finished_at)`` of the runs of :data:`CACHED_STAGES`."""
+    return store.con.execute("SELECT run_id, stage, status, coalesce(CAST(finished_at AS VARCHAR), '') FROM runs "
+                             "WHERE list_contains(?::VARCHAR[], stage) ORDER BY run_id",
+                             [list(CACHED_STAGES)]).fetchall()
 
 
 class QueryArrays:
@@ -217,6 +224,10 @@ def query_arrays(store: Store, build: bool = True) -> QueryArrays | None:
     arrays = open_query_arrays(store, version)
     if arrays is not None or not build:
         return arrays
+    if any(r[2] == "running" for r in _cached_runs(store)):
+        # a stage is writing what they would copy (a reader let in by `placemine index`):
+        # stale at once, and the copy would hold the writer up; the tables are read instead
+        return None
     final = cache_dir(store.path)
     tmp = final.with_name(f"{final.name}.{os.getpid()}.tmp")
     try:

@@ -105,3 +105,13 @@ def test_a_vocabulary_stored_without_its_assignment_index_keeps_the_exact_search
         assert query_arrays(s) is None and not cache_dir(db).exists()
         search = VocabularySearch(s, RetrieveConfig(k=5, shortlist=30))
         assert not search.cached and not search.vocab.has_graph
+
+
+def test_no_arrays_are_built_while_a_cached_stage_is_running(indexed, tmp_path):
+    """A reader let in while `placemine index` writes words reads the tables: arrays built then
+    would be stale at once (and hold the writer up)."""
+    db = _copy(indexed[0], tmp_path)
+    with Store(db) as s:
+        s.start_run("retrieve")  # left running, as while the stage works
+    with Store(db, read_only=True) as s:
+        assert query_arrays(s) is None and not cache_dir(db).exists()
