@@ -36,7 +36,7 @@ BENCHES = run_foundation features_extractors retrieval_real retrieval_vocab retr
           retrieval_pruning_real retrieval_colmap_anchor retrieval_anchor62 retrieval_scale sfm_strecha \
           sfm_synth sfm_mixed summarize_speed summarize_calibrate summarize_synth summarize_mixed \
           explore_mixed geoloc_describe geoloc_synth distractors geoloc_real geoloc_cv geoloc_scale dask_workers incremental \
-          incremental_1000 scale pipeline_vs_pycolmap sfm_small_sets sfm_strecha_together
+          incremental_1000 scale pipeline_vs_pycolmap sfm_small_sets sfm_strecha_together retrieval_transfer
 
 # distractors.py keeps its indexed collection here for geoloc_real.py's instance level
 DISTRACTORS = /tmp/placemine_distractors

@@ -598,8 +598,8 @@ def _retrieval_transfer(d: dict) -> list[dict]:
     if pm is None or pc is None:
         return []
     n = len(d.get("tuning_sets", []))
-    note = (f"pycolmap's rankings computed on the same databases by an earlier invocation; "
-            f"leave-one-set-out {d['choice'].get('loso_mean')} / {d['choice'].get('loso_worst')}")
+    note = (f"pycolmap's vocab tree on the same features in the same run; leave-one-set-out mean / worst "
+            f"{d['choice'].get('loso_mean')} / {d['choice'].get('loso_worst')}")
     return [_headline(f"{n} tuning sets, top-20 mAP mean: placemine ({default}) / pycolmap vocab tree", pm["mean"],
                       pc["mean"], ratio(pm["mean"], pc["mean"]), "", note),
             _headline(f"{n} tuning sets, top-20 mAP of the worst set ({pm['worst_set']} / {pc['worst_set']}): "
@@ -811,9 +811,7 @@ SOURCES = [
     ("features_extractors.json", "features_extractors.py", _features_extractors),
     ("retrieval_real.json", "retrieval_real.py", _retrieval_real),
     ("retrieval_unseen.json", "retrieval_unseen.py --sets tune62 validation", _retrieval_unseen),
-    ("retrieval_transfer.json", "retrieval_transfer.py --variants before verified verified_spread0.01 verified_qe",
-     _retrieval_transfer),
-    ("retrieval_unseen_mixed226.json", "retrieval_unseen.py --sets mixed226", _retrieval_unseen),
+    ("retrieval_transfer.json", "retrieval_transfer.py (pycolmap in the same run)", _retrieval_transfer),
     ("retrieval_fit_score.json", "retrieval_fit_score.py --sets tune62", _retrieval_fit_score),
     ("retrieval_vocab.json", "retrieval_vocab.py", _retrieval_vocab),
     ("retrieval_scale.json", "retrieval_scale.py", _retrieval_scale),

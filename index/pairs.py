@@ -322,6 +322,21 @@ def pair_cosines(retr: Retriever, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+# the retrieval settings the lists do not use (list_retrieval)
+_NOT_LIST_SETTINGS = ("k", "query_expansion", "qe_top", "qe_candidates")
+
+
+def list_retrieval(cfg: PairsConfig) -> RetrieveConfig:
+    """How each photo's list is retrieved: ``cfg.retrieval`` without query expansion.
+
+    The lists need a symmetric pair score (a photo added later enters an earlier list by its
+    own query's score, :func:`index.pair_select.reverse_entries`, so a resumed run gives the
+    graph of a fresh one); a hit verified through another is not. The graph's own 2-hop
+    expansion (``PairsConfig.expand``: A~B and B~C verified -> A~C) is its query expansion.
+    """
+    return dataclasses.replace(cfg.retrieval, query_expansion=False)
+
+
 def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
     """A hash of what the candidate lists depend on: the settings and the vocabulary.
 
@@ -334,7 +349,8 @@ def pairs_state_hash(store: Store, cfg: PairsConfig) -> str:
         return {k: state(v) if isinstance(v, dict) else v for k, v in d.items() if k not in _NOT_STATE}
 
     settings = state(dataclasses.asdict(cfg))
-    settings["retrieval"].pop("k")  # a single query's result count; the lists have their own length
+    for name in _NOT_LIST_SETTINGS:  # k: a single query's count (the lists have their own length)
+        settings["retrieval"].pop(name)
     for name in ("min_pair_probability", "connected_pairs_per_image"):
         if settings.get(name) is None:
             settings.pop(name, None)  # off: the state of databases from before it
@@ -457,7 +473,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
         counts["pairs"] = store.count("candidate_pairs")
         return counts
     ivf = read_inverted_file(store, cfg.bow.tf_mode)
-    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval)
+    retr = Retriever(ivf, store_feature_source(store), list_retrieval(cfg))
     # the shortlist of a new photo also tells which earlier lists it enters (reverse_entries)
     n_hits = max(cfg.neighbours_per_query, cfg.retrieval.shortlist) if done else cfg.neighbours_per_query
     parts = [ids[s:s + cfg.chunk_images] for s in range(0, len(ids), cfg.chunk_images)][:max_chunks]
@@ -491,7 +507,7 @@ def _retrieval_pairs(store: Store, cfg: PairsConfig, progress: bool,
         return got
 
     folder = tempfile.mkdtemp(prefix="placemine-retrieve-") if parallel else None
-    rcfg = cfg.retrieval
+    rcfg = retr.cfg
     _WORKER_RETRIEVER[_HERE] = retr
     try:
         if parallel:
@@ -522,7 +538,7 @@ def _exhaustive_pairs(store: Store, cfg: PairsConfig, max_chunks: int | None = N
     todo = np.array([i for i in ids if int(i) not in done], np.int64)
     have_ivf = len(todo) > 0 and store.count("bow_images") > 0
     ivf = read_inverted_file(store, cfg.bow.tf_mode) if have_ivf else None
-    retr = Retriever(ivf, store_feature_source(store), cfg.retrieval) if have_ivf else None
+    retr = Retriever(ivf, store_feature_source(store), list_retrieval(cfg)) if have_ivf else None
     n = len(ids)
     for n_chunk, s in enumerate(range(0, len(todo), cfg.chunk_images)):
         if max_chunks is not None and n_chunk >= max_chunks:

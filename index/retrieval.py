@@ -12,8 +12,10 @@ spatial matching"; Chum et al. 2007, "Total recall"):
    re-scored (local optimisation);
 3. score each hit by the estimated probability that it shows the query's place, a logistic
    model of the similarity and the spatial inliers (:func:`fuse_scores`);
-4. optionally average the tf-idf vectors of the query and its best verified results and
-   query again (average query expansion), which recovers views the query alone misses.
+4. optionally expand the query with its best verified results (Chum et al. 2007): their
+   tf-idf vectors averaged with the query's find photos its own shortlist missed, and a photo
+   that verifies against one of those results is verified through it, which recovers views of
+   the same place from another device or light that share too little with the query itself.
 
 :func:`retrieve` does this for a photo outside the collection; :class:`Retriever` is what
 :func:`index.pairs.run_retrieve` runs for every image of the collection.
@@ -66,12 +68,23 @@ class RetrieveConfig:
         verified (12: fewer than the 15 of two-view verification, as the check is a cheap
         similarity fit of word correspondences, not RANSAC on descriptor matches).
     query_expansion : bool
-        Average query expansion with the verified results.
+        Query expansion with the verified results (:meth:`Retriever._expand`): average query
+        expansion finds more candidates, and the best unverified ones are spatially checked
+        against the verified results (verified through one of them). On by default: chosen
+        by bench/retrieval_transfer.py's leave-one-set-out table (worst tuning set 0.6964 ->
+        0.8352). The retrieve stage's lists leave it out (:func:`index.pairs.list_retrieval`).
     qe_top : int
-        Verified results averaged into the expanded query.
+        Verified results (most inliers first) the query is expanded with.
+    qe_candidates : int
+        Unverified candidates checked against each of them, and at most as many photos the
+        expanded query finds outside the shortlist (20: a query's list; bounded so that a
+        longer result list does not multiply the checks).
     max_word_occurrence : int
         Words occurring more often than this in either image make no correspondences in the
-        spatial check (bursts of repeated texture match everything).
+        spatial check (bursts of repeated texture match everything; the similarity damps the
+        rest, :func:`index.hamming.he_similarity`). 8 ranks better
+        (bench/retrieval_transfer.py: up to +0.07 AP on a set, 2 lost up to 0.30) but breaks
+        the retrieve stage's resumed == fresh match graph, so 4 stays (bench/README.md).
     tol_frac : float
         Transfer error tolerance of the spatial check, as a fraction of the candidate image's
         keypoint extent.
@@ -101,8 +114,11 @@ class RetrieveConfig:
     spatial: bool = setting(True, "Re-rank the shortlist by a spatial check of word correspondences.")
     min_spatial_inliers: int = setting(12, "Word-matched inliers of the spatial check for a retrieved "
                                            "photo to count as verified.", min=1)
-    query_expansion: bool = setting(False, "Average query expansion with the verified results.")
-    qe_top: int = setting(5, "Verified results averaged into the expanded query.", min=1)
+    query_expansion: bool = setting(True, "Query expansion with the verified results: an averaged query, "
+                                           "and photos verified through a verified result.")
+    qe_top: int = setting(5, "Verified results the query is expanded with.", min=1)
+    qe_candidates: int = setting(20, "Unverified photos query expansion checks against the verified "
+                                     "results (and new photos the expanded query adds).", min=1)
     max_word_occurrence: int = setting(4, "Words more frequent than this in a photo make no "
                                           "correspondences in the spatial check.", min=1)
     tol_frac: float = setting(0.02, "Spatial check tolerance, as a fraction of the photo's keypoint extent.",
@@ -126,6 +142,8 @@ class RetrieveConfig:
             raise ValueError("k must be positive")
         if self.shortlist < 1 or self.cache_images < 1:
             raise ValueError("shortlist and cache_images must be positive")
+        if self.qe_top < 1 or self.qe_candidates < 1:
+            raise ValueError("qe_top and qe_candidates must be positive")
         if self.fusion not in FUSIONS:
             raise ValueError(f"unknown fusion {self.fusion!r}; choose one of {', '.join(FUSIONS)}")
 
@@ -138,9 +156,11 @@ class Hit:
     that the photo shows the query's place, from ``similarity`` and ``n_inliers``, every
     spatially verified photo above every unverified one);
     ``similarity`` is the Hamming-embedding similarity of the re-rank (the tf-idf cosine for
-    photos it did not score that way), ``tfidf`` the tf-idf cosine, ``n_inliers`` the
-    spatially consistent word matches (0 when not checked). Photos the re-rank checked come
-    first.
+    photos it did not score that way), ``tfidf`` the tf-idf cosine (of the expanded query for
+    a photo only query expansion found), ``n_inliers`` the spatially consistent word matches
+    (0 when not checked); for a photo query expansion verified through a verified hit, the
+    fewer of the two checks' (query -> hit, hit -> photo), and ``extra['via']`` is that hit's
+    image id (``extra`` is empty otherwise). Photos the re-rank checked come first.
     """
 
     image_id: int
@@ -245,7 +265,34 @@ class Retriever:
         w, tf = bag_of_words(words)
         return self.ivf.weights(w, tf)
 
-    def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,  # noqa: C901 - the query's shortlist, spatial check, expansion and fusion over cached features in one pass
+    def _side(self, keypoints: np.ndarray, words: np.ndarray, signatures: np.ndarray | None) -> tuple:
+        # what the spatial check derives from its checking side (the query, or a verified hit
+        # of query expansion) once for all the photos it is checked against
+        groups = word_groups(words)
+        ext = keypoint_extent_px(keypoints) if self.cfg.inlier_spread > 0 else None
+        selfsim = self_similarity(groups, self.ivf.idf_, self.cfg.max_word_occurrence) if signatures is not None else 0.0
+        return keypoints, words, signatures, groups, selfsim, ext
+
+    def _verify(self, side: tuple, image_id: int) -> tuple[float | None, int]:
+        """Hamming-embedding similarity (None when not scored by it) and spatial inliers of a
+        cached collection image against a :meth:`_side`."""
+        cfg = self.cfg
+        f = self._cache.get(int(image_id))
+        if f is None:
+            return None, 0
+        kp, words, sigs, gq, self_q, ext_q = side
+        gb, ext_b = self._check_cache(int(image_id), f[0], f[1])
+        corr, sim = None, None
+        if sigs is not None and f[2] is not None and len(f[2]) == len(f[1]):
+            ia, ib = word_correspondences(words, f[1], cfg.max_word_occurrence, gq, gb)
+            sim, keep = he_similarity(ia, ib, hamming(sigs[ia], f[2][ib]), words, self.ivf.idf_, self_q,
+                                      self._self_similarity(int(image_id), gb))
+            corr = (ia[keep], ib[keep])
+        inl = spatial_inliers(kp, words, f[0], f[1], cfg.max_word_occurrence, cfg.tol_frac, cfg.max_hypotheses,
+                              cfg.seed, gq, gb, ext_b, corr, cfg.inlier_spread, ext_q)
+        return sim, inl
+
+    def query(self, keypoints: np.ndarray, words: np.ndarray, k: int | None = None,
               exclude_image_id: int | None = None, signatures: np.ndarray | None = None) -> list[Hit]:
         """Rank collection images for a query given by its keypoints and words.
 
@@ -274,76 +321,108 @@ class Retriever:
         qw, qv = self._vector(words)
         n_short = max(cfg.shortlist, k) if cfg.spatial else k
         slots, cos = self.ivf.search(qw, qv, n_short, exclude_slot=excl)
-        ids = self.ivf.image_ids_[slots].astype(np.int64)
-        inl = np.zeros(len(ids), np.int64)
-        sim = cos.astype(np.float64).copy()
+        r = _Ranked(self.ivf.image_ids_[slots].astype(np.int64), cos.astype(np.float32))
         use_he = cfg.hamming and signatures is not None and len(signatures) == len(words)
-        checked = np.zeros(len(ids), bool)  # scored by the embedding's similarity
-        if cfg.spatial and len(ids):
-            feats = self._get_full([int(i) for i in ids[:cfg.shortlist]])
+        side = None
+        if cfg.spatial and len(r.ids):
+            short = [int(i) for i in r.ids[:cfg.shortlist]]
+            self.prefetch(short)
             # the query's words are grouped once for the whole shortlist, each collection
             # image's (and its keypoint extent) once while it stays cached: regrouping per
             # pair was a third of the check's cost
-            gq = word_groups(words)
-            ext_q = keypoint_extent_px(keypoints) if cfg.inlier_spread > 0 else None
-            self_q = self_similarity(gq, self.ivf.idf_, cfg.max_word_occurrence) if use_he else 0.0
-            for j, i in enumerate(ids[:cfg.shortlist]):
-                f = feats.get(int(i))
-                if f is None:
-                    continue
-                gb, ext_b = self._check_cache(int(i), f[0], f[1])
-                corr = None
-                if use_he and f[2] is not None and len(f[2]) == len(f[1]):
-                    ia, ib = word_correspondences(words, f[1], cfg.max_word_occurrence, gq, gb)
-                    sim[j], keep = he_similarity(ia, ib, hamming(signatures[ia], f[2][ib]), words,
-                                                 self.ivf.idf_, self_q, self._self_similarity(int(i), gb))
-                    corr = (ia[keep], ib[keep])
-                    checked[j] = True
-                inl[j] = spatial_inliers(keypoints, words, f[0], f[1], cfg.max_word_occurrence,
-                                         cfg.tol_frac, cfg.max_hypotheses, cfg.seed, gq, gb, ext_b, corr,
-                                         cfg.inlier_spread, ext_q)
-        verified = inl >= cfg.min_spatial_inliers
-        if cfg.query_expansion and verified.any():
-            top = np.argsort(-inl, kind="stable")[:cfg.qe_top]
-            top = top[verified[top]]
-            vecs = [(qw, qv)] + [self._vector(self._get([int(ids[t])])[int(ids[t])][1]) for t in top]
-            allw = np.concatenate([v[0] for v in vecs])
-            allv = np.concatenate([v[1] for v in vecs])
-            uw, inv = np.unique(allw, return_inverse=True)
-            av = np.bincount(inv, weights=allv).astype(np.float32)
-            av /= max(float(np.linalg.norm(av)), 1e-12)
-            s2, c2 = self.ivf.search(uw, av, n_short, exclude_slot=excl)
-            # expanded scores rank everything not verified; verified keep their inliers
-            known = {int(i): j for j, i in enumerate(ids)}
-            new_ids, new_cos, new_inl, new_sim = list(ids), list(cos), list(inl), list(sim)
-            new_chk = list(checked)
-            qe_cos = {int(self.ivf.image_ids_[s]): float(c) for s, c in zip(s2, c2, strict=True)}
-            for j, i in enumerate(new_ids):
-                if not verified[j]:
-                    new_cos[j] = max(float(new_cos[j]), qe_cos.get(int(i), 0.0))
-                    if not new_chk[j]:
-                        new_sim[j] = new_cos[j]
-            for i, c in qe_cos.items():
-                if i not in known:
-                    new_ids.append(i)
-                    new_cos.append(c)
-                    new_inl.append(0)
-                    new_sim.append(c)
-                    new_chk.append(False)
-            ids = np.array(new_ids, np.int64)
-            cos = np.array(new_cos, np.float32)
-            inl = np.array(new_inl, np.int64)
-            sim = np.array(new_sim, np.float64)
-            checked = np.array(new_chk, bool)
+            side = self._side(keypoints, words, signatures if use_he else None)
+            for j, i in enumerate(short):
+                r.set_check(j, *self._verify(side, i))
+        if cfg.query_expansion and side is not None and (r.inl >= cfg.min_spatial_inliers).any():
+            self._expand(r, (qw, qv), side, excl, use_he)
         # the logistic is fitted on Hamming-embedding similarities; a query without them (a
         # database indexed before the embedding) is ranked and scored as before it: on tune62
         # the logistic of the cosine ranked worse than that (top-20 mAP 0.869 against 0.885)
         fusion = cfg.fusion if use_he or cfg.fusion not in ("logistic", "verified", "verified_only") else "tiers"
-        score = fuse_scores(sim, inl, cfg, fusion)
+        score = fuse_scores(r.sim, r.inl, cfg, fusion)
         # photos the embedding scored rank above those it did not: their similarity is on
         # another scale (a tf-idf cosine, not a Hamming-embedding similarity)
-        order = np.lexsort((ids, -score, ~checked))[:k]
-        return [Hit(int(ids[j]), float(score[j]), float(cos[j]), int(inl[j]), float(sim[j])) for j in order]
+        order = np.lexsort((r.ids, -score, ~r.checked))[:k]
+        return [Hit(int(r.ids[j]), float(score[j]), float(r.cos[j]), int(r.inl[j]), float(r.sim[j]),
+                    {"via": int(r.via[j])} if r.via[j] else {}) for j in order]
+
+    def _expand(self, r: _Ranked, query_vec: tuple, side: tuple, excl, use_he: bool) -> None:
+        """Query expansion (Chum et al. 2007) in place on the query's ranked candidates ``r``.
+
+        The tf-idf vectors of the query and its ``qe_top`` best verified hits (most inliers)
+        are averaged and searched again; up to ``qe_candidates`` photos it finds that the
+        query's own shortlist missed are checked against the query. Then the ``qe_candidates``
+        best unverified candidates are checked against each of those verified hits: one that verifies against
+        a hit is verified through it, with the fewer inliers of the two links (query -> hit
+        -> photo: a chain is as strong as its weaker check) and ``via`` the hit. Same place
+        seen by another device or light often verifies against a photo between the two.
+        """
+        cfg = self.cfg
+        verified = r.inl >= cfg.min_spatial_inliers
+        top = np.argsort(-r.inl, kind="stable")[:cfg.qe_top]
+        top = top[verified[top]]
+        top_ids = [int(r.ids[t]) for t in top]
+        self.prefetch(top_ids)
+        vecs = [query_vec] + [self._vector(self._cache[i][1]) for i in top_ids]
+        uw, inv = np.unique(np.concatenate([v[0] for v in vecs]), return_inverse=True)
+        av = np.bincount(inv, weights=np.concatenate([v[1] for v in vecs])).astype(np.float32)
+        av /= max(float(np.linalg.norm(av)), 1e-12)
+        n = cfg.qe_candidates
+        s2, c2 = self.ivf.search(uw, av, max(cfg.shortlist, n), exclude_slot=excl)
+        known = set(r.ids.tolist())
+        new = [(int(i), float(c)) for i, c in zip(self.ivf.image_ids_[s2], c2, strict=True) if int(i) not in known][:n]
+        if new:
+            # the expanded query's cosine: the query's own is not known for a photo outside its list
+            j0 = r.extend([i for i, _ in new], [c for _, c in new])
+            self.prefetch([i for i, _ in new])
+            for j, (i, _) in enumerate(new, start=j0):
+                r.set_check(j, *self._verify(side, i))
+        verified = r.inl >= cfg.min_spatial_inliers
+        cand = [int(j) for j in np.lexsort((r.ids, -r.sim, ~r.checked)) if not verified[j]][:n]
+        if not cand:
+            return
+        self.prefetch([*top_ids, *(int(r.ids[j]) for j in cand)])
+        via_inl = np.zeros(len(cand), np.int64)
+        via = np.zeros(len(cand), np.int64)
+        for t, e in zip(top, top_ids, strict=True):
+            kp_e, w_e, sig_e = self._cache[e]
+            side_e = self._side(kp_e, w_e, sig_e if use_he and sig_e is not None else None)
+            for c, j in enumerate(cand):
+                chain = min(self._verify(side_e, int(r.ids[j]))[1], int(r.inl[t]))
+                if chain >= cfg.min_spatial_inliers and chain > via_inl[c]:
+                    via_inl[c], via[c] = chain, e
+        for c, j in enumerate(cand):
+            if via[c]:
+                r.inl[j], r.via[j] = via_inl[c], via[c]
+
+
+class _Ranked:
+    """A query's candidates as parallel arrays: ids, tf-idf cosine, similarity, spatial
+    inliers, whether the embedding scored them, and the verified hit a photo was verified
+    through (0: none)."""
+
+    def __init__(self, ids: np.ndarray, cos: np.ndarray):
+        self.ids, self.cos = ids, cos
+        self.sim = cos.astype(np.float64)
+        self.inl = np.zeros(len(ids), np.int64)
+        self.checked = np.zeros(len(ids), bool)
+        self.via = np.zeros(len(ids), np.int64)
+
+    def set_check(self, j: int, sim: float | None, inliers: int) -> None:
+        self.inl[j] = inliers
+        if sim is not None:
+            self.sim[j], self.checked[j] = sim, True
+
+    def extend(self, ids: list[int], cos: list[float]) -> int:
+        """Append candidates (unchecked); the index of the first."""
+        j0 = len(self.ids)
+        self.ids = np.r_[self.ids, np.asarray(ids, np.int64)]
+        self.cos = np.r_[self.cos, np.asarray(cos, np.float32)]
+        self.sim = np.r_[self.sim, np.asarray(cos, np.float64)]
+        self.inl = np.r_[self.inl, np.zeros(len(ids), np.int64)]
+        self.checked = np.r_[self.checked, np.zeros(len(ids), bool)]
+        self.via = np.r_[self.via, np.zeros(len(ids), np.int64)]
+        return j0
 
 
 # The logistic model of "the two photos show the same place" given the re-rank's evidence

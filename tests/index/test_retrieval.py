@@ -131,6 +131,48 @@ def test_repeated_structure_counts_once_and_the_true_match_ranks_first():
     assert old.query(kq, wq, k=5, signatures=sig)[0].image_id == 2
 
 
+def _chain_collection():
+    """A query, a photo it verifies (1) and a photo of the same place that shares no word with
+    the query but 20 placed features with photo 1 (2: another device or light); 3-5 share a
+    few of the query's words at random places (unverified look-alikes)."""
+    from index.bow import InvertedFile, bag_of_words
+
+    rng = np.random.default_rng(7)
+
+    def kp(xy):
+        xy = np.asarray(xy, np.float32).reshape(-1, 2)
+        return np.c_[xy, np.full(len(xy), 3.0), np.zeros(len(xy))].astype(np.float32)
+
+    q_xy, p_xy = rng.uniform(50, 950, (30, 2)), rng.uniform(50, 950, (20, 2))
+    q = (kp(q_xy), np.arange(100, 130, dtype=np.int32))
+    imgs = {1: (kp(np.r_[q_xy[:20] + [40, 10], p_xy]), np.r_[np.arange(100, 120), np.arange(200, 220)]),
+            2: (kp(np.r_[p_xy + [-30, 25], rng.uniform(0, 1000, (20, 2))]),
+                np.r_[np.arange(200, 220), np.arange(300, 320)])}
+    for i in (3, 4, 5):
+        imgs[i] = (kp(rng.uniform(0, 1000, (30, 2))), np.r_[100 + 3 * i + np.arange(3), 400 + 30 * i + np.arange(27)])
+    imgs = {i: (k_, w.astype(np.int32)) for i, (k_, w) in imgs.items()}
+    parts = [(bag_of_words(imgs[i][1]), slot) for slot, i in enumerate(sorted(imgs))]
+    ivf = InvertedFile(1000, "sqrt").fit(np.concatenate([w for (w, _), _ in parts]),
+                                         np.concatenate([np.full(len(w), s) for (w, _), s in parts]),
+                                         np.concatenate([tf for (_, tf), _ in parts]), np.array(sorted(imgs)))
+    return q, ivf, lambda ids: {i: (*imgs[i], np.zeros(len(imgs[i][1]), np.uint64)) for i in ids if i in imgs}
+
+
+def test_query_expansion_verifies_a_photo_through_a_verified_hit():
+    from index.retrieval import Retriever
+
+    (kq, wq), ivf, features = _chain_collection()
+    sig = np.zeros(len(wq), np.uint64)
+    plain = Retriever(ivf, features, RetrieveConfig(query_expansion=False)).query(kq, wq, k=5, signatures=sig)
+    assert plain[0].image_id == 1 and 2 not in [h.image_id for h in plain]  # no word in common
+    hits = Retriever(ivf, features, RetrieveConfig()).query(kq, wq, k=5, signatures=sig)  # expansion: the default
+    assert [h.image_id for h in hits[:2]] == [1, 2], [(h.image_id, h.n_inliers, h.score) for h in hits]
+    # verified through photo 1, with the fewer inliers of the two links, above every unverified hit
+    assert hits[1].extra == {"via": 1} and 12 <= hits[1].n_inliers <= 20 and hits[0].extra == {}
+    assert min(h.score for h in hits[:2]) > max(h.score for h in hits[2:])
+    assert all(h.n_inliers < 12 for h in hits[2:])
+
+
 def test_verified_hits_rank_above_unverified_ones():
     from index.retrieval import fuse_scores
 
