@@ -1,33 +1,45 @@
-"""Browsing (issue 34) against a synthetic collection's exact cameras and planes:
-annotation transfer (IoU of transferred boxes with the true projection), photos-of recall and
-precision, related views' directions, orbits and panoramas against ``synth --capture``'s
-groups, and speed.
+"""Browsing (issue 34) against synthetic collections' exact cameras and planes, on seeds kept
+apart: annotation transfer (IoU of transferred boxes with the true projection), photos-of
+recall and precision, related views' directions, paths, orbits and panoramas against ``synth
+--capture``'s groups; and the commands' speed on a 1,000-photo indexed database.
 
-    .venv/bin/python bench/browse.py [--work /tmp/browse-synth] [--places 2] [--per-place 25]
-                                     [--captures mixed,orbit,panorama] [--capture-work /tmp/browse-capture]
-                                     [--out bench/results/browse.json]
+    .venv/bin/python bench/browse.py [--tune-seeds 3] [--seeds 101,102,103] [--root /tmp/browse-seeds]
+                                     [--captures mixed,orbit,panorama] [--capture-seeds S,...] [--boxes 6]
+                                     [--jobs 1]
+                                     [--db1000 DB --photos1000 DIR [--runs 3]] [--only accuracy|speed]
+                                     [--street 0|1] [--ring N] [--out bench/results/browse.json]
 
-The collection (``placemine synth`` + ``placemine index --until reconstruct``) is built in
-``--work`` unless it is there. Truth: a box drawn on a source photo is sampled on a grid of
-pixels; each ray is intersected with the true planes (the nearest hit); the other photo's
-true view of the box is the true projection of the samples its true camera sees (occlusion by
-the planes included), and it truly sees the box when at least ``--see`` of them are visible.
-The box centre's hit is the point photos-of must find. Speed at 1,000 photos is measured on
-arrays of a synthetic ring of 1,000 cameras around a cylinder of points (the core the stage
-runs), since indexing 1,000 photos does not fit this machine's session.
+Seeds. Every seed is a fresh world: ``synth --places 2 --per-place 25 --regions 1 --size
+480x360 --seed S`` and one collection per capture pattern (``synth --capture C --places 2
+--per-place 30 --regions 1 --size 480x360 --seed S``), each indexed to ``reconstruct`` (built
+in ``--root``/<kind>-s<S> unless there). ``--tune-seeds`` are the seeds settings were chosen on
+(the ``min_fraction`` sweep runs on them only); ``--seeds`` are the report seeds, never used for
+choosing: each goal is reported per seed, with the report seeds' worst and mean beside the
+tuning seeds'.
 
-Orbits and panoramas: a collection per capture pattern (``synth --capture C --places 2
---per-place 30 --regions 1 --size 480x360 --seed 3``, indexed to ``reconstruct``; built in
-``--capture-work``/C unless there); each true group's share found in the detected group holding
-most of it, whether any detected group holds photos of two true groups, and detected groups
-of free photos only. Speed at 1,000 photos: related views and orbits on the arrays of a
-synthetic street (:func:`synthetic_street`: 40 orbits, 20 panoramas and 50 viewpoint clusters
-of free photos, 10 / 10 / 8 photos each), scored against its groups too.
+Truth: a box drawn on a source photo is sampled on a grid of pixels; each ray is intersected
+with the true planes (the nearest hit); the other photo's true view of the box is the true
+projection of the samples its true camera sees (occlusion by the planes included), and it truly
+sees the box when at least ``--see`` of them are visible. The box centre's hit is the point
+photos-of must find. Orbits and panoramas: each true group's share found in the detected group
+holding most of it, whether any detected group holds photos of two true groups, and detected
+groups of free photos only.
+
+Speed (``--db1000``): the commands as whole processes on a copy of an indexed 1,000-photo
+database (``related-views``, ``find-orbits``, ``photos-of`` and ``annotate`` of the largest
+model's best-observed photo, the middle half of it as the box): wall and CPU (user + system of
+the process) per run, medians, load averages; ``--only speed`` measures only these and
+replaces the ``speed_1000`` part of ``--out``, keeping the rest. ``--street`` / ``--ring``
+time the related-views and orbits cores on arrays of a synthetic street (:func:`synthetic_street`:
+40 orbits, 20 panoramas and 50 viewpoint clusters of free photos, scored against its groups too)
+and of a ring of cameras round a cylinder (:func:`synthetic_ring`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import resource
 import shutil
 import subprocess
 import sys
@@ -38,29 +50,28 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from measure import result_path, run_started, write_report  # noqa: E402
+from measure import loadavg, result_path, run_started, write_report  # noqa: E402
+
+PY = [sys.executable, "-m", "placemine"]
 
 
-def build(work: Path, places: int, per_place: int) -> Path:
+def build(root: Path, kind: str, seed: int) -> Path:
+    """The collection of ``kind`` ('synth' or a capture pattern) and ``seed``, indexed to
+    ``reconstruct``, in ``root``/<kind>-s<seed> (built unless its database is there)."""
+    work = root / f"{kind}-s{seed}"
     db = work / "pm.duckdb"
+    tmp = work / "building.duckdb"  # renamed when whole: an interrupted build is not taken for one
+    while tmp.exists() and not db.exists() and time.time() - tmp.stat().st_mtime < 1800:
+        time.sleep(10)  # another run is building it (a build writes its database every few minutes)
     if db.exists():
-        return db
-    py = [sys.executable, "-m", "placemine"]
-    subprocess.run(py + ["synth", str(work), "--places", str(places), "--per-place", str(per_place),
-                         "--regions", "1", "--size", "480x360", "--seed", "3"], check=True)
-    subprocess.run(py + ["index", str(work / "images"), "--db", str(db), "--until", "reconstruct"], check=True)
-    return db
-
-
-def build_capture(work: Path, capture: str) -> Path:
-    db = work / "pm.duckdb"
-    if db.exists():
-        return db
-    py = [sys.executable, "-m", "placemine"]
-    subprocess.run(py + ["synth", str(work), "--places", "2", "--per-place", "30", "--regions", "1",
-                         "--size", "480x360", "--seed", "3", "--capture", capture], check=True)
-    subprocess.run(py + ["index", str(work / "images"), "--db", str(db), "--until", "reconstruct"], check=True)
-    return db
+        return work
+    shutil.rmtree(work, ignore_errors=True)
+    shape = ["--per-place", "25"] if kind == "synth" else ["--per-place", "30", "--capture", kind]
+    subprocess.run(PY + ["synth", str(work), "--places", "2", *shape, "--regions", "1", "--size", "480x360",
+                         "--seed", str(seed)], check=True)
+    subprocess.run(PY + ["index", str(work / "images"), "--db", str(tmp), "--until", "reconstruct"], check=True)
+    tmp.rename(db)
+    return work
 
 
 def score_groups(truth: dict, found: list[list], registered: set | None = None) -> dict:
@@ -233,43 +244,29 @@ def synthetic_ring(n: int = 1000, n_points: int = 20000, seed: int = 0):
     return cams, np.concatenate(oi), np.concatenate(op), xyz
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--work", default="/tmp/browse-synth")
-    ap.add_argument("--places", type=int, default=2)
-    ap.add_argument("--per-place", type=int, default=25)
-    ap.add_argument("--boxes", type=int, default=6, help="Boxes per source photo.")
-    ap.add_argument("--see", type=float, default=0.2, help="Share of box samples a photo must truly see.")
-    ap.add_argument("--fractions", default="0.2,0.25,0.3", help="Transfer min_fraction values also scored.")
-    ap.add_argument("--ring", type=int, default=1000, help="Cameras of the speed ring (0: skip).")
-    ap.add_argument("--captures", default="mixed,orbit,panorama", help="Capture patterns scored ('' : none).")
-    ap.add_argument("--capture-work", default="/tmp/browse-capture")
-    ap.add_argument("--street", type=int, default=1, help="Time related views + orbits on the 1,000-photo "
-                                                          "street (0: skip).")
-    ap.add_argument("--out", default=str(result_path("browse.json")))
-    args = ap.parse_args()
-
+def score_collection(work: Path, seed: int, boxes: int, see: float, fractions: list[float]) -> dict:
+    """Related views, photos-of, annotation transfers and paths of one synthetic collection
+    against its ground truth (on a copy of its database); ``fractions``: transfer
+    ``min_fraction`` values also scored (the tuning seeds' sweep)."""
     from index.images import read_image_paths
     from index.store import Store
     from placemine.synth import read_ground_truth
     from placemine.synth.visibility import visible_mask
     from sfm.annotate import TransferConfig, annotate, transfers
-    from sfm.views import photo_model, photos_of, read_related, related_views, run_related
+    from sfm.paths import find_path
+    from sfm.views import photo_model, photos_of, read_related, run_related
 
-    report = {"bench": "browse", **run_started()}
-    work = Path(args.work)
-    db = build(work, args.places, args.per_place)
+    report: dict = {"seed": seed}
     copy = Path(f"/tmp/browse-bench-{time.time_ns()}.duckdb")
-    shutil.copy(db, copy)
+    shutil.copy(work / "pm.duckdb", copy)
     gt = read_ground_truth(work)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     low: list[dict] = []
     false_examples: list[dict] = []
     ious, false_transfers, n_not_seeing, n_seeing, missed = [], 0, 0, 0, 0
     po_tp = po_fp = po_fn = 0
     rel_ok: dict[str, list[bool]] = {}
     t_annotate, t_photos_of, t_transfer = [], [], []
-    fractions = [float(v) for v in args.fractions.split(",") if v]
     sweep = {f: {"iou": [], "false": 0} for f in fractions}
     with Store(copy) as store:
         t0 = time.perf_counter()
@@ -313,7 +310,7 @@ def main() -> None:
             W, H = truth[s]["width"], truth[s]["height"]
             planes = gt["places"][truth[s]["place"]]["planes"]
             others = [o for o in registered if o != s and truth[o]["place"] == truth[s]["place"]]
-            for _ in range(args.boxes):
+            for _ in range(boxes):
                 bw, bh = rng.uniform(0.2, 0.4) * W, rng.uniform(0.2, 0.4) * H
                 x0, y0 = rng.uniform(0, W - bw), rng.uniform(0, H - bh)
                 box = (x0, y0, x0 + bw, y0 + bh)
@@ -342,7 +339,7 @@ def main() -> None:
                     Ko, Ro, to = cam(o)
                     cam_o = {"K": Ko, "R": Ro, "t": to, "width": truth[o]["width"], "height": truth[o]["height"]}
                     vis = visible_mask(planes, cam_o, X)
-                    sees = vis.mean() >= args.see
+                    sees = vis.mean() >= see
                     if sees:
                         n_seeing += 1
                         px = (Ko @ (Ro @ X[vis].T + to[:, None])).T
@@ -374,13 +371,11 @@ def main() -> None:
                     po_fp += (not cvis) and o in hits
                     po_fn += cvis and o not in hits
         # --- paths: random pairs of photos of a model ------------------------------------------------
-        from sfm.paths import find_path
-
         by_model: dict = {}
         for i in registered:
             by_model.setdefault(photo_model(store, i), []).append(i)
         n_paths = good_paths = no_path = 0
-        n_steps, t_path = [], []
+        n_steps, t_path, bad_steps = [], [], []
         for members in by_model.values():
             for _ in range(20 if len(members) > 1 else 0):
                 a, b = (int(v) for v in rng.choice(members, 2, replace=False))
@@ -393,65 +388,197 @@ def main() -> None:
                 t_path.append(time.perf_counter() - t1)
                 n_paths += 1
                 n_steps.append(len(res["steps"]))
-                good_paths += all(st["inliers"] >= 50 and st["angle_deg"] <= 45 for st in res["steps"])
-        report["paths"] = {"asked": n_paths + no_path, "found": n_paths, "every_step_ok": good_paths,
-                           "mean_steps": round(float(np.mean(n_steps)), 2) if n_steps else None,
-                           "seconds_median": round(float(np.median(t_path)), 4) if t_path else None}
-        ious_a = np.asarray(ious)
-        report["annotations"] = {
-            "boxes": len(t_annotate), "photo_box_pairs_truly_seeing": n_seeing,
-            "iou_ge_0.7_share": round(float((ious_a >= 0.7).mean()), 4) if len(ious_a) else None,
-            "iou_median": round(float(np.median(ious_a)), 4) if len(ious_a) else None,
-            "not_transferred_to_seeing": missed,
-            "photo_box_pairs_not_seeing": n_not_seeing,
-            "false_transfer_share": round(false_transfers / n_not_seeing, 4) if n_not_seeing else None,
-            "low_iou_examples": low[:8],
-            "false_transfer_examples": false_examples[:8],
-            "annotate_s_median": round(float(np.median(t_annotate)), 4) if t_annotate else None,
-            "transfers_s_median": round(float(np.median(t_transfer)), 4) if t_transfer else None,
-            "min_fraction_sweep": {str(f): {
-                "iou_ge_0.7_share": round(float((np.asarray(v["iou"]) >= 0.7).mean()), 4) if v["iou"] else None,
-                "false_transfer_share": round(v["false"] / n_not_seeing, 4) if n_not_seeing else None}
-                for f, v in sweep.items()}}
-        report["photos_of"] = {
-            "recall": round(po_tp / (po_tp + po_fn), 4) if po_tp + po_fn else None,
-            "precision": round(po_tp / (po_tp + po_fp), 4) if po_tp + po_fp else None,
-            "tp": po_tp, "fp": po_fp, "fn": po_fn,
-            "seconds_median": round(float(np.median(t_photos_of)), 4) if t_photos_of else None}
-        report["related"] = {k: {"given": len(v), "correct_share": round(float(np.mean(v)), 4)}
-                             for k, v in sorted(rel_ok.items())}
-        allv = [x for v in rel_ok.values() for x in v]
-        report["related"]["all_directional"] = {"given": len(allv),
-                                                "correct_share": round(float(np.mean(allv)), 4) if allv else None}
+                ok = [st["inliers"] >= 50 and st["angle_deg"] <= 45 for st in res["steps"]]
+                good_paths += all(ok)
+                bad_steps += [{"from": paths[a], "to": paths[b], **st}
+                              for st, k in zip(res["steps"], ok, strict=True) if not k]
     copy.unlink()
+    report["paths"] = {"asked": n_paths + no_path, "found": n_paths, "every_step_ok": good_paths,
+                       "every_step_ok_share": round(good_paths / n_paths, 4) if n_paths else None,
+                       "bad_steps": bad_steps[:8],
+                       "mean_steps": round(float(np.mean(n_steps)), 2) if n_steps else None,
+                       "seconds_median": round(float(np.median(t_path)), 4) if t_path else None}
+    ious_a = np.asarray(ious)
+    report["annotations"] = {
+        "boxes": len(t_annotate), "photo_box_pairs_truly_seeing": n_seeing,
+        "iou_ge_0.7_share": round(float((ious_a >= 0.7).mean()), 4) if len(ious_a) else None,
+        "iou_median": round(float(np.median(ious_a)), 4) if len(ious_a) else None,
+        "not_transferred_to_seeing": missed,
+        "photo_box_pairs_not_seeing": n_not_seeing, "false_transfers": false_transfers,
+        "false_transfer_share": round(false_transfers / n_not_seeing, 4) if n_not_seeing else None,
+        "low_iou_examples": low[:8],
+        "false_transfer_examples": false_examples[:8],
+        "annotate_s_median": round(float(np.median(t_annotate)), 4) if t_annotate else None,
+        "transfers_s_median": round(float(np.median(t_transfer)), 4) if t_transfer else None}
+    if fractions:
+        report["annotations"]["min_fraction_sweep"] = {str(f): {
+            "iou_ge_0.7_share": round(float((np.asarray(v["iou"]) >= 0.7).mean()), 4) if v["iou"] else None,
+            "false_transfer_share": round(v["false"] / n_not_seeing, 4) if n_not_seeing else None}
+            for f, v in sweep.items()}
+    report["photos_of"] = {
+        "recall": round(po_tp / (po_tp + po_fn), 4) if po_tp + po_fn else None,
+        "precision": round(po_tp / (po_tp + po_fp), 4) if po_tp + po_fp else None,
+        "tp": po_tp, "fp": po_fp, "fn": po_fn,
+        "seconds_median": round(float(np.median(t_photos_of)), 4) if t_photos_of else None}
+    report["related"] = {k: {"given": len(v), "correct_share": round(float(np.mean(v)), 4)}
+                         for k, v in sorted(rel_ok.items())}
+    allv = [x for v in rel_ok.values() for x in v]
+    report["related"]["all_directional"] = {"given": len(allv),
+                                            "correct_share": round(float(np.mean(allv)), 4) if allv else None}
+    return report
 
-    report["orbits"] = {}
-    for cap in [c for c in args.captures.split(",") if c]:
-        from sfm.readers import read_registrations
-        from summarize.orbits import run_orbits
-        from summarize.readers import read_capture_groups
 
-        cw = Path(args.capture_work) / cap
-        cdb = build_capture(cw, cap)
-        cgt = read_ground_truth(cw)
-        ccopy = Path(f"/tmp/browse-bench-{time.time_ns()}.duckdb")
-        shutil.copy(cdb, ccopy)
-        with Store(ccopy) as store:
-            t1 = time.perf_counter()
-            counts = run_orbits(store)
-            t_orb = time.perf_counter() - t1
-            cpaths = read_image_paths(store)
-            reg = set(read_registrations(store)["image_id"].tolist())
-            found = [[cpaths[i] for i in g["image_ids"]] for g in read_capture_groups(store)]
-        ccopy.unlink()
-        ctruth = {p: cgt["photos"]["images/" + p].get("capture_group") for p in cpaths.values()}
-        report["orbits"][cap] = {"photos": len(cpaths), "registered": len(reg), "stage_s": round(t_orb, 3),
-                                 "found": {k: counts[k] for k in ("orbits", "panoramas", "photos")},
-                                 **score_groups(ctruth, found, {cpaths[i] for i in reg})}
+def score_capture(work: Path) -> dict:
+    """The orbits stage on a copy of one ``synth --capture`` collection, against its groups."""
+    from index.images import read_image_paths
+    from index.store import Store
+    from placemine.synth import read_ground_truth
+    from sfm.readers import read_registrations
+    from summarize.orbits import run_orbits
+    from summarize.readers import read_capture_groups
 
-    if args.street:
-        from summarize.orbits import capture_groups, scene_depths
+    cgt = read_ground_truth(work)
+    ccopy = Path(f"/tmp/browse-bench-{time.time_ns()}.duckdb")
+    shutil.copy(work / "pm.duckdb", ccopy)
+    with Store(ccopy) as store:
+        t1 = time.perf_counter()
+        counts = run_orbits(store)
+        t_orb = time.perf_counter() - t1
+        cpaths = read_image_paths(store)
+        reg = set(read_registrations(store)["image_id"].tolist())
+        found = [[cpaths[i] for i in g["image_ids"]] for g in read_capture_groups(store)]
+    ccopy.unlink()
+    ctruth = {p: cgt["photos"]["images/" + p].get("capture_group") for p in cpaths.values()}
+    return {"photos": len(cpaths), "registered": len(reg), "stage_s": round(t_orb, 3),
+            "found": {k: counts[k] for k in ("orbits", "panoramas", "photos")},
+            **score_groups(ctruth, found, {cpaths[i] for i in reg})}
 
+
+# (goal name, where in a seed's report, the goal's bound, True when at least / False when at most)
+GOALS = [
+    ("transfer_iou_ge_0.7_share", ("annotations", "iou_ge_0.7_share"), 0.9, True),
+    ("false_transfer_share", ("annotations", "false_transfer_share"), 0.05, False),
+    ("photos_of_recall", ("photos_of", "recall"), 0.9, True),
+    ("photos_of_precision", ("photos_of", "precision"), 0.9, True),
+    ("related_correct_share", ("related", "all_directional", "correct_share"), 0.9, True),
+    ("paths_every_step_ok_share", ("paths", "every_step_ok_share"), 1.0, True),
+    ("orbits_recovered_min", ("orbits", "recovered_min"), 0.9, True),
+    ("orbits_groups_mixing_two", ("orbits", "mixing_two"), 0, False),
+]
+
+
+def _get(d: dict, keys: tuple):
+    for k in keys:
+        d = d.get(k) if isinstance(d, dict) else None
+    return d
+
+
+def goal_table(seeds: dict, tune: list[int], fresh: list[int]) -> dict:
+    """Per goal: the value on every tuning and report seed, the report seeds' worst and mean,
+    and whether the goal holds on every report seed it was measured on (listed)."""
+    out = {}
+    for name, keys, bound, at_least in GOALS:
+        vals = {s: _get(seeds[str(s)], keys) for s in tune + fresh}
+        rep = [vals[s] for s in fresh if vals[s] is not None]
+        worst = (min(rep) if at_least else max(rep)) if rep else None
+        out[name] = {"goal": (">= " if at_least else "<= ") + str(bound),
+                     "tune": {str(s): vals[s] for s in tune}, "report": {str(s): vals[s] for s in fresh},
+                     "report_worst": worst, "report_mean": round(float(np.mean(rep)), 4) if rep else None,
+                     "report_seeds_measured": [s for s in fresh if vals[s] is not None],
+                     "met_on_every_report_seed": (bool(rep) and
+                                                  (worst >= bound if at_least else worst <= bound))}
+    return out
+
+
+def orbit_summary(per_capture: dict) -> dict:
+    """One seed's capture patterns together: the smallest share of a true group recovered and
+    the groups mixing two, over every pattern."""
+    rec = [v["recovered_min"] for v in per_capture.values() if v["recovered_min"] is not None]
+    return {"recovered_min": min(rec) if rec else None,
+            "mixing_two": sum(v["mixing_two"] for v in per_capture.values()),
+            "free_only": sum(v["free_only"] for v in per_capture.values()),
+            "true_groups": sum(v["true_groups"] for v in per_capture.values()),
+            "groups_recovered_ge_0.9": sum(v["groups_recovered_ge_0.9"] for v in per_capture.values()),
+            "per_capture": per_capture}
+
+
+def timed_process(cmd: list[str]) -> dict:
+    """One whole process: wall seconds, CPU seconds (user + system, its children included) and
+    the load averages at its start and end."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    load0 = loadavg()
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if r.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {r.stderr.strip()[-400:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "loadavg_start": load0, "loadavg_end": loadavg(),
+            "stdout": r.stdout}
+
+
+def pick_photo(db: Path) -> tuple[str, tuple[float, float, float, float], int]:
+    """The largest model's photo observing the most points, its middle half as the box (file
+    pixels), and the model's size."""
+    from index.images import read_image_paths
+    from index.store import Store
+
+    with Store(db, read_only=True) as store:
+        rid, n = store.con.execute("SELECT reconstruction_id, count(*) FROM image_poses GROUP BY 1 "
+                                   "ORDER BY 2 DESC, 1 LIMIT 1").fetchall()[0]
+        iid = store.con.execute("SELECT o.image_id FROM observations o JOIN image_poses p USING "
+                                "(reconstruction_id, image_id) WHERE o.reconstruction_id = ? GROUP BY 1 "
+                                "ORDER BY count(*) DESC, 1 LIMIT 1", [rid]).fetchall()[0][0]
+        w, h = store.con.execute("SELECT width, height FROM images WHERE image_id = ?", [iid]).fetchall()[0]
+        path = read_image_paths(store, [iid])[iid]
+    return path, (w / 4, h / 4, 3 * w / 4, 3 * h / 4), int(n)
+
+
+def speed_db(db: Path, photos: Path, runs: int) -> dict:
+    """The browse commands as whole processes on a copy of ``db`` (see the module doc)."""
+    copy = Path(f"/tmp/browse-speed-{time.time_ns()}.duckdb")
+    shutil.copy(db, copy)
+    try:
+        photo, box, model_photos = pick_photo(copy)
+        with_db = ["--db", str(copy)]
+        box_s = ",".join(f"{v:g}" for v in box)
+        cmds = {"related-views": ["related-views", *with_db, "--json"],
+                "find-orbits": ["find-orbits", *with_db, "--json"],
+                "photos-of": ["photos-of", str(photos / photo), "--box", box_s, *with_db, "--json"],
+                "annotate": ["annotate", str(photos / photo), "--box", box_s, "--label", "bench", *with_db, "--json"]}
+        out: dict = {"db": str(db), "photos_dir": str(photos), "photo": photo, "box": [round(v, 2) for v in box],
+                     "largest_model_photos": model_photos, "runs": runs,
+                     "goal": "related-views + find-orbits <= 60 s on 2 cores; photos-of, annotate <= 1 s each"}
+        for name, args in cmds.items():
+            warm = timed_process(PY + args)  # the first run reads the copy from disk: not counted
+            rec = [timed_process(PY + args) for _ in range(runs)]
+            last = json.loads(rec[-1].pop("stdout"))
+            for r in rec:
+                r.pop("stdout", None)
+            warm.pop("stdout")
+            out[name] = {"wall_s_median": float(np.median([r["wall_s"] for r in rec])),
+                         "cpu_s_median": float(np.median([r["cpu_s"] for r in rec])),
+                         "runs": rec, "warm_up": warm,
+                         "answer": ({"photos": len(last)} if isinstance(last, list) else
+                                    {k: v for k, v in last.items() if isinstance(v, int | float | str)})}
+        out["related_plus_orbits_wall_s"] = round(out["related-views"]["wall_s_median"] +
+                                                  out["find-orbits"]["wall_s_median"], 3)
+        out["related_plus_orbits_cpu_s"] = round(out["related-views"]["cpu_s_median"] +
+                                                 out["find-orbits"]["cpu_s_median"], 3)
+    finally:
+        copy.unlink(missing_ok=True)
+        Path(str(copy) + ".wal").unlink(missing_ok=True)
+    return out
+
+
+def speed_arrays(street: bool, ring: int) -> dict:
+    """The related-views and orbits cores on a synthetic street and ring of cameras (arrays)."""
+    from sfm.views import related_views, surface_normal, view_scores
+    from summarize.orbits import capture_groups, scene_depths
+
+    out = {}
+    if street:
         cams, oi, op, xyz, struth = synthetic_street()
         t1 = time.perf_counter()
         rel = related_views(cams, oi, op, xyz)
@@ -462,15 +589,12 @@ def main() -> None:
         t_orb = time.perf_counter() - t1
         sc = score_groups(dict(enumerate(struth)), [list(g["rows"]) for g in groups])
         sc.pop("per_group")
-        report["speed_street"] = {"photos": len(cams.image_id), "observations": int(len(oi)), "points": int(len(xyz)),
-                                  "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
-                                  "orbits_core_s": round(t_orb, 2), "related_plus_orbits_s": round(t_rel + t_orb, 2),
-                                  **sc}
-
-    if args.ring:
-        from sfm.views import surface_normal, view_scores
-
-        cams, oi, op, xyz = synthetic_ring(args.ring)
+        out["speed_street"] = {"photos": len(cams.image_id), "observations": int(len(oi)), "points": int(len(xyz)),
+                               "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
+                               "orbits_core_s": round(t_orb, 2), "related_plus_orbits_s": round(t_rel + t_orb, 2),
+                               "loadavg_end": loadavg(), **sc}
+    if ring:
+        cams, oi, op, xyz = synthetic_ring(ring)
         t1 = time.perf_counter()
         rel = related_views(cams, oi, op, xyz)
         t_rel = time.perf_counter() - t1
@@ -483,17 +607,95 @@ def main() -> None:
         t1 = time.perf_counter()
         view_scores(cams, xyz[pts], seen, surface_normal(xyz[pts], cams.centre[0]))
         t_vs = time.perf_counter() - t1
-        from summarize.orbits import capture_groups, scene_depths
-
         t1 = time.perf_counter()
         ring_groups = capture_groups(cams.centre, cams.R[:, 2, :], cams.R[:, 1, :],
                                      scene_depths(cams.R, cams.t, oi, op, xyz), points=xyz)
         t_orb = time.perf_counter() - t1
-        report["speed_ring"] = {"photos": args.ring, "observations": int(len(oi)), "points": int(len(xyz)),
-                                "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
-                                "orbits_core_s": round(t_orb, 2), "related_plus_orbits_s": round(t_rel + t_orb, 2),
-                                "ring_orbits_found": len(ring_groups),
-                                "view_scores_200_points_s": round(t_vs, 4)}
+        out["speed_ring"] = {"photos": ring, "observations": int(len(oi)), "points": int(len(xyz)),
+                             "related_core_s": round(t_rel, 2), "relations": int(len(rel["image_id"])),
+                             "orbits_core_s": round(t_orb, 2), "related_plus_orbits_s": round(t_rel + t_orb, 2),
+                             "ring_orbits_found": len(ring_groups), "view_scores_200_points_s": round(t_vs, 4),
+                             "loadavg_end": loadavg()}
+    return out
+
+
+def score_seed(root: Path, seed: int, boxes: int, see: float, fractions: list[float], captures: list[str]) -> dict:
+    """One seed's collections built (when absent) and scored; its record also written to
+    ``root``/seed<S>.json for a look."""
+    rec = score_collection(build(root, "synth", seed), seed, boxes, see, fractions)
+    if captures:
+        rec["orbits"] = orbit_summary({c: score_capture(build(root, c, seed)) for c in captures})
+    rec["loadavg_end"] = loadavg()
+    (root / f"seed{seed}.json").write_text(json.dumps(rec, indent=2) + "\n")
+    return rec
+
+
+def _seeds(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v.strip()]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--tune-seeds", default="3", help="Seeds settings were chosen on (comma list).")
+    ap.add_argument("--seeds", default="101,102,103", help="Report seeds, never used for choosing (comma list).")
+    ap.add_argument("--root", default="/tmp/browse-seeds", help="Where the collections are built (kept).")
+    ap.add_argument("--boxes", type=int, default=6, help="Boxes per source photo.")
+    ap.add_argument("--jobs", type=int, default=1, help="Seeds scored side by side.")
+    ap.add_argument("--see", type=float, default=0.2, help="Share of box samples a photo must truly see.")
+    ap.add_argument("--fractions", default="0.2,0.25,0.3",
+                    help="Transfer min_fraction values also scored, on the tuning seeds only.")
+    ap.add_argument("--captures", default="mixed,orbit,panorama", help="Capture patterns scored ('' : none).")
+    ap.add_argument("--capture-seeds", help="Seeds whose capture patterns are scored (default: every seed).")
+    ap.add_argument("--db1000", type=Path, help="An indexed 1,000-photo database (copied, never written).")
+    ap.add_argument("--photos1000", type=Path, help="Its photos folder (the path given to placemine index).")
+    ap.add_argument("--runs", type=int, default=3, help="Runs per command of the speed part (median).")
+    ap.add_argument("--street", type=int, default=0, help="Time the cores on the 1,000-camera street (1).")
+    ap.add_argument("--ring", type=int, default=0, help="Cameras of the ring the cores are timed on (0: skip).")
+    ap.add_argument("--only", choices=["accuracy", "speed"],
+                    help="Run one part; --out's speed_1000 (its own run) is kept unless measured.")
+    ap.add_argument("--out", default=str(result_path("browse.json")))
+    args = ap.parse_args()
+    if args.only != "accuracy" and (args.db1000 is None) != (args.photos1000 is None):
+        ap.error("--db1000 and --photos1000 go together")
+    if args.only == "speed" and args.db1000 is None:
+        ap.error("--only speed needs --db1000 and --photos1000")
+
+    old = json.loads(Path(args.out).read_text()) if Path(args.out).exists() else {}
+    report = {"bench": "browse", **run_started()}
+    if args.only == "speed":
+        report = {**old, "speed_1000": {**run_started(), **speed_db(args.db1000, args.photos1000, args.runs),
+                                        "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "loadavg_end": loadavg()}}
+        Path(args.out).write_text(json.dumps(report, indent=2, default=str) + "\n")
+        print(json.dumps(report["speed_1000"], indent=2, default=str))
+        return
+
+    tune, fresh = _seeds(args.tune_seeds), _seeds(args.seeds)
+    if set(tune) & set(fresh):
+        ap.error(f"seeds {sorted(set(tune) & set(fresh))} are both tuning and report seeds")
+    root = Path(args.root)
+    fractions = [float(v) for v in args.fractions.split(",") if v]
+    captures = [c for c in args.captures.split(",") if c]
+    report.update({"tune_seeds": tune, "report_seeds": fresh, "captures": captures, "seeds": {}})
+    cap_seeds = _seeds(args.capture_seeds) if args.capture_seeds is not None else tune + fresh
+    report["capture_seeds"] = cap_seeds
+    jobs = [(root, s, args.boxes, args.see, fractions if s in tune else [], captures if s in cap_seeds else [])
+            for s in tune + fresh]
+    if args.jobs > 1:  # seeds side by side (their timings then share the cores)
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(args.jobs) as ex:
+            recs = list(ex.map(score_seed, *zip(*jobs, strict=True)))
+    else:
+        recs = [score_seed(*j) for j in jobs]
+    for s, rec in zip(tune + fresh, recs, strict=True):
+        report["seeds"][str(s)] = rec
+    report["goals"] = goal_table(report["seeds"], tune, fresh)
+    if "speed_1000" in old:  # its own run's figures (started, load), unless measured again below
+        report["speed_1000"] = old["speed_1000"]
+    if args.only != "accuracy" and args.db1000 is not None:
+        report["speed_1000"] = {**run_started(), **speed_db(args.db1000, args.photos1000, args.runs),
+                                "loadavg_end": loadavg()}
+    report.update(speed_arrays(bool(args.street), args.ring))
     write_report(report, args.out)
 
 

@@ -697,23 +697,34 @@ def _popup(d: dict) -> list[dict]:
 
 
 def _browse(d: dict) -> list[dict]:
-    a, po, rel, paths = d["annotations"], d["photos_of"], d["related"]["all_directional"], d["paths"]
-    ring = d.get("speed_ring", {})
-    what = f"synthetic {d.get('photos', '?')} photos"
-    return [
-        _headline(f"{what}: annotation transfers with IoU >= 0.7, share of photos truly seeing the box (goal >= 0.9)",
-                  a["iou_ge_0.7_share"], None, None, "",
-                  f"{a['boxes']} boxes, {a['photo_box_pairs_truly_seeing']} photo-box pairs; median IoU {a['iou_median']}"),
-        _headline("  transfers to photos that do not see the box, share (goal <= 0.05)", a["false_transfer_share"],
-                  None, None, "", f"of {a['photo_box_pairs_not_seeing']} such pairs"),
-        _headline("  photos-of recall (goal >= 0.9)", po["recall"], None, None, "", f"precision {po['precision']}"),
-        _headline("  related views: directional relations right, share (goal >= 0.9)", rel["correct_share"], None,
-                  None, "", f"of {rel['given']} given"),
-        _headline("  paths found, every step >= 50 inliers and <= 45 degrees", paths["every_step_ok"], paths["asked"],
-                  ratio(paths["every_step_ok"], paths["asked"]), "", f"mean {paths['mean_steps']} steps"),
-        _headline(f"  related-views core on {ring.get('photos', '?')} simulated cameras: seconds (goal <= 60)",
-                  ring.get("related_core_s"), None, None, "s", f"{ring.get('relations')} relations"),
-    ]
+    out = []
+    for k, (name, v) in enumerate(d.get("goals", {}).items()):
+        what = f"browse on report seeds {d['report_seeds']}: " if k == 0 else "  "
+        out.append(_headline(f"{what}{name}, worst seed (goal {v['goal']})", v["report_worst"], None, None, "",
+                             f"mean {v['report_mean']}; tuning seeds {v['tune']}; "
+                             + ("met on every report seed" if v["met_on_every_report_seed"] else "NOT met")))
+    sp = d.get("speed_1000")
+    if sp:
+        load = f"load {sp['loadavg_start']} -> {sp['loadavg_end']} ({sp['started']})"
+        out.append(_headline(f"  related-views + find-orbits on {sp['db']}, whole processes, wall (goal <= 60 s)",
+                             sp["related_plus_orbits_wall_s"], None, None, "s",
+                             f"CPU {sp['related_plus_orbits_cpu_s']} s; median of {sp['runs']}; {load}"))
+        for c in ("photos-of", "annotate"):
+            out.append(_headline(f"  {c} at 1,000 photos, whole process, wall (goal <= 1 s)", sp[c]["wall_s_median"],
+                                 None, None, "s", f"CPU {sp[c]['cpu_s_median']} s; {load}"))
+    return out
+
+
+def _browse_real(d: dict) -> list[dict]:
+    out = []
+    for name, r in d.get("sets", {}).items():
+        rel = r.get("related_left_right_vs_true_cameras")
+        out.append(_headline(f"browse real {name}: label on {(r['annotate'] or {}).get('photo')} shown on photos",
+                             len(r["label_shown_on"]), None, None, "photos",
+                             f"photos-of {len(r['photos_of'] or [])}; path {len((r['path'] or {}).get('steps', []))} steps; "
+                             f"orbits {[len(g['photos']) for g in r['orbits']]}"
+                             + (f"; left/right right vs true cameras {rel['right']} of {rel['given']}" if rel else "")))
+    return out
 
 
 def _events(d: dict) -> list[dict]:
@@ -843,7 +854,8 @@ SOURCES = [
     ("vanishing.json", "vanishing.py", _vanishing),
 
     ("popup.json", "popup.py", _popup),
-    ("browse.json", "browse.py", _browse),
+    ("browse.json", "browse.py (--only speed --db1000 --photos1000 for speed_1000)", _browse),
+    ("browse_real.json", "browse_real.py", _browse_real),
     ("events.json", "events.py --cache DIR --e2e 300", _events),
     ("events_real.json", "events.py's _real (webcam_tilde, sceaux_castle, kapture_maupertuis), run on its own",
      _events_real),
