@@ -27,8 +27,11 @@ RELATIONS = ("left", "right", "up", "down", "closer", "wider", "similar")
 # A box of a photo is sampled on a grid of this many pixels per side (and its centre), each
 # sample lifted at the depth of its nearest point; a photo sees a sample where one of its
 # BOX_NEAREST_POINTS nearest points is observed (a photo observes only some of the points it sees).
+# 20, chosen on bench/browse.py's tuning seeds 3 and 101 only: transfers with IoU >= 0.7
+# 0.947 / 0.872 at 6, 0.951 / 0.888 at 12, 0.953 / 0.891 at 20 (no false transfer at any;
+# photos-of precision 0.998 / 0.995 -> 0.982 / 0.977); the report seeds' are in bench/README.md.
 BOX_SAMPLES_PER_SIDE = 15
-BOX_NEAREST_POINTS = 6
+BOX_NEAREST_POINTS = 20
 
 
 # --- pure geometry --------------------------------------------------------------------------------
