@@ -186,12 +186,7 @@ def viewer(name: str, db: Path, look: Path, spec: dict) -> dict:
     rest = "!placemineViewer.state().busy && placemineViewer.state().image_id === {}"
 
     def canvas(page, in_page=True):
-        page.evaluate("document.getElementById('pv-canvas').scrollIntoView({block: 'center'})")
-        r = page.evaluate("(() => { const r = document.getElementById('pv-canvas').getBoundingClientRect();"
-                          f"const p = {'true' if in_page else 'false'};"
-                          "return {x: r.x + (p ? window.scrollX : 0), y: r.y + (p ? window.scrollY : 0),"
-                          "width: r.width, height: r.height}; })()")
-        return {k: float(v) for k, v in r.items()}
+        return page.element_rect("pv-canvas", in_page)
 
     with Chromium(width=1400, height=1000, timeout_s=300) as br:
         page, secs = br.open_offline((site / f"model_{rid}.html").as_uri(), ready)

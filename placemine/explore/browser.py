@@ -123,6 +123,18 @@ class Page:
             time.sleep(poll_s)
         raise BrowserError(f"timed out waiting for {expression}")
 
+    def element_rect(self, element_id: str, in_page: bool = True) -> dict:
+        """The element's box, scrolled to the viewport's middle first: ``{x, y, width, height}``
+        in CSS pixels of the page (a screenshot's clip) or, ``in_page=False``, of the viewport
+        (where mouse events land)."""
+        eid = json.dumps(element_id)
+        self.evaluate(f"document.getElementById({eid}).scrollIntoView({{block: 'center'}})")
+        r = self.evaluate(f"(() => {{ const r = document.getElementById({eid}).getBoundingClientRect();"
+                          f"const p = {'true' if in_page else 'false'};"
+                          "return {x: r.x + (p ? window.scrollX : 0), y: r.y + (p ? window.scrollY : 0),"
+                          "width: r.width, height: r.height}; })()")
+        return {k: float(v) for k, v in r.items()}
+
     def screenshot(self, path: str | os.PathLike, clip: dict | None = None) -> Path:
         """Save a PNG of the viewport (or of ``clip`` {x, y, width, height} in CSS pixels)."""
         params: dict = {"format": "png"}

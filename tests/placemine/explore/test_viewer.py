@@ -61,12 +61,7 @@ def _clean(page):
 
 def _canvas_rect(page, in_page: bool = True) -> dict:
     """The canvas's box: in the page (a screenshot's clip) or in the viewport (mouse events)."""
-    page.evaluate("document.getElementById('pv-canvas').scrollIntoView({block: 'center'})")
-    r = page.evaluate("(() => { const r = document.getElementById('pv-canvas').getBoundingClientRect();"
-                      f"const p = {'true' if in_page else 'false'};"
-                      "return {x: r.x + (p ? window.scrollX : 0), y: r.y + (p ? window.scrollY : 0),"
-                      "width: r.width, height: r.height}; })()")
-    return {k: float(v) for k, v in r.items()}
+    return page.element_rect("pv-canvas", in_page)
 
 
 def _registered(store: Store, rid: int = MODEL) -> list[int]:
