@@ -70,8 +70,10 @@ def prepare(name: str, work: Path) -> tuple[Path, Path, dict]:
             (photos / scene).mkdir(parents=True, exist_ok=True)
             for p in sorted(src.glob("*.jpg")):
                 with Image.open(p) as im:
+                    # EXIF kept: the photos' focal length (35 mm equivalent, size-independent) and GPS
+                    # are what a user's photos carry; without them Lund registers 10 of 29, not 29
                     im.resize((round(im.width * scale), round(im.height * scale)), Image.LANCZOS).save(
-                        photos / scene / p.name, quality=92)
+                        photos / scene / p.name, quality=92, exif=im.info.get("exif", b""))
     rec: dict = {}
     if not db.exists():
         tmp = db.parent / "building.duckdb"
