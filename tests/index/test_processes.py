@@ -15,6 +15,9 @@ def test_an_interrupt_that_lands_in_a_finalizer_is_delivered_again_without_a_tra
         import os, signal, time
         from index.processes import Interrupted, interrupt_on_signals
 
+        # as a terminal starts it: a suite run in the background of a script has SIGINT ignored,
+        # and an ignored signal stays ignored (nohup semantics)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         interrupt_on_signals()
 
         class Finalized:

@@ -73,11 +73,19 @@ def slow_env(tmp_path):
     return env, mark
 
 
+def default_stop_signals() -> None:
+    """In the child before exec: the stop signals as a terminal gives them. A suite started in
+    the background of a script (SIGINT ignored) or under nohup (SIGHUP ignored) would pass its
+    ignored signals on, and placemine keeps a signal it was started ignoring ignored."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def start_index(photos: Path, db: Path, env: dict) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "placemine", "index", str(photos), "--db", str(db), "--until", "extract",
          "--workers", "2"], env=env, start_new_session=True, stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_stop_signals)
 
 
 def wait_for(mark: Path, p: subprocess.Popen, seconds: float = 90.0) -> None:
